@@ -1,0 +1,25 @@
+"""jaxplan: JAX-accelerated conformal toolpath planning for robotic in situ bioprinting.
+
+Units are millimetres throughout. The main entry points::
+
+    import jaxplan
+    cloud = jaxplan.load_cloud("scan.ply")
+    uv = jaxplan.patterns.zigzag(spacing=1.5, length=11.0, width=11.0)
+    path = jaxplan.map_path(cloud, uv, stp="auto", method="conformal")
+"""
+
+from . import metrics, patterns, surfaces  # noqa: F401
+from .cloud import PointCloud  # noqa: F401
+from .errors import JaxplanError  # noqa: F401
+from .io import load_cloud, save_cloud  # noqa: F401
+from .planner import Path, SurfaceIndex, auto_stp, map_path, project_vertical, snap, walk  # noqa: F401
+
+__version__ = "0.1.0"
+
+
+def __getattr__(name):  # lazy: the wound planner pulls in more than the core needs
+    if name in ("plan_wound", "plan_wounds"):
+        from . import wound
+
+        return getattr(wound, name)
+    raise AttributeError(f"module 'jaxplan' has no attribute {name!r}")

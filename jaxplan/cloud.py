@@ -1,0 +1,232 @@
+"""The point cloud that every planner stage reads: validated points, oriented normals.
+
+Coordinates are millimetres. Normals are unit vectors oriented *away from the
+tissue* (towards the printing nozzle). For clouds given without normals they
+are estimated with open3d from local neighbourhoods and oriented towards
+``up`` (default +z: the planar path lives in the cloud's xy plane and the
+surface is seen from above).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import JaxplanError
+
+#: Fewest distinct points a cloud may have: a quadric has six coefficients.
+MIN_POINTS = 6
+
+
+@dataclass(frozen=True, eq=False)
+class PointCloud:
+    """A validated surface point cloud, millimetres.
+
+    Args:
+      points: ``(N, 3)`` coordinates, mm. Must be finite, N >= 6 distinct points.
+      normals: optional ``(N, 3)`` normals; normalized and oriented on construction
+        towards the side the given normals mostly face (or ``up``).
+      colors: optional ``(N, 3)`` RGB in [0, 1].
+      fields: optional per-point scalar arrays (for example ``"label"``), each ``(N,)``.
+      up: the viewing direction used to orient normals when their majority
+        orientation is ambiguous or when normals are estimated.
+
+    Exact duplicate points are dropped (keeping the first), with their colours,
+    normals and fields; ``n_duplicates`` tells how many were dropped.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    fields: dict = field(default_factory=dict)
+    up: tuple = (0.0, 0.0, 1.0)
+    n_duplicates: int = 0
+
+    def __post_init__(self):
+        pts = np.asarray(self.points, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 3:
+            raise JaxplanError(f"point cloud must have shape (N, 3), got {pts.shape}")
+        if len(pts) == 0:
+            raise JaxplanError("point cloud is empty")
+        if not np.all(np.isfinite(pts)):
+            bad = int(np.count_nonzero(~np.all(np.isfinite(pts), axis=1)))
+            raise JaxplanError(f"point cloud has {bad} point(s) with NaN or infinite coordinates")
+        extra = {}
+        for name in ("normals", "colors"):
+            arr = getattr(self, name)
+            if arr is not None:
+                arr = np.asarray(arr, dtype=np.float64)
+                if arr.shape != pts.shape:
+                    raise JaxplanError(f"{name} must have shape {pts.shape}, got {arr.shape}")
+                extra[name] = arr
+        fields = {}
+        for key, val in dict(self.fields).items():
+            val = np.asarray(val)
+            if val.ndim == 2 and val.shape[1] == 1:
+                val = val[:, 0]
+            if val.shape[:1] != (len(pts),):
+                raise JaxplanError(f"field {key!r} must have {len(pts)} values, got {val.shape}")
+            fields[key] = val
+        # exact duplicates
+        _, first = np.unique(pts, axis=0, return_index=True)
+        n_dup = len(pts) - len(first)
+        if n_dup:
+            keep = np.sort(first)
+            pts = pts[keep]
+            extra = {k: v[keep] for k, v in extra.items()}
+            fields = {k: v[keep] for k, v in fields.items()}
+        if len(pts) < MIN_POINTS:
+            what = "distinct points" if n_dup else "points"
+            raise JaxplanError(
+                f"point cloud has only {len(pts)} {what}; at least {MIN_POINTS} are needed for a quadric fit"
+            )
+        extent = np.ptp(pts, axis=0)
+        if np.sort(extent)[-2] <= 1e-9 * max(1.0, float(extent.max())):
+            raise JaxplanError("point cloud is degenerate: all points lie on a line")
+        up = np.asarray(self.up, dtype=np.float64)
+        up = up / np.linalg.norm(up)
+        normals = extra.get("normals")
+        if normals is not None:
+            normals = _orient(_normalize_rows(normals), up)
+        object.__setattr__(self, "points", pts)
+        object.__setattr__(self, "normals", normals)
+        object.__setattr__(self, "colors", extra.get("colors"))
+        object.__setattr__(self, "fields", fields)
+        object.__setattr__(self, "up", tuple(float(u) for u in up))
+        object.__setattr__(self, "n_duplicates", int(n_dup) + int(self.n_duplicates))
+
+    # ------------------------------------------------------------------ basics
+    def __len__(self) -> int:
+        return len(self.points)
+
+    @property
+    def n(self) -> int:
+        """Number of points."""
+        return len(self.points)
+
+    @property
+    def has_normals(self) -> bool:
+        return self.normals is not None
+
+    def subset(self, mask_or_index) -> "PointCloud":
+        """A new cloud of the selected points (boolean mask or index array)."""
+        idx = np.asarray(mask_or_index)
+        if idx.dtype == bool:
+            idx = np.flatnonzero(idx)
+        return PointCloud(
+            self.points[idx],
+            normals=None if self.normals is None else self.normals[idx],
+            colors=None if self.colors is None else self.colors[idx],
+            fields={k: v[idx] for k, v in self.fields.items()},
+            up=self.up,
+        )
+
+    def to_open3d(self):
+        """The cloud as an ``open3d.geometry.PointCloud`` (legacy API)."""
+        import open3d as o3d
+
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.points))
+        if self.normals is not None:
+            pcd.normals = o3d.utility.Vector3dVector(self.normals)
+        if self.colors is not None:
+            pcd.colors = o3d.utility.Vector3dVector(np.clip(self.colors, 0.0, 1.0))
+        return pcd
+
+    # ----------------------------------------------------------------- normals
+    def with_normals(self, k: int = 20) -> "PointCloud":
+        """This cloud with normals: its own if it has them, else estimated.
+
+        Estimation uses open3d's PCA normals over the ``k`` nearest neighbours,
+        oriented towards ``up``.
+        """
+        if self.normals is not None:
+            return self
+        normals = estimate_normals(self.points, k=k, up=np.asarray(self.up))
+        return PointCloud(self.points, normals=normals, colors=self.colors, fields=self.fields, up=self.up)
+
+    # ----------------------------------------------------------------- density
+    def density(self, k: int = 16, sample: int = 4000, seed: int = 0) -> float:
+        """Surface density in points per mm², from k-nearest-neighbour disc areas.
+
+        For a sample of points, the k-th neighbour distance r_k gives a local
+        density ``(k - 1) / (pi r_k^2)`` (the point itself excluded, unbiased
+        for a Poisson process); the median over the sample is returned.
+        """
+        return surface_density(self.points, k=k, sample=sample, seed=seed)
+
+    def spacing(self) -> float:
+        """Median nearest-neighbour distance, mm."""
+        d = knn(self.points, self.points[_sample_index(len(self.points), 4000, 0)], 2)[1][:, 1]
+        return float(np.median(np.sqrt(d)))
+
+
+# --------------------------------------------------------------------- helpers
+def _normalize_rows(v: np.ndarray) -> np.ndarray:
+    norm = np.linalg.norm(v, axis=1, keepdims=True)
+    if np.any(norm < 1e-12) or not np.all(np.isfinite(norm)):
+        raise JaxplanError("normals contain zero-length or non-finite vectors")
+    return v / norm
+
+
+def _orient(normals: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Flip normals to agree with the side that most of them face.
+
+    The reference side is the sign of the mean normal along its own dominant
+    direction; where that mean is ~zero the ``up`` vector decides.
+    """
+    mean = normals.mean(axis=0)
+    ref = mean if np.linalg.norm(mean) > 0.2 else up
+    ref = ref / np.linalg.norm(ref)
+    # Flip normals clearly facing the other way; near-perpendicular ones (a rim
+    # seen edge-on) are ambiguous and kept as given.
+    s = normals @ ref
+    flip = s < -0.1
+    out = normals.copy()
+    out[flip] *= -1.0
+    return out
+
+
+def _sample_index(n: int, sample: int, seed: int) -> np.ndarray:
+    if n <= sample:
+        return np.arange(n)
+    return np.sort(np.random.default_rng(seed).choice(n, size=sample, replace=False))
+
+
+def knn(points: np.ndarray, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """k nearest neighbours of each query among ``points`` (open3d's NNS).
+
+    Returns ``(indices (Q, k) int64, squared distances (Q, k))``.
+    """
+    import open3d as o3d
+    import open3d.core as o3c
+
+    k = int(min(k, len(points)))
+    nns = o3c.nns.NearestNeighborSearch(o3c.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
+    nns.knn_index()
+    idx, d2 = nns.knn_search(o3c.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
+    return idx.numpy().astype(np.int64), d2.numpy()
+
+
+def surface_density(points: np.ndarray, k: int = 16, sample: int = 4000, seed: int = 0) -> float:
+    """Median local surface density of ``points`` in points per mm² (see :meth:`PointCloud.density`)."""
+    q = points[_sample_index(len(points), sample, seed)]
+    k = int(min(k, len(points)))
+    _, d2 = knn(points, q, k)
+    r2 = d2[:, -1]
+    r2 = r2[r2 > 0]
+    if len(r2) == 0:
+        raise JaxplanError("cannot estimate density: neighbours coincide")
+    return float(np.median((k - 1) / (np.pi * r2)))
+
+
+def estimate_normals(points: np.ndarray, k: int = 20, up: np.ndarray | None = None) -> np.ndarray:
+    """Unit normals by open3d's k-NN PCA, oriented towards ``up`` (default +z)."""
+    import open3d as o3d
+
+    up = np.array([0.0, 0.0, 1.0]) if up is None else np.asarray(up, dtype=np.float64)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(knn=int(min(k, len(points)))))
+    pcd.orient_normals_to_align_with_direction(up)
+    normals = np.asarray(pcd.normals).copy()
+    return normals / np.linalg.norm(normals, axis=1, keepdims=True)

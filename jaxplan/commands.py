@@ -1,0 +1,211 @@
+"""``jaxplan map`` and ``jaxplan demo``: the mapping core on the command line."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path as FsPath
+
+import numpy as np
+
+from .errors import JaxplanError
+
+PATTERNS = ("zigzag", "spiral", "knot")
+
+
+# ---------------------------------------------------------------------------- helpers
+def load_cloud_arg(spec: str, density: float | None = None, noise: float = 0.0, seed: int = 0):
+    """A cloud from a file path, or from a built-in surface name (``semi-ellipsoid``, ...)."""
+    from . import io, surfaces
+
+    if os.path.exists(spec):
+        return io.load_cloud(spec)
+    name = spec[len("builtin:"):] if spec.startswith("builtin:") else spec
+    if name in surfaces.SURFACES:
+        kw = {"noise": noise, "seed": seed}
+        if density is not None:
+            kw["density"] = density
+        return surfaces.make_surface(name, **kw)
+    if spec.startswith("builtin:") or os.sep not in spec and "." not in spec:
+        raise JaxplanError(f"unknown surface {name!r}; built-in surfaces: {', '.join(sorted(surfaces.SURFACES))}")
+    raise JaxplanError(f"cloud file not found: {spec}")
+
+
+def add_pattern_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("pattern options (mm, degrees)")
+    g.add_argument("--spacing", type=float, default=1.5, help="zigzag line spacing (default 1.5)")
+    g.add_argument("--length", type=float, default=11.0, help="zigzag pass length (default 11)")
+    g.add_argument("--width", type=float, default=11.0, help="zigzag extent across passes (default 11)")
+    g.add_argument("--angle", type=float, default=0.0, help="zigzag pass direction from +x (default 0)")
+    g.add_argument("--pitch", type=float, default=1.5, help="square spiral pitch (default 1.5)")
+    g.add_argument("--turns", type=int, default=3, help="square spiral turns (default 3)")
+    g.add_argument("--size", type=float, default=10.0, help="knot size (default 10)")
+    g.add_argument("--center", default="auto",
+                   help="X,Y where the pattern's bounding-box centre goes, or 'auto' for the cloud's xy centre "
+                        "(ignored for FILE.csv patterns, which are used as given)")
+
+
+def build_pattern(args, cloud) -> np.ndarray:
+    from . import patterns
+
+    name = args.pattern
+    if name not in PATTERNS:
+        if not os.path.exists(name):
+            raise JaxplanError(f"pattern must be one of {', '.join(PATTERNS)} or an existing CSV file, got {name!r}")
+        return patterns.load_polyline_csv(name)
+    if args.center == "auto":
+        lo, hi = cloud.points[:, :2].min(axis=0), cloud.points[:, :2].max(axis=0)
+        center = tuple(0.5 * (lo + hi))
+    else:
+        try:
+            center = tuple(float(v) for v in args.center.split(","))
+            assert len(center) == 2
+        except (ValueError, AssertionError):
+            raise JaxplanError(f"--center must be X,Y or auto, got {args.center!r}") from None
+    if name == "zigzag":
+        return patterns.zigzag(args.spacing, args.length, args.width, args.angle, center=center)
+    if name == "spiral":
+        return patterns.square_spiral(args.pitch, args.turns, center=center)
+    return patterns.knot(args.size, center=center)
+
+
+def _check_out(path: str, suffix: str, flag: str) -> FsPath:
+    out = FsPath(path)
+    if out.suffix.lower() != suffix:
+        raise JaxplanError(f"{flag} must name a {suffix} file, got {path!r}")
+    if out.parent and not out.parent.exists():
+        raise JaxplanError(f"output folder does not exist: {out.parent}")
+    return out
+
+
+# -------------------------------------------------------------------------------- map
+def cmd_map(args) -> int:
+    from . import figures, pathio, planner
+
+    out = _check_out(args.out, ".csv", "--out")
+    plot = _check_out(args.plot, ".png", "--plot") if args.plot else None
+    t0 = time.perf_counter()
+    cloud = load_cloud_arg(args.cloud, args.density)
+    uv = build_pattern(args, cloud)
+    path = planner.map_path(cloud, uv, stp=args.stp, method=args.method, on_gap=args.on_gap)
+    path.metrics["time_s"] = time.perf_counter() - t0
+    summary = pathio.path_summary(path)
+    pathio.write_path_csv(out, path)
+    pathio.write_metrics_json(out.with_suffix(".json"), summary)
+    if plot:
+        figures.plot_paths(plot, cloud, path, title=f"{args.pattern} — {args.method}")
+    m = path.metrics
+    msg = (f"{m['n_waypoints']} waypoints, stp {m['stp']:.4g} mm, J_d {m['J_d']:.3g}, J_a {m['J_a']:.3g}, "
+           f"J {m['J']:.3g}, max angle dev {m['max_angle_dev_rad']:.3g} rad, {m['time_s']:.2f} s -> {out}")
+    if path.gaps:
+        msg += f" ({len(path.gaps)} gap(s) where the path left the cloud; see the JSON)"
+    print(msg)
+    return 0
+
+
+# ------------------------------------------------------------------------------- demo
+def run_mapping_demo(out_dir: FsPath, density: float | None = None, log=print) -> list[dict]:
+    """Map the paper's patterns onto the semi-ellipsoid conformally and by projection.
+
+    Writes ``mapping_<pattern>_<method>.csv/.json`` and ``mapping.png`` into
+    ``out_dir``; returns one row of metrics per (pattern, method).
+    """
+    from . import figures, patterns, pathio, planner, surfaces
+
+    cloud = surfaces.semi_ellipsoid(**({} if density is None else {"density": density}))
+    stp = planner.auto_stp(cloud.density())
+    index = planner.SurfaceIndex.build(cloud, stp)
+    pats = {
+        "zigzag": patterns.zigzag(1.5, 11.0, 11.0),
+        "spiral": patterns.square_spiral(1.5, 3),
+        "knot": patterns.knot(10.0),
+    }
+    rows, fig_rows = [], []
+    for name, uv in pats.items():
+        pair = []
+        for method in ("conformal", "projection"):
+            t0 = time.perf_counter()
+            path = planner.map_path(index, uv, stp=stp, method=method)
+            path.metrics["time_s"] = time.perf_counter() - t0
+            base = out_dir / f"mapping_{name}_{method}"
+            pathio.write_path_csv(base.with_suffix(".csv"), path)
+            pathio.write_metrics_json(base.with_suffix(".json"), pathio.path_summary(path))
+            m = path.metrics
+            rows.append({"pattern": name, "method": method, **{k: m.get(k) for k in (
+                "n_waypoints", "J_d", "J_a", "J", "max_angle_dev_rad", "min_corner_angle_deg",
+                "max_corner_angle_dev_rad", "pass_spacing_min", "pass_spacing_max", "time_s")}})
+            pair.append(path)
+            log(f"  mapped {name:6s} {method:10s} {m['n_waypoints']:4d} waypoints in {m['time_s']:.2f} s")
+        fig_rows.append((name, *pair))
+    figures.plot_comparison(out_dir / "mapping.png", cloud, fig_rows,
+                            title=f"semi-ellipsoid 11:10:9, {cloud.n} points, stp {stp:.2f} mm (Eq. 5)")
+    return rows
+
+
+def format_mapping_table(rows: list[dict]) -> str:
+    def f(v, spec):
+        return "-" if v is None else format(v, spec)
+
+    lines = [
+        "pattern  method      waypoints   J_d       J_a       J         max dev   min corner  pass spacing",
+        "                                                               (rad)     (deg)       min-max (mm)",
+    ]
+    for r in rows:
+        sp = "-" if r["pass_spacing_min"] is None else f"{r['pass_spacing_min']:.2f}-{r['pass_spacing_max']:.2f}"
+        lines.append(
+            f"{r['pattern']:8s} {r['method']:10s} {r['n_waypoints']:9d}   {f(r['J_d'], '.2e')}  {f(r['J_a'], '.2e')}  "
+            f"{f(r['J'], '.2e')}  {f(r['max_angle_dev_rad'], '.3f')}     {f(r['min_corner_angle_deg'], '6.1f')}      {sp}"
+        )
+    return "\n".join(lines)
+
+
+def cmd_demo(args) -> int:
+    out_dir = FsPath(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    print("jaxplan demo: conformal mapping vs direct projection on the paper's semi-ellipsoid")
+    rows = run_mapping_demo(out_dir)
+    print(format_mapping_table(rows))
+    print(f"figure: {out_dir / 'mapping.png'}")
+    try:
+        from . import wound
+    except ImportError:
+        wound = None
+    if wound is not None and hasattr(wound, "demo_wounds") and not args.skip_wounds:
+        print("\njaxplan demo: direct zigzag fill of the murine-back wound model")
+        print(wound.demo_wounds(out_dir))
+    print(f"\ndone in {time.perf_counter() - t0:.1f} s; outputs in {out_dir}/")
+    return 0
+
+
+# ---------------------------------------------------------------------------- parsers
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "map",
+        help="map a planar pattern onto a point cloud (conformal or direct projection)",
+        description="Map a planar path onto a point-cloud surface. CLOUD is a file (PLY, PCD, XYZ, PTS, CSV; "
+                    "STL/OBJ meshes are sampled) or a built-in surface name. Lengths in mm.",
+    )
+    p.add_argument("cloud", metavar="CLOUD", help="point cloud / mesh file, or a built-in surface name")
+    p.add_argument("--pattern", required=True, help="zigzag, spiral, knot, or a CSV file of u,v rows (mm)")
+    add_pattern_args(p)
+    p.add_argument("--stp", default="auto", help="step length in mm, or 'auto' for Eq. 5 (default)")
+    p.add_argument("--method", choices=("conformal", "projection"), default="conformal")
+    p.add_argument("--on-gap", choices=("split", "stop"), default="split",
+                   help="where the path leaves the cloud: resume after the gap as a new pass (split) or stop")
+    p.add_argument("--density", type=float, default=None, help="points/mm^2 for a built-in surface")
+    p.add_argument("--out", required=True, help="output CSV (x,y,z,nx,ny,nz[,pass]); metrics go to OUT.json")
+    p.add_argument("--plot", default=None, help="optional PNG figure of the path on the cloud")
+    p.set_defaults(func=cmd_map)
+
+    d = sub.add_parser(
+        "demo",
+        help="the main job: map the paper's patterns on the semi-ellipsoid and plan the murine-back wounds",
+        description="Runs on embedded models only: maps zigzag, square spiral and knot onto the semi-ellipsoid "
+                    "conformally and by direct projection, prints the metrics, writes paths and figures.",
+    )
+    d.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
+    d.add_argument("--skip-wounds", action="store_true", help="only the mapping part")
+    d.set_defaults(func=cmd_demo)

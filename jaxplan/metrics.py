@@ -1,0 +1,179 @@
+"""Path quality metrics, float64 numpy (reused by every stage that plans a path).
+
+All lengths are millimetres, angles radians unless a key says ``_deg``.
+
+* ``J_d = mean_i | |SP_i - SP_{i-1}| - stp_i | / stp_i`` over mapped steps;
+* ``J_a = mean_i | cos(angle at SP_i) - cos(theta_i) | / 2`` over interior
+  waypoints, ``theta_i = pi - |turn_i|`` the planar angle;
+* ``J = J_d + J_a`` (the paper's Eq. 4 evaluated on the whole path);
+* ``max_angle_dev_rad`` the largest ``|angle - theta|``, and per corner (planar
+  turn not ~0) the same deviation;
+* for zigzag-like paths, the spacing between adjacent passes measured in 3-D
+  (point-to-polyline distance, which equals the on-surface spacing to second
+  order in spacing x curvature);
+* the distance of each waypoint from the cloud surface (to a local quadric fit).
+
+Only steps and angles whose waypoints are consecutive on the planar path and
+lie in the same segment count (gaps are excluded, not penalized).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import patterns
+
+#: Planar turns larger than this (rad) count as corners.
+CORNER_TOL = 1e-6
+
+
+def cos_angles(prev: np.ndarray, mid: np.ndarray, nxt: np.ndarray) -> np.ndarray:
+    """Cosine of the angle at ``mid`` between its neighbours (rows)."""
+    a = prev - mid
+    b = nxt - mid
+    return np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+
+
+def objective(points: np.ndarray, stp: np.ndarray, turns: np.ndarray) -> dict:
+    """``J_d``, ``J_a``, ``J`` and angle deviations of one unbroken path.
+
+    Args:
+      points: ``(L + 1, 3)`` waypoints, mm.
+      stp: ``(L,)`` target chord of each step, mm.
+      turns: ``(L + 1,)`` signed planar turn at each waypoint (rad); the target
+        angle at interior waypoint i is ``pi - |turns[i]|``.
+    """
+    points = np.asarray(points, np.float64)
+    chord = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    rel = np.abs(chord - stp) / stp
+    out = {"J_d": float(rel.mean()) if len(rel) else 0.0}
+    if len(points) >= 3:
+        c = np.clip(cos_angles(points[:-2], points[1:-1], points[2:]), -1.0, 1.0)
+        theta = np.pi - np.abs(turns[1:-1])
+        ja = np.abs(c - np.cos(theta)) / 2.0
+        dev = np.abs(np.arccos(c) - theta)
+        out.update(J_a=float(ja.mean()), max_angle_dev_rad=float(dev.max()))
+    else:
+        out.update(J_a=0.0, max_angle_dev_rad=0.0)
+    out["J"] = out["J_d"] + out["J_a"]
+    return out
+
+
+def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    """Distance from each of ``points (K, 3)`` to the polyline ``line (M, 3)``."""
+    if len(line) == 1:
+        return np.linalg.norm(points - line[0], axis=1)
+    a = line[:-1][None]
+    ab = (line[1:] - line[:-1])[None]
+    ap = points[:, None] - a
+    t = np.clip(np.sum(ap * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
+    d = np.linalg.norm(ap - t[..., None] * ab, axis=-1)
+    return d.min(axis=1)
+
+
+def pass_spacing(passes: list) -> dict:
+    """Spacing between adjacent passes (mm): for every waypoint of pass k its
+    distance to the polyline of pass k + 1, summarized over all pairs.
+
+    Args:
+      passes: list of ``(K_i, 3)`` arrays in order across the fill.
+    Returns:
+      ``{"mean", "min", "max", "std", "per_pair_mean": [...]}``, or ``{}`` for fewer than two passes.
+    """
+    passes = [np.asarray(p, np.float64) for p in passes if len(p)]
+    if len(passes) < 2:
+        return {}
+    allv, per = [], []
+    for a, b in zip(passes[:-1], passes[1:]):
+        d = _polyline_distance(a, b)
+        allv.append(d)
+        per.append(float(d.mean()))
+    v = np.concatenate(allv)
+    return {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max()), "std": float(v.std()),
+            "per_pair_mean": per}
+
+
+def distance_to_surface(points: np.ndarray, cloud_or_index) -> np.ndarray:
+    """Distance (mm) of each point from the cloud surface (a local quadric fit)."""
+    from .planner import snap
+
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    if len(points) == 0:
+        return np.zeros(0)
+    foot, _, ok = snap(cloud_or_index, points)
+    d = np.linalg.norm(points - foot, axis=1)
+    return np.where(ok, d, np.inf)
+
+
+def _zigzag_passes(planar: np.ndarray) -> list | None:
+    """Planar index ranges of the passes of a zigzag-like path (parallel runs), else None."""
+    try:
+        runs = patterns.pass_runs(planar)
+    except Exception:
+        return None
+    if len(runs) < 2:
+        return None
+    dirs = [planar[e] - planar[s] for s, e in runs]
+    d0 = dirs[0] / np.linalg.norm(dirs[0])
+    for d in dirs[1:]:
+        d = d / np.linalg.norm(d)
+        if abs(d0[0] * d[1] - d0[1] * d[0]) > 1e-6:
+            return None
+    return runs
+
+
+def path_metrics(path, cloud=None) -> dict:
+    """All metrics of a :class:`jaxplan.planner.Path` (see the module doc).
+
+    ``cloud`` (or a SurfaceIndex) enables the distance-to-surface entries.
+    """
+    src, seg = path.source, path.segment
+    pts = path.points
+    n = len(pts)
+    out = {"n_waypoints": int(n), "n_segments": int(path.n_segments), "stp": float(path.stp),
+           "method": path.method, "n_planar": int(len(path.planar))}
+    if n >= 2:
+        cons = (np.diff(src) == 1) & (np.diff(seg) == 0)
+        chord = np.linalg.norm(np.diff(pts, axis=0), axis=1)[cons]
+        target = path.steps[src[:-1][cons]]
+        rel = np.abs(chord - target) / target
+    else:
+        rel = np.zeros(0)
+    out["J_d"] = float(rel.mean()) if len(rel) else 0.0
+    out["max_step_error_rel"] = float(rel.max()) if len(rel) else 0.0
+    if n >= 3:
+        inner = (np.diff(src[:-1]) == 1) & (np.diff(src[1:]) == 1) & (seg[:-2] == seg[1:-1]) & (seg[1:-1] == seg[2:])
+        k = np.flatnonzero(inner) + 1
+        c = np.clip(cos_angles(pts[k - 1], pts[k], pts[k + 1]), -1.0, 1.0)
+        theta = np.pi - np.abs(path.turns[src[k]])
+        ja = np.abs(c - np.cos(theta)) / 2.0
+        dev = np.abs(np.arccos(c) - theta)
+        corner = np.abs(path.turns[src[k]]) > CORNER_TOL
+        out["J_a"] = float(ja.mean()) if len(ja) else 0.0
+        out["max_angle_dev_rad"] = float(dev.max()) if len(dev) else 0.0
+        out["n_corners"] = int(corner.sum())
+        if corner.any():
+            out["corner_angle_dev_rad"] = [float(x) for x in dev[corner]]
+            out["max_corner_angle_dev_rad"] = float(dev[corner].max())
+            out["mean_corner_angle_deg"] = float(np.degrees(np.arccos(c[corner])).mean())
+            out["min_corner_angle_deg"] = float(np.degrees(np.arccos(c[corner])).min())
+    else:
+        out.update(J_a=0.0, max_angle_dev_rad=0.0, n_corners=0)
+    out["J"] = out["J_d"] + out["J_a"]
+    runs = _zigzag_passes(path.planar)
+    if runs is not None:
+        passes = [pts[(src >= s) & (src <= e)] for s, e in runs]
+        sp = pass_spacing(passes)
+        if sp:
+            planar_sp = pass_spacing([np.c_[path.planar[s:e + 1], np.zeros(e - s + 1)] for s, e in runs])
+            out["pass_spacing_mean"] = sp["mean"]
+            out["pass_spacing_min"] = sp["min"]
+            out["pass_spacing_max"] = sp["max"]
+            out["planar_pass_spacing"] = planar_sp.get("mean")
+    if cloud is not None and n:
+        d = distance_to_surface(pts, cloud)
+        finite = np.isfinite(d)
+        out["surface_distance_mean"] = float(d[finite].mean()) if finite.any() else None
+        out["surface_distance_max"] = float(d[finite].max()) if finite.any() else None
+    out["n_gaps"] = int(len(getattr(path, "gaps", [])))
+    return out

@@ -1,0 +1,580 @@
+"""Conformal mapping of planar paths onto point clouds (the paper's Section 2.1).
+
+This is the host-side front of the jit-compiled kernels in
+:mod:`jaxplan.kernels`: it validates inputs, builds the spatial hash of a
+cloud, discretizes planar polylines, pads batches to fixed shapes (so a
+second call with same-shaped inputs reuses the compiled walk), runs the walk
+and turns device arrays back into :class:`Path` objects with metrics.
+
+Conventions:
+
+* the planar path lives in the cloud's xy plane; ``SP_0`` is the surface point
+  vertically above/below ``P_0`` and the start direction is the planar start
+  direction projected onto the tangent plane;
+* all lengths are millimetres; turns are radians, positive to the left
+  (counter-clockwise seen from the normal's side);
+* normals point away from the tissue (the side the cloud's normals face, or
+  the cloud's ``up``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import metrics as _metrics
+from . import patterns
+from .cloud import PointCloud, knn
+from .errors import JaxplanError
+from .kernels import neighbors, surface, walk as walk_kernel
+
+#: Points per ROI that the paper's Eq. (5) aims for: density * stp * stp/2 = 20.
+ROI_POINTS = 20.0
+#: Neighbours used by vertical projection and snapping.
+K_SURFACE = 24
+#: Largest per-cell slot count of the spatial hash (denser cells are subsampled).
+MAX_CAP = 96
+#: The per-cell slot counts used (a cloud gets the smallest that holds its fullest cell).
+CAPS = (16, 32, 64, 96)
+
+
+def auto_stp(density: float) -> float:
+    """Eq. (5): the step ``stp`` (mm) for which ``density * stp * stp / 2 = 20``.
+
+    Args:
+      density: surface density of the cloud, points per mm^2.
+    """
+    if not (density > 0 and math.isfinite(density)):
+        raise JaxplanError(f"cannot derive stp from density {density!r}")
+    return math.sqrt(2.0 * ROI_POINTS / density)
+
+
+def _bucket(n: int, minimum: int = 16) -> int:
+    """Round ``n`` up to a size from a geometric ladder (ratio sqrt 2), to limit recompiles."""
+    n = max(int(n), 1)
+    size = minimum
+    while size < n:
+        size = int(math.ceil(size * 1.41421356 / 8.0) * 8)
+    return size
+
+
+# ----------------------------------------------------------------------------- index
+@dataclass(frozen=True, eq=False)
+class SurfaceIndex:
+    """A cloud prepared for the jit-compiled walk: spatial hash + orientation.
+
+    Build it with :meth:`build`. Device coordinates are float32 millimetres
+    relative to ``origin`` (the cloud centroid, float64), which keeps float32
+    accurate at scanner coordinates of several hundred millimetres.
+    """
+
+    cloud: PointCloud
+    grid: neighbors.Grid
+    cap: int
+    origin: np.ndarray
+    cell: float
+    up: np.ndarray
+
+    @classmethod
+    def build(cls, cloud: PointCloud, stp: float, seed: int = 0) -> "SurfaceIndex":
+        """Index ``cloud`` for walks with steps up to ``stp`` mm.
+
+        The hash cells are ``CELL_PER_STEP * stp`` wide; points are shuffled
+        (deterministically, ``seed``) before sorting so that a cell holding more
+        than ``cap`` points is subsampled at random.
+        """
+        if not isinstance(cloud, PointCloud):
+            cloud = PointCloud(np.asarray(cloud))
+        stp = float(stp)
+        if not (stp > 0 and math.isfinite(stp)):
+            raise JaxplanError(f"stp must be a finite positive length in mm, got {stp!r}")
+        pts = cloud.points
+        origin = pts.mean(axis=0)
+        rel = pts - origin
+        cell = walk_kernel.CELL_PER_STEP * stp
+        lo = rel.min(axis=0) - 1e-3 * cell
+        dims = np.floor((rel.max(axis=0) - lo) / cell).astype(np.int64) + 1
+        if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
+            raise JaxplanError(
+                f"stp {stp:g} mm is too small for a cloud of extent {np.ptp(pts, axis=0).round(1).tolist()} mm"
+            )
+        order = np.random.default_rng(seed).permutation(len(rel))
+        rel = rel[order]
+        ijk = np.floor((rel - lo) / cell).astype(np.int64)
+        ijk = np.minimum(ijk, dims - 1)
+        key = ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2])
+        srt = np.argsort(key, kind="stable")
+        key = key[srt]
+        rel = rel[srt]
+        ukeys, starts, counts = np.unique(key, return_index=True, return_counts=True)
+        cap = next(c for c in CAPS if c >= min(MAX_CAP, counts.max()))  # few distinct caps: few compiles
+        # pad to bucketed sizes so similar clouds share compiled code
+        n_pad = _bucket(len(rel), 1024) - len(rel)
+        m_pad = _bucket(len(ukeys), 256) - len(ukeys)
+        far = np.full((n_pad, 3), 1e9)
+        points = np.concatenate([rel, far]).astype(np.float32)
+        keys = np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]).astype(np.int32)
+        starts = np.concatenate([starts, np.zeros(m_pad, np.int64)]).astype(np.int32)
+        counts = np.concatenate([counts, np.zeros(m_pad, np.int64)]).astype(np.int32)
+        grid = neighbors.Grid(
+            points=jnp.asarray(points),
+            keys=jnp.asarray(keys),
+            starts=jnp.asarray(starts),
+            counts=jnp.asarray(counts),
+            lo=jnp.asarray(lo, dtype=jnp.float32),
+            cell=jnp.asarray(cell, dtype=jnp.float32),
+            dims=jnp.asarray(dims, dtype=jnp.int32),
+        )
+        return cls(cloud=cloud, grid=grid, cap=cap, origin=origin, cell=cell, up=_up_of(cloud))
+
+    @property
+    def max_step(self) -> float:
+        """Largest step (mm) this index supports."""
+        return self.cell / walk_kernel.CELL_PER_STEP
+
+
+class SurfaceQuery:
+    """Nearest-neighbour queries on a cloud (open3d NNS), cached per cloud.
+
+    Holds the cloud's centroid (``origin``), the side its normals face
+    (``up``) and its mean point spacing (mm).
+    """
+
+    def __init__(self, cloud: PointCloud):
+        self.cloud = cloud
+        self.origin = cloud.points.mean(axis=0)
+        self.up = _up_of(cloud)
+        self._nns = {}
+        #: ``1 / sqrt(density)``, mm: a cloud point lies within 2.5 of these of almost any surface point.
+        self.density = cloud.density()
+        self.mean_spacing = 1.0 / math.sqrt(self.density)
+
+    @classmethod
+    def of(cls, cloud_or_index) -> "SurfaceQuery":
+        cloud = cloud_or_index.cloud if isinstance(cloud_or_index, SurfaceIndex) else cloud_or_index
+        if not isinstance(cloud, PointCloud):
+            raise JaxplanError("expected a PointCloud or SurfaceIndex")
+        q = cloud.__dict__.get("_surface_query")
+        if q is None:
+            q = cls(cloud)
+            object.__setattr__(cloud, "_surface_query", q)
+        return q
+
+    def knn(self, queries: np.ndarray, k: int, planar: bool = False):
+        """``(indices (Q, k), squared distances (Q, k))``; ``planar`` searches in xy only."""
+        if planar not in self._nns:
+            pts = self.cloud.points
+            self._nns[planar] = _NNS(np.c_[pts[:, :2], np.zeros(len(pts))] if planar else pts)
+        q = np.c_[queries[:, :2], np.zeros(len(queries))] if planar else queries
+        return self._nns[planar].search(q, k)
+
+
+class _NNS:
+    """open3d's nearest-neighbour search over a fixed dataset."""
+
+    def __init__(self, points: np.ndarray):
+        import open3d.core as o3c
+
+        self._o3c = o3c
+        self.nns = o3c.nns.NearestNeighborSearch(o3c.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
+        self.nns.knn_index()
+        self.n = len(points)
+
+    def search(self, queries: np.ndarray, k: int):
+        k = int(min(k, self.n))
+        idx, d2 = self.nns.knn_search(self._o3c.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
+        return idx.numpy().astype(np.int64), d2.numpy()
+
+
+def _up_of(cloud: PointCloud) -> np.ndarray:
+    """Unit vector the surface normals should face (away from the tissue)."""
+    if cloud.normals is not None:
+        m = cloud.normals.mean(axis=0)
+        if np.linalg.norm(m) > 0.2:
+            return m / np.linalg.norm(m)
+    return np.asarray(cloud.up, dtype=np.float64)
+
+
+def as_index(cloud_or_index, stp: float) -> SurfaceIndex:
+    """Return ``cloud_or_index`` as a :class:`SurfaceIndex` valid for steps up to ``stp``."""
+    if isinstance(cloud_or_index, SurfaceIndex):
+        if stp <= cloud_or_index.max_step * (1 + 1e-6):
+            return cloud_or_index
+        cloud_or_index = cloud_or_index.cloud
+    return SurfaceIndex.build(cloud_or_index, stp)
+
+
+# ------------------------------------------------------------------- surface queries
+def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, planar: bool):
+    index = SurfaceQuery.of(cloud_or_index)
+    queries = np.asarray(queries, dtype=np.float64)
+    idx, d2 = index.knn(queries, K_SURFACE, planar=planar)
+    m = len(queries)
+    mp = _bucket(m, 64)
+    idx = np.concatenate([idx, np.repeat(idx[:1], mp - m, axis=0)])
+    nb = index.cloud.points[idx] - index.origin  # (Mp, K, 3)
+    q = np.concatenate([queries, np.repeat(queries[:1], mp - m, axis=0)]) - index.origin
+    dirs = np.broadcast_to(np.zeros(3) if direction is None else direction, q.shape)
+    p, n, inplane = surface.line_hits(
+        jnp.asarray(nb, jnp.float32),
+        jnp.asarray(q, jnp.float32),
+        jnp.asarray(dirs, jnp.float32),
+        direction is None,
+        jnp.asarray(index.up, jnp.float32),
+    )
+    p, n, inplane = np.asarray(p)[:m], np.asarray(n)[:m], np.asarray(inplane)[:m]
+    p = np.asarray(p, dtype=np.float64) + index.origin
+    n = np.asarray(n, dtype=np.float64)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    near = np.sqrt(d2[:, 0]) <= 2.5 * index.mean_spacing
+    ok = near & np.all(np.isfinite(p), axis=1) & (np.linalg.norm(np.asarray(inplane), axis=1) <= 1.5)
+    return p, n, ok
+
+
+def project_vertical(cloud_or_index, xy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Direct projection: each planar point ``(x, y)`` dropped along z onto the surface.
+
+    The vertical line through ``(x, y)`` is intersected with a quadric fitted to
+    the ``K_SURFACE`` cloud points nearest in xy.
+
+    Args:
+      cloud_or_index: a :class:`PointCloud` or :class:`SurfaceIndex`.
+      xy: ``(M, 2)`` planar points, mm.
+    Returns:
+      ``(points (M, 3), normals (M, 3), valid (M,))``; ``valid`` is False where
+      ``(x, y)`` is not over the cloud (no cloud point within 2.5 mean spacings in xy,
+      or the hit would be an extrapolation).
+    """
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(xy)):
+        raise JaxplanError("planar points contain NaN or infinite coordinates")
+    z0 = SurfaceQuery.of(cloud_or_index).origin[2]
+    return _hits(cloud_or_index, np.c_[xy, np.full(len(xy), z0)], np.array([0.0, 0.0, 1.0]), planar=True)
+
+
+def snap(cloud_or_index, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Move 3-D points onto the surface along the local quadric's normal.
+
+    Returns ``(points (M, 3), normals (M, 3), valid (M,))``; ``valid`` is False
+    for points farther than 2.5 mean spacings from every cloud point.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(pts)):
+        raise JaxplanError("points contain NaN or infinite coordinates")
+    return _hits(cloud_or_index, pts, None, planar=False)
+
+
+# --------------------------------------------------------------------------- walking
+#: Steps per compiled walk call: long paths run as several calls of one compiled shape.
+CHUNK = 64
+
+
+@partial(jax.jit, static_argnames=("cap",))
+def _walk_chunk(grid, cap, state, turns, steps, r_pts, r_normals, r_dirs, r_ok):
+    def one(st, t, s, rp, rn, rd, ro):
+        return walk_kernel.walk(grid, cap, st, walk_kernel.StepInput(t, s, rp, rn, rd, ro))
+
+    return jax.vmap(one)(state, turns, steps, r_pts, r_normals, r_dirs, r_ok)
+
+
+@dataclass
+class Walk:
+    """Result of :func:`walk`: waypoints per pass, start included (index 0).
+
+    ``points (B, L + 1, 3)`` and ``normals`` in mm / unit vectors, ``valid (B, L + 1)``,
+    ``segment (B, L + 1)`` (increments where a walk restarted after a gap) and
+    ``roi_count (B, L + 1)`` (ROI points used for each step's quadric; 0 at the start).
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    valid: np.ndarray
+    segment: np.ndarray
+    roi_count: np.ndarray
+
+
+def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=None, restart=None) -> Walk:
+    """Walk ``B`` passes over the surface together (``vmap`` of a ``lax.scan``).
+
+    Args:
+      index: the surface (steps must not exceed ``index.max_step``).
+      starts: ``(B, 3)`` start points on the surface, mm (from :func:`snap` or
+        :func:`project_vertical`).
+      start_dirs: ``(B, 3)`` start directions (made tangent).
+      turns: ``(B, L)`` signed turn (rad) taken at the start of each step; the
+        angle at waypoint ``j`` is driven to ``pi - |turns[:, j]|`` on that side.
+      steps: ``(B, L)`` chord length of each step, mm; 0 marks padding.
+      start_normals: ``(B, 3)`` normals at the starts (default: from :func:`snap`).
+      restart: optional ``(points (B, L, 3), normals, dirs, ok (B, L))`` telling where
+        a walk that left the cloud resumes (used by :func:`map_path` to split at gaps).
+    Returns:
+      :class:`Walk`. A walk that leaves the cloud stops there (``valid`` False).
+    """
+    starts = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
+    b = len(starts)
+    dirs = np.broadcast_to(np.asarray(start_dirs, dtype=np.float64), (b, 3))
+    turns = np.asarray(turns, dtype=np.float64).reshape(b, -1)
+    steps = np.asarray(steps, dtype=np.float64).reshape(b, -1)
+    if turns.shape != steps.shape:
+        raise JaxplanError(f"turns {turns.shape} and steps {steps.shape} must have the same shape")
+    if not (np.all(np.isfinite(steps)) and np.all(steps >= 0)):
+        raise JaxplanError("steps must be finite and non-negative")
+    if steps.max(initial=0.0) > index.max_step * (1 + 1e-6):
+        raise JaxplanError(f"step {steps.max():g} mm exceeds the index's maximum {index.max_step:g} mm")
+    if start_normals is None:
+        _, start_normals, _ = snap(index, starts)
+    start_normals = np.broadcast_to(np.asarray(start_normals, dtype=np.float64), (b, 3))
+    length = steps.shape[1]
+    lp, bp = int(math.ceil(length / CHUNK)) * CHUNK, _bucket(b, 1)
+
+    def pad(a, fill=0.0):
+        out = np.full((bp, lp) + a.shape[2:], fill, dtype=np.float64)
+        out[:b, :length] = a
+        return out
+
+    if restart is None:
+        r_pts = np.zeros((b, length, 3))
+        r_n = np.tile([0.0, 0.0, 1.0], (b, length, 1))
+        r_d = np.tile([1.0, 0.0, 0.0], (b, length, 1))
+        r_ok = np.zeros((b, length), bool)
+    else:
+        r_pts, r_n, r_d, r_ok = restart
+    padb = lambda a: np.concatenate([a, np.repeat(a[:1], bp - b, axis=0)]) if bp > b else a
+    o = index.origin
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    s0 = f32(padb(starts - o))
+    d0 = f32(padb(dirs))
+    state = walk_kernel.State(
+        point=s0, direction=d0, normal=f32(padb(start_normals)), previous=s0 - d0,
+        has_previous=jnp.zeros(bp, bool), alive=jnp.ones(bp, bool), segment=jnp.zeros(bp, jnp.int32),
+    )
+    inputs = [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False).astype(bool)]
+    chunks = []
+    for c0 in range(0, lp, CHUNK):
+        sl = [x[:, c0:c0 + CHUNK] for x in inputs]
+        state, outs = _walk_chunk(index.grid, index.cap, state, *(f32(x) for x in sl[:5]), jnp.asarray(sl[5]))
+        chunks.append(outs)
+    out = [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(5)]
+    pts, nrm, val, seg, cnt = (np.asarray(a) for a in out)
+    pts = pts[:b, :length].astype(np.float64) + o
+    nrm = nrm[:b, :length].astype(np.float64)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-30)
+    val = val[:b, :length] & np.all(np.isfinite(pts), axis=-1)
+    seg = seg[:b, :length]
+    cnt = cnt[:b, :length]
+    cat = lambda first, rest: np.concatenate([first[:, None], rest], axis=1)
+    return Walk(
+        points=cat(starts, pts),
+        normals=cat(start_normals, nrm),
+        valid=cat(np.ones(b, bool), val),
+        segment=cat(np.zeros(b, np.int64), seg.astype(np.int64)),
+        roi_count=cat(np.zeros(b, np.int64), cnt.astype(np.int64)),
+    )
+
+
+# ------------------------------------------------------------------------- map_path
+@dataclass
+class Path:
+    """A mapped path: waypoints on the surface with normals and metrics.
+
+    Attributes:
+      points: ``(M, 3)`` waypoints, mm (only waypoints on the cloud).
+      normals: ``(M, 3)`` unit surface normals (away from the tissue; the nozzle
+        axis is ``-normals``).
+      segment: ``(M,)`` segment id; it increments where the path was split
+        because the planar path crossed a gap or edge of the cloud.
+      source: ``(M,)`` index of each waypoint's planar waypoint in ``planar``.
+      planar: ``(P, 2)`` the discretized planar path (mm).
+      steps: ``(P - 1,)`` target chord length of each planar step (mm).
+      turns: ``(P,)`` signed planar turn at each planar waypoint (rad).
+      method: ``"conformal"`` or ``"projection"``.
+      stp: the step the planar path was discretized at (mm).
+      metrics: see :func:`jaxplan.metrics.path_metrics`.
+      gaps: one dict per run of planar waypoints that did not map (where the
+        walk left the cloud): planar index range and the last mapped point.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    segment: np.ndarray
+    source: np.ndarray
+    planar: np.ndarray
+    steps: np.ndarray
+    turns: np.ndarray
+    method: str
+    stp: float
+    metrics: dict = field(default_factory=dict)
+    gaps: list = field(default_factory=list)
+
+    @property
+    def n_segments(self) -> int:
+        return int(len(np.unique(self.segment))) if len(self.segment) else 0
+
+
+def resolve_stp(cloud: PointCloud, stp) -> float:
+    """``stp`` as a float in mm: a positive number, or ``"auto"`` for Eq. (5).
+
+    Rejects non-positive, non-finite and absurd values (larger than half the
+    cloud's extent, or below a tenth of its point spacing).
+    """
+    if isinstance(stp, str):
+        if stp.strip().lower() != "auto":
+            try:
+                stp = float(stp)
+            except ValueError:
+                raise JaxplanError(f"stp must be a number of mm or 'auto', got {stp!r}") from None
+        else:
+            return auto_stp(cloud.density())
+    try:
+        stp = float(stp)
+    except (TypeError, ValueError):
+        raise JaxplanError(f"stp must be a number of mm or 'auto', got {stp!r}") from None
+    if not math.isfinite(stp) or stp <= 0:
+        raise JaxplanError(f"stp must be a finite positive length in mm, got {stp!r}")
+    extent = float(np.ptp(cloud.points, axis=0).max())
+    if stp > 0.5 * extent:
+        raise JaxplanError(f"stp {stp:g} mm is absurd for a cloud {extent:.3g} mm across")
+    return stp
+
+
+def check_density(cloud_or_index, stp: float) -> None:
+    """Refuse a step too small for the cloud: fewer than 6 points expected in the fully grown ROI."""
+    q = SurfaceQuery.of(cloud_or_index)
+    g = max(walk_kernel.GROWTH)
+    expected = q.density * (g * stp) * (0.5 * g * stp)
+    if expected < walk_kernel.MIN_ROI:
+        raise JaxplanError(
+            f"cloud too sparse for a quadric fit at stp {stp:.4g} mm: {q.density:.3g} points/mm^2 gives "
+            f"{expected:.1f} points in the largest ROI (need {walk_kernel.MIN_ROI}); use stp >= "
+            f"{math.sqrt(walk_kernel.MIN_ROI / (0.5 * g * g * q.density)):.3g} mm or 'auto' ({auto_stp(q.density):.3g} mm)"
+        )
+
+
+def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "split", index=None):
+    """Map planar polyline(s) onto the surface of ``cloud``.
+
+    Args:
+      cloud: a :class:`PointCloud` (mm).
+      uv: ``(N, 2)`` planar polyline in the cloud's xy plane (mm), or a list of
+        them to plan together (one batched walk).
+      stp: step length in mm, or ``"auto"`` (Eq. 5: ``density * stp * stp / 2 = 20``).
+        The polyline is resampled at ``stp`` keeping its corners.
+      method: ``"conformal"`` (the paper's optimization-based mapping) or
+        ``"projection"`` (the baseline: vertical drop of every planar waypoint).
+      on_gap: ``"split"`` (default) resumes after a gap in the cloud at the
+        vertical projection of the next planar waypoint over it, as a new
+        segment; ``"stop"`` ends the path where it first leaves the cloud.
+      index: an optional prebuilt :class:`SurfaceIndex` of ``cloud``.
+    Returns:
+      A :class:`Path`, or a list of them when ``uv`` is a list.
+    """
+    t0 = time.perf_counter()
+    if method not in ("conformal", "projection"):
+        raise JaxplanError(f"method must be 'conformal' or 'projection', got {method!r}")
+    if on_gap not in ("split", "stop"):
+        raise JaxplanError(f"on_gap must be 'split' or 'stop', got {on_gap!r}")
+    if isinstance(cloud, SurfaceIndex):
+        index, cloud = cloud, cloud.cloud
+    if not isinstance(cloud, PointCloud):
+        cloud = PointCloud(np.asarray(cloud))
+    batch = isinstance(uv, (list, tuple))
+    polylines = list(uv) if batch else [uv]
+    if not polylines:
+        raise JaxplanError("no polylines given")
+    stp = resolve_stp(cloud, stp)
+    check_density(cloud, stp)
+    index = as_index(index if index is not None else cloud, stp)
+    resampled = [patterns.resample(p, stp) for p in polylines]
+
+    paths = []
+    projections = []
+    for k, (pts2, steps, turns) in enumerate(resampled):
+        p3, n3, ok = project_vertical(index, pts2)
+        if not ok.any():
+            raise JaxplanError(
+                f"pattern{'' if not batch else f' {k}'} lies outside the cloud: none of its "
+                f"{len(pts2)} waypoints is over the cloud's xy footprint"
+            )
+        projections.append((p3, n3, ok))
+
+    if method == "projection":
+        for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
+            seg = np.cumsum(np.r_[0, (~ok[1:] & ok[:-1]) | (ok[1:] & ~ok[:-1])])[ok]
+            seg = np.unique(seg, return_inverse=True)[1]
+            paths.append(_finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), method, stp))
+    else:
+        starts, sdirs, snorms, tlist, slist, rlist = [], [], [], [], [], []
+        firsts = []
+        for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
+            first = int(np.argmax(ok))
+            firsts.append(first)
+            d2 = np.diff(pts2, axis=0)
+            d3 = np.c_[d2, np.zeros(len(d2))]
+            starts.append(p3[first])
+            snorms.append(n3[first])
+            sdirs.append(d3[first])
+            # step j goes from planar waypoint first+j to first+j+1
+            tl = turns[first:-1].copy()
+            tl[0] = 0.0
+            tlist.append(tl)
+            slist.append(steps[first:])
+            nxt = slice(first + 1, None)
+            rok = ok[nxt] if on_gap == "split" else np.zeros(len(ok) - first - 1, bool)
+            rlist.append((p3[nxt], n3[nxt], d3[first:], rok))
+        length = max(len(s) for s in slist)
+
+        def stack(items, fill, shape=()):
+            out = np.full((len(items), length) + shape, fill, dtype=np.float64)
+            for i, a in enumerate(items):
+                out[i, : len(a)] = a
+            return out
+
+        r = (
+            stack([x[0] for x in rlist], 0.0, (3,)),
+            stack([x[1] for x in rlist], 0.0, (3,)),
+            stack([x[2] for x in rlist], 0.0, (3,)),
+            stack([x[3] for x in rlist], 0.0).astype(bool),
+        )
+        res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r)
+        for i, ((pts2, steps, turns), first) in enumerate(zip(resampled, firsts)):
+            m = len(pts2) - first
+            valid = res.valid[i, :m]
+            src = np.arange(first, len(pts2))[valid]
+            seg = np.unique(res.segment[i, :m][valid], return_inverse=True)[1]
+            paths.append(
+                _finish(cloud, pts2, steps, turns, res.points[i, :m][valid], res.normals[i, :m][valid], seg, src,
+                        method, stp)
+            )
+    elapsed = time.perf_counter() - t0
+    for p in paths:
+        p.metrics["time_s"] = elapsed / len(paths)
+    return paths if batch else paths[0]
+
+
+def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp) -> Path:
+    gaps = []
+    mapped = np.zeros(len(planar), bool)
+    mapped[src] = True
+    i = 0
+    while i < len(planar):
+        if not mapped[i]:
+            j = i
+            while j < len(planar) and not mapped[j]:
+                j += 1
+            before = np.flatnonzero(src < i)
+            last = pts[before[-1]].tolist() if len(before) else None
+            gaps.append({"planar_from": int(i), "planar_to": int(j - 1), "last_point": last,
+                         "planar_uv": planar[i].tolist()})
+            i = j
+        else:
+            i += 1
+    path = Path(points=pts, normals=nrm, segment=np.asarray(seg, np.int64), source=np.asarray(src, np.int64),
+                planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=gaps)
+    path.metrics = _metrics.path_metrics(path, cloud)
+    return path

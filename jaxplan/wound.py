@@ -1,0 +1,1477 @@
+"""Wound coverage paths: a zigzag fill generated directly on a wound's point cloud.
+
+All lengths are millimetres, areas mm², times seconds. This implements the
+paper's Section 2.2.1 (Figs. 3, 10, 11): a planar path mapped conformally no
+longer covers a curved wound, so the fill is generated point by point on the
+wound surface itself.
+
+Which points are the wound (:func:`select_wounds`)
+-------------------------------------------------
+* a *labelled* cloud: a per-point field (default ``"label"``; 0 = healthy,
+  k > 0 = wound k), as written by ``jaxplan surface murine-back``; each label
+  value is a wound (split further if it has separate connected parts). The
+  whole cloud is the surface the path walks on, so passes can run out over the
+  healthy skin before they are clipped;
+* a *colour rule* on a whole scan (``"red"`` or ``"color:R,G,B[:TOL]"``);
+* a *wound-only* cloud (like the real scans: several wounds in one file): the
+  points are split into connected components (neighbours closer than
+  ``connect`` mm, default 2.5 sampling pitches), one wound each. Each wound
+  then walks on its own points only, so a path never jumps to a neighbour
+  even when two wounds almost touch.
+
+Components with fewer than ``min_points`` points are ignored as scanner
+speckle. Each wound reports its surface area, extent along/across its
+principal direction, principal direction and mean normal.
+
+Direct zigzag generation (:func:`plan_wounds`)
+----------------------------------------------
+For each wound, in its tangent frame (``e1`` principal direction by PCA or a
+fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
+
+1. ``P_init`` is the middle of the widest cross-section orthogonal to ``e1``
+   (of the indented region);
+2. the *initial dot array*: from ``P_init`` the planner's step kernel
+   (:func:`jaxplan.planner.walk`) walks along ``+e2`` and ``-e2`` on the surface.
+   Its steps are ``line_space / ceil(line_space / point_space)`` when
+   ``line_space >= point_space`` (line_space reached in sub-steps, never one
+   big step), else ``point_space``; the dots (pass seeds) sit at arc-length
+   multiples of ``line_space`` along it (interpolated and snapped);
+3. from every dot a *pass* is walked on both sides along the direction
+   orthogonal to the dot array in the tangent plane (``~e1``), with step
+   ``point_space``. All passes of all wounds run in one batched walk
+   (``vmap`` over passes, padded to common shapes);
+4. *boundary handling*: every pass is cut to where the signed distance to the
+   wound outline is at least ``indentation``; the cut points are the exact
+   intersections with the indented outline (bisection on the chord, then
+   snapped onto the surface). A pass the walk could not carry to the outline
+   (a wound-only cloud ends there) is extended over the wound's tangent-plane
+   height map to it;
+5. passes are joined end to end into a continuous zigzag: the connector
+   between two pass ends is the chord on the surface, pushed inside the
+   indented outline where it would leave it (so it follows the outline). Where
+   the outline is perpendicular to the passes the turns are right angles.
+   Where no connector fits (a pass split by a concavity or a hole) a new
+   *stroke* starts (travel move, nozzle lifted). Every waypoint carries the
+   surface normal.
+
+Guarantee: no waypoint lies outside the indented outline (beyond a tolerance
+of 2 % of the filament width). Defaults: ``width`` 0.18 mm (the paper's dense
+fills), ``line_space = width``, ``indentation = width / 2``, ``point_space``
+from Eq. (5) for the wound's density.
+
+Bad input: an empty selection, a wound smaller than the filament (no indented
+interior), ``line_space`` smaller than the filament width or larger than the
+wound, non-positive parameters and a ``point_space`` too small for the cloud
+density raise :class:`JaxplanError` (for several wounds, a wound that cannot be
+planned is reported as *skipped* with its reason; an error is raised only if
+none can be planned, or with ``strict=True``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import coverage as _cov
+from .cloud import PointCloud, surface_density
+from .coverage import WoundRegion
+from .errors import JaxplanError
+
+#: Default filament width (mm): the paper's dense fills (Section 3.4).
+DEFAULT_WIDTH = 0.18
+#: Fewest points of a connected component that counts as a wound.
+MIN_POINTS = 30
+#: Default connectivity radius, in sampling pitches.
+CONNECT_PITCHES = 2.5
+#: Tolerance (fraction of the filament width) for "inside the indented outline".
+INSIDE_TOL = 0.02
+#: Chord subdivisions used to find where a pass crosses the indented outline.
+SUBDIV = 8
+#: Fewest ROI points a planner step needs (kernel MIN_ROI) at the largest ROI growth (1.5 x 0.75).
+_MIN_ROI_AREA = 6.0 / (1.5 * 0.75)
+
+
+# ====================================================================== wounds
+@dataclass(eq=False)
+class Wound:
+    """One wound: its points, the surface it lies on, its region and frame (mm).
+
+    Attributes:
+      index: 1-based wound number in the selection.
+      label: label value (labelled clouds) or None.
+      points, normals: the wound's points ``(N, 3)`` and unit normals.
+      surface: the :class:`PointCloud` the path walks on (the whole labelled
+        cloud, or the wound's own points for wound-only clouds).
+      region: the wound's :class:`jaxplan.coverage.WoundRegion`.
+    """
+
+    index: int
+    label: int | None
+    points: np.ndarray
+    normals: np.ndarray
+    surface: PointCloud
+    region: WoundRegion
+    density: float
+    source: str = ""
+
+    @property
+    def area_mm2(self) -> float:
+        if not hasattr(self, "_area"):
+            self._area = self.region.area()
+        return self._area
+
+    @property
+    def extent_mm(self) -> tuple[float, float]:
+        return self.region.extent()
+
+    @property
+    def principal(self) -> np.ndarray:
+        return self.region.e1
+
+    @property
+    def normal(self) -> np.ndarray:
+        return self.region.n0
+
+    @property
+    def centroid(self) -> np.ndarray:
+        return self.points.mean(axis=0)
+
+    def describe(self) -> dict:
+        """Area (mm²), extent (mm), principal direction, normal, centroid, point count."""
+        length, width = self.extent_mm
+        return dict(
+            wound=self.index,
+            label=self.label,
+            n_points=int(len(self.points)),
+            area_mm2=self.area_mm2,
+            extent_mm=[length, width],
+            principal_direction=self.principal.tolist(),
+            normal=self.normal.tolist(),
+            centroid=self.centroid.tolist(),
+            density_per_mm2=self.density,
+        )
+
+
+def _parse_labels(spec):
+    """``(kind, value)`` from a ``--labels`` spec (see :func:`select_wounds`)."""
+    if spec is None:
+        return None, None
+    if not isinstance(spec, str):
+        raise JaxplanError(f"labels must be a string spec, got {spec!r}")
+    s = spec.strip()
+    if s.lower() == "none" or s.lower() == "all":
+        return "all", None
+    if s.lower() == "red":
+        return "color", ("red", None, None)
+    if s.lower().startswith("color:") or s.lower().startswith("colour:"):
+        parts = s.split(":")[1:]
+        try:
+            rgb = [float(x) for x in parts[0].split(",")]
+            tol = float(parts[1]) if len(parts) > 1 else 0.15
+        except (ValueError, IndexError):
+            raise JaxplanError(f"bad colour rule {spec!r}; use color:R,G,B[:TOL] with R,G,B in [0, 1] or 0-255") from None
+        if len(rgb) != 3:
+            raise JaxplanError(f"bad colour rule {spec!r}; it needs three components R,G,B")
+        rgb = np.asarray(rgb)
+        if rgb.max() > 1.0:
+            rgb = rgb / 255.0
+        return "color", ("rgb", rgb, tol)
+    if "=" in s:
+        name, vals = s.split("=", 1)
+        try:
+            values = [int(float(v)) for v in vals.split(",") if v.strip()]
+        except ValueError:
+            raise JaxplanError(f"bad label values in {spec!r}; use FIELD=1,3") from None
+        return "field", (name.strip(), values)
+    return "field", (s, None)
+
+
+def _color_mask(colors, rule):
+    kind, rgb, tol = rule
+    if kind == "red":
+        return (colors[:, 0] - np.maximum(colors[:, 1], colors[:, 2])) > 0.15
+    return np.linalg.norm(colors - rgb, axis=1) <= tol
+
+
+def _components(points: np.ndarray, radius: float) -> np.ndarray:
+    """Connected-component labels of points closer than ``radius`` (mm)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+
+    pairs = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    n = len(points)
+    a = sp.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, lab = connected_components(a, directed=False)
+    # order components by size, largest first, ties by position
+    counts = np.bincount(lab)
+    order = np.lexsort((np.arange(len(counts)), -counts))
+    remap = np.empty_like(order)
+    remap[order] = np.arange(len(order))
+    return remap[lab]
+
+
+def select_wounds(
+    cloud: PointCloud,
+    labels: str | None = None,
+    connect: float | None = None,
+    min_points: int = MIN_POINTS,
+    direction=None,
+    band: float = 1.0,
+) -> tuple[list[Wound], list[dict]]:
+    """Find the wounds in ``cloud`` (mm).
+
+    Args:
+      cloud: the scan.
+      labels: how to tell wound points: ``None`` = the ``"label"`` field if the
+        cloud has one, else the whole cloud is wound (wound-only cloud);
+        ``"FIELD"`` = a per-point field, > 0 on wounds (each value one wound);
+        ``"FIELD=1,3"`` = only those values; ``"red"`` = reddish points
+        (R - max(G, B) > 0.15); ``"color:R,G,B[:TOL]"`` = points within TOL of
+        that colour; ``"all"`` = every point is wound.
+      connect: connectivity radius (mm) for splitting into connected parts
+        (default 2.5 sampling pitches).
+      min_points: smaller parts are ignored (scanner speckle).
+      direction: optional fixed principal direction (3-vector) for every wound.
+      band: see :meth:`WoundRegion.build`.
+    Returns:
+      ``(wounds, ignored)``: the wounds (largest first within a label) and a
+      list of dicts describing ignored tiny parts.
+    """
+    if not isinstance(cloud, PointCloud):
+        raise JaxplanError("select_wounds needs a PointCloud")
+    cloud = cloud.with_normals()
+    kind, value = _parse_labels(labels)
+    if kind is None:
+        kind, value = ("field", ("label", None)) if "label" in cloud.fields else ("all", None)
+    pts, nrm = cloud.points, cloud.normals
+    groups = []  # (label or None, indices)
+    if kind == "all":
+        wound_only = True
+        groups.append((None, np.arange(len(pts))))
+    elif kind == "field":
+        name, values = value
+        if name not in cloud.fields:
+            have = ", ".join(sorted(cloud.fields)) or "none"
+            raise JaxplanError(f"cloud has no per-point field {name!r} (fields: {have})")
+        f = np.asarray(cloud.fields[name])
+        if not np.issubdtype(f.dtype, np.number):
+            raise JaxplanError(f"field {name!r} is not numeric")
+        f = np.rint(f).astype(np.int64)
+        vals = sorted(set(np.unique(f[f > 0]).tolist()))
+        if values is not None:
+            missing = [v for v in values if v not in vals]
+            if missing:
+                raise JaxplanError(f"no points with {name} = {', '.join(map(str, missing))}")
+            vals = sorted(values)
+        if not vals:
+            raise JaxplanError(f"no wound points: field {name!r} has no value > 0")
+        wound_only = False
+        for v in vals:
+            groups.append((int(v), np.flatnonzero(f == v)))
+    else:
+        if cloud.colors is None:
+            raise JaxplanError("a colour rule needs a cloud with colours")
+        m = _color_mask(cloud.colors, value)
+        if not m.any():
+            raise JaxplanError("the colour rule selects no points")
+        wound_only = False
+        groups.append((None, np.flatnonzero(m)))
+
+    wounds, ignored = [], []
+    surf_tree = None
+    for lab, idx in groups:
+        if len(idx) < min_points:
+            ignored.append(dict(label=lab, n_points=int(len(idx)), reason=f"fewer than {min_points} points"))
+            continue
+        dens = surface_density(pts[idx], k=min(16, len(idx)))
+        pitch = 1.0 / math.sqrt(dens)
+        radius = float(connect) if connect is not None else CONNECT_PITCHES * pitch
+        if not radius > 0:
+            raise JaxplanError(f"connect radius must be positive, got {connect}")
+        comp = _components(pts[idx], radius)
+        for c in range(comp.max() + 1):
+            sel = idx[comp == c]
+            if len(sel) < min_points:
+                ignored.append(dict(label=lab, n_points=int(len(sel)), reason=f"fewer than {min_points} points"))
+                continue
+            wp, wn = pts[sel], nrm[sel]
+            if wound_only:
+                surface = cloud.subset(sel)
+                support = None
+                support_n = None
+            else:
+                surface = cloud
+                if surf_tree is None:
+                    surf_tree = cKDTree(pts)
+                lo, hi = wp.min(axis=0), wp.max(axis=0)
+                near = np.flatnonzero(np.all((pts >= lo - 5.0) & (pts <= hi + 5.0), axis=1))
+                keep = np.setdiff1d(near, sel, assume_unique=False)
+                support, support_n = pts[keep], nrm[keep]
+            try:
+                region = WoundRegion.build(wp, wn, support=support, support_normals=support_n,
+                                           direction=direction, band=band, pitch=pitch, up=cloud.up)
+            except JaxplanError as exc:
+                ignored.append(dict(label=lab, n_points=int(len(sel)), reason=str(exc)))
+                continue
+            wounds.append(Wound(index=len(wounds) + 1, label=lab, points=wp, normals=wn, surface=surface,
+                                region=region, density=dens, source="wound-only" if wound_only else "labelled"))
+    if not wounds:
+        raise JaxplanError("no wound found: the selection is empty or every part is too small")
+    return wounds, ignored
+
+
+# ================================================================== parameters
+@dataclass
+class ZigzagParams:
+    """Resolved fill parameters (mm)."""
+
+    point_space: float
+    line_space: float
+    indentation: float
+    width: float
+
+    def as_dict(self):
+        return dict(point_space=self.point_space, line_space=self.line_space, indentation=self.indentation,
+                    width=self.width)
+
+
+def _num(name, value, allow_zero=False):
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise JaxplanError(f"{name} must be a number of mm, got {value!r}") from None
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        raise JaxplanError(f"{name} must be a finite {'non-negative' if allow_zero else 'positive'} length in mm, got {value!r}")
+    return v
+
+
+def resolve_params(wound: Wound, point_space="auto", line_space=None, indentation=None, width=None) -> ZigzagParams:
+    """Check and complete the fill parameters for ``wound`` (see the module doc)."""
+    w = DEFAULT_WIDTH if width is None else _num("width", width)
+    ls = w if line_space is None else _num("line_space", line_space)
+    ind = w / 2.0 if indentation is None else _num("indentation", indentation, allow_zero=True)
+    if ls < 0.5 * w * (1 - 1e-9):
+        raise JaxplanError(
+            f"line_space {ls:g} mm is smaller than half the filament width {w:g} mm "
+            f"(every point would be printed more than twice)"
+        )
+    min_ps = math.sqrt(_MIN_ROI_AREA / wound.density)
+    if point_space is None or (isinstance(point_space, str) and point_space.strip().lower() == "auto"):
+        ps = math.sqrt(40.0 / wound.density)  # Eq. (5): density * stp * stp/2 = 20
+    else:
+        ps = _num("point_space", point_space)
+        if ps < min_ps:
+            raise JaxplanError(
+                f"point_space {ps:g} mm is too small for a cloud of {wound.density:.3g} points/mm² "
+                f"(at least {min_ps:.3g} mm: each step's quadric needs 6 points)"
+            )
+    length, wid = wound.extent_mm
+    if ps > 0.5 * max(length, 1e-9):
+        raise JaxplanError(f"point_space {ps:g} mm is larger than half of wound {wound.index} ({length:.3g} mm long)")
+    return ZigzagParams(point_space=ps, line_space=ls, indentation=ind, width=w)
+
+
+# ============================================================ canonical layout
+@dataclass(eq=False)
+class _Job:
+    """A wound in its canonical frame (u, v, h) shifted to its slot of the merged surface."""
+
+    wound: Wound
+    params: ZigzagParams
+    offset: np.ndarray  # (3,) slot offset added to canonical coordinates
+    rot: np.ndarray  # (3, 3) rows e1, e2, n0
+    local_pts: np.ndarray
+    local_nrm: np.ndarray
+    skipped: str | None = None
+    result: dict = field(default_factory=dict)
+
+    def to_canon(self, p):
+        return (np.asarray(p) - self.wound.region.origin) @ self.rot.T + self.offset
+
+    def to_world(self, q):
+        return (np.asarray(q) - self.offset) @ self.rot + self.wound.region.origin
+
+    def n_to_world(self, n):
+        return np.asarray(n) @ self.rot
+
+    def n_to_canon(self, n):
+        return np.asarray(n) @ self.rot.T
+
+
+def _local_surface(wound: Wound, margin: float):
+    """The surface points near the wound (mm), in the wound's canonical frame (no offset)."""
+    r = wound.region
+    rot = np.stack([r.e1, r.e2, r.n0])
+    sp = wound.surface.points
+    sn = wound.surface.normals
+    if len(sp) != len(wound.points):
+        lo, hi = wound.points.min(axis=0) - margin, wound.points.max(axis=0) + margin
+        m = np.all((sp >= lo) & (sp <= hi), axis=1)
+        sp, sn = sp[m], sn[m]
+    q = (sp - r.origin) @ rot.T
+    qn = sn @ rot.T
+    # keep the sheet the wound is on: points whose normal faces the wound side
+    keep = qn[:, 2] > -0.2
+    ulo, uhi, vlo, vhi = r.uv_bounds()
+    keep &= (q[:, 0] > ulo - margin) & (q[:, 0] < uhi + margin) & (q[:, 1] > vlo - margin) & (q[:, 1] < vhi + margin)
+    return rot, q[keep], qn[keep]
+
+
+def _prepare(wounds, params_list):
+    """Canonical jobs laid out side by side so that one index serves all of them."""
+    jobs = []
+    x = 0.0
+    row_y = 0.0
+    row_h = 0.0
+    row_w_max = None
+    for w, p in zip(wounds, params_list):
+        margin = max(3.0 * p.point_space + p.line_space, 3.0)
+        rot, q, qn = _local_surface(w, margin)
+        jobs.append(_Job(wound=w, params=p, offset=np.zeros(3), rot=rot, local_pts=q, local_nrm=qn))
+    # slots: a square-ish grid with gaps of 8 steps between neighbours
+    gap = 8.0 * max((j.params.point_space for j in jobs), default=1.0) + 10.0
+    n = len(jobs)
+    per_row = max(1, int(math.ceil(math.sqrt(n))))
+    for i, j in enumerate(jobs):
+        lo, hi = j.local_pts.min(axis=0), j.local_pts.max(axis=0)
+        if i % per_row == 0:
+            x = 0.0
+            row_y += row_h + (gap if i else 0.0)
+            row_h = 0.0
+        j.offset = np.array([x - lo[0], row_y - lo[1], 0.0])
+        x += (hi[0] - lo[0]) + gap
+        row_h = max(row_h, hi[1] - lo[1])
+    return jobs
+
+
+def _merged_index(jobs, stp_max):
+    from . import planner
+
+    pts = np.concatenate([j.local_pts + j.offset for j in jobs])
+    nrm = np.concatenate([j.local_nrm for j in jobs])
+    cloud = PointCloud(pts, normals=nrm, up=(0.0, 0.0, 1.0))
+    return planner.SurfaceIndex.build(cloud, stp_max)
+
+
+# ================================================================ the zigzag
+def _widest(region: WoundRegion, ind: float):
+    """(u, v) of the middle of the widest cross-section orthogonal to e1 of the indented region."""
+    m = region.sdf >= ind
+    if not m.any():
+        return None
+    best = (-1, 0, 0)
+    cols = np.flatnonzero(m.any(axis=1))
+    centre = np.mean(cols)
+    for i in cols:
+        col = np.r_[False, m[i], False]
+        d = np.diff(col.astype(np.int8))
+        starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
+        runs = ends - starts
+        k = int(np.argmax(runs))
+        key = (runs[k], -abs(i - centre))
+        if key > (best[0], -abs(best[1] - centre)):
+            best = (runs[k], i, (starts[k] + ends[k] - 1) / 2.0)
+    _, i, jmid = best
+    return region.u0 + i * region.cell, region.v0 + jmid * region.cell, best[0] * region.cell
+
+
+def _arc_points(pts, valid, spacing, first_k):
+    """Points at arc length k * spacing (k >= first_k) along a walked polyline, with tangents."""
+    p = pts[valid]
+    if len(p) < 2:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int)
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(seg)]
+    ks = np.arange(first_k, int(math.floor(s[-1] / spacing + 1e-6)) + 1)
+    if len(ks) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3)), ks
+    t = np.minimum(ks * spacing, s[-1])
+    j = np.clip(np.searchsorted(s, t, side="right") - 1, 0, len(p) - 2)
+    a = (t - s[j]) / np.maximum(seg[j], 1e-12)
+    q = p[j] + (p[j + 1] - p[j]) * a[:, None]
+    tang = p[j + 1] - p[j]
+    tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-12)
+    return q, tang, ks
+
+
+def _bisect(region_sdf, a, b, level, iters=30):
+    """Points on segments a->b (a inside: sdf >= level, b outside) where sdf = level."""
+    lo = np.zeros(len(a))
+    hi = np.ones(len(a))
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        p = a + (b - a) * mid[:, None]
+        ins = region_sdf(p) >= level
+        lo = np.where(ins, mid, lo)
+        hi = np.where(ins, hi, mid)
+    return a + (b - a) * lo[:, None]
+
+
+def _runs(mask):
+    """(start, end) index pairs (end exclusive) of True runs."""
+    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def _clip_pass(job, poly, level, stp):
+    """Intervals of a pass polyline (canonical coords) inside sdf >= level.
+
+    Returns a list of ``(points (K, 3), from_walk (K,) bool)``; the cut points are
+    the intersections with the level set (still to be snapped).
+    """
+    reg = job.wound.region
+    off = job.offset
+
+    def sdf(p):  # canonical coordinates -> region uv is (x, y) - offset
+        return reg.sdf_uv(p[:, :2] - off[:2])
+
+    if len(poly) == 1:
+        return [(poly, np.ones(1, bool))] if sdf(poly)[0] >= level else []
+    n = SUBDIV
+    a, b = poly[:-1], poly[1:]
+    t = np.arange(n) / n
+    sub = (a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]).reshape(-1, 3)
+    sub = np.r_[sub, poly[-1:]]
+    ins = sdf(sub) >= level
+    out = []
+    for s0, s1 in _runs(ins):
+        pts = []
+        walk_flags = []
+        if s0 > 0:
+            c = _bisect(sdf, sub[s0:s0 + 1], sub[s0 - 1:s0], level)[0]
+            pts.append(c)
+            walk_flags.append(False)
+        # walked vertices inside the run (sub index multiple of n)
+        first_v = int(math.ceil(s0 / n))
+        last_v = (s1 - 1) // n
+        for v in range(first_v, last_v + 1):
+            pts.append(poly[v])
+            walk_flags.append(True)
+        if s1 < len(sub):
+            c = _bisect(sdf, sub[s1 - 1:s1], sub[s1:s1 + 1], level)[0]
+            pts.append(c)
+            walk_flags.append(False)
+        pts = np.asarray(pts)
+        flags = np.asarray(walk_flags)
+        # drop walked vertices that crowd a cut point
+        keep = np.ones(len(pts), bool)
+        if len(pts) >= 3:
+            if not flags[0] and np.linalg.norm(pts[1] - pts[0]) < 0.25 * stp and flags[1]:
+                keep[1] = False
+            if not flags[-1] and np.linalg.norm(pts[-2] - pts[-1]) < 0.25 * stp and flags[-2]:
+                keep[-2] = False
+        out.append((pts[keep], flags[keep]))
+    return out
+
+
+def _extend(job, poly, level, stp, forward=True):
+    """Extend a pass whose walk ended inside the indented region over the height map."""
+    reg = job.wound.region
+    off = job.offset
+    end, prev = (poly[-1], poly[-2]) if forward else (poly[0], poly[1])
+    d = (end - prev)[:2]
+    if np.linalg.norm(d) < 1e-9:
+        return poly
+    d = d / np.linalg.norm(d)
+    uv0 = end[:2] - off[:2]
+    if reg.sdf_uv(uv0[None])[0] < level:
+        return poly
+    ext = []
+    for k in range(1, 200):
+        uv = uv0 + d * stp * k
+        p = reg.lift(uv[None])[0] - reg.origin
+        q = np.array([uv[0], uv[1], p @ reg.n0]) + off
+        ext.append(q)
+        if reg.sdf_uv(uv[None])[0] < level:
+            break
+    ext = np.asarray(ext)
+    return np.r_[poly, ext] if forward else np.r_[ext[::-1], poly]
+
+
+def _connector(job, a, b, level, step):
+    """Interior points of a connector from a to b (canonical), pushed inside the level set."""
+    reg = job.wound.region
+    off = job.offset[:2]
+    dist = np.linalg.norm(b - a)
+    n = max(int(math.ceil(dist / step)), 1)
+    if n <= 1:
+        return np.zeros((0, 3))
+    t = (np.arange(1, n) / n)[:, None]
+    uv = (a[:2] + (b[:2] - a[:2]) * t) - off
+    target = level + 0.25 * INSIDE_TOL * job.params.width
+    for _ in range(12):
+        f = reg.sdf_uv(uv)
+        bad = f < target
+        if not bad.any():
+            break
+        g = reg.sdf_grad_uv(uv[bad])
+        gn = np.maximum(np.sum(g * g, axis=1, keepdims=True), 1e-6)
+        uv[bad] = uv[bad] + 0.8 * (target - f[bad])[:, None] * g / gn + 0.02 * reg.cell * g / np.sqrt(gn)
+    if np.any(reg.sdf_uv(uv) < level - INSIDE_TOL * job.params.width):
+        return None
+    p3 = reg.lift(uv) - reg.origin
+    return np.c_[uv, p3 @ reg.n0] + job.offset
+
+
+def _link(job, segments, stp):
+    """Order pass segments into a zigzag; returns a list of strokes.
+
+    ``segments``: list of ``(pass_idx, pts (K,3), from_walk)`` in canonical coords,
+    each oriented along +e1. A stroke is a list of ``(pts, pass_idx, is_connector)``.
+    """
+    p = job.params
+    level = p.indentation
+    max_link = 4.0 * p.line_space + 1.5 * stp
+    by_pass = {}
+    for k, (pi, pts, _) in enumerate(segments):
+        by_pass.setdefault(pi, []).append(k)
+    order = sorted(range(len(segments)), key=lambda k: (segments[k][0], segments[k][1][0, 0]))
+    used = np.zeros(len(segments), bool)
+    strokes = []
+    cstep = max(min(stp, p.line_space) * 0.5, 1e-3)
+    while not used.all():
+        k = next(i for i in order if not used[i])
+        forward = True
+        stroke = []
+        while True:
+            used[k] = True
+            pi, pts, _ = segments[k]
+            oriented = pts if forward else pts[::-1]
+            stroke.append((oriented, pi, False))
+            end = oriented[-1]
+            best = None
+            for c in by_pass.get(pi + 1, []):
+                if used[c]:
+                    continue
+                cp = segments[c][1]
+                start = cp[-1] if forward else cp[0]  # next is traversed the other way
+                d = np.linalg.norm(start - end)
+                if d <= max_link and (best is None or d < best[0]):
+                    best = (d, c, start)
+            if best is None:
+                break
+            con = _connector(job, end, best[2], level, cstep)
+            if con is None:
+                break
+            stroke.append((con, pi, True))
+            k = best[1]
+            forward = not forward
+        strokes.append(stroke)
+    return strokes
+
+
+class _Fields:
+    """Cross-section arc-length fields of all jobs, stacked for one vectorized lookup.
+
+    For a wound with tangent-plane height map ``h(u, v)``, the field is
+    ``D(u, v) = integral from v_init to v of sqrt(1 + (dh/dv)^2) dv`` along each
+    cross-section ``u = const``: the distance on the surface across the passes,
+    measured from the line through ``P_init``. Its level sets, spaced
+    ``line_space``, are the passes: they are never closer than ``line_space``
+    and do not cross.
+    """
+
+    def __init__(self, jobs):
+        from scipy import ndimage
+
+        mats, self.meta = [], []
+        self.jobs = list(jobs)
+        for j in jobs:
+            reg = j.wound.region
+            sigma = max(1.0, j.params.point_space / reg.coarse)  # features below a step cannot be followed
+            hs = ndimage.gaussian_filter(reg.height, sigma, mode="nearest")
+            hv = np.gradient(hs, reg.coarse, axis=1) if hs.shape[1] > 1 else np.zeros_like(hs)
+            g = np.sqrt(1.0 + hv**2)
+            c = np.concatenate([np.zeros((g.shape[0], 1)), np.cumsum(0.5 * (g[:, 1:] + g[:, :-1]), axis=1)],
+                               axis=1) * reg.coarse
+            va = (j.result["p_init"][1] - j.offset[1] - reg.cv0) / reg.coarse
+            ia = int(np.clip(np.floor(va), 0, max(c.shape[1] - 2, 0)))
+            fa = float(np.clip(va - ia, 0.0, 1.0))
+            if c.shape[1] > 1:
+                ca = c[:, ia] * (1 - fa) + c[:, ia + 1] * fa
+            else:
+                ca = c[:, 0]
+            mats.append(c - ca[:, None])
+            self.meta.append((reg.cu0 + j.offset[0], reg.cv0 + j.offset[1], reg.coarse, c.shape))
+        nu = max(m.shape[0] for m in mats)
+        nv = max(m.shape[1] for m in mats)
+        self.atlas = np.stack([np.pad(m, ((0, nu - m.shape[0]), (0, nv - m.shape[1])), mode="edge") for m in mats])
+        self.u0 = np.array([m[0] for m in self.meta])
+        self.v0 = np.array([m[1] for m in self.meta])
+        self.h = np.array([m[2] for m in self.meta])
+        self.nu = np.array([m[3][0] for m in self.meta])
+        self.nv = np.array([m[3][1] for m in self.meta])
+
+    def sdf(self, jid, pts):
+        """Signed distance to each row's own wound outline (canonical points)."""
+        out = np.empty(len(pts))
+        for k in np.unique(jid):
+            m = jid == k
+            j = self.jobs[k]
+            out[m] = j.wound.region.sdf_uv(pts[m, :2] - j.offset[:2])
+        return out
+
+    def __call__(self, jid, pts):
+        from scipy import ndimage
+
+        cu = np.clip((pts[:, 0] - self.u0[jid]) / self.h[jid], 0, self.nu[jid] - 1)
+        cv = np.clip((pts[:, 1] - self.v0[jid]) / self.h[jid], 0, self.nv[jid] - 1)
+        return ndimage.map_coordinates(self.atlas, np.stack([jid.astype(np.float64), cu, cv]), order=1, mode="nearest")
+
+
+_STEP_FN = {}
+
+
+def _step_batch(index, P, D, N, prev, has_prev, turn, stp):
+    """One conformal step of the planner's kernel for each row (vmapped, jit-compiled)."""
+    import jax
+    import jax.numpy as jnp
+
+    from . import planner
+    from .kernels import walk as walk_kernel
+
+    cap = index.cap
+    fn = _STEP_FN.get(cap)
+    if fn is None:
+        def one(grid, p, d, n, q, h, t, s):
+            x, nx, ok, _ = walk_kernel.step(grid, cap, p, d, n, q, h, t, s)
+            return x, nx, ok
+
+        fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0)))
+        _STEP_FN[cap] = fn
+    b = len(P)
+    bp = max(64, 1 << int(math.ceil(math.log2(max(b, 1)))))  # few shapes: few compilations
+    o = index.origin
+
+    def pad(a, fill_first=True):
+        a = np.asarray(a)
+        if bp == b:
+            return a
+        return np.concatenate([a, np.repeat(a[:1], bp - b, axis=0)])
+
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    x, nx, ok = fn(index.grid, f32(pad(P - o)), f32(pad(D)), f32(pad(N)), f32(pad(prev - o)),
+                   jnp.asarray(pad(has_prev)), f32(pad(turn)), f32(pad(stp)))
+    x = np.asarray(x, np.float64)[:b] + o
+    nx = np.asarray(nx, np.float64)[:b]
+    nx /= np.maximum(np.linalg.norm(nx, axis=1, keepdims=True), 1e-30)
+    ok = np.asarray(ok)[:b] & np.all(np.isfinite(x), axis=1)
+    return x, nx, ok
+
+
+def _walk_straight(index, starts, dirs, normals, counts, steps):
+    """Straight walks (turn 0) of ``counts[i]`` steps of ``steps[i]`` mm with the planner's step kernel."""
+    R = len(starts)
+    P, D, N = starts.copy(), dirs.copy(), normals.copy()
+    D -= np.sum(D * N, axis=1, keepdims=True) * N
+    D /= np.maximum(np.linalg.norm(D, axis=1, keepdims=True), 1e-12)
+    prev = P.copy()
+    has_prev = np.zeros(R, bool)
+    alive = np.ones(R, bool)
+    out = [[P[i].copy()] for i in range(R)]
+    for col in range(int(counts.max())):
+        act = alive & (col < counts)
+        if not act.any():
+            break
+        x, nx, ok = _step_batch(index, P, D, N, prev, has_prev, np.zeros(R), steps)
+        ok &= act
+        alive &= ok | ~act
+        g = np.flatnonzero(ok)
+        nd = x[g] - P[g]
+        nd -= np.sum(nd * nx[g], axis=1, keepdims=True) * nx[g]
+        nd /= np.maximum(np.linalg.norm(nd, axis=1, keepdims=True), 1e-12)
+        prev[g] = P[g]
+        has_prev[g] = True
+        P[g], N[g], D[g] = x[g], nx[g], nd
+        for i in g:
+            out[i].append(x[i].copy())
+    return [np.asarray(o) for o in out]
+
+
+def _outline_seed(job, poly, q, tang, ks, sgn):
+    """Add a seed where the dot array crosses the indented outline, if the last
+    regular seed inside stops short of it by more than a quarter line_space."""
+    p = job.params
+    reg = job.wound.region
+    off = job.offset
+    if len(q) == 0 or len(poly) < 2:
+        return q, tang, ks
+    ins = reg.sdf_uv(q[:, :2] - off[:2]) >= p.indentation
+    if not ins[0]:
+        return q, tang, ks
+    m = int(np.argmin(ins)) if not ins.all() else len(ins)
+    # fine samples of the dot array beyond the last inside seed
+    seg = np.linalg.norm(np.diff(poly, axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(seg)]
+    s0 = ks[m - 1] * p.line_space
+    s1 = min(s0 + p.line_space, s[-1])
+    if s1 - s0 < 0.25 * p.line_space:
+        return q, tang, ks
+    ts = np.linspace(s0, s1, 33)
+    j = np.clip(np.searchsorted(s, ts, side="right") - 1, 0, len(poly) - 2)
+    a = (ts - s[j]) / np.maximum(seg[j], 1e-12)
+    pts = poly[j] + (poly[j + 1] - poly[j]) * a[:, None]
+    f = reg.sdf_uv(pts[:, :2] - off[:2]) >= p.indentation + 0.25 * INSIDE_TOL * p.width
+    if f.all():
+        if s1 < s[-1]:
+            return q, tang, ks
+        last = len(ts) - 1  # the walk ended (cloud edge) inside: seed at its end
+    else:
+        last = int(np.argmin(f)) - 1
+    if last < 0 or ts[last] - s0 < 0.25 * p.line_space:
+        return q, tang, ks
+    tn = poly[j[last] + 1] - poly[j[last]]
+    tn /= max(np.linalg.norm(tn), 1e-12)
+    kk = ts[last] / p.line_space
+    q = np.insert(q, m, pts[last], axis=0)
+    tang = np.insert(tang, m, tn, axis=0)
+    ks = np.insert(ks, m, kk)
+    return q, tang, ks
+
+
+class _March:
+    """Waypoints of every pass half (forward / backward from its seed)."""
+
+    def __init__(self, rows, key):
+        self.rows = rows
+        self.key = key
+
+    def row(self, job, i, forward):
+        return self.rows[self.key[(id(job), i, forward)]]
+
+
+def _march(index, per_job, seeds, normals, dirs):
+    """March all pass halves column by column with the planner's step kernel.
+
+    Each step is the planner's conformal step of length ``point_space``; its
+    turn steers the pass back onto its level set of the cross-section
+    arc-length field (:class:`_Fields`), so that adjacent passes stay
+    ``line_space`` apart on the surface. All rows of all wounds advance in one
+    vmapped kernel call per column.
+    """
+    jobs = [pj[0] for pj in per_job]
+    fields = _Fields(jobs)
+    P, N, Dd, jid, lev, ncol, stp, lsp, key = [], [], [], [], [], [], [], [], {}
+    r = 0
+    for ji, (j, k0, n, nf, nb) in enumerate(per_job):
+        s = seeds[k0:k0 + n]
+        lv = fields(np.full(n, ji), s)
+        for forward, cnt in ((True, nf), (False, nb)):
+            P.append(s)
+            N.append(normals[k0:k0 + n])
+            Dd.append(dirs[k0:k0 + n] * (1.0 if forward else -1.0))
+            jid.append(np.full(n, ji))
+            lev.append(lv)
+            ncol.append(cnt)
+            stp.append(np.full(n, j.params.point_space))
+            lsp.append(np.full(n, j.params.line_space))
+            for i in range(n):
+                key[(id(j), i, forward)] = r + i
+            r += n
+    P, N, Dd = np.concatenate(P), np.concatenate(N), np.concatenate(Dd)
+    jid, lev, ncol, stp = np.concatenate(jid), np.concatenate(lev), np.concatenate(ncol), np.concatenate(stp)
+    lsp = np.concatenate(lsp)
+    R = len(P)
+    prev = P.copy()
+    has_prev = np.zeros(R, bool)
+    alive = np.ones(R, bool)
+    out = [[P[i].copy()] for i in range(R)]
+    for col in range(int(ncol.max())):
+        act_mask = alive & (col < ncol)
+        if not act_mask.any():
+            break
+        act = np.arange(R)  # the whole batch every column: one compiled shape
+        p, d, n = P[act], Dd[act], N[act]
+        ahead = p + stp[act, None] * d
+        e = lev[act] - fields(jid[act], ahead)
+        left = np.cross(n, d)
+        sgn = np.sign(left[:, 1])
+        sgn[sgn == 0] = 1.0
+        turn = sgn * np.arcsin(np.clip(e / stp[act], -0.6, 0.6))
+        x, nx, ok = _step_batch(index, p, d, n, prev[act], has_prev[act], turn, stp[act])
+        # one Newton correction of the turn: land on the level set
+        e = lev[act] - fields(jid[act], x)
+        turn = turn + sgn * np.arcsin(np.clip(e / stp[act], -0.5, 0.5))
+        x2, nx2, ok2 = _step_batch(index, p, d, n, prev[act], has_prev[act], turn, stp[act])
+        x = np.where(ok2[:, None], x2, x)
+        nx = np.where(ok2[:, None], nx2, nx)
+        ok = (ok | ok2) & act_mask
+        good = act[ok]
+        alive[act_mask & ~ok] = False
+        newd = x[ok] - P[good]
+        newd -= np.sum(newd * nx[ok], axis=1, keepdims=True) * nx[ok]
+        newd /= np.maximum(np.linalg.norm(newd, axis=1, keepdims=True), 1e-12)
+        prev[good] = P[good]
+        has_prev[good] = True
+        P[good], N[good], Dd[good] = x[ok], nx[ok], newd
+        for i, q in zip(good, x[ok]):
+            out[i].append(q)
+        # a pass well outside its wound is done (it would only wander)
+        far = np.zeros(R, bool)
+        far[good] = fields.sdf(jid[good], x[ok]) < -(2.0 * stp[good] + lsp[good])
+        alive &= ~far
+    return _March([np.asarray(o) for o in out], key)
+
+
+def _plan_jobs(jobs, progress=None):
+    """Run the batched zigzag generation for all jobs (those not skipped)."""
+    from . import planner
+
+    live = [j for j in jobs if j.skipped is None]
+    if not live:
+        return
+    t0 = time.perf_counter()
+    stp_max = max(j.params.point_space for j in live)
+    index = _merged_index(live, stp_max)
+    t_index = time.perf_counter() - t0
+
+    # ---- 1. initial points and dot arrays (one walk for all wounds, 2 per wound)
+    starts, sdirs, steps_list, meta = [], [], [], []
+    for j in live:
+        reg, p = j.wound.region, j.params
+        wid = _widest(reg, p.indentation)
+        if wid is None:
+            j.skipped = (f"wound {j.wound.index} is smaller than the filament: no interior farther than "
+                         f"the indentation {p.indentation:g} mm from its outline")
+            continue
+        u, v, chord = wid
+        ulo, uhi, vlo, vhi = reg.uv_bounds()
+        if p.line_space > (vhi - vlo):
+            j.skipped = (f"line_space {p.line_space:g} mm is larger than wound {j.wound.index} "
+                         f"({vhi - vlo:.3g} mm wide across its principal direction)")
+            continue
+        h = reg.height_at(np.array([[u, v]]))[0]
+        j.result["p_init"] = np.array([u, v, h]) + j.offset
+        if p.line_space >= p.point_space:
+            sub = p.line_space / math.ceil(p.line_space / p.point_space - 1e-9)
+        else:
+            sub = p.point_space
+        j.result["sub"] = sub
+        for sgn, reach in ((1.0, vhi - v), (-1.0, v - vlo)):
+            n = int(math.ceil(1.6 * (reach + p.line_space) / sub)) + 2
+            starts.append(j.result["p_init"])
+            sdirs.append([0.0, sgn, 0.0])
+            steps_list.append(np.full(n, sub))
+            meta.append((j, sgn))
+    live = [j for j in live if j.skipped is None]
+    if not live:
+        return
+    sp, sn, sok = planner.snap(index, np.asarray(starts))
+    for (j, sgn), ok in zip(meta, sok):
+        if not ok:
+            j.skipped = f"wound {j.wound.index}: its initial point is not on the surface"
+    dot_rows = _walk_straight(index, sp, np.asarray(sdirs, dtype=np.float64), sn,
+                              np.array([len(s) for s in steps_list]), np.array([s[0] for s in steps_list]))
+    t_seed = time.perf_counter() - t0 - t_index
+
+    # ---- 2. seeds at arc-length multiples of line_space (+ one on the indented outline)
+    seeds = {}
+    for i, (j, sgn) in enumerate(meta):
+        if j.skipped is not None:
+            continue
+        poly = dot_rows[i]
+        q, tang, ks = _arc_points(poly, np.ones(len(poly), bool), j.params.line_space, 0 if sgn > 0 else 1)
+        q, tang, ks = _outline_seed(j, poly, q, tang, ks.astype(np.float64), sgn)
+        seeds.setdefault(id(j), []).append((sgn, q, tang, ks))
+    p_starts, p_dirs, p_steps, p_meta = [], [], [], []
+    for j in live:
+        if j.skipped is not None:
+            continue
+        reg, p = j.wound.region, j.params
+        ulo, uhi, vlo, vhi = reg.uv_bounds()
+        rows = []
+        for sgn, q, tang, ks in seeds.get(id(j), []):
+            for qq, tt, kk in zip(q, tang, ks):
+                rows.append((float(sgn * kk), qq, tt * sgn))
+        rows.sort(key=lambda r: r[0])
+        # keep seeds within the wound's reach across e2
+        rows = [r for r in rows if vlo - p.line_space <= r[1][1] - j.offset[1] <= vhi + p.line_space]
+        if not rows:
+            j.skipped = f"wound {j.wound.index}: the initial dot array could not be walked"
+            continue
+        j.result["n_seeds"] = len(rows)
+        j.result["seed_ids"] = [r[0] for r in rows]
+        seed_pts = np.asarray([r[1] for r in rows])
+        seed_tan = np.asarray([r[2] for r in rows])
+        p_starts.append(seed_pts)
+        p_dirs.append(seed_tan)
+        p_meta.append((j, len(rows)))
+    if not p_meta:
+        return
+    sp2, sn2, ok2 = planner.snap(index, np.concatenate(p_starts))
+    tan = np.concatenate(p_dirs)
+    dirs = np.cross(tan, sn2)  # tangent x normal points along +e1 for a dot array along +e2
+    flip = dirs[:, 0] < 0
+    dirs[flip] *= -1
+    dirs /= np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-12)
+    # ---- 3. passes: marched column by column, all passes of all wounds together
+    per_job = []
+    k0 = 0
+    for j, n in p_meta:
+        reg, p = j.wound.region, j.params
+        ulo, uhi, vlo, vhi = reg.uv_bounds()
+        u_seed = sp2[k0:k0 + n, 0] - j.offset[0]
+        nf = np.ceil(4.0 * (uhi - u_seed + p.line_space) / p.point_space).astype(int) + 2
+        nb = np.ceil(4.0 * (u_seed - ulo + p.line_space) / p.point_space).astype(int) + 2
+        per_job.append((j, k0, n, nf, nb))
+        k0 += n
+    t1 = time.perf_counter()
+    march = _march(index, per_job, sp2, sn2, dirs)
+    t_pass = time.perf_counter() - t1
+
+    # ---- 4. clip, cut, link per wound
+    iterator = per_job
+    if progress is not None:
+        iterator = progress(per_job)
+    for j, k0, n, nf, nb in iterator:
+        p = j.params
+        level = p.indentation
+        segments = []
+        for i in range(n):
+            f, b = march.row(j, i, True), march.row(j, i, False)
+            poly = np.r_[b[::-1], f[1:]]
+            if len(poly) >= 2:
+                poly = _extend(j, poly, level, p.point_space, forward=True)
+                poly = _extend(j, poly, level, p.point_space, forward=False)
+            for pts, flags in _clip_pass(j, poly, level + 0.25 * INSIDE_TOL * p.width, p.point_space):
+                if len(pts) >= 1:
+                    segments.append((i, pts, flags))
+        if not segments:
+            j.skipped = (f"wound {j.wound.index} is smaller than the filament: no pass fits inside "
+                         f"the indented outline")
+            continue
+        strokes = _link(j, segments, p.point_space)
+        j.result["strokes_canon"] = strokes
+        j.result["walk_points"] = int(sum(len(s[1]) for s in segments))
+    # ---- 5. snap everything that did not come from the walk, in one call
+    pts_list, owners = [], []
+    for j in jobs:
+        if j.skipped is not None or "strokes_canon" not in j.result:
+            continue
+        for si, stroke in enumerate(j.result["strokes_canon"]):
+            for pi, (pts, pidx, is_con) in enumerate(stroke):
+                pts_list.append(pts)
+                owners.append((j, si, pi, pidx, is_con))
+    if not pts_list:
+        return
+    allp = np.concatenate(pts_list)
+    snp, snn, sok = planner.snap(index, allp)
+    # keep the snapped point unless snapping failed or pushed it outside the indented outline
+    k = 0
+    tol = INSIDE_TOL
+    per = {}
+    for (j, si, pi, pidx, is_con), pts in zip(owners, pts_list):
+        m = len(pts)
+        q, nq, okq = snp[k:k + m], snn[k:k + m], sok[k:k + m]
+        k += m
+        reg = j.wound.region
+        lvl = j.params.indentation - tol * j.params.width
+        good = okq & (reg.sdf_uv(q[:, :2] - j.offset[:2]) >= lvl)
+        q = np.where(good[:, None], q, pts)
+        if not good.all():  # fall back to the height-map normal for points the snap could not take
+            nq = np.where(good[:, None], nq, np.array([0.0, 0.0, 1.0]))
+        per.setdefault(id(j), (j, []))[1].append((si, q, nq, pidx, is_con))
+    for j, items in per.values():
+        P, N, PASS, STROKE, CON = [], [], [], [], []
+        for si, q, nq, pidx, is_con in items:
+            P.append(q)
+            N.append(nq)
+            PASS.append(np.full(len(q), pidx))
+            STROKE.append(np.full(len(q), si))
+            CON.append(np.full(len(q), is_con))
+        P = np.concatenate(P)
+        N = np.concatenate(N)
+        j.result["points"] = j.to_world(P)
+        nw = j.n_to_world(N)
+        j.result["normals"] = nw / np.linalg.norm(nw, axis=1, keepdims=True)
+        passes = np.concatenate(PASS)
+        # renumber passes 0.. in order across the wound
+        uniq = np.unique(passes)
+        j.result["pass"] = np.searchsorted(uniq, passes)
+        j.result["stroke"] = np.concatenate(STROKE)
+        j.result["connector"] = np.concatenate(CON)
+        j.result["canon"] = P
+    timing = dict(index_s=t_index, seed_walk_s=t_seed, pass_walk_s=t_pass, total_s=time.perf_counter() - t0)
+    for j in live:
+        j.result["timing"] = timing
+
+
+# ===================================================================== results
+@dataclass(eq=False)
+class WoundPlan:
+    """The fill path of one wound and its metrics (mm).
+
+    ``points (M, 3)``, ``normals (M, 3)`` (unit, away from the tissue), ``pass_id``
+    and ``stroke`` ``(M,)`` in path order; ``connector (M,)`` marks the turns
+    between passes. ``metrics`` holds the JSON fields (see :func:`plan_wounds`).
+    ``skipped`` is the reason when the wound could not be planned (no path).
+    """
+
+    wound: Wound
+    params: ZigzagParams | None
+    points: np.ndarray
+    normals: np.ndarray
+    pass_id: np.ndarray
+    stroke: np.ndarray
+    connector: np.ndarray
+    metrics: dict
+    skipped: str | None = None
+
+    def passes(self) -> list[np.ndarray]:
+        """The pass polylines (connectors excluded), in order across the wound."""
+        out = []
+        m = ~self.connector
+        for k in np.unique(self.pass_id[m]):
+            sel = m & (self.pass_id == k)
+            out.append(self.points[sel])
+        return out
+
+    def strokes(self) -> list[np.ndarray]:
+        """The continuously printed polylines (connectors included)."""
+        return [self.points[self.stroke == s] for s in np.unique(self.stroke)]
+
+    def stroke_normals(self) -> list[np.ndarray]:
+        """Normals matching :meth:`strokes`."""
+        return [self.normals[self.stroke == s] for s in np.unique(self.stroke)]
+
+
+def _metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True) -> dict:
+    w, p = plan.wound, plan.params
+    reg = w.region
+    d = w.describe()
+    sdf = reg.sdf_at(plan.points)
+    cov = _cov.coverage(reg, plan.strokes(), p.width, normals=plan.stroke_normals()) if cover else {}
+    passes = plan.passes()
+    # pass spacing is measured between passes of the same stroke side by side
+    spacing = _cov.pass_spacing(passes)
+    d.update(
+        area_mm2=cov.get("area_mm2", w.area_mm2),
+        coverage=cov.get("coverage"),
+        covered_area_mm2=cov.get("covered_area_mm2"),
+        gap_area_mm2=cov.get("gap_area_mm2"),
+        gap_fraction=cov.get("gap_fraction"),
+        overfill_area_mm2=cov.get("overfill_area_mm2"),
+        n_waypoints=int(len(plan.points)),
+        n_passes=int(len(passes)),
+        n_strokes=int(len(np.unique(plan.stroke))),
+        line_space=p.line_space,
+        point_space=p.point_space,
+        indentation=p.indentation,
+        width=p.width,
+        pass_spacing=spacing,
+        min_indent_margin_mm=float(np.min(sdf) - p.indentation) if len(sdf) else None,
+        time_s=float(elapsed),
+    )
+    return _finite(d)
+
+
+def _finite(obj):
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def plan_wounds(
+    wounds: list[Wound],
+    point_space="auto",
+    line_space=None,
+    indentation=None,
+    width=None,
+    strict: bool = False,
+    metrics: bool = True,
+    progress: bool | None = None,
+) -> list[WoundPlan]:
+    """Plan the zigzag fill of many wounds in one batched call (mm).
+
+    All passes of all wounds run through one padded, vmapped walk of the
+    planner (on the GPU when JAX has one); the wounds are laid out side by
+    side in their own tangent frames so that one surface index serves them
+    all.
+
+    Args:
+      wounds: from :func:`select_wounds` (any mix of clouds).
+      point_space: step along the passes (mm) or ``"auto"`` (Eq. 5).
+      line_space: spacing between passes (mm, default the width).
+      indentation: inward offset of the outline (mm, default width / 2).
+      width: filament width (mm, default 0.18).
+      strict: raise for any wound that cannot be planned (else it is skipped).
+      metrics: compute coverage metrics (the slow part for fine filaments).
+      progress: show a tqdm bar (None: only when it takes more than a second).
+    Returns:
+      One :class:`WoundPlan` per wound. ``metrics`` has at least ``area_mm2``,
+      ``coverage`` (S_e/S_d), ``gap_area_mm2``, ``overfill_area_mm2``,
+      ``n_waypoints``, ``n_passes``, ``line_space``, ``point_space``,
+      ``time_s`` (this wound's share of the batch time).
+    """
+    if not wounds:
+        raise JaxplanError("no wounds to plan")
+    t0 = time.perf_counter()
+    params, jobs_skip = [], []
+    for w in wounds:
+        try:
+            params.append(resolve_params(w, point_space, line_space, indentation, width))
+            jobs_skip.append(None)
+        except JaxplanError as exc:
+            if strict or len(wounds) == 1:
+                raise
+            params.append(None)
+            jobs_skip.append(str(exc))
+    ok = [i for i, s in enumerate(jobs_skip) if s is None]
+    jobs = [None] * len(wounds)
+    if ok:
+        prepared = _prepare([wounds[i] for i in ok], [params[i] for i in ok])
+        for i, j in zip(ok, prepared):
+            jobs[i] = j
+        bar = _progress_factory(progress, len(ok))
+        _plan_jobs(prepared, progress=bar)
+    elapsed = time.perf_counter() - t0
+    n_ok = max(sum(1 for j in jobs if j is not None and j.skipped is None), 1)
+    plans = []
+    bar = _progress_factory(progress, len(wounds), desc="coverage") if metrics else None
+    items = list(enumerate(wounds))
+    for i, w in (bar(items) if bar else items):
+        j = jobs[i]
+        reason = jobs_skip[i] if j is None else j.skipped
+        if reason is None and "points" not in j.result:
+            reason = f"wound {w.index}: no path could be planned"
+        if reason is not None:
+            if strict or len(wounds) == 1:
+                raise JaxplanError(reason)
+            plans.append(WoundPlan(w, params[i], np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int),
+                                   np.zeros(0, int), np.zeros(0, bool), _finite(dict(w.describe(), skipped=reason)),
+                                   skipped=reason))
+            continue
+        r = j.result
+        plan = WoundPlan(w, params[i], r["points"], r["normals"], r["pass"], r["stroke"], r["connector"], {})
+        plan.metrics = _metrics_for(plan, elapsed / n_ok, cover=metrics)
+        plan.metrics["timing"] = _finite(r.get("timing", {}))
+        plans.append(plan)
+    if all(p.skipped for p in plans):
+        raise JaxplanError("no wound could be planned: " + "; ".join(p.skipped for p in plans))
+    return plans
+
+
+def _progress_factory(progress, n, desc="planning wounds"):
+    if progress is False:
+        return None
+    from tqdm import tqdm
+
+    def bar(it):
+        return tqdm(it, total=n, desc=desc, unit="wound", delay=0.0 if progress else 1.0, leave=False)
+
+    return bar
+
+
+def plan_wound(
+    cloud: PointCloud,
+    labels: str | None = None,
+    point_space="auto",
+    line_space=None,
+    indentation=None,
+    width=None,
+    direction=None,
+    connect: float | None = None,
+    min_points: int = MIN_POINTS,
+    strict: bool = False,
+    metrics: bool = True,
+    progress: bool | None = None,
+) -> list[WoundPlan]:
+    """Select the wounds of ``cloud`` and plan a zigzag fill for each (mm).
+
+    See :func:`select_wounds` for ``labels``, ``connect``, ``min_points`` and
+    ``direction`` (a fixed principal direction, 3-vector) and
+    :func:`plan_wounds` for the rest. Returns one :class:`WoundPlan` per wound.
+    """
+    wounds, _ = select_wounds(cloud, labels=labels, connect=connect, min_points=min_points, direction=direction)
+    return plan_wounds(wounds, point_space, line_space, indentation, width, strict=strict, metrics=metrics,
+                       progress=progress)
+
+
+# ================================================================ projection
+def plan_projection(
+    wound: Wound,
+    point_space="auto",
+    line_space=None,
+    indentation=None,
+    width=None,
+    metrics: bool = True,
+) -> WoundPlan:
+    """The naive baseline: a planar zigzag over the wound's bounding box, projected.
+
+    The zigzag is designed in the wound's tangent plane (``e1``, ``e2``, the
+    projection direction is the mean normal ``n0``; +z for the built-in
+    models): lines along ``e1`` every ``line_space`` from the bounding box's
+    edge, clipped to the *planar* outline indented by ``indentation``, joined
+    end to end, then every waypoint is dropped along ``n0`` onto the surface
+    with :func:`jaxplan.planner.project_vertical`.
+    """
+    from . import planner
+
+    t0 = time.perf_counter()
+    p = resolve_params(wound, point_space, line_space, indentation, width)
+    reg = wound.region
+    [job] = _prepare([wound], [p])
+    rot = job.rot
+    cloud = PointCloud(job.local_pts + job.offset, normals=job.local_nrm, up=(0.0, 0.0, 1.0))
+    index = planner.SurfaceIndex.build(cloud, p.point_space)
+    # planar signed distance: distance transform only (no 3-D correction)
+    from scipy import ndimage
+
+    planar = np.where(reg.inside, ndimage.distance_transform_edt(reg.inside) * reg.cell - 0.5 * reg.cell,
+                      -(ndimage.distance_transform_edt(~reg.inside) * reg.cell - 0.5 * reg.cell))
+
+    def psdf(uv):
+        c = np.stack([(uv[:, 0] - reg.u0) / reg.cell, (uv[:, 1] - reg.v0) / reg.cell])
+        return ndimage.map_coordinates(planar, c, order=1, mode="nearest")
+
+    ulo, uhi, vlo, vhi = reg.uv_bounds()
+    lvl = p.indentation
+    vs = np.arange(vlo + p.indentation, vhi - p.indentation + 1e-9, p.line_space)
+    us = np.arange(ulo, uhi + p.point_space, p.point_space)
+    segments = []
+    for i, v in enumerate(vs):
+        line = np.c_[us, np.full(len(us), v)]
+        f = psdf(line) >= lvl
+        # sub-sample for crossings
+        n = SUBDIV
+        t = np.arange(n) / n
+        sub = np.r_[(line[:-1, None] + (line[1:] - line[:-1])[:, None] * t[None, :, None]).reshape(-1, 2), line[-1:]]
+        ins = psdf(sub) >= lvl + 1e-4
+        for s0, s1 in _runs(ins):
+            pts = []
+            if s0 > 0:
+                pts.append(_bisect(psdf, sub[s0:s0 + 1], sub[s0 - 1:s0], lvl + 1e-4)[0])
+            for vtx in range(int(math.ceil(s0 / n)), (s1 - 1) // n + 1):
+                pts.append(line[vtx])
+            if s1 < len(sub):
+                pts.append(_bisect(psdf, sub[s1 - 1:s1], sub[s1:s1 + 1], lvl + 1e-4)[0])
+            segments.append((i, np.asarray(pts)))
+    if not segments:
+        raise JaxplanError(f"wound {wound.index}: the planar zigzag has no line inside the indented outline")
+    # boustrophedon over lines in the plane with straight connectors
+    strokes, pass_ids, cons = [], [], []
+    used = np.zeros(len(segments), bool)
+    by = {}
+    for k, (i, _) in enumerate(segments):
+        by.setdefault(i, []).append(k)
+    while not used.all():
+        k = int(np.flatnonzero(~used)[0])
+        fwd = True
+        pts_s, pid_s, con_s = [], [], []
+        while True:
+            used[k] = True
+            i, pts = segments[k]
+            o = pts if fwd else pts[::-1]
+            pts_s.append(o)
+            pid_s.append(np.full(len(o), i))
+            con_s.append(np.zeros(len(o), bool))
+            best = None
+            for c in by.get(i + 1, []):
+                if not used[c]:
+                    s = segments[c][1][-1] if fwd else segments[c][1][0]
+                    d = np.linalg.norm(s - o[-1])
+                    if d <= 4 * p.line_space + 1.5 * p.point_space and (best is None or d < best[0]):
+                        best = (d, c)
+            if best is None:
+                break
+            k = best[1]
+            fwd = not fwd
+        strokes.append(np.concatenate(pts_s))
+        pass_ids.append(np.concatenate(pid_s))
+        cons.append(np.concatenate(con_s))
+    P, N, PASS, STROKE, CON = [], [], [], [], []
+    for s, (uv, pid, con) in enumerate(zip(strokes, pass_ids, cons)):
+        q, nq, ok = planner.project_vertical(index, uv + job.offset[:2])
+        P.append(q[ok])
+        N.append(nq[ok])
+        PASS.append(pid[ok])
+        STROKE.append(np.full(int(ok.sum()), s))
+        CON.append(con[ok])
+    P = np.concatenate(P)
+    pts = job.to_world(P)
+    nw = job.n_to_world(np.concatenate(N))
+    plan = WoundPlan(wound, p, pts, nw, np.concatenate(PASS), np.concatenate(STROKE), np.concatenate(CON), {})
+    plan.metrics = _metrics_for(plan, time.perf_counter() - t0, cover=metrics)
+    plan.metrics["method"] = "projection"
+    return plan
+
+
+# ====================================================================== output
+def write_outputs(plans: list[WoundPlan], out_dir, figures: bool = True, extra: dict | None = None) -> dict:
+    """Write DIR/wound_k.csv, wound_k.json, wound_k.png and summary.json; returns the summary."""
+    from pathlib import Path
+
+    from ._atomic import write_json, write_text
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for plan in plans:
+        k = plan.wound.index
+        m = dict(plan.metrics)
+        m.pop("timing", None) if False else None
+        if plan.skipped is None:
+            lines = ["x,y,z,nx,ny,nz,pass,stroke"]
+            for p, n, a, s in zip(plan.points, plan.normals, plan.pass_id, plan.stroke):
+                lines.append(f"{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},{n[0]:.6f},{n[1]:.6f},{n[2]:.6f},{int(a)},{int(s)}")
+            write_text(out / f"wound_{k}.csv", "\n".join(lines) + "\n")
+            m["csv"] = f"wound_{k}.csv"
+            if figures:
+                from .wound_figures import plot_wound
+
+                plot_wound(plan, out / f"wound_{k}.png")
+                m["figure"] = f"wound_{k}.png"
+        write_json(out / f"wound_{k}.json", _finite(m))
+        rows.append({key: m.get(key) for key in ("wound", "label", "area_mm2", "coverage", "gap_area_mm2",
+                                                 "overfill_area_mm2", "n_waypoints", "n_passes", "n_strokes",
+                                                 "time_s", "skipped", "csv", "figure")})
+    summary = dict(units="mm", n_wounds=len(plans), n_planned=sum(1 for p in plans if p.skipped is None),
+                   wounds=rows)
+    if plans and plans[0].params is not None:
+        summary["parameters"] = plans[0].params.as_dict()
+    if extra:
+        summary.update(extra)
+    write_json(out / "summary.json", _finite(summary))
+    return summary
+
+
+def table(plans: list[WoundPlan]) -> str:
+    """A printable table of the plans."""
+    head = f"{'wound':>5} {'area mm2':>9} {'coverage':>9} {'gap mm2':>8} {'overfill':>9} {'passes':>6} {'waypts':>7} {'time s':>7}"
+    lines = [head]
+    for p in plans:
+        m = p.metrics
+        if p.skipped:
+            lines.append(f"{p.wound.index:>5} skipped: {p.skipped}")
+            continue
+        lines.append(
+            f"{p.wound.index:>5} {m['area_mm2']:9.1f} {100 * (m['coverage'] or 0):8.2f}% {m['gap_area_mm2']:8.2f} "
+            f"{m['overfill_area_mm2']:9.2f} {m['n_passes']:6d} {m['n_waypoints']:7d} {m['time_s']:7.2f}"
+        )
+    return "\n".join(lines)
+
+
+def demo_wounds(out_dir, density: float = 6.0, width: float = 0.5, seed: int = 0) -> str:
+    """Plan every wound of the murine-back model, write the outputs under ``out_dir``, return a table.
+
+    The demo uses a 0.5 mm filament (line_space 0.5 mm) so that it runs in a
+    few seconds; the outputs are those of ``jaxplan wound`` (CSV, JSON and a
+    figure per wound, summary.json).
+    """
+    from .murine import murine_back
+
+    cloud, info = murine_back(density=density, noise=0.02, seed=seed)
+    plans = plan_wound(cloud, width=width)
+    write_outputs(plans, out_dir, extra=dict(model="murine-back", density=density, noise=0.02))
+    return "murine-back wounds (conformal zigzag, width %.2f mm):\n" % width + table(plans)

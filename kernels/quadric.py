@@ -1,0 +1,107 @@
+"""Least-squares quadric patches in a local frame (the paper's Eq. 1).
+
+A patch is the height function ``h = f(x, y)`` of a region of interest seen in
+a local orthonormal frame ``(e1, e2, e3)``, with ``e3`` along the surface
+normal. Before the fit the in-plane coordinates are centred and scaled
+(``u = (x - mu_x) / sd_x``, ``v = (y - mu_y) / sd_y``) so that the 6x6 normal
+equations stay well conditioned in float32; callers additionally express
+coordinates in units of the step length, so scanner coordinates of ~400 mm
+never enter the fit.
+
+All functions are pure, shape-static and safe under ``jit``/``vmap``/``grad``.
+Units: whatever the caller uses for the local coordinates (the planner passes
+millimetres divided by the step length).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+#: Ridge added to the normal equations, relative to the total weight.
+RIDGE = 1e-5
+
+
+class Quadric(NamedTuple):
+    """``h(x, y) = c0 u^2 + c1 v^2 + c2 u v + c3 u + c4 v + c5`` with ``u, v`` standardized."""
+
+    coef: jax.Array  # (6,)
+    mu: jax.Array  # (2,)
+    sd: jax.Array  # (2,)
+
+
+def frame(normal: jax.Array, direction: jax.Array) -> jax.Array:
+    """Rows ``(e1, e2, e3)`` of a right-handed frame: ``e3 = normal``, ``e1`` = ``direction`` made tangent.
+
+    Args:
+      normal: ``(3,)`` unit normal.
+      direction: ``(3,)`` travel direction, need not be tangent or unit.
+    Returns:
+      ``(3, 3)`` matrix whose rows are ``e1, e2 = e3 x e1, e3``.
+    """
+    n = normal / jnp.linalg.norm(normal)
+    d = direction - jnp.dot(direction, n) * n
+    e1 = d / jnp.maximum(jnp.linalg.norm(d), 1e-20)
+    e2 = jnp.cross(n, e1)
+    return jnp.stack([e1, e2, n])
+
+
+def _design(u: jax.Array, v: jax.Array) -> jax.Array:
+    return jnp.stack([u * u, v * v, u * v, u, v, jnp.ones_like(u)], axis=-1)
+
+
+def fit(local: jax.Array, weight: jax.Array) -> Quadric:
+    """Weighted least-squares quadric ``z = f(x, y)`` through local points.
+
+    Args:
+      local: ``(K, 3)`` points in the local frame (x, y in-plane, z height).
+      weight: ``(K,)`` non-negative weights; 0 excludes a point (padding).
+    Returns:
+      The fitted :class:`Quadric`. With fewer than six effective points the
+      ridge keeps the system solvable (curvature terms shrink towards zero).
+    """
+    w = weight.astype(local.dtype)
+    wsum = jnp.maximum(jnp.sum(w), 1e-12)
+    mu = jnp.sum(w[:, None] * local[:, :2], axis=0) / wsum
+    var = jnp.sum(w[:, None] * (local[:, :2] - mu) ** 2, axis=0) / wsum
+    sd = jnp.sqrt(jnp.maximum(var, 1e-8))
+    uv = (local[:, :2] - mu) / sd
+    a = _design(uv[:, 0], uv[:, 1])
+    aw = a * w[:, None]
+    ata = aw.T @ a + RIDGE * wsum * jnp.eye(6, dtype=local.dtype)
+    atb = aw.T @ local[:, 2]
+    coef = jnp.linalg.solve(ata, atb)
+    return Quadric(coef, mu, sd)
+
+
+def height(q: Quadric, x: jax.Array, y: jax.Array) -> jax.Array:
+    """Height ``f(x, y)`` of the patch at local in-plane coordinates."""
+    u = (x - q.mu[0]) / q.sd[0]
+    v = (y - q.mu[1]) / q.sd[1]
+    return _design(u, v) @ q.coef
+
+
+def gradient(q: Quadric, x: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """Partial derivatives ``(df/dx, df/dy)`` at local in-plane coordinates."""
+    c = q.coef
+    u = (x - q.mu[0]) / q.sd[0]
+    v = (y - q.mu[1]) / q.sd[1]
+    fu = 2.0 * c[0] * u + c[2] * v + c[3]
+    fv = 2.0 * c[1] * v + c[2] * u + c[4]
+    return fu / q.sd[0], fv / q.sd[1]
+
+
+def normal(q: Quadric, x: jax.Array, y: jax.Array) -> jax.Array:
+    """Unit normal ``(-f_x, -f_y, 1) / |.|`` of the patch in the local frame (points to +z side)."""
+    fx, fy = gradient(q, x, y)
+    n = jnp.stack([-fx, -fy, jnp.ones_like(fx)], axis=-1)
+    return n / jnp.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def residual_rms(q: Quadric, local: jax.Array, weight: jax.Array) -> jax.Array:
+    """Weighted RMS of ``z - f(x, y)`` over the fitted points (fit quality)."""
+    r = local[:, 2] - height(q, local[:, 0], local[:, 1])
+    w = weight.astype(local.dtype)
+    return jnp.sqrt(jnp.sum(w * r * r) / jnp.maximum(jnp.sum(w), 1e-12))

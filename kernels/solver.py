@@ -1,0 +1,178 @@
+"""The per-step constrained solve on a quadric patch, exact in chord length.
+
+The walk needs, at every waypoint ``SP`` (the local origin), the point ``X`` on
+the fitted quadric that minimizes Eq. (4)'s step objective: relative chord
+error to ``stp`` plus the cosine error of the angle at ``SP`` against the
+planar angle. We parameterize candidates by their heading ``phi`` in the
+tangent plane and place each one on the quadric *at chord length exactly
+stp* (a few Newton steps on the radius), so the shape term is zero by
+construction and the solve reduces to one dimension:
+
+* where the planar angle is attainable (every corner), the cosine term has a
+  simple root; it is bracketed on the side of the signed planar turn (the
+  cosine alone cannot tell a left turn from a right turn) and found to float
+  precision by multisection;
+* where it is not attainable (straight runs on curved surfaces: the straightest
+  continuation still bends), the minimizer is the heading of smallest cosine,
+  found as the root of ``d cos / d phi`` (exact, by the implicit function
+  theorem on the chord constraint), which is first
+  order, so the heading does not drift although the objective is second order
+  there (``|cos + 1| ~ delta^2 / 2``).
+
+Either way the returned point minimizes the same objective as a general
+constrained solver, which on these problems reaches the chord constraint
+with zero shape error too. Each multisection round evaluates ``K`` candidate
+headings at once with ``jax.vmap``.
+
+Units: everything is in *step units* (local coordinates divided by stp), so
+the target chord is 1.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from . import quadric as qd
+
+#: Candidate headings evaluated together in one multisection round.
+SEEDS = 48
+#: Multisection rounds; the bracket shrinks by (SEEDS - 1) per round and the
+#: last bracket is closed by linear interpolation (error ~ bracket^2).
+ROUNDS = 3
+#: Newton iterations for the chord radius.
+NEWTON = 6
+#: Widest heading (radians, either side of the ROI direction) the root is sought in.
+MAX_HEADING = 1.25
+
+
+def point_at(q: qd.Quadric, phi: jax.Array) -> jax.Array:
+    """The point on patch ``q`` at heading ``phi`` and chord length 1 from the origin.
+
+    Solves ``r^2 + f(r cos phi, r sin phi)^2 = 1`` for the in-plane radius ``r``
+    by Newton's method from ``r = 1``.
+
+    Returns:
+      ``(3,)`` local coordinates ``(r cos phi, r sin phi, f)``.
+    """
+    c, s = jnp.cos(phi), jnp.sin(phi)
+
+    def newton(_, r):
+        x, y = r * c, r * s
+        h = qd.height(q, x, y)
+        fx, fy = qd.gradient(q, x, y)
+        g = r * r + h * h - 1.0
+        dg = 2.0 * r + 2.0 * h * (fx * c + fy * s)
+        r = r - g / jnp.where(jnp.abs(dg) > 1e-6, dg, 1e-6)
+        return jnp.clip(r, 0.05, 1.0)
+
+    r = jax.lax.fori_loop(0, NEWTON, newton, jnp.ones_like(phi))
+    x, y = r * c, r * s
+    return jnp.stack([x, y, qd.height(q, x, y)])
+
+
+def cos_at(q: qd.Quadric, previous: jax.Array, phi: jax.Array) -> jax.Array:
+    """Cosine of the angle at the origin between ``previous`` and the candidate at ``phi``."""
+    return cos_and_slope(q, previous, phi)[0]
+
+
+def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """The cosine of :func:`cos_at` and its derivative with respect to ``phi``.
+
+    The derivative is exact for the converged chord radius ``r(phi)``
+    (implicit function theorem on ``r^2 + f^2 = 1``), so it needs no
+    differentiation through the Newton iterations.
+    """
+    x = point_at(q, phi)
+    c, s = jnp.cos(phi), jnp.sin(phi)
+    r = jnp.sqrt(x[0] ** 2 + x[1] ** 2)
+    fx, fy = qd.gradient(q, x[0], x[1])
+    h = x[2]
+    g_r = 2.0 * r + 2.0 * h * (fx * c + fy * s)
+    g_phi = 2.0 * h * r * (fy * c - fx * s)
+    dr = -g_phi / jnp.where(jnp.abs(g_r) > 1e-6, g_r, 1e-6)
+    dx = dr * c - r * s
+    dy = dr * s + r * c
+    dxyz = jnp.stack([dx, dy, fx * dx + fy * dy])
+    npv = jnp.maximum(jnp.linalg.norm(previous), 1e-30)
+    nx = jnp.maximum(jnp.linalg.norm(x), 1e-30)
+    px = jnp.dot(previous, x)
+    cosv = px / (npv * nx)
+    slope = jnp.dot(previous, dxyz) / (npv * nx) - px * jnp.dot(x, dxyz) / (npv * nx ** 3)
+    return cosv, slope
+
+
+def _multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
+    """Bracket a sign change of ``fn`` on ``[lo, hi]`` down to float precision.
+
+    In the first round the sign change nearest ``prefer`` is kept; if there is
+    none the grid point of smallest ``|fn|`` is returned. The final bracket is
+    closed by linear interpolation.
+    """
+    t = jnp.linspace(0.0, 1.0, k)
+
+    def one_round(carry, first):
+        lo, hi, _, _ = carry
+        xs = lo + (hi - lo) * t
+        vs = jax.vmap(fn)(xs)
+        change = (jnp.sign(vs[:-1]) * jnp.sign(vs[1:])) <= 0
+        mid = 0.5 * (xs[:-1] + xs[1:])
+        rank = jnp.where(first, jnp.abs(mid - prefer), jnp.arange(k - 1, dtype=xs.dtype))
+        i = jnp.argmin(jnp.where(change, rank, jnp.inf))
+        any_change = jnp.any(change)
+        j = jnp.argmin(jnp.abs(vs))
+        new = (
+            jnp.where(any_change, xs[i], xs[j]),
+            jnp.where(any_change, xs[i + 1], xs[j]),
+            jnp.where(any_change, vs[i], vs[j]),
+            jnp.where(any_change, vs[i + 1], vs[j]),
+        )
+        return new, None
+
+    firsts = jnp.arange(rounds) == 0
+    zero = jnp.zeros_like(lo)
+    (lo, hi, flo, fhi), _ = jax.lax.scan(one_round, (lo, hi, zero, zero), firsts)
+    denom = fhi - flo
+    safe = jnp.abs(denom) > 0
+    w = jnp.where(safe, -flo / jnp.where(safe, denom, 1.0), 0.5)
+    return lo + jnp.clip(w, 0.0, 1.0) * (hi - lo)
+
+
+def straightest_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array) -> jax.Array:
+    """Heading of smallest cosine (the straightest continuation), near ``-turn``.
+
+    ``-turn`` is where the incoming direction points in the ROI frame, which is
+    rotated by the planar turn.
+    """
+    fc = lambda p: cos_at(q, previous, p)
+    dfc = lambda p: cos_and_slope(q, previous, p)[1]
+    # coarse argmin of the cosine itself, then the root of its derivative around it
+    span = 0.6
+    xs = -turn + span * jnp.linspace(-1.0, 1.0, SEEDS)
+    i = jnp.argmin(jax.vmap(fc)(xs))
+    lo = xs[jnp.maximum(i - 1, 0)]
+    hi = xs[jnp.minimum(i + 1, SEEDS - 1)]
+    return _multisect(dfc, lo, hi, xs[i], rounds=ROUNDS - 1)
+
+
+def solve_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previous: jax.Array) -> jax.Array:
+    """Heading (radians, in the ROI frame) of the Eq. (4) minimizer at chord 1.
+
+    Args:
+      q: quadric patch of the ROI, local frame with ``e1`` along the planar-turned
+        travel direction.
+      previous: ``(3,)`` local coordinates of the previous waypoint.
+      turn: signed planar turn (radians, + = left) at the current waypoint.
+      has_previous: False at a path's first step, where only the chord counts
+        and the heading is the start direction (0).
+    """
+    cos_target = -jnp.cos(turn)
+    phi_s = straightest_heading(q, previous, turn)
+    c_min = cos_at(q, previous, phi_s)
+    left = turn >= 0
+    lo = jnp.where(left, jnp.maximum(phi_s, -MAX_HEADING), jnp.maximum(phi_s - jnp.pi + 1e-3, -MAX_HEADING))
+    hi = jnp.where(left, jnp.minimum(phi_s + jnp.pi - 1e-3, MAX_HEADING), jnp.minimum(phi_s, MAX_HEADING))
+    g = lambda p: cos_at(q, previous, p) - cos_target
+    phi_root = _multisect(g, lo, hi, jnp.zeros_like(turn))
+    phi = jnp.where(cos_target <= c_min, phi_s, phi_root)
+    return jnp.where(has_previous, phi, 0.0)

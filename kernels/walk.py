@@ -1,0 +1,163 @@
+"""One conformal step and the walk along a whole path (``lax.scan``), pure JAX.
+
+A step (the paper's Section 2.1) from the current waypoint ``o`` with unit
+normal ``n`` and incoming tangent direction ``e_in``:
+
+1. the travel direction ``d`` is ``e_in`` turned by the signed planar turn about ``n``;
+2. the region of interest is the ``l x w = stp x stp/2`` rectangle ahead of
+   ``o`` along ``d`` in the tangent plane (within ``BAND * stp`` of it along the
+   normal), grown by up to ``max(GROWTH)`` when it holds fewer than six points or
+   none near its far end;
+3. a quadric is fitted to it in the local frame ``(d, n x d, n)``, in step units;
+4. the next waypoint is the Eq. (4) minimizer on that quadric
+   (:func:`kernels.solver.solve_heading`), and its normal the quadric's.
+
+A step *fails* (the walk has left the cloud) when no ROI level qualifies or the
+solution is farther than ``0.5 stp`` from every cloud point: the walk never
+invents waypoints in empty space.
+
+Units: millimetres relative to the grid origin; turns in radians.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from . import neighbors, quadric as qd, solver
+
+#: ROI length factors tried in turn (ROI width is always half the length).
+GROWTH = (1.0, 1.25, 1.5, 2.0)
+#: Half-thickness of the ROI slab along the normal, in step units.
+BAND = 1.0
+#: Fewest points a quadric is fitted to.
+MIN_ROI = 6
+#: The ROI must hold a point at least this far from the waypoint (step units).
+REACH = 0.7
+#: Where the neighbourhood query is centred ahead of the waypoint (step units).
+QUERY_AHEAD = 0.75
+#: Grid cells must be at least this many step lengths wide to contain the ROI.
+CELL_PER_STEP = 1.3
+
+
+class State(NamedTuple):
+    """Carry of the walk (all per pass)."""
+
+    point: jax.Array  # (3,) current waypoint
+    direction: jax.Array  # (3,) incoming tangent direction
+    normal: jax.Array  # (3,) unit normal at point
+    previous: jax.Array  # (3,) previous waypoint
+    has_previous: jax.Array  # () bool
+    alive: jax.Array  # () bool
+    segment: jax.Array  # () int32
+
+
+class StepInput(NamedTuple):
+    """Per-step inputs of the walk."""
+
+    turn: jax.Array  # () signed planar turn at the current waypoint, rad
+    stp: jax.Array  # () chord length of this step, mm (0 = padding)
+    restart_point: jax.Array  # (3,) where to restart if the walk is dead (projection of the next planar point)
+    restart_normal: jax.Array  # (3,)
+    restart_direction: jax.Array  # (3,) planar direction of the segment ending at the restart point
+    restart_ok: jax.Array  # () bool
+
+
+def _tangent(v, n):
+    t = v - jnp.dot(v, n) * n
+    return t / jnp.maximum(jnp.linalg.norm(t), 1e-20)
+
+
+class Roi(NamedTuple):
+    """The fitted region of interest of one step (step units, local frame)."""
+
+    rot: jax.Array  # (3, 3) rows e1 (travel direction), e2, e3 (normal)
+    quad: qd.Quadric  # the ROI's quadric patch
+    local: jax.Array  # (K, 3) candidate points in the local frame
+    valid: jax.Array  # (K,) candidate slots holding a cloud point
+    mask: jax.Array  # (K,) candidates inside the chosen ROI level
+    ok: jax.Array  # () some ROI level has enough points reaching far enough
+
+
+def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp) -> Roi:
+    """Steps 1-3 of the module doc: travel direction, ROI, quadric fit.
+
+    Args:
+      point: ``(3,)`` current waypoint, mm (grid frame).
+      direction: ``(3,)`` incoming travel direction (made tangent here).
+      normal: ``(3,)`` unit surface normal at ``point``.
+      turn: signed planar turn at ``point``, rad.
+      stp: chord length of the step, mm.
+    """
+    n = normal
+    e_in = _tangent(direction, n)
+    d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(n, e_in)
+    rot = qd.frame(n, d)
+    pts, valid = neighbors.gather(grid, point + QUERY_AHEAD * stp * rot[0], cap)
+    loc = ((pts - point) @ rot.T) / stp
+    g = jnp.array(GROWTH, dtype=loc.dtype)[:, None]
+    inside = (
+        valid[None, :]
+        & (loc[None, :, 0] >= 0.0)
+        & (loc[None, :, 0] <= g)
+        & (jnp.abs(loc[None, :, 1]) <= 0.25 * g)
+        & (jnp.abs(loc[None, :, 2]) <= BAND)
+    )
+    count = jnp.sum(inside, axis=1)
+    reach = jnp.max(jnp.where(inside, jnp.linalg.norm(loc, axis=1)[None, :], -1.0), axis=1)
+    level_ok = (count >= MIN_ROI) & (reach >= REACH)
+    mask = inside[jnp.argmax(level_ok)]
+    return Roi(rot, qd.fit(loc, mask), loc, valid, mask, jnp.any(level_ok))
+
+
+def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp):
+    """One conformal step (see the module doc).
+
+    Returns:
+      ``(next_point (3,), next_normal (3,), ok (), roi_count ())``; ``ok`` is False
+      where the walk has left the cloud.
+    """
+    roi = roi_fit(grid, cap, point, direction, normal, turn, stp)
+    prev_loc = ((previous - point) @ roi.rot.T) / stp
+    phi = solver.solve_heading(roi.quad, prev_loc, turn, has_previous)
+    x = solver.point_at(roi.quad, phi)
+    n_loc = qd.normal(roi.quad, x[0], x[1])
+    nearest = jnp.min(jnp.where(roi.valid, jnp.sum((roi.local - x) ** 2, axis=1), jnp.inf))
+    ok = roi.ok & jnp.all(jnp.isfinite(x)) & (nearest <= 0.25)
+    return point + stp * (x @ roi.rot), n_loc @ roi.rot, ok, jnp.sum(roi.mask)
+
+
+def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput):
+    """Walk one pass: ``lax.scan`` of :func:`step` over ``inputs`` (leading axis = steps).
+
+    A failed step marks its waypoint invalid and kills the walk; a dead walk
+    restarts at the next step whose ``restart_ok`` is set (a new segment).
+
+    Returns:
+      ``(final_state, (points (L, 3), normals (L, 3), valid (L,), segment (L,), roi_count (L,)))``
+      for the waypoints after each step (the start point is not repeated); the
+      final state continues the walk in a next call (long paths run in chunks).
+    """
+
+    def body(s: State, inp: StepInput):
+        active = inp.stp > 0
+        stp = jnp.where(active, inp.stp, 1.0)
+        x, nx, ok, count = step(grid, cap, s.point, s.direction, s.normal, s.previous, s.has_previous, inp.turn, stp)
+        advance = s.alive & ok & active
+        restart = (~advance) & active & inp.restart_ok
+        new_dir_adv = _tangent(x - s.point, nx)
+        point = jnp.where(advance, x, jnp.where(restart, inp.restart_point, s.point))
+        normal = jnp.where(advance, nx, jnp.where(restart, inp.restart_normal, s.normal))
+        direction = jnp.where(advance, new_dir_adv, jnp.where(restart, inp.restart_direction, s.direction))
+        previous = jnp.where(advance, s.point, s.previous)
+        has_previous = jnp.where(advance, True, jnp.where(restart, False, s.has_previous))
+        alive = advance | restart | (s.alive & ~active)
+        segment = s.segment + jnp.where(restart, 1, 0)
+        new = State(point, direction, normal, previous, has_previous, alive, segment)
+        out = (point, normal, advance | restart, segment, count)
+        return new, out
+
+    final, outs = jax.lax.scan(body, start, inputs)
+    return final, outs

@@ -1,0 +1,326 @@
+"""Batched damped-least-squares inverse kinematics for the nozzle, warm-started along the path.
+
+Why not ``pytorch_kinematics.PseudoInverseIK`` as is: it solves for a full 6-D
+pose, but an axisymmetric needle leaves the roll about its axis free and the
+paper's tolerance cone leaves the axis free inside the cone. So the iteration
+here is our own damped least squares (Levenberg-Marquardt damping) built on
+pytorch-kinematics' batched forward kinematics and geometric Jacobian
+(``SerialChain.forward_kinematics_tensor`` / ``jacobian_tensor``):
+
+* task (5 rows): TCP position (3) and the nozzle axis (2: the rotation that
+  brings the TCP z axis into the allowed cone, expressed in the TCP x/y axes);
+  the roll about the nozzle is not constrained;
+* ``dq = J^T (J J^T + lambda^2 I)^-1 e`` with
+  ``lambda^2 = damping^2 + lm * |e|^2`` and at most ``max_step`` rad per joint;
+* the redundancy (7 joints, 5 task rows) is spent in the null space
+  ``(I - J^+ J)`` on staying near a reference posture (continuity: every
+  waypoint is pulled towards the same posture, so neighbours get neighbouring
+  solutions) and away from joint limits;
+* joints are clamped to their limits after every step (projected DLS).
+
+Lengths: the public functions take and return **millimetres**; internally the
+chain works in metres. Angles are radians unless a name ends in ``_deg``.
+Everything is deterministic (the random restarts of :func:`seed_posture` use
+a fixed ``torch.Generator`` seed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from .arm import DTYPE, Arm
+
+#: Length that converts a nozzle-axis error (rad) into the position scale (m) of the task.
+ROT_SCALE_M = 0.2
+
+
+@dataclass
+class IKResult:
+    """Per-target IK outcome.
+
+    Attributes:
+      q: ``(N, dof)`` joint angles, rad (the best iterate for each target).
+      tcp: ``(N, 4, 4)`` TCP poses reached, base frame, mm.
+      position_error_mm: ``(N,)`` distance of the TCP from its target, mm.
+      axis_excess_deg: ``(N,)`` how far the nozzle axis lies outside the allowed
+        cone around the target direction, degrees (0 when inside).
+      converged: ``(N,)`` both errors below tolerance.
+      iterations: iterations run.
+    """
+
+    q: np.ndarray
+    tcp: np.ndarray
+    position_error_mm: np.ndarray
+    axis_excess_deg: np.ndarray
+    converged: np.ndarray
+    iterations: int
+
+
+def _t(x) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=DTYPE)
+
+
+def tcp_pose_and_jacobian(arm: Arm, tcp_m: torch.Tensor, q: torch.Tensor, need_jacobian: bool = True):
+    """TCP poses ``(B, 4, 4)`` (metres) and the TCP geometric Jacobian ``(B, 6, dof)``.
+
+    The flange Jacobian from pytorch-kinematics is shifted to the tool tip:
+    ``J_v,tcp = J_v + J_w x delta`` with ``delta`` the flange -> TCP offset in
+    the base frame.
+    """
+    all_T = arm.fk_all(q)
+    T_ee = all_T[arm.chain._serial_eef_frame_idx]
+    T = T_ee @ tcp_m
+    if not need_jacobian:
+        return T, None
+    J = arm.chain.jacobian_tensor(q, all_transforms=all_T)
+    delta = (T[:, :3, 3] - T_ee[:, :3, 3]).unsqueeze(-1).expand(-1, -1, J.shape[-1])
+    Jv = J[:, :3] + torch.cross(J[:, 3:], delta, dim=1)
+    return T, torch.cat([Jv, J[:, 3:]], dim=1)
+
+
+def axis_error(z: torch.Tensor, d: torch.Tensor, allow: torch.Tensor):
+    """Rotation vector (B, 3) that brings axis ``z`` to within ``allow`` rad of ``d``, and its angle."""
+    c = torch.cross(z, d, dim=1)
+    s = c.norm(dim=1)
+    phi = torch.atan2(s, (z * d).sum(dim=1))
+    excess = torch.clamp(phi - allow, min=0.0)
+    k = c / torch.clamp(s, min=1e-12).unsqueeze(1)
+    # antiparallel: any perpendicular axis will do
+    anti = (s < 1e-9) & (phi > 1.0)
+    if anti.any():
+        alt = torch.cross(z, torch.tensor([1.0, 0, 0], dtype=z.dtype).expand_as(z), dim=1)
+        alt2 = torch.cross(z, torch.tensor([0, 1.0, 0], dtype=z.dtype).expand_as(z), dim=1)
+        alt = torch.where(alt.norm(dim=1, keepdim=True) > 0.1, alt, alt2)
+        k = torch.where(anti.unsqueeze(1), alt / alt.norm(dim=1, keepdim=True), k)
+    return k * excess.unsqueeze(1), excess
+
+
+def solve_ik(arm: Arm, tcp_mm: np.ndarray, targets_mm, directions, q_init, q_ref=None,
+             allow_rad=0.0, max_iter: int = 100, pos_tol_mm: float = 0.05, rot_tol_deg: float = 0.05,
+             damping: float = 1e-3, lm: float = 0.1, max_step: float = 0.3,
+             null_gain: float = 0.3, limit_zone_deg: float = 15.0, limit_gain: float = 0.5,
+             clamp_margin_rad: float = 0.0, min_iter: int = 20, patience: int = 10,
+             stop_fraction: float = 1.0) -> IKResult:
+    """Batched DLS IK: put the TCP on ``targets_mm`` with its z axis within ``allow_rad`` of ``directions``.
+
+    Args:
+      arm, tcp_mm: the arm and its flange -> TCP transform (mm).
+      targets_mm: ``(N, 3)`` TCP positions in the base frame, mm.
+      directions: ``(N, 3)`` unit nozzle directions (TCP z axis).
+      q_init: ``(N, dof)`` or ``(dof,)`` starting joint angles (rad): the warm start.
+      q_ref: posture the null-space term pulls towards (default ``q_init``).
+      allow_rad: scalar or ``(N,)`` cone half-angle within which the axis is free.
+      max_iter: iteration cap; the loop stops early once every target converged.
+      pos_tol_mm, rot_tol_deg: convergence tolerances.
+      damping, lm: DLS damping ``lambda^2 = damping^2 + lm |e|^2`` (task in metres).
+      max_step: largest joint change per iteration, rad.
+      null_gain, limit_zone_deg, limit_gain: null-space posture pull and the
+        joint-limit repulsion that starts ``limit_zone_deg`` from a limit.
+      clamp_margin_rad: joints are kept this far inside their limits.
+      min_iter: iterations run even when every target has converged, so the
+        null-space term settles the posture (smooth postures along a path).
+      patience: a target whose error has not dropped by 1 micrometre over this
+        many iterations counts as stalled (unreachable); the loop ends when every
+        target has converged or stalled.
+      stop_fraction: also end once this fraction of the targets has converged
+        (used by :func:`seed_posture`, which needs only some of its restarts).
+    """
+    targets = _t(targets_mm) / 1000.0
+    d = _t(directions)
+    B = targets.shape[0]
+    n = arm.n_dof
+    q = _t(q_init)
+    q = (q.expand(B, n) if q.dim() == 1 else q).clone()
+    qr = q.clone() if q_ref is None else _t(q_ref).expand(B, n).clone()
+    allow = _t(allow_rad).expand(B) if np.ndim(allow_rad) == 0 else _t(allow_rad)
+    tcp = _t(tcp_mm).clone()
+    tcp[:3, 3] /= 1000.0
+    lo = _t(arm.lower) + clamp_margin_rad
+    hi = _t(arm.upper) - clamp_margin_rad
+    half = 0.5 * (hi - lo)
+    zone = min(math.radians(limit_zone_deg), float(half.min()) * 0.5)
+    q = torch.minimum(torch.maximum(q, lo), hi)
+    eye = torch.eye(n, dtype=DTYPE)
+    pos_tol = pos_tol_mm / 1000.0
+    rot_tol = math.radians(rot_tol_deg)
+
+    best_q = q.clone()
+    best_err = torch.full((B,), math.inf, dtype=DTYPE)
+    best_pos = torch.full((B,), math.inf, dtype=DTYPE)
+    best_rot = torch.full((B,), math.inf, dtype=DTYPE)
+    mark_err = torch.full((B,), math.inf, dtype=DTYPE)
+    stall = torch.zeros(B, dtype=torch.long)
+    it = 0
+    with torch.no_grad():
+        for it in range(1, max_iter + 1):
+            T, J = tcp_pose_and_jacobian(arm, tcp, q)
+            ep = targets - T[:, :3, 3]
+            w, excess = axis_error(T[:, :3, 2], d, allow)
+            x_ax, y_ax = T[:, :3, 0], T[:, :3, 1]
+            er = torch.stack([(x_ax * w).sum(1), (y_ax * w).sum(1)], dim=1)
+            Jw = J[:, 3:]
+            Jr = torch.stack([(x_ax.unsqueeze(-1) * Jw).sum(1), (y_ax.unsqueeze(-1) * Jw).sum(1)], dim=1)
+            Jt = torch.cat([J[:, :3], ROT_SCALE_M * Jr], dim=1)  # (B, 5, n)
+            e = torch.cat([ep, ROT_SCALE_M * er], dim=1)  # (B, 5)
+            pos_err = ep.norm(dim=1)
+            err = pos_err + ROT_SCALE_M * excess
+            now_ok = (pos_err < pos_tol) & (excess < rot_tol)
+            better = (err < best_err) & ~((best_pos < pos_tol) & (best_rot < rot_tol)) | now_ok
+            best_q = torch.where(better.unsqueeze(1), q, best_q)
+            best_err = torch.where(better, err, best_err)
+            best_pos = torch.where(better, pos_err, best_pos)
+            best_rot = torch.where(better, excess, best_rot)
+            done = (best_pos < pos_tol) & (best_rot < rot_tol)
+            progressed = best_err < mark_err - 1e-6
+            mark_err = torch.where(progressed, best_err, mark_err)
+            stall = torch.where(progressed, torch.zeros_like(stall), stall + 1)
+            if it >= min_iter and (bool((done | (stall >= patience)).all())
+                                   or float(done.to(DTYPE).mean()) >= stop_fraction):
+                break
+            lam2 = damping ** 2 + lm * (e * e).sum(1)
+            A = Jt @ Jt.transpose(1, 2) + lam2.view(B, 1, 1) * torch.eye(5, dtype=DTYPE)
+            Jpinv = Jt.transpose(1, 2) @ torch.linalg.inv(A)  # (B, n, 5)
+            dq = (Jpinv @ e.unsqueeze(-1)).squeeze(-1)
+            # null space: posture pull + joint-limit repulsion
+            g = -null_gain * (q - qr)
+            m_lo, m_hi = q - lo, hi - q
+            g = g + limit_gain * (torch.clamp(zone - m_lo, min=0) - torch.clamp(zone - m_hi, min=0)) / zone
+            Nproj = eye - Jpinv @ Jt
+            dq = dq + (Nproj @ g.unsqueeze(-1)).squeeze(-1)
+            scale = torch.clamp(dq.abs().amax(dim=1, keepdim=True) / max_step, min=1.0)
+            q = q + dq / scale
+            q = torch.minimum(torch.maximum(q, lo), hi)
+        T, _ = tcp_pose_and_jacobian(arm, tcp, best_q, need_jacobian=False)
+        ep = (targets - T[:, :3, 3]).norm(dim=1)
+        _, excess = axis_error(T[:, :3, 2], d, allow)
+    Tmm = T.numpy().copy()
+    Tmm[:, :3, 3] *= 1000.0
+    pos_mm = ep.numpy() * 1000.0
+    exc_deg = np.degrees(excess.numpy())
+    return IKResult(q=best_q.numpy().copy(), tcp=Tmm, position_error_mm=pos_mm, axis_excess_deg=exc_deg,
+                    converged=(pos_mm < pos_tol_mm) & (exc_deg < rot_tol_deg), iterations=it)
+
+
+def joint_margin(arm: Arm, q: np.ndarray) -> np.ndarray:
+    """``(N,)`` smallest distance of any joint to its limit, rad (negative = outside)."""
+    q = np.atleast_2d(q)
+    return np.min(np.minimum(q - arm.lower, arm.upper - q), axis=1)
+
+
+def seed_posture(arm: Arm, tcp_mm, target_mm, direction, n_starts: int = 48, seed: int = 0,
+                 allow_rad: float = 0.0, extra=None) -> tuple[np.ndarray, bool]:
+    """A good starting posture for one target: random restarts, best joint margin wins.
+
+    Deterministic (``torch.Generator`` seeded with ``seed``). The starts are
+    the middle of the joint ranges, ``extra`` postures if given, and
+    ``n_starts`` uniform samples inside the central 80 % of each joint range.
+    Among the converged solutions the one with the largest (smallest + mean)
+    relative joint margin wins (relative margin: 1 at mid-range, 0 at a limit).
+    Returns ``(q, converged)``; when none converged, the one closest to the target.
+    """
+    gen = torch.Generator().manual_seed(seed)
+    lo, hi = arm.lower, arm.upper
+    u = torch.rand((n_starts, arm.n_dof), generator=gen, dtype=DTYPE).numpy()
+    starts = [arm.mid()[None]]
+    if extra is not None:
+        starts.append(np.atleast_2d(extra))
+    starts.append(lo + (hi - lo) * (0.1 + 0.8 * u))
+    Q0 = np.concatenate(starts)
+    k = len(Q0)
+    res = solve_ik(arm, tcp_mm, np.repeat(np.atleast_2d(target_mm), k, 0), np.repeat(np.atleast_2d(direction), k, 0),
+                   Q0, q_ref=np.repeat(arm.mid()[None], k, 0), allow_rad=allow_rad, max_iter=150,
+                   stop_fraction=0.25)
+    if res.converged.any():
+        half = 0.5 * (hi - lo)
+        rel = np.minimum(res.q - lo, hi - res.q) / half  # 1 at mid-range, 0 at a limit
+        score = np.where(res.converged, rel.min(axis=1) + rel.mean(axis=1), -np.inf)
+        i = int(np.argmax(score))
+        return res.q[i], True
+    i = int(np.argmin(res.position_error_mm + res.axis_excess_deg))
+    return res.q[i], False
+
+
+@dataclass
+class PathIK:
+    """IK along a whole path. ``result`` holds the per-waypoint solution;
+    ``seed`` the posture every waypoint started from; ``allow_rad`` the cone
+    each waypoint was finally solved with (0: tracked the planned direction),
+    ``directions`` the axis of that cone (planned direction or negative normal)."""
+
+    result: IKResult
+    seed: np.ndarray
+    allow_rad: np.ndarray
+    directions: np.ndarray = None  # cone axis each waypoint was solved about
+
+
+def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed=None,
+               jump_bound_deg: float = 10.0, passes=None, max_iter: int = 100, pos_tol_mm: float = 0.05,
+               n_starts: int = 48, seed: int = 0, normals=None) -> PathIK:
+    """Solve every waypoint of a path at once, warm-started along the path.
+
+    1. Seed: random-restart IK (:func:`seed_posture`) at the waypoint nearest the
+       path centroid, unless ``q_seed`` is given.
+    2. Batched DLS for all waypoints from the seed, every one pulled towards the
+       seed posture in the null space (neighbouring targets -> neighbouring postures).
+    3. Cone relaxation: waypoints that fail with the planned nozzle direction are
+       solved again with the axis free inside 0.98 of the cone ``cone_rad``
+       around the negative surface normal (``normals``, unit, pointing away
+       from the tissue; default: the cone is taken around ``directions``).
+    4. Warm start along the path: a waypoint whose joints jump more than
+       ``jump_bound_deg`` from its predecessor (or failed) is solved again from
+       its predecessor's solution (up to 10 sweeps, each batched).
+    """
+    T = np.asarray(targets_mm, dtype=np.float64)
+    D = np.asarray(directions, dtype=np.float64)
+    N = len(T)
+    passes = np.zeros(N, dtype=int) if passes is None else np.asarray(passes)
+    if q_seed is None:
+        c = np.argmin(np.linalg.norm(T - T.mean(0), axis=1))
+        q_seed, _ = seed_posture(arm, tcp_mm, T[c], D[c], n_starts=n_starts, seed=seed)
+    q_seed = np.asarray(q_seed, dtype=np.float64)
+    res = solve_ik(arm, tcp_mm, T, D, q_seed, q_ref=q_seed, max_iter=max_iter, pos_tol_mm=pos_tol_mm)
+    allow = np.zeros(N)
+    relax = 0.98 * cone_rad
+    cone_axis = D.copy() if normals is None else -np.asarray(normals, dtype=np.float64)
+    Dsolve = D.copy()  # direction each waypoint is solved for (cone axis where relaxed)
+
+    def take(idx, new, ok, allow_value):
+        sel = idx[ok]
+        for name in ("q", "tcp", "position_error_mm", "axis_excess_deg", "converged"):
+            getattr(res, name)[sel] = getattr(new, name)[ok]
+        allow[sel] = np.broadcast_to(allow_value, idx.shape)[ok]
+        Dsolve[sel] = np.where(allow[sel, None] > 0, cone_axis[sel], D[sel])
+        return sel
+
+    def improves(idx, new):
+        old_err = res.position_error_mm[idx] + res.axis_excess_deg[idx]
+        new_err = new.position_error_mm + new.axis_excess_deg
+        return (new.converged & ~res.converged[idx]) | (~res.converged[idx] & (new_err < old_err - 1e-9))
+
+    fail = np.flatnonzero(~res.converged)
+    if len(fail) and relax > 0:
+        new = solve_ik(arm, tcp_mm, T[fail], cone_axis[fail], res.q[fail], q_ref=q_seed, allow_rad=relax,
+                       max_iter=max_iter, pos_tol_mm=pos_tol_mm)
+        take(fail, new, improves(fail, new), relax)
+    bound = math.radians(jump_bound_deg)
+    same_pass = np.diff(passes) == 0
+    for _ in range(10):
+        jump = np.r_[False, (np.abs(np.diff(res.q, axis=0)).max(axis=1) > bound) & same_pass]
+        prev_ok = np.r_[False, res.converged[:-1]]
+        redo = np.flatnonzero((jump | ~res.converged) & prev_ok)
+        if not len(redo):
+            break
+        q0 = res.q[redo - 1]
+        a0 = np.maximum(allow[redo - 1], allow[redo])
+        dirs = np.where(a0[:, None] > 0, cone_axis[redo], D[redo])
+        new = solve_ik(arm, tcp_mm, T[redo], dirs, q0, q_ref=q0, allow_rad=a0,
+                       max_iter=max_iter, pos_tol_mm=pos_tol_mm)
+        smooth = np.abs(new.q - q0).max(axis=1) <= bound
+        ok = (new.converged & smooth & (jump[redo] | ~res.converged[redo])) | (~jump[redo] & improves(redo, new))
+        if not len(take(redo, new, ok, a0)):
+            break
+    return PathIK(result=res, seed=q_seed, allow_rad=allow, directions=Dsolve)

@@ -1,0 +1,110 @@
+"""Choosing the nozzle axis at each waypoint: inside the tolerance cone, smooth.
+
+Paper, section 2.5: the nozzle must stay inside a cone of half-angle
+``theta_t`` around the surface normal; within it, orientations are chosen so
+that the TCP moves with uniform, continuous speed (smooth orientation beats
+exact normality), and a larger printing angle to the path tangent is better.
+
+Here the nozzle *direction* (the TCP z axis, pointing into the tissue) at
+waypoint ``i`` is ``-a_i`` where the axis ``a_i`` is built in three steps:
+
+1. **smooth**: Gaussian average of the unit normals along the arc length of
+   the pass (standard deviation ``smooth_mm``), so a noisy normal field gives
+   a slowly turning nozzle;
+2. **upright to the travel direction**: the component of ``a_i`` along the
+   path tangent is removed, so the printing angle between nozzle and tangent
+   stays 90 degrees (the best case);
+3. **clamp into the cone**: where the result is more than ``keep * theta_t``
+   away from the normal, it is rotated back towards the normal to exactly that
+   angle (``keep`` = 0.9 leaves the IK some slack inside the cone).
+
+The inverse kinematics then tracks these directions; for a waypoint it cannot
+reach that way it may tilt the nozzle anywhere inside the cone
+(:func:`jaxplan.robot.ik.solve_path`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .path_io import ToolPath
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 1e-12, n, 1.0)
+
+
+def tangents(points: np.ndarray) -> np.ndarray:
+    """Unit tangents of one polyline by central differences (one-sided at the ends).
+
+    A single-point pass gets a zero tangent."""
+    if len(points) < 2:
+        return np.zeros_like(points)
+    d = np.empty_like(points)
+    d[1:-1] = points[2:] - points[:-2]
+    d[0] = points[1] - points[0]
+    d[-1] = points[-1] - points[-2]
+    return _unit(d)
+
+
+def smooth_normals(points: np.ndarray, normals: np.ndarray, smooth_mm: float) -> np.ndarray:
+    """Gaussian smoothing (sigma ``smooth_mm``, along arc length) of one pass's normals."""
+    n = len(points)
+    if smooth_mm <= 0 or n < 3:
+        return normals.copy()
+    s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))]
+    acc = np.zeros_like(normals)
+    wsum = np.zeros(n)
+    # window: all neighbours within 3 sigma (at most 400 each side)
+    lo = np.searchsorted(s, s - 3 * smooth_mm)
+    hi = np.searchsorted(s, s + 3 * smooth_mm, side="right")
+    K = int(min(400, max(np.max(np.arange(n) - lo), np.max(hi - 1 - np.arange(n)))))
+    idx = np.arange(n)
+    for k in range(-K, K + 1):
+        j = idx + k
+        ok = (j >= 0) & (j < n)
+        jj = np.clip(j, 0, n - 1)
+        w = np.exp(-0.5 * ((s[jj] - s) / smooth_mm) ** 2) * ok
+        acc += w[:, None] * normals[jj]
+        wsum += w
+    return _unit(acc / wsum[:, None])
+
+
+def clamp_to_cone(axes: np.ndarray, normals: np.ndarray, max_angle_rad: float) -> np.ndarray:
+    """Rotate each axis towards its normal until it is at most ``max_angle_rad`` away."""
+    cosang = np.clip(np.sum(axes * normals, axis=1), -1.0, 1.0)
+    ang = np.arccos(cosang)
+    out = axes.copy()
+    over = ang > max_angle_rad
+    if np.any(over):
+        n = normals[over]
+        perp = _unit(axes[over] - cosang[over, None] * n)
+        out[over] = np.cos(max_angle_rad) * n + np.sin(max_angle_rad) * perp
+    return _unit(out)
+
+
+def nozzle_directions(path: ToolPath, cone_deg: float, smooth_mm: float = 3.0, keep: float = 0.9) -> np.ndarray:
+    """``(N, 3)`` unit nozzle directions (TCP z axis, pointing into the tissue).
+
+    Args:
+      path: waypoints with unit normals (pointing away from the tissue), mm.
+      cone_deg: tolerance half-angle ``theta_t``, degrees (0 = exactly along the normal).
+      smooth_mm: smoothing length along the path (mm).
+      keep: fraction of the cone the planned direction may use.
+    """
+    axes = np.empty_like(path.normals)
+    for sl in path.pass_slices():
+        P, N = path.points[sl], path.normals[sl]
+        a = smooth_normals(P, N, smooth_mm) if cone_deg > 0 else N.copy()
+        t = tangents(P)
+        a = _unit(a - np.sum(a * t, axis=1, keepdims=True) * t)
+        bad = np.linalg.norm(a, axis=1) < 0.5
+        a[bad] = N[bad]
+        axes[sl] = clamp_to_cone(a, N, np.radians(max(cone_deg, 0.0)) * keep)
+    return -axes
+
+
+def angle_deg(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Angles between rows of unit vectors, degrees."""
+    return np.degrees(np.arccos(np.clip(np.sum(u * v, axis=-1), -1.0, 1.0)))

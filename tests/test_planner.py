@@ -1,0 +1,163 @@
+"""The mapping core against analytic truth (planes, spheres, cylinders) and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import jaxplan
+from jaxplan import JaxplanError, patterns, planner, surfaces
+
+
+def _kabsch_rms(a: np.ndarray, b: np.ndarray) -> float:
+    """RMS distance after the best rigid motion taking ``a`` onto ``b``."""
+    ca, cb = a.mean(0), b.mean(0)
+    h = (a - ca).T @ (b - cb)
+    u, _, vt = np.linalg.svd(h)
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    r = vt.T @ np.diag([1, 1, d]) @ u.T
+    return float(np.sqrt(np.mean(np.sum(((a - ca) @ r.T - (b - cb)) ** 2, axis=1))))
+
+
+@pytest.fixture(scope="module")
+def tilted_plane():
+    return surfaces.plane(size=24.0, tilt_deg=30.0, density=60.0, seed=1)
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    return surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=40.0, seed=2)
+
+
+@pytest.mark.parametrize("pattern", ["knot", "zigzag", "spiral"])
+def test_tilted_plane_reproduces_planar_path_up_to_rigid_motion(tilted_plane, pattern):
+    uv = {"knot": patterns.knot(10.0), "zigzag": patterns.zigzag(1.5, 11.0, 11.0),
+          "spiral": patterns.square_spiral(1.5, 3)}[pattern]
+    path = jaxplan.map_path(tilted_plane, uv, stp=0.6)
+    assert path.n_segments == 1 and not path.gaps
+    assert path.metrics["J"] < 1e-4
+    planar = np.c_[path.planar[path.source], np.zeros(len(path.source))]
+    assert _kabsch_rms(planar, path.points) < 1e-3
+    # waypoints lie on the plane, normals are the plane's normal
+    n_true = np.array([0.0, -np.sin(np.radians(30)), np.cos(np.radians(30))])
+    assert np.max(np.abs((path.points - tilted_plane.points.mean(0)) @ n_true)) < 1e-3
+    assert np.min(path.normals @ n_true) > 1 - 1e-5
+
+
+def test_closed_knot_closes_on_plane(tilted_plane):
+    uv = patterns.knot(10.0)
+    assert np.allclose(uv[0], uv[-1])
+    path = jaxplan.map_path(tilted_plane, uv, stp="auto")
+    assert np.linalg.norm(path.points[-1] - path.points[0]) < 0.05
+
+
+def test_sphere_keeps_chords_and_right_angles_projection_bends_them(sphere):
+    uv = patterns.zigzag(2.0, 14.0, 14.0)
+    conf = jaxplan.map_path(sphere, uv, stp=0.7)
+    proj = jaxplan.map_path(sphere, uv, stp=0.7, method="projection")
+    chords = np.linalg.norm(np.diff(conf.points, axis=0), axis=1)
+    assert np.allclose(chords, conf.steps[conf.source[:-1]], rtol=1e-5)
+    assert conf.metrics["n_corners"] == 14  # 8 passes, 7 connectors
+    assert conf.metrics["max_corner_angle_dev_rad"] < 0.01
+    assert proj.metrics["max_corner_angle_dev_rad"] > np.radians(10)
+    assert proj.metrics["J"] > 10 * conf.metrics["J"]
+    # every waypoint on the sphere of radius 10 (the cap is centred at the origin)
+    r = np.linalg.norm(conf.points - np.array([0, 0, 0.0]), axis=1)
+    assert np.max(np.abs(r - 10.0)) < 5e-3
+    # normals radial, away from the tissue
+    assert np.min(np.sum(conf.normals * conf.points / r[:, None], axis=1)) > 0.999
+
+
+def test_sphere_passes_converge_like_geodesics(sphere):
+    """Documented behaviour: preserving steps and angles on a doubly curved surface
+    makes parallel planar passes converge (a conformal map is not an equidistant fill)."""
+    path = jaxplan.map_path(sphere, patterns.zigzag(2.0, 10.0, 10.0), stp=0.7)
+    m = path.metrics
+    assert m["pass_spacing_max"] == pytest.approx(2.0, rel=0.01)
+    assert m["pass_spacing_min"] < 0.8 * 2.0
+
+
+def test_cylinder_conformal_spacing_is_line_spacing_projection_widens():
+    cyl = surfaces.cylinder(radius=10.0, length=24.0, max_angle_deg=60.0, density=40.0, seed=3)
+    uv = patterns.zigzag(1.5, 16.0, 12.0, angle_deg=90.0)  # passes along the axis, stacked round the cylinder
+    conf = jaxplan.map_path(cyl, uv, stp=0.6)
+    proj = jaxplan.map_path(cyl, uv, stp=0.6, method="projection")
+    assert conf.metrics["pass_spacing_min"] == pytest.approx(1.5, rel=0.01)
+    assert conf.metrics["pass_spacing_max"] == pytest.approx(1.5, rel=0.01)
+    assert proj.metrics["pass_spacing_max"] > 1.1 * 1.5
+
+
+def test_auto_stp_follows_eq5(sphere):
+    stp = planner.resolve_stp(sphere, "auto")
+    assert sphere.density() * stp * stp / 2 == pytest.approx(20.0, rel=1e-9)
+
+
+def test_batch_matches_single_and_does_not_recompile(sphere):
+    uv1 = patterns.zigzag(2.0, 8.0, 8.0)
+    uv2 = patterns.square_spiral(1.5, 2)
+    single = jaxplan.map_path(sphere, uv2, stp=0.7)
+    both = jaxplan.map_path(sphere, [uv1, uv2], stp=0.7)
+    assert len(both) == 2
+    np.testing.assert_allclose(both[1].points, single.points, atol=1e-4)
+    before = planner._walk_chunk._cache_size()
+    again = jaxplan.map_path(sphere, [uv1, uv2], stp=0.7)
+    assert planner._walk_chunk._cache_size() == before
+    np.testing.assert_array_equal(again[0].points, both[0].points)  # deterministic
+
+
+def test_walk_splits_at_a_hole_and_never_maps_into_it():
+    rng = np.random.default_rng(4)
+    pts = np.c_[rng.uniform(-10, 10, (24000, 2)), np.zeros(24000)]
+    hole = np.abs(pts[:, 0]) < 1.5
+    cloud = jaxplan.PointCloud(pts[~hole])
+    uv = np.array([[-8.0, 0.0], [8.0, 0.0]])
+    split = jaxplan.map_path(cloud, uv, stp=0.5)
+    assert split.n_segments == 2 and len(split.gaps) == 1
+    assert np.all(np.abs(split.points[:, 0]) >= 1.5 - 0.5 * 0.5)
+    assert split.points[:, 0].max() > 7.5  # resumed after the hole
+    stop = jaxplan.map_path(cloud, uv, stp=0.5, on_gap="stop")
+    assert stop.n_segments == 1 and stop.points[:, 0].max() < -1.0
+
+
+def test_real_scan_maps_in_scanner_coordinates(real_scan_path):
+    cloud = jaxplan.load_cloud(real_scan_path("skin-phantom-6-wounds.pcd"))
+    centre = cloud.points[:, :2].mean(0)
+    uv = patterns.zigzag(1.0, 4.0, 3.0, center=tuple(centre))
+    path = jaxplan.map_path(cloud, uv, stp="auto", on_gap="split")
+    assert len(path.points) > 3
+    # normals face the scanner (-z) as the scan's own normals do
+    assert np.mean(path.normals[:, 2]) < 0
+    assert np.max(path.metrics["surface_distance_max"]) < 0.2
+
+
+# ---------------------------------------------------------------------- bad input
+@pytest.mark.parametrize(
+    "points, message",
+    [
+        (np.zeros((0, 3)), "empty"),
+        (np.zeros((1, 3)), "only 1"),
+        (np.array([[0, 0, 0], [1, 0, 0], [np.nan, 0, 0], [0, 1, 0], [1, 1, 0], [2, 2, 0]], float), "NaN"),
+        (np.tile([[1.0, 2.0, 3.0]], (50, 1)), "distinct"),
+        (np.c_[np.linspace(0, 1, 20), np.zeros(20), np.zeros(20)], "line"),
+    ],
+)
+def test_bad_clouds(points, message):
+    with pytest.raises(JaxplanError, match=message):
+        jaxplan.PointCloud(points)
+
+
+@pytest.mark.parametrize("stp, message", [(0.0, "positive"), (-1.0, "positive"), (float("nan"), "positive"),
+                                          (1e6, "absurd"), ("abc", "number"), (0.01, "too sparse")])
+def test_bad_stp(sphere, stp, message):
+    with pytest.raises(JaxplanError, match=message):
+        jaxplan.map_path(sphere, patterns.zigzag(2.0, 6.0, 6.0), stp=stp)
+
+
+def test_pattern_outside_cloud(sphere):
+    with pytest.raises(JaxplanError, match="outside the cloud"):
+        jaxplan.map_path(sphere, patterns.zigzag(1.0, 4.0, 4.0, center=(100.0, 100.0)), stp=0.7)
+
+
+def test_bad_method(sphere):
+    with pytest.raises(JaxplanError, match="method"):
+        jaxplan.map_path(sphere, patterns.zigzag(1.0, 4.0, 4.0), method="magic")

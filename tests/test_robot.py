@@ -1,0 +1,212 @@
+"""Kinematics, IK, checks, trajectory and placement of jaxplan.robot (small batches: fast)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from jaxplan.errors import JaxplanError
+from jaxplan.robot.arm import load_arm
+from jaxplan.robot.check import check_path
+from jaxplan.robot.frames import (check_rigid, matrix_to_quaternion, matrix_to_zyx_deg, quaternion_to_matrix,
+                                  rpy_to_matrix, zyx_deg_to_matrix)
+from jaxplan.robot.ik import solve_ik
+from jaxplan.robot.path_io import make_path
+from jaxplan.robot.place import MarginProblem, margin_gradient, optimise_placement
+from jaxplan.robot.placement import Placement, default_placement, place_path
+from jaxplan.robot.tcp import default_tcp, load_tcp
+from jaxplan.robot.trajectory import continuity, resample_uniform, timestamps
+
+ARM = load_arm()
+TCP = default_tcp()
+
+# published iiwa 14 R820 DH table (d in mm, alpha in rad), hand-built below without pytorch-kinematics
+DH = [(360, -np.pi / 2), (0, np.pi / 2), (420, np.pi / 2), (0, -np.pi / 2), (400, -np.pi / 2), (0, np.pi / 2),
+      (126, 0.0)]
+
+
+def dh_fk(q):
+    T = np.eye(4)
+    for (d, al), th in zip(DH, q):
+        ct, st, ca, sa = np.cos(th), np.sin(th), np.cos(al), np.sin(al)
+        T = T @ np.array([[ct, -st * ca, st * sa, 0], [st, ct * ca, -ct * sa, 0], [0, sa, ca, d], [0, 0, 0, 1]])
+    return T
+
+
+def cap_zigzag(R=70.0, half=10.0, line=5.0, step=2.0):
+    """Zigzag on a sphere cap (mm), analytic outward normals, one pass per line."""
+    P, N, S = [], [], []
+    for j, y in enumerate(np.arange(-half, half + 1e-9, line)):
+        xs = np.arange(-half, half + 1e-9, step)
+        for x in (xs[::-1] if j % 2 else xs):
+            z = math.sqrt(R * R - x * x - y * y)
+            P.append([x, y, z - R])
+            N.append([x / R, y / R, z / R])
+            S.append(j)
+    return make_path(P, N, S)
+
+
+def test_fk_known_poses():
+    T0 = ARM.flange(np.zeros(7))[0]
+    np.testing.assert_allclose(T0[:3, 3], [0, 0, 1306], atol=1e-3)  # straight up: 360 + 420 + 400 + 126
+    np.testing.assert_allclose(T0[:3, :3], np.eye(3), atol=1e-6)
+    T2 = ARM.flange([0, np.pi / 2, 0, 0, 0, 0, 0])[0]  # shoulder at 90 deg: arm horizontal along +x
+    np.testing.assert_allclose(T2[:3, 3], [946, 0, 360], atol=1e-3)
+    np.testing.assert_allclose(T2[:3, 2], [1, 0, 0], atol=1e-6)
+    T4 = ARM.flange([0, 0, 0, np.pi / 2, 0, 0, 0])[0]  # elbow at 90 deg: forearm horizontal along -x
+    np.testing.assert_allclose(T4[:3, 3], [-526, 0, 780], atol=1e-3)
+    rng = np.random.default_rng(1)
+    for q in ARM.lower + (ARM.upper - ARM.lower) * rng.random((5, 7)):
+        np.testing.assert_allclose(ARM.flange(q)[0], dh_fk(q), atol=1e-4)
+
+
+def test_joint_limits_and_metadata():
+    np.testing.assert_allclose(np.degrees(ARM.upper), [170, 120, 170, 120, 170, 120, 175], atol=1e-6)
+    np.testing.assert_allclose(ARM.lower, -ARM.upper)
+    np.testing.assert_allclose(np.degrees(ARM.velocity), [85, 85, 100, 75, 130, 135, 135], atol=1e-6)
+    assert ARM.n_dof == 7
+
+
+def test_ik_round_trip_random_poses():
+    rng = np.random.default_rng(0)
+    q_true = ARM.lower + (ARM.upper - ARM.lower) * (0.2 + 0.6 * rng.random((24, 7)))
+    T = ARM.flange(q_true) @ TCP
+    res = solve_ik(ARM, TCP, T[:, :3, 3], T[:, :3, 2], q_true + rng.normal(0, 0.2, q_true.shape), max_iter=200)
+    assert res.converged.all()
+    assert res.position_error_mm.max() < 0.05
+    z = res.tcp[:, :3, 2]
+    assert np.degrees(np.arccos(np.clip(np.sum(z * T[:, :3, 2], 1), -1, 1))).max() < 0.05
+    T_back = ARM.flange(res.q) @ TCP  # FK of the solution lands on the target
+    np.testing.assert_allclose(T_back[:, :3, 3], T[:, :3, 3], atol=0.05)
+
+
+def test_unreachable_waypoints_are_flagged_with_reasons():
+    P = np.array([[600, 0, 200], [602, 0, 200], [250, 0, 114], [1800, 0, 200]], float)
+    r = check_path(ARM, TCP, make_path(P, np.tile([0, 0, 1.0], (4, 1)), [0, 0, 1, 2]), cone_deg=5)
+    assert r.reachable.tolist() == [True, True, False, False]
+    assert r.reasons[3] == "out_of_reach"  # beyond the arm's reach
+    assert r.reasons[2] == "joint_limit" and "iiwa_joint_4" in r.details[2]  # elbow would need > 120 deg
+    s = r.summary()
+    assert s["reachable_fraction"] == 0.5
+    assert [u["index"] for u in s["unreachable"]] == [2, 3]
+
+
+def test_orientation_outside_cone_is_flagged():
+    # 1000 mm out at shoulder height: reachable with a horizontal nozzle, not with one pointing down
+    P = np.array([[1000, 0, 360.0]])
+    r = check_path(ARM, TCP, make_path(P, [[0, 0, 1.0]]), cone_deg=5)
+    assert not r.reachable[0]
+    assert r.reasons[0] == "orientation_outside_cone"
+
+
+def test_check_reachable_path_nozzle_in_cone():
+    path = cap_zigzag()
+    pb = place_path(path, default_placement(path))
+    r = check_path(ARM, TCP, pb, cone_deg=10)
+    assert r.all_reachable
+    assert r.nozzle_angle_deg.max() <= 10
+    assert r.position_error_mm.max() < 0.1
+    assert r.joint_margin_deg.min() > 0
+    assert not r.jumps.any()
+
+
+def test_resampled_spacing_constant_and_timing():
+    path = cap_zigzag(half=12, line=6, step=1.7)
+    rs = resample_uniform(path, 0.8)
+    for sl in rs.pass_slices():
+        d = np.linalg.norm(np.diff(rs.points[sl], axis=0), axis=1)
+        assert np.ptp(d) / d.mean() < 0.01
+        assert abs(d.mean() - 0.8) / 0.8 < 0.05
+        np.testing.assert_allclose(rs.points[sl][[0, -1]], path.points[path.passes == rs.passes[sl][0]][[0, -1]])
+    t = timestamps(rs, 4.0)
+    same = np.diff(rs.passes) == 0
+    speed = np.linalg.norm(np.diff(rs.points, axis=0), axis=1)[same] / np.diff(t)[same]
+    np.testing.assert_allclose(speed, 4.0, rtol=1e-9)
+
+
+def test_continuity_flags_jumps():
+    q = np.zeros((5, 7))
+    q[3:, 0] = np.radians(30)
+    c = continuity(q, np.arange(5.0), np.zeros(5, int), np.full(7, 0.1), bound_deg=10)
+    assert c.jumps.tolist() == [3]
+    assert c.too_fast.tolist() == [3]
+
+
+def test_placement_optimiser_makes_path_reachable():
+    path = cap_zigzag(half=8, line=8, step=4)
+    T0 = np.eye(4)
+    T0[:3, 3] = [890, 0, 150]  # partly beyond the reach
+    start = Placement(T0, "test")
+    before = check_path(ARM, TCP, place_path(path, start), cone_deg=10)
+    assert 0 < before.reachable.mean() < 1
+    res = optimise_placement(ARM, TCP, path, start, cone_deg=10, steps=60, check_every=5)
+    assert res.succeeded and res.check.all_reachable
+    assert res.optimiser == "torch.optim.Adam"
+
+
+def test_margin_gradient_matches_finite_differences():
+    path = cap_zigzag(half=6, line=6, step=3)
+    T0 = np.eye(4)
+    T0[:3, 3] = [900, 0, 150]
+    pb = path.transformed(T0)
+    q = check_path(ARM, TCP, pb, cone_deg=10).q
+    prob = MarginProblem(ARM, TCP, pb, None, pb.points.mean(0), math.radians(10))
+    p = np.array([1.0, 0.5, -0.5, 0.01, -0.02, 0.01])
+    L, g = margin_gradient(prob, p, q)
+    assert L > 0 and g[0] > 0  # the loss grows away from the arm (+x): moving towards it lowers it
+    for k, h in [(0, 1e-4), (2, 1e-4), (4, 1e-6)]:
+        e = np.zeros(6)
+        e[k] = h
+        fd = (margin_gradient(prob, p + e, q)[0] - margin_gradient(prob, p - e, q)[0]) / (2 * h)
+        assert fd == pytest.approx(g[k], rel=1e-3, abs=1e-6)
+
+
+def test_frames_round_trips():
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        R = rpy_to_matrix(*rng.uniform(-3, 3, 3))
+        np.testing.assert_allclose(quaternion_to_matrix(matrix_to_quaternion(R)), R, atol=1e-12)
+        np.testing.assert_allclose(zyx_deg_to_matrix(matrix_to_zyx_deg(R)), R, atol=1e-12)
+
+
+def test_tcp_formats(tmp_path):
+    (tmp_path / "a.txt").write_text("10 0 150 0 0 90\n")
+    T = load_tcp(tmp_path / "a.txt")
+    np.testing.assert_allclose(T[:3, 3], [10, 0, 150])
+    np.testing.assert_allclose(T[:3, 0], [0, 1, 0], atol=1e-12)
+    (tmp_path / "b.json").write_text('{"xyz": [0, 0, 100], "rpy": [0, 0, 0]}')
+    np.testing.assert_allclose(load_tcp(tmp_path / "b.json")[2, 3], 100)
+    (tmp_path / "c.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 120\n0 0 0 1\n")
+    np.testing.assert_allclose(load_tcp(tmp_path / "c.txt"), TCP)
+    (tmp_path / "bad.txt").write_text("2 0 0 0\n0 1 0 0\n0 0 1 120\n0 0 0 1\n")
+    with pytest.raises(JaxplanError, match="not rigid"):
+        load_tcp(tmp_path / "bad.txt")
+    with pytest.raises(JaxplanError, match="reflection"):
+        check_rigid(np.diag([1.0, 1, -1, 1]))
+
+
+def test_bad_inputs(tmp_path):
+    with pytest.raises(JaxplanError, match="zero-length normal"):
+        make_path([[0, 0, 0], [1, 0, 0]], [[0, 0, 1], [0, 0, 0]])
+    (tmp_path / "bad.urdf").write_text("<robot name='x'><link name='a'/><joint name='j' type='revolute'>")
+    with pytest.raises(JaxplanError, match="malformed URDF"):
+        load_arm(tmp_path / "bad.urdf")
+    with pytest.raises(JaxplanError, match="does not exist"):
+        load_arm(None, "no_such_link")
+    path = cap_zigzag()
+    T = np.eye(4)
+    T[:3, 3] = [0, 0, 200]
+    with pytest.raises(JaxplanError, match="inside the robot base"):
+        place_path(path, Placement(T, "test"))
+
+
+def test_custom_urdf_works(tmp_path):
+    urdf = """<robot name="planar2"><link name="base"/><link name="l1"/><link name="tool"/>
+    <joint name="j1" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>
+      <limit lower="-3" upper="3" effort="1" velocity="1"/></joint>
+    <joint name="j2" type="revolute"><parent link="l1"/><child link="tool"/><origin xyz="0.5 0 0"/>
+      <axis xyz="0 0 1"/><limit lower="-3" upper="3" effort="1" velocity="1"/></joint></robot>"""
+    (tmp_path / "p.urdf").write_text(urdf)
+    arm = load_arm(tmp_path / "p.urdf")
+    assert arm.ee_link == "tool" and arm.n_dof == 2
+    np.testing.assert_allclose(arm.flange([np.pi / 2, 0])[0][:3, 3], [0, 500, 0], atol=1e-3)

@@ -1,0 +1,137 @@
+"""`jaxplan robot check | export | place` end to end (small paths)."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from jaxplan.cli import main
+
+
+def write_path(p, rows, header="x,y,z,nx,ny,nz,pass"):
+    p.write_text(header + "\n" + "\n".join(",".join(f"{v:g}" for v in r) for r in rows) + "\n")
+    return p
+
+
+def cap_rows(R=70.0, half=8.0, line=4.0, step=2.0):
+    rows = []
+    for j, y in enumerate(np.arange(-half, half + 1e-9, line)):
+        xs = np.arange(-half, half + 1e-9, step)
+        for x in (xs[::-1] if j % 2 else xs):
+            z = math.sqrt(R * R - x * x - y * y)
+            rows.append([x + 30, y - 40, z - R + 12, x / R, y / R, z / R, j])
+    return rows
+
+
+@pytest.fixture
+def path_csv(tmp_path):
+    return write_path(tmp_path / "path.csv", cap_rows())
+
+
+def test_check_reachable_json(path_csv, tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert main(["robot", "check", str(path_csv), "--json", str(out), "--cone-deg", "10",
+                 "--figure", str(tmp_path / "f.png")]) == 0
+    r = json.loads(out.read_text())
+    for key in ("reachable_fraction", "unreachable", "max_position_error_mm", "max_nozzle_angle_deg",
+                "min_joint_margin_deg"):
+        assert key in r
+    assert r["reachable_fraction"] == 1.0 and r["unreachable"] == []
+    assert r["max_nozzle_angle_deg"] <= 10 and r["max_position_error_mm"] <= 0.1
+    assert r["placement"]["source"].startswith("default")
+    assert "default" in capsys.readouterr().out
+    assert (tmp_path / "f.png").stat().st_size > 10000
+
+
+def test_check_unreachable_exit_3(path_csv, tmp_path):
+    pl = tmp_path / "far.json"
+    pl.write_text(json.dumps({"matrix": [[1, 0, 0, 1500], [0, 1, 0, 0], [0, 0, 1, 200], [0, 0, 0, 1]]}))
+    out = tmp_path / "r.json"
+    assert main(["robot", "check", str(path_csv), "--placement", str(pl), "--json", str(out)]) == 3
+    r = json.loads(out.read_text())
+    assert r["reachable_fraction"] == 0.0
+    assert {u["reason"] for u in r["unreachable"]} == {"out_of_reach"}
+    assert len(r["unreachable"]) == r["n_waypoints"]
+
+
+def test_export_formats(path_csv, tmp_path):
+    d = tmp_path / "out"
+    assert main(["robot", "export", str(path_csv), "--out-dir", str(d), "--speed", "4", "--spacing", "0.5"]) == 0
+    poses = np.loadtxt(d / "poses.csv", delimiter=",", skiprows=1)
+    assert (d / "poses.csv").read_text().startswith("t,x,y,z,qw,qx,qy,qz")
+    np.testing.assert_allclose(np.linalg.norm(poses[:, 4:8], axis=1), 1, atol=1e-6)
+    joints = np.loadtxt(d / "joints.csv", delimiter=",", comments="#", skiprows=2)
+    assert joints.shape[1] == 1 + 7 + 1 and len(joints) == len(poses)
+    np.testing.assert_allclose(joints[:, 0], poses[:, 0])
+    rep = json.loads((d / "report.json").read_text())
+    assert rep["continuity"]["jumps"] == []
+    assert rep["print_time_s"] == pytest.approx(poses[-1, 0], abs=1e-3)
+    pj = json.loads((d / "poses.json").read_text())
+    assert len(pj["poses"]) == len(poses) and pj["speed_mm_s"] == 4
+    g = (d / "path.gcode").read_text().splitlines()
+    g1 = [ln for ln in g if ln.startswith("G1 ")]
+    assert g1 and all(all(f" {a}" in ln for a in "XYZABCFE") for ln in g1)
+    e = [float(ln.split(" E")[1]) for ln in g1]
+    np.testing.assert_allclose(e, 0.5 * math.pi / 4 * 0.41 ** 2, rtol=0.02)  # volume per 0.5 mm segment
+    assert "F240" in g1[0]  # 4 mm/s = 240 mm/min
+
+
+def test_export_refuses_unreachable_unless_allowed(tmp_path):
+    rows = cap_rows() + [[1500, 0, 0, 0, 0, 1, 99], [1501, 0, 0, 0, 0, 1, 99]]
+    p = write_path(tmp_path / "p.csv", rows)
+    pl = tmp_path / "pl.txt"
+    pl.write_text("1 0 0 600\n0 1 0 0\n0 0 1 200\n0 0 0 1\n")
+    g = tmp_path / "a.gcode"
+    assert main(["robot", "export", str(p), "--placement", str(pl), "--gcode", str(g)]) == 3
+    assert not g.exists()
+    assert main(["robot", "export", str(p), "--placement", str(pl), "--gcode", str(g), "--poses-csv",
+                 str(tmp_path / "a.csv"), "--allow-unreachable"]) == 3
+    assert "; SKIPPED waypoint" in g.read_text()
+    flags = np.loadtxt(tmp_path / "a.csv", delimiter=",", skiprows=1)[:, -1]
+    assert flags[-1] == 0 and flags[0] == 1
+
+
+def test_place_cli(tmp_path):
+    p = write_path(tmp_path / "p.csv", cap_rows(half=6, line=6, step=3))
+    pl = tmp_path / "pl.txt"
+    pl.write_text("1 0 0 860\n0 1 0 0\n0 0 1 150\n0 0 0 1\n")  # partly beyond reach (after the centroid shift)
+    out = tmp_path / "placed.json"
+    rc = main(["robot", "place", str(p), "--placement", str(pl), "--out", str(out), "--steps", "80"])
+    assert rc == 0
+    assert main(["robot", "check", str(p), "--placement", str(out)]) == 0
+
+
+@pytest.mark.parametrize("case,needle", [
+    ("urdf", "malformed URDF"),
+    ("ee", "does not exist"),
+    ("tcp", "not rigid"),
+    ("normal", "zero-length normal"),
+    ("base", "inside the robot base"),
+])
+def test_bad_input_one_line_errors(case, needle, path_csv, tmp_path, capsys):
+    args = ["robot", "check", str(path_csv)]
+    if case == "urdf":
+        (tmp_path / "b.urdf").write_text("<robot><joint name='j'")
+        args += ["--urdf", str(tmp_path / "b.urdf")]
+    elif case == "ee":
+        args += ["--ee-link", "nozzle_link"]
+    elif case == "tcp":
+        (tmp_path / "t.txt").write_text("1 0 0 0\n0 2 0 0\n0 0 1 120\n0 0 0 1\n")
+        args += ["--tcp", str(tmp_path / "t.txt")]
+    elif case == "normal":
+        args[2] = str(write_path(tmp_path / "z.csv", [[0, 0, 0, 0, 0, 1], [1, 0, 0, 0, 0, 0]], "x,y,z,nx,ny,nz"))
+    elif case == "base":
+        (tmp_path / "pl.txt").write_text("1 0 0 0\n0 1 0 0\n0 0 1 100\n0 0 0 1\n")
+        args += ["--placement", str(tmp_path / "pl.txt")]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("jaxplan: error: ") and needle in err[0]
+
+
+def test_help_for_each_subcommand(capsys):
+    for sub in ("check", "export", "place"):
+        with pytest.raises(SystemExit) as e:
+            main(["robot", sub, "--help"])
+        assert e.value.code == 0
+        assert "--urdf" in capsys.readouterr().out
