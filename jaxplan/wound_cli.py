@@ -1,0 +1,85 @@
+"""``jaxplan wound``: zigzag coverage paths for every wound of a cloud (lengths in mm).
+
+    jaxplan wound CLOUD [--labels SPEC] [--point-space S|auto] [--line-space L]
+                  [--indentation I] [--width W] [--direction X,Y,Z]
+                  [--compare-projection] [--no-figures] --out DIR
+
+writes, per wound k, ``DIR/wound_k.csv`` (x,y,z,nx,ny,nz,pass,stroke in path
+order), ``DIR/wound_k.json`` (area_mm2, coverage, gap_area_mm2,
+overfill_area_mm2, n_waypoints, n_passes, line_space, point_space, time_s,
+...), ``DIR/wound_k.png`` and ``DIR/summary.json``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .errors import JaxplanError
+
+
+def _direction(text):
+    if text is None:
+        return None
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise JaxplanError(f"--direction must be X,Y,Z (three numbers), got {text!r}") from None
+    if len(v) != 3 or not np.all(np.isfinite(v)) or np.linalg.norm(v) == 0:
+        raise JaxplanError(f"--direction must be a non-zero X,Y,Z vector, got {text!r}")
+    return np.asarray(v)
+
+
+def _run(args) -> int:
+    from . import wound as W
+    from .io import load_cloud
+
+    t0 = time.perf_counter()
+    cloud = load_cloud(args.cloud)
+    wounds, ignored = W.select_wounds(cloud, labels=args.labels, connect=args.connect,
+                                      direction=_direction(args.direction))
+    plans = W.plan_wounds(wounds, point_space=args.point_space, line_space=args.line_space,
+                          indentation=args.indentation, width=args.width, progress=None)
+    extra = dict(cloud=str(args.cloud), labels=args.labels, ignored_parts=ignored)
+    if args.compare_projection:
+        rows = []
+        for p in plans:
+            if p.skipped:
+                continue
+            b = W.plan_projection(p.wound, point_space=p.params.point_space, line_space=p.params.line_space,
+                                  indentation=p.params.indentation, width=p.params.width)
+            p.metrics["projection"] = {k: b.metrics.get(k) for k in ("coverage", "gap_area_mm2", "overfill_area_mm2",
+                                                                      "n_waypoints", "pass_spacing")}
+            rows.append(dict(wound=p.wound.index, conformal=p.metrics["coverage"], projection=b.metrics["coverage"]))
+        extra["projection_comparison"] = rows
+    W.write_outputs(plans, args.out, figures=not args.no_figures, extra=extra)
+    print(W.table(plans))
+    print(f"wrote {sum(1 for p in plans if not p.skipped)} path(s) to {args.out} in {time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def add_parser(subparsers) -> None:
+    """Register the ``wound`` subcommand."""
+    p = subparsers.add_parser(
+        "wound",
+        help="zigzag fill paths generated directly on each wound of a cloud",
+        description="Plan a conformal zigzag fill (paper Section 2.2.1) for every wound in CLOUD. "
+        "All lengths are millimetres.",
+    )
+    p.add_argument("cloud", help="point cloud: wound-only, labelled (a 'label' field), or a whole scan with --labels")
+    p.add_argument("--labels", default=None,
+                   help="which points are wound: FIELD (per-point field > 0, default 'label' when present), "
+                   "FIELD=1,3 (those values), 'red' (reddish points), 'color:R,G,B[:TOL]', or 'all'")
+    p.add_argument("--point-space", default="auto", help="step along the passes, mm, or 'auto' (Eq. 5; default)")
+    p.add_argument("--line-space", type=float, default=None, help="spacing between passes, mm (default: the width)")
+    p.add_argument("--indentation", type=float, default=None, help="inward offset of the outline, mm (default width/2)")
+    p.add_argument("--width", type=float, default=None, help="filament width, mm (default 0.18)")
+    p.add_argument("--direction", default=None, help="fixed pass direction X,Y,Z instead of the principal direction")
+    p.add_argument("--connect", type=float, default=None,
+                   help="radius (mm) for splitting a wound-only cloud into wounds (default 2.5 point spacings)")
+    p.add_argument("--compare-projection", action="store_true",
+                   help="also evaluate the naive projected bounding-box zigzag for each wound")
+    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--out", required=True, help="output directory")
+    p.set_defaults(func=_run)

@@ -1,0 +1,80 @@
+"""Wound regions and simulated coverage against analytic values (mm, mm²)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from jaxplan.coverage import WoundRegion, coverage, pass_spacing
+from jaxplan.errors import JaxplanError
+
+
+def jittered_disc(R=5.0, pitch=0.25, seed=0, margin=0.0):
+    """Scanner-like (jittered grid) samples of a flat disc of radius R (+ margin), and the wound mask."""
+    rng = np.random.default_rng(seed)
+    g = np.arange(-R - margin, R + margin, pitch) + pitch / 2
+    X, Y = np.meshgrid(g, g)
+    xy = np.c_[X.ravel(), Y.ravel()] + rng.uniform(-0.5, 0.5, (X.size, 2)) * pitch
+    r = np.hypot(*xy.T)
+    return np.c_[xy, np.zeros(len(xy))], r < R
+
+
+def band_in_disc(R, h):
+    """Area of {|y| <= h} inside a disc of radius R."""
+    return 2 * (R * R * math.asin(h / R) + h * math.sqrt(R * R - h * h))
+
+
+@pytest.fixture(scope="module")
+def disc():
+    pts, inside = jittered_disc()
+    return WoundRegion.build(pts[inside], np.tile([0, 0, 1.0], (inside.sum(), 1)), pitch=0.25)
+
+
+def test_disc_area(disc):
+    assert disc.area() == pytest.approx(math.pi * 25.0, rel=0.01)
+
+
+def test_murine_wound_areas_match_truth():
+    from jaxplan.murine import murine_back
+
+    cloud, info = murine_back(density=3.0, seed=2)
+    lab = cloud.fields["label"]
+    for w in info["wounds"]:
+        m = lab == w["label"]
+        reg = WoundRegion.build(cloud.points[m], cloud.normals[m], support=cloud.points[~m],
+                                support_normals=cloud.normals[~m])
+        assert reg.area() == pytest.approx(w["area_mm2"], rel=0.02)  # surface, not projected, area
+
+
+def test_straight_stroke_coverage_is_analytic(disc):
+    w = 0.6
+    e1 = disc.e1
+    stroke = disc.origin + np.outer(np.linspace(-7, 7, 30), e1)
+    cov = coverage(disc, [stroke], w)
+    covered = band_in_disc(5.0, w / 2)
+    assert cov["covered_area_mm2"] == pytest.approx(covered, rel=0.02)
+    assert cov["gap_area_mm2"] == pytest.approx(math.pi * 25 - covered, rel=0.02)
+    # the stroke runs 2 mm beyond the disc on both sides: overfill = 2 x (2 mm x w + half disc cap)
+    assert cov["overfill_area_mm2"] == pytest.approx(2 * (2.0 * w + math.pi * (w / 2) ** 2 / 2), rel=0.15)
+    assert cov["coverage"] == pytest.approx(cov["covered_area_mm2"] / cov["area_mm2"])
+
+
+def test_full_tiling_covers_everything(disc):
+    w = 0.5
+    strokes = [disc.origin + np.outer(np.linspace(-6, 6, 60), disc.e1) + v * disc.e2
+               for v in np.arange(-5.5, 5.6, 0.45)]
+    cov = coverage(disc, strokes, w)
+    assert cov["coverage"] > 0.999 and cov["gap_area_mm2"] < 0.05
+
+
+def test_pass_spacing_of_parallel_lines():
+    lines = [np.c_[np.linspace(0, 10, 11), np.full(11, 0.7 * k), np.zeros(11)] for k in range(5)]
+    s = pass_spacing(lines)
+    assert s["mean"] == pytest.approx(0.7, abs=1e-6) and s["cv"] < 1e-6
+
+
+def test_bad_inputs(disc):
+    with pytest.raises(JaxplanError):
+        coverage(disc, [], 0.0)
+    with pytest.raises(JaxplanError):
+        WoundRegion.build(np.zeros((3, 3)))

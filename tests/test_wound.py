@@ -1,0 +1,175 @@
+"""Direct zigzag generation on wounds (paper Section 2.2.1), against truth. Lengths in mm."""
+
+import math
+
+import numpy as np
+import pytest
+
+from jaxplan import wound as W
+from jaxplan.cloud import PointCloud
+from jaxplan.errors import JaxplanError
+
+WIDTH = 0.5
+
+
+def flat_disc_cloud(R=5.0, pitch=0.25, size=8.0, seed=0):
+    rng = np.random.default_rng(seed)
+    g = np.arange(-size, size, pitch) + pitch / 2
+    X, Y = np.meshgrid(g, g)
+    xy = np.c_[X.ravel(), Y.ravel()] + rng.uniform(-0.5, 0.5, (X.size, 2)) * pitch
+    lab = (np.hypot(*xy.T) < R).astype(int)
+    return PointCloud(np.c_[xy, np.zeros(len(xy))], fields={"label": lab})
+
+
+def ideal_coverage(R, w, ls, ind, cell=0.01):
+    """Coverage of a disc by ideal straight passes at v = k ls (and at the indented
+    outline when the last one stops short of it by > ls/4), clipped to the indented
+    circle, with chord connectors: evaluated on an exact raster of the disc."""
+    r_in = R - ind
+    ks = np.arange(-math.floor(r_in / ls), math.floor(r_in / ls) + 1)
+    vs = list(ks * ls)
+    if r_in - vs[-1] > 0.25 * ls:
+        vs = [-r_in] + vs + [r_in]
+    g = np.arange(-R, R, cell) + cell / 2
+    X, Y = np.meshgrid(g, g)
+    inside = np.hypot(X, Y) < R
+    cov = np.zeros_like(inside)
+    ends = []
+    for v in vs:
+        c = math.sqrt(max(r_in**2 - v**2, 0.0))
+        dx = np.clip(np.abs(X) - c, 0, None)
+        cov |= dx**2 + (Y - v) ** 2 <= (w / 2) ** 2
+        ends.append((c, v))
+    for (c0, v0), (c1, v1) in zip(ends[:-1], ends[1:]):  # connectors, on both sides (the zigzag alternates)
+        for s in (1, -1):
+            a, b = np.array([s * c0, v0]), np.array([s * c1, v1])
+            d = b - a
+            t = np.clip(((X - a[0]) * d[0] + (Y - a[1]) * d[1]) / max(d @ d, 1e-12), 0, 1)
+            cov |= (X - a[0] - t * d[0]) ** 2 + (Y - a[1] - t * d[1]) ** 2 <= (w / 2) ** 2
+    return (cov & inside).sum() / inside.sum()
+
+
+@pytest.fixture(scope="module")
+def disc_plan():
+    cloud = flat_disc_cloud()
+    [plan] = W.plan_wound(cloud, width=WIDTH, point_space=1.0)
+    return plan
+
+
+def test_flat_disc_pass_spacing_equals_line_space(disc_plan):
+    passes = disc_plan.passes()
+    # the regular passes (not the extra ones on the indented outline) are line_space apart
+    mids = np.array([np.median(disc_plan.wound.region.to_uv(p)[:, 1]) for p in passes])
+    gaps = np.diff(np.sort(mids))
+    regular = gaps[gaps > 0.75 * WIDTH]
+    assert np.allclose(regular, WIDTH, atol=0.02 * WIDTH)
+    assert disc_plan.metrics["pass_spacing"]["mean"] == pytest.approx(WIDTH, rel=0.05)
+
+
+def test_flat_disc_coverage_matches_analytic(disc_plan):
+    m = disc_plan.metrics
+    assert m["area_mm2"] == pytest.approx(math.pi * 25, rel=0.015)
+    ideal = ideal_coverage(5.0, WIDTH, WIDTH, WIDTH / 2)
+    # the ideal zigzag reaches ~99.3 %; the planned one loses ~2.5 % more at the ragged
+    # raster outline and the pass-end corners (see docs/wound.md, known limits)
+    assert ideal > 0.99 and m["coverage"] == pytest.approx(ideal, abs=0.035)
+    assert m["min_indent_margin_mm"] > -W.INSIDE_TOL * WIDTH
+    assert m["n_strokes"] == 1  # one continuous zigzag
+
+
+def test_every_waypoint_has_a_unit_normal(disc_plan):
+    n = disc_plan.normals
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert np.all(n[:, 2] > 0.99)
+
+
+@pytest.fixture(scope="module")
+def murine_plans():
+    from jaxplan.murine import murine_back
+
+    cloud, info = murine_back(density=3.0, noise=0.02, seed=4)
+    return cloud, info, W.plan_wound(cloud, width=WIDTH)
+
+
+def test_murine_waypoints_inside_indented_outline_and_on_surface(murine_plans):
+    from jaxplan.murine import surface_z
+
+    cloud, info, plans = murine_plans
+    assert [p.wound.label for p in plans] == [1, 2, 3, 4]
+    for p in plans:
+        assert p.skipped is None
+        sdf = p.wound.region.sdf_at(p.points)
+        assert sdf.min() >= p.params.indentation - W.INSIDE_TOL * WIDTH
+        # on the true surface, within a tolerance set by the noise (0.02 mm) and the point spacing
+        dz = np.abs(p.points[:, 2] - surface_z(p.points[:, 0], p.points[:, 1]))
+        assert np.percentile(dz, 99) < 0.15
+        truth = {w["label"]: w["area_mm2"] for w in info["wounds"]}[p.wound.label]
+        assert p.metrics["area_mm2"] == pytest.approx(truth, rel=0.03)
+        assert p.metrics["coverage"] > 0.85
+
+
+def test_batch_equals_one_by_one(murine_plans):
+    cloud, _, plans = murine_plans
+    wounds, _ = W.select_wounds(cloud)
+    single = W.plan_wounds([wounds[2]], width=WIDTH, metrics=False)[0]
+    assert len(single.points) == len(plans[2].points)
+    assert np.allclose(single.points, plans[2].points, atol=1e-4)
+
+
+# ------------------------------------------------------------------ bad input
+def test_empty_selection():
+    cloud = flat_disc_cloud()
+    empty = PointCloud(cloud.points, fields={"label": np.zeros(len(cloud), int)})
+    with pytest.raises(JaxplanError, match="no wound points"):
+        W.plan_wound(empty)
+    with pytest.raises(JaxplanError, match="no per-point field"):
+        W.plan_wound(cloud, labels="tissue")
+
+
+def test_wound_smaller_than_filament():
+    cloud = flat_disc_cloud(R=0.6)
+    with pytest.raises(JaxplanError, match="smaller than the filament|no wound found|larger than"):
+        W.plan_wound(cloud, width=1.5, point_space=1.0)
+
+
+def test_line_space_limits():
+    cloud = flat_disc_cloud()
+    with pytest.raises(JaxplanError, match="smaller than half the filament"):
+        W.plan_wound(cloud, width=0.5, line_space=0.2)
+    with pytest.raises(JaxplanError, match="larger than wound"):
+        W.plan_wound(cloud, width=0.5, line_space=20.0, point_space=1.0)
+
+
+def test_touching_wounds_split_and_holes(tmp_path):
+    # two discs 0.6 mm apart in a wound-only cloud: two wounds, two paths, none crossing
+    a, _ = flat_disc_cloud(R=3.0, size=3.2).points, None
+    pts = flat_disc_cloud(R=3.0, size=3.2).points
+    pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < 3.0]
+    both = np.r_[pts - [3.3, 0, 0], pts + [3.3, 0, 0]]
+    wounds, _ = W.select_wounds(PointCloud(both))
+    assert len(wounds) == 2
+    plans = W.plan_wounds(wounds, width=WIDTH, point_space=1.0)
+    for p, sign in zip(sorted(plans, key=lambda p: p.wound.centroid[0]), (-1, 1)):
+        assert np.all(np.sign(p.points[:, 0]) == sign)
+        assert p.wound.region.sdf_at(p.points).min() >= WIDTH / 2 - W.INSIDE_TOL * WIDTH
+
+
+def test_cli_writes_outputs(tmp_path):
+    import json
+
+    from jaxplan.cli import main
+    from jaxplan.io import save_cloud
+
+    path = tmp_path / "disc.ply"
+    save_cloud(path, flat_disc_cloud())
+    out = tmp_path / "out"
+    assert main(["wound", str(path), "--width", "0.5", "--point-space", "1.0", "--out", str(out)]) == 0
+    m = json.loads((out / "wound_1.json").read_text())
+    for key in ("area_mm2", "coverage", "gap_area_mm2", "overfill_area_mm2", "n_waypoints", "n_passes",
+                "line_space", "point_space", "time_s"):
+        assert key in m
+    rows = (out / "wound_1.csv").read_text().splitlines()
+    assert rows[0] == "x,y,z,nx,ny,nz,pass,stroke" and len(rows) == m["n_waypoints"] + 1
+    assert (out / "wound_1.png").stat().st_size > 1000
+    assert json.loads((out / "summary.json").read_text())["n_wounds"] == 1
+    assert main(["wound", str(path), "--labels", "nope", "--out", str(out)]) == 2
