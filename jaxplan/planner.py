@@ -430,7 +430,7 @@ def resolve_stp(cloud: PointCloud, stp) -> float:
             except ValueError:
                 raise JaxplanError(f"stp must be a number of mm or 'auto', got {stp!r}") from None
         else:
-            return auto_stp(cloud.density())
+            return auto_stp(SurfaceQuery.of(cloud).density)
     try:
         stp = float(stp)
     except (TypeError, ValueError):

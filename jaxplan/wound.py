@@ -31,15 +31,22 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
 1. ``P_init`` is the middle of the widest cross-section orthogonal to ``e1``
    (of the indented region);
 2. the *initial dot array*: from ``P_init`` the planner's step kernel
-   (:func:`jaxplan.planner.walk`) walks along ``+e2`` and ``-e2`` on the surface.
+   (:func:`jaxplan.kernels.walk.step`) walks along ``+e2`` and ``-e2`` on the surface.
    Its steps are ``line_space / ceil(line_space / point_space)`` when
    ``line_space >= point_space`` (line_space reached in sub-steps, never one
    big step), else ``point_space``; the dots (pass seeds) sit at arc-length
-   multiples of ``line_space`` along it (interpolated and snapped);
+   multiples of ``line_space`` along it (interpolated and snapped), plus one
+   where it crosses the indented outline when the last regular dot stops
+   more than ``line_space / 4`` short of it (so the edge strip is filled);
 3. from every dot a *pass* is walked on both sides along the direction
-   orthogonal to the dot array in the tangent plane (``~e1``), with step
-   ``point_space``. All passes of all wounds run in one batched walk
-   (``vmap`` over passes, padded to common shapes);
+   orthogonal to the dot array in the tangent plane (``~e1``), with steps of
+   ``point_space`` of the planner's step kernel. Passes walked straight
+   (geodesics) converge and cross on bowl-shaped wounds, so each step's turn
+   steers its pass onto its own level set of the cross-section arc-length
+   field (:class:`_Fields`; two kernel calls per step: straight, then one
+   Newton correction). Given the field the passes are independent: all
+   passes of all wounds advance together, one vmapped kernel call per
+   column, padded to a few fixed batch shapes;
 4. *boundary handling*: every pass is cut to where the signed distance to the
    wound outline is at least ``indentation``; the cut points are the exact
    intersections with the indented outline (bisection on the chord, then
@@ -60,8 +67,9 @@ fills), ``line_space = width``, ``indentation = width / 2``, ``point_space``
 from Eq. (5) for the wound's density.
 
 Bad input: an empty selection, a wound smaller than the filament (no indented
-interior), ``line_space`` smaller than the filament width or larger than the
-wound, non-positive parameters and a ``point_space`` too small for the cloud
+interior), ``line_space`` smaller than half the filament width (a ``line_space``
+between ``width / 2`` and ``width`` is allowed: the filaments overlap) or larger
+than the wound, non-positive parameters and a ``point_space`` too small for the cloud
 density raise :class:`JaxplanError` (for several wounds, a wound that cannot be
 planned is reported as *skipped* with its reason; an error is raised only if
 none can be planned, or with ``strict=True``).

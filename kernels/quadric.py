@@ -42,7 +42,7 @@ def frame(normal: jax.Array, direction: jax.Array) -> jax.Array:
       ``(3, 3)`` matrix whose rows are ``e1, e2 = e3 x e1, e3``.
     """
     n = normal / jnp.linalg.norm(normal)
-    d = direction - jnp.dot(direction, n) * n
+    d = direction - jnp.sum(direction * n) * n
     e1 = d / jnp.maximum(jnp.linalg.norm(d), 1e-20)
     e2 = jnp.cross(n, e1)
     return jnp.stack([e1, e2, n])
@@ -70,8 +70,9 @@ def fit(local: jax.Array, weight: jax.Array) -> Quadric:
     uv = (local[:, :2] - mu) / sd
     a = _design(uv[:, 0], uv[:, 1])
     aw = a * w[:, None]
-    ata = aw.T @ a + RIDGE * wsum * jnp.eye(6, dtype=local.dtype)
-    atb = aw.T @ local[:, 2]
+    # broadcast-and-sum rather than matmuls: XLA CPU runs these skinny products slowly
+    ata = jnp.sum(aw[:, :, None] * a[:, None, :], axis=0) + RIDGE * wsum * jnp.eye(6, dtype=local.dtype)
+    atb = jnp.sum(aw * local[:, 2:3], axis=0)
     coef = jnp.linalg.solve(ata, atb)
     return Quadric(coef, mu, sd)
 
@@ -80,7 +81,7 @@ def height(q: Quadric, x: jax.Array, y: jax.Array) -> jax.Array:
     """Height ``f(x, y)`` of the patch at local in-plane coordinates."""
     u = (x - q.mu[0]) / q.sd[0]
     v = (y - q.mu[1]) / q.sd[1]
-    return _design(u, v) @ q.coef
+    return jnp.sum(_design(u, v) * q.coef, axis=-1)
 
 
 def gradient(q: Quadric, x: jax.Array, y: jax.Array) -> tuple[jax.Array, jax.Array]:

@@ -39,7 +39,7 @@ from . import quadric as qd
 SEEDS = 48
 #: Multisection rounds; the bracket shrinks by (SEEDS - 1) per round and the
 #: last bracket is closed by linear interpolation (error ~ bracket^2).
-ROUNDS = 3
+ROUNDS = 2
 #: Newton iterations for the chord radius.
 NEWTON = 6
 #: Widest heading (radians, either side of the ROI direction) the root is sought in.
@@ -66,7 +66,9 @@ def point_at(q: qd.Quadric, phi: jax.Array) -> jax.Array:
         r = r - g / jnp.where(jnp.abs(dg) > 1e-6, dg, 1e-6)
         return jnp.clip(r, 0.05, 1.0)
 
-    r = jax.lax.fori_loop(0, NEWTON, newton, jnp.ones_like(phi))
+    r = jnp.ones_like(phi)
+    for i in range(NEWTON):  # unrolled: the iterations fuse into one loop on CPU
+        r = newton(i, r)
     x, y = r * c, r * s
     return jnp.stack([x, y, qd.height(q, x, y)])
 
@@ -96,9 +98,9 @@ def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array) -> tuple[j
     dxyz = jnp.stack([dx, dy, fx * dx + fy * dy])
     npv = jnp.maximum(jnp.linalg.norm(previous), 1e-30)
     nx = jnp.maximum(jnp.linalg.norm(x), 1e-30)
-    px = jnp.dot(previous, x)
+    px = jnp.sum(previous * x)
     cosv = px / (npv * nx)
-    slope = jnp.dot(previous, dxyz) / (npv * nx) - px * jnp.dot(x, dxyz) / (npv * nx ** 3)
+    slope = jnp.sum(previous * dxyz) / (npv * nx) - px * jnp.sum(x * dxyz) / (npv * nx ** 3)
     return cosv, slope
 
 
@@ -147,7 +149,7 @@ def straightest_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array) -> 
     fc = lambda p: cos_at(q, previous, p)
     dfc = lambda p: cos_and_slope(q, previous, p)[1]
     # coarse argmin of the cosine itself, then the root of its derivative around it
-    span = 0.6
+    span = 1.0  # wide enough for fold crossings (a 0.6 rad window clipped the minimizer on origami)
     xs = -turn + span * jnp.linspace(-1.0, 1.0, SEEDS)
     i = jnp.argmin(jax.vmap(fc)(xs))
     lo = xs[jnp.maximum(i - 1, 0)]

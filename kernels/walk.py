@@ -65,8 +65,14 @@ class StepInput(NamedTuple):
     restart_ok: jax.Array  # () bool
 
 
+def to_local(points, origin, rot, scale):
+    """``((points - origin) @ rot.T) / scale`` written elementwise (XLA CPU runs tiny matmuls slowly)."""
+    d = (points - origin) / scale
+    return d[..., 0:1] * rot[:, 0] + d[..., 1:2] * rot[:, 1] + d[..., 2:3] * rot[:, 2]
+
+
 def _tangent(v, n):
-    t = v - jnp.dot(v, n) * n
+    t = v - jnp.sum(v * n) * n
     return t / jnp.maximum(jnp.linalg.norm(t), 1e-20)
 
 
@@ -96,20 +102,17 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp)
     d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(n, e_in)
     rot = qd.frame(n, d)
     pts, valid = neighbors.gather(grid, point + QUERY_AHEAD * stp * rot[0], cap)
-    loc = ((pts - point) @ rot.T) / stp
-    g = jnp.array(GROWTH, dtype=loc.dtype)[:, None]
-    inside = (
-        valid[None, :]
-        & (loc[None, :, 0] >= 0.0)
-        & (loc[None, :, 0] <= g)
-        & (jnp.abs(loc[None, :, 1]) <= 0.25 * g)
-        & (jnp.abs(loc[None, :, 2]) <= BAND)
-    )
-    count = jnp.sum(inside, axis=1)
-    reach = jnp.max(jnp.where(inside, jnp.linalg.norm(loc, axis=1)[None, :], -1.0), axis=1)
-    level_ok = (count >= MIN_ROI) & (reach >= REACH)
-    mask = inside[jnp.argmax(level_ok)]
-    return Roi(rot, qd.fit(loc, mask), loc, valid, mask, jnp.any(level_ok))
+    loc = to_local(pts, point, rot, stp)
+    dist = jnp.sqrt(jnp.sum(loc * loc, axis=1))
+    base = valid & (loc[:, 0] >= 0.0) & (jnp.abs(loc[:, 2]) <= BAND)
+    # the smallest qualifying level (levels unrolled: cheaper than a (levels, K) array on CPU)
+    mask, ok = base & False, jnp.array(False)
+    for g in reversed(GROWTH):
+        inside = base & (loc[:, 0] <= g) & (jnp.abs(loc[:, 1]) <= 0.25 * g)
+        good = (jnp.sum(inside) >= MIN_ROI) & (jnp.max(jnp.where(inside, dist, -1.0)) >= REACH)
+        mask = jnp.where(good, inside, mask)
+        ok = ok | good
+    return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok)
 
 
 def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp):
@@ -120,13 +123,14 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
       where the walk has left the cloud.
     """
     roi = roi_fit(grid, cap, point, direction, normal, turn, stp)
-    prev_loc = ((previous - point) @ roi.rot.T) / stp
+    prev_loc = to_local(previous, point, roi.rot, stp)
     phi = solver.solve_heading(roi.quad, prev_loc, turn, has_previous)
     x = solver.point_at(roi.quad, phi)
     n_loc = qd.normal(roi.quad, x[0], x[1])
     nearest = jnp.min(jnp.where(roi.valid, jnp.sum((roi.local - x) ** 2, axis=1), jnp.inf))
     ok = roi.ok & jnp.all(jnp.isfinite(x)) & (nearest <= 0.25)
-    return point + stp * (x @ roi.rot), n_loc @ roi.rot, ok, jnp.sum(roi.mask)
+    world = lambda v: v[0] * roi.rot[0] + v[1] * roi.rot[1] + v[2] * roi.rot[2]
+    return point + stp * world(x), world(n_loc), ok, jnp.sum(roi.mask)
 
 
 def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput):

@@ -1,0 +1,35 @@
+"""Real scanned wounds (../shared/data/wounds): one path per wound, inside the indented outline."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxplan import wound as W
+
+DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "wounds"
+if not DATA.is_dir():
+    DATA = Path("/work/shared/data/wounds")
+WIDTH = 0.6
+
+pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"real wound scans not found in {DATA}")
+
+
+@pytest.mark.parametrize("name,n_wounds", [("arm-phantom-2-wounds", 2), ("skin-phantom-6-wounds", 6)])
+def test_one_path_per_wound(name, n_wounds):
+    from jaxplan.io import load_cloud
+
+    cloud = load_cloud(DATA / f"{name}.pcd")
+    assert cloud.normals.mean(axis=0)[2] < 0  # these scans face the scanner (-z)
+    plans = W.plan_wound(cloud, width=WIDTH)
+    assert len(plans) == n_wounds and all(p.skipped is None for p in plans)
+    for p in plans:
+        m = p.metrics
+        assert m["min_indent_margin_mm"] >= -W.INSIDE_TOL * WIDTH
+        # waypoints stay on their own wound (two wounds almost touch in the 6-wound scan)
+        d = np.linalg.norm(p.points[:, None, :2] - p.wound.points[None, ::50, :2], axis=-1).min(axis=1)
+        assert d.max() < 3.0
+        assert m["coverage"] > 0.8  # measured 0.85-0.93 at this width (see benchmarks/wounds.md)
+        assert p.normals.mean(axis=0)[2] < 0  # waypoint normals face the scanner like the cloud's
+    areas = sorted(p.metrics["area_mm2"] for p in plans)
+    assert areas[0] > 30
