@@ -1428,7 +1428,6 @@ def write_outputs(plans: list[WoundPlan], out_dir, figures: bool = True, extra: 
     for plan in plans:
         k = plan.wound.index
         m = dict(plan.metrics)
-        m.pop("timing", None) if False else None
         if plan.skipped is None:
             lines = ["x,y,z,nx,ny,nz,pass,stroke"]
             for p, n, a, s in zip(plan.points, plan.normals, plan.pass_id, plan.stroke):

@@ -10,7 +10,7 @@ from jaxplan import wound as W
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "wounds"
 if not DATA.is_dir():
     DATA = Path("/work/shared/data/wounds")
-WIDTH = 0.6
+WIDTH = 0.8
 
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"real wound scans not found in {DATA}")
 
