@@ -13,6 +13,9 @@ from .cloud import PointCloud  # noqa: F401
 from .errors import JaxplanError  # noqa: F401
 from .io import load_cloud, save_cloud  # noqa: F401
 from .planner import Path, SurfaceIndex, auto_stp, map_path, project_vertical, snap, walk  # noqa: F401
+from . import murine as _murine
+
+_murine.register()  # the murine-back wound model as built-in surface "murine-back"
 
 __version__ = "0.1.0"
 

@@ -42,8 +42,8 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
    orthogonal to the dot array in the tangent plane (``~e1``), with steps of
    ``point_space`` of the planner's step kernel. Passes walked straight
    (geodesics) converge and cross on bowl-shaped wounds, so each step's turn
-   steers its pass onto its own level set of the cross-section arc-length
-   field (:class:`_Fields`; two kernel calls per step: straight, then one
+   steers its pass onto its own level set of the signed geodesic distance
+   from the dot array's start line (:class:`_Fields`, heat method; two kernel calls per step: straight, then one
    Newton correction). Given the field the passes are independent: all
    passes of all wounds advance together, one vmapped kernel call per
    column, padded to a few fixed batch shapes;
@@ -64,7 +64,8 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
 Guarantee: no waypoint lies outside the indented outline (beyond a tolerance
 of 2 % of the filament width). Defaults: ``width`` 0.18 mm (the paper's dense
 fills), ``line_space = width``, ``indentation = width / 2``, ``point_space``
-from Eq. (5) for the wound's density.
+from Eq. (5) for the wound's density, capped at ``AUTO_STEPS_PER_LINE`` (2.4) line spacings
+(coarser steps cut corners between passes on curved wounds and leave gaps).
 
 Bad input: an empty selection, a wound smaller than the filament (no indented
 interior), ``line_space`` smaller than half the filament width (a ``line_space``
@@ -357,6 +358,10 @@ def _num(name, value, allow_zero=False):
     return v
 
 
+#: The automatic point_space is at most this many line spacings (see :func:`resolve_params`).
+AUTO_STEPS_PER_LINE = 2.4
+
+
 def resolve_params(wound: Wound, point_space="auto", line_space=None, indentation=None, width=None) -> ZigzagParams:
     """Check and complete the fill parameters for ``wound`` (see the module doc)."""
     w = DEFAULT_WIDTH if width is None else _num("width", width)
@@ -369,7 +374,11 @@ def resolve_params(wound: Wound, point_space="auto", line_space=None, indentatio
         )
     min_ps = math.sqrt(_MIN_ROI_AREA / wound.density)
     if point_space is None or (isinstance(point_space, str) and point_space.strip().lower() == "auto"):
-        ps = math.sqrt(40.0 / wound.density)  # Eq. (5): density * stp * stp/2 = 20
+        # Eq. (5) (density * stp * stp/2 = 20), but no longer than AUTO_STEPS_PER_LINE line spacings
+        # (and not below 1.25x the sparsest step that still fits a quadric, where walks die):
+        # long chords over a curved wound cut corners between passes and leave gaps (murine-back at
+        # 6 points/mm^2: Eq. 5 gives 2.6 mm steps and 89.6-91.8 % coverage, 1.2 mm steps 95-96 %).
+        ps = max(min(math.sqrt(40.0 / wound.density), AUTO_STEPS_PER_LINE * ls), 1.25 * min_ps)
     else:
         ps = _num("point_space", point_space)
         if ps < min_ps:
@@ -672,15 +681,40 @@ def _link(job, segments, stp):
     return strokes
 
 
-class _Fields:
-    """Cross-section arc-length fields of all jobs, stacked for one vectorized lookup.
+def _signed_geodesic_field(height: np.ndarray, pitch: float, row: int) -> np.ndarray:
+    """Signed geodesic distance (mm) on the surface ``z = height(u, v)`` from the grid line ``v = row``.
 
-    For a wound with tangent-plane height map ``h(u, v)``, the field is
-    ``D(u, v) = integral from v_init to v of sqrt(1 + (dh/dv)^2) dv`` along each
-    cross-section ``u = const``: the distance on the surface across the passes,
-    measured from the line through ``P_init``. Its level sets, spaced
-    ``line_space``, are the passes: they are never closer than ``line_space``
-    and do not cross.
+    The height map (a ``pitch``-spaced raster over the wound's tangent plane) is
+    triangulated and lifted to 3-D, and the distance from all nodes of column
+    ``row`` is computed with the heat method (potpourri3d); it is negative on
+    the side of smaller ``v``. A distance field has ``|grad D| = 1`` on the
+    surface, so its level sets are parallel curves: spaced ``line_space`` apart,
+    they are equidistant passes everywhere (no crowding on the walls of a bowl).
+    With a single raster column the field is the plain planar offset.
+    """
+    nu, nv = height.shape
+    if nv < 2 or nu < 2:
+        return (np.arange(nv, dtype=float)[None, :] - row) * pitch * np.ones((nu, 1))
+    import potpourri3d as pp3d
+
+    uu, vv = np.meshgrid(np.arange(nu) * pitch, np.arange(nv) * pitch, indexing="ij")
+    verts = np.c_[uu.ravel(), vv.ravel(), height.ravel()]
+    idx = np.arange(nu * nv).reshape(nu, nv)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
+    faces = np.r_[np.c_[a, b, c], np.c_[a, c, d]]
+    dist = pp3d.MeshHeatMethodDistanceSolver(verts, faces).compute_distance_multisource(idx[:, row].tolist())
+    dist = dist.reshape(nu, nv)
+    return np.where(np.arange(nv)[None, :] < row, -dist, dist)
+
+
+class _Fields:
+    """Signed geodesic distance fields of all jobs, stacked for one vectorized lookup.
+
+    For a wound with tangent-plane height map ``h(u, v)``, the field ``D(u, v)``
+    is the signed geodesic distance on the surface from the line through
+    ``P_init`` along the principal direction (:func:`_signed_geodesic_field`).
+    Its level sets, spaced ``line_space``, are the passes: parallel curves on
+    the surface, equidistant and never crossing.
     """
 
     def __init__(self, jobs):
@@ -690,14 +724,11 @@ class _Fields:
         self.jobs = list(jobs)
         for j in jobs:
             reg = j.wound.region
-            sigma = max(1.0, j.params.point_space / reg.coarse)  # features below a step cannot be followed
+            sigma = 1.0  # the distance field of the surface itself (a step-wide blur distorted it on steep walls)
             hs = ndimage.gaussian_filter(reg.height, sigma, mode="nearest")
-            hv = np.gradient(hs, reg.coarse, axis=1) if hs.shape[1] > 1 else np.zeros_like(hs)
-            g = np.sqrt(1.0 + hv**2)
-            c = np.concatenate([np.zeros((g.shape[0], 1)), np.cumsum(0.5 * (g[:, 1:] + g[:, :-1]), axis=1)],
-                               axis=1) * reg.coarse
             va = (j.result["p_init"][1] - j.offset[1] - reg.cv0) / reg.coarse
-            ia = int(np.clip(np.floor(va), 0, max(c.shape[1] - 2, 0)))
+            ia = int(np.clip(np.floor(va), 0, max(hs.shape[1] - 2, 0)))
+            c = _signed_geodesic_field(hs, reg.coarse, ia)
             fa = float(np.clip(va - ia, 0.0, 1.0))
             if c.shape[1] > 1:
                 ca = c[:, ia] * (1 - fa) + c[:, ia + 1] * fa
@@ -856,8 +887,8 @@ def _march(index, per_job, seeds, normals, dirs):
     """March all pass halves column by column with the planner's step kernel.
 
     Each step is the planner's conformal step of length ``point_space``; its
-    turn steers the pass back onto its level set of the cross-section
-    arc-length field (:class:`_Fields`), so that adjacent passes stay
+    turn steers the pass back onto its level set of the signed geodesic
+    distance field (:class:`_Fields`), so that adjacent passes stay
     ``line_space`` apart on the surface. All rows of all wounds advance in one
     vmapped kernel call per column.
     """
