@@ -342,10 +342,11 @@ class ZigzagParams:
     line_space: float
     indentation: float
     width: float
+    perimeter: bool = True
 
     def as_dict(self):
         return dict(point_space=self.point_space, line_space=self.line_space, indentation=self.indentation,
-                    width=self.width)
+                    width=self.width, perimeter=self.perimeter)
 
 
 def _num(name, value, allow_zero=False):
@@ -362,7 +363,8 @@ def _num(name, value, allow_zero=False):
 AUTO_STEPS_PER_LINE = 2.4
 
 
-def resolve_params(wound: Wound, point_space="auto", line_space=None, indentation=None, width=None) -> ZigzagParams:
+def resolve_params(wound: Wound, point_space="auto", line_space=None, indentation=None, width=None,
+                   perimeter: bool = True) -> ZigzagParams:
     """Check and complete the fill parameters for ``wound`` (see the module doc)."""
     w = DEFAULT_WIDTH if width is None else _num("width", width)
     ls = w if line_space is None else _num("line_space", line_space)
@@ -389,7 +391,7 @@ def resolve_params(wound: Wound, point_space="auto", line_space=None, indentatio
     length, wid = wound.extent_mm
     if ps > 0.5 * max(length, 1e-9):
         raise JaxplanError(f"point_space {ps:g} mm is larger than half of wound {wound.index} ({length:.3g} mm long)")
-    return ZigzagParams(point_space=ps, line_space=ls, indentation=ind, width=w)
+    return ZigzagParams(point_space=ps, line_space=ls, indentation=ind, width=w, perimeter=bool(perimeter))
 
 
 # ============================================================ canonical layout
@@ -609,8 +611,13 @@ def _extend(job, poly, level, stp, forward=True):
     return np.r_[poly, ext] if forward else np.r_[ext[::-1], poly]
 
 
-def _connector(job, a, b, level, step):
-    """Interior points of a connector from a to b (canonical), pushed inside the level set."""
+def _connector(job, a, b, level, step, follow=False):
+    """Interior points of a connector from a to b (canonical), pushed inside the level set.
+
+    With ``follow`` the points are also pulled *out* onto the level set, so the
+    connector runs along the outline (abutting the perimeter) instead of
+    cutting across as a chord and leaving a sliver between them.
+    """
     reg = job.wound.region
     off = job.offset[:2]
     dist = np.linalg.norm(b - a)
@@ -622,7 +629,7 @@ def _connector(job, a, b, level, step):
     target = level + 0.25 * INSIDE_TOL * job.params.width
     for _ in range(12):
         f = reg.sdf_uv(uv)
-        bad = f < target
+        bad = (f < target) | (follow & (f > target + 0.05 * job.params.width))
         if not bad.any():
             break
         g = reg.sdf_grad_uv(uv[bad])
@@ -634,14 +641,50 @@ def _connector(job, a, b, level, step):
     return np.c_[uv, p3 @ reg.n0] + job.offset
 
 
-def _link(job, segments, stp):
+def _perimeter(job) -> list:
+    """Closed perimeter loops along the indented outline, in canonical coordinates.
+
+    The contour ``sdf = indentation`` of the wound's outline raster (contourpy),
+    lifted onto the height map and resampled at ``min(point_space, width / 2)``.
+    Printing it first fills the band between the outline and the zigzag's pass
+    ends, which a zigzag alone leaves scalloped (every other pass end has no
+    connector). Loops shorter than four filament widths are dropped.
+    """
+    import contourpy
+
+    reg, p = job.wound.region, job.params
+    nu, nv = reg.sdf.shape
+    x = reg.u0 + reg.cell * np.arange(nu)
+    y = reg.v0 + reg.cell * np.arange(nv)
+    lines = contourpy.contour_generator(x, y, reg.sdf.T).lines(p.indentation)
+    step = min(p.point_space, 0.5 * p.width)  # fine enough that the chords' sag stays far below a width
+    loops = []
+    for uv in lines:
+        uv = np.asarray(uv, dtype=np.float64)
+        if len(uv) < 3:
+            continue
+        if np.linalg.norm(uv[0] - uv[-1]) > 1e-9:
+            uv = np.r_[uv, uv[:1]]
+        seg = np.linalg.norm(np.diff(uv, axis=0), axis=1)
+        total = float(seg.sum())
+        if total < 4.0 * p.width:
+            continue
+        t = np.r_[0.0, np.cumsum(seg)]
+        q = np.linspace(0.0, total, max(int(math.ceil(total / step)), 3) + 1)
+        res = np.c_[np.interp(q, t, uv[:, 0]), np.interp(q, t, uv[:, 1])]
+        loops.append(job.to_canon(reg.lift(res)))
+    return loops
+
+
+def _link(job, segments, stp, level=None):
     """Order pass segments into a zigzag; returns a list of strokes.
 
     ``segments``: list of ``(pass_idx, pts (K,3), from_walk)`` in canonical coords,
     each oriented along +e1. A stroke is a list of ``(pts, pass_idx, is_connector)``.
+    Connectors are kept at least ``level`` (default the indentation) inside the outline.
     """
     p = job.params
-    level = p.indentation
+    level = p.indentation if level is None else level
     max_link = 4.0 * p.line_space + 1.5 * stp
     by_pass = {}
     for k, (pi, pts, _) in enumerate(segments):
@@ -671,7 +714,7 @@ def _link(job, segments, stp):
                     best = (d, c, start)
             if best is None:
                 break
-            con = _connector(job, end, best[2], level, cstep)
+            con = _connector(job, end, best[2], level, cstep, follow=p.perimeter)
             if con is None:
                 break
             stroke.append((con, pi, True))
@@ -883,6 +926,10 @@ class _March:
         return self.rows[self.key[(id(job), i, forward)]]
 
 
+#: Newton corrections per pass step that steer it onto its level set (each one kernel call).
+LEVEL_CORRECTIONS = 1
+
+
 def _march(index, per_job, seeds, normals, dirs):
     """March all pass halves column by column with the planner's step kernel.
 
@@ -932,13 +979,15 @@ def _march(index, per_job, seeds, normals, dirs):
         sgn[sgn == 0] = 1.0
         turn = sgn * np.arcsin(np.clip(e / stp[act], -0.6, 0.6))
         x, nx, ok = _step_batch(index, p, d, n, prev[act], has_prev[act], turn, stp[act])
-        # one Newton correction of the turn: land on the level set
-        e = lev[act] - fields(jid[act], x)
-        turn = turn + sgn * np.arcsin(np.clip(e / stp[act], -0.5, 0.5))
-        x2, nx2, ok2 = _step_batch(index, p, d, n, prev[act], has_prev[act], turn, stp[act])
-        x = np.where(ok2[:, None], x2, x)
-        nx = np.where(ok2[:, None], nx2, nx)
-        ok = (ok | ok2) & act_mask
+        # Newton corrections of the turn: land on the level set
+        for _ in range(LEVEL_CORRECTIONS):
+            e = lev[act] - fields(jid[act], x)
+            turn = turn + sgn * np.arcsin(np.clip(e / stp[act], -0.5, 0.5))
+            x2, nx2, ok2 = _step_batch(index, p, d, n, prev[act], has_prev[act], turn, stp[act])
+            x = np.where(ok2[:, None], x2, x)
+            nx = np.where(ok2[:, None], nx2, nx)
+            ok = ok | ok2
+        ok = ok & act_mask
         good = act[ok]
         alive[act_mask & ~ok] = False
         newd = x[ok] - P[good]
@@ -1068,7 +1117,11 @@ def _plan_jobs(jobs, progress=None):
         iterator = progress(per_job)
     for j, k0, n, nf, nb in iterator:
         p = j.params
-        level = p.indentation
+        perimeter = _perimeter(j) if p.perimeter else []
+        # with a perimeter the passes stop a quarter filament deeper: their end caps overlap it (deeper
+        # cuts leave slivers where the outline runs nearly parallel to the passes: flat disc 99.0 % at
+        # width/2, 99.5 % at width/4, 99.6 % at 0)
+        level = p.indentation + (0.25 * p.width if perimeter else 0.0)
         segments = []
         for i in range(n):
             f, b = march.row(j, i, True), march.row(j, i, False)
@@ -1083,8 +1136,9 @@ def _plan_jobs(jobs, progress=None):
             j.skipped = (f"wound {j.wound.index} is smaller than the filament: no pass fits inside "
                          f"the indented outline")
             continue
-        strokes = _link(j, segments, p.point_space)
-        j.result["strokes_canon"] = strokes
+        strokes = _link(j, segments, p.point_space, level)
+        j.result["strokes_canon"] = [[(loop, -1, True)] for loop in perimeter] + strokes
+        j.result["n_perimeter"] = len(perimeter)
         j.result["walk_points"] = int(sum(len(s[1]) for s in segments))
     # ---- 5. snap everything that did not come from the walk, in one call
     pts_list, owners = [], []
@@ -1129,8 +1183,8 @@ def _plan_jobs(jobs, progress=None):
         j.result["normals"] = nw / np.linalg.norm(nw, axis=1, keepdims=True)
         passes = np.concatenate(PASS)
         # renumber passes 0.. in order across the wound
-        uniq = np.unique(passes)
-        j.result["pass"] = np.searchsorted(uniq, passes)
+        uniq = np.unique(passes[passes >= 0])
+        j.result["pass"] = np.where(passes >= 0, np.searchsorted(uniq, passes), -1)  # -1: perimeter
         j.result["stroke"] = np.concatenate(STROKE)
         j.result["connector"] = np.concatenate(CON)
         j.result["canon"] = P
@@ -1230,6 +1284,7 @@ def plan_wounds(
     strict: bool = False,
     metrics: bool = True,
     progress: bool | None = None,
+    perimeter: bool = True,
 ) -> list[WoundPlan]:
     """Plan the zigzag fill of many wounds in one batched call (mm).
 
@@ -1247,6 +1302,10 @@ def plan_wounds(
       strict: raise for any wound that cannot be planned (else it is skipped).
       metrics: compute coverage metrics (the slow part for fine filaments).
       progress: show a tqdm bar (None: only when it takes more than a second).
+      perimeter: print a closed loop along the indented outline first (a separate
+        stroke, ``pass = -1``) and stop the zigzag's passes a quarter filament deeper,
+        so that their ends overlap it; without it the band between alternate pass
+        ends and the outline stays scalloped (a flat disc: 96.8 % coverage).
     Returns:
       One :class:`WoundPlan` per wound. ``metrics`` has at least ``area_mm2``,
       ``coverage`` (S_e/S_d), ``gap_area_mm2``, ``overfill_area_mm2``,
@@ -1259,7 +1318,7 @@ def plan_wounds(
     params, jobs_skip = [], []
     for w in wounds:
         try:
-            params.append(resolve_params(w, point_space, line_space, indentation, width))
+            params.append(resolve_params(w, point_space, line_space, indentation, width, perimeter))
             jobs_skip.append(None)
         except JaxplanError as exc:
             if strict or len(wounds) == 1:
@@ -1325,6 +1384,7 @@ def plan_wound(
     strict: bool = False,
     metrics: bool = True,
     progress: bool | None = None,
+    perimeter: bool = True,
 ) -> list[WoundPlan]:
     """Select the wounds of ``cloud`` and plan a zigzag fill for each (mm).
 
@@ -1334,7 +1394,7 @@ def plan_wound(
     """
     wounds, _ = select_wounds(cloud, labels=labels, connect=connect, min_points=min_points, direction=direction)
     return plan_wounds(wounds, point_space, line_space, indentation, width, strict=strict, metrics=metrics,
-                       progress=progress)
+                       progress=progress, perimeter=perimeter)
 
 
 # ================================================================ projection

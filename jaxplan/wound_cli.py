@@ -40,6 +40,7 @@ def _run(args) -> int:
     wounds, ignored = W.select_wounds(cloud, labels=args.labels, connect=args.connect,
                                       direction=_direction(args.direction))
     plans = W.plan_wounds(wounds, point_space=args.point_space, line_space=args.line_space,
+                          perimeter=not args.no_perimeter,
                           indentation=args.indentation, width=args.width, progress=None)
     extra = dict(cloud=str(args.cloud), labels=args.labels, ignored_parts=ignored)
     if args.compare_projection:
@@ -80,6 +81,8 @@ def add_parser(subparsers) -> None:
                    help="radius (mm) for splitting a wound-only cloud into wounds (default 2.5 point spacings)")
     p.add_argument("--compare-projection", action="store_true",
                    help="also evaluate the naive projected bounding-box zigzag for each wound")
+    p.add_argument("--no-perimeter", action="store_true",
+                   help="no closed loop along the indented outline before the zigzag (pure zigzag, as in the paper)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--out", required=True, help="output directory")
     p.set_defaults(func=_run)

@@ -70,11 +70,21 @@ def test_flat_disc_coverage_matches_analytic(disc_plan):
     m = disc_plan.metrics
     assert m["area_mm2"] == pytest.approx(math.pi * 25, rel=0.015)
     ideal = ideal_coverage(5.0, WIDTH, WIDTH, WIDTH / 2)
-    # the ideal zigzag reaches ~99.3 %; the planned one loses ~2.5 % more at the ragged
-    # raster outline and the pass-end corners (see docs/wound.md, known limits)
-    assert ideal > 0.99 and m["coverage"] == pytest.approx(ideal, abs=0.035)
+    # perimeter loop + zigzag: at least the target, within 1 % of the ideal zigzag
+    assert ideal > 0.99 and m["coverage"] >= 0.99
+    assert m["coverage"] == pytest.approx(ideal, abs=0.01)
+    assert m["gap_area_mm2"] < 0.01 * m["area_mm2"]
     assert m["min_indent_margin_mm"] > -W.INSIDE_TOL * WIDTH
-    assert m["n_strokes"] == 1  # one continuous zigzag
+    assert m["n_strokes"] == 2  # the perimeter loop, then one continuous zigzag
+    assert np.all(disc_plan.pass_id[disc_plan.stroke == disc_plan.stroke[0]] == -1)
+
+
+def test_flat_disc_without_perimeter_is_one_zigzag_with_scalloped_edge():
+    [plan] = W.plan_wound(flat_disc_cloud(), width=WIDTH, point_space=1.0, perimeter=False)
+    m = plan.metrics
+    assert m["n_strokes"] == 1 and np.all(plan.pass_id >= 0)
+    # alternate pass ends without connectors leave the edge band scalloped
+    assert 0.95 < m["coverage"] < 0.99
 
 
 def test_every_waypoint_has_a_unit_normal(disc_plan):
