@@ -175,7 +175,7 @@ def cmd_demo(args) -> int:
         wound = None
     if wound is not None and hasattr(wound, "demo_wounds") and not args.skip_wounds:
         print("\njaxplan demo: direct zigzag fill of the murine-back wound model")
-        print(wound.demo_wounds(out_dir))
+        print(wound.demo_wounds(out_dir / "wounds"))
     print(f"\ndone in {time.perf_counter() - t0:.1f} s; outputs in {out_dir}/")
     return 0
 

@@ -767,7 +767,9 @@ class _Fields:
         self.jobs = list(jobs)
         for j in jobs:
             reg = j.wound.region
-            sigma = 1.0  # the distance field of the surface itself (a step-wide blur distorted it on steep walls)
+            # blur the height map over a fraction of a step: enough to keep scanner noise out of the
+            # field, little enough not to distort it on steep walls (a full step did)
+            sigma = max(1.0, FIELD_SMOOTH_STEPS * j.params.point_space / reg.coarse)
             hs = ndimage.gaussian_filter(reg.height, sigma, mode="nearest")
             va = (j.result["p_init"][1] - j.offset[1] - reg.cv0) / reg.coarse
             ia = int(np.clip(np.floor(va), 0, max(hs.shape[1] - 2, 0)))
@@ -925,6 +927,9 @@ class _March:
     def row(self, job, i, forward):
         return self.rows[self.key[(id(job), i, forward)]]
 
+
+#: Gaussian blur of the height map behind the distance field, in pass steps.
+FIELD_SMOOTH_STEPS = 0.25
 
 #: Newton corrections per pass step that steer it onto its level set (each one kernel call).
 LEVEL_CORRECTIONS = 1

@@ -34,6 +34,8 @@ GROWTH = (1.0, 1.25, 1.5, 2.0)
 BAND = 1.0
 #: Fewest points a quadric is fitted to.
 MIN_ROI = 6
+#: ROI size preferred when a grown ROI reaches it (the paper's Eq. 5 aims at 20).
+PREFER_ROI = 12
 #: The ROI must hold a point at least this far from the waypoint (step units).
 REACH = 0.7
 #: Where the neighbourhood query is centred ahead of the waypoint (step units).
@@ -105,13 +107,16 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp)
     loc = to_local(pts, point, rot, stp)
     dist = jnp.sqrt(jnp.sum(loc * loc, axis=1))
     base = valid & (loc[:, 0] >= 0.0) & (jnp.abs(loc[:, 2]) <= BAND)
-    # the smallest qualifying level (levels unrolled: cheaper than a (levels, K) array on CPU)
+    # the smallest level holding PREFER_ROI points, else the smallest holding MIN_ROI (levels
+    # unrolled: cheaper than a (levels, K) array on CPU). Six noisy points pin a quadric's six
+    # coefficients exactly and it swings wildly; a dozen average the noise out.
     mask, ok = base & False, jnp.array(False)
-    for g in reversed(GROWTH):
-        inside = base & (loc[:, 0] <= g) & (jnp.abs(loc[:, 1]) <= 0.25 * g)
-        good = (jnp.sum(inside) >= MIN_ROI) & (jnp.max(jnp.where(inside, dist, -1.0)) >= REACH)
-        mask = jnp.where(good, inside, mask)
-        ok = ok | good
+    for need in (MIN_ROI, PREFER_ROI):
+        for g in reversed(GROWTH):
+            inside = base & (loc[:, 0] <= g) & (jnp.abs(loc[:, 1]) <= 0.25 * g)
+            good = (jnp.sum(inside) >= need) & (jnp.max(jnp.where(inside, dist, -1.0)) >= REACH)
+            mask = jnp.where(good, inside, mask)
+            ok = ok | good
     return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok)
 
 
