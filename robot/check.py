@@ -103,7 +103,7 @@ class CheckResult:
         return bool(self.reachable.all())
 
     def summary(self, worst: int = 5, per_waypoint: bool = True) -> dict:
-        """JSON-ready report (see the module doc and docs/robot.md)."""
+        """JSON-ready report (see the module doc and README.md, "The robot arm")."""
         n = len(self.reachable)
         bad = np.flatnonzero(~self.reachable)
         counts = {}

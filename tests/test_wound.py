@@ -115,7 +115,18 @@ def test_murine_waypoints_inside_indented_outline_and_on_surface(murine_plans):
         assert np.percentile(dz, 99) < 0.15
         truth = {w["label"]: w["area_mm2"] for w in info["wounds"]}[p.wound.label]
         assert p.metrics["area_mm2"] == pytest.approx(truth, rel=0.03)
-        assert p.metrics["coverage"] > 0.8  # measured 0.85-0.96 (target 0.99 not reached, see docs/wound.md)
+        # measured 0.959-0.986 on this sparse (2 points/mm^2) noisy model; the 99 % target is met on
+        # flat wounds only (README, "Measured coverage and known limits")
+        assert p.metrics["coverage"] > 0.94
+
+
+def test_murine_conformal_fill_beats_projected_zigzag(murine_plans):
+    """The naive bounding-box zigzag projected along the mean normal covers measurably less."""
+    _, _, plans = murine_plans
+    for p in plans[:2]:  # the two deepest (most curved) wounds
+        q = W.plan_projection(p.wound, point_space=p.params.point_space, line_space=p.params.line_space,
+                              indentation=p.params.indentation, width=p.params.width)
+        assert p.metrics["coverage"] > q.metrics["coverage"] + 0.03  # measured +7.6 and +4.2 points
 
 
 def test_batch_equals_one_by_one(murine_plans):
