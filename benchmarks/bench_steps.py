@@ -50,12 +50,7 @@ import jaxplan  # noqa: E402
 from jaxplan import patterns, planner, surfaces  # noqa: E402
 from jaxplan.kernels import walk as walk_kernel  # noqa: E402
 
-SURFACES = ["semi-ellipsoid", "cosine", "origami"]
-PATTERNS = {
-    "zigzag": lambda: patterns.zigzag(1.5, 10, 10),
-    "square_spiral": lambda: patterns.square_spiral(1.5, 3),
-    "knot": lambda: patterns.knot(10.0),
-}
+from bench_planner import PATTERNS, SURFACES  # noqa: E402  (the same 9 cases)
 TOL = 1e-6
 #: A reference solution counts as feasible when it lies on the quadric to this (step units).
 CON_TOL = 1e-6

@@ -64,7 +64,7 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
 Guarantee: no waypoint lies outside the indented outline (beyond a tolerance
 of 2 % of the filament width). Defaults: ``width`` 0.18 mm (the paper's dense
 fills), ``line_space = width``, ``indentation = width / 2``, ``point_space``
-from Eq. (5) for the wound's density, capped at ``AUTO_STEPS_PER_LINE`` (2.4) line spacings
+from Eq. (5) for the wound's density, capped at ``AUTO_STEPS_PER_LINE`` (1.6) line spacings
 (coarser steps cut corners between passes on curved wounds and leave gaps).
 
 Bad input: an empty selection, a wound smaller than the filament (no indented
@@ -360,7 +360,7 @@ def _num(name, value, allow_zero=False):
 
 
 #: The automatic point_space is at most this many line spacings (see :func:`resolve_params`).
-AUTO_STEPS_PER_LINE = 2.4
+AUTO_STEPS_PER_LINE = 1.6
 
 
 def resolve_params(wound: Wound, point_space="auto", line_space=None, indentation=None, width=None,
@@ -379,7 +379,8 @@ def resolve_params(wound: Wound, point_space="auto", line_space=None, indentatio
         # Eq. (5) (density * stp * stp/2 = 20), but no longer than AUTO_STEPS_PER_LINE line spacings
         # (and not below 1.25x the sparsest step that still fits a quadric, where walks die):
         # long chords over a curved wound cut corners between passes and leave gaps (murine-back at
-        # 6 points/mm^2: Eq. 5 gives 2.6 mm steps and 89.6-91.8 % coverage, 1.2 mm steps 95-96 %).
+        # 6 points/mm^2: Eq. 5 gives 2.6 mm steps and 89.6-91.8 % coverage, 1.2 mm steps 95-96 %; at 15
+        # points/mm^2 with 0.5 mm passes 1.2 mm steps give 97.4-97.9 %, 0.8 mm steps 98.1-98.9 %).
         ps = max(min(math.sqrt(40.0 / wound.density), AUTO_STEPS_PER_LINE * ls), 1.25 * min_ps)
     else:
         ps = _num("point_space", point_space)
