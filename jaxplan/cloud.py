@@ -193,26 +193,41 @@ def _sample_index(n: int, sample: int, seed: int) -> np.ndarray:
     return np.sort(np.random.default_rng(seed).choice(n, size=sample, replace=False))
 
 
+class NeighborIndex:
+    """open3d's nearest-neighbour search over a fixed set of points (built once, queried many times)."""
+
+    def __init__(self, points: np.ndarray):
+        import open3d.core as o3c
+
+        self._o3c = o3c
+        self._nns = o3c.nns.NearestNeighborSearch(o3c.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
+        self._nns.knn_index()
+        self.n = len(points)
+
+    def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(indices (Q, k) int64, squared distances (Q, k))`` of the ``k`` nearest points."""
+        k = int(min(k, self.n))
+        idx, d2 = self._nns.knn_search(self._o3c.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
+        return idx.numpy().astype(np.int64), d2.numpy()
+
+
 def knn(points: np.ndarray, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """k nearest neighbours of each query among ``points`` (open3d's NNS).
+    """k nearest neighbours of each query among ``points`` (a one-off :class:`NeighborIndex`).
 
     Returns ``(indices (Q, k) int64, squared distances (Q, k))``.
     """
-    import open3d as o3d
-    import open3d.core as o3c
-
-    k = int(min(k, len(points)))
-    nns = o3c.nns.NearestNeighborSearch(o3c.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
-    nns.knn_index()
-    idx, d2 = nns.knn_search(o3c.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
-    return idx.numpy().astype(np.int64), d2.numpy()
+    return NeighborIndex(points).search(queries, k)
 
 
-def surface_density(points: np.ndarray, k: int = 16, sample: int = 4000, seed: int = 0) -> float:
-    """Median local surface density of ``points`` in points per mm² (see :meth:`PointCloud.density`)."""
+def surface_density(points: np.ndarray, k: int = 16, sample: int = 4000, seed: int = 0,
+                    index: NeighborIndex | None = None) -> float:
+    """Median local surface density of ``points`` in points per mm² (see :meth:`PointCloud.density`).
+
+    ``index``: an existing :class:`NeighborIndex` of ``points`` to reuse.
+    """
     q = points[_sample_index(len(points), sample, seed)]
     k = int(min(k, len(points)))
-    _, d2 = knn(points, q, k)
+    _, d2 = (index or NeighborIndex(points)).search(q, k)
     r2 = d2[:, -1]
     r2 = r2[r2 > 0]
     if len(r2) == 0:

@@ -30,7 +30,7 @@ import numpy as np
 
 from . import metrics as _metrics
 from . import patterns
-from .cloud import PointCloud, knn
+from .cloud import NeighborIndex, PointCloud, surface_density
 from .errors import JaxplanError
 from .kernels import neighbors, surface, walk as walk_kernel
 
@@ -151,8 +151,8 @@ class SurfaceQuery:
         self.origin = cloud.points.mean(axis=0)
         self.up = _up_of(cloud)
         self._nns = {}
+        self.density = surface_density(cloud.points, index=self.index(planar=False))
         #: ``1 / sqrt(density)``, mm: a cloud point lies within 2.5 of these of almost any surface point.
-        self.density = cloud.density()
         self.mean_spacing = 1.0 / math.sqrt(self.density)
 
     @classmethod
@@ -166,30 +166,17 @@ class SurfaceQuery:
             object.__setattr__(cloud, "_surface_query", q)
         return q
 
-    def knn(self, queries: np.ndarray, k: int, planar: bool = False):
-        """``(indices (Q, k), squared distances (Q, k))``; ``planar`` searches in xy only."""
+    def index(self, planar: bool = False) -> NeighborIndex:
+        """The cloud's neighbour index in 3-D, or in xy only (``planar``), built on first use."""
         if planar not in self._nns:
             pts = self.cloud.points
-            self._nns[planar] = _NNS(np.c_[pts[:, :2], np.zeros(len(pts))] if planar else pts)
+            self._nns[planar] = NeighborIndex(np.c_[pts[:, :2], np.zeros(len(pts))] if planar else pts)
+        return self._nns[planar]
+
+    def knn(self, queries: np.ndarray, k: int, planar: bool = False):
+        """``(indices (Q, k), squared distances (Q, k))``; ``planar`` searches in xy only."""
         q = np.c_[queries[:, :2], np.zeros(len(queries))] if planar else queries
-        return self._nns[planar].search(q, k)
-
-
-class _NNS:
-    """open3d's nearest-neighbour search over a fixed dataset."""
-
-    def __init__(self, points: np.ndarray):
-        import open3d.core as o3c
-
-        self._o3c = o3c
-        self.nns = o3c.nns.NearestNeighborSearch(o3c.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
-        self.nns.knn_index()
-        self.n = len(points)
-
-    def search(self, queries: np.ndarray, k: int):
-        k = int(min(k, self.n))
-        idx, d2 = self.nns.knn_search(self._o3c.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
-        return idx.numpy().astype(np.int64), d2.numpy()
+        return self.index(planar).search(q, k)
 
 
 def _up_of(cloud: PointCloud) -> np.ndarray:
