@@ -42,6 +42,8 @@ K_SURFACE = 24
 MAX_CAP = 96
 #: The per-cell slot counts used (a cloud gets the smallest that holds its fullest cell).
 CAPS = (16, 32, 64, 96)
+#: Packed slots per neighbourhood query (a cloud gets the smallest that holds its fullest 3x3x3 block).
+SLOTS = (32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 27 * MAX_CAP)
 
 
 def auto_stp(density: float) -> float:
@@ -114,6 +116,9 @@ class SurfaceIndex:
         rel = rel[srt]
         ukeys, starts, counts = np.unique(key, return_index=True, return_counts=True)
         cap = next(c for c in CAPS if c >= min(MAX_CAP, counts.max()))  # few distinct caps: few compiles
+        ijk_cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
+        fullest = neighbors.block_capacity(ijk_cells, counts, cap, dims)
+        slots = min(next(k for k in SLOTS if k >= min(fullest, SLOTS[-1])), 27 * cap)
         # pad to bucketed sizes so similar clouds share compiled code
         n_pad = _bucket(len(rel), 1024) - len(rel)
         m_pad = _bucket(len(ukeys), 256) - len(ukeys)
@@ -130,6 +135,7 @@ class SurfaceIndex:
             lo=jnp.asarray(lo, dtype=jnp.float32),
             cell=jnp.asarray(cell, dtype=jnp.float32),
             dims=jnp.asarray(dims, dtype=jnp.int32),
+            slots=jnp.arange(slots, dtype=jnp.int32),
         )
         return cls(cloud=cloud, grid=grid, cap=cap, origin=origin, cell=cell, up=_up_of(cloud))
 

@@ -42,11 +42,17 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
    orthogonal to the dot array in the tangent plane (``~e1``), with steps of
    ``point_space`` of the planner's step kernel. Passes walked straight
    (geodesics) converge and cross on bowl-shaped wounds, so each step's turn
-   steers its pass onto its own level set of the signed geodesic distance
-   from the dot array's start line (:class:`_Fields`, heat method; two kernel calls per step: straight, then one
-   Newton correction). Given the field the passes are independent: all
-   passes of all wounds advance together, one vmapped kernel call per
-   column, padded to a few fixed batch shapes;
+   steers its pass towards its own level set of the signed geodesic distance
+   from the start line through ``P_init`` along ``e1`` (:class:`_Fields`, heat
+   method; the regular dot k takes the level ``k * line_space`` exactly, so
+   adjacent passes are ``line_space`` apart on the surface). Given the field
+   the passes are independent: all live passes of all wounds advance
+   together, one vmapped kernel call per column, padded to a few fixed batch
+   shapes. The walk tracks its level only to a few hundredths of a mm and
+   its chords cut inside curved level sets, which opens slivers between
+   passes, so every walked waypoint, plus ``DENSIFY`` points per chord, is
+   then moved across the pass onto its level set (Newton on the field), and
+   once more after the final snap onto the cloud (:data:`LEVEL_SNAPS`);
 4. *boundary handling*: every pass is cut to where the signed distance to the
    wound outline is at least ``indentation``; the cut points are the exact
    intersections with the indented outline (bisection on the chord, then
@@ -60,6 +66,10 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
    Where no connector fits (a pass split by a concavity or a hole) a new
    *stroke* starts (travel move, nozzle lifted). Every waypoint carries the
    surface normal.
+
+A *perimeter* loop along the indented outline (waypoints every
+``width / 8``, simplified where the outline is straight) is printed first;
+it fills the band between the outline and the pass ends.
 
 Guarantee: no waypoint lies outside the indented outline (beyond a tolerance
 of 2 % of the filament width). Defaults: ``width`` 0.18 mm (the paper's dense
@@ -518,7 +528,7 @@ def _arc_points(pts, valid, spacing, first_k):
     return q, tang, ks
 
 
-def _bisect(region_sdf, a, b, level, iters=30):
+def _bisect(region_sdf, a, b, level, iters=24):
     """Points on segments a->b (a inside: sdf >= level, b outside) where sdf = level."""
     lo = np.zeros(len(a))
     hi = np.ones(len(a))
@@ -537,11 +547,15 @@ def _runs(mask):
     return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
 
 
-def _clip_pass(job, poly, level, stp):
-    """Intervals of a pass polyline (canonical coords) inside sdf >= level.
+def _clip_passes(job, polys, level, stp):
+    """Intervals of each pass polyline (canonical coords) inside sdf >= level.
 
-    Returns a list of ``(points (K, 3), from_walk (K,) bool)``; the cut points are
-    the intersections with the level set (still to be snapped).
+    All passes of a wound are evaluated together: ``SUBDIV`` samples per
+    chord in one signed-distance lookup, then every crossing of the level
+    set is found by one vectorized bisection.
+
+    Returns, per polyline, a list of ``(points (K, 3), from_walk (K,) bool)``;
+    the cut points are the intersections with the level set (still to be snapped).
     """
     reg = job.wound.region
     off = job.offset
@@ -549,43 +563,71 @@ def _clip_pass(job, poly, level, stp):
     def sdf(p):  # canonical coordinates -> region uv is (x, y) - offset
         return reg.sdf_uv(p[:, :2] - off[:2])
 
-    if len(poly) == 1:
-        return [(poly, np.ones(1, bool))] if sdf(poly)[0] >= level else []
     n = SUBDIV
-    a, b = poly[:-1], poly[1:]
     t = np.arange(n) / n
-    sub = (a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]).reshape(-1, 3)
-    sub = np.r_[sub, poly[-1:]]
-    ins = sdf(sub) >= level
-    out = []
-    for s0, s1 in _runs(ins):
-        pts = []
-        walk_flags = []
-        if s0 > 0:
-            c = _bisect(sdf, sub[s0:s0 + 1], sub[s0 - 1:s0], level)[0]
-            pts.append(c)
-            walk_flags.append(False)
-        # walked vertices inside the run (sub index multiple of n)
-        first_v = int(math.ceil(s0 / n))
-        last_v = (s1 - 1) // n
-        for v in range(first_v, last_v + 1):
-            pts.append(poly[v])
-            walk_flags.append(True)
-        if s1 < len(sub):
-            c = _bisect(sdf, sub[s1 - 1:s1], sub[s1:s1 + 1], level)[0]
-            pts.append(c)
-            walk_flags.append(False)
-        pts = np.asarray(pts)
-        flags = np.asarray(walk_flags)
-        # drop walked vertices that crowd a cut point
-        keep = np.ones(len(pts), bool)
-        if len(pts) >= 3:
-            if not flags[0] and np.linalg.norm(pts[1] - pts[0]) < 0.25 * stp and flags[1]:
-                keep[1] = False
-            if not flags[-1] and np.linalg.norm(pts[-2] - pts[-1]) < 0.25 * stp and flags[-2]:
-                keep[-2] = False
-        out.append((pts[keep], flags[keep]))
-    return out
+    subs = []
+    for poly in polys:
+        if len(poly) == 1:
+            subs.append(poly)
+            continue
+        a, b = poly[:-1], poly[1:]
+        sub = (a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]).reshape(-1, 3)
+        subs.append(np.r_[sub, poly[-1:]])
+    lens = [len(x) for x in subs]
+    if not subs:
+        return []
+    ins_all = sdf(np.concatenate(subs)) >= level
+    ins_list = np.split(ins_all, np.cumsum(lens)[:-1])
+    # every crossing: (inside sample, outside sample)
+    runs_list, pa, pb = [], [], []
+    for sub, ins in zip(subs, ins_list):
+        runs = _runs(ins) if len(sub) > 1 else ([(0, 1)] if ins[0] else [])
+        runs_list.append(runs)
+        if len(sub) == 1:
+            continue
+        for s0, s1 in runs:
+            if s0 > 0:
+                pa.append(sub[s0])
+                pb.append(sub[s0 - 1])
+            if s1 < len(sub):
+                pa.append(sub[s1 - 1])
+                pb.append(sub[s1])
+    cuts = _bisect(sdf, np.asarray(pa), np.asarray(pb), level) if pa else np.zeros((0, 3))
+    ci = 0
+    result = []
+    for poly, sub, runs in zip(polys, subs, runs_list):
+        out = []
+        if len(poly) == 1:
+            if runs:
+                out.append((poly, np.ones(1, bool)))
+            result.append(out)
+            continue
+        for s0, s1 in runs:
+            pts, walk_flags = [], []
+            if s0 > 0:
+                pts.append(cuts[ci])
+                walk_flags.append(False)
+                ci += 1
+            # walked vertices inside the run (sub index multiple of n)
+            for v in range(int(math.ceil(s0 / n)), (s1 - 1) // n + 1):
+                pts.append(poly[v])
+                walk_flags.append(True)
+            if s1 < len(sub):
+                pts.append(cuts[ci])
+                walk_flags.append(False)
+                ci += 1
+            pts = np.asarray(pts)
+            flags = np.asarray(walk_flags)
+            # drop walked vertices that crowd a cut point
+            keep = np.ones(len(pts), bool)
+            if len(pts) >= 3:
+                if not flags[0] and np.linalg.norm(pts[1] - pts[0]) < 0.25 * stp and flags[1]:
+                    keep[1] = False
+                if not flags[-1] and np.linalg.norm(pts[-2] - pts[-1]) < 0.25 * stp and flags[-2]:
+                    keep[-2] = False
+            out.append((pts[keep], flags[keep]))
+        result.append(out)
+    return result
 
 
 def _extend(job, poly, level, stp, forward=True):
@@ -642,6 +684,10 @@ def _connector(job, a, b, level, step, follow=False):
     return np.c_[uv, p3 @ reg.n0] + job.offset
 
 
+#: Perimeter waypoint spacing, in filament widths (a 0.5-width chord on a ragged outline sags ~0.05 width).
+PERIMETER_STEP = 0.125
+
+
 def _perimeter(job) -> list:
     """Closed perimeter loops along the indented outline, in canonical coordinates.
 
@@ -658,7 +704,7 @@ def _perimeter(job) -> list:
     x = reg.u0 + reg.cell * np.arange(nu)
     y = reg.v0 + reg.cell * np.arange(nv)
     lines = contourpy.contour_generator(x, y, reg.sdf.T).lines(p.indentation)
-    step = min(p.point_space, 0.5 * p.width)  # fine enough that the chords' sag stays far below a width
+    step = min(p.point_space, PERIMETER_STEP * p.width)  # chords on a ragged outline sag: keep them short
     loops = []
     for uv in lines:
         uv = np.asarray(uv, dtype=np.float64)
@@ -673,8 +719,38 @@ def _perimeter(job) -> list:
         t = np.r_[0.0, np.cumsum(seg)]
         q = np.linspace(0.0, total, max(int(math.ceil(total / step)), 3) + 1)
         res = np.c_[np.interp(q, t, uv[:, 0]), np.interp(q, t, uv[:, 1])]
+        res = res[_simplify(res, INSIDE_TOL * p.width, min(p.point_space, 0.5 * p.width))]
         loops.append(job.to_canon(reg.lift(res)))
     return loops
+
+
+def _simplify(poly: np.ndarray, tol: float, max_len: float) -> np.ndarray:
+    """Indices of the vertices kept by Ramer-Douglas-Peucker simplification (mm).
+
+    A dropped vertex lies within ``tol`` of the chord that replaces it, and
+    no kept chord is longer than ``max_len`` (the ends are always kept).
+    """
+    keep = np.zeros(len(poly), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(poly) - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j - i < 2:
+            continue
+        a, b = poly[i], poly[j]
+        ab = b - a
+        L = float(np.hypot(*ab))
+        mid = poly[i + 1:j]
+        if L > 0:
+            d = np.abs(ab[0] * (mid[:, 1] - a[1]) - ab[1] * (mid[:, 0] - a[0])) / L
+        else:
+            d = np.hypot(*(mid - a).T)
+        k = int(np.argmax(d))
+        if d[k] > tol or L > max_len:
+            m = i + 1 + k if d[k] > tol else (i + j) // 2
+            keep[m] = True
+            stack += [(i, m), (m, j)]
+    return np.flatnonzero(keep)
 
 
 def _link(job, segments, stp, level=None):
@@ -747,7 +823,10 @@ def _signed_geodesic_field(height: np.ndarray, pitch: float, row: int) -> np.nda
     a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
     faces = np.r_[np.c_[a, b, c], np.c_[a, c, d]]
     dist = pp3d.MeshHeatMethodDistanceSolver(verts, faces).compute_distance_multisource(idx[:, row].tolist())
+    # the heat method leaves the sources themselves off zero (here by up to a raster pitch, varying
+    # along the source line); the sign flip below would double that into a jump across the line
     dist = dist.reshape(nu, nv)
+    dist = dist - dist[:, row:row + 1]
     return np.where(np.arange(nv)[None, :] < row, -dist, dist)
 
 
@@ -798,6 +877,15 @@ class _Fields:
             m = jid == k
             j = self.jobs[k]
             out[m] = j.wound.region.sdf_uv(pts[m, :2] - j.offset[:2])
+        return out
+
+    def height(self, jid, pts):
+        """Height-map height (along each wound's n0, mm) under canonical points."""
+        out = np.empty(len(pts))
+        for k in np.unique(jid):
+            m = jid == k
+            j = self.jobs[k]
+            out[m] = j.wound.region.height_at(pts[m, :2] - j.offset[:2])
         return out
 
     def __call__(self, jid, pts):
@@ -859,21 +947,21 @@ def _walk_straight(index, starts, dirs, normals, counts, steps):
     alive = np.ones(R, bool)
     out = [[P[i].copy()] for i in range(R)]
     for col in range(int(counts.max())):
-        act = alive & (col < counts)
-        if not act.any():
+        a = np.flatnonzero(alive & (col < counts))  # live rows only
+        if not len(a):
             break
-        x, nx, ok = _step_batch(index, P, D, N, prev, has_prev, np.zeros(R), steps)
-        ok &= act
-        alive &= ok | ~act
-        g = np.flatnonzero(ok)
-        nd = x[g] - P[g]
-        nd -= np.sum(nd * nx[g], axis=1, keepdims=True) * nx[g]
+        x, nx, ok = _step_batch(index, P[a], D[a], N[a], prev[a], has_prev[a], np.zeros(len(a)), steps[a])
+        alive[a[~ok]] = False
+        g = a[ok]
+        x, nx = x[ok], nx[ok]
+        nd = x - P[g]
+        nd -= np.sum(nd * nx, axis=1, keepdims=True) * nx
         nd /= np.maximum(np.linalg.norm(nd, axis=1, keepdims=True), 1e-12)
         prev[g] = P[g]
         has_prev[g] = True
-        P[g], N[g], D[g] = x[g], nx[g], nd
-        for i in g:
-            out[i].append(x[i].copy())
+        P[g], N[g], D[g] = x, nx, nd
+        for i, q in zip(g, x):
+            out[i].append(q.copy())
     return [np.asarray(o) for o in out]
 
 
@@ -919,11 +1007,14 @@ def _outline_seed(job, poly, q, tang, ks, sgn):
 
 
 class _March:
-    """Waypoints of every pass half (forward / backward from its seed)."""
+    """Waypoints of every pass half (forward / backward from its seed), the
+    distance field and each pass's level of it."""
 
-    def __init__(self, rows, key):
+    def __init__(self, rows, key, fields, levels):
         self.rows = rows
         self.key = key
+        self.fields = fields
+        self.levels = levels  # (id(job), pass index) -> (field row, level)
 
     def row(self, job, i, forward):
         return self.rows[self.key[(id(job), i, forward)]]
@@ -932,8 +1023,10 @@ class _March:
 #: Gaussian blur of the height map behind the distance field, in pass steps.
 FIELD_SMOOTH_STEPS = 0.25
 
-#: Newton corrections per pass step that steer it onto its level set (each one kernel call).
-LEVEL_CORRECTIONS = 1
+#: Extra kernel calls per pass step that re-aim its turn at the level set (Newton on the turn). 0: the
+#: one-step prediction alone, since the waypoints are projected onto the level set afterwards anyway
+#: (:func:`_densify`); with 1 the murine-back coverage was the same to 0.02 % at twice the kernel work.
+LEVEL_CORRECTIONS = 0
 
 
 def _march(index, per_job, seeds, normals, dirs):
@@ -952,6 +1045,13 @@ def _march(index, per_job, seeds, normals, dirs):
     for ji, (j, k0, n, nf, nb) in enumerate(per_job):
         s = seeds[k0:k0 + n]
         lv = fields(np.full(n, ji), s)
+        # the dot array's regular seeds sit at arc-length multiples of line_space: their passes take the
+        # exact level k * line_space of the distance field (adjacent levels exactly line_space apart);
+        # the extra seed on the outline keeps its own level
+        ids = np.asarray(j.result.get("seed_ids", []), dtype=np.float64)
+        if len(ids) == n:
+            whole = np.abs(ids - np.round(ids)) < 1e-9
+            lv = np.where(whole, ids * j.params.line_space, lv)
         for forward, cnt in ((True, nf), (False, nb)):
             P.append(s)
             N.append(normals[k0:k0 + n])
@@ -976,7 +1076,7 @@ def _march(index, per_job, seeds, normals, dirs):
         act_mask = alive & (col < ncol)
         if not act_mask.any():
             break
-        act = np.arange(R)  # the whole batch every column: one compiled shape
+        act = np.flatnonzero(act_mask)  # live rows only (padded to a few bucket sizes in _step_batch)
         p, d, n = P[act], Dd[act], N[act]
         ahead = p + stp[act, None] * d
         e = lev[act] - fields(jid[act], ahead)
@@ -993,9 +1093,8 @@ def _march(index, per_job, seeds, normals, dirs):
             x = np.where(ok2[:, None], x2, x)
             nx = np.where(ok2[:, None], nx2, nx)
             ok = ok | ok2
-        ok = ok & act_mask
         good = act[ok]
-        alive[act_mask & ~ok] = False
+        alive[act[~ok]] = False
         newd = x[ok] - P[good]
         newd -= np.sum(newd * nx[ok], axis=1, keepdims=True) * nx[ok]
         newd /= np.maximum(np.linalg.norm(newd, axis=1, keepdims=True), 1e-12)
@@ -1008,7 +1107,80 @@ def _march(index, per_job, seeds, normals, dirs):
         far = np.zeros(R, bool)
         far[good] = fields.sdf(jid[good], x[ok]) < -(2.0 * stp[good] + lsp[good])
         alive &= ~far
-    return _March([np.asarray(o) for o in out], key)
+    rows = [np.asarray(o) for o in out]
+    levels = {}
+    for (jk, i, forward), r in key.items():
+        levels[(jk, i)] = (int(jid[r]), float(lev[r]))
+    rows = _densify(fields, rows, jid, lev, DENSIFY)
+    return _March(rows, key, fields, levels)
+
+
+#: Extra waypoints inserted on the level set between consecutive walked pass waypoints.
+DENSIFY = 1
+#: Level-set projections after the final snap (each one snap call for all pass waypoints).
+LEVEL_SNAPS = 1
+
+
+def _to_level(fields, jid, pts, target, iters=3):
+    """Move canonical points across their level set onto ``target`` (Newton on the field, mm).
+
+    The move is in the wound's tangent plane (u, v); the height is left to the caller.
+    """
+    m = pts.copy()
+    h = fields.h[jid]
+    du = np.c_[h, 0 * h, 0 * h]
+    dv = np.c_[0 * h, h, 0 * h]
+    for _ in range(iters):
+        f = fields(jid, m)
+        gu = (fields(jid, m + du) - fields(jid, m - du)) / (2 * h)
+        gv = (fields(jid, m + dv) - fields(jid, m - dv)) / (2 * h)
+        e = (target - f) / np.maximum(gu * gu + gv * gv, 1e-6)
+        m[:, 0] += e * gu
+        m[:, 1] += e * gv
+    return m
+
+
+def _densify(fields, rows, jid, lev, k):
+    """Put each pass half on its own level set, with ``k`` points inserted per chord (canonical, mm).
+
+    The walk tracks its level set only to a few hundredths of a millimetre
+    (one Newton correction of the turn per step), and a chord between two
+    waypoints on a curved level set cuts inside it by its sag ``L^2 kappa / 8``;
+    adjacent passes err at different places, so their spacing varies and
+    slivers open between them. Every walked waypoint (the seed included) and
+    ``k`` points per chord are therefore moved across the pass onto its level
+    set (:func:`_to_level`), following the height map's change of height (not
+    the chord's sag), so that the final snap along the normal barely moves them.
+    """
+    lens = np.array([len(r) for r in rows])
+    if not (lens >= 2).any():
+        return rows
+    a = np.concatenate([r[:-1] for r in rows if len(r) >= 2])
+    b = np.concatenate([r[1:] for r in rows if len(r) >= 2])
+    rid = np.concatenate([np.full(n - 1, i) for i, n in enumerate(lens) if n >= 2])
+    t = np.arange(0, k + 2) / (k + 1)  # both ends and k interior points of every chord
+    m = (a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]).reshape(-1, 3)
+    jj, target = np.repeat(jid[rid], k + 2), np.repeat(lev[rid], k + 2)
+    tt = np.tile(t, len(a))
+    ha = fields.height(jj, np.repeat(a, k + 2, axis=0))
+    hb = fields.height(jj, np.repeat(b, k + 2, axis=0))
+    m2 = _to_level(fields, jj, m, target)
+    m2[:, 2] += fields.height(jj, m2) - (ha + (hb - ha) * tt)
+    m2 = m2.reshape(-1, k + 2, 3)
+    out, c = [], 0
+    for r in rows:
+        n = len(r)
+        if n < 2:
+            out.append(r)
+            continue
+        ins = m2[c:c + n - 1]
+        c += n - 1
+        q = np.empty((n + (n - 1) * k, 3))
+        for i in range(k + 1):
+            q[i:-1:k + 1] = ins[:, i]
+        q[-1] = ins[-1, -1]
+        out.append(q)
+    return out
 
 
 def _plan_jobs(jobs, progress=None):
@@ -1128,14 +1300,17 @@ def _plan_jobs(jobs, progress=None):
         # cuts leave slivers where the outline runs nearly parallel to the passes: flat disc 99.0 % at
         # width/2, 99.5 % at width/4, 99.6 % at 0)
         level = p.indentation + (0.25 * p.width if perimeter else 0.0)
-        segments = []
+        polys = []
         for i in range(n):
             f, b = march.row(j, i, True), march.row(j, i, False)
             poly = np.r_[b[::-1], f[1:]]
             if len(poly) >= 2:
                 poly = _extend(j, poly, level, p.point_space, forward=True)
                 poly = _extend(j, poly, level, p.point_space, forward=False)
-            for pts, flags in _clip_pass(j, poly, level + 0.25 * INSIDE_TOL * p.width, p.point_space):
+            polys.append(poly)
+        segments = []
+        for i, pieces in enumerate(_clip_passes(j, polys, level + 0.25 * INSIDE_TOL * p.width, p.point_space)):
+            for pts, flags in pieces:
                 if len(pts) >= 1:
                     segments.append((i, pts, flags))
         if not segments:
@@ -1159,6 +1334,29 @@ def _plan_jobs(jobs, progress=None):
         return
     allp = np.concatenate(pts_list)
     snp, snn, sok = planner.snap(index, allp)
+    # pass waypoints: back onto their level set, in the snapped tangent plane, and snapped again
+    # (the snap moves along the cloud's normal, which on a steep wall has a large (u, v) part)
+    lv_j, lv_t, lv_k = [], [], []
+    k = 0
+    for (j, si, pi, pidx, is_con), pts in zip(owners, pts_list):
+        lvl = march.levels.get((id(j), pidx)) if not is_con and pidx >= 0 else None
+        if lvl is not None:
+            lv_k.append(np.arange(k, k + len(pts)))
+            lv_j.append(np.full(len(pts), lvl[0]))
+            lv_t.append(np.full(len(pts), lvl[1]))
+        k += len(pts)
+    if lv_k and LEVEL_SNAPS > 0:
+        kk, jj, tt = np.concatenate(lv_k), np.concatenate(lv_j), np.concatenate(lv_t)
+        for _ in range(LEVEL_SNAPS):
+            good = sok[kk]
+            q0, n0 = snp[kk], snn[kk]
+            q1 = _to_level(march.fields, jj, q0, tt, iters=2)
+            d = q1 - q0
+            nz = np.where(np.abs(n0[:, 2]) > 0.2, n0[:, 2], np.sign(n0[:, 2] + 1e-12) * 0.2)
+            d[:, 2] = -(n0[:, 0] * d[:, 0] + n0[:, 1] * d[:, 1]) / nz  # along the tangent plane
+            q2, n2, ok2 = planner.snap(index, q0 + d)
+            use = good & ok2
+            snp[kk[use]], snn[kk[use]] = q2[use], n2[use]
     # keep the snapped point unless snapping failed or pushed it outside the indented outline
     k = 0
     tol = INSIDE_TOL

@@ -33,6 +33,10 @@ class Grid(NamedTuple):
       lo: ``(3,)`` float32 lower corner of the grid.
       cell: ``()`` float32 cell edge length, mm.
       dims: ``(3,)`` int32 number of cells along x, y, z.
+      slots: ``(K,)`` int32 ``0 .. K-1``; its *shape* is the static number of
+        points a query returns (at least the most any 3x3x3 block holds, with
+        at most ``cap`` per cell), so that a query's points are packed
+        into ``K`` slots instead of ``27 * cap`` mostly empty ones.
     """
 
     points: jax.Array
@@ -42,20 +46,22 @@ class Grid(NamedTuple):
     lo: jax.Array
     cell: jax.Array
     dims: jax.Array
+    slots: jax.Array
 
 
 def gather(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array]:
-    """Points of the 27 cells around ``query``.
+    """Points of the 27 cells around ``query``, packed.
 
     Every point within one cell edge of ``query`` is returned (up to ``cap``
-    per cell).
+    per cell), cell by cell in a fixed order, in the first slots; the rest
+    are padding.
 
     Args:
       grid: the spatial hash.
       query: ``(3,)`` position, mm.
-      cap: static number of slots per cell.
+      cap: static number of points a cell contributes at most.
     Returns:
-      ``(points (27 * cap, 3), valid (27 * cap,) bool)``.
+      ``(points (K, 3), valid (K,) bool)`` with ``K = grid.slots.shape[0]``.
     """
     base = jnp.floor((query - grid.lo) / grid.cell).astype(jnp.int32)
     cells = base[None, :] + _OFFSETS  # (27, 3)
@@ -64,9 +70,45 @@ def gather(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array
     pos = jnp.clip(jnp.searchsorted(grid.keys, key), 0, grid.keys.shape[0] - 1)
     found = inside & (grid.keys[pos] == key)
     start = grid.starts[pos]
-    count = jnp.where(found, grid.counts[pos], 0)
-    slot = jnp.arange(cap, dtype=jnp.int32)
-    idx = start[:, None] + slot[None, :]  # (27, cap)
-    valid = slot[None, :] < count[:, None]
-    idx = jnp.where(valid, idx, 0).reshape(-1)
-    return grid.points[idx], valid.reshape(-1)
+    count = jnp.where(found, jnp.minimum(grid.counts[pos], cap), 0)
+    end = jnp.cumsum(count)  # (27,) slot after each cell's last point
+    slot = grid.slots
+    c = jnp.minimum(jnp.sum(slot[:, None] >= end[None, :], axis=1), 26)  # the cell of each slot
+    valid = slot < end[-1]
+    idx = jnp.where(valid, start[c] + slot - (end[c] - count[c]), 0)
+    return grid.points[idx], valid
+
+
+def block_capacity(ijk, counts, cap: int, dims) -> int:
+    """Most points (at most ``cap`` per cell) any 3x3x3 block of cells holds (host-side, numpy).
+
+    Args:
+      ijk: ``(M, 3)`` integer coordinates of the occupied cells.
+      counts: ``(M,)`` their point counts.
+      cap: per-cell limit.
+      dims: ``(3,)`` grid size in cells.
+    """
+    import numpy as np
+
+    ijk = np.asarray(ijk, dtype=np.int64)
+    cnt = np.minimum(np.asarray(counts, dtype=np.int64), cap)
+    dims = np.asarray(dims, dtype=np.int64)
+    pad = dims + 2  # centres may lie one cell outside the occupied range
+    lin = lambda a: (a[:, 0] + 1) + pad[0] * ((a[:, 1] + 1) + pad[1] * (a[:, 2] + 1))
+    offs = np.array([(i, j, k) for k in (-1, 0, 1) for j in (-1, 0, 1) for i in (-1, 0, 1)])
+    best = 0
+    step = max(1, 2_000_000 // 27)
+    keys_all, sums_all = [], []
+    for s in range(0, len(ijk), step):
+        blk = (ijk[s:s + step, None, :] + offs[None]).reshape(-1, 3)
+        w = np.repeat(cnt[s:s + step], 27)
+        k, inv = np.unique(lin(blk), return_inverse=True)
+        keys_all.append(k)
+        sums_all.append(np.bincount(inv.ravel(), weights=w))
+    k = np.concatenate(keys_all)
+    v = np.concatenate(sums_all)
+    if len(keys_all) > 1:
+        k, inv = np.unique(k, return_inverse=True)
+        v = np.bincount(inv.ravel(), weights=v)
+    best = int(v.max()) if len(v) else 0
+    return best

@@ -115,9 +115,9 @@ def test_murine_waypoints_inside_indented_outline_and_on_surface(murine_plans):
         assert np.percentile(dz, 99) < 0.15
         truth = {w["label"]: w["area_mm2"] for w in info["wounds"]}[p.wound.label]
         assert p.metrics["area_mm2"] == pytest.approx(truth, rel=0.03)
-        # measured 0.959-0.986 on this sparse (2 points/mm^2) noisy model; the 99 % target is met on
-        # flat wounds only (README, "Measured coverage and known limits")
-        assert p.metrics["coverage"] > 0.94
+        # measured 0.973-0.991 on this sparse (2 points/mm^2) noisy model (0.959-0.986 before the passes
+        # were put on their level sets); at 6 points/mm^2 it is 99.1-99.4 % (experiments/results)
+        assert p.metrics["coverage"] > 0.965
 
 
 def test_murine_conformal_fill_beats_projected_zigzag(murine_plans):
@@ -194,3 +194,37 @@ def test_cli_writes_outputs(tmp_path):
     assert (out / "wound_1.png").stat().st_size > 1000
     assert json.loads((out / "summary.json").read_text())["n_wounds"] == 1
     assert main(["wound", str(path), "--labels", "nope", "--out", str(out)]) == 2
+
+
+def test_signed_geodesic_field_on_a_cylinder_is_the_arc_distance():
+    """The distance field behind the passes, against the analytic geodesic distance on a
+    cylinder z = sqrt(R^2 - v^2) from its crest line v = 0: R asin(v / R), signed."""
+    R, pitch = 10.0, 0.1
+    v = np.arange(-60, 61) * pitch
+    u = np.arange(0, 80) * pitch
+    height = np.broadcast_to(np.sqrt(R**2 - v**2), (len(u), len(v))).copy()
+    row = 60  # v = 0
+    D = W._signed_geodesic_field(height, pitch, row)
+    truth = R * np.arcsin(v / R)[None, :]
+    inner = slice(10, -10)  # the heat method is least accurate at the raster's border
+    assert np.all(D[:, row] == 0.0)
+    err = np.abs(D - truth)[inner]
+    assert err.mean() < 0.003 and err.max() < 0.01  # measured 0.0007 / 0.0041
+    # no jump across the source line: the two sides mirror each other
+    assert np.abs(D[inner, row + 5] + D[inner, row - 5]).max() < 0.005
+
+
+def test_curved_wound_coverage_meets_the_target():
+    """A disc-shaped wound on the paper's semi-ellipsoid (11:10:9 mm): the fill covers >= 99 %
+    with gaps under 1 % (measured 99.25 %; 98.5 % with the walked waypoints as they came out of
+    the walk, 98.7 % with the heat-method field's source-line offset left in)."""
+    from jaxplan import surfaces
+
+    cloud = surfaces.make_surface("semi-ellipsoid", density=25.0)
+    lab = (np.hypot(cloud.points[:, 0], cloud.points[:, 1]) < 8.0).astype(int)
+    [p] = W.plan_wound(PointCloud(cloud.points, normals=cloud.normals, fields={"label": lab}), width=WIDTH)
+    m = p.metrics
+    assert m["coverage"] >= 0.99 and m["gap_area_mm2"] < 0.01 * m["area_mm2"]
+    assert m["min_indent_margin_mm"] >= -W.INSIDE_TOL * WIDTH
+    # passes stay line_space apart on the surface
+    assert m["pass_spacing"]["mean"] == pytest.approx(WIDTH, rel=0.02) and m["pass_spacing"]["cv"] < 0.05

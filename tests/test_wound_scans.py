@@ -29,7 +29,7 @@ def test_one_path_per_wound(name, n_wounds):
         # waypoints stay on their own wound (two wounds almost touch in the 6-wound scan)
         d = np.linalg.norm(p.points[:, None, :2] - p.wound.points[None, ::50, :2], axis=-1).min(axis=1)
         assert d.max() < 3.0
-        assert m["coverage"] > 0.85  # measured 0.887-0.981 at this width (experiments/results/wound_coverage.md)
+        assert m["coverage"] > 0.95  # measured 0.956-0.982 at this width (0.887-0.981 before level projection)
         assert p.normals.mean(axis=0)[2] < 0  # waypoint normals face the scanner like the cloud's
     areas = sorted(p.metrics["area_mm2"] for p in plans)
     assert areas[0] > 30
