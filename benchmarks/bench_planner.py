@@ -182,7 +182,7 @@ def profile_step(index, uv, stp, reps=200):
         jax.block_until_ready(fn())
         t, _ = median_time(lambda: jax.block_until_ready(fn()), 20)
         res[key + "_us_per_step"] = 1e6 * t / k
-    res["slots_per_step"] = 27 * cap
+    res["slots_per_step"] = int(g.slots.shape[0])  # packed (kernels.neighbors.gather); 27 * cap before
     res["batch"] = k
     return res
 

@@ -630,8 +630,16 @@ def _clip_passes(job, polys, level, stp):
     return result
 
 
-def _extend(job, poly, level, stp, forward=True):
-    """Extend a pass whose walk ended inside the indented region over the height map."""
+def _extend(job, poly, level, stp, forward=True, to_level=None):
+    """Carry on a pass whose walk died inside the indented region, over the height map (mm).
+
+    The walk dies where the scan has a hole or a defect the quadric cannot
+    fit. The pass goes on from its last waypoint in steps of ``stp`` along its
+    level set (``to_level`` moves canonical points onto it), lifted onto the
+    wound's height map, until it leaves the wound's extent; clipping then
+    keeps the parts inside the indented outline, so the pass resumes beyond
+    a hole instead of leaving a whole strip of the wound unfilled.
+    """
     reg = job.wound.region
     off = job.offset
     end, prev = (poly[-1], poly[-2]) if forward else (poly[0], poly[1])
@@ -639,17 +647,41 @@ def _extend(job, poly, level, stp, forward=True):
     if np.linalg.norm(d) < 1e-9:
         return poly
     d = d / np.linalg.norm(d)
-    uv0 = end[:2] - off[:2]
-    if reg.sdf_uv(uv0[None])[0] < level:
-        return poly
+    uv = end[:2] - off[:2]
+    filled = job.result.get("filled")
+    if filled is None:  # the wound with its holes filled: a walk that died in a hole resumes beyond it
+        from scipy import ndimage
+
+        filled = job.result["filled"] = ndimage.binary_fill_holes(reg.inside)
+
+    def in_footprint(q):
+        i = int(round((q[0] - reg.u0) / reg.cell))
+        k = int(round((q[1] - reg.v0) / reg.cell))
+        return 0 <= i < filled.shape[0] and 0 <= k < filled.shape[1] and bool(filled[i, k])
+
+    if reg.sdf_uv(uv[None])[0] < level and not (in_footprint(uv) and reg.sdf_uv(uv[None])[0] < 0.0):
+        return poly  # the walk reached the indented outline (or stopped in the band along it)
+    ulo, uhi, vlo, vhi = reg.uv_bounds()
     ext = []
-    for k in range(1, 200):
-        uv = uv0 + d * stp * k
-        p = reg.lift(uv[None])[0] - reg.origin
-        q = np.array([uv[0], uv[1], p @ reg.n0]) + off
-        ext.append(q)
-        if reg.sdf_uv(uv[None])[0] < level:
+    d0 = d.copy()
+    for _ in range(int(math.ceil(2.0 * ((uhi - ulo) + (vhi - vlo)) / stp)) + 2):
+        nxt = uv + d * stp
+        if to_level is not None:
+            lv = to_level(np.r_[nxt + off[:2], 0.0][None])[0, :2] - off[:2]
+            st = lv - uv
+            if np.dot(st, d0) >= MAX_TURN_COS * np.linalg.norm(st):  # not where a defect bends the level set
+                nxt = lv
+        step = nxt - uv
+        if np.linalg.norm(step) < 1e-9:
             break
+        d = step / np.linalg.norm(step)
+        uv = nxt
+        p = reg.lift(uv[None])[0] - reg.origin
+        ext.append(np.array([uv[0], uv[1], p @ reg.n0]) + off)
+        if not in_footprint(uv):  # beyond the wound's outer outline
+            break
+    if not ext:
+        return poly
     ext = np.asarray(ext)
     return np.r_[poly, ext] if forward else np.r_[ext[::-1], poly]
 
@@ -1023,6 +1055,10 @@ class _March:
 #: Gaussian blur of the height map behind the distance field, in pass steps.
 FIELD_SMOOTH_STEPS = 0.25
 
+#: Cosine of the largest angle (in the wound's tangent plane) between a pass step and the pass's start
+#: heading; a steeper step ends the walk of that pass half (75 degrees).
+MAX_TURN_COS = math.cos(math.radians(75.0))
+
 #: Extra kernel calls per pass step that re-aim its turn at the level set (Newton on the turn). 0: the
 #: one-step prediction alone, since the waypoints are projected onto the level set afterwards anyway
 #: (:func:`_densify`); with 1 the murine-back coverage was the same to 0.02 % at twice the kernel work.
@@ -1072,6 +1108,7 @@ def _march(index, per_job, seeds, normals, dirs):
     has_prev = np.zeros(R, bool)
     alive = np.ones(R, bool)
     out = [[P[i].copy()] for i in range(R)]
+    d0 = Dd[:, :2] / np.maximum(np.linalg.norm(Dd[:, :2], axis=1, keepdims=True), 1e-12)
     for col in range(int(ncol.max())):
         act_mask = alive & (col < ncol)
         if not act_mask.any():
@@ -1093,6 +1130,11 @@ def _march(index, per_job, seeds, normals, dirs):
             x = np.where(ok2[:, None], x2, x)
             nx = np.where(ok2[:, None], nx2, nx)
             ok = ok | ok2
+        # a pass that turns far from its start heading follows a level set bent by a defect of the scan
+        # (a spike, a hole's rim) and would come back along itself: it ends there (and is extended)
+        step_uv = x[:, :2] - p[:, :2]
+        cos_h = np.sum(step_uv * d0[act], axis=1) / np.maximum(np.linalg.norm(step_uv, axis=1), 1e-12)
+        ok = ok & (cos_h >= MAX_TURN_COS)
         good = act[ok]
         alive[act[~ok]] = False
         newd = x[ok] - P[good]
@@ -1305,8 +1347,12 @@ def _plan_jobs(jobs, progress=None):
             f, b = march.row(j, i, True), march.row(j, i, False)
             poly = np.r_[b[::-1], f[1:]]
             if len(poly) >= 2:
-                poly = _extend(j, poly, level, p.point_space, forward=True)
-                poly = _extend(j, poly, level, p.point_space, forward=False)
+                jl = march.levels.get((id(j), i))
+                tl = None
+                if jl is not None:
+                    tl = lambda q, jl=jl: _to_level(march.fields, np.full(len(q), jl[0]), q, np.full(len(q), jl[1]))
+                poly = _extend(j, poly, level, p.point_space, forward=True, to_level=tl)
+                poly = _extend(j, poly, level, p.point_space, forward=False, to_level=tl)
             polys.append(poly)
         segments = []
         for i, pieces in enumerate(_clip_passes(j, polys, level + 0.25 * INSIDE_TOL * p.width, p.point_space)):
