@@ -37,7 +37,10 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
    big step), else ``point_space``; the dots (pass seeds) sit at arc-length
    multiples of ``line_space`` along it (interpolated and snapped), plus one
    where it crosses the indented outline when the last regular dot stops
-   more than ``line_space / 4`` short of it (so the edge strip is filled);
+   more than ``line_space / 4`` short of it (so the edge strip is filled).
+   Levels of the distance field (step 3) beyond the dot array's reach that
+   still cross the wound elsewhere (a bulge, a lobe) get a seed of their own
+   at their deepest point (:func:`_level_seeds`);
 3. from every dot a *pass* is walked on both sides along the direction
    orthogonal to the dot array in the tangent plane (``~e1``), with steps of
    ``point_space`` of the planner's step kernel. Passes walked straight
@@ -53,12 +56,14 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
    passes, so every walked waypoint, plus ``DENSIFY`` points per chord, is
    then moved across the pass onto its level set (Newton on the field), and
    once more after the final snap onto the cloud (:data:`LEVEL_SNAPS`);
-4. *boundary handling*: every pass is cut to where the signed distance to the
-   wound outline is at least ``indentation``; the cut points are the exact
+4. *boundary handling*: every pass is first carried on from both ends along
+   its level set over the wound's height map until it leaves the wound's
+   extent (:func:`_extend_passes`: a wound-only cloud ends at its outline, a
+   walk dies in a hole, and a pass must resume beyond a hole or across a
+   notch of the outline), then cut to where the signed distance to the wound
+   outline is at least ``indentation``; the cut points are the exact
    intersections with the indented outline (bisection on the chord, then
-   snapped onto the surface). A pass the walk could not carry to the outline
-   (a wound-only cloud ends there) is extended over the wound's tangent-plane
-   height map to it;
+   snapped onto the surface);
 5. passes are joined end to end into a continuous zigzag: the connector
    between two pass ends is the chord on the surface, pushed inside the
    indented outline where it would leave it (so it follows the outline). Where
@@ -630,60 +635,77 @@ def _clip_passes(job, polys, level, stp):
     return result
 
 
-def _extend(job, poly, level, stp, forward=True, to_level=None):
-    """Carry on a pass whose walk died inside the indented region, over the height map (mm).
+def _extend_passes(job, polys, stp, fields, levels):
+    """Carry every pass on from both ends along its level set over the height map (mm).
 
-    The walk dies where the scan has a hole or a defect the quadric cannot
-    fit. The pass goes on from its last waypoint in steps of ``stp`` along its
-    level set (``to_level`` moves canonical points onto it), lifted onto the
-    wound's height map, until it leaves the wound's extent; clipping then
-    keeps the parts inside the indented outline, so the pass resumes beyond
-    a hole instead of leaving a whole strip of the wound unfilled.
+    A pass's walk ends at the edge of the cloud (a wound-only scan ends at its
+    outline), in a hole of the scan, at a defect the quadric cannot fit, or
+    where its level set bends back (:data:`MAX_TURN_COS`). From its last two
+    waypoints each end goes on in steps of ``stp`` along the pass's level set
+    (Newton on the field; a step that would turn more than the same limit
+    from the end's heading goes straight), lifted onto the wound's height
+    map, until it leaves the wound's extent. Clipping to the indented outline
+    then keeps what lies inside: the pass resumes beyond a hole, and across a
+    notch of the outline in the lobe on the other side, instead of leaving
+    a strip of the wound unfilled. All ends of all passes advance together.
+
+    Args:
+      polys: pass polylines (canonical coordinates), one per pass.
+      fields: the :class:`_Fields` of the march; ``levels``: ``(field row, level)`` per pass (or None).
+    Returns:
+      the extended polylines.
     """
     reg = job.wound.region
     off = job.offset
-    end, prev = (poly[-1], poly[-2]) if forward else (poly[0], poly[1])
-    d = (end - prev)[:2]
-    if np.linalg.norm(d) < 1e-9:
-        return poly
-    d = d / np.linalg.norm(d)
-    uv = end[:2] - off[:2]
-    filled = job.result.get("filled")
-    if filled is None:  # the wound with its holes filled: a walk that died in a hole resumes beyond it
-        from scipy import ndimage
-
-        filled = job.result["filled"] = ndimage.binary_fill_holes(reg.inside)
-
-    def in_footprint(q):
-        i = int(round((q[0] - reg.u0) / reg.cell))
-        k = int(round((q[1] - reg.v0) / reg.cell))
-        return 0 <= i < filled.shape[0] and 0 <= k < filled.shape[1] and bool(filled[i, k])
-
-    if reg.sdf_uv(uv[None])[0] < level and not (in_footprint(uv) and reg.sdf_uv(uv[None])[0] < 0.0):
-        return poly  # the walk reached the indented outline (or stopped in the band along it)
     ulo, uhi, vlo, vhi = reg.uv_bounds()
-    ext = []
-    d0 = d.copy()
-    for _ in range(int(math.ceil(2.0 * ((uhi - ulo) + (vhi - vlo)) / stp)) + 2):
-        nxt = uv + d * stp
-        if to_level is not None:
-            lv = to_level(np.r_[nxt + off[:2], 0.0][None])[0, :2] - off[:2]
-            st = lv - uv
-            if np.dot(st, d0) >= MAX_TURN_COS * np.linalg.norm(st):  # not where a defect bends the level set
-                nxt = lv
-        step = nxt - uv
-        if np.linalg.norm(step) < 1e-9:
+    U, Dv, jj, tt, who = [], [], [], [], []
+    for i, (poly, lv) in enumerate(zip(polys, levels)):
+        if len(poly) < 2 or lv is None:
+            continue
+        for forward in (True, False):
+            end, prev = (poly[-1], poly[-2]) if forward else (poly[0], poly[1])
+            d = (end - prev)[:2]
+            nd = np.linalg.norm(d)
+            if nd < 1e-9:
+                continue
+            U.append(end[:2] - off[:2])
+            Dv.append(d / nd)
+            jj.append(lv[0])
+            tt.append(lv[1])
+            who.append((i, forward))
+    if not U:
+        return polys
+    U, Dv, jj, tt = np.asarray(U), np.asarray(Dv), np.asarray(jj), np.asarray(tt)
+    D0 = Dv.copy()
+    lo = np.array([ulo - stp, vlo - stp])
+    hi = np.array([uhi + stp, vhi + stp])
+    alive = np.all((U >= lo) & (U <= hi), axis=1)
+    ext = [[] for _ in who]
+    for _ in range(int(math.ceil(1.5 * ((uhi - ulo) + (vhi - vlo)) / stp)) + 2):
+        a = np.flatnonzero(alive)
+        if not len(a):
             break
-        d = step / np.linalg.norm(step)
-        uv = nxt
-        p = reg.lift(uv[None])[0] - reg.origin
-        ext.append(np.array([uv[0], uv[1], p @ reg.n0]) + off)
-        if not in_footprint(uv):  # beyond the wound's outer outline
-            break
-    if not ext:
-        return poly
-    ext = np.asarray(ext)
-    return np.r_[poly, ext] if forward else np.r_[ext[::-1], poly]
+        nxt = U[a] + Dv[a] * stp
+        lvp = _to_level(fields, jj[a], np.c_[nxt + off[:2], np.zeros(len(a))], tt[a], iters=1)[:, :2] - off[:2]
+        st = lvp - U[a]
+        bent = np.sum(st * D0[a], axis=1) < MAX_TURN_COS * np.linalg.norm(st, axis=1)
+        nxt = np.where(bent[:, None], nxt, lvp)
+        step = nxt - U[a]
+        ln = np.linalg.norm(step, axis=1)
+        ok = ln > 1e-9
+        Dv[a[ok]] = step[ok] / ln[ok, None]
+        U[a] = nxt
+        for r, q in zip(a[ok], nxt[ok]):
+            ext[r].append(q)
+        alive[a] = ok & np.all((nxt >= lo) & (nxt <= hi), axis=1)
+    out = list(polys)
+    for (i, forward), e in zip(who, ext):
+        if not e:
+            continue
+        e = np.asarray(e)
+        e3 = np.c_[e + off[:2], reg.height_at(e) + off[2]]
+        out[i] = np.r_[out[i], e3] if forward else np.r_[e3[::-1], out[i]]
+    return out
 
 
 def _connector(job, a, b, level, step, follow=False):
@@ -877,12 +899,10 @@ class _Fields:
 
         mats, self.meta = [], []
         self.jobs = list(jobs)
+        self.row = {id(j): k for k, j in enumerate(self.jobs)}
         for j in jobs:
             reg = j.wound.region
-            # blur the height map over a fraction of a step: enough to keep scanner noise out of the
-            # field, little enough not to distort it on steep walls (a full step did)
-            sigma = max(1.0, FIELD_SMOOTH_STEPS * j.params.point_space / reg.coarse)
-            hs = ndimage.gaussian_filter(reg.height, sigma, mode="nearest")
+            hs = ndimage.gaussian_filter(reg.height, FIELD_SMOOTH_CELLS, mode="nearest")
             va = (j.result["p_init"][1] - j.offset[1] - reg.cv0) / reg.coarse
             ia = int(np.clip(np.floor(va), 0, max(hs.shape[1] - 2, 0)))
             c = _signed_geodesic_field(hs, reg.coarse, ia)
@@ -1052,8 +1072,16 @@ class _March:
         return self.rows[self.key[(id(job), i, forward)]]
 
 
-#: Gaussian blur of the height map behind the distance field, in pass steps.
-FIELD_SMOOTH_STEPS = 0.25
+#: Gaussian blur (sigma, in raster cells of ``s/2``) of the height map behind the distance field: half
+#: a cell keeps the raster's aliasing out of the field; more flattens steep walls, so the passes end up
+#: farther apart on the real surface than on the blurred one (skin-phantom wound 1, 0.5 mm filament:
+#: coverage 98.9 % at 0.5 cell, 98.5 % at 1 cell, 98.0 % at 1.9 cells, 96.8 % at 3.8 cells)
+FIELD_SMOOTH_CELLS = 0.5
+
+#: With a perimeter loop, passes stop this many filament widths inside the indented outline, so that
+#: their end caps overlap the loop without running on top of it (0.5 mm filament, flat disc / skin-phantom
+#: wounds 1-6: 99.71 / 98.9-99.5 % at 0.25, 99.79 / 98.9-99.5 % at 0.125 and at 0).
+PASS_INSET = 0.125
 
 #: Cosine of the largest angle (in the wound's tangent plane) between a pass step and the pass's start
 #: heading; a steeper step ends the walk of that pass half (75 degrees).
@@ -1065,7 +1093,7 @@ MAX_TURN_COS = math.cos(math.radians(75.0))
 LEVEL_CORRECTIONS = 0
 
 
-def _march(index, per_job, seeds, normals, dirs):
+def _march(index, per_job, seeds, normals, dirs, fields):
     """March all pass halves column by column with the planner's step kernel.
 
     Each step is the planner's conformal step of length ``point_space``; its
@@ -1074,12 +1102,11 @@ def _march(index, per_job, seeds, normals, dirs):
     ``line_space`` apart on the surface. All rows of all wounds advance in one
     vmapped kernel call per column.
     """
-    jobs = [pj[0] for pj in per_job]
-    fields = _Fields(jobs)
     P, N, Dd, jid, lev, ncol, stp, lsp, key = [], [], [], [], [], [], [], [], {}
     r = 0
     for ji, (j, k0, n, nf, nb) in enumerate(per_job):
         s = seeds[k0:k0 + n]
+        ji = fields.row[id(j)]
         lv = fields(np.full(n, ji), s)
         # the dot array's regular seeds sit at arc-length multiples of line_space: their passes take the
         # exact level k * line_space of the distance field (adjacent levels exactly line_space apart);
@@ -1161,6 +1188,60 @@ def _march(index, per_job, seeds, normals, dirs):
 DENSIFY = 1
 #: Level-set projections after the final snap (each one snap call for all pass waypoints).
 LEVEL_SNAPS = 1
+
+
+def _level_seeds(job, fields, ids, clip):
+    """Seeds for the levels of the distance field the dot array does not reach (canonical, mm).
+
+    The dot array crosses the wound at its widest cross-section only; where
+    the wound reaches farther across the passes elsewhere (a bulge, a lobe,
+    an outline slanting away), the levels beyond the dot array's last dot
+    still cross the wound and need passes of their own. For each such level
+    ``k * line_space`` (integer ``k`` beyond the seeds ``ids``, at least half a
+    ``line_space`` from every existing seed level) that has raster cells
+    deeper than ``clip`` inside the outline, the deepest of them, moved onto
+    the level, seeds a pass.
+
+    Returns:
+      list of ``(k, point (3,), tangent (3,))`` like the dot array's seeds
+      (the tangent points up the field, ``~ +e2``).
+    """
+    reg, p = job.wound.region, job.params
+    ls = p.line_space
+    fi = fields.row[id(job)]
+    nu, nv = fields.nu[fi], fields.nv[fi]
+    D = fields.atlas[fi, :nu, :nv]
+    cu = fields.u0[fi] - job.offset[0] + fields.h[fi] * np.arange(nu)
+    cv = fields.v0[fi] - job.offset[1] + fields.h[fi] * np.arange(nv)
+    U, V = np.meshgrid(cu, cv, indexing="ij")
+    sd = reg.sdf_uv(np.c_[U.ravel(), V.ravel()]).reshape(nu, nv)
+    deep = sd >= clip + 0.25 * INSIDE_TOL * p.width
+    if not deep.any() or not ids:
+        return []
+    have = np.asarray(ids, dtype=np.float64) * ls
+    k_hi = int(math.floor(D[deep].max() / ls + 1e-9))
+    k_lo = int(math.ceil(D[deep].min() / ls - 1e-9))
+    out = []
+    for k in list(range(int(math.floor(max(ids))) + 1, k_hi + 1)) + list(range(k_lo, int(math.ceil(min(ids))))):
+        if np.min(np.abs(have - k * ls)) < 0.5 * ls:
+            continue
+        near = deep & (np.abs(D - k * ls) <= fields.h[fi])
+        if not near.any():
+            continue
+        i, m = np.unravel_index(np.argmax(np.where(near, sd, -np.inf)), sd.shape)
+        q = np.array([[cu[i] + job.offset[0], cv[m] + job.offset[1], 0.0]])
+        q = _to_level(fields, np.array([fi]), q, np.array([k * ls]))
+        uv = q[:, :2] - job.offset[:2]
+        if reg.sdf_uv(uv)[0] < clip:
+            continue
+        h = fields.h[fi]
+        g = np.array([fields(np.array([fi]), q + [[h, 0, 0]])[0] - fields(np.array([fi]), q - [[h, 0, 0]])[0],
+                      fields(np.array([fi]), q + [[0, h, 0]])[0] - fields(np.array([fi]), q - [[0, h, 0]])[0], 0.0])
+        if np.linalg.norm(g) < 1e-9:
+            continue
+        pt = np.array([q[0, 0], q[0, 1], reg.height_at(uv)[0] + job.offset[2]])
+        out.append((float(k), pt, g / np.linalg.norm(g)))
+    return out
 
 
 def _to_level(fields, jid, pts, target, iters=3):
@@ -1286,6 +1367,7 @@ def _plan_jobs(jobs, progress=None):
         q, tang, ks = _outline_seed(j, poly, q, tang, ks.astype(np.float64), sgn)
         seeds.setdefault(id(j), []).append((sgn, q, tang, ks))
     p_starts, p_dirs, p_steps, p_meta = [], [], [], []
+    fields = _Fields([j for j in live if j.skipped is None])
     for j in live:
         if j.skipped is not None:
             continue
@@ -1295,6 +1377,8 @@ def _plan_jobs(jobs, progress=None):
         for sgn, q, tang, ks in seeds.get(id(j), []):
             for qq, tt, kk in zip(q, tang, ks):
                 rows.append((float(sgn * kk), qq, tt * sgn))
+        clip = p.indentation + (PASS_INSET * p.width if p.perimeter else 0.0)
+        rows += _level_seeds(j, fields, [r[0] for r in rows], clip)
         rows.sort(key=lambda r: r[0])
         # keep seeds within the wound's reach across e2
         rows = [r for r in rows if vlo - p.line_space <= r[1][1] - j.offset[1] <= vhi + p.line_space]
@@ -1328,7 +1412,7 @@ def _plan_jobs(jobs, progress=None):
         per_job.append((j, k0, n, nf, nb))
         k0 += n
     t1 = time.perf_counter()
-    march = _march(index, per_job, sp2, sn2, dirs)
+    march = _march(index, per_job, sp2, sn2, dirs, fields)
     t_pass = time.perf_counter() - t1
 
     # ---- 4. clip, cut, link per wound
@@ -1338,22 +1422,14 @@ def _plan_jobs(jobs, progress=None):
     for j, k0, n, nf, nb in iterator:
         p = j.params
         perimeter = _perimeter(j) if p.perimeter else []
-        # with a perimeter the passes stop a quarter filament deeper: their end caps overlap it (deeper
-        # cuts leave slivers where the outline runs nearly parallel to the passes: flat disc 99.0 % at
-        # width/2, 99.5 % at width/4, 99.6 % at 0)
-        level = p.indentation + (0.25 * p.width if perimeter else 0.0)
+        # with a perimeter the passes stop PASS_INSET filament widths deeper: their end caps overlap it
+        # (deeper cuts leave slivers where the outline runs nearly parallel to the passes)
+        level = p.indentation + (PASS_INSET * p.width if perimeter else 0.0)
         polys = []
         for i in range(n):
             f, b = march.row(j, i, True), march.row(j, i, False)
-            poly = np.r_[b[::-1], f[1:]]
-            if len(poly) >= 2:
-                jl = march.levels.get((id(j), i))
-                tl = None
-                if jl is not None:
-                    tl = lambda q, jl=jl: _to_level(march.fields, np.full(len(q), jl[0]), q, np.full(len(q), jl[1]))
-                poly = _extend(j, poly, level, p.point_space, forward=True, to_level=tl)
-                poly = _extend(j, poly, level, p.point_space, forward=False, to_level=tl)
-            polys.append(poly)
+            polys.append(np.r_[b[::-1], f[1:]])
+        polys = _extend_passes(j, polys, p.point_space, march.fields, [march.levels.get((id(j), i)) for i in range(n)])
         segments = []
         for i, pieces in enumerate(_clip_passes(j, polys, level + 0.25 * INSIDE_TOL * p.width, p.point_space)):
             for pts, flags in pieces:
@@ -1553,7 +1629,7 @@ def plan_wounds(
       metrics: compute coverage metrics (the slow part for fine filaments).
       progress: show a tqdm bar (None: only when it takes more than a second).
       perimeter: print a closed loop along the indented outline first (a separate
-        stroke, ``pass = -1``) and stop the zigzag's passes a quarter filament deeper,
+        stroke, ``pass = -1``) and stop the zigzag's passes PASS_INSET (1/8) filament deeper,
         so that their ends overlap it; without it the band between alternate pass
         ends and the outline stays scalloped (a flat disc: 96.8 % coverage).
     Returns:
