@@ -922,23 +922,22 @@ class _Fields:
         self.nu = np.array([m[3][0] for m in self.meta])
         self.nv = np.array([m[3][1] for m in self.meta])
 
-    def sdf(self, jid, pts):
-        """Signed distance to each row's own wound outline (canonical points)."""
+    def _per_job(self, jid, pts, fn):
+        """``fn(region, uv)`` of each point's own wound, at canonical points."""
         out = np.empty(len(pts))
         for k in np.unique(jid):
             m = jid == k
             j = self.jobs[k]
-            out[m] = j.wound.region.sdf_uv(pts[m, :2] - j.offset[:2])
+            out[m] = fn(j.wound.region, pts[m, :2] - j.offset[:2])
         return out
+
+    def sdf(self, jid, pts):
+        """Signed distance (mm) to each row's own wound outline (canonical points)."""
+        return self._per_job(jid, pts, lambda reg, uv: reg.sdf_uv(uv))
 
     def height(self, jid, pts):
         """Height-map height (along each wound's n0, mm) under canonical points."""
-        out = np.empty(len(pts))
-        for k in np.unique(jid):
-            m = jid == k
-            j = self.jobs[k]
-            out[m] = j.wound.region.height_at(pts[m, :2] - j.offset[:2])
-        return out
+        return self._per_job(jid, pts, lambda reg, uv: reg.height_at(uv))
 
     def __call__(self, jid, pts):
         from scipy import ndimage
