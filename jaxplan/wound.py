@@ -462,7 +462,6 @@ def _prepare(wounds, params_list):
     x = 0.0
     row_y = 0.0
     row_h = 0.0
-    row_w_max = None
     for w, p in zip(wounds, params_list):
         margin = max(3.0 * p.point_space + p.line_space, 3.0)
         rot, q, qn = _local_surface(w, margin)
@@ -955,7 +954,6 @@ def _step_batch(index, P, D, N, prev, has_prev, turn, stp):
     import jax
     import jax.numpy as jnp
 
-    from . import planner
     from .kernels import walk as walk_kernel
 
     cap = index.cap
@@ -1365,7 +1363,7 @@ def _plan_jobs(jobs, progress=None):
         q, tang, ks = _arc_points(poly, np.ones(len(poly), bool), j.params.line_space, 0 if sgn > 0 else 1)
         q, tang, ks = _outline_seed(j, poly, q, tang, ks.astype(np.float64), sgn)
         seeds.setdefault(id(j), []).append((sgn, q, tang, ks))
-    p_starts, p_dirs, p_steps, p_meta = [], [], [], []
+    p_starts, p_dirs, p_meta = [], [], []
     fields = _Fields([j for j in live if j.skipped is None])
     for j in live:
         if j.skipped is not None:
@@ -1746,7 +1744,6 @@ def plan_projection(
     p = resolve_params(wound, point_space, line_space, indentation, width)
     reg = wound.region
     [job] = _prepare([wound], [p])
-    rot = job.rot
     cloud = PointCloud(job.local_pts + job.offset, normals=job.local_nrm, up=(0.0, 0.0, 1.0))
     index = planner.SurfaceIndex.build(cloud, p.point_space)
     # planar signed distance: distance transform only (no 3-D correction)
@@ -1766,7 +1763,6 @@ def plan_projection(
     segments = []
     for i, v in enumerate(vs):
         line = np.c_[us, np.full(len(us), v)]
-        f = psdf(line) >= lvl
         # sub-sample for crossings
         n = SUBDIV
         t = np.arange(n) / n

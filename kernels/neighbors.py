@@ -96,7 +96,6 @@ def block_capacity(ijk, counts, cap: int, dims) -> int:
     pad = dims + 2  # centres may lie one cell outside the occupied range
     lin = lambda a: (a[:, 0] + 1) + pad[0] * ((a[:, 1] + 1) + pad[1] * (a[:, 2] + 1))
     offs = np.array([(i, j, k) for k in (-1, 0, 1) for j in (-1, 0, 1) for i in (-1, 0, 1)])
-    best = 0
     step = max(1, 2_000_000 // 27)
     keys_all, sums_all = [], []
     for s in range(0, len(ijk), step):
@@ -110,5 +109,4 @@ def block_capacity(ijk, counts, cap: int, dims) -> int:
     if len(keys_all) > 1:
         k, inv = np.unique(k, return_inverse=True)
         v = np.bincount(inv.ravel(), weights=v)
-    best = int(v.max()) if len(v) else 0
-    return best
+    return int(v.max()) if len(v) else 0
