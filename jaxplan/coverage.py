@@ -32,7 +32,7 @@ Coverage simulation
 :func:`coverage` sweeps a disc of diameter ``width`` (the filament) along each
 stroke of the path *on the surface*: a fine raster (``width/6`` by default)
 over the wound's plane is lifted to 3-D and a cell is covered when its lifted
-point is within ``width/2`` of the path (the polyline resampled at
+(jittered) sample point is within ``width/2`` of the path (the polyline resampled at
 ``width/10``), measured in the path's tangent plane: the offset along the
 path normal (the sag of a straight move between waypoints over a curved or
 rough surface, up to ``reach``) is ignored, since the filament lands on the
@@ -43,9 +43,11 @@ surface under the nozzle. Each cell weighs its surface area element. Then
 * ``S_h`` (``gap_area_mm2``) = ``S_d - S_e``;
 * ``overfill_area_mm2`` = swept area outside the wound.
 
-The raster resolution bounds the error of these areas to about
-``cell x perimeter``; with the default cell this is well under 1 % for wounds
-larger than a few filament widths.
+Each raster cell is sampled once, at a seeded random point inside it
+(stratified sampling), so that thin slivers between passes are measured by
+their area rather than aliased to whole rows of cells. The raster resolution
+bounds the error of these areas to about ``cell x perimeter``; with the default
+cell this is well under 1 % for wounds larger than a few filament widths.
 """
 
 from __future__ import annotations
@@ -64,6 +66,8 @@ from .errors import JaxplanError
 CLOSE_PITCHES = 2.0
 #: Largest raster (cells) a region or a coverage evaluation may use.
 MAX_CELLS = 6_000_000
+#: Seed of the jittered coverage samples (one per raster cell).
+JITTER_SEED = 0
 
 
 def _unit(v):
@@ -356,7 +360,7 @@ def resample(polyline: np.ndarray, step: float) -> np.ndarray:
 
 
 def coverage(region: WoundRegion, strokes, width: float, cell: float | None = None, normals=None,
-             reach: float | None = None) -> dict:
+             reach: float | None = None, grid: bool = False) -> dict:
     """Simulated coverage of ``region`` by filament swept along ``strokes`` (mm).
 
     A raster cell (lifted onto the surface) is covered when a point of the
@@ -374,6 +378,10 @@ def coverage(region: WoundRegion, strokes, width: float, cell: float | None = No
       cell: raster pitch (default ``width / 6``).
       normals: optional list of ``(K, 3)`` unit normals matching ``strokes``
         (default the wound's mean normal).
+      grid: also return the raster: ``grid_u (nu,)``, ``grid_v (nv,)`` cell
+        centres (mm, in the region's ``(u, v)`` plane), ``grid_inside`` and
+        ``grid_covered`` ``(nu, nv)`` booleans (at each cell's jittered
+        sample) and ``grid_factor`` (its area element).
     Returns:
       dict: ``area_mm2`` (S_d), ``covered_area_mm2`` (S_e), ``coverage``
       (S_e/S_d), ``gap_area_mm2`` (S_h), ``gap_fraction``,
@@ -418,11 +426,20 @@ def coverage(region: WoundRegion, strokes, width: float, cell: float | None = No
         snormals = np.concatenate(snrm)
         tree = cKDTree(samples)
     s_d = s_e = over = 0.0
+    keep = [] if grid else None
     rows = max(1, int(300_000 // max(len(vv), 1)))
     half = width / 2.0
+    # Stratified (jittered) sampling: one sample per cell at a random offset
+    # within it. A fixed centre grid aliases with passes that run parallel to
+    # its rows: a hairline gap of a few microns between two passes spaced a
+    # hair over ``width`` reads as a whole row of cells (``cell`` wide) or as
+    # nothing, depending on where the rows fall. With one jittered sample per
+    # cell, a sliver of width g is counted in a fraction g / cell of its cells:
+    # an unbiased estimate of its area. Seeded, so it is deterministic.
+    rng = np.random.default_rng(JITTER_SEED)
     for k in range(0, len(uu), rows):
         U, V = np.meshgrid(uu[k : k + rows], vv, indexing="ij")
-        uv = np.c_[U.ravel(), V.ravel()]
+        uv = np.c_[U.ravel(), V.ravel()] + (rng.random((U.size, 2)) - 0.5) * cell
         f = region.factor_at(uv)
         ins = region.sdf_uv(uv) > 0
         cov = np.zeros(len(uv), bool)
@@ -444,11 +461,13 @@ def coverage(region: WoundRegion, strokes, width: float, cell: float | None = No
         s_d += float(f[ins].sum())
         s_e += float(f[ins & cov].sum())
         over += float(f[~ins & cov].sum())
+        if keep is not None:
+            keep.append((ins.reshape(U.shape), cov.reshape(U.shape), f.reshape(U.shape)))
     a = cell * cell
     s_d, s_e, over = s_d * a, s_e * a, over * a
     if s_d <= 0:
         raise JaxplanError("wound has zero area")
-    return dict(
+    out = dict(
         area_mm2=s_d,
         covered_area_mm2=s_e,
         coverage=s_e / s_d,
@@ -458,6 +477,11 @@ def coverage(region: WoundRegion, strokes, width: float, cell: float | None = No
         swept_area_mm2=s_e + over,
         coverage_cell_mm=cell,
     )
+    if keep is not None:
+        out.update(grid_u=uu, grid_v=vv, grid_inside=np.concatenate([k[0] for k in keep]),
+                   grid_covered=np.concatenate([k[1] for k in keep]),
+                   grid_factor=np.concatenate([k[2] for k in keep]))
+    return out
 
 
 def pass_spacing(passes: list, trim: float = 0.0) -> dict:

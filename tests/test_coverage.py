@@ -50,7 +50,7 @@ def test_straight_stroke_coverage_is_analytic(disc):
     w = 0.6
     e1 = disc.e1
     stroke = disc.origin + np.outer(np.linspace(-7, 7, 30), e1)
-    cov = coverage(disc, [stroke], w)
+    cov = coverage(disc, [stroke], w, cell=w / 24)  # fine raster: sampling noise << 1 %
     covered = band_in_disc(5.0, w / 2)
     assert cov["covered_area_mm2"] == pytest.approx(covered, rel=0.02)
     assert cov["gap_area_mm2"] == pytest.approx(math.pi * 25 - covered, rel=0.02)
@@ -65,6 +65,26 @@ def test_full_tiling_covers_everything(disc):
                for v in np.arange(-5.5, 5.6, 0.45)]
     cov = coverage(disc, strokes, w)
     assert cov["coverage"] > 0.999 and cov["gap_area_mm2"] < 0.05
+
+
+@pytest.mark.parametrize("phase", [0.0, 0.25, 0.5, 0.75])
+def test_hairline_gaps_are_measured_by_their_area(disc, phase):
+    """Passes spaced a hair (10 µm) over the width leave slivers of area 10 µm x chord.
+
+    The spacing is a whole number of raster cells, so every sliver falls at the
+    same place in its row of cells. A raster sampled at its cell centres then
+    counts all slivers as whole rows (85 µm wide, 8x the truth) or none of
+    them, depending on the phase; the jittered samples measure their area.
+    """
+    w, gap = 0.5, 0.01
+    cell = (w + gap) / 6
+    vs = phase * cell + (w + gap) * np.arange(-11, 12)
+    strokes = [disc.origin + np.outer(np.linspace(-6, 6, 60), disc.e1) + v * disc.e2 for v in vs]
+    mids = (vs[:-1] + vs[1:]) / 2
+    chords = 2 * np.sqrt(np.clip(25.0 - mids**2, 0, None))
+    # the band beyond the outermost passes is covered by neither (|v| > 5.5 + w/2 is outside)
+    cov = coverage(disc, strokes, w, cell=cell)
+    assert cov["gap_area_mm2"] == pytest.approx(gap * chords.sum(), rel=0.35)
 
 
 def test_pass_spacing_of_parallel_lines():
