@@ -54,8 +54,12 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
    shapes. The walk tracks its level only to a few hundredths of a mm and
    its chords cut inside curved level sets, which opens slivers between
    passes, so every walked waypoint, plus ``DENSIFY`` points per chord, is
-   then moved across the pass onto its level set (Newton on the field), and
-   once more after the final snap onto the cloud (:data:`LEVEL_SNAPS`);
+   then moved across the pass onto its level set (Newton on the field). The
+   final snap onto the cloud starts from the height-map point at each
+   waypoint's (u, v) and moves along the cloud's normal, so the snapped
+   waypoint lies over the very point of the field's surface that is on the
+   level (on a steep wall a vertical offset between the height map and the
+   cloud would otherwise shift the pass sideways);
 4. *boundary handling*: every pass is first carried on from both ends along
    its level set over the wound's height map until it leaves the wound's
    extent (:func:`_extend_passes`: a wound-only cloud ends at its outline, a
@@ -901,7 +905,11 @@ class _Fields:
         self.row = {id(j): k for k, j in enumerate(self.jobs)}
         for j in jobs:
             reg = j.wound.region
-            hs = ndimage.gaussian_filter(reg.height, FIELD_SMOOTH_CELLS, mode="nearest")
+            hs = reg.height
+            if FIELD_MEDIAN > 1:
+                hs = ndimage.median_filter(hs, size=FIELD_MEDIAN, mode="nearest")
+            if FIELD_SMOOTH_CELLS > 0:
+                hs = ndimage.gaussian_filter(hs, FIELD_SMOOTH_CELLS, mode="nearest")
             va = (j.result["p_init"][1] - j.offset[1] - reg.cv0) / reg.coarse
             ia = int(np.clip(np.floor(va), 0, max(hs.shape[1] - 2, 0)))
             c = _signed_geodesic_field(hs, reg.coarse, ia)
@@ -1074,6 +1082,7 @@ class _March:
 #: farther apart on the real surface than on the blurred one (skin-phantom wound 1, 0.5 mm filament:
 #: coverage 98.9 % at 0.5 cell, 98.5 % at 1 cell, 98.0 % at 1.9 cells, 96.8 % at 3.8 cells)
 FIELD_SMOOTH_CELLS = 0.5
+FIELD_MEDIAN = 0
 
 #: With a perimeter loop, passes stop this many filament widths inside the indented outline, so that
 #: their end caps overlap the loop without running on top of it (0.5 mm filament, flat disc / skin-phantom
@@ -1183,8 +1192,6 @@ def _march(index, per_job, seeds, normals, dirs, fields):
 
 #: Extra waypoints inserted on the level set between consecutive walked pass waypoints.
 DENSIFY = 1
-#: Level-set projections after the final snap (each one snap call for all pass waypoints).
-LEVEL_SNAPS = 1
 
 
 def _level_seeds(job, fields, ids, clip):
@@ -1194,8 +1201,8 @@ def _level_seeds(job, fields, ids, clip):
     the wound reaches farther across the passes elsewhere (a bulge, a lobe,
     an outline slanting away), the levels beyond the dot array's last dot
     still cross the wound and need passes of their own. For each such level
-    ``k * line_space`` (integer ``k`` beyond the seeds ``ids``, at least half a
-    ``line_space`` from every existing seed level) that has raster cells
+    ``k * line_space`` (``k`` = the outermost seed of ``ids`` plus or minus a
+    whole number: adjacent passes stay ``line_space`` apart) that has raster cells
     deeper than ``clip`` inside the outline, the deepest of them, moved onto
     the level, seeds a pass.
 
@@ -1216,10 +1223,14 @@ def _level_seeds(job, fields, ids, clip):
     if not deep.any() or not ids:
         return []
     have = np.asarray(ids, dtype=np.float64) * ls
-    k_hi = int(math.floor(D[deep].max() / ls + 1e-9))
-    k_lo = int(math.ceil(D[deep].min() / ls - 1e-9))
+    # the levels go on from the outermost seeds in steps of line_space (the outermost seed may be the
+    # edge dot, at a fraction of a step): adjacent passes stay line_space apart wherever the outline
+    # reaches farther than at the dot array
+    hi, lo = max(ids), min(ids)
+    n_hi = int(math.floor(D[deep].max() / ls - hi + 1e-9))
+    n_lo = int(math.floor(lo - D[deep].min() / ls + 1e-9))
     out = []
-    for k in list(range(int(math.floor(max(ids))) + 1, k_hi + 1)) + list(range(k_lo, int(math.ceil(min(ids))))):
+    for k in [hi + n for n in range(1, n_hi + 1)] + [lo - n for n in range(1, n_lo + 1)]:
         if np.min(np.abs(have - k * ls)) < 0.5 * ls:
             continue
         near = deep & (np.abs(D - k * ls) <= fields.h[fi])
@@ -1452,42 +1463,30 @@ def _plan_jobs(jobs, progress=None):
     if not pts_list:
         return
     allp = np.concatenate(pts_list)
-    snp, snn, sok = planner.snap(index, allp)
-    # pass waypoints: back onto their level set, in the snapped tangent plane, and snapped again
-    # (the snap moves along the cloud's normal, which on a steep wall has a large (u, v) part)
-    lv_j, lv_t, lv_k = [], [], []
+    # Pass waypoints start from the height-map surface at their (u, v) on the level set, i.e. on the
+    # surface the distance field lives on, and the snap moves them along the cloud's normal: the
+    # snapped point then lies over the same height-map point, and a filament laid there covers the
+    # band the level set was meant to. (Re-projecting the snapped point's own (u, v) onto the level,
+    # as before, shifts it along a steep wall by the normal offset x tan(slope): passes on cliffs
+    # came out 0.6-0.7 mm apart instead of 0.5.)
     k = 0
     for (j, si, pi, pidx, is_con), pts in zip(owners, pts_list):
-        lvl = march.levels.get((id(j), pidx)) if not is_con and pidx >= 0 else None
-        if lvl is not None:
-            lv_k.append(np.arange(k, k + len(pts)))
-            lv_j.append(np.full(len(pts), lvl[0]))
-            lv_t.append(np.full(len(pts), lvl[1]))
+        if not is_con and pidx >= 0:
+            allp[k:k + len(pts), 2] = j.wound.region.height_at(pts[:, :2] - j.offset[:2]) + j.offset[2]
         k += len(pts)
-    if lv_k and LEVEL_SNAPS > 0:
-        kk, jj, tt = np.concatenate(lv_k), np.concatenate(lv_j), np.concatenate(lv_t)
-        for _ in range(LEVEL_SNAPS):
-            good = sok[kk]
-            q0, n0 = snp[kk], snn[kk]
-            q1 = _to_level(march.fields, jj, q0, tt, iters=2)
-            d = q1 - q0
-            nz = np.where(np.abs(n0[:, 2]) > 0.2, n0[:, 2], np.sign(n0[:, 2] + 1e-12) * 0.2)
-            d[:, 2] = -(n0[:, 0] * d[:, 0] + n0[:, 1] * d[:, 1]) / nz  # along the tangent plane
-            q2, n2, ok2 = planner.snap(index, q0 + d)
-            use = good & ok2
-            snp[kk[use]], snn[kk[use]] = q2[use], n2[use]
+    snp, snn, sok = planner.snap(index, allp)
     # keep the snapped point unless snapping failed or pushed it outside the indented outline
     k = 0
     tol = INSIDE_TOL
     per = {}
     for (j, si, pi, pidx, is_con), pts in zip(owners, pts_list):
         m = len(pts)
-        q, nq, okq = snp[k:k + m], snn[k:k + m], sok[k:k + m]
+        q, nq, okq, q0 = snp[k:k + m], snn[k:k + m], sok[k:k + m], allp[k:k + m]
         k += m
         reg = j.wound.region
         lvl = j.params.indentation - tol * j.params.width
         good = okq & (reg.sdf_uv(q[:, :2] - j.offset[:2]) >= lvl)
-        q = np.where(good[:, None], q, pts)
+        q = np.where(good[:, None], q, q0)
         if not good.all():  # fall back to the height-map normal for points the snap could not take
             nq = np.where(good[:, None], nq, np.array([0.0, 0.0, 1.0]))
         per.setdefault(id(j), (j, []))[1].append((si, q, nq, pidx, is_con))

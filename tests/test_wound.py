@@ -115,9 +115,9 @@ def test_murine_waypoints_inside_indented_outline_and_on_surface(murine_plans):
         assert np.percentile(dz, 99) < 0.15
         truth = {w["label"]: w["area_mm2"] for w in info["wounds"]}[p.wound.label]
         assert p.metrics["area_mm2"] == pytest.approx(truth, rel=0.03)
-        # measured 0.981-0.993 on this sparse (2 points/mm^2) noisy model (0.959-0.986 before the passes
-        # were put on their level sets); at 6 points/mm^2 it is above 99 % (experiments/results)
-        assert p.metrics["coverage"] > 0.975
+        # measured 0.995-0.997 on this sparse (2 points/mm^2) noisy model (0.959-0.986 before the passes
+        # were put on their level sets)
+        assert p.metrics["coverage"] >= 0.99
 
 
 def test_murine_conformal_fill_beats_projected_zigzag(murine_plans):

@@ -29,9 +29,9 @@ def test_one_path_per_wound(name, n_wounds):
         # waypoints stay on their own wound (two wounds almost touch in the 6-wound scan)
         d = np.linalg.norm(p.points[:, None, :2] - p.wound.points[None, ::50, :2], axis=-1).min(axis=1)
         assert d.max() < 3.0
-        # measured 0.981-0.993 at this width (0.887-0.981 before the passes were put on their level sets and
-        # carried on across holes and notches of the outline)
-        assert m["coverage"] > 0.975
+        # the target; measured 0.990-0.993 at this width (0.887-0.981 before the passes were put on
+        # their level sets, carried across holes and notches, and snapped from the field's own surface)
+        assert m["coverage"] >= 0.99 and m["gap_fraction"] <= 0.01
         assert p.normals.mean(axis=0)[2] < 0  # waypoint normals face the scanner like the cloud's
     areas = sorted(p.metrics["area_mm2"] for p in plans)
     assert areas[0] > 30
