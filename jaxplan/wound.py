@@ -1535,6 +1535,9 @@ class WoundPlan:
     connector: np.ndarray
     metrics: dict
     skipped: str | None = None
+    #: the coverage simulation's raster (``grid_u``, ``grid_v``, ``grid_inside``, ``grid_covered``,
+    #: ``grid_factor``, ``cell``; see :func:`jaxplan.coverage.coverage`), when metrics were computed
+    coverage_map: dict | None = None
 
     def passes(self) -> list[np.ndarray]:
         """The pass polylines (connectors excluded), in order across the wound."""
@@ -1559,7 +1562,10 @@ def _metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True) -> dict:
     reg = w.region
     d = w.describe()
     sdf = reg.sdf_at(plan.points)
-    cov = _cov.coverage(reg, plan.strokes(), p.width, normals=plan.stroke_normals()) if cover else {}
+    cov = _cov.coverage(reg, plan.strokes(), p.width, normals=plan.stroke_normals(), grid=True) if cover else {}
+    if cov:
+        plan.coverage_map = {k: cov.pop(k) for k in [k for k in cov if k.startswith("grid_")]}
+        plan.coverage_map["cell"] = cov["coverage_cell_mm"]
     passes = plan.passes()
     # pass spacing is measured between passes of the same stroke side by side
     spacing = _cov.pass_spacing(passes)

@@ -2,8 +2,10 @@
 
 One figure per wound: left, the view from above (the wound's tangent plane,
 looking against its mean normal): wound points, the outline, the indented
-outline, the path coloured by pass and the turns in grey; right, the same in
-3-D (world coordinates).
+outline, the path coloured by pass and the turns in grey; middle, the same in
+3-D (world coordinates); right (when coverage was simulated), the coverage
+map from above: wound covered by the swept filament, gaps (wound left bare)
+and overfill (filament outside the wound).
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ def plot_wound(plan, path, baseline=None, title: str | None = None) -> None:
     plt = _plt()
     w = plan.wound
     reg = w.region
-    fig = plt.figure(figsize=(13, 5.5))
-    ax = fig.add_subplot(1, 2, 1)
+    cmap_ = getattr(plan, "coverage_map", None)
+    ncol = 3 if cmap_ is not None else 2
+    fig = plt.figure(figsize=(6.5 * ncol, 5.5))
+    ax = fig.add_subplot(1, ncol, 1)
     wuv = reg.to_uv(w.points)
     ax.scatter(wuv[:, 0], wuv[:, 1], s=1, c="#e8a0a0", lw=0, label="wound points")
     for k, line in enumerate(reg.outline):
@@ -62,7 +66,7 @@ def plot_wound(plan, path, baseline=None, title: str | None = None) -> None:
     ax.set_title(title or f"wound {w.index}: {m.get('area_mm2', 0):.1f} mm², {m.get('n_passes', 0)} passes\n{sub}",
                  fontsize=9)
     ax.legend(loc="upper right", fontsize=7, markerscale=4)
-    ax3 = fig.add_subplot(1, 2, 2, projection="3d")
+    ax3 = fig.add_subplot(1, ncol, 2, projection="3d")
     sel = np.random.default_rng(0).permutation(len(w.points))[:6000]
     ax3.scatter(*w.points[sel].T, s=0.5, c="#e8a0a0", alpha=0.5)
     if len(plan.points):
@@ -80,10 +84,39 @@ def plot_wound(plan, path, baseline=None, title: str | None = None) -> None:
     ax3.set_ylim(c[1] - r, c[1] + r)
     ax3.set_zlim(c[2] - r, c[2] + r)
     ax3.set_title("3-D, coloured by pass", fontsize=9)
+    if cmap_ is not None:
+        _coverage_panel(fig.add_subplot(1, ncol, 3), plan, cmap_)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
+
+
+def _coverage_panel(ax, plan, cm) -> None:
+    """The simulated coverage from above: covered wound, gaps and overfill (mm, mm²)."""
+    from matplotlib.colors import ListedColormap
+
+    ins, cov = cm["grid_inside"], cm["grid_covered"]
+    # 0 outside, 1 covered wound, 2 gap, 3 overfill
+    img = np.where(ins, np.where(cov, 1, 2), np.where(cov, 3, 0)).astype(float)
+    img[img == 0] = np.nan
+    u, v, c = cm["grid_u"], cm["grid_v"], cm["cell"]
+    colors = ListedColormap(["#b7dfb0", "#d62728", "#ff9f1c"])
+    ax.imshow(img.T - 1, origin="lower", cmap=colors, vmin=-0.5, vmax=2.5, interpolation="nearest",
+              extent=[u[0] - c / 2, u[-1] + c / 2, v[0] - c / 2, v[-1] + c / 2])
+    for k, line in enumerate(plan.wound.region.outline):
+        ax.plot(line[:, 0], line[:, 1], "k-", lw=0.5)
+    m = plan.metrics
+    from matplotlib.patches import Patch
+
+    ax.legend(handles=[Patch(color="#b7dfb0", label="covered"),
+                       Patch(color="#d62728", label=f"gap {m.get('gap_area_mm2', 0):.2f} mm²"),
+                       Patch(color="#ff9f1c", label=f"overfill {m.get('overfill_area_mm2', 0):.2f} mm²")],
+              loc="upper right", fontsize=7)
+    ax.set_aspect("equal")
+    ax.set_xlabel("u along principal direction (mm)")
+    ax.set_ylabel("v (mm)")
+    ax.set_title(f"simulated coverage (filament {plan.params.width:g} mm swept along the path)", fontsize=9)
 
 
 def plot_comparison(rows, path) -> None:

@@ -79,6 +79,16 @@ def test_flat_disc_coverage_matches_analytic(disc_plan):
     assert np.all(disc_plan.pass_id[disc_plan.stroke == disc_plan.stroke[0]] == -1)
 
 
+def test_coverage_map_matches_the_metrics(disc_plan):
+    cm, m = disc_plan.coverage_map, disc_plan.metrics
+    a = cm["cell"] ** 2
+    ins, cov, f = cm["grid_inside"], cm["grid_covered"], cm["grid_factor"]
+    assert ins.shape == (len(cm["grid_u"]), len(cm["grid_v"])) == cov.shape == f.shape
+    assert np.sum(f[ins]) * a == pytest.approx(m["area_mm2"], rel=1e-9)
+    assert np.sum(f[ins & ~cov]) * a == pytest.approx(m["gap_area_mm2"], rel=1e-9)
+    assert np.sum(f[~ins & cov]) * a == pytest.approx(m["overfill_area_mm2"], rel=1e-9)
+
+
 def test_flat_disc_without_perimeter_is_one_zigzag_with_scalloped_edge():
     [plan] = W.plan_wound(flat_disc_cloud(), width=WIDTH, point_space=1.0, perimeter=False)
     m = plan.metrics
