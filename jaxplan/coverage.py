@@ -487,23 +487,35 @@ def coverage(region: WoundRegion, strokes, width: float, cell: float | None = No
 def pass_spacing(passes: list, trim: float = 0.0) -> dict:
     """Spacing (mm) between adjacent passes, measured in 3-D along the surface.
 
-    For each waypoint of pass i, the distance to the polyline of pass i+1
-    (resampled finely); distances whose nearest point is an end of the other
-    pass are left out (they measure the ends, not the spacing).
+    ``passes`` lists the passes in order across the wound; each is a ``(K, 3)``
+    polyline or a list of them (the pieces of a pass cut by a hole or a notch
+    of the outline). For each waypoint of pass i, the distance to pass i+1
+    (each piece resampled finely); distances whose nearest point is an end of
+    a piece are left out (they measure the ends, not the spacing), and so is
+    the jump between two pieces.
 
     Returns dict ``mean, std, min, max, cv`` (``cv = std/mean``) and ``n``.
     """
+
+    def pieces(p):
+        if isinstance(p, np.ndarray) and p.ndim == 2:
+            p = [p]
+        return [np.asarray(q, dtype=np.float64).reshape(-1, 3) for q in p if len(q)]
+
     ds = []
     for a, b in zip(passes[:-1], passes[1:]):
-        a = np.asarray(a, dtype=np.float64)
-        b = np.asarray(b, dtype=np.float64)
-        if len(a) < 1 or len(b) < 2:
+        pa, pb = pieces(a), [q for q in pieces(b) if len(q) >= 2]
+        if not pa or not pb:
             continue
-        seg = np.linalg.norm(np.diff(b, axis=0), axis=1).mean()
-        fine = resample(b, max(seg / 50.0, 1e-4))
-        d, j = cKDTree(fine).query(a, k=1)
-        ok = (j > 0) & (j < len(fine) - 1)
-        ds.append(d[ok])
+        a = np.concatenate(pa)
+        fine, inner = [], []
+        for q in pb:
+            seg = np.linalg.norm(np.diff(q, axis=0), axis=1).mean()
+            f = resample(q, max(seg / 50.0, 1e-4))
+            fine.append(f)
+            inner.append(np.r_[False, np.ones(len(f) - 2, bool), False])
+        d, j = cKDTree(np.concatenate(fine)).query(a, k=1)
+        ds.append(d[np.concatenate(inner)[j]])
     d = np.concatenate(ds) if ds else np.zeros(0)
     if len(d) == 0:
         return dict(mean=float("nan"), std=float("nan"), min=float("nan"), max=float("nan"), cv=float("nan"), n=0)

@@ -1548,6 +1548,17 @@ class WoundPlan:
             out.append(self.points[sel])
         return out
 
+    def pass_pieces(self) -> list[list[np.ndarray]]:
+        """Per pass (in order across the wound), its pieces: runs of consecutive waypoints of the
+        path (a pass cut by a hole or a notch of the outline has several)."""
+        out = []
+        m = ~self.connector
+        for k in np.unique(self.pass_id[m]):
+            idx = np.flatnonzero(m & (self.pass_id == k))
+            cut = np.flatnonzero((np.diff(idx) != 1) | (np.diff(self.stroke[idx]) != 0)) + 1
+            out.append([self.points[r] for r in np.split(idx, cut)])
+        return out
+
     def strokes(self) -> list[np.ndarray]:
         """The continuously printed polylines (connectors included)."""
         return [self.points[self.stroke == s] for s in np.unique(self.stroke)]
@@ -1568,7 +1579,7 @@ def _metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True) -> dict:
         plan.coverage_map["cell"] = cov["coverage_cell_mm"]
     passes = plan.passes()
     # pass spacing is measured between passes of the same stroke side by side
-    spacing = _cov.pass_spacing(passes)
+    spacing = _cov.pass_spacing(plan.pass_pieces())
     d.update(
         area_mm2=cov.get("area_mm2", w.area_mm2),
         coverage=cov.get("coverage"),

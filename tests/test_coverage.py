@@ -93,6 +93,19 @@ def test_pass_spacing_of_parallel_lines():
     assert s["mean"] == pytest.approx(0.7, abs=1e-6) and s["cv"] < 1e-6
 
 
+def test_pass_spacing_ignores_the_jump_between_pieces_of_a_pass():
+    # pass 1 is cut in two by a hole (x in 4..6): the jump across it is not a spacing
+    a = np.c_[np.linspace(0, 10, 41), np.zeros(41), np.zeros(41)]
+    left = np.c_[np.linspace(0, 4, 17), np.full(17, 0.5), np.zeros(17)]
+    right = np.c_[np.linspace(6, 10, 17), np.full(17, 0.5), np.zeros(17)]
+    c = np.c_[np.linspace(0, 10, 41), np.full(41, 1.0), np.zeros(41)]
+    s = pass_spacing([a, [left, right], c])
+    assert s["mean"] == pytest.approx(0.5, abs=1e-6) and s["max"] == pytest.approx(0.5, abs=1e-6)
+    # as one polyline the chord across the hole reads as passes 0.5 mm apart there, and the far
+    # side of pass 2 over the hole measures its distance to the chord: no failure, but no pieces either
+    assert pass_spacing([a, np.r_[left, right], c])["n"] > s["n"]
+
+
 def test_bad_inputs(disc):
     with pytest.raises(JaxplanError):
         coverage(disc, [], 0.0)
