@@ -905,21 +905,20 @@ class _Fields:
         self.row = {id(j): k for k, j in enumerate(self.jobs)}
         for j in jobs:
             reg = j.wound.region
-            hs = reg.height
-            if FIELD_MEDIAN > 1:
-                hs = ndimage.median_filter(hs, size=FIELD_MEDIAN, mode="nearest")
-            if FIELD_SMOOTH_CELLS > 0:
-                hs = ndimage.gaussian_filter(hs, FIELD_SMOOTH_CELLS, mode="nearest")
-            va = (j.result["p_init"][1] - j.offset[1] - reg.cv0) / reg.coarse
+            hs = ndimage.gaussian_filter(reg.height, FIELD_SMOOTH_CELLS, mode="nearest")
+            st = FIELD_STRIDE
+            hs = hs[::st, ::st]
+            pitch = reg.coarse * st
+            va = (j.result["p_init"][1] - j.offset[1] - reg.cv0) / pitch
             ia = int(np.clip(np.floor(va), 0, max(hs.shape[1] - 2, 0)))
-            c = _signed_geodesic_field(hs, reg.coarse, ia)
+            c = _signed_geodesic_field(hs, pitch, ia)
             fa = float(np.clip(va - ia, 0.0, 1.0))
             if c.shape[1] > 1:
                 ca = c[:, ia] * (1 - fa) + c[:, ia + 1] * fa
             else:
                 ca = c[:, 0]
             mats.append(c - ca[:, None])
-            self.meta.append((reg.cu0 + j.offset[0], reg.cv0 + j.offset[1], reg.coarse, c.shape))
+            self.meta.append((reg.cu0 + j.offset[0], reg.cv0 + j.offset[1], pitch, c.shape))
         nu = max(m.shape[0] for m in mats)
         nv = max(m.shape[1] for m in mats)
         self.atlas = np.stack([np.pad(m, ((0, nu - m.shape[0]), (0, nv - m.shape[1])), mode="edge") for m in mats])
@@ -1082,7 +1081,10 @@ class _March:
 #: farther apart on the real surface than on the blurred one (skin-phantom wound 1, 0.5 mm filament:
 #: coverage 98.9 % at 0.5 cell, 98.5 % at 1 cell, 98.0 % at 1.9 cells, 96.8 % at 3.8 cells)
 FIELD_SMOOTH_CELLS = 0.5
-FIELD_MEDIAN = 0
+#: Raster cells (of ``s/2``) per node of the distance field's mesh. The heat method's factorization is
+#: most of a large wound's planning time; 2 plans the 6-wound skin scan in 2.5 s instead of 4.0 s, but
+#: its coverage is 99.05-99.51 % instead of 99.23-99.48 % (0.5 mm filament), too close to the target.
+FIELD_STRIDE = 1
 
 #: With a perimeter loop, passes stop this many filament widths inside the indented outline, so that
 #: their end caps overlap the loop without running on top of it (0.5 mm filament, flat disc / skin-phantom
