@@ -1196,6 +1196,21 @@ def _march(index, per_job, seeds, normals, dirs, fields):
 DENSIFY = 1
 
 
+#: Largest move of the final snap away from the height map, in filament widths or sampling pitches
+#: (whichever is larger); a point the snap throws farther keeps its height-map position and normal.
+SNAP_MAX_WIDTHS = 0.25
+SNAP_MAX_PITCHES = 0.5
+
+
+def _height_normal(reg, uv):
+    """Unit normal (canonical frame: +z = the wound's n0) of the height map at ``uv`` (mm)."""
+    e = reg.coarse
+    hu = (reg.height_at(uv + [e, 0.0]) - reg.height_at(uv - [e, 0.0])) / (2 * e)
+    hv = (reg.height_at(uv + [0.0, e]) - reg.height_at(uv - [0.0, e])) / (2 * e)
+    n = np.c_[-hu, -hv, np.ones(len(uv))]
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
 def _level_seeds(job, fields, ids, clip):
     """Seeds for the levels of the distance field the dot array does not reach (canonical, mm).
 
@@ -1487,10 +1502,19 @@ def _plan_jobs(jobs, progress=None):
         k += m
         reg = j.wound.region
         lvl = j.params.indentation - tol * j.params.width
-        good = okq & (reg.sdf_uv(q[:, :2] - j.offset[:2]) >= lvl)
-        q = np.where(good[:, None], q, q0)
-        if not good.all():  # fall back to the height-map normal for points the snap could not take
-            nq = np.where(good[:, None], nq, np.array([0.0, 0.0, 1.0]))
+        # a snap lands within the scan's noise of the height map under its start (median 2 µm, p99
+        # 0.03-0.13 mm on the scans); where a quadric fitted across a cliff throws it farther (up to 1.1
+        # mm on the arm scan, a spike across two passes), the height-map point and normal are kept
+        uv0 = q0[:, :2] - j.offset[:2]
+        h0 = np.c_[q0[:, :2], reg.height_at(uv0) + j.offset[2]]
+        near = okq & (np.linalg.norm(q - h0, axis=1)
+                      <= max(SNAP_MAX_WIDTHS * j.params.width, SNAP_MAX_PITCHES * reg.pitch))
+        # (and so are they where the snap slid the point outside the indented outline: the point and
+        # its normal go together)
+        good = near & (reg.sdf_uv(q[:, :2] - j.offset[:2]) >= lvl)
+        if not good.all():
+            q = np.where(good[:, None], q, h0)
+            nq = np.where(good[:, None], nq, _height_normal(reg, uv0))
         per.setdefault(id(j), (j, []))[1].append((si, q, nq, pidx, is_con))
     for j, items in per.values():
         P, N, PASS, STROKE, CON = [], [], [], [], []

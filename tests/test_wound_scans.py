@@ -10,7 +10,7 @@ from jaxplan import wound as W
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "wounds"
 if not DATA.is_dir():
     DATA = Path("/work/shared/data/wounds")
-WIDTH = 0.8
+WIDTH = 0.5
 
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"real wound scans not found in {DATA}")
 
@@ -29,9 +29,20 @@ def test_one_path_per_wound(name, n_wounds):
         # waypoints stay on their own wound (two wounds almost touch in the 6-wound scan)
         d = np.linalg.norm(p.points[:, None, :2] - p.wound.points[None, ::50, :2], axis=-1).min(axis=1)
         assert d.max() < 3.0
-        # the target; measured 0.990-0.993 at this width (0.887-0.981 before the passes were put on
-        # their level sets, carried across holes and notches, and snapped from the field's own surface)
+        # the target; measured 0.9906-0.9948 at this width (0.887-0.981 before the passes were put
+        # on their level sets, carried across holes and notches, and snapped from the field's own surface)
         assert m["coverage"] >= 0.99 and m["gap_fraction"] <= 0.01
+        # no spikes: seen from above, every pass waypoint stays close to the chord of its neighbours
+        # (measured <= 0.20 mm; a snap thrown across a cliff once made a 1.13 mm spike over two passes)
+        for pieces in p.pass_pieces():
+            for q in pieces:
+                if len(q) < 3:
+                    continue
+                uv = p.wound.region.to_uv(q)
+                a, b, c = uv[:-2], uv[1:-1], uv[2:]
+                ac = c - a
+                t = np.clip(np.sum((b - a) * ac, 1) / np.maximum(np.sum(ac * ac, 1), 1e-12), 0, 1)
+                assert np.linalg.norm(b - (a + t[:, None] * ac), axis=1).max() < 0.5 * p.params.line_space
         assert p.normals.mean(axis=0)[2] < 0  # waypoint normals face the scanner like the cloud's
     areas = sorted(p.metrics["area_mm2"] for p in plans)
     assert areas[0] > 30
