@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from jaxplan import wound as W
+from jaxplan.coverage import resample
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "wounds"
 if not DATA.is_dir():
@@ -32,6 +33,11 @@ def test_one_path_per_wound(name, n_wounds):
         # the target; measured 0.9906-0.9948 at this width (0.887-0.981 before the passes were put
         # on their level sets, carried across holes and notches, and snapped from the field's own surface)
         assert m["coverage"] >= 0.99 and m["gap_fraction"] <= 0.01
+        # nor do the moves between waypoints leave the wound: the printed strokes, sampled every 20 µm,
+        # stay inside the indented outline to within 15 % of the width (measured: 11 %, a chord across a
+        # concave corner of the indented outline)
+        sd = [p.wound.region.sdf_at(resample(s, 0.02)).min() for s in p.strokes()]
+        assert min(sd) >= p.params.indentation - 0.15 * WIDTH
         # no spikes: seen from above, every pass waypoint stays close to the chord of its neighbours
         # (measured <= 0.20 mm; a snap thrown across a cliff once made a 1.13 mm spike over two passes)
         for pieces in p.pass_pieces():
