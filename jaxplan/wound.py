@@ -73,8 +73,11 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
    indented outline where it would leave it (so it follows the outline). Where
    the outline is perpendicular to the passes the turns are right angles.
    Where no connector fits (a pass split by a concavity or a hole) a new
-   *stroke* starts (travel move, nozzle lifted). Every waypoint carries the
-   surface normal.
+   *stroke* starts (travel move, nozzle lifted); with a perimeter loop, a
+   stroke that would be a single pass piece shorter than a filament width (a
+   level set grazing the indented outline, inside the perimeter's swath) is
+   not printed (:data:`DAB_WIDTHS`). Every waypoint carries the surface
+   normal.
 
 A *perimeter* loop along the indented outline (waypoints every
 ``width / 8``, simplified where the outline is straight) is printed first;
@@ -858,6 +861,24 @@ def _link(job, segments, stp, level=None):
     return strokes
 
 
+#: A stroke that is a single pass piece shorter than this many filament widths is dropped when a
+#: perimeter loop is printed: such a piece is a level set grazing the indented outline, inside the
+#: perimeter's swath but for a sliver, and printing it costs a nozzle lift, a travel move and a dab.
+DAB_WIDTHS = 1.0
+
+
+def _drop_dabs(strokes, min_len):
+    """The strokes without the single-piece ones shorter than ``min_len`` (mm)."""
+    out = []
+    for st in strokes:
+        if len(st) == 1:
+            pts = st[0][0]
+            if len(pts) < 2 or float(np.linalg.norm(np.diff(pts, axis=0), axis=1).sum()) < min_len:
+                continue
+        out.append(st)
+    return out
+
+
 def _signed_geodesic_field(height: np.ndarray, pitch: float, row: int) -> np.ndarray:
     """Signed geodesic distance (mm) on the surface ``z = height(u, v)`` from the grid line ``v = row``.
 
@@ -1465,6 +1486,8 @@ def _plan_jobs(jobs, progress=None):
                          f"the indented outline")
             continue
         strokes = _link(j, segments, p.point_space, level)
+        if perimeter:
+            strokes = _drop_dabs(strokes, p.width * DAB_WIDTHS) or strokes
         j.result["strokes_canon"] = [[(loop, -1, True)] for loop in perimeter] + strokes
         j.result["n_perimeter"] = len(perimeter)
         j.result["walk_points"] = int(sum(len(s[1]) for s in segments))

@@ -30,7 +30,7 @@ def test_one_path_per_wound(name, n_wounds):
         # waypoints stay on their own wound (two wounds almost touch in the 6-wound scan)
         d = np.linalg.norm(p.points[:, None, :2] - p.wound.points[None, ::50, :2], axis=-1).min(axis=1)
         assert d.max() < 3.0
-        # the target; measured 0.9906-0.9948 at this width (0.887-0.981 before the passes were put
+        # the target; measured 0.9905-0.9945 at this width (0.887-0.981 before the passes were put
         # on their level sets, carried across holes and notches, and snapped from the field's own surface)
         assert m["coverage"] >= 0.99 and m["gap_fraction"] <= 0.01
         # nor do the moves between waypoints leave the wound: the printed strokes, sampled every 20 µm,
@@ -38,6 +38,13 @@ def test_one_path_per_wound(name, n_wounds):
         # concave corner of the indented outline)
         sd = [p.wound.region.sdf_at(resample(s, 0.02)).min() for s in p.strokes()]
         assert min(sd) >= p.params.indentation - 0.15 * WIDTH
+        # no dabs: a stroke made of one pass piece (a level set grazing the indented outline) is at least a
+        # filament long, else it is not worth a nozzle lift (the arm scan's wound 1 had 30 strokes, now 19)
+        for s in np.unique(p.stroke):
+            m = p.stroke == s
+            if not p.connector[m].any() and np.all(p.pass_id[m] >= 0):
+                q = p.points[m]
+                assert np.linalg.norm(np.diff(q, axis=0), axis=1).sum() >= W.DAB_WIDTHS * WIDTH
         # no spikes: seen from above, every pass waypoint stays close to the chord of its neighbours
         # (measured <= 0.20 mm; a snap thrown across a cliff once made a 1.13 mm spike over two passes)
         for pieces in p.pass_pieces():
