@@ -294,6 +294,15 @@ class WoundRegion:
         h = self.height_at(uv)
         return self.origin + uv[:, :1] * self.e1 + uv[:, 1:] * self.e2 + h[:, None] * self.n0
 
+    def normal_uv(self, uv: np.ndarray) -> np.ndarray:
+        """Unit normals ``(M, 3)`` of the height-map surface at ``uv``, in the frame ``(e1, e2, n0)``
+        (``+z`` = ``n0``), by central differences over one coarse raster pitch."""
+        e = self.coarse
+        hu = (self.height_at(uv + [e, 0.0]) - self.height_at(uv - [e, 0.0])) / (2 * e)
+        hv = (self.height_at(uv + [0.0, e]) - self.height_at(uv - [0.0, e])) / (2 * e)
+        n = np.c_[-hu, -hv, np.ones(len(uv))]
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
     def sdf_uv(self, uv: np.ndarray) -> np.ndarray:
         """Signed distance (mm, > 0 inside) at tangent-plane coordinates."""
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)

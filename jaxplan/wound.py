@@ -1223,14 +1223,6 @@ SNAP_MAX_WIDTHS = 0.25
 SNAP_MAX_PITCHES = 0.5
 
 
-def _height_normal(reg, uv):
-    """Unit normal (canonical frame: +z = the wound's n0) of the height map at ``uv`` (mm)."""
-    e = reg.coarse
-    hu = (reg.height_at(uv + [e, 0.0]) - reg.height_at(uv - [e, 0.0])) / (2 * e)
-    hv = (reg.height_at(uv + [0.0, e]) - reg.height_at(uv - [0.0, e])) / (2 * e)
-    n = np.c_[-hu, -hv, np.ones(len(uv))]
-    return n / np.linalg.norm(n, axis=1, keepdims=True)
-
 
 def _level_seeds(job, fields, ids, clip):
     """Seeds for the levels of the distance field the dot array does not reach (canonical, mm).
@@ -1537,7 +1529,7 @@ def _plan_jobs(jobs, progress=None):
         good = near & (reg.sdf_uv(q[:, :2] - j.offset[:2]) >= lvl)
         if not good.all():
             q = np.where(good[:, None], q, h0)
-            nq = np.where(good[:, None], nq, _height_normal(reg, uv0))
+            nq = np.where(good[:, None], nq, reg.normal_uv(uv0))
         per.setdefault(id(j), (j, []))[1].append((si, q, nq, pidx, is_con))
     for j, items in per.values():
         P, N, PASS, STROKE, CON = [], [], [], [], []
@@ -1627,7 +1619,7 @@ def _metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True) -> dict:
         plan.coverage_map = {k: cov.pop(k) for k in [k for k in cov if k.startswith("grid_")]}
         plan.coverage_map["cell"] = cov["coverage_cell_mm"]
     passes = plan.passes()
-    # pass spacing is measured between passes of the same stroke side by side
+    # between adjacent passes, piece by piece (the jump between the pieces of a cut pass is no spacing)
     spacing = _cov.pass_spacing(plan.pass_pieces())
     d.update(
         area_mm2=cov.get("area_mm2", w.area_mm2),

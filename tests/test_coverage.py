@@ -34,6 +34,22 @@ def test_disc_area(disc):
     assert disc.area() == pytest.approx(math.pi * 25.0, rel=0.01)
 
 
+def test_height_map_normals_match_a_sphere():
+    R = 10.0
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-5, 5, (6000, 2))
+    xy = xy[np.hypot(*xy.T) < 5]
+    z = np.sqrt(R * R - np.sum(xy**2, axis=1))
+    pts = np.c_[xy, z]
+    reg = WoundRegion.build(pts, pts / R)
+    uv = rng.uniform(-3, 3, (200, 2))
+    n_true = (reg.lift(uv)) / R  # the sphere is centred at the origin
+    frame = np.stack([reg.e1, reg.e2, reg.n0])
+    n = reg.normal_uv(uv)
+    assert np.allclose(np.linalg.norm(n, axis=1), 1.0)
+    assert np.degrees(np.arccos(np.clip(np.sum(n * (n_true @ frame.T), axis=1), -1, 1))).max() < 2.0
+
+
 def test_murine_wound_areas_match_truth():
     from jaxplan.murine import murine_back
 
