@@ -64,7 +64,10 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
    its level set over the wound's height map until it leaves the wound's
    extent (:func:`_extend_passes`: a wound-only cloud ends at its outline, a
    walk dies in a hole, and a pass must resume beyond a hole or across a
-   notch of the outline), then cut to where the signed distance to the wound
+   notch of the outline); pieces of a pass's level set inside the wound that
+   neither the walk nor the extension reached (a level bent back by a cliff
+   goes on beyond it) become pieces of that pass (:func:`_orphan_pieces`);
+   then every pass is cut to where the signed distance to the wound
    outline is at least ``indentation``; the cut points are the exact
    intersections with the indented outline (bisection on the chord, then
    snapped onto the surface);
@@ -1282,6 +1285,61 @@ def _level_seeds(job, fields, ids, clip):
     return out
 
 
+def _orphan_pieces(job, fields, polys, levels, clip):
+    """Pieces of the passes' level sets inside the wound that no pass reached (canonical, mm).
+
+    A level set of the distance field can have several pieces inside the
+    wound: where a cliff or a spike bends it back, the walk ends (a turn of
+    more than 75°) and so does the pass's extension, and the level goes on
+    beyond as another piece of the same contour, or as another contour.
+    Each level's contours (marching squares on the field raster, contourpy)
+    are compared with that level's passes (``polys`` after extension): a run
+    of contour points deeper than ``clip`` inside the outline and more than
+    ``line_space / 2`` from every pass of the level, at least two filament
+    widths long, becomes a new piece of that pass, resampled at
+    ``point_space`` on the height map.
+
+    Returns:
+      list of ``(row index of the level's pass, points (K, 3))``, oriented along ``+e1``.
+    """
+    import contourpy
+
+    reg, p = job.wound.region, job.params
+    fi = fields.row[id(job)]
+    nu, nv, h = fields.nu[fi], fields.nv[fi], fields.h[fi]
+    if nu < 2 or nv < 2:
+        return []
+    cu = fields.u0[fi] - job.offset[0] + h * np.arange(nu)
+    cv = fields.v0[fi] - job.offset[1] + h * np.arange(nv)
+    gen = contourpy.contour_generator(cu, cv, fields.atlas[fi, :nu, :nv].T, line_type="Separate")
+    rows_at = {}
+    for i, lv in enumerate(levels):
+        if lv is not None:
+            rows_at.setdefault(round(lv[1], 9), []).append(i)
+    out = []
+    for t, rows in rows_at.items():
+        served = [polys[i][:, :2] - job.offset[:2] for i in rows if len(polys[i])]
+        tree = cKDTree(np.concatenate([_cov.resample(np.c_[q, np.zeros(len(q))], h)[:, :2] for q in served])) \
+            if served else None
+        for line in gen.lines(t):
+            uv = np.asarray(line, dtype=np.float64)
+            if len(uv) < 2:
+                continue
+            uv = _cov.resample(np.c_[uv, np.zeros(len(uv))], 0.5 * h)[:, :2]
+            orphan = reg.sdf_uv(uv) >= clip
+            if tree is not None:
+                orphan &= tree.query(uv)[0] > 0.5 * p.line_space
+            for a, b in _runs(orphan):
+                q = uv[a:b]
+                if len(q) < 2 or np.linalg.norm(np.diff(q, axis=0), axis=1).sum() < 2.0 * p.width:
+                    continue
+                q = _cov.resample(np.c_[q, np.zeros(len(q))], p.point_space)[:, :2]
+                if q[-1, 0] < q[0, 0]:
+                    q = q[::-1]
+                out.append((rows[0], np.c_[q + job.offset[:2], reg.height_at(q) + job.offset[2]]))
+    return out
+
+
 def _to_level(fields, jid, pts, target, iters=3):
     """Move canonical points across their level set onto ``target`` (Newton on the field, mm).
 
@@ -1467,9 +1525,13 @@ def _plan_jobs(jobs, progress=None):
         for i in range(n):
             f, b = march.row(j, i, True), march.row(j, i, False)
             polys.append(np.r_[b[::-1], f[1:]])
-        polys = _extend_passes(j, polys, p.point_space, march.fields, [march.levels.get((id(j), i)) for i in range(n)])
+        lv = [march.levels.get((id(j), i)) for i in range(n)]
+        polys = _extend_passes(j, polys, p.point_space, march.fields, lv)
+        orphans = _orphan_pieces(j, march.fields, polys, lv, level)
         segments = []
-        for i, pieces in enumerate(_clip_passes(j, polys, level + 0.25 * INSIDE_TOL * p.width, p.point_space)):
+        clip_at = level + 0.25 * INSIDE_TOL * p.width
+        rows_of = list(range(n)) + [i for i, _ in orphans]
+        for i, pieces in zip(rows_of, _clip_passes(j, polys + [q for _, q in orphans], clip_at, p.point_space)):
             for pts, flags in pieces:
                 if len(pts) >= 1:
                     segments.append((i, pts, flags))

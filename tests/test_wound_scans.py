@@ -59,3 +59,17 @@ def test_one_path_per_wound(name, n_wounds):
         assert p.normals.mean(axis=0)[2] < 0  # waypoint normals face the scanner like the cloud's
     areas = sorted(p.metrics["area_mm2"] for p in plans)
     assert areas[0] > 30
+
+
+def test_level_pieces_no_pass_reached_get_passes(monkeypatch):
+    """With a sharper field (a quarter-cell blur) a cliff on the arm scan bends two levels back: their passes
+    end there, and beyond it a 24 mm x 1 mm band went unfilled (coverage 94.4 %). The unreached pieces of
+    those levels now get passes of their own (99.1 %)."""
+    from jaxplan.io import load_cloud
+
+    monkeypatch.setattr(W, "FIELD_SMOOTH_CELLS", 0.25)
+    cloud = load_cloud(DATA / "arm-phantom-2-wounds.pcd")
+    wounds, _ = W.select_wounds(cloud)
+    [plan] = W.plan_wounds(wounds[:1], width=WIDTH, progress=False)
+    assert plan.metrics["coverage"] >= 0.99
+    assert plan.metrics["min_indent_margin_mm"] >= -W.INSIDE_TOL * WIDTH
