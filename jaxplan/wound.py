@@ -1285,6 +1285,21 @@ def _level_seeds(job, fields, ids, clip):
     return out
 
 
+def _subdivide(lines, tags, step):
+    """Points ``(u, v, tag)`` along 2-D polylines, every ``step`` or closer (vertices included)."""
+    if not lines:
+        return np.zeros((0, 3))
+    P = np.concatenate(lines)
+    T = np.concatenate([np.full(len(q), t, dtype=np.float64) for q, t in zip(lines, tags)])
+    last = np.cumsum([len(q) for q in lines]) - 1
+    a = np.setdiff1d(np.arange(len(P) - 1), last)  # segments within a polyline
+    n = np.maximum(np.ceil(np.linalg.norm(P[a + 1] - P[a], axis=1) / step).astype(int), 1)
+    seg = np.repeat(a, n)
+    f = (np.arange(len(seg)) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
+    mid = P[seg] + f[:, None] * (P[seg + 1] - P[seg])
+    return np.r_[np.c_[mid, T[seg]], np.c_[P[last], T[last]]]
+
+
 def _orphan_pieces(job, fields, polys, levels, clip):
     """Pieces of the passes' level sets inside the wound that no pass reached (canonical, mm).
 
@@ -1316,27 +1331,38 @@ def _orphan_pieces(job, fields, polys, levels, clip):
     for i, lv in enumerate(levels):
         if lv is not None:
             rows_at.setdefault(round(lv[1], 9), []).append(i)
-    out = []
+    if not rows_at:
+        return []
+    # one lookup for all levels: points carry their level as a third coordinate, far apart per level
+    sep = 1e3 / p.line_space
+    pts = [(polys[i][:, :2] - job.offset[:2], t) for t, rows in rows_at.items() for i in rows if len(polys[i])]
+    served = _subdivide([q for q, _ in pts], [t * sep for _, t in pts], h)
+    lines, owner = [], []  # marching-squares vertices are at most a raster diagonal apart
     for t, rows in rows_at.items():
-        served = [polys[i][:, :2] - job.offset[:2] for i in rows if len(polys[i])]
-        tree = cKDTree(np.concatenate([_cov.resample(np.c_[q, np.zeros(len(q))], h)[:, :2] for q in served])) \
-            if served else None
         for line in gen.lines(t):
-            uv = np.asarray(line, dtype=np.float64)
-            if len(uv) < 2:
+            if len(line) >= 2:
+                lines.append(np.asarray(line, dtype=np.float64))
+                owner.append((t, rows[0]))
+    if not lines:
+        return []
+    uv = np.concatenate(lines)
+    tt = np.concatenate([np.full(len(q), t) for q, (t, _) in zip(lines, owner)])
+    orphan = reg.sdf_uv(uv) >= clip
+    if len(served) and orphan.any():
+        orphan[orphan] = cKDTree(served).query(np.c_[uv[orphan], tt[orphan] * sep])[0] > 0.5 * p.line_space
+    out = []
+    start = 0
+    for q, (t, row) in zip(lines, owner):
+        m = orphan[start:start + len(q)]
+        start += len(q)
+        for a, b in _runs(m) if m.any() else []:
+            r = q[a:b]
+            if len(r) < 2 or np.linalg.norm(np.diff(r, axis=0), axis=1).sum() < 2.0 * p.width:
                 continue
-            uv = _cov.resample(np.c_[uv, np.zeros(len(uv))], 0.5 * h)[:, :2]
-            orphan = reg.sdf_uv(uv) >= clip
-            if tree is not None:
-                orphan &= tree.query(uv)[0] > 0.5 * p.line_space
-            for a, b in _runs(orphan):
-                q = uv[a:b]
-                if len(q) < 2 or np.linalg.norm(np.diff(q, axis=0), axis=1).sum() < 2.0 * p.width:
-                    continue
-                q = _cov.resample(np.c_[q, np.zeros(len(q))], p.point_space)[:, :2]
-                if q[-1, 0] < q[0, 0]:
-                    q = q[::-1]
-                out.append((rows[0], np.c_[q + job.offset[:2], reg.height_at(q) + job.offset[2]]))
+            r = _cov.resample(np.c_[r, np.zeros(len(r))], p.point_space)[:, :2]
+            if r[-1, 0] < r[0, 0]:
+                r = r[::-1]
+            out.append((row, np.c_[r + job.offset[:2], reg.height_at(r) + job.offset[2]]))
     return out
 
 
