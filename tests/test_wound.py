@@ -173,7 +173,6 @@ def test_line_space_limits():
 
 def test_touching_wounds_split_and_holes(tmp_path):
     # two discs 0.6 mm apart in a wound-only cloud: two wounds, two paths, none crossing
-    a, _ = flat_disc_cloud(R=3.0, size=3.2).points, None
     pts = flat_disc_cloud(R=3.0, size=3.2).points
     pts = pts[np.hypot(pts[:, 0], pts[:, 1]) < 3.0]
     both = np.r_[pts - [3.3, 0, 0], pts + [3.3, 0, 0]]
