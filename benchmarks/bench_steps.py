@@ -47,7 +47,7 @@ sys.path.insert(0, str(HERE))
 import reference  # noqa: E402
 
 import jaxplan  # noqa: E402
-from jaxplan import patterns, planner, surfaces  # noqa: E402
+from jaxplan import planner, surfaces  # noqa: E402
 from jaxplan.kernels import walk as walk_kernel  # noqa: E402
 
 from bench_planner import PATTERNS, SURFACES  # noqa: E402  (the same 9 cases)

@@ -13,7 +13,6 @@ Run: ``.venv/bin/python experiments/stp_study.py [--quick]``. Lengths in mm.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path

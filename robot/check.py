@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from .arm import DTYPE, Arm
+from .arm import Arm
 from .ik import PathIK, _t, joint_margin, solve_ik, solve_path, tcp_pose_and_jacobian
 from .orientation import angle_deg, nozzle_directions, tangents
 from .path_io import ToolPath
