@@ -1706,9 +1706,9 @@ def _metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True) -> dict:
     if cov:
         plan.coverage_map = {k: cov.pop(k) for k in [k for k in cov if k.startswith("grid_")]}
         plan.coverage_map["cell"] = cov["coverage_cell_mm"]
-    passes = plan.passes()
+    pieces = plan.pass_pieces()
     # between adjacent passes, piece by piece (the jump between the pieces of a cut pass is no spacing)
-    spacing = _cov.pass_spacing(plan.pass_pieces())
+    spacing = _cov.pass_spacing(pieces)
     d.update(
         area_mm2=cov.get("area_mm2", w.area_mm2),
         coverage=cov.get("coverage"),
@@ -1717,7 +1717,7 @@ def _metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True) -> dict:
         gap_fraction=cov.get("gap_fraction"),
         overfill_area_mm2=cov.get("overfill_area_mm2"),
         n_waypoints=int(len(plan.points)),
-        n_passes=int(len(passes)),
+        n_passes=int(len(pieces)),
         n_strokes=int(len(np.unique(plan.stroke))),
         line_space=p.line_space,
         point_space=p.point_space,

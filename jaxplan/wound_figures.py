@@ -95,20 +95,18 @@ def plot_wound(plan, path, baseline=None, title: str | None = None) -> None:
 def _coverage_panel(ax, plan, cm) -> None:
     """The simulated coverage from above: covered wound, gaps and overfill (mm, mm²)."""
     from matplotlib.colors import ListedColormap
-
-    ins, cov = cm["grid_inside"], cm["grid_covered"]
-    # 0 outside, 1 covered wound, 2 gap, 3 overfill
-    img = np.where(ins, np.where(cov, 1, 2), np.where(cov, 3, 0)).astype(float)
-    img[img == 0] = np.nan
-    u, v, c = cm["grid_u"], cm["grid_v"], cm["cell"]
-    colors = ListedColormap(["#b7dfb0", "#d62728", "#ff9f1c"])
-    ax.imshow(img.T - 1, origin="lower", cmap=colors, vmin=-0.5, vmax=2.5, interpolation="nearest",
-              extent=[u[0] - c / 2, u[-1] + c / 2, v[0] - c / 2, v[-1] + c / 2])
-    for k, line in enumerate(plan.wound.region.outline):
-        ax.plot(line[:, 0], line[:, 1], "k-", lw=0.5)
-    m = plan.metrics
     from matplotlib.patches import Patch
 
+    ins, cov = cm["grid_inside"], cm["grid_covered"]
+    # 0 covered wound, 1 gap, 2 overfill, NaN untouched skin
+    img = np.where(ins, np.where(cov, 0.0, 1.0), np.where(cov, 2.0, np.nan))
+    u, v, c = cm["grid_u"], cm["grid_v"], cm["cell"]
+    colors = ListedColormap(["#b7dfb0", "#d62728", "#ff9f1c"])
+    ax.imshow(img.T, origin="lower", cmap=colors, vmin=-0.5, vmax=2.5, interpolation="nearest",
+              extent=[u[0] - c / 2, u[-1] + c / 2, v[0] - c / 2, v[-1] + c / 2])
+    for line in plan.wound.region.outline:
+        ax.plot(line[:, 0], line[:, 1], "k-", lw=0.5)
+    m = plan.metrics
     ax.legend(handles=[Patch(color="#b7dfb0", label="covered"),
                        Patch(color="#d62728", label=f"gap {m.get('gap_area_mm2', 0):.2f} mm²"),
                        Patch(color="#ff9f1c", label=f"overfill {m.get('overfill_area_mm2', 0):.2f} mm²")],
