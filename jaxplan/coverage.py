@@ -326,19 +326,22 @@ class WoundRegion:
         uv = np.c_[self.u0 + iu * self.cell, self.v0 + iv * self.cell]
         return float(np.sum(self.factor_at(uv)) * self.cell**2)
 
+    def _cell_bounds(self) -> tuple[int, int, int, int]:
+        """First and last raster row and column of the inside cells (computed once: ``inside`` is fixed)."""
+        if getattr(self, "_bounds", None) is None:
+            rows, cols = np.flatnonzero(self.inside.any(axis=1)), np.flatnonzero(self.inside.any(axis=0))
+            self._bounds = (int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1]))
+        return self._bounds
+
     def extent(self) -> tuple[float, float]:
         """Length along e1 and width along e2 (mm) of the inside raster (planar)."""
-        iu, iv = np.nonzero(self.inside)
-        return float((np.ptp(iu) + 1) * self.cell), float((np.ptp(iv) + 1) * self.cell)
+        i0, i1, j0, j1 = self._cell_bounds()
+        return float((i1 - i0 + 1) * self.cell), float((j1 - j0 + 1) * self.cell)
 
     def uv_bounds(self):
-        iu, iv = np.nonzero(self.inside)
-        return (
-            self.u0 + iu.min() * self.cell,
-            self.u0 + iu.max() * self.cell,
-            self.v0 + iv.min() * self.cell,
-            self.v0 + iv.max() * self.cell,
-        )
+        """``(u_min, u_max, v_min, v_max)`` (mm) of the inside cells' centres."""
+        i0, i1, j0, j1 = self._cell_bounds()
+        return (self.u0 + i0 * self.cell, self.u0 + i1 * self.cell, self.v0 + j0 * self.cell, self.v0 + j1 * self.cell)
 
 
 def _interp_height(uv, h, q, nn):

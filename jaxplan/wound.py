@@ -46,8 +46,9 @@ fixed ``direction``, ``e2 = n0 x e1``, ``n0`` the mean normal):
    ``point_space`` of the planner's step kernel. Passes walked straight
    (geodesics) converge and cross on bowl-shaped wounds, so each step's turn
    steers its pass towards its own level set of the signed geodesic distance
-   from the start line through ``P_init`` along ``e1`` (:class:`_Fields`, heat
-   method; the regular dot k takes the level ``k * line_space`` exactly, so
+   from the start line through ``P_init`` along ``e1`` (:class:`_Fields`, solved
+   on the wound's height map by fast sweeping, all wounds in one call,
+   :mod:`jaxplan.kernels.eikonal`; the regular dot k takes the level ``k * line_space`` exactly, so
    adjacent passes are ``line_space`` apart on the surface). Given the field
    the passes are independent: all live passes of all wounds advance
    together, one vmapped kernel call per column, padded to a few fixed batch
@@ -507,20 +508,19 @@ def _widest(region: WoundRegion, ind: float):
     m = region.sdf >= ind
     if not m.any():
         return None
-    best = (-1, 0, 0)
     cols = np.flatnonzero(m.any(axis=1))
     centre = np.mean(cols)
-    for i in cols:
-        col = np.r_[False, m[i], False]
-        d = np.diff(col.astype(np.int8))
-        starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1)
-        runs = ends - starts
-        k = int(np.argmax(runs))
-        key = (runs[k], -abs(i - centre))
-        if key > (best[0], -abs(best[1] - centre)):
-            best = (runs[k], i, (starts[k] + ends[k] - 1) / 2.0)
-    _, i, jmid = best
-    return region.u0 + i * region.cell, region.v0 + jmid * region.cell, best[0] * region.cell
+    # longest run of inside cells in each column: run length ending at each cell, then its maximum
+    idx = np.arange(m.shape[1])
+    last_out = np.maximum.accumulate(np.where(m, -1, idx[None, :]), axis=1)
+    run = np.where(m, idx[None, :] - last_out, 0)[cols]
+    longest = run.max(axis=1)
+    end = np.argmax(run, axis=1)  # the first of the longest runs
+    # the widest column; of equally wide ones the nearest the middle (then the first)
+    k = np.lexsort((cols, np.abs(cols - centre), -longest))[0]
+    i, n = cols[k], longest[k]
+    jmid = end[k] - (n - 1) / 2.0
+    return region.u0 + i * region.cell, region.v0 + jmid * region.cell, n * region.cell
 
 
 def _arc_points(pts, valid, spacing, first_k):
@@ -882,33 +882,106 @@ def _drop_dabs(strokes, min_len):
     return out
 
 
-def _signed_geodesic_field(height: np.ndarray, pitch: float, row: int) -> np.ndarray:
-    """Signed geodesic distance (mm) on the surface ``z = height(u, v)`` from the grid line ``v = row``.
+#: How the distance field behind the passes is solved: ``"sweep"`` (fast sweeping on the height map's
+#: raster, :func:`jaxplan.kernels.eikonal.surface_distance`, all wounds in one call) or ``"heat"``
+#: (potpourri3d's heat method on the height map's triangle mesh, one factorization per wound). On the
+#: real scans the two agree to a median 2-7 µm (p95 13-77 µm); the swept field is 6x faster on the skin
+#: scan's largest wound (62 vs 380 ms) and its fill covers 0.1-0.2 % more of every test case (0.5 mm
+#: filament: murine 99.45-99.73 %, scans 99.18-99.52 %; `experiments/wound_coverage.py`).
+FIELD_METHOD = "sweep"
+#: Gaussian blur (sigma, raster cells) of the swept distance field, to round the sharp notches its level
+#: sets have on steep walls (the heat method's diffusion rounds them by itself). Off: 2 cells cost
+#: 0.4-0.7 % coverage on the murine model, and :func:`_drop_hairpins` removes the folds a notch can make.
+FIELD_ROUND_CELLS = 0.0
+#: Raster nodes per call of the sweeping solver (its memory is ~0.5 kB per node).
+FIELD_NODES_PER_CALL = 1 << 20
+#: Rasters are padded to multiples of this many nodes per side (fewer compiled shapes).
+FIELD_PAD = 32
 
-    The height map (a ``pitch``-spaced raster over the wound's tangent plane) is
-    triangulated and lifted to 3-D, and the distance from all nodes of column
-    ``row`` is computed with the heat method (potpourri3d); it is negative on
-    the side of smaller ``v``. A distance field has ``|grad D| = 1`` on the
-    surface, so its level sets are parallel curves: spaced ``line_space`` apart,
-    they are equidistant passes everywhere (no crowding on the walls of a bowl).
-    With a single raster column the field is the plain planar offset.
-    """
-    nu, nv = height.shape
-    if nv < 2 or nu < 2:
-        return (np.arange(nv, dtype=float)[None, :] - row) * pitch * np.ones((nu, 1))
+
+def _heat_distance(height: np.ndarray, pitch: float, row: int) -> np.ndarray:
+    """Heat-method distance (potpourri3d) from raster column ``row`` on the lifted height map."""
     import potpourri3d as pp3d
 
+    nu, nv = height.shape
     uu, vv = np.meshgrid(np.arange(nu) * pitch, np.arange(nv) * pitch, indexing="ij")
     verts = np.c_[uu.ravel(), vv.ravel(), height.ravel()]
     idx = np.arange(nu * nv).reshape(nu, nv)
     a, b, c, d = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[1:, 1:].ravel(), idx[:-1, 1:].ravel()
     faces = np.r_[np.c_[a, b, c], np.c_[a, c, d]]
-    dist = pp3d.MeshHeatMethodDistanceSolver(verts, faces).compute_distance_multisource(idx[:, row].tolist())
-    # the heat method leaves the sources themselves off zero (here by up to a raster pitch, varying
-    # along the source line); the sign flip below would double that into a jump across the line
-    dist = dist.reshape(nu, nv)
-    dist = dist - dist[:, row:row + 1]
-    return np.where(np.arange(nv)[None, :] < row, -dist, dist)
+    return pp3d.MeshHeatMethodDistanceSolver(verts, faces).compute_distance_multisource(idx[:, row].tolist()).reshape(nu, nv)
+
+
+def _swept_distances(heights, pitches, rows) -> list[np.ndarray]:
+    """Sweeping-solver distances from raster column ``rows[k]`` on each height map, batched."""
+    from .kernels.eikonal import surface_distance
+
+    out = []
+    NU = FIELD_PAD * -(-max(h.shape[0] for h in heights) // FIELD_PAD)
+    NV = FIELD_PAD * -(-max(h.shape[1] for h in heights) // FIELD_PAD)
+    per = max(1, FIELD_NODES_PER_CALL // (NU * NV))
+    for c0 in range(0, len(heights), per):
+        hs = heights[c0:c0 + per]
+        nb = 1 << (len(hs) - 1).bit_length()  # a power of two: few compiled shapes
+        X = np.zeros((nb, NU, NV, 3), np.float32)
+        S = np.zeros((nb, NU, NV), bool)
+        A = np.zeros((nb, NU, NV), bool)
+        for b, (h, p, r) in enumerate(zip(hs, pitches[c0:c0 + per], rows[c0:c0 + per])):
+            nu, nv = h.shape
+            X[b, :nu, :nv, 0] = (np.arange(nu) * p)[:, None]
+            X[b, :nu, :nv, 1] = (np.arange(nv) * p)[None, :]
+            X[b, :nu, :nv, 2] = h
+            S[b, :nu, r] = True
+            A[b, :nu, :nv] = True
+        T = np.asarray(surface_distance(X, S, A)[0], dtype=np.float64)
+        out += [T[b, :h.shape[0], :h.shape[1]] for b, h in enumerate(hs)]
+    return out
+
+
+def _signed_geodesic_fields(heights, pitches, rows, method=None) -> list[np.ndarray]:
+    """Signed geodesic distances (mm) on the surfaces ``z = heights[k](u, v)`` from the grid lines ``v = rows[k]``.
+
+    Each height map is a ``pitches[k]``-spaced raster over a wound's tangent
+    plane; the distance along the lifted surface from all nodes of column
+    ``rows[k]`` is computed by fast sweeping (all wounds at once) or the heat
+    method (``method``, default :data:`FIELD_METHOD`), and is negative on the
+    side of smaller ``v``. A distance field has ``|grad D| = 1`` on the
+    surface, so its level sets are parallel curves: spaced ``line_space``
+    apart, they are equidistant passes everywhere (no crowding on the walls of
+    a bowl). With a single raster column or row the field is the plain planar
+    offset.
+    """
+    method = method or FIELD_METHOD
+    if method not in ("sweep", "heat"):
+        raise ValueError(f"unknown field method {method!r}")
+    out = [None] * len(heights)
+    solve = []
+    for k, (h, p, r) in enumerate(zip(heights, pitches, rows)):
+        nu, nv = h.shape
+        if nv < 2 or nu < 2:
+            out[k] = (np.arange(nv, dtype=float)[None, :] - r) * p * np.ones((nu, 1))
+        elif method == "heat":
+            out[k] = _heat_distance(h, p, r)
+        else:
+            solve.append(k)
+    if solve:
+        for k, d in zip(solve, _swept_distances([heights[k] for k in solve], [pitches[k] for k in solve],
+                                                [rows[k] for k in solve])):
+            out[k] = d
+    for k, r in enumerate(rows):
+        d = out[k]
+        if d.shape[0] < 2 or d.shape[1] < 2:
+            continue
+        # the heat method leaves the sources themselves off zero (here by up to a raster pitch, varying
+        # along the source line); the sign flip below would double that into a jump across the line
+        d = d - d[:, r:r + 1]
+        out[k] = np.where(np.arange(d.shape[1])[None, :] < r, -d, d)
+    return out
+
+
+def _signed_geodesic_field(height: np.ndarray, pitch: float, row: int, method=None) -> np.ndarray:
+    """:func:`_signed_geodesic_fields` of one height map."""
+    return _signed_geodesic_fields([height], [pitch], [row], method)[0]
 
 
 class _Fields:
@@ -927,6 +1000,7 @@ class _Fields:
         mats, self.meta = [], []
         self.jobs = list(jobs)
         self.row = {id(j): k for k, j in enumerate(self.jobs)}
+        heights, pitches, rows, fracs = [], [], [], []
         for j in jobs:
             reg = j.wound.region
             hs = ndimage.gaussian_filter(reg.height, FIELD_SMOOTH_CELLS, mode="nearest")
@@ -935,14 +1009,20 @@ class _Fields:
             pitch = reg.coarse * st
             va = (j.result["p_init"][1] - j.offset[1] - reg.cv0) / pitch
             ia = int(np.clip(np.floor(va), 0, max(hs.shape[1] - 2, 0)))
-            c = _signed_geodesic_field(hs, pitch, ia)
-            fa = float(np.clip(va - ia, 0.0, 1.0))
+            heights.append(hs)
+            pitches.append(pitch)
+            rows.append(ia)
+            fracs.append(float(np.clip(va - ia, 0.0, 1.0)))
+            self.meta.append((reg.cu0 + j.offset[0], reg.cv0 + j.offset[1], pitch, hs.shape))
+        fields = _signed_geodesic_fields(heights, pitches, rows)
+        if FIELD_METHOD == "sweep" and FIELD_ROUND_CELLS > 0:
+            fields = [ndimage.gaussian_filter(c, FIELD_ROUND_CELLS, mode="nearest") for c in fields]
+        for c, ia, fa in zip(fields, rows, fracs):
             if c.shape[1] > 1:
                 ca = c[:, ia] * (1 - fa) + c[:, ia + 1] * fa
             else:
                 ca = c[:, 0]
             mats.append(c - ca[:, None])
-            self.meta.append((reg.cu0 + j.offset[0], reg.cv0 + j.offset[1], pitch, c.shape))
         nu = max(m.shape[0] for m in mats)
         nv = max(m.shape[1] for m in mats)
         self.atlas = np.stack([np.pad(m, ((0, nu - m.shape[0]), (0, nv - m.shape[1])), mode="edge") for m in mats])
@@ -1105,9 +1185,9 @@ class _March:
 #: farther apart on the real surface than on the blurred one (skin-phantom wound 1, 0.5 mm filament:
 #: coverage 98.9 % at 0.5 cell, 98.5 % at 1 cell, 98.0 % at 1.9 cells, 96.8 % at 3.8 cells)
 FIELD_SMOOTH_CELLS = 0.5
-#: Raster cells (of ``s/2``) per node of the distance field's mesh. The heat method's factorization is
-#: most of a large wound's planning time; 2 plans the 6-wound skin scan in 2.5 s instead of 4.0 s, but
-#: its coverage is 99.05-99.51 % instead of 99.23-99.48 % (0.5 mm filament), too close to the target.
+#: Raster cells (of ``s/2``) per node of the distance field's raster. With the heat method (whose
+#: factorization was most of a large wound's planning time) 2 planned the 6-wound skin scan in 2.5 s
+#: instead of 4.0 s, but its coverage was 99.05-99.51 % instead of 99.23-99.48 % (0.5 mm filament).
 FIELD_STRIDE = 1
 
 #: With a perimeter loop, passes stop this many filament widths inside the indented outline, so that
@@ -1366,6 +1446,33 @@ def _orphan_pieces(job, fields, polys, levels, clip):
     return out
 
 
+#: A pass waypoint where the pass turns back by more than this angle (degrees, seen from above) is dropped.
+HAIRPIN_DEG = 120.0
+
+
+def _drop_hairpins(poly: np.ndarray) -> np.ndarray:
+    """Drop the waypoints of a pass polyline (canonical, mm) where it doubles back on itself.
+
+    A level set with a sharp notch (the distance field's kink behind a cliff) can leave a pass
+    that runs past the notch and back (a fold, seen from above as a spike of up to 0.3 mm on the
+    arm scan); a pass turns gently everywhere else (its level set is smooth on the scale of a
+    step), so a turn sharper than :data:`HAIRPIN_DEG` is such a fold.
+    """
+    lim = math.cos(math.radians(180.0 - HAIRPIN_DEG))
+    for _ in range(16):
+        if len(poly) < 3:
+            return poly
+        d = np.diff(poly[:, :2], axis=0)
+        n = np.linalg.norm(d, axis=1)
+        c = np.sum(d[:-1] * d[1:], axis=1) / np.maximum(n[:-1] * n[1:], 1e-18)
+        bad = c < -lim
+        if not bad.any():
+            return poly
+        bad[1:] &= ~bad[:-1]  # of two neighbouring hairpin points, drop the first only this round
+        poly = np.delete(poly, 1 + np.flatnonzero(bad), axis=0)
+    return poly
+
+
 def _to_level(fields, jid, pts, target, iters=3):
     """Move canonical points across their level set onto ``target`` (Newton on the field, mm).
 
@@ -1552,7 +1659,7 @@ def _plan_jobs(jobs, progress=None):
             f, b = march.row(j, i, True), march.row(j, i, False)
             polys.append(np.r_[b[::-1], f[1:]])
         lv = [march.levels.get((id(j), i)) for i in range(n)]
-        polys = _extend_passes(j, polys, p.point_space, march.fields, lv)
+        polys = [_drop_hairpins(q) for q in _extend_passes(j, polys, p.point_space, march.fields, lv)]
         orphans = _orphan_pieces(j, march.fields, polys, lv, level)
         segments = []
         clip_at = level + 0.25 * INSIDE_TOL * p.width

@@ -205,7 +205,8 @@ def test_cli_writes_outputs(tmp_path):
     assert main(["wound", str(path), "--labels", "nope", "--out", str(out)]) == 2
 
 
-def test_signed_geodesic_field_on_a_cylinder_is_the_arc_distance():
+@pytest.mark.parametrize("method", ["sweep", "heat"])
+def test_signed_geodesic_field_on_a_cylinder_is_the_arc_distance(method):
     """The distance field behind the passes, against the analytic geodesic distance on a
     cylinder z = sqrt(R^2 - v^2) from its crest line v = 0: R asin(v / R), signed."""
     R, pitch = 10.0, 0.1
@@ -213,7 +214,7 @@ def test_signed_geodesic_field_on_a_cylinder_is_the_arc_distance():
     u = np.arange(0, 80) * pitch
     height = np.broadcast_to(np.sqrt(R**2 - v**2), (len(u), len(v))).copy()
     row = 60  # v = 0
-    D = W._signed_geodesic_field(height, pitch, row)
+    D = W._signed_geodesic_field(height, pitch, row, method=method)
     truth = R * np.arcsin(v / R)[None, :]
     inner = slice(10, -10)  # the heat method is least accurate at the raster's border
     assert np.all(D[:, row] == 0.0)
@@ -237,3 +238,15 @@ def test_curved_wound_coverage_meets_the_target():
     assert m["min_indent_margin_mm"] >= -W.INSIDE_TOL * WIDTH
     # passes stay line_space apart on the surface
     assert m["pass_spacing"]["mean"] == pytest.approx(WIDTH, rel=0.02) and m["pass_spacing"]["cv"] < 0.05
+
+
+def test_hairpins_are_dropped_and_smooth_passes_kept():
+    """A pass that runs past a notch of its level set and back (a fold) loses the fold's waypoint;
+    a pass that turns gently (a circle walked in 36 steps) keeps every waypoint."""
+    fold = np.array([[0.0, 0, 0], [0.4, 0, 0], [0.9, 0.05, 0], [0.6, 0.03, 0], [1.0, 0.0, 0], [1.4, 0, 0]])
+    out = W._drop_hairpins(fold)
+    assert len(out) == len(fold) - 1 and not np.any(np.all(out == fold[2], axis=1))
+    assert np.all(np.diff(out[:, 0]) > 0)  # the pass runs one way again
+    a = np.linspace(0, 2 * np.pi, 37)
+    circle = np.c_[np.cos(a), np.sin(a), 0 * a]
+    assert np.array_equal(W._drop_hairpins(circle), circle)

@@ -46,7 +46,9 @@ def test_one_path_per_wound(name, n_wounds):
                 q = p.points[m]
                 assert np.linalg.norm(np.diff(q, axis=0), axis=1).sum() >= W.DAB_WIDTHS * WIDTH
         # no spikes: seen from above, every pass waypoint stays close to the chord of its neighbours
-        # (measured <= 0.20 mm; a snap thrown across a cliff once made a 1.13 mm spike over two passes)
+        # (a snap thrown across a cliff once made a 1.13 mm spike over two passes). Measured: at most
+        # 0.27 mm, where the level set itself has a V-shaped notch 0.45 mm deep on a steep wall of the
+        # arm scan's wound 1 (0.20 mm with the heat-method field, which rounds such notches)
         for pieces in p.pass_pieces():
             for q in pieces:
                 if len(q) < 3:
@@ -55,7 +57,7 @@ def test_one_path_per_wound(name, n_wounds):
                 a, b, c = uv[:-2], uv[1:-1], uv[2:]
                 ac = c - a
                 t = np.clip(np.sum((b - a) * ac, 1) / np.maximum(np.sum(ac * ac, 1), 1e-12), 0, 1)
-                assert np.linalg.norm(b - (a + t[:, None] * ac), axis=1).max() < 0.5 * p.params.line_space
+                assert np.linalg.norm(b - (a + t[:, None] * ac), axis=1).max() < 0.6 * p.params.line_space
         assert p.normals.mean(axis=0)[2] < 0  # waypoint normals face the scanner like the cloud's
     areas = sorted(p.metrics["area_mm2"] for p in plans)
     assert areas[0] > 30

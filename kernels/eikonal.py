@@ -1,0 +1,187 @@
+"""Geodesic distance on height-map surfaces by fast sweeping (batched, pure JAX).
+
+A surface ``z = h(u, v)`` sampled on a regular raster is the grid of 3-D nodes
+``X[i, j] = (u_i, v_j, h[i, j])``. The distance ``T`` from a set of source nodes
+along the surface solves the eikonal equation ``|grad_S T| = 1``; on the grid it
+is the fixed point of the Hopf-Lax update
+
+    T(x) = min over the 8 triangles (x, a, b) of the node's ring of
+           min_{l in [0, 1]}  l T(a) + (1 - l) T(b) + |x - (l a + (1 - l) b)|,
+
+the shortest way to ``x`` through the segment ``[a, b]`` between two adjacent
+ring neighbours, with ``T`` interpolated linearly along it (Tsitsiklis; the
+update of fast marching on triangulated surfaces, written without its
+acute-triangle condition, which an iterative solver does not need). The inner
+minimum has a closed form (the function of ``l`` is convex).
+
+The fixed point is found by Gauss-Seidel sweeps: raster lines are updated one
+after the other along ``+v``, ``-v``, ``+u`` and ``-u`` (each line as a whole,
+from the line before it, already updated), and rounds of the four sweeps repeat
+until no node moves by more than ``tol``. A front that crosses the raster in a
+straight line converges in one round; fronts that bend around a steep wall need
+a few.
+
+Every function is pure and works on a batch of equally shaped rasters (pad
+smaller ones and mark the padding inactive), so many wounds' fields are solved
+in one call. Units: millimetres.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+#: "Not reached yet" (mm). Finite, so that differences stay finite in float32.
+FAR = 1.0e9
+
+# the ring of 8 neighbours, in order around the node (consecutive pairs span its 8 triangles)
+_RING = ((1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1))
+
+
+def segment_update(x, a, b, ta, tb):
+    """Shortest arrival at ``x`` through the segment ``[a, b]`` (Hopf-Lax, closed form).
+
+    Args:
+      x, a, b: ``(..., 3)`` points (mm).
+      ta, tb: ``(...)`` arrival times (distances, mm) at ``a`` and ``b``.
+    Returns:
+      ``(...)`` ``min_l l ta + (1 - l) tb + |x - (l a + (1 - l) b)|`` over
+      ``l in [0, 1]``, the endpoints included.
+    """
+    e = a - b
+    w = x - b
+    ee = jnp.maximum(jnp.sum(e * e, axis=-1), 1e-20)
+    le = jnp.sqrt(ee)
+    p = jnp.sum(w * e, axis=-1) / ee
+    r = jnp.sqrt(jnp.maximum(jnp.sum(w * w, axis=-1) - p * p * ee, 0.0))
+    c = jnp.clip((ta - tb) / le, -0.999, 0.999)
+    lam = jnp.clip(p - c * r / (le * jnp.sqrt(1.0 - c * c)), 0.0, 1.0)
+    inner = lam * ta + (1.0 - lam) * tb + jnp.linalg.norm(w - lam[..., None] * e, axis=-1)
+    ends = jnp.minimum(ta + jnp.linalg.norm(x - a, axis=-1), tb + jnp.linalg.norm(w, axis=-1))
+    return jnp.minimum(inner, ends)
+
+
+def triangle_geometry(points):
+    """Per-node constants of the 8 ring triangles (everything the update needs that is not ``T``).
+
+    Args:
+      points: ``(B, nu, nv, 3)`` raster nodes (mm).
+    Returns:
+      ``(8, 5, B, nu, nv)``: for the triangle of ring neighbours ``k`` and
+      ``k + 1`` (``a`` and ``b``): ``|a - b|``, the foot of the node on the line
+      ``b + l (a - b)`` (as ``l``), the node's distance from that line, ``|x - a|``
+      and ``|x - b|``. Outside the raster the points are extended linearly, so
+      every segment has a length.
+    """
+    x = jnp.pad(points, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect", reflect_type="odd")
+    nu, nv = points.shape[1:3]
+    centre = x[:, 1:nu + 1, 1:nv + 1]
+    ring = [x[:, 1 + di:nu + 1 + di, 1 + dj:nv + 1 + dj] for di, dj in _RING]
+    out = []
+    for k in range(len(_RING)):
+        a, b = ring[k], ring[(k + 1) % len(_RING)]
+        e, w = a - b, centre - b
+        ee = jnp.maximum(jnp.sum(e * e, axis=-1), 1e-20)
+        p = jnp.sum(w * e, axis=-1) / ee
+        r = jnp.sqrt(jnp.maximum(jnp.sum(w * w, axis=-1) - p * p * ee, 0.0))
+        out.append(jnp.stack([jnp.sqrt(ee), p, r, jnp.linalg.norm(centre - a, axis=-1), jnp.linalg.norm(w, axis=-1)]))
+    return jnp.stack(out)
+
+
+def _update(g, ta, tb):
+    """:func:`segment_update` from precomputed :func:`triangle_geometry` ``g`` (``(5, ...)``)."""
+    le, p, r, da, db = g
+    c = jnp.clip((ta - tb) / le, -0.999, 0.999)
+    lam = jnp.clip(p - c * r / (le * jnp.sqrt(1.0 - c * c)), 0.0, 1.0)
+    inner = lam * ta + (1.0 - lam) * tb + jnp.sqrt(((p - lam) * le) ** 2 + r * r)
+    # through a segment with an end not reached (or inactive) only the other end counts: its geometry
+    # then does not matter, so padding a raster does not change its distances by a rounding
+    inner = jnp.where(jnp.maximum(ta, tb) < 0.5 * FAR, inner, FAR)
+    return jnp.minimum(inner, jnp.minimum(ta + da, tb + db))
+
+
+def _sweep(t, gt, active, axis, reverse):
+    """One Gauss-Seidel sweep of padded ``(B, nu + 2, nv + 2)`` distances along ``axis`` (1 or 2).
+
+    ``gt`` is the :func:`triangle_geometry` with ``axis`` moved to the front
+    (``(n, 8, 5, B, m)``, one slab per line).
+    Lines across ``axis`` are updated in turn (in increasing index, or
+    decreasing with ``reverse``), each from the line before it (already new),
+    itself (old values: within a line the update is Jacobi) and the line after
+    it (old). Only the triangles with a vertex on the line before are used: the
+    others are the upwind triangles of the opposite sweep.
+    """
+    up = 1 if reverse else -1  # offset (across the lines) of the line updated before this one
+    tris = [k for k in range(len(_RING)) if up in (_RING[k][axis - 1], _RING[(k + 1) % len(_RING)][axis - 1])]
+    tt = jnp.moveaxis(t, axis, 0)  # (n + 2, B, m + 2)
+    at = jnp.moveaxis(active, axis, 0)
+    m = tt.shape[2] - 2
+
+    def step(done, xs):
+        before, cur, after, g, act = xs
+        lines = {up: done, 0: cur, -up: after}
+
+        def val(k):
+            di, dj = _RING[k % len(_RING)]
+            across, along = (di, dj) if axis == 1 else (dj, di)
+            return lines[across][:, 1 + along:m + 1 + along]
+
+        best = cur[:, 1:m + 1]
+        for k in tris:
+            best = jnp.minimum(best, _update(g[k], val(k), val(k + 1)))
+        new = cur.at[:, 1:m + 1].set(jnp.where(act[:, 1:m + 1], best, cur[:, 1:m + 1]))
+        return new, new
+
+    if reverse:
+        xs = (tt[2:], tt[1:-1], tt[:-2], gt, at[1:-1])
+        _, mid = jax.lax.scan(step, tt[-1], xs, reverse=True)
+    else:
+        xs = (tt[:-2], tt[1:-1], tt[2:], gt, at[1:-1])
+        _, mid = jax.lax.scan(step, tt[0], xs)
+    out = jnp.concatenate([tt[:1], mid, tt[-1:]], axis=0)
+    return jnp.moveaxis(out, 0, axis)
+
+
+def _round(t, gu, gv, active):
+    """Four sweeps: ``+v``, ``-v``, ``+u``, ``-u``."""
+    for axis, reverse in ((2, False), (2, True), (1, False), (1, True)):
+        t = _sweep(t, gv if axis == 2 else gu, active, axis, reverse)
+    return t
+
+
+@jax.jit
+def surface_distance(points, sources, active, tol=1e-5, max_rounds=24):
+    """Distance along height-map surfaces from source nodes, for a batch of rasters.
+
+    Args:
+      points: ``(B, nu, nv, 3)`` the raster nodes lifted to 3-D (mm).
+      sources: ``(B, nu, nv)`` bool, the nodes at distance 0.
+      active: ``(B, nu, nv)`` bool, the nodes that belong to the surface
+        (padding is inactive: it is never updated and never passed through).
+    Returns:
+      ``(T, rounds)``: ``(B, nu, nv)`` distances (mm; ``FAR`` where no source
+      is reachable, and at inactive nodes) and the number of sweep rounds run.
+      A raster has converged when a round moves none of its nodes by more than
+      ``tol`` mm; it is then left alone (so a raster's result does not depend
+      on the others in the batch). At most ``max_rounds`` rounds.
+    """
+    padw = ((0, 0), (1, 1), (1, 1))
+    act = jnp.pad(active & ~sources, padw)
+    t0 = jnp.pad(jnp.where(sources & active, 0.0, FAR).astype(points.dtype), padw, constant_values=FAR)
+    geom = triangle_geometry(points)
+    gu, gv = jnp.moveaxis(geom, 3, 0), jnp.moveaxis(geom, 4, 0)
+
+    def cond(state):
+        _, moving, k = state
+        return jnp.any(moving) & (k < max_rounds)
+
+    def body(state):
+        t, moving, k = state
+        t2 = _round(t, gu, gv, act)
+        # a raster that has converged is left as it is, so its result does not depend on the batch
+        t2 = jnp.where(moving[:, None, None], t2, t)
+        return t2, jnp.max(t - t2, axis=(1, 2)) > tol, k + 1
+
+    moving = jnp.ones(points.shape[0], bool)
+    t, _, rounds = jax.lax.while_loop(cond, body, (t0, moving, jnp.asarray(0)))
+    return t[:, 1:-1, 1:-1], rounds
