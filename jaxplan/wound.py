@@ -893,10 +893,11 @@ FIELD_METHOD = "sweep"
 #: sets have on steep walls (the heat method's diffusion rounds them by itself). Off: 2 cells cost
 #: 0.4-0.7 % coverage on the murine model, and :func:`_drop_hairpins` removes the folds a notch can make.
 FIELD_ROUND_CELLS = 0.0
-#: Raster nodes per call of the sweeping solver (its memory is ~0.5 kB per node).
-FIELD_NODES_PER_CALL = 1 << 20
+#: Raster nodes per call of the sweeping solver (~0.3 kB of memory per node). Smaller calls stay in
+#: cache: 256 benchmark wounds took 2.5 ms each in calls of 2^18 nodes, 3.7 ms in calls of 2^20.
+FIELD_NODES_PER_CALL = 1 << 18
 #: Rasters are padded to multiples of this many nodes per side (fewer compiled shapes).
-FIELD_PAD = 32
+FIELD_PAD = 16
 
 
 def _heat_distance(height: np.ndarray, pitch: float, row: int) -> np.ndarray:
@@ -919,10 +920,12 @@ def _swept_distances(heights, pitches, rows) -> list[np.ndarray]:
     out = []
     NU = FIELD_PAD * -(-max(h.shape[0] for h in heights) // FIELD_PAD)
     NV = FIELD_PAD * -(-max(h.shape[1] for h in heights) // FIELD_PAD)
-    per = max(1, FIELD_NODES_PER_CALL // (NU * NV))
+    # rasters per call: a power of two (so that every full call has the same compiled shape)
+    per = 1 << max(0, (FIELD_NODES_PER_CALL // (NU * NV)).bit_length() - 1)
     for c0 in range(0, len(heights), per):
         hs = heights[c0:c0 + per]
-        nb = 1 << (len(hs) - 1).bit_length()  # a power of two: few compiled shapes
+        # a power of two, and every call the same when there are several: one compiled shape
+        nb = per if len(heights) > per else 1 << (len(hs) - 1).bit_length()
         X = np.zeros((nb, NU, NV, 3), np.float32)
         S = np.zeros((nb, NU, NV), bool)
         A = np.zeros((nb, NU, NV), bool)

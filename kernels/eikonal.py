@@ -62,35 +62,33 @@ def segment_update(x, a, b, ta, tb):
 
 
 def triangle_geometry(points):
-    """Per-node constants of the 8 ring triangles (everything the update needs that is not ``T``).
+    """Edge lengths of every node's 8 ring triangles (all the update needs besides ``T``).
+
+    A triangle is flat, so its three side lengths fix where the node's foot on
+    the opposite side lies and how far the node is from it.
 
     Args:
       points: ``(B, nu, nv, 3)`` raster nodes (mm).
     Returns:
-      ``(8, 5, B, nu, nv)``: for the triangle of ring neighbours ``k`` and
-      ``k + 1`` (``a`` and ``b``): ``|a - b|``, the foot of the node on the line
-      ``b + l (a - b)`` (as ``l``), the node's distance from that line, ``|x - a|``
-      and ``|x - b|``. Outside the raster the points are extended linearly, so
-      every segment has a length.
+      ``(16, B, nu, nv)`` lengths (mm): ``[k]`` from the node to ring neighbour
+      ``k`` (the spokes), ``[8 + k]`` from neighbour ``k`` to neighbour ``k + 1``
+      (the rims). Outside the raster the points are extended linearly, so every
+      edge has a length.
     """
     x = jnp.pad(points, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect", reflect_type="odd")
     nu, nv = points.shape[1:3]
     centre = x[:, 1:nu + 1, 1:nv + 1]
     ring = [x[:, 1 + di:nu + 1 + di, 1 + dj:nv + 1 + dj] for di, dj in _RING]
-    out = []
-    for k in range(len(_RING)):
-        a, b = ring[k], ring[(k + 1) % len(_RING)]
-        e, w = a - b, centre - b
-        ee = jnp.maximum(jnp.sum(e * e, axis=-1), 1e-20)
-        p = jnp.sum(w * e, axis=-1) / ee
-        r = jnp.sqrt(jnp.maximum(jnp.sum(w * w, axis=-1) - p * p * ee, 0.0))
-        out.append(jnp.stack([jnp.sqrt(ee), p, r, jnp.linalg.norm(centre - a, axis=-1), jnp.linalg.norm(w, axis=-1)]))
-    return jnp.stack(out)
+    spokes = [jnp.linalg.norm(q - centre, axis=-1) for q in ring]
+    rims = [jnp.linalg.norm(ring[(k + 1) % len(_RING)] - ring[k], axis=-1) for k in range(len(_RING))]
+    return jnp.stack(spokes + rims)
 
 
-def _update(g, ta, tb):
-    """:func:`segment_update` from precomputed :func:`triangle_geometry` ``g`` (``(5, ...)``)."""
-    le, p, r, da, db = g
+def _update(le, da, db, ta, tb):
+    """:func:`segment_update` from the triangle's side lengths ``|a - b|``, ``|x - a|``, ``|x - b|``."""
+    le = jnp.maximum(le, 1e-10)
+    p = 0.5 * (db * db + le * le - da * da) / (le * le)  # foot of x on the line b + l (a - b)
+    r = jnp.sqrt(jnp.maximum(db * db - p * p * le * le, 0.0))  # distance of x from that line
     c = jnp.clip((ta - tb) / le, -0.999, 0.999)
     lam = jnp.clip(p - c * r / (le * jnp.sqrt(1.0 - c * c)), 0.0, 1.0)
     inner = lam * ta + (1.0 - lam) * tb + jnp.sqrt(((p - lam) * le) ** 2 + r * r)
@@ -104,7 +102,7 @@ def _sweep(t, gt, active, axis, reverse):
     """One Gauss-Seidel sweep of padded ``(B, nu + 2, nv + 2)`` distances along ``axis`` (1 or 2).
 
     ``gt`` is the :func:`triangle_geometry` with ``axis`` moved to the front
-    (``(n, 8, 5, B, m)``, one slab per line).
+    (``(n, 16, B, m)``, one slab per line).
     Lines across ``axis`` are updated in turn (in increasing index, or
     decreasing with ``reverse``), each from the line before it (already new),
     itself (old values: within a line the update is Jacobi) and the line after
@@ -128,7 +126,7 @@ def _sweep(t, gt, active, axis, reverse):
 
         best = cur[:, 1:m + 1]
         for k in tris:
-            best = jnp.minimum(best, _update(g[k], val(k), val(k + 1)))
+            best = jnp.minimum(best, _update(g[8 + k], g[k], g[(k + 1) % len(_RING)], val(k), val(k + 1)))
         new = cur.at[:, 1:m + 1].set(jnp.where(act[:, 1:m + 1], best, cur[:, 1:m + 1]))
         return new, new
 
@@ -169,7 +167,7 @@ def surface_distance(points, sources, active, tol=1e-5, max_rounds=24):
     act = jnp.pad(active & ~sources, padw)
     t0 = jnp.pad(jnp.where(sources & active, 0.0, FAR).astype(points.dtype), padw, constant_values=FAR)
     geom = triangle_geometry(points)
-    gu, gv = jnp.moveaxis(geom, 3, 0), jnp.moveaxis(geom, 4, 0)
+    gu, gv = jnp.moveaxis(geom, 2, 0), jnp.moveaxis(geom, 3, 0)
 
     def cond(state):
         _, moving, k = state

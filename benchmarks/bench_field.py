@@ -1,0 +1,110 @@
+"""The wound distance field: batched fast sweeping vs the heat method, side by side (mm, ms).
+
+    .venv/bin/python benchmarks/bench_field.py [--sizes 1,16,256] [--out benchmarks/results/field.md]
+
+The field behind the passes (``jaxplan.wound._signed_geodesic_fields``) is the
+signed geodesic distance on a wound's height map from a raster line. Two
+solvers, timed on the same height maps after a warm-up that compiles every
+shape:
+
+* ``sweep``: ``jaxplan.kernels.eikonal.surface_distance``, all wounds in one
+  padded JAX call (Gauss-Seidel sweeps of Hopf-Lax updates);
+* ``heat``: potpourri3d's heat method (robust intrinsic-Delaunay mode), one
+  factorization per wound.
+
+Cases: each wound of the real scans in ../shared/data/wounds (when present),
+and batches of the synthetic bowls of ``bench_wounds.py``. Reports ms per
+wound for each, their ratio, and how far the two fields differ (median, p95
+and max over the raster, µm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "wounds"
+
+
+def _inputs(wounds):
+    from scipy import ndimage
+
+    from jaxplan import wound as W
+
+    hs, ps, rows = [], [], []
+    for w in wounds:
+        reg = w.region
+        hs.append(ndimage.gaussian_filter(reg.height, W.FIELD_SMOOTH_CELLS, mode="nearest"))
+        ps.append(reg.coarse)
+        rows.append(hs[-1].shape[1] // 2)
+    return hs, ps, rows
+
+
+def _time(fn, repeat=3):
+    fn()  # warm-up (compiles the shape)
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def run(sizes):
+    import jax
+
+    from jaxplan import wound as W
+    from jaxplan.io import load_cloud
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import bench_wounds
+
+    cases = []
+    for f in sorted(DATA.glob("*.pcd")):
+        ws, _ = W.select_wounds(load_cloud(f))
+        cases.append((f"{f.stem} ({len(ws)} wounds, one call)", ws))
+    pool = bench_wounds.make_wounds(max(sizes))
+    for n in sizes:
+        cases.append((f"{n} synthetic bowl{'s' if n > 1 else ''}", pool[:n]))
+    rows = []
+    for name, ws in cases:
+        hs, ps, rr = _inputs(ws)
+        ts, a = _time(lambda: W._signed_geodesic_fields(hs, ps, rr, method="sweep"))
+        th, b = _time(lambda: W._signed_geodesic_fields(hs, ps, rr, method="heat"), repeat=1 if len(ws) > 16 else 3)
+        d = np.concatenate([np.abs(x - y).ravel() for x, y in zip(a, b)])
+        shape = f"{max(h.shape[0] for h in hs)} x {max(h.shape[1] for h in hs)}"
+        rows.append(dict(name=name, n=len(ws), shape=shape, sweep=ts / len(ws) * 1e3, heat=th / len(ws) * 1e3,
+                         med=np.median(d) * 1e3, p95=np.percentile(d, 95) * 1e3, max=d.max() * 1e3))
+        print(rows[-1], flush=True)
+    dev = jax.devices()[0]
+    head = (f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
+            f"JAX {jax.__version__} on {dev.platform}; best of 3 warm calls (heat on >16 wounds: 1)")
+    lines = [head, "", "| case | largest raster | sweep ms/wound | heat ms/wound | heat / sweep | "
+             "difference median / p95 / max µm |", "|---|---|---:|---:|---:|---|"]
+    for r in rows:
+        lines.append(f"| {r['name']} | {r['shape']} | {r['sweep']:.1f} | {r['heat']:.1f} | {r['heat'] / r['sweep']:.1f}x "
+                     f"| {r['med']:.1f} / {r['p95']:.1f} / {r['max']:.0f} |")
+    return "\n".join(lines)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="1,16,256")
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args()
+    text = run([int(s) for s in a.sizes.split(",")])
+    print(text)
+    if a.out:
+        from jaxplan._atomic import write_text
+
+        write_text(a.out, text + "\n")
+
+
+if __name__ == "__main__":
+    main()
