@@ -4,8 +4,9 @@
 
 Each wound is a wound-only cloud of a shallow elliptical bowl (3.0 x 2.2 mm
 semi-axes, 0.6 mm deep, random orientation), sampled on a jittered grid at
-12 points/mm² like the real scans. Two ways are timed after a warm-up that
-compiles every shape (JAX caches compiled kernels per process):
+12 points/mm² like the real scans. Two ways are timed, each after a warm-up
+run of the same calls that compiles every shape (JAX caches compiled kernels
+per process):
 
 * batch: ``plan_wounds(wounds)``, all passes of all wounds in one vmapped
   march per column;
@@ -67,6 +68,8 @@ def run(sizes, loop_sample, width):
         tb = time.perf_counter() - t
         wp = sum(len(p.points) for p in plans)
         sample = ws[: min(n, loop_sample)]
+        for w in sample:  # warm-up: a wound alone may need shapes the batch did not compile
+            plan_wounds([w], width=width, metrics=False, progress=False)
         t = time.perf_counter()
         wl = 0
         for w in sample:

@@ -30,8 +30,9 @@ def test_one_path_per_wound(name, n_wounds):
         # waypoints stay on their own wound (two wounds almost touch in the 6-wound scan)
         d = np.linalg.norm(p.points[:, None, :2] - p.wound.points[None, ::50, :2], axis=-1).min(axis=1)
         assert d.max() < 3.0
-        # the target; measured 0.9905-0.9945 at this width (0.887-0.981 before the passes were put
-        # on their level sets, carried across holes and notches, and snapped from the field's own surface)
+        # the target; measured 0.9917-0.9953 at this width (0.9905-0.9945 with the heat-method
+        # field; 0.887-0.981 before the passes were put on their level sets, carried across holes and
+        # notches, and snapped from the field's own surface)
         assert m["coverage"] >= 0.99 and m["gap_fraction"] <= 0.01
         # nor do the moves between waypoints leave the wound: the printed strokes, sampled every 20 µm,
         # stay inside the indented outline to within 15 % of the width (measured: 11 %, a chord across a
