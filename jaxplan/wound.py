@@ -885,9 +885,11 @@ def _drop_dabs(strokes, min_len):
 #: How the distance field behind the passes is solved: ``"sweep"`` (fast sweeping on the height map's
 #: raster, :func:`jaxplan.kernels.eikonal.surface_distance`, all wounds in one call) or ``"heat"``
 #: (potpourri3d's heat method on the height map's triangle mesh, one factorization per wound). On the
-#: real scans the two agree to a median 2-7 µm (p95 13-77 µm); the swept field is 6x faster on the skin
-#: scan's largest wound (62 vs 380 ms) and its fill covers 0.1-0.2 % more of every test case (0.5 mm
-#: filament: murine 99.45-99.73 %, scans 99.18-99.52 %; `experiments/wound_coverage.py`).
+#: same height maps the swept field is 5-8x faster (skin scan 49 vs 276 ms per wound, small wounds 2 vs
+#: 13 ms; ``benchmarks/bench_field.py``) and differs by a median 2-12 µm (p95 14-104 µm, at most 0.33 mm
+#: behind a cliff of the arm scan, where the heat method rounds the distance's kink); its fill covers
+#: 0.0-0.2 % more of every coverage case (0.5 mm filament: murine 99.45-99.73 %, scans 99.17-99.53 %;
+#: ``experiments/wound_coverage.py``).
 FIELD_METHOD = "sweep"
 #: Gaussian blur (sigma, raster cells) of the swept distance field, to round the sharp notches its level
 #: sets have on steep walls (the heat method's diffusion rounds them by itself). Off: 2 cells cost
@@ -976,7 +978,8 @@ def _signed_geodesic_fields(heights, pitches, rows, method=None) -> list[np.ndar
         if d.shape[0] < 2 or d.shape[1] < 2:
             continue
         # the heat method leaves the sources themselves off zero (here by up to a raster pitch, varying
-        # along the source line); the sign flip below would double that into a jump across the line
+        # along the source line; the swept field has them at 0 exactly); the sign flip below would
+        # double that into a jump across the line
         d = d - d[:, r:r + 1]
         out[k] = np.where(np.arange(d.shape[1])[None, :] < r, -d, d)
     return out
