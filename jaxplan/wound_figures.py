@@ -48,12 +48,17 @@ def plot_wound(plan, path, baseline=None, title: str | None = None) -> None:
     cmap = plt.get_cmap("viridis")
     npass = max(int(plan.pass_id.max()) + 1, 1) if len(plan.pass_id) else 1
     puv = reg.to_uv(plan.points) if len(plan.points) else np.zeros((0, 2))
-    for s in np.unique(plan.stroke):
-        m = np.flatnonzero(plan.stroke == s)
-        for a, b in zip(m[:-1], m[1:]):
-            con = plan.connector[a] or plan.connector[b] or plan.pass_id[a] != plan.pass_id[b]
-            col = "0.5" if con else cmap(plan.pass_id[a] / max(npass - 1, 1))
-            ax.plot(puv[[a, b], 0], puv[[a, b], 1], "-", color=col, lw=0.7)
+    if len(puv) > 1:
+        from matplotlib.collections import LineCollection
+
+        # one segment per pair of consecutive waypoints of a stroke: coloured by pass, turns in grey
+        a = np.flatnonzero(plan.stroke[:-1] == plan.stroke[1:])
+        b = a + 1
+        turn = plan.connector[a] | plan.connector[b] | (plan.pass_id[a] != plan.pass_id[b])
+        cols = cmap(plan.pass_id[a] / max(npass - 1, 1))
+        cols[turn] = (0.5, 0.5, 0.5, 1.0)
+        ax.add_collection(LineCollection(np.stack([puv[a], puv[b]], axis=1), colors=cols, linewidths=0.7))
+        ax.autoscale_view()
     if baseline is not None and len(baseline.points):
         buv = reg.to_uv(baseline.points)
         ax.plot(buv[:, 0], buv[:, 1], "r-", lw=0.4, alpha=0.6, label="projection baseline")
