@@ -46,22 +46,14 @@ def segment_update(x, a, b, ta, tb):
       ta, tb: ``(...)`` arrival times (distances, mm) at ``a`` and ``b``.
     Returns:
       ``(...)`` ``min_l l ta + (1 - l) tb + |x - (l a + (1 - l) b)|`` over
-      ``l in [0, 1]``, the endpoints included.
+      ``l in [0, 1]``, the endpoints included (the update the solver applies,
+      from the triangle's side lengths: :func:`_update`).
     """
-    e = a - b
-    w = x - b
-    ee = jnp.maximum(jnp.sum(e * e, axis=-1), 1e-20)
-    le = jnp.sqrt(ee)
-    p = jnp.sum(w * e, axis=-1) / ee
-    r = jnp.sqrt(jnp.maximum(jnp.sum(w * w, axis=-1) - p * p * ee, 0.0))
-    c = jnp.clip((ta - tb) / le, -0.999, 0.999)
-    lam = jnp.clip(p - c * r / (le * jnp.sqrt(1.0 - c * c)), 0.0, 1.0)
-    inner = lam * ta + (1.0 - lam) * tb + jnp.linalg.norm(w - lam[..., None] * e, axis=-1)
-    ends = jnp.minimum(ta + jnp.linalg.norm(x - a, axis=-1), tb + jnp.linalg.norm(w, axis=-1))
-    return jnp.minimum(inner, ends)
+    norm = lambda d: jnp.linalg.norm(d, axis=-1)  # noqa: E731
+    return _update(norm(a - b), norm(x - a), norm(x - b), ta, tb)
 
 
-def triangle_geometry(points):
+def ring_lengths(points):
     """Edge lengths of every node's 8 ring triangles (all the update needs besides ``T``).
 
     A triangle is flat, so its three side lengths fix where the node's foot on
@@ -101,7 +93,7 @@ def _update(le, da, db, ta, tb):
 def _sweep(t, gt, active, axis, reverse):
     """One Gauss-Seidel sweep of padded ``(B, nu + 2, nv + 2)`` distances along ``axis`` (1 or 2).
 
-    ``gt`` is the :func:`triangle_geometry` with ``axis`` moved to the front
+    ``gt`` is the :func:`ring_lengths` with ``axis`` moved to the front
     (``(n, 16, B, m)``, one slab per line).
     Lines across ``axis`` are updated in turn (in increasing index, or
     decreasing with ``reverse``), each from the line before it (already new),
@@ -116,7 +108,7 @@ def _sweep(t, gt, active, axis, reverse):
     m = tt.shape[2] - 2
 
     def step(done, xs):
-        before, cur, after, g, act = xs
+        cur, after, g, act = xs
         lines = {up: done, 0: cur, -up: after}
 
         def val(k):
@@ -131,11 +123,9 @@ def _sweep(t, gt, active, axis, reverse):
         return new, new
 
     if reverse:
-        xs = (tt[2:], tt[1:-1], tt[:-2], gt, at[1:-1])
-        _, mid = jax.lax.scan(step, tt[-1], xs, reverse=True)
+        _, mid = jax.lax.scan(step, tt[-1], (tt[1:-1], tt[:-2], gt, at[1:-1]), reverse=True)
     else:
-        xs = (tt[:-2], tt[1:-1], tt[2:], gt, at[1:-1])
-        _, mid = jax.lax.scan(step, tt[0], xs)
+        _, mid = jax.lax.scan(step, tt[0], (tt[1:-1], tt[2:], gt, at[1:-1]))
     out = jnp.concatenate([tt[:1], mid, tt[-1:]], axis=0)
     return jnp.moveaxis(out, 0, axis)
 
@@ -166,7 +156,7 @@ def surface_distance(points, sources, active, tol=1e-5, max_rounds=24):
     padw = ((0, 0), (1, 1), (1, 1))
     act = jnp.pad(active & ~sources, padw)
     t0 = jnp.pad(jnp.where(sources & active, 0.0, FAR).astype(points.dtype), padw, constant_values=FAR)
-    geom = triangle_geometry(points)
+    geom = ring_lengths(points)
     gu, gv = jnp.moveaxis(geom, 2, 0), jnp.moveaxis(geom, 3, 0)
 
     def cond(state):
