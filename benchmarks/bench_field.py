@@ -33,17 +33,11 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "wounds"
 
 
 def _inputs(wounds):
-    from scipy import ndimage
-
+    """The planner's own field height maps (``wound._field_height``), sources on the middle column."""
     from jaxplan import wound as W
 
-    hs, ps, rows = [], [], []
-    for w in wounds:
-        reg = w.region
-        hs.append(ndimage.gaussian_filter(reg.height, W.FIELD_SMOOTH_CELLS, mode="nearest"))
-        ps.append(reg.coarse)
-        rows.append(hs[-1].shape[1] // 2)
-    return hs, ps, rows
+    hs, ps = zip(*(W._field_height(w.region) for w in wounds))
+    return list(hs), list(ps), [h.shape[1] // 2 for h in hs]
 
 
 def _time(fn, repeat=3):

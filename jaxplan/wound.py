@@ -990,6 +990,15 @@ def _signed_geodesic_field(height: np.ndarray, pitch: float, row: int, method=No
     return _signed_geodesic_fields([height], [pitch], [row], method)[0]
 
 
+def _field_height(region: WoundRegion) -> tuple[np.ndarray, float]:
+    """The height map the distance field is solved on, and its pitch (mm): the wound's coarse height
+    raster blurred by :data:`FIELD_SMOOTH_CELLS` and taken every :data:`FIELD_STRIDE` nodes."""
+    from scipy import ndimage
+
+    hs = ndimage.gaussian_filter(region.height, FIELD_SMOOTH_CELLS, mode="nearest")
+    return hs[::FIELD_STRIDE, ::FIELD_STRIDE], region.coarse * FIELD_STRIDE
+
+
 class _Fields:
     """Signed geodesic distance fields of all jobs, stacked for one vectorized lookup.
 
@@ -1009,10 +1018,7 @@ class _Fields:
         heights, pitches, rows, fracs = [], [], [], []
         for j in jobs:
             reg = j.wound.region
-            hs = ndimage.gaussian_filter(reg.height, FIELD_SMOOTH_CELLS, mode="nearest")
-            st = FIELD_STRIDE
-            hs = hs[::st, ::st]
-            pitch = reg.coarse * st
+            hs, pitch = _field_height(reg)
             va = (j.result["p_init"][1] - j.offset[1] - reg.cv0) / pitch
             ia = int(np.clip(np.floor(va), 0, max(hs.shape[1] - 2, 0)))
             heights.append(hs)
