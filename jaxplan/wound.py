@@ -1070,10 +1070,36 @@ class _Fields:
 
 
 _STEP_FN = {}
+#: Rows of one step-kernel call: larger sets of rows run as several calls of this many rows, and the
+#: last (or only) call is padded to a power of two of at least STEP_MIN_ROWS rows. So a study compiles
+#: at most 7 shapes (8 ... 512 rows), and no call pads more than it must. The kernel costs ~85 µs per
+#: padded row and core and has no fixed part to amortize (8 rows: 0.7 ms; 512 rows already use every
+#: core: ~42 µs per row on 2 cores, the same as 4,096; ``benchmarks/bench_step_rows.py``), so padding
+#: is all the overhead there is. (The former floor of 64 rows and powers of two up to 4,096 padded a
+#: single wound's 74 step rows to 492, and a 1,116-row column of a batch to 2,048.)
+STEP_CHUNK_ROWS = 512
+STEP_MIN_ROWS = 64
+
+
+def _row_chunks(b: int) -> list[tuple[int, int, int]]:
+    """``(start, stop, padded rows)`` of the step-kernel calls that run ``b`` rows."""
+    out = []
+    for s in range(0, max(b, 1), STEP_CHUNK_ROWS):
+        m = min(b, s + STEP_CHUNK_ROWS) - s
+        out.append((s, s + m, max(STEP_MIN_ROWS, 1 << int(math.ceil(math.log2(max(m, 1)))))))
+    return out
+
+
+def _row_bucket(b: int) -> int:
+    """Rows that a set of ``b`` rows costs the step kernel, padding included."""
+    return sum(p for _, _, p in _row_chunks(b))
 
 
 def _step_batch(index, P, D, N, prev, has_prev, turn, stp):
-    """One conformal step of the planner's kernel for each row (vmapped, jit-compiled)."""
+    """One conformal step of the planner's kernel for each row (vmapped, jit-compiled).
+
+    Positions in mm; runs as the calls of :func:`_row_chunks` (dispatched together, read back once).
+    """
     import jax
     import jax.numpy as jnp
 
@@ -1089,22 +1115,20 @@ def _step_batch(index, P, D, N, prev, has_prev, turn, stp):
         fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0)))
         _STEP_FN[cap] = fn
     b = len(P)
-    bp = max(64, 1 << int(math.ceil(math.log2(max(b, 1)))))  # few shapes: few compilations
     o = index.origin
-
-    def pad(a, fill_first=True):
-        a = np.asarray(a)
-        if bp == b:
-            return a
-        return np.concatenate([a, np.repeat(a[:1], bp - b, axis=0)])
-
     f32 = lambda a: jnp.asarray(a, jnp.float32)
-    x, nx, ok = fn(index.grid, f32(pad(P - o)), f32(pad(D)), f32(pad(N)), f32(pad(prev - o)),
-                   jnp.asarray(pad(has_prev)), f32(pad(turn)), f32(pad(stp)))
-    x = np.asarray(x, np.float64)[:b] + o
-    nx = np.asarray(nx, np.float64)[:b]
+    args = [np.asarray(P) - o, np.asarray(D), np.asarray(N), np.asarray(prev) - o]
+    calls = []
+    for s, e, bp in _row_chunks(b):
+        # padding rows repeat the chunk's first row (a real step: no NaNs, no extra work paths)
+        sel = np.r_[np.arange(s, e), np.full(bp - (e - s), s)]
+        calls.append(fn(index.grid, *(f32(a[sel]) for a in args), jnp.asarray(np.asarray(has_prev)[sel]),
+                        f32(np.asarray(turn)[sel]), f32(np.asarray(stp)[sel])))
+    take = lambda k: np.concatenate([np.asarray(c[k])[:e - s] for c, (s, e, _) in zip(calls, _row_chunks(b))])
+    x = take(0).astype(np.float64) + o
+    nx = take(1).astype(np.float64)
     nx /= np.maximum(np.linalg.norm(nx, axis=1, keepdims=True), 1e-30)
-    ok = np.asarray(ok)[:b] & np.all(np.isfinite(x), axis=1)
+    ok = take(2) & np.all(np.isfinite(x), axis=1)
     return x, nx, ok
 
 

@@ -250,3 +250,30 @@ def test_hairpins_are_dropped_and_smooth_passes_kept():
     a = np.linspace(0, 2 * np.pi, 37)
     circle = np.c_[np.cos(a), np.sin(a), 0 * a]
     assert np.array_equal(W._drop_hairpins(circle), circle)
+
+
+def test_step_rows_run_in_chunks_each_row_its_own_step():
+    """Rows beyond one kernel call (STEP_CHUNK_ROWS) run as several padded calls; every row still
+    gets its own step: on the tilted plane z = 0.2 x, a straight step of stp from (x0, y0) along +x
+    lands at chord stp along the plane, x0 + stp / sqrt(1.04), whatever the chunk it ran in."""
+    from jaxplan import planner
+
+    g = np.arange(-10.0, 10.0, 0.1)
+    X, Y = np.meshgrid(g, g)
+    cloud = PointCloud(np.c_[X.ravel(), Y.ravel(), 0.2 * X.ravel()])
+    index = planner.SurfaceIndex.build(cloud, 0.8)
+    b = W.STEP_CHUNK_ROWS + 150
+    chunks = W._row_chunks(b)
+    assert [c[:2] for c in chunks] == [(0, W.STEP_CHUNK_ROWS), (W.STEP_CHUNK_ROWS, b)]
+    assert all(p >= e - s and p >= W.STEP_MIN_ROWS and p & (p - 1) == 0 for s, e, p in chunks)
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(-7.0, 7.0, (b, 2))
+    P = np.c_[xy, 0.2 * xy[:, 0]]
+    n = np.array([-0.2, 0.0, 1.0]) / math.sqrt(1.04)
+    t = np.array([1.0, 0.0, 0.2]) / math.sqrt(1.04)
+    stp = rng.uniform(0.5, 0.8, b)
+    x, nx, ok = W._step_batch(index, P, np.tile(t, (b, 1)), np.tile(n, (b, 1)), P, np.zeros(b, bool),
+                              np.zeros(b), stp)
+    assert ok.all()
+    np.testing.assert_allclose(x, P + stp[:, None] * t, atol=2e-4)
+    np.testing.assert_allclose(nx, np.tile(n, (b, 1)), atol=1e-4)
