@@ -1071,13 +1071,15 @@ class _Fields:
 
 _STEP_FN = {}
 #: Rows of one step-kernel call: larger sets of rows run as several calls of this many rows, and the
-#: last (or only) call is padded to a power of two of at least STEP_MIN_ROWS rows. So a study compiles
-#: at most 7 shapes (8 ... 512 rows), and no call pads more than it must. The kernel costs ~85 µs per
-#: padded row and core and has no fixed part to amortize (8 rows: 0.7 ms; 512 rows already use every
-#: core: ~42 µs per row on 2 cores, the same as 4,096; ``benchmarks/bench_step_rows.py``), so padding
-#: is all the overhead there is. (The former floor of 64 rows and powers of two up to 4,096 padded a
-#: single wound's 74 step rows to 492, and a 1,116-row column of a batch to 2,048.)
+#: last (or only) call is padded to a power of two of at least STEP_MIN_ROWS rows, so a study compiles
+#: at most 4 shapes (64 ... 512 rows). The kernel has no fixed cost per call to amortize: 8 rows cost
+#: 0.6 ms, at the same 55-66 µs per row and core as 4,096 rows; calls of 512 rows already spread over
+#: every core (36 µs per row on 2 cores, as 4,096 do) (``benchmarks/bench_step_rows.py``). Padding is
+#: thus the only overhead: one call padded to the next power of two ran a 1,116-row column as 2,048.
 STEP_CHUNK_ROWS = 512
+#: Fewest rows a call is padded to. A wound planned alone makes ~8 calls of 1-22 rows, padded to 64
+#: each; in a fresh process each extra shape would cost ~0.75 s to trace and load from the compile
+#: cache, so the floor stays at 64. A long-running loop over single wounds may set 8 (1.5x faster).
 STEP_MIN_ROWS = 64
 
 
