@@ -18,6 +18,10 @@ from . import murine as _murine
 _murine.register()  # the murine-back wound model as built-in surface "murine-back"
 
 __version__ = "0.1.0"
+__all__ = [
+    "JaxplanError", "Path", "PointCloud", "SurfaceIndex", "auto_stp", "load_cloud", "map_path", "metrics",
+    "patterns", "plan_wound", "plan_wounds", "project_vertical", "save_cloud", "snap", "surfaces", "walk",
+]
 
 
 def __getattr__(name):  # lazy: the wound planner pulls in more than the core needs

@@ -7,7 +7,7 @@ import pytest
 
 from jaxplan.cloud import PointCloud
 from jaxplan.errors import JaxplanError
-from jaxplan.io import LOAD_EXTENSIONS, SAVE_EXTENSIONS, load_cloud, save_cloud
+from jaxplan.io import LOAD_EXTENSIONS, load_cloud, save_cloud
 
 WOUNDS = Path("/work/shared/data/wounds")
 
@@ -170,8 +170,6 @@ def test_garbage_files(tmp_path, ext):
 
 
 def test_empty_point_files(tmp_path, cloud):
-    import open3d as o3d
-
     f = tmp_path / "empty.pcd"
     f.write_text("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 0\nHEIGHT 1\n"
                  "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 0\nDATA ascii\n")

@@ -6,8 +6,6 @@ import math
 import numpy as np
 import pytest
 
-from jaxplan import surfaces
-from jaxplan.cloud import PointCloud
 from jaxplan.errors import JaxplanError
 from jaxplan.surfaces import (
     SURFACES,
