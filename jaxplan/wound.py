@@ -1118,15 +1118,15 @@ def _step_batch(index, P, D, N, prev, has_prev, turn, stp):
         _STEP_FN[cap] = fn
     b = len(P)
     o = index.origin
-    f32 = lambda a: jnp.asarray(a, jnp.float32)
-    args = [np.asarray(P) - o, np.asarray(D), np.asarray(N), np.asarray(prev) - o]
+    f32 = lambda a: np.asarray(a, np.float32)
+    args = [f32(np.asarray(P) - o), f32(D), f32(N), f32(np.asarray(prev) - o), np.asarray(has_prev, bool),
+            f32(turn), f32(stp)]
+    chunks = _row_chunks(b)
     calls = []
-    for s, e, bp in _row_chunks(b):
-        # padding rows repeat the chunk's first row (a real step: no NaNs, no extra work paths)
-        sel = np.r_[np.arange(s, e), np.full(bp - (e - s), s)]
-        calls.append(fn(index.grid, *(f32(a[sel]) for a in args), jnp.asarray(np.asarray(has_prev)[sel]),
-                        f32(np.asarray(turn)[sel]), f32(np.asarray(stp)[sel])))
-    take = lambda k: np.concatenate([np.asarray(c[k])[:e - s] for c, (s, e, _) in zip(calls, _row_chunks(b))])
+    for s, e, bp in chunks:
+        sel = np.r_[np.arange(s, e), np.full(bp - (e - s), s)]  # padding repeats a real row, then is dropped
+        calls.append(fn(index.grid, *(jnp.asarray(a[sel]) for a in args)))
+    take = lambda k: np.concatenate([np.asarray(c[k])[:e - s] for c, (s, e, _) in zip(calls, chunks)])
     x = take(0).astype(np.float64) + o
     nx = take(1).astype(np.float64)
     nx /= np.maximum(np.linalg.norm(nx, axis=1, keepdims=True), 1e-30)
