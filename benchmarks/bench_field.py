@@ -21,13 +21,14 @@ and max over the raster, µm).
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _report  # noqa: E402
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "wounds"
 
@@ -51,12 +52,9 @@ def _time(fn, repeat=3):
 
 
 def run(sizes):
-    import jax
-
     from jaxplan import wound as W
     from jaxplan.io import load_cloud
 
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     import bench_wounds
 
     cases = []
@@ -76,14 +74,12 @@ def run(sizes):
         rows.append(dict(name=name, n=len(ws), shape=shape, sweep=ts / len(ws) * 1e3, heat=th / len(ws) * 1e3,
                          med=np.median(d) * 1e3, p95=np.percentile(d, 95) * 1e3, max=d.max() * 1e3))
         print(rows[-1], flush=True)
-    dev = jax.devices()[0]
-    head = (f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
-            f"JAX {jax.__version__} on {dev.platform}; best of 3 warm calls (heat on >16 wounds: 1)")
-    lines = [head, "", "| case | largest raster | sweep ms/wound | heat ms/wound | heat / sweep | "
-             "difference median / p95 / max µm |", "|---|---|---:|---:|---:|---|"]
-    for r in rows:
-        lines.append(f"| {r['name']} | {r['shape']} | {r['sweep']:.1f} | {r['heat']:.1f} | {r['heat'] / r['sweep']:.1f}x "
-                     f"| {r['med']:.1f} / {r['p95']:.1f} / {r['max']:.0f} |")
+    head = f"{_report.machine()}; best of 3 warm calls (heat on >16 wounds: 1)"
+    lines = [head, ""] + _report.table(
+        ["case", "largest raster", "sweep ms/wound", "heat ms/wound", "heat / sweep",
+         "difference median / p95 / max µm"], "llrrrl",
+        [[r["name"], r["shape"], f"{r['sweep']:.1f}", f"{r['heat']:.1f}", f"{r['heat'] / r['sweep']:.1f}x",
+          f"{r['med']:.1f} / {r['p95']:.1f} / {r['max']:.0f}"] for r in rows])
     return "\n".join(lines)
 
 
@@ -92,12 +88,7 @@ def main():
     ap.add_argument("--sizes", default="1,16,256")
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
-    text = run([int(s) for s in a.sizes.split(",")])
-    print(text)
-    if a.out:
-        from jaxplan._atomic import write_text
-
-        write_text(a.out, text + "\n")
+    _report.publish(run([int(s) for s in a.sizes.split(",")]), a.out)
 
 
 if __name__ == "__main__":

@@ -32,7 +32,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -41,12 +40,13 @@ from pathlib import Path
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import _report  # noqa: E402
 SIZES = (8, 64, 512, 4096)
 
 
 def _capture(n, loop=True):
     """Plan ``n`` bowls as a batch and one by one; return the batch's step rows and per-call row counts."""
-    sys.path.insert(0, str(HERE))
     import bench_wounds
 
     from jaxplan import wound as W
@@ -108,7 +108,6 @@ def _run_child(n, cpu=None):
 
 def _throughput(n, n_loop):
     """Waypoints/s of the batch and of the loop at STEP_MIN_ROWS 64 (default) and 8, side by side."""
-    sys.path.insert(0, str(HERE))
     import bench_wounds
 
     from jaxplan import wound as W
@@ -135,8 +134,6 @@ def _throughput(n, n_loop):
 
 
 def run(n, n_loop):
-    import jax
-
     from jaxplan import wound as W
 
     _, _, batch, loop = _capture(n)
@@ -144,23 +141,20 @@ def run(n, n_loop):
     cores = sorted(os.sched_getaffinity(0))
     t_all = _run_child(n)
     t_one = _run_child(n, cores[0]) if len(cores) > 1 else t_all
-    dev = jax.devices()[0]
     lines = [
-        f"machine: {platform.processor() or platform.machine()}, {len(cores)} CPU cores, JAX {jax.__version__} "
-        f"on {dev.platform}; {n} benchmark bowls (width 0.5 mm), rows padded by `wound._row_bucket` "
+        f"{_report.machine()}; {n} benchmark bowls (width 0.5 mm), rows padded by `wound._row_bucket` "
         f"(calls of at most {W.STEP_CHUNK_ROWS} rows, each a power of two of at least {W.STEP_MIN_ROWS})",
         "",
-        "| planning | calls per wound | step rows per wound | padded rows per wound |",
-        "|---|---:|---:|---:|",
-        f"| batch of {n} | {len(batch) / n:.2f} | {sum(batch) / n:.1f} | {pad(batch) / n:.1f} |",
-        f"| loop, one wound per call | {len(loop) / n:.2f} | {sum(loop) / n:.1f} | {pad(loop) / n:.1f} |",
+        *_report.table(["planning", "calls per wound", "step rows per wound", "padded rows per wound"], "lrrr",
+                       [[f"batch of {n}", f"{len(batch) / n:.2f}", f"{sum(batch) / n:.1f}", f"{pad(batch) / n:.1f}"],
+                        ["loop, one wound per call", f"{len(loop) / n:.2f}", f"{sum(loop) / n:.1f}",
+                         f"{pad(loop) / n:.1f}"]]),
         "",
-        f"| rows per call | ms per call, {len(cores)} cores | µs per row, {len(cores)} cores | ms per call, 1 core "
-        "| µs per row, 1 core |",
-        "|---:|---:|---:|---:|---:|",
+        *_report.table(["rows per call", f"ms per call, {len(cores)} cores", f"µs per row, {len(cores)} cores",
+                        "ms per call, 1 core", "µs per row, 1 core"], "rrrrr",
+                       [[f"{b}", f"{t_all[b]:.2f}", f"{t_all[b] / b * 1e3:.1f}", f"{t_one[b]:.2f}",
+                         f"{t_one[b] / b * 1e3:.1f}"] for b in SIZES]),
     ]
-    for b in SIZES:
-        lines.append(f"| {b} | {t_all[b]:.2f} | {t_all[b] / b * 1e3:.1f} | {t_one[b]:.2f} | {t_one[b] / b * 1e3:.1f} |")
     best = min(t_all[b] / b for b in SIZES)
     small = t_one[SIZES[0]] / SIZES[0]
     lines += [
@@ -169,14 +163,11 @@ def run(n, n_loop):
         f"loop ≈ {pad(loop) / n * small:.1f} ms (its padded rows at the {SIZES[0]}-row rate on one core). "
         f"Per row, the best rate is {small / best:.1f}x the {SIZES[0]}-row rate on one core: the most that "
         "batching can gain on the kernel over a loop that pads nothing.",
-        "",
-        "| planning (side by side, one process) | waypoints/s | / loop at the default |",
-        "|---|---:|---:|",
     ]
     rates = _throughput(n, n_loop)
     ref = rates[f"loop over {n_loop}, STEP_MIN_ROWS {W.STEP_MIN_ROWS}"]
-    for k, v in rates.items():
-        lines.append(f"| {k} | {v:.0f} | {v / ref:.2f}x |")
+    lines += [""] + _report.table(["planning (side by side, one process)", "waypoints/s", "/ loop at the default"],
+                                  "lrr", [[k, f"{v:.0f}", f"{v / ref:.2f}x"] for k, v in rates.items()])
     return "\n".join(lines)
 
 
@@ -193,12 +184,7 @@ def main():
     if a.child:
         _child(a.wounds)
         return
-    text = run(a.wounds, a.loop)
-    print(text)
-    if a.out:
-        from jaxplan._atomic import write_text
-
-        write_text(a.out, text + "\n")
+    _report.publish(run(a.wounds, a.loop), a.out)
 
 
 if __name__ == "__main__":

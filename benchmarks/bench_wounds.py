@@ -21,10 +21,9 @@ planning. Prints a markdown table and writes it to ``--out`` if given.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 
+import _report
 import numpy as np
 
 
@@ -52,8 +51,6 @@ def make_wounds(n, seed=0, density=12.0):
 
 
 def run(sizes, loop_sample, width):
-    import jax
-
     from jaxplan.wound import plan_wounds
 
     rows = []
@@ -78,14 +75,12 @@ def run(sizes, loop_sample, width):
         rows.append(dict(n=n, waypoints=wp, batch_s=tb, batch_wps=wp / tb, loop_n=len(sample), loop_s=tl,
                          loop_wps=wl / tl, speedup=(wp / tb) / (wl / tl)))
         print(rows[-1], flush=True)
-    dev = jax.devices()[0]
-    head = (f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores, "
-            f"JAX {jax.__version__} on {dev.platform}:{dev.device_kind}; width {width} mm")
-    lines = [head, "", "| wounds | waypoints | batch s | batch waypoints/s | loop (wounds timed) | loop s | "
-             "loop waypoints/s | batch / loop |", "|---:|---:|---:|---:|---:|---:|---:|---:|"]
-    for r in rows:
-        lines.append(f"| {r['n']} | {r['waypoints']} | {r['batch_s']:.2f} | {r['batch_wps']:.0f} | {r['loop_n']} | "
-                     f"{r['loop_s']:.2f} | {r['loop_wps']:.0f} | {r['speedup']:.1f}x |")
+    head = f"{_report.machine()}; width {width} mm"
+    lines = [head, ""] + _report.table(
+        ["wounds", "waypoints", "batch s", "batch waypoints/s", "loop (wounds timed)", "loop s", "loop waypoints/s",
+         "batch / loop"], "rrrrrrrr",
+        [[f"{r['n']}", f"{r['waypoints']}", f"{r['batch_s']:.2f}", f"{r['batch_wps']:.0f}", f"{r['loop_n']}",
+          f"{r['loop_s']:.2f}", f"{r['loop_wps']:.0f}", f"{r['speedup']:.1f}x"] for r in rows])
     return "\n".join(lines)
 
 
@@ -96,12 +91,7 @@ def main():
     ap.add_argument("--width", type=float, default=0.5)
     ap.add_argument("--out", default=None)
     a = ap.parse_args()
-    text = run([int(s) for s in a.sizes.split(",")], a.loop_sample, a.width)
-    print(text)
-    if a.out:
-        from jaxplan._atomic import write_text
-
-        write_text(a.out, text + "\n")
+    _report.publish(run([int(s) for s in a.sizes.split(",")], a.loop_sample, a.width), a.out)
 
 
 if __name__ == "__main__":
