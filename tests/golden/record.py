@@ -41,7 +41,7 @@ def _mapping_cases():
             yield f"map/{name}/{method}", path.points, None, None, {k: path.metrics.get(k) for k in MAP_KEYS}
 
 
-def _wound_cases():
+def _wound_cases(scans_too: bool = True):
     from jaxplan import wound as W
     from jaxplan.io import load_cloud
     from jaxplan.murine import murine_back
@@ -49,7 +49,7 @@ def _wound_cases():
     cloud, _ = murine_back(density=6.0, noise=0.02, seed=0)
     scans = [("murine", cloud)]
     for name in ("arm-phantom-2-wounds", "skin-phantom-6-wounds"):
-        if (DATA / f"{name}.pcd").exists():
+        if scans_too and (DATA / f"{name}.pcd").exists():
             scans.append((name, load_cloud(DATA / f"{name}.pcd")))
     for tag, c in scans:
         for plan in W.plan_wound(c, width=0.5, progress=False):
@@ -58,9 +58,10 @@ def _wound_cases():
                    {key: plan.metrics.get(key) for key in WOUND_KEYS})
 
 
-def collect() -> tuple[dict, dict]:
+def collect(scans_too: bool = True) -> tuple[dict, dict]:
+    """Run every case (``scans_too=False``: without the two real scans); returns (arrays, metrics)."""
     arrays, meta = {}, {}
-    for cases in (_mapping_cases(), _wound_cases()):
+    for cases in (_mapping_cases(), _wound_cases(scans_too)):
         for key, pts, pas, stroke, metrics in cases:
             arrays[key + "/points"] = np.asarray(pts, np.float32)
             if pas is not None:
@@ -71,10 +72,13 @@ def collect() -> tuple[dict, dict]:
 
 
 def compare(arrays: dict, meta: dict, gold_arrays, gold_meta: dict, atol_mm: float = 1e-3,
-            rtol: float = 1e-3) -> list[str]:
-    """The differences between a run and the record, as lines (empty: the same within noise)."""
+            rtol: float = 1e-3, only=None) -> list[str]:
+    """The differences between a run and the record, as lines (empty: the same within noise).
+
+    ``only``: a predicate on case keys (the cases that were run); the others are not compared.
+    """
     bad = []
-    for key in sorted(set(gold_meta) | set(meta)):
+    for key in sorted(k for k in set(gold_meta) | set(meta) if only is None or only(k)):
         if key not in meta or key not in gold_meta:
             bad.append(f"{key}: case {'missing' if key not in meta else 'new'}")
             continue
