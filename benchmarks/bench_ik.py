@@ -27,7 +27,7 @@ from jaxplan.robot.arm import load_arm
 from jaxplan.robot.check import check_path
 from jaxplan.robot.ik import solve_ik, solve_path
 from jaxplan.robot.orientation import nozzle_directions
-from jaxplan.robot.path_io import make_path
+from jaxplan.toolpath import make_toolpath as make_path
 from jaxplan.robot.placement import default_placement, place_path
 from jaxplan.robot.tcp import default_tcp
 
@@ -61,7 +61,7 @@ def main():
           f"{torch.get_num_threads()} threads, N = {len(pb)} waypoints")
     solve_ik(arm, tcp, pb.points[:64], D[:64], np.radians([0, 40, 0, -85, 0, 55, 0]), max_iter=5)  # warm-up
     t = time.perf_counter()
-    pik = solve_path(arm, tcp, pb.points, D, math.radians(10), passes=pb.passes, normals=pb.normals)
+    pik = solve_path(arm, tcp, pb.points, D, math.radians(10), stroke=pb.stroke, normals=pb.normals)
     dt = time.perf_counter() - t
     r = pik.result
     print(f"solve_path: {dt:.2f} s, converged {r.converged.mean():.4f}, max position error "

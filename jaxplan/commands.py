@@ -83,7 +83,7 @@ def _check_out(path: str, suffix: str, flag: str) -> FsPath:
 def cmd_map(args) -> int:
     from . import figures, pathio, planner
 
-    out = _check_out(args.out, ".csv", "--out")
+    out = _check_out(args.out, ".ply" if args.out.lower().endswith(".ply") else ".csv", "--out")  # PLY or CSV
     plot = _check_out(args.plot, ".png", "--plot") if args.plot else None
     t0 = time.perf_counter()
     cloud = load_cloud_arg(args.cloud, args.density)

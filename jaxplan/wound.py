@@ -2119,10 +2119,12 @@ def plan_projection(
 
 # ====================================================================== output
 def write_outputs(plans: list[WoundPlan], out_dir, figures: bool = True, extra: dict | None = None) -> dict:
-    """Write DIR/wound_k.csv, wound_k.json, wound_k.png and summary.json; returns the summary."""
+    """Write DIR/wound_k.csv, wound_k.ply (the tool path), wound_k.json, wound_k.png and summary.json;
+    returns the summary."""
     from pathlib import Path
 
-    from ._atomic import write_json, write_text
+    from ._atomic import write_json
+    from .toolpath import from_wound_plan, write_toolpath, write_toolpath_ply
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -2131,11 +2133,10 @@ def write_outputs(plans: list[WoundPlan], out_dir, figures: bool = True, extra: 
         k = plan.wound.index
         m = dict(plan.metrics)
         if plan.skipped is None:
-            lines = ["x,y,z,nx,ny,nz,pass,stroke"]
-            for p, n, a, s in zip(plan.points, plan.normals, plan.pass_id, plan.stroke):
-                lines.append(f"{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},{n[0]:.6f},{n[1]:.6f},{n[2]:.6f},{int(a)},{int(s)}")
-            write_text(out / f"wound_{k}.csv", "\n".join(lines) + "\n")
-            m["csv"] = f"wound_{k}.csv"
+            tp = from_wound_plan(plan)  # the one tool-path record: CSV + PLY (jaxplan.toolpath)
+            write_toolpath(out / f"wound_{k}.csv", tp, json_sidecar=False)
+            write_toolpath_ply(out / f"wound_{k}.ply", tp)
+            m.update(csv=f"wound_{k}.csv", ply=f"wound_{k}.ply", toolpath=tp.header())
             if figures:
                 from .wound_figures import plot_wound
 

@@ -32,10 +32,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
+from jaxplan.toolpath import ToolPath
+
 from .arm import Arm
 from .ik import PathIK, _t, joint_margin, solve_ik, solve_path, tcp_pose_and_jacobian
 from .orientation import angle_deg, nozzle_directions, tangents
-from .path_io import ToolPath
+from .trajectory import joint_jumps
+from .config import DEFAULT
 
 #: A joint this close to a limit (degrees) counts as "at the limit".
 AT_LIMIT_DEG = 0.5
@@ -154,8 +157,9 @@ def _r(v, nd=3) -> float:
     return round(v, nd) if math.isfinite(v) else (1e308 if v > 0 else -1e308)
 
 
-def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = 10.0, pos_tol_mm: float = 0.1,
-               jump_bound_deg: float = 10.0, smooth_mm: float = 3.0, q_seed=None, max_iter: int = 100,
+def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = DEFAULT.cone_deg,
+               pos_tol_mm: float = DEFAULT.pos_tol_mm, jump_bound_deg: float = DEFAULT.jump_bound_deg,
+               smooth_mm: float = DEFAULT.smooth_mm, q_seed=None, max_iter: int = 100,
                directions=None) -> CheckResult:
     """Plan nozzle directions, solve the IK for every waypoint, and judge each one.
 
@@ -165,7 +169,8 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = 1
       cone_deg: tolerance half-angle theta_t around the negative normal, degrees.
       pos_tol_mm: largest TCP position error that still counts as reached, mm.
       jump_bound_deg: largest joint change between consecutive waypoints of a
-        pass before it counts as a jump (configuration flip), degrees.
+        stroke before it counts as a jump (configuration flip), degrees
+        (:func:`~jaxplan.robot.trajectory.joint_jumps`).
       smooth_mm: orientation smoothing length (:func:`nozzle_directions`).
       q_seed: starting posture (rad); default: found by random restarts.
       directions: planned nozzle directions, default from :func:`nozzle_directions`.
@@ -173,7 +178,7 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = 1
     D = nozzle_directions(path, cone_deg, smooth_mm) if directions is None else directions
     cone = math.radians(cone_deg)
     pik = solve_path(arm, tcp_mm, path.points, D, cone, q_seed=q_seed, jump_bound_deg=jump_bound_deg,
-                     passes=path.passes, max_iter=max_iter, pos_tol_mm=min(0.05, pos_tol_mm / 2),
+                     stroke=path.stroke, max_iter=max_iter, pos_tol_mm=min(0.05, pos_tol_mm / 2),
                      normals=path.normals)
     res = pik.result
     z = res.tcp[:, :3, 2]
@@ -237,15 +242,13 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = 1
             details.append(f"orientation_outside_cone: nozzle at {nozzle[i]:.1f} deg from the normal "
                            f"(cone {cone_deg:g} deg)")
     tang = np.zeros(len(path))
-    for sl in path.pass_slices():
+    for sl in path.stroke_slices():
         t = tangents(path.points[sl])
         has = np.linalg.norm(t, axis=1) > 0.5
         a = np.where(has, angle_deg(z[sl], t), 90.0)
         a = np.where(a > 90.0, 180.0 - a, a)
         tang[sl] = a
-    step = np.r_[0.0, np.degrees(np.abs(np.diff(res.q, axis=0)).max(axis=1))] if len(path) > 1 else np.zeros(1)
-    same = np.r_[False, np.diff(path.passes) == 0]
-    jumps = (step > jump_bound_deg) & same
+    step, jumps = joint_jumps(res.q, path.stroke, jump_bound_deg)
     settings = {"cone_deg": cone_deg, "position_tolerance_mm": pos_tol_mm, "jump_bound_deg": jump_bound_deg,
                 "orientation_smoothing_mm": smooth_mm, "reach_radius_mm": round(radius, 2),
                 "shoulder_mm": [round(float(v), 3) for v in centre]}

@@ -8,6 +8,7 @@ it refuses), 2 (via :class:`JaxplanError`) for bad input.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -15,6 +16,9 @@ from pathlib import Path
 import numpy as np
 
 from jaxplan.errors import JaxplanError
+from jaxplan.toolpath import read_toolpath
+
+from .config import DEFAULT, RobotConfig, option_help
 
 
 class UnreachableError(JaxplanError):
@@ -23,8 +27,22 @@ class UnreachableError(JaxplanError):
     exit_code = 3
 
 
+def _opt(p: argparse.ArgumentParser, flag: str, name: str, **kw) -> None:
+    """An option whose default and help come from :class:`RobotConfig` field ``name`` (dest ``name``)."""
+    f = {f.name: f for f in dataclasses.fields(RobotConfig)}[name]
+    kw.setdefault("type", int if f.type in ("int", int) else float)
+    p.add_argument(flag, dest=name, default=getattr(DEFAULT, name), help=option_help(name), **kw)
+
+
+def config_from_args(args) -> RobotConfig:
+    """The :class:`RobotConfig` of the parsed options (fields without an option keep their default)."""
+    names = {f.name for f in dataclasses.fields(RobotConfig)}
+    return RobotConfig(**{k: v for k, v in vars(args).items() if k in names})
+
+
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("path", help="toolpath CSV: header x,y,z,nx,ny,nz[,pass], mm, normals away from the tissue")
+    p.add_argument("path", help="tool path: a wound or mapping CSV as written (x,y,z,nx,ny,nz[,layer][,pass]"
+                   "[,stroke], mm, normals away from the tissue) or its PLY")
     p.add_argument("--urdf", help="arm URDF (default: the shipped KUKA LBR iiwa 14 R820)")
     p.add_argument("--ee-link", help="flange / end-effector link of the URDF (default: its unique deepest leaf)")
     p.add_argument("--tcp", help="TCP calibration file: 4x4 matrix, JSON {xyz, rpy} or 'x y z roll pitch yaw' "
@@ -33,13 +51,10 @@ def _common(p: argparse.ArgumentParser) -> None:
                    "into the robot base frame, mm; default: centroid at the working point, mean normal up")
     p.add_argument("--working-point", metavar="X,Y,Z", help="base-frame point (mm) the default placement puts "
                    "the path centroid at (default 600,0,200)")
-    p.add_argument("--cone-deg", type=float, default=10.0, help="nozzle tolerance cone half-angle theta_t, "
-                   "degrees around the negative normal (default 10)")
-    p.add_argument("--tol-mm", type=float, default=0.1, help="TCP position tolerance, mm (default 0.1)")
-    p.add_argument("--jump-deg", type=float, default=10.0, help="largest joint change between consecutive "
-                   "waypoints of a pass before it counts as a configuration flip, deg (default 10)")
-    p.add_argument("--smooth-mm", type=float, default=3.0, help="nozzle-orientation smoothing length along "
-                   "the path, mm (default 3)")
+    _opt(p, "--cone-deg", "cone_deg")
+    _opt(p, "--tol-mm", "pos_tol_mm")
+    _opt(p, "--jump-deg", "jump_bound_deg")
+    _opt(p, "--smooth-mm", "smooth_mm")
     p.add_argument("--cloud", help="optional point cloud (PLY/PCD/XYZ, or CSV with x,y,z first) in path "
                    "coordinates, drawn under the arm in the figure")
     p.add_argument("--figure", help="write the arm figure (joint angles over time, arm in 3-D) to this PNG/PDF/SVG")
@@ -69,14 +84,14 @@ def add_parser(subparsers) -> None:
     e.add_argument("--joints-csv", help="joint trajectory CSV t,q1..q7,reachable (radians)")
     e.add_argument("--gcode", help="6-axis G-code (G1 X Y Z A B C F E)")
     e.add_argument("--json", help="export report JSON (check summary, print time, continuity)")
-    e.add_argument("--speed", type=float, default=5.0, help="TCP printing speed, mm/s (default 5)")
-    e.add_argument("--travel-speed", type=float, default=None, help="speed between passes, mm/s (default: --speed)")
-    e.add_argument("--spacing", type=float, default=1.0, help="uniform waypoint spacing, mm (default 1)")
-    e.add_argument("--filament-diameter", type=float, default=0.41,
-                   help="extruded filament diameter, mm (default 0.41: inner diameter of a 22G Ruhr needle)")
-    e.add_argument("--flow", type=float, default=1.0, help="flow multiplier on the extrusion (default 1)")
-    e.add_argument("--syringe-diameter", type=float, default=None,
-                   help="syringe inner diameter, mm: E becomes plunger travel (mm) instead of volume (mm^3)")
+    _opt(e, "--speed", "speed_mm_s")
+    _opt(e, "--travel-speed", "travel_speed_mm_s")
+    _opt(e, "--spacing", "spacing_mm")
+    _opt(e, "--corner-deg", "corner_deg")
+    _opt(e, "--clearance", "travel_clearance_mm")
+    _opt(e, "--filament-diameter", "filament_diameter_mm")
+    _opt(e, "--flow", "flow")
+    _opt(e, "--syringe-diameter", "syringe_diameter_mm")
     e.add_argument("--allow-unreachable", action="store_true",
                    help="export anyway: unreachable waypoints are marked (reachable=0) and skipped in the G-code")
     e.add_argument("--allow-jumps", action="store_true", help="export even if the joints jump (configuration flip)")
@@ -88,9 +103,8 @@ def add_parser(subparsers) -> None:
     _common(pl)
     pl.add_argument("--out", required=True, help="write the optimised placement here (JSON {\"matrix\": ...}, mm)")
     pl.add_argument("--json", help="write the final check report (plus optimiser history) here")
-    pl.add_argument("--steps", type=int, default=200, help="Adam steps at most (default 200)")
-    pl.add_argument("--margin-deg", type=float, default=5.0,
-                    help="joint-limit margin to aim for, deg; success needs half of it (default 5)")
+    _opt(pl, "--steps", "place_steps", type=int)
+    _opt(pl, "--margin-deg", "margin_deg")
     pl.set_defaults(func=cmd_place)
 
 
@@ -102,34 +116,28 @@ def _positive(name, v, allow_zero=False):
 
 
 def _setup(args):
+    """Validate the common options; returns ``(config, Setup)`` (arm, TCP, placement, path)."""
+    from .api import setup
     from .arm import load_arm
-    from .path_io import read_path_csv
-    from .placement import default_placement, load_placement, place_path
-    from .tcp import load_tcp
 
-    _positive("--cone-deg", args.cone_deg, allow_zero=True)
-    if args.cone_deg >= 90:
-        raise JaxplanError(f"--cone-deg must be below 90 degrees, got {args.cone_deg}")
-    _positive("--tol-mm", args.tol_mm)
-    _positive("--jump-deg", args.jump_deg)
-    _positive("--smooth-mm", args.smooth_mm, allow_zero=True)
-    path = read_path_csv(args.path)
+    cfg = config_from_args(args)
+    _positive("--cone-deg", cfg.cone_deg, allow_zero=True)
+    if cfg.cone_deg >= 90:
+        raise JaxplanError(f"--cone-deg must be below 90 degrees, got {cfg.cone_deg}")
+    _positive("--tol-mm", cfg.pos_tol_mm)
+    _positive("--jump-deg", cfg.jump_bound_deg)
+    _positive("--smooth-mm", cfg.smooth_mm, allow_zero=True)
+    wp = None
+    if args.working_point and not args.placement:
+        try:
+            wp = [float(v) for v in args.working_point.split(",")]
+        except ValueError:
+            wp = []
+        if len(wp) != 3 or not all(math.isfinite(v) for v in wp):
+            raise JaxplanError(f"--working-point must be X,Y,Z in mm, got {args.working_point!r}")
+    path = read_toolpath(args.path)
     arm = load_arm(args.urdf, args.ee_link)
-    tcp = load_tcp(args.tcp)
-    if args.placement:
-        placement = load_placement(args.placement)
-    else:
-        kw = {}
-        if args.working_point:
-            try:
-                wp = [float(v) for v in args.working_point.split(",")]
-            except ValueError:
-                wp = []
-            if len(wp) != 3 or not all(math.isfinite(v) for v in wp):
-                raise JaxplanError(f"--working-point must be X,Y,Z in mm, got {args.working_point!r}")
-            kw["working_point_mm"] = wp
-        placement = default_placement(path, **kw)
-    return arm, tcp, path, placement, place_path
+    return cfg, setup(path, arm, args.tcp, args.placement, wp)
 
 
 def _cloud(args, placement):
@@ -183,11 +191,13 @@ def cmd_check(args) -> int:
 
     from .check import check_path
     from .figures import arm_figure
+    from .placement import place_path
 
-    arm, tcp, path, placement, place_path = _setup(args)
-    pb = place_path(path, placement)
-    chk = check_path(arm, tcp, pb, cone_deg=args.cone_deg, pos_tol_mm=args.tol_mm,
-                     jump_bound_deg=args.jump_deg, smooth_mm=args.smooth_mm)
+    cfg, su = _setup(args)
+    arm, tcp, placement = su.arm, su.tcp_mm, su.placement
+    pb = place_path(su.path, placement)
+    chk = check_path(arm, tcp, pb, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
+                     jump_bound_deg=cfg.jump_bound_deg, smooth_mm=cfg.smooth_mm)
     s = chk.summary(worst=args.worst)
     s.update({"arm": arm.name, "urdf": arm.source, "ee_link": arm.ee_link,
               "tcp_mm": tcp.tolist(), "placement": _placement_meta(placement)})
@@ -203,19 +213,20 @@ def cmd_check(args) -> int:
 def cmd_export(args) -> int:
     from jaxplan._atomic import write_json
 
-    from . import export as ex
-    from .check import check_path
+    from .api import export_toolpath
     from .figures import arm_figure
-    from .trajectory import continuity, resample_uniform, timestamps
 
-    _positive("--speed", args.speed)
-    if args.travel_speed is not None:
-        _positive("--travel-speed", args.travel_speed)
-    _positive("--spacing", args.spacing)
-    _positive("--filament-diameter", args.filament_diameter)
-    _positive("--flow", args.flow)
-    if args.syringe_diameter is not None:
-        _positive("--syringe-diameter", args.syringe_diameter)
+    cfg = config_from_args(args)
+    _positive("--speed", cfg.speed_mm_s)
+    if cfg.travel_speed_mm_s is not None:
+        _positive("--travel-speed", cfg.travel_speed_mm_s)
+    _positive("--spacing", cfg.spacing_mm)
+    _positive("--corner-deg", cfg.corner_deg)
+    _positive("--clearance", cfg.travel_clearance_mm, allow_zero=True)
+    _positive("--filament-diameter", cfg.filament_diameter_mm)
+    _positive("--flow", cfg.flow)
+    if cfg.syringe_diameter_mm is not None:
+        _positive("--syringe-diameter", cfg.syringe_diameter_mm)
     outs = {"poses_csv": args.poses_csv, "poses_json": args.poses_json, "joints_csv": args.joints_csv,
             "gcode": args.gcode, "json": args.json, "figure": args.figure}
     if args.out_dir:
@@ -226,13 +237,9 @@ def cmd_export(args) -> int:
     if not any(outs.values()):
         raise JaxplanError("nothing to write: give --out-dir or at least one of --poses-csv, --poses-json, "
                            "--joints-csv, --gcode")
-    arm, tcp, path, placement, place_path = _setup(args)
-    pb = place_path(resample_uniform(path, args.spacing), placement)
-    chk = check_path(arm, tcp, pb, cone_deg=args.cone_deg, pos_tol_mm=args.tol_mm,
-                     jump_bound_deg=args.jump_deg, smooth_mm=args.smooth_mm)
-    travel = args.travel_speed or args.speed
-    t = timestamps(pb, args.speed, travel)
-    cont = continuity(chk.q, t, pb.passes, arm.velocity, args.jump_deg)
+    cfg, su = _setup(args)
+    ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement)
+    arm, pb, chk, t, cont, placement = su.arm, ex.path, ex.check, ex.t, ex.continuity, su.placement
     s = chk.summary(per_waypoint=False)
     bad = np.flatnonzero(~chk.reachable)
     if len(bad) and not args.allow_unreachable:
@@ -242,26 +249,14 @@ def cmd_export(args) -> int:
                                "them marked, or `jaxplan robot place`")
     if len(cont.jumps) and not args.allow_jumps:
         raise UnreachableError(f"joint trajectory jumps by {cont.steps_deg[cont.jumps[0]]:.1f} deg at waypoint "
-                               f"#{cont.jumps[0]} (bound {args.jump_deg:g} deg: a configuration flip); nothing "
-                               "written; use --allow-jumps to export anyway")
-    R = chk.ik.result.tcp[:, :3, :3]
-    meta = {"speed_mm_s": args.speed, "travel_speed_mm_s": travel, "spacing_mm": args.spacing,
-            "print_time_s": round(float(t[-1]), 4), "arm": arm.name, "joint_names": arm.joint_names,
-            "tcp_mm": tcp.tolist(), "placement": _placement_meta(placement)}
-    reasons = chk.reasons
-    if outs["poses_csv"]:
-        ex.write_poses_csv(outs["poses_csv"], t, pb.points, R, pb.passes, chk.reachable)
-    if outs["poses_json"]:
-        ex.write_poses_json(outs["poses_json"], t, pb.points, R, pb.passes, chk.reachable, reasons, meta)
-    if outs["joints_csv"]:
-        ex.write_joints_csv(outs["joints_csv"], t, chk.q, arm.joint_names, chk.reachable)
-    if outs["gcode"]:
-        hdr = [f"arm {arm.name}; placement: {placement.source}", f"speed {args.speed:g} mm/s, spacing "
-               f"{args.spacing:g} mm, print time {t[-1]:.1f} s, {len(pb)} waypoints, {len(bad)} unreachable"]
-        ex.write_gcode(outs["gcode"], pb.points, R, pb.passes, chk.reachable, args.speed, travel,
-                       args.filament_diameter, args.flow, args.syringe_diameter, header=hdr, reasons=reasons)
-    spacing = np.linalg.norm(np.diff(pb.points, axis=0), axis=1)[np.diff(pb.passes) == 0]
-    report = {**s, **meta, "continuity": cont.summary(),
+                               f"#{cont.jumps[0]} (bound {cfg.jump_bound_deg:g} deg: a configuration flip); "
+                               "nothing written; use --allow-jumps to export anyway")
+    hdr = [f"arm {arm.name}; placement: {placement.source}", f"speed {cfg.speed_mm_s:g} mm/s, spacing "
+           f"{cfg.spacing_mm:g} mm, print time {t[-1]:.1f} s, {len(pb)} waypoints, {pb.n_strokes} stroke(s), "
+           f"{len(bad)} unreachable"]
+    ex.write(outs["poses_csv"], outs["poses_json"], outs["joints_csv"], outs["gcode"], header=hdr)
+    spacing = pb.segment_lengths()[pb.printed]
+    report = {**s, **ex.meta, "continuity": cont.summary(),
               "spacing_actual_mm": {"min": round(float(spacing.min()), 6) if len(spacing) else 0.0,
                                     "max": round(float(spacing.max()), 6) if len(spacing) else 0.0},
               "files": {k: v for k, v in outs.items() if v}}
@@ -269,10 +264,10 @@ def cmd_export(args) -> int:
         write_json(outs["json"], report)
     if outs["figure"]:
         arm_figure(outs["figure"], arm, chk.q, t, pb.points, chk.reachable, cloud_points=_cloud(args, placement),
-                   title=f"{arm.name}: {len(pb)} waypoints at {args.speed:g} mm/s, {t[-1]:.1f} s")
+                   title=f"{arm.name}: {len(pb)} waypoints at {cfg.speed_mm_s:g} mm/s, {t[-1]:.1f} s")
     _print_summary(s, placement, arm)
-    print(f"print time {t[-1]:.1f} s at {args.speed:g} mm/s ({len(pb)} waypoints, spacing {args.spacing:g} mm); "
-          f"max joint speed {100 * cont.velocity_ratio.max():.0f} % of its limit")
+    print(f"print time {t[-1]:.1f} s at {cfg.speed_mm_s:g} mm/s ({len(pb)} waypoints in {pb.n_strokes} stroke(s), "
+          f"spacing {cfg.spacing_mm:g} mm); max joint speed {100 * cont.velocity_ratio.max():.0f} % of its limit")
     if len(cont.too_fast):
         print(f"warning: {len(cont.too_fast)} segment(s) need a joint faster than its limit; lower --speed",
               file=sys.stderr)
@@ -289,13 +284,15 @@ def cmd_place(args) -> int:
     from .place import optimise_placement
     from .placement import placement_json
 
-    if args.steps < 0:
-        raise JaxplanError(f"--steps must be >= 0, got {args.steps}")
-    _positive("--margin-deg", args.margin_deg, allow_zero=True)
-    arm, tcp, path, placement, _ = _setup(args)
-    res = optimise_placement(arm, tcp, path, placement, cone_deg=args.cone_deg, pos_tol_mm=args.tol_mm,
-                             margin_deg=args.margin_deg, steps=args.steps, smooth_mm=args.smooth_mm,
-                             jump_bound_deg=args.jump_deg)
+    cfg = config_from_args(args)
+    if cfg.place_steps < 0:
+        raise JaxplanError(f"--steps must be >= 0, got {cfg.place_steps}")
+    _positive("--margin-deg", cfg.margin_deg, allow_zero=True)
+    cfg, su = _setup(args)
+    arm, tcp, path, placement = su.arm, su.tcp_mm, su.path, su.placement
+    res = optimise_placement(arm, tcp, path, placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
+                             margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
+                             jump_bound_deg=cfg.jump_bound_deg)
     s = res.check.summary(per_waypoint=False)
     print(f"optimiser: {res.optimiser} on the placement (translation + rotation about the path centroid), "
           f"{res.steps} step(s), start: {placement.source}")

@@ -12,12 +12,27 @@ G-code flavour (``G1 X Y Z A B C F E``, as used by robotic bioprinters):
 * ``X Y Z``: TCP position, base frame, mm (absolute, ``G90``);
 * ``A B C``: TCP orientation as KUKA-style Euler angles in degrees,
   ``R = Rz(A) Ry(B) Rx(C)`` (A about z, B about the new y, C about the newest x);
-* ``F``: feed rate, mm/min (the TCP speed of the pass; travel speed for ``G0``);
+* ``F``: feed rate, mm/min (the printing speed for ``G1``; the travel speed for ``G0``);
 * ``E``: extrusion for that segment, relative (``M83``): the filament volume
   ``flow * pi/4 * d^2 * segment_length`` in mm^3, or, when a syringe inner
   diameter ``D`` is given, the plunger travel ``volume / (pi/4 * D^2)`` in mm.
-* travel between passes and to/around skipped waypoints: ``G0 X Y Z A B C F``
-  without ``E``.
+* ``G0 X Y Z A B C F`` (no ``E``): only in the blocks below, never between two
+  waypoints of one stroke.
+
+Blocks (what a test can count): every printed segment (the segment into a
+waypoint of the same stroke as its predecessor, :attr:`ToolPath.printed`) is
+one ``G1 ... E`` line, E for that segment's length. Every stroke starts with a
+comment ``; stroke S (layer L, pass P)``. A **travel move** is one block that
+starts with a comment line ``; travel k: stroke A -> B`` followed by exactly
+three ``G0`` lines: lift ``clearance`` mm along the normal above the last
+waypoint of stroke A (its orientation), across to ``clearance`` above the first
+waypoint of B (B's orientation), descend onto it. A path of S strokes, all
+reachable, has exactly S - 1 travel blocks. The program opens with
+``; approach`` (G0 above the first waypoint, G0 onto it) and closes with
+``; retract`` (G0 lift). With ``--allow-unreachable`` a skipped waypoint inside
+a stroke is a ``; SKIPPED`` comment and the nozzle leaves the stroke the same
+way, in a ``; resume`` block (lift, across, descend; no E). The lifted poses are
+not checked by the IK (the clearance is small against the arm's reach).
 """
 
 from __future__ import annotations
@@ -29,6 +44,7 @@ import numpy as np
 
 from jaxplan._atomic import write_json, write_text
 
+from .config import DEFAULT
 from .frames import matrix_to_quaternion, matrix_to_zyx_deg
 
 
@@ -42,24 +58,28 @@ def pose_rows(t, points, R):
     return np.c_[t, points, matrix_to_quaternion(R)]
 
 
-def write_poses_csv(path, t, points, R, passes, reachable) -> None:
-    """CSV ``t,x,y,z,qw,qx,qy,qz,pass,reachable`` (s, mm, unit quaternion w-first, base frame)."""
-    rows = pose_rows(t, points, R)
+def write_poses_csv(path, t, tp, R, reachable) -> None:
+    """CSV ``t,x,y,z,qw,qx,qy,qz,layer,pass,stroke,reachable`` (s, mm, unit quaternion w-first, base
+    frame) of the tool path ``tp`` (base frame)."""
+    rows = pose_rows(t, tp.points, R)
     buf = io.StringIO()
-    buf.write("t,x,y,z,qw,qx,qy,qz,pass,reachable\n")
-    for r, p, ok in zip(rows, passes, reachable):
+    buf.write("t,x,y,z,qw,qx,qy,qz,layer,pass,stroke,reachable\n")
+    for r, la, p, s, ok in zip(rows, tp.layer, tp.pass_id, tp.stroke, reachable):
         buf.write(",".join([_fmt(r[0], 6)] + [_fmt(v, 4) for v in r[1:4]] + [_fmt(v, 8) for v in r[4:8]]
-                           + [str(int(p)), str(int(bool(ok)))]) + "\n")
+                           + [str(int(la)), str(int(p)), str(int(s)), str(int(bool(ok)))]) + "\n")
     write_text(path, buf.getvalue())
 
 
-def write_poses_json(path, t, points, R, passes, reachable, reasons, meta: dict) -> None:
-    """JSON ``{"frame", "units", ..., "poses": [{"t", "position_mm", "quaternion_wxyz", "pass", "reachable"}]}``."""
+def write_poses_json(path, t, tp, R, reachable, reasons, meta: dict) -> None:
+    """JSON ``{"frame", "units", ..., "poses": [{"t", "position_mm", "quaternion_wxyz", "layer", "pass",
+    "stroke", "printed", "reachable"}]}`` (``printed``: the move into the pose extrudes)."""
     quat = matrix_to_quaternion(R)
     poses = []
+    printed = tp.printed
     for i in range(len(t)):
-        d = {"t": round(float(t[i]), 6), "position_mm": [round(float(v), 4) for v in points[i]],
-             "quaternion_wxyz": [round(float(v), 8) for v in quat[i]], "pass": int(passes[i]),
+        d = {"t": round(float(t[i]), 6), "position_mm": [round(float(v), 4) for v in tp.points[i]],
+             "quaternion_wxyz": [round(float(v), 8) for v in quat[i]], "layer": int(tp.layer[i]),
+             "pass": int(tp.pass_id[i]), "stroke": int(tp.stroke[i]), "printed": bool(printed[i]),
              "reachable": bool(reachable[i])}
         if not reachable[i]:
             d["reason"] = reasons[i]
@@ -88,42 +108,65 @@ def extrusion_per_mm(filament_diameter_mm: float, flow: float, syringe_diameter_
     return vol
 
 
-def gcode_text(points, R, passes, reachable, speed_mm_s: float, travel_speed_mm_s: float,
-               filament_diameter_mm: float, flow: float, syringe_diameter_mm: float | None,
+def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, filament_diameter_mm: float,
+               flow: float, syringe_diameter_mm: float | None, clearance_mm: float = DEFAULT.travel_clearance_mm,
                header: list | None = None, reasons=None) -> str:
-    """The G-code program (flavour in the module doc) as a string."""
+    """The G-code program (flavour and blocks in the module doc) as a string.
+
+    Args:
+      path: the :class:`~jaxplan.toolpath.ToolPath` in the robot base frame (mm); its strokes decide
+        what is printed.
+      R: ``(M, 3, 3)`` TCP orientations the IK reached.  reachable: ``(M,)`` bool.
+      clearance_mm: nozzle lift along the normal for a travel move.
+    """
+    P, Nrm = path.points, path.normals
     abc = matrix_to_zyx_deg(R)
     e_per_mm = extrusion_per_mm(filament_diameter_mm, flow, syringe_diameter_mm)
-    f_print = speed_mm_s * 60.0
-    f_travel = travel_speed_mm_s * 60.0
+    f_print = f"F{_fmt(speed_mm_s * 60.0, 1)}"
+    f_travel = f"F{_fmt(travel_speed_mm_s * 60.0, 1)}"
     out = ["; jaxplan robot export: 6-axis G-code (X Y Z mm, A B C deg = Rz(A) Ry(B) Rx(C), F mm/min, E relative)"]
     out += [f"; {h}" for h in (header or [])]
     e_unit = "mm plunger travel" if syringe_diameter_mm else "mm^3 of bioink"
     out += [f"; E = {e_per_mm:.6g} {e_unit} per mm of path (filament d = {filament_diameter_mm:g} mm, "
             f"flow = {flow:g}" + (f", syringe D = {syringe_diameter_mm:g} mm)" if syringe_diameter_mm else ")"),
+            f"; {path.n_strokes} stroke(s): G1 with E inside a stroke only; between strokes one '; travel' "
+            f"block (lift {clearance_mm:g} mm along the normal, G0 across, descend; no E)",
             "G21 ; millimetres", "G90 ; absolute positions", "M83 ; relative extrusion"]
-    total_e = 0.0
-    prev_ok = False
-    for i in range(len(points)):
-        x, y, z = points[i]
+
+    def pose(i, lift=0.0):
+        x, y, z = P[i] + lift * Nrm[i]
         a, b, c = abc[i]
-        pose = f"X{_fmt(x)} Y{_fmt(y)} Z{_fmt(z)} A{_fmt(a)} B{_fmt(b)} C{_fmt(c)}"
+        return f"X{_fmt(x)} Y{_fmt(y)} Z{_fmt(z)} A{_fmt(a)} B{_fmt(b)} C{_fmt(c)}"
+
+    total_e = 0.0
+    last = None  # the last waypoint the nozzle reached
+    n_travel = 0
+    printed = path.printed
+    for i in range(len(P)):
         if not reachable[i]:
             why = reasons[i] if reasons is not None else "unreachable"
-            out.append(f"; SKIPPED waypoint {i} (unreachable: {why}) {pose}")
-            prev_ok = False
+            out.append(f"; SKIPPED waypoint {i} (unreachable: {why}) {pose(i)}")
             continue
-        new_pass = i == 0 or passes[i] != passes[i - 1]
-        if new_pass:
-            out.append(f"; pass {int(passes[i])}")
-        if new_pass or not prev_ok:
-            out.append(f"G0 {pose} F{_fmt(f_travel, 1)}")
-        else:
-            seg = float(np.linalg.norm(points[i] - points[i - 1]))
-            e = seg * e_per_mm
+        new_stroke = not printed[i]
+        if new_stroke:
+            out.append(f"; stroke {int(path.stroke[i])} (layer {int(path.layer[i])}, pass {int(path.pass_id[i])})")
+        if last is None:
+            out += ["; approach", f"G0 {pose(i, clearance_mm)} {f_travel}", f"G0 {pose(i)} {f_travel}"]
+        elif printed[i] and last == i - 1:
+            e = float(np.linalg.norm(P[i] - P[i - 1])) * e_per_mm
             total_e += e
-            out.append(f"G1 {pose} F{_fmt(f_print, 1)} E{e:.5f}")
-        prev_ok = True
+            out.append(f"G1 {pose(i)} {f_print} E{e:.9g}")
+        else:
+            if path.stroke[i] != path.stroke[last]:
+                n_travel += 1
+                out.append(f"; travel {n_travel}: stroke {int(path.stroke[last])} -> {int(path.stroke[i])}")
+            else:
+                out.append(f"; resume after skipped waypoint(s) {last + 1}..{i - 1}")
+            out += [f"G0 {pose(last, clearance_mm)} {f_travel}", f"G0 {pose(i, clearance_mm)} {f_travel}",
+                    f"G0 {pose(i)} {f_travel}"]
+        last = i
+    if last is not None:
+        out += ["; retract", f"G0 {pose(last, clearance_mm)} {f_travel}"]
     out.append(f"; total E = {total_e:.4f} {e_unit}")
     out.append("M2 ; end of program")
     return "\n".join(out) + "\n"

@@ -33,6 +33,8 @@ import numpy as np
 import torch
 
 from .arm import DTYPE, Arm
+from .config import DEFAULT
+from .trajectory import joint_jumps
 
 #: Length that converts a nozzle-axis error (rad) into the position scale (m) of the task.
 ROT_SCALE_M = 0.2
@@ -258,7 +260,8 @@ class PathIK:
 
 
 def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed=None,
-               jump_bound_deg: float = 10.0, passes=None, max_iter: int = 100, pos_tol_mm: float = 0.05,
+               jump_bound_deg: float = DEFAULT.jump_bound_deg, stroke=None, max_iter: int = 100,
+               pos_tol_mm: float = 0.05,
                n_starts: int = 48, seed: int = 0, normals=None) -> PathIK:
     """Solve every waypoint of a path at once, warm-started along the path.
 
@@ -271,13 +274,14 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
        around the negative surface normal (``normals``, unit, pointing away
        from the tissue; default: the cone is taken around ``directions``).
     4. Warm start along the path: a waypoint whose joints jump more than
-       ``jump_bound_deg`` from its predecessor (or failed) is solved again from
+       ``jump_bound_deg`` from its predecessor in the same ``stroke``
+       (:func:`~jaxplan.robot.trajectory.joint_jumps`; default: one stroke) or failed is solved again from
        its predecessor's solution (up to 10 sweeps, each batched).
     """
     T = np.asarray(targets_mm, dtype=np.float64)
     D = np.asarray(directions, dtype=np.float64)
     N = len(T)
-    passes = np.zeros(N, dtype=int) if passes is None else np.asarray(passes)
+    stroke = np.zeros(N, dtype=int) if stroke is None else np.asarray(stroke)
     if q_seed is None:
         c = np.argmin(np.linalg.norm(T - T.mean(0), axis=1))
         q_seed, _ = seed_posture(arm, tcp_mm, T[c], D[c], n_starts=n_starts, seed=seed)
@@ -307,9 +311,8 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
                        max_iter=max_iter, pos_tol_mm=pos_tol_mm)
         take(fail, new, improves(fail, new), relax)
     bound = math.radians(jump_bound_deg)
-    same_pass = np.diff(passes) == 0
     for _ in range(10):
-        jump = np.r_[False, (np.abs(np.diff(res.q, axis=0)).max(axis=1) > bound) & same_pass]
+        jump = joint_jumps(res.q, stroke, jump_bound_deg)[1]
         prev_ok = np.r_[False, res.converged[:-1]]
         redo = np.flatnonzero((jump | ~res.converged) & prev_ok)
         if not len(redo):

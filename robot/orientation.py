@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .path_io import ToolPath
+from jaxplan.toolpath import ToolPath
+
+from .config import DEFAULT
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -84,17 +86,18 @@ def clamp_to_cone(axes: np.ndarray, normals: np.ndarray, max_angle_rad: float) -
     return _unit(out)
 
 
-def nozzle_directions(path: ToolPath, cone_deg: float, smooth_mm: float = 3.0, keep: float = 0.9) -> np.ndarray:
+def nozzle_directions(path: ToolPath, cone_deg: float, smooth_mm: float = DEFAULT.smooth_mm,
+                      keep: float = 0.9) -> np.ndarray:
     """``(N, 3)`` unit nozzle directions (TCP z axis, pointing into the tissue).
 
     Args:
       path: waypoints with unit normals (pointing away from the tissue), mm.
       cone_deg: tolerance half-angle ``theta_t``, degrees (0 = exactly along the normal).
-      smooth_mm: smoothing length along the path (mm).
+      smooth_mm: smoothing length along each stroke (mm).
       keep: fraction of the cone the planned direction may use.
     """
     axes = np.empty_like(path.normals)
-    for sl in path.pass_slices():
+    for sl in path.stroke_slices():
         P, N = path.points[sl], path.normals[sl]
         a = smooth_normals(P, N, smooth_mm) if cone_deg > 0 else N.copy()
         t = tangents(P)

@@ -38,10 +38,12 @@ import numpy as np
 import torch
 
 from .arm import DTYPE, Arm
+from jaxplan.toolpath import ToolPath
+
 from .check import CheckResult, check_path
+from .config import DEFAULT
 from .ik import ROT_SCALE_M, _t, axis_error, solve_ik, solve_path, tcp_pose_and_jacobian
 from .orientation import nozzle_directions
-from .path_io import ToolPath
 from .placement import BASE_BOTTOM_MM, BASE_RADIUS_MM, BASE_TOP_MM, Placement
 
 #: Adam parameter scaling: one unit of the translation / rotation parameters.
@@ -81,7 +83,7 @@ class MarginProblem:
     centre: np.ndarray
     cone_rad: float
     pos_tol_mm: float = 0.05
-    margin_deg: float = 5.0
+    margin_deg: float = DEFAULT.margin_deg
     w_limit: float = 1.0
     w_base: float = 1.0
 
@@ -148,9 +150,10 @@ class PlaceResult:
 
 
 def optimise_placement(arm: Arm, tcp_mm: np.ndarray, path_scan: ToolPath, placement0: Placement,
-                       cone_deg: float = 10.0, pos_tol_mm: float = 0.1, margin_deg: float = 5.0,
-                       steps: int = 200, lr: float = 0.5, check_every: int = 10, smooth_mm: float = 3.0,
-                       jump_bound_deg: float = 10.0) -> PlaceResult:
+                       cone_deg: float = DEFAULT.cone_deg, pos_tol_mm: float = DEFAULT.pos_tol_mm,
+                       margin_deg: float = DEFAULT.margin_deg, steps: int = DEFAULT.place_steps, lr: float = 0.5,
+                       check_every: int = 10, smooth_mm: float = DEFAULT.smooth_mm,
+                       jump_bound_deg: float = DEFAULT.jump_bound_deg) -> PlaceResult:
     """Move the scan placement until every waypoint is reachable (module doc).
 
     Args:
@@ -171,7 +174,7 @@ def optimise_placement(arm: Arm, tcp_mm: np.ndarray, path_scan: ToolPath, placem
     u = torch.zeros(6, dtype=DTYPE, requires_grad=True)
     scale = _t([T_UNIT_MM] * 3 + [R_UNIT_RAD] * 3)
     opt = torch.optim.Adam([u], lr=lr)
-    pik = solve_path(arm, tcp_mm, path0.points, dirs0, cone, passes=path0.passes, normals=path0.normals)
+    pik = solve_path(arm, tcp_mm, path0.points, dirs0, cone, stroke=path0.stroke, normals=path0.normals)
     q = pik.result.q
     seed = pik.seed
     history = []

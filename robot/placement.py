@@ -26,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from jaxplan.errors import JaxplanError
+from jaxplan.toolpath import ToolPath
 
 from .frames import check_rigid, read_matrix_file, rotation_between
-from .path_io import ToolPath
 
 #: Where the default placement puts the path centroid, base frame, mm.
 DEFAULT_WORKING_POINT_MM = (600.0, 0.0, 200.0)

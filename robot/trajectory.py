@@ -1,15 +1,17 @@
 """Uniform-speed trajectories: equal chord spacing, time stamps, joint continuity.
 
 Paper, section 2.5: the path is divided into uniformly spaced points so the
-TCP moves at one constant speed between adjacent points. Here each pass is
-resampled so that consecutive waypoints are exactly ``spacing_mm`` apart in a
+TCP moves at one constant speed between adjacent points. Here each stroke is
+resampled piece by piece (pieces end at pass changes and at corners, which are
+kept) so that consecutive waypoints are exactly ``spacing_mm`` apart in a
 straight line (chord length, what a linear robot move travels), with the
-first and last waypoint of the pass kept: the nominal spacing is adjusted
-slightly (secant iteration) so that a whole number of equal chords spans the
-pass. Normals are interpolated linearly along the polyline and renormalised.
+first and last waypoint of the piece kept: the nominal spacing is adjusted
+slightly (bisection) so that a whole number of equal chords spans the
+piece. Normals are interpolated linearly along the polyline and renormalised.
 
-Timing: within a pass the TCP moves at ``speed_mm_s``; between passes it
-travels (no extrusion) at ``travel_speed_mm_s`` in a straight line.
+Timing: along a stroke the TCP moves at ``speed_mm_s``; between strokes it
+travels (no extrusion) at ``travel_speed_mm_s``: lifted by the clearance
+along the normal, straight across, lowered.
 """
 
 from __future__ import annotations
@@ -21,7 +23,9 @@ import numpy as np
 
 from jaxplan.errors import JaxplanError
 
-from .path_io import ToolPath, make_path
+from jaxplan.toolpath import ToolPath, make_toolpath
+
+from .config import DEFAULT
 
 
 def _march(P: np.ndarray, cum: np.ndarray, ds: float):
@@ -99,37 +103,104 @@ def resample_pass(P: np.ndarray, N: np.ndarray, spacing_mm: float):
     return pts, nrm, ds
 
 
-def resample_uniform(path: ToolPath, spacing_mm: float) -> ToolPath:
-    """Every pass resampled to equal chord spacing close to ``spacing_mm`` (mm)."""
+def _pieces(P: np.ndarray, runs: np.ndarray, corner_deg: float) -> list[tuple[int, int, bool]]:
+    """Pieces ``(first, last, joined)`` of one stroke (inclusive indices) that are resampled alone.
+
+    A piece ends where the ``(layer, pass)`` run changes (``runs[i]`` True: waypoint ``i`` starts a
+    new run; the next piece starts at ``i``, ``joined`` False: the original segment between the two
+    is kept) and at a corner vertex turning by more than ``corner_deg`` (the next piece starts at
+    the corner itself, ``joined`` True).
+    """
+    d = np.diff(P, axis=0)
+    L = np.linalg.norm(d, axis=1)
+    u = d / np.maximum(L, 1e-12)[:, None]
+    cos = np.sum(u[:-1] * u[1:], axis=1)
+    corner = np.r_[False, (cos < math.cos(math.radians(corner_deg))) & (L[:-1] > 1e-9) & (L[1:] > 1e-9), False]
+    out, a, joined = [], 0, False
+    for i in range(1, len(P)):
+        if runs[i]:
+            out.append((a, i - 1, joined))
+            a, joined = i, False
+        elif corner[i]:
+            out.append((a, i, joined))
+            a, joined = i, True
+    out.append((a, len(P) - 1, joined))
+    return out
+
+
+def resample_uniform(path: ToolPath, spacing_mm: float, corner_deg: float = DEFAULT.corner_deg) -> ToolPath:
+    """Every stroke resampled to equal chords close to ``spacing_mm`` (mm), corners kept.
+
+    Each stroke is cut into pieces at the changes of its ``(layer, pass)`` and at vertices turning by
+    more than ``corner_deg`` (:func:`_pieces`); each piece is resampled alone with its first and last
+    waypoint kept, so turns are not cut. Strokes, passes and layers are kept.
+    """
     if not (spacing_mm > 0 and math.isfinite(spacing_mm)):
         raise JaxplanError(f"spacing must be a positive number of mm, got {spacing_mm}")
-    P, N, S = [], [], []
-    for sl in path.pass_slices():
-        p, n, _ = resample_pass(path.points[sl], path.normals[sl], spacing_mm)
-        P.append(p)
-        N.append(n)
-        S.append(np.full(len(p), path.passes[sl][0]))
-    return make_path(np.vstack(P), np.vstack(N), np.concatenate(S))
+    P, N, S, A, Y = [], [], [], [], []
+    for sl in path.stroke_slices():
+        pts, nrm = path.points[sl], path.normals[sl]
+        lay, pas = path.layer[sl], path.pass_id[sl]
+        runs = np.r_[True, (np.diff(lay) != 0) | (np.diff(pas) != 0)]
+        for a, b, joined in _pieces(pts, runs, corner_deg):
+            p, n, _ = resample_pass(pts[a:b + 1], nrm[a:b + 1], spacing_mm)
+            if (joined or (a > 0 and np.linalg.norm(p[0] - pts[a - 1]) < 1e-9)) and len(p) > 1:
+                p, n = p[1:], n[1:]  # the corner (or a repeated waypoint) ends the previous piece already
+            P.append(p)
+            N.append(n)
+            S.append(np.full(len(p), path.stroke[sl][0]))
+            A.append(np.full(len(p), pas[a]))
+            Y.append(np.full(len(p), lay[a]))
+    return make_toolpath(np.vstack(P), np.vstack(N), np.concatenate(A), np.concatenate(S), np.concatenate(Y),
+                         meta=path.meta)
 
 
-def timestamps(path: ToolPath, speed_mm_s: float, travel_speed_mm_s: float | None = None) -> np.ndarray:
-    """Time (s) of every waypoint: constant ``speed_mm_s`` within passes, travel between them."""
+def travel_lengths(path: ToolPath, clearance_mm: float) -> np.ndarray:
+    """``(M,)`` length (mm) the TCP moves into each waypoint: the segment where printed; at a stroke
+    start after the first, the travel move (lift ``clearance_mm`` along the normal, straight across
+    at that height, descend: the G-code's ``; travel`` block); 0 at waypoint 0."""
+    L = path.segment_lengths()
+    for i in path.stroke_starts[1:]:
+        a = path.points[i - 1] + clearance_mm * path.normals[i - 1]
+        b = path.points[i] + clearance_mm * path.normals[i]
+        L[i] = 2 * clearance_mm + float(np.linalg.norm(b - a))
+    return L
+
+
+def timestamps(path: ToolPath, speed_mm_s: float, travel_speed_mm_s: float | None = None,
+               clearance_mm: float = DEFAULT.travel_clearance_mm) -> np.ndarray:
+    """Time (s) of every waypoint: ``speed_mm_s`` along the strokes, ``travel_speed_mm_s`` (default: the
+    same) along the travel moves between strokes (:func:`travel_lengths`)."""
     if not (speed_mm_s > 0 and math.isfinite(speed_mm_s)):
         raise JaxplanError(f"speed must be a positive number of mm/s, got {speed_mm_s}")
     travel = speed_mm_s if travel_speed_mm_s is None else travel_speed_mm_s
     if not (travel > 0 and math.isfinite(travel)):
         raise JaxplanError(f"travel speed must be a positive number of mm/s, got {travel}")
-    d = np.linalg.norm(np.diff(path.points, axis=0), axis=1)
-    same = np.diff(path.passes) == 0
-    dt = np.where(same, d / speed_mm_s, d / travel)
-    return np.r_[0.0, np.cumsum(dt)]
+    d = travel_lengths(path, clearance_mm)
+    dt = np.where(path.printed, d / speed_mm_s, d / travel)
+    return np.cumsum(dt)
 
 
-@dataclass
+def joint_jumps(q: np.ndarray, stroke: np.ndarray, bound_deg: float = DEFAULT.jump_bound_deg):
+    """The one joint-jump detector (IK warm start, check report, export continuity).
+
+    Returns ``(steps_deg, jumps)``: ``(N,)`` largest joint change (deg) from the previous waypoint
+    (0 at the first) and the bool mask of the waypoints where it exceeds ``bound_deg`` **inside a
+    stroke** (a travel move between strokes may reconfigure the arm).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    if len(q) < 2:
+        return np.zeros(len(q)), np.zeros(len(q), bool)
+    steps = np.r_[0.0, np.degrees(np.abs(np.diff(q, axis=0)).max(axis=1))]
+    same = np.r_[False, np.diff(np.asarray(stroke)) == 0]
+    return steps, (steps > bound_deg) & same
+
+
+@dataclass(frozen=True)
 class Continuity:
     """Joint-trajectory continuity. ``steps_deg``: (N,) largest joint change from
     the previous waypoint; ``jumps``: indices where it exceeds the bound within a
-    pass; ``velocity_ratio``: (N,) largest |dq/dt| / joint speed limit;
+    stroke; ``velocity_ratio``: (N,) largest |dq/dt| / joint speed limit;
     ``too_fast``: indices where that ratio exceeds 1."""
 
     steps_deg: np.ndarray
@@ -145,16 +216,15 @@ class Continuity:
                 "too_fast": [int(i) for i in self.too_fast]}
 
 
-def continuity(q: np.ndarray, t: np.ndarray, passes: np.ndarray, velocity_limits: np.ndarray,
-               bound_deg: float = 10.0) -> Continuity:
-    """Check a joint trajectory ``q`` (N, dof, rad) at times ``t`` (s) for jumps and joint speed."""
+def continuity(q: np.ndarray, t: np.ndarray, stroke: np.ndarray, velocity_limits: np.ndarray,
+               bound_deg: float = DEFAULT.jump_bound_deg) -> Continuity:
+    """Check a joint trajectory ``q`` (N, dof, rad) at times ``t`` (s) for jumps inside the strokes
+    (:func:`joint_jumps`) and for joint speed (every move, travel included)."""
+    steps, jump = joint_jumps(q, stroke, bound_deg)
     if len(q) < 2:
         z = np.zeros(len(q))
         return Continuity(z, np.array([], int), z, np.array([], int), bound_deg)
     dq = np.abs(np.diff(q, axis=0))
-    steps = np.r_[0.0, np.degrees(dq.max(axis=1))]
-    same = np.r_[False, np.diff(passes) == 0]
-    jumps = np.flatnonzero((steps > bound_deg) & same)
     dt = np.maximum(np.diff(t), 1e-12)
     ratio = np.r_[0.0, np.max(dq / dt[:, None] / velocity_limits[None, :], axis=1)]
-    return Continuity(steps, jumps, ratio, np.flatnonzero(ratio > 1.0), bound_deg)
+    return Continuity(steps, np.flatnonzero(jump), ratio, np.flatnonzero(ratio > 1.0), bound_deg)

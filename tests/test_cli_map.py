@@ -27,9 +27,9 @@ def test_map_writes_csv_json_and_plot(sphere_file, tmp_path):
                "--stp", "0.7", "--out", str(out), "--plot", str(tmp_path / "z.png")])
     assert rc == 0
     header = out.read_text().splitlines()[0]
-    assert header == "x,y,z,nx,ny,nz"
-    data = np.loadtxt(out, delimiter=",", skiprows=1)
-    assert data.shape[1] == 6 and np.all(np.isfinite(data))
+    assert header == "x,y,z,nx,ny,nz,layer,pass,stroke"  # the one tool-path CSV (jaxplan.toolpath)
+    data = np.loadtxt(out, delimiter=",", skiprows=1)[:, :6]
+    assert np.all(np.isfinite(data))
     r = np.linalg.norm(data[:, :3], axis=1)
     assert np.max(np.abs(r - 10.0)) < 5e-3  # on the sphere
     assert np.allclose(np.linalg.norm(data[:, 3:], axis=1), 1.0, atol=1e-5)

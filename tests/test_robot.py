@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from jaxplan.errors import JaxplanError
+from jaxplan.toolpath import make_toolpath as make_path
 from jaxplan.robot.arm import load_arm
 from jaxplan.robot.check import check_path
 from jaxplan.robot.frames import (check_rigid, matrix_to_quaternion, matrix_to_zyx_deg, quaternion_to_matrix,
                                   rpy_to_matrix, zyx_deg_to_matrix)
 from jaxplan.robot.ik import solve_ik
-from jaxplan.robot.path_io import make_path
 from jaxplan.robot.place import MarginProblem, margin_gradient, optimise_placement
 from jaxplan.robot.placement import Placement, default_placement, place_path
 from jaxplan.robot.tcp import default_tcp, load_tcp
@@ -113,13 +113,13 @@ def test_check_reachable_path_nozzle_in_cone():
 def test_resampled_spacing_constant_and_timing():
     path = cap_zigzag(half=12, line=6, step=1.7)
     rs = resample_uniform(path, 0.8)
-    for sl in rs.pass_slices():
+    for sl in rs.stroke_slices():
         d = np.linalg.norm(np.diff(rs.points[sl], axis=0), axis=1)
         assert np.ptp(d) / d.mean() < 0.01
         assert abs(d.mean() - 0.8) / 0.8 < 0.05
-        np.testing.assert_allclose(rs.points[sl][[0, -1]], path.points[path.passes == rs.passes[sl][0]][[0, -1]])
+        np.testing.assert_allclose(rs.points[sl][[0, -1]], path.points[path.stroke == rs.stroke[sl][0]][[0, -1]])
     t = timestamps(rs, 4.0)
-    same = np.diff(rs.passes) == 0
+    same = np.diff(rs.stroke) == 0
     speed = np.linalg.norm(np.diff(rs.points, axis=0), axis=1)[same] / np.diff(t)[same]
     np.testing.assert_allclose(speed, 4.0, rtol=1e-9)
 

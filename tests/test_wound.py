@@ -199,7 +199,7 @@ def test_cli_writes_outputs(tmp_path):
                 "line_space", "point_space", "time_s"):
         assert key in m
     rows = (out / "wound_1.csv").read_text().splitlines()
-    assert rows[0] == "x,y,z,nx,ny,nz,pass,stroke" and len(rows) == m["n_waypoints"] + 1
+    assert rows[0] == "x,y,z,nx,ny,nz,layer,pass,stroke" and len(rows) == m["n_waypoints"] + 1
     assert (out / "wound_1.png").stat().st_size > 1000
     assert json.loads((out / "summary.json").read_text())["n_wounds"] == 1
     assert main(["wound", str(path), "--labels", "nope", "--out", str(out)]) == 2

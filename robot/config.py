@@ -1,0 +1,63 @@
+"""The robot's settings in one place: :class:`RobotConfig` (units in each field's name and help).
+
+Every default the robot uses (IK checks, orientation smoothing, trajectory, G-code, placement
+optimiser) is a field here; ``jaxplan robot`` builds its options, defaults and help text from these
+fields (:func:`option_help`), and the library functions default to :data:`DEFAULT`. Nothing else in
+``robot/`` repeats the numbers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+
+def _f(default, help_text: str):
+    return field(default=default, metadata={"help": help_text})
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Robot settings (mm, mm/s, degrees). Replace fields with :func:`dataclasses.replace`."""
+
+    cone_deg: float = _f(10.0, "nozzle tolerance cone half-angle theta_t, degrees around the negative normal")
+    pos_tol_mm: float = _f(0.1, "TCP position tolerance, mm")
+    jump_bound_deg: float = _f(10.0, "largest joint change between consecutive waypoints of a stroke before "
+                                     "it counts as a configuration flip, deg")
+    smooth_mm: float = _f(3.0, "nozzle-orientation smoothing length along each stroke, mm")
+    speed_mm_s: float = _f(5.0, "TCP printing speed, mm/s")
+    travel_speed_mm_s: float | None = _f(None, "speed of the travel moves between strokes, mm/s "
+                                               "(default: the printing speed)")
+    spacing_mm: float = _f(1.0, "uniform waypoint spacing along the strokes, mm")
+    corner_deg: float = _f(30.0, "a waypoint where the path turns by more than this is kept by the "
+                                 "resampling (corners are not cut), deg")
+    travel_clearance_mm: float = _f(5.0, "nozzle lift along the surface normal for a travel move between "
+                                         "strokes, mm")
+    filament_diameter_mm: float = _f(0.41, "extruded filament diameter, mm (0.41: inner diameter of a 22G "
+                                           "Ruhr needle)")
+    flow: float = _f(1.0, "flow multiplier on the extrusion")
+    syringe_diameter_mm: float | None = _f(None, "syringe inner diameter, mm: E becomes plunger travel (mm) "
+                                                 "instead of volume (mm^3)")
+    margin_deg: float = _f(5.0, "joint-limit margin the placement optimiser aims for, deg; success needs "
+                                "half of it")
+    place_steps: int = _f(200, "Adam steps of the placement optimiser at most")
+
+    def replace(self, **changes) -> "RobotConfig":
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def travel_speed(self) -> float:
+        """The travel speed in mm/s (the printing speed when not set)."""
+        return self.travel_speed_mm_s or self.speed_mm_s
+
+
+#: The defaults.
+DEFAULT = RobotConfig()
+
+
+def option_help(name: str, config: RobotConfig = DEFAULT) -> str:
+    """``"<help> (default <value>)"`` for field ``name``, as the CLI shows it."""
+    f = {f.name: f for f in dataclasses.fields(RobotConfig)}[name]
+    v = getattr(config, name)
+    shown = f"{v:g}" if isinstance(v, float) else ("none" if v is None else str(v))
+    return f"{f.metadata['help']} (default {shown})"
