@@ -4,8 +4,9 @@
                   [--indentation I] [--width W] [--direction X,Y,Z]
                   [--compare-projection] [--no-figures] --out DIR
 
-writes, per wound k, ``DIR/wound_k.csv`` (x,y,z,nx,ny,nz,pass,stroke in path
-order), ``DIR/wound_k.json`` (area_mm2, coverage, gap_area_mm2,
+writes, per wound k, ``DIR/wound_k.csv`` (the tool path, :mod:`jaxplan.toolpath`:
+x,y,z,nx,ny,nz,layer,pass,stroke in path order), ``DIR/wound_k.ply`` (the same
+path, edges along the printed segments), ``DIR/wound_k.json`` (area_mm2, coverage, gap_area_mm2,
 overfill_area_mm2, n_waypoints, n_passes, line_space, point_space, time_s,
 ...), ``DIR/wound_k.png`` and ``DIR/summary.json``.
 """

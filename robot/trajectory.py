@@ -144,8 +144,10 @@ def resample_uniform(path: ToolPath, spacing_mm: float, corner_deg: float = DEFA
         runs = np.r_[True, (np.diff(lay) != 0) | (np.diff(pas) != 0)]
         for a, b, joined in _pieces(pts, runs, corner_deg):
             p, n, _ = resample_pass(pts[a:b + 1], nrm[a:b + 1], spacing_mm)
-            if (joined or (a > 0 and np.linalg.norm(p[0] - pts[a - 1]) < 1e-9)) and len(p) > 1:
+            if joined or (a > 0 and np.linalg.norm(p[0] - pts[a - 1]) < 1e-9):
                 p, n = p[1:], n[1:]  # the corner (or a repeated waypoint) ends the previous piece already
+            if not len(p):
+                continue
             P.append(p)
             N.append(n)
             S.append(np.full(len(p), path.stroke[sl][0]))

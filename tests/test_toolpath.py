@@ -195,6 +195,8 @@ def test_real_scan_wound_to_gcode():
     assert tp.printed[inside].sum() > 10 and tp.n_strokes >= 3
     rs = resample_uniform(tp, DEFAULT.spacing_mm)
     assert rs.n_strokes == tp.n_strokes
+    seg = rs.segment_lengths()[rs.printed]
+    assert seg.min() > 1e-3 and seg.max() < 1.5 * DEFAULT.spacing_mm  # no repeated waypoint, no long chord
     # pass ends kept: the waypoints on both sides of every pass change are still there
     for i in np.r_[inside, inside - 1]:
         assert np.min(np.linalg.norm(rs.points - tp.points[i], axis=1)) < 1e-9
