@@ -66,6 +66,10 @@ def test_ply_round_trip_edges_only_on_printed_segments(tmp_path):
     assert len(v) == 8 and {"nx", "layer", "pass", "stroke"} <= set(v.dtype.names)
     edges = sorted(zip(e["vertex1"].tolist(), e["vertex2"].tolist()))
     assert edges == [(0, 1), (1, 2), (2, 3), (3, 4), (4, 5), (6, 7)]  # none across the 5 mm travel
+    import open3d as o3d  # a third reader of the same file: the points with normals, the edges as lines
+
+    pc, ls = o3d.io.read_point_cloud(str(f)), o3d.io.read_line_set(str(f))
+    assert len(pc.points) == 8 and pc.has_normals() and len(ls.lines) == 6
     back = read_toolpath(f)
     np.testing.assert_allclose(back.points, tp.points)
     assert back.stroke.tolist() == tp.stroke.tolist() and back.pass_id.tolist() == tp.pass_id.tolist()
