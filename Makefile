@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 	     (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq libusb-1.0-0 >/dev/null)); } || true
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q $(if $(wildcard $(WHEELS)),--find-links $(WHEELS)) -e '.[test]'
+	$(PY) -m pip install -q $(if $(wildcard $(WHEELS)),--find-links $(WHEELS)) -e '.[test,robot]'
 	@touch $(STAMP)
 
 demo: setup

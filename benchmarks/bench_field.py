@@ -30,6 +30,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _report  # noqa: E402
 
+from jaxplan.fill.field import field_height, signed_geodesic_fields  # noqa: E402
+
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "wounds"
 
 
@@ -37,7 +39,7 @@ def _inputs(wounds):
     """The planner's own field height maps (``wound._field_height``), sources on the middle column."""
     from jaxplan import wound as W
 
-    hs, ps = zip(*(W._field_height(w.region) for w in wounds))
+    hs, ps = zip(*(field_height(w.region) for w in wounds))
     return list(hs), list(ps), [h.shape[1] // 2 for h in hs]
 
 
@@ -67,8 +69,8 @@ def run(sizes):
     rows = []
     for name, ws in cases:
         hs, ps, rr = _inputs(ws)
-        ts, a = _time(lambda: W._signed_geodesic_fields(hs, ps, rr, method="sweep"))
-        th, b = _time(lambda: W._signed_geodesic_fields(hs, ps, rr, method="heat"), repeat=1 if len(ws) > 16 else 3)
+        ts, a = _time(lambda: signed_geodesic_fields(hs, ps, rr, method="sweep"))
+        th, b = _time(lambda: signed_geodesic_fields(hs, ps, rr, method="heat"), repeat=1 if len(ws) > 16 else 3)
         d = np.concatenate([np.abs(x - y).ravel() for x, y in zip(a, b)])
         shape = f"{max(h.shape[0] for h in hs)} x {max(h.shape[1] for h in hs)}"
         rows.append(dict(name=name, n=len(ws), shape=shape, sweep=ts / len(ws) * 1e3, heat=th / len(ws) * 1e3,

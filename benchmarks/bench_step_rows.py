@@ -3,9 +3,9 @@
     .venv/bin/python benchmarks/bench_step_rows.py [--wounds 64] [--out benchmarks/results/step_rows.md]
 
 Every conformal step of the wound planner (dot-array walk, pass march) goes
-through ``jaxplan.wound._step_batch``: one jit-compiled, vmapped call of the
+through ``jaxplan.fill.batch.step_batch``: one jit-compiled, vmapped call of the
 planner's step kernel (ROI gather, quadric fit, Eq. (4) solve) for a set of
-rows, padded to ``wound._row_bucket(rows)``. This script
+rows, padded to ``fill.batch.row_bucket(rows)``. This script
 
 1. plans ``--wounds`` benchmark bowls of ``bench_wounds.py`` as one batch
    and one by one, recording every call's row count: real rows and padded
@@ -16,7 +16,7 @@ rows, padded to ``wound._row_bucket(rows)``. This script
 
 3. times, side by side in one process (each after a warm-up), the batch of
    ``--wounds`` bowls and the loop over the first ``--loop`` of them with
-   ``wound.STEP_MIN_ROWS`` at its default (64) and at 8.
+   ``FillConfig.step_min_rows`` at its default (64) and at 8.
 
 What it shows: the time per row at 8 rows is the time per row at 4,096 on one
 core (the kernel has no fixed cost to amortize), and a large call is faster
@@ -50,18 +50,20 @@ def _capture(n, loop=True):
     import bench_wounds
 
     from jaxplan import wound as W
+    from jaxplan.fill import batch as B
+    from jaxplan.fill import passes as PS
 
     pool = bench_wounds.make_wounds(n)
     calls, keep = [], {}
-    orig = W._step_batch
+    orig = B.step_batch
 
     def spy(index, *args):
         calls.append(len(args[0]))
         if len(args[0]) > len(keep.get("rows", ((),))[0]):
-            keep["index"], keep["rows"] = index, args
+            keep["index"], keep["rows"] = index, args[:7]
         return orig(index, *args)
 
-    W._step_batch = spy
+    B.step_batch = PS.step_batch = spy  # a spy on the two callers, not a setting
     try:
         W.plan_wounds(pool, width=0.5, metrics=False, progress=False)
         batch = list(calls)
@@ -70,7 +72,7 @@ def _capture(n, loop=True):
             W.plan_wounds([w], width=0.5, metrics=False, progress=False)
         loop = list(calls)
     finally:
-        W._step_batch = orig
+        B.step_batch = PS.step_batch = orig
     return keep["index"], keep["rows"], batch, loop
 
 
@@ -79,11 +81,11 @@ def _child(n):
     import jax
     import jax.numpy as jnp
 
-    from jaxplan import wound as W
+    from jaxplan.fill import batch as B
 
     index, rows, _, _ = _capture(n, loop=False)
     P, D, N, prev, hp, turn, stp = rows
-    fn = W._STEP_FN[index.cap]
+    fn = B._STEP_FN[index.cap]
     o = index.origin
     f32 = lambda a: jnp.asarray(a, jnp.float32)
     out = {}
@@ -111,39 +113,40 @@ def _throughput(n, n_loop):
     import bench_wounds
 
     from jaxplan import wound as W
+    from jaxplan.config import FillConfig
 
     pool = bench_wounds.make_wounds(n)
-    default = W.STEP_MIN_ROWS
+    default = FillConfig().step_min_rows
 
-    def rate(groups):
+    def rate(groups, cfg):
         for g in groups:  # warm-up: compile every shape these calls use
-            W.plan_wounds(g, width=0.5, metrics=False, progress=False)
+            W.plan_wounds(g, width=0.5, metrics=False, progress=False, config=cfg)
         t = time.perf_counter()
-        wp = sum(len(p.points) for g in groups for p in W.plan_wounds(g, width=0.5, metrics=False, progress=False))
+        wp = sum(len(p.points) for g in groups
+                 for p in W.plan_wounds(g, width=0.5, metrics=False, progress=False, config=cfg))
         return wp / (time.perf_counter() - t)
 
     out = {}
-    try:
-        for rows in (default, 8):
-            W.STEP_MIN_ROWS = rows
-            out[f"batch of {n}, STEP_MIN_ROWS {rows}"] = rate([pool])
-            out[f"loop over {n_loop}, STEP_MIN_ROWS {rows}"] = rate([[w] for w in pool[:n_loop]])
-    finally:
-        W.STEP_MIN_ROWS = default
+    for rows in (default, 8):
+        cfg = FillConfig(step_min_rows=rows)
+        out[f"batch of {n}, step_min_rows {rows}"] = rate([pool], cfg)
+        out[f"loop over {n_loop}, step_min_rows {rows}"] = rate([[w] for w in pool[:n_loop]], cfg)
     return out
 
 
 def run(n, n_loop):
-    from jaxplan import wound as W
+    from jaxplan.config import FillConfig
+    from jaxplan.fill.batch import row_bucket
 
+    cfg = FillConfig()
     _, _, batch, loop = _capture(n)
-    pad = lambda cs: sum(W._row_bucket(c) for c in cs)
+    pad = lambda cs: sum(row_bucket(c, cfg) for c in cs)
     cores = sorted(os.sched_getaffinity(0))
     t_all = _run_child(n)
     t_one = _run_child(n, cores[0]) if len(cores) > 1 else t_all
     lines = [
-        f"{_report.machine()}; {n} benchmark bowls (width 0.5 mm), rows padded by `wound._row_bucket` "
-        f"(calls of at most {W.STEP_CHUNK_ROWS} rows, each a power of two of at least {W.STEP_MIN_ROWS})",
+        f"{_report.machine()}; {n} benchmark bowls (width 0.5 mm), rows padded by `fill.batch.row_bucket` "
+        f"(calls of at most {cfg.step_chunk_rows} rows, each a power of two of at least {cfg.step_min_rows})",
         "",
         *_report.table(["planning", "calls per wound", "step rows per wound", "padded rows per wound"], "lrrr",
                        [[f"batch of {n}", f"{len(batch) / n:.2f}", f"{sum(batch) / n:.1f}", f"{pad(batch) / n:.1f}"],
@@ -165,7 +168,7 @@ def run(n, n_loop):
         "batching can gain on the kernel over a loop that pads nothing.",
     ]
     rates = _throughput(n, n_loop)
-    ref = rates[f"loop over {n_loop}, STEP_MIN_ROWS {W.STEP_MIN_ROWS}"]
+    ref = rates[f"loop over {n_loop}, step_min_rows {cfg.step_min_rows}"]
     lines += [""] + _report.table(["planning (side by side, one process)", "waypoints/s", "/ loop at the default"],
                                   "lrr", [[k, f"{v:.0f}", f"{v / ref:.2f}x"] for k, v in rates.items()])
     return "\n".join(lines)

@@ -9,6 +9,7 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
+from .config import MapConfig, add_config_args
 from .errors import JaxplanError
 
 PATTERNS = ("zigzag", "spiral", "knot")
@@ -190,10 +191,7 @@ def add_parser(sub) -> None:
     p.add_argument("cloud", metavar="CLOUD", help="point cloud / mesh file, or a built-in surface name")
     p.add_argument("--pattern", required=True, help="zigzag, spiral, knot, or a CSV file of u,v rows (mm)")
     add_pattern_args(p)
-    p.add_argument("--stp", default="auto", help="step length in mm, or 'auto' for Eq. 5 (default)")
-    p.add_argument("--method", choices=("conformal", "projection"), default="conformal")
-    p.add_argument("--on-gap", choices=("split", "stop"), default="split",
-                   help="where the path leaves the cloud: resume after the gap as a new pass (split) or stop")
+    add_config_args(p, MapConfig)  # --stp, --method, --on-gap
     p.add_argument("--density", type=float, default=None, help="points/mm^2 for a built-in surface")
     p.add_argument("--out", required=True, help="output CSV (x,y,z,nx,ny,nz[,pass]); metrics go to OUT.json")
     p.add_argument("--plot", default=None, help="optional PNG figure of the path on the cloud")

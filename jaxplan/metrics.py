@@ -34,31 +34,6 @@ def cos_angles(prev: np.ndarray, mid: np.ndarray, nxt: np.ndarray) -> np.ndarray
     return np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
 
 
-def objective(points: np.ndarray, stp: np.ndarray, turns: np.ndarray) -> dict:
-    """``J_d``, ``J_a``, ``J`` and angle deviations of one unbroken path.
-
-    Args:
-      points: ``(L + 1, 3)`` waypoints, mm.
-      stp: ``(L,)`` target chord of each step, mm.
-      turns: ``(L + 1,)`` signed planar turn at each waypoint (rad); the target
-        angle at interior waypoint i is ``pi - |turns[i]|``.
-    """
-    points = np.asarray(points, np.float64)
-    chord = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    rel = np.abs(chord - stp) / stp
-    out = {"J_d": float(rel.mean()) if len(rel) else 0.0}
-    if len(points) >= 3:
-        c = np.clip(cos_angles(points[:-2], points[1:-1], points[2:]), -1.0, 1.0)
-        theta = np.pi - np.abs(turns[1:-1])
-        ja = np.abs(c - np.cos(theta)) / 2.0
-        dev = np.abs(np.arccos(c) - theta)
-        out.update(J_a=float(ja.mean()), max_angle_dev_rad=float(dev.max()))
-    else:
-        out.update(J_a=0.0, max_angle_dev_rad=0.0)
-    out["J"] = out["J_d"] + out["J_a"]
-    return out
-
-
 def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
     """Distance from each of ``points (K, 3)`` to the polyline ``line (M, 3)``."""
     if len(line) == 1:
@@ -93,18 +68,6 @@ def pass_spacing(passes: list) -> dict:
             "per_pair_mean": per}
 
 
-def distance_to_surface(points: np.ndarray, cloud_or_index) -> np.ndarray:
-    """Distance (mm) of each point from the cloud surface (a local quadric fit)."""
-    from .planner import snap
-
-    points = np.asarray(points, np.float64).reshape(-1, 3)
-    if len(points) == 0:
-        return np.zeros(0)
-    foot, _, ok = snap(cloud_or_index, points)
-    d = np.linalg.norm(points - foot, axis=1)
-    return np.where(ok, d, np.inf)
-
-
 def _zigzag_passes(planar: np.ndarray) -> list | None:
     """Planar index ranges of the passes of a zigzag-like path (parallel runs), else None."""
     try:
@@ -122,10 +85,11 @@ def _zigzag_passes(planar: np.ndarray) -> list | None:
     return runs
 
 
-def path_metrics(path, cloud=None) -> dict:
+def path_metrics(path, surface_distance=None) -> dict:
     """All metrics of a :class:`jaxplan.planner.Path` (see the module doc).
 
-    ``cloud`` (or a SurfaceIndex) enables the distance-to-surface entries.
+    ``surface_distance`` (mm, one per waypoint, inf where unknown; see
+    :func:`jaxplan.planner.distance_to_surface`) enables the distance-to-surface entries.
     """
     src, seg = path.source, path.segment
     pts = path.points
@@ -170,8 +134,8 @@ def path_metrics(path, cloud=None) -> dict:
             out["pass_spacing_min"] = sp["min"]
             out["pass_spacing_max"] = sp["max"]
             out["planar_pass_spacing"] = planar_sp.get("mean")
-    if cloud is not None and n:
-        d = distance_to_surface(pts, cloud)
+    if surface_distance is not None and n:
+        d = np.asarray(surface_distance, np.float64)
         finite = np.isfinite(d)
         out["surface_distance_mean"] = float(d[finite].mean()) if finite.any() else None
         out["surface_distance_max"] = float(d[finite].max()) if finite.any() else None

@@ -445,8 +445,18 @@ def check_density(cloud_or_index, stp: float) -> None:
         raise JaxplanError(
             f"cloud too sparse for a quadric fit at stp {stp:.4g} mm: {q.density:.3g} points/mm^2 gives "
             f"{expected:.1f} points in the largest ROI (need {walk_kernel.MIN_ROI}); use stp >= "
-            f"{math.sqrt(walk_kernel.MIN_ROI / (0.5 * g * g * q.density)):.3g} mm or 'auto' ({auto_stp(q.density):.3g} mm)"
+            f"{walk_kernel.min_step(q.density):.3g} mm or 'auto' ({auto_stp(q.density):.3g} mm)"
         )
+
+
+def distance_to_surface(points: np.ndarray, cloud_or_index) -> np.ndarray:
+    """Distance (mm) of each point from the cloud surface (a local quadric fit)."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    if len(points) == 0:
+        return np.zeros(0)
+    foot, _, ok = snap(cloud_or_index, points)
+    d = np.linalg.norm(points - foot, axis=1)
+    return np.where(ok, d, np.inf)
 
 
 def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "split", index=None):
@@ -569,5 +579,5 @@ def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp) -> Pat
             i += 1
     path = Path(points=pts, normals=nrm, segment=np.asarray(seg, np.int64), source=np.asarray(src, np.int64),
                 planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=gaps)
-    path.metrics = _metrics.path_metrics(path, cloud)
+    path.metrics = _metrics.path_metrics(path, distance_to_surface(pts, cloud) if cloud is not None else None)
     return path

@@ -16,6 +16,7 @@ import time
 
 import numpy as np
 
+from .config import FillConfig, add_config_args, config_from_args
 from .errors import JaxplanError
 
 
@@ -37,11 +38,10 @@ def _run(args) -> int:
 
     t0 = time.perf_counter()
     cloud = load_cloud(args.cloud)
-    wounds, ignored = W.select_wounds(cloud, labels=args.labels, connect=args.connect,
-                                      direction=_direction(args.direction))
-    plans = W.plan_wounds(wounds, point_space=args.point_space, line_space=args.line_space,
-                          perimeter=not args.no_perimeter,
-                          indentation=args.indentation, width=args.width, progress=None)
+    cfg = config_from_args(FillConfig, args)
+    wounds, ignored = W.select_wounds(cloud, labels=args.labels, connect=cfg.connect,
+                                      direction=_direction(args.direction), config=cfg)
+    plans = W.plan_wounds(wounds, progress=None, config=cfg)
     extra = dict(cloud=str(args.cloud), labels=args.labels, ignored_parts=ignored)
     if args.compare_projection:
         rows = []
@@ -49,7 +49,7 @@ def _run(args) -> int:
             if p.skipped:
                 continue
             b = W.plan_projection(p.wound, point_space=p.params.point_space, line_space=p.params.line_space,
-                                  indentation=p.params.indentation, width=p.params.width)
+                                  indentation=p.params.indentation, width=p.params.width, config=cfg)
             p.metrics["projection"] = {k: b.metrics.get(k) for k in ("coverage", "gap_area_mm2", "overfill_area_mm2",
                                                                       "n_waypoints", "pass_spacing")}
             rows.append(dict(wound=p.wound.index, conformal=p.metrics["coverage"], projection=b.metrics["coverage"]))
@@ -72,17 +72,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--labels", default=None,
                    help="which points are wound: FIELD (per-point field > 0, default 'label' when present), "
                    "FIELD=1,3 (those values), 'red' (reddish points), 'color:R,G,B[:TOL]', or 'all'")
-    p.add_argument("--point-space", default="auto", help="step along the passes, mm, or 'auto' (Eq. 5; default)")
-    p.add_argument("--line-space", type=float, default=None, help="spacing between passes, mm (default: the width)")
-    p.add_argument("--indentation", type=float, default=None, help="inward offset of the outline, mm (default width/2)")
-    p.add_argument("--width", type=float, default=None, help="filament width, mm (default 0.18)")
+    add_config_args(p, FillConfig)  # --width --line-space --point-space --indentation --no-perimeter --connect
     p.add_argument("--direction", default=None, help="fixed pass direction X,Y,Z instead of the principal direction")
-    p.add_argument("--connect", type=float, default=None,
-                   help="radius (mm) for splitting a wound-only cloud into wounds (default 2.5 point spacings)")
     p.add_argument("--compare-projection", action="store_true",
                    help="also evaluate the naive projected bounding-box zigzag for each wound")
-    p.add_argument("--no-perimeter", action="store_true",
-                   help="no closed loop along the indented outline before the zigzag (pure zigzag, as in the paper)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     p.add_argument("--out", required=True, help="output directory")
     p.set_defaults(func=_run)

@@ -21,6 +21,7 @@ Units: millimetres relative to the grid origin; turns in radians.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax
@@ -43,6 +44,16 @@ QUERY_AHEAD = 0.75
 #: Grid cells must be at least this many step lengths wide to contain the ROI.
 CELL_PER_STEP = 1.3
 
+
+
+def min_step(density: float) -> float:
+    """The smallest step (mm) whose fully grown ROI (``max(GROWTH)``) expects :data:`MIN_ROI` points.
+
+    The ROI is ``g stp`` long and ``g stp / 2`` wide, so it holds ``density g² stp² / 2`` points
+    (``density`` in points/mm²).
+    """
+    g = max(GROWTH)
+    return math.sqrt(MIN_ROI / (0.5 * g * g * density))
 
 class State(NamedTuple):
     """Carry of the walk (all per pass)."""

@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from jaxplan.coverage import WoundRegion, coverage, pass_spacing
+from jaxplan.coverage import coverage, pass_spacing
+from jaxplan.fill.region import WoundRegion
 from jaxplan.errors import JaxplanError
 
 

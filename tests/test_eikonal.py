@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from jaxplan import wound as W
+from jaxplan.fill.field import signed_geodesic_field
 from jaxplan.kernels.eikonal import FAR, segment_update, surface_distance
 
 
@@ -112,7 +112,7 @@ def test_field_methods_agree_on_a_bowl():
     pitch = 0.1
     uu, vv = np.meshgrid(np.arange(121) * pitch, np.arange(101) * pitch, indexing="ij")
     height = 2.0 * (((uu - 6) / 6) ** 2 + ((vv - 5) / 5) ** 2)
-    d = W._signed_geodesic_field(height, pitch, 50, method="sweep")
-    other = W._signed_geodesic_field(height, pitch, 50, method="heat")
+    d = signed_geodesic_field(height, pitch, 50, method="sweep")
+    other = signed_geodesic_field(height, pitch, 50, method="heat")
     assert np.median(np.abs(d - other)) < 0.02
     assert np.all(d[:, 50] == 0.0) and np.all(d[:, :50] < 0) and np.all(d[:, 51:] > 0)

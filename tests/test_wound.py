@@ -6,10 +6,15 @@ import numpy as np
 import pytest
 
 from jaxplan import wound as W
+from jaxplan.config import FillConfig
+from jaxplan.fill.batch import row_chunks, step_batch
+from jaxplan.fill.field import signed_geodesic_field
+from jaxplan.fill.passes import drop_hairpins
 from jaxplan.cloud import PointCloud
 from jaxplan.errors import JaxplanError
 
 WIDTH = 0.5
+CFG = FillConfig()
 
 
 def flat_disc_cloud(R=5.0, pitch=0.25, size=8.0, seed=0):
@@ -74,7 +79,7 @@ def test_flat_disc_coverage_matches_analytic(disc_plan):
     assert ideal > 0.99 and m["coverage"] >= 0.99
     assert m["coverage"] == pytest.approx(ideal, abs=0.01)
     assert m["gap_area_mm2"] < 0.01 * m["area_mm2"]
-    assert m["min_indent_margin_mm"] > -W.INSIDE_TOL * WIDTH
+    assert m["min_indent_margin_mm"] > -CFG.inside_tol * WIDTH
     assert m["n_strokes"] == 2  # the perimeter loop, then one continuous zigzag
     assert np.all(disc_plan.pass_id[disc_plan.stroke == disc_plan.stroke[0]] == -1)
 
@@ -119,7 +124,7 @@ def test_murine_waypoints_inside_indented_outline_and_on_surface(murine_plans):
     for p in plans:
         assert p.skipped is None
         sdf = p.wound.region.sdf_at(p.points)
-        assert sdf.min() >= p.params.indentation - W.INSIDE_TOL * WIDTH
+        assert sdf.min() >= p.params.indentation - CFG.inside_tol * WIDTH
         # on the true surface, within a tolerance set by the noise (0.02 mm) and the point spacing
         dz = np.abs(p.points[:, 2] - surface_z(p.points[:, 0], p.points[:, 1]))
         assert np.percentile(dz, 99) < 0.15
@@ -181,7 +186,7 @@ def test_touching_wounds_split_and_holes(tmp_path):
     plans = W.plan_wounds(wounds, width=WIDTH, point_space=1.0)
     for p, sign in zip(sorted(plans, key=lambda p: p.wound.centroid[0]), (-1, 1)):
         assert np.all(np.sign(p.points[:, 0]) == sign)
-        assert p.wound.region.sdf_at(p.points).min() >= WIDTH / 2 - W.INSIDE_TOL * WIDTH
+        assert p.wound.region.sdf_at(p.points).min() >= WIDTH / 2 - CFG.inside_tol * WIDTH
 
 
 def test_cli_writes_outputs(tmp_path):
@@ -214,7 +219,7 @@ def test_signed_geodesic_field_on_a_cylinder_is_the_arc_distance(method):
     u = np.arange(0, 80) * pitch
     height = np.broadcast_to(np.sqrt(R**2 - v**2), (len(u), len(v))).copy()
     row = 60  # v = 0
-    D = W._signed_geodesic_field(height, pitch, row, method=method)
+    D = signed_geodesic_field(height, pitch, row, method=method)
     truth = R * np.arcsin(v / R)[None, :]
     inner = slice(10, -10)  # the heat method is least accurate at the raster's border
     assert np.all(D[:, row] == 0.0)
@@ -235,7 +240,7 @@ def test_curved_wound_coverage_meets_the_target():
     [p] = W.plan_wound(PointCloud(cloud.points, normals=cloud.normals, fields={"label": lab}), width=WIDTH)
     m = p.metrics
     assert m["coverage"] >= 0.99 and m["gap_area_mm2"] < 0.01 * m["area_mm2"]
-    assert m["min_indent_margin_mm"] >= -W.INSIDE_TOL * WIDTH
+    assert m["min_indent_margin_mm"] >= -CFG.inside_tol * WIDTH
     # passes stay line_space apart on the surface
     assert m["pass_spacing"]["mean"] == pytest.approx(WIDTH, rel=0.02) and m["pass_spacing"]["cv"] < 0.05
 
@@ -244,16 +249,16 @@ def test_hairpins_are_dropped_and_smooth_passes_kept():
     """A pass that runs past a notch of its level set and back (a fold) loses the fold's waypoint;
     a pass that turns gently (a circle walked in 36 steps) keeps every waypoint."""
     fold = np.array([[0.0, 0, 0], [0.4, 0, 0], [0.9, 0.05, 0], [0.6, 0.03, 0], [1.0, 0.0, 0], [1.4, 0, 0]])
-    out = W._drop_hairpins(fold)
+    out = drop_hairpins(fold)
     assert len(out) == len(fold) - 1 and not np.any(np.all(out == fold[2], axis=1))
     assert np.all(np.diff(out[:, 0]) > 0)  # the pass runs one way again
     a = np.linspace(0, 2 * np.pi, 37)
     circle = np.c_[np.cos(a), np.sin(a), 0 * a]
-    assert np.array_equal(W._drop_hairpins(circle), circle)
+    assert np.array_equal(drop_hairpins(circle), circle)
 
 
 def test_step_rows_run_in_chunks_each_row_its_own_step():
-    """Rows beyond one kernel call (STEP_CHUNK_ROWS) run as several padded calls; every row still
+    """Rows beyond one kernel call (FillConfig.step_chunk_rows) run as several padded calls; every row still
     gets its own step: on the tilted plane z = 0.2 x, a straight step of stp from (x0, y0) along +x
     lands at chord stp along the plane, x0 + stp / sqrt(1.04), whatever the chunk it ran in."""
     from jaxplan import planner
@@ -262,18 +267,18 @@ def test_step_rows_run_in_chunks_each_row_its_own_step():
     X, Y = np.meshgrid(g, g)
     cloud = PointCloud(np.c_[X.ravel(), Y.ravel(), 0.2 * X.ravel()])
     index = planner.SurfaceIndex.build(cloud, 0.8)
-    b = W.STEP_CHUNK_ROWS + 150
-    chunks = W._row_chunks(b)
-    assert [c[:2] for c in chunks] == [(0, W.STEP_CHUNK_ROWS), (W.STEP_CHUNK_ROWS, b)]
-    assert all(p >= e - s and p >= W.STEP_MIN_ROWS and p & (p - 1) == 0 for s, e, p in chunks)
+    b = CFG.step_chunk_rows + 150
+    chunks = row_chunks(b, CFG)
+    assert [c[:2] for c in chunks] == [(0, CFG.step_chunk_rows), (CFG.step_chunk_rows, b)]
+    assert all(p >= e - s and p >= CFG.step_min_rows and p & (p - 1) == 0 for s, e, p in chunks)
     rng = np.random.default_rng(3)
     xy = rng.uniform(-7.0, 7.0, (b, 2))
     P = np.c_[xy, 0.2 * xy[:, 0]]
     n = np.array([-0.2, 0.0, 1.0]) / math.sqrt(1.04)
     t = np.array([1.0, 0.0, 0.2]) / math.sqrt(1.04)
     stp = rng.uniform(0.5, 0.8, b)
-    x, nx, ok = W._step_batch(index, P, np.tile(t, (b, 1)), np.tile(n, (b, 1)), P, np.zeros(b, bool),
-                              np.zeros(b), stp)
+    x, nx, ok = step_batch(index, P, np.tile(t, (b, 1)), np.tile(n, (b, 1)), P, np.zeros(b, bool),
+                            np.zeros(b), stp, CFG)
     assert ok.all()
     np.testing.assert_allclose(x, P + stp[:, None] * t, atol=2e-4)
     np.testing.assert_allclose(nx, np.tile(n, (b, 1)), atol=1e-4)

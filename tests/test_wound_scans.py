@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from jaxplan import wound as W
+from jaxplan.config import FillConfig
 from jaxplan.coverage import resample
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "wounds"
@@ -26,7 +27,7 @@ def test_one_path_per_wound(name, n_wounds):
     assert len(plans) == n_wounds and all(p.skipped is None for p in plans)
     for p in plans:
         m = p.metrics
-        assert m["min_indent_margin_mm"] >= -W.INSIDE_TOL * WIDTH
+        assert m["min_indent_margin_mm"] >= -FillConfig.inside_tol * WIDTH
         # waypoints stay on their own wound (two wounds almost touch in the 6-wound scan)
         d = np.linalg.norm(p.points[:, None, :2] - p.wound.points[None, ::50, :2], axis=-1).min(axis=1)
         assert d.max() < 3.0
@@ -45,7 +46,7 @@ def test_one_path_per_wound(name, n_wounds):
             m = p.stroke == s
             if not p.connector[m].any() and np.all(p.pass_id[m] >= 0):
                 q = p.points[m]
-                assert np.linalg.norm(np.diff(q, axis=0), axis=1).sum() >= W.DAB_WIDTHS * WIDTH
+                assert np.linalg.norm(np.diff(q, axis=0), axis=1).sum() >= FillConfig.dab_widths * WIDTH
         # no spikes: seen from above, every pass waypoint stays close to the chord of its neighbours
         # (a snap thrown across a cliff once made a 1.13 mm spike over two passes). Measured: at most
         # 0.27 mm, where the level set itself has a V-shaped notch 0.45 mm deep on a steep wall of the
@@ -64,15 +65,14 @@ def test_one_path_per_wound(name, n_wounds):
     assert areas[0] > 30
 
 
-def test_level_pieces_no_pass_reached_get_passes(monkeypatch):
+def test_level_pieces_no_pass_reached_get_passes():
     """With a sharper field (a quarter-cell blur) a cliff on the arm scan bends two levels back: their passes
     end there, and beyond it a 24 mm x 1 mm band went unfilled (coverage 94.4 %). The unreached pieces of
     those levels now get passes of their own (99.1 %)."""
     from jaxplan.io import load_cloud
 
-    monkeypatch.setattr(W, "FIELD_SMOOTH_CELLS", 0.25)
     cloud = load_cloud(DATA / "arm-phantom-2-wounds.pcd")
     wounds, _ = W.select_wounds(cloud)
-    [plan] = W.plan_wounds(wounds[:1], width=WIDTH, progress=False)
+    [plan] = W.plan_wounds(wounds[:1], width=WIDTH, progress=False, config=FillConfig(field_smooth_cells=0.25))
     assert plan.metrics["coverage"] >= 0.99
-    assert plan.metrics["min_indent_margin_mm"] >= -W.INSIDE_TOL * WIDTH
+    assert plan.metrics["min_indent_margin_mm"] >= -FillConfig.inside_tol * WIDTH

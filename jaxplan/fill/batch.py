@@ -1,0 +1,207 @@
+"""The batch: every wound of a call in one merged surface, and the batched step kernel (mm).
+
+This module is the only one that knows how the wounds are packed together.
+Each wound is put in its *canonical frame* (``u`` along its principal
+direction ``e1``, ``v`` along ``e2``, ``h`` along its mean normal ``n0``) and
+shifted to a slot of a square-ish grid (8 steps + 10 mm apart), so that one
+surface index (:class:`jaxplan.planner.SurfaceIndex`) and one vmapped kernel
+call serve all of them. A :class:`Slot` converts between the world, a wound's
+canonical frame and its slot; the stages work in slot coordinates through it.
+
+The step kernel (:func:`step_batch`) runs a set of rows as calls of at most
+:attr:`FillConfig.step_chunk_rows` rows, each padded to a power of two of at
+least :attr:`FillConfig.step_min_rows`, so a study compiles at most 4 shapes
+(64 ... 512 rows). The kernel has no fixed cost per call to amortize: 8 rows
+cost 0.6 ms, at the same 55-66 µs per row and core as 4,096 rows; calls of 512
+rows already spread over every core (``benchmarks/bench_step_rows.py``).
+Padding is thus the only overhead.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import planner
+from ..cloud import PointCloud
+from ..config import FillConfig
+from ..kernels import walk as walk_kernel
+from .params import ZigzagParams
+from .select import Wound
+
+
+@dataclass(frozen=True, eq=False)
+class Slot:
+    """A wound in its canonical frame (u, v, h), shifted to its slot of the merged surface (mm).
+
+    ``k`` is the wound's position in the batch; ``offset (3,)`` is added to
+    canonical coordinates; ``rot (3, 3)`` has rows ``e1, e2, n0``;
+    ``local_pts, local_nrm`` are the surface points near the wound, canonical.
+    """
+
+    k: int
+    wound: Wound
+    params: ZigzagParams
+    offset: np.ndarray
+    rot: np.ndarray
+    local_pts: np.ndarray
+    local_nrm: np.ndarray
+
+    @property
+    def config(self) -> FillConfig:
+        return self.params.config
+
+    def to_canon(self, p):
+        return (np.asarray(p) - self.wound.region.origin) @ self.rot.T + self.offset
+
+    def to_world(self, q):
+        return (np.asarray(q) - self.offset) @ self.rot + self.wound.region.origin
+
+    def n_to_world(self, n):
+        return np.asarray(n) @ self.rot
+
+    def n_to_canon(self, n):
+        return np.asarray(n) @ self.rot.T
+
+    def uv(self, p):
+        """The wound-frame ``(u, v)`` of slot points ``(K, >=2)``."""
+        return np.asarray(p)[:, :2] - self.offset[:2]
+
+
+def _local_surface(wound: Wound, margin: float):
+    """The surface points near the wound (mm), in the wound's canonical frame (no offset)."""
+    r = wound.region
+    rot = np.stack([r.e1, r.e2, r.n0])
+    sp = wound.surface.points
+    sn = wound.surface.normals
+    if len(sp) != len(wound.points):
+        lo, hi = wound.points.min(axis=0) - margin, wound.points.max(axis=0) + margin
+        m = np.all((sp >= lo) & (sp <= hi), axis=1)
+        sp, sn = sp[m], sn[m]
+    q = (sp - r.origin) @ rot.T
+    qn = sn @ rot.T
+    # keep the sheet the wound is on: points whose normal faces the wound side
+    keep = qn[:, 2] > -0.2
+    ulo, uhi, vlo, vhi = r.uv_bounds()
+    keep &= (q[:, 0] > ulo - margin) & (q[:, 0] < uhi + margin) & (q[:, 1] > vlo - margin) & (q[:, 1] < vhi + margin)
+    return rot, q[keep], qn[keep]
+
+
+def prepare(wounds, params_list) -> list[Slot]:
+    """The wounds in their canonical frames, laid out side by side so that one index serves all of them."""
+    local = []
+    for w, p in zip(wounds, params_list):
+        margin = max(3.0 * p.point_space + p.line_space, 3.0)
+        local.append(_local_surface(w, margin))
+    # slots: a square-ish grid with gaps of 8 steps between neighbours
+    gap = 8.0 * max((p.point_space for p in params_list), default=1.0) + 10.0
+    per_row = max(1, int(math.ceil(math.sqrt(len(local)))))
+    slots = []
+    x = row_y = row_h = 0.0
+    for i, (w, p, (rot, q, qn)) in enumerate(zip(wounds, params_list, local)):
+        lo, hi = q.min(axis=0), q.max(axis=0)
+        if i % per_row == 0:
+            x = 0.0
+            row_y += row_h + (gap if i else 0.0)
+            row_h = 0.0
+        offset = np.array([x - lo[0], row_y - lo[1], 0.0])
+        x += (hi[0] - lo[0]) + gap
+        row_h = max(row_h, hi[1] - lo[1])
+        slots.append(Slot(k=i, wound=w, params=p, offset=offset, rot=rot, local_pts=q, local_nrm=qn))
+    return slots
+
+
+def merged_index(slots, stp_max: float):
+    """One :class:`jaxplan.planner.SurfaceIndex` over the surfaces of all ``slots``."""
+    pts = np.concatenate([j.local_pts + j.offset for j in slots])
+    nrm = np.concatenate([j.local_nrm for j in slots])
+    cloud = PointCloud(pts, normals=nrm, up=(0.0, 0.0, 1.0))
+    return planner.SurfaceIndex.build(cloud, stp_max)
+
+
+_STEP_FN = {}
+
+
+def row_chunks(b: int, config: FillConfig | None = None) -> list[tuple[int, int, int]]:
+    """``(start, stop, padded rows)`` of the step-kernel calls that run ``b`` rows.
+
+    Calls of at most ``config.step_chunk_rows`` rows, each padded to a power of two of at least
+    ``config.step_min_rows``.
+    """
+    cfg = config if config is not None else FillConfig()
+    out = []
+    for s in range(0, max(b, 1), cfg.step_chunk_rows):
+        m = min(b, s + cfg.step_chunk_rows) - s
+        out.append((s, s + m, max(cfg.step_min_rows, 1 << int(math.ceil(math.log2(max(m, 1)))))))
+    return out
+
+
+def row_bucket(b: int, config: FillConfig | None = None) -> int:
+    """Rows that a set of ``b`` rows costs the step kernel, padding included."""
+    return sum(p for _, _, p in row_chunks(b, config))
+
+
+def step_batch(index, P, D, N, prev, has_prev, turn, stp, config: FillConfig | None = None):
+    """One conformal step of the planner's kernel for each row (vmapped, jit-compiled).
+
+    Positions in mm; runs as the calls of :func:`row_chunks` (dispatched together, read back once).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    cap = index.cap
+    fn = _STEP_FN.get(cap)
+    if fn is None:
+        def one(grid, p, d, n, q, h, t, s):
+            x, nx, ok, _ = walk_kernel.step(grid, cap, p, d, n, q, h, t, s)
+            return x, nx, ok
+
+        fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0)))
+        _STEP_FN[cap] = fn
+    b = len(P)
+    o = index.origin
+    f32 = lambda a: np.asarray(a, np.float32)
+    args = [f32(np.asarray(P) - o), f32(D), f32(N), f32(np.asarray(prev) - o), np.asarray(has_prev, bool),
+            f32(turn), f32(stp)]
+    chunks = row_chunks(b, config)
+    calls = []
+    for s, e, bp in chunks:
+        sel = np.r_[np.arange(s, e), np.full(bp - (e - s), s)]  # padding repeats a real row, then is dropped
+        calls.append(fn(index.grid, *(jnp.asarray(a[sel]) for a in args)))
+    take = lambda k: np.concatenate([np.asarray(c[k])[:e - s] for c, (s, e, _) in zip(calls, chunks)])
+    x = take(0).astype(np.float64) + o
+    nx = take(1).astype(np.float64)
+    nx /= np.maximum(np.linalg.norm(nx, axis=1, keepdims=True), 1e-30)
+    ok = take(2) & np.all(np.isfinite(x), axis=1)
+    return x, nx, ok
+
+
+def walk_straight(index, starts, dirs, normals, counts, steps, config: FillConfig | None = None):
+    """Straight walks (turn 0) of ``counts[i]`` steps of ``steps[i]`` mm with the planner's step kernel."""
+    R = len(starts)
+    P, D, N = starts.copy(), dirs.copy(), normals.copy()
+    D -= np.sum(D * N, axis=1, keepdims=True) * N
+    D /= np.maximum(np.linalg.norm(D, axis=1, keepdims=True), 1e-12)
+    prev = P.copy()
+    has_prev = np.zeros(R, bool)
+    alive = np.ones(R, bool)
+    out = [[P[i].copy()] for i in range(R)]
+    for col in range(int(counts.max())):
+        a = np.flatnonzero(alive & (col < counts))  # live rows only
+        if not len(a):
+            break
+        x, nx, ok = step_batch(index, P[a], D[a], N[a], prev[a], has_prev[a], np.zeros(len(a)), steps[a], config)
+        alive[a[~ok]] = False
+        g = a[ok]
+        x, nx = x[ok], nx[ok]
+        nd = x - P[g]
+        nd -= np.sum(nd * nx, axis=1, keepdims=True) * nx
+        nd /= np.maximum(np.linalg.norm(nd, axis=1, keepdims=True), 1e-12)
+        prev[g] = P[g]
+        has_prev[g] = True
+        P[g], N[g], D[g] = x, nx, nd
+        for i, q in zip(g, x):
+            out[i].append(q.copy())
+    return [np.asarray(o) for o in out]

@@ -1,0 +1,90 @@
+"""Small polyline helpers of the fill stages (lengths in mm): arc-length sampling, bisection onto a
+level, runs of a mask, Ramer-Douglas-Peucker simplification, subdivision."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def arc_points(pts, valid, spacing, first_k):
+    """Points at arc length k * spacing (k >= first_k) along a walked polyline, with tangents."""
+    p = pts[valid]
+    if len(p) < 2:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int)
+    seg = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    s = np.r_[0.0, np.cumsum(seg)]
+    ks = np.arange(first_k, int(math.floor(s[-1] / spacing + 1e-6)) + 1)
+    if len(ks) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3)), ks
+    t = np.minimum(ks * spacing, s[-1])
+    j = np.clip(np.searchsorted(s, t, side="right") - 1, 0, len(p) - 2)
+    a = (t - s[j]) / np.maximum(seg[j], 1e-12)
+    q = p[j] + (p[j + 1] - p[j]) * a[:, None]
+    tang = p[j + 1] - p[j]
+    tang /= np.maximum(np.linalg.norm(tang, axis=1, keepdims=True), 1e-12)
+    return q, tang, ks
+
+
+def bisect(region_sdf, a, b, level, iters=24):
+    """Points on segments a->b (a inside: sdf >= level, b outside) where sdf = level."""
+    lo = np.zeros(len(a))
+    hi = np.ones(len(a))
+    for _ in range(iters):
+        mid = 0.5 * (lo + hi)
+        p = a + (b - a) * mid[:, None]
+        ins = region_sdf(p) >= level
+        lo = np.where(ins, mid, lo)
+        hi = np.where(ins, hi, mid)
+    return a + (b - a) * lo[:, None]
+
+
+def runs(mask):
+    """(start, end) index pairs (end exclusive) of True runs."""
+    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def simplify(poly: np.ndarray, tol: float, max_len: float) -> np.ndarray:
+    """Indices of the vertices kept by Ramer-Douglas-Peucker simplification (mm).
+
+    A dropped vertex lies within ``tol`` of the chord that replaces it, and
+    no kept chord is longer than ``max_len`` (the ends are always kept).
+    """
+    keep = np.zeros(len(poly), bool)
+    keep[[0, -1]] = True
+    stack = [(0, len(poly) - 1)]
+    while stack:
+        i, j = stack.pop()
+        if j - i < 2:
+            continue
+        a, b = poly[i], poly[j]
+        ab = b - a
+        L = float(np.hypot(*ab))
+        mid = poly[i + 1:j]
+        if L > 0:
+            d = np.abs(ab[0] * (mid[:, 1] - a[1]) - ab[1] * (mid[:, 0] - a[0])) / L
+        else:
+            d = np.hypot(*(mid - a).T)
+        k = int(np.argmax(d))
+        if d[k] > tol or L > max_len:
+            m = i + 1 + k if d[k] > tol else (i + j) // 2
+            keep[m] = True
+            stack += [(i, m), (m, j)]
+    return np.flatnonzero(keep)
+
+
+def subdivide(lines, tags, step):
+    """Points ``(u, v, tag)`` along 2-D polylines, every ``step`` or closer (vertices included)."""
+    if not lines:
+        return np.zeros((0, 3))
+    P = np.concatenate(lines)
+    T = np.concatenate([np.full(len(q), t, dtype=np.float64) for q, t in zip(lines, tags)])
+    last = np.cumsum([len(q) for q in lines]) - 1
+    a = np.setdiff1d(np.arange(len(P) - 1), last)  # segments within a polyline
+    n = np.maximum(np.ceil(np.linalg.norm(P[a + 1] - P[a], axis=1) / step).astype(int), 1)
+    seg = np.repeat(a, n)
+    f = (np.arange(len(seg)) - np.repeat(np.cumsum(n) - n, n)) / np.repeat(n, n)
+    mid = P[seg] + f[:, None] * (P[seg + 1] - P[seg])
+    return np.r_[np.c_[mid, T[seg]], np.c_[P[last], T[last]]]

@@ -1,0 +1,112 @@
+"""Stage 6 of the wound fill: the result record of one wound and its metrics (mm, mm²)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import coverage as _cov
+from .params import ZigzagParams
+from .select import Wound
+
+
+@dataclass(eq=False)
+class WoundPlan:
+    """The fill path of one wound and its metrics (mm).
+
+    ``points (M, 3)``, ``normals (M, 3)`` (unit, away from the tissue), ``pass_id``
+    and ``stroke`` ``(M,)`` in path order; ``connector (M,)`` marks the turns
+    between passes. ``metrics`` holds the JSON fields (see :func:`plan_wounds`).
+    ``skipped`` is the reason when the wound could not be planned (no path).
+    """
+
+    wound: Wound
+    params: ZigzagParams | None
+    points: np.ndarray
+    normals: np.ndarray
+    pass_id: np.ndarray
+    stroke: np.ndarray
+    connector: np.ndarray
+    metrics: dict
+    skipped: str | None = None
+    #: the coverage simulation's raster (``grid_u``, ``grid_v``, ``grid_inside``, ``grid_covered``,
+    #: ``grid_factor``, ``cell``; see :func:`jaxplan.coverage.coverage`), when metrics were computed
+    coverage_map: dict | None = None
+
+    def passes(self) -> list[np.ndarray]:
+        """The pass polylines (connectors excluded), in order across the wound."""
+        out = []
+        m = ~self.connector
+        for k in np.unique(self.pass_id[m]):
+            sel = m & (self.pass_id == k)
+            out.append(self.points[sel])
+        return out
+
+    def pass_pieces(self) -> list[list[np.ndarray]]:
+        """Per pass (in order across the wound), its pieces: runs of consecutive waypoints of the
+        path (a pass cut by a hole or a notch of the outline has several)."""
+        out = []
+        m = ~self.connector
+        for k in np.unique(self.pass_id[m]):
+            idx = np.flatnonzero(m & (self.pass_id == k))
+            cut = np.flatnonzero((np.diff(idx) != 1) | (np.diff(self.stroke[idx]) != 0)) + 1
+            out.append([self.points[r] for r in np.split(idx, cut)])
+        return out
+
+    def strokes(self) -> list[np.ndarray]:
+        """The continuously printed polylines (connectors included)."""
+        return [self.points[self.stroke == s] for s in np.unique(self.stroke)]
+
+    def stroke_normals(self) -> list[np.ndarray]:
+        """Normals matching :meth:`strokes`."""
+        return [self.normals[self.stroke == s] for s in np.unique(self.stroke)]
+
+
+def metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True) -> dict:
+    """The JSON metrics of ``plan`` (see :func:`jaxplan.fill.plan.plan_wounds`); ``elapsed`` is its time (s)."""
+    w, p = plan.wound, plan.params
+    reg = w.region
+    d = w.describe()
+    sdf = reg.sdf_at(plan.points)
+    cov = _cov.coverage(reg, plan.strokes(), p.width, normals=plan.stroke_normals(), grid=True) if cover else {}
+    if cov:
+        plan.coverage_map = {k: cov.pop(k) for k in [k for k in cov if k.startswith("grid_")]}
+        plan.coverage_map["cell"] = cov["coverage_cell_mm"]
+    pieces = plan.pass_pieces()
+    # between adjacent passes, piece by piece (the jump between the pieces of a cut pass is no spacing)
+    spacing = _cov.pass_spacing(pieces)
+    d.update(
+        area_mm2=cov.get("area_mm2", w.area_mm2),
+        coverage=cov.get("coverage"),
+        covered_area_mm2=cov.get("covered_area_mm2"),
+        gap_area_mm2=cov.get("gap_area_mm2"),
+        gap_fraction=cov.get("gap_fraction"),
+        overfill_area_mm2=cov.get("overfill_area_mm2"),
+        n_waypoints=int(len(plan.points)),
+        n_passes=int(len(pieces)),
+        n_strokes=int(len(np.unique(plan.stroke))),
+        line_space=p.line_space,
+        point_space=p.point_space,
+        indentation=p.indentation,
+        width=p.width,
+        pass_spacing=spacing,
+        min_indent_margin_mm=float(np.min(sdf) - p.indentation) if len(sdf) else None,
+        time_s=float(elapsed),
+    )
+    return finite(d)
+
+
+def finite(obj):
+    """``obj`` with numpy scalars made Python numbers and non-finite floats None (for JSON)."""
+    if isinstance(obj, dict):
+        return {k: finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
