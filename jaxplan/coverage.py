@@ -51,6 +51,62 @@ def resample(polyline: np.ndarray, step: float) -> np.ndarray:
     return np.r_[a + (b - a) * t[:, None], p[-1:]]
 
 
+def _raster(region: WoundRegion, strokes, width: float, cell):
+    """Cell centres ``(uu, vv)`` and pitch (mm) of the coverage raster: the region and the strokes, padded
+    by a width, at ``cell`` (default ``width / 6``) but at most :data:`MAX_CELLS` cells."""
+    ulo, uhi, vlo, vhi = region.uv_bounds()
+    pad = width
+    if strokes:
+        puv = region.to_uv(np.concatenate(strokes))
+        ulo, vlo = min(ulo, puv[:, 0].min()) - pad, min(vlo, puv[:, 1].min()) - pad
+        uhi, vhi = max(uhi, puv[:, 0].max()) + pad, max(vhi, puv[:, 1].max()) + pad
+    else:
+        ulo, vlo, uhi, vhi = ulo - pad, vlo - pad, uhi + pad, vhi + pad
+    ext_u, ext_v = uhi - ulo, vhi - vlo
+    if cell is None:
+        cell = width / 6.0
+    cell = max(float(cell), math.sqrt(ext_u * ext_v / MAX_CELLS))
+    uu = ulo + cell * (np.arange(int(math.ceil(ext_u / cell))) + 0.5)
+    vv = vlo + cell * (np.arange(int(math.ceil(ext_v / cell))) + 0.5)
+    return uu, vv, cell
+
+
+class _Swept:
+    """The strokes resampled at ``width / 10`` (mm), with the nearest vertex's normal at each sample."""
+
+    def __init__(self, tree, samples, normals):
+        self.tree, self.samples, self.normals = tree, samples, normals
+
+    @classmethod
+    def of(cls, pairs, width: float):
+        samp, snrm = [], []
+        for s, n in pairs:
+            r = resample(s, width / 10.0)
+            samp.append(r)
+            # normals at the samples: nearest vertex
+            _, k = cKDTree(s).query(r, k=1)
+            snrm.append(n[k])
+        samples = np.concatenate(samp)
+        return cls(cKDTree(samples), samples, np.concatenate(snrm))
+
+    def covers(self, p3: np.ndarray, reach: float, half: float) -> np.ndarray:
+        """Whether each point is within ``half`` of a sample in the sample's tangent plane (mm)."""
+        cov = np.zeros(len(p3), bool)
+        d, j = self.tree.query(p3, k=1, distance_upper_bound=reach)
+        idx = np.flatnonzero(np.isfinite(d))
+        if len(idx):
+            # tangent-plane distance to the nearest few samples
+            dd, jj = self.tree.query(p3[idx], k=8, distance_upper_bound=reach)
+            ok = np.isfinite(dd)
+            jj = np.where(ok, jj, 0)
+            rel = p3[idx, None, :] - self.samples[jj]
+            nn = self.normals[jj]
+            tan = rel - np.sum(rel * nn, axis=-1, keepdims=True) * nn
+            dt = np.where(ok, np.linalg.norm(tan, axis=-1), np.inf).min(axis=1)
+            cov[idx] = dt <= half
+        return cov
+
+
 def coverage(region: WoundRegion, strokes, width: float, cell: float | None = None, normals=None,
              reach: float | None = None, grid: bool = False) -> dict:
     """Simulated coverage of ``region`` by filament swept along ``strokes`` (mm).
@@ -91,32 +147,8 @@ def coverage(region: WoundRegion, strokes, width: float, cell: float | None = No
              for s, n in zip(strokes, normals) if len(s)]
     strokes = [s for s, _ in pairs]
     reach = width / 2.0 + 0.5 if reach is None else float(reach)
-    ulo, uhi, vlo, vhi = region.uv_bounds()
-    pad = width
-    if strokes:
-        puv = region.to_uv(np.concatenate(strokes))
-        ulo, vlo = min(ulo, puv[:, 0].min()) - pad, min(vlo, puv[:, 1].min()) - pad
-        uhi, vhi = max(uhi, puv[:, 0].max()) + pad, max(vhi, puv[:, 1].max()) + pad
-    else:
-        ulo, vlo, uhi, vhi = ulo - pad, vlo - pad, uhi + pad, vhi + pad
-    ext_u, ext_v = uhi - ulo, vhi - vlo
-    if cell is None:
-        cell = width / 6.0
-    cell = max(float(cell), math.sqrt(ext_u * ext_v / MAX_CELLS))
-    uu = ulo + cell * (np.arange(int(math.ceil(ext_u / cell))) + 0.5)
-    vv = vlo + cell * (np.arange(int(math.ceil(ext_v / cell))) + 0.5)
-    tree = None
-    if strokes:
-        samp, snrm = [], []
-        for s, n in pairs:
-            r = resample(s, width / 10.0)
-            samp.append(r)
-            # normals at the samples: nearest vertex
-            _, k = cKDTree(s).query(r, k=1)
-            snrm.append(n[k])
-        samples = np.concatenate(samp)
-        snormals = np.concatenate(snrm)
-        tree = cKDTree(samples)
+    uu, vv, cell = _raster(region, strokes, width, cell)
+    swept = _Swept.of(pairs, width) if strokes else None
     s_d = s_e = over = 0.0
     keep = [] if grid else None
     rows = max(1, int(300_000 // max(len(vv), 1)))
@@ -134,22 +166,7 @@ def coverage(region: WoundRegion, strokes, width: float, cell: float | None = No
         uv = np.c_[U.ravel(), V.ravel()] + (rng.random((U.size, 2)) - 0.5) * cell
         f = region.factor_at(uv)
         ins = region.sdf_uv(uv) > 0
-        cov = np.zeros(len(uv), bool)
-        if tree is not None:
-            p3 = region.lift(uv)
-            d, j = tree.query(p3, k=1, distance_upper_bound=reach)
-            hit = np.isfinite(d)
-            idx = np.flatnonzero(hit)
-            if len(idx):
-                # tangent-plane distance to the nearest few samples
-                dd, jj = tree.query(p3[idx], k=8, distance_upper_bound=reach)
-                ok = np.isfinite(dd)
-                jj = np.where(ok, jj, 0)
-                rel = p3[idx, None, :] - samples[jj]
-                nn = snormals[jj]
-                tan = rel - np.sum(rel * nn, axis=-1, keepdims=True) * nn
-                dt = np.where(ok, np.linalg.norm(tan, axis=-1), np.inf).min(axis=1)
-                cov[idx] = dt <= half
+        cov = swept.covers(region.lift(uv), reach, half) if swept is not None else np.zeros(len(uv), bool)
         s_d += float(f[ins].sum())
         s_e += float(f[ins & cov].sum())
         over += float(f[~ins & cov].sum())

@@ -30,20 +30,16 @@ import numpy as np
 
 from . import metrics as _metrics
 from . import patterns
-from .cloud import NeighborIndex, PointCloud, surface_density
+from .cloud import PointCloud
 from .errors import JaxplanError
-from .kernels import neighbors, surface, walk as walk_kernel
+from .kernels import walk as walk_kernel
+from .surface_index import (  # noqa: F401  (the index and the surface queries, re-exported)
+    CAPS, K_SURFACE, MAX_CAP, SLOTS, SurfaceIndex, SurfaceQuery, _bucket, _up_of, as_index,
+    distance_to_surface, project_vertical, snap,
+)
 
 #: Points per ROI that the paper's Eq. (5) aims for: density * stp * stp/2 = 20.
 ROI_POINTS = 20.0
-#: Neighbours used by vertical projection and snapping.
-K_SURFACE = 24
-#: Largest per-cell slot count of the spatial hash (denser cells are subsampled).
-MAX_CAP = 96
-#: The per-cell slot counts used (a cloud gets the smallest that holds its fullest cell).
-CAPS = (16, 32, 64, 96)
-#: Packed slots per neighbourhood query (a cloud gets the smallest that holds its fullest 3x3x3 block).
-SLOTS = (32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 27 * MAX_CAP)
 
 
 def auto_stp(density: float) -> float:
@@ -55,212 +51,6 @@ def auto_stp(density: float) -> float:
     if not (density > 0 and math.isfinite(density)):
         raise JaxplanError(f"cannot derive stp from density {density!r}")
     return math.sqrt(2.0 * ROI_POINTS / density)
-
-
-def _bucket(n: int, minimum: int = 16) -> int:
-    """Round ``n`` up to a size from a geometric ladder (ratio sqrt 2), to limit recompiles."""
-    n = max(int(n), 1)
-    size = minimum
-    while size < n:
-        size = int(math.ceil(size * 1.41421356 / 8.0) * 8)
-    return size
-
-
-# ----------------------------------------------------------------------------- index
-@dataclass(frozen=True, eq=False)
-class SurfaceIndex:
-    """A cloud prepared for the jit-compiled walk: spatial hash + orientation.
-
-    Build it with :meth:`build`. Device coordinates are float32 millimetres
-    relative to ``origin`` (the cloud centroid, float64), which keeps float32
-    accurate at scanner coordinates of several hundred millimetres.
-    """
-
-    cloud: PointCloud
-    grid: neighbors.Grid
-    cap: int
-    origin: np.ndarray
-    cell: float
-    up: np.ndarray
-
-    @classmethod
-    def build(cls, cloud: PointCloud, stp: float, seed: int = 0) -> "SurfaceIndex":
-        """Index ``cloud`` for walks with steps up to ``stp`` mm.
-
-        The hash cells are ``CELL_PER_STEP * stp`` wide; points are shuffled
-        (deterministically, ``seed``) before sorting so that a cell holding more
-        than ``cap`` points is subsampled at random.
-        """
-        if not isinstance(cloud, PointCloud):
-            cloud = PointCloud(np.asarray(cloud))
-        stp = float(stp)
-        if not (stp > 0 and math.isfinite(stp)):
-            raise JaxplanError(f"stp must be a finite positive length in mm, got {stp!r}")
-        pts = cloud.points
-        origin = pts.mean(axis=0)
-        rel = pts - origin
-        cell = walk_kernel.CELL_PER_STEP * stp
-        lo = rel.min(axis=0) - 1e-3 * cell
-        dims = np.floor((rel.max(axis=0) - lo) / cell).astype(np.int64) + 1
-        if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
-            raise JaxplanError(
-                f"stp {stp:g} mm is too small for a cloud of extent {np.ptp(pts, axis=0).round(1).tolist()} mm"
-            )
-        order = np.random.default_rng(seed).permutation(len(rel))
-        rel = rel[order]
-        ijk = np.floor((rel - lo) / cell).astype(np.int64)
-        ijk = np.minimum(ijk, dims - 1)
-        key = ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2])
-        srt = np.argsort(key, kind="stable")
-        key = key[srt]
-        rel = rel[srt]
-        ukeys, starts, counts = np.unique(key, return_index=True, return_counts=True)
-        cap = next(c for c in CAPS if c >= min(MAX_CAP, counts.max()))  # few distinct caps: few compiles
-        ijk_cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
-        fullest = neighbors.block_capacity(ijk_cells, counts, cap, dims)
-        slots = min(next(k for k in SLOTS if k >= min(fullest, SLOTS[-1])), 27 * cap)
-        # pad to bucketed sizes so similar clouds share compiled code
-        n_pad = _bucket(len(rel), 1024) - len(rel)
-        m_pad = _bucket(len(ukeys), 256) - len(ukeys)
-        far = np.full((n_pad, 3), 1e9)
-        points = np.concatenate([rel, far]).astype(np.float32)
-        keys = np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]).astype(np.int32)
-        starts = np.concatenate([starts, np.zeros(m_pad, np.int64)]).astype(np.int32)
-        counts = np.concatenate([counts, np.zeros(m_pad, np.int64)]).astype(np.int32)
-        grid = neighbors.Grid(
-            points=jnp.asarray(points),
-            keys=jnp.asarray(keys),
-            starts=jnp.asarray(starts),
-            counts=jnp.asarray(counts),
-            lo=jnp.asarray(lo, dtype=jnp.float32),
-            cell=jnp.asarray(cell, dtype=jnp.float32),
-            dims=jnp.asarray(dims, dtype=jnp.int32),
-            slots=jnp.arange(slots, dtype=jnp.int32),
-        )
-        return cls(cloud=cloud, grid=grid, cap=cap, origin=origin, cell=cell, up=_up_of(cloud))
-
-    @property
-    def max_step(self) -> float:
-        """Largest step (mm) this index supports."""
-        return self.cell / walk_kernel.CELL_PER_STEP
-
-
-class SurfaceQuery:
-    """Nearest-neighbour queries on a cloud (open3d NNS), cached per cloud.
-
-    Holds the cloud's centroid (``origin``), the side its normals face
-    (``up``) and its mean point spacing (mm).
-    """
-
-    def __init__(self, cloud: PointCloud):
-        self.cloud = cloud
-        self.origin = cloud.points.mean(axis=0)
-        self.up = _up_of(cloud)
-        self._nns = {}
-        self.density = surface_density(cloud.points, index=self.index(planar=False))
-        #: ``1 / sqrt(density)``, mm: a cloud point lies within 2.5 of these of almost any surface point.
-        self.mean_spacing = 1.0 / math.sqrt(self.density)
-
-    @classmethod
-    def of(cls, cloud_or_index) -> "SurfaceQuery":
-        cloud = cloud_or_index.cloud if isinstance(cloud_or_index, SurfaceIndex) else cloud_or_index
-        if not isinstance(cloud, PointCloud):
-            raise JaxplanError("expected a PointCloud or SurfaceIndex")
-        q = cloud.__dict__.get("_surface_query")
-        if q is None:
-            q = cls(cloud)
-            object.__setattr__(cloud, "_surface_query", q)
-        return q
-
-    def index(self, planar: bool = False) -> NeighborIndex:
-        """The cloud's neighbour index in 3-D, or in xy only (``planar``), built on first use."""
-        if planar not in self._nns:
-            pts = self.cloud.points
-            self._nns[planar] = NeighborIndex(np.c_[pts[:, :2], np.zeros(len(pts))] if planar else pts)
-        return self._nns[planar]
-
-    def knn(self, queries: np.ndarray, k: int, planar: bool = False):
-        """``(indices (Q, k), squared distances (Q, k))``; ``planar`` searches in xy only."""
-        q = np.c_[queries[:, :2], np.zeros(len(queries))] if planar else queries
-        return self.index(planar).search(q, k)
-
-
-def _up_of(cloud: PointCloud) -> np.ndarray:
-    """Unit vector the surface normals should face (away from the tissue)."""
-    if cloud.normals is not None:
-        m = cloud.normals.mean(axis=0)
-        if np.linalg.norm(m) > 0.2:
-            return m / np.linalg.norm(m)
-    return np.asarray(cloud.up, dtype=np.float64)
-
-
-def as_index(cloud_or_index, stp: float) -> SurfaceIndex:
-    """Return ``cloud_or_index`` as a :class:`SurfaceIndex` valid for steps up to ``stp``."""
-    if isinstance(cloud_or_index, SurfaceIndex):
-        if stp <= cloud_or_index.max_step * (1 + 1e-6):
-            return cloud_or_index
-        cloud_or_index = cloud_or_index.cloud
-    return SurfaceIndex.build(cloud_or_index, stp)
-
-
-# ------------------------------------------------------------------- surface queries
-def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, planar: bool):
-    index = SurfaceQuery.of(cloud_or_index)
-    queries = np.asarray(queries, dtype=np.float64)
-    idx, d2 = index.knn(queries, K_SURFACE, planar=planar)
-    m = len(queries)
-    mp = _bucket(m, 64)
-    idx = np.concatenate([idx, np.repeat(idx[:1], mp - m, axis=0)])
-    nb = index.cloud.points[idx] - index.origin  # (Mp, K, 3)
-    q = np.concatenate([queries, np.repeat(queries[:1], mp - m, axis=0)]) - index.origin
-    dirs = np.broadcast_to(np.zeros(3) if direction is None else direction, q.shape)
-    p, n, inplane = surface.line_hits(
-        jnp.asarray(nb, jnp.float32),
-        jnp.asarray(q, jnp.float32),
-        jnp.asarray(dirs, jnp.float32),
-        direction is None,
-        jnp.asarray(index.up, jnp.float32),
-    )
-    p, n, inplane = np.asarray(p)[:m], np.asarray(n)[:m], np.asarray(inplane)[:m]
-    p = np.asarray(p, dtype=np.float64) + index.origin
-    n = np.asarray(n, dtype=np.float64)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    near = np.sqrt(d2[:, 0]) <= 2.5 * index.mean_spacing
-    ok = near & np.all(np.isfinite(p), axis=1) & (np.linalg.norm(np.asarray(inplane), axis=1) <= 1.5)
-    return p, n, ok
-
-
-def project_vertical(cloud_or_index, xy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Direct projection: each planar point ``(x, y)`` dropped along z onto the surface.
-
-    The vertical line through ``(x, y)`` is intersected with a quadric fitted to
-    the ``K_SURFACE`` cloud points nearest in xy.
-
-    Args:
-      cloud_or_index: a :class:`PointCloud` or :class:`SurfaceIndex`.
-      xy: ``(M, 2)`` planar points, mm.
-    Returns:
-      ``(points (M, 3), normals (M, 3), valid (M,))``; ``valid`` is False where
-      ``(x, y)`` is not over the cloud (no cloud point within 2.5 mean spacings in xy,
-      or the hit would be an extrapolation).
-    """
-    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-    if not np.all(np.isfinite(xy)):
-        raise JaxplanError("planar points contain NaN or infinite coordinates")
-    z0 = SurfaceQuery.of(cloud_or_index).origin[2]
-    return _hits(cloud_or_index, np.c_[xy, np.full(len(xy), z0)], np.array([0.0, 0.0, 1.0]), planar=True)
-
-
-def snap(cloud_or_index, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Move 3-D points onto the surface along the local quadric's normal.
-
-    Returns ``(points (M, 3), normals (M, 3), valid (M,))``; ``valid`` is False
-    for points farther than 2.5 mean spacings from every cloud point.
-    """
-    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if not np.all(np.isfinite(pts)):
-        raise JaxplanError("points contain NaN or infinite coordinates")
-    return _hits(cloud_or_index, pts, None, planar=False)
 
 
 # --------------------------------------------------------------------------- walking
@@ -449,16 +239,6 @@ def check_density(cloud_or_index, stp: float) -> None:
         )
 
 
-def distance_to_surface(points: np.ndarray, cloud_or_index) -> np.ndarray:
-    """Distance (mm) of each point from the cloud surface (a local quadric fit)."""
-    points = np.asarray(points, np.float64).reshape(-1, 3)
-    if len(points) == 0:
-        return np.zeros(0)
-    foot, _, ok = snap(cloud_or_index, points)
-    d = np.linalg.norm(points - foot, axis=1)
-    return np.where(ok, d, np.inf)
-
-
 def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "split", index=None):
     """Map planar polyline(s) onto the surface of ``cloud``.
 
@@ -495,7 +275,6 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     index = as_index(index if index is not None else cloud, stp)
     resampled = [patterns.resample(p, stp) for p in polylines]
 
-    paths = []
     projections = []
     for k, (pts2, steps, turns) in enumerate(resampled):
         p3, n3, ok = project_vertical(index, pts2)
@@ -507,57 +286,71 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
         projections.append((p3, n3, ok))
 
     if method == "projection":
-        for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
-            seg = np.cumsum(np.r_[0, (~ok[1:] & ok[:-1]) | (ok[1:] & ~ok[:-1])])[ok]
-            seg = np.unique(seg, return_inverse=True)[1]
-            paths.append(_finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), method, stp))
+        paths = _map_projected(cloud, resampled, projections, stp)
     else:
-        starts, sdirs, snorms, tlist, slist, rlist = [], [], [], [], [], []
-        firsts = []
-        for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
-            first = int(np.argmax(ok))
-            firsts.append(first)
-            d2 = np.diff(pts2, axis=0)
-            d3 = np.c_[d2, np.zeros(len(d2))]
-            starts.append(p3[first])
-            snorms.append(n3[first])
-            sdirs.append(d3[first])
-            # step j goes from planar waypoint first+j to first+j+1
-            tl = turns[first:-1].copy()
-            tl[0] = 0.0
-            tlist.append(tl)
-            slist.append(steps[first:])
-            nxt = slice(first + 1, None)
-            rok = ok[nxt] if on_gap == "split" else np.zeros(len(ok) - first - 1, bool)
-            rlist.append((p3[nxt], n3[nxt], d3[first:], rok))
-        length = max(len(s) for s in slist)
-
-        def stack(items, fill, shape=()):
-            out = np.full((len(items), length) + shape, fill, dtype=np.float64)
-            for i, a in enumerate(items):
-                out[i, : len(a)] = a
-            return out
-
-        r = (
-            stack([x[0] for x in rlist], 0.0, (3,)),
-            stack([x[1] for x in rlist], 0.0, (3,)),
-            stack([x[2] for x in rlist], 0.0, (3,)),
-            stack([x[3] for x in rlist], 0.0).astype(bool),
-        )
-        res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r)
-        for i, ((pts2, steps, turns), first) in enumerate(zip(resampled, firsts)):
-            m = len(pts2) - first
-            valid = res.valid[i, :m]
-            src = np.arange(first, len(pts2))[valid]
-            seg = np.unique(res.segment[i, :m][valid], return_inverse=True)[1]
-            paths.append(
-                _finish(cloud, pts2, steps, turns, res.points[i, :m][valid], res.normals[i, :m][valid], seg, src,
-                        method, stp)
-            )
+        paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp)
     elapsed = time.perf_counter() - t0
     for p in paths:
         p.metrics["time_s"] = elapsed / len(paths)
     return paths if batch else paths[0]
+
+
+def _map_projected(cloud, resampled, projections, stp) -> list:
+    """The baseline: every planar waypoint dropped onto the surface (segments where it leaves the cloud)."""
+    paths = []
+    for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
+        seg = np.cumsum(np.r_[0, (~ok[1:] & ok[:-1]) | (ok[1:] & ~ok[:-1])])[ok]
+        seg = np.unique(seg, return_inverse=True)[1]
+        paths.append(_finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), "projection", stp))
+    return paths
+
+
+def _map_conformal(index, cloud, resampled, projections, on_gap, stp) -> list:
+    """The conformal walk of every resampled polyline, all in one batched walk."""
+    paths = []
+    starts, sdirs, snorms, tlist, slist, rlist = [], [], [], [], [], []
+    firsts = []
+    for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
+        first = int(np.argmax(ok))
+        firsts.append(first)
+        d2 = np.diff(pts2, axis=0)
+        d3 = np.c_[d2, np.zeros(len(d2))]
+        starts.append(p3[first])
+        snorms.append(n3[first])
+        sdirs.append(d3[first])
+        # step j goes from planar waypoint first+j to first+j+1
+        tl = turns[first:-1].copy()
+        tl[0] = 0.0
+        tlist.append(tl)
+        slist.append(steps[first:])
+        nxt = slice(first + 1, None)
+        rok = ok[nxt] if on_gap == "split" else np.zeros(len(ok) - first - 1, bool)
+        rlist.append((p3[nxt], n3[nxt], d3[first:], rok))
+    length = max(len(s) for s in slist)
+
+    def stack(items, fill, shape=()):
+        out = np.full((len(items), length) + shape, fill, dtype=np.float64)
+        for i, a in enumerate(items):
+            out[i, : len(a)] = a
+        return out
+
+    r = (
+        stack([x[0] for x in rlist], 0.0, (3,)),
+        stack([x[1] for x in rlist], 0.0, (3,)),
+        stack([x[2] for x in rlist], 0.0, (3,)),
+        stack([x[3] for x in rlist], 0.0).astype(bool),
+    )
+    res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r)
+    for i, ((pts2, steps, turns), first) in enumerate(zip(resampled, firsts)):
+        m = len(pts2) - first
+        valid = res.valid[i, :m]
+        src = np.arange(first, len(pts2))[valid]
+        seg = np.unique(res.segment[i, :m][valid], return_inverse=True)[1]
+        paths.append(
+            _finish(cloud, pts2, steps, turns, res.points[i, :m][valid], res.normals[i, :m][valid], seg, src,
+                    "conformal", stp)
+        )
+    return paths
 
 
 def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp) -> Path:

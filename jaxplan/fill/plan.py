@@ -283,30 +283,17 @@ def _progress_factory(progress, n, desc="planning wounds"):
     return bar
 
 
-def plan_wound(
-    cloud: PointCloud,
-    labels: str | None = None,
-    point_space=None,
-    line_space=None,
-    indentation=None,
-    width=None,
-    direction=None,
-    connect: float | None = None,
-    min_points: int | None = None,
-    strict: bool = False,
-    metrics: bool = True,
-    progress: bool | None = None,
-    perimeter: bool | None = None,
-    config: FillConfig | None = None,
-) -> list[WoundPlan]:
+def plan_wound(cloud: PointCloud, labels: str | None = None, direction=None, connect: float | None = None,
+               min_points: int | None = None, config: FillConfig | None = None, **options) -> list[WoundPlan]:
     """Select the wounds of ``cloud`` and plan a zigzag fill for each (mm).
 
     See :func:`select_wounds` for ``labels``, ``connect``, ``min_points`` and
-    ``direction`` (a fixed principal direction, 3-vector) and
-    :func:`plan_wounds` for the rest. Returns one :class:`WoundPlan` per wound.
+    ``direction`` (a fixed principal direction, 3-vector); ``options``
+    (``point_space``, ``line_space``, ``indentation``, ``width``, ``strict``,
+    ``metrics``, ``progress``, ``perimeter``) go to :func:`plan_wounds`.
+    Returns one :class:`WoundPlan` per wound.
     """
     cfg = config if config is not None else FillConfig()
     wounds, _ = select_wounds(cloud, labels=labels, connect=connect if connect is not None else cfg.connect,
                               min_points=min_points, direction=direction, config=cfg)
-    return plan_wounds(wounds, point_space, line_space, indentation, width, strict=strict, metrics=metrics,
-                       progress=progress, perimeter=perimeter, config=cfg)
+    return plan_wounds(wounds, config=cfg, **options)

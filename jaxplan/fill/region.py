@@ -162,51 +162,9 @@ class WoundRegion:
         nu = int(math.ceil(ext[0] / cell)) + 1
         nv = int(math.ceil(ext[1] / cell)) + 1
         u0, v0 = lo[0], lo[1]
-        # --- inside: closing of the point footprints
-        ij = np.floor((uv - [u0, v0]) / cell + 0.5).astype(np.int64)
-        occ = np.zeros((nu, nv), bool)
-        occ[ij[:, 0], ij[:, 1]] = True
-        d_occ = ndimage.distance_transform_edt(~occ) * cell
-        r_close = CLOSE_PITCHES * s
-        fat = d_occ <= r_close
-        d_in = ndimage.distance_transform_edt(fat) * cell
-        inside = d_in > (r_close - 0.5 * s)
-        if not inside.any():
-            raise JaxplanError("wound region is empty after rasterization")
-        e_in = ndimage.distance_transform_edt(inside) * cell - 0.5 * cell
-        e_out = ndimage.distance_transform_edt(~inside) * cell - 0.5 * cell
-        sdf = np.where(inside, e_in, -e_out)
-        # --- height and area factor on a coarse raster
-        coarse = max(cell, s / 2.0)
-        cnu = int(math.ceil(ext[0] / coarse)) + 1
-        cnv = int(math.ceil(ext[1] / coarse)) + 1
-        cu = u0 + coarse * np.arange(cnu)
-        cv = v0 + coarse * np.arange(cnv)
-        CU, CV = np.meshgrid(cu, cv, indexing="ij")
-        q = np.c_[CU.ravel(), CV.ravel()]
-        all_uv, all_h, all_n = uv, hh, normals
-        if support is not None and len(support):
-            srel = np.asarray(support, dtype=np.float64) - o
-            suv = np.c_[srel @ e1, srel @ e2]
-            keep = np.all((suv >= lo - coarse) & (suv <= hi + coarse), axis=1)
-            # only the sheet the wound lies on (not a far side folding over)
-            sh = srel @ n0
-            keep &= np.abs(sh - np.median(hh)) < max(4.0 * (np.ptp(hh) + margin), 10.0)
-            all_uv = np.r_[uv, suv[keep]]
-            all_h = np.r_[hh, sh[keep]]
-            if normals is not None and support_normals is not None:
-                all_n = np.r_[normals, np.asarray(support_normals)[keep]]
-            elif normals is not None:
-                all_n = None
-        tree2 = cKDTree(all_uv)
-        _, nn = tree2.query(q, k=1)
-        height = _interp_height(all_uv, all_h, q, nn).reshape(cnu, cnv)
-        if all_n is not None:
-            f = 1.0 / np.clip(np.abs(all_n[nn] @ n0), 0.2, 1.0)
-        else:
-            gu, gv = np.gradient(height, coarse)
-            f = np.sqrt(1.0 + gu**2 + gv**2).ravel()
-        factor = f.reshape(cnu, cnv)
+        inside, sdf = _inside_raster(uv, s, u0, v0, cell, nu, nv)
+        coarse, height, factor = _height_raster(uv, hh, normals, support, support_normals, (o, e1, e2, n0),
+                                                (lo, hi), margin, cell, s)
         reg = cls(
             origin=o, e1=e1, e2=e2, n0=n0, cell=cell, u0=u0, v0=v0, inside=inside, sdf=sdf,
             pitch=s, coarse=coarse, cu0=u0, cv0=v0, height=height, factor=factor,
@@ -314,6 +272,63 @@ class WoundRegion:
         """``(u_min, u_max, v_min, v_max)`` (mm) of the inside cells' centres."""
         i0, i1, j0, j1 = self._cell_bounds()
         return (self.u0 + i0 * self.cell, self.u0 + i1 * self.cell, self.v0 + j0 * self.cell, self.v0 + j1 * self.cell)
+
+
+def _inside_raster(uv, s, u0, v0, cell, nu, nv):
+    """``(inside, sdf)`` rasters (mm): the closing of the point footprints and its planar signed distance."""
+    ij = np.floor((uv - [u0, v0]) / cell + 0.5).astype(np.int64)
+    occ = np.zeros((nu, nv), bool)
+    occ[ij[:, 0], ij[:, 1]] = True
+    d_occ = ndimage.distance_transform_edt(~occ) * cell
+    r_close = CLOSE_PITCHES * s
+    fat = d_occ <= r_close
+    d_in = ndimage.distance_transform_edt(fat) * cell
+    inside = d_in > (r_close - 0.5 * s)
+    if not inside.any():
+        raise JaxplanError("wound region is empty after rasterization")
+    e_in = ndimage.distance_transform_edt(inside) * cell - 0.5 * cell
+    e_out = ndimage.distance_transform_edt(~inside) * cell - 0.5 * cell
+    sdf = np.where(inside, e_in, -e_out)
+    return inside, sdf
+
+
+def _height_raster(uv, hh, normals, support, support_normals, frame, box, margin, cell, s):
+    """``(coarse, height, factor)``: the coarse raster's pitch, height map and area factor (mm)."""
+    o, e1, e2, n0 = frame
+    lo, hi = box
+    ext = hi - lo
+    u0, v0 = lo[0], lo[1]
+    coarse = max(cell, s / 2.0)
+    cnu = int(math.ceil(ext[0] / coarse)) + 1
+    cnv = int(math.ceil(ext[1] / coarse)) + 1
+    cu = u0 + coarse * np.arange(cnu)
+    cv = v0 + coarse * np.arange(cnv)
+    CU, CV = np.meshgrid(cu, cv, indexing="ij")
+    q = np.c_[CU.ravel(), CV.ravel()]
+    all_uv, all_h, all_n = uv, hh, normals
+    if support is not None and len(support):
+        srel = np.asarray(support, dtype=np.float64) - o
+        suv = np.c_[srel @ e1, srel @ e2]
+        keep = np.all((suv >= lo - coarse) & (suv <= hi + coarse), axis=1)
+        # only the sheet the wound lies on (not a far side folding over)
+        sh = srel @ n0
+        keep &= np.abs(sh - np.median(hh)) < max(4.0 * (np.ptp(hh) + margin), 10.0)
+        all_uv = np.r_[uv, suv[keep]]
+        all_h = np.r_[hh, sh[keep]]
+        if normals is not None and support_normals is not None:
+            all_n = np.r_[normals, np.asarray(support_normals)[keep]]
+        elif normals is not None:
+            all_n = None
+    tree2 = cKDTree(all_uv)
+    _, nn = tree2.query(q, k=1)
+    height = _interp_height(all_uv, all_h, q, nn).reshape(cnu, cnv)
+    if all_n is not None:
+        f = 1.0 / np.clip(np.abs(all_n[nn] @ n0), 0.2, 1.0)
+    else:
+        gu, gv = np.gradient(height, coarse)
+        f = np.sqrt(1.0 + gu**2 + gv**2).ravel()
+    factor = f.reshape(cnu, cnv)
+    return coarse, height, factor
 
 
 def _interp_height(uv, h, q, nn):

@@ -1,0 +1,246 @@
+"""The surface index of a cloud and the queries on it: vertical projection, snapping (lengths in mm).
+
+:class:`SurfaceIndex` is a cloud prepared for the jit-compiled walk (spatial
+hash, origin, orientation); :class:`SurfaceQuery` holds its nearest-neighbour
+index (open3d); :func:`project_vertical` and :func:`snap` put points on the
+surface through a quadric fitted to their neighbours
+(:func:`jaxplan.kernels.surface.line_hits`). :mod:`jaxplan.planner`
+re-exports all of these.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax.numpy as jnp
+import numpy as np
+
+from .cloud import NeighborIndex, PointCloud, surface_density
+from .errors import JaxplanError
+from .kernels import neighbors, surface, walk as walk_kernel
+
+#: Neighbours used by vertical projection and snapping.
+K_SURFACE = 24
+#: Largest per-cell slot count of the spatial hash (denser cells are subsampled).
+MAX_CAP = 96
+#: The per-cell slot counts used (a cloud gets the smallest that holds its fullest cell).
+CAPS = (16, 32, 64, 96)
+#: Packed slots per neighbourhood query (a cloud gets the smallest that holds its fullest 3x3x3 block).
+SLOTS = (32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 27 * MAX_CAP)
+
+
+def _bucket(n: int, minimum: int = 16) -> int:
+    """Round ``n`` up to a size from a geometric ladder (ratio sqrt 2), to limit recompiles."""
+    n = max(int(n), 1)
+    size = minimum
+    while size < n:
+        size = int(math.ceil(size * 1.41421356 / 8.0) * 8)
+    return size
+
+
+# ----------------------------------------------------------------------------- index
+@dataclass(frozen=True, eq=False)
+class SurfaceIndex:
+    """A cloud prepared for the jit-compiled walk: spatial hash + orientation.
+
+    Build it with :meth:`build`. Device coordinates are float32 millimetres
+    relative to ``origin`` (the cloud centroid, float64), which keeps float32
+    accurate at scanner coordinates of several hundred millimetres.
+    """
+
+    cloud: PointCloud
+    grid: neighbors.Grid
+    cap: int
+    origin: np.ndarray
+    cell: float
+    up: np.ndarray
+
+    @classmethod
+    def build(cls, cloud: PointCloud, stp: float, seed: int = 0) -> "SurfaceIndex":
+        """Index ``cloud`` for walks with steps up to ``stp`` mm.
+
+        The hash cells are ``CELL_PER_STEP * stp`` wide; points are shuffled
+        (deterministically, ``seed``) before sorting so that a cell holding more
+        than ``cap`` points is subsampled at random.
+        """
+        if not isinstance(cloud, PointCloud):
+            cloud = PointCloud(np.asarray(cloud))
+        stp = float(stp)
+        if not (stp > 0 and math.isfinite(stp)):
+            raise JaxplanError(f"stp must be a finite positive length in mm, got {stp!r}")
+        pts = cloud.points
+        origin = pts.mean(axis=0)
+        rel = pts - origin
+        cell = walk_kernel.CELL_PER_STEP * stp
+        lo = rel.min(axis=0) - 1e-3 * cell
+        dims = np.floor((rel.max(axis=0) - lo) / cell).astype(np.int64) + 1
+        if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
+            raise JaxplanError(
+                f"stp {stp:g} mm is too small for a cloud of extent {np.ptp(pts, axis=0).round(1).tolist()} mm"
+            )
+        order = np.random.default_rng(seed).permutation(len(rel))
+        rel = rel[order]
+        ijk = np.floor((rel - lo) / cell).astype(np.int64)
+        ijk = np.minimum(ijk, dims - 1)
+        key = ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2])
+        srt = np.argsort(key, kind="stable")
+        key = key[srt]
+        rel = rel[srt]
+        ukeys, starts, counts = np.unique(key, return_index=True, return_counts=True)
+        cap = next(c for c in CAPS if c >= min(MAX_CAP, counts.max()))  # few distinct caps: few compiles
+        ijk_cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
+        fullest = neighbors.block_capacity(ijk_cells, counts, cap, dims)
+        slots = min(next(k for k in SLOTS if k >= min(fullest, SLOTS[-1])), 27 * cap)
+        # pad to bucketed sizes so similar clouds share compiled code
+        n_pad = _bucket(len(rel), 1024) - len(rel)
+        m_pad = _bucket(len(ukeys), 256) - len(ukeys)
+        far = np.full((n_pad, 3), 1e9)
+        points = np.concatenate([rel, far]).astype(np.float32)
+        keys = np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]).astype(np.int32)
+        starts = np.concatenate([starts, np.zeros(m_pad, np.int64)]).astype(np.int32)
+        counts = np.concatenate([counts, np.zeros(m_pad, np.int64)]).astype(np.int32)
+        grid = neighbors.Grid(
+            points=jnp.asarray(points),
+            keys=jnp.asarray(keys),
+            starts=jnp.asarray(starts),
+            counts=jnp.asarray(counts),
+            lo=jnp.asarray(lo, dtype=jnp.float32),
+            cell=jnp.asarray(cell, dtype=jnp.float32),
+            dims=jnp.asarray(dims, dtype=jnp.int32),
+            slots=jnp.arange(slots, dtype=jnp.int32),
+        )
+        return cls(cloud=cloud, grid=grid, cap=cap, origin=origin, cell=cell, up=_up_of(cloud))
+
+    @property
+    def max_step(self) -> float:
+        """Largest step (mm) this index supports."""
+        return self.cell / walk_kernel.CELL_PER_STEP
+
+
+class SurfaceQuery:
+    """Nearest-neighbour queries on a cloud (open3d NNS), cached per cloud.
+
+    Holds the cloud's centroid (``origin``), the side its normals face
+    (``up``) and its mean point spacing (mm).
+    """
+
+    def __init__(self, cloud: PointCloud):
+        self.cloud = cloud
+        self.origin = cloud.points.mean(axis=0)
+        self.up = _up_of(cloud)
+        self._nns = {}
+        self.density = surface_density(cloud.points, index=self.index(planar=False))
+        #: ``1 / sqrt(density)``, mm: a cloud point lies within 2.5 of these of almost any surface point.
+        self.mean_spacing = 1.0 / math.sqrt(self.density)
+
+    @classmethod
+    def of(cls, cloud_or_index) -> "SurfaceQuery":
+        cloud = cloud_or_index.cloud if isinstance(cloud_or_index, SurfaceIndex) else cloud_or_index
+        if not isinstance(cloud, PointCloud):
+            raise JaxplanError("expected a PointCloud or SurfaceIndex")
+        q = cloud.__dict__.get("_surface_query")
+        if q is None:
+            q = cls(cloud)
+            object.__setattr__(cloud, "_surface_query", q)
+        return q
+
+    def index(self, planar: bool = False) -> NeighborIndex:
+        """The cloud's neighbour index in 3-D, or in xy only (``planar``), built on first use."""
+        if planar not in self._nns:
+            pts = self.cloud.points
+            self._nns[planar] = NeighborIndex(np.c_[pts[:, :2], np.zeros(len(pts))] if planar else pts)
+        return self._nns[planar]
+
+    def knn(self, queries: np.ndarray, k: int, planar: bool = False):
+        """``(indices (Q, k), squared distances (Q, k))``; ``planar`` searches in xy only."""
+        q = np.c_[queries[:, :2], np.zeros(len(queries))] if planar else queries
+        return self.index(planar).search(q, k)
+
+
+def _up_of(cloud: PointCloud) -> np.ndarray:
+    """Unit vector the surface normals should face (away from the tissue)."""
+    if cloud.normals is not None:
+        m = cloud.normals.mean(axis=0)
+        if np.linalg.norm(m) > 0.2:
+            return m / np.linalg.norm(m)
+    return np.asarray(cloud.up, dtype=np.float64)
+
+
+def as_index(cloud_or_index, stp: float) -> SurfaceIndex:
+    """Return ``cloud_or_index`` as a :class:`SurfaceIndex` valid for steps up to ``stp``."""
+    if isinstance(cloud_or_index, SurfaceIndex):
+        if stp <= cloud_or_index.max_step * (1 + 1e-6):
+            return cloud_or_index
+        cloud_or_index = cloud_or_index.cloud
+    return SurfaceIndex.build(cloud_or_index, stp)
+
+
+# ------------------------------------------------------------------- surface queries
+def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, planar: bool):
+    index = SurfaceQuery.of(cloud_or_index)
+    queries = np.asarray(queries, dtype=np.float64)
+    idx, d2 = index.knn(queries, K_SURFACE, planar=planar)
+    m = len(queries)
+    mp = _bucket(m, 64)
+    idx = np.concatenate([idx, np.repeat(idx[:1], mp - m, axis=0)])
+    nb = index.cloud.points[idx] - index.origin  # (Mp, K, 3)
+    q = np.concatenate([queries, np.repeat(queries[:1], mp - m, axis=0)]) - index.origin
+    dirs = np.broadcast_to(np.zeros(3) if direction is None else direction, q.shape)
+    p, n, inplane = surface.line_hits(
+        jnp.asarray(nb, jnp.float32),
+        jnp.asarray(q, jnp.float32),
+        jnp.asarray(dirs, jnp.float32),
+        direction is None,
+        jnp.asarray(index.up, jnp.float32),
+    )
+    p, n, inplane = np.asarray(p)[:m], np.asarray(n)[:m], np.asarray(inplane)[:m]
+    p = np.asarray(p, dtype=np.float64) + index.origin
+    n = np.asarray(n, dtype=np.float64)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    near = np.sqrt(d2[:, 0]) <= 2.5 * index.mean_spacing
+    ok = near & np.all(np.isfinite(p), axis=1) & (np.linalg.norm(np.asarray(inplane), axis=1) <= 1.5)
+    return p, n, ok
+
+
+def project_vertical(cloud_or_index, xy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Direct projection: each planar point ``(x, y)`` dropped along z onto the surface.
+
+    The vertical line through ``(x, y)`` is intersected with a quadric fitted to
+    the ``K_SURFACE`` cloud points nearest in xy.
+
+    Args:
+      cloud_or_index: a :class:`PointCloud` or :class:`SurfaceIndex`.
+      xy: ``(M, 2)`` planar points, mm.
+    Returns:
+      ``(points (M, 3), normals (M, 3), valid (M,))``; ``valid`` is False where
+      ``(x, y)`` is not over the cloud (no cloud point within 2.5 mean spacings in xy,
+      or the hit would be an extrapolation).
+    """
+    xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
+    if not np.all(np.isfinite(xy)):
+        raise JaxplanError("planar points contain NaN or infinite coordinates")
+    z0 = SurfaceQuery.of(cloud_or_index).origin[2]
+    return _hits(cloud_or_index, np.c_[xy, np.full(len(xy), z0)], np.array([0.0, 0.0, 1.0]), planar=True)
+
+
+def snap(cloud_or_index, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Move 3-D points onto the surface along the local quadric's normal.
+
+    Returns ``(points (M, 3), normals (M, 3), valid (M,))``; ``valid`` is False
+    for points farther than 2.5 mean spacings from every cloud point.
+    """
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if not np.all(np.isfinite(pts)):
+        raise JaxplanError("points contain NaN or infinite coordinates")
+    return _hits(cloud_or_index, pts, None, planar=False)
+
+
+def distance_to_surface(points: np.ndarray, cloud_or_index) -> np.ndarray:
+    """Distance (mm) of each point from the cloud surface (a local quadric fit)."""
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    if len(points) == 0:
+        return np.zeros(0)
+    foot, _, ok = snap(cloud_or_index, points)
+    d = np.linalg.norm(points - foot, axis=1)
+    return np.where(ok, d, np.inf)
