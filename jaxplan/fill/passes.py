@@ -100,7 +100,7 @@ def _rows(seedsets: list[SeedSet], fields: Fields) -> tuple[_Rows, list]:
     return _Rows(cat(P), cat(N), cat(Dd), cat(jid), cat(lev), cat(ncol), cat(stp), cat(lsp)), first
 
 
-def _turn(rows: _Rows, fields: Fields, act, cfg: FillConfig):
+def _turn(rows: _Rows, fields: Fields, act):
     """The planar turn (rad) that steers each active row towards its level set, and its sign."""
     p, d, n, stp = rows.P[act], rows.D[act], rows.N[act], rows.stp[act]
     e = rows.lev[act] - fields(rows.jid[act], p + stp[:, None] * d)
@@ -113,7 +113,7 @@ def _turn(rows: _Rows, fields: Fields, act, cfg: FillConfig):
 def _step(index, rows: _Rows, fields: Fields, act, prev, has_prev, cfg: FillConfig):
     """One column of the march for the active rows: ``(x, nx, ok)``."""
     p, d, n, stp = rows.P[act], rows.D[act], rows.N[act], rows.stp[act]
-    turn, sgn = _turn(rows, fields, act, cfg)
+    turn, sgn = _turn(rows, fields, act)
     x, nx, ok = step_batch(index, p, d, n, prev[act], has_prev[act], turn, stp, cfg)
     # Newton corrections of the turn: land on the level set
     for _ in range(cfg.level_corrections):
