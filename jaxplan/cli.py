@@ -13,7 +13,22 @@ import argparse
 import importlib
 import sys
 
+from . import interrupts
 from .errors import JaxplanError
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse with the README's error contract: one line ``jaxplan: error: ...`` and exit code 2.
+
+    (argparse would print the whole usage block first.) Sub-parsers inherit
+    the class, so every ``jaxplan ...`` command line behaves the same.
+    """
+
+    def error(self, message: str):  # noqa: D102 - argparse API
+        message = " ".join(str(message).split())
+        where = self.prog[len("jaxplan "):] + ": " if self.prog.startswith("jaxplan ") else ""
+        sys.stderr.write(f"jaxplan: error: {where}{message} (see {self.prog} --help)\n")
+        sys.exit(2)
 
 #: Modules that contribute subcommands, in the order ``--help`` lists them.
 SUBCOMMAND_MODULES = (
@@ -25,7 +40,7 @@ SUBCOMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="jaxplan",
         description="Conformal toolpath planning for robotic in situ bioprinting "
         "(all lengths in millimetres).",
@@ -61,17 +76,35 @@ def _enable_compile_cache() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    _enable_compile_cache()
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run one ``jaxplan`` command; returns its exit code.
+
+    0 success, 2 bad input (one line ``jaxplan: error: ...`` on stderr, nothing
+    written), 3 unreachable waypoints (robot), 130 interrupted (Ctrl-C; no
+    new output set is moved into place).
+    """
+    interrupts.install()
     try:
-        return int(args.func(args) or 0)
+        _enable_compile_cache()
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        code = int(args.func(args) or 0)
+        if interrupts.interrupted():  # an interrupt that some library swallowed
+            raise KeyboardInterrupt
+        return code
     except JaxplanError as exc:
-        print(f"jaxplan: error: {exc}", file=sys.stderr)
+        if interrupts.interrupted():
+            print("jaxplan: interrupted", file=sys.stderr)
+            return 130
+        msg = " ".join(str(exc).split()) or exc.__class__.__name__
+        print(f"jaxplan: error: {msg}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
         print("jaxplan: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # the machine, not the input: a full disk, a vanished folder
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        print(f"jaxplan: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -71,30 +71,63 @@ def build_pattern(args, cloud) -> np.ndarray:
 
 
 def _check_out(path: str, suffix: str, flag: str) -> FsPath:
-    out = FsPath(path)
-    if out.suffix.lower() != suffix:
-        raise JaxplanError(f"{flag} must name a {suffix} file, got {path!r}")
-    if out.parent and not out.parent.exists():
-        raise JaxplanError(f"output folder does not exist: {out.parent}")
-    return out
+    from ._atomic import check_destination
+
+    return check_destination(path, "file", (suffix,), flag)
+
+
+#: Below these sizes a cloud cannot be in millimetres (see :func:`check_millimetres`).
+MIN_EXTENT_MM = 1.0
+MIN_SPACING_MM = 5e-3
+
+
+def check_millimetres(points, what: str) -> None:
+    """Refuse a cloud or path whose size says it is not in millimetres (e.g. a scan saved in metres).
+
+    Implausible in mm: every side of the bounding box below :data:`MIN_EXTENT_MM`,
+    or (for clouds under 10 mm across, where it is cheap) a median
+    nearest-neighbour spacing below :data:`MIN_SPACING_MM`.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or len(pts) < 2 or not np.all(np.isfinite(pts)):
+        return  # the loaders and planners say what is wrong with these
+    ext = np.ptp(pts, axis=0)
+    hint = "units are millimetres: is it in metres? (scale it by 1000)"
+    if float(ext.max()) < MIN_EXTENT_MM:
+        raise JaxplanError(f"{what} spans only {' x '.join(f'{e:.3g}' for e in ext)} mm; {hint}")
+    if len(pts) >= 3 and float(ext.max()) < 10.0:
+        from scipy.spatial import cKDTree
+
+        sub = pts[np.linspace(0, len(pts) - 1, min(len(pts), 2000)).astype(np.int64)]
+        d, _ = cKDTree(pts).query(sub, k=2)
+        spacing = float(np.median(d[:, 1]))
+        if 0 < spacing < MIN_SPACING_MM:
+            raise JaxplanError(f"{what} has points only {spacing:.3g} mm apart (median); {hint}")
 
 
 # -------------------------------------------------------------------------------- map
 def cmd_map(args) -> int:
     from . import figures, pathio, planner
+    from ._atomic import check_distinct, output_set
 
     out = _check_out(args.out, ".csv", "--out")
+    metrics = _check_out(str(out.with_suffix(".json")), ".json", "--out (its metrics .json)")
     plot = _check_out(args.plot, ".png", "--plot") if args.plot else None
+    check_distinct({"--out": out, "--out's .json": metrics, "--plot": plot},
+                   {"CLOUD": args.cloud if os.path.isfile(args.cloud) else None,
+                    "--pattern": args.pattern if os.path.isfile(args.pattern) else None})
     t0 = time.perf_counter()
     cloud = load_cloud_arg(args.cloud, args.density)
+    check_millimetres(cloud.points, f"cloud {args.cloud}")
     uv = build_pattern(args, cloud)
     path = planner.map_path(cloud, uv, stp=args.stp, method=args.method, on_gap=args.on_gap)
     path.metrics["time_s"] = time.perf_counter() - t0
     summary = pathio.path_summary(path)
-    pathio.write_path_csv(out, path)
-    pathio.write_metrics_json(out.with_suffix(".json"), summary)
-    if plot:
-        figures.plot_paths(plot, cloud, path, title=f"{args.pattern} — {args.method}")
+    with output_set([out, metrics, plot]) as tmp:
+        pathio.write_path_csv(tmp[out], path)
+        pathio.write_metrics_json(tmp[metrics], summary)
+        if plot:
+            figures.plot_paths(tmp[plot], cloud, path, title=f"{args.pattern} — {args.method}")
     m = path.metrics
     msg = (f"{m['n_waypoints']} waypoints, stp {m['stp']:.4g} mm, J_d {m['J_d']:.3g}, J_a {m['J_a']:.3g}, "
            f"J {m['J']:.3g}, max angle dev {m['max_angle_dev_rad']:.3g} rad, {m['time_s']:.2f} s -> {out}")
@@ -161,20 +194,22 @@ def format_mapping_table(rows: list[dict]) -> str:
 
 
 def cmd_demo(args) -> int:
-    out_dir = FsPath(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    from ._atomic import check_destination, output_set
+
+    out_dir = check_destination(args.out, "dir", flag="--out")
     t0 = time.perf_counter()
-    print("jaxplan demo: conformal mapping vs direct projection on the paper's semi-ellipsoid")
-    rows = run_mapping_demo(out_dir)
-    print(format_mapping_table(rows))
+    with output_set(out_dir) as tmp:
+        print("jaxplan demo: conformal mapping vs direct projection on the paper's semi-ellipsoid")
+        rows = run_mapping_demo(tmp.folder)
+        print(format_mapping_table(rows))
+        try:
+            from . import wound
+        except ImportError:
+            wound = None
+        if wound is not None and hasattr(wound, "demo_wounds") and not args.skip_wounds:
+            print("\njaxplan demo: direct zigzag fill of the murine-back wound model")
+            print(wound.demo_wounds(tmp / "wounds"))
     print(f"figure: {out_dir / 'mapping.png'}")
-    try:
-        from . import wound
-    except ImportError:
-        wound = None
-    if wound is not None and hasattr(wound, "demo_wounds") and not args.skip_wounds:
-        print("\njaxplan demo: direct zigzag fill of the murine-back wound model")
-        print(wound.demo_wounds(out_dir / "wounds"))
     print(f"\ndone in {time.perf_counter() - t0:.1f} s; outputs in {out_dir}/")
     return 0
 

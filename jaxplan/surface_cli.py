@@ -31,9 +31,11 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def func(args) -> int:
     """Build the surface, save it atomically and print a one-line summary. Returns 0."""
-    from .io import save_cloud
+    from ._atomic import check_destination
+    from .io import SAVE_EXTENSIONS, save_cloud
     from .surfaces import make_surface, surface_area
 
+    check_destination(args.out, "file", SAVE_EXTENSIONS, "--out")
     kwargs = {"noise": args.noise, "seed": args.seed}
     if args.density is not None:
         kwargs["density"] = args.density

@@ -355,7 +355,8 @@ def select_wounds(
             wounds.append(Wound(index=len(wounds) + 1, label=lab, points=wp, normals=wn, surface=surface,
                                 region=region, density=dens, source="wound-only" if wound_only else "labelled"))
     if not wounds:
-        raise JaxplanError("no wound found: the selection is empty or every part is too small")
+        reasons = sorted({d["reason"] for d in ignored})
+        raise JaxplanError("no wound found: " + ("; ".join(reasons) if reasons else "the selection is empty"))
     return wounds, ignored
 
 
@@ -369,6 +370,8 @@ class ZigzagParams:
     indentation: float
     width: float
     perimeter: bool = True
+    #: what the user should know about these parameters (e.g. an automatic step forced long by a sparse cloud)
+    warnings: tuple = ()
 
     def as_dict(self):
         return dict(point_space=self.point_space, line_space=self.line_space, indentation=self.indentation,
@@ -401,6 +404,7 @@ def resolve_params(wound: Wound, point_space="auto", line_space=None, indentatio
             f"(every point would be printed more than twice)"
         )
     min_ps = math.sqrt(_MIN_ROI_AREA / wound.density)
+    warnings = []
     if point_space is None or (isinstance(point_space, str) and point_space.strip().lower() == "auto"):
         # Eq. (5) (density * stp * stp/2 = 20), but no longer than AUTO_STEPS_PER_LINE line spacings
         # (and not below 1.25x the sparsest step that still fits a quadric, where walks die):
@@ -408,6 +412,12 @@ def resolve_params(wound: Wound, point_space="auto", line_space=None, indentatio
         # 6 points/mm^2: Eq. 5 gives 2.6 mm steps and 89.6-91.8 % coverage, 1.2 mm steps 95-96 %; at 15
         # points/mm^2 with 0.5 mm passes 1.2 mm steps give 97.4-97.9 %, 0.8 mm steps 98.1-98.9 %).
         ps = max(min(math.sqrt(40.0 / wound.density), AUTO_STEPS_PER_LINE * ls), 1.25 * min_ps)
+        if ps > AUTO_STEPS_PER_LINE * ls * (1 + 1e-9):
+            warnings.append(
+                f"the cloud is sparse ({wound.density:.3g} points/mm²): the automatic point_space is {ps:.3g} mm, "
+                f"{ps / ls:.1f} line spacings (at most {AUTO_STEPS_PER_LINE:g} wanted); the passes cut corners and "
+                "the zigzag may break into separate strokes; use a denser scan or a larger --line-space"
+            )
     else:
         ps = _num("point_space", point_space)
         if ps < min_ps:
@@ -418,7 +428,8 @@ def resolve_params(wound: Wound, point_space="auto", line_space=None, indentatio
     length, wid = wound.extent_mm
     if ps > 0.5 * max(length, 1e-9):
         raise JaxplanError(f"point_space {ps:g} mm is larger than half of wound {wound.index} ({length:.3g} mm long)")
-    return ZigzagParams(point_space=ps, line_space=ls, indentation=ind, width=w, perimeter=bool(perimeter))
+    return ZigzagParams(point_space=ps, line_space=ls, indentation=ind, width=w, perimeter=bool(perimeter),
+                        warnings=tuple(warnings))
 
 
 # ============================================================ canonical layout

@@ -12,6 +12,7 @@ overfill_area_mm2, n_waypoints, n_passes, line_space, point_space, time_s,
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -35,10 +36,16 @@ def _run(args) -> int:
     from . import wound as W
     from .io import load_cloud
 
+    from ._atomic import check_destination, output_set
+    from .commands import check_millimetres
+
+    out = check_destination(args.out, "dir", flag="--out")
+    direction = _direction(args.direction)
     t0 = time.perf_counter()
     cloud = load_cloud(args.cloud)
+    check_millimetres(cloud.points, f"cloud {args.cloud}")
     wounds, ignored = W.select_wounds(cloud, labels=args.labels, connect=args.connect,
-                                      direction=_direction(args.direction))
+                                      direction=direction)
     plans = W.plan_wounds(wounds, point_space=args.point_space, line_space=args.line_space,
                           perimeter=not args.no_perimeter,
                           indentation=args.indentation, width=args.width, progress=None)
@@ -54,7 +61,13 @@ def _run(args) -> int:
                                                                       "n_waypoints", "pass_spacing")}
             rows.append(dict(wound=p.wound.index, conformal=p.metrics["coverage"], projection=b.metrics["coverage"]))
         extra["projection_comparison"] = rows
-    W.write_outputs(plans, args.out, figures=not args.no_figures, extra=extra)
+    for p in plans:
+        for warning in (getattr(p.params, "warnings", None) or ()) if not p.skipped else ():
+            warning += f" ({p.metrics.get('n_strokes')} strokes)"
+            print(f"jaxplan: warning: wound {p.wound.index}: {warning}", file=sys.stderr)
+            p.metrics.setdefault("warnings", []).append(warning)
+    with output_set(out) as tmp:
+        W.write_outputs(plans, tmp.folder, figures=not args.no_figures, extra=extra)
     print(W.table(plans))
     print(f"wrote {sum(1 for p in plans if not p.skipped)} path(s) to {args.out} in {time.perf_counter() - t0:.1f} s")
     return 0

@@ -101,6 +101,30 @@ def _positive(name, v, allow_zero=False):
         raise JaxplanError(f"{name} must be a {'non-negative' if allow_zero else 'positive'} number, got {v}")
 
 
+#: Figure formats matplotlib writes for ``--figure`` (by suffix).
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def _check_outputs(args, outs: dict, out_dir=None) -> list:
+    """Validate every destination (and that none overwrites an input) before any work; the list of paths.
+
+    Files inside ``out_dir`` (a folder that the command may create) need not have an existing folder.
+    """
+    from jaxplan._atomic import check_destination, check_distinct
+
+    if out_dir is not None:
+        check_destination(out_dir, "dir", flag="--out-dir")
+        out_dir = Path(out_dir).absolute()
+    for flag, path in outs.items():
+        if path is not None:
+            inside = out_dir is not None and Path(path).absolute().parent == out_dir
+            check_destination(path, "file", FIGURE_SUFFIXES if flag == "--figure" else None, flag,
+                              create_parents=inside)
+    check_distinct(outs, {"PATH": args.path, "--urdf": args.urdf, "--tcp": args.tcp,
+                          "--placement": args.placement, "--cloud": args.cloud})
+    return [p for p in outs.values() if p is not None]
+
+
 def _setup(args):
     from .arm import load_arm
     from .path_io import read_path_csv
@@ -114,6 +138,9 @@ def _setup(args):
     _positive("--jump-deg", args.jump_deg)
     _positive("--smooth-mm", args.smooth_mm, allow_zero=True)
     path = read_path_csv(args.path)
+    from jaxplan.commands import check_millimetres
+
+    check_millimetres(path.points, f"path {args.path}")
     arm = load_arm(args.urdf, args.ee_link)
     tcp = load_tcp(args.tcp)
     if args.placement:
@@ -129,26 +156,36 @@ def _setup(args):
                 raise JaxplanError(f"--working-point must be X,Y,Z in mm, got {args.working_point!r}")
             kw["working_point_mm"] = wp
         placement = default_placement(path, **kw)
+    args._cloud_points = _read_cloud(args.cloud)  # every input is read before any computation
     return arm, tcp, path, placement, place_path
 
 
-def _cloud(args, placement):
-    if not args.cloud:
+def _read_cloud(spec):
+    """The ``--cloud`` points (path coordinates, mm), or None; refused with one line when unreadable."""
+    if not spec:
         return None
-    p = Path(args.cloud)
-    if not p.exists():
-        raise JaxplanError(f"cloud file {p} does not exist")
+    p = Path(spec)
+    if not p.is_file():
+        raise JaxplanError(f"cloud file {p} does not exist" if not p.exists() else f"--cloud {p} is not a file")
     if p.suffix.lower() == ".csv":
         try:
             pts = np.loadtxt(p, delimiter=",", skiprows=1, usecols=(0, 1, 2), ndmin=2)
-        except ValueError:
+        except (ValueError, UnicodeDecodeError, IndexError):
             raise JaxplanError(f"cloud CSV {p} must have x,y,z as its first three columns") from None
-    else:
-        import open3d as o3d
+        except OSError as exc:
+            raise JaxplanError(f"cannot read cloud file {p}: {exc.strerror or exc}") from None
+        if len(pts) == 0 or not np.all(np.isfinite(pts)):
+            raise JaxplanError(f"cloud CSV {p} holds no points or non-finite coordinates")
+        return pts
+    from jaxplan.io import load_cloud
 
-        pts = np.asarray(o3d.io.read_point_cloud(str(p)).points)
-        if len(pts) == 0:
-            raise JaxplanError(f"cloud file {p} holds no points (or is not a point cloud)")
+    return load_cloud(p).points  # the strict readers: a truncated PLY/PCD is refused
+
+
+def _cloud(args, placement):
+    pts = getattr(args, "_cloud_points", None)
+    if pts is None:
+        return None
     R, t = placement.matrix[:3, :3], placement.matrix[:3, 3]
     return pts @ R.T + t
 
@@ -179,11 +216,14 @@ def _placement_meta(placement):
 # --------------------------------------------------------------------------- commands
 
 def cmd_check(args) -> int:
-    from jaxplan._atomic import write_json
+    from jaxplan._atomic import output_set, write_json
 
     from .check import check_path
     from .figures import arm_figure
 
+    if args.worst < 0:
+        raise JaxplanError(f"--worst must be >= 0, got {args.worst}")
+    files = _check_outputs(args, {"--json": args.json, "--figure": args.figure})
     arm, tcp, path, placement, place_path = _setup(args)
     pb = place_path(path, placement)
     chk = check_path(arm, tcp, pb, cone_deg=args.cone_deg, pos_tol_mm=args.tol_mm,
@@ -191,17 +231,18 @@ def cmd_check(args) -> int:
     s = chk.summary(worst=args.worst)
     s.update({"arm": arm.name, "urdf": arm.source, "ee_link": arm.ee_link,
               "tcp_mm": tcp.tolist(), "placement": _placement_meta(placement)})
+    with output_set(files) as tmp:
+        if args.json:
+            write_json(tmp[args.json], s)
+        if args.figure:
+            arm_figure(tmp[args.figure], arm, chk.q, np.arange(len(pb)), pb.points, chk.reachable,
+                       cloud_points=_cloud(args, placement), xlabel="waypoint", title=f"{arm.name}: check")
     _print_summary(s, placement, arm)
-    if args.json:
-        write_json(args.json, s)
-    if args.figure:
-        arm_figure(args.figure, arm, chk.q, np.arange(len(pb)), pb.points, chk.reachable,
-                   cloud_points=_cloud(args, placement), xlabel="waypoint", title=f"{arm.name}: check")
     return 0 if chk.all_reachable else 3
 
 
 def cmd_export(args) -> int:
-    from jaxplan._atomic import write_json
+    from jaxplan._atomic import output_set, write_json
 
     from . import export as ex
     from .check import check_path
@@ -226,6 +267,9 @@ def cmd_export(args) -> int:
     if not any(outs.values()):
         raise JaxplanError("nothing to write: give --out-dir or at least one of --poses-csv, --poses-json, "
                            "--joints-csv, --gcode")
+    flags = {"poses_csv": "--poses-csv", "poses_json": "--poses-json", "joints_csv": "--joints-csv",
+             "gcode": "--gcode", "json": "--json", "figure": "--figure"}
+    files = _check_outputs(args, {flags[k]: v for k, v in outs.items()}, out_dir=args.out_dir)
     arm, tcp, path, placement, place_path = _setup(args)
     pb = place_path(resample_uniform(path, args.spacing), placement)
     chk = check_path(arm, tcp, pb, cone_deg=args.cone_deg, pos_tol_mm=args.tol_mm,
@@ -249,27 +293,28 @@ def cmd_export(args) -> int:
             "print_time_s": round(float(t[-1]), 4), "arm": arm.name, "joint_names": arm.joint_names,
             "tcp_mm": tcp.tolist(), "placement": _placement_meta(placement)}
     reasons = chk.reasons
-    if outs["poses_csv"]:
-        ex.write_poses_csv(outs["poses_csv"], t, pb.points, R, pb.passes, chk.reachable)
-    if outs["poses_json"]:
-        ex.write_poses_json(outs["poses_json"], t, pb.points, R, pb.passes, chk.reachable, reasons, meta)
-    if outs["joints_csv"]:
-        ex.write_joints_csv(outs["joints_csv"], t, chk.q, arm.joint_names, chk.reachable)
-    if outs["gcode"]:
-        hdr = [f"arm {arm.name}; placement: {placement.source}", f"speed {args.speed:g} mm/s, spacing "
-               f"{args.spacing:g} mm, print time {t[-1]:.1f} s, {len(pb)} waypoints, {len(bad)} unreachable"]
-        ex.write_gcode(outs["gcode"], pb.points, R, pb.passes, chk.reachable, args.speed, travel,
-                       args.filament_diameter, args.flow, args.syringe_diameter, header=hdr, reasons=reasons)
     spacing = np.linalg.norm(np.diff(pb.points, axis=0), axis=1)[np.diff(pb.passes) == 0]
-    report = {**s, **meta, "continuity": cont.summary(),
-              "spacing_actual_mm": {"min": round(float(spacing.min()), 6) if len(spacing) else 0.0,
-                                    "max": round(float(spacing.max()), 6) if len(spacing) else 0.0},
-              "files": {k: v for k, v in outs.items() if v}}
-    if outs["json"]:
-        write_json(outs["json"], report)
-    if outs["figure"]:
-        arm_figure(outs["figure"], arm, chk.q, t, pb.points, chk.reachable, cloud_points=_cloud(args, placement),
-                   title=f"{arm.name}: {len(pb)} waypoints at {args.speed:g} mm/s, {t[-1]:.1f} s")
+    with output_set(files) as tmp:
+        if outs["poses_csv"]:
+            ex.write_poses_csv(tmp[outs["poses_csv"]], t, pb.points, R, pb.passes, chk.reachable)
+        if outs["poses_json"]:
+            ex.write_poses_json(tmp[outs["poses_json"]], t, pb.points, R, pb.passes, chk.reachable, reasons, meta)
+        if outs["joints_csv"]:
+            ex.write_joints_csv(tmp[outs["joints_csv"]], t, chk.q, arm.joint_names, chk.reachable)
+        if outs["gcode"]:
+            hdr = [f"arm {arm.name}; placement: {placement.source}", f"speed {args.speed:g} mm/s, spacing "
+                   f"{args.spacing:g} mm, print time {t[-1]:.1f} s, {len(pb)} waypoints, {len(bad)} unreachable"]
+            ex.write_gcode(tmp[outs["gcode"]], pb.points, R, pb.passes, chk.reachable, args.speed, travel,
+                           args.filament_diameter, args.flow, args.syringe_diameter, header=hdr, reasons=reasons)
+        report = {**s, **meta, "continuity": cont.summary(),
+                  "spacing_actual_mm": {"min": round(float(spacing.min()), 6) if len(spacing) else 0.0,
+                                        "max": round(float(spacing.max()), 6) if len(spacing) else 0.0},
+                  "files": {k: v for k, v in outs.items() if v}}
+        if outs["json"]:
+            write_json(tmp[outs["json"]], report)
+        if outs["figure"]:
+            arm_figure(tmp[outs["figure"]], arm, chk.q, t, pb.points, chk.reachable, cloud_points=_cloud(args, placement),
+                       title=f"{arm.name}: {len(pb)} waypoints at {args.speed:g} mm/s, {t[-1]:.1f} s")
     _print_summary(s, placement, arm)
     print(f"print time {t[-1]:.1f} s at {args.speed:g} mm/s ({len(pb)} waypoints, spacing {args.spacing:g} mm); "
           f"max joint speed {100 * cont.velocity_ratio.max():.0f} % of its limit")
@@ -283,7 +328,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_place(args) -> int:
-    from jaxplan._atomic import write_json
+    from jaxplan._atomic import output_set, write_json
 
     from .figures import arm_figure
     from .place import optimise_placement
@@ -292,6 +337,7 @@ def cmd_place(args) -> int:
     if args.steps < 0:
         raise JaxplanError(f"--steps must be >= 0, got {args.steps}")
     _positive("--margin-deg", args.margin_deg, allow_zero=True)
+    files = _check_outputs(args, {"--out": args.out, "--json": args.json, "--figure": args.figure})
     arm, tcp, path, placement, _ = _setup(args)
     res = optimise_placement(arm, tcp, path, placement, cone_deg=args.cone_deg, pos_tol_mm=args.tol_mm,
                              margin_deg=args.margin_deg, steps=args.steps, smooth_mm=args.smooth_mm,
@@ -300,15 +346,16 @@ def cmd_place(args) -> int:
     print(f"optimiser: {res.optimiser} on the placement (translation + rotation about the path centroid), "
           f"{res.steps} step(s), start: {placement.source}")
     _print_summary(s, res.placement, arm)
-    write_json(args.out, placement_json(res.placement))
+    with output_set(files) as tmp:
+        write_json(tmp[args.out], placement_json(res.placement))
+        if args.json:
+            s.update({"placement": placement_json(res.placement), "initial_placement": placement_json(placement),
+                      "optimiser": res.optimiser, "steps": res.steps, "succeeded": res.succeeded,
+                      "history": res.history})
+            write_json(tmp[args.json], s)
+        if args.figure:
+            pb = path.transformed(res.placement.matrix)
+            arm_figure(tmp[args.figure], arm, res.check.q, np.arange(len(pb)), pb.points, res.check.reachable,
+                       cloud_points=_cloud(args, res.placement), xlabel="waypoint", title=f"{arm.name}: placed")
     print(f"wrote {args.out}")
-    if args.json:
-        s.update({"placement": placement_json(res.placement), "initial_placement": placement_json(placement),
-                  "optimiser": res.optimiser, "steps": res.steps, "succeeded": res.succeeded,
-                  "history": res.history})
-        write_json(args.json, s)
-    if args.figure:
-        pb = path.transformed(res.placement.matrix)
-        arm_figure(args.figure, arm, res.check.q, np.arange(len(pb)), pb.points, res.check.reachable,
-                   cloud_points=_cloud(args, res.placement), xlabel="waypoint", title=f"{arm.name}: placed")
     return 0 if res.succeeded else 3

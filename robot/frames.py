@@ -154,6 +154,8 @@ def read_matrix_file(path, what: str) -> np.ndarray:
         text = p.read_text()
     except OSError as exc:
         raise JaxplanError(f"cannot read {what} file {p}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise JaxplanError(f"{what} file {p} is not a text file (binary bytes); it must hold a 4x4 matrix") from None
     stripped = text.strip()
     if stripped.startswith("{"):
         try:

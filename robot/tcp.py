@@ -50,6 +50,8 @@ def load_tcp(path: str | Path | None) -> np.ndarray:
         text = p.read_text().strip()
     except OSError as exc:
         raise JaxplanError(f"cannot read TCP file {p}: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise JaxplanError(f"TCP file {p} is not a text file (binary bytes); see --help for its formats") from None
     if text.startswith("{"):
         try:
             obj = json.loads(text)
