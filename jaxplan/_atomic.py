@@ -200,6 +200,7 @@ class OutputSet:
         self._dest_dir = None if dest_dir is None else Path(os.path.abspath(dest_dir))
         self._files = [Path(os.path.abspath(f)) for f in files]
         self._tmp_dirs: dict[Path, Path] = {}  # existing folder -> the temporary folder made in it
+        self._tmp: dict[Path, Path] = {}  # destination -> its temporary path (fixed at the start)
         try:
             if self._dest_dir is not None:
                 self._tmp_for(self._dest_dir)
@@ -213,12 +214,15 @@ class OutputSet:
         return dest.parent if dest.parent.is_dir() else _existing_ancestor(dest)
 
     def _tmp_for(self, dest: Path) -> Path:
+        if dest in self._tmp:
+            return self._tmp[dest]
         anchor = self._anchor(dest)
         if anchor not in self._tmp_dirs:
             self._tmp_dirs[anchor] = Path(tempfile.mkdtemp(prefix=f".{dest.name}.partial-", dir=anchor))
         tmp = self._tmp_dirs[anchor] / dest.relative_to(anchor)
         if dest != self._dest_dir:
             tmp.parent.mkdir(parents=True, exist_ok=True)
+        self._tmp[dest] = tmp
         return tmp
 
     @property

@@ -122,7 +122,7 @@ def _ply_error(p: Path, header_lines: int, offsets: dict, ascii_: bool, exc) -> 
         row = exc.row if exc.row is not None else 0
         prop = f", property {exc.prop.name!r}" if exc.prop is not None else ""
         if exc.message == "early end-of-file":
-            what = f"the header declares {count} {el} element(s) but the data end after {row}"
+            what = f"truncated: the header declares {count} {el} element(s) but the data end after {row}"
         else:
             what = f"{exc.message} in {el} {row}{prop}"
         if ascii_:

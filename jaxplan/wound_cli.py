@@ -61,9 +61,12 @@ def _run(args) -> int:
                                                                       "n_waypoints", "pass_spacing")}
             rows.append(dict(wound=p.wound.index, conformal=p.metrics["coverage"], projection=b.metrics["coverage"]))
         extra["projection_comparison"] = rows
-    for p in plans:
-        for warning in (getattr(p.params, "warnings", None) or ()) if not p.skipped else ():
-            warning += f" ({p.metrics.get('n_strokes')} strokes)"
+    for p in plans:  # a sparse cloud forced a long automatic step and the zigzag fell apart: say so
+        expected = 1 + (not args.no_perimeter)
+        if p.skipped or (p.metrics.get("n_strokes") or 0) <= expected:
+            continue
+        for warning in getattr(p.params, "warnings", None) or ():
+            warning += f" (this fill has {p.metrics['n_strokes']} strokes, {expected} expected)"
             print(f"jaxplan: warning: wound {p.wound.index}: {warning}", file=sys.stderr)
             p.metrics.setdefault("warnings", []).append(warning)
     with output_set(out) as tmp:
