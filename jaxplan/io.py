@@ -2,13 +2,18 @@
 
 :func:`load_cloud` reads
 
-* point clouds: ``.ply`` and ``.pcd`` through open3d's tensor API, keeping
-  positions, normals, colours and every extra per-point attribute (e.g.
-  ``label``, ``curvature``) as :attr:`PointCloud.fields`; ``.xyz``, ``.xyzn``,
+* point clouds: ``.ply`` through :mod:`plyfile` and ``.pcd`` through open3d's
+  tensor API after a strict header/data-size check (:func:`_check_pcd`),
+  keeping positions, normals, colours and every extra per-point attribute
+  (e.g. ``label``, ``curvature``) as :attr:`PointCloud.fields`. A PLY or PCD
+  file whose data do not match its header (fewer or more rows or bytes than
+  declared, a row with the wrong number of values) is refused, naming the
+  file and the line: open3d alone would read a truncated ASCII file as
+  points made of uninitialised memory; ``.xyz``, ``.xyzn``,
   ``.xyzrgb`` and ``.pts`` through open3d's legacy reader; ``.csv`` and
   ``.txt`` (``x y z [nx ny nz]`` rows, comma or whitespace separated, optional
   header naming the columns) through numpy;
-* meshes: ``.stl``, ``.obj`` and ``.ply`` files with faces, sampled
+* meshes: ``.stl``, ``.obj`` and ``.ply`` files with faces (polygons fanned into triangles), sampled
   area-uniformly with :func:`jaxplan.surfaces.sample_mesh`.
 
 :func:`save_cloud` writes ``.ply``, ``.pcd``, ``.xyz``, ``.xyzn``, ``.csv`` and
