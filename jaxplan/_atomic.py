@@ -16,8 +16,9 @@ Two levels:
           write_text(out["a.csv"], ...)            # out[dest] -> temporary path
 
   A destination folder that does not exist yet appears in one rename; into an
-  existing one the files are moved one by one with Ctrl-C held back, so the
-  folder holds the previous complete set or the new one.
+  existing one the files are moved one by one with Ctrl-C held back (an
+  interrupt then ends the command after the last move), so the folder holds
+  the previous complete set or the new one, never a mixture.
 
 :func:`check_destination` validates an output path before any work is done.
 Every file gets mode ``0666 & ~umask`` (temporary files are created 0600).
@@ -152,9 +153,8 @@ def check_destination(path: str | os.PathLike, kind: str = "file", suffixes: Ite
         if p.exists():
             if not p.is_dir():
                 raise JaxplanError(f"{flag} {p} exists and is a file, not a folder")
-            _probe_writable(p, flag)  # files are moved into it
-            _probe_writable(p.absolute().parent, flag)  # the set is built beside it
-            return p
+            _probe_writable(p, flag)  # files are moved into it (the set is built beside it, or inside it
+            return p                  # when its parent folder is not writable)
         anc = _existing_ancestor(p)
         if not anc.is_dir():
             raise JaxplanError(f"{flag} {p}: {anc} is a file, not a folder")
@@ -218,7 +218,16 @@ class OutputSet:
             return self._tmp[dest]
         anchor = self._anchor(dest)
         if anchor not in self._tmp_dirs:
-            self._tmp_dirs[anchor] = Path(tempfile.mkdtemp(prefix=f".{dest.name}.partial-", dir=anchor))
+            try:
+                self._tmp_dirs[anchor] = Path(tempfile.mkdtemp(prefix=f".{dest.name}.partial-", dir=anchor))
+            except PermissionError:
+                if dest != self._dest_dir or not dest.is_dir():
+                    raise
+                # an existing destination folder below a read-only one: build the set inside it
+                tmp = Path(tempfile.mkdtemp(prefix=f".{dest.name}.partial-", dir=dest))
+                self._tmp_dirs[anchor] = tmp
+                self._tmp[dest] = tmp / dest.name
+                return self._tmp[dest]
         tmp = self._tmp_dirs[anchor] / dest.relative_to(anchor)
         if dest != self._dest_dir:
             tmp.parent.mkdir(parents=True, exist_ok=True)
