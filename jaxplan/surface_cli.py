@@ -35,7 +35,7 @@ def func(args) -> int:
     from .io import SAVE_EXTENSIONS, save_cloud
     from .surfaces import make_surface, surface_area
 
-    check_destination(args.out, "file", SAVE_EXTENSIONS, "--out")
+    check_destination(args.out, "file", SAVE_EXTENSIONS, "--out", create_parents=True)
     kwargs = {"noise": args.noise, "seed": args.seed}
     if args.density is not None:
         kwargs["density"] = args.density

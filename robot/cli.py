@@ -108,18 +108,16 @@ FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
 def _check_outputs(args, outs: dict, out_dir=None) -> list:
     """Validate every destination (and that none overwrites an input) before any work; the list of paths.
 
-    Files inside ``out_dir`` (a folder that the command may create) need not have an existing folder.
+    A missing folder of an output is created (when all outputs are complete), as before.
     """
     from jaxplan._atomic import check_destination, check_distinct
 
     if out_dir is not None:
         check_destination(out_dir, "dir", flag="--out-dir")
-        out_dir = Path(out_dir).absolute()
     for flag, path in outs.items():
         if path is not None:
-            inside = out_dir is not None and Path(path).absolute().parent == out_dir
             check_destination(path, "file", FIGURE_SUFFIXES if flag == "--figure" else None, flag,
-                              create_parents=inside)
+                              create_parents=True)
     check_distinct(outs, {"PATH": args.path, "--urdf": args.urdf, "--tcp": args.tcp,
                           "--placement": args.placement, "--cloud": args.cloud})
     return [p for p in outs.values() if p is not None]

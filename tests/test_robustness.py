@@ -188,8 +188,9 @@ def _commands(d: Path, ro: Path):
         "check --json folder": ["robot", "check", path, "--json", str(d / "adir")],
         "check --json read-only": ["robot", "check", path, "--json", str(ro / "c.json")],
         "check --figure extension": ["robot", "check", path, "--json", str(d / "c.json"), "--figure", str(d / "c.gif")],
-        "check --figure missing folder": ["robot", "check", path, "--json", str(d / "c.json"),
-                                          "--figure", str(d / "nodir" / "c.png")],
+        "check --figure under a file": ["robot", "check", path, "--json", str(d / "c.json"),
+                                        "--figure", str(d / "afile" / "sub" / "c.png")],
+        "surface --out under a file": ["surface", "plane", "--out", str(d / "afile" / "s.ply")],
         "export --out-dir file": ["robot", "export", path, "--out-dir", str(d / "afile")],
         "export --out-dir read-only": ["robot", "export", path, "--out-dir", str(ro / "e")],
         "export --gcode folder": ["robot", "export", path, "--out-dir", str(d / "e"), "--gcode", str(d / "adir")],
@@ -283,8 +284,8 @@ def _sparse_cloud(path: Path) -> Path:
     return path
 
 
-def _wound_cmd(cloud, out):
-    return [sys.executable, "-m", "jaxplan", "wound", str(cloud), "--width", "2", "--out", str(out)]
+def _wound_cmd(cloud, out, width="2"):
+    return [sys.executable, "-m", "jaxplan", "wound", str(cloud), "--width", width, "--out", str(out)]
 
 
 def _digest(folder: Path) -> dict:
@@ -303,9 +304,10 @@ def sparse_run(tmp_path_factory):
 
 def test_interrupt_during_planning_exits_130_and_writes_nothing(tmp_path):
     cloud = _sparse_cloud(tmp_path / "sparse.csv")
-    proc = subprocess.Popen(_wound_cmd(cloud, tmp_path / "out"), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    time.sleep(6.0)  # past the imports, inside the planning (which takes ~10 s more)
+    # 0.6 mm passes: ~12 s of planning even with every kernel in the compile cache (~3 s of imports first)
+    proc = subprocess.Popen(_wound_cmd(cloud, tmp_path / "out", width="0.6"), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    time.sleep(4.5)  # past the imports, inside the planning
     assert proc.poll() is None and not any(tmp_path.glob(".*partial*"))
     t0 = time.perf_counter()
     proc.send_signal(signal.SIGINT)
