@@ -13,6 +13,7 @@ overfill_area_mm2, n_waypoints, n_passes, line_space, point_space, time_s,
 
 from __future__ import annotations
 
+import sys
 import time
 
 import numpy as np
@@ -37,11 +38,17 @@ def _run(args) -> int:
     from . import wound as W
     from .io import load_cloud
 
+    from ._atomic import check_destination, output_set
+    from .commands import check_millimetres
+
+    out = check_destination(args.out, "dir", flag="--out")
+    direction = _direction(args.direction)
+    cfg = config_from_args(FillConfig, args)  # every option checked before the cloud is read
     t0 = time.perf_counter()
     cloud = load_cloud(args.cloud)
-    cfg = config_from_args(FillConfig, args)
-    wounds, ignored = W.select_wounds(cloud, labels=args.labels, connect=cfg.connect,
-                                      direction=_direction(args.direction), config=cfg)
+    check_millimetres(cloud.points, f"cloud {args.cloud}")
+    wounds, ignored = W.select_wounds(cloud, labels=args.labels, connect=cfg.connect, direction=direction,
+                                      config=cfg)
     plans = W.plan_wounds(wounds, progress=None, config=cfg)
     extra = dict(cloud=str(args.cloud), labels=args.labels, ignored_parts=ignored)
     if args.compare_projection:
@@ -55,7 +62,16 @@ def _run(args) -> int:
                                                                       "n_waypoints", "pass_spacing")}
             rows.append(dict(wound=p.wound.index, conformal=p.metrics["coverage"], projection=b.metrics["coverage"]))
         extra["projection_comparison"] = rows
-    W.write_outputs(plans, args.out, figures=not args.no_figures, extra=extra)
+    for p in plans:  # a sparse cloud forced a long automatic step and the zigzag fell apart: say so
+        expected = 1 + bool(cfg.perimeter)
+        if p.skipped or (p.metrics.get("n_strokes") or 0) <= expected:
+            continue
+        for warning in getattr(p.params, "warnings", None) or ():
+            warning += f" (this fill has {p.metrics['n_strokes']} strokes, {expected} expected)"
+            print(f"jaxplan: warning: wound {p.wound.index}: {warning}", file=sys.stderr)
+            p.metrics.setdefault("warnings", []).append(warning)
+    with output_set(out) as tmp:
+        W.write_outputs(plans, tmp.folder, figures=not args.no_figures, extra=extra)
     print(W.table(plans))
     print(f"wrote {sum(1 for p in plans if not p.skipped)} path(s) to {args.out} in {time.perf_counter() - t0:.1f} s")
     return 0

@@ -35,6 +35,8 @@ class ZigzagParams:
     indentation: float
     width: float
     perimeter: bool = True
+    #: what the user should know about these parameters (e.g. an automatic step forced long by a sparse cloud)
+    warnings: tuple = ()
     config: FillConfig = field(default_factory=FillConfig, repr=False, compare=False)
 
     def as_dict(self):
@@ -73,6 +75,7 @@ def resolve_params(wound: Wound, point_space=None, line_space=None, indentation=
             f"(every point would be printed more than twice)"
         )
     min_ps = walk_kernel.min_step(wound.density)
+    warnings = []
     if point_space is None or (isinstance(point_space, str) and point_space.strip().lower() == "auto"):
         # Eq. (5), but no longer than auto_steps_per_line line spacings and not below auto_min_steps
         # kernel minimum steps, where walks die: long chords over a curved wound cut corners between
@@ -80,6 +83,12 @@ def resolve_params(wound: Wound, point_space=None, line_space=None, indentation=
         # coverage, 1.2 mm steps 95-96 %; at 15 points/mm^2 with 0.5 mm passes 1.2 mm steps give
         # 97.4-97.9 %, 0.8 mm steps 98.1-98.9 %).
         ps = max(min(planner.auto_stp(wound.density), cfg.auto_steps_per_line * ls), cfg.auto_min_steps * min_ps)
+        if ps > cfg.auto_steps_per_line * ls * (1 + 1e-9):
+            warnings.append(
+                f"the cloud is sparse ({wound.density:.3g} points/mm²): the automatic point_space is {ps:.3g} mm, "
+                f"{ps / ls:.1f} line spacings (at most {cfg.auto_steps_per_line:g} wanted); the passes cut corners "
+                "and the zigzag may break into separate strokes; use a denser scan or a larger --line-space"
+            )
     else:
         ps = _num("point_space", point_space)
         if ps < min_ps:
@@ -90,4 +99,5 @@ def resolve_params(wound: Wound, point_space=None, line_space=None, indentation=
     length, wid = wound.extent_mm
     if ps > 0.5 * max(length, 1e-9):
         raise JaxplanError(f"point_space {ps:g} mm is larger than half of wound {wound.index} ({length:.3g} mm long)")
-    return ZigzagParams(point_space=ps, line_space=ls, indentation=ind, width=w, perimeter=bool(perimeter), config=cfg)
+    return ZigzagParams(point_space=ps, line_space=ls, indentation=ind, width=w, perimeter=bool(perimeter),
+                        warnings=tuple(warnings), config=cfg)

@@ -266,5 +266,6 @@ def select_wounds(
             wounds.append(Wound(index=len(wounds) + 1, label=lab, points=wp, normals=wn, surface=surface,
                                 region=region, density=dens, source="wound-only" if wound_only else "labelled"))
     if not wounds:
-        raise JaxplanError("no wound found: the selection is empty or every part is too small")
+        reasons = sorted({d["reason"] for d in ignored})
+        raise JaxplanError("no wound found: " + ("; ".join(reasons) if reasons else "the selection is empty"))
     return wounds, ignored
