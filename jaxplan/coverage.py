@@ -107,6 +107,18 @@ class _Swept:
         return cov
 
 
+def _stroke_pairs(region: WoundRegion, strokes, normals) -> list:
+    """``[(points (K, 3), normals (K, 3)), ...]`` of the non-empty strokes (one array is one stroke); the
+    normals default to the wound's mean normal."""
+    if isinstance(strokes, np.ndarray):
+        strokes = [strokes]
+        normals = None if normals is None else [normals]
+    if normals is None:
+        normals = [np.broadcast_to(region.n0, np.shape(s)) for s in strokes]
+    return [(np.asarray(s, dtype=np.float64).reshape(-1, 3), np.asarray(n, dtype=np.float64).reshape(-1, 3))
+            for s, n in zip(strokes, normals) if len(s)]
+
+
 def coverage(region: WoundRegion, strokes, width: float, cell: float | None = None, normals=None,
              reach: float | None = None, grid: bool = False) -> dict:
     """Simulated coverage of ``region`` by filament swept along ``strokes`` (mm).
@@ -138,13 +150,7 @@ def coverage(region: WoundRegion, strokes, width: float, cell: float | None = No
     width = float(width)
     if not width > 0:
         raise JaxplanError(f"filament width must be positive, got {width}")
-    if isinstance(strokes, np.ndarray):
-        strokes = [strokes]
-        normals = None if normals is None else [normals]
-    if normals is None:
-        normals = [np.broadcast_to(region.n0, np.shape(s)) for s in strokes]
-    pairs = [(np.asarray(s, dtype=np.float64).reshape(-1, 3), np.asarray(n, dtype=np.float64).reshape(-1, 3))
-             for s, n in zip(strokes, normals) if len(s)]
+    pairs = _stroke_pairs(region, strokes, normals)
     strokes = [s for s, _ in pairs]
     reach = width / 2.0 + 0.5 if reach is None else float(reach)
     uu, vv, cell = _raster(region, strokes, width, cell)

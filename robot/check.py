@@ -177,9 +177,9 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
     """
     D = nozzle_directions(path, cone_deg, smooth_mm) if directions is None else directions
     cone = math.radians(cone_deg)
+    ik_tol = min(0.05, pos_tol_mm / 2)
     pik = solve_path(arm, tcp_mm, path.points, D, cone, q_seed=q_seed, jump_bound_deg=jump_bound_deg,
-                     stroke=path.stroke, max_iter=max_iter, pos_tol_mm=min(0.05, pos_tol_mm / 2),
-                     normals=path.normals)
+                     stroke=path.stroke, max_iter=max_iter, pos_tol_mm=ik_tol, normals=path.normals)
     res = pik.result
     z = res.tcp[:, :3, 2]
     nozzle = angle_deg(z, -path.normals)
@@ -190,30 +190,62 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
     cone_ok = nozzle <= cone_deg + 1e-6
     pos_ok = pos <= pos_tol_mm
     reachable = pos_ok & cone_ok & (dist <= radius)
-    reasons, details = [], []
-    lo_gap = np.degrees(res.q - arm.lower)
-    hi_gap = np.degrees(arm.upper - res.q)
-    # failures in position inside the reach sphere: would the pose work without joint limits?
-    unl = np.flatnonzero(~pos_ok & (dist <= radius))
-    unl_ok, unl_q = np.zeros(len(path), bool), np.array(res.q)
+    probes = _probe_failures(arm, tcp_mm, path, res.q, pik.seed, ~pos_ok & (dist <= radius), centre, cone,
+                             max_iter, ik_tol)
+    reasons, details = _reasons(arm, res.q, reachable, pos_ok, dist, radius, probes, pos, nozzle, cone_deg)
+    tang = _tangent_angles(path, z)
+    step, jumps = joint_jumps(res.q, path.stroke, jump_bound_deg)
+    settings = {"cone_deg": cone_deg, "position_tolerance_mm": pos_tol_mm, "jump_bound_deg": jump_bound_deg,
+                "orientation_smoothing_mm": smooth_mm, "reach_radius_mm": round(radius, 2),
+                "shoulder_mm": [round(float(v), 3) for v in centre]}
+    return CheckResult(path=path, directions=D, ik=pik, reachable=reachable, reasons=reasons, details=details,
+                       position_error_mm=pos, nozzle_angle_deg=nozzle, joint_margin_deg=margin,
+                       manipulability=manipulability(arm, tcp_mm, res.q), tangent_angle_deg=tang,
+                       joint_step_deg=step, jumps=jumps, settings=settings)
+
+
+def _probe_failures(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, q: np.ndarray, seed: np.ndarray,
+                    failed: np.ndarray, centre: np.ndarray, cone: float, max_iter: int, ik_tol: float):
+    """The IK probes behind the reasons of the waypoints whose position ``failed`` inside the reach sphere.
+
+    Returns ``(unl_ok, unl_q, pos_only)`` over all waypoints: whether the pose
+    works with the joint limits lifted (``unl_q``: the joints it then takes,
+    else ``q``) and, for the failures that does not fix, whether the position
+    alone is reachable with the limits (nozzle anywhere in the half-space
+    pointing away from the shoulder ``centre``).
+    """
+    unl = np.flatnonzero(failed)
+    unl_ok, unl_q = np.zeros(len(path), bool), np.array(q)
     if len(unl):
         free = dataclasses.replace(arm, lower=arm.lower - 2 * np.pi, upper=arm.upper + 2 * np.pi)
-        fr = solve_ik(free, tcp_mm, path.points[unl], -path.normals[unl], res.q[unl], allow_rad=0.98 * cone,
-                      max_iter=max_iter, pos_tol_mm=min(0.05, pos_tol_mm / 2))
+        fr = solve_ik(free, tcp_mm, path.points[unl], -path.normals[unl], q[unl], allow_rad=0.98 * cone,
+                      max_iter=max_iter, pos_tol_mm=ik_tol)
         unl_ok[unl] = fr.converged
         unl_q[unl] = fr.q
-    # ... and is the position alone reachable (any nozzle orientation, with limits)?
     rest = unl[~unl_ok[unl]] if len(unl) else unl
     pos_only = np.zeros(len(path), bool)
     if len(rest):
-        radial = path.points[rest] - centre  # nozzle anywhere in the half-space pointing away from the shoulder
+        radial = path.points[rest] - centre
         radial /= np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
         k = len(rest)
-        starts = np.r_[np.repeat(pik.seed[None], k, 0), np.repeat(arm.mid()[None] + 0.1, k, 0)]
+        starts = np.r_[np.repeat(seed[None], k, 0), np.repeat(arm.mid()[None] + 0.1, k, 0)]
         po = solve_ik(arm, tcp_mm, np.r_[path.points[rest], path.points[rest]], np.r_[radial, radial], starts,
-                      allow_rad=math.pi / 2, max_iter=max(max_iter, 150), pos_tol_mm=min(0.05, pos_tol_mm / 2))
+                      allow_rad=math.pi / 2, max_iter=max(max_iter, 150), pos_tol_mm=ik_tol)
         pos_only[rest] = po.converged[:k] | po.converged[k:]
-    for i in range(len(path)):
+    return unl_ok, unl_q, pos_only
+
+
+def _reasons(arm: Arm, q: np.ndarray, reachable, pos_ok, dist, radius: float, probes, pos, nozzle,
+             cone_deg: float) -> tuple[list, list]:
+    """``(reasons, details)`` per waypoint, in the order of the module doc ("" where reachable).
+
+    ``probes`` is :func:`_probe_failures`' ``(unl_ok, unl_q, pos_only)``.
+    """
+    unl_ok, unl_q, pos_only = probes
+    lo_gap = np.degrees(q - arm.lower)
+    hi_gap = np.degrees(arm.upper - q)
+    reasons, details = [], []
+    for i in range(len(reachable)):
         if reachable[i]:
             reasons.append("")
             details.append("")
@@ -241,6 +273,12 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
             reasons.append("orientation_outside_cone")
             details.append(f"orientation_outside_cone: nozzle at {nozzle[i]:.1f} deg from the normal "
                            f"(cone {cone_deg:g} deg)")
+    return reasons, details
+
+
+def _tangent_angles(path: ToolPath, z: np.ndarray) -> np.ndarray:
+    """Printing angle (degrees, 0..90) between the nozzle axis ``z`` and the path tangent; 90 where a
+    stroke has no tangent."""
     tang = np.zeros(len(path))
     for sl in path.stroke_slices():
         t = tangents(path.points[sl])
@@ -248,11 +286,4 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
         a = np.where(has, angle_deg(z[sl], t), 90.0)
         a = np.where(a > 90.0, 180.0 - a, a)
         tang[sl] = a
-    step, jumps = joint_jumps(res.q, path.stroke, jump_bound_deg)
-    settings = {"cone_deg": cone_deg, "position_tolerance_mm": pos_tol_mm, "jump_bound_deg": jump_bound_deg,
-                "orientation_smoothing_mm": smooth_mm, "reach_radius_mm": round(radius, 2),
-                "shoulder_mm": [round(float(v), 3) for v in centre]}
-    return CheckResult(path=path, directions=D, ik=pik, reachable=reachable, reasons=reasons, details=details,
-                       position_error_mm=pos, nozzle_angle_deg=nozzle, joint_margin_deg=margin,
-                       manipulability=manipulability(arm, tcp_mm, res.q), tangent_angle_deg=tang,
-                       joint_step_deg=step, jumps=jumps, settings=settings)
+    return tang

@@ -109,6 +109,9 @@ def solve_ik(arm: Arm, tcp_mm: np.ndarray, targets_mm, directions, q_init, q_ref
              stop_fraction: float = 1.0) -> IKResult:
     """Batched DLS IK: put the TCP on ``targets_mm`` with its z axis within ``allow_rad`` of ``directions``.
 
+    Each iteration: the 5-row task (:func:`_task`), the best iterate so far
+    (:class:`_Best`), then one projected DLS step (:func:`_dls_step`).
+
     Args:
       arm, tcp_mm: the arm and its flange -> TCP transform (mm).
       targets_mm: ``(N, 3)`` TCP positions in the base frame, mm.
@@ -146,65 +149,93 @@ def solve_ik(arm: Arm, tcp_mm: np.ndarray, targets_mm, directions, q_init, q_ref
     half = 0.5 * (hi - lo)
     zone = min(math.radians(limit_zone_deg), float(half.min()) * 0.5)
     q = torch.minimum(torch.maximum(q, lo), hi)
-    eye = torch.eye(n, dtype=DTYPE)
-    pos_tol = pos_tol_mm / 1000.0
-    rot_tol = math.radians(rot_tol_deg)
-
-    best_q = q.clone()
-    best_err = torch.full((B,), math.inf, dtype=DTYPE)
-    best_pos = torch.full((B,), math.inf, dtype=DTYPE)
-    best_rot = torch.full((B,), math.inf, dtype=DTYPE)
-    mark_err = torch.full((B,), math.inf, dtype=DTYPE)
-    stall = torch.zeros(B, dtype=torch.long)
+    best = _Best(q, pos_tol_mm / 1000.0, math.radians(rot_tol_deg))
     it = 0
     with torch.no_grad():
         for it in range(1, max_iter + 1):
             T, J = tcp_pose_and_jacobian(arm, tcp, q)
-            ep = targets - T[:, :3, 3]
-            w, excess = axis_error(T[:, :3, 2], d, allow)
-            x_ax, y_ax = T[:, :3, 0], T[:, :3, 1]
-            er = torch.stack([(x_ax * w).sum(1), (y_ax * w).sum(1)], dim=1)
-            Jw = J[:, 3:]
-            Jr = torch.stack([(x_ax.unsqueeze(-1) * Jw).sum(1), (y_ax.unsqueeze(-1) * Jw).sum(1)], dim=1)
-            Jt = torch.cat([J[:, :3], ROT_SCALE_M * Jr], dim=1)  # (B, 5, n)
-            e = torch.cat([ep, ROT_SCALE_M * er], dim=1)  # (B, 5)
-            pos_err = ep.norm(dim=1)
-            err = pos_err + ROT_SCALE_M * excess
-            now_ok = (pos_err < pos_tol) & (excess < rot_tol)
-            better = (err < best_err) & ~((best_pos < pos_tol) & (best_rot < rot_tol)) | now_ok
-            best_q = torch.where(better.unsqueeze(1), q, best_q)
-            best_err = torch.where(better, err, best_err)
-            best_pos = torch.where(better, pos_err, best_pos)
-            best_rot = torch.where(better, excess, best_rot)
-            done = (best_pos < pos_tol) & (best_rot < rot_tol)
-            progressed = best_err < mark_err - 1e-6
-            mark_err = torch.where(progressed, best_err, mark_err)
-            stall = torch.where(progressed, torch.zeros_like(stall), stall + 1)
-            if it >= min_iter and (bool((done | (stall >= patience)).all())
+            Jt, e, pos_err, excess = _task(T, J, targets, d, allow)
+            done, stalled = best.update(q, pos_err, excess, patience)
+            if it >= min_iter and (bool((done | stalled).all())
                                    or float(done.to(DTYPE).mean()) >= stop_fraction):
                 break
-            lam2 = damping ** 2 + lm * (e * e).sum(1)
-            A = Jt @ Jt.transpose(1, 2) + lam2.view(B, 1, 1) * torch.eye(5, dtype=DTYPE)
-            Jpinv = Jt.transpose(1, 2) @ torch.linalg.inv(A)  # (B, n, 5)
-            dq = (Jpinv @ e.unsqueeze(-1)).squeeze(-1)
-            # null space: posture pull + joint-limit repulsion
-            g = -null_gain * (q - qr)
-            m_lo, m_hi = q - lo, hi - q
-            g = g + limit_gain * (torch.clamp(zone - m_lo, min=0) - torch.clamp(zone - m_hi, min=0)) / zone
-            Nproj = eye - Jpinv @ Jt
-            dq = dq + (Nproj @ g.unsqueeze(-1)).squeeze(-1)
-            scale = torch.clamp(dq.abs().amax(dim=1, keepdim=True) / max_step, min=1.0)
-            q = q + dq / scale
-            q = torch.minimum(torch.maximum(q, lo), hi)
-        T, _ = tcp_pose_and_jacobian(arm, tcp, best_q, need_jacobian=False)
+            q = _dls_step(q, Jt, e, qr, lo, hi, zone, damping, lm, null_gain, limit_gain, max_step)
+        T, _ = tcp_pose_and_jacobian(arm, tcp, best.q, need_jacobian=False)
         ep = (targets - T[:, :3, 3]).norm(dim=1)
         _, excess = axis_error(T[:, :3, 2], d, allow)
     Tmm = T.numpy().copy()
     Tmm[:, :3, 3] *= 1000.0
     pos_mm = ep.numpy() * 1000.0
     exc_deg = np.degrees(excess.numpy())
-    return IKResult(q=best_q.numpy().copy(), tcp=Tmm, position_error_mm=pos_mm, axis_excess_deg=exc_deg,
+    return IKResult(q=best.q.numpy().copy(), tcp=Tmm, position_error_mm=pos_mm, axis_excess_deg=exc_deg,
                     converged=(pos_mm < pos_tol_mm) & (exc_deg < rot_tol_deg), iterations=it)
+
+
+def _task(T: torch.Tensor, J: torch.Tensor, targets: torch.Tensor, d: torch.Tensor, allow: torch.Tensor):
+    """The 5-row task at TCP poses ``T`` (m) with Jacobian ``J``: ``(Jt (B, 5, n), e (B, 5), pos_err, excess)``.
+
+    Rows: the position error (3, m) and the nozzle-axis error outside the cone
+    in the TCP x/y axes (2, rad scaled by :data:`ROT_SCALE_M`).
+    """
+    ep = targets - T[:, :3, 3]
+    w, excess = axis_error(T[:, :3, 2], d, allow)
+    x_ax, y_ax = T[:, :3, 0], T[:, :3, 1]
+    er = torch.stack([(x_ax * w).sum(1), (y_ax * w).sum(1)], dim=1)
+    Jw = J[:, 3:]
+    Jr = torch.stack([(x_ax.unsqueeze(-1) * Jw).sum(1), (y_ax.unsqueeze(-1) * Jw).sum(1)], dim=1)
+    Jt = torch.cat([J[:, :3], ROT_SCALE_M * Jr], dim=1)  # (B, 5, n)
+    e = torch.cat([ep, ROT_SCALE_M * er], dim=1)  # (B, 5)
+    return Jt, e, ep.norm(dim=1), excess
+
+
+class _Best:
+    """The best iterate per target so far (a converged one wins) and how long its error has stalled."""
+
+    def __init__(self, q: torch.Tensor, pos_tol: float, rot_tol: float):
+        B = q.shape[0]
+        self.pos_tol, self.rot_tol = pos_tol, rot_tol
+        self.q = q.clone()
+        self.err = torch.full((B,), math.inf, dtype=DTYPE)
+        self.pos = torch.full((B,), math.inf, dtype=DTYPE)
+        self.rot = torch.full((B,), math.inf, dtype=DTYPE)
+        self.mark = torch.full((B,), math.inf, dtype=DTYPE)
+        self.stall = torch.zeros(B, dtype=torch.long)
+
+    def update(self, q: torch.Tensor, pos_err: torch.Tensor, excess: torch.Tensor, patience: int):
+        """Take the iterate ``q`` where it is better; returns ``(done, stalled)`` per target."""
+        pos_tol, rot_tol = self.pos_tol, self.rot_tol
+        err = pos_err + ROT_SCALE_M * excess
+        now_ok = (pos_err < pos_tol) & (excess < rot_tol)
+        better = (err < self.err) & ~((self.pos < pos_tol) & (self.rot < rot_tol)) | now_ok
+        self.q = torch.where(better.unsqueeze(1), q, self.q)
+        self.err = torch.where(better, err, self.err)
+        self.pos = torch.where(better, pos_err, self.pos)
+        self.rot = torch.where(better, excess, self.rot)
+        done = (self.pos < pos_tol) & (self.rot < rot_tol)
+        progressed = self.err < self.mark - 1e-6
+        self.mark = torch.where(progressed, self.err, self.mark)
+        self.stall = torch.where(progressed, torch.zeros_like(self.stall), self.stall + 1)
+        return done, self.stall >= patience
+
+
+def _dls_step(q, Jt, e, qr, lo, hi, zone: float, damping: float, lm: float, null_gain: float,
+              limit_gain: float, max_step: float) -> torch.Tensor:
+    """One damped-least-squares step with the null-space posture pull and joint-limit repulsion, at
+    most ``max_step`` rad per joint, clamped to ``[lo, hi]``."""
+    B, n = q.shape
+    lam2 = damping ** 2 + lm * (e * e).sum(1)
+    A = Jt @ Jt.transpose(1, 2) + lam2.view(B, 1, 1) * torch.eye(5, dtype=DTYPE)
+    Jpinv = Jt.transpose(1, 2) @ torch.linalg.inv(A)  # (B, n, 5)
+    dq = (Jpinv @ e.unsqueeze(-1)).squeeze(-1)
+    # null space: posture pull + joint-limit repulsion
+    g = -null_gain * (q - qr)
+    m_lo, m_hi = q - lo, hi - q
+    g = g + limit_gain * (torch.clamp(zone - m_lo, min=0) - torch.clamp(zone - m_hi, min=0)) / zone
+    Nproj = torch.eye(n, dtype=DTYPE) - Jpinv @ Jt
+    dq = dq + (Nproj @ g.unsqueeze(-1)).squeeze(-1)
+    scale = torch.clamp(dq.abs().amax(dim=1, keepdim=True) / max_step, min=1.0)
+    q = q + dq / scale
+    return torch.minimum(torch.maximum(q, lo), hi)
 
 
 def joint_margin(arm: Arm, q: np.ndarray) -> np.ndarray:
