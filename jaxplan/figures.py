@@ -35,6 +35,16 @@ def _draw_path(ax, path, color, label, three_d):
         first = False
 
 
+def _save(plt, fig, filename, title, dpi: int) -> None:
+    """Title (if any), lay out and write ``fig`` atomically as PNG, then close it."""
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    with _atomic.atomic_path(filename) as tmp:
+        fig.savefig(tmp, dpi=dpi, format="png")
+    plt.close(fig)
+
+
 def plot_paths(filename, cloud, paths, labels=None, title=None) -> None:
     """Top view and 3-D view of ``paths`` over ``cloud``, written atomically as PNG.
 
@@ -67,12 +77,7 @@ def plot_paths(filename, cloud, paths, labels=None, title=None) -> None:
     ax2.set_ylabel("y (mm)")
     ax2.set_zlabel("z (mm)")
     ax2.set_title("3-D view")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    with _atomic.atomic_path(filename) as tmp:
-        fig.savefig(tmp, dpi=130, format="png")
-    plt.close(fig)
+    _save(plt, fig, filename, title, dpi=130)
 
 
 def plot_comparison(filename, cloud, rows, title=None) -> None:
@@ -96,9 +101,4 @@ def plot_comparison(filename, cloud, rows, title=None) -> None:
             ax.set_aspect("equal")
             ax.set_xlabel("x (mm)")
             ax.set_ylabel("y (mm)")
-    if title:
-        fig.suptitle(title)
-    fig.tight_layout()
-    with _atomic.atomic_path(filename) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    plt.close(fig)
+    _save(plt, fig, filename, title, dpi=120)
