@@ -10,3 +10,20 @@ class JaxplanError(ValueError):
     """Bad input or an impossible request, described in one line."""
 
     exit_code = 2
+
+
+def read_user_text(path, what: str, not_text: str) -> str:
+    """The text of a user's input file, or one :class:`JaxplanError` line.
+
+    ``what`` names the file in messages (``"TCP file"``); ``not_text`` completes the message for a
+    binary file (``"TCP file x.bin " + not_text``).
+    """
+    from pathlib import Path
+
+    p = Path(path)
+    try:
+        return p.read_text()
+    except OSError as exc:
+        raise JaxplanError(f"cannot read {what} {p}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise JaxplanError(f"{what} {p} {not_text}") from None

@@ -45,7 +45,7 @@ from pathlib import Path as FsPath
 import numpy as np
 
 from . import _atomic
-from .errors import JaxplanError
+from .errors import JaxplanError, read_user_text
 
 #: CSV header the writer emits.
 COLUMNS = ("x", "y", "z", "nx", "ny", "nz", "layer", "pass", "stroke")
@@ -287,12 +287,7 @@ def read_toolpath(filename) -> ToolPath:
 
 
 def _read_csv(f: FsPath) -> ToolPath:
-    try:
-        lines = f.read_text().splitlines()
-    except OSError as exc:
-        raise JaxplanError(f"cannot read tool path {f}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise JaxplanError(f"tool path {f} is not a text CSV file") from None
+    lines = read_user_text(f, "tool path", "is not a text CSV file").splitlines()
     rows = [(k, ln) for k, ln in enumerate(lines, start=1) if ln.strip() and not ln.lstrip().startswith("#")]
     if not rows:
         raise JaxplanError(f"tool path {f} is empty")

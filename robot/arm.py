@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from jaxplan.errors import JaxplanError
+from jaxplan.errors import JaxplanError, read_user_text
 
 #: File name of the shipped arm inside ``jaxplan.robot.data``.
 DEFAULT_URDF = "kuka_iiwa14.urdf"
@@ -152,12 +152,7 @@ def load_arm(urdf: str | Path | None = None, ee_link: str | None = None) -> Arm:
         ee_link = ee_link or DEFAULT_EE_LINK
     else:
         p = Path(urdf)
-        try:
-            text = p.read_text()
-        except OSError as exc:
-            raise JaxplanError(f"cannot read URDF {p}: {exc.strerror}") from None
-        except UnicodeDecodeError:
-            raise JaxplanError(f"malformed URDF {p}: not a text file") from None
+        text = read_user_text(p, "URDF", "is not a text file (a malformed URDF)")
         source = str(p)
     robot, root, parents, children = _parse_urdf_tree(text, source)
     if ee_link is None:

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxplan.errors import JaxplanError
+from jaxplan.errors import JaxplanError, read_user_text
 
 #: Tolerance on ``R^T R = I`` and ``det R = 1`` for a matrix to count as rigid.
 RIGID_TOL = 1e-4
@@ -150,12 +150,7 @@ def read_matrix_file(path, what: str) -> np.ndarray:
     """Read a 4x4 matrix from a text file (four whitespace-separated rows) or
     JSON ``{"matrix": [[...], ...]}``; return it unchecked as float64."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise JaxplanError(f"cannot read {what} file {p}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise JaxplanError(f"{what} file {p} is not a text file (binary bytes); it must hold a 4x4 matrix") from None
+    text = read_user_text(p, f"{what} file", "is not a text file (binary bytes); it must hold a 4x4 matrix")
     stripped = text.strip()
     if stripped.startswith("{"):
         try:

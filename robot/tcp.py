@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxplan.errors import JaxplanError
+from jaxplan.errors import JaxplanError, read_user_text
 
 from .frames import check_rigid, read_matrix_file, xyz_rpy_to_transform
 
@@ -46,12 +46,7 @@ def load_tcp(path: str | Path | None) -> np.ndarray:
     if path is None:
         return default_tcp()
     p = Path(path)
-    try:
-        text = p.read_text().strip()
-    except OSError as exc:
-        raise JaxplanError(f"cannot read TCP file {p}: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise JaxplanError(f"TCP file {p} is not a text file (binary bytes); see --help for its formats") from None
+    text = read_user_text(p, "TCP file", "is not a text file (binary bytes); see --help for its formats").strip()
     if text.startswith("{"):
         try:
             obj = json.loads(text)
