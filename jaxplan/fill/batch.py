@@ -6,7 +6,9 @@ direction ``e1``, ``v`` along ``e2``, ``h`` along its mean normal ``n0``) and
 shifted to a slot of a square-ish grid (8 steps + 10 mm apart), so that one
 surface index (:class:`jaxplan.planner.SurfaceIndex`) and one vmapped kernel
 call serve all of them. A :class:`Slot` converts between the world, a wound's
-canonical frame and its slot; the stages work in slot coordinates through it.
+canonical frame and its slot; the stages work in slot coordinates through its
+methods (:meth:`Slot.uv`, :meth:`Slot.xy`, :meth:`Slot.place`, :meth:`Slot.height`,
+:meth:`Slot.sdf`, ...) and never see the offset.
 
 The step kernel (:func:`step_batch`) runs a set of rows as calls of at most
 :attr:`FillConfig.step_chunk_rows` rows, each padded to a power of two of at
@@ -66,8 +68,37 @@ class Slot:
         return np.asarray(n) @ self.rot.T
 
     def uv(self, p):
-        """The wound-frame ``(u, v)`` of slot points ``(K, >=2)``."""
-        return np.asarray(p)[:, :2] - self.offset[:2]
+        """The wound-frame ``(u, v)`` of slot points ``(..., >=2)``."""
+        return np.asarray(p)[..., :2] - self.offset[:2]
+
+    def xy(self, uv):
+        """The slot ``(x, y)`` of wound-frame points ``(..., >=2)``: the inverse of :meth:`uv`."""
+        return np.asarray(uv)[..., :2] + self.offset[:2]
+
+    def place(self, q):
+        """Slot points of wound-frame points ``(u, v, h)`` ``(..., 3)``."""
+        return np.asarray(q) + self.offset
+
+    def place_uv(self, uv, h):
+        """Slot points ``(K, 3)`` at wound-frame ``uv (K, 2)`` and heights ``h (K,)`` along ``n0``."""
+        return np.c_[self.xy(uv), np.asarray(h) + self.offset[2]]
+
+    def on_height_map(self, uv):
+        """Slot points ``(K, 3)`` on the wound's height map at wound-frame ``uv (K, 2)``."""
+        return self.place_uv(uv, self.wound.region.height_at(uv))
+
+    def height(self, p):
+        """The slot height of the wound's height map under slot points ``(K, >=2)``."""
+        return self.wound.region.height_at(self.uv(p)) + self.offset[2]
+
+    def sdf(self, p):
+        """Signed distance (mm) to the wound's outline (in its tangent plane) of slot points ``(K, >=2)``."""
+        return self.wound.region.sdf_uv(self.uv(p))
+
+    @property
+    def surface_points(self) -> np.ndarray:
+        """The surface points near the wound (``local_pts``) in the slot."""
+        return self.local_pts + self.offset
 
 
 def _local_surface(wound: Wound, margin: float):
@@ -115,7 +146,7 @@ def prepare(wounds, params_list) -> list[Slot]:
 
 def merged_index(slots, stp_max: float):
     """One :class:`jaxplan.planner.SurfaceIndex` over the surfaces of all ``slots``."""
-    pts = np.concatenate([j.local_pts + j.offset for j in slots])
+    pts = np.concatenate([j.surface_points for j in slots])
     nrm = np.concatenate([j.local_nrm for j in slots])
     cloud = PointCloud(pts, normals=nrm, up=(0.0, 0.0, 1.0))
     return planner.SurfaceIndex.build(cloud, stp_max)

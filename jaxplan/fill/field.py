@@ -145,13 +145,14 @@ class Fields:
         for j, p_init in zip(self.jobs, p_inits):
             reg = j.wound.region
             hs, pitch = field_height(reg, cfg)
-            va = (p_init[1] - j.offset[1] - reg.cv0) / pitch
+            va = (j.uv(p_init)[1] - reg.cv0) / pitch
             ia = int(np.clip(np.floor(va), 0, max(hs.shape[1] - 2, 0)))
             heights.append(hs)
             pitches.append(pitch)
             rows.append(ia)
             fracs.append(float(np.clip(va - ia, 0.0, 1.0)))
-            self.meta.append((reg.cu0 + j.offset[0], reg.cv0 + j.offset[1], pitch, hs.shape))
+            u0, v0 = j.xy(np.array([reg.cu0, reg.cv0]))
+            self.meta.append((u0, v0, pitch, hs.shape))
         fields = signed_geodesic_fields(heights, pitches, rows, config=cfg)
         if cfg.field_method == "sweep" and cfg.field_round_cells > 0:
             fields = [ndimage.gaussian_filter(c, cfg.field_round_cells, mode="nearest") for c in fields]
@@ -174,13 +175,19 @@ class Fields:
         """The stack row of ``slot``'s field."""
         return self._row[slot.k]
 
+    def axes(self, slot) -> tuple[np.ndarray, np.ndarray]:
+        """The ``u`` and ``v`` of the nodes of ``slot``'s field raster, in the wound's own frame (mm)."""
+        fi = self.row_of(slot)
+        u0, v0 = slot.uv(np.array([self.u0[fi], self.v0[fi]]))
+        return u0 + self.h[fi] * np.arange(self.nu[fi]), v0 + self.h[fi] * np.arange(self.nv[fi])
+
     def _per_job(self, jid, pts, fn):
         """``fn(region, uv)`` of each point's own wound, at canonical points."""
         out = np.empty(len(pts))
         for k in np.unique(jid):
             m = jid == k
             j = self.jobs[k]
-            out[m] = fn(j.wound.region, pts[m, :2] - j.offset[:2])
+            out[m] = fn(j.wound.region, j.uv(pts[m]))
         return out
 
     def sdf(self, jid, pts):

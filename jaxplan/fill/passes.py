@@ -74,7 +74,7 @@ def _rows(seedsets: list[SeedSet], fields: Fields) -> tuple[_Rows, list]:
         j, s, n = ss.slot, ss.points, len(ss.points)
         reg, p = j.wound.region, j.params
         ulo, uhi, vlo, vhi = reg.uv_bounds()
-        u_seed = s[:, 0] - j.offset[0]
+        u_seed = j.uv(s)[:, 0]
         nf = np.ceil(4.0 * (uhi - u_seed + p.line_space) / p.point_space).astype(int) + 2
         nb = np.ceil(4.0 * (u_seed - ulo + p.line_space) / p.point_space).astype(int) + 2
         ji = fields.row_of(j)
@@ -259,7 +259,6 @@ def extend_passes(job, polys, stp, fields, levels):
       the extended polylines.
     """
     reg = job.wound.region
-    off = job.offset
     ulo, uhi, vlo, vhi = reg.uv_bounds()
     U, Dv, jj, tt, who = [], [], [], [], []
     for i, (poly, lv) in enumerate(zip(polys, levels)):
@@ -271,7 +270,7 @@ def extend_passes(job, polys, stp, fields, levels):
             nd = np.linalg.norm(d)
             if nd < 1e-9:
                 continue
-            U.append(end[:2] - off[:2])
+            U.append(job.uv(end))
             Dv.append(d / nd)
             jj.append(lv[0])
             tt.append(lv[1])
@@ -289,7 +288,7 @@ def extend_passes(job, polys, stp, fields, levels):
         if not len(a):
             break
         nxt = U[a] + Dv[a] * stp
-        lvp = to_level(fields, jj[a], np.c_[nxt + off[:2], np.zeros(len(a))], tt[a], iters=1)[:, :2] - off[:2]
+        lvp = job.uv(to_level(fields, jj[a], job.place_uv(nxt, np.zeros(len(a))), tt[a], iters=1))
         st = lvp - U[a]
         bent = np.sum(st * D0[a], axis=1) < job.config.max_turn_cos * np.linalg.norm(st, axis=1)
         nxt = np.where(bent[:, None], nxt, lvp)
@@ -306,7 +305,7 @@ def extend_passes(job, polys, stp, fields, levels):
         if not e:
             continue
         e = np.asarray(e)
-        e3 = np.c_[e + off[:2], reg.height_at(e) + off[2]]
+        e3 = job.on_height_map(e)
         out[i] = np.r_[out[i], e3] if forward else np.r_[e3[::-1], out[i]]
     return out
 
@@ -335,8 +334,7 @@ def orphan_pieces(job, fields, polys, levels, clip):
     nu, nv, h = fields.nu[fi], fields.nv[fi], fields.h[fi]
     if nu < 2 or nv < 2:
         return []
-    cu = fields.u0[fi] - job.offset[0] + h * np.arange(nu)
-    cv = fields.v0[fi] - job.offset[1] + h * np.arange(nv)
+    cu, cv = fields.axes(job)
     gen = contourpy.contour_generator(cu, cv, fields.atlas[fi, :nu, :nv].T, line_type="Separate")
     rows_at = {}
     for i, lv in enumerate(levels):
@@ -346,7 +344,7 @@ def orphan_pieces(job, fields, polys, levels, clip):
         return []
     # one lookup for all levels: points carry their level as a third coordinate, far apart per level
     sep = 1e3 / p.line_space
-    pts = [(polys[i][:, :2] - job.offset[:2], t) for t, rows in rows_at.items() for i in rows if len(polys[i])]
+    pts = [(job.uv(polys[i]), t) for t, rows in rows_at.items() for i in rows if len(polys[i])]
     served = subdivide([q for q, _ in pts], [t * sep for _, t in pts], h)
     lines, owner = [], []  # marching-squares vertices are at most a raster diagonal apart
     for t, rows in rows_at.items():
@@ -373,7 +371,7 @@ def orphan_pieces(job, fields, polys, levels, clip):
             r = resample(np.c_[r, np.zeros(len(r))], p.point_space)[:, :2]
             if r[-1, 0] < r[0, 0]:
                 r = r[::-1]
-            out.append((row, np.c_[r + job.offset[:2], reg.height_at(r) + job.offset[2]]))
+            out.append((row, job.on_height_map(r)))
     return out
 
 

@@ -78,7 +78,7 @@ def _height_map_start(sets):
     for (ss, si, pidx, is_con), pts in zip(owners, pts_list):
         j = ss.slot
         if not is_con and pidx >= 0:
-            allp[k:k + len(pts), 2] = j.wound.region.height_at(pts[:, :2] - j.offset[:2]) + j.offset[2]
+            allp[k:k + len(pts), 2] = j.height(pts)
         k += len(pts)
     return allp, owners, [len(p) for p in pts_list]
 
@@ -94,10 +94,10 @@ def _keep_snapped(j, q, nq, okq, q0):
     """
     reg, p, cfg = j.wound.region, j.params, j.config
     lvl = p.indentation - cfg.inside_tol * p.width
-    uv0 = q0[:, :2] - j.offset[:2]
-    h0 = np.c_[q0[:, :2], reg.height_at(uv0) + j.offset[2]]
+    uv0 = j.uv(q0)
+    h0 = np.c_[q0[:, :2], j.height(q0)]
     near = okq & (np.linalg.norm(q - h0, axis=1) <= max(cfg.snap_max_widths * p.width, cfg.snap_max_pitches * reg.pitch))
-    good = near & (reg.sdf_uv(q[:, :2] - j.offset[:2]) >= lvl)
+    good = near & (j.sdf(q) >= lvl)
     if not good.all():
         q = np.where(good[:, None], q, h0)
         nq = np.where(good[:, None], nq, reg.normal_uv(uv0))

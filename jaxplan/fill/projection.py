@@ -9,11 +9,10 @@ import numpy as np
 from scipy import ndimage
 
 from .. import planner
-from ..cloud import PointCloud
 from ..config import FillConfig
 from ..errors import JaxplanError
 from . import geom
-from .batch import prepare
+from .batch import merged_index, prepare
 from .params import resolve_params
 from .result import WoundPlan, metrics_for
 from .select import Wound
@@ -44,8 +43,7 @@ def plan_projection(
     p = resolve_params(wound, point_space, line_space, indentation, width, config=config)
     reg = wound.region
     [job] = prepare([wound], [p])
-    cloud = PointCloud(job.local_pts + job.offset, normals=job.local_nrm, up=(0.0, 0.0, 1.0))
-    index = planner.SurfaceIndex.build(cloud, p.point_space)
+    index = merged_index([job], p.point_space)
     # planar signed distance: distance transform only (no 3-D correction)
     planar = np.where(reg.inside, ndimage.distance_transform_edt(reg.inside) * reg.cell - 0.5 * reg.cell,
                       -(ndimage.distance_transform_edt(~reg.inside) * reg.cell - 0.5 * reg.cell))
@@ -87,7 +85,7 @@ def plan_projection(
         cons.append(np.zeros(len(strokes[-1]), bool))
     P, N, PASS, STROKE, CON = [], [], [], [], []
     for s, (uv, pid, con) in enumerate(zip(strokes, pass_ids, cons)):
-        q, nq, ok = planner.project_vertical(index, uv + job.offset[:2])
+        q, nq, ok = planner.project_vertical(index, job.xy(uv))
         P.append(q[ok])
         N.append(nq[ok])
         PASS.append(pid[ok])

@@ -90,11 +90,9 @@ def _outline_seed(job, poly, q, tang, ks):
     """Add a seed where the dot array crosses the indented outline, if the last
     regular seed inside stops short of it by more than a quarter line_space."""
     p = job.params
-    reg = job.wound.region
-    off = job.offset
     if len(q) == 0 or len(poly) < 2:
         return q, tang, ks
-    ins = reg.sdf_uv(q[:, :2] - off[:2]) >= p.indentation
+    ins = job.sdf(q) >= p.indentation
     if not ins[0]:
         return q, tang, ks
     m = int(np.argmin(ins)) if not ins.all() else len(ins)
@@ -109,7 +107,7 @@ def _outline_seed(job, poly, q, tang, ks):
     j = np.clip(np.searchsorted(s, ts, side="right") - 1, 0, len(poly) - 2)
     a = (ts - s[j]) / np.maximum(seg[j], 1e-12)
     pts = poly[j] + (poly[j + 1] - poly[j]) * a[:, None]
-    f = reg.sdf_uv(pts[:, :2] - off[:2]) >= p.indentation + 0.25 * p.config.inside_tol * p.width
+    f = job.sdf(pts) >= p.indentation + 0.25 * p.config.inside_tol * p.width
     if f.all():
         if s1 < s[-1]:
             return q, tang, ks
@@ -148,8 +146,7 @@ def _level_seeds(job, fields, ids, clip):
     fi = fields.row_of(job)
     nu, nv = fields.nu[fi], fields.nv[fi]
     D = fields.atlas[fi, :nu, :nv]
-    cu = fields.u0[fi] - job.offset[0] + fields.h[fi] * np.arange(nu)
-    cv = fields.v0[fi] - job.offset[1] + fields.h[fi] * np.arange(nv)
+    cu, cv = fields.axes(job)
     U, V = np.meshgrid(cu, cv, indexing="ij")
     sd = reg.sdf_uv(np.c_[U.ravel(), V.ravel()]).reshape(nu, nv)
     deep = sd >= clip + 0.25 * p.config.inside_tol * p.width
@@ -170,9 +167,9 @@ def _level_seeds(job, fields, ids, clip):
         if not near.any():
             continue
         i, m = np.unravel_index(np.argmax(np.where(near, sd, -np.inf)), sd.shape)
-        q = np.array([[cu[i] + job.offset[0], cv[m] + job.offset[1], 0.0]])
+        q = job.place_uv(np.array([[cu[i], cv[m]]]), np.zeros(1))
         q = to_level(fields, np.array([fi]), q, np.array([k * ls]))
-        uv = q[:, :2] - job.offset[:2]
+        uv = job.uv(q)
         if reg.sdf_uv(uv)[0] < clip:
             continue
         h = fields.h[fi]
@@ -180,7 +177,7 @@ def _level_seeds(job, fields, ids, clip):
                       fields(np.array([fi]), q + [[0, h, 0]])[0] - fields(np.array([fi]), q - [[0, h, 0]])[0], 0.0])
         if np.linalg.norm(g) < 1e-9:
             continue
-        pt = np.array([q[0, 0], q[0, 1], reg.height_at(uv)[0] + job.offset[2]])
+        pt = np.array([q[0, 0], q[0, 1], job.height(q)[0]])
         out.append((float(k), pt, g / np.linalg.norm(g)))
     return out
 
@@ -206,7 +203,7 @@ def starts(slots) -> tuple[list[Start], dict]:
             sub = p.line_space / math.ceil(p.line_space / p.point_space - 1e-9)
         else:
             sub = p.point_space
-        out.append(Start(j, np.array([u, v, h]) + j.offset, v, sub))
+        out.append(Start(j, j.place(np.array([u, v, h])), v, sub))
     return out, skipped
 
 
@@ -259,7 +256,7 @@ def seed_sets(index, dots: list[DotArray], fields: Fields) -> tuple[list[SeedSet
         rows += _level_seeds(j, fields, [r[0] for r in rows], clip)
         rows.sort(key=lambda r: r[0])
         # keep seeds within the wound's reach across e2
-        rows = [r for r in rows if vlo - p.line_space <= r[1][1] - j.offset[1] <= vhi + p.line_space]
+        rows = [r for r in rows if vlo - p.line_space <= j.uv(r[1])[1] <= vhi + p.line_space]
         if not rows:
             skipped[j.k] = f"wound {j.wound.index}: the initial dot array could not be walked"
             continue

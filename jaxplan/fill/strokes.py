@@ -77,12 +77,7 @@ def clip_passes(job, polys, level, stp):
     Returns, per polyline, a list of ``(points (K, 3), from_walk (K,) bool)``;
     the cut points are the intersections with the level set (still to be snapped).
     """
-    reg = job.wound.region
-    off = job.offset
-
-    def sdf(p):  # canonical coordinates -> region uv is (x, y) - offset
-        return reg.sdf_uv(p[:, :2] - off[:2])
-
+    sdf = job.sdf  # of canonical (slot) points
     n = job.config.subdiv
     subs = [_subsample(poly, n) for poly in polys]
     lens = [len(x) for x in subs]
@@ -150,13 +145,12 @@ def connector(job, a, b, level, step, follow=False):
     cutting across as a chord and leaving a sliver between them.
     """
     reg = job.wound.region
-    off = job.offset[:2]
     dist = np.linalg.norm(b - a)
     n = max(int(math.ceil(dist / step)), 1)
     if n <= 1:
         return np.zeros((0, 3))
     t = (np.arange(1, n) / n)[:, None]
-    uv = (a[:2] + (b[:2] - a[:2]) * t) - off
+    uv = job.uv(a[:2] + (b[:2] - a[:2]) * t)
     target = level + 0.25 * job.config.inside_tol * job.params.width
     for _ in range(12):
         f = reg.sdf_uv(uv)
@@ -169,7 +163,7 @@ def connector(job, a, b, level, step, follow=False):
     if np.any(reg.sdf_uv(uv) < level - job.config.inside_tol * job.params.width):
         return None
     p3 = reg.lift(uv) - reg.origin
-    return np.c_[uv, p3 @ reg.n0] + job.offset
+    return job.place(np.c_[uv, p3 @ reg.n0])
 
 
 def perimeter(job) -> list:
