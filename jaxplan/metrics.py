@@ -34,38 +34,62 @@ def cos_angles(prev: np.ndarray, mid: np.ndarray, nxt: np.ndarray) -> np.ndarray
     return np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
 
 
-def _polyline_distance(points: np.ndarray, line: np.ndarray) -> np.ndarray:
-    """Distance from each of ``points (K, 3)`` to the polyline ``line (M, 3)``."""
+def _nearest_on_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from each of ``points (K, 3)`` to the polyline ``line (M, 3)``, and whether the nearest
+    point is one of the polyline's two ends."""
     if len(line) == 1:
-        return np.linalg.norm(points - line[0], axis=1)
+        return np.linalg.norm(points - line[0], axis=1), np.ones(len(points), bool)
     a = line[:-1][None]
     ab = (line[1:] - line[:-1])[None]
     ap = points[:, None] - a
     t = np.clip(np.sum(ap * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
     d = np.linalg.norm(ap - t[..., None] * ab, axis=-1)
-    return d.min(axis=1)
+    k = d.argmin(axis=1)
+    tk = t[np.arange(len(points)), k]
+    at_end = ((k == 0) & (tk <= 0.0)) | ((k == len(line) - 2) & (tk >= 1.0))
+    return d[np.arange(len(points)), k], at_end
 
 
-def pass_spacing(passes: list) -> dict:
-    """Spacing between adjacent passes (mm): for every waypoint of pass k its
-    distance to the polyline of pass k + 1, summarized over all pairs.
+def pass_spacing(passes: list, ends: bool = True) -> dict:
+    """Spacing (mm) between adjacent passes, measured in 3-D: for every waypoint of pass k its
+    distance to the polylines of pass k + 1, summarized over all pairs.
 
     Args:
-      passes: list of ``(K_i, 3)`` arrays in order across the fill.
+      passes: the passes in order across the fill; each a ``(K, 3)`` polyline or a list of them (the
+        pieces of a pass cut by a hole or a notch of an outline).
+      ends: keep distances whose nearest point is an end of a piece. A mapped zigzag keeps them (its
+        passes end together); a wound fill leaves them out (they measure where a pass ends, not the
+        spacing), and so it leaves out the jump between two pieces of a pass.
     Returns:
-      ``{"mean", "min", "max", "std", "per_pair_mean": [...]}``, or ``{}`` for fewer than two passes.
+      ``{"mean", "std", "min", "max", "cv", "n", "per_pair_mean": [...]}`` (``cv = std / mean``; NaN
+      statistics and ``n = 0`` when no pair of passes has a distance).
     """
-    passes = [np.asarray(p, np.float64) for p in passes if len(p)]
-    if len(passes) < 2:
-        return {}
-    allv, per = [], []
+
+    def pieces(p):
+        if isinstance(p, np.ndarray) and p.ndim == 2:
+            p = [p]
+        return [np.asarray(q, dtype=np.float64).reshape(-1, 3) for q in p if len(q)]
+
+    ds, per = [], []
     for a, b in zip(passes[:-1], passes[1:]):
-        d = _polyline_distance(a, b)
-        allv.append(d)
-        per.append(float(d.mean()))
-    v = np.concatenate(allv)
-    return {"mean": float(v.mean()), "min": float(v.min()), "max": float(v.max()), "std": float(v.std()),
-            "per_pair_mean": per}
+        pa, pb = pieces(a), pieces(b)
+        if not pa or not pb:
+            continue
+        a = np.concatenate(pa)
+        near = [_nearest_on_polyline(a, q) for q in pb]
+        dist = np.stack([n[0] for n in near])
+        best = dist.argmin(axis=0)
+        d = dist[best, np.arange(len(a))]
+        keep = np.ones(len(a), bool) if ends else ~np.stack([n[1] for n in near])[best, np.arange(len(a))]
+        if keep.any():
+            ds.append(d[keep])
+            per.append(float(d[keep].mean()))
+    v = np.concatenate(ds) if ds else np.zeros(0)
+    if len(v) == 0:
+        nan = float("nan")
+        return dict(mean=nan, std=nan, min=nan, max=nan, cv=nan, n=0, per_pair_mean=[])
+    return dict(mean=float(v.mean()), std=float(v.std()), min=float(v.min()), max=float(v.max()),
+                cv=float(v.std() / v.mean()), n=int(len(v)), per_pair_mean=per)
 
 
 def _zigzag_passes(planar: np.ndarray) -> list | None:
@@ -128,7 +152,7 @@ def path_metrics(path, surface_distance=None) -> dict:
     if runs is not None:
         passes = [pts[(src >= s) & (src <= e)] for s, e in runs]
         sp = pass_spacing(passes)
-        if sp:
+        if sp["n"]:
             planar_sp = pass_spacing([np.c_[path.planar[s:e + 1], np.zeros(e - s + 1)] for s, e in runs])
             out["pass_spacing_mean"] = sp["mean"]
             out["pass_spacing_min"] = sp["min"]

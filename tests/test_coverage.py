@@ -5,7 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from jaxplan.coverage import coverage, pass_spacing
+from jaxplan.coverage import coverage
+from jaxplan.metrics import pass_spacing
 from jaxplan.fill.region import WoundRegion
 from jaxplan.errors import JaxplanError
 
@@ -116,11 +117,15 @@ def test_pass_spacing_ignores_the_jump_between_pieces_of_a_pass():
     left = np.c_[np.linspace(0, 4, 17), np.full(17, 0.5), np.zeros(17)]
     right = np.c_[np.linspace(6, 10, 17), np.full(17, 0.5), np.zeros(17)]
     c = np.c_[np.linspace(0, 10, 41), np.full(41, 1.0), np.zeros(41)]
-    s = pass_spacing([a, [left, right], c])
+    s = pass_spacing([a, [left, right], c], ends=False)  # a wound fill's rule
     assert s["mean"] == pytest.approx(0.5, abs=1e-6) and s["max"] == pytest.approx(0.5, abs=1e-6)
     # as one polyline the chord across the hole reads as passes 0.5 mm apart there, and the far
     # side of pass 2 over the hole measures its distance to the chord: no failure, but no pieces either
-    assert pass_spacing([a, np.r_[left, right], c])["n"] > s["n"]
+    assert pass_spacing([a, np.r_[left, right], c], ends=False)["n"] > s["n"]
+    # a mapped zigzag keeps the ends: pass 0's waypoints over the hole measure their distance to the
+    # pieces' ends (up to sqrt(1 + 0.5^2) mm at x = 5)
+    whole = pass_spacing([a, [left, right], c], ends=True)
+    assert whole["max"] == pytest.approx(np.hypot(1.0, 0.5), abs=1e-6) and whole["n"] > s["n"]
 
 
 def test_bad_inputs(disc):

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import coverage as _cov
+from ..metrics import pass_spacing
 from .params import ZigzagParams
 from .select import Wound
 
@@ -76,7 +77,8 @@ def metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True) -> dict:
         plan.coverage_map["cell"] = cov["coverage_cell_mm"]
     pieces = plan.pass_pieces()
     # between adjacent passes, piece by piece (the jump between the pieces of a cut pass is no spacing)
-    spacing = _cov.pass_spacing(pieces)
+    spacing = pass_spacing(pieces, ends=False)
+    spacing.pop("per_pair_mean")
     d.update(
         area_mm2=cov.get("area_mm2", w.area_mm2),
         coverage=cov.get("coverage"),
