@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
 from pathlib import Path as FsPath
 
@@ -121,7 +122,11 @@ def cmd_map(args) -> int:
     cloud = load_cloud_arg(args.cloud, args.density)
     check_millimetres(cloud.points, f"cloud {args.cloud}")
     uv = build_pattern(args, cloud)
-    path = planner.map_path(cloud, uv, stp=args.stp, method=args.method, on_gap=args.on_gap)
+    stp = planner.resolve_stp(cloud, args.stp)
+    if args.method != "projection":
+        for warning in planner.check_density(cloud, stp):  # before planning
+            print(f"jaxplan: warning: {warning}", file=sys.stderr)
+    path = planner.map_path(cloud, uv, stp=stp, method=args.method, on_gap=args.on_gap)
     path.metrics["time_s"] = time.perf_counter() - t0
     summary = pathio.path_summary(path)
     with output_set([out, metrics, plot]) as tmp:
@@ -133,7 +138,9 @@ def cmd_map(args) -> int:
     msg = (f"{m['n_waypoints']} waypoints, stp {m['stp']:.4g} mm, J_d {m['J_d']:.3g}, J_a {m['J_a']:.3g}, "
            f"J {m['J']:.3g}, max angle dev {m['max_angle_dev_rad']:.3g} rad, {m['time_s']:.2f} s -> {out}")
     if path.gaps:
-        msg += f" ({len(path.gaps)} gap(s) where the path left the cloud; see the JSON)"
+        causes = ", ".join(f"{g['cause']} at planar {g['planar_from']}" for g in path.gaps[:4])
+        more = f", {len(path.gaps) - 4} more" if len(path.gaps) > 4 else ""
+        msg += f" ({len(path.gaps)} gap(s) where the path left the cloud: {causes}{more}; see the JSON)"
     print(msg)
     return 0
 

@@ -115,8 +115,9 @@ class MapConfig(_Config):
     """Settings of ``jaxplan map`` (mapping a planar pattern onto a surface, mm)."""
 
     stp: float | str = _opt("auto", "mm", "step length, or 'auto' (Eq. 5: density * stp^2 / 2 = 20)", cli=True)
-    method: str = _opt("conformal", "", "conformal (the paper's planner) or projection (the baseline)", cli=True,
-                       choices=("conformal", "projection"))
+    method: str = _opt("conformal", "", "conformal (the paper's planner, Eq. 4), geodesic (the planar turn taken "
+                       "in the tangent plane: straight runs are geodesics) or projection (the baseline)", cli=True,
+                       choices=("conformal", "geodesic", "projection"))
     on_gap: str = _opt("split", "", "where the path leaves the cloud: resume after the gap as a new pass (split) "
                        "or stop", cli=True, choices=("split", "stop"))
 

@@ -34,9 +34,14 @@ from .cloud import PointCloud
 from .errors import JaxplanError
 from .kernels import walk as walk_kernel
 from .surface_index import (  # noqa: F401  (the index and the surface queries, re-exported)
-    CAPS, K_SURFACE, MAX_CAP, SLOTS, SurfaceIndex, SurfaceQuery, _bucket, _up_of, as_index,
-    distance_to_surface, project_vertical, snap,
+    CAPS, K_SURFACE, MAX_CAP, NEAR_SPACINGS, ROI_FALLBACK_POINTS, SLOTS, SurfaceIndex, SurfaceQuery, _bucket,
+    _up_of, as_index, distance_to_surface, project_vertical, roi_length, snap,
 )
+
+#: The walking methods (``projection`` is the baseline that does not walk).
+METHODS = ("conformal", "geodesic", "projection")
+#: Gap causes reported in :attr:`Path.gaps` (see :func:`_gap_cause`).
+GAP_CAUSES = ("edge", "hole", "fit_failed")
 
 #: Points per ROI that the paper's Eq. (5) aims for: density * stp * stp/2 = 20.
 ROI_POINTS = 20.0
@@ -58,10 +63,10 @@ def auto_stp(density: float) -> float:
 CHUNK = 64
 
 
-@partial(jax.jit, static_argnames=("cap",))
-def _walk_chunk(grid, cap, state, turns, steps, r_pts, r_normals, r_dirs, r_ok):
+@partial(jax.jit, static_argnames=("cap", "method"))
+def _walk_chunk(grid, cap, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, roi_min, near, method="conformal"):
     def one(st, t, s, rp, rn, rd, ro):
-        return walk_kernel.walk(grid, cap, st, walk_kernel.StepInput(t, s, rp, rn, rd, ro))
+        return walk_kernel.walk(grid, cap, st, walk_kernel.StepInput(t, s, rp, rn, rd, ro), roi_min, near, method)
 
     return jax.vmap(one)(state, turns, steps, r_pts, r_normals, r_dirs, r_ok)
 
@@ -72,7 +77,9 @@ class Walk:
 
     ``points (B, L + 1, 3)`` and ``normals`` in mm / unit vectors, ``valid (B, L + 1)``,
     ``segment (B, L + 1)`` (increments where a walk restarted after a gap) and
-    ``roi_count (B, L + 1)`` (ROI points used for each step's quadric; 0 at the start).
+    ``roi_count (B, L + 1)`` (ROI points used for each step's quadric; 0 at the start) and
+    ``cause (B, L + 1)`` (why the step to each waypoint failed: ``kernels.walk.OK`` (0),
+    ``NO_ROI``, ``FIT_FAILED`` or ``OFF_CLOUD``; 0 where it did not or the walk was already stopped).
     """
 
     points: np.ndarray
@@ -80,9 +87,11 @@ class Walk:
     valid: np.ndarray
     segment: np.ndarray
     roi_count: np.ndarray
+    cause: np.ndarray
 
 
-def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=None, restart=None) -> Walk:
+def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=None, restart=None,
+         method: str = "conformal", adaptive: bool = True) -> Walk:
     """Walk ``B`` passes over the surface together (``vmap`` of a ``lax.scan``).
 
     Args:
@@ -96,6 +105,10 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
       start_normals: ``(B, 3)`` normals at the starts (default: from :func:`snap`).
       restart: optional ``(points (B, L, 3), normals, dirs, ok (B, L))`` telling where
         a walk that left the cloud resumes (used by :func:`map_path` to split at gaps).
+      method: ``"conformal"`` (Eq. 4) or ``"geodesic"`` (the planar turn in the tangent plane).
+      adaptive: fall back to the ROI of :func:`roi_length` where the paper's ROI holds too
+        few points (it must fit the index's cells), and accept waypoints within
+        ``NEAR_SPACINGS`` mean spacings of the cloud; False: the paper's ROI only.
     Returns:
       :class:`Walk`. A walk that leaves the cloud stops there (``valid`` False).
     """
@@ -108,8 +121,15 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         raise JaxplanError(f"turns {turns.shape} and steps {steps.shape} must have the same shape")
     if not (np.all(np.isfinite(steps)) and np.all(steps >= 0)):
         raise JaxplanError("steps must be finite and non-negative")
+    if method not in ("conformal", "geodesic"):
+        raise JaxplanError(f"walk method must be 'conformal' or 'geodesic', got {method!r}")
     if steps.max(initial=0.0) > index.max_step * (1 + 1e-6):
         raise JaxplanError(f"step {steps.max():g} mm exceeds the index's maximum {index.max_step:g} mm")
+    roi_min = near = 0.0
+    if adaptive:
+        q = SurfaceQuery.of(index)
+        roi_min = min(roi_length(q.density), index.max_step)
+        near = NEAR_SPACINGS * q.mean_spacing
     if start_normals is None:
         _, start_normals, _ = snap(index, starts)
     start_normals = np.broadcast_to(np.asarray(start_normals, dtype=np.float64), (b, 3))
@@ -141,10 +161,11 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     chunks = []
     for c0 in range(0, lp, CHUNK):
         sl = [x[:, c0:c0 + CHUNK] for x in inputs]
-        state, outs = _walk_chunk(index.grid, index.cap, state, *(f32(x) for x in sl[:5]), jnp.asarray(sl[5]))
+        state, outs = _walk_chunk(index.grid, index.cap, state, *(f32(x) for x in sl[:5]), jnp.asarray(sl[5]),
+                                  f32(roi_min), f32(near), method=method)
         chunks.append(outs)
-    out = [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(5)]
-    pts, nrm, val, seg, cnt = (np.asarray(a) for a in out)
+    out = [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(6)]
+    pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out)
     pts = pts[:b, :length].astype(np.float64) + o
     nrm = nrm[:b, :length].astype(np.float64)
     nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-30)
@@ -158,6 +179,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         valid=cat(np.ones(b, bool), val),
         segment=cat(np.zeros(b, np.int64), seg.astype(np.int64)),
         roi_count=cat(np.zeros(b, np.int64), cnt.astype(np.int64)),
+        cause=cat(np.zeros(b, np.int64), why[:b, :length].astype(np.int64)),
     )
 
 
@@ -176,11 +198,15 @@ class Path:
       planar: ``(P, 2)`` the discretized planar path (mm).
       steps: ``(P - 1,)`` target chord length of each planar step (mm).
       turns: ``(P,)`` signed planar turn at each planar waypoint (rad).
-      method: ``"conformal"`` or ``"projection"``.
+      method: ``"conformal"``, ``"geodesic"`` or ``"projection"``.
       stp: the step the planar path was discretized at (mm).
       metrics: see :func:`jaxplan.metrics.path_metrics`.
-      gaps: one dict per run of planar waypoints that did not map (where the
-        walk left the cloud): planar index range and the last mapped point.
+      gaps: one dict per place where the walk left the cloud: the run of planar
+        waypoints that did not map (``planar_from`` .. ``planar_to``; empty where the
+        walk resumed at once), ``resumed_at`` (planar index, or None), the last mapped point and the
+        ``cause``: ``"edge"`` (the run leaves the convex hull of the cloud's xy
+        footprint), ``"hole"`` (it stays inside it) or ``"fit_failed"`` (the ROI
+        held points but its quadric gave no finite step).
     """
 
     points: np.ndarray
@@ -226,20 +252,46 @@ def resolve_stp(cloud: PointCloud, stp) -> float:
     return stp
 
 
-def check_density(cloud_or_index, stp: float) -> None:
-    """Refuse a step too small for the cloud: fewer than 6 points expected in the fully grown ROI."""
+#: Smallest step, in mean point spacings, that :func:`check_density` accepts.
+MIN_STEP_SPACINGS = 0.25
+
+
+def check_density(cloud_or_index, stp: float) -> list[str]:
+    """What the walk needs at ``stp`` (mm) on this cloud: refuse what it cannot do, warn where it adapts.
+
+    The walk fits each step's quadric to the paper's ``stp x stp/2`` ROI (grown up to
+    ``max(GROWTH)``) where a level holds ``MIN_ROI`` points, and otherwise to the same levels
+    at the fallback length :func:`roi_length` (``density * L * L / 2 = ROI_FALLBACK_POINTS``).
+    Any step works on a continuous cloud, but waypoints closer than a quarter of the mean
+    point spacing are refused (the quadric would be sampled far below the cloud's
+    resolution: "too sparse"). Where the paper's largest ROI expects fewer than ``MIN_ROI``
+    points, the fits run on the fallback ROI and holes narrower than about ``L`` are bridged:
+    the returned warning says so.
+
+    Returns:
+      Warnings (one line each; empty where the paper's ROI suffices).
+    """
     q = SurfaceQuery.of(cloud_or_index)
+    if stp < MIN_STEP_SPACINGS * q.mean_spacing:
+        raise JaxplanError(
+            f"cloud too sparse for stp {stp:.4g} mm: its points are {q.mean_spacing:.3g} mm apart "
+            f"({q.density:.3g} points/mm^2); use stp >= {MIN_STEP_SPACINGS * q.mean_spacing:.3g} mm or 'auto' "
+            f"({auto_stp(q.density):.3g} mm)"
+        )
     g = max(walk_kernel.GROWTH)
     expected = q.density * (g * stp) * (0.5 * g * stp)
     if expected < walk_kernel.MIN_ROI:
-        raise JaxplanError(
-            f"cloud too sparse for a quadric fit at stp {stp:.4g} mm: {q.density:.3g} points/mm^2 gives "
-            f"{expected:.1f} points in the largest ROI (need {walk_kernel.MIN_ROI}); use stp >= "
-            f"{walk_kernel.min_step(q.density):.3g} mm or 'auto' ({auto_stp(q.density):.3g} mm)"
-        )
+        return [
+            f"stp {stp:.4g} mm is short for {q.density:.3g} points/mm^2: the paper's largest ROI holds "
+            f"{expected:.1f} points (a quadric needs {walk_kernel.MIN_ROI}), so the walk fits its quadrics over "
+            f"{roi_length(q.density):.3g} mm and bridges holes narrower than that (stp >= "
+            f"{walk_kernel.min_step(q.density):.3g} mm keeps the paper's ROI)"
+        ]
+    return []
 
 
-def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "split", index=None):
+def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "split", index=None,
+             adaptive: bool = True):
     """Map planar polyline(s) onto the surface of ``cloud``.
 
     Args:
@@ -248,18 +300,23 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
         them to plan together (one batched walk).
       stp: step length in mm, or ``"auto"`` (Eq. 5: ``density * stp * stp / 2 = 20``).
         The polyline is resampled at ``stp`` keeping its corners.
-      method: ``"conformal"`` (the paper's optimization-based mapping) or
-        ``"projection"`` (the baseline: vertical drop of every planar waypoint).
+      method: ``"conformal"`` (the paper's optimization-based mapping, Eq. 4: the
+        3-D angle at each waypoint driven to the planar one), ``"geodesic"`` (the
+        planar turn taken in the tangent plane: straight runs are discrete geodesics)
+        or ``"projection"`` (the baseline: vertical drop of every planar waypoint).
       on_gap: ``"split"`` (default) resumes after a gap in the cloud at the
         vertical projection of the next planar waypoint over it, as a new
         segment; ``"stop"`` ends the path where it first leaves the cloud.
       index: an optional prebuilt :class:`SurfaceIndex` of ``cloud``.
+      adaptive: let the walk fall back to a longer ROI where the paper's holds too few
+        points (see :func:`check_density`); False reproduces the paper's ROI only.
     Returns:
-      A :class:`Path`, or a list of them when ``uv`` is a list.
+      A :class:`Path`, or a list of them when ``uv`` is a list; the warnings of
+      :func:`check_density` are in ``metrics["warnings"]``.
     """
     t0 = time.perf_counter()
-    if method not in ("conformal", "projection"):
-        raise JaxplanError(f"method must be 'conformal' or 'projection', got {method!r}")
+    if method not in METHODS:
+        raise JaxplanError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     if on_gap not in ("split", "stop"):
         raise JaxplanError(f"on_gap must be 'split' or 'stop', got {on_gap!r}")
     if isinstance(cloud, SurfaceIndex):
@@ -271,8 +328,9 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     if not polylines:
         raise JaxplanError("no polylines given")
     stp = resolve_stp(cloud, stp)
-    check_density(cloud, stp)
-    index = as_index(index if index is not None else cloud, stp)
+    warnings = check_density(cloud, stp) if method != "projection" else []
+    roi_min = roi_length(SurfaceQuery.of(cloud).density) if adaptive else 0.0
+    index = as_index(index if index is not None else cloud, stp, roi_min)
     resampled = [patterns.resample(p, stp) for p in polylines]
 
     projections = []
@@ -288,10 +346,12 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     if method == "projection":
         paths = _map_projected(cloud, resampled, projections, stp)
     else:
-        paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp)
+        paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp, method, adaptive)
     elapsed = time.perf_counter() - t0
     for p in paths:
         p.metrics["time_s"] = elapsed / len(paths)
+        if warnings:
+            p.metrics["warnings"] = list(warnings)
     return paths if batch else paths[0]
 
 
@@ -301,12 +361,13 @@ def _map_projected(cloud, resampled, projections, stp) -> list:
     for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
         seg = np.cumsum(np.r_[0, (~ok[1:] & ok[:-1]) | (ok[1:] & ~ok[:-1])])[ok]
         seg = np.unique(seg, return_inverse=True)[1]
-        paths.append(_finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), "projection", stp))
+        paths.append(_finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), "projection", stp,
+                             np.zeros(len(pts2), np.int64)))
     return paths
 
 
-def _map_conformal(index, cloud, resampled, projections, on_gap, stp) -> list:
-    """The conformal walk of every resampled polyline, all in one batched walk."""
+def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="conformal", adaptive=True) -> list:
+    """The walk (``method``: conformal or geodesic) of every resampled polyline, all in one batched walk."""
     paths = []
     starts, sdirs, snorms, tlist, slist, rlist = [], [], [], [], [], []
     firsts = []
@@ -340,36 +401,69 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp) -> list:
         stack([x[2] for x in rlist], 0.0, (3,)),
         stack([x[3] for x in rlist], 0.0).astype(bool),
     )
-    res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r)
+    res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r,
+               method=method, adaptive=adaptive)
     for i, ((pts2, steps, turns), first) in enumerate(zip(resampled, firsts)):
         m = len(pts2) - first
         valid = res.valid[i, :m]
         src = np.arange(first, len(pts2))[valid]
         seg = np.unique(res.segment[i, :m][valid], return_inverse=True)[1]
+        cause = np.zeros(len(pts2), np.int64)
+        cause[first:] = res.cause[i, :m]
         paths.append(
             _finish(cloud, pts2, steps, turns, res.points[i, :m][valid], res.normals[i, :m][valid], seg, src,
-                    "conformal", stp)
+                    method, stp, cause)
         )
     return paths
 
 
-def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp) -> Path:
+def _footprint_hull(cloud):
+    """Half-planes ``(E, 3)`` of the convex hull of the cloud's xy footprint (cached on the cloud)."""
+    eq = cloud.__dict__.get("_footprint_hull")
+    if eq is None:
+        from scipy.spatial import ConvexHull
+
+        eq = ConvexHull(cloud.points[:, :2]).equations
+        object.__setattr__(cloud, "_footprint_hull", eq)
+    return eq
+
+
+def _gap_cause(cloud, planar_run: np.ndarray, last, step_cause: int, margin: float) -> str:
+    """Why the walk left the cloud: ``fit_failed`` where the ROI held points but its quadric gave
+    no finite step; ``edge`` where the unmapped planar run leaves the convex hull of the cloud's xy
+    footprint or the walk stopped within ``margin`` mm of that hull's boundary (a walk may drift
+    off its planar path); else ``hole``."""
+    if step_cause == walk_kernel.FIT_FAILED:
+        return "fit_failed"
+    if cloud is None:
+        return "edge"
+    eq = _footprint_hull(cloud)
+    signed = lambda xy: np.asarray(xy, np.float64).reshape(-1, 2) @ eq[:, :2].T + eq[:, 2]  # > 0: outside
+    if np.any(signed(planar_run) > 0):
+        return "edge"
+    if last is not None and np.max(signed(np.asarray(last)[:2])) > -margin:
+        return "edge"
+    return "hole"
+
+
+def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause) -> Path:
+    """A :class:`Path` with its gaps: every run of unmapped planar waypoints, and every failed
+    step, also where the walk resumed at the very waypoint it failed to reach (an empty run)."""
     gaps = []
     mapped = np.zeros(len(planar), bool)
     mapped[src] = True
-    i = 0
-    while i < len(planar):
-        if not mapped[i]:
-            j = i
-            while j < len(planar) and not mapped[j]:
-                j += 1
-            before = np.flatnonzero(src < i)
-            last = pts[before[-1]].tolist() if len(before) else None
-            gaps.append({"planar_from": int(i), "planar_to": int(j - 1), "last_point": last,
-                         "planar_uv": planar[i].tolist()})
-            i = j
-        else:
-            i += 1
+    starts = set(np.flatnonzero(cause != 0).tolist())  # failed steps (the walk's own record)
+    starts |= {i for i in range(len(planar)) if not mapped[i] and (i == 0 or mapped[i - 1])}
+    for i in sorted(starts):
+        j = i
+        while j < len(planar) and not mapped[j]:
+            j += 1
+        before = np.flatnonzero(src < i)
+        last = pts[before[-1]].tolist() if len(before) else None
+        run = planar[i:j] if j > i else planar[i:i + 1]
+        gaps.append({"planar_from": int(i), "planar_to": int(j - 1), "last_point": last,
+                     "planar_uv": planar[i].tolist(), "resumed_at": int(j) if j < len(planar) else None,
+                     "cause": _gap_cause(cloud, run, last, int(cause[i]), 2.0 * stp)})
     path = Path(points=pts, normals=nrm, segment=np.asarray(seg, np.int64), source=np.asarray(src, np.int64),
                 planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=gaps)
     path.metrics = _metrics.path_metrics(path, distance_to_surface(pts, cloud) if cloud is not None else None)

@@ -57,10 +57,11 @@ class SurfaceIndex:
     up: np.ndarray
 
     @classmethod
-    def build(cls, cloud: PointCloud, stp: float, seed: int = 0) -> "SurfaceIndex":
-        """Index ``cloud`` for walks with steps up to ``stp`` mm.
+    def build(cls, cloud: PointCloud, stp: float, seed: int = 0, roi_min: float = 0.0) -> "SurfaceIndex":
+        """Index ``cloud`` for walks with steps up to ``stp`` mm and ROIs up to ``roi_min`` mm long.
 
-        The hash cells are ``CELL_PER_STEP * stp`` wide; points are shuffled
+        The hash cells are ``CELL_PER_STEP * max(stp, roi_min)`` wide (``roi_min``: the
+        walk's fallback ROI, :func:`roi_length`; 0 = the paper's ROI only); points are shuffled
         (deterministically, ``seed``) before sorting so that a cell holding more
         than ``cap`` points is subsampled at random.
         """
@@ -72,7 +73,7 @@ class SurfaceIndex:
         pts = cloud.points
         origin = pts.mean(axis=0)
         rel = pts - origin
-        cell = walk_kernel.CELL_PER_STEP * stp
+        cell = walk_kernel.CELL_PER_STEP * max(stp, float(roi_min))
         lo = rel.min(axis=0) - 1e-3 * cell
         dims = np.floor((rel.max(axis=0) - lo) / cell).astype(np.int64) + 1
         if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
@@ -167,13 +168,32 @@ def _up_of(cloud: PointCloud) -> np.ndarray:
     return np.asarray(cloud.up, dtype=np.float64)
 
 
-def as_index(cloud_or_index, stp: float) -> SurfaceIndex:
-    """Return ``cloud_or_index`` as a :class:`SurfaceIndex` valid for steps up to ``stp``."""
+#: Points the walk's fallback ROI (its smallest level, ``L x L/2``) expects: see :func:`roi_length`.
+ROI_FALLBACK_POINTS = 8.0
+#: A waypoint must lie within this many mean point spacings of a cloud point (or half a step).
+NEAR_SPACINGS = 2.0
+
+
+def roi_length(density: float) -> float:
+    """Length ``L`` (mm) of the walk's fallback ROI at ``density`` points/mm².
+
+    Where none of the paper's ``stp x stp/2`` ROI levels holds enough points (a step short
+    for the cloud), each step fits its quadric to the same levels at ``L x L/2`` instead:
+    ``density * L * L / 2 = ROI_FALLBACK_POINTS`` in the smallest, four times that in the
+    largest (``max(GROWTH) = 2``), so on a continuous cloud the fit never runs short.
+    """
+    return math.sqrt(2.0 * ROI_FALLBACK_POINTS / density)
+
+
+def as_index(cloud_or_index, stp: float, roi_min: float = 0.0) -> SurfaceIndex:
+    """Return ``cloud_or_index`` as a :class:`SurfaceIndex` valid for steps up to ``stp``
+    and ROIs up to ``roi_min`` mm (its cells hold both)."""
+    need = max(stp, roi_min)
     if isinstance(cloud_or_index, SurfaceIndex):
-        if stp <= cloud_or_index.max_step * (1 + 1e-6):
+        if need <= cloud_or_index.max_step * (1 + 1e-6):
             return cloud_or_index
         cloud_or_index = cloud_or_index.cloud
-    return SurfaceIndex.build(cloud_or_index, stp)
+    return SurfaceIndex.build(cloud_or_index, stp, roi_min=roi_min)
 
 
 # ------------------------------------------------------------------- surface queries

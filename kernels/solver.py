@@ -178,3 +178,40 @@ def solve_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previ
     phi_root = _multisect(g, lo, hi, jnp.zeros_like(turn))
     phi = jnp.where(cos_target <= c_min, phi_s, phi_root)
     return jnp.where(has_previous, phi, 0.0)
+
+
+def _wrap(a: jax.Array) -> jax.Array:
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previous: jax.Array) -> jax.Array:
+    """Heading (radians, in the ROI frame) of the geodesic step at chord 1.
+
+    The turn is measured in the tangent plane of the patch at the waypoint (the origin):
+    the outgoing chord, projected onto that plane, points along the incoming direction
+    turned by the signed planar ``turn`` about the patch normal. The incoming direction
+    is the backward chord (towards ``previous``) projected onto the same plane, reversed;
+    at a path's first step it is the start direction (at ``-turn`` in the ROI frame).
+
+    With ``turn = 0`` the two projected chords are antiparallel: the discrete geodesic
+    whose error against the exact geodesic is second order in the step (the third-order
+    terms of the forward and backward chords cancel). Found by multisection of the
+    wrapped angle difference, which is monotone in ``phi`` near the solution.
+    """
+    fx0, fy0 = qd.gradient(q, jnp.zeros_like(turn), jnp.zeros_like(turn))
+    nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
+    nq = nq / jnp.linalg.norm(nq)
+    e1 = jnp.array([1.0, 0.0, 0.0], dtype=nq.dtype)
+    t1 = e1 - nq[0] * nq
+    t1 = t1 / jnp.linalg.norm(t1)
+    t2 = jnp.cross(nq, t1)
+    start = jnp.stack([jnp.cos(turn), -jnp.sin(turn), jnp.zeros_like(turn)])
+    incoming = jnp.where(has_previous, -previous, start)
+    a_in = jnp.arctan2(jnp.sum(incoming * t2), jnp.sum(incoming * t1))
+    target = a_in + turn
+
+    def g(p):
+        x = point_at(q, p)
+        return _wrap(jnp.arctan2(jnp.sum(x * t2), jnp.sum(x * t1)) - target)
+
+    return _multisect(g, target - 0.5, target + 0.5, target)

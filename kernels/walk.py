@@ -100,8 +100,34 @@ class Roi(NamedTuple):
     ok: jax.Array  # () some ROI level has enough points reaching far enough
 
 
-def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp) -> Roi:
+#: Why a step failed (``cause`` of :func:`step_status`): 0 = it did not.
+OK, NO_ROI, FIT_FAILED, OFF_CLOUD = 0, 1, 2, 3
+
+
+def _levels(loc, dist, valid, unit):
+    """The ROI mask and its ``ok`` for the paper's levels scaled by ``unit`` (step units, >= 1)."""
+    base = valid & (loc[:, 0] >= 0.0) & (jnp.abs(loc[:, 2]) <= BAND * unit)
+    # the smallest level holding PREFER_ROI points, else the smallest holding MIN_ROI (levels
+    # unrolled: cheaper than a (levels, K) array on CPU). Six noisy points pin a quadric's six
+    # coefficients exactly and it swings wildly; a dozen average the noise out.
+    mask, ok = base & False, jnp.array(False)
+    for need in (MIN_ROI, PREFER_ROI):
+        for g in reversed(GROWTH):
+            inside = base & (loc[:, 0] <= g * unit) & (jnp.abs(loc[:, 1]) <= 0.25 * g * unit)
+            good = (jnp.sum(inside) >= need) & (jnp.max(jnp.where(inside, dist, -1.0)) >= REACH)
+            mask = jnp.where(good, inside, mask)
+            ok = ok | good
+    return mask, ok
+
+
+def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp, roi_min=0.0) -> Roi:
     """Steps 1-3 of the module doc: travel direction, ROI, quadric fit.
+
+    The paper's ``stp x stp/2`` ROI (grown by :data:`GROWTH`) is used wherever one of its
+    levels qualifies. Where none does (the step is short for the cloud's density), the same
+    levels are tried at the length ``roi_min`` (mm) instead, so that the fit still sees a
+    dozen points; the walk then never stops on a continuous cloud. ``roi_min = 0`` (the
+    default) keeps the paper's ROI only.
 
     Args:
       point: ``(3,)`` current waypoint, mm (grid frame).
@@ -109,54 +135,82 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp)
       normal: ``(3,)`` unit surface normal at ``point``.
       turn: signed planar turn at ``point``, rad.
       stp: chord length of the step, mm.
+      roi_min: length (mm) of the fallback ROI; the index's cells must hold it
+        (:attr:`jaxplan.planner.SurfaceIndex.roi_min`).
     """
     n = normal
     e_in = _tangent(direction, n)
     d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(n, e_in)
     rot = qd.frame(n, d)
-    pts, valid = neighbors.gather(grid, point + QUERY_AHEAD * stp * rot[0], cap)
+    unit = jnp.maximum(1.0, roi_min / stp)  # fallback ROI length in step units (1: the paper's)
+    # the query centre: the paper's, moved ahead only as far as the fallback's far end needs
+    # (the 27 cells reach at least one cell edge either side of it)
+    ahead = jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - grid.cell)
+    pts, valid = neighbors.gather(grid, point + ahead * rot[0], cap)
     loc = to_local(pts, point, rot, stp)
     dist = jnp.sqrt(jnp.sum(loc * loc, axis=1))
-    base = valid & (loc[:, 0] >= 0.0) & (jnp.abs(loc[:, 2]) <= BAND)
-    # the smallest level holding PREFER_ROI points, else the smallest holding MIN_ROI (levels
-    # unrolled: cheaper than a (levels, K) array on CPU). Six noisy points pin a quadric's six
-    # coefficients exactly and it swings wildly; a dozen average the noise out.
-    mask, ok = base & False, jnp.array(False)
-    for need in (MIN_ROI, PREFER_ROI):
-        for g in reversed(GROWTH):
-            inside = base & (loc[:, 0] <= g) & (jnp.abs(loc[:, 1]) <= 0.25 * g)
-            good = (jnp.sum(inside) >= need) & (jnp.max(jnp.where(inside, dist, -1.0)) >= REACH)
-            mask = jnp.where(good, inside, mask)
-            ok = ok | good
-    return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok)
+    mask, ok = _levels(loc, dist, valid, 1.0)
+    wide, wide_ok = _levels(loc, dist, valid, unit)
+    mask = jnp.where(ok, mask, wide)
+    return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok | wide_ok)
 
 
-def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp):
-    """One conformal step (see the module doc).
+def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
+                roi_min=0.0, near=0.0, method: str = "conformal"):
+    """One step (see the module doc) with the cause of a failure.
+
+    Args:
+      roi_min: fallback ROI length, mm (see :func:`roi_fit`).
+      near: the solution must lie within ``max(0.5 stp, near)`` mm of a cloud point.
+      method: ``"conformal"`` (Eq. 4, :func:`kernels.solver.solve_heading`) or
+        ``"geodesic"`` (the planar turn in the tangent plane,
+        :func:`kernels.solver.geodesic_heading`); static.
+
+    Returns:
+      ``(next_point (3,), next_normal (3,), ok (), roi_count (), cause ())``; ``cause``
+      is :data:`OK`, :data:`NO_ROI`, :data:`FIT_FAILED` or :data:`OFF_CLOUD`.
+    """
+    roi = roi_fit(grid, cap, point, direction, normal, turn, stp, roi_min)
+    prev_loc = to_local(previous, point, roi.rot, stp)
+    if method == "geodesic":
+        phi = solver.geodesic_heading(roi.quad, prev_loc, turn, has_previous)
+    else:
+        phi = solver.solve_heading(roi.quad, prev_loc, turn, has_previous)
+    x = solver.point_at(roi.quad, phi)
+    n_loc = qd.normal(roi.quad, x[0], x[1])
+    nearest = jnp.min(jnp.where(roi.valid, jnp.sum((roi.local - x) ** 2, axis=1), jnp.inf))
+    finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
+    near_ok = nearest <= jnp.maximum(0.25, (near / stp) ** 2)
+    ok = roi.ok & finite & near_ok
+    cause = jnp.where(~roi.ok, NO_ROI, jnp.where(~finite, FIT_FAILED, jnp.where(~near_ok, OFF_CLOUD, OK)))
+    world = lambda v: v[0] * roi.rot[0] + v[1] * roi.rot[1] + v[2] * roi.rot[2]
+    return point + stp * world(x), world(n_loc), ok, jnp.sum(roi.mask), cause
+
+
+def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
+         roi_min=0.0, near=0.0, method: str = "conformal"):
+    """One step (see the module doc and :func:`step_status`).
 
     Returns:
       ``(next_point (3,), next_normal (3,), ok (), roi_count ())``; ``ok`` is False
       where the walk has left the cloud.
     """
-    roi = roi_fit(grid, cap, point, direction, normal, turn, stp)
-    prev_loc = to_local(previous, point, roi.rot, stp)
-    phi = solver.solve_heading(roi.quad, prev_loc, turn, has_previous)
-    x = solver.point_at(roi.quad, phi)
-    n_loc = qd.normal(roi.quad, x[0], x[1])
-    nearest = jnp.min(jnp.where(roi.valid, jnp.sum((roi.local - x) ** 2, axis=1), jnp.inf))
-    ok = roi.ok & jnp.all(jnp.isfinite(x)) & (nearest <= 0.25)
-    world = lambda v: v[0] * roi.rot[0] + v[1] * roi.rot[1] + v[2] * roi.rot[2]
-    return point + stp * world(x), world(n_loc), ok, jnp.sum(roi.mask)
+    return step_status(grid, cap, point, direction, normal, previous, has_previous, turn, stp, roi_min, near,
+                       method)[:4]
 
 
-def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput):
+def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_min=0.0, near=0.0,
+         method: str = "conformal"):
     """Walk one pass: ``lax.scan`` of :func:`step` over ``inputs`` (leading axis = steps).
 
     A failed step marks its waypoint invalid and kills the walk; a dead walk
     restarts at the next step whose ``restart_ok`` is set (a new segment).
 
+    ``roi_min``, ``near`` and ``method`` are those of :func:`step_status`.
+
     Returns:
-      ``(final_state, (points (L, 3), normals (L, 3), valid (L,), segment (L,), roi_count (L,)))``
+      ``(final_state, (points (L, 3), normals (L, 3), valid (L,), segment (L,), roi_count (L,), cause (L,)))``
+      (``cause``: why the step failed, :data:`OK` where it did not or the walk was already dead)
       for the waypoints after each step (the start point is not repeated); the
       final state continues the walk in a next call (long paths run in chunks).
     """
@@ -164,7 +218,8 @@ def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput):
     def body(s: State, inp: StepInput):
         active = inp.stp > 0
         stp = jnp.where(active, inp.stp, 1.0)
-        x, nx, ok, count = step(grid, cap, s.point, s.direction, s.normal, s.previous, s.has_previous, inp.turn, stp)
+        x, nx, ok, count, cause = step_status(grid, cap, s.point, s.direction, s.normal, s.previous,
+                                              s.has_previous, inp.turn, stp, roi_min, near, method)
         advance = s.alive & ok & active
         restart = (~advance) & active & inp.restart_ok
         new_dir_adv = _tangent(x - s.point, nx)
@@ -176,7 +231,8 @@ def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput):
         alive = advance | restart | (s.alive & ~active)
         segment = s.segment + jnp.where(restart, 1, 0)
         new = State(point, direction, normal, previous, has_previous, alive, segment)
-        out = (point, normal, advance | restart, segment, count)
+        failed = jnp.where(s.alive & active & ~ok, cause, OK)
+        out = (point, normal, advance | restart, segment, count, failed)
         return new, out
 
     final, outs = jax.lax.scan(body, start, inputs)

@@ -1,0 +1,156 @@
+"""The core walk (issue 15): no silent restarts on a continuous cloud, gaps with their cause,
+and the geodesic method against exact geodesic polygons integrated by scipy (lengths in mm)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import jaxplan
+from jaxplan import JaxplanError, patterns, planner, surfaces
+from geodesic_reference import cosine_graph, ellipsoid_graph, geodesic_polygon
+
+PATTERNS = {"zigzag": lambda: patterns.zigzag(1.5, 11.0, 11.0), "spiral": lambda: patterns.square_spiral(1.5, 3)}
+
+
+@pytest.fixture(scope="module")
+def sphere20():
+    """A 10 mm sphere cap at 20 points/mm², the density of the built-in surfaces."""
+    return surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=2)
+
+
+def _chord_and_corner_errors(path):
+    ch = np.linalg.norm(np.diff(path.points, axis=0), axis=1)
+    step_err = np.abs(ch / path.steps[path.source[:-1]] - 1.0)
+    return float(step_err.max()), path.metrics["max_corner_angle_dev_rad"]
+
+
+@pytest.mark.parametrize("stp", [0.5, 0.3])
+@pytest.mark.parametrize("pattern", ["zigzag", "spiral"])
+def test_sphere_at_20_points_per_mm2_is_one_exact_segment(sphere20, stp, pattern):
+    uv = PATTERNS[pattern]()
+    path = jaxplan.map_path(sphere20, uv, stp=stp)
+    assert path.n_segments == 1 and path.gaps == []
+    assert len(path.points) == len(path.planar)  # every planar waypoint walked, none restarted
+    step_err, corner_err = _chord_and_corner_errors(path)
+    assert step_err <= 1e-4 and corner_err <= 0.01
+    assert path.metrics["n_corners"] == {"zigzag": 14, "spiral": 11}[pattern]
+    # on the sphere itself
+    assert np.max(np.abs(np.linalg.norm(path.points, axis=1) - 10.0)) < 5e-3
+    # the paper's ROI alone restarted here (the behaviour issue 15 reported), and every restart is a reported gap
+    old = jaxplan.map_path(sphere20, uv, stp=stp, adaptive=False) if stp == 0.5 else None
+    if old is not None:
+        assert old.n_segments > 1 and len(old.gaps) == old.n_segments - 1
+
+
+def test_paper_roi_is_kept_where_it_holds_enough_points(sphere20):
+    """At Eq. (5)'s step the fallback never engages: the waypoints are those of the paper's ROI alone."""
+    uv = PATTERNS["zigzag"]()
+    a = jaxplan.map_path(sphere20, uv, stp="auto")
+    b = jaxplan.map_path(sphere20, uv, stp="auto", adaptive=False)
+    np.testing.assert_allclose(a.points, b.points, atol=1e-6, rtol=0)
+
+
+def test_a_real_hole_still_splits_and_is_reported_with_its_cause(sphere20):
+    pts = sphere20.points
+    hole = np.hypot(pts[:, 0] - 0.5, pts[:, 1]) < 2.0  # a 4 mm wide hole in the middle of the cap
+    cloud = jaxplan.PointCloud(pts[~hole], normals=sphere20.normals[~hole])
+    path = jaxplan.map_path(cloud, PATTERNS["zigzag"](), stp=0.3)
+    assert path.n_segments >= 2
+    holes = [g for g in path.gaps if g["cause"] == "hole"]
+    assert holes and all(g["cause"] in planner.GAP_CAUSES for g in path.gaps)
+    # no waypoint inside the hole (beyond the acceptance radius of a waypoint near the cloud)
+    near = max(0.5 * 0.3, planner.NEAR_SPACINGS * planner.SurfaceQuery.of(cloud).mean_spacing)
+    assert np.min(np.hypot(path.points[:, 0] - 0.5, path.points[:, 1])) > 2.0 - near - 0.05
+    # the unmapped planar waypoints of the hole gaps lie over the hole
+    for g in holes:
+        uv = path.planar[g["planar_from"]:g["planar_to"] + 1]
+        assert np.all(np.hypot(uv[:, 0] - 0.5, uv[:, 1]) < 2.0 + 2 * 0.3)
+
+
+def test_leaving_the_cloud_is_an_edge_gap(sphere20):
+    path = jaxplan.map_path(sphere20, np.array([[0.0, 0.0], [14.0, 0.0]]), stp=0.5, on_gap="stop")
+    assert len(path.gaps) == 1 and path.gaps[0]["cause"] == "edge" and path.gaps[0]["resumed_at"] is None
+    assert 8.0 < path.points[:, 0].max() < 10.0
+
+
+def test_check_density_states_what_the_walk_needs(sphere20):
+    d = planner.SurfaceQuery.of(sphere20).density
+    assert planner.check_density(sphere20, planner.auto_stp(d)) == []
+    (warning,) = planner.check_density(sphere20, 0.3)
+    assert f"{planner.roi_length(d):.3g} mm" in warning and "bridges holes" in warning
+    assert d * planner.roi_length(d) ** 2 / 2 == pytest.approx(planner.ROI_FALLBACK_POINTS)
+    spacing = planner.SurfaceQuery.of(sphere20).mean_spacing
+    with pytest.raises(JaxplanError, match="too sparse"):
+        planner.check_density(sphere20, 0.2 * spacing)
+    path = jaxplan.map_path(sphere20, PATTERNS["spiral"](), stp=0.3)
+    assert path.metrics["warnings"] == [warning]
+
+
+# ------------------------------------------------------------------------- geodesic
+@pytest.fixture(scope="module")
+def analytic80():
+    return {"cosine": (surfaces.cosine_surface(density=80.0, seed=0), cosine_graph()),
+            "ellipsoid": (surfaces.semi_ellipsoid(density=80.0, seed=0), ellipsoid_graph())}
+
+
+def _deviation(path, graph):
+    ref = geodesic_polygon(graph, path.planar, path.steps, path.turns)
+    return float(np.max(np.linalg.norm(path.points - ref[path.source], axis=1)))
+
+
+def test_reference_is_a_geodesic_polygon_on_the_sphere():
+    """The ODE reference itself: on a sphere a straight run is a great circle (its plane holds the centre)."""
+    from geodesic_reference import Graph
+
+    r = 10.0
+    w = lambda x, y: r * r - x * x - y * y
+    g = Graph(lambda x, y: np.sqrt(w(x, y)), lambda x, y: -x / np.sqrt(w(x, y)), lambda x, y: -y / np.sqrt(w(x, y)),
+              lambda x, y: -1 / np.sqrt(w(x, y)) - x * x / w(x, y) ** 1.5, lambda x, y: -x * y / w(x, y) ** 1.5,
+              lambda x, y: -1 / np.sqrt(w(x, y)) - y * y / w(x, y) ** 1.5)
+    planar, steps, turns = patterns.resample(np.array([[1.0, -3.0], [3.0, 4.0]]), 0.5)
+    ref = geodesic_polygon(g, planar, steps, turns)
+    normal = np.cross(ref[0], ref[-1])
+    assert np.max(np.abs(ref @ normal / np.linalg.norm(normal))) < 1e-8
+    assert np.max(np.abs(np.linalg.norm(ref, axis=1) - r)) < 1e-9
+
+
+@pytest.mark.parametrize("surface", ["cosine", "ellipsoid"])
+def test_geodesic_runs_follow_the_exact_geodesic_polygon(analytic80, surface):
+    cloud, graph = analytic80[surface]
+    uv = PATTERNS["spiral"]()
+    geo = jaxplan.map_path(cloud, uv, stp=0.5, method="geodesic")
+    assert geo.method == "geodesic" and geo.n_segments == 1 and not geo.gaps
+    assert _chord_and_corner_errors(geo)[0] <= 1e-4  # the same exact chords
+    dev = _deviation(geo, graph)
+    assert dev < 0.1
+    if surface == "cosine":  # Eq. (4)'s straightest chord is not a geodesic on an unevenly curved surface
+        conf = jaxplan.map_path(cloud, uv, stp=0.5)
+        assert _deviation(conf, graph) > 10 * dev
+
+
+def test_geodesic_error_is_second_order_in_the_step():
+    """The deviation from the exact polygon falls about 4x when stp halves (cosine surface, a
+    cloud dense enough that the quadric fits do not set the floor)."""
+    cloud, graph = surfaces.cosine_surface(density=320.0, seed=0), cosine_graph()
+    uv = PATTERNS["spiral"]()
+    d = [_deviation(jaxplan.map_path(cloud, uv, stp=s, method="geodesic"), graph) for s in (0.5, 0.25)]
+    assert d[0] / d[1] > 3.0
+
+
+def test_geodesic_is_differentiable_like_conformal(sphere20):
+    import jax
+    import jax.numpy as jnp
+
+    from jaxplan.kernels import walk as wk
+
+    index = planner.as_index(sphere20, 0.5)
+    p0, n0, _ = planner.snap(index, np.array([[0.0, 0.0, 10.0]]))
+    o = index.origin
+    f = lambda t, m: wk.step(index.grid, index.cap, jnp.asarray(p0[0] - o, jnp.float32), jnp.array([1.0, 0, 0]),
+                             jnp.asarray(n0[0], jnp.float32), jnp.asarray(p0[0] - o - [0.5, 0, 0], jnp.float32),
+                             jnp.array(True), t, jnp.float32(0.5), method=m)[0][1]
+    for m in ("conformal", "geodesic"):
+        g = jax.grad(lambda t: f(t, m))(jnp.float32(0.3))
+        # y of the next point moves by about stp per radian of turn
+        assert np.isfinite(float(g)) and 0.3 < float(g) < 0.7
