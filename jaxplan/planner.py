@@ -128,7 +128,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     roi_min = near = 0.0
     if adaptive:
         q = SurfaceQuery.of(index)
-        roi_min = min(roi_length(q.density), index.max_step)
+        roi_min = min(roi_length(q.density), index.cell)  # the query block holds an ROI up to one cell
         near = NEAR_SPACINGS * q.mean_spacing
     if start_normals is None:
         _, start_normals, _ = snap(index, starts)

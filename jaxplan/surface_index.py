@@ -60,8 +60,9 @@ class SurfaceIndex:
     def build(cls, cloud: PointCloud, stp: float, seed: int = 0, roi_min: float = 0.0) -> "SurfaceIndex":
         """Index ``cloud`` for walks with steps up to ``stp`` mm and ROIs up to ``roi_min`` mm long.
 
-        The hash cells are ``CELL_PER_STEP * max(stp, roi_min)`` wide (``roi_min``: the
-        walk's fallback ROI, :func:`roi_length`; 0 = the paper's ROI only); points are shuffled
+        The hash cells are ``max(CELL_PER_STEP * stp, roi_min)`` wide (``roi_min``: the walk's
+        fallback ROI, :func:`roi_length`, which the 3x3x3 block around the walk's query holds
+        when it is at most one cell; 0 = the paper's ROI only); points are shuffled
         (deterministically, ``seed``) before sorting so that a cell holding more
         than ``cap`` points is subsampled at random.
         """
@@ -73,7 +74,7 @@ class SurfaceIndex:
         pts = cloud.points
         origin = pts.mean(axis=0)
         rel = pts - origin
-        cell = walk_kernel.CELL_PER_STEP * max(stp, float(roi_min))
+        cell = max(walk_kernel.CELL_PER_STEP * stp, float(roi_min))
         lo = rel.min(axis=0) - 1e-3 * cell
         dims = np.floor((rel.max(axis=0) - lo) / cell).astype(np.int64) + 1
         if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
@@ -188,9 +189,8 @@ def roi_length(density: float) -> float:
 def as_index(cloud_or_index, stp: float, roi_min: float = 0.0) -> SurfaceIndex:
     """Return ``cloud_or_index`` as a :class:`SurfaceIndex` valid for steps up to ``stp``
     and ROIs up to ``roi_min`` mm (its cells hold both)."""
-    need = max(stp, roi_min)
     if isinstance(cloud_or_index, SurfaceIndex):
-        if need <= cloud_or_index.max_step * (1 + 1e-6):
+        if stp <= cloud_or_index.max_step * (1 + 1e-6) and roi_min <= cloud_or_index.cell * (1 + 1e-6):
             return cloud_or_index
         cloud_or_index = cloud_or_index.cloud
     return SurfaceIndex.build(cloud_or_index, stp, roi_min=roi_min)

@@ -135,18 +135,18 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
       normal: ``(3,)`` unit surface normal at ``point``.
       turn: signed planar turn at ``point``, rad.
       stp: chord length of the step, mm.
-      roi_min: length (mm) of the fallback ROI; the index's cells must hold it
-        (:attr:`jaxplan.planner.SurfaceIndex.roi_min`).
+      roi_min: length (mm) of the fallback ROI, at most one grid cell (the 27 cells around the
+        query then hold its largest level; :func:`jaxplan.planner.roi_length`).
     """
     n = normal
     e_in = _tangent(direction, n)
     d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(n, e_in)
     rot = qd.frame(n, d)
     unit = jnp.maximum(1.0, roi_min / stp)  # fallback ROI length in step units (1: the paper's)
-    # the query centre: the paper's, moved ahead only as far as the fallback's far end needs
-    # (the 27 cells reach at least one cell edge either side of it)
-    ahead = jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - grid.cell)
-    pts, valid = neighbors.gather(grid, point + ahead * rot[0], cap)
+    # the paper's query centre, also for the fallback (so the paper's levels see the same points as
+    # without it): the 27 cells reach at least one cell (>= roi_min) ahead of it, so the fallback's
+    # levels up to ``1 + QUERY_AHEAD * stp / roi_min`` are whole and the larger ones cut at that reach
+    pts, valid = neighbors.gather(grid, point + QUERY_AHEAD * stp * rot[0], cap)
     loc = to_local(pts, point, rot, stp)
     dist = jnp.sqrt(jnp.sum(loc * loc, axis=1))
     mask, ok = _levels(loc, dist, valid, 1.0)
