@@ -284,7 +284,7 @@ def check_density(cloud_or_index, stp: float) -> list[str]:
         return [
             f"stp {stp:.4g} mm is short for {q.density:.3g} points/mm^2: the paper's largest ROI holds "
             f"{expected:.1f} points (a quadric needs {walk_kernel.MIN_ROI}), so the walk fits its quadrics over "
-            f"{roi_length(q.density):.3g} mm and bridges holes narrower than that (stp >= "
+            f"{roi_length(q.density):.3g} mm and may bridge holes narrower than about that (stp >= "
             f"{walk_kernel.min_step(q.density):.3g} mm keeps the paper's ROI)"
         ]
     return []

@@ -3,6 +3,8 @@ and the geodesic method against exact geodesic polygons integrated by scipy (len
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -78,7 +80,7 @@ def test_check_density_states_what_the_walk_needs(sphere20):
     d = planner.SurfaceQuery.of(sphere20).density
     assert planner.check_density(sphere20, planner.auto_stp(d)) == []
     (warning,) = planner.check_density(sphere20, 0.3)
-    assert f"{planner.roi_length(d):.3g} mm" in warning and "bridges holes" in warning
+    assert f"{planner.roi_length(d):.3g} mm" in warning and "bridge holes" in warning
     assert d * planner.roi_length(d) ** 2 / 2 == pytest.approx(planner.ROI_FALLBACK_POINTS)
     spacing = planner.SurfaceQuery.of(sphere20).mean_spacing
     with pytest.raises(JaxplanError, match="too sparse"):
@@ -154,3 +156,19 @@ def test_geodesic_is_differentiable_like_conformal(sphere20):
         g = jax.grad(lambda t: f(t, m))(jnp.float32(0.3))
         # y of the next point moves by about stp per radian of turn
         assert np.isfinite(float(g)) and 0.3 < float(g) < 0.7
+
+
+def test_cli_geodesic_method_warning_and_gap_causes(tmp_path, capsys):
+    from jaxplan.cli import main
+
+    cloud = tmp_path / "sphere.ply"
+    jaxplan.save_cloud(cloud, surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=2))
+    out = tmp_path / "g.csv"
+    assert main(["map", str(cloud), "--pattern", "zigzag", "--spacing", "1.5", "--length", "30", "--width", "4",
+                 "--stp", "0.3", "--method", "geodesic", "--out", str(out)]) == 0
+    cap = capsys.readouterr()
+    assert "jaxplan: warning: stp 0.3 mm is short" in cap.err
+    m = json.loads(out.with_suffix(".json").read_text())
+    assert m["gaps"] and {g["cause"] for g in m["gaps"]} == {"edge"}  # the 30 mm passes leave the cap
+    assert "gap(s) where the path left the cloud: edge at planar" in cap.out
+    assert m["warnings"] and "short" in m["warnings"][0]
