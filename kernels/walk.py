@@ -142,15 +142,22 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
     e_in = _tangent(direction, n)
     d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(n, e_in)
     rot = qd.frame(n, d)
-    unit = jnp.maximum(1.0, roi_min / stp)  # fallback ROI length in step units (1: the paper's)
-    # the paper's query centre, also for the fallback (so the paper's levels see the same points as
-    # without it): the 27 cells reach at least one cell (>= roi_min) ahead of it, so the fallback's
-    # levels up to ``1 + QUERY_AHEAD * stp / roi_min`` are whole and the larger ones cut at that reach
     pts, valid = neighbors.gather(grid, point + QUERY_AHEAD * stp * rot[0], cap)
     loc = to_local(pts, point, rot, stp)
     dist = jnp.sqrt(jnp.sum(loc * loc, axis=1))
     mask, ok = _levels(loc, dist, valid, 1.0)
-    wide, wide_ok = _levels(loc, dist, valid, unit)
+    if isinstance(roi_min, (int, float)) and roi_min == 0:  # static: the paper's ROI only (the fill)
+        return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok)
+    # the fallback: its own gather, centred only as far ahead as its largest level needs (the
+    # 27 cells reach at least one cell, >= roi_min, either side of the query), so the paper's
+    # levels above see exactly the points they saw without it
+    unit = jnp.maximum(1.0, roi_min / stp)  # fallback ROI length in step units (1: the paper's)
+    ahead = jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - grid.cell)
+    pts2, valid2 = neighbors.gather(grid, point + ahead * rot[0], cap)
+    loc2 = to_local(pts2, point, rot, stp)
+    wide, wide_ok = _levels(loc2, jnp.sqrt(jnp.sum(loc2 * loc2, axis=1)), valid2, unit)
+    loc = jnp.where(ok, loc, loc2)
+    valid = jnp.where(ok, valid, valid2)
     mask = jnp.where(ok, mask, wide)
     return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok | wide_ok)
 
