@@ -6,27 +6,53 @@ Units are millimetres throughout. The main entry points::
     cloud = jaxplan.load_cloud("scan.ply")
     uv = jaxplan.patterns.zigzag(spacing=1.5, length=11.0, width=11.0)
     path = jaxplan.map_path(cloud, uv, stp="auto", method="conformal")
+
+Every name below is imported on first use (PEP 562), so that ``import jaxplan``
+and the ``jaxplan`` command start without loading JAX, open3d or matplotlib until
+a command needs them (``jaxplan --help`` reads no numerical library at all).
 """
 
-from . import metrics, patterns, surfaces  # noqa: F401
-from .cloud import PointCloud  # noqa: F401
-from .errors import JaxplanError  # noqa: F401
-from .io import load_cloud, save_cloud  # noqa: F401
-from .planner import Path, SurfaceIndex, auto_stp, map_path, project_vertical, snap, walk  # noqa: F401
-from . import murine as _murine
+from __future__ import annotations
 
-_murine.register()  # the murine-back wound model as built-in surface "murine-back"
+import importlib
+import importlib.util
 
 __version__ = "0.1.0"
-__all__ = [
-    "JaxplanError", "Path", "PointCloud", "SurfaceIndex", "auto_stp", "load_cloud", "map_path", "metrics",
-    "patterns", "plan_wound", "plan_wounds", "project_vertical", "save_cloud", "snap", "surfaces", "walk",
-]
+
+#: public name -> (module, attribute or None for the module itself)
+_LAZY = {
+    "metrics": ("jaxplan.metrics", None),
+    "patterns": ("jaxplan.patterns", None),
+    "surfaces": ("jaxplan.surfaces", None),
+    "PointCloud": ("jaxplan.cloud", "PointCloud"),
+    "JaxplanError": ("jaxplan.errors", "JaxplanError"),
+    "load_cloud": ("jaxplan.io", "load_cloud"),
+    "save_cloud": ("jaxplan.io", "save_cloud"),
+    "Path": ("jaxplan.planner", "Path"),
+    "SurfaceIndex": ("jaxplan.planner", "SurfaceIndex"),
+    "auto_stp": ("jaxplan.planner", "auto_stp"),
+    "map_path": ("jaxplan.planner", "map_path"),
+    "project_vertical": ("jaxplan.planner", "project_vertical"),
+    "snap": ("jaxplan.planner", "snap"),
+    "walk": ("jaxplan.planner", "walk"),
+    "plan_wound": ("jaxplan.wound", "plan_wound"),
+    "plan_wounds": ("jaxplan.wound", "plan_wounds"),
+}
+
+__all__ = sorted(_LAZY)
 
 
-def __getattr__(name):  # lazy: the wound planner pulls in more than the core needs
-    if name in ("plan_wound", "plan_wounds"):
-        from . import wound
+def __getattr__(name):
+    spec = _LAZY.get(name)
+    if spec is None:  # a submodule (jaxplan.io, jaxplan.murine, ...), as a plain package attribute
+        if name.startswith("_") or importlib.util.find_spec(f"jaxplan.{name}") is None:
+            raise AttributeError(f"module 'jaxplan' has no attribute {name!r}")
+        return importlib.import_module(f"jaxplan.{name}")
+    module = importlib.import_module(spec[0])
+    value = module if spec[1] is None else getattr(module, spec[1])
+    globals()[name] = value  # later lookups skip __getattr__
+    return value
 
-        return getattr(wound, name)
-    raise AttributeError(f"module 'jaxplan' has no attribute {name!r}")
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

@@ -30,16 +30,39 @@ class ArgumentParser(argparse.ArgumentParser):
         sys.stderr.write(f"jaxplan: error: {where}{message} (see {self.prog} --help)\n")
         sys.exit(2)
 
+#: Every subcommand: name -> (module that registers it, one-line help for ``jaxplan --help``).
+#: A module's ``add_parser(sub)`` registers all of its commands. Only the module of the command
+#: being run is imported; the others appear in ``--help`` by this table alone, so that
+#: ``jaxplan --help`` loads no numerical library (tests/test_cli_start.py checks that the helps agree).
+COMMANDS = {
+    "map": ("jaxplan.commands", "map a planar pattern onto a point cloud (conformal or direct projection)"),
+    "demo": ("jaxplan.commands",
+             "the main job: map the paper's patterns on the semi-ellipsoid and plan the murine-back wounds"),
+    "surface": ("jaxplan.surface_cli",
+                "write a built-in substrate surface (semi-ellipsoid, cosine, origami, ...) as a point cloud"),
+    "wound": ("jaxplan.wound_cli", "zigzag fill paths generated directly on each wound of a cloud"),
+    "robot": ("jaxplan.robot.cli", "7-axis arm: reachability, nozzle angle, trajectories, export"),
+}
+
 #: Modules that contribute subcommands, in the order ``--help`` lists them.
-SUBCOMMAND_MODULES = (
-    "jaxplan.commands",
-    "jaxplan.surface_cli",
-    "jaxplan.wound_cli",
-    "jaxplan.robot.cli",
-)
+SUBCOMMAND_MODULES = tuple(dict.fromkeys(module for module, _ in COMMANDS.values()))
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _command_word(argv: list[str]) -> str | None:
+    """The subcommand named on the command line (the first word that is not an option), if any."""
+    for word in argv:
+        if word == "--":
+            return None
+        if not word.startswith("-"):
+            return word
+    return None
+
+
+def build_parser(argv: list[str] | None = None, full: bool = False) -> argparse.ArgumentParser:
+    """The ``jaxplan`` parser: the named command's module imported and registered, the rest listed by name.
+
+    ``full``: register every command from its module (what the tests compare the table against).
+    """
     parser = ArgumentParser(
         prog="jaxplan",
         description="Conformal toolpath planning for robotic in situ bioprinting "
@@ -47,14 +70,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in SUBCOMMAND_MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:  # a module not written yet
-            if exc.name == name:
-                continue
-            raise
-        module.add_parser(sub)
+    word = _command_word(sys.argv[1:] if argv is None else list(argv))
+    wanted = set(SUBCOMMAND_MODULES) if full else {COMMANDS[word][0]} if word in COMMANDS else set()
+    registered = set()
+    for name, (module_name, summary) in COMMANDS.items():
+        if module_name in wanted and module_name not in registered:
+            importlib.import_module(module_name).add_parser(sub)
+            registered.add(module_name)
+        if name not in sub.choices:  # listed only: its module is imported when it is the command
+            sub.add_parser(name, help=summary)
     return parser
 
 
@@ -84,9 +108,9 @@ def main(argv: list[str] | None = None) -> int:
     """
     interrupts.install()
     try:
-        _enable_compile_cache()
-        parser = build_parser()
+        parser = build_parser(argv)
         args = parser.parse_args(argv)
+        _enable_compile_cache()  # after parsing: --help and usage errors never load JAX
         code = int(args.func(args) or 0)
         if interrupts.interrupted():  # an interrupt that some library swallowed
             raise KeyboardInterrupt

@@ -31,6 +31,7 @@ import numpy as np
 from . import metrics as _metrics
 from . import patterns
 from .cloud import PointCloud
+from .aot import aot
 from .errors import JaxplanError
 from .kernels import walk as walk_kernel
 from .surface_index import (  # noqa: F401  (the index and the surface queries, re-exported)
@@ -63,8 +64,8 @@ def auto_stp(density: float) -> float:
 CHUNK = 64
 
 
-@partial(jax.jit, static_argnames=("cap", "method"))
-def _walk_chunk(grid, cap, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, roi_min, near, method="conformal"):
+@aot("walk_chunk", static_argnames=("cap", "method"))
+def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, roi_min, near, *, cap, method="conformal"):
     def one(st, t, s, rp, rn, rd, ro):
         return walk_kernel.walk(grid, cap, st, walk_kernel.StepInput(t, s, rp, rn, rd, ro), roi_min, near, method)
 
@@ -161,8 +162,8 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     chunks = []
     for c0 in range(0, lp, CHUNK):
         sl = [x[:, c0:c0 + CHUNK] for x in inputs]
-        state, outs = _walk_chunk(index.grid, index.cap, state, *(f32(x) for x in sl[:5]), jnp.asarray(sl[5]),
-                                  f32(roi_min), f32(near), method=method)
+        state, outs = _walk_chunk(index.grid, state, *(f32(x) for x in sl[:5]), jnp.asarray(sl[5]),
+                                  f32(roi_min), f32(near), cap=index.cap, method=method)
         chunks.append(outs)
     out = [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(6)]
     pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out)

@@ -13,10 +13,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .cloud import NeighborIndex, PointCloud, surface_density
+from .aot import AotFunction
 from .errors import JaxplanError
 from .kernels import neighbors, surface, walk as walk_kernel
 
@@ -197,6 +199,10 @@ def as_index(cloud_or_index, stp: float, roi_min: float = 0.0) -> SurfaceIndex:
 
 
 # ------------------------------------------------------------------- surface queries
+#: :func:`jaxplan.kernels.surface.line_hits`, its lowered module kept across runs (:mod:`jaxplan.aot`).
+_line_hits = AotFunction("line_hits", jax.vmap(surface.line_hit, in_axes=(0, 0, 0, None, None)))
+
+
 def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, planar: bool):
     index = SurfaceQuery.of(cloud_or_index)
     queries = np.asarray(queries, dtype=np.float64)
@@ -207,7 +213,7 @@ def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, pla
     nb = index.cloud.points[idx] - index.origin  # (Mp, K, 3)
     q = np.concatenate([queries, np.repeat(queries[:1], mp - m, axis=0)]) - index.origin
     dirs = np.broadcast_to(np.zeros(3) if direction is None else direction, q.shape)
-    p, n, inplane = surface.line_hits(
+    p, n, inplane = _line_hits(
         jnp.asarray(nb, jnp.float32),
         jnp.asarray(q, jnp.float32),
         jnp.asarray(dirs, jnp.float32),

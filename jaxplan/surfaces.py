@@ -196,6 +196,15 @@ def surface_area(name: str, **kwargs) -> float | None:
     return float(fn(**shape))
 
 
+def _register_builtin_models() -> None:
+    """The murine-back wound model (:mod:`jaxplan.murine`) as the built-in surface ``"murine-back"``."""
+    from . import murine
+
+    murine.register()
+
+
+_register_builtin_models()
+
 __all__ = [
     "SURFACES",
     "SURFACE_AREAS",

@@ -1,0 +1,97 @@
+"""Start-up of the ``jaxplan`` command: ``--help`` without numerical libraries, and kernels kept across runs."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxplan import aot, cli
+
+HEAVY = ("jax", "open3d", "matplotlib", "scipy", "torch", "numpy")
+
+
+def _modules_after(code: str) -> set[str]:
+    out = subprocess.run([sys.executable, "-c", code + "\nimport sys\nprint(' '.join(sorted(sys.modules)))"],
+                         capture_output=True, text=True, check=True)
+    return set(out.stdout.split())
+
+
+def test_help_and_usage_errors_load_no_numerical_library():
+    loaded = _modules_after(
+        "import contextlib, io, jaxplan.cli as c\n"
+        "for argv in (['--help'], ['no-such-command'], []):\n"
+        "    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):\n"
+        "        try: c.main(argv)\n"
+        "        except SystemExit: pass")
+    assert not [m for m in HEAVY if m in loaded], sorted(m for m in HEAVY if m in loaded)
+
+
+def test_import_jaxplan_is_lazy_and_names_resolve():
+    loaded = _modules_after("import jaxplan")
+    assert "jax" not in loaded and "open3d" not in loaded
+    import jaxplan
+
+    for name in jaxplan.__all__:
+        assert getattr(jaxplan, name) is not None
+    assert jaxplan.io.load_cloud is jaxplan.load_cloud  # submodules as attributes, as before
+    with pytest.raises(AttributeError):
+        jaxplan.no_such_name  # noqa: B018
+
+
+def test_command_table_matches_the_modules():
+    full = cli.build_parser(full=True)
+    sub = next(a for a in full._actions if a.dest == "command")
+    helps = {a.dest: a.help for a in sub._choices_actions}
+    assert list(helps) == list(cli.COMMANDS)
+    assert helps == {name: summary for name, (_, summary) in cli.COMMANDS.items()}
+    # a command's own parser is the module's (options present), the others are listed only
+    p = cli.build_parser(["map", "--help"])
+    map_parser = next(a for a in p._actions if a.dest == "command").choices["map"]
+    assert "--stp" in map_parser.format_help()
+
+
+def _square_plus(x, y, *, power):
+    return jnp.sum(x ** power) + y, x * 2.0
+
+
+def test_aot_saves_once_then_loads_the_same_module(tmp_path, monkeypatch):
+    monkeypatch.setenv("JAXPLAN_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("JAXPLAN_AOT", raising=False)
+    x = jnp.arange(5.0, dtype=jnp.float32)
+    first = aot.AotFunction("square_plus", _square_plus, static_argnames=("power",))
+    a = first(x, jnp.float32(1.0), power=2)
+    assert (first.saved, first.loaded) == (1, 0)
+    files = sorted((tmp_path / aot.SUBDIR).glob("square_plus-*.jaxexport"))
+    assert len(files) == 1
+    later = aot.AotFunction("square_plus", _square_plus, static_argnames=("power",))  # a later process
+    b = later(x, jnp.float32(1.0), power=2)
+    assert (later.saved, later.loaded) == (0, 1)
+    np.testing.assert_array_equal(np.asarray(a[0]), np.asarray(b[0]))
+    np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(b[1]))
+    assert float(a[0]) == 31.0
+    # another static value or shape is another module; the same call again compiles nothing new
+    later(x, jnp.float32(1.0), power=3)
+    later(jnp.arange(7.0, dtype=jnp.float32), jnp.float32(1.0), power=2)
+    assert len(list((tmp_path / aot.SUBDIR).glob("square_plus-*.jaxexport"))) == 3
+    size = later._cache_size()
+    later(x, jnp.float32(2.0), power=2)
+    assert later._cache_size() == size
+
+
+def test_aot_ignores_a_damaged_file_and_can_be_switched_off(tmp_path, monkeypatch):
+    monkeypatch.setenv("JAXPLAN_CACHE_DIR", str(tmp_path))
+    x = jnp.ones(3, jnp.float32)
+    aot.AotFunction("sp", _square_plus, static_argnames=("power",))(x, jnp.float32(0.0), power=2)
+    (f,) = (tmp_path / aot.SUBDIR).glob("sp-*.jaxexport")
+    f.write_bytes(b"not a module")
+    again = aot.AotFunction("sp", _square_plus, static_argnames=("power",))
+    assert float(again(x, jnp.float32(0.0), power=2)[0]) == 3.0
+    assert again.saved == 1 and f.read_bytes() != b"not a module"
+    monkeypatch.setenv("JAXPLAN_AOT", "off")
+    off = aot.AotFunction("sp2", _square_plus, static_argnames=("power",))
+    assert float(off(x, jnp.float32(0.0), power=2)[0]) == 3.0
+    assert not list((tmp_path / aot.SUBDIR).glob("sp2-*"))
