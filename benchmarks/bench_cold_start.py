@@ -95,7 +95,7 @@ def main() -> None:
              f"{args.repeat} interleaved runs after one warm-up each; wall seconds.", ""]
     lines += table(["command", "median s", "fastest s"], "lrr", rows)
     lines += ["", "Import time (cumulative, s) of the big libraries in one `jaxplan map` (`python -X importtime`):", ""]
-    libs = ["jaxplan", "jax", "numpy", "scipy", "open3d", "matplotlib", "torch"]
+    libs = ["jax", "numpy", "scipy", "open3d", "matplotlib", "torch"]
     lines += table(["checkout"] + libs, "l" + "r" * len(libs),
                    [[who] + [f"{imports[who][m]:.2f}" if m in imports[who] else "-" for m in libs] for who in tools])
     publish("\n".join(lines), args.out)
