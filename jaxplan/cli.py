@@ -58,10 +58,12 @@ def _command_word(argv: list[str]) -> str | None:
     return None
 
 
-def build_parser(argv: list[str] | None = None, full: bool = False) -> argparse.ArgumentParser:
-    """The ``jaxplan`` parser: the named command's module imported and registered, the rest listed by name.
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The ``jaxplan`` parser.
 
-    ``full``: register every command from its module (what the tests compare the table against).
+    With ``argv`` (what :func:`main` passes): only the module of the command that ``argv`` names is
+    imported and registered, the other commands are listed by name and help. Without it: every
+    command registered from its module (for code and tests that parse several command lines).
     """
     parser = ArgumentParser(
         prog="jaxplan",
@@ -70,8 +72,8 @@ def build_parser(argv: list[str] | None = None, full: bool = False) -> argparse.
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    word = _command_word(sys.argv[1:] if argv is None else list(argv))
-    wanted = set(SUBCOMMAND_MODULES) if full else {COMMANDS[word][0]} if word in COMMANDS else set()
+    word = None if argv is None else _command_word(list(argv))
+    wanted = set(SUBCOMMAND_MODULES) if argv is None else {COMMANDS[word][0]} if word in COMMANDS else set()
     registered = set()
     for name, (module_name, summary) in COMMANDS.items():
         if module_name in wanted and module_name not in registered:
@@ -108,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     """
     interrupts.install()
     try:
+        argv = sys.argv[1:] if argv is None else list(argv)
         parser = build_parser(argv)
         args = parser.parse_args(argv)
         _enable_compile_cache()  # after parsing: --help and usage errors never load JAX

@@ -43,15 +43,16 @@ def test_import_jaxplan_is_lazy_and_names_resolve():
 
 
 def test_command_table_matches_the_modules():
-    full = cli.build_parser(full=True)
+    full = cli.build_parser()
     sub = next(a for a in full._actions if a.dest == "command")
     helps = {a.dest: a.help for a in sub._choices_actions}
     assert list(helps) == list(cli.COMMANDS)
     assert helps == {name: summary for name, (_, summary) in cli.COMMANDS.items()}
     # a command's own parser is the module's (options present), the others are listed only
     p = cli.build_parser(["map", "--help"])
-    map_parser = next(a for a in p._actions if a.dest == "command").choices["map"]
-    assert "--stp" in map_parser.format_help()
+    choices = next(a for a in p._actions if a.dest == "command").choices
+    assert "--stp" in choices["map"].format_help()
+    assert "--line-space" not in choices["wound"].format_help()  # listed only: its module not imported
 
 
 def _square_plus(x, y, *, power):
