@@ -153,7 +153,8 @@ def test_geodesic_is_differentiable_like_conformal(sphere20):
                              jnp.asarray(n0[0], jnp.float32), jnp.asarray(p0[0] - o - [0.5, 0, 0], jnp.float32),
                              jnp.array(True), t, jnp.float32(0.5), method=m)[0][1]
     for m in ("conformal", "geodesic"):
-        g = jax.grad(lambda t: f(t, m))(jnp.float32(0.3))
+        # forward mode, jitted: one cheap compile (reverse mode through the solver loops compiles for minutes)
+        g = jax.jit(lambda t: jax.jvp(lambda s: f(s, m), (t,), (jnp.ones_like(t),))[1])(jnp.float32(0.3))
         # y of the next point moves by about stp per radian of turn
         assert np.isfinite(float(g)) and 0.3 < float(g) < 0.7
 
