@@ -1,0 +1,1 @@
+"""Volumetric wounds: the healthy skin rebuilt, wounds found by depth, a multi-layer fill (mm)."""

@@ -1,0 +1,102 @@
+"""Settings of the volumetric fill (``jaxplan fill``, :func:`jaxplan.plan_layers`), lengths in mm."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..config import _Config, _opt
+from ..errors import JaxplanError
+
+
+@dataclass(frozen=True)
+class LayersConfig(_Config):
+    """Every setting of the multi-layer fill, with its unit and default (the first group are CLI options)."""
+
+    # ---- what a user chooses
+    layer_height: float = _opt(1.0, "mm", "layer height h (filament thickness): the offset between layers",
+                               cli=True)
+    width: float = _opt(1.0, "mm", "filament width W (bead width)", cli=True)
+    line_space: float | None = _opt(None, "mm", "spacing between passes (default: the width)", cli=True)
+    min_depth: float = _opt(0.3, "mm", "an unlabelled scan's wounds are the regions lying deeper than this "
+                            "below the rebuilt skin", cli=True)
+    alternate: bool = _opt(True, "", "rotate the raster direction by 90 degrees between layers", cli=True,
+                           off="keep the same raster direction in every layer")
+    materials: str | None = _opt(None, "", "depth bands below the rebuilt skin, NAME:DEPTH,... deepest first "
+                                 "(e.g. dermis:0.6,epidermis:0: a layer whose bead centre is deeper than 0.6 mm "
+                                 "is dermis, the rest epidermis); tool T0 is the first", cli=True)
+    noise: float | None = _opt(None, "mm", "scanner noise (default: estimated from the healthy rim)", cli=True)
+    rim_width: float = _opt(4.0, "mm", "healthy skin this far around a wound is the rim the skin is fitted to",
+                            cli=True)
+    # ---- tuned constants
+    wall_deg: float = _opt(85.0, "degrees", "a point whose fresh normal is farther than this from the skin's "
+                           "normal (a steep wall, an undercut) is offset along the wound's principal (depth) "
+                           "direction instead of its normal (a hemispherical bowl at h = 1 mm keeps its cap areas "
+                           "within 3 %; a vertical cylinder wall stays where it is)")
+    normal_radius_pitches: float = _opt(3.0, "sampling pitches", "radius of the open3d KD-tree search behind "
+                                        "each layer's fresh normals")
+    rim_min_points: int = _opt(30, "points", "fewest rim points a skin rebuild accepts")
+    rim_sectors: int = _opt(12, "sectors", "the rim must have points in every one of this many angular sectors "
+                            "around the wound (a wound at the scan's edge has none on one side)")
+    max_rim_points: int = _opt(1500, "points", "rim points the RBF is fitted to (a uniform subsample beyond)")
+    noise_max_fraction: float = _opt(1.0 / 3.0, "min_depth", "a rim noisier than this fraction of min_depth "
+                                     "is refused (its skin cannot tell min_depth apart)")
+    grow_sigmas: float = _opt(3.0, "median noise levels", "a depth-found wound grows outward while the median "
+                              "depth of a point's neighbours exceeds this many noise levels of that median")
+    grid_mm: float = _opt(3.0, "mm", "spacing of the robust first surface's subsample (depth detection)")
+    cell: float | None = _opt(None, "mm", "raster cell of volumes and the deposition model (default W/4)")
+    purge_mm3: float = _opt(2.0, "mm^3", "bioink purged after a tool change (G-code)")
+
+    def check(self) -> "LayersConfig":
+        """Raise :class:`JaxplanError` for settings that cannot be planned; returns self."""
+        import math
+
+        for name in ("layer_height", "width", "min_depth", "rim_width"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise JaxplanError(f"--{name.replace('_', '-')} must be a positive number of mm, got {v}")
+        if self.line_space is not None and not (math.isfinite(self.line_space) and self.line_space > 0):
+            raise JaxplanError(f"--line-space must be a positive number of mm, got {self.line_space}")
+        if self.noise is not None and not (math.isfinite(self.noise) and self.noise >= 0):
+            raise JaxplanError(f"--noise must be >= 0 mm, got {self.noise}")
+        if self.materials is not None:
+            parse_materials(self.materials)
+        return self
+
+
+def parse_materials(spec: str | None) -> list[tuple[str, float]]:
+    """``[(name, min_depth_mm), ...]`` deepest band first, from ``NAME:DEPTH,...``; the last band must
+    reach 0 (the skin). Raises :class:`JaxplanError` for a malformed spec."""
+    if spec is None:
+        return []
+    bands = []
+    for part in str(spec).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        name, sep, depth = part.rpartition(":")
+        try:
+            d = float(depth)
+        except ValueError:
+            d = float("nan")
+        if not sep or not name.strip() or not (d == d) or d < 0 or d == float("inf"):
+            raise JaxplanError(f"bad --materials band {part!r}: use NAME:DEPTH with DEPTH >= 0 mm below the skin "
+                               "(e.g. dermis:0.6,epidermis:0)")
+        bands.append((name.strip(), d))
+    if not bands:
+        raise JaxplanError("--materials is empty: use NAME:DEPTH,... (e.g. dermis:0.6,epidermis:0)")
+    depths = [d for _, d in bands]
+    if any(a <= b for a, b in zip(depths, depths[1:])):
+        raise JaxplanError(f"--materials bands must be listed deepest first with decreasing depths, got {spec!r}")
+    if depths[-1] != 0:
+        raise JaxplanError(f"--materials: the last band must reach the skin (depth 0), got {spec!r}")
+    if len({n for n, _ in bands}) != len(bands):
+        raise JaxplanError(f"--materials names a material twice: {spec!r}")
+    return bands
+
+
+def material_of(depth_mm: float, bands) -> int:
+    """Index (tool number) of the band holding ``depth_mm`` below the skin (0: the deepest band)."""
+    for i, (_, d) in enumerate(bands):
+        if depth_mm > d:
+            return i
+    return len(bands) - 1
