@@ -61,6 +61,9 @@ class ToolPath:
       points: ``(M, 3)`` mm.  normals: ``(M, 3)`` unit, away from the tissue.
       layer, pass_id, stroke: ``(M,)`` int64.
       meta: units, source, metrics (JSON-ready dict).
+      material: optional ``(M,)`` int64 material (tool) index per waypoint (``jaxplan fill --materials``);
+        written as a last ``material`` column / property only when present, so that files without
+        materials are unchanged.
     """
 
     points: np.ndarray
@@ -69,6 +72,7 @@ class ToolPath:
     pass_id: np.ndarray
     stroke: np.ndarray
     meta: dict = field(default_factory=dict)
+    material: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points)
@@ -107,14 +111,16 @@ class ToolPath:
         """The path moved by the rigid 4x4 ``T`` (mm): points moved, normals rotated; fields kept."""
         R, t = np.asarray(T, float)[:3, :3], np.asarray(T, float)[:3, 3]
         return ToolPath(self.points @ R.T + t, self.normals @ R.T, self.layer.copy(), self.pass_id.copy(),
-                        self.stroke.copy(), dict(self.meta))
+                        self.stroke.copy(), dict(self.meta),
+                        None if self.material is None else self.material.copy())
 
     def with_meta(self, **meta) -> "ToolPath":
-        return ToolPath(self.points, self.normals, self.layer, self.pass_id, self.stroke, {**self.meta, **meta})
+        return ToolPath(self.points, self.normals, self.layer, self.pass_id, self.stroke, {**self.meta, **meta},
+                        self.material)
 
     def header(self) -> dict:
         """The ``"toolpath"`` block of the JSON sidecar."""
-        return {"format": FORMAT, "columns": list(COLUMNS),
+        return {"format": FORMAT, "columns": list(COLUMNS) + (["material"] if self.material is not None else []),
                 "units": {"position": "mm", "normal": "unit, away from the tissue (nozzle axis = -n)"},
                 "n_waypoints": len(self), "n_strokes": self.n_strokes,
                 "n_travel_moves": max(self.n_strokes - 1, 0),
@@ -123,7 +129,7 @@ class ToolPath:
 
 
 def make_toolpath(points, normals, pass_id=None, stroke=None, layer=None, meta: dict | None = None,
-                  where: str = "path") -> ToolPath:
+                  where: str = "path", material=None) -> ToolPath:
     """Validate arrays into a :class:`ToolPath` (normals normalised; defaults as in the module doc).
 
     ``where`` names the data in error messages (a file name). Raises :class:`JaxplanError` for
@@ -156,7 +162,8 @@ def make_toolpath(points, normals, pass_id=None, stroke=None, layer=None, meta: 
     pas = ints(pass_id, "pass", 0)
     st = ints(stroke, "stroke", pas)
     lay = ints(layer, "layer", 0)
-    return ToolPath(P, N / norm[:, None], lay, pas, st, dict(meta or {}))
+    mat = None if material is None else ints(material, "material", 0)
+    return ToolPath(P, N / norm[:, None], lay, pas, st, dict(meta or {}), mat)
 
 
 # ---------------------------------------------------------------------------- conversions
@@ -219,6 +226,11 @@ def toolpath_csv(tp: ToolPath) -> str:
     """The CSV text (header :data:`COLUMNS`; points to 1 nm, normals to 1e-7)."""
     _refuse_nonfinite(tp, "a tool path")
     buf = io.StringIO()
+    if tp.material is not None:  # the optional last column
+        buf.write(",".join(COLUMNS) + ",material\n")
+        for p, n, la, pa, s, m in zip(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke, tp.material):
+            buf.write(f"{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},{n[0]:.7f},{n[1]:.7f},{n[2]:.7f},{la},{pa},{s},{m}\n")
+        return buf.getvalue()
     buf.write(",".join(COLUMNS) + "\n")
     for p, n, la, pa, s in zip(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke):
         buf.write(f"{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},{n[0]:.7f},{n[1]:.7f},{n[2]:.7f},{la},{pa},{s}\n")
@@ -251,10 +263,13 @@ def write_toolpath_ply(filename, tp: ToolPath) -> None:
 
     _refuse_nonfinite(tp, filename)
     v = np.empty(len(tp), dtype=[("x", "f8"), ("y", "f8"), ("z", "f8"), ("nx", "f4"), ("ny", "f4"),
-                                 ("nz", "f4"), ("layer", "i4"), ("pass", "i4"), ("stroke", "i4")])
+                                 ("nz", "f4"), ("layer", "i4"), ("pass", "i4"), ("stroke", "i4")]
+                 + ([("material", "i4")] if tp.material is not None else []))
     for k, name in enumerate(_XYZN):
         v[name] = (tp.points if k < 3 else tp.normals)[:, k % 3]
     v["layer"], v["pass"], v["stroke"] = tp.layer, tp.pass_id, tp.stroke
+    if tp.material is not None:
+        v["material"] = tp.material
     i = np.flatnonzero(tp.printed)
     e = np.empty(len(i), dtype=[("vertex1", "i4"), ("vertex2", "i4")])
     e["vertex1"], e["vertex2"] = i - 1, i
@@ -296,7 +311,7 @@ def _read_csv(f: FsPath) -> ToolPath:
     if missing:
         raise JaxplanError(f"tool path {f} lacks column(s) {', '.join(missing)} "
                            f"(header: {','.join(COLUMNS)}; layer, pass and stroke are optional)")
-    names = list(_XYZN) + [c for c in ("layer", "pass", "stroke") if c in header]
+    names = list(_XYZN) + [c for c in ("layer", "pass", "stroke", "material") if c in header]
     cols = [header.index(c) for c in names]
     A = np.empty((len(rows) - 1, len(names)))
     for r, (k, ln) in enumerate(rows[1:]):
@@ -312,7 +327,8 @@ def _read_csv(f: FsPath) -> ToolPath:
     if len(A) == 0:
         raise JaxplanError(f"tool path {f} has a header but no waypoints")
     col = {c: A[:, i] for i, c in enumerate(names)}
-    return make_toolpath(A[:, :3], A[:, 3:6], col.get("pass"), col.get("stroke"), col.get("layer"), where=str(f))
+    return make_toolpath(A[:, :3], A[:, 3:6], col.get("pass"), col.get("stroke"), col.get("layer"), where=str(f),
+                         material=col.get("material"))
 
 
 def _read_ply(f: FsPath) -> ToolPath:
@@ -331,5 +347,6 @@ def _read_ply(f: FsPath) -> ToolPath:
     bad = np.flatnonzero(~np.all(np.isfinite(A), axis=1))
     if len(bad):
         raise JaxplanError(f"tool path {f} vertex {bad[0]}: NaN or infinite value")
-    get = {c: np.asarray(v[c]) for c in ("layer", "pass", "stroke") if c in names}
-    return make_toolpath(A[:, :3], A[:, 3:], get.get("pass"), get.get("stroke"), get.get("layer"), where=str(f))
+    get = {c: np.asarray(v[c]) for c in ("layer", "pass", "stroke", "material") if c in names}
+    return make_toolpath(A[:, :3], A[:, 3:], get.get("pass"), get.get("stroke"), get.get("layer"), where=str(f),
+                         material=get.get("material"))

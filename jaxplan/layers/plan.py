@@ -1,0 +1,256 @@
+"""The volumetric fill as a pipeline (mm): wounds with their rebuilt skin → layer clouds → one batched
+fill of every layer → joined tool path per wound → predicted repair. :func:`plan_layers`."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..cloud import PointCloud
+from ..config import FillConfig
+from ..errors import JaxplanError
+from .config import LayersConfig, material_of, parse_materials
+from .deposit import Deposit, predict
+from .depth import VolumeWound, find_wounds, labelled_wounds
+from .stack import LayerCloud, join_layers, layer_clouds, raster_direction
+
+
+@dataclass(eq=False)
+class WoundLayers:
+    """One wound's multi-layer fill (mm): its :class:`VolumeWound`, layer surfaces, per-layer fill plans
+    (``plans[k]``: the parts of layer k+1), the joined ``toolpath``, the predicted ``deposit`` and the JSON
+    ``metrics``; ``skipped`` says why a wound has no path."""
+
+    wound: VolumeWound
+    clouds: list = field(default_factory=list)
+    plans: list = field(default_factory=list)
+    toolpath: object = None
+    deposit: Deposit | None = None
+    metrics: dict = field(default_factory=dict)
+    skipped: str | None = None
+
+
+@dataclass(eq=False)
+class LayersResult:
+    """Every wound of :func:`plan_layers`, the rebuilt ``skin`` cloud, the ignored parts and the settings."""
+
+    wounds: list
+    skin: PointCloud
+    ignored: list
+    config: LayersConfig
+    timing: dict
+
+    def summary(self) -> dict:
+        rows = []
+        for wl in self.wounds:
+            m = wl.metrics
+            rows.append({k: m.get(k) for k in ("wound", "label", "found_by", "n_layers", "volume_mm3",
+                                               "depth_max_mm", "filled_fraction", "overfill_volume_mm3",
+                                               "top_deviation_mm", "time_s", "skipped")})
+        return dict(units="mm", n_wounds=len(self.wounds),
+                    n_planned=sum(1 for w in self.wounds if w.skipped is None), wounds=rows,
+                    ignored_parts=self.ignored, settings=self.config.as_dict(), timing=self.timing)
+
+
+def fill_config(cfg: LayersConfig, base: FillConfig | None = None) -> FillConfig:
+    """The single-layer fill's settings for every layer (width, line space; the rest as ``base``)."""
+    base = base if base is not None else FillConfig()
+    return base.replace(width=float(cfg.width), line_space=cfg.line_space)
+
+
+def wounds_of(cloud: PointCloud, labels, cfg: LayersConfig, ignored: list) -> list[VolumeWound]:
+    """The wounds: by ``labels`` (a field, values, a colour rule; the ``label`` field when the cloud has one)
+    or, with ``labels`` None on a cloud without one or ``labels="depth"``, by their depth."""
+    if labels == "depth" or (labels is None and "label" not in cloud.fields):
+        return find_wounds(cloud.points, cfg, up=cloud.up, ignored=ignored)
+    return labelled_wounds(cloud, labels, cfg)
+
+
+def _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg):
+    """The :class:`jaxplan.fill.select.Wound` parts of every layer: ``[(wound i, layer k, Wound)]``."""
+    from ..fill.select import select_wounds
+
+    jobs = []
+    vw = np.zeros(len(cloud.points), np.int64)
+    for i, (w, lcs) in enumerate(zip(wounds, layer_sets)):
+        if lcs:
+            keep = w.skin.depth(cloud.points[w.idx]) >= 0.5 * cfg.layer_height - 1e-9
+            vw[w.idx[keep]] = i + 1
+    labelled = PointCloud(cloud.points, normals=cloud.normals, fields={"layers_wound": vw}, up=cloud.up)
+    for i, (w, lcs) in enumerate(zip(wounds, layer_sets)):
+        if not lcs:
+            continue
+        first, _ = select_wounds(labelled, labels=f"layers_wound={i + 1}", config=fcfg)
+        e1 = first[0].region.e1
+        jobs += [(i, 1, fw) for fw in first]
+        for lc in lcs[1:]:
+            d = raster_direction(e1, w.skin.n0, lc.layer, cfg.alternate)
+            try:
+                parts, _ = select_wounds(PointCloud(lc.points, normals=lc.normals, up=tuple(w.skin.n0)),
+                                         labels="all", direction=d, config=fcfg)
+            except JaxplanError:
+                continue  # a layer too small to be a wound (fewer than min_points): nothing printed there
+            jobs += [(i, lc.layer, fw) for fw in parts]
+    return jobs
+
+
+def _plan_jobs(jobs, fcfg, batch, progress):
+    """``{job index: WoundPlan}`` (skipped parts left out); ``batch``: 'all' (one call), 'wound', 'layer'."""
+    from ..fill.plan import plan_wounds
+
+    groups = {}
+    for j, (i, k, _) in enumerate(jobs):
+        key = 0 if batch == "all" else (i if batch == "wound" else (i, k))
+        groups.setdefault(key, []).append(j)
+    out = {}
+    for key, js in groups.items():
+        try:
+            plans = plan_wounds([jobs[j][2] for j in js], config=fcfg, progress=progress)
+        except JaxplanError:
+            continue
+        for j, p in zip(js, plans):
+            if p.skipped is None:
+                out[j] = p
+    return out
+
+
+def _check_heights(points, w: VolumeWound, tp, h):
+    """``(largest height above the rebuilt skin, deepest point below the bed)`` of the waypoints (mm)."""
+    from scipy.interpolate import LinearNDInterpolator
+
+    above = float(-w.skin.depth(tp.points).min())
+    f = w.skin.to_frame(points[w.idx])
+    fq = w.skin.to_frame(tp.points)
+    bed = LinearNDInterpolator(f[:, :2], f[:, 2])(fq[:, :2])
+    ok = np.isfinite(bed)
+    below = float(np.max(bed[ok] - fq[ok, 2])) if ok.any() else 0.0
+    return above, below
+
+
+def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConfig | None = None,
+                fill: FillConfig | None = None, progress: bool | None = None, batch: str = "all",
+                **settings) -> LayersResult:
+    """Plan the multi-layer fill of every wound of a whole scan ``cloud`` (mm), up to the rebuilt skin.
+
+    Args:
+      cloud: the whole scan (healthy skin around the wounds is needed to rebuild the skin).
+      labels: which points are wound, as ``jaxplan wound --labels`` (default the ``label`` field when the
+        cloud has one); ``None`` on a cloud without labels, or ``"depth"``: found by depth below the rebuilt
+        skin (``min_depth``).
+      config: :class:`LayersConfig`; ``settings`` (``layer_height=..., width=...``) change its fields.
+      fill: the single-layer fill's other settings (:class:`FillConfig`; width and line space come from
+        ``config``).
+      batch: ``"all"`` plans every layer of every wound in one batched call; ``"wound"`` one call per
+        wound, ``"layer"`` one per layer (the same paths, slower).
+    Returns:
+      :class:`LayersResult`; per wound a :class:`WoundLayers` whose ``metrics`` hold ``n_layers``,
+      ``layer_height``, ``depth_max_mm``, ``volume_mm3``, ``filled_fraction``, ``overfill_volume_mm3``,
+      ``top_deviation_mm`` (``mean``, ``std``, ``max``), ``time_s`` and ``layers`` (per layer ``layer``,
+      ``n_waypoints``, ``area_mm2``, ``coverage``, ...).
+    """
+    if not isinstance(cloud, PointCloud):
+        raise JaxplanError("plan_layers needs a PointCloud")
+    cfg = (config if config is not None else LayersConfig()).replace(**settings) if settings else (
+        config if config is not None else LayersConfig())
+    cfg.check()
+    if batch not in ("all", "wound", "layer"):
+        raise JaxplanError(f"batch must be 'all', 'wound' or 'layer', got {batch!r}")
+    bands = parse_materials(cfg.materials)
+    fcfg = fill_config(cfg, fill)
+    t0 = time.perf_counter()
+    cloud = cloud.with_normals()
+    ignored: list = []
+    wounds = wounds_of(cloud, labels, cfg, ignored)
+    t_skin = time.perf_counter() - t0
+    h = float(cfg.layer_height)
+    layer_sets = []
+    for w in wounds:
+        rim = cloud.points[w.skin.rim_index]
+        layer_sets.append(layer_clouds(cloud.points, w, cfg, support=rim))
+    t_layers = time.perf_counter() - t0 - t_skin
+    jobs = _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg)
+    t1 = time.perf_counter()
+    plans = _plan_jobs(jobs, fcfg, batch, progress) if jobs else {}
+    t_plan = time.perf_counter() - t1
+    results = []
+    for i, (w, lcs) in enumerate(zip(wounds, layer_sets)):
+        tw = time.perf_counter()
+        wl = WoundLayers(w, clouds=lcs)
+        base = dict(w.describe(), layer_height=h, width=float(cfg.width))
+        if not lcs:
+            wl.skipped = (f"nothing to fill: wound {w.index} is {w.depth_max_mm:.3g} mm deep, shallower than "
+                          f"half the layer height ({h / 2:g} mm)")
+        per_layer = {}
+        for j, (wi, k, _) in enumerate(jobs):
+            if wi == i and j in plans:
+                per_layer.setdefault(k, []).append(plans[j])
+        layers = [per_layer[k] for k in sorted(per_layer)]
+        if lcs and not layers:
+            wl.skipped = f"wound {w.index}: no layer could be planned"
+        if wl.skipped:
+            wl.metrics = dict(base, n_layers=0, skipped=wl.skipped, layers=[])
+            results.append(wl)
+            continue
+        wl.plans = layers
+        by_layer = {lc.layer: lc for lc in lcs}
+        mats = []
+        rows = []
+        for n, parts in enumerate(layers, start=1):
+            lc = by_layer.get(sorted(per_layer)[n - 1])
+            bead_depth = float(np.median(lc.depth)) - h / 2 if lc is not None else 0.0
+            mat = material_of(bead_depth, bands) if bands else None
+            mats.append(mat if mat is not None else 0)
+            cov_area = sum(p.metrics.get("covered_area_mm2") or 0.0 for p in parts)
+            area = sum(p.metrics.get("area_mm2") or 0.0 for p in parts)
+            rows.append(dict(layer=n, n_parts=len(parts), n_waypoints=int(sum(len(p.points) for p in parts)),
+                             area_mm2=area, coverage=cov_area / area if area > 0 else None,
+                             gap_area_mm2=sum(p.metrics.get("gap_area_mm2") or 0.0 for p in parts),
+                             overfill_area_mm2=sum(p.metrics.get("overfill_area_mm2") or 0.0 for p in parts),
+                             indentation=parts[0].params.indentation, line_space=parts[0].params.line_space,
+                             surface_depth_mm=float(np.median(lc.depth)) if lc is not None else None,
+                             n_cloud_points=int(len(lc.points)) if lc is not None else None,
+                             n_principal_offset=int(lc.n_principal) if lc is not None else None,
+                             material=bands[mat][0] if bands else None))
+        parts_arrays = [[(p.points, p.normals, p.pass_id, p.stroke) for p in parts] for parts in layers]
+        meta = dict(source=f"jaxplan fill, wound {w.index}", layer_height=h,
+                    materials=[b[0] for b in bands] if bands else None)
+        tp = join_layers(parts_arrays, materials=mats if bands else None, meta=meta)
+        cell = cfg.cell or cfg.width / 4.0
+        dep = predict(cloud.points, w, tp, float(cfg.width), h, cell)
+        above, below = _check_heights(cloud.points, w, tp, h)
+        t_w = time.perf_counter() - tw
+        m = dict(base, n_layers=len(layers), volume_mm3=w.volume_mm3,
+                 filled_fraction=dep.metrics["filled_fraction"],
+                 overfill_volume_mm3=dep.metrics["overfill_volume_mm3"],
+                 overfill_fraction=dep.metrics["overfill_fraction"],
+                 top_deviation_mm=dep.metrics["top_deviation_mm"],
+                 deposition=dict(dep.metrics), n_waypoints=len(tp), n_strokes=tp.n_strokes,
+                 max_above_skin_mm=above, max_below_bed_mm=below,
+                 materials=[b[0] for b in bands] if bands else None,
+                 time_s=(t_skin + t_layers) / max(len(wounds), 1) + t_plan / max(len(wounds), 1) + t_w,
+                 layers=rows)
+        wl.toolpath = tp.with_meta(metrics=m)
+        wl.deposit = dep
+        wl.metrics = m
+        results.append(wl)
+    skin = skin_cloud(cloud, wounds)
+    timing = dict(skin_s=t_skin, layer_clouds_s=t_layers, plan_s=t_plan, batch=batch,
+                  total_s=time.perf_counter() - t0)
+    if all(r.skipped for r in results):
+        raise JaxplanError("nothing to fill: " + "; ".join(r.skipped for r in results))
+    return LayersResult(results, skin, ignored, cfg, timing)
+
+
+def skin_cloud(cloud: PointCloud, wounds) -> PointCloud:
+    """The rebuilt skin over every wound as a cloud (at the wound points' frame positions, with normals and a
+    ``wound`` field)."""
+    P, N, W = [], [], []
+    for w in wounds:
+        uv = w.skin.to_frame(cloud.points[w.idx])[:, :2]
+        P.append(w.skin.surface(uv))
+        N.append(w.skin.normals(uv))
+        W.append(np.full(len(uv), w.index))
+    return PointCloud(np.concatenate(P), normals=np.concatenate(N), fields={"wound": np.concatenate(W)})

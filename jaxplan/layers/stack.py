@@ -1,0 +1,158 @@
+"""The layer stack of a volumetric wound (paper Section 2.2.2, Fig. 4 b1-b4; lengths in mm).
+
+Layer 1 is the wound bed; layer k+1 is the point cloud of layer k offset by the layer height ``h``
+along its normals, keeping the points that still lie at least ``h/2`` below the rebuilt skin (a bead
+laid shallower would stand more than ``h/2`` proud of the skin; the same rule trims layer 1, so a
+wound shallower than ``h/2`` has nothing to fill). Every layer's normals are estimated afresh (open3d
+KD-tree PCA, oriented away from the tissue), never reused from the scan. A point whose fresh normal
+is nearly parallel to the skin (farther than ``wall_deg`` from the skin's normal: a steep wall, an
+undercut) would be pushed sideways into the cavity and shrink the next layer's footprint below the
+cavity's; it is offset along the wound's principal (depth) direction, the skin frame's ``n0``,
+instead. The stack stops when no point is left at least ``h/2`` below the skin, so a cavity of depth
+``D`` gets ``round(D / h)`` layers.
+
+Each layer is planned by the single-layer fill (:func:`jaxplan.fill.plan.plan_wounds`) - all layers of
+all wounds in one batched call - with the raster direction turned by 90 degrees between layers when
+``alternate``. :func:`join_layers` chains the layers into one :class:`~jaxplan.toolpath.ToolPath`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..cloud import PointCloud, surface_density
+from ..errors import JaxplanError
+
+
+@dataclass(frozen=True, eq=False)
+class LayerCloud:
+    """The surface one layer is printed on (mm): ``points``, fresh unit ``normals``, per-point ``depth`` below
+    the rebuilt skin, and ``n_principal`` points that were offset along the principal direction."""
+
+    layer: int
+    points: np.ndarray
+    normals: np.ndarray
+    depth: np.ndarray
+    n_principal: int = 0
+
+    @property
+    def bead_depth_mm(self) -> float:
+        """Depth below the skin of the middle of this layer's beads (median surface depth - h/2 is
+        computed by the caller; this is the median surface depth)."""
+        return float(np.median(self.depth)) if len(self.depth) else 0.0
+
+
+def fresh_normals(points: np.ndarray, n0: np.ndarray, radius: float, max_nn: int = 30) -> np.ndarray:
+    """Unit normals of ``points`` by open3d's KD-tree PCA (hybrid search, ``radius`` mm), towards ``n0``."""
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius), max_nn=int(max_nn)))
+    n = np.asarray(pc.normals).copy()
+    n[n @ n0 < 0] *= -1.0
+    bad = ~np.all(np.isfinite(n), axis=1) | (np.linalg.norm(n, axis=1) < 0.5)
+    n[bad] = n0
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def offset_layer(prev: LayerCloud, skin, h: float, config, radius: float) -> LayerCloud:
+    """Layer ``prev.layer + 1``: ``prev`` offset by ``h`` (module doc), kept ``h/2`` or more below the skin."""
+    n0 = skin.n0
+    steep = np.abs(prev.normals @ n0) < math.cos(math.radians(config.wall_deg))
+    direction = np.where(steep[:, None], n0[None, :], prev.normals)
+    q = prev.points + h * direction
+    d = skin.depth(q)
+    keep = d >= 0.5 * h - 1e-9
+    q, d, steep = q[keep], d[keep], steep[keep]
+    if len(q) == 0:
+        return LayerCloud(prev.layer + 1, q, q.copy(), d, 0)
+    nrm = fresh_normals(q, n0, radius) if len(q) >= 3 else np.tile(n0, (len(q), 1))
+    return LayerCloud(prev.layer + 1, q, nrm, d, int(steep.sum()))
+
+
+def layer_clouds(points: np.ndarray, wound, config, support: np.ndarray | None = None,
+                 max_layers: int = 200) -> list[LayerCloud]:
+    """Every layer surface of ``wound`` (a :class:`~jaxplan.layers.depth.VolumeWound` of the scan ``points``).
+
+    ``support``: scan points around the wound, used only to estimate layer 1's normals without the
+    boundary bias of a patch's edge.
+    """
+    h = float(config.layer_height)
+    skin = wound.skin
+    P = points[wound.idx]
+    pitch = 1.0 / math.sqrt(surface_density(P, k=min(16, len(P))))
+    radius = config.normal_radius_pitches * pitch
+    base = P if support is None else np.r_[P, support]
+    nrm = fresh_normals(base, skin.n0, radius)[: len(P)]
+    d = skin.depth(P)
+    keep = d >= 0.5 * h - 1e-9
+    layers = [LayerCloud(1, P[keep], nrm[keep], d[keep], 0)]
+    if len(layers[0].points) == 0:
+        return []
+    while len(layers) < max_layers:
+        nxt = offset_layer(layers[-1], skin, h, config, radius)
+        if len(nxt.points) < 3:
+            break
+        layers.append(nxt)
+    return layers
+
+
+def raster_direction(e1: np.ndarray, n0: np.ndarray, layer: int, alternate: bool) -> np.ndarray:
+    """Layer ``layer``'s pass direction: ``e1``, turned 90 degrees about ``n0`` on even layers if ``alternate``."""
+    if alternate and layer % 2 == 0:
+        return np.cross(n0, e1)
+    return e1
+
+
+def _reverse(plan_arrays):
+    P, N, pas, st = plan_arrays
+    return P[::-1], N[::-1], pas[::-1], st[::-1]
+
+
+def join_layers(parts_by_layer: list[list[tuple]], materials: list[int] | None = None, meta: dict | None = None):
+    """One :class:`ToolPath` from each layer's parts ``(points, normals, pass, stroke)`` (in print order).
+
+    Layers are printed in order; each layer's parts one after the other, each part printed forwards or
+    backwards, whichever starts nearer to where the nozzle is (the end of the previous part: the end of
+    layer k goes to the nearest start of layer k+1). Strokes are renumbered 0.. along the whole path (a
+    new layer or part always starts a new stroke, i.e. a travel move); passes are numbered per layer
+    (-1 stays the perimeter).
+    """
+    from ..toolpath import make_toolpath
+
+    Ps, Ns, Ls, As, Ss, Ms = [], [], [], [], [], []
+    here = None
+    stroke0 = 0
+    for k, parts in enumerate(parts_by_layer):
+        todo = list(range(len(parts)))
+        pass0 = 0
+        while todo:
+            best = None
+            for i in todo:
+                P = parts[i][0]
+                for rev in (False, True):
+                    start = P[-1] if rev else P[0]
+                    dist = 0.0 if here is None else float(np.linalg.norm(start - here))
+                    if best is None or dist < best[0] - 1e-12:
+                        best = (dist, i, rev)
+            _, i, rev = best
+            todo.remove(i)
+            P, N, pas, st = _reverse(parts[i]) if rev else parts[i]
+            # strokes renumbered in order of appearance
+            change = np.r_[True, st[1:] != st[:-1]]
+            sid = np.cumsum(change) - 1 + stroke0
+            stroke0 = int(sid[-1]) + 1
+            pmax = int(pas.max()) + 1 if (pas >= 0).any() else 0
+            Ps.append(P), Ns.append(N), Ls.append(np.full(len(P), k + 1)), Ss.append(sid)
+            As.append(np.where(pas >= 0, pas + pass0, -1))
+            pass0 += pmax
+            Ms.append(np.full(len(P), materials[k] if materials else 0))
+            here = P[-1]
+    if not Ps:
+        raise JaxplanError("no layer has a path")
+    tp = make_toolpath(np.concatenate(Ps), np.concatenate(Ns), np.concatenate(As), np.concatenate(Ss),
+                       np.concatenate(Ls), meta=meta, material=np.concatenate(Ms) if materials else None)
+    return tp
