@@ -29,4 +29,8 @@ def __getattr__(name):  # lazy: the wound planner pulls in more than the core ne
         from . import wound
 
         return getattr(wound, name)
+    if name == "plan_layers":  # the multi-layer fill of volumetric wounds
+        from .layers.plan import plan_layers
+
+        return plan_layers
     raise AttributeError(f"module 'jaxplan' has no attribute {name!r}")

@@ -100,7 +100,7 @@ class Export:
         c = self.config
         return gcode_text(self.path, self.rotations, self.check.reachable, c.speed_mm_s, c.travel_speed,
                           c.filament_diameter_mm, c.flow, c.syringe_diameter_mm, c.travel_clearance_mm,
-                          header=header, reasons=self.check.reasons)
+                          header=header, reasons=self.check.reasons, purge_mm3=c.purge_mm3)
 
     def write(self, poses_csv=None, poses_json=None, joints_csv=None, gcode=None, header=None) -> None:
         """Write the named files (atomically; see :mod:`jaxplan.robot.export`)."""

@@ -92,6 +92,7 @@ def add_parser(subparsers) -> None:
     _opt(e, "--filament-diameter", "filament_diameter_mm")
     _opt(e, "--flow", "flow")
     _opt(e, "--syringe-diameter", "syringe_diameter_mm")
+    _opt(e, "--purge", "purge_mm3")
     e.add_argument("--allow-unreachable", action="store_true",
                    help="export anyway: unreachable waypoints are marked (reachable=0) and skipped in the G-code")
     e.add_argument("--allow-jumps", action="store_true", help="export even if the joints jump (configuration flip)")
@@ -263,6 +264,7 @@ def cmd_export(args) -> int:
     _positive("--spacing", cfg.spacing_mm)
     _positive("--corner-deg", cfg.corner_deg)
     _positive("--clearance", cfg.travel_clearance_mm, allow_zero=True)
+    _positive("--purge", cfg.purge_mm3, allow_zero=True)
     _positive("--filament-diameter", cfg.filament_diameter_mm)
     _positive("--flow", cfg.flow)
     if cfg.syringe_diameter_mm is not None:

@@ -38,6 +38,8 @@ class RobotConfig:
     flow: float = _f(1.0, "flow multiplier on the extrusion")
     syringe_diameter_mm: float | None = _f(None, "syringe inner diameter, mm: E becomes plunger travel (mm) "
                                                  "instead of volume (mm^3)")
+    purge_mm3: float = _f(2.0, "bioink purged after a tool change of a multi-material path (jaxplan fill "
+                               "--materials), mm^3")
     margin_deg: float = _f(5.0, "joint-limit margin the placement optimiser aims for, deg; success needs "
                                 "half of it")
     place_steps: int = _f(200, "Adam steps of the placement optimiser at most")

@@ -33,6 +33,13 @@ reachable, has exactly S - 1 travel blocks. The program opens with
 a stroke is a ``; SKIPPED`` comment and the nozzle leaves the stroke the same
 way, in a ``; resume`` block (lift, across, descend; no E). The lifted poses are
 not checked by the IK (the clearance is small against the arm's reach).
+
+Multi-layer paths (``jaxplan fill``): a travel move between strokes of different layers is lifted
+``clearance + layer_lift`` mm (``layer_lift``: the path's layer height, from its ``meta`` or JSON
+sidecar, so the nozzle clears the layer just deposited). Multi-material paths (a ``material`` column):
+the program selects ``T<m>`` of the first stroke before the approach, and where the material changes
+the travel block holds, between its lift and its move across, a ``; tool change`` comment, ``T<n>`` and
+a purge ``G1 E<purge>`` (``purge_mm3``, in the same E units) while lifted.
 """
 
 from __future__ import annotations
@@ -110,7 +117,8 @@ def extrusion_per_mm(filament_diameter_mm: float, flow: float, syringe_diameter_
 
 def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, filament_diameter_mm: float,
                flow: float, syringe_diameter_mm: float | None, clearance_mm: float = DEFAULT.travel_clearance_mm,
-               header: list | None = None, reasons=None) -> str:
+               header: list | None = None, reasons=None, purge_mm3: float = 2.0,
+               layer_lift_mm: float | None = None) -> str:
     """The G-code program (flavour and blocks in the module doc) as a string.
 
     Args:
@@ -118,6 +126,9 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
         what is printed.
       R: ``(M, 3, 3)`` TCP orientations the IK reached.  reachable: ``(M,)`` bool.
       clearance_mm: nozzle lift along the normal for a travel move.
+      purge_mm3: bioink purged after a tool change (multi-material paths).
+      layer_lift_mm: extra lift of a travel move between layers (default: the path's layer height from
+        its meta, or 0).
     """
     P, Nrm = path.points, path.normals
     abc = matrix_to_zyx_deg(R)
@@ -138,6 +149,12 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
         a, b, c = abc[i]
         return f"X{_fmt(x)} Y{_fmt(y)} Z{_fmt(z)} A{_fmt(a)} B{_fmt(b)} C{_fmt(c)}"
 
+    if layer_lift_mm is None:
+        meta = path.meta or {}
+        layer_lift_mm = meta.get("layer_height") or (meta.get("metrics") or {}).get("layer_height") or 0.0
+    layer_lift_mm = float(layer_lift_mm)
+    mat = path.material
+    purge_e = purge_mm3 * (e_per_mm / (flow * math.pi / 4 * filament_diameter_mm ** 2)) if flow > 0 else 0.0
     total_e = 0.0
     last = None  # the last waypoint the nozzle reached
     n_travel = 0
@@ -151,19 +168,30 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
         if new_stroke:
             out.append(f"; stroke {int(path.stroke[i])} (layer {int(path.layer[i])}, pass {int(path.pass_id[i])})")
         if last is None:
+            if mat is not None:
+                out.append(f"T{int(mat[i])} ; material {int(mat[i])}")
             out += ["; approach", f"G0 {pose(i, clearance_mm)} {f_travel}", f"G0 {pose(i)} {f_travel}"]
         elif printed[i] and last == i - 1:
             e = float(np.linalg.norm(P[i] - P[i - 1])) * e_per_mm
             total_e += e
             out.append(f"G1 {pose(i)} {f_print} E{e:.9g}")
         else:
+            lift = clearance_mm
+            if path.layer[i] != path.layer[last]:
+                lift = clearance_mm + layer_lift_mm  # clear of the layer just deposited
             if path.stroke[i] != path.stroke[last]:
                 n_travel += 1
-                out.append(f"; travel {n_travel}: stroke {int(path.stroke[last])} -> {int(path.stroke[i])}")
+                out.append(f"; travel {n_travel}: stroke {int(path.stroke[last])} -> {int(path.stroke[i])}"
+                           + (f" (layer {int(path.layer[last])} -> {int(path.layer[i])})"
+                              if path.layer[i] != path.layer[last] else ""))
             else:
                 out.append(f"; resume after skipped waypoint(s) {last + 1}..{i - 1}")
-            out += [f"G0 {pose(last, clearance_mm)} {f_travel}", f"G0 {pose(i, clearance_mm)} {f_travel}",
-                    f"G0 {pose(i)} {f_travel}"]
+            out.append(f"G0 {pose(last, lift)} {f_travel}")
+            if mat is not None and mat[i] != mat[last]:
+                out += [f"; tool change: material {int(mat[last])} -> {int(mat[i])}", f"T{int(mat[i])}",
+                        f"G1 E{purge_e:.9g} {f_print} ; purge {purge_mm3:g} mm^3"]
+                total_e += purge_e
+            out += [f"G0 {pose(i, lift)} {f_travel}", f"G0 {pose(i)} {f_travel}"]
         last = i
     if last is not None:
         out += ["; retract", f"G0 {pose(last, clearance_mm)} {f_travel}"]

@@ -137,7 +137,7 @@ def resample_uniform(path: ToolPath, spacing_mm: float, corner_deg: float = DEFA
     """
     if not (spacing_mm > 0 and math.isfinite(spacing_mm)):
         raise JaxplanError(f"spacing must be a positive number of mm, got {spacing_mm}")
-    P, N, S, A, Y = [], [], [], [], []
+    P, N, S, A, Y, M = [], [], [], [], [], []
     for sl in path.stroke_slices():
         pts, nrm = path.points[sl], path.normals[sl]
         lay, pas = path.layer[sl], path.pass_id[sl]
@@ -153,8 +153,10 @@ def resample_uniform(path: ToolPath, spacing_mm: float, corner_deg: float = DEFA
             S.append(np.full(len(p), path.stroke[sl][0]))
             A.append(np.full(len(p), pas[a]))
             Y.append(np.full(len(p), lay[a]))
+            if path.material is not None:  # a multi-material path (jaxplan fill --materials)
+                M.append(np.full(len(p), path.material[sl][a]))
     return make_toolpath(np.vstack(P), np.vstack(N), np.concatenate(A), np.concatenate(S), np.concatenate(Y),
-                         meta=path.meta)
+                         meta=path.meta, material=np.concatenate(M) if M else None)
 
 
 def travel_lengths(path: ToolPath, clearance_mm: float) -> np.ndarray:

@@ -32,6 +32,10 @@ class LayersConfig(_Config):
                            "normal (a steep wall, an undercut) is offset along the wound's principal (depth) "
                            "direction instead of its normal (a hemispherical bowl at h = 1 mm keeps its cap areas "
                            "within 3 %; a vertical cylinder wall stays where it is)")
+    crease_variation: float = _opt(0.03, "", "a point whose neighbourhood's surface variation (smallest PCA "
+                                   "eigenvalue over their sum: 0 on a smooth surface, 1/3 at most) exceeds this "
+                                   "sits on a crease (a wall meeting the bed); its blended normal is not used, it "
+                                   "is offset along the principal direction")
     normal_radius_pitches: float = _opt(3.0, "sampling pitches", "radius of the open3d KD-tree search behind "
                                         "each layer's fresh normals")
     rim_min_points: int = _opt(30, "points", "fewest rim points a skin rebuild accepts")

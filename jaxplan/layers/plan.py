@@ -169,7 +169,7 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
     layer_sets = []
     for w in wounds:
         rim = cloud.points[w.skin.rim_index]
-        layer_sets.append(layer_clouds(cloud.points, w, cfg, support=rim))
+        layer_sets.append(layer_clouds(cloud.points, w, cfg, support=rim, normals=cloud.normals[w.idx]))
     t_layers = time.perf_counter() - t0 - t_skin
     jobs = _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg)
     t1 = time.perf_counter()

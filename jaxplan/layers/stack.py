@@ -37,6 +37,7 @@ class LayerCloud:
     normals: np.ndarray
     depth: np.ndarray
     n_principal: int = 0
+    variation: np.ndarray | None = None  # surface variation of each point's neighbourhood (crease: large)
 
     @property
     def bead_depth_mm(self) -> float:
@@ -45,40 +46,66 @@ class LayerCloud:
         return float(np.median(self.depth)) if len(self.depth) else 0.0
 
 
-def fresh_normals(points: np.ndarray, n0: np.ndarray, radius: float, max_nn: int = 30) -> np.ndarray:
-    """Unit normals of ``points`` by open3d's KD-tree PCA (hybrid search, ``radius`` mm), towards ``n0``."""
+def fresh_normals(points: np.ndarray, n0: np.ndarray, radius: float, max_nn: int = 30,
+                  side: np.ndarray | None = None, variation: bool = False):
+    """Unit normals of ``points`` by open3d's KD-tree PCA (hybrid search, ``radius`` mm), oriented to the side of
+    ``side`` (per point: the normals the points came from; a wall's normal keeps facing into the cavity) or
+    else towards ``n0``."""
     import open3d as o3d
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
     pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius), max_nn=int(max_nn)))
     n = np.asarray(pc.normals).copy()
-    n[n @ n0 < 0] *= -1.0
+    ref = side if side is not None else np.broadcast_to(n0, n.shape)
+    n[np.einsum("ij,ij->i", n, ref) < 0] *= -1.0
     bad = ~np.all(np.isfinite(n), axis=1) | (np.linalg.norm(n, axis=1) < 0.5)
     n[bad] = n0
-    return n / np.linalg.norm(n, axis=1, keepdims=True)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    if not variation:
+        return n
+    # surface variation lambda_min / sum(lambda) of each neighbourhood: ~0 on a smooth surface, up to 1/3 at
+    # a crease (a wall meeting the bed), where the PCA normal is a blend of both faces
+    pc.estimate_covariances(o3d.geometry.KDTreeSearchParamHybrid(radius=float(radius), max_nn=int(max_nn)))
+    lam = np.linalg.eigvalsh(np.asarray(pc.covariances))
+    var = lam[:, 0] / np.maximum(lam.sum(axis=1), 1e-18)
+    return n, var
 
 
 def offset_layer(prev: LayerCloud, skin, h: float, config, radius: float) -> LayerCloud:
     """Layer ``prev.layer + 1``: ``prev`` offset by ``h`` (module doc), kept ``h/2`` or more below the skin."""
     n0 = skin.n0
     steep = np.abs(prev.normals @ n0) < math.cos(math.radians(config.wall_deg))
+    # the cavity does not widen upwards (no overhangs): a point that its normal would push outwards, away
+    # from the wound's centre (a corner's blended normal), would leave the cavity's footprint; it too is
+    # offset along the principal direction
+    fp = skin.to_frame(prev.points)[:, :2]
+    out = fp - fp.mean(axis=0)
+    out /= np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-9)
+    tang = prev.normals - np.outer(prev.normals @ n0, n0)
+    outward = h * np.einsum("ij,ij->i", np.c_[tang @ skin.e1, tang @ skin.e2], out) > 0.1 * h
+    steep |= outward
+    if prev.variation is not None:  # a crease: its normal is a blend of the faces meeting there
+        steep |= prev.variation > config.crease_variation
     direction = np.where(steep[:, None], n0[None, :], prev.normals)
     q = prev.points + h * direction
     d = skin.depth(q)
     keep = d >= 0.5 * h - 1e-9
-    q, d, steep = q[keep], d[keep], steep[keep]
+    q, d, steep, side = q[keep], d[keep], steep[keep], direction[keep]
     if len(q) == 0:
         return LayerCloud(prev.layer + 1, q, q.copy(), d, 0)
-    nrm = fresh_normals(q, n0, radius) if len(q) >= 3 else np.tile(n0, (len(q), 1))
-    return LayerCloud(prev.layer + 1, q, nrm, d, int(steep.sum()))
+    if len(q) < 3:
+        return LayerCloud(prev.layer + 1, q, np.tile(n0, (len(q), 1)), d, int(steep.sum()))
+    nrm, var = fresh_normals(q, n0, radius, variation=True)
+    return LayerCloud(prev.layer + 1, q, nrm, d, int(steep.sum()), var)
 
 
 def layer_clouds(points: np.ndarray, wound, config, support: np.ndarray | None = None,
-                 max_layers: int = 200) -> list[LayerCloud]:
+                 max_layers: int = 200, normals: np.ndarray | None = None) -> list[LayerCloud]:
     """Every layer surface of ``wound`` (a :class:`~jaxplan.layers.depth.VolumeWound` of the scan ``points``).
 
     ``support``: scan points around the wound, used only to estimate layer 1's normals without the
-    boundary bias of a patch's edge.
+    boundary bias of a patch's edge. (``normals``, the scan's, are not used: every layer's normals are
+    estimated afresh and oriented away from the tissue, along the skin's normal.)
     """
     h = float(config.layer_height)
     skin = wound.skin
@@ -86,10 +113,11 @@ def layer_clouds(points: np.ndarray, wound, config, support: np.ndarray | None =
     pitch = 1.0 / math.sqrt(surface_density(P, k=min(16, len(P))))
     radius = config.normal_radius_pitches * pitch
     base = P if support is None else np.r_[P, support]
-    nrm = fresh_normals(base, skin.n0, radius)[: len(P)]
+    nrm, var = fresh_normals(base, skin.n0, radius, variation=True)
+    nrm, var = nrm[: len(P)], var[: len(P)]
     d = skin.depth(P)
     keep = d >= 0.5 * h - 1e-9
-    layers = [LayerCloud(1, P[keep], nrm[keep], d[keep], 0)]
+    layers = [LayerCloud(1, P[keep], nrm[keep], d[keep], 0, var[keep])]
     if len(layers[0].points) == 0:
         return []
     while len(layers) < max_layers:
@@ -98,6 +126,34 @@ def layer_clouds(points: np.ndarray, wound, config, support: np.ndarray | None =
             break
         layers.append(nxt)
     return layers
+
+
+def surface_area(points: np.ndarray, skin, max_edge: float | None = None) -> float:
+    """Surface area (mm²) of a layer cloud: its Delaunay triangulation over the skin frame, triangles with an
+    edge longer than ``max_edge`` mm (default 3 sampling pitches: across the outline) left out, 3-D triangle
+    areas summed, plus a band of half a pitch along the triangulation's outline (the points stop half a
+    pitch short of the surface's edge, as a scan's do; cf. :class:`jaxplan.fill.region.WoundRegion`)."""
+    from scipy.spatial import Delaunay
+
+    if len(points) < 3:
+        return 0.0
+    pitch = 1.0 / math.sqrt(surface_density(points, k=min(16, len(points))))
+    if max_edge is None:
+        max_edge = 3.0 * pitch
+    uv = skin.to_frame(points)[:, :2]
+    tri = Delaunay(uv).simplices
+    a, b, c = points[tri[:, 0]], points[tri[:, 1]], points[tri[:, 2]]
+    e = np.maximum.reduce([np.linalg.norm(uv[tri[:, 0]] - uv[tri[:, 1]], axis=1),
+                           np.linalg.norm(uv[tri[:, 1]] - uv[tri[:, 2]], axis=1),
+                           np.linalg.norm(uv[tri[:, 2]] - uv[tri[:, 0]], axis=1)])
+    ok = e <= max_edge
+    area = float(0.5 * np.linalg.norm(np.cross(b[ok] - a[ok], c[ok] - a[ok]), axis=1).sum())
+    t = np.sort(tri[ok], axis=1)
+    edges = np.r_[t[:, [0, 1]], t[:, [1, 2]], t[:, [0, 2]]]
+    uniq, cnt = np.unique(edges, axis=0, return_counts=True)
+    border = uniq[cnt == 1]
+    length = float(np.linalg.norm(points[border[:, 0]] - points[border[:, 1]], axis=1).sum())
+    return area + 0.5 * pitch * length
 
 
 def raster_direction(e1: np.ndarray, n0: np.ndarray, layer: int, alternate: bool) -> np.ndarray:

@@ -1,0 +1,54 @@
+"""``jaxplan fill``'s outputs (mm): per wound k ``wound_k.csv`` (the tool path, layer 1 the bed first),
+``wound_k.json``, ``wound_k.png``; ``skin.ply`` (the rebuilt skin, with normals) and ``summary.json``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .._atomic import write_json
+from ..fill.result import finite
+
+
+def write_outputs(result, out_dir, figures: bool = True, extra: dict | None = None) -> dict:
+    """Write every file of ``result`` (a :class:`~jaxplan.layers.plan.LayersResult`) into ``out_dir``."""
+    from ..io import save_cloud
+    from ..toolpath import write_toolpath
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cfg = result.config
+    for wl in result.wounds:
+        k = wl.wound.index
+        m = dict(wl.metrics)
+        if wl.skipped is None:
+            write_toolpath(out / f"wound_{k}.csv", wl.toolpath, json_sidecar=False)
+            m.update(csv=f"wound_{k}.csv", toolpath=wl.toolpath.header())
+            if figures:
+                from .figures import plot_layers
+
+                plot_layers(wl, out / f"wound_{k}.png", float(cfg.width), float(cfg.layer_height))
+                m["figure"] = f"wound_{k}.png"
+        write_json(out / f"wound_{k}.json", finite(m))
+    save_cloud(out / "skin.ply", result.skin)
+    summary = result.summary()
+    summary["skin"] = "skin.ply"
+    if extra:
+        summary.update(extra)
+    write_json(out / "summary.json", finite(summary))
+    return summary
+
+
+def table(result) -> str:
+    """A printable table of a :class:`~jaxplan.layers.plan.LayersResult`."""
+    lines = [f"{'wound':>5} {'layers':>6} {'depth mm':>8} {'vol mm3':>8} {'filled':>7} {'overfill':>8} "
+             f"{'dev mean':>8} {'dev max':>7} {'waypts':>6}"]
+    for wl in result.wounds:
+        m = wl.metrics
+        if wl.skipped:
+            lines.append(f"{m['wound']:>5} skipped: {wl.skipped}")
+            continue
+        t = m["top_deviation_mm"]
+        lines.append(f"{m['wound']:>5} {m['n_layers']:>6} {m['depth_max_mm']:8.2f} {m['volume_mm3']:8.1f} "
+                     f"{100 * m['filled_fraction']:6.1f}% {100 * m['overfill_fraction']:7.2f}% {t['mean']:8.3f} "
+                     f"{t['max']:7.3f} {m['n_waypoints']:6d}")
+    return "\n".join(lines)

@@ -1,0 +1,56 @@
+"""Synthetic volumetric wounds with analytic truth for the layer tests (mm)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from jaxplan.cloud import PointCloud
+
+
+def _plane(rng, half, density, hole_r):
+    h = 1.0 / np.sqrt(density)
+    g = np.arange(-half, half, h) + h / 2
+    X, Y = np.meshgrid(g, g)
+    x = X.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
+    y = Y.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
+    keep = np.hypot(x, y) > hole_r
+    return np.c_[x[keep], y[keep], np.zeros(keep.sum())]
+
+
+def cylinder_hole(radius=6.0, depth=3.0, half=20.0, density=6.0, noise=0.0, seed=0) -> PointCloud:
+    """A plane z = 0 with a flat-bottomed cylindrical hole (``label`` 1: bottom and wall)."""
+    rng = np.random.default_rng(seed)
+    plane = _plane(rng, half, density, radius)
+    h = 1.0 / np.sqrt(density)
+    g = np.arange(-radius, radius, h) + h / 2
+    X, Y = np.meshgrid(g, g)
+    x = X.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
+    y = Y.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
+    inb = np.hypot(x, y) < radius
+    bottom = np.c_[x[inb], y[inb], np.full(inb.sum(), -depth)]
+    n_wall = int(round(2 * np.pi * radius * depth * density))
+    th = rng.uniform(0, 2 * np.pi, n_wall)
+    zw = rng.uniform(-depth, 0.0, n_wall)
+    wall = np.c_[radius * np.cos(th), radius * np.sin(th), zw]
+    nw = np.c_[-np.cos(th), -np.sin(th), np.zeros(n_wall)]
+    P = np.r_[plane, bottom, wall]
+    N = np.r_[np.tile([0, 0, 1.0], (len(plane) + len(bottom), 1)), nw]
+    lab = np.r_[np.zeros(len(plane), int), np.ones(len(bottom) + n_wall, int)]
+    if noise:
+        P = P + N * rng.normal(0, noise, (len(P), 1))
+    return PointCloud(P, normals=N, fields={"label": lab})
+
+
+def bowl(radius=5.0, half=16.0, density=6.0, seed=0) -> PointCloud:
+    """A plane z = 0 with a hemispherical bowl of ``radius`` centred at the origin (``label`` 1)."""
+    rng = np.random.default_rng(seed)
+    plane = _plane(rng, half, density, radius)
+    n = int(round(2 * np.pi * radius**2 * density))
+    z = -rng.uniform(0.0, 1.0, n)  # area-uniform on the lower hemisphere (Archimedes)
+    th = rng.uniform(0, 2 * np.pi, n)
+    r = np.sqrt(1 - z**2)
+    u = np.c_[r * np.cos(th), r * np.sin(th), z]
+    P = np.r_[plane, radius * u]
+    N = np.r_[np.tile([0, 0, 1.0], (len(plane), 1)), -u]
+    lab = np.r_[np.zeros(len(plane), int), np.ones(n, int)]
+    return PointCloud(P, normals=N, fields={"label": lab})
