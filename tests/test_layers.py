@@ -1,0 +1,284 @@
+"""Volumetric wounds (issue 13) against analytic truth: the rebuilt skin, wounds found by depth, the layer
+stack on a cylindrical hole and a hemispherical bowl, the murine-back model end to end (CLI outputs)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from layers_shapes import bowl, cylinder_hole  # noqa: E402
+
+from jaxplan.errors import JaxplanError  # noqa: E402
+from jaxplan.layers.config import LayersConfig, material_of, parse_materials  # noqa: E402
+from jaxplan.layers.depth import find_wounds, labelled_wounds  # noqa: E402
+from jaxplan.layers.stack import layer_clouds, surface_area  # noqa: E402
+from jaxplan.murine import WOUNDS, _wall, murine_back, skin_z  # noqa: E402
+
+H = 1.0
+
+
+def truth_volume(w, cell=0.05):
+    """Analytic-numeric cavity volume (mm³) of a murine wound: its depression integrated over the plane."""
+    r = max(w.a, w.b) * 1.3
+    g = np.arange(-r, r, cell) + cell / 2
+    X, Y = np.meshgrid(g + w.cx, g + w.cy)
+    return float(np.sum(w.depth * _wall(w.rho(X, Y))) * cell * cell)
+
+
+# ----------------------------------------------------------------------------- settings
+def test_materials_spec():
+    bands = parse_materials("dermis:0.6,epidermis:0")
+    assert bands == [("dermis", 0.6), ("epidermis", 0.0)]
+    assert material_of(2.0, bands) == 0 and material_of(0.5, bands) == 1 and material_of(0.6, bands) == 1
+    for bad in ("dermis", "dermis:x,epidermis:0", "epidermis:0,dermis:0.6", "dermis:0.6", "a:1,a:0", ""):
+        with pytest.raises(JaxplanError):
+            parse_materials(bad)
+
+
+@pytest.mark.parametrize("change", [dict(layer_height=0.0), dict(layer_height=-1.0), dict(width=float("nan")),
+                                    dict(min_depth=0.0), dict(materials="dermis:0.6")])
+def test_bad_settings(change):
+    with pytest.raises(JaxplanError):
+        LayersConfig(**change).check()
+
+
+# ----------------------------------------------------------------------------- skin and depth
+def test_skin_rebuild_truth():
+    """The issue's target at the default density (6 points/mm²) and 0.02 mm noise: RMS <= 0.1 mm and max <=
+    0.3 mm over each wound (measured 0.012-0.019 mm RMS, 0.031-0.044 mm max)."""
+    cloud, info = murine_back(density=6.0, noise=0.02)
+    ws = labelled_wounds(cloud, None, LayersConfig())
+    assert [w.label for w in ws] == [1, 2, 3, 4]
+    for w in ws:
+        uv = w.skin.to_frame(cloud.points[w.idx])[:, :2]
+        s = w.skin.surface(uv)
+        n = w.skin.normals(uv)
+        err = (s[:, 2] - skin_z(s[:, 0], s[:, 1])) * n[:, 2]  # vertical gap -> distance along the normal
+        assert math.sqrt(np.mean(err**2)) <= 0.1 and np.abs(err).max() <= 0.3, w.label
+        assert 0.01 < w.skin.noise < 0.04  # the noise estimated from the rim (0.02 true)
+        assert abs(w.volume_mm3 - truth_volume(WOUNDS[w.label - 1])) <= 0.05 * truth_volume(WOUNDS[w.label - 1])
+
+
+def test_wounds_found_by_depth():
+    """Labels hidden: every wound found, IoU >= 0.9 with the true labels, volume within 5 %; the model's
+    clipped corners and steep flanks (deep against the first surface, at the scan's edge) are left out."""
+    cloud, info = murine_back(density=3.0, noise=0.02)
+    lab = cloud.fields["label"]
+    ignored = []
+    ws = find_wounds(cloud.points, LayersConfig(), ignored=ignored)
+    assert len(ws) == 4
+    assert all("edge" in d["reason"] for d in ignored)
+    seen = set()
+    for w in ws:
+        m = np.zeros(len(lab), bool)
+        m[w.idx] = True
+        k = int(np.bincount(lab[m]).argmax())
+        seen.add(k)
+        iou = (m & (lab == k)).sum() / (m | (lab == k)).sum()
+        assert iou >= 0.9, (k, iou)
+        tv = truth_volume(WOUNDS[k - 1])
+        assert abs(w.volume_mm3 - tv) <= 0.05 * tv, (k, w.volume_mm3, tv)
+        assert abs(w.depth_max_mm - WOUNDS[k - 1].depth) <= 0.1
+    assert seen == {1, 2, 3, 4}
+
+
+# ----------------------------------------------------------------------------- the layer stack
+def test_bowl_layer_areas():
+    """Hemispherical bowl of radius 5 mm, h = 1: layer k is the sphere of radius r = 5 - (k-1) h cut h/2 below
+    the skin, whose area is 2 pi r (r - h/2); each layer's area within 3 % (measured 0.2-2.6 %)."""
+    R = 5.0
+    cl = bowl(radius=R)
+    w = labelled_wounds(cl, None, LayersConfig())[0]
+    lcs = layer_clouds(cl.points, w, LayersConfig(), support=cl.points[w.skin.rim_index])
+    assert len(lcs) == 5  # round(5 / 1)
+    for lc in lcs:
+        r = R - (lc.layer - 1) * H
+        truth = 2 * math.pi * r * (r - H / 2)
+        assert abs(surface_area(lc.points, w.skin) - truth) <= 0.03 * truth, lc.layer
+        # the points lie on the offset sphere (normal offsets of a sphere are concentric spheres)
+        assert np.abs(np.linalg.norm(lc.points, axis=1) - r).max() < 0.1
+
+
+def test_cylinder_wall_offsets_along_the_principal_direction():
+    """A vertical wall's fresh normals are parallel to the skin: its points move up (the principal direction),
+    so each layer keeps the hole's full cross-section; along their normals they would move inwards by h."""
+    cl = cylinder_hole(radius=6.0, depth=3 * H)
+    cfg = LayersConfig()
+    w = labelled_wounds(cl, None, cfg)[0]
+    lcs = layer_clouds(cl.points, w, cfg, support=cl.points[w.skin.rim_index])
+    assert len(lcs) == 3
+    for lc in lcs[1:]:
+        assert lc.n_principal > 0
+        r = np.hypot(lc.points[:, 0], lc.points[:, 1])
+        assert r.max() > 6.0 - 0.1  # the wall stays where it is
+    off = layer_clouds(cl.points, w, cfg.replace(wall_deg=90.0, crease_variation=1.0),
+                       support=cl.points[w.skin.rim_index])
+    r2 = np.hypot(off[1].points[:, 0], off[1].points[:, 1])
+    low = off[1].points[:, 2] < -1.0  # without the branch the wall points float inside the hole
+    assert np.any((r2 > 4.8) & (r2 < 5.3) & low & (np.abs(off[1].points[:, 2] + 2.0) > 0.3))
+
+
+@pytest.fixture(scope="module")
+def cylinder_plan():
+    from jaxplan import plan_layers
+
+    return plan_layers(cylinder_hole(radius=6.0, depth=3 * H), layer_height=H, width=1.0, progress=False)
+
+
+def test_cylinder_hole_three_layers(cylinder_plan):
+    """Depth 3h: exactly 3 layers at bed, bed + h, bed + 2h (within 0.05 h), each covering the cross-section."""
+    wl = cylinder_plan.wounds[0]
+    tp = wl.toolpath
+    assert wl.metrics["n_layers"] == 3 and sorted(set(tp.layer.tolist())) == [1, 2, 3]
+    g = np.arange(-6, 6, 0.1) + 0.05
+    X, Y = np.meshgrid(g, g)
+    disc = np.c_[X.ravel(), Y.ravel()][np.hypot(X.ravel(), Y.ravel()) < 6.0 - 0.05]
+    from scipy.spatial import cKDTree
+
+    from jaxplan.layers.deposit import bead_samples
+
+    for k in (1, 2, 3):
+        z = tp.points[tp.layer == k, 2]
+        assert np.median(np.abs(z - (-3.0 + (k - 1) * H))) <= 0.05 * H
+        assert np.percentile(np.abs(z - (-3.0 + (k - 1) * H)), 90) <= 0.05 * H
+        sel = tp.layer == k
+        sub = type(tp)(tp.points[sel], tp.normals[sel], tp.layer[sel], tp.pass_id[sel], tp.stroke[sel])
+        s = bead_samples(sub, 1.0, 0.0, 0.05)
+        d, _ = cKDTree(s[:, :2]).query(disc, k=1)
+        assert np.mean(d <= 0.5 + 0.05) >= 0.95, k  # beads of width W cover the cross-section
+        assert wl.metrics["layers"][k - 1]["coverage"] >= 0.95
+    # never above the rebuilt skin by more than h/2, never below the bed
+    assert wl.metrics["max_above_skin_mm"] <= H / 2 and wl.metrics["max_below_bed_mm"] <= 0.05
+    # layer k ends where layer k+1 starts nearest: a travel (new stroke) at every layer change
+    change = np.flatnonzero(np.diff(tp.layer) != 0) + 1
+    assert np.all(~tp.printed[change])
+
+
+# ----------------------------------------------------------------------------- murine back, end to end
+@pytest.fixture(scope="module")
+def murine_out(tmp_path_factory):
+    from jaxplan.cli import main
+    from jaxplan.io import save_cloud
+
+    d = tmp_path_factory.mktemp("fill")
+    cloud, info = murine_back(density=3.0, noise=0.02)
+    save_cloud(d / "murine.ply", cloud)
+    assert main(["fill", str(d / "murine.ply"), "--materials", "dermis:0.6,epidermis:0", "--out", str(d / "out")]) == 0
+    return d / "out"
+
+
+def test_murine_fill_outputs(murine_out):
+    from jaxplan.io import load_cloud
+    from jaxplan.toolpath import read_toolpath
+
+    summary = json.loads((murine_out / "summary.json").read_text())
+    assert summary["n_planned"] == 4
+    skin = load_cloud(murine_out / "skin.ply")
+    assert skin.normals is not None and len(skin.points) > 1000
+    layers = {}
+    for k in range(1, 5):
+        m = json.loads((murine_out / f"wound_{k}.json").read_text())
+        for key in ("n_layers", "layer_height", "depth_max_mm", "volume_mm3", "filled_fraction",
+                    "overfill_volume_mm3", "top_deviation_mm", "time_s", "layers"):
+            assert key in m, key
+        assert (murine_out / f"wound_{k}.png").stat().st_size > 10000
+        lab = m["label"]
+        layers[lab] = m["n_layers"]
+        tv = truth_volume(WOUNDS[lab - 1])
+        assert abs(m["volume_mm3"] - tv) <= 0.05 * tv
+        assert len(m["layers"]) == m["n_layers"]
+        for row in m["layers"]:
+            assert row["coverage"] > 0.75 and row["n_waypoints"] > 0 and row["area_mm2"] > 0
+        tp = read_toolpath(murine_out / f"wound_{k}.csv")
+        assert tp.layer.min() == 1 and np.all(np.diff(tp.layer) >= 0)  # the bed first, layers in order
+        assert tp.material is not None and set(np.unique(tp.material)) <= {0, 1}
+        assert m["max_above_skin_mm"] <= 0.5 and m["max_below_bed_mm"] <= 0.2
+        assert 0.7 <= m["filled_fraction"] <= 1.0 and m["top_deviation_mm"]["max"] < 2.5
+        header = (murine_out / f"wound_{k}.csv").read_text().splitlines()[0]
+        assert header == "x,y,z,nx,ny,nz,layer,pass,stroke,material"
+    # the paper's Fig. 12: wound 1 five layers at 1 mm, wound 3 one (depths 5, 3, 0.8, 2 mm)
+    assert layers == {1: 5, 2: 3, 3: 1, 4: 2}
+    m1 = json.loads((murine_out / "wound_1.json").read_text())
+    mats = [row["material"] for row in m1["layers"]]
+    assert mats == ["dermis"] * 4 + ["epidermis"]  # bead centres 4.5 .. 0.5 mm below the skin
+
+
+def test_murine_gcode_tool_changes(murine_out):
+    """The multi-layer, multi-material CSV through the robot's G-code writer: one T per material change, a
+    purge after it, every layer change a travel lifted by clearance + h."""
+    from jaxplan.robot.export import gcode_text
+    from jaxplan.toolpath import read_toolpath
+
+    tp = read_toolpath(murine_out / "wound_1.csv")
+    R = np.tile(np.eye(3), (len(tp), 1, 1))
+    g = gcode_text(tp, R, np.ones(len(tp), bool), 5.0, 10.0, 0.41, 1.0, None, clearance_mm=5.0, purge_mm3=3.0)
+    lines = g.splitlines()
+    tools = [ln for ln in lines if ln.startswith("T")]
+    changes = int(np.sum(np.diff(tp.material) != 0))
+    assert changes == 1 and len(tools) == 1 + changes and tools[0].startswith("T0") and tools[1] == "T1"
+    assert sum("; purge 3 mm^3" in ln for ln in lines) == changes
+    n_travel = sum(ln.startswith("; travel") for ln in lines)
+    assert n_travel == tp.n_strokes - 1
+    # a layer change's lift: clearance + layer height (from the JSON sidecar) along the normal
+    i = int(np.flatnonzero(np.diff(tp.layer) != 0)[0])
+    k = next(j for j, ln in enumerate(lines) if "(layer 1 -> 2)" in ln)
+    z = float(lines[k + 1].split(" Z")[1].split()[0])
+    assert abs(z - (tp.points[i, 2] + 6.0 * tp.normals[i, 2])) < 1e-3
+
+
+# ----------------------------------------------------------------------------- bad input
+def test_wound_only_cloud_needs_a_rim():
+    from jaxplan import plan_layers
+    from jaxplan.cloud import PointCloud
+
+    cl = cylinder_hole()
+    lab = cl.fields["label"]
+    wound_only = PointCloud(cl.points[lab == 1], normals=cl.normals[lab == 1])
+    with pytest.raises(JaxplanError, match="rim"):
+        plan_layers(wound_only, labels="all")
+
+
+def test_wound_at_the_scan_edge():
+    cl = cylinder_hole(radius=6.0, half=20.0)
+    keep = cl.points[:, 0] < 3.0  # cut the scan through the hole: no rim on its +x side
+    from jaxplan.cloud import PointCloud
+
+    cut = PointCloud(cl.points[keep], normals=cl.normals[keep], fields={"label": cl.fields["label"][keep]})
+    with pytest.raises(JaxplanError, match="edge"):
+        labelled_wounds(cut, None, LayersConfig())
+
+
+def test_shallow_wound_nothing_to_fill():
+    """Shallower than h/2: documented as 'nothing to fill' (no layer could be laid without standing more than
+    h/2 proud of the skin)."""
+    from jaxplan import plan_layers
+
+    cl = cylinder_hole(radius=5.0, depth=0.4)
+    with pytest.raises(JaxplanError, match="nothing to fill"):
+        plan_layers(cl, layer_height=1.0)
+
+
+def test_cli_bad_layer_height(tmp_path, capsys):
+    from jaxplan.cli import main
+
+    assert main(["fill", "nope.ply", "--layer-height", "0", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("jaxplan: error:") and "layer-height" in err[0]
+    assert not (tmp_path / "o").exists()
+
+
+def test_real_scans_need_a_rim(real_scan_path, tmp_path, capsys):
+    """The real scans are wound-only clouds (no skin around them): one error line that says a rim is needed
+    (as the whole cloud, ``--labels all``) or that no wound with a rim was found (by depth); nothing written."""
+    from jaxplan.cli import main
+
+    path = real_scan_path("arm-phantom-2-wounds.pcd")
+    assert main(["fill", path, "--labels", "all", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "rim" in err[0] and not (tmp_path / "o").exists()
