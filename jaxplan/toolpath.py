@@ -30,6 +30,9 @@ Files (one reader, :func:`read_toolpath`; one writer, :func:`write_toolpath`):
   have always written them) and under ``"toolpath"`` the format, columns, units, counts (waypoints,
   strokes, travel moves, printed length) and the source.
 
+A multi-material path (``jaxplan fill --materials``) has one more, last column / vertex property
+``material`` (int, the tool index); a path without materials is written exactly as before.
+
 NaN or infinite values are refused on writing and on reading, with one line naming the file and the
 row; so are zero-length normals (normals are normalised on reading).
 """

@@ -83,3 +83,38 @@ def test_toolpath_material_column_roundtrip(tmp_path):
         back = read_toolpath(tmp_path / f)
         assert back.material.tolist() == [0, 0, 0, 1, 1, 1] and back.layer.tolist() == [1, 1, 1, 2, 2, 2]
     assert read_toolpath(tmp_path / "a.csv").transformed(np.eye(4)).material is not None
+
+
+def test_robot_export_multilayer_multimaterial_csv(tmp_path):
+    """`jaxplan robot check|export` take a multi-layer, multi-material CSV: the layer change is a travel lifted
+    by clearance + layer height (from the JSON sidecar), the material change a T1 with a purge."""
+    pytest.importorskip("torch")
+    from jaxplan.cli import main
+
+    R, rows = 70.0, []
+    stroke = 0
+    for layer, lift in ((1, 0.0), (2, 1.0)):
+        for j, y in enumerate(np.arange(-6.0, 6.0 + 1e-9, 3.0)):
+            xs = np.arange(-6.0, 6.0 + 1e-9, 2.0)
+            for x in (xs[::-1] if j % 2 else xs):
+                z = math.sqrt(R * R - x * x - y * y)
+                n = np.array([x, y, z]) / R
+                p = np.array([x + 30, y - 40, z - R + 12]) + lift * n
+                rows.append([*p, *n, layer, j, stroke, layer - 1])
+        stroke += 1
+    csv = tmp_path / "wound_1.csv"
+    csv.write_text("x,y,z,nx,ny,nz,layer,pass,stroke,material\n"
+                   + "\n".join(",".join(f"{v:.6g}" for v in r) for r in rows) + "\n")
+    (tmp_path / "wound_1.json").write_text(json.dumps({"layer_height": 1.0}))
+    assert main(["robot", "check", str(csv), "--json", str(tmp_path / "c.json")]) == 0
+    g = tmp_path / "p.gcode"
+    assert main(["robot", "export", str(csv), "--gcode", str(g), "--purge", "1.5", "--clearance", "5"]) == 0
+    lines = g.read_text().splitlines()
+    assert [ln.split()[0] for ln in lines if ln.startswith("T")] == ["T0", "T1"]
+    assert sum("; purge 1.5 mm^3" in ln for ln in lines) == 1
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("; travel") and "(layer 1 -> 2)" in ln)
+    assert lines[k + 1].startswith("G0") and lines[k + 2].startswith("; tool change")
+    # lifted 5 + 1 mm: the lifted G0 is 6 mm above the last layer-1 pose along its normal (base frame z up)
+    zs = [float(ln.split(" Z")[1].split()[0]) for ln in lines[k - 3:k] if ln.startswith("G1")]
+    z_lift = float(lines[k + 1].split(" Z")[1].split()[0])
+    assert z_lift - zs[-1] > 5.5

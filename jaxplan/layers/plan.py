@@ -70,29 +70,28 @@ def wounds_of(cloud: PointCloud, labels, cfg: LayersConfig, ignored: list) -> li
 
 
 def _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg):
-    """The :class:`jaxplan.fill.select.Wound` parts of every layer: ``[(wound i, layer k, Wound)]``."""
+    """The :class:`jaxplan.fill.select.Wound` parts of every layer: ``[(wound i, layer k, Wound)]``.
+
+    Every layer, the bed too, is planned on its own print surface (:func:`~.stack.print_surface`: its
+    cloud without vertical walls) as a wound-only cloud; layer 1's principal direction sets the raster
+    direction of all layers (turned 90 degrees on even layers with ``alternate``)."""
     from ..fill.select import select_wounds
 
+    from .stack import print_surface
+
     jobs = []
-    vw = np.zeros(len(cloud.points), np.int64)
     for i, (w, lcs) in enumerate(zip(wounds, layer_sets)):
-        if lcs:
-            keep = w.skin.depth(cloud.points[w.idx]) >= 0.5 * cfg.layer_height - 1e-9
-            vw[w.idx[keep]] = i + 1
-    labelled = PointCloud(cloud.points, normals=cloud.normals, fields={"layers_wound": vw}, up=cloud.up)
-    for i, (w, lcs) in enumerate(zip(wounds, layer_sets)):
-        if not lcs:
-            continue
-        first, _ = select_wounds(labelled, labels=f"layers_wound={i + 1}", config=fcfg)
-        e1 = first[0].region.e1
-        jobs += [(i, 1, fw) for fw in first]
-        for lc in lcs[1:]:
-            d = raster_direction(e1, w.skin.n0, lc.layer, cfg.alternate)
+        e1 = None
+        for lc in lcs:
+            keep = print_surface(lc, w.skin, noise=w.skin.noise)
+            d = None if e1 is None else raster_direction(e1, w.skin.n0, lc.layer, cfg.alternate)
             try:
-                parts, _ = select_wounds(PointCloud(lc.points, normals=lc.normals, up=tuple(w.skin.n0)),
+                parts, _ = select_wounds(PointCloud(lc.points[keep], normals=lc.normals[keep], up=tuple(w.skin.n0)),
                                          labels="all", direction=d, config=fcfg)
             except JaxplanError:
                 continue  # a layer too small to be a wound (fewer than min_points): nothing printed there
+            if e1 is None:
+                e1 = parts[0].region.e1
             jobs += [(i, lc.layer, fw) for fw in parts]
     return jobs
 

@@ -128,6 +128,30 @@ def layer_clouds(points: np.ndarray, wound, config, support: np.ndarray | None =
     return layers
 
 
+def print_surface(lc: LayerCloud, skin, tan_max: float = 4.0, noise: float = 0.0) -> np.ndarray:
+    """Indices of the points of ``lc`` a bead can be laid on: all but those standing above a lower point
+    close by in the skin frame (steeper than ``tan_max``, 76 degrees: a vertical wall or an overhang over
+    the bed). The fill's height map is single-valued over the frame; a wall's points would lift the passes
+    along it."""
+    from scipy.spatial import cKDTree
+
+    if len(lc.points) < 3:
+        return np.arange(len(lc.points))
+    f = skin.to_frame(lc.points)
+    pitch = 1.0 / math.sqrt(surface_density(lc.points, k=min(16, len(lc.points))))
+    pairs = cKDTree(f[:, :2]).query_pairs(pitch, output_type="ndarray")
+    if len(pairs) == 0:
+        return np.arange(len(lc.points))
+    a, b = pairs[:, 0], pairs[:, 1]
+    dist = np.linalg.norm(f[a, :2] - f[b, :2], axis=1)
+    dh = f[a, 2] - f[b, 2]
+    lim = tan_max * dist + 3.0 * noise + 1e-6
+    drop = np.zeros(len(f), bool)
+    drop[a[dh > lim]] = True
+    drop[b[-dh > lim]] = True
+    return np.flatnonzero(~drop)
+
+
 def surface_area(points: np.ndarray, skin, max_edge: float | None = None) -> float:
     """Surface area (mm²) of a layer cloud: its Delaunay triangulation over the skin frame, triangles with an
     edge longer than ``max_edge`` mm (default 3 sampling pitches: across the outline) left out, 3-D triangle
