@@ -116,17 +116,29 @@ def _plan_jobs(jobs, fcfg, batch, progress):
     return out
 
 
+def _bed_below(points, w: VolumeWound, q):
+    """Per point of ``q``: how far (mm, along the skin normal) it lies below the bed, the lowest wound point
+    within one sampling pitch over the skin frame (the lower envelope: a vertical wall stands over the bed,
+    not in it); 0 where it does not."""
+    from scipy.spatial import cKDTree
+
+    from ..cloud import surface_density
+
+    f = w.skin.to_frame(points[w.idx])
+    fq = w.skin.to_frame(q)
+    pitch = 1.0 / math.sqrt(surface_density(points[w.idx], k=min(16, len(w.idx))))
+    lists = cKDTree(f[:, :2]).query_ball_point(fq[:, :2], r=pitch)
+    below = np.zeros(len(q))
+    for i, js in enumerate(lists):
+        if js:
+            below[i] = max(0.0, float(f[js, 2].min() - fq[i, 2]))
+    return below
+
+
 def _check_heights(points, w: VolumeWound, tp, h):
     """``(largest height above the rebuilt skin, deepest point below the bed)`` of the waypoints (mm)."""
-    from scipy.interpolate import LinearNDInterpolator
-
     above = float(-w.skin.depth(tp.points).min())
-    f = w.skin.to_frame(points[w.idx])
-    fq = w.skin.to_frame(tp.points)
-    bed = LinearNDInterpolator(f[:, :2], f[:, 2])(fq[:, :2])
-    ok = np.isfinite(bed)
-    below = float(np.max(bed[ok] - fq[ok, 2])) if ok.any() else 0.0
-    return above, below
+    return above, float(_bed_below(points, w, tp.points).max())
 
 
 def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConfig | None = None,
@@ -217,6 +229,14 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
         meta = dict(source=f"jaxplan fill, wound {w.index}", layer_height=h,
                     materials=[b[0] for b in bands] if bands else None)
         tp = join_layers(parts_arrays, materials=mats if bands else None, meta=meta)
+        # the fill's height map can dip a waypoint below the bed where a wall meets it (a crease, up to 0.12 mm
+        # on the cylindrical hole): such waypoints are lifted onto the bed
+        lift = _bed_below(cloud.points, w, tp.points)
+        if lift.any():
+            from ..toolpath import make_toolpath
+
+            tp = make_toolpath(tp.points + lift[:, None] * w.skin.n0, tp.normals, tp.pass_id, tp.stroke, tp.layer,
+                               meta=tp.meta, material=tp.material)
         cell = cfg.cell or cfg.width / 4.0
         dep = predict(cloud.points, w, tp, float(cfg.width), h, cell)
         above, below = _check_heights(cloud.points, w, tp, h)
