@@ -201,9 +201,6 @@ def find_wounds(points: np.ndarray, config, up=(0.0, 0.0, 1.0), min_points: int 
             for m in masks:
                 other |= m
             new = _grow(points, core & ~other, depth, local & ~other, skin.noise, config, pitch)
-            import os
-            if os.environ.get("JAXPLAN_DEBUG"):
-                print("grow", it, int(core.sum()), int(mask.sum()), int(new.sum()))
             if np.array_equal(new, mask):
                 break
             mask = new
