@@ -37,6 +37,7 @@ _LAZY = {
     "walk": ("jaxplan.planner", "walk"),
     "plan_wound": ("jaxplan.wound", "plan_wound"),
     "plan_wounds": ("jaxplan.wound", "plan_wounds"),
+    "plan_layers": ("jaxplan.layers.plan", "plan_layers"),  # the multi-layer fill of volumetric wounds
 }
 
 __all__ = sorted(_LAZY)

@@ -42,6 +42,8 @@ COMMANDS = {
                 "write a built-in substrate surface (semi-ellipsoid, cosine, origami, ...) as a point cloud"),
     "wound": ("jaxplan.wound_cli", "zigzag fill paths generated directly on each wound of a cloud"),
     "robot": ("jaxplan.robot.cli", "7-axis arm: reachability, nozzle angle, trajectories, export"),
+    "fill": ("jaxplan.layers.cli", "multi-layer fill of volumetric wounds up to the rebuilt skin"),
+    "compare": ("jaxplan.layers.cli", "judge a post-print scan against the rebuilt skin or the pre-op scan"),
 }
 
 #: Modules that contribute subcommands, in the order ``--help`` lists them.
