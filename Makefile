@@ -1,6 +1,7 @@
 # jaxplan: two entry points, both safe on a fresh machine.
 #   make demo   set everything up, then run the main job (embedded models)
 #   make test   set everything up, then run the test suite
+#   make experiments  regenerate the paper's analyses (experiments/configs/*.toml)
 PYTHON ?= python3
 VENV   ?= .venv
 PY      = $(VENV)/bin/python
@@ -9,7 +10,7 @@ DEMO_OUT ?= demo-out
 # the CPU build of torch that lies on this machine's disk (an unpinned torch pulls a multi-GB CUDA build)
 WHEELS ?= /opt/wheels
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench experiments clean
 
 setup: $(STAMP)
 
@@ -20,7 +21,7 @@ $(STAMP): pyproject.toml
 	     (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq libusb-1.0-0 >/dev/null)); } || true
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q $(if $(wildcard $(WHEELS)),--find-links $(WHEELS)) -e '.[test,robot]'
+	$(PY) -m pip install -q $(if $(wildcard $(WHEELS)),--find-links $(WHEELS)) -e '.[test,robot,cluster]'
 	@touch $(STAMP)
 
 demo: setup
@@ -28,6 +29,11 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -p no:dash -q
+
+# regenerate every committed analysis (experiments/configs/*.toml -> experiments/results/<name>/);
+# resumable: cases with a row are skipped (delete a results.jsonl to redo it)
+experiments: setup
+	$(VENV)/bin/jaxplan experiment run experiments/configs/*.toml
 
 bench: setup
 	$(PY) benchmarks/bench_planner.py
