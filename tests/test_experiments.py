@@ -57,6 +57,8 @@ def strip(rows):
     ('name = "x"\nkind = "mapping"\nsurface = ["cosine", "moon"]\n', "key 'surface': unknown surface 'moon'"),
     ('name = "x"\nkind = "mapping"\ndensity = "dense"\n', "key 'density'"),
     ('name = "x"\nkind = "mapping"\nstp = -1.0\n', "key 'stp'"),
+    ('name = "x"\nkind = "mapping"\ndensity = "5"\n', "key 'density'"),
+    ('name = "x"\nkind = "wound"\nperimeter = "yes"\n', "key 'perimeter'"),
     ('name = "x"\nkind = "mapping"\nbatch = 0\n', "key 'batch'"),
     ('name = "x"\nkind = "mapping"\n[paper]\nworst = 3\n', "unknown key 'paper.worst'"),
     ('name = "x"\nkind = "mapping"\nsurface = "cosine"\n[[variant]]\nsurface = "plane"\n', "also set at the top"),

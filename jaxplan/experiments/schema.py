@@ -57,9 +57,10 @@ TOP_KEYS = ("name", "kind", "description", "batch", "paper", "variant")
 
 
 class CaseParams(BaseModel):
-    """Base of every kind's parameters: one case of a grid (scalars only, unknown keys refused)."""
+    """Base of every kind's parameters: one case of a grid (scalars only, unknown keys refused, strict types:
+    ``density = "5"`` is an error, not 5.0)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True)
 
     seed: int = Field(0, description="random seed of everything the case samples")
 

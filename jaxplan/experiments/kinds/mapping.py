@@ -316,7 +316,7 @@ def _corners(paper: Paper, rows):
         for j, meth in enumerate(meths):
             dev = [d for r in sp if r["params"]["method"] == meth for d in [r["metrics"].get("max_corner_angle_dev_rad")]
                    if d is not None]
-            ax.bar(j, np.degrees(dev[0]) if dev else 0, color=["tab:green", "tab:red", "tab:blue"][j % 3])
+            ax.bar(j, np.degrees(max(dev)) if dev else 0, color=["tab:green", "tab:red", "tab:blue"][j % 3])
         ax.set_xticks(range(len(meths)), meths)
         ax.set_ylabel("spiral: worst corner deviation (°)")
         ax = fig.add_subplot(1, 2, 2)
@@ -400,9 +400,9 @@ def _coverage_report(paper: Paper, rows):
         return "-" if t is None else f"{t[0]} ± {t[1]}%"
 
     out += ["| figure | ours (mean ± std over surfaces) | paper |", "|---|---|---|"]
-    for meth, key in (("conformal", paper.coverage_conformal_pct), ("projection", paper.coverage_projected_pct)):
-        if meth in per:
-            out.append(f"| {meth} coverage | {ms(per[meth])} | {ref(key)} |")
+    refs = {"conformal": paper.coverage_conformal_pct, "projection": paper.coverage_projected_pct}
+    for meth in sorted(per):
+        out.append(f"| {meth} coverage | {ms(per[meth])} | {ref(refs.get(meth))} |")
     if "projection" in per:
         g = np.array([100 * m["gap_area_mm2"] / m["area_mm2"] for m in per["projection"]])
         out.append(f"| projected gaps S_h / area | {g.mean():.1f} ± {g.std():.1f}% | {ref(paper.gap_pct)} |")

@@ -6,7 +6,7 @@ another built-in surface with a disc of radius ``disc_radius`` labelled as the w
 ``../shared/data/wounds`` beside the checkout). Cases with the same fill parameters are planned in
 one batched call (all their wounds in one ``plan_wounds``). The row holds per-wound metrics and their
 summary: coverage ``S_e/S_d``, gaps ``S_h``, overfill, pass spacing, the chord mismatch (largest
-distance of a chord's midpoint from the cloud: the paper's Fig. 11c), and with ``compare_projection``
+distance of a chord's midpoint from the surface: the paper's Fig. 11c), and with ``compare_projection``
 the same for the projected bounding-box zigzag (``plan_projection``).
 
 ``report``: ``coverage`` (the fill against the projected zigzag per wound) or ``params``
@@ -122,15 +122,16 @@ def _wounds(p: Params):
 
 
 def mismatch(points, stroke, cloud) -> float:
-    """Largest distance (mm) from the midpoint of a printed chord to the nearest cloud point."""
-    from scipy.spatial import cKDTree
+    """Largest distance (mm) from the midpoint of a printed chord to the surface (a local quadric fit of the
+    cloud, :func:`jaxplan.planner.distance_to_surface`): where long chords cut through a curved wound."""
+    from ...planner import distance_to_surface
 
     same = stroke[1:] == stroke[:-1]
     if not same.any():
         return 0.0
-    mid = 0.5 * (points[1:] + points[:-1])[same]
-    d, _ = cKDTree(cloud.points).query(mid, k=1)
-    return float(d.max())
+    d = distance_to_surface(0.5 * (points[1:] + points[:-1])[same], cloud)
+    d = d[np.isfinite(d)]
+    return float(d.max()) if len(d) else None
 
 
 def _summary(plans, cloud) -> dict:
@@ -154,7 +155,7 @@ def _summary(plans, cloud) -> dict:
             "gap_area_mm2": sum(w["gap_area_mm2"] for w in ok), "overfill_area_mm2": sum(w["overfill_area_mm2"]
                                                                                        for w in ok),
             "n_waypoints": sum(w["n_waypoints"] for w in ok),
-            "mismatch_mm": max((w["mismatch_mm"] for w in ok), default=None),
+            "mismatch_mm": max((w["mismatch_mm"] for w in ok if w["mismatch_mm"] is not None), default=None),
             "plan_time_s": sum(w["time_s"] for w in ok)}
 
 
@@ -216,7 +217,7 @@ def _coverage(paper: Paper, rows):
             if b:
                 proj.append(100 * b["coverage"])
             tab.append([f"{_label(r['params'])} #{w['wound']}", f"{w['area_mm2']:.1f}", f"{100 * w['coverage']:.2f}%",
-                        f"{w['gap_area_mm2']:.2f}", fmt(w["spacing_cv"], ".2f"), f"{w['mismatch_mm']:.3f}",
+                        f"{w['gap_area_mm2']:.2f}", fmt(w["spacing_cv"], ".2f"), fmt(w["mismatch_mm"], ".3f"),
                         "-" if not b else f"{100 * b['coverage']:.2f}%", "-" if not b else f"{b['gap_area_mm2']:.2f}",
                         "-" if not b else fmt(b["spacing_cv"], ".2f"), f"{w['time_s']:.2f}"])
     p0 = rows[0]["params"]
@@ -224,7 +225,7 @@ def _coverage(paper: Paper, rows):
            f"Filament width {p0['width']} mm, line_space {p0['line_space'] or 'width'}, indentation "
            f"{p0['indentation'] if p0['indentation'] is not None else 'width/2'}, point_space {p0['point_space']}; "
            "coverage = S_e/S_d of the simulated filament (`jaxplan.coverage`), gap = S_h, spacing CV = std/mean of "
-           "the on-surface pass spacing, mismatch = the largest distance of a chord midpoint from the cloud.", "",
+           "the on-surface pass spacing, mismatch = the largest distance of a chord midpoint from the surface.", "",
            md_table(["wound", "S_d (mm²)", "fill coverage", "gap (mm²)", "spacing CV", "mismatch (mm)",
                      "projected coverage", "gap (mm²)", "spacing CV", "plan time (s)"], tab)]
     fm = lambda v: f"{np.mean(v):.1f} ± {np.std(v):.1f}%" if v else "-"  # noqa: E731
@@ -268,7 +269,7 @@ def _params(paper: Paper, rows):
                     f"{m['plan_time_s']:.2f}"])
     out = ["## Fig. 11: a wound planned with different parameters", "",
            "Coverage of all wounds together (area-weighted), mismatch = the largest distance of a printed chord's "
-           "midpoint from the cloud (the paper's Fig. 11c: long point_space chords leave the surface).", "",
+           "midpoint from the surface (the paper's Fig. 11c: long point_space chords leave the surface).", "",
            md_table(["cloud", "point_space", "line_space", "indentation", "wounds", "waypoints", "coverage",
                      "gap (mm²)", "overfill (mm²)", "mismatch (mm)", "plan time (s)"], tab)]
     if paper.notes:
