@@ -209,6 +209,10 @@ class RayBackend:
         except ImportError:
             raise JaxplanError("--ray needs Ray: pip install -e '.[cluster]'") from None
         self._ray = ray
+        import warnings
+
+        # Ray starts its processes with fork + exec (no shared state): JAX's warning about forking does not apply
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
         if not ray.is_initialized():
             env = {k: os.environ[k] for k in ("JAXPLAN_CACHE_DIR", "XLA_FLAGS", "JAX_PLATFORMS") if k in os.environ}
             kw = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR",
@@ -217,6 +221,9 @@ class RayBackend:
                 if self.address:
                     ray.init(address=self.address, **kw)
                 else:
+                    # Ray runs its workers at nice 15 by default: on a shared machine they would then plan at a
+                    # lower priority than the same work run serially in this process
+                    os.environ.setdefault("RAY_worker_niceness", "0")
                     ray.init(num_cpus=self.num_cpus or os.cpu_count() or 1, **kw)
             except (ConnectionError, ValueError, RuntimeError) as exc:
                 where = f"cluster {self.address!r}" if self.address else "a local Ray"

@@ -68,8 +68,13 @@ _RAY = {"started": False}
 def _ray():
     import ray
 
+    import warnings
+
+    # Ray starts its processes with fork + exec (no shared state): JAX's warning about forking does not apply
+    warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
     if not ray.is_initialized():
         env = {k: os.environ[k] for k in ("JAXPLAN_CACHE_DIR",) if k in os.environ}
+        os.environ.setdefault("RAY_worker_niceness", "0")  # Ray's default (nice 15) would time Ray at low priority
         ray.init(num_cpus=os.cpu_count() or 1, include_dashboard=False, log_to_driver=False,
                  logging_level="ERROR", runtime_env={"env_vars": env} if env else None)
         _RAY["started"] = True
@@ -78,6 +83,18 @@ def _ray():
 
 
 def run(cases: list[Params]) -> list[dict]:
+    try:
+        return _run(cases)
+    except BaseException:  # Ctrl-C: the command may end with os._exit, so do not leave a Ray started here
+        if _RAY["started"]:
+            import ray
+
+            ray.shutdown()
+            _RAY["started"] = False
+        raise
+
+
+def _run(cases: list[Params]) -> list[dict]:
     out = []
     for p in cases:
         times = []
