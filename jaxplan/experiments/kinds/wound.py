@@ -227,7 +227,7 @@ def _coverage(paper: Paper, rows):
            "coverage = S_e/S_d of the simulated filament (`jaxplan.coverage`), gap = S_h, spacing CV = std/mean of "
            "the on-surface pass spacing, mismatch = the largest distance of a chord midpoint from the surface.", "",
            md_table(["wound", "S_d (mm²)", "fill coverage", "gap (mm²)", "spacing CV", "mismatch (mm)",
-                     "projected coverage", "gap (mm²)", "spacing CV", "plan time (s)"], tab)]
+                     "projected coverage", "gap (mm²)", "spacing CV", "plan time (s, its share of the batch)"], tab)]
     fm = lambda v: f"{np.mean(v):.1f} ± {np.std(v):.1f}%" if v else "-"  # noqa: E731
     ref = lambda t: "-" if t is None else f"{t[0]} ± {t[1]}%"  # noqa: E731
     out += ["| figure | ours (mean ± std over wounds) | paper |", "|---|---|---|",
