@@ -32,14 +32,13 @@ def run(config: str, out: Path, extra=()) -> float:
 
 
 def rows(folder: Path):
-    from jaxplan.experiments.runner import TIME_KEYS
+    from jaxplan.experiments.runner import without_times
 
     (f,) = folder.glob("*/results.jsonl")
     out = []
     for line in f.read_text().splitlines():
         r = json.loads(line)
-        out.append((r["case"], r["status"], json.dumps({k: v for k, v in r["metrics"].items() if k not in TIME_KEYS},
-                                                       sort_keys=True)))
+        out.append((r["case"], r["status"], json.dumps(without_times(r["metrics"]), sort_keys=True)))
     return sorted(out)
 
 

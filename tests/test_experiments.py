@@ -43,7 +43,7 @@ def strip(rows):
     """Rows without what differs between two runs of the same case (times, host)."""
     out = []
     for r in rows:
-        m = {k: v for k, v in r["metrics"].items() if k not in runner.TIME_KEYS}
+        m = runner.without_times(r["metrics"])
         out.append((r["case"], r["status"], json.dumps(r["params"], sort_keys=True), json.dumps(m, sort_keys=True)))
     return sorted(out)
 

@@ -32,8 +32,17 @@ from .._atomic import output_set, write_text
 from ..errors import JaxplanError
 from .schema import ExperimentConfig
 
-#: Row keys that are measurements of time (differ between runs of the same case).
-TIME_KEYS = ("time_s", "time_first_s", "wounds_per_s", "paths_per_s")
+#: Metric keys that are measurements of time (differ between runs of the same case), at any depth.
+TIME_KEYS = ("time_s", "time_first_s", "plan_time_s", "wounds_per_s", "paths_per_s", "timing")
+
+
+def without_times(obj):
+    """``obj`` (a row's metrics) without the :data:`TIME_KEYS` at any depth: what two runs of a case share."""
+    if isinstance(obj, dict):
+        return {k: without_times(v) for k, v in obj.items() if k not in TIME_KEYS}
+    if isinstance(obj, list):
+        return [without_times(v) for v in obj]
+    return obj
 
 
 def versions() -> dict:
