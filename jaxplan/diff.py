@@ -1,0 +1,697 @@
+"""The differentiable planner: Eq. (4)'s path objective of a conformal mapping as a pure JAX function.
+
+:func:`mapping_objective` maps a planar pattern onto a cloud with its own fixed-length walk (a
+``lax.scan`` over a static number of step slots, masked) built from the planner's kernels
+(:func:`kernels.walk.roi_fit` for the ROI and its quadric, :mod:`kernels.solver` for the step) and
+returns the path objective ``J = J_d + J_a`` as a JAX scalar. It is ``jit``-, ``vmap``- and
+``grad``-able in ``stp``, in the pattern's vertices (hence in any continuous parameter the pattern is
+built from: offset, rotation, pass spacing) and in the cloud's points (:meth:`DiffSurface.with_points`).
+
+How J is made continuous in ``stp`` (the planner's :func:`jaxplan.planner.map_path` resamples every
+leg to a whole number of equal steps, so its J jumps where that number changes):
+
+* every leg ``k`` of the pattern (length ``L_k`` mm) is walked in ``ceil(L_k / stp) - 1`` steps of
+  chord exactly ``stp`` and one final step of chord ``f_k stp`` with ``f_k = L_k / stp - (ceil(L_k /
+  stp) - 1)`` in ``(0, 1]``; the final step's ROI is the full ``stp x stp/2`` one;
+* each step's terms are weighted by its fraction (1 for a full step, ``f_k`` for the final one):
+  ``J_d = sum_j w_j |chord_j - w_j stp| / (w_j stp) / sum_j w_j`` and ``J_a`` likewise over the
+  angles at the waypoints a step leaves from (the first step has none), so a step that appears
+  as ``stp`` shrinks enters with weight zero;
+* the angle at a waypoint, and the travel direction the next ROI is oriented by, are measured from
+  the point one whole ``stp`` back along the walked polyline (interpolated between waypoints)
+  rather than from the previous waypoint, which may be a fraction of a step back. With every
+  fraction 1 (``stp`` divides every leg) this is exactly the previous waypoint, and the walk and
+  its J are those of :func:`jaxplan.planner.map_path` at that ``stp``;
+* the walk has ``max_steps`` slots; slots after the pattern's last step are masked out.
+
+Differentiation: the quadric least-squares fit (:func:`kernels.quadric.fit`) is differentiated
+directly; the two fixed points of a step (the chord radius ``r`` with ``r^2 + f(r cos phi, r sin
+phi)^2 = c^2``, solved by Newton's method, and the heading ``phi``, a root of ``cos - cos_target``
+at a corner or of ``d cos / d phi`` on a straight run, solved by the multisection of
+:mod:`kernels.solver`) are differentiated by the implicit function theorem (``jax.custom_jvp``:
+``d z = -(dR/dtheta d theta) / (dR/dz)`` at the solution) instead of through their iterations. The
+discrete choices (which cloud points fall in each step's ROI and which ROI level is used, whether a
+heading is a corner root or the straightest continuation, the number of whole steps per leg) are
+held fixed under differentiation: the gradient is that of the smooth piece J lies on; J itself is
+continuous in ``stp`` up to the small jumps where a point enters or leaves an ROI.
+
+Units: millimetres; turns and headings in radians.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .cloud import PointCloud
+from .errors import JaxplanError
+from .kernels import neighbors
+from .kernels import objective as obj_kernel
+from .kernels import quadric as qd
+from .kernels import solver
+from .kernels import surface as surface_kernel
+from .kernels import walk as walk_kernel
+from .surface_index import K_SURFACE, NEAR_SPACINGS, SurfaceIndex, SurfaceQuery, as_index, roi_length
+
+#: Walking methods of :func:`mapping_objective`.
+METHODS = ("conformal", "geodesic")
+#: Step solvers: the exact multisection (default) or the augmented Lagrangian of :mod:`kernels.al`.
+SOLVERS = ("exact", "al")
+#: Newton iterations that polish the multisection's heading (quadratic convergence).
+POLISH = 1
+#: Waypoints of the walked polyline kept to find the point one stp back.
+HISTORY = 4
+#: Step slots are padded to a multiple of this (fewer compiled shapes).
+SLOT_BUCKET = 32
+
+
+# ----------------------------------------------------------------- implicit differentiation
+def implicit_root(residual, solve, n_out: int = 1):
+    """``z(theta)`` with ``residual(z, *theta) = 0``: computed by ``solve(*theta)``, differentiated by
+    the implicit function theorem (``jax.custom_jvp``), never through ``solve``'s iterations.
+
+    ``solve`` returns ``z`` (``n_out == 1``) or a tuple whose first entry is ``z`` and whose others
+    are discrete by-products (flags, held fixed; they are passed to ``residual`` after ``z``).
+    ``residual`` must be a scalar function, differentiable in ``z`` and ``theta``.
+    """
+
+    @jax.custom_jvp
+    def f(*theta):
+        return solve(*theta)
+
+    @f.defjvp
+    def f_jvp(primals, tangents):
+        out = f(*primals)
+        z, extra = (out, ()) if n_out == 1 else (out[0], tuple(out[1:]))
+        res = lambda zz, *t: residual(zz, *extra, *t)
+        rz = jax.grad(res, argnums=0)(z, *primals)
+        _, rt = jax.jvp(lambda *t: res(z, *t), primals, tangents)
+        rz = jnp.where(jnp.abs(rz) > 1e-12, rz, 1e-12)
+        dz = -rt / rz
+        if n_out == 1:
+            return z, dz
+        return out, (dz,) + tuple(jnp.zeros_like(e) for e in extra)
+
+    return f
+
+
+# ------------------------------------------------------------------------ the step at chord c
+def _radius_residual(r, coef, mu, sd, phi, c):
+    q = qd.Quadric(coef, mu, sd)
+    h = qd.height(q, r * jnp.cos(phi), r * jnp.sin(phi))
+    return r * r + h * h - c * c
+
+
+def _radius_solve(coef, mu, sd, phi, c):
+    q = qd.Quadric(coef, mu, sd)
+    cs, sn = jnp.cos(phi), jnp.sin(phi)
+    tiny = 1e-6 * c
+
+    def newton(_, r):
+        x, y = r * cs, r * sn
+        h = qd.height(q, x, y)
+        fx, fy = qd.gradient(q, x, y)
+        g = r * r + h * h - c * c
+        dg = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
+        return jnp.clip(r - g / jnp.where(jnp.abs(dg) > tiny, dg, tiny), 0.05 * c, c)
+
+    return jax.lax.fori_loop(0, solver.NEWTON + 2, newton, c * jnp.ones_like(phi))
+
+
+_radius = implicit_root(_radius_residual, _radius_solve)
+
+
+def point_at(q: qd.Quadric, phi, c):
+    """The point of patch ``q`` at heading ``phi`` and chord ``c`` from the origin (step units),
+    differentiable in ``q``, ``phi`` and ``c`` (the radius by the implicit function theorem)."""
+    r = _radius(q.coef, q.mu, q.sd, phi, c)
+    x, y = r * jnp.cos(phi), r * jnp.sin(phi)
+    return jnp.stack([x, y, qd.height(q, x, y)])
+
+
+def _cos(phi, coef, mu, sd, prev, c):
+    x = point_at(qd.Quadric(coef, mu, sd), phi, c)
+    return obj_kernel.cos_angle(prev, jnp.zeros_like(x), x)
+
+
+def _scaled(q: qd.Quadric, c) -> qd.Quadric:
+    """``q`` seen in units of ``c`` step lengths: ``h'(x) = h(c x) / c`` (chord ``c`` becomes 1)."""
+    return qd.Quadric(q.coef / c, q.mu / c, q.sd / c)
+
+
+def _cos_slope(phi, coef, mu, sd, prev, c):
+    """The cosine at the origin between ``prev`` and the point at heading ``phi`` (chord ``c``), and its
+    derivative in ``phi`` (closed form, as :func:`kernels.solver.cos_and_slope`), both differentiable."""
+    q = qd.Quadric(coef, mu, sd)
+    x = point_at(q, phi, c)
+    cs, sn = jnp.cos(phi), jnp.sin(phi)
+    r = jnp.sqrt(x[0] ** 2 + x[1] ** 2)
+    fx, fy = qd.gradient(q, x[0], x[1])
+    h = x[2]
+    g_r = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
+    g_phi = 2.0 * h * r * (fy * cs - fx * sn)
+    dr = -g_phi / jnp.where(jnp.abs(g_r) > 1e-9, g_r, 1e-9)
+    dx = dr * cs - r * sn
+    dy = dr * sn + r * cs
+    dxyz = jnp.stack([dx, dy, fx * dx + fy * dy])
+    npv = jnp.sqrt(jnp.sum(prev * prev))
+    nx = jnp.sqrt(jnp.sum(x * x))
+    px = jnp.sum(prev * x)
+    return px / (npv * nx), jnp.sum(prev * dxyz) / (npv * nx) - px * jnp.sum(x * dxyz) / (npv * nx ** 3)
+
+
+def _conformal_residual(phi, straight, coef, mu, sd, prev, turn, c, hp, force=-1.0):
+    cosv, slope = _cos_slope(phi, coef, mu, sd, prev, c)
+    corner = cosv + jnp.cos(turn)  # cos - cos_target, cos_target = -cos(turn)
+    return jnp.where(straight > 0, slope, corner) * hp + (1.0 - hp) * phi
+
+
+def _polish(res, phi):
+    for _ in range(POLISH):
+        g, dg = jax.jvp(res, (phi,), (jnp.ones_like(phi),))
+        step = g / jnp.where(jnp.abs(dg) > 1e-9, dg, 1e-9)
+        phi = phi - jnp.clip(step, -0.05, 0.05)
+    return phi
+
+
+def _conformal_solve(coef, mu, sd, prev, turn, c, hp, force):
+    """The exact multisection of :func:`kernels.solver.solve_heading` at chord ``c`` (on the patch
+    scaled by ``1/c``), with which root it took, polished by Newton's method."""
+    q = _scaled(qd.Quadric(coef, mu, sd), c)
+    p = prev / c
+    cos_target = -jnp.cos(turn)
+    phi_s = solver.straightest_heading(q, p, turn)
+    c_min = solver.cos_at(q, p, phi_s)
+    left = turn >= 0
+    lo = jnp.where(left, jnp.maximum(phi_s, -solver.MAX_HEADING),
+                   jnp.maximum(phi_s - jnp.pi + 1e-3, -solver.MAX_HEADING))
+    hi = jnp.where(left, jnp.minimum(phi_s + jnp.pi - 1e-3, solver.MAX_HEADING),
+                   jnp.minimum(phi_s, solver.MAX_HEADING))
+    phi_root = solver._multisect(lambda a: solver.cos_at(q, p, a) - cos_target, lo, hi, jnp.zeros_like(turn))
+    straight = jnp.where(force >= 0, force, (cos_target <= c_min).astype(phi_s.dtype))
+    phi = jnp.where(straight > 0, phi_s, phi_root)
+    phi = _polish(lambda a: _conformal_residual(a, straight, coef, mu, sd, prev, turn, c, 1.0), phi)
+    return jnp.where(hp > 0, phi, 0.0), straight
+
+
+_conformal_heading = implicit_root(_conformal_residual, _conformal_solve, n_out=2)
+
+
+def _geodesic_frame(coef, mu, sd, prev, turn, hp):
+    q = qd.Quadric(coef, mu, sd)
+    z = jnp.zeros_like(turn)
+    fx0, fy0 = qd.gradient(q, z, z)
+    nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
+    nq = nq / jnp.linalg.norm(nq)
+    e1 = jnp.array([1.0, 0.0, 0.0], dtype=nq.dtype)
+    t1 = e1 - nq[0] * nq
+    t1 = t1 / jnp.linalg.norm(t1)
+    t2 = jnp.cross(nq, t1)
+    start = jnp.stack([jnp.cos(turn), -jnp.sin(turn), z])
+    incoming = hp * (-prev) + (1.0 - hp) * start
+    return t1, t2, jnp.arctan2(jnp.sum(incoming * t2), jnp.sum(incoming * t1)) + turn
+
+
+def _geodesic_residual(phi, coef, mu, sd, prev, turn, c, hp):
+    t1, t2, target = _geodesic_frame(coef, mu, sd, prev, turn, hp)
+    x = point_at(qd.Quadric(coef, mu, sd), phi, c)
+    return solver._wrap(jnp.arctan2(jnp.sum(x * t2), jnp.sum(x * t1)) - target)
+
+
+def _geodesic_solve(coef, mu, sd, prev, turn, c, hp):
+    q = _scaled(qd.Quadric(coef, mu, sd), c)
+    phi = solver.geodesic_heading(q, prev / c, turn, hp > 0)
+    return _polish(lambda a: _geodesic_residual(a, coef, mu, sd, prev, turn, c, hp), phi)
+
+
+_geodesic_heading = implicit_root(_geodesic_residual, _geodesic_solve)
+
+
+def solve_step(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", force=-1.0):
+    """Heading and point (step units, local frame) of one step at chord ``c``, differentiable.
+
+    Args:
+      q: the ROI's quadric patch (local frame, step units).
+      prev: ``(3,)`` the point one step back (local frame, step units).
+      turn: signed planar turn (rad) at the origin.
+      c: chord of the step in step units (``(0, 1]``).
+      has_previous: 1.0, or 0.0 at a path's first step (heading 0).
+      method: ``"conformal"`` (Eq. 4) or ``"geodesic"``; static.
+      force: conformal only: 1.0 takes the straightest heading, 0.0 the corner root, -1.0 (default)
+        whichever Eq. (4) asks for (a held discrete choice, see :func:`mapping_objective`'s ``frozen``).
+    Returns:
+      ``(phi, x (3,), straight)``; ``straight`` is 1.0 where the heading is the straightest one.
+    """
+    hp = jnp.asarray(has_previous, q.coef.dtype)
+    if method == "geodesic":
+        phi = _geodesic_heading(q.coef, q.mu, q.sd, prev, turn, c, hp)
+        straight = jnp.zeros_like(phi)
+    else:
+        phi, straight = _conformal_heading(q.coef, q.mu, q.sd, prev, turn, c, hp,
+                                           jnp.asarray(force, q.coef.dtype))
+    return phi, point_at(q, phi, c), straight
+
+
+# --------------------------------------------------------------------------------- the surface
+@jax.tree_util.register_pytree_node_class
+@dataclass(frozen=True, eq=False)
+class DiffSurface:
+    """A cloud prepared for :func:`mapping_objective` (a pytree: pass it through ``jit``/``vmap``).
+
+    ``grid`` is the planner's spatial hash (:class:`kernels.neighbors.Grid`, points in mm relative to
+    ``origin``); ``order[i]`` is the cloud row of grid row ``i`` (-1: padding); ``params`` holds
+    ``(max_step, roi_min, near)`` in mm. Surfaces whose arrays have the same shapes (see
+    :meth:`padded`) share one compiled walk. The cell structure is fixed at preparation:
+    :meth:`with_points` moves the points (differentiably) but keeps each in its cell.
+    """
+
+    grid: object
+    order: jax.Array
+    params: jax.Array
+    origin: jax.Array
+    up: jax.Array
+    cap: int
+    adaptive: bool
+
+    def tree_flatten(self):
+        return (self.grid, self.order, self.params, self.origin, self.up), (self.cap, self.adaptive)
+
+    @classmethod
+    def tree_unflatten(cls, aux, children):
+        return cls(*children, *aux)
+
+    @property
+    def max_step(self) -> float:
+        """Largest step (mm) the surface supports (host side)."""
+        return float(np.asarray(self.params[0]))
+
+    def with_points(self, points) -> "DiffSurface":
+        """The same surface with the cloud's points replaced by ``points`` (``(N, 3)`` mm, the cloud's
+        row order), differentiably: ``jax.grad`` of :func:`mapping_objective` through this gives
+        the gradient with respect to every cloud point."""
+        points = jnp.asarray(points)
+        rel = points - self.origin.astype(points.dtype)
+        safe = jnp.maximum(self.order, 0)
+        new = jnp.where((self.order >= 0)[:, None], rel[safe], jnp.asarray(1e9, points.dtype))
+        return dataclasses.replace(self, grid=self.grid._replace(points=new.astype(self.grid.points.dtype)))
+
+    def padded(self, n_points: int, n_cells: int, n_slots: int) -> "DiffSurface":
+        """The same surface with its arrays padded to these sizes (same results; lets several clouds
+        share one compiled walk)."""
+        g = self.grid
+        pn, pm = n_points - g.points.shape[0], n_cells - g.keys.shape[0]
+        if pn < 0 or pm < 0 or n_slots < g.slots.shape[0]:
+            raise JaxplanError("padded sizes must not be smaller than the surface's")
+        grid = g._replace(
+            points=jnp.concatenate([g.points, jnp.full((pn, 3), 1e9, g.points.dtype)]),
+            keys=jnp.concatenate([g.keys, jnp.full((pm,), 2**31 - 1, g.keys.dtype)]),
+            starts=jnp.concatenate([g.starts, jnp.zeros((pm,), g.starts.dtype)]),
+            counts=jnp.concatenate([g.counts, jnp.zeros((pm,), g.counts.dtype)]),
+            slots=jnp.arange(n_slots, dtype=g.slots.dtype))
+        return dataclasses.replace(self, grid=grid, order=jnp.concatenate([self.order, -jnp.ones(pn, jnp.int32)]))
+
+
+def same_shapes(surfaces: list) -> list:
+    """``surfaces`` (:class:`DiffSurface`, equal ``cap``) padded to common array shapes."""
+    if len({s.cap for s in surfaces}) > 1 or len({s.adaptive for s in surfaces}) > 1:
+        return list(surfaces)
+    n = max(s.grid.points.shape[0] for s in surfaces)
+    m = max(s.grid.keys.shape[0] for s in surfaces)
+    k = max(s.grid.slots.shape[0] for s in surfaces)
+    return [s.padded(n, m, k) for s in surfaces]
+
+
+def _float():
+    return jnp.zeros(()).dtype  # float64 under jax_enable_x64, else float32
+
+
+def prepare(cloud, max_stp: float, adaptive: bool = True) -> DiffSurface:
+    """Prepare ``cloud`` (a :class:`PointCloud` or :class:`jaxplan.planner.SurfaceIndex`) for steps up
+    to ``max_stp`` mm (cached on the cloud). ``adaptive``: the walk's fallback ROI and off-cloud
+    tolerance of :func:`jaxplan.planner.walk` (its default), else the paper's ROI only."""
+    if isinstance(cloud, DiffSurface):
+        return cloud
+    index = cloud if isinstance(cloud, SurfaceIndex) else None
+    cloud = index.cloud if index is not None else cloud
+    if not isinstance(cloud, PointCloud):
+        try:
+            cloud = PointCloud(np.asarray(cloud, dtype=np.float64))
+        except (TypeError, ValueError):
+            raise JaxplanError("cloud must be a PointCloud, a SurfaceIndex or an (N, 3) array of mm") from None
+    try:
+        max_stp = float(max_stp)
+    except (TypeError, ValueError):
+        raise JaxplanError(f"max_stp must be a number of mm, got {max_stp!r}") from None
+    if not (math.isfinite(max_stp) and max_stp > 0):
+        raise JaxplanError(f"max_stp must be a finite positive length in mm, got {max_stp!r}")
+    dtype = _float()
+    key = (max_stp, bool(adaptive), str(dtype))
+    cache = cloud.__dict__.setdefault("_diff_surfaces", {})
+    if key in cache:
+        return cache[key]
+    q = SurfaceQuery.of(cloud)
+    roi_min = roi_length(q.density) if adaptive else 0.0
+    index = as_index(index if index is not None else cloud, max_stp, roi_min)
+    if adaptive:
+        roi_min = min(roi_min, index.cell)
+    near = NEAR_SPACINGS * q.mean_spacing if adaptive else 0.0
+    # which cloud row each grid row holds (the index shuffles and sorts them)
+    from scipy.spatial import cKDTree
+
+    gp = np.asarray(index.grid.points, np.float64)
+    real = np.abs(gp[:, 0]) < 1e8
+    d, idx = cKDTree(cloud.points - index.origin).query(gp[real], k=1)
+    order = np.full(len(gp), -1, np.int64)
+    order[real] = idx
+    grid = index.grid._replace(points=jnp.asarray(index.grid.points, dtype))
+    surf = DiffSurface(grid, jnp.asarray(order, jnp.int32),
+                       jnp.asarray([index.max_step, roi_min, near], dtype), jnp.asarray(index.origin, dtype),
+                       jnp.asarray(index.up, dtype), int(index.cap), bool(adaptive))
+    cache[key] = surf
+    return surf
+
+
+def _project_start(grid, xy, up, dtype):
+    """The vertical projection of planar point ``xy`` (mm, grid frame) onto the surface, in JAX (the
+    :func:`jaxplan.planner.project_vertical` rule: a quadric through the ``K_SURFACE`` points nearest
+    in xy), differentiable in ``xy`` and the points. Returns ``(point, normal, xy distance to the
+    nearest point)``."""
+    pts = grid.points
+    d2 = jnp.sum((pts[:, :2] - xy) ** 2, axis=1)
+    neg, idx = jax.lax.top_k(-jax.lax.stop_gradient(d2), K_SURFACE)
+    nb = pts[idx]
+    query = jnp.concatenate([xy, jnp.zeros((1,), dtype)])
+    p, n, _ = surface_kernel.line_hit(nb, query, jnp.array([0.0, 0.0, 1.0], dtype), False, up)
+    return p, n, jnp.sqrt(-neg[0])
+
+
+# ------------------------------------------------------------------------------------ the walk
+def _legs(pattern, stp, slots: int, held_n=None, use=False):
+    """Per-slot ``(turn, fraction, active)`` of the walk, the step count, the planar start direction
+    and the steps per leg (``held_n``: an earlier call's, held fixed)."""
+    d = pattern[1:] - pattern[:-1]
+    length = jnp.sqrt(jnp.sum(d * d, axis=1))
+    u = d / length[:, None]
+    cross = u[:-1, 0] * u[1:, 1] - u[:-1, 1] * u[1:, 0]
+    dot = jnp.sum(u[:-1] * u[1:], axis=1)
+    turns = jnp.concatenate([jnp.zeros((1,), pattern.dtype), jnp.arctan2(cross, dot)])  # at each leg's start
+    x = length / stp
+    n = jnp.maximum(jnp.ceil(jax.lax.stop_gradient(x) - 1e-9), 1.0)  # steps per leg (held fixed)
+    if held_n is not None:
+        n = jnp.where(use, held_n.astype(n.dtype), n)
+    last = x - (n - 1.0)  # fraction of the final step, (0, 1]
+    ends = jnp.cumsum(n)
+    j = jnp.arange(slots, dtype=pattern.dtype)
+    k = jnp.minimum(jnp.searchsorted(ends, j, side="right"), len(length) - 1)
+    i = j - (ends[k] - n[k])
+    frac = jnp.where(i < n[k] - 1.0, 1.0, last[k])
+    active = j < ends[-1]
+    turn = jnp.where(i == 0, turns[k], 0.0)
+    return turn, jnp.where(active, frac, 1.0), active, ends[-1], u[0], n
+
+
+def _back_point(hist, s_hist, s):
+    """The point at step coordinate ``s`` on the polyline ``hist`` (``(H, 3)`` at coordinates
+    ``s_hist``, increasing), extrapolated along the first segment before its start."""
+    seg = jnp.clip(jnp.sum(s_hist[1:-1] <= s), 0, HISTORY - 2)
+    s0, s1 = s_hist[seg], s_hist[seg + 1]
+    t = (s - s0) / jnp.maximum(s1 - s0, 1e-12)
+    return hist[seg] + t * (hist[seg + 1] - hist[seg])
+
+
+def _gather_idx(grid, query, cap: int):
+    """:func:`kernels.neighbors.gather` returning the grid rows (``(K,)`` int, ``(K,)`` valid)."""
+    base = jnp.floor((query - grid.lo) / grid.cell).astype(jnp.int32)
+    cells = base[None, :] + neighbors._OFFSETS
+    inside = jnp.all((cells >= 0) & (cells < grid.dims[None, :]), axis=1)
+    key = cells[:, 0] + grid.dims[0] * (cells[:, 1] + grid.dims[1] * cells[:, 2])
+    pos = jnp.clip(jnp.searchsorted(grid.keys, key), 0, grid.keys.shape[0] - 1)
+    found = inside & (grid.keys[pos] == key)
+    start = grid.starts[pos]
+    count = jnp.where(found, jnp.minimum(grid.counts[pos], cap), 0)
+    end = jnp.cumsum(count)
+    slot = grid.slots
+    c = jnp.minimum(jnp.sum(slot[:, None] >= end[None, :], axis=1), 26)
+    valid = slot < end[-1]
+    return jnp.where(valid, start[c] + slot - (end[c] - count[c]), 0), valid
+
+
+def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive: bool, held):
+    """:func:`kernels.walk.roi_fit` (the same ROI levels and fallback) with the ROI's grid rows;
+    ``held = (use, idx, valid, mask, ok)``: where ``use``, an earlier choice of points is reused.
+    Returns ``(rot, local, valid, mask, ok, idx)``."""
+    e_in = walk_kernel._tangent(direction, normal)
+    d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(normal, e_in)
+    rot = qd.frame(normal, d)
+    local = lambda idx: walk_kernel.to_local(grid.points[idx], point, rot, stp)
+    idx, valid = _gather_idx(grid, point + walk_kernel.QUERY_AHEAD * stp * rot[0], cap)
+    loc = local(idx)
+    mask, ok = walk_kernel._levels(loc, jnp.sqrt(jnp.sum(loc * loc, axis=1)), valid, 1.0)
+    if adaptive:
+        unit = jnp.maximum(1.0, roi_min / stp)
+        ahead = jnp.maximum(walk_kernel.QUERY_AHEAD * stp, max(walk_kernel.GROWTH) * unit * stp - grid.cell)
+        idx2, valid2 = _gather_idx(grid, point + ahead * rot[0], cap)
+        loc2 = local(idx2)
+        wide, wide_ok = walk_kernel._levels(loc2, jnp.sqrt(jnp.sum(loc2 * loc2, axis=1)), valid2, unit)
+        idx, valid = jnp.where(ok, idx, idx2), jnp.where(ok, valid, valid2)
+        mask = jnp.where(ok, mask, wide)
+        ok = ok | wide_ok
+    use, h_idx, h_valid, h_mask, h_ok = held
+    idx, valid, mask, ok = (jnp.where(use, a, b) for a, b in ((h_idx, idx), (h_valid, valid), (h_mask, mask),
+                                                              (h_ok, ok)))
+    return rot, local(idx), valid, mask, ok, idx
+
+
+def _fit_safe(local, mask, ok):
+    """The ROI's quadric, refitted on a flat stand-in where the ROI is unusable, so that the
+    masked-out steps stay finite (a NaN there would poison the gradient through ``where``)."""
+    k = local.shape[0]
+    g = jnp.arange(k) % 4
+    h = (jnp.arange(k) // 4) % 4
+    flat = jnp.stack([0.2 + 0.25 * g, 0.25 * h - 0.4, jnp.zeros(k)], axis=1).astype(local.dtype)
+    use = ok & (jnp.sum(mask) >= walk_kernel.MIN_ROI)
+    loc = jnp.where(use, local, flat)
+    w = jnp.where(use, mask, jnp.arange(k) < 16)
+    return qd.fit(loc, w), use
+
+
+def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver: str, constraints, held):
+    dtype = surf.grid.points.dtype
+    # no constant folding of the cloud's arrays when a caller's jit closes over them (slow compiles)
+    surf, pattern = jax.lax.optimization_barrier((surf, pattern))
+    o = surf.origin.astype(dtype)
+    up = surf.up.astype(dtype)
+    pattern = jnp.asarray(pattern, dtype)
+    stp = jnp.asarray(stp, dtype)
+    use = held["use"]
+    turn, frac, active, total, u0, n_legs = _legs(pattern, stp, slots, held["n"], use)
+    start, n0, gap0 = _project_start(surf.grid, pattern[0] - o[:2], up, dtype)
+    d0 = jnp.concatenate([u0, jnp.zeros((1,), dtype)])
+    hist = start[None, :] + (jnp.arange(HISTORY, dtype=dtype) - (HISTORY - 1))[:, None] * stp * d0
+    s_hist = jnp.arange(HISTORY, dtype=dtype) - (HISTORY - 1)
+    roi_min, near = surf.params[1], surf.params[2]
+    per_step = (held["idx"], held["valid"], held["mask"], held["roi_ok"], held["straight"], held["ok"])
+
+    def body(carry, inp):
+        point, direction, normal, hist, s_hist, hp, alive = carry
+        t, c, act, (h_idx, h_valid, h_mask, h_rok, h_straight, h_ok) = inp
+        rot, local, valid, mask, roi_ok, idx = _roi(surf.grid, surf.cap, point, direction, normal, t, stp, roi_min,
+                                                    surf.adaptive, (use, h_idx, h_valid, h_mask, h_rok))
+        quad, usable = _fit_safe(local, mask, roi_ok)
+        s = s_hist[-1]
+        back = _back_point(hist, s_hist, s - 1.0)
+        prev_loc = walk_kernel.to_local(back, point, rot, stp)
+        if step_solver == "al":
+            from .kernels import al
+
+            x, _ = al.solve(quad, prev_loc, t, c, hp, method=method,
+                            constraints=al.to_local_constraints(constraints, point, rot, stp, up))
+            straight = jnp.zeros((), dtype)
+        else:
+            _, x, straight = solve_step(quad, prev_loc, t, c, hp, method, jnp.where(use, h_straight, -1.0))
+        n_loc = qd.normal(quad, x[0], x[1])
+        nearest = jnp.min(jnp.where(valid, jnp.sum((local - x) ** 2, axis=1), jnp.inf))
+        finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
+        near_ok = nearest <= jnp.maximum(0.25, (near / stp) ** 2)
+        ok = jnp.where(use, h_ok, roi_ok & usable & finite & near_ok)
+        world = lambda v: v[0] * rot[0] + v[1] * rot[1] + v[2] * rot[2]
+        xw = point + stp * world(x)
+        nw = world(n_loc)
+        chord = jnp.sqrt(jnp.sum((xw - point) ** 2))
+        e_d = jnp.abs(chord - c * stp) / stp  # = fraction * relative chord error
+        cos_t = -jnp.cos(t)
+        e_a = jnp.abs(obj_kernel.cos_angle(back, point, xw) - cos_t) / 2.0
+        adv = alive & ok & act
+        w = jnp.where(adv, c, 0.0)
+        new_hist = jnp.concatenate([hist[1:], xw[None]])
+        new_s = jnp.concatenate([s_hist[1:], (s + c)[None]])
+        back_new = _back_point(new_hist, new_s, s + c - 1.0)
+        new_dir = walk_kernel._tangent(xw - back_new, nw)
+        keep = lambda a, b: jnp.where(adv, a, b)
+        carry = (keep(xw, point), keep(new_dir, direction), keep(nw, normal), keep(new_hist, hist),
+                 keep(new_s, s_hist), jnp.where(adv, 1.0, hp), alive & (ok | ~act))
+        cause = jnp.where(~roi_ok, walk_kernel.NO_ROI, jnp.where(~(usable & finite), walk_kernel.FIT_FAILED,
+                          jnp.where(~near_ok, walk_kernel.OFF_CLOUD, walk_kernel.OK)))
+        failed = jnp.where(act & alive & ~ok, cause, walk_kernel.OK)
+        choice = (idx, valid, mask, roi_ok, straight, ok)
+        out = (keep(xw, point) + o, adv, w * e_d, w * e_a * hp, w * hp, w, failed, choice)
+        return carry, out
+
+    carry0 = (start, d0, n0, hist, s_hist, jnp.zeros((), dtype), jnp.ones((), bool))
+    _, (pts, valid, wd, wa, wa_w, w, failed, choice) = jax.lax.scan(body, carry0, (turn, frac, active, per_step))
+    jd = jnp.sum(wd) / jnp.maximum(jnp.sum(w), 1e-30)
+    ja = jnp.sum(wa) / jnp.maximum(jnp.sum(wa_w), 1e-30)
+    j = jd + ja
+    j = jnp.where(total <= slots, j, jnp.nan)  # more steps than slots: only reachable under tracing
+    choices = dict(zip(("idx", "valid", "mask", "roi_ok", "straight", "ok"), choice), n=n_legs)
+    return dict(J=j, J_d=jd, J_a=ja, points=jnp.concatenate([(start + o)[None], pts]),
+                valid=jnp.concatenate([jnp.ones((1,), bool), valid]), weights=w, n_steps=total,
+                n_failed=jnp.sum(failed > 0), cause=failed, start_gap=gap0, planar_length=jnp.sum(stp * w),
+                choices=choices)
+
+
+@partial(jax.jit, static_argnames=("slots", "method", "step_solver"))
+def _walk_jit(surf, pattern, stp, constraints, held, slots, method, step_solver):
+    return _walk(surf, pattern, stp, slots, method, step_solver, constraints, held)
+
+
+# ----------------------------------------------------------------------------- the objective
+def _concrete(x):
+    """``x`` as a numpy array when it is concrete (not traced), else None."""
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (TypeError, jax.errors.ConcretizationTypeError, jax.errors.TracerArrayConversionError):
+        return None
+
+
+def check_pattern(pattern) -> np.ndarray:
+    """A concrete pattern as ``(N, 2)`` float64 corners (mm), consecutive duplicates removed."""
+    try:
+        p = np.asarray(pattern, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise JaxplanError("pattern must be an (N, 2) array of planar corners in mm") from None
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise JaxplanError(f"pattern must have shape (N, 2), got {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise JaxplanError("pattern has NaN or infinite coordinates")
+    keep = np.r_[True, np.any(np.diff(p, axis=0) != 0, axis=1)]
+    p = p[keep]
+    if len(p) < 2:
+        raise JaxplanError("pattern needs at least 2 distinct corners")
+    return p
+
+
+def planar_length(pattern) -> float:
+    """Length (mm) of a concrete planar polyline."""
+    p = check_pattern(pattern)
+    return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
+
+
+def slots_for(pattern, min_stp: float) -> int:
+    """Step slots :func:`mapping_objective` needs for steps down to ``min_stp`` mm (bucketed)."""
+    p = check_pattern(pattern)
+    legs = np.linalg.norm(np.diff(p, axis=0), axis=1)
+    n = int(np.sum(np.maximum(np.ceil(legs / float(min_stp) - 1e-9), 1))) + 1
+    return int(math.ceil(n / SLOT_BUCKET) * SLOT_BUCKET)
+
+
+def _held(surf, pattern, slots: int, frozen):
+    """The ``held`` input of the walk: ``frozen`` (an earlier call's ``choices``) or nothing held."""
+    if frozen is not None:
+        return dict(frozen, use=jnp.asarray(True))
+    k = surf.grid.slots.shape[0]
+    legs = jnp.shape(pattern)[0] - 1
+    return dict(use=jnp.asarray(False), idx=jnp.zeros((slots, k), jnp.int32), valid=jnp.zeros((slots, k), bool),
+                mask=jnp.zeros((slots, k), bool), roi_ok=jnp.zeros(slots, bool), straight=-jnp.ones(slots),
+                ok=jnp.zeros(slots, bool), n=jnp.ones(legs))
+
+
+def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver: str = "exact",
+                      max_stp: float | None = None, min_stp: float | None = None, max_steps: int | None = None,
+                      adaptive: bool = True, keepout=None, max_slope_deg: float | None = None,
+                      frozen: dict | None = None, aux: bool = False):
+    """Eq. (4)'s path objective ``J = J_d + J_a`` of the conformal mapping of ``pattern``, a JAX scalar.
+
+    See the module doc for how the walk makes J continuous in ``stp`` and what is differentiated
+    how. Differentiable (``jax.grad``/``jax.jvp``), ``jax.vmap``-able and ``jax.jit``-able in ``stp``,
+    in ``pattern`` and in the cloud's points (pass ``prepare(cloud, max_stp).with_points(P)``).
+
+    Args:
+      cloud: a :class:`PointCloud`, a :class:`jaxplan.planner.SurfaceIndex` or a prepared
+        :class:`DiffSurface` (:func:`prepare`; a pytree, so it may be a ``jit`` argument).
+      pattern: ``(N, 2)`` planar polyline of corners in the cloud's xy plane, mm (may be traced;
+        consecutive corners must then be distinct).
+      stp: step length, mm (may be traced).
+      method: ``"conformal"`` (Eq. 4) or ``"geodesic"`` (the planar turn in the tangent plane).
+      solver: ``"exact"`` (the 48-heading multisection) or ``"al"`` (the augmented Lagrangian of
+        :mod:`kernels.al`, which also takes ``keepout`` and ``max_slope_deg``).
+      max_stp: largest ``stp`` the prepared surface must support, mm (default: ``stp``; needed when
+        ``stp`` is traced and ``cloud`` is not prepared).
+      min_stp: smallest ``stp`` (mm) the step slots must hold (default: ``stp``); or give
+        ``max_steps``. Under tracing, an ``stp`` below it gives NaN (it cannot raise).
+      adaptive: the walk's fallback ROI where the paper's holds too few points (as
+        :func:`jaxplan.planner.map_path`); False: the paper's ROI only.
+      keepout, max_slope_deg: constraints of the AL solver (see :func:`kernels.al.Constraints`).
+      frozen: the ``choices`` of an earlier call's details: evaluate with its discrete choices held
+        (each step's ROI points and level, its root branch, the steps per leg, which steps
+        failed), i.e. the smooth piece of J that ``jax.grad`` differentiates (finite differences
+        of it check the gradient exactly; same ``max_steps`` needed).
+      aux: also return a dict of details (``J_d``, ``J_a``, ``points`` (M+1, 3) mm, ``valid``,
+        ``weights``, ``n_steps`` (the continuous step count, L / stp), ``n_failed``, ``cause``,
+        ``choices``).
+    Returns:
+      ``J`` (a JAX scalar), or ``(J, details)`` with ``aux``.
+    """
+    if method not in METHODS:
+        raise JaxplanError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    if solver not in SOLVERS:
+        raise JaxplanError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    stp_c = _concrete(stp)
+    if stp_c is not None:
+        if stp_c.ndim != 0 or not (math.isfinite(float(stp_c)) and float(stp_c) > 0):
+            raise JaxplanError(f"stp must be a finite positive length in mm, got {stp!r}")
+        stp_c = float(stp_c)
+    pat_c = _concrete(pattern)
+    if pat_c is not None:
+        pattern = check_pattern(pat_c)
+        length = planar_length(pattern)
+        if stp_c is not None and stp_c > length:
+            raise JaxplanError(f"pattern is shorter ({length:.4g} mm) than one step (stp {stp_c:.4g} mm)")
+    if isinstance(cloud, DiffSurface):
+        surf = cloud
+    else:
+        if max_stp is None:
+            if stp_c is None:
+                raise JaxplanError("stp is traced: pass max_stp (mm), or a surface prepared with prepare()")
+            max_stp = stp_c
+        with jax.ensure_compile_time_eval():  # host work on the concrete cloud, also under jit
+            surf = prepare(cloud, max_stp, adaptive)
+    if stp_c is not None and _concrete(surf.params) is not None and stp_c > surf.max_step * (1 + 1e-6):
+        raise JaxplanError(f"stp {stp_c:.4g} mm exceeds the prepared surface's maximum {surf.max_step:.4g} mm")
+    if max_steps is None:
+        lo = min_stp if min_stp is not None else stp_c
+        if lo is None or pat_c is None:
+            raise JaxplanError("stp or pattern is traced: pass max_steps (or min_stp)")
+        max_steps = slots_for(pattern, lo)
+    constraints = None
+    if solver == "al":
+        from .kernels import al
+
+        constraints = al.make_constraints(keepout, max_slope_deg, surf.origin)
+        if pat_c is not None:
+            al.check_pattern_clear(constraints, pattern, surf.origin)
+    elif keepout is not None or max_slope_deg is not None:
+        raise JaxplanError("keepout and max_slope_deg need solver='al'")
+    held = _held(surf, pattern, int(max_steps), frozen)
+    out = _walk_jit(surf, pattern, stp, constraints, held, slots=int(max_steps), method=method, step_solver=solver)
+    return (out["J"], out) if aux else out["J"]
+
+
+__all__ = ["DiffSurface", "mapping_objective", "prepare", "implicit_root", "point_at", "solve_step",
+           "slots_for", "planar_length", "check_pattern"]
