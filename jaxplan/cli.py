@@ -36,6 +36,7 @@ SUBCOMMAND_MODULES = (
     "jaxplan.surface_cli",
     "jaxplan.wound_cli",
     "jaxplan.robot.cli",
+    "jaxplan.tune_cli",  # jaxplan tune (issue 14)
 )
 
 

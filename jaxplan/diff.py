@@ -57,7 +57,7 @@ from .kernels import quadric as qd
 from .kernels import solver
 from .kernels import surface as surface_kernel
 from .kernels import walk as walk_kernel
-from .surface_index import K_SURFACE, NEAR_SPACINGS, SurfaceIndex, SurfaceQuery, as_index, roi_length
+from .surface_index import K_SURFACE, NEAR_SPACINGS, SurfaceIndex, SurfaceQuery, roi_length
 
 #: Walking methods of :func:`mapping_objective`.
 METHODS = ("conformal", "geodesic")
@@ -337,8 +337,8 @@ def prepare(cloud, max_stp: float, adaptive: bool = True) -> DiffSurface:
     tolerance of :func:`jaxplan.planner.walk` (its default), else the paper's ROI only."""
     if isinstance(cloud, DiffSurface):
         return cloud
-    index = cloud if isinstance(cloud, SurfaceIndex) else None
-    cloud = index.cloud if index is not None else cloud
+    if isinstance(cloud, SurfaceIndex):
+        cloud = cloud.cloud
     if not isinstance(cloud, PointCloud):
         try:
             cloud = PointCloud(np.asarray(cloud, dtype=np.float64))
@@ -357,24 +357,47 @@ def prepare(cloud, max_stp: float, adaptive: bool = True) -> DiffSurface:
         return cache[key]
     q = SurfaceQuery.of(cloud)
     roi_min = roi_length(q.density) if adaptive else 0.0
-    index = as_index(index if index is not None else cloud, max_stp, roi_min)
+    cell = max(walk_kernel.CELL_PER_STEP * max_stp, roi_min)
     if adaptive:
-        roi_min = min(roi_min, index.cell)
+        roi_min = min(roi_min, cell)
     near = NEAR_SPACINGS * q.mean_spacing if adaptive else 0.0
-    # which cloud row each grid row holds (the index shuffles and sorts them)
-    from scipy.spatial import cKDTree
-
-    gp = np.asarray(index.grid.points, np.float64)
-    real = np.abs(gp[:, 0]) < 1e8
-    d, idx = cKDTree(cloud.points - index.origin).query(gp[real], k=1)
-    order = np.full(len(gp), -1, np.int64)
-    order[real] = idx
-    grid = index.grid._replace(points=jnp.asarray(index.grid.points, dtype))
-    surf = DiffSurface(grid, jnp.asarray(order, jnp.int32),
-                       jnp.asarray([index.max_step, roi_min, near], dtype), jnp.asarray(index.origin, dtype),
-                       jnp.asarray(index.up, dtype), int(index.cap), bool(adaptive))
+    origin = cloud.points.mean(axis=0)
+    grid, order = _build_grid(cloud.points - origin, cell, dtype)
+    surf = DiffSurface(grid, jnp.asarray(order, jnp.int32), jnp.asarray([cell / walk_kernel.CELL_PER_STEP, roi_min, near], dtype),
+                       jnp.asarray(origin, dtype), jnp.asarray(q.up, dtype), NO_CAP, bool(adaptive))
     cache[key] = surf
     return surf
+
+
+#: The per-cell cap of the gathers: none (every point of a cell is gathered; the planner's index
+#: subsamples cells of more than ``MAX_CAP`` points, which at long steps thins the ROIs).
+NO_CAP = 2**30
+
+
+def _build_grid(rel: np.ndarray, cell: float, dtype):
+    """The spatial hash of :class:`kernels.neighbors.Grid` (as :meth:`SurfaceIndex.build`) without a
+    per-cell cap; returns it and the cloud row of each grid row (-1: padding)."""
+    lo = rel.min(axis=0) - 1e-3 * cell
+    dims = np.floor((rel.max(axis=0) - lo) / cell).astype(np.int64) + 1
+    if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
+        raise JaxplanError(f"max_stp is too small for a cloud of extent {np.ptp(rel, axis=0).round(1).tolist()} mm")
+    ijk = np.minimum(np.floor((rel - lo) / cell).astype(np.int64), dims - 1)
+    key = ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2])
+    srt = np.argsort(key, kind="stable")
+    ukeys, starts, counts = np.unique(key[srt], return_index=True, return_counts=True)
+    cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
+    fullest = neighbors.block_capacity(cells, counts, int(counts.max()), dims)
+    slots = int(math.ceil(fullest / 64) * 64)
+    n_pad = int(math.ceil(len(rel) / 1024) * 1024) - len(rel)
+    m_pad = int(math.ceil(len(ukeys) / 256) * 256) - len(ukeys)
+    grid = neighbors.Grid(
+        points=jnp.asarray(np.concatenate([rel[srt], np.full((n_pad, 3), 1e9)]), dtype),
+        keys=jnp.asarray(np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]), jnp.int32),
+        starts=jnp.asarray(np.concatenate([starts, np.zeros(m_pad, np.int64)]), jnp.int32),
+        counts=jnp.asarray(np.concatenate([counts, np.zeros(m_pad, np.int64)]), jnp.int32),
+        lo=jnp.asarray(lo, dtype), cell=jnp.asarray(cell, dtype), dims=jnp.asarray(dims, jnp.int32),
+        slots=jnp.arange(slots, dtype=jnp.int32))
+    return grid, np.concatenate([srt, -np.ones(n_pad, np.int64)])
 
 
 def _project_start(grid, xy, up, dtype):
@@ -681,7 +704,11 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
         max_steps = slots_for(pattern, lo)
     constraints = None
     if solver == "al":
-        from .kernels import al
+        try:
+            from .kernels import al
+        except ImportError:
+            raise JaxplanError("solver 'al' (the augmented-Lagrangian step solver, kernels/al.py) is not "
+                               "available in this build; use solver='exact'") from None
 
         constraints = al.make_constraints(keepout, max_slope_deg, surf.origin)
         if pat_c is not None:

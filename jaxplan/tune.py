@@ -1,0 +1,187 @@
+"""The step size tuned by gradient: minimise ``F(stp) = J(stp) + W * L / stp`` with optax.
+
+``J`` is Eq. (4)'s path objective of the conformal mapping (:func:`jaxplan.diff.mapping_objective`,
+continuous in ``stp`` and differentiable), ``L`` the planar path length (mm), so ``L / stp`` is the
+number of steps, the paper's proxy for computing cost, and ``W`` its price in units of J. The
+minimisation runs an ``optax.adam`` optimizer on ``log stp`` (scale-free steps, positivity for free),
+projected onto the bounds after every update, and returns the best point it evaluated; every
+iteration is one value-and-gradient evaluation of F.
+
+Default ``W`` (:data:`DEFAULT_WEIGHT`): chosen so that on the paper's semi-ellipsoid (density 20
+points/mm², the default ``jaxplan map`` zigzag, 98.5 mm) ``dF/dstp = 0`` near Eq. (5)'s step
+(1.41 mm): ``W = J'(stp_5) stp_5^2 / L`` with the measured ``J'``. Units: mm.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import diff
+from .config import _Config, _opt
+from .errors import JaxplanError
+from .planner import SurfaceQuery, auto_stp
+
+#: Price of one step in units of J (see the module doc).
+DEFAULT_WEIGHT = 5e-5
+
+
+@dataclass(frozen=True)
+class TuneConfig(_Config):
+    """Settings of ``jaxplan tune`` / :func:`tune_stp` (lengths in mm)."""
+
+    weight: float = _opt(DEFAULT_WEIGHT, "", "price W of one step in units of J: F = J + W * L / stp", cli=True)
+    solver: str = _opt("exact", "", "step solver: exact (multisection) or al (augmented Lagrangian)", cli=True,
+                       choices=diff.SOLVERS)
+    method: str = _opt("conformal", "", "walking method", cli=True, choices=diff.METHODS)
+    min_stp: float | None = _opt(None, "mm", "lower bound of stp (default half Eq. 5's)", cli=True)
+    max_stp: float | None = _opt(None, "mm", "upper bound of stp (default twice Eq. 5's)", cli=True)
+    iterations: int = _opt(30, "", "objective+gradient evaluations at most", cli=True)
+    learning_rate: float = _opt(0.2, "", "Adam's first step on log stp (decays tenfold over the run)", cli=True)
+    sweep: int = _opt(0, "", "also evaluate F at N log-spaced stp in the bounds (one vmapped sweep)", cli=True)
+
+
+@dataclass(frozen=True)
+class TuneResult:
+    """Result of :func:`tune_stp` (lengths in mm)."""
+
+    stp: float
+    objective: float
+    J: float
+    n_steps: float
+    iterations: int
+    weight: float
+    planar_length: float
+    bounds: tuple
+    eq5_stp: float
+    history: list = field(default_factory=list)  # [{stp, objective, J}] of every evaluation
+    sweep: list = field(default_factory=list)  # [{stp, objective, J}] of the sweep
+
+    def as_dict(self) -> dict:
+        return {"stp": self.stp, "objective": self.objective, "J": self.J, "n_steps": self.n_steps,
+                "iterations": self.iterations, "weight": self.weight, "planar_length_mm": self.planar_length,
+                "bounds_mm": list(self.bounds), "eq5_stp": self.eq5_stp, "history": self.history,
+                "sweep": self.sweep}
+
+
+def _check(cloud, pattern, cfg: TuneConfig):
+    if not (isinstance(cfg.weight, (int, float)) and math.isfinite(cfg.weight) and cfg.weight > 0):
+        raise JaxplanError(f"weight must be a finite positive number, got {cfg.weight!r}")
+    if not (isinstance(cfg.iterations, int) and 1 <= cfg.iterations <= 10_000):
+        raise JaxplanError(f"iterations must be an integer in 1..10000, got {cfg.iterations!r}")
+    if not (isinstance(cfg.sweep, int) and 0 <= cfg.sweep <= 10_000):
+        raise JaxplanError(f"sweep must be an integer in 0..10000, got {cfg.sweep!r}")
+    if not (math.isfinite(cfg.learning_rate) and cfg.learning_rate > 0):
+        raise JaxplanError(f"learning_rate must be positive, got {cfg.learning_rate!r}")
+    eq5 = auto_stp(SurfaceQuery.of(cloud).density)
+    lo = 0.5 * eq5 if cfg.min_stp is None else cfg.min_stp
+    hi = 2.0 * eq5 if cfg.max_stp is None else cfg.max_stp
+    for name, v in (("min_stp", lo), ("max_stp", hi)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise JaxplanError(f"{name} must be a finite positive length in mm, got {v!r}")
+    if lo >= hi:
+        raise JaxplanError(f"min_stp {lo:g} mm must be below max_stp {hi:g} mm")
+    length = diff.planar_length(pattern)
+    if length < hi:
+        raise JaxplanError(f"pattern is shorter ({length:.4g} mm) than one step at max_stp {hi:.4g} mm")
+    return float(lo), float(hi), eq5, length
+
+
+def tune_stp(cloud, pattern, config: TuneConfig | None = None, **changes) -> TuneResult:
+    """The ``stp`` (mm) minimising ``F = J + W L / stp`` on ``cloud`` for ``pattern`` (see the module doc).
+
+    Args:
+      cloud: a :class:`jaxplan.PointCloud`.
+      pattern: ``(N, 2)`` planar polyline of corners, mm.
+      config: a :class:`TuneConfig` (``changes`` override its fields).
+    Returns:
+      :class:`TuneResult`. Raises :class:`JaxplanError` for a non-positive weight or bound, a
+      pattern shorter than one step, or a walk that leaves the cloud.
+    """
+    import optax
+
+    cfg = (config or TuneConfig()).replace(**changes) if changes or config is None else config
+    pattern = diff.check_pattern(pattern)
+    lo, hi, eq5, length = _check(cloud, pattern, cfg)
+    surf = diff.prepare(cloud, hi)
+    slots = diff.slots_for(pattern, lo)
+    w = float(cfg.weight)
+    uv = jnp.asarray(pattern, surf.grid.points.dtype)
+
+    def objective(log_s):
+        s = jnp.exp(log_s)
+        j, d = diff.mapping_objective(surf, uv, s, max_steps=slots, method=cfg.method, solver=cfg.solver, aux=True)
+        return j + w * length / s, (j, d["n_failed"], d["n_steps"])
+
+    vg = jax.jit(jax.value_and_grad(objective, has_aux=True))
+    opt = optax.adam(optax.exponential_decay(cfg.learning_rate, cfg.iterations, 0.1))
+    x = jnp.asarray(math.log(min(max(eq5, lo), hi)), uv.dtype)
+    state = opt.init(x)
+    history, best = [], None
+    for it in range(cfg.iterations):
+        (f, (j, failed, n)), g = vg(x)
+        s = float(jnp.exp(x))
+        if int(failed):
+            raise JaxplanError(f"the walk leaves the cloud at stp {s:.4g} mm: keep the pattern on the cloud")
+        if not (math.isfinite(float(f)) and math.isfinite(float(g))):
+            raise JaxplanError(f"objective is not finite at stp {s:.4g} mm")
+        history.append({"stp": s, "objective": float(f), "J": float(j)})
+        if best is None or float(f) < best[1]:
+            best = (s, float(f), float(j), float(n), it + 1)
+        upd, state = opt.update(g, state, x)
+        x = jnp.clip(optax.apply_updates(x, upd), math.log(lo), math.log(hi))
+    sweep = []
+    if cfg.sweep:
+        sweep = sweep_objective(cloud, pattern, np.geomspace(lo, hi, cfg.sweep), w, method=cfg.method,
+                                solver=cfg.solver, max_stp=hi)
+    s, f, j, n, _ = best
+    return TuneResult(stp=s, objective=f, J=j, n_steps=n, iterations=len(history), weight=w, planar_length=length,
+                      bounds=(lo, hi), eq5_stp=eq5, history=history, sweep=sweep)
+
+
+def sweep_objective(cloud, pattern, stps, weight: float, method: str = "conformal", solver: str = "exact",
+                    max_stp: float | None = None) -> list:
+    """``[{stp, objective, J}]`` of ``F = J + W L / stp`` at every ``stp`` (mm), one vmapped evaluation."""
+    pattern = diff.check_pattern(pattern)
+    stps = np.asarray(stps, np.float64)
+    length = diff.planar_length(pattern)
+    surf = diff.prepare(cloud, float(max_stp or stps.max()))
+    slots = diff.slots_for(pattern, float(stps.min()))
+    uv = jnp.asarray(pattern, surf.grid.points.dtype)
+    js = jax.jit(jax.vmap(lambda s: diff.mapping_objective(surf, uv, s, max_steps=slots, method=method,
+                                                           solver=solver)))(jnp.asarray(stps, uv.dtype))
+    js = np.asarray(js, np.float64)
+    return [{"stp": float(s), "objective": float(j + weight * length / s), "J": float(j)} for s, j in zip(stps, js)]
+
+
+def plot_tune(path, result: TuneResult, title: str = "") -> None:
+    """F, J and the step term ``W L / stp`` against stp (from the sweep), with the tuned point and Eq. 5's."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = sorted(result.sweep or result.history, key=lambda r: r["stp"])
+    s = np.array([r["stp"] for r in pts])
+    f = np.array([r["objective"] for r in pts])
+    j = np.array([r["J"] for r in pts])
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.plot(s, f, "-", color="k", label="F = J + W L / stp")
+    ax.plot(s, j, "--", color="tab:blue", label="J (Eq. 4)")
+    ax.plot(s, result.weight * result.planar_length / s, ":", color="tab:orange", label="W L / stp (steps)")
+    ax.plot([result.stp], [result.objective], "o", color="tab:red", label=f"tuned {result.stp:.3g} mm")
+    ax.axvline(result.eq5_stp, color="tab:green", lw=1, label=f"Eq. 5 {result.eq5_stp:.3g} mm")
+    ax.set_xlabel("stp (mm)")
+    ax.set_ylabel("objective")
+    ax.set_title(title or "step size tuned by gradient")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+__all__ = ["DEFAULT_WEIGHT", "TuneConfig", "TuneResult", "tune_stp", "sweep_objective", "plot_tune"]
