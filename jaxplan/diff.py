@@ -533,8 +533,10 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
         if step_solver == "al":
             from .kernels import al
 
-            x, _ = al.solve(quad, prev_loc, t, c, hp, method=method,
-                            constraints=al.to_local_constraints(constraints, point, rot, stp, up))
+            x_al, _ = al.solve(quad, prev_loc, t, c, hp, method=method,
+                               constraints=al.to_local_constraints(constraints, point, rot, stp, up))
+            # the AL's heading is held under differentiation (its iterations are not differentiated)
+            x = point_at(quad, jax.lax.stop_gradient(jnp.arctan2(x_al[1], x_al[0])), c)
             straight = jnp.zeros((), dtype)
         else:
             _, x, straight = solve_step(quad, prev_loc, t, c, hp, method, jnp.where(use, h_straight, -1.0))
@@ -703,6 +705,8 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
             raise JaxplanError("stp or pattern is traced: pass max_steps (or min_stp)")
         max_steps = slots_for(pattern, lo)
     constraints = None
+    if solver == "al" and method != "conformal":
+        raise JaxplanError("solver 'al' solves the conformal step (method='conformal')")
     if solver == "al":
         try:
             from .kernels import al

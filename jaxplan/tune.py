@@ -91,13 +91,38 @@ def _check(cloud, pattern, cfg: TuneConfig):
     return float(lo), float(hi), eq5, length
 
 
-def tune_stp(cloud, pattern, config: TuneConfig | None = None, **changes) -> TuneResult:
+from functools import partial
+
+
+@partial(jax.jit, static_argnames=("slots", "method", "solver"))
+def _value_and_grad(surf, uv, log_s, weight, length, slots: int, method: str, solver: str):
+    """``(F, (J, n_failed, n_steps)), dF/dlog stp`` (compiled once per surface shape)."""
+
+    def objective(x):
+        s = jnp.exp(x)
+        j, d = diff.mapping_objective(surf, uv, s, max_steps=slots, method=method, solver=solver, aux=True)
+        return j + weight * length / s, (j, d["n_failed"], d["n_steps"])
+
+    return jax.value_and_grad(objective, has_aux=True)(log_s)
+
+
+@partial(jax.jit, static_argnames=("slots", "method", "solver"))
+def _values(surf, uv, stps, slots: int, method: str, solver: str):
+    return jax.vmap(lambda s: diff.mapping_objective(surf, uv, s, max_steps=slots, method=method,
+                                                     solver=solver))(stps)
+
+
+def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max_steps: int | None = None,
+             **changes) -> TuneResult:
     """The ``stp`` (mm) minimising ``F = J + W L / stp`` on ``cloud`` for ``pattern`` (see the module doc).
 
     Args:
       cloud: a :class:`jaxplan.PointCloud`.
       pattern: ``(N, 2)`` planar polyline of corners, mm.
       config: a :class:`TuneConfig` (``changes`` override its fields).
+      surface: optionally ``cloud`` already prepared (:func:`jaxplan.diff.prepare` for steps up to the
+        upper bound; surfaces of equal shapes share compiled code, :func:`jaxplan.diff.same_shapes`).
+      max_steps: step slots of the walk (default: enough for the lower bound).
     Returns:
       :class:`TuneResult`. Raises :class:`JaxplanError` for a non-positive weight or bound, a
       pattern shorter than one step, or a walk that leaves the cloud.
@@ -107,17 +132,17 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, **changes) -> Tun
     cfg = (config or TuneConfig()).replace(**changes) if changes or config is None else config
     pattern = diff.check_pattern(pattern)
     lo, hi, eq5, length = _check(cloud, pattern, cfg)
-    surf = diff.prepare(cloud, hi)
-    slots = diff.slots_for(pattern, lo)
+    if cfg.solver != "exact":
+        diff.mapping_objective(cloud, pattern, hi, solver=cfg.solver)  # says what is missing
+    surf = surface if surface is not None else diff.prepare(cloud, hi)
+    if surf.max_step < hi * (1 - 1e-6):
+        raise JaxplanError(f"the prepared surface supports steps up to {surf.max_step:.4g} mm, below max_stp {hi:.4g}")
+    slots = int(max_steps) if max_steps else diff.slots_for(pattern, lo)
+    if slots < diff.slots_for(pattern, lo) - diff.SLOT_BUCKET:
+        raise JaxplanError(f"max_steps {slots} is too few for min_stp {lo:.4g} mm")
     w = float(cfg.weight)
     uv = jnp.asarray(pattern, surf.grid.points.dtype)
-
-    def objective(log_s):
-        s = jnp.exp(log_s)
-        j, d = diff.mapping_objective(surf, uv, s, max_steps=slots, method=cfg.method, solver=cfg.solver, aux=True)
-        return j + w * length / s, (j, d["n_failed"], d["n_steps"])
-
-    vg = jax.jit(jax.value_and_grad(objective, has_aux=True))
+    vg = lambda x: _value_and_grad(surf, uv, x, w, length, slots=slots, method=cfg.method, solver=cfg.solver)
     opt = optax.adam(optax.exponential_decay(cfg.learning_rate, cfg.iterations, 0.1))
     x = jnp.asarray(math.log(min(max(eq5, lo), hi)), uv.dtype)
     state = opt.init(x)
@@ -136,25 +161,27 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, **changes) -> Tun
         x = jnp.clip(optax.apply_updates(x, upd), math.log(lo), math.log(hi))
     sweep = []
     if cfg.sweep:
-        sweep = sweep_objective(cloud, pattern, np.geomspace(lo, hi, cfg.sweep), w, method=cfg.method,
-                                solver=cfg.solver, max_stp=hi)
+        sweep = sweep_objective(surf, pattern, np.geomspace(lo, hi, cfg.sweep), w, method=cfg.method,
+                                solver=cfg.solver, max_steps=slots)
     s, f, j, n, _ = best
     return TuneResult(stp=s, objective=f, J=j, n_steps=n, iterations=len(history), weight=w, planar_length=length,
                       bounds=(lo, hi), eq5_stp=eq5, history=history, sweep=sweep)
 
 
 def sweep_objective(cloud, pattern, stps, weight: float, method: str = "conformal", solver: str = "exact",
-                    max_stp: float | None = None) -> list:
-    """``[{stp, objective, J}]`` of ``F = J + W L / stp`` at every ``stp`` (mm), one vmapped evaluation."""
+                    max_steps: int | None = None) -> list:
+    """``[{stp, objective, J}]`` of ``F = J + W L / stp`` at every ``stp`` (mm), one vmapped evaluation
+    (``cloud``: a cloud, or a :class:`jaxplan.diff.DiffSurface` supporting the largest ``stp``)."""
     pattern = diff.check_pattern(pattern)
     stps = np.asarray(stps, np.float64)
+    if stps.ndim != 1 or len(stps) == 0 or not np.all(np.isfinite(stps) & (stps > 0)):
+        raise JaxplanError("sweep stp values must be finite positive lengths in mm")
     length = diff.planar_length(pattern)
-    surf = diff.prepare(cloud, float(max_stp or stps.max()))
-    slots = diff.slots_for(pattern, float(stps.min()))
+    surf = diff.prepare(cloud, float(stps.max()))
+    slots = int(max_steps) if max_steps else diff.slots_for(pattern, float(stps.min()))
     uv = jnp.asarray(pattern, surf.grid.points.dtype)
-    js = jax.jit(jax.vmap(lambda s: diff.mapping_objective(surf, uv, s, max_steps=slots, method=method,
-                                                           solver=solver)))(jnp.asarray(stps, uv.dtype))
-    js = np.asarray(js, np.float64)
+    js = np.asarray(_values(surf, uv, jnp.asarray(stps, uv.dtype), slots=slots, method=method, solver=solver),
+                    np.float64)
     return [{"stp": float(s), "objective": float(j + weight * length / s), "J": float(j)} for s, j in zip(stps, js)]
 
 

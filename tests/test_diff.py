@@ -69,7 +69,7 @@ def test_gradient_matches_central_differences(setup, name):
 def test_gradient_in_the_pattern_offset(setup):
     clouds, surfs, autos, vg = setup
     name = "semi-ellipsoid"
-    uv = jnp.asarray(PATTERN, jnp.float32)
+    uv = jnp.asarray(PATTERN + np.array([2.5, 1.5]), jnp.float32)  # off the axes: J varies with the offset
     s = 0.93 * autos[name]
     (j, d), (g_uv, _) = vg(surfs[name], uv, s, None)
     g = np.asarray(g_uv).sum(axis=0)  # d J / d (offset of every corner)

@@ -1,0 +1,254 @@
+"""The augmented-Lagrangian step solver: Eq. (4)'s step problem with general constraints, pure JAX.
+
+One step, in the ROI's local frame and step units (the quadric ``z = f(x, y)``, the current
+waypoint at the origin), over the in-plane unknowns ``u = (x, y)`` of the candidate
+``X(u) = (x, y, f(x, y))``:
+
+    minimise    (cos(angle at the origin between prev and X) - cos_target)^2   (conformal)
+    subject to  (|X|^2 - c^2) / c^2 = 0                                       (chord, equality)
+                g_i(X) <= 0                                                    (inequalities)
+
+The inequalities the 1-D reduction of :mod:`kernels.solver` cannot express:
+
+* **keep-out**: ``r_k - |X - K_k| <= 0`` for keep-out points ``K_k`` (a drain, a suture, a sensor;
+  a polyline is given as points along it) with clearances ``r_k``;
+* **maximum slope**: ``cos(max_slope) - n(X) . up <= 0``: the quadric's normal at ``X`` within
+  ``max_slope`` of the nozzle axis ``up``.
+
+Augmented Lagrangian (Powell-Hestenes-Rockafellar): ``L = f + lam e + mu/2 e^2 + 1/(2 mu) sum(
+max(0, nu_i + mu g_i)^2 - nu_i^2)``; each outer round minimises ``L`` by a projected-gradient loop
+driven by an ``optax`` optimizer (Adam; after every update the candidate is projected onto the
+chord, keeping its heading, so the equality holds throughout and ``e`` stays ~0), then updates
+``lam += mu e``, ``nu = max(0, nu + mu g)`` and grows ``mu``. Everything is shape-static,
+``jit``-compiled and ``vmap``-ped over :data:`SEEDS` initial headings; the seed that ends feasible
+with the smallest objective (ties: nearest the planar heading 0) wins, and its heading is finally
+projected onto the chord exactly (Newton on the radius, as :func:`kernels.solver.point_at`).
+
+Units: step units in the solve; constraints are given in mm and converted by
+:func:`to_local_constraints`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from . import quadric as qd
+
+#: Initial headings (radians, either side of the planar heading 0), solved together with vmap.
+SEEDS = 8
+SEED_SPAN = 0.6
+#: Outer (multiplier) rounds and inner (optax) iterations per round.
+OUTER = 6
+INNER = 60
+#: Adam's step on the unknowns (step units, times the chord): it decays by DECAY within a round
+#: and starts each round ROUND_DECAY times lower (the last steps are ~1e-7: float32 precision).
+LEARNING_RATE = 0.05
+DECAY = 0.05
+ROUND_DECAY = 0.25
+#: Penalty growth per outer round, and its start.
+MU0, MU_GROWTH = 10.0, 4.0
+#: A constraint counts as met within this (step units).
+FEASIBLE = 1e-3
+#: Keep-out points at most (padded).
+MAX_KEEPOUT = 256
+
+
+class Constraints(NamedTuple):
+    """Inequality constraints of the AL step (a pytree; mm, world frame relative to the grid origin).
+
+    ``points (P, 3)``, ``radius (P,)`` (0 = padding: no constraint), ``cos_slope`` (cosine of the
+    largest allowed angle between the surface normal and the nozzle axis; -2 = no slope limit).
+    """
+
+    points: jax.Array
+    radius: jax.Array
+    cos_slope: jax.Array
+
+
+def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0)) -> Constraints:
+    """Constraints from user input (host side, checked).
+
+    Args:
+      keepout: ``None``, or a list of ``(points, r)``: ``points`` an ``(M, 3)`` (or ``(M, 2)``: xy,
+        compared in the plane of the cloud seen from above is not supported; give 3-D points on the
+        surface) array of mm, a single point or a polyline (densified to points ``r / 4`` apart),
+        ``r`` the clearance in mm (> 0).
+      max_slope_deg: largest surface slope (degrees from the nozzle axis +z) the path may cross.
+    """
+    from jaxplan.errors import JaxplanError
+
+    o = np.asarray(origin, np.float64)
+    pts, rad = [], []
+    for item in keepout or []:
+        try:
+            p, r = item
+            p = np.asarray(p, np.float64).reshape(-1, 3)
+            r = float(r)
+        except (TypeError, ValueError):
+            raise JaxplanError("keepout must be a list of (points (M, 3) mm, clearance mm)") from None
+        if not (np.all(np.isfinite(p)) and math.isfinite(r) and r > 0 and len(p)):
+            raise JaxplanError("keep-out points must be finite and their clearance a positive length in mm")
+        dense = [p[0]]
+        for a, b in zip(p[:-1], p[1:]):
+            n = max(1, int(math.ceil(np.linalg.norm(b - a) / (0.25 * r))))
+            dense.extend(a + (b - a) * (np.arange(1, n + 1)[:, None] / n))
+        dense = np.asarray(dense)
+        pts.append(dense - o)
+        rad.append(np.full(len(dense), r))
+    pts = np.concatenate(pts) if pts else np.zeros((0, 3))
+    rad = np.concatenate(rad) if rad else np.zeros(0)
+    if len(pts) > MAX_KEEPOUT:
+        raise JaxplanError(f"keep-out regions need {len(pts)} points; at most {MAX_KEEPOUT}")
+    pad = MAX_KEEPOUT - len(pts)
+    pts = np.concatenate([pts, np.zeros((pad, 3))])
+    rad = np.concatenate([rad, np.zeros(pad)])
+    cs = -2.0
+    if max_slope_deg is not None:
+        try:
+            m = float(max_slope_deg)
+        except (TypeError, ValueError):
+            raise JaxplanError(f"max slope must be a number of degrees, got {max_slope_deg!r}") from None
+        if not (0 < m <= 90):
+            raise JaxplanError(f"max slope must be in (0, 90] degrees, got {max_slope_deg!r}")
+        cs = math.cos(math.radians(m))
+    return Constraints(jnp.asarray(pts, jnp.float32), jnp.asarray(rad, jnp.float32), jnp.asarray(cs, jnp.float32))
+
+
+def check_pattern_clear(constraints: Constraints, pattern, origin) -> None:
+    """Refuse keep-out regions that cover every corner of the pattern (in xy): no path exists."""
+    from jaxplan.errors import JaxplanError
+
+    pts = np.asarray(constraints.points, np.float64) + np.asarray(origin)
+    rad = np.asarray(constraints.radius, np.float64)
+    live = rad > 0
+    if not live.any():
+        return
+    p = np.asarray(pattern, np.float64)
+    seg = np.linspace(0.0, 1.0, 9)[:-1]
+    samples = np.concatenate([p[:-1] + (p[1:] - p[:-1]) * t for t in seg] + [p[-1:]])
+    d = np.linalg.norm(samples[:, None, :] - pts[None, live, :2], axis=2)
+    blocked = np.any(d < rad[None, live], axis=1)
+    if blocked.all():
+        raise JaxplanError("the keep-out regions cover the whole pattern: no path keeps its clearance")
+
+
+def to_local_constraints(c: Constraints | None, point, rot, stp, up):
+    """``c`` in the local frame of a step (step units): ``(points (P, 3), radius (P,), cos_slope, up (3,))``."""
+    if c is None:
+        return None
+    d = (c.points.astype(point.dtype) - point) / stp
+    loc = d[:, 0:1] * rot[:, 0] + d[:, 1:2] * rot[:, 1] + d[:, 2:3] * rot[:, 2]
+    up_loc = rot @ up
+    return loc, c.radius.astype(point.dtype) / stp, c.cos_slope.astype(point.dtype), up_loc
+
+
+def _point(q, u):
+    return jnp.stack([u[0], u[1], qd.height(q, u[0], u[1])])
+
+
+def _objective(q, u, prev, cos_t, hp):
+    x = _point(q, u)
+    cosv = jnp.sum(prev * x) / jnp.maximum(jnp.linalg.norm(prev) * jnp.linalg.norm(x), 1e-30)
+    first = (u[1] / jnp.maximum(jnp.abs(u[0]), 1e-6)) ** 2  # first step: straight along e1
+    return jnp.where(hp > 0, (cosv - cos_t) ** 2, first)
+
+
+def _constraints(q, u, c, cons):
+    x = _point(q, u)
+    eq = (jnp.sum(x * x) - c * c) / (c * c)
+    if cons is None:
+        return eq, jnp.zeros((1,), u.dtype) - 1.0
+    kp, kr, cs, up = cons
+    dist = jnp.sqrt(jnp.sum((x - kp) ** 2, axis=1) + 1e-12)
+    keep = jnp.where(kr > 0, kr - dist, -1.0)
+    n = qd.normal(q, x[0], x[1])
+    slope = cs - jnp.sum(n * up)
+    return eq, jnp.concatenate([keep, slope[None]])
+
+
+def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", constraints=None):
+    """The AL solution of one step (see the module doc).
+
+    Args:
+      q: the ROI's quadric (local frame, step units); prev: ``(3,)`` the point one step back;
+      turn: planar turn (rad); c: chord (step units); has_previous: 1.0 or 0.0 (first step);
+      method: only ``"conformal"`` is solved by the AL (static);
+      constraints: ``None`` or :func:`to_local_constraints`'s tuple.
+    Returns:
+      ``(x (3,), info)``: the point (step units) and ``{"feasible", "objective", "violation"}``.
+    """
+    hp = jnp.asarray(has_previous, q.coef.dtype)
+    cos_t = -jnp.cos(turn)
+    opt = optax.adam(1.0)  # unit step, scaled per round below (the schedule restarts each round)
+    n_g = 1 if constraints is None else constraints[0].shape[0] + 1
+
+    def lagrangian(u, lam, nu, mu):
+        eq, g = _constraints(q, u, c, constraints)
+        f = _objective(q, u, prev, cos_t, hp)
+        return (f + lam * eq + 0.5 * mu * eq * eq
+                + jnp.sum(jnp.maximum(0.0, nu + mu * g) ** 2 - nu * nu) / (2.0 * mu))
+
+    grad = jax.grad(lagrangian)
+
+    def inner(u, lam, nu, mu, lr0):
+        state = opt.init(u)
+        decay = DECAY ** (1.0 / INNER)
+
+        def it(carry, _):
+            u, state, lr = carry
+            upd, state = opt.update(grad(u, lam, nu, mu), state, u)
+            u = optax.apply_updates(u, jax.tree_util.tree_map(lambda v: lr * v, upd))
+            u = _on_chord(q, jnp.arctan2(u[1], u[0]), c)[:2]  # the projection onto the chord
+            return (u, state, lr * decay), None
+
+        (u, _, _), _ = jax.lax.scan(it, (u, state, lr0), None, length=INNER)
+        return u
+
+    def one(phi0):
+        u = c * jnp.stack([jnp.cos(phi0), jnp.sin(phi0)])
+
+        def outer(carry, _):
+            u, lam, nu, mu, lr = carry
+            u = inner(u, lam, nu, mu, lr)
+            eq, g = _constraints(q, u, c, constraints)
+            return (u, lam + mu * eq, jnp.maximum(0.0, nu + mu * g), mu * MU_GROWTH, lr * ROUND_DECAY), None
+
+        init = (u, jnp.zeros((), u.dtype), jnp.zeros((n_g,), u.dtype), jnp.asarray(MU0, u.dtype),
+                jnp.asarray(LEARNING_RATE, u.dtype) * c)
+        (u, _, _, _, _), _ = jax.lax.scan(outer, init, None, length=OUTER)
+        # the projection onto the chord: the heading kept, the radius exact
+        phi = jnp.arctan2(u[1], u[0])
+        x = _on_chord(q, phi, c)
+        ux = x[:2]
+        eq, g = _constraints(q, ux, c, constraints)
+        return x, _objective(q, ux, prev, cos_t, hp), jnp.max(g), phi
+
+    seeds = SEED_SPAN * jnp.linspace(-1.0, 1.0, SEEDS).astype(q.coef.dtype)
+    xs, fs, gs, phis = jax.vmap(one)(seeds)
+    feasible = gs <= FEASIBLE
+    rank = jnp.where(feasible, fs + 1e-9 * jnp.abs(phis), jnp.inf)
+    rank = jnp.where(jnp.any(feasible), rank, gs)  # none feasible: the least violating
+    i = jnp.argmin(rank)
+    return xs[i], {"feasible": feasible[i], "objective": fs[i], "violation": gs[i]}
+
+
+def _on_chord(q, phi, c):
+    cs, sn = jnp.cos(phi), jnp.sin(phi)
+
+    def newton(_, r):
+        x, y = r * cs, r * sn
+        h = qd.height(q, x, y)
+        fx, fy = qd.gradient(q, x, y)
+        g = r * r + h * h - c * c
+        dg = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
+        return jnp.clip(r - g / jnp.where(jnp.abs(dg) > 1e-6, dg, 1e-6), 0.05 * c, c)
+
+    r = jax.lax.fori_loop(0, 8, newton, c * jnp.ones_like(phi))
+    x, y = r * cs, r * sn
+    return jnp.stack([x, y, qd.height(q, x, y)])

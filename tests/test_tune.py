@@ -1,0 +1,70 @@
+"""jaxplan.tune.tune_stp and jaxplan tune: the tuned stp against a dense sweep, and bad input."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxplan import diff, patterns, planner, surfaces, tune
+from jaxplan.cli import main
+from jaxplan.errors import JaxplanError
+
+PATTERN = patterns.zigzag(1.5, 6.0, 6.0)
+CASES = {
+    "semi-ellipsoid": (surfaces.semi_ellipsoid, PATTERN),
+    "cosine": (surfaces.cosine_surface, PATTERN),
+    "origami": (surfaces.origami, patterns.zigzag(1.5, 6.0, 6.0, center=(6.0, 6.0))),
+}
+
+
+@pytest.fixture(scope="module")
+def prepared():
+    clouds = {n: make() for n, (make, _) in CASES.items()}
+    eq5 = {n: planner.auto_stp(planner.SurfaceQuery.of(c).density) for n, c in clouds.items()}
+    surfs = dict(zip(CASES, diff.same_shapes([diff.prepare(clouds[n], 2.0 * eq5[n]) for n in CASES])))
+    slots = max(diff.slots_for(CASES[n][1], 0.5 * eq5[n]) for n in CASES)
+    return clouds, surfs, slots
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_tuned_stp_is_within_one_percent_of_a_dense_sweep(prepared, name):
+    clouds, surfs, slots = prepared
+    uv = CASES[name][1]
+    res = tune.tune_stp(clouds[name], uv, surface=surfs[name], max_steps=slots)
+    assert res.iterations <= 30
+    lo, hi = res.bounds
+    sweep = tune.sweep_objective(surfs[name], uv, np.geomspace(lo, hi, 40), res.weight, max_steps=slots)
+    best = min(r["objective"] for r in sweep)
+    assert res.objective <= 1.01 * best, (name, res.stp, res.objective, best)
+    assert lo <= res.stp <= hi
+    # F really trades J against the step count: the sweep's ends are worse than the tuned point
+    assert sweep[0]["objective"] > res.objective and sweep[-1]["objective"] > res.objective
+    assert res.n_steps == pytest.approx(res.planar_length / res.stp, rel=1e-4)
+
+
+def test_default_weight_puts_the_optimum_near_eq5_on_the_semi_ellipsoid(prepared):
+    clouds, surfs, slots = prepared
+    res = tune.tune_stp(clouds["semi-ellipsoid"], PATTERN, surface=surfs["semi-ellipsoid"], max_steps=slots)
+    assert 0.7 < res.stp / res.eq5_stp < 1.3
+
+
+@pytest.mark.parametrize("changes, match", [
+    (dict(weight=0.0), "weight"),
+    (dict(weight=-1e-3), "weight"),
+    (dict(min_stp=-1.0), "min_stp"),
+    (dict(max_stp=0.0), "max_stp"),
+    (dict(min_stp=2.0, max_stp=1.0), "below"),
+    (dict(max_stp=50.0), "shorter"),
+])
+def test_bad_settings_are_one_clear_error(changes, match):
+    cloud = surfaces.semi_ellipsoid(density=5.0)
+    with pytest.raises(JaxplanError, match=match):
+        tune.tune_stp(cloud, patterns.zigzag(1.5, 6.0, 6.0), **changes)
+
+
+def test_cli_bad_weight_is_one_line(tmp_path, capsys):
+    out = tmp_path / "tune.json"
+    rc = main(["tune", "semi-ellipsoid", "--pattern", "zigzag", "--weight", "-1", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1 and err[0].startswith("jaxplan: error:") and "weight" in err[0]
+    assert not out.exists()
