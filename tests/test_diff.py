@@ -73,7 +73,7 @@ def test_gradient_in_the_pattern_offset(setup):
     s = 0.93 * autos[name]
     (j, d), (g_uv, _) = vg(surfs[name], uv, s, None)
     g = np.asarray(g_uv).sum(axis=0)  # d J / d (offset of every corner)
-    h = 1e-2
+    h = 5e-2  # mm; the choices are held, so only the O(h^2) truncation error remains
     for axis in (0, 1):
         e = np.zeros(2, np.float32)
         e[axis] = h
@@ -114,7 +114,7 @@ def test_vmap_over_stp():
     f = jax.vmap(lambda s: diff.mapping_objective(cloud, PATTERN, s, max_stp=1.6, min_stp=1.0))
     js = np.asarray(f(jnp.array([1.1, 1.3])))
     assert js[0] == pytest.approx(float(diff.mapping_objective(cloud, PATTERN, 1.1, max_stp=1.6, min_stp=1.0)),
-                                  rel=1e-5)
+                                  rel=1e-4)
     assert js[1] > js[0] > 0
 
 

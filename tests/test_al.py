@@ -1,0 +1,83 @@
+"""kernels/al.py, the augmented-Lagrangian step solver: the exact solver's J per step without
+constraints, and a keep-out disc on the semi-ellipsoid."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxplan import diff, patterns, planner, surfaces
+from jaxplan.errors import JaxplanError
+from jaxplan.kernels import al
+from jaxplan.kernels import objective as obj
+from jaxplan.kernels import walk as wk
+
+STP = 0.75
+PATTERN = patterns.zigzag(1.5, 6.0, 6.0)  # 0.75 divides every leg: full steps only
+
+
+@pytest.fixture(scope="module")
+def walk():
+    cloud = surfaces.semi_ellipsoid()
+    j, d = diff.mapping_objective(cloud, PATTERN, STP, aux=True)
+    return cloud, diff.prepare(cloud, STP), d
+
+
+def test_same_step_objective_as_the_exact_solver(walk):
+    cloud, surf, d = walk
+    pts = jnp.asarray(np.asarray(d["points"]) - np.asarray(surf.origin), jnp.float32)
+    path = planner.map_path(cloud, PATTERN, stp=STP)
+    normals = jnp.asarray(path.normals, jnp.float32)
+    turns = jnp.asarray(patterns.resample(PATTERN, STP)[2], jnp.float32)
+    k_slots = surf.grid.slots.shape[0]
+    nothing = (False, jnp.zeros(k_slots, jnp.int32), jnp.zeros(k_slots, bool), jnp.zeros(k_slots, bool), False)
+
+    @jax.jit
+    def both(k):
+        point, back = pts[k], pts[k - 1]
+        direction = wk._tangent(point - back, normals[k])
+        rot, local, _, mask, ok, _ = diff._roi(surf.grid, surf.cap, point, direction, normals[k], turns[k], STP,
+                                               surf.params[1], True, nothing)
+        q, _ = diff._fit_safe(local, mask, ok)
+        prev = wk.to_local(back, point, rot, STP)
+        _, x_exact, _ = diff.solve_step(q, prev, turns[k], 1.0, 1.0)
+        x_al, info = al.solve(q, prev, turns[k], 1.0, 1.0)
+        z = jnp.zeros(3)
+        cos_t = -jnp.cos(turns[k])
+        return (obj.step_objective(x_exact, z, prev, 1.0, cos_t, True),
+                obj.step_objective(x_al, z, prev, 1.0, cos_t, True), info["feasible"])
+
+    ks = [k for k in range(1, 21)]  # straight steps and the corners at 8, 10, 18, 20
+    rows = np.array([[float(v) for v in both(k)] for k in ks])
+    assert rows[:, 2].all()
+    assert np.abs(rows[:, 0] - rows[:, 1]).max() < 1e-6
+    assert rows[:, 0].max() > 1e-4  # the straight steps bend on the ellipsoid: not a trivial J
+
+
+def test_keep_out_disc_on_the_semi_ellipsoid(walk):
+    cloud, surf, free = walk
+    top = planner.project_vertical(cloud, np.array([[0.2, 0.0]]))[0][0]  # on the middle pass
+    r = 0.8
+    j, d = diff.mapping_objective(cloud, PATTERN, STP, solver="al", keepout=[(top, r)], aux=True)
+    assert int(d["n_failed"]) == 0
+    pts = np.asarray(d["points"])[np.asarray(d["valid"])]
+    free_pts = np.asarray(free["points"])[np.asarray(free["valid"])]
+    assert np.linalg.norm(free_pts - top, axis=1).min() < 0.5 * r  # without it the path runs over the disc
+    assert np.linalg.norm(pts - top, axis=1).min() >= r - 1e-3
+    legs = np.linalg.norm(np.diff(PATTERN, axis=0), axis=1)
+    corners = np.cumsum(np.round(legs / STP).astype(int))[:-1]
+    c = obj.cos_angle(jnp.asarray(pts[corners - 1]), jnp.asarray(pts[corners]), jnp.asarray(pts[corners + 1]))
+    dev = np.abs(np.arccos(np.clip(np.asarray(c), -1, 1)) - np.pi / 2)
+    assert dev.max() < 0.01
+
+
+def test_keep_out_that_blocks_the_pattern_is_one_clear_error():
+    cloud = surfaces.semi_ellipsoid(density=5.0)
+    with pytest.raises(JaxplanError, match="cover the whole pattern"):
+        diff.mapping_objective(cloud, PATTERN, 1.0, solver="al", keepout=[((0.0, 0.0, 9.0), 20.0)])
+    with pytest.raises(JaxplanError, match="clearance"):
+        diff.mapping_objective(cloud, PATTERN, 1.0, solver="al", keepout=[((0.0, 0.0, 9.0), -1.0)])
+    with pytest.raises(JaxplanError, match="slope"):
+        diff.mapping_objective(cloud, PATTERN, 1.0, solver="al", max_slope_deg=120.0)
+    with pytest.raises(JaxplanError, match="solver='al'"):
+        diff.mapping_objective(cloud, PATTERN, 1.0, keepout=[((0.0, 0.0, 9.0), 1.0)])
