@@ -120,6 +120,8 @@ class MapConfig(_Config):
                        choices=("conformal", "geodesic", "projection"))
     on_gap: str = _opt("split", "", "where the path leaves the cloud: resume after the gap as a new pass (split) "
                        "or stop", cli=True, choices=("split", "stop"))
+    solver: str = _opt("exact", "", "step solver: exact (multisection) or al (augmented Lagrangian, optax; "
+                       "conformal only)", cli=True, choices=("exact", "al"))
 
 
 def _flag(name: str) -> str:

@@ -40,6 +40,8 @@ from .surface_index import (  # noqa: F401  (the index and the surface queries, 
 
 #: The walking methods (``projection`` is the baseline that does not walk).
 METHODS = ("conformal", "geodesic", "projection")
+#: Step solvers: the exact multisection, or the augmented Lagrangian of kernels/al.py.
+SOLVERS = ("exact", "al")
 #: Gap causes reported in :attr:`Path.gaps` (see :func:`_gap_cause`).
 GAP_CAUSES = ("edge", "hole", "fit_failed")
 
@@ -63,10 +65,12 @@ def auto_stp(density: float) -> float:
 CHUNK = 64
 
 
-@partial(jax.jit, static_argnames=("cap", "method"))
-def _walk_chunk(grid, cap, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, roi_min, near, method="conformal"):
+@partial(jax.jit, static_argnames=("cap", "method", "step_solver"))
+def _walk_chunk(grid, cap, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, roi_min, near, method="conformal",
+                step_solver="exact"):
     def one(st, t, s, rp, rn, rd, ro):
-        return walk_kernel.walk(grid, cap, st, walk_kernel.StepInput(t, s, rp, rn, rd, ro), roi_min, near, method)
+        return walk_kernel.walk(grid, cap, st, walk_kernel.StepInput(t, s, rp, rn, rd, ro), roi_min, near, method,
+                                step_solver)
 
     return jax.vmap(one)(state, turns, steps, r_pts, r_normals, r_dirs, r_ok)
 
@@ -91,7 +95,7 @@ class Walk:
 
 
 def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=None, restart=None,
-         method: str = "conformal", adaptive: bool = True) -> Walk:
+         method: str = "conformal", adaptive: bool = True, solver: str = "exact") -> Walk:
     """Walk ``B`` passes over the surface together (``vmap`` of a ``lax.scan``).
 
     Args:
@@ -123,6 +127,8 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         raise JaxplanError("steps must be finite and non-negative")
     if method not in ("conformal", "geodesic"):
         raise JaxplanError(f"walk method must be 'conformal' or 'geodesic', got {method!r}")
+    if solver not in SOLVERS or (solver == "al" and method != "conformal"):
+        raise JaxplanError(f"step solver must be one of {', '.join(SOLVERS)} (al: conformal only), got {solver!r}")
     if steps.max(initial=0.0) > index.max_step * (1 + 1e-6):
         raise JaxplanError(f"step {steps.max():g} mm exceeds the index's maximum {index.max_step:g} mm")
     roi_min = near = 0.0
@@ -162,7 +168,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     for c0 in range(0, lp, CHUNK):
         sl = [x[:, c0:c0 + CHUNK] for x in inputs]
         state, outs = _walk_chunk(index.grid, index.cap, state, *(f32(x) for x in sl[:5]), jnp.asarray(sl[5]),
-                                  f32(roi_min), f32(near), method=method)
+                                  f32(roi_min), f32(near), method=method, step_solver=solver)
         chunks.append(outs)
     out = [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(6)]
     pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out)
@@ -291,7 +297,7 @@ def check_density(cloud_or_index, stp: float) -> list[str]:
 
 
 def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "split", index=None,
-             adaptive: bool = True):
+             adaptive: bool = True, solver: str = "exact"):
     """Map planar polyline(s) onto the surface of ``cloud``.
 
     Args:
@@ -310,6 +316,8 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
       index: an optional prebuilt :class:`SurfaceIndex` of ``cloud``.
       adaptive: let the walk fall back to a longer ROI where the paper's holds too few
         points (see :func:`check_density`); False reproduces the paper's ROI only.
+      solver: the step solver, ``"exact"`` (the multisection) or ``"al"`` (the augmented
+        Lagrangian of ``kernels/al.py``; conformal only).
     Returns:
       A :class:`Path`, or a list of them when ``uv`` is a list; the warnings of
       :func:`check_density` are in ``metrics["warnings"]``.
@@ -346,7 +354,7 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     if method == "projection":
         paths = _map_projected(cloud, resampled, projections, stp)
     else:
-        paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp, method, adaptive)
+        paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp, method, adaptive, solver)
     elapsed = time.perf_counter() - t0
     for p in paths:
         p.metrics["time_s"] = elapsed / len(paths)
@@ -366,7 +374,8 @@ def _map_projected(cloud, resampled, projections, stp) -> list:
     return paths
 
 
-def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="conformal", adaptive=True) -> list:
+def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="conformal", adaptive=True,
+                   solver="exact") -> list:
     """The walk (``method``: conformal or geodesic) of every resampled polyline, all in one batched walk."""
     paths = []
     starts, sdirs, snorms, tlist, slist, rlist = [], [], [], [], [], []
@@ -402,7 +411,7 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="co
         stack([x[3] for x in rlist], 0.0).astype(bool),
     )
     res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r,
-               method=method, adaptive=adaptive)
+               method=method, adaptive=adaptive, solver=solver)
     for i, ((pts2, steps, turns), first) in enumerate(zip(resampled, firsts)):
         m = len(pts2) - first
         valid = res.valid[i, :m]

@@ -163,7 +163,7 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
 
 
 def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
-                roi_min=0.0, near=0.0, method: str = "conformal"):
+                roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact"):
     """One step (see the module doc) with the cause of a failure.
 
     Args:
@@ -181,6 +181,11 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
     prev_loc = to_local(previous, point, roi.rot, stp)
     if method == "geodesic":
         phi = solver.geodesic_heading(roi.quad, prev_loc, turn, has_previous)
+    elif step_solver == "al":  # the augmented Lagrangian (kernels/al.py), static
+        from . import al
+
+        x_al, _ = al.solve(roi.quad, prev_loc, turn, 1.0, jnp.asarray(has_previous, prev_loc.dtype))
+        phi = jnp.arctan2(x_al[1], x_al[0])
     else:
         phi = solver.solve_heading(roi.quad, prev_loc, turn, has_previous)
     x = solver.point_at(roi.quad, phi)
@@ -195,7 +200,7 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
 
 
 def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
-         roi_min=0.0, near=0.0, method: str = "conformal"):
+         roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact"):
     """One step (see the module doc and :func:`step_status`).
 
     Returns:
@@ -203,11 +208,11 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
       where the walk has left the cloud.
     """
     return step_status(grid, cap, point, direction, normal, previous, has_previous, turn, stp, roi_min, near,
-                       method)[:4]
+                       method, step_solver)[:4]
 
 
 def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_min=0.0, near=0.0,
-         method: str = "conformal"):
+         method: str = "conformal", step_solver: str = "exact"):
     """Walk one pass: ``lax.scan`` of :func:`step` over ``inputs`` (leading axis = steps).
 
     A failed step marks its waypoint invalid and kills the walk; a dead walk
@@ -226,7 +231,8 @@ def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_mi
         active = inp.stp > 0
         stp = jnp.where(active, inp.stp, 1.0)
         x, nx, ok, count, cause = step_status(grid, cap, s.point, s.direction, s.normal, s.previous,
-                                              s.has_previous, inp.turn, stp, roi_min, near, method)
+                                              s.has_previous, inp.turn, stp, roi_min, near, method,
+                                              step_solver)
         advance = s.alive & ok & active
         restart = (~advance) & active & inp.restart_ok
         new_dir_adv = _tangent(x - s.point, nx)
