@@ -25,6 +25,10 @@ __all__ = [
 
 
 def __getattr__(name):  # lazy: the wound planner pulls in more than the core needs
+    if name in ("tune_stp", "mapping_objective"):  # the differentiable planner (issue 14)
+        from . import diff, tune
+
+        return tune.tune_stp if name == "tune_stp" else diff.mapping_objective
     if name in ("plan_wound", "plan_wounds"):
         from . import wound
 
