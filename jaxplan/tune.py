@@ -156,7 +156,7 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max
             raise JaxplanError(f"objective is not finite at stp {s:.4g} mm")
         history.append({"stp": s, "objective": float(f), "J": float(j)})
         if best is None or float(f) < best[1]:
-            best = (s, float(f), float(j), float(n), it + 1)
+            best = (s, float(f), float(j), length / s, it + 1)  # steps: L / stp, the continuous count
         upd, state = opt.update(g, state, x)
         x = jnp.clip(optax.apply_updates(x, upd), math.log(lo), math.log(hi))
     sweep = []
