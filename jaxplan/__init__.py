@@ -37,7 +37,9 @@ _LAZY = {
     "walk": ("jaxplan.planner", "walk"),
     "plan_wound": ("jaxplan.wound", "plan_wound"),
     "plan_wounds": ("jaxplan.wound", "plan_wounds"),
-    "plan_layers": ("jaxplan.layers.plan", "plan_layers"),  # the multi-layer fill of volumetric wounds
+    "plan_layers": ("jaxplan.layers.plan", "plan_layers"),
+    "tune_stp": ("jaxplan.tune", "tune_stp"),  # the differentiable planner
+    "mapping_objective": ("jaxplan.diff", "mapping_objective"),  # the multi-layer fill of volumetric wounds
 }
 
 __all__ = sorted(_LAZY)
