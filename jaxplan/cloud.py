@@ -69,10 +69,9 @@ class PointCloud:
                 raise JaxplanError(f"field {key!r} must have {len(pts)} values, got {val.shape}")
             fields[key] = val
         # exact duplicates
-        _, first = np.unique(pts, axis=0, return_index=True)
-        n_dup = len(pts) - len(first)
+        keep = _first_occurrences(pts)
+        n_dup = 0 if keep is None else len(pts) - len(keep)
         if n_dup:
-            keep = np.sort(first)
             pts = pts[keep]
             extra = {k: v[keep] for k, v in extra.items()}
             fields = {k: v[keep] for k, v in fields.items()}
@@ -82,6 +81,7 @@ class PointCloud:
                 f"point cloud has only {len(pts)} {what}; at least {MIN_POINTS} are needed for a quadric fit"
             )
         extent = np.ptp(pts, axis=0)
+        object.__setattr__(self, "_extent", extent)  # mm per axis (resolve_stp reads it)
         if np.sort(extent)[-2] <= 1e-9 * max(1.0, float(extent.max())):
             raise JaxplanError("point cloud is degenerate: all points lie on a line")
         up = np.asarray(self.up, dtype=np.float64)
@@ -162,6 +162,35 @@ class PointCloud:
 
 
 # --------------------------------------------------------------------- helpers
+def _first_occurrences(pts: np.ndarray) -> np.ndarray | None:
+    """Sorted indices of the first occurrence of each distinct row, or None when all rows differ.
+
+    Rows are hashed to one 64-bit integer (their coordinates' bits mixed; ``-0.0`` counts as ``0.0``),
+    so only a 1-D integer sort of the hashes runs over the whole cloud; rows whose hash is shared
+    are compared exactly (equal rows always share a hash, so none is missed). Keeps the first of
+    each set of equal rows, as ``np.unique(..., return_index=True)`` does.
+    """
+    bits = np.ascontiguousarray(pts + 0.0).view(np.uint64).reshape(-1, 3)
+    with np.errstate(over="ignore"):
+        h = bits[:, 0] * np.uint64(0x9E3779B97F4A7C15)
+        h ^= (h >> np.uint64(29)) ^ (bits[:, 1] * np.uint64(0xC2B2AE3D27D4EB4F))
+        h ^= (h >> np.uint64(32)) ^ (bits[:, 2] * np.uint64(0x165667B19E3779F9))
+        h ^= h >> np.uint64(31)
+    hs = np.sort(h)
+    shared = hs[1:] == hs[:-1]
+    if not shared.any():
+        return None
+    cand = np.flatnonzero(np.isin(h, hs[1:][shared]))  # rows whose hash is not unique (few)
+    _, first = np.unique(pts[cand], axis=0, return_index=True)
+    drop = np.ones(len(cand), bool)
+    drop[first] = False  # of each set of equal candidate rows, np.unique keeps the first
+    if not drop.any():
+        return None
+    keep = np.ones(len(pts), bool)
+    keep[cand[drop]] = False
+    return np.flatnonzero(keep)
+
+
 def _normalize_rows(v: np.ndarray) -> np.ndarray:
     norm = np.linalg.norm(v, axis=1, keepdims=True)
     if np.any(norm < 1e-12) or not np.all(np.isfinite(norm)):
@@ -194,21 +223,28 @@ def _sample_index(n: int, sample: int, seed: int) -> np.ndarray:
 
 
 class NeighborIndex:
-    """open3d's nearest-neighbour search over a fixed set of points (built once, queried many times)."""
+    """Exact k-nearest-neighbour search over a fixed set of points (built once, queried many times).
+
+    scipy's ``cKDTree`` built without median balancing or node compaction (``balanced_tree=False,
+    compact_nodes=False``): the same exact neighbours as a balanced tree, built 2-3x faster than
+    that and 3-5x faster than open3d's ``NearestNeighborSearch`` on scanner-sized clouds (see
+    ``benchmarks/bench_prepare.py``). Lengths in mm.
+    """
 
     def __init__(self, points: np.ndarray):
-        import open3d.core as o3c
+        from scipy.spatial import cKDTree
 
-        self._o3c = o3c
-        self._nns = o3c.nns.NearestNeighborSearch(o3c.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
-        self._nns.knn_index()
+        self._tree = cKDTree(np.ascontiguousarray(points, dtype=np.float64), balanced_tree=False,
+                             compact_nodes=False)
         self.n = len(points)
 
     def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(indices (Q, k) int64, squared distances (Q, k))`` of the ``k`` nearest points."""
+        """``(indices (Q, k) int64, squared distances (Q, k))`` of the ``k`` nearest points, nearest first."""
         k = int(min(k, self.n))
-        idx, d2 = self._nns.knn_search(self._o3c.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
-        return idx.numpy().astype(np.int64), d2.numpy()
+        queries = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, self._tree.m)
+        d, idx = self._tree.query(queries, k)
+        d = np.asarray(d, np.float64).reshape(len(queries), k)
+        return np.asarray(idx, np.int64).reshape(len(queries), k), d * d
 
 
 def knn(points: np.ndarray, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

@@ -59,16 +59,49 @@ def auto_stp(density: float) -> float:
 
 
 # --------------------------------------------------------------------------- walking
-#: Steps per compiled walk call: long paths run as several calls of one compiled shape.
+#: Fewest steps a compiled walk holds; longer paths are padded to the next power of two (few
+#: compiled shapes), and only their real steps run (a ``while_loop`` up to the longest pass).
 CHUNK = 64
+#: Most steps one compiled walk call holds: longer paths run as several calls.
+MAX_CHUNK = 4096
 
 
-@partial(jax.jit, static_argnames=("cap", "method"))
-def _walk_chunk(grid, cap, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, roi_min, near, method="conformal"):
+def _walk_steps(length: int) -> int:
+    """The padded step count of a compiled walk for ``length`` steps (a power of two >= CHUNK)."""
+    return max(CHUNK, 1 << max(int(length) - 1, 0).bit_length()) if length <= MAX_CHUNK else MAX_CHUNK
+
+
+@partial(jax.jit, static_argnames=("cap", "method", "batched"))
+def _walk_chunk(grid, cap, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near,
+                method="conformal", batched=True):
+    """The first ``n`` steps of every pass (inputs ``(B, Lp, ...)``), one ``while_loop`` on the device.
+
+    ``batched=False`` (one pass) runs it without ``vmap``, so that each step's fallback ROI
+    (a ``lax.cond``) is only computed where the paper's ROI lacks points; it is not the default
+    because XLA compiles the unbatched step with other float32 roundings (waypoints within
+    ~3e-4 mm of the batched walk's, not bit-identical), so one pass also runs batched.
+    """
+
     def one(st, t, s, rp, rn, rd, ro):
-        return walk_kernel.walk(grid, cap, st, walk_kernel.StepInput(t, s, rp, rn, rd, ro), roi_min, near, method)
+        inp = walk_kernel.StepInput(t, s, rp, rn, rd, ro)
+        step = lambda st, i: walk_kernel.walk_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp),
+                                                   roi_min, near, method)
+        shapes = jax.eval_shape(step, st, 0)[1]
+        outs = tuple(jnp.zeros(t.shape[:1] + o.shape, o.dtype) for o in shapes)
 
-    return jax.vmap(one)(state, turns, steps, r_pts, r_normals, r_dirs, r_ok)
+        def body(carry):
+            i, st, outs = carry
+            st, o = step(st, i)
+            return i + 1, st, tuple(a.at[i].set(v) for a, v in zip(outs, o))
+
+        _, st, outs = jax.lax.while_loop(lambda c: c[0] < n, body, (jnp.int32(0), st, outs))
+        return st, outs
+
+    args = (state, turns, steps, r_pts, r_normals, r_dirs, r_ok)
+    if batched:
+        return jax.vmap(one)(*args)
+    st, outs = one(*jax.tree_util.tree_map(lambda a: a[0], args))
+    return jax.tree_util.tree_map(lambda a: a[None], (st, outs))
 
 
 @dataclass
@@ -134,10 +167,11 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         _, start_normals, _ = snap(index, starts)
     start_normals = np.broadcast_to(np.asarray(start_normals, dtype=np.float64), (b, 3))
     length = steps.shape[1]
-    lp, bp = int(math.ceil(length / CHUNK)) * CHUNK, _bucket(b, 1)
+    chunk = _walk_steps(length)
+    lp, bp = int(math.ceil(length / chunk)) * chunk, _bucket(b, 1)
 
-    def pad(a, fill=0.0):
-        out = np.full((bp, lp) + a.shape[2:], fill, dtype=np.float64)
+    def pad(a, fill=0.0, dtype=np.float32):
+        out = np.full((bp, lp) + a.shape[2:], fill, dtype=dtype)
         out[:b, :length] = a
         return out
 
@@ -157,12 +191,12 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         point=s0, direction=d0, normal=f32(padb(start_normals)), previous=s0 - d0,
         has_previous=jnp.zeros(bp, bool), alive=jnp.ones(bp, bool), segment=jnp.zeros(bp, jnp.int32),
     )
-    inputs = [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False).astype(bool)]
+    inputs = [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False, bool)]
     chunks = []
-    for c0 in range(0, lp, CHUNK):
-        sl = [x[:, c0:c0 + CHUNK] for x in inputs]
-        state, outs = _walk_chunk(index.grid, index.cap, state, *(f32(x) for x in sl[:5]), jnp.asarray(sl[5]),
-                                  f32(roi_min), f32(near), method=method)
+    for c0 in range(0, lp, chunk):
+        sl = [x[:, c0:c0 + chunk] for x in inputs]
+        state, outs = _walk_chunk(index.grid, index.cap, state, *sl, np.int32(min(chunk, length - c0)),
+                                  np.float32(roi_min), np.float32(near), method=method)
         chunks.append(outs)
     out = [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(6)]
     pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out)
@@ -246,7 +280,8 @@ def resolve_stp(cloud: PointCloud, stp) -> float:
         raise JaxplanError(f"stp must be a number of mm or 'auto', got {stp!r}") from None
     if not math.isfinite(stp) or stp <= 0:
         raise JaxplanError(f"stp must be a finite positive length in mm, got {stp!r}")
-    extent = float(np.ptp(cloud.points, axis=0).max())
+    ext = cloud.__dict__.get("_extent")
+    extent = float((np.ptp(cloud.points, axis=0) if ext is None else ext).max())
     if stp > 0.5 * extent:
         raise JaxplanError(f"stp {stp:g} mm is absurd for a cloud {extent:.3g} mm across")
     return stp

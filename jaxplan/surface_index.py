@@ -89,7 +89,9 @@ class SurfaceIndex:
         srt = np.argsort(key, kind="stable")
         key = key[srt]
         rel = rel[srt]
-        ukeys, starts, counts = np.unique(key, return_index=True, return_counts=True)
+        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])  # the keys are sorted: no second sort
+        ukeys = key[starts]
+        counts = np.diff(np.r_[starts, len(key)])
         cap = next(c for c in CAPS if c >= min(MAX_CAP, counts.max()))  # few distinct caps: few compiles
         ijk_cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
         fullest = neighbors.block_capacity(ijk_cells, counts, cap, dims)
@@ -151,13 +153,12 @@ class SurfaceQuery:
         """The cloud's neighbour index in 3-D, or in xy only (``planar``), built on first use."""
         if planar not in self._nns:
             pts = self.cloud.points
-            self._nns[planar] = NeighborIndex(np.c_[pts[:, :2], np.zeros(len(pts))] if planar else pts)
+            self._nns[planar] = NeighborIndex(pts[:, :2] if planar else pts)  # a 2-d tree for xy searches
         return self._nns[planar]
 
     def knn(self, queries: np.ndarray, k: int, planar: bool = False):
         """``(indices (Q, k), squared distances (Q, k))``; ``planar`` searches in xy only."""
-        q = np.c_[queries[:, :2], np.zeros(len(queries))] if planar else queries
-        return self.index(planar).search(q, k)
+        return self.index(planar).search(queries[:, :2] if planar else queries, k)
 
 
 def _up_of(cloud: PointCloud) -> np.ndarray:
@@ -186,14 +187,38 @@ def roi_length(density: float) -> float:
     return math.sqrt(2.0 * ROI_FALLBACK_POINTS / density)
 
 
+#: Surface indexes kept on a cloud (different cell sizes), most recently used last.
+INDEX_CACHE = 4
+
+
 def as_index(cloud_or_index, stp: float, roi_min: float = 0.0) -> SurfaceIndex:
     """Return ``cloud_or_index`` as a :class:`SurfaceIndex` valid for steps up to ``stp``
-    and ROIs up to ``roi_min`` mm (its cells hold both)."""
+    and ROIs up to ``roi_min`` mm (its cells hold both).
+
+    A :class:`PointCloud`'s indexes are built once per cell size and kept on the cloud (the last
+    :data:`INDEX_CACHE` of them): a later path at the same step reuses its index.
+    """
     if isinstance(cloud_or_index, SurfaceIndex):
         if stp <= cloud_or_index.max_step * (1 + 1e-6) and roi_min <= cloud_or_index.cell * (1 + 1e-6):
             return cloud_or_index
         cloud_or_index = cloud_or_index.cloud
-    return SurfaceIndex.build(cloud_or_index, stp, roi_min=roi_min)
+    if not isinstance(cloud_or_index, PointCloud):
+        return SurfaceIndex.build(cloud_or_index, stp, roi_min=roi_min)
+    stp = float(stp)
+    cell = max(walk_kernel.CELL_PER_STEP * stp, float(roi_min)) if stp > 0 and math.isfinite(stp) else None
+    cache = cloud_or_index.__dict__.get("_surface_indexes")
+    if cache is None:
+        cache = {}
+        object.__setattr__(cloud_or_index, "_surface_indexes", cache)
+    if cell is not None and cell in cache:
+        index = cache.pop(cell)
+        cache[cell] = index
+        return index
+    index = SurfaceIndex.build(cloud_or_index, stp, roi_min=roi_min)
+    cache[index.cell] = index
+    while len(cache) > INDEX_CACHE:
+        cache.pop(next(iter(cache)))
+    return index
 
 
 # ------------------------------------------------------------------- surface queries

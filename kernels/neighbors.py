@@ -73,7 +73,9 @@ def gather(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array
     count = jnp.where(found, jnp.minimum(grid.counts[pos], cap), 0)
     end = jnp.cumsum(count)  # (27,) slot after each cell's last point
     slot = grid.slots
-    c = jnp.minimum(jnp.sum(slot[:, None] >= end[None, :], axis=1), 26)  # the cell of each slot
+    # the cell of each slot: how many cells end at or before it (a binary search over the 27 ends,
+    # the same integers as counting them all)
+    c = jnp.minimum(jnp.searchsorted(end, slot, side="right", method="scan_unrolled"), 26)
     valid = slot < end[-1]
     idx = jnp.where(valid, start[c] + slot - (end[c] - count[c]), 0)
     return grid.points[idx], valid

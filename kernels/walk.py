@@ -151,15 +151,17 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
     # the fallback: its own gather, centred only as far ahead as its largest level needs (the
     # 27 cells reach at least one cell, >= roi_min, either side of the query), so the paper's
     # levels above see exactly the points they saw without it
-    unit = jnp.maximum(1.0, roi_min / stp)  # fallback ROI length in step units (1: the paper's)
-    ahead = jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - grid.cell)
-    pts2, valid2 = neighbors.gather(grid, point + ahead * rot[0], cap)
-    loc2 = to_local(pts2, point, rot, stp)
-    wide, wide_ok = _levels(loc2, jnp.sqrt(jnp.sum(loc2 * loc2, axis=1)), valid2, unit)
-    loc = jnp.where(ok, loc, loc2)
-    valid = jnp.where(ok, valid, valid2)
-    mask = jnp.where(ok, mask, wide)
-    return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok | wide_ok)
+    # It runs only where no paper level qualified (``lax.cond``; under ``vmap`` both branches run).
+    def fallback(_):
+        unit = jnp.maximum(1.0, roi_min / stp)  # fallback ROI length in step units (1: the paper's)
+        ahead = jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - grid.cell)
+        pts2, valid2 = neighbors.gather(grid, point + ahead * rot[0], cap)
+        loc2 = to_local(pts2, point, rot, stp)
+        wide, wide_ok = _levels(loc2, jnp.sqrt(jnp.sum(loc2 * loc2, axis=1)), valid2, unit)
+        return loc2, valid2, wide, wide_ok
+
+    loc, valid, mask, ok = jax.lax.cond(ok, lambda _: (loc, valid, mask, ok), fallback, None)
+    return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok)
 
 
 def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
@@ -221,26 +223,28 @@ def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_mi
       for the waypoints after each step (the start point is not repeated); the
       final state continues the walk in a next call (long paths run in chunks).
     """
+    return jax.lax.scan(lambda s, inp: walk_step(grid, cap, s, inp, roi_min, near, method), start, inputs)
 
-    def body(s: State, inp: StepInput):
-        active = inp.stp > 0
-        stp = jnp.where(active, inp.stp, 1.0)
-        x, nx, ok, count, cause = step_status(grid, cap, s.point, s.direction, s.normal, s.previous,
-                                              s.has_previous, inp.turn, stp, roi_min, near, method)
-        advance = s.alive & ok & active
-        restart = (~advance) & active & inp.restart_ok
-        new_dir_adv = _tangent(x - s.point, nx)
-        point = jnp.where(advance, x, jnp.where(restart, inp.restart_point, s.point))
-        normal = jnp.where(advance, nx, jnp.where(restart, inp.restart_normal, s.normal))
-        direction = jnp.where(advance, new_dir_adv, jnp.where(restart, inp.restart_direction, s.direction))
-        previous = jnp.where(advance, s.point, s.previous)
-        has_previous = jnp.where(advance, True, jnp.where(restart, False, s.has_previous))
-        alive = advance | restart | (s.alive & ~active)
-        segment = s.segment + jnp.where(restart, 1, 0)
-        new = State(point, direction, normal, previous, has_previous, alive, segment)
-        failed = jnp.where(s.alive & active & ~ok, cause, OK)
-        out = (point, normal, advance | restart, segment, count, failed)
-        return new, out
 
-    final, outs = jax.lax.scan(body, start, inputs)
-    return final, outs
+def walk_step(grid: neighbors.Grid, cap: int, s: State, inp: StepInput, roi_min=0.0, near=0.0,
+              method: str = "conformal"):
+    """One step of :func:`walk` (its scan body): ``(new_state, (point, normal, valid, segment, roi_count,
+    cause))``; a step with ``inp.stp == 0`` is padding (the state is kept)."""
+    active = inp.stp > 0
+    stp = jnp.where(active, inp.stp, 1.0)
+    x, nx, ok, count, cause = step_status(grid, cap, s.point, s.direction, s.normal, s.previous,
+                                          s.has_previous, inp.turn, stp, roi_min, near, method)
+    advance = s.alive & ok & active
+    restart = (~advance) & active & inp.restart_ok
+    new_dir_adv = _tangent(x - s.point, nx)
+    point = jnp.where(advance, x, jnp.where(restart, inp.restart_point, s.point))
+    normal = jnp.where(advance, nx, jnp.where(restart, inp.restart_normal, s.normal))
+    direction = jnp.where(advance, new_dir_adv, jnp.where(restart, inp.restart_direction, s.direction))
+    previous = jnp.where(advance, s.point, s.previous)
+    has_previous = jnp.where(advance, True, jnp.where(restart, False, s.has_previous))
+    alive = advance | restart | (s.alive & ~active)
+    segment = s.segment + jnp.where(restart, 1, 0)
+    new = State(point, direction, normal, previous, has_previous, alive, segment)
+    failed = jnp.where(s.alive & active & ~ok, cause, OK)
+    out = (point, normal, advance | restart, segment, count, failed)
+    return new, out
