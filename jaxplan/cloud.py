@@ -223,28 +223,21 @@ def _sample_index(n: int, sample: int, seed: int) -> np.ndarray:
 
 
 class NeighborIndex:
-    """Exact k-nearest-neighbour search over a fixed set of points (built once, queried many times).
-
-    scipy's ``cKDTree`` built without median balancing or node compaction (``balanced_tree=False,
-    compact_nodes=False``): the same exact neighbours as a balanced tree, built 2-3x faster than
-    that and 3-5x faster than open3d's ``NearestNeighborSearch`` on scanner-sized clouds (see
-    ``benchmarks/bench_prepare.py``). Lengths in mm.
-    """
+    """open3d's nearest-neighbour search over a fixed set of points (built once, queried many times)."""
 
     def __init__(self, points: np.ndarray):
-        from scipy.spatial import cKDTree
+        import open3d.core as o3c
 
-        self._tree = cKDTree(np.ascontiguousarray(points, dtype=np.float64), balanced_tree=False,
-                             compact_nodes=False)
+        self._o3c = o3c
+        self._nns = o3c.nns.NearestNeighborSearch(o3c.Tensor(np.ascontiguousarray(points, dtype=np.float64)))
+        self._nns.knn_index()
         self.n = len(points)
 
     def search(self, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """``(indices (Q, k) int64, squared distances (Q, k))`` of the ``k`` nearest points, nearest first."""
+        """``(indices (Q, k) int64, squared distances (Q, k))`` of the ``k`` nearest points."""
         k = int(min(k, self.n))
-        queries = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, self._tree.m)
-        d, idx = self._tree.query(queries, k)
-        d = np.asarray(d, np.float64).reshape(len(queries), k)
-        return np.asarray(idx, np.int64).reshape(len(queries), k), d * d
+        idx, d2 = self._nns.knn_search(self._o3c.Tensor(np.ascontiguousarray(queries, dtype=np.float64)), k)
+        return idx.numpy().astype(np.int64), d2.numpy()
 
 
 def knn(points: np.ndarray, queries: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

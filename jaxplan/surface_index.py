@@ -153,12 +153,13 @@ class SurfaceQuery:
         """The cloud's neighbour index in 3-D, or in xy only (``planar``), built on first use."""
         if planar not in self._nns:
             pts = self.cloud.points
-            self._nns[planar] = NeighborIndex(pts[:, :2] if planar else pts)  # a 2-d tree for xy searches
+            self._nns[planar] = NeighborIndex(np.c_[pts[:, :2], np.zeros(len(pts))] if planar else pts)
         return self._nns[planar]
 
     def knn(self, queries: np.ndarray, k: int, planar: bool = False):
         """``(indices (Q, k), squared distances (Q, k))``; ``planar`` searches in xy only."""
-        return self.index(planar).search(queries[:, :2] if planar else queries, k)
+        q = np.c_[queries[:, :2], np.zeros(len(queries))] if planar else queries
+        return self.index(planar).search(q, k)
 
 
 def _up_of(cloud: PointCloud) -> np.ndarray:

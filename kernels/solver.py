@@ -119,7 +119,7 @@ def _multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
         vs = jax.vmap(fn)(xs)
         change = (jnp.sign(vs[:-1]) * jnp.sign(vs[1:])) <= 0
         mid = 0.5 * (xs[:-1] + xs[1:])
-        rank = jnp.abs(mid - prefer) if first else jnp.arange(k - 1, dtype=xs.dtype)
+        rank = jnp.where(first, jnp.abs(mid - prefer), jnp.arange(k - 1, dtype=xs.dtype))
         i = jnp.argmin(jnp.where(change, rank, jnp.inf))
         any_change = jnp.any(change)
         j = jnp.argmin(jnp.abs(vs))
@@ -131,11 +131,9 @@ def _multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
         )
         return new, None
 
+    firsts = jnp.arange(rounds) == 0
     zero = jnp.zeros_like(lo)
-    carry = (lo, hi, zero, zero)
-    for r in range(rounds):  # unrolled: no loop round trip per round on CPU
-        carry, _ = one_round(carry, r == 0)
-    lo, hi, flo, fhi = carry
+    (lo, hi, flo, fhi), _ = jax.lax.scan(one_round, (lo, hi, zero, zero), firsts)
     denom = fhi - flo
     safe = jnp.abs(denom) > 0
     w = jnp.where(safe, -flo / jnp.where(safe, denom, 1.0), 0.5)
