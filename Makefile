@@ -28,7 +28,7 @@ demo: setup
 	$(VENV)/bin/jaxplan demo --out $(DEMO_OUT)
 
 test: setup
-	$(PY) -m pytest -p no:dash -q
+	$(PY) -m pytest -p no:dash -q -n 2 --dist loadfile
 
 # regenerate every committed analysis (experiments/configs/*.toml -> experiments/results/<name>/);
 # resumable: cases with a row are skipped (delete a results.jsonl to redo it)
