@@ -20,6 +20,8 @@ import numpy as np
 from scipy.interpolate import LinearNDInterpolator
 from scipy.spatial import cKDTree
 
+from .depth import wound_raster
+
 
 @dataclass(frozen=True, eq=False)
 class Deposit:
@@ -56,21 +58,7 @@ def predict(points: np.ndarray, wound, tp, width: float, h: float, cell: float) 
     """The bead model of ``tp`` over ``wound`` (a :class:`~jaxplan.layers.depth.VolumeWound` of the scan
     ``points``); see the module doc."""
     skin = wound.skin
-    is_w = np.zeros(len(points), bool)
-    is_w[wound.idx] = True
-    fw = skin.to_frame(points[wound.idx])
-    lo, hi = fw[:, :2].min(axis=0) - width, fw[:, :2].max(axis=0) + width
-    box = np.ptp(points[wound.idx], axis=0).max() + 5.0 + width
-    near = np.flatnonzero(np.all(np.abs(points - points[wound.idx].mean(axis=0)) <= box, axis=1))
-    f = skin.to_frame(points[near])
-    sel = np.all((f[:, :2] >= lo - 3) & (f[:, :2] <= hi + 3), axis=1)
-    f, owner = f[sel], is_w[near[sel]]
-    gu = np.arange(lo[0], hi[0], cell) + cell / 2
-    gv = np.arange(lo[1], hi[1], cell) + cell / 2
-    U, V = np.meshgrid(gu, gv, indexing="ij")
-    q = np.c_[U.ravel(), V.ravel()]
-    _, nn = cKDTree(f[:, :2]).query(q, k=1)
-    inside = owner[nn]
+    (gu, gv), q, f, inside, nn = wound_raster(points, wound.idx, skin, cell, margin=width, pad=width)
     bed = LinearNDInterpolator(f[:, :2], f[:, 2])(q)
     bad = ~np.isfinite(bed)
     bed[bad] = f[nn[bad], 2]
@@ -96,6 +84,6 @@ def predict(points: np.ndarray, wound, tp, width: float, h: float, cell: float) 
              top_deviation_mm=dict(mean=float(ad.mean()), std=float(ad.std()), max=float(ad.max()),
                                    signed_mean=float(dev.mean()), p95=float(np.percentile(ad, 95))),
              deposition_cell_mm=cell)
-    shape = U.shape
+    shape = (len(gu), len(gv))
     nanout = np.where(inside, 0.0, np.nan)
     return Deposit(gu, gv, (bed + nanout).reshape(shape), sk.reshape(shape), (top + nanout).reshape(shape), cell, m)

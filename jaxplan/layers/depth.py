@@ -58,14 +58,21 @@ class VolumeWound:
                     skin_smoothing=self.skin.smoothing)
 
 
-def measure(points: np.ndarray, idx: np.ndarray, skin: SkinPatch, cell: float) -> dict:
-    """Area (mm², projected on the skin frame), volume (mm³), max and mean depth (mm) of a wound."""
+def wound_raster(points: np.ndarray, idx: np.ndarray, skin: SkinPatch, cell: float, margin: float,
+                 pad: float = 0.0):
+    """A raster of cell centres (mm, skin frame) over wound ``idx`` of the scan ``points``.
+
+    The raster spans the wound's extent in the skin frame widened by ``margin`` mm; ``pad`` mm
+    more is gathered around the wound. Returns ``((gu, gv) the raster axes, q (G, 2) cell centres, f (F, 3) the nearby
+    scan points in the skin frame, inside (G,) True where a cell's nearest point is a wound
+    point, nn (G,) that point's row of f)``.
+    """
     wound = np.zeros(len(points), bool)
     wound[idx] = True
     f_w = skin.to_frame(points[idx])
-    lo, hi = f_w[:, :2].min(axis=0) - cell, f_w[:, :2].max(axis=0) + cell
-    near = np.flatnonzero(np.all(np.abs(points - points[idx].mean(axis=0)) <=
-                                 np.ptp(points[idx], axis=0).max() + 5.0, axis=1))
+    lo, hi = f_w[:, :2].min(axis=0) - margin, f_w[:, :2].max(axis=0) + margin
+    box = np.ptp(points[idx], axis=0).max() + 5.0 + pad
+    near = np.flatnonzero(np.all(np.abs(points - points[idx].mean(axis=0)) <= box, axis=1))
     f = skin.to_frame(points[near])
     sel = np.all((f[:, :2] >= lo - 3) & (f[:, :2] <= hi + 3), axis=1)
     f, owner = f[sel], wound[near[sel]]
@@ -74,7 +81,12 @@ def measure(points: np.ndarray, idx: np.ndarray, skin: SkinPatch, cell: float) -
     U, V = np.meshgrid(gu, gv, indexing="ij")
     q = np.c_[U.ravel(), V.ravel()]
     _, nn = cKDTree(f[:, :2]).query(q, k=1)
-    inside = owner[nn]
+    return (gu, gv), q, f, owner[nn], nn
+
+
+def measure(points: np.ndarray, idx: np.ndarray, skin: SkinPatch, cell: float) -> dict:
+    """Area (mm², projected on the skin frame), volume (mm³), max and mean depth (mm) of a wound."""
+    _, q, f, inside, nn = wound_raster(points, idx, skin, cell, margin=cell)
     q = q[inside]
     bed = LinearNDInterpolator(f[:, :2], f[:, 2])(q)
     bad = ~np.isfinite(bed)
