@@ -64,6 +64,12 @@ def strip(rows):
     ('name = "x"\nkind = "mapping"\nsurface = "cosine"\n[[variant]]\nsurface = "plane"\n', "also set at the top"),
     ('name = "x"\nkind = "mapping"\n[[variant]]\ndensity = 0.0\n', "key 'variant[0].density'"),
     ('kind = "mapping"\n', "key 'name'"),
+    ('name = "x"\nkind = "layers"\nlabels = "colour"\n', "key 'labels'"),
+    ('name = "x"\nkind = "layers"\nlayer_height = 0.0\n', "key 'layer_height'"),
+    ('name = "x"\nkind = "tune"\nsolver = "newton"\n', "key 'solver'"),
+    ('name = "x"\nkind = "tune"\nsurface = "moon"\n', "key 'surface': unknown surface 'moon'"),
+    ('name = "x"\nkind = "tune"\nsweep = [10, 20]\n', "key 'sweep'"),
+    ('name = "x"\nkind = "wound"\nwound = 0\n', "key 'wound'"),
 ])
 def test_bad_configs_are_one_line_errors_naming_the_key(tmp_path, capsys, text, needle):
     with pytest.raises(JaxplanError) as e:
@@ -110,7 +116,7 @@ def test_committed_configs_are_valid():
     from pathlib import Path
 
     files = sorted((Path(__file__).resolve().parents[1] / "experiments" / "configs").glob("*.toml"))
-    assert len(files) >= 7
+    assert len(files) >= 9
     names = {experiments.load_config(f).name for f in files}
     assert len(names) == len(files)
 
@@ -230,3 +236,27 @@ def test_ray_rows_equal_the_serial_rows(tmp_path):
     assert (res["ran"], res["errors"]) == (4, 0)
     load = lambda d: [json.loads(x) for x in (d / "small" / "results.jsonl").read_text().splitlines()]  # noqa: E731
     assert strip(load(tmp_path / "ray")) == strip(load(tmp_path / "serial"))
+
+
+def test_tune_kind_row_meets_the_sweep_criterion_and_reports_eq5(tmp_path):
+    """The ``tune`` kind: a small zigzag on the semi-ellipsoid; the tuned F is within 1 % of its own 40-value
+    sweep's best in at most 30 evaluations, the tuned stp lies in the bounds, and the table shows Eq. 5's stp."""
+    cfg = cfg_of("""
+    name = "t"
+    kind = "tune"
+    surface = "semi-ellipsoid"
+    length = 4.5
+    width = 4.5
+    iterations = 20
+    """)
+    res = experiments.run_config(cfg, tmp_path, progress=False)
+    assert (res["ran"], res["errors"]) == (1, 0)
+    (row,) = [json.loads(x) for x in (tmp_path / "t" / "results.jsonl").read_text().splitlines()]
+    m = row["metrics"]
+    assert m["evaluations"] <= 20 and len(m["sweep"]) == 40
+    lo, hi = m["bounds_mm"]
+    assert lo <= m["stp"] <= hi and abs(lo - m["eq5_stp"] / 2) < 1e-9 and abs(hi - 2 * m["eq5_stp"]) < 1e-9
+    assert m["above_sweep_best_pct"] < 1.0
+    assert m["objective"] >= m["J"] > 0
+    table = (tmp_path / "t" / "table.md").read_text()
+    assert f"{m['eq5_stp']:.3f}" in table and (tmp_path / "t" / "tune_F.png").stat().st_size > 1000

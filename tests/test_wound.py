@@ -282,3 +282,24 @@ def test_step_rows_run_in_chunks_each_row_its_own_step():
     assert ok.all()
     np.testing.assert_allclose(x, P + stp[:, None] * t, atol=2e-4)
     np.testing.assert_allclose(nx, np.tile(n, (b, 1)), atol=1e-4)
+
+
+def test_short_point_space_on_a_noisy_cloud_uses_the_adaptive_roi():
+    """A step short for the cloud (the paper's stp x stp/2 ROI holds ~2 points) on a noisy wavy bowl: the fill's
+    steps fit their quadrics over the fallback ROI, as the mapping walk does (issue 15), instead of failing
+    ("the initial dot array could not be walked" before); every waypoint lies on the surface and the passes
+    stay line_space apart."""
+    rng = np.random.default_rng(3)
+    half, density, noise = 4.5, 40.0, 0.02
+    n = int(density * (2 * half) ** 2)
+    xy = rng.uniform(-half, half, (n, 2))
+    r = np.hypot(*xy.T)
+    truth = lambda x, y: -1.2 * np.exp(-(np.hypot(x, y) / 2.5) ** 2) + 0.2 * np.cos(x)  # noqa: E731
+    cloud = PointCloud(np.c_[xy, truth(*xy.T) + rng.normal(0, noise, n)], fields={"label": (r < 3.0).astype(int)})
+    (plan,) = W.plan_wound(cloud, width=0.4, point_space=0.3, line_space=0.4, progress=False)
+    assert not plan.skipped
+    assert plan.metrics["coverage"] > 0.97
+    off = np.abs(plan.points[:, 2] - truth(plan.points[:, 0], plan.points[:, 1]))
+    assert np.percentile(off, 99) < 4 * noise
+    spacing = plan.metrics["pass_spacing"]
+    assert abs(spacing["mean"] - 0.4) < 0.04 and spacing["cv"] < 0.15

@@ -183,13 +183,18 @@ def step_batch(index, P, D, N, prev, has_prev, turn, stp, config: FillConfig | N
     import jax.numpy as jnp
 
     cap = index.cap
+    # where the paper's stp x stp/2 ROI holds too few points for a step (a short step on a noisy or
+    # sparse cloud), the kernel fits its quadric over the fallback ROI instead, as the mapping walk
+    # does (:func:`jaxplan.planner.roi_length`, at most one index cell); where the paper's ROI fits,
+    # nothing changes
+    roi_min = float(min(planner.roi_length(planner.SurfaceQuery.of(index).density), index.cell))
     fn = _STEP_FN.get(cap)
     if fn is None:
-        def one(grid, p, d, n, q, h, t, s):
-            x, nx, ok, _ = walk_kernel.step(grid, cap, p, d, n, q, h, t, s)
+        def one(grid, r, p, d, n, q, h, t, s):
+            x, nx, ok, _ = walk_kernel.step(grid, cap, p, d, n, q, h, t, s, r)
             return x, nx, ok
 
-        fn = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0, 0, 0, 0, 0)))
+        fn = jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0, 0, 0, 0, 0)))
         _STEP_FN[cap] = fn
     b = len(P)
     o = index.origin
@@ -200,7 +205,7 @@ def step_batch(index, P, D, N, prev, has_prev, turn, stp, config: FillConfig | N
     calls = []
     for s, e, bp in chunks:
         sel = np.r_[np.arange(s, e), np.full(bp - (e - s), s)]  # padding repeats a real row, then is dropped
-        calls.append(fn(index.grid, *(jnp.asarray(a[sel]) for a in args)))
+        calls.append(fn(index.grid, np.float32(roi_min), *(jnp.asarray(a[sel]) for a in args)))
     take = lambda k: np.concatenate([np.asarray(c[k])[:e - s] for c, (s, e, _) in zip(calls, chunks)])
     x = take(0).astype(np.float64) + o
     nx = take(1).astype(np.float64)

@@ -27,6 +27,8 @@ KINDS = {
     "mapping": "jaxplan.experiments.kinds.mapping",
     "wound": "jaxplan.experiments.kinds.wound",
     "scale": "jaxplan.experiments.kinds.scale",
+    "layers": "jaxplan.experiments.kinds.layers",
+    "tune": "jaxplan.experiments.kinds.tune",
 }
 
 

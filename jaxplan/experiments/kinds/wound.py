@@ -1,6 +1,6 @@
 """Kind ``wound``: the zigzag fill generated directly on a wound (``jaxplan.plan_wounds``), mm, mm².
 
-One case plans every wound of one cloud: the built-in ``murine-back`` model (four labelled wounds),
+One case plans every wound of one cloud (or only wound ``wound``): the built-in ``murine-back`` model (four labelled wounds),
 another built-in surface with a disc of radius ``disc_radius`` labelled as the wound, or a real scan
 (``scan``: a file, or a name in the wound data folder: ``$JAXPLAN_WOUND_DATA``, else
 ``../shared/data/wounds`` beside the checkout). Cases with the same fill parameters are planned in
@@ -50,6 +50,7 @@ class Params(CaseParams):
                                       "surface's centre as the wound (surfaces without labels)")
     density: float | None = Field(None, gt=0, description="points per mm² of a built-in surface")
     noise: float = Field(0.0, ge=0, description="noise of a built-in surface, mm")
+    wound: int | None = Field(None, ge=1, description="plan only the wound with this index (default: every wound)")
     point_space: Union[float, Literal["auto"]] = Field("auto", description="step along the passes, mm")
     line_space: float | None = Field(None, gt=0, description="spacing between passes, mm (default: width)")
     indentation: float | None = Field(None, ge=0, description="inward offset of the outline, mm (default width/2)")
@@ -118,6 +119,8 @@ def _wounds(p: Params):
 
     cloud = _cloud(p.surface if p.scan is None else None, p.scan, p.disc_radius, p.density, p.noise, p.seed)
     wounds, _ = select_wounds(cloud)
+    if p.wound is not None:
+        wounds = [w for w in wounds if w.index == p.wound]
     return cloud, wounds
 
 
@@ -173,7 +176,8 @@ def run(cases: list[Params]) -> list[dict]:
     ids = [i for i in loaded if loaded[i][1]]
     for i in loaded:
         if not loaded[i][1]:
-            out[i] = {"error": "no wound found in the cloud"}
+            out[i] = {"error": "no wound found in the cloud" + ("" if cases[i].wound is None
+                                                                 else f" with index {cases[i].wound}")}
     if ids:
         p0 = cases[ids[0]]
         allw = [w for i in ids for w in loaded[i][1]]
