@@ -74,6 +74,16 @@ class PaperRef(BaseModel):
     why: str = Field("", description="one sentence: where our figures differ from the paper's and why")
 
 
+def known_surface(name: str) -> str:
+    """``name`` if it is a built-in surface (:data:`jaxplan.surfaces.SURFACES`); else the ValueError a kind's
+    ``surface`` validator raises (the runner turns it into one line naming the key)."""
+    from .. import surfaces
+
+    if name not in surfaces.SURFACES:
+        raise ValueError(f"unknown surface {name!r}; choose one of: {', '.join(sorted(surfaces.SURFACES))}")
+    return name
+
+
 def fixed(default: Any, description: str = "", **kw) -> Any:
     """A parameter that cannot be swept (a list given for it is an error)."""
     return Field(default, description=description, json_schema_extra={"fixed": True}, **kw)

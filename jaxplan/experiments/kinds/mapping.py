@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from ..report import fmt, md_table, ratio, saver
-from ..schema import CaseParams, PaperRef, fixed
+from ..schema import CaseParams, PaperRef, fixed, known_surface
 
 DISTRIBUTE = True
 
@@ -51,11 +51,7 @@ class Params(CaseParams):
     @field_validator("surface")
     @classmethod
     def _known_surface(cls, v):
-        from ... import surfaces
-
-        if v not in surfaces.SURFACES:
-            raise ValueError(f"unknown surface {v!r}; choose one of: {', '.join(sorted(surfaces.SURFACES))}")
-        return v
+        return known_surface(v)
 
     @field_validator("stp")
     @classmethod
