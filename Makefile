@@ -31,9 +31,11 @@ test: setup
 	$(PY) -m pytest -p no:dash -q -n 2 --dist loadfile
 
 # regenerate every committed analysis (experiments/configs/*.toml -> experiments/results/<name>/);
-# resumable: cases with a row are skipped (delete a results.jsonl to redo it)
+# resumable: cases with a row are skipped (delete a results.jsonl to redo it, or give OUT=dir to regenerate
+# all of them elsewhere); the batches run as tasks of a local Ray on this machine's cores (the cluster extra)
+OUT ?= experiments/results
 experiments: setup
-	$(VENV)/bin/jaxplan experiment run experiments/configs/*.toml
+	$(VENV)/bin/jaxplan experiment run --ray --out $(OUT) experiments/configs/*.toml
 
 bench: setup
 	$(PY) benchmarks/bench_planner.py

@@ -31,6 +31,8 @@ class Params(CaseParams):
     spacing: float = Field(1.5, gt=0, description="zigzag pass spacing, mm")
     length: float = Field(6.0, gt=0, description="zigzag pass length, mm")
     width: float = Field(6.0, gt=0, description="zigzag extent across the passes, mm")
+    offset_x: float = Field(0.0, description="the zigzag's centre from the surface's centre along x, mm")
+    offset_y: float = Field(0.0, description="... along y, mm")
     weight: float | None = Field(None, gt=0, description="price W of one step (default jaxplan.tune.DEFAULT_WEIGHT)")
     solver: Literal["exact", "al"] = Field("exact", description="step solver")
     iterations: int = Field(30, ge=1, description="objective+gradient evaluations at most")
@@ -59,7 +61,8 @@ def run(cases: list[Params]) -> list[dict]:
     out = []
     for p in cases:
         cloud = mapping._cloud(p.surface, p.density, p.noise, p.seed)
-        uv = patterns.zigzag(p.spacing, p.length, p.width, center=mapping._centre(cloud))
+        cx, cy = mapping._centre(cloud)
+        uv = patterns.zigzag(p.spacing, p.length, p.width, center=(cx + p.offset_x, cy + p.offset_y))
         cfg = tune.TuneConfig(solver=p.solver, iterations=p.iterations, sweep=p.sweep, min_stp=p.min_stp,
                               max_stp=p.max_stp,
                               **({} if p.weight is None else {"weight": p.weight}))
