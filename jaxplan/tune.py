@@ -2,10 +2,23 @@
 
 ``J`` is Eq. (4)'s path objective of the conformal mapping (:func:`jaxplan.diff.mapping_objective`,
 continuous in ``stp`` and differentiable), ``L`` the planar path length (mm), so ``L / stp`` is the
-number of steps, the paper's proxy for computing cost, and ``W`` its price in units of J. The
-minimisation runs an ``optax.adam`` optimizer on ``log stp`` (scale-free steps, positivity for free),
-projected onto the bounds after every update, and returns the best point it evaluated; every
-iteration is one value-and-gradient evaluation of F.
+number of steps, the paper's proxy for computing cost, and ``W`` its price in units of J.
+
+The minimisation has two phases within one budget of ``iterations`` evaluations of F:
+
+1. **bracket**: F at ``bracket`` log-spaced stp across the bounds, one vmapped call (counted as
+   ``bracket`` evaluations). J is smooth in stp on smooth surfaces but not on a folded one: on the
+   paper's origami the walk crosses creases, its path and J change by a factor of 2-3 within 0.1 %
+   of stp (measured: J 0.0092 at 0.594 mm, 0.0037 at 0.596 mm), so a gradient followed from one
+   start walks into whichever local piece it starts on (Adam from Eq. 5 ran to the lower bound,
+   F 0.0094 against a 40-value sweep's 0.0069). The bracket finds the basin;
+2. **refinement**: an ``optax.adam`` optimizer on ``log stp`` (scale-free steps, positivity for
+   free) from the bracket's best value, projected after every update onto the bracket cells either
+   side of it, its first step half a cell, decaying tenfold; each iteration is one
+   value-and-gradient evaluation.
+
+The best point evaluated in either phase is returned. ``bracket=0`` is the plain Adam from Eq. 5's
+step over the whole bounds.
 
 Default ``W`` (:data:`DEFAULT_WEIGHT`): chosen so that on the paper's semi-ellipsoid (density 20
 points/mm², the default ``jaxplan map`` zigzag, 98.5 mm) ``dF/dstp = 0`` near Eq. (5)'s step
@@ -40,8 +53,11 @@ class TuneConfig(_Config):
     method: str = _opt("conformal", "", "walking method", cli=True, choices=diff.METHODS)
     min_stp: float | None = _opt(None, "mm", "lower bound of stp (default half Eq. 5's)", cli=True)
     max_stp: float | None = _opt(None, "mm", "upper bound of stp (default twice Eq. 5's)", cli=True)
-    iterations: int = _opt(30, "", "objective+gradient evaluations at most", cli=True)
-    learning_rate: float = _opt(0.2, "", "Adam's first step on log stp (decays tenfold over the run)", cli=True)
+    iterations: int = _opt(30, "", "evaluations of F at most, the bracket's included", cli=True)
+    bracket: int = _opt(12, "", "log-spaced stp evaluated first in one vmapped call (counted as evaluations); "
+                        "0: Adam from Eq. 5's stp only", cli=True)
+    learning_rate: float = _opt(0.2, "", "Adam's first step on log stp without a bracket (decays tenfold over "
+                                "the run; with one: half a bracket cell)", cli=True)
     sweep: int = _opt(0, "", "also evaluate F at N log-spaced stp in the bounds (one vmapped sweep)", cli=True)
 
 
@@ -73,6 +89,9 @@ def _check(cloud, pattern, cfg: TuneConfig):
         raise JaxplanError(f"weight must be a finite positive number, got {cfg.weight!r}")
     if not (isinstance(cfg.iterations, int) and 1 <= cfg.iterations <= 10_000):
         raise JaxplanError(f"iterations must be an integer in 1..10000, got {cfg.iterations!r}")
+    if not (isinstance(cfg.bracket, int) and (cfg.bracket == 0 or 3 <= cfg.bracket < cfg.iterations)):
+        raise JaxplanError(f"bracket must be 0 or an integer in 3..iterations-1 ({cfg.iterations - 1}), "
+                           f"got {cfg.bracket!r}")
     if not (isinstance(cfg.sweep, int) and 0 <= cfg.sweep <= 10_000):
         raise JaxplanError(f"sweep must be an integer in 0..10000, got {cfg.sweep!r}")
     if not (math.isfinite(cfg.learning_rate) and cfg.learning_rate > 0):
@@ -108,8 +127,13 @@ def _value_and_grad(surf, uv, log_s, weight, length, slots: int, method: str, so
 
 @partial(jax.jit, static_argnames=("slots", "method", "solver"))
 def _values(surf, uv, stps, slots: int, method: str, solver: str):
-    return jax.vmap(lambda s: diff.mapping_objective(surf, uv, s, max_steps=slots, method=method,
-                                                     solver=solver))(stps)
+    """``(J, n_failed)`` at every stp (one vmapped walk)."""
+
+    def one(s):
+        j, d = diff.mapping_objective(surf, uv, s, max_steps=slots, method=method, solver=solver, aux=True)
+        return j, d["n_failed"]
+
+    return jax.vmap(one)(stps)
 
 
 def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max_steps: int | None = None,
@@ -143,27 +167,49 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max
     w = float(cfg.weight)
     uv = jnp.asarray(pattern, surf.grid.points.dtype)
     vg = lambda x: _value_and_grad(surf, uv, x, w, length, slots=slots, method=cfg.method, solver=cfg.solver)
-    opt = optax.adam(optax.exponential_decay(cfg.learning_rate, cfg.iterations, 0.1))
-    x = jnp.asarray(math.log(min(max(eq5, lo), hi)), uv.dtype)
-    state = opt.init(x)
     history, best = [], None
-    for it in range(cfg.iterations):
+
+    def record(s, f, j):
+        nonlocal best
+        history.append({"stp": s, "objective": f, "J": j})
+        if math.isfinite(f) and (best is None or f < best[1]):
+            best = (s, f, j, length / s)  # steps: L / stp, the continuous count
+
+    x_lo, x_hi, lr, x = math.log(lo), math.log(hi), cfg.learning_rate, math.log(min(max(eq5, lo), hi))
+    if cfg.bracket:
+        grid = np.geomspace(lo, hi, cfg.bracket)
+        js, failed = _values(surf, uv, jnp.asarray(grid, uv.dtype), slots=slots, method=cfg.method,
+                             solver=cfg.solver)
+        for s, j, n in zip(grid, np.asarray(js, np.float64), np.asarray(failed)):
+            record(float(s), float(j + w * length / s) if not n else math.inf, float(j))
+        if best is None:
+            raise JaxplanError(f"the walk leaves the cloud at every stp in {lo:.4g}..{hi:.4g} mm: keep the "
+                               "pattern on the cloud")
+        i = int(np.searchsorted(grid, best[0]))
+        x_lo, x_hi = math.log(grid[max(i - 1, 0)]), math.log(grid[min(i + 1, len(grid) - 1)])
+        x, lr = math.log(best[0]), 0.5 * math.log(grid[1] / grid[0])
+    steps = cfg.iterations - cfg.bracket
+    opt = optax.adam(optax.exponential_decay(lr, max(steps, 1), 0.1))
+    x = jnp.asarray(x, uv.dtype)
+    state = opt.init(x)
+    for it in range(steps):
         (f, (j, failed, n)), g = vg(x)
         s = float(jnp.exp(x))
-        if int(failed):
-            raise JaxplanError(f"the walk leaves the cloud at stp {s:.4g} mm: keep the pattern on the cloud")
-        if not (math.isfinite(float(f)) and math.isfinite(float(g))):
-            raise JaxplanError(f"objective is not finite at stp {s:.4g} mm")
-        history.append({"stp": s, "objective": float(f), "J": float(j)})
-        if best is None or float(f) < best[1]:
-            best = (s, float(f), float(j), length / s, it + 1)  # steps: L / stp, the continuous count
+        if int(failed) or not (math.isfinite(float(f)) and math.isfinite(float(g))):
+            if best is None:
+                raise JaxplanError(f"the walk leaves the cloud at stp {s:.4g} mm: keep the pattern on the cloud"
+                                   if int(failed) else f"objective is not finite at stp {s:.4g} mm")
+            record(s, math.inf, float(j))
+            x = jnp.asarray(0.5 * (float(x) + math.log(best[0])), uv.dtype)  # back towards the best
+            continue
+        record(s, float(f), float(j))
         upd, state = opt.update(g, state, x)
-        x = jnp.clip(optax.apply_updates(x, upd), math.log(lo), math.log(hi))
+        x = jnp.clip(optax.apply_updates(x, upd), x_lo, x_hi)
     sweep = []
     if cfg.sweep:
         sweep = sweep_objective(surf, pattern, np.geomspace(lo, hi, cfg.sweep), w, method=cfg.method,
                                 solver=cfg.solver, max_steps=slots)
-    s, f, j, n, _ = best
+    s, f, j, n = best
     return TuneResult(stp=s, objective=f, J=j, n_steps=n, iterations=len(history), weight=w, planar_length=length,
                       bounds=(lo, hi), eq5_stp=eq5, history=history, sweep=sweep)
 
@@ -180,7 +226,7 @@ def sweep_objective(cloud, pattern, stps, weight: float, method: str = "conforma
     surf = diff.prepare(cloud, float(stps.max()))
     slots = int(max_steps) if max_steps else diff.slots_for(pattern, float(stps.min()))
     uv = jnp.asarray(pattern, surf.grid.points.dtype)
-    js = np.asarray(_values(surf, uv, jnp.asarray(stps, uv.dtype), slots=slots, method=method, solver=solver),
+    js = np.asarray(_values(surf, uv, jnp.asarray(stps, uv.dtype), slots=slots, method=method, solver=solver)[0],
                     np.float64)
     return [{"stp": float(s), "objective": float(j + weight * length / s), "J": float(j)} for s, j in zip(stps, js)]
 

@@ -26,9 +26,10 @@ def prepared():
     return clouds, surfs, slots
 
 
-ORIGAMI_GAP = pytest.mark.xfail(reason="known gap (issue 14): on the origami J is rough in stp and Adam follows "
-                                       "the smooth piece's gradient to the lower bound (F 0.0094 vs the sweep's "
-                                       "0.0069)", strict=False)
+ORIGAMI_GAP = pytest.mark.xfail(reason="known gap (issue 14): on the origami the walk crosses creases and J is "
+                                       "chaotic in stp (0.0092 at 0.594 mm, 0.0037 at 0.596 mm); the 40-value "
+                                       "sweep's best F 0.0069 is a plateau 1 % wide (0.595-0.601 mm) that 30 "
+                                       "evaluations find only by chance (bracket 12: F 0.0102)", strict=False)
 
 
 @pytest.mark.parametrize("name", [n if n != "origami" else pytest.param(n, marks=ORIGAMI_GAP) for n in CASES])
@@ -45,6 +46,19 @@ def test_tuned_stp_is_within_one_percent_of_a_dense_sweep(prepared, name):
     # F really trades J against the step count: the sweep's ends are worse than the tuned point
     assert sweep[0]["objective"] > res.objective and sweep[-1]["objective"] > res.objective
     assert res.n_steps == pytest.approx(res.planar_length / res.stp, rel=1e-4)
+    # the bracket's vmapped values count as evaluations: history holds every one of them
+    assert len(res.history) == res.iterations
+    assert min(h["objective"] for h in res.history) == res.objective
+
+
+def test_the_bracket_finds_the_basin_that_plain_adam_misses(prepared):
+    """On the cosine surface Adam from Eq. 5 alone stays above the bracket's result."""
+    clouds, surfs, slots = prepared
+    uv = CASES["cosine"][1]
+    plain = tune.tune_stp(clouds["cosine"], uv, surface=surfs["cosine"], max_steps=slots, bracket=0, iterations=12)
+    both = tune.tune_stp(clouds["cosine"], uv, surface=surfs["cosine"], max_steps=slots, bracket=8, iterations=12)
+    assert both.iterations == 12 and plain.iterations == 12
+    assert both.objective < plain.objective
 
 
 def test_default_weight_puts_the_optimum_near_eq5_on_the_semi_ellipsoid(prepared):
@@ -60,6 +74,8 @@ def test_default_weight_puts_the_optimum_near_eq5_on_the_semi_ellipsoid(prepared
     (dict(max_stp=0.0), "max_stp"),
     (dict(min_stp=2.0, max_stp=1.0), "below"),
     (dict(max_stp=50.0), "shorter"),
+    (dict(bracket=30), "bracket"),
+    (dict(bracket=2), "bracket"),
 ])
 def test_bad_settings_are_one_clear_error(changes, match):
     cloud = surfaces.semi_ellipsoid(density=5.0)
