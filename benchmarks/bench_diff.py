@@ -1,8 +1,10 @@
 """Cost of the differentiable planner: one value-and-gradient of jaxplan.diff.mapping_objective against
-one value, warm (compiled), in one run; and the tuned stp against Eq. 5 on the paper's surfaces.
+one value, warm (compiled), in one run; the augmented-Lagrangian step solver (kernels/al.py)
+against the exact multisection per step, warm, in the same run; optionally the tuned stp against
+Eq. 5 on the paper's surfaces.
 
-    .venv/bin/python benchmarks/bench_diff.py            # the three paper surfaces (a few minutes)
-    .venv/bin/python benchmarks/bench_diff.py --quick    # the semi-ellipsoid only
+    .venv/bin/python benchmarks/bench_diff.py          # the semi-ellipsoid (~1.5 min on 2 loaded cores)
+    .venv/bin/python benchmarks/bench_diff.py --all    # the three paper surfaces (~4 min, mostly compiles)
 
 Prints a markdown table (times: median of --repeat warm calls, seconds). Units: mm.
 """
@@ -10,6 +12,7 @@ Prints a markdown table (times: median of --repeat warm calls, seconds). Units: 
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import statistics
 import time
@@ -39,15 +42,19 @@ def _time(fn, repeat):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--all", action="store_true", help="all three paper surfaces (default: the semi-ellipsoid)")
     ap.add_argument("--repeat", type=int, default=5)
-    ap.add_argument("--tune", action="store_true", help="also tune stp (30 evaluations per surface)")
+    ap.add_argument("--tune", action="store_true", help="only: tune stp on the three paper surfaces (the setup "
+                    "of tests/test_tune.py) against a 40-value sweep, and compare with Eq. 5 and Table 1 (~3 min)")
     args = ap.parse_args()
-    names = ["semi-ellipsoid"] if args.quick else list(CASES)
-    print(f"machine: {platform.processor() or platform.machine()}, jax {jax.__version__}, "
-          f"{jax.devices()[0].platform}, {time.strftime('%Y-%m-%d')}\n")
-    print("| surface | stp (mm) | steps | value (s) | value+grad (s) | ratio | tuned stp (mm) | Eq. 5 (mm) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    if args.tune:
+        return tune_table()
+    names = list(CASES) if args.all else ["semi-ellipsoid"]
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, jax {jax.__version__}, "
+          f"{jax.devices()[0].platform}, {time.strftime('%Y-%m-%d %H:%M')}, load average "
+          f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}\n")
+    print("| surface | stp (mm) | steps | value (s) | value+grad (s) | ratio |")
+    print("| --- | --- | --- | --- | --- | --- |")
     for name in names:
         make, uv = CASES[name]
         cloud = make()
@@ -61,10 +68,82 @@ def main():
         tv = _time(lambda: value(a), args.repeat)
         tg = _time(lambda: vg(a), args.repeat)
         steps = diff.planar_length(uv) / a
-        tuned = "-"
-        if args.tune:
-            tuned = f"{tune.tune_stp(cloud, uv).stp:.3g}"
-        print(f"| {name} | {a:.3g} | {steps:.0f} | {tv:.3f} | {tg:.3f} | {tg / tv:.2f} | {tuned} | {a:.3g} |")
+        print(f"| {name} | {a:.3g} | {steps:.0f} | {tv:.3f} | {tg:.3f} | {tg / tv:.2f} |")
+    al_against_exact(args.repeat)
+
+
+#: The paper's Table 1 optimal stp (mm), at the paper's own densities (not those of jaxplan.surfaces).
+TABLE1 = {"semi-ellipsoid": 1.30, "cosine": 0.210, "origami": 0.110}
+#: The patterns of tests/test_tune.py.
+TUNE_CASES = {"semi-ellipsoid": patterns.zigzag(1.5, 6.0, 6.0), "cosine": patterns.zigzag(1.5, 6.0, 6.0),
+              "origami": patterns.zigzag(1.5, 6.0, 6.0, center=(6.0, 6.0))}
+
+
+def tune_table() -> None:
+    """jaxplan.tune_stp (defaults: 30 evaluations, a 12-value bracket) on each paper surface against a
+    40-value log-spaced sweep of F over the same bounds (half to twice Eq. 5's stp)."""
+    makers = {n: CASES[n][0] for n in CASES}
+    clouds = {n: makers[n]() for n in CASES}
+    eq5 = {n: planner.auto_stp(planner.SurfaceQuery.of(c).density) for n, c in clouds.items()}
+    surfs = dict(zip(CASES, diff.same_shapes([diff.prepare(clouds[n], 2.0 * eq5[n]) for n in CASES])))
+    slots = max(diff.slots_for(TUNE_CASES[n], 0.5 * eq5[n]) for n in CASES)
+    print("| surface | tuned stp (mm) | tuned F | evaluations | 40-sweep best stp (mm) | best F | F / best | "
+          "Eq. 5 (mm) | Table 1 (mm) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for n in CASES:
+        uv = TUNE_CASES[n]
+        res = tune.tune_stp(clouds[n], uv, surface=surfs[n], max_steps=slots)
+        sweep = tune.sweep_objective(surfs[n], uv, np.geomspace(*res.bounds, 40), res.weight, max_steps=slots)
+        b = min(sweep, key=lambda r: r["objective"])
+        print(f"| {n} | {res.stp:.4g} | {res.objective:.5f} | {res.iterations} | {b['stp']:.4g} | "
+              f"{b['objective']:.5f} | {res.objective / b['objective']:.4f} | {eq5[n]:.4g} | {TABLE1[n]:.3g} |")
+
+
+def al_against_exact(repeat: int) -> None:
+    """The AL solver against the exact one per step, warm, two ways: the step solve alone (vmapped over
+    the ROI quadrics of a 48-step walk on the semi-ellipsoid) and a whole ``map_path`` call divided by
+    its steps (the walk's ROI + fit + solve, and the host work around it: resampling, metrics)."""
+    from jaxplan.kernels import al, solver
+    from jaxplan.kernels import walk as wk
+
+    cloud = surfaces.semi_ellipsoid()
+    uv = patterns.zigzag(1.5, 6.0, 6.0)
+    stp = 0.75
+    surf = diff.prepare(cloud, stp)
+    _, d = diff.mapping_objective(surf, uv, stp, aux=True)
+    n = int(round(float(d["n_steps"])))
+    pts = jnp.asarray(np.asarray(d["points"])[: n + 1] - np.asarray(surf.origin), jnp.float32)
+    path = planner.map_path(cloud, uv, stp=stp)
+    normals = jnp.asarray(path.normals[: n + 1], jnp.float32)
+    turns = jnp.asarray(patterns.resample(uv, stp)[2][: n + 1], jnp.float32)
+    k = surf.grid.slots.shape[0]
+    nothing = (False, jnp.zeros(k, jnp.int32), jnp.zeros(k, bool), jnp.zeros(k, bool), False)
+
+    def problem(i):
+        point, back = pts[i], pts[i - 1]
+        direction = wk._tangent(point - back, normals[i])
+        rot, local, _, mask, ok, _ = diff._roi(surf.grid, surf.cap, point, direction, normals[i], turns[i], stp,
+                                               surf.params[1], True, nothing)
+        q, _ = diff._fit_safe(local, mask, ok)
+        return q, wk.to_local(back, point, rot, stp), turns[i]
+
+    qs, prevs, ts = jax.jit(jax.vmap(problem))(jnp.arange(1, n))
+    exact = jax.jit(jax.vmap(lambda q, p, t: solver.point_at(q, solver.solve_heading(q, p, t, True),)))
+    alv = jax.jit(jax.vmap(lambda q, p, t: al.solve(q, p, t, 1.0, 1.0)[0]))
+    te = _time(lambda: exact(qs, prevs, ts), repeat)
+    ta = _time(lambda: alv(qs, prevs, ts), repeat)
+    m = n - 1
+    print(f"\nAL against exact, semi-ellipsoid zigzag 6 x 6 mm at stp {stp} mm ({m} step problems):\n")
+    print("| what | exact (ms/step) | al (ms/step) | al / exact |")
+    print("| --- | --- | --- | --- |")
+    print(f"| step solve alone (vmapped over {m} ROI quadrics) | {1e3 * te / m:.4f} | {1e3 * ta / m:.4f} | "
+          f"{ta / te:.1f} |")
+    index = planner.as_index(cloud, stp, planner.roi_length(planner.SurfaceQuery.of(cloud).density))
+    run = lambda s: planner.map_path(cloud, uv, stp=stp, index=index, solver=s)
+    tme = _time(lambda: run("exact").points, repeat)
+    tma = _time(lambda: run("al").points, repeat)
+    print(f"| one `map_path` call / steps (walk + host work, {m + 1} steps) | {1e3 * tme / (m + 1):.4f} | "
+          f"{1e3 * tma / (m + 1):.4f} | {tma / tme:.1f} |")
 
 
 if __name__ == "__main__":

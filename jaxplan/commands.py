@@ -117,7 +117,15 @@ def cmd_map(args) -> int:
     plot = _check_out(args.plot, ".png", "--plot") if args.plot else None
     check_distinct({"--out": out, "--out's .json": metrics, "--plot": plot},
                    {"CLOUD": args.cloud if os.path.isfile(args.cloud) else None,
-                    "--pattern": args.pattern if os.path.isfile(args.pattern) else None})
+                    "--pattern": args.pattern if os.path.isfile(args.pattern) else None,
+                    "--keep-out": getattr(args, "keep_out", None)})
+    limits = dict(keep_out_radius=getattr(args, "keep_out_radius", None), max_slope=getattr(args, "max_slope", None))
+    if getattr(args, "keep_out", None) or limits["max_slope"] is not None or limits["keep_out_radius"] is not None:
+        from . import constraints
+
+        keep = constraints.read_keep_out(args.keep_out) if getattr(args, "keep_out", None) else None
+        constraints.check(keep, limits["keep_out_radius"], limits["max_slope"], args.solver, args.method)
+        limits["keep_out"] = keep
     t0 = time.perf_counter()
     cloud = load_cloud_arg(args.cloud, args.density)
     check_millimetres(cloud.points, f"cloud {args.cloud}")
@@ -127,7 +135,7 @@ def cmd_map(args) -> int:
         for warning in planner.check_density(cloud, stp):  # before planning
             print(f"jaxplan: warning: {warning}", file=sys.stderr)
     path = planner.map_path(cloud, uv, stp=stp, method=args.method, on_gap=args.on_gap,
-                            solver=getattr(args, "solver", "exact"))
+                            solver=getattr(args, "solver", "exact"), **limits)
     path.metrics["time_s"] = time.perf_counter() - t0
     summary = pathio.path_summary(path)
     with output_set([out, metrics, plot]) as tmp:
@@ -141,7 +149,7 @@ def cmd_map(args) -> int:
     if path.gaps:
         causes = ", ".join(f"{g['cause']} at planar {g['planar_from']}" for g in path.gaps[:4])
         more = f", {len(path.gaps) - 4} more" if len(path.gaps) > 4 else ""
-        msg += f" ({len(path.gaps)} gap(s) where the path left the cloud: {causes}{more}; see the JSON)"
+        msg += f" ({len(path.gaps)} gap(s) where the path left the cloud or its constraints: {causes}{more}; see the JSON)"
     print(msg)
     return 0
 

@@ -121,7 +121,14 @@ class MapConfig(_Config):
     on_gap: str = _opt("split", "", "where the path leaves the cloud: resume after the gap as a new pass (split) "
                        "or stop", cli=True, choices=("split", "stop"))
     solver: str = _opt("exact", "", "step solver: exact (multisection) or al (augmented Lagrangian, optax; "
-                       "conformal only)", cli=True, choices=("exact", "al"))
+                       "needed by --keep-out and --max-slope)", cli=True, choices=("exact", "al"))
+    keep_out: str | None = _opt(None, "", "CSV of keep-out points, rows x,y,z (mm), or polyline vertices, rows "
+                                "x,y,z,id (rows of one id form one polyline); needs --solver al and "
+                                "--keep-out-radius", cli=True)
+    keep_out_radius: float | None = _opt(None, "mm", "clearance every waypoint keeps from the keep-out points and "
+                                         "polylines", cli=True)
+    max_slope: float | None = _opt(None, "degrees", "largest surface slope (normal against the cloud's up axis) "
+                                   "a waypoint may have; needs --solver al", cli=True)
 
 
 def _flag(name: str) -> str:

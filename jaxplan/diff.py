@@ -533,18 +533,20 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
         if step_solver == "al":
             from .kernels import al
 
-            x_al, _ = al.solve(quad, prev_loc, t, c, hp, method=method,
-                               constraints=al.to_local_constraints(constraints, point, rot, stp, up))
+            x_al, info = al.solve(quad, prev_loc, t, c, hp, method=method,
+                                  constraints=al.to_local_constraints(constraints, point, rot, stp, up))
+            feasible = info["feasible"]
             # the AL's heading is held under differentiation (its iterations are not differentiated)
             x = point_at(quad, jax.lax.stop_gradient(jnp.arctan2(x_al[1], x_al[0])), c)
             straight = jnp.zeros((), dtype)
         else:
             _, x, straight = solve_step(quad, prev_loc, t, c, hp, method, jnp.where(use, h_straight, -1.0))
+            feasible = True
         n_loc = qd.normal(quad, x[0], x[1])
         nearest = jnp.min(jnp.where(valid, jnp.sum((local - x) ** 2, axis=1), jnp.inf))
         finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
         near_ok = nearest <= jnp.maximum(0.25, (near / stp) ** 2)
-        ok = jnp.where(use, h_ok, roi_ok & usable & finite & near_ok)
+        ok = jnp.where(use, h_ok, roi_ok & usable & finite & near_ok & feasible)
         world = lambda v: v[0] * rot[0] + v[1] * rot[1] + v[2] * rot[2]
         xw = point + stp * world(x)
         nw = world(n_loc)
@@ -562,7 +564,8 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
         carry = (keep(xw, point), keep(new_dir, direction), keep(nw, normal), keep(new_hist, hist),
                  keep(new_s, s_hist), jnp.where(adv, 1.0, hp), alive & (ok | ~act))
         cause = jnp.where(~roi_ok, walk_kernel.NO_ROI, jnp.where(~(usable & finite), walk_kernel.FIT_FAILED,
-                          jnp.where(~near_ok, walk_kernel.OFF_CLOUD, walk_kernel.OK)))
+                          jnp.where(~near_ok, walk_kernel.OFF_CLOUD,
+                                    jnp.where(feasible, walk_kernel.OK, walk_kernel.CONSTRAINT))))
         failed = jnp.where(act & alive & ~ok, cause, walk_kernel.OK)
         choice = (idx, valid, mask, roi_ok, straight, ok)
         out = (keep(xw, point) + o, adv, w * e_d, w * e_a * hp, w * hp, w, failed, choice)
@@ -705,8 +708,6 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
             raise JaxplanError("stp or pattern is traced: pass max_steps (or min_stp)")
         max_steps = slots_for(pattern, lo)
     constraints = None
-    if solver == "al" and method != "conformal":
-        raise JaxplanError("solver 'al' solves the conformal step (method='conformal')")
     if solver == "al":
         try:
             from .kernels import al
@@ -714,7 +715,7 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
             raise JaxplanError("solver 'al' (the augmented-Lagrangian step solver, kernels/al.py) is not "
                                "available in this build; use solver='exact'") from None
 
-        constraints = al.make_constraints(keepout, max_slope_deg, surf.origin)
+        constraints = al.make_constraints(keepout, max_slope_deg, np.asarray(surf.origin), np.asarray(surf.up))
         if pat_c is not None:
             al.check_pattern_clear(constraints, pattern, surf.origin)
     elif keepout is not None or max_slope_deg is not None:

@@ -44,7 +44,7 @@ METHODS = ("conformal", "geodesic", "projection")
 #: Step solvers: the exact multisection, or the augmented Lagrangian of kernels/al.py.
 SOLVERS = ("exact", "al")
 #: Gap causes reported in :attr:`Path.gaps` (see :func:`_gap_cause`).
-GAP_CAUSES = ("edge", "hole", "fit_failed")
+GAP_CAUSES = ("edge", "hole", "fit_failed", "constraint")
 
 #: Points per ROI that the paper's Eq. (5) aims for: density * stp * stp/2 = 20.
 ROI_POINTS = 20.0
@@ -75,8 +75,8 @@ def _walk_steps(length: int) -> int:
 
 
 @aot("walk_chunk", static_argnames=("cap", "method", "step_solver", "batched"))
-def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near, *, cap,
-                method="conformal", step_solver="exact", batched=True):
+def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near, constraints=None, *,
+                cap, method="conformal", step_solver="exact", batched=True):
     """The first ``n`` steps of every pass (inputs ``(B, Lp, ...)``), one ``while_loop`` on the device.
 
     ``batched=False`` (one pass) runs it without ``vmap``, so that each step's fallback ROI
@@ -88,7 +88,7 @@ def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, ro
     def one(st, t, s, rp, rn, rd, ro):
         inp = walk_kernel.StepInput(t, s, rp, rn, rd, ro)
         step = lambda st, i: walk_kernel.walk_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp),
-                                                   roi_min, near, method, step_solver)
+                                                   roi_min, near, method, step_solver, constraints)
         shapes = jax.eval_shape(step, st, 0)[1]
         outs = tuple(jnp.zeros(t.shape[:1] + o.shape, o.dtype) for o in shapes)
 
@@ -127,7 +127,7 @@ class Walk:
 
 
 def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=None, restart=None,
-         method: str = "conformal", adaptive: bool = True, solver: str = "exact") -> Walk:
+         method: str = "conformal", adaptive: bool = True, solver: str = "exact", constraints=None) -> Walk:
     """Walk ``B`` passes over the surface together (``vmap`` of a ``lax.scan``).
 
     Args:
@@ -145,6 +145,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
       adaptive: fall back to the ROI of :func:`roi_length` where the paper's ROI holds too
         few points (it must fit the index's cells), and accept waypoints within
         ``NEAR_SPACINGS`` mean spacings of the cloud; False: the paper's ROI only.
+      constraints: with ``solver="al"``, a :class:`kernels.al.Constraints` (relative to ``index.origin``).
     Returns:
       :class:`Walk`. A walk that leaves the cloud stops there (``valid`` False).
     """
@@ -159,8 +160,8 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         raise JaxplanError("steps must be finite and non-negative")
     if method not in ("conformal", "geodesic"):
         raise JaxplanError(f"walk method must be 'conformal' or 'geodesic', got {method!r}")
-    if solver not in SOLVERS or (solver == "al" and method != "conformal"):
-        raise JaxplanError(f"step solver must be one of {', '.join(SOLVERS)} (al: conformal only), got {solver!r}")
+    if solver not in SOLVERS:
+        raise JaxplanError(f"step solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
     if steps.max(initial=0.0) > index.max_step * (1 + 1e-6):
         raise JaxplanError(f"step {steps.max():g} mm exceeds the index's maximum {index.max_step:g} mm")
     roi_min = near = 0.0
@@ -202,7 +203,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         sl = [x[:, c0:c0 + chunk] for x in inputs]
         state, outs = _walk_chunk(index.grid, state, *sl, np.int32(min(chunk, length - c0)),
                                   np.float32(roi_min), np.float32(near), cap=index.cap, method=method,
-                                  step_solver=solver)
+                                  step_solver=solver, **({} if constraints is None else {"constraints": constraints}))
         chunks.append(outs)
     out = [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(6)]
     pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out)
@@ -245,8 +246,9 @@ class Path:
         waypoints that did not map (``planar_from`` .. ``planar_to``; empty where the
         walk resumed at once), ``resumed_at`` (planar index, or None), the last mapped point and the
         ``cause``: ``"edge"`` (the run leaves the convex hull of the cloud's xy
-        footprint), ``"hole"`` (it stays inside it) or ``"fit_failed"`` (the ROI
-        held points but its quadric gave no finite step).
+        footprint), ``"hole"`` (it stays inside it), ``"fit_failed"`` (the ROI
+        held points but its quadric gave no finite step) or ``"constraint"`` (the AL solver
+        found no step meeting the keep-out regions or the slope limit).
     """
 
     points: np.ndarray
@@ -332,7 +334,7 @@ def check_density(cloud_or_index, stp: float) -> list[str]:
 
 
 def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "split", index=None,
-             adaptive: bool = True, solver: str = "exact"):
+             adaptive: bool = True, solver: str = "exact", keep_out=None, keep_out_radius=None, max_slope=None):
     """Map planar polyline(s) onto the surface of ``cloud``.
 
     Args:
@@ -352,7 +354,12 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
       adaptive: let the walk fall back to a longer ROI where the paper's holds too few
         points (see :func:`check_density`); False reproduces the paper's ROI only.
       solver: the step solver, ``"exact"`` (the multisection) or ``"al"`` (the augmented
-        Lagrangian of ``kernels/al.py``; conformal only).
+        Lagrangian of ``kernels/al.py``; conformal or geodesic).
+      keep_out, keep_out_radius, max_slope: constraints of the ``"al"`` solver (an error with
+        the others): keep-out points ``(M, 3)`` or a list of polylines ``(M, 3)`` (mm), the
+        clearance every waypoint keeps from them (mm), the largest surface slope (degrees from
+        the cloud's up axis); see :mod:`jaxplan.constraints`. Steps that cannot meet them end
+        in a gap with cause ``"constraint"``.
     Returns:
       A :class:`Path`, or a list of them when ``uv`` is a list; the warnings of
       :func:`check_density` are in ``metrics["warnings"]``.
@@ -370,6 +377,9 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     polylines = list(uv) if batch else [uv]
     if not polylines:
         raise JaxplanError("no polylines given")
+    from . import constraints as _constraints
+
+    limits = _constraints.check(keep_out, keep_out_radius, max_slope, solver, method)
     stp = resolve_stp(cloud, stp)
     warnings = check_density(cloud, stp) if method != "projection" else []
     roi_min = roi_length(SurfaceQuery.of(cloud).density) if adaptive else 0.0
@@ -384,12 +394,18 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
                 f"pattern{'' if not batch else f' {k}'} lies outside the cloud: none of its "
                 f"{len(pts2)} waypoints is over the cloud's xy footprint"
             )
+        if limits is not None:  # starts and restarts only where the constraints hold
+            ok = ok & limits.allows(p3, n3, SurfaceQuery.of(cloud).up)
+            if not ok.any():
+                raise JaxplanError(f"the keep-out regions and the slope limit exclude every waypoint of the "
+                                   f"pattern{'' if not batch else f' {k}'}: no path meets them")
         projections.append((p3, n3, ok))
 
     if method == "projection":
         paths = _map_projected(cloud, resampled, projections, stp)
     else:
-        paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp, method, adaptive, solver)
+        kernel = None if limits is None else limits.kernel(index.origin, SurfaceQuery.of(cloud).up)
+        paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp, method, adaptive, solver, kernel)
     elapsed = time.perf_counter() - t0
     for p in paths:
         p.metrics["time_s"] = elapsed / len(paths)
@@ -410,7 +426,7 @@ def _map_projected(cloud, resampled, projections, stp) -> list:
 
 
 def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="conformal", adaptive=True,
-                   solver="exact") -> list:
+                   solver="exact", constraints=None) -> list:
     """The walk (``method``: conformal or geodesic) of every resampled polyline, all in one batched walk."""
     paths = []
     starts, sdirs, snorms, tlist, slist, rlist = [], [], [], [], [], []
@@ -446,7 +462,7 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="co
         stack([x[3] for x in rlist], 0.0).astype(bool),
     )
     res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r,
-               method=method, adaptive=adaptive, solver=solver)
+               method=method, adaptive=adaptive, solver=solver, constraints=constraints)
     for i, ((pts2, steps, turns), first) in enumerate(zip(resampled, firsts)):
         m = len(pts2) - first
         valid = res.valid[i, :m]
@@ -479,6 +495,8 @@ def _gap_cause(cloud, planar_run: np.ndarray, last, step_cause: int, margin: flo
     off its planar path); else ``hole``."""
     if step_cause == walk_kernel.FIT_FAILED:
         return "fit_failed"
+    if step_cause == walk_kernel.CONSTRAINT:
+        return "constraint"
     if cloud is None:
         return "edge"
     eq = _footprint_hull(cloud)

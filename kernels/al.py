@@ -5,13 +5,16 @@ waypoint at the origin), over the in-plane unknowns ``u = (x, y)`` of the candid
 ``X(u) = (x, y, f(x, y))``:
 
     minimise    (cos(angle at the origin between prev and X) - cos_target)^2   (conformal)
+       or       2 (1 - cos(a(X) - a_target))                                  (geodesic)
     subject to  (|X|^2 - c^2) / c^2 = 0                                       (chord, equality)
                 g_i(X) <= 0                                                    (inequalities)
 
-The inequalities the 1-D reduction of :mod:`kernels.solver` cannot express:
+(geodesic: ``a(X)`` is the angle of ``X`` projected onto the patch's tangent plane at the origin
+and ``a_target`` the incoming direction's there turned by the planar turn, the root that
+:func:`kernels.solver.geodesic_heading` finds by multisection). The inequalities the 1-D reduction of :mod:`kernels.solver` cannot express:
 
-* **keep-out**: ``r_k - |X - K_k| <= 0`` for keep-out points ``K_k`` (a drain, a suture, a sensor;
-  a polyline is given as points along it) with clearances ``r_k``;
+* **keep-out**: ``r_k - dist(X, S_k) <= 0`` for keep-out points or polyline segments ``S_k`` (a drain,
+  a suture, a sensor) with clearances ``r_k`` (the exact distance to each segment);
 * **maximum slope**: ``cos(max_slope) - n(X) . up <= 0``: the quadric's normal at ``X`` within
   ``max_slope`` of the nozzle axis ``up``.
 
@@ -62,29 +65,33 @@ MAX_KEEPOUT = 256
 class Constraints(NamedTuple):
     """Inequality constraints of the AL step (a pytree; mm, world frame relative to the grid origin).
 
-    ``points (P, 3)``, ``radius (P,)`` (0 = padding: no constraint), ``cos_slope`` (cosine of the
-    largest allowed angle between the surface normal and the nozzle axis; -2 = no slope limit).
+    ``start (P, 3)``, ``end (P, 3)``: keep-out segments (a point has ``start == end``), ``radius (P,)``
+    their clearances (0 = padding: no constraint); ``cos_slope``: the cosine of the largest allowed
+    angle between the surface normal and the nozzle axis ``up (3,)`` (-2 = no slope limit).
     """
 
-    points: jax.Array
+    start: jax.Array
+    end: jax.Array
     radius: jax.Array
     cos_slope: jax.Array
+    up: jax.Array
 
 
-def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0)) -> Constraints:
+def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> Constraints:
     """Constraints from user input (host side, checked).
 
     Args:
-      keepout: ``None``, or a list of ``(points, r)``: ``points`` an ``(M, 3)`` (or ``(M, 2)``: xy,
-        compared in the plane of the cloud seen from above is not supported; give 3-D points on the
-        surface) array of mm, a single point or a polyline (densified to points ``r / 4`` apart),
-        ``r`` the clearance in mm (> 0).
-      max_slope_deg: largest surface slope (degrees from the nozzle axis +z) the path may cross.
+      keepout: ``None``, or a list of ``(points, r)``: ``points`` an ``(M, 3)`` array of mm on (or
+        near) the surface, a single point (M = 1) or a polyline whose segments are kept out exactly
+        (the distance to a segment, not to points along it), ``r`` the clearance in mm (> 0).
+      max_slope_deg: largest surface slope (degrees between the surface normal and ``up``) a
+        waypoint may have.
+      origin: the grid origin the kernel's points are relative to (mm); up: the nozzle axis.
     """
     from jaxplan.errors import JaxplanError
 
     o = np.asarray(origin, np.float64)
-    pts, rad = [], []
+    a, b, rad = [], [], []
     for item in keepout or []:
         try:
             p, r = item
@@ -94,19 +101,18 @@ def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0)) -
             raise JaxplanError("keepout must be a list of (points (M, 3) mm, clearance mm)") from None
         if not (np.all(np.isfinite(p)) and math.isfinite(r) and r > 0 and len(p)):
             raise JaxplanError("keep-out points must be finite and their clearance a positive length in mm")
-        dense = [p[0]]
-        for a, b in zip(p[:-1], p[1:]):
-            n = max(1, int(math.ceil(np.linalg.norm(b - a) / (0.25 * r))))
-            dense.extend(a + (b - a) * (np.arange(1, n + 1)[:, None] / n))
-        dense = np.asarray(dense)
-        pts.append(dense - o)
-        rad.append(np.full(len(dense), r))
-    pts = np.concatenate(pts) if pts else np.zeros((0, 3))
+        seg_a, seg_b = (p, p) if len(p) == 1 else (p[:-1], p[1:])
+        a.append(seg_a - o)
+        b.append(seg_b - o)
+        rad.append(np.full(len(seg_a), r))
+    a = np.concatenate(a) if a else np.zeros((0, 3))
+    b = np.concatenate(b) if b else np.zeros((0, 3))
     rad = np.concatenate(rad) if rad else np.zeros(0)
-    if len(pts) > MAX_KEEPOUT:
-        raise JaxplanError(f"keep-out regions need {len(pts)} points; at most {MAX_KEEPOUT}")
-    pad = MAX_KEEPOUT - len(pts)
-    pts = np.concatenate([pts, np.zeros((pad, 3))])
+    if len(a) > MAX_KEEPOUT:
+        raise JaxplanError(f"keep-out regions need {len(a)} points and segments; at most {MAX_KEEPOUT}")
+    pad = MAX_KEEPOUT - len(a)
+    a = np.concatenate([a, np.zeros((pad, 3))])
+    b = np.concatenate([b, np.zeros((pad, 3))])
     rad = np.concatenate([rad, np.zeros(pad)])
     cs = -2.0
     if max_slope_deg is not None:
@@ -117,39 +123,78 @@ def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0)) -
         if not (0 < m <= 90):
             raise JaxplanError(f"max slope must be in (0, 90] degrees, got {max_slope_deg!r}")
         cs = math.cos(math.radians(m))
-    return Constraints(jnp.asarray(pts, jnp.float32), jnp.asarray(rad, jnp.float32), jnp.asarray(cs, jnp.float32))
+    u = np.asarray(up, np.float64)
+    u = u / np.linalg.norm(u)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+    return Constraints(f32(a), f32(b), f32(rad), f32(cs), f32(u))
+
+
+def segment_distance(x, a, b):
+    """Distance (same units as the inputs) from points ``x (..., 3)`` to segments ``[a, b] (P, 3)``:
+    ``(..., P)`` (numpy or jax arrays)."""
+    xp = jnp if isinstance(x, jax.Array) or isinstance(a, jax.Array) else np
+    x = x[..., None, :]
+    d = b - a
+    t = xp.clip(xp.sum((x - a) * d, axis=-1) / xp.maximum(xp.sum(d * d, axis=-1), 1e-12), 0.0, 1.0)
+    v = x - a - t[..., None] * d
+    return xp.sqrt(xp.sum(v * v, axis=-1) + 1e-12)
 
 
 def check_pattern_clear(constraints: Constraints, pattern, origin) -> None:
     """Refuse keep-out regions that cover every corner of the pattern (in xy): no path exists."""
     from jaxplan.errors import JaxplanError
 
-    pts = np.asarray(constraints.points, np.float64) + np.asarray(origin)
+    o = np.asarray(origin, np.float64)[:2]
     rad = np.asarray(constraints.radius, np.float64)
     live = rad > 0
     if not live.any():
         return
+    a = np.asarray(constraints.start, np.float64)[live, :2] + o
+    b = np.asarray(constraints.end, np.float64)[live, :2] + o
     p = np.asarray(pattern, np.float64)
     seg = np.linspace(0.0, 1.0, 9)[:-1]
     samples = np.concatenate([p[:-1] + (p[1:] - p[:-1]) * t for t in seg] + [p[-1:]])
-    d = np.linalg.norm(samples[:, None, :] - pts[None, live, :2], axis=2)
+    pad = lambda v: np.c_[v, np.zeros(len(v))]
+    d = segment_distance(pad(samples), pad(a), pad(b))
     blocked = np.any(d < rad[None, live], axis=1)
     if blocked.all():
         raise JaxplanError("the keep-out regions cover the whole pattern: no path keeps its clearance")
 
 
-def to_local_constraints(c: Constraints | None, point, rot, stp, up):
-    """``c`` in the local frame of a step (step units): ``(points (P, 3), radius (P,), cos_slope, up (3,))``."""
+def to_local_constraints(c: Constraints | None, point, rot, stp, up=None):
+    """``c`` in the local frame of a step (step units): ``(start (P, 3), end (P, 3), radius (P,),
+    cos_slope, up (3,))`` (``up``: overrides ``c.up``)."""
     if c is None:
         return None
-    d = (c.points.astype(point.dtype) - point) / stp
-    loc = d[:, 0:1] * rot[:, 0] + d[:, 1:2] * rot[:, 1] + d[:, 2:3] * rot[:, 2]
-    up_loc = rot @ up
-    return loc, c.radius.astype(point.dtype) / stp, c.cos_slope.astype(point.dtype), up_loc
+    local = lambda v: ((v.astype(point.dtype) - point) / stp) @ rot.T
+    up = c.up if up is None else up
+    return (local(c.start), local(c.end), c.radius.astype(point.dtype) / stp, c.cos_slope.astype(point.dtype),
+            rot @ up.astype(point.dtype))
 
 
 def _point(q, u):
     return jnp.stack([u[0], u[1], qd.height(q, u[0], u[1])])
+
+
+def _geodesic_target(q, prev, turn, hp):
+    """The tangent frame ``(t1, t2)`` at the origin and the target angle of the geodesic step (as
+    :func:`kernels.solver.geodesic_heading`)."""
+    z = jnp.zeros_like(turn)
+    fx0, fy0 = qd.gradient(q, z, z)
+    nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
+    nq = nq / jnp.linalg.norm(nq)
+    t1 = jnp.array([1.0, 0.0, 0.0], dtype=nq.dtype) - nq[0] * nq
+    t1 = t1 / jnp.linalg.norm(t1)
+    t2 = jnp.cross(nq, t1)
+    start = jnp.stack([jnp.cos(turn), -jnp.sin(turn), z])
+    incoming = jnp.where(hp > 0, -prev, start)
+    return t1, t2, jnp.arctan2(jnp.sum(incoming * t2), jnp.sum(incoming * t1)) + turn
+
+
+def _geodesic_objective(q, u, frame):
+    t1, t2, target = frame
+    x = _point(q, u)
+    return 2.0 * (1.0 - jnp.cos(jnp.arctan2(jnp.sum(x * t2), jnp.sum(x * t1)) - target))
 
 
 def _objective(q, u, prev, cos_t, hp):
@@ -164,9 +209,8 @@ def _constraints(q, u, c, cons):
     eq = (jnp.sum(x * x) - c * c) / (c * c)
     if cons is None:
         return eq, jnp.zeros((1,), u.dtype) - 1.0
-    kp, kr, cs, up = cons
-    dist = jnp.sqrt(jnp.sum((x - kp) ** 2, axis=1) + 1e-12)
-    keep = jnp.where(kr > 0, kr - dist, -1.0)
+    ka, kb, kr, cs, up = cons
+    keep = jnp.where(kr > 0, kr - segment_distance(x, ka, kb), -1.0)
     n = qd.normal(q, x[0], x[1])
     slope = cs - jnp.sum(n * up)
     return eq, jnp.concatenate([keep, slope[None]])
@@ -178,7 +222,7 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
     Args:
       q: the ROI's quadric (local frame, step units); prev: ``(3,)`` the point one step back;
       turn: planar turn (rad); c: chord (step units); has_previous: 1.0 or 0.0 (first step);
-      method: only ``"conformal"`` is solved by the AL (static);
+      method: ``"conformal"`` (Eq. 4) or ``"geodesic"`` (static);
       constraints: ``None`` or :func:`to_local_constraints`'s tuple.
     Returns:
       ``(x (3,), info)``: the point (step units) and ``{"feasible", "objective", "violation"}``.
@@ -188,9 +232,17 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
     opt = optax.adam(1.0)  # unit step, scaled per round below (the schedule restarts each round)
     n_g = 1 if constraints is None else constraints[0].shape[0] + 1
 
+    if method == "geodesic":
+        frame = _geodesic_target(q, prev, turn, hp)
+        objective = lambda u: _geodesic_objective(q, u, frame)
+    elif method == "conformal":
+        objective = lambda u: _objective(q, u, prev, cos_t, hp)
+    else:
+        raise ValueError(f"AL step method must be conformal or geodesic, got {method!r}")
+
     def lagrangian(u, lam, nu, mu):
         eq, g = _constraints(q, u, c, constraints)
-        f = _objective(q, u, prev, cos_t, hp)
+        f = objective(u)
         return (f + lam * eq + 0.5 * mu * eq * eq
                 + jnp.sum(jnp.maximum(0.0, nu + mu * g) ** 2 - nu * nu) / (2.0 * mu))
 
@@ -227,7 +279,7 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
         x = _on_chord(q, phi, c)
         ux = x[:2]
         eq, g = _constraints(q, ux, c, constraints)
-        return x, _objective(q, ux, prev, cos_t, hp), jnp.max(g), phi
+        return x, objective(ux), jnp.max(g), phi
 
     seeds = SEED_SPAN * jnp.linspace(-1.0, 1.0, SEEDS).astype(q.coef.dtype)
     xs, fs, gs, phis = jax.vmap(one)(seeds)

@@ -102,6 +102,8 @@ class Roi(NamedTuple):
 
 #: Why a step failed (``cause`` of :func:`step_status`): 0 = it did not.
 OK, NO_ROI, FIT_FAILED, OFF_CLOUD = 0, 1, 2, 3
+#: A step of the AL solver (``step_solver="al"``) that found no heading meeting its constraints.
+CONSTRAINT = 4
 
 
 def _levels(loc, dist, valid, unit):
@@ -165,7 +167,7 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
 
 
 def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
-                roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact"):
+                roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact", constraints=None):
     """One step (see the module doc) with the cause of a failure.
 
     Args:
@@ -174,20 +176,25 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
       method: ``"conformal"`` (Eq. 4, :func:`kernels.solver.solve_heading`) or
         ``"geodesic"`` (the planar turn in the tangent plane,
         :func:`kernels.solver.geodesic_heading`); static.
+      step_solver: ``"exact"`` or ``"al"`` (:func:`kernels.al.solve`, either method); static.
+      constraints: with ``"al"``, ``None`` or a :class:`kernels.al.Constraints` (keep-out, slope).
 
     Returns:
       ``(next_point (3,), next_normal (3,), ok (), roi_count (), cause ())``; ``cause``
-      is :data:`OK`, :data:`NO_ROI`, :data:`FIT_FAILED` or :data:`OFF_CLOUD`.
+      is :data:`OK`, :data:`NO_ROI`, :data:`FIT_FAILED`, :data:`OFF_CLOUD` or :data:`CONSTRAINT`.
     """
     roi = roi_fit(grid, cap, point, direction, normal, turn, stp, roi_min)
     prev_loc = to_local(previous, point, roi.rot, stp)
-    if method == "geodesic":
-        phi = solver.geodesic_heading(roi.quad, prev_loc, turn, has_previous)
-    elif step_solver == "al":  # the augmented Lagrangian (kernels/al.py), static
+    feasible = True
+    if step_solver == "al":  # the augmented Lagrangian (kernels/al.py), static
         from . import al
 
-        x_al, _ = al.solve(roi.quad, prev_loc, turn, 1.0, jnp.asarray(has_previous, prev_loc.dtype))
+        x_al, info = al.solve(roi.quad, prev_loc, turn, 1.0, jnp.asarray(has_previous, prev_loc.dtype), method,
+                              al.to_local_constraints(constraints, point, roi.rot, stp))
         phi = jnp.arctan2(x_al[1], x_al[0])
+        feasible = info["feasible"]
+    elif method == "geodesic":
+        phi = solver.geodesic_heading(roi.quad, prev_loc, turn, has_previous)
     else:
         phi = solver.solve_heading(roi.quad, prev_loc, turn, has_previous)
     x = solver.point_at(roi.quad, phi)
@@ -195,8 +202,9 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
     nearest = jnp.min(jnp.where(roi.valid, jnp.sum((roi.local - x) ** 2, axis=1), jnp.inf))
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
     near_ok = nearest <= jnp.maximum(0.25, (near / stp) ** 2)
-    ok = roi.ok & finite & near_ok
-    cause = jnp.where(~roi.ok, NO_ROI, jnp.where(~finite, FIT_FAILED, jnp.where(~near_ok, OFF_CLOUD, OK)))
+    ok = roi.ok & finite & near_ok & feasible
+    cause = jnp.where(~roi.ok, NO_ROI, jnp.where(~finite, FIT_FAILED, jnp.where(~near_ok, OFF_CLOUD,
+                      jnp.where(feasible, OK, CONSTRAINT))))
     world = lambda v: v[0] * roi.rot[0] + v[1] * roi.rot[1] + v[2] * roi.rot[2]
     return point + stp * world(x), world(n_loc), ok, jnp.sum(roi.mask), cause
 
@@ -214,7 +222,7 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
 
 
 def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_min=0.0, near=0.0,
-         method: str = "conformal", step_solver: str = "exact"):
+         method: str = "conformal", step_solver: str = "exact", constraints=None):
     """Walk one pass: ``lax.scan`` of :func:`step` over ``inputs`` (leading axis = steps).
 
     A failed step marks its waypoint invalid and kills the walk; a dead walk
@@ -228,18 +236,19 @@ def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_mi
       for the waypoints after each step (the start point is not repeated); the
       final state continues the walk in a next call (long paths run in chunks).
     """
-    return jax.lax.scan(lambda s, inp: walk_step(grid, cap, s, inp, roi_min, near, method, step_solver), start,
-                        inputs)
+    return jax.lax.scan(lambda s, inp: walk_step(grid, cap, s, inp, roi_min, near, method, step_solver,
+                                                 constraints), start, inputs)
 
 
 def walk_step(grid: neighbors.Grid, cap: int, s: State, inp: StepInput, roi_min=0.0, near=0.0,
-              method: str = "conformal", step_solver: str = "exact"):
+              method: str = "conformal", step_solver: str = "exact", constraints=None):
     """One step of :func:`walk` (its scan body): ``(new_state, (point, normal, valid, segment, roi_count,
     cause))``; a step with ``inp.stp == 0`` is padding (the state is kept)."""
     active = inp.stp > 0
     stp = jnp.where(active, inp.stp, 1.0)
     x, nx, ok, count, cause = step_status(grid, cap, s.point, s.direction, s.normal, s.previous,
-                                          s.has_previous, inp.turn, stp, roi_min, near, method, step_solver)
+                                          s.has_previous, inp.turn, stp, roi_min, near, method, step_solver,
+                                          constraints)
     advance = s.alive & ok & active
     restart = (~advance) & active & inp.restart_ok
     new_dir_adv = _tangent(x - s.point, nx)
