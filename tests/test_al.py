@@ -81,3 +81,19 @@ def test_keep_out_that_blocks_the_pattern_is_one_clear_error():
         diff.mapping_objective(cloud, PATTERN, 1.0, solver="al", max_slope_deg=120.0)
     with pytest.raises(JaxplanError, match="solver='al'"):
         diff.mapping_objective(cloud, PATTERN, 1.0, keepout=[((0.0, 0.0, 9.0), 1.0)])
+
+
+def test_al_solves_the_geodesic_step_like_the_multisection():
+    """``solver="al"`` with ``method="geodesic"``: the AL's objective is the tangent-plane angle's
+    deviation from the geodesic target; on the semi-ellipsoid zigzag its path is the multisection's
+    (same waypoints within 1e-4 mm, float32), and ``jaxplan.diff`` takes it too."""
+    cloud = surfaces.semi_ellipsoid()
+    exact = planner.map_path(cloud, PATTERN, stp=STP, method="geodesic")
+    by_al = planner.map_path(cloud, PATTERN, stp=STP, method="geodesic", solver="al")
+    assert exact.points.shape == by_al.points.shape and not by_al.gaps
+    assert np.abs(exact.points - by_al.points).max() < 1e-4
+    conformal = planner.map_path(cloud, PATTERN, stp=STP)
+    assert np.abs(conformal.points - by_al.points).max() > 1e-2  # a different method, not the conformal path
+    j_exact = diff.mapping_objective(cloud, PATTERN, STP, method="geodesic")
+    j_al = diff.mapping_objective(cloud, PATTERN, STP, method="geodesic", solver="al")
+    assert abs(float(j_exact) - float(j_al)) < 1e-5
