@@ -122,3 +122,14 @@ def test_cli_constraints_without_al_are_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and len(err) == 1 and err[0].startswith("jaxplan: error:") and "--solver al" in err[0]
     assert not out.exists()
+
+
+def test_cli_keep_out_that_blocks_the_whole_pattern_is_one_line(tmp_path, capsys):
+    f = tmp_path / "k.csv"
+    f.write_text("0,0,9\n")
+    out = tmp_path / "p.csv"
+    rc = main(["map", "semi-ellipsoid", "--pattern", "zigzag", "--solver", "al", "--keep-out", str(f),
+               "--keep-out-radius", "30", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1 and err[0].startswith("jaxplan: error:") and "every waypoint" in err[0]
+    assert not out.exists() and not out.with_suffix(".json").exists()

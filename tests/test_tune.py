@@ -89,3 +89,13 @@ def test_cli_bad_weight_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and len(err) == 1 and err[0].startswith("jaxplan: error:") and "weight" in err[0]
     assert not out.exists()
+
+
+def test_cli_pattern_shorter_than_one_step_is_one_line(tmp_path, capsys):
+    pattern = tmp_path / "short.csv"
+    pattern.write_text("u,v\n0,0\n0.5,0\n")  # 0.5 mm, below the upper bound (twice Eq. 5's 1.41 mm)
+    out = tmp_path / "tune.json"
+    rc = main(["tune", "semi-ellipsoid", "--pattern", str(pattern), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc != 0 and len(err) == 1 and err[0].startswith("jaxplan: error:") and "shorter" in err[0]
+    assert not out.exists()
