@@ -28,7 +28,8 @@ Differentiation: the quadric least-squares fit (:func:`kernels.quadric.fit`) is 
 directly; the two fixed points of a step (the chord radius ``r`` with ``r^2 + f(r cos phi, r sin
 phi)^2 = c^2``, solved by Newton's method, and the heading ``phi``, a root of ``cos - cos_target``
 at a corner or of ``d cos / d phi`` on a straight run, solved by the multisection of
-:mod:`kernels.solver`) are differentiated by the implicit function theorem (``jax.custom_jvp``:
+:mod:`kernels.solver`, or with ``solver="al"`` the AL's heading, pinned by its active constraint or
+the stationarity of its objective, :func:`al_heading`) are differentiated by the implicit function theorem (``jax.custom_jvp``:
 ``d z = -(dR/dtheta d theta) / (dR/dz)`` at the solution) instead of through their iterations. The
 discrete choices (which cloud points fall in each step's ROI and which ROI level is used, whether a
 heading is a corner root or the straightest continuation, the number of whole steps per leg) are
@@ -231,6 +232,53 @@ def _geodesic_solve(coef, mu, sd, prev, turn, c, hp):
 
 
 _geodesic_heading = implicit_root(_geodesic_residual, _geodesic_solve)
+
+
+def _al_residual(phi, active, coef, mu, sd, prev, turn, c, hp, cons, method: str):
+    """The condition that pins the AL's heading (a 1-D problem: the chord holds exactly): the active
+    inequality ``g_k(X(phi)) = 0`` where one is active (``active = k``), else the stationarity of the
+    unconstrained objective, ``(cos - cos_target) * dcos/dphi = 0`` (conformal: the corner root or
+    the straightest heading, whichever the AL found) or the geodesic angle residual; ``phi = 0`` at
+    a path's first step (conformal)."""
+    from .kernels import al
+
+    if method == "geodesic":
+        free = _geodesic_residual(phi, coef, mu, sd, prev, turn, c, hp)
+    else:
+        cosv, slope = _cos_slope(phi, coef, mu, sd, prev, c)
+        free = jnp.where(hp > 0, (cosv + jnp.cos(turn)) * slope, phi)
+    if cons is None:
+        return free
+    q = qd.Quadric(coef, mu, sd)
+    x = point_at(q, phi, c)
+    _, g = al._constraints(q, x[:2], c, cons)
+    k = jnp.maximum(active, 0.0).astype(jnp.int32)
+    return jnp.where(active >= 0, g[k], free)
+
+
+def al_heading(q: qd.Quadric, prev, turn, c, hp, method: str, cons):
+    """The heading of the AL step (:func:`kernels.al.solve`) and whether it met its constraints,
+    differentiated by the implicit function theorem on :func:`_al_residual` (the active set held
+    fixed), not through the AL's iterations."""
+    from .kernels import al
+
+    def solve(coef, mu, sd, prev, turn, c, hp, cons):
+        qq = qd.Quadric(coef, mu, sd)
+        x, info = al.solve(qq, prev, turn, c, hp, method=method, constraints=cons)
+        phi = jnp.arctan2(x[1], x[0])
+        active = -jnp.ones((), phi.dtype)
+        if cons is not None:
+            _, g = al._constraints(qq, x[:2], c, cons)
+            k = jnp.argmax(g)
+            active = jnp.where(g[k] > -al.FEASIBLE, k.astype(phi.dtype), -1.0)
+        return phi, active, info["feasible"].astype(phi.dtype)
+
+    def residual(phi, active, feasible, coef, mu, sd, prev, turn, c, hp, cons):
+        return _al_residual(phi, active, coef, mu, sd, prev, turn, c, hp, cons, method)
+
+    f = implicit_root(residual, solve, n_out=3)
+    phi, _, feasible = f(q.coef, q.mu, q.sd, prev, turn, c, jnp.asarray(hp, q.coef.dtype), cons)
+    return phi, feasible > 0
 
 
 def solve_step(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", force=-1.0):
@@ -533,11 +581,9 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
         if step_solver == "al":
             from .kernels import al
 
-            x_al, info = al.solve(quad, prev_loc, t, c, hp, method=method,
-                                  constraints=al.to_local_constraints(constraints, point, rot, stp, up))
-            feasible = info["feasible"]
-            # the AL's heading is held under differentiation (its iterations are not differentiated)
-            x = point_at(quad, jax.lax.stop_gradient(jnp.arctan2(x_al[1], x_al[0])), c)
+            phi, feasible = al_heading(quad, prev_loc, t, c, hp, method,
+                                       al.to_local_constraints(constraints, point, rot, stp, up))
+            x = point_at(quad, phi, c)
             straight = jnp.zeros((), dtype)
         else:
             _, x, straight = solve_step(quad, prev_loc, t, c, hp, method, jnp.where(use, h_straight, -1.0))

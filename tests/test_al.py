@@ -97,3 +97,23 @@ def test_al_solves_the_geodesic_step_like_the_multisection():
     j_exact = diff.mapping_objective(cloud, PATTERN, STP, method="geodesic")
     j_al = diff.mapping_objective(cloud, PATTERN, STP, method="geodesic", solver="al")
     assert abs(float(j_exact) - float(j_al)) < 1e-5
+
+
+def test_al_gradient_is_implicit_through_the_heading_with_a_keep_out(walk):
+    """``solver="al"``: dJ/dstp (the AL's heading differentiated implicitly, the keep-out active at
+    the steps beside the disc) against central differences with the discrete choices held: within 3 %."""
+    cloud, _, _ = walk
+    surf = diff.prepare(cloud, 1.2)
+    slots = diff.slots_for(PATTERN, 0.6)
+    top = planner.project_vertical(cloud, np.array([[0.2, 0.0]]))[0][0]
+    f = lambda s, fr=None: diff.mapping_objective(surf, PATTERN, s, max_steps=slots, solver="al", frozen=fr,
+                                                  keepout=[(top, 0.8)], aux=True)
+    j, d = f(0.9)
+    assert int(d["n_failed"]) == 0
+    pts = np.asarray(d["points"])[np.asarray(d["valid"])]
+    assert np.linalg.norm(pts - top, axis=1).min() < 0.8 + 1e-3  # the keep-out is active somewhere
+    fr = d["choices"]
+    g = float(jax.grad(lambda s: f(s, fr)[0])(0.9))
+    h = 1e-3
+    fd = (float(f(0.9 + h, fr)[0]) - float(f(0.9 - h, fr)[0])) / (2 * h)
+    assert abs(g - fd) <= 0.03 * abs(fd), (g, fd)
