@@ -6,7 +6,8 @@ Eq. 5 on the paper's surfaces.
     .venv/bin/python benchmarks/bench_diff.py          # the semi-ellipsoid (~1.5 min on 2 loaded cores)
     .venv/bin/python benchmarks/bench_diff.py --all    # the three paper surfaces (~4 min, mostly compiles)
 
-Prints a markdown table (times: median of --repeat warm calls, seconds). Units: mm.
+Prints markdown tables (times: the minimum of --repeat warm calls, the two compared alternating,
+seconds). Units: mm.
 """
 
 from __future__ import annotations
@@ -30,29 +31,34 @@ CASES = {
 }
 
 
-def _time(fn, repeat):
-    jax.block_until_ready(fn())  # warm
-    ts = []
+def _pair(fa, fb, repeat):
+    """Warm times (s) of ``fa`` and ``fb``: both run once to compile, then alternately ``repeat`` times;
+    the minimum of each (the shared machine's other jobs only ever add time, and alternating exposes
+    both to the same load)."""
+    jax.block_until_ready(fa())
+    jax.block_until_ready(fb())
+    ta, tb = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
-        jax.block_until_ready(fn())
-        ts.append(time.perf_counter() - t)
-    return statistics.median(ts)
+        for fn, ts in ((fa, ta), (fb, tb)):
+            t = time.perf_counter()
+            jax.block_until_ready(fn())
+            ts.append(time.perf_counter() - t)
+    return min(ta), min(tb)
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--all", action="store_true", help="all three paper surfaces (default: the semi-ellipsoid)")
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--repeat", type=int, default=15)
     ap.add_argument("--tune", action="store_true", help="only: tune stp on the three paper surfaces (the setup "
                     "of tests/test_tune.py) against a 40-value sweep, and compare with Eq. 5 and Table 1 (~3 min)")
     args = ap.parse_args()
-    if args.tune:
-        return tune_table()
-    names = list(CASES) if args.all else ["semi-ellipsoid"]
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, jax {jax.__version__}, "
           f"{jax.devices()[0].platform}, {time.strftime('%Y-%m-%d %H:%M')}, load average "
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}\n")
+    if args.tune:
+        return tune_table()
+    names = list(CASES) if args.all else ["semi-ellipsoid"]
     print("| surface | stp (mm) | steps | value (s) | value+grad (s) | ratio |")
     print("| --- | --- | --- | --- | --- | --- |")
     for name in names:
@@ -65,8 +71,7 @@ def main():
         f = lambda s: diff.mapping_objective(surf, uvj, s, max_steps=slots)
         value = jax.jit(f)
         vg = jax.jit(jax.value_and_grad(f))
-        tv = _time(lambda: value(a), args.repeat)
-        tg = _time(lambda: vg(a), args.repeat)
+        tv, tg = _pair(lambda: value(a), lambda: vg(a), args.repeat)
         steps = diff.planar_length(uv) / a
         print(f"| {name} | {a:.3g} | {steps:.0f} | {tv:.3f} | {tg:.3f} | {tg / tv:.2f} |")
     al_against_exact(args.repeat)
@@ -130,8 +135,7 @@ def al_against_exact(repeat: int) -> None:
     qs, prevs, ts = jax.jit(jax.vmap(problem))(jnp.arange(1, n))
     exact = jax.jit(jax.vmap(lambda q, p, t: solver.point_at(q, solver.solve_heading(q, p, t, True),)))
     alv = jax.jit(jax.vmap(lambda q, p, t: al.solve(q, p, t, 1.0, 1.0)[0]))
-    te = _time(lambda: exact(qs, prevs, ts), repeat)
-    ta = _time(lambda: alv(qs, prevs, ts), repeat)
+    te, ta = _pair(lambda: exact(qs, prevs, ts), lambda: alv(qs, prevs, ts), repeat)
     m = n - 1
     print(f"\nAL against exact, semi-ellipsoid zigzag 6 x 6 mm at stp {stp} mm ({m} step problems):\n")
     print("| what | exact (ms/step) | al (ms/step) | al / exact |")
@@ -140,8 +144,7 @@ def al_against_exact(repeat: int) -> None:
           f"{ta / te:.1f} |")
     index = planner.as_index(cloud, stp, planner.roi_length(planner.SurfaceQuery.of(cloud).density))
     run = lambda s: planner.map_path(cloud, uv, stp=stp, index=index, solver=s)
-    tme = _time(lambda: run("exact").points, repeat)
-    tma = _time(lambda: run("al").points, repeat)
+    tme, tma = _pair(lambda: run("exact").points, lambda: run("al").points, repeat)
     print(f"| one `map_path` call / steps (walk + host work, {m + 1} steps) | {1e3 * tme / (m + 1):.4f} | "
           f"{1e3 * tma / (m + 1):.4f} | {tma / tme:.1f} |")
 

@@ -62,6 +62,16 @@ class PathConstraints:
         return ok
 
 
+def label_gaps(path, excluded) -> None:
+    """Give the cause ``"constraint"`` to the gaps of ``path`` whose unmapped planar waypoints include
+    one over the cloud that the constraints exclude (``excluded``, ``(P,)`` bool over ``path.planar``),
+    where the walk's own cause was the geometric ``"hole"`` or ``"edge"``."""
+    excluded = np.asarray(excluded, bool)
+    for g in path.gaps:
+        if g["cause"] in ("hole", "edge") and excluded[g["planar_from"]:g["planar_to"] + 1].any():
+            g["cause"] = "constraint"
+
+
 def check(keep_out=None, radius=None, max_slope=None, solver: str = "exact",
           method: str = "conformal") -> PathConstraints | None:
     """The :class:`PathConstraints` of ``map_path``'s arguments, or None when there are none.
@@ -153,4 +163,4 @@ def read_keep_out(path) -> list:
     return groups
 
 
-__all__ = ["PathConstraints", "check", "read_keep_out"]
+__all__ = ["PathConstraints", "check", "label_gaps", "read_keep_out"]

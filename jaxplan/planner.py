@@ -386,7 +386,7 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     index = as_index(index if index is not None else cloud, stp, roi_min)
     resampled = [patterns.resample(p, stp) for p in polylines]
 
-    projections = []
+    projections, excluded = [], []
     for k, (pts2, steps, turns) in enumerate(resampled):
         p3, n3, ok = project_vertical(index, pts2)
         if not ok.any():
@@ -395,7 +395,8 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
                 f"{len(pts2)} waypoints is over the cloud's xy footprint"
             )
         if limits is not None:  # starts and restarts only where the constraints hold
-            ok = ok & limits.allows(p3, n3, SurfaceQuery.of(cloud).up)
+            excluded.append(ok & ~limits.allows(p3, n3, SurfaceQuery.of(cloud).up))
+            ok = ok & ~excluded[-1]
             if not ok.any():
                 raise JaxplanError(f"the keep-out regions and the slope limit exclude every waypoint of the "
                                    f"pattern{'' if not batch else f' {k}'}: no path meets them")
@@ -406,6 +407,8 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     else:
         kernel = None if limits is None else limits.kernel(index.origin, SurfaceQuery.of(cloud).up)
         paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp, method, adaptive, solver, kernel)
+    for p, ex in zip(paths, excluded):
+        _constraints.label_gaps(p, ex)
     elapsed = time.perf_counter() - t0
     for p in paths:
         p.metrics["time_s"] = elapsed / len(paths)

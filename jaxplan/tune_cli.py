@@ -28,7 +28,7 @@ def cmd_tune(args) -> int:
     res = tune.tune_stp(cloud, uv, cfg)
     summary = res.as_dict()
     summary["time_s"] = time.perf_counter() - t0
-    summary["solver"], summary["method"] = cfg.solver, cfg.method
+    summary["solver"], summary["method"], summary["bracket"] = cfg.solver, cfg.method, cfg.bracket
     with output_set([out, plot]) as tmp:
         write_json(tmp[out], summary)
         if plot:

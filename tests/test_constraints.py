@@ -62,8 +62,8 @@ def test_slope_limit_every_accepted_step_respects_it_and_the_rest_are_gaps(cloud
     tol = math.degrees(al.FEASIBLE / math.sin(math.radians(limit)))
     assert _slope_deg(p.normals).max() <= limit + tol
     causes = [g["cause"] for g in p.gaps]
-    assert "constraint" in causes, causes
-    assert all(c in planner.GAP_CAUSES for c in causes)
+    # the pattern lies well inside the cloud: every gap, the steep start skipped included, is the limit's
+    assert len(causes) >= 2 and set(causes) == {"constraint"}, causes
     # what the limit allows is mapped: every waypoint of the free path on ground below 10 degrees has a
     # mapped waypoint within one step
     gentle = free.points[_slope_deg(free.normals) < limit - 2.0]
