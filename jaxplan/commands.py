@@ -149,7 +149,7 @@ def cmd_map(args) -> int:
     if path.gaps:
         causes = ", ".join(f"{g['cause']} at planar {g['planar_from']}" for g in path.gaps[:4])
         more = f", {len(path.gaps) - 4} more" if len(path.gaps) > 4 else ""
-        msg += f" ({len(path.gaps)} gap(s) where the path left the cloud or its constraints: {causes}{more}; see the JSON)"
+        msg += f" ({len(path.gaps)} gap(s) where the path left the cloud: {causes}{more}; see the JSON)"
     print(msg)
     return 0
 
