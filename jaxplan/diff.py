@@ -28,7 +28,8 @@ Differentiation: the quadric least-squares fit (:func:`kernels.quadric.fit`) is 
 directly; the two fixed points of a step (the chord radius ``r`` with ``r^2 + f(r cos phi, r sin
 phi)^2 = c^2``, solved by Newton's method, and the heading ``phi``, a root of ``cos - cos_target``
 at a corner or of ``d cos / d phi`` on a straight run, solved by the multisection of
-:mod:`kernels.solver`) are differentiated by the implicit function theorem (``jax.custom_jvp``:
+:mod:`kernels.solver`, or with ``solver="al"`` the AL's heading, pinned by its active constraint or
+the stationarity of its objective, :func:`al_heading`) are differentiated by the implicit function theorem (``jax.custom_jvp``:
 ``d z = -(dR/dtheta d theta) / (dR/dz)`` at the solution) instead of through their iterations. The
 discrete choices (which cloud points fall in each step's ROI and which ROI level is used, whether a
 heading is a corner root or the straightest continuation, the number of whole steps per leg) are
@@ -231,6 +232,53 @@ def _geodesic_solve(coef, mu, sd, prev, turn, c, hp):
 
 
 _geodesic_heading = implicit_root(_geodesic_residual, _geodesic_solve)
+
+
+def _al_residual(phi, active, coef, mu, sd, prev, turn, c, hp, cons, method: str):
+    """The condition that pins the AL's heading (a 1-D problem: the chord holds exactly): the active
+    inequality ``g_k(X(phi)) = 0`` where one is active (``active = k``), else the stationarity of the
+    unconstrained objective, ``(cos - cos_target) * dcos/dphi = 0`` (conformal: the corner root or
+    the straightest heading, whichever the AL found) or the geodesic angle residual; ``phi = 0`` at
+    a path's first step (conformal)."""
+    from .kernels import al
+
+    if method == "geodesic":
+        free = _geodesic_residual(phi, coef, mu, sd, prev, turn, c, hp)
+    else:
+        cosv, slope = _cos_slope(phi, coef, mu, sd, prev, c)
+        free = jnp.where(hp > 0, (cosv + jnp.cos(turn)) * slope, phi)
+    if cons is None:
+        return free
+    q = qd.Quadric(coef, mu, sd)
+    x = point_at(q, phi, c)
+    _, g = al._constraints(q, x[:2], c, cons)
+    k = jnp.maximum(active, 0.0).astype(jnp.int32)
+    return jnp.where(active >= 0, g[k], free)
+
+
+def al_heading(q: qd.Quadric, prev, turn, c, hp, method: str, cons):
+    """The heading of the AL step (:func:`kernels.al.solve`) and whether it met its constraints,
+    differentiated by the implicit function theorem on :func:`_al_residual` (the active set held
+    fixed), not through the AL's iterations."""
+    from .kernels import al
+
+    def solve(coef, mu, sd, prev, turn, c, hp, cons):
+        qq = qd.Quadric(coef, mu, sd)
+        x, info = al.solve(qq, prev, turn, c, hp, method=method, constraints=cons)
+        phi = jnp.arctan2(x[1], x[0])
+        active = -jnp.ones((), phi.dtype)
+        if cons is not None:
+            _, g = al._constraints(qq, x[:2], c, cons)
+            k = jnp.argmax(g)
+            active = jnp.where(g[k] > -al.FEASIBLE, k.astype(phi.dtype), -1.0)
+        return phi, active, info["feasible"].astype(phi.dtype)
+
+    def residual(phi, active, feasible, coef, mu, sd, prev, turn, c, hp, cons):
+        return _al_residual(phi, active, coef, mu, sd, prev, turn, c, hp, cons, method)
+
+    f = implicit_root(residual, solve, n_out=3)
+    phi, _, feasible = f(q.coef, q.mu, q.sd, prev, turn, c, jnp.asarray(hp, q.coef.dtype), cons)
+    return phi, feasible > 0
 
 
 def solve_step(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", force=-1.0):
@@ -533,18 +581,18 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
         if step_solver == "al":
             from .kernels import al
 
-            x_al, _ = al.solve(quad, prev_loc, t, c, hp, method=method,
-                               constraints=al.to_local_constraints(constraints, point, rot, stp, up))
-            # the AL's heading is held under differentiation (its iterations are not differentiated)
-            x = point_at(quad, jax.lax.stop_gradient(jnp.arctan2(x_al[1], x_al[0])), c)
+            phi, feasible = al_heading(quad, prev_loc, t, c, hp, method,
+                                       al.to_local_constraints(constraints, point, rot, stp, up))
+            x = point_at(quad, phi, c)
             straight = jnp.zeros((), dtype)
         else:
             _, x, straight = solve_step(quad, prev_loc, t, c, hp, method, jnp.where(use, h_straight, -1.0))
+            feasible = True
         n_loc = qd.normal(quad, x[0], x[1])
         nearest = jnp.min(jnp.where(valid, jnp.sum((local - x) ** 2, axis=1), jnp.inf))
         finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
         near_ok = nearest <= jnp.maximum(0.25, (near / stp) ** 2)
-        ok = jnp.where(use, h_ok, roi_ok & usable & finite & near_ok)
+        ok = jnp.where(use, h_ok, roi_ok & usable & finite & near_ok & feasible)
         world = lambda v: v[0] * rot[0] + v[1] * rot[1] + v[2] * rot[2]
         xw = point + stp * world(x)
         nw = world(n_loc)
@@ -562,7 +610,8 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
         carry = (keep(xw, point), keep(new_dir, direction), keep(nw, normal), keep(new_hist, hist),
                  keep(new_s, s_hist), jnp.where(adv, 1.0, hp), alive & (ok | ~act))
         cause = jnp.where(~roi_ok, walk_kernel.NO_ROI, jnp.where(~(usable & finite), walk_kernel.FIT_FAILED,
-                          jnp.where(~near_ok, walk_kernel.OFF_CLOUD, walk_kernel.OK)))
+                          jnp.where(~near_ok, walk_kernel.OFF_CLOUD,
+                                    jnp.where(feasible, walk_kernel.OK, walk_kernel.CONSTRAINT))))
         failed = jnp.where(act & alive & ~ok, cause, walk_kernel.OK)
         choice = (idx, valid, mask, roi_ok, straight, ok)
         out = (keep(xw, point) + o, adv, w * e_d, w * e_a * hp, w * hp, w, failed, choice)
@@ -705,8 +754,6 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
             raise JaxplanError("stp or pattern is traced: pass max_steps (or min_stp)")
         max_steps = slots_for(pattern, lo)
     constraints = None
-    if solver == "al" and method != "conformal":
-        raise JaxplanError("solver 'al' solves the conformal step (method='conformal')")
     if solver == "al":
         try:
             from .kernels import al
@@ -714,7 +761,7 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
             raise JaxplanError("solver 'al' (the augmented-Lagrangian step solver, kernels/al.py) is not "
                                "available in this build; use solver='exact'") from None
 
-        constraints = al.make_constraints(keepout, max_slope_deg, surf.origin)
+        constraints = al.make_constraints(keepout, max_slope_deg, np.asarray(surf.origin), np.asarray(surf.up))
         if pat_c is not None:
             al.check_pattern_clear(constraints, pattern, surf.origin)
     elif keepout is not None or max_slope_deg is not None:
