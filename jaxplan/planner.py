@@ -75,7 +75,7 @@ def _walk_steps(length: int) -> int:
 
 
 @aot("walk_chunk", static_argnames=("cap", "method", "step_solver", "batched"))
-def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near, *, cap,
+def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near, tangent_r, *, cap,
                 method="conformal", step_solver="exact", batched=True):
     """The first ``n`` steps of every pass (inputs ``(B, Lp, ...)``), one ``while_loop`` on the device.
 
@@ -88,7 +88,7 @@ def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, ro
     def one(st, t, s, rp, rn, rd, ro):
         inp = walk_kernel.StepInput(t, s, rp, rn, rd, ro)
         step = lambda st, i: walk_kernel.walk_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp),
-                                                   roi_min, near, method, step_solver)
+                                                   roi_min, near, method, step_solver, tangent_r)
         shapes = jax.eval_shape(step, st, 0)[1]
         outs = tuple(jnp.zeros(t.shape[:1] + o.shape, o.dtype) for o in shapes)
 
@@ -163,11 +163,12 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         raise JaxplanError(f"step solver must be one of {', '.join(SOLVERS)} (al: conformal only), got {solver!r}")
     if steps.max(initial=0.0) > index.max_step * (1 + 1e-6):
         raise JaxplanError(f"step {steps.max():g} mm exceeds the index's maximum {index.max_step:g} mm")
-    roi_min = near = 0.0
+    roi_min = near = tangent_r = 0.0
     if adaptive:
         q = SurfaceQuery.of(index)
         roi_min = min(roi_length(q.density), index.cell)  # the query block holds an ROI up to one cell
         near = NEAR_SPACINGS * q.mean_spacing
+        tangent_r = math.sqrt(walk_kernel.TANGENT_POINTS / (math.pi * q.density))  # geodesic only
     if start_normals is None:
         _, start_normals, _ = snap(index, starts)
     start_normals = np.broadcast_to(np.asarray(start_normals, dtype=np.float64), (b, 3))
@@ -201,8 +202,8 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     for c0 in range(0, lp, chunk):
         sl = [x[:, c0:c0 + chunk] for x in inputs]
         state, outs = _walk_chunk(index.grid, state, *sl, np.int32(min(chunk, length - c0)),
-                                  np.float32(roi_min), np.float32(near), cap=index.cap, method=method,
-                                  step_solver=solver)
+                                  np.float32(roi_min), np.float32(near), np.float32(tangent_r), cap=index.cap,
+                                  method=method, step_solver=solver)
         chunks.append(outs)
     out = [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(6)]
     pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out)

@@ -106,3 +106,38 @@ def residual_rms(q: Quadric, local: jax.Array, weight: jax.Array) -> jax.Array:
     r = local[:, 2] - height(q, local[:, 0], local[:, 1])
     w = weight.astype(local.dtype)
     return jnp.sqrt(jnp.sum(w * r * r) / jnp.maximum(jnp.sum(w), 1e-12))
+
+
+def _cubic_design(u: jax.Array, v: jax.Array) -> jax.Array:
+    return jnp.stack([u * u, v * v, u * v, u, v, jnp.ones_like(u), u ** 3, u * u * v, u * v * v, v ** 3], axis=-1)
+
+
+def cubic_slope_at_origin(local: jax.Array, weight: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """``(df/dx, df/dy)`` at the local origin of a weighted least-squares *cubic* ``z = f(x, y)``.
+
+    A quadric fitted over a region of size ``L`` tilts its gradient by about ``D3 L^2``
+    (``D3``: the surface's third derivatives, which leak into the quadric's linear terms);
+    a cubic's tilt is of order ``D4 L^3``. The geodesic walk measures its turns in the
+    tangent plane at the waypoint, so this tilt, not the quadric's height error, sets its
+    accuracy where the fit region cannot shrink with the step (a sparse cloud). Centred
+    and scaled like :func:`fit`.
+
+    Args:
+      local: ``(K, 3)`` points in the local frame (x, y in-plane, z height).
+      weight: ``(K,)`` non-negative weights; 0 excludes a point. Ten coefficients: give it a
+        dozen well-spread points or more.
+    """
+    w = weight.astype(local.dtype)
+    wsum = jnp.maximum(jnp.sum(w), 1e-12)
+    mu = jnp.sum(w[:, None] * local[:, :2], axis=0) / wsum
+    var = jnp.sum(w[:, None] * (local[:, :2] - mu) ** 2, axis=0) / wsum
+    sd = jnp.sqrt(jnp.maximum(var, 1e-8))
+    uv = (local[:, :2] - mu) / sd
+    a = _cubic_design(uv[:, 0], uv[:, 1])
+    aw = a * w[:, None]
+    ata = jnp.sum(aw[:, :, None] * a[:, None, :], axis=0) + RIDGE * wsum * jnp.eye(10, dtype=local.dtype)
+    c = jnp.linalg.solve(ata, jnp.sum(aw * local[:, 2:3], axis=0))
+    u, v = -mu[0] / sd[0], -mu[1] / sd[1]  # the origin, standardized
+    fu = 2 * c[0] * u + c[2] * v + c[3] + 3 * c[6] * u * u + 2 * c[7] * u * v + c[8] * v * v
+    fv = 2 * c[1] * v + c[2] * u + c[4] + c[7] * u * u + 2 * c[8] * u * v + 3 * c[9] * v * v
+    return fu / sd[0], fv / sd[1]

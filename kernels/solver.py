@@ -184,7 +184,8 @@ def _wrap(a: jax.Array) -> jax.Array:
     return jnp.arctan2(jnp.sin(a), jnp.cos(a))
 
 
-def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previous: jax.Array) -> jax.Array:
+def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previous: jax.Array,
+                     slope=None) -> jax.Array:
     """Heading (radians, in the ROI frame) of the geodesic step at chord 1.
 
     The turn is measured in the tangent plane of the patch at the waypoint (the origin):
@@ -197,8 +198,12 @@ def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_pr
     whose error against the exact geodesic is second order in the step (the third-order
     terms of the forward and backward chords cancel). Found by multisection of the
     wrapped angle difference, which is monotone in ``phi`` near the solution.
+
+    ``slope``: optional ``(df/dx, df/dy)`` at the origin that defines the tangent plane
+    (the walk passes a cubic fit's, :func:`kernels.quadric.cubic_slope_at_origin`); default
+    the patch's own gradient there.
     """
-    fx0, fy0 = qd.gradient(q, jnp.zeros_like(turn), jnp.zeros_like(turn))
+    fx0, fy0 = qd.gradient(q, jnp.zeros_like(turn), jnp.zeros_like(turn)) if slope is None else slope
     nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
     nq = nq / jnp.linalg.norm(nq)
     e1 = jnp.array([1.0, 0.0, 0.0], dtype=nq.dtype)

@@ -43,6 +43,14 @@ REACH = 0.7
 QUERY_AHEAD = 0.75
 #: Grid cells must be at least this many step lengths wide to contain the ROI.
 CELL_PER_STEP = 1.3
+#: The geodesic method's tangent plane at a waypoint: the slope of a cubic fitted to the cloud
+#: points within this radius (step units) of the step's midpoint, ...
+TANGENT_RADIUS = 1.0
+#: ... or within the radius (mm) where the cloud's density puts ``TANGENT_POINTS`` points, if larger
+#: (:func:`jaxplan.planner.walk`), ...
+TANGENT_POINTS = 24
+#: ... where at least this many points lie (else the ROI quadric's own slope).
+TANGENT_MIN = 12
 
 
 
@@ -98,6 +106,8 @@ class Roi(NamedTuple):
     valid: jax.Array  # (K,) candidate slots holding a cloud point
     mask: jax.Array  # (K,) candidates inside the chosen ROI level
     ok: jax.Array  # () some ROI level has enough points reaching far enough
+    near_local: jax.Array  # (K, 3) the first gather (centred QUERY_AHEAD stp ahead), local frame
+    near_valid: jax.Array  # (K,)
 
 
 #: Why a step failed (``cause`` of :func:`step_status`): 0 = it did not.
@@ -147,7 +157,7 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
     dist = jnp.sqrt(jnp.sum(loc * loc, axis=1))
     mask, ok = _levels(loc, dist, valid, 1.0)
     if isinstance(roi_min, (int, float)) and roi_min == 0:  # static: the paper's ROI only (the fill)
-        return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok)
+        return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok, loc, valid)
     # the fallback: its own gather, centred only as far ahead as its largest level needs (the
     # 27 cells reach at least one cell, >= roi_min, either side of the query), so the paper's
     # levels above see exactly the points they saw without it
@@ -160,12 +170,42 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
         wide, wide_ok = _levels(loc2, jnp.sqrt(jnp.sum(loc2 * loc2, axis=1)), valid2, unit)
         return loc2, valid2, wide, wide_ok
 
+    near_local, near_valid = loc, valid
     loc, valid, mask, ok = jax.lax.cond(ok, lambda _: (loc, valid, mask, ok), fallback, None)
-    return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok)
+    return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok, near_local, near_valid)
+
+
+def tangent_slope(roi: Roi, grid: neighbors.Grid, stp, tangent_r=0.0):
+    """Slope ``(df/dx, df/dy)`` at the waypoint (the local origin) for the geodesic method's tangent plane.
+
+    A cubic (:func:`kernels.quadric.cubic_slope_at_origin`) fitted to the points of the first
+    gather within ``max(TANGENT_RADIUS stp, tangent_r)`` of the step's midpoint (and within
+    the ROI's band along the normal): the quadric of the ROI tilts its tangent plane by the
+    surface's third derivatives times the ROI size squared, which does not shrink with the step
+    where the ROI is held at a minimum size by the cloud's density, and the tilt turns the
+    walk (the deviation from the exact geodesic then stops falling as ``stp^2``). Where fewer
+    than :data:`TANGENT_MIN` points qualify (a cloud's edge), the ROI quadric's slope.
+
+    Args:
+      stp: the step, mm.
+      tangent_r: radius (mm) of the fit where the cloud is too sparse for ``TANGENT_RADIUS``
+        steps; it is capped where the first gather (27 cells around ``QUERY_AHEAD stp``
+        ahead) no longer holds the whole disc.
+    """
+    r_mm = jnp.minimum(jnp.maximum(TANGENT_RADIUS * stp, tangent_r), grid.cell - abs(QUERY_AHEAD - 0.5) * stp)
+    r = r_mm / stp
+    loc = roi.near_local
+    dist = jnp.sqrt((loc[:, 0] - 0.5) ** 2 + loc[:, 1] ** 2)
+    inside = roi.near_valid & (dist < r) & (jnp.abs(loc[:, 2]) <= BAND * jnp.maximum(r, 1.0))
+    cubic = qd.cubic_slope_at_origin(loc, inside)
+    zero = jnp.zeros((), loc.dtype)
+    quad = qd.gradient(roi.quad, zero, zero)
+    use = (jnp.sum(inside) >= TANGENT_MIN) & jnp.isfinite(cubic[0]) & jnp.isfinite(cubic[1])
+    return jnp.where(use, cubic[0], quad[0]), jnp.where(use, cubic[1], quad[1])
 
 
 def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
-                roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact"):
+                roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact", tangent_r=0.0):
     """One step (see the module doc) with the cause of a failure.
 
     Args:
@@ -173,7 +213,8 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
       near: the solution must lie within ``max(0.5 stp, near)`` mm of a cloud point.
       method: ``"conformal"`` (Eq. 4, :func:`kernels.solver.solve_heading`) or
         ``"geodesic"`` (the planar turn in the tangent plane,
-        :func:`kernels.solver.geodesic_heading`); static.
+        :func:`kernels.solver.geodesic_heading`, the plane of :func:`tangent_slope`); static.
+      tangent_r: the geodesic method's least radius (mm) of its tangent-plane fit (:func:`tangent_slope`).
 
     Returns:
       ``(next_point (3,), next_normal (3,), ok (), roi_count (), cause ())``; ``cause``
@@ -182,7 +223,8 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
     roi = roi_fit(grid, cap, point, direction, normal, turn, stp, roi_min)
     prev_loc = to_local(previous, point, roi.rot, stp)
     if method == "geodesic":
-        phi = solver.geodesic_heading(roi.quad, prev_loc, turn, has_previous)
+        phi = solver.geodesic_heading(roi.quad, prev_loc, turn, has_previous,
+                                      tangent_slope(roi, grid, stp, tangent_r))
     elif step_solver == "al":  # the augmented Lagrangian (kernels/al.py), static
         from . import al
 
@@ -202,7 +244,7 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
 
 
 def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
-         roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact"):
+         roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact", tangent_r=0.0):
     """One step (see the module doc and :func:`step_status`).
 
     Returns:
@@ -210,17 +252,17 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
       where the walk has left the cloud.
     """
     return step_status(grid, cap, point, direction, normal, previous, has_previous, turn, stp, roi_min, near,
-                       method, step_solver)[:4]
+                       method, step_solver, tangent_r)[:4]
 
 
 def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_min=0.0, near=0.0,
-         method: str = "conformal", step_solver: str = "exact"):
+         method: str = "conformal", step_solver: str = "exact", tangent_r=0.0):
     """Walk one pass: ``lax.scan`` of :func:`step` over ``inputs`` (leading axis = steps).
 
     A failed step marks its waypoint invalid and kills the walk; a dead walk
     restarts at the next step whose ``restart_ok`` is set (a new segment).
 
-    ``roi_min``, ``near`` and ``method`` are those of :func:`step_status`.
+    ``roi_min``, ``near``, ``method`` and ``tangent_r`` are those of :func:`step_status`.
 
     Returns:
       ``(final_state, (points (L, 3), normals (L, 3), valid (L,), segment (L,), roi_count (L,), cause (L,)))``
@@ -228,18 +270,19 @@ def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_mi
       for the waypoints after each step (the start point is not repeated); the
       final state continues the walk in a next call (long paths run in chunks).
     """
-    return jax.lax.scan(lambda s, inp: walk_step(grid, cap, s, inp, roi_min, near, method, step_solver), start,
-                        inputs)
+    return jax.lax.scan(lambda s, inp: walk_step(grid, cap, s, inp, roi_min, near, method, step_solver, tangent_r),
+                        start, inputs)
 
 
 def walk_step(grid: neighbors.Grid, cap: int, s: State, inp: StepInput, roi_min=0.0, near=0.0,
-              method: str = "conformal", step_solver: str = "exact"):
+              method: str = "conformal", step_solver: str = "exact", tangent_r=0.0):
     """One step of :func:`walk` (its scan body): ``(new_state, (point, normal, valid, segment, roi_count,
     cause))``; a step with ``inp.stp == 0`` is padding (the state is kept)."""
     active = inp.stp > 0
     stp = jnp.where(active, inp.stp, 1.0)
     x, nx, ok, count, cause = step_status(grid, cap, s.point, s.direction, s.normal, s.previous,
-                                          s.has_previous, inp.turn, stp, roi_min, near, method, step_solver)
+                                          s.has_previous, inp.turn, stp, roi_min, near, method, step_solver,
+                                          tangent_r)
     advance = s.alive & ok & active
     restart = (~advance) & active & inp.restart_ok
     new_dir_adv = _tangent(x - s.point, nx)

@@ -131,13 +131,34 @@ def test_geodesic_runs_follow_the_exact_geodesic_polygon(analytic80, surface):
         assert _deviation(conf, graph) > 10 * dev
 
 
-def test_geodesic_error_is_second_order_in_the_step():
-    """The deviation from the exact polygon falls about 4x when stp halves (cosine surface, a
-    cloud dense enough that the quadric fits do not set the floor)."""
-    cloud, graph = surfaces.cosine_surface(density=320.0, seed=0), cosine_graph()
+def test_geodesic_error_is_second_order_in_the_step(analytic80):
+    """The deviation from the exact polygon falls about 4x when stp halves, at 80 points/mm² (cosine
+    surface): at stp 0.25 the ROI is held at its density minimum, and its quadric's tangent plane
+    alone (a tilt of third derivatives x ROI size², not shrinking with stp) fell only 2.3x; the
+    cubic tangent plane of ``kernels.walk.tangent_slope`` restores the second order (4.0x here,
+    3.6-5.1x over seeds 1-3)."""
+    cloud, graph = analytic80["cosine"]
     uv = PATTERNS["spiral"]()
     d = [_deviation(jaxplan.map_path(cloud, uv, stp=s, method="geodesic"), graph) for s in (0.5, 0.25)]
-    assert d[0] / d[1] > 3.0
+    assert d[0] < 0.1 and d[0] / d[1] >= 3.3
+
+
+def test_cubic_tangent_plane_is_exact_on_a_cubic():
+    """``cubic_slope_at_origin`` recovers the slope at the origin of a cubic graph from points ahead of
+    it only (the walk's one-sided disc); the quadric fitted to the same points is tilted by ~D3 L²."""
+    import jax.numpy as jnp
+
+    from jaxplan.kernels import quadric as qd
+
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([0.0, -0.8], [1.6, 0.8], size=(40, 2))
+    f = lambda x, y: 0.3 * x - 0.2 * y + 0.4 * x * x - 0.3 * x * y + 0.5 * x ** 3 - 0.7 * x * x * y + 0.2 * y ** 3
+    local = jnp.asarray(np.c_[xy, f(xy[:, 0], xy[:, 1])], jnp.float32)
+    w = jnp.ones(40)
+    fx, fy = (float(v) for v in qd.cubic_slope_at_origin(local, w))
+    assert abs(fx - 0.3) < 2e-3 and abs(fy + 0.2) < 2e-3
+    gx, gy = (float(v) for v in qd.gradient(qd.fit(local, w), jnp.float32(0.0), jnp.float32(0.0)))
+    assert max(abs(gx - 0.3), abs(gy + 0.2)) > 0.05  # the quadric's tilt that the cubic removes
 
 
 def test_geodesic_is_differentiable_like_conformal(sphere20):
