@@ -84,13 +84,15 @@ class SurfaceIndex:
                 f"stp {stp:g} mm is too small for a cloud of extent {np.ptp(pts, axis=0).round(1).tolist()} mm"
             )
         order = np.random.default_rng(seed).permutation(len(rel))
-        rel = rel[order]
+        # the cell keys of the shuffled points by a 1-D gather, and the points gathered once (shuffled
+        # and sorted together): the same arrays as shuffling the points, then sorting them
         ijk = np.floor((rel - lo) / cell).astype(np.int64)
-        ijk = np.minimum(ijk, dims - 1)
-        key = ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2])
+        np.minimum(ijk, dims - 1, out=ijk)
+        key = (ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2]))[order]
+        del ijk
         srt = np.argsort(key, kind="stable")
         key = key[srt]
-        rel = rel[srt]
+        rel = rel[order[srt]]
         starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])  # the keys are sorted: no second sort
         ukeys = key[starts]
         counts = np.diff(np.r_[starts, len(key)])
@@ -101,8 +103,10 @@ class SurfaceIndex:
         # pad to bucketed sizes so similar clouds share compiled code
         n_pad = _bucket(len(rel), 1024) - len(rel)
         m_pad = _bucket(len(ukeys), 256) - len(ukeys)
-        far = np.full((n_pad, 3), 1e9)
-        points = np.concatenate([rel, far]).astype(np.float32)
+        points = np.empty((len(rel) + n_pad, 3), np.float32)
+        points[:len(rel)] = rel
+        points[len(rel):] = 1e9
+        del rel
         keys = np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]).astype(np.int32)
         starts = np.concatenate([starts, np.zeros(m_pad, np.int64)]).astype(np.int32)
         counts = np.concatenate([counts, np.zeros(m_pad, np.int64)]).astype(np.int32)

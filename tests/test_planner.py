@@ -161,3 +161,40 @@ def test_pattern_outside_cloud(sphere):
 def test_bad_method(sphere):
     with pytest.raises(JaxplanError, match="method"):
         jaxplan.map_path(sphere, patterns.zigzag(1.0, 4.0, 4.0), method="magic")
+
+
+def test_surface_index_is_the_shuffled_cloud_sorted_by_cell():
+    """The hash holds every point once, shuffled by the seed's permutation and then stably sorted by
+    cell key (a cell over its cap is a random subsample), cells with their first point and count."""
+    cloud = surfaces.semi_ellipsoid(seed=0)
+    index = planner.SurfaceIndex.build(cloud, 0.5, seed=3)
+    rel = cloud.points - cloud.points.mean(axis=0)
+    rel = rel[np.random.default_rng(3).permutation(len(rel))]
+    lo = np.asarray(index.grid.lo, np.float64)
+    dims = np.asarray(index.grid.dims, np.int64)
+    ijk = np.minimum(np.floor((rel - (rel.min(axis=0) - 1e-3 * index.cell)) / index.cell).astype(np.int64), dims - 1)
+    key = ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2])
+    srt = np.argsort(key, kind="stable")
+    n = len(rel)
+    np.testing.assert_array_equal(np.asarray(index.grid.points)[:n], rel[srt].astype(np.float32))
+    assert np.all(np.asarray(index.grid.points)[n:] == np.float32(1e9))
+    ukeys, first, counts = np.unique(key[srt], return_index=True, return_counts=True)
+    m = len(ukeys)
+    np.testing.assert_array_equal(np.asarray(index.grid.keys)[:m], ukeys)
+    np.testing.assert_array_equal(np.asarray(index.grid.starts)[:m], first)
+    np.testing.assert_array_equal(np.asarray(index.grid.counts)[:m], counts)
+    np.testing.assert_allclose(lo, rel.min(axis=0) - 1e-3 * index.cell, rtol=0, atol=1e-6)
+
+
+def test_neighbour_index_matches_brute_force():
+    """k nearest neighbours (scipy's cKDTree): the brute-force sets, sorted by distance, with squared distances."""
+    from jaxplan.cloud import NeighborIndex
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-5, 5, size=(3000, 3))
+    q = rng.uniform(-5, 5, size=(50, 3))
+    idx, d2 = NeighborIndex(pts).search(q, 12)
+    full = np.sum((pts[None] - q[:, None]) ** 2, axis=2)
+    np.testing.assert_array_equal(idx, np.argsort(full, axis=1)[:, :12])
+    np.testing.assert_allclose(d2, np.take_along_axis(full, idx, axis=1), rtol=1e-12)
+    assert NeighborIndex(pts[:5]).search(q, 12)[0].shape == (50, 5)  # k capped at the cloud's size
