@@ -194,3 +194,21 @@ def test_cli_geodesic_method_warning_and_gap_causes(tmp_path, capsys):
     assert m["gaps"] and {g["cause"] for g in m["gaps"]} == {"edge"}  # the 30 mm passes leave the cap
     assert "gap(s) where the path left the cloud: edge at planar" in cap.out
     assert m["warnings"] and "short" in m["warnings"][0]
+
+
+def test_cli_reports_a_hole_in_the_json_and_the_summary(tmp_path, capsys, sphere20):
+    """A real hole: the CLI's summary and the JSON name it (cause ``hole``), the path resumes after it."""
+    from jaxplan.cli import main
+
+    pts = sphere20.points
+    keep = np.hypot(pts[:, 0] - 0.5, pts[:, 1]) >= 2.0
+    cloud = tmp_path / "holed.ply"
+    jaxplan.save_cloud(cloud, jaxplan.PointCloud(pts[keep], normals=sphere20.normals[keep]))
+    out = tmp_path / "h.csv"
+    assert main(["map", str(cloud), "--pattern", "zigzag", "--spacing", "1.5", "--length", "11", "--width", "11",
+                 "--stp", "0.5", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    m = json.loads(out.with_suffix(".json").read_text())
+    holes = [g for g in m["gaps"] if g["cause"] == "hole"]
+    assert holes and all(g["resumed_at"] is not None for g in holes)
+    assert "hole at planar" in text
