@@ -86,10 +86,18 @@ class SurfaceIndex:
         order = np.random.default_rng(seed).permutation(len(rel))
         # the cell keys of the shuffled points by a 1-D gather, and the points gathered once (shuffled
         # and sorted together): the same arrays as shuffling the points, then sorting them
-        ijk = np.floor((rel - lo) / cell).astype(np.int64)
+        # (in place, in float64: exact for keys below 2**31; fresh memory is the dominant cost at millions of
+        # points on a VM whose untouched pages fault expensively, see BENCHMARKS.md)
+        ijk = rel - lo
+        ijk /= cell
+        np.floor(ijk, out=ijk)
         np.minimum(ijk, dims - 1, out=ijk)
-        key = (ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2]))[order]
+        key = ijk[:, 2] * dims[1]
+        key += ijk[:, 1]
+        key *= dims[0]
+        key += ijk[:, 0]
         del ijk
+        key = key.astype(np.int64)[order]
         srt = np.argsort(key, kind="stable")
         key = key[srt]
         rel = rel[order[srt]]
