@@ -2,7 +2,7 @@
 
 :class:`SurfaceIndex` is a cloud prepared for the jit-compiled walk (spatial
 hash, origin, orientation); :class:`SurfaceQuery` holds its nearest-neighbour
-index (open3d); :func:`project_vertical` and :func:`snap` put points on the
+index (scipy cKDTree, :class:`jaxplan.cloud.NeighborIndex`); :func:`project_vertical` and :func:`snap` put points on the
 surface through a quadric fitted to their neighbours
 (:func:`jaxplan.kernels.surface.line_hits`). :mod:`jaxplan.planner`
 re-exports all of these.
@@ -137,7 +137,7 @@ class SurfaceIndex:
 
 
 class SurfaceQuery:
-    """Nearest-neighbour queries on a cloud (open3d NNS), cached per cloud.
+    """Nearest-neighbour queries on a cloud (:class:`jaxplan.cloud.NeighborIndex`, scipy cKDTree), cached per cloud.
 
     Holds the cloud's centroid (``origin``), the side its normals face
     (``up``) and its mean point spacing (mm).
