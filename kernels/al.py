@@ -176,11 +176,11 @@ def _point(q, u):
     return jnp.stack([u[0], u[1], qd.height(q, u[0], u[1])])
 
 
-def _geodesic_target(q, prev, turn, hp):
+def _geodesic_target(q, prev, turn, hp, slope=None):
     """The tangent frame ``(t1, t2)`` at the origin and the target angle of the geodesic step (as
-    :func:`kernels.solver.geodesic_heading`)."""
+    :func:`kernels.solver.geodesic_heading`, whose ``slope`` defines the tangent plane)."""
     z = jnp.zeros_like(turn)
-    fx0, fy0 = qd.gradient(q, z, z)
+    fx0, fy0 = qd.gradient(q, z, z) if slope is None else slope
     nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
     nq = nq / jnp.linalg.norm(nq)
     t1 = jnp.array([1.0, 0.0, 0.0], dtype=nq.dtype) - nq[0] * nq
@@ -216,14 +216,16 @@ def _constraints(q, u, c, cons):
     return eq, jnp.concatenate([keep, slope[None]])
 
 
-def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", constraints=None):
+def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", constraints=None, slope=None):
     """The AL solution of one step (see the module doc).
 
     Args:
       q: the ROI's quadric (local frame, step units); prev: ``(3,)`` the point one step back;
       turn: planar turn (rad); c: chord (step units); has_previous: 1.0 or 0.0 (first step);
       method: ``"conformal"`` (Eq. 4) or ``"geodesic"`` (static);
-      constraints: ``None`` or :func:`to_local_constraints`'s tuple.
+      constraints: ``None`` or :func:`to_local_constraints`'s tuple;
+      slope: the geodesic method's tangent plane ``(df/dx, df/dy)`` at the origin (as
+        :func:`kernels.solver.geodesic_heading`; default the patch's own).
     Returns:
       ``(x (3,), info)``: the point (step units) and ``{"feasible", "objective", "violation"}``.
     """
@@ -233,7 +235,7 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
     n_g = 1 if constraints is None else constraints[0].shape[0] + 1
 
     if method == "geodesic":
-        frame = _geodesic_target(q, prev, turn, hp)
+        frame = _geodesic_target(q, prev, turn, hp, slope)
         objective = lambda u: _geodesic_objective(q, u, frame)
     elif method == "conformal":
         objective = lambda u: _objective(q, u, prev, cos_t, hp)
