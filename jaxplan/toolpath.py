@@ -32,6 +32,10 @@ Files (one reader, :func:`read_toolpath`; one writer, :func:`write_toolpath`):
 
 A multi-material path (``jaxplan fill --materials``) has one more, last column / vertex property
 ``material`` (int, the tool index); a path without materials is written exactly as before.
+A path whose bead height varies (``jaxplan fill``: the layers' last beads follow the remaining depth up
+to the rebuilt skin) has one more, last column / vertex property ``bead_height`` (float, mm: the
+thickness of the bead laid along the normal on the segment into that waypoint; 0 at a stroke's first
+waypoint); the G-code's extrusion follows it (``robot/export.py``). A path without it is written exactly as before.
 
 NaN or infinite values are refused on writing and on reading, with one line naming the file and the
 row; so are zero-length normals (normals are normalised on reading).
@@ -67,6 +71,9 @@ class ToolPath:
       material: optional ``(M,)`` int64 material (tool) index per waypoint (``jaxplan fill --materials``);
         written as a last ``material`` column / property only when present, so that files without
         materials are unchanged.
+      bead_height: optional ``(M,)`` float64 bead thickness (mm, along the normal) of the segment into
+        each waypoint (``jaxplan fill``; 0 at a stroke's first waypoint); written as the last
+        ``bead_height`` column / property only when present.
     """
 
     points: np.ndarray
@@ -76,6 +83,7 @@ class ToolPath:
     stroke: np.ndarray
     meta: dict = field(default_factory=dict)
     material: np.ndarray | None = None
+    bead_height: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.points)
@@ -115,15 +123,27 @@ class ToolPath:
         R, t = np.asarray(T, float)[:3, :3], np.asarray(T, float)[:3, 3]
         return ToolPath(self.points @ R.T + t, self.normals @ R.T, self.layer.copy(), self.pass_id.copy(),
                         self.stroke.copy(), dict(self.meta),
-                        None if self.material is None else self.material.copy())
+                        None if self.material is None else self.material.copy(),
+                        None if self.bead_height is None else self.bead_height.copy())
 
     def with_meta(self, **meta) -> "ToolPath":
         return ToolPath(self.points, self.normals, self.layer, self.pass_id, self.stroke, {**self.meta, **meta},
-                        self.material)
+                        self.material, self.bead_height)
+
+    def extra_columns(self) -> list[str]:
+        """The optional columns this path has, in file order (``material``, ``bead_height``)."""
+        return [c for c in ("material", "bead_height") if getattr(self, c) is not None]
+
+    def bead_volume_mm3(self, width: float) -> float:
+        """Volume (mm³) of the beads of width ``width`` mm along the printed segments: each segment
+        ``width * bead_height * length`` (the G-code's extrusion); needs ``bead_height``."""
+        if self.bead_height is None:
+            raise JaxplanError("this tool path has no bead_height column")
+        return float(width * (self.bead_height * self.segment_lengths())[self.printed].sum())
 
     def header(self) -> dict:
         """The ``"toolpath"`` block of the JSON sidecar."""
-        return {"format": FORMAT, "columns": list(COLUMNS) + (["material"] if self.material is not None else []),
+        return {"format": FORMAT, "columns": list(COLUMNS) + self.extra_columns(),
                 "units": {"position": "mm", "normal": "unit, away from the tissue (nozzle axis = -n)"},
                 "n_waypoints": len(self), "n_strokes": self.n_strokes,
                 "n_travel_moves": max(self.n_strokes - 1, 0),
@@ -132,7 +152,7 @@ class ToolPath:
 
 
 def make_toolpath(points, normals, pass_id=None, stroke=None, layer=None, meta: dict | None = None,
-                  where: str = "path", material=None) -> ToolPath:
+                  where: str = "path", material=None, bead_height=None) -> ToolPath:
     """Validate arrays into a :class:`ToolPath` (normals normalised; defaults as in the module doc).
 
     ``where`` names the data in error messages (a file name). Raises :class:`JaxplanError` for
@@ -166,7 +186,16 @@ def make_toolpath(points, normals, pass_id=None, stroke=None, layer=None, meta: 
     st = ints(stroke, "stroke", pas)
     lay = ints(layer, "layer", 0)
     mat = None if material is None else ints(material, "material", 0)
-    return ToolPath(P, N / norm[:, None], lay, pas, st, dict(meta or {}), mat)
+    bead = None
+    if bead_height is not None:
+        bead = np.asarray(bead_height, np.float64)
+        if bead.shape != (len(P),):
+            raise JaxplanError(f"{where}: the bead_height column must have one value per waypoint")
+        bad = np.flatnonzero(~np.isfinite(bead) | (bead < 0))
+        if len(bad):
+            raise JaxplanError(f"{where}: waypoint {bad[0]} has a bead_height that is not a finite number "
+                               f">= 0 mm ({len(bad)} such row(s))")
+    return ToolPath(P, N / norm[:, None], lay, pas, st, dict(meta or {}), mat, bead)
 
 
 # ---------------------------------------------------------------------------- conversions
@@ -229,10 +258,14 @@ def toolpath_csv(tp: ToolPath) -> str:
     """The CSV text (header :data:`COLUMNS`; points to 1 nm, normals to 1e-7)."""
     _refuse_nonfinite(tp, "a tool path")
     buf = io.StringIO()
-    if tp.material is not None:  # the optional last column
-        buf.write(",".join(COLUMNS) + ",material\n")
-        for p, n, la, pa, s, m in zip(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke, tp.material):
-            buf.write(f"{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},{n[0]:.7f},{n[1]:.7f},{n[2]:.7f},{la},{pa},{s},{m}\n")
+    extra = tp.extra_columns()
+    if extra:  # the optional last columns
+        buf.write(",".join(list(COLUMNS) + extra) + "\n")
+        cols = [tp.material if c == "material" else tp.bead_height for c in extra]
+        fmts = ["{}" if c == "material" else "{:.6f}" for c in extra]
+        for i, (p, n, la, pa, s) in enumerate(zip(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke)):
+            tail = ",".join(f.format(c[i]) for f, c in zip(fmts, cols))
+            buf.write(f"{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},{n[0]:.7f},{n[1]:.7f},{n[2]:.7f},{la},{pa},{s},{tail}\n")
         return buf.getvalue()
     buf.write(",".join(COLUMNS) + "\n")
     for p, n, la, pa, s in zip(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke):
@@ -267,12 +300,15 @@ def write_toolpath_ply(filename, tp: ToolPath) -> None:
     _refuse_nonfinite(tp, filename)
     v = np.empty(len(tp), dtype=[("x", "f8"), ("y", "f8"), ("z", "f8"), ("nx", "f4"), ("ny", "f4"),
                                  ("nz", "f4"), ("layer", "i4"), ("pass", "i4"), ("stroke", "i4")]
-                 + ([("material", "i4")] if tp.material is not None else []))
+                 + ([("material", "i4")] if tp.material is not None else [])
+                 + ([("bead_height", "f4")] if tp.bead_height is not None else []))
     for k, name in enumerate(_XYZN):
         v[name] = (tp.points if k < 3 else tp.normals)[:, k % 3]
     v["layer"], v["pass"], v["stroke"] = tp.layer, tp.pass_id, tp.stroke
     if tp.material is not None:
         v["material"] = tp.material
+    if tp.bead_height is not None:
+        v["bead_height"] = tp.bead_height
     i = np.flatnonzero(tp.printed)
     e = np.empty(len(i), dtype=[("vertex1", "i4"), ("vertex2", "i4")])
     e["vertex1"], e["vertex2"] = i - 1, i
@@ -314,7 +350,7 @@ def _read_csv(f: FsPath) -> ToolPath:
     if missing:
         raise JaxplanError(f"tool path {f} lacks column(s) {', '.join(missing)} "
                            f"(header: {','.join(COLUMNS)}; layer, pass and stroke are optional)")
-    names = list(_XYZN) + [c for c in ("layer", "pass", "stroke", "material") if c in header]
+    names = list(_XYZN) + [c for c in ("layer", "pass", "stroke", "material", "bead_height") if c in header]
     cols = [header.index(c) for c in names]
     A = np.empty((len(rows) - 1, len(names)))
     for r, (k, ln) in enumerate(rows[1:]):
@@ -331,7 +367,7 @@ def _read_csv(f: FsPath) -> ToolPath:
         raise JaxplanError(f"tool path {f} has a header but no waypoints")
     col = {c: A[:, i] for i, c in enumerate(names)}
     return make_toolpath(A[:, :3], A[:, 3:6], col.get("pass"), col.get("stroke"), col.get("layer"), where=str(f),
-                         material=col.get("material"))
+                         material=col.get("material"), bead_height=col.get("bead_height"))
 
 
 def _read_ply(f: FsPath) -> ToolPath:
@@ -350,6 +386,9 @@ def _read_ply(f: FsPath) -> ToolPath:
     bad = np.flatnonzero(~np.all(np.isfinite(A), axis=1))
     if len(bad):
         raise JaxplanError(f"tool path {f} vertex {bad[0]}: NaN or infinite value")
-    get = {c: np.asarray(v[c]) for c in ("layer", "pass", "stroke", "material") if c in names}
+    get = {c: np.asarray(v[c]) for c in ("layer", "pass", "stroke", "material", "bead_height") if c in names}
+    bead = get.get("bead_height")
+    if bead is not None and not np.all(np.isfinite(bead.astype(np.float64))):
+        raise JaxplanError(f"tool path {f}: NaN or infinite bead_height")
     return make_toolpath(A[:, :3], A[:, 3:], get.get("pass"), get.get("stroke"), get.get("layer"), where=str(f),
-                         material=get.get("material"))
+                         material=get.get("material"), bead_height=None if bead is None else bead.astype(np.float64))

@@ -36,7 +36,11 @@ not checked by the IK (the clearance is small against the arm's reach).
 
 Multi-layer paths (``jaxplan fill``): a travel move between strokes of different layers is lifted
 ``clearance + layer_lift`` mm (``layer_lift``: the path's layer height, from its ``meta`` or JSON
-sidecar, so the nozzle clears the layer just deposited). Multi-material paths (a ``material`` column):
+sidecar, so the nozzle clears the layer just deposited). A path with a ``bead_height`` column (``jaxplan
+fill``: the flow follows the remaining depth) extrudes each segment's bead volume ``flow * W * bead_height *
+length`` (mm^3, or plunger mm with a syringe diameter; ``W``: the path's bead width from its meta or JSON
+sidecar, else the filament diameter) instead of the filament cross-section, the material the fill's
+deposition model predicts the repair from. Multi-material paths (a ``material`` column):
 the program selects ``T<m>`` of the first stroke before the approach, and where the material changes
 the travel block holds, between its lift and its move across, a ``; tool change`` comment, ``T<n>`` and
 a purge ``G1 E<purge>`` (``purge_mm3``, in the same E units) while lifted.
@@ -133,14 +137,23 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
     P, Nrm = path.points, path.normals
     abc = matrix_to_zyx_deg(R)
     e_per_mm = extrusion_per_mm(filament_diameter_mm, flow, syringe_diameter_mm)
+    bead = path.bead_height
+    meta = path.meta or {}
+    bead_w = meta.get("bead_width") or (meta.get("metrics") or {}).get("width") or filament_diameter_mm
+    e_per_mm3 = e_per_mm / (math.pi / 4 * filament_diameter_mm ** 2)  # E units per mm^3 of bead
     f_print = f"F{_fmt(speed_mm_s * 60.0, 1)}"
     f_travel = f"F{_fmt(travel_speed_mm_s * 60.0, 1)}"
     out = ["; jaxplan robot export: 6-axis G-code (X Y Z mm, A B C deg = Rz(A) Ry(B) Rx(C), F mm/min, E relative)"]
     out += [f"; {h}" for h in (header or [])]
     e_unit = "mm plunger travel" if syringe_diameter_mm else "mm^3 of bioink"
-    out += [f"; E = {e_per_mm:.6g} {e_unit} per mm of path (filament d = {filament_diameter_mm:g} mm, "
-            f"flow = {flow:g}" + (f", syringe D = {syringe_diameter_mm:g} mm)" if syringe_diameter_mm else ")"),
-            f"; {path.n_strokes} stroke(s): G1 with E inside a stroke only; between strokes one '; travel' "
+    if bead is not None:
+        out += [f"; E = {e_per_mm3:.6g} {e_unit} per mm^3 of bead: W x bead_height x segment length "
+                f"(W = {float(bead_w):g} mm, bead height per segment from the path, flow = {flow:g}"
+                + (f", syringe D = {syringe_diameter_mm:g} mm)" if syringe_diameter_mm else ")")]
+    else:
+        out += [f"; E = {e_per_mm:.6g} {e_unit} per mm of path (filament d = {filament_diameter_mm:g} mm, "
+                f"flow = {flow:g}" + (f", syringe D = {syringe_diameter_mm:g} mm)" if syringe_diameter_mm else ")")]
+    out += [f"; {path.n_strokes} stroke(s): G1 with E inside a stroke only; between strokes one '; travel' "
             f"block (lift {clearance_mm:g} mm along the normal, G0 across, descend; no E)",
             "G21 ; millimetres", "G90 ; absolute positions", "M83 ; relative extrusion"]
 
@@ -150,7 +163,6 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
         return f"X{_fmt(x)} Y{_fmt(y)} Z{_fmt(z)} A{_fmt(a)} B{_fmt(b)} C{_fmt(c)}"
 
     if layer_lift_mm is None:
-        meta = path.meta or {}
         layer_lift_mm = meta.get("layer_height") or (meta.get("metrics") or {}).get("layer_height") or 0.0
     layer_lift_mm = float(layer_lift_mm)
     mat = path.material
@@ -172,7 +184,8 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
                 out.append(f"T{int(mat[i])} ; material {int(mat[i])}")
             out += ["; approach", f"G0 {pose(i, clearance_mm)} {f_travel}", f"G0 {pose(i)} {f_travel}"]
         elif printed[i] and last == i - 1:
-            e = float(np.linalg.norm(P[i] - P[i - 1])) * e_per_mm
+            e = float(np.linalg.norm(P[i] - P[i - 1])) * (e_per_mm if bead is None
+                                                          else e_per_mm3 * float(bead_w) * float(bead[i]))
             total_e += e
             out.append(f"G1 {pose(i)} {f_print} E{e:.9g}")
         else:

@@ -137,7 +137,7 @@ def resample_uniform(path: ToolPath, spacing_mm: float, corner_deg: float = DEFA
     """
     if not (spacing_mm > 0 and math.isfinite(spacing_mm)):
         raise JaxplanError(f"spacing must be a positive number of mm, got {spacing_mm}")
-    P, N, S, A, Y, M = [], [], [], [], [], []
+    P, N, S, A, Y, M, T = [], [], [], [], [], [], []
     for sl in path.stroke_slices():
         pts, nrm = path.points[sl], path.normals[sl]
         lay, pas = path.layer[sl], path.pass_id[sl]
@@ -155,8 +155,35 @@ def resample_uniform(path: ToolPath, spacing_mm: float, corner_deg: float = DEFA
             Y.append(np.full(len(p), lay[a]))
             if path.material is not None:  # a multi-material path (jaxplan fill --materials)
                 M.append(np.full(len(p), path.material[sl][a]))
-    return make_toolpath(np.vstack(P), np.vstack(N), np.concatenate(A), np.concatenate(S), np.concatenate(Y),
-                         meta=path.meta, material=np.concatenate(M) if M else None)
+            if path.bead_height is not None:  # jaxplan fill: each new segment keeps its old segment's bead
+                T.append(_segment_beads(pts[a:b + 1], path.bead_height[sl][a:b + 1], p, joined or a > 0))
+    out = make_toolpath(np.vstack(P), np.vstack(N), np.concatenate(A), np.concatenate(S), np.concatenate(Y),
+                        meta=path.meta, material=np.concatenate(M) if M else None,
+                        bead_height=np.concatenate(T) if T else None)
+    if out.bead_height is not None:
+        out.bead_height[~out.printed] = 0.0
+    return out
+
+
+def _segment_beads(old: np.ndarray, bead: np.ndarray, new: np.ndarray, continues: bool) -> np.ndarray:
+    """Bead heights of the resampled points ``new`` of one piece ``old`` (``bead[j]``: the segment into
+    ``old[j]``): each new segment takes the bead of the old segment nearest its middle; ``new[0]`` the
+    bead into the piece's first old point when the piece continues a stroke (its segment is ``old``'s
+    first one joined to the previous piece), else 0."""
+    out = np.zeros(len(new))
+    if len(old) < 2:
+        return out
+    a, b = old[:-1], old[1:]
+    ab = b - a
+    ll = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-18)
+    src = np.r_[old[:1], new]  # the point before new[0] is the piece's first old point
+    mid = 0.5 * (src[1:] + src[:-1])
+    s = np.clip(np.einsum("mij,ij->mi", mid[:, None, :] - a[None], ab) / ll, 0.0, 1.0)
+    d = np.linalg.norm(mid[:, None, :] - (a[None] + s[..., None] * ab[None]), axis=2)
+    out[:] = bead[1:][np.argmin(d, axis=1)]
+    if not continues:
+        out[0] = bead[0]
+    return out
 
 
 def travel_lengths(path: ToolPath, clearance_mm: float) -> np.ndarray:

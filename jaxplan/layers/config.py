@@ -36,6 +36,11 @@ class LayersConfig(_Config):
                                    "eigenvalue over their sum: 0 on a smooth surface, 1/3 at most) exceeds this "
                                    "sits on a crease (a wall meeting the bed); its blended normal is not used, it "
                                    "is offset along the principal direction")
+    min_bead: float = _opt(0.1, "layer heights", "the thinnest bead: layer 1 covers the bed where it lies deeper "
+                           "than this below the skin (the last bead of every column follows the remaining depth, so "
+                           "the wall's shallow outer ring is filled too; murine wound 3: 1.5 % of its volume lies "
+                           "shallower than 0.1 mm)")
+    max_bead: float = _opt(2.0, "layer heights", "the thickest bead a column's last layer may be stretched to")
     normal_radius_pitches: float = _opt(3.0, "sampling pitches", "radius of the open3d KD-tree search behind "
                                         "each layer's fresh normals")
     rim_min_points: int = _opt(30, "points", "fewest rim points a skin rebuild accepts")
@@ -47,7 +52,8 @@ class LayersConfig(_Config):
     grow_sigmas: float = _opt(3.0, "median noise levels", "a depth-found wound grows outward while the median "
                               "depth of a point's neighbours exceeds this many noise levels of that median")
     grid_mm: float = _opt(3.0, "mm", "spacing of the robust first surface's subsample (depth detection)")
-    cell: float | None = _opt(None, "mm", "raster cell of volumes and the deposition model (default W/4)")
+    cell: float | None = _opt(None, "mm", "raster cell of volumes (default W/4) and of the deposition model "
+                              "(default W/8)")
     purge_mm3: float = _opt(2.0, "mm^3", "bioink purged after a tool change (G-code)")
 
     def check(self) -> "LayersConfig":

@@ -1,19 +1,32 @@
-"""The repair predicted before printing: a bead model of the deposited material (mm, mm³).
+"""The repair predicted before printing, and the flow that makes it end on the skin (mm, mm³).
 
-Every printed segment of the tool path is a bead of width ``W`` and height ``h``: its top lies ``h``
-along the waypoint's normal above the segment, over a band ``W/2`` either side of it. On a raster of
-the skin frame (cell ``cell``) the repaired surface is the highest bead top over each cell, or the
-wound bed where no bead lies. Against the rebuilt skin this gives:
+**The bead model.** Every printed segment of the tool path lays a bead of width ``W`` and of the
+thickness ``t`` the path carries (``ToolPath.bead_height``: per waypoint, the segment takes the mean
+of its two ends; ``h`` where the path has none), the material the G-code extrudes
+(``robot/export.py``: ``W * t * length`` per segment). The bead conforms to what lies beneath it: on
+a raster of the skin frame (cell ``cell``) it raises every column under its footprint (the nozzle's disc of diameter ``W`` swept along the
+segment on its tangent plane, projected onto the frame), by ``t / cos`` (``cos``: the normal's component along the skin frame's normal), so the
+material is conserved: the raised volume is ``W t length``. The repaired surface is the bed plus every
+bead's rise; overlapping beads stack. Against the rebuilt skin this gives:
 
 * ``filled_fraction``: the cavity volume under both the repaired surface and the skin, over the
   cavity volume (between the bed and the skin);
-* ``overfill_volume_mm3``: the deposited volume above the skin;
+* ``overfill_volume_mm3``: the repaired volume above the skin;
+* ``deposited_volume_mm3``: the beads' volume (= filled + overfill, up to the raster);
 * ``top_deviation_mm``: ``|repaired - skin|`` over the wound (mean, std, max), and its signed mean;
-  the raster itself (``grid``) for the heatmap (paper Fig. 13f).
+  the raster itself for the heatmap (paper Fig. 13f).
+
+**The flow** (:func:`bead_heights`): the planner sets each waypoint's thickness with the same model,
+in print order (all layers, bottom up), so that every column ends on the skin: a waypoint under the
+next layer's beads gets the layer height ``h`` (layer k + 1 is layer k offset by ``h``), one with no
+bead above it (the layer's outline ring, the last layer) the remaining depth up to the rebuilt skin,
+and both less where the layer's own earlier beads already lie there (a zigzag's turn along the
+perimeter loop, a pass end over the loop).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,53 +50,209 @@ class Deposit:
     metrics: dict
 
 
-def bead_samples(tp, width: float, h: float, step: float):
-    """World points along every printed segment every ``step`` mm, lifted ``h`` along the normal (bead tops)."""
-    pr = np.flatnonzero(tp.printed)
-    if len(pr) == 0:
-        return np.zeros((0, 3))
-    a, b = tp.points[pr - 1], tp.points[pr]
-    na, nb = tp.normals[pr - 1], tp.normals[pr]
-    seg = np.linalg.norm(b - a, axis=1)
-    n_sub = np.maximum(1, np.ceil(seg / step).astype(int))
-    rep = np.repeat(np.arange(len(pr)), n_sub + 1)
-    t = np.concatenate([np.linspace(0.0, 1.0, k + 1) for k in n_sub])
-    p = a[rep] + t[:, None] * (b[rep] - a[rep])
-    n = na[rep] + t[:, None] * (nb[rep] - na[rep])
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    return p + h * n
+@dataclass(frozen=True, eq=False)
+class Raster:
+    """The skin-frame raster of one wound (mm): axes ``gu``, ``gv``, ``bed``, ``skin`` heights ``(nu, nv)``,
+    ``inside`` (a cell of the wound), ``lo`` the corner of cell (0, 0) and the ``cell`` size."""
+
+    gu: np.ndarray
+    gv: np.ndarray
+    bed: np.ndarray
+    skin: np.ndarray
+    inside: np.ndarray
+    lo: np.ndarray
+    cell: float
 
 
-def predict(points: np.ndarray, wound, tp, width: float, h: float, cell: float) -> Deposit:
-    """The bead model of ``tp`` over ``wound`` (a :class:`~jaxplan.layers.depth.VolumeWound` of the scan
-    ``points``); see the module doc."""
+def wound_grid(points: np.ndarray, wound, width: float, cell: float) -> Raster:
+    """The raster of ``wound`` (a :class:`~jaxplan.layers.depth.VolumeWound` of the scan ``points``): its
+    extent widened by ``W``; the bed is the scan linearly interpolated, the skin the rebuilt one."""
     skin = wound.skin
     (gu, gv), q, f, inside, nn = wound_raster(points, wound.idx, skin, cell, margin=width, pad=width)
     bed = LinearNDInterpolator(f[:, :2], f[:, 2])(q)
     bad = ~np.isfinite(bed)
     bed[bad] = f[nn[bad], 2]
-    sk = skin.height(q)
-    top = bed.copy()
-    s = bead_samples(tp, width, h, step=cell / 2)
-    if len(s):
-        fs = skin.to_frame(s)
-        lists = cKDTree(q).query_ball_point(fs[:, :2], r=width / 2)
-        cnt = np.fromiter((len(x) for x in lists), int, len(lists))
-        if cnt.sum():
-            idx = np.concatenate([np.asarray(x, int) for x in lists if len(x)])
-            np.maximum.at(top, idx, np.repeat(fs[:, 2], cnt))
-    a = cell * cell
+    shape = (len(gu), len(gv))
+    return Raster(gu, gv, bed.reshape(shape), skin.height(q).reshape(shape), inside.reshape(shape),
+                  np.array([gu[0], gv[0]]) - cell / 2, float(cell))
+
+
+class _Stack:
+    """The bead model on a :class:`Raster`: the current top of every column, raised segment by segment."""
+
+    def __init__(self, grid: Raster, skin, width: float):
+        self.g, self.skin, self.W = grid, skin, float(width)
+        self.top = grid.bed.copy().ravel()
+        self.R = np.stack([skin.e1, skin.e2, skin.n0])  # world -> frame rotation
+
+    def footprint(self, a, b, n) -> np.ndarray:
+        """Raster cells (flat indices) under the segment ``a -> b`` (frame coordinates) with unit frame normal
+        ``n``: the cells whose point on the segment's tangent plane lies within ``W/2`` of the segment (the
+        nozzle's disc swept along it), projected on the frame."""
+        g, W = self.g, self.W
+        nz = float(n[2])
+        if nz < 0.1:  # a segment on a wall steeper than 84 degrees raises no column from above
+            return np.zeros(0, int)
+        r = W / 2
+        lo = np.floor((np.minimum(a[:2], b[:2]) - r - g.lo) / g.cell).astype(int)
+        hi = np.floor((np.maximum(a[:2], b[:2]) + r - g.lo) / g.cell).astype(int)
+        lo, hi = np.maximum(lo, 0), np.minimum(hi, np.array(g.bed.shape) - 1)
+        if np.any(hi < lo):
+            return np.zeros(0, int)
+        I, J = np.meshgrid(np.arange(lo[0], hi[0] + 1), np.arange(lo[1], hi[1] + 1), indexing="ij")
+        d = g.lo + (np.c_[I.ravel(), J.ravel()] + 0.5) * g.cell - a[:2]
+        X = np.c_[d, -(n[0] * d[:, 0] + n[1] * d[:, 1]) / nz]  # on the tangent plane, relative to a
+        T = b - a
+        LL = float(T @ T)
+        s = np.clip(X @ T / LL, 0.0, 1.0) if LL > 1e-18 else np.zeros(len(X))
+        ok = np.einsum("ij,ij->i", X - s[:, None] * T, X - s[:, None] * T) <= r * r
+        return I.ravel()[ok] * g.bed.shape[1] + J.ravel()[ok]
+
+    def need(self, cells, target) -> float:
+        """Volume (mm³) that fills the columns ``cells`` up to ``target`` (per cell)."""
+        return float(np.clip(target - self.top[cells], 0.0, None).sum()) * self.g.cell ** 2
+
+    def lay(self, cells, volume: float, nz: float | None = None) -> None:
+        """Deposit ``volume`` mm³ over ``cells``: levelled (``nz`` None: the columns filled from the lowest up
+        to one common height) or rigid (raised by ``volume / area``: a bead of constant thickness conforming
+        to what lies beneath)."""
+        if volume <= 0 or len(cells) == 0:
+            return
+        a = self.g.cell ** 2
+        if nz is not None:
+            np.add.at(self.top, cells, volume / (len(cells) * a))
+            return
+        c = np.sort(self.top[cells])
+        # the level L with sum(max(L - c, 0)) * a = volume: between two sorted column heights
+        cum = np.cumsum(c)
+        k = np.arange(1, len(c) + 1)
+        need = (k * c - cum) * a  # volume to raise the k lowest columns to the k-th height
+        j = int(np.searchsorted(need, volume, side="right"))  # the level lies above c[j-1]
+        level = (volume / a + cum[j - 1]) / j
+        np.maximum.at(self.top, cells, level)
+
+
+def _frame(stack, tp):
+    return stack.skin.to_frame(tp.points), tp.normals @ stack.R.T
+
+
+def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float = 2.0) -> np.ndarray:
+    """Per waypoint of the joined path ``tp`` (layers in print order): the thickness (mm, along the normal) of
+    the bead laid on the segment into it (0 at a stroke's first waypoint), by the module doc's flow.
+
+    A segment of layer k fills every column of its footprint up to the skin, except the columns that layer
+    k + 1's footprints cover: those up to ``h / cos`` above the surface layer k is laid on (layer k + 1 is
+    layer k offset by ``h``), and never above the skin."""
+    st = _Stack(grid, skin, width)
+    f, nf = _frame(st, tp)
+    n = len(tp)
+    printed = tp.printed
+    nrm = np.r_[nf[:1], nf[1:] + nf[:-1]]
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    feet = [st.footprint(f[i - 1], f[i], nrm[i]) if printed[i] else None for i in range(n)]
+    cover = {}
+    for k in np.unique(tp.layer):
+        m = np.zeros(grid.bed.size, bool)
+        for i in np.flatnonzero((tp.layer == k) & printed):
+            m[feet[i]] = True
+        cover[int(k)] = m
+    t = np.zeros(n)
+    sk = grid.skin.ravel()
+    nxt, base = None, st.top.copy()
+    for i in range(1, n):
+        if i == 1 or tp.layer[i] != tp.layer[i - 1]:
+            nxt = cover.get(int(tp.layer[i]) + 1)
+            base = st.top.copy()  # the surface this layer is laid on
+        cells = feet[i]
+        if cells is None or len(cells) == 0:
+            continue
+        target = sk[cells]
+        if nxt is not None:  # columns under the next layer: up to h above the surface this layer is laid on
+            under = nxt[cells]
+            target = np.where(under, np.minimum(target, base[cells] + h / max(float(nrm[i, 2]), 0.1)), target)
+        L = float(np.linalg.norm(f[i] - f[i - 1]))
+        t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
+        st.lay(cells, width * L * t[i])
+    return t
+
+
+def _unit(v):
+    return v / max(float(np.linalg.norm(v)), 1e-12)
+
+
+def _subset(tp, sel):
+    from ..toolpath import ToolPath
+
+    return ToolPath(tp.points[sel], tp.normals[sel], tp.layer[sel], tp.pass_id[sel], tp.stroke[sel], {}, None,
+                    None if tp.bead_height is None else tp.bead_height[sel])
+
+
+def _samples(tp, step: float, h: float):
+    """Points along every printed segment every ``step`` mm or less: ``(p, n, t, T)`` position, unit normal,
+    bead thickness (mm) and unit tangent of the segment."""
+    pr = np.flatnonzero(tp.printed)
+    if len(pr) == 0:
+        z = np.zeros((0, 3))
+        return z, z, np.zeros(0), z
+    a, b = tp.points[pr - 1], tp.points[pr]
+    na, nb = tp.normals[pr - 1], tp.normals[pr]
+    th = tp.bead_height if tp.bead_height is not None else np.full(len(tp), float(h))
+    ta, tb = th[pr - 1], th[pr]
+    seg = np.linalg.norm(b - a, axis=1)
+    n_sub = np.maximum(1, np.ceil(seg / step).astype(int))
+    rep = np.repeat(np.arange(len(pr)), n_sub + 1)
+    s = np.concatenate([np.linspace(0.0, 1.0, k + 1) for k in n_sub])
+    p = a[rep] + s[:, None] * (b[rep] - a[rep])
+    n = na[rep] + s[:, None] * (nb[rep] - na[rep])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    T = (b - a) / np.maximum(seg, 1e-12)[:, None]
+    return p, n, ta[rep] + s * (tb[rep] - ta[rep]), T[rep]
+
+
+def bead_samples(tp, width: float, h: float, step: float):
+    """World points along every printed segment every ``step`` mm, lifted ``h`` along the normal."""
+    p, n, _, _ = _samples(tp, step, h)
+    return p + h * n
+
+
+def predict(points: np.ndarray, wound, tp, width: float, h: float, cell: float, grid: Raster | None = None) -> Deposit:
+    """The bead model of ``tp`` over ``wound`` (a :class:`~jaxplan.layers.depth.VolumeWound` of the scan
+    ``points``); see the module doc. ``metrics["rigid_beads"]``: the same figures with rigid beads (each
+    raising the columns under it by its thickness, conforming to what lies beneath, not levelled)."""
+    g = grid if grid is not None else wound_grid(points, wound, width, cell)
+    m = _replay(g, wound.skin, tp, width, h, levelled=True)
+    rigid = _replay(g, wound.skin, tp, width, h, levelled=False)
+    st = m.pop("stack")
+    rigid.pop("stack")
+    m["rigid_beads"] = rigid
+    top, inside = st.top.reshape(g.bed.shape), g.inside
+    nanout = np.where(inside, 0.0, np.nan)
+    return Deposit(g.gu, g.gv, g.bed + nanout, g.skin, top + nanout, g.cell, m)
+
+
+def _replay(g, skin, tp, width, h, levelled: bool) -> dict:
+    """Lay every printed segment of ``tp`` on ``g`` (levelled or rigid beads) and measure the repair."""
+    st = _Stack(g, skin, width)
+    f, nf = _frame(st, tp)
+    th = tp.bead_height if tp.bead_height is not None else np.full(len(tp), float(h))
+    for i in np.flatnonzero(tp.printed):
+        nrm = _unit(nf[i - 1] + nf[i])
+        cells = st.footprint(f[i - 1], f[i], nrm)
+        st.lay(cells, width * float(np.linalg.norm(f[i] - f[i - 1])) * th[i],
+               None if levelled else max(float(nrm[2]), 0.1))
+    top, sk, bed, inside = st.top.reshape(g.bed.shape), g.skin, g.bed, g.inside
+    a = g.cell * g.cell
     cav = np.clip(sk - bed, 0.0, None) * inside
     vol = float(cav.sum() * a)
     filled = float((np.clip(np.minimum(top, sk) - bed, 0.0, None) * inside).sum() * a)
     over = float(np.clip(top - np.maximum(sk, bed), 0.0, None).sum() * a)
+    deposited = tp.bead_volume_mm3(width) if tp.bead_height is not None else float(width * h * tp.printed_length_mm())
     dev = (top - sk)[inside]
     ad = np.abs(dev)
-    m = dict(volume_mm3=vol, filled_volume_mm3=filled, filled_fraction=filled / vol if vol > 0 else None,
-             overfill_volume_mm3=over, overfill_fraction=over / vol if vol > 0 else None,
-             top_deviation_mm=dict(mean=float(ad.mean()), std=float(ad.std()), max=float(ad.max()),
-                                   signed_mean=float(dev.mean()), p95=float(np.percentile(ad, 95))),
-             deposition_cell_mm=cell)
-    shape = (len(gu), len(gv))
-    nanout = np.where(inside, 0.0, np.nan)
-    return Deposit(gu, gv, (bed + nanout).reshape(shape), sk.reshape(shape), (top + nanout).reshape(shape), cell, m)
+    return dict(volume_mm3=vol, filled_volume_mm3=filled, filled_fraction=filled / vol if vol > 0 else None,
+                overfill_volume_mm3=over, overfill_fraction=over / vol if vol > 0 else None,
+                deposited_volume_mm3=deposited, deposited_fraction=deposited / vol if vol > 0 else None,
+                raised_volume_mm3=float((top - bed).sum() * a),
+                top_deviation_mm=dict(mean=float(ad.mean()), std=float(ad.std()), max=float(ad.max()),
+                                      signed_mean=float(dev.mean()), p95=float(np.percentile(ad, 95))),
+                deposition_cell_mm=g.cell, bead_model="levelled" if levelled else "rigid", stack=st)

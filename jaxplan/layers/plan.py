@@ -12,6 +12,7 @@ import numpy as np
 from ..cloud import PointCloud
 from ..config import FillConfig
 from ..errors import JaxplanError
+from ..toolpath import ToolPath
 from .config import LayersConfig, material_of, parse_materials
 from .deposit import Deposit, predict
 from .depth import VolumeWound, find_wounds, labelled_wounds
@@ -237,8 +238,19 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
 
             tp = make_toolpath(tp.points + lift[:, None] * w.skin.n0, tp.normals, tp.pass_id, tp.stroke, tp.layer,
                                meta=tp.meta, material=tp.material)
-        cell = cfg.cell or cfg.width / 4.0
-        dep = predict(cloud.points, w, tp, float(cfg.width), h, cell)
+        # every waypoint's bead thickness: h under the next layer's beads, else up to the rebuilt skin
+        from .deposit import bead_heights, wound_grid
+
+        cell = cfg.cell or cfg.width / 8.0
+        grid = wound_grid(cloud.points, w, float(cfg.width), cell)
+        bead = bead_heights(tp, grid, w.skin, h, float(cfg.width), float(cfg.max_bead))
+        tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
+                      {**tp.meta, "bead_width": float(cfg.width)}, tp.material, bead)
+        for row in rows:
+            b = bead[(tp.layer == row["layer"]) & tp.printed]
+            row.update(bead_height_mm=dict(min=float(b.min()), median=float(np.median(b)), max=float(b.max()))
+                       if len(b) else None)
+        dep = predict(cloud.points, w, tp, float(cfg.width), h, cell, grid=grid)
         above, below = _check_heights(cloud.points, w, tp, h)
         t_w = time.perf_counter() - tw
         m = dict(base, n_layers=len(layers), volume_mm3=w.volume_mm3,
@@ -246,6 +258,7 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
                  overfill_volume_mm3=dep.metrics["overfill_volume_mm3"],
                  overfill_fraction=dep.metrics["overfill_fraction"],
                  top_deviation_mm=dep.metrics["top_deviation_mm"],
+                 deposited_volume_mm3=dep.metrics["deposited_volume_mm3"],
                  deposition=dict(dep.metrics), n_waypoints=len(tp), n_strokes=tp.n_strokes,
                  max_above_skin_mm=above, max_below_bed_mm=below,
                  materials=[b[0] for b in bands] if bands else None,

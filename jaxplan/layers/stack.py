@@ -116,10 +116,12 @@ def layer_clouds(points: np.ndarray, wound, config, support: np.ndarray | None =
     nrm, var = fresh_normals(base, skin.n0, radius, variation=True)
     nrm, var = nrm[: len(P)], var[: len(P)]
     d = skin.depth(P)
-    keep = d >= 0.5 * h - 1e-9
+    if not (d >= 0.5 * h - 1e-9).any():
+        return []  # shallower than h/2 everywhere: nothing to fill
+    # layer 1 reaches out to where the bed lies min_bead * h below the skin: its outer ring's beads are thinner
+    # than h (bead_heights), so the wall's shallow ring is filled too
+    keep = d >= min(float(config.min_bead), 0.5) * h - 1e-9
     layers = [LayerCloud(1, P[keep], nrm[keep], d[keep], 0, var[keep])]
-    if len(layers[0].points) == 0:
-        return []
     while len(layers) < max_layers:
         nxt = offset_layer(layers[-1], skin, h, config, radius)
         if len(nxt.points) < 3:
