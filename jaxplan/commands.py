@@ -218,6 +218,11 @@ def cmd_demo(args) -> int:
         if wound is not None and hasattr(wound, "demo_wounds") and not args.skip_wounds:
             print("\njaxplan demo: direct zigzag fill of the murine-back wound model")
             print(wound.demo_wounds(tmp / "wounds"))
+        if not args.skip_wounds and not args.skip_layers:  # issue 13: all layers of the volumetric wounds
+            from .layers.output import demo_layers
+
+            print("\njaxplan demo: multi-layer fill of the murine-back wounds up to the rebuilt skin")
+            print(demo_layers(tmp / "layers"))
     print(f"figure: {out_dir / 'mapping.png'}")
     print(f"\ndone in {time.perf_counter() - t0:.1f} s; outputs in {out_dir}/")
     return 0
@@ -248,4 +253,5 @@ def add_parser(sub) -> None:
     )
     d.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
     d.add_argument("--skip-wounds", action="store_true", help="only the mapping part")
+    d.add_argument("--skip-layers", action="store_true", help="no multi-layer fill of the volumetric wounds")
     d.set_defaults(func=cmd_demo)

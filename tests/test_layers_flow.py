@@ -94,7 +94,8 @@ def test_levelled_bead_conserves_its_volume_and_fills_to_the_skin():
     st = _Stack(grid, skin, W)
     cells = st.footprint(tp.points[0], tp.points[1], np.array([0, 0, 1.0]))
     area = len(cells) * grid.cell ** 2
-    assert area == pytest.approx(W * L + math.pi * W * W / 4, rel=0.02)  # the nozzle's disc swept along
+    r = W / 2 + grid.cell / 2  # the nozzle's disc swept along (a cell it reaches into counts)
+    assert area == pytest.approx(2 * r * L + math.pi * r * r, rel=0.02)
     t = bead_heights(tp, grid, skin, h=1.0, width=W)
     assert t[0] == 0 and t[1] == pytest.approx(0.3 * area / (W * L), rel=1e-9)
     st.lay(cells, W * L * t[1])

@@ -87,13 +87,13 @@ class _Stack:
 
     def footprint(self, a, b, n) -> np.ndarray:
         """Raster cells (flat indices) under the segment ``a -> b`` (frame coordinates) with unit frame normal
-        ``n``: the cells whose point on the segment's tangent plane lies within ``W/2`` of the segment (the
-        nozzle's disc swept along it), projected on the frame."""
+        ``n``: the cells whose point on the segment's tangent plane lies within ``W/2`` (plus half a cell) of
+        the segment (the nozzle's disc swept along it), projected on the frame."""
         g, W = self.g, self.W
         nz = float(n[2])
         if nz < 0.1:  # a segment on a wall steeper than 84 degrees raises no column from above
             return np.zeros(0, int)
-        r = W / 2
+        r = W / 2 + g.cell / 2  # a cell the disc reaches into counts (adjacent passes W apart leave no hairline)
         lo = np.floor((np.minimum(a[:2], b[:2]) - r - g.lo) / g.cell).astype(int)
         hi = np.floor((np.maximum(a[:2], b[:2]) + r - g.lo) / g.cell).astype(int)
         lo, hi = np.maximum(lo, 0), np.minimum(hi, np.array(g.bed.shape) - 1)

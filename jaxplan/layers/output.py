@@ -1,5 +1,6 @@
 """``jaxplan fill``'s outputs (mm): per wound k ``wound_k.csv`` (the tool path, layer 1 the bed first),
-``wound_k.json``, ``wound_k.png``; ``skin.ply`` (the rebuilt skin, with normals) and ``summary.json``."""
+``wound_k.ply`` (the same path for CloudCompare/MeshLab: a ``layer`` property, edges on the printed segments
+only), ``wound_k.json``, ``wound_k.png``; ``skin.ply`` (the rebuilt skin, with normals) and ``summary.json``."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from ..fill.result import finite
 def write_outputs(result, out_dir, figures: bool = True, extra: dict | None = None) -> dict:
     """Write every file of ``result`` (a :class:`~jaxplan.layers.plan.LayersResult`) into ``out_dir``."""
     from ..io import save_cloud
-    from ..toolpath import write_toolpath
+    from ..toolpath import write_toolpath, write_toolpath_ply
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -22,7 +23,8 @@ def write_outputs(result, out_dir, figures: bool = True, extra: dict | None = No
         m = dict(wl.metrics)
         if wl.skipped is None:
             write_toolpath(out / f"wound_{k}.csv", wl.toolpath, json_sidecar=False)
-            m.update(csv=f"wound_{k}.csv", toolpath=wl.toolpath.header())
+            write_toolpath_ply(out / f"wound_{k}.ply", wl.toolpath)
+            m.update(csv=f"wound_{k}.csv", ply=f"wound_{k}.ply", toolpath=wl.toolpath.header())
             if figures:
                 from .figures import plot_layers
 
@@ -52,3 +54,17 @@ def table(result) -> str:
                      f"{100 * m['filled_fraction']:6.1f}% {100 * m['overfill_fraction']:7.2f}% {t['mean']:8.3f} "
                      f"{t['max']:7.3f} {m['n_waypoints']:6d}")
     return "\n".join(lines)
+
+
+def demo_layers(out_dir, density: float = 2.0, seed: int = 0, progress=None) -> str:
+    """``jaxplan demo``'s multi-layer part: every wound of the murine-back model filled layer by layer up to
+    its rebuilt skin at h = W = 1 mm (the wounds from the model's labels), the outputs of ``jaxplan fill``
+    under ``out_dir``; returns the per-wound layer table (wound 1 five layers, wound 3 one)."""
+    from ..murine import murine_back
+    from .plan import plan_layers
+
+    cloud, _ = murine_back(density=density, noise=0.02, seed=seed)
+    result = plan_layers(cloud, progress=progress)
+    write_outputs(result, out_dir, extra=dict(model="murine-back", density=density, noise=0.02))
+    return (f"murine-back wounds, multi-layer fill up to the rebuilt skin (h = W = 1 mm, density {density:g} "
+            f"points/mm²):\n" + table(result))
