@@ -41,6 +41,9 @@ class LayersConfig(_Config):
                            "the wall's shallow outer ring is filled too; murine wound 3: 1.5 % of its volume lies "
                            "shallower than 0.1 mm)")
     max_bead: float = _opt(2.0, "layer heights", "the thickest bead a column's last layer may be stretched to")
+    crease_tol: float = _opt(0.05, "layer heights", "a crease point (see crease_variation) standing more than this "
+                             "above a neighbour within a sampling pitch is the foot of a wall and left out of the "
+                             "print surface (cylindrical hole: every waypoint within 0.05 h of its layer)")
     normal_radius_pitches: float = _opt(3.0, "sampling pitches", "radius of the open3d KD-tree search behind "
                                         "each layer's fresh normals")
     rim_min_points: int = _opt(30, "points", "fewest rim points a skin rebuild accepts")

@@ -84,7 +84,8 @@ def _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg):
     for i, (w, lcs) in enumerate(zip(wounds, layer_sets)):
         e1 = None
         for lc in lcs:
-            keep = print_surface(lc, w.skin, noise=w.skin.noise)
+            keep = print_surface(lc, w.skin, noise=w.skin.noise, crease_tol=cfg.crease_tol * cfg.layer_height,
+                                 crease_variation=cfg.crease_variation, wall_deg=cfg.wall_deg)
             d = None if e1 is None else raster_direction(e1, w.skin.n0, lc.layer, cfg.alternate)
             try:
                 parts, _ = select_wounds(PointCloud(lc.points[keep], normals=lc.normals[keep], up=tuple(w.skin.n0)),

@@ -130,11 +130,14 @@ def layer_clouds(points: np.ndarray, wound, config, support: np.ndarray | None =
     return layers
 
 
-def print_surface(lc: LayerCloud, skin, tan_max: float = 4.0, noise: float = 0.0) -> np.ndarray:
+def print_surface(lc: LayerCloud, skin, tan_max: float = 4.0, noise: float = 0.0, crease_tol: float | None = None,
+                  crease_variation: float = 0.03, wall_deg: float | None = None) -> np.ndarray:
     """Indices of the points of ``lc`` a bead can be laid on: all but those standing above a lower point
     close by in the skin frame (steeper than ``tan_max``, 76 degrees: a vertical wall or an overhang over
-    the bed). The fill's height map is single-valued over the frame; a wall's points would lift the passes
-    along it."""
+    the bed), and, with ``crease_tol`` (mm), the points of a crease (surface variation above
+    ``crease_variation``) standing more than ``crease_tol`` above a neighbour within a pitch, and with
+    ``wall_deg`` the points whose normal is farther than that from the skin's (a wall). The fill's height
+    map is single-valued over the frame; a wall's points would lift the passes along it."""
     from scipy.spatial import cKDTree
 
     if len(lc.points) < 3:
@@ -148,9 +151,19 @@ def print_surface(lc: LayerCloud, skin, tan_max: float = 4.0, noise: float = 0.0
     dist = np.linalg.norm(f[a, :2] - f[b, :2], axis=1)
     dh = f[a, 2] - f[b, 2]
     lim = tan_max * dist + 3.0 * noise + 1e-6
+    if lc.variation is not None and crease_tol is not None:
+        # on a crease (a wall meeting the bed: surface variation above crease_variation) a point standing more
+        # than crease_tol above a neighbour within a pitch is the wall's foot, not the bed: the passes would
+        # ride up the crease on it (cylindrical hole: waypoints up to 0.7 h above the bed)
+        crease = lc.variation > crease_variation
+        ca, cb = crease[a], crease[b]
+        lim = np.where(ca & (dh > 0), np.minimum(lim, crease_tol + 3.0 * noise), lim)
+        lim = np.where(cb & (dh < 0), np.minimum(lim, crease_tol + 3.0 * noise), lim)
     drop = np.zeros(len(f), bool)
     drop[a[dh > lim]] = True
     drop[b[-dh > lim]] = True
+    if wall_deg is not None:  # a wall steeper than wall_deg (its normal nearly parallel to the skin) is no print surface
+        drop |= np.abs(lc.normals @ skin.n0) < math.cos(math.radians(wall_deg))
     return np.flatnonzero(~drop)
 
 
