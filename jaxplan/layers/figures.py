@@ -1,7 +1,7 @@
 """Figures of a multi-layer fill (matplotlib, Agg backend; mm).
 
 Per wound: the layers stacked in 3-D (coloured by layer), a cross-section through the wound's centre
-across its principal direction (bed, rebuilt skin, the beads of the bead model as W x h boxes), and
+across its principal direction (bed, rebuilt skin, the beads as W x bead-height boxes, the predicted repair), and
 the predicted deviation of the repaired surface from the rebuilt skin (paper Fig. 13f) as a heatmap
 over the wound. :func:`plot_compare` draws ``jaxplan compare``'s deviation map.
 """
@@ -51,10 +51,11 @@ def plot_layers(wl, path, width: float, h: float) -> None:
     near = np.abs(f[:, 0] - dep.u[iu]) < width / 2
     from matplotlib.patches import Rectangle
 
+    bead = tp.bead_height if tp.bead_height is not None else np.full(len(tp), h)
     for k in range(1, nl + 1):
-        sel = near & (tp.layer == k)
-        for vv, hh in zip(f[sel, 1], f[sel, 2]):
-            ax.add_patch(Rectangle((vv - width / 2, hh), width, h, fc=cmap((k - 1) / max(nl - 1, 1)), ec="none",
+        sel = near & (tp.layer == k) & tp.printed
+        for vv, hh, t in zip(f[sel, 1], f[sel, 2], bead[sel]):
+            ax.add_patch(Rectangle((vv - width / 2, hh), width, t, fc=cmap((k - 1) / max(nl - 1, 1)), ec="none",
                                    alpha=0.35))
     ax.set_xlabel("v across the wound (mm)"), ax.set_ylabel("height along the skin normal (mm)")
     ax.set_title(f"cross-section at u = {dep.u[iu]:.1f} mm (beads W = {width:g}, h = {h:g} mm)")
