@@ -117,3 +117,14 @@ def test_flow_stops_where_material_lies_already():
     tp = make_toolpath(P, np.tile([0, 0, 1.0], (4, 1)), [0] * 4, [0, 0, 1, 1], [1] * 4)
     t = bead_heights(tp, grid, skin, h=1.0, width=1.0)
     assert t[1] > 0.5 and t[3] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_repeated_waypoint_extrudes_nothing():
+    """A zero-length segment (a repeated waypoint) gets bead height 0, never NaN."""
+    from jaxplan.layers.deposit import bead_heights
+
+    grid, skin = _flat_wound(depth=0.5)
+    P = [[-2, 0, -0.5], [0, 0, -0.5], [0, 0, -0.5], [2, 0, -0.5]]
+    tp = make_toolpath(P, np.tile([0, 0, 1.0], (4, 1)), [0] * 4, [0] * 4, [1] * 4)
+    t = bead_heights(tp, grid, skin, h=1.0, width=1.0)
+    assert np.all(np.isfinite(t)) and t[2] == 0.0 and t[1] > 0 and t[3] > 0

@@ -26,12 +26,10 @@ perimeter loop, a pass end over the loop).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.interpolate import LinearNDInterpolator
-from scipy.spatial import cKDTree
 
 from .depth import wound_raster
 
@@ -164,13 +162,13 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
             nxt = cover.get(int(tp.layer[i]) + 1)
             base = st.top.copy()  # the surface this layer is laid on
         cells = feet[i]
-        if cells is None or len(cells) == 0:
+        L = float(np.linalg.norm(f[i] - f[i - 1]))
+        if cells is None or len(cells) == 0 or L < 1e-9:  # nothing to lay (a repeated waypoint: no extrusion)
             continue
         target = sk[cells]
         if nxt is not None:  # columns under the next layer: up to h above the surface this layer is laid on
             under = nxt[cells]
             target = np.where(under, np.minimum(target, base[cells] + h / max(float(nrm[i, 2]), 0.1)), target)
-        L = float(np.linalg.norm(f[i] - f[i - 1]))
         t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
         st.lay(cells, width * L * t[i])
     return t
@@ -178,13 +176,6 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
 
 def _unit(v):
     return v / max(float(np.linalg.norm(v)), 1e-12)
-
-
-def _subset(tp, sel):
-    from ..toolpath import ToolPath
-
-    return ToolPath(tp.points[sel], tp.normals[sel], tp.layer[sel], tp.pass_id[sel], tp.stroke[sel], {}, None,
-                    None if tp.bead_height is None else tp.bead_height[sel])
 
 
 def _samples(tp, step: float, h: float):
