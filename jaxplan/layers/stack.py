@@ -2,8 +2,10 @@
 
 Layer 1 is the wound bed; layer k+1 is the point cloud of layer k offset by the layer height ``h``
 along its normals, keeping the points that still lie at least ``h/2`` below the rebuilt skin (a bead
-laid shallower would stand more than ``h/2`` proud of the skin; the same rule trims layer 1, so a
-wound shallower than ``h/2`` has nothing to fill). Every layer's normals are estimated afresh (open3d
+laid shallower would stand more than ``h/2`` proud of the skin). Layer 1 reaches out to ``min_bead h``
+below the skin: the beads of every layer's outline ring and of the last layer follow the remaining
+depth (:func:`jaxplan.layers.deposit.bead_heights`), so the wall's shallow ring is filled too; a
+wound shallower than ``h/2`` everywhere has nothing to fill. Every layer's normals are estimated afresh (open3d
 KD-tree PCA, oriented away from the tissue), never reused from the scan. A point whose fresh normal
 is nearly parallel to the skin (farther than ``wall_deg`` from the skin's normal: a steep wall, an
 undercut) would be pushed sideways into the cavity and shrink the next layer's footprint below the
