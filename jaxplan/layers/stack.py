@@ -2,8 +2,10 @@
 
 Layer 1 is the wound bed; layer k+1 is the point cloud of layer k offset by the layer height ``h``
 along its normals, keeping the points that still lie at least ``h/2`` below the rebuilt skin (a bead
-laid shallower would stand more than ``h/2`` proud of the skin; the same rule trims layer 1, so a
-wound shallower than ``h/2`` has nothing to fill). Every layer's normals are estimated afresh (open3d
+laid shallower would stand more than ``h/2`` proud of the skin). Layer 1 reaches out to ``min_bead h``
+below the skin: the beads of every layer's outline ring and of the last layer follow the remaining
+depth (:func:`jaxplan.layers.deposit.bead_heights`), so the wall's shallow ring is filled too; a
+wound shallower than ``h/2`` everywhere has nothing to fill. Every layer's normals are estimated afresh (open3d
 KD-tree PCA, oriented away from the tissue), never reused from the scan. A point whose fresh normal
 is nearly parallel to the skin (farther than ``wall_deg`` from the skin's normal: a steep wall, an
 undercut) would be pushed sideways into the cavity and shrink the next layer's footprint below the
@@ -116,10 +118,12 @@ def layer_clouds(points: np.ndarray, wound, config, support: np.ndarray | None =
     nrm, var = fresh_normals(base, skin.n0, radius, variation=True)
     nrm, var = nrm[: len(P)], var[: len(P)]
     d = skin.depth(P)
-    keep = d >= 0.5 * h - 1e-9
+    if not (d >= 0.5 * h - 1e-9).any():
+        return []  # shallower than h/2 everywhere: nothing to fill
+    # layer 1 reaches out to where the bed lies min_bead * h below the skin: its outer ring's beads are thinner
+    # than h (bead_heights), so the wall's shallow ring is filled too
+    keep = d >= min(float(config.min_bead), 0.5) * h - 1e-9
     layers = [LayerCloud(1, P[keep], nrm[keep], d[keep], 0, var[keep])]
-    if len(layers[0].points) == 0:
-        return []
     while len(layers) < max_layers:
         nxt = offset_layer(layers[-1], skin, h, config, radius)
         if len(nxt.points) < 3:
@@ -128,11 +132,14 @@ def layer_clouds(points: np.ndarray, wound, config, support: np.ndarray | None =
     return layers
 
 
-def print_surface(lc: LayerCloud, skin, tan_max: float = 4.0, noise: float = 0.0) -> np.ndarray:
+def print_surface(lc: LayerCloud, skin, tan_max: float = 4.0, noise: float = 0.0, crease_tol: float | None = None,
+                  crease_variation: float = 0.03, wall_deg: float | None = None) -> np.ndarray:
     """Indices of the points of ``lc`` a bead can be laid on: all but those standing above a lower point
     close by in the skin frame (steeper than ``tan_max``, 76 degrees: a vertical wall or an overhang over
-    the bed). The fill's height map is single-valued over the frame; a wall's points would lift the passes
-    along it."""
+    the bed), and, with ``crease_tol`` (mm), the points of a crease (surface variation above
+    ``crease_variation``) standing more than ``crease_tol`` above a neighbour within a pitch, and with
+    ``wall_deg`` the points whose normal is farther than that from the skin's (a wall). The fill's height
+    map is single-valued over the frame; a wall's points would lift the passes along it."""
     from scipy.spatial import cKDTree
 
     if len(lc.points) < 3:
@@ -146,9 +153,19 @@ def print_surface(lc: LayerCloud, skin, tan_max: float = 4.0, noise: float = 0.0
     dist = np.linalg.norm(f[a, :2] - f[b, :2], axis=1)
     dh = f[a, 2] - f[b, 2]
     lim = tan_max * dist + 3.0 * noise + 1e-6
+    if lc.variation is not None and crease_tol is not None:
+        # on a crease (a wall meeting the bed: surface variation above crease_variation) a point standing more
+        # than crease_tol above a neighbour within a pitch is the wall's foot, not the bed: the passes would
+        # ride up the crease on it (cylindrical hole: waypoints up to 0.7 h above the bed)
+        crease = lc.variation > crease_variation
+        ca, cb = crease[a], crease[b]
+        lim = np.where(ca & (dh > 0), np.minimum(lim, crease_tol + 3.0 * noise), lim)
+        lim = np.where(cb & (dh < 0), np.minimum(lim, crease_tol + 3.0 * noise), lim)
     drop = np.zeros(len(f), bool)
     drop[a[dh > lim]] = True
     drop[b[-dh > lim]] = True
+    if wall_deg is not None:  # a wall steeper than wall_deg (its normal nearly parallel to the skin) is no print surface
+        drop |= np.abs(lc.normals @ skin.n0) < math.cos(math.radians(wall_deg))
     return np.flatnonzero(~drop)
 
 
