@@ -62,19 +62,25 @@ def fit(local: jax.Array, weight: jax.Array) -> Quadric:
       The fitted :class:`Quadric`. With fewer than six effective points the
       ridge keeps the system solvable (curvature terms shrink towards zero).
     """
+    coef, mu, sd = _weighted_fit(local, weight, _design, 6)
+    return Quadric(coef, mu, sd)
+
+
+def _weighted_fit(local: jax.Array, weight: jax.Array, design, n: int):
+    """Ridge-regularized weighted least squares of ``z`` on ``design`` (``n`` columns) of the
+    standardized in-plane coordinates: ``(coef, mu, sd)``."""
     w = weight.astype(local.dtype)
     wsum = jnp.maximum(jnp.sum(w), 1e-12)
     mu = jnp.sum(w[:, None] * local[:, :2], axis=0) / wsum
     var = jnp.sum(w[:, None] * (local[:, :2] - mu) ** 2, axis=0) / wsum
     sd = jnp.sqrt(jnp.maximum(var, 1e-8))
     uv = (local[:, :2] - mu) / sd
-    a = _design(uv[:, 0], uv[:, 1])
+    a = design(uv[:, 0], uv[:, 1])
     aw = a * w[:, None]
     # broadcast-and-sum rather than matmuls: XLA CPU runs these skinny products slowly
-    ata = jnp.sum(aw[:, :, None] * a[:, None, :], axis=0) + RIDGE * wsum * jnp.eye(6, dtype=local.dtype)
+    ata = jnp.sum(aw[:, :, None] * a[:, None, :], axis=0) + RIDGE * wsum * jnp.eye(n, dtype=local.dtype)
     atb = jnp.sum(aw * local[:, 2:3], axis=0)
-    coef = jnp.linalg.solve(ata, atb)
-    return Quadric(coef, mu, sd)
+    return jnp.linalg.solve(ata, atb), mu, sd
 
 
 def height(q: Quadric, x: jax.Array, y: jax.Array) -> jax.Array:
@@ -127,16 +133,7 @@ def cubic_slope_at_origin(local: jax.Array, weight: jax.Array) -> tuple[jax.Arra
       weight: ``(K,)`` non-negative weights; 0 excludes a point. Ten coefficients: give it a
         dozen well-spread points or more.
     """
-    w = weight.astype(local.dtype)
-    wsum = jnp.maximum(jnp.sum(w), 1e-12)
-    mu = jnp.sum(w[:, None] * local[:, :2], axis=0) / wsum
-    var = jnp.sum(w[:, None] * (local[:, :2] - mu) ** 2, axis=0) / wsum
-    sd = jnp.sqrt(jnp.maximum(var, 1e-8))
-    uv = (local[:, :2] - mu) / sd
-    a = _cubic_design(uv[:, 0], uv[:, 1])
-    aw = a * w[:, None]
-    ata = jnp.sum(aw[:, :, None] * a[:, None, :], axis=0) + RIDGE * wsum * jnp.eye(10, dtype=local.dtype)
-    c = jnp.linalg.solve(ata, jnp.sum(aw * local[:, 2:3], axis=0))
+    c, mu, sd = _weighted_fit(local, weight, _cubic_design, 10)
     u, v = -mu[0] / sd[0], -mu[1] / sd[1]  # the origin, standardized
     fu = 2 * c[0] * u + c[2] * v + c[3] + 3 * c[6] * u * u + 2 * c[7] * u * v + c[8] * v * v
     fv = 2 * c[1] * v + c[2] * u + c[4] + c[7] * u * u + 2 * c[8] * u * v + 3 * c[9] * v * v
