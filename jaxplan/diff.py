@@ -496,23 +496,6 @@ def _back_point(hist, s_hist, s):
     return hist[seg] + t * (hist[seg + 1] - hist[seg])
 
 
-def _gather_idx(grid, query, cap: int):
-    """:func:`kernels.neighbors.gather` returning the grid rows (``(K,)`` int, ``(K,)`` valid)."""
-    base = jnp.floor((query - grid.lo) / grid.cell).astype(jnp.int32)
-    cells = base[None, :] + neighbors._OFFSETS
-    inside = jnp.all((cells >= 0) & (cells < grid.dims[None, :]), axis=1)
-    key = cells[:, 0] + grid.dims[0] * (cells[:, 1] + grid.dims[1] * cells[:, 2])
-    pos = jnp.clip(jnp.searchsorted(grid.keys, key), 0, grid.keys.shape[0] - 1)
-    found = inside & (grid.keys[pos] == key)
-    start = grid.starts[pos]
-    count = jnp.where(found, jnp.minimum(grid.counts[pos], cap), 0)
-    end = jnp.cumsum(count)
-    slot = grid.slots
-    c = jnp.minimum(jnp.sum(slot[:, None] >= end[None, :], axis=1), 26)
-    valid = slot < end[-1]
-    return jnp.where(valid, start[c] + slot - (end[c] - count[c]), 0), valid
-
-
 def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive: bool, held):
     """:func:`kernels.walk.roi_fit` (the same ROI levels and fallback) with the ROI's grid rows;
     ``held = (use, idx, valid, mask, ok)``: where ``use``, an earlier choice of points is reused.
@@ -521,13 +504,13 @@ def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive:
     d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(normal, e_in)
     rot = qd.frame(normal, d)
     local = lambda idx: walk_kernel.to_local(grid.points[idx], point, rot, stp)
-    idx, valid = _gather_idx(grid, point + walk_kernel.QUERY_AHEAD * stp * rot[0], cap)
+    idx, valid = neighbors.gather_rows(grid, point + walk_kernel.QUERY_AHEAD * stp * rot[0], cap)
     loc = local(idx)
     mask, ok = walk_kernel._levels(loc, jnp.sqrt(jnp.sum(loc * loc, axis=1)), valid, 1.0)
     if adaptive:
         unit = jnp.maximum(1.0, roi_min / stp)
         ahead = jnp.maximum(walk_kernel.QUERY_AHEAD * stp, max(walk_kernel.GROWTH) * unit * stp - grid.cell)
-        idx2, valid2 = _gather_idx(grid, point + ahead * rot[0], cap)
+        idx2, valid2 = neighbors.gather_rows(grid, point + ahead * rot[0], cap)
         loc2 = local(idx2)
         wide, wide_ok = walk_kernel._levels(loc2, jnp.sqrt(jnp.sum(loc2 * loc2, axis=1)), valid2, unit)
         idx, valid = jnp.where(ok, idx, idx2), jnp.where(ok, valid, valid2)

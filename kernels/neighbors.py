@@ -49,8 +49,8 @@ class Grid(NamedTuple):
     slots: jax.Array
 
 
-def gather(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array]:
-    """Points of the 27 cells around ``query``, packed.
+def gather_rows(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array]:
+    """Rows of ``grid.points`` in the 27 cells around ``query``, packed.
 
     Every point within one cell edge of ``query`` is returned (up to ``cap``
     per cell), cell by cell in a fixed order, in the first slots; the rest
@@ -61,7 +61,7 @@ def gather(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array
       query: ``(3,)`` position, mm.
       cap: static number of points a cell contributes at most.
     Returns:
-      ``(points (K, 3), valid (K,) bool)`` with ``K = grid.slots.shape[0]``.
+      ``(rows (K,) int, valid (K,) bool)`` with ``K = grid.slots.shape[0]`` (invalid rows are 0).
     """
     base = jnp.floor((query - grid.lo) / grid.cell).astype(jnp.int32)
     cells = base[None, :] + _OFFSETS  # (27, 3)
@@ -77,7 +77,16 @@ def gather(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array
     # the same integers as counting them all)
     c = jnp.minimum(jnp.searchsorted(end, slot, side="right", method="scan_unrolled"), 26)
     valid = slot < end[-1]
-    idx = jnp.where(valid, start[c] + slot - (end[c] - count[c]), 0)
+    return jnp.where(valid, start[c] + slot - (end[c] - count[c]), 0), valid
+
+
+def gather(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array]:
+    """Points of the 27 cells around ``query``, packed (:func:`gather_rows`'s rows of ``grid.points``).
+
+    Returns:
+      ``(points (K, 3), valid (K,) bool)`` with ``K = grid.slots.shape[0]``.
+    """
+    idx, valid = gather_rows(grid, query, cap)
     return grid.points[idx], valid
 
 
