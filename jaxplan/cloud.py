@@ -13,7 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._memory import no_hugepage_advice
 from .errors import JaxplanError
+
+no_hugepage_advice()  # big arrays are allocated from here on: see jaxplan._memory
 
 #: Fewest distinct points a cloud may have: a quadric has six coefficients.
 MIN_POINTS = 6
