@@ -190,9 +190,10 @@ def test_real_scan_wound_to_gcode():
     from jaxplan.robot.orientation import nozzle_directions
     from jaxplan.robot.trajectory import resample_uniform
     from jaxplan.toolpath import from_wound_plan
-    from jaxplan.wound import plan_wound
+    from jaxplan.wound import plan_wounds, select_wounds
 
-    plan = plan_wound(load_cloud(ARM_SCAN), width=0.5, progress=False)[0]
+    wounds, _ = select_wounds(load_cloud(ARM_SCAN))
+    [plan] = plan_wounds(wounds[:1], width=0.5, progress=False)  # the first wound only: what plan_wound gives
     tp = from_wound_plan(plan)
     # the hand-off defect: pass changes inside strokes (turns) must be printed, not travelled
     inside = np.flatnonzero(np.diff(tp.pass_id) != 0) + 1
