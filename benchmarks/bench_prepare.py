@@ -3,7 +3,8 @@
 A noisy tilted plane (20 points/mm², 20° tilt, 0.02 mm noise; 5,000,000 points = 500 mm square
 with ``--points 5000000``), given as bare points: ``PointCloud(points)`` (validation, dedupe),
 the preparation that the first ``map_path(cloud, zigzag, stp="auto")`` does (``prepare_s``:
-density and the 3-D neighbour tree, the xy tree, the surface index, each timed), then that first
+the density (its neighbour search), the vertical projection of the pattern's waypoints (an xy tree
+before speed3, the local search of ``jaxplan.cloud.LocalNeighbors`` after), the surface index, each timed), then that first
 call (the walk compiles for the big index's array shapes unless a compile cache holds them: a warm-up
 on a small cloud compiles other shapes), the same call again on the same ``PointCloud``, and the peak
 RSS of the process. Lengths in mm. Only the planner's API is used (``SurfaceQuery``, ``as_index``),
@@ -53,9 +54,11 @@ def main(argv=None):
     t1 = time.perf_counter()
     query = planner.SurfaceQuery.of(cloud)  # density (and the 3-D tree it queries)
     ta = time.perf_counter()
-    query.index(planar=True)  # the xy tree of vertical projection
+    stp = planner.auto_stp(query.density)
+    # vertical projection of the pattern's waypoints, as map_path does (older versions build an xy tree)
+    planner.project_vertical(cloud, patterns.resample(uv, stp)[0])
     tb = time.perf_counter()
-    planner.as_index(cloud, planner.auto_stp(query.density), planner.roi_length(query.density))
+    planner.as_index(cloud, stp, planner.roi_length(query.density))
     tc = time.perf_counter()
     p1 = jaxplan.map_path(cloud, uv, stp="auto")
     t2 = time.perf_counter()
@@ -63,7 +66,7 @@ def main(argv=None):
     t3 = time.perf_counter()
     same = bool(np.array_equal(p1.points, p2.points))
     row = {"tag": a.tag, "points": len(pts), "pointcloud_s": t1 - t0, "density_and_tree_s": ta - t1,
-           "xy_tree_s": tb - ta, "surface_index_s": tc - tb, "prepare_s": tc - t0,
+           "projection_s": tb - ta, "surface_index_s": tc - tb, "prepare_s": tc - t0,
            "first_map_path_s": t2 - tc, "second_map_path_s": t3 - t2, "waypoints": len(p2.points), "same": same,
            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, "rss_before_gb": rss0,
            "load": open("/proc/loadavg").read().split()[:3]}

@@ -36,7 +36,7 @@ from .errors import JaxplanError
 from .kernels import walk as walk_kernel
 from .surface_index import (  # noqa: F401  (the index and the surface queries, re-exported)
     CAPS, K_SURFACE, MAX_CAP, NEAR_SPACINGS, ROI_FALLBACK_POINTS, SLOTS, SurfaceIndex, SurfaceQuery, _bucket,
-    _up_of, as_index, distance_to_surface, project_vertical, roi_length, snap,
+    _device, _up_of, as_index, distance_to_surface, project_vertical, roi_length, snap,
 )
 
 #: The walking methods (``projection`` is the baseline that does not walk).
@@ -192,12 +192,14 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         r_pts, r_n, r_d, r_ok = restart
     padb = lambda a: np.concatenate([a, np.repeat(a[:1], bp - b, axis=0)]) if bp > b else a
     o = index.origin
-    f32 = lambda a: jnp.asarray(a, jnp.float32)
-    s0 = f32(padb(starts - o))
-    d0 = f32(padb(dirs))
+    # numpy float32 (the same roundings as on the device), put on the device as they are: no eager JAX op
+    s0 = np.asarray(padb(starts - o), np.float32)
+    d0 = np.asarray(padb(dirs), np.float32)
     state = walk_kernel.State(
-        point=s0, direction=d0, normal=f32(padb(start_normals)), previous=s0 - d0,
-        has_previous=jnp.zeros(bp, bool), alive=jnp.ones(bp, bool), segment=jnp.zeros(bp, jnp.int32),
+        point=_device(s0, np.float32), direction=_device(d0, np.float32),
+        normal=_device(padb(start_normals), np.float32), previous=_device(s0 - d0, np.float32),
+        has_previous=_device(np.zeros(bp), bool), alive=_device(np.ones(bp), bool),
+        segment=_device(np.zeros(bp), np.int32),
     )
     inputs = [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False, bool)]
     chunks = []

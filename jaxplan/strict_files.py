@@ -72,8 +72,14 @@ def read_ply(p: Path):
         total += int(m.group(2))
     try:
         with open(p, "rb") as fh:
-            ply = PlyData.read(fh, mmap=False)
+            # binary elements without list properties are mapped in one piece (plyfile's row-by-row
+            # reader makes a Python call per value: 0.1-0.3 s per 100,000 points) and copied out of
+            # the map at once below; it checks their size against the header as the row reader does
+            ply = PlyData.read(fh, mmap="c" if not ascii_ else False)
             rest = b"" if ascii_ else fh.read()  # (plyfile closes the stream of an ASCII file)
+            for el in ply.elements:
+                if isinstance(el.data, np.memmap):
+                    el.data = np.array(el.data)
         if ascii_:
             with open(p, "rb") as fh:
                 raw = fh.read()

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .cloud import NeighborIndex, PointCloud, surface_density
+from .cloud import LocalNeighbors, NeighborIndex, PointCloud, surface_density
 from .aot import AotFunction
 from .errors import JaxplanError
 from .kernels import neighbors, surface, walk as walk_kernel
@@ -30,6 +30,12 @@ MAX_CAP = 96
 CAPS = (16, 32, 64, 96)
 #: Packed slots per neighbourhood query (a cloud gets the smallest that holds its fullest 3x3x3 block).
 SLOTS = (32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 27 * MAX_CAP)
+
+
+def _device(a, dtype) -> jax.Array:
+    """``a`` as a device array of ``dtype`` (converted by numpy: the same values as ``jnp.asarray(a, dtype)``,
+    without the eager conversion kernel that a fresh process would load from the compile cache)."""
+    return jax.device_put(np.asarray(a, dtype=dtype))
 
 
 def _bucket(n: int, minimum: int = 16) -> int:
@@ -74,33 +80,45 @@ class SurfaceIndex:
         if not (stp > 0 and math.isfinite(stp)):
             raise JaxplanError(f"stp must be a finite positive length in mm, got {stp!r}")
         pts = cloud.points
-        origin = pts.mean(axis=0)
-        rel = pts - origin
+        origin = _origin_of(cloud)
         cell = max(walk_kernel.CELL_PER_STEP * stp, float(roi_min))
-        lo = rel.min(axis=0) - 1e-3 * cell
-        dims = np.floor((rel.max(axis=0) - lo) / cell).astype(np.int64) + 1
+        # per column (3x faster than reducing over axis 0; min and max commute with the shift by origin)
+        lo = np.array([pts[:, c].min() - origin[c] for c in range(3)]) - 1e-3 * cell
+        dims = np.floor((np.array([pts[:, c].max() - origin[c] for c in range(3)]) - lo) / cell).astype(np.int64) + 1
         if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
             raise JaxplanError(
                 f"stp {stp:g} mm is too small for a cloud of extent {np.ptp(pts, axis=0).round(1).tolist()} mm"
             )
-        order = np.random.default_rng(seed).permutation(len(rel))
-        # the cell keys of the shuffled points by a 1-D gather, and the points gathered once (shuffled
-        # and sorted together): the same arrays as shuffling the points, then sorting them
-        # (in place, in float64: exact for keys below 2**31; fresh memory is the dominant cost at millions of
-        # points on a VM whose untouched pages fault expensively, see BENCHMARKS.md)
-        ijk = rel - lo
-        ijk /= cell
-        np.floor(ijk, out=ijk)
-        np.minimum(ijk, dims - 1, out=ijk)
-        key = ijk[:, 2] * dims[1]
-        key += ijk[:, 1]
-        key *= dims[0]
-        key += ijk[:, 0]
-        del ijk
-        key = key.astype(np.int64)[order]
-        srt = np.argsort(key, kind="stable")
-        key = key[srt]
-        rel = rel[order[srt]]
+        n = len(pts)
+        order = np.random.default_rng(seed).permutation(n)
+        # each point's cell key, column by column (float64, exact below 2**31: the same integers as
+        # floor((points - origin - lo) / cell)), then the keys of the shuffled points sorted together
+        # with their shuffled positions as one int64 (key << bits | position): a plain sort, the same
+        # order as a stable argsort of the shuffled keys, several times faster
+        key = None
+        for c in (2, 1, 0):
+            t = pts[:, c] - origin[c]
+            t -= lo[c]
+            t /= cell
+            np.floor(t, out=t)
+            np.minimum(t, dims[c] - 1, out=t)
+            if key is None:
+                key = t
+            else:
+                key *= dims[c]
+                key += t
+        del t
+        bits = max(1, int(n - 1).bit_length())
+        comp = key.astype(np.int64)[order]
+        del key
+        comp <<= bits
+        comp |= np.arange(n, dtype=np.int64)
+        comp.sort()
+        srt = comp & ((1 << bits) - 1)
+        comp >>= bits
+        key = comp
+        perm = order[srt]
+        del srt, order
         starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])  # the keys are sorted: no second sort
         ukeys = key[starts]
         counts = np.diff(np.r_[starts, len(key)])
@@ -109,24 +127,28 @@ class SurfaceIndex:
         fullest = neighbors.block_capacity(ijk_cells, counts, cap, dims)
         slots = min(next(k for k in SLOTS if k >= min(fullest, SLOTS[-1])), 27 * cap)
         # pad to bucketed sizes so similar clouds share compiled code
-        n_pad = _bucket(len(rel), 1024) - len(rel)
+        n_pad = _bucket(n, 1024) - n
         m_pad = _bucket(len(ukeys), 256) - len(ukeys)
-        points = np.empty((len(rel) + n_pad, 3), np.float32)
-        points[:len(rel)] = rel
-        points[len(rel):] = 1e9
-        del rel
+        points = np.empty((n + n_pad, 3), np.float32)
+        rel = pts[perm]
+        rel -= origin
+        points[:n] = rel  # the shuffled, sorted points relative to the origin, as float32
+        points[n:] = 1e9
+        del rel, perm
         keys = np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]).astype(np.int32)
         starts = np.concatenate([starts, np.zeros(m_pad, np.int64)]).astype(np.int32)
         counts = np.concatenate([counts, np.zeros(m_pad, np.int64)]).astype(np.int32)
+        # converted by numpy and put on the device as they are: no eager JAX op (each would load one
+        # small executable from the compile cache in a fresh process)
         grid = neighbors.Grid(
-            points=jnp.asarray(points),
-            keys=jnp.asarray(keys),
-            starts=jnp.asarray(starts),
-            counts=jnp.asarray(counts),
-            lo=jnp.asarray(lo, dtype=jnp.float32),
-            cell=jnp.asarray(cell, dtype=jnp.float32),
-            dims=jnp.asarray(dims, dtype=jnp.int32),
-            slots=jnp.arange(slots, dtype=jnp.int32),
+            points=_device(points, np.float32),
+            keys=_device(keys, np.int32),
+            starts=_device(starts, np.int32),
+            counts=_device(counts, np.int32),
+            lo=_device(lo, np.float32),
+            cell=_device(cell, np.float32),
+            dims=_device(dims, np.int32),
+            slots=_device(np.arange(slots), np.int32),
         )
         return cls(cloud=cloud, grid=grid, cap=cap, origin=origin, cell=cell, up=_up_of(cloud))
 
@@ -145,10 +167,10 @@ class SurfaceQuery:
 
     def __init__(self, cloud: PointCloud):
         self.cloud = cloud
-        self.origin = cloud.points.mean(axis=0)
+        self.origin = _origin_of(cloud)
         self.up = _up_of(cloud)
-        self._nns = {}
-        self.density = surface_density(cloud.points, index=self.index(planar=False))
+        self._nn = LocalNeighbors(cloud.points)
+        self.density = surface_density(cloud.points, index=self._nn)
         #: ``1 / sqrt(density)``, mm: a cloud point lies within 2.5 of these of almost any surface point.
         self.mean_spacing = 1.0 / math.sqrt(self.density)
 
@@ -164,16 +186,25 @@ class SurfaceQuery:
         return q
 
     def index(self, planar: bool = False) -> NeighborIndex:
-        """The cloud's neighbour index in 3-D, or in xy only (``planar``), built on first use."""
-        if planar not in self._nns:
-            pts = self.cloud.points
-            self._nns[planar] = NeighborIndex(np.c_[pts[:, :2], np.zeros(len(pts))] if planar else pts)
-        return self._nns[planar]
+        """The cloud's full neighbour index in 3-D, or in xy only (``planar``), built on first use.
+
+        :meth:`knn` does not need it: it searches only the points near its queries
+        (:class:`jaxplan.cloud.LocalNeighbors`) until its queries are spread over much of the cloud.
+        """
+        return self._nn.full(planar)
 
     def knn(self, queries: np.ndarray, k: int, planar: bool = False):
         """``(indices (Q, k), squared distances (Q, k))``; ``planar`` searches in xy only."""
-        q = np.c_[queries[:, :2], np.zeros(len(queries))] if planar else queries
-        return self.index(planar).search(q, k)
+        return self._nn.search(queries, k, planar=planar)
+
+
+def _origin_of(cloud: PointCloud) -> np.ndarray:
+    """The cloud's centroid (float64, mm), computed once per cloud."""
+    origin = cloud.__dict__.get("_origin")
+    if origin is None:
+        origin = cloud.points.mean(axis=0)
+        object.__setattr__(cloud, "_origin", origin)
+    return origin
 
 
 def _up_of(cloud: PointCloud) -> np.ndarray:
@@ -252,11 +283,11 @@ def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, pla
     q = np.concatenate([queries, np.repeat(queries[:1], mp - m, axis=0)]) - index.origin
     dirs = np.broadcast_to(np.zeros(3) if direction is None else direction, q.shape)
     p, n, inplane = _line_hits(
-        jnp.asarray(nb, jnp.float32),
-        jnp.asarray(q, jnp.float32),
-        jnp.asarray(dirs, jnp.float32),
+        _device(nb, np.float32),
+        _device(q, np.float32),
+        _device(dirs, np.float32),
         direction is None,
-        jnp.asarray(index.up, jnp.float32),
+        _device(index.up, np.float32),
     )
     p, n, inplane = np.asarray(p)[:m], np.asarray(n)[:m], np.asarray(inplane)[:m]
     p = np.asarray(p, dtype=np.float64) + index.origin

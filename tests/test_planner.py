@@ -198,3 +198,46 @@ def test_neighbour_index_matches_brute_force():
     np.testing.assert_array_equal(idx, np.argsort(full, axis=1)[:, :12])
     np.testing.assert_allclose(d2, np.take_along_axis(full, idx, axis=1), rtol=1e-12)
     assert NeighborIndex(pts[:5]).search(q, 12)[0].shape == (50, 5)  # k capped at the cloud's size
+
+
+@pytest.mark.parametrize("planar", [False, True])
+def test_local_neighbours_are_the_full_index_neighbours(planar):
+    """The tree-free local search (a big cloud's density, projection and snapping): exactly the full
+    index's neighbours, in its order, with its squared distances, for queries on the surface, off it,
+    beyond its rim (a second round) and far outside its footprint (the full index)."""
+    from jaxplan.cloud import LocalNeighbors, NeighborIndex
+
+    cloud = surfaces.semi_ellipsoid(seed=0)  # steep rim: 3-D neighbours reach over several xy cells
+    pts = cloud.points
+    rng = np.random.default_rng(5)
+    q = np.r_[pts[rng.choice(len(pts), 150, replace=False)], pts[:20] + rng.normal(0, 1.5, (20, 3)),
+              [[pts[:, 0].max() + 2.0, 0.0, 0.0], [1e4, -1e4, 3.0]]]
+    local = LocalNeighbors(pts, min_points=0)
+    local.MAX_QUERY_SHARE = 1.0
+    local.FULL_CANDIDATES = 2000  # the far query compares more: the full index answers it
+    full = NeighborIndex(np.c_[pts[:, :2], np.zeros(len(pts))] if planar else pts)
+    for k in (16, 24):
+        got = local.search(q, k, planar=planar)
+        want = full.search(np.c_[q[:, :2], np.zeros(len(q))] if planar else q, k)
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+    assert planar in local._full  # the far query went to the full index; the others did not need it
+
+
+def test_block_capacity_is_the_largest_3x3x3_sum():
+    """The separable block sum (cell counts capped) against the sum over every centre's 27 cells."""
+    from jaxplan.kernels import neighbors
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        dims = rng.integers(1, 12, 3)
+        m = int(rng.integers(1, min(200, int(np.prod(dims))) + 1))
+        lin = rng.choice(int(np.prod(dims)), m, replace=False)
+        ijk = np.stack([lin % dims[0], (lin // dims[0]) % dims[1], lin // (dims[0] * dims[1])], axis=1)
+        counts = rng.integers(1, 150, m)
+        dense = np.zeros(tuple(dims + 2), np.int64)
+        dense[tuple((ijk + 1).T)] = np.minimum(counts, 96)
+        best = max(dense[i - 1:i + 2, j - 1:j + 2, k - 1:k + 2].sum()
+                   for i in range(1, dims[0] + 1) for j in range(1, dims[1] + 1) for k in range(1, dims[2] + 1))
+        # centres one cell outside the occupied range hold no more than an inside neighbour's block
+        assert neighbors.block_capacity(ijk, counts, 96, dims) == best
