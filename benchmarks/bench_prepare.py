@@ -10,7 +10,7 @@ on a small cloud compiles other shapes), the same call again on the same ``Point
 RSS of the process. Lengths in mm. Only the planner's API is used (``SurfaceQuery``, ``as_index``),
 so ``PYTHONPATH=OLD python benchmarks/bench_prepare.py --tag before`` times an older version.
 
-    python benchmarks/bench_prepare.py [--points 1000000] [--tag after] [--json out.json]
+    python benchmarks/bench_prepare.py [--points 1000000] [--tag after] [--json out.json] [--save path.npz]
 """
 
 from __future__ import annotations
@@ -41,6 +41,7 @@ def main(argv=None):
     ap.add_argument("--points", type=int, default=1_000_000)
     ap.add_argument("--tag", default="")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--save", default=None, help="save the path's waypoints and normals (.npz), to compare versions")
     a = ap.parse_args(argv)
     uv = patterns.zigzag(1.5, 11.0, 11.0)
     # warm-up: compile the walk for this density's step on a small cloud (same cell statistics)
@@ -70,6 +71,8 @@ def main(argv=None):
            "first_map_path_s": t2 - tc, "second_map_path_s": t3 - t2, "waypoints": len(p2.points), "same": same,
            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6, "rss_before_gb": rss0,
            "load": open("/proc/loadavg").read().split()[:3]}
+    if a.save:
+        np.savez(a.save, points=p2.points, normals=p2.normals)
     print(json.dumps(row))
     if a.json:
         with open(a.json, "a") as f:
