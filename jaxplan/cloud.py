@@ -297,7 +297,8 @@ class LocalNeighbors:
     over all ``points`` (3-D, or in xy with ``planar``, as an index of ``(x, y, 0)`` gives them), at a
     fraction of the cost when the queries are few or clustered: building a KD-tree over a
     5,000,000-point scan takes 1.5-2 s, while a path's few hundred projections or the density's
-    4,000 samples only need the points near them (and a small cloud needs no scipy import at all).
+    4,000 samples only need the points near them.
+
     The points are sorted once by xy cell (``cell`` mm squares, about the radius of :data:`LOCAL_K`
     neighbours at the cloud's xy density; one integer sort, 4 bytes a point). Each query compares
     itself with the points of the ``(2r + 1)^2`` cells around its own (``r = 1`` at first; numpy,
@@ -305,12 +306,12 @@ class LocalNeighbors:
     ``k`` nearest. That is exact where its ``k``-th neighbour lies within ``r`` cells (every point
     nearer than that, in 3-D or in xy, is in those cells); a query where it does not is searched
     again over the cells out to its ``k``-th candidate's distance (an upper bound of the ``k``-th
-    neighbour's, so that round is exact). A query that would compare itself with more than
-    :data:`FULL_CANDIDATES` points (far off the cloud) is answered by the full :class:`NeighborIndex`,
-    built once and kept; so are all queries on a cloud of fewer than ``min_points`` points
-    (:data:`LOCAL_MIN_POINTS`), or when they are more than :data:`MAX_QUERY_SHARE` of the points (the tree
-    is cheaper there). Equal distances
-    (a regular grid) may come in another order than the tree's.
+    neighbour's, so that round is exact). The full :class:`NeighborIndex` (built once and kept)
+    answers instead: a query that would compare itself with more than ``full_candidates`` points
+    (far off the cloud), and every query on a cloud of fewer than ``min_points`` points or in a batch
+    of more than ``max_query_share`` queries per point (the tree is cheaper there; the defaults are
+    the class constants below). Exactly equal distances (a regular grid) may come in another order
+    than the tree's.
     """
 
     #: Neighbours the cell size is chosen for (the largest ``k`` the planner asks for).
@@ -326,10 +327,13 @@ class LocalNeighbors:
     LOCAL_MIN_POINTS = 200_000
     MAX_QUERY_SHARE = 0.01
 
-    def __init__(self, points: np.ndarray, min_points: int | None = None):
+    def __init__(self, points: np.ndarray, min_points: int | None = None, max_query_share: float | None = None,
+                 full_candidates: int | None = None):
         self._points = np.ascontiguousarray(points, dtype=np.float64)
         self.n = len(self._points)
         self.min_points = self.LOCAL_MIN_POINTS if min_points is None else int(min_points)
+        self.max_query_share = self.MAX_QUERY_SHARE if max_query_share is None else float(max_query_share)
+        self.full_candidates = self.FULL_CANDIDATES if full_candidates is None else int(full_candidates)
         self._ready = False
         self._full = {}
 
@@ -426,7 +430,7 @@ class LocalNeighbors:
         q = np.array(queries, dtype=np.float64).reshape(-1, 3)
         if planar:
             q[:, 2] = 0.0
-        if planar in self._full or len(q) == 0 or self.n < self.min_points or len(q) > self.MAX_QUERY_SHARE * self.n:
+        if planar in self._full or len(q) == 0 or self.n < self.min_points or len(q) > self.max_query_share * self.n:
             return self.full(planar).search(q, k)
         if not self._ready:
             self._setup()
@@ -444,7 +448,7 @@ class LocalNeighbors:
                 group = todo[r[todo] == rr]
                 first, size = self._ranges(ix[group], iy[group], rr)
                 count = size.sum(axis=1)
-                big = count > self.FULL_CANDIDATES
+                big = count > self.full_candidates
                 if big.any():  # far off the cloud: the full index
                     i, d = self.full(planar).search(q[group[big]], k)
                     idx[group[big]], d2[group[big]] = i, d

@@ -212,9 +212,8 @@ def test_local_neighbours_are_the_full_index_neighbours(planar):
     rng = np.random.default_rng(5)
     q = np.r_[pts[rng.choice(len(pts), 150, replace=False)], pts[:20] + rng.normal(0, 1.5, (20, 3)),
               [[pts[:, 0].max() + 2.0, 0.0, 0.0], [1e4, -1e4, 3.0]]]
-    local = LocalNeighbors(pts, min_points=0)
-    local.MAX_QUERY_SHARE = 1.0
-    local.FULL_CANDIDATES = 2000  # the far query compares more: the full index answers it
+    # every query searched locally, except the far one (it compares more than 2,000 points: the full index)
+    local = LocalNeighbors(pts, min_points=0, max_query_share=1.0, full_candidates=2000)
     full = NeighborIndex(np.c_[pts[:, :2], np.zeros(len(pts))] if planar else pts)
     for k in (16, 24):
         got = local.search(q, k, planar=planar)
