@@ -430,7 +430,8 @@ class LocalNeighbors:
         q = np.array(queries, dtype=np.float64).reshape(-1, 3)
         if planar:
             q[:, 2] = 0.0
-        if planar in self._full or len(q) == 0 or self.n < self.min_points or len(q) > self.max_query_share * self.n:
+        if (planar in self._full or len(q) == 0 or self.n < self.min_points
+                or len(q) > self.max_query_share * self.n or not np.all(np.isfinite(q))):
             return self.full(planar).search(q, k)
         if not self._ready:
             self._setup()
@@ -443,6 +444,14 @@ class LocalNeighbors:
         r = 1.0 + np.ceil(off)
         pending = np.ones(len(q), bool)
         while pending.any():
+            # a block wider than the grid (a query far off the cloud): the full index
+            wide = pending & (r > float(self._dims.max()) + 2.0)
+            if wide.any():
+                i, d = self.full(planar).search(q[wide], k)
+                idx[wide], d2[wide] = i, d
+                pending &= ~wide
+                if not pending.any():
+                    break
             todo = np.flatnonzero(pending)
             for rr in np.unique(r[todo]):
                 group = todo[r[todo] == rr]
