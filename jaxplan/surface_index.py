@@ -14,7 +14,6 @@ import math
 from dataclasses import dataclass
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .cloud import LocalNeighbors, NeighborIndex, PointCloud, surface_density
