@@ -117,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         argv = sys.argv[1:] if argv is None else list(argv)
         parser = build_parser(argv)
         args = parser.parse_args(argv)
-        _enable_compile_cache()  # after parsing: --help and usage errors never load JAX
+        with interrupts.deferred():  # a Ctrl-C while jaxlib was being loaded once ended the process by SIGSEGV
+            _enable_compile_cache()  # after parsing: --help and usage errors never load JAX
         code = int(args.func(args) or 0)
         if interrupts.interrupted():  # an interrupt that some library swallowed
             raise KeyboardInterrupt

@@ -304,10 +304,23 @@ def sparse_run(tmp_path_factory):
 
 def test_interrupt_during_planning_exits_130_and_writes_nothing(tmp_path):
     cloud = _sparse_cloud(tmp_path / "sparse.csv")
-    # 0.6 mm passes: ~12 s of planning even with every kernel in the compile cache (~3 s of imports first)
+    # 0.6 mm passes: several seconds of planning even with every kernel in the compile cache
     proc = subprocess.Popen(_wound_cmd(cloud, tmp_path / "out", width="0.6"), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    time.sleep(4.5)  # past the imports, inside the planning
+    # wait until the command is loading jaxlib (``jaxplan.cli.main`` installs its Ctrl-C handler first, then
+    # imports JAX with Ctrl-C deferred: an interrupt inside jaxlib's native set-up once crashed the process with
+    # SIGSEGV), then give it a second to get into the reading and planning, rather than a fixed time from the
+    # start, which a loaded machine outlasts while still importing
+    maps = Path(f"/proc/{proc.pid}/maps")
+    deadline = time.time() + 300
+    while proc.poll() is None and time.time() < deadline:
+        try:
+            if "jaxlib" in maps.read_text():
+                break
+        except OSError:
+            pass
+        time.sleep(0.02)
+    time.sleep(1.0)
     assert proc.poll() is None and not any(tmp_path.glob(".*partial*"))
     t0 = time.perf_counter()
     proc.send_signal(signal.SIGINT)
