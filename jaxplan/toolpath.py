@@ -10,8 +10,8 @@ A **stroke** is a run of consecutive waypoints with the same ``stroke`` value: i
 one go, nozzle down. The segment *into* waypoint ``i`` is **printed** when waypoints ``i - 1`` and
 ``i`` belong to the same stroke (:attr:`ToolPath.printed`); at the first waypoint of every stroke it
 is a **travel** move (nozzle lifted, no extrusion). ``pass_id`` is the planner's pass index (a
-wound fill's turn between two passes carries the pass it leaves; ``-1`` is its perimeter loop); it
-never decides what is printed. ``layer`` is the layer of a multi-layer print (0 for one layer).
+wound fill's turn between two passes carries the pass it leaves; ``-1`` is its perimeter loop, ``-2``
+a ``jaxplan fill`` touch-up stroke); it never decides what is printed. ``layer`` is the layer of a multi-layer print (0 for one layer).
 
 Files (one reader, :func:`read_toolpath`; one writer, :func:`write_toolpath`):
 

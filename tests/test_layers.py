@@ -21,11 +21,10 @@ from jaxplan.layers.stack import layer_clouds, surface_area  # noqa: E402
 from jaxplan.murine import WOUNDS, _wall, murine_back, skin_z  # noqa: E402
 
 H = 1.0
-#: largest predicted deviation from the rebuilt skin per murine wound (mm; the issue's target is 1 mm). Wound 1
-#: misses it by 0.1 mm in one spot: a 1 mm slot on its wall (u = -12.8, v = -2.4 in its skin frame, 18 raster
-#: cells = 0.28 mm²) where the single-layer fill of layer 1 leaves a pass out and no layer above covers it
-#: (measured 1.10 mm; every other cell of the four wounds is within 0.95 mm).
-MAX_DEVIATION = {1: 1.15, 2: 1.0, 3: 1.0, 4: 1.0}
+#: largest predicted deviation from the rebuilt skin per murine wound (mm): the issue's target, 1 mm, on every
+#: wound. Without touch-ups (jaxplan/layers/touchup.py) wound 1 missed it by 0.1 mm in one spot, a 1 mm slot on its
+#: wall where the single-layer fill of layer 1 leaves a pass out and no layer above covers it (1.10 mm).
+MAX_DEVIATION = {1: 1.0, 2: 1.0, 3: 1.0, 4: 1.0}
 
 
 def truth_volume(w, cell=0.05):
@@ -394,15 +393,18 @@ def test_layer_height_deeper_than_the_wound():
 
 
 def test_overhanging_wall():
-    """An undercut (a hole of radius 3 mm at the skin, 5 mm at its bed): documented behaviour, no error, never a
-    waypoint below the bed nor above the skin by > h/2. Each layer's print surface is the lower envelope seen
-    along the skin normal, so the bed under the lip is planned too (there is no collision check of the nozzle
-    against the lip: a limitation, README), and the raster volume counts only part of the undercut."""
+    """An undercut (a hole of radius 3 mm at the skin, 5 mm at its bed): documented behaviour, no error. A nozzle
+    coming down the skin normal cannot reach under the lip, so each layer's print surface leaves out the points
+    a scan point overhangs (higher, steeper than 76 degrees, nearer the centre, within W/2: stack.under_overhang):
+    the bed under the lip is reported (``n_under_overhang``) and left unfilled, every waypoint and its lift along
+    the normal is clear of the lip, never a waypoint below the bed nor above the skin by > h/2."""
+    from scipy.spatial import cKDTree
+
     from jaxplan import plan_layers
     from jaxplan.cloud import PointCloud
 
     rng = np.random.default_rng(1)
-    g = np.arange(-12, 12, 0.4) + 0.2
+    g = np.arange(-9, 9, 0.4) + 0.2
     X, Y = np.meshgrid(g, g)
     x, y = X.ravel() + rng.uniform(-0.2, 0.2, X.size), Y.ravel() + rng.uniform(-0.2, 0.2, X.size)
     r = np.hypot(x, y)
@@ -416,12 +418,24 @@ def test_overhanging_wall():
     lab = np.r_[np.zeros(len(plane), int), np.ones(len(bed) + n_w, int)]
     res = plan_layers(PointCloud(P, fields={"label": lab}), layer_height=1.0, width=1.0, progress=False)
     m = res.wounds[0].metrics
-    assert m["n_layers"] == 2
+    assert m["n_layers"] == 2 and m["n_under_overhang"] > 100
     assert m["max_above_skin_mm"] <= 0.5 and m["max_below_bed_mm"] <= 0.05
     frustum = math.pi * 2.0 / 3.0 * (3.0**2 + 3.0 * 5.0 + 5.0**2)
     assert math.pi * 3.0**2 * 2.0 < m["volume_mm3"] < frustum
     tp = res.wounds[0].toolpath
-    assert np.hypot(tp.points[:, 0], tp.points[:, 1]).max() > 3.5  # under the lip
+    rt = np.hypot(tp.points[:, 0], tp.points[:, 1])
+    assert rt.max() < 3.0 + 0.25  # nothing under the lip (it was planned out to 4.6 mm before)
+    # the lift of every waypoint (along its normal, the skin's here) meets no scan point overhanging it
+    assert np.all(tp.normals[:, 2] > 0.95)
+    tree = cKDTree(P[:, :2])
+    for p, near in zip(tp.points, tree.query_ball_point(tp.points[:, :2], r=0.5)):
+        q = P[near]
+        d = np.linalg.norm(q[:, :2] - p[:2], axis=1)
+        inward = (np.hypot(q[:, 0], q[:, 1]) < np.hypot(p[0], p[1]) - 0.05) | (d < 0.05)
+        over = (q[:, 2] - p[2] > 4.0 * d + 1e-9) & inward
+        assert not over.any(), p
+    # what lies under the lip is left unfilled, and said so: the filled fraction is the reachable part
+    assert 0.5 < m["filled_fraction"] < 0.97
 
 
 def _pass_direction(tp, k):
@@ -432,17 +446,68 @@ def _pass_direction(tp, k):
     return vec[:, -1]
 
 
-def test_alternate_rotates_the_raster_between_layers(cylinder_plan):
+def test_alternate_rotates_the_raster_between_layers(cylinder_plan, small_plan):
     """--alternate (default): the passes of layer 2 run at 90 degrees to layer 1's and layer 3's parallel to layer
     1's; --no-alternate: all parallel. Measured from the printed pass chords' principal direction."""
-    from jaxplan import plan_layers
-
     tp = cylinder_plan.wounds[0].toolpath
     d1, d2, d3 = (_pass_direction(tp, k) for k in (1, 2, 3))
     assert math.degrees(math.acos(min(1.0, abs(float(d1 @ d2))))) > 80.0
     assert math.degrees(math.acos(min(1.0, abs(float(d1 @ d3))))) < 10.0
-    cl = cylinder_hole(radius=3.0, depth=2.0, half=8.0)
-    wl = plan_layers(cl, layer_height=1.0, width=1.0, alternate=False, progress=False).wounds[0]
+    wl = small_plan.wounds[0]
     assert wl.metrics["n_layers"] == 2
     e1, e2 = (_pass_direction(wl.toolpath, k) for k in (1, 2))
     assert math.degrees(math.acos(min(1.0, abs(float(e1 @ e2))))) < 10.0
+
+
+# ----------------------------------------------------------------------------- determinism
+#: the small case planned here and, bit for bit, in another process (the --no-alternate cylinder)
+SMALL = "cylinder_hole(radius=3.0, depth=2.0, half=8.0)"
+SMALL_KW = dict(layer_height=1.0, width=1.0, alternate=False, progress=False)
+
+
+def _digest(res) -> str:
+    import hashlib
+
+    m = hashlib.sha256()
+    for wl in res.wounds:
+        tp = wl.toolpath
+        for a in (tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke, tp.bead_height):
+            m.update(np.ascontiguousarray(a).tobytes())
+        m.update(json.dumps(wl.metrics["top_deviation_mm"], sort_keys=True).encode())
+        for lc in wl.clouds:
+            m.update(np.ascontiguousarray(lc.points).tobytes() + np.ascontiguousarray(lc.normals).tobytes())
+    return m.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def small_plan():
+    from jaxplan import plan_layers
+
+    return plan_layers(eval(SMALL), **SMALL_KW)
+
+
+def test_same_plan_in_another_process(small_plan):
+    """Same inputs, same outputs, bit for bit: the small cylinder planned in a second Python process pinned to
+    one CPU with one OpenMP thread (open3d's normals, XLA's thread pool) gives the same waypoints, normals, bead
+    heights, layer clouds and deviation figures as this process (the previous round saw a 1 % difference between
+    two processes on the cylinder: not reproduced with the same code; hashes equal across default threads, one
+    thread, one CPU and a cold compile cache)."""
+    import os
+    import subprocess
+
+    code = f"""
+import os, sys
+if hasattr(os, "sched_setaffinity"):
+    os.sched_setaffinity(0, {{sorted(os.sched_getaffinity(0))[0]}})
+sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})
+import numpy as np, json
+from layers_shapes import cylinder_hole
+from jaxplan import plan_layers
+import test_layers
+print("DIGEST", test_layers._digest(plan_layers({SMALL}, **test_layers.SMALL_KW)))
+"""
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    other = [ln.split()[1] for ln in out.stdout.splitlines() if ln.startswith("DIGEST")]
+    assert other == [_digest(small_plan)]

@@ -41,6 +41,10 @@ class LayersConfig(_Config):
                            "the wall's shallow outer ring is filled too; murine wound 3: 1.5 % of its volume lies "
                            "shallower than 0.1 mm)")
     max_bead: float = _opt(2.0, "layer heights", "the thickest bead a column's last layer may be stretched to")
+    touch_up_tol: float = _opt(0.5, "layer heights", "a spot of the wound the layers' beads leave more than this "
+                               "below the rebuilt skin gets touch-up strokes (jaxplan/layers/touchup.py; murine "
+                               "wound 1: a 1 mm slot on its wall 1.1 mm deep without them)")
+    touch_up_rounds: int = _opt(3, "rounds", "find-and-touch-up rounds (0: no touch-ups; each re-flows the path)")
     crease_tol: float = _opt(0.05, "layer heights", "a crease point (see crease_variation) standing more than this "
                              "above a neighbour within a sampling pitch is the foot of a wall and left out of the "
                              "print surface (cylindrical hole: every waypoint within 0.05 h of its layer)")

@@ -134,20 +134,36 @@ def _frame(stack, tp):
     return stack.skin.to_frame(tp.points), tp.normals @ stack.R.T
 
 
-def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float = 2.0) -> np.ndarray:
+def segment_footprints(grid: Raster, skin, width: float, tp, only: np.ndarray | None = None) -> list:
+    """Per waypoint of ``tp``: the raster cells (flat indices) under the printed segment into it
+    (:meth:`_Stack.footprint`, the segment's normal the mean of its ends'), ``None`` at a stroke's start
+    (and, with ``only``, at every waypoint not listed there)."""
+    st = _Stack(grid, skin, width)
+    f, nf = _frame(st, tp)
+    printed = tp.printed
+    nrm = np.r_[nf[:1], nf[1:] + nf[:-1]]
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    want = np.ones(len(tp), bool) if only is None else np.isin(np.arange(len(tp)), only)
+    return [st.footprint(f[i - 1], f[i], nrm[i]) if printed[i] and want[i] else None for i in range(len(tp))]
+
+
+def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float = 2.0,
+                 feet: list | None = None) -> np.ndarray:
     """Per waypoint of the joined path ``tp`` (layers in print order): the thickness (mm, along the normal) of
     the bead laid on the segment into it (0 at a stroke's first waypoint), by the module doc's flow.
 
     A segment of layer k fills every column of its footprint up to the skin, except the columns that layer
     k + 1's footprints cover: those up to ``h / cos`` above the surface layer k is laid on (layer k + 1 is
-    layer k offset by ``h``), and never above the skin."""
+    layer k offset by ``h``), and never above the skin. ``feet``: :func:`segment_footprints` of ``tp``, when
+    known."""
     st = _Stack(grid, skin, width)
     f, nf = _frame(st, tp)
     n = len(tp)
     printed = tp.printed
     nrm = np.r_[nf[:1], nf[1:] + nf[:-1]]
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
-    feet = [st.footprint(f[i - 1], f[i], nrm[i]) if printed[i] else None for i in range(n)]
+    if feet is None:
+        feet = segment_footprints(grid, skin, width, tp)
     cover = {}
     for k in np.unique(tp.layer):
         m = np.zeros(grid.bed.size, bool)
@@ -206,13 +222,16 @@ def bead_samples(tp, width: float, h: float, step: float):
     return p + h * n
 
 
-def predict(points: np.ndarray, wound, tp, width: float, h: float, cell: float, grid: Raster | None = None) -> Deposit:
+def predict(points: np.ndarray, wound, tp, width: float, h: float, cell: float, grid: Raster | None = None,
+            feet: list | None = None) -> Deposit:
     """The bead model of ``tp`` over ``wound`` (a :class:`~jaxplan.layers.depth.VolumeWound` of the scan
     ``points``); see the module doc. ``metrics["rigid_beads"]``: the same figures with rigid beads (each
     raising the columns under it by its thickness, conforming to what lies beneath, not levelled)."""
     g = grid if grid is not None else wound_grid(points, wound, width, cell)
-    m = _replay(g, wound.skin, tp, width, h, levelled=True)
-    rigid = _replay(g, wound.skin, tp, width, h, levelled=False)
+    if feet is None:
+        feet = segment_footprints(g, wound.skin, width, tp)
+    m = _replay(g, wound.skin, tp, width, h, levelled=True, feet=feet)
+    rigid = _replay(g, wound.skin, tp, width, h, levelled=False, feet=feet)
     st = m.pop("stack")
     rigid.pop("stack")
     m["rigid_beads"] = rigid
@@ -221,14 +240,14 @@ def predict(points: np.ndarray, wound, tp, width: float, h: float, cell: float, 
     return Deposit(g.gu, g.gv, g.bed + nanout, g.skin, top + nanout, g.cell, m)
 
 
-def _replay(g, skin, tp, width, h, levelled: bool) -> dict:
+def _replay(g, skin, tp, width, h, levelled: bool, feet: list | None = None) -> dict:
     """Lay every printed segment of ``tp`` on ``g`` (levelled or rigid beads) and measure the repair."""
     st = _Stack(g, skin, width)
     f, nf = _frame(st, tp)
     th = tp.bead_height if tp.bead_height is not None else np.full(len(tp), float(h))
     for i in np.flatnonzero(tp.printed):
         nrm = _unit(nf[i - 1] + nf[i])
-        cells = st.footprint(f[i - 1], f[i], nrm)
+        cells = feet[i] if feet is not None else st.footprint(f[i - 1], f[i], nrm)
         st.lay(cells, width * float(np.linalg.norm(f[i] - f[i - 1])) * th[i],
                None if levelled else max(float(nrm[2]), 0.1))
     top, sk, bed, inside = st.top.reshape(g.bed.shape), g.skin, g.bed, g.inside

@@ -71,21 +71,33 @@ def wounds_of(cloud: PointCloud, labels, cfg: LayersConfig, ignored: list) -> li
 
 
 def _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg):
-    """The :class:`jaxplan.fill.select.Wound` parts of every layer: ``[(wound i, layer k, Wound)]``.
+    """The :class:`jaxplan.fill.select.Wound` parts of every layer: ``[(wound i, layer k, Wound)]``, and per
+    ``(wound i, layer k)`` the number of its points left out under an overhang, and per wound i the frame
+    ``uv`` of every layer's print surface.
 
     Every layer, the bed too, is planned on its own print surface (:func:`~.stack.print_surface`: its
     cloud without vertical walls) as a wound-only cloud; layer 1's principal direction sets the raster
     direction of all layers (turned 90 degrees on even layers with ``alternate``)."""
     from ..fill.select import select_wounds
 
-    from .stack import print_surface
+    from ..cloud import surface_density
+    from .stack import print_surface, under_overhang
 
-    jobs = []
+    jobs, shaded, surfaces = [], {}, {}
     for i, (w, lcs) in enumerate(zip(wounds, layer_sets)):
         e1 = None
+        wp = cloud.points[w.idx]
+        pitch = 1.0 / math.sqrt(surface_density(wp, k=min(16, len(wp))))
+        obstacles = np.r_[wp, cloud.points[w.skin.rim_index]]
         for lc in lcs:
             keep = print_surface(lc, w.skin, noise=w.skin.noise, crease_tol=cfg.crease_tol * cfg.layer_height,
                                  crease_variation=cfg.crease_variation, wall_deg=cfg.wall_deg)
+            # no print surface under an overhang (an undercut's lip): the nozzle comes down the skin normal
+            shade = under_overhang(lc.points[keep], w.skin, obstacles, 0.5 * float(cfg.width),
+                                   margin=0.25 * pitch + 3.0 * w.skin.noise, centre=_centre(cloud, w))
+            shaded[(i, lc.layer)] = int(shade.sum())
+            keep = keep[~shade]
+            surfaces.setdefault(i, []).append(w.skin.to_frame(lc.points[keep])[:, :2])
             d = None if e1 is None else raster_direction(e1, w.skin.n0, lc.layer, cfg.alternate)
             try:
                 parts, _ = select_wounds(PointCloud(lc.points[keep], normals=lc.normals[keep], up=tuple(w.skin.n0)),
@@ -95,7 +107,43 @@ def _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg):
             if e1 is None:
                 e1 = parts[0].region.e1
             jobs += [(i, lc.layer, fw) for fw in parts]
-    return jobs
+    return jobs, shaded, {i: np.concatenate(v) for i, v in surfaces.items()}
+
+
+def _centre(cloud, w):
+    """The wound's centre in its skin frame (uv, mm): the mean of its points'."""
+    return w.skin.to_frame(cloud.points[w.idx])[:, :2].mean(axis=0)
+
+
+def _unreachable(cloud, w, grid, tp, width: float):
+    """``cells -> bool`` over the deposition raster, where no touch-up is printed: cells farther than ``width``
+    from every waypoint of the fill ``tp`` (frame), on a vertical wall (touchup.wall_test) or under an
+    overhang (stack.under_overhang of the cell's bed point)."""
+    from scipy.spatial import cKDTree
+
+    from ..cloud import surface_density
+    from .stack import under_overhang
+    from .touchup import wall_test
+
+    wp = cloud.points[w.idx]
+    box = np.ptp(wp, axis=0).max() + 2.0 * width
+    near = np.all(np.abs(cloud.points - wp.mean(axis=0)) <= box, axis=1)
+    pitch = 1.0 / math.sqrt(surface_density(wp, k=min(16, len(wp))))
+    wall = wall_test(grid, w.skin.to_frame(cloud.points[near]), pitch)
+    tree = cKDTree(w.skin.to_frame(tp.points)[:, :2])
+    obstacles = np.r_[wp, cloud.points[w.skin.rim_index]]
+    centre = _centre(cloud, w)
+    nv = grid.bed.shape[1]
+
+    def test(cells):
+        uvh = np.c_[grid.gu[cells // nv], grid.gv[cells % nv], grid.bed.ravel()[cells]]
+        out = tree.query(uvh[:, :2])[0] > width
+        out |= wall(cells)
+        out |= under_overhang(w.skin.to_world(uvh), w.skin, obstacles, 0.5 * width,
+                              margin=0.25 * pitch + 3.0 * w.skin.noise, centre=centre)
+        return out
+
+    return test
 
 
 def _plan_jobs(jobs, fcfg, batch, progress):
@@ -184,7 +232,7 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
         rim = cloud.points[w.skin.rim_index]
         layer_sets.append(layer_clouds(cloud.points, w, cfg, support=rim, normals=cloud.normals[w.idx]))
     t_layers = time.perf_counter() - t0 - t_skin
-    jobs = _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg)
+    jobs, shaded, surfaces = _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg)
     t1 = time.perf_counter()
     plans = _plan_jobs(jobs, fcfg, batch, progress) if jobs else {}
     t_plan = time.perf_counter() - t1
@@ -226,6 +274,7 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
                              surface_depth_mm=float(np.median(lc.depth)) if lc is not None else None,
                              n_cloud_points=int(len(lc.points)) if lc is not None else None,
                              n_principal_offset=int(lc.n_principal) if lc is not None else None,
+                             n_under_overhang=shaded.get((i, lc.layer), 0) if lc is not None else 0,
                              material=bands[mat][0] if bands else None))
         parts_arrays = [[(p.points, p.normals, p.pass_id, p.stroke) for p in parts] for parts in layers]
         meta = dict(source=f"jaxplan fill, wound {w.index}", layer_height=h,
@@ -239,19 +288,30 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
 
             tp = make_toolpath(tp.points + lift[:, None] * w.skin.n0, tp.normals, tp.pass_id, tp.stroke, tp.layer,
                                meta=tp.meta, material=tp.material)
-        # every waypoint's bead thickness: h under the next layer's beads, else up to the rebuilt skin
-        from .deposit import bead_heights, wound_grid
+        # every waypoint's bead thickness: h under the next layer's beads, else up to the rebuilt skin; the
+        # spots a layer's fill left out get touch-up strokes (touchup.py)
+        from .deposit import wound_grid
+        from .touchup import TOUCH_UP_PASS, touch_up
 
         cell = cfg.cell or cfg.width / 8.0
         grid = wound_grid(cloud.points, w, float(cfg.width), cell)
-        bead = bead_heights(tp, grid, w.skin, h, float(cfg.width), float(cfg.max_bead))
+        tp, bead, tu, feet = touch_up(tp, grid, w.skin, h, float(cfg.width), float(fcfg.line_space or cfg.width),
+                                      float(cfg.max_bead), tol=float(cfg.touch_up_tol) * h,
+                                      # an undercut wound gets none: the raster's single-valued bed cannot
+                                      # tell the underside of its lip from the floor
+                                      rounds=0 if sum(v for (wi, _), v in shaded.items() if wi == i)
+                                      else int(cfg.touch_up_rounds),
+                                      wall=_unreachable(cloud, w, grid, tp, float(cfg.width)))
         tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
                       {**tp.meta, "bead_width": float(cfg.width)}, tp.material, bead)
         for row in rows:
             b = bead[(tp.layer == row["layer"]) & tp.printed]
             row.update(bead_height_mm=dict(min=float(b.min()), median=float(np.median(b)), max=float(b.max()))
                        if len(b) else None)
-        dep = predict(cloud.points, w, tp, float(cfg.width), h, cell, grid=grid)
+            tu_sel = (tp.layer == row["layer"]) & (tp.pass_id == TOUCH_UP_PASS)
+            row.update(n_touch_ups=int(tu.strokes_by_layer.get(row["layer"], 0)),
+                       n_waypoints=row["n_waypoints"] + int(tu_sel.sum()))
+        dep = predict(cloud.points, w, tp, float(cfg.width), h, cell, grid=grid, feet=feet)
         above, below = _check_heights(cloud.points, w, tp, h)
         t_w = time.perf_counter() - tw
         m = dict(base, n_layers=len(layers), volume_mm3=w.volume_mm3,
@@ -261,7 +321,8 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
                  top_deviation_mm=dep.metrics["top_deviation_mm"],
                  deposited_volume_mm3=dep.metrics["deposited_volume_mm3"],
                  deposition=dict(dep.metrics), n_waypoints=len(tp), n_strokes=tp.n_strokes,
-                 max_above_skin_mm=above, max_below_bed_mm=below,
+                 max_above_skin_mm=above, max_below_bed_mm=below, touch_ups=tu.as_dict(),
+                 n_under_overhang=int(sum(v for (wi, _), v in shaded.items() if wi == i)),
                  materials=[b[0] for b in bands] if bands else None,
                  time_s=(t_skin + t_layers) / max(len(wounds), 1) + t_plan / max(len(wounds), 1) + t_w,
                  layers=rows)

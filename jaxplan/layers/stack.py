@@ -169,6 +169,33 @@ def print_surface(lc: LayerCloud, skin, tan_max: float = 4.0, noise: float = 0.0
     return np.flatnonzero(~drop)
 
 
+def under_overhang(points: np.ndarray, skin, scan: np.ndarray, radius: float, margin: float,
+                   tan_max: float = 4.0, centre: np.ndarray | None = None) -> np.ndarray:
+    """Per point of ``points``: whether a scan point (``scan``, world mm) stands over it as an overhang does
+    (an undercut's lip): within ``radius`` of it in the skin frame, higher by more than ``tan_max`` times
+    their distance there (steeper than 76 degrees), and either nearer to the wound's ``centre`` (frame ``uv``;
+    default the mean of ``points``) by more than ``margin`` mm or straight above it (within ``margin``: the
+    skin over an undercut wall). A nozzle coming down the skin normal cannot reach such a point
+    (its lift would meet the lip); a vertical or outward-sloping wall stands *outside* its foot and shadows
+    nothing."""
+    from scipy.spatial import cKDTree
+
+    out = np.zeros(len(points), bool)
+    if len(points) == 0 or len(scan) == 0:
+        return out
+    f, g = skin.to_frame(points), skin.to_frame(scan)
+    c = f[:, :2].mean(axis=0) if centre is None else np.asarray(centre, float)
+    rp, rg = np.linalg.norm(f[:, :2] - c, axis=1), np.linalg.norm(g[:, :2] - c, axis=1)
+    tree = cKDTree(g[:, :2])
+    for i, js in enumerate(tree.query_ball_point(f[:, :2], r=radius)):
+        if js:
+            js = np.asarray(js)
+            d = np.linalg.norm(g[js, :2] - f[i, :2], axis=1)
+            over = (rg[js] < rp[i] - margin) | (d < margin)  # nearer the centre, or straight above
+            out[i] = bool(np.any((g[js, 2] - f[i, 2] > tan_max * d + 1e-9) & over))
+    return out
+
+
 def surface_area(points: np.ndarray, skin, max_edge: float | None = None) -> float:
     """Surface area (mm²) of a layer cloud: its Delaunay triangulation over the skin frame, triangles with an
     edge longer than ``max_edge`` mm (default 3 sampling pitches: across the outline) left out, 3-D triangle
