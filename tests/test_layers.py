@@ -262,10 +262,18 @@ def test_murine_multilayer_csv_through_robot_check_and_export(murine_out, tmp_pa
     """jaxplan robot check|export take the multi-layer, multi-material CSV: every layer change is a travel move
     lifted clear of the layer, tool changes where the material changes, E = W x bead height x length."""
     from jaxplan.cli import main
-    from jaxplan.toolpath import read_toolpath
+    from jaxplan.toolpath import make_toolpath, read_toolpath, write_toolpath
 
-    csv = murine_out / "wound_4.csv"  # two layers, 600 waypoints
-    tp = read_toolpath(csv)
+    full = read_toolpath(murine_out / "wound_4.csv")  # two layers, two materials
+    # the 80 waypoints either side of the layer change (the robot's IK over all 600 is what takes the time)
+    i = int(np.flatnonzero(np.diff(full.layer) != 0)[0]) + 1
+    sl = slice(max(0, i - 80), i + 80)
+    tp = make_toolpath(full.points[sl], full.normals[sl], full.pass_id[sl], full.stroke[sl], full.layer[sl],
+                       meta=full.meta, material=full.material[sl], bead_height=full.bead_height[sl] *
+                       (full.stroke[sl] == np.r_[-1, full.stroke[sl][:-1]]))
+    csv = tmp_path / "wound_4_change.csv"
+    write_toolpath(csv, tp)
+    assert sorted(set(tp.layer.tolist())) == [1, 2]
     assert main(["robot", "check", str(csv), "--json", str(tmp_path / "check.json")]) in (0, 3)
     rep = json.loads((tmp_path / "check.json").read_text())
     assert rep["n_waypoints"] == len(tp)
@@ -487,18 +495,16 @@ def small_plan():
 
 
 def test_same_plan_in_another_process(small_plan):
-    """Same inputs, same outputs, bit for bit: the small cylinder planned in a second Python process pinned to
-    one CPU with one OpenMP thread (open3d's normals, XLA's thread pool) gives the same waypoints, normals, bead
-    heights, layer clouds and deviation figures as this process (the previous round saw a 1 % difference between
-    two processes on the cylinder: not reproduced with the same code; hashes equal across default threads, one
-    thread, one CPU and a cold compile cache)."""
+    """Same inputs, same outputs, bit for bit: the small cylinder planned in a second Python process with one
+    OpenMP thread (open3d's normals) gives the same waypoints, normals, bead heights, layer clouds and deviation
+    figures as this process (the previous round saw a 1 % difference between two runs on the cylinder: not
+    reproduced with one code version; hashes were also equal with ``taskset -c 0`` and a cold compile cache,
+    BENCHMARKS.md)."""
     import os
     import subprocess
 
     code = f"""
-import os, sys
-if hasattr(os, "sched_setaffinity"):
-    os.sched_setaffinity(0, {{sorted(os.sched_getaffinity(0))[0]}})
+import sys
 sys.path.insert(0, {str(Path(__file__).resolve().parent)!r})
 import numpy as np, json
 from layers_shapes import cylinder_hole

@@ -297,10 +297,11 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
         grid = wound_grid(cloud.points, w, float(cfg.width), cell)
         tp, bead, tu, feet = touch_up(tp, grid, w.skin, h, float(cfg.width), float(fcfg.line_space or cfg.width),
                                       float(cfg.max_bead), tol=float(cfg.touch_up_tol) * h,
-                                      # an undercut wound gets none: the raster's single-valued bed cannot
-                                      # tell the underside of its lip from the floor
+                                      # an undercut wound (more than 1 % of its layers' points under an
+                                      # overhang) gets none: the raster's single-valued bed cannot tell the
+                                      # underside of its lip from the floor
                                       rounds=0 if sum(v for (wi, _), v in shaded.items() if wi == i)
-                                      else int(cfg.touch_up_rounds),
+                                      > 0.01 * sum(len(lc.points) for lc in lcs) else int(cfg.touch_up_rounds),
                                       wall=_unreachable(cloud, w, grid, tp, float(cfg.width)))
         tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
                       {**tp.meta, "bead_width": float(cfg.width)}, tp.material, bead)
