@@ -333,20 +333,12 @@ def _height_raster(uv, hh, normals, support, support_normals, frame, box, margin
 
 def _interp_height(uv, h, q, nn):
     """Linear interpolation of heights at ``q`` with nearest fill (scipy Delaunay)."""
-    from scipy.interpolate import LinearNDInterpolator
-    from scipy.spatial import ConvexHull
+    from .._interp import linear
 
-    out = np.full(len(q), np.nan)
     try:
-        # Only the queries inside the support's convex hull (or within a hair of it) are interpolated:
-        # the others would come back NaN anyway, and qhull's simplex search costs a scan of every
-        # triangle for each of them (22-28 s for 21,000 raster cells outside a 12,000-point real-scan
-        # support; 1.6 s this way, the same heights bit for bit).
-        eq = ConvexHull(uv).equations  # (F, 3): n . x + c <= 0 inside
-        inside = (q @ eq[:, :2].T + eq[:, 2]).max(axis=1) <= 1e-6 * max(1.0, float(np.abs(uv).max()))
-        out[inside] = LinearNDInterpolator(uv, h)(q[inside])
+        out = linear(uv, h, q)
     except Exception:  # degenerate triangulation (collinear points)
-        out[:] = np.nan
+        out = np.full(len(q), np.nan)
     bad = ~np.isfinite(out)
     out[bad] = h[nn[bad]]
     return out

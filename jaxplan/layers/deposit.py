@@ -29,8 +29,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import LinearNDInterpolator
 
+from .._interp import linear
 from .depth import wound_raster
 
 
@@ -67,7 +67,7 @@ def wound_grid(points: np.ndarray, wound, width: float, cell: float) -> Raster:
     extent widened by ``W``; the bed is the scan linearly interpolated, the skin the rebuilt one."""
     skin = wound.skin
     (gu, gv), q, f, inside, nn = wound_raster(points, wound.idx, skin, cell, margin=width, pad=width)
-    bed = LinearNDInterpolator(f[:, :2], f[:, 2])(q)
+    bed = linear(f[:, :2], f[:, 2], q)  # LinearNDInterpolator's values, fast (jaxplan._interp)
     bad = ~np.isfinite(bed)
     bed[bad] = f[nn[bad], 2]
     shape = (len(gu), len(gv))

@@ -23,9 +23,10 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import LinearNDInterpolator, RBFInterpolator
+from scipy.interpolate import RBFInterpolator
 from scipy.spatial import cKDTree
 
+from .._interp import linear
 from ..cloud import surface_density
 from ..errors import JaxplanError
 from .skin import SkinPatch, _plane_frame, estimate_noise, rebuild_skin
@@ -88,7 +89,7 @@ def measure(points: np.ndarray, idx: np.ndarray, skin: SkinPatch, cell: float) -
     """Area (mm², projected on the skin frame), volume (mm³), max and mean depth (mm) of a wound."""
     _, q, f, inside, nn = wound_raster(points, idx, skin, cell, margin=cell)
     q = q[inside]
-    bed = LinearNDInterpolator(f[:, :2], f[:, 2])(q)
+    bed = linear(f[:, :2], f[:, 2], q)  # LinearNDInterpolator's values, fast (jaxplan._interp)
     bad = ~np.isfinite(bed)
     if bad.any():
         bed[bad] = f[nn[inside][bad], 2]
