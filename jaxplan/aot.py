@@ -45,6 +45,29 @@ def cache_dir() -> Path | None:
     return Path(where) / SUBDIR
 
 
+def enable_compile_cache() -> None:
+    """Keep XLA's compiled kernels across processes in ``$JAXPLAN_CACHE_DIR`` (default ~/.cache/jaxplan).
+
+    Called by the ``jaxplan`` command and, for library use, when jaxplan's kernels are first defined (before
+    anything of jaxplan's compiles: JAX reads the setting at a process's first compile). ``JAXPLAN_CACHE_DIR=off``
+    turns it off; a cache folder the user gave JAX already (``jax_compilation_cache_dir``) is kept. Without it
+    every new process compiled each kernel shape again: 31 s of ``plan_layers`` on the murine back at load ~10.
+    """
+    where = os.environ.get("JAXPLAN_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "jaxplan"))
+    if where.lower() == "off":
+        return
+    try:
+        import jax
+
+        if jax.config.jax_compilation_cache_dir:
+            return
+        jax.config.update("jax_compilation_cache_dir", where)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    except Exception:  # a cache is an optimisation only
+        pass
+
+
 def source_hash() -> str:
     """SHA-256 over the source files of the installed jaxplan package (library, kernels, robot)."""
     global _SOURCE_HASH
@@ -90,6 +113,8 @@ class AotFunction:
 
     def __init__(self, name: str, fn, static_argnames: tuple[str, ...] = ()):
         import jax
+
+        enable_compile_cache()  # defined at import of the modules that use them: before their first compile
 
         self.name = name
         self.fn = fn

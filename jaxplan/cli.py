@@ -90,19 +90,9 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 def _enable_compile_cache() -> None:
     """Persist compiled kernels across runs (``$JAXPLAN_CACHE_DIR``, default ~/.cache/jaxplan; 'off' disables)."""
-    import os
+    from .aot import enable_compile_cache
 
-    where = os.environ.get("JAXPLAN_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "jaxplan"))
-    if where.lower() == "off":
-        return
-    try:
-        import jax
-
-        jax.config.update("jax_compilation_cache_dir", where)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
-    except Exception:  # a cache is an optimisation only
-        pass
+    enable_compile_cache()
 
 
 def main(argv: list[str] | None = None) -> int:
