@@ -22,7 +22,11 @@ leg to a whole number of equal steps, so its J jumps where that number changes):
   rather than from the previous waypoint, which may be a fraction of a step back. With every
   fraction 1 (``stp`` divides every leg) this is exactly the previous waypoint, and the walk and
   its J are those of :func:`jaxplan.planner.map_path` at that ``stp``;
-* the walk has ``max_steps`` slots; slots after the pattern's last step are masked out.
+* the walk has ``max_steps`` slots; slots after the pattern's last step are masked out;
+* where a step fails (no ROI, a failed fit, off the cloud, a constraint) the walk stops, and that
+  step and every later one of the pattern count at the worst per-step values (relative chord error
+  1, angle error 1, with their fractions as weights): a parted walk's J is never lowered by the
+  steps it dropped.
 
 Differentiation: the quadric least-squares fit (:func:`kernels.quadric.fit`) is differentiated
 directly; the two fixed points of a step (the chord radius ``r`` with ``r^2 + f(r cos phi, r sin
@@ -70,6 +74,11 @@ POLISH = 1
 HISTORY = 4
 #: Step slots are padded to a multiple of this (fewer compiled shapes).
 SLOT_BUCKET = 32
+#: The discrete choices of each step held by ``frozen`` (see :func:`mapping_objective`): the ROI's
+#: grid rows, their validity and level mask, whether a level qualified, the root branch, whether the
+#: step succeeded, and the geodesic tangent plane's cubic fit (its grid rows, point mask, and
+#: whether the cubic or the ROI quadric gave the slope).
+CHOICES = ("idx", "valid", "mask", "roi_ok", "straight", "ok", "tan_idx", "tan_mask", "tan_cubic")
 
 
 # ----------------------------------------------------------------- implicit differentiation
@@ -204,10 +213,11 @@ def _conformal_solve(coef, mu, sd, prev, turn, c, hp, force):
 _conformal_heading = implicit_root(_conformal_residual, _conformal_solve, n_out=2)
 
 
-def _geodesic_frame(coef, mu, sd, prev, turn, hp):
-    q = qd.Quadric(coef, mu, sd)
+def _geodesic_frame(slope, prev, turn, hp):
+    """The tangent frame ``(t1, t2)`` at the origin of the plane of ``slope`` (``(df/dx, df/dy)``,
+    :func:`kernels.walk.tangent_slope`'s) and the geodesic step's target angle in it."""
+    fx0, fy0 = slope[0], slope[1]
     z = jnp.zeros_like(turn)
-    fx0, fy0 = qd.gradient(q, z, z)
     nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
     nq = nq / jnp.linalg.norm(nq)
     e1 = jnp.array([1.0, 0.0, 0.0], dtype=nq.dtype)
@@ -219,22 +229,22 @@ def _geodesic_frame(coef, mu, sd, prev, turn, hp):
     return t1, t2, jnp.arctan2(jnp.sum(incoming * t2), jnp.sum(incoming * t1)) + turn
 
 
-def _geodesic_residual(phi, coef, mu, sd, prev, turn, c, hp):
-    t1, t2, target = _geodesic_frame(coef, mu, sd, prev, turn, hp)
+def _geodesic_residual(phi, coef, mu, sd, slope, prev, turn, c, hp):
+    t1, t2, target = _geodesic_frame(slope, prev, turn, hp)
     x = point_at(qd.Quadric(coef, mu, sd), phi, c)
     return solver._wrap(jnp.arctan2(jnp.sum(x * t2), jnp.sum(x * t1)) - target)
 
 
-def _geodesic_solve(coef, mu, sd, prev, turn, c, hp):
-    q = _scaled(qd.Quadric(coef, mu, sd), c)
-    phi = solver.geodesic_heading(q, prev / c, turn, hp > 0)
-    return _polish(lambda a: _geodesic_residual(a, coef, mu, sd, prev, turn, c, hp), phi)
+def _geodesic_solve(coef, mu, sd, slope, prev, turn, c, hp):
+    q = _scaled(qd.Quadric(coef, mu, sd), c)  # the slope at the origin is the same in step units of c
+    phi = solver.geodesic_heading(q, prev / c, turn, hp > 0, (slope[0], slope[1]))
+    return _polish(lambda a: _geodesic_residual(a, coef, mu, sd, slope, prev, turn, c, hp), phi)
 
 
 _geodesic_heading = implicit_root(_geodesic_residual, _geodesic_solve)
 
 
-def _al_residual(phi, active, coef, mu, sd, prev, turn, c, hp, cons, method: str):
+def _al_residual(phi, active, coef, mu, sd, slope, prev, turn, c, hp, cons, method: str):
     """The condition that pins the AL's heading (a 1-D problem: the chord holds exactly): the active
     inequality ``g_k(X(phi)) = 0`` where one is active (``active = k``), else the stationarity of the
     unconstrained objective, ``(cos - cos_target) * dcos/dphi = 0`` (conformal: the corner root or
@@ -243,7 +253,7 @@ def _al_residual(phi, active, coef, mu, sd, prev, turn, c, hp, cons, method: str
     from .kernels import al
 
     if method == "geodesic":
-        free = _geodesic_residual(phi, coef, mu, sd, prev, turn, c, hp)
+        free = _geodesic_residual(phi, coef, mu, sd, slope, prev, turn, c, hp)
     else:
         cosv, slope = _cos_slope(phi, coef, mu, sd, prev, c)
         free = jnp.where(hp > 0, (cosv + jnp.cos(turn)) * slope, phi)
@@ -256,15 +266,20 @@ def _al_residual(phi, active, coef, mu, sd, prev, turn, c, hp, cons, method: str
     return jnp.where(active >= 0, g[k], free)
 
 
-def al_heading(q: qd.Quadric, prev, turn, c, hp, method: str, cons):
+def al_heading(q: qd.Quadric, prev, turn, c, hp, method: str, cons, slope=None):
     """The heading of the AL step (:func:`kernels.al.solve`) and whether it met its constraints,
     differentiated by the implicit function theorem on :func:`_al_residual` (the active set held
-    fixed), not through the AL's iterations."""
+    fixed), not through the AL's iterations. ``slope``: the geodesic method's tangent plane
+    (default the patch's own at the origin)."""
     from .kernels import al
 
-    def solve(coef, mu, sd, prev, turn, c, hp, cons):
+    if slope is None:
+        zero = jnp.zeros((), q.coef.dtype)
+        slope = jnp.stack(qd.gradient(q, zero, zero))
+
+    def solve(coef, mu, sd, slope, prev, turn, c, hp, cons):
         qq = qd.Quadric(coef, mu, sd)
-        x, info = al.solve(qq, prev, turn, c, hp, method=method, constraints=cons)
+        x, info = al.solve(qq, prev, turn, c, hp, method=method, constraints=cons, slope=(slope[0], slope[1]))
         phi = jnp.arctan2(x[1], x[0])
         active = -jnp.ones((), phi.dtype)
         if cons is not None:
@@ -273,15 +288,15 @@ def al_heading(q: qd.Quadric, prev, turn, c, hp, method: str, cons):
             active = jnp.where(g[k] > -al.FEASIBLE, k.astype(phi.dtype), -1.0)
         return phi, active, info["feasible"].astype(phi.dtype)
 
-    def residual(phi, active, feasible, coef, mu, sd, prev, turn, c, hp, cons):
-        return _al_residual(phi, active, coef, mu, sd, prev, turn, c, hp, cons, method)
+    def residual(phi, active, feasible, coef, mu, sd, slope, prev, turn, c, hp, cons):
+        return _al_residual(phi, active, coef, mu, sd, slope, prev, turn, c, hp, cons, method)
 
     f = implicit_root(residual, solve, n_out=3)
-    phi, _, feasible = f(q.coef, q.mu, q.sd, prev, turn, c, jnp.asarray(hp, q.coef.dtype), cons)
+    phi, _, feasible = f(q.coef, q.mu, q.sd, slope, prev, turn, c, jnp.asarray(hp, q.coef.dtype), cons)
     return phi, feasible > 0
 
 
-def solve_step(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", force=-1.0):
+def solve_step(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", force=-1.0, slope=None):
     """Heading and point (step units, local frame) of one step at chord ``c``, differentiable.
 
     Args:
@@ -293,12 +308,17 @@ def solve_step(q: qd.Quadric, prev, turn, c, has_previous, method: str = "confor
       method: ``"conformal"`` (Eq. 4) or ``"geodesic"``; static.
       force: conformal only: 1.0 takes the straightest heading, 0.0 the corner root, -1.0 (default)
         whichever Eq. (4) asks for (a held discrete choice, see :func:`mapping_objective`'s ``frozen``).
+      slope: geodesic only: ``(2,)`` the tangent plane's ``(df/dx, df/dy)`` at the origin
+        (:func:`kernels.walk.tangent_slope`'s cubic; default the patch's own gradient there).
     Returns:
       ``(phi, x (3,), straight)``; ``straight`` is 1.0 where the heading is the straightest one.
     """
     hp = jnp.asarray(has_previous, q.coef.dtype)
     if method == "geodesic":
-        phi = _geodesic_heading(q.coef, q.mu, q.sd, prev, turn, c, hp)
+        if slope is None:
+            zero = jnp.zeros((), q.coef.dtype)
+            slope = jnp.stack(qd.gradient(q, zero, zero))
+        phi = _geodesic_heading(q.coef, q.mu, q.sd, jnp.asarray(slope, q.coef.dtype), prev, turn, c, hp)
         straight = jnp.zeros_like(phi)
     else:
         phi, straight = _conformal_heading(q.coef, q.mu, q.sd, prev, turn, c, hp,
@@ -314,7 +334,7 @@ class DiffSurface:
 
     ``grid`` is the planner's spatial hash (:class:`kernels.neighbors.Grid`, points in mm relative to
     ``origin``); ``order[i]`` is the cloud row of grid row ``i`` (-1: padding); ``params`` holds
-    ``(max_step, roi_min, near)`` in mm. Surfaces whose arrays have the same shapes (see
+    ``(max_step, roi_min, near, tangent_r)`` in mm. Surfaces whose arrays have the same shapes (see
     :meth:`padded`) share one compiled walk. The cell structure is fixed at preparation:
     :meth:`with_points` moves the points (differentiably) but keeps each in its cell.
     """
@@ -409,9 +429,12 @@ def prepare(cloud, max_stp: float, adaptive: bool = True) -> DiffSurface:
     if adaptive:
         roi_min = min(roi_min, cell)
     near = NEAR_SPACINGS * q.mean_spacing if adaptive else 0.0
+    # the geodesic tangent plane's least fit radius, as jaxplan.planner.walk
+    tangent_r = math.sqrt(walk_kernel.TANGENT_POINTS / (math.pi * q.density)) if adaptive else 0.0
     origin = cloud.points.mean(axis=0)
     grid, order = _build_grid(cloud.points - origin, cell, dtype)
-    surf = DiffSurface(grid, jnp.asarray(order, jnp.int32), jnp.asarray([cell / walk_kernel.CELL_PER_STEP, roi_min, near], dtype),
+    surf = DiffSurface(grid, jnp.asarray(order, jnp.int32),
+                       jnp.asarray([cell / walk_kernel.CELL_PER_STEP, roi_min, near, tangent_r], dtype),
                        jnp.asarray(origin, dtype), jnp.asarray(q.up, dtype), NO_CAP, bool(adaptive))
     cache[key] = surf
     return surf
@@ -499,12 +522,14 @@ def _back_point(hist, s_hist, s):
 def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive: bool, held):
     """:func:`kernels.walk.roi_fit` (the same ROI levels and fallback) with the ROI's grid rows;
     ``held = (use, idx, valid, mask, ok)``: where ``use``, an earlier choice of points is reused.
-    Returns ``(rot, local, valid, mask, ok, idx)``."""
+    Returns ``(rot, local, valid, mask, ok, idx, idx0, valid0)`` (``idx0, valid0``: the first gather,
+    centred ``QUERY_AHEAD stp`` ahead, whose points the geodesic tangent plane is fitted to)."""
     e_in = walk_kernel._tangent(direction, normal)
     d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(normal, e_in)
     rot = qd.frame(normal, d)
     local = lambda idx: walk_kernel.to_local(grid.points[idx], point, rot, stp)
     idx, valid = neighbors.gather_rows(grid, point + walk_kernel.QUERY_AHEAD * stp * rot[0], cap)
+    idx0, valid0 = idx, valid
     loc = local(idx)
     mask, ok = walk_kernel._levels(loc, jnp.sqrt(jnp.sum(loc * loc, axis=1)), valid, 1.0)
     if adaptive:
@@ -519,7 +544,36 @@ def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive:
     use, h_idx, h_valid, h_mask, h_ok = held
     idx, valid, mask, ok = (jnp.where(use, a, b) for a, b in ((h_idx, idx), (h_valid, valid), (h_mask, mask),
                                                               (h_ok, ok)))
-    return rot, local(idx), valid, mask, ok, idx
+    return rot, local(idx), valid, mask, ok, idx, idx0, valid0
+
+
+def _tangent_slope(grid, idx0, valid0, point, rot, stp, quad, tangent_r, held):
+    """:func:`kernels.walk.tangent_slope` (the same point selection, cubic and fallback) on the first
+    gather's rows ``idx0``, differentiable in the points (the cubic's least-squares fit directly);
+    ``held = (use, idx, mask, cubic)``: where ``use``, an earlier step's selection is reused.
+    Returns ``(slope (2,), idx, mask, cubic)`` (``cubic``: whether the cubic's slope was used)."""
+    r_mm = jnp.minimum(jnp.maximum(walk_kernel.TANGENT_RADIUS * stp, tangent_r),
+                       grid.cell - abs(walk_kernel.QUERY_AHEAD - 0.5) * stp)
+    r = r_mm / stp
+    loc = walk_kernel.to_local(grid.points[idx0], point, rot, stp)
+    dist = jnp.sqrt((loc[:, 0] - 0.5) ** 2 + loc[:, 1] ** 2)
+    inside = valid0 & (dist < r) & (jnp.abs(loc[:, 2]) <= walk_kernel.BAND * jnp.maximum(r, 1.0))
+    enough = jnp.sum(inside) >= walk_kernel.TANGENT_MIN
+    use, h_idx, h_mask, h_cubic = held
+    idx = jnp.where(use, h_idx, idx0)
+    mask = jnp.where(use, h_mask, inside)
+    loc = jnp.where(use, walk_kernel.to_local(grid.points[idx], point, rot, stp), loc)
+    # too few points: fit a flat stand-in instead, so that the unused branch stays finite (a NaN
+    # there would poison the gradient through ``where``)
+    k = loc.shape[0]
+    g, h = jnp.arange(k) % 4, (jnp.arange(k) // 4) % 4
+    flat = jnp.stack([0.25 * g - 0.375, 0.25 * h - 0.375, jnp.zeros(k)], axis=1).astype(loc.dtype)
+    fit_ok = jnp.where(use, h_cubic, enough)
+    sx, sy = qd.cubic_slope_at_origin(jnp.where(fit_ok, loc, flat), jnp.where(fit_ok, mask, jnp.arange(k) < 16))
+    cubic = jnp.where(use, h_cubic, enough & jnp.isfinite(sx) & jnp.isfinite(sy))
+    zero = jnp.zeros((), loc.dtype)
+    qx, qy = qd.gradient(quad, zero, zero)
+    return jnp.stack([jnp.where(cubic, sx, qx), jnp.where(cubic, sy, qy)]), idx, mask, cubic
 
 
 def _fit_safe(local, mask, ok):
@@ -549,15 +603,21 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
     d0 = jnp.concatenate([u0, jnp.zeros((1,), dtype)])
     hist = start[None, :] + (jnp.arange(HISTORY, dtype=dtype) - (HISTORY - 1))[:, None] * stp * d0
     s_hist = jnp.arange(HISTORY, dtype=dtype) - (HISTORY - 1)
-    roi_min, near = surf.params[1], surf.params[2]
-    per_step = (held["idx"], held["valid"], held["mask"], held["roi_ok"], held["straight"], held["ok"])
+    roi_min, near, tangent_r = surf.params[1], surf.params[2], surf.params[3]
+    per_step = tuple(held[k] for k in CHOICES)
 
     def body(carry, inp):
         point, direction, normal, hist, s_hist, hp, alive = carry
-        t, c, act, (h_idx, h_valid, h_mask, h_rok, h_straight, h_ok) = inp
-        rot, local, valid, mask, roi_ok, idx = _roi(surf.grid, surf.cap, point, direction, normal, t, stp, roi_min,
-                                                    surf.adaptive, (use, h_idx, h_valid, h_mask, h_rok))
+        t, c, act, (h_idx, h_valid, h_mask, h_rok, h_straight, h_ok, h_tidx, h_tmask, h_tcubic) = inp
+        rot, local, valid, mask, roi_ok, idx, idx0, valid0 = _roi(
+            surf.grid, surf.cap, point, direction, normal, t, stp, roi_min, surf.adaptive,
+            (use, h_idx, h_valid, h_mask, h_rok))
         quad, usable = _fit_safe(local, mask, roi_ok)
+        if method == "geodesic":
+            slope, t_idx, t_mask, t_cubic = _tangent_slope(surf.grid, idx0, valid0, point, rot, stp, quad, tangent_r,
+                                                           (use, h_tidx, h_tmask, h_tcubic))
+        else:
+            slope, t_idx, t_mask, t_cubic = None, h_tidx, h_tmask, h_tcubic
         s = s_hist[-1]
         back = _back_point(hist, s_hist, s - 1.0)
         prev_loc = walk_kernel.to_local(back, point, rot, stp)
@@ -565,11 +625,11 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
             from .kernels import al
 
             phi, feasible = al_heading(quad, prev_loc, t, c, hp, method,
-                                       al.to_local_constraints(constraints, point, rot, stp, up))
+                                       al.to_local_constraints(constraints, point, rot, stp, up), slope)
             x = point_at(quad, phi, c)
             straight = jnp.zeros((), dtype)
         else:
-            _, x, straight = solve_step(quad, prev_loc, t, c, hp, method, jnp.where(use, h_straight, -1.0))
+            _, x, straight = solve_step(quad, prev_loc, t, c, hp, method, jnp.where(use, h_straight, -1.0), slope)
             feasible = True
         n_loc = qd.normal(quad, x[0], x[1])
         nearest = jnp.min(jnp.where(valid, jnp.sum((local - x) ** 2, axis=1), jnp.inf))
@@ -596,20 +656,27 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
                           jnp.where(~near_ok, walk_kernel.OFF_CLOUD,
                                     jnp.where(feasible, walk_kernel.OK, walk_kernel.CONSTRAINT))))
         failed = jnp.where(act & alive & ~ok, cause, walk_kernel.OK)
-        choice = (idx, valid, mask, roi_ok, straight, ok)
-        out = (keep(xw, point) + o, adv, w * e_d, w * e_a * hp, w * hp, w, failed, choice)
+        choice = (idx, valid, mask, roi_ok, straight, ok, t_idx, t_mask, t_cubic)
+        lost = jnp.where(act & ~adv, c, 0.0)  # a step of the pattern the walk did not make
+        out = (keep(xw, point) + o, adv, w * e_d, w * e_a * hp, w * hp, w, failed, choice, lost)
         return carry, out
 
     carry0 = (start, d0, n0, hist, s_hist, jnp.zeros((), dtype), jnp.ones((), bool))
-    _, (pts, valid, wd, wa, wa_w, w, failed, choice) = jax.lax.scan(body, carry0, (turn, frac, active, per_step))
-    jd = jnp.sum(wd) / jnp.maximum(jnp.sum(w), 1e-30)
-    ja = jnp.sum(wa) / jnp.maximum(jnp.sum(wa_w), 1e-30)
+    _, (pts, valid, wd, wa, wa_w, w, failed, choice, lost) = jax.lax.scan(body, carry0,
+                                                                         (turn, frac, active, per_step))
+    # the steps the walk did not make (a failed step and every one after it) count at the worst
+    # per-step values, relative chord error 1 and angle error 1, so a walk that parts never looks
+    # better than one that maps the whole pattern (their terms would otherwise drop out of the means)
+    lost = jnp.sum(lost)
+    jd = (jnp.sum(wd) + lost) / jnp.maximum(jnp.sum(w) + lost, 1e-30)
+    ja = (jnp.sum(wa) + lost) / jnp.maximum(jnp.sum(wa_w) + lost, 1e-30)
     j = jd + ja
     j = jnp.where(total <= slots, j, jnp.nan)  # more steps than slots: only reachable under tracing
-    choices = dict(zip(("idx", "valid", "mask", "roi_ok", "straight", "ok"), choice), n=n_legs)
+    choices = dict(zip(CHOICES, choice), n=n_legs)
     return dict(J=j, J_d=jd, J_a=ja, points=jnp.concatenate([(start + o)[None], pts]),
                 valid=jnp.concatenate([jnp.ones((1,), bool), valid]), weights=w, n_steps=total,
                 n_failed=jnp.sum(failed > 0), cause=failed, start_gap=gap0, planar_length=jnp.sum(stp * w),
+                lost_length=stp * lost,
                 choices=choices)
 
 
@@ -666,7 +733,8 @@ def _held(surf, pattern, slots: int, frozen):
     legs = jnp.shape(pattern)[0] - 1
     return dict(use=jnp.asarray(False), idx=jnp.zeros((slots, k), jnp.int32), valid=jnp.zeros((slots, k), bool),
                 mask=jnp.zeros((slots, k), bool), roi_ok=jnp.zeros(slots, bool), straight=-jnp.ones(slots),
-                ok=jnp.zeros(slots, bool), n=jnp.ones(legs))
+                ok=jnp.zeros(slots, bool), tan_idx=jnp.zeros((slots, k), jnp.int32),
+                tan_mask=jnp.zeros((slots, k), bool), tan_cubic=jnp.zeros(slots, bool), n=jnp.ones(legs))
 
 
 def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver: str = "exact",
@@ -701,7 +769,7 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
         of it check the gradient exactly; same ``max_steps`` needed).
       aux: also return a dict of details (``J_d``, ``J_a``, ``points`` (M+1, 3) mm, ``valid``,
         ``weights``, ``n_steps`` (the continuous step count, L / stp), ``n_failed``, ``cause``,
-        ``choices``).
+        ``planar_length`` (mm walked), ``lost_length`` (mm of the pattern not walked), ``choices``).
     Returns:
       ``J`` (a JAX scalar), or ``(J, details)`` with ``aux``.
     """

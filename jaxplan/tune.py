@@ -216,8 +216,10 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max
 
 def sweep_objective(cloud, pattern, stps, weight: float, method: str = "conformal", solver: str = "exact",
                     max_steps: int | None = None) -> list:
-    """``[{stp, objective, J}]`` of ``F = J + W L / stp`` at every ``stp`` (mm), one vmapped evaluation
-    (``cloud``: a cloud, or a :class:`jaxplan.diff.DiffSurface` supporting the largest ``stp``)."""
+    """``[{stp, objective, J, n_failed}]`` of ``F = J + W L / stp`` at every ``stp`` (mm), one vmapped
+    evaluation (``cloud``: a cloud, or a :class:`jaxplan.diff.DiffSurface` supporting the largest
+    ``stp``). ``n_failed`` > 0: the walk parted there (its J counts the steps it did not make at the
+    worst per-step values, :func:`jaxplan.diff.mapping_objective`; :func:`tune_stp` never returns such a stp)."""
     pattern = diff.check_pattern(pattern)
     stps = np.asarray(stps, np.float64)
     if stps.ndim != 1 or len(stps) == 0 or not np.all(np.isfinite(stps) & (stps > 0)):
@@ -226,9 +228,9 @@ def sweep_objective(cloud, pattern, stps, weight: float, method: str = "conforma
     surf = diff.prepare(cloud, float(stps.max()))
     slots = int(max_steps) if max_steps else diff.slots_for(pattern, float(stps.min()))
     uv = jnp.asarray(pattern, surf.grid.points.dtype)
-    js = np.asarray(_values(surf, uv, jnp.asarray(stps, uv.dtype), slots=slots, method=method, solver=solver)[0],
-                    np.float64)
-    return [{"stp": float(s), "objective": float(j + weight * length / s), "J": float(j)} for s, j in zip(stps, js)]
+    js, failed = _values(surf, uv, jnp.asarray(stps, uv.dtype), slots=slots, method=method, solver=solver)
+    return [{"stp": float(s), "objective": float(j + weight * length / s), "J": float(j), "n_failed": int(n)}
+            for s, j, n in zip(stps, np.asarray(js, np.float64), np.asarray(failed))]
 
 
 def plot_tune(path, result: TuneResult, title: str = "") -> None:

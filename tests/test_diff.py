@@ -131,3 +131,43 @@ def test_bad_input_is_one_clear_error(kwargs, match):
     pattern = kwargs.pop("pattern", patterns.zigzag(1.5, 3.0, 3.0))
     with pytest.raises(JaxplanError, match=match):
         diff.mapping_objective(cloud, pattern, **kwargs)
+
+
+def test_geodesic_equals_the_planner_and_its_gradient_matches_central_differences():
+    """``method="geodesic"`` measures its turns in the tangent plane of the cubic fitted around the
+    step's midpoint (:func:`kernels.walk.tangent_slope`), as the planner does: the same waypoints
+    and J where stp divides every leg (within float32 rounding; the ROI quadric's plane, used
+    before, was 1.1e-4 mm and 1.2e-7 in J off), and dJ/dstp through the cubic's fit (forward mode)
+    matches central differences of the same function with its point selection held."""
+    cloud = surfaces.semi_ellipsoid()
+    surf, slots = diff.prepare(cloud, 0.9), diff.slots_for(PATTERN, 0.7)
+    f = lambda s, held=None: diff.mapping_objective(surf, PATTERN, s, method="geodesic", max_steps=slots,
+                                                    frozen=held, aux=True)  # one compiled walk for all calls
+    j, d = f(0.75)  # 6 / 0.75 = 8, 1.5 / 0.75 = 2
+    path = jaxplan.map_path(cloud, PATTERN, stp=0.75, method="geodesic")
+    pts = np.asarray(d["points"])[np.asarray(d["valid"])]
+    assert int(d["n_failed"]) == 0 and pts.shape == path.points.shape
+    assert int(np.asarray(d["choices"]["tan_cubic"]).sum()) >= len(pts) - 1  # the cubic's plane at every step
+    assert np.abs(pts - path.points).max() < 1e-5  # mm
+    assert abs(float(j) - path.metrics["J"]) < 5e-8
+    s, h = 0.83, 1e-3
+    (j, d), (g, _) = jax.jvp(f, (jnp.float32(s),), (jnp.float32(1.0),))
+    fd = (float(f(s + h, d["choices"])[0]) - float(f(s - h, d["choices"])[0])) / (2 * h)
+    assert abs(fd) > 1e-4 and abs(float(g) - fd) <= 0.02 * abs(fd), (float(g), fd)
+
+
+def test_a_parted_walk_counts_the_steps_it_did_not_make():
+    """A line that runs off the semi-ellipsoid (radius 11 mm along x): the walk fails near the edge,
+    and J counts every step it did not make at the worst per-step values, so the parted walk is
+    far worse than the part it mapped (the dropped steps used to leave the means, J no worse)."""
+    surf = diff.prepare(surfaces.semi_ellipsoid(), 1.0)
+    f = lambda uv: diff.mapping_objective(surf, np.array(uv), 1.0, max_steps=32, aux=True)  # one compile
+    j_off, d_off = f([[4.0, 0.5], [20.0, 0.5]])  # 16 mm, the last 4 of them off the cloud
+    j_on, d_on = f([[4.0, 0.5], [9.0, 0.5]])
+    assert int(d_on["n_failed"]) == 0 and float(d_on["lost_length"]) == 0.0
+    assert int(d_off["n_failed"]) == 1
+    lost = float(d_off["lost_length"])
+    assert 2.0 < lost < 12.0 and float(d_off["planar_length"]) + lost == pytest.approx(16.0, abs=1e-3)
+    # J_d and J_a each at least the lost share of the pattern's steps
+    assert float(d_off["J_d"]) >= lost / 16.0 - 1e-6 and float(d_off["J_a"]) >= lost / 16.0 - 1e-6
+    assert float(j_off) > 100 * float(j_on)

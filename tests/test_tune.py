@@ -26,10 +26,14 @@ def prepared():
     return clouds, surfs, slots
 
 
-ORIGAMI_GAP = pytest.mark.xfail(reason="known gap (issue 14): on the origami the walk crosses creases and J is "
-                                       "chaotic in stp (0.0092 at 0.594 mm, 0.0037 at 0.596 mm); the 40-value "
-                                       "sweep's best F 0.0069 is a plateau 1 % wide (0.595-0.601 mm) that 30 "
-                                       "evaluations find only by chance (bracket 12: F 0.0102)", strict=False)
+ORIGAMI_GAP = pytest.mark.xfail(reason="known gap (issue 14): on the origami J is rough in stp because the walk's "
+                                       "trajectory bifurcates where a waypoint lands near a crease (stp 0.59400 vs "
+                                       "0.59425 mm: paths 0.35 mm apart after the first crease, 2.5 mm later, J "
+                                       "0.0092 vs 0.0039); no step fails, the low-J paths wander off the star. "
+                                       "The 40-value sweep's best F 0.0069 (0.597 mm) is a 1 % wide piece that "
+                                       "30 evaluations find only by chance, and it is an accident of one cloud: "
+                                       "F at 0.597 mm is 0.0132 with the pattern 0.05 mm aside, 0.0104 and "
+                                       "0.0123 on seeds 1 and 2", strict=False)
 
 
 @pytest.mark.parametrize("name", [n if n != "origami" else pytest.param(n, marks=ORIGAMI_GAP) for n in CASES])
