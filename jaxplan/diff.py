@@ -119,19 +119,7 @@ def _radius_residual(r, coef, mu, sd, phi, c):
 
 
 def _radius_solve(coef, mu, sd, phi, c):
-    q = qd.Quadric(coef, mu, sd)
-    cs, sn = jnp.cos(phi), jnp.sin(phi)
-    tiny = 1e-6 * c
-
-    def newton(_, r):
-        x, y = r * cs, r * sn
-        h = qd.height(q, x, y)
-        fx, fy = qd.gradient(q, x, y)
-        g = r * r + h * h - c * c
-        dg = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
-        return jnp.clip(r - g / jnp.where(jnp.abs(dg) > tiny, dg, tiny), 0.05 * c, c)
-
-    return jax.lax.fori_loop(0, solver.NEWTON + 2, newton, c * jnp.ones_like(phi))
+    return solver.chord_radius(qd.Quadric(coef, mu, sd), phi, c, solver.NEWTON + 2, 1e-6 * c)
 
 
 _radius = implicit_root(_radius_residual, _radius_solve)
@@ -157,23 +145,10 @@ def _scaled(q: qd.Quadric, c) -> qd.Quadric:
 
 def _cos_slope(phi, coef, mu, sd, prev, c):
     """The cosine at the origin between ``prev`` and the point at heading ``phi`` (chord ``c``), and its
-    derivative in ``phi`` (closed form, as :func:`kernels.solver.cos_and_slope`), both differentiable."""
+    derivative in ``phi`` (:func:`kernels.solver.cos_and_slope` on this module's differentiable
+    point), both differentiable."""
     q = qd.Quadric(coef, mu, sd)
-    x = point_at(q, phi, c)
-    cs, sn = jnp.cos(phi), jnp.sin(phi)
-    r = jnp.sqrt(x[0] ** 2 + x[1] ** 2)
-    fx, fy = qd.gradient(q, x[0], x[1])
-    h = x[2]
-    g_r = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
-    g_phi = 2.0 * h * r * (fy * cs - fx * sn)
-    dr = -g_phi / jnp.where(jnp.abs(g_r) > 1e-9, g_r, 1e-9)
-    dx = dr * cs - r * sn
-    dy = dr * sn + r * cs
-    dxyz = jnp.stack([dx, dy, fx * dx + fy * dy])
-    npv = jnp.sqrt(jnp.sum(prev * prev))
-    nx = jnp.sqrt(jnp.sum(x * x))
-    px = jnp.sum(prev * x)
-    return px / (npv * nx), jnp.sum(prev * dxyz) / (npv * nx) - px * jnp.sum(x * dxyz) / (npv * nx ** 3)
+    return solver.cos_and_slope(q, prev, phi, point_at(q, phi, c), tiny=1e-9)
 
 
 def _conformal_residual(phi, straight, coef, mu, sd, prev, turn, c, hp, force=-1.0):
@@ -725,10 +700,18 @@ def slots_for(pattern, min_stp: float) -> int:
     return int(math.ceil(n / SLOT_BUCKET) * SLOT_BUCKET)
 
 
+def no_choices(surface: "DiffSurface", pattern, max_steps: int) -> dict:
+    """A ``frozen`` argument of :func:`mapping_objective` that holds nothing (J as with
+    ``frozen=None``) but has the pytree structure of ``details["choices"]``: a ``jit``-ted function
+    that takes either then compiles once, not twice."""
+    return _held(surface, pattern, int(max_steps), None)
+
+
 def _held(surf, pattern, slots: int, frozen):
-    """The ``held`` input of the walk: ``frozen`` (an earlier call's ``choices``) or nothing held."""
+    """The ``held`` input of the walk: ``frozen`` (an earlier call's ``choices``; or
+    :func:`no_choices`, which carries ``use=False``) or nothing held."""
     if frozen is not None:
-        return dict(frozen, use=jnp.asarray(True))
+        return dict(frozen) if "use" in frozen else dict(frozen, use=jnp.asarray(True))
     k = surf.grid.slots.shape[0]
     legs = jnp.shape(pattern)[0] - 1
     return dict(use=jnp.asarray(False), idx=jnp.zeros((slots, k), jnp.int32), valid=jnp.zeros((slots, k), bool),
@@ -822,5 +805,5 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
     return (out["J"], out) if aux else out["J"]
 
 
-__all__ = ["DiffSurface", "mapping_objective", "prepare", "implicit_root", "point_at", "solve_step",
+__all__ = ["DiffSurface", "mapping_objective", "prepare", "no_choices", "implicit_root", "point_at", "solve_step",
            "slots_for", "planar_length", "check_pattern"]

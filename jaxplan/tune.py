@@ -6,7 +6,7 @@ number of steps, the paper's proxy for computing cost, and ``W`` its price in un
 
 The minimisation has two phases within one budget of ``iterations`` evaluations of F:
 
-1. **bracket**: F at ``bracket`` log-spaced stp across the bounds, one vmapped call (counted as
+1. **bracket**: F at ``bracket`` log-spaced stp across the bounds, vmapped (:data:`VMAP_BATCH` per call; counted as
    ``bracket`` evaluations). J is smooth in stp on smooth surfaces but not on a folded one: on the
    paper's origami the walk crosses creases, its path and J change by a factor of 2-3 within 0.1 %
    of stp (measured: J 0.0092 at 0.594 mm, 0.0037 at 0.596 mm), so a gradient followed from one
@@ -125,8 +125,14 @@ def _value_and_grad(surf, uv, log_s, weight, length, slots: int, method: str, so
     return jax.value_and_grad(objective, has_aux=True)(log_s)
 
 
+#: Values of stp per vmapped walk: a bracket or sweep of N values runs as ceil(N / VMAP_BATCH)
+#: calls of one compiled walk (the last batch padded with copies of its last value, whose results
+#: are dropped and not counted as evaluations), so brackets and sweeps of any size share one compile.
+VMAP_BATCH = 12
+
+
 @partial(jax.jit, static_argnames=("slots", "method", "solver"))
-def _values(surf, uv, stps, slots: int, method: str, solver: str):
+def _values_batch(surf, uv, stps, slots: int, method: str, solver: str):
     """``(J, n_failed)`` at every stp (one vmapped walk)."""
 
     def one(s):
@@ -134,6 +140,20 @@ def _values(surf, uv, stps, slots: int, method: str, solver: str):
         return j, d["n_failed"]
 
     return jax.vmap(one)(stps)
+
+
+def _values(surf, uv, stps, slots: int, method: str, solver: str):
+    """``(J, n_failed)`` (numpy) at every stp of ``stps``, in batches of :data:`VMAP_BATCH`."""
+    stps = np.asarray(stps)
+    n = len(stps)
+    padded = np.concatenate([stps, np.repeat(stps[-1:], -n % VMAP_BATCH)])
+    js, failed = [], []
+    for i in range(0, len(padded), VMAP_BATCH):
+        j, f = _values_batch(surf, uv, jnp.asarray(padded[i:i + VMAP_BATCH], uv.dtype), slots=slots, method=method,
+                             solver=solver)
+        js.append(np.asarray(j))
+        failed.append(np.asarray(f))
+    return np.concatenate(js)[:n], np.concatenate(failed)[:n]
 
 
 def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max_steps: int | None = None,

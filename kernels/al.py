@@ -42,6 +42,7 @@ import numpy as np
 import optax
 
 from . import quadric as qd
+from . import solver
 
 #: Initial headings (radians, either side of the planar heading 0), solved together with vmap.
 SEEDS = 8
@@ -60,6 +61,10 @@ MU0, MU_GROWTH = 10.0, 4.0
 FEASIBLE = 1e-3
 #: Keep-out points at most (padded).
 MAX_KEEPOUT = 256
+#: Keep-out segments are padded to the first of these that holds them (every AL iteration measures
+#: the distance to each padded slot too: a few keep-outs padded to 256 cost 30x more than needed;
+#: a handful of sizes keeps the compiled shapes few).
+KEEPOUT_BUCKETS = (8, 32, MAX_KEEPOUT)
 
 
 class Constraints(NamedTuple):
@@ -110,7 +115,7 @@ def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0), u
     rad = np.concatenate(rad) if rad else np.zeros(0)
     if len(a) > MAX_KEEPOUT:
         raise JaxplanError(f"keep-out regions need {len(a)} points and segments; at most {MAX_KEEPOUT}")
-    pad = MAX_KEEPOUT - len(a)
+    pad = next(k for k in KEEPOUT_BUCKETS if k >= len(a)) - len(a)
     a = np.concatenate([a, np.zeros((pad, 3))])
     b = np.concatenate([b, np.zeros((pad, 3))])
     rad = np.concatenate([rad, np.zeros(pad)])
@@ -293,16 +298,6 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
 
 
 def _on_chord(q, phi, c):
-    cs, sn = jnp.cos(phi), jnp.sin(phi)
-
-    def newton(_, r):
-        x, y = r * cs, r * sn
-        h = qd.height(q, x, y)
-        fx, fy = qd.gradient(q, x, y)
-        g = r * r + h * h - c * c
-        dg = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
-        return jnp.clip(r - g / jnp.where(jnp.abs(dg) > 1e-6, dg, 1e-6), 0.05 * c, c)
-
-    r = jax.lax.fori_loop(0, 8, newton, c * jnp.ones_like(phi))
-    x, y = r * cs, r * sn
+    r = solver.chord_radius(q, phi, c, 8, 1e-6)
+    x, y = r * jnp.cos(phi), r * jnp.sin(phi)
     return jnp.stack([x, y, qd.height(q, x, y)])

@@ -46,30 +46,35 @@ NEWTON = 6
 MAX_HEADING = 1.25
 
 
+def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON, tiny=1e-6) -> jax.Array:
+    """The in-plane radius ``r`` of the point of patch ``q`` at heading ``phi`` and chord ``c`` from
+    the origin: ``r^2 + f(r cos phi, r sin phi)^2 = c^2`` by ``iterations`` Newton steps from
+    ``r = c`` (unrolled: they fuse into one loop on CPU), each clipped to ``[0.05 c, c]``, with
+    the derivative's magnitude held at least ``tiny``. Shared by :func:`point_at` (``c = 1``),
+    :func:`kernels.al.solve` and :mod:`jaxplan.diff` (their clamps passed in)."""
+    cs, sn = jnp.cos(phi), jnp.sin(phi)
+    r = c * jnp.ones_like(phi)
+    for _ in range(iterations):
+        x, y = r * cs, r * sn
+        h = qd.height(q, x, y)
+        fx, fy = qd.gradient(q, x, y)
+        g = r * r + h * h - c * c
+        dg = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
+        r = jnp.clip(r - g / jnp.where(jnp.abs(dg) > tiny, dg, tiny), 0.05 * c, c)
+    return r
+
+
 def point_at(q: qd.Quadric, phi: jax.Array) -> jax.Array:
     """The point on patch ``q`` at heading ``phi`` and chord length 1 from the origin.
 
     Solves ``r^2 + f(r cos phi, r sin phi)^2 = 1`` for the in-plane radius ``r``
-    by Newton's method from ``r = 1``.
+    by Newton's method from ``r = 1`` (:func:`chord_radius`).
 
     Returns:
       ``(3,)`` local coordinates ``(r cos phi, r sin phi, f)``.
     """
-    c, s = jnp.cos(phi), jnp.sin(phi)
-
-    def newton(_, r):
-        x, y = r * c, r * s
-        h = qd.height(q, x, y)
-        fx, fy = qd.gradient(q, x, y)
-        g = r * r + h * h - 1.0
-        dg = 2.0 * r + 2.0 * h * (fx * c + fy * s)
-        r = r - g / jnp.where(jnp.abs(dg) > 1e-6, dg, 1e-6)
-        return jnp.clip(r, 0.05, 1.0)
-
-    r = jnp.ones_like(phi)
-    for i in range(NEWTON):  # unrolled: the iterations fuse into one loop on CPU
-        r = newton(i, r)
-    x, y = r * c, r * s
+    r = chord_radius(q, phi)
+    x, y = r * jnp.cos(phi), r * jnp.sin(phi)
     return jnp.stack([x, y, qd.height(q, x, y)])
 
 
@@ -78,21 +83,24 @@ def cos_at(q: qd.Quadric, previous: jax.Array, phi: jax.Array) -> jax.Array:
     return cos_and_slope(q, previous, phi)[0]
 
 
-def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array) -> tuple[jax.Array, jax.Array]:
+def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array, x=None,
+                  tiny=1e-6) -> tuple[jax.Array, jax.Array]:
     """The cosine of :func:`cos_at` and its derivative with respect to ``phi``.
 
     The derivative is exact for the converged chord radius ``r(phi)``
-    (implicit function theorem on ``r^2 + f^2 = 1``), so it needs no
-    differentiation through the Newton iterations.
+    (implicit function theorem on ``r^2 + f^2 = c^2``), so it needs no
+    differentiation through the Newton iterations. ``x``: the candidate point at ``phi``
+    (default :func:`point_at`'s, chord 1; :mod:`jaxplan.diff` passes its own at chord ``c``);
+    ``tiny``: the least magnitude of ``dg/dr`` in the radius's derivative.
     """
-    x = point_at(q, phi)
+    x = point_at(q, phi) if x is None else x
     c, s = jnp.cos(phi), jnp.sin(phi)
     r = jnp.sqrt(x[0] ** 2 + x[1] ** 2)
     fx, fy = qd.gradient(q, x[0], x[1])
     h = x[2]
     g_r = 2.0 * r + 2.0 * h * (fx * c + fy * s)
     g_phi = 2.0 * h * r * (fy * c - fx * s)
-    dr = -g_phi / jnp.where(jnp.abs(g_r) > 1e-6, g_r, 1e-6)
+    dr = -g_phi / jnp.where(jnp.abs(g_r) > tiny, g_r, tiny)
     dx = dr * c - r * s
     dy = dr * s + r * c
     dxyz = jnp.stack([dx, dy, fx * dx + fy * dy])

@@ -36,7 +36,7 @@ def test_same_step_objective_as_the_exact_solver(walk):
     def both(k):
         point, back = pts[k], pts[k - 1]
         direction = wk._tangent(point - back, normals[k])
-        rot, local, _, mask, ok, _ = diff._roi(surf.grid, surf.cap, point, direction, normals[k], turns[k], STP,
+        rot, local, _, mask, ok, *_ = diff._roi(surf.grid, surf.cap, point, direction, normals[k], turns[k], STP,
                                                surf.params[1], True, nothing)
         q, _ = diff._fit_safe(local, mask, ok)
         prev = wk.to_local(back, point, rot, STP)
@@ -54,11 +54,24 @@ def test_same_step_objective_as_the_exact_solver(walk):
     assert rows[:, 0].max() > 1e-4  # the straight steps bend on the ellipsoid: not a trivial J
 
 
-def test_keep_out_disc_on_the_semi_ellipsoid(walk):
+@pytest.fixture(scope="module")
+def al_walk(walk):
+    """The AL walk with a keep-out disc (r 0.8 mm) on the middle pass, on a surface prepared for steps
+    up to 1.2 mm: one compiled walk for every call (``no_choices`` has the structure of held choices)."""
+    cloud = walk[0]
+    surf, slots = diff.prepare(cloud, 1.2), diff.slots_for(PATTERN, 0.6)
+    top = planner.project_vertical(cloud, np.array([[0.2, 0.0]]))[0][0]
+    none = diff.no_choices(surf, PATTERN, slots)
+    f = lambda s, fr=none: diff.mapping_objective(surf, PATTERN, s, max_steps=slots, solver="al", frozen=fr,
+                                                  keepout=[(top, 0.8)], aux=True)
+    return f, top
+
+
+def test_keep_out_disc_on_the_semi_ellipsoid(walk, al_walk):
     cloud, surf, free = walk
-    top = planner.project_vertical(cloud, np.array([[0.2, 0.0]]))[0][0]  # on the middle pass
+    f, top = al_walk
     r = 0.8
-    j, d = diff.mapping_objective(cloud, PATTERN, STP, solver="al", keepout=[(top, r)], aux=True)
+    j, d = f(STP)
     assert int(d["n_failed"]) == 0
     pts = np.asarray(d["points"])[np.asarray(d["valid"])]
     free_pts = np.asarray(free["points"])[np.asarray(free["valid"])]
@@ -99,21 +112,17 @@ def test_al_solves_the_geodesic_step_like_the_multisection():
     assert abs(float(j_exact) - float(j_al)) < 1e-5
 
 
-def test_al_gradient_is_implicit_through_the_heading_with_a_keep_out(walk):
+def test_al_gradient_is_implicit_through_the_heading_with_a_keep_out(al_walk):
     """``solver="al"``: dJ/dstp (the AL's heading differentiated implicitly, the keep-out active at
-    the steps beside the disc) against central differences with the discrete choices held: within 3 %."""
-    cloud, _, _ = walk
-    surf = diff.prepare(cloud, 1.2)
-    slots = diff.slots_for(PATTERN, 0.6)
-    top = planner.project_vertical(cloud, np.array([[0.2, 0.0]]))[0][0]
-    f = lambda s, fr=None: diff.mapping_objective(surf, PATTERN, s, max_steps=slots, solver="al", frozen=fr,
-                                                  keepout=[(top, 0.8)], aux=True)
+    the steps beside the disc; forward mode) against central differences with the discrete choices
+    held: within 3 %."""
+    f, top = al_walk
     j, d = f(0.9)
     assert int(d["n_failed"]) == 0
     pts = np.asarray(d["points"])[np.asarray(d["valid"])]
     assert np.linalg.norm(pts - top, axis=1).min() < 0.8 + 1e-3  # the keep-out is active somewhere
     fr = d["choices"]
-    g = float(jax.grad(lambda s: f(s, fr)[0])(0.9))
+    g = float(jax.jvp(lambda s: f(s, fr)[0], (jnp.float32(0.9),), (jnp.float32(1.0),))[1])
     h = 1e-3
     fd = (float(f(0.9 + h, fr)[0]) - float(f(0.9 - h, fr)[0])) / (2 * h)
     assert abs(g - fd) <= 0.03 * abs(fd), (g, fd)

@@ -32,14 +32,16 @@ def setup():
     surfs = dict(zip(CASES, diff.same_shapes(surfs)))  # one compiled walk for all three
     slots = max(diff.slots_for(CASES[n][1], 0.5 * autos[n]) for n in CASES)
     f = lambda surf, uv, s, held: diff.mapping_objective(surf, uv, s, max_steps=slots, frozen=held, aux=True)
-    vg = jax.jit(jax.value_and_grad(f, argnums=(1, 2), has_aux=True))
+    jitted = jax.jit(jax.value_and_grad(f, argnums=(1, 2), has_aux=True))
+    # nothing held is passed as diff.no_choices (the structure of held choices): one compile for both
+    vg = lambda surf, uv, s, held: jitted(surf, uv, s, diff.no_choices(surf, uv, slots) if held is None else held)
     return clouds, surfs, autos, vg
 
 
-def test_equals_the_planner_where_stp_divides_every_leg():
-    cloud = surfaces.semi_ellipsoid()
-    j, d = diff.mapping_objective(cloud, PATTERN, 0.75, aux=True)  # 6 / 0.75 = 8, 1.5 / 0.75 = 2
-    path = jaxplan.map_path(cloud, PATTERN, stp=0.75)
+def test_equals_the_planner_where_stp_divides_every_leg(setup):
+    clouds, surfs, autos, vg = setup  # the compiled walk of the gradient tests (same J, any max_stp)
+    (j, d), _ = vg(surfs["semi-ellipsoid"], jnp.asarray(PATTERN, jnp.float32), 0.75, None)  # 6/0.75 = 8, 1.5/0.75 = 2
+    path = jaxplan.map_path(clouds["semi-ellipsoid"], PATTERN, stp=0.75)
     assert int(d["n_failed"]) == 0 and path.gaps == []
     pts = np.asarray(d["points"])[np.asarray(d["valid"])]
     assert pts.shape == path.points.shape
@@ -111,9 +113,10 @@ def test_gradient_in_the_cloud_points(setup):
 
 def test_vmap_over_stp():
     cloud = surfaces.semi_ellipsoid()
-    f = jax.vmap(lambda s: diff.mapping_objective(cloud, PATTERN, s, max_stp=1.6, min_stp=1.0))
+    # min_stp as in test_continuous_in_stp_where_the_planner_jumps: the single call's walk is compiled once
+    f = jax.vmap(lambda s: diff.mapping_objective(cloud, PATTERN, s, max_stp=1.6, min_stp=0.9))
     js = np.asarray(f(jnp.array([1.1, 1.3])))
-    assert js[0] == pytest.approx(float(diff.mapping_objective(cloud, PATTERN, 1.1, max_stp=1.6, min_stp=1.0)),
+    assert js[0] == pytest.approx(float(diff.mapping_objective(cloud, PATTERN, 1.1, max_stp=1.6, min_stp=0.9)),
                                   rel=1e-4)
     assert js[1] > js[0] > 0
 
