@@ -123,6 +123,9 @@ def test_al_gradient_is_implicit_through_the_heading_with_a_keep_out(al_walk):
     assert np.linalg.norm(pts - top, axis=1).min() < 0.8 + 1e-3  # the keep-out is active somewhere
     fr = d["choices"]
     g = float(jax.jvp(lambda s: f(s, fr)[0], (jnp.float32(0.9),), (jnp.float32(1.0),))[1])
-    h = 1e-3
+    # the AL's inexact solves put ~1e-7 of noise on J: at h = 1e-3 mm it moved the difference by 4 %
+    # between two float-equivalent builds (0.01420, 0.01451; h = 2e-3: 0.01396, 4e-3: 0.01415,
+    # 1e-2: 0.01410 against the gradient's 0.01397); 4e-3 mm keeps the truncation error far below 1 %
+    h = 4e-3
     fd = (float(f(0.9 + h, fr)[0]) - float(f(0.9 - h, fr)[0])) / (2 * h)
     assert abs(g - fd) <= 0.03 * abs(fd), (g, fd)
