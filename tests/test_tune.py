@@ -32,8 +32,8 @@ ORIGAMI_GAP = pytest.mark.xfail(reason="known gap (issue 14): on the origami J i
                                        "0.0092 vs 0.0039); no step fails, the low-J paths wander off the star. "
                                        "The 40-value sweep's best F 0.0069 (0.597 mm) is a 1 % wide piece that "
                                        "30 evaluations find only by chance, and it is an accident of one cloud: "
-                                       "F at 0.597 mm is 0.0132 with the pattern 0.05 mm aside, 0.0104 and "
-                                       "0.0123 on seeds 1 and 2", strict=False)
+                                       "F at 0.597 mm is 0.0132 with the pattern 0.05 mm aside, 0.0123 on "
+                                       "seed 2, and on seed 1 the walk parts there", strict=False)
 
 
 @pytest.mark.parametrize("name", [n if n != "origami" else pytest.param(n, marks=ORIGAMI_GAP) for n in CASES])
