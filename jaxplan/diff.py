@@ -36,9 +36,13 @@ at a corner or of ``d cos / d phi`` on a straight run, solved by the multisectio
 the stationarity of its objective, :func:`al_heading`) are differentiated by the implicit function theorem (``jax.custom_jvp``:
 ``d z = -(dR/dtheta d theta) / (dR/dz)`` at the solution) instead of through their iterations. The
 discrete choices (which cloud points fall in each step's ROI and which ROI level is used, whether a
-heading is a corner root or the straightest continuation, the number of whole steps per leg) are
+heading is a corner root or the straightest continuation, the number of whole steps per leg, and for
+``method="geodesic"`` which points the tangent plane's cubic is fitted to, :func:`kernels.walk.tangent_slope`'s
+selection, the cubic itself differentiated directly) are
 held fixed under differentiation: the gradient is that of the smooth piece J lies on; J itself is
-continuous in ``stp`` up to the small jumps where a point enters or leaves an ROI.
+continuous in ``stp`` up to the jumps where a point enters or leaves an ROI. Those are small on smooth
+surfaces; on a folded one (the paper's origami) a step near a crease can turn the rest of the walk onto
+another course, and J jumps by a factor of 2-3 within 0.05 % of stp (BENCHMARKS.md, round 3).
 
 Units: millimetres; turns and headings in radians.
 """
