@@ -18,9 +18,10 @@ from __future__ import annotations
 import numpy as np
 
 
-def linear(points: np.ndarray, values: np.ndarray, queries: np.ndarray) -> np.ndarray:
-    """``(Q,)`` values at ``queries`` ``(Q, 2)`` linearly interpolated from ``points`` ``(N, 2)``; NaN outside
-    their convex hull. Raises scipy's error for a degenerate (collinear) set of points."""
+def linear(points: np.ndarray, values: np.ndarray, queries: np.ndarray, nearest: np.ndarray | None = None) -> np.ndarray:
+    """``(Q,)`` values at ``queries`` ``(Q, 2)`` linearly interpolated from ``points`` ``(N, 2)``; outside
+    their convex hull NaN, or with ``nearest`` (``(Q,)``: each query's nearest point) that point's value.
+    Raises scipy's error for a degenerate (collinear) set of points."""
     from scipy.interpolate import LinearNDInterpolator
     from scipy.spatial import ConvexHull
     from threadpoolctl import threadpool_limits
@@ -33,4 +34,7 @@ def linear(points: np.ndarray, values: np.ndarray, queries: np.ndarray) -> np.nd
                             <= 1e-6 * max(1.0, float(np.abs(points).max())))
     with threadpool_limits(limits=1, user_api="blas"):
         out[inside] = LinearNDInterpolator(points, values)(queries[inside])
+    if nearest is not None:
+        bad = ~np.isfinite(out)
+        out[bad] = np.asarray(values)[nearest[bad]]
     return out

@@ -1,6 +1,6 @@
 """Compiled kernels kept across runs: ``jax.export`` on top of JAX's compilation cache.
 
-JAX's persistent compilation cache (``$JAXPLAN_CACHE_DIR``, see :mod:`jaxplan.cli`)
+JAX's persistent compilation cache (``$JAXPLAN_CACHE_DIR``, :func:`enable_compile_cache`)
 saves the XLA compile of a kernel, but every new process still *traces* and
 *lowers* the Python function before it can look the executable up: for the
 walk (:func:`jaxplan.planner._walk_chunk`) that is about 2 s of a 3-4 s

@@ -88,13 +88,6 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
-def _enable_compile_cache() -> None:
-    """Persist compiled kernels across runs (``$JAXPLAN_CACHE_DIR``, default ~/.cache/jaxplan; 'off' disables)."""
-    from .aot import enable_compile_cache
-
-    enable_compile_cache()
-
-
 def main(argv: list[str] | None = None) -> int:
     """Run one ``jaxplan`` command; returns its exit code.
 
@@ -108,7 +101,9 @@ def main(argv: list[str] | None = None) -> int:
         parser = build_parser(argv)
         args = parser.parse_args(argv)
         with interrupts.deferred():  # a Ctrl-C while jaxlib was being loaded once ended the process by SIGSEGV
-            _enable_compile_cache()  # after parsing: --help and usage errors never load JAX
+            from .aot import enable_compile_cache
+
+            enable_compile_cache()  # after parsing: --help and usage errors never load JAX
         code = int(args.func(args) or 0)
         if interrupts.interrupted():  # an interrupt that some library swallowed
             raise KeyboardInterrupt

@@ -18,9 +18,9 @@ def pytest_configure(config):
     where the cache (``$JAXPLAN_CACHE_DIR``, ``.ci/run``: ``.jax-cache`` in the checkout) starts empty.
     A cache hit returns the same executable, so no result depends on it.
     """
-    from jaxplan.cli import _enable_compile_cache
+    from jaxplan.aot import enable_compile_cache
 
-    _enable_compile_cache()
+    enable_compile_cache()
 
 #: The real scans live beside the checkout (../shared/data/wounds); never copied into the repo.
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "wounds"

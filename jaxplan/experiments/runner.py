@@ -129,10 +129,10 @@ def run_batch(kind: str, params: list[dict]) -> list[dict]:
     The kind's ``run`` gets all cases at once; if it raises, each case is run alone so that only the
     failing one records its error (``KeyboardInterrupt`` is never caught).
     """
-    from ..cli import _enable_compile_cache
+    from ..aot import enable_compile_cache
     from .kinds import get_kind
 
-    _enable_compile_cache()
+    enable_compile_cache()
     mod = get_kind(kind)
     cases = [mod.Params.model_validate(p) for p in params]
 

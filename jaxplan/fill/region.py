@@ -336,12 +336,9 @@ def _interp_height(uv, h, q, nn):
     from .._interp import linear
 
     try:
-        out = linear(uv, h, q)
-    except Exception:  # degenerate triangulation (collinear points)
-        out = np.full(len(q), np.nan)
-    bad = ~np.isfinite(out)
-    out[bad] = h[nn[bad]]
-    return out
+        return linear(uv, h, q, nearest=nn)
+    except Exception:  # degenerate triangulation (collinear points): nearest everywhere
+        return np.asarray(h, dtype=np.float64)[nn]
 
 
 # ------------------------------------------------------------------ coverage

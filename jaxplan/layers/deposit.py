@@ -67,9 +67,7 @@ def wound_grid(points: np.ndarray, wound, width: float, cell: float) -> Raster:
     extent widened by ``W``; the bed is the scan linearly interpolated, the skin the rebuilt one."""
     skin = wound.skin
     (gu, gv), q, f, inside, nn = wound_raster(points, wound.idx, skin, cell, margin=width, pad=width)
-    bed = linear(f[:, :2], f[:, 2], q)  # LinearNDInterpolator's values, fast (jaxplan._interp)
-    bad = ~np.isfinite(bed)
-    bed[bad] = f[nn[bad], 2]
+    bed = linear(f[:, :2], f[:, 2], q, nearest=nn)  # LinearNDInterpolator's, nearest outside the hull
     shape = (len(gu), len(gv))
     return Raster(gu, gv, bed.reshape(shape), skin.height(q).reshape(shape), inside.reshape(shape),
                   np.array([gu[0], gv[0]]) - cell / 2, float(cell))

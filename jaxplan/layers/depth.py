@@ -89,10 +89,7 @@ def measure(points: np.ndarray, idx: np.ndarray, skin: SkinPatch, cell: float) -
     """Area (mm², projected on the skin frame), volume (mm³), max and mean depth (mm) of a wound."""
     _, q, f, inside, nn = wound_raster(points, idx, skin, cell, margin=cell)
     q = q[inside]
-    bed = linear(f[:, :2], f[:, 2], q)  # LinearNDInterpolator's values, fast (jaxplan._interp)
-    bad = ~np.isfinite(bed)
-    if bad.any():
-        bed[bad] = f[nn[inside][bad], 2]
+    bed = linear(f[:, :2], f[:, 2], q, nearest=nn[inside])  # LinearNDInterpolator's, nearest outside the hull
     dep = np.clip(skin.height(q) - bed, 0.0, None)
     area = float(len(q) * cell * cell)
     return dict(area_mm2=area, volume_mm3=float(dep.sum() * cell * cell),

@@ -52,10 +52,10 @@ def _wounds(density: float, seed: int, n: int) -> tuple:
 
 def plan_share(density: float, seed: int, n: int, lo: int, hi: int, width: float) -> float:
     """Plan wounds ``lo:hi`` of the ``n`` of :func:`_wounds` in one call; returns the planning time (s)."""
-    from ...cli import _enable_compile_cache
+    from ...aot import enable_compile_cache
     from ...fill.plan import plan_wounds
 
-    _enable_compile_cache()
+    enable_compile_cache()
     w = list(_wounds(density, seed, n)[lo:hi])
     t0 = time.perf_counter()
     plan_wounds(w, width=width, metrics=False, progress=False)
