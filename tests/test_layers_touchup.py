@@ -41,7 +41,7 @@ def _metrics(grid, skin, tp, bead):
     from jaxplan.toolpath import ToolPath
 
     tb = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke, tp.meta, tp.material, bead)
-    return _replay(grid, skin, tb, 1.0, 1.0, levelled=True), tb
+    return _replay(grid, skin, tb, 1.0, 1.0, levelled=True)[0], tb
 
 
 def test_left_out_pass_gets_a_touch_up():

@@ -228,27 +228,58 @@ def predict(points: np.ndarray, wound, tp, width: float, h: float, cell: float, 
     g = grid if grid is not None else wound_grid(points, wound, width, cell)
     if feet is None:
         feet = segment_footprints(g, wound.skin, width, tp)
-    m = _replay(g, wound.skin, tp, width, h, levelled=True, feet=feet)
-    rigid = _replay(g, wound.skin, tp, width, h, levelled=False, feet=feet)
-    st = m.pop("stack")
-    rigid.pop("stack")
-    m["rigid_beads"] = rigid
-    top, inside = st.top.reshape(g.bed.shape), g.inside
+    m, top = _replay(g, wound.skin, tp, width, h, levelled=True, feet=feet)
+    m["rigid_beads"], _ = _replay(g, wound.skin, tp, width, h, levelled=False, feet=feet)
+    top, inside = top.reshape(g.bed.shape), g.inside
     nanout = np.where(inside, 0.0, np.nan)
     return Deposit(g.gu, g.gv, g.bed + nanout, g.skin, top + nanout, g.cell, m)
 
 
-def _replay(g, skin, tp, width, h, levelled: bool, feet: list | None = None) -> dict:
-    """Lay every printed segment of ``tp`` on ``g`` (levelled or rigid beads) and measure the repair."""
+@dataclass(frozen=True, eq=False)
+class Laid:
+    """A replay of a tool path on a :class:`Raster` (:func:`lay_path`): the column tops once every segment is
+    laid (flat, mm along the skin frame's normal), and with ``record`` the tops at the start of every layer
+    (``{layer: flat tops}``) and per cell the last layer whose beads raised it (0: none)."""
+
+    top: np.ndarray
+    before: dict | None = None
+    last: np.ndarray | None = None
+
+
+def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool = True,
+             feet: list | None = None, record: bool = False) -> Laid:
+    """Lay every printed segment of ``tp`` on ``g`` in print order, levelled or rigid beads (:meth:`_Stack.lay`)
+    of width ``width`` and thickness ``bead`` per waypoint (mm; the segment into it), over the footprints
+    ``feet`` (:func:`segment_footprints`; computed here when ``None``). ``record``: also the tops at each layer's
+    start and the last layer that raised each cell (:class:`Laid`)."""
     st = _Stack(g, skin, width)
     f, nf = _frame(st, tp)
-    th = tp.bead_height if tp.bead_height is not None else np.full(len(tp), float(h))
-    for i in np.flatnonzero(tp.printed):
+    printed = tp.printed
+    before, last = ({}, np.zeros(g.bed.size, int)) if record else (None, None)
+    steps = range(len(tp)) if record else np.flatnonzero(printed)  # recording: every waypoint (the layer starts)
+    for i in steps:
+        if record:
+            k = int(tp.layer[i])
+            if k not in before:
+                before[k] = st.top.copy()
+            if not printed[i]:
+                continue
         nrm = _unit(nf[i - 1] + nf[i])
         cells = feet[i] if feet is not None else st.footprint(f[i - 1], f[i], nrm)
-        st.lay(cells, width * float(np.linalg.norm(f[i] - f[i - 1])) * th[i],
+        old = st.top[cells].copy() if record else None
+        st.lay(cells, width * float(np.linalg.norm(f[i] - f[i - 1])) * bead[i],
                None if levelled else max(float(nrm[2]), 0.1))
-    top, sk, bed, inside = st.top.reshape(g.bed.shape), g.skin, g.bed, g.inside
+        if record:
+            last[cells[st.top[cells] > old + 1e-9]] = k
+    return Laid(st.top, before, last)
+
+
+def _replay(g, skin, tp, width, h, levelled: bool, feet: list | None = None) -> tuple[dict, np.ndarray]:
+    """Lay every printed segment of ``tp`` on ``g`` (levelled or rigid beads, :func:`lay_path`) and measure the
+    repair: ``(metrics, flat column tops)``."""
+    th = tp.bead_height if tp.bead_height is not None else np.full(len(tp), float(h))
+    laid = lay_path(g, skin, tp, width, th, levelled, feet)
+    top, sk, bed, inside = laid.top.reshape(g.bed.shape), g.skin, g.bed, g.inside
     a = g.cell * g.cell
     cav = np.clip(sk - bed, 0.0, None) * inside
     vol = float(cav.sum() * a)
@@ -263,4 +294,4 @@ def _replay(g, skin, tp, width, h, levelled: bool, feet: list | None = None) -> 
                 raised_volume_mm3=float((top - bed).sum() * a),
                 top_deviation_mm=dict(mean=float(ad.mean()), std=float(ad.std()), max=float(ad.max()),
                                       signed_mean=float(dev.mean()), p95=float(np.percentile(ad, 95))),
-                deposition_cell_mm=g.cell, bead_model="levelled" if levelled else "rigid", stack=st)
+                deposition_cell_mm=g.cell, bead_model="levelled" if levelled else "rigid"), laid.top

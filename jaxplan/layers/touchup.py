@@ -54,31 +54,6 @@ class TouchUps:
                     length_mm=self.length_mm)
 
 
-def _replay_layers(grid, skin, tp, width: float, bead: np.ndarray, feet: list):
-    """Levelled replay of ``tp`` (thickness ``bead``, footprints ``feet``): the final column tops, the tops at
-    the start of every layer (``{layer: tops}``) and per cell the last layer whose beads raised it (0: none)."""
-    from .deposit import _frame, _Stack
-
-    st = _Stack(grid, skin, width)
-    f, _ = _frame(st, tp)
-    printed = tp.printed
-    last = np.zeros(grid.bed.size, int)
-    before = {}
-    for i in range(len(tp)):
-        k = int(tp.layer[i])
-        if k not in before:
-            before[k] = st.top.copy()
-        if not printed[i] or bead[i] <= 0:
-            continue
-        cells = feet[i]
-        if len(cells) == 0:
-            continue
-        old = st.top[cells].copy()
-        st.lay(cells, width * float(np.linalg.norm(f[i] - f[i - 1])) * bead[i])
-        last[cells[st.top[cells] > old + 1e-9]] = k
-    return st.top.copy(), before, last
-
-
 def _spots(grid, top: np.ndarray, tol: float, min_cells: int, wall=None):
     """Connected groups (8-neighbours) of wound cells more than ``tol`` below the skin, wall cells
     (``wall(flat cell indices) -> bool``) left out: flat cell indices."""
@@ -244,7 +219,7 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
     path comes back unchanged, and the footprints of its segments (for :func:`~jaxplan.layers.deposit.predict`)."""
     from scipy.spatial import cKDTree
 
-    from .deposit import bead_heights, segment_footprints
+    from .deposit import bead_heights, lay_path, segment_footprints
 
     tol = 0.5 * h if tol is None else float(tol)
     n_layers = int(tp.layer.max())
@@ -252,7 +227,8 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
     bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet)
     found, per_layer, length = [], {}, 0.0
     for _ in range(max(0, int(rounds))):
-        top, before, last = _replay_layers(grid, skin, tp, width, bead, feet)
+        laid = lay_path(grid, skin, tp, width, bead, feet=feet, record=True)
+        top, before, last = laid.top, laid.before, laid.last
         spots = _spots(grid, top, tol, min_cells, wall)
         found.append(len(spots))
         if not spots:
