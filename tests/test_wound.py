@@ -110,10 +110,18 @@ def test_every_waypoint_has_a_unit_normal(disc_plan):
 
 @pytest.fixture(scope="module")
 def murine_plans():
+    """The murine back of the golden record (tests/golden/record.py: 6 points/mm², noise 0.02 mm, width 0.5 mm):
+    the same plan as test_golden.py's, so that the suite compiles its kernel shapes once."""
+    import sys
+    from pathlib import Path
+
     from jaxplan.murine import murine_back
 
-    cloud, info = murine_back(density=2.0, noise=0.02, seed=4)
-    return cloud, info, W.plan_wound(cloud, width=WIDTH)
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "golden"))
+    import record
+
+    cloud, info = murine_back(**record.MURINE)
+    return cloud, info, W.plan_wound(cloud, width=record.WIDTH)
 
 
 def test_murine_waypoints_inside_indented_outline_and_on_surface(murine_plans):

@@ -22,6 +22,12 @@ DATA = HERE.parents[1].parent / "shared" / "data" / "wounds"
 if not DATA.is_dir():
     DATA = Path("/work/shared/data/wounds")
 
+#: the murine-back case: :func:`jaxplan.murine.murine_back`'s settings and the fill's width (mm). The murine tests
+#: of tests/test_wound.py plan this same model, so that the suite compiles its kernel shapes once (the compile
+#: cache is shared by the test workers)
+MURINE = dict(density=6.0, noise=0.02, seed=0)
+WIDTH = 0.5
+
 MAP_KEYS = ("n_waypoints", "J_d", "J_a", "J", "max_angle_dev_rad")
 WOUND_KEYS = ("area_mm2", "coverage", "gap_area_mm2", "overfill_area_mm2", "n_waypoints", "n_passes",
               "n_strokes", "point_space", "line_space")
@@ -46,13 +52,13 @@ def _wound_cases(scans_too: bool = True):
     from jaxplan.io import load_cloud
     from jaxplan.murine import murine_back
 
-    cloud, _ = murine_back(density=6.0, noise=0.02, seed=0)
+    cloud, _ = murine_back(**MURINE)
     scans = [("murine", cloud)]
     for name in ("arm-phantom-2-wounds", "skin-phantom-6-wounds"):
         if scans_too and (DATA / f"{name}.pcd").exists():
             scans.append((name, load_cloud(DATA / f"{name}.pcd")))
     for tag, c in scans:
-        for plan in W.plan_wound(c, width=0.5, progress=False):
+        for plan in W.plan_wound(c, width=WIDTH, progress=False):
             k = plan.wound.index
             yield (f"wound/{tag}/{k}", plan.points, plan.pass_id, plan.stroke,
                    {key: plan.metrics.get(key) for key in WOUND_KEYS})
