@@ -62,16 +62,16 @@ def auto_stp(density: float) -> float:
 
 
 # --------------------------------------------------------------------------- walking
-#: Fewest steps a compiled walk holds; longer paths are padded to the next power of two (few
-#: compiled shapes), and only their real steps run (a ``while_loop`` up to the longest pass).
-CHUNK = 64
-#: Most steps one compiled walk call holds: longer paths run as several calls.
-MAX_CHUNK = 4096
+#: Steps one compiled walk call holds, whatever the path's length: a shorter path is padded to it and only
+#: its real steps run (a ``while_loop`` up to the longest pass), a longer one runs as several calls (the walk's
+#: state carried from one to the next). One compiled shape per index and batch: a padding per length (powers
+#: of two from 64 to 4096) compiled the walk again for every path length bucket, several seconds each.
+CHUNK = 512
 
 
 def _walk_steps(length: int) -> int:
-    """The padded step count of a compiled walk for ``length`` steps (a power of two >= CHUNK)."""
-    return max(CHUNK, 1 << max(int(length) - 1, 0).bit_length()) if length <= MAX_CHUNK else MAX_CHUNK
+    """The padded step count of one compiled walk call (:data:`CHUNK`, for any ``length``)."""
+    return CHUNK
 
 
 @aot("walk_chunk", static_argnames=("cap", "method", "step_solver", "batched"))
