@@ -29,20 +29,26 @@ leg to a whole number of equal steps, so its J jumps where that number changes):
   steps it dropped.
 
 Differentiation: the quadric least-squares fit (:func:`kernels.quadric.fit`) is differentiated
-directly; the two fixed points of a step (the chord radius ``r`` with ``r^2 + f(r cos phi, r sin
-phi)^2 = c^2``, solved by Newton's method, and the heading ``phi``, a root of ``cos - cos_target``
-at a corner or of ``d cos / d phi`` on a straight run, solved by the multisection of
-:mod:`kernels.solver`, or with ``solver="al"`` the AL's heading, pinned by its active constraint or
-the stationarity of its objective, :func:`al_heading`) are differentiated by the implicit function theorem (``jax.custom_jvp``:
-``d z = -(dR/dtheta d theta) / (dR/dz)`` at the solution) instead of through their iterations. The
-discrete choices (which cloud points fall in each step's ROI and which ROI level is used, whether a
-heading is a corner root or the straightest continuation, the number of whole steps per leg, and for
-``method="geodesic"`` which points the tangent plane's cubic is fitted to, :func:`kernels.walk.tangent_slope`'s
-selection, the cubic itself differentiated directly) are
-held fixed under differentiation: the gradient is that of the smooth piece J lies on; J itself is
-continuous in ``stp`` up to the jumps where a point enters or leaves an ROI. Those are small on smooth
-surfaces; on a folded one (the paper's origami) a step near a crease can turn the rest of the walk onto
-another course, and J jumps by a factor of 2-3 within 0.05 % of stp (BENCHMARKS.md, round 3).
+directly in the points' coordinates. The two fixed points of a step (the chord radius ``r`` with
+``r^2 + f(r cos phi, r sin phi)^2 = c^2``, solved by Newton's method, and the heading ``phi``, a
+root of ``cos - cos_target`` at a corner or of ``d cos / d phi`` on a straight run, solved by the
+multisection of :mod:`kernels.solver`, or with ``solver="al"`` the AL's heading, pinned by its
+active constraint or the stationarity of its objective, :func:`al_heading`) are differentiated by
+the implicit function theorem (``jax.custom_jvp``: ``d z = -(dR/dtheta d theta) / (dR/dz)`` at the
+solution) instead of through their iterations. Held fixed under differentiation: the discrete
+choices (which cloud points are each step's ROI candidates, whether a level qualified, whether a
+heading is a corner root or the straightest continuation, the number of whole steps per leg, and
+for ``method="geodesic"`` which points the tangent plane's cubic is fitted to,
+:func:`kernels.walk.tangent_slope`'s selection, the cubic itself differentiated directly) and the
+ROI points' fit weights. The weights are continuous in the points' positions (they fall to zero at
+the ROI's edges and the ROI levels blend, :func:`kernels.walk._levels`), so J is continuous in
+``stp`` except where a root branch switches or a walk parts, and a point entering or leaving an ROI
+no longer turns a step: on the origami, paths at stp and stp + 0.00025 mm now differ by at most
+2 degrees in any step (18 degrees before, BENCHMARKS.md, round 5). The gradient is that of J with
+the weights held. On smooth surfaces the weights' motion adds little to it. On a folded surface it
+dominates: the origami at 0.50 mm gives dJ/dstp 0.057 with the weights held and 0.0058 with them
+moving (central differences). There J is continuous but steep and bent at the scale of 0.1 % of
+stp, and the held derivative is what can be checked against central differences.
 
 Units: millimetres; turns and headings in radians.
 """
@@ -79,7 +85,7 @@ HISTORY = 4
 #: Step slots are padded to a multiple of this (fewer compiled shapes).
 SLOT_BUCKET = 32
 #: The discrete choices of each step held by ``frozen`` (see :func:`mapping_objective`): the ROI's
-#: grid rows, their validity and level mask, whether a level qualified, the root branch, whether the
+#: candidate grid rows, their validity and fit weights, whether a level qualified, the root branch, whether the
 #: step succeeded, and the geodesic tangent plane's cubic fit (its grid rows, point mask, and
 #: whether the cubic or the ROI quadric gave the slope).
 CHOICES = ("idx", "valid", "mask", "roi_ok", "straight", "ok", "tan_idx", "tan_mask", "tan_cubic")
@@ -500,30 +506,37 @@ def _back_point(hist, s_hist, s):
 
 def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive: bool, held):
     """:func:`kernels.walk.roi_fit` (the same ROI levels and fallback) with the ROI's grid rows;
-    ``held = (use, idx, valid, mask, ok)``: where ``use``, an earlier choice of points is reused.
-    Returns ``(rot, local, valid, mask, ok, idx, idx0, valid0)`` (``idx0, valid0``: the first gather,
+    ``held = (use, idx, valid, weight, ok)``: where ``use``, an earlier choice of candidate points and
+    their fit weights is reused. The weights (:func:`kernels.walk._levels`, continuous in the points'
+    positions) are held under differentiation (``stop_gradient``) like the candidates: see the module doc.
+    Returns ``(rot, local, valid, weight, ok, idx, idx0, valid0)`` (``idx0, valid0``: the first gather,
     centred ``QUERY_AHEAD stp`` ahead, whose points the geodesic tangent plane is fitted to)."""
     e_in = walk_kernel._tangent(direction, normal)
     d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(normal, e_in)
     rot = qd.frame(normal, d)
     local = lambda idx: walk_kernel.to_local(grid.points[idx], point, rot, stp)
+    dist = lambda loc: jnp.sqrt(jnp.sum(loc * loc, axis=1))
     idx, valid = neighbors.gather_rows(grid, point + walk_kernel.QUERY_AHEAD * stp * rot[0], cap)
     idx0, valid0 = idx, valid
     loc = local(idx)
-    mask, ok = walk_kernel._levels(loc, jnp.sqrt(jnp.sum(loc * loc, axis=1)), valid, 1.0)
+    _, ok = walk_kernel._levels(loc, dist(loc), valid, 1.0)
+    wide = jnp.zeros((), bool)
+    unit = jnp.ones((), loc.dtype)
     if adaptive:
         unit = jnp.maximum(1.0, roi_min / stp)
         ahead = jnp.maximum(walk_kernel.QUERY_AHEAD * stp, max(walk_kernel.GROWTH) * unit * stp - grid.cell)
         idx2, valid2 = neighbors.gather_rows(grid, point + ahead * rot[0], cap)
         loc2 = local(idx2)
-        wide, wide_ok = walk_kernel._levels(loc2, jnp.sqrt(jnp.sum(loc2 * loc2, axis=1)), valid2, unit)
+        _, wide_ok = walk_kernel._levels(loc2, dist(loc2), valid2, unit)
         idx, valid = jnp.where(ok, idx, idx2), jnp.where(ok, valid, valid2)
-        mask = jnp.where(ok, mask, wide)
+        wide = ~ok
         ok = ok | wide_ok
-    use, h_idx, h_valid, h_mask, h_ok = held
-    idx, valid, mask, ok = (jnp.where(use, a, b) for a, b in ((h_idx, idx), (h_valid, valid), (h_mask, mask),
-                                                              (h_ok, ok)))
-    return rot, local(idx), valid, mask, ok, idx, idx0, valid0
+    loc = local(idx)
+    weight, _ = walk_kernel._levels(loc, dist(loc), valid, jnp.where(wide, unit, 1.0))
+    use, h_idx, h_valid, h_weight, h_ok = held
+    idx, valid, ok = (jnp.where(use, a, b) for a, b in ((h_idx, idx), (h_valid, valid), (h_ok, ok)))
+    weight = jnp.where(use, h_weight, jax.lax.stop_gradient(weight))
+    return rot, local(idx), valid, weight, ok, idx, idx0, valid0
 
 
 def _tangent_slope(grid, idx0, valid0, point, rot, stp, quad, tangent_r, held):
@@ -562,7 +575,7 @@ def _fit_safe(local, mask, ok):
     g = jnp.arange(k) % 4
     h = (jnp.arange(k) // 4) % 4
     flat = jnp.stack([0.2 + 0.25 * g, 0.25 * h - 0.4, jnp.zeros(k)], axis=1).astype(local.dtype)
-    use = ok & (jnp.sum(mask) >= walk_kernel.MIN_ROI)
+    use = ok & (jnp.sum(mask > 0) >= walk_kernel.MIN_ROI)
     loc = jnp.where(use, local, flat)
     w = jnp.where(use, mask, jnp.arange(k) < 16)
     return qd.fit(loc, w), use
@@ -717,9 +730,10 @@ def _held(surf, pattern, slots: int, frozen):
     if frozen is not None:
         return dict(frozen) if "use" in frozen else dict(frozen, use=jnp.asarray(True))
     k = surf.grid.slots.shape[0]
+    dtype = surf.grid.points.dtype
     legs = jnp.shape(pattern)[0] - 1
     return dict(use=jnp.asarray(False), idx=jnp.zeros((slots, k), jnp.int32), valid=jnp.zeros((slots, k), bool),
-                mask=jnp.zeros((slots, k), bool), roi_ok=jnp.zeros(slots, bool), straight=-jnp.ones(slots),
+                mask=jnp.zeros((slots, k), dtype), roi_ok=jnp.zeros(slots, bool), straight=-jnp.ones(slots),
                 ok=jnp.zeros(slots, bool), tan_idx=jnp.zeros((slots, k), jnp.int32),
                 tan_mask=jnp.zeros((slots, k), bool), tan_cubic=jnp.zeros(slots, bool), n=jnp.ones(legs))
 

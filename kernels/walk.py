@@ -8,7 +8,9 @@ normal ``n`` and incoming tangent direction ``e_in``:
    ``o`` along ``d`` in the tangent plane (within ``BAND * stp`` of it along the
    normal), grown by up to ``max(GROWTH)`` when it holds fewer than six points or
    none near its far end;
-3. a quadric is fitted to it in the local frame ``(d, n x d, n)``, in step units;
+3. a quadric is fitted to it in the local frame ``(d, n x d, n)``, in step units, each point
+   weighted by how deep inside the ROI it lies (:func:`_levels`: the weights fall to zero at the
+   ROI's edges and the levels blend, so the fit and the step are continuous in the waypoint);
 4. the next waypoint is the Eq. (4) minimizer on that quadric
    (:func:`kernels.solver.solve_heading`), and its normal the quadric's.
 
@@ -33,12 +35,14 @@ from . import neighbors, quadric as qd, solver
 GROWTH = (1.0, 1.25, 1.5, 2.0)
 #: Half-thickness of the ROI slab along the normal, in step units.
 BAND = 1.0
-#: Fewest points a quadric is fitted to.
+#: Fewest points a quadric is fitted to (a level's count: the sum of its points' weights).
 MIN_ROI = 6
 #: ROI size preferred when a grown ROI reaches it (the paper's Eq. 5 aims at 20).
 PREFER_ROI = 12
 #: The ROI must hold a point at least this far from the waypoint (step units).
 REACH = 0.7
+#: Fraction of each ROI extent (length, width, band) over which a point's fit weight falls from 1 to 0.
+TAPER = 0.5
 #: Where the neighbourhood query is centred ahead of the waypoint (step units).
 QUERY_AHEAD = 0.75
 #: Grid cells must be at least this many step lengths wide to contain the ROI.
@@ -104,7 +108,7 @@ class Roi(NamedTuple):
     quad: qd.Quadric  # the ROI's quadric patch
     local: jax.Array  # (K, 3) candidate points in the local frame
     valid: jax.Array  # (K,) candidate slots holding a cloud point
-    mask: jax.Array  # (K,) candidates inside the chosen ROI level
+    weight: jax.Array  # (K,) the candidates' fit weights in [0, 1] (:func:`_levels`; 0: not in the ROI)
     ok: jax.Array  # () some ROI level has enough points reaching far enough
     near_local: jax.Array  # (K, 3) the first gather (centred QUERY_AHEAD stp ahead), local frame
     near_valid: jax.Array  # (K,)
@@ -116,20 +120,49 @@ OK, NO_ROI, FIT_FAILED, OFF_CLOUD = 0, 1, 2, 3
 CONSTRAINT = 4
 
 
+def _ramp(a):
+    """Smoothstep: 0 for ``a <= 0``, 1 for ``a >= 1``, ``3a^2 - 2a^3`` between (continuous slope)."""
+    a = jnp.clip(a, 0.0, 1.0)
+    return a * a * (3.0 - 2.0 * a)
+
+
+def level_weights(loc, valid, length, band):
+    """Fit weights in ``[0, 1]`` of the candidates ``loc`` (step units) for one ROI level of length
+    ``length`` (width ``length / 2``) and half-thickness ``band``: a smoothstep across each edge of
+    the box, over :data:`TAPER` of its extent centred on the edge (1/2 on the edge, 1 inside,
+    0 outside), so a point's weight is continuous in its position; 0 in padding."""
+    x, y, z = loc[:, 0], loc[:, 1], loc[:, 2]
+    mx, my, mz = TAPER * length, TAPER * 0.5 * length, TAPER * 2.0 * band
+    w = _ramp(x / mx + 0.5) * _ramp((length - x) / mx + 0.5) * _ramp((0.25 * length - jnp.abs(y)) / my + 0.5)
+    return jnp.where(valid, w * _ramp((band - jnp.abs(z)) / mz + 0.5), 0.0)
+
+
 def _levels(loc, dist, valid, unit):
-    """The ROI mask and its ``ok`` for the paper's levels scaled by ``unit`` (step units, >= 1)."""
-    base = valid & (loc[:, 0] >= 0.0) & (jnp.abs(loc[:, 2]) <= BAND * unit)
-    # the smallest level holding PREFER_ROI points, else the smallest holding MIN_ROI (levels
-    # unrolled: cheaper than a (levels, K) array on CPU). Six noisy points pin a quadric's six
-    # coefficients exactly and it swings wildly; a dozen average the noise out.
-    mask, ok = base & False, jnp.array(False)
-    for need in (MIN_ROI, PREFER_ROI):
-        for g in reversed(GROWTH):
-            inside = base & (loc[:, 0] <= g * unit) & (jnp.abs(loc[:, 1]) <= 0.25 * g * unit)
-            good = (jnp.sum(inside) >= need) & (jnp.max(jnp.where(inside, dist, -1.0)) >= REACH)
-            mask = jnp.where(good, inside, mask)
-            ok = ok | good
-    return mask, ok
+    """The ROI's fit weights and its ``ok`` for the paper's levels scaled by ``unit`` (step units, >= 1).
+
+    The rule: the smallest level holding :data:`PREFER_ROI` points, else the smallest holding
+    :data:`MIN_ROI`, with a point at least :data:`REACH` from the waypoint. Every part of it is made
+    continuous in the points' positions (so the fitted quadric, hence the step, is a continuous
+    function of the waypoint and of ``stp``): a point's weight tapers to 0 at each level's edges
+    (:func:`level_weights`), a level's count is the sum of its weights, and the levels are blended,
+    each taking the share ``s_k prod_{j<k} (1 - s_j)`` of the choice in the rule's order, with
+    ``s_k`` ramping from 0 to 1 as the level's count goes from ``need - 1`` to ``need + 1`` (times
+    the weight within :data:`REACH` +- 0.05 of its farthest point, capped at 1). A point entering or
+    leaving an ROI enters the fit with weight zero; before (hard masks), one point at the far edge
+    of a 12-point ROI across a crease of the origami turned a straight step by 36 degrees.
+    ``ok``: some level has a share.
+    """
+    near = jnp.where(valid, _ramp((dist - REACH) / 0.1 + 0.5), 0.0)
+    weight = jnp.zeros(loc.shape[0], loc.dtype)
+    rest = jnp.ones((), loc.dtype)
+    for need in (PREFER_ROI, MIN_ROI):
+        for g in GROWTH:
+            w = level_weights(loc, valid, g * unit, BAND * unit)
+            share = _ramp(0.5 * (jnp.sum(w) - need + 1.0)) * jnp.minimum(jnp.sum(w * near), 1.0)
+            weight = weight + rest * share * w
+            rest = rest * (1.0 - share)
+    ok = rest < 1.0
+    return weight / jnp.maximum(1.0 - rest, 1e-12), ok
 
 
 def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp, roi_min=0.0) -> Roi:
@@ -250,7 +283,7 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
     cause = jnp.where(~roi.ok, NO_ROI, jnp.where(~finite, FIT_FAILED, jnp.where(~near_ok, OFF_CLOUD,
                       jnp.where(feasible, OK, CONSTRAINT))))
     world = lambda v: v[0] * roi.rot[0] + v[1] * roi.rot[1] + v[2] * roi.rot[2]
-    return point + stp * world(x), world(n_loc), ok, jnp.sum(roi.mask), cause
+    return point + stp * world(x), world(n_loc), ok, jnp.sum(roi.weight > 0), cause
 
 
 def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,

@@ -26,14 +26,13 @@ def prepared():
     return clouds, surfs, slots
 
 
-ORIGAMI_GAP = pytest.mark.xfail(reason="known gap (issue 14): on the origami J is rough in stp because the walk's "
-                                       "trajectory bifurcates where a waypoint lands near a crease (stp 0.59400 vs "
-                                       "0.59425 mm: paths 0.35 mm apart after the first crease, 2.5 mm later, J "
-                                       "0.0092 vs 0.0039); no step fails, the low-J paths wander off the star. "
-                                       "The 40-value sweep's best F 0.0069 (0.597 mm) is a 1 % wide piece that "
-                                       "30 evaluations find only by chance, and it is an accident of one cloud: "
-                                       "F at 0.597 mm is 0.0132 with the pattern 0.05 mm aside, 0.0123 on "
-                                       "seed 2, and on seed 1 the walk parts there", strict=False)
+ORIGAMI_GAP = pytest.mark.xfail(reason="known gap (issue 14): on the origami F is continuous in stp but not smooth "
+                                       "enough to tune within 1 %. The ROI weights taper (kernels.walk._levels), so "
+                                       "stp 0.00025 mm apart no longer turns a step by 15 degrees (at most 2, 48 "
+                                       "pairs). F still has 27 local minima in 200 values (54 before), because which "
+                                       "steps straddle a crease changes with stp. Tuned F 0.01153 at the lower bound "
+                                       "against the 40-sweep's 0.01132 at 1.353 mm (1.019x; 1.48x before)",
+                                strict=False)
 
 
 @pytest.mark.parametrize("name", [n if n != "origami" else pytest.param(n, marks=ORIGAMI_GAP) for n in CASES])
@@ -56,11 +55,13 @@ def test_tuned_stp_is_within_one_percent_of_a_dense_sweep(prepared, name):
 
 
 def test_the_bracket_finds_the_basin_that_plain_adam_misses(prepared):
-    """On the cosine surface Adam from Eq. 5 alone stays above the bracket's result."""
+    """On the origami Adam from Eq. 5 alone stays above the bracket's result (F 0.01171 against 0.01153;
+    on the cosine surface, since the ROI weights taper, plain Adam reaches the basin too: 0.0077259
+    against 0.0077297)."""
     clouds, surfs, slots = prepared
-    uv = CASES["cosine"][1]
-    plain = tune.tune_stp(clouds["cosine"], uv, surface=surfs["cosine"], max_steps=slots, bracket=0, iterations=12)
-    both = tune.tune_stp(clouds["cosine"], uv, surface=surfs["cosine"], max_steps=slots, bracket=8, iterations=12)
+    uv = CASES["origami"][1]
+    plain = tune.tune_stp(clouds["origami"], uv, surface=surfs["origami"], max_steps=slots, bracket=0, iterations=12)
+    both = tune.tune_stp(clouds["origami"], uv, surface=surfs["origami"], max_steps=slots, bracket=8, iterations=12)
     assert both.iterations == 12 and plain.iterations == 12
     assert both.objective < plain.objective
 
