@@ -176,7 +176,7 @@ def profile_step(index, uv, stp, reps=200):
     f_step = jax.jit(jax.vmap(lambda p, d, n, pv, h, t, st: walk_kernel.step(g, cap, p, d, n, pv, h, t, st)))
     res = {}
     for key, fn in [("gather", lambda: f_gather(pts, dirs)), ("roi_fit", lambda: f_roi(pts, dirs, nrm, turn, s)),
-                    ("quadric_fit", lambda: f_fit(roi.local, roi.mask)),
+                    ("quadric_fit", lambda: f_fit(roi.local, roi.weight)),
                     ("solve_heading", lambda: f_solve(roi.quad, prev_loc, turn, hp)),
                     ("step", lambda: f_step(pts, dirs, nrm, prev, hp, turn, s))]:
         jax.block_until_ready(fn())

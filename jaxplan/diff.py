@@ -45,7 +45,8 @@ the ROI's edges and the ROI levels blend, :func:`kernels.walk._levels`), so J is
 ``stp`` except where a root branch switches or a walk parts, and a point entering or leaving an ROI
 no longer turns a step: on the origami, paths at stp and stp + 0.00025 mm now differ by at most
 2 degrees in any step (18 degrees before, BENCHMARKS.md, round 5). The gradient is that of J with
-the weights held. On smooth surfaces the weights' motion adds little to it. On a folded surface it
+the weights held. The weights' motion changes it by up to 1.5 % on the semi-ellipsoid and by 6-18 %
+on the cosine surface (0.8-1.17 Eq. 5 stp, against central differences of J). On a folded surface it
 dominates: the origami at 0.50 mm gives dJ/dstp 0.057 with the weights held and 0.0058 with them
 moving (central differences). There J is continuous but steep and bent at the scale of 0.1 % of
 stp, and the held derivative is what can be checked against central differences.

@@ -41,7 +41,7 @@ MIN_ROI = 6
 PREFER_ROI = 12
 #: The ROI must hold a point at least this far from the waypoint (step units).
 REACH = 0.7
-#: Fraction of each ROI extent (length, width, band) over which a point's fit weight falls from 1 to 0.
+#: Fraction of each ROI extent (length, width, band) over which a point's fit weight falls from 1 to 0, centred on the edge.
 TAPER = 0.5
 #: Where the neighbourhood query is centred ahead of the waypoint (step units).
 QUERY_AHEAD = 0.75
@@ -112,6 +112,11 @@ class Roi(NamedTuple):
     ok: jax.Array  # () some ROI level has enough points reaching far enough
     near_local: jax.Array  # (K, 3) the first gather (centred QUERY_AHEAD stp ahead), local frame
     near_valid: jax.Array  # (K,)
+
+    @property
+    def mask(self) -> jax.Array:
+        """``(K,)`` the candidates with a positive fit weight: the ROI's points."""
+        return self.weight > 0
 
 
 #: Why a step failed (``cause`` of :func:`step_status`): 0 = it did not.
