@@ -155,7 +155,10 @@ def _levels(loc, dist, valid, unit):
     the weight within :data:`REACH` +- 0.05 of its farthest point, capped at 1). A point entering or
     leaving an ROI enters the fit with weight zero; before (hard masks), one point at the far edge
     of a 12-point ROI across a crease of the origami turned a straight step by 36 degrees.
-    ``ok``: some level has a share.
+    ``ok``: some level has a share. The weights reach ``TAPER / 2`` of a level's length beyond its
+    far edge (2.5 steps at the largest level). The 27 cells gathered around the query reach at least
+    one cell (:data:`CELL_PER_STEP` times the index's largest step) beyond it, 2.05 steps ahead at
+    that largest step, so there the outer part of the largest level's far ramp may go ungathered.
     """
     near = jnp.where(valid, _ramp((dist - REACH) / 0.1 + 0.5), 0.0)
     weight = jnp.zeros(loc.shape[0], loc.dtype)
