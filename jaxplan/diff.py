@@ -44,7 +44,7 @@ ROI points' fit weights. The weights are continuous in the points' positions (th
 the ROI's edges and the ROI levels blend, :func:`kernels.walk._levels`), so J is continuous in
 ``stp`` except where a root branch switches or a walk parts, and a point entering or leaving an ROI
 no longer turns a step: on the origami, paths at stp and stp + 0.00025 mm now differ by at most
-2 degrees in any step (18 degrees before, BENCHMARKS.md, round 5). The gradient is that of J with
+2 degrees in any step (63 degrees before, BENCHMARKS.md, round 5). The gradient is that of J with
 the weights held. The weights' motion changes it by up to 1.5 % on the semi-ellipsoid and by 6-18 %
 on the cosine surface (0.8-1.17 Eq. 5 stp, against central differences of J). On a folded surface it
 dominates: the origami at 0.50 mm gives dJ/dstp 0.057 with the weights held and 0.0058 with them
