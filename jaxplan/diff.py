@@ -39,17 +39,16 @@ solution) instead of through their iterations. Held fixed under differentiation:
 choices (which cloud points are each step's ROI candidates, whether a level qualified, whether a
 heading is a corner root or the straightest continuation, the number of whole steps per leg, and
 for ``method="geodesic"`` which points the tangent plane's cubic is fitted to,
-:func:`kernels.walk.tangent_slope`'s selection, the cubic itself differentiated directly) and the
-ROI points' fit weights. The weights are continuous in the points' positions (they fall to zero at
-the ROI's edges and the ROI levels blend, :func:`kernels.walk._levels`), so J is continuous in
-``stp`` except where a root branch switches or a walk parts, and a point entering or leaving an ROI
-no longer turns a step: on the origami, paths at stp and stp + 0.00025 mm now differ by at most
-2 degrees in any step (63 degrees before, BENCHMARKS.md, round 5). The gradient is that of J with
-the weights held. The weights' motion changes it by up to 1.5 % on the semi-ellipsoid and by 6-18 %
-on the cosine surface (0.8-1.17 Eq. 5 stp, against central differences of J). On a folded surface it
-dominates: the origami at 0.50 mm gives dJ/dstp 0.057 with the weights held and 0.0058 with them
-moving (central differences). There J is continuous but steep and bent at the scale of 0.1 % of
-stp, and the held derivative is what can be checked against central differences.
+:func:`kernels.walk.tangent_slope`'s selection, the cubic itself differentiated directly). The
+ROI points' fit weights are not held: they are continuous in the points' positions (they fall to
+zero at the ROI's edges and the ROI levels blend, :func:`kernels.walk._levels`) and differentiated
+with them, so the gradient is that of J itself. J is continuous in ``stp`` except where a root
+branch switches or a walk parts, and a point entering or leaving an ROI no longer turns a step: on
+the origami, paths at stp and stp + 0.00025 mm differ by at most 2 degrees in any step (63 degrees
+before, BENCHMARKS.md, round 5). On a folded surface J is steep and bent at the scale of 0.01-0.1 %
+of stp where a step's ROI straddles a crease: at 0.6465 mm on the origami dJ/dstp is 0.0715, and
+central differences give 0.0365, 0.0473, 0.0653, 0.0726 at h = 1e-3, 5e-4, 2.5e-4, 1e-4 x Eq. 5's
+stp (tests/test_diff.py checks the origami at h = 1e-4 x Eq. 5's stp, the smooth surfaces at 1e-3).
 
 Units: millimetres; turns and headings in radians.
 """
@@ -86,10 +85,11 @@ HISTORY = 4
 #: Step slots are padded to a multiple of this (fewer compiled shapes).
 SLOT_BUCKET = 32
 #: The discrete choices of each step held by ``frozen`` (see :func:`mapping_objective`): the ROI's
-#: candidate grid rows, their validity and fit weights, whether a level qualified, the root branch, whether the
+#: candidate grid rows, their validity, their fit weights (reported, not held: recomputed and differentiated),
+#: whether the fallback ROI was used (``wide``), whether a level qualified, the root branch, whether the
 #: step succeeded, and the geodesic tangent plane's cubic fit (its grid rows, point mask, and
 #: whether the cubic or the ROI quadric gave the slope).
-CHOICES = ("idx", "valid", "mask", "roi_ok", "straight", "ok", "tan_idx", "tan_mask", "tan_cubic")
+CHOICES = ("idx", "valid", "mask", "wide", "roi_ok", "straight", "ok", "tan_idx", "tan_mask", "tan_cubic")
 
 
 # ----------------------------------------------------------------- implicit differentiation
@@ -507,10 +507,10 @@ def _back_point(hist, s_hist, s):
 
 def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive: bool, held):
     """:func:`kernels.walk.roi_fit` (the same ROI levels and fallback) with the ROI's grid rows;
-    ``held = (use, idx, valid, weight, ok)``: where ``use``, an earlier choice of candidate points and
-    their fit weights is reused. The weights (:func:`kernels.walk._levels`, continuous in the points'
-    positions) are held under differentiation (``stop_gradient``) like the candidates: see the module doc.
-    Returns ``(rot, local, valid, weight, ok, idx, idx0, valid0)`` (``idx0, valid0``: the first gather,
+    ``held = (use, idx, valid, wide, ok)``: where ``use``, an earlier choice of candidate points and of
+    the ROI's scale (``wide``: the fallback ROI) is reused. The fit weights (:func:`kernels.walk._levels`,
+    continuous in the points' positions) are always recomputed and differentiated: see the module doc.
+    Returns ``(rot, local, valid, weight, ok, idx, idx0, valid0, wide)`` (``idx0, valid0``: the first gather,
     centred ``QUERY_AHEAD stp`` ahead, whose points the geodesic tangent plane is fitted to)."""
     e_in = walk_kernel._tangent(direction, normal)
     d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(normal, e_in)
@@ -532,12 +532,14 @@ def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive:
         idx, valid = jnp.where(ok, idx, idx2), jnp.where(ok, valid, valid2)
         wide = ~ok
         ok = ok | wide_ok
+    use, h_idx, h_valid, h_wide, h_ok = held
+    idx, valid, wide, ok = (jnp.where(use, a, b) for a, b in ((h_idx, idx), (h_valid, valid), (h_wide, wide),
+                                                              (h_ok, ok)))
     loc = local(idx)
+    # the weights are smooth in the candidates' positions and differentiated with them (held: the same
+    # candidates and ROI scale, the weights recomputed where the points now lie)
     weight, _ = walk_kernel._levels(loc, dist(loc), valid, jnp.where(wide, unit, 1.0))
-    use, h_idx, h_valid, h_weight, h_ok = held
-    idx, valid, ok = (jnp.where(use, a, b) for a, b in ((h_idx, idx), (h_valid, valid), (h_ok, ok)))
-    weight = jnp.where(use, h_weight, jax.lax.stop_gradient(weight))
-    return rot, local(idx), valid, weight, ok, idx, idx0, valid0
+    return rot, loc, valid, weight, ok, idx, idx0, valid0, wide
 
 
 def _tangent_slope(grid, idx0, valid0, point, rot, stp, quad, tangent_r, held):
@@ -601,10 +603,10 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
 
     def body(carry, inp):
         point, direction, normal, hist, s_hist, hp, alive = carry
-        t, c, act, (h_idx, h_valid, h_mask, h_rok, h_straight, h_ok, h_tidx, h_tmask, h_tcubic) = inp
-        rot, local, valid, mask, roi_ok, idx, idx0, valid0 = _roi(
+        t, c, act, (h_idx, h_valid, _, h_wide, h_rok, h_straight, h_ok, h_tidx, h_tmask, h_tcubic) = inp
+        rot, local, valid, mask, roi_ok, idx, idx0, valid0, wide = _roi(
             surf.grid, surf.cap, point, direction, normal, t, stp, roi_min, surf.adaptive,
-            (use, h_idx, h_valid, h_mask, h_rok))
+            (use, h_idx, h_valid, h_wide, h_rok))
         quad, usable = _fit_safe(local, mask, roi_ok)
         if method == "geodesic":
             slope, t_idx, t_mask, t_cubic = _tangent_slope(surf.grid, idx0, valid0, point, rot, stp, quad, tangent_r,
@@ -649,7 +651,7 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
                           jnp.where(~near_ok, walk_kernel.OFF_CLOUD,
                                     jnp.where(feasible, walk_kernel.OK, walk_kernel.CONSTRAINT))))
         failed = jnp.where(act & alive & ~ok, cause, walk_kernel.OK)
-        choice = (idx, valid, mask, roi_ok, straight, ok, t_idx, t_mask, t_cubic)
+        choice = (idx, valid, mask, wide, roi_ok, straight, ok, t_idx, t_mask, t_cubic)
         lost = jnp.where(act & ~adv, c, 0.0)  # a step of the pattern the walk did not make
         out = (keep(xw, point) + o, adv, w * e_d, w * e_a * hp, w * hp, w, failed, choice, lost)
         return carry, out
@@ -734,7 +736,7 @@ def _held(surf, pattern, slots: int, frozen):
     dtype = surf.grid.points.dtype
     legs = jnp.shape(pattern)[0] - 1
     return dict(use=jnp.asarray(False), idx=jnp.zeros((slots, k), jnp.int32), valid=jnp.zeros((slots, k), bool),
-                mask=jnp.zeros((slots, k), dtype), roi_ok=jnp.zeros(slots, bool), straight=-jnp.ones(slots),
+                mask=jnp.zeros((slots, k), dtype), wide=jnp.zeros(slots, bool), roi_ok=jnp.zeros(slots, bool), straight=-jnp.ones(slots),
                 ok=jnp.zeros(slots, bool), tan_idx=jnp.zeros((slots, k), jnp.int32),
                 tan_mask=jnp.zeros((slots, k), bool), tan_cubic=jnp.zeros(slots, bool), n=jnp.ones(legs))
 

@@ -13,9 +13,12 @@ The minimisation has two phases within one budget of ``iterations`` evaluations 
    start walks into whichever local piece it starts on (Adam from Eq. 5 ran to the lower bound,
    F 0.0094 against a 40-value sweep's 0.0069). The bracket finds the basin;
 2. **refinement**: an ``optax.adam`` optimizer on ``log stp`` (scale-free steps, positivity for
-   free) from the bracket's best value, projected after every update onto the bracket cells either
-   side of it, its first step half a cell, decaying tenfold; each iteration is one
-   value-and-gradient evaluation.
+   free) from each of the bracket's :data:`BASINS` lowest local minima in turn (the remaining budget
+   split between them), projected after every update onto the bracket cells either side of its
+   start, its first step half a cell, decaying tenfold; each iteration is one value-and-gradient
+   evaluation. Two basins, because on a folded surface the bracket's lowest value need not sit in
+   the lowest basin: on the origami (default density) the bracket's best is the lower bound (F
+   0.01153 after refinement) while the basin near 1.35 mm holds the sweep's best (0.01132).
 
 The best point evaluated in either phase is returned. ``bracket=0`` is the plain Adam from Eq. 5's
 step over the whole bounds.
@@ -125,6 +128,8 @@ def _value_and_grad(surf, uv, log_s, weight, length, slots: int, method: str, so
     return jax.value_and_grad(objective, has_aux=True)(log_s)
 
 
+#: Basins of the bracket refined by Adam (its lowest local minima), the budget split between them.
+BASINS = 2
 #: Values of stp per vmapped walk: a bracket or sweep of N values runs as ceil(N / VMAP_BATCH)
 #: calls of one compiled walk (the last batch padded with copies of its last value, whose results
 #: are dropped and not counted as evaluations), so brackets and sweeps of any size share one compile.
@@ -205,26 +210,36 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max
         if best is None:
             raise JaxplanError(f"the walk leaves the cloud at every stp in {lo:.4g}..{hi:.4g} mm: keep the "
                                "pattern on the cloud")
-        i = int(np.searchsorted(grid, best[0]))
-        x_lo, x_hi = math.log(grid[max(i - 1, 0)]), math.log(grid[min(i + 1, len(grid) - 1)])
-        x, lr = math.log(best[0]), 0.5 * math.log(grid[1] / grid[0])
+        fs = np.array([h["objective"] for h in history])
+        # the bracket's local minima (ends included), lowest first: the starts of the refinement
+        minima = [i for i in range(len(grid)) if math.isfinite(fs[i]) and (i == 0 or fs[i] <= fs[i - 1])
+                  and (i == len(grid) - 1 or fs[i] <= fs[i + 1])]
+        minima = sorted(minima, key=lambda i: fs[i])[:BASINS]
+        lr = 0.5 * math.log(grid[1] / grid[0])
+        starts = [(math.log(grid[i]), math.log(grid[max(i - 1, 0)]), math.log(grid[min(i + 1, len(grid) - 1)]))
+                  for i in minima]
+    else:
+        starts = [(x, x_lo, x_hi)]
     steps = cfg.iterations - cfg.bracket
-    opt = optax.adam(optax.exponential_decay(lr, max(steps, 1), 0.1))
-    x = jnp.asarray(x, uv.dtype)
-    state = opt.init(x)
-    for it in range(steps):
-        (f, (j, failed, n)), g = vg(x)
-        s = float(jnp.exp(x))
-        if int(failed) or not (math.isfinite(float(f)) and math.isfinite(float(g))):
-            if best is None:
-                raise JaxplanError(f"the walk leaves the cloud at stp {s:.4g} mm: keep the pattern on the cloud"
-                                   if int(failed) else f"objective is not finite at stp {s:.4g} mm")
-            record(s, math.inf, float(j))
-            x = jnp.asarray(0.5 * (float(x) + math.log(best[0])), uv.dtype)  # back towards the best
-            continue
-        record(s, float(f), float(j))
-        upd, state = opt.update(g, state, x)
-        x = jnp.clip(optax.apply_updates(x, upd), x_lo, x_hi)
+    share = [steps // len(starts) + (k < steps % len(starts)) for k in range(len(starts))]
+    for (x, x_lo, x_hi), n_it in zip(starts, share):
+        opt = optax.adam(optax.exponential_decay(lr, max(n_it, 1), 0.1))
+        x = jnp.asarray(x, uv.dtype)
+        x0 = float(x)
+        state = opt.init(x)
+        for it in range(n_it):
+            (f, (j, failed, n)), g = vg(x)
+            s = float(jnp.exp(x))
+            if int(failed) or not (math.isfinite(float(f)) and math.isfinite(float(g))):
+                if best is None:
+                    raise JaxplanError(f"the walk leaves the cloud at stp {s:.4g} mm: keep the pattern on the cloud"
+                                       if int(failed) else f"objective is not finite at stp {s:.4g} mm")
+                record(s, math.inf, float(j))
+                x = jnp.asarray(0.5 * (float(x) + x0), uv.dtype)  # back towards this start
+                continue
+            record(s, float(f), float(j))
+            upd, state = opt.update(g, state, x)
+            x = jnp.clip(optax.apply_updates(x, upd), x_lo, x_hi)
     sweep = []
     if cfg.sweep:
         sweep = sweep_objective(surf, pattern, np.geomspace(lo, hi, cfg.sweep), w, method=cfg.method,

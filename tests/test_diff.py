@@ -55,7 +55,11 @@ def test_gradient_matches_central_differences(setup, name):
     clouds, surfs, autos, vg = setup
     uv = jnp.asarray(CASES[name][1], jnp.float32)
     a = autos[name]
-    h = 1e-3 * a
+    # the fit weights are differentiated, so J's own derivative is checked: on the origami J bends within
+    # 0.1 % of stp where a step's ROI straddles a crease (at 0.81 Eq. 5 stp central differences give 0.0365,
+    # 0.0473, 0.0653, 0.0726 at h = 1e-3, 5e-4, 2.5e-4, 1e-4 Eq. 5 against dJ/dstp 0.0715), so it takes a
+    # smaller h there; on the smooth surfaces h = 1e-3 Eq. 5 (smaller, float32 roundings show)
+    h = (1e-4 if name == "origami" else 1e-3) * a
     for k in FACTORS:
         s = k * a
         (j, d), (_, g) = vg(surfs[name], uv, s, None)
@@ -75,14 +79,15 @@ def test_gradient_in_the_pattern_offset(setup):
     s = 0.93 * autos[name]
     (j, d), (g_uv, _) = vg(surfs[name], uv, s, None)
     g = np.asarray(g_uv).sum(axis=0)  # d J / d (offset of every corner)
-    h = 5e-2  # mm; the choices are held, so only the O(h^2) truncation error remains
+    h = 1e-2  # mm; the choices are held, so only the O(h^2) truncation error remains (the weights move with
+    # the points: at 5e-2 mm the v-offset's central difference is 20 % off its 8.6e-6, at 1e-2 0.6 %)
     for axis in (0, 1):
         e = np.zeros(2, np.float32)
         e[axis] = h
         jp = vg(surfs[name], uv + e, s, d["choices"])[0][0]
         jm = vg(surfs[name], uv - e, s, d["choices"])[0][0]
         fd = (float(jp) - float(jm)) / (2 * h)
-        assert abs(fd) > 1e-5
+        assert abs(fd) > 5e-6  # J really varies with the offset (dJ/dv is 8.6e-6 here, dJ/du 6.7e-5)
         assert abs(g[axis] - fd) <= 0.02 * abs(fd), (axis, g[axis], fd)
 
 

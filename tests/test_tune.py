@@ -26,16 +26,7 @@ def prepared():
     return clouds, surfs, slots
 
 
-ORIGAMI_GAP = pytest.mark.xfail(reason="known gap (issue 14): on the origami F is continuous in stp but not smooth "
-                                       "enough to tune within 1 %. The ROI weights taper (kernels.walk._levels), so "
-                                       "stp 0.00025 mm apart no longer turns a step by 15 degrees (at most 2, 48 "
-                                       "pairs). F still has 27 local minima in 200 values (54 before), because which "
-                                       "steps straddle a crease changes with stp. Tuned F 0.01153 at the lower bound "
-                                       "against the 40-sweep's 0.01132 at 1.353 mm (1.019x; 1.48x before)",
-                                strict=False)
-
-
-@pytest.mark.parametrize("name", [n if n != "origami" else pytest.param(n, marks=ORIGAMI_GAP) for n in CASES])
+@pytest.mark.parametrize("name", list(CASES))
 def test_tuned_stp_is_within_one_percent_of_a_dense_sweep(prepared, name):
     clouds, surfs, slots = prepared
     uv = CASES[name][1]
@@ -54,16 +45,17 @@ def test_tuned_stp_is_within_one_percent_of_a_dense_sweep(prepared, name):
     assert min(h["objective"] for h in res.history) == res.objective
 
 
-def test_the_bracket_finds_the_basin_that_plain_adam_misses(prepared):
-    """On the origami Adam from Eq. 5 alone stays above the bracket's result (F 0.01171 against 0.01153;
-    on the cosine surface, since the ROI weights taper, plain Adam reaches the basin too: 0.0077259
-    against 0.0077297)."""
+def test_two_basins_beat_refining_the_brackets_best_alone(prepared, monkeypatch):
+    """On the origami the bracket's lowest value is the lower bound, but the lowest basin lies near 1.35 mm:
+    refining only the bracket's best stays 1.9 % above the dense sweep's best, refining its two lowest
+    local minima reaches it (the test above)."""
     clouds, surfs, slots = prepared
     uv = CASES["origami"][1]
-    plain = tune.tune_stp(clouds["origami"], uv, surface=surfs["origami"], max_steps=slots, bracket=0, iterations=12)
-    both = tune.tune_stp(clouds["origami"], uv, surface=surfs["origami"], max_steps=slots, bracket=8, iterations=12)
-    assert both.iterations == 12 and plain.iterations == 12
-    assert both.objective < plain.objective
+    both = tune.tune_stp(clouds["origami"], uv, surface=surfs["origami"], max_steps=slots)
+    monkeypatch.setattr(tune, "BASINS", 1)
+    one = tune.tune_stp(clouds["origami"], uv, surface=surfs["origami"], max_steps=slots)
+    assert both.iterations == one.iterations == 30
+    assert both.objective < 0.995 * one.objective, (both.stp, both.objective, one.stp, one.objective)
 
 
 def test_default_weight_puts_the_optimum_near_eq5_on_the_semi_ellipsoid(prepared):
