@@ -26,17 +26,7 @@ def prepared():
     return clouds, surfs, slots
 
 
-ORIGAMI_GAP = pytest.mark.xfail(reason="known gap (issue 14): on the origami J is rough in stp because the walk's "
-                                       "trajectory bifurcates where a waypoint lands near a crease (stp 0.59400 vs "
-                                       "0.59425 mm: paths 0.35 mm apart after the first crease, 2.5 mm later, J "
-                                       "0.0092 vs 0.0039); no step fails, the low-J paths wander off the star. "
-                                       "The 40-value sweep's best F 0.0069 (0.597 mm) is a 1 % wide piece that "
-                                       "30 evaluations find only by chance, and it is an accident of one cloud: "
-                                       "F at 0.597 mm is 0.0132 with the pattern 0.05 mm aside, 0.0123 on "
-                                       "seed 2, and on seed 1 the walk parts there", strict=False)
-
-
-@pytest.mark.parametrize("name", [n if n != "origami" else pytest.param(n, marks=ORIGAMI_GAP) for n in CASES])
+@pytest.mark.parametrize("name", list(CASES))
 def test_tuned_stp_is_within_one_percent_of_a_dense_sweep(prepared, name):
     clouds, surfs, slots = prepared
     uv = CASES[name][1]
@@ -55,14 +45,17 @@ def test_tuned_stp_is_within_one_percent_of_a_dense_sweep(prepared, name):
     assert min(h["objective"] for h in res.history) == res.objective
 
 
-def test_the_bracket_finds_the_basin_that_plain_adam_misses(prepared):
-    """On the cosine surface Adam from Eq. 5 alone stays above the bracket's result."""
+def test_two_basins_beat_refining_the_brackets_best_alone(prepared, monkeypatch):
+    """On the origami the bracket's lowest value is the lower bound, but the lowest basin lies near 1.35 mm:
+    refining only the bracket's best stays 1.9 % above the dense sweep's best, refining its two lowest
+    local minima reaches it (the test above)."""
     clouds, surfs, slots = prepared
-    uv = CASES["cosine"][1]
-    plain = tune.tune_stp(clouds["cosine"], uv, surface=surfs["cosine"], max_steps=slots, bracket=0, iterations=12)
-    both = tune.tune_stp(clouds["cosine"], uv, surface=surfs["cosine"], max_steps=slots, bracket=8, iterations=12)
-    assert both.iterations == 12 and plain.iterations == 12
-    assert both.objective < plain.objective
+    uv = CASES["origami"][1]
+    both = tune.tune_stp(clouds["origami"], uv, surface=surfs["origami"], max_steps=slots)
+    monkeypatch.setattr(tune, "BASINS", 1)
+    one = tune.tune_stp(clouds["origami"], uv, surface=surfs["origami"], max_steps=slots)
+    assert both.iterations == one.iterations == 30
+    assert both.objective < 0.995 * one.objective, (both.stp, both.objective, one.stp, one.objective)
 
 
 def test_default_weight_puts_the_optimum_near_eq5_on_the_semi_ellipsoid(prepared):
