@@ -119,9 +119,19 @@ def main(argv: list[str] | None = None) -> int:
         print("jaxplan: interrupted", file=sys.stderr)
         return 130
     except OSError as exc:  # the machine, not the input: a full disk, a vanished folder
+        if interrupts.interrupted():
+            print("jaxplan: interrupted", file=sys.stderr)
+            return 130
         where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
         print(f"jaxplan: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return 1
+    except Exception:
+        # a Ctrl-C that a library turned into its own error: open3d's extension, interrupted while it is
+        # first imported (a lazy import inside planning), raises "ImportError: initialization failed"
+        if interrupts.interrupted():
+            print("jaxplan: interrupted", file=sys.stderr)
+            return 130
+        raise
 
 
 def run() -> None:

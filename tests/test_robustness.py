@@ -398,3 +398,29 @@ def test_cloud_in_metres_direction_along_the_normal_and_sparse_cloud_are_explain
     assert m["n_strokes"] > 2 and m["point_space"] > 1.6 * m["line_space"]
     assert len(m["warnings"]) == 1 and "sparse" in m["warnings"][0]
     assert "jaxplan: warning: wound 1: the cloud is sparse" in err and f"{m['n_strokes']} strokes" in err
+
+
+def test_an_interrupt_a_library_turned_into_its_own_error_exits_130(monkeypatch, tmp_path, capsys):
+    """Ctrl-C while open3d's extension is first imported surfaces as "ImportError: initialization failed":
+    still the one line "jaxplan: interrupted" and exit code 130, no traceback; without the interrupt the
+    same error is not hidden."""
+    from jaxplan import aot, cli, interrupts
+
+    def broken(interrupt):
+        def f():
+            if interrupt:
+                interrupts._state["interrupted"] = True
+            raise ImportError("initialization failed")
+        return f
+
+    argv = ["map", str(tmp_path / "c.ply"), "--pattern", "zigzag", "--out", str(tmp_path / "p.csv")]
+    try:
+        monkeypatch.setattr(aot, "enable_compile_cache", broken(True))
+        assert cli.main(argv) == 130
+        assert capsys.readouterr().err.strip() == "jaxplan: interrupted"
+        interrupts._state["interrupted"] = False
+        monkeypatch.setattr(aot, "enable_compile_cache", broken(False))
+        with pytest.raises(ImportError):
+            cli.main(argv)
+    finally:
+        interrupts._state["interrupted"] = False
