@@ -110,18 +110,15 @@ def main(argv: list[str] | None = None) -> int:
         return code
     except JaxplanError as exc:
         if interrupts.interrupted():
-            print("jaxplan: interrupted", file=sys.stderr)
-            return 130
+            return _interrupted()
         msg = " ".join(str(exc).split()) or exc.__class__.__name__
         print(f"jaxplan: error: {msg}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
-        print("jaxplan: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted()
     except OSError as exc:  # the machine, not the input: a full disk, a vanished folder
         if interrupts.interrupted():
-            print("jaxplan: interrupted", file=sys.stderr)
-            return 130
+            return _interrupted()
         where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
         print(f"jaxplan: error: {exc.strerror or exc}{where}", file=sys.stderr)
         return 1
@@ -129,9 +126,14 @@ def main(argv: list[str] | None = None) -> int:
         # a Ctrl-C that a library turned into its own error: open3d's extension, interrupted while it is
         # first imported (a lazy import inside planning), raises "ImportError: initialization failed"
         if interrupts.interrupted():
-            print("jaxplan: interrupted", file=sys.stderr)
-            return 130
+            return _interrupted()
         raise
+
+
+def _interrupted() -> int:
+    """Say that Ctrl-C ended the command; its exit code (130)."""
+    print("jaxplan: interrupted", file=sys.stderr)
+    return 130
 
 
 def run() -> None:
