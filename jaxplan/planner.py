@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _xla
 from . import metrics as _metrics
 from . import patterns
 from .cloud import PointCloud
@@ -75,13 +76,33 @@ def _walk_steps(length: int) -> int:
     return CHUNK
 
 
+#: How many times the points a cloud's mean density puts in the ROI's box (:func:`kernels.walk.roi_box`)
+#: the walk's packed candidates hold (:func:`roi_slots`); a step with more redoes the walk unpacked.
+ROI_SLACK = 2.0
+
+
+def roi_slots(grid, density: float, length: float):
+    """``grid`` with the walk's ROI candidates packed into ``M`` slots (``Grid.roi_slots``): the smallest
+    of ``SLOTS`` holding :data:`ROI_SLACK` times the points the box of an ROI of unit length ``length`` mm
+    (the step, or the fallback ROI's length if longer) holds at ``density`` points/mm², plus 16; the grid
+    as it is where that is more than two thirds of its ``K`` gathered slots. The ROI's levels and its fit
+    then see ``M`` slots instead of ``K`` (the same points: a point outside the box has weight 0); a step
+    whose box holds more than ``M`` points is flagged, and :func:`walk` walks again without packing."""
+    k = grid.slots.shape[0]
+    need = ROI_SLACK * density * walk_kernel.box_area(length) + 16
+    m = next((s for s in SLOTS if s >= need), None)
+    if m is None or 3 * m > 2 * k:
+        return grid._replace(roi_slots=None)
+    return grid._replace(roi_slots=_device(np.arange(m), np.int32))
+
+
 #: The walk's arithmetic (:func:`walk`'s ``precision``).
 PRECISIONS = ("float32", "float64")
 
 
-@aot("walk_chunk", static_argnames=("cap", "method", "step_solver", "batched"))
+@aot("walk_chunk", static_argnames=("cap", "method", "step_solver", "batched", "inline"))
 def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near, tangent_r,
-                constraints=None, *, cap, method="conformal", step_solver="exact", batched=True):
+                constraints=None, *, cap, method="conformal", step_solver="exact", batched=True, inline=False):
     """The first ``n`` steps of every pass (inputs ``(B, Lp, ...)``), one ``while_loop`` on the device.
 
     ``batched=False`` (what :func:`walk` uses for a single pass) runs it without ``vmap``, so that each
@@ -90,14 +111,19 @@ def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, ro
     other float32 roundings (it contracts a product and a sum into one FMA wherever both land in one
     fused kernel, and which do depends on the batching), so a pass walked alone and the same pass in
     a batch agree to ~1e-5 mm, not bit for bit (``tests/test_planner.py::
-    test_batch_matches_single_and_does_not_recompile``).
+    test_batch_matches_single_and_does_not_recompile``). With jaxplan's XLA option (:mod:`jaxplan._xla`)
+    the single pass's ``while_loop`` compiles into one kernel that runs on the calling thread, another 2x
+    per step; a batch's stays on XLA's thread pool (``test_one_kernel_walk_is_the_op_by_op_walk``).
+    ``inline`` (:func:`walk` sets it for a single pass where that option is in effect): the step's fits
+    written for one kernel (:func:`kernels.quadric.fit`); without the option they would only cost compile
+    time, so the op-by-op walk keeps the LAPACK solve.
     """
 
     def one(st, t, s, rp, rn, rd, ro):
         inp = walk_kernel.StepInput(t, s, rp, rn, rd, ro)
         step = lambda st, i: walk_kernel.walk_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp),
                                                    roi_min, near, method, step_solver, tangent_r,
-                                                   constraints)
+                                                   constraints, inline)
         shapes = jax.eval_shape(step, st, 0)[1]
         outs = tuple(jnp.zeros(t.shape[:1] + o.shape, o.dtype) for o in shapes)
 
@@ -125,6 +151,9 @@ class Walk:
     ``roi_count (B, L + 1)`` (ROI points used for each step's quadric; 0 at the start) and
     ``cause (B, L + 1)`` (why the step to each waypoint failed: ``kernels.walk.OK`` (0),
     ``NO_ROI``, ``FIT_FAILED`` or ``OFF_CLOUD``; 0 where it did not or the walk was already stopped).
+    ``repacked``: some step's ROI box held more points than the packed candidate slots
+    (:func:`roi_slots`), so the walk was done again with all gathered slots (the same result as a
+    walk that never packs; only slower).
     """
 
     points: np.ndarray
@@ -133,6 +162,7 @@ class Walk:
     segment: np.ndarray
     roi_count: np.ndarray
     cause: np.ndarray
+    repacked: bool = False
 
 
 def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=None, restart=None,
@@ -222,15 +252,24 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
             segment=_device(np.zeros(bp), np.int32),
         )
         inputs = [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False, bool)]
-        chunks = []
-        for c0 in range(0, lp, chunk):
-            sl = [x[:, c0:c0 + chunk] for x in inputs]
-            state, outs = _walk_chunk(index.grid, state, *sl, np.int32(min(chunk, length - c0)), real(roi_min),
-                                      real(near), real(tangent_r), cap=index.cap, method=method, step_solver=solver,
-                                      batched=bp > 1, **({} if constraints is None else {"constraints": constraints}))
-            chunks.append(outs)
-        out = [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(6)]
-    pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out)
+        grid = roi_slots(index.grid, SurfaceQuery.of(index).density, max(float(steps.max(initial=0.0)), roi_min))
+
+        def run(grid):
+            st, chunks = state, []
+            for c0 in range(0, lp, chunk):
+                sl = [x[:, c0:c0 + chunk] for x in inputs]
+                st, outs = _walk_chunk(grid, st, *sl, np.int32(min(chunk, length - c0)), real(roi_min), real(near),
+                                       real(tangent_r), cap=index.cap, method=method, step_solver=solver,
+                                       batched=bp > 1, inline=bp == 1 and _xla.applied,
+                                       **({} if constraints is None else {"constraints": constraints}))
+                chunks.append(outs)
+            return [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(7)]
+
+        out = run(grid)
+        repacked = bool(grid.roi_slots is not None and out[6].any())
+        if repacked:  # some ROI's box held more points than its slots: walk again with all of them
+            out = run(grid._replace(roi_slots=None))
+    pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out[:6])
     pts = pts[:b, :length].astype(np.float64) + o
     nrm = nrm[:b, :length].astype(np.float64)
     nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-30)
@@ -245,6 +284,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         segment=cat(np.zeros(b, np.int64), seg.astype(np.int64)),
         roi_count=cat(np.zeros(b, np.int64), cnt.astype(np.int64)),
         cause=cat(np.zeros(b, np.int64), why[:b, :length].astype(np.int64)),
+        repacked=repacked,
     )
 
 

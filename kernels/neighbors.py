@@ -39,6 +39,9 @@ class Grid(NamedTuple):
         points a query returns (at least the most any 3x3x3 block holds, with
         at most ``cap`` per cell), so that a query's points are packed
         into ``K`` slots instead of ``27 * cap`` mostly empty ones.
+      roi_slots: ``None`` or ``(M,)`` int32 ``0 .. M-1`` with ``M < K``: its *shape* is the static number of
+        candidates the walk's ROI keeps of a query's ``K`` (those in the box around its largest level,
+        :func:`kernels.walk.roi_fit`); ``None``: all ``K``.
     """
 
     points: jax.Array
@@ -49,6 +52,7 @@ class Grid(NamedTuple):
     cell: jax.Array
     dims: jax.Array
     slots: jax.Array
+    roi_slots: jax.Array | None = None
 
 
 def gather_rows(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array]:

@@ -54,23 +54,28 @@ def _design(u: jax.Array, v: jax.Array) -> jax.Array:
     return jnp.stack([u * u, v * v, u * v, u, v, jnp.ones_like(u)], axis=-1)
 
 
-def fit(local: jax.Array, weight: jax.Array) -> Quadric:
+def fit(local: jax.Array, weight: jax.Array, inline: bool = False) -> Quadric:
     """Weighted least-squares quadric ``z = f(x, y)`` through local points.
 
     Args:
       local: ``(K, 3)`` points in the local frame (x, y in-plane, z height).
       weight: ``(K,)`` non-negative weights; 0 excludes a point (padding).
+      inline: static; the normal equations summed entry by entry and solved by :func:`solve_spd`
+        instead of one broadcast-and-sum and ``jnp.linalg.solve`` (the same least squares, other
+        roundings): no op that keeps XLA:CPU from compiling an enclosing ``while_loop`` into one
+        kernel (the single walk, :func:`jaxplan.planner._walk_chunk`). Elsewhere (batches, the
+        fill, the loops of the fill's rows) the default keeps the loop on XLA's thread pool.
     Returns:
       The fitted :class:`Quadric`. With fewer than six effective points the
       ridge keeps the system solvable (curvature terms shrink towards zero).
     """
-    coef, mu, sd = _weighted_fit(local, weight, _design, 6)
+    coef, mu, sd = _weighted_fit(local, weight, _design, 6, inline)
     return Quadric(coef, mu, sd)
 
 
-def _weighted_fit(local: jax.Array, weight: jax.Array, design, n: int):
+def _weighted_fit(local: jax.Array, weight: jax.Array, design, n: int, inline: bool = False):
     """Ridge-regularized weighted least squares of ``z`` on ``design`` (``n`` columns) of the
-    standardized in-plane coordinates: ``(coef, mu, sd)``."""
+    standardized in-plane coordinates: ``(coef, mu, sd)`` (``inline``: see :func:`fit`)."""
     w = weight.astype(local.dtype)
     wsum = jnp.maximum(jnp.sum(w), 1e-12)
     iw = 1.0 / wsum  # reciprocals multiplied in: no division by a broadcast scalar (kernels.walk.to_local)
@@ -80,10 +85,55 @@ def _weighted_fit(local: jax.Array, weight: jax.Array, design, n: int):
     uv = (local[:, :2] - mu) * (1.0 / sd)
     a = design(uv[:, 0], uv[:, 1])
     aw = a * w[:, None]
-    # broadcast-and-sum rather than matmuls: XLA CPU runs these skinny products slowly
-    ata = jnp.sum(aw[:, :, None] * a[:, None, :], axis=0) + RIDGE * wsum * jnp.eye(n, dtype=local.dtype)
     atb = jnp.sum(aw * local[:, 2:3], axis=0)
-    return jnp.linalg.solve(ata, atb), mu, sd
+    if not inline:
+        # broadcast-and-sum rather than matmuls: XLA CPU runs these skinny products slowly
+        ata = jnp.sum(aw[:, :, None] * a[:, None, :], axis=0) + RIDGE * wsum * jnp.eye(n, dtype=local.dtype)
+        return jnp.linalg.solve(ata, atb), mu, sd
+    # the n (n + 1) / 2 distinct entries, each its own sum over the points (one (K, n, n) broadcast-and-sum
+    # becomes a YNNPACK fusion, which, like the LAPACK solve's custom calls, keeps XLA:CPU from compiling the
+    # enclosing while_loop into one kernel)
+    ridge = RIDGE * wsum
+    ent = {(i, j): jnp.sum(aw[:, i] * a[:, j]) + (ridge if i == j else 0.0) for i in range(n) for j in range(i + 1)}
+    ata = jnp.stack([jnp.stack([ent[max(i, j), min(i, j)] for j in range(n)]) for i in range(n)])
+    return solve_spd(ata, atb), mu, sd
+
+
+def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
+    """``a^-1 b`` for a small symmetric positive definite ``(n, n)`` matrix: Cholesky, unrolled.
+
+    Written out entry by entry (``n`` is static and at most 10 here) rather than
+    ``jnp.linalg.solve``, whose LAPACK custom calls keep XLA:CPU from compiling the walk's
+    ``while_loop`` into one kernel (:func:`jaxplan.planner._walk_chunk`); the normal equations
+    carry a ridge, so the pivots stay positive (a non-positive one gives NaN, which the walk
+    reports as a failed fit).
+    """
+    n = a.shape[-1]
+    low = [[None] * n for _ in range(n)]
+    inv = [None] * n
+    for j in range(n):
+        d = a[..., j, j]
+        for k in range(j):
+            d = d - low[j][k] * low[j][k]
+        inv[j] = jax.lax.rsqrt(d)
+        for i in range(j + 1, n):
+            s = a[..., i, j]
+            for k in range(j):
+                s = s - low[i][k] * low[j][k]
+            low[i][j] = s * inv[j]
+    y = [None] * n
+    for i in range(n):  # L y = b
+        s = b[..., i]
+        for k in range(i):
+            s = s - low[i][k] * y[k]
+        y[i] = s * inv[i]
+    x = [None] * n
+    for i in reversed(range(n)):  # L^T x = y
+        s = y[i]
+        for k in range(i + 1, n):
+            s = s - low[k][i] * x[k]
+        x[i] = s * inv[i]
+    return jnp.stack(x, axis=-1)
 
 
 def height(q: Quadric, x: jax.Array, y: jax.Array) -> jax.Array:
@@ -123,7 +173,7 @@ def _cubic_design(u: jax.Array, v: jax.Array) -> jax.Array:
     return jnp.stack([u * u, v * v, u * v, u, v, jnp.ones_like(u), u ** 3, u * u * v, u * v * v, v ** 3], axis=-1)
 
 
-def cubic_slope_at_origin(local: jax.Array, weight: jax.Array) -> tuple[jax.Array, jax.Array]:
+def cubic_slope_at_origin(local: jax.Array, weight: jax.Array, inline: bool = False) -> tuple[jax.Array, jax.Array]:
     """``(df/dx, df/dy)`` at the local origin of a weighted least-squares *cubic* ``z = f(x, y)``.
 
     A quadric fitted over a region of size ``L`` tilts its gradient by about ``D3 L^2``
@@ -137,8 +187,9 @@ def cubic_slope_at_origin(local: jax.Array, weight: jax.Array) -> tuple[jax.Arra
       local: ``(K, 3)`` points in the local frame (x, y in-plane, z height).
       weight: ``(K,)`` non-negative weights; 0 excludes a point. Ten coefficients: give it a
         dozen well-spread points or more.
+      inline: static, as in :func:`fit`.
     """
-    c, mu, sd = _weighted_fit(local, weight, _cubic_design, 10)
+    c, mu, sd = _weighted_fit(local, weight, _cubic_design, 10, inline)
     u, v = -mu[0] / sd[0], -mu[1] / sd[1]  # the origin, standardized
     fu = 2 * c[0] * u + c[2] * v + c[3] + 3 * c[6] * u * u + 2 * c[7] * u * v + c[8] * v * v
     fv = 2 * c[1] * v + c[2] * u + c[4] + c[7] * u * u + 2 * c[8] * u * v + 3 * c[9] * v * v

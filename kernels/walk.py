@@ -14,6 +14,13 @@ normal ``n`` and incoming tangent direction ``e_in``:
 4. the next waypoint is the Eq. (4) minimizer on that quadric
    (:func:`kernels.solver.solve_heading`), and its normal the quadric's.
 
+The ``K`` points gathered around the query (:func:`kernels.neighbors.gather`, the 27 grid cells)
+are mostly outside the ROI: where the grid carries ``roi_slots`` (``M < K``), the ones inside the
+box of the largest ROI level (:func:`roi_box`; a point outside it weighs 0 at every level) are
+packed into ``M`` slots (:func:`pack`) before the levels and the fit are computed on them, the
+same points in the same order (a step whose box holds more than ``M`` is flagged, and
+:func:`jaxplan.planner.walk` walks again unpacked).
+
 A step *fails* (the walk has left the cloud) when no ROI level qualifies or the
 solution is farther than ``0.5 stp`` from every cloud point: the walk never
 invents waypoints in empty space.
@@ -105,21 +112,67 @@ def _tangent(v, n):
 
 
 class Roi(NamedTuple):
-    """The fitted region of interest of one step (step units, local frame)."""
+    """The fitted region of interest of one step (step units, local frame).
+
+    ``local``, ``valid`` and ``weight`` are the ROI's candidates: the gathered points inside the box of
+    its largest level (:func:`roi_box`), packed into ``M`` slots (``grid.roi_slots``; all ``K`` gathered
+    slots without it); ``cloud_local`` and ``cloud_valid`` are all ``K`` gathered points.
+    """
 
     rot: jax.Array  # (3, 3) rows e1 (travel direction), e2, e3 (normal)
     quad: qd.Quadric  # the ROI's quadric patch
-    local: jax.Array  # (K, 3) candidate points in the local frame
-    valid: jax.Array  # (K,) candidate slots holding a cloud point
-    weight: jax.Array  # (K,) the candidates' fit weights in [0, 1] (:func:`_levels`; 0: not in the ROI)
+    local: jax.Array  # (M, 3) candidate points in the local frame
+    valid: jax.Array  # (M,) candidate slots holding a cloud point
+    weight: jax.Array  # (M,) the candidates' fit weights in [0, 1] (:func:`_levels`; 0: not in the ROI)
     ok: jax.Array  # () some ROI level has enough points reaching far enough
     near_local: jax.Array  # (K, 3) the first gather (centred QUERY_AHEAD stp ahead), local frame
     near_valid: jax.Array  # (K,)
+    cloud_local: jax.Array  # (K, 3) the gather the ROI was taken from (the first or the fallback's), local frame
+    cloud_valid: jax.Array  # (K,)
+    overflow: jax.Array  # () more candidates than M slots (some were dropped: the walk is redone without packing)
 
     @property
     def mask(self) -> jax.Array:
-        """``(K,)`` the candidates with a positive fit weight: the ROI's points."""
+        """``(M,)`` the candidates with a positive fit weight: the ROI's points."""
         return self.weight > 0
+
+
+def roi_box(loc, valid, unit):
+    """``(K,)`` the candidates ``loc`` (step units) that may get a positive fit weight at some ROI level
+    scaled by ``unit`` (:func:`_levels`): those inside the box where the largest level's weights
+    (:func:`level_weights`, length ``max(GROWTH) unit``) are not 0, grown by 0.1 % (the smaller levels'
+    boxes lie inside it, and all share its band), so that a point outside it has weight 0 at every level."""
+    length = max(GROWTH) * unit
+    m = 1.001
+    x, y, z = loc[:, 0], loc[:, 1], loc[:, 2]
+    return (valid & (x > -0.5 * TAPER * m * length) & (x < (1.0 + 0.5 * TAPER) * m * length)
+            & (jnp.abs(y) < (0.25 + 0.25 * TAPER) * m * length) & (jnp.abs(z) < (1.0 + TAPER) * m * BAND * unit))
+
+
+def box_area(length: float) -> float:
+    """Tangent-plane area (mm²) of :func:`roi_box` for ROI levels of unit length ``length`` mm (host side:
+    how many slots ``grid.roi_slots`` needs at a cloud's density)."""
+    g = max(GROWTH) * length
+    return (1.0 + TAPER) * g * 2.0 * (0.25 + 0.25 * TAPER) * g
+
+
+def pack(loc, keep, size: int):
+    """The rows of ``loc`` where ``keep``, in order, in the first of ``size`` slots (those past ``size``
+    are dropped): ``(packed (size, 3), valid (size,), overflow ())``. Slot ``j`` takes the first row
+    whose running count of kept rows reaches ``j + 1`` (a binary search of the cumulative sum, then a
+    gather: no scatter, which XLA:CPU would not compile into the walk's one loop kernel)."""
+    count = jnp.cumsum(keep.astype(jnp.int32))
+    slot = jnp.arange(1, size + 1, dtype=jnp.int32)
+    row = jnp.minimum(jnp.searchsorted(count, slot, side="left", method="scan_unrolled"), loc.shape[0] - 1)
+    valid = slot <= count[-1]
+    return jnp.where(valid[:, None], loc[row], 0.0), valid, count[-1] > size
+
+
+def _candidates(grid: neighbors.Grid, loc, valid, unit):
+    """The ROI's candidates of one gather (:class:`Roi`): ``(local, valid, overflow)``."""
+    if grid.roi_slots is None or grid.roi_slots.shape[0] >= loc.shape[0]:  # static: no packing
+        return loc, valid, jnp.zeros((), bool)
+    return pack(loc, roi_box(loc, valid, unit), grid.roi_slots.shape[0])
 
 
 #: Why a step failed (``cause`` of :func:`step_status`): 0 = it did not.
@@ -177,7 +230,8 @@ def _levels(loc, dist, valid, unit):
     return weight / jnp.maximum(1.0 - rest, 1e-12), ok
 
 
-def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp, roi_min=0.0) -> Roi:
+def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp, roi_min=0.0,
+            inline: bool = False) -> Roi:
     """Steps 1-3 of the module doc: travel direction, ROI, quadric fit.
 
     The paper's ``stp x stp/2`` ROI (grown by :data:`GROWTH`) is used wherever one of its
@@ -194,17 +248,19 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
       stp: chord length of the step, mm.
       roi_min: length (mm) of the fallback ROI, at most one grid cell (the 27 cells around the
         query then hold its largest level; :func:`jaxplan.planner.roi_length`).
+      inline: static; the fit's normal equations written for one loop kernel (:func:`kernels.quadric.fit`).
     """
     n = normal
     e_in = _tangent(direction, n)
     d = jnp.cos(turn) * e_in + jnp.sin(turn) * cross3(n, e_in)
     rot = qd.frame(n, d)
     pts, valid = neighbors.gather(grid, point + QUERY_AHEAD * stp * rot[0], cap)
-    loc = to_local(pts, point, rot, stp)
-    dist = norm3(loc)
-    mask, ok = _levels(loc, dist, valid, 1.0)
+    near_local, near_valid = to_local(pts, point, rot, stp), valid
+    loc, valid, over = _candidates(grid, near_local, near_valid, 1.0)
+    mask, ok = _levels(loc, norm3(loc), valid, 1.0)
     if isinstance(roi_min, (int, float)) and roi_min == 0:  # static: the paper's ROI only (the fill)
-        return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok, loc, valid)
+        return Roi(rot, qd.fit(loc, mask, inline), loc, valid, mask, ok, near_local, near_valid, near_local,
+                   near_valid, over)
     # the fallback: its own gather, centred only as far ahead as its largest level needs (the
     # 27 cells reach at least one cell, >= roi_min, either side of the query), so the paper's
     # levels above see exactly the points they saw without it
@@ -213,16 +269,18 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
         unit = jnp.maximum(1.0, roi_min / stp)  # fallback ROI length in step units (1: the paper's)
         ahead = jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - grid.cell)
         pts2, valid2 = neighbors.gather(grid, point + ahead * rot[0], cap)
-        loc2 = to_local(pts2, point, rot, stp)
-        wide, wide_ok = _levels(loc2, norm3(loc2), valid2, unit)
-        return loc2, valid2, wide, wide_ok
+        all2 = to_local(pts2, point, rot, stp)
+        loc2, cand2, over2 = _candidates(grid, all2, valid2, unit)
+        wide, wide_ok = _levels(loc2, norm3(loc2), cand2, unit)
+        return loc2, cand2, wide, wide_ok, all2, valid2, over2
 
-    near_local, near_valid = loc, valid
-    loc, valid, mask, ok = jax.lax.cond(ok, lambda _: (loc, valid, mask, ok), fallback, None)
-    return Roi(rot, qd.fit(loc, mask), loc, valid, mask, ok, near_local, near_valid)
+    loc, valid, mask, ok, cloud_local, cloud_valid, over = jax.lax.cond(
+        ok, lambda _: (loc, valid, mask, ok, near_local, near_valid, over), fallback, None)
+    return Roi(rot, qd.fit(loc, mask, inline), loc, valid, mask, ok, near_local, near_valid, cloud_local, cloud_valid,
+               over)
 
 
-def tangent_slope(roi: Roi, grid: neighbors.Grid, stp, tangent_r=0.0):
+def tangent_slope(roi: Roi, grid: neighbors.Grid, stp, tangent_r=0.0, inline: bool = False):
     """Slope ``(df/dx, df/dy)`` at the waypoint (the local origin) for the geodesic method's tangent plane.
 
     A cubic (:func:`kernels.quadric.cubic_slope_at_origin`) fitted to the points of the first
@@ -244,7 +302,7 @@ def tangent_slope(roi: Roi, grid: neighbors.Grid, stp, tangent_r=0.0):
     loc = roi.near_local
     dist = jnp.sqrt((loc[:, 0] - 0.5) ** 2 + loc[:, 1] ** 2)
     inside = roi.near_valid & (dist < r) & (jnp.abs(loc[:, 2]) <= BAND * jnp.maximum(r, 1.0))
-    cubic = qd.cubic_slope_at_origin(loc, inside)
+    cubic = qd.cubic_slope_at_origin(loc, inside, inline)
     zero = jnp.zeros((), loc.dtype)
     quad = qd.gradient(roi.quad, zero, zero)
     use = (jnp.sum(inside) >= TANGENT_MIN) & jnp.isfinite(cubic[0]) & jnp.isfinite(cubic[1])
@@ -253,7 +311,7 @@ def tangent_slope(roi: Roi, grid: neighbors.Grid, stp, tangent_r=0.0):
 
 def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
                 roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact", tangent_r=0.0,
-                constraints=None):
+                constraints=None, inline: bool = False):
     """One step (see the module doc) with the cause of a failure.
 
     Args:
@@ -266,15 +324,17 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
         plane); static.
       tangent_r: the geodesic method's least radius (mm) of its tangent-plane fit (:func:`tangent_slope`).
       constraints: with ``"al"``, ``None`` or a :class:`kernels.al.Constraints` (keep-out, slope).
+      inline: static; fits written for one loop kernel (:func:`kernels.quadric.fit`).
 
     Returns:
-      ``(next_point (3,), next_normal (3,), ok (), roi_count (), cause ())``; ``cause``
-      is :data:`OK`, :data:`NO_ROI`, :data:`FIT_FAILED`, :data:`OFF_CLOUD` or :data:`CONSTRAINT`.
+      ``(next_point (3,), next_normal (3,), ok (), roi_count (), cause (), overflow ())``; ``cause``
+      is :data:`OK`, :data:`NO_ROI`, :data:`FIT_FAILED`, :data:`OFF_CLOUD` or :data:`CONSTRAINT`;
+      ``overflow``: the ROI had more candidates than ``grid.roi_slots`` holds (:class:`Roi`).
     """
-    roi = roi_fit(grid, cap, point, direction, normal, turn, stp, roi_min)
+    roi = roi_fit(grid, cap, point, direction, normal, turn, stp, roi_min, inline)
     prev_loc = to_local(previous, point, roi.rot, stp)
     feasible = True
-    slope = tangent_slope(roi, grid, stp, tangent_r) if method == "geodesic" else None
+    slope = tangent_slope(roi, grid, stp, tangent_r, inline) if method == "geodesic" else None
     if step_solver == "al":  # the augmented Lagrangian (kernels/al.py), static
         from . import al
 
@@ -288,14 +348,14 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
         phi = solver.solve_heading(roi.quad, prev_loc, turn, has_previous)
     x = solver.point_at(roi.quad, phi)
     n_loc = qd.normal(roi.quad, x[0], x[1])
-    nearest = jnp.min(jnp.where(roi.valid, dot3(roi.local - x, roi.local - x), jnp.inf))
+    nearest = jnp.min(jnp.where(roi.cloud_valid, dot3(roi.cloud_local - x, roi.cloud_local - x), jnp.inf))
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
     near_ok = nearest <= jnp.maximum(0.25, (near / stp) ** 2)
     ok = roi.ok & finite & near_ok & feasible
     cause = jnp.where(~roi.ok, NO_ROI, jnp.where(~finite, FIT_FAILED, jnp.where(~near_ok, OFF_CLOUD,
                       jnp.where(feasible, OK, CONSTRAINT))))
     world = lambda v: v[0] * roi.rot[0] + v[1] * roi.rot[1] + v[2] * roi.rot[2]
-    return point + stp * world(x), world(n_loc), ok, jnp.sum(roi.weight > 0), cause
+    return point + stp * world(x), world(n_loc), ok, jnp.sum(roi.weight > 0), cause, roi.overflow
 
 
 def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
@@ -311,7 +371,8 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
 
 
 def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_min=0.0, near=0.0,
-         method: str = "conformal", step_solver: str = "exact", tangent_r=0.0, constraints=None):
+         method: str = "conformal", step_solver: str = "exact", tangent_r=0.0, constraints=None,
+         inline: bool = False):
     """Walk one pass: ``lax.scan`` of :func:`step` over ``inputs`` (leading axis = steps).
 
     A failed step marks its waypoint invalid and kills the walk; a dead walk
@@ -320,24 +381,26 @@ def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_mi
     ``roi_min``, ``near``, ``method`` and ``tangent_r`` are those of :func:`step_status`.
 
     Returns:
-      ``(final_state, (points (L, 3), normals (L, 3), valid (L,), segment (L,), roi_count (L,), cause (L,)))``
-      (``cause``: why the step failed, :data:`OK` where it did not or the walk was already dead)
+      ``(final_state, (points (L, 3), normals (L, 3), valid (L,), segment (L,), roi_count (L,), cause (L,),
+      overflow (L,)))`` (``cause``: why the step failed, :data:`OK` where it did not or the walk was already
+      dead; ``overflow``: a live step's ROI had more candidates than ``grid.roi_slots``, :class:`Roi`)
       for the waypoints after each step (the start point is not repeated); the
       final state continues the walk in a next call (long paths run in chunks).
     """
     return jax.lax.scan(lambda s, inp: walk_step(grid, cap, s, inp, roi_min, near, method, step_solver, tangent_r,
-                                                 constraints), start, inputs)
+                                                 constraints, inline), start, inputs)
 
 
 def walk_step(grid: neighbors.Grid, cap: int, s: State, inp: StepInput, roi_min=0.0, near=0.0,
-              method: str = "conformal", step_solver: str = "exact", tangent_r=0.0, constraints=None):
+              method: str = "conformal", step_solver: str = "exact", tangent_r=0.0, constraints=None,
+              inline: bool = False):
     """One step of :func:`walk` (its scan body): ``(new_state, (point, normal, valid, segment, roi_count,
-    cause))``; a step with ``inp.stp == 0`` is padding (the state is kept)."""
+    cause, overflow))``; a step with ``inp.stp == 0`` is padding (the state is kept)."""
     active = inp.stp > 0
     stp = jnp.where(active, inp.stp, 1.0)
-    x, nx, ok, count, cause = step_status(grid, cap, s.point, s.direction, s.normal, s.previous,
+    x, nx, ok, count, cause, over = step_status(grid, cap, s.point, s.direction, s.normal, s.previous,
                                           s.has_previous, inp.turn, stp, roi_min, near, method, step_solver,
-                                          tangent_r, constraints)
+                                          tangent_r, constraints, inline)
     advance = s.alive & ok & active
     restart = (~advance) & active & inp.restart_ok
     new_dir_adv = _tangent(x - s.point, nx)
@@ -350,5 +413,5 @@ def walk_step(grid: neighbors.Grid, cap: int, s: State, inp: StepInput, roi_min=
     segment = s.segment + jnp.where(restart, 1, 0)
     new = State(point, direction, normal, previous, has_previous, alive, segment)
     failed = jnp.where(s.alive & active & ~ok, cause, OK)
-    out = (point, normal, advance | restart, segment, count, failed)
+    out = (point, normal, advance | restart, segment, count, failed, over & s.alive & active)
     return new, out

@@ -8,6 +8,11 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+# The suite runs XLA:CPU's loops op by op (jaxplan/_xla.py's option off): a single walk compiled into one kernel
+# takes ~1.5x longer to compile, and the suite compiles hundreds of shapes on a cold cache (14:21 against 11:29
+# cold, BENCHMARKS.md issue 17). The arithmetic is the same code either way; tests/test_planner.py::
+# test_one_kernel_walk runs a process with the option on and compares its paths with these.
+os.environ.setdefault("JAXPLAN_XLA_FLAGS", "off")
 
 
 def pytest_configure(config):

@@ -131,6 +131,95 @@ def test_float64_walk_is_the_same_alone_and_in_a_batch(sphere):
         jaxplan.map_path(sphere, uv2, stp=0.7, precision="float16")
 
 
+def _walk_args(index, uv, stp):
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    import bench_planner
+
+    return bench_planner.walk_inputs(index, uv, stp)
+
+
+def test_packed_roi_candidates_give_the_walk_of_all_gathered_slots(sphere, monkeypatch):
+    """The ROI's candidates packed into M < K slots (``planner.roi_slots``) are the same points: a float64
+    walk with them equals one without (1e-9 mm); a box holding more points than its slots (here M forced
+    to 32) is flagged and the walk redone with all K slots: the same path as never packing."""
+    import jax
+
+    stp = 0.7
+    q = planner.SurfaceQuery.of(sphere)
+    index = planner.SurfaceIndex.build(sphere, stp, roi_min=planner.roi_length(q.density))
+    packed = planner.roi_slots(index.grid, q.density, stp)
+    assert packed.roi_slots is not None and packed.roi_slots.shape[0] <= index.grid.slots.shape[0] / 2
+    args = _walk_args(index, patterns.square_spiral(1.5, 2), stp)
+    run = lambda: planner.walk(index, *args[:5], restart=args[5], precision="float64")
+    with_pack = run()
+    assert not with_pack.repacked
+    monkeypatch.setattr(planner, "roi_slots", lambda grid, density, length: grid._replace(roi_slots=None))
+    without = run()
+    assert np.abs(with_pack.points - without.points).max() < 1e-9
+    np.testing.assert_array_equal(with_pack.roi_count, without.roi_count)
+    monkeypatch.setattr(planner, "roi_slots", lambda grid, density, length: grid._replace(
+        roi_slots=jax.device_put(np.arange(32, dtype=np.int32))))
+    tight = run()
+    assert tight.repacked
+    np.testing.assert_array_equal(tight.points, without.points)
+
+
+#: Run with jaxplan's XLA option on (tests/conftest.py turns it off for the suite) and JAXPLAN_AOT=off (the walk
+#: through ``jax.jit``, so that lowering it again for its optimized HLO finds the compile in the persistent cache):
+#: prints, as JSON, whether the single walks and a batch compiled into one kernel, and the single walks' paths.
+ONE_KERNEL_SCRIPT = r"""
+import json
+import jaxplan
+from jaxplan import _xla, patterns, planner, surfaces
+calls = []
+real = planner._walk_chunk
+def spy(*a, **k):
+    calls.append((a, k))
+    return real(*a, **k)
+planner._walk_chunk = spy
+cloud = surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=40.0, seed=2)
+uv = patterns.square_spiral(1.5, 2)
+paths = {"f64": jaxplan.map_path(cloud, uv, stp=0.7, precision="float64").points.tolist(),
+         "f32": jaxplan.map_path(cloud, uv, stp=0.7).points.tolist(),
+         "geodesic": jaxplan.map_path(cloud, uv, stp=0.7, method="geodesic", precision="float64").points.tolist()}
+jaxplan.map_path(cloud, [uv, patterns.zigzag(2.0, 8.0, 8.0)], stp=0.7)
+planner._walk_chunk = real
+kernel = lambda a, k: "xla_cpu_small_call" in real.jitted.lower(*a, **k).compile().as_text()
+print(json.dumps({"applied": _xla.applied, "inline": [k.get("inline") for _, k in calls],
+                  "one": kernel(*calls[1]), "batch": kernel(*calls[-1]), **paths}))
+"""
+
+
+def test_one_kernel_walk_is_the_op_by_op_walk(sphere):
+    """With jaxplan's XLA option (jaxplan/_xla.py, on by default outside the suite), XLA:CPU compiles a single
+    pass's ``while_loop`` into one kernel (no thread-pool hand-off per op: 2x faster per step; its fits written
+    for it, ``inline``) and keeps a batch's on the thread pool (its rows in parallel). The one-kernel walk's
+    float64 paths (conformal and geodesic) are the op-by-op walk's (this process: the option off, the LAPACK
+    solve) to 1e-9 mm, its float32 path to 1e-4 mm. A LAPACK solve, a scatter or a YNNPACK fusion in the
+    single walk's step would keep it op by op."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("JAXPLAN_XLA_FLAGS", "XLA_FLAGS")}
+    env["JAXPLAN_AOT"] = "off"
+    out = subprocess.run([sys.executable, "-c", ONE_KERNEL_SCRIPT], env=env, capture_output=True, text=True,
+                         timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    assert res["applied"] and res["inline"] == [True, True, True, False]
+    assert res["one"] and not res["batch"]
+    uv = patterns.square_spiral(1.5, 2)
+    for key, kw, tol in (("f64", {"precision": "float64"}, 1e-9), ("f32", {}, 1e-4),
+                         ("geodesic", {"precision": "float64", "method": "geodesic"}, 1e-9)):
+        ref = jaxplan.map_path(sphere, uv, stp=0.7, **kw).points
+        assert np.shape(res[key]) == ref.shape and np.abs(np.array(res[key]) - ref).max() < tol, key
+
+
 def test_walk_splits_at_a_hole_and_never_maps_into_it():
     rng = np.random.default_rng(4)
     pts = np.c_[rng.uniform(-10, 10, (24000, 2)), np.zeros(24000)]

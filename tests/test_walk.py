@@ -212,3 +212,59 @@ def test_cli_reports_a_hole_in_the_json_and_the_summary(tmp_path, capsys, sphere
     holes = [g for g in m["gaps"] if g["cause"] == "hole"]
     assert holes and all(g["resumed_at"] is not None for g in holes)
     assert "hole at planar" in text
+
+
+def test_pack_keeps_the_kept_rows_in_order_and_flags_overflow():
+    import jax.numpy as jnp
+    from jaxplan.kernels import walk as walk_kernel
+
+    rng = np.random.default_rng(3)
+    loc = rng.normal(size=(200, 3)).astype(np.float32)
+    keep = rng.uniform(size=200) < 0.3
+    out, valid, over = walk_kernel.pack(jnp.asarray(loc), jnp.asarray(keep), 96)
+    n = int(keep.sum())
+    assert n <= 96 and not bool(over)
+    np.testing.assert_array_equal(np.asarray(valid), np.arange(96) < n)
+    np.testing.assert_array_equal(np.asarray(out)[:n], loc[keep])
+    assert np.all(np.asarray(out)[n:] == 0)
+    out, valid, over = walk_kernel.pack(jnp.asarray(loc), jnp.asarray(keep), n - 5)
+    assert bool(over) and bool(np.all(valid))
+    np.testing.assert_array_equal(np.asarray(out), loc[keep][: n - 5])
+
+
+@pytest.mark.parametrize("unit", [1.0, 1.7])
+def test_roi_box_holds_every_point_with_a_fit_weight(unit):
+    """A candidate outside :func:`kernels.walk.roi_box` has weight 0 at every ROI level (so packing only the
+    box's points changes no fit), and the box is tight: points just inside its faces can weigh > 0."""
+    import jax.numpy as jnp
+    from jaxplan.kernels import walk as walk_kernel
+
+    rng = np.random.default_rng(5)
+    loc = rng.uniform([-1.0, -1.2, -2.0], [3.0, 1.2, 2.0], size=(20000, 3)) * unit
+    valid = np.ones(len(loc), bool)
+    box = np.asarray(walk_kernel.roi_box(jnp.asarray(loc), jnp.asarray(valid), unit))
+    weights = [np.asarray(walk_kernel.level_weights(jnp.asarray(loc), jnp.asarray(valid), g * unit,
+                                                    walk_kernel.BAND * unit)) for g in walk_kernel.GROWTH]
+    for w in weights:
+        assert np.all(w[~box] == 0)
+    assert np.any(weights[-1][box] > 0)
+    # its faces: 0.1 % beyond where the largest level's weights reach 0 (1.001 times the zero-weight box)
+    g = max(walk_kernel.GROWTH) * unit
+    edge = np.array([[-0.25 * g * 0.999, 0, 0], [-0.25 * g * 1.002, 0, 0], [0.5 * g, 0.375 * g * 1.002, 0],
+                     [0.5 * g, 0, 1.5 * walk_kernel.BAND * unit * 0.999]])
+    inside = np.asarray(walk_kernel.roi_box(jnp.asarray(edge), jnp.ones(4, bool), unit))
+    np.testing.assert_array_equal(inside, [True, False, False, True])
+
+
+def test_cholesky_solve_matches_lapack():
+    import jax.numpy as jnp
+    from jaxplan.kernels import quadric
+
+    rng = np.random.default_rng(7)
+    for n in (6, 10):
+        a = rng.normal(size=(40, n))
+        m = a.T @ a + 1e-3 * np.eye(n)
+        b = rng.normal(size=n)
+        x = np.asarray(quadric.solve_spd(jnp.asarray(m, jnp.float32), jnp.asarray(b, jnp.float32)))
+        ref = np.linalg.solve(m, b)
+        assert np.abs(x - ref).max() <= 1e-3 * np.abs(ref).max()

@@ -77,6 +77,11 @@ def collect(scans_too: bool = True) -> tuple[dict, dict]:
     return arrays, meta
 
 
+#: Absolute tolerances of metrics that are float32 roundings where the path is right: a conformal path's J_d
+#: (mean |chord / stp - 1|) is ~6e-8, float32's epsilon, and moves by 10 % with any change of summation order.
+ABS_FLOOR = {"J_d": 1e-7}
+
+
 def compare(arrays: dict, meta: dict, gold_arrays, gold_meta: dict, atol_mm: float = 1e-3,
             rtol: float = 1e-3, only=None) -> list[str]:
     """The differences between a run and the record, as lines (empty: the same within noise).
@@ -90,7 +95,7 @@ def compare(arrays: dict, meta: dict, gold_arrays, gold_meta: dict, atol_mm: flo
             continue
         for k, g in gold_meta[key].items():
             v = meta[key].get(k)
-            if (g is None) != (v is None) or (g is not None and abs(v - g) > rtol * abs(g) + 1e-9):
+            if (g is None) != (v is None) or (g is not None and abs(v - g) > rtol * abs(g) + ABS_FLOOR.get(k, 1e-9)):
                 bad.append(f"{key}: {k} {v} != {g}")
         for col in ("points", "pass", "stroke"):
             name = f"{key}/{col}"

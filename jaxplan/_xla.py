@@ -1,0 +1,59 @@
+"""XLA:CPU options jaxplan sets for its process, before JAX starts its backend (no JAX import here).
+
+**One kernel per walk.** XLA:CPU runs a ``while_loop`` op by op on its thread pool: for a
+single pass of the walk (:func:`jaxplan.planner._walk_chunk` with ``batched=False``, about 180
+small kernels per step) handing each op to a pool thread cost more than the arithmetic
+(``perf`` of warm walks on the 2-core CPU: 30 % of the samples in the compiled kernels, 50 % in
+the thread pool's queues, the thunk executor and the kernel's futex wake-ups; BENCHMARKS.md,
+issue 17). XLA:CPU compiles a loop into one kernel, run on the calling thread, when it has
+no op it cannot inline (library calls, custom calls, YNNPACK fusions, scatters) and moves
+fewer bytes per call than ``xla_cpu_small_while_loop_byte_threshold`` (1 KiB by default in
+jaxlib 0.7-0.11): :data:`FLAGS` raises that threshold, and the walk's single pass is written
+without such ops (:func:`kernels.quadric.solve_spd`, :func:`kernels.walk.pack`), 2x faster per
+step. A batched walk's normal-equation sums become YNNPACK fusions (one per entry, over the
+batch), so it stays on the thread pool, where its rows run in parallel
+(``tests/test_planner.py::test_one_kernel_walk_is_the_op_by_op_walk``).
+
+The option is a backend option, read once per process when JAX starts its CPU backend, so
+it is appended to ``XLA_FLAGS`` by ``import jaxplan`` unless
+
+* the user's ``XLA_FLAGS`` already sets ``xla_backend_extra_options`` (theirs is kept),
+* ``JAXPLAN_XLA_FLAGS=off``, or
+* JAX's backend is already running (an array was made before ``import jaxplan``): then
+  nothing changes and the walk runs op by op, with the same results to float32 rounding.
+
+It changes speed, not arithmetic, for other while loops of the process (a loop compiled into
+one kernel may contract a product and a sum into one FMA where the op-by-op loop did not:
+float32 results differ in the last bits).
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+#: Appended to ``XLA_FLAGS`` (see the module doc).
+FLAGS = "--xla_backend_extra_options=xla_cpu_small_while_loop_byte_threshold=1000000000"
+
+#: Whether this process runs with :data:`FLAGS` (set by :func:`configure`).
+applied = False
+
+
+def _backend_started() -> bool:
+    bridge = sys.modules.get("jax._src.xla_bridge")
+    return bool(bridge is not None and getattr(bridge, "_backends", None))
+
+
+def configure() -> bool:
+    """Append :data:`FLAGS` to ``XLA_FLAGS`` where the module doc allows; returns whether they are in effect."""
+    global applied
+    flags = os.environ.get("XLA_FLAGS", "")
+    if FLAGS in flags:  # set already (by a parent process: experiment workers inherit XLA_FLAGS)
+        applied = True
+        return True
+    if (os.environ.get("JAXPLAN_XLA_FLAGS", "on").strip().lower() in ("off", "0", "no", "false")
+            or "xla_backend_extra_options" in flags or _backend_started()):
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {FLAGS}".strip()
+    applied = True
+    return True
