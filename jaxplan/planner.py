@@ -23,7 +23,7 @@ import contextlib
 import math
 import time
 from dataclasses import dataclass, field
-from functools import partial
+from functools import lru_cache, partial
 
 import jax
 import jax.numpy as jnp
@@ -93,7 +93,13 @@ def roi_slots(grid, density: float, length: float):
     m = next((s for s in SLOTS if s >= need), None)
     if m is None or 3 * m > 2 * k:
         return grid._replace(roi_slots=None)
-    return grid._replace(roi_slots=_device(np.arange(m), np.int32))
+    return grid._replace(roi_slots=_slot_ids(m))
+
+
+@lru_cache(maxsize=None)
+def _slot_ids(m: int) -> jax.Array:
+    """``0 .. m - 1`` on the device (one array per size, not one per walk)."""
+    return _device(np.arange(m), np.int32)
 
 
 #: The walk's arithmetic (:func:`walk`'s ``precision``).
@@ -211,8 +217,8 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     if steps.max(initial=0.0) > index.max_step * (1 + 1e-6):
         raise JaxplanError(f"step {steps.max():g} mm exceeds the index's maximum {index.max_step:g} mm")
     roi_min = near = tangent_r = 0.0
+    q = SurfaceQuery.of(index)  # cached on the cloud
     if adaptive:
-        q = SurfaceQuery.of(index)
         roi_min = min(roi_length(q.density), index.cell)  # the query block holds an ROI up to one cell
         near = NEAR_SPACINGS * q.mean_spacing
         tangent_r = math.sqrt(walk_kernel.TANGENT_POINTS / (math.pi * q.density))  # geodesic only
@@ -252,7 +258,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
             segment=_device(np.zeros(bp), np.int32),
         )
         inputs = [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False, bool)]
-        grid = roi_slots(index.grid, SurfaceQuery.of(index).density, max(float(steps.max(initial=0.0)), roi_min))
+        grid = roi_slots(index.grid, q.density, max(float(steps.max(initial=0.0)), roi_min))
 
         def run(grid):
             st, chunks = state, []

@@ -137,23 +137,29 @@ class Roi(NamedTuple):
         return self.weight > 0
 
 
+def _box(length):
+    """``(x_lo, x_hi, y_half, z_half)`` of the box where the weights of a level of ``length`` (step units or mm)
+    and band ``BAND length / max(GROWTH)`` are not 0 (:func:`level_weights`: each ramp reaches
+    ``TAPER / 2`` of its extent beyond the edge)."""
+    band = BAND * length / max(GROWTH)
+    return -0.5 * TAPER * length, (1.0 + 0.5 * TAPER) * length, (0.25 + 0.25 * TAPER) * length, (1.0 + TAPER) * band
+
+
 def roi_box(loc, valid, unit):
     """``(K,)`` the candidates ``loc`` (step units) that may get a positive fit weight at some ROI level
     scaled by ``unit`` (:func:`_levels`): those inside the box where the largest level's weights
     (:func:`level_weights`, length ``max(GROWTH) unit``) are not 0, grown by 0.1 % (the smaller levels'
     boxes lie inside it, and all share its band), so that a point outside it has weight 0 at every level."""
-    length = max(GROWTH) * unit
-    m = 1.001
+    x_lo, x_hi, y_half, z_half = (1.001 * e for e in _box(max(GROWTH) * unit))
     x, y, z = loc[:, 0], loc[:, 1], loc[:, 2]
-    return (valid & (x > -0.5 * TAPER * m * length) & (x < (1.0 + 0.5 * TAPER) * m * length)
-            & (jnp.abs(y) < (0.25 + 0.25 * TAPER) * m * length) & (jnp.abs(z) < (1.0 + TAPER) * m * BAND * unit))
+    return valid & (x > x_lo) & (x < x_hi) & (jnp.abs(y) < y_half) & (jnp.abs(z) < z_half)
 
 
 def box_area(length: float) -> float:
     """Tangent-plane area (mm²) of :func:`roi_box` for ROI levels of unit length ``length`` mm (host side:
     how many slots ``grid.roi_slots`` needs at a cloud's density)."""
-    g = max(GROWTH) * length
-    return (1.0 + TAPER) * g * 2.0 * (0.25 + 0.25 * TAPER) * g
+    x_lo, x_hi, y_half, _ = _box(max(GROWTH) * length)
+    return (x_hi - x_lo) * 2.0 * y_half
 
 
 def pack(loc, keep, size: int):
