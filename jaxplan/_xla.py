@@ -10,8 +10,10 @@ no op it cannot inline (library calls, custom calls, YNNPACK fusions, scatters) 
 fewer bytes per call than ``xla_cpu_small_while_loop_byte_threshold`` (1 KiB by default in
 jaxlib 0.7-0.11): :data:`FLAGS` raises that threshold, and the walk's single pass is written
 without such ops (:func:`kernels.quadric.solve_spd`, :func:`kernels.walk.pack`), 2x faster per
-step. A batched walk keeps the LAPACK solve (``inline`` off), so it stays on the thread pool,
-where its rows run in parallel (``tests/test_planner.py::test_one_kernel_walk_is_the_op_by_op_walk``).
+step. With the option in effect a batch of passes is walked as single passes on a thread per core
+(:func:`jaxplan.planner.passes_apart`); a batched (``vmap``) walk, what a GPU and a process without the
+option run, keeps the LAPACK solve (``inline`` off), so on a CPU it stays on the thread pool, where its
+rows run in parallel (``tests/test_planner.py::test_one_kernel_walk_is_the_op_by_op_walk``).
 
 The option is a backend option, read once per process when JAX starts its CPU backend, so
 it is appended to ``XLA_FLAGS`` by ``import jaxplan`` unless

@@ -24,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import os
 import tempfile
+import threading
 from pathlib import Path
 
 #: Subfolder of the compile cache that holds exported modules.
@@ -121,6 +122,8 @@ class AotFunction:
         self.static_argnames = tuple(static_argnames)
         self.jitted = jax.jit(fn, static_argnames=self.static_argnames)
         self._calls: dict = {}  # in-process: key -> jitted exported call (or the jitted function)
+        self._sharding = None  # the default device's, on the first call
+        self._lock = threading.Lock()  # one thread prepares (and compiles) a new key; the others wait for it
         self.loaded = 0  # modules read from disk in this process
         self.saved = 0  # modules exported and written in this process
 
@@ -134,13 +137,32 @@ class AotFunction:
         avals = tuple((tuple(getattr(x, "shape", ())), str(getattr(x, "dtype", type(x).__name__))) for x in leaves)
         key = (tree, avals, tuple(sorted(statics.items())))
         call = self._calls.get(key)
-        if call is None:
-            call = self._calls[key] = self._prepare(args, kwargs, statics, tree, avals)
+        if call is None:  # the first call of these shapes in this process: prepared and compiled by one thread
+            with self._lock:
+                call = self._calls.get(key)
+                if call is None:
+                    call = self._prepare(args, kwargs, statics, tree, avals)
+                    out = self._invoke(call, leaves, tree, statics)
+                    self._calls[key] = call
+                    return out
+        return self._invoke(call, leaves, tree, statics)
+
+    def _invoke(self, call, leaves, tree, statics):
+        import jax
+
+        args, kwargs = jax.tree_util.tree_unflatten(tree, leaves)
         if call is self.jitted:
             return call(*args, **kwargs, **statics)
-        # one placement for every argument, so that a call's own outputs fed back in select the same module
-        device = jax.devices()[0]
-        leaves = [jax.device_put(x, device) for x in leaves]
+        # one placement for every argument, so that a call's own outputs fed back in select the same module: the
+        # leaves not yet committed to the device are put there, in one call (a walk's ~30 leaves were ~1 ms)
+        if self._sharding is None:
+            self._sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+        placed = self._sharding
+        todo = [i for i, x in enumerate(leaves) if not (isinstance(x, jax.Array) and x.committed and x.sharding == placed)]
+        if todo:
+            leaves = list(leaves)
+            for i, x in zip(todo, jax.device_put([leaves[i] for i in todo], placed)):
+                leaves[i] = x
         args, kwargs = jax.tree_util.tree_unflatten(tree, leaves)
         return call(*args, **kwargs)
 

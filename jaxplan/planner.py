@@ -21,7 +21,9 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache, partial
 
@@ -37,8 +39,8 @@ from .aot import aot
 from .errors import JaxplanError
 from .kernels import walk as walk_kernel
 from .surface_index import (  # noqa: F401  (the index and the surface queries, re-exported)
-    CAPS, K_SURFACE, MAX_CAP, NEAR_SPACINGS, ROI_FALLBACK_POINTS, SLOTS, SurfaceIndex, SurfaceQuery, _bucket,
-    _device, _up_of, as_index, distance_to_surface, project_vertical, roi_length, snap,
+    CAPS, HIT_BLOCK, K_SURFACE, MAX_CAP, NEAR_SPACINGS, ROI_FALLBACK_POINTS, SLOTS, SurfaceIndex, SurfaceQuery,
+    _bucket, _device, _up_of, as_index, distance_to_surface, project_vertical, roi_length, snap,
 )
 
 #: The walking methods (``projection`` is the baseline that does not walk).
@@ -102,6 +104,25 @@ def _slot_ids(m: int) -> jax.Array:
     return _device(np.arange(m), np.int32)
 
 
+def _cores() -> int:
+    """The CPU cores this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # (not Linux)
+        return max(1, os.cpu_count() or 1)
+
+
+def passes_apart(b: int) -> bool:
+    """Whether :func:`walk` walks a batch of ``b`` passes as ``b`` single passes on :func:`_cores` threads
+    rather than as one batched (``vmap``) walk: on a CPU where jaxplan's XLA option is in effect
+    (:mod:`jaxplan._xla`), where a single pass compiles into one kernel run on its calling thread. The
+    batched walk runs its ~180 ops per step on XLA's thread pool, with every ROI fallback computed for
+    every row (a ``lax.cond`` under ``vmap``): the passes apart were 1.4-1.8x faster on 2 cores
+    (BENCHMARKS.md, issue 17), and each equals its walk alone bit for bit. On a GPU the batch stays one
+    batched walk."""
+    return b > 1 and _xla.applied and jax.default_backend() == "cpu"
+
+
 #: The walk's arithmetic (:func:`walk`'s ``precision``).
 PRECISIONS = ("float32", "float64")
 
@@ -119,7 +140,8 @@ def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, ro
     a batch agree to ~1e-5 mm, not bit for bit (``tests/test_planner.py::
     test_batch_matches_single_and_does_not_recompile``). With jaxplan's XLA option (:mod:`jaxplan._xla`)
     the single pass's ``while_loop`` compiles into one kernel that runs on the calling thread, another 2x
-    per step; a batch's stays on XLA's thread pool (``test_one_kernel_walk_is_the_op_by_op_walk``).
+    per step, and a batch on the CPU is walked as its passes apart (:func:`passes_apart`); a batched walk's
+    loop stays on XLA's thread pool (``test_one_kernel_walk_is_the_op_by_op_walk``).
     ``inline`` (:func:`walk` sets it for a single pass where that option is in effect): the step's fits
     written for one kernel (:func:`kernels.quadric.fit`); without the option they would only cost compile
     time, so the op-by-op walk keeps the LAPACK solve.
@@ -174,7 +196,8 @@ class Walk:
 def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=None, restart=None,
          method: str = "conformal", adaptive: bool = True, solver: str = "exact", constraints=None,
          precision: str = "float32") -> Walk:
-    """Walk ``B`` passes over the surface together (``vmap`` of a ``lax.scan``).
+    """Walk ``B`` passes over the surface together: one batched walk (``vmap`` of the step's ``while_loop``), or,
+    on a CPU with jaxplan's XLA option, the passes apart on a thread per core (:func:`passes_apart`).
 
     Args:
       index: the surface (steps must not exceed ``index.max_step``).
@@ -195,8 +218,9 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
       precision: ``"float32"`` (default) or ``"float64"``: the walk's arithmetic (the cloud's points stay
         float32 on the device; its state, the ROI's local coordinates, the fit and the solve are float64,
         under ``jax.enable_x64`` for this call only). In float32, XLA's fusion decides where a product and
-        a sum become one FMA, so one pass alone, the same pass in a batch and another device round apart by
-        ~1e-5 mm; in float64 they agree to ~1e-13 mm. About 1.5x the float32 step time on this CPU
+        a sum become one FMA, so one pass alone, the same pass in a batched walk and another device round
+        apart by ~1e-5 mm (a batch walked as its passes apart, :func:`passes_apart`, is its passes alone bit
+        for bit); in float64 they agree to ~1e-13 mm. About 1.5x the float32 step time on this CPU
         (BENCHMARKS.md, issue 17).
     """
     starts = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
@@ -227,7 +251,8 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     start_normals = np.broadcast_to(np.asarray(start_normals, dtype=np.float64), (b, 3))
     length = steps.shape[1]
     chunk = _walk_steps(length)
-    lp, bp = int(math.ceil(length / chunk)) * chunk, _bucket(b, 1)
+    apart = passes_apart(b)
+    lp, bp = int(math.ceil(length / chunk)) * chunk, (b if apart else _bucket(b, 1))
 
     real = np.float64 if precision == "float64" else np.float32
 
@@ -249,32 +274,39 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     # eager JAX op
     s0 = np.asarray(padb(starts - o), real)
     d0 = np.asarray(padb(dirs), real)
-    wide = jax.enable_x64(True) if precision == "float64" else contextlib.nullcontext()
-    with wide:
-        state = walk_kernel.State(
-            point=_device(s0, real), direction=_device(d0, real),
-            normal=_device(padb(start_normals), real), previous=_device(s0 - d0, real),
-            has_previous=_device(np.zeros(bp), bool), alive=_device(np.ones(bp), bool),
-            segment=_device(np.zeros(bp), np.int32),
-        )
-        inputs = [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False, bool)]
-        grid = roi_slots(index.grid, q.density, max(float(steps.max(initial=0.0)), roi_min))
+    state = walk_kernel.State(
+        point=(s0, real), direction=(d0, real), normal=(padb(start_normals), real), previous=(s0 - d0, real),
+        has_previous=(np.zeros(bp), bool), alive=(np.ones(bp), bool), segment=(np.zeros(bp), np.int32))
+    inputs = [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False, bool)]
+    wide = (lambda: jax.enable_x64(True)) if precision == "float64" else contextlib.nullcontext
+    extra = {} if constraints is None else {"constraints": constraints}
 
-        def run(grid):
-            st, chunks = state, []
+    def rows(grid, sel, batched, inline):
+        """The walk of the passes ``sel`` (a slice), chunk after chunk: its 7 outputs as numpy arrays."""
+        with wide():  # (a context of this thread: each of the passes' threads enters its own)
+            st = walk_kernel.State(*(np.asarray(a[sel], dt) for a, dt in state))  # (placed by _walk_chunk's call)
+            chunks = []
             for c0 in range(0, lp, chunk):
-                sl = [x[:, c0:c0 + chunk] for x in inputs]
+                sl = [x[sel, c0:c0 + chunk] for x in inputs]
                 st, outs = _walk_chunk(grid, st, *sl, np.int32(min(chunk, length - c0)), real(roi_min), real(near),
                                        real(tangent_r), cap=index.cap, method=method, step_solver=solver,
-                                       batched=bp > 1, inline=bp == 1 and _xla.applied,
-                                       **({} if constraints is None else {"constraints": constraints}))
+                                       batched=batched, inline=inline, **extra)
                 chunks.append(outs)
             return [np.concatenate([np.asarray(c[i]) for c in chunks], axis=1) for i in range(7)]
 
-        out = run(grid)
-        repacked = bool(grid.roi_slots is not None and out[6].any())
-        if repacked:  # some ROI's box held more points than its slots: walk again with all of them
-            out = run(grid._replace(roi_slots=None))
+    def run(grid):
+        if not apart:
+            return rows(grid, slice(None), bp > 1, bp == 1 and _xla.applied)
+        with ThreadPoolExecutor(min(_cores(), b)) as pool:  # each pass its own one-kernel walk, the cores busy
+            parts = list(pool.map(lambda i: rows(grid, slice(i, i + 1), False, True), range(b)))
+        return [np.concatenate([p[i] for p in parts]) for i in range(7)]
+
+    with wide():
+        grid = roi_slots(index.grid, q.density, max(float(steps.max(initial=0.0)), roi_min))
+    out = run(grid)
+    repacked = bool(grid.roi_slots is not None and out[6].any())
+    if repacked:  # some ROI's box held more points than its slots: walk again with all of them
+        out = run(grid._replace(roi_slots=None))
     pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out[:6])
     pts = pts[:b, :length].astype(np.float64) + o
     nrm = nrm[:b, :length].astype(np.float64)
@@ -462,8 +494,12 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     resampled = [patterns.resample(p, stp) for p in polylines]
 
     projections, excluded = [], []
-    for k, (pts2, steps, turns) in enumerate(resampled):
-        p3, n3, ok = project_vertical(index, pts2)
+    # every pattern's planar waypoints dropped together (one neighbour search; device calls of HIT_BLOCK points, so
+    # that a pattern's numbers do not depend on the others), then split
+    cuts = np.cumsum([len(r[0]) for r in resampled])[:-1]
+    dropped = zip(*(np.split(a, cuts) for a in project_vertical(index, np.concatenate([r[0] for r in resampled]),
+                                                                 block=HIT_BLOCK)))
+    for k, ((pts2, steps, turns), (p3, n3, ok)) in enumerate(zip(resampled, dropped)):
         if not ok.any():
             raise JaxplanError(
                 f"pattern{'' if not batch else f' {k}'} lies outside the cloud: none of its "
@@ -496,12 +532,22 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
 def _map_projected(cloud, resampled, projections, stp) -> list:
     """The baseline: every planar waypoint dropped onto the surface (segments where it leaves the cloud)."""
     paths = []
-    for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
+    dist = _distances(cloud, [p3[ok] for p3, _, ok in projections])
+    for (pts2, steps, turns), (p3, n3, ok), d in zip(resampled, projections, dist):
         seg = np.cumsum(np.r_[0, (~ok[1:] & ok[:-1]) | (ok[1:] & ~ok[:-1])])[ok]
         seg = np.unique(seg, return_inverse=True)[1]
         paths.append(_finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), "projection", stp,
-                             np.zeros(len(pts2), np.int64)))
+                             np.zeros(len(pts2), np.int64), d))
     return paths
+
+
+def _distances(cloud, point_sets: list) -> list:
+    """:func:`distance_to_surface` of each of ``point_sets`` (mm), all together (one neighbour search and device
+    calls of ``HIT_BLOCK`` points for a whole batch of paths, not calls per path); ``None`` each without a cloud."""
+    if cloud is None:
+        return [None] * len(point_sets)
+    cuts = np.cumsum([len(p) for p in point_sets])[:-1]
+    return np.split(distance_to_surface(np.concatenate(point_sets).reshape(-1, 3), cloud, HIT_BLOCK), cuts)
 
 
 def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="conformal", adaptive=True,
@@ -542,16 +588,17 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="co
     )
     res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r,
                method=method, adaptive=adaptive, solver=solver, constraints=constraints, precision=precision)
-    for i, ((pts2, steps, turns), first) in enumerate(zip(resampled, firsts)):
+    valids = [res.valid[i, :len(pts2) - first] for i, ((pts2, _, _), first) in enumerate(zip(resampled, firsts))]
+    dist = _distances(cloud, [res.points[i, :len(v)][v] for i, v in enumerate(valids)])
+    for i, ((pts2, steps, turns), first, valid, d) in enumerate(zip(resampled, firsts, valids, dist)):
         m = len(pts2) - first
-        valid = res.valid[i, :m]
         src = np.arange(first, len(pts2))[valid]
         seg = np.unique(res.segment[i, :m][valid], return_inverse=True)[1]
         cause = np.zeros(len(pts2), np.int64)
         cause[first:] = res.cause[i, :m]
         paths.append(
             _finish(cloud, pts2, steps, turns, res.points[i, :m][valid], res.normals[i, :m][valid], seg, src,
-                    method, stp, cause)
+                    method, stp, cause, d)
         )
     return paths
 
@@ -587,9 +634,10 @@ def _gap_cause(cloud, planar_run: np.ndarray, last, step_cause: int, margin: flo
     return "hole"
 
 
-def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause) -> Path:
+def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause, dist=None) -> Path:
     """A :class:`Path` with its gaps: every run of unmapped planar waypoints, and every failed
-    step, also where the walk resumed at the very waypoint it failed to reach (an empty run)."""
+    step, also where the walk resumed at the very waypoint it failed to reach (an empty run).
+    ``dist``: the points' :func:`distance_to_surface` (mm), if computed already (:func:`_distances`)."""
     gaps = []
     mapped = np.zeros(len(planar), bool)
     mapped[src] = True
@@ -607,5 +655,7 @@ def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause)
                      "cause": _gap_cause(cloud, run, last, int(cause[i]), 2.0 * stp)})
     path = Path(points=pts, normals=nrm, segment=np.asarray(seg, np.int64), source=np.asarray(src, np.int64),
                 planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=gaps)
-    path.metrics = _metrics.path_metrics(path, distance_to_surface(pts, cloud) if cloud is not None else None)
+    if dist is None and cloud is not None:
+        dist = distance_to_surface(pts, cloud, HIT_BLOCK)
+    path.metrics = _metrics.path_metrics(path, dist)
     return path

@@ -271,24 +271,30 @@ def as_index(cloud_or_index, stp: float, roi_min: float = 0.0) -> SurfaceIndex:
 _line_hits = AotFunction("line_hits", jax.vmap(surface.line_hit, in_axes=(0, 0, 0, None, None)))
 
 
-def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, planar: bool):
+#: Queries of one :func:`_line_hits` call where a caller asks for fixed blocks (``block``; :func:`jaxplan.planner.map_path`
+#: does): every call then has this shape (the last block padded), so that a query's hit is the same float32
+#: numbers whatever else is asked with it (one path alone or in a batch of paths). Without ``block`` the queries
+#: go in one call padded to a bucket of sizes (:func:`_bucket`), whose kernel XLA rounds differently for each
+#: size (by ~1e-9 mm; the wound fill, whose seeds and strokes amplify that, keeps it).
+HIT_BLOCK = 256
+
+
+def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, planar: bool, block: int | None = None):
     index = SurfaceQuery.of(cloud_or_index)
     queries = np.asarray(queries, dtype=np.float64)
     idx, d2 = index.knn(queries, K_SURFACE, planar=planar)
     m = len(queries)
-    mp = _bucket(m, 64)
+    mp = _bucket(m, 64) if block is None else max(1, -(-m // block)) * block
+    size = mp if block is None else block
     idx = np.concatenate([idx, np.repeat(idx[:1], mp - m, axis=0)])
-    nb = index.cloud.points[idx] - index.origin  # (Mp, K, 3)
-    q = np.concatenate([queries, np.repeat(queries[:1], mp - m, axis=0)]) - index.origin
-    dirs = np.broadcast_to(np.zeros(3) if direction is None else direction, q.shape)
-    p, n, inplane = _line_hits(
-        _device(nb, np.float32),
-        _device(q, np.float32),
-        _device(dirs, np.float32),
-        direction is None,
-        _device(index.up, np.float32),
-    )
-    p, n, inplane = np.asarray(p)[:m], np.asarray(n)[:m], np.asarray(inplane)[:m]
+    nb = np.asarray(index.cloud.points[idx] - index.origin, np.float32)  # (Mp, K, 3)
+    q = np.asarray(np.concatenate([queries, np.repeat(queries[:1], mp - m, axis=0)]) - index.origin, np.float32)
+    dirs = np.broadcast_to(np.zeros(3, np.float32) if direction is None else np.asarray(direction, np.float32),
+                           q.shape)
+    up = _device(index.up, np.float32)
+    parts = [_line_hits(nb[i:i + size], q[i:i + size], dirs[i:i + size], direction is None, up)
+             for i in range(0, mp, size)]
+    p, n, inplane = (np.concatenate([np.asarray(b[j]) for b in parts])[:m] for j in range(3))
     p = np.asarray(p, dtype=np.float64) + index.origin
     n = np.asarray(n, dtype=np.float64)
     n /= np.linalg.norm(n, axis=1, keepdims=True)
@@ -297,7 +303,7 @@ def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, pla
     return p, n, ok
 
 
-def project_vertical(cloud_or_index, xy) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def project_vertical(cloud_or_index, xy, block: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Direct projection: each planar point ``(x, y)`` dropped along z onto the surface.
 
     The vertical line through ``(x, y)`` is intersected with a quadric fitted to
@@ -306,6 +312,8 @@ def project_vertical(cloud_or_index, xy) -> tuple[np.ndarray, np.ndarray, np.nda
     Args:
       cloud_or_index: a :class:`PointCloud` or :class:`SurfaceIndex`.
       xy: ``(M, 2)`` planar points, mm.
+      block: ask the surface in calls of this many points (:data:`HIT_BLOCK`: a point's answer then does not
+        depend on the others asked with it); ``None``: one call.
     Returns:
       ``(points (M, 3), normals (M, 3), valid (M,))``; ``valid`` is False where
       ``(x, y)`` is not over the cloud (no cloud point within 2.5 mean spacings in xy,
@@ -315,11 +323,11 @@ def project_vertical(cloud_or_index, xy) -> tuple[np.ndarray, np.ndarray, np.nda
     if not np.all(np.isfinite(xy)):
         raise JaxplanError("planar points contain NaN or infinite coordinates")
     z0 = SurfaceQuery.of(cloud_or_index).origin[2]
-    return _hits(cloud_or_index, np.c_[xy, np.full(len(xy), z0)], np.array([0.0, 0.0, 1.0]), planar=True)
+    return _hits(cloud_or_index, np.c_[xy, np.full(len(xy), z0)], np.array([0.0, 0.0, 1.0]), planar=True, block=block)
 
 
-def snap(cloud_or_index, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Move 3-D points onto the surface along the local quadric's normal.
+def snap(cloud_or_index, points, block: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Move 3-D points onto the surface along the local quadric's normal (``block``: see :func:`project_vertical`).
 
     Returns ``(points (M, 3), normals (M, 3), valid (M,))``; ``valid`` is False
     for points farther than 2.5 mean spacings from every cloud point.
@@ -327,14 +335,15 @@ def snap(cloud_or_index, points) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     if not np.all(np.isfinite(pts)):
         raise JaxplanError("points contain NaN or infinite coordinates")
-    return _hits(cloud_or_index, pts, None, planar=False)
+    return _hits(cloud_or_index, pts, None, planar=False, block=block)
 
 
-def distance_to_surface(points: np.ndarray, cloud_or_index) -> np.ndarray:
-    """Distance (mm) of each point from the cloud surface (a local quadric fit)."""
+def distance_to_surface(points: np.ndarray, cloud_or_index, block: int | None = None) -> np.ndarray:
+    """Distance (mm) of each point from the cloud surface (a local quadric fit; ``block``: see
+    :func:`project_vertical`)."""
     points = np.asarray(points, np.float64).reshape(-1, 3)
     if len(points) == 0:
         return np.zeros(0)
-    foot, _, ok = snap(cloud_or_index, points)
+    foot, _, ok = snap(cloud_or_index, points, block)
     d = np.linalg.norm(points - foot, axis=1)
     return np.where(ok, d, np.inf)

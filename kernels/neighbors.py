@@ -55,7 +55,7 @@ class Grid(NamedTuple):
     roi_slots: jax.Array | None = None
 
 
-def gather_rows(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array]:
+def gather_rows(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tuple[jax.Array, jax.Array]:
     """Rows of ``grid.points`` in the 27 cells around ``query``, packed.
 
     Every point within one cell edge of ``query`` is returned (up to ``cap``
@@ -66,6 +66,9 @@ def gather_rows(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.
       grid: the spatial hash.
       query: ``(3,)`` position, mm.
       cap: static number of points a cell contributes at most.
+      by_count: static; find each slot's cell by counting the cells that end before it rather than by a binary
+        search (the same integers): 10 % less of a step's time in the single walk's one loop kernel
+        (``inline``, :func:`jaxplan.planner._walk_chunk`), but slower in a batched step on XLA's thread pool.
     Returns:
       ``(rows (K,) int, valid (K,) bool)`` with ``K = grid.slots.shape[0]`` (invalid rows are 0).
     """
@@ -79,20 +82,22 @@ def gather_rows(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.
     count = jnp.where(found, jnp.minimum(grid.counts[pos], cap), 0)
     end = jnp.cumsum(count)  # (27,) slot after each cell's last point
     slot = grid.slots
-    # the cell of each slot: how many cells end at or before it (a binary search over the 27 ends,
-    # the same integers as counting them all)
-    c = jnp.minimum(jnp.searchsorted(end, slot, side="right", method="scan_unrolled"), 26)
+    # the cell of each slot: how many cells end at or before it (a binary search over the 27 ends, or, ``by_count``,
+    # all 27 compared: the same integers)
+    method = "compare_all" if by_count else "scan_unrolled"
+    c = jnp.minimum(jnp.searchsorted(end, slot, side="right", method=method), 26)
     valid = slot < end[-1]
     return jnp.where(valid, start[c] + slot - (end[c] - count[c]), 0), valid
 
 
-def gather(grid: Grid, query: jax.Array, cap: int) -> tuple[jax.Array, jax.Array]:
-    """Points of the 27 cells around ``query``, packed (:func:`gather_rows`'s rows of ``grid.points``).
+def gather(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tuple[jax.Array, jax.Array]:
+    """Points of the 27 cells around ``query``, packed (:func:`gather_rows`'s rows of ``grid.points``;
+    ``by_count``: see there).
 
     Returns:
       ``(points (K, 3), valid (K,) bool)`` with ``K = grid.slots.shape[0]``.
     """
-    idx, valid = gather_rows(grid, query, cap)
+    idx, valid = gather_rows(grid, query, cap, by_count)
     return grid.points[idx], valid
 
 

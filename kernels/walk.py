@@ -254,13 +254,14 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
       stp: chord length of the step, mm.
       roi_min: length (mm) of the fallback ROI, at most one grid cell (the 27 cells around the
         query then hold its largest level; :func:`jaxplan.planner.roi_length`).
-      inline: static; the fit's normal equations written for one loop kernel (:func:`kernels.quadric.fit`).
+      inline: static; the fit's normal equations written for one loop kernel (:func:`kernels.quadric.fit`), and
+        the gathers' cells counted (:func:`kernels.neighbors.gather_rows`).
     """
     n = normal
     e_in = _tangent(direction, n)
     d = jnp.cos(turn) * e_in + jnp.sin(turn) * cross3(n, e_in)
     rot = qd.frame(n, d)
-    pts, valid = neighbors.gather(grid, point + QUERY_AHEAD * stp * rot[0], cap)
+    pts, valid = neighbors.gather(grid, point + QUERY_AHEAD * stp * rot[0], cap, inline)
     near_local, near_valid = to_local(pts, point, rot, stp), valid
     loc, valid, over = _candidates(grid, near_local, near_valid, 1.0)
     mask, ok = _levels(loc, norm3(loc), valid, 1.0)
@@ -274,7 +275,7 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
     def fallback(_):
         unit = jnp.maximum(1.0, roi_min / stp)  # fallback ROI length in step units (1: the paper's)
         ahead = jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - grid.cell)
-        pts2, valid2 = neighbors.gather(grid, point + ahead * rot[0], cap)
+        pts2, valid2 = neighbors.gather(grid, point + ahead * rot[0], cap, inline)
         all2 = to_local(pts2, point, rot, stp)
         loc2, cand2, over2 = _candidates(grid, all2, valid2, unit)
         wide, wide_ok = _levels(loc2, norm3(loc2), cand2, unit)

@@ -96,3 +96,23 @@ def test_aot_ignores_a_damaged_file_and_can_be_switched_off(tmp_path, monkeypatc
     off = aot.AotFunction("sp2", _square_plus, static_argnames=("power",))
     assert float(off(x, jnp.float32(0.0), power=2)[0]) == 3.0
     assert not list((tmp_path / aot.SUBDIR).glob("sp2-*"))
+
+
+def test_aot_first_call_from_many_threads_prepares_once(tmp_path, monkeypatch):
+    """The walk calls its kernel from a thread per core (``planner.passes_apart``): the first call of a shape
+    exports and compiles it once while the other threads wait, and numpy leaves (put on the device by the
+    call) give the numbers of device arrays."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    monkeypatch.setenv("JAXPLAN_CACHE_DIR", str(tmp_path))
+    monkeypatch.delenv("JAXPLAN_AOT", raising=False)
+    fn = aot.AotFunction("sq_threads", _square_plus, static_argnames=("power",))
+    xs = [np.arange(5.0, dtype=np.float32) + i for i in range(8)]
+    with ThreadPoolExecutor(4) as pool:
+        out = list(pool.map(lambda x: fn(x, np.float32(1.0), power=2), xs))
+    assert (fn.saved, fn.loaded) == (1, 0) and len(list((tmp_path / aot.SUBDIR).glob("sq_threads-*"))) == 1
+    for x, (s, twice) in zip(xs, out):
+        assert float(s) == float(np.sum(x.astype(np.float64) ** 2) + 1.0)
+        np.testing.assert_array_equal(np.asarray(twice), 2.0 * x)
+    again = fn(jnp.asarray(xs[3]), jnp.float32(1.0), power=2)
+    np.testing.assert_array_equal(np.asarray(again[1]), np.asarray(out[3][1]))

@@ -185,10 +185,20 @@ uv = patterns.square_spiral(1.5, 2)
 paths = {"f64": jaxplan.map_path(cloud, uv, stp=0.7, precision="float64").points.tolist(),
          "f32": jaxplan.map_path(cloud, uv, stp=0.7).points.tolist(),
          "geodesic": jaxplan.map_path(cloud, uv, stp=0.7, method="geodesic", precision="float64").points.tolist()}
-jaxplan.map_path(cloud, [uv, patterns.zigzag(2.0, 8.0, 8.0)], stp=0.7)
+two = [uv, patterns.zigzag(2.0, 8.0, 8.0)]
+apart = planner.passes_apart(2)
+batch = jaxplan.map_path(cloud, two, stp=0.7)  # two single one-kernel walks, on threads
+alone = [jaxplan.map_path(cloud, p, stp=0.7) for p in two]
+same = [bool((a.points == b.points).all() and (a.normals == b.normals).all()) for a, b in zip(batch, alone)]
+wide = jaxplan.map_path(cloud, two, stp=0.7, precision="float64")  # each thread walks under its own x64 context
+same += [bool((a.points == b.points).all()) for a, b in zip(wide, [jaxplan.map_path(cloud, p, stp=0.7,
+                                                                                    precision="float64") for p in two])]
+planner.passes_apart = lambda b: False
+jaxplan.map_path(cloud, two, stp=0.7)  # one batched (vmap) walk
 planner._walk_chunk = real
 kernel = lambda a, k: "xla_cpu_small_call" in real.jitted.lower(*a, **k).compile().as_text()
 print(json.dumps({"applied": _xla.applied, "inline": [k.get("inline") for _, k in calls],
+                  "batched": [k.get("batched") for _, k in calls], "apart": apart, "same": same,
                   "one": kernel(*calls[1]), "batch": kernel(*calls[-1]), **paths}))
 """
 
@@ -196,7 +206,8 @@ print(json.dumps({"applied": _xla.applied, "inline": [k.get("inline") for _, k i
 def test_one_kernel_walk_is_the_op_by_op_walk(sphere):
     """With jaxplan's XLA option (jaxplan/_xla.py, on by default outside the suite), XLA:CPU compiles a single
     pass's ``while_loop`` into one kernel (no thread-pool hand-off per op: 2x faster per step; its fits written
-    for it, ``inline``) and keeps a batch's on the thread pool (its rows in parallel). The one-kernel walk's
+    for it, ``inline``), walks a batch's passes so, apart, on a thread per core (``planner.passes_apart``), and
+    keeps a batched (``vmap``) walk's loop on the thread pool (its rows in parallel). The one-kernel walk's
     float64 paths (conformal and geodesic) are the op-by-op walk's (this process: the option off, the LAPACK
     solve) to 1e-9 mm, its float32 path to 1e-4 mm. A LAPACK solve, a scatter or a YNNPACK fusion in the
     single walk's step would keep it op by op."""
@@ -211,7 +222,10 @@ def test_one_kernel_walk_is_the_op_by_op_walk(sphere):
                          timeout=600)
     assert out.returncode == 0, out.stderr[-2000:]
     res = json.loads(out.stdout.strip().splitlines()[-1])
-    assert res["applied"] and res["inline"] == [True, True, True, False]
+    assert res["applied"] and res["inline"] == [True] * 11 + [False]
+    assert res["batched"] == [False] * 11 + [True]
+    # a batch is walked as its passes apart (each alone, on a thread per core), each the pass alone bit for bit
+    assert res["apart"] and res["same"] == [True] * 4
     assert res["one"] and not res["batch"]
     uv = patterns.square_spiral(1.5, 2)
     for key, kw, tol in (("f64", {"precision": "float64"}, 1e-9), ("f32", {}, 1e-4),
@@ -276,6 +290,22 @@ def test_pattern_outside_cloud(sphere):
 def test_bad_method(sphere):
     with pytest.raises(JaxplanError, match="method"):
         jaxplan.map_path(sphere, patterns.zigzag(1.0, 4.0, 4.0), method="magic")
+
+
+def test_surface_queries_in_fixed_blocks_do_not_depend_on_the_other_queries(sphere):
+    """``block=HIT_BLOCK`` (what map_path asks with): a point's projection, snap and distance are the same
+    float32 numbers alone and among 600 others (three blocks), and the projection lies on the sphere."""
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-4.0, 4.0, (600, 2))
+    blk = planner.HIT_BLOCK
+    all_p, all_n, all_ok = planner.project_vertical(sphere, xy, block=blk)
+    few_p, few_n, few_ok = planner.project_vertical(sphere, xy[290:300], block=blk)
+    assert np.array_equal(all_p[290:300], few_p) and np.array_equal(all_n[290:300], few_n)
+    assert np.array_equal(all_ok[290:300], few_ok) and all_ok.all()
+    assert np.abs(np.linalg.norm(all_p, axis=1) - 10.0).max() < 1e-3  # the sphere_cap fixture: radius 10 mm
+    d_all = planner.distance_to_surface(all_p + 0.1 * all_n, sphere, blk)
+    d_few = planner.distance_to_surface(few_p + 0.1 * few_n, sphere, blk)
+    assert np.array_equal(d_all[290:300], d_few) and np.abs(d_all - 0.1).max() < 1e-3
 
 
 def test_surface_index_is_the_shuffled_cloud_sorted_by_cell():
