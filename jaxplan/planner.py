@@ -297,8 +297,11 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     def run(grid):
         if not apart:
             return rows(grid, slice(None), bp > 1, bp == 1 and _xla.applied)
-        with ThreadPoolExecutor(min(_cores(), b)) as pool:  # each pass its own one-kernel walk, the cores busy
+        pool = ThreadPoolExecutor(min(_cores(), b))  # each pass its own one-kernel walk, the cores busy
+        try:
             parts = list(pool.map(lambda i: rows(grid, slice(i, i + 1), False, True), range(b)))
+        finally:  # (Ctrl-C or an error: the passes not yet started are dropped, not walked)
+            pool.shutdown(wait=True, cancel_futures=True)
         return [np.concatenate([p[i] for p in parts]) for i in range(7)]
 
     with wide():
