@@ -117,8 +117,8 @@ def passes_apart(b: int) -> bool:
     rather than as one batched (``vmap``) walk: on a CPU where jaxplan's XLA option is in effect
     (:mod:`jaxplan._xla`), where a single pass compiles into one kernel run on its calling thread. The
     batched walk runs its ~180 ops per step on XLA's thread pool, with every ROI fallback computed for
-    every row (a ``lax.cond`` under ``vmap``): the passes apart were 1.4-1.8x faster on 2 cores
-    (BENCHMARKS.md, issue 17), and each equals its walk alone bit for bit. On a GPU the batch stays one
+    every row (a ``lax.cond`` under ``vmap``): the passes apart walked 1.9-3.0x faster on 2 cores (16 to 4,096
+    passes; BENCHMARKS.md, issue 17, ``speed6``), and each equals its walk alone bit for bit. On a GPU the batch stays one
     batched walk."""
     return b > 1 and _xla.applied and jax.default_backend() == "cpu"
 
