@@ -637,10 +637,10 @@ def _gap_cause(cloud, planar_run: np.ndarray, last, step_cause: int, margin: flo
     return "hole"
 
 
-def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause, dist=None) -> Path:
+def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause, dist) -> Path:
     """A :class:`Path` with its gaps: every run of unmapped planar waypoints, and every failed
     step, also where the walk resumed at the very waypoint it failed to reach (an empty run).
-    ``dist``: the points' :func:`distance_to_surface` (mm), if computed already (:func:`_distances`)."""
+    ``dist``: the points' :func:`distance_to_surface` (mm; :func:`_distances`, ``None`` without a cloud)."""
     gaps = []
     mapped = np.zeros(len(planar), bool)
     mapped[src] = True
@@ -658,7 +658,5 @@ def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause,
                      "cause": _gap_cause(cloud, run, last, int(cause[i]), 2.0 * stp)})
     path = Path(points=pts, normals=nrm, segment=np.asarray(seg, np.int64), source=np.asarray(src, np.int64),
                 planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=gaps)
-    if dist is None and cloud is not None:
-        dist = distance_to_surface(pts, cloud, HIT_BLOCK)
     path.metrics = _metrics.path_metrics(path, dist)
     return path
