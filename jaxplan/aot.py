@@ -153,12 +153,13 @@ class AotFunction:
         args, kwargs = jax.tree_util.tree_unflatten(tree, leaves)
         if call is self.jitted:
             return call(*args, **kwargs, **statics)
-        # one placement for every argument, so that a call's own outputs fed back in select the same module: the
-        # leaves not yet committed to the device are put there, in one call (a walk's ~30 leaves were ~1 ms)
+        # numpy leaves go to the compiled call as they are (its own C++ dispatch places them on the default device,
+        # ~0.5 ms less per walk call than a device_put of its ~20 host leaves first); only arrays committed to
+        # another device are moved, in one call
         if self._sharding is None:
             self._sharding = jax.sharding.SingleDeviceSharding(jax.devices()[0])
         placed = self._sharding
-        todo = [i for i, x in enumerate(leaves) if not (isinstance(x, jax.Array) and x.committed and x.sharding == placed)]
+        todo = [i for i, x in enumerate(leaves) if isinstance(x, jax.Array) and x.committed and x.sharding != placed]
         if todo:
             leaves = list(leaves)
             for i, x in zip(todo, jax.device_put([leaves[i] for i in todo], placed)):
