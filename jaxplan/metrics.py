@@ -34,20 +34,45 @@ def cos_angles(prev: np.ndarray, mid: np.ndarray, nxt: np.ndarray) -> np.ndarray
     return np.einsum("ij,ij->i", a, b) / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
 
 
-def _nearest_on_polyline(points: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distance from each of ``points (K, 3)`` to the polyline ``line (M, 3)``, and whether the nearest
-    point is one of the polyline's two ends."""
-    if len(line) == 1:
-        return np.linalg.norm(points - line[0], axis=1), np.ones(len(points), bool)
-    a = line[:-1][None]
-    ab = (line[1:] - line[:-1])[None]
+def _segments(pieces: list):
+    """``(a (S, 3), ab (S, 3), first (S,), last (S,))``: the chords of the polylines ``pieces`` in order (a
+    one-point piece: one chord of length 0), each flagged where it is its piece's first or last."""
+    a, ab, first, last = [], [], [], []
+    for q in pieces:
+        if len(q) == 1:
+            a.append(q), ab.append(np.zeros((1, 3))), first.append([True]), last.append([True])
+            continue
+        n = len(q) - 1
+        a.append(q[:-1]), ab.append(q[1:] - q[:-1])
+        first.append(np.arange(n) == 0), last.append(np.arange(n) == n - 1)
+    return np.concatenate(a), np.concatenate(ab), np.concatenate(first), np.concatenate(last)
+
+
+def _nearest_pieces(points: np.ndarray, group: np.ndarray, targets: list):
+    """For each of ``points (K, 3)``: its distance to the nearest of the polylines ``targets[group[i]]`` (a
+    list of pieces) and whether that nearest point is an end of its piece. All groups
+    in one array program (the chords padded to the longest group's count); the same arithmetic, point by
+    chord, as one group at a time, so the same numbers bit for bit."""
+    segs = [_segments(t) for t in targets]
+    width = max(len(s[0]) for s in segs)
+    g = len(segs)
+    a = np.zeros((g, width, 3))
+    ab = np.zeros((g, width, 3))
+    first = np.zeros((g, width), bool)
+    last = np.zeros((g, width), bool)
+    real = np.zeros((g, width), bool)
+    for i, (sa, sab, sf, sl) in enumerate(segs):
+        n = len(sa)
+        a[i, :n], ab[i, :n], first[i, :n], last[i, :n], real[i, :n] = sa, sab, sf, sl, True
+    a, ab = a[group], ab[group]
     ap = points[:, None] - a
     t = np.clip(np.sum(ap * ab, -1) / np.maximum(np.sum(ab * ab, -1), 1e-300), 0.0, 1.0)
-    d = np.linalg.norm(ap - t[..., None] * ab, axis=-1)
-    k = d.argmin(axis=1)
-    tk = t[np.arange(len(points)), k]
-    at_end = ((k == 0) & (tk <= 0.0)) | ((k == len(line) - 2) & (tk >= 1.0))
-    return d[np.arange(len(points)), k], at_end
+    d = np.where(real[group], np.linalg.norm(ap - t[..., None] * ab, axis=-1), np.inf)
+    k = d.argmin(axis=1)  # the first nearest chord: of the first nearest piece, as piece after piece
+    rows = np.arange(len(points))
+    tk = t[rows, k]
+    at_end = (first[group, k] & (tk <= 0.0)) | (last[group, k] & (tk >= 1.0))
+    return d[rows, k], at_end
 
 
 def pass_spacing(passes: list, ends: bool = True) -> dict:
@@ -70,20 +95,23 @@ def pass_spacing(passes: list, ends: bool = True) -> dict:
             p = [p]
         return [np.asarray(q, dtype=np.float64).reshape(-1, 3) for q in p if len(q)]
 
-    ds, per = [], []
+    sources, targets = [], []
     for a, b in zip(passes[:-1], passes[1:]):
         pa, pb = pieces(a), pieces(b)
-        if not pa or not pb:
-            continue
-        a = np.concatenate(pa)
-        near = [_nearest_on_polyline(a, q) for q in pb]
-        dist = np.stack([n[0] for n in near])
-        best = dist.argmin(axis=0)
-        d = dist[best, np.arange(len(a))]
-        keep = np.ones(len(a), bool) if ends else ~np.stack([n[1] for n in near])[best, np.arange(len(a))]
-        if keep.any():
-            ds.append(d[keep])
-            per.append(float(d[keep].mean()))
+        if pa and pb:
+            sources.append(np.concatenate(pa))
+            targets.append(pb)
+    ds, per = [], []
+    if sources:  # every pair of passes at once (one array program, not a few numpy calls per pair)
+        lens = [len(s) for s in sources]
+        group = np.repeat(np.arange(len(sources)), lens)
+        d, at_end = _nearest_pieces(np.concatenate(sources), group, targets)
+        keep = np.ones(len(d), bool) if ends else ~at_end
+        for i0, i1 in zip(np.cumsum([0] + lens[:-1]), np.cumsum(lens)):
+            dk = d[i0:i1][keep[i0:i1]]
+            if len(dk):
+                ds.append(dk)
+                per.append(float(dk.mean()))
     v = np.concatenate(ds) if ds else np.zeros(0)
     if len(v) == 0:
         nan = float("nan")

@@ -128,6 +128,32 @@ def test_pass_spacing_ignores_the_jump_between_pieces_of_a_pass():
     assert whole["max"] == pytest.approx(np.hypot(1.0, 0.5), abs=1e-6) and whole["n"] > s["n"]
 
 
+def test_pass_spacing_of_passes_of_different_sizes_is_each_pairs_own():
+    # all pairs are measured in one padded array program: a pair with few chords must not see the padding
+    # (zero chords at the origin, right beside these points) nor another pair's chords
+    rng = np.random.default_rng(3)
+    passes = [np.c_[np.linspace(-1, 1, 3), np.full(3, 0.01), np.zeros(3)],
+              [np.array([[0.0, 0.6, 0.0]]), np.c_[np.linspace(2, 9, 15), np.full(15, 0.6), np.zeros(15)]],
+              np.c_[np.linspace(-3, 9, 25), np.full(25, 1.5), 0.1 * rng.normal(size=25)],
+              np.c_[np.linspace(0, 1, 2), np.full(2, 1.9), np.zeros(2)]]
+
+    def seg_dist(p, a, b):
+        t = 0.0 if np.allclose(a, b) else float(np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0, 1))
+        return float(np.linalg.norm(p - (a + t * (b - a))))
+
+    truth = []
+    for a, b in zip(passes[:-1], passes[1:]):
+        src = np.concatenate(a if isinstance(a, list) else [a])
+        pieces = b if isinstance(b, list) else [b]
+        chords = [(q[i], q[min(i + 1, len(q) - 1)]) for q in pieces for i in range(max(len(q) - 1, 1))]
+        truth.append([min(seg_dist(p, c0, c1) for c0, c1 in chords) for p in src])
+    s = pass_spacing(passes)
+    flat = np.concatenate(truth)
+    assert s["n"] == len(flat) and s["min"] == pytest.approx(flat.min(), abs=1e-12)
+    assert s["max"] == pytest.approx(flat.max(), abs=1e-12) and s["mean"] == pytest.approx(flat.mean(), abs=1e-12)
+    assert s["per_pair_mean"] == pytest.approx([np.mean(t) for t in truth], abs=1e-12)
+
+
 def test_bad_inputs(disc):
     with pytest.raises(JaxplanError):
         coverage(disc, [], 0.0)
