@@ -74,13 +74,28 @@ def _height_map_start(sets):
                 pts_list.append(pts)
                 owners.append((ss, si, pidx, is_con))
     allp = np.concatenate(pts_list)
-    k = 0
-    for (ss, si, pidx, is_con), pts in zip(owners, pts_list):
-        j = ss.slot
-        if not is_con and pidx >= 0:
-            allp[k:k + len(pts), 2] = j.height(pts)
-        k += len(pts)
-    return allp, owners, [len(p) for p in pts_list]
+    lens = [len(p) for p in pts_list]
+    for j, r0, r1, pieces in _wound_ranges(owners, lens):
+        # one height-map lookup per wound for its pass waypoints (each height is its own point's: the same
+        # numbers as piece by piece)
+        lift = np.concatenate([np.full(m, not is_con and pidx >= 0) for (_, _, pidx, is_con), m in pieces])
+        if lift.any():
+            seg = allp[r0:r1]
+            seg[lift, 2] = j.height(seg[lift])
+    return allp, owners, lens
+
+
+def _wound_ranges(owners, lens):
+    """``(slot, first row, end row, [(owner, length), ...])`` of each stroke set's consecutive pieces."""
+    out, k = [], 0
+    for owner, m in zip(owners, lens):
+        ss = owner[0]
+        if not out or out[-1][0] is not ss.slot:
+            out.append([ss.slot, k, k, []])
+        out[-1][2] = k + m
+        out[-1][3].append((owner, m))
+        k += m
+    return [tuple(o) for o in out]
 
 
 def _keep_snapped(j, q, nq, okq, q0):
@@ -124,11 +139,14 @@ def surface_paths(index, sets) -> dict:
         return {}
     allp, owners, lens = _height_map_start(sets)
     snp, snn, sok = planner.snap(index, allp)
-    per, k = {}, 0
-    for (ss, si, pidx, is_con), m in zip(owners, lens):
-        q, nq = _keep_snapped(ss.slot, snp[k:k + m], snn[k:k + m], sok[k:k + m], allp[k:k + m])
-        k += m
-        per.setdefault(ss.slot.k, (ss.slot, []))[1].append((si, q, nq, pidx, is_con))
+    per = {}
+    for j, r0, r1, pieces in _wound_ranges(owners, lens):
+        # a wound's pieces checked together (each point on its own: the same as piece by piece)
+        q, nq = _keep_snapped(j, snp[r0:r1], snn[r0:r1], sok[r0:r1], allp[r0:r1])
+        k = 0
+        for (ss, si, pidx, is_con), m in pieces:
+            per.setdefault(j.k, (j, []))[1].append((si, q[k:k + m], nq[k:k + m], pidx, is_con))
+            k += m
     return {key: _assemble(j, items) for key, (j, items) in per.items()}
 
 

@@ -228,8 +228,11 @@ class WoundRegion:
         """Unit normals ``(M, 3)`` of the height-map surface at ``uv``, in the frame ``(e1, e2, n0)``
         (``+z`` = ``n0``), by central differences over one coarse raster pitch."""
         e = self.coarse
-        hu = (self.height_at(uv + [e, 0.0]) - self.height_at(uv - [e, 0.0])) / (2 * e)
-        hv = (self.height_at(uv + [0.0, e]) - self.height_at(uv - [0.0, e])) / (2 * e)
+        # the four lookups in one call (each value is its own point's: the same numbers as four calls)
+        h = self.height_at(np.concatenate([uv + [e, 0.0], uv - [e, 0.0], uv + [0.0, e], uv - [0.0, e]]))
+        hp, hm, vp, vm = np.split(h, 4)
+        hu = (hp - hm) / (2 * e)
+        hv = (vp - vm) / (2 * e)
         n = np.c_[-hu, -hv, np.ones(len(uv))]
         return n / np.linalg.norm(n, axis=1, keepdims=True)
 
@@ -245,8 +248,11 @@ class WoundRegion:
 
     def sdf_grad_uv(self, uv: np.ndarray) -> np.ndarray:
         h = 0.5 * self.cell
-        gu = (self.sdf_uv(uv + [h, 0]) - self.sdf_uv(uv - [h, 0])) / (2 * h)
-        gv = (self.sdf_uv(uv + [0, h]) - self.sdf_uv(uv - [0, h])) / (2 * h)
+        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+        f = self.sdf_uv(np.concatenate([uv + [h, 0], uv - [h, 0], uv + [0, h], uv - [0, h]]))  # one lookup
+        up, um, vp, vm = np.split(f, 4)
+        gu = (up - um) / (2 * h)
+        gv = (vp - vm) / (2 * h)
         return np.c_[gu, gv]
 
     def area(self) -> float:

@@ -138,20 +138,39 @@ def clip_passes(job, polys, level, stp):
 
 
 def connector(job, a, b, level, step, follow=False):
-    """Interior points of a connector from a to b (canonical), pushed inside the level set.
+    """Interior points of a connector from a to b (canonical), pushed inside the level set (None: it
+    does not fit).
 
     With ``follow`` the points are also pulled *out* onto the level set, so the
     connector runs along the outline (abutting the perimeter) instead of
-    cutting across as a chord and leaving a sliver between them.
+    cutting across as a chord and leaving a sliver between them. (:func:`connectors`, for one pair.)
+    """
+    return connectors(job, [(a, b)], level, step, follow)[0]
+
+
+def connectors(job, pairs, level, step, follow=False) -> list:
+    """:func:`connector` for every ``(a, b)`` of ``pairs`` (canonical) at once: one list of results.
+
+    The chords' interior points are pushed (or, ``follow``, pulled) onto the level set together: each
+    point moves along the signed distance's gradient, up to 12 times, until it lies in the band; one
+    lookup of the signed distance (and one of its gradient) per round for all of them, not per
+    connector. A point's moves depend on that point alone, so every connector is the one it is alone.
     """
     reg = job.wound.region
-    dist = np.linalg.norm(b - a)
-    n = max(int(math.ceil(dist / step)), 1)
-    if n <= 1:
-        return np.zeros((0, 3))
-    t = (np.arange(1, n) / n)[:, None]
-    uv = job.uv(a[:2] + (b[:2] - a[:2]) * t)
     target = level + 0.25 * job.config.inside_tol * job.params.width
+    chords = []
+    for a, b in pairs:
+        dist = np.linalg.norm(b - a)
+        n = max(int(math.ceil(dist / step)), 1)
+        if n <= 1:
+            chords.append(None)
+            continue
+        t = (np.arange(1, n) / n)[:, None]
+        chords.append(job.uv(a[:2] + (b[:2] - a[:2]) * t))
+    live = [c for c in chords if c is not None]
+    if not live:
+        return [np.zeros((0, 3)) for _ in pairs]
+    uv = np.concatenate(live)
     for _ in range(12):
         f = reg.sdf_uv(uv)
         bad = (f < target) | (follow & (f > target + 0.05 * job.params.width))
@@ -160,10 +179,37 @@ def connector(job, a, b, level, step, follow=False):
         g = reg.sdf_grad_uv(uv[bad])
         gn = np.maximum(np.sum(g * g, axis=1, keepdims=True), 1e-6)
         uv[bad] = uv[bad] + 0.8 * (target - f[bad])[:, None] * g / gn + 0.02 * reg.cell * g / np.sqrt(gn)
-    if np.any(reg.sdf_uv(uv) < level - job.config.inside_tol * job.params.width):
-        return None
-    p3 = reg.lift(uv) - reg.origin
-    return job.place(np.c_[uv, p3 @ reg.n0])
+    short = reg.sdf_uv(uv) < level - job.config.inside_tol * job.params.width
+    out, k = [], 0
+    for c in chords:
+        if c is None:
+            out.append(np.zeros((0, 3)))
+            continue
+        m = len(c)
+        if short[k:k + m].any():
+            out.append(None)
+        else:
+            u = uv[k:k + m].copy()  # (lifted and projected one connector at a time, as alone)
+            p3 = reg.lift(u) - reg.origin
+            out.append(job.place(np.c_[u, p3 @ reg.n0]))
+        k += m
+    return out
+
+
+def link_pairs(segments, max_link: float) -> list:
+    """Every ``(end, start)`` that :func:`link` may ask its ``connect`` for: a segment's end in either
+    direction and the matching end of each segment of the next pass within ``max_link`` mm."""
+    by_pass = {}
+    for k, (pi, pts, _) in enumerate(segments):
+        by_pass.setdefault(pi, []).append(k)
+    pairs = []
+    for pi, pts, _ in segments:
+        for c in by_pass.get(pi + 1, []):
+            cp = segments[c][1]
+            for end, start in ((pts[-1], cp[-1]), (pts[0], cp[0])):  # forward, then the other way
+                if np.linalg.norm(start - end) <= max_link:
+                    pairs.append((end, start))
+    return pairs
 
 
 def perimeter(job) -> list:
@@ -281,7 +327,16 @@ def build(ps: PassSet, loops: list, level: float):
         return (f"wound {j.wound.index} is smaller than the filament: no pass fits inside "
                 f"the indented outline")
     cstep = max(min(p.point_space, p.line_space) * 0.5, 1e-3)
-    strokes = link(segments, max_link(p), lambda a, b: connector(j, a, b, level, cstep, follow=p.perimeter))
+    # every connector link may ask for, computed together (link's greedy order picks among them)
+    pairs = link_pairs(segments, max_link(p))
+    made = {(a.tobytes(), b.tobytes()): c for (a, b), c in
+            zip(pairs, connectors(j, pairs, level, cstep, follow=p.perimeter))}
+
+    def connect(a, b):
+        key = (a.tobytes(), b.tobytes())
+        return made[key] if key in made else connector(j, a, b, level, cstep, follow=p.perimeter)
+
+    strokes = link(segments, max_link(p), connect)
     if loops:
         strokes = drop_dabs(strokes, p.width * p.config.dab_widths) or strokes
     return StrokeSet(j, tuple([[(loop, -1, True)] for loop in loops] + strokes), len(loops),
