@@ -185,12 +185,14 @@ def march(index, seedsets: list[SeedSet], fields: Fields) -> list[PassSet]:
     return out
 
 
-def complete(ps: PassSet, fields: Fields, clip: float) -> PassSet:
+def complete(ps: PassSet, fields: Fields, clip: float, extended=None) -> PassSet:
     """The passes extended along their levels, without hairpins, and with the orphan pieces deeper than
-    ``clip`` (mm) inside the outline."""
+    ``clip`` (mm) inside the outline. ``extended``: the pass set's polylines already extended
+    (:func:`extend_all`, all wounds at once); None: extended here."""
     j = ps.slot
-    polys = [drop_hairpins(q, j.config.hairpin_deg)
-             for q in extend_passes(j, list(ps.polylines), j.params.point_space, fields, list(ps.levels))]
+    if extended is None:
+        extended = extend_all([ps], fields)[0]
+    polys = [drop_hairpins(q, j.config.hairpin_deg) for q in extended]
     orphans = orphan_pieces(j, fields, polys, list(ps.levels), clip)
     return PassSet(j, tuple(polys), ps.levels, tuple(orphans))
 
@@ -256,57 +258,91 @@ def extend_passes(job, polys, stp, fields, levels):
       polys: pass polylines (canonical coordinates), one per pass.
       fields: the :class:`Fields` of the march; ``levels``: ``(field row, level)`` per pass (or None).
     Returns:
-      the extended polylines.
+      the extended polylines. (:func:`extend_all` for one wound, at step ``stp``.)
     """
-    reg = job.wound.region
-    ulo, uhi, vlo, vhi = reg.uv_bounds()
+    return _extend([(job, list(polys), list(levels), stp)], fields)[0]
+
+
+def extend_all(pass_sets, fields) -> list:
+    """:func:`extend_passes` for the passes of every wound of a batch together, each at its wound's
+    ``point_space``: one array of pass ends advanced step after step (one lookup of the fields per round
+    for all wounds). An end's steps depend on that end alone, so each wound's passes are the ones it
+    gets alone, bit for bit. Returns one list of polylines per pass set."""
+    return _extend([(ps.slot, list(ps.polylines), list(ps.levels), ps.slot.params.point_space)
+                    for ps in pass_sets], fields)
+
+
+def _extend(items, fields) -> list:
+    """The extension of :func:`extend_passes` for ``items`` of ``(slot, polylines, levels, stp)``."""
     U, Dv, jj, tt, who = [], [], [], [], []
-    for i, (poly, lv) in enumerate(zip(polys, levels)):
-        if len(poly) < 2 or lv is None:
-            continue
-        for forward in (True, False):
-            end, prev = (poly[-1], poly[-2]) if forward else (poly[0], poly[1])
-            d = (end - prev)[:2]
-            nd = np.linalg.norm(d)
-            if nd < 1e-9:
+    lo, hi, stps, off, cos, rounds = [], [], [], [], [], []
+    for w, (job, polys, levels, stp) in enumerate(items):
+        ulo, uhi, vlo, vhi = job.wound.region.uv_bounds()
+        n_rounds = int(math.ceil(1.5 * ((uhi - ulo) + (vhi - vlo)) / stp)) + 2
+        for i, (poly, lv) in enumerate(zip(polys, levels)):
+            if len(poly) < 2 or lv is None:
                 continue
-            U.append(job.uv(end))
-            Dv.append(d / nd)
-            jj.append(lv[0])
-            tt.append(lv[1])
-            who.append((i, forward))
+            for forward in (True, False):
+                end, prev = (poly[-1], poly[-2]) if forward else (poly[0], poly[1])
+                d = (end - prev)[:2]
+                nd = np.linalg.norm(d)
+                if nd < 1e-9:
+                    continue
+                U.append(job.uv(end))
+                Dv.append(d / nd)
+                jj.append(lv[0])
+                tt.append(lv[1])
+                who.append((w, i, forward))
+                lo.append([ulo - stp, vlo - stp])
+                hi.append([uhi + stp, vhi + stp])
+                stps.append(stp)
+                off.append(job.offset)
+                cos.append(job.config.max_turn_cos)
+                rounds.append(n_rounds)
+    out = [list(polys) for _, polys, _, _ in items]
     if not U:
-        return polys
+        return out
     U, Dv, jj, tt = np.asarray(U), np.asarray(Dv), np.asarray(jj), np.asarray(tt)
+    lo, hi, stps, off = np.asarray(lo), np.asarray(hi), np.asarray(stps), np.asarray(off, dtype=np.float64)
+    cos, rounds = np.asarray(cos), np.asarray(rounds)
     D0 = Dv.copy()
-    lo = np.array([ulo - stp, vlo - stp])
-    hi = np.array([uhi + stp, vhi + stp])
     alive = np.all((U >= lo) & (U <= hi), axis=1)
-    ext = [[] for _ in who]
-    for _ in range(int(math.ceil(1.5 * ((uhi - ulo) + (vhi - vlo)) / stp)) + 2):
-        a = np.flatnonzero(alive)
+    took, at = [], []  # per round: the ends that stepped, and where to
+    for it in range(int(rounds.max())):
+        a = np.flatnonzero(alive & (it < rounds))  # (each wound's own number of rounds)
         if not len(a):
             break
-        nxt = U[a] + Dv[a] * stp
-        lvp = job.uv(to_level(fields, jj[a], job.place_uv(nxt, np.zeros(len(a))), tt[a], iters=1))
+        nxt = U[a] + Dv[a] * stps[a, None]
+        # the slot points of the steps' (u, v) at height 0 (Slot.place_uv), moved onto their levels, back to (u, v)
+        start = np.c_[nxt[..., :2] + off[a, :2], np.zeros(len(a)) + off[a, 2]]
+        lvp = to_level(fields, jj[a], start, tt[a], iters=1)[..., :2] - off[a, :2]
         st = lvp - U[a]
-        bent = np.sum(st * D0[a], axis=1) < job.config.max_turn_cos * np.linalg.norm(st, axis=1)
+        bent = np.sum(st * D0[a], axis=1) < cos[a] * np.linalg.norm(st, axis=1)
         nxt = np.where(bent[:, None], nxt, lvp)
         step = nxt - U[a]
         ln = np.linalg.norm(step, axis=1)
         ok = ln > 1e-9
         Dv[a[ok]] = step[ok] / ln[ok, None]
         U[a] = nxt
-        for r, q in zip(a[ok], nxt[ok]):
-            ext[r].append(q)
-        alive[a] = ok & np.all((nxt >= lo) & (nxt <= hi), axis=1)
-    out = list(polys)
-    for (i, forward), e in zip(who, ext):
-        if not e:
-            continue
-        e = np.asarray(e)
-        e3 = job.on_height_map(e)
-        out[i] = np.r_[out[i], e3] if forward else np.r_[e3[::-1], out[i]]
+        took.append(a[ok])
+        at.append(nxt[ok])
+        alive[a] = ok & np.all((nxt >= lo[a]) & (nxt <= hi[a]), axis=1)
+    if not took:
+        return out
+    took, at = np.concatenate(took), np.concatenate(at)
+    order = np.argsort(took, kind="stable")  # each end's steps in the order it took them
+    ext = np.split(at[order], np.cumsum(np.bincount(took, minlength=len(who)))[:-1])
+    by_wound = {}
+    for (w, i, forward), e in zip(who, ext):
+        if len(e):
+            by_wound.setdefault(w, []).append((i, forward, e))
+    for w, mine in by_wound.items():
+        job = items[w][0]
+        # lifted onto the height map in one lookup per wound (each point its own height)
+        lifted = np.split(job.on_height_map(np.concatenate([e for _, _, e in mine])),
+                          np.cumsum([len(e) for _, _, e in mine])[:-1])
+        for (i, forward, _), e3 in zip(mine, lifted):
+            out[w][i] = np.r_[out[w][i], e3] if forward else np.r_[e3[::-1], out[w][i]]
     return out
 
 

@@ -153,11 +153,12 @@ def surface_paths(index, sets) -> dict:
 def _strokes_of(pass_sets, fields, progress):
     """Stage 5 for every wound: ``(stroke sets, {slot.k: reason})``."""
     out, skipped = [], {}
+    extended = dict(zip((id(ps) for ps in pass_sets), passes.extend_all(pass_sets, fields)))  # all wounds at once
     for ps in (progress(pass_sets) if progress is not None else pass_sets):
         p = ps.slot.params
         loops = strokes.perimeter(ps.slot) if p.perimeter else []
         level = strokes.pass_level(p, bool(loops))
-        res = strokes.build(passes.complete(ps, fields, level), loops, level)
+        res = strokes.build(passes.complete(ps, fields, level, extended[id(ps)]), loops, level)
         if isinstance(res, str):
             skipped[ps.slot.k] = res
         else:
