@@ -315,3 +315,91 @@ def test_short_point_space_on_a_noisy_cloud_uses_the_adaptive_roi():
     assert np.percentile(off, 99) < 4 * noise
     spacing = plan.metrics["pass_spacing"]
     assert abs(spacing["mean"] - 0.4) < 0.04 and spacing["cv"] < 0.15
+
+
+def _rdp(poly, tol, max_len, i=0, j=None, keep=None):
+    """Ramer-Douglas-Peucker, depth first, written plainly (the reference of geom.simplify)."""
+    j = len(poly) - 1 if j is None else j
+    keep = {0, len(poly) - 1} if keep is None else keep
+    if j - i >= 2:
+        a, ab = poly[i], poly[j] - poly[i]
+        L = math.hypot(*ab)
+        d = [abs(ab[0] * (p[1] - a[1]) - ab[1] * (p[0] - a[0])) / L if L > 0 else math.hypot(*(p - a))
+             for p in poly[i + 1:j]]
+        k = int(np.argmax(d))
+        if d[k] > tol or L > max_len:
+            m = i + 1 + k if d[k] > tol else (i + j) // 2
+            keep.add(m)
+            _rdp(poly, tol, max_len, i, m, keep)
+            _rdp(poly, tol, max_len, m, j, keep)
+    return sorted(keep)
+
+
+def test_simplify_keeps_the_corners_and_its_guarantees():
+    from jaxplan.fill.geom import simplify
+
+    # a square outline (side 4 mm) sampled every 0.05 mm with 2 µm of noise: its corners and nothing else
+    # at tol 0.01 mm; with max_len 1.5 mm every side is split once more
+    t = np.linspace(0, 4, 81)[:-1]
+    sq = np.concatenate([np.c_[t, 0 * t], np.c_[4 + 0 * t, t], np.c_[4 - t, 4 + 0 * t], np.c_[0 * t, 4 - t]])
+    sq = np.r_[sq, sq[:1]] + np.random.default_rng(0).normal(0, 0.002, (len(sq) + 1, 2))
+    corners = [0, 80, 160, 240, 320]
+    assert list(simplify(sq, 0.01, np.inf)) == corners
+    kept = simplify(sq, 0.01, 1.5)
+    assert set(corners) < set(kept) and len(kept) == 4 * 4 + 1
+    for poly, tol, ml in ((sq, 0.01, 1.5), (np.cumsum(np.random.default_rng(1).normal(size=(300, 2)), 0), 0.5, 4.0)):
+        kept = simplify(poly, tol, ml)
+        assert list(kept) == _rdp(poly, tol, ml)  # breadth first keeps the depth-first set
+        for a, b in zip(kept[:-1], kept[1:]):  # every dropped vertex within tol of its chord; no chord too long
+            ab = poly[b] - poly[a]
+            assert np.hypot(*ab) <= ml
+            mid = poly[a + 1:b] - poly[a]
+            assert np.all(np.abs(ab[0] * mid[:, 1] - ab[1] * mid[:, 0]) / np.hypot(*ab) <= tol)
+
+
+def test_fill_stages_for_all_wounds_are_each_wounds_alone():
+    """The host stages that work on all wounds (or all of a wound's connectors) at once give each wound
+    (each connector) what it gets alone, bit for bit: the pass extension and the connectors."""
+    from jaxplan.fill import passes, seeds, strokes
+    from jaxplan.fill.batch import merged_index, prepare
+    from jaxplan.fill.field import Fields
+
+    rng = np.random.default_rng(4)
+    wounds = []
+    for k in range(3):
+        g = np.arange(-3.4, 3.4, 0.29)
+        X, Y = np.meshgrid(g, g)
+        xy = np.c_[X.ravel(), Y.ravel()] + rng.uniform(-0.14, 0.14, (X.size, 2))
+        a, b = 3.0 * rng.uniform(0.9, 1.1), 2.2 * rng.uniform(0.9, 1.1)
+        r = np.hypot(xy[:, 0] / a, xy[:, 1] / b)
+        m = r < 1
+        cloud = PointCloud(np.c_[xy[m], -0.6 * (1 - r[m] ** 2) + 0.05 * xy[m, 0]] + [20.0 * k, 0, 0])
+        wounds.append(W.select_wounds(cloud, labels="all")[0][0])
+    params = [W.resolve_params(w, width=WIDTH) for w in wounds]
+    slots = prepare(wounds, params)
+    index = merged_index(slots, max(j.params.point_space for j in slots))
+    starts, _ = seeds.starts(slots)
+    dots, _ = seeds.dot_arrays(index, starts)
+    fields = Fields([d.start.slot for d in dots], [d.start.p_init for d in dots], slots[0].config)
+    seed_sets, _ = seeds.seed_sets(index, dots, fields)
+    pass_sets = passes.march(index, seed_sets, fields)
+    assert len(pass_sets) == 3
+    together = passes.extend_all(pass_sets, fields)
+    grown = 0
+    for ps, polys in zip(pass_sets, together):
+        alone = passes.extend_passes(ps.slot, list(ps.polylines), ps.slot.params.point_space, fields, list(ps.levels))
+        assert len(alone) == len(polys) and all(np.array_equal(x, y) for x, y in zip(alone, polys))
+        grown += sum(len(y) - len(x) for x, y in zip(ps.polylines, polys))
+    assert grown > 0  # the ends were carried on
+    ps = passes.complete(pass_sets[0], fields, WIDTH / 2, together[0])
+    j, p = ps.slot, ps.slot.params
+    ends = [(q[-1], r[-1]) for q, r in zip(ps.polylines[:-1], ps.polylines[1:])]
+    ends += [(q[0], r[0]) for q, r in zip(ps.polylines[:-1], ps.polylines[1:])]
+    step = 0.5 * min(p.point_space, p.line_space)
+    made = strokes.connectors(j, ends, WIDTH / 2, step, follow=True)
+    n = 0
+    for (a, b), c in zip(ends, made):
+        one = strokes.connector(j, a, b, WIDTH / 2, step, follow=True)
+        assert (c is None) == (one is None) and (c is None or np.array_equal(c, one))
+        n += c is not None and len(c) > 0
+    assert n >= 2  # some connectors have interior points

@@ -51,27 +51,39 @@ def simplify(poly: np.ndarray, tol: float, max_len: float) -> np.ndarray:
 
     A dropped vertex lies within ``tol`` of the chord that replaces it, and
     no kept chord is longer than ``max_len`` (the ends are always kept).
+    The recursion runs breadth first: every pending chord of a round is tested in one array program
+    (a chord's split depends on its own vertices alone, so the kept set is the depth-first one).
     """
+    poly = np.asarray(poly)
     keep = np.zeros(len(poly), bool)
     keep[[0, -1]] = True
-    stack = [(0, len(poly) - 1)]
-    while stack:
-        i, j = stack.pop()
-        if j - i < 2:
-            continue
-        a, b = poly[i], poly[j]
+    lo, hi = np.array([0]), np.array([len(poly) - 1])
+    while len(lo):
+        wide = hi - lo >= 2
+        lo, hi = lo[wide], hi[wide]
+        if not len(lo):
+            break
+        a, b = poly[lo], poly[hi]
         ab = b - a
-        L = float(np.hypot(*ab))
-        mid = poly[i + 1:j]
-        if L > 0:
-            d = np.abs(ab[0] * (mid[:, 1] - a[1]) - ab[1] * (mid[:, 0] - a[0])) / L
-        else:
-            d = np.hypot(*(mid - a).T)
-        k = int(np.argmax(d))
-        if d[k] > tol or L > max_len:
-            m = i + 1 + k if d[k] > tol else (i + j) // 2
-            keep[m] = True
-            stack += [(i, m), (m, j)]
+        L = np.hypot(ab[:, 0], ab[:, 1])
+        n = hi - lo - 1  # interior vertices of each chord
+        seg = np.repeat(np.arange(len(lo)), n)
+        idx = np.arange(len(seg)) - np.repeat(np.cumsum(n) - n, n) + lo[seg] + 1
+        x, y = poly[idx, 0], poly[idx, 1]
+        ax, ay = a[seg, 0], a[seg, 1]
+        flat = L[seg] > 0
+        d = np.where(flat, np.abs(ab[seg, 0] * (y - ay) - ab[seg, 1] * (x - ax)) / np.where(flat, L[seg], 1.0),
+                     np.hypot(x - ax, y - ay))
+        first = np.cumsum(n) - n
+        top = np.maximum.reduceat(d, first)
+        hit = np.flatnonzero(d == top[seg])
+        _, at = np.unique(seg[hit], return_index=True)  # the first farthest vertex of each chord
+        k = hit[at] - first
+        far = top > tol
+        split = far | (L > max_len)
+        m = np.where(far, lo + 1 + k, (lo + hi) // 2)[split]
+        keep[m] = True
+        lo, hi = np.r_[lo[split], m], np.r_[m, hi[split]]
     return np.flatnonzero(keep)
 
 
