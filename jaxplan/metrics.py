@@ -89,35 +89,62 @@ def pass_spacing(passes: list, ends: bool = True) -> dict:
       ``{"mean", "std", "min", "max", "cv", "n", "per_pair_mean": [...]}`` (``cv = std / mean``; NaN
       statistics and ``n = 0`` when no pair of passes has a distance).
     """
+    return pass_spacings([passes], ends)[0]
+
+
+#: Most point-by-chord entries of one :func:`_nearest_pieces` call in :func:`pass_spacings` (bounds its memory).
+SPACING_BLOCK = 1 << 20
+
+
+def pass_spacings(pass_lists: list, ends: bool = True) -> list:
+    """:func:`pass_spacing` of each of ``pass_lists`` (many paths' or wounds' passes), all pairs of passes of
+    all of them in one array program (blocks of at most :data:`SPACING_BLOCK` point-chord entries), not a few
+    numpy calls per pair: the same numbers bit for bit as one list at a time."""
 
     def pieces(p):
         if isinstance(p, np.ndarray) and p.ndim == 2:
             p = [p]
         return [np.asarray(q, dtype=np.float64).reshape(-1, 3) for q in p if len(q)]
 
-    sources, targets = [], []
-    for a, b in zip(passes[:-1], passes[1:]):
-        pa, pb = pieces(a), pieces(b)
-        if pa and pb:
-            sources.append(np.concatenate(pa))
-            targets.append(pb)
-    ds, per = [], []
-    if sources:  # every pair of passes at once (one array program, not a few numpy calls per pair)
-        lens = [len(s) for s in sources]
-        group = np.repeat(np.arange(len(sources)), lens)
-        d, at_end = _nearest_pieces(np.concatenate(sources), group, targets)
-        keep = np.ones(len(d), bool) if ends else ~at_end
-        for i0, i1 in zip(np.cumsum([0] + lens[:-1]), np.cumsum(lens)):
-            dk = d[i0:i1][keep[i0:i1]]
-            if len(dk):
-                ds.append(dk)
-                per.append(float(dk.mean()))
-    v = np.concatenate(ds) if ds else np.zeros(0)
-    if len(v) == 0:
-        nan = float("nan")
-        return dict(mean=nan, std=nan, min=nan, max=nan, cv=nan, n=0, per_pair_mean=[])
-    return dict(mean=float(v.mean()), std=float(v.std()), min=float(v.min()), max=float(v.max()),
-                cv=float(v.std() / v.mean()), n=int(len(v)), per_pair_mean=per)
+    sources, targets, owner = [], [], []
+    for li, passes in enumerate(pass_lists):
+        for a, b in zip(passes[:-1], passes[1:]):
+            pa, pb = pieces(a), pieces(b)
+            if pa and pb:
+                sources.append(np.concatenate(pa))
+                targets.append(pb)
+                owner.append(li)
+    dist, at_end = [], []
+    i = 0
+    while i < len(sources):  # pairs in blocks: points x the block's most chords bounded
+        j, width, size = i, 0, 0
+        while j < len(sources):
+            w = max(width, sum(max(len(q) - 1, 1) for q in targets[j]))
+            n = size + len(sources[j])
+            if j > i and n * w > SPACING_BLOCK:
+                break
+            width, size, j = w, n, j + 1
+        lens = [len(x) for x in sources[i:j]]
+        d, e = _nearest_pieces(np.concatenate(sources[i:j]), np.repeat(np.arange(j - i), lens), targets[i:j])
+        dist += np.split(d, np.cumsum(lens)[:-1])
+        at_end += np.split(e, np.cumsum(lens)[:-1])
+        i = j
+    ds, per = [[] for _ in pass_lists], [[] for _ in pass_lists]
+    for li, d, e in zip(owner, dist, at_end):
+        dk = d if ends else d[~e]
+        if len(dk):
+            ds[li].append(dk)
+            per[li].append(float(dk.mean()))
+    out = []
+    for dl, pl in zip(ds, per):
+        v = np.concatenate(dl) if dl else np.zeros(0)
+        if len(v) == 0:
+            nan = float("nan")
+            out.append(dict(mean=nan, std=nan, min=nan, max=nan, cv=nan, n=0, per_pair_mean=[]))
+        else:
+            out.append(dict(mean=float(v.mean()), std=float(v.std()), min=float(v.min()), max=float(v.max()),
+                            cv=float(v.std() / v.mean()), n=int(len(v)), per_pair_mean=pl))
+    return out
 
 
 def _zigzag_passes(planar: np.ndarray) -> list | None:
@@ -137,11 +164,12 @@ def _zigzag_passes(planar: np.ndarray) -> list | None:
     return runs
 
 
-def path_metrics(path, surface_distance=None) -> dict:
+def path_metrics(path, surface_distance=None, spacing=None) -> dict:
     """All metrics of a :class:`jaxplan.planner.Path` (see the module doc).
 
     ``surface_distance`` (mm, one per waypoint, inf where unknown; see
-    :func:`jaxplan.planner.distance_to_surface`) enables the distance-to-surface entries.
+    :func:`jaxplan.planner.distance_to_surface`) enables the distance-to-surface entries. ``spacing``: the
+    path's ``(mapped, planar)`` :func:`pass_spacing` if computed already (:func:`paths_metrics`).
     """
     src, seg = path.source, path.segment
     pts = path.points
@@ -176,12 +204,12 @@ def path_metrics(path, surface_distance=None) -> dict:
     else:
         out.update(J_a=0.0, max_angle_dev_rad=0.0, n_corners=0)
     out["J"] = out["J_d"] + out["J_a"]
-    runs = _zigzag_passes(path.planar)
-    if runs is not None:
-        passes = [pts[(src >= s) & (src <= e)] for s, e in runs]
-        sp = pass_spacing(passes)
+    if spacing is None:
+        spacing = _spacing_inputs(path)
+        spacing = None if spacing is None else (pass_spacing(spacing[0]), pass_spacing(spacing[1]))
+    if spacing is not None:
+        sp, planar_sp = spacing
         if sp["n"]:
-            planar_sp = pass_spacing([np.c_[path.planar[s:e + 1], np.zeros(e - s + 1)] for s, e in runs])
             out["pass_spacing_mean"] = sp["mean"]
             out["pass_spacing_min"] = sp["min"]
             out["pass_spacing_max"] = sp["max"]
@@ -193,3 +221,26 @@ def path_metrics(path, surface_distance=None) -> dict:
         out["surface_distance_max"] = float(d[finite].max()) if finite.any() else None
     out["n_gaps"] = int(len(getattr(path, "gaps", [])))
     return out
+
+
+def _spacing_inputs(path):
+    """``(mapped passes, planar passes)`` of a zigzag-like path for :func:`pass_spacing`, else None."""
+    runs = _zigzag_passes(path.planar)
+    if runs is None:
+        return None
+    src = path.source
+    return ([path.points[(src >= s) & (src <= e)] for s, e in runs],
+            [np.c_[path.planar[s:e + 1], np.zeros(e - s + 1)] for s, e in runs])
+
+
+def paths_metrics(paths: list, surface_distances=None) -> list:
+    """:func:`path_metrics` of each of ``paths`` (a batch), their pass spacings all in one
+    :func:`pass_spacings` (the same numbers as path by path). ``surface_distances``: one per path, or None."""
+    inputs = [_spacing_inputs(p) for p in paths]
+    zig = [i for i, x in enumerate(inputs) if x is not None]
+    both = pass_spacings([inputs[i][0] for i in zig] + [inputs[i][1] for i in zig])
+    spacing = [None] * len(paths)
+    for k, i in enumerate(zig):
+        spacing[i] = (both[k], both[len(zig) + k])
+    dists = [None] * len(paths) if surface_distances is None else surface_distances
+    return [path_metrics(p, d, sp) for p, d, sp in zip(paths, dists, spacing)]

@@ -536,12 +536,12 @@ def _map_projected(cloud, resampled, projections, stp) -> list:
     """The baseline: every planar waypoint dropped onto the surface (segments where it leaves the cloud)."""
     paths = []
     dist = _distances(cloud, [p3[ok] for p3, _, ok in projections])
-    for (pts2, steps, turns), (p3, n3, ok), d in zip(resampled, projections, dist):
+    for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
         seg = np.cumsum(np.r_[0, (~ok[1:] & ok[:-1]) | (ok[1:] & ~ok[:-1])])[ok]
         seg = np.unique(seg, return_inverse=True)[1]
         paths.append(_finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), "projection", stp,
-                             np.zeros(len(pts2), np.int64), d))
-    return paths
+                             np.zeros(len(pts2), np.int64)))
+    return _with_metrics(paths, dist)
 
 
 def _distances(cloud, point_sets: list) -> list:
@@ -593,7 +593,7 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="co
                method=method, adaptive=adaptive, solver=solver, constraints=constraints, precision=precision)
     valids = [res.valid[i, :len(pts2) - first] for i, ((pts2, _, _), first) in enumerate(zip(resampled, firsts))]
     dist = _distances(cloud, [res.points[i, :len(v)][v] for i, v in enumerate(valids)])
-    for i, ((pts2, steps, turns), first, valid, d) in enumerate(zip(resampled, firsts, valids, dist)):
+    for i, ((pts2, steps, turns), first, valid) in enumerate(zip(resampled, firsts, valids)):
         m = len(pts2) - first
         src = np.arange(first, len(pts2))[valid]
         seg = np.unique(res.segment[i, :m][valid], return_inverse=True)[1]
@@ -601,9 +601,9 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="co
         cause[first:] = res.cause[i, :m]
         paths.append(
             _finish(cloud, pts2, steps, turns, res.points[i, :m][valid], res.normals[i, :m][valid], seg, src,
-                    method, stp, cause, d)
+                    method, stp, cause)
         )
-    return paths
+    return _with_metrics(paths, dist)
 
 
 def _footprint_hull(cloud):
@@ -637,10 +637,10 @@ def _gap_cause(cloud, planar_run: np.ndarray, last, step_cause: int, margin: flo
     return "hole"
 
 
-def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause, dist) -> Path:
+def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause) -> Path:
     """A :class:`Path` with its gaps: every run of unmapped planar waypoints, and every failed
-    step, also where the walk resumed at the very waypoint it failed to reach (an empty run).
-    ``dist``: the points' :func:`distance_to_surface` (mm; :func:`_distances`, ``None`` without a cloud)."""
+    step, also where the walk resumed at the very waypoint it failed to reach (an empty run); its metrics
+    come after, for all paths of a batch together (:func:`_with_metrics`)."""
     gaps = []
     mapped = np.zeros(len(planar), bool)
     mapped[src] = True
@@ -658,5 +658,12 @@ def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause,
                      "cause": _gap_cause(cloud, run, last, int(cause[i]), 2.0 * stp)})
     path = Path(points=pts, normals=nrm, segment=np.asarray(seg, np.int64), source=np.asarray(src, np.int64),
                 planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=gaps)
-    path.metrics = _metrics.path_metrics(path, dist)
     return path
+
+
+def _with_metrics(paths: list, dists: list) -> list:
+    """``paths`` (from :func:`_finish`) with their metrics, ``dists`` their points' distances to the surface
+    (:func:`_distances`); all paths' pass spacings in one array program (:func:`jaxplan.metrics.paths_metrics`)."""
+    for p, m in zip(paths, _metrics.paths_metrics(paths, dists)):
+        p.metrics = m
+    return paths

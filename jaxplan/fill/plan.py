@@ -38,7 +38,7 @@ from . import passes, seeds, strokes
 from .batch import merged_index, prepare
 from .field import Fields
 from .params import resolve_params
-from .result import WoundPlan, finite, metrics_for
+from .result import WoundPlan, finite, metrics_for, spacings_for
 from .select import Wound, select_wounds
 
 
@@ -273,19 +273,21 @@ def plan_wounds(
     elapsed = time.perf_counter() - t0
     n_ok = max(len(paths), 1)
     plans = []
-    bar = _progress_factory(progress, len(wounds), desc="coverage") if metrics else None
-    items = list(enumerate(wounds))
-    for i, w in (bar(items) if bar else items):
+    for i, w in enumerate(wounds):
         if reasons[i] is not None:
             if strict or len(wounds) == 1:
                 raise JaxplanError(reasons[i])
             plans.append(_skipped_plan(w, params[i], reasons[i]))
             continue
         r = paths[i]
-        plan = WoundPlan(w, params[i], r.points, r.normals, r.pass_, r.stroke, r.connector, {})
-        plan.metrics = metrics_for(plan, elapsed / n_ok, cover=metrics)
+        plans.append(WoundPlan(w, params[i], r.points, r.normals, r.pass_, r.stroke, r.connector, {}))
+    planned = [k for k, plan in enumerate(plans) if not plan.skipped]
+    spacing = dict(zip(planned, spacings_for([plans[k] for k in planned])))  # all wounds' spacings at once
+    bar = _progress_factory(progress, len(planned), desc="coverage") if metrics else None
+    for k in (bar(planned) if bar else planned):
+        plan = plans[k]
+        plan.metrics = metrics_for(plan, elapsed / n_ok, cover=metrics, spacing=spacing[k])
         plan.metrics["timing"] = finite(timing)
-        plans.append(plan)
     if all(p.skipped for p in plans):
         raise JaxplanError("no wound could be planned: " + "; ".join(p.skipped for p in plans))
     return plans

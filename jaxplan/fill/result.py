@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import coverage as _cov
-from ..metrics import pass_spacing
+from ..metrics import pass_spacings
 from .params import ZigzagParams
 from .select import Wound
 
@@ -65,8 +65,15 @@ class WoundPlan:
         return [self.normals[self.stroke == s] for s in np.unique(self.stroke)]
 
 
-def metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True) -> dict:
-    """The JSON metrics of ``plan`` (see :func:`jaxplan.fill.plan.plan_wounds`); ``elapsed`` is its time (s)."""
+def spacings_for(plans: list) -> list:
+    """The pass spacing of each of ``plans`` (:func:`metrics_for`'s ``spacing``), all wounds' pairs of passes in
+    one array program (:func:`jaxplan.metrics.pass_spacings`; the same numbers as wound by wound)."""
+    return pass_spacings([plan.pass_pieces() for plan in plans], ends=False)
+
+
+def metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True, spacing: dict | None = None) -> dict:
+    """The JSON metrics of ``plan`` (see :func:`jaxplan.fill.plan.plan_wounds`); ``elapsed`` is its time (s);
+    ``spacing``: its :func:`spacings_for` if computed already."""
     w, p = plan.wound, plan.params
     reg = w.region
     d = w.describe()
@@ -77,7 +84,7 @@ def metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True) -> dict:
         plan.coverage_map["cell"] = cov["coverage_cell_mm"]
     pieces = plan.pass_pieces()
     # between adjacent passes, piece by piece (the jump between the pieces of a cut pass is no spacing)
-    spacing = pass_spacing(pieces, ends=False)
+    spacing = dict(spacing if spacing is not None else spacings_for([plan])[0])
     spacing.pop("per_pair_mean")
     d.update(
         area_mm2=cov.get("area_mm2", w.area_mm2),
