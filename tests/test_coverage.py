@@ -154,6 +154,20 @@ def test_pass_spacing_of_passes_of_different_sizes_is_each_pairs_own():
     assert s["per_pair_mean"] == pytest.approx([np.mean(t) for t in truth], abs=1e-12)
 
 
+def test_pass_spacings_of_many_lists_in_blocks_are_each_lists_own(monkeypatch):
+    # many zigzags' passes at once, in blocks of a few pairs (a tiny block size): each list's statistics are
+    # the ones it gets alone, and each equals its analytic spacing
+    from jaxplan import metrics
+
+    lists = [[np.c_[np.linspace(0, 5, 6 + k), np.full(6 + k, s * i), np.zeros(6 + k)] for i in range(3 + k % 3)]
+             for k, s in enumerate((0.5, 0.7, 1.1, 0.9, 0.6))]
+    alone = [pass_spacing(x) for x in lists]
+    monkeypatch.setattr(metrics, "SPACING_BLOCK", 40)
+    together = metrics.pass_spacings(lists)
+    assert together == alone
+    assert [t["mean"] for t in together] == pytest.approx([0.5, 0.7, 1.1, 0.9, 0.6], abs=1e-12)
+
+
 def test_bad_inputs(disc):
     with pytest.raises(JaxplanError):
         coverage(disc, [], 0.0)
