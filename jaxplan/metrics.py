@@ -39,12 +39,11 @@ def _segments(pieces: list):
     one-point piece: one chord of length 0), each flagged where it is its piece's first or last."""
     a, ab, first, last = [], [], [], []
     for q in pieces:
-        if len(q) == 1:
-            a.append(q), ab.append(np.zeros((1, 3))), first.append([True]), last.append([True])
-            continue
-        n = len(q) - 1
-        a.append(q[:-1]), ab.append(q[1:] - q[:-1])
-        first.append(np.arange(n) == 0), last.append(np.arange(n) == n - 1)
+        n = max(len(q) - 1, 1)
+        a.append(q[:n])
+        ab.append(q[1:] - q[:-1] if len(q) > 1 else np.zeros((1, 3)))
+        first.append(np.arange(n) == 0)
+        last.append(np.arange(n) == n - 1)
     return np.concatenate(a), np.concatenate(ab), np.concatenate(first), np.concatenate(last)
 
 
