@@ -92,13 +92,14 @@ def pass_spacing(passes: list, ends: bool = True) -> dict:
 
 
 #: Most point-by-chord entries of one :func:`_nearest_pieces` call in :func:`pass_spacings` (bounds its memory).
-SPACING_BLOCK = 1 << 20
+SPACING_BLOCK = 1 << 16
 
 
 def pass_spacings(pass_lists: list, ends: bool = True) -> list:
     """:func:`pass_spacing` of each of ``pass_lists`` (many paths' or wounds' passes), all pairs of passes of
-    all of them in one array program (blocks of at most :data:`SPACING_BLOCK` point-chord entries), not a few
-    numpy calls per pair: the same numbers bit for bit as one list at a time."""
+    all of them in one array program (blocks of at most :data:`SPACING_BLOCK` point-chord entries, ~15 MB at a
+    time; a single larger pair alone), not a few numpy calls per pair: the same numbers bit for bit as one list
+    at a time."""
 
     def pieces(p):
         if isinstance(p, np.ndarray) and p.ndim == 2:
