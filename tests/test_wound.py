@@ -387,7 +387,7 @@ def test_fill_stages_for_all_wounds_are_each_wounds_alone():
     together = passes.extend_all(pass_sets, fields)
     grown = 0
     for ps, polys in zip(pass_sets, together):
-        alone = passes.extend_passes(ps.slot, list(ps.polylines), ps.slot.params.point_space, fields, list(ps.levels))
+        alone = passes.extend_all([ps], fields)[0]
         assert len(alone) == len(polys) and all(np.array_equal(x, y) for x, y in zip(alone, polys))
         grown += sum(len(y) - len(x) for x, y in zip(ps.polylines, polys))
     assert grown > 0  # the ends were carried on

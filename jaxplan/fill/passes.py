@@ -13,7 +13,7 @@ passes, so every walked waypoint, plus :attr:`FillConfig.densify` points per
 chord, is then moved across the pass onto its level set (:func:`densify`).
 
 Every pass is then carried on from both ends along its level set over the
-wound's height map until it leaves the wound's extent (:func:`extend_passes`:
+wound's height map until it leaves the wound's extent (:func:`extend_all`:
 a wound-only cloud ends at its outline, a walk dies in a hole, and a pass
 must resume beyond a hole or across a notch of the outline), its hairpin folds
 are dropped (:func:`drop_hairpins`), and pieces of a pass's level set inside
@@ -185,13 +185,10 @@ def march(index, seedsets: list[SeedSet], fields: Fields) -> list[PassSet]:
     return out
 
 
-def complete(ps: PassSet, fields: Fields, clip: float, extended=None) -> PassSet:
-    """The passes extended along their levels, without hairpins, and with the orphan pieces deeper than
-    ``clip`` (mm) inside the outline. ``extended``: the pass set's polylines already extended
-    (:func:`extend_all`, all wounds at once); None: extended here."""
+def complete(ps: PassSet, fields: Fields, clip: float, extended: list) -> PassSet:
+    """The passes ``extended`` along their levels (the pass set's polylines from :func:`extend_all`, all wounds
+    at once), without hairpins, and with the orphan pieces deeper than ``clip`` (mm) inside the outline."""
     j = ps.slot
-    if extended is None:
-        extended = extend_all([ps], fields)[0]
     polys = [drop_hairpins(q, j.config.hairpin_deg) for q in extended]
     orphans = orphan_pieces(j, fields, polys, list(ps.levels), clip)
     return PassSet(j, tuple(polys), ps.levels, tuple(orphans))
@@ -240,40 +237,33 @@ def densify(fields, rows, jid, lev, k):
     return out
 
 
-def extend_passes(job, polys, stp, fields, levels):
+def extend_all(pass_sets, fields) -> list:
     """Carry every pass on from both ends along its level set over the height map (mm).
 
     A pass's walk ends at the edge of the cloud (a wound-only scan ends at its
     outline), in a hole of the scan, at a defect the quadric cannot fit, or
     where its level set bends back (:attr:`FillConfig.max_turn_deg`). From its last two
-    waypoints each end goes on in steps of ``stp`` along the pass's level set
+    waypoints each end goes on in steps of its wound's ``point_space`` along the pass's level set
     (Newton on the field; a step that would turn more than the same limit
     from the end's heading goes straight), lifted onto the wound's height
     map, until it leaves the wound's extent. Clipping to the indented outline
     then keeps what lies inside: the pass resumes beyond a hole, and across a
     notch of the outline in the lobe on the other side, instead of leaving
-    a strip of the wound unfilled. All ends of all passes advance together.
+    a strip of the wound unfilled.
+
+    The ends of the passes of every wound of a batch advance together (one array of pass ends, one lookup
+    of the fields per round for all wounds), each at its wound's ``point_space`` for its wound's number of
+    rounds; an end's steps depend on that end alone, so each wound's passes are the ones it gets alone, bit
+    for bit.
 
     Args:
-      polys: pass polylines (canonical coordinates), one per pass.
-      fields: the :class:`Fields` of the march; ``levels``: ``(field row, level)`` per pass (or None).
+      pass_sets: the :class:`PassSet` of each wound (pass polylines in canonical coordinates; ``levels``:
+        ``(field row, level)`` per pass, or None).
+      fields: the :class:`Fields` of the march.
     Returns:
-      the extended polylines. (:func:`extend_all` for one wound, at step ``stp``.)
+      one list of extended polylines per pass set.
     """
-    return _extend([(job, list(polys), list(levels), stp)], fields)[0]
-
-
-def extend_all(pass_sets, fields) -> list:
-    """:func:`extend_passes` for the passes of every wound of a batch together, each at its wound's
-    ``point_space``: one array of pass ends advanced step after step (one lookup of the fields per round
-    for all wounds). An end's steps depend on that end alone, so each wound's passes are the ones it
-    gets alone, bit for bit. Returns one list of polylines per pass set."""
-    return _extend([(ps.slot, list(ps.polylines), list(ps.levels), ps.slot.params.point_space)
-                    for ps in pass_sets], fields)
-
-
-def _extend(items, fields) -> list:
-    """The extension of :func:`extend_passes` for ``items`` of ``(slot, polylines, levels, stp)``."""
+    items = [(ps.slot, list(ps.polylines), list(ps.levels), ps.slot.params.point_space) for ps in pass_sets]
     U, Dv, jj, tt, who = [], [], [], [], []
     lo, hi, stps, off, cos, rounds = [], [], [], [], [], []
     for w, (job, polys, levels, stp) in enumerate(items):

@@ -227,13 +227,8 @@ class WoundRegion:
     def normal_uv(self, uv: np.ndarray) -> np.ndarray:
         """Unit normals ``(M, 3)`` of the height-map surface at ``uv``, in the frame ``(e1, e2, n0)``
         (``+z`` = ``n0``), by central differences over one coarse raster pitch."""
-        e = self.coarse
-        # the four lookups in one call (each value is its own point's: the same numbers as four calls)
-        h = self.height_at(np.concatenate([uv + [e, 0.0], uv - [e, 0.0], uv + [0.0, e], uv - [0.0, e]]))
-        hp, hm, vp, vm = np.split(h, 4)
-        hu = (hp - hm) / (2 * e)
-        hv = (vp - vm) / (2 * e)
-        n = np.c_[-hu, -hv, np.ones(len(uv))]
+        hu, hv = _central(self.height_at, uv, self.coarse)
+        n = np.c_[-hu, -hv, np.ones(len(hu))]
         return n / np.linalg.norm(n, axis=1, keepdims=True)
 
     def sdf_uv(self, uv: np.ndarray) -> np.ndarray:
@@ -247,13 +242,7 @@ class WoundRegion:
         return self.sdf_uv(self.to_uv(points))
 
     def sdf_grad_uv(self, uv: np.ndarray) -> np.ndarray:
-        h = 0.5 * self.cell
-        uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-        f = self.sdf_uv(np.concatenate([uv + [h, 0], uv - [h, 0], uv + [0, h], uv - [0, h]]))  # one lookup
-        up, um, vp, vm = np.split(f, 4)
-        gu = (up - um) / (2 * h)
-        gv = (vp - vm) / (2 * h)
-        return np.c_[gu, gv]
+        return np.column_stack(_central(self.sdf_uv, uv, 0.5 * self.cell))
 
     def area(self) -> float:
         """Surface area (mm²) of the wound (raster sum of area elements)."""
@@ -278,6 +267,14 @@ class WoundRegion:
         """``(u_min, u_max, v_min, v_max)`` (mm) of the inside cells' centres."""
         i0, i1, j0, j1 = self._cell_bounds()
         return (self.u0 + i0 * self.cell, self.u0 + i1 * self.cell, self.v0 + j0 * self.cell, self.v0 + j1 * self.cell)
+
+
+def _central(fn, uv, h):
+    """``(df/du, df/dv)`` of a raster lookup ``fn`` at ``uv (M, 2)`` by central differences over ``h`` mm, its
+    four lookups in one call (each value is its own point's: the same numbers as four calls)."""
+    uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
+    up, um, vp, vm = np.split(fn(np.concatenate([uv + [h, 0.0], uv - [h, 0.0], uv + [0.0, h], uv - [0.0, h]])), 4)
+    return (up - um) / (2 * h), (vp - vm) / (2 * h)
 
 
 def _inside_raster(uv, s, u0, v0, cell, nu, nv):

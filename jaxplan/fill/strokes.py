@@ -196,20 +196,34 @@ def connectors(job, pairs, level, step, follow=False) -> list:
     return out
 
 
-def link_pairs(segments, max_link: float) -> list:
-    """Every ``(end, start)`` that :func:`link` may ask its ``connect`` for: a segment's end in either
-    direction and the matching end of each segment of the next pass within ``max_link`` mm."""
+def _by_pass(segments) -> dict:
+    """``{pass index: [segment indices]}`` of :func:`link`'s segments."""
     by_pass = {}
-    for k, (pi, pts, _) in enumerate(segments):
+    for k, (pi, _, _) in enumerate(segments):
         by_pass.setdefault(pi, []).append(k)
-    pairs = []
-    for pi, pts, _ in segments:
-        for c in by_pass.get(pi + 1, []):
-            cp = segments[c][1]
-            for end, start in ((pts[-1], cp[-1]), (pts[0], cp[0])):  # forward, then the other way
-                if np.linalg.norm(start - end) <= max_link:
-                    pairs.append((end, start))
-    return pairs
+    return by_pass
+
+
+def _next_ends(segments, by_pass, k, forward: bool, max_link: float):
+    """The joins :func:`link` may make from segment ``k`` traversed ``forward`` (or back): ``(distance, c, end,
+    start)`` for each segment ``c`` of the next pass whose matching end (it is traversed the other way) lies
+    within ``max_link`` mm of ``k``'s end."""
+    pi, pts, _ = segments[k]
+    end = pts[-1] if forward else pts[0]
+    for c in by_pass.get(pi + 1, []):
+        cp = segments[c][1]
+        start = cp[-1] if forward else cp[0]
+        d = np.linalg.norm(start - end)
+        if d <= max_link:
+            yield d, c, end, start
+
+
+def link_pairs(segments, max_link: float) -> list:
+    """Every ``(end, start)`` that :func:`link` may ask its ``connect`` for (:func:`_next_ends` of every
+    segment, both ways)."""
+    by_pass = _by_pass(segments)
+    return [(end, start) for k in range(len(segments)) for forward in (True, False)
+            for _, _, end, start in _next_ends(segments, by_pass, k, forward, max_link)]
 
 
 def perimeter(job) -> list:
@@ -256,9 +270,7 @@ def link(segments, max_link: float, connect) -> list:
     (the connector's interior points, or None: no connector fits, the stroke
     ends). A stroke is a list of ``(pts, pass_idx, is_connector)``.
     """
-    by_pass = {}
-    for k, (pi, pts, _) in enumerate(segments):
-        by_pass.setdefault(pi, []).append(k)
+    by_pass = _by_pass(segments)
     order = sorted(range(len(segments)), key=lambda k: (segments[k][0], segments[k][1][0, 0]))
     used = np.zeros(len(segments), bool)
     strokes = []
@@ -273,13 +285,8 @@ def link(segments, max_link: float, connect) -> list:
             stroke.append((oriented, pi, False))
             end = oriented[-1]
             best = None
-            for c in by_pass.get(pi + 1, []):
-                if used[c]:
-                    continue
-                cp = segments[c][1]
-                start = cp[-1] if forward else cp[0]  # next is traversed the other way
-                d = np.linalg.norm(start - end)
-                if d <= max_link and (best is None or d < best[0]):
+            for d, c, _, start in _next_ends(segments, by_pass, k, forward, max_link):
+                if not used[c] and (best is None or d < best[0]):
                     best = (d, c, start)
             if best is None:
                 break
@@ -331,12 +338,7 @@ def build(ps: PassSet, loops: list, level: float):
     pairs = link_pairs(segments, max_link(p))
     made = {(a.tobytes(), b.tobytes()): c for (a, b), c in
             zip(pairs, connectors(j, pairs, level, cstep, follow=p.perimeter))}
-
-    def connect(a, b):
-        key = (a.tobytes(), b.tobytes())
-        return made[key] if key in made else connector(j, a, b, level, cstep, follow=p.perimeter)
-
-    strokes = link(segments, max_link(p), connect)
+    strokes = link(segments, max_link(p), lambda a, b: made[a.tobytes(), b.tobytes()])
     if loops:
         strokes = drop_dabs(strokes, p.width * p.config.dab_widths) or strokes
     return StrokeSet(j, tuple([[(loop, -1, True)] for loop in loops] + strokes), len(loops),
