@@ -336,7 +336,7 @@ def _rdp(poly, tol, max_len, i=0, j=None, keep=None):
 
 
 def test_simplify_keeps_the_corners_and_its_guarantees():
-    from jaxplan.fill.geom import simplify
+    from jaxplan.fill.geom import simplify, simplify_all
 
     # a square outline (side 4 mm) sampled every 0.05 mm with 2 µm of noise: its corners and nothing else
     # at tol 0.01 mm; with max_len 1.5 mm every side is split once more
@@ -355,11 +355,48 @@ def test_simplify_keeps_the_corners_and_its_guarantees():
             assert np.hypot(*ab) <= ml
             mid = poly[a + 1:b] - poly[a]
             assert np.all(np.abs(ab[0] * mid[:, 1] - ab[1] * mid[:, 0]) / np.hypot(*ab) <= tol)
+    # many polylines in one call: each its own kept set (an empty and a one-point polyline too)
+    rng = np.random.default_rng(2)
+    polys = [np.cumsum(rng.normal(size=(n, 2)), 0) for n in (50, 0, 1, 2, 3, 200, 7)] + [sq]
+    tols, lens = rng.uniform(0.05, 1.0, len(polys)), rng.uniform(1.0, 8.0, len(polys))
+    together = simplify_all(polys, tols, lens)
+    assert [list(k) for k in together[1:3]] == [[], [0]]
+    for q, t, m, k in zip(polys, tols, lens, together):
+        if len(q) >= 2:
+            assert list(k) == _rdp(q, t, m)
+
+
+def test_stacked_lookup_is_map_coordinates():
+    """The stacked raster lookup of a batch's host stages is each raster's ``map_coordinates`` (order 1,
+    mode nearest) bit for bit: inside, on the cell lines, at the edges and far outside."""
+    from scipy import ndimage
+
+    from jaxplan.fill.rasters import Stack
+
+    rng = np.random.default_rng(7)
+    for _ in range(8):
+        r = int(rng.integers(1, 5))
+        rs = [rng.normal(size=tuple(rng.integers(1, 40, 2))) * 10.0 ** rng.uniform(-3, 3) for _ in range(r)]
+        for a in rs:
+            a[rng.random(a.shape) < 0.1] = 0.0
+        u0, v0, cell = rng.uniform(-5, 5, r), rng.uniform(-5, 5, r), rng.uniform(0.01, 0.5, r)
+        stack = Stack.of(rs, u0, v0, cell)
+        ids = rng.integers(0, r, 20000)
+        uv = np.c_[rng.uniform(-8, 25, len(ids)), rng.uniform(-8, 25, len(ids))]
+        on = rng.random(len(ids)) < 0.3  # exactly on a cell line
+        uv[on, 0] = u0[ids[on]] + np.round((uv[on, 0] - u0[ids[on]]) / cell[ids[on]]) * cell[ids[on]]
+        got = stack.at(ids, uv)
+        for k in range(r):
+            m = ids == k
+            ref = ndimage.map_coordinates(rs[k], np.stack([(uv[m, 0] - u0[k]) / cell[k], (uv[m, 1] - v0[k]) / cell[k]]),
+                                          order=1, mode="nearest")
+            assert np.array_equal(got[m].view(np.int64), ref.view(np.int64))  # the same bits, signed zeros too
 
 
 def test_fill_stages_for_all_wounds_are_each_wounds_alone():
     """The host stages that work on all wounds (or all of a wound's connectors) at once give each wound
-    (each connector) what it gets alone, bit for bit: the pass extension and the connectors."""
+    (each connector) what it gets alone, bit for bit: the pass extension, the connectors, the perimeters
+    and the strokes (clipping and connectors of all wounds together)."""
     from jaxplan.fill import passes, seeds, strokes
     from jaxplan.fill.batch import merged_index, prepare
     from jaxplan.fill.field import Fields
@@ -403,3 +440,16 @@ def test_fill_stages_for_all_wounds_are_each_wounds_alone():
         assert (c is None) == (one is None) and (c is None or np.array_equal(c, one))
         n += c is not None and len(c) > 0
     assert n >= 2  # some connectors have interior points
+    # the perimeters, the clipping and the connectors of all three wounds at once: each wound's strokes alone
+    done = [passes.complete(q, fields, WIDTH / 2, e) for q, e in zip(pass_sets, together)]
+    loops = strokes.perimeters([q.slot for q in done])
+    levels = [strokes.pass_level(q.slot.params, bool(lp)) for q, lp in zip(done, loops)]
+    built = strokes.build_all(done, loops, levels)
+    for q, lp, level, b in zip(done, loops, levels, built):
+        alone = strokes.perimeter(q.slot)
+        assert len(alone) == len(lp) >= 1 and all(np.array_equal(x, y) for x, y in zip(alone, lp))
+        one = strokes.build(q, alone, level)
+        assert len(one.strokes) == len(b.strokes) > 1 and one.walk_points == b.walk_points
+        for s1, s2 in zip(one.strokes, b.strokes):
+            assert [(i, c) for _, i, c in s1] == [(i, c) for _, i, c in s2]
+            assert all(np.array_equal(x, y) for (x, _, _), (y, _, _) in zip(s1, s2))

@@ -51,13 +51,31 @@ def simplify(poly: np.ndarray, tol: float, max_len: float) -> np.ndarray:
 
     A dropped vertex lies within ``tol`` of the chord that replaces it, and
     no kept chord is longer than ``max_len`` (the ends are always kept).
-    The recursion runs breadth first: every pending chord of a round is tested in one array program
-    (a chord's split depends on its own vertices alone, so the kept set is the depth-first one).
+    (:func:`simplify_all` of one polyline.)
     """
-    poly = np.asarray(poly)
+    return simplify_all([poly], [tol], [max_len])[0]
+
+
+def simplify_all(polys, tols, max_lens) -> list:
+    """:func:`simplify` of every polyline of ``polys`` (each its own ``tol`` and ``max_len``, mm) in one
+    array program: the kept indices of each.
+
+    The recursion runs breadth first: every pending chord of a round, of every polyline, is tested
+    together (a chord's split depends on its own vertices alone, so each kept set is the depth-first
+    one of its polyline alone).
+    """
+    polys = [np.asarray(q) for q in polys]
+    if not polys:
+        return []
+    sizes = np.array([len(q) for q in polys], np.int64)
+    first_of = np.cumsum(sizes) - sizes
+    poly = np.concatenate(polys)
     keep = np.zeros(len(poly), bool)
-    keep[[0, -1]] = True
-    lo, hi = np.array([0]), np.array([len(poly) - 1])
+    keep[first_of[sizes > 0]] = True
+    keep[(first_of + sizes - 1)[sizes > 0]] = True
+    tol_of = np.repeat(np.asarray(tols, dtype=np.float64), sizes)  # per vertex: a chord takes its first's
+    len_of = np.repeat(np.asarray(max_lens, dtype=np.float64), sizes)
+    lo, hi = first_of[sizes > 0], (first_of + sizes - 1)[sizes > 0]
     while len(lo):
         wide = hi - lo >= 2
         lo, hi = lo[wide], hi[wide]
@@ -79,12 +97,13 @@ def simplify(poly: np.ndarray, tol: float, max_len: float) -> np.ndarray:
         hit = np.flatnonzero(d == top[seg])
         _, at = np.unique(seg[hit], return_index=True)  # the first farthest vertex of each chord
         k = hit[at] - first
-        far = top > tol
-        split = far | (L > max_len)
+        far = top > tol_of[lo]
+        split = far | (L > len_of[lo])
         m = np.where(far, lo + 1 + k, (lo + hi) // 2)[split]
         keep[m] = True
         lo, hi = np.r_[lo[split], m], np.r_[m, hi[split]]
-    return np.flatnonzero(keep)
+    kept = np.flatnonzero(keep)
+    return [part - f for part, f in zip(np.split(kept, np.searchsorted(kept, first_of[1:])), first_of)]
 
 
 def subdivide(lines, tags, step):

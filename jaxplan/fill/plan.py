@@ -151,14 +151,18 @@ def surface_paths(index, sets) -> dict:
 
 
 def _strokes_of(pass_sets, fields, progress):
-    """Stage 5 for every wound: ``(stroke sets, {slot.k: reason})``."""
+    """Stage 5 for every wound: ``(stroke sets, {slot.k: reason})``. The pass extension, the perimeters,
+    the clipping and the connectors run for all wounds at once; the orphan pieces (a contour of each
+    wound's field, ``progress`` shows them) and the linking wound by wound."""
+    extended = passes.extend_all(pass_sets, fields)
+    drawn = iter(strokes.perimeters([ps.slot for ps in pass_sets if ps.slot.params.perimeter]))
+    loops = [next(drawn) if ps.slot.params.perimeter else [] for ps in pass_sets]
+    levels = [strokes.pass_level(ps.slot.params, bool(lp)) for ps, lp in zip(pass_sets, loops)]
+    rows = list(zip(pass_sets, extended, levels))
+    done = [passes.complete(ps, fields, level, ext) for ps, ext, level in
+            (progress(rows) if progress is not None else rows)]
     out, skipped = [], {}
-    extended = dict(zip((id(ps) for ps in pass_sets), passes.extend_all(pass_sets, fields)))  # all wounds at once
-    for ps in (progress(pass_sets) if progress is not None else pass_sets):
-        p = ps.slot.params
-        loops = strokes.perimeter(ps.slot) if p.perimeter else []
-        level = strokes.pass_level(p, bool(loops))
-        res = strokes.build(passes.complete(ps, fields, level, extended[id(ps)]), loops, level)
+    for ps, res in zip(pass_sets, strokes.build_all(done, loops, levels)):
         if isinstance(res, str):
             skipped[ps.slot.k] = res
         else:

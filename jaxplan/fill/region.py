@@ -221,7 +221,12 @@ class WoundRegion:
     def lift(self, uv: np.ndarray) -> np.ndarray:
         """3-D surface points over tangent-plane coordinates ``uv`` (M, 2)."""
         uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-        h = self.height_at(uv)
+        return self.lift_at(uv, self.height_at(uv))
+
+    def lift_at(self, uv: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """3-D points ``(M, 3)`` at tangent-plane coordinates ``uv (M, 2)`` and heights ``h (M,)`` along ``n0``
+        (:meth:`lift` with the heights already looked up, e.g. for many wounds at once,
+        :func:`jaxplan.fill.rasters.height_stack`)."""
         return self.origin + uv[:, :1] * self.e1 + uv[:, 1:] * self.e2 + h[:, None] * self.n0
 
     def normal_uv(self, uv: np.ndarray) -> np.ndarray:

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 import contourpy
 import numpy as np
 
-from . import geom
+from . import geom, rasters
 from .batch import Slot
 from .passes import PassSet
 
@@ -68,72 +68,104 @@ def _subsample(poly, n):
 
 
 def clip_passes(job, polys, level, stp):
-    """Intervals of each pass polyline (canonical coords) inside sdf >= level.
-
-    All passes of a wound are evaluated together: ``config.subdiv`` samples per
-    chord in one signed-distance lookup, then every crossing of the level
-    set is found by one vectorized bisection.
+    """Intervals of each pass polyline (canonical coords) inside sdf >= level (:func:`clip_all` of one wound).
 
     Returns, per polyline, a list of ``(points (K, 3), from_walk (K,) bool)``;
     the cut points are the intersections with the level set (still to be snapped).
     """
-    sdf = job.sdf  # of canonical (slot) points
-    n = job.config.subdiv
-    subs = [_subsample(poly, n) for poly in polys]
-    lens = [len(x) for x in subs]
-    if not subs:
-        return []
-    ins_all = sdf(np.concatenate(subs)) >= level
-    ins_list = np.split(ins_all, np.cumsum(lens)[:-1])
-    # every crossing: (inside sample, outside sample)
-    runs_list, pa, pb = [], [], []
-    for sub, ins in zip(subs, ins_list):
-        runs = geom.runs(ins) if len(sub) > 1 else ([(0, 1)] if ins[0] else [])
-        runs_list.append(runs)
-        if len(sub) == 1:
-            continue
-        for s0, s1 in runs:
-            if s0 > 0:
-                pa.append(sub[s0])
-                pb.append(sub[s0 - 1])
-            if s1 < len(sub):
-                pa.append(sub[s1 - 1])
-                pb.append(sub[s1])
-    cuts = geom.bisect(sdf, np.asarray(pa), np.asarray(pb), level) if pa else np.zeros((0, 3))
-    ci = 0
+    return clip_all([job], [polys], [level], [stp])[0]
+
+
+def _slot_sdf(jobs, stack=None):
+    """``sdf(ids, p)``: the signed distance (mm) of slot points ``p (Q, >=2)`` to the outline of wound
+    ``jobs[ids[q]]`` (:meth:`jaxplan.fill.batch.Slot.sdf`, all wounds in one lookup)."""
+    stack = rasters.sdf_stack([j.wound.region for j in jobs]) if stack is None else stack
+    offsets = np.array([j.offset[:2] for j in jobs], dtype=np.float64).reshape(-1, 2)
+    return lambda ids, p: stack.at(ids, np.asarray(p)[..., :2] - offsets[ids])
+
+
+def clip_all(jobs, polys_list, levels, stps, stack=None) -> list:
+    """:func:`clip_passes` of many wounds (``jobs[i]``'s polylines ``polys_list[i]``, cut at ``levels[i]``
+    mm, steps ``stps[i]`` mm) at once: one list of results per wound.
+
+    Each wound's ``config.subdiv`` samples per chord, of all wounds, in one signed-distance lookup
+    (:mod:`jaxplan.fill.rasters`, each sample in its own wound's raster), then every crossing of a
+    level set is found by one vectorized bisection: each wound gets what it gets alone, bit for bit.
+    ``stack``: the wounds' :func:`jaxplan.fill.rasters.sdf_stack`, if already built.
+    """
+    sdf = _slot_sdf(jobs, stack)
+    subs = [[_subsample(poly, j.config.subdiv) for poly in polys] for j, polys in zip(jobs, polys_list)]
+    flat = [x for sub in subs for x in sub]
+    if not flat:
+        return [[] for _ in jobs]
+    lens = [len(x) for x in flat]
+    ids = np.repeat(np.arange(len(jobs)), [sum(len(x) for x in sub) for sub in subs])
+    at = np.asarray(levels, dtype=np.float64)[ids]
+    ins_all = sdf(ids, np.concatenate(flat)) >= at
+    ins_flat = np.split(ins_all, np.cumsum(lens)[:-1])
+    # every crossing: (inside sample, outside sample), and its wound
+    runs_flat, pa, pb, pid = [], [], [], []
+    k = 0
+    for w, sub_w in enumerate(subs):
+        for sub in sub_w:
+            ins = ins_flat[k]
+            k += 1
+            runs = geom.runs(ins) if len(sub) > 1 else ([(0, 1)] if ins[0] else [])
+            runs_flat.append(runs)
+            if len(sub) == 1:
+                continue
+            for s0, s1 in runs:
+                if s0 > 0:
+                    pa.append(sub[s0])
+                    pb.append(sub[s0 - 1])
+                    pid.append(w)
+                if s1 < len(sub):
+                    pa.append(sub[s1 - 1])
+                    pb.append(sub[s1])
+                    pid.append(w)
+    pid = np.asarray(pid, dtype=np.int64)
+    cuts = (geom.bisect(lambda q: sdf(pid, q), np.asarray(pa), np.asarray(pb), np.asarray(levels, np.float64)[pid])
+            if pa else np.zeros((0, 3)))
+    ci, k = 0, 0
     result = []
-    for poly, sub, runs in zip(polys, subs, runs_list):
-        out = []
-        if len(poly) == 1:
-            if runs:
-                out.append((poly, np.ones(1, bool)))
-            result.append(out)
-            continue
-        for s0, s1 in runs:
-            pts, walk_flags = [], []
-            if s0 > 0:
-                pts.append(cuts[ci])
-                walk_flags.append(False)
-                ci += 1
-            # walked vertices inside the run (sub index multiple of n)
-            for v in range(int(math.ceil(s0 / n)), (s1 - 1) // n + 1):
-                pts.append(poly[v])
-                walk_flags.append(True)
-            if s1 < len(sub):
-                pts.append(cuts[ci])
-                walk_flags.append(False)
-                ci += 1
-            pts = np.asarray(pts)
-            flags = np.asarray(walk_flags)
-            # drop walked vertices that crowd a cut point
-            keep = np.ones(len(pts), bool)
-            if len(pts) >= 3:
-                if not flags[0] and np.linalg.norm(pts[1] - pts[0]) < 0.25 * stp and flags[1]:
-                    keep[1] = False
-                if not flags[-1] and np.linalg.norm(pts[-2] - pts[-1]) < 0.25 * stp and flags[-2]:
-                    keep[-2] = False
-            out.append((pts[keep], flags[keep]))
-        result.append(out)
+    for j, polys, sub_w, stp in zip(jobs, polys_list, subs, stps):
+        n = j.config.subdiv
+        res_w = []
+        for poly, sub in zip(polys, sub_w):
+            runs = runs_flat[k]
+            k += 1
+            out = []
+            if len(poly) == 1:
+                if runs:
+                    out.append((poly, np.ones(1, bool)))
+                res_w.append(out)
+                continue
+            for s0, s1 in runs:
+                pts, walk_flags = [], []
+                if s0 > 0:
+                    pts.append(cuts[ci])
+                    walk_flags.append(False)
+                    ci += 1
+                # walked vertices inside the run (sub index multiple of n)
+                for v in range(int(math.ceil(s0 / n)), (s1 - 1) // n + 1):
+                    pts.append(poly[v])
+                    walk_flags.append(True)
+                if s1 < len(sub):
+                    pts.append(cuts[ci])
+                    walk_flags.append(False)
+                    ci += 1
+                pts = np.asarray(pts)
+                flags = np.asarray(walk_flags)
+                # drop walked vertices that crowd a cut point
+                keep = np.ones(len(pts), bool)
+                if len(pts) >= 3:
+                    if not flags[0] and np.linalg.norm(pts[1] - pts[0]) < 0.25 * stp and flags[1]:
+                        keep[1] = False
+                    if not flags[-1] and np.linalg.norm(pts[-2] - pts[-1]) < 0.25 * stp and flags[-2]:
+                        keep[-2] = False
+                out.append((pts[keep], flags[keep]))
+            res_w.append(out)
+        result.append(res_w)
     return result
 
 
@@ -149,50 +181,79 @@ def connector(job, a, b, level, step, follow=False):
 
 
 def connectors(job, pairs, level, step, follow=False) -> list:
-    """:func:`connector` for every ``(a, b)`` of ``pairs`` (canonical) at once: one list of results.
+    """:func:`connector` for every ``(a, b)`` of ``pairs`` (canonical) at once: one list of results
+    (:func:`connectors_all` of one wound)."""
+    return connectors_all([job], [pairs], [level], [step], [follow])[0]
 
-    The chords' interior points are pushed (or, ``follow``, pulled) onto the level set together: each
-    point moves along the signed distance's gradient, up to 12 times, until it lies in the band; one
-    lookup of the signed distance (and one of its gradient) per round for all of them, not per
-    connector. A point's moves depend on that point alone, so every connector is the one it is alone.
+
+def connectors_all(jobs, pairs_list, levels, steps, follows, stack=None) -> list:
+    """:func:`connector` for every ``(a, b)`` of ``pairs_list[i]`` of every wound ``jobs[i]`` (its own
+    ``levels[i]``, ``steps[i]`` and ``follows[i]``) at once: one list of results per wound.
+
+    The chords' interior points, of all wounds, are pushed (or, ``follow``, pulled) onto their level
+    sets together: each point moves along the signed distance's gradient, up to 12 times, until it
+    lies in the band; one lookup of the signed distance (and one of its gradient) per round for all
+    of them (:mod:`jaxplan.fill.rasters`, each point in its own wound's raster), not per connector or
+    wound. A point's moves depend on that point alone, so every connector is the one it is alone.
+    ``stack``: the wounds' :func:`jaxplan.fill.rasters.sdf_stack`, if already built.
     """
-    reg = job.wound.region
-    target = level + 0.25 * job.config.inside_tol * job.params.width
-    chords = []
-    for a, b in pairs:
-        dist = np.linalg.norm(b - a)
-        n = max(int(math.ceil(dist / step)), 1)
-        if n <= 1:
-            chords.append(None)
-            continue
-        t = (np.arange(1, n) / n)[:, None]
-        chords.append(job.uv(a[:2] + (b[:2] - a[:2]) * t))
-    live = [c for c in chords if c is not None]
-    if not live:
-        return [np.zeros((0, 3)) for _ in pairs]
-    uv = np.concatenate(live)
+    regs = [j.wound.region for j in jobs]
+    stack = rasters.sdf_stack(regs) if stack is None else stack
+    chords, owner = [], []
+    for w, (job, pairs, step) in enumerate(zip(jobs, pairs_list, steps)):
+        cw = []
+        for a, b in pairs:
+            dist = np.linalg.norm(b - a)
+            n = max(int(math.ceil(dist / step)), 1)
+            if n <= 1:
+                cw.append(None)
+                continue
+            t = (np.arange(1, n) / n)[:, None]
+            cw.append(job.uv(a[:2] + (b[:2] - a[:2]) * t))
+            owner.append(np.full(n - 1, w))
+        chords.append(cw)
+    if not owner:
+        return [[np.zeros((0, 3)) for _ in pairs] for pairs in pairs_list]
+    uv = np.concatenate([c for cw in chords for c in cw if c is not None])
+    ids = np.concatenate(owner)
+    width = np.array([j.params.width for j in jobs], np.float64)[ids]
+    tol = np.array([j.config.inside_tol for j in jobs], np.float64)[ids]
+    target = (np.asarray(levels, np.float64)[ids] + 0.25 * tol * width)
+    follow = np.asarray(follows, bool)[ids]
+    cell, h = stack.cell[ids], 0.5 * stack.cell[ids]
     for _ in range(12):
-        f = reg.sdf_uv(uv)
-        bad = (f < target) | (follow & (f > target + 0.05 * job.params.width))
+        f = stack.at(ids, uv)
+        bad = (f < target) | (follow & (f > target + 0.05 * width))
         if not bad.any():
             break
-        g = reg.sdf_grad_uv(uv[bad])
+        ib, ub, hb = ids[bad], uv[bad], h[bad][:, None]
+        # the signed distance's gradient by central differences (Region.sdf_grad_uv), four lookups in one
+        up, um, vp, vm = np.split(stack.at(np.tile(ib, 4), np.concatenate(
+            [ub + np.c_[hb, 0 * hb], ub - np.c_[hb, 0 * hb], ub + np.c_[0 * hb, hb], ub - np.c_[0 * hb, hb]])), 4)
+        g = np.column_stack([(up - um) / (2 * hb[:, 0]), (vp - vm) / (2 * hb[:, 0])])
         gn = np.maximum(np.sum(g * g, axis=1, keepdims=True), 1e-6)
-        uv[bad] = uv[bad] + 0.8 * (target - f[bad])[:, None] * g / gn + 0.02 * reg.cell * g / np.sqrt(gn)
-    short = reg.sdf_uv(uv) < level - job.config.inside_tol * job.params.width
+        uv[bad] = uv[bad] + 0.8 * (target[bad] - f[bad])[:, None] * g / gn + 0.02 * cell[bad][:, None] * g / np.sqrt(gn)
+    short = stack.at(ids, uv) < np.asarray(levels, np.float64)[ids] - tol * width
+    h = rasters.height_stack(regs).at(ids, uv)  # every point's height (Region.height_at), in one lookup
     out, k = [], 0
-    for c in chords:
-        if c is None:
-            out.append(np.zeros((0, 3)))
-            continue
-        m = len(c)
-        if short[k:k + m].any():
-            out.append(None)
-        else:
-            u = uv[k:k + m].copy()  # (lifted and projected one connector at a time, as alone)
-            p3 = reg.lift(u) - reg.origin
-            out.append(job.place(np.c_[u, p3 @ reg.n0]))
-        k += m
+    for job, reg, cw in zip(jobs, regs, chords):
+        res = []
+        for c in cw:
+            if c is None:
+                res.append(np.zeros((0, 3)))
+                continue
+            m = len(c)
+            if short[k:k + m].any():
+                res.append(None)
+            else:
+                u = uv[k:k + m]
+                # projected one connector at a time, as alone (a matrix product rounds by its row count)
+                q = np.empty((m, 3))
+                q[:, :2] = u
+                q[:, 2] = (reg.lift_at(u, h[k:k + m]) - reg.origin) @ reg.n0
+                res.append(job.place(q))
+            k += m
+        out.append(res)
     return out
 
 
@@ -235,28 +296,38 @@ def perimeter(job) -> list:
     ends, which a zigzag alone leaves scalloped (every other pass end has no
     connector). Loops shorter than four filament widths are dropped.
     """
-    reg, p = job.wound.region, job.params
-    nu, nv = reg.sdf.shape
-    x = reg.u0 + reg.cell * np.arange(nu)
-    y = reg.v0 + reg.cell * np.arange(nv)
-    lines = contourpy.contour_generator(x, y, reg.sdf.T).lines(p.indentation)
-    step = min(p.point_space, p.config.perimeter_step * p.width)  # chords on a ragged outline sag: keep them short
-    loops = []
-    for uv in lines:
-        uv = np.asarray(uv, dtype=np.float64)
-        if len(uv) < 3:
-            continue
-        if np.linalg.norm(uv[0] - uv[-1]) > 1e-9:
-            uv = np.r_[uv, uv[:1]]
-        seg = np.linalg.norm(np.diff(uv, axis=0), axis=1)
-        total = float(seg.sum())
-        if total < 4.0 * p.width:
-            continue
-        t = np.r_[0.0, np.cumsum(seg)]
-        q = np.linspace(0.0, total, max(int(math.ceil(total / step)), 3) + 1)
-        res = np.c_[np.interp(q, t, uv[:, 0]), np.interp(q, t, uv[:, 1])]
-        res = res[geom.simplify(res, p.config.inside_tol * p.width, min(p.point_space, 0.5 * p.width))]
-        loops.append(job.to_canon(reg.lift(res)))
+    return perimeters([job])[0]
+
+
+def perimeters(jobs) -> list:
+    """:func:`perimeter` of every wound of ``jobs``: one list of loops per wound, all wounds' loops
+    simplified in one call (:func:`jaxplan.fill.geom.simplify_all`, each loop as alone)."""
+    pending = []  # (wound, resampled loop, tol, max_len)
+    for w, job in enumerate(jobs):
+        reg, p = job.wound.region, job.params
+        nu, nv = reg.sdf.shape
+        x = reg.u0 + reg.cell * np.arange(nu)
+        y = reg.v0 + reg.cell * np.arange(nv)
+        lines = contourpy.contour_generator(x, y, reg.sdf.T).lines(p.indentation)
+        step = min(p.point_space, p.config.perimeter_step * p.width)  # chords on a ragged outline sag: keep them short
+        for uv in lines:
+            uv = np.asarray(uv, dtype=np.float64)
+            if len(uv) < 3:
+                continue
+            if np.linalg.norm(uv[0] - uv[-1]) > 1e-9:
+                uv = np.r_[uv, uv[:1]]
+            seg = np.linalg.norm(np.diff(uv, axis=0), axis=1)
+            total = float(seg.sum())
+            if total < 4.0 * p.width:
+                continue
+            t = np.r_[0.0, np.cumsum(seg)]
+            q = np.linspace(0.0, total, max(int(math.ceil(total / step)), 3) + 1)
+            pending.append((w, np.c_[np.interp(q, t, uv[:, 0]), np.interp(q, t, uv[:, 1])],
+                            p.config.inside_tol * p.width, min(p.point_space, 0.5 * p.width)))
+    kept = geom.simplify_all([r for _, r, _, _ in pending], [t for *_, t, _ in pending], [m for *_, m in pending])
+    loops = [[] for _ in jobs]
+    for (w, res, _, _), k in zip(pending, kept):
+        loops[w].append(jobs[w].to_canon(jobs[w].wound.region.lift(res[k])))
     return loops
 
 
@@ -319,27 +390,42 @@ def drop_dabs(strokes, min_len):
 
 def build(ps: PassSet, loops: list, level: float):
     """The strokes of one wound: its passes (and orphan pieces) cut at ``level`` (mm), linked, the
-    perimeter ``loops`` first; a :class:`StrokeSet`, or the reason (str) when no pass fits."""
-    j = ps.slot
-    p = j.params
-    segments = []
-    clip_at = level + 0.25 * p.config.inside_tol * p.width
-    rows_of = list(range(len(ps.polylines))) + [i for i, _ in ps.orphans]
-    polys = list(ps.polylines) + [q for _, q in ps.orphans]
-    for i, pieces in zip(rows_of, clip_passes(j, polys, clip_at, p.point_space)):
-        for pts, flags in pieces:
-            if len(pts) >= 1:
-                segments.append((i, pts, flags))
-    if not segments:
-        return (f"wound {j.wound.index} is smaller than the filament: no pass fits inside "
-                f"the indented outline")
-    cstep = max(min(p.point_space, p.line_space) * 0.5, 1e-3)
-    # every connector link may ask for, computed together (link's greedy order picks among them)
-    pairs = link_pairs(segments, max_link(p))
-    made = {(a.tobytes(), b.tobytes()): c for (a, b), c in
-            zip(pairs, connectors(j, pairs, level, cstep, follow=p.perimeter))}
-    strokes = link(segments, max_link(p), lambda a, b: made[a.tobytes(), b.tobytes()])
-    if loops:
-        strokes = drop_dabs(strokes, p.width * p.config.dab_widths) or strokes
-    return StrokeSet(j, tuple([[(loop, -1, True)] for loop in loops] + strokes), len(loops),
-                     int(sum(len(s[1]) for s in segments)))
+    perimeter ``loops`` first; a :class:`StrokeSet`, or the reason (str) when no pass fits
+    (:func:`build_all` of one wound)."""
+    return build_all([ps], [loops], [level])[0]
+
+
+def build_all(pass_sets, loops_list, levels) -> list:
+    """:func:`build` of every wound (``pass_sets[i]``, ``loops_list[i]``, ``levels[i]`` mm): the passes
+    of all wounds clipped together (:func:`clip_all`), every connector that each wound's :func:`link`
+    may ask for computed together (:func:`connectors_all`), then each wound linked on its own. One
+    :class:`StrokeSet` or reason (str) per wound, each what it is alone."""
+    jobs = [ps.slot for ps in pass_sets]
+    stack = rasters.sdf_stack([j.wound.region for j in jobs])
+    polys_list, rows_list = [], []
+    for ps in pass_sets:
+        rows_list.append(list(range(len(ps.polylines))) + [i for i, _ in ps.orphans])
+        polys_list.append(list(ps.polylines) + [q for _, q in ps.orphans])
+    clip_at = [level + 0.25 * j.config.inside_tol * j.params.width for j, level in zip(jobs, levels)]
+    clipped = clip_all(jobs, polys_list, clip_at, [j.params.point_space for j in jobs], stack)
+    segments_list, pairs_list = [], []
+    for j, rows_of, pieces_of in zip(jobs, rows_list, clipped):
+        segments = [(i, pts, flags) for i, pieces in zip(rows_of, pieces_of) for pts, flags in pieces if len(pts) >= 1]
+        segments_list.append(segments)
+        pairs_list.append(link_pairs(segments, max_link(j.params)) if segments else [])
+    cstep = [max(min(j.params.point_space, j.params.line_space) * 0.5, 1e-3) for j in jobs]
+    made_list = connectors_all(jobs, pairs_list, levels, cstep, [j.params.perimeter for j in jobs], stack)
+    out = []
+    for j, loops, segments, pairs, made in zip(jobs, loops_list, segments_list, pairs_list, made_list):
+        p = j.params
+        if not segments:
+            out.append(f"wound {j.wound.index} is smaller than the filament: no pass fits inside "
+                       f"the indented outline")
+            continue
+        table = {(a.tobytes(), b.tobytes()): c for (a, b), c in zip(pairs, made)}
+        strokes = link(segments, max_link(p), lambda a, b: table[a.tobytes(), b.tobytes()])
+        if loops:
+            strokes = drop_dabs(strokes, p.width * p.config.dab_widths) or strokes
+        out.append(StrokeSet(j, tuple([[(loop, -1, True)] for loop in loops] + strokes), len(loops),
+                             int(sum(len(s[1]) for s in segments))))
+    return out
