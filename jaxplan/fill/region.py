@@ -232,7 +232,7 @@ class WoundRegion:
     def normal_uv(self, uv: np.ndarray) -> np.ndarray:
         """Unit normals ``(M, 3)`` of the height-map surface at ``uv``, in the frame ``(e1, e2, n0)``
         (``+z`` = ``n0``), by central differences over one coarse raster pitch."""
-        hu, hv = _central(self.height_at, uv, self.coarse)
+        hu, hv = central(self.height_at, uv, self.coarse)
         n = np.c_[-hu, -hv, np.ones(len(hu))]
         return n / np.linalg.norm(n, axis=1, keepdims=True)
 
@@ -247,7 +247,7 @@ class WoundRegion:
         return self.sdf_uv(self.to_uv(points))
 
     def sdf_grad_uv(self, uv: np.ndarray) -> np.ndarray:
-        return np.column_stack(_central(self.sdf_uv, uv, 0.5 * self.cell))
+        return np.column_stack(central(self.sdf_uv, uv, 0.5 * self.cell))
 
     def area(self) -> float:
         """Surface area (mm²) of the wound (raster sum of area elements)."""
@@ -274,12 +274,15 @@ class WoundRegion:
         return (self.u0 + i0 * self.cell, self.u0 + i1 * self.cell, self.v0 + j0 * self.cell, self.v0 + j1 * self.cell)
 
 
-def _central(fn, uv, h):
-    """``(df/du, df/dv)`` of a raster lookup ``fn`` at ``uv (M, 2)`` by central differences over ``h`` mm, its
-    four lookups in one call (each value is its own point's: the same numbers as four calls)."""
+def central(fn, uv, h):
+    """``(df/du, df/dv)`` of a raster lookup ``fn`` at ``uv (M, 2)`` by central differences over ``h`` mm (one
+    step, or ``(M,)``: each point's own), its four lookups in one call (each value is its own point's: the same
+    numbers as four calls)."""
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
-    up, um, vp, vm = np.split(fn(np.concatenate([uv + [h, 0.0], uv - [h, 0.0], uv + [0.0, h], uv - [0.0, h]])), 4)
-    return (up - um) / (2 * h), (vp - vm) / (2 * h)
+    h = np.broadcast_to(np.asarray(h, dtype=np.float64), (len(uv),))[:, None]
+    z = np.zeros_like(h)
+    up, um, vp, vm = np.split(fn(np.concatenate([uv + np.c_[h, z], uv - np.c_[h, z], uv + np.c_[z, h], uv - np.c_[z, h]])), 4)
+    return (up - um) / (2 * h[:, 0]), (vp - vm) / (2 * h[:, 0])
 
 
 def _inside_raster(uv, s, u0, v0, cell, nu, nv):

@@ -34,6 +34,7 @@ import numpy as np
 from . import geom, rasters
 from .batch import Slot
 from .passes import PassSet
+from .region import central
 
 
 @dataclass(frozen=True, eq=False)
@@ -226,11 +227,9 @@ def connectors_all(jobs, pairs_list, levels, steps, follows, stack=None) -> list
         bad = (f < target) | (follow & (f > target + 0.05 * width))
         if not bad.any():
             break
-        ib, ub, hb = ids[bad], uv[bad], h[bad][:, None]
-        # the signed distance's gradient by central differences (Region.sdf_grad_uv), four lookups in one
-        up, um, vp, vm = np.split(stack.at(np.tile(ib, 4), np.concatenate(
-            [ub + np.c_[hb, 0 * hb], ub - np.c_[hb, 0 * hb], ub + np.c_[0 * hb, hb], ub - np.c_[0 * hb, hb]])), 4)
-        g = np.column_stack([(up - um) / (2 * hb[:, 0]), (vp - vm) / (2 * hb[:, 0])])
+        ib = ids[bad]
+        # the signed distance's gradient (Region.sdf_grad_uv: central differences over half a cell)
+        g = np.column_stack(central(lambda q: stack.at(np.tile(ib, 4), q), uv[bad], h[bad]))
         gn = np.maximum(np.sum(g * g, axis=1, keepdims=True), 1e-6)
         uv[bad] = uv[bad] + 0.8 * (target[bad] - f[bad])[:, None] * g / gn + 0.02 * cell[bad][:, None] * g / np.sqrt(gn)
     short = stack.at(ids, uv) < np.asarray(levels, np.float64)[ids] - tol * width
