@@ -1,7 +1,7 @@
 """Stage 5 of the wound fill: the passes cut to the indented outline and joined into strokes (mm).
 
 * every pass is cut to where the signed distance to the wound outline is at
-  least ``indentation`` (:func:`clip_passes`); the cut points are the exact
+  least ``indentation`` (:func:`clip_all`); the cut points are the exact
   intersections with the indented outline (bisection on the chord, then
   snapped onto the surface);
 * passes are joined end to end into a continuous zigzag (:func:`link`): the
@@ -68,15 +68,6 @@ def _subsample(poly, n):
     return np.r_[(a[:, None, :] + (b - a)[:, None, :] * t[None, :, None]).reshape(-1, 3), poly[-1:]]
 
 
-def clip_passes(job, polys, level, stp):
-    """Intervals of each pass polyline (canonical coords) inside sdf >= level (:func:`clip_all` of one wound).
-
-    Returns, per polyline, a list of ``(points (K, 3), from_walk (K,) bool)``;
-    the cut points are the intersections with the level set (still to be snapped).
-    """
-    return clip_all([job], [polys], [level], [stp])[0]
-
-
 def _slot_sdf(jobs, stack=None):
     """``sdf(ids, p)``: the signed distance (mm) of slot points ``p (Q, >=2)`` to the outline of wound
     ``jobs[ids[q]]`` (:meth:`jaxplan.fill.batch.Slot.sdf`, all wounds in one lookup)."""
@@ -86,8 +77,10 @@ def _slot_sdf(jobs, stack=None):
 
 
 def clip_all(jobs, polys_list, levels, stps, stack=None) -> list:
-    """:func:`clip_passes` of many wounds (``jobs[i]``'s polylines ``polys_list[i]``, cut at ``levels[i]``
-    mm, steps ``stps[i]`` mm) at once: one list of results per wound.
+    """Intervals of each pass polyline (canonical coords) inside sdf >= level, for many wounds at once
+    (``jobs[i]``'s polylines ``polys_list[i]``, cut at ``levels[i]`` mm, steps ``stps[i]`` mm): per wound, per
+    polyline, a list of ``(points (K, 3), from_walk (K,) bool)``; the cut points are the intersections with
+    the level set (still to be snapped).
 
     Each wound's ``config.subdiv`` samples per chord, of all wounds, in one signed-distance lookup
     (:mod:`jaxplan.fill.rasters`, each sample in its own wound's raster), then every crossing of a
