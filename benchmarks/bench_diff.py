@@ -57,7 +57,7 @@ def main():
           f"{jax.devices()[0].platform}, {time.strftime('%Y-%m-%d %H:%M')}, load average "
           f"{' '.join(f'{x:.1f}' for x in os.getloadavg())}\n")
     if args.tune:
-        return tune_table()
+        return tune_table(min(args.repeat, 5))
     names = list(CASES) if args.all else ["semi-ellipsoid"]
     print("| surface | stp (mm) | steps | value (s) | value+grad (s) | ratio |")
     print("| --- | --- | --- | --- | --- | --- |")
@@ -84,24 +84,59 @@ TUNE_CASES = {"semi-ellipsoid": patterns.zigzag(1.5, 6.0, 6.0), "cosine": patter
               "origami": patterns.zigzag(1.5, 6.0, 6.0, center=(6.0, 6.0))}
 
 
-def tune_table() -> None:
+def tune_table(repeat: int = 5) -> None:
     """jaxplan.tune_stp (defaults: 30 evaluations, a 12-value bracket) on each paper surface against a
-    40-value log-spaced sweep of F over the same bounds (half to twice Eq. 5's stp)."""
+    40-value log-spaced sweep of F over the same bounds (half to twice Eq. 5's stp), its warm time; before it,
+    :func:`derivative_table`."""
     makers = {n: CASES[n][0] for n in CASES}
     clouds = {n: makers[n]() for n in CASES}
     eq5 = {n: planner.auto_stp(planner.SurfaceQuery.of(c).density) for n, c in clouds.items()}
     surfs = dict(zip(CASES, diff.same_shapes([diff.prepare(clouds[n], 2.0 * eq5[n]) for n in CASES])))
     slots = max(diff.slots_for(TUNE_CASES[n], 0.5 * eq5[n]) for n in CASES)
-    print("| surface | tuned stp (mm) | tuned F | evaluations | 40-sweep best stp (mm) | best F | F / best | "
-          "Eq. 5 (mm) | Table 1 (mm) |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    derivative_table(surfs, eq5, slots, repeat)
+    print("\n| surface | tuned stp (mm) | tuned F | evaluations | tune_stp warm (s) | 40-sweep best stp (mm) | best F | "
+          "F / best | Eq. 5 (mm) | Table 1 (mm) |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for n in CASES:
         uv = TUNE_CASES[n]
+        res = tune.tune_stp(clouds[n], uv, surface=surfs[n], max_steps=slots)  # (compiled by derivative_table)
+        t = time.perf_counter()
         res = tune.tune_stp(clouds[n], uv, surface=surfs[n], max_steps=slots)
+        t = time.perf_counter() - t
         sweep = tune.sweep_objective(surfs[n], uv, np.geomspace(*res.bounds, 40), res.weight, max_steps=slots)
         b = min(sweep, key=lambda r: r["objective"])
-        print(f"| {n} | {res.stp:.4g} | {res.objective:.5f} | {res.iterations} | {b['stp']:.4g} | "
+        print(f"| {n} | {res.stp:.4g} | {res.objective:.5f} | {res.iterations} | {t:.2f} | {b['stp']:.4g} | "
               f"{b['objective']:.5f} | {res.objective / b['objective']:.4f} | {eq5[n]:.4g} | {TABLE1[n]:.3g} |")
+
+
+def derivative_table(surfs, eq5, slots, repeat) -> None:
+    """dF/dlog stp at Eq. 5's stp as the tuner takes it (``tune._value_and_grad``: forward mode, ``jax.jvp``)
+    against reverse mode (``jax.value_and_grad`` of the same objective, what the tuner used before), warm, the
+    two alternating in one run: time per evaluation and the derivatives' relative difference."""
+    from functools import partial
+
+    @partial(jax.jit, static_argnames=("slots",))
+    def reverse(surf, uv, log_s, weight, length, slots):
+        def objective(x):
+            s = jnp.exp(x)
+            j, d = diff.mapping_objective(surf, uv, s, max_steps=slots, aux=True)
+            return j + weight * length / s, (j, d["n_failed"], d["n_steps"])
+
+        return jax.value_and_grad(objective, has_aux=True)(log_s)
+
+    print("| surface | reverse mode (s / evaluation) | forward mode (s / evaluation) | reverse / forward | "
+          "dF/dlog stp reverse | forward | relative difference |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for n, surf in surfs.items():
+        uv = jnp.asarray(TUNE_CASES[n], surf.grid.points.dtype)
+        length = diff.planar_length(TUNE_CASES[n])
+        x = jnp.asarray(np.log(eq5[n]), uv.dtype)
+        w = tune.DEFAULT_WEIGHT
+        rev = lambda: reverse(surf, uv, x, w, length, slots=slots)
+        fwd = lambda: tune._value_and_grad(surf, uv, x, w, length, slots=slots, method="conformal", solver="exact")
+        tr, tf = _pair(rev, fwd, repeat)
+        gr, gf = float(rev()[1]), float(fwd()[1])
+        print(f"| {n} | {tr:.3f} | {tf:.3f} | {tr / tf:.1f} | {gr:.7g} | {gf:.7g} | {abs(gf - gr) / abs(gr):.1e} |")
 
 
 def al_against_exact(repeat: int) -> None:

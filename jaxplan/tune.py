@@ -15,8 +15,8 @@ The minimisation has two phases within one budget of ``iterations`` evaluations 
 2. **refinement**: an ``optax.adam`` optimizer on ``log stp`` (scale-free steps, positivity for
    free) from each of the bracket's :data:`BASINS` lowest local minima in turn (the remaining budget
    split between them), projected after every update onto the bracket cells either side of its
-   start, its first step half a cell, decaying tenfold; each iteration is one value-and-gradient
-   evaluation. Two basins, because on a folded surface the bracket's lowest value need not sit in
+   start, its first step half a cell, decaying tenfold; each iteration is one value-and-derivative
+   evaluation (forward mode: the walk once, its derivative in ``log stp`` carried along). Two basins, because on a folded surface the bracket's lowest value need not sit in
    the lowest basin: on the origami (default density) the bracket's best is the lower bound (F
    0.01153 after refinement) while the basin near 1.35 mm holds the sweep's best (0.01132).
 
@@ -81,9 +81,14 @@ class TuneResult:
     sweep: list = field(default_factory=list)  # [{stp, objective, J}] of the sweep
 
     def as_dict(self) -> dict:
+        """JSON-ready: an evaluation whose walk left the cloud (F infinite in :attr:`history`) is written with
+        ``"failed": true`` and ``null`` for its non-finite values (JSON has no infinity)."""
+        finite = lambda v: v if v is not None and math.isfinite(v) else None
+        history = [h if math.isfinite(h["objective"]) else
+                   {"stp": h["stp"], "objective": None, "J": finite(h["J"]), "failed": True} for h in self.history]
         return {"stp": self.stp, "objective": self.objective, "J": self.J, "n_steps": self.n_steps,
                 "iterations": self.iterations, "weight": self.weight, "planar_length_mm": self.planar_length,
-                "bounds_mm": list(self.bounds), "eq5_stp": self.eq5_stp, "history": self.history,
+                "bounds_mm": list(self.bounds), "eq5_stp": self.eq5_stp, "history": history,
                 "sweep": self.sweep}
 
 
@@ -118,14 +123,22 @@ from functools import partial
 
 @partial(jax.jit, static_argnames=("slots", "method", "solver"))
 def _value_and_grad(surf, uv, log_s, weight, length, slots: int, method: str, solver: str):
-    """``(F, (J, n_failed, n_steps)), dF/dlog stp`` (compiled once per surface shape)."""
+    """``(F, (J, n_failed, n_steps)), dF/dlog stp`` (compiled once per surface shape).
+
+    Forward mode (``jax.jvp``, one tangent: the parameter is the scalar ``log stp``): the walk is run once
+    with its derivative carried along, where reverse mode (``jax.value_and_grad``) stored every step's
+    residuals and ran the walk's transpose after it. The same derivative to float32 rounding (relative
+    ~1e-6 on the paper's three surfaces), 4-7x less time per evaluation (0.17-0.28 s against 1.06-1.22 s
+    on this 2-core CPU) and a shorter compile (BENCHMARKS.md, issue 17, ``tune-fwd``).
+    """
 
     def objective(x):
         s = jnp.exp(x)
         j, d = diff.mapping_objective(surf, uv, s, max_steps=slots, method=method, solver=solver, aux=True)
         return j + weight * length / s, (j, d["n_failed"], d["n_steps"])
 
-    return jax.value_and_grad(objective, has_aux=True)(log_s)
+    f, df, aux = jax.jvp(objective, (log_s,), (jnp.ones_like(log_s),), has_aux=True)
+    return (f, aux), df
 
 
 #: Basins of the bracket refined by Adam (its lowest local minima), the budget split between them.

@@ -95,7 +95,8 @@ def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0), u
     """
     from jaxplan.errors import JaxplanError
 
-    o = np.asarray(origin, np.float64)
+    # (the grid origin and ``up`` may be traced, a surface passed into ``jit``: the origin is read only for keep-outs)
+    o = np.asarray(origin, np.float64) if keepout else None
     a, b, rad = [], [], []
     for item in keepout or []:
         try:
@@ -128,8 +129,12 @@ def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0), u
         if not (0 < m <= 90):
             raise JaxplanError(f"max slope must be in (0, 90] degrees, got {max_slope_deg!r}")
         cs = math.cos(math.radians(m))
-    u = np.asarray(up, np.float64)
-    u = u / np.linalg.norm(u)
+    if isinstance(up, jax.core.Tracer):
+        u = jnp.asarray(up, jnp.float32)
+        u = u / jnp.linalg.norm(u)
+    else:
+        u = np.asarray(up, np.float64)
+        u = u / np.linalg.norm(u)
     f32 = lambda x: jnp.asarray(x, jnp.float32)
     return Constraints(f32(a), f32(b), f32(rad), f32(cs), f32(u))
 
@@ -149,11 +154,11 @@ def check_pattern_clear(constraints: Constraints, pattern, origin) -> None:
     """Refuse keep-out regions that cover every corner of the pattern (in xy): no path exists."""
     from jaxplan.errors import JaxplanError
 
-    o = np.asarray(origin, np.float64)[:2]
     rad = np.asarray(constraints.radius, np.float64)
     live = rad > 0
     if not live.any():
         return
+    o = np.asarray(origin, np.float64)[:2]
     a = np.asarray(constraints.start, np.float64)[live, :2] + o
     b = np.asarray(constraints.end, np.float64)[live, :2] + o
     p = np.asarray(pattern, np.float64)

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan import diff, patterns, planner, surfaces
+from jaxplan import diff, patterns, planner, surfaces, tune
 from jaxplan.errors import JaxplanError
 from jaxplan.kernels import al
 from jaxplan.kernels import objective as obj
@@ -107,9 +107,13 @@ def test_al_solves_the_geodesic_step_like_the_multisection():
     assert np.abs(exact.points - by_al.points).max() < 1e-4
     conformal = planner.map_path(cloud, PATTERN, stp=STP)
     assert np.abs(conformal.points - by_al.points).max() > 1e-2  # a different method, not the conformal path
-    j_exact = diff.mapping_objective(cloud, PATTERN, STP, method="geodesic")
-    j_al = diff.mapping_objective(cloud, PATTERN, STP, method="geodesic", solver="al")
-    assert abs(float(j_exact) - float(j_al)) < 1e-5
+    # J through jaxplan.tune's route (the prepared surface an argument of the jitted, vmapped walk: traced), which
+    # ``jaxplan tune --solver al`` took and which failed on the traced origin; the same J as the exact solver's
+    (j_exact,), (j_al,) = (tune.sweep_objective(cloud, PATTERN, [STP], 1e-3, method="geodesic", solver=s)
+                           for s in ("exact", "al"))
+    assert j_exact["n_failed"] == j_al["n_failed"] == 0
+    assert abs(j_exact["J"] - j_al["J"]) < 1e-5
+    assert abs(j_al["J"] - float(diff.mapping_objective(cloud, PATTERN, STP, method="geodesic"))) < 1e-5
 
 
 def test_al_gradient_is_implicit_through_the_heading_with_a_keep_out(al_walk):

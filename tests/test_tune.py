@@ -1,6 +1,7 @@
 """jaxplan.tune.tune_stp and jaxplan tune: the tuned stp against a dense sweep, and bad input."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -78,6 +79,24 @@ def test_bad_settings_are_one_clear_error(changes, match):
     cloud = surfaces.semi_ellipsoid(density=5.0)
     with pytest.raises(JaxplanError, match=match):
         tune.tune_stp(cloud, patterns.zigzag(1.5, 6.0, 6.0), **changes)
+
+
+def test_a_failed_evaluation_is_written_as_json(tmp_path):
+    """An evaluation whose walk left the cloud (F infinite; ``jaxplan tune semi-ellipsoid --pattern zigzag``'s
+    bracket has one at its largest stp) is written with ``"failed": true`` and nulls: before, writing the
+    result's JSON raised a traceback (JSON has no infinity) after the tuning had finished."""
+    from jaxplan._atomic import write_json
+
+    history = [{"stp": 0.5, "objective": 0.02, "J": 0.01}, {"stp": 2.0, "objective": math.inf, "J": math.nan},
+               {"stp": 1.0, "objective": math.inf, "J": 0.03}]
+    res = tune.TuneResult(stp=0.5, objective=0.02, J=0.01, n_steps=12.0, iterations=3, weight=1e-3,
+                          planar_length=6.0, bounds=(0.4, 2.0), eq5_stp=1.0, history=history)
+    write_json(tmp_path / "t.json", res.as_dict())
+    back = json.loads((tmp_path / "t.json").read_text())["history"]
+    assert back[0] == history[0]
+    assert back[1] == {"stp": 2.0, "objective": None, "J": None, "failed": True}
+    assert back[2] == {"stp": 1.0, "objective": None, "J": 0.03, "failed": True}
+    assert res.history[1]["objective"] == math.inf  # the result itself keeps F infinite (its best ignores it)
 
 
 def test_cli_bad_weight_is_one_line(tmp_path, capsys):
