@@ -128,8 +128,8 @@ def _value_and_grad(surf, uv, log_s, weight, length, slots: int, method: str, so
     Forward mode (``jax.jvp``, one tangent: the parameter is the scalar ``log stp``): the walk is run once
     with its derivative carried along, where reverse mode (``jax.value_and_grad``) stored every step's
     residuals and ran the walk's transpose after it. The same derivative to float32 rounding (relative
-    ~1e-6 on the paper's three surfaces), 4-7x less time per evaluation (0.17-0.28 s against 1.06-1.22 s
-    on this 2-core CPU) and a shorter compile (BENCHMARKS.md, issue 17, ``tune-fwd``).
+    ~1e-5 on the paper's three surfaces), 4-6x less time per evaluation (0.18-0.26 s against 0.99-1.11 s
+    on this 2-core CPU; BENCHMARKS.md, issue 17, ``tune-fwd``).
     """
 
     def objective(x):
