@@ -817,12 +817,12 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
             raise JaxplanError("solver 'al' (the augmented-Lagrangian step solver, kernels/al.py) is not "
                                "available in this build; use solver='exact'") from None
 
-        origin = _concrete(surf.origin)
+        origin, up = _concrete(surf.origin), _concrete(surf.up)
         if origin is None and keepout:  # (a surface passed into jit: its origin is traced)
             raise JaxplanError("keep-out regions need a concrete surface (its origin places them): pass the cloud "
                                "or the prepared surface as a constant, not as an argument of a jitted function")
         constraints = al.make_constraints(keepout, max_slope_deg, surf.origin if origin is None else origin,
-                                          surf.up if _concrete(surf.up) is None else _concrete(surf.up))
+                                          surf.up if up is None else up)
         if pat_c is not None:
             al.check_pattern_clear(constraints, pattern, surf.origin)
     elif keepout is not None or max_slope_deg is not None:

@@ -94,6 +94,12 @@ def test_keep_out_that_blocks_the_pattern_is_one_clear_error():
         diff.mapping_objective(cloud, PATTERN, 1.0, solver="al", max_slope_deg=120.0)
     with pytest.raises(JaxplanError, match="solver='al'"):
         diff.mapping_objective(cloud, PATTERN, 1.0, keepout=[((0.0, 0.0, 9.0), 1.0)])
+    # a prepared surface passed into jit is traced: keep-outs cannot be placed on it (said before any compile)
+    surf = diff.prepare(cloud, 1.0)
+    traced = jax.jit(lambda sf: diff.mapping_objective(sf, PATTERN, 1.0, max_steps=64, solver="al",
+                                                       keepout=[((0.0, 0.0, 9.0), 1.0)]))
+    with pytest.raises(JaxplanError, match="concrete surface"):
+        traced(surf)
 
 
 def test_al_solves_the_geodesic_step_like_the_multisection():
