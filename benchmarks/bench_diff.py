@@ -94,8 +94,8 @@ def tune_table(repeat: int = 5) -> None:
     surfs = dict(zip(CASES, diff.same_shapes([diff.prepare(clouds[n], 2.0 * eq5[n]) for n in CASES])))
     slots = max(diff.slots_for(TUNE_CASES[n], 0.5 * eq5[n]) for n in CASES)
     derivative_table(surfs, eq5, slots, repeat)
-    print("\n| surface | tuned stp (mm) | tuned F | evaluations | tune_stp warm (s) | 40-sweep best stp (mm) | best F | "
-          "F / best | Eq. 5 (mm) | Table 1 (mm) |")
+    print("\n| surface | tuned stp (mm) | tuned F | evaluations | tune_stp warm (s) | 40-sweep best stp (mm) | "
+          "best F | F / best | Eq. 5 (mm) | Table 1 (mm) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for n in CASES:
         uv = TUNE_CASES[n]

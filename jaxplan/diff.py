@@ -821,8 +821,7 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
         if origin is None and keepout:  # (a surface passed into jit: its origin is traced)
             raise JaxplanError("keep-out regions need a concrete surface (its origin places them): pass the cloud "
                                "or the prepared surface as a constant, not as an argument of a jitted function")
-        constraints = al.make_constraints(keepout, max_slope_deg, surf.origin if origin is None else origin,
-                                          surf.up if up is None else up)
+        constraints = al.make_constraints(keepout, max_slope_deg, origin, surf.up if up is None else up)
         if pat_c is not None:
             al.check_pattern_clear(constraints, pattern, surf.origin)
     elif keepout is not None or max_slope_deg is not None:

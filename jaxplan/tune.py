@@ -17,7 +17,8 @@ The minimisation has two phases within one budget of ``iterations`` evaluations 
    split between them), projected after every update onto the bracket cells either side of its
    start, its first step half a cell, decaying tenfold; each iteration is one value-and-derivative
    evaluation (forward mode: the walk once, its derivative in ``log stp`` carried along). Two basins,
-   because on a folded surface the bracket's lowest value need not sit in the lowest basin: on the origami (default density) the bracket's best is the lower bound (F
+   because on a folded surface the bracket's lowest value need not sit in the lowest basin: on the
+   origami (default density) the bracket's best is the lower bound (F
    0.01153 after refinement) while the basin near 1.35 mm holds the sweep's best (0.01132).
 
 The best point evaluated in either phase is returned. ``bracket=0`` is the plain Adam from Eq. 5's

@@ -91,7 +91,8 @@ def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0), u
         (the distance to a segment, not to points along it), ``r`` the clearance in mm (> 0).
       max_slope_deg: largest surface slope (degrees between the surface normal and ``up``) a
         waypoint may have.
-      origin: the grid origin the kernel's points are relative to (mm); up: the nozzle axis.
+      origin: the grid origin the kernel's points are relative to (mm; read only with keep-outs, so it may be
+        None, or traced, without them); up: the nozzle axis (may be traced).
     """
     from jaxplan.errors import JaxplanError
 
@@ -129,12 +130,9 @@ def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0), u
         if not (0 < m <= 90):
             raise JaxplanError(f"max slope must be in (0, 90] degrees, got {max_slope_deg!r}")
         cs = math.cos(math.radians(m))
-    if isinstance(up, jax.core.Tracer):
-        u = jnp.asarray(up, jnp.float32)
-        u = u / jnp.linalg.norm(u)
-    else:
-        u = np.asarray(up, np.float64)
-        u = u / np.linalg.norm(u)
+    xp, dtype = (jnp, jnp.float32) if isinstance(up, jax.core.Tracer) else (np, np.float64)
+    u = xp.asarray(up, dtype)
+    u = u / xp.linalg.norm(u)
     f32 = lambda x: jnp.asarray(x, jnp.float32)
     return Constraints(f32(a), f32(b), f32(rad), f32(cs), f32(u))
 

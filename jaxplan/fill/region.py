@@ -281,7 +281,8 @@ def central(fn, uv, h):
     uv = np.asarray(uv, dtype=np.float64).reshape(-1, 2)
     h = np.broadcast_to(np.asarray(h, dtype=np.float64), (len(uv),))[:, None]
     z = np.zeros_like(h)
-    up, um, vp, vm = np.split(fn(np.concatenate([uv + np.c_[h, z], uv - np.c_[h, z], uv + np.c_[z, h], uv - np.c_[z, h]])), 4)
+    up, um, vp, vm = np.split(fn(np.concatenate([uv + np.c_[h, z], uv - np.c_[h, z], uv + np.c_[z, h],
+                                                 uv - np.c_[z, h]])), 4)
     return (up - um) / (2 * h[:, 0]), (vp - vm) / (2 * h[:, 0])
 
 
