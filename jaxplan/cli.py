@@ -2,7 +2,9 @@
 
 Each subcommand lives in the module that owns its work and registers itself
 through an ``add_parser(subparsers)`` function that sets ``func`` on its
-parser. ``func(args)`` returns the exit code. Bad input raises
+parser. ``func(args)`` returns the exit code. Every string argument is declared an input, an
+output or not a file (:mod:`jaxplan.argfiles`); :func:`main` refuses an output onto an input before
+the command runs. Bad input raises
 :class:`jaxplan.errors.JaxplanError`, which becomes one line on stderr and
 exit code 2.
 """
@@ -96,10 +98,17 @@ def main(argv: list[str] | None = None) -> int:
     new output set is moved into place).
     """
     interrupts.install()
+    import warnings
+
+    shown = warnings.showwarning
+    warnings.showwarning = _show_warning  # the libraries' warnings: one line through jaxplan.errors.warn
     try:
         argv = sys.argv[1:] if argv is None else list(argv)
         parser = build_parser(argv)
         args = parser.parse_args(argv)
+        from .argfiles import check_args
+
+        check_args(parser, args)  # no output onto an input or onto another output, for every command (argfiles)
         with interrupts.deferred():  # a Ctrl-C while jaxlib was being loaded once ended the process by SIGSEGV
             from .aot import enable_compile_cache
 
@@ -128,6 +137,15 @@ def main(argv: list[str] | None = None) -> int:
         if interrupts.interrupted():
             return _interrupted()
         raise
+    finally:
+        warnings.showwarning = shown
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """``warnings.showwarning`` while a command runs: one ``jaxplan: warning:`` line (no source line)."""
+    from .errors import warn
+
+    warn(message)
 
 
 def _interrupted() -> int:

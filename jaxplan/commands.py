@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 from pathlib import Path as FsPath
 
 import numpy as np
 
 from .config import MapConfig, add_config_args
-from .errors import JaxplanError
+from .argfiles import input_path, not_a_file, output_dir, output_file
+from .errors import JaxplanError, warn
 
 PATTERNS = ("zigzag", "spiral", "knot")
 
@@ -43,9 +43,9 @@ def add_pattern_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--pitch", type=float, default=1.5, help="square spiral pitch (default 1.5)")
     g.add_argument("--turns", type=int, default=3, help="square spiral turns (default 3)")
     g.add_argument("--size", type=float, default=10.0, help="knot size (default 10)")
-    g.add_argument("--center", default="auto",
+    not_a_file(g.add_argument("--center", default="auto",
                    help="X,Y where the pattern's bounding-box centre goes, or 'auto' for the cloud's xy centre "
-                        "(ignored for FILE.csv patterns, which are used as given)")
+                        "(ignored for FILE.csv patterns, which are used as given)"))
 
 
 def build_pattern(args, cloud) -> np.ndarray:
@@ -133,7 +133,7 @@ def cmd_map(args) -> int:
     stp = planner.resolve_stp(cloud, args.stp)
     if args.method != "projection":
         for warning in planner.check_density(cloud, stp):  # before planning
-            print(f"jaxplan: warning: {warning}", file=sys.stderr)
+            warn(warning)
     path = planner.map_path(cloud, uv, stp=stp, method=args.method, on_gap=args.on_gap,
                             solver=getattr(args, "solver", "exact"), precision=getattr(args, "precision", "float32"),
                             **limits)
@@ -245,13 +245,14 @@ def add_parser(sub) -> None:
         description="Map a planar path onto a point-cloud surface. CLOUD is a file (PLY, PCD, XYZ, PTS, CSV; "
                     "STL/OBJ meshes are sampled) or a built-in surface name. Lengths in mm.",
     )
-    p.add_argument("cloud", metavar="CLOUD", help="point cloud / mesh file, or a built-in surface name")
-    p.add_argument("--pattern", required=True, help="zigzag, spiral, knot, or a CSV file of u,v rows (mm)")
+    input_path(p.add_argument("cloud", metavar="CLOUD", help="point cloud / mesh file, or a built-in surface name"))
+    input_path(p.add_argument("--pattern", required=True, help="zigzag, spiral, knot, or a CSV file of u,v rows (mm)"))
     add_pattern_args(p)
     add_config_args(p, MapConfig)  # --stp, --method, --on-gap
     p.add_argument("--density", type=float, default=None, help="points/mm^2 for a built-in surface")
-    p.add_argument("--out", required=True, help="output CSV (x,y,z,nx,ny,nz[,pass]); metrics go to OUT.json")
-    p.add_argument("--plot", default=None, help="optional PNG figure of the path on the cloud")
+    output_file(p.add_argument("--out", required=True, help="output CSV (x,y,z,nx,ny,nz[,pass]); metrics go to OUT.json"),
+                also=lambda f: [f.with_suffix(".json")])
+    output_file(p.add_argument("--plot", default=None, help="optional PNG figure of the path on the cloud"))
     p.set_defaults(func=cmd_map)
 
     d = sub.add_parser(
@@ -260,7 +261,7 @@ def add_parser(sub) -> None:
         description="Runs on embedded models only: maps zigzag, square spiral and knot onto the semi-ellipsoid "
                     "conformally and by direct projection, prints the metrics, writes paths and figures.",
     )
-    d.add_argument("--out", default="demo-out", help="output folder (default demo-out)")
+    output_dir(d.add_argument("--out", default="demo-out", help="output folder (default demo-out)"), ("*",))
     d.add_argument("--skip-wounds", action="store_true", help="only the mapping part")
     d.add_argument("--skip-layers", action="store_true", help="no multi-layer fill of the volumetric wounds")
     d.set_defaults(func=cmd_demo)

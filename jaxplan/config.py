@@ -18,10 +18,12 @@ from dataclasses import dataclass, field, fields
 from .errors import JaxplanError
 
 
-def _opt(default, unit: str, help: str, cli: bool = False, choices=None, off: str | None = None):
+def _opt(default, unit: str, help: str, cli: bool = False, choices=None, off: str | None = None,
+         file: str | None = None):
     """A config field: ``default``, its ``unit`` and ``help``; ``cli`` fields become command-line options
-    (``off``: the help of ``--no-NAME`` for a flag that is on by default)."""
-    return field(default=default, metadata=dict(unit=unit, help=help, cli=cli, choices=choices, off=off))
+    (``off``: the help of ``--no-NAME`` for a flag that is on by default; ``file="input"``: the option names a
+    file that is read, :mod:`jaxplan.argfiles`)."""
+    return field(default=default, metadata=dict(unit=unit, help=help, cli=cli, choices=choices, off=off, file=file))
 
 
 class _Config:
@@ -124,7 +126,7 @@ class MapConfig(_Config):
                        "needed by --keep-out and --max-slope)", cli=True, choices=("exact", "al"))
     keep_out: str | None = _opt(None, "", "CSV of keep-out points, rows x,y,z (mm), or polyline vertices, rows "
                                 "x,y,z,id (rows of one id form one polyline); needs --solver al and "
-                                "--keep-out-radius", cli=True)
+                                "--keep-out-radius", cli=True, file="input")
     keep_out_radius: float | None = _opt(None, "mm", "clearance every waypoint keeps from the keep-out points and "
                                          "polylines", cli=True)
     max_slope: float | None = _opt(None, "degrees", "largest surface slope (normal against the cloud's up axis) "
@@ -153,8 +155,11 @@ def add_config_args(parser, cls, only_cli: bool = True) -> None:
     """Add an option for every (``cli``) field of the config class ``cls`` to an argparse parser.
 
     A boolean field that defaults to True becomes ``--no-NAME``; the others
-    ``--NAME`` with the field's default, type and help (unit appended).
+    ``--NAME`` with the field's default, type and help (unit appended). Each option is declared to
+    :mod:`jaxplan.argfiles`: an input file when the field says ``file="input"``, else not a file.
     """
+    from .argfiles import input_path, not_a_file
+
     for f in fields(cls):
         meta = f.metadata
         if only_cli and not meta.get("cli"):
@@ -176,7 +181,8 @@ def add_config_args(parser, cls, only_cli: bool = True) -> None:
         t = _type_of(f)
         if t is not None:
             kw["type"] = t
-        parser.add_argument(_flag(f.name), dest=f.name, **kw)
+        action = parser.add_argument(_flag(f.name), dest=f.name, **kw)
+        (input_path if meta.get("file") == "input" else not_a_file)(action)
 
 
 def config_from_args(cls, args, base=None):

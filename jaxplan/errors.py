@@ -1,8 +1,10 @@
-"""The one exception type that user-facing code raises for bad input.
+"""The one exception type that user-facing code raises for bad input, and the one warning function.
 
 The command line turns a :class:`JaxplanError` into a single line on stderr,
 ``jaxplan: error: <message>``, and exit code 2. Library callers can catch it
-like any ``ValueError``.
+like any ``ValueError``. Every warning a command prints goes through :func:`warn`:
+one line ``jaxplan: warning: <message>`` on stderr (while a command runs,
+:func:`jaxplan.cli.main` sends Python's ``warnings`` of the libraries through it too).
 """
 
 
@@ -27,3 +29,13 @@ def read_user_text(path, what: str, not_text: str) -> str:
         raise JaxplanError(f"cannot read {what} {p}: {exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise JaxplanError(f"{what} {p} {not_text}") from None
+
+
+def warn(message) -> None:
+    """Print one warning line, ``jaxplan: warning: <message>``, on stderr (whitespace and newlines folded)."""
+    import sys
+
+    text = " ".join(str(message).split())
+    if text.startswith("jaxplan: warning: "):
+        text = text[len("jaxplan: warning: "):]
+    print(f"jaxplan: warning: {text}", file=sys.stderr)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from .argfiles import not_a_file, output_file
+
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``jaxplan surface NAME --density D [--noise S] [--seed N] --out FILE``."""
@@ -16,7 +18,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "and write it as a point cloud (.ply, .pcd, .xyz, .xyzn, .csv, .txt). "
         f"Surfaces: {', '.join(sorted(SURFACES))}. All lengths in millimetres.",
     )
-    parser.add_argument("name", metavar="NAME", help="surface name, e.g. semi-ellipsoid, cosine, origami")
+    not_a_file(parser.add_argument("name", metavar="NAME", help="surface name, e.g. semi-ellipsoid, cosine, origami"))
     parser.add_argument(
         "--density", type=float, default=None, metavar="D",
         help="points per mm² of true surface area (default: the surface's own default)",
@@ -24,7 +26,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--noise", type=float, default=0.0, metavar="S",
                         help="sigma of isotropic Gaussian point noise, mm (default 0)")
     parser.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (default 0)")
-    parser.add_argument("--out", required=True, metavar="FILE", help="output point cloud file")
+    output_file(parser.add_argument("--out", required=True, metavar="FILE", help="output point cloud file"))
     parser.set_defaults(func=func)
     return parser
 

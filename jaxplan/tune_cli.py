@@ -6,6 +6,7 @@ import os
 import time
 
 from .commands import add_pattern_args, build_pattern, check_millimetres, load_cloud_arg
+from .argfiles import input_path, output_file
 from .config import add_config_args, config_from_args
 
 
@@ -49,11 +50,11 @@ def add_parser(sub) -> None:
                     "objective of the conformal mapping, differentiable in stp; L / stp: the number of steps) "
                     "with an optax optimizer on log stp within bounds. Lengths in mm.",
     )
-    p.add_argument("cloud", metavar="CLOUD", help="point cloud / mesh file, or a built-in surface name")
-    p.add_argument("--pattern", required=True, help="zigzag, spiral, knot, or a CSV file of u,v rows (mm)")
+    input_path(p.add_argument("cloud", metavar="CLOUD", help="point cloud / mesh file, or a built-in surface name"))
+    input_path(p.add_argument("--pattern", required=True, help="zigzag, spiral, knot, or a CSV file of u,v rows (mm)"))
     add_pattern_args(p)
     add_config_args(p, TuneConfig)
     p.add_argument("--density", type=float, default=None, help="points/mm^2 for a built-in surface")
-    p.add_argument("--out", required=True, help="output tune.json")
-    p.add_argument("--plot", default=None, help="optional PNG of F, J and the step term against stp")
+    output_file(p.add_argument("--out", required=True, help="output tune.json"))
+    output_file(p.add_argument("--plot", default=None, help="optional PNG of F, J and the step term against stp"))
     p.set_defaults(func=cmd_tune)

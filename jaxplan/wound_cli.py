@@ -13,13 +13,17 @@ overfill_area_mm2, n_waypoints, n_passes, line_space, point_space, time_s,
 
 from __future__ import annotations
 
-import sys
 import time
 
 import numpy as np
 
 from .config import FillConfig, add_config_args, config_from_args
-from .errors import JaxplanError
+from .argfiles import input_path, not_a_file, output_dir
+from .errors import JaxplanError, warn
+
+
+#: What ``--out DIR`` receives (:func:`jaxplan.fill.output.write_outputs`), for :mod:`jaxplan.argfiles`.
+OUT_CONTENTS = ("wound_*.csv", "wound_*.ply", "wound_*.json", "wound_*.png", "summary.json")
 
 
 def _direction(text):
@@ -68,7 +72,7 @@ def _run(args) -> int:
             continue
         for warning in getattr(p.params, "warnings", None) or ():
             warning += f" (this fill has {p.metrics['n_strokes']} strokes, {expected} expected)"
-            print(f"jaxplan: warning: wound {p.wound.index}: {warning}", file=sys.stderr)
+            warn(f"wound {p.wound.index}: {warning}")
             p.metrics.setdefault("warnings", []).append(warning)
     with output_set(out) as tmp:
         W.write_outputs(plans, tmp.folder, figures=not args.no_figures, extra=extra)
@@ -85,14 +89,17 @@ def add_parser(subparsers) -> None:
         description="Plan a conformal zigzag fill (paper Section 2.2.1) for every wound in CLOUD. "
         "All lengths are millimetres.",
     )
-    p.add_argument("cloud", help="point cloud: wound-only, labelled (a 'label' field), or a whole scan with --labels")
-    p.add_argument("--labels", default=None,
-                   help="which points are wound: FIELD (per-point field > 0, default 'label' when present), "
-                   "FIELD=1,3 (those values), 'red' (reddish points), 'color:R,G,B[:TOL]', or 'all'")
+    input_path(p.add_argument("cloud", help="point cloud: wound-only, labelled (a 'label' field), or a whole scan "
+                              "with --labels"))
+    not_a_file(p.add_argument("--labels", default=None,
+                              help="which points are wound: FIELD (per-point field > 0, default 'label' when "
+                              "present), FIELD=1,3 (those values), 'red' (reddish points), 'color:R,G,B[:TOL]', "
+                              "or 'all'"))
     add_config_args(p, FillConfig)  # --width --line-space --point-space --indentation --no-perimeter --connect
-    p.add_argument("--direction", default=None, help="fixed pass direction X,Y,Z instead of the principal direction")
+    not_a_file(p.add_argument("--direction", default=None,
+                              help="fixed pass direction X,Y,Z instead of the principal direction"))
     p.add_argument("--compare-projection", action="store_true",
                    help="also evaluate the naive projected bounding-box zigzag for each wound")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    p.add_argument("--out", required=True, help="output directory")
+    output_dir(p.add_argument("--out", required=True, help="output directory"), OUT_CONTENTS)
     p.set_defaults(func=_run)

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxplan.errors import JaxplanError
+from jaxplan.argfiles import input_path, not_a_file, output_dir, output_file
+from jaxplan.errors import JaxplanError, warn
 from jaxplan.toolpath import read_toolpath
 
 from .config import DEFAULT, RobotConfig, option_help
@@ -41,23 +42,36 @@ def config_from_args(args) -> RobotConfig:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("path", help="tool path: a wound or mapping CSV as written (x,y,z,nx,ny,nz[,layer][,pass]"
-                   "[,stroke], mm, normals away from the tissue) or its PLY")
-    p.add_argument("--urdf", help="arm URDF (default: the shipped KUKA LBR iiwa 14 R820)")
-    p.add_argument("--ee-link", help="flange / end-effector link of the URDF (default: its unique deepest leaf)")
-    p.add_argument("--tcp", help="TCP calibration file: 4x4 matrix, JSON {xyz, rpy} or 'x y z roll pitch yaw' "
-                   "(mm, deg); default: needle tip 120 mm along the flange z axis")
-    p.add_argument("--placement", help="4x4 matrix file (rows or JSON {\"matrix\"}) mapping path coordinates "
-                   "into the robot base frame, mm; default: centroid at the working point, mean normal up")
-    p.add_argument("--working-point", metavar="X,Y,Z", help="base-frame point (mm) the default placement puts "
-                   "the path centroid at (default 600,0,200)")
+    input_path(p.add_argument("path", help="tool path: a wound or mapping CSV as written (x,y,z,nx,ny,nz[,layer]"
+                              "[,pass][,stroke], mm, normals away from the tissue) or its PLY"))
+    input_path(p.add_argument("--urdf", help="arm URDF (default: the shipped KUKA LBR iiwa 14 R820)"))
+    not_a_file(p.add_argument("--ee-link", help="flange / end-effector link of the URDF (default: its unique deepest "
+                              "leaf)"))
+    input_path(p.add_argument("--tcp", help="TCP calibration file: 4x4 matrix, JSON {xyz, rpy} or 'x y z roll pitch "
+                              "yaw' (mm, deg); default: needle tip 120 mm along the flange z axis"))
+    input_path(p.add_argument("--placement", help="4x4 matrix file (rows or JSON {\"matrix\"}) mapping path "
+                              "coordinates into the robot base frame, mm; default: centroid at the working point, "
+                              "mean normal up"))
+    not_a_file(p.add_argument("--working-point", metavar="X,Y,Z", help="base-frame point (mm) the default placement "
+                              "puts the path centroid at (default 600,0,200)"))
     _opt(p, "--cone-deg", "cone_deg")
     _opt(p, "--tol-mm", "pos_tol_mm")
     _opt(p, "--jump-deg", "jump_bound_deg")
     _opt(p, "--smooth-mm", "smooth_mm")
-    p.add_argument("--cloud", help="optional point cloud (PLY/PCD/XYZ, or CSV with x,y,z first) in path "
-                   "coordinates, drawn under the arm in the figure")
-    p.add_argument("--figure", help="write the arm figure (joint angles over time, arm in 3-D) to this PNG/PDF/SVG")
+    input_path(p.add_argument("--cloud", help="optional point cloud (PLY/PCD/XYZ, or CSV with x,y,z first) in "
+                              "path coordinates, drawn under the arm in the figure"))
+    output_file(p.add_argument("--figure", help="write the arm figure (joint angles over time, arm in 3-D) to this "
+                               "PNG/PDF/SVG"))
+
+
+#: ``export --out-dir DIR``: the file each output gets there unless its own option names one.
+OUT_DIR_FILES = {"poses_csv": "poses.csv", "poses_json": "poses.json", "joints_csv": "joints.csv",
+                 "gcode": "path.gcode", "json": "report.json", "figure": "arm.png"}
+
+
+def _out_dir_contents(args) -> tuple:
+    """What ``export --out-dir`` writes into the folder (for :mod:`jaxplan.argfiles`)."""
+    return tuple(name for key, name in OUT_DIR_FILES.items() if not getattr(args, key, None))
 
 
 def add_parser(subparsers) -> None:
@@ -70,7 +84,8 @@ def add_parser(subparsers) -> None:
     c = sub.add_parser("check", help="reachability and nozzle angle at every waypoint",
                        description="Inverse kinematics for every waypoint; exit 0 if all are reachable, 3 if not.")
     _common(c)
-    c.add_argument("--json", help="write the report (reachable_fraction, unreachable, ...) to this JSON file")
+    output_file(c.add_argument("--json", help="write the report (reachable_fraction, unreachable, ...) to this JSON "
+                               "file"))
     c.add_argument("--worst", type=int, default=5, help="how many worst waypoints to list (default 5)")
     c.set_defaults(func=cmd_check)
 
@@ -78,12 +93,13 @@ def add_parser(subparsers) -> None:
                        description="Resample to uniform spacing, solve the joints, write robot-ready files. "
                        "Refuses (exit 3) when a waypoint is unreachable unless --allow-unreachable.")
     _common(e)
-    e.add_argument("--out-dir", help="write poses.csv, poses.json, joints.csv, path.gcode, report.json, arm.png here")
-    e.add_argument("--poses-csv", help="Cartesian poses CSV t,x,y,z,qw,qx,qy,qz,pass,reachable")
-    e.add_argument("--poses-json", help="Cartesian poses JSON")
-    e.add_argument("--joints-csv", help="joint trajectory CSV t,q1..q7,reachable (radians)")
-    e.add_argument("--gcode", help="6-axis G-code (G1 X Y Z A B C F E)")
-    e.add_argument("--json", help="export report JSON (check summary, print time, continuity)")
+    output_dir(e.add_argument("--out-dir", help="write poses.csv, poses.json, joints.csv, path.gcode, report.json, "
+                              "arm.png here"), _out_dir_contents)
+    output_file(e.add_argument("--poses-csv", help="Cartesian poses CSV t,x,y,z,qw,qx,qy,qz,pass,reachable"))
+    output_file(e.add_argument("--poses-json", help="Cartesian poses JSON"))
+    output_file(e.add_argument("--joints-csv", help="joint trajectory CSV t,q1..q7,reachable (radians)"))
+    output_file(e.add_argument("--gcode", help="6-axis G-code (G1 X Y Z A B C F E)"))
+    output_file(e.add_argument("--json", help="export report JSON (check summary, print time, continuity)"))
     _opt(e, "--speed", "speed_mm_s")
     _opt(e, "--travel-speed", "travel_speed_mm_s")
     _opt(e, "--spacing", "spacing_mm")
@@ -102,8 +118,9 @@ def add_parser(subparsers) -> None:
                         description="Gradient-based placement (torch.optim.Adam on the differentiable "
                         "reachability / joint-limit margin). Exit 0 when every waypoint ends reachable, 3 if not.")
     _common(pl)
-    pl.add_argument("--out", required=True, help="write the optimised placement here (JSON {\"matrix\": ...}, mm)")
-    pl.add_argument("--json", help="write the final check report (plus optimiser history) here")
+    output_file(pl.add_argument("--out", required=True, help="write the optimised placement here (JSON {\"matrix\": "
+                                "...}, mm)"))
+    output_file(pl.add_argument("--json", help="write the final check report (plus optimiser history) here"))
     _opt(pl, "--steps", "place_steps", type=int)
     _opt(pl, "--margin-deg", "margin_deg")
     pl.set_defaults(func=cmd_place)
@@ -273,9 +290,7 @@ def cmd_export(args) -> int:
             "gcode": args.gcode, "json": args.json, "figure": args.figure}
     if args.out_dir:
         d = Path(args.out_dir)
-        defaults = {"poses_csv": "poses.csv", "poses_json": "poses.json", "joints_csv": "joints.csv",
-                    "gcode": "path.gcode", "json": "report.json", "figure": "arm.png"}
-        outs = {k: v or str(d / defaults[k]) for k, v in outs.items()}
+        outs = {k: v or str(d / OUT_DIR_FILES[k]) for k, v in outs.items()}
     if not any(outs.values()):
         raise JaxplanError("nothing to write: give --out-dir or at least one of --poses-csv, --poses-json, "
                            "--joints-csv, --gcode")
@@ -318,8 +333,7 @@ def cmd_export(args) -> int:
     print(f"print time {t[-1]:.1f} s at {cfg.speed_mm_s:g} mm/s ({len(pb)} waypoints in {pb.n_strokes} stroke(s), "
           f"spacing {cfg.spacing_mm:g} mm); max joint speed {100 * cont.velocity_ratio.max():.0f} % of its limit")
     if len(cont.too_fast):
-        print(f"warning: {len(cont.too_fast)} segment(s) need a joint faster than its limit; lower --speed",
-              file=sys.stderr)
+        warn(f"{len(cont.too_fast)} segment(s) need a joint faster than its limit; lower --speed")
     for k, v in outs.items():
         if v:
             print(f"wrote {v}")

@@ -5,10 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..errors import JaxplanError
+from ..argfiles import input_path, not_a_file, output_dir
 
 #: Where ``list`` looks for configs and ``run`` writes by default (relative to the current folder).
 CONFIG_DIR = Path("experiments") / "configs"
 RESULTS_DIR = Path("experiments") / "results"
+#: What ``run --out DIR`` writes there (one folder per config: :func:`jaxplan.experiments.runner.run_config`,
+#: its rows, table and the kinds' figures), for :mod:`jaxplan.argfiles`.
+OUT_CONTENTS = ("*/results.jsonl", "*/table.md", "*/*.png", "*/*.pdf", "*/*.svg")
 
 
 def cmd_list(args) -> int:
@@ -65,18 +69,19 @@ def add_parser(sub) -> None:
     s = p.add_subparsers(dest="experiment_command", metavar="ACTION")
     s.required = True
     ls = s.add_parser("list", help="the kinds and the configs (with how many cases are done)")
-    ls.add_argument("configs", nargs="*", metavar="CONFIG", help="configs to list (default: all in --dir)")
-    ls.add_argument("--dir", default=str(CONFIG_DIR), help=f"config folder (default {CONFIG_DIR})")
-    ls.add_argument("--out", default=str(RESULTS_DIR), help=f"results folder (default {RESULTS_DIR})")
+    input_path(ls.add_argument("configs", nargs="*", metavar="CONFIG", help="configs to list (default: all in --dir)"))
+    input_path(ls.add_argument("--dir", default=str(CONFIG_DIR), help=f"config folder (default {CONFIG_DIR})"))
+    input_path(ls.add_argument("--out", default=str(RESULTS_DIR), help=f"results folder (default {RESULTS_DIR})"))
     ls.set_defaults(func=cmd_list)
     r = s.add_parser("run", help="run configs: missing cases only, then redraw table.md and figures")
-    r.add_argument("configs", nargs="+", metavar="CONFIG", help="TOML config file(s)")
-    r.add_argument("--out", default=str(RESULTS_DIR), help=f"results folder (default {RESULTS_DIR}); "
-                   "rows go to OUT/<name>/results.jsonl")
-    r.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
+    input_path(r.add_argument("configs", nargs="+", metavar="CONFIG", help="TOML config file(s)"))
+    output_dir(r.add_argument("--out", default=str(RESULTS_DIR), help=f"results folder (default {RESULTS_DIR}); "
+                              "rows go to OUT/<name>/results.jsonl"), OUT_CONTENTS)
+    not_a_file(r.add_argument("--ray", nargs="?", const="", default=None, metavar="ADDRESS",
                    help="run the batches as Ray tasks: a local Ray on this machine's cores, or join ADDRESS "
-                        "(needs the cluster extra: pip install -e '.[cluster]')")
+                        "(needs the cluster extra: pip install -e '.[cluster]')"))
     r.add_argument("--num-cpus", type=int, default=None, help="CPUs of the local Ray (default: all cores)")
+    r.add_argument("--verbose", action="store_true", help="let Ray's own log lines through to stderr")
     r.add_argument("--retry-errors", action="store_true", help="rerun the cases whose row records an error")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     r.set_defaults(func=cmd_run)

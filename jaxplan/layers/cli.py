@@ -15,7 +15,14 @@ import time
 import numpy as np
 
 from ..config import add_config_args, config_from_args
+from ..argfiles import input_path, not_a_file, output_dir
 from .config import LayersConfig
+
+
+#: What ``fill --out DIR`` and ``compare --out DIR`` write there (:func:`jaxplan.layers.output.write_outputs`,
+#: :func:`_run_compare`), for :mod:`jaxplan.argfiles`.
+FILL_CONTENTS = ("wound_*.csv", "wound_*.ply", "wound_*.json", "wound_*.png", "skin.ply", "summary.json")
+COMPARE_CONTENTS = ("deviations.csv", "compare.json", "compare.png")
 
 
 def _run_fill(args) -> int:
@@ -85,16 +92,16 @@ def add_parser(subparsers) -> None:
         description="Rebuild the healthy skin over each wound of a whole SCAN (thin-plate RBF from the rim), "
         "find the wounds (labels, colours, or their depth below the skin) and plan a conformal fill layer by "
         "layer up to the skin (paper Section 2.2.2). All lengths are millimetres.")
-    p.add_argument("scan", help="a whole scan with healthy skin around the wounds")
-    p.add_argument("--labels", default=None,
+    input_path(p.add_argument("scan", help="a whole scan with healthy skin around the wounds"))
+    not_a_file(p.add_argument("--labels", default=None,
                    help="which points are wound: FIELD, FIELD=1,3, 'red', 'color:R,G,B[:TOL]' (as jaxplan wound), "
                    "or 'depth' (deeper than --min-depth below the rebuilt skin; the default for a scan without "
-                   "a 'label' field)")
+                   "a 'label' field)"))
     add_config_args(p, LayersConfig)
     p.add_argument("--alternate", dest="alternate", action="store_true",
                    help="rotate the raster direction by 90 degrees between layers (the default)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    p.add_argument("--out", required=True, help="output directory")
+    output_dir(p.add_argument("--out", required=True, help="output directory"), FILL_CONTENTS)
     p.set_defaults(func=_run_fill)
 
     c = subparsers.add_parser(
@@ -102,10 +109,10 @@ def add_parser(subparsers) -> None:
         description="Register AFTER to REFERENCE with open3d point-to-plane ICP (coarse to fine) and write "
         "per-point deviations (deviations.csv), a heatmap (compare.png) and statistics per wound "
         "(compare.json). All lengths are millimetres.")
-    c.add_argument("after", help="the post-print scan")
-    c.add_argument("reference", help="the reference: skin.ply of jaxplan fill, or the pre-op scan")
-    c.add_argument("--healthy", default=None, metavar="FIELD",
-                   help="register on the reference's healthy skin only (its points with FIELD = 0)")
+    input_path(c.add_argument("after", help="the post-print scan"))
+    input_path(c.add_argument("reference", help="the reference: skin.ply of jaxplan fill, or the pre-op scan"))
+    not_a_file(c.add_argument("--healthy", default=None, metavar="FIELD",
+                              help="register on the reference's healthy skin only (its points with FIELD = 0)"))
     c.add_argument("--no-figures", action="store_true", help="skip the PNG figure")
-    c.add_argument("--out", required=True, help="output directory")
+    output_dir(c.add_argument("--out", required=True, help="output directory"), COMPARE_CONTENTS)
     c.set_defaults(func=_run_compare)
