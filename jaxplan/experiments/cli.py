@@ -43,15 +43,22 @@ def cmd_run(args) -> int:
     from .runner import RayBackend, run_config
     from .schema import load_config
 
+    if args.num_cpus is not None and args.num_cpus < 1:
+        raise JaxplanError(f"--num-cpus must be a positive number of CPUs, got {args.num_cpus}")
     configs = [load_config(c) for c in args.configs]  # every config is validated before anything runs
     names = [c.name for c in configs]
     dup = {n for n in names if names.count(n) > 1}
     if dup:
         raise JaxplanError(f"two configs have the same name {sorted(dup)[0]!r}: their rows would mix")
     out = check_destination(args.out, "dir", flag="--out")
+    for cfg in configs:  # each config's folder and its files, before any case runs
+        folder = check_destination(out / cfg.name, "dir", flag=f"--out (folder of config {cfg.name!r})")
+        for name in ("results.jsonl", "table.md"):
+            if (folder / name).is_dir():
+                raise JaxplanError(f"--out: {folder / name} is a folder, not a file")
     backend = None
     if args.ray is not None:
-        backend = RayBackend(address=args.ray or None, num_cpus=args.num_cpus)
+        backend = RayBackend(address=args.ray or None, num_cpus=args.num_cpus, verbose=args.verbose).check()
     total = 0
     for cfg in configs:
         res = run_config(cfg, out, backend=backend, retry_errors=args.retry_errors, progress=not args.quiet)

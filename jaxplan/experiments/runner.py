@@ -17,11 +17,13 @@ complete set (:func:`jaxplan._atomic.output_set`).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import platform
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -201,6 +203,46 @@ class SerialBackend:
         pass
 
 
+#: Ray's timeouts when joining a cluster (set before Ray is imported, unless the environment sets them): one
+#: try, 3 s for the GCS connection, 5 s for its cluster id. An address that accepts the connection but is not
+#: a Ray head is then given up after about 11 s (Ray's defaults: up to 20 tries of 40 s); one where nothing
+#: listens fails in :meth:`RayBackend.check` at once.
+JOIN_RAY_ENV = {"RAY_gcs_server_port_wait_time_s": "1", "RAY_gcs_rpc_server_connect_timeout_s": "3",
+                "RAY_py_gcs_connect_timeout_s": "5"}
+
+
+@contextlib.contextmanager
+def _stderr_into(path: str | None):
+    """File descriptor 2 (where Ray's C++ core writes its log lines) sent to ``path`` inside the block."""
+    if path is None:
+        yield
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o600)
+    try:
+        os.dup2(fd, 2)
+        yield
+    finally:
+        sys.stderr.flush()
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(fd)
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of a Ray address ``HOST:PORT`` or ``ray://HOST:PORT``; None for ``auto`` / ``local``."""
+    if address in ("auto", "local"):
+        return None
+    a = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = a.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise JaxplanError(f"--ray {address!r}: give HOST:PORT (the Ray head's address, e.g. 10.0.0.5:6379), "
+                           "ray://HOST:PORT or auto")
+    return host, int(port)
+
+
 class RayBackend:
     """Batches as Ray tasks: a local Ray on this machine's cores (``address=None``) or a cluster.
 
@@ -209,10 +251,38 @@ class RayBackend:
 
     name = "ray"
 
-    def __init__(self, address: str | None = None, num_cpus: int | None = None):
+    #: Seconds :meth:`check` waits for the cluster's address to accept a connection.
+    PROBE_TIMEOUT_S = 3.0
+
+    def __init__(self, address: str | None = None, num_cpus: int | None = None, verbose: bool = False):
         self.address, self.num_cpus, self._started, self._ray = address, num_cpus, False, None
+        self.verbose, self._log = verbose, None
+
+    def check(self):
+        """Refuse a bad ``num_cpus`` and an ``address`` where nothing answers, in seconds and before any work.
+
+        A ``HOST:PORT`` address (or ``ray://HOST:PORT``) must accept a TCP connection within
+        :data:`PROBE_TIMEOUT_S`; ``auto`` and ``local`` are left to Ray. Returns ``self``.
+        """
+        if self.num_cpus is not None and self.num_cpus < 1:
+            raise JaxplanError(f"--num-cpus must be a positive number of CPUs, got {self.num_cpus}")
+        hp = _host_port(self.address) if self.address else None
+        if hp is not None:
+            import socket
+
+            try:
+                socket.create_connection(hp, timeout=self.PROBE_TIMEOUT_S).close()
+            except OSError as exc:
+                why = (f"no answer within {self.PROBE_TIMEOUT_S:g} s" if isinstance(exc, TimeoutError)
+                       else (exc.strerror or str(exc) or type(exc).__name__).lower())
+                raise JaxplanError(f"--ray: nothing answers at {self.address} ({why}): is the Ray head running "
+                                   "there (ray start --head)?") from None
+        return self
 
     def start(self):
+        if self.address and "ray" not in sys.modules:  # Ray reads them when it is imported
+            for k, v in JOIN_RAY_ENV.items():
+                os.environ.setdefault(k, v)
         try:
             import ray
         except ImportError:
@@ -223,20 +293,27 @@ class RayBackend:
         # Ray starts its processes with fork + exec (no shared state): JAX's warning about forking does not apply
         warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")
         if not ray.is_initialized():
+            self.check()
+            if not self.verbose:  # Ray's own log lines (its C++ core's warnings) go to a file, not the user's stderr
+                fd, self._log = tempfile.mkstemp(prefix="jaxplan-ray-", suffix=".log")
+                os.close(fd)
             env = {k: os.environ[k] for k in ("JAXPLAN_CACHE_DIR", "XLA_FLAGS", "JAX_PLATFORMS") if k in os.environ}
-            kw = dict(include_dashboard=False, log_to_driver=False, logging_level="ERROR",
+            kw = dict(include_dashboard=False, log_to_driver=self.verbose,
+                      logging_level="INFO" if self.verbose else "ERROR",
                       runtime_env={"env_vars": env} if env else None)
             try:
-                if self.address:
-                    ray.init(address=self.address, **kw)
-                else:
-                    # Ray runs its workers at nice 15 by default: on a shared machine they would then plan at a
-                    # lower priority than the same work run serially in this process
-                    os.environ.setdefault("RAY_worker_niceness", "0")
-                    ray.init(num_cpus=self.num_cpus or os.cpu_count() or 1, **kw)
+                with _stderr_into(self._log):
+                    if self.address:
+                        ray.init(address=self.address, **kw)
+                    else:
+                        # Ray runs its workers at nice 15 by default: on a shared machine they would then plan at a
+                        # lower priority than the same work run serially in this process
+                        os.environ.setdefault("RAY_worker_niceness", "0")
+                        ray.init(num_cpus=self.num_cpus or os.cpu_count() or 1, **kw)
             except (ConnectionError, ValueError, RuntimeError) as exc:
                 where = f"cluster {self.address!r}" if self.address else "a local Ray"
-                raise JaxplanError(f"--ray: cannot start {where}: {' '.join(str(exc).split())}") from None
+                log = f" (Ray's log: {self._log})" if self._log else ""
+                raise JaxplanError(f"--ray: cannot start {where}: {' '.join(str(exc).split())}{log}") from None
             self._started = True
         return self
 
@@ -261,8 +338,12 @@ class RayBackend:
 
     def stop(self):
         if self._started:
-            self._ray.shutdown()
+            with _stderr_into(self._log):
+                self._ray.shutdown()
             self._started = False
+        if self._log and os.path.exists(self._log):
+            os.unlink(self._log)  # a run that went through: nothing to look at
+            self._log = None
 
 
 # ------------------------------------------------------------------------------ a whole config
