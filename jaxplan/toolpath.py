@@ -186,6 +186,10 @@ def make_toolpath(points, normals, pass_id=None, stroke=None, layer=None, meta: 
     st = ints(stroke, "stroke", pas)
     lay = ints(layer, "layer", 0)
     mat = None if material is None else ints(material, "material", 0)
+    if mat is not None and np.any(mat < 0):
+        bad = np.flatnonzero(mat < 0)
+        raise JaxplanError(f"{where}: waypoint {bad[0]} has material {mat[bad[0]]}: a tool number must be >= 0 "
+                           f"({len(bad)} such waypoint(s))")
     bead = None
     if bead_height is not None:
         bead = np.asarray(bead_height, np.float64)
@@ -340,6 +344,19 @@ def read_toolpath(filename) -> ToolPath:
     return tp.with_meta(**meta)
 
 
+#: The integer columns of a tool-path file; ``material`` is a tool number, so >= 0.
+INTEGER_COLUMNS = ("layer", "pass", "stroke", "material")
+
+
+def _integer_problem(column: str, value: float) -> str | None:
+    """What is wrong with ``value`` in an integer ``column`` (None: nothing)."""
+    if not (math.isfinite(value) and value == round(value)):
+        return f"{column} must be an integer" + (" (a tool number >= 0)" if column == "material" else "")
+    if column == "material" and value < 0:
+        return "material must be a tool number >= 0"
+    return None
+
+
 def _read_csv(f: FsPath) -> ToolPath:
     lines = read_user_text(f, "tool path", "is not a text CSV file").splitlines()
     rows = [(k, ln) for k, ln in enumerate(lines, start=1) if ln.strip() and not ln.lstrip().startswith("#")]
@@ -353,6 +370,7 @@ def _read_csv(f: FsPath) -> ToolPath:
     names = list(_XYZN) + [c for c in ("layer", "pass", "stroke", "material", "bead_height") if c in header]
     cols = [header.index(c) for c in names]
     A = np.empty((len(rows) - 1, len(names)))
+    ints = [(i, c) for i, c in enumerate(names) if c in INTEGER_COLUMNS]
     for r, (k, ln) in enumerate(rows[1:]):
         fields = ln.split(",")
         if len(fields) < len(header):
@@ -363,6 +381,10 @@ def _read_csv(f: FsPath) -> ToolPath:
             raise JaxplanError(f"tool path {f} line {k}: non-numeric value") from None
         if not np.all(np.isfinite(A[r])):
             raise JaxplanError(f"tool path {f} line {k}: NaN or infinite value")
+        for i, c in ints:
+            why = _integer_problem(c, A[r, i])
+            if why:
+                raise JaxplanError(f"tool path {f} line {k}: {why}, got {fields[cols[i]].strip()}")
     if len(A) == 0:
         raise JaxplanError(f"tool path {f} has a header but no waypoints")
     col = {c: A[:, i] for i, c in enumerate(names)}
@@ -387,6 +409,13 @@ def _read_ply(f: FsPath) -> ToolPath:
     if len(bad):
         raise JaxplanError(f"tool path {f} vertex {bad[0]}: NaN or infinite value")
     get = {c: np.asarray(v[c]) for c in ("layer", "pass", "stroke", "material", "bead_height") if c in names}
+    for c in INTEGER_COLUMNS:
+        if c in get:
+            vals = get[c].astype(np.float64)
+            bad = [j for j, x in enumerate(vals) if _integer_problem(c, x)]
+            if bad:
+                raise JaxplanError(f"tool path {f} vertex {bad[0]}: {_integer_problem(c, vals[bad[0]])}, got "
+                                   f"{vals[bad[0]]:g} ({len(bad)} such vertex(es))")
     bead = get.get("bead_height")
     if bead is not None and not np.all(np.isfinite(bead.astype(np.float64))):
         raise JaxplanError(f"tool path {f}: NaN or infinite bead_height")

@@ -43,7 +43,12 @@ sidecar, else the filament diameter) instead of the filament cross-section, the 
 deposition model predicts the repair from. Multi-material paths (a ``material`` column):
 the program selects ``T<m>`` of the first stroke before the approach, and where the material changes
 the travel block holds, between its lift and its move across, a ``; tool change`` comment, ``T<n>`` and
-a purge ``G1 E<purge>`` (``purge_mm3``, in the same E units) while lifted.
+a purge ``G1 E<purge>`` (``purge_mm3``, in the same E units) while lifted. A waypoint's material is that of
+the segment into it (as its ``bead_height``): where it changes inside a stroke, between waypoints ``i - 1`` and
+``i``, the nozzle leaves the stroke at ``i - 1`` in a ``; tool change inside stroke`` block (``G0`` lift
+``clearance``, ``T<n>``, the purge, ``G0`` back onto ``i - 1``) and prints on into ``i`` with the new tool; the
+block is not a travel move (no ``; travel`` comment, no move across). So every material change of the
+printed waypoints is one ``T`` line.
 """
 
 from __future__ import annotations
@@ -184,6 +189,12 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
                 out.append(f"T{int(mat[i])} ; material {int(mat[i])}")
             out += ["; approach", f"G0 {pose(i, clearance_mm)} {f_travel}", f"G0 {pose(i)} {f_travel}"]
         elif printed[i] and last == i - 1:
+            if mat is not None and mat[i] != mat[last]:  # inside a stroke: off the stroke, change, back onto it
+                out += [f"; tool change inside stroke {int(path.stroke[i])} at waypoint {last}: material "
+                        f"{int(mat[last])} -> {int(mat[i])}", f"G0 {pose(last, clearance_mm)} {f_travel}",
+                        f"T{int(mat[i])}", f"G1 E{purge_e:.9g} {f_print} ; purge {purge_mm3:g} mm^3",
+                        f"G0 {pose(last)} {f_travel}"]
+                total_e += purge_e
             e = float(np.linalg.norm(P[i] - P[i - 1])) * (e_per_mm if bead is None
                                                           else e_per_mm3 * float(bead_w) * float(bead[i]))
             total_e += e

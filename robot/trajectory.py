@@ -131,8 +131,8 @@ def _pieces(P: np.ndarray, runs: np.ndarray, corner_deg: float) -> list[tuple[in
 def resample_uniform(path: ToolPath, spacing_mm: float, corner_deg: float = DEFAULT.corner_deg) -> ToolPath:
     """Every stroke resampled to equal chords close to ``spacing_mm`` (mm), corners kept.
 
-    Each stroke is cut into pieces at the changes of its ``(layer, pass)`` and at vertices turning by
-    more than ``corner_deg`` (:func:`_pieces`); each piece is resampled alone with its first and last
+    Each stroke is cut into pieces at the changes of its ``(layer, pass)`` (and of its material) and at vertices
+    turning by more than ``corner_deg`` (:func:`_pieces`); each piece is resampled alone with its first and last
     waypoint kept, so turns are not cut. Strokes, passes and layers are kept.
     """
     if not (spacing_mm > 0 and math.isfinite(spacing_mm)):
@@ -142,6 +142,8 @@ def resample_uniform(path: ToolPath, spacing_mm: float, corner_deg: float = DEFA
         pts, nrm = path.points[sl], path.normals[sl]
         lay, pas = path.layer[sl], path.pass_id[sl]
         runs = np.r_[True, (np.diff(lay) != 0) | (np.diff(pas) != 0)]
+        if path.material is not None:  # a tool change inside a stroke is kept where it is
+            runs |= np.r_[False, np.diff(path.material[sl]) != 0]
         for a, b, joined in _pieces(pts, runs, corner_deg):
             p, n, _ = resample_pass(pts[a:b + 1], nrm[a:b + 1], spacing_mm)
             if joined or (a > 0 and np.linalg.norm(p[0] - pts[a - 1]) < 1e-9):
