@@ -125,10 +125,14 @@ def check(keep_out=None, radius=None, max_slope=None, solver: str = "exact",
 
 
 def read_keep_out(path) -> list:
-    """The keep-out points and polylines of a CSV file (see the module doc): a list of ``(M, 3)`` arrays, mm."""
+    """The keep-out points and polylines of a CSV file (see the module doc): a list of ``(M, 3)`` arrays, mm.
+
+    A bad row is refused with one line naming the file and the line (``FILE:LINE: ...``).
+    """
     try:
         with open(path, newline="") as f:
-            rows = [r for r in csv.reader(f) if r and any(c.strip() for c in r)]
+            reader = csv.reader(f)
+            rows = [(reader.line_num, r) for r in reader if r and any(c.strip() for c in r)]
     except OSError as e:
         raise JaxplanError(f"cannot read keep-out file {path}: {e.strerror or e}") from None
     except (UnicodeDecodeError, csv.Error):
@@ -140,21 +144,30 @@ def read_keep_out(path) -> list:
         except ValueError:
             return None
 
-    if rows and any(number(c) is None for c in rows[0]):
+    if rows and any(number(c) is None for c in rows[0][1]):
         rows = rows[1:]  # a header
     if not rows:
         raise JaxplanError(f"keep-out file {path} holds no x,y,z rows")
-    width = len(rows[0])
-    if width not in (3, 4) or any(len(r) != width for r in rows):
-        raise JaxplanError(f"keep-out file {path}: every row must be x,y,z or x,y,z,id (mm)")
-    vals = [[number(c) for c in r] for r in rows]
-    if any(v is None or not math.isfinite(v) for r in vals for v in r):
-        raise JaxplanError(f"keep-out file {path} has a value that is not a finite number")
+    width = len(rows[0][1])
+    if width not in (3, 4):
+        raise JaxplanError(f"keep-out file {path}:{rows[0][0]}: every row must be x,y,z or x,y,z,id (mm), "
+                           f"got {width} value(s)")
+    vals = []
+    for line, r in rows:
+        if len(r) != width:
+            raise JaxplanError(f"keep-out file {path}:{line}: every row must be x,y,z or x,y,z,id (mm) like the "
+                               f"first ({width} values), got {len(r)} value(s)")
+        v = [number(c) for c in r]
+        bad = next((c for c, x in zip(r, v) if x is None or not math.isfinite(x)), None)
+        if bad is not None:
+            raise JaxplanError(f"keep-out file {path}:{line}: {bad.strip()!r} is not a finite number")
+        if width == 4 and v[3] != round(v[3]):
+            raise JaxplanError(f"keep-out file {path}:{line}: the 4th column (polyline id) must be an integer, "
+                               f"got {r[3].strip()}")
+        vals.append(v)
     a = np.asarray(vals, np.float64)
     if width == 3:
         return [p[None, :] for p in a]
-    if np.any(a[:, 3] != np.round(a[:, 3])):
-        raise JaxplanError(f"keep-out file {path}: the 4th column (polyline id) must be an integer")
     groups, start = [], 0
     for i in range(1, len(a) + 1):
         if i == len(a) or a[i, 3] != a[start, 3]:

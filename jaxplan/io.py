@@ -97,15 +97,20 @@ def load_cloud(path, mesh_density=None, up=(0.0, 0.0, 1.0)) -> PointCloud:
         if not math.isfinite(md) or md <= 0:
             raise JaxplanError(f"mesh_density must be a finite positive number of points/mm², got {mesh_density!r}")
     density = DEFAULT_MESH_DENSITY if mesh_density is None else float(mesh_density)
-    if ext == ".ply":
-        return _load_ply(p, density, up)
-    if ext in MESH_EXTENSIONS:
-        return _load_mesh(p, density, up)
-    if ext == ".pcd":
-        return _load_tensor(p, up)
-    if ext in (".csv", ".txt"):
-        return _load_text(p, up)
-    return _load_legacy(p, up)
+    try:
+        if ext == ".ply":
+            return _load_ply(p, density, up)
+        if ext in MESH_EXTENSIONS:
+            return _load_mesh(p, density, up)
+        if ext == ".pcd":
+            return _load_tensor(p, up)
+        if ext in (".csv", ".txt"):
+            return _load_text(p, up)
+        return _load_legacy(p, up)
+    except JaxplanError as exc:  # a message about the points (too few, ...) names the file it came from
+        if p.name in str(exc):
+            raise
+        raise JaxplanError(f"{p}: {exc}") from None
 
 
 def _load_ply(p: Path, mesh_density: float, up) -> PointCloud:

@@ -393,12 +393,12 @@ def _read_csv(f: FsPath) -> ToolPath:
 
 
 def _read_ply(f: FsPath) -> ToolPath:
-    from plyfile import PlyData
+    from plyfile import PlyData, PlyParseError
 
     try:
         ply = PlyData.read(str(f))
         v = ply["vertex"].data
-    except (OSError, ValueError, KeyError, IndexError, TypeError) as exc:
+    except (OSError, ValueError, KeyError, IndexError, TypeError, PlyParseError) as exc:
         raise JaxplanError(f"tool path {f} is not a readable PLY with a vertex element ({exc})") from None
     names = v.dtype.names or ()
     missing = [c for c in _XYZN if c not in names]

@@ -193,15 +193,25 @@ def _read_cloud(spec):
     if not p.is_file():
         raise JaxplanError(f"cloud file {p} does not exist" if not p.exists() else f"--cloud {p} is not a file")
     if p.suffix.lower() == ".csv":
-        try:
-            pts = np.loadtxt(p, delimiter=",", skiprows=1, usecols=(0, 1, 2), ndmin=2)
-        except (ValueError, UnicodeDecodeError, IndexError):
-            raise JaxplanError(f"cloud CSV {p} must have x,y,z as its first three columns") from None
-        except OSError as exc:
-            raise JaxplanError(f"cannot read cloud file {p}: {exc.strerror or exc}") from None
-        if len(pts) == 0 or not np.all(np.isfinite(pts)):
-            raise JaxplanError(f"cloud CSV {p} holds no points or non-finite coordinates")
-        return pts
+        from jaxplan.errors import read_user_text
+
+        rows = []
+        lines = read_user_text(p, "cloud file", "is not a text CSV file").splitlines()
+        for k, ln in enumerate(lines[1:], start=2):  # the first line is the header
+            if not ln.strip() or ln.lstrip().startswith("#"):
+                continue
+            fields = ln.split(",")
+            try:
+                xyz = [float(v) for v in fields[:3]]
+            except ValueError:
+                xyz = []
+            if len(xyz) != 3 or not all(math.isfinite(v) for v in xyz):
+                raise JaxplanError(f"cloud CSV {p}:{k}: x,y,z (the first three columns) must be finite numbers, "
+                                   f"got {ln.strip()[:60]!r}")
+            rows.append(xyz)
+        if not rows:
+            raise JaxplanError(f"cloud CSV {p} holds no points")
+        return np.asarray(rows, np.float64)
     from jaxplan.io import load_cloud
 
     return load_cloud(p).points  # the strict readers: a truncated PLY/PCD is refused

@@ -52,11 +52,12 @@ def _run_compare(args) -> int:
     from ..commands import check_millimetres
     from ..fill.result import finite
     from ..io import load_cloud
-    from .compare import compare
+    from .compare import check_sizes, compare
 
     out = check_destination(args.out, "dir", flag="--out")
     after = load_cloud(args.after)
     reference = load_cloud(args.reference)
+    check_sizes(after.n, reference.n, f"AFTER {args.after}", f"REFERENCE {args.reference}")
     check_millimetres(after.points, f"scan {args.after}")
     check_millimetres(reference.points, f"reference {args.reference}")
     res = compare(after, reference, healthy_field=args.healthy)

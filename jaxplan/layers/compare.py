@@ -40,18 +40,30 @@ def _o3d(points, normals=None):
     return pc
 
 
+#: Fewest points of either cloud that ICP registers.
+MIN_POINTS = 10
+
+
+def check_sizes(n_after: int, n_reference: int, after: str = "the post-print scan",
+                reference: str = "the reference") -> None:
+    """Refuse a cloud too small to register, saying which one (``after`` / ``reference``: how to name them)."""
+    for what, n in ((after, n_after), (reference, n_reference)):
+        if n < MIN_POINTS:
+            raise JaxplanError(f"{what} has {n} point(s); registration needs at least {MIN_POINTS} in each cloud")
+
+
 def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarray | None = None,
              init: np.ndarray | None = None, iterations: int = 60) -> Registration:
     """Point-to-plane ICP of ``after`` onto ``reference`` (module doc); ``reference_mask`` restricts the
     reference to those points (healthy skin)."""
     import open3d as o3d
 
+    check_sizes(after.n, reference.n)
     ref = reference.with_normals()
     R, Rn = ref.points, ref.normals
     if reference_mask is not None:
         R, Rn = R[reference_mask], Rn[reference_mask]
-    if len(R) < 10 or len(after.points) < 10:
-        raise JaxplanError("registration needs at least 10 points in each cloud")
+    check_sizes(len(after.points), len(R), reference="the reference's healthy points")
     pitch = 1.0 / math.sqrt(surface_density(R))
     src, dst = _o3d(after.points), _o3d(R, Rn)
     T = np.eye(4) if init is None else np.asarray(init, float)

@@ -335,7 +335,8 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
     timing = dict(skin_s=t_skin, layer_clouds_s=t_layers, plan_s=t_plan, batch=batch,
                   total_s=time.perf_counter() - t0)
     if all(r.skipped for r in results):
-        raise JaxplanError("nothing to fill: " + "; ".join(r.skipped for r in results))
+        raise JaxplanError("nothing to fill: " + "; ".join(r.skipped.removeprefix("nothing to fill: ")
+                                                           for r in results))
     return LayersResult(results, skin, ignored, cfg, timing)
 
 
