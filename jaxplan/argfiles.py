@@ -95,7 +95,7 @@ def needs_declaration(action: argparse.Action) -> bool:
         return False
     if action.nargs == 0 or action.choices is not None:
         return False  # flags; a fixed set of words
-    return action.type in (None, str)
+    return action.type in (None, str, Path, os.fspath)
 
 
 def label(action: argparse.Action) -> str:

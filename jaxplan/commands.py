@@ -250,7 +250,8 @@ def add_parser(sub) -> None:
     add_pattern_args(p)
     add_config_args(p, MapConfig)  # --stp, --method, --on-gap
     p.add_argument("--density", type=float, default=None, help="points/mm^2 for a built-in surface")
-    output_file(p.add_argument("--out", required=True, help="output CSV (x,y,z,nx,ny,nz[,pass]); metrics go to OUT.json"),
+    output_file(p.add_argument("--out", required=True,
+                               help="output CSV (x,y,z,nx,ny,nz[,pass]); metrics go to OUT.json"),
                 also=lambda f: [f.with_suffix(".json")])
     output_file(p.add_argument("--plot", default=None, help="optional PNG figure of the path on the cloud"))
     p.set_defaults(func=cmd_map)

@@ -351,9 +351,9 @@ INTEGER_COLUMNS = ("layer", "pass", "stroke", "material")
 def _integer_problem(column: str, value: float) -> str | None:
     """What is wrong with ``value`` in an integer ``column`` (None: nothing)."""
     if not (math.isfinite(value) and value == round(value)):
-        return f"{column} must be an integer" + (" (a tool number >= 0)" if column == "material" else "")
+        return f"the {column} column must hold integers" + (" (tool numbers >= 0)" if column == "material" else "")
     if column == "material" and value < 0:
-        return "material must be a tool number >= 0"
+        return "the material column must hold tool numbers >= 0"
     return None
 
 
