@@ -53,6 +53,9 @@ def test_registration_recovers_a_known_motion(tmp_path):
     assert (tmp_path / "o" / "compare.png").stat().st_size > 10000
     rows = (tmp_path / "o" / "deviations.csv").read_text().splitlines()
     assert rows[0] == "x,y,z,deviation" and len(rows) == len(P) + 1
+    from jaxplan.layers.cli import COMPARE_CONTENTS  # what jaxplan.argfiles protects: exactly the files written
+
+    assert sorted(p.name for p in (tmp_path / "o").iterdir()) == sorted(COMPARE_CONTENTS)
 
 
 def test_registration_healthy_only_and_bad_field():

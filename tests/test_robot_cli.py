@@ -75,6 +75,9 @@ def test_export_formats(path_csv, tmp_path):
     e = [float(ln.split(" E")[1]) for ln in g1]
     np.testing.assert_allclose(e, 0.5 * math.pi / 4 * 0.41 ** 2, rtol=0.02)  # volume per 0.5 mm segment
     assert "F240" in g1[0]  # 4 mm/s = 240 mm/min
+    from jaxplan.robot.cli import OUT_DIR_FILES  # what jaxplan.argfiles protects: exactly the files written
+
+    assert sorted(p.name for p in d.iterdir()) == sorted(OUT_DIR_FILES.values())
 
 
 def test_export_refuses_unreachable_unless_allowed(tmp_path):

@@ -302,6 +302,18 @@ def sparse_run(tmp_path_factory):
     return d, cloud, r.stderr
 
 
+def test_wound_writes_only_the_files_its_out_folder_declares(sparse_run):
+    """jaxplan.argfiles refuses an input that ``wound --out`` would overwrite by these names: they must cover
+    every file the command writes."""
+    from jaxplan.argfiles import _matches
+    from jaxplan.wound_cli import OUT_CONTENTS
+
+    d, _, _ = sparse_run
+    names = sorted(p.name for p in (d / "out").iterdir())
+    assert "summary.json" in names and "wound_1.csv" in names
+    assert all(_matches(n, OUT_CONTENTS) for n in names), names
+
+
 def test_interrupt_during_planning_exits_130_and_writes_nothing(tmp_path):
     cloud = _sparse_cloud(tmp_path / "sparse.csv")
     # 0.6 mm passes: several seconds of planning even with every kernel in the compile cache
