@@ -74,7 +74,7 @@ def test_compare_out_folder_holding_its_input_is_refused(tmp_path, capsys, which
     d = tmp_path / "out"
     d.mkdir()
     inside = _cloud(d / "deviations.csv")  # a CSV cloud is a valid scan; compare writes deviations.csv
-    other = _cloud(tmp_path / "ref.ply", seed=1)
+    other = _cloud(tmp_path / "ref.ply")  # the same surface: it registers, the old code wrote over the input
     argv = ["compare", str(inside), str(other)] if which == "after" else ["compare", str(other), str(inside)]
     before = _listing(tmp_path)
     assert main(argv + ["--out", str(d)]) == 2
