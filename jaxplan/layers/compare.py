@@ -1,9 +1,15 @@
 """The repair judged after printing: a post-print scan registered to a reference and its deviations (mm).
 
 :func:`register` aligns AFTER to REFERENCE (the rebuilt skin, ``skin.ply``, or the pre-op scan) with
-open3d's point-to-plane ICP, coarse to fine: voxel down-samples of 8, 4, 2 and 1 sampling pitches
-(correspondences within 3 voxels), then the full clouds (within 2 pitches); optionally on healthy skin
-only (the reference's points whose ``field`` is 0), since the repaired wound is what differs.
+open3d's point-to-plane ICP and a robust (Tukey) kernel, coarse to fine: voxel down-samples whose coarsest
+keeps about 400 points (at most a tenth of the reference's extent, so a small reference keeps enough),
+halved down to 1.5 sampling pitches (correspondences within 3 voxels), then the full clouds (within 2
+pitches, at least 0.5 mm). With a healthy-skin mask only the reference's healthy skin is used, and only
+the AFTER points lying on it once aligned (re-selected after every stage: the repaired wound and its
+deposit never pull the fit). It refuses, in one line naming the ICP fitness and RMSE, an overlap too
+small (fitness under 0.5, RMSE over a third of the final correspondence distance) and an ambiguous fit:
+a healthy skin so flat that point-to-plane residuals do not pin all six degrees of freedom (it would
+slide in its own plane). The same registration serves ``jaxplan compare`` and ``jaxplan replan``.
 :func:`deviations` gives each AFTER point's signed distance to the reference surface (along the nearest
 reference point's normal, positive above it) and statistics overall and per wound (a reference field
 ``label`` or ``wound`` > 0, carried over by the nearest reference point).
@@ -40,40 +46,102 @@ def _o3d(points, normals=None):
     return pc
 
 
+def motion(T: np.ndarray) -> tuple[float, float]:
+    """``(translation (mm), rotation angle (degrees))`` of a 4x4 rigid transform."""
+    R = np.asarray(T)[:3, :3]
+    angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1) / 2))))
+    return float(np.linalg.norm(np.asarray(T)[:3, 3])), angle
+
+
+def _voxels(n_points: int, pitch: float, extent: float, min_points: int) -> list:
+    """Voxel sizes (mm) of the coarse stages: the coarsest keeps about ``min_points`` points (but is at most a
+    tenth of the extent), each next one half the last, down to 1.5 pitches."""
+    area = n_points * pitch * pitch
+    v = max(min(extent / 10.0, math.sqrt(area / max(min_points, 1))), pitch)
+    out = []
+    while v > 1.5 * pitch:
+        out.append(v)
+        v /= 2.0
+    return out
+
+
+def _constraint(P: np.ndarray, N: np.ndarray) -> float:
+    """How well point-to-plane residuals pin all six degrees of freedom: the smallest over the largest
+    eigenvalue of the normal matrix of ``[(p - c) x n / r, n]`` (rotations scaled by the cloud's radius ``r``);
+    near 0 on a plane (it slides in its own plane) or a cylinder."""
+    c = P.mean(axis=0)
+    r = max(float(np.sqrt(np.mean(np.sum((P - c) ** 2, axis=1)))), 1e-9)
+    J = np.c_[np.cross(P - c, N) / r, N]
+    lam = np.linalg.eigvalsh(J.T @ J / len(J))
+    return float(lam[0] / max(lam[-1], 1e-18))
+
+
 def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarray | None = None,
-             init: np.ndarray | None = None, iterations: int = 60) -> Registration:
-    """Point-to-plane ICP of ``after`` onto ``reference`` (module doc); ``reference_mask`` restricts the
-    reference to those points (healthy skin)."""
+             init: np.ndarray | None = None, iterations: int = 60, min_points: int = 400,
+             margin: float = 2.0, min_fitness: float = 0.5, min_constraint: float = 1e-3) -> Registration:
+    """Robust point-to-plane ICP of ``after`` onto ``reference`` (module doc); ``reference_mask`` restricts the
+    reference to those points (the healthy skin) and ``after`` to its points farther than ``margin`` mm from
+    every other reference point once aligned (the wound, its deposit), re-selected after every stage.
+
+    Raises :class:`JaxplanError` (one line naming the fitness and RMSE) when too few points overlap (final
+    fitness below ``min_fitness``, or RMSE above a third of the final correspondence distance) or when the
+    healthy skin does not pin the motion (:func:`_constraint` below ``min_constraint``: a nearly flat ring)."""
     import open3d as o3d
+    from scipy.spatial import cKDTree
 
     ref = reference.with_normals()
     R, Rn = ref.points, ref.normals
+    other = None
     if reference_mask is not None:
-        R, Rn = R[reference_mask], Rn[reference_mask]
-    if len(R) < 10 or len(after.points) < 10:
+        mask = np.asarray(reference_mask, bool)
+        if (~mask).any():
+            other = cKDTree(R[~mask])
+        R, Rn = R[mask], Rn[mask]
+    A = np.asarray(after.points, float)
+    if len(R) < 10 or len(A) < 10:
         raise JaxplanError("registration needs at least 10 points in each cloud")
     pitch = 1.0 / math.sqrt(surface_density(R))
-    src, dst = _o3d(after.points), _o3d(R, Rn)
+    extent = float(np.ptp(R, axis=0).max())
+    dst = _o3d(R, Rn)
     T = np.eye(4) if init is None else np.asarray(init, float)
     reg = o3d.pipelines.registration
-    est = reg.TransformationEstimationPointToPlane()
     crit = reg.ICPConvergenceCriteria(relative_fitness=1e-9, relative_rmse=1e-9, max_iteration=iterations)
+
+    def moving(T):  # the points of AFTER that lie on the reference's healthy skin under T
+        if other is None:
+            return A
+        d, _ = other.query(A @ T[:3, :3].T + T[:3, 3], k=1, distance_upper_bound=margin)
+        return A[~np.isfinite(d)]
+
     stages = []
-    for mult in (8.0, 4.0, 2.0, 1.0):
-        vox = mult * pitch
-        s = src.voxel_down_sample(vox)
+    for vox in _voxels(len(R), pitch, extent, min_points):
+        s = _o3d(moving(T)).voxel_down_sample(vox)
         d = dst.voxel_down_sample(vox)
         d.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * vox, max_nn=30))
+        d.orient_normals_to_align_with_direction(np.asarray(Rn.mean(axis=0)))
+        est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=vox))
         r = reg.registration_icp(s, d, 3.0 * vox, T, est, crit)
         T = np.asarray(r.transformation)
-        stages.append(dict(voxel_mm=vox, fitness=float(r.fitness), rmse_mm=float(r.inlier_rmse)))
-    r = reg.registration_icp(src, dst, 2.0 * pitch, T, est, crit)
+        stages.append(dict(voxel_mm=vox, n_points=len(s.points), fitness=float(r.fitness),
+                           rmse_mm=float(r.inlier_rmse)))
+    dist = max(2.0 * pitch, 0.5)
+    src = _o3d(moving(T))
+    est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=0.5 * dist))
+    r = reg.registration_icp(src, dst, dist, T, est, crit)
     T = np.asarray(r.transformation)
-    stages.append(dict(voxel_mm=0.0, fitness=float(r.fitness), rmse_mm=float(r.inlier_rmse)))
-    if not np.all(np.isfinite(T)) or r.fitness < 0.2:
-        raise JaxplanError(f"the scans could not be registered (ICP fitness {r.fitness:.2f}: they overlap too "
-                           "little; bring them roughly into place first)")
-    return Registration(T, float(r.fitness), float(r.inlier_rmse), stages)
+    fit, rmse = float(r.fitness), float(r.inlier_rmse)
+    stages.append(dict(voxel_mm=0.0, n_points=len(src.points), fitness=fit, rmse_mm=rmse))
+    what = f"ICP fitness {fit:.2f}, RMSE {rmse:.3f} mm over {len(src.points)} healthy points"
+    if not np.all(np.isfinite(T)) or fit < min_fitness or rmse > dist / 3.0:
+        raise JaxplanError(f"the scans could not be registered ({what}: they overlap too little or show "
+                           "different surfaces; bring them roughly into place first)")
+    pairs = np.asarray(r.correspondence_set)
+    Q = np.asarray(src.points)[pairs[:, 0]] @ T[:3, :3].T + T[:3, 3]
+    c = _constraint(Q, Rn[pairs[:, 1]])
+    if c < min_constraint:
+        raise JaxplanError(f"the registration is ambiguous ({what}; the healthy skin is nearly flat and lets "
+                           f"the scan slide: constraint {c:.1e}); scan more of the curved skin around the wound")
+    return Registration(T, fit, rmse, stages)
 
 
 def deviations(points: np.ndarray, reference: PointCloud) -> tuple[np.ndarray, np.ndarray]:
@@ -114,9 +182,8 @@ def compare(after: PointCloud, reference: PointCloud, healthy_field: str | None 
             if (lab == 0).any():
                 out["healthy"] = stats(d[lab == 0])
             break
-    Rm = reg.T[:3, :3]
-    angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(Rm) - 1) / 2))))
+    trans, angle = motion(reg.T)
     return dict(T=reg.T, registration=dict(fitness=reg.fitness, rmse_mm=reg.rmse, stages=reg.stages,
-                                           rotation_deg=angle, translation_mm=float(np.linalg.norm(reg.T[:3, 3])),
+                                           rotation_deg=angle, translation_mm=trans,
                                            healthy_only=field),
                 points=P, deviation=d, stats=out)
