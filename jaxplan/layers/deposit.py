@@ -104,17 +104,37 @@ class _Stack:
         ok = np.einsum("ij,ij->i", X - s[:, None] * T, X - s[:, None] * T) <= r * r
         return I.ravel()[ok] * g.bed.shape[1] + J.ravel()[ok]
 
+    def profile(self, cells, a, b, n) -> np.ndarray:
+        """Per cell of ``cells`` (a footprint of the segment ``a -> b``, frame, unit frame normal ``n``): the
+        parabolic bead's relative height ``1 - 4 x² / W²`` at the cell's distance ``x`` from the segment's axis
+        on its tangent plane (0 beyond ``W/2``); a flat profile where every cell lies that far out."""
+        g = self.g
+        nv = g.bed.shape[1]
+        d = g.lo + (np.c_[cells // nv, cells % nv] + 0.5) * g.cell - a[:2]
+        nz = max(float(n[2]), 0.1)
+        X = np.c_[d, -(n[0] * d[:, 0] + n[1] * d[:, 1]) / nz]
+        T = b - a
+        LL = float(T @ T)
+        s = np.clip(X @ T / LL, 0.0, 1.0) if LL > 1e-18 else np.zeros(len(X))
+        x2 = np.einsum("ij,ij->i", X - s[:, None] * T, X - s[:, None] * T)
+        w = np.clip(1.0 - 4.0 * x2 / (self.W * self.W), 0.0, None)
+        return w if w.sum() > 0 else np.ones(len(cells))
+
     def need(self, cells, target) -> float:
         """Volume (mm³) that fills the columns ``cells`` up to ``target`` (per cell)."""
         return float(np.clip(target - self.top[cells], 0.0, None).sum()) * self.g.cell ** 2
 
-    def lay(self, cells, volume: float, nz: float | None = None) -> None:
+    def lay(self, cells, volume: float, nz: float | None = None, weights: np.ndarray | None = None) -> None:
         """Deposit ``volume`` mm³ over ``cells``: levelled (``nz`` None: the columns filled from the lowest up
-        to one common height) or rigid (raised by ``volume / area``: a bead of constant thickness conforming
-        to what lies beneath)."""
+        to one common height), rigid (raised by ``volume / area``: a bead of constant thickness conforming
+        to what lies beneath) or, with ``weights``, raised in proportion to them (the parabolic bead:
+        :meth:`profile`)."""
         if volume <= 0 or len(cells) == 0:
             return
         a = self.g.cell ** 2
+        if weights is not None:  # a bead of that cross-section (parabolic: peak 1.5 volume / (W length))
+            np.add.at(self.top, cells, volume * weights / (float(weights.sum()) * a))
+            return
         if nz is not None:
             np.add.at(self.top, cells, volume / (len(cells) * a))
             return
@@ -146,14 +166,15 @@ def segment_footprints(grid: Raster, skin, width: float, tp, only: np.ndarray | 
 
 
 def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float = 2.0,
-                 feet: list | None = None) -> np.ndarray:
+                 feet: list | None = None, level: dict | None = None) -> np.ndarray:
     """Per waypoint of the joined path ``tp`` (layers in print order): the thickness (mm, along the normal) of
     the bead laid on the segment into it (0 at a stroke's first waypoint), by the module doc's flow.
 
     A segment of layer k fills every column of its footprint up to the skin, except the columns that layer
     k + 1's footprints cover: those up to ``h / cos`` above the surface layer k is laid on (layer k + 1 is
     layer k offset by ``h``), and never above the skin. ``feet``: :func:`segment_footprints` of ``tp``, when
-    known."""
+    known. ``level``: ``{layer k: flat column tops}``, the heights layer k's columns under layer k + 1 are
+    filled to instead (a re-plan: the tops the plan predicted after layer k, whatever lies beneath now)."""
     st = _Stack(grid, skin, width)
     f, nf = _frame(st, tp)
     n = len(tp)
@@ -182,7 +203,9 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
         target = sk[cells]
         if nxt is not None:  # columns under the next layer: up to h above the surface this layer is laid on
             under = nxt[cells]
-            target = np.where(under, np.minimum(target, base[cells] + h / max(float(nrm[i, 2]), 0.1)), target)
+            goal = (level[int(tp.layer[i])][cells] if level is not None and int(tp.layer[i]) in level
+                    else base[cells] + h / max(float(nrm[i, 2]), 0.1))
+            target = np.where(under, np.minimum(target, goal), target)
         t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
         st.lay(cells, width * L * t[i])
     return t
@@ -247,12 +270,18 @@ class Laid:
 
 
 def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool = True,
-             feet: list | None = None, record: bool = False) -> Laid:
+             feet: list | None = None, record: bool = False, parabolic: bool = False,
+             top: np.ndarray | None = None) -> Laid:
     """Lay every printed segment of ``tp`` on ``g`` in print order, levelled or rigid beads (:meth:`_Stack.lay`)
     of width ``width`` and thickness ``bead`` per waypoint (mm; the segment into it), over the footprints
     ``feet`` (:func:`segment_footprints`; computed here when ``None``). ``record``: also the tops at each layer's
-    start and the last layer that raised each cell (:class:`Laid`)."""
+    start and the last layer that raised each cell (:class:`Laid`). ``parabolic``: each segment's material
+    (``W x bead x length``) in a parabolic cross-section ``p (1 - 4 x² / W²)`` of the same area (``2 W p / 3``:
+    its peak ``p`` is 1.5 times the bead thickness), conforming to what lies beneath. ``top``: the column tops
+    to start from (flat; default the raster's bed)."""
     st = _Stack(g, skin, width)
+    if top is not None:
+        st.top = np.asarray(top, float).copy()
     f, nf = _frame(st, tp)
     printed = tp.printed
     before, last = ({}, np.zeros(g.bed.size, int)) if record else (None, None)
@@ -268,7 +297,8 @@ def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool
         cells = feet[i] if feet is not None else st.footprint(f[i - 1], f[i], nrm)
         old = st.top[cells].copy() if record else None
         st.lay(cells, width * float(np.linalg.norm(f[i] - f[i - 1])) * bead[i],
-               None if levelled else max(float(nrm[2]), 0.1))
+               None if levelled else max(float(nrm[2]), 0.1),
+               st.profile(cells, f[i - 1], f[i], nrm) if parabolic and len(cells) else None)
         if record:
             last[cells[st.top[cells] > old + 1e-9]] = k
     return Laid(st.top, before, last)

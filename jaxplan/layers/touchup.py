@@ -210,11 +210,13 @@ def _insert_index(layers: np.ndarray, k: int, at_end: bool) -> int:
 
 
 def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead: float = 2.0,
-             tol: float | None = None, rounds: int = 3, step: float = 0.25, min_cells: int = 1, wall=None):
+             tol: float | None = None, rounds: int = 3, step: float = 0.25, min_cells: int = 1, wall=None,
+             level: dict | None = None):
     """Add touch-up strokes to the joined multi-layer path ``tp`` (module doc) over the raster ``grid`` of the
     wound with rebuilt skin ``skin``. ``tol``: the depth below the skin (mm) a spot must exceed, default
     ``h / 2``; ``wall``: ``cells -> bool``, the cells where no touch-up is printed (:func:`wall_test`; the
-    planner adds the cells under an overhang). Returns ``(tool path, bead thickness per waypoint, TouchUps)``;
+    planner adds the cells under an overhang); ``level``: :func:`~jaxplan.layers.deposit.bead_heights`'s (a
+    re-plan's targets). Returns ``(tool path, bead thickness per waypoint, TouchUps)``;
     with nothing to touch up the
     path comes back unchanged, and the footprints of its segments (for :func:`~jaxplan.layers.deposit.predict`)."""
     from scipy.spatial import cKDTree
@@ -222,9 +224,9 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
     from .deposit import bead_heights, lay_path, segment_footprints
 
     tol = 0.5 * h if tol is None else float(tol)
-    n_layers = int(tp.layer.max())
+    n_layers, first = int(tp.layer.max()), int(tp.layer.min())  # a re-plan's path starts at layer K + 1
     feet = segment_footprints(grid, skin, width, tp)
-    bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet)
+    bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level)
     found, per_layer, length = [], {}, 0.0
     for _ in range(max(0, int(rounds))):
         laid = lay_path(grid, skin, tp, width, bead, feet=feet, record=True)
@@ -239,7 +241,7 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
             if k_last >= n_layers:
                 k, at_end, tops = n_layers, True, top
             else:
-                k, at_end = max(1, k_last + 1), False
+                k, at_end = max(first, k_last + 1), False
                 tops = before[k]
             nv = grid.bed.shape[1]
             at = cKDTree(np.c_[grid.gu[cells // nv], grid.gv[cells % nv]])
@@ -255,7 +257,7 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
         fresh = segment_footprints(grid, skin, width, tp, only=_new_segments(tp, origin))
         feet = [fresh[i] if fresh[i] is not None or o < 0 or i == 0 or origin[i - 1] != o - 1 else feet[o]
                 for i, o in enumerate(origin)]
-        bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet)
+        bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level)
     return tp, bead, TouchUps(tuple(found), per_layer, length), feet
 
 
