@@ -44,6 +44,8 @@ COMMANDS = {
     "robot": ("jaxplan.robot.cli", "7-axis arm: reachability, nozzle angle, trajectories, export"),
     "fill": ("jaxplan.layers.cli", "multi-layer fill of volumetric wounds up to the rebuilt skin"),
     "compare": ("jaxplan.layers.cli", "judge a post-print scan against the rebuilt skin or the pre-op scan"),
+    "simulate": ("jaxplan.layers.cli", "simulate printing a fill plan's first layers and the scan taken then"),
+    "replan": ("jaxplan.layers.cli", "re-plan a fill's remaining layers from a scan taken after layer K"),
     "tune": ("jaxplan.tune_cli", "tune the step size stp by gradient: minimise J(stp) + W * L / stp"),
     "experiment": ("jaxplan.experiments.cli", "run TOML experiment configs (the paper's analyses), resumable"),
 }

@@ -54,3 +54,32 @@ def bowl(radius=5.0, half=16.0, density=6.0, seed=0) -> PointCloud:
     N = np.r_[np.tile([0, 0, 1.0], (len(plane), 1)), -u]
     lab = np.r_[np.zeros(len(plane), int), np.ones(n, int)]
     return PointCloud(P, normals=N, fields={"label": lab})
+
+
+def curved_skin(x, y):
+    """The curved, asymmetric skin of :func:`curved_hole` (mm): curved enough to pin a rigid registration."""
+    return 0.012 * x**2 + 0.006 * y**2 + 0.0008 * x * y**2
+
+
+def curved_hole(radius=4.0, depth=2.0, half=14.0, density=4.0, noise=0.0, seed=0) -> PointCloud:
+    """A curved skin (:func:`curved_skin`) with a flat-walled hole of ``depth`` below it (``label`` 1: bottom and
+    wall), the hole's bottom following the skin."""
+    rng = np.random.default_rng(seed)
+    plane = _plane(rng, half, density, radius)
+    plane[:, 2] = curved_skin(plane[:, 0], plane[:, 1])
+    h = 1.0 / np.sqrt(density)
+    g = np.arange(-radius, radius, h) + h / 2
+    X, Y = np.meshgrid(g, g)
+    x = X.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
+    y = Y.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
+    inb = np.hypot(x, y) < radius
+    bottom = np.c_[x[inb], y[inb], curved_skin(x[inb], y[inb]) - depth]
+    n_wall = int(round(2 * np.pi * radius * depth * density))
+    th = rng.uniform(0, 2 * np.pi, n_wall)
+    xw, yw = radius * np.cos(th), radius * np.sin(th)
+    wall = np.c_[xw, yw, curved_skin(xw, yw) - rng.uniform(0.0, depth, n_wall)]
+    P = np.r_[plane, bottom, wall]
+    lab = np.r_[np.zeros(len(plane), int), np.ones(len(bottom) + n_wall, int)]
+    if noise:
+        P = P + np.c_[np.zeros((len(P), 2)), rng.normal(0, noise, len(P))]
+    return PointCloud(P, fields={"label": lab})

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 from pathlib import Path
@@ -92,3 +93,243 @@ def test_another_surface_is_refused():
     other = bowl(radius=5.0, half=16.0, density=2.0)
     with pytest.raises(JaxplanError, match="fitness .* RMSE"):
         register(PointCloud(other.points + ref.points.mean(axis=0)), ref, ref.fields["label"] == 0)
+
+
+# ----------------------------------------------------------------------------- a two-layer plan, made by hand
+H = W = 1.0
+
+
+def _zigzag(skin, bed_uv_h, radius, layer, stroke0):
+    """A perimeter loop 0.4 W inside the wall of radius ``radius`` and a zigzag inside it, at frame height
+    ``bed_uv_h(uv)`` + (layer - 1) h, one stroke per pass, along u on odd layers and v on even ones."""
+    P, S = [], []
+    th = np.linspace(0.0, 2 * np.pi, 80)  # the perimeter loop W/2 inside the wall
+    uv = (radius - 0.4 * W) * np.c_[np.cos(th), np.sin(th)]
+    P.append(skin.to_world(np.c_[uv, bed_uv_h(uv) + (layer - 1) * H]))
+    S.append(np.full(len(uv), stroke0))
+    radius = radius - W
+    vs = np.arange(-radius + W / 2, radius - W / 2 + 1e-9, W)
+    for j, v in enumerate(vs):
+        half = math.sqrt(max(radius**2 - v**2, 0.0)) - W / 2
+        if half <= 0:
+            continue
+        u = np.linspace(-half, half, max(2, int(2 * half / 0.5) + 1))
+        u = u if j % 2 == 0 else u[::-1]
+        uv = np.c_[u, np.full(len(u), v)] if layer % 2 else np.c_[np.full(len(u), v), u]
+        P.append(skin.to_world(np.c_[uv, bed_uv_h(uv) + (layer - 1) * H]))
+        S.append(np.full(len(u), stroke0 + len(S)))
+    return np.concatenate(P), np.concatenate(S)
+
+
+@pytest.fixture(scope="module")
+def hand_plan(tmp_path_factory):
+    """A ``jaxplan fill``-shaped folder for :func:`curved_hole` (two layers of zigzags on the bed and one h above
+    it, the fill's flow) and its :class:`~jaxplan.layers.loop.Plan`."""
+    from layers_shapes import curved_hole
+
+    from jaxplan.io import save_cloud
+    from jaxplan.layers.config import LayersConfig
+    from jaxplan.layers.deposit import bead_heights, wound_grid
+    from jaxplan.layers.loop import load_plan
+    from jaxplan.layers.plan import skin_cloud, wounds_of
+    from jaxplan.toolpath import make_toolpath, write_toolpath
+
+    d = tmp_path_factory.mktemp("hand")
+    cloud = curved_hole(noise=0.01).with_normals()
+    save_cloud(d / "scan.ply", cloud)
+    cfg = LayersConfig(layer_height=H, width=W)
+    (w,) = wounds_of(cloud, None, cfg, [])
+    P1, S1 = _zigzag(w.skin, lambda uv: w.skin.height(uv) - 2.0, 4.0, 1, 0)
+    P2, S2 = _zigzag(w.skin, lambda uv: w.skin.height(uv) - 2.0, 4.0, 2, int(S1.max()) + 1)
+    P = np.r_[P1, P2]
+    N = np.tile(w.skin.n0, (len(P), 1))
+    tp = make_toolpath(P, N, np.zeros(len(P), int), np.r_[S1, S2], np.r_[np.ones(len(P1), int), np.full(len(P2), 2)])
+    grid = wound_grid(cloud.points, w, W, W / 8)
+    bead = bead_heights(tp, grid, w.skin, H, W)
+    tp = make_toolpath(P, N, tp.pass_id, tp.stroke, tp.layer, bead_height=bead)
+    out = d / "plan"
+    out.mkdir()
+    write_toolpath(out / "wound_1.csv", tp, json_sidecar=False)
+    save_cloud(out / "skin.ply", skin_cloud(cloud, [w]))
+    summary = dict(units="mm", n_wounds=1, n_planned=1, wounds=[dict(wound=1, n_layers=2, skipped=None)],
+                   settings=cfg.as_dict(), scan=str(d / "scan.ply"), labels=None)
+    (out / "summary.json").write_text(json.dumps(summary))
+    return out, load_plan(out)
+
+
+def test_hand_plan_predicts_a_filled_wound(hand_plan):
+    from jaxplan.layers.loop import repair_figures
+
+    _, plan = hand_plan
+    pw = plan.wounds[1]
+    assert pw.n_layers == 2
+    fig = repair_figures(pw, pw.final)
+    assert fig["filled_fraction"] > 0.96, fig
+
+
+def test_simulate_without_errors_measures_the_plan(hand_plan):
+    """No flow error, no motion: the re-plan's registration is the identity and the deposit measured after
+    layer 1 is the plan's prediction (mean deviation under 0.02 mm, missing volume under 1 % of the cavity)."""
+    from jaxplan.layers.loop import replan, simulate
+
+    _, plan = hand_plan
+    pw = plan.wounds[1]
+    sim = simulate(plan, 1, seed=2)
+    res = replan(sim.scan, plan, 1)
+    assert res.registration["translation_mm"] < 0.01 and res.registration["rotation_deg"] < 0.01
+    (wr,) = res.wounds
+    d = wr.metrics["deposited"]
+    vol = float((np.clip(pw.grid.skin - pw.grid.bed, 0, None) * pw.grid.inside).sum() * pw.grid.cell**2)
+    assert d["mean"] < 0.02 and d["missing_volume_mm3"] < 0.01 * vol, d
+    assert wr.metrics["remaining_layers"] == [2]
+
+
+def test_replan_makes_up_a_clog_on_a_moved_patient(hand_plan):
+    """Layer 1 printed with a clog (flow 0.3 over a 3 mm disc), the patient moved by 1 mm and 2 degrees, noise
+    0.01 mm: the motion is recovered within 0.05 mm over the healthy skin and 0.1 degree; the missing volume
+    measured is the true one within 15 %; layer 2 re-planned and printed on the moved patient fills >= 97 %,
+    as much as the plan printed without errors, and more than the original layer 2 printed there (open loop)."""
+    from jaxplan.layers.compare import motion
+    from jaxplan.layers.loop import layers_upto, print_layers, repair_figures, replan, simulate
+
+    _, plan = hand_plan
+    pw = plan.wounds[1]
+    sim = simulate(plan, 1, clog=(0.5, 0.0, 1.5, 0.3), move=(0.8, -0.6, 0.0, 0.0, 0.0, 2.0), noise=0.01, seed=4)
+    res = replan(sim.scan, plan, 1)
+    E = np.linalg.inv(res.T) @ sim.T  # identity when the motion is recovered
+    H_pts = plan.cloud.points[plan.healthy]
+    disp = np.linalg.norm(H_pts @ E[:3, :3].T + E[:3, 3] - H_pts, axis=1).max()
+    assert disp < 0.05 and motion(E)[1] < 0.1, (disp, motion(E))
+    (wr,) = res.wounds
+    g = pw.grid
+    true_missing = float(np.clip(pw.predicted_after(1) - sim.tops[1], 0, None)[g.inside.ravel()].sum() * g.cell**2)
+    assert true_missing > 3.0
+    assert abs(wr.metrics["deposited"]["missing_volume_mm3"] - true_missing) < 0.15 * true_missing
+    closed = print_layers(plan, sim.tops, {1: wr.toolpath}, sim.T)[1]
+    opened = print_layers(plan, sim.tops, {1: layers_upto(pw.toolpath, 1, after=True)}, sim.T)[1]
+    c, o, p = repair_figures(pw, closed), repair_figures(pw, opened), repair_figures(pw, pw.final)
+    # as good as the plan itself printed without errors (whose max, 2 mm, is a wall cell of the vertical wall
+    # no bead reaches), and far better than the open loop
+    assert c["filled_fraction"] >= 0.97 and c["filled_fraction"] >= p["filled_fraction"] - 0.005, (c, p)
+    assert c["max"] <= p["max"] + 0.01 and c["mean"] <= p["mean"] + 0.01, (c, p)
+    assert o["filled_fraction"] < c["filled_fraction"] - 0.03 and o["mean"] > 2 * c["mean"], (o, c)
+    # the re-planned layer keeps its number and the fill's columns
+    assert set(wr.toolpath.layer.tolist()) == {2}
+
+
+def test_simulate_is_deterministic(hand_plan):
+    from jaxplan.layers.loop import simulate
+
+    _, plan = hand_plan
+    a = simulate(plan, 1, move=(1, 0, 0, 0, 0, 1), noise=0.02, density=2.0, seed=7).scan.points
+    b = simulate(plan, 1, move=(1, 0, 0, 0, 0, 1), noise=0.02, density=2.0, seed=7).scan.points
+    assert np.array_equal(a, b) and 0.4 < len(a) / len(plan.cloud.points) < 0.6
+
+
+def test_parabolic_bead_conserves_volume():
+    """A straight parabolic bead lays W x t x L (within 2 %) with its peak 1.5 t on a flat bed."""
+    from jaxplan.layers.deposit import Raster, lay_path
+    from jaxplan.toolpath import make_toolpath
+
+    class Frame:
+        e1, e2, n0 = np.eye(3)
+
+        def to_frame(self, p):
+            return np.asarray(p, float)
+
+    cell = 0.05
+    g0 = np.arange(-3, 13, cell) + cell / 2
+    g1 = np.arange(-3, 3, cell) + cell / 2
+    z = np.zeros((len(g0), len(g1)))
+    grid = Raster(g0, g1, z, z + 5, np.ones_like(z, bool), np.array([g0[0], g1[0]]) - cell / 2, cell)
+    P = np.c_[np.linspace(0, 10, 21), np.zeros(21), np.zeros(21)]
+    tp = make_toolpath(P, np.tile([0, 0, 1.0], (21, 1)), stroke=np.zeros(21, int))
+    t = np.r_[0.0, np.full(20, 0.6)]
+    top = lay_path(grid, Frame(), tp, 1.0, t, parabolic=True).top.reshape(z.shape)
+    assert abs(top.sum() * cell**2 - 1.0 * 0.6 * 10) < 0.02 * 6.0
+    mid = top[np.argmin(np.abs(g0 - 5)), :]
+    assert abs(mid.max() - 0.9) < 0.03
+    assert mid[np.abs(g1) > 0.55].max() < 1e-9  # nothing beyond W/2 (and the half cell the footprint reaches)
+
+
+# ----------------------------------------------------------------------------- the commands
+def test_simulate_and_replan_commands(hand_plan, tmp_path, capsys):
+    """``jaxplan simulate`` then ``jaxplan replan``: the scan and its truth, the re-planned CSV in the scan's
+    frame with the fill's columns and layers from K + 1 (read back by the fill's reader), the JSON's blocks,
+    the figure and the moved skin."""
+    from jaxplan.cli import main
+    from jaxplan.io import load_cloud
+    from jaxplan.toolpath import COLUMNS, read_toolpath
+
+    plan_dir, plan = hand_plan
+    scan = tmp_path / "after1.ply"
+    assert main(["simulate", str(plan_dir), "--layers", "1-1", "--clog=0.5,0,1.5,0.3", "--move", "0.8,-0.6,0,0,0,2",
+                 "--noise", "0.01", "--seed", "4", "--out", str(scan)]) == 0
+    truth = json.loads(scan.with_suffix(".json").read_text())
+    T = np.asarray(truth["matrix"])
+    assert main(["replan", str(scan), str(plan_dir), "--after-layer", "1", "--out", str(tmp_path / "rp")]) == 0
+    out = json.loads((tmp_path / "rp" / "wound_1.json").read_text())
+    M = np.asarray(out["registration"]["matrix"])
+    assert np.abs(M - T)[:3, 3].max() < 0.05 and np.abs(M - T)[:3, :3].max() < 2e-3
+    for key in ("rmse_mm", "fitness", "translation_mm", "rotation_deg"):
+        assert key in out["registration"]
+    assert set(out["deposited"]) >= {"mean", "max", "missing_volume_mm3", "excess_volume_mm3"}
+    assert out["remaining_layers"] == [2] and out["time_s"] > 0
+    assert set(out["predicted_final_deviation_mm"]) == {"replanned", "as_planned"}
+    csv = tmp_path / "rp" / "wound_1.csv"
+    assert csv.read_text().splitlines()[0] == ",".join(list(COLUMNS) + ["bead_height"])
+    tp = read_toolpath(csv)
+    assert set(tp.layer.tolist()) == {2} and tp.stroke[0] == 0
+    # in the scan's frame: the re-planned path moved back by the truth lies over the plan's layer 2
+    back = tp.transformed(np.linalg.inv(T)).points
+    planned = plan.wounds[1].toolpath.points[plan.wounds[1].toolpath.layer == 2]
+    assert np.abs(back[:, :2].mean(axis=0) - planned[:, :2].mean(axis=0)).max() < 0.3
+    skin = load_cloud(tmp_path / "rp" / "skin.ply")
+    assert np.allclose(skin.points, plan.skin.points @ M[:3, :3].T + M[:3, 3], atol=1e-5)
+    assert (tmp_path / "rp" / "wound_1.png").stat().st_size > 10000
+
+
+def _refused(capsys, argv, out):
+    from jaxplan.cli import main
+
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("jaxplan: error:"), err
+    assert not Path(out).exists()
+    return err[0]
+
+
+def test_replan_bad_input(hand_plan, tmp_path, capsys):
+    """One-line errors, exit 2, nothing written: K outside the plan's layers, a folder that is not a fill
+    output, a scan in metres, a scan of another patient, a scan of too little healthy skin."""
+    from layers_shapes import bowl
+
+    from jaxplan.io import save_cloud
+    from jaxplan.layers.loop import simulate
+
+    plan_dir, plan = hand_plan
+    sim = simulate(plan, 1, seed=1)
+    scan = tmp_path / "s.ply"
+    save_cloud(scan, sim.scan)
+    out = tmp_path / "o"
+    for k in ("0", "2", "7"):
+        assert "outside the plan's layers" in _refused(
+            capsys, ["replan", str(scan), str(plan_dir), "--after-layer", k, "--out", str(out)], out)
+    (tmp_path / "notplan").mkdir()
+    assert "not a jaxplan fill output" in _refused(
+        capsys, ["replan", str(scan), str(tmp_path / "notplan"), "--after-layer", "1", "--out", str(out)], out)
+    save_cloud(tmp_path / "m.ply", PointCloud(sim.scan.points / 1000.0))
+    assert "metres" in _refused(
+        capsys, ["replan", str(tmp_path / "m.ply"), str(plan_dir), "--after-layer", "1", "--out", str(out)], out)
+    save_cloud(tmp_path / "other.ply", bowl(radius=4.0, half=14.0, density=4.0))
+    assert "fitness" in _refused(
+        capsys, ["replan", str(tmp_path / "other.ply"), str(plan_dir), "--after-layer", "1", "--out", str(out)], out)
+    P = sim.scan.points
+    save_cloud(tmp_path / "crop.ply", PointCloud(P[np.hypot(P[:, 0], P[:, 1]) < 5.0]))
+    msg = _refused(capsys, ["replan", str(tmp_path / "crop.ply"), str(plan_dir), "--after-layer", "1",
+                            "--out", str(out)], out)
+    assert "too little healthy skin" in msg and "fitness" in msg and "RMSE" in msg
+    assert "--wound 5" in _refused(capsys, ["replan", str(scan), str(plan_dir), "--after-layer", "1", "--wound",
+                                            "5", "--out", str(out)], out)
+    assert "outside the plan's layers" in _refused(
+        capsys, ["simulate", str(plan_dir), "--layers", "1-3", "--out", str(tmp_path / "x.ply")], tmp_path / "x.ply")

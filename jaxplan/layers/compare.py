@@ -114,6 +114,10 @@ def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarra
         return A[~np.isfinite(d)]
 
     stages = []
+    n0 = len(moving(T))
+    if n0 < 100:
+        raise JaxplanError(f"the scan shows too little healthy skin to register (ICP fitness 0.00, RMSE - mm: "
+                           f"{n0} of its points lie on the reference's healthy skin, at least 100 needed)")
     for vox in _voxels(len(R), pitch, extent, min_points):
         s = _o3d(moving(T)).voxel_down_sample(vox)
         d = dst.voxel_down_sample(vox)
@@ -132,6 +136,8 @@ def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarra
     fit, rmse = float(r.fitness), float(r.inlier_rmse)
     stages.append(dict(voxel_mm=0.0, n_points=len(src.points), fitness=fit, rmse_mm=rmse))
     what = f"ICP fitness {fit:.2f}, RMSE {rmse:.3f} mm over {len(src.points)} healthy points"
+    if len(src.points) < 100:
+        raise JaxplanError(f"the scan shows too little healthy skin to register ({what}; at least 100 needed)")
     if not np.all(np.isfinite(T)) or fit < min_fitness or rmse > dist / 3.0:
         raise JaxplanError(f"the scans could not be registered ({what}: they overlap too little or show "
                            "different surfaces; bring them roughly into place first)")

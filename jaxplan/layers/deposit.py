@@ -107,7 +107,8 @@ class _Stack:
     def profile(self, cells, a, b, n) -> np.ndarray:
         """Per cell of ``cells`` (a footprint of the segment ``a -> b``, frame, unit frame normal ``n``): the
         parabolic bead's relative height ``1 - 4 x² / W²`` at the cell's distance ``x`` from the segment's axis
-        on its tangent plane (0 beyond ``W/2``); a flat profile where every cell lies that far out."""
+        on its tangent plane (0 beyond ``W/2`` and beyond the segment's ends); a flat profile where every cell
+        lies that far out."""
         g = self.g
         nv = g.bed.shape[1]
         d = g.lo + (np.c_[cells // nv, cells % nv] + 0.5) * g.cell - a[:2]
@@ -115,9 +116,10 @@ class _Stack:
         X = np.c_[d, -(n[0] * d[:, 0] + n[1] * d[:, 1]) / nz]
         T = b - a
         LL = float(T @ T)
-        s = np.clip(X @ T / LL, 0.0, 1.0) if LL > 1e-18 else np.zeros(len(X))
+        s = X @ T / LL if LL > 1e-18 else np.zeros(len(X))
         x2 = np.einsum("ij,ij->i", X - s[:, None] * T, X - s[:, None] * T)
-        w = np.clip(1.0 - 4.0 * x2 / (self.W * self.W), 0.0, None)
+        # across the segment only (no round caps: consecutive segments tile a stroke's bead end to end)
+        w = np.where((s >= 0.0) & (s < 1.0), np.clip(1.0 - 4.0 * x2 / (self.W * self.W), 0.0, None), 0.0)
         return w if w.sum() > 0 else np.ones(len(cells))
 
     def need(self, cells, target) -> float:

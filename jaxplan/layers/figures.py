@@ -113,3 +113,35 @@ def plot_compare(points, dev, path, title: str) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
     plt.close(fig)
+
+
+def plot_replan(pw, wr, path) -> None:
+    """``jaxplan replan``'s figure of one wound: the measured deviation from the plan's prediction after layer K
+    beside the predicted final deviation from the rebuilt skin with the re-plan and as planned (heatmaps over the
+    skin frame, mm)."""
+    from .._atomic import atomic_path
+
+    plt = _plt()
+    g = pw.grid
+    shape = g.bed.shape
+    mask = ~g.inside
+    ext = [g.gu[0], g.gu[-1], g.gv[0], g.gv[-1]]
+    panels = [((wr.measured - wr.predicted).reshape(shape),
+               f"after layer {wr.metrics['after_layer']}: measured - predicted (mm)")]
+    m = wr.metrics.get("predicted_final_deviation_mm")
+    if wr.final is not None and m:
+        panels.append(((wr.final.reshape(shape) - g.skin), f"predicted final - skin, re-planned (max "
+                       f"{m['replanned']['max']:.2f} mm)"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(6.5 * len(panels), 5.2), squeeze=False)
+    for ax, (A, title) in zip(axes[0], panels):
+        A = np.ma.masked_where(mask, A)
+        lim = max(float(np.abs(A).max()) if A.count() else 0.0, 0.1)
+        im = ax.imshow(A.T, origin="lower", extent=ext, cmap="RdBu_r", vmin=-lim, vmax=lim)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("u (mm)"), ax.set_ylabel("v (mm)")
+        fig.colorbar(im, ax=ax, shrink=0.85)
+    fig.suptitle(f"wound {wr.index}: re-plan after layer {wr.metrics['after_layer']}")
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)

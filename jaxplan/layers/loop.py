@@ -59,6 +59,7 @@ class PlanWound:
     n_layers: int
     before: dict
     final: np.ndarray
+    after: int | None = None  # the layer a scan is measured after (set by replan)
 
     def predicted_after(self, k: int) -> np.ndarray:
         """The plan's predicted column tops once layer ``k`` is printed (flat, mm along the skin normal)."""
@@ -295,25 +296,39 @@ def simulate(plan: Plan, layers: int, bead: str = "levelled", flow: float = 1.0,
 
 
 # ----------------------------------------------------------------------------- measure, re-plan
-def measured_tops(pw: PlanWound, points: np.ndarray) -> np.ndarray:
-    """The measured surface over ``pw``'s raster (flat, mm along the skin normal): the registered scan
-    ``points`` (plan frame) linearly interpolated in the skin frame (nearest outside their hull)."""
+def measured_tops(pw: PlanWound, points: np.ndarray, bed_points: np.ndarray) -> np.ndarray:
+    """The measured surface over ``pw``'s raster (flat, mm along the skin normal) from the registered scan
+    ``points`` (plan frame): each scan point's height minus the height the plan predicts a scanner sees there
+    (the predicted top where beads lie, bilinear on the raster; elsewhere the pre-op surface ``bed_points``,
+    linear in the skin frame), interpolated linearly over the raster (nearest outside the points' hull) and
+    added to the prediction. Comparing like with like, a scan's sampling of walls and bead edges is no
+    deviation."""
     from scipy.spatial import cKDTree
 
     from .._interp import linear
 
     g, sk = pw.grid, pw.wound.skin
-    f = sk.to_frame(points)
     m = 2.0 * float(g.cell) + 2.0
-    box = ((f[:, 0] >= g.gu[0] - m) & (f[:, 0] <= g.gu[-1] + m) & (f[:, 1] >= g.gv[0] - m)
-           & (f[:, 1] <= g.gv[-1] + m))
-    f = f[box]
+
+    def near(f):
+        return f[(f[:, 0] >= g.gu[0] - m) & (f[:, 0] <= g.gu[-1] + m) & (f[:, 1] >= g.gv[0] - m)
+                 & (f[:, 1] <= g.gv[-1] + m)]
+
+    f, b = near(sk.to_frame(points)), near(sk.to_frame(bed_points))
     if len(f) < 10:
         raise JaxplanError(f"the scan does not cover wound {pw.index} (fewer than 10 points over it)")
+    pred = pw.predicted_after(pw.after) if pw.after is not None else pw.final
+    top = _interp_tops(pw, pred, f[:, :2])
+    bed = _interp_tops(pw, g.bed.ravel(), f[:, :2])
+    pre = linear(b[:, :2], b[:, 2], f[:, :2], nearest=cKDTree(b[:, :2]).query(f[:, :2])[1])
+    laid = np.isfinite(top) & (top > bed + 1e-6) & (top > pre)
+    expect = np.where(laid, top, pre)
+    dev = f[:, 2] - expect
+    ok = np.isfinite(dev)
     U, V = np.meshgrid(g.gu, g.gv, indexing="ij")
     q = np.c_[U.ravel(), V.ravel()]
-    nn = cKDTree(f[:, :2]).query(q)[1]
-    return linear(f[:, :2], f[:, 2], q, nearest=nn)
+    nn = cKDTree(f[ok, :2]).query(q)[1]
+    return pred + linear(f[ok, :2], dev[ok], q, nearest=nn)
 
 
 def repair_figures(pw: PlanWound, top: np.ndarray) -> dict:
@@ -375,7 +390,8 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     cfg = plan.config
     h, width = float(cfg.layer_height), float(cfg.width)
     g = pw.grid
-    meas = measured_tops(pw, S)
+    pw.after = K
+    meas = measured_tops(pw, S, plan.cloud.points)
     pred = pw.predicted_after(K)
     inside = g.inside.ravel()
     dev = (meas - pred)[inside]
