@@ -42,6 +42,9 @@ _LAZY = {
     "plan_wound": ("jaxplan.wound", "plan_wound"),
     "plan_wounds": ("jaxplan.wound", "plan_wounds"),
     "plan_layers": ("jaxplan.layers.plan", "plan_layers"),
+    "replan": ("jaxplan.layers.loop", "replan"),  # the closed loop: re-plan the layers after a mid-print scan
+    "load_plan": ("jaxplan.layers.loop", "load_plan"),
+    "simulate_print": ("jaxplan.layers.loop", "simulate"),
     "tune_stp": ("jaxplan.tune", "tune_stp"),  # the differentiable planner
     "mapping_objective": ("jaxplan.diff", "mapping_objective"),  # the multi-layer fill of volumetric wounds
 }

@@ -41,7 +41,7 @@ from ..cloud import PointCloud, surface_density
 from ..errors import JaxplanError
 from ..toolpath import ToolPath
 from .config import LayersConfig
-from .deposit import Raster, lay_path, wound_grid
+from .deposit import Raster, lay_path, segment_footprints, wound_grid
 
 BEADS = ("levelled", "rigid", "parabolic")
 
@@ -60,6 +60,7 @@ class PlanWound:
     before: dict
     final: np.ndarray
     after: int | None = None  # the layer a scan is measured after (set by replan)
+    feet: list | None = None  # the footprints of the tool path's segments on the raster
 
     def predicted_after(self, k: int) -> np.ndarray:
         """The plan's predicted column tops once layer ``k`` is printed (flat, mm along the skin normal)."""
@@ -79,9 +80,10 @@ class Plan:
     bead: str = "levelled"
 
 
-def _lay(pw: PlanWound, tp: ToolPath, bead: np.ndarray, model: str, width: float, top=None, record=False):
+def _lay(pw: PlanWound, tp: ToolPath, bead: np.ndarray, model: str, width: float, top=None, record=False,
+         feet=None):
     return lay_path(pw.grid, pw.wound.skin, tp, width, bead, levelled=model == "levelled", record=record,
-                    parabolic=model == "parabolic", top=top)
+                    parabolic=model == "parabolic", top=top, feet=feet)
 
 
 def _plan_wound(cloud, w, tp, cfg, model: str) -> PlanWound:
@@ -90,7 +92,8 @@ def _plan_wound(cloud, w, tp, cfg, model: str) -> PlanWound:
     if tp.bead_height is None:
         raise JaxplanError(f"wound {w.index}'s tool path has no bead_height column (not a jaxplan fill output)")
     pw = PlanWound(int(w.index), w, grid, tp, int(tp.layer.max()), {}, grid.bed.ravel())
-    laid = _lay(pw, tp, tp.bead_height, model, width, record=True)
+    pw.feet = segment_footprints(grid, w.skin, width, tp)
+    laid = _lay(pw, tp, tp.bead_height, model, width, record=True, feet=pw.feet)
     pw.before, pw.final = laid.before, laid.top
     return pw
 
@@ -401,6 +404,7 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
                      excess_volume_mm3=float(np.clip(dev, 0, None).sum() * a))
     m = dict(wound=pw.index, after_layer=K, n_layers=pw.n_layers, deposited=deposited)
     rest = layers_upto(pw.toolpath, K, after=True)
+    rest_feet = [pw.feet[i] for i in np.flatnonzero(pw.toolpath.layer > K)]
     if rest is None:
         m.update(remaining_layers=[], predicted_final_deviation_mm=None, time_s=time.perf_counter() - t0)
         return WoundReplan(pw.index, None, meas, pred, None, m)
@@ -408,13 +412,14 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     tp = _reseat(rest, pw, meas - pred, K + 1)
     level = {j: pw.before[j + 1] for j in range(K + 1, pw.n_layers) if j + 1 in pw.before}
     rounds = int(cfg.touch_up_rounds)
-    tp, bead, tu, _ = touch_up(tp, g2, pw.wound.skin, h, width, float(cfg.line_space or width),
+    tp, bead, tu, feet = touch_up(tp, g2, pw.wound.skin, h, width, float(cfg.line_space or width),
                                float(cfg.max_bead), tol=float(cfg.touch_up_tol) * h, rounds=rounds,
-                               wall=_unreachable(plan.cloud, pw.wound, g, tp, width), level=level)
+                               wall=_unreachable(plan.cloud, pw.wound, g, tp, width), level=level,
+                               feet=rest_feet)  # moved along the skin normal only: the same footprints
     tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
                   {**tp.meta, "source": f"jaxplan replan, wound {pw.index} after layer {K}"}, tp.material, bead)
-    final = lay_path(g2, pw.wound.skin, tp, width, bead).top
-    open_loop = lay_path(g2, pw.wound.skin, rest, width, rest.bead_height).top
+    final = lay_path(g2, pw.wound.skin, tp, width, bead, feet=feet).top
+    open_loop = lay_path(g2, pw.wound.skin, rest, width, rest.bead_height, feet=rest_feet).top
     m.update(remaining_layers=sorted(int(k) for k in np.unique(tp.layer)), n_waypoints=len(tp),
              n_strokes=tp.n_strokes, touch_ups=tu.as_dict(), deposited_volume_mm3=tp.bead_volume_mm3(width),
              planned_volume_mm3=rest.bead_volume_mm3(width),

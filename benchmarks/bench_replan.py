@@ -1,0 +1,118 @@
+"""The closed loop (issue 33) on the murine back, h = W = 1 mm: fill, print layers 1-K with a clog and a
+patient motion, scan, re-plan, print the rest on the moved patient; the closed loop beside the open loop (the
+original layers printed at the original coordinates on the moved patient), measured in the same run.
+
+    .venv/bin/python benchmarks/bench_replan.py [--density 3] [--after-layer 2] [--clog=-38,8,2,0.3]
+                                                [--move 0.6,-0.8,0,0,0,2] [--noise 0.02] [--plan DIR] [--out FILE]
+
+Steps: ``jaxplan fill`` of the model (``plan_layers`` and the fill's writer, timed; skipped with ``--plan``,
+a folder that run wrote before), :func:`jaxplan.load_plan`, :func:`jaxplan.simulate_print` of layers 1-K
+(levelled beads, the clog's flow over its disc, the rigid motion through the scan's centroid, scanner
+noise), :func:`jaxplan.replan` twice on the same plan object (cold, then warm; the warm one timed as a
+whole and per wound), then the re-planned layers mapped back by the *true* motion and laid on the true
+state (the patient lies where the simulation put it), against the original layers laid there the same
+way. Figures per wound against the rebuilt skin: filled fraction, mean and max |top - skin|.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from datetime import datetime, timezone
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from _report import machine, publish, table  # noqa: E402
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--density", type=float, default=3.0)
+    ap.add_argument("--after-layer", type=int, default=2)
+    ap.add_argument("--clog", default="-38,8,2,0.3", help="X,Y,R,F (murine wound 1's centre, a 4 mm disc)")
+    ap.add_argument("--move", default="0.6,-0.8,0,0,0,2", help="TX,TY,TZ,RX,RY,RZ (1 mm and 2 degrees)")
+    ap.add_argument("--noise", type=float, default=0.02)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--plan", default=None, help="an existing jaxplan fill output of the same model")
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args(argv)
+    clog = [float(v) for v in a.clog.split(",")]
+    move = [float(v) for v in a.move.split(",")]
+
+    import numpy as np
+
+    import jaxplan
+    from jaxplan.layers.loop import layers_upto, print_layers, repair_figures
+    from jaxplan.layers.output import write_outputs
+    from jaxplan.murine import murine_back
+
+    lines = [f"# closed loop on the murine back ({datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC)", machine(),
+             f"density {a.density:g} points/mm², noise 0.02 mm, h = W = 1 mm; layers 1-{a.after_layer} printed with "
+             f"clog {a.clog} (X,Y,R,F), move {a.move} (mm, degrees), scanner noise {a.noise:g} mm, seed {a.seed}", ""]
+    tmp = tempfile.mkdtemp(prefix="bench_replan.")
+    t_fill = None
+    if a.plan is None:
+        cloud, _ = murine_back(density=a.density, noise=0.02)
+        scan = os.path.join(tmp, "murine.ply")
+        jaxplan.save_cloud(scan, cloud)
+        t0 = time.perf_counter()
+        res = jaxplan.plan_layers(jaxplan.load_cloud(scan), progress=False)
+        write_outputs(res, os.path.join(tmp, "plan"), figures=False, extra=dict(scan=scan, labels=None))
+        t_fill = time.perf_counter() - t0
+        plan_dir = os.path.join(tmp, "plan")
+    else:
+        plan_dir = a.plan
+    t0 = time.perf_counter()
+    plan = jaxplan.load_plan(plan_dir)
+    t_load = time.perf_counter() - t0
+    sim = jaxplan.simulate_print(plan, a.after_layer, clog=clog, move=move, noise=a.noise, seed=a.seed)
+    t0 = time.perf_counter()
+    jaxplan.replan(sim.scan, plan, a.after_layer)
+    t_cold = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rp = jaxplan.replan(sim.scan, plan, a.after_layer)
+    t_warm = time.perf_counter() - t0
+    E = np.linalg.inv(rp.T) @ sim.T
+    H = plan.cloud.points[plan.healthy]
+    disp = float(np.linalg.norm(H @ E[:3, :3].T + E[:3, 3] - H, axis=1).max())
+    r = rp.registration
+    lines += [f"registration: translation {r['translation_mm']:.3f} mm, rotation {r['rotation_deg']:.3f} deg "
+              f"(true: {np.linalg.norm(sim.T[:3, 3]):.3f} mm, "
+              f"{np.degrees(np.arccos((np.trace(sim.T[:3, :3]) - 1) / 2)):.3f} deg), ICP fitness {r['fitness']:.3f}, "
+              f"RMSE {r['rmse_mm']:.3f} mm; residual motion: at most {disp:.4f} mm over the healthy skin", ""]
+    rows = []
+    closed_all, open_all = {}, {}
+    for wr in rp.wounds:
+        k = wr.index
+        pw = plan.wounds[k]
+        if wr.toolpath is None:
+            closed_all[k] = open_all[k] = sim.tops[k]
+        else:
+            closed_all[k] = print_layers(plan, sim.tops, {k: wr.toolpath}, sim.T)[k]
+            open_all[k] = print_layers(plan, sim.tops, {k: layers_upto(pw.toolpath, a.after_layer, after=True)},
+                                       sim.T)[k]
+        c, o, p = (repair_figures(pw, closed_all[k]), repair_figures(pw, open_all[k]), repair_figures(pw, pw.final))
+        d = wr.metrics["deposited"]
+        left = wr.metrics["remaining_layers"]
+        rows.append([str(k), str(pw.n_layers), f"{left[0]}-{left[-1]}" if left else "none",
+                     f"{d['mean']:.3f} / {d['max']:.2f}", f"{d['missing_volume_mm3']:.1f} / {d['excess_volume_mm3']:.1f}",
+                     f"{100 * p['filled_fraction']:.1f} % / {p['max']:.2f}",
+                     f"{100 * o['filled_fraction']:.1f} % / {o['mean']:.3f} / {o['max']:.2f}",
+                     f"{100 * c['filled_fraction']:.1f} % / {c['mean']:.3f} / {c['max']:.2f}",
+                     f"{wr.metrics['time_s']:.2f}"])
+    lines += table(["wound", "layers", "re-planned", "after K: dev mean / max (mm)", "missing / excess (mm³)",
+                    "plan, no errors: filled / max", "open loop: filled / mean / max", "closed loop: filled / mean / max",
+                    "warm re-plan (s)"], "rrrrrrrrr", rows)
+    lines += ["", f"times: jaxplan fill (plan_layers + writing, this process) "
+              + (f"{t_fill:.1f} s" if t_fill is not None else "not run (--plan)")
+              + f"; load_plan {t_load:.1f} s; replan cold {t_cold:.2f} s, warm {t_warm:.2f} s (registration and "
+              f"all wounds)"]
+    publish("\n".join(lines), a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
