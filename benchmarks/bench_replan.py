@@ -5,8 +5,8 @@ original layers printed at the original coordinates on the moved patient), measu
     .venv/bin/python benchmarks/bench_replan.py [--density 3] [--after-layer 2] [--clog=-38,8,2,0.3]
                                                 [--move 0.6,-0.8,0,0,0,2] [--noise 0.02] [--plan DIR] [--out FILE]
 
-Steps: ``jaxplan fill`` of the model (``plan_layers`` and the fill's writer, timed; skipped with ``--plan``,
-a folder that run wrote before), :func:`jaxplan.load_plan`, :func:`jaxplan.simulate_print` of layers 1-K
+Steps: ``jaxplan fill MODEL --no-figures`` as a whole process (timed; skipped with ``--plan``, a folder that
+command wrote before), :func:`jaxplan.load_plan`, :func:`jaxplan.simulate_print` of layers 1-K
 (levelled beads, the clog's flow over its disc, the rigid motion through the scan's centroid, scanner
 noise), :func:`jaxplan.replan` twice on the same plan object (cold, then warm; the warm one timed as a
 whole and per wound), then the re-planned layers mapped back by the *true* motion and laid on the true
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -46,7 +47,6 @@ def main(argv=None) -> int:
 
     import jaxplan
     from jaxplan.layers.loop import layers_upto, print_layers, repair_figures
-    from jaxplan.layers.output import write_outputs
     from jaxplan.murine import murine_back
 
     lines = [f"# closed loop on the murine back ({datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC)", machine(),
@@ -58,11 +58,12 @@ def main(argv=None) -> int:
         cloud, _ = murine_back(density=a.density, noise=0.02)
         scan = os.path.join(tmp, "murine.ply")
         jaxplan.save_cloud(scan, cloud)
-        t0 = time.perf_counter()
-        res = jaxplan.plan_layers(jaxplan.load_cloud(scan), progress=False)
-        write_outputs(res, os.path.join(tmp, "plan"), figures=False, extra=dict(scan=scan, labels=None))
-        t_fill = time.perf_counter() - t0
         plan_dir = os.path.join(tmp, "plan")
+        exe = os.path.join(os.path.dirname(sys.executable), "jaxplan")
+        t0 = time.perf_counter()
+        subprocess.run([exe, "fill", scan, "--no-figures", "--out", plan_dir], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        t_fill = time.perf_counter() - t0
     else:
         plan_dir = a.plan
     t0 = time.perf_counter()
@@ -106,7 +107,7 @@ def main(argv=None) -> int:
     lines += table(["wound", "layers", "re-planned", "after K: dev mean / max (mm)", "missing / excess (mm³)",
                     "plan, no errors: filled / max", "open loop: filled / mean / max", "closed loop: filled / mean / max",
                     "warm re-plan (s)"], "rrrrrrrrr", rows)
-    lines += ["", f"times: jaxplan fill (plan_layers + writing, this process) "
+    lines += ["", f"times: `jaxplan fill SCAN --no-figures` (a whole process) "
               + (f"{t_fill:.1f} s" if t_fill is not None else "not run (--plan)")
               + f"; load_plan {t_load:.1f} s; replan cold {t_cold:.2f} s, warm {t_warm:.2f} s (registration and "
               f"all wounds)"]

@@ -333,3 +333,50 @@ def test_replan_bad_input(hand_plan, tmp_path, capsys):
                                             "5", "--out", str(out)], out)
     assert "outside the plan's layers" in _refused(
         capsys, ["simulate", str(plan_dir), "--layers", "1-3", "--out", str(tmp_path / "x.ply")], tmp_path / "x.ply")
+
+
+def _passes(spacing, n=7, length=10.0):
+    from jaxplan.toolpath import make_toolpath
+
+    P, S = [], []
+    for j in range(n):
+        x = np.linspace(0, length, 21)
+        P.append(np.c_[x, np.full(21, (j - n // 2) * spacing), np.zeros(21)])
+        S.append(np.full(21, j))
+    P = np.concatenate(P)
+    return make_toolpath(P, np.tile([0, 0, 1.0], (len(P), 1)), stroke=np.concatenate(S))
+
+
+def test_flat_top_step_over_for_parabolic_beads():
+    """Parabolic beads 2W/3 apart (the planner's step-over for that ink) leave a nearly flat top: the analytic
+    sum of the parabolas ripples between 8/9 and 10/9 of the peak (2/9 of the mean, which is t W / spacing);
+    W apart they leave grooves down to the bed (analytic ripple 1.5). The config picks the step-over only for
+    parabolic beads and only without --line-space."""
+    from jaxplan.layers.config import LayersConfig
+    from jaxplan.layers.deposit import Raster, lay_path
+
+    class Frame:
+        e1, e2, n0 = np.eye(3)
+
+        def to_frame(self, p):
+            return np.asarray(p, float)
+
+    cell, t = 0.02, 0.5
+    g0 = np.arange(-2, 12, cell) + cell / 2
+    g1 = np.arange(-6, 6, cell) + cell / 2
+    z = np.zeros((len(g0), len(g1)))
+    grid = Raster(g0, g1, z, z + 5, np.ones_like(z, bool), np.array([g0[0], g1[0]]) - cell / 2, cell)
+    ripple = {}
+    for d in (2.0 / 3.0, 1.0):
+        tp = _passes(d)
+        bead = np.where(tp.printed, t, 0.0)
+        top = lay_path(grid, Frame(), tp, 1.0, bead, parabolic=True).top.reshape(z.shape)
+        mid = top[np.argmin(np.abs(g0 - 5.0)), np.abs(g1) <= d]  # across the middle passes
+        ripple[d] = (mid.max() - mid.min()) / mid.mean()
+        assert abs(mid.mean() - t / d) < 0.05 * t / d
+    assert abs(ripple[2.0 / 3.0] - 2.0 / 9.0) < 0.03 and ripple[1.0] > 1.3, ripple
+    assert LayersConfig().step_over is None
+    assert abs(LayersConfig(bead="parabolic").step_over - 2.0 / 3.0) < 1e-12
+    assert LayersConfig(bead="parabolic", line_space=0.9).step_over == 0.9
+    with pytest.raises(JaxplanError, match="--bead"):
+        LayersConfig(bead="runny").check()

@@ -168,7 +168,7 @@ def segment_footprints(grid: Raster, skin, width: float, tp, only: np.ndarray | 
 
 
 def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float = 2.0,
-                 feet: list | None = None, level: dict | None = None) -> np.ndarray:
+                 feet: list | None = None, level: dict | None = None, model: str = "levelled") -> np.ndarray:
     """Per waypoint of the joined path ``tp`` (layers in print order): the thickness (mm, along the normal) of
     the bead laid on the segment into it (0 at a stroke's first waypoint), by the module doc's flow.
 
@@ -176,7 +176,8 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
     k + 1's footprints cover: those up to ``h / cos`` above the surface layer k is laid on (layer k + 1 is
     layer k offset by ``h``), and never above the skin. ``feet``: :func:`segment_footprints` of ``tp``, when
     known. ``level``: ``{layer k: flat column tops}``, the heights layer k's columns under layer k + 1 are
-    filled to instead (a re-plan: the tops the plan predicted after layer k, whatever lies beneath now)."""
+    filled to instead (a re-plan: the tops the plan predicted after layer k, whatever lies beneath now).
+    ``model``: the beads laid as they settle (``levelled``, ``rigid``, ``parabolic``: :func:`lay_path`)."""
     st = _Stack(grid, skin, width)
     f, nf = _frame(st, tp)
     n = len(tp)
@@ -209,7 +210,11 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
                     else base[cells] + h / max(float(nrm[i, 2]), 0.1))
             target = np.where(under, np.minimum(target, goal), target)
         t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
-        st.lay(cells, width * L * t[i])
+        if model == "levelled":
+            st.lay(cells, width * L * t[i])
+        else:
+            st.lay(cells, width * L * t[i], max(float(nrm[i, 2]), 0.1),
+                   st.profile(cells, f[i - 1], f[i], nrm[i]) if model == "parabolic" else None)
     return t
 
 
@@ -246,14 +251,19 @@ def bead_samples(tp, width: float, h: float, step: float):
 
 
 def predict(points: np.ndarray, wound, tp, width: float, h: float, cell: float, grid: Raster | None = None,
-            feet: list | None = None) -> Deposit:
+            feet: list | None = None, model: str = "levelled") -> Deposit:
     """The bead model of ``tp`` over ``wound`` (a :class:`~jaxplan.layers.depth.VolumeWound` of the scan
     ``points``); see the module doc. ``metrics["rigid_beads"]``: the same figures with rigid beads (each
-    raising the columns under it by its thickness, conforming to what lies beneath, not levelled)."""
+    raising the columns under it by its thickness, conforming to what lies beneath, not levelled). With
+    ``model`` ``"rigid"`` or ``"parabolic"`` (the ink's) the figures are that model's, and
+    ``metrics["levelled_beads"]`` the levelled ones."""
     g = grid if grid is not None else wound_grid(points, wound, width, cell)
     if feet is None:
         feet = segment_footprints(g, wound.skin, width, tp)
-    m, top = _replay(g, wound.skin, tp, width, h, levelled=True, feet=feet)
+    m, top = _replay(g, wound.skin, tp, width, h, levelled=model == "levelled", feet=feet,
+                     parabolic=model == "parabolic")
+    if model != "levelled":
+        m["levelled_beads"], _ = _replay(g, wound.skin, tp, width, h, levelled=True, feet=feet)
     m["rigid_beads"], _ = _replay(g, wound.skin, tp, width, h, levelled=False, feet=feet)
     top, inside = top.reshape(g.bed.shape), g.inside
     nanout = np.where(inside, 0.0, np.nan)
@@ -306,11 +316,12 @@ def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool
     return Laid(st.top, before, last)
 
 
-def _replay(g, skin, tp, width, h, levelled: bool, feet: list | None = None) -> tuple[dict, np.ndarray]:
+def _replay(g, skin, tp, width, h, levelled: bool, feet: list | None = None,
+            parabolic: bool = False) -> tuple[dict, np.ndarray]:
     """Lay every printed segment of ``tp`` on ``g`` (levelled or rigid beads, :func:`lay_path`) and measure the
     repair: ``(metrics, flat column tops)``."""
     th = tp.bead_height if tp.bead_height is not None else np.full(len(tp), float(h))
-    laid = lay_path(g, skin, tp, width, th, levelled, feet)
+    laid = lay_path(g, skin, tp, width, th, levelled and not parabolic, feet, parabolic=parabolic)
     top, sk, bed, inside = laid.top.reshape(g.bed.shape), g.skin, g.bed, g.inside
     a = g.cell * g.cell
     cav = np.clip(sk - bed, 0.0, None) * inside
@@ -326,4 +337,5 @@ def _replay(g, skin, tp, width, h, levelled: bool, feet: list | None = None) -> 
                 raised_volume_mm3=float((top - bed).sum() * a),
                 top_deviation_mm=dict(mean=float(ad.mean()), std=float(ad.std()), max=float(ad.max()),
                                       signed_mean=float(dev.mean()), p95=float(np.percentile(ad, 95))),
-                deposition_cell_mm=g.cell, bead_model="levelled" if levelled else "rigid"), laid.top
+                deposition_cell_mm=g.cell,
+                bead_model="parabolic" if parabolic else "levelled" if levelled else "rigid"), laid.top

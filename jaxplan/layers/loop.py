@@ -102,12 +102,12 @@ def plan_from_result(cloud: PointCloud, result) -> Plan:
     """A :class:`Plan` from :func:`~jaxplan.layers.plan.plan_layers`'s ``result`` on ``cloud`` (in process)."""
     cloud = cloud.with_normals()
     cfg = result.config
-    wounds = {wl.wound.index: _plan_wound(cloud, wl.wound, wl.toolpath, cfg, "levelled")
+    wounds = {wl.wound.index: _plan_wound(cloud, wl.wound, wl.toolpath, cfg, cfg.bead)
               for wl in result.wounds if wl.skipped is None}
     healthy = np.ones(len(cloud.points), bool)
     for wl in result.wounds:
         healthy[wl.wound.idx] = False
-    return Plan(cloud, cfg, wounds, result.skin, healthy)
+    return Plan(cloud, cfg, wounds, result.skin, healthy, bead=cfg.bead)
 
 
 def load_plan(plan_dir, preop=None) -> Plan:
@@ -155,11 +155,11 @@ def load_plan(plan_dir, preop=None) -> Plan:
         if k not in found or not csv.is_file():
             raise JaxplanError(f"{what}: wound {k} of summary.json has no wound_{k}.csv or is not found in the "
                                f"pre-op scan {scan} again")
-        wounds[k] = _plan_wound(cloud, found[k], read_toolpath(csv), cfg, "levelled")
+        wounds[k] = _plan_wound(cloud, found[k], read_toolpath(csv), cfg, cfg.bead)
     healthy = np.ones(len(cloud.points), bool)
     for w in found.values():
         healthy[w.idx] = False
-    return Plan(cloud, cfg, wounds, load_cloud(d / "skin.ply"), healthy, d)
+    return Plan(cloud, cfg, wounds, load_cloud(d / "skin.ply"), healthy, d, cfg.bead)
 
 
 # ----------------------------------------------------------------------------- simulate
@@ -412,14 +412,15 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     tp = _reseat(rest, pw, meas - pred, K + 1)
     level = {j: pw.before[j + 1] for j in range(K + 1, pw.n_layers) if j + 1 in pw.before}
     rounds = int(cfg.touch_up_rounds)
-    tp, bead, tu, feet = touch_up(tp, g2, pw.wound.skin, h, width, float(cfg.line_space or width),
+    tp, bead, tu, feet = touch_up(tp, g2, pw.wound.skin, h, width, float(cfg.step_over or width),
                                float(cfg.max_bead), tol=float(cfg.touch_up_tol) * h, rounds=rounds,
                                wall=_unreachable(plan.cloud, pw.wound, g, tp, width), level=level,
-                               feet=rest_feet)  # moved along the skin normal only: the same footprints
+                               feet=rest_feet, model=plan.bead)  # moved along the normal: the same footprints
     tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
                   {**tp.meta, "source": f"jaxplan replan, wound {pw.index} after layer {K}"}, tp.material, bead)
-    final = lay_path(g2, pw.wound.skin, tp, width, bead, feet=feet).top
-    open_loop = lay_path(g2, pw.wound.skin, rest, width, rest.bead_height, feet=rest_feet).top
+    kw = dict(levelled=plan.bead == "levelled", parabolic=plan.bead == "parabolic")
+    final = lay_path(g2, pw.wound.skin, tp, width, bead, feet=feet, **kw).top
+    open_loop = lay_path(g2, pw.wound.skin, rest, width, rest.bead_height, feet=rest_feet, **kw).top
     m.update(remaining_layers=sorted(int(k) for k in np.unique(tp.layer)), n_waypoints=len(tp),
              n_strokes=tp.n_strokes, touch_ups=tu.as_dict(), deposited_volume_mm3=tp.bead_volume_mm3(width),
              planned_volume_mm3=rest.bead_volume_mm3(width),

@@ -59,7 +59,7 @@ class LayersResult:
 def fill_config(cfg: LayersConfig, base: FillConfig | None = None) -> FillConfig:
     """The single-layer fill's settings for every layer (width, line space; the rest as ``base``)."""
     base = base if base is not None else FillConfig()
-    return base.replace(width=float(cfg.width), line_space=cfg.line_space)
+    return base.replace(width=float(cfg.width), line_space=cfg.step_over)
 
 
 def wounds_of(cloud: PointCloud, labels, cfg: LayersConfig, ignored: list) -> list[VolumeWound]:
@@ -302,7 +302,7 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
                                       # underside of its lip from the floor
                                       rounds=0 if sum(v for (wi, _), v in shaded.items() if wi == i)
                                       > 0.01 * sum(len(lc.points) for lc in lcs) else int(cfg.touch_up_rounds),
-                                      wall=_unreachable(cloud, w, grid, tp, float(cfg.width)))
+                                      wall=_unreachable(cloud, w, grid, tp, float(cfg.width)), model=cfg.bead)
         tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
                       {**tp.meta, "bead_width": float(cfg.width)}, tp.material, bead)
         for row in rows:
@@ -312,7 +312,7 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
             tu_sel = (tp.layer == row["layer"]) & (tp.pass_id == TOUCH_UP_PASS)
             row.update(n_touch_ups=int(tu.strokes_by_layer.get(row["layer"], 0)),
                        n_waypoints=row["n_waypoints"] + int(tu_sel.sum()))
-        dep = predict(cloud.points, w, tp, float(cfg.width), h, cell, grid=grid, feet=feet)
+        dep = predict(cloud.points, w, tp, float(cfg.width), h, cell, grid=grid, feet=feet, model=cfg.bead)
         above, below = _check_heights(cloud.points, w, tp, h)
         t_w = time.perf_counter() - tw
         m = dict(base, n_layers=len(layers), volume_mm3=w.volume_mm3,

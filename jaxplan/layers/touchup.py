@@ -211,12 +211,13 @@ def _insert_index(layers: np.ndarray, k: int, at_end: bool) -> int:
 
 def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead: float = 2.0,
              tol: float | None = None, rounds: int = 3, step: float = 0.25, min_cells: int = 1, wall=None,
-             level: dict | None = None, feet: list | None = None):
+             level: dict | None = None, feet: list | None = None, model: str = "levelled"):
     """Add touch-up strokes to the joined multi-layer path ``tp`` (module doc) over the raster ``grid`` of the
     wound with rebuilt skin ``skin``. ``tol``: the depth below the skin (mm) a spot must exceed, default
     ``h / 2``; ``wall``: ``cells -> bool``, the cells where no touch-up is printed (:func:`wall_test`; the
     planner adds the cells under an overhang); ``level``: :func:`~jaxplan.layers.deposit.bead_heights`'s (a
-    re-plan's targets); ``feet``: the footprints of ``tp``'s segments, when known. Returns ``(tool path, bead thickness per waypoint, TouchUps)``;
+    re-plan's targets); ``feet``: the footprints of ``tp``'s segments, when known; ``model``: the ink's bead
+    model (:func:`~jaxplan.layers.deposit.lay_path`). Returns ``(tool path, bead thickness per waypoint, TouchUps)``;
     with nothing to touch up the
     path comes back unchanged, and the footprints of its segments (for :func:`~jaxplan.layers.deposit.predict`)."""
     from scipy.spatial import cKDTree
@@ -227,10 +228,11 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
     n_layers, first = int(tp.layer.max()), int(tp.layer.min())  # a re-plan's path starts at layer K + 1
     if feet is None:
         feet = segment_footprints(grid, skin, width, tp)
-    bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level)
+    bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model)
     found, per_layer, length = [], {}, 0.0
     for _ in range(max(0, int(rounds))):
-        laid = lay_path(grid, skin, tp, width, bead, feet=feet, record=True)
+        laid = lay_path(grid, skin, tp, width, bead, levelled=model == "levelled", feet=feet, record=True,
+                        parabolic=model == "parabolic")
         top, before, last = laid.top, laid.before, laid.last
         spots = _spots(grid, top, tol, min_cells, wall)
         found.append(len(spots))
@@ -258,7 +260,7 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
         fresh = segment_footprints(grid, skin, width, tp, only=_new_segments(tp, origin))
         feet = [fresh[i] if fresh[i] is not None or o < 0 or i == 0 or origin[i - 1] != o - 1 else feet[o]
                 for i, o in enumerate(origin)]
-        bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level)
+        bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model)
     return tp, bead, TouchUps(tuple(found), per_layer, length), feet
 
 
