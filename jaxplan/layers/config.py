@@ -27,11 +27,10 @@ class LayersConfig(_Config):
     noise: float | None = _opt(None, "mm", "scanner noise (default: estimated from the healthy rim)", cli=True)
     rim_width: float = _opt(4.0, "mm", "healthy skin this far around a wound is the rim the skin is fitted to",
                             cli=True)
-    bead: str = _opt("levelled", "", "the ink's bead model the flow and the predicted repair follow: levelled "
-                     "(settles level under the nozzle), rigid (constant thickness, conforming to what lies "
-                     "beneath) or parabolic (cross-section h(1 - 4x²/W²) of the extruded area; passes 2W/3 apart, "
-                     "the flat-top step-over, unless --line-space is given)", cli=True,
-                     choices=("levelled", "rigid", "parabolic"))
+    bead: str = _opt("levelled", "", "the ink's bead model the flow, touch-ups and predicted repair follow: "
+                     "levelled (settles level under the nozzle) or parabolic (cross-section h(1 - 4x²/W²) of the "
+                     "extruded area; passes 2W/3 apart, the flat-top step-over, unless --line-space is given)",
+                     cli=True, choices=("levelled", "parabolic"))
     # ---- tuned constants
     wall_deg: float = _opt(85.0, "degrees", "a point whose fresh normal is farther than this from the skin's "
                            "normal (a steep wall, an undercut) is offset along the wound's principal (depth) "
@@ -82,8 +81,9 @@ class LayersConfig(_Config):
             raise JaxplanError(f"--noise must be >= 0 mm, got {self.noise}")
         if self.materials is not None:
             parse_materials(self.materials)
-        if self.bead not in ("levelled", "rigid", "parabolic"):
-            raise JaxplanError(f"--bead must be levelled, rigid or parabolic, got {self.bead!r}")
+        if self.bead not in ("levelled", "parabolic"):
+            raise JaxplanError(f"--bead must be levelled or parabolic, got {self.bead!r} (rigid beads are a "
+                               "model of jaxplan simulate and the predicted repair's rigid_beads, not planned for)")
         return self
 
     @property

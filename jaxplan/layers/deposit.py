@@ -209,12 +209,17 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
             goal = (level[int(tp.layer[i])][cells] if level is not None and int(tp.layer[i]) in level
                     else base[cells] + h / max(float(nrm[i, 2]), 0.1))
             target = np.where(under, np.minimum(target, goal), target)
+        if model == "parabolic":  # the bead lies across the segment only (no caps): what it must fill is there
+            wts = st.profile(cells, f[i - 1], f[i], nrm[i])
+            strip = wts > 0
+            t[i] = min(st.need(cells[strip], target[strip]) / (width * L), max_bead * h)
+            st.lay(cells, width * L * t[i], None, wts)
+            continue
         t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
         if model == "levelled":
             st.lay(cells, width * L * t[i])
         else:
-            st.lay(cells, width * L * t[i], max(float(nrm[i, 2]), 0.1),
-                   st.profile(cells, f[i - 1], f[i], nrm[i]) if model == "parabolic" else None)
+            st.lay(cells, width * L * t[i], max(float(nrm[i, 2]), 0.1))
     return t
 
 
