@@ -177,7 +177,9 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
     layer k offset by ``h``), and never above the skin. ``feet``: :func:`segment_footprints` of ``tp``, when
     known. ``level``: ``{layer k: flat column tops}``, the heights layer k's columns under layer k + 1 are
     filled to instead (a re-plan: the tops the plan predicted after layer k, whatever lies beneath now).
-    ``model``: the beads laid as they settle (``levelled``, ``rigid``, ``parabolic``: :func:`lay_path`)."""
+    ``model``: the beads laid as they settle (``levelled``, ``rigid``, ``parabolic``: :func:`lay_path`); a
+    parabolic bead's shortfall is measured across its segment only (where it lies) and its thickness capped
+    so that its crest (1.5 x the thickness) stays at the target under its middle."""
     st = _Stack(grid, skin, width)
     f, nf = _frame(st, tp)
     n = len(tp)
@@ -213,6 +215,10 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
             wts = st.profile(cells, f[i - 1], f[i], nrm[i])
             strip = wts > 0
             t[i] = min(st.need(cells[strip], target[strip]) / (width * L), max_bead * h)
+            core = wts > 0.8  # the bead's crest stands 1.5 t w high: never above the target under it
+            if core.any():
+                crest = float(np.median(np.clip(target[core] - st.top[cells[core]], 0.0, None)))
+                t[i] = min(t[i], crest / (1.5 * float(wts[core].mean())))
             st.lay(cells, width * L * t[i], None, wts)
             continue
         t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
