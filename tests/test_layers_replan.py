@@ -385,3 +385,17 @@ def test_flat_top_step_over_for_parabolic_beads():
     assert LayersConfig(bead="parabolic", line_space=0.9).step_over == 0.9
     with pytest.raises(JaxplanError, match="--bead"):
         LayersConfig(bead="runny").check()
+
+
+def test_replan_is_deterministic(hand_plan):
+    """The same scan re-planned twice: the same transform and tool path, bit for bit (open3d's ICP runs on one
+    thread: its threaded sums differed in the 14th digit)."""
+    from jaxplan.layers.loop import replan, simulate
+    from jaxplan.toolpath import toolpath_csv
+
+    _, plan = hand_plan
+    sim = simulate(plan, 1, clog=(0.5, 0.0, 1.5, 0.3), move=(0.8, -0.6, 0.0, 0.0, 0.0, 2.0), noise=0.01, seed=4)
+    a, b = replan(sim.scan, plan, 1), replan(sim.scan, plan, 1)
+    assert np.array_equal(a.T, b.T)
+    assert toolpath_csv(a.wounds[0].toolpath) == toolpath_csv(b.wounds[0].toolpath)
+    assert a.wounds[0].metrics["deposited"] == b.wounds[0].metrics["deposited"]

@@ -87,6 +87,21 @@ def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarra
     fitness below ``min_fitness``, or RMSE above a third of the final correspondence distance) or when the
     healthy skin does not pin the motion (:func:`_constraint` below ``min_constraint``: a nearly flat ring)."""
     import open3d as o3d
+
+    # open3d sums ICP's normal equations over threads in whatever order they finish: one thread, so that the
+    # same scans give the same transform bit for bit
+    n = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        return _register(after, reference, reference_mask, init, iterations, min_points, margin, min_fitness,
+                         min_constraint)
+    finally:
+        o3d.utility.set_max_threads(n)
+
+
+def _register(after, reference, reference_mask, init, iterations, min_points, margin, min_fitness,
+              min_constraint) -> Registration:
+    import open3d as o3d
     from scipy.spatial import cKDTree
 
     ref = reference.with_normals()

@@ -136,8 +136,9 @@ def load_plan(plan_dir, preop=None) -> Plan:
         raise JaxplanError(f"{what}: summary.json's settings are not jaxplan fill's")
     cfg = LayersConfig(**settings).check()
     scan = Path(preop) if preop is not None else Path(str(summary["scan"]))
-    if preop is None and not scan.is_file() and (d / scan.name).is_file():
-        scan = d / scan.name
+    if preop is None and not scan.is_file() and not scan.is_absolute():
+        # a relative path is the one fill was given in its working folder: try beside and above the plan too
+        scan = next((c for c in (d / scan, d.parent / scan, d / scan.name) if c.is_file()), scan)
     if not scan.is_file():
         raise JaxplanError(f"{what}: its pre-op scan {scan} (summary.json 'scan') is not found; give it with "
                            "--preop FILE")
