@@ -420,7 +420,7 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
                   {**tp.meta, "source": f"jaxplan replan, wound {pw.index} after layer {K}"}, tp.material, bead)
     kw = dict(levelled=plan.bead == "levelled", parabolic=plan.bead == "parabolic")
-    final = lay_path(g2, pw.wound.skin, tp, width, bead, feet=feet, **kw).top
+    final = tu.top if tu.top is not None else lay_path(g2, pw.wound.skin, tp, width, bead, feet=feet, **kw).top
     open_loop = lay_path(g2, pw.wound.skin, rest, width, rest.bead_height, feet=rest_feet, **kw).top
     m.update(remaining_layers=sorted(int(k) for k in np.unique(tp.layer)), n_waypoints=len(tp),
              n_strokes=tp.n_strokes, touch_ups=tu.as_dict(), deposited_volume_mm3=tp.bead_volume_mm3(width),

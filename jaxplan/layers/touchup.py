@@ -27,7 +27,7 @@ the segments after it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -43,6 +43,7 @@ class TouchUps:
     spots: tuple
     strokes_by_layer: dict
     length_mm: float
+    top: object = field(default=None, compare=False, repr=False)  # the bead model's column tops of the path returned, when its last round found no spot
 
     @property
     def n_strokes(self) -> int:
@@ -229,7 +230,7 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
     if feet is None:
         feet = segment_footprints(grid, skin, width, tp)
     bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model)
-    found, per_layer, length = [], {}, 0.0
+    found, per_layer, length, final = [], {}, 0.0, None
     for _ in range(max(0, int(rounds))):
         laid = lay_path(grid, skin, tp, width, bead, levelled=model == "levelled", feet=feet, record=True,
                         parabolic=model == "parabolic")
@@ -237,6 +238,7 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
         spots = _spots(grid, top, tol, min_cells, wall)
         found.append(len(spots))
         if not spots:
+            final = top
             break
         where = {}
         for cells in spots:
@@ -261,7 +263,7 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
         feet = [fresh[i] if fresh[i] is not None or o < 0 or i == 0 or origin[i - 1] != o - 1 else feet[o]
                 for i, o in enumerate(origin)]
         bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model)
-    return tp, bead, TouchUps(tuple(found), per_layer, length), feet
+    return tp, bead, TouchUps(tuple(found), per_layer, length, final), feet
 
 
 def _new_segments(tp, origin: np.ndarray) -> np.ndarray:
