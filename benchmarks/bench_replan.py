@@ -99,14 +99,15 @@ def main(argv=None) -> int:
         d = wr.metrics["deposited"]
         left = wr.metrics["remaining_layers"]
         rows.append([str(k), str(pw.n_layers), f"{left[0]}-{left[-1]}" if left else "none",
-                     f"{d['mean']:.3f} / {d['max']:.2f}", f"{d['missing_volume_mm3']:.1f} / {d['excess_volume_mm3']:.1f}",
+                     f"{d['mean']:.3f} / {d['max']:.2f}",
+                     f"{d['missing_volume_mm3']:.1f} / {d['excess_volume_mm3']:.1f}",
                      f"{100 * p['filled_fraction']:.1f} % / {p['max']:.2f}",
                      f"{100 * o['filled_fraction']:.1f} % / {o['mean']:.3f} / {o['max']:.2f}",
                      f"{100 * c['filled_fraction']:.1f} % / {c['mean']:.3f} / {c['max']:.2f}",
                      f"{wr.metrics['time_s']:.2f}"])
     lines += table(["wound", "layers", "re-planned", "after K: dev mean / max (mm)", "missing / excess (mm³)",
-                    "plan, no errors: filled / max", "open loop: filled / mean / max", "closed loop: filled / mean / max",
-                    "warm re-plan (s)"], "rrrrrrrrr", rows)
+                    "plan, no errors: filled / max", "open loop: filled / mean / max",
+                    "closed loop: filled / mean / max", "warm re-plan (s)"], "rrrrrrrrr", rows)
     lines += ["", f"times: `jaxplan fill SCAN --no-figures` (a whole process) "
               + (f"{t_fill:.1f} s" if t_fill is not None else "not run (--plan)")
               + f"; load_plan {t_load:.1f} s; replan cold {t_cold:.2f} s, warm {t_warm:.2f} s (registration and "

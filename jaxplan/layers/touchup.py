@@ -43,7 +43,8 @@ class TouchUps:
     spots: tuple
     strokes_by_layer: dict
     length_mm: float
-    top: object = field(default=None, compare=False, repr=False)  # the bead model's column tops of the path returned, when its last round found no spot
+    #: the bead model's column tops of the path returned, when its last round found no spot (else None)
+    top: object = field(default=None, compare=False, repr=False)
 
     @property
     def n_strokes(self) -> int:
