@@ -7,7 +7,8 @@ halved down to 1.5 sampling pitches (correspondences within 3 voxels), then the 
 pitches, at least 0.5 mm). With a healthy-skin mask only the reference's healthy skin is used, and only
 the AFTER points lying on it once aligned (re-selected after every stage: the repaired wound and its
 deposit never pull the fit). It refuses, in one line naming the ICP fitness and RMSE, an overlap too
-small (fitness under 0.5, RMSE over a third of the final correspondence distance) and an ambiguous fit:
+small (fitness under 0.2, 0.5 for ``replan``; RMSE over a third of the final correspondence distance) and
+an ambiguous fit:
 a healthy skin so flat that point-to-plane residuals do not pin all six degrees of freedom (it would
 slide in its own plane). The same registration serves ``jaxplan compare`` and ``jaxplan replan``.
 :func:`deviations` gives each AFTER point's signed distance to the reference surface (along the nearest
@@ -78,14 +79,16 @@ def _constraint(P: np.ndarray, N: np.ndarray) -> float:
 
 def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarray | None = None,
              init: np.ndarray | None = None, iterations: int = 60, min_points: int = 400,
-             margin: float = 2.0, min_fitness: float = 0.5, min_constraint: float = 1e-3) -> Registration:
+             margin: float = 2.0, min_fitness: float = 0.2, min_constraint: float = 1e-3) -> Registration:
     """Robust point-to-plane ICP of ``after`` onto ``reference`` (module doc); ``reference_mask`` restricts the
     reference to those points (the healthy skin) and ``after`` to its points farther than ``margin`` mm from
     every other reference point once aligned (the wound, its deposit), re-selected after every stage.
 
     Raises :class:`JaxplanError` (one line naming the fitness and RMSE) when too few points overlap (final
     fitness below ``min_fitness``, or RMSE above a third of the final correspondence distance) or when the
-    healthy skin does not pin the motion (:func:`_constraint` below ``min_constraint``: a nearly flat ring)."""
+    healthy skin does not pin the motion (:func:`_constraint` below ``min_constraint``: a nearly flat ring).
+    ``min_fitness`` 0.2 (``compare``: AFTER may reach beyond the reference); ``replan`` asks 0.5 of the scan's
+    points on the healthy skin."""
     import open3d as o3d
 
     # open3d sums ICP's normal equations over threads in whatever order they finish: one thread, so that the

@@ -454,7 +454,7 @@ def replan(scan: PointCloud, plan, after_layer: int, wound: int | None = None, p
         raise JaxplanError(f"--after-layer {after_layer} is outside the plan's layers: after layer 1 to "
                            f"{top - 1} a layer is left to re-plan (" + ", ".join(
                                f"wound {k}: {pw.n_layers}" for k, pw in sorted(sel.items())) + " layers)")
-    reg = register(scan, plan.cloud, plan.healthy)
+    reg = register(scan, plan.cloud, plan.healthy, min_fitness=0.5)
     S = scan.points @ reg.T[:3, :3].T + reg.T[:3, 3]  # the scan in the plan's frame
     Tinv = np.linalg.inv(reg.T)  # plan -> scan
     trans, ang = motion(Tinv)
