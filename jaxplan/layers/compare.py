@@ -78,7 +78,7 @@ def _constraint(P: np.ndarray, N: np.ndarray) -> float:
 
 
 def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarray | None = None,
-             init: np.ndarray | None = None, iterations: int = 60, min_points: int = 400,
+             init: np.ndarray | None = None, iterations: int = 30, min_points: int = 400,
              margin: float = 2.0, min_fitness: float = 0.2, min_constraint: float = 1e-3) -> Registration:
     """Robust point-to-plane ICP of ``after`` onto ``reference`` (module doc); ``reference_mask`` restricts the
     reference to those points (the healthy skin) and ``after`` to its points farther than ``margin`` mm from
