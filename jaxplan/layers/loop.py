@@ -61,6 +61,7 @@ class PlanWound:
     final: np.ndarray
     after: int | None = None  # the layer a scan is measured after (set by replan)
     feet: list | None = None  # the footprints of the tool path's segments on the raster
+    preop: tuple | None = None  # the pre-op surface over the raster's box: (interpolator, tree, heights)
 
     def predicted_after(self, k: int) -> np.ndarray:
         """The plan's predicted column tops once layer ``k`` is printed (flat, mm along the skin normal)."""
@@ -318,13 +319,21 @@ def measured_tops(pw: PlanWound, points: np.ndarray, bed_points: np.ndarray) -> 
         return f[(f[:, 0] >= g.gu[0] - m) & (f[:, 0] <= g.gu[-1] + m) & (f[:, 1] >= g.gv[0] - m)
                  & (f[:, 1] <= g.gv[-1] + m)]
 
-    f, b = near(sk.to_frame(points)), near(sk.to_frame(bed_points))
+    f = near(sk.to_frame(points))
     if len(f) < 10:
         raise JaxplanError(f"the scan does not cover wound {pw.index} (fewer than 10 points over it)")
+    if pw.preop is None:  # kept: a second re-plan of the same plan reuses the triangulation
+        from scipy.interpolate import LinearNDInterpolator
+
+        b = near(sk.to_frame(bed_points))
+        pw.preop = (LinearNDInterpolator(b[:, :2], b[:, 2]), cKDTree(b[:, :2]), b[:, 2])
     pred = pw.predicted_after(pw.after) if pw.after is not None else pw.final
     top = _interp_tops(pw, pred, f[:, :2])
     bed = _interp_tops(pw, g.bed.ravel(), f[:, :2])
-    pre = linear(b[:, :2], b[:, 2], f[:, :2], nearest=cKDTree(b[:, :2]).query(f[:, :2])[1])
+    interp, tree, zb = pw.preop
+    pre = interp(f[:, :2])
+    out = ~np.isfinite(pre)  # outside the pre-op points' hull: the nearest one's height
+    pre[out] = zb[tree.query(f[out, :2])[1]]
     laid = np.isfinite(top) & (top > bed + 1e-6) & (top > pre)
     expect = np.where(laid, top, pre)
     dev = f[:, 2] - expect
