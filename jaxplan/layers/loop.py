@@ -322,16 +322,24 @@ def measured_tops(pw: PlanWound, points: np.ndarray, bed_points: np.ndarray) -> 
     f = near(sk.to_frame(points))
     if len(f) < 10:
         raise JaxplanError(f"the scan does not cover wound {pw.index} (fewer than 10 points over it)")
+    from threadpoolctl import threadpool_limits
+
     if pw.preop is None:  # kept: a second re-plan of the same plan reuses the triangulation
         from scipy.interpolate import LinearNDInterpolator
+        from scipy.spatial import ConvexHull
 
         b = near(sk.to_frame(bed_points))
-        pw.preop = (LinearNDInterpolator(b[:, :2], b[:, 2]), cKDTree(b[:, :2]), b[:, 2])
+        pw.preop = (LinearNDInterpolator(b[:, :2], b[:, 2]), cKDTree(b[:, :2]), b[:, 2],
+                    ConvexHull(b[:, :2]).equations, 1e-6 * max(1.0, float(np.abs(b[:, :2]).max())))
     pred = pw.predicted_after(pw.after) if pw.after is not None else pw.final
     top = _interp_tops(pw, pred, f[:, :2])
     bed = _interp_tops(pw, g.bed.ravel(), f[:, :2])
-    interp, tree, zb = pw.preop
-    pre = interp(f[:, :2])
+    interp, tree, zb, eq, tol = pw.preop
+    # as jaxplan._interp.linear: only queries inside the hull reach qhull's search, on one BLAS thread
+    pre = np.full(len(f), np.nan)
+    ins = np.flatnonzero((f[:, :2] @ eq[:, :2].T + eq[:, 2]).max(axis=1) <= tol)
+    with threadpool_limits(limits=1, user_api="blas"):
+        pre[ins] = interp(f[ins, :2])
     out = ~np.isfinite(pre)  # outside the pre-op points' hull: the nearest one's height
     pre[out] = zb[tree.query(f[out, :2])[1]]
     laid = np.isfinite(top) & (top > bed + 1e-6) & (top > pre)
