@@ -104,17 +104,39 @@ class _Stack:
         ok = np.einsum("ij,ij->i", X - s[:, None] * T, X - s[:, None] * T) <= r * r
         return I.ravel()[ok] * g.bed.shape[1] + J.ravel()[ok]
 
+    def profile(self, cells, a, b, n) -> np.ndarray:
+        """Per cell of ``cells`` (a footprint of the segment ``a -> b``, frame, unit frame normal ``n``): the
+        parabolic bead's relative height ``1 - 4 x² / W²`` at the cell's distance ``x`` from the segment's axis
+        on its tangent plane (0 beyond ``W/2`` and beyond the segment's ends); a flat profile where every cell
+        lies that far out."""
+        g = self.g
+        nv = g.bed.shape[1]
+        d = g.lo + (np.c_[cells // nv, cells % nv] + 0.5) * g.cell - a[:2]
+        nz = max(float(n[2]), 0.1)
+        X = np.c_[d, -(n[0] * d[:, 0] + n[1] * d[:, 1]) / nz]
+        T = b - a
+        LL = float(T @ T)
+        s = X @ T / LL if LL > 1e-18 else np.zeros(len(X))
+        x2 = np.einsum("ij,ij->i", X - s[:, None] * T, X - s[:, None] * T)
+        # across the segment only (no round caps: consecutive segments tile a stroke's bead end to end)
+        w = np.where((s >= 0.0) & (s < 1.0), np.clip(1.0 - 4.0 * x2 / (self.W * self.W), 0.0, None), 0.0)
+        return w if w.sum() > 0 else np.ones(len(cells))
+
     def need(self, cells, target) -> float:
         """Volume (mm³) that fills the columns ``cells`` up to ``target`` (per cell)."""
         return float(np.clip(target - self.top[cells], 0.0, None).sum()) * self.g.cell ** 2
 
-    def lay(self, cells, volume: float, nz: float | None = None) -> None:
+    def lay(self, cells, volume: float, nz: float | None = None, weights: np.ndarray | None = None) -> None:
         """Deposit ``volume`` mm³ over ``cells``: levelled (``nz`` None: the columns filled from the lowest up
-        to one common height) or rigid (raised by ``volume / area``: a bead of constant thickness conforming
-        to what lies beneath)."""
+        to one common height), rigid (raised by ``volume / area``: a bead of constant thickness conforming
+        to what lies beneath) or, with ``weights``, raised in proportion to them (the parabolic bead:
+        :meth:`profile`)."""
         if volume <= 0 or len(cells) == 0:
             return
         a = self.g.cell ** 2
+        if weights is not None:  # a bead of that cross-section (parabolic: peak 1.5 volume / (W length))
+            np.add.at(self.top, cells, volume * weights / (float(weights.sum()) * a))
+            return
         if nz is not None:
             np.add.at(self.top, cells, volume / (len(cells) * a))
             return
@@ -146,14 +168,18 @@ def segment_footprints(grid: Raster, skin, width: float, tp, only: np.ndarray | 
 
 
 def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float = 2.0,
-                 feet: list | None = None) -> np.ndarray:
+                 feet: list | None = None, level: dict | None = None, model: str = "levelled") -> np.ndarray:
     """Per waypoint of the joined path ``tp`` (layers in print order): the thickness (mm, along the normal) of
     the bead laid on the segment into it (0 at a stroke's first waypoint), by the module doc's flow.
 
     A segment of layer k fills every column of its footprint up to the skin, except the columns that layer
     k + 1's footprints cover: those up to ``h / cos`` above the surface layer k is laid on (layer k + 1 is
     layer k offset by ``h``), and never above the skin. ``feet``: :func:`segment_footprints` of ``tp``, when
-    known."""
+    known. ``level``: ``{layer k: flat column tops}``, the heights layer k's columns under layer k + 1 are
+    filled to instead (a re-plan: the tops the plan predicted after layer k, whatever lies beneath now).
+    ``model``: the beads laid as they settle (``levelled``, ``rigid``, ``parabolic``: :func:`lay_path`); a
+    parabolic bead's shortfall is measured across its segment only (where it lies) and its thickness capped
+    so that its crest (1.5 x the thickness) stays at the target under its middle."""
     st = _Stack(grid, skin, width)
     f, nf = _frame(st, tp)
     n = len(tp)
@@ -182,9 +208,24 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
         target = sk[cells]
         if nxt is not None:  # columns under the next layer: up to h above the surface this layer is laid on
             under = nxt[cells]
-            target = np.where(under, np.minimum(target, base[cells] + h / max(float(nrm[i, 2]), 0.1)), target)
+            goal = (level[int(tp.layer[i])][cells] if level is not None and int(tp.layer[i]) in level
+                    else base[cells] + h / max(float(nrm[i, 2]), 0.1))
+            target = np.where(under, np.minimum(target, goal), target)
+        if model == "parabolic":  # the bead lies across the segment only (no caps): what it must fill is there
+            wts = st.profile(cells, f[i - 1], f[i], nrm[i])
+            strip = wts > 0
+            t[i] = min(st.need(cells[strip], target[strip]) / (width * L), max_bead * h)
+            core = wts > 0.8  # the bead's crest stands 1.5 t w high: never above the target under it
+            if core.any():
+                crest = float(np.median(np.clip(target[core] - st.top[cells[core]], 0.0, None)))
+                t[i] = min(t[i], crest / (1.5 * float(wts[core].mean())))
+            st.lay(cells, width * L * t[i], None, wts)
+            continue
         t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
-        st.lay(cells, width * L * t[i])
+        if model == "levelled":
+            st.lay(cells, width * L * t[i])
+        else:
+            st.lay(cells, width * L * t[i], max(float(nrm[i, 2]), 0.1))
     return t
 
 
@@ -221,14 +262,19 @@ def bead_samples(tp, width: float, h: float, step: float):
 
 
 def predict(points: np.ndarray, wound, tp, width: float, h: float, cell: float, grid: Raster | None = None,
-            feet: list | None = None) -> Deposit:
+            feet: list | None = None, model: str = "levelled") -> Deposit:
     """The bead model of ``tp`` over ``wound`` (a :class:`~jaxplan.layers.depth.VolumeWound` of the scan
     ``points``); see the module doc. ``metrics["rigid_beads"]``: the same figures with rigid beads (each
-    raising the columns under it by its thickness, conforming to what lies beneath, not levelled)."""
+    raising the columns under it by its thickness, conforming to what lies beneath, not levelled). With
+    ``model`` ``"rigid"`` or ``"parabolic"`` (the ink's) the figures are that model's, and
+    ``metrics["levelled_beads"]`` the levelled ones."""
     g = grid if grid is not None else wound_grid(points, wound, width, cell)
     if feet is None:
         feet = segment_footprints(g, wound.skin, width, tp)
-    m, top = _replay(g, wound.skin, tp, width, h, levelled=True, feet=feet)
+    m, top = _replay(g, wound.skin, tp, width, h, levelled=model == "levelled", feet=feet,
+                     parabolic=model == "parabolic")
+    if model != "levelled":
+        m["levelled_beads"], _ = _replay(g, wound.skin, tp, width, h, levelled=True, feet=feet)
     m["rigid_beads"], _ = _replay(g, wound.skin, tp, width, h, levelled=False, feet=feet)
     top, inside = top.reshape(g.bed.shape), g.inside
     nanout = np.where(inside, 0.0, np.nan)
@@ -247,12 +293,18 @@ class Laid:
 
 
 def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool = True,
-             feet: list | None = None, record: bool = False) -> Laid:
+             feet: list | None = None, record: bool = False, parabolic: bool = False,
+             top: np.ndarray | None = None) -> Laid:
     """Lay every printed segment of ``tp`` on ``g`` in print order, levelled or rigid beads (:meth:`_Stack.lay`)
     of width ``width`` and thickness ``bead`` per waypoint (mm; the segment into it), over the footprints
     ``feet`` (:func:`segment_footprints`; computed here when ``None``). ``record``: also the tops at each layer's
-    start and the last layer that raised each cell (:class:`Laid`)."""
+    start and the last layer that raised each cell (:class:`Laid`). ``parabolic``: each segment's material
+    (``W x bead x length``) in a parabolic cross-section ``p (1 - 4 x² / W²)`` of the same area (``2 W p / 3``:
+    its peak ``p`` is 1.5 times the bead thickness), conforming to what lies beneath. ``top``: the column tops
+    to start from (flat; default the raster's bed)."""
     st = _Stack(g, skin, width)
+    if top is not None:
+        st.top = np.asarray(top, float).copy()
     f, nf = _frame(st, tp)
     printed = tp.printed
     before, last = ({}, np.zeros(g.bed.size, int)) if record else (None, None)
@@ -268,17 +320,19 @@ def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool
         cells = feet[i] if feet is not None else st.footprint(f[i - 1], f[i], nrm)
         old = st.top[cells].copy() if record else None
         st.lay(cells, width * float(np.linalg.norm(f[i] - f[i - 1])) * bead[i],
-               None if levelled else max(float(nrm[2]), 0.1))
+               None if levelled else max(float(nrm[2]), 0.1),
+               st.profile(cells, f[i - 1], f[i], nrm) if parabolic and len(cells) else None)
         if record:
             last[cells[st.top[cells] > old + 1e-9]] = k
     return Laid(st.top, before, last)
 
 
-def _replay(g, skin, tp, width, h, levelled: bool, feet: list | None = None) -> tuple[dict, np.ndarray]:
+def _replay(g, skin, tp, width, h, levelled: bool, feet: list | None = None,
+            parabolic: bool = False) -> tuple[dict, np.ndarray]:
     """Lay every printed segment of ``tp`` on ``g`` (levelled or rigid beads, :func:`lay_path`) and measure the
     repair: ``(metrics, flat column tops)``."""
     th = tp.bead_height if tp.bead_height is not None else np.full(len(tp), float(h))
-    laid = lay_path(g, skin, tp, width, th, levelled, feet)
+    laid = lay_path(g, skin, tp, width, th, levelled and not parabolic, feet, parabolic=parabolic)
     top, sk, bed, inside = laid.top.reshape(g.bed.shape), g.skin, g.bed, g.inside
     a = g.cell * g.cell
     cav = np.clip(sk - bed, 0.0, None) * inside
@@ -294,4 +348,5 @@ def _replay(g, skin, tp, width, h, levelled: bool, feet: list | None = None) -> 
                 raised_volume_mm3=float((top - bed).sum() * a),
                 top_deviation_mm=dict(mean=float(ad.mean()), std=float(ad.std()), max=float(ad.max()),
                                       signed_mean=float(dev.mean()), p95=float(np.percentile(ad, 95))),
-                deposition_cell_mm=g.cell, bead_model="levelled" if levelled else "rigid"), laid.top
+                deposition_cell_mm=g.cell,
+                bead_model="parabolic" if parabolic else "levelled" if levelled else "rigid"), laid.top
