@@ -160,7 +160,8 @@ def contents_of(role: FileRole, args: argparse.Namespace) -> tuple:
 def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """Refuse (one :class:`JaxplanError`) outputs that collide with each other or would overwrite an input.
 
-    Inputs count when they are existing files. File outputs are compared by their real paths (with their
+    Inputs count when they are existing files (an existing input folder: an output folder may not be it).
+    File outputs are compared by their real paths (with their
     ``also`` files); an input inside an output folder is refused when its path there matches the folder's
     ``contents``, and so is a file output that the folder would also write.
     """
@@ -168,6 +169,7 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
 
     inputs: dict[str, str] = {}
     files: dict[str, str] = {}
+    input_dirs: dict[str, str] = {}
     folders: list[tuple[str, str, tuple]] = []
     for p in chosen_parsers(parser, args):
         for a in p._actions:
@@ -181,6 +183,8 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
                 if role.role == "input":
                     if os.path.isfile(v):
                         inputs[key] = v
+                    elif os.path.isdir(v):
+                        input_dirs[key] = v
                 elif role.kind == "dir":
                     folders.append((key, v, contents_of(role, args)))
                 else:
@@ -189,6 +193,10 @@ def check_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Non
                         files[f"{key}'s {Path(extra).suffix or Path(extra).name}"] = str(extra)
     check_distinct(files, inputs)
     for key, folder, patterns in folders:
+        for what, d in input_dirs.items():  # replan --out PLAN_DIR would replace the plan it reads
+            if patterns and _real(folder) == _real(d):
+                raise JaxplanError(f"{key} {folder} is the input folder {what}: writing there would replace what "
+                                   "is read; choose another output folder")
         if not patterns:
             continue
         root = _real(folder)

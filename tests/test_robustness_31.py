@@ -83,6 +83,32 @@ def test_compare_out_folder_holding_its_input_is_refused(tmp_path, capsys, which
     assert _listing(tmp_path) == before
 
 
+def test_replan_out_onto_its_plan_folder_is_refused(tmp_path, capsys):
+    """replan --out PLAN_DIR would replace the plan's wound_k.csv and skin.ply that it reads."""
+    plan = tmp_path / "plan"
+    plan.mkdir()
+    (plan / "summary.json").write_text("{}\n")
+    (plan / "wound_1.csv").write_text("x,y,z,nx,ny,nz,layer,pass,stroke\n")
+    scan = _cloud(tmp_path / "scan.ply")
+    before = _listing(tmp_path)
+    assert main(["replan", str(scan), str(plan), "--after-layer", "1", "--out", str(plan)]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "PLAN_DIR" in line and "--out" in line
+    assert _listing(tmp_path) == before
+
+
+def test_simulate_out_onto_its_preop_scan_is_refused(tmp_path, capsys):
+    plan = tmp_path / "plan"
+    plan.mkdir()
+    (plan / "summary.json").write_text("{}\n")
+    scan = _cloud(tmp_path / "scan.ply")
+    before = _listing(tmp_path)
+    assert main(["simulate", str(plan), "--layers", "1-1", "--preop", str(scan), "--out", str(scan)]) == 2
+    line = _one_error_line(capsys.readouterr().err)
+    assert "--preop" in line and "--out" in line
+    assert _listing(tmp_path) == before
+
+
 def _leaves():
     parser = build_parser()
     return parser, argfiles.leaf_parsers(parser)
@@ -139,11 +165,23 @@ def _argv(p: argparse.ArgumentParser, words: str, d: Path, values: dict) -> list
             elif role is not None and role.role == "output":
                 v = d / f"out_{a.dest}"
             else:
-                v = "plane"  # a name (surface NAME)
+                v = _filler(a)
         else:
             continue
         argv += ([str(v)] if not a.option_strings else [a.option_strings[0], str(v)])
     return argv
+
+
+def _filler(a: argparse.Action) -> str:
+    """A value that a required non-file argument accepts: a name (surface NAME), a number or a range 1-K."""
+    for v in ("plane", "1", "1-1", "1,1"):
+        try:
+            if a.type is None or a.type(v) is not None:
+                if a.choices is None or v in a.choices:
+                    return v
+        except (TypeError, ValueError, argparse.ArgumentTypeError):
+            continue
+    return "plane"
 
 
 def _materialise(pattern: str) -> str:

@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 from ..config import add_config_args, config_from_args
-from ..argfiles import input_path, not_a_file, output_dir
+from ..argfiles import input_path, not_a_file, output_dir, output_file
 from .config import LayersConfig
 
 
@@ -27,6 +27,7 @@ from .config import LayersConfig
 #: :func:`_run_compare`), for :mod:`jaxplan.argfiles`.
 FILL_CONTENTS = ("wound_*.csv", "wound_*.ply", "wound_*.json", "wound_*.png", "skin.ply", "summary.json")
 COMPARE_CONTENTS = ("deviations.csv", "compare.json", "compare.png")
+REPLAN_CONTENTS = ("wound_*.csv", "wound_*.json", "wound_*.png", "skin.ply")
 
 
 def _run_fill(args) -> int:
@@ -225,9 +226,11 @@ def add_parser(subparsers) -> None:
         "error, a clogged disc, a rigid motion of the patient and scanner noise, and write the scan a "
         "structured-light scanner would see then (healthy skin and deposit; its truth in SCAN.json). All "
         "lengths are millimetres, angles degrees.")
-    s.add_argument("plan_dir", help="the --out folder of jaxplan fill")
+    input_path(s.add_argument("plan_dir", help="the --out folder of jaxplan fill"))
     s.add_argument("--layers", type=_layer_range, required=True, metavar="1-K", help="print layers 1 to K")
-    s.add_argument("--out", required=True, help="the scan to write (.ply or .pcd; its truth beside it as .json)")
+    output_file(s.add_argument("--out", required=True,
+                               help="the scan to write (.ply or .pcd; its truth beside it as .json)"),
+                also=lambda f: [f.with_suffix(".json")])
     s.add_argument("--bead", choices=("levelled", "rigid", "parabolic"), default="levelled",
                    help="bead model: levelled (settles level under the nozzle), rigid (constant thickness, "
                    "conforming), parabolic (cross-section h(1 - 4x²/W²) of the extruded area); default levelled")
@@ -241,8 +244,8 @@ def add_parser(subparsers) -> None:
     s.add_argument("--density", type=float, default=None,
                    help="points per mm² of the scan (default the pre-op scan's; at most that)")
     s.add_argument("--seed", type=int, default=0, help="random seed of the noise and thinning (default 0)")
-    s.add_argument("--preop", default=None, metavar="FILE",
-                   help="the pre-op scan the plan was made from (default the scan named in summary.json)")
+    input_path(s.add_argument("--preop", default=None, metavar="FILE",
+                              help="the pre-op scan the plan was made from (default the scan named in summary.json)"))
     s.set_defaults(func=_run_simulate)
 
     r = subparsers.add_parser(
@@ -251,12 +254,12 @@ def add_parser(subparsers) -> None:
         "pre-op scan on the healthy skin, measure the deposit against the plan's prediction after layer K and "
         "re-plan layers K+1.. on the measured surface up to the rebuilt skin; outputs in the scan's frame. All "
         "lengths are millimetres.")
-    r.add_argument("scan", help="the whole scan after layer K (healthy skin around the partly filled wounds)")
-    r.add_argument("plan_dir", help="the --out folder of jaxplan fill")
+    input_path(r.add_argument("scan", help="the whole scan after layer K (healthy skin around the partly filled wounds)"))
+    input_path(r.add_argument("plan_dir", help="the --out folder of jaxplan fill"))
     r.add_argument("--after-layer", type=int, required=True, metavar="K", help="the last layer printed")
     r.add_argument("--wound", type=int, default=None, metavar="N", help="re-plan only wound N")
-    r.add_argument("--preop", default=None, metavar="FILE",
-                   help="the pre-op scan the plan was made from (default the scan named in summary.json)")
+    input_path(r.add_argument("--preop", default=None, metavar="FILE",
+                              help="the pre-op scan the plan was made from (default the scan named in summary.json)"))
     r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    r.add_argument("--out", required=True, help="output directory")
+    output_dir(r.add_argument("--out", required=True, help="output directory"), REPLAN_CONTENTS)
     r.set_defaults(func=_run_replan)
