@@ -15,9 +15,17 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from jaxplan.errors import JaxplanError
 from jaxplan.toolpath import ToolPath, as_toolpath
 
 from .config import DEFAULT, RobotConfig
+
+
+class RefusedError(JaxplanError):
+    """The trajectory has unreachable waypoints, joint jumps inside a stroke or joints faster than their
+    limits, and the caller did not allow it (``jaxplan robot export`` exits 3)."""
+
+    exit_code = 3
 
 
 @dataclass(frozen=True)
@@ -119,11 +127,52 @@ class Export:
             write_text(gcode, self.gcode(header))
 
 
+#: How :func:`refusal` names the overrides: the Python keywords (API) or the command's flags (CLI).
+API_OVERRIDES = {"unreachable": "allow_unreachable=True", "jumps": "allow_jumps=True"}
+CLI_OVERRIDES = {"unreachable": "--allow-unreachable", "jumps": "--allow-jumps"}
+
+
+def refusal(ex: "Export", allow_unreachable: bool = False, allow_jumps: bool = False,
+            overrides: dict = API_OVERRIDES) -> str | None:
+    """Why ``ex`` must not be written (one line), or None: the same rule for the API and the command.
+
+    Refused: an unreachable waypoint (unless ``allow_unreachable``), a joint jump above
+    ``config.jump_bound_deg`` inside a stroke or a move that needs a joint faster than its URDF speed
+    limit (unless ``allow_jumps``; the message gives the TCP speed at which every joint keeps its limit).
+    """
+    chk, cont, cfg = ex.check, ex.continuity, ex.config
+    bad = np.flatnonzero(~chk.reachable)
+    if len(bad) and not allow_unreachable:
+        hint = ("or `jaxplan robot place` / `--placement auto`" if overrides is CLI_OVERRIDES
+                else "or optimise the placement (jaxplan.robot.place)")
+        return (f"{len(bad)} of {len(ex.path)} resampled waypoints are unreachable (first: #{bad[0]} "
+                f"{chk.reasons[bad[0]]}); nothing written; use {overrides['unreachable']} to export them "
+                f"marked, {hint}")
+    if len(cont.jumps) and not allow_jumps:
+        return (f"joint trajectory jumps by {cont.steps_deg[cont.jumps[0]]:.1f} deg at waypoint "
+                f"#{cont.jumps[0]} ({len(cont.jumps)} jump(s) above the bound of {cfg.jump_bound_deg:g} deg "
+                f"inside strokes: a configuration flip); nothing written; use {overrides['jumps']} to "
+                "export anyway")
+    if len(cont.too_fast) and not allow_jumps:
+        i = int(cont.too_fast[np.argmax(cont.velocity_ratio[cont.too_fast])])
+        feasible = cfg.speed_mm_s / float(cont.velocity_ratio[ex.path.printed].max(initial=1.0))
+        return (f"{len(cont.too_fast)} move(s) need a joint faster than its speed limit (up to "
+                f"{cont.velocity_ratio[i]:.2f}x at waypoint #{i}); nothing written; the joints keep their "
+                f"limits at a printing speed of {feasible:.3g} mm/s or less (and a slower travel speed where "
+                f"a travel move is too fast); use {overrides['jumps']} to export anyway")
+    return None
+
+
 def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, placement=None,
-                    working_point_mm=None) -> Export:
+                    working_point_mm=None, allow_unreachable: bool = False,
+                    allow_jumps: bool = False) -> Export:
     """Resample ``path`` to ``config.spacing_mm`` (corners kept), place it, solve the joints, time it.
 
-    Nothing is refused here: the caller looks at ``check.reachable`` and ``continuity.jumps``.
+    Refuses, as ``jaxplan robot export`` does, with a one-line :class:`RefusedError` (a
+    :class:`~jaxplan.errors.JaxplanError`) when a waypoint is unreachable (unless
+    ``allow_unreachable``), or the joints jump inside a stroke or exceed a speed limit (unless
+    ``allow_jumps``): :func:`refusal`. With both allowed the caller looks at ``check.reachable``,
+    ``continuity.jumps`` and ``continuity.too_fast``.
     """
     from .check import check_path
     from .placement import place_path, placement_json
@@ -140,4 +189,8 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
             "n_strokes": pb.n_strokes, "print_time_s": round(float(t[-1]), 4), "arm": s.arm.name,
             "joint_names": s.arm.joint_names, "tcp_mm": s.tcp_mm.tolist(),
             "placement": placement_json(s.placement)}
-    return Export(s, pb, chk, t, cont, config, meta)
+    ex = Export(s, pb, chk, t, cont, config, meta)
+    why = refusal(ex, allow_unreachable, allow_jumps)
+    if why:
+        raise RefusedError(why)
+    return ex

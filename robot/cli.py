@@ -21,10 +21,7 @@ from jaxplan.toolpath import read_toolpath
 from .config import DEFAULT, RobotConfig, option_help
 
 
-class UnreachableError(JaxplanError):
-    """Some waypoints are not reachable (or would jump) and the caller did not allow it."""
-
-    exit_code = 3
+from .api import RefusedError as UnreachableError  # noqa: E402  (exit 3: refused)
 
 
 def _opt(p: argparse.ArgumentParser, flag: str, name: str, **kw) -> None:
@@ -254,7 +251,7 @@ def cmd_check(args) -> int:
 def cmd_export(args) -> int:
     from jaxplan._atomic import output_set, write_json
 
-    from .api import export_toolpath
+    from .api import CLI_OVERRIDES, export_toolpath, refusal
     from .figures import arm_figure
 
     cfg = config_from_args(args)
@@ -283,19 +280,15 @@ def cmd_export(args) -> int:
              "gcode": "--gcode", "json": "--json", "figure": "--figure"}
     files = _check_outputs(args, {flags[k]: v for k, v in outs.items()}, out_dir=args.out_dir)
     cfg, su = _setup(args)
-    ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement)
+    ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement, allow_unreachable=True, allow_jumps=True)
     arm, pb, chk, t, cont, placement = su.arm, ex.path, ex.check, ex.t, ex.continuity, su.placement
     s = chk.summary(per_waypoint=False)
     bad = np.flatnonzero(~chk.reachable)
-    if len(bad) and not args.allow_unreachable:
-        _print_summary(s, placement, arm, out=sys.stderr)
-        raise UnreachableError(f"{len(bad)} of {len(pb)} resampled waypoints are unreachable (first: #{bad[0]} "
-                               f"{chk.reasons[bad[0]]}); nothing written; use --allow-unreachable to export "
-                               "them marked, or `jaxplan robot place`")
-    if len(cont.jumps) and not args.allow_jumps:
-        raise UnreachableError(f"joint trajectory jumps by {cont.steps_deg[cont.jumps[0]]:.1f} deg at waypoint "
-                               f"#{cont.jumps[0]} (bound {cfg.jump_bound_deg:g} deg: a configuration flip); "
-                               "nothing written; use --allow-jumps to export anyway")
+    why = refusal(ex, args.allow_unreachable, args.allow_jumps, CLI_OVERRIDES)
+    if why:
+        if len(bad) and not args.allow_unreachable:
+            _print_summary(s, placement, arm, out=sys.stderr)
+        raise UnreachableError(why)
     hdr = [f"arm {arm.name}; placement: {placement.source}", f"speed {cfg.speed_mm_s:g} mm/s, spacing "
            f"{cfg.spacing_mm:g} mm, print time {t[-1]:.1f} s, {len(pb)} waypoints, {pb.n_strokes} stroke(s), "
            f"{len(bad)} unreachable"]

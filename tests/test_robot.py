@@ -210,3 +210,34 @@ def test_custom_urdf_works(tmp_path):
     arm = load_arm(tmp_path / "p.urdf")
     assert arm.ee_link == "tool" and arm.n_dof == 2
     np.testing.assert_allclose(arm.flange([np.pi / 2, 0])[0][:3, 3], [0, 500, 0], atol=1e-3)
+
+
+def test_export_api_refuses_what_the_command_refuses():
+    """export_toolpath raises one line on unreachable waypoints, jumps and speed-limit violations."""
+    from jaxplan.robot import RobotConfig, export_toolpath
+    from jaxplan.robot.api import RefusedError
+
+    path = cap_zigzag(half=4.0, line=4.0, step=2.0)
+    far = make_path(np.r_[path.points, [[1500.0, 0, 0]]], np.r_[path.normals, [[0, 0, 1.0]]],
+                    np.r_[path.stroke, [9]])
+    pl = Placement(np.array([[1, 0, 0, 600], [0, 1, 0, 0], [0, 0, 1, 200], [0, 0, 0, 1.0]]), "test")
+    with pytest.raises(RefusedError, match="unreachable.*allow_unreachable=True") as e:
+        export_toolpath(far, placement=pl)
+    assert "\n" not in str(e.value) and isinstance(e.value, JaxplanError)
+    ex = export_toolpath(far, placement=pl, allow_unreachable=True)
+    assert not ex.check.reachable[-1] and ex.check.reachable[:-1].all()
+    tight = RobotConfig(jump_bound_deg=0.01)  # every joint step above 0.01 deg counts as a jump
+    with pytest.raises(RefusedError, match="jumps.*allow_jumps=True"):
+        export_toolpath(path, tight)
+    ex = export_toolpath(path, tight, allow_jumps=True)
+    assert ex.continuity.steps_deg.max() > 0.01
+    fast = RobotConfig(speed_mm_s=5000.0)
+    with pytest.raises(RefusedError, match="faster than its speed limit") as e:
+        export_toolpath(path, fast)
+    ex = export_toolpath(path, fast, allow_jumps=True)
+    ratio = ex.continuity.velocity_ratio[ex.path.printed].max()
+    assert ratio > 1
+    feasible = float(str(e.value).split("printing speed of ")[1].split(" mm/s")[0])
+    assert feasible == pytest.approx(5000.0 / ratio, rel=1e-2)  # the speed at which the worst joint is at its limit
+    ok = export_toolpath(path, RobotConfig(speed_mm_s=4.0))  # the same path at a sane speed passes
+    assert ok.check.all_reachable and not len(ok.continuity.jumps) and not len(ok.continuity.too_fast)
