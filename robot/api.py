@@ -73,7 +73,8 @@ def check_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, plac
     s = setup(path, arm, tcp, placement)
     return check_path(s.arm, s.tcp_mm, place_path(s.path, s.placement), cone_deg=config.cone_deg,
                       pos_tol_mm=config.pos_tol_mm, jump_bound_deg=config.jump_bound_deg,
-                      smooth_mm=config.smooth_mm)
+                      smooth_mm=config.smooth_mm,
+                     normal_smooth_mm=config.normal_smooth_mm)
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,7 +182,8 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     s = setup(path, arm, tcp, placement, working_point_mm)
     pb = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
     chk = check_path(s.arm, s.tcp_mm, pb, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
-                     jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm)
+                     jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
+                     normal_smooth_mm=config.normal_smooth_mm)
     t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
     cont = continuity(chk.q, t, pb.stroke, s.arm.velocity, config.jump_bound_deg)
     meta = {"speed_mm_s": config.speed_mm_s, "travel_speed_mm_s": config.travel_speed,
@@ -189,7 +191,7 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
             "n_strokes": pb.n_strokes, "print_time_s": round(float(t[-1]), 4), "arm": s.arm.name,
             "joint_names": s.arm.joint_names, "tcp_mm": s.tcp_mm.tolist(),
             "placement": placement_json(s.placement)}
-    ex = Export(s, pb, chk, t, cont, config, meta)
+    ex = Export(s, chk.path, chk, t, cont, config, meta)
     why = refusal(ex, allow_unreachable, allow_jumps)
     if why:
         raise RefusedError(why)

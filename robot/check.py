@@ -36,7 +36,7 @@ from jaxplan.toolpath import ToolPath
 
 from .arm import Arm
 from .ik import PathIK, _t, joint_margin, solve_ik, solve_path, tcp_pose_and_jacobian
-from .orientation import angle_deg, nozzle_directions, tangents
+from .orientation import angle_deg, nozzle_directions, smoothed_normals, tangents
 from .trajectory import joint_jumps
 from .config import DEFAULT
 
@@ -96,6 +96,7 @@ class CheckResult:
     joint_step_deg: np.ndarray
     jumps: np.ndarray
     settings: dict = field(default_factory=dict)
+    raw_nozzle_angle_deg: np.ndarray = None
 
     @property
     def q(self) -> np.ndarray:
@@ -131,6 +132,8 @@ class CheckResult:
             "unreachable_by_reason": counts,
             "max_position_error_mm": _r(self.position_error_mm.max(), 4),
             "max_nozzle_angle_deg": _r(self.nozzle_angle_deg.max(), 3),
+            "max_nozzle_angle_to_raw_normal_deg": _r((self.nozzle_angle_deg if self.raw_nozzle_angle_deg is None
+                                                      else self.raw_nozzle_angle_deg).max(), 3),
             "min_joint_margin_deg": _r(self.joint_margin_deg.min(), 3),
             "min_manipulability": _r(self.manipulability.min(), 6),
             "min_printing_angle_to_tangent_deg": _r(self.tangent_angle_deg.min(), 3),
@@ -160,7 +163,7 @@ def _r(v, nd=3) -> float:
 def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = DEFAULT.cone_deg,
                pos_tol_mm: float = DEFAULT.pos_tol_mm, jump_bound_deg: float = DEFAULT.jump_bound_deg,
                smooth_mm: float = DEFAULT.smooth_mm, q_seed=None, max_iter: int = 100,
-               directions=None) -> CheckResult:
+               directions=None, normal_smooth_mm: float = DEFAULT.normal_smooth_mm) -> CheckResult:
     """Plan nozzle directions, solve the IK for every waypoint, and judge each one.
 
     Args:
@@ -174,7 +177,13 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
       smooth_mm: orientation smoothing length (:func:`nozzle_directions`).
       q_seed: starting posture (rad); default: found by random restarts.
       directions: planned nozzle directions, default from :func:`nozzle_directions`.
+      normal_smooth_mm: the cone's axis is the normal smoothed along each stroke over this length
+        (:func:`~jaxplan.robot.orientation.smoothed_normals`); the result's ``path`` carries these
+        normals, ``raw_nozzle_angle_deg`` the angle to the file's normals.
     """
+    raw_normals = path.normals
+    if normal_smooth_mm > 0:
+        path = dataclasses.replace(path, normals=smoothed_normals(path, normal_smooth_mm))
     D = nozzle_directions(path, cone_deg, smooth_mm) if directions is None else directions
     cone = math.radians(cone_deg)
     ik_tol = min(0.05, pos_tol_mm / 2)
@@ -183,6 +192,7 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
     res = pik.result
     z = res.tcp[:, :3, 2]
     nozzle = angle_deg(z, -path.normals)
+    raw_nozzle = angle_deg(z, -raw_normals)
     pos = res.position_error_mm
     margin = np.degrees(joint_margin(arm, res.q))
     centre, radius = reach_sphere(arm, tcp_mm)
@@ -196,12 +206,12 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
     tang = _tangent_angles(path, z)
     step, jumps = joint_jumps(res.q, path.stroke, jump_bound_deg)
     settings = {"cone_deg": cone_deg, "position_tolerance_mm": pos_tol_mm, "jump_bound_deg": jump_bound_deg,
-                "orientation_smoothing_mm": smooth_mm, "reach_radius_mm": round(radius, 2),
+                "orientation_smoothing_mm": smooth_mm, "normal_smoothing_mm": normal_smooth_mm, "reach_radius_mm": round(radius, 2),
                 "shoulder_mm": [round(float(v), 3) for v in centre]}
     return CheckResult(path=path, directions=D, ik=pik, reachable=reachable, reasons=reasons, details=details,
                        position_error_mm=pos, nozzle_angle_deg=nozzle, joint_margin_deg=margin,
                        manipulability=manipulability(arm, tcp_mm, res.q), tangent_angle_deg=tang,
-                       joint_step_deg=step, jumps=jumps, settings=settings)
+                       joint_step_deg=step, jumps=jumps, settings=settings, raw_nozzle_angle_deg=raw_nozzle)
 
 
 def _probe_failures(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, q: np.ndarray, seed: np.ndarray,

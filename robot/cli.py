@@ -52,6 +52,7 @@ def _common(p: argparse.ArgumentParser) -> None:
     _opt(p, "--tol-mm", "pos_tol_mm")
     _opt(p, "--jump-deg", "jump_bound_deg")
     _opt(p, "--smooth-mm", "smooth_mm")
+    _opt(p, "--normal-smooth-mm", "normal_smooth_mm")
     p.add_argument("--cloud", help="optional point cloud (PLY/PCD/XYZ, or CSV with x,y,z first) in path "
                    "coordinates, drawn under the arm in the figure")
     p.add_argument("--figure", help="write the arm figure (joint angles over time, arm in 3-D) to this PNG/PDF/SVG")
@@ -147,6 +148,7 @@ def _setup(args):
     _positive("--tol-mm", cfg.pos_tol_mm)
     _positive("--jump-deg", cfg.jump_bound_deg)
     _positive("--smooth-mm", cfg.smooth_mm, allow_zero=True)
+    _positive("--normal-smooth-mm", cfg.normal_smooth_mm, allow_zero=True)
     wp = None
     if args.working_point and not args.placement:
         try:
@@ -234,7 +236,8 @@ def cmd_check(args) -> int:
     arm, tcp, placement = su.arm, su.tcp_mm, su.placement
     pb = place_path(su.path, placement)
     chk = check_path(arm, tcp, pb, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
-                     jump_bound_deg=cfg.jump_bound_deg, smooth_mm=cfg.smooth_mm)
+                     jump_bound_deg=cfg.jump_bound_deg, smooth_mm=cfg.smooth_mm,
+                     normal_smooth_mm=cfg.normal_smooth_mm)
     s = chk.summary(worst=args.worst)
     s.update({"arm": arm.name, "urdf": arm.source, "ee_link": arm.ee_link,
               "tcp_mm": tcp.tolist(), "placement": _placement_meta(placement)})
@@ -335,7 +338,7 @@ def cmd_place(args) -> int:
     arm, tcp, path, placement = su.arm, su.tcp_mm, su.path, su.placement
     res = optimise_placement(arm, tcp, path, placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
                              margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
-                             jump_bound_deg=cfg.jump_bound_deg)
+                             jump_bound_deg=cfg.jump_bound_deg, normal_smooth_mm=cfg.normal_smooth_mm)
     s = res.check.summary(per_waypoint=False)
     print(f"optimiser: {res.optimiser} on the placement (translation + rotation about the path centroid), "
           f"{res.steps} step(s), start: {placement.source}")

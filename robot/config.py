@@ -24,6 +24,10 @@ class RobotConfig:
     pos_tol_mm: float = _f(0.1, "TCP position tolerance, mm")
     jump_bound_deg: float = _f(10.0, "largest joint change between consecutive waypoints of a stroke before "
                                      "it counts as a configuration flip, deg")
+    normal_smooth_mm: float = _f(1.0, "the surface normal the cone is measured from: the path's normals "
+                                      "Gaussian-smoothed along each stroke over this length, mm (0: as in "
+                                      "the file; a scan's estimated normals turn tens of degrees between "
+                                      "waypoints 1 mm apart)")
     smooth_mm: float = _f(3.0, "nozzle-orientation smoothing length along each stroke, mm")
     speed_mm_s: float = _f(5.0, "TCP printing speed, mm/s")
     travel_speed_mm_s: float | None = _f(None, "speed of the travel moves between strokes, mm/s "

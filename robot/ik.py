@@ -71,8 +71,14 @@ def tcp_pose_and_jacobian(arm: Arm, tcp_m: torch.Tensor, q: torch.Tensor, need_j
 
     The flange Jacobian from pytorch-kinematics is shifted to the tool tip:
     ``J_v,tcp = J_v + J_w x delta`` with ``delta`` the flange -> TCP offset in
-    the base frame.
+    the base frame. Revolute serial chains take the fast path of :mod:`jaxplan.robot.kin` (the same
+    kinematics, read from the same chain).
     """
+    from .kin import for_arm
+
+    kin = for_arm(arm)
+    if kin is not None:
+        return kin.pose_and_jacobian(q, tcp_m, need_jacobian)
     all_T = arm.fk_all(q)
     T_ee = all_T[arm.chain._serial_eef_frame_idx]
     T = T_ee @ tcp_m
@@ -150,6 +156,19 @@ def solve_ik(arm: Arm, tcp_mm: np.ndarray, targets_mm, directions, q_init, q_ref
     zone = min(math.radians(limit_zone_deg), float(half.min()) * 0.5)
     q = torch.minimum(torch.maximum(q, lo), hi)
     best = _Best(q, pos_tol_mm / 1000.0, math.radians(rot_tol_deg))
+    it = 0
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # small dense products: one thread is several times faster (and the same result)
+    try:
+        return _iterate(arm, tcp, targets, d, allow, q, qr, lo, hi, zone, best, max_iter, min_iter, patience,
+                        stop_fraction, damping, lm, null_gain, limit_gain, max_step, pos_tol_mm, rot_tol_deg)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _iterate(arm, tcp, targets, d, allow, q, qr, lo, hi, zone, best, max_iter, min_iter, patience, stop_fraction,
+             damping, lm, null_gain, limit_gain, max_step, pos_tol_mm, rot_tol_deg) -> IKResult:
+    """The DLS loop of :func:`solve_ik`."""
     it = 0
     with torch.no_grad():
         for it in range(1, max_iter + 1):
@@ -293,68 +312,130 @@ class PathIK:
 def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed=None,
                jump_bound_deg: float = DEFAULT.jump_bound_deg, stroke=None, max_iter: int = 100,
                pos_tol_mm: float = 0.05,
-               n_starts: int = 48, seed: int = 0, normals=None) -> PathIK:
-    """Solve every waypoint of a path at once, warm-started along the path.
+               n_starts: int = 48, seed: int = 0, normals=None, samples: int = 6) -> PathIK:
+    """Solve every waypoint of a path, the redundancy resolved over the whole path
+    (:mod:`jaxplan.robot.redundancy`).
 
-    1. Seed: random-restart IK (:func:`seed_posture`) at the waypoint nearest the
-       path centroid, unless ``q_seed`` is given.
-    2. Batched DLS for all waypoints from the seed, every one pulled towards the
-       seed posture in the null space (neighbouring targets -> neighbouring postures).
-    3. Cone relaxation: waypoints that fail with the planned nozzle direction are
-       solved again with the axis free inside 0.98 of the cone ``cone_rad``
-       around the negative surface normal (``normals``, unit, pointing away
-       from the tissue; default: the cone is taken around ``directions``).
-    4. Warm start along the path: a waypoint whose joints jump more than
-       ``jump_bound_deg`` from its predecessor in the same ``stroke``
-       (:func:`~jaxplan.robot.trajectory.joint_jumps`; default: one stroke) or failed is solved again from
-       its predecessor's solution (up to 10 sweeps, each batched).
+    1. Seeds: up to ``samples`` distant postures from random-restart IK at the waypoint nearest the
+       path centroid (:func:`~jaxplan.robot.redundancy.seed_set`; ``q_seed``, when given, first).
+    2. Samples: every waypoint solved from every seed, the null space pulled towards that seed (one
+       batch); a sample that fails with the planned nozzle direction is solved again with the axis free
+       inside 0.98 of the cone ``cone_rad`` around the negative surface normal (``normals``, unit,
+       pointing away from the tissue; default: the cone is taken around ``directions``).
+    3. The sequence of least joint motion by dynamic programming, no jump above ``jump_bound_deg``
+       inside a ``stroke`` where avoidable (:func:`~jaxplan.robot.redundancy.viterbi`).
+    4. Refinement: one batched DLS run pulled towards the chosen joints smoothed along each stroke;
+       then a waypoint that still jumps more than ``jump_bound_deg`` from its predecessor in the same
+       stroke (:func:`~jaxplan.robot.trajectory.joint_jumps`) or failed is solved again from its
+       predecessor's solution (up to 10 sweeps, each batched).
     """
+    from .redundancy import seed_set, viterbi
+
     T = np.asarray(targets_mm, dtype=np.float64)
     D = np.asarray(directions, dtype=np.float64)
     N = len(T)
     stroke = np.zeros(N, dtype=int) if stroke is None else np.asarray(stroke)
-    if q_seed is None:
-        c = np.argmin(np.linalg.norm(T - T.mean(0), axis=1))
-        q_seed, _ = seed_posture(arm, tcp_mm, T[c], D[c], n_starts=n_starts, seed=seed)
-    q_seed = np.asarray(q_seed, dtype=np.float64)
-    res = solve_ik(arm, tcp_mm, T, D, q_seed, q_ref=q_seed, max_iter=max_iter, pos_tol_mm=pos_tol_mm)
-    allow = np.zeros(N)
-    relax = 0.98 * cone_rad
     cone_axis = D.copy() if normals is None else -np.asarray(normals, dtype=np.float64)
-    Dsolve = D.copy()  # direction each waypoint is solved for (cone axis where relaxed)
+    relax = 0.98 * cone_rad
+    bound = math.radians(jump_bound_deg)
+    c = np.argmin(np.linalg.norm(T - T.mean(0), axis=1))
+    seeds = seed_set(arm, tcp_mm, T[c], D[c], max(1, samples), n_starts=n_starts, seed=seed, extra=q_seed)
+    if q_seed is None:
+        q_seed = seeds[0]
+    q_seed = np.asarray(q_seed, dtype=np.float64)
+    K = len(seeds)
+    # K families: the greedy path IK of every seed, batched (stroke ids apart, so no family joins another)
+    span = int(stroke.max() - stroke.min()) + 1 if N else 1
+    fam_stroke = np.concatenate([stroke - stroke.min() + k * (span + 1) for k in range(K)])
+    first = np.zeros(K * N, bool)
+    first[::N] = True
+    res, allow = _greedy(arm, tcp_mm, np.tile(T, (K, 1)), np.tile(D, (K, 1)), np.tile(cone_axis, (K, 1)),
+                         np.repeat(seeds, N, axis=0), fam_stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm)
+    if K > 1:  # the planning graph: least joint motion over the families' samples
+        ok = res.converged.reshape(K, N).T
+        pick = viterbi(res.q.reshape(K, N, -1).transpose(1, 0, 2), ok, stroke, bound)
+        sel = pick * N + np.arange(N)
+        res = IKResult(q=res.q[sel], tcp=res.tcp[sel], position_error_mm=res.position_error_mm[sel],
+                       axis_excess_deg=res.axis_excess_deg[sel], converged=res.converged[sel],
+                       iterations=res.iterations)
+        allow = allow[sel]
+        _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, np.zeros(N, bool), jump_bound_deg, max_iter,
+                pos_tol_mm, relax)
+    Dsolve = np.where(allow[:, None] > 0, cone_axis, D)
+    return PathIK(result=res, seed=q_seed, allow_rad=allow, directions=Dsolve)
 
-    def take(idx, new, ok, allow_value):
-        sel = idx[ok]
-        for name in ("q", "tcp", "position_error_mm", "axis_excess_deg", "converged"):
-            getattr(res, name)[sel] = getattr(new, name)[ok]
-        allow[sel] = np.broadcast_to(allow_value, idx.shape)[ok]
-        Dsolve[sel] = np.where(allow[sel, None] > 0, cone_axis[sel], D[sel])
-        return sel
 
-    def improves(idx, new):
-        old_err = res.position_error_mm[idx] + res.axis_excess_deg[idx]
-        new_err = new.position_error_mm + new.axis_excess_deg
-        return (new.converged & ~res.converged[idx]) | (~res.converged[idx] & (new_err < old_err - 1e-9))
-
+def _greedy(arm, tcp_mm, T, D, cone_axis, Q0, stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm):
+    """Every row solved from its seed ``Q0`` (null space pulled towards it), failures again with the axis
+    free in the cone, then :func:`_repair`; ``(IKResult, allow)``. ``first``: rows that start a family
+    (never warm-started from the row before)."""
+    res = _solve_chunked(arm, tcp_mm, T, D, Q0, Q0, 0.0, max_iter, pos_tol_mm)
+    allow = np.zeros(len(T))
     fail = np.flatnonzero(~res.converged)
     if len(fail) and relax > 0:
-        new = solve_ik(arm, tcp_mm, T[fail], cone_axis[fail], res.q[fail], q_ref=q_seed, allow_rad=relax,
-                       max_iter=max_iter, pos_tol_mm=pos_tol_mm)
-        take(fail, new, improves(fail, new), relax)
+        new = _solve_chunked(arm, tcp_mm, T[fail], cone_axis[fail], res.q[fail], Q0[fail], relax, max_iter,
+                             pos_tol_mm)
+        _take(res, allow, fail, new, _improves(res, fail, new), relax)
+    _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, first, jump_bound_deg, max_iter, pos_tol_mm, relax)
+    return res, allow
+
+
+def _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, first, jump_bound_deg, max_iter, pos_tol_mm,
+            relax=0.0):
+    """Warm start along the path (in place): a row whose joints jump more than ``jump_bound_deg`` from its
+    predecessor in the same ``stroke``, or failed, is solved again from its predecessor's solution (up to
+    10 sweeps, each batched); a jumping row with its nozzle free inside ``relax`` rad of the cone axis
+    (the tilt inside the cone that keeps the joints nearest the predecessor's)."""
     bound = math.radians(jump_bound_deg)
     for _ in range(10):
         jump = joint_jumps(res.q, stroke, jump_bound_deg)[1]
-        prev_ok = np.r_[False, res.converged[:-1]]
+        prev_ok = np.r_[False, res.converged[:-1]] & ~first
         redo = np.flatnonzero((jump | ~res.converged) & prev_ok)
         if not len(redo):
             break
         q0 = res.q[redo - 1]
         a0 = np.maximum(allow[redo - 1], allow[redo])
+        if relax > 0:  # a jump: the nozzle free inside the cone, the joints pulled to the predecessor's
+            a0 = np.where(jump[redo], relax, a0)
         dirs = np.where(a0[:, None] > 0, cone_axis[redo], D[redo])
-        new = solve_ik(arm, tcp_mm, T[redo], dirs, q0, q_ref=q0, allow_rad=a0,
-                       max_iter=max_iter, pos_tol_mm=pos_tol_mm)
+        new = _solve_chunked(arm, tcp_mm, T[redo], dirs, q0, q0, a0, max_iter, pos_tol_mm)
         smooth = np.abs(new.q - q0).max(axis=1) <= bound
-        ok = (new.converged & smooth & (jump[redo] | ~res.converged[redo])) | (~jump[redo] & improves(redo, new))
-        if not len(take(redo, new, ok, a0)):
+        ok = (new.converged & smooth & (jump[redo] | ~res.converged[redo])) | (~jump[redo] & _improves(res, redo, new))
+        if not len(_take(res, allow, redo, new, ok, a0)):
             break
-    return PathIK(result=res, seed=q_seed, allow_rad=allow, directions=Dsolve)
+
+
+#: Largest IK batch solved at once (larger batches run in chunks: the same result, better cache use).
+CHUNK = 16384
+
+
+def _solve_chunked(arm, tcp_mm, T, D, q0, qref, allow, max_iter, pos_tol_mm) -> IKResult:
+    """:func:`solve_ik` over chunks of :data:`CHUNK` targets, concatenated."""
+    allow = np.broadcast_to(np.asarray(allow, dtype=np.float64), (len(T),))
+    parts = [solve_ik(arm, tcp_mm, T[a:a + CHUNK], D[a:a + CHUNK], q0[a:a + CHUNK], q_ref=qref[a:a + CHUNK],
+                      allow_rad=np.array(allow[a:a + CHUNK]), max_iter=max_iter, pos_tol_mm=pos_tol_mm)
+             for a in range(0, len(T), CHUNK)]
+    if len(parts) == 1:
+        return parts[0]
+    return IKResult(q=np.concatenate([r.q for r in parts]), tcp=np.concatenate([r.tcp for r in parts]),
+                    position_error_mm=np.concatenate([r.position_error_mm for r in parts]),
+                    axis_excess_deg=np.concatenate([r.axis_excess_deg for r in parts]),
+                    converged=np.concatenate([r.converged for r in parts]),
+                    iterations=max(r.iterations for r in parts))
+
+
+def _improves(res: IKResult, idx, new: IKResult) -> np.ndarray:
+    """Where ``new`` (solved for ``res[idx]``) is better: converged where ``res`` is not, or a smaller
+    error where neither converged."""
+    old_err = res.position_error_mm[idx] + res.axis_excess_deg[idx]
+    new_err = new.position_error_mm + new.axis_excess_deg
+    return (new.converged & ~res.converged[idx]) | (~res.converged[idx] & (new_err < old_err - 1e-9))
+
+
+def _take(res: IKResult, allow: np.ndarray, idx, new: IKResult, ok, allow_value) -> np.ndarray:
+    """Copy ``new[ok]`` into ``res[idx[ok]]`` (and its cone into ``allow``); the indices taken."""
+    sel = idx[ok]
+    for name in ("q", "tcp", "position_error_mm", "axis_excess_deg", "converged"):
+        getattr(res, name)[sel] = getattr(new, name)[ok]
+    allow[sel] = np.broadcast_to(allow_value, idx.shape)[ok]
+    return sel

@@ -16,7 +16,12 @@ waypoint ``i`` is ``-a_i`` where the axis ``a_i`` is built in three steps:
    stays 90 degrees (the best case);
 3. **clamp into the cone**: where the result is more than ``keep * theta_t``
    away from the normal, it is rotated back towards the normal to exactly that
-   angle (``keep`` = 0.9 leaves the IK some slack inside the cone).
+   angle (``keep`` = 0.9 leaves the IK some slack inside the cone);
+4. smoothing (at half the length) and clamping are repeated (:data:`ROUNDS` in all): the clamp
+   alone follows a noisy normal field from cone edge to cone edge, and step 2 turns the axis abruptly
+   where the path turns a corner; the repeated smoothing and clamping (alternating projections)
+   leaves a sequence that is smooth where the cones allow it, still inside every cone (the clamp is
+   last), and the printing angle near 90 degrees (exactly 90 on straight runs of a smooth surface).
 
 The inverse kinematics then tracks these directions; for a waypoint it cannot
 reach that way it may tilt the nozzle anywhere inside the cone
@@ -73,6 +78,15 @@ def smooth_normals(points: np.ndarray, normals: np.ndarray, smooth_mm: float) ->
     return _unit(acc / wsum[:, None])
 
 
+def smoothed_normals(path: ToolPath, smooth_mm: float) -> np.ndarray:
+    """``(N, 3)`` the path's unit normals Gaussian-smoothed along each stroke (sigma ``smooth_mm``, mm)."""
+    out = path.normals.copy()
+    if smooth_mm > 0:
+        for sl in path.stroke_slices():
+            out[sl] = smooth_normals(path.points[sl], path.normals[sl], smooth_mm)
+    return out
+
+
 def clamp_to_cone(axes: np.ndarray, normals: np.ndarray, max_angle_rad: float) -> np.ndarray:
     """Rotate each axis towards its normal until it is at most ``max_angle_rad`` away."""
     cosang = np.clip(np.sum(axes * normals, axis=1), -1.0, 1.0)
@@ -97,14 +111,31 @@ def nozzle_directions(path: ToolPath, cone_deg: float, smooth_mm: float = DEFAUL
       keep: fraction of the cone the planned direction may use.
     """
     axes = np.empty_like(path.normals)
+    lim = np.radians(max(cone_deg, 0.0)) * keep
     for sl in path.stroke_slices():
         P, N = path.points[sl], path.normals[sl]
         a = smooth_normals(P, N, smooth_mm) if cone_deg > 0 else N.copy()
         t = tangents(P)
-        a = _unit(a - np.sum(a * t, axis=1, keepdims=True) * t)
-        bad = np.linalg.norm(a, axis=1) < 0.5
-        a[bad] = N[bad]
-        axes[sl] = clamp_to_cone(a, N, np.radians(max(cone_deg, 0.0)) * keep)
+        for it in range(ROUNDS if cone_deg > 0 and smooth_mm > 0 else 1):
+            if it:  # alternate: smooth again, then back into the cone (a smooth sequence inside every cone)
+                a = smooth_normals(P, a, smooth_mm / 2)
+            else:
+                a = _upright(a, t, N)
+            a = clamp_to_cone(a, N, lim)
+        axes[sl] = a
+    return -axes
+
+
+#: Rounds of smoothing and clamping in :func:`nozzle_directions`.
+ROUNDS = 6
+
+
+def _upright(a: np.ndarray, t: np.ndarray, N: np.ndarray) -> np.ndarray:
+    """``a`` without its component along the tangent ``t`` (unit; the normal where nothing is left)."""
+    a = _unit(a - np.sum(a * t, axis=1, keepdims=True) * t)
+    bad = np.linalg.norm(a, axis=1) < 0.5
+    a[bad] = N[bad]
+    return a
     return -axes
 
 

@@ -153,7 +153,8 @@ def optimise_placement(arm: Arm, tcp_mm: np.ndarray, path_scan: ToolPath, placem
                        cone_deg: float = DEFAULT.cone_deg, pos_tol_mm: float = DEFAULT.pos_tol_mm,
                        margin_deg: float = DEFAULT.margin_deg, steps: int = DEFAULT.place_steps, lr: float = 0.5,
                        check_every: int = 10, smooth_mm: float = DEFAULT.smooth_mm,
-                       jump_bound_deg: float = DEFAULT.jump_bound_deg) -> PlaceResult:
+                       jump_bound_deg: float = DEFAULT.jump_bound_deg,
+                       normal_smooth_mm: float = DEFAULT.normal_smooth_mm) -> PlaceResult:
     """Move the scan placement until every waypoint is reachable (module doc).
 
     Args:
@@ -185,7 +186,7 @@ def optimise_placement(arm: Arm, tcp_mm: np.ndarray, path_scan: ToolPath, placem
         pl = Placement(M, f"optimised from {placement0.source}")
         pb = path_scan.transformed(M)
         chk = check_path(arm, tcp_mm, pb, cone_deg=cone_deg, pos_tol_mm=pos_tol_mm, q_seed=seed,
-                         smooth_mm=smooth_mm, jump_bound_deg=jump_bound_deg)
+                         smooth_mm=smooth_mm, jump_bound_deg=jump_bound_deg, normal_smooth_mm=normal_smooth_mm)
         return pl, chk
 
     step = 0

@@ -241,3 +241,90 @@ def test_export_api_refuses_what_the_command_refuses():
     assert feasible == pytest.approx(5000.0 / ratio, rel=1e-2)  # the speed at which the worst joint is at its limit
     ok = export_toolpath(path, RobotConfig(speed_mm_s=4.0))  # the same path at a sane speed passes
     assert ok.check.all_reachable and not len(ok.continuity.jumps) and not len(ok.continuity.too_fast)
+
+
+def test_fast_kinematics_matches_pytorch_kinematics():
+    """robot.kin (the IK's fast path) gives pytorch-kinematics' TCP pose and geometric Jacobian."""
+    import torch
+
+    from jaxplan.robot.ik import _t
+    from jaxplan.robot.kin import for_arm
+
+    tcp = _t(TCP).clone()
+    tcp[:3, 3] /= 1000.0
+    q = _t(ARM.lower + (ARM.upper - ARM.lower) * np.random.default_rng(3).random((50, 7)))
+    all_T = ARM.fk_all(q)
+    T_ee = all_T[ARM.chain._serial_eef_frame_idx]
+    T_ref = T_ee @ tcp
+    J = ARM.chain.jacobian_tensor(q, all_transforms=all_T)
+    d = (T_ref[:, :3, 3] - T_ee[:, :3, 3]).unsqueeze(-1).expand(-1, -1, 7)
+    J_ref = torch.cat([J[:, :3] + torch.cross(J[:, 3:], d, dim=1), J[:, 3:]], dim=1)
+    T, Jf = for_arm(ARM).pose_and_jacobian(q, tcp)
+    np.testing.assert_allclose(T.numpy(), T_ref.numpy(), atol=1e-12)
+    np.testing.assert_allclose(Jf.numpy(), J_ref.numpy(), atol=1e-12)
+
+
+def test_planning_graph_picks_the_sequence_without_a_flip():
+    """Viterbi over IK samples: a sample family that flips inside a stroke loses to one that does not;
+    across a travel move the arm may reconfigure."""
+    from jaxplan.robot.redundancy import viterbi
+
+    N, bound = 8, math.radians(10)
+    smooth = np.linspace(0, 0.5, N)[:, None] * np.ones(7)  # 0.5 rad over 7 steps: 4.1 deg per step
+    flip = smooth.copy()
+    flip[4:] += 1.5  # a configuration flip between waypoints 3 and 4
+    Q = np.stack([flip, smooth + 0.02], axis=1)  # family 0 is closer at the start, but flips
+    pick = viterbi(Q, np.ones((N, 2), bool), np.zeros(N, int), bound)
+    q = Q[np.arange(N), pick]
+    assert np.degrees(np.abs(np.diff(q, axis=0)).max()) < 10
+    # an unreachable sample is avoided even where it would be smoother
+    ok = np.ones((N, 2), bool)
+    ok[2, 1] = False
+    pick = viterbi(Q, ok, np.zeros(N, int), bound)
+    assert ok[np.arange(N), pick].all()
+    # a flip between two strokes (a travel move) is allowed where every sample flips
+    stroke = np.r_[np.zeros(4, int), np.ones(4, int)]
+    Q2 = np.stack([flip, flip + 0.3], axis=1)
+    q = Q2[np.arange(N), viterbi(Q2, np.ones((N, 2), bool), stroke, bound)]
+    steps = np.degrees(np.abs(np.diff(q, axis=0)).max(axis=1))
+    assert steps[3] > 10 and np.delete(steps, 3).max() < 10
+
+
+def test_nozzle_directions_smooth_at_corners_and_inside_the_cone():
+    """A zigzag's U-turns and a noisy normal field: the planned nozzle turns a few degrees per
+    waypoint, never leaving the cone around its (smoothed) normal."""
+    from jaxplan.robot.orientation import angle_deg, nozzle_directions, smoothed_normals
+
+    rng = np.random.default_rng(0)
+    P, S = [], []
+    for j in range(4):
+        xs = np.arange(0.0, 10.01, 0.5)
+        for x in (xs[::-1] if j % 2 else xs):
+            P.append([x, 0.5 * j, 0.0])
+            S.append(0)
+    P = np.array(P)
+    N = np.array([[0.0, 0.0, 1.0]]) + rng.normal(0, 0.15, P.shape)  # neighbours up to 40 deg apart
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    path = make_path(P, N, S)
+    ns = smoothed_normals(path, 0.5)
+    D = nozzle_directions(make_path(P, ns, S), cone_deg=10.0)
+    assert angle_deg(D, -ns).max() <= 9.0 + 1e-6  # 0.9 of the cone
+    raw_step = angle_deg(N[1:], N[:-1]).max()
+    step = angle_deg(D[1:], D[:-1]).max()
+    assert raw_step > 20 and step < 6.0
+
+
+def test_noisy_normals_export_without_jumps():
+    """Export of a path whose normals are noisy: no joint step above the jump bound inside a stroke,
+    joints inside their speed limits, every waypoint reachable."""
+    from jaxplan.robot import RobotConfig, export_toolpath
+
+    path = cap_zigzag(half=6.0, line=3.0, step=1.0)
+    rng = np.random.default_rng(1)
+    N = path.normals + rng.normal(0, 0.2, path.normals.shape)
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    noisy = make_path(path.points, N, np.zeros(len(path), int))
+    ex = export_toolpath(noisy, RobotConfig(speed_mm_s=4.0))  # raises on a jump or a speed violation
+    assert ex.check.all_reachable
+    assert ex.continuity.steps_deg[ex.path.printed].max() <= RobotConfig().jump_bound_deg
+    assert ex.continuity.velocity_ratio.max() <= 1.0
