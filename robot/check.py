@@ -163,7 +163,8 @@ def _r(v, nd=3) -> float:
 def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = DEFAULT.cone_deg,
                pos_tol_mm: float = DEFAULT.pos_tol_mm, jump_bound_deg: float = DEFAULT.jump_bound_deg,
                smooth_mm: float = DEFAULT.smooth_mm, q_seed=None, max_iter: int = 100,
-               directions=None, normal_smooth_mm: float = DEFAULT.normal_smooth_mm) -> CheckResult:
+               directions=None, normal_smooth_mm: float = DEFAULT.normal_smooth_mm,
+               samples: int = 6) -> CheckResult:
     """Plan nozzle directions, solve the IK for every waypoint, and judge each one.
 
     Args:
@@ -180,6 +181,8 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
       normal_smooth_mm: the cone's axis is the normal smoothed along each stroke over this length
         (:func:`~jaxplan.robot.orientation.smoothed_normals`); the result's ``path`` carries these
         normals, ``raw_nozzle_angle_deg`` the angle to the file's normals.
+      samples: seed families of the path-wide redundancy resolution (:func:`~jaxplan.robot.ik.solve_path`;
+        1: one seed, for reachability alone).
     """
     raw_normals = path.normals
     if normal_smooth_mm > 0:
@@ -188,7 +191,8 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
     cone = math.radians(cone_deg)
     ik_tol = min(0.05, pos_tol_mm / 2)
     pik = solve_path(arm, tcp_mm, path.points, D, cone, q_seed=q_seed, jump_bound_deg=jump_bound_deg,
-                     stroke=path.stroke, max_iter=max_iter, pos_tol_mm=ik_tol, normals=path.normals)
+                     stroke=path.stroke, max_iter=max_iter, pos_tol_mm=ik_tol, normals=path.normals,
+                     samples=samples)
     res = pik.result
     z = res.tcp[:, :3, 2]
     nozzle = angle_deg(z, -path.normals)

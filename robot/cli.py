@@ -38,14 +38,17 @@ def config_from_args(args) -> RobotConfig:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("path", help="tool path: a wound or mapping CSV as written (x,y,z,nx,ny,nz[,layer][,pass]"
-                   "[,stroke], mm, normals away from the tissue) or its PLY")
+    p.add_argument("path", nargs="+", metavar="PATH", help="tool path(s): a wound or mapping CSV as written "
+                   "(x,y,z,nx,ny,nz[,layer][,pass][,stroke], mm, normals away from the tissue) or its PLY; "
+                   "several paths (the wounds of one scan) share one placement and are printed in the order "
+                   "given, with a travel move between them")
     p.add_argument("--urdf", help="arm URDF (default: the shipped KUKA LBR iiwa 14 R820)")
     p.add_argument("--ee-link", help="flange / end-effector link of the URDF (default: its unique deepest leaf)")
     p.add_argument("--tcp", help="TCP calibration file: 4x4 matrix, JSON {xyz, rpy} or 'x y z roll pitch yaw' "
                    "(mm, deg); default: needle tip 120 mm along the flange z axis")
     p.add_argument("--placement", help="4x4 matrix file (rows or JSON {\"matrix\"}) mapping path coordinates "
-                   "into the robot base frame, mm; default: centroid at the working point, mean normal up")
+                   "into the robot base frame, mm, or 'auto' (optimised first, as `jaxplan robot place`, from "
+                   "the default); default: centroid at the working point, mean normal up")
     p.add_argument("--working-point", metavar="X,Y,Z", help="base-frame point (mm) the default placement puts "
                    "the path centroid at (default 600,0,200)")
     _opt(p, "--cone-deg", "cone_deg")
@@ -131,8 +134,10 @@ def _check_outputs(args, outs: dict, out_dir=None) -> list:
         if path is not None:
             check_destination(path, "file", FIGURE_SUFFIXES if flag == "--figure" else None, flag,
                               create_parents=True)
-    check_distinct(outs, {"PATH": args.path, "--urdf": args.urdf, "--tcp": args.tcp,
-                          "--placement": args.placement, "--cloud": args.cloud})
+    paths = {("PATH" if k == 0 else f"PATH {k + 1}"): p for k, p in enumerate(args.path)}
+    check_distinct(outs, {**paths, "--urdf": args.urdf, "--tcp": args.tcp,
+                          "--placement": None if args.placement == "auto" else args.placement,
+                          "--cloud": args.cloud})
     return [p for p in outs.values() if p is not None]
 
 
@@ -157,14 +162,39 @@ def _setup(args):
             wp = []
         if len(wp) != 3 or not all(math.isfinite(v) for v in wp):
             raise JaxplanError(f"--working-point must be X,Y,Z in mm, got {args.working_point!r}")
-    path = read_toolpath(args.path)
     from jaxplan.commands import check_millimetres
 
-    check_millimetres(path.points, f"path {args.path}")
+    from .place import concat_paths
+
+    paths = []
+    for f in args.path:
+        paths.append(read_toolpath(f))
+        check_millimetres(paths[-1].points, f"path {f}")
+    path = paths[0] if len(paths) == 1 else concat_paths(paths)
     arm = load_arm(args.urdf, args.ee_link)
-    su = setup(path, arm, args.tcp, args.placement, wp)
+    auto = args.placement == "auto"
+    su = setup(path, arm, args.tcp, None if auto else args.placement, wp)
     args._cloud_points = _read_cloud(args.cloud)  # every input is read before any computation
+    if auto:
+        su = _auto_placement(cfg, su)
     return cfg, su
+
+
+def _auto_placement(cfg, su):
+    """``--placement auto``: :func:`~jaxplan.robot.place.place_paths` from the default placement; refused
+    (exit 3) when it finds none, naming the constraint that binds."""
+    from .api import Setup
+    from .place import place_paths
+
+    res = place_paths(su.arm, su.tcp_mm, [su.path], su.placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
+                      margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
+                      jump_bound_deg=cfg.jump_bound_deg, normal_smooth_mm=cfg.normal_smooth_mm)
+    print(f"placement auto: {'found' if res.succeeded else 'none found'} after {res.steps} Adam step(s) on "
+          f"{res.n_optimised} of {len(su.path)} waypoints", file=sys.stderr)
+    if not res.succeeded and not res.check.all_reachable:
+        raise UnreachableError(f"--placement auto found no placement that reaches every waypoint: {res.binding}; "
+                               "nothing written")
+    return Setup(su.arm, su.tcp_mm, res.placement, su.path)
 
 
 def _read_cloud(spec):
@@ -326,7 +356,7 @@ def cmd_place(args) -> int:
     from jaxplan._atomic import output_set, write_json
 
     from .figures import arm_figure
-    from .place import optimise_placement
+    from .place import place_paths
     from .placement import placement_json
 
     cfg = config_from_args(args)
@@ -336,18 +366,22 @@ def cmd_place(args) -> int:
     files = _check_outputs(args, {"--out": args.out, "--json": args.json, "--figure": args.figure})
     cfg, su = _setup(args)
     arm, tcp, path, placement = su.arm, su.tcp_mm, su.path, su.placement
-    res = optimise_placement(arm, tcp, path, placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
-                             margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
-                             jump_bound_deg=cfg.jump_bound_deg, normal_smooth_mm=cfg.normal_smooth_mm)
+    res = place_paths(arm, tcp, [path], placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
+                      margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
+                      jump_bound_deg=cfg.jump_bound_deg, normal_smooth_mm=cfg.normal_smooth_mm)
     s = res.check.summary(per_waypoint=False)
     print(f"optimiser: {res.optimiser} on the placement (translation + rotation about the path centroid), "
-          f"{res.steps} step(s), start: {placement.source}")
+          f"{res.steps} step(s) on {res.n_optimised} of {len(path)} waypoints, then every waypoint checked; "
+          f"start: {placement.source}")
     _print_summary(s, res.placement, arm)
+    if res.binding:
+        print(f"binding constraint: {res.binding}", file=sys.stderr)
     with output_set(files) as tmp:
         write_json(tmp[args.out], placement_json(res.placement))
         if args.json:
             s.update({"placement": placement_json(res.placement), "initial_placement": placement_json(placement),
                       "optimiser": res.optimiser, "steps": res.steps, "succeeded": res.succeeded,
+                      "n_optimised_waypoints": res.n_optimised, "binding_constraint": res.binding,
                       "history": res.history})
             write_json(tmp[args.json], s)
         if args.figure:

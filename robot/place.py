@@ -175,7 +175,7 @@ def optimise_placement(arm: Arm, tcp_mm: np.ndarray, path_scan: ToolPath, placem
     u = torch.zeros(6, dtype=DTYPE, requires_grad=True)
     scale = _t([T_UNIT_MM] * 3 + [R_UNIT_RAD] * 3)
     opt = torch.optim.Adam([u], lr=lr)
-    pik = solve_path(arm, tcp_mm, path0.points, dirs0, cone, stroke=path0.stroke, normals=path0.normals)
+    pik = solve_path(arm, tcp_mm, path0.points, dirs0, cone, stroke=path0.stroke, normals=path0.normals, samples=1)
     q = pik.result.q
     seed = pik.seed
     history = []
@@ -186,7 +186,8 @@ def optimise_placement(arm: Arm, tcp_mm: np.ndarray, path_scan: ToolPath, placem
         pl = Placement(M, f"optimised from {placement0.source}")
         pb = path_scan.transformed(M)
         chk = check_path(arm, tcp_mm, pb, cone_deg=cone_deg, pos_tol_mm=pos_tol_mm, q_seed=seed,
-                         smooth_mm=smooth_mm, jump_bound_deg=jump_bound_deg, normal_smooth_mm=normal_smooth_mm)
+                         smooth_mm=smooth_mm, jump_bound_deg=jump_bound_deg, normal_smooth_mm=normal_smooth_mm,
+                         samples=1)  # reachability and margin: one seed family
         return pl, chk
 
     step = 0
@@ -218,3 +219,131 @@ def optimise_placement(arm: Arm, tcp_mm: np.ndarray, path_scan: ToolPath, placem
         history.append({"step": step, "loss": float(L.detach()), "reachable_fraction": None})
     pl, chk = best
     return PlaceResult(pl, chk, history, step, False)
+
+
+def concat_paths(paths: list) -> ToolPath:
+    """Several tool paths (one frame, mm) as one, printed in order: stroke ids renumbered so every
+    path's strokes stay apart (a travel move between paths); ``meta`` of the first path."""
+    from jaxplan.toolpath import make_toolpath
+
+    P, N, A, S, Y, M, B = [], [], [], [], [], [], []
+    off = 0
+    mats = all(p.material is not None for p in paths)
+    beads = all(p.bead_height is not None for p in paths)
+    for p in paths:
+        _, st = np.unique(p.stroke, return_inverse=True)
+        # keep the order of the strokes as they come (ids may not be sorted)
+        change = np.r_[0, np.cumsum(np.diff(p.stroke) != 0)]
+        P.append(p.points), N.append(p.normals), A.append(p.pass_id), Y.append(p.layer)
+        S.append(change + off)
+        off += int(change[-1]) + 1
+        if mats:
+            M.append(p.material)
+        if beads:
+            B.append(p.bead_height)
+    return make_toolpath(np.vstack(P), np.vstack(N), np.concatenate(A), np.concatenate(S), np.concatenate(Y),
+                         meta=paths[0].meta, material=np.concatenate(M) if mats else None,
+                         bead_height=np.concatenate(B) if beads else None)
+
+
+def subsample(path: ToolPath, max_points: int) -> np.ndarray:
+    """Indices of at most ``max_points`` waypoints spread evenly along ``path`` plus its extreme ones
+    (smallest and largest along each axis): the placement is optimised on these."""
+    n = len(path)
+    if n <= max_points:
+        return np.arange(n)
+    ext = np.r_[np.argmin(path.points, axis=0), np.argmax(path.points, axis=0)]
+    even = np.round(np.linspace(0, n - 1, max(2, max_points - len(ext)))).astype(int)
+    return np.unique(np.r_[even, ext])
+
+
+def _take_points(path: ToolPath, idx: np.ndarray) -> ToolPath:
+    """The waypoints ``idx`` of ``path``, each its own stroke (no continuity between the samples)."""
+    from jaxplan.toolpath import make_toolpath
+
+    return make_toolpath(path.points[idx], path.normals[idx], path.pass_id[idx], np.arange(len(idx)),
+                         path.layer[idx], meta=path.meta)
+
+
+@dataclass
+class MultiPlaceResult:
+    """Outcome of :func:`place_paths`: one ``placement`` for all the paths, the ``check`` of every
+    waypoint of all of them (``path`` in the base frame), whether it ``succeeded``, the Adam
+    ``steps`` run, ``n_optimised`` waypoints the optimiser saw, and ``binding``: one line naming the
+    constraint that binds when it failed (else "")."""
+
+    placement: Placement
+    check: CheckResult
+    succeeded: bool
+    steps: int
+    n_optimised: int
+    binding: str
+    history: list
+    optimiser: str = "torch.optim.Adam"
+
+
+def binding_constraint(arm: Arm, chk: CheckResult, margin_deg: float) -> str:
+    """One line: which constraint keeps ``chk`` from success (unreachable waypoints by reason and the
+    joints at their limits, or the joint margin below ``margin_deg / 2``); "" when none does."""
+    bad = np.flatnonzero(~chk.reachable)
+    if len(bad):
+        counts = {}
+        for i in bad:
+            counts[chk.reasons[i]] = counts.get(chk.reasons[i], 0) + 1
+        worst = bad[np.argmax(chk.position_error_mm[bad] + chk.nozzle_angle_deg[bad])]
+        return (f"{len(bad)} of {len(chk.reachable)} waypoints unreachable ("
+                + ", ".join(f"{k}: {v}" for k, v in sorted(counts.items())) + f"); worst #{worst}: "
+                f"{chk.details[worst]}")
+    if chk.joint_margin_deg.min() < margin_deg / 2:
+        i = int(np.argmin(chk.joint_margin_deg))
+        q = chk.q[i]
+        j = int(np.argmin(np.minimum(q - arm.lower, arm.upper - q)))
+        return (f"joint margin {chk.joint_margin_deg[i]:.1f} deg < {margin_deg / 2:g} deg: "
+                f"{arm.joint_names[j]} at {np.degrees(q[j]):.0f} deg (limits {np.degrees(arm.lower[j]):.0f}.."
+                f"{np.degrees(arm.upper[j]):.0f}) at waypoint #{i}")
+    return ""
+
+
+def place_paths(arm: Arm, tcp_mm: np.ndarray, paths: list, placement0: Placement,
+                cone_deg: float = DEFAULT.cone_deg, pos_tol_mm: float = DEFAULT.pos_tol_mm,
+                margin_deg: float = DEFAULT.margin_deg, steps: int = DEFAULT.place_steps,
+                smooth_mm: float = DEFAULT.smooth_mm, jump_bound_deg: float = DEFAULT.jump_bound_deg,
+                normal_smooth_mm: float = DEFAULT.normal_smooth_mm, max_points: int = 240,
+                rounds: int = 3) -> MultiPlaceResult:
+    """One placement for several paths (the wounds of one scan: the patient does not move between
+    them), fast: :func:`optimise_placement` on at most ``max_points`` waypoints of all paths
+    (:func:`subsample`), then the check of every waypoint (one IK seed family: reachability and
+    joint margin); waypoints that fail join the optimised set for up to ``rounds`` rounds.
+
+    Args as :func:`optimise_placement`; ``paths``: :class:`ToolPath` s in scanner coordinates (mm).
+    """
+    import dataclasses
+
+    from .orientation import smoothed_normals
+
+    full = concat_paths(list(paths))
+    smooth = dataclasses.replace(full, normals=smoothed_normals(full, normal_smooth_mm))  # the cones' axes
+    idx = subsample(full, max_points)
+    start, history, total = placement0, [], 0
+    chk = None
+    for _ in range(max(1, rounds)):
+        res = optimise_placement(arm, tcp_mm, _take_points(smooth, idx), start, cone_deg=cone_deg,
+                                 pos_tol_mm=pos_tol_mm, margin_deg=margin_deg, steps=steps, smooth_mm=smooth_mm,
+                                 jump_bound_deg=jump_bound_deg, normal_smooth_mm=0.0)
+        total += res.steps
+        history += res.history
+        pl = Placement(res.placement.matrix, f"optimised from {placement0.source}")
+        from .placement import place_path
+
+        chk = check_path(arm, tcp_mm, place_path(full, pl), cone_deg=cone_deg, pos_tol_mm=pos_tol_mm,
+                         jump_bound_deg=jump_bound_deg, smooth_mm=smooth_mm, normal_smooth_mm=normal_smooth_mm,
+                         samples=1)
+        why = binding_constraint(arm, chk, margin_deg)
+        if not why:
+            return MultiPlaceResult(pl, chk, True, total, len(idx), "", history)
+        bad = np.flatnonzero(~chk.reachable | (chk.joint_margin_deg < margin_deg / 2))
+        worst = bad[np.argsort(-(chk.position_error_mm[bad] + chk.nozzle_angle_deg[bad])
+                               + chk.joint_margin_deg[bad], kind="stable")][:max_points // 2]
+        idx = np.unique(np.r_[idx, worst])
+        start = pl
+    return MultiPlaceResult(pl, chk, False, total, len(idx), why, history)

@@ -135,3 +135,38 @@ def test_help_for_each_subcommand(capsys):
             main(["robot", sub, "--help"])
         assert e.value.code == 0
         assert "--urdf" in capsys.readouterr().out
+
+
+def test_several_paths_one_placement_one_program(tmp_path):
+    """`robot export A B --placement auto`: one placement, one program printing A then B with a travel
+    move between them; `robot place A B` writes the placement that reaches both."""
+    a = write_path(tmp_path / "a.csv", cap_rows(half=4, line=4, step=2))
+    rows_b = [[r[0] + 12, r[1], r[2]] + r[3:] for r in cap_rows(half=4, line=4, step=2)]
+    b = write_path(tmp_path / "b.csv", rows_b)
+    d = tmp_path / "out"
+    assert main(["robot", "export", str(a), str(b), "--placement", "auto", "--out-dir", str(d)]) == 0
+    rep = json.loads((d / "report.json").read_text())
+    assert rep["n_reachable"] == rep["n_waypoints"] and rep["continuity"]["jumps"] == []
+    g = (d / "path.gcode").read_text()
+    n_a = len(np.unique([r[6] for r in cap_rows(half=4, line=4, step=2)]))
+    assert g.count("; travel ") == 2 * n_a - 1  # every stroke of A and of B, one travel move between each
+    poses = np.loadtxt(d / "poses.csv", delimiter=",", skiprows=1)
+    # A's waypoints come first: the placement is rigid, so B's lie 12 mm from A's (x shifted in scan coordinates)
+    first_b = np.flatnonzero(poses[:, 10] >= n_a)[0]
+    assert np.linalg.norm(poses[first_b, 1:4] - poses[0, 1:4]) > 5
+    out = tmp_path / "pl.json"
+    assert main(["robot", "place", str(a), str(b), "--out", str(out)]) == 0
+    assert main(["robot", "check", str(a), str(b), "--placement", str(out)]) == 0
+
+
+def test_place_names_the_binding_constraint(tmp_path, capsys):
+    p = write_path(tmp_path / "p.csv", cap_rows(half=4, line=4, step=2))
+    pl = tmp_path / "pl.txt"
+    pl.write_text("1 0 0 2400\n0 1 0 0\n0 0 1 150\n0 0 0 1\n")  # far beyond the reach
+    assert main(["robot", "place", str(p), "--placement", str(pl), "--out", str(tmp_path / "o.json"),
+                 "--steps", "3"]) == 3
+    err = capsys.readouterr().err
+    assert "binding constraint:" in err and "out_of_reach" in err
+    g = tmp_path / "x.gcode"
+    assert main(["robot", "export", str(p), "--placement", str(pl), "--gcode", str(g)]) == 3
+    assert "--placement auto" in capsys.readouterr().err and not g.exists()
