@@ -97,6 +97,11 @@ def add_parser(subparsers) -> None:
     e.add_argument("--allow-unreachable", action="store_true",
                    help="export anyway: unreachable waypoints are marked (reachable=0) and skipped in the G-code")
     e.add_argument("--allow-jumps", action="store_true", help="export even if the joints jump (configuration flip)")
+    e.add_argument("--tool", help="tool model for the clearance check against --cloud: JSON {\"parts\": [[name, "
+                   "from_mm, to_mm, r_from_mm, r_to_mm], ...]} (cones on the nozzle axis, mm behind the tip); "
+                   "default: 22G needle, Luer hub, 10 mL syringe barrel, holder")
+    e.add_argument("--allow-collisions", action="store_true",
+                   help="export even if the tool comes closer than 0 mm to the --cloud scan")
     e.set_defaults(func=cmd_export)
 
     pl = sub.add_parser("place", help="optimise the scan placement until every waypoint is reachable",
@@ -313,6 +318,10 @@ def cmd_export(args) -> int:
              "gcode": "--gcode", "json": "--json", "figure": "--figure"}
     files = _check_outputs(args, {flags[k]: v for k, v in outs.items()}, out_dir=args.out_dir)
     cfg, su = _setup(args)
+    if args.tool:
+        from .collision import load_tool
+
+        args._tool = load_tool(args.tool)
     ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement, allow_unreachable=True, allow_jumps=True)
     arm, pb, chk, t, cont, placement = su.arm, ex.path, ex.check, ex.t, ex.continuity, su.placement
     s = chk.summary(per_waypoint=False)
@@ -326,7 +335,13 @@ def cmd_export(args) -> int:
            f"{cfg.spacing_mm:g} mm, print time {t[-1]:.1f} s, {len(pb)} waypoints, {pb.n_strokes} stroke(s), "
            f"{len(bad)} unreachable"]
     spacing = pb.segment_lengths()[pb.printed]
-    report = {**s, **ex.meta, "continuity": cont.summary(),
+    clear = _clearance(args, ex, placement)
+    if clear is not None and clear["collisions"] and not args.allow_collisions:
+        c0 = clear["collisions"][0]
+        raise UnreachableError(f"the tool hits the scan at {len(clear['collisions'])} pose(s) (first: waypoint "
+                               f"#{c0['index']}, {c0['link']}, clearance {c0['clearance_mm']:.2f} mm); nothing "
+                               "written; use --allow-collisions to export anyway")
+    report = {**s, **ex.meta, "continuity": cont.summary(), **(clear or {}),
               "spacing_actual_mm": {"min": round(float(spacing.min()), 6) if len(spacing) else 0.0,
                                     "max": round(float(spacing.max()), 6) if len(spacing) else 0.0},
               "files": {k: v for k, v in outs.items() if v}}
@@ -350,6 +365,29 @@ def cmd_export(args) -> int:
         if v:
             print(f"wrote {v}")
     return 0 if chk.all_reachable else 3
+
+
+def _clearance(args, ex, placement):
+    """``{"min_clearance_mm", "collisions", "tool"}`` of the exported poses (every waypoint and the lifted
+    poses of the travel moves) against ``--cloud``, or None without a cloud."""
+    from .collision import DEFAULT_TOOL, tool_clearance
+
+    cloud = _cloud(args, placement)
+    if cloud is None:
+        return None
+    tool = getattr(args, "_tool", None) or DEFAULT_TOOL
+    pb, R = ex.path, ex.rotations
+    ends = np.r_[pb.stroke_starts, np.r_[pb.stroke_starts[1:] - 1, len(pb) - 1]]
+    lift = ex.config.travel_clearance_mm
+    tips = np.r_[pb.points, pb.points[ends] + lift * pb.normals[ends]]
+    axes = np.r_[R[:, :, 2], R[ends][:, :, 2]]
+    c = tool_clearance(cloud, tips, axes, tool)
+    cols = c.collisions(np.r_[np.arange(len(pb)), ends])
+    for col, i in zip(cols, np.flatnonzero(c.clearance_mm < 0)):
+        col["lifted"] = bool(i >= len(pb))  # a travel move's lifted pose
+    finite = c.clearance_mm[np.isfinite(c.clearance_mm)]
+    return {"min_clearance_mm": round(float(finite.min()), 3) if len(finite) else None, "collisions": cols,
+            "tool": [list(t) for t in tool]}
 
 
 def cmd_place(args) -> int:

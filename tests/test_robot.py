@@ -328,3 +328,37 @@ def test_noisy_normals_export_without_jumps():
     assert ex.check.all_reachable
     assert ex.continuity.steps_deg[ex.path.printed].max() <= RobotConfig().jump_bound_deg
     assert ex.continuity.velocity_ratio.max() <= 1.0
+
+
+def _skin_with_rim(wall_x, h=0.25):
+    """A flat skin (z = 0, 40 x 40 mm, grid h) and a raised rim: a wall x = wall_x, 0 < z < 50 mm."""
+    g = np.arange(-20, 20 + 1e-9, h)
+    X, Y = np.meshgrid(g, g)
+    skin = np.c_[X.ravel(), Y.ravel(), np.zeros(X.size)]
+    zz = np.arange(h, 50 + 1e-9, h)
+    Yw, Zw = np.meshgrid(g, zz)
+    wall = np.c_[np.full(Yw.size, wall_x), Yw.ravel(), Zw.ravel()]
+    return np.r_[skin, wall]
+
+
+def test_tool_clearance_against_a_raised_rim():
+    """Needle straight down at the skin, a wall beside it: the barrel (radius 8 mm) hits a wall 6 mm from
+    the axis (clearance -2 mm), clears one 10 mm away (+2 mm); the needle's own bead is ignored."""
+    from jaxplan.robot.collision import DEFAULT_TOOL, TIP_EXCLUDE_MM, tool_clearance
+
+    tip, axis = np.zeros((1, 3)), np.array([[0.0, 0.0, -1.0]])  # the nozzle points into the skin (-z)
+    names = [t[0] for t in DEFAULT_TOOL]
+    hit = tool_clearance(_skin_with_rim(6.0), tip, axis)
+    assert hit.names[hit.part[0]] == "barrel"
+    assert hit.clearance_mm[0] == pytest.approx(6.0 - 8.0, abs=0.05)
+    cols = hit.collisions()
+    assert cols and cols[0]["link"] == "barrel" and cols[0]["clearance_mm"] < 0
+    ok = tool_clearance(_skin_with_rim(10.0), tip, axis)
+    assert not ok.collisions()
+    assert ok.per_part[0, names.index("barrel")] == pytest.approx(2.0, abs=0.05)
+    # the needle at the skin: only points beyond the tip exclusion count (the bead's own are ignored)
+    assert ok.per_part[0, names.index("needle")] == pytest.approx(TIP_EXCLUDE_MM - 0.36, abs=0.26)
+    # tilting the nozzle away from the wall by 10 deg gains clearance at the barrel
+    a = np.radians(10.0)
+    tilted = tool_clearance(_skin_with_rim(10.0), tip, np.array([[np.sin(a), 0.0, -np.cos(a)]]))
+    assert tilted.per_part[0, names.index("barrel")] > ok.per_part[0, names.index("barrel")] + 2.0

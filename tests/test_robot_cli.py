@@ -170,3 +170,25 @@ def test_place_names_the_binding_constraint(tmp_path, capsys):
     g = tmp_path / "x.gcode"
     assert main(["robot", "export", str(p), "--placement", str(pl), "--gcode", str(g)]) == 3
     assert "--placement auto" in capsys.readouterr().err and not g.exists()
+
+
+@pytest.mark.parametrize("wall_x,rc", [(6.0, 3), (12.0, 0)])
+def test_export_checks_the_tool_against_the_scan(tmp_path, capsys, wall_x, rc):
+    """A raised rim 6 mm beside a straight stroke hits the syringe barrel (radius 8 mm): refused, the link
+    named; 12 mm away it clears and report.json gives the closest approach and no collision."""
+    g = np.arange(-15, 15 + 1e-9, 0.5)
+    X, Y = np.meshgrid(g, g)
+    Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
+    cloud = np.r_[np.c_[X.ravel(), Y.ravel(), 0 * X.ravel()], np.c_[np.full(Yw.size, wall_x), Yw.ravel(), Zw.ravel()]]
+    c = tmp_path / "scan.csv"
+    np.savetxt(c, cloud, delimiter=",", header="x,y,z", comments="")
+    p = write_path(tmp_path / "p.csv", [[0, y, 0, 0, 0, 1, 0] for y in np.arange(-5, 5.01, 1.0)])
+    d = tmp_path / "out"
+    assert main(["robot", "export", str(p), "--cloud", str(c), "--out-dir", str(d)]) == rc
+    if rc:
+        err = capsys.readouterr().err
+        assert "the tool hits the scan" in err and "barrel" in err and not d.exists()
+    else:
+        rep = json.loads((d / "report.json").read_text())
+        assert rep["collisions"] == []
+        assert 0 < rep["min_clearance_mm"] < 1.0  # the needle just beyond its own bead (tip exclusion 1 mm)
