@@ -22,10 +22,7 @@ from jaxplan.toolpath import read_toolpath
 from .config import DEFAULT, RobotConfig, option_help
 
 
-class UnreachableError(JaxplanError):
-    """Some waypoints are not reachable (or would jump) and the caller did not allow it."""
-
-    exit_code = 3
+from .api import RefusedError as UnreachableError  # noqa: E402  (exit 3: refused)
 
 
 def _opt(p: argparse.ArgumentParser, flag: str, name: str, **kw) -> None:
@@ -42,22 +39,26 @@ def config_from_args(args) -> RobotConfig:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    input_path(p.add_argument("path", help="tool path: a wound or mapping CSV as written (x,y,z,nx,ny,nz[,layer]"
-                              "[,pass][,stroke], mm, normals away from the tissue) or its PLY"))
+    input_path(p.add_argument("path", nargs="+", metavar="PATH", help="tool path(s): a wound or mapping CSV as "
+                              "written (x,y,z,nx,ny,nz[,layer][,pass][,stroke], mm, normals away from the tissue) "
+                              "or its PLY; several paths (the wounds of one scan) share one placement and are "
+                              "printed in the order given, with a travel move between them"))
     input_path(p.add_argument("--urdf", help="arm URDF (default: the shipped KUKA LBR iiwa 14 R820)"))
     not_a_file(p.add_argument("--ee-link", help="flange / end-effector link of the URDF (default: its unique deepest "
                               "leaf)"))
     input_path(p.add_argument("--tcp", help="TCP calibration file: 4x4 matrix, JSON {xyz, rpy} or 'x y z roll pitch "
                               "yaw' (mm, deg); default: needle tip 120 mm along the flange z axis"))
     input_path(p.add_argument("--placement", help="4x4 matrix file (rows or JSON {\"matrix\"}) mapping path "
-                              "coordinates into the robot base frame, mm; default: centroid at the working point, "
-                              "mean normal up"))
+                              "coordinates into the robot base frame, mm, or 'auto' (optimised first, as `jaxplan "
+                              "robot place`, from the default); default: centroid at the working point, mean "
+                              "normal up"))
     not_a_file(p.add_argument("--working-point", metavar="X,Y,Z", help="base-frame point (mm) the default placement "
                               "puts the path centroid at (default 600,0,200)"))
     _opt(p, "--cone-deg", "cone_deg")
     _opt(p, "--tol-mm", "pos_tol_mm")
     _opt(p, "--jump-deg", "jump_bound_deg")
     _opt(p, "--smooth-mm", "smooth_mm")
+    _opt(p, "--normal-smooth-mm", "normal_smooth_mm")
     input_path(p.add_argument("--cloud", help="optional point cloud (PLY/PCD/XYZ, or CSV with x,y,z first) in "
                               "path coordinates, drawn under the arm in the figure"))
     output_file(p.add_argument("--figure", help="write the arm figure (joint angles over time, arm in 3-D) to this "
@@ -112,6 +113,11 @@ def add_parser(subparsers) -> None:
     e.add_argument("--allow-unreachable", action="store_true",
                    help="export anyway: unreachable waypoints are marked (reachable=0) and skipped in the G-code")
     e.add_argument("--allow-jumps", action="store_true", help="export even if the joints jump (configuration flip)")
+    input_path(e.add_argument("--tool", help="tool model for the clearance check against --cloud: JSON {\"parts\": "
+                              "[[name, from_mm, to_mm, r_from_mm, r_to_mm], ...]} (cones on the nozzle axis, mm "
+                              "behind the tip); default: 22G needle, Luer hub, 10 mL syringe barrel, holder"))
+    e.add_argument("--allow-collisions", action="store_true",
+                   help="export even if the tool comes closer than 0 mm to the --cloud scan")
     e.set_defaults(func=cmd_export)
 
     pl = sub.add_parser("place", help="optimise the scan placement until every waypoint is reachable",
@@ -150,8 +156,10 @@ def _check_outputs(args, outs: dict, out_dir=None) -> list:
         if path is not None:
             check_destination(path, "file", FIGURE_SUFFIXES if flag == "--figure" else None, flag,
                               create_parents=True)
-    check_distinct(outs, {"PATH": args.path, "--urdf": args.urdf, "--tcp": args.tcp,
-                          "--placement": args.placement, "--cloud": args.cloud})
+    paths = {("PATH" if k == 0 else f"PATH {k + 1}"): p for k, p in enumerate(args.path)}
+    check_distinct(outs, {**paths, "--urdf": args.urdf, "--tcp": args.tcp,
+                          "--placement": None if args.placement == "auto" else args.placement,
+                          "--cloud": args.cloud, "--tool": getattr(args, "tool", None)})
     return [p for p in outs.values() if p is not None]
 
 
@@ -167,6 +175,7 @@ def _setup(args):
     _positive("--tol-mm", cfg.pos_tol_mm)
     _positive("--jump-deg", cfg.jump_bound_deg)
     _positive("--smooth-mm", cfg.smooth_mm, allow_zero=True)
+    _positive("--normal-smooth-mm", cfg.normal_smooth_mm, allow_zero=True)
     wp = None
     if args.working_point and not args.placement:
         try:
@@ -175,14 +184,39 @@ def _setup(args):
             wp = []
         if len(wp) != 3 or not all(math.isfinite(v) for v in wp):
             raise JaxplanError(f"--working-point must be X,Y,Z in mm, got {args.working_point!r}")
-    path = read_toolpath(args.path)
     from jaxplan.commands import check_millimetres
 
-    check_millimetres(path.points, f"path {args.path}")
+    from .place import concat_paths
+
+    paths = []
+    for f in args.path:
+        paths.append(read_toolpath(f))
+        check_millimetres(paths[-1].points, f"path {f}")
+    path = paths[0] if len(paths) == 1 else concat_paths(paths)
     arm = load_arm(args.urdf, args.ee_link)
-    su = setup(path, arm, args.tcp, args.placement, wp)
+    auto = args.placement == "auto"
+    su = setup(path, arm, args.tcp, None if auto else args.placement, wp)
     args._cloud_points = _read_cloud(args.cloud)  # every input is read before any computation
+    if auto:
+        su = _auto_placement(cfg, su)
     return cfg, su
+
+
+def _auto_placement(cfg, su):
+    """``--placement auto``: :func:`~jaxplan.robot.place.place_paths` from the default placement; refused
+    (exit 3) when it finds none, naming the constraint that binds."""
+    from .api import Setup
+    from .place import place_paths
+
+    res = place_paths(su.arm, su.tcp_mm, [su.path], su.placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
+                      margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
+                      jump_bound_deg=cfg.jump_bound_deg, normal_smooth_mm=cfg.normal_smooth_mm)
+    print(f"placement auto: {'found' if res.succeeded else 'none found'} after {res.steps} Adam step(s) on "
+          f"{res.n_optimised} of {len(su.path)} waypoints", file=sys.stderr)
+    if not res.succeeded and not res.check.all_reachable:
+        raise UnreachableError(f"--placement auto found no placement that reaches every waypoint: {res.binding}; "
+                               "nothing written")
+    return Setup(su.arm, su.tcp_mm, res.placement, su.path)
 
 
 def _read_cloud(spec):
@@ -264,7 +298,8 @@ def cmd_check(args) -> int:
     arm, tcp, placement = su.arm, su.tcp_mm, su.placement
     pb = place_path(su.path, placement)
     chk = check_path(arm, tcp, pb, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
-                     jump_bound_deg=cfg.jump_bound_deg, smooth_mm=cfg.smooth_mm)
+                     jump_bound_deg=cfg.jump_bound_deg, smooth_mm=cfg.smooth_mm,
+                     normal_smooth_mm=cfg.normal_smooth_mm)
     s = chk.summary(worst=args.worst)
     s.update({"arm": arm.name, "urdf": arm.source, "ee_link": arm.ee_link,
               "tcp_mm": tcp.tolist(), "placement": _placement_meta(placement)})
@@ -281,7 +316,7 @@ def cmd_check(args) -> int:
 def cmd_export(args) -> int:
     from jaxplan._atomic import output_set, write_json
 
-    from .api import export_toolpath
+    from .api import CLI_OVERRIDES, export_toolpath, refusal
     from .figures import arm_figure
 
     cfg = config_from_args(args)
@@ -308,24 +343,30 @@ def cmd_export(args) -> int:
              "gcode": "--gcode", "json": "--json", "figure": "--figure"}
     files = _check_outputs(args, {flags[k]: v for k, v in outs.items()}, out_dir=args.out_dir)
     cfg, su = _setup(args)
-    ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement)
+    if args.tool:
+        from .collision import load_tool
+
+        args._tool = load_tool(args.tool)
+    ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement, allow_unreachable=True, allow_jumps=True)
     arm, pb, chk, t, cont, placement = su.arm, ex.path, ex.check, ex.t, ex.continuity, su.placement
     s = chk.summary(per_waypoint=False)
     bad = np.flatnonzero(~chk.reachable)
-    if len(bad) and not args.allow_unreachable:
-        _print_summary(s, placement, arm, out=sys.stderr)
-        raise UnreachableError(f"{len(bad)} of {len(pb)} resampled waypoints are unreachable (first: #{bad[0]} "
-                               f"{chk.reasons[bad[0]]}); nothing written; use --allow-unreachable to export "
-                               "them marked, or `jaxplan robot place`")
-    if len(cont.jumps) and not args.allow_jumps:
-        raise UnreachableError(f"joint trajectory jumps by {cont.steps_deg[cont.jumps[0]]:.1f} deg at waypoint "
-                               f"#{cont.jumps[0]} (bound {cfg.jump_bound_deg:g} deg: a configuration flip); "
-                               "nothing written; use --allow-jumps to export anyway")
+    why = refusal(ex, args.allow_unreachable, args.allow_jumps, CLI_OVERRIDES)
+    if why:
+        if len(bad) and not args.allow_unreachable:
+            _print_summary(s, placement, arm, out=sys.stderr)
+        raise UnreachableError(why)
     hdr = [f"arm {arm.name}; placement: {placement.source}", f"speed {cfg.speed_mm_s:g} mm/s, spacing "
            f"{cfg.spacing_mm:g} mm, print time {t[-1]:.1f} s, {len(pb)} waypoints, {pb.n_strokes} stroke(s), "
            f"{len(bad)} unreachable"]
     spacing = pb.segment_lengths()[pb.printed]
-    report = {**s, **ex.meta, "continuity": cont.summary(),
+    clear = _clearance(args, ex, placement)
+    if clear is not None and clear["collisions"] and not args.allow_collisions:
+        c0 = clear["collisions"][0]
+        raise UnreachableError(f"the tool hits the scan at {len(clear['collisions'])} pose(s) (first: waypoint "
+                               f"#{c0['index']}, {c0['link']}, clearance {c0['clearance_mm']:.2f} mm); nothing "
+                               "written; use --allow-collisions to export anyway")
+    report = {**s, **ex.meta, "continuity": cont.summary(), **(clear or {}),
               "spacing_actual_mm": {"min": round(float(spacing.min()), 6) if len(spacing) else 0.0,
                                     "max": round(float(spacing.max()), 6) if len(spacing) else 0.0},
               "files": {k: v for k, v in outs.items() if v}}
@@ -350,11 +391,34 @@ def cmd_export(args) -> int:
     return 0 if chk.all_reachable else 3
 
 
+def _clearance(args, ex, placement):
+    """``{"min_clearance_mm", "collisions", "tool"}`` of the exported poses (every waypoint and the lifted
+    poses of the travel moves) against ``--cloud``, or None without a cloud."""
+    from .collision import DEFAULT_TOOL, tool_clearance
+
+    cloud = _cloud(args, placement)
+    if cloud is None:
+        return None
+    tool = getattr(args, "_tool", None) or DEFAULT_TOOL
+    pb, R = ex.path, ex.rotations
+    ends = np.r_[pb.stroke_starts, np.r_[pb.stroke_starts[1:] - 1, len(pb) - 1]]
+    lift = ex.config.travel_clearance_mm
+    tips = np.r_[pb.points, pb.points[ends] + lift * pb.normals[ends]]
+    axes = np.r_[R[:, :, 2], R[ends][:, :, 2]]
+    c = tool_clearance(cloud, tips, axes, tool)
+    cols = c.collisions(np.r_[np.arange(len(pb)), ends])
+    for col, i in zip(cols, np.flatnonzero(c.clearance_mm < 0)):
+        col["lifted"] = bool(i >= len(pb))  # a travel move's lifted pose
+    finite = c.clearance_mm[np.isfinite(c.clearance_mm)]
+    return {"min_clearance_mm": round(float(finite.min()), 3) if len(finite) else None, "collisions": cols,
+            "tool": [list(t) for t in tool]}
+
+
 def cmd_place(args) -> int:
     from jaxplan._atomic import output_set, write_json
 
     from .figures import arm_figure
-    from .place import optimise_placement
+    from .place import place_paths
     from .placement import placement_json
 
     cfg = config_from_args(args)
@@ -364,18 +428,22 @@ def cmd_place(args) -> int:
     files = _check_outputs(args, {"--out": args.out, "--json": args.json, "--figure": args.figure})
     cfg, su = _setup(args)
     arm, tcp, path, placement = su.arm, su.tcp_mm, su.path, su.placement
-    res = optimise_placement(arm, tcp, path, placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
-                             margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
-                             jump_bound_deg=cfg.jump_bound_deg)
+    res = place_paths(arm, tcp, [path], placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
+                      margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
+                      jump_bound_deg=cfg.jump_bound_deg, normal_smooth_mm=cfg.normal_smooth_mm)
     s = res.check.summary(per_waypoint=False)
     print(f"optimiser: {res.optimiser} on the placement (translation + rotation about the path centroid), "
-          f"{res.steps} step(s), start: {placement.source}")
+          f"{res.steps} step(s) on {res.n_optimised} of {len(path)} waypoints, then every waypoint checked; "
+          f"start: {placement.source}")
     _print_summary(s, res.placement, arm)
+    if res.binding:
+        print(f"binding constraint: {res.binding}", file=sys.stderr)
     with output_set(files) as tmp:
         write_json(tmp[args.out], placement_json(res.placement))
         if args.json:
             s.update({"placement": placement_json(res.placement), "initial_placement": placement_json(placement),
                       "optimiser": res.optimiser, "steps": res.steps, "succeeded": res.succeeded,
+                      "n_optimised_waypoints": res.n_optimised, "binding_constraint": res.binding,
                       "history": res.history})
             write_json(tmp[args.json], s)
         if args.figure:
