@@ -17,11 +17,7 @@ from __future__ import annotations
 import importlib
 import importlib.util
 
-from . import _xla
-
 __version__ = "0.1.0"
-
-_xla.configure()  # XLA:CPU options for the walk, before JAX starts (jaxplan/_xla.py)
 
 #: public name -> (module, attribute or None for the module itself)
 _LAZY = {

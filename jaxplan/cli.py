@@ -145,6 +145,9 @@ def run() -> None:
     """
     import os
 
+    from . import _xla
+
+    _xla.configure()  # the walk's XLA:CPU option, before JAX starts: the command's process only (jaxplan/_xla.py)
     code = main()
     if code == 130:
         sys.stdout.flush()

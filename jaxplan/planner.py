@@ -120,7 +120,7 @@ def passes_apart(b: int) -> bool:
     every row (a ``lax.cond`` under ``vmap``): the passes apart walked 1.9-3.0x faster on 2 cores (16 to 4,096
     passes; BENCHMARKS.md, issue 17, ``speed6``), and each equals its walk alone bit for bit. On a GPU the batch stays one
     batched walk."""
-    return b > 1 and _xla.applied and jax.default_backend() == "cpu"
+    return b > 1 and _xla.in_effect() and jax.default_backend() == "cpu"
 
 
 #: The walk's arithmetic (:func:`walk`'s ``precision``).
@@ -296,7 +296,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
 
     def run(grid):
         if not apart:
-            return rows(grid, slice(None), bp > 1, bp == 1 and _xla.applied)
+            return rows(grid, slice(None), bp > 1, bp == 1 and _xla.in_effect())
         pool = ThreadPoolExecutor(min(_cores(), b))  # each pass its own one-kernel walk, the cores busy
         try:
             parts = list(pool.map(lambda i: rows(grid, slice(i, i + 1), False, True), range(b)))

@@ -8,10 +8,12 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("MPLBACKEND", "Agg")
-# The suite runs XLA:CPU's loops op by op (jaxplan/_xla.py's option off): a single walk compiled into one kernel
-# takes ~1.5x longer to compile, and the suite compiles hundreds of shapes on a cold cache (14:21 against 11:29
-# cold, BENCHMARKS.md issue 17). The arithmetic is the same code either way; tests/test_planner.py::
-# test_one_kernel_walk runs a process with the option on and compares its paths with these.
+# The suite runs what a library user gets: ``import jaxplan`` sets no XLA flags (jaxplan/_xla.py), so XLA:CPU runs
+# the walk's loop op by op. The ``jaxplan`` commands the tests start as subprocesses would set the one-kernel
+# option (a single walk compiled into one kernel takes ~1.5x longer to compile and is another compiled shape than
+# the suite's in the shared compile cache, BENCHMARKS.md issue 17): they inherit JAXPLAN_XLA_FLAGS=off, so they
+# find the suite's kernels. tests/test_planner.py::test_one_kernel_walk runs a process with the option on and
+# compares its paths with this process's.
 os.environ.setdefault("JAXPLAN_XLA_FLAGS", "off")
 
 
@@ -42,8 +44,57 @@ SLOWEST_FIRST = ("test_walk.py", "test_diff.py", "test_al.py", "test_layers.py",
                  "test_toolpath.py", "test_robustness.py")
 
 
+#: The slow tier: tests marked ``slow`` (pyproject.toml's marker), left out by ``pytest -m "not slow"``
+#: (``make test-fast``, the fast tier: every test file keeps tests there, so each module is still exercised).
+#: ``file::test`` (every parametrization of it). Slow: a test (with its module fixture) that took more than a few
+#: seconds in a warm run with ``--durations=0``, mostly compiling its walk or planning a whole wound; the fast tier
+#: then runs in under 3 minutes on the 2-core CPU with a warm compile cache (BENCHMARKS.md "Test suite time").
+#: Marked here rather than in the files, so that the list is one table measured in one run.
+SLOW = {
+    "test_al.py": ("test_same_step_objective_as_the_exact_solver", "test_keep_out_disc_on_the_semi_ellipsoid",
+                   "test_al_solves_the_geodesic_step_like_the_multisection",
+                   "test_al_gradient_is_implicit_through_the_heading_with_a_keep_out"),
+    "test_diff.py": ("test_equals_the_planner_where_stp_divides_every_leg", "test_gradient_matches_central_differences",
+                     "test_gradient_in_the_pattern_offset", "test_continuous_in_stp_where_the_planner_jumps",
+                     "test_gradient_in_the_cloud_points", "test_vmap_over_stp",
+                     "test_geodesic_equals_the_planner_and_its_gradient_matches_central_differences"),
+    "test_experiments.py": ("test_rows_resume_and_the_table", "test_a_failing_case_is_recorded_and_the_run_goes_on",
+                            "test_ctrl_c_leaves_only_complete_rows_and_the_run_resumes", "test_ray_rows_equal_the_serial_rows",
+                            "test_tune_kind_row_meets_the_sweep_criterion_and_reports_eq5"),
+    "test_golden.py": ("test_demo_mapping_and_murine_fill_unchanged",),
+    "test_layers.py": ("test_cylinder_hole_three_layers", "test_murine_fill_outputs", "test_murine_predicted_repair_targets",
+                       "test_murine_multilayer_csv_through_robot_check_and_export", "test_murine_gcode_tool_changes",
+                       "test_alternate_rotates_the_raster_between_layers", "test_same_plan_in_another_process",
+                       "test_overhanging_wall"),
+    "test_planner.py": ("test_sphere_passes_converge_like_geodesics", "test_batch_matches_single_and_does_not_recompile",
+                        "test_float64_walk_is_the_same_alone_and_in_a_batch",
+                        "test_packed_roi_candidates_give_the_walk_of_all_gathered_slots",
+                        "test_one_kernel_walk_is_the_op_by_op_walk", "test_real_scan_maps_in_scanner_coordinates"),
+    "test_robustness.py": ("test_interrupt_during_planning_exits_130_and_writes_nothing",
+                           "test_interrupt_during_writing_keeps_the_previous_complete_set",
+                           "test_output_set_moves_all_or_nothing", "test_outputs_get_the_process_umask"),
+    "test_tune.py": ("test_tuned_stp_is_within_one_percent_of_a_dense_sweep",
+                     "test_two_basins_beat_refining_the_brackets_best_alone",
+                     "test_default_weight_puts_the_optimum_near_eq5_on_the_semi_ellipsoid",
+                     "test_a_failed_evaluation_is_written_as_json"),
+    "test_walk.py": ("test_sphere_at_20_points_per_mm2_is_one_exact_segment", "test_geodesic_runs_follow_the_exact_geodesic_polygon",
+                     "test_geodesic_error_is_second_order_in_the_step", "test_geodesic_is_differentiable_like_conformal",
+                     "test_cli_reports_a_hole_in_the_json_and_the_summary", "test_a_real_hole_still_splits_and_is_reported_with_its_cause",
+                     "test_check_density_states_what_the_walk_needs", "test_paper_roi_is_kept_where_it_holds_enough_points",
+                     "test_leaving_the_cloud_is_an_edge_gap"),
+    "test_wound.py": ("test_murine_waypoints_inside_indented_outline_and_on_surface",
+                      "test_murine_conformal_fill_beats_projected_zigzag", "test_batch_equals_one_by_one",
+                      "test_fill_stages_for_all_wounds_are_each_wounds_alone", "test_curved_wound_coverage_meets_the_target"),
+    "test_wound_scans.py": ("test_one_path_per_wound",),
+}
+
+
 def pytest_collection_modifyitems(config, items):
-    """Order the test files by :data:`SLOWEST_FIRST` (stable: within a file, and among the rest, pytest's order)."""
+    """Mark the :data:`SLOW` tests ``slow``; order the test files by :data:`SLOWEST_FIRST` (stable: within a file,
+    and among the rest, pytest's order)."""
+    for item in items:
+        if item.originalname in SLOW.get(item.path.name, ()):
+            item.add_marker(pytest.mark.slow)
     rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 

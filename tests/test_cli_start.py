@@ -42,6 +42,32 @@ def test_import_jaxplan_is_lazy_and_names_resolve():
         jaxplan.no_such_name  # noqa: B018
 
 
+def test_only_the_command_sets_xla_flags():
+    """``import jaxplan`` (and its planner) leaves the process's ``XLA_FLAGS`` alone (a library does not change its
+    host's process); the ``jaxplan`` command's entry, :func:`jaxplan.cli.run`, sets the walk's option
+    (jaxplan/_xla.py) before JAX starts, and says so (``in_effect``) to the planner."""
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("JAXPLAN_XLA_FLAGS", "XLA_FLAGS")}
+    lib = ("import os, jaxplan, jaxplan.planner\n"
+           "from jaxplan import _xla\n"
+           "print('LIB', repr(os.environ.get('XLA_FLAGS')), _xla.in_effect())\n")
+    cli = ("import os, sys, jaxplan.cli as c\n"
+           "sys.argv = ['jaxplan', '--help']\n"
+           "try:\n    c.run()\nexcept SystemExit:\n    pass\n"
+           "import jaxplan.planner\n"
+           "from jaxplan import _xla\n"
+           "print('CLI', repr(os.environ.get('XLA_FLAGS')), _xla.in_effect())\n")
+    lines = {}
+    for code in (lib, cli):
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+        lines.update(ln.split(" ", 1) for ln in out.stdout.splitlines() if ln[:4] in ("LIB ", "CLI "))
+    from jaxplan import _xla
+
+    assert lines["LIB"] == "None False"
+    assert lines["CLI"] == f"{_xla.FLAGS!r} True"
+
+
 def test_command_table_matches_the_modules():
     full = cli.build_parser()
     sub = next(a for a in full._actions if a.dest == "command")

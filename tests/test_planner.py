@@ -167,13 +167,17 @@ def test_packed_roi_candidates_give_the_walk_of_all_gathered_slots(sphere, monke
     np.testing.assert_array_equal(tight.points, without.points)
 
 
-#: Run with jaxplan's XLA option on (tests/conftest.py turns it off for the suite) and JAXPLAN_AOT=off (the walk
+#: Run with jaxplan's XLA option on (set as the ``jaxplan`` command sets it: ``import jaxplan`` alone does not, so the
+#: suite runs without it) and JAXPLAN_AOT=off (the walk
 #: through ``jax.jit``, so that lowering it again for its optimized HLO finds the compile in the persistent cache):
 #: prints, as JSON, whether the single walks and a batch compiled into one kernel, and the single walks' paths.
 ONE_KERNEL_SCRIPT = r"""
 import json
+from jaxplan import _xla
+assert not _xla.in_effect()  # import jaxplan leaves the process's XLA flags alone
+_xla.configure()  # what jaxplan.cli.run does first
 import jaxplan
-from jaxplan import _xla, patterns, planner, surfaces
+from jaxplan import patterns, planner, surfaces
 calls = []
 real = planner._walk_chunk
 def spy(*a, **k):
@@ -197,14 +201,14 @@ planner.passes_apart = lambda b: False
 jaxplan.map_path(cloud, two, stp=0.7)  # one batched (vmap) walk
 planner._walk_chunk = real
 kernel = lambda a, k: "xla_cpu_small_call" in real.jitted.lower(*a, **k).compile().as_text()
-print(json.dumps({"applied": _xla.applied, "inline": [k.get("inline") for _, k in calls],
+print(json.dumps({"applied": _xla.applied and _xla.in_effect(), "inline": [k.get("inline") for _, k in calls],
                   "batched": [k.get("batched") for _, k in calls], "apart": apart, "same": same,
                   "one": kernel(*calls[1]), "batch": kernel(*calls[-1]), **paths}))
 """
 
 
 def test_one_kernel_walk_is_the_op_by_op_walk(sphere):
-    """With jaxplan's XLA option (jaxplan/_xla.py, on by default outside the suite), XLA:CPU compiles a single
+    """With jaxplan's XLA option (jaxplan/_xla.py, set by the ``jaxplan`` command, not by ``import jaxplan``), XLA:CPU compiles a single
     pass's ``while_loop`` into one kernel (no thread-pool hand-off per op: 2x faster per step; its fits written
     for it, ``inline``), walks a batch's passes so, apart, on a thread per core (``planner.passes_apart``), and
     keeps a batched (``vmap``) walk's loop on the thread pool (its rows in parallel). The one-kernel walk's
