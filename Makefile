@@ -1,6 +1,7 @@
 # jaxplan: two entry points, both safe on a fresh machine.
 #   make demo   set everything up, then run the main job (embedded models)
 #   make test   set everything up, then run the test suite
+#   make test-fast  the fast tier: the suite without the tests marked slow (tests/conftest.py SLOW)
 #   make experiments  regenerate the paper's analyses (experiments/configs/*.toml)
 PYTHON ?= python3
 VENV   ?= .venv
@@ -10,7 +11,7 @@ DEMO_OUT ?= demo-out
 # the CPU build of torch that lies on this machine's disk (an unpinned torch pulls a multi-GB CUDA build)
 WHEELS ?= /opt/wheels
 
-.PHONY: setup demo test bench experiments clean
+.PHONY: setup demo test test-fast bench experiments clean
 
 setup: $(STAMP)
 
@@ -29,6 +30,9 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -p no:dash -q -n 2 --dist loadfile
+
+test-fast: setup
+	$(PY) -m pytest -p no:dash -q -m "not slow"
 
 # regenerate every committed analysis (experiments/configs/*.toml -> experiments/results/<name>/);
 # resumable: cases with a row are skipped (delete a results.jsonl to redo it, or give OUT=dir to regenerate
