@@ -161,7 +161,7 @@ def al_against_exact(repeat: int) -> None:
 
     def problem(i):
         point, back = pts[i], pts[i - 1]
-        direction = wk._tangent(point - back, normals[i])
+        direction = wk.tangent_dir(point - back, normals[i])
         rot, local, _, mask, ok, *_ = diff._roi(surf.grid, surf.cap, point, direction, normals[i], turns[i], stp,
                                                surf.params[1], True, nothing)
         q, _ = diff._fit_safe(local, mask, ok)

@@ -15,7 +15,7 @@ can be compared waypoint by waypoint:
   the cloud) and start direction (the planar one, made tangent);
 * the same ROI and quadric: :func:`jaxplan.kernels.walk.roi_fit` is called
   (under ``jax.jit``) for every step with the reference's own current state;
-* the same state update as :func:`jaxplan.kernels.walk.walk`: next normal =
+* the same state update as :func:`jaxplan.kernels.walk.walk_step`: next normal =
   quadric normal at the solution, next direction = chord made tangent there,
   previous = current.
 
@@ -316,7 +316,7 @@ def reference_map(cloud_or_index, uv, stp, first_step: str = "direction", option
         status.append(int(res.status))
         nearest.append(float(np.min(np.where(valid, np.sum((local - x) ** 2, axis=1), np.inf))))
         counts.append(int(mask.sum()))
-        # state update of kernels.walk.walk
+        # state update of kernels.walk.walk_step
         direction = _tangent(nxt - point, nrm)
         previous, point, normal, has_previous = point, nxt, nrm, True
         out_p.append(point + o)

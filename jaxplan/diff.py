@@ -41,7 +41,7 @@ heading is a corner root or the straightest continuation, the number of whole st
 for ``method="geodesic"`` which points the tangent plane's cubic is fitted to,
 :func:`kernels.walk.tangent_slope`'s selection, the cubic itself differentiated directly). The
 ROI points' fit weights are not held: they are continuous in the points' positions (they fall to
-zero at the ROI's edges and the ROI levels blend, :func:`kernels.walk._levels`) and differentiated
+zero at the ROI's edges and the ROI levels blend, :func:`kernels.walk.roi_levels`) and differentiated
 with them, so the gradient is that of J itself. J is continuous in ``stp`` except where a root
 branch switches or a walk parts, and a point entering or leaving an ROI no longer turns a step: on
 the origami, paths at stp and stp + 0.00025 mm differ by at most 2 degrees in any step (63 degrees
@@ -74,7 +74,7 @@ from .kernels import solver
 from .kernels import surface as surface_kernel
 from .kernels import walk as walk_kernel
 from .kernels.vec3 import norm3
-from .surface_index import K_SURFACE, NEAR_SPACINGS, SurfaceIndex, SurfaceQuery, roi_length
+from .surface_index import K_SURFACE, NEAR_SPACINGS, NO_CAP, SurfaceIndex, SurfaceQuery, build_grid, roi_length
 
 #: Walking methods of :func:`mapping_objective`.
 METHODS = ("conformal", "geodesic")
@@ -184,14 +184,8 @@ def _conformal_solve(coef, mu, sd, prev, turn, c, hp, force):
     q = _scaled(qd.Quadric(coef, mu, sd), c)
     p = prev / c
     cos_target = -jnp.cos(turn)
-    phi_s = solver.straightest_heading(q, p, turn)
-    c_min = solver.cos_at(q, p, phi_s)
-    left = turn >= 0
-    lo = jnp.where(left, jnp.maximum(phi_s, -solver.MAX_HEADING),
-                   jnp.maximum(phi_s - jnp.pi + 1e-3, -solver.MAX_HEADING))
-    hi = jnp.where(left, jnp.minimum(phi_s + jnp.pi - 1e-3, solver.MAX_HEADING),
-                   jnp.minimum(phi_s, solver.MAX_HEADING))
-    phi_root = solver._multisect(lambda a: solver.cos_at(q, p, a) - cos_target, lo, hi, jnp.zeros_like(turn))
+    phi_s, c_min, lo, hi = solver.corner_bracket(q, p, turn)
+    phi_root = solver.multisect(lambda a: solver.cos_at(q, p, a) - cos_target, lo, hi, jnp.zeros_like(turn))
     straight = jnp.where(force >= 0, force, (cos_target <= c_min).astype(phi_s.dtype))
     phi = jnp.where(straight > 0, phi_s, phi_root)
     phi = _polish(lambda a: _conformal_residual(a, straight, coef, mu, sd, prev, turn, c, 1.0), phi)
@@ -201,26 +195,10 @@ def _conformal_solve(coef, mu, sd, prev, turn, c, hp, force):
 _conformal_heading = implicit_root(_conformal_residual, _conformal_solve, n_out=2)
 
 
-def _geodesic_frame(slope, prev, turn, hp):
-    """The tangent frame ``(t1, t2)`` at the origin of the plane of ``slope`` (``(df/dx, df/dy)``,
-    :func:`kernels.walk.tangent_slope`'s) and the geodesic step's target angle in it."""
-    fx0, fy0 = slope[0], slope[1]
-    z = jnp.zeros_like(turn)
-    nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
-    nq = nq / jnp.linalg.norm(nq)
-    e1 = jnp.array([1.0, 0.0, 0.0], dtype=nq.dtype)
-    t1 = e1 - nq[0] * nq
-    t1 = t1 / jnp.linalg.norm(t1)
-    t2 = jnp.cross(nq, t1)
-    start = jnp.stack([jnp.cos(turn), -jnp.sin(turn), z])
-    incoming = hp * (-prev) + (1.0 - hp) * start
-    return t1, t2, jnp.arctan2(jnp.sum(incoming * t2), jnp.sum(incoming * t1)) + turn
-
-
 def _geodesic_residual(phi, coef, mu, sd, slope, prev, turn, c, hp):
-    t1, t2, target = _geodesic_frame(slope, prev, turn, hp)
+    t1, t2, target = solver.geodesic_frame(slope, prev, turn, hp)
     x = point_at(qd.Quadric(coef, mu, sd), phi, c)
-    return solver._wrap(jnp.arctan2(jnp.sum(x * t2), jnp.sum(x * t1)) - target)
+    return solver.wrap_angle(jnp.arctan2(jnp.sum(x * t2), jnp.sum(x * t1)) - target)
 
 
 def _geodesic_solve(coef, mu, sd, slope, prev, turn, c, hp):
@@ -249,7 +227,7 @@ def _al_residual(phi, active, coef, mu, sd, slope, prev, turn, c, hp, cons, meth
         return free
     q = qd.Quadric(coef, mu, sd)
     x = point_at(q, phi, c)
-    _, g = al._constraints(q, x[:2], c, cons)
+    _, g = al.constraint_values(q, x[:2], c, cons)
     k = jnp.maximum(active, 0.0).astype(jnp.int32)
     return jnp.where(active >= 0, g[k], free)
 
@@ -271,7 +249,7 @@ def al_heading(q: qd.Quadric, prev, turn, c, hp, method: str, cons, slope=None):
         phi = jnp.arctan2(x[1], x[0])
         active = -jnp.ones((), phi.dtype)
         if cons is not None:
-            _, g = al._constraints(qq, x[:2], c, cons)
+            _, g = al.constraint_values(qq, x[:2], c, cons)
             k = jnp.argmax(g)
             active = jnp.where(g[k] > -al.FEASIBLE, k.astype(phi.dtype), -1.0)
         return phi, active, info["feasible"].astype(phi.dtype)
@@ -419,44 +397,16 @@ def prepare(cloud, max_stp: float, adaptive: bool = True) -> DiffSurface:
     near = NEAR_SPACINGS * q.mean_spacing if adaptive else 0.0
     # the geodesic tangent plane's least fit radius, as jaxplan.planner.walk
     tangent_r = math.sqrt(walk_kernel.TANGENT_POINTS / (math.pi * q.density)) if adaptive else 0.0
-    origin = cloud.points.mean(axis=0)
-    grid, order = _build_grid(cloud.points - origin, cell, dtype)
+    origin = cloud.points.mean(axis=0)  # the planner's origin: the centroid
+    # the planner's grid builder and padding, without its per-cell cap (every point of a cell is gathered: the
+    # planner's index subsamples cells of more than MAX_CAP points, which at long steps thins the ROIs)
+    grid, _, rows = build_grid(cloud.points, origin, cell, capped=False, dtype=np.dtype(dtype))
+    order = np.concatenate([rows, -np.ones(grid.points.shape[0] - len(rows), np.int64)])
     surf = DiffSurface(grid, jnp.asarray(order, jnp.int32),
                        jnp.asarray([cell / walk_kernel.CELL_PER_STEP, roi_min, near, tangent_r], dtype),
                        jnp.asarray(origin, dtype), jnp.asarray(q.up, dtype), NO_CAP, bool(adaptive))
     cache[key] = surf
     return surf
-
-
-#: The per-cell cap of the gathers: none (every point of a cell is gathered; the planner's index
-#: subsamples cells of more than ``MAX_CAP`` points, which at long steps thins the ROIs).
-NO_CAP = 2**30
-
-
-def _build_grid(rel: np.ndarray, cell: float, dtype):
-    """The spatial hash of :class:`kernels.neighbors.Grid` (as :meth:`SurfaceIndex.build`) without a
-    per-cell cap; returns it and the cloud row of each grid row (-1: padding)."""
-    lo = rel.min(axis=0) - 1e-3 * cell
-    dims = np.floor((rel.max(axis=0) - lo) / cell).astype(np.int64) + 1
-    if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
-        raise JaxplanError(f"max_stp is too small for a cloud of extent {np.ptp(rel, axis=0).round(1).tolist()} mm")
-    ijk = np.minimum(np.floor((rel - lo) / cell).astype(np.int64), dims - 1)
-    key = ijk[:, 0] + dims[0] * (ijk[:, 1] + dims[1] * ijk[:, 2])
-    srt = np.argsort(key, kind="stable")
-    ukeys, starts, counts = np.unique(key[srt], return_index=True, return_counts=True)
-    cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
-    fullest = neighbors.block_capacity(cells, counts, int(counts.max()), dims)
-    slots = int(math.ceil(fullest / 64) * 64)
-    n_pad = int(math.ceil(len(rel) / 1024) * 1024) - len(rel)
-    m_pad = int(math.ceil(len(ukeys) / 256) * 256) - len(ukeys)
-    grid = neighbors.Grid(
-        points=jnp.asarray(np.concatenate([rel[srt], np.full((n_pad, 3), 1e9)]), dtype),
-        keys=jnp.asarray(np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]), jnp.int32),
-        starts=jnp.asarray(np.concatenate([starts, np.zeros(m_pad, np.int64)]), jnp.int32),
-        counts=jnp.asarray(np.concatenate([counts, np.zeros(m_pad, np.int64)]), jnp.int32),
-        lo=jnp.asarray(lo, dtype), cell=jnp.asarray(cell, dtype), dims=jnp.asarray(dims, jnp.int32),
-        slots=jnp.arange(slots, dtype=jnp.int32))
-    return grid, np.concatenate([srt, -np.ones(n_pad, np.int64)])
 
 
 def _project_start(grid, xy, up, dtype):
@@ -510,26 +460,23 @@ def _back_point(hist, s_hist, s):
 def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive: bool, held):
     """:func:`kernels.walk.roi_fit` (the same ROI levels and fallback) with the ROI's grid rows;
     ``held = (use, idx, valid, wide, ok)``: where ``use``, an earlier choice of candidate points and of
-    the ROI's scale (``wide``: the fallback ROI) is reused. The fit weights (:func:`kernels.walk._levels`,
+    the ROI's scale (``wide``: the fallback ROI) is reused. The fit weights (:func:`kernels.walk.roi_levels`,
     continuous in the points' positions) are always recomputed and differentiated: see the module doc.
     Returns ``(rot, local, valid, weight, ok, idx, idx0, valid0, wide)`` (``idx0, valid0``: the first gather,
     centred ``QUERY_AHEAD stp`` ahead, whose points the geodesic tangent plane is fitted to)."""
-    e_in = walk_kernel._tangent(direction, normal)
-    d = jnp.cos(turn) * e_in + jnp.sin(turn) * jnp.cross(normal, e_in)
-    rot = qd.frame(normal, d)
+    rot = walk_kernel.travel_frame(direction, normal, turn)
     local = lambda idx: walk_kernel.to_local(grid.points[idx], point, rot, stp)
     idx, valid = neighbors.gather_rows(grid, point + walk_kernel.QUERY_AHEAD * stp * rot[0], cap)
     idx0, valid0 = idx, valid
     loc = local(idx)
-    _, ok = walk_kernel._levels(loc, norm3(loc), valid, 1.0)
+    _, ok = walk_kernel.roi_levels(loc, norm3(loc), valid, 1.0)
     wide = jnp.zeros((), bool)
     unit = jnp.ones((), loc.dtype)
     if adaptive:
-        unit = jnp.maximum(1.0, roi_min / stp)
-        ahead = jnp.maximum(walk_kernel.QUERY_AHEAD * stp, max(walk_kernel.GROWTH) * unit * stp - grid.cell)
+        unit, ahead = walk_kernel.fallback_query(stp, roi_min, grid.cell)
         idx2, valid2 = neighbors.gather_rows(grid, point + ahead * rot[0], cap)
         loc2 = local(idx2)
-        _, wide_ok = walk_kernel._levels(loc2, norm3(loc2), valid2, unit)
+        _, wide_ok = walk_kernel.roi_levels(loc2, norm3(loc2), valid2, unit)
         idx, valid = jnp.where(ok, idx, idx2), jnp.where(ok, valid, valid2)
         wide = ~ok
         ok = ok | wide_ok
@@ -539,7 +486,7 @@ def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive:
     loc = local(idx)
     # the weights are smooth in the candidates' positions and differentiated with them (held: the same
     # candidates and ROI scale, the weights recomputed where the points now lie)
-    weight, _ = walk_kernel._levels(loc, norm3(loc), valid, jnp.where(wide, unit, 1.0))
+    weight, _ = walk_kernel.roi_levels(loc, norm3(loc), valid, jnp.where(wide, unit, 1.0))
     return rot, loc, valid, weight, ok, idx, idx0, valid0, wide
 
 
@@ -548,12 +495,8 @@ def _tangent_slope(grid, idx0, valid0, point, rot, stp, quad, tangent_r, held):
     gather's rows ``idx0``, differentiable in the points (the cubic's least-squares fit directly);
     ``held = (use, idx, mask, cubic)``: where ``use``, an earlier step's selection is reused.
     Returns ``(slope (2,), idx, mask, cubic)`` (``cubic``: whether the cubic's slope was used)."""
-    r_mm = jnp.minimum(jnp.maximum(walk_kernel.TANGENT_RADIUS * stp, tangent_r),
-                       grid.cell - abs(walk_kernel.QUERY_AHEAD - 0.5) * stp)
-    r = r_mm / stp
     loc = walk_kernel.to_local(grid.points[idx0], point, rot, stp)
-    dist = jnp.sqrt((loc[:, 0] - 0.5) ** 2 + loc[:, 1] ** 2)
-    inside = valid0 & (dist < r) & (jnp.abs(loc[:, 2]) <= walk_kernel.BAND * jnp.maximum(r, 1.0))
+    inside = walk_kernel.tangent_points(loc, valid0, stp, tangent_r, grid.cell)
     enough = jnp.sum(inside) >= walk_kernel.TANGENT_MIN
     use, h_idx, h_mask, h_cubic = held
     idx = jnp.where(use, h_idx, idx0)
@@ -628,9 +571,8 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
             _, x, straight = solve_step(quad, prev_loc, t, c, hp, method, jnp.where(use, h_straight, -1.0), slope)
             feasible = True
         n_loc = qd.normal(quad, x[0], x[1])
-        nearest = jnp.min(jnp.where(valid, jnp.sum((local - x) ** 2, axis=1), jnp.inf))
         finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
-        near_ok = nearest <= jnp.maximum(0.25, (near / stp) ** 2)
+        near_ok = walk_kernel.near_cloud(local, valid, x, near, stp)
         ok = jnp.where(use, h_ok, roi_ok & usable & finite & near_ok & feasible)
         world = lambda v: v[0] * rot[0] + v[1] * rot[1] + v[2] * rot[2]
         xw = point + stp * world(x)
@@ -644,13 +586,11 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
         new_hist = jnp.concatenate([hist[1:], xw[None]])
         new_s = jnp.concatenate([s_hist[1:], (s + c)[None]])
         back_new = _back_point(new_hist, new_s, s + c - 1.0)
-        new_dir = walk_kernel._tangent(xw - back_new, nw)
+        new_dir = walk_kernel.tangent_dir(xw - back_new, nw)
         keep = lambda a, b: jnp.where(adv, a, b)
         carry = (keep(xw, point), keep(new_dir, direction), keep(nw, normal), keep(new_hist, hist),
                  keep(new_s, s_hist), jnp.where(adv, 1.0, hp), alive & (ok | ~act))
-        cause = jnp.where(~roi_ok, walk_kernel.NO_ROI, jnp.where(~(usable & finite), walk_kernel.FIT_FAILED,
-                          jnp.where(~near_ok, walk_kernel.OFF_CLOUD,
-                                    jnp.where(feasible, walk_kernel.OK, walk_kernel.CONSTRAINT))))
+        cause = walk_kernel.fail_cause(roi_ok, usable & finite, near_ok, feasible)
         failed = jnp.where(act & alive & ~ok, cause, walk_kernel.OK)
         choice = (idx, valid, mask, wide, roi_ok, straight, ok, t_idx, t_mask, t_cubic)
         lost = jnp.where(act & ~adv, c, 0.0)  # a step of the pattern the walk did not make

@@ -46,6 +46,102 @@ def _bucket(n: int, minimum: int = 16) -> int:
     return size
 
 
+#: The per-cell cap of an uncapped grid (:func:`build_grid` with ``capped=False``): every point of a cell is
+#: gathered.
+NO_CAP = 2**30
+
+
+def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, capped: bool = True,
+               dtype=np.float32):
+    """The spatial hash (:class:`kernels.neighbors.Grid`) of the points ``pts`` (``(N, 3)`` mm) relative to
+    ``origin``, in cells of ``cell`` mm: the one grid builder of the planner (:meth:`SurfaceIndex.build`) and
+    the differentiable planner (:func:`jaxplan.diff.prepare`), with one padding policy (points and cells
+    padded to the ``_bucket`` ladder, the gather's slots to :data:`SLOTS`).
+
+    The points are shuffled (deterministically, ``seed``) before sorting by cell, so that where ``capped``
+    a cell holding more than its cap (the smallest of :data:`CAPS` that holds the fullest cell, at most
+    :data:`MAX_CAP`) is subsampled at random; ``capped=False``: every point of every cell is gathered
+    (cap :data:`NO_CAP`). ``dtype``: the points' and the grid's float type on the device.
+
+    Returns:
+      ``(grid, cap, rows)``: ``rows[i]`` is the row of ``pts`` at grid row ``i`` (``(N,)``; the padding rows
+      after them hold no point).
+    """
+    # per column (3x faster than reducing over axis 0; min and max commute with the shift by origin)
+    lo = np.array([pts[:, c].min() - origin[c] for c in range(3)]) - 1e-3 * cell
+    dims = np.floor((np.array([pts[:, c].max() - origin[c] for c in range(3)]) - lo) / cell).astype(np.int64) + 1
+    if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
+        raise JaxplanError(f"stp {cell / walk_kernel.CELL_PER_STEP:.4g} mm (cells of {cell:.4g} mm) is too small for a "
+                           f"cloud of extent {np.ptp(pts, axis=0).round(1).tolist()} mm")
+    n = len(pts)
+    order = np.random.default_rng(seed).permutation(n)
+    # each point's cell key, column by column (float64, exact below 2**31: the same integers as
+    # floor((points - origin - lo) / cell)), then the keys of the shuffled points sorted together
+    # with their shuffled positions as one int64 (key << bits | position): a plain sort, the same
+    # order as a stable argsort of the shuffled keys, several times faster
+    key = None
+    for c in (2, 1, 0):
+        t = pts[:, c] - origin[c]
+        t -= lo[c]
+        t /= cell
+        np.floor(t, out=t)
+        np.minimum(t, dims[c] - 1, out=t)
+        if key is None:
+            key = t
+        else:
+            key *= dims[c]
+            key += t
+    del t
+    bits = max(1, int(n - 1).bit_length())
+    comp = key.astype(np.int64)[order]
+    del key
+    comp <<= bits
+    comp |= np.arange(n, dtype=np.int64)
+    comp.sort()
+    srt = comp & ((1 << bits) - 1)
+    comp >>= bits
+    key = comp
+    perm = order[srt]
+    del srt, order
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])  # the keys are sorted: no second sort
+    ukeys = key[starts]
+    counts = np.diff(np.r_[starts, len(key)])
+    ijk_cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
+    if capped:
+        cap = next(c for c in CAPS if c >= min(MAX_CAP, counts.max()))  # few distinct caps: few compiles
+        fullest = neighbors.block_capacity(ijk_cells, counts, cap, dims)
+        slots = min(next(k for k in SLOTS if k >= min(fullest, SLOTS[-1])), 27 * cap)
+    else:
+        cap = NO_CAP
+        fullest = neighbors.block_capacity(ijk_cells, counts, int(counts.max()), dims)
+        slots = next((k for k in SLOTS if k >= fullest), None) or _bucket(fullest, SLOTS[-1])
+    # pad to bucketed sizes so similar clouds share compiled code
+    n_pad = _bucket(n, 1024) - n
+    m_pad = _bucket(len(ukeys), 256) - len(ukeys)
+    points = np.empty((n + n_pad, 3), dtype)
+    rel = pts[perm]
+    rel -= origin
+    points[:n] = rel  # the shuffled, sorted points relative to the origin, as ``dtype``
+    points[n:] = 1e9
+    del rel
+    keys = np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]).astype(np.int32)
+    starts = np.concatenate([starts, np.zeros(m_pad, np.int64)]).astype(np.int32)
+    counts = np.concatenate([counts, np.zeros(m_pad, np.int64)]).astype(np.int32)
+    # converted by numpy and put on the device as they are: no eager JAX op (each would load one
+    # small executable from the compile cache in a fresh process)
+    grid = neighbors.Grid(
+        points=_device(points, dtype),
+        keys=_device(keys, np.int32),
+        starts=_device(starts, np.int32),
+        counts=_device(counts, np.int32),
+        lo=_device(lo, dtype),
+        cell=_device(cell, dtype),
+        dims=_device(dims, np.int32),
+        slots=_device(np.arange(slots), np.int32),
+    )
+    return grid, cap, perm
+
+
 # ----------------------------------------------------------------------------- index
 @dataclass(frozen=True, eq=False)
 class SurfaceIndex:
@@ -78,77 +174,9 @@ class SurfaceIndex:
         stp = float(stp)
         if not (stp > 0 and math.isfinite(stp)):
             raise JaxplanError(f"stp must be a finite positive length in mm, got {stp!r}")
-        pts = cloud.points
         origin = _origin_of(cloud)
         cell = max(walk_kernel.CELL_PER_STEP * stp, float(roi_min))
-        # per column (3x faster than reducing over axis 0; min and max commute with the shift by origin)
-        lo = np.array([pts[:, c].min() - origin[c] for c in range(3)]) - 1e-3 * cell
-        dims = np.floor((np.array([pts[:, c].max() - origin[c] for c in range(3)]) - lo) / cell).astype(np.int64) + 1
-        if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
-            raise JaxplanError(
-                f"stp {stp:g} mm is too small for a cloud of extent {np.ptp(pts, axis=0).round(1).tolist()} mm"
-            )
-        n = len(pts)
-        order = np.random.default_rng(seed).permutation(n)
-        # each point's cell key, column by column (float64, exact below 2**31: the same integers as
-        # floor((points - origin - lo) / cell)), then the keys of the shuffled points sorted together
-        # with their shuffled positions as one int64 (key << bits | position): a plain sort, the same
-        # order as a stable argsort of the shuffled keys, several times faster
-        key = None
-        for c in (2, 1, 0):
-            t = pts[:, c] - origin[c]
-            t -= lo[c]
-            t /= cell
-            np.floor(t, out=t)
-            np.minimum(t, dims[c] - 1, out=t)
-            if key is None:
-                key = t
-            else:
-                key *= dims[c]
-                key += t
-        del t
-        bits = max(1, int(n - 1).bit_length())
-        comp = key.astype(np.int64)[order]
-        del key
-        comp <<= bits
-        comp |= np.arange(n, dtype=np.int64)
-        comp.sort()
-        srt = comp & ((1 << bits) - 1)
-        comp >>= bits
-        key = comp
-        perm = order[srt]
-        del srt, order
-        starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])  # the keys are sorted: no second sort
-        ukeys = key[starts]
-        counts = np.diff(np.r_[starts, len(key)])
-        cap = next(c for c in CAPS if c >= min(MAX_CAP, counts.max()))  # few distinct caps: few compiles
-        ijk_cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
-        fullest = neighbors.block_capacity(ijk_cells, counts, cap, dims)
-        slots = min(next(k for k in SLOTS if k >= min(fullest, SLOTS[-1])), 27 * cap)
-        # pad to bucketed sizes so similar clouds share compiled code
-        n_pad = _bucket(n, 1024) - n
-        m_pad = _bucket(len(ukeys), 256) - len(ukeys)
-        points = np.empty((n + n_pad, 3), np.float32)
-        rel = pts[perm]
-        rel -= origin
-        points[:n] = rel  # the shuffled, sorted points relative to the origin, as float32
-        points[n:] = 1e9
-        del rel, perm
-        keys = np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]).astype(np.int32)
-        starts = np.concatenate([starts, np.zeros(m_pad, np.int64)]).astype(np.int32)
-        counts = np.concatenate([counts, np.zeros(m_pad, np.int64)]).astype(np.int32)
-        # converted by numpy and put on the device as they are: no eager JAX op (each would load one
-        # small executable from the compile cache in a fresh process)
-        grid = neighbors.Grid(
-            points=_device(points, np.float32),
-            keys=_device(keys, np.int32),
-            starts=_device(starts, np.int32),
-            counts=_device(counts, np.int32),
-            lo=_device(lo, np.float32),
-            cell=_device(cell, np.float32),
-            dims=_device(dims, np.int32),
-            slots=_device(np.arange(slots), np.int32),
-        )
+        grid, cap, _ = build_grid(cloud.points, origin, cell, seed)
         return cls(cloud=cloud, grid=grid, cap=cap, origin=origin, cell=cell, up=_up_of(cloud))
 
     @property

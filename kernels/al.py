@@ -212,7 +212,10 @@ def _objective(q, u, prev, cos_t, hp):
     return jnp.where(hp > 0, (cosv - cos_t) ** 2, first)
 
 
-def _constraints(q, u, c, cons):
+def constraint_values(q, u, c, cons):
+    """``(eq, g)`` at the point of patch ``q`` above ``u`` (``(2,)``, step units): the chord constraint's
+    relative residual ``(|x|^2 - c^2) / c^2`` and the inequalities ``g <= 0`` of ``cons``
+    (:func:`to_local_constraints`'s tuple: each keep-out's clearance, then the slope limit; ``[-1]`` without)."""
     x = _point(q, u)
     eq = (jnp.sum(x * x) - c * c) / (c * c)
     if cons is None:
@@ -251,7 +254,7 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
         raise ValueError(f"AL step method must be conformal or geodesic, got {method!r}")
 
     def lagrangian(u, lam, nu, mu):
-        eq, g = _constraints(q, u, c, constraints)
+        eq, g = constraint_values(q, u, c, constraints)
         f = objective(u)
         return (f + lam * eq + 0.5 * mu * eq * eq
                 + jnp.sum(jnp.maximum(0.0, nu + mu * g) ** 2 - nu * nu) / (2.0 * mu))
@@ -278,7 +281,7 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
         def outer(carry, _):
             u, lam, nu, mu, lr = carry
             u = inner(u, lam, nu, mu, lr)
-            eq, g = _constraints(q, u, c, constraints)
+            eq, g = constraint_values(q, u, c, constraints)
             return (u, lam + mu * eq, jnp.maximum(0.0, nu + mu * g), mu * MU_GROWTH, lr * ROUND_DECAY), None
 
         init = (u, jnp.zeros((), u.dtype), jnp.zeros((n_g,), u.dtype), jnp.asarray(MU0, u.dtype),
@@ -288,7 +291,7 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
         phi = jnp.arctan2(u[1], u[0])
         x = _on_chord(q, phi, c)
         ux = x[:2]
-        eq, g = _constraints(q, ux, c, constraints)
+        eq, g = constraint_values(q, ux, c, constraints)
         return x, objective(ux), jnp.max(g), phi
 
     seeds = SEED_SPAN * jnp.linspace(-1.0, 1.0, SEEDS).astype(q.coef.dtype)

@@ -113,7 +113,7 @@ def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array, x=None,
     return cosv, slope
 
 
-def _multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
+def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
     """Bracket a sign change of ``fn`` on ``[lo, hi]`` down to float precision.
 
     In the first round the sign change nearest ``prefer`` is kept; if there is
@@ -165,7 +165,19 @@ def straightest_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array) -> 
     i = jnp.argmin(jax.vmap(fc)(xs))
     lo = xs[jnp.maximum(i - 1, 0)]
     hi = xs[jnp.minimum(i + 1, SEEDS - 1)]
-    return _multisect(dfc, lo, hi, xs[i], rounds=ROUNDS - 1)
+    return multisect(dfc, lo, hi, xs[i], rounds=ROUNDS - 1)
+
+
+def corner_bracket(q: qd.Quadric, previous: jax.Array, turn: jax.Array):
+    """``(phi_s, c_min, lo, hi)``: the straightest heading (:func:`straightest_heading`), its cosine, and the
+    bracket ``[lo, hi]`` of :func:`solve_heading`'s corner root on the side of the signed planar ``turn``
+    (within :data:`MAX_HEADING` of the ROI direction)."""
+    phi_s = straightest_heading(q, previous, turn)
+    c_min = cos_at(q, previous, phi_s)
+    left = turn >= 0
+    lo = jnp.where(left, jnp.maximum(phi_s, -MAX_HEADING), jnp.maximum(phi_s - jnp.pi + 1e-3, -MAX_HEADING))
+    hi = jnp.where(left, jnp.minimum(phi_s + jnp.pi - 1e-3, MAX_HEADING), jnp.minimum(phi_s, MAX_HEADING))
+    return phi_s, c_min, lo, hi
 
 
 def solve_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previous: jax.Array) -> jax.Array:
@@ -180,19 +192,34 @@ def solve_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previ
         and the heading is the start direction (0).
     """
     cos_target = -jnp.cos(turn)
-    phi_s = straightest_heading(q, previous, turn)
-    c_min = cos_at(q, previous, phi_s)
-    left = turn >= 0
-    lo = jnp.where(left, jnp.maximum(phi_s, -MAX_HEADING), jnp.maximum(phi_s - jnp.pi + 1e-3, -MAX_HEADING))
-    hi = jnp.where(left, jnp.minimum(phi_s + jnp.pi - 1e-3, MAX_HEADING), jnp.minimum(phi_s, MAX_HEADING))
+    phi_s, c_min, lo, hi = corner_bracket(q, previous, turn)
     g = lambda p: cos_at(q, previous, p) - cos_target
-    phi_root = _multisect(g, lo, hi, jnp.zeros_like(turn))
+    phi_root = multisect(g, lo, hi, jnp.zeros_like(turn))
     phi = jnp.where(cos_target <= c_min, phi_s, phi_root)
     return jnp.where(has_previous, phi, 0.0)
 
 
-def _wrap(a: jax.Array) -> jax.Array:
+def wrap_angle(a: jax.Array) -> jax.Array:
+    """``a`` (rad) wrapped into ``[-pi, pi]``."""
     return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+def geodesic_frame(slope, previous: jax.Array, turn: jax.Array, has_previous):
+    """``(t1, t2, target)``: the tangent frame at the origin of the plane of ``slope`` (``(df/dx, df/dy)``)
+    and the geodesic step's target angle in it: the incoming direction (the backward chord to ``previous``
+    reversed; at a path's first step, ``has_previous`` false or 0, the start direction at ``-turn``) turned by
+    ``turn`` (see :func:`geodesic_heading`)."""
+    fx0, fy0 = slope[0], slope[1]
+    nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
+    nq = nq * (1.0 / norm3(nq))
+    e1 = jnp.array([1.0, 0.0, 0.0], dtype=nq.dtype)
+    t1 = e1 - nq[0] * nq
+    t1 = t1 * (1.0 / norm3(t1))
+    t2 = cross3(nq, t1)
+    start = jnp.stack([jnp.cos(turn), -jnp.sin(turn), jnp.zeros_like(turn)])
+    incoming = jnp.where(jnp.asarray(has_previous) > 0, -previous, start)
+    a_in = jnp.arctan2(dot3(incoming, t2), dot3(incoming, t1))
+    return t1, t2, a_in + turn
 
 
 def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previous: jax.Array,
@@ -214,20 +241,11 @@ def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_pr
     (the walk passes a cubic fit's, :func:`kernels.quadric.cubic_slope_at_origin`); default
     the patch's own gradient there.
     """
-    fx0, fy0 = qd.gradient(q, jnp.zeros_like(turn), jnp.zeros_like(turn)) if slope is None else slope
-    nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
-    nq = nq * (1.0 / norm3(nq))
-    e1 = jnp.array([1.0, 0.0, 0.0], dtype=nq.dtype)
-    t1 = e1 - nq[0] * nq
-    t1 = t1 * (1.0 / norm3(t1))
-    t2 = cross3(nq, t1)
-    start = jnp.stack([jnp.cos(turn), -jnp.sin(turn), jnp.zeros_like(turn)])
-    incoming = jnp.where(has_previous, -previous, start)
-    a_in = jnp.arctan2(dot3(incoming, t2), dot3(incoming, t1))
-    target = a_in + turn
+    slope = qd.gradient(q, jnp.zeros_like(turn), jnp.zeros_like(turn)) if slope is None else slope
+    t1, t2, target = geodesic_frame(slope, previous, turn, has_previous)
 
     def g(p):
         x = point_at(q, p)
-        return _wrap(jnp.arctan2(dot3(x, t2), dot3(x, t1)) - target)
+        return wrap_angle(jnp.arctan2(dot3(x, t2), dot3(x, t1)) - target)
 
-    return _multisect(g, target - 0.5, target + 0.5, target)
+    return multisect(g, target - 0.5, target + 0.5, target)

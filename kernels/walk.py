@@ -1,4 +1,4 @@
-"""One conformal step and the walk along a whole path (``lax.scan``), pure JAX.
+"""One conformal step (:func:`walk_step`, the body of every walk's loop), pure JAX.
 
 A step (the paper's Section 2.1) from the current waypoint ``o`` with unit
 normal ``n`` and incoming tangent direction ``e_in``:
@@ -9,7 +9,7 @@ normal ``n`` and incoming tangent direction ``e_in``:
    normal), grown by up to ``max(GROWTH)`` when it holds fewer than six points or
    none near its far end;
 3. a quadric is fitted to it in the local frame ``(d, n x d, n)``, in step units, each point
-   weighted by how deep inside the ROI it lies (:func:`_levels`: the weights fall to zero at the
+   weighted by how deep inside the ROI it lies (:func:`roi_levels`: the weights fall to zero at the
    ROI's edges and the levels blend, so the fit and the step are continuous in the waypoint);
 4. the next waypoint is the Eq. (4) minimizer on that quadric
    (:func:`kernels.solver.solve_heading`), and its normal the quadric's.
@@ -106,9 +106,26 @@ def to_local(points, origin, rot, scale):
     return d[..., 0:1] * rot[:, 0] + d[..., 1:2] * rot[:, 1] + d[..., 2:3] * rot[:, 2]
 
 
-def _tangent(v, n):
+def tangent_dir(v, n):
+    """``v`` made tangent to the unit normal ``n`` and normalised (the travel direction at a waypoint)."""
     t = v - dot3(v, n) * n
     return t * (1.0 / jnp.maximum(norm3(t), 1e-20))
+
+
+def travel_frame(direction, normal, turn):
+    """The step's local frame ``(3, 3)``, rows ``e1`` (travel), ``e2``, ``e3 = normal``: the incoming
+    ``direction`` made tangent and turned by the signed planar ``turn`` (rad) about ``normal``."""
+    e_in = tangent_dir(direction, normal)
+    d = jnp.cos(turn) * e_in + jnp.sin(turn) * cross3(normal, e_in)
+    return qd.frame(normal, d)
+
+
+def fallback_query(stp, roi_min, cell):
+    """``(unit, ahead)`` of the fallback ROI (:func:`roi_fit`): its length in step units (at least 1: the
+    paper's) and how far ahead (mm) its gather is centred, only as far as its largest level needs (the 27
+    cells reach at least one ``cell`` either side of the query)."""
+    unit = jnp.maximum(1.0, roi_min / stp)
+    return unit, jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - cell)
 
 
 class Roi(NamedTuple):
@@ -123,7 +140,7 @@ class Roi(NamedTuple):
     quad: qd.Quadric  # the ROI's quadric patch
     local: jax.Array  # (M, 3) candidate points in the local frame
     valid: jax.Array  # (M,) candidate slots holding a cloud point
-    weight: jax.Array  # (M,) the candidates' fit weights in [0, 1] (:func:`_levels`; 0: not in the ROI)
+    weight: jax.Array  # (M,) the candidates' fit weights in [0, 1] (:func:`roi_levels`; 0: not in the ROI)
     ok: jax.Array  # () some ROI level has enough points reaching far enough
     near_local: jax.Array  # (K, 3) the first gather (centred QUERY_AHEAD stp ahead), local frame
     near_valid: jax.Array  # (K,)
@@ -147,7 +164,7 @@ def _box(length):
 
 def roi_box(loc, valid, unit):
     """``(K,)`` the candidates ``loc`` (step units) that may get a positive fit weight at some ROI level
-    scaled by ``unit`` (:func:`_levels`): those inside the box where the largest level's weights
+    scaled by ``unit`` (:func:`roi_levels`): those inside the box where the largest level's weights
     (:func:`level_weights`, length ``max(GROWTH) unit``) are not 0, grown by 0.1 % (the smaller levels'
     boxes lie inside it, and all share its band), so that a point outside it has weight 0 at every level."""
     x_lo, x_hi, y_half, z_half = (1.001 * e for e in _box(max(GROWTH) * unit))
@@ -205,7 +222,7 @@ def level_weights(loc, valid, length, band):
     return jnp.where(valid, w * _ramp((band - jnp.abs(z)) * iz + 0.5), 0.0)
 
 
-def _levels(loc, dist, valid, unit):
+def roi_levels(loc, dist, valid, unit):
     """The ROI's fit weights and its ``ok`` for the paper's levels scaled by ``unit`` (step units, >= 1).
 
     The rule: the smallest level holding :data:`PREFER_ROI` points, else the smallest holding
@@ -257,14 +274,11 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
       inline: static; the fit's normal equations written for one loop kernel (:func:`kernels.quadric.fit`), and
         the gathers' cells counted (:func:`kernels.neighbors.gather_rows`).
     """
-    n = normal
-    e_in = _tangent(direction, n)
-    d = jnp.cos(turn) * e_in + jnp.sin(turn) * cross3(n, e_in)
-    rot = qd.frame(n, d)
+    rot = travel_frame(direction, normal, turn)
     pts, valid = neighbors.gather(grid, point + QUERY_AHEAD * stp * rot[0], cap, inline)
     near_local, near_valid = to_local(pts, point, rot, stp), valid
     loc, valid, over = _candidates(grid, near_local, near_valid, 1.0)
-    mask, ok = _levels(loc, norm3(loc), valid, 1.0)
+    mask, ok = roi_levels(loc, norm3(loc), valid, 1.0)
     if isinstance(roi_min, (int, float)) and roi_min == 0:  # static: the paper's ROI only (the fill)
         return Roi(rot, qd.fit(loc, mask, inline), loc, valid, mask, ok, near_local, near_valid, near_local,
                    near_valid, over)
@@ -273,18 +287,42 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
     # levels above see exactly the points they saw without it
     # It runs only where no paper level qualified (``lax.cond``; under ``vmap`` both branches run).
     def fallback(_):
-        unit = jnp.maximum(1.0, roi_min / stp)  # fallback ROI length in step units (1: the paper's)
-        ahead = jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - grid.cell)
+        unit, ahead = fallback_query(stp, roi_min, grid.cell)
         pts2, valid2 = neighbors.gather(grid, point + ahead * rot[0], cap, inline)
         all2 = to_local(pts2, point, rot, stp)
         loc2, cand2, over2 = _candidates(grid, all2, valid2, unit)
-        wide, wide_ok = _levels(loc2, norm3(loc2), cand2, unit)
+        wide, wide_ok = roi_levels(loc2, norm3(loc2), cand2, unit)
         return loc2, cand2, wide, wide_ok, all2, valid2, over2
 
     loc, valid, mask, ok, cloud_local, cloud_valid, over = jax.lax.cond(
         ok, lambda _: (loc, valid, mask, ok, near_local, near_valid, over), fallback, None)
     return Roi(rot, qd.fit(loc, mask, inline), loc, valid, mask, ok, near_local, near_valid, cloud_local, cloud_valid,
                over)
+
+
+def tangent_points(loc, valid, stp, tangent_r, cell):
+    """``(K,)`` the points of the first gather (``loc``: local frame, step units) that :func:`tangent_slope`'s
+    cubic is fitted to: within ``max(TANGENT_RADIUS stp, tangent_r)`` mm of the step's midpoint (capped where
+    the gather, 27 cells of ``cell`` mm around ``QUERY_AHEAD stp`` ahead, no longer holds the disc) and within
+    the ROI's band along the normal."""
+    r_mm = jnp.minimum(jnp.maximum(TANGENT_RADIUS * stp, tangent_r), cell - abs(QUERY_AHEAD - 0.5) * stp)
+    r = r_mm / stp
+    dist = jnp.sqrt((loc[:, 0] - 0.5) ** 2 + loc[:, 1] ** 2)
+    return valid & (dist < r) & (jnp.abs(loc[:, 2]) <= BAND * jnp.maximum(r, 1.0))
+
+
+def near_cloud(loc, valid, x, near, stp):
+    """Whether the step's solution ``x`` (local frame, step units) lies within ``max(0.5 stp, near)`` mm of
+    one of the gathered points ``loc`` (``valid``): else the step has left the cloud (:data:`OFF_CLOUD`)."""
+    nearest = jnp.min(jnp.where(valid, dot3(loc - x, loc - x), jnp.inf))
+    return nearest <= jnp.maximum(0.25, (near / stp) ** 2)
+
+
+def fail_cause(roi_ok, fit_ok, near_ok, feasible):
+    """Why a step failed, the first that applies: :data:`NO_ROI`, :data:`FIT_FAILED`, :data:`OFF_CLOUD`,
+    :data:`CONSTRAINT`; :data:`OK` where none does."""
+    return jnp.where(~roi_ok, NO_ROI, jnp.where(~fit_ok, FIT_FAILED, jnp.where(~near_ok, OFF_CLOUD,
+                     jnp.where(feasible, OK, CONSTRAINT))))
 
 
 def tangent_slope(roi: Roi, grid: neighbors.Grid, stp, tangent_r=0.0, inline: bool = False):
@@ -304,11 +342,8 @@ def tangent_slope(roi: Roi, grid: neighbors.Grid, stp, tangent_r=0.0, inline: bo
         steps; it is capped where the first gather (27 cells around ``QUERY_AHEAD stp``
         ahead) no longer holds the whole disc.
     """
-    r_mm = jnp.minimum(jnp.maximum(TANGENT_RADIUS * stp, tangent_r), grid.cell - abs(QUERY_AHEAD - 0.5) * stp)
-    r = r_mm / stp
     loc = roi.near_local
-    dist = jnp.sqrt((loc[:, 0] - 0.5) ** 2 + loc[:, 1] ** 2)
-    inside = roi.near_valid & (dist < r) & (jnp.abs(loc[:, 2]) <= BAND * jnp.maximum(r, 1.0))
+    inside = tangent_points(loc, roi.near_valid, stp, tangent_r, grid.cell)
     cubic = qd.cubic_slope_at_origin(loc, inside, inline)
     zero = jnp.zeros((), loc.dtype)
     quad = qd.gradient(roi.quad, zero, zero)
@@ -355,12 +390,10 @@ def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previo
         phi = solver.solve_heading(roi.quad, prev_loc, turn, has_previous)
     x = solver.point_at(roi.quad, phi)
     n_loc = qd.normal(roi.quad, x[0], x[1])
-    nearest = jnp.min(jnp.where(roi.cloud_valid, dot3(roi.cloud_local - x, roi.cloud_local - x), jnp.inf))
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
-    near_ok = nearest <= jnp.maximum(0.25, (near / stp) ** 2)
+    near_ok = near_cloud(roi.cloud_local, roi.cloud_valid, x, near, stp)
     ok = roi.ok & finite & near_ok & feasible
-    cause = jnp.where(~roi.ok, NO_ROI, jnp.where(~finite, FIT_FAILED, jnp.where(~near_ok, OFF_CLOUD,
-                      jnp.where(feasible, OK, CONSTRAINT))))
+    cause = fail_cause(roi.ok, finite, near_ok, feasible)
     world = lambda v: v[0] * roi.rot[0] + v[1] * roi.rot[1] + v[2] * roi.rot[2]
     return point + stp * world(x), world(n_loc), ok, jnp.sum(roi.weight > 0), cause, roi.overflow
 
@@ -377,32 +410,16 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
                        method, step_solver, tangent_r)[:4]
 
 
-def walk(grid: neighbors.Grid, cap: int, start: State, inputs: StepInput, roi_min=0.0, near=0.0,
-         method: str = "conformal", step_solver: str = "exact", tangent_r=0.0, constraints=None,
-         inline: bool = False):
-    """Walk one pass: ``lax.scan`` of :func:`step` over ``inputs`` (leading axis = steps).
-
-    A failed step marks its waypoint invalid and kills the walk; a dead walk
-    restarts at the next step whose ``restart_ok`` is set (a new segment).
-
-    ``roi_min``, ``near``, ``method`` and ``tangent_r`` are those of :func:`step_status`.
-
-    Returns:
-      ``(final_state, (points (L, 3), normals (L, 3), valid (L,), segment (L,), roi_count (L,), cause (L,),
-      overflow (L,)))`` (``cause``: why the step failed, :data:`OK` where it did not or the walk was already
-      dead; ``overflow``: a live step's ROI had more candidates than ``grid.roi_slots``, :class:`Roi`)
-      for the waypoints after each step (the start point is not repeated); the
-      final state continues the walk in a next call (long paths run in chunks).
-    """
-    return jax.lax.scan(lambda s, inp: walk_step(grid, cap, s, inp, roi_min, near, method, step_solver, tangent_r,
-                                                 constraints, inline), start, inputs)
-
-
 def walk_step(grid: neighbors.Grid, cap: int, s: State, inp: StepInput, roi_min=0.0, near=0.0,
               method: str = "conformal", step_solver: str = "exact", tangent_r=0.0, constraints=None,
               inline: bool = False):
-    """One step of :func:`walk` (its scan body): ``(new_state, (point, normal, valid, segment, roi_count,
-    cause, overflow))``; a step with ``inp.stp == 0`` is padding (the state is kept)."""
+    """One step of a walk (the body of :func:`jaxplan.planner._walk_chunk`'s loop): ``(new_state, (point, normal,
+    valid, segment, roi_count, cause, overflow))``; a step with ``inp.stp == 0`` is padding (the state is kept).
+
+    A failed step marks its waypoint invalid and kills the walk; a dead walk restarts at the next step whose
+    ``restart_ok`` is set (a new segment). ``cause``: why the step failed (:data:`OK` where it did not or the
+    walk was already dead); ``overflow``: a live step's ROI had more candidates than ``grid.roi_slots``
+    (:class:`Roi`). The other arguments are those of :func:`step_status`."""
     active = inp.stp > 0
     stp = jnp.where(active, inp.stp, 1.0)
     x, nx, ok, count, cause, over = step_status(grid, cap, s.point, s.direction, s.normal, s.previous,
@@ -410,7 +427,7 @@ def walk_step(grid: neighbors.Grid, cap: int, s: State, inp: StepInput, roi_min=
                                           tangent_r, constraints, inline)
     advance = s.alive & ok & active
     restart = (~advance) & active & inp.restart_ok
-    new_dir_adv = _tangent(x - s.point, nx)
+    new_dir_adv = tangent_dir(x - s.point, nx)
     point = jnp.where(advance, x, jnp.where(restart, inp.restart_point, s.point))
     normal = jnp.where(advance, nx, jnp.where(restart, inp.restart_normal, s.normal))
     direction = jnp.where(advance, new_dir_adv, jnp.where(restart, inp.restart_direction, s.direction))

@@ -35,7 +35,7 @@ def test_same_step_objective_as_the_exact_solver(walk):
     @jax.jit
     def both(k):
         point, back = pts[k], pts[k - 1]
-        direction = wk._tangent(point - back, normals[k])
+        direction = wk.tangent_dir(point - back, normals[k])
         rot, local, _, mask, ok, *_ = diff._roi(surf.grid, surf.cap, point, direction, normals[k], turns[k], STP,
                                                surf.params[1], True, nothing)
         q, _ = diff._fit_safe(local, mask, ok)

@@ -1,4 +1,4 @@
-"""kernels.walk._levels: the ROI's fit weights are continuous in the points' positions (issue 14's origami gap)."""
+"""kernels.walk.roi_levels: the ROI's fit weights are continuous in the points' positions (issue 14's origami gap)."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -10,7 +10,7 @@ from jaxplan.kernels import walk as wk
 def _fit(loc, valid=None):
     loc = jnp.asarray(loc, jnp.float32)
     valid = jnp.ones(loc.shape[0], bool) if valid is None else jnp.asarray(valid)
-    w, ok = wk._levels(loc, jnp.sqrt(jnp.sum(loc * loc, axis=1)), valid, 1.0)
+    w, ok = wk.roi_levels(loc, jnp.sqrt(jnp.sum(loc * loc, axis=1)), valid, 1.0)
     return np.asarray(w), bool(ok), np.asarray(qd.fit(loc, w).coef)
 
 

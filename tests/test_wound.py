@@ -158,7 +158,7 @@ def test_batch_equals_one_by_one(murine_plans):
     single = W.plan_wounds([wounds[2]], width=WIDTH, metrics=False)[0]
     assert len(single.points) == len(plans[2].points)
     # the batch's step calls are padded to other row counts than the single wound's, so XLA sums the ROI's
-    # tapered fit weights (kernels.walk._levels) in another order: float32 roundings that the walk carries
+    # tapered fit weights (kernels.walk.roi_levels) in another order: float32 roundings that the walk carries
     # along a pass. Measured on this model: 1.3e-3 mm at most on this wound, 0.0185 mm on wounds[0], and
     # wounds[1] planned alone has one waypoint fewer; with hard ROI masks (before the weights) 1e-4 mm held.
     assert np.allclose(single.points, plans[2].points, atol=5e-3)
