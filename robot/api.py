@@ -166,7 +166,8 @@ def refusal(ex: "Export", allow_unreachable: bool = False, allow_jumps: bool = F
 
 def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, placement=None,
                     working_point_mm=None, allow_unreachable: bool = False,
-                    allow_jumps: bool = False) -> Export:
+                    allow_jumps: bool = False, cloud_points=None, tool=None, clear_tilt: bool = True,
+                    clearance_margin_mm: float = 0.0) -> Export:
     """Resample ``path`` to ``config.spacing_mm`` (corners kept), place it, solve the joints, time it.
 
     Refuses, as ``jaxplan robot export`` does, with a one-line :class:`RefusedError` (a
@@ -174,6 +175,12 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     ``allow_unreachable``), or the joints jump inside a stroke or exceed a speed limit (unless
     ``allow_jumps``): :func:`refusal`. With both allowed the caller looks at ``check.reachable``,
     ``continuity.jumps`` and ``continuity.too_fast``.
+
+    With ``cloud_points`` (the scan, ``(P, 3)`` mm in the path's coordinates) and ``clear_tilt``, the
+    nozzle is first tilted inside the cone where the tool (``tool`` parts, default
+    :data:`~jaxplan.robot.collision.DEFAULT_TOOL`) would come closer than ``clearance_margin_mm`` to
+    the scan (:func:`~jaxplan.robot.collision.clearing_tilt`); ``meta["clear_tilt"]`` says how many
+    waypoints were tilted and which stayed uncleared. Paths that clear keep their planned directions.
     """
     from .check import check_path
     from .placement import place_path, placement_json
@@ -181,9 +188,24 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
 
     s = setup(path, arm, tcp, placement, working_point_mm)
     pb = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
+    D, tilt = None, None
+    if cloud_points is not None and clear_tilt:
+        import dataclasses
+
+        from .collision import DEFAULT_TOOL, clearing_tilt
+        from .orientation import nozzle_directions, smoothed_normals
+
+        pn = pb if config.normal_smooth_mm <= 0 else dataclasses.replace(
+            pb, normals=smoothed_normals(pb, config.normal_smooth_mm))  # the cone's axis, as check_path
+        M = s.placement.matrix
+        cloud = np.asarray(cloud_points, np.float64) @ M[:3, :3].T + M[:3, 3]
+        ct = clearing_tilt(cloud, pn, nozzle_directions(pn, config.cone_deg, config.smooth_mm), config.cone_deg,
+                           tool or DEFAULT_TOOL, clearance_margin_mm)
+        tilt = ct.summary()
+        D = ct.directions if ct.tilted.any() else None
     chk = check_path(s.arm, s.tcp_mm, pb, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
                      jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
-                     normal_smooth_mm=config.normal_smooth_mm)
+                     normal_smooth_mm=config.normal_smooth_mm, directions=D)
     t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
     cont = continuity(chk.q, t, pb.stroke, s.arm.velocity, config.jump_bound_deg)
     meta = {"speed_mm_s": config.speed_mm_s, "travel_speed_mm_s": config.travel_speed,
@@ -191,6 +213,8 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
             "n_strokes": pb.n_strokes, "print_time_s": round(float(t[-1]), 4), "arm": s.arm.name,
             "joint_names": s.arm.joint_names, "tcp_mm": s.tcp_mm.tolist(),
             "placement": placement_json(s.placement)}
+    if tilt is not None:
+        meta["clear_tilt"] = tilt
     ex = Export(s, chk.path, chk, t, cont, config, meta)
     why = refusal(ex, allow_unreachable, allow_jumps)
     if why:

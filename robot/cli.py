@@ -102,6 +102,10 @@ def add_parser(subparsers) -> None:
                    "default: 22G needle, Luer hub, 10 mL syringe barrel, holder")
     e.add_argument("--allow-collisions", action="store_true",
                    help="export even if the tool comes closer than 0 mm to the --cloud scan")
+    e.add_argument("--no-clear-tilt", action="store_true",
+                   help="do not tilt the nozzle inside the cone where the tool would hit the --cloud scan "
+                   "(default: tilt it there, ramped in and out along the stroke; a waypoint it cannot clear is "
+                   "still refused)")
     e.set_defaults(func=cmd_export)
 
     pl = sub.add_parser("place", help="optimise the scan placement until every waypoint is reachable",
@@ -322,7 +326,9 @@ def cmd_export(args) -> int:
         from .collision import load_tool
 
         args._tool = load_tool(args.tool)
-    ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement, allow_unreachable=True, allow_jumps=True)
+    ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement, allow_unreachable=True, allow_jumps=True,
+                         cloud_points=getattr(args, "_cloud_points", None), tool=getattr(args, "_tool", None),
+                         clear_tilt=not args.no_clear_tilt)
     arm, pb, chk, t, cont, placement = su.arm, ex.path, ex.check, ex.t, ex.continuity, su.placement
     s = chk.summary(per_waypoint=False)
     bad = np.flatnonzero(~chk.reachable)

@@ -172,10 +172,11 @@ def test_place_names_the_binding_constraint(tmp_path, capsys):
     assert "--placement auto" in capsys.readouterr().err and not g.exists()
 
 
-@pytest.mark.parametrize("wall_x,rc", [(6.0, 3), (12.0, 0)])
+@pytest.mark.parametrize("wall_x,rc", [(3.0, 3), (12.0, 0)])
 def test_export_checks_the_tool_against_the_scan(tmp_path, capsys, wall_x, rc):
-    """A raised rim 6 mm beside a straight stroke hits the syringe barrel (radius 8 mm): refused, the link
-    named; 12 mm away it clears and report.json gives the closest approach and no collision."""
+    """A raised rim 3 mm beside a straight stroke hits the syringe barrel (radius 8 mm) even with the nozzle
+    tilted to the edge of the 10 deg cone: refused, the link named; 12 mm away it clears and report.json
+    gives the closest approach and no collision."""
     g = np.arange(-15, 15 + 1e-9, 0.5)
     X, Y = np.meshgrid(g, g)
     Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
@@ -192,3 +193,49 @@ def test_export_checks_the_tool_against_the_scan(tmp_path, capsys, wall_x, rc):
         rep = json.loads((d / "report.json").read_text())
         assert rep["collisions"] == []
         assert 0 < rep["min_clearance_mm"] < 1.0  # the needle just beyond its own bead (tip exclusion 1 mm)
+
+
+def overhang_scene(tmp_path):
+    """A floor, a raised rim at x = 12 mm (30 mm high) and an overhanging shelf on top of it whose lip
+    reaches x = 4.5 mm, along y <= -3 mm; a straight stroke along y at x = 0 passes under the lip for
+    y <= 3 mm (within the barrel's 8 mm radius of the lip) and is clear beyond (mm)."""
+    g = np.arange(-15, 15 + 1e-9, 0.5)
+    X, Y = np.meshgrid(g, g)
+    Yw, Zw = np.meshgrid(np.arange(-15, -3 + 1e-9, 0.5), np.arange(0.5, 30 + 1e-9, 0.5))
+    Xs, Ys = np.meshgrid(np.arange(4.5, 12 + 1e-9, 0.5), np.arange(-15, -3 + 1e-9, 0.5))
+    cloud = np.r_[np.c_[X.ravel(), Y.ravel(), 0 * X.ravel()], np.c_[np.full(Yw.size, 12.0), Yw.ravel(), Zw.ravel()],
+                  np.c_[Xs.ravel(), Ys.ravel(), np.full(Xs.size, 30.0)]]
+    c = tmp_path / "scan.csv"
+    np.savetxt(c, cloud, delimiter=",", header="x,y,z", comments="")
+    p = write_path(tmp_path / "p.csv", [[0, y, 0, 0, 0, 1, 0] for y in np.arange(-10, 10.01, 1.0)])
+    return p, c
+
+
+def test_clearing_tilt_clears_an_overhang(tmp_path, capsys):
+    """Under the overhang the nozzle along the normal hits the syringe barrel: with --no-clear-tilt that is
+    refused as a collision (barrel, negative clearance); by default the nozzle tilts inside the cone where it
+    must, ramps back to the normal beyond the lip, every pose clears, the joints do not jump, and it exports."""
+    import re
+
+    p, c = overhang_scene(tmp_path)
+    d0 = tmp_path / "off"
+    assert main(["robot", "export", str(p), "--cloud", str(c), "--out-dir", str(d0), "--no-clear-tilt"]) == 3
+    err = capsys.readouterr().err
+    m = re.search(r"the tool hits the scan at (\d+) pose\(s\) \(first: waypoint #\d+, (\w+), clearance (-[\d.]+) mm",
+                  err)
+    assert m and int(m.group(1)) >= 14 and m.group(2) == "barrel" and float(m.group(3)) < -2.0
+    assert not d0.exists()
+    d = tmp_path / "on"
+    assert main(["robot", "export", str(p), "--cloud", str(c), "--out-dir", str(d)]) == 0
+    rep = json.loads((d / "report.json").read_text())
+    assert rep["collisions"] == [] and rep["min_clearance_mm"] > 0 and rep["joint_jumps"] == []
+    ct = rep["clear_tilt"]
+    assert ct["n_colliding_planned"] == 14 and ct["n_uncleared"] == 0 and ct["n_tilted"] >= 14
+    assert ct["min_clearance_mm"] > 0 and 0 < ct["max_tilt_deg"] <= 0.9 * 10 + 1e-6
+    assert rep["max_nozzle_angle_deg"] <= rep["cone_deg"] + 1e-6
+    poses = np.loadtxt(d / "poses.csv", delimiter=",", skiprows=1)
+    w, x, y, z = poses[:, 4:8].T  # the nozzle (TCP z axis) from the quaternion; the floor's normal is base +z
+    nz = np.c_[2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)]
+    ang = np.degrees(np.arccos(np.clip(-nz[:, 2], -1, 1)))
+    assert (ang[:14] > 5.0).all() and (ang <= 10.0 + 1e-6).all()  # tilted under the lip, inside the cone
+    assert (ang[-4:] < 0.1).all()  # beyond the lip and its ramp: along the normal as planned
