@@ -362,3 +362,38 @@ def test_tool_clearance_against_a_raised_rim():
     a = np.radians(10.0)
     tilted = tool_clearance(_skin_with_rim(10.0), tip, np.array([[np.sin(a), 0.0, -np.cos(a)]]))
     assert tilted.per_part[0, names.index("barrel")] > ok.per_part[0, names.index("barrel")] + 2.0
+
+
+def test_clearing_tilt_unit():
+    """robot.collision.clearing_tilt on a rim beside a straight stroke (mm): every colliding waypoint is
+    tilted away from the rim, inside the cone, the result clears and is deterministic; a rim far away
+    leaves the planned directions exactly as they were; a rim the cone cannot clear is reported uncleared."""
+    from jaxplan.robot.collision import clearing_tilt, tool_clearance
+    from jaxplan.toolpath import ToolPath
+
+    y = np.arange(-5, 5.01, 1.0)
+    n = len(y)
+    path = ToolPath(np.c_[np.zeros(n), y, np.zeros(n)], np.tile([0.0, 0, 1], (n, 1)), np.zeros(n, int),
+                    np.zeros(n, int), np.zeros(n, int))
+    D = np.tile([0.0, 0, -1], (n, 1))
+    g = np.arange(-15, 15 + 1e-9, 0.5)
+    X, Y = np.meshgrid(g, g)
+    Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
+
+    def scan(wx):
+        return np.r_[np.c_[X.ravel(), Y.ravel(), 0 * X.ravel()], np.c_[np.full(Yw.size, wx), Yw.ravel(), Zw.ravel()]]
+
+    cloud = scan(6.0)
+    assert (tool_clearance(cloud, path.points, D).clearance_mm < 0).all()
+    ct = clearing_tilt(cloud, path, D, 10.0)
+    assert ct.needed.all() and ct.tilted.all() and not ct.uncleared.any()
+    again = tool_clearance(cloud, path.points, ct.directions)
+    assert (again.clearance_mm > 0).all() and np.allclose(again.clearance_mm, ct.clearance_mm)
+    ang = np.degrees(np.arccos(np.clip(-ct.directions[:, 2], -1, 1)))
+    assert (ang <= 9.0 + 1e-9).all() and (ang > 5.0).all()
+    assert (ct.directions[:, 0] > 0).all()  # the tool (behind the tip, along -direction) leans away from the rim at +x
+    assert np.array_equal(ct.directions, clearing_tilt(cloud, path, D, 10.0).directions)
+    far = clearing_tilt(scan(12.0), path, D, 10.0)
+    assert not far.tilted.any() and np.array_equal(far.directions, D)
+    near = clearing_tilt(scan(3.0), path, D, 10.0)
+    assert near.uncleared.all() and (near.clearance_mm < 0).all()
