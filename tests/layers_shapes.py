@@ -2,17 +2,25 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from jaxplan.cloud import PointCloud
 
 
-def _plane(rng, half, density, hole_r):
+def _jittered_grid(rng, half, density):
+    """``(x, y)``: a square grid over ``[-half, half]²`` at ``density`` points/mm², each point jittered in its cell."""
     h = 1.0 / np.sqrt(density)
     g = np.arange(-half, half, h) + h / 2
     X, Y = np.meshgrid(g, g)
     x = X.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
     y = Y.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
+    return x, y
+
+
+def _plane(rng, half, density, hole_r):
+    x, y = _jittered_grid(rng, half, density)
     keep = np.hypot(x, y) > hole_r
     return np.c_[x[keep], y[keep], np.zeros(keep.sum())]
 
@@ -21,11 +29,7 @@ def cylinder_hole(radius=6.0, depth=3.0, half=20.0, density=6.0, noise=0.0, seed
     """A plane z = 0 with a flat-bottomed cylindrical hole (``label`` 1: bottom and wall)."""
     rng = np.random.default_rng(seed)
     plane = _plane(rng, half, density, radius)
-    h = 1.0 / np.sqrt(density)
-    g = np.arange(-radius, radius, h) + h / 2
-    X, Y = np.meshgrid(g, g)
-    x = X.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
-    y = Y.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
+    x, y = _jittered_grid(rng, radius, density)
     inb = np.hypot(x, y) < radius
     bottom = np.c_[x[inb], y[inb], np.full(inb.sum(), -depth)]
     n_wall = int(round(2 * np.pi * radius * depth * density))
@@ -67,11 +71,7 @@ def curved_hole(radius=4.0, depth=2.0, half=14.0, density=4.0, noise=0.0, seed=0
     rng = np.random.default_rng(seed)
     plane = _plane(rng, half, density, radius)
     plane[:, 2] = curved_skin(plane[:, 0], plane[:, 1])
-    h = 1.0 / np.sqrt(density)
-    g = np.arange(-radius, radius, h) + h / 2
-    X, Y = np.meshgrid(g, g)
-    x = X.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
-    y = Y.ravel() + rng.uniform(-0.5, 0.5, X.size) * h
+    x, y = _jittered_grid(rng, radius, density)
     inb = np.hypot(x, y) < radius
     bottom = np.c_[x[inb], y[inb], curved_skin(x[inb], y[inb]) - depth]
     n_wall = int(round(2 * np.pi * radius * depth * density))
@@ -83,3 +83,14 @@ def curved_hole(radius=4.0, depth=2.0, half=14.0, density=4.0, noise=0.0, seed=0
     if noise:
         P = P + np.c_[np.zeros((len(P), 2)), rng.normal(0, noise, len(P))]
     return PointCloud(P, fields={"label": lab})
+
+
+def rigid(deg, axis, t):
+    """The 4x4 rigid transform: a rotation of ``deg`` degrees about ``axis`` (Rodrigues), then the translation ``t`` (mm)."""
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    a = math.radians(deg)
+    T = np.eye(4)
+    T[:3, :3] = np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
+    T[:3, 3] = t
+    return T

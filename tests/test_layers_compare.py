@@ -4,23 +4,18 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from jaxplan.cloud import PointCloud
-from jaxplan.errors import JaxplanError
-from jaxplan.murine import murine_back
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from layers_shapes import rigid  # noqa: E402
 
-
-def _rigid(deg, axis, t):
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    a = math.radians(deg)
-    T = np.eye(4)
-    T[:3, :3] = np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
-    T[:3, 3] = t
-    return T
+from jaxplan.cloud import PointCloud  # noqa: E402
+from jaxplan.errors import JaxplanError  # noqa: E402
+from jaxplan.murine import murine_back  # noqa: E402
 
 
 def test_registration_recovers_a_known_motion(tmp_path):
@@ -30,7 +25,7 @@ def test_registration_recovers_a_known_motion(tmp_path):
     from jaxplan.io import save_cloud
 
     ref, _ = murine_back(density=2.0, noise=0.0, seed=3)
-    T = _rigid(2.0, [0.3, -0.2, 1.0], [1.2, -0.8, 0.6])
+    T = rigid(2.0, [0.3, -0.2, 1.0], [1.2, -0.8, 0.6])
     rng = np.random.default_rng(5)
     sigma = 0.02
     P = ref.points @ T[:3, :3].T + T[:3, 3]
@@ -62,7 +57,7 @@ def test_registration_healthy_only_and_bad_field():
     from jaxplan.layers.compare import compare
 
     ref, _ = murine_back(density=1.5, noise=0.0, seed=1)
-    T = _rigid(1.0, [0, 0, 1], [0.5, 0.0, 0.0])
+    T = rigid(1.0, [0, 0, 1], [0.5, 0.0, 0.0])
     after = PointCloud(ref.points @ T[:3, :3].T + T[:3, 3])
     res = compare(after, ref, healthy_field="label")
     E = res["T"] @ T

@@ -12,21 +12,11 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from layers_shapes import bowl  # noqa: E402
+from layers_shapes import bowl, rigid  # noqa: E402
 
 from jaxplan.cloud import PointCloud  # noqa: E402
 from jaxplan.errors import JaxplanError  # noqa: E402
 from jaxplan.murine import murine_back  # noqa: E402
-
-
-def rigid(deg, axis, t):
-    axis = np.asarray(axis, float) / np.linalg.norm(axis)
-    K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
-    a = math.radians(deg)
-    T = np.eye(4)
-    T[:3, :3] = np.eye(3) + math.sin(a) * K + (1 - math.cos(a)) * K @ K
-    T[:3, 3] = t
-    return T
 
 
 def test_registration_over_healthy_skin_recovers_a_large_motion():

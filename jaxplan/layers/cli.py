@@ -122,7 +122,6 @@ def _run_simulate(args) -> int:
 
     out = check_destination(args.out, "file", suffixes=(".ply", ".pcd"), flag="--out")
     side = out.with_suffix(".json")
-    check_distinct({"--out": out, "--out's .json": side}, {"PLAN_DIR": args.plan_dir, "--preop": args.preop})
     plan = load_plan(args.plan_dir, args.preop)
     for k in plan.wounds:
         for name in (f"wound_{k}.csv", "summary.json", "skin.ply"):
@@ -140,7 +139,7 @@ def _run_simulate(args) -> int:
 
 
 def _run_replan(args) -> int:
-    from .._atomic import check_destination, check_distinct, output_set, write_json
+    from .._atomic import check_destination, output_set, write_json
     from ..commands import check_millimetres
     from ..fill.result import finite
     from ..io import load_cloud, save_cloud
@@ -148,7 +147,6 @@ def _run_replan(args) -> int:
     from .loop import load_plan, replan
 
     out = check_destination(args.out, "dir", flag="--out")
-    check_distinct({"--out": out}, {"SCAN": args.scan, "PLAN_DIR": args.plan_dir, "--preop": args.preop})
     scan = load_cloud(args.scan)
     check_millimetres(scan.points, f"scan {args.scan}")
     plan = load_plan(args.plan_dir, args.preop)
@@ -186,6 +184,12 @@ def _run_replan(args) -> int:
               f"{d['excess_volume_mm3']:7.1f} {lay:>7} {fin}")
     print(f"re-planned in {res.time_s:.1f} s; wrote {args.out} (in the scan's frame)")
     return 0
+
+
+def _preop_option(p) -> None:
+    """``--preop FILE`` of ``simulate`` and ``replan``."""
+    input_path(p.add_argument("--preop", default=None, metavar="FILE",
+                              help="the pre-op scan the plan was made from (default the scan named in summary.json)"))
 
 
 def add_parser(subparsers) -> None:
@@ -244,8 +248,7 @@ def add_parser(subparsers) -> None:
     s.add_argument("--density", type=float, default=None,
                    help="points per mm² of the scan (default the pre-op scan's; at most that)")
     s.add_argument("--seed", type=int, default=0, help="random seed of the noise and thinning (default 0)")
-    input_path(s.add_argument("--preop", default=None, metavar="FILE",
-                              help="the pre-op scan the plan was made from (default the scan named in summary.json)"))
+    _preop_option(s)
     s.set_defaults(func=_run_simulate)
 
     r = subparsers.add_parser(
@@ -258,8 +261,7 @@ def add_parser(subparsers) -> None:
     input_path(r.add_argument("plan_dir", help="the --out folder of jaxplan fill"))
     r.add_argument("--after-layer", type=int, required=True, metavar="K", help="the last layer printed")
     r.add_argument("--wound", type=int, default=None, metavar="N", help="re-plan only wound N")
-    input_path(r.add_argument("--preop", default=None, metavar="FILE",
-                              help="the pre-op scan the plan was made from (default the scan named in summary.json)"))
+    _preop_option(r)
     r.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     output_dir(r.add_argument("--out", required=True, help="output directory"), REPLAN_CONTENTS)
     r.set_defaults(func=_run_replan)
