@@ -30,7 +30,6 @@ the measured surface). Everything is returned, and written, in the new scan's fr
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -168,16 +167,10 @@ def load_plan(plan_dir, preop=None) -> Plan:
 def rigid_motion(move, centre) -> np.ndarray:
     """4x4 of ``move = (tx, ty, tz, rx, ry, rz)`` (mm, degrees): rotations about x, then y, then z through
     ``centre``, then the translation."""
+    from scipy.spatial.transform import Rotation
+
     tx, ty, tz, rx, ry, rz = (float(v) for v in move)
-    def rot(axis, deg):
-        a = math.radians(deg)
-        c, s = math.cos(a), math.sin(a)
-        i, j = [(1, 2), (2, 0), (0, 1)][axis]
-        R = np.eye(3)
-        R[i, i] = R[j, j] = c
-        R[i, j], R[j, i] = -s, s
-        return R
-    R = rot(2, rz) @ rot(1, ry) @ rot(0, rx)
+    R = Rotation.from_euler("xyz", [rx, ry, rz], degrees=True).as_matrix()  # extrinsic: Rz @ Ry @ Rx
     c = np.asarray(centre, float)
     T = np.eye(4)
     T[:3, :3] = R
