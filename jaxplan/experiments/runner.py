@@ -9,7 +9,8 @@
 * **Failures recorded**: a case that raises gets a row with ``status = "error"`` and the message;
   the run goes on.
 * **Back-ends**: in-process (serial), or Ray (:class:`RayBackend`): each batch of cases (``batch``
-  in the config, grouped by the kind's ``group``) is one Ray task that plans them in one batched call.
+  in the config, grouped by the kind's ``group``) is one call on a pool of Ray actors (one per CPU) that
+  plans them in one batched call; an actor keeps the kernels it compiled from one batch to the next.
 
 Then ``table.md`` and the figures are drawn from the rows (the kind's ``report``) and written as one
 complete set (:func:`jaxplan._atomic.output_set`).
@@ -243,8 +244,15 @@ def _host_port(address: str) -> tuple[str, int] | None:
     return host, int(port)
 
 
+class BatchWorker:
+    """A Ray actor's body: :func:`run_batch` in one long-lived process (its compiled kernels kept)."""
+
+    def run(self, kind: str, params: list[dict]) -> list[dict]:
+        return run_batch(kind, params)
+
+
 class RayBackend:
-    """Batches as Ray tasks: a local Ray on this machine's cores (``address=None``) or a cluster.
+    """Batches on a pool of Ray actors: a local Ray on this machine's cores (``address=None``) or a cluster.
 
     On a cluster every node needs jaxplan installed (``pip install -e '.[cluster]'``).
     """
@@ -318,23 +326,38 @@ class RayBackend:
         return self
 
     def map(self, kind: str, work: list[list[dict]]):
+        """Run the batches on a pool of Ray actors, one per CPU (at most one per batch), in completion order.
+
+        An actor is one long-lived worker process: the kernels it compiled for one batch stay compiled for
+        the next (a task could land in a fresh worker each time and compile again). A batch whose actor dies
+        is recorded as failed and the actor is replaced; the pool is killed at the end.
+        """
         ray = self._ray
-        task = ray.remote(num_cpus=1, max_retries=0)(run_batch)
-        pending = {task.remote(kind, params): i for i, params in enumerate(work)}
+        Worker = ray.remote(num_cpus=1, max_restarts=0, max_task_retries=0)(BatchWorker)
+        cpus = int(ray.cluster_resources().get("CPU", 1)) or 1
+        free = [Worker.remote() for _ in range(max(1, min(cpus, len(work))))]
+        todo = list(range(len(work)))
+        pending = {}
         try:
-            while pending:
+            while todo or pending:
+                while todo and free:
+                    actor, i = free.pop(), todo.pop(0)
+                    pending[actor.run.remote(kind, work[i])] = (i, actor)
                 done, _ = ray.wait(list(pending), num_returns=1)
                 for ref in done:
-                    i = pending.pop(ref)
+                    i, actor = pending.pop(ref)
                     try:
                         rows = ray.get(ref)
-                    except ray.exceptions.RayError as exc:  # a worker died: every case of the batch failed
+                        free.append(actor)
+                    except ray.exceptions.RayError as exc:  # the worker died: every case of the batch failed
                         rows = [{"status": "error", "error": _message(exc), "metrics": {}, "time_s": 0.0,
                                  "seed": p.get("seed"), "versions": versions(), "host": ""} for p in work[i]]
+                        ray.kill(actor)
+                        free.append(Worker.remote())
                     yield i, rows
         finally:
-            for ref in pending:
-                ray.cancel(ref, force=True)
+            for actor in free + [a for _, a in pending.values()]:
+                ray.kill(actor)
 
     def stop(self):
         if self._started:

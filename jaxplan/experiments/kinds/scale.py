@@ -2,10 +2,10 @@
 
 One case plans ``n_wounds`` wounds of the murine-back model (copies drawn with seeds ``seed``,
 ``seed + 1``, ... four wounds each) at filament ``width``: ``workers = 1`` in this process with one
-batched ``plan_wounds`` call, ``workers > 1`` as that many Ray tasks (a local Ray on this machine's
-cores unless one is running), each planning its share in one batched call. The time is the wall
-time of a second, warm round (the first compiles the kernels in every process), without the coverage
-metrics: ``wounds_per_s = n_wounds / time``. The kind times Ray itself, so it always runs in the driver.
+batched ``plan_wounds`` call, ``workers > 1`` as that many Ray actors (a local Ray on this machine's
+cores unless one is running), each planning its share in one batched call and keeping its compiled
+kernels from round to round. The time is the wall time of a second, warm round (the first compiles
+the kernels in every process), without the coverage metrics: ``wounds_per_s = n_wounds / time``. The kind times Ray itself, so it always runs in the driver.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ DISTRIBUTE = False
 
 class Params(CaseParams):
     n_wounds: int = Field(4, ge=1, description="wounds planned together")
-    workers: int = Field(1, ge=1, description="1: this process; more: that many local Ray tasks")
+    workers: int = Field(1, ge=1, description="1: this process; more: that many local Ray actors")
     density: float = Field(6.0, gt=0, description="points per mm² of the murine-back model")
     width: float = Field(0.5, gt=0, description="filament width, mm")
     reps: int = fixed(1, "timed warm rounds (the median is kept)", ge=1)
@@ -60,6 +60,16 @@ def plan_share(density: float, seed: int, n: int, lo: int, hi: int, width: float
     t0 = time.perf_counter()
     plan_wounds(w, width=width, metrics=False, progress=False)
     return time.perf_counter() - t0
+
+
+class ShareWorker:
+    """A Ray actor planning one share ``lo:hi`` of the wounds: its wounds and compiled kernels stay between rounds."""
+
+    def __init__(self, density: float, seed: int, n: int, lo: int, hi: int, width: float):
+        self.args = (density, seed, n, lo, hi, width)
+
+    def plan(self) -> float:
+        return plan_share(*self.args)
 
 
 _RAY = {"started": False}
@@ -107,14 +117,20 @@ def _run(cases: list[Params]) -> list[dict]:
                 times.append(time.perf_counter() - t0)
         else:
             ray = _ray()
-            task = ray.remote(num_cpus=1, max_retries=0)(plan_share)
             cuts = np.linspace(0, p.n_wounds, min(p.workers, p.n_wounds) + 1).round().astype(int)
             shares = [(int(a), int(b)) for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
-            for r in range(p.reps + 1):  # round 0 compiles in every worker
-                t0 = time.perf_counter()
-                ray.get([task.remote(p.density, p.seed, p.n_wounds, a, b, p.width) for a, b in shares])
-                if r:
+            # one actor per share: a long-lived process that keeps its wounds and compiled kernels between rounds
+            Share = ray.remote(num_cpus=1, max_restarts=0)(ShareWorker)
+            actors = [Share.remote(p.density, p.seed, p.n_wounds, a, b, p.width) for a, b in shares]
+            try:
+                ray.get([a.plan.remote() for a in actors])  # round 0 compiles in every actor
+                for _ in range(p.reps):
+                    t0 = time.perf_counter()
+                    ray.get([a.plan.remote() for a in actors])
                     times.append(time.perf_counter() - t0)
+            finally:
+                for a in actors:
+                    ray.kill(a)
         t = float(np.median(times))
         out.append({"time_s": t, "wounds_per_s": p.n_wounds / t, "tasks": 1 if p.workers == 1 else len(shares),
                     "cpus": os.cpu_count()})
@@ -126,7 +142,7 @@ def report(config, rows):
     for r in sorted(rows, key=lambda r: (r["params"]["workers"], r["params"]["n_wounds"])):
         p, m = r["params"], r["metrics"]
         series.setdefault(p["workers"], []).append((p["n_wounds"], m["wounds_per_s"]))
-        tab.append([str(p["n_wounds"]), "serial" if p["workers"] == 1 else f"Ray, {p['workers']} tasks",
+        tab.append([str(p["n_wounds"]), "serial" if p["workers"] == 1 else f"Ray, {p['workers']} actors",
                     f"{m['time_s']:.2f}", f"{m['wounds_per_s']:.2f}"])
     base = dict(series.get(1, []))
     ratio_rows = []
@@ -141,7 +157,7 @@ def report(config, rows):
            "CPU cores.", "", md_table(["wounds", "back-end", "time (s)", "wounds/s"], tab)]
     if ratio_rows:
         out += ["Ray against serial (same number of wounds, same run):", "",
-                md_table(["wounds", "Ray tasks", "speed-up"], ratio_rows)]
+                md_table(["wounds", "Ray actors", "speed-up"], ratio_rows)]
     out += ["The paper reports no throughput figure (one wound at a time).", ""]
     if config.paper.why:
         out += [config.paper.why, ""]
@@ -150,7 +166,7 @@ def report(config, rows):
         ax = fig.add_subplot(1, 1, 1)
         for w, pts in sorted(series.items()):
             pts = sorted(pts)
-            ax.plot([a for a, _ in pts], [b for _, b in pts], "o-", label="serial" if w == 1 else f"Ray, {w} tasks")
+            ax.plot([a for a, _ in pts], [b for _, b in pts], "o-", label="serial" if w == 1 else f"Ray, {w} actors")
         ax.set_xscale("log", base=2)
         ax.set_xlabel("wounds planned together")
         ax.set_ylabel("wounds per second")
