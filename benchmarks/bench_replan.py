@@ -1,9 +1,13 @@
-"""The closed loop (issue 33) on the murine back, h = W = 1 mm: fill, print layers 1-K with a clog and a
+"""The closed loop (issue 33) on the murine back or the forearm, h = W = 1 mm: fill, print layers 1-K with a clog and a
 patient motion, scan, re-plan, print the rest on the moved patient; the closed loop beside the open loop (the
 original layers printed at the original coordinates on the moved patient), measured in the same run.
 
-    .venv/bin/python benchmarks/bench_replan.py [--density 3] [--after-layer 2] [--clog=-38,8,2,0.3]
+    .venv/bin/python benchmarks/bench_replan.py [--model murine|forearm] [--density 3] [--after-layer 2] [--clog=-38,8,2,0.3]
                                                 [--move 0.6,-0.8,0,0,0,2] [--noise 0.02] [--plan DIR] [--out FILE]
+
+``--model``: the murine back (:func:`jaxplan.murine.murine_back`, clog default at wound 1's centre -38,8) or the
+curved forearm (:func:`jaxplan.murine.forearm`, clog default at its wound 1's centre -12,5; move default
+0.6,-0.8,0,2,0,0: 1 mm and a 2-degree roll about the arm's axis direction).
 
 Steps: ``jaxplan fill MODEL --no-figures`` as a whole process (timed; skipped with ``--plan``, a folder that
 command wrote before), :func:`jaxplan.load_plan`, :func:`jaxplan.simulate_print` of layers 1-K
@@ -31,15 +35,20 @@ from _report import machine, publish, table  # noqa: E402
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", choices=("murine", "forearm"), default="murine")
     ap.add_argument("--density", type=float, default=3.0)
     ap.add_argument("--after-layer", type=int, default=2)
-    ap.add_argument("--clog", default="-38,8,2,0.3", help="X,Y,R,F (murine wound 1's centre, a 4 mm disc)")
-    ap.add_argument("--move", default="0.6,-0.8,0,0,0,2", help="TX,TY,TZ,RX,RY,RZ (1 mm and 2 degrees)")
+    ap.add_argument("--clog", default=None, help="X,Y,R,F (default wound 1's centre, a 4 mm disc, flow 0.3)")
+    ap.add_argument("--move", default=None, help="TX,TY,TZ,RX,RY,RZ (default 1 mm and 2 degrees)")
     ap.add_argument("--noise", type=float, default=0.02)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--plan", default=None, help="an existing jaxplan fill output of the same model")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
+    if a.clog is None:
+        a.clog = "-38,8,2,0.3" if a.model == "murine" else "-12,5,2,0.3"
+    if a.move is None:
+        a.move = "0.6,-0.8,0,0,0,2" if a.model == "murine" else "0.6,-0.8,0,2,0,0"
     clog = [float(v) for v in a.clog.split(",")]
     move = [float(v) for v in a.move.split(",")]
 
@@ -47,16 +56,17 @@ def main(argv=None) -> int:
 
     import jaxplan
     from jaxplan.layers.loop import layers_upto, print_layers, repair_figures
-    from jaxplan.murine import murine_back
+    from jaxplan.murine import forearm, murine_back
 
-    lines = [f"# closed loop on the murine back ({datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC)", machine(),
+    name = "the murine back" if a.model == "murine" else "the forearm"
+    lines = [f"# closed loop on {name} ({datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC)", machine(),
              f"density {a.density:g} points/mm², noise 0.02 mm, h = W = 1 mm; layers 1-{a.after_layer} printed with "
              f"clog {a.clog} (X,Y,R,F), move {a.move} (mm, degrees), scanner noise {a.noise:g} mm, seed {a.seed}", ""]
     tmp = tempfile.mkdtemp(prefix="bench_replan.")
     t_fill = None
     if a.plan is None:
-        cloud, _ = murine_back(density=a.density, noise=0.02)
-        scan = os.path.join(tmp, "murine.ply")
+        cloud, _ = (murine_back if a.model == "murine" else forearm)(density=a.density, noise=0.02)
+        scan = os.path.join(tmp, f"{a.model}.ply")
         jaxplan.save_cloud(scan, cloud)
         plan_dir = os.path.join(tmp, "plan")
         exe = os.path.join(os.path.dirname(sys.executable), "jaxplan")

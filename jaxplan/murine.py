@@ -218,7 +218,76 @@ def murine_back_cloud(density: float = 6.0, noise: float = 0.0, seed: int = 0) -
 
 
 def register() -> None:
-    """Register ``"murine-back"`` with :mod:`jaxplan.surfaces` (call once at start-up)."""
+    """Register ``"murine-back"`` and ``"forearm"`` with :mod:`jaxplan.surfaces` (call once at start-up)."""
     from . import surfaces
 
     surfaces.register_surface("murine-back", murine_back_cloud)
+    surfaces.register_surface("forearm", forearm_cloud)
+
+
+# ------------------------------------------------------------------- a forearm
+#: The forearm's length (x, mm) and the sampled half width around its top (y, mm).
+ARM_HALF_X, ARM_HALF_Y = 70.0, 28.0
+
+#: The forearm's two wounds: a murine-size one on its top, a shallower one on its flank.
+ARM_WOUNDS = (
+    WoundSpec(1, -12.0, 5.0, 15.0, 10.0, np.deg2rad(10.0), 4.0, ((0.06, 3, 0.7), (0.03, 5, 2.1))),
+    WoundSpec(2, 28.0, -12.0, 11.0, 6.5, np.deg2rad(20.0), 2.5, ((0.05, 3, 1.3), (0.04, 4, 0.5))),
+)
+
+
+def arm_radius(x):
+    """Half width (mm) of the forearm's elliptical cross-section at ``x`` (mm along its axis): 33.2 mm at the
+    wrist end (x = +70) ... 38.8 mm at the elbow end (x = -70); the half height is 0.85 times it."""
+    return 36.0 - 0.04 * np.asarray(x, dtype=np.float64)
+
+
+def arm_skin_z(x, y):
+    """Height (mm) of the undamaged forearm's skin at (x, y) mm: the upper half of a tapered elliptical
+    cylinder along x (semi-axes :func:`arm_radius` across, 0.85 of it in height), its top line at z = 0."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    ry = arm_radius(x)
+    rz = 0.85 * ry
+    return rz * np.sqrt(np.clip(1.0 - (y / ry) ** 2, 1e-6, None)) - rz
+
+
+def arm_surface_z(x, y, wounds=ARM_WOUNDS):
+    """Height (mm) of the wounded forearm: the skin minus each wound's depression (as :func:`surface_z`)."""
+    z = arm_skin_z(x, y)
+    for w in wounds:
+        z = z - w.depth * _wall(w.rho(x, y))
+    return z
+
+
+def forearm(density: float = 6.0, noise: float = 0.0, seed: int = 0):
+    """A synthetic forearm with two wounds as a labelled point cloud (mm): the curved arm-like counterpart of
+    :func:`murine_back` (the same wound shape, sampling and fields).
+
+    The skin is the upper part of a tapered elliptical cylinder along x (:func:`arm_skin_z`: 140 mm long, a
+    cross-section 66-78 mm wide, sampled up to 28 mm either side of the top line, where it slopes by 42-53
+    degrees); wound 1 (15 x 10 mm semi-axes, 4 mm deep: four 1 mm layers) lies on the top, wound 2 (11 x 6.5 mm,
+    2.5 mm deep) on the flank. Returns ``(cloud, info)`` as :func:`murine_back` (``info["skin_z"]`` the
+    undamaged skin, ``info["wounds"]`` the truth per wound)."""
+    density = float(density)
+    noise = float(noise)
+    if not np.isfinite(density) or density <= 0 or density > 400:
+        raise JaxplanError(f"forearm density must be a positive number of points per mm² (at most 400), got {density}")
+    if not np.isfinite(noise) or noise < 0:
+        raise JaxplanError(f"forearm noise must be >= 0 mm, got {noise}")
+    pts, nrm = _sample(arm_surface_z, density, noise, seed, ARM_HALF_X, ARM_HALF_Y)
+    label = wound_label(pts[:, 0], pts[:, 1], ARM_WOUNDS)
+    colors = np.where(label[:, None] > 0, np.array([0.80, 0.15, 0.15]), np.array([0.93, 0.80, 0.70]))
+    cloud = PointCloud(pts, normals=nrm, colors=colors, fields={"label": label})
+    skin_pts, skin_n = _sample(arm_skin_z, density, 0.0, seed + 1, ARM_HALF_X, ARM_HALF_Y)
+    wounds = [dict(label=w.label, centre=[w.cx, w.cy, float(arm_surface_z(w.cx, w.cy))], semi_axes=[w.a, w.b],
+                   angle_rad=float(w.angle), depth_mm=w.depth, layers_1mm=int(np.ceil(w.depth - 1e-9)))
+              for w in ARM_WOUNDS]
+    info = dict(wounds=wounds, skin_z=arm_skin_z, surface_z=arm_surface_z,
+                label_at=lambda x, y: wound_label(x, y, ARM_WOUNDS),
+                skin_cloud=PointCloud(skin_pts, normals=skin_n), noise=noise, density=density)
+    return cloud, info
+
+
+def forearm_cloud(density: float = 6.0, noise: float = 0.0, seed: int = 0) -> PointCloud:
+    """Only the labelled cloud of :func:`forearm` (for the surface registry)."""
+    return forearm(density=density, noise=noise, seed=seed)[0]

@@ -8,9 +8,11 @@ pitches, at least 0.5 mm). With a healthy-skin mask only the reference's healthy
 the AFTER points lying on it once aligned (re-selected after every stage: the repaired wound and its
 deposit never pull the fit). It refuses, in one line naming the ICP fitness and RMSE, an overlap too
 small (fitness under 0.2, 0.5 for ``replan``; RMSE over a third of the final correspondence distance) and
-an ambiguous fit:
-a healthy skin so flat that point-to-plane residuals do not pin all six degrees of freedom (it would
-slide in its own plane). The same registration serves ``jaxplan compare`` and ``jaxplan replan``.
+an ambiguous fit: a healthy skin whose point-to-plane residuals do not pin the motion to within
+``max_slide`` mm (:func:`slide`: the standard error of the fit along its least pinned direction, from the
+residual RMSE and the normal matrix; a plane slides in its own plane, a cylinder along its axis). A nearly
+flat ring or a slightly tapered limb still pins it: over thousands of points a small curvature is enough.
+The same registration serves ``jaxplan compare`` and ``jaxplan replan``.
 :func:`deviations` gives each AFTER point's signed distance to the reference surface (along the nearest
 reference point's normal, positive above it) and statistics overall and per wound (a reference field
 ``label`` or ``wound`` > 0, carried over by the nearest reference point).
@@ -78,27 +80,44 @@ def _voxels(n_points: int, pitch: float, extent: float, min_points: int) -> list
     return out
 
 
-def _constraint(P: np.ndarray, N: np.ndarray) -> float:
-    """How well point-to-plane residuals pin all six degrees of freedom: the smallest over the largest
-    eigenvalue of the normal matrix of ``[(p - c) x n / r, n]`` (rotations scaled by the cloud's radius ``r``);
-    near 0 on a plane (it slides in its own plane) or a cylinder."""
+def _normal_matrix(P: np.ndarray, N: np.ndarray) -> np.ndarray:
+    """The 6x6 normal matrix ``J^T J`` of point-to-plane residuals, ``J = [(p - c) x n / r, n]`` (rotations
+    scaled by the cloud's radius ``r`` about its centroid ``c``: a unit rotation step moves points by ~1 mm)."""
     c = P.mean(axis=0)
     r = max(float(np.sqrt(np.mean(np.sum((P - c) ** 2, axis=1)))), 1e-9)
     J = np.c_[np.cross(P - c, N) / r, N]
-    lam = np.linalg.eigvalsh(J.T @ J / len(J))
+    return J.T @ J
+
+
+def _constraint(P: np.ndarray, N: np.ndarray) -> float:
+    """How evenly point-to-plane residuals pin all six degrees of freedom: the smallest over the largest
+    eigenvalue of :func:`_normal_matrix`; near 0 on a plane (it slides in its own plane) or a cylinder."""
+    lam = np.linalg.eigvalsh(_normal_matrix(P, N))
     return float(lam[0] / max(lam[-1], 1e-18))
+
+
+def slide(P: np.ndarray, N: np.ndarray, rmse: float) -> float:
+    """The standard error (mm, 1 sigma) of a point-to-plane fit of the points ``P`` (normals ``N``, residual
+    ``rmse`` mm) along its least pinned direction: ``rmse / sqrt(lambda_min)`` of :func:`_normal_matrix` (a
+    rotation's share measured as the motion of a point at the cloud's radius). Infinite where the normal matrix
+    is singular (a plane in its own plane, a cylinder along its axis); a cloud fitted to itself (RMSE 0) on a
+    nearly flat ring holds; noisy scans of one do not."""
+    lam = np.linalg.eigvalsh(_normal_matrix(P, N))
+    if not lam[0] > 1e-12 * max(float(lam[-1]), 1e-300):
+        return math.inf
+    return float(rmse) / math.sqrt(float(lam[0]))
 
 
 def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarray | None = None,
              init: np.ndarray | None = None, iterations: int = 30, min_points: int = 400,
-             margin: float = 2.0, min_fitness: float = 0.2, min_constraint: float = 1e-3) -> Registration:
+             margin: float = 2.0, min_fitness: float = 0.2, max_slide: float = 0.1) -> Registration:
     """Robust point-to-plane ICP of ``after`` onto ``reference`` (module doc); ``reference_mask`` restricts the
     reference to those points (the healthy skin) and ``after`` to its points farther than ``margin`` mm from
     every other reference point once aligned (the wound, its deposit), re-selected after every stage.
 
     Raises :class:`JaxplanError` (one line naming the fitness and RMSE) when too few points overlap (final
     fitness below ``min_fitness``, or RMSE above a third of the final correspondence distance) or when the
-    healthy skin does not pin the motion (:func:`_constraint` below ``min_constraint``: a nearly flat ring).
+    healthy skin does not pin the motion (:func:`slide` above ``max_slide`` mm: a flat ring, a cylinder).
     ``min_fitness`` 0.2 (``compare``: AFTER may reach beyond the reference); ``replan`` asks 0.5 of the scan's
     points on the healthy skin."""
     import open3d as o3d
@@ -109,13 +128,13 @@ def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarra
     o3d.utility.set_max_threads(1)
     try:
         return _register(after, reference, reference_mask, init, iterations, min_points, margin, min_fitness,
-                         min_constraint)
+                         max_slide)
     finally:
         o3d.utility.set_max_threads(n)
 
 
 def _register(after, reference, reference_mask, init, iterations, min_points, margin, min_fitness,
-              min_constraint) -> Registration:
+              max_slide) -> Registration:
     import open3d as o3d
     from scipy.spatial import cKDTree
 
@@ -173,10 +192,12 @@ def _register(after, reference, reference_mask, init, iterations, min_points, ma
                            "different surfaces; bring them roughly into place first)")
     pairs = np.asarray(r.correspondence_set)
     Q = np.asarray(src.points)[pairs[:, 0]] @ T[:3, :3].T + T[:3, 3]
-    c = _constraint(Q, Rn[pairs[:, 1]])
-    if c < min_constraint:
-        raise JaxplanError(f"the registration is ambiguous ({what}; the healthy skin is nearly flat and lets "
-                           f"the scan slide: constraint {c:.1e}); scan more of the curved skin around the wound")
+    se = slide(Q, Rn[pairs[:, 1]], rmse)
+    stages[-1].update(slide_mm=se)
+    if not se <= max_slide:
+        raise JaxplanError(f"the registration is ambiguous ({what}; the healthy skin is too flat to pin the "
+                           f"motion: it may slide {se:.2g} mm, at most {max_slide:g} mm); scan more of the curved "
+                           "skin around the wound")
     return Registration(T, fit, rmse, stages)
 
 
