@@ -72,6 +72,7 @@ SLOW = {
                        "test_alternate_rotates_the_raster_between_layers", "test_same_plan_in_another_process",
                        "test_overhanging_wall", "test_wounds_found_by_depth",
                        "test_layer_height_deeper_than_the_wound"),
+    "test_layers_replan.py": ("test_closed_loop_on_the_forearm",),
     "test_planner.py": ("test_sphere_passes_converge_like_geodesics",
                         "test_batch_matches_single_and_does_not_recompile",
                         "test_float64_walk_is_the_same_alone_and_in_a_batch",

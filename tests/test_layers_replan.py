@@ -75,6 +75,23 @@ def test_flat_ring_is_refused_not_slid(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_nearly_flat_ring_against_itself_holds():
+    """The bowl in a nearly flat sheet (sagging 0.5 mm over its 16 mm half width: the old check refused it, an
+    older ICP slid it ~85 mm) registered against itself on its healthy ring: the identity comes back (within
+    1e-9 mm and degrees), fitness 1, the fit's slide along its least pinned direction reported and ~0."""
+    from jaxplan.layers.compare import compare, motion
+
+    c = bowl(radius=5.0, half=16.0, density=6.0)
+    P = c.points.copy()
+    P[:, 2] += 0.002 * (P[:, 0] ** 2 + 0.6 * P[:, 1] ** 2)
+    d = PointCloud(P, fields=dict(c.fields))
+    r = compare(d, d, healthy_field="label")
+    trans, ang = motion(r["T"])
+    assert trans < 1e-9 and ang < 1e-9, (trans, ang)
+    last = r["registration"]["stages"][-1]
+    assert last["fitness"] == 1.0 and last["slide_mm"] < 1e-6, last
+
+
 def test_another_surface_is_refused():
     """A different surface (the bowl's plane against the murine back) is refused, naming fitness and RMSE."""
     from jaxplan.layers.compare import register
@@ -282,6 +299,19 @@ def test_simulate_and_replan_commands(hand_plan, tmp_path, capsys):
                  "--allow-jumps", "--spacing", "1", "--out-dir", str(tmp_path / "robot")]) == 0
     g = (tmp_path / "rest.gcode").read_text()
     assert "layer 2" in g and "W x bead_height" in g
+    # as it is: the program extrudes the CSV's bead volume (W x bead_height x length) and prints its strokes and
+    # layers only
+    import re
+
+    per = float(re.search(r"; E = ([0-9.eE+-]+) mm\^3 of bioink per mm\^3 of bead", g).group(1))
+    e = sum(float(tok[1:]) for line in g.splitlines() if line.startswith("G1 ")
+            for tok in line.split(";")[0].split() if tok.startswith("E"))
+    # the bead width from the re-plan's wound_1.json (without it the exporter took the 0.41 mm filament: 41 %);
+    # within 5 %: resampled at 1 mm, each new segment takes the bead of the old segment nearest its middle
+    assert f"(W = {W:g} mm," in g
+    assert e == pytest.approx(per * tp.bead_volume_mm3(W), rel=0.05), (e, per, tp.bead_volume_mm3(W))
+    assert len(re.findall(r"^; stroke \d+ \(layer 2,", g, flags=re.M)) == tp.n_strokes
+    assert not re.search(r"^; stroke \d+ \(layer [^2]", g, flags=re.M)
 
 
 def _refused(capsys, argv, out):
@@ -389,3 +419,35 @@ def test_replan_is_deterministic(hand_plan):
     assert np.array_equal(a.T, b.T)
     assert toolpath_csv(a.wounds[0].toolpath) == toolpath_csv(b.wounds[0].toolpath)
     assert a.wounds[0].metrics["deposited"] == b.wounds[0].metrics["deposited"]
+
+
+def test_closed_loop_on_the_forearm():
+    """The loop on a curved arm-like model (:func:`jaxplan.murine.forearm`, h = W = 1 mm, planned by the fill):
+    layers 1-2 printed with a clog (flow 0.3 over a 4 mm disc at wound 1's centre) on a patient then moved by
+    1 mm and a 2-degree roll, scanned with 0.02 mm noise, re-planned after layer 2 and the rest printed on the
+    moved patient: the motion recovered within 0.05 mm over the healthy skin (a tapered cylinder pins it), and
+    wound 1's final top against the rebuilt skin filled >= 97 % with max deviation <= 1 mm, where the open loop
+    (the original layers 3-4 printed where they were planned) is measured worse in both."""
+    from jaxplan.layers.compare import motion
+    from jaxplan.layers.loop import layers_upto, plan_from_result, print_layers, repair_figures, replan, simulate
+    from jaxplan.layers.plan import plan_layers
+    from jaxplan.murine import forearm
+
+    cloud, info = forearm(density=3.0, noise=0.02)
+    plan = plan_from_result(cloud, plan_layers(cloud, progress=False))
+    pw = plan.wounds[1]
+    assert pw.n_layers == info["wounds"][0]["layers_1mm"] == 4
+    sim = simulate(plan, 2, clog=(-12.0, 5.0, 2.0, 0.3), move=(0.6, -0.8, 0.0, 2.0, 0.0, 0.0), noise=0.02, seed=0)
+    assert abs(motion(sim.T)[1] - 2.0) < 1e-9
+    res = replan(sim.scan, plan, 2)
+    E = np.linalg.inv(res.T) @ sim.T
+    H_pts = plan.cloud.points[plan.healthy]
+    disp = np.linalg.norm(H_pts @ E[:3, :3].T + E[:3, 3] - H_pts, axis=1).max()
+    assert disp < 0.05 and motion(E)[1] < 0.1, (disp, motion(E))
+    wr = next(w for w in res.wounds if w.index == 1)
+    assert wr.metrics["remaining_layers"] == [3, 4] and wr.metrics["deposited"]["missing_volume_mm3"] > 10.0
+    closed = print_layers(plan, sim.tops, {1: wr.toolpath}, sim.T)[1]
+    opened = print_layers(plan, sim.tops, {1: layers_upto(pw.toolpath, 2, after=True)}, sim.T)[1]
+    c, o = repair_figures(pw, closed), repair_figures(pw, opened)
+    assert c["filled_fraction"] >= 0.97 and c["max"] <= 1.0, c
+    assert o["filled_fraction"] < c["filled_fraction"] - 0.02 and o["max"] > c["max"] + 0.5, (o, c)

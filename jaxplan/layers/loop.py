@@ -413,7 +413,10 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     deposited = dict(mean=float(np.abs(dev).mean()), max=float(np.abs(dev).max()), signed_mean=float(dev.mean()),
                      missing_volume_mm3=float(np.clip(-dev, 0, None).sum() * a),
                      excess_volume_mm3=float(np.clip(dev, 0, None).sum() * a))
-    m = dict(wound=pw.index, after_layer=K, n_layers=pw.n_layers, deposited=deposited)
+    # the bead width and layer height as the fill's wound_k.json gives them: robot export reads the bead width
+    # (E = W x bead_height x length) and the layer lift from the JSON beside the CSV
+    m = dict(wound=pw.index, after_layer=K, n_layers=pw.n_layers, layer_height=h, width=width, bead=plan.bead,
+             deposited=deposited)
     rest = layers_upto(pw.toolpath, K, after=True)
     rest_feet = [pw.feet[i] for i in np.flatnonzero(pw.toolpath.layer > K)]
     if rest is None:
@@ -428,7 +431,8 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
                                wall=_unreachable(plan.cloud, pw.wound, g, tp, width), level=level,
                                feet=rest_feet, model=plan.bead)  # moved along the normal: the same footprints
     tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
-                  {**tp.meta, "source": f"jaxplan replan, wound {pw.index} after layer {K}"}, tp.material, bead)
+                  {**tp.meta, "source": f"jaxplan replan, wound {pw.index} after layer {K}", "bead_width": width,
+                   "layer_height": h}, tp.material, bead)
     kw = dict(levelled=plan.bead == "levelled", parabolic=plan.bead == "parabolic")
     final = tu.top if tu.top is not None else lay_path(g2, pw.wound.skin, tp, width, bead, feet=feet, **kw).top
     open_loop = lay_path(g2, pw.wound.skin, rest, width, rest.bead_height, feet=rest_feet, **kw).top
