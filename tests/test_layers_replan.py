@@ -260,6 +260,40 @@ def test_parabolic_bead_conserves_volume():
 
 
 # ----------------------------------------------------------------------------- the commands
+@pytest.mark.parametrize("heading_deg, bound", [(30.0, 1.15), (90.0, 1.55)])
+def test_parabolic_bead_is_swept_round_a_turn(heading_deg, bound, monkeypatch):
+    """A parabolic bead along a stroke that turns by 30 and 90 degrees (0.25 mm waypoints): each cell is raised
+    by its nearest segment only, so the inside of the turn is not laid twice: its top stays within ``bound``
+    times the straight bead's crest 1.5 t (what remains at 90 degrees is the material a turn's inside gets
+    from both legs), where the segments' own strips stacked it to about twice the crest; the volume is
+    W x t x L within 2 %."""
+    from jaxplan.layers import deposit
+    from jaxplan.layers.deposit import Raster, lay_path
+    from jaxplan.toolpath import make_toolpath
+
+    class Frame:
+        e1, e2, n0 = np.eye(3)
+
+        def to_frame(self, p):
+            return np.asarray(p, float)
+
+    cell = 0.05
+    g = np.arange(-4, 12, cell) + cell / 2
+    z = np.zeros((len(g), len(g)))
+    grid = Raster(g, g, z, z + 5, np.ones_like(z, bool), np.array([g[0], g[0]]) - cell / 2, cell)
+    a = math.radians(heading_deg)
+    leg = np.linspace(0, 5, 21)
+    P = np.r_[np.c_[leg, 0 * leg], np.c_[5 + leg[1:] * math.cos(a), leg[1:] * math.sin(a)]]
+    P = np.c_[P, np.zeros(len(P))]
+    tp = make_toolpath(P, np.tile([0, 0, 1.0], (len(P), 1)), stroke=np.zeros(len(P), int))
+    t = np.r_[0.0, np.full(len(P) - 1, 0.6)]
+    top = lay_path(grid, Frame(), tp, 1.0, t, parabolic=True).top
+    assert abs(top.sum() * cell**2 - 0.6 * 10.0) < 0.02 * 6.0
+    assert top.max() < bound * 0.9, top.max()
+    monkeypatch.setattr(deposit, "SWEPT", False)  # the segments' own strips: the turn's inside laid twice
+    assert lay_path(grid, Frame(), tp, 1.0, t, parabolic=True).top.max() > 1.9 * 0.9
+
+
 def test_simulate_and_replan_commands(hand_plan, tmp_path, capsys):
     """``jaxplan simulate`` then ``jaxplan replan``: the scan and its truth, the re-planned CSV in the scan's
     frame with the fill's columns and layers from K + 1 (read back by the fill's reader), the JSON's blocks,

@@ -109,8 +109,9 @@ def slide(P: np.ndarray, N: np.ndarray, rmse: float) -> float:
 
 
 def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarray | None = None,
-             init: np.ndarray | None = None, iterations: int = 30, min_points: int = 400,
-             margin: float = 2.0, min_fitness: float = 0.2, max_slide: float = 0.1) -> Registration:
+             init: np.ndarray | None = None, iterations: int = 15, min_points: int = 400,
+             margin: float = 2.0, min_fitness: float = 0.2, max_slide: float = 0.1,
+             cache: dict | None = None, final_iterations: int = 10) -> Registration:
     """Robust point-to-plane ICP of ``after`` onto ``reference`` (module doc); ``reference_mask`` restricts the
     reference to those points (the healthy skin) and ``after`` to its points farther than ``margin`` mm from
     every other reference point once aligned (the wound, its deposit), re-selected after every stage.
@@ -119,7 +120,11 @@ def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarra
     fitness below ``min_fitness``, or RMSE above a third of the final correspondence distance) or when the
     healthy skin does not pin the motion (:func:`slide` above ``max_slide`` mm: a flat ring, a cylinder).
     ``min_fitness`` 0.2 (``compare``: AFTER may reach beyond the reference); ``replan`` asks 0.5 of the scan's
-    points on the healthy skin."""
+    points on the healthy skin. ``cache``: a dict kept with this ``reference`` and ``reference_mask`` (a
+    :class:`~jaxplan.layers.loop.Plan`'s): the reference's side of the work (its sampling pitch, KD-trees and
+    down-sampled clouds with their normals) is done once and reused by the next registration to it.
+    ``iterations``: the most ICP iterations of a coarse stage, ``final_iterations`` of the last one (on every
+    point)."""
     import open3d as o3d
 
     # open3d sums ICP's normal equations over threads in whatever order they finish: one thread, so that the
@@ -128,39 +133,75 @@ def register(after: PointCloud, reference: PointCloud, reference_mask: np.ndarra
     o3d.utility.set_max_threads(1)
     try:
         return _register(after, reference, reference_mask, init, iterations, min_points, margin, min_fitness,
-                         max_slide)
+                         max_slide, {} if cache is None else cache, final_iterations)
     finally:
         o3d.utility.set_max_threads(n)
 
 
-def _register(after, reference, reference_mask, init, iterations, min_points, margin, min_fitness,
-              max_slide) -> Registration:
+def _reference_side(reference, reference_mask, cache: dict) -> dict:
+    """The reference's healthy points, normals, KD-tree of the other points, pitch and extent (cached)."""
+    if "R" not in cache:
+        ref = reference.with_normals()
+        R, Rn = ref.points, ref.normals
+        other = None
+        if reference_mask is not None:
+            mask = np.asarray(reference_mask, bool)
+            if (~mask).any():
+                other = cKDTree(R[~mask])
+            R, Rn = R[mask], Rn[mask]
+        cache.update(R=R, Rn=Rn, other=other, down={})
+        if len(R) >= MIN_POINTS:
+            cache.update(pitch=1.0 / math.sqrt(surface_density(R)), extent=float(np.ptp(R, axis=0).max()),
+                         dst=_o3d(R, Rn))
+    return cache
+
+
+def _down(c: dict, vox: float):
+    """The reference's healthy points down-sampled to voxels of ``vox`` mm with their normals (cached)."""
     import open3d as o3d
-    from scipy.spatial import cKDTree
+
+    if vox not in c["down"]:
+        d = c["dst"].voxel_down_sample(vox)
+        d.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * vox, max_nn=30))
+        d.orient_normals_to_align_with_direction(np.asarray(c["Rn"].mean(axis=0)))
+        c["down"][vox] = d
+    return c["down"][vox]
+
+
+def _register(after, reference, reference_mask, init, iterations, min_points, margin, min_fitness,
+              max_slide, cache, final_iterations) -> Registration:
+    import open3d as o3d
 
     check_sizes(after.n, reference.n)
-    ref = reference.with_normals()
-    R, Rn = ref.points, ref.normals
-    other = None
-    if reference_mask is not None:
-        mask = np.asarray(reference_mask, bool)
-        if (~mask).any():
-            other = cKDTree(R[~mask])
-        R, Rn = R[mask], Rn[mask]
+    c = _reference_side(reference, reference_mask, cache)
+    R, Rn, other = c["R"], c["Rn"], c["other"]
     A = np.asarray(after.points, float)
     check_sizes(len(A), len(R), reference="the reference's healthy points")
-    pitch = 1.0 / math.sqrt(surface_density(R))
-    extent = float(np.ptp(R, axis=0).max())
-    dst = _o3d(R, Rn)
+    pitch, extent, dst = c["pitch"], c["extent"], c["dst"]
     T = np.eye(4) if init is None else np.asarray(init, float)
     reg = o3d.pipelines.registration
-    crit = reg.ICPConvergenceCriteria(relative_fitness=1e-9, relative_rmse=1e-9, max_iteration=iterations)
+    # a stage ends when an iteration changes the fitness and the RMSE (mm) by less than 1e-6
+    crit = reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=iterations)
+    ref_T, d_ref = None, None  # AFTER's distances to the other points under ref_T (inf beyond margin + 5 mm)
 
     def moving(T):  # the points of AFTER that lie on the reference's healthy skin under T
+        nonlocal ref_T, d_ref
         if other is None:
             return A
-        d, _ = other.query(A @ T[:3, :3].T + T[:3, 3], k=1, distance_upper_bound=margin)
-        return A[~np.isfinite(d)]
+        # a point's distance under T is its distance under ref_T within the largest displacement between them
+        # (at a corner of AFTER's box: a rigid motion's displacement is affine in the point)
+        move = np.inf if ref_T is None else float(np.linalg.norm(
+            _corners(A) @ (T[:3, :3] - ref_T[:3, :3]).T + (T[:3, 3] - ref_T[:3, 3]), axis=1).max())
+        if move > 5.0:
+            ref_T = T.copy()
+            d_ref = other.query(A @ T[:3, :3].T + T[:3, 3], k=1, distance_upper_bound=margin + 5.0)[0]
+            move = 0.0
+        keep = d_ref > margin + move
+        band = np.flatnonzero(~keep & (d_ref >= margin - move))
+        if len(band):
+            d, _ = other.query(A[band] @ T[:3, :3].T + T[:3, 3], k=1, distance_upper_bound=margin)
+            keep[band[~np.isfinite(d)]] = True
+        return A[keep]
 
     stages = []
     n0 = len(moving(T))
@@ -169,9 +210,7 @@ def _register(after, reference, reference_mask, init, iterations, min_points, ma
                            f"{n0} of its points lie on the reference's healthy skin, at least 100 needed)")
     for vox in _voxels(len(R), pitch, extent, min_points):
         s = _o3d(moving(T)).voxel_down_sample(vox)
-        d = dst.voxel_down_sample(vox)
-        d.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * vox, max_nn=30))
-        d.orient_normals_to_align_with_direction(np.asarray(Rn.mean(axis=0)))
+        d = _down(c, vox)
         est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=vox))
         r = reg.registration_icp(s, d, 3.0 * vox, T, est, crit)
         T = np.asarray(r.transformation)
@@ -180,7 +219,9 @@ def _register(after, reference, reference_mask, init, iterations, min_points, ma
     dist = max(2.0 * pitch, 0.5)
     src = _o3d(moving(T))
     est = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=0.5 * dist))
-    r = reg.registration_icp(src, dst, dist, T, est, crit)
+    # the last stage starts within a fraction of a pitch: it has converged after a few iterations
+    r = reg.registration_icp(src, dst, dist, T, est, reg.ICPConvergenceCriteria(
+        relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=min(iterations, final_iterations)))
     T = np.asarray(r.transformation)
     fit, rmse = float(r.fitness), float(r.inlier_rmse)
     stages.append(dict(voxel_mm=0.0, n_points=len(src.points), fitness=fit, rmse_mm=rmse))
@@ -199,6 +240,13 @@ def _register(after, reference, reference_mask, init, iterations, min_points, ma
                            f"motion: it may slide {se:.2g} mm, at most {max_slide:g} mm); scan more of the curved "
                            "skin around the wound")
     return Registration(T, fit, rmse, stages)
+
+
+def _corners(A: np.ndarray) -> np.ndarray:
+    """The 8 corners of the bounding box of the points ``A``: a rigid motion's displacement is affine in the
+    point, so its largest length over the box is at a corner."""
+    lo, hi = A.min(axis=0), A.max(axis=0)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
 def deviations(points: np.ndarray, reference: PointCloud) -> tuple[np.ndarray, np.ndarray]:

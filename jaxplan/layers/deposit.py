@@ -73,6 +73,10 @@ def wound_grid(points: np.ndarray, wound, width: float, cell: float) -> Raster:
                   np.array([gu[0], gv[0]]) - cell / 2, float(cell))
 
 
+#: the parabolic bead swept along its stroke (each cell raised by its nearest segment; :meth:`_Stack.profile`)
+SWEPT = True
+
+
 class _Stack:
     """The bead model on a :class:`Raster`: the current top of every column, raised segment by segment."""
 
@@ -104,27 +108,44 @@ class _Stack:
         ok = np.einsum("ij,ij->i", X - s[:, None] * T, X - s[:, None] * T) <= r * r
         return I.ravel()[ok] * g.bed.shape[1] + J.ravel()[ok]
 
-    def profile(self, cells, a, b, n) -> np.ndarray:
+    def profile(self, cells, a, b, n, prev=None, nxt=None) -> np.ndarray:
         """Per cell of ``cells`` (a footprint of the segment ``a -> b``, frame, unit frame normal ``n``): the
-        parabolic bead's relative height ``1 - 4 x² / W²`` at the cell's distance ``x`` from the segment's axis
-        on its tangent plane (0 beyond ``W/2`` and beyond the segment's ends); a flat profile where every cell
-        lies that far out."""
+        parabolic bead's relative height ``1 - 4 x² / W²`` at the cell's distance ``x`` from the segment on its
+        tangent plane (0 beyond ``W/2``); a flat profile where every cell lies that far out.
+
+        ``prev`` / ``nxt``: the stroke's segments before and after this one (``(start, end)`` frame points,
+        ``None`` at a stroke's ends): the bead is swept along the stroke, so a cell belongs to the segment
+        nearest it in the frame (ties to the earlier one), and only that segment raises it: along a straight
+        stroke the segments tile the bead end to end, the inside of a turn is not laid twice, the outside
+        gets its wedge, and a stroke's ends their round caps. Without ``prev`` and ``nxt`` (the old model) a
+        segment lays across itself only (no caps)."""
         g = self.g
         nv = g.bed.shape[1]
-        d = g.lo + (np.c_[cells // nv, cells % nv] + 0.5) * g.cell - a[:2]
+        uv = g.lo + (np.c_[cells // nv, cells % nv] + 0.5) * g.cell
+        d = uv - a[:2]
         nz = max(float(n[2]), 0.1)
         X = np.c_[d, -(n[0] * d[:, 0] + n[1] * d[:, 1]) / nz]
         T = b - a
         LL = float(T @ T)
         s = X @ T / LL if LL > 1e-18 else np.zeros(len(X))
-        x2 = np.einsum("ij,ij->i", X - s[:, None] * T, X - s[:, None] * T)
-        # across the segment only (no round caps: consecutive segments tile a stroke's bead end to end)
-        w = np.where((s >= 0.0) & (s < 1.0), np.clip(1.0 - 4.0 * x2 / (self.W * self.W), 0.0, None), 0.0)
+        swept = prev is not None or nxt is not None
+        sc = np.clip(s, 0.0, 1.0) if swept else s
+        x2 = np.einsum("ij,ij->i", X - sc[:, None] * T, X - sc[:, None] * T)
+        w = np.clip(1.0 - 4.0 * x2 / (self.W * self.W), 0.0, None)
+        if not swept:
+            # across the segment only (no caps: consecutive segments tile a stroke's bead end to end)
+            w = np.where((s >= 0.0) & (s < 1.0), w, 0.0)
+        else:
+            mine = _seg_d2(uv, a[:2], b[:2])
+            if prev is not None:
+                w[_seg_d2(uv, prev[0][:2], prev[1][:2]) <= mine] = 0.0
+            if nxt is not None:
+                w[_seg_d2(uv, nxt[0][:2], nxt[1][:2]) < mine] = 0.0
         return w if w.sum() > 0 else np.ones(len(cells))
 
     def need(self, cells, target) -> float:
         """Volume (mm³) that fills the columns ``cells`` up to ``target`` (per cell)."""
-        return float(np.clip(target - self.top[cells], 0.0, None).sum()) * self.g.cell ** 2
+        return float(np.maximum(target - self.top[cells], 0.0).sum()) * self.g.cell ** 2
 
     def lay(self, cells, volume: float, nz: float | None = None, weights: np.ndarray | None = None) -> None:
         """Deposit ``volume`` mm³ over ``cells``: levelled (``nz`` None: the columns filled from the lowest up
@@ -134,11 +155,12 @@ class _Stack:
         if volume <= 0 or len(cells) == 0:
             return
         a = self.g.cell ** 2
+        # a footprint lists each cell once: plain fancy indexing adds to each once
         if weights is not None:  # a bead of that cross-section (parabolic: peak 1.5 volume / (W length))
-            np.add.at(self.top, cells, volume * weights / (float(weights.sum()) * a))
+            self.top[cells] += volume * weights / (float(weights.sum()) * a)
             return
         if nz is not None:
-            np.add.at(self.top, cells, volume / (len(cells) * a))
+            self.top[cells] += volume / (len(cells) * a)
             return
         c = np.sort(self.top[cells])
         # the level L with sum(max(L - c, 0)) * a = volume: between two sorted column heights
@@ -147,7 +169,26 @@ class _Stack:
         need = (k * c - cum) * a  # volume to raise the k lowest columns to the k-th height
         j = int(np.searchsorted(need, volume, side="right"))  # the level lies above c[j-1]
         level = (volume / a + cum[j - 1]) / j
-        np.maximum.at(self.top, cells, level)
+        self.top[cells] = np.maximum(self.top[cells], level)
+
+
+def _seg_d2(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared distance (mm²) of the 2-D points ``q`` to the segment ``a -> b``."""
+    T = b - a
+    LL = float(T @ T)
+    s = np.clip((q - a) @ T / LL, 0.0, 1.0) if LL > 1e-18 else np.zeros(len(q))
+    r = q - a - s[:, None] * T
+    return np.einsum("ij,ij->i", r, r)
+
+
+def _neighbours(f: np.ndarray, printed: np.ndarray, i: int, swept: bool):
+    """The stroke's segments before and after the segment into waypoint ``i`` (frame points), for
+    :meth:`_Stack.profile`; ``(None, None)`` unless ``swept``."""
+    if not swept:
+        return None, None
+    prev = (f[i - 2], f[i - 1]) if i >= 2 and printed[i - 1] else None
+    nxt = (f[i], f[i + 1]) if i + 1 < len(f) and printed[i + 1] else None
+    return prev, nxt
 
 
 def _frame(stack, tp):
@@ -168,7 +209,8 @@ def segment_footprints(grid: Raster, skin, width: float, tp, only: np.ndarray | 
 
 
 def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float = 2.0,
-                 feet: list | None = None, level: dict | None = None, model: str = "levelled") -> np.ndarray:
+                 feet: list | None = None, level: dict | None = None, model: str = "levelled",
+                 laid: list | None = None) -> np.ndarray:
     """Per waypoint of the joined path ``tp`` (layers in print order): the thickness (mm, along the normal) of
     the bead laid on the segment into it (0 at a stroke's first waypoint), by the module doc's flow.
 
@@ -179,7 +221,9 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
     filled to instead (a re-plan: the tops the plan predicted after layer k, whatever lies beneath now).
     ``model``: the beads laid as they settle (``levelled``, ``rigid``, ``parabolic``: :func:`lay_path`); a
     parabolic bead's shortfall is measured across its segment only (where it lies) and its thickness capped
-    so that its crest (1.5 x the thickness) stays at the target under its middle."""
+    so that its crest (1.5 x the thickness) stays at the target under its middle. ``laid``: a list to which the
+    :class:`Laid` record of the beads just flowed is appended (the replay :func:`lay_path` with ``record`` gives
+    of the path and these thicknesses: the flow lays the same beads in the same order)."""
     st = _Stack(grid, skin, width)
     f, nf = _frame(st, tp)
     n = len(tp)
@@ -196,13 +240,19 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
         cover[int(k)] = m
     t = np.zeros(n)
     sk = grid.skin.ravel()
+    seg = np.r_[0.0, np.linalg.norm(np.diff(f, axis=0), axis=1)]
     nxt, base = None, st.top.copy()
+    before, last = ({}, np.zeros(grid.bed.size, int)) if laid is not None else (None, None)
+    if before is not None and n:
+        before[int(tp.layer[0])] = st.top.copy()
     for i in range(1, n):
         if i == 1 or tp.layer[i] != tp.layer[i - 1]:
             nxt = cover.get(int(tp.layer[i]) + 1)
             base = st.top.copy()  # the surface this layer is laid on
+            if before is not None and int(tp.layer[i]) not in before:
+                before[int(tp.layer[i])] = base.copy()
         cells = feet[i]
-        L = float(np.linalg.norm(f[i] - f[i - 1]))
+        L = float(seg[i])
         if cells is None or len(cells) == 0 or L < 1e-9:  # nothing to lay (a repeated waypoint: no extrusion)
             continue
         target = sk[cells]
@@ -212,20 +262,28 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
                     else base[cells] + h / max(float(nrm[i, 2]), 0.1))
             target = np.where(under, np.minimum(target, goal), target)
         if model == "parabolic":  # the bead lies across the segment only (no caps): what it must fill is there
-            wts = st.profile(cells, f[i - 1], f[i], nrm[i])
+            wts = st.profile(cells, f[i - 1], f[i], nrm[i], *_neighbours(f, printed, i, SWEPT))
             strip = wts > 0
             t[i] = min(st.need(cells[strip], target[strip]) / (width * L), max_bead * h)
             core = wts > 0.8  # the bead's crest stands 1.5 t w high: never above the target under it
             if core.any():
                 crest = float(np.median(np.clip(target[core] - st.top[cells[core]], 0.0, None)))
                 t[i] = min(t[i], crest / (1.5 * float(wts[core].mean())))
+            old = st.top[cells] if last is not None else None
             st.lay(cells, width * L * t[i], None, wts)
+            if last is not None:
+                last[cells[st.top[cells] > old + 1e-9]] = int(tp.layer[i])
             continue
         t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
+        old = st.top[cells] if last is not None else None
         if model == "levelled":
             st.lay(cells, width * L * t[i])
         else:
             st.lay(cells, width * L * t[i], max(float(nrm[i, 2]), 0.1))
+        if last is not None:
+            last[cells[st.top[cells] > old + 1e-9]] = int(tp.layer[i])
+    if laid is not None:
+        laid.append(Laid(st.top, before, last))
     return t
 
 
@@ -309,19 +367,25 @@ def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool
     printed = tp.printed
     before, last = ({}, np.zeros(g.bed.size, int)) if record else (None, None)
     steps = range(len(tp)) if record else np.flatnonzero(printed)  # recording: every waypoint (the layer starts)
+    # per segment (into waypoint i): its length and unit mean normal, in the frame
+    seg = np.r_[0.0, np.linalg.norm(np.diff(f, axis=0), axis=1)]
+    mean_n = np.r_[nf[:1], nf[1:] + nf[:-1]]
+    mean_n /= np.maximum(np.linalg.norm(mean_n, axis=1, keepdims=True), 1e-12)
+    vol = width * seg * np.asarray(bead, float)
+    layer = tp.layer
     for i in steps:
         if record:
-            k = int(tp.layer[i])
+            k = int(layer[i])
             if k not in before:
                 before[k] = st.top.copy()
             if not printed[i]:
                 continue
-        nrm = _unit(nf[i - 1] + nf[i])
+        nrm = mean_n[i]
         cells = feet[i] if feet is not None else st.footprint(f[i - 1], f[i], nrm)
         old = st.top[cells].copy() if record else None
-        st.lay(cells, width * float(np.linalg.norm(f[i] - f[i - 1])) * bead[i],
-               None if levelled else max(float(nrm[2]), 0.1),
-               st.profile(cells, f[i - 1], f[i], nrm) if parabolic and len(cells) else None)
+        st.lay(cells, float(vol[i]), None if levelled else max(float(nrm[2]), 0.1),
+               st.profile(cells, f[i - 1], f[i], nrm, *_neighbours(f, printed, i, SWEPT))
+               if parabolic and len(cells) else None)
         if record:
             last[cells[st.top[cells] > old + 1e-9]] = k
     return Laid(st.top, before, last)

@@ -78,6 +78,8 @@ class Plan:
     healthy: np.ndarray
     folder: Path | None = None
     bead: str = "levelled"
+    #: the registration's work on the pre-op scan's healthy skin, kept for the next re-plan (compare.register)
+    reg_cache: dict = field(default_factory=dict)
 
 
 def _lay(pw: PlanWound, tp: ToolPath, bead: np.ndarray, model: str, width: float, top=None, record=False,
@@ -468,7 +470,7 @@ def replan(scan: PointCloud, plan, after_layer: int, wound: int | None = None, p
         raise JaxplanError(f"--after-layer {after_layer} is outside the plan's layers: after layer 1 to "
                            f"{top - 1} a layer is left to re-plan (" + ", ".join(
                                f"wound {k}: {pw.n_layers}" for k, pw in sorted(sel.items())) + " layers)")
-    reg = register(scan, plan.cloud, plan.healthy, min_fitness=0.5)
+    reg = register(scan, plan.cloud, plan.healthy, min_fitness=0.5, cache=plan.reg_cache)
     S = scan.points @ reg.T[:3, :3].T + reg.T[:3, 3]  # the scan in the plan's frame
     Tinv = np.linalg.inv(reg.T)  # plan -> scan
     trans, ang = motion(Tinv)

@@ -224,17 +224,17 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
     path comes back unchanged, and the footprints of its segments (for :func:`~jaxplan.layers.deposit.predict`)."""
     from scipy.spatial import cKDTree
 
-    from .deposit import bead_heights, lay_path, segment_footprints
+    from .deposit import bead_heights, segment_footprints
 
     tol = 0.5 * h if tol is None else float(tol)
     n_layers, first = int(tp.layer.max()), int(tp.layer.min())  # a re-plan's path starts at layer K + 1
     if feet is None:
         feet = segment_footprints(grid, skin, width, tp)
-    bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model)
+    record = []  # the flow lays the beads: its record is lay_path(..., record=True)'s
+    bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model, laid=record)
     found, per_layer, length, final = [], {}, 0.0, None
     for _ in range(max(0, int(rounds))):
-        laid = lay_path(grid, skin, tp, width, bead, levelled=model == "levelled", feet=feet, record=True,
-                        parabolic=model == "parabolic")
+        laid = record.pop()
         top, before, last = laid.top, laid.before, laid.last
         spots = _spots(grid, top, tol, min_cells, wall)
         found.append(len(spots))
@@ -263,7 +263,7 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
         fresh = segment_footprints(grid, skin, width, tp, only=_new_segments(tp, origin))
         feet = [fresh[i] if fresh[i] is not None or o < 0 or i == 0 or origin[i - 1] != o - 1 else feet[o]
                 for i, o in enumerate(origin)]
-        bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model)
+        bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model, laid=record)
     return tp, bead, TouchUps(tuple(found), per_layer, length, final), feet
 
 
