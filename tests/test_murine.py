@@ -67,3 +67,31 @@ def test_register_and_ply_round_trip(tmp_path):
     assert np.array_equal(np.rint(back.fields["label"]).astype(int), cloud.fields["label"])
     wounds, _ = select_wounds(back)
     assert [w.label for w in wounds] == [1, 2, 3, 4]
+
+
+def test_forearm_model_truth():
+    """The forearm (the curved arm-like model of the closed loop): healthy points on the tapered elliptical
+    cylinder, each wound as deep as its spec below it, the flank sloping 42-53 degrees at the sampled edge,
+    wound 2 on the flank; built by name too."""
+    from jaxplan.murine import ARM_HALF_Y, ARM_WOUNDS, arm_radius, arm_skin_z, forearm
+    from jaxplan.surfaces import make_surface
+
+    cloud, info = forearm(density=1.0, noise=0.0)
+    P, lab = cloud.points, cloud.fields["label"]
+    h = lab == 0
+    assert np.abs(P[h, 2] - arm_skin_z(P[h, 0], P[h, 1])).max() < 1e-9
+    for w in ARM_WOUNDS:
+        m = lab == w.label
+        depth = arm_skin_z(P[m, 0], P[m, 1]) - P[m, 2]
+        assert abs(depth.max() - w.depth) < 0.05, (w.label, depth.max())
+    assert [d["layers_1mm"] for d in info["wounds"]] == [4, 3]
+    for x in (-70.0, 70.0):  # the slope at the sampled edge: atan of dz/dy, analytic
+        ry = arm_radius(x)
+        q = ARM_HALF_Y / ry
+        slope = np.degrees(np.arctan(0.85 * q / np.sqrt(1 - q * q)))
+        assert 41.0 < slope < 54.0
+    f = P[lab == 2]
+    rise = float(arm_skin_z(28.0, -11.5) - arm_skin_z(28.0, -12.5))  # over 1 mm across wound 2's centre
+    assert np.degrees(np.arctan(rise)) > 10.0
+    assert f[:, 2].mean() < -2.0  # the flank lies well below the top line
+    assert make_surface("forearm", density=0.5).n > 1000
