@@ -89,13 +89,6 @@ def _normal_matrix(P: np.ndarray, N: np.ndarray) -> np.ndarray:
     return J.T @ J
 
 
-def _constraint(P: np.ndarray, N: np.ndarray) -> float:
-    """How evenly point-to-plane residuals pin all six degrees of freedom: the smallest over the largest
-    eigenvalue of :func:`_normal_matrix`; near 0 on a plane (it slides in its own plane) or a cylinder."""
-    lam = np.linalg.eigvalsh(_normal_matrix(P, N))
-    return float(lam[0] / max(lam[-1], 1e-18))
-
-
 def slide(P: np.ndarray, N: np.ndarray, rmse: float) -> float:
     """The standard error (mm, 1 sigma) of a point-to-plane fit of the points ``P`` (normals ``N``, residual
     ``rmse`` mm) along its least pinned direction: ``rmse / sqrt(lambda_min)`` of :func:`_normal_matrix` (a
