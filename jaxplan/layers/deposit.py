@@ -221,7 +221,9 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
     filled to instead (a re-plan: the tops the plan predicted after layer k, whatever lies beneath now).
     ``model``: the beads laid as they settle (``levelled``, ``rigid``, ``parabolic``: :func:`lay_path`); a
     parabolic bead's shortfall is measured across its segment only (where it lies) and its thickness capped
-    so that its crest (1.5 x the thickness) stays at the target under its middle. ``laid``: a list to which the
+    so that its crest stays at the target under its middle: the median, over the bead's core, of the room left
+    under the target divided by the rise a unit thickness gives that cell (1.5 on a flat straight stretch, more
+    on a slope or where the stroke's neighbouring segments take part of its strip). ``laid``: a list to which the
     :class:`Laid` record of the beads just flowed is appended (the replay :func:`lay_path` with ``record`` gives
     of the path and these thicknesses: the flow lays the same beads in the same order)."""
     st = _Stack(grid, skin, width)
@@ -265,10 +267,13 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
             wts = st.profile(cells, f[i - 1], f[i], nrm[i], *_neighbours(f, printed, i, SWEPT))
             strip = wts > 0
             t[i] = min(st.need(cells[strip], target[strip]) / (width * L), max_bead * h)
-            core = wts > 0.8  # the bead's crest stands 1.5 t w high: never above the target under it
+            core = wts > 0.8  # the bead's crest: at the target under its middle
             if core.any():
-                crest = float(np.median(np.clip(target[core] - st.top[cells[core]], 0.0, None)))
-                t[i] = min(t[i], crest / (1.5 * float(wts[core].mean())))
+                # what a unit thickness raises each core cell by (W L w / (sum w x cell²): 1.5 w on a flat,
+                # straight stretch; more on a slope or a short strip) against the room left there
+                rise = width * L * wts[core] / (float(wts.sum()) * grid.cell ** 2)
+                room = np.clip(target[core] - st.top[cells[core]], 0.0, None) / rise
+                t[i] = min(t[i], float(np.median(room)))
             old = st.top[cells] if last is not None else None
             st.lay(cells, width * L * t[i], None, wts)
             if last is not None:
