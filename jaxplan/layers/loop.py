@@ -78,6 +78,8 @@ class Plan:
     healthy: np.ndarray
     folder: Path | None = None
     bead: str = "levelled"
+    #: the registration's work on the pre-op scan's healthy skin, kept for the next re-plan (compare.register)
+    reg_cache: dict = field(default_factory=dict)
 
 
 def _lay(pw: PlanWound, tp: ToolPath, bead: np.ndarray, model: str, width: float, top=None, record=False,
@@ -413,7 +415,10 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     deposited = dict(mean=float(np.abs(dev).mean()), max=float(np.abs(dev).max()), signed_mean=float(dev.mean()),
                      missing_volume_mm3=float(np.clip(-dev, 0, None).sum() * a),
                      excess_volume_mm3=float(np.clip(dev, 0, None).sum() * a))
-    m = dict(wound=pw.index, after_layer=K, n_layers=pw.n_layers, deposited=deposited)
+    # the bead width and layer height as the fill's wound_k.json gives them: robot export reads the bead width
+    # (E = W x bead_height x length) and the layer lift from the JSON beside the CSV
+    m = dict(wound=pw.index, after_layer=K, n_layers=pw.n_layers, layer_height=h, width=width, bead=plan.bead,
+             deposited=deposited)
     rest = layers_upto(pw.toolpath, K, after=True)
     rest_feet = [pw.feet[i] for i in np.flatnonzero(pw.toolpath.layer > K)]
     if rest is None:
@@ -428,7 +433,8 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
                                wall=_unreachable(plan.cloud, pw.wound, g, tp, width), level=level,
                                feet=rest_feet, model=plan.bead)  # moved along the normal: the same footprints
     tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
-                  {**tp.meta, "source": f"jaxplan replan, wound {pw.index} after layer {K}"}, tp.material, bead)
+                  {**tp.meta, "source": f"jaxplan replan, wound {pw.index} after layer {K}", "bead_width": width,
+                   "layer_height": h}, tp.material, bead)
     kw = dict(levelled=plan.bead == "levelled", parabolic=plan.bead == "parabolic")
     final = tu.top if tu.top is not None else lay_path(g2, pw.wound.skin, tp, width, bead, feet=feet, **kw).top
     open_loop = lay_path(g2, pw.wound.skin, rest, width, rest.bead_height, feet=rest_feet, **kw).top
@@ -464,7 +470,7 @@ def replan(scan: PointCloud, plan, after_layer: int, wound: int | None = None, p
         raise JaxplanError(f"--after-layer {after_layer} is outside the plan's layers: after layer 1 to "
                            f"{top - 1} a layer is left to re-plan (" + ", ".join(
                                f"wound {k}: {pw.n_layers}" for k, pw in sorted(sel.items())) + " layers)")
-    reg = register(scan, plan.cloud, plan.healthy, min_fitness=0.5)
+    reg = register(scan, plan.cloud, plan.healthy, min_fitness=0.5, cache=plan.reg_cache)
     S = scan.points @ reg.T[:3, :3].T + reg.T[:3, 3]  # the scan in the plan's frame
     Tinv = np.linalg.inv(reg.T)  # plan -> scan
     trans, ang = motion(Tinv)
