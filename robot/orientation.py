@@ -21,7 +21,11 @@ waypoint ``i`` is ``-a_i`` where the axis ``a_i`` is built in three steps:
    alone follows a noisy normal field from cone edge to cone edge, and step 2 turns the axis abruptly
    where the path turns a corner; the repeated smoothing and clamping (alternating projections)
    leaves a sequence that is smooth where the cones allow it, still inside every cone (the clamp is
-   last), and the printing angle near 90 degrees (exactly 90 on straight runs of a smooth surface).
+   last), and the printing angle near 90 degrees (exactly 90 on straight runs of a smooth surface);
+5. **even out** (:func:`_even_out`): the clamp leaves the whole turn at one waypoint where the normal
+   turns faster than the cone (a crease of the scan: the 1 mm-smoothed normal of a real scan turns up to
+   25 degrees between waypoints 1 mm apart), and the joints then jump; a constrained least squares of
+   the turn between neighbours (projected Jacobi) spreads it over the waypoints around, inside every cone.
 
 The inverse kinematics then tracks these directions; for a waypoint it cannot
 reach that way it may tilt the nozzle anywhere inside the cone
@@ -123,11 +127,44 @@ def nozzle_directions(path: ToolPath, cone_deg: float, smooth_mm: float = DEFAUL
                 a = _upright(a, t, N)
             a = clamp_to_cone(a, N, lim)
         axes[sl] = a
+    if cone_deg > 0 and smooth_mm > 0:
+        axes = _even_out(axes, path.normals, lim, path.points, np.diff(path.stroke) == 0)
     return -axes
 
 
 #: Rounds of smoothing and clamping in :func:`nozzle_directions`.
 ROUNDS = 6
+#: Projected Jacobi sweeps of :func:`_even_out` and the weight of the pull towards its start.
+EVEN_SWEEPS = 300
+EVEN_PULL = 0.02
+
+
+def _even_out(a0: np.ndarray, N: np.ndarray, lim: float, P: np.ndarray, joined: np.ndarray,
+              sweeps: int = EVEN_SWEEPS, pull: float = EVEN_PULL) -> np.ndarray:
+    """The axes ``a0`` (waypoints ``P``, mm; ``joined[i]``: segment ``i -> i + 1`` inside a stroke)
+    turned as evenly as the cones allow (step 5 of the module doc).
+
+    Least squares of the turn between consecutive axes of a stroke, ``sum w_i |a_(i+1) - a_i|^2`` with
+    ``w_i = 1 / min(l_i, l_med)`` (``l_i`` the segment's length, ``l_med`` the median: a short segment,
+    a kept corner, turns as little as its length, a long one no more than a typical step), plus
+    ``pull`` times the distance to ``a0``, subject to every axis staying within ``lim`` rad of its
+    normal ``N``: projected Jacobi sweeps (each axis moved to the weighted, normalised sum of its
+    neighbours and ``pull * a0``, then clamped into its cone). Where the normal turns faster than the
+    cones can absorb at one waypoint (a crease of the scan), the nozzle's turn is spread over the
+    neighbouring waypoints instead of taken in one step; elsewhere ``a0`` (already smooth) barely moves.
+    """
+    if len(a0) < 3 or not joined.any():
+        return a0
+    L = np.linalg.norm(np.diff(P, axis=0), axis=1)
+    med = float(np.median(L[joined]))
+    w = np.where(joined, 1.0 / np.clip(L, 1e-3, max(med, 1e-3)), 0.0)[:, None]
+    a = a0.copy()
+    for _ in range(sweeps):
+        acc = pull * a0
+        acc[1:] += w * a[:-1]
+        acc[:-1] += w * a[1:]
+        a = clamp_to_cone(_unit(acc), N, lim)
+    return a
 
 
 def _upright(a: np.ndarray, t: np.ndarray, N: np.ndarray) -> np.ndarray:
@@ -136,7 +173,6 @@ def _upright(a: np.ndarray, t: np.ndarray, N: np.ndarray) -> np.ndarray:
     bad = np.linalg.norm(a, axis=1) < 0.5
     a[bad] = N[bad]
     return a
-    return -axes
 
 
 def angle_deg(u: np.ndarray, v: np.ndarray) -> np.ndarray:
