@@ -85,8 +85,12 @@ class Export:
       setup: arm, TCP, placement, the input path (scanner frame).
       path: the resampled tool path in the robot base frame (mm).
       check: the per-waypoint :class:`~jaxplan.robot.check.CheckResult` on ``path``.
-      t: ``(M,)`` time stamps, s.  continuity: joint jumps inside strokes and joint speeds.
+      t: ``(M,)`` time stamps, s (the TCP at the requested constant speed, as the G-code's feed rate).
+      continuity: joint jumps inside strokes and joint speeds at those time stamps.
       config: the settings used.
+      timing: the time-optimal parametrisation of the joint path (:class:`~jaxplan.robot.timing.Timing`:
+        joint speed and acceleration limits met, the TCP at most at the requested speed; its print time,
+        the feasible constant speed and the binding limit).
     """
 
     setup: Setup
@@ -96,6 +100,7 @@ class Export:
     continuity: object
     config: RobotConfig
     meta: dict = field(default_factory=dict)
+    timing: object = None
 
     @property
     def rotations(self) -> np.ndarray:
@@ -157,10 +162,14 @@ def refusal(ex: "Export", allow_unreachable: bool = False, allow_jumps: bool = F
     if len(cont.too_fast) and not allow_jumps:
         i = int(cont.too_fast[np.argmax(cont.velocity_ratio[cont.too_fast])])
         feasible = cfg.speed_mm_s / float(cont.velocity_ratio[ex.path.printed].max(initial=1.0))
+        tm = ex.timing
+        both = ("" if tm is None or not np.isfinite(tm.feasible_speed_mm_s) else
+                f"; their speed and acceleration limits at {tm.feasible_speed_mm_s:.3g} mm/s or less "
+                f"(binding: {tm.binding}; time-optimal, toppra)")
         return (f"{len(cont.too_fast)} move(s) need a joint faster than its speed limit (up to "
                 f"{cont.velocity_ratio[i]:.2f}x at waypoint #{i}); nothing written; the joints keep their "
                 f"limits at a printing speed of {feasible:.3g} mm/s or less (and a slower travel speed where "
-                f"a travel move is too fast); use {overrides['jumps']} to export anyway")
+                f"a travel move is too fast){both}; use {overrides['jumps']} to export anyway")
     return None
 
 
@@ -208,14 +217,18 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
                      normal_smooth_mm=config.normal_smooth_mm, directions=D)
     t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
     cont = continuity(chk.q, t, pb.stroke, s.arm.velocity, config.jump_bound_deg)
+    from .timing import time_export
+
+    tm = time_export(s.arm, pb, chk.q, chk.reachable, config.speed_mm_s, t, config.joint_accel_rad_s2)
     meta = {"speed_mm_s": config.speed_mm_s, "travel_speed_mm_s": config.travel_speed,
             "spacing_mm": config.spacing_mm, "travel_clearance_mm": config.travel_clearance_mm,
             "n_strokes": pb.n_strokes, "print_time_s": round(float(t[-1]), 4), "arm": s.arm.name,
             "joint_names": s.arm.joint_names, "tcp_mm": s.tcp_mm.tolist(),
             "placement": placement_json(s.placement)}
+    meta["timing"] = tm.summary()
     if tilt is not None:
         meta["clear_tilt"] = tilt
-    ex = Export(s, chk.path, chk, t, cont, config, meta)
+    ex = Export(s, chk.path, chk, t, cont, config, meta, tm)
     why = refusal(ex, allow_unreachable, allow_jumps)
     if why:
         raise RefusedError(why)

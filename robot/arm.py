@@ -45,6 +45,8 @@ class Arm:
       lower, upper: ``(n_dof,)`` joint limits, radians (metres for prismatic);
         joints without limits get +-2 pi.
       velocity: ``(n_dof,)`` joint speed limits (rad/s), ``inf`` where the URDF has none.
+      acceleration: ``(n_dof,)`` joint acceleration limits (rad/s^2) from a ``<limit acceleration=...>``
+        attribute (not standard URDF; some tools write it), ``nan`` where the URDF has none.
       source: the URDF path (or ``"<shipped iiwa14>"``).
     """
 
@@ -57,6 +59,7 @@ class Arm:
     upper: np.ndarray
     velocity: np.ndarray
     source: str
+    acceleration: np.ndarray = None
 
     @property
     def n_dof(self) -> int:
@@ -184,8 +187,31 @@ def load_arm(urdf: str | Path | None = None, ee_link: str | None = None) -> Arm:
         v = j.velocity_limits
         vel.append(float(v[1]) if v is not None and v[1] else math.inf)
     lower, upper = np.array(lo), np.array(hi)
+    acc = _acceleration_limits(text, [j.name for j in joints])
     chain.low = torch.as_tensor(lower, dtype=DTYPE)
     chain.high = torch.as_tensor(upper, dtype=DTYPE)
     return Arm(chain=chain, name=robot.name or "robot", base_link=root, ee_link=ee_link,
                joint_names=[j.name for j in joints], lower=lower, upper=upper,
-               velocity=np.array(vel), source=source)
+               velocity=np.array(vel), source=source, acceleration=acc)
+
+
+def _acceleration_limits(text: str, names: list) -> np.ndarray:
+    """``(len(names),)`` the ``acceleration`` attribute of each joint's ``<limit>`` (rad/s^2), ``nan`` where
+    absent or not a positive number."""
+    import xml.etree.ElementTree as ET
+
+    out = np.full(len(names), np.nan)
+    try:
+        root = ET.fromstring(text)
+    except ET.ParseError:
+        return out
+    for j in root.iter("joint"):
+        lim = j.find("limit")
+        if j.get("name") in names and lim is not None and lim.get("acceleration") is not None:
+            try:
+                v = float(lim.get("acceleration"))
+            except ValueError:
+                continue
+            if math.isfinite(v) and v > 0:
+                out[names.index(j.get("name"))] = v
+    return out

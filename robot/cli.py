@@ -110,6 +110,7 @@ def add_parser(subparsers) -> None:
     _opt(e, "--flow", "flow")
     _opt(e, "--syringe-diameter", "syringe_diameter_mm")
     _opt(e, "--purge", "purge_mm3")
+    _opt(e, "--joint-accel", "joint_accel_rad_s2")
     e.add_argument("--allow-unreachable", action="store_true",
                    help="export anyway: unreachable waypoints are marked (reachable=0) and skipped in the G-code")
     e.add_argument("--allow-jumps", action="store_true", help="export even if the joints jump (configuration flip)")
@@ -333,6 +334,7 @@ def cmd_export(args) -> int:
     _positive("--purge", cfg.purge_mm3, allow_zero=True)
     _positive("--filament-diameter", cfg.filament_diameter_mm)
     _positive("--flow", cfg.flow)
+    _positive("--joint-accel", cfg.joint_accel_rad_s2)
     if cfg.syringe_diameter_mm is not None:
         _positive("--syringe-diameter", cfg.syringe_diameter_mm)
     outs = {"poses_csv": args.poses_csv, "poses_json": args.poses_json, "joints_csv": args.joints_csv,
@@ -389,6 +391,12 @@ def cmd_export(args) -> int:
     _print_summary(s, placement, arm)
     print(f"print time {t[-1]:.1f} s at {cfg.speed_mm_s:g} mm/s ({len(pb)} waypoints in {pb.n_strokes} stroke(s), "
           f"spacing {cfg.spacing_mm:g} mm); max joint speed {100 * cont.velocity_ratio.max():.0f} % of its limit")
+    tm = ex.timing
+    slow = (f"slows below {cfg.speed_mm_s:g} mm/s at {len(tm.too_fast)} waypoint(s)" if len(tm.too_fast)
+            else f"{cfg.speed_mm_s:g} mm/s everywhere but the ramps")
+    feas = f"{tm.feasible_speed_mm_s:.3g} mm/s" if np.isfinite(tm.feasible_speed_mm_s) else "unbounded"
+    print(f"time-optimal (toppra, joint speed and acceleration limits): print time {tm.print_time_s:.1f} s, {slow}; "
+          f"feasible constant speed {feas}" + (f" (binding: {tm.binding})" if tm.binding else ""))
     if len(cont.too_fast):
         warn(f"{len(cont.too_fast)} segment(s) need a joint faster than its limit; lower --speed")
     for k, v in outs.items():

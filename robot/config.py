@@ -30,6 +30,9 @@ class RobotConfig:
                                       "waypoints 1 mm apart)")
     smooth_mm: float = _f(3.0, "nozzle-orientation smoothing length along each stroke, mm")
     speed_mm_s: float = _f(5.0, "TCP printing speed, mm/s")
+    joint_accel_rad_s2: float = _f(1.0, "joint acceleration limit of the time-optimal parametrisation where the URDF "
+                                        "gives none (<limit acceleration=...>), rad/s^2 (1: MoveIt's time "
+                                        "parametrisation's default; KUKA publishes none for the iiwa)")
     travel_speed_mm_s: float | None = _f(None, "speed of the travel moves between strokes, mm/s "
                                                "(default: the printing speed)")
     spacing_mm: float = _f(1.0, "uniform waypoint spacing along the strokes, mm")
