@@ -205,7 +205,7 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
         from .orientation import nozzle_directions, smoothed_normals
 
         pn = pb if config.normal_smooth_mm <= 0 else dataclasses.replace(
-            pb, normals=smoothed_normals(pb, config.normal_smooth_mm))  # the cone's axis, as check_path
+            pb, normals=smoothed_normals(pb, config.normal_smooth_mm, config.cone_deg))  # the cone's axis, as check_path
         M = s.placement.matrix
         cloud = np.asarray(cloud_points, np.float64) @ M[:3, :3].T + M[:3, 3]
         ct = clearing_tilt(cloud, pn, nozzle_directions(pn, config.cone_deg, config.smooth_mm), config.cone_deg,

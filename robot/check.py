@@ -35,7 +35,7 @@ import torch
 from jaxplan.toolpath import ToolPath
 
 from .arm import Arm
-from .ik import PathIK, _t, joint_margin, solve_ik, solve_path, tcp_pose_and_jacobian
+from .ik import PathIK, _t, joint_margin, one_thread, solve_ik, solve_path, tcp_pose_and_jacobian
 from .orientation import angle_deg, nozzle_directions, smoothed_normals, tangents
 from .trajectory import joint_jumps
 from .config import DEFAULT
@@ -68,6 +68,7 @@ def reach_sphere(arm: Arm, tcp_mm: np.ndarray) -> tuple[np.ndarray, float]:
     return pts[0], radius
 
 
+@one_thread()
 def manipulability(arm: Arm, tcp_mm: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Yoshikawa manipulability ``sqrt(det(J J^T))`` of the TCP Jacobian (m, rad) at each ``q``."""
     tcp = _t(tcp_mm).clone()
@@ -160,6 +161,7 @@ def _r(v, nd=3) -> float:
     return round(v, nd) if math.isfinite(v) else (1e308 if v > 0 else -1e308)
 
 
+@one_thread()
 def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = DEFAULT.cone_deg,
                pos_tol_mm: float = DEFAULT.pos_tol_mm, jump_bound_deg: float = DEFAULT.jump_bound_deg,
                smooth_mm: float = DEFAULT.smooth_mm, q_seed=None, max_iter: int = 100,
@@ -178,15 +180,18 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
       smooth_mm: orientation smoothing length (:func:`nozzle_directions`).
       q_seed: starting posture (rad); default: found by random restarts.
       directions: planned nozzle directions, default from :func:`nozzle_directions`.
-      normal_smooth_mm: the cone's axis is the normal smoothed along each stroke over this length
+      normal_smooth_mm: the cone's axis is the normal smoothed along each stroke over this length, or
+        over a longer one (up to 4 times) on a stroke whose normals turn faster than the cones absorb
         (:func:`~jaxplan.robot.orientation.smoothed_normals`); the result's ``path`` carries these
         normals, ``raw_nozzle_angle_deg`` the angle to the file's normals.
       samples: seed families of the path-wide redundancy resolution (:func:`~jaxplan.robot.ik.solve_path`;
         1: one seed, for reachability alone).
     """
     raw_normals = path.normals
+    scales = [0.0]
     if normal_smooth_mm > 0:
-        path = dataclasses.replace(path, normals=smoothed_normals(path, normal_smooth_mm))
+        scales = []
+        path = dataclasses.replace(path, normals=smoothed_normals(path, normal_smooth_mm, cone_deg, scales=scales))
     D = nozzle_directions(path, cone_deg, smooth_mm) if directions is None else directions
     cone = math.radians(cone_deg)
     ik_tol = min(0.05, pos_tol_mm / 2)
@@ -210,7 +215,10 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
     tang = _tangent_angles(path, z)
     step, jumps = joint_jumps(res.q, path.stroke, jump_bound_deg)
     settings = {"cone_deg": cone_deg, "position_tolerance_mm": pos_tol_mm, "jump_bound_deg": jump_bound_deg,
-                "orientation_smoothing_mm": smooth_mm, "normal_smoothing_mm": normal_smooth_mm, "reach_radius_mm": round(radius, 2),
+                "orientation_smoothing_mm": smooth_mm, "normal_smoothing_mm": normal_smooth_mm,
+                "normal_smoothing_used_mm": {"max": max(scales, default=0.0),
+                                             "strokes_smoothed_longer": int(sum(v > normal_smooth_mm for v in scales))},
+                "reach_radius_mm": round(radius, 2),
                 "shoulder_mm": [round(float(v), 3) for v in centre]}
     return CheckResult(path=path, directions=D, ik=pik, reachable=reachable, reasons=reasons, details=details,
                        position_error_mm=pos, nozzle_angle_deg=nozzle, joint_margin_deg=margin,

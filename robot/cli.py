@@ -215,7 +215,8 @@ def _auto_placement(cfg, su):
 
     res = place_paths(su.arm, su.tcp_mm, [su.path], su.placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
                       margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
-                      jump_bound_deg=cfg.jump_bound_deg, normal_smooth_mm=cfg.normal_smooth_mm)
+                      jump_bound_deg=cfg.jump_bound_deg, normal_smooth_mm=cfg.normal_smooth_mm,
+                      spacing_mm=cfg.spacing_mm, corner_deg=cfg.corner_deg)
     print(f"placement auto: {'found' if res.succeeded else 'none found'} after {res.steps} Adam step(s) on "
           f"{res.n_optimised} of {len(su.path)} waypoints", file=sys.stderr)
     if not res.succeeded and not res.check.all_reachable:

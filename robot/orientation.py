@@ -82,12 +82,52 @@ def smooth_normals(points: np.ndarray, normals: np.ndarray, smooth_mm: float) ->
     return _unit(acc / wsum[:, None])
 
 
-def smoothed_normals(path: ToolPath, smooth_mm: float) -> np.ndarray:
-    """``(N, 3)`` the path's unit normals Gaussian-smoothed along each stroke (sigma ``smooth_mm``, mm)."""
+def orient_normals(points: np.ndarray, normals: np.ndarray, window_mm: float = 3.0) -> np.ndarray:
+    """One pass's unit normals with those that point against their neighbours turned round: a normal
+    whose dot product with the Gaussian mean of the normals around it (sigma ``window_mm``, mm) is
+    negative is flipped (twice over, so a run of flipped normals is outvoted by the majority). A scan's
+    estimated normals are signed by a heuristic; a path's normals flip by up to 170 degrees between
+    waypoints 1 mm apart where that heuristic fails, and no smoothing of the signed vectors repairs it."""
+    out = normals.copy()
+    for _ in range(2):
+        m = smooth_normals(points, out, window_mm)
+        flip = np.sum(out * m, axis=1) < 0
+        if not flip.any():
+            break
+        out[flip] *= -1.0
+    return out
+
+
+#: Smoothing lengths tried, in multiples of the requested one (:func:`smoothed_normals`).
+SCALE_LADDER = (1.0, 1.5, 2.0, 3.0, 4.0)
+
+
+def smoothed_normals(path: ToolPath, smooth_mm: float, cone_deg: float | None = None,
+                     keep: float = 0.9, scales: list | None = None) -> np.ndarray:
+    """``(N, 3)`` the path's unit normals, flipped where they point against their neighbours
+    (:func:`orient_normals`), Gaussian-smoothed along each stroke (sigma ``smooth_mm``, mm).
+
+    With ``cone_deg``, the smoothing length is chosen per stroke: the first of ``smooth_mm`` times
+    :data:`SCALE_LADDER` at which the smoothed normal turns by at most ``2 keep cone_deg`` between
+    consecutive waypoints (the turn the nozzle can absorb inside the two cones without turning itself),
+    else the longest; a stroke whose normals are smooth keeps ``smooth_mm``, a stroke over a noisy
+    scan gets the scale at which its normal field is one a nozzle can follow. ``scales``, when a list,
+    receives the length used per stroke (mm).
+    """
     out = path.normals.copy()
-    if smooth_mm > 0:
-        for sl in path.stroke_slices():
-            out[sl] = smooth_normals(path.points[sl], path.normals[sl], smooth_mm)
+    if smooth_mm <= 0:
+        return out
+    lim = 2.0 * keep * cone_deg if cone_deg is not None and cone_deg > 0 else None
+    for sl in path.stroke_slices():
+        P = path.points[sl]
+        N = orient_normals(P, path.normals[sl])
+        for f in (SCALE_LADDER if lim is not None else (1.0,)):
+            M = smooth_normals(P, N, smooth_mm * f)
+            if lim is None or len(M) < 2 or angle_deg(M[1:], M[:-1]).max() <= lim:
+                break
+        out[sl] = M
+        if scales is not None:
+            scales.append(smooth_mm * f)
     return out
 
 

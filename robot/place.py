@@ -42,7 +42,7 @@ from jaxplan.toolpath import ToolPath
 
 from .check import CheckResult, check_path
 from .config import DEFAULT
-from .ik import ROT_SCALE_M, _t, axis_error, solve_ik, solve_path, tcp_pose_and_jacobian
+from .ik import ROT_SCALE_M, _t, axis_error, one_thread, solve_ik, solve_path, tcp_pose_and_jacobian
 from .orientation import nozzle_directions
 from .placement import BASE_BOTTOM_MM, BASE_RADIUS_MM, BASE_TOP_MM, Placement
 
@@ -124,6 +124,7 @@ def margin_loss(prob: MarginProblem, p: torch.Tensor, q_star: np.ndarray) -> tor
     return loss.mean()
 
 
+@one_thread()
 def margin_gradient(prob: MarginProblem, p, q_star) -> tuple[float, np.ndarray]:
     """``(L, dL/dp)`` at placement parameters ``p`` (dt mm, r rad) and IK solution ``q_star``.
 
@@ -149,6 +150,7 @@ class PlaceResult:
     optimiser: str = "torch.optim.Adam"
 
 
+@one_thread()
 def optimise_placement(arm: Arm, tcp_mm: np.ndarray, path_scan: ToolPath, placement0: Placement,
                        cone_deg: float = DEFAULT.cone_deg, pos_tol_mm: float = DEFAULT.pos_tol_mm,
                        margin_deg: float = DEFAULT.margin_deg, steps: int = DEFAULT.place_steps, lr: float = 0.5,
@@ -304,25 +306,33 @@ def binding_constraint(arm: Arm, chk: CheckResult, margin_deg: float) -> str:
     return ""
 
 
+@one_thread()
 def place_paths(arm: Arm, tcp_mm: np.ndarray, paths: list, placement0: Placement,
                 cone_deg: float = DEFAULT.cone_deg, pos_tol_mm: float = DEFAULT.pos_tol_mm,
                 margin_deg: float = DEFAULT.margin_deg, steps: int = DEFAULT.place_steps,
                 smooth_mm: float = DEFAULT.smooth_mm, jump_bound_deg: float = DEFAULT.jump_bound_deg,
                 normal_smooth_mm: float = DEFAULT.normal_smooth_mm, max_points: int = 240,
-                rounds: int = 3) -> MultiPlaceResult:
+                rounds: int = 3, spacing_mm: float | None = None,
+                corner_deg: float = DEFAULT.corner_deg) -> MultiPlaceResult:
     """One placement for several paths (the wounds of one scan: the patient does not move between
     them), fast: :func:`optimise_placement` on at most ``max_points`` waypoints of all paths
     (:func:`subsample`), then the check of every waypoint (one IK seed family: reachability and
     joint margin); waypoints that fail join the optimised set for up to ``rounds`` rounds.
 
     Args as :func:`optimise_placement`; ``paths``: :class:`ToolPath` s in scanner coordinates (mm).
+    ``spacing_mm``, ``corner_deg``: the paths are first resampled as the export resamples them
+    (:func:`~jaxplan.robot.trajectory.resample_uniform`), so the waypoints checked are the ones the
+    export solves (None: as given); the result's ``check`` is on the resampled path.
     """
     import dataclasses
 
     from .orientation import smoothed_normals
+    from .trajectory import resample_uniform
 
     full = concat_paths(list(paths))
-    smooth = dataclasses.replace(full, normals=smoothed_normals(full, normal_smooth_mm))  # the cones' axes
+    if spacing_mm is not None:
+        full = resample_uniform(full, spacing_mm, corner_deg)
+    smooth = dataclasses.replace(full, normals=smoothed_normals(full, normal_smooth_mm, cone_deg))  # the cones' axes
     idx = subsample(full, max_points)
     start, history, total = placement0, [], 0
     chk = None
