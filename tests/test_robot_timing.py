@@ -1,0 +1,186 @@
+"""Issue 34: joints that never flip (nozzle axes evened out, normals oriented and smoothed at the scale
+the cones can follow) and the time-optimal parametrisation (toppra) that keeps the joint limits."""
+
+import math
+
+import numpy as np
+import pytest
+
+from jaxplan.robot.arm import load_arm
+from jaxplan.robot.orientation import angle_deg, nozzle_directions, orient_normals, smoothed_normals
+from jaxplan.robot.timing import ptp_time, runs, time_optimal
+from jaxplan.robot.trajectory import timestamps
+from jaxplan.toolpath import make_toolpath
+
+ARM = load_arm()
+
+
+def roof(theta_deg=14.0, half=15.0, step=1.0):
+    """One stroke along x over a roof ridge at x = 0 (mm): the normal tilts from -theta to +theta about
+    y across the ridge within one segment, the true normal on each face known."""
+    x = np.arange(-half, half + 1e-9, step)
+    t = np.radians(theta_deg) * np.sign(x + 1e-9)
+    P = np.c_[x, np.zeros_like(x), -np.abs(x) * np.tan(np.radians(theta_deg))]
+    N = np.c_[np.sin(t), np.zeros_like(x), np.cos(t)]
+    return make_toolpath(P, N, np.zeros(len(x), int))
+
+
+def test_nozzle_turn_at_a_crease_is_spread_inside_the_cones():
+    """A ridge whose normal turns 28 deg in one step: each cone lets the nozzle lean 9 deg towards the
+    other face, so the nozzle must turn 10 deg in all; it turns it over the waypoints around the ridge
+    (at most the unavoidable 10 deg in one step), every axis inside its 0.9-cone."""
+    path = roof(14.0)
+    D = nozzle_directions(path, cone_deg=10.0, smooth_mm=3.0)
+    assert angle_deg(D, -path.normals).max() <= 9.0 + 1e-6
+    step = angle_deg(D[1:], D[:-1])
+    need = 28.0 - 2 * 9.0  # the turn the two cones at the ridge leave to the nozzle
+    assert step.max() <= need + 0.5
+    # and the nozzle leans into the turn before the ridge (not clamped there at the last moment)
+    assert step[np.abs(path.points[1:, 0]) < 3].sum() >= need - 1e-6
+
+
+def test_nozzle_follows_the_surface_not_the_noise_of_its_normals():
+    """A cylinder (R 40 mm: its normal turns 1.4 deg per mm) with 8 deg noisy normals smoothed over
+    1 mm: the cone axis still turns up to 8-12 deg between waypoints; the evened-out nozzle turns at
+    most 2.5 deg per waypoint, inside every 0.9-cone."""
+    from jaxplan.robot.orientation import smooth_normals
+
+    for seed in range(3):
+        p, _ = cylinder_stroke(n=80, noise_deg=8.0, seed=seed)
+        sm = smooth_normals(p.points, p.normals, 1.0)
+        path = make_toolpath(p.points, sm, np.zeros(len(sm), int))
+        D = nozzle_directions(path, cone_deg=10.0, smooth_mm=3.0)
+        assert angle_deg(sm[1:], sm[:-1]).max() > 8.0
+        assert angle_deg(D, -sm).max() <= 9.0 + 1e-6
+        assert angle_deg(D[1:], D[:-1]).max() < 2.5
+
+
+def test_flipped_normals_are_turned_round():
+    """A plane's normals with a few flipped (a scan's sign heuristic failing): after orient_normals and
+    the smoothing, every normal is within 1 deg of the true one; without the orientation the smoothed
+    normals there are off by tens of degrees."""
+    x = np.arange(0.0, 40.0, 1.0)
+    P = np.c_[x, np.zeros_like(x), np.zeros_like(x)]
+    N = np.tile([0.0, 0.0, 1.0], (len(x), 1))
+    N[[7, 8, 20, 31]] *= -1
+    path = make_toolpath(P, N, np.zeros(len(x), int))
+    assert angle_deg(orient_normals(P, N), np.array([0.0, 0.0, 1.0])).max() < 1e-9
+    sm = smoothed_normals(path, 1.0, cone_deg=10.0)
+    assert angle_deg(sm, np.array([0.0, 0.0, 1.0])).max() < 1.0
+    from jaxplan.robot.orientation import smooth_normals
+
+    assert angle_deg(smooth_normals(P, N, 1.0), np.array([0.0, 0.0, 1.0])).max() > 30.0
+
+
+def cylinder_stroke(R=40.0, n=120, noise_deg=12.0, seed=3):
+    """One stroke around a cylinder of radius R (axis y, mm), 1 mm apart, normals with Gaussian noise
+    of ``noise_deg`` (a scan's estimated normals); the true normals returned too."""
+    rng = np.random.default_rng(seed)
+    phi = (np.arange(n) - n / 2) / R
+    P = np.c_[R * np.sin(phi), np.zeros(n), R * np.cos(phi) - R]
+    T = np.c_[np.sin(phi), np.zeros(n), np.cos(phi)]
+    N = T + rng.normal(0, math.radians(noise_deg), T.shape)
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    return make_toolpath(P, N, np.zeros(n, int)), T
+
+
+def test_noisy_scan_normals_get_the_scale_the_cones_can_follow():
+    """Normals 12 deg noisy (neighbours up to 50 deg apart): at 1 mm the smoothed field still turns more
+    than the two cones absorb (18 deg); the ladder picks a longer length, the field then turns at most
+    18 deg per step, and it is nearer the true cylinder normal than the noisy one (median error halved)."""
+    path, T = cylinder_stroke()
+    lim = 2 * 0.9 * 10.0
+    from jaxplan.robot.orientation import smooth_normals
+
+    assert angle_deg(smooth_normals(path.points, path.normals, 1.0)[1:],
+                     smooth_normals(path.points, path.normals, 1.0)[:-1]).max() > lim
+    scales = []
+    sm = smoothed_normals(path, 1.0, cone_deg=10.0, scales=scales)
+    assert scales[0] > 1.0
+    assert angle_deg(sm[1:], sm[:-1]).max() <= lim
+    err, raw = angle_deg(sm, T), angle_deg(path.normals, T)
+    assert np.median(err) < 0.5 * np.median(raw) and err.max() < raw.max()  # nearer the truth, not just smoother
+
+
+def test_export_of_a_noisy_cylinder_has_no_jump():
+    """The noisy cylinder stroke (the arm phantom's case) through export_toolpath with no flag: every
+    waypoint reachable, no joint step above the bound inside the stroke, joints within their speed
+    limits; the timing keeps the acceleration limits."""
+    from jaxplan.robot import RobotConfig, export_toolpath
+
+    path, _ = cylinder_stroke(n=60)
+    ex = export_toolpath(path, RobotConfig(speed_mm_s=4.0))  # raises on a jump or a speed violation
+    assert ex.check.all_reachable
+    assert ex.continuity.steps_deg[ex.path.printed].max() <= RobotConfig().jump_bound_deg
+    assert ex.timing.limit_check_ratio <= 1.0
+
+
+def timed_limits(tm, dt=1e-3):
+    """Largest |dq/dt| / v_j and |d2q/dt2| / a_j of the timed joint path by finite differences."""
+    vr = ar = 0.0
+    for t, q in tm.sample(dt):
+        if len(t) < 3:
+            continue
+        v = np.abs(np.diff(q, axis=0)) / dt
+        a = np.abs(np.diff(q, 2, axis=0)) / dt ** 2
+        vr = max(vr, float((v / ARM.velocity).max()))
+        ar = max(ar, float((a / tm.accel_limits).max()))
+    return vr, ar
+
+
+@pytest.mark.parametrize("speed", [4.0, 60.0])
+def test_time_optimal_keeps_every_joint_limit(speed):
+    """toppra's profile of a real IK joint path, sampled every millisecond: every joint within its speed
+    and acceleration limit (finite differences, 1 % for the differencing), the TCP never faster than
+    asked; at 4 mm/s the requested speed is feasible, at 60 mm/s it is not and the profile slows (the
+    feasible speed and the binding joint named, the print time longer than the nominal one)."""
+    from jaxplan.robot import RobotConfig, export_toolpath
+
+    path, _ = cylinder_stroke(n=40, noise_deg=0.0)
+    ex = export_toolpath(path, RobotConfig(speed_mm_s=4.0, joint_accel_rad_s2=0.5))
+    tm = time_optimal(ex.check.q, ex.path, ex.check.reachable, speed, ARM.velocity, np.full(7, 0.5),
+                      timestamps(ex.path, speed), ARM.joint_names)
+    vr, ar = timed_limits(tm)
+    assert vr <= 1.0 + 1e-2 and ar <= 1.0 + 1e-2
+    assert tm.limit_check_ratio <= 1.0
+    assert tm.speed_mm_s.max() <= speed * (1 + 1e-9)
+    assert tm.print_time_s > timestamps(ex.path, speed)[-1]  # ramps from and to rest
+    if speed == 4.0:
+        assert len(tm.too_fast) == 0 and tm.feasible_speed_mm_s > 4.0
+        assert tm.print_time_s < 1.05 * timestamps(ex.path, speed)[-1]
+    else:
+        assert len(tm.too_fast) and tm.feasible_speed_mm_s < 60.0 and "iiwa_joint" in tm.binding
+        # printed at the feasible constant speed, no limit would break (the profile's slow-downs are real)
+        tv = time_optimal(ex.check.q, ex.path, ex.check.reachable, 0.99 * tm.feasible_speed_mm_s, ARM.velocity,
+                          np.full(7, 0.5), timestamps(ex.path, 0.99 * tm.feasible_speed_mm_s), ARM.joint_names)
+        assert len(tv.too_fast) == 0
+
+
+def test_ptp_time_and_runs():
+    """The rest-to-rest joint move: triangular below the top speed, trapezoidal above (exact formulas);
+    runs split at travel moves and unreachable waypoints."""
+    v, a = np.array([1.0, 2.0]), np.array([1.0, 1.0])
+    assert ptp_time(np.array([0.25, 0.0]), v, a) == pytest.approx(2 * math.sqrt(0.25))  # triangle
+    assert ptp_time(np.array([3.0, 0.0]), v, a) == pytest.approx(3.0 / 1.0 + 1.0 / 1.0)  # trapezoid
+    printed = np.array([False, True, True, False, True, True, True])
+    ok = np.array([True, True, True, True, True, False, True])
+    assert runs(printed, ok) == [(0, 2), (3, 4)]
+
+
+def test_report_json_has_the_time_optimal_timing(tmp_path):
+    """`robot export` writes the time-optimal print time, the feasible speed and the binding limit."""
+    import json
+
+    from jaxplan.cli import main
+    from jaxplan.toolpath import write_toolpath
+
+    path, _ = cylinder_stroke(n=30, noise_deg=0.0)
+    f = tmp_path / "p.csv"
+    write_toolpath(f, path)
+    d = tmp_path / "out"
+    assert main(["robot", "export", str(f), "--out-dir", str(d), "--speed", "4", "--joint-accel", "2"]) == 0
+    rep = json.loads((d / "report.json").read_text())
+    tm = rep["timing"]
+    assert tm["print_time_s"] >= rep["print_time_s"] and tm["requested_speed_mm_s"] == 4
+    assert tm["feasible_speed_mm_s"] > 4 and "limit at waypoint" in tm["binding_limit"]
+    assert tm["joint_accel_limits_deg_s2"] == [pytest.approx(math.degrees(2.0), abs=1e-3)] * 7
