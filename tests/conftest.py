@@ -81,6 +81,8 @@ SLOW = {
     "test_robot.py": ("test_placement_optimiser_makes_path_reachable",
                       "test_margin_gradient_matches_finite_differences"),
     "test_robot_cli.py": ("test_place_cli", "test_check_unreachable_exit_3"),
+    "test_robot_timing.py": ("test_export_of_a_noisy_cylinder_has_no_jump", "test_time_optimal_keeps_every_joint_limit",
+                             "test_report_json_has_the_time_optimal_timing"),
     "test_robustness.py": ("test_interrupt_during_planning_exits_130_and_writes_nothing",
                            "test_interrupt_during_writing_keeps_the_previous_complete_set",
                            "test_output_set_moves_all_or_nothing", "test_outputs_get_the_process_umask",
