@@ -87,6 +87,10 @@ class Export:
       check: the per-waypoint :class:`~jaxplan.robot.check.CheckResult` on ``path``.
       t: ``(M,)`` time stamps, s.  continuity: joint jumps inside strokes and joint speeds.
       config: the settings used.
+      travel: the travel moves, approach and retract sampled and IK-checked
+        (:class:`~jaxplan.robot.travel.Travel`).
+      clearance: the collision check (:func:`~jaxplan.robot.collision.export_clearance`) when there is an
+        obstacle (a scan, or the beads of a path with a ``bead_height`` column), else None.
     """
 
     setup: Setup
@@ -96,6 +100,8 @@ class Export:
     continuity: object
     config: RobotConfig
     meta: dict = field(default_factory=dict)
+    travel: object = None
+    clearance: dict | None = None
 
     @property
     def rotations(self) -> np.ndarray:
@@ -129,17 +135,21 @@ class Export:
 
 
 #: How :func:`refusal` names the overrides: the Python keywords (API) or the command's flags (CLI).
-API_OVERRIDES = {"unreachable": "allow_unreachable=True", "jumps": "allow_jumps=True"}
-CLI_OVERRIDES = {"unreachable": "--allow-unreachable", "jumps": "--allow-jumps"}
+API_OVERRIDES = {"unreachable": "allow_unreachable=True", "jumps": "allow_jumps=True",
+                 "collisions": "allow_collisions=True"}
+CLI_OVERRIDES = {"unreachable": "--allow-unreachable", "jumps": "--allow-jumps", "collisions": "--allow-collisions"}
 
 
 def refusal(ex: "Export", allow_unreachable: bool = False, allow_jumps: bool = False,
-            overrides: dict = API_OVERRIDES) -> str | None:
+            overrides: dict = API_OVERRIDES, allow_collisions: bool = False) -> str | None:
     """Why ``ex`` must not be written (one line), or None: the same rule for the API and the command.
 
     Refused: an unreachable waypoint (unless ``allow_unreachable``), a joint jump above
     ``config.jump_bound_deg`` inside a stroke or a move that needs a joint faster than its URDF speed
-    limit (unless ``allow_jumps``; the message gives the TCP speed at which every joint keeps its limit).
+    limit (unless ``allow_jumps``; the message gives the TCP speed at which every joint keeps its limit);
+    a travel move (lift, across, descend, approach, retract) with a pose the IK does not reach (unless
+    ``allow_unreachable``) or a joint jump (unless ``allow_jumps``); a pose where the tool or a link comes
+    closer than 0 mm to the scan or the deposited beads (unless ``allow_collisions``).
     """
     chk, cont, cfg = ex.check, ex.continuity, ex.config
     bad = np.flatnonzero(~chk.reachable)
@@ -161,13 +171,41 @@ def refusal(ex: "Export", allow_unreachable: bool = False, allow_jumps: bool = F
                 f"{cont.velocity_ratio[i]:.2f}x at waypoint #{i}); nothing written; the joints keep their "
                 f"limits at a printing speed of {feasible:.3g} mm/s or less (and a slower travel speed where "
                 f"a travel move is too fast); use {overrides['jumps']} to export anyway")
+    tr = ex.travel
+    if tr is not None and len(tr.moves):
+        bad_m = [m for m in tr.moves if not m["reached"]]
+        if bad_m and not allow_unreachable:
+            m = bad_m[0]
+            return (f"{len(bad_m)} travel move(s) have a lifted pose the arm cannot reach (first: {m['kind']} from "
+                    f"waypoint {m['from']} to {m['to']}); nothing written; use {overrides['unreachable']} to export "
+                    "anyway")
+        jb = [m for m in tr.moves if m["max_step_deg"] > cfg.jump_bound_deg]
+        if jb and not allow_jumps:
+            m = jb[0]
+            return (f"the joints jump by {m['max_step_deg']:.1f} deg on {len(jb)} travel move(s) (first: {m['kind']} "
+                    f"from waypoint {m['from']} to {m['to']}); nothing written; use {overrides['jumps']} to export "
+                    "anyway")
+    cl = ex.clearance
+    if cl is not None and cl["collisions"] and not allow_collisions:
+        cols = cl["collisions"]
+        c0 = cols[0]
+        tool_names = {t[0] for t in (ex.meta.get("tool") or [])}
+        who = "tool" if c0["link"] in tool_names else "arm"
+        n_tool = sum(c["link"] in tool_names and not c["lifted"] for c in cols)
+        n_arm = sum(c["link"] not in tool_names and not c["lifted"] for c in cols)
+        n_tr = sum(bool(c["lifted"]) for c in cols)
+        obs = "scan" if c0["obstacle"] == "scan" else "deposited beads"
+        where = f"{c0['move']} from waypoint #{c0['index']}" if c0["lifted"] else f"waypoint #{c0['index']}"
+        return (f"the {who} hits the {obs} at {len(cols)} pose(s) (first: {where}, {c0['link']}, clearance "
+                f"{c0['clearance_mm']:.2f} mm; {n_tool} of the tool, {n_arm} of the arm's links at waypoints, {n_tr} "
+                f"travel move(s)); nothing written; use {overrides['collisions']} to export anyway")
     return None
 
 
 def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, placement=None,
                     working_point_mm=None, allow_unreachable: bool = False,
                     allow_jumps: bool = False, cloud_points=None, tool=None, clear_tilt: bool = True,
-                    clearance_margin_mm: float = 0.0) -> Export:
+                    clearance_margin_mm: float = 0.0, allow_collisions: bool = False) -> Export:
     """Resample ``path`` to ``config.spacing_mm`` (corners kept), place it, solve the joints, time it.
 
     Refuses, as ``jaxplan robot export`` does, with a one-line :class:`RefusedError` (a
@@ -181,6 +219,14 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     :data:`~jaxplan.robot.collision.DEFAULT_TOOL`) would come closer than ``clearance_margin_mm`` to
     the scan (:func:`~jaxplan.robot.collision.clearing_tilt`); ``meta["clear_tilt"]`` says how many
     waypoints were tilted and which stayed uncleared. Paths that clear keep their planned directions.
+    A path with a ``bead_height`` column (``jaxplan fill``) deposits beads
+    (:class:`~jaxplan.robot.collision.Beads`): they are obstacles for the tilt and the check too, with or
+    without a scan.
+
+    Then every travel move is sampled and IK-checked (:mod:`jaxplan.robot.travel`), and with an obstacle
+    the tool and the arm's links are checked at every waypoint and travel sample
+    (:func:`~jaxplan.robot.collision.export_clearance`: ``clearance``, ``meta["min_clearance_mm"]``); a
+    collision left after the tilt is refused unless ``allow_collisions``.
     """
     from .check import check_path
     from .placement import place_path, placement_json
@@ -188,19 +234,26 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
 
     s = setup(path, arm, tcp, placement, working_point_mm)
     pb = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
+    import dataclasses
+    import time
+
+    from .collision import DEFAULT_TOOL, Beads, bead_width_mm, clearing_tilt, export_clearance
+    from .orientation import nozzle_directions, smoothed_normals
+    from .travel import travel_moves
+
     D, tilt = None, None
-    if cloud_points is not None and clear_tilt:
-        import dataclasses
-
-        from .collision import DEFAULT_TOOL, clearing_tilt
-        from .orientation import nozzle_directions, smoothed_normals
-
-        pn = pb if config.normal_smooth_mm <= 0 else dataclasses.replace(
-            pb, normals=smoothed_normals(pb, config.normal_smooth_mm))  # the cone's axis, as check_path
-        M = s.placement.matrix
-        cloud = np.asarray(cloud_points, np.float64) @ M[:3, :3].T + M[:3, 3]
+    tool = tool or DEFAULT_TOOL
+    t_coll = 0.0
+    pn = pb if config.normal_smooth_mm <= 0 else dataclasses.replace(
+        pb, normals=smoothed_normals(pb, config.normal_smooth_mm))  # the cone's axis, as check_path
+    beads = Beads(pn, bead_width_mm(pn, config.filament_diameter_mm)) if pb.bead_height is not None else None
+    M = s.placement.matrix
+    cloud = None if cloud_points is None else np.asarray(cloud_points, np.float64) @ M[:3, :3].T + M[:3, 3]
+    if (cloud is not None or beads is not None) and clear_tilt:
+        t0 = time.perf_counter()
         ct = clearing_tilt(cloud, pn, nozzle_directions(pn, config.cone_deg, config.smooth_mm), config.cone_deg,
-                           tool or DEFAULT_TOOL, clearance_margin_mm)
+                           tool, clearance_margin_mm, beads=beads)
+        t_coll += time.perf_counter() - t0
         tilt = ct.summary()
         D = ct.directions if ct.tilted.any() else None
     chk = check_path(s.arm, s.tcp_mm, pb, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
@@ -215,8 +268,23 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
             "placement": placement_json(s.placement)}
     if tilt is not None:
         meta["clear_tilt"] = tilt
-    ex = Export(s, chk.path, chk, t, cont, config, meta)
-    why = refusal(ex, allow_unreachable, allow_jumps)
+    R = chk.ik.result.tcp[:, :3, :3]
+    t0 = time.perf_counter()
+    trav = travel_moves(s.arm, s.tcp_mm, chk.path, chk.q, R, chk.reachable, config.travel_clearance_mm,
+                        config.pos_tol_mm, deposit=None if beads is None else beads.G,
+                        own_mm=0.0 if beads is None else beads.own_mm)
+    meta["travel"] = trav.summary(config.jump_bound_deg)
+    t_travel = time.perf_counter() - t0
+    clear = None
+    if cloud is not None or beads is not None:
+        t0 = time.perf_counter()
+        clear = export_clearance(s.arm, chk.path, chk.q, R, chk.reachable, cloud, tool, beads, trav)
+        t_coll += time.perf_counter() - t0
+        meta["tool"] = [list(p) for p in tool]
+        meta["min_clearance_mm"] = clear["min_clearance_mm"]
+    meta["check_time_s"] = {"collision": round(t_coll, 3), "travel_ik": round(t_travel, 3)}
+    ex = Export(s, chk.path, chk, t, cont, config, meta, trav, clear)
+    why = refusal(ex, allow_unreachable, allow_jumps, allow_collisions=allow_collisions)
     if why:
         raise RefusedError(why)
     return ex

@@ -60,7 +60,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     _opt(p, "--smooth-mm", "smooth_mm")
     _opt(p, "--normal-smooth-mm", "normal_smooth_mm")
     input_path(p.add_argument("--cloud", help="optional point cloud (PLY/PCD/XYZ, or CSV with x,y,z first) in "
-                              "path coordinates, drawn under the arm in the figure"))
+                              "path coordinates: the patient, checked against the tool and the arm's links at every waypoint and travel "
+                              "move (export), drawn under the arm in the figure"))
     output_file(p.add_argument("--figure", help="write the arm figure (joint angles over time, arm in 3-D) to this "
                                "PNG/PDF/SVG"))
 
@@ -117,7 +118,8 @@ def add_parser(subparsers) -> None:
                               "[[name, from_mm, to_mm, r_from_mm, r_to_mm], ...]} (cones on the nozzle axis, mm "
                               "behind the tip); default: 22G needle, Luer hub, 10 mL syringe barrel, holder"))
     e.add_argument("--allow-collisions", action="store_true",
-                   help="export even if the tool comes closer than 0 mm to the --cloud scan")
+                   help="export even if the tool or an arm link comes closer than 0 mm to the --cloud scan or the "
+                   "deposited beads (a path with a bead_height column)")
     e.add_argument("--no-clear-tilt", action="store_true",
                    help="do not tilt the nozzle inside the cone where the tool would hit the --cloud scan "
                    "(default: tilt it there, ramped in and out along the stroke; a waypoint it cannot clear is "
@@ -353,11 +355,11 @@ def cmd_export(args) -> int:
         args._tool = load_tool(args.tool)
     ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement, allow_unreachable=True, allow_jumps=True,
                          cloud_points=getattr(args, "_cloud_points", None), tool=getattr(args, "_tool", None),
-                         clear_tilt=not args.no_clear_tilt)
+                         clear_tilt=not args.no_clear_tilt, allow_collisions=True)
     arm, pb, chk, t, cont, placement = su.arm, ex.path, ex.check, ex.t, ex.continuity, su.placement
     s = chk.summary(per_waypoint=False)
     bad = np.flatnonzero(~chk.reachable)
-    why = refusal(ex, args.allow_unreachable, args.allow_jumps, CLI_OVERRIDES)
+    why = refusal(ex, args.allow_unreachable, args.allow_jumps, CLI_OVERRIDES, args.allow_collisions)
     if why:
         if len(bad) and not args.allow_unreachable:
             _print_summary(s, placement, arm, out=sys.stderr)
@@ -366,12 +368,7 @@ def cmd_export(args) -> int:
            f"{cfg.spacing_mm:g} mm, print time {t[-1]:.1f} s, {len(pb)} waypoints, {pb.n_strokes} stroke(s), "
            f"{len(bad)} unreachable"]
     spacing = pb.segment_lengths()[pb.printed]
-    clear = _clearance(args, ex, placement)
-    if clear is not None and clear["collisions"] and not args.allow_collisions:
-        c0 = clear["collisions"][0]
-        raise UnreachableError(f"the tool hits the scan at {len(clear['collisions'])} pose(s) (first: waypoint "
-                               f"#{c0['index']}, {c0['link']}, clearance {c0['clearance_mm']:.2f} mm); nothing "
-                               "written; use --allow-collisions to export anyway")
+    clear = ex.clearance
     report = {**s, **ex.meta, "continuity": cont.summary(), **(clear or {}),
               "spacing_actual_mm": {"min": round(float(spacing.min()), 6) if len(spacing) else 0.0,
                                     "max": round(float(spacing.max()), 6) if len(spacing) else 0.0},
@@ -395,29 +392,6 @@ def cmd_export(args) -> int:
         if v:
             print(f"wrote {v}")
     return 0 if chk.all_reachable else 3
-
-
-def _clearance(args, ex, placement):
-    """``{"min_clearance_mm", "collisions", "tool"}`` of the exported poses (every waypoint and the lifted
-    poses of the travel moves) against ``--cloud``, or None without a cloud."""
-    from .collision import DEFAULT_TOOL, tool_clearance
-
-    cloud = _cloud(args, placement)
-    if cloud is None:
-        return None
-    tool = getattr(args, "_tool", None) or DEFAULT_TOOL
-    pb, R = ex.path, ex.rotations
-    ends = np.r_[pb.stroke_starts, np.r_[pb.stroke_starts[1:] - 1, len(pb) - 1]]
-    lift = ex.config.travel_clearance_mm
-    tips = np.r_[pb.points, pb.points[ends] + lift * pb.normals[ends]]
-    axes = np.r_[R[:, :, 2], R[ends][:, :, 2]]
-    c = tool_clearance(cloud, tips, axes, tool)
-    cols = c.collisions(np.r_[np.arange(len(pb)), ends])
-    for col, i in zip(cols, np.flatnonzero(c.clearance_mm < 0)):
-        col["lifted"] = bool(i >= len(pb))  # a travel move's lifted pose
-    finite = c.clearance_mm[np.isfinite(c.clearance_mm)]
-    return {"min_clearance_mm": round(float(finite.min()), 3) if len(finite) else None, "collisions": cols,
-            "tool": [list(t) for t in tool]}
 
 
 def cmd_place(args) -> int:

@@ -62,57 +62,261 @@ def _samples(tool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 @dataclass(frozen=True)
 class Clearance:
-    """Per pose: ``clearance_mm`` (smallest over the parts; +inf where no scan point is near),
-    ``part`` (index of the closest part), and ``per_part`` ``(M, parts)`` mm."""
+    """Per pose: ``clearance_mm`` (smallest over the parts; +inf where no obstacle is near),
+    ``part`` (index of the closest part), ``per_part`` ``(M, parts)`` mm, ``obstacle`` (``scan`` /
+    ``bead``: what the closest part comes closest to)."""
 
     clearance_mm: np.ndarray
     part: np.ndarray
     per_part: np.ndarray
     names: tuple
+    obstacle: np.ndarray | None = None
 
     def collisions(self, indices=None) -> list:
-        """``[{index, link, clearance_mm}]`` of the poses with negative clearance."""
+        """``[{index, link, clearance_mm, obstacle}]`` of the poses with negative clearance (``obstacle``:
+        ``scan`` or ``bead``, what the part comes closest to)."""
         idx = np.flatnonzero(self.clearance_mm < 0)
         lab = np.arange(len(self.clearance_mm)) if indices is None else np.asarray(indices)
+        ob = self.obstacle if self.obstacle is not None else np.full(len(self.clearance_mm), "scan")
         return [{"index": int(lab[i]), "link": self.names[int(self.part[i])],
-                 "clearance_mm": round(float(self.clearance_mm[i]), 3)} for i in idx]
+                 "clearance_mm": round(float(self.clearance_mm[i]), 3), "obstacle": str(ob[i])} for i in idx]
 
 
-def tool_clearance(cloud_points: np.ndarray, tips: np.ndarray, axes: np.ndarray, tool=DEFAULT_TOOL,
-                   tip_exclude_mm: float = TIP_EXCLUDE_MM, tree=None) -> Clearance:
-    """Clearance of ``tool`` from ``cloud_points`` (mm) at poses with needle tips ``tips`` (M, 3) and
-    nozzle axes ``axes`` (M, 3, unit, pointing into the tissue), all in one frame (module doc)."""
+def _nearest(tree, pts: np.ndarray, Q: np.ndarray, tips=None, tip_exclude_mm: float = 0.0, limit=None,
+             offset: int = 0, bound: float = np.inf, k0: int = 16) -> np.ndarray:
+    """Distance (mm) from each row of ``Q`` to the nearest point of ``tree`` (over ``pts``) that counts:
+    not within ``tip_exclude_mm`` of that row's ``tips`` (when given) and, with ``limit``, of index
+    ``offset + j < limit`` of that row; ``inf`` where none lies within ``bound``. More neighbours are asked
+    for where all of those returned are left out."""
+    best = np.full(len(Q), np.inf)
+    if not len(Q) or not len(pts):
+        return best
+    todo = np.arange(len(Q))
+    kq = k0
+    while len(todo):
+        k_eff = min(kq, len(pts))
+        d, j = tree.query(Q[todo], k=k_eff, distance_upper_bound=bound)
+        d, j = d.reshape(len(todo), k_eff), j.reshape(len(todo), k_eff)
+        valid = j < len(pts)
+        ok = valid.copy()
+        jj = np.where(valid, j, 0)
+        if tips is not None and tip_exclude_mm > 0:
+            ok &= np.linalg.norm(pts[jj] - tips[todo][:, None, :], axis=2) >= tip_exclude_mm
+        if limit is not None:
+            ok &= (offset + jj) < limit[todo][:, None]
+        best[todo] = np.where(ok, d, np.inf).min(axis=1)
+        again = ~np.isfinite(best[todo]) & valid.all(axis=1) & (k_eff < len(pts))
+        todo = todo[again]
+        kq *= 4
+    return best
+
+
+#: Bead points farther than this beyond a part's radius are not looked for (their clearance counts as
+#: ``inf``; the scan's is exact at any distance), mm.
+BEAD_CAP_MM = 10.0
+#: Gap (mm) the deposit coordinate jumps by at a stroke change (a stroke's beads are all behind the next's).
+_STROKE_GAP_MM = 1e4
+
+
+class Beads:
+    """The beads a multi-layer path deposits, as obstacles: points on their outer surface, mm, one frame
+    with the path, in deposit order.
+
+    Each printed segment ``i - 1 -> i`` with ``bead_height[i] = b > 0`` lays a bead of width ``W`` and
+    thickness ``b`` on the surface under it (the waypoints lie on the print surface: layer k+1's points
+    are layer k's offset by h, so the tip rests on the beads below): the points of its top (``b`` along the
+    segment's normal, across ``W``) and its two sides, at most :data:`SPACING_MM` apart. Every point has
+    its *deposit coordinate* ``g`` (printed arc length up to it, a stroke change adding a large gap); a
+    pose at waypoint ``i`` (coordinate ``G_i``) sees the beads deposited before its own: ``g <= G_i -
+    own_mm``, ``own_mm = max(W, tip exclusion)`` (the bead it is laying now, which the needle stands in).
+    Queries (:meth:`nearest`) use KD-trees over prefixes of the deposit order (at most
+    :data:`PREFIX_TREES` of them, built when first needed) plus small trees of the block in progress."""
+
+    SPACING_MM = 0.25
+    PREFIX_TREES = 32
+    SUB_BLOCK = 256
+
+    def __init__(self, path, width_mm: float, tip_exclude_mm: float = TIP_EXCLUDE_MM):
+        P, N = path.points, path.normals
+        bead = np.zeros(len(P)) if path.bead_height is None else np.asarray(path.bead_height, np.float64)
+        L = path.segment_lengths()
+        printed = path.printed
+        G = np.cumsum(np.where(printed, L, np.where(np.arange(len(P)) > 0, _STROKE_GAP_MM, 0.0)))
+        self.width_mm = float(width_mm)
+        self.own_mm = max(float(width_mm), float(tip_exclude_mm))
+        self.G = G
+        ds = self.SPACING_MM
+        W = float(width_mm)
+        pts, gs = [], []
+        for i in np.flatnonzero(printed & (bead > 0)):
+            a, b = P[i - 1], P[i]
+            seg = b - a
+            ln = float(np.linalg.norm(seg))
+            if ln < 1e-9:
+                continue
+            t = seg / ln
+            n = N[i - 1] + N[i]
+            e = np.cross(n, t)
+            if np.linalg.norm(e) < 1e-9:
+                continue
+            e /= np.linalg.norm(e)
+            n = np.cross(t, e)
+            h = float(bead[i])
+            lat = np.linspace(-W / 2, W / 2, int(np.ceil(W / ds)) + 1)
+            hs = np.linspace(0.0, h, int(np.ceil(h / ds)) + 1)[1:-1]
+            cs = np.r_[np.c_[lat, np.full(len(lat), h)], np.c_[np.full(len(hs), -W / 2), hs],
+                       np.c_[np.full(len(hs), W / 2), hs]]  # (lateral, height) of the cross-section
+            u = np.arange(1, int(np.ceil(ln / ds)) + 1) / np.ceil(ln / ds)
+            X = (a[None, None] + (u * ln)[:, None, None] * t + cs[None, :, 0, None] * e + cs[None, :, 1, None] * n)
+            pts.append(X.reshape(-1, 3))
+            gs.append(np.repeat(G[i - 1] + u * ln, len(cs)))
+        self.points = np.concatenate(pts) if pts else np.zeros((0, 3))
+        self.g = np.concatenate(gs) if gs else np.zeros(0)
+        n_pts = len(self.points)
+        self.block = self.SUB_BLOCK * max(8, int(np.ceil(n_pts / self.PREFIX_TREES / self.SUB_BLOCK))) if n_pts else 1
+        self._prefix = {}
+        self._blocks = {}
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def _tree(self, cache, key, lo, hi):
+        from scipy.spatial import cKDTree
+
+        if key not in cache:
+            cache[key] = cKDTree(self.points[lo:hi]) if hi > lo else None
+        return cache[key]
+
+    def nearest(self, Q: np.ndarray, deposit_mm: np.ndarray, tips=None, tip_exclude_mm: float = 0.0,
+                bound: float = np.inf) -> np.ndarray:
+        """Distance (mm) from each row of ``Q`` to the nearest bead deposited before ``deposit_mm`` minus
+        the own bead (class doc), points within ``tip_exclude_mm`` of ``tips`` left out; ``inf`` beyond
+        ``bound`` or when none. The deposited prefix ``[0, cut)`` of a row is searched as the prefix tree
+        of its block, the trees of the whole sub-blocks (:data:`SUB_BLOCK` points) after it and the
+        sub-block in progress with the points from ``cut`` on left out."""
+        out = np.full(len(Q), np.inf)
+        if not len(self) or not len(Q):
+            return out
+        cut = np.searchsorted(self.g, np.asarray(deposit_mm, np.float64) - self.own_mm, side="right")
+        sub = self.SUB_BLOCK
+        blk = cut // self.block
+        for b in np.unique(blk):
+            rows = np.flatnonzero(blk == b)
+            lo = int(b) * self.block
+            pre = self._tree(self._prefix, int(b), 0, lo)
+            if pre is not None:
+                out[rows] = _nearest(pre, self.points[:lo], Q[rows], None if tips is None else tips[rows],
+                                     tip_exclude_mm, bound=bound)
+            sb = (cut[rows] - lo) // sub  # whole sub-blocks before the row's cut
+            for k in range(int(sb.max(initial=0)) + 1):
+                a, z = lo + k * sub, min(lo + (k + 1) * sub, len(self))
+                r_full, r_part = rows[sb > k], rows[(sb == k) & (cut[rows] > a)]
+                if not len(r_full) and not len(r_part):
+                    continue
+                tr = self._tree(self._blocks, (int(b), k), a, z)
+                if tr is None:
+                    continue
+                for rr, lim in ((r_full, None), (r_part, cut)):
+                    if len(rr):
+                        d = _nearest(tr, self.points[a:z], Q[rr], None if tips is None else tips[rr], tip_exclude_mm,
+                                     limit=None if lim is None else lim[rr], offset=a, bound=bound)
+                        out[rr] = np.minimum(out[rr], d)
+        return out
+
+
+def _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, radius, group):
+    """Nearest scan and bead distances of query points ``Q`` owned by poses ``owner`` (mm); the beads are
+    looked for up to :data:`BEAD_CAP_MM` beyond the largest ``radius`` of each ``group`` (a part)."""
+    ds = _nearest(tree, pts, Q, None if tips is None else tips[owner], tip_exclude_mm) if tree is not None else \
+        np.full(len(Q), np.inf)
+    db = np.full(len(Q), np.inf)
+    if beads is None or not len(beads) or deposit_mm is None:
+        return ds, db
+    lo, hi = beads.points.min(axis=0), beads.points.max(axis=0)
+    dep = np.asarray(deposit_mm)[owner]
+    for g in np.unique(group):
+        rows = np.flatnonzero(group == g)
+        bound = float(radius[rows].max()) + BEAD_CAP_MM
+        near = np.all((Q[rows] >= lo - bound) & (Q[rows] <= hi + bound), axis=1)  # only where a bead may be
+        rows = rows[near]
+        if len(rows):
+            db[rows] = beads.nearest(Q[rows], dep[rows], None if tips is None else tips[owner[rows]],
+                                     tip_exclude_mm, bound=bound)
+    return ds, db
+
+
+def tool_clearance(cloud_points, tips: np.ndarray, axes: np.ndarray, tool=DEFAULT_TOOL,
+                   tip_exclude_mm: float = TIP_EXCLUDE_MM, tree=None, beads: "Beads | None" = None,
+                   deposit_mm=None) -> Clearance:
+    """Clearance of ``tool`` from ``cloud_points`` (mm; None: no scan) and, with ``beads`` and the poses'
+    ``deposit_mm`` (:class:`Beads`), from the beads deposited before each pose, at poses with needle tips
+    ``tips`` (M, 3) and nozzle axes ``axes`` (M, 3, unit, pointing into the tissue), all in one frame
+    (module doc). ``obstacle`` says per pose whether the scan or a bead is the closest."""
     from scipy.spatial import cKDTree
 
-    tree = cKDTree(cloud_points) if tree is None else tree
+    pts = None if cloud_points is None else np.asarray(cloud_points, np.float64)
+    if tree is None and pts is not None and len(pts):
+        tree = cKDTree(pts)
     z, r, k = _samples(tool)
     tips = np.asarray(tips, np.float64)
     axes = np.asarray(axes, np.float64)
     S = tips[:, None, :] - z[None, :, None] * axes[:, None, :]  # (M, S, 3): behind the tip, along -axis
-    pts = np.asarray(cloud_points, np.float64)
     Q = S.reshape(-1, 3)
     owner = np.repeat(np.arange(len(tips)), len(z))
-    best = np.full(len(Q), np.inf)
-    todo = np.arange(len(Q))
-    kq = 16
-    while len(todo):  # nearest scan point not the bead's own; more neighbours where all were the bead's
-        k_eff = min(kq, len(pts))
-        d, j = tree.query(Q[todo], k=k_eff)
-        d, j = d.reshape(len(todo), k_eff), j.reshape(len(todo), k_eff)
-        valid = j < len(pts)
-        own = np.linalg.norm(pts[np.where(valid, j, 0)] - tips[owner[todo]][:, None, :], axis=2) < tip_exclude_mm
-        dd = np.where(valid & ~own, d, np.inf).min(axis=1)
-        best[todo] = dd
-        again = ~np.isfinite(dd) & valid.all(axis=1) & (k_eff < len(pts))
-        todo = todo[again]
-        kq *= 4
-    d = best.reshape(len(tips), len(z))
-    c = d - r[None, :]
-    per = np.full((len(tips), len(tool)), np.inf)
-    for p in range(len(tool)):
-        per[:, p] = c[:, k == p].min(axis=1)
+    rr = np.tile(r, len(tips))
+    ds, db = _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, rr, np.tile(k, len(tips)))
+    return _per_part(np.minimum(ds, db) - rr, db < ds, len(tips), len(z), k, tuple(t[0] for t in tool))
+
+
+def _per_part(c, bead_closer, M, S, k, names) -> Clearance:
+    c = c.reshape(M, S)
+    bc = bead_closer.reshape(M, S)
+    per = np.full((M, len(names)), np.inf)
+    per_b = np.zeros((M, len(names)), bool)
+    for p in range(len(names)):
+        cp = np.where(k == p)[0] if k is not None else np.arange(p * S // len(names), (p + 1) * S // len(names))
+        j = np.argmin(c[:, cp], axis=1)
+        per[:, p] = c[np.arange(M), cp[j]]
+        per_b[:, p] = bc[np.arange(M), cp[j]]
+    part = np.argmin(per, axis=1) if len(names) else np.zeros(M, np.int64)
+    rows = np.arange(M)
+    cl = per[rows, part] if len(names) else np.full(M, np.inf)
+    ob = np.where(per_b[rows, part], "bead", "scan") if len(names) else np.full(M, "scan")
+    return Clearance(cl, part, per, names, ob)
+
+
+def link_clearance(cloud_points, arm, q, tree=None, beads: "Beads | None" = None, deposit_mm=None) -> Clearance:
+    """Clearance (mm) of ``arm``'s link capsules (:mod:`jaxplan.robot.links`) at joint angles ``q`` (M, dof)
+    from the scan ``cloud_points`` (base frame, mm; None: none) and the beads deposited before each pose:
+    per link, the smallest over its axis samples of the nearest obstacle distance minus its radius
+    (:func:`~jaxplan.robot.links.capsule_samples`)."""
+    from scipy.spatial import cKDTree
+
+    from .links import capsule_samples, capsules_at, link_capsules
+
+    caps = link_capsules(arm)
+    q = np.atleast_2d(q)
+    M = len(q)
+    if not len(caps):
+        return Clearance(np.full(M, np.inf), np.zeros(M, np.int64), np.zeros((M, 0)), (), np.full(M, "scan"))
+    pts = None if cloud_points is None else np.asarray(cloud_points, np.float64)
+    if tree is None and pts is not None and len(pts):
+        tree = cKDTree(pts)
+    a, b = capsules_at(arm, q, caps)
+    f = capsule_samples(caps)  # (C, S)
+    C, S = f.shape
+    Q = (a[:, :, None, :] + f[None, :, :, None] * (b - a)[:, :, None, :]).reshape(-1, 3)
+    owner = np.repeat(np.arange(M), C * S)
+    rr = np.tile(np.repeat(caps.radius, S), M)
+    k = np.repeat(np.arange(C), S)
+    ds, db = _obstacle_distance(tree, pts, Q, owner, None, 0.0, beads, deposit_mm, rr, np.tile(k, M))
+    names = tuple(dict.fromkeys(caps.link))  # one entry per link (a link may carry several capsules)
+    cl = _per_part(np.minimum(ds, db) - rr, db < ds, M, C * S, k, tuple(f"{n}#{c}" for c, n in enumerate(caps.link)))
+    if len(names) == C:
+        return Clearance(cl.clearance_mm, cl.part, cl.per_part, caps.link, cl.obstacle)
+    per = np.stack([cl.per_part[:, [c for c in range(C) if caps.link[c] == n]].min(axis=1) for n in names], axis=1)
     part = np.argmin(per, axis=1)
-    return Clearance(per[np.arange(len(tips)), part], part, per, tuple(t[0] for t in tool))
+    return Clearance(per[np.arange(M), part], part, per, names, cl.obstacle)
 
 
 # --------------------------------------------------------------------------- the clearing tilt
@@ -165,7 +369,7 @@ def _perp(n: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_deg: float, tool=DEFAULT_TOOL,
                   margin_mm: float = 0.0, keep: float = 0.9, ramp_mm: float = RAMP_MM,
-                  tip_exclude_mm: float = TIP_EXCLUDE_MM, tree=None) -> ClearTilt:
+                  tip_exclude_mm: float = TIP_EXCLUDE_MM, tree=None, beads: "Beads | None" = None) -> ClearTilt:
     """Tilt the nozzle inside the cone where the tool would come closer than ``margin_mm`` to the scan.
 
     ``path`` (mm, one frame with ``cloud_points``) carries the normals the cone is measured about;
@@ -177,7 +381,8 @@ def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_d
     over the window picks the sequence that clears every waypoint it can, with the most clearance (up to
     :data:`CLEAR_CAP_MM` above the margin) and the least turning between waypoints, entering and leaving
     the window at the planned directions, so the tilt ramps in and out and the joints do not jump.
-    Outside the windows the directions are unchanged. Deterministic. Millimetres, degrees.
+    Outside the windows the directions are unchanged. With ``beads`` (:class:`Beads` of ``path``) the beads
+    deposited before each waypoint are obstacles too. Deterministic. Millimetres, degrees.
     """
     from scipy.spatial import cKDTree
 
@@ -185,8 +390,10 @@ def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_d
 
     D = np.asarray(directions, np.float64)
     N = len(D)
-    tree = cKDTree(cloud_points) if tree is None else tree
-    c0 = tool_clearance(cloud_points, path.points, D, tool, tip_exclude_mm, tree).clearance_mm
+    if tree is None and cloud_points is not None and len(cloud_points):
+        tree = cKDTree(cloud_points)
+    G = None if beads is None else beads.G
+    c0 = tool_clearance(cloud_points, path.points, D, tool, tip_exclude_mm, tree, beads, G).clearance_mm
     need = c0 < margin_mm
     out, clear = D.copy(), c0.copy()
     if need.any():
@@ -214,7 +421,8 @@ def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_d
                 C = np.stack(cands, axis=1)  # (W, K, 3)
                 W, K = C.shape[:2]
                 cl = tool_clearance(cloud_points, np.repeat(path.points[w], K, axis=0), C.reshape(-1, 3), tool,
-                                    tip_exclude_mm, tree).clearance_mm.reshape(W, K)
+                                    tip_exclude_mm, tree, beads, None if G is None else np.repeat(G[w], K)
+                                    ).clearance_mm.reshape(W, K)
                 ok = cl >= margin_mm
                 node = np.where(ok, -np.minimum(cl - margin_mm, CLEAR_CAP_MM),
                                 _FAIL + np.minimum(margin_mm - cl, 1e3))
@@ -241,3 +449,95 @@ def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_d
 def _ang2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Squared angles (deg^2) between unit vectors (broadcast over leading axes)."""
     return np.degrees(np.arccos(np.clip(np.sum(u * v, axis=-1), -1.0, 1.0))) ** 2
+
+
+# --------------------------------------------------------------------------- the export's check
+
+def bead_width_mm(path, filament_diameter_mm: float) -> float:
+    """The path's bead width W (mm): its meta's ``bead_width`` or metrics' ``width``, else the filament's
+    diameter (as the G-code's extrusion)."""
+    meta = path.meta or {}
+    return float(meta.get("bead_width") or (meta.get("metrics") or {}).get("width") or filament_diameter_mm)
+
+
+def export_clearance(arm, path, q, R, reachable, cloud_base=None, tool=DEFAULT_TOOL, beads: "Beads | None" = None,
+                     travel=None, tip_exclude_mm: float = TIP_EXCLUDE_MM) -> dict:
+    """Clearance of the tool and the arm's links at every reachable waypoint of ``path`` (base frame, the
+    export's; joints ``q``, TCP orientations ``R``) and at every sample of the travel moves (``travel``:
+    :class:`~jaxplan.robot.travel.Travel`), from the scan ``cloud_base`` (base frame, mm; None: none) and the
+    deposited ``beads``. Returns ``{min_clearance_mm, closest, collisions, clearance: {tool_mm, links_mm,
+    travel_mm}, links, n_checked_poses}``; ``collisions`` lists per colliding waypoint its closest part or link
+    (``lifted``: false) and per travel move and part the worst sample (``lifted``: true, ``move``)."""
+    from scipy.spatial import cKDTree
+
+    from .links import link_capsules
+
+    cloud = None if cloud_base is None else np.asarray(cloud_base, np.float64)
+    tree = cKDTree(cloud) if cloud is not None and len(cloud) else None
+    idx = np.flatnonzero(reachable)
+    G = None if beads is None else beads.G[idx]
+    tc = tool_clearance(cloud, path.points[idx], R[idx, :, 2], tool, tip_exclude_mm, tree, beads, G)
+    lc = link_clearance(cloud, arm, q[idx], tree, beads, G)
+    out_cols = []
+
+    def take(c: Clearance, labels, extra):
+        for col in c.collisions(labels):
+            out_cols.append({**col, **extra(col)})
+
+    both = [(tc, tc.clearance_mm), (lc, lc.clearance_mm)]
+    best = np.minimum(tc.clearance_mm, lc.clearance_mm)
+    for i_loc in np.flatnonzero(best < 0):  # the worst of tool and links per colliding waypoint
+        c = tc if tc.clearance_mm[i_loc] <= lc.clearance_mm[i_loc] else lc
+        out_cols.append({"index": int(idx[i_loc]), "link": c.names[int(c.part[i_loc])],
+                         "clearance_mm": round(float(c.clearance_mm[i_loc]), 3),
+                         "obstacle": str(c.obstacle[i_loc]), "lifted": False})
+    tr_min = np.inf
+    closest = None
+    if len(idx):
+        j = int(np.argmin(best))
+        c = tc if tc.clearance_mm[j] <= lc.clearance_mm[j] else lc
+        if np.isfinite(best[j]):
+            closest = {"index": int(idx[j]), "link": c.names[int(c.part[j])], "obstacle": str(c.obstacle[j]),
+                       "clearance_mm": round(float(best[j]), 3), "lifted": False}
+    if travel is not None and len(travel.points):
+        tt = tool_clearance(cloud, travel.points, travel.rotations[:, :, 2], tool, tip_exclude_mm, tree, beads,
+                            travel.deposit_mm if beads is not None else None)
+        tl = link_clearance(cloud, arm, travel.q, tree, beads, travel.deposit_mm if beads is not None else None)
+        tb = np.minimum(tt.clearance_mm, tl.clearance_mm)
+        if np.isfinite(tb).any():
+            tr_min = float(tb.min())
+        for m in np.unique(travel.move[tb < 0]):
+            rows = np.flatnonzero((travel.move == m) & (tb < 0))
+            k = rows[np.argmin(tb[rows])]
+            c = tt if tt.clearance_mm[k] <= tl.clearance_mm[k] else tl
+            mo = travel.moves[int(m)]
+            out_cols.append({"index": int(mo["from"] if mo["from"] is not None else mo["to"]),
+                             "link": c.names[int(c.part[k])], "clearance_mm": round(float(tb[k]), 3),
+                             "obstacle": str(c.obstacle[k]), "lifted": True, "move": f"{mo['kind']} {int(m)}",
+                             "n_samples": int(len(rows))})
+        if np.isfinite(tb).any() and (closest is None or tb.min() < closest["clearance_mm"]):
+            k = int(np.argmin(tb))
+            c = tt if tt.clearance_mm[k] <= tl.clearance_mm[k] else tl
+            mo = travel.moves[int(travel.move[k])]
+            closest = {"index": int(mo["from"] if mo["from"] is not None else mo["to"]),
+                       "link": c.names[int(c.part[k])], "obstacle": str(c.obstacle[k]),
+                       "clearance_mm": round(float(tb[k]), 3), "lifted": True,
+                       "move": f"{mo['kind']} {int(travel.move[k])}"}
+
+    def fmin(v):
+        v = np.asarray(v)[np.isfinite(v)]
+        return round(float(v.min()), 3) if len(v) else None
+
+    caps = link_capsules(arm)
+    return {"min_clearance_mm": closest["clearance_mm"] if closest else None, "closest": closest,
+            "collisions": out_cols,
+            "clearance": {"tool_mm": fmin(tc.clearance_mm), "links_mm": fmin(lc.clearance_mm),
+                          "travel_mm": round(tr_min, 3) if np.isfinite(tr_min) else None},
+            "links": [{"link": n, "radius_mm": round(float(r), 2),
+                       "length_mm": round(float(np.linalg.norm(b - a)), 2)}
+                      for n, a, b, r in zip(caps.link, caps.a, caps.b, caps.radius)],
+            "obstacles": {"scan_points": 0 if cloud is None else int(len(cloud)),
+                          "bead_points": 0 if beads is None else int(len(beads)),
+                          "bead_width_mm": None if beads is None else beads.width_mm,
+                          "own_bead_mm": None if beads is None else beads.own_mm},
+            "n_checked_poses": int(len(idx) + (0 if travel is None else len(travel.points)))}

@@ -8,16 +8,31 @@
      max joint speeds 85, 85, 100, 75, 130, 135, 135 deg/s.
      Each joint origin is Tz(d_{i-1}) Rx(alpha_{i-1}) of the previous DH row; joint i rotates about its local z.
      At q = 0 the arm stands straight up; the flange is at (0, 0, 1.306) m with identity orientation.
-     Joint directions follow the DH convention (they may differ in sign from the KUKA pendant for some axes). -->
+     Joint directions follow the DH convention (they may differ in sign from the KUKA pendant for some axes).
+     Collision geometry (jaxplan.robot.links: each cylinder is checked as the capsule over its axis, its ends
+     rounded by its radius): base r 110 mm; shoulder column r 90 mm up to the shoulder; upper arm (link 3,
+     shoulder to elbow) r 80 mm; forearm (link 5, elbow to wrist) r 70 mm; wrist (link 7) r 60 mm from the
+     wrist centre to the flange plane (its cap ends there). Approximate housing radii of the iiwa 14's
+     drawing, rounded up. Links 2, 4, 6 are the joint housings, inside the capsules' rounded ends. -->
 <robot name="kuka_lbr_iiwa_14_r820">
-  <link name="iiwa_link_0"/>
-  <link name="iiwa_link_1"/>
+  <link name="iiwa_link_0">
+    <collision><origin xyz="0 0 0.055" rpy="0 0 0"/><geometry><cylinder radius="0.11" length="0.11"/></geometry></collision>
+  </link>
+  <link name="iiwa_link_1">
+    <collision><origin xyz="0 0 0.26" rpy="0 0 0"/><geometry><cylinder radius="0.09" length="0.2"/></geometry></collision>
+  </link>
   <link name="iiwa_link_2"/>
-  <link name="iiwa_link_3"/>
+  <link name="iiwa_link_3">
+    <collision><origin xyz="0 0 0.21" rpy="0 0 0"/><geometry><cylinder radius="0.08" length="0.42"/></geometry></collision>
+  </link>
   <link name="iiwa_link_4"/>
-  <link name="iiwa_link_5"/>
+  <link name="iiwa_link_5">
+    <collision><origin xyz="0 0 0.20" rpy="0 0 0"/><geometry><cylinder radius="0.07" length="0.4"/></geometry></collision>
+  </link>
   <link name="iiwa_link_6"/>
-  <link name="iiwa_link_7"/>
+  <link name="iiwa_link_7">
+    <collision><origin xyz="0 0 0.033" rpy="0 0 0"/><geometry><cylinder radius="0.06" length="0.066"/></geometry></collision>
+  </link>
   <link name="iiwa_link_ee"/>
   <joint name="iiwa_joint_1" type="revolute">
     <parent link="iiwa_link_0"/>

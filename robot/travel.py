@@ -1,0 +1,195 @@
+"""The moves between strokes, as the G-code runs them, IK-checked: lift, across, descend (mm, degrees).
+
+A travel move from the last waypoint ``e`` of a stroke to the first ``s`` of the next (the G-code's
+``; travel`` block, :mod:`jaxplan.robot.export`) lifts ``lift`` mm along ``e``'s normal keeping ``e``'s
+orientation, goes straight across to ``lift`` above ``s`` (the orientation turning from ``e``'s to
+``s``'s, slerp) and descends onto ``s`` with ``s``'s orientation; ``lift`` is the travel clearance plus,
+between layers, the layer height. The program's ``; approach`` (from above the first waypoint) and
+``; retract`` (lift off the last) are checked the same way. Each move is sampled at most
+:data:`STEP_MM` apart and :data:`STEP_DEG` of turning, and every sample solved for the full 6-D TCP
+pose the G-code gives (position and orientation, damped least squares on the arm's Jacobian), warm
+started from the sample before: forwards from ``e``'s joints over the lift and across, backwards from
+``s``'s joints over the descent, meeting at the pose above ``s``. A sample is *reached* when the TCP is
+within ``pos_tol_mm`` and :data:`ROT_TOL_DEG` of it inside the joint limits; a *jump* is a joint step
+above ``jump_bound_deg`` between neighbouring samples (or from the waypoint); ``reconfigure_deg`` is
+the largest joint difference of the two chains where they meet (the arm changes posture there, lifted:
+the path-wide redundancy resolution allows a new posture after a travel move).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Largest distance (mm) and orientation change (deg) between the samples of a travel move.
+STEP_MM = 1.0
+STEP_DEG = 1.0
+#: Orientation tolerance of a reached sample, deg.
+ROT_TOL_DEG = 0.05
+
+
+@dataclass(frozen=True)
+class Travel:
+    """The sampled travel moves of a path (module doc).
+
+    Attributes:
+      points, rotations: ``(K, 3)`` TCP positions (mm) and ``(K, 3, 3)`` orientations of every sample.
+      q: ``(K, dof)`` joint angles (rad) solved there.  reached: ``(K,)``.
+      move: ``(K,)`` which move a sample belongs to; ``moves``: per move ``{kind, from, to, n_samples,
+        reached, max_step_deg, reconfigure_deg}`` (``kind``: travel, approach, retract; ``from``/``to``:
+        waypoint indices).
+      step_deg: ``(K,)`` joint step (deg) into each sample from its predecessor on its chain.
+      deposit_mm: ``(K,)`` the deposit coordinate of each sample (:class:`~jaxplan.robot.collision.Beads`):
+        what is printed before it.
+    """
+
+    points: np.ndarray
+    rotations: np.ndarray
+    q: np.ndarray
+    reached: np.ndarray
+    move: np.ndarray
+    moves: list
+    step_deg: np.ndarray
+    deposit_mm: np.ndarray
+
+    def summary(self, jump_bound_deg: float) -> dict:
+        bad = [m for m in self.moves if not m["reached"]]
+        jumps = [m for m in self.moves if m["max_step_deg"] > jump_bound_deg]
+        return {"n_moves": len(self.moves), "n_samples": int(len(self.points)), "n_unreached": len(bad),
+                "n_jumps": len(jumps),
+                "max_step_deg": round(float(self.step_deg.max(initial=0.0)), 3),
+                "max_reconfigure_deg": round(max((m["reconfigure_deg"] for m in self.moves), default=0.0), 3),
+                "unreached": bad[:10], "jumps": jumps[:10]}
+
+
+def _slerp(R0, R1, n):
+    from scipy.spatial.transform import Rotation, Slerp
+
+    return Slerp([0.0, 1.0], Rotation.from_matrix(np.stack([R0, R1])))(np.linspace(0, 1, n)).as_matrix()
+
+
+def _angle_deg(R0, R1) -> float:
+    c = (np.trace(R0.T @ R1) - 1.0) / 2.0
+    return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+
+def _line(p0, p1, R0, R1, include_start: bool):
+    """Samples from ``p0, R0`` to ``p1, R1`` (the end included), at most STEP_MM / STEP_DEG apart."""
+    n = max(1, int(math.ceil(max(np.linalg.norm(p1 - p0) / STEP_MM, _angle_deg(R0, R1) / STEP_DEG))))
+    u = np.linspace(0.0, 1.0, n + 1)
+    R = _slerp(R0, R1, n + 1) if _angle_deg(R0, R1) > 1e-9 else np.repeat(R0[None], n + 1, axis=0)
+    P = p0[None] + u[:, None] * (p1 - p0)[None]
+    k = 0 if include_start else 1
+    return P[k:], R[k:]
+
+
+def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40):
+    """Warm-started 6-D DLS along each chain: ``q0`` (B, dof) and per chain a list of (P (n, 3) mm,
+    R (n, 3, 3)); returns per chain ``q`` (n, dof), position error (mm) and rotation error (deg)."""
+    import torch
+
+    from .arm import DTYPE
+    from .ik import ROT_SCALE_M, tcp_pose_and_jacobian
+
+    B = len(targets)
+    n_max = max((len(t[0]) for t in targets), default=0)
+    tcp = torch.as_tensor(np.asarray(tcp_mm, np.float64), dtype=DTYPE).clone()
+    tcp[:3, 3] /= 1000.0
+    lo = torch.as_tensor(arm.lower, dtype=DTYPE)
+    hi = torch.as_tensor(arm.upper, dtype=DTYPE)
+    q = torch.as_tensor(np.asarray(q0, np.float64), dtype=DTYPE).clone()
+    outq = [np.zeros((len(t[0]), arm.n_dof)) for t in targets]
+    outp = [np.zeros(len(t[0])) for t in targets]
+    outr = [np.zeros(len(t[0])) for t in targets]
+    for j in range(n_max):
+        P = np.stack([t[0][min(j, len(t[0]) - 1)] if len(t[0]) else np.zeros(3) for t in targets]) / 1000.0
+        R = np.stack([t[1][min(j, len(t[1]) - 1)] if len(t[1]) else np.eye(3) for t in targets])
+        Pt, Rt = torch.as_tensor(P, dtype=DTYPE), torch.as_tensor(R, dtype=DTYPE)
+        for _ in range(iters):
+            T, J = tcp_pose_and_jacobian(arm, tcp, q)
+            dp = Pt - T[:, :3, 3]
+            E = Rt @ T[:, :3, :3].transpose(1, 2)
+            w = 0.5 * torch.stack([E[:, 2, 1] - E[:, 1, 2], E[:, 0, 2] - E[:, 2, 0], E[:, 1, 0] - E[:, 0, 1]], dim=1)
+            e = torch.cat([dp, ROT_SCALE_M * w], dim=1)
+            if float(dp.norm(dim=1).max()) < 1e-6 and float(w.norm(dim=1).max()) < 1e-6:
+                break
+            Js = torch.cat([J[:, :3], ROT_SCALE_M * J[:, 3:]], dim=1)
+            lam2 = 1e-8 + 0.1 * (e * e).sum(1)
+            A = Js @ Js.transpose(1, 2) + lam2.view(-1, 1, 1) * torch.eye(6, dtype=DTYPE)
+            dq = (Js.transpose(1, 2) @ torch.linalg.solve(A, e.unsqueeze(-1))).squeeze(-1)
+            scale = torch.clamp(dq.abs().amax(dim=1, keepdim=True) / 0.2, min=1.0)
+            q = torch.minimum(torch.maximum(q + dq / scale, lo), hi)
+        T, _ = tcp_pose_and_jacobian(arm, tcp, q, need_jacobian=False)
+        pe = (T[:, :3, 3] - Pt).norm(dim=1).numpy() * 1000.0
+        E = (Rt @ T[:, :3, :3].transpose(1, 2)).numpy()
+        re = np.degrees(np.arccos(np.clip((np.trace(E, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+        qn = q.numpy()
+        for b, t in enumerate(targets):
+            if j < len(t[0]):
+                outq[b][j], outp[b][j], outr[b][j] = qn[b], pe[b], re[b]
+    return outq, outp, outr
+
+
+def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.ndarray, clearance_mm: float,
+                 pos_tol_mm: float, layer_lift_mm: float | None = None, deposit=None, own_mm: float = 0.0) -> Travel:
+    """Sample and solve every travel move of ``path`` (base frame, the export's resampled path) between
+    reachable waypoints, and the approach and retract (module doc). ``q``, ``R``: the waypoints' joints and
+    TCP orientations; ``deposit``: the waypoints' deposit coordinates (mm) or None."""
+    P, N = path.points, path.normals
+    meta = path.meta or {}
+    if layer_lift_mm is None:
+        layer_lift_mm = meta.get("layer_height") or (meta.get("metrics") or {}).get("layer_height") or 0.0
+    G = np.zeros(len(P)) if deposit is None else np.asarray(deposit, np.float64)
+    ok = np.flatnonzero(reachable)
+    chains, q0, info = [], [], []  # info: (move index, kind, part: "fwd"/"bwd", deposit)
+    moves = []
+    if len(ok):
+        first, last = int(ok[0]), int(ok[-1])
+        Ps, Rs = _line(P[first], P[first] + clearance_mm * N[first], R[first], R[first], False)
+        moves.append({"kind": "approach", "from": None, "to": first})
+        chains.append((Ps, Rs)), q0.append(q[first]), info.append((0, "bwd", G[first] - own_mm - 1.0))
+        prev = first
+        for i in ok[1:]:
+            i = int(i)
+            if i != prev + 1 or not path.printed[i]:
+                lift = clearance_mm + (float(layer_lift_mm) if path.layer[i] != path.layer[prev] else 0.0)
+                L1, L2 = P[prev] + lift * N[prev], P[i] + lift * N[i]
+                up = _line(P[prev], L1, R[prev], R[prev], False)
+                across = _line(L1, L2, R[prev], R[i], False)
+                down = _line(P[i], L2, R[i], R[i], False)
+                m = len(moves)
+                moves.append({"kind": "travel", "from": prev, "to": i})
+                chains.append((np.r_[up[0], across[0]], np.r_[up[1], across[1]]))
+                q0.append(q[prev])
+                info.append((m, "fwd", np.r_[np.full(len(up[0]), G[prev]), np.full(len(across[0]), G[prev] + own_mm)]))
+                chains.append(down), q0.append(q[i]), info.append((m, "bwd", G[prev] + own_mm))
+            prev = i
+        Ps, Rs = _line(P[last], P[last] + clearance_mm * N[last], R[last], R[last], False)
+        moves.append({"kind": "retract", "from": last, "to": None})
+        chains.append((Ps, Rs)), q0.append(q[last]), info.append((len(moves) - 1, "fwd", G[last]))
+    if not chains:
+        z = np.zeros((0, 3))
+        return Travel(z, np.zeros((0, 3, 3)), np.zeros((0, arm.n_dof)), np.zeros(0, bool), np.zeros(0, int), [],
+                      np.zeros(0), np.zeros(0))
+    cq, cp, cr = _solve_chains(arm, tcp_mm, np.stack(q0), chains)
+    pts, rots, qs, reached, mv, steps, dep = [], [], [], [], [], [], []
+    ends = {}
+    for c, ((Pc, Rc), (m, part, g)) in enumerate(zip(chains, info)):
+        qq = np.r_[q0[c][None], cq[c]]
+        st = np.degrees(np.abs(np.diff(qq, axis=0)).max(axis=1))
+        r_ok = (cp[c] <= pos_tol_mm) & (cr[c] <= ROT_TOL_DEG)
+        pts.append(Pc), rots.append(Rc), qs.append(cq[c]), reached.append(r_ok), steps.append(st)
+        mv.append(np.full(len(Pc), m))
+        dep.append(np.broadcast_to(np.asarray(g, np.float64), (len(Pc),)))
+        mo = moves[m]
+        mo["n_samples"] = mo.get("n_samples", 0) + len(Pc)
+        mo["reached"] = bool(mo.get("reached", True) and r_ok.all())
+        mo["max_step_deg"] = round(max(mo.get("max_step_deg", 0.0), float(st.max(initial=0.0))), 3)
+        ends.setdefault(m, []).append(cq[c][-1] if len(cq[c]) else q0[c])
+    for m, mo in enumerate(moves):
+        e = ends.get(m, [])
+        mo["reconfigure_deg"] = round(float(np.degrees(np.abs(e[0] - e[1]).max())), 3) if len(e) == 2 else 0.0
+    return Travel(np.concatenate(pts), np.concatenate(rots), np.concatenate(qs), np.concatenate(reached),
+                  np.concatenate(mv), moves, np.concatenate(steps), np.concatenate(dep))

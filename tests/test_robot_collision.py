@@ -1,0 +1,164 @@
+"""Collision checks of the export (issue 34 item 3): the arm's links against the scan, the deposited beads of
+a multi-layer path, and the travel moves (mm)."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from jaxplan.toolpath import ToolPath  # noqa: E402
+
+
+def _stroke(x0, y0, x1, y1, z=0.0, n=11):
+    t = np.linspace(0, 1, n)
+    return np.c_[x0 + t * (x1 - x0), y0 + t * (y1 - y0), np.full(n, z)]
+
+
+def _path(strokes, layers, beads, width=1.0):
+    """A ToolPath of straight strokes (mm, normals +z) with per-stroke layer and bead height (0 at each start)."""
+    P = np.vstack(strokes)
+    st = np.concatenate([np.full(len(s), k) for k, s in enumerate(strokes)])
+    lay = np.concatenate([np.full(len(s), la) for s, la in zip(strokes, layers)])
+    b = np.concatenate([np.r_[0.0, np.full(len(s) - 1, h)] for s, h in zip(strokes, beads)])
+    return ToolPath(P, np.tile([0.0, 0.0, 1.0], (len(P), 1)), lay, st.copy(), st, {"bead_width": width}, None, b)
+
+
+def _seg_dist(p, a, b):
+    """Exact distances (P,) from points p to the segment a-b."""
+    ab = b - a
+    t = np.clip((p - a) @ ab / max(ab @ ab, 1e-12), 0, 1)
+    return np.linalg.norm(p - (a + t[:, None] * ab), axis=1)
+
+
+def test_a_tall_obstacle_beside_the_forearm_names_the_link():
+    """A pillar of scan points standing 15 mm inside the forearm's capsule, far from the tool: the export
+    refuses naming the arm link; with collisions allowed the reported link and clearance are the exact
+    capsule distances of the pillar (point-to-segment minus radius), the tool is clear."""
+    from jaxplan.robot import api
+    from jaxplan.robot.arm import load_arm
+    from jaxplan.robot.links import capsules_at, link_capsules
+
+    arm = load_arm()
+    path = ToolPath(_stroke(0, -5, 0, 5), np.tile([0.0, 0, 1], (11, 1)), np.zeros(11, int), np.zeros(11, int),
+                    np.zeros(11, int))
+    floor = np.c_[np.meshgrid(np.arange(-10, 10.1, 1.0), np.arange(-10, 10.1, 1.0))[0].ravel(),
+                  np.meshgrid(np.arange(-10, 10.1, 1.0), np.arange(-10, 10.1, 1.0))[1].ravel(), np.zeros(441)]
+    ex0 = api.export_toolpath(path, arm=arm, cloud_points=floor)
+    assert ex0.clearance["collisions"] == [] and ex0.clearance["clearance"]["links_mm"] > 20
+    caps = link_capsules(arm)
+    c5 = caps.link.index("iiwa_link_5")
+    M = ex0.setup.placement.matrix
+    a, b = capsules_at(arm, ex0.check.q[5:6])
+    a5, b5 = a[0, c5], b[0, c5]
+    mid = 0.5 * (a5 + b5)
+    u = np.cross(b5 - a5, [0.0, 0.0, 1.0])
+    u /= np.linalg.norm(u)  # horizontal, perpendicular to the forearm
+    foot = mid + (caps.radius[c5] - 15.0) * u
+    col = np.c_[np.full(200, foot[0]), np.full(200, foot[1]), foot[2] + np.linspace(-40, 40, 200)]  # base frame
+    cloud = np.r_[floor, (col - M[:3, 3]) @ M[:3, :3]]  # into path coordinates
+    with pytest.raises(api.RefusedError, match=r"the arm hits the scan .*iiwa_link_5"):
+        api.export_toolpath(path, arm=arm, cloud_points=cloud)
+    ex = api.export_toolpath(path, arm=arm, cloud_points=cloud, allow_collisions=True)
+    cols = [c for c in ex.clearance["collisions"] if not c["lifted"]]
+    assert cols and {c["link"] for c in cols} == {"iiwa_link_5"} and all(c["obstacle"] == "scan" for c in cols)
+    a, b = capsules_at(arm, ex.check.q)
+    for c in cols:
+        i = c["index"]
+        truth = _seg_dist(col, a[i, c5], b[i, c5]).min() - caps.radius[c5]
+        assert truth < 0 and c["clearance_mm"] == pytest.approx(truth, abs=0.2)
+    assert ex.clearance["clearance"]["tool_mm"] > 0  # the tool itself is clear of the floor
+
+
+def test_second_layer_over_the_first_and_a_planted_bead():
+    """Layer 2 crosses over layer 1's bead: the tip may touch it, the needle beyond its tip and the barrel
+    clear it (the closest obstacle at the crossing is the bead, within the tip exclusion's reach), no
+    collision, every travel move reached without a jump. A tall bead planted in layer 1 3 mm beside layer
+    2's stroke is in the barrel's way: refused as a collision with the deposited beads; the same bead printed
+    after layer 2 is not there yet when layer 2 passes: no collision at layer 2."""
+    from jaxplan.robot import api
+    from jaxplan.robot.collision import TIP_EXCLUDE_MM
+
+    l1 = _stroke(0, -5, 0, 5, 0.0)
+    l2 = _stroke(-5, 0, 5, 0, 1.0)  # on top of layer 1's bead (h = 1 mm)
+    ex = api.export_toolpath(_path([l1, l2], [1, 2], [1.0, 1.0]))
+    cl = ex.clearance
+    assert cl["collisions"] == [] and cl["min_clearance_mm"] > 0
+    assert cl["obstacles"]["bead_points"] > 0 and cl["obstacles"]["scan_points"] == 0
+    # at the crossing (layer 2's middle waypoint) the closest obstacle is layer 1's bead, just beyond the tip
+    from jaxplan.robot.collision import tool_clearance
+
+    pb, R = ex.path, ex.rotations
+    i = int(np.argmin(np.linalg.norm(pb.points - pb.points[pb.layer == 2].mean(axis=0), axis=1)))
+    from jaxplan.robot.collision import Beads
+
+    beads = Beads(pb, 1.0)
+    c = tool_clearance(None, pb.points[i:i + 1], R[i:i + 1, :, 2], beads=beads, deposit_mm=beads.G[i:i + 1])
+    assert c.obstacle[0] == "bead" and 0 < c.clearance_mm[0] < TIP_EXCLUDE_MM
+    assert c.per_part[0, list(c.names).index("barrel")] > 10  # the barrel far above the bead
+    tr = ex.travel.summary(ex.config.jump_bound_deg)
+    assert tr["n_moves"] == 3 and tr["n_unreached"] == 0 and tr["n_jumps"] == 0  # approach, 1 travel, retract
+    # a bead wall 40 mm high, 3 mm beside layer 2's stroke, printed in layer 1
+    wall = _stroke(-5, 3, 5, 3, 0.0)
+    with pytest.raises(api.RefusedError, match=r"hits the deposited beads .*(barrel|hub)"):
+        api.export_toolpath(_path([l1, wall, l2], [1, 1, 2], [1.0, 40.0, 1.0]))
+    ex2 = api.export_toolpath(_path([l1, wall, l2], [1, 1, 2], [1.0, 40.0, 1.0]), allow_collisions=True)
+    cols = [c for c in ex2.clearance["collisions"] if not c["lifted"]]
+    assert cols and all(c["obstacle"] == "bead" and c["clearance_mm"] < 0 for c in cols)
+    on2 = [c for c in cols if ex2.path.layer[c["index"]] == 2]
+    assert on2 and {c["link"] for c in on2} <= {"barrel", "hub", "holder"}
+    assert all(ex2.path.stroke[c["index"]] == 1 for c in cols if c not in on2)  # else only the tall bead's own
+    # stroke, over its earlier part (beyond its own bead)
+    # the same wall printed after layer 2: not deposited when layer 2 passes
+    ex3 = api.export_toolpath(_path([l1, l2, wall], [1, 2, 3], [1.0, 1.0, 40.0]), allow_collisions=True)
+    assert not [c for c in ex3.clearance["collisions"] if not c["lifted"] and ex3.path.layer[c["index"]] == 2]
+
+
+def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
+    """Two strokes 20 mm apart and a post 8 mm high between them: the waypoints clear it, the travel move
+    (lifted 5 mm, straight across) runs into it: reported as a lifted pose of that move, and refused."""
+    from jaxplan.robot import api
+
+    s1, s2 = _stroke(-10, -5, -10, 5), _stroke(10, 5, 10, -5)
+    path = ToolPath(np.r_[s1, s2], np.tile([0.0, 0, 1], (22, 1)), np.zeros(22, int), np.r_[np.zeros(11, int),
+                    np.ones(11, int)], np.r_[np.zeros(11, int), np.ones(11, int)])
+    g = np.arange(-20, 20.1, 0.5)
+    X, Y = np.meshgrid(g, g)
+    floor = np.c_[X.ravel(), Y.ravel(), np.zeros(X.size)]
+    zz = np.arange(0.25, 8.01, 0.25)
+    post = np.c_[np.zeros(len(zz) * 21), np.repeat(np.linspace(-5, 5, 21), len(zz)), np.tile(zz, 21)]
+    assert api.export_toolpath(path, cloud_points=floor).clearance["collisions"] == []
+    with pytest.raises(api.RefusedError, match=r"travel 1 from waypoint #10"):
+        api.export_toolpath(path, cloud_points=np.r_[floor, post])
+    ex = api.export_toolpath(path, cloud_points=np.r_[floor, post], allow_collisions=True)
+    cols = ex.clearance["collisions"]
+    assert cols and all(c["lifted"] and c["move"] == "travel 1" and c["clearance_mm"] < 0 for c in cols)
+    assert {c["link"] for c in cols} <= {"needle", "hub"}
+
+
+def test_bead_queries_equal_brute_force():
+    """Beads.nearest (prefix trees, sub-block trees, the block in progress filtered) equals the brute-force
+    nearest bead deposited before each query's own bead, tip exclusion included, on a 4-layer zigzag."""
+    from jaxplan.robot.collision import Beads
+
+    strokes, layers, beads = [], [], []
+    for la in range(4):
+        for k in range(6):
+            y = -5 + 2 * k
+            strokes.append(_stroke(-8, y, 8, y + 1, la * 0.8, n=17) if k % 2 == 0 else _stroke(8, y, -8, y + 1, la * 0.8, n=17))
+            layers.append(la + 1)
+            beads.append(0.8)
+    path = _path(strokes, layers, beads, width=1.0)
+    Bd = Beads(path, 1.0)
+    Bd.SUB_BLOCK = 64  # small blocks: every branch of the query runs
+    Bd.block = 64 * 4
+    Bd._prefix, Bd._blocks = {}, {}
+    rng = np.random.default_rng(3)
+    w = rng.integers(0, len(path), 300)
+    tips = path.points[w]
+    Q = tips + rng.normal(0, 1.5, (300, 3)) + [0, 0, 1.0]
+    got = Bd.nearest(Q, Bd.G[w], tips, 1.0, bound=np.inf)
+    ok = Bd.g[None, :] <= (Bd.G[w] - Bd.own_mm)[:, None]
+    ok &= np.linalg.norm(Bd.points[None] - tips[:, None], axis=2) >= 1.0
+    d = np.where(ok, np.linalg.norm(Bd.points[None] - Q[:, None], axis=2), np.inf).min(axis=1)
+    assert len(Bd) > 10 * Bd.block and np.isfinite(d).sum() > 200
+    np.testing.assert_allclose(got, d, rtol=0, atol=1e-9)
