@@ -274,7 +274,7 @@ def _per_part(c, bead_closer, M, S, k, names) -> Clearance:
     per = np.full((M, len(names)), np.inf)
     per_b = np.zeros((M, len(names)), bool)
     for p in range(len(names)):
-        cp = np.where(k == p)[0] if k is not None else np.arange(p * S // len(names), (p + 1) * S // len(names))
+        cp = np.flatnonzero(k == p)
         j = np.argmin(c[:, cp], axis=1)
         per[:, p] = c[np.arange(M), cp[j]]
         per_b[:, p] = bc[np.arange(M), cp[j]]
@@ -479,12 +479,6 @@ def export_clearance(arm, path, q, R, reachable, cloud_base=None, tool=DEFAULT_T
     tc = tool_clearance(cloud, path.points[idx], R[idx, :, 2], tool, tip_exclude_mm, tree, beads, G)
     lc = link_clearance(cloud, arm, q[idx], tree, beads, G)
     out_cols = []
-
-    def take(c: Clearance, labels, extra):
-        for col in c.collisions(labels):
-            out_cols.append({**col, **extra(col)})
-
-    both = [(tc, tc.clearance_mm), (lc, lc.clearance_mm)]
     best = np.minimum(tc.clearance_mm, lc.clearance_mm)
     for i_loc in np.flatnonzero(best < 0):  # the worst of tool and links per colliding waypoint
         c = tc if tc.clearance_mm[i_loc] <= lc.clearance_mm[i_loc] else lc

@@ -31,8 +31,8 @@ reachable, has exactly S - 1 travel blocks. The program opens with
 ``; approach`` (G0 above the first waypoint, G0 onto it) and closes with
 ``; retract`` (G0 lift). With ``--allow-unreachable`` a skipped waypoint inside
 a stroke is a ``; SKIPPED`` comment and the nozzle leaves the stroke the same
-way, in a ``; resume`` block (lift, across, descend; no E). The lifted poses are
-not checked by the IK (the clearance is small against the arm's reach).
+way, in a ``; resume`` block (lift, across, descend; no E). The travel moves, the approach and the
+retract are sampled and IK-checked by :mod:`jaxplan.robot.travel` (``export_toolpath``).
 
 Multi-layer paths (``jaxplan fill``): a travel move between strokes of different layers is lifted
 ``clearance + layer_lift`` mm (``layer_lift``: the path's layer height, from its ``meta`` or JSON
