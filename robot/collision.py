@@ -19,6 +19,7 @@ own surface and ignored. Negative clearance is a collision. Millimetres.
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -129,11 +130,10 @@ class Beads:
     its *deposit coordinate* ``g`` (printed arc length up to it, a stroke change adding a large gap); a
     pose at waypoint ``i`` (coordinate ``G_i``) sees the beads deposited before its own: ``g <= G_i -
     own_mm``, ``own_mm = max(W, tip exclusion)`` (the bead it is laying now, which the needle stands in).
-    Queries (:meth:`nearest`) use KD-trees over prefixes of the deposit order (at most
-    :data:`PREFIX_TREES` of them, built when first needed) plus small trees of the block in progress."""
+    Queries (:meth:`nearest`): KD-trees over the aligned dyadic blocks of the deposit order, so a prefix is
+    a few trees."""
 
     SPACING_MM = 0.25
-    PREFIX_TREES = 32
     SUB_BLOCK = 256
 
     def __init__(self, path, width_mm: float, tip_exclude_mm: float = TIP_EXCLUDE_MM):
@@ -172,55 +172,50 @@ class Beads:
             gs.append(np.repeat(G[i - 1] + u * ln, len(cs)))
         self.points = np.concatenate(pts) if pts else np.zeros((0, 3))
         self.g = np.concatenate(gs) if gs else np.zeros(0)
-        n_pts = len(self.points)
-        self.block = self.SUB_BLOCK * max(8, int(np.ceil(n_pts / self.PREFIX_TREES / self.SUB_BLOCK))) if n_pts else 1
-        self._prefix = {}
-        self._blocks = {}
+        self._trees = {}
 
     def __len__(self) -> int:
         return len(self.points)
 
-    def _tree(self, cache, key, lo, hi):
+    def _tree(self, lo: int, hi: int):
         from scipy.spatial import cKDTree
 
-        if key not in cache:
-            cache[key] = cKDTree(self.points[lo:hi]) if hi > lo else None
-        return cache[key]
+        key = (lo, hi)
+        if key not in self._trees:
+            self._trees[key] = cKDTree(self.points[lo:hi])
+        return self._trees[key]
 
     def nearest(self, Q: np.ndarray, deposit_mm: np.ndarray, tips=None, tip_exclude_mm: float = 0.0,
                 bound: float = np.inf) -> np.ndarray:
         """Distance (mm) from each row of ``Q`` to the nearest bead deposited before ``deposit_mm`` minus
         the own bead (class doc), points within ``tip_exclude_mm`` of ``tips`` left out; ``inf`` beyond
-        ``bound`` or when none. The deposited prefix ``[0, cut)`` of a row is searched as the prefix tree
-        of its block, the trees of the whole sub-blocks (:data:`SUB_BLOCK` points) after it and the
-        sub-block in progress with the points from ``cut`` on left out."""
+        ``bound`` or when none. A row's deposited prefix ``[0, cut)`` of the deposit order is searched as
+        its dyadic blocks (one KD-tree per aligned block of ``2^l`` points, ``l >= log2 SUB_BLOCK``, built
+        when first needed: at most ``log2(n / SUB_BLOCK) + 1`` queries per row) and the last partial block
+        with the points from ``cut`` on left out."""
         out = np.full(len(Q), np.inf)
-        if not len(self) or not len(Q):
+        n = len(self)
+        if not n or not len(Q):
             return out
-        cut = np.searchsorted(self.g, np.asarray(deposit_mm, np.float64) - self.own_mm, side="right")
-        sub = self.SUB_BLOCK
-        blk = cut // self.block
-        for b in np.unique(blk):
-            rows = np.flatnonzero(blk == b)
-            lo = int(b) * self.block
-            pre = self._tree(self._prefix, int(b), 0, lo)
-            if pre is not None:
-                out[rows] = _nearest(pre, self.points[:lo], Q[rows], None if tips is None else tips[rows],
-                                     tip_exclude_mm, bound=bound)
-            sb = (cut[rows] - lo) // sub  # whole sub-blocks before the row's cut
-            for k in range(int(sb.max(initial=0)) + 1):
-                a, z = lo + k * sub, min(lo + (k + 1) * sub, len(self))
-                r_full, r_part = rows[sb > k], rows[(sb == k) & (cut[rows] > a)]
-                if not len(r_full) and not len(r_part):
-                    continue
-                tr = self._tree(self._blocks, (int(b), k), a, z)
-                if tr is None:
-                    continue
-                for rr, lim in ((r_full, None), (r_part, cut)):
-                    if len(rr):
-                        d = _nearest(tr, self.points[a:z], Q[rr], None if tips is None else tips[rr], tip_exclude_mm,
-                                     limit=None if lim is None else lim[rr], offset=a, bound=bound)
-                        out[rr] = np.minimum(out[rr], d)
+        cut = np.searchsorted(self.g, np.asarray(deposit_mm, np.float64) - self.own_mm, side="right").astype(np.int64)
+        l0 = int(round(math.log2(self.SUB_BLOCK)))
+        jobs = []  # (rows, lo, hi, limited)
+        for lev in range(l0, max(l0, int(n).bit_length()) + 1):
+            has = np.flatnonzero((cut >> lev) & 1)
+            if not len(has):
+                continue
+            base = (cut[has] >> (lev + 1)) << (lev + 1)
+            for b in np.unique(base):
+                jobs.append((has[base == b], int(b), int(b) + (1 << lev), False))
+        base = (cut >> l0) << l0
+        part = np.flatnonzero(cut > base)
+        for b in np.unique(base[part]):
+            jobs.append((part[base[part] == b], int(b), min(int(b) + (1 << l0), n), True))
+        for rows, lo, hi, limited in jobs:
+            tr = self._tree(lo, hi)
+            d = _nearest(tr, self.points[lo:hi], Q[rows], None if tips is None else tips[rows], tip_exclude_mm,
+                         limit=cut[rows] if limited else None, offset=lo, bound=bound)
+            out[rows] = np.minimum(out[rows], d)
         return out
 
 

@@ -136,7 +136,7 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
 
 
 def test_bead_queries_equal_brute_force():
-    """Beads.nearest (prefix trees, sub-block trees, the block in progress filtered) equals the brute-force
+    """Beads.nearest (the dyadic blocks of the deposited prefix, the partial block filtered) equals the brute-force
     nearest bead deposited before each query's own bead, tip exclusion included, on a 4-layer zigzag."""
     from jaxplan.robot.collision import Beads
 
@@ -149,9 +149,7 @@ def test_bead_queries_equal_brute_force():
             beads.append(0.8)
     path = _path(strokes, layers, beads, width=1.0)
     Bd = Beads(path, 1.0)
-    Bd.SUB_BLOCK = 64  # small blocks: every branch of the query runs
-    Bd.block = 64 * 4
-    Bd._prefix, Bd._blocks = {}, {}
+    Bd.SUB_BLOCK = 64  # small blocks: many levels of the decomposition run
     rng = np.random.default_rng(3)
     w = rng.integers(0, len(path), 300)
     tips = path.points[w]
@@ -160,5 +158,5 @@ def test_bead_queries_equal_brute_force():
     ok = Bd.g[None, :] <= (Bd.G[w] - Bd.own_mm)[:, None]
     ok &= np.linalg.norm(Bd.points[None] - tips[:, None], axis=2) >= 1.0
     d = np.where(ok, np.linalg.norm(Bd.points[None] - Q[:, None], axis=2), np.inf).min(axis=1)
-    assert len(Bd) > 10 * Bd.block and np.isfinite(d).sum() > 200
+    assert len(Bd) > 64 * Bd.SUB_BLOCK and np.isfinite(d).sum() > 200
     np.testing.assert_allclose(got, d, rtol=0, atol=1e-9)
