@@ -114,7 +114,7 @@ def _nearest(tree, pts: np.ndarray, Q: np.ndarray, tips=None, tip_exclude_mm: fl
 
 #: Bead points farther than this beyond a part's radius are not looked for (their clearance counts as
 #: ``inf``; the scan's is exact at any distance), mm.
-BEAD_CAP_MM = 10.0
+BEAD_CAP_MM = 2.0
 #: Gap (mm) the deposit coordinate jumps by at a stroke change (a stroke's beads are all behind the next's).
 _STROKE_GAP_MM = 1e4
 
