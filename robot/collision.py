@@ -112,8 +112,9 @@ def _nearest(tree, pts: np.ndarray, Q: np.ndarray, tips=None, tip_exclude_mm: fl
     return best
 
 
-#: Bead points farther than this beyond a part's radius are not looked for (their clearance counts as
-#: ``inf``; the scan's is exact at any distance), mm.
+#: Scan and bead points farther than these beyond a part's radius are not looked for (the clearance
+#: counts as ``inf`` there: clear), mm.
+SCAN_CAP_MM = 25.0
 BEAD_CAP_MM = 2.0
 #: Gap (mm) the deposit coordinate jumps by at a stroke change (a stroke's beads are all behind the next's).
 _STROKE_GAP_MM = 1e4
@@ -220,10 +221,15 @@ class Beads:
 
 
 def _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, radius, group):
-    """Nearest scan and bead distances of query points ``Q`` owned by poses ``owner`` (mm); the beads are
-    looked for up to :data:`BEAD_CAP_MM` beyond the largest ``radius`` of each ``group`` (a part)."""
-    ds = _nearest(tree, pts, Q, None if tips is None else tips[owner], tip_exclude_mm) if tree is not None else \
-        np.full(len(Q), np.inf)
+    """Nearest scan and bead distances of query points ``Q`` owned by poses ``owner`` (mm); the scan is
+    looked for up to :data:`SCAN_CAP_MM`, the beads up to :data:`BEAD_CAP_MM` beyond the largest ``radius``
+    of each ``group`` (a part; ``inf`` beyond)."""
+    ds = np.full(len(Q), np.inf)
+    if tree is not None:  # bounded: a KD-tree over a surface answers far queries slowly, and far is clear
+        for g in np.unique(group):
+            rows = np.flatnonzero(group == g)
+            ds[rows] = _nearest(tree, pts, Q[rows], None if tips is None else tips[owner[rows]], tip_exclude_mm,
+                                bound=float(radius[rows].max()) + SCAN_CAP_MM)
     db = np.full(len(Q), np.inf)
     if beads is None or not len(beads) or deposit_mm is None:
         return ds, db

@@ -44,7 +44,7 @@ def test_a_tall_obstacle_beside_the_forearm_names_the_link():
     floor = np.c_[np.meshgrid(np.arange(-10, 10.1, 1.0), np.arange(-10, 10.1, 1.0))[0].ravel(),
                   np.meshgrid(np.arange(-10, 10.1, 1.0), np.arange(-10, 10.1, 1.0))[1].ravel(), np.zeros(441)]
     ex0 = api.export_toolpath(path, arm=arm, cloud_points=floor)
-    assert ex0.clearance["collisions"] == [] and ex0.clearance["clearance"]["links_mm"] > 20
+    assert ex0.clearance["collisions"] == [] and (ex0.clearance["clearance"]["links_mm"] or np.inf) > 20
     caps = link_capsules(arm)
     c5 = caps.link.index("iiwa_link_5")
     M = ex0.setup.placement.matrix
