@@ -16,6 +16,20 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 # compares its paths with this process's.
 os.environ.setdefault("JAXPLAN_XLA_FLAGS", "off")
 
+# JAXPLAN_COMPILE_LOG=DIR: record every trace, lowering and XLA compile per test (tests/compile_log.py; off by
+# default). The jaxplan subprocesses of the tests record theirs too (tests/compile_log_site on their PYTHONPATH).
+if os.environ.get("JAXPLAN_COMPILE_LOG"):
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import compile_log
+
+    compile_log.install()
+    _site = str(Path(__file__).resolve().parent / "compile_log_site")
+    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (_site, os.environ.get("PYTHONPATH")) if p)
+else:
+    compile_log = None
+
 
 def pytest_configure(config):
     """The tests share compiled kernels through the persistent compile cache, as the ``jaxplan`` command does.
@@ -119,6 +133,38 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.slow)
     rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_setup(item):
+    if compile_log is not None:
+        compile_log.start_test(item.nodeid, "setup")
+    yield
+    if compile_log is not None:
+        compile_log.end_test()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_call(item):
+    if compile_log is not None:
+        compile_log.start_test(item.nodeid, "call")
+    yield
+    if compile_log is not None:
+        compile_log.end_test()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item):
+    if compile_log is not None:
+        compile_log.start_test(item.nodeid, "teardown")
+    yield
+    if compile_log is not None:
+        compile_log.end_test()
+
+
+def pytest_sessionfinish(session):
+    if compile_log is not None:
+        compile_log.write()
+
 
 #: The real scans live beside the checkout (../shared/data/wounds); never copied into the repo.
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "wounds"
