@@ -7,18 +7,25 @@ Each process is a fresh interpreter (what a user at the command line waits for).
   compile cache, with the saved kernels of :mod:`jaxplan.aot` (``aot``) and without them (``JAXPLAN_AOT=off``:
   JAX's compilation cache only, the start-up before ``jaxplan.aot``).
 
+With ``--new-size D1,D2,...`` it measures instead the first ``jaxplan map`` on a cloud of a size never seen before
+with the rest of the compile cache warm (issue 30): a cache is warmed once by ``jaxplan map`` on the 20 points/mm²
+semi-ellipsoid; then for each density ``D`` the semi-ellipsoid at ``D`` points/mm² is mapped twice, on a fresh copy
+of that warm cache (the first run compiles what that size needs that the cache lacks, the second finds it).
+
 With ``--baseline CHECKOUT`` the same commands also run with another checkout's ``.venv/bin/jaxplan`` (for
 example main before a change), interleaved with this one, so that a busy machine slows both alike. Each
 command runs once to warm the caches, then ``--repeat`` times; the table gives the median and the fastest.
 Then ``python -X importtime`` of one ``jaxplan map`` gives the import time of the big libraries.
 
     python benchmarks/bench_cold_start.py [--repeat 5] [--baseline /path/to/old/checkout] [--out FILE.md]
+    python benchmarks/bench_cold_start.py --new-size 23.7,31.3,37.1 [--baseline ...] [--out FILE.md]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -56,11 +63,41 @@ def _imports(jaxplan_bin: str, args: list[str], env: dict) -> dict[str, float]:
     return top
 
 
+def new_sizes(tools: dict[str, str], densities: list[float], env: dict, out: str | None) -> None:
+    """The first and second ``jaxplan map`` on a semi-ellipsoid at each density, on a copy of a warm cache."""
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        make = lambda d: tmp / f"semi-ellipsoid-{d:g}.ply"
+        for d in [20.0, *densities]:
+            subprocess.run([tools["this"], "surface", "semi-ellipsoid", "--density", f"{d:g}", "--out", str(make(d))],
+                           env=dict(env, JAXPLAN_CACHE_DIR="off"), check=True, stdout=subprocess.DEVNULL)
+        mapping = lambda d: ["map", str(make(d)), "--pattern", "zigzag", "--out", str(tmp / "path.csv")]
+        warm = {}
+        for who, tool in tools.items():  # one warm cache per checkout: everything but the new sizes
+            warm[who] = tmp / f"warm-{who}"
+            _run([tool, *mapping(20.0)], dict(env, JAXPLAN_CACHE_DIR=str(warm[who])))
+        for d in densities:
+            for who, tool in tools.items():  # interleaved
+                cache = tmp / f"cache-{who}-{d:g}"
+                shutil.copytree(warm[who], cache)
+                e = dict(env, JAXPLAN_CACHE_DIR=str(cache))
+                first, second = _run([tool, *mapping(d)], e), _run([tool, *mapping(d)], e)
+                rows.append([who, f"{d:g}", f"{first:.2f}", f"{second:.2f}"])
+                shutil.rmtree(cache)
+    lines = ["# The first `jaxplan map` on a cloud of a new size, the rest of the cache warm", "", machine(),
+             "`jaxplan map semi-ellipsoid-D.ply --pattern zigzag` (PLY written by `jaxplan surface semi-ellipsoid "
+             "--density D`), on a copy of a cache warmed by the same command at 20 points/mm²; wall seconds.", ""]
+    lines += table(["checkout", "points/mm²", "first run s", "second run s"], "lrrr", rows)
+    publish("\n".join(lines), out)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--baseline", default=None, help="another checkout whose .venv/bin/jaxplan runs beside this one")
     ap.add_argument("--out", default=None)
+    ap.add_argument("--new-size", default=None, help="densities (points/mm², comma-separated): see the module doc")
     args = ap.parse_args()
 
     cache = os.environ.get("JAXPLAN_CACHE_DIR") or str(HERE / ".jax-cache")
@@ -68,6 +105,8 @@ def main() -> None:
     tools = {"this": str(HERE / ".venv" / "bin" / "jaxplan")}
     if args.baseline:
         tools["baseline"] = str(Path(args.baseline).resolve() / ".venv" / "bin" / "jaxplan")
+    if args.new_size:
+        return new_sizes(tools, [float(d) for d in args.new_size.split(",")], env, args.out)
     with tempfile.TemporaryDirectory() as tmp:
         cloud = Path(tmp) / "semi-ellipsoid.ply"
         subprocess.run([tools["this"], "surface", "semi-ellipsoid", "--density", "20", "--out", str(cloud)],

@@ -23,9 +23,11 @@ from .kernels import neighbors, surface, walk as walk_kernel
 
 #: Neighbours used by vertical projection and snapping.
 K_SURFACE = 24
-#: Largest per-cell slot count of the spatial hash (denser cells are subsampled).
+#: Largest per-cell slot count of the spatial hash (denser cells are subsampled): the walk's ``cap`` for every
+#: capped grid (:func:`build_grid`).
 MAX_CAP = 96
-#: The per-cell slot counts used (a cloud gets the smallest that holds its fullest cell).
+#: Per-cell counts that bound a grid's gather slots (:data:`SLOTS`) to 27 times the smallest of them holding its
+#: fullest cell (they were the walk's caps, one compiled shape each; the slots are kept as they were).
 CAPS = (16, 32, 64, 96)
 #: Packed slots per neighbourhood query (a cloud gets the smallest that holds its fullest 3x3x3 block).
 SLOTS = (32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 27 * MAX_CAP)
@@ -46,6 +48,21 @@ def _bucket(n: int, minimum: int = 16) -> int:
     return size
 
 
+#: The sizes a grid's point rows and cell rows are padded to (:func:`grid_rows`): powers of two from these.
+GRID_MIN_POINTS, GRID_MIN_CELLS = 4096, 1024
+
+
+def grid_rows(n: int, minimum: int) -> int:
+    """The padded row count of a grid's ``n`` points or cells: the power of two ``minimum * 2**k`` that holds
+    them. A grid's row counts set only the size of what the walk gathers from (its points, and the cells it
+    binary-searches), not the shape of any arithmetic, so padding changes no waypoint; the coarse ladder (was
+    ratio sqrt 2 from 1,024 points and 256 cells) makes most clouds of similar size one compiled walk shape."""
+    size = minimum
+    while size < n:
+        size *= 2
+    return size
+
+
 #: The per-cell cap of an uncapped grid (:func:`build_grid` with ``capped=False``): every point of a cell is
 #: gathered.
 NO_CAP = 2**30
@@ -56,12 +73,11 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     """The spatial hash (:class:`kernels.neighbors.Grid`) of the points ``pts`` (``(N, 3)`` mm) relative to
     ``origin``, in cells of ``cell`` mm: the one grid builder of the planner (:meth:`SurfaceIndex.build`) and
     the differentiable planner (:func:`jaxplan.diff.prepare`), with one padding policy (points and cells
-    padded to the ``_bucket`` ladder, the gather's slots to :data:`SLOTS`).
+    padded to the :func:`grid_rows` ladder, the gather's slots to :data:`SLOTS`).
 
     The points are shuffled (deterministically, ``seed``) before sorting by cell, so that where ``capped``
-    a cell holding more than its cap (the smallest of :data:`CAPS` that holds the fullest cell, at most
-    :data:`MAX_CAP`) is subsampled at random; ``capped=False``: every point of every cell is gathered
-    (cap :data:`NO_CAP`). ``dtype``: the points' and the grid's float type on the device.
+    a cell holding more than its cap (:data:`MAX_CAP`) is subsampled at random; ``capped=False``: every point of
+    every cell is gathered (cap :data:`NO_CAP`). ``dtype``: the points' and the grid's float type on the device.
 
     Returns:
       ``(grid, cap, rows)``: ``rows[i]`` is the row of ``pts`` at grid row ``i`` (``(N,)``; the padding rows
@@ -108,16 +124,20 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     counts = np.diff(np.r_[starts, len(key)])
     ijk_cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
     if capped:
-        cap = next(c for c in CAPS if c >= min(MAX_CAP, counts.max()))  # few distinct caps: few compiles
+        # the gather's slots as before the one cap: bounded by 27 times the smallest of CAPS that holds the fullest
+        # cell; the cap itself is MAX_CAP for every cloud (one compiled shape): a cell holding at most MAX_CAP points
+        # gives all of them under any cap that holds it, so only cells of more than MAX_CAP are subsampled, as before
+        holds = next(c for c in CAPS if c >= min(MAX_CAP, counts.max()))
+        cap = MAX_CAP
         fullest = neighbors.block_capacity(ijk_cells, counts, cap, dims)
-        slots = min(next(k for k in SLOTS if k >= min(fullest, SLOTS[-1])), 27 * cap)
+        slots = min(next(k for k in SLOTS if k >= min(fullest, SLOTS[-1])), 27 * holds)
     else:
         cap = NO_CAP
         fullest = neighbors.block_capacity(ijk_cells, counts, int(counts.max()), dims)
         slots = next((k for k in SLOTS if k >= fullest), None) or _bucket(fullest, SLOTS[-1])
     # pad to bucketed sizes so similar clouds share compiled code
-    n_pad = _bucket(n, 1024) - n
-    m_pad = _bucket(len(ukeys), 256) - len(ukeys)
+    n_pad = grid_rows(n, GRID_MIN_POINTS) - n
+    m_pad = grid_rows(len(ukeys), GRID_MIN_CELLS) - len(ukeys)
     points = np.empty((n + n_pad, 3), dtype)
     rel = pts[perm]
     rel -= origin

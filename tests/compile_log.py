@@ -46,7 +46,7 @@ def _test_record(nodeid):
 
 def _where():
     """(site, aot name, shape key) of the compile being recorded, from the Python stack."""
-    site = aot = key = None
+    site = aot = key = shapes = None
     f = sys._getframe(2)
     while f is not None:
         code = f.f_code
@@ -54,6 +54,7 @@ def _where():
         if key is None and code.co_name == "from_hlo" and "global_in_avals" in f.f_locals:
             avals = f.f_locals["global_in_avals"]
             key = hashlib.sha1(str([str(a) for a in avals]).encode()).hexdigest()[:10]
+            shapes = " ".join(a.str_short() if hasattr(a, "str_short") else str(a) for a in avals)[:400]
         if fname.startswith(_ROOT) and "compile_log" not in fname:
             if fname.endswith("jaxplan/aot.py"):
                 if aot is None and isinstance(f.f_locals.get("self"), object) and hasattr(f.f_locals.get("self"),
@@ -67,7 +68,7 @@ def _where():
                 site = f"{os.path.relpath(fname, _ROOT)}:{code.co_name}"
                 break
         f = f.f_back
-    return site, aot, key
+    return site, aot, key, shapes
 
 
 def _on_event(event, **kwargs):
@@ -88,7 +89,7 @@ def _on_duration(event, duration, **kwargs):
             hit = _state["hit"]
             _state["hit"] = False
             row["hit"] = hit
-            row["site"], row["aot"], row["key"] = _where()
+            row["site"], row["aot"], row["key"], row["shapes"] = _where()
             if hit:
                 rec["hits"] += 1
                 rec["hit_s"] += duration

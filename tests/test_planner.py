@@ -335,6 +335,44 @@ def test_surface_index_is_the_shuffled_cloud_sorted_by_cell():
     np.testing.assert_allclose(lo, rel.min(axis=0) - 1e-3 * index.cell, rtol=0, atol=1e-6)
 
 
+def test_grid_padding_and_the_one_cap_gather_the_same_points(monkeypatch):
+    """The grid's rows are padded to powers of two (``surface_index.grid_rows``) and every capped grid has the cap
+    MAX_CAP (one compiled walk shape for clouds of similar size): a 3x3x3 gather returns the same points, in the
+    same slots, with the grid padded four times further, and with the cap of the old ladder (the smallest of CAPS
+    that holds the fullest cell), as with the grid the walk gets."""
+    import jax
+
+    from jaxplan import surface_index as si
+    from jaxplan.kernels import neighbors
+
+    cloud = surfaces.semi_ellipsoid(seed=0)
+    index = planner.SurfaceIndex.build(cloud, 0.5, seed=3)
+    n, m = len(cloud.points), int(np.sum(np.asarray(index.grid.keys) < 2**31 - 1))
+    rows, cells = index.grid.points.shape[0], index.grid.keys.shape[0]
+    assert index.cap == si.MAX_CAP
+    for size, count, least in ((rows, n, si.GRID_MIN_POINTS), (cells, m, si.GRID_MIN_CELLS)):
+        assert size >= count and size >= least and size % least == 0 and (size // least) & (size // least - 1) == 0
+        assert size == least or size < 2 * count
+    counts = np.asarray(index.grid.counts)
+    old_cap = next(c for c in si.CAPS if c >= min(si.MAX_CAP, counts.max()))
+    assert old_cap < si.MAX_CAP  # (the 20 points/mm² semi-ellipsoid at stp 0.5: the old cap was 16 or 32)
+    rows_of = si.grid_rows
+    monkeypatch.setattr(si, "grid_rows", lambda k, least: 4 * rows_of(k, least))
+    wide, wide_cap, perm = si.build_grid(cloud.points, index.origin, index.cell, seed=3)
+    assert wide.points.shape[0] == 4 * rows and wide.keys.shape[0] == 4 * cells and wide_cap == si.MAX_CAP
+    assert wide.slots.shape == index.grid.slots.shape
+    q = np.asarray(index.grid.points)[np.random.default_rng(0).choice(n, 300, replace=False)]
+    q = q + np.random.default_rng(1).normal(0, 0.3, q.shape).astype(np.float32)
+    gathered = jax.jit(jax.vmap(neighbors.gather, in_axes=(None, 0, None)), static_argnums=2)
+    gather = lambda grid, cap: [np.asarray(a) for a in gathered(grid, q, cap)]
+    pts, valid = gather(index.grid, si.MAX_CAP)
+    assert valid.sum(axis=1).min() > 0
+    for grid, cap in ((wide, si.MAX_CAP), (index.grid, old_cap)):
+        p2, v2 = gather(grid, cap)
+        np.testing.assert_array_equal(v2, valid)
+        np.testing.assert_array_equal(p2, pts)
+
+
 def test_neighbour_index_matches_brute_force():
     """k nearest neighbours (scipy's cKDTree): the brute-force sets, sorted by distance, with squared distances."""
     from jaxplan.cloud import NeighborIndex
