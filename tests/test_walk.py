@@ -170,12 +170,15 @@ def test_geodesic_is_differentiable_like_conformal(sphere20):
     index = planner.as_index(sphere20, 0.5)
     p0, n0, _ = planner.snap(index, np.array([[0.0, 0.0, 10.0]]))
     o = index.origin
-    f = lambda t, m: wk.step(index.grid, index.cap, jnp.asarray(p0[0] - o, jnp.float32), jnp.array([1.0, 0, 0]),
-                             jnp.asarray(n0[0], jnp.float32), jnp.asarray(p0[0] - o - [0.5, 0, 0], jnp.float32),
-                             jnp.array(True), t, jnp.float32(0.5), method=m)[0][1]
+    f = lambda grid, t, m: wk.step(grid, index.cap, jnp.asarray(p0[0] - o, jnp.float32), jnp.array([1.0, 0, 0]),
+                                   jnp.asarray(n0[0], jnp.float32), jnp.asarray(p0[0] - o - [0.5, 0, 0], jnp.float32),
+                                   jnp.array(True), t, jnp.float32(0.5), method=m)[0][1]
     for m in ("conformal", "geodesic"):
-        # forward mode, jitted: one cheap compile (reverse mode through the solver loops compiles for minutes)
-        g = jax.jit(lambda t: jax.jvp(lambda s: f(s, m), (t,), (jnp.ones_like(t),))[1])(jnp.float32(0.3))
+        # forward mode, jitted: one cheap compile (reverse mode through the solver loops compiles for minutes); the
+        # grid an argument, not a constant of the compiled function (XLA folded the gathers from its 16,384 constant
+        # points for 3-7 minutes at load ~13: BENCHMARKS.md, issue 30, branch i30suite)
+        g = jax.jit(lambda grid, t: jax.jvp(lambda s: f(grid, s, m), (t,), (jnp.ones_like(t),))[1])(index.grid,
+                                                                                                  jnp.float32(0.3))
         # y of the next point moves by about stp per radian of turn
         assert np.isfinite(float(g)) and 0.3 < float(g) < 0.7
 
