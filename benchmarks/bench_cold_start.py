@@ -9,7 +9,7 @@ Each process is a fresh interpreter (what a user at the command line waits for).
 
 With ``--new-size D1,D2,...`` it measures instead the first ``jaxplan map`` on a cloud of a size never seen before
 with the rest of the compile cache warm (issue 30): a cache is warmed once by ``jaxplan map`` on the 20 points/mm²
-semi-ellipsoid; then for each density ``D`` the semi-ellipsoid at ``D`` points/mm² is mapped twice, on a fresh copy
+semi-ellipsoid (run twice); then for each density ``D`` the semi-ellipsoid at ``D`` points/mm² is mapped twice, on a fresh copy
 of that warm cache (the first run compiles what that size needs that the cache lacks, the second finds it).
 
 With ``--baseline CHECKOUT`` the same commands also run with another checkout's ``.venv/bin/jaxplan`` (for
@@ -76,7 +76,8 @@ def new_sizes(tools: dict[str, str], densities: list[float], env: dict, out: str
         warm = {}
         for who, tool in tools.items():  # one warm cache per checkout: everything but the new sizes
             warm[who] = tmp / f"warm-{who}"
-            _run([tool, *mapping(20.0)], dict(env, JAXPLAN_CACHE_DIR=str(warm[who])))
+            for _ in range(2):  # twice: before jaxplan.aot compiled the module it had just exported as later runs do,
+                _run([tool, *mapping(20.0)], dict(env, JAXPLAN_CACHE_DIR=str(warm[who])))  # the 2nd compiled again
         for d in densities:
             for who, tool in tools.items():  # interleaved
                 cache = tmp / f"cache-{who}-{d:g}"

@@ -197,8 +197,11 @@ class AotFunction:
                 device = jax.devices()[0]
                 placed = jax.tree_util.tree_map(lambda x: jax.device_put(x, device), (args, kwargs))
                 fn = jax.jit(lambda *a, **k: self.fn(*a, **k, **statics))
-                exp = export.export(fn)(*placed[0], **placed[1])
-                _write_atomic(path, exp.serialize())
+                data = export.export(fn)(*placed[0], **placed[1]).serialize()
+                _write_atomic(path, data)
+                # compiled as later processes compile it: the module read back from its bytes (a freshly exported
+                # one lowers to another XLA compile-cache key, so the next process compiled the kernel again)
+                exp = export.deserialize(bytearray(data))
                 self.saved += 1
             return jax.jit(exp.call)
         except Exception:  # exporting is an optimisation only: fall back to the plain jit
