@@ -144,6 +144,7 @@ def al_against_exact(repeat: int) -> None:
     the ROI quadrics of a 48-step walk on the semi-ellipsoid) and a whole ``map_path`` call divided by
     its steps (the walk's ROI + fit + solve, and the host work around it: resampling, metrics)."""
     from jaxplan.kernels import al, solver
+    from jaxplan.kernels import step as kstep
     from jaxplan.kernels import walk as wk
 
     cloud = surfaces.semi_ellipsoid()
@@ -156,16 +157,13 @@ def al_against_exact(repeat: int) -> None:
     path = planner.map_path(cloud, uv, stp=stp)
     normals = jnp.asarray(path.normals[: n + 1], jnp.float32)
     turns = jnp.asarray(patterns.resample(uv, stp)[2][: n + 1], jnp.float32)
-    k = surf.grid.slots.shape[0]
-    nothing = (False, jnp.zeros(k, jnp.int32), jnp.zeros(k, bool), jnp.zeros(k, bool), False)
 
     def problem(i):
         point, back = pts[i], pts[i - 1]
         direction = wk.tangent_dir(point - back, normals[i])
-        rot, local, _, mask, ok, *_ = diff._roi(surf.grid, surf.cap, point, direction, normals[i], turns[i], stp,
-                                               surf.params[1], True, nothing)
-        q, _ = diff._fit_safe(local, mask, ok)
-        return q, wk.to_local(back, point, rot, stp), turns[i]
+        roi = kstep.roi_fit(surf.grid, surf.cap, point, direction, normals[i], turns[i], stp, surf.params[1])
+        q, _ = kstep.fit_safe(roi.local, roi.weight, roi.ok)
+        return q, wk.to_local(back, point, roi.rot, stp), turns[i]
 
     qs, prevs, ts = jax.jit(jax.vmap(problem))(jnp.arange(1, n))
     exact = jax.jit(jax.vmap(lambda q, p, t: solver.point_at(q, solver.solve_heading(q, p, t, True),)))

@@ -85,7 +85,7 @@ def _child(n):
 
     index, rows, _, _ = _capture(n, loop=False)
     P, D, N, prev, hp, turn, stp = rows
-    fn = B._STEP_FN[index.cap]
+    fn = lambda grid, *a: B._step_rows(grid, index.cap, np.float32(B._roi_min(index)), *a)  # noqa: E731
     o = index.origin
     f32 = lambda a: jnp.asarray(a, jnp.float32)
     out = {}

@@ -1,7 +1,7 @@
 """XLA:CPU options the ``jaxplan`` command sets for its process, before JAX starts its backend (no JAX import here).
 
 **One kernel per walk.** XLA:CPU runs a ``while_loop`` op by op on its thread pool: for a
-single pass of the walk (:func:`jaxplan.planner._walk_chunk` with ``batched=False``, about 180
+single pass of the walk (:func:`jaxplan.planner.walk_chunk` with ``batched=False``, about 180
 small kernels per step) handing each op to a pool thread cost more than the arithmetic
 (``perf`` of warm walks on the 2-core CPU: 30 % of the samples in the compiled kernels, 50 % in
 the thread pool's queues, the thunk executor and the kernel's futex wake-ups; BENCHMARKS.md,

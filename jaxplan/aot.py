@@ -3,7 +3,7 @@
 JAX's persistent compilation cache (``$JAXPLAN_CACHE_DIR``, :func:`enable_compile_cache`)
 saves the XLA compile of a kernel, but every new process still *traces* and
 *lowers* the Python function before it can look the executable up: for the
-walk (:func:`jaxplan.planner._walk_chunk`) that is about 2 s of a 3-4 s
+walk (:func:`jaxplan.planner.walk_chunk`) that is about 2 s of a 3-4 s
 ``jaxplan map``. :func:`aot` wraps a jitted function so that the first call
 with a given set of argument shapes exports it (``jax.export``: the traced,
 lowered StableHLO module) into ``$JAXPLAN_CACHE_DIR/export/``, and every later
@@ -93,9 +93,9 @@ def _register_pytrees() -> None:
         return
     from jax import export
 
-    from .kernels import neighbors, quadric, walk
+    from .kernels import neighbors, quadric, step, walk
 
-    for cls in (neighbors.Grid, quadric.Quadric, walk.State, walk.StepInput, walk.Roi):
+    for cls in (neighbors.Grid, quadric.Quadric, walk.State, walk.StepInput, step.Roi, step.Choices):
         try:
             export.register_namedtuple_serialization(cls, serialized_name=f"jaxplan.{cls.__module__}.{cls.__name__}")
         except ValueError:  # registered already (a module reloaded)

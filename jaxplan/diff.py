@@ -1,8 +1,8 @@
 """The differentiable planner: Eq. (4)'s path objective of a conformal mapping as a pure JAX function.
 
-:func:`mapping_objective` maps a planar pattern onto a cloud with its own fixed-length walk (a
-``lax.scan`` over a static number of step slots, masked) built from the planner's kernels
-(:func:`kernels.walk.roi_fit` for the ROI and its quadric, :mod:`kernels.solver` for the step) and
+:func:`mapping_objective` maps a planar pattern onto a cloud with a fixed-length walk (a
+``lax.scan`` over a static number of step slots, masked) of the planner's own step
+(:func:`kernels.step.step`: the ROI, its quadric, the heading, the status) and
 returns the path objective ``J = J_d + J_a`` as a JAX scalar. It is ``jit``-, ``vmap``- and
 ``grad``-able in ``stp``, in the pattern's vertices (hence in any continuous parameter the pattern is
 built from: offset, rotation, pass spacing) and in the cloud's points (:meth:`DiffSurface.with_points`).
@@ -67,229 +67,24 @@ import numpy as np
 
 from .cloud import PointCloud
 from .errors import JaxplanError
-from .kernels import neighbors
 from .kernels import objective as obj_kernel
-from .kernels import quadric as qd
-from .kernels import solver
+from .kernels import step as step_kernel
 from .kernels import surface as surface_kernel
 from .kernels import walk as walk_kernel
-from .kernels.vec3 import norm3
+from .kernels.step import implicit_root, point_at  # noqa: F401  (re-exported)
 from .surface_index import K_SURFACE, NEAR_SPACINGS, NO_CAP, SurfaceIndex, SurfaceQuery, build_grid, roi_length
 
 #: Walking methods of :func:`mapping_objective`.
 METHODS = ("conformal", "geodesic")
 #: Step solvers: the exact multisection (default) or the augmented Lagrangian of :mod:`kernels.al`.
 SOLVERS = ("exact", "al")
-#: Newton iterations that polish the multisection's heading (quadratic convergence).
-POLISH = 1
 #: Waypoints of the walked polyline kept to find the point one stp back.
 HISTORY = 4
 #: Step slots are padded to a multiple of this (fewer compiled shapes).
 SLOT_BUCKET = 32
-#: The discrete choices of each step held by ``frozen`` (see :func:`mapping_objective`): the ROI's
-#: candidate grid rows, their validity, their fit weights (reported, not held: recomputed and differentiated),
-#: whether the fallback ROI was used (``wide``), whether a level qualified, the root branch, whether the
-#: step succeeded, and the geodesic tangent plane's cubic fit (its grid rows, point mask, and
-#: whether the cubic or the ROI quadric gave the slope).
-CHOICES = ("idx", "valid", "mask", "wide", "roi_ok", "straight", "ok", "tan_idx", "tan_mask", "tan_cubic")
-
-
-# ----------------------------------------------------------------- implicit differentiation
-def implicit_root(residual, solve, n_out: int = 1):
-    """``z(theta)`` with ``residual(z, *theta) = 0``: computed by ``solve(*theta)``, differentiated by
-    the implicit function theorem (``jax.custom_jvp``), never through ``solve``'s iterations.
-
-    ``solve`` returns ``z`` (``n_out == 1``) or a tuple whose first entry is ``z`` and whose others
-    are discrete by-products (flags, held fixed; they are passed to ``residual`` after ``z``).
-    ``residual`` must be a scalar function, differentiable in ``z`` and ``theta``.
-    """
-
-    @jax.custom_jvp
-    def f(*theta):
-        return solve(*theta)
-
-    @f.defjvp
-    def f_jvp(primals, tangents):
-        out = f(*primals)
-        z, extra = (out, ()) if n_out == 1 else (out[0], tuple(out[1:]))
-        res = lambda zz, *t: residual(zz, *extra, *t)
-        rz = jax.grad(res, argnums=0)(z, *primals)
-        _, rt = jax.jvp(lambda *t: res(z, *t), primals, tangents)
-        rz = jnp.where(jnp.abs(rz) > 1e-12, rz, 1e-12)
-        dz = -rt / rz
-        if n_out == 1:
-            return z, dz
-        return out, (dz,) + tuple(jnp.zeros_like(e) for e in extra)
-
-    return f
-
-
-# ------------------------------------------------------------------------ the step at chord c
-def _radius_residual(r, coef, mu, sd, phi, c):
-    q = qd.Quadric(coef, mu, sd)
-    h = qd.height(q, r * jnp.cos(phi), r * jnp.sin(phi))
-    return r * r + h * h - c * c
-
-
-def _radius_solve(coef, mu, sd, phi, c):
-    return solver.chord_radius(qd.Quadric(coef, mu, sd), phi, c, solver.NEWTON + 2, 1e-6 * c)
-
-
-_radius = implicit_root(_radius_residual, _radius_solve)
-
-
-def point_at(q: qd.Quadric, phi, c):
-    """The point of patch ``q`` at heading ``phi`` and chord ``c`` from the origin (step units),
-    differentiable in ``q``, ``phi`` and ``c`` (the radius by the implicit function theorem)."""
-    r = _radius(q.coef, q.mu, q.sd, phi, c)
-    x, y = r * jnp.cos(phi), r * jnp.sin(phi)
-    return jnp.stack([x, y, qd.height(q, x, y)])
-
-
-def _cos(phi, coef, mu, sd, prev, c):
-    x = point_at(qd.Quadric(coef, mu, sd), phi, c)
-    return obj_kernel.cos_angle(prev, jnp.zeros_like(x), x)
-
-
-def _scaled(q: qd.Quadric, c) -> qd.Quadric:
-    """``q`` seen in units of ``c`` step lengths: ``h'(x) = h(c x) / c`` (chord ``c`` becomes 1)."""
-    return qd.Quadric(q.coef / c, q.mu / c, q.sd / c)
-
-
-def _cos_slope(phi, coef, mu, sd, prev, c):
-    """The cosine at the origin between ``prev`` and the point at heading ``phi`` (chord ``c``), and its
-    derivative in ``phi`` (:func:`kernels.solver.cos_and_slope` on this module's differentiable
-    point), both differentiable."""
-    q = qd.Quadric(coef, mu, sd)
-    return solver.cos_and_slope(q, prev, phi, point_at(q, phi, c), tiny=1e-9)
-
-
-def _conformal_residual(phi, straight, coef, mu, sd, prev, turn, c, hp, force=-1.0):
-    cosv, slope = _cos_slope(phi, coef, mu, sd, prev, c)
-    corner = cosv + jnp.cos(turn)  # cos - cos_target, cos_target = -cos(turn)
-    return jnp.where(straight > 0, slope, corner) * hp + (1.0 - hp) * phi
-
-
-def _polish(res, phi):
-    for _ in range(POLISH):
-        g, dg = jax.jvp(res, (phi,), (jnp.ones_like(phi),))
-        step = g / jnp.where(jnp.abs(dg) > 1e-9, dg, 1e-9)
-        phi = phi - jnp.clip(step, -0.05, 0.05)
-    return phi
-
-
-def _conformal_solve(coef, mu, sd, prev, turn, c, hp, force):
-    """The exact multisection of :func:`kernels.solver.solve_heading` at chord ``c`` (on the patch
-    scaled by ``1/c``), with which root it took, polished by Newton's method."""
-    q = _scaled(qd.Quadric(coef, mu, sd), c)
-    p = prev / c
-    cos_target = -jnp.cos(turn)
-    phi_s, c_min, lo, hi = solver.corner_bracket(q, p, turn)
-    phi_root = solver.multisect(lambda a: solver.cos_at(q, p, a) - cos_target, lo, hi, jnp.zeros_like(turn))
-    straight = jnp.where(force >= 0, force, (cos_target <= c_min).astype(phi_s.dtype))
-    phi = jnp.where(straight > 0, phi_s, phi_root)
-    phi = _polish(lambda a: _conformal_residual(a, straight, coef, mu, sd, prev, turn, c, 1.0), phi)
-    return jnp.where(hp > 0, phi, 0.0), straight
-
-
-_conformal_heading = implicit_root(_conformal_residual, _conformal_solve, n_out=2)
-
-
-def _geodesic_residual(phi, coef, mu, sd, slope, prev, turn, c, hp):
-    t1, t2, target = solver.geodesic_frame(slope, prev, turn, hp)
-    x = point_at(qd.Quadric(coef, mu, sd), phi, c)
-    return solver.wrap_angle(jnp.arctan2(jnp.sum(x * t2), jnp.sum(x * t1)) - target)
-
-
-def _geodesic_solve(coef, mu, sd, slope, prev, turn, c, hp):
-    q = _scaled(qd.Quadric(coef, mu, sd), c)  # the slope at the origin is the same in step units of c
-    phi = solver.geodesic_heading(q, prev / c, turn, hp > 0, (slope[0], slope[1]))
-    return _polish(lambda a: _geodesic_residual(a, coef, mu, sd, slope, prev, turn, c, hp), phi)
-
-
-_geodesic_heading = implicit_root(_geodesic_residual, _geodesic_solve)
-
-
-def _al_residual(phi, active, coef, mu, sd, slope, prev, turn, c, hp, cons, method: str):
-    """The condition that pins the AL's heading (a 1-D problem: the chord holds exactly): the active
-    inequality ``g_k(X(phi)) = 0`` where one is active (``active = k``), else the stationarity of the
-    unconstrained objective, ``(cos - cos_target) * dcos/dphi = 0`` (conformal: the corner root or
-    the straightest heading, whichever the AL found) or the geodesic angle residual; ``phi = 0`` at
-    a path's first step (conformal)."""
-    from .kernels import al
-
-    if method == "geodesic":
-        free = _geodesic_residual(phi, coef, mu, sd, slope, prev, turn, c, hp)
-    else:
-        cosv, slope = _cos_slope(phi, coef, mu, sd, prev, c)
-        free = jnp.where(hp > 0, (cosv + jnp.cos(turn)) * slope, phi)
-    if cons is None:
-        return free
-    q = qd.Quadric(coef, mu, sd)
-    x = point_at(q, phi, c)
-    _, g = al.constraint_values(q, x[:2], c, cons)
-    k = jnp.maximum(active, 0.0).astype(jnp.int32)
-    return jnp.where(active >= 0, g[k], free)
-
-
-def al_heading(q: qd.Quadric, prev, turn, c, hp, method: str, cons, slope=None):
-    """The heading of the AL step (:func:`kernels.al.solve`) and whether it met its constraints,
-    differentiated by the implicit function theorem on :func:`_al_residual` (the active set held
-    fixed), not through the AL's iterations. ``slope``: the geodesic method's tangent plane
-    (default the patch's own at the origin)."""
-    from .kernels import al
-
-    if slope is None:
-        zero = jnp.zeros((), q.coef.dtype)
-        slope = jnp.stack(qd.gradient(q, zero, zero))
-
-    def solve(coef, mu, sd, slope, prev, turn, c, hp, cons):
-        qq = qd.Quadric(coef, mu, sd)
-        x, info = al.solve(qq, prev, turn, c, hp, method=method, constraints=cons, slope=(slope[0], slope[1]))
-        phi = jnp.arctan2(x[1], x[0])
-        active = -jnp.ones((), phi.dtype)
-        if cons is not None:
-            _, g = al.constraint_values(qq, x[:2], c, cons)
-            k = jnp.argmax(g)
-            active = jnp.where(g[k] > -al.FEASIBLE, k.astype(phi.dtype), -1.0)
-        return phi, active, info["feasible"].astype(phi.dtype)
-
-    def residual(phi, active, feasible, coef, mu, sd, slope, prev, turn, c, hp, cons):
-        return _al_residual(phi, active, coef, mu, sd, slope, prev, turn, c, hp, cons, method)
-
-    f = implicit_root(residual, solve, n_out=3)
-    phi, _, feasible = f(q.coef, q.mu, q.sd, slope, prev, turn, c, jnp.asarray(hp, q.coef.dtype), cons)
-    return phi, feasible > 0
-
-
-def solve_step(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", force=-1.0, slope=None):
-    """Heading and point (step units, local frame) of one step at chord ``c``, differentiable.
-
-    Args:
-      q: the ROI's quadric patch (local frame, step units).
-      prev: ``(3,)`` the point one step back (local frame, step units).
-      turn: signed planar turn (rad) at the origin.
-      c: chord of the step in step units (``(0, 1]``).
-      has_previous: 1.0, or 0.0 at a path's first step (heading 0).
-      method: ``"conformal"`` (Eq. 4) or ``"geodesic"``; static.
-      force: conformal only: 1.0 takes the straightest heading, 0.0 the corner root, -1.0 (default)
-        whichever Eq. (4) asks for (a held discrete choice, see :func:`mapping_objective`'s ``frozen``).
-      slope: geodesic only: ``(2,)`` the tangent plane's ``(df/dx, df/dy)`` at the origin
-        (:func:`kernels.walk.tangent_slope`'s cubic; default the patch's own gradient there).
-    Returns:
-      ``(phi, x (3,), straight)``; ``straight`` is 1.0 where the heading is the straightest one.
-    """
-    hp = jnp.asarray(has_previous, q.coef.dtype)
-    if method == "geodesic":
-        if slope is None:
-            zero = jnp.zeros((), q.coef.dtype)
-            slope = jnp.stack(qd.gradient(q, zero, zero))
-        phi = _geodesic_heading(q.coef, q.mu, q.sd, jnp.asarray(slope, q.coef.dtype), prev, turn, c, hp)
-        straight = jnp.zeros_like(phi)
-    else:
-        phi, straight = _conformal_heading(q.coef, q.mu, q.sd, prev, turn, c, hp,
-                                           jnp.asarray(force, q.coef.dtype))
-    return phi, point_at(q, phi, c), straight
+#: The discrete choices of each step held by ``frozen`` (see :func:`mapping_objective`;
+#: :class:`kernels.step.Choices`).
+CHOICES = step_kernel.Choices._fields
 
 
 # --------------------------------------------------------------------------------- the surface
@@ -399,8 +194,10 @@ def prepare(cloud, max_stp: float, adaptive: bool = True) -> DiffSurface:
     tangent_r = math.sqrt(walk_kernel.TANGENT_POINTS / (math.pi * q.density)) if adaptive else 0.0
     origin = cloud.points.mean(axis=0)  # the planner's origin: the centroid
     # the planner's grid builder and padding, without its per-cell cap (every point of a cell is gathered: the
-    # planner's index subsamples cells of more than MAX_CAP points, which at long steps thins the ROIs)
-    grid, _, rows = build_grid(cloud.points, origin, cell, capped=False, dtype=np.dtype(dtype))
+    # planner's index subsamples cells of more than MAX_CAP points, which at long steps thins the ROIs); its
+    # float32 coordinates, as the planner's grid holds them (its float64 walk reads them so too)
+    grid, _, rows = build_grid(cloud.points, origin, cell, capped=False)
+    grid = grid._replace(points=grid.points.astype(dtype), lo=grid.lo.astype(dtype), cell=grid.cell.astype(dtype))
     order = np.concatenate([rows, -np.ones(grid.points.shape[0] - len(rows), np.int64)])
     surf = DiffSurface(grid, jnp.asarray(order, jnp.int32),
                        jnp.asarray([cell / walk_kernel.CELL_PER_STEP, roi_min, near, tangent_r], dtype),
@@ -457,147 +254,49 @@ def _back_point(hist, s_hist, s):
     return hist[seg] + t * (hist[seg + 1] - hist[seg])
 
 
-def _roi(grid, cap: int, point, direction, normal, turn, stp, roi_min, adaptive: bool, held):
-    """:func:`kernels.walk.roi_fit` (the same ROI levels and fallback) with the ROI's grid rows;
-    ``held = (use, idx, valid, wide, ok)``: where ``use``, an earlier choice of candidate points and of
-    the ROI's scale (``wide``: the fallback ROI) is reused. The fit weights (:func:`kernels.walk.roi_levels`,
-    continuous in the points' positions) are always recomputed and differentiated: see the module doc.
-    Returns ``(rot, local, valid, weight, ok, idx, idx0, valid0, wide)`` (``idx0, valid0``: the first gather,
-    centred ``QUERY_AHEAD stp`` ahead, whose points the geodesic tangent plane is fitted to)."""
-    rot = walk_kernel.travel_frame(direction, normal, turn)
-    local = lambda idx: walk_kernel.to_local(grid.points[idx], point, rot, stp)
-    idx, valid = neighbors.gather_rows(grid, point + walk_kernel.QUERY_AHEAD * stp * rot[0], cap)
-    idx0, valid0 = idx, valid
-    loc = local(idx)
-    _, ok = walk_kernel.roi_levels(loc, norm3(loc), valid, 1.0)
-    wide = jnp.zeros((), bool)
-    unit = jnp.ones((), loc.dtype)
-    if adaptive:
-        unit, ahead = walk_kernel.fallback_query(stp, roi_min, grid.cell)
-        idx2, valid2 = neighbors.gather_rows(grid, point + ahead * rot[0], cap)
-        loc2 = local(idx2)
-        _, wide_ok = walk_kernel.roi_levels(loc2, norm3(loc2), valid2, unit)
-        idx, valid = jnp.where(ok, idx, idx2), jnp.where(ok, valid, valid2)
-        wide = ~ok
-        ok = ok | wide_ok
-    use, h_idx, h_valid, h_wide, h_ok = held
-    idx, valid, wide, ok = (jnp.where(use, a, b) for a, b in ((h_idx, idx), (h_valid, valid), (h_wide, wide),
-                                                              (h_ok, ok)))
-    loc = local(idx)
-    # the weights are smooth in the candidates' positions and differentiated with them (held: the same
-    # candidates and ROI scale, the weights recomputed where the points now lie)
-    weight, _ = walk_kernel.roi_levels(loc, norm3(loc), valid, jnp.where(wide, unit, 1.0))
-    return rot, loc, valid, weight, ok, idx, idx0, valid0, wide
-
-
-def _tangent_slope(grid, idx0, valid0, point, rot, stp, quad, tangent_r, held):
-    """:func:`kernels.walk.tangent_slope` (the same point selection, cubic and fallback) on the first
-    gather's rows ``idx0``, differentiable in the points (the cubic's least-squares fit directly);
-    ``held = (use, idx, mask, cubic)``: where ``use``, an earlier step's selection is reused.
-    Returns ``(slope (2,), idx, mask, cubic)`` (``cubic``: whether the cubic's slope was used)."""
-    loc = walk_kernel.to_local(grid.points[idx0], point, rot, stp)
-    inside = walk_kernel.tangent_points(loc, valid0, stp, tangent_r, grid.cell)
-    enough = jnp.sum(inside) >= walk_kernel.TANGENT_MIN
-    use, h_idx, h_mask, h_cubic = held
-    idx = jnp.where(use, h_idx, idx0)
-    mask = jnp.where(use, h_mask, inside)
-    loc = jnp.where(use, walk_kernel.to_local(grid.points[idx], point, rot, stp), loc)
-    # too few points: fit a flat stand-in instead, so that the unused branch stays finite (a NaN
-    # there would poison the gradient through ``where``)
-    k = loc.shape[0]
-    g, h = jnp.arange(k) % 4, (jnp.arange(k) // 4) % 4
-    flat = jnp.stack([0.25 * g - 0.375, 0.25 * h - 0.375, jnp.zeros(k)], axis=1).astype(loc.dtype)
-    fit_ok = jnp.where(use, h_cubic, enough)
-    sx, sy = qd.cubic_slope_at_origin(jnp.where(fit_ok, loc, flat), jnp.where(fit_ok, mask, jnp.arange(k) < 16))
-    cubic = jnp.where(use, h_cubic, enough & jnp.isfinite(sx) & jnp.isfinite(sy))
-    zero = jnp.zeros((), loc.dtype)
-    qx, qy = qd.gradient(quad, zero, zero)
-    return jnp.stack([jnp.where(cubic, sx, qx), jnp.where(cubic, sy, qy)]), idx, mask, cubic
-
-
-def _fit_safe(local, mask, ok):
-    """The ROI's quadric, refitted on a flat stand-in where the ROI is unusable, so that the
-    masked-out steps stay finite (a NaN there would poison the gradient through ``where``)."""
-    k = local.shape[0]
-    g = jnp.arange(k) % 4
-    h = (jnp.arange(k) // 4) % 4
-    flat = jnp.stack([0.2 + 0.25 * g, 0.25 * h - 0.4, jnp.zeros(k)], axis=1).astype(local.dtype)
-    use = ok & (jnp.sum(mask > 0) >= walk_kernel.MIN_ROI)
-    loc = jnp.where(use, local, flat)
-    w = jnp.where(use, mask, jnp.arange(k) < 16)
-    return qd.fit(loc, w), use
-
-
 def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver: str, constraints, held):
+    """The fractional-step walk: a ``scan`` of :func:`kernels.step.step` at chord ``c`` (the slot's fraction)
+    from the point one whole ``stp`` back along the walked polyline, and its J (see the module doc)."""
     dtype = surf.grid.points.dtype
     # no constant folding of the cloud's arrays when a caller's jit closes over them (slow compiles)
     surf, pattern = jax.lax.optimization_barrier((surf, pattern))
     o = surf.origin.astype(dtype)
-    up = surf.up.astype(dtype)
     pattern = jnp.asarray(pattern, dtype)
     stp = jnp.asarray(stp, dtype)
     use = held["use"]
     turn, frac, active, total, u0, n_legs = _legs(pattern, stp, slots, held["n"], use)
-    start, n0, gap0 = _project_start(surf.grid, pattern[0] - o[:2], up, dtype)
+    start, n0, gap0 = _project_start(surf.grid, pattern[0] - o[:2], surf.up.astype(dtype), dtype)
     d0 = jnp.concatenate([u0, jnp.zeros((1,), dtype)])
     hist = start[None, :] + (jnp.arange(HISTORY, dtype=dtype) - (HISTORY - 1))[:, None] * stp * d0
     s_hist = jnp.arange(HISTORY, dtype=dtype) - (HISTORY - 1)
-    roi_min, near, tangent_r = surf.params[1], surf.params[2], surf.params[3]
-    per_step = tuple(held[k] for k in CHOICES)
+    roi_min = surf.params[1] if surf.adaptive else 0.0
+    near, tangent_r = surf.params[2], surf.params[3]
 
     def body(carry, inp):
         point, direction, normal, hist, s_hist, hp, alive = carry
-        t, c, act, (h_idx, h_valid, _, h_wide, h_rok, h_straight, h_ok, h_tidx, h_tmask, h_tcubic) = inp
-        rot, local, valid, mask, roi_ok, idx, idx0, valid0, wide = _roi(
-            surf.grid, surf.cap, point, direction, normal, t, stp, roi_min, surf.adaptive,
-            (use, h_idx, h_valid, h_wide, h_rok))
-        quad, usable = _fit_safe(local, mask, roi_ok)
-        if method == "geodesic":
-            slope, t_idx, t_mask, t_cubic = _tangent_slope(surf.grid, idx0, valid0, point, rot, stp, quad, tangent_r,
-                                                           (use, h_tidx, h_tmask, h_tcubic))
-        else:
-            slope, t_idx, t_mask, t_cubic = None, h_tidx, h_tmask, h_tcubic
+        t, c, act, h = inp
         s = s_hist[-1]
         back = _back_point(hist, s_hist, s - 1.0)
-        prev_loc = walk_kernel.to_local(back, point, rot, stp)
-        if step_solver == "al":
-            from .kernels import al
-
-            phi, feasible = al_heading(quad, prev_loc, t, c, hp, method,
-                                       al.to_local_constraints(constraints, point, rot, stp, up), slope)
-            x = point_at(quad, phi, c)
-            straight = jnp.zeros((), dtype)
-        else:
-            _, x, straight = solve_step(quad, prev_loc, t, c, hp, method, jnp.where(use, h_straight, -1.0), slope)
-            feasible = True
-        n_loc = qd.normal(quad, x[0], x[1])
-        finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
-        near_ok = walk_kernel.near_cloud(local, valid, x, near, stp)
-        ok = jnp.where(use, h_ok, roi_ok & usable & finite & near_ok & feasible)
-        world = lambda v: v[0] * rot[0] + v[1] * rot[1] + v[2] * rot[2]
-        xw = point + stp * world(x)
-        nw = world(n_loc)
+        xw, nw, ok, _, cause, _, choice = step_kernel.step(
+            surf.grid, surf.cap, point, direction, normal, back, hp, t, stp, c, roi_min, near, method, step_solver,
+            tangent_r, constraints, (use, h))
         chord = jnp.sqrt(jnp.sum((xw - point) ** 2))
         e_d = jnp.abs(chord - c * stp) / stp  # = fraction * relative chord error
-        cos_t = -jnp.cos(t)
-        e_a = jnp.abs(obj_kernel.cos_angle(back, point, xw) - cos_t) / 2.0
+        e_a = jnp.abs(obj_kernel.cos_angle(back, point, xw) + jnp.cos(t)) / 2.0
         adv = alive & ok & act
         w = jnp.where(adv, c, 0.0)
         new_hist = jnp.concatenate([hist[1:], xw[None]])
         new_s = jnp.concatenate([s_hist[1:], (s + c)[None]])
-        back_new = _back_point(new_hist, new_s, s + c - 1.0)
-        new_dir = walk_kernel.tangent_dir(xw - back_new, nw)
+        new_dir = walk_kernel.tangent_dir(xw - _back_point(new_hist, new_s, s + c - 1.0), nw)
         keep = lambda a, b: jnp.where(adv, a, b)
         carry = (keep(xw, point), keep(new_dir, direction), keep(nw, normal), keep(new_hist, hist),
                  keep(new_s, s_hist), jnp.where(adv, 1.0, hp), alive & (ok | ~act))
-        cause = walk_kernel.fail_cause(roi_ok, usable & finite, near_ok, feasible)
         failed = jnp.where(act & alive & ~ok, cause, walk_kernel.OK)
-        choice = (idx, valid, mask, wide, roi_ok, straight, ok, t_idx, t_mask, t_cubic)
         lost = jnp.where(act & ~adv, c, 0.0)  # a step of the pattern the walk did not make
-        out = (keep(xw, point) + o, adv, w * e_d, w * e_a * hp, w * hp, w, failed, choice, lost)
-        return carry, out
+        return carry, (keep(xw, point) + o, adv, w * e_d, w * e_a * hp, w * hp, w, failed, choice, lost)
 
     carry0 = (start, d0, n0, hist, s_hist, jnp.zeros((), dtype), jnp.ones((), bool))
+    per_step = step_kernel.Choices(*(held[k] for k in CHOICES))
     _, (pts, valid, wd, wa, wa_w, w, failed, choice, lost) = jax.lax.scan(body, carry0,
                                                                          (turn, frac, active, per_step))
     # the steps the walk did not make (a failed step and every one after it) count at the worst
@@ -606,14 +305,11 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
     lost = jnp.sum(lost)
     jd = (jnp.sum(wd) + lost) / jnp.maximum(jnp.sum(w) + lost, 1e-30)
     ja = (jnp.sum(wa) + lost) / jnp.maximum(jnp.sum(wa_w) + lost, 1e-30)
-    j = jd + ja
-    j = jnp.where(total <= slots, j, jnp.nan)  # more steps than slots: only reachable under tracing
-    choices = dict(zip(CHOICES, choice), n=n_legs)
+    j = jnp.where(total <= slots, jd + ja, jnp.nan)  # more steps than slots: only reachable under tracing
     return dict(J=j, J_d=jd, J_a=ja, points=jnp.concatenate([(start + o)[None], pts]),
                 valid=jnp.concatenate([jnp.ones((1,), bool), valid]), weights=w, n_steps=total,
                 n_failed=jnp.sum(failed > 0), cause=failed, start_gap=gap0, planar_length=jnp.sum(stp * w),
-                lost_length=stp * lost,
-                choices=choices)
+                lost_length=stp * lost, choices=dict(choice._asdict(), n=n_legs))
 
 
 @partial(jax.jit, static_argnames=("slots", "method", "step_solver"))
@@ -771,5 +467,5 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
     return (out["J"], out) if aux else out["J"]
 
 
-__all__ = ["DiffSurface", "mapping_objective", "prepare", "no_choices", "implicit_root", "point_at", "solve_step",
+__all__ = ["DiffSurface", "mapping_objective", "prepare", "no_choices", "implicit_root", "point_at",
            "slots_for", "planar_length", "check_pattern"]

@@ -24,7 +24,7 @@ import math
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import jax
@@ -32,22 +32,23 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _xla
-from . import metrics as _metrics
 from . import patterns
 from .cloud import PointCloud
 from .aot import aot
 from .errors import JaxplanError
+from .mapped import Path, distances, finish, with_metrics  # noqa: F401  (Path re-exported)
+from .kernels import step as step_kernel
 from .kernels import walk as walk_kernel
 from .surface_index import (  # noqa: F401  (the index and the surface queries, re-exported)
     CAPS, HIT_BLOCK, K_SURFACE, MAX_CAP, NEAR_SPACINGS, ROI_FALLBACK_POINTS, SLOTS, SurfaceIndex, SurfaceQuery,
-    _bucket, _device, _up_of, as_index, distance_to_surface, project_vertical, roi_length, snap,
+    as_index, bucket, on_device, distance_to_surface, project_vertical, roi_length, snap,
 )
 
 #: The walking methods (``projection`` is the baseline that does not walk).
 METHODS = ("conformal", "geodesic", "projection")
 #: Step solvers: the exact multisection, or the augmented Lagrangian of kernels/al.py.
 SOLVERS = ("exact", "al")
-#: Gap causes reported in :attr:`Path.gaps` (see :func:`_gap_cause`).
+#: Gap causes reported in :attr:`Path.gaps` (see :func:`gap_cause`).
 GAP_CAUSES = ("edge", "hole", "fit_failed", "constraint")
 
 #: Points per ROI that the paper's Eq. (5) aims for: density * stp * stp/2 = 20.
@@ -101,7 +102,7 @@ def roi_slots(grid, density: float, length: float):
 @lru_cache(maxsize=None)
 def _slot_ids(m: int) -> jax.Array:
     """``0 .. m - 1`` on the device (one array per size, not one per walk)."""
-    return _device(np.arange(m), np.int32)
+    return on_device(np.arange(m), np.int32)
 
 
 def _cores() -> int:
@@ -128,7 +129,7 @@ PRECISIONS = ("float32", "float64")
 
 
 @aot("walk_chunk", static_argnames=("cap", "method", "step_solver", "batched", "inline"))
-def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near, tangent_r,
+def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near, tangent_r,
                 constraints=None, *, cap, method="conformal", step_solver="exact", batched=True, inline=False):
     """The first ``n`` steps of every pass (inputs ``(B, Lp, ...)``), one ``while_loop`` on the device.
 
@@ -149,7 +150,7 @@ def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, ro
 
     def one(st, t, s, rp, rn, rd, ro):
         inp = walk_kernel.StepInput(t, s, rp, rn, rd, ro)
-        step = lambda st, i: walk_kernel.walk_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp),
+        step = lambda st, i: step_kernel.walk_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp),
                                                    roi_min, near, method, step_solver, tangent_r,
                                                    constraints, inline)
         shapes = jax.eval_shape(step, st, 0)[1]
@@ -252,7 +253,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     length = steps.shape[1]
     chunk = _walk_steps(length)
     apart = passes_apart(b)
-    lp, bp = int(math.ceil(length / chunk)) * chunk, (b if apart else _bucket(b, 1))
+    lp, bp = int(math.ceil(length / chunk)) * chunk, (b if apart else bucket(b, 1))
 
     real = np.float64 if precision == "float64" else np.float32
 
@@ -284,11 +285,11 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     def rows(grid, sel, batched, inline):
         """The walk of the passes ``sel`` (a slice), chunk after chunk: its 7 outputs as numpy arrays."""
         with wide():  # (a context of this thread: each of the passes' threads enters its own)
-            st = walk_kernel.State(*(np.asarray(a[sel], dt) for a, dt in state))  # (placed by _walk_chunk's call)
+            st = walk_kernel.State(*(np.asarray(a[sel], dt) for a, dt in state))  # (placed by walk_chunk's call)
             chunks = []
             for c0 in range(0, lp, chunk):
                 sl = [x[sel, c0:c0 + chunk] for x in inputs]
-                st, outs = _walk_chunk(grid, st, *sl, np.int32(min(chunk, length - c0)), real(roi_min), real(near),
+                st, outs = walk_chunk(grid, st, *sl, np.int32(min(chunk, length - c0)), real(roi_min), real(near),
                                        real(tangent_r), cap=index.cap, method=method, step_solver=solver,
                                        batched=batched, inline=inline, **extra)
                 chunks.append(outs)
@@ -330,49 +331,6 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
 
 
 # ------------------------------------------------------------------------- map_path
-@dataclass
-class Path:
-    """A mapped path: waypoints on the surface with normals and metrics.
-
-    Attributes:
-      points: ``(M, 3)`` waypoints, mm (only waypoints on the cloud).
-      normals: ``(M, 3)`` unit surface normals (away from the tissue; the nozzle
-        axis is ``-normals``).
-      segment: ``(M,)`` segment id; it increments where the path was split
-        because the planar path crossed a gap or edge of the cloud.
-      source: ``(M,)`` index of each waypoint's planar waypoint in ``planar``.
-      planar: ``(P, 2)`` the discretized planar path (mm).
-      steps: ``(P - 1,)`` target chord length of each planar step (mm).
-      turns: ``(P,)`` signed planar turn at each planar waypoint (rad).
-      method: ``"conformal"``, ``"geodesic"`` or ``"projection"``.
-      stp: the step the planar path was discretized at (mm).
-      metrics: see :func:`jaxplan.metrics.path_metrics`.
-      gaps: one dict per place where the walk left the cloud: the run of planar
-        waypoints that did not map (``planar_from`` .. ``planar_to``; empty where the
-        walk resumed at once), ``resumed_at`` (planar index, or None), the last mapped point and the
-        ``cause``: ``"edge"`` (the run leaves the convex hull of the cloud's xy
-        footprint), ``"hole"`` (it stays inside it), ``"fit_failed"`` (the ROI
-        held points but its quadric gave no finite step) or ``"constraint"`` (the AL solver
-        found no step meeting the keep-out regions or the slope limit).
-    """
-
-    points: np.ndarray
-    normals: np.ndarray
-    segment: np.ndarray
-    source: np.ndarray
-    planar: np.ndarray
-    steps: np.ndarray
-    turns: np.ndarray
-    method: str
-    stp: float
-    metrics: dict = field(default_factory=dict)
-    gaps: list = field(default_factory=list)
-
-    @property
-    def n_segments(self) -> int:
-        return int(len(np.unique(self.segment))) if len(self.segment) else 0
-
-
 def resolve_stp(cloud: PointCloud, stp) -> float:
     """``stp`` as a float in mm: a positive number, or ``"auto"`` for Eq. (5).
 
@@ -535,22 +493,13 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
 def _map_projected(cloud, resampled, projections, stp) -> list:
     """The baseline: every planar waypoint dropped onto the surface (segments where it leaves the cloud)."""
     paths = []
-    dist = _distances(cloud, [p3[ok] for p3, _, ok in projections])
+    dist = distances(cloud, [p3[ok] for p3, _, ok in projections])
     for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
         seg = np.cumsum(np.r_[0, (~ok[1:] & ok[:-1]) | (ok[1:] & ~ok[:-1])])[ok]
         seg = np.unique(seg, return_inverse=True)[1]
-        paths.append(_finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), "projection", stp,
+        paths.append(finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), "projection", stp,
                              np.zeros(len(pts2), np.int64)))
-    return _with_metrics(paths, dist)
-
-
-def _distances(cloud, point_sets: list) -> list:
-    """:func:`distance_to_surface` of each of ``point_sets`` (mm), all together (one neighbour search and device
-    calls of ``HIT_BLOCK`` points for a whole batch of paths, not calls per path); ``None`` each without a cloud."""
-    if cloud is None:
-        return [None] * len(point_sets)
-    cuts = np.cumsum([len(p) for p in point_sets])[:-1]
-    return np.split(distance_to_surface(np.concatenate(point_sets).reshape(-1, 3), cloud, HIT_BLOCK), cuts)
+    return with_metrics(paths, dist)
 
 
 def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="conformal", adaptive=True,
@@ -592,7 +541,7 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="co
     res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r,
                method=method, adaptive=adaptive, solver=solver, constraints=constraints, precision=precision)
     valids = [res.valid[i, :len(pts2) - first] for i, ((pts2, _, _), first) in enumerate(zip(resampled, firsts))]
-    dist = _distances(cloud, [res.points[i, :len(v)][v] for i, v in enumerate(valids)])
+    dist = distances(cloud, [res.points[i, :len(v)][v] for i, v in enumerate(valids)])
     for i, ((pts2, steps, turns), first, valid) in enumerate(zip(resampled, firsts, valids)):
         m = len(pts2) - first
         src = np.arange(first, len(pts2))[valid]
@@ -600,70 +549,7 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="co
         cause = np.zeros(len(pts2), np.int64)
         cause[first:] = res.cause[i, :m]
         paths.append(
-            _finish(cloud, pts2, steps, turns, res.points[i, :m][valid], res.normals[i, :m][valid], seg, src,
+            finish(cloud, pts2, steps, turns, res.points[i, :m][valid], res.normals[i, :m][valid], seg, src,
                     method, stp, cause)
         )
-    return _with_metrics(paths, dist)
-
-
-def _footprint_hull(cloud):
-    """Half-planes ``(E, 3)`` of the convex hull of the cloud's xy footprint (cached on the cloud)."""
-    eq = cloud.__dict__.get("_footprint_hull")
-    if eq is None:
-        from scipy.spatial import ConvexHull
-
-        eq = ConvexHull(cloud.points[:, :2]).equations
-        object.__setattr__(cloud, "_footprint_hull", eq)
-    return eq
-
-
-def _gap_cause(cloud, planar_run: np.ndarray, last, step_cause: int, margin: float) -> str:
-    """Why the walk left the cloud: ``fit_failed`` where the ROI held points but its quadric gave
-    no finite step; ``edge`` where the unmapped planar run leaves the convex hull of the cloud's xy
-    footprint or the walk stopped within ``margin`` mm of that hull's boundary (a walk may drift
-    off its planar path); else ``hole``."""
-    if step_cause == walk_kernel.FIT_FAILED:
-        return "fit_failed"
-    if step_cause == walk_kernel.CONSTRAINT:
-        return "constraint"
-    if cloud is None:
-        return "edge"
-    eq = _footprint_hull(cloud)
-    signed = lambda xy: np.asarray(xy, np.float64).reshape(-1, 2) @ eq[:, :2].T + eq[:, 2]  # > 0: outside
-    if np.any(signed(planar_run) > 0):
-        return "edge"
-    if last is not None and np.max(signed(np.asarray(last)[:2])) > -margin:
-        return "edge"
-    return "hole"
-
-
-def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause) -> Path:
-    """A :class:`Path` with its gaps: every run of unmapped planar waypoints, and every failed
-    step, also where the walk resumed at the very waypoint it failed to reach (an empty run); its metrics
-    come after, for all paths of a batch together (:func:`_with_metrics`)."""
-    gaps = []
-    mapped = np.zeros(len(planar), bool)
-    mapped[src] = True
-    starts = set(np.flatnonzero(cause != 0).tolist())  # failed steps (the walk's own record)
-    starts |= {i for i in range(len(planar)) if not mapped[i] and (i == 0 or mapped[i - 1])}
-    for i in sorted(starts):
-        j = i
-        while j < len(planar) and not mapped[j]:
-            j += 1
-        before = np.flatnonzero(src < i)
-        last = pts[before[-1]].tolist() if len(before) else None
-        run = planar[i:j] if j > i else planar[i:i + 1]
-        gaps.append({"planar_from": int(i), "planar_to": int(j - 1), "last_point": last,
-                     "planar_uv": planar[i].tolist(), "resumed_at": int(j) if j < len(planar) else None,
-                     "cause": _gap_cause(cloud, run, last, int(cause[i]), 2.0 * stp)})
-    path = Path(points=pts, normals=nrm, segment=np.asarray(seg, np.int64), source=np.asarray(src, np.int64),
-                planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=gaps)
-    return path
-
-
-def _with_metrics(paths: list, dists: list) -> list:
-    """``paths`` (from :func:`_finish`) with their metrics, ``dists`` their points' distances to the surface
-    (:func:`_distances`); all paths' pass spacings in one array program (:func:`jaxplan.metrics.paths_metrics`)."""
-    for p, m in zip(paths, _metrics.paths_metrics(paths, dists)):
-        p.metrics = m
-    return paths
+    return with_metrics(paths, dist)

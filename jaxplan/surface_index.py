@@ -31,13 +31,13 @@ CAPS = (16, 32, 64, 96)
 SLOTS = (32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 27 * MAX_CAP)
 
 
-def _device(a, dtype) -> jax.Array:
+def on_device(a, dtype) -> jax.Array:
     """``a`` as a device array of ``dtype`` (converted by numpy: the same values as ``jnp.asarray(a, dtype)``,
     without the eager conversion kernel that a fresh process would load from the compile cache)."""
     return jax.device_put(np.asarray(a, dtype=dtype))
 
 
-def _bucket(n: int, minimum: int = 16) -> int:
+def bucket(n: int, minimum: int = 16) -> int:
     """Round ``n`` up to a size from a geometric ladder (ratio sqrt 2), to limit recompiles."""
     n = max(int(n), 1)
     size = minimum
@@ -56,7 +56,7 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     """The spatial hash (:class:`kernels.neighbors.Grid`) of the points ``pts`` (``(N, 3)`` mm) relative to
     ``origin``, in cells of ``cell`` mm: the one grid builder of the planner (:meth:`SurfaceIndex.build`) and
     the differentiable planner (:func:`jaxplan.diff.prepare`), with one padding policy (points and cells
-    padded to the ``_bucket`` ladder, the gather's slots to :data:`SLOTS`).
+    padded to the ``bucket`` ladder, the gather's slots to :data:`SLOTS`).
 
     The points are shuffled (deterministically, ``seed``) before sorting by cell, so that where ``capped``
     a cell holding more than its cap (the smallest of :data:`CAPS` that holds the fullest cell, at most
@@ -114,10 +114,10 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     else:
         cap = NO_CAP
         fullest = neighbors.block_capacity(ijk_cells, counts, int(counts.max()), dims)
-        slots = next((k for k in SLOTS if k >= fullest), None) or _bucket(fullest, SLOTS[-1])
+        slots = next((k for k in SLOTS if k >= fullest), None) or bucket(fullest, SLOTS[-1])
     # pad to bucketed sizes so similar clouds share compiled code
-    n_pad = _bucket(n, 1024) - n
-    m_pad = _bucket(len(ukeys), 256) - len(ukeys)
+    n_pad = bucket(n, 1024) - n
+    m_pad = bucket(len(ukeys), 256) - len(ukeys)
     points = np.empty((n + n_pad, 3), dtype)
     rel = pts[perm]
     rel -= origin
@@ -130,14 +130,14 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     # converted by numpy and put on the device as they are: no eager JAX op (each would load one
     # small executable from the compile cache in a fresh process)
     grid = neighbors.Grid(
-        points=_device(points, dtype),
-        keys=_device(keys, np.int32),
-        starts=_device(starts, np.int32),
-        counts=_device(counts, np.int32),
-        lo=_device(lo, dtype),
-        cell=_device(cell, dtype),
-        dims=_device(dims, np.int32),
-        slots=_device(np.arange(slots), np.int32),
+        points=on_device(points, dtype),
+        keys=on_device(keys, np.int32),
+        starts=on_device(starts, np.int32),
+        counts=on_device(counts, np.int32),
+        lo=on_device(lo, dtype),
+        cell=on_device(cell, dtype),
+        dims=on_device(dims, np.int32),
+        slots=on_device(np.arange(slots), np.int32),
     )
     return grid, cap, perm
 
@@ -302,7 +302,7 @@ _line_hits = AotFunction("line_hits", jax.vmap(surface.line_hit, in_axes=(0, 0, 
 #: Queries of one :func:`_line_hits` call where a caller asks for fixed blocks (``block``; :func:`jaxplan.planner.map_path`
 #: does): every call then has this shape (the last block padded), so that a query's hit is the same float32
 #: numbers whatever else is asked with it (one path alone or in a batch of paths). Without ``block`` the queries
-#: go in one call padded to a bucket of sizes (:func:`_bucket`), whose kernel XLA rounds differently for each
+#: go in one call padded to a bucket of sizes (:func:`bucket`), whose kernel XLA rounds differently for each
 #: size (by ~1e-9 mm; the wound fill, whose seeds and strokes amplify that, keeps it).
 HIT_BLOCK = 256
 
@@ -312,14 +312,14 @@ def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, pla
     queries = np.asarray(queries, dtype=np.float64)
     idx, d2 = index.knn(queries, K_SURFACE, planar=planar)
     m = len(queries)
-    mp = _bucket(m, 64) if block is None else max(1, -(-m // block)) * block
+    mp = bucket(m, 64) if block is None else max(1, -(-m // block)) * block
     size = mp if block is None else block
     idx = np.concatenate([idx, np.repeat(idx[:1], mp - m, axis=0)])
     nb = np.asarray(index.cloud.points[idx] - index.origin, np.float32)  # (Mp, K, 3)
     q = np.asarray(np.concatenate([queries, np.repeat(queries[:1], mp - m, axis=0)]) - index.origin, np.float32)
     dirs = np.broadcast_to(np.zeros(3, np.float32) if direction is None else np.asarray(direction, np.float32),
                            q.shape)
-    up = _device(index.up, np.float32)
+    up = on_device(index.up, np.float32)
     parts = [_line_hits(nb[i:i + size], q[i:i + size], dirs[i:i + size], direction is None, up)
              for i in range(0, mp, size)]
     p, n, inplane = (np.concatenate([np.asarray(b[j]) for b in parts])[:m] for j in range(3))

@@ -41,7 +41,7 @@ class Grid(NamedTuple):
         into ``K`` slots instead of ``27 * cap`` mostly empty ones.
       roi_slots: ``None`` or ``(M,)`` int32 ``0 .. M-1`` with ``M < K``: its *shape* is the static number of
         candidates the walk's ROI keeps of a query's ``K`` (those in the box around its largest level,
-        :func:`kernels.walk.roi_fit`); ``None``: all ``K``.
+        :func:`kernels.step.roi_fit`); ``None``: all ``K``.
     """
 
     points: jax.Array
@@ -68,7 +68,7 @@ def gather_rows(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) 
       cap: static number of points a cell contributes at most.
       by_count: static; find each slot's cell by counting the cells that end before it rather than by a binary
         search (the same integers): 10 % less of a step's time in the single walk's one loop kernel
-        (``inline``, :func:`jaxplan.planner._walk_chunk`), but slower in a batched step on XLA's thread pool.
+        (``inline``, :func:`jaxplan.planner.walk_chunk`), but slower in a batched step on XLA's thread pool.
     Returns:
       ``(rows (K,) int, valid (K,) bool)`` with ``K = grid.slots.shape[0]`` (invalid rows are 0).
     """

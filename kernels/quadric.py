@@ -63,7 +63,7 @@ def fit(local: jax.Array, weight: jax.Array, inline: bool = False) -> Quadric:
       inline: static; the normal equations summed entry by entry and solved by :func:`solve_spd`
         instead of one broadcast-and-sum and ``jnp.linalg.solve`` (the same least squares, other
         roundings): no op that keeps XLA:CPU from compiling an enclosing ``while_loop`` into one
-        kernel (the single walk, :func:`jaxplan.planner._walk_chunk`). Elsewhere (batches, the
+        kernel (the single walk, :func:`jaxplan.planner.walk_chunk`). Elsewhere (batches, the
         fill, the loops of the fill's rows) the default keeps the loop on XLA's thread pool.
     Returns:
       The fitted :class:`Quadric`. With fewer than six effective points the
@@ -104,7 +104,7 @@ def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
 
     Written out entry by entry (``n`` is static and at most 10 here) rather than
     ``jnp.linalg.solve``, whose LAPACK custom calls keep XLA:CPU from compiling the walk's
-    ``while_loop`` into one kernel (:func:`jaxplan.planner._walk_chunk`); the normal equations
+    ``while_loop`` into one kernel (:func:`jaxplan.planner.walk_chunk`); the normal equations
     carry a ridge, so the pivots stay positive (a non-positive one gives NaN, which the walk
     reports as a failed fit).
     """

@@ -1,9 +1,10 @@
-"""One conformal step (:func:`walk_step`, the body of every walk's loop), pure JAX.
+"""The geometry of one conformal step, pure JAX (the step itself: :func:`kernels.step.step`).
 
 A step (the paper's Section 2.1) from the current waypoint ``o`` with unit
 normal ``n`` and incoming tangent direction ``e_in``:
 
-1. the travel direction ``d`` is ``e_in`` turned by the signed planar turn about ``n``;
+1. the travel direction ``d`` is ``e_in`` turned by the signed planar turn about ``n``
+   (:func:`travel_frame`);
 2. the region of interest is the ``l x w = stp x stp/2`` rectangle ahead of
    ``o`` along ``d`` in the tangent plane (within ``BAND * stp`` of it along the
    normal), grown by up to ``max(GROWTH)`` when it holds fewer than six points or
@@ -14,16 +15,16 @@ normal ``n`` and incoming tangent direction ``e_in``:
 4. the next waypoint is the Eq. (4) minimizer on that quadric
    (:func:`kernels.solver.solve_heading`), and its normal the quadric's.
 
-The ``K`` points gathered around the query (:func:`kernels.neighbors.gather`, the 27 grid cells)
+The ``K`` points gathered around the query (:func:`kernels.neighbors.gather_rows`, the 27 grid cells)
 are mostly outside the ROI: where the grid carries ``roi_slots`` (``M < K``), the ones inside the
 box of the largest ROI level (:func:`roi_box`; a point outside it weighs 0 at every level) are
-packed into ``M`` slots (:func:`pack`) before the levels and the fit are computed on them, the
+packed into ``M`` slots (:func:`pack_index`) before the levels and the fit are computed on them, the
 same points in the same order (a step whose box holds more than ``M`` is flagged, and
 :func:`jaxplan.planner.walk` walks again unpacked).
 
 A step *fails* (the walk has left the cloud) when no ROI level qualifies or the
-solution is farther than ``0.5 stp`` from every cloud point: the walk never
-invents waypoints in empty space.
+solution is farther than ``0.5 stp`` from every cloud point (:func:`near_cloud`,
+:func:`fail_cause`): the walk never invents waypoints in empty space.
 
 Units: millimetres relative to the grid origin; turns in radians.
 """
@@ -36,7 +37,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from . import neighbors, quadric as qd, solver
+from . import quadric as qd
 from .vec3 import cross3, dot3, norm3
 
 #: ROI length factors tried in turn (ROI width is always half the length).
@@ -128,32 +129,6 @@ def fallback_query(stp, roi_min, cell):
     return unit, jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - cell)
 
 
-class Roi(NamedTuple):
-    """The fitted region of interest of one step (step units, local frame).
-
-    ``local``, ``valid`` and ``weight`` are the ROI's candidates: the gathered points inside the box of
-    its largest level (:func:`roi_box`), packed into ``M`` slots (``grid.roi_slots``; all ``K`` gathered
-    slots without it); ``cloud_local`` and ``cloud_valid`` are all ``K`` gathered points.
-    """
-
-    rot: jax.Array  # (3, 3) rows e1 (travel direction), e2, e3 (normal)
-    quad: qd.Quadric  # the ROI's quadric patch
-    local: jax.Array  # (M, 3) candidate points in the local frame
-    valid: jax.Array  # (M,) candidate slots holding a cloud point
-    weight: jax.Array  # (M,) the candidates' fit weights in [0, 1] (:func:`roi_levels`; 0: not in the ROI)
-    ok: jax.Array  # () some ROI level has enough points reaching far enough
-    near_local: jax.Array  # (K, 3) the first gather (centred QUERY_AHEAD stp ahead), local frame
-    near_valid: jax.Array  # (K,)
-    cloud_local: jax.Array  # (K, 3) the gather the ROI was taken from (the first or the fallback's), local frame
-    cloud_valid: jax.Array  # (K,)
-    overflow: jax.Array  # () more candidates than M slots (some were dropped: the walk is redone without packing)
-
-    @property
-    def mask(self) -> jax.Array:
-        """``(M,)`` the candidates with a positive fit weight: the ROI's points."""
-        return self.weight > 0
-
-
 def _box(length):
     """``(x_lo, x_hi, y_half, z_half)`` of the box where the weights of a level of ``length`` (step units or mm)
     and band ``BAND length / max(GROWTH)`` are not 0 (:func:`level_weights`: each ramp reaches
@@ -179,23 +154,21 @@ def box_area(length: float) -> float:
     return (x_hi - x_lo) * 2.0 * y_half
 
 
-def pack(loc, keep, size: int):
-    """The rows of ``loc`` where ``keep``, in order, in the first of ``size`` slots (those past ``size``
-    are dropped): ``(packed (size, 3), valid (size,), overflow ())``. Slot ``j`` takes the first row
-    whose running count of kept rows reaches ``j + 1`` (a binary search of the cumulative sum, then a
-    gather: no scatter, which XLA:CPU would not compile into the walk's one loop kernel)."""
+def pack_index(keep, size: int):
+    """``(row (size,), valid (size,), overflow ())``: slot ``j`` takes the first row of ``keep`` whose running
+    count of kept rows reaches ``j + 1`` (a binary search of the cumulative sum: no scatter, which XLA:CPU
+    would not compile into the walk's one loop kernel); rows past ``size`` are dropped."""
     count = jnp.cumsum(keep.astype(jnp.int32))
     slot = jnp.arange(1, size + 1, dtype=jnp.int32)
-    row = jnp.minimum(jnp.searchsorted(count, slot, side="left", method="scan_unrolled"), loc.shape[0] - 1)
-    valid = slot <= count[-1]
-    return jnp.where(valid[:, None], loc[row], 0.0), valid, count[-1] > size
+    row = jnp.minimum(jnp.searchsorted(count, slot, side="left", method="scan_unrolled"), keep.shape[0] - 1)
+    return row, slot <= count[-1], count[-1] > size
 
 
-def _candidates(grid: neighbors.Grid, loc, valid, unit):
-    """The ROI's candidates of one gather (:class:`Roi`): ``(local, valid, overflow)``."""
-    if grid.roi_slots is None or grid.roi_slots.shape[0] >= loc.shape[0]:  # static: no packing
-        return loc, valid, jnp.zeros((), bool)
-    return pack(loc, roi_box(loc, valid, unit), grid.roi_slots.shape[0])
+def pack(loc, keep, size: int):
+    """The rows of ``loc`` where ``keep``, in order, in the first of ``size`` slots (:func:`pack_index`):
+    ``(packed (size, 3), valid (size,), overflow ())``."""
+    row, valid, over = pack_index(keep, size)
+    return jnp.where(valid[:, None], loc[row], 0.0), valid, over
 
 
 #: Why a step failed (``cause`` of :func:`step_status`): 0 = it did not.
@@ -253,53 +226,6 @@ def roi_levels(loc, dist, valid, unit):
     return weight / jnp.maximum(1.0 - rest, 1e-12), ok
 
 
-def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp, roi_min=0.0,
-            inline: bool = False) -> Roi:
-    """Steps 1-3 of the module doc: travel direction, ROI, quadric fit.
-
-    The paper's ``stp x stp/2`` ROI (grown by :data:`GROWTH`) is used wherever one of its
-    levels qualifies. Where none does (the step is short for the cloud's density), the same
-    levels are tried at the length ``roi_min`` (mm) instead, so that the fit still sees a
-    dozen points; the walk then never stops on a continuous cloud. ``roi_min = 0`` (the
-    default) keeps the paper's ROI only.
-
-    Args:
-      point: ``(3,)`` current waypoint, mm (grid frame).
-      direction: ``(3,)`` incoming travel direction (made tangent here).
-      normal: ``(3,)`` unit surface normal at ``point``.
-      turn: signed planar turn at ``point``, rad.
-      stp: chord length of the step, mm.
-      roi_min: length (mm) of the fallback ROI, at most one grid cell (the 27 cells around the
-        query then hold its largest level; :func:`jaxplan.planner.roi_length`).
-      inline: static; the fit's normal equations written for one loop kernel (:func:`kernels.quadric.fit`), and
-        the gathers' cells counted (:func:`kernels.neighbors.gather_rows`).
-    """
-    rot = travel_frame(direction, normal, turn)
-    pts, valid = neighbors.gather(grid, point + QUERY_AHEAD * stp * rot[0], cap, inline)
-    near_local, near_valid = to_local(pts, point, rot, stp), valid
-    loc, valid, over = _candidates(grid, near_local, near_valid, 1.0)
-    mask, ok = roi_levels(loc, norm3(loc), valid, 1.0)
-    if isinstance(roi_min, (int, float)) and roi_min == 0:  # static: the paper's ROI only (the fill)
-        return Roi(rot, qd.fit(loc, mask, inline), loc, valid, mask, ok, near_local, near_valid, near_local,
-                   near_valid, over)
-    # the fallback: its own gather, centred only as far ahead as its largest level needs (the
-    # 27 cells reach at least one cell, >= roi_min, either side of the query), so the paper's
-    # levels above see exactly the points they saw without it
-    # It runs only where no paper level qualified (``lax.cond``; under ``vmap`` both branches run).
-    def fallback(_):
-        unit, ahead = fallback_query(stp, roi_min, grid.cell)
-        pts2, valid2 = neighbors.gather(grid, point + ahead * rot[0], cap, inline)
-        all2 = to_local(pts2, point, rot, stp)
-        loc2, cand2, over2 = _candidates(grid, all2, valid2, unit)
-        wide, wide_ok = roi_levels(loc2, norm3(loc2), cand2, unit)
-        return loc2, cand2, wide, wide_ok, all2, valid2, over2
-
-    loc, valid, mask, ok, cloud_local, cloud_valid, over = jax.lax.cond(
-        ok, lambda _: (loc, valid, mask, ok, near_local, near_valid, over), fallback, None)
-    return Roi(rot, qd.fit(loc, mask, inline), loc, valid, mask, ok, near_local, near_valid, cloud_local, cloud_valid,
-               over)
-
-
 def tangent_points(loc, valid, stp, tangent_r, cell):
     """``(K,)`` the points of the first gather (``loc``: local frame, step units) that :func:`tangent_slope`'s
     cubic is fitted to: within ``max(TANGENT_RADIUS stp, tangent_r)`` mm of the step's midpoint (capped where
@@ -323,119 +249,3 @@ def fail_cause(roi_ok, fit_ok, near_ok, feasible):
     :data:`CONSTRAINT`; :data:`OK` where none does."""
     return jnp.where(~roi_ok, NO_ROI, jnp.where(~fit_ok, FIT_FAILED, jnp.where(~near_ok, OFF_CLOUD,
                      jnp.where(feasible, OK, CONSTRAINT))))
-
-
-def tangent_slope(roi: Roi, grid: neighbors.Grid, stp, tangent_r=0.0, inline: bool = False):
-    """Slope ``(df/dx, df/dy)`` at the waypoint (the local origin) for the geodesic method's tangent plane.
-
-    A cubic (:func:`kernels.quadric.cubic_slope_at_origin`) fitted to the points of the first
-    gather within ``max(TANGENT_RADIUS stp, tangent_r)`` of the step's midpoint (and within
-    the ROI's band along the normal): the quadric of the ROI tilts its tangent plane by the
-    surface's third derivatives times the ROI size squared, which does not shrink with the step
-    where the ROI is held at a minimum size by the cloud's density, and the tilt turns the
-    walk (the deviation from the exact geodesic then stops falling as ``stp^2``). Where fewer
-    than :data:`TANGENT_MIN` points qualify (a cloud's edge), the ROI quadric's slope.
-
-    Args:
-      stp: the step, mm.
-      tangent_r: radius (mm) of the fit where the cloud is too sparse for ``TANGENT_RADIUS``
-        steps; it is capped where the first gather (27 cells around ``QUERY_AHEAD stp``
-        ahead) no longer holds the whole disc.
-    """
-    loc = roi.near_local
-    inside = tangent_points(loc, roi.near_valid, stp, tangent_r, grid.cell)
-    cubic = qd.cubic_slope_at_origin(loc, inside, inline)
-    zero = jnp.zeros((), loc.dtype)
-    quad = qd.gradient(roi.quad, zero, zero)
-    use = (jnp.sum(inside) >= TANGENT_MIN) & jnp.isfinite(cubic[0]) & jnp.isfinite(cubic[1])
-    return jnp.where(use, cubic[0], quad[0]), jnp.where(use, cubic[1], quad[1])
-
-
-def step_status(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
-                roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact", tangent_r=0.0,
-                constraints=None, inline: bool = False):
-    """One step (see the module doc) with the cause of a failure.
-
-    Args:
-      roi_min: fallback ROI length, mm (see :func:`roi_fit`).
-      near: the solution must lie within ``max(0.5 stp, near)`` mm of a cloud point.
-      method: ``"conformal"`` (Eq. 4, :func:`kernels.solver.solve_heading`) or
-        ``"geodesic"`` (the planar turn in the tangent plane,
-        :func:`kernels.solver.geodesic_heading`, the plane of :func:`tangent_slope`); static.
-      step_solver: ``"exact"`` or ``"al"`` (:func:`kernels.al.solve`, either method, the same tangent
-        plane); static.
-      tangent_r: the geodesic method's least radius (mm) of its tangent-plane fit (:func:`tangent_slope`).
-      constraints: with ``"al"``, ``None`` or a :class:`kernels.al.Constraints` (keep-out, slope).
-      inline: static; fits written for one loop kernel (:func:`kernels.quadric.fit`).
-
-    Returns:
-      ``(next_point (3,), next_normal (3,), ok (), roi_count (), cause (), overflow ())``; ``cause``
-      is :data:`OK`, :data:`NO_ROI`, :data:`FIT_FAILED`, :data:`OFF_CLOUD` or :data:`CONSTRAINT`;
-      ``overflow``: the ROI had more candidates than ``grid.roi_slots`` holds (:class:`Roi`).
-    """
-    roi = roi_fit(grid, cap, point, direction, normal, turn, stp, roi_min, inline)
-    prev_loc = to_local(previous, point, roi.rot, stp)
-    feasible = True
-    slope = tangent_slope(roi, grid, stp, tangent_r, inline) if method == "geodesic" else None
-    if step_solver == "al":  # the augmented Lagrangian (kernels/al.py), static
-        from . import al
-
-        x_al, info = al.solve(roi.quad, prev_loc, turn, 1.0, jnp.asarray(has_previous, prev_loc.dtype), method,
-                              al.to_local_constraints(constraints, point, roi.rot, stp), slope)
-        phi = jnp.arctan2(x_al[1], x_al[0])
-        feasible = info["feasible"]
-    elif method == "geodesic":
-        phi = solver.geodesic_heading(roi.quad, prev_loc, turn, has_previous, slope)
-    else:
-        phi = solver.solve_heading(roi.quad, prev_loc, turn, has_previous)
-    x = solver.point_at(roi.quad, phi)
-    n_loc = qd.normal(roi.quad, x[0], x[1])
-    finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
-    near_ok = near_cloud(roi.cloud_local, roi.cloud_valid, x, near, stp)
-    ok = roi.ok & finite & near_ok & feasible
-    cause = fail_cause(roi.ok, finite, near_ok, feasible)
-    world = lambda v: v[0] * roi.rot[0] + v[1] * roi.rot[1] + v[2] * roi.rot[2]
-    return point + stp * world(x), world(n_loc), ok, jnp.sum(roi.weight > 0), cause, roi.overflow
-
-
-def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp,
-         roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact", tangent_r=0.0):
-    """One step (see the module doc and :func:`step_status`).
-
-    Returns:
-      ``(next_point (3,), next_normal (3,), ok (), roi_count ())``; ``ok`` is False
-      where the walk has left the cloud.
-    """
-    return step_status(grid, cap, point, direction, normal, previous, has_previous, turn, stp, roi_min, near,
-                       method, step_solver, tangent_r)[:4]
-
-
-def walk_step(grid: neighbors.Grid, cap: int, s: State, inp: StepInput, roi_min=0.0, near=0.0,
-              method: str = "conformal", step_solver: str = "exact", tangent_r=0.0, constraints=None,
-              inline: bool = False):
-    """One step of a walk (the body of :func:`jaxplan.planner._walk_chunk`'s loop): ``(new_state, (point, normal,
-    valid, segment, roi_count, cause, overflow))``; a step with ``inp.stp == 0`` is padding (the state is kept).
-
-    A failed step marks its waypoint invalid and kills the walk; a dead walk restarts at the next step whose
-    ``restart_ok`` is set (a new segment). ``cause``: why the step failed (:data:`OK` where it did not or the
-    walk was already dead); ``overflow``: a live step's ROI had more candidates than ``grid.roi_slots``
-    (:class:`Roi`). The other arguments are those of :func:`step_status`."""
-    active = inp.stp > 0
-    stp = jnp.where(active, inp.stp, 1.0)
-    x, nx, ok, count, cause, over = step_status(grid, cap, s.point, s.direction, s.normal, s.previous,
-                                          s.has_previous, inp.turn, stp, roi_min, near, method, step_solver,
-                                          tangent_r, constraints, inline)
-    advance = s.alive & ok & active
-    restart = (~advance) & active & inp.restart_ok
-    new_dir_adv = tangent_dir(x - s.point, nx)
-    point = jnp.where(advance, x, jnp.where(restart, inp.restart_point, s.point))
-    normal = jnp.where(advance, nx, jnp.where(restart, inp.restart_normal, s.normal))
-    direction = jnp.where(advance, new_dir_adv, jnp.where(restart, inp.restart_direction, s.direction))
-    previous = jnp.where(advance, s.point, s.previous)
-    has_previous = jnp.where(advance, True, jnp.where(restart, False, s.has_previous))
-    alive = advance | restart | (s.alive & ~active)
-    segment = s.segment + jnp.where(restart, 1, 0)
-    new = State(point, direction, normal, previous, has_previous, alive, segment)
-    failed = jnp.where(s.alive & active & ~ok, cause, OK)
-    out = (point, normal, advance | restart, segment, count, failed, over & s.alive & active)
-    return new, out

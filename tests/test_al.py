@@ -10,6 +10,7 @@ from jaxplan import diff, patterns, planner, surfaces, tune
 from jaxplan.errors import JaxplanError
 from jaxplan.kernels import al
 from jaxplan.kernels import objective as obj
+from jaxplan.kernels import step as kstep
 from jaxplan.kernels import walk as wk
 
 STP = 0.75
@@ -29,18 +30,15 @@ def test_same_step_objective_as_the_exact_solver(walk):
     path = planner.map_path(cloud, PATTERN, stp=STP)
     normals = jnp.asarray(path.normals, jnp.float32)
     turns = jnp.asarray(patterns.resample(PATTERN, STP)[2], jnp.float32)
-    k_slots = surf.grid.slots.shape[0]
-    nothing = (False, jnp.zeros(k_slots, jnp.int32), jnp.zeros(k_slots, bool), jnp.zeros(k_slots, bool), False)
 
     @jax.jit
     def both(k):
         point, back = pts[k], pts[k - 1]
         direction = wk.tangent_dir(point - back, normals[k])
-        rot, local, _, mask, ok, *_ = diff._roi(surf.grid, surf.cap, point, direction, normals[k], turns[k], STP,
-                                               surf.params[1], True, nothing)
-        q, _ = diff._fit_safe(local, mask, ok)
-        prev = wk.to_local(back, point, rot, STP)
-        _, x_exact, _ = diff.solve_step(q, prev, turns[k], 1.0, 1.0)
+        roi = kstep.roi_fit(surf.grid, surf.cap, point, direction, normals[k], turns[k], STP, surf.params[1])
+        q, _ = kstep.fit_safe(roi.local, roi.weight, roi.ok)
+        prev = wk.to_local(back, point, roi.rot, STP)
+        x_exact = kstep.heading(q, prev, turns[k], 1.0, 1.0)[1]
         x_al, info = al.solve(q, prev, turns[k], 1.0, 1.0)
         z = jnp.zeros(3)
         cos_t = -jnp.cos(turns[k])

@@ -105,9 +105,9 @@ def test_batch_matches_single_and_does_not_recompile(sphere, stp):
     assert len(both[1].points) == len(single.points) and not single.gaps
     np.testing.assert_allclose(both[1].points, single.points, atol=1e-4)
     np.testing.assert_allclose(both[1].normals, single.normals, atol=1e-4)
-    before = planner._walk_chunk._cache_size()
+    before = planner.walk_chunk._cache_size()
     again = jaxplan.map_path(sphere, [uv1, uv2], stp=stp)
-    assert planner._walk_chunk._cache_size() == before
+    assert planner.walk_chunk._cache_size() == before
     np.testing.assert_array_equal(again[0].points, both[0].points)  # deterministic
 
 
@@ -179,11 +179,11 @@ _xla.configure()  # what jaxplan.cli.run does first
 import jaxplan
 from jaxplan import patterns, planner, surfaces
 calls = []
-real = planner._walk_chunk
+real = planner.walk_chunk
 def spy(*a, **k):
     calls.append((a, k))
     return real(*a, **k)
-planner._walk_chunk = spy
+planner.walk_chunk = spy
 cloud = surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=40.0, seed=2)
 uv = patterns.square_spiral(1.5, 2)
 paths = {"f64": jaxplan.map_path(cloud, uv, stp=0.7, precision="float64").points.tolist(),
@@ -199,7 +199,7 @@ same += [bool((a.points == b.points).all()) for a, b in zip(wide, [jaxplan.map_p
                                                                                     precision="float64") for p in two])]
 planner.passes_apart = lambda b: False
 jaxplan.map_path(cloud, two, stp=0.7)  # one batched (vmap) walk
-planner._walk_chunk = real
+planner.walk_chunk = real
 kernel = lambda a, k: "xla_cpu_small_call" in real.jitted.lower(*a, **k).compile().as_text()
 print(json.dumps({"applied": _xla.applied and _xla.in_effect(), "inline": [k.get("inline") for _, k in calls],
                   "batched": [k.get("batched") for _, k in calls], "apart": apart, "same": same,

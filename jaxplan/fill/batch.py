@@ -29,6 +29,7 @@ import numpy as np
 from .. import planner
 from ..cloud import PointCloud
 from ..config import FillConfig
+from ..kernels import step as step_kernel
 from ..kernels import walk as walk_kernel
 from .params import ZigzagParams
 from .select import Wound
@@ -152,9 +153,6 @@ def merged_index(slots, stp_max: float):
     return planner.SurfaceIndex.build(cloud, stp_max)
 
 
-_STEP_FN = {}
-
-
 def row_chunks(b: int, config: FillConfig | None = None) -> list[tuple[int, int, int]]:
     """``(start, stop, padded rows)`` of the step-kernel calls that run ``b`` rows.
 
@@ -174,6 +172,10 @@ def row_bucket(b: int, config: FillConfig | None = None) -> int:
     return sum(p for _, _, p in row_chunks(b, config))
 
 
+def _one_step(grid, cap, roi_min, p, d, n, q, h, t, s):
+    return step_kernel.step(grid, cap, p, d, n, q, h, t, s, 1.0, roi_min)[:3]
+
+
 def step_batch(index, P, D, N, prev, has_prev, turn, stp, config: FillConfig | None = None):
     """One conformal step of the planner's kernel for each row (vmapped, jit-compiled).
 
@@ -182,20 +184,10 @@ def step_batch(index, P, D, N, prev, has_prev, turn, stp, config: FillConfig | N
     import jax
     import jax.numpy as jnp
 
-    cap = index.cap
-    # where the paper's stp x stp/2 ROI holds too few points for a step (a short step on a noisy or
-    # sparse cloud), the kernel fits its quadric over the fallback ROI instead, as the mapping walk
-    # does (:func:`jaxplan.planner.roi_length`, at most one index cell); where the paper's ROI fits,
-    # nothing changes
-    roi_min = float(min(planner.roi_length(planner.SurfaceQuery.of(index).density), index.cell))
-    fn = _STEP_FN.get(cap)
-    if fn is None:
-        def one(grid, r, p, d, n, q, h, t, s):
-            x, nx, ok, _ = walk_kernel.step(grid, cap, p, d, n, q, h, t, s, r)
-            return x, nx, ok
-
-        fn = jax.jit(jax.vmap(one, in_axes=(None, None, 0, 0, 0, 0, 0, 0, 0)))
-        _STEP_FN[cap] = fn
+    global _step_rows
+    if _step_rows is None:
+        _step_rows = jax.jit(jax.vmap(_one_step, in_axes=(None, None, None, 0, 0, 0, 0, 0, 0, 0)),
+                             static_argnums=1)
     b = len(P)
     o = index.origin
     f32 = lambda a: np.asarray(a, np.float32)
@@ -205,7 +197,7 @@ def step_batch(index, P, D, N, prev, has_prev, turn, stp, config: FillConfig | N
     calls = []
     for s, e, bp in chunks:
         sel = np.r_[np.arange(s, e), np.full(bp - (e - s), s)]  # padding repeats a real row, then is dropped
-        calls.append(fn(index.grid, np.float32(roi_min), *(jnp.asarray(a[sel]) for a in args)))
+        calls.append(_step_rows(index.grid, index.cap, np.float32(_roi_min(index)), *(jnp.asarray(a[sel]) for a in args)))
     take = lambda k: np.concatenate([np.asarray(c[k])[:e - s] for c, (s, e, _) in zip(calls, chunks)])
     x = take(0).astype(np.float64) + o
     nx = take(1).astype(np.float64)
@@ -214,30 +206,44 @@ def step_batch(index, P, D, N, prev, has_prev, turn, stp, config: FillConfig | N
     return x, nx, ok
 
 
+_step_rows = None
+
+
+def _roi_min(index) -> float:
+    """The fill's fallback ROI (mm): where the paper's stp x stp/2 ROI holds too few points for a step (a short
+    step on a noisy or sparse cloud), the step fits its quadric over :func:`jaxplan.planner.roi_length` instead
+    (at most one index cell), as the mapping walk does; where the paper's ROI fits, nothing changes."""
+    return float(min(planner.roi_length(planner.SurfaceQuery.of(index).density), index.cell))
+
+
 def walk_straight(index, starts, dirs, normals, counts, steps, config: FillConfig | None = None):
-    """Straight walks (turn 0) of ``counts[i]`` steps of ``steps[i]`` mm with the planner's step kernel."""
-    R = len(starts)
-    P, D, N = starts.copy(), dirs.copy(), normals.copy()
-    D -= np.sum(D * N, axis=1, keepdims=True) * N
+    """Straight walks (turn 0) of ``counts[i]`` steps of ``steps[i]`` mm (mm, world frame) on the device: the
+    planner's walk (:func:`jaxplan.planner.walk_chunk`, rows vmapped, the calls of :func:`row_chunks`, up to
+    ``planner.CHUNK`` steps each), a row ending at its first failed step. Returns each row's waypoints,
+    its start included."""
+    R, o = len(starts), index.origin
+    counts = np.asarray(counts, np.int64)
+    D = np.asarray(dirs, np.float64) - np.sum(dirs * normals, axis=1, keepdims=True) * normals
     D /= np.maximum(np.linalg.norm(D, axis=1, keepdims=True), 1e-12)
-    prev = P.copy()
-    has_prev = np.zeros(R, bool)
-    alive = np.ones(R, bool)
-    out = [[P[i].copy()] for i in range(R)]
-    for col in range(int(counts.max())):
-        a = np.flatnonzero(alive & (col < counts))  # live rows only
-        if not len(a):
-            break
-        x, nx, ok = step_batch(index, P[a], D[a], N[a], prev[a], has_prev[a], np.zeros(len(a)), steps[a], config)
-        alive[a[~ok]] = False
-        g = a[ok]
-        x, nx = x[ok], nx[ok]
-        nd = x - P[g]
-        nd -= np.sum(nd * nx, axis=1, keepdims=True) * nx
-        nd /= np.maximum(np.linalg.norm(nd, axis=1, keepdims=True), 1e-12)
-        prev[g] = P[g]
-        has_prev[g] = True
-        P[g], N[g], D[g] = x, nx, nd
-        for i, q in zip(g, x):
-            out[i].append(q.copy())
-    return [np.asarray(o) for o in out]
+    lp = max(1, int(math.ceil(counts.max(initial=0) / planner.CHUNK))) * planner.CHUNK
+    stp = np.where(np.arange(lp) < counts[:, None], np.asarray(steps, np.float64)[:, None], 0.0)
+    f32 = lambda a: np.asarray(a, np.float32)
+    p0 = f32(np.asarray(starts) - o)
+    state = (p0, f32(D), f32(normals), p0, np.zeros(R, bool), np.ones(R, bool), np.zeros(R, np.int32))
+    pts, ok = np.zeros((R, lp, 3), np.float32), np.zeros((R, lp), bool)
+    c = planner.CHUNK
+    for s, e, bp in row_chunks(R, config):
+        sel = np.r_[np.arange(s, e), np.full(bp - (e - s), s)]  # padding repeats a real row, then is dropped
+        st = walk_kernel.State(*(a[sel] for a in state))
+        z = np.zeros((bp, c), np.float32)
+        no_restart = (np.zeros((bp, c, 3), np.float32), z[..., None] + f32([0, 0, 1]), z[..., None] + f32([1, 0, 0]),
+                      np.zeros((bp, c), bool))
+        for c0 in range(0, int(counts[s:e].max(initial=0)), c):
+            n = np.int32(min(c, counts[s:e].max() - c0))
+            st, out = planner.walk_chunk(index.grid, st, z, f32(stp[sel, c0:c0 + c]), *no_restart, n,
+                                         np.float32(_roi_min(index)), np.float32(0.0), np.float32(0.0), cap=index.cap)
+            pts[s:e, c0:c0 + c] = np.asarray(out[0])[:e - s]
+            ok[s:e, c0:c0 + c] = np.asarray(out[2])[:e - s]
+    pts = pts.astype(np.float64) + o
+    return [np.concatenate([np.asarray(starts[i], np.float64)[None], pts[i][ok[i] & np.all(np.isfinite(pts[i]), 1)]])
+            for i in range(R)]
