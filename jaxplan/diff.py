@@ -33,13 +33,13 @@ directly in the points' coordinates. The two fixed points of a step (the chord r
 ``r^2 + f(r cos phi, r sin phi)^2 = c^2``, solved by Newton's method, and the heading ``phi``, a
 root of ``cos - cos_target`` at a corner or of ``d cos / d phi`` on a straight run, solved by the
 multisection of :mod:`kernels.solver`, or with ``solver="al"`` the AL's heading, pinned by its
-active constraint or the stationarity of its objective, :func:`al_heading`) are differentiated by
+active constraint or the stationarity of its objective, :func:`kernels.step.al_heading`) are differentiated by
 the implicit function theorem (``jax.custom_jvp``: ``d z = -(dR/dtheta d theta) / (dR/dz)`` at the
 solution) instead of through their iterations. Held fixed under differentiation: the discrete
 choices (which cloud points are each step's ROI candidates, whether a level qualified, whether a
 heading is a corner root or the straightest continuation, the number of whole steps per leg, and
 for ``method="geodesic"`` which points the tangent plane's cubic is fitted to,
-:func:`kernels.walk.tangent_slope`'s selection, the cubic itself differentiated directly). The
+:func:`kernels.step.tangent_slope`'s selection, the cubic itself differentiated directly). The
 ROI points' fit weights are not held: they are continuous in the points' positions (they fall to
 zero at the ROI's edges and the ROI levels blend, :func:`kernels.walk.roi_levels`) and differentiated
 with them, so the gradient is that of J itself. J is continuous in ``stp`` except where a root
@@ -72,7 +72,7 @@ from .kernels import step as step_kernel
 from .kernels import surface as surface_kernel
 from .kernels import walk as walk_kernel
 from .kernels.step import implicit_root, point_at  # noqa: F401  (re-exported)
-from .surface_index import K_SURFACE, NEAR_SPACINGS, NO_CAP, SurfaceIndex, SurfaceQuery, build_grid, roi_length
+from .surface_index import K_SURFACE, NO_CAP, SurfaceIndex, SurfaceQuery, build_grid, roi_length, walk_params
 
 #: Walking methods of :func:`mapping_objective`.
 METHODS = ("conformal", "geodesic")
@@ -185,13 +185,8 @@ def prepare(cloud, max_stp: float, adaptive: bool = True) -> DiffSurface:
     if key in cache:
         return cache[key]
     q = SurfaceQuery.of(cloud)
-    roi_min = roi_length(q.density) if adaptive else 0.0
-    cell = max(walk_kernel.CELL_PER_STEP * max_stp, roi_min)
-    if adaptive:
-        roi_min = min(roi_min, cell)
-    near = NEAR_SPACINGS * q.mean_spacing if adaptive else 0.0
-    # the geodesic tangent plane's least fit radius, as jaxplan.planner.walk
-    tangent_r = math.sqrt(walk_kernel.TANGENT_POINTS / (math.pi * q.density)) if adaptive else 0.0
+    cell = max(walk_kernel.CELL_PER_STEP * max_stp, roi_length(q.density) if adaptive else 0.0)
+    roi_min, near, tangent_r = walk_params(q, cell, adaptive)  # the planner's (jaxplan.planner.walk)
     origin = cloud.points.mean(axis=0)  # the planner's origin: the centroid
     # the planner's grid builder and padding, without its per-cell cap (every point of a cell is gathered: the
     # planner's index subsamples cells of more than MAX_CAP points, which at long steps thins the ROIs); its
@@ -378,6 +373,28 @@ def _held(surf, pattern, slots: int, frozen):
                 tan_mask=jnp.zeros((slots, k), bool), tan_cubic=jnp.zeros(slots, bool), n=jnp.ones(legs))
 
 
+def _constraints(surf: DiffSurface, solver: str, keepout, max_slope_deg, pattern):
+    """The AL solver's :class:`kernels.al.Constraints` (``None`` with the exact one), the concrete ``pattern``
+    (or ``None``) checked clear of the keep-outs."""
+    if solver != "al":
+        if keepout is not None or max_slope_deg is not None:
+            raise JaxplanError("keepout and max_slope_deg need solver='al'")
+        return None
+    try:
+        from .kernels import al
+    except ImportError:
+        raise JaxplanError("solver 'al' (the augmented-Lagrangian step solver, kernels/al.py) is not "
+                           "available in this build; use solver='exact'") from None
+    origin, up = _concrete(surf.origin), _concrete(surf.up)
+    if origin is None and keepout:  # (a surface passed into jit: its origin is traced)
+        raise JaxplanError("keep-out regions need a concrete surface (its origin places them): pass the cloud "
+                           "or the prepared surface as a constant, not as an argument of a jitted function")
+    constraints = al.make_constraints(keepout, max_slope_deg, origin, surf.up if up is None else up)
+    if pattern is not None:
+        al.check_pattern_clear(constraints, pattern, surf.origin)
+    return constraints
+
+
 def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver: str = "exact",
                       max_stp: float | None = None, min_stp: float | None = None, max_steps: int | None = None,
                       adaptive: bool = True, keepout=None, max_slope_deg: float | None = None,
@@ -445,23 +462,7 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
         if lo is None or pat_c is None:
             raise JaxplanError("stp or pattern is traced: pass max_steps (or min_stp)")
         max_steps = slots_for(pattern, lo)
-    constraints = None
-    if solver == "al":
-        try:
-            from .kernels import al
-        except ImportError:
-            raise JaxplanError("solver 'al' (the augmented-Lagrangian step solver, kernels/al.py) is not "
-                               "available in this build; use solver='exact'") from None
-
-        origin, up = _concrete(surf.origin), _concrete(surf.up)
-        if origin is None and keepout:  # (a surface passed into jit: its origin is traced)
-            raise JaxplanError("keep-out regions need a concrete surface (its origin places them): pass the cloud "
-                               "or the prepared surface as a constant, not as an argument of a jitted function")
-        constraints = al.make_constraints(keepout, max_slope_deg, origin, surf.up if up is None else up)
-        if pat_c is not None:
-            al.check_pattern_clear(constraints, pattern, surf.origin)
-    elif keepout is not None or max_slope_deg is not None:
-        raise JaxplanError("keepout and max_slope_deg need solver='al'")
+    constraints = _constraints(surf, solver, keepout, max_slope_deg, pattern if pat_c is not None else None)
     held = _held(surf, pattern, int(max_steps), frozen)
     out = _walk_jit(surf, pattern, stp, constraints, held, slots=int(max_steps), method=method, step_solver=solver)
     return (out["J"], out) if aux else out["J"]

@@ -41,7 +41,7 @@ from .kernels import step as step_kernel
 from .kernels import walk as walk_kernel
 from .surface_index import (  # noqa: F401  (the index and the surface queries, re-exported)
     CAPS, HIT_BLOCK, K_SURFACE, MAX_CAP, NEAR_SPACINGS, ROI_FALLBACK_POINTS, SLOTS, SurfaceIndex, SurfaceQuery,
-    as_index, bucket, on_device, distance_to_surface, project_vertical, roi_length, snap,
+    as_index, bucket, on_device, distance_to_surface, walk_params, project_vertical, roi_length, snap,
 )
 
 #: The walking methods (``projection`` is the baseline that does not walk).
@@ -171,6 +171,22 @@ def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi
     return jax.tree_util.tree_map(lambda a: a[None], (st, outs))
 
 
+def _check_walk(index, turns, steps, method, solver, precision) -> None:
+    """One clear error for :func:`walk`'s bad arguments."""
+    if turns.shape != steps.shape:
+        raise JaxplanError(f"turns {turns.shape} and steps {steps.shape} must have the same shape")
+    if not (np.all(np.isfinite(steps)) and np.all(steps >= 0)):
+        raise JaxplanError("steps must be finite and non-negative")
+    if method not in ("conformal", "geodesic"):
+        raise JaxplanError(f"walk method must be 'conformal' or 'geodesic', got {method!r}")
+    if solver not in SOLVERS:
+        raise JaxplanError(f"step solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    if precision not in PRECISIONS:
+        raise JaxplanError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if steps.max(initial=0.0) > index.max_step * (1 + 1e-6):
+        raise JaxplanError(f"step {steps.max():g} mm exceeds the index's maximum {index.max_step:g} mm")
+
+
 @dataclass
 class Walk:
     """Result of :func:`walk`: waypoints per pass, start included (index 0).
@@ -194,6 +210,45 @@ class Walk:
     repacked: bool = False
 
 
+def _as_walk(out, starts, start_normals, o, length: int, repacked: bool) -> Walk:
+    """:class:`Walk` of the device walk's outputs ``out`` (padded), the starts prepended, in mm."""
+    b = len(starts)
+    pts, nrm, val, seg, cnt, why = (np.asarray(a)[:b, :length] for a in out[:6])
+    pts = pts.astype(np.float64) + o
+    nrm = nrm.astype(np.float64)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-30)
+    val = val & np.all(np.isfinite(pts), axis=-1)
+    cat = lambda first, rest: np.concatenate([first[:, None], rest], axis=1)
+    zero = np.zeros(b, np.int64)
+    return Walk(points=cat(starts, pts), normals=cat(start_normals, nrm), valid=cat(np.ones(b, bool), val),
+                segment=cat(zero, seg.astype(np.int64)), roi_count=cat(zero, cnt.astype(np.int64)),
+                cause=cat(zero, why.astype(np.int64)), repacked=repacked)
+
+
+def _walk_inputs(starts, dirs, normals, turns, steps, restart, o, bp: int, lp: int, real):
+    """:func:`walk`'s device inputs, ``bp`` passes of ``lp`` steps (padded), in numpy of the walk's precision
+    ``real`` (the same roundings as on the device; put there as they are: no eager JAX op): the start
+    :class:`kernels.walk.State` as ``(array, dtype)`` pairs, and the per-step inputs of :func:`walk_chunk`."""
+    b, length = steps.shape
+
+    def pad(a, fill=0.0, dtype=real):
+        out = np.full((bp, lp) + a.shape[2:], fill, dtype=dtype)
+        out[:b, :length] = a
+        return out
+
+    if restart is None:
+        restart = (np.zeros((b, length, 3)), np.tile([0.0, 0.0, 1.0], (b, length, 1)),
+                   np.tile([1.0, 0.0, 0.0], (b, length, 1)), np.zeros((b, length), bool))
+    r_pts, r_n, r_d, r_ok = restart
+    padb = lambda a: np.concatenate([a, np.repeat(a[:1], bp - b, axis=0)]) if bp > b else a
+    s0 = np.asarray(padb(starts - o), real)
+    d0 = np.asarray(padb(dirs), real)
+    state = walk_kernel.State(
+        point=(s0, real), direction=(d0, real), normal=(padb(normals), real), previous=(s0 - d0, real),
+        has_previous=(np.zeros(bp), bool), alive=(np.ones(bp), bool), segment=(np.zeros(bp), np.int32))
+    return state, [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False, bool)]
+
+
 def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=None, restart=None,
          method: str = "conformal", adaptive: bool = True, solver: str = "exact", constraints=None,
          precision: str = "float32") -> Walk:
@@ -202,19 +257,17 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
 
     Args:
       index: the surface (steps must not exceed ``index.max_step``).
-      starts: ``(B, 3)`` start points on the surface, mm (from :func:`snap` or
-        :func:`project_vertical`).
+      starts: ``(B, 3)`` start points on the surface, mm (from :func:`snap` or :func:`project_vertical`).
       start_dirs: ``(B, 3)`` start directions (made tangent).
       turns: ``(B, L)`` signed turn (rad) taken at the start of each step; the
         angle at waypoint ``j`` is driven to ``pi - |turns[:, j]|`` on that side.
       steps: ``(B, L)`` chord length of each step, mm; 0 marks padding.
       start_normals: ``(B, 3)`` normals at the starts (default: from :func:`snap`).
-      restart: optional ``(points (B, L, 3), normals, dirs, ok (B, L))`` telling where
-        a walk that left the cloud resumes (used by :func:`map_path` to split at gaps).
+      restart: optional ``(points (B, L, 3), normals, dirs, ok (B, L))``: where a walk that left the cloud
+        resumes (:func:`map_path` splits at gaps).
       method: ``"conformal"`` (Eq. 4) or ``"geodesic"`` (the planar turn in the tangent plane).
-      adaptive: fall back to the ROI of :func:`roi_length` where the paper's ROI holds too
-        few points (it must fit the index's cells), and accept waypoints within
-        ``NEAR_SPACINGS`` mean spacings of the cloud; False: the paper's ROI only.
+      adaptive: the fallback ROI, the off-cloud tolerance and the tangent plane's radius of
+        :func:`walk_params`; False: the paper's ROI only.
       constraints: with ``solver="al"``, a :class:`kernels.al.Constraints` (relative to ``index.origin``).
       precision: ``"float32"`` (default) or ``"float64"``: the walk's arithmetic (the cloud's points stay
         float32 on the device; its state, the ROI's local coordinates, the fit and the solve are float64,
@@ -229,24 +282,9 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     dirs = np.broadcast_to(np.asarray(start_dirs, dtype=np.float64), (b, 3))
     turns = np.asarray(turns, dtype=np.float64).reshape(b, -1)
     steps = np.asarray(steps, dtype=np.float64).reshape(b, -1)
-    if turns.shape != steps.shape:
-        raise JaxplanError(f"turns {turns.shape} and steps {steps.shape} must have the same shape")
-    if not (np.all(np.isfinite(steps)) and np.all(steps >= 0)):
-        raise JaxplanError("steps must be finite and non-negative")
-    if method not in ("conformal", "geodesic"):
-        raise JaxplanError(f"walk method must be 'conformal' or 'geodesic', got {method!r}")
-    if solver not in SOLVERS:
-        raise JaxplanError(f"step solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
-    if precision not in PRECISIONS:
-        raise JaxplanError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-    if steps.max(initial=0.0) > index.max_step * (1 + 1e-6):
-        raise JaxplanError(f"step {steps.max():g} mm exceeds the index's maximum {index.max_step:g} mm")
-    roi_min = near = tangent_r = 0.0
+    _check_walk(index, turns, steps, method, solver, precision)
     q = SurfaceQuery.of(index)  # cached on the cloud
-    if adaptive:
-        roi_min = min(roi_length(q.density), index.cell)  # the query block holds an ROI up to one cell
-        near = NEAR_SPACINGS * q.mean_spacing
-        tangent_r = math.sqrt(walk_kernel.TANGENT_POINTS / (math.pi * q.density))  # geodesic only
+    roi_min, near, tangent_r = walk_params(q, index.cell, adaptive)
     if start_normals is None:
         _, start_normals, _ = snap(index, starts)
     start_normals = np.broadcast_to(np.asarray(start_normals, dtype=np.float64), (b, 3))
@@ -257,28 +295,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
 
     real = np.float64 if precision == "float64" else np.float32
 
-    def pad(a, fill=0.0, dtype=real):
-        out = np.full((bp, lp) + a.shape[2:], fill, dtype=dtype)
-        out[:b, :length] = a
-        return out
-
-    if restart is None:
-        r_pts = np.zeros((b, length, 3))
-        r_n = np.tile([0.0, 0.0, 1.0], (b, length, 1))
-        r_d = np.tile([1.0, 0.0, 0.0], (b, length, 1))
-        r_ok = np.zeros((b, length), bool)
-    else:
-        r_pts, r_n, r_d, r_ok = restart
-    padb = lambda a: np.concatenate([a, np.repeat(a[:1], bp - b, axis=0)]) if bp > b else a
-    o = index.origin
-    # numpy in the walk's precision (the same roundings as on the device), put on the device as they are: no
-    # eager JAX op
-    s0 = np.asarray(padb(starts - o), real)
-    d0 = np.asarray(padb(dirs), real)
-    state = walk_kernel.State(
-        point=(s0, real), direction=(d0, real), normal=(padb(start_normals), real), previous=(s0 - d0, real),
-        has_previous=(np.zeros(bp), bool), alive=(np.ones(bp), bool), segment=(np.zeros(bp), np.int32))
-    inputs = [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False, bool)]
+    state, inputs = _walk_inputs(starts, dirs, start_normals, turns, steps, restart, index.origin, bp, lp, real)
     wide = (lambda: jax.enable_x64(True)) if precision == "float64" else contextlib.nullcontext
     extra = {} if constraints is None else {"constraints": constraints}
 
@@ -311,23 +328,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     repacked = bool(grid.roi_slots is not None and out[6].any())
     if repacked:  # some ROI's box held more points than its slots: walk again with all of them
         out = run(grid._replace(roi_slots=None))
-    pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out[:6])
-    pts = pts[:b, :length].astype(np.float64) + o
-    nrm = nrm[:b, :length].astype(np.float64)
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-30)
-    val = val[:b, :length] & np.all(np.isfinite(pts), axis=-1)
-    seg = seg[:b, :length]
-    cnt = cnt[:b, :length]
-    cat = lambda first, rest: np.concatenate([first[:, None], rest], axis=1)
-    return Walk(
-        points=cat(starts, pts),
-        normals=cat(start_normals, nrm),
-        valid=cat(np.ones(b, bool), val),
-        segment=cat(np.zeros(b, np.int64), seg.astype(np.int64)),
-        roi_count=cat(np.zeros(b, np.int64), cnt.astype(np.int64)),
-        cause=cat(np.zeros(b, np.int64), why[:b, :length].astype(np.int64)),
-        repacked=repacked,
-    )
+    return _as_walk(out, starts, start_normals, index.origin, length, repacked)
 
 
 # ------------------------------------------------------------------------- map_path
@@ -454,9 +455,29 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     index = as_index(index if index is not None else cloud, stp, roi_min)
     resampled = [patterns.resample(p, stp) for p in polylines]
 
+    projections, excluded = _projections(index, cloud, resampled, limits, batch)
+    if method == "projection":
+        paths = _map_projected(cloud, resampled, projections, stp)
+    else:
+        kernel = None if limits is None else limits.kernel(index.origin, SurfaceQuery.of(cloud).up)
+        paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp, method, adaptive, solver, kernel,
+                               precision)
+    for p, ex in zip(paths, excluded):
+        _constraints.label_gaps(p, ex)
+    elapsed = time.perf_counter() - t0
+    for p in paths:
+        p.metrics["time_s"] = elapsed / len(paths)
+        if warnings:
+            p.metrics["warnings"] = list(warnings)
+    return paths if batch else paths[0]
+
+
+def _projections(index, cloud, resampled, limits, batch: bool):
+    """Every pattern's planar waypoints dropped onto the surface together (one neighbour search; device calls of
+    ``HIT_BLOCK`` points, so that a pattern's numbers do not depend on the others): per pattern ``(points,
+    normals, ok)``, ``ok`` only where the constraints ``limits`` allow a start or restart, and the waypoints
+    they exclude."""
     projections, excluded = [], []
-    # every pattern's planar waypoints dropped together (one neighbour search; device calls of HIT_BLOCK points, so
-    # that a pattern's numbers do not depend on the others), then split
     cuts = np.cumsum([len(r[0]) for r in resampled])[:-1]
     dropped = zip(*(np.split(a, cuts) for a in project_vertical(index, np.concatenate([r[0] for r in resampled]),
                                                                  block=HIT_BLOCK)))
@@ -473,21 +494,7 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
                 raise JaxplanError(f"the keep-out regions and the slope limit exclude every waypoint of the "
                                    f"pattern{'' if not batch else f' {k}'}: no path meets them")
         projections.append((p3, n3, ok))
-
-    if method == "projection":
-        paths = _map_projected(cloud, resampled, projections, stp)
-    else:
-        kernel = None if limits is None else limits.kernel(index.origin, SurfaceQuery.of(cloud).up)
-        paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp, method, adaptive, solver, kernel,
-                               precision)
-    for p, ex in zip(paths, excluded):
-        _constraints.label_gaps(p, ex)
-    elapsed = time.perf_counter() - t0
-    for p in paths:
-        p.metrics["time_s"] = elapsed / len(paths)
-        if warnings:
-            p.metrics["warnings"] = list(warnings)
-    return paths if batch else paths[0]
+    return projections, excluded
 
 
 def _map_projected(cloud, resampled, projections, stp) -> list:

@@ -260,6 +260,17 @@ def roi_length(density: float) -> float:
     return math.sqrt(2.0 * ROI_FALLBACK_POINTS / density)
 
 
+def walk_params(q: "SurfaceQuery", cell: float, adaptive: bool = True) -> tuple[float, float, float]:
+    """``(roi_min, near, tangent_r)`` (mm) of a walk on the cloud of ``q`` with grid cells of ``cell`` mm: the
+    fallback ROI's length (:func:`roi_length`, at most one cell: the query block holds it), the off-cloud
+    tolerance (``NEAR_SPACINGS`` mean spacings) and the geodesic tangent plane's least fit radius (where the
+    density puts ``TANGENT_POINTS`` points); all 0 without ``adaptive`` (the paper's ROI only)."""
+    if not adaptive:
+        return 0.0, 0.0, 0.0
+    return (min(roi_length(q.density), cell), NEAR_SPACINGS * q.mean_spacing,
+            math.sqrt(walk_kernel.TANGENT_POINTS / (math.pi * q.density)))
+
+
 #: Surface indexes kept on a cloud (different cell sizes), most recently used last.
 INDEX_CACHE = 4
 

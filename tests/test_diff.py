@@ -223,21 +223,26 @@ def golden_cloud():
 def test_same_j_as_map_path_on_the_golden_cloud(golden_cloud, method, solver):
     """The golden record's zigzag (tests/golden/record.py, 11 x 11 mm, passes 1.5 mm apart, on the demo's
     semi-ellipsoid) at an stp that divides every leg (0.5 mm: 22 and 3 steps), where ``diff``'s walk is the
-    planner's: for both methods and both step solvers the same waypoints and the same J as ``map_path`` (the two
-    drive the same step kernels: kernels.walk's frame, ROI levels, tangent plane, off-cloud check and failure
-    cause, kernels.solver's brackets, one grid builder). The exact solver: to float32 rounding. The AL's Adam
-    iterations stop short of float precision (``tests/test_al.py``: ~1e-7 of noise on J), so the float32
-    roundings that part the two walks' ROI fits (the planner sums over the packed candidates, diff over all
-    gathered slots) move its headings by more: there the waypoints agree to 1e-2 mm and J to 1e-3."""
+    planner's: for both methods and both step solvers the same waypoints and the same J as ``map_path``, because
+    both drive the same step (``kernels.step.step``: frame, ROI, fit, tangent plane, heading, status) on the same
+    grid. In float64 (``map_path(precision="float64")``, ``diff`` under ``jax.enable_x64``) they part only by the
+    rounding of the planner's start, projected in float32: every waypoint within 1e-6 mm, J within 1e-6 of
+    itself. In float32 (as used) the walks' own roundings differ (their kernels are fused differently; the
+    planner packs the ROI's candidates): the exact solver to 1e-4 mm and 1e-5 in J, the AL, whose Adam
+    iterations stop short of float precision, to 1e-2 mm and 1e-3."""
     uv = patterns.zigzag(1.5, 11.0, 11.0)
-    j, d = diff.mapping_objective(golden_cloud, uv, 0.5, method=method, solver=solver, aux=True)
-    path = jaxplan.map_path(golden_cloud, uv, stp=0.5, method=method, solver=solver)
-    assert int(d["n_failed"]) == 0 and path.gaps == []
-    pts = np.asarray(d["points"])[np.asarray(d["valid"])]
-    assert pts.shape == path.points.shape == (22 * 8 + 3 * 7 + 1, 3)
-    exact = solver == "exact"
-    assert np.abs(pts - path.points).max() < (1e-4 if exact else 1e-2)  # mm
-    rel = 1e-5 if exact else 1e-3
-    assert float(j) == pytest.approx(path.metrics["J"], rel=rel, abs=1e-7)
-    assert float(d["J_a"]) == pytest.approx(path.metrics["J_a"], rel=rel, abs=1e-7)
-    assert float(d["J_d"]) == pytest.approx(path.metrics["J_d"], rel=1e-4, abs=1e-7)  # (~1e-7: chords near exact)
+    for wide in (False, True):
+        with jax.enable_x64(wide):
+            j, d = diff.mapping_objective(golden_cloud, uv, 0.5, method=method, solver=solver, aux=True)
+            j, d = float(j), jax.tree_util.tree_map(np.asarray, d)
+        path = jaxplan.map_path(golden_cloud, uv, stp=0.5, method=method, solver=solver,
+                                precision="float64" if wide else "float32")
+        assert int(d["n_failed"]) == 0 and path.gaps == []
+        pts = d["points"][d["valid"]]
+        assert pts.shape == path.points.shape == (22 * 8 + 3 * 7 + 1, 3)
+        exact = wide or solver == "exact"
+        assert np.abs(pts - path.points).max() < (1e-6 if wide else 1e-4 if exact else 1e-2)  # mm
+        rel = 1e-6 if wide else 1e-5 if exact else 1e-3
+        assert j == pytest.approx(path.metrics["J"], rel=rel, abs=1e-7 if not wide else 1e-12)
+        assert float(d["J_a"]) == pytest.approx(path.metrics["J_a"], rel=rel, abs=1e-7 if not wide else 1e-12)
+        assert float(d["J_d"]) == pytest.approx(path.metrics["J_d"], rel=1e-4, abs=1e-7 if not wide else 1e-12)

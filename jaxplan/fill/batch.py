@@ -194,10 +194,11 @@ def step_batch(index, P, D, N, prev, has_prev, turn, stp, config: FillConfig | N
     args = [f32(np.asarray(P) - o), f32(D), f32(N), f32(np.asarray(prev) - o), np.asarray(has_prev, bool),
             f32(turn), f32(stp)]
     chunks = row_chunks(b, config)
+    roi_min = np.float32(_roi_min(index))
     calls = []
     for s, e, bp in chunks:
         sel = np.r_[np.arange(s, e), np.full(bp - (e - s), s)]  # padding repeats a real row, then is dropped
-        calls.append(_step_rows(index.grid, index.cap, np.float32(_roi_min(index)), *(jnp.asarray(a[sel]) for a in args)))
+        calls.append(_step_rows(index.grid, index.cap, roi_min, *(jnp.asarray(a[sel]) for a in args)))
     take = lambda k: np.concatenate([np.asarray(c[k])[:e - s] for c, (s, e, _) in zip(calls, chunks)])
     x = take(0).astype(np.float64) + o
     nx = take(1).astype(np.float64)
@@ -213,7 +214,7 @@ def _roi_min(index) -> float:
     """The fill's fallback ROI (mm): where the paper's stp x stp/2 ROI holds too few points for a step (a short
     step on a noisy or sparse cloud), the step fits its quadric over :func:`jaxplan.planner.roi_length` instead
     (at most one index cell), as the mapping walk does; where the paper's ROI fits, nothing changes."""
-    return float(min(planner.roi_length(planner.SurfaceQuery.of(index).density), index.cell))
+    return planner.walk_params(planner.SurfaceQuery.of(index), index.cell)[0]
 
 
 def walk_straight(index, starts, dirs, normals, counts, steps, config: FillConfig | None = None):
