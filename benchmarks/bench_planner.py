@@ -32,7 +32,7 @@ import reference  # noqa: E402
 
 import jaxplan  # noqa: E402
 from jaxplan import metrics, patterns, planner, surfaces  # noqa: E402
-from jaxplan.kernels import quadric as qd, solver, walk as walk_kernel  # noqa: E402
+from jaxplan.kernels import quadric as qd, solver, step as step_kernel  # noqa: E402
 
 SURFACES = ["semi-ellipsoid", "cosine", "origami"]
 PATTERNS = {
@@ -151,7 +151,7 @@ def run_case(name, cloud, index, stp, pname, uv, reps):
 
 # ------------------------------------------------------------------ profile of one step
 def profile_step(index, uv, stp, reps=200):
-    """Time the parts of kernels.walk.step under jax.jit (vmapped over one batch of 64 steps' states)."""
+    """Time the parts of kernels.step.step under jax.jit (vmapped over one batch of 64 steps' states)."""
     import jax.numpy as jnp
 
     jp = jaxplan.map_path(index, uv)
@@ -168,12 +168,12 @@ def profile_step(index, uv, stp, reps=200):
     from jaxplan.kernels import neighbors
 
     f_gather = jax.jit(jax.vmap(lambda p, d: neighbors.gather(g, p + 0.75 * stp * d / jnp.linalg.norm(d), cap)))
-    f_roi = jax.jit(jax.vmap(lambda p, d, n, t, st: walk_kernel.roi_fit(g, cap, p, d, n, t, st)))
+    f_roi = jax.jit(jax.vmap(lambda p, d, n, t, st: step_kernel.roi_fit(g, cap, p, d, n, t, st)))
     roi = f_roi(pts, dirs, nrm, turn, s)
     prev_loc = jax.vmap(lambda pv, p, r, st: ((pv - p) @ r.T) / st)(prev, pts, roi.rot, s)
     f_solve = jax.jit(jax.vmap(solver.solve_heading))
     f_fit = jax.jit(jax.vmap(qd.fit))
-    f_step = jax.jit(jax.vmap(lambda p, d, n, pv, h, t, st: walk_kernel.step(g, cap, p, d, n, pv, h, t, st)))
+    f_step = jax.jit(jax.vmap(lambda p, d, n, pv, h, t, st: step_kernel.step(g, cap, p, d, n, pv, h, t, st)[:4]))
     res = {}
     for key, fn in [("gather", lambda: f_gather(pts, dirs)), ("roi_fit", lambda: f_roi(pts, dirs, nrm, turn, s)),
                     ("quadric_fit", lambda: f_fit(roi.local, roi.weight)),
@@ -376,7 +376,7 @@ def main():
     log("batch: 16 zigzag passes ...")
     res["batch"] = dict(run_batch(index, uv, a.reps), surface=surfs[0])
     log(f"  batch ratio {res['batch']['throughput_ratio']:.1f}x")
-    log("profile of kernels.walk.step ...")
+    log("profile of kernels.step.step ...")
     prof = profile_step(index, uv, stp)
     args = walk_inputs(index, uv, stp)
     pts2 = patterns.resample(uv, stp)[0]

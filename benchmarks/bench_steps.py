@@ -10,7 +10,7 @@ one segment with consecutive planar indices), the state the JAX walk had at k is
 rebuilt (point = points[k], incoming direction = points[k] - points[k-1],
 normal = normals[k], previous = points[k-1], turn = turns[source[k]], step =
 steps[source[k]]); the ROI and quadric come from the same
-:func:`kernels.walk.roi_fit` call (jitted, float32, as in the walk and the
+:func:`kernels.step.roi_fit` call (jitted, float32, as in the walk and the
 reference), and the reference solves that step with
 :func:`reference.solve_step` (trust-constr, epigraph form, paper's initial
 guess). Eq. (4)'s step objective of the JAX next waypoint points[k+1] and of the
@@ -20,7 +20,7 @@ a float64 world-frame mirror of :func:`kernels.objective.step_objective`.
 
 Also reported: the constraint residual ``|z - f(x, y)|`` of both points on the
 rebuilt quadric (step units) and the replay error, i.e. how far a fresh
-:func:`kernels.walk.step` from the rebuilt state lands from points[k+1] (mm),
+:func:`kernels.step.step` from the rebuilt state lands from points[k+1] (mm),
 which says how faithfully the state was rebuilt.
 
 Writes a markdown section to benchmarks/steps.md and raw numbers to
@@ -48,7 +48,7 @@ import reference  # noqa: E402
 
 import jaxplan  # noqa: E402
 from jaxplan import planner, surfaces  # noqa: E402
-from jaxplan.kernels import walk as walk_kernel  # noqa: E402
+from jaxplan.kernels import step as step_kernel  # noqa: E402
 
 from bench_planner import PATTERNS, SURFACES  # noqa: E402  (the same 9 cases)
 TOL = 1e-6
@@ -60,7 +60,7 @@ def log(*a):
     print(time.strftime("%H:%M:%S"), *a, flush=True)
 
 
-_step = jax.jit(walk_kernel.step, static_argnames=("cap",))
+_step = jax.jit(lambda *a, cap: step_kernel.step(a[0], cap, *a[1:])[:4], static_argnames=("cap",))
 
 
 def world_objective(x, current, previous, stp, cos_target):
@@ -203,11 +203,11 @@ def markdown(res):
          f"- jax {res['jax_version']}, scipy {res['scipy_version']}, numpy {np.__version__}, backend {res['backend']}",
          "- for every interior waypoint k of the JAX path (k-1, k, k+1 in one segment, consecutive planar indices) the "
          "JAX state at k is rebuilt (point, incoming direction points[k]-points[k-1], normals[k], previous points[k-1], "
-         "turns[source[k]], steps[source[k]]); ROI + quadric from one `kernels.walk.roi_fit` call; reference = "
+         "turns[source[k]], steps[source[k]]); ROI + quadric from one `kernels.step.roi_fit` call; reference = "
          f"`reference.solve_step` (trust-constr, epigraph, options {reference.OPTIONS}); J = Eq. 4 step objective "
          "(`reference.step_objective`, float64, step units) of the JAX next waypoint points[k+1] and of the reference "
          f"solution; \"≤\" means J_jax ≤ J_ref + {TOL:g}",
-         "- replay = |fresh `kernels.walk.step` from the rebuilt state − points[k+1]| (fidelity of the rebuilt state); "
+         "- replay = |fresh `kernels.step.step` from the rebuilt state − points[k+1]| (fidelity of the rebuilt state); "
          "con = max |z − f(x,y)| of the JAX point on the rebuilt quadric (step units); ref off-quadric = steps where the "
          f"reference ended more than {CON_TOL:g} (step units) off the quadric (in brackets: how many stopped at maxiter), i.e. not a feasible point, "
          "so its J there is not a valid bound; the last two columns leave those steps out\n",

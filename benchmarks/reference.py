@@ -13,9 +13,9 @@ can be compared waypoint by waypoint:
 * the same resampled planar path (:func:`jaxplan.patterns.resample`), start
   (:func:`jaxplan.planner.project_vertical` of the first planar waypoint over
   the cloud) and start direction (the planar one, made tangent);
-* the same ROI and quadric: :func:`jaxplan.kernels.walk.roi_fit` is called
+* the same ROI and quadric: :func:`jaxplan.kernels.step.roi_fit` is called
   (under ``jax.jit``) for every step with the reference's own current state;
-* the same state update as :func:`jaxplan.kernels.walk.walk_step`: next normal =
+* the same state update as :func:`jaxplan.kernels.step.walk_step`: next normal =
   quadric normal at the solution, next direction = chord made tangent there,
   previous = current.
 
@@ -53,6 +53,7 @@ import numpy as np
 from scipy.optimize import NonlinearConstraint, minimize
 
 from jaxplan import patterns, planner
+from jaxplan.kernels import step as step_kernel
 from jaxplan.kernels import walk as walk_kernel
 
 #: Default trust-constr options. Tight: on straight runs the angle term is second order in the
@@ -63,7 +64,7 @@ OPTIONS = dict(xtol=1e-14, gtol=1e-14, barrier_tol=1e-14, initial_barrier_parame
 
 @partial(jax.jit, static_argnames=("cap",))
 def _roi_fit(grid, cap, point, direction, normal, turn, stp):
-    return walk_kernel.roi_fit(grid, cap, point, direction, normal, turn, stp)
+    return step_kernel.roi_fit(grid, cap, point, direction, normal, turn, stp)
 
 
 # ------------------------------------------------------------- quadric, float64 mirror of kernels.quadric
@@ -316,7 +317,7 @@ def reference_map(cloud_or_index, uv, stp, first_step: str = "direction", option
         status.append(int(res.status))
         nearest.append(float(np.min(np.where(valid, np.sum((local - x) ** 2, axis=1), np.inf))))
         counts.append(int(mask.sum()))
-        # state update of kernels.walk.walk_step
+        # state update of kernels.step.walk_step
         direction = _tangent(nxt - point, nrm)
         previous, point, normal, has_previous = point, nxt, nrm, True
         out_p.append(point + o)

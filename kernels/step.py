@@ -246,6 +246,8 @@ class Roi(NamedTuple):
     """
 
     rot: jax.Array  # (3, 3) rows e1 (travel direction), e2, e3 (normal)
+    quad: qd.Quadric  # the ROI's quadric patch (:func:`fit_safe`)
+    usable: jax.Array  # () the quadric was fitted to the ROI (not to the flat stand-in)
     rows: jax.Array  # (M,) grid rows of the candidates
     local: jax.Array  # (M, 3) candidate points in the local frame
     valid: jax.Array  # (M,) candidate slots holding a cloud point
@@ -294,7 +296,7 @@ def _level(grid: neighbors.Grid, rows, loc, valid, unit):
 
 def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp, roi_min=0.0, inline: bool = False,
             held=None) -> Roi:
-    """The travel frame and the ROI of a step (see the module doc), without its fit (:func:`fit_safe`).
+    """The travel frame, the ROI of a step and its quadric (:func:`fit_safe`; see the module doc).
 
     The paper's ``stp x stp/2`` ROI (grown by ``GROWTH``) is used wherever one of its levels
     qualifies; where none does, the same levels at the length ``roi_min`` (mm, at most one grid cell),
@@ -326,7 +328,9 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
                                                                   (h.roi_ok, ok)))
         loc = local(rows)
         weight, _ = wk.roi_levels(loc, norm3(loc), valid, 1.0 if unit is None else jnp.where(wide, unit, 1.0))
-    return Roi(rot, rows, loc, valid, weight, ok, wide, rows0, near, valid0, cloud_local, cloud_valid, over)
+    quad, usable = fit_safe(loc, weight, ok, inline)
+    return Roi(rot, quad, usable, rows, loc, valid, weight, ok, wide, rows0, near, valid0, cloud_local, cloud_valid,
+               over)
 
 
 def fit_safe(local, weight, ok, inline: bool = False):
@@ -394,7 +398,7 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
       ``grid.roi_slots`` holds.
     """
     roi = roi_fit(grid, cap, point, direction, normal, turn, stp, roi_min, inline, held)
-    quad, usable = fit_safe(roi.local, roi.weight, roi.ok, inline)
+    quad, usable = roi.quad, roi.usable
     if method == "geodesic":
         slope, *tan = tangent_slope(roi, grid, point, stp, quad, tangent_r, inline, held)
     else:
