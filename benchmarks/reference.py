@@ -54,7 +54,6 @@ from scipy.optimize import NonlinearConstraint, minimize
 
 from jaxplan import patterns, planner
 from jaxplan.kernels import step as step_kernel
-from jaxplan.kernels import walk as walk_kernel
 
 #: Default trust-constr options. Tight: on straight runs the angle term is second order in the
 #: heading error, so an objective tolerance eps leaves a heading error ~ sqrt(eps), which the
