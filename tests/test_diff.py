@@ -174,7 +174,7 @@ def test_bad_input_is_one_clear_error(kwargs, match):
 
 def test_geodesic_equals_the_planner_and_its_gradient_matches_central_differences():
     """``method="geodesic"`` measures its turns in the tangent plane of the cubic fitted around the
-    step's midpoint (:func:`kernels.walk.tangent_slope`), as the planner does: the same waypoints
+    step's midpoint (:func:`kernels.step.tangent_slope`), as the planner does: the same waypoints
     and J where stp divides every leg (within float32 rounding; the ROI quadric's plane, used
     before, was 1.1e-4 mm and 1.2e-7 in J off), and dJ/dstp through the cubic's fit (forward mode)
     matches central differences of the same function with its point selection held."""

@@ -135,7 +135,7 @@ def test_geodesic_error_is_second_order_in_the_step(analytic80):
     """The deviation from the exact polygon falls about 4x when stp halves, at 80 points/mm² (cosine
     surface): at stp 0.25 the ROI is held at its density minimum, and its quadric's tangent plane
     alone (a tilt of third derivatives x ROI size², not shrinking with stp) fell only 2.3x; the
-    cubic tangent plane of ``kernels.walk.tangent_slope`` restores the second order (4.0x here,
+    cubic tangent plane of ``kernels.step.tangent_slope`` restores the second order (4.0x here,
     3.6-5.1x over seeds 1-3)."""
     cloud, graph = analytic80["cosine"]
     uv = PATTERNS["spiral"]()
@@ -165,12 +165,12 @@ def test_geodesic_is_differentiable_like_conformal(sphere20):
     import jax
     import jax.numpy as jnp
 
-    from jaxplan.kernels import walk as wk
+    from jaxplan.kernels import step as ks
 
     index = planner.as_index(sphere20, 0.5)
     p0, n0, _ = planner.snap(index, np.array([[0.0, 0.0, 10.0]]))
     o = index.origin
-    f = lambda t, m: wk.step(index.grid, index.cap, jnp.asarray(p0[0] - o, jnp.float32), jnp.array([1.0, 0, 0]),
+    f = lambda t, m: ks.step(index.grid, index.cap, jnp.asarray(p0[0] - o, jnp.float32), jnp.array([1.0, 0, 0]),
                              jnp.asarray(n0[0], jnp.float32), jnp.asarray(p0[0] - o - [0.5, 0, 0], jnp.float32),
                              jnp.array(True), t, jnp.float32(0.5), method=m)[0][1]
     for m in ("conformal", "geodesic"):
