@@ -24,7 +24,7 @@ import math
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 
 import jax
@@ -32,22 +32,23 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _xla
-from . import metrics as _metrics
 from . import patterns
 from .cloud import PointCloud
 from .aot import aot
 from .errors import JaxplanError
+from .mapped import Path, distances, finish, with_metrics  # noqa: F401  (Path re-exported)
+from .kernels import step as step_kernel
 from .kernels import walk as walk_kernel
 from .surface_index import (  # noqa: F401  (the index and the surface queries, re-exported)
     CAPS, HIT_BLOCK, K_SURFACE, MAX_CAP, NEAR_SPACINGS, ROI_FALLBACK_POINTS, SLOTS, SurfaceIndex, SurfaceQuery,
-    _bucket, _device, _up_of, as_index, distance_to_surface, project_vertical, roi_length, snap,
+    as_index, bucket, on_device, distance_to_surface, walk_params, project_vertical, roi_length, snap,
 )
 
 #: The walking methods (``projection`` is the baseline that does not walk).
 METHODS = ("conformal", "geodesic", "projection")
 #: Step solvers: the exact multisection, or the augmented Lagrangian of kernels/al.py.
 SOLVERS = ("exact", "al")
-#: Gap causes reported in :attr:`Path.gaps` (see :func:`_gap_cause`).
+#: Gap causes reported in :attr:`Path.gaps` (see :func:`gap_cause`).
 GAP_CAUSES = ("edge", "hole", "fit_failed", "constraint")
 
 #: Points per ROI that the paper's Eq. (5) aims for: density * stp * stp/2 = 20.
@@ -101,7 +102,7 @@ def roi_slots(grid, density: float, length: float):
 @lru_cache(maxsize=None)
 def _slot_ids(m: int) -> jax.Array:
     """``0 .. m - 1`` on the device (one array per size, not one per walk)."""
-    return _device(np.arange(m), np.int32)
+    return on_device(np.arange(m), np.int32)
 
 
 def _cores() -> int:
@@ -128,7 +129,7 @@ PRECISIONS = ("float32", "float64")
 
 
 @aot("walk_chunk", static_argnames=("cap", "method", "step_solver", "batched", "inline"))
-def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near, tangent_r,
+def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near, tangent_r,
                 constraints=None, *, cap, method="conformal", step_solver="exact", batched=True, inline=False):
     """The first ``n`` steps of every pass (inputs ``(B, Lp, ...)``), one ``while_loop`` on the device.
 
@@ -149,7 +150,7 @@ def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, ro
 
     def one(st, t, s, rp, rn, rd, ro):
         inp = walk_kernel.StepInput(t, s, rp, rn, rd, ro)
-        step = lambda st, i: walk_kernel.walk_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp),
+        step = lambda st, i: step_kernel.walk_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp),
                                                    roi_min, near, method, step_solver, tangent_r,
                                                    constraints, inline)
         shapes = jax.eval_shape(step, st, 0)[1]
@@ -168,6 +169,22 @@ def _walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, ro
         return jax.vmap(one)(*args)
     st, outs = one(*jax.tree_util.tree_map(lambda a: a[0], args))
     return jax.tree_util.tree_map(lambda a: a[None], (st, outs))
+
+
+def _check_walk(index, turns, steps, method, solver, precision) -> None:
+    """One clear error for :func:`walk`'s bad arguments."""
+    if turns.shape != steps.shape:
+        raise JaxplanError(f"turns {turns.shape} and steps {steps.shape} must have the same shape")
+    if not (np.all(np.isfinite(steps)) and np.all(steps >= 0)):
+        raise JaxplanError("steps must be finite and non-negative")
+    if method not in ("conformal", "geodesic"):
+        raise JaxplanError(f"walk method must be 'conformal' or 'geodesic', got {method!r}")
+    if solver not in SOLVERS:
+        raise JaxplanError(f"step solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    if precision not in PRECISIONS:
+        raise JaxplanError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    if steps.max(initial=0.0) > index.max_step * (1 + 1e-6):
+        raise JaxplanError(f"step {steps.max():g} mm exceeds the index's maximum {index.max_step:g} mm")
 
 
 @dataclass
@@ -193,6 +210,45 @@ class Walk:
     repacked: bool = False
 
 
+def _as_walk(out, starts, start_normals, o, length: int, repacked: bool) -> Walk:
+    """:class:`Walk` of the device walk's outputs ``out`` (padded), the starts prepended, in mm."""
+    b = len(starts)
+    pts, nrm, val, seg, cnt, why = (np.asarray(a)[:b, :length] for a in out[:6])
+    pts = pts.astype(np.float64) + o
+    nrm = nrm.astype(np.float64)
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-30)
+    val = val & np.all(np.isfinite(pts), axis=-1)
+    cat = lambda first, rest: np.concatenate([first[:, None], rest], axis=1)
+    zero = np.zeros(b, np.int64)
+    return Walk(points=cat(starts, pts), normals=cat(start_normals, nrm), valid=cat(np.ones(b, bool), val),
+                segment=cat(zero, seg.astype(np.int64)), roi_count=cat(zero, cnt.astype(np.int64)),
+                cause=cat(zero, why.astype(np.int64)), repacked=repacked)
+
+
+def _walk_inputs(starts, dirs, normals, turns, steps, restart, o, bp: int, lp: int, real):
+    """:func:`walk`'s device inputs, ``bp`` passes of ``lp`` steps (padded), in numpy of the walk's precision
+    ``real`` (the same roundings as on the device; put there as they are: no eager JAX op): the start
+    :class:`kernels.walk.State` as ``(array, dtype)`` pairs, and the per-step inputs of :func:`walk_chunk`."""
+    b, length = steps.shape
+
+    def pad(a, fill=0.0, dtype=real):
+        out = np.full((bp, lp) + a.shape[2:], fill, dtype=dtype)
+        out[:b, :length] = a
+        return out
+
+    if restart is None:
+        restart = (np.zeros((b, length, 3)), np.tile([0.0, 0.0, 1.0], (b, length, 1)),
+                   np.tile([1.0, 0.0, 0.0], (b, length, 1)), np.zeros((b, length), bool))
+    r_pts, r_n, r_d, r_ok = restart
+    padb = lambda a: np.concatenate([a, np.repeat(a[:1], bp - b, axis=0)]) if bp > b else a
+    s0 = np.asarray(padb(starts - o), real)
+    d0 = np.asarray(padb(dirs), real)
+    state = walk_kernel.State(
+        point=(s0, real), direction=(d0, real), normal=(padb(normals), real), previous=(s0 - d0, real),
+        has_previous=(np.zeros(bp), bool), alive=(np.ones(bp), bool), segment=(np.zeros(bp), np.int32))
+    return state, [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False, bool)]
+
+
 def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=None, restart=None,
          method: str = "conformal", adaptive: bool = True, solver: str = "exact", constraints=None,
          precision: str = "float32") -> Walk:
@@ -201,19 +257,17 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
 
     Args:
       index: the surface (steps must not exceed ``index.max_step``).
-      starts: ``(B, 3)`` start points on the surface, mm (from :func:`snap` or
-        :func:`project_vertical`).
+      starts: ``(B, 3)`` start points on the surface, mm (from :func:`snap` or :func:`project_vertical`).
       start_dirs: ``(B, 3)`` start directions (made tangent).
       turns: ``(B, L)`` signed turn (rad) taken at the start of each step; the
         angle at waypoint ``j`` is driven to ``pi - |turns[:, j]|`` on that side.
       steps: ``(B, L)`` chord length of each step, mm; 0 marks padding.
       start_normals: ``(B, 3)`` normals at the starts (default: from :func:`snap`).
-      restart: optional ``(points (B, L, 3), normals, dirs, ok (B, L))`` telling where
-        a walk that left the cloud resumes (used by :func:`map_path` to split at gaps).
+      restart: optional ``(points (B, L, 3), normals, dirs, ok (B, L))``: where a walk that left the cloud
+        resumes (:func:`map_path` splits at gaps).
       method: ``"conformal"`` (Eq. 4) or ``"geodesic"`` (the planar turn in the tangent plane).
-      adaptive: fall back to the ROI of :func:`roi_length` where the paper's ROI holds too
-        few points (it must fit the index's cells), and accept waypoints within
-        ``NEAR_SPACINGS`` mean spacings of the cloud; False: the paper's ROI only.
+      adaptive: the fallback ROI, the off-cloud tolerance and the tangent plane's radius of
+        :func:`walk_params`; False: the paper's ROI only.
       constraints: with ``solver="al"``, a :class:`kernels.al.Constraints` (relative to ``index.origin``).
       precision: ``"float32"`` (default) or ``"float64"``: the walk's arithmetic (the cloud's points stay
         float32 on the device; its state, the ROI's local coordinates, the fit and the solve are float64,
@@ -228,67 +282,31 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     dirs = np.broadcast_to(np.asarray(start_dirs, dtype=np.float64), (b, 3))
     turns = np.asarray(turns, dtype=np.float64).reshape(b, -1)
     steps = np.asarray(steps, dtype=np.float64).reshape(b, -1)
-    if turns.shape != steps.shape:
-        raise JaxplanError(f"turns {turns.shape} and steps {steps.shape} must have the same shape")
-    if not (np.all(np.isfinite(steps)) and np.all(steps >= 0)):
-        raise JaxplanError("steps must be finite and non-negative")
-    if method not in ("conformal", "geodesic"):
-        raise JaxplanError(f"walk method must be 'conformal' or 'geodesic', got {method!r}")
-    if solver not in SOLVERS:
-        raise JaxplanError(f"step solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
-    if precision not in PRECISIONS:
-        raise JaxplanError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
-    if steps.max(initial=0.0) > index.max_step * (1 + 1e-6):
-        raise JaxplanError(f"step {steps.max():g} mm exceeds the index's maximum {index.max_step:g} mm")
-    roi_min = near = tangent_r = 0.0
+    _check_walk(index, turns, steps, method, solver, precision)
     q = SurfaceQuery.of(index)  # cached on the cloud
-    if adaptive:
-        roi_min = min(roi_length(q.density), index.cell)  # the query block holds an ROI up to one cell
-        near = NEAR_SPACINGS * q.mean_spacing
-        tangent_r = math.sqrt(walk_kernel.TANGENT_POINTS / (math.pi * q.density))  # geodesic only
+    roi_min, near, tangent_r = walk_params(q, index.cell, adaptive)
     if start_normals is None:
         _, start_normals, _ = snap(index, starts)
     start_normals = np.broadcast_to(np.asarray(start_normals, dtype=np.float64), (b, 3))
     length = steps.shape[1]
     chunk = _walk_steps(length)
     apart = passes_apart(b)
-    lp, bp = int(math.ceil(length / chunk)) * chunk, (b if apart else _bucket(b, 1))
+    lp, bp = int(math.ceil(length / chunk)) * chunk, (b if apart else bucket(b, 1))
 
     real = np.float64 if precision == "float64" else np.float32
 
-    def pad(a, fill=0.0, dtype=real):
-        out = np.full((bp, lp) + a.shape[2:], fill, dtype=dtype)
-        out[:b, :length] = a
-        return out
-
-    if restart is None:
-        r_pts = np.zeros((b, length, 3))
-        r_n = np.tile([0.0, 0.0, 1.0], (b, length, 1))
-        r_d = np.tile([1.0, 0.0, 0.0], (b, length, 1))
-        r_ok = np.zeros((b, length), bool)
-    else:
-        r_pts, r_n, r_d, r_ok = restart
-    padb = lambda a: np.concatenate([a, np.repeat(a[:1], bp - b, axis=0)]) if bp > b else a
-    o = index.origin
-    # numpy in the walk's precision (the same roundings as on the device), put on the device as they are: no
-    # eager JAX op
-    s0 = np.asarray(padb(starts - o), real)
-    d0 = np.asarray(padb(dirs), real)
-    state = walk_kernel.State(
-        point=(s0, real), direction=(d0, real), normal=(padb(start_normals), real), previous=(s0 - d0, real),
-        has_previous=(np.zeros(bp), bool), alive=(np.ones(bp), bool), segment=(np.zeros(bp), np.int32))
-    inputs = [pad(turns), pad(steps), pad(r_pts - o), pad(r_n), pad(r_d), pad(r_ok, False, bool)]
+    state, inputs = _walk_inputs(starts, dirs, start_normals, turns, steps, restart, index.origin, bp, lp, real)
     wide = (lambda: jax.enable_x64(True)) if precision == "float64" else contextlib.nullcontext
     extra = {} if constraints is None else {"constraints": constraints}
 
     def rows(grid, sel, batched, inline):
         """The walk of the passes ``sel`` (a slice), chunk after chunk: its 7 outputs as numpy arrays."""
         with wide():  # (a context of this thread: each of the passes' threads enters its own)
-            st = walk_kernel.State(*(np.asarray(a[sel], dt) for a, dt in state))  # (placed by _walk_chunk's call)
+            st = walk_kernel.State(*(np.asarray(a[sel], dt) for a, dt in state))  # (placed by walk_chunk's call)
             chunks = []
             for c0 in range(0, lp, chunk):
                 sl = [x[sel, c0:c0 + chunk] for x in inputs]
-                st, outs = _walk_chunk(grid, st, *sl, np.int32(min(chunk, length - c0)), real(roi_min), real(near),
+                st, outs = walk_chunk(grid, st, *sl, np.int32(min(chunk, length - c0)), real(roi_min), real(near),
                                        real(tangent_r), cap=index.cap, method=method, step_solver=solver,
                                        batched=batched, inline=inline, **extra)
                 chunks.append(outs)
@@ -310,69 +328,10 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     repacked = bool(grid.roi_slots is not None and out[6].any())
     if repacked:  # some ROI's box held more points than its slots: walk again with all of them
         out = run(grid._replace(roi_slots=None))
-    pts, nrm, val, seg, cnt, why = (np.asarray(a) for a in out[:6])
-    pts = pts[:b, :length].astype(np.float64) + o
-    nrm = nrm[:b, :length].astype(np.float64)
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=-1, keepdims=True), 1e-30)
-    val = val[:b, :length] & np.all(np.isfinite(pts), axis=-1)
-    seg = seg[:b, :length]
-    cnt = cnt[:b, :length]
-    cat = lambda first, rest: np.concatenate([first[:, None], rest], axis=1)
-    return Walk(
-        points=cat(starts, pts),
-        normals=cat(start_normals, nrm),
-        valid=cat(np.ones(b, bool), val),
-        segment=cat(np.zeros(b, np.int64), seg.astype(np.int64)),
-        roi_count=cat(np.zeros(b, np.int64), cnt.astype(np.int64)),
-        cause=cat(np.zeros(b, np.int64), why[:b, :length].astype(np.int64)),
-        repacked=repacked,
-    )
+    return _as_walk(out, starts, start_normals, index.origin, length, repacked)
 
 
 # ------------------------------------------------------------------------- map_path
-@dataclass
-class Path:
-    """A mapped path: waypoints on the surface with normals and metrics.
-
-    Attributes:
-      points: ``(M, 3)`` waypoints, mm (only waypoints on the cloud).
-      normals: ``(M, 3)`` unit surface normals (away from the tissue; the nozzle
-        axis is ``-normals``).
-      segment: ``(M,)`` segment id; it increments where the path was split
-        because the planar path crossed a gap or edge of the cloud.
-      source: ``(M,)`` index of each waypoint's planar waypoint in ``planar``.
-      planar: ``(P, 2)`` the discretized planar path (mm).
-      steps: ``(P - 1,)`` target chord length of each planar step (mm).
-      turns: ``(P,)`` signed planar turn at each planar waypoint (rad).
-      method: ``"conformal"``, ``"geodesic"`` or ``"projection"``.
-      stp: the step the planar path was discretized at (mm).
-      metrics: see :func:`jaxplan.metrics.path_metrics`.
-      gaps: one dict per place where the walk left the cloud: the run of planar
-        waypoints that did not map (``planar_from`` .. ``planar_to``; empty where the
-        walk resumed at once), ``resumed_at`` (planar index, or None), the last mapped point and the
-        ``cause``: ``"edge"`` (the run leaves the convex hull of the cloud's xy
-        footprint), ``"hole"`` (it stays inside it), ``"fit_failed"`` (the ROI
-        held points but its quadric gave no finite step) or ``"constraint"`` (the AL solver
-        found no step meeting the keep-out regions or the slope limit).
-    """
-
-    points: np.ndarray
-    normals: np.ndarray
-    segment: np.ndarray
-    source: np.ndarray
-    planar: np.ndarray
-    steps: np.ndarray
-    turns: np.ndarray
-    method: str
-    stp: float
-    metrics: dict = field(default_factory=dict)
-    gaps: list = field(default_factory=list)
-
-    @property
-    def n_segments(self) -> int:
-        return int(len(np.unique(self.segment))) if len(self.segment) else 0
-
-
 def resolve_stp(cloud: PointCloud, stp) -> float:
     """``stp`` as a float in mm: a positive number, or ``"auto"`` for Eq. (5).
 
@@ -496,26 +455,7 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     index = as_index(index if index is not None else cloud, stp, roi_min)
     resampled = [patterns.resample(p, stp) for p in polylines]
 
-    projections, excluded = [], []
-    # every pattern's planar waypoints dropped together (one neighbour search; device calls of HIT_BLOCK points, so
-    # that a pattern's numbers do not depend on the others), then split
-    cuts = np.cumsum([len(r[0]) for r in resampled])[:-1]
-    dropped = zip(*(np.split(a, cuts) for a in project_vertical(index, np.concatenate([r[0] for r in resampled]),
-                                                                 block=HIT_BLOCK)))
-    for k, ((pts2, steps, turns), (p3, n3, ok)) in enumerate(zip(resampled, dropped)):
-        if not ok.any():
-            raise JaxplanError(
-                f"pattern{'' if not batch else f' {k}'} lies outside the cloud: none of its "
-                f"{len(pts2)} waypoints is over the cloud's xy footprint"
-            )
-        if limits is not None:  # starts and restarts only where the constraints hold
-            excluded.append(ok & ~limits.allows(p3, n3, SurfaceQuery.of(cloud).up))
-            ok = ok & ~excluded[-1]
-            if not ok.any():
-                raise JaxplanError(f"the keep-out regions and the slope limit exclude every waypoint of the "
-                                   f"pattern{'' if not batch else f' {k}'}: no path meets them")
-        projections.append((p3, n3, ok))
-
+    projections, excluded = _projections(index, cloud, resampled, limits, batch)
     if method == "projection":
         paths = _map_projected(cloud, resampled, projections, stp)
     else:
@@ -532,25 +472,41 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
     return paths if batch else paths[0]
 
 
+def _projections(index, cloud, resampled, limits, batch: bool):
+    """Every pattern's planar waypoints dropped onto the surface together (one neighbour search; device calls of
+    ``HIT_BLOCK`` points, so that a pattern's numbers do not depend on the others): per pattern ``(points,
+    normals, ok)``, ``ok`` only where the constraints ``limits`` allow a start or restart, and the waypoints
+    they exclude."""
+    projections, excluded = [], []
+    cuts = np.cumsum([len(r[0]) for r in resampled])[:-1]
+    dropped = zip(*(np.split(a, cuts) for a in project_vertical(index, np.concatenate([r[0] for r in resampled]),
+                                                                 block=HIT_BLOCK)))
+    for k, ((pts2, steps, turns), (p3, n3, ok)) in enumerate(zip(resampled, dropped)):
+        if not ok.any():
+            raise JaxplanError(
+                f"pattern{'' if not batch else f' {k}'} lies outside the cloud: none of its "
+                f"{len(pts2)} waypoints is over the cloud's xy footprint"
+            )
+        if limits is not None:  # starts and restarts only where the constraints hold
+            excluded.append(ok & ~limits.allows(p3, n3, SurfaceQuery.of(cloud).up))
+            ok = ok & ~excluded[-1]
+            if not ok.any():
+                raise JaxplanError(f"the keep-out regions and the slope limit exclude every waypoint of the "
+                                   f"pattern{'' if not batch else f' {k}'}: no path meets them")
+        projections.append((p3, n3, ok))
+    return projections, excluded
+
+
 def _map_projected(cloud, resampled, projections, stp) -> list:
     """The baseline: every planar waypoint dropped onto the surface (segments where it leaves the cloud)."""
     paths = []
-    dist = _distances(cloud, [p3[ok] for p3, _, ok in projections])
+    dist = distances(cloud, [p3[ok] for p3, _, ok in projections])
     for (pts2, steps, turns), (p3, n3, ok) in zip(resampled, projections):
         seg = np.cumsum(np.r_[0, (~ok[1:] & ok[:-1]) | (ok[1:] & ~ok[:-1])])[ok]
         seg = np.unique(seg, return_inverse=True)[1]
-        paths.append(_finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), "projection", stp,
+        paths.append(finish(cloud, pts2, steps, turns, p3[ok], n3[ok], seg, np.flatnonzero(ok), "projection", stp,
                              np.zeros(len(pts2), np.int64)))
-    return _with_metrics(paths, dist)
-
-
-def _distances(cloud, point_sets: list) -> list:
-    """:func:`distance_to_surface` of each of ``point_sets`` (mm), all together (one neighbour search and device
-    calls of ``HIT_BLOCK`` points for a whole batch of paths, not calls per path); ``None`` each without a cloud."""
-    if cloud is None:
-        return [None] * len(point_sets)
-    cuts = np.cumsum([len(p) for p in point_sets])[:-1]
-    return np.split(distance_to_surface(np.concatenate(point_sets).reshape(-1, 3), cloud, HIT_BLOCK), cuts)
+    return with_metrics(paths, dist)
 
 
 def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="conformal", adaptive=True,
@@ -592,7 +548,7 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="co
     res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r,
                method=method, adaptive=adaptive, solver=solver, constraints=constraints, precision=precision)
     valids = [res.valid[i, :len(pts2) - first] for i, ((pts2, _, _), first) in enumerate(zip(resampled, firsts))]
-    dist = _distances(cloud, [res.points[i, :len(v)][v] for i, v in enumerate(valids)])
+    dist = distances(cloud, [res.points[i, :len(v)][v] for i, v in enumerate(valids)])
     for i, ((pts2, steps, turns), first, valid) in enumerate(zip(resampled, firsts, valids)):
         m = len(pts2) - first
         src = np.arange(first, len(pts2))[valid]
@@ -600,70 +556,7 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="co
         cause = np.zeros(len(pts2), np.int64)
         cause[first:] = res.cause[i, :m]
         paths.append(
-            _finish(cloud, pts2, steps, turns, res.points[i, :m][valid], res.normals[i, :m][valid], seg, src,
+            finish(cloud, pts2, steps, turns, res.points[i, :m][valid], res.normals[i, :m][valid], seg, src,
                     method, stp, cause)
         )
-    return _with_metrics(paths, dist)
-
-
-def _footprint_hull(cloud):
-    """Half-planes ``(E, 3)`` of the convex hull of the cloud's xy footprint (cached on the cloud)."""
-    eq = cloud.__dict__.get("_footprint_hull")
-    if eq is None:
-        from scipy.spatial import ConvexHull
-
-        eq = ConvexHull(cloud.points[:, :2]).equations
-        object.__setattr__(cloud, "_footprint_hull", eq)
-    return eq
-
-
-def _gap_cause(cloud, planar_run: np.ndarray, last, step_cause: int, margin: float) -> str:
-    """Why the walk left the cloud: ``fit_failed`` where the ROI held points but its quadric gave
-    no finite step; ``edge`` where the unmapped planar run leaves the convex hull of the cloud's xy
-    footprint or the walk stopped within ``margin`` mm of that hull's boundary (a walk may drift
-    off its planar path); else ``hole``."""
-    if step_cause == walk_kernel.FIT_FAILED:
-        return "fit_failed"
-    if step_cause == walk_kernel.CONSTRAINT:
-        return "constraint"
-    if cloud is None:
-        return "edge"
-    eq = _footprint_hull(cloud)
-    signed = lambda xy: np.asarray(xy, np.float64).reshape(-1, 2) @ eq[:, :2].T + eq[:, 2]  # > 0: outside
-    if np.any(signed(planar_run) > 0):
-        return "edge"
-    if last is not None and np.max(signed(np.asarray(last)[:2])) > -margin:
-        return "edge"
-    return "hole"
-
-
-def _finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause) -> Path:
-    """A :class:`Path` with its gaps: every run of unmapped planar waypoints, and every failed
-    step, also where the walk resumed at the very waypoint it failed to reach (an empty run); its metrics
-    come after, for all paths of a batch together (:func:`_with_metrics`)."""
-    gaps = []
-    mapped = np.zeros(len(planar), bool)
-    mapped[src] = True
-    starts = set(np.flatnonzero(cause != 0).tolist())  # failed steps (the walk's own record)
-    starts |= {i for i in range(len(planar)) if not mapped[i] and (i == 0 or mapped[i - 1])}
-    for i in sorted(starts):
-        j = i
-        while j < len(planar) and not mapped[j]:
-            j += 1
-        before = np.flatnonzero(src < i)
-        last = pts[before[-1]].tolist() if len(before) else None
-        run = planar[i:j] if j > i else planar[i:i + 1]
-        gaps.append({"planar_from": int(i), "planar_to": int(j - 1), "last_point": last,
-                     "planar_uv": planar[i].tolist(), "resumed_at": int(j) if j < len(planar) else None,
-                     "cause": _gap_cause(cloud, run, last, int(cause[i]), 2.0 * stp)})
-    path = Path(points=pts, normals=nrm, segment=np.asarray(seg, np.int64), source=np.asarray(src, np.int64),
-                planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=gaps)
-    return path
-
-
-def _with_metrics(paths: list, dists: list) -> list:
-    """``paths`` (from :func:`_finish`) with their metrics, ``dists`` their points' distances to the surface
-    (:func:`_distances`); all paths' pass spacings in one array program (:func:`jaxplan.metrics.paths_metrics`)."""
-    for p, m in zip(paths, _metrics.paths_metrics(paths, dists)):
-        p.metrics = m
-    return paths
+    return with_metrics(paths, dist)

@@ -33,13 +33,13 @@ CAPS = (16, 32, 64, 96)
 SLOTS = (32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 27 * MAX_CAP)
 
 
-def _device(a, dtype) -> jax.Array:
+def on_device(a, dtype) -> jax.Array:
     """``a`` as a device array of ``dtype`` (converted by numpy: the same values as ``jnp.asarray(a, dtype)``,
     without the eager conversion kernel that a fresh process would load from the compile cache)."""
     return jax.device_put(np.asarray(a, dtype=dtype))
 
 
-def _bucket(n: int, minimum: int = 16) -> int:
+def bucket(n: int, minimum: int = 16) -> int:
     """Round ``n`` up to a size from a geometric ladder (ratio sqrt 2), to limit recompiles."""
     n = max(int(n), 1)
     size = minimum
@@ -134,7 +134,7 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     else:
         cap = NO_CAP
         fullest = neighbors.block_capacity(ijk_cells, counts, int(counts.max()), dims)
-        slots = next((k for k in SLOTS if k >= fullest), None) or _bucket(fullest, SLOTS[-1])
+        slots = next((k for k in SLOTS if k >= fullest), None) or bucket(fullest, SLOTS[-1])
     # pad to bucketed sizes so similar clouds share compiled code
     n_pad = grid_rows(n, GRID_MIN_POINTS) - n
     m_pad = grid_rows(len(ukeys), GRID_MIN_CELLS) - len(ukeys)
@@ -150,14 +150,14 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     # converted by numpy and put on the device as they are: no eager JAX op (each would load one
     # small executable from the compile cache in a fresh process)
     grid = neighbors.Grid(
-        points=_device(points, dtype),
-        keys=_device(keys, np.int32),
-        starts=_device(starts, np.int32),
-        counts=_device(counts, np.int32),
-        lo=_device(lo, dtype),
-        cell=_device(cell, dtype),
-        dims=_device(dims, np.int32),
-        slots=_device(np.arange(slots), np.int32),
+        points=on_device(points, dtype),
+        keys=on_device(keys, np.int32),
+        starts=on_device(starts, np.int32),
+        counts=on_device(counts, np.int32),
+        lo=on_device(lo, dtype),
+        cell=on_device(cell, dtype),
+        dims=on_device(dims, np.int32),
+        slots=on_device(np.arange(slots), np.int32),
     )
     return grid, cap, perm
 
@@ -280,6 +280,17 @@ def roi_length(density: float) -> float:
     return math.sqrt(2.0 * ROI_FALLBACK_POINTS / density)
 
 
+def walk_params(q: "SurfaceQuery", cell: float, adaptive: bool = True) -> tuple[float, float, float]:
+    """``(roi_min, near, tangent_r)`` (mm) of a walk on the cloud of ``q`` with grid cells of ``cell`` mm: the
+    fallback ROI's length (:func:`roi_length`, at most one cell: the query block holds it), the off-cloud
+    tolerance (``NEAR_SPACINGS`` mean spacings) and the geodesic tangent plane's least fit radius (where the
+    density puts ``TANGENT_POINTS`` points); all 0 without ``adaptive`` (the paper's ROI only)."""
+    if not adaptive:
+        return 0.0, 0.0, 0.0
+    return (min(roi_length(q.density), cell), NEAR_SPACINGS * q.mean_spacing,
+            math.sqrt(walk_kernel.TANGENT_POINTS / (math.pi * q.density)))
+
+
 #: Surface indexes kept on a cloud (different cell sizes), most recently used last.
 INDEX_CACHE = 4
 
@@ -322,7 +333,7 @@ _line_hits = AotFunction("line_hits", jax.vmap(surface.line_hit, in_axes=(0, 0, 
 #: Queries of one :func:`_line_hits` call where a caller asks for fixed blocks (``block``; :func:`jaxplan.planner.map_path`
 #: does): every call then has this shape (the last block padded), so that a query's hit is the same float32
 #: numbers whatever else is asked with it (one path alone or in a batch of paths). Without ``block`` the queries
-#: go in one call padded to a bucket of sizes (:func:`_bucket`), whose kernel XLA rounds differently for each
+#: go in one call padded to a bucket of sizes (:func:`bucket`), whose kernel XLA rounds differently for each
 #: size (by ~1e-9 mm; the wound fill, whose seeds and strokes amplify that, keeps it).
 HIT_BLOCK = 256
 
@@ -332,14 +343,14 @@ def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, pla
     queries = np.asarray(queries, dtype=np.float64)
     idx, d2 = index.knn(queries, K_SURFACE, planar=planar)
     m = len(queries)
-    mp = _bucket(m, 64) if block is None else max(1, -(-m // block)) * block
+    mp = bucket(m, 64) if block is None else max(1, -(-m // block)) * block
     size = mp if block is None else block
     idx = np.concatenate([idx, np.repeat(idx[:1], mp - m, axis=0)])
     nb = np.asarray(index.cloud.points[idx] - index.origin, np.float32)  # (Mp, K, 3)
     q = np.asarray(np.concatenate([queries, np.repeat(queries[:1], mp - m, axis=0)]) - index.origin, np.float32)
     dirs = np.broadcast_to(np.zeros(3, np.float32) if direction is None else np.asarray(direction, np.float32),
                            q.shape)
-    up = _device(index.up, np.float32)
+    up = on_device(index.up, np.float32)
     parts = [_line_hits(nb[i:i + size], q[i:i + size], dirs[i:i + size], direction is None, up)
              for i in range(0, mp, size)]
     p, n, inplane = (np.concatenate([np.asarray(b[j]) for b in parts])[:m] for j in range(3))
