@@ -16,7 +16,7 @@ import record  # noqa: E402
 from jaxplan import diff, patterns, planner, surface_index as si, surfaces  # noqa: E402
 
 NEW_ROWS, NEW_BUILD = si.grid_rows, si.build_grid
-OLD_ROWS = lambda n, minimum: si._bucket(n, {4096: 1024, 1024: 256}[minimum])
+OLD_ROWS = lambda n, minimum: si.bucket(n, {4096: 1024, 1024: 256}[minimum])
 
 
 def old_build(pts, origin, cell, seed=0, capped=True, dtype=np.float32):
