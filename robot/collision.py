@@ -137,13 +137,14 @@ class Beads:
     SPACING_MM = 0.25
     SUB_BLOCK = 256
 
-    def __init__(self, path, width_mm: float, tip_exclude_mm: float = TIP_EXCLUDE_MM):
+    def __init__(self, path, width_mm: float, tip_exclude_mm: float = TIP_EXCLUDE_MM, sub_block: int = SUB_BLOCK):
         P, N = path.points, path.normals
         bead = np.zeros(len(P)) if path.bead_height is None else np.asarray(path.bead_height, np.float64)
         L = path.segment_lengths()
         printed = path.printed
         G = np.cumsum(np.where(printed, L, np.where(np.arange(len(P)) > 0, _STROKE_GAP_MM, 0.0)))
         self.width_mm = float(width_mm)
+        self.sub_block = int(sub_block)  # the smallest block of the KD-tree decomposition, points
         self.own_mm = max(float(width_mm), float(tip_exclude_mm))
         self.G = G
         ds = self.SPACING_MM
@@ -191,15 +192,15 @@ class Beads:
         """Distance (mm) from each row of ``Q`` to the nearest bead deposited before ``deposit_mm`` minus
         the own bead (class doc), points within ``tip_exclude_mm`` of ``tips`` left out; ``inf`` beyond
         ``bound`` or when none. A row's deposited prefix ``[0, cut)`` of the deposit order is searched as
-        its dyadic blocks (one KD-tree per aligned block of ``2^l`` points, ``l >= log2 SUB_BLOCK``, built
-        when first needed: at most ``log2(n / SUB_BLOCK) + 1`` queries per row) and the last partial block
+        its dyadic blocks (one KD-tree per aligned block of ``2^l`` points, ``l >= log2 sub_block``, built
+        when first needed: at most ``log2(n / sub_block) + 1`` queries per row) and the last partial block
         with the points from ``cut`` on left out."""
         out = np.full(len(Q), np.inf)
         n = len(self)
         if not n or not len(Q):
             return out
         cut = np.searchsorted(self.g, np.asarray(deposit_mm, np.float64) - self.own_mm, side="right").astype(np.int64)
-        l0 = int(round(math.log2(self.SUB_BLOCK)))
+        l0 = int(round(math.log2(self.sub_block)))
         jobs = []  # (rows, lo, hi, limited)
         for lev in range(l0, max(l0, int(n).bit_length()) + 1):
             has = np.flatnonzero((cut >> lev) & 1)

@@ -148,8 +148,7 @@ def test_bead_queries_equal_brute_force():
             layers.append(la + 1)
             beads.append(0.8)
     path = _path(strokes, layers, beads, width=1.0)
-    Bd = Beads(path, 1.0)
-    Bd.SUB_BLOCK = 64  # small blocks: many levels of the decomposition run
+    Bd = Beads(path, 1.0, sub_block=64)  # small blocks: many levels of the decomposition run
     rng = np.random.default_rng(3)
     w = rng.integers(0, len(path), 300)
     tips = path.points[w]
@@ -158,5 +157,5 @@ def test_bead_queries_equal_brute_force():
     ok = Bd.g[None, :] <= (Bd.G[w] - Bd.own_mm)[:, None]
     ok &= np.linalg.norm(Bd.points[None] - tips[:, None], axis=2) >= 1.0
     d = np.where(ok, np.linalg.norm(Bd.points[None] - Q[:, None], axis=2), np.inf).min(axis=1)
-    assert len(Bd) > 64 * Bd.SUB_BLOCK and np.isfinite(d).sum() > 200
+    assert len(Bd) > 64 * Bd.sub_block and np.isfinite(d).sum() > 200
     np.testing.assert_allclose(got, d, rtol=0, atol=1e-9)
