@@ -140,31 +140,23 @@ def pytest_collection_modifyitems(config, items):
     rank = {name: i for i, name in enumerate(SLOWEST_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_setup(item):
-    if compile_log is not None:
-        compile_log.start_test(item.nodeid, "setup")
-    yield
-    if compile_log is not None:
-        compile_log.end_test()
+def _logged(phase):
+    """A hook wrapper recording the compiles of one test phase (``JAXPLAN_COMPILE_LOG``; nothing when it is off)."""
+
+    @pytest.hookimpl(hookwrapper=True)
+    def hook(item):
+        if compile_log is not None:
+            compile_log.start_test(item.nodeid, phase)
+        yield
+        if compile_log is not None:
+            compile_log.end_test()
+
+    return hook
 
 
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_call(item):
-    if compile_log is not None:
-        compile_log.start_test(item.nodeid, "call")
-    yield
-    if compile_log is not None:
-        compile_log.end_test()
-
-
-@pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_teardown(item):
-    if compile_log is not None:
-        compile_log.start_test(item.nodeid, "teardown")
-    yield
-    if compile_log is not None:
-        compile_log.end_test()
+pytest_runtest_setup = _logged("setup")
+pytest_runtest_call = _logged("call")
+pytest_runtest_teardown = _logged("teardown")
 
 
 def pytest_sessionfinish(session):

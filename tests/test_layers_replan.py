@@ -233,16 +233,19 @@ def test_simulate_is_deterministic(hand_plan):
     assert np.array_equal(a, b) and 0.4 < len(a) / len(plan.cloud.points) < 0.6
 
 
+class Frame:
+    """The identity frame of a flat bed (what the deposit model's ``to_frame`` needs), mm."""
+
+    e1, e2, n0 = np.eye(3)
+
+    def to_frame(self, p):
+        return np.asarray(p, float)
+
+
 def test_parabolic_bead_conserves_volume():
     """A straight parabolic bead lays W x t x L (within 2 %) with its peak 1.5 t on a flat bed."""
     from jaxplan.layers.deposit import Raster, lay_path
     from jaxplan.toolpath import make_toolpath
-
-    class Frame:
-        e1, e2, n0 = np.eye(3)
-
-        def to_frame(self, p):
-            return np.asarray(p, float)
 
     cell = 0.05
     g0 = np.arange(-3, 13, cell) + cell / 2
@@ -270,12 +273,6 @@ def test_parabolic_bead_is_swept_round_a_turn(heading_deg, bound, monkeypatch):
     from jaxplan.layers import deposit
     from jaxplan.layers.deposit import Raster, lay_path
     from jaxplan.toolpath import make_toolpath
-
-    class Frame:
-        e1, e2, n0 = np.eye(3)
-
-        def to_frame(self, p):
-            return np.asarray(p, float)
 
     cell = 0.05
     g = np.arange(-4, 12, cell) + cell / 2
@@ -415,12 +412,6 @@ def test_flat_top_step_over_for_parabolic_beads():
     parabolic beads and only without --line-space."""
     from jaxplan.layers.config import LayersConfig
     from jaxplan.layers.deposit import Raster, lay_path
-
-    class Frame:
-        e1, e2, n0 = np.eye(3)
-
-        def to_frame(self, p):
-            return np.asarray(p, float)
 
     cell, t = 0.02, 0.5
     g0 = np.arange(-2, 12, cell) + cell / 2
