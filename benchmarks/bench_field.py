@@ -37,7 +37,7 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "wounds"
 
 def _inputs(wounds):
     """The planner's own field height maps (``wound._field_height``), sources on the middle column."""
-    from jaxplan import wound as W
+    from jaxplan import fill as W
 
     hs, ps = zip(*(field_height(w.region) for w in wounds))
     return list(hs), list(ps), [h.shape[1] // 2 for h in hs]
@@ -54,7 +54,7 @@ def _time(fn, repeat=3):
 
 
 def run(sizes):
-    from jaxplan import wound as W
+    from jaxplan import fill as W
     from jaxplan.io import load_cloud
 
     import bench_wounds

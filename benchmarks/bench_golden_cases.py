@@ -25,7 +25,7 @@ def main() -> None:
     ap.add_argument("--tag", default="this")
     ap.add_argument("--repeat", type=int, default=2)
     args = ap.parse_args()
-    from jaxplan import wound as W
+    from jaxplan import fill as W
     from jaxplan.io import load_cloud
     from jaxplan.murine import murine_back
 

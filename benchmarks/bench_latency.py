@@ -24,7 +24,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import jaxplan  # noqa: E402
-from jaxplan import patterns, planner, shapes  # noqa: E402
+from jaxplan import patterns, planner, surfaces  # noqa: E402
 
 
 def best(fn, repeat=5):
@@ -47,7 +47,7 @@ def main(argv=None):
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
 
-    pts = shapes.semi_ellipsoid(density=a.points / shapes.semi_ellipsoid_area()).points
+    pts = surfaces.semi_ellipsoid(density=a.points / surfaces.semi_ellipsoid_area()).points
     uv = patterns.square_spiral(1.07, 5)[:19]
     stp = 0.5
     n_wp = len(patterns.resample(uv, stp)[0])

@@ -49,7 +49,7 @@ def _capture(n, loop=True):
     """Plan ``n`` bowls as a batch and one by one; return the batch's step rows and per-call row counts."""
     import bench_wounds
 
-    from jaxplan import wound as W
+    from jaxplan import fill as W
     from jaxplan.fill import batch as B
     from jaxplan.fill import passes as PS
 
@@ -112,7 +112,7 @@ def _throughput(n, n_loop):
     """Waypoints/s of the batch and of the loop at STEP_MIN_ROWS 64 (default) and 8, side by side."""
     import bench_wounds
 
-    from jaxplan import wound as W
+    from jaxplan import fill as W
     from jaxplan.config import FillConfig
 
     pool = bench_wounds.make_wounds(n)

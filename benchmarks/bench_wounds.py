@@ -29,7 +29,7 @@ import numpy as np
 
 def make_wounds(n, seed=0, density=12.0):
     from jaxplan.cloud import PointCloud
-    from jaxplan.wound import select_wounds
+    from jaxplan.fill.select import select_wounds
 
     rng = np.random.default_rng(seed)
     wounds = []
@@ -51,7 +51,7 @@ def make_wounds(n, seed=0, density=12.0):
 
 
 def run(sizes, loop_sample, width):
-    from jaxplan.wound import plan_wounds
+    from jaxplan.fill.plan import plan_wounds
 
     rows = []
     pool = make_wounds(max(sizes))

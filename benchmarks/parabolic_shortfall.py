@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     import jaxplan
     from jaxplan.layers.deposit import lay_path
     from jaxplan.layers.loop import repair_figures
-    from jaxplan.layers.plan import _unreachable
+    from jaxplan.layers.plan import unreachable_cells as _unreachable
     from jaxplan.layers.touchup import TOUCH_UP_PASS, touch_up
     from jaxplan.toolpath import ToolPath
 

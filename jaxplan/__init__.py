@@ -35,8 +35,9 @@ _LAZY = {
     "project_vertical": ("jaxplan.planner", "project_vertical"),
     "snap": ("jaxplan.planner", "snap"),
     "walk": ("jaxplan.planner", "walk"),
-    "plan_wound": ("jaxplan.wound", "plan_wound"),
-    "plan_wounds": ("jaxplan.wound", "plan_wounds"),
+    "plan_wound": ("jaxplan.fill.plan", "plan_wound"),
+    "plan_wounds": ("jaxplan.fill.plan", "plan_wounds"),
+    "wound": ("jaxplan.fill", None),  # the module jaxplan.wound of earlier versions: the fill's package
     "plan_layers": ("jaxplan.layers.plan", "plan_layers"),
     "replan": ("jaxplan.layers.loop", "replan"),  # the closed loop: re-plan the layers after a mid-print scan
     "load_plan": ("jaxplan.layers.loop", "load_plan"),

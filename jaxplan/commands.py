@@ -109,8 +109,9 @@ def check_millimetres(points, what: str) -> None:
 
 # -------------------------------------------------------------------------------- map
 def cmd_map(args) -> int:
-    from . import figures, pathio, planner
-    from ._atomic import check_distinct, output_set
+    from . import figures, planner
+    from ._atomic import check_distinct, output_set, write_json
+    from .toolpath import from_mapping, mapping_summary, write_toolpath
 
     out = _check_out(args.out, ".ply" if args.out.lower().endswith(".ply") else ".csv", "--out")  # PLY or CSV
     metrics = _check_out(str(out.with_suffix(".json")), ".json", "--out (its metrics .json)")
@@ -138,10 +139,10 @@ def cmd_map(args) -> int:
                             solver=getattr(args, "solver", "exact"), precision=getattr(args, "precision", "float32"),
                             **limits)
     path.metrics["time_s"] = time.perf_counter() - t0
-    summary = pathio.path_summary(path)
+    summary = mapping_summary(path)
     with output_set([out, metrics, plot]) as tmp:
-        pathio.write_path_csv(tmp[out], path)
-        pathio.write_metrics_json(tmp[metrics], summary)
+        write_toolpath(tmp[out], from_mapping(path), json_sidecar=False)
+        write_json(tmp[metrics], summary)
         if plot:
             figures.plot_paths(tmp[plot], cloud, path, title=f"{args.pattern} — {args.method}")
     m = path.metrics
@@ -162,7 +163,9 @@ def run_mapping_demo(out_dir: FsPath, density: float | None = None, log=print) -
     Writes ``mapping_<pattern>_<method>.csv/.json`` and ``mapping.png`` into
     ``out_dir``; returns one row of metrics per (pattern, method).
     """
-    from . import figures, patterns, pathio, planner, surfaces
+    from . import figures, patterns, planner, surfaces
+    from ._atomic import write_json
+    from .toolpath import from_mapping, mapping_summary, write_toolpath
 
     cloud = surfaces.semi_ellipsoid(**({} if density is None else {"density": density}))
     stp = planner.auto_stp(cloud.density())
@@ -180,8 +183,8 @@ def run_mapping_demo(out_dir: FsPath, density: float | None = None, log=print) -
             path = planner.map_path(index, uv, stp=stp, method=method)
             path.metrics["time_s"] = time.perf_counter() - t0
             base = out_dir / f"mapping_{name}_{method}"
-            pathio.write_path_csv(base.with_suffix(".csv"), path)
-            pathio.write_metrics_json(base.with_suffix(".json"), pathio.path_summary(path))
+            write_toolpath(base.with_suffix(".csv"), from_mapping(path), json_sidecar=False)
+            write_json(base.with_suffix(".json"), mapping_summary(path))
             m = path.metrics
             rows.append({"pattern": name, "method": method, **{k: m.get(k) for k in (
                 "n_waypoints", "J_d", "J_a", "J", "max_angle_dev_rad", "min_corner_angle_deg",
@@ -220,13 +223,11 @@ def cmd_demo(args) -> int:
         print("jaxplan demo: conformal mapping vs direct projection on the paper's semi-ellipsoid")
         rows = run_mapping_demo(tmp.folder)
         print(format_mapping_table(rows))
-        try:
-            from . import wound
-        except ImportError:
-            wound = None
-        if wound is not None and hasattr(wound, "demo_wounds") and not args.skip_wounds:
+        if not args.skip_wounds:
+            from .fill.output import demo_wounds
+
             print("\njaxplan demo: direct zigzag fill of the murine-back wound model")
-            print(wound.demo_wounds(tmp / "wounds"))
+            print(demo_wounds(tmp / "wounds"))
         if not args.skip_wounds and not args.skip_layers:  # issue 13: all layers of the volumetric wounds
             from .layers.output import demo_layers
 

@@ -71,7 +71,6 @@ from .kernels import objective as obj_kernel
 from .kernels import step as step_kernel
 from .kernels import surface as surface_kernel
 from .kernels import walk as walk_kernel
-from .kernels.step import implicit_root, point_at  # noqa: F401  (re-exported)
 from .surface_index import K_SURFACE, NO_CAP, SurfaceIndex, SurfaceQuery, build_grid, roi_length, walk_params
 
 #: Walking methods of :func:`mapping_objective`.
@@ -468,5 +467,5 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
     return (out["J"], out) if aux else out["J"]
 
 
-__all__ = ["DiffSurface", "mapping_objective", "prepare", "no_choices", "implicit_root", "point_at",
-           "slots_for", "planar_length", "check_pattern"]
+__all__ = ["DiffSurface", "mapping_objective", "prepare", "no_choices", "slots_for", "planar_length",
+           "check_pattern"]

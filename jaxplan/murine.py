@@ -93,7 +93,7 @@ def _skin_grad(x, y):
     return -_C * x / (_A**2 * sq), -_C * y / (_B**2 * sq)
 
 
-def _wall(rho):
+def wall_profile(rho):
     """1 in the wound bed, 0 outside, smoothstep wall in between."""
     t = np.clip((rho - _WALL_START) / (1.0 - _WALL_START), 0.0, 1.0)
     return 1.0 - (3 * t**2 - 2 * t**3)
@@ -111,7 +111,7 @@ def surface_z(x, y, wounds=WOUNDS):
     """Height (mm) of the wounded back: the skin minus each wound's depression."""
     z = skin_z(x, y)
     for w in wounds:
-        z = z - w.depth * _wall(w.rho(x, y))
+        z = z - w.depth * wall_profile(w.rho(x, y))
     return z
 
 
@@ -217,14 +217,6 @@ def murine_back_cloud(density: float = 6.0, noise: float = 0.0, seed: int = 0) -
     return murine_back(density=density, noise=noise, seed=seed)[0]
 
 
-def register() -> None:
-    """Register ``"murine-back"`` and ``"forearm"`` with :mod:`jaxplan.surfaces` (call once at start-up)."""
-    from . import surfaces
-
-    surfaces.register_surface("murine-back", murine_back_cloud)
-    surfaces.register_surface("forearm", forearm_cloud)
-
-
 # ------------------------------------------------------------------- a forearm
 #: The forearm's length (x, mm) and the sampled half width around its top (y, mm).
 ARM_HALF_X, ARM_HALF_Y = 70.0, 28.0
@@ -255,7 +247,7 @@ def arm_surface_z(x, y, wounds=ARM_WOUNDS):
     """Height (mm) of the wounded forearm: the skin minus each wound's depression (as :func:`surface_z`)."""
     z = arm_skin_z(x, y)
     for w in wounds:
-        z = z - w.depth * _wall(w.rho(x, y))
+        z = z - w.depth * wall_profile(w.rho(x, y))
     return z
 
 

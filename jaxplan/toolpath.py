@@ -213,11 +213,20 @@ def from_mapping(path, source: str = "jaxplan map") -> ToolPath:
 
 
 def from_wound_plan(plan, source: str = "jaxplan wound") -> ToolPath:
-    """A :class:`jaxplan.wound.WoundPlan` as a tool path (its ``pass_id`` and ``stroke``, layer 0)."""
+    """A :class:`jaxplan.fill.WoundPlan` as a tool path (its ``pass_id`` and ``stroke``, layer 0)."""
     if getattr(plan, "skipped", None) is not None:
         raise JaxplanError(f"wound {plan.wound.index} has no path ({plan.skipped})")
     return make_toolpath(plan.points, plan.normals, plan.pass_id, plan.stroke, None,
                          {"source": f"{source}, wound {plan.wound.index}", "metrics": dict(plan.metrics or {})})
+
+
+def mapping_summary(path) -> dict:
+    """The metrics of a mapped :class:`jaxplan.planner.Path`, its gaps report and its ``"toolpath"`` header
+    (:meth:`ToolPath.header`), ready for JSON (:func:`clean_json`): what ``jaxplan map`` writes beside the path."""
+    out = dict(path.metrics)
+    out["gaps"] = path.gaps
+    out["toolpath"] = from_mapping(path).header()
+    return clean_json(out)
 
 
 def as_toolpath(obj) -> ToolPath:

@@ -39,7 +39,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import diff
-from .config import _Config, _opt
+from .config import ConfigBase, option
 from .errors import JaxplanError
 from .planner import SurfaceQuery, auto_stp
 
@@ -48,21 +48,21 @@ DEFAULT_WEIGHT = 5e-5
 
 
 @dataclass(frozen=True)
-class TuneConfig(_Config):
+class TuneConfig(ConfigBase):
     """Settings of ``jaxplan tune`` / :func:`tune_stp` (lengths in mm)."""
 
-    weight: float = _opt(DEFAULT_WEIGHT, "", "price W of one step in units of J: F = J + W * L / stp", cli=True)
-    solver: str = _opt("exact", "", "step solver: exact (multisection) or al (augmented Lagrangian)", cli=True,
-                       choices=diff.SOLVERS)
-    method: str = _opt("conformal", "", "walking method", cli=True, choices=diff.METHODS)
-    min_stp: float | None = _opt(None, "mm", "lower bound of stp (default half Eq. 5's)", cli=True)
-    max_stp: float | None = _opt(None, "mm", "upper bound of stp (default twice Eq. 5's)", cli=True)
-    iterations: int = _opt(30, "", "evaluations of F at most, the bracket's included", cli=True)
-    bracket: int = _opt(12, "", "log-spaced stp evaluated first in one vmapped call (counted as evaluations); "
-                        "0: Adam from Eq. 5's stp only", cli=True)
-    learning_rate: float = _opt(0.2, "", "Adam's first step on log stp without a bracket (decays tenfold over "
-                                "the run; with one: half a bracket cell)", cli=True)
-    sweep: int = _opt(0, "", "also evaluate F at N log-spaced stp in the bounds (one vmapped sweep)", cli=True)
+    weight: float = option(DEFAULT_WEIGHT, "", "price W of one step in units of J: F = J + W * L / stp", cli=True)
+    solver: str = option("exact", "", "step solver: exact (multisection) or al (augmented Lagrangian)", cli=True,
+                         choices=diff.SOLVERS)
+    method: str = option("conformal", "", "walking method", cli=True, choices=diff.METHODS)
+    min_stp: float | None = option(None, "mm", "lower bound of stp (default half Eq. 5's)", cli=True)
+    max_stp: float | None = option(None, "mm", "upper bound of stp (default twice Eq. 5's)", cli=True)
+    iterations: int = option(30, "", "evaluations of F at most, the bracket's included", cli=True)
+    bracket: int = option(12, "", "log-spaced stp evaluated first in one vmapped call (counted as evaluations); "
+                          "0: Adam from Eq. 5's stp only", cli=True)
+    learning_rate: float = option(0.2, "", "Adam's first step on log stp without a bracket (decays tenfold over "
+                                  "the run; with one: half a bracket cell)", cli=True)
+    sweep: int = option(0, "", "also evaluate F at N log-spaced stp in the bounds (one vmapped sweep)", cli=True)
 
 
 @dataclass(frozen=True)
@@ -190,8 +190,6 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max
       :class:`TuneResult`. Raises :class:`JaxplanError` for a non-positive weight or bound, a
       pattern shorter than one step, or a walk that leaves the cloud.
     """
-    import optax
-
     cfg = (config or TuneConfig()).replace(**changes) if changes or config is None else config
     pattern = diff.check_pattern(pattern)
     lo, hi, eq5, length = _check(cloud, pattern, cfg)
@@ -206,54 +204,14 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max
     w = float(cfg.weight)
     uv = jnp.asarray(pattern, surf.grid.points.dtype)
     vg = lambda x: _value_and_grad(surf, uv, x, w, length, slots=slots, method=cfg.method, solver=cfg.solver)
-    history, best = [], None
-
-    def record(s, f, j):
-        nonlocal best
-        history.append({"stp": s, "objective": f, "J": j})
-        if math.isfinite(f) and (best is None or f < best[1]):
-            best = (s, f, j, length / s)  # steps: L / stp, the continuous count
-
-    x_lo, x_hi, lr, x = math.log(lo), math.log(hi), cfg.learning_rate, math.log(min(max(eq5, lo), hi))
+    search = _Search(length)
     if cfg.bracket:
-        grid = np.geomspace(lo, hi, cfg.bracket)
-        js, failed = _values(surf, uv, jnp.asarray(grid, uv.dtype), slots=slots, method=cfg.method,
-                             solver=cfg.solver)
-        for s, j, n in zip(grid, np.asarray(js, np.float64), np.asarray(failed)):
-            record(float(s), float(j + w * length / s) if not n else math.inf, float(j))
-        if best is None:
-            raise JaxplanError(f"the walk leaves the cloud at every stp in {lo:.4g}..{hi:.4g} mm: keep the "
-                               "pattern on the cloud")
-        fs = np.array([h["objective"] for h in history])
-        # the bracket's local minima (ends included), lowest first: the starts of the refinement
-        minima = [i for i in range(len(grid)) if math.isfinite(fs[i]) and (i == 0 or fs[i] <= fs[i - 1])
-                  and (i == len(grid) - 1 or fs[i] <= fs[i + 1])]
-        minima = sorted(minima, key=lambda i: fs[i])[:BASINS]
-        lr = 0.5 * math.log(grid[1] / grid[0])
-        starts = [(math.log(grid[i]), math.log(grid[max(i - 1, 0)]), math.log(grid[min(i + 1, len(grid) - 1)]))
-                  for i in minima]
+        starts, lr = _bracket(search, surf, uv, lo, hi, cfg, slots)
     else:
-        starts = [(x, x_lo, x_hi)]
-    steps = cfg.iterations - cfg.bracket
-    share = [steps // len(starts) + (k < steps % len(starts)) for k in range(len(starts))]
-    for (x, x_lo, x_hi), n_it in zip(starts, share):
-        opt = optax.adam(optax.exponential_decay(lr, max(n_it, 1), 0.1))
-        x = jnp.asarray(x, uv.dtype)
-        x0 = float(x)
-        state = opt.init(x)
-        for it in range(n_it):
-            (f, (j, failed, n)), g = vg(x)
-            s = float(jnp.exp(x))
-            if int(failed) or not (math.isfinite(float(f)) and math.isfinite(float(g))):
-                if best is None:
-                    raise JaxplanError(f"the walk leaves the cloud at stp {s:.4g} mm: keep the pattern on the cloud"
-                                       if int(failed) else f"objective is not finite at stp {s:.4g} mm")
-                record(s, math.inf, float(j))
-                x = jnp.asarray(0.5 * (float(x) + x0), uv.dtype)  # back towards this start
-                continue
-            record(s, float(f), float(j))
-            upd, state = opt.update(g, state, x)
-            x = jnp.clip(optax.apply_updates(x, upd), x_lo, x_hi)
+        x = math.log(min(max(eq5, lo), hi))
+        starts, lr = [(x, math.log(lo), math.log(hi))], cfg.learning_rate
+    _refine(search, vg, starts, lr, cfg.iterations - cfg.bracket, uv.dtype)
+    history, best = search.history, search.best
     sweep = []
     if cfg.sweep:
         sweep = sweep_objective(surf, pattern, np.geomspace(lo, hi, cfg.sweep), w, method=cfg.method,
@@ -261,6 +219,72 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max
     s, f, j, n = best
     return TuneResult(stp=s, objective=f, J=j, n_steps=n, iterations=len(history), weight=w, planar_length=length,
                       bounds=(lo, hi), eq5_stp=eq5, history=history, sweep=sweep)
+
+
+class _Search:
+    """The evaluations of ``F`` of :func:`tune_stp` so far (``history``) and the best finite one (``best``:
+    ``(stp, F, J, L / stp)``)."""
+
+    def __init__(self, length: float):
+        self.length = length
+        self.history: list[dict] = []
+        self.best: tuple | None = None
+
+    def record(self, s: float, f: float, j: float) -> None:
+        self.history.append({"stp": s, "objective": f, "J": j})
+        if math.isfinite(f) and (self.best is None or f < self.best[1]):
+            self.best = (s, f, j, self.length / s)  # steps: L / stp, the continuous count
+
+
+def _bracket(search: _Search, surf, uv, lo: float, hi: float, cfg: TuneConfig, slots: int):
+    """Evaluate ``F`` at ``cfg.bracket`` log-spaced stp in ``[lo, hi]`` (mm) in one vmapped call; returns the
+    starts of the refinement, ``(log stp, log lower, log upper)`` about the lowest local minima, and Adam's
+    first step (half a bracket cell)."""
+    w, length = float(cfg.weight), search.length
+    grid = np.geomspace(lo, hi, cfg.bracket)
+    js, failed = _values(surf, uv, jnp.asarray(grid, uv.dtype), slots=slots, method=cfg.method,
+                         solver=cfg.solver)
+    for s, j, n in zip(grid, np.asarray(js, np.float64), np.asarray(failed)):
+        search.record(float(s), float(j + w * length / s) if not n else math.inf, float(j))
+    if search.best is None:
+        raise JaxplanError(f"the walk leaves the cloud at every stp in {lo:.4g}..{hi:.4g} mm: keep the "
+                           "pattern on the cloud")
+    fs = np.array([h["objective"] for h in search.history])
+    # the bracket's local minima (ends included), lowest first: the starts of the refinement
+    minima = [i for i in range(len(grid)) if math.isfinite(fs[i]) and (i == 0 or fs[i] <= fs[i - 1])
+              and (i == len(grid) - 1 or fs[i] <= fs[i + 1])]
+    minima = sorted(minima, key=lambda i: fs[i])[:BASINS]
+    lr = 0.5 * math.log(grid[1] / grid[0])
+    starts = [(math.log(grid[i]), math.log(grid[max(i - 1, 0)]), math.log(grid[min(i + 1, len(grid) - 1)]))
+              for i in minima]
+    return starts, lr
+
+
+def _refine(search: _Search, vg, starts, lr: float, steps: int, dtype) -> None:
+    """Adam on log stp from each start within its bounds, ``steps`` evaluations of ``vg`` shared among them
+    (the learning rate ``lr`` decays tenfold over each start's share); a failed walk steps back towards its
+    start."""
+    import optax
+
+    share = [steps // len(starts) + (k < steps % len(starts)) for k in range(len(starts))]
+    for (x, x_lo, x_hi), n_it in zip(starts, share):
+        opt = optax.adam(optax.exponential_decay(lr, max(n_it, 1), 0.1))
+        x = jnp.asarray(x, dtype)
+        x0 = float(x)
+        state = opt.init(x)
+        for it in range(n_it):
+            (f, (j, failed, n)), g = vg(x)
+            s = float(jnp.exp(x))
+            if int(failed) or not (math.isfinite(float(f)) and math.isfinite(float(g))):
+                if search.best is None:
+                    raise JaxplanError(f"the walk leaves the cloud at stp {s:.4g} mm: keep the pattern on the cloud"
+                                       if int(failed) else f"objective is not finite at stp {s:.4g} mm")
+                search.record(s, math.inf, float(j))
+                x = jnp.asarray(0.5 * (float(x) + x0), dtype)  # back towards this start
+                continue
+            search.record(s, float(f), float(j))
+            upd, state = opt.update(g, state, x)
+            x = jnp.clip(optax.apply_updates(x, upd), x_lo, x_hi)
 
 
 def sweep_objective(cloud, pattern, stps, weight: float, method: str = "conformal", solver: str = "exact",

@@ -39,7 +39,7 @@ def _direction(text):
 
 
 def _run(args) -> int:
-    from . import wound as W
+    from . import fill as W
     from .io import load_cloud
 
     from ._atomic import check_destination, output_set

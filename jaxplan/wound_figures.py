@@ -23,7 +23,7 @@ def _plt():
 
 
 def plot_wound(plan, path, baseline=None, title: str | None = None) -> None:
-    """Write the figure of ``plan`` (a :class:`jaxplan.wound.WoundPlan`) to ``path`` (PNG)."""
+    """Write the figure of ``plan`` (a :class:`jaxplan.fill.WoundPlan`) to ``path`` (PNG)."""
     from ._atomic import atomic_path
 
     plt = _plt()

@@ -35,7 +35,8 @@ import torch
 from jaxplan.toolpath import ToolPath
 
 from .arm import Arm
-from .ik import PathIK, _t, joint_margin, one_thread, solve_ik, solve_path, tcp_pose_and_jacobian
+from .ik import PathIK, joint_margin, one_thread, solve_ik, solve_path, tcp_pose_and_jacobian
+from .ik import as_tensor as _t
 from .orientation import angle_deg, nozzle_directions, smoothed_normals, tangents
 from .trajectory import joint_jumps
 from .config import DEFAULT

@@ -89,7 +89,8 @@ class one_thread:
         return wrapped
 
 
-def _t(x) -> torch.Tensor:
+def as_tensor(x) -> torch.Tensor:
+    """``x`` as a torch tensor of the arm's dtype (float64)."""
     return torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=DTYPE)
 
 
@@ -167,18 +168,18 @@ def solve_ik(arm: Arm, tcp_mm: np.ndarray, targets_mm, directions, q_init, q_ref
       stop_fraction: also end once this fraction of the targets has converged
         (used by :func:`seed_posture`, which needs only some of its restarts).
     """
-    targets = _t(targets_mm) / 1000.0
-    d = _t(directions)
+    targets = as_tensor(targets_mm) / 1000.0
+    d = as_tensor(directions)
     B = targets.shape[0]
     n = arm.n_dof
-    q = _t(q_init)
+    q = as_tensor(q_init)
     q = (q.expand(B, n) if q.dim() == 1 else q).clone()
-    qr = q.clone() if q_ref is None else _t(q_ref).expand(B, n).clone()
-    allow = _t(allow_rad).expand(B) if np.ndim(allow_rad) == 0 else _t(allow_rad)
-    tcp = _t(tcp_mm).clone()
+    qr = q.clone() if q_ref is None else as_tensor(q_ref).expand(B, n).clone()
+    allow = as_tensor(allow_rad).expand(B) if np.ndim(allow_rad) == 0 else as_tensor(allow_rad)
+    tcp = as_tensor(tcp_mm).clone()
     tcp[:3, 3] /= 1000.0
-    lo = _t(arm.lower) + clamp_margin_rad
-    hi = _t(arm.upper) - clamp_margin_rad
+    lo = as_tensor(arm.lower) + clamp_margin_rad
+    hi = as_tensor(arm.upper) - clamp_margin_rad
     half = 0.5 * (hi - lo)
     zone = min(math.radians(limit_zone_deg), float(half.min()) * 0.5)
     q = torch.minimum(torch.maximum(q, lo), hi)

@@ -42,7 +42,8 @@ from jaxplan.toolpath import ToolPath
 
 from .check import CheckResult, check_path
 from .config import DEFAULT
-from .ik import ROT_SCALE_M, _t, axis_error, one_thread, solve_ik, solve_path, tcp_pose_and_jacobian
+from .ik import ROT_SCALE_M, axis_error, one_thread, solve_ik, solve_path, tcp_pose_and_jacobian
+from .ik import as_tensor as _t
 from .orientation import nozzle_directions
 from .placement import BASE_BOTTOM_MM, BASE_RADIUS_MM, BASE_TOP_MM, Placement
 

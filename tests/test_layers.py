@@ -18,7 +18,8 @@ from jaxplan.errors import JaxplanError  # noqa: E402
 from jaxplan.layers.config import LayersConfig, material_of, parse_materials  # noqa: E402
 from jaxplan.layers.depth import find_wounds, labelled_wounds  # noqa: E402
 from jaxplan.layers.stack import layer_clouds, surface_area  # noqa: E402
-from jaxplan.murine import WOUNDS, _wall, murine_back, skin_z  # noqa: E402
+from jaxplan.murine import WOUNDS, murine_back, skin_z  # noqa: E402
+from jaxplan.murine import wall_profile as _wall  # noqa: E402
 
 H = 1.0
 #: largest predicted deviation from the rebuilt skin per murine wound (mm): the issue's target, 1 mm, on every

@@ -55,11 +55,10 @@ def test_bad_parameters():
 
 
 def test_register_and_ply_round_trip(tmp_path):
-    from jaxplan import murine, surfaces
+    from jaxplan import surfaces
+    from jaxplan.fill.select import select_wounds
     from jaxplan.io import load_cloud, save_cloud
-    from jaxplan.wound import select_wounds
 
-    murine.register()
     cloud = surfaces.make_surface("murine-back", density=1.0, seed=3)
     path = tmp_path / "back.ply"
     save_cloud(path, cloud)

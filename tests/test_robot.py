@@ -247,7 +247,7 @@ def test_fast_kinematics_matches_pytorch_kinematics():
     """robot.kin (the IK's fast path) gives pytorch-kinematics' TCP pose and geometric Jacobian."""
     import torch
 
-    from jaxplan.robot.ik import _t
+    from jaxplan.robot.ik import as_tensor as _t
     from jaxplan.robot.kin import for_arm
 
     tcp = _t(TCP).clone()

@@ -190,7 +190,7 @@ def test_real_scan_wound_to_gcode():
     from jaxplan.robot.orientation import nozzle_directions
     from jaxplan.robot.trajectory import resample_uniform
     from jaxplan.toolpath import from_wound_plan
-    from jaxplan.wound import plan_wounds, select_wounds
+    from jaxplan.fill import plan_wounds, select_wounds
 
     wounds, _ = select_wounds(load_cloud(ARM_SCAN))
     [plan] = plan_wounds(wounds[:1], width=0.5, progress=False)  # the first wound only: what plan_wound gives

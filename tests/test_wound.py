@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from jaxplan import wound as W
+from jaxplan import fill as W
 from jaxplan.config import FillConfig
 from jaxplan.fill.batch import row_chunks, step_batch
 from jaxplan.fill.field import signed_geodesic_field

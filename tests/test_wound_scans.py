@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxplan import wound as W
+from jaxplan import fill as W
 from jaxplan.config import FillConfig
 from jaxplan.coverage import resample
 

@@ -152,6 +152,57 @@ class ExperimentConfig:
         return [k for k, v in self.grid.items() if len(v) > 1]
 
 
+def _top_grid(raw: dict, Params, kind: str, where: str) -> dict[str, list]:
+    """The parameters set at the top of a config: ``key -> values`` (one value, or the list it sweeps)."""
+    grid: dict[str, list] = {}
+    for key, value in raw.items():
+        if key in TOP_KEYS:
+            continue
+        if key not in Params.model_fields:
+            known = ", ".join(k for k in Params.model_fields)
+            raise JaxplanError(f"{where}: unknown key {key!r} for kind {kind!r}; its keys: {known}")
+        if isinstance(value, dict):
+            raise JaxplanError(f"{where}: key {key!r}: a table where a value (or a list of values) belongs")
+        if isinstance(value, list):
+            if _is_fixed(Params, key):
+                raise JaxplanError(f"{where}: key {key!r}: a list where one value belongs (it cannot be swept)")
+            if not value:
+                raise JaxplanError(f"{where}: key {key!r}: an empty list sweeps nothing")
+            if any(isinstance(v, (list, dict)) for v in value):
+                raise JaxplanError(f"{where}: key {key!r}: a list inside the list of values to sweep")
+            if len({json.dumps(v, sort_keys=True) for v in value}) != len(value):
+                raise JaxplanError(f"{where}: key {key!r}: the values to sweep repeat")
+            grid[key] = list(value)
+        else:
+            grid[key] = [value]
+    return grid
+
+
+def _variants(raw: dict, Params, kind: str, grid: dict[str, list], where: str) -> list[dict]:
+    """The config's ``[[variant]]`` tables, checked; each key they set joins ``grid`` with the values the
+    variants give it (None: a variant that leaves it at its default)."""
+    variants = raw.get("variant", [{}])
+    if not isinstance(variants, list) or not variants or not all(isinstance(v, dict) for v in variants):
+        raise JaxplanError(f"{where}: key 'variant': must be one or more [[variant]] tables of parameters")
+    for j, v in enumerate(variants):
+        for key, value in v.items():
+            vk = f"variant[{j}].{key}"
+            if key not in Params.model_fields:
+                raise JaxplanError(f"{where}: unknown key {vk!r} for kind {kind!r}")
+            if key in grid:
+                raise JaxplanError(f"{where}: key {vk!r} is also set at the top; set it in one place")
+            if isinstance(value, (list, dict)):
+                raise JaxplanError(f"{where}: key {vk!r}: a {'list' if isinstance(value, list) else 'table'} "
+                                   "where one value belongs")
+    for key in dict.fromkeys(k for v in variants for k in v):  # first-appearance order (a set's order varies
+        # with the process's string hashing: the report's "swept" line came out in another order each run)
+        grid[key] = []
+        for v in variants:  # None: a variant that leaves the key at its default
+            if v.get(key) not in grid[key]:
+                grid[key].append(v.get(key))
+    return variants
+
+
 def parse_config(raw: dict, where: str) -> ExperimentConfig:
     """Validate a config table (already read from TOML) and expand its grid; ``where`` names it in errors."""
     from .kinds import KINDS, get_kind
@@ -179,46 +230,8 @@ def parse_config(raw: dict, where: str) -> ExperimentConfig:
     except ValidationError as exc:
         raise _one_line(exc, where, ("paper",)) from None
     Params = mod.Params
-    grid: dict[str, list] = {}
-    for key, value in raw.items():
-        if key in TOP_KEYS:
-            continue
-        if key not in Params.model_fields:
-            known = ", ".join(k for k in Params.model_fields)
-            raise JaxplanError(f"{where}: unknown key {key!r} for kind {kind!r}; its keys: {known}")
-        if isinstance(value, dict):
-            raise JaxplanError(f"{where}: key {key!r}: a table where a value (or a list of values) belongs")
-        if isinstance(value, list):
-            if _is_fixed(Params, key):
-                raise JaxplanError(f"{where}: key {key!r}: a list where one value belongs (it cannot be swept)")
-            if not value:
-                raise JaxplanError(f"{where}: key {key!r}: an empty list sweeps nothing")
-            if any(isinstance(v, (list, dict)) for v in value):
-                raise JaxplanError(f"{where}: key {key!r}: a list inside the list of values to sweep")
-            if len({json.dumps(v, sort_keys=True) for v in value}) != len(value):
-                raise JaxplanError(f"{where}: key {key!r}: the values to sweep repeat")
-            grid[key] = list(value)
-        else:
-            grid[key] = [value]
-    variants = raw.get("variant", [{}])
-    if not isinstance(variants, list) or not variants or not all(isinstance(v, dict) for v in variants):
-        raise JaxplanError(f"{where}: key 'variant': must be one or more [[variant]] tables of parameters")
-    for j, v in enumerate(variants):
-        for key, value in v.items():
-            vk = f"variant[{j}].{key}"
-            if key not in Params.model_fields:
-                raise JaxplanError(f"{where}: unknown key {vk!r} for kind {kind!r}")
-            if key in grid:
-                raise JaxplanError(f"{where}: key {vk!r} is also set at the top; set it in one place")
-            if isinstance(value, (list, dict)):
-                raise JaxplanError(f"{where}: key {vk!r}: a {'list' if isinstance(value, list) else 'table'} "
-                                   "where one value belongs")
-    for key in dict.fromkeys(k for v in variants for k in v):  # first-appearance order (a set's order varies
-        # with the process's string hashing: the report's "swept" line came out in another order each run)
-        grid[key] = []
-        for v in variants:  # None: a variant that leaves the key at its default
-            if v.get(key) not in grid[key]:
-                grid[key].append(v.get(key))
+    grid = _top_grid(raw, Params, kind, where)
+    variants = _variants(raw, Params, kind, grid, where)
     cases = []
     keys = [k for k in grid if not any(k in v for v in variants)]
     combos = [(v, combo) for v in variants for combo in itertools.product(*(grid[k] for k in keys))]

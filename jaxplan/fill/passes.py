@@ -264,6 +264,34 @@ def extend_all(pass_sets, fields) -> list:
       one list of extended polylines per pass set.
     """
     items = [(ps.slot, list(ps.polylines), list(ps.levels), ps.slot.params.point_space) for ps in pass_sets]
+    out = [list(polys) for _, polys, _, _ in items]
+    ends = _pass_ends(items)
+    if ends is None:
+        return out
+    who = ends.pop("who")
+    took, at = _march_ends(fields, **ends)
+    if not len(took):
+        return out
+    order = np.argsort(took, kind="stable")  # each end's steps in the order it took them
+    ext = np.split(at[order], np.cumsum(np.bincount(took, minlength=len(who)))[:-1])
+    by_wound = {}
+    for (w, i, forward), e in zip(who, ext):
+        if len(e):
+            by_wound.setdefault(w, []).append((i, forward, e))
+    for w, mine in by_wound.items():
+        job = items[w][0]
+        # lifted onto the height map in one lookup per wound (each point its own height)
+        lifted = np.split(job.on_height_map(np.concatenate([e for _, _, e in mine])),
+                          np.cumsum([len(e) for _, _, e in mine])[:-1])
+        for (i, forward, _), e3 in zip(mine, lifted):
+            out[w][i] = np.r_[out[w][i], e3] if forward else np.r_[e3[::-1], out[w][i]]
+    return out
+
+
+def _pass_ends(items) -> dict | None:
+    """Both ends of every pass of :func:`extend_all`'s wounds as arrays (one row per end; mm, canonical): where
+    it is, its heading, its level ``(field row, level)``, its wound's bounds, step, offset, turn limit and number
+    of rounds, and ``who``: ``(wound, pass, forward)`` per end. None when no pass has an end to carry on."""
     U, Dv, jj, tt, who = [], [], [], [], []
     lo, hi, stps, off, cos, rounds = [], [], [], [], [], []
     for w, (job, polys, levels, stp) in enumerate(items):
@@ -289,12 +317,17 @@ def extend_all(pass_sets, fields) -> list:
                 off.append(job.offset)
                 cos.append(job.config.max_turn_cos)
                 rounds.append(n_rounds)
-    out = [list(polys) for _, polys, _, _ in items]
     if not U:
-        return out
-    U, Dv, jj, tt = np.asarray(U), np.asarray(Dv), np.asarray(jj), np.asarray(tt)
-    lo, hi, stps, off = np.asarray(lo), np.asarray(hi), np.asarray(stps), np.asarray(off, dtype=np.float64)
-    cos, rounds = np.asarray(cos), np.asarray(rounds)
+        return None
+    return dict(U=np.asarray(U), Dv=np.asarray(Dv), jj=np.asarray(jj), tt=np.asarray(tt), lo=np.asarray(lo),
+                hi=np.asarray(hi), stps=np.asarray(stps), off=np.asarray(off, dtype=np.float64),
+                cos=np.asarray(cos), rounds=np.asarray(rounds), who=who)
+
+
+def _march_ends(fields, U, Dv, jj, tt, lo, hi, stps, off, cos, rounds):
+    """Step every pass end of :func:`_pass_ends` along its level set until it leaves its wound's bounds or its
+    wound's rounds are done (mm). Returns ``(end, where)``: the end of each step taken and the (u, v) it took it
+    to, round by round (empty arrays when none stepped)."""
     D0 = Dv.copy()
     alive = np.all((U >= lo) & (U <= hi), axis=1)
     took, at = [], []  # per round: the ends that stepped, and where to
@@ -318,22 +351,8 @@ def extend_all(pass_sets, fields) -> list:
         at.append(nxt[ok])
         alive[a] = ok & np.all((nxt >= lo[a]) & (nxt <= hi[a]), axis=1)
     if not took:
-        return out
-    took, at = np.concatenate(took), np.concatenate(at)
-    order = np.argsort(took, kind="stable")  # each end's steps in the order it took them
-    ext = np.split(at[order], np.cumsum(np.bincount(took, minlength=len(who)))[:-1])
-    by_wound = {}
-    for (w, i, forward), e in zip(who, ext):
-        if len(e):
-            by_wound.setdefault(w, []).append((i, forward, e))
-    for w, mine in by_wound.items():
-        job = items[w][0]
-        # lifted onto the height map in one lookup per wound (each point its own height)
-        lifted = np.split(job.on_height_map(np.concatenate([e for _, _, e in mine])),
-                          np.cumsum([len(e) for _, _, e in mine])[:-1])
-        for (i, forward, _), e3 in zip(mine, lifted):
-            out[w][i] = np.r_[out[w][i], e3] if forward else np.r_[e3[::-1], out[w][i]]
-    return out
+        return np.zeros(0, dtype=np.int64), np.zeros((0, 2))
+    return np.concatenate(took), np.concatenate(at)
 
 
 def orphan_pieces(job, fields, polys, levels, clip):

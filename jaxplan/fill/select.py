@@ -133,7 +133,7 @@ def _color_mask(colors, rule):
     return np.linalg.norm(colors - rgb, axis=1) <= tol
 
 
-def _components(points: np.ndarray, radius: float) -> np.ndarray:
+def proximity_components(points: np.ndarray, radius: float) -> np.ndarray:
     """Connected-component labels of points closer than ``radius`` (mm)."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
@@ -150,7 +150,7 @@ def _components(points: np.ndarray, radius: float) -> np.ndarray:
     return remap[lab]
 
 
-def _label_groups(cloud: PointCloud, labels) -> tuple[list, bool]:
+def label_groups(cloud: PointCloud, labels) -> tuple[list, bool]:
     """``([(label or None, point indices)], wound_only)``: the wound points of ``cloud`` by label."""
     kind, value = _parse_labels(labels)
     if kind is None:
@@ -226,7 +226,7 @@ def select_wounds(
     min_points = cfg.min_points if min_points is None else min_points
     cloud = cloud.with_normals()
     pts, nrm = cloud.points, cloud.normals
-    groups, wound_only = _label_groups(cloud, labels)
+    groups, wound_only = label_groups(cloud, labels)
     wounds, ignored = [], []
     surf_tree = None
     for lab, idx in groups:
@@ -238,7 +238,7 @@ def select_wounds(
         radius = float(connect) if connect is not None else cfg.connect_pitches * pitch
         if not radius > 0:
             raise JaxplanError(f"connect radius must be positive, got {connect}")
-        comp = _components(pts[idx], radius)
+        comp = proximity_components(pts[idx], radius)
         for c in range(comp.max() + 1):
             sel = idx[comp == c]
             if len(sel) < min_points:

@@ -97,7 +97,35 @@ def clip_all(jobs, polys_list, levels, stps, stack=None) -> list:
     at = np.asarray(levels, dtype=np.float64)[ids]
     ins_all = sdf(ids, np.concatenate(flat)) >= at
     ins_flat = np.split(ins_all, np.cumsum(lens)[:-1])
-    # every crossing: (inside sample, outside sample), and its wound
+    runs_flat, pa, pb, pid = _crossings(subs, ins_flat)
+    cuts = (geom.bisect(lambda q: sdf(pid, q), np.asarray(pa), np.asarray(pb), np.asarray(levels, np.float64)[pid])
+            if pa else np.zeros((0, 3)))
+    ci, k = 0, 0
+    result = []
+    for j, polys, sub_w, stp in zip(jobs, polys_list, subs, stps):
+        n = j.config.subdiv
+        res_w = []
+        for poly, sub in zip(polys, sub_w):
+            runs = runs_flat[k]
+            k += 1
+            out = []
+            if len(poly) == 1:
+                if runs:
+                    out.append((poly, np.ones(1, bool)))
+                res_w.append(out)
+                continue
+            for s0, s1 in runs:
+                piece, ci = _run_piece(poly, len(sub), s0, s1, n, stp, cuts, ci)
+                out.append(piece)
+            res_w.append(out)
+        result.append(res_w)
+    return result
+
+
+def _crossings(subs, ins_flat):
+    """The inside runs of every subsampled polyline of :func:`clip_all` (``subs[w]``: wound w's, ``ins_flat``:
+    inside or not per sample, all wounds in order) and every crossing of a level set: ``(runs per polyline,
+    inside samples, outside samples, the crossing's wound)``."""
     runs_flat, pa, pb, pid = [], [], [], []
     k = 0
     for w, sub_w in enumerate(subs):
@@ -117,50 +145,36 @@ def clip_all(jobs, polys_list, levels, stps, stack=None) -> list:
                     pa.append(sub[s1 - 1])
                     pb.append(sub[s1])
                     pid.append(w)
-    pid = np.asarray(pid, dtype=np.int64)
-    cuts = (geom.bisect(lambda q: sdf(pid, q), np.asarray(pa), np.asarray(pb), np.asarray(levels, np.float64)[pid])
-            if pa else np.zeros((0, 3)))
-    ci, k = 0, 0
-    result = []
-    for j, polys, sub_w, stp in zip(jobs, polys_list, subs, stps):
-        n = j.config.subdiv
-        res_w = []
-        for poly, sub in zip(polys, sub_w):
-            runs = runs_flat[k]
-            k += 1
-            out = []
-            if len(poly) == 1:
-                if runs:
-                    out.append((poly, np.ones(1, bool)))
-                res_w.append(out)
-                continue
-            for s0, s1 in runs:
-                pts, walk_flags = [], []
-                if s0 > 0:
-                    pts.append(cuts[ci])
-                    walk_flags.append(False)
-                    ci += 1
-                # walked vertices inside the run (sub index multiple of n)
-                for v in range(int(math.ceil(s0 / n)), (s1 - 1) // n + 1):
-                    pts.append(poly[v])
-                    walk_flags.append(True)
-                if s1 < len(sub):
-                    pts.append(cuts[ci])
-                    walk_flags.append(False)
-                    ci += 1
-                pts = np.asarray(pts)
-                flags = np.asarray(walk_flags)
-                # drop walked vertices that crowd a cut point
-                keep = np.ones(len(pts), bool)
-                if len(pts) >= 3:
-                    if not flags[0] and np.linalg.norm(pts[1] - pts[0]) < 0.25 * stp and flags[1]:
-                        keep[1] = False
-                    if not flags[-1] and np.linalg.norm(pts[-2] - pts[-1]) < 0.25 * stp and flags[-2]:
-                        keep[-2] = False
-                out.append((pts[keep], flags[keep]))
-            res_w.append(out)
-        result.append(res_w)
-    return result
+    return runs_flat, pa, pb, np.asarray(pid, dtype=np.int64)
+
+
+def _run_piece(poly, n_sub: int, s0: int, s1: int, n: int, stp: float, cuts, ci: int):
+    """One inside run ``[s0, s1)`` of a polyline's ``n_sub`` samples (``n`` per chord) as ``((points, from_walk),
+    next cut)``: its cut points (``cuts[ci]``, ...) at the ends it crosses the level set, the walked vertices
+    between them, less a walked vertex closer than ``stp / 4`` (mm) to a cut point beside it."""
+    pts, walk_flags = [], []
+    if s0 > 0:
+        pts.append(cuts[ci])
+        walk_flags.append(False)
+        ci += 1
+    # walked vertices inside the run (sub index multiple of n)
+    for v in range(int(math.ceil(s0 / n)), (s1 - 1) // n + 1):
+        pts.append(poly[v])
+        walk_flags.append(True)
+    if s1 < n_sub:
+        pts.append(cuts[ci])
+        walk_flags.append(False)
+        ci += 1
+    pts = np.asarray(pts)
+    flags = np.asarray(walk_flags)
+    # drop walked vertices that crowd a cut point
+    keep = np.ones(len(pts), bool)
+    if len(pts) >= 3:
+        if not flags[0] and np.linalg.norm(pts[1] - pts[0]) < 0.25 * stp and flags[1]:
+            keep[1] = False
+        if not flags[-1] and np.linalg.norm(pts[-2] - pts[-1]) < 0.25 * stp and flags[-2]:
+            keep[-2] = False
+    return (pts[keep], flags[keep]), ci
 
 
 def connector(job, a, b, level, step, follow=False):

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..config import _Config, _opt
+from ..config import ConfigBase as _Config
+from ..config import option as _opt
 from ..errors import JaxplanError
 
 

@@ -29,7 +29,8 @@ from scipy.spatial import cKDTree
 from .._interp import linear
 from ..cloud import surface_density
 from ..errors import JaxplanError
-from .skin import SkinPatch, _plane_frame, estimate_noise, rebuild_skin
+from .skin import SkinPatch, estimate_noise, rebuild_skin
+from .skin import plane_frame as _plane_frame
 
 
 @dataclass(frozen=True, eq=False)
@@ -235,8 +236,8 @@ def find_wounds(points: np.ndarray, config, up=(0.0, 0.0, 1.0), min_points: int 
 def labelled_wounds(cloud, labels, config, min_points: int = 30) -> list[VolumeWound]:
     """The wounds picked by ``labels`` (as ``jaxplan wound``'s ``--labels``: a field, values, a colour rule),
     each with its skin rebuilt from the healthy points around it."""
-    from ..fill.select import _components as comps
-    from ..fill.select import _label_groups
+    from ..fill.select import proximity_components as comps
+    from ..fill.select import label_groups as _label_groups
 
     points = cloud.points
     groups, wound_only = _label_groups(cloud, labels)

@@ -399,7 +399,7 @@ def _reseat(tp: ToolPath, pw: PlanWound, delta: np.ndarray, layer: int) -> ToolP
 
 
 def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.ndarray) -> WoundReplan:
-    from .plan import _unreachable
+    from .plan import unreachable_cells as _unreachable
     from .touchup import touch_up
 
     t0 = time.perf_counter()

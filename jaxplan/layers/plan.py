@@ -115,7 +115,7 @@ def _centre(cloud, w):
     return w.skin.to_frame(cloud.points[w.idx])[:, :2].mean(axis=0)
 
 
-def _unreachable(cloud, w, grid, tp, width: float):
+def unreachable_cells(cloud, w, grid, tp, width: float):
     """``cells -> bool`` over the deposition raster, where no touch-up is printed: cells farther than ``width``
     from every waypoint of the fill ``tp`` (frame), on a vertical wall (touchup.wall_test) or under an
     overhang (stack.under_overhang of the cell's bed point)."""
@@ -302,7 +302,7 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
                                       # underside of its lip from the floor
                                       rounds=0 if sum(v for (wi, _), v in shaded.items() if wi == i)
                                       > 0.01 * sum(len(lc.points) for lc in lcs) else int(cfg.touch_up_rounds),
-                                      wall=_unreachable(cloud, w, grid, tp, float(cfg.width)), model=cfg.bead)
+                                      wall=unreachable_cells(cloud, w, grid, tp, float(cfg.width)), model=cfg.bead)
         tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
                       {**tp.meta, "bead_width": float(cfg.width)}, tp.material, bead)
         for row in rows:

@@ -88,7 +88,9 @@ class SkinPatch:
         return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
-def _plane_frame(rim, wound, up):
+def plane_frame(rim, wound, up):
+    """``(origin, e1, e2, normal)`` of the plane fitted to the ``rim`` points (mm): the normal on ``up``'s side,
+    ``e1`` along the ``wound`` points' longest extent in that plane."""
     o = rim.mean(axis=0)
     x = rim - o
     _, vec = np.linalg.eigh(x.T @ x)
@@ -178,7 +180,7 @@ def rebuild_skin(points: np.ndarray, wound_idx: np.ndarray, healthy: np.ndarray,
         raise JaxplanError(f"{name}: only {len(rim)} healthy point(s) within {config.rim_width:g} mm around it; "
                            "rebuilding the skin needs a rim of healthy skin around the wound (a wound-only "
                            "cloud has none: use jaxplan wound for a single-layer fill)")
-    o, e1, e2, n0 = _plane_frame(points[rim], wound, np.asarray(up, float))
+    o, e1, e2, n0 = plane_frame(points[rim], wound, np.asarray(up, float))
     uvh = np.c_[(points[rim] - o) @ e1, (points[rim] - o) @ e2, (points[rim] - o) @ n0]
     wuv = np.c_[(wound - o) @ e1, (wound - o) @ e2]
     covered = _sectors_covered(uvh, wuv.mean(axis=0), config.rim_sectors)

@@ -57,7 +57,7 @@ def _model(density, noise, seed):
 
 def truth_volume(w, cell: float = 0.05) -> float:
     """The analytic cavity volume (mm³) of a murine wound: its depression integrated over the plane."""
-    from ...murine import _wall
+    from ...murine import wall_profile as _wall
 
     r = max(w.a, w.b) * 1.3
     g = np.arange(-r, r, cell) + cell / 2

@@ -5,35 +5,36 @@ builds one by name, :func:`surface_area` gives its true area and
 :func:`register_surface` adds new ones. :func:`sample_mesh` samples a triangle
 mesh at a density in points per mm².
 
-The built-in generators (the paper's substrates and the closed-form test
-surfaces, with exact analytic normals) are defined in :mod:`jaxplan.shapes`
-and importable from here as well.
+The built-in generators are the analytic surfaces of
+:mod:`jaxplan.surfaces.shapes` and the wound models of :mod:`jaxplan.murine`
+(``"murine-back"``, ``"forearm"``).
 """
 
 from __future__ import annotations
 
 import inspect
-import math
 from typing import Callable
 
 import numpy as np
 
-from .cloud import PointCloud
-from .errors import JaxplanError
-from .shapes import (  # re-exported (all of shapes.__all__): callers import them from here
-    MAX_POINTS,
+from ..cloud import PointCloud
+from ..errors import JaxplanError
+from ..murine import forearm_cloud, murine_back_cloud
+from .shapes import (
     cosine_surface,
     cosine_surface_area,
     cylinder,
+    cylinder_area,
     origami,
     origami_area,
     plane,
+    plane_area,
+    point_count,
     semi_ellipsoid,
     semi_ellipsoid_area,
     sphere_cap,
+    sphere_cap_area,
 )
-from .shapes import __all__ as _shape_names
-from .shapes import _angle, _count, _positive
 
 
 # ------------------------------------------------------------------ meshes
@@ -80,7 +81,7 @@ def sample_mesh(vertices, triangles, density, seed=0, vertex_normals=None) -> Po
         raise JaxplanError("mesh has no triangle with non-zero area")
     area = 0.5 * dbl * good
     total = float(area.sum())
-    n = _count(density, total)
+    n = point_count(density, total)
     rng = np.random.default_rng(seed)
     tri = rng.choice(len(t), size=n, p=area / total)
     r1, r2 = rng.random(n), rng.random(n)
@@ -111,6 +112,8 @@ SURFACES: dict[str, Callable[..., PointCloud]] = {
     "plane": plane,
     "sphere": sphere_cap,
     "cylinder": cylinder,
+    "murine-back": murine_back_cloud,
+    "forearm": forearm_cloud,
 }
 
 #: True surface area (mm²) by name, from the generator's shape keywords; optional.
@@ -118,15 +121,9 @@ SURFACE_AREAS: dict[str, Callable[..., float]] = {
     "semi-ellipsoid": semi_ellipsoid_area,
     "cosine": cosine_surface_area,
     "origami": origami_area,
-    "plane": lambda size=20.0, tilt_deg=0.0: _positive("size", size) ** 2,
-    "sphere": lambda radius=10.0, max_polar_deg=70.0: 2.0
-    * math.pi
-    * _positive("radius", radius) ** 2
-    * (1.0 - math.cos(math.radians(_angle("max_polar_deg", max_polar_deg, 0.0, 90.0)))),
-    "cylinder": lambda radius=10.0, length=20.0, max_angle_deg=60.0: 2.0
-    * math.radians(_angle("max_angle_deg", max_angle_deg, 0.0, 90.0))
-    * _positive("radius", radius)
-    * _positive("length", length),
+    "plane": plane_area,
+    "sphere": sphere_cap_area,
+    "cylinder": cylinder_area,
 }
 
 
@@ -196,21 +193,4 @@ def surface_area(name: str, **kwargs) -> float | None:
     return float(fn(**shape))
 
 
-def _register_builtin_models() -> None:
-    """The murine-back wound model (:mod:`jaxplan.murine`) as the built-in surface ``"murine-back"``."""
-    from . import murine
-
-    murine.register()
-
-
-_register_builtin_models()
-
-__all__ = [
-    "SURFACES",
-    "SURFACE_AREAS",
-    "make_surface",
-    "register_surface",
-    "surface_area",
-    "sample_mesh",
-    *_shape_names,
-]
+__all__ = ["SURFACES", "SURFACE_AREAS", "make_surface", "register_surface", "surface_area", "sample_mesh"]

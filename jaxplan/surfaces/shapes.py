@@ -14,10 +14,11 @@ The paper's substrates (section 2.1.4 / 2.3): :func:`semi_ellipsoid` (axes
 :func:`origami` (folded hexagram protrusion). :func:`plane`,
 :func:`sphere_cap` and :func:`cylinder` have closed-form geometry for tests.
 Their exact areas: :func:`semi_ellipsoid_area`, :func:`cosine_surface_area`,
-:func:`origami_area`.
+:func:`origami_area`, :func:`plane_area`, :func:`sphere_cap_area`,
+:func:`cylinder_area`.
 
 The registry of surfaces by name and the sampling of triangle meshes are in
-:mod:`jaxplan.surfaces`, which re-exports everything public here.
+:mod:`jaxplan.surfaces.registry`; :mod:`jaxplan.surfaces` holds both.
 """
 
 from __future__ import annotations
@@ -27,8 +28,8 @@ from typing import Callable
 
 import numpy as np
 
-from .cloud import MIN_POINTS, PointCloud
-from .errors import JaxplanError
+from ..cloud import MIN_POINTS, PointCloud
+from ..errors import JaxplanError
 
 #: Most points a generated cloud may have.
 MAX_POINTS = 20_000_000
@@ -65,7 +66,7 @@ def _angle(name: str, value, lo: float, hi: float, lo_open=True) -> float:
     return v
 
 
-def _count(density, area: float) -> int:
+def point_count(density, area: float) -> int:
     """Number of points for ``density`` points/mm² over ``area`` mm², validated."""
     density = _positive("density", density)
     n = density * area
@@ -123,6 +124,24 @@ def semi_ellipsoid_area(a=11.0, b=10.0, c=9.0) -> float:
     return float(2.0 * math.pi * a * b * c * elliprg(a**-2, b**-2, c**-2))
 
 
+def plane_area(size=20.0, tilt_deg=0.0) -> float:
+    """Area (mm²) of :func:`plane`: the square ``size`` x ``size`` mm (any tilt)."""
+    return _positive("size", size) ** 2
+
+
+def sphere_cap_area(radius=10.0, max_polar_deg=70.0) -> float:
+    """Area (mm²) of :func:`sphere_cap`: ``2 pi r² (1 - cos max_polar)``."""
+    r = _positive("radius", radius)
+    tmax = math.radians(_angle("max_polar_deg", max_polar_deg, 0.0, 90.0))
+    return 2.0 * math.pi * r**2 * (1.0 - math.cos(tmax))
+
+
+def cylinder_area(radius=10.0, length=20.0, max_angle_deg=60.0) -> float:
+    """Area (mm²) of :func:`cylinder`: ``2 max_angle r length`` (the angle in radians)."""
+    amax = math.radians(_angle("max_angle_deg", max_angle_deg, 0.0, 90.0))
+    return 2.0 * amax * _positive("radius", radius) * _positive("length", length)
+
+
 def cosine_surface_area(extent=6.0) -> float:
     """Area of ``z = 0.5 cos(x + cos y)`` over ``[-extent, extent]²`` (mm²), by Gauss-Legendre quadrature."""
     e = _positive("extent", extent)
@@ -175,7 +194,7 @@ def semi_ellipsoid(a=11.0, b=10.0, c=9.0, density=20.0, noise=0.0, seed=0) -> Po
       seed: random seed.
     """
     a, b, c = _positive("a", a), _positive("b", b), _positive("c", c)
-    n = _count(density, semi_ellipsoid_area(a, b, c))
+    n = point_count(density, semi_ellipsoid_area(a, b, c))
     rng = np.random.default_rng(seed)
     inv = np.array([1.0 / a, 1.0 / b, 1.0 / c])
 
@@ -208,7 +227,7 @@ def cosine_surface(extent=6.0, density=100.0, noise=0.0, seed=0) -> PointCloud:
       seed: random seed.
     """
     e = _positive("extent", extent)
-    n = _count(density, cosine_surface_area(e))
+    n = point_count(density, cosine_surface_area(e))
     rng = np.random.default_rng(seed)
     xy = _rejection(
         rng,
@@ -255,7 +274,7 @@ def origami(outer_radius=10.0, height=4.0, margin=4.0, density=60.0, noise=0.0, 
     """
     R, h = _positive("outer_radius", outer_radius), _positive("height", height)
     m = _nonneg("margin", margin)
-    n = _count(density, origami_area(R, h, m))
+    n = point_count(density, origami_area(R, h, m))
     facet_n, factor = _origami_geometry(R, h)
     half = R + m
     rng = np.random.default_rng(seed)
@@ -296,7 +315,7 @@ def plane(size=20.0, tilt_deg=0.0, density=20.0, noise=0.0, seed=0) -> PointClou
     t = _angle("tilt_deg", tilt_deg, -90.0, 90.0)
     if t >= 90.0:
         raise JaxplanError(f"tilt_deg must be in (-90, 90) degrees, got {tilt_deg!r}")
-    n = _count(density, s * s)
+    n = point_count(density, s * s)
     rng = np.random.default_rng(seed)
     uv = rng.uniform(-s / 2, s / 2, size=(n, 2))
     tr = math.radians(t)
@@ -320,7 +339,7 @@ def sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, noise=0.0, seed=0)
     """
     r = _positive("radius", radius)
     tmax = math.radians(_angle("max_polar_deg", max_polar_deg, 0.0, 90.0))
-    n = _count(density, 2.0 * math.pi * r * r * (1.0 - math.cos(tmax)))
+    n = point_count(density, 2.0 * math.pi * r * r * (1.0 - math.cos(tmax)))
     rng = np.random.default_rng(seed)
     cz = rng.uniform(math.cos(tmax), 1.0, size=n)
     phi = rng.uniform(0.0, 2.0 * math.pi, size=n)
@@ -346,7 +365,7 @@ def cylinder(radius=10.0, length=20.0, max_angle_deg=60.0, density=20.0, noise=0
     """
     r, L = _positive("radius", radius), _positive("length", length)
     amax = math.radians(_angle("max_angle_deg", max_angle_deg, 0.0, 90.0))
-    n = _count(density, 2.0 * amax * r * L)
+    n = point_count(density, 2.0 * amax * r * L)
     rng = np.random.default_rng(seed)
     a = rng.uniform(-amax, amax, size=n)
     y = rng.uniform(-L / 2, L / 2, size=n)
@@ -366,4 +385,8 @@ __all__ = [
     "semi_ellipsoid_area",
     "cosine_surface_area",
     "origami_area",
+    "plane_area",
+    "sphere_cap_area",
+    "cylinder_area",
+    "point_count",
 ]
