@@ -68,27 +68,9 @@ def grid_rows(n: int, minimum: int) -> int:
 NO_CAP = 2**30
 
 
-def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, capped: bool = True,
-               dtype=np.float32):
-    """The spatial hash (:class:`kernels.neighbors.Grid`) of the points ``pts`` (``(N, 3)`` mm) relative to
-    ``origin``, in cells of ``cell`` mm: the one grid builder of the planner (:meth:`SurfaceIndex.build`) and
-    the differentiable planner (:func:`jaxplan.diff.prepare`), with one padding policy (points and cells
-    padded to the :func:`grid_rows` ladder, the gather's slots to :data:`SLOTS`).
-
-    The points are shuffled (deterministically, ``seed``) before sorting by cell, so that where ``capped``
-    a cell holding more than its cap (:data:`MAX_CAP`) is subsampled at random; ``capped=False``: every point of
-    every cell is gathered (cap :data:`NO_CAP`). ``dtype``: the points' and the grid's float type on the device.
-
-    Returns:
-      ``(grid, cap, rows)``: ``rows[i]`` is the row of ``pts`` at grid row ``i`` (``(N,)``; the padding rows
-      after them hold no point).
-    """
-    # per column (3x faster than reducing over axis 0; min and max commute with the shift by origin)
-    lo = np.array([pts[:, c].min() - origin[c] for c in range(3)]) - 1e-3 * cell
-    dims = np.floor((np.array([pts[:, c].max() - origin[c] for c in range(3)]) - lo) / cell).astype(np.int64) + 1
-    if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
-        raise JaxplanError(f"stp {cell / walk_kernel.CELL_PER_STEP:.4g} mm (cells of {cell:.4g} mm) is too small for a "
-                           f"cloud of extent {np.ptp(pts, axis=0).round(1).tolist()} mm")
+def _sorted_cell_keys(pts: np.ndarray, origin, lo, dims, cell: float, seed: int):
+    """``(keys, perm)`` of :func:`build_grid`: each point's cell key, the points shuffled (``seed``) then sorted
+    by key (``keys`` sorted, ``perm[i]`` the row of ``pts`` at position ``i``)."""
     n = len(pts)
     order = np.random.default_rng(seed).permutation(n)
     # each point's cell key, column by column (float64, exact below 2**31: the same integers as
@@ -119,10 +101,12 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     key = comp
     perm = order[srt]
     del srt, order
-    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])  # the keys are sorted: no second sort
-    ukeys = key[starts]
-    counts = np.diff(np.r_[starts, len(key)])
-    ijk_cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
+    return key, perm
+
+
+def _cap_and_slots(ijk_cells, counts, dims, capped: bool) -> tuple[int, int]:
+    """The per-cell cap and the gather's slots of :func:`build_grid`'s grid (cells ``ijk_cells`` holding
+    ``counts`` points)."""
     if capped:
         # the gather's slots as before the one cap: bounded by 27 times the smallest of CAPS that holds the fullest
         # cell; the cap itself is MAX_CAP for every cloud (one compiled shape): a cell holding at most MAX_CAP points
@@ -135,6 +119,37 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
         cap = NO_CAP
         fullest = neighbors.block_capacity(ijk_cells, counts, int(counts.max()), dims)
         slots = next((k for k in SLOTS if k >= fullest), None) or bucket(fullest, SLOTS[-1])
+    return cap, slots
+
+
+def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, capped: bool = True,
+               dtype=np.float32):
+    """The spatial hash (:class:`kernels.neighbors.Grid`) of the points ``pts`` (``(N, 3)`` mm) relative to
+    ``origin``, in cells of ``cell`` mm: the one grid builder of the planner (:meth:`SurfaceIndex.build`) and
+    the differentiable planner (:func:`jaxplan.diff.prepare`), with one padding policy (points and cells
+    padded to the :func:`grid_rows` ladder, the gather's slots to :data:`SLOTS`).
+
+    The points are shuffled (deterministically, ``seed``) before sorting by cell, so that where ``capped``
+    a cell holding more than its cap (:data:`MAX_CAP`) is subsampled at random; ``capped=False``: every point of
+    every cell is gathered (cap :data:`NO_CAP`). ``dtype``: the points' and the grid's float type on the device.
+
+    Returns:
+      ``(grid, cap, rows)``: ``rows[i]`` is the row of ``pts`` at grid row ``i`` (``(N,)``; the padding rows
+      after them hold no point).
+    """
+    # per column (3x faster than reducing over axis 0; min and max commute with the shift by origin)
+    lo = np.array([pts[:, c].min() - origin[c] for c in range(3)]) - 1e-3 * cell
+    dims = np.floor((np.array([pts[:, c].max() - origin[c] for c in range(3)]) - lo) / cell).astype(np.int64) + 1
+    if float(np.prod(dims.astype(np.float64))) >= 2**31 - 1:
+        raise JaxplanError(f"stp {cell / walk_kernel.CELL_PER_STEP:.4g} mm (cells of {cell:.4g} mm) is too small for a "
+                           f"cloud of extent {np.ptp(pts, axis=0).round(1).tolist()} mm")
+    n = len(pts)
+    key, perm = _sorted_cell_keys(pts, origin, lo, dims, cell, seed)
+    starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])  # the keys are sorted: no second sort
+    ukeys = key[starts]
+    counts = np.diff(np.r_[starts, len(key)])
+    ijk_cells = np.stack([ukeys % dims[0], (ukeys // dims[0]) % dims[1], ukeys // (dims[0] * dims[1])], axis=1)
+    cap, slots = _cap_and_slots(ijk_cells, counts, dims, capped)
     # pad to bucketed sizes so similar clouds share compiled code
     n_pad = grid_rows(n, GRID_MIN_POINTS) - n
     m_pad = grid_rows(len(ukeys), GRID_MIN_CELLS) - len(ukeys)
