@@ -2,6 +2,7 @@
 #   make demo   set everything up, then run the main job (embedded models)
 #   make test   set everything up, then run the test suite
 #   make test-fast  the fast tier: the suite without the tests marked slow (tests/conftest.py SLOW)
+#   make lint   ruff and the type check of the public API (pyproject.toml's [tool.ruff], [tool.mypy])
 #   make experiments  regenerate the paper's analyses (experiments/configs/*.toml)
 PYTHON ?= python3
 VENV   ?= .venv
@@ -11,7 +12,7 @@ DEMO_OUT ?= demo-out
 # the CPU build of torch that lies on this machine's disk (an unpinned torch pulls a multi-GB CUDA build)
 WHEELS ?= /opt/wheels
 
-.PHONY: setup demo test test-fast bench experiments clean
+.PHONY: setup demo test test-fast lint bench experiments clean
 
 setup: $(STAMP)
 
@@ -30,6 +31,10 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -p no:dash -q -n 2 --dist loadfile
+
+lint: setup
+	$(PY) -m ruff check .
+	$(PY) -m mypy
 
 test-fast: setup
 	$(PY) -m pytest -p no:dash -q -m "not slow"

@@ -13,9 +13,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import jax  # noqa: E402
-
 import bench_throughput  # noqa: E402
+import jax  # noqa: E402
 
 if __name__ == "__main__":
     print("device:", jax.devices()[0], flush=True)

@@ -28,16 +28,13 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import _report  # noqa: E402
-
 from jaxplan.fill.field import field_height, signed_geodesic_fields  # noqa: E402
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "wounds"
+import _report  # noqa: E402
 
 
 def _inputs(wounds):
     """The planner's own field height maps (``wound._field_height``), sources on the middle column."""
-    from jaxplan import fill as W
 
     hs, ps = zip(*(field_height(w.region) for w in wounds))
     return list(hs), list(ps), [h.shape[1] // 2 for h in hs]
@@ -54,13 +51,15 @@ def _time(fn, repeat=3):
 
 
 def run(sizes):
+    import bench_wounds
+
     from jaxplan import fill as W
     from jaxplan.io import load_cloud
 
-    import bench_wounds
-
     cases = []
-    for f in sorted(DATA.glob("*.pcd")):
+    from jaxplan.experiments.kinds.wound import data_dir
+
+    for f in sorted(data_dir().glob("*.pcd")):
         ws, _ = W.select_wounds(load_cloud(f))
         cases.append((f"{f.stem} ({len(ws)} wounds, one call)", ws))
     pool = bench_wounds.make_wounds(max(sizes))

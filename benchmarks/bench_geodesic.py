@@ -27,11 +27,12 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent / "tests"))
 
 import potpourri3d as pp3d  # noqa: E402
-from geodesic_reference import cosine_graph, ellipsoid_graph, geodesic_polygon  # noqa: E402
 from scipy.spatial import Delaunay, cKDTree  # noqa: E402
 
 import jaxplan  # noqa: E402
 from jaxplan import patterns, surfaces  # noqa: E402
+
+from geodesic_reference import cosine_graph, ellipsoid_graph, geodesic_polygon  # noqa: E402
 
 
 def _angles(points, planar_turns, source, segment):

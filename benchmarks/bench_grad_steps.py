@@ -4,8 +4,11 @@ setup of tests/test_diff.py). Lengths in mm.
 
     python benchmarks/bench_grad_steps.py
 """
-import numpy as np, jax, jax.numpy as jnp
-from jaxplan import diff, planner, surfaces, patterns
+import jax
+import jax.numpy as jnp
+
+from jaxplan import diff, patterns, planner, surfaces
+
 CASES = {"origami": (surfaces.origami, patterns.zigzag(1.5, 6.0, 6.0, center=(6.0, 6.0))),
          "cosine": (surfaces.cosine_surface, patterns.zigzag(1.5, 6.0, 6.0))}
 FACTORS = (0.62, 0.8, 0.93, 1.17, 1.37)

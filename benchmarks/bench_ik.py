@@ -27,9 +27,9 @@ from jaxplan.robot.arm import load_arm
 from jaxplan.robot.check import check_path
 from jaxplan.robot.ik import solve_ik, solve_path
 from jaxplan.robot.orientation import nozzle_directions
-from jaxplan.toolpath import make_toolpath as make_path
 from jaxplan.robot.placement import default_placement, place_path
 from jaxplan.robot.tcp import default_tcp
+from jaxplan.toolpath import make_toolpath as make_path
 
 
 def raster(n: int, R: float = 150.0, half: float = 50.0):

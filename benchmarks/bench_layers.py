@@ -25,11 +25,11 @@ from _report import machine, publish, table  # noqa: E402
 
 def batch_vs_layers(cloud, wound_index: int, repeat: int):
     """``(n_layers, n_waypoints, best one-batch s, best one-by-one s)`` for the layers of wound ``wound_index``."""
+    from jaxplan.fill.plan import plan_wounds
     from jaxplan.layers.config import LayersConfig
     from jaxplan.layers.depth import labelled_wounds
     from jaxplan.layers.plan import _fill_wounds, fill_config
     from jaxplan.layers.stack import layer_clouds
-    from jaxplan.fill.plan import plan_wounds
 
     cfg = LayersConfig()
     fcfg = fill_config(cfg)

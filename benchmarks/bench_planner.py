@@ -28,11 +28,13 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-import reference  # noqa: E402
-
 import jaxplan  # noqa: E402
 from jaxplan import metrics, patterns, planner, surfaces  # noqa: E402
-from jaxplan.kernels import quadric as qd, solver, step as step_kernel  # noqa: E402
+from jaxplan.kernels import quadric as qd  # noqa: E402
+from jaxplan.kernels import solver
+from jaxplan.kernels import step as step_kernel
+
+import reference  # noqa: E402
 
 SURFACES = ["semi-ellipsoid", "cosine", "origami"]
 PATTERNS = {

@@ -118,7 +118,7 @@ def main(argv=None) -> int:
     lines += table(["wound", "layers", "re-planned", "after K: dev mean / max (mm)", "missing / excess (mm³)",
                     "plan, no errors: filled / max", "open loop: filled / mean / max",
                     "closed loop: filled / mean / max", "warm re-plan (s)"], "rrrrrrrrr", rows)
-    lines += ["", f"times: `jaxplan fill SCAN --no-figures` (a whole process) "
+    lines += ["", "times: `jaxplan fill SCAN --no-figures` (a whole process) "
               + (f"{t_fill:.1f} s" if t_fill is not None else "not run (--plan)")
               + f"; load_plan {t_load:.1f} s; replan cold {t_cold:.2f} s, warm {t_warm:.2f} s (registration and "
               f"all wounds)"]

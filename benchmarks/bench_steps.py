@@ -44,13 +44,14 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-import reference  # noqa: E402
+from bench_planner import PATTERNS, SURFACES  # noqa: E402  (the same 9 cases)
 
 import jaxplan  # noqa: E402
 from jaxplan import planner, surfaces  # noqa: E402
 from jaxplan.kernels import step as step_kernel  # noqa: E402
 
-from bench_planner import PATTERNS, SURFACES  # noqa: E402  (the same 9 cases)
+import reference  # noqa: E402
+
 TOL = 1e-6
 #: A reference solution counts as feasible when it lies on the quadric to this (step units).
 CON_TOL = 1e-6

@@ -3,8 +3,11 @@ difference (mm) on the built-in surfaces at their default densities (issue 15).
 
     .venv/bin/python benchmarks/bench_walk_restarts.py
 """
-import numpy as np, jaxplan
+import numpy as np
+
+import jaxplan
 from jaxplan import patterns, surfaces
+
 pats = {"zigzag": patterns.zigzag(1.5, 10, 10), "square_spiral": patterns.square_spiral(1.5, 3), "knot": patterns.knot(10.0)}
 for sname in ("semi-ellipsoid", "cosine", "origami"):
     c = surfaces.make_surface(sname)

@@ -23,8 +23,9 @@ from __future__ import annotations
 import argparse
 import time
 
-import _report
 import numpy as np
+
+import _report
 
 
 def make_wounds(n, seed=0, density=12.0):

@@ -11,9 +11,10 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "golden"))
-import record  # noqa: E402
+from jaxplan import diff, patterns, planner, surfaces  # noqa: E402
+from jaxplan import surface_index as si
 
-from jaxplan import diff, patterns, planner, surface_index as si, surfaces  # noqa: E402
+import record  # noqa: E402
 
 NEW_ROWS, NEW_BUILD = si.grid_rows, si.build_grid
 OLD_ROWS = lambda n, minimum: si.bucket(n, {4096: 1024, 1024: 256}[minimum])
@@ -45,7 +46,7 @@ def run():
         j, d = diff.mapping_objective(c, patterns.zigzag(1.5, 6.0, 6.0), 0.8, aux=True)
         out["diff/J"] = np.asarray(j)
     if "fill" in what:
-        for key, pts, pas, st, m in record._wound_cases(scans_too=False):
+        for key, pts, _pas, _st, _m in record._wound_cases(scans_too=False):
             out[key] = np.asarray(pts)
     return out
 

@@ -5,8 +5,13 @@
 
 writes ``{"counts": {event: n}, "secs": {event: seconds}}`` to ``$COMPILE_LOG`` at exit (also after Ctrl-C).
 """
-import atexit, collections, json, os, time
+import atexit
+import collections
+import json
+import os
+
 import jax
+
 stats = collections.Counter(); secs = collections.Counter()
 def _dur(event, duration, **kw):
     if "compile" in event or "cache" in event:

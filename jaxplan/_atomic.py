@@ -31,8 +31,8 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Callable, Iterable, Iterator
 
 from . import interrupts
 from .errors import JaxplanError
@@ -64,9 +64,9 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
+    fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=path.suffix, dir=path.parent)
     os.close(fd)
-    tmp = Path(tmp)
+    tmp = Path(name)
     try:
         yield tmp
         _publish_mode(tmp)
@@ -163,8 +163,8 @@ def check_destination(path: str | os.PathLike, kind: str = "file", suffixes: Ite
     raise ValueError(f"kind must be 'file' or 'dir', got {kind!r}")
 
 
-def check_distinct(paths: dict[str, str | os.PathLike | None], inputs: dict[str, str | os.PathLike | None] = None
-                   ) -> None:
+def check_distinct(paths: dict[str, str | os.PathLike | None],
+                   inputs: dict[str, str | os.PathLike | None] | None = None) -> None:
     """Refuse two outputs onto one file, or an output that would overwrite an input.
 
     ``paths`` and ``inputs`` map option names to paths (``None`` entries are skipped).

@@ -18,7 +18,8 @@ from __future__ import annotations
 import numpy as np
 
 
-def linear(points: np.ndarray, values: np.ndarray, queries: np.ndarray, nearest: np.ndarray | None = None) -> np.ndarray:
+def linear(points: np.ndarray, values: np.ndarray, queries: np.ndarray,
+           nearest: np.ndarray | None = None) -> np.ndarray:
     """``(Q,)`` values at ``queries`` ``(Q, 2)`` linearly interpolated from ``points`` ``(N, 2)``; outside
     their convex hull NaN, or with ``nearest`` (``(Q,)``: each query's nearest point) that point's value.
     Raises scipy's error for a degenerate (collinear) set of points."""

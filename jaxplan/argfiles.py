@@ -32,9 +32,9 @@ from __future__ import annotations
 import argparse
 import fnmatch
 import os
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterable
 
 from .errors import JaxplanError
 

@@ -113,7 +113,7 @@ class PointCloud:
     def has_normals(self) -> bool:
         return self.normals is not None
 
-    def subset(self, mask_or_index) -> "PointCloud":
+    def subset(self, mask_or_index) -> PointCloud:
         """A new cloud of the selected points (boolean mask or index array)."""
         idx = np.asarray(mask_or_index)
         if idx.dtype == bool:
@@ -138,7 +138,7 @@ class PointCloud:
         return pcd
 
     # ----------------------------------------------------------------- normals
-    def with_normals(self, k: int = 20) -> "PointCloud":
+    def with_normals(self, k: int = 20) -> PointCloud:
         """This cloud with normals: its own if it has them, else estimated.
 
         Estimation uses open3d's PCA normals over the ``k`` nearest neighbours,
@@ -342,7 +342,7 @@ class LocalNeighbors:
         self.max_query_share = self.MAX_QUERY_SHARE if max_query_share is None else float(max_query_share)
         self.full_candidates = self.FULL_CANDIDATES if full_candidates is None else int(full_candidates)
         self._ready = False
-        self._full = {}
+        self._full: dict = {}
 
     def full(self, planar: bool = False) -> NeighborIndex:
         """The :class:`NeighborIndex` of all the points (in xy only: ``planar``), built on first use and kept."""

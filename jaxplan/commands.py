@@ -9,8 +9,8 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
-from .config import MapConfig, add_config_args
 from .argfiles import input_path, not_a_file, output_dir, output_file
+from .config import MapConfig, add_config_args
 from .errors import JaxplanError, warn
 
 PATTERNS = ("zigzag", "spiral", "knot")
@@ -209,7 +209,8 @@ def format_mapping_table(rows: list[dict]) -> str:
         sp = "-" if r["pass_spacing_min"] is None else f"{r['pass_spacing_min']:.2f}-{r['pass_spacing_max']:.2f}"
         lines.append(
             f"{r['pattern']:8s} {r['method']:10s} {r['n_waypoints']:9d}   {f(r['J_d'], '.2e')}  {f(r['J_a'], '.2e')}  "
-            f"{f(r['J'], '.2e')}  {f(r['max_angle_dev_rad'], '.3f')}     {f(r['min_corner_angle_deg'], '6.1f')}      {sp}"
+            f"{f(r['J'], '.2e')}  {f(r['max_angle_dev_rad'], '.3f')}     "
+            f"{f(r['min_corner_angle_deg'], '6.1f')}      {sp}"
         )
     return "\n".join(lines)
 

@@ -67,6 +67,7 @@ import numpy as np
 
 from .cloud import PointCloud
 from .errors import JaxplanError
+from .kernels import neighbors
 from .kernels import objective as obj_kernel
 from .kernels import step as step_kernel
 from .kernels import surface as surface_kernel
@@ -99,7 +100,7 @@ class DiffSurface:
     :meth:`with_points` moves the points (differentiably) but keeps each in its cell.
     """
 
-    grid: object
+    grid: neighbors.Grid
     order: jax.Array
     params: jax.Array
     origin: jax.Array
@@ -119,7 +120,7 @@ class DiffSurface:
         """Largest step (mm) the surface supports (host side)."""
         return float(np.asarray(self.params[0]))
 
-    def with_points(self, points) -> "DiffSurface":
+    def with_points(self, points) -> DiffSurface:
         """The same surface with the cloud's points replaced by ``points`` (``(N, 3)`` mm, the cloud's
         row order), differentiably: ``jax.grad`` of :func:`mapping_objective` through this gives
         the gradient with respect to every cloud point."""
@@ -129,7 +130,7 @@ class DiffSurface:
         new = jnp.where((self.order >= 0)[:, None], rel[safe], jnp.asarray(1e9, points.dtype))
         return dataclasses.replace(self, grid=self.grid._replace(points=new.astype(self.grid.points.dtype)))
 
-    def padded(self, n_points: int, n_cells: int, n_slots: int) -> "DiffSurface":
+    def padded(self, n_points: int, n_cells: int, n_slots: int) -> DiffSurface:
         """The same surface with its arrays padded to these sizes (same results; lets several clouds
         share one compiled walk)."""
         g = self.grid
@@ -351,7 +352,7 @@ def slots_for(pattern, min_stp: float) -> int:
     return int(math.ceil(n / SLOT_BUCKET) * SLOT_BUCKET)
 
 
-def no_choices(surface: "DiffSurface", pattern, max_steps: int) -> dict:
+def no_choices(surface: DiffSurface, pattern, max_steps: int) -> dict:
     """A ``frozen`` argument of :func:`mapping_objective` that holds nothing (J as with
     ``frozen=None``) but has the pytree structure of ``details["choices"]``: a ``jit``-ted function
     that takes either then compiles once, not twice."""
@@ -367,7 +368,8 @@ def _held(surf, pattern, slots: int, frozen):
     dtype = surf.grid.points.dtype
     legs = jnp.shape(pattern)[0] - 1
     return dict(use=jnp.asarray(False), idx=jnp.zeros((slots, k), jnp.int32), valid=jnp.zeros((slots, k), bool),
-                mask=jnp.zeros((slots, k), dtype), wide=jnp.zeros(slots, bool), roi_ok=jnp.zeros(slots, bool), straight=-jnp.ones(slots),
+                mask=jnp.zeros((slots, k), dtype), wide=jnp.zeros(slots, bool), roi_ok=jnp.zeros(slots, bool),
+                straight=-jnp.ones(slots),
                 ok=jnp.zeros(slots, bool), tan_idx=jnp.zeros((slots, k), jnp.int32),
                 tan_mask=jnp.zeros((slots, k), bool), tan_cubic=jnp.zeros(slots, bool), n=jnp.ones(legs))
 

@@ -123,7 +123,8 @@ def _load_ply(p: Path, mesh_density: float, up) -> PointCloud:
     props = [q.name for q in vert.properties]
     missing = [c for c in ("x", "y", "z") if c not in props]
     if missing:
-        raise JaxplanError(f"{p.name}: PLY vertices have no {', '.join(missing)} propert{'y' if len(missing) == 1 else 'ies'}")
+        raise JaxplanError(f"{p.name}: PLY vertices have no {', '.join(missing)} "
+                           f"propert{'y' if len(missing) == 1 else 'ies'}")
     data = vert.data
     if len(data) == 0:
         raise JaxplanError(f"{p.name}: no points could be read (the PLY file declares 0 vertices)")
@@ -146,8 +147,8 @@ def _load_ply(p: Path, mesh_density: float, up) -> PointCloud:
         if len(t) == 0:
             raise JaxplanError(f"{p.name}: no triangles could be read (faces with fewer than 3 vertices)")
         if t.min() < 0 or t.max() >= len(points):
-            raise JaxplanError(f"{p.name}: a face refers to vertex {int(t.max() if t.max() >= len(points) else t.min())} "
-                               f"of {len(points)}")
+            bad = int(t.max() if t.max() >= len(points) else t.min())
+            raise JaxplanError(f"{p.name}: a face refers to vertex {bad} of {len(points)}")
         if not np.all(np.isfinite(points)):
             raise JaxplanError(f"{p.name}: mesh has NaN or infinite vertex coordinates")
         vn = normals if normals is not None and np.all(np.isfinite(normals)) else None

@@ -129,7 +129,8 @@ def pass_spacings(pass_lists: list, ends: bool = True) -> list:
         dist += np.split(d, np.cumsum(lens)[:-1])
         at_end += np.split(e, np.cumsum(lens)[:-1])
         i = j
-    ds, per = [[] for _ in pass_lists], [[] for _ in pass_lists]
+    ds: list[list] = [[] for _ in pass_lists]
+    per: list[list] = [[] for _ in pass_lists]
     for li, d, e in zip(owner, dist, at_end):
         dk = d if ends else d[~e]
         if len(dk):
@@ -239,7 +240,7 @@ def paths_metrics(paths: list, surface_distances=None) -> list:
     inputs = [_spacing_inputs(p) for p in paths]
     zig = [i for i, x in enumerate(inputs) if x is not None]
     both = pass_spacings([inputs[i][0] for i in zig] + [inputs[i][1] for i in zig])
-    spacing = [None] * len(paths)
+    spacing: list[tuple | None] = [None] * len(paths)
     for k, i in enumerate(zig):
         spacing[i] = (both[k], both[len(zig) + k])
     dists = [None] * len(paths) if surface_distances is None else surface_distances

@@ -141,7 +141,8 @@ def zigzag(spacing, length, width, angle_deg=0.0, center=(0.0, 0.0)) -> np.ndarr
     center = _point2("center", center)
     n_passes = int(math.floor(width / spacing + 1e-9)) + 1
     if n_passes > MAX_WAYPOINTS // 2:
-        raise JaxplanError(f"zigzag would have {n_passes} passes; spacing {spacing} mm is absurdly small for width {width} mm")
+        raise JaxplanError(f"zigzag would have {n_passes} passes; spacing {spacing} mm is absurdly small for "
+                           f"width {width} mm")
     i = np.arange(n_passes)
     y = i * spacing
     start_x = np.where(i % 2 == 0, 0.0, length)

@@ -25,7 +25,7 @@ import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import jax
 import jax.numpy as jnp
@@ -99,7 +99,7 @@ def roi_slots(grid, density: float, length: float):
     return grid._replace(roi_slots=_slot_ids(m))
 
 
-@lru_cache(maxsize=None)
+@cache
 def _slot_ids(m: int) -> jax.Array:
     """``0 .. m - 1`` on the device (one array per size, not one per walk)."""
     return on_device(np.arange(m), np.int32)
@@ -481,7 +481,7 @@ def _projections(index, cloud, resampled, limits, batch: bool):
     cuts = np.cumsum([len(r[0]) for r in resampled])[:-1]
     dropped = zip(*(np.split(a, cuts) for a in project_vertical(index, np.concatenate([r[0] for r in resampled]),
                                                                  block=HIT_BLOCK)))
-    for k, ((pts2, steps, turns), (p3, n3, ok)) in enumerate(zip(resampled, dropped)):
+    for k, ((pts2, _steps, _turns), (p3, n3, ok)) in enumerate(zip(resampled, dropped)):
         if not ok.any():
             raise JaxplanError(
                 f"pattern{'' if not batch else f' {k}'} lies outside the cloud: none of its "

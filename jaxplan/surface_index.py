@@ -195,7 +195,7 @@ class SurfaceIndex:
     up: np.ndarray
 
     @classmethod
-    def build(cls, cloud: PointCloud, stp: float, seed: int = 0, roi_min: float = 0.0) -> "SurfaceIndex":
+    def build(cls, cloud: PointCloud, stp: float, seed: int = 0, roi_min: float = 0.0) -> SurfaceIndex:
         """Index ``cloud`` for walks with steps up to ``stp`` mm and ROIs up to ``roi_min`` mm long.
 
         The hash cells are ``max(CELL_PER_STEP * stp, roi_min)`` wide (``roi_min``: the walk's
@@ -237,7 +237,7 @@ class SurfaceQuery:
         self.mean_spacing = 1.0 / math.sqrt(self.density)
 
     @classmethod
-    def of(cls, cloud_or_index) -> "SurfaceQuery":
+    def of(cls, cloud_or_index) -> SurfaceQuery:
         cloud = cloud_or_index.cloud if isinstance(cloud_or_index, SurfaceIndex) else cloud_or_index
         if not isinstance(cloud, PointCloud):
             raise JaxplanError("expected a PointCloud or SurfaceIndex")
@@ -295,7 +295,7 @@ def roi_length(density: float) -> float:
     return math.sqrt(2.0 * ROI_FALLBACK_POINTS / density)
 
 
-def walk_params(q: "SurfaceQuery", cell: float, adaptive: bool = True) -> tuple[float, float, float]:
+def walk_params(q: SurfaceQuery, cell: float, adaptive: bool = True) -> tuple[float, float, float]:
     """``(roi_min, near, tangent_r)`` (mm) of a walk on the cloud of ``q`` with grid cells of ``cell`` mm: the
     fallback ROI's length (:func:`roi_length`, at most one cell: the query block holds it), the off-cloud
     tolerance (``NEAR_SPACINGS`` mean spacings) and the geodesic tangent plane's least fit radius (where the

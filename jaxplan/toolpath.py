@@ -11,7 +11,8 @@ one go, nozzle down. The segment *into* waypoint ``i`` is **printed** when waypo
 ``i`` belong to the same stroke (:attr:`ToolPath.printed`); at the first waypoint of every stroke it
 is a **travel** move (nozzle lifted, no extrusion). ``pass_id`` is the planner's pass index (a
 wound fill's turn between two passes carries the pass it leaves; ``-1`` is its perimeter loop, ``-2``
-a ``jaxplan fill`` touch-up stroke); it never decides what is printed. ``layer`` is the layer of a multi-layer print (0 for one layer).
+a ``jaxplan fill`` touch-up stroke); it never decides what is printed. ``layer`` is the layer of a
+multi-layer print (0 for one layer).
 
 Files (one reader, :func:`read_toolpath`; one writer, :func:`write_toolpath`):
 
@@ -118,7 +119,7 @@ class ToolPath:
     def printed_length_mm(self) -> float:
         return float(self.segment_lengths()[self.printed].sum())
 
-    def transformed(self, T: np.ndarray) -> "ToolPath":
+    def transformed(self, T: np.ndarray) -> ToolPath:
         """The path moved by the rigid 4x4 ``T`` (mm): points moved, normals rotated; fields kept."""
         R, t = np.asarray(T, float)[:3, :3], np.asarray(T, float)[:3, 3]
         return ToolPath(self.points @ R.T + t, self.normals @ R.T, self.layer.copy(), self.pass_id.copy(),
@@ -126,7 +127,7 @@ class ToolPath:
                         None if self.material is None else self.material.copy(),
                         None if self.bead_height is None else self.bead_height.copy())
 
-    def with_meta(self, **meta) -> "ToolPath":
+    def with_meta(self, **meta) -> ToolPath:
         return ToolPath(self.points, self.normals, self.layer, self.pass_id, self.stroke, {**self.meta, **meta},
                         self.material, self.bead_height)
 
@@ -274,7 +275,7 @@ def toolpath_csv(tp: ToolPath) -> str:
     extra = tp.extra_columns()
     if extra:  # the optional last columns
         buf.write(",".join(list(COLUMNS) + extra) + "\n")
-        cols = [tp.material if c == "material" else tp.bead_height for c in extra]
+        cols: list = [tp.material if c == "material" else tp.bead_height for c in extra]
         fmts = ["{}" if c == "material" else "{:.6f}" for c in extra]
         for i, (p, n, la, pa, s) in enumerate(zip(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke)):
             tail = ",".join(f.format(c[i]) for f, c in zip(fmts, cols))
@@ -342,7 +343,7 @@ def read_toolpath(filename) -> ToolPath:
         raise JaxplanError(f"tool path {f} does not exist")
     tp = _read_ply(f) if f.suffix.lower() == ".ply" else _read_csv(f)
     side = f.with_suffix(".json")
-    meta = {"source": f"file {f}"}
+    meta: dict = {"source": f"file {f}"}
     if side.is_file():
         try:
             obj = json.loads(side.read_text())
@@ -421,10 +422,10 @@ def _read_ply(f: FsPath) -> ToolPath:
     for c in INTEGER_COLUMNS:
         if c in get:
             vals = get[c].astype(np.float64)
-            bad = [j for j, x in enumerate(vals) if _integer_problem(c, x)]
-            if bad:
-                raise JaxplanError(f"tool path {f} vertex {bad[0]}: {_integer_problem(c, vals[bad[0]])}, got "
-                                   f"{vals[bad[0]]:g} ({len(bad)} such vertex(es))")
+            odd = [j for j, x in enumerate(vals) if _integer_problem(c, x)]
+            if odd:
+                raise JaxplanError(f"tool path {f} vertex {odd[0]}: {_integer_problem(c, vals[odd[0]])}, got "
+                                   f"{vals[odd[0]]:g} ({len(odd)} such vertex(es))")
     bead = get.get("bead_height")
     if bead is not None and not np.all(np.isfinite(bead.astype(np.float64))):
         raise JaxplanError(f"tool path {f}: NaN or infinite bead_height")

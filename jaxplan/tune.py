@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -117,9 +118,6 @@ def _check(cloud, pattern, cfg: TuneConfig):
     if length < hi:
         raise JaxplanError(f"pattern is shorter ({length:.4g} mm) than one step at max_stp {hi:.4g} mm")
     return float(lo), float(hi), eq5, length
-
-
-from functools import partial
 
 
 @partial(jax.jit, static_argnames=("slots", "method", "solver"))
@@ -212,6 +210,7 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max
         starts, lr = [(x, math.log(lo), math.log(hi))], cfg.learning_rate
     _refine(search, vg, starts, lr, cfg.iterations - cfg.bracket, uv.dtype)
     history, best = search.history, search.best
+    assert best is not None  # _check: at least one evaluation; _bracket and _refine raise while none is finite
     sweep = []
     if cfg.sweep:
         sweep = sweep_objective(surf, pattern, np.geomspace(lo, hi, cfg.sweep), w, method=cfg.method,
@@ -272,7 +271,7 @@ def _refine(search: _Search, vg, starts, lr: float, steps: int, dtype) -> None:
         x = jnp.asarray(x, dtype)
         x0 = float(x)
         state = opt.init(x)
-        for it in range(n_it):
+        for _it in range(n_it):
             (f, (j, failed, n)), g = vg(x)
             s = float(jnp.exp(x))
             if int(failed) or not (math.isfinite(float(f)) and math.isfinite(float(g))):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 import time
 
-from .commands import add_pattern_args, build_pattern, check_millimetres, load_cloud_arg
 from .argfiles import input_path, output_file
+from .commands import add_pattern_args, build_pattern, check_millimetres, load_cloud_arg
 from .config import add_config_args, config_from_args
 
 

@@ -17,10 +17,9 @@ import time
 
 import numpy as np
 
-from .config import FillConfig, add_config_args, config_from_args
 from .argfiles import input_path, not_a_file, output_dir
+from .config import FillConfig, add_config_args, config_from_args
 from .errors import JaxplanError, warn
-
 
 #: What ``--out DIR`` receives (:func:`jaxplan.fill.output.write_outputs`), for :mod:`jaxplan.argfiles`.
 OUT_CONTENTS = ("wound_*.csv", "wound_*.ply", "wound_*.json", "wound_*.png", "summary.json")
@@ -40,10 +39,9 @@ def _direction(text):
 
 def _run(args) -> int:
     from . import fill as W
-    from .io import load_cloud
-
     from ._atomic import check_destination, output_set
     from .commands import check_millimetres
+    from .io import load_cloud
 
     out = check_destination(args.out, "dir", flag="--out")
     direction = _direction(args.direction)

@@ -145,7 +145,7 @@ API_OVERRIDES = {"unreachable": "allow_unreachable=True", "jumps": "allow_jumps=
 CLI_OVERRIDES = {"unreachable": "--allow-unreachable", "jumps": "--allow-jumps", "collisions": "--allow-collisions"}
 
 
-def refusal(ex: "Export", allow_unreachable: bool = False, allow_jumps: bool = False,
+def refusal(ex: Export, allow_unreachable: bool = False, allow_jumps: bool = False,
             overrides: dict = API_OVERRIDES, allow_collisions: bool = False) -> str | None:
     """Why ``ex`` must not be written (one line), or None: the same rule for the API and the command.
 

@@ -35,11 +35,11 @@ import torch
 from jaxplan.toolpath import ToolPath
 
 from .arm import Arm
+from .config import DEFAULT
 from .ik import PathIK, joint_margin, one_thread, solve_ik, solve_path, tcp_pose_and_jacobian
 from .ik import as_tensor as _t
 from .orientation import angle_deg, nozzle_directions, smoothed_normals, tangents
 from .trajectory import joint_jumps
-from .config import DEFAULT
 
 #: A joint this close to a limit (degrees) counts as "at the limit".
 AT_LIMIT_DEG = 0.5

@@ -19,10 +19,8 @@ from jaxplan.argfiles import input_path, not_a_file, output_dir, output_file
 from jaxplan.errors import JaxplanError, warn
 from jaxplan.toolpath import read_toolpath
 
-from .config import DEFAULT, RobotConfig, option_help
-
-
 from .api import RefusedError as UnreachableError  # noqa: E402  (exit 3: refused)
+from .config import DEFAULT, RobotConfig, option_help
 
 
 def _opt(p: argparse.ArgumentParser, flag: str, name: str, **kw) -> None:
@@ -397,7 +395,7 @@ def cmd_export(args) -> int:
           f"feasible constant speed {feas}" + (f" (binding: {tm.binding})" if tm.binding else ""))
     if len(cont.too_fast):
         warn(f"{len(cont.too_fast)} segment(s) need a joint faster than its limit; lower --speed")
-    for k, v in outs.items():
+    for _k, v in outs.items():
         if v:
             print(f"wrote {v}")
     return 0 if chk.all_reachable else 3

@@ -248,7 +248,7 @@ def _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit
 
 
 def tool_clearance(cloud_points, tips: np.ndarray, axes: np.ndarray, tool=DEFAULT_TOOL,
-                   tip_exclude_mm: float = TIP_EXCLUDE_MM, tree=None, beads: "Beads | None" = None,
+                   tip_exclude_mm: float = TIP_EXCLUDE_MM, tree=None, beads: Beads | None = None,
                    deposit_mm=None) -> Clearance:
     """Clearance of ``tool`` from ``cloud_points`` (mm; None: no scan) and, with ``beads`` and the poses'
     ``deposit_mm`` (:class:`Beads`), from the beads deposited before each pose, at poses with needle tips
@@ -287,7 +287,7 @@ def _per_part(c, bead_closer, M, S, k, names) -> Clearance:
     return Clearance(cl, part, per, names, ob)
 
 
-def link_clearance(cloud_points, arm, q, tree=None, beads: "Beads | None" = None, deposit_mm=None) -> Clearance:
+def link_clearance(cloud_points, arm, q, tree=None, beads: Beads | None = None, deposit_mm=None) -> Clearance:
     """Clearance (mm) of ``arm``'s link capsules (:mod:`jaxplan.robot.links`) at joint angles ``q`` (M, dof)
     from the scan ``cloud_points`` (base frame, mm; None: none) and the beads deposited before each pose:
     per link, the smallest over its axis samples of the nearest obstacle distance minus its radius
@@ -371,7 +371,7 @@ def _perp(n: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_deg: float, tool=DEFAULT_TOOL,
                   margin_mm: float = 0.0, keep: float = 0.9, ramp_mm: float = RAMP_MM,
-                  tip_exclude_mm: float = TIP_EXCLUDE_MM, tree=None, beads: "Beads | None" = None) -> ClearTilt:
+                  tip_exclude_mm: float = TIP_EXCLUDE_MM, tree=None, beads: Beads | None = None) -> ClearTilt:
     """Tilt the nozzle inside the cone where the tool would come closer than ``margin_mm`` to the scan.
 
     ``path`` (mm, one frame with ``cloud_points``) carries the normals the cone is measured about;
@@ -391,7 +391,7 @@ def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_d
     from .orientation import tangents
 
     D = np.asarray(directions, np.float64)
-    N = len(D)
+    len(D)
     if tree is None and cloud_points is not None and len(cloud_points):
         tree = cKDTree(cloud_points)
     G = None if beads is None else beads.G
@@ -462,7 +462,7 @@ def bead_width_mm(path, filament_diameter_mm: float) -> float:
     return float(meta.get("bead_width") or (meta.get("metrics") or {}).get("width") or filament_diameter_mm)
 
 
-def export_clearance(arm, path, q, R, reachable, cloud_base=None, tool=DEFAULT_TOOL, beads: "Beads | None" = None,
+def export_clearance(arm, path, q, R, reachable, cloud_base=None, tool=DEFAULT_TOOL, beads: Beads | None = None,
                      travel=None, tip_exclude_mm: float = TIP_EXCLUDE_MM) -> dict:
     """Clearance of the tool and the arm's links at every reachable waypoint of ``path`` (base frame, the
     export's; joints ``q``, TCP orientations ``R``) and at every sample of the travel moves (``travel``:

@@ -51,7 +51,7 @@ class RobotConfig:
                                 "half of it")
     place_steps: int = _f(200, "Adam steps of the placement optimiser at most")
 
-    def replace(self, **changes) -> "RobotConfig":
+    def replace(self, **changes) -> RobotConfig:
         return dataclasses.replace(self, **changes)
 
     @property

@@ -184,7 +184,6 @@ def solve_ik(arm: Arm, tcp_mm: np.ndarray, targets_mm, directions, q_init, q_ref
     zone = min(math.radians(limit_zone_deg), float(half.min()) * 0.5)
     q = torch.minimum(torch.maximum(q, lo), hi)
     best = _Best(q, pos_tol_mm / 1000.0, math.radians(rot_tol_deg))
-    it = 0
     threads = torch.get_num_threads()
     torch.set_num_threads(1)  # small dense products: one thread is several times faster (and the same result)
     try:

@@ -37,9 +37,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .arm import DTYPE, Arm
 from jaxplan.toolpath import ToolPath
 
+from .arm import DTYPE, Arm
 from .check import CheckResult, check_path
 from .config import DEFAULT
 from .ik import ROT_SCALE_M, axis_error, one_thread, solve_ik, solve_path, tcp_pose_and_jacobian

@@ -22,7 +22,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from jaxplan.errors import JaxplanError
-
 from jaxplan.toolpath import ToolPath, make_toolpath
 
 from .config import DEFAULT

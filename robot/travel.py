@@ -93,7 +93,7 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40):
     from .arm import DTYPE
     from .ik import ROT_SCALE_M, tcp_pose_and_jacobian
 
-    B = len(targets)
+    len(targets)
     n_max = max((len(t[0]) for t in targets), default=0)
     tcp = torch.as_tensor(np.asarray(tcp_mm, np.float64), dtype=DTYPE).clone()
     tcp[:3, 3] /= 1000.0
@@ -176,7 +176,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
     cq, cp, cr = _solve_chains(arm, tcp_mm, np.stack(q0), chains)
     pts, rots, qs, reached, mv, steps, dep = [], [], [], [], [], [], []
     ends = {}
-    for c, ((Pc, Rc), (m, part, g)) in enumerate(zip(chains, info)):
+    for c, ((Pc, Rc), (m, _part, g)) in enumerate(zip(chains, info)):
         qq = np.r_[q0[c][None], cq[c]]
         st = np.degrees(np.abs(np.diff(qq, axis=0)).max(axis=1))
         r_ok = (cp[c] <= pos_tol_mm) & (cr[c] <= ROT_TOL_DEG)

@@ -173,7 +173,8 @@ def report(where, top: int = 30) -> str:
         f = nodeid.split("::")[0]
         for k, v in rec.items():
             per_file[f][k] += v
-    lines += ["", "| file | wall s | compiles | compile s | hits | trace s | lower s |", "|---|--:|--:|--:|--:|--:|--:|"]
+    lines += ["", "| file | wall s | compiles | compile s | hits | trace s | lower s |",
+              "|---|--:|--:|--:|--:|--:|--:|"]
     for f, r in sorted(per_file.items(), key=lambda kv: -kv[1]["compile_s"] - kv[1]["trace_s"] - kv[1]["lower_s"]):
         lines.append(f"| {f} | {r['wall_s']:.0f} | {r['compiles']:.0f} | {r['compile_s']:.0f} | {r['hits']:.0f} | "
                      f"{r['trace_s']:.0f} | {r['lower_s']:.0f} |")

@@ -164,13 +164,14 @@ def pytest_sessionfinish(session):
         compile_log.write()
 
 
-#: The real scans live beside the checkout (../shared/data/wounds); never copied into the repo.
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "wounds"
-
-
 @pytest.fixture
 def real_scan_path():
-    """``real_scan_path(name)`` -> path of a real scan, or skip when ../shared/data is absent."""
+    """``real_scan_path(name)`` -> path of a real scan, or skip when ../shared/data is absent. The real scans live
+    beside the checkout (../shared/data/wounds, or $JAXPLAN_WOUND_DATA; never copied into the repo): the folder
+    is the one the ``wound`` experiments look scan names up in (jaxplan.experiments.kinds.wound.data_dir)."""
+    from jaxplan.experiments.kinds.wound import data_dir
+
+    DATA = data_dir()
 
     def get(name: str) -> str:
         path = DATA / name

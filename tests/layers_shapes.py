@@ -86,7 +86,8 @@ def curved_hole(radius=4.0, depth=2.0, half=14.0, density=4.0, noise=0.0, seed=0
 
 
 def rigid(deg, axis, t):
-    """The 4x4 rigid transform: a rotation of ``deg`` degrees about ``axis`` (Rodrigues), then the translation ``t`` (mm)."""
+    """The 4x4 rigid transform: a rotation of ``deg`` degrees about ``axis`` (Rodrigues), then the translation
+    ``t`` (mm)."""
     axis = np.asarray(axis, float) / np.linalg.norm(axis)
     K = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
     a = math.radians(deg)

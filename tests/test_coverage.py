@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from jaxplan.coverage import coverage
-from jaxplan.metrics import pass_spacing
-from jaxplan.fill.region import WoundRegion
 from jaxplan.errors import JaxplanError
+from jaxplan.fill.region import WoundRegion
+from jaxplan.metrics import pass_spacing
 
 
 def jittered_disc(R=5.0, pitch=0.25, seed=0, margin=0.0):

@@ -1,7 +1,6 @@
 """jaxplan.diff.mapping_objective: the planner's J where they agree, continuity in stp, and the
 gradient (implicit differentiation) against central finite differences on the paper's surfaces."""
 
-import math
 
 import jax
 import jax.numpy as jnp

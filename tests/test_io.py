@@ -9,8 +9,6 @@ from jaxplan.cloud import PointCloud
 from jaxplan.errors import JaxplanError
 from jaxplan.io import LOAD_EXTENSIONS, load_cloud, save_cloud
 
-WOUNDS = Path("/work/shared/data/wounds")
-
 
 @pytest.fixture(scope="module")
 def cloud():
@@ -233,11 +231,8 @@ def test_bad_mesh_density_and_fields(tmp_path, cloud):
 
 # ------------------------------------------------------------------ real scans
 @pytest.mark.parametrize("name,n", [("arm-phantom-2-wounds.pcd", 18689), ("skin-phantom-6-wounds.pcd", 34043)])
-def test_real_scans_load_with_colours_and_normals(name, n):
-    path = WOUNDS / name
-    if not path.exists():
-        pytest.skip(f"real scan {path} not available (needs /work/shared/data)")
-    c = load_cloud(path)
+def test_real_scans_load_with_colours_and_normals(name, n, real_scan_path):
+    c = load_cloud(real_scan_path(name))
     assert c.n == n
     assert c.colors is not None and 0.0 <= c.colors.min() and c.colors.max() <= 1.0 and c.colors.max() > 0.5
     np.testing.assert_allclose(np.linalg.norm(c.normals, axis=1), 1.0, atol=1e-6)

@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from layers_shapes import bowl, cylinder_hole  # noqa: E402
-
 from jaxplan.errors import JaxplanError  # noqa: E402
 from jaxplan.layers.config import LayersConfig, material_of, parse_materials  # noqa: E402
 from jaxplan.layers.depth import find_wounds, labelled_wounds  # noqa: E402
 from jaxplan.layers.stack import layer_clouds, surface_area  # noqa: E402
 from jaxplan.murine import WOUNDS, murine_back, skin_z  # noqa: E402
 from jaxplan.murine import wall_profile as _wall  # noqa: E402
+
+from layers_shapes import bowl, cylinder_hole  # noqa: E402
 
 H = 1.0
 #: largest predicted deviation from the rebuilt skin per murine wound (mm): the issue's target, 1 mm, on every
@@ -362,10 +362,7 @@ def test_real_scans_need_a_rim(real_scan_path, tmp_path, capsys):
     (as the whole cloud, ``--labels all``) or that no wound with a rim was found (by depth); nothing written."""
     from jaxplan.cli import main
 
-    path = Path("/work/shared/data/wounds/arm-phantom-2-wounds.pcd")
-    if not path.exists():
-        path = real_scan_path("arm-phantom-2-wounds.pcd")
-    path = str(path)
+    path = real_scan_path("arm-phantom-2-wounds.pcd")
     assert main(["fill", path, "--labels", "all", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "rim" in err[0] and not (tmp_path / "o").exists()

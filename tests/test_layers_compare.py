@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from layers_shapes import rigid  # noqa: E402
-
 from jaxplan.cloud import PointCloud  # noqa: E402
 from jaxplan.errors import JaxplanError  # noqa: E402
 from jaxplan.murine import murine_back  # noqa: E402
+
+from layers_shapes import rigid  # noqa: E402
 
 
 def test_registration_recovers_a_known_motion(tmp_path):

@@ -12,11 +12,11 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from layers_shapes import bowl, rigid  # noqa: E402
-
 from jaxplan.cloud import PointCloud  # noqa: E402
 from jaxplan.errors import JaxplanError  # noqa: E402
 from jaxplan.murine import murine_back  # noqa: E402
+
+from layers_shapes import bowl, rigid  # noqa: E402
 
 
 def test_registration_over_healthy_skin_recovers_a_large_motion():
@@ -132,14 +132,14 @@ def _zigzag(skin, bed_uv_h, radius, layer, stroke0):
 def hand_plan(tmp_path_factory):
     """A ``jaxplan fill``-shaped folder for :func:`curved_hole` (two layers of zigzags on the bed and one h above
     it, the fill's flow) and its :class:`~jaxplan.layers.loop.Plan`."""
-    from layers_shapes import curved_hole
-
     from jaxplan.io import save_cloud
     from jaxplan.layers.config import LayersConfig
     from jaxplan.layers.deposit import bead_heights, wound_grid
     from jaxplan.layers.loop import load_plan
     from jaxplan.layers.plan import skin_cloud, wounds_of
     from jaxplan.toolpath import make_toolpath, write_toolpath
+
+    from layers_shapes import curved_hole
 
     d = tmp_path_factory.mktemp("hand")
     cloud = curved_hole(noise=0.01).with_normals()
@@ -360,10 +360,10 @@ def _refused(capsys, argv, out):
 def test_replan_bad_input(hand_plan, tmp_path, capsys):
     """One-line errors, exit 2, nothing written: K outside the plan's layers, a folder that is not a fill
     output, a scan in metres, a scan of another patient, a scan of too little healthy skin."""
-    from layers_shapes import bowl
-
     from jaxplan.io import save_cloud
     from jaxplan.layers.loop import simulate
+
+    from layers_shapes import bowl
 
     plan_dir, plan = hand_plan
     sim = simulate(plan, 1, seed=1)

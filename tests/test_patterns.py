@@ -138,10 +138,12 @@ def test_knot_closed_rectilinear_self_crossing_in_box():
     for i, (a, b) in enumerate(segs):
         for c, e in segs[i + 1:]:
             if a[0] == b[0] == c[0] == e[0]:
-                lo1, hi1 = sorted([a[1], b[1]]); lo2, hi2 = sorted([c[1], e[1]])
+                lo1, hi1 = sorted([a[1], b[1]])
+                lo2, hi2 = sorted([c[1], e[1]])
                 assert min(hi1, hi2) - max(lo1, lo2) <= 0
             if a[1] == b[1] == c[1] == e[1]:
-                lo1, hi1 = sorted([a[0], b[0]]); lo2, hi2 = sorted([c[0], e[0]])
+                lo1, hi1 = sorted([a[0], b[0]])
+                lo2, hi2 = sorted([c[0], e[0]])
                 assert min(hi1, hi2) - max(lo1, lo2) <= 0
 
 

@@ -208,13 +208,13 @@ print(json.dumps({"applied": _xla.applied and _xla.in_effect(), "inline": [k.get
 
 
 def test_one_kernel_walk_is_the_op_by_op_walk(sphere):
-    """With jaxplan's XLA option (jaxplan/_xla.py, set by the ``jaxplan`` command, not by ``import jaxplan``), XLA:CPU compiles a single
-    pass's ``while_loop`` into one kernel (no thread-pool hand-off per op: 2x faster per step; its fits written
-    for it, ``inline``), walks a batch's passes so, apart, on a thread per core (``planner.passes_apart``), and
-    keeps a batched (``vmap``) walk's loop on the thread pool (its rows in parallel). The one-kernel walk's
-    float64 paths (conformal and geodesic) are the op-by-op walk's (this process: the option off, the LAPACK
-    solve) to 1e-9 mm, its float32 path to 1e-4 mm. A LAPACK solve, a scatter or a YNNPACK fusion in the
-    single walk's step would keep it op by op."""
+    """With jaxplan's XLA option (jaxplan/_xla.py, set by the ``jaxplan`` command, not by ``import jaxplan``),
+    XLA:CPU compiles a single pass's ``while_loop`` into one kernel (no thread-pool hand-off per op: 2x faster per
+    step; its fits written for it, ``inline``), walks a batch's passes so, apart, on a thread per core
+    (``planner.passes_apart``), and keeps a batched (``vmap``) walk's loop on the thread pool (its rows in
+    parallel). The one-kernel walk's float64 paths (conformal and geodesic) are the op-by-op walk's (this process:
+    the option off, the LAPACK solve) to 1e-9 mm, its float32 path to 1e-4 mm. A LAPACK solve, a scatter or a
+    YNNPACK fusion in the single walk's step would keep it op by op."""
     import json
     import os
     import subprocess

@@ -8,11 +8,11 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
-import reference  # noqa: E402
-
 import jaxplan  # noqa: E402
 from jaxplan import patterns, surfaces  # noqa: E402
 from jaxplan.kernels import quadric as qd  # noqa: E402
+
+import reference  # noqa: E402
 
 
 def _pair(cloud, uv):

@@ -6,16 +6,22 @@ import numpy as np
 import pytest
 
 from jaxplan.errors import JaxplanError
-from jaxplan.toolpath import make_toolpath as make_path
 from jaxplan.robot.arm import load_arm
 from jaxplan.robot.check import check_path
-from jaxplan.robot.frames import (check_rigid, matrix_to_quaternion, matrix_to_zyx_deg, quaternion_to_matrix,
-                                  rpy_to_matrix, zyx_deg_to_matrix)
+from jaxplan.robot.frames import (
+    check_rigid,
+    matrix_to_quaternion,
+    matrix_to_zyx_deg,
+    quaternion_to_matrix,
+    rpy_to_matrix,
+    zyx_deg_to_matrix,
+)
 from jaxplan.robot.ik import solve_ik
 from jaxplan.robot.place import MarginProblem, margin_gradient, optimise_placement
 from jaxplan.robot.placement import Placement, default_placement, place_path
 from jaxplan.robot.tcp import default_tcp, load_tcp
 from jaxplan.robot.trajectory import continuity, resample_uniform, timestamps
+from jaxplan.toolpath import make_toolpath as make_path
 
 ARM = load_arm()
 TCP = default_tcp()

@@ -144,7 +144,8 @@ def test_bead_queries_equal_brute_force():
     for la in range(4):
         for k in range(6):
             y = -5 + 2 * k
-            strokes.append(_stroke(-8, y, 8, y + 1, la * 0.8, n=17) if k % 2 == 0 else _stroke(8, y, -8, y + 1, la * 0.8, n=17))
+            strokes.append(_stroke(-8, y, 8, y + 1, la * 0.8, n=17) if k % 2 == 0
+                           else _stroke(8, y, -8, y + 1, la * 0.8, n=17))
             layers.append(la + 1)
             beads.append(0.8)
     path = _path(strokes, layers, beads, width=1.0)

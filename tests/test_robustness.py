@@ -35,7 +35,8 @@ from jaxplan.cloud import PointCloud
 from jaxplan.errors import JaxplanError
 from jaxplan.io import load_cloud, save_cloud
 
-PLY_HEAD = "ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+PLY_HEAD = ("ply\nformat ascii 1.0\nelement vertex {n}\nproperty float x\nproperty float y\nproperty float z\n"
+            "end_header\n")
 PCD_HEAD = ("VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH {w}\nHEIGHT 1\n"
             "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS {n}\nDATA ascii\n")
 
@@ -78,7 +79,8 @@ def _bad_files(tmp: Path):
     save_cloud(tmp / "bin.ply", PointCloud(pts))
     data = (tmp / "bin.ply").read_bytes()
     (tmp / "bin_trunc.ply").write_bytes(data[:-30])
-    cases["bin_trunc.ply"] = r"bin_trunc\.ply: truncated: the header declares 50 vertex element\(s\) but the data end after 48"  # 24-byte rows
+    cases["bin_trunc.ply"] = (r"bin_trunc\.ply: truncated: the header declares 50 vertex element\(s\) "
+                              r"but the data end after 48")  # 24-byte rows
     (tmp / "trunc.pcd").write_text(PCD_HEAD.format(w=1000, n=1000) + _text_rows(pts[:10]))
     cases["trunc.pcd"] = r"trunc\.pcd:21: POINTS 1000 in the header but the file holds 10 data row"
     rows = _text_rows(pts[:10]).splitlines()
@@ -90,7 +92,8 @@ def _bad_files(tmp: Path):
     save_cloud(tmp / "bin.pcd", PointCloud(pts))
     data = (tmp / "bin.pcd").read_bytes()
     (tmp / "bin_trunc.pcd").write_bytes(data[: len(data) - 100])
-    cases["bin_trunc.pcd"] = r"bin_trunc\.pcd: truncated PCD: POINTS 50 needs 1200 data bytes, the file holds 1100 \(45 complete"
+    cases["bin_trunc.pcd"] = (r"bin_trunc\.pcd: truncated PCD: POINTS 50 needs 1200 data bytes, "
+                              r"the file holds 1100 \(45 complete")
     (tmp / "bin_extra.pcd").write_bytes(data + b"\x01" * 24)
     cases["bin_extra.pcd"] = r"bin_extra\.pcd: 24 byte\(s\) after the 50 points"
     return cases
@@ -112,8 +115,7 @@ def test_truncated_or_mismatched_ply_and_pcd_are_refused_naming_file_and_line(tm
 
 
 def test_real_scans_pass_the_strict_pcd_check(real_scan_path, tmp_path):
-    path = Path("/work/shared/data/wounds/arm-phantom-2-wounds.pcd")
-    path = path if path.exists() else Path(real_scan_path("arm-phantom-2-wounds.pcd"))
+    path = Path(real_scan_path("arm-phantom-2-wounds.pcd"))
     raw = path.read_bytes()
     assert b"POINTS 18689" in raw[:2000]
     assert load_cloud(path).n == 18689  # the header's POINTS, all there

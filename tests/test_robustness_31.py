@@ -444,7 +444,7 @@ def test_a_library_warning_during_a_command_is_one_prefixed_line(monkeypatch, ca
     import jaxplan.surface_cli as surface_cli
 
     def func(args):
-        warnings.warn("something odd\n  about the surface", UserWarning)
+        warnings.warn("something odd\n  about the surface", UserWarning)  # noqa: B028 (the warning as a user sees it)
         return 0
 
     monkeypatch.setattr(surface_cli, "func", func)
@@ -470,9 +470,9 @@ def test_robot_export_joint_speed_warning_has_the_prefix(tmp_path, capsys):
 
 def test_nothing_to_fill_is_said_once():
     sys.path.insert(0, str(Path(__file__).parent))
-    from layers_shapes import cylinder_hole
-
     from jaxplan import plan_layers
+
+    from layers_shapes import cylinder_hole
 
     with pytest.raises(JaxplanError) as e:
         plan_layers(cylinder_hole(radius=5.0, depth=0.4), layer_height=1.0)

@@ -282,16 +282,16 @@ def test_no_shim_module():
 def test_the_checks_find_what_they_look_for():
     """Each check on a made-up tree: a cycle, a private import, a shim and a long function are found."""
     def mod(name, src, pkg=False):
-        return Module(name, Path("jaxplan/x.py"), ast.parse(src), pkg)
+        return Module(name, ROOT / (name.replace(".", "/") + ("/__init__.py" if pkg else ".py")), ast.parse(src), pkg)
 
     fake = {"jaxplan": mod("jaxplan", "from . import a\n", pkg=True),
-            "jaxplan.a": mod("jaxplan.a", "from .b import f\nfrom jaxplan.c import _g\n"),
+            "jaxplan.a": mod("jaxplan.a", "from .b import f\nfrom jaxplan.c import _g\ndef h():\n    return f, _g\n"),
             "jaxplan.b": mod("jaxplan.b", "import jaxplan\nfrom . import a\ndef f():\n    from . import c\n"),
             "jaxplan.c": mod("jaxplan.c", '"""Shim."""\nfrom .b import f\n__all__ = ["f"]\n'),
             "jaxplan.d": mod("jaxplan.d", "def g():\n" + "    x = 1\n" * 90)}
     assert cycles(import_graph(fake)) == [["jaxplan.a", "jaxplan.b", "jaxplan.a"]]
-    assert private_imports(fake) == ["jaxplan/x.py:2: imports _g from jaxplan.c"]
-    assert shims(fake) == ["jaxplan/x.py: only re-exports other modules' names"]
+    assert private_imports(fake) == ["jaxplan/a.py:2: imports _g from jaxplan.c"]
+    assert shims(fake) == ["jaxplan/c.py: only re-exports other modules' names"]
     assert long_functions(fake) == {"jaxplan.d:g": 91}
 
 

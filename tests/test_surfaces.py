@@ -126,7 +126,8 @@ def test_origami_facets_creases_and_base():
     r = R / math.sqrt(3)
     apex = np.array([0, 0, h])
     tips = [np.array([R * math.cos(k * math.pi / 3), R * math.sin(k * math.pi / 3), 0]) for k in range(6)]
-    inner = [np.array([r * math.cos((k + 0.5) * math.pi / 3), r * math.sin((k + 0.5) * math.pi / 3), 0]) for k in range(6)]
+    inner = [np.array([r * math.cos((k + 0.5) * math.pi / 3), r * math.sin((k + 0.5) * math.pi / 3), 0])
+             for k in range(6)]
     star = p[:, 2] > 0
     ang = np.mod(np.arctan2(p[:, 1], p[:, 0]), 2 * math.pi)
     ring = [v for k in range(6) for v in (tips[k], inner[k])]  # 0, 30, 60, ... degrees

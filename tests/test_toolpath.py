@@ -3,19 +3,12 @@
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from jaxplan.errors import JaxplanError
-from jaxplan.toolpath import (from_mapping, make_toolpath, read_toolpath, write_toolpath,
-                              write_toolpath_ply)
-
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "wounds"
-if not DATA.is_dir():
-    DATA = Path("/work/shared/data/wounds")
-ARM_SCAN = DATA / "arm-phantom-2-wounds.pcd"
+from jaxplan.toolpath import from_mapping, make_toolpath, read_toolpath, write_toolpath, write_toolpath_ply
 
 
 def two_strokes():
@@ -181,18 +174,17 @@ def test_gcode_on_a_small_path_strokes_not_passes():
     assert "F300" in text and "F1200" in text  # 5 mm/s printing, 20 mm/s travel
 
 
-@pytest.mark.skipif(not ARM_SCAN.exists(), reason="real scans not available")
-def test_real_scan_wound_to_gcode():
+def test_real_scan_wound_to_gcode(real_scan_path):
     """Plan a wound of the arm phantom, resample it as the export does, write the G-code."""
+    from jaxplan.fill import plan_wounds, select_wounds
     from jaxplan.io import load_cloud
     from jaxplan.robot.config import DEFAULT
     from jaxplan.robot.export import gcode_text
     from jaxplan.robot.orientation import nozzle_directions
     from jaxplan.robot.trajectory import resample_uniform
     from jaxplan.toolpath import from_wound_plan
-    from jaxplan.fill import plan_wounds, select_wounds
 
-    wounds, _ = select_wounds(load_cloud(ARM_SCAN))
+    wounds, _ = select_wounds(load_cloud(real_scan_path("arm-phantom-2-wounds.pcd")))
     [plan] = plan_wounds(wounds[:1], width=0.5, progress=False)  # the first wound only: what plan_wound gives
     tp = from_wound_plan(plan)
     # the hand-off defect: pass changes inside strokes (turns) must be printed, not travelled
@@ -212,7 +204,7 @@ def test_real_scan_wound_to_gcode():
     # the old defect: extruding across the 4-5 mm jumps between strokes; none now
     moves, _ = _gcode_moves(text)
     prev = None
-    for kind, xyz, e in moves:
+    for kind, xyz, _e in moves:
         if kind == "G1":
             assert np.linalg.norm(xyz - prev) < 1.5 * DEFAULT.spacing_mm
         prev = xyz
@@ -245,7 +237,8 @@ def test_export_api_takes_a_toolpath_without_a_file():
     # print time: strokes at the speed, the travel (lift, across, descend) at the travel speed
     d = ex.path.segment_lengths()
     i = ex.path.stroke_starts[1]
-    across = np.linalg.norm((ex.path.points[i] + 4 * ex.path.normals[i]) - (ex.path.points[i - 1] + 4 * ex.path.normals[i - 1]))
+    across = np.linalg.norm((ex.path.points[i] + 4 * ex.path.normals[i])
+                            - (ex.path.points[i - 1] + 4 * ex.path.normals[i - 1]))
     assert ex.t[-1] == pytest.approx(d[ex.path.printed].sum() / cfg.speed_mm_s + (8 + across) / cfg.travel_speed)
 
 

@@ -10,6 +10,7 @@ import pytest
 
 import jaxplan
 from jaxplan import JaxplanError, patterns, planner, surfaces
+
 from geodesic_reference import cosine_graph, ellipsoid_graph, geodesic_polygon
 
 PATTERNS = {"zigzag": lambda: patterns.zigzag(1.5, 11.0, 11.0), "spiral": lambda: patterns.square_spiral(1.5, 3)}
@@ -177,8 +178,8 @@ def test_geodesic_is_differentiable_like_conformal(sphere20):
         # forward mode, jitted: one cheap compile (reverse mode through the solver loops compiles for minutes); the
         # grid an argument, not a constant of the compiled function (XLA folded the gathers from its 16,384 constant
         # points for 3-7 minutes at load ~13: BENCHMARKS.md, issue 30, branch i30suite)
-        g = jax.jit(lambda grid, t: jax.jvp(lambda s: f(grid, s, m), (t,), (jnp.ones_like(t),))[1])(index.grid,
-                                                                                                  jnp.float32(0.3))
+        g = jax.jit(lambda grid, t: jax.jvp(lambda s: f(grid, s, m), (t,), (jnp.ones_like(t),))[1])(  # noqa: B023
+            index.grid, jnp.float32(0.3))
         # y of the next point moves by about stp per radian of turn
         assert np.isfinite(float(g)) and 0.3 < float(g) < 0.7
 
@@ -219,6 +220,7 @@ def test_cli_reports_a_hole_in_the_json_and_the_summary(tmp_path, capsys, sphere
 
 def test_pack_keeps_the_kept_rows_in_order_and_flags_overflow():
     import jax.numpy as jnp
+
     from jaxplan.kernels import walk as walk_kernel
 
     rng = np.random.default_rng(3)
@@ -240,6 +242,7 @@ def test_roi_box_holds_every_point_with_a_fit_weight(unit):
     """A candidate outside :func:`kernels.walk.roi_box` has weight 0 at every ROI level (so packing only the
     box's points changes no fit), and the box is tight: points just inside its faces can weigh > 0."""
     import jax.numpy as jnp
+
     from jaxplan.kernels import walk as walk_kernel
 
     rng = np.random.default_rng(5)
@@ -261,6 +264,7 @@ def test_roi_box_holds_every_point_with_a_fit_weight(unit):
 
 def test_cholesky_solve_matches_lapack():
     import jax.numpy as jnp
+
     from jaxplan.kernels import quadric
 
     rng = np.random.default_rng(7)

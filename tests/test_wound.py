@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from jaxplan import fill as W
+from jaxplan.cloud import PointCloud
 from jaxplan.config import FillConfig
+from jaxplan.errors import JaxplanError
 from jaxplan.fill.batch import row_chunks, step_batch
 from jaxplan.fill.field import signed_geodesic_field
 from jaxplan.fill.passes import drop_hairpins
-from jaxplan.cloud import PointCloud
-from jaxplan.errors import JaxplanError
 
 WIDTH = 0.5
 CFG = FillConfig()

@@ -1,6 +1,5 @@
 """Real scanned wounds (../shared/data/wounds): one path per wound, inside the indented outline."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,19 +8,14 @@ from jaxplan import fill as W
 from jaxplan.config import FillConfig
 from jaxplan.coverage import resample
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "wounds"
-if not DATA.is_dir():
-    DATA = Path("/work/shared/data/wounds")
 WIDTH = 0.5
-
-pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"real wound scans not found in {DATA}")
 
 
 @pytest.mark.parametrize("name,n_wounds", [("arm-phantom-2-wounds", 2), ("skin-phantom-6-wounds", 6)])
-def test_one_path_per_wound(name, n_wounds):
+def test_one_path_per_wound(name, n_wounds, real_scan_path):
     from jaxplan.io import load_cloud
 
-    cloud = load_cloud(DATA / f"{name}.pcd")
+    cloud = load_cloud(real_scan_path(f"{name}.pcd"))
     assert cloud.normals.mean(axis=0)[2] < 0  # these scans face the scanner (-z)
     plans = W.plan_wound(cloud, width=WIDTH)
     assert len(plans) == n_wounds and all(p.skipped is None for p in plans)
@@ -65,13 +59,13 @@ def test_one_path_per_wound(name, n_wounds):
     assert areas[0] > 30
 
 
-def test_level_pieces_no_pass_reached_get_passes():
+def test_level_pieces_no_pass_reached_get_passes(real_scan_path):
     """With a sharper field (a quarter-cell blur) a cliff on the arm scan bends two levels back: their passes
     end there, and beyond it a 24 mm x 1 mm band went unfilled (coverage 94.4 %). The unreached pieces of
     those levels now get passes of their own (99.1 %)."""
     from jaxplan.io import load_cloud
 
-    cloud = load_cloud(DATA / "arm-phantom-2-wounds.pcd")
+    cloud = load_cloud(real_scan_path("arm-phantom-2-wounds.pcd"))
     wounds, _ = W.select_wounds(cloud)
     [plan] = W.plan_wounds(wounds[:1], width=WIDTH, progress=False, config=FillConfig(field_smooth_cells=0.25))
     assert plan.metrics["coverage"] >= 0.99

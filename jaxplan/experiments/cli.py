@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..errors import JaxplanError
 from ..argfiles import input_path, not_a_file, output_dir
+from ..errors import JaxplanError
 
 #: Where ``list`` looks for configs and ``run`` writes by default (relative to the current folder).
 CONFIG_DIR = Path("experiments") / "configs"

@@ -73,4 +73,4 @@ def demo_wounds(out_dir, density: float = 6.0, width: float = 0.5, seed: int = 0
     cloud, info = murine_back(density=density, noise=0.02, seed=seed)
     plans = plan_wound(cloud, width=width)
     write_outputs(plans, out_dir, extra=dict(model="murine-back", density=density, noise=0.02))
-    return "murine-back wounds (conformal zigzag, width %.2f mm):\n" % width + table(plans)
+    return f"murine-back wounds (conformal zigzag, width {width:.2f} mm):\n" + table(plans)

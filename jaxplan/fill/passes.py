@@ -406,7 +406,7 @@ def orphan_pieces(job, fields, polys, levels, clip):
         orphan[orphan] = cKDTree(served).query(np.c_[uv[orphan], tt[orphan] * sep])[0] > 0.5 * p.line_space
     out = []
     start = 0
-    for q, (t, row) in zip(lines, owner):
+    for q, (_t, row) in zip(lines, owner):
         m = orphan[start:start + len(q)]
         start += len(q)
         for a, b in runs(m) if m.any() else []:

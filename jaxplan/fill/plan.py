@@ -144,7 +144,7 @@ def surface_paths(index, sets) -> dict:
         # a wound's pieces checked together (each point on its own: the same as piece by piece)
         q, nq = _keep_snapped(j, snp[r0:r1], snn[r0:r1], sok[r0:r1], allp[r0:r1])
         k = 0
-        for (ss, si, pidx, is_con), m in pieces:
+        for (_ss, si, pidx, is_con), m in pieces:
             per.setdefault(j.k, (j, []))[1].append((si, q[k:k + m], nq[k:k + m], pidx, is_con))
             k += m
     return {key: _assemble(j, items) for key, (j, items) in per.items()}

@@ -55,7 +55,7 @@ class Stack:
     cell: np.ndarray  # (R,)
 
     @classmethod
-    def of(cls, rasters, u0, v0, cell) -> "Stack":
+    def of(cls, rasters, u0, v0, cell) -> Stack:
         rasters = [np.asarray(r) for r in rasters]
         sizes = np.array([r.size for r in rasters], np.int64)
         flat = np.concatenate([r.ravel() for r in rasters]) if rasters else np.zeros(0)

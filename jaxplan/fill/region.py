@@ -125,7 +125,7 @@ class WoundRegion:
         pitch: float | None = None,
         up=(0.0, 0.0, 1.0),
         margin: float | None = None,
-    ) -> "WoundRegion":
+    ) -> WoundRegion:
         """Build the region of the wound ``points`` (mm).
 
         Args:

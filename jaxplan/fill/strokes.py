@@ -236,7 +236,7 @@ def connectors_all(jobs, pairs_list, levels, steps, follows, stack=None) -> list
             break
         ib = ids[bad]
         # the signed distance's gradient (Region.sdf_grad_uv: central differences over half a cell)
-        g = np.column_stack(central(lambda q: stack.at(np.tile(ib, 4), q), uv[bad], h[bad]))
+        g = np.column_stack(central(lambda q: stack.at(np.tile(ib, 4), q), uv[bad], h[bad]))  # noqa: B023 (called here)
         gn = np.maximum(np.sum(g * g, axis=1, keepdims=True), 1e-6)
         uv[bad] = uv[bad] + 0.8 * (target[bad] - f[bad])[:, None] * g / gn + 0.02 * cell[bad][:, None] * g / np.sqrt(gn)
     short = stack.at(ids, uv) < np.asarray(levels, np.float64)[ids] - tol * width
@@ -429,7 +429,7 @@ def build_all(pass_sets, loops_list, levels) -> list:
                        f"the indented outline")
             continue
         table = {(a.tobytes(), b.tobytes()): c for (a, b), c in zip(pairs, made)}
-        strokes = link(segments, max_link(p), lambda a, b: table[a.tobytes(), b.tobytes()])
+        strokes = link(segments, max_link(p), lambda a, b: table[a.tobytes(), b.tobytes()])  # noqa: B023 (used here)
         if loops:
             strokes = drop_dabs(strokes, p.width * p.config.dab_widths) or strokes
         out.append(StrokeSet(j, tuple([[(loop, -1, True)] for loop in loops] + strokes), len(loops),

@@ -18,10 +18,9 @@ import time
 
 import numpy as np
 
-from ..config import add_config_args, config_from_args
 from ..argfiles import input_path, not_a_file, output_dir, output_file
+from ..config import add_config_args, config_from_args
 from .config import LayersConfig
-
 
 #: What ``fill --out DIR`` and ``compare --out DIR`` write there (:func:`jaxplan.layers.output.write_outputs`,
 #: :func:`_run_compare`), for :mod:`jaxplan.argfiles`.

@@ -68,7 +68,7 @@ class LayersConfig(_Config):
                               "(default W/8)")
     purge_mm3: float = _opt(2.0, "mm^3", "bioink purged after a tool change (G-code)")
 
-    def check(self) -> "LayersConfig":
+    def check(self) -> LayersConfig:
         """Raise :class:`JaxplanError` for settings that cannot be planned; returns self."""
         import math
 

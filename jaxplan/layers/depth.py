@@ -189,7 +189,7 @@ def find_wounds(points: np.ndarray, config, up=(0.0, 0.0, 1.0), min_points: int 
         core = np.zeros(len(points), bool)
         core[core_idx] = True
         mask = core.copy()
-        for it in range(6):  # until the grown wound stops changing
+        for _it in range(6):  # until the grown wound stops changing
             excl = any_deep | mask
             for m in masks:
                 excl |= m
@@ -236,8 +236,8 @@ def find_wounds(points: np.ndarray, config, up=(0.0, 0.0, 1.0), min_points: int 
 def labelled_wounds(cloud, labels, config, min_points: int = 30) -> list[VolumeWound]:
     """The wounds picked by ``labels`` (as ``jaxplan wound``'s ``--labels``: a field, values, a colour rule),
     each with its skin rebuilt from the healthy points around it."""
-    from ..fill.select import proximity_components as comps
     from ..fill.select import label_groups as _label_groups
+    from ..fill.select import proximity_components as comps
 
     points = cloud.points
     groups, wound_only = _label_groups(cloud, labels)

@@ -16,7 +16,7 @@ from ..toolpath import ToolPath
 from .config import LayersConfig, material_of, parse_materials
 from .deposit import Deposit, predict
 from .depth import VolumeWound, find_wounds, labelled_wounds
-from .stack import LayerCloud, join_layers, layer_clouds, raster_direction
+from .stack import join_layers, layer_clouds, raster_direction
 
 
 @dataclass(eq=False)
@@ -78,9 +78,8 @@ def _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg):
     Every layer, the bed too, is planned on its own print surface (:func:`~.stack.print_surface`: its
     cloud without vertical walls) as a wound-only cloud; layer 1's principal direction sets the raster
     direction of all layers (turned 90 degrees on even layers with ``alternate``)."""
-    from ..fill.select import select_wounds
-
     from ..cloud import surface_density
+    from ..fill.select import select_wounds
     from .stack import print_surface, under_overhang
 
     jobs, shaded, surfaces = [], {}, {}
@@ -155,7 +154,7 @@ def _plan_jobs(jobs, fcfg, batch, progress):
         key = 0 if batch == "all" else (i if batch == "wound" else (i, k))
         groups.setdefault(key, []).append(j)
     out = {}
-    for key, js in groups.items():
+    for js in groups.values():
         try:
             plans = plan_wounds([jobs[j][2] for j in js], config=fcfg, progress=progress)
         except JaxplanError:

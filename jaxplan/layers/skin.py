@@ -20,7 +20,6 @@ from scipy.spatial import cKDTree
 
 from ..errors import JaxplanError
 
-
 #: Raster cell (mm) of a skin patch's tabulated height (bilinear between RBF values: error cell² κ / 8, 1 µm on the murine back).
 GRID_CELL = 0.5
 

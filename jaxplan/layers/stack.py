@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..cloud import PointCloud, surface_density
+from ..cloud import surface_density
 from ..errors import JaxplanError
 
 
@@ -92,7 +92,7 @@ def offset_layer(prev: LayerCloud, skin, h: float, config, radius: float) -> Lay
     q = prev.points + h * direction
     d = skin.depth(q)
     keep = d >= 0.5 * h - 1e-9
-    q, d, steep, side = q[keep], d[keep], steep[keep], direction[keep]
+    q, d, steep, _side = q[keep], d[keep], steep[keep], direction[keep]
     if len(q) == 0:
         return LayerCloud(prev.layer + 1, q, q.copy(), d, 0)
     if len(q) < 3:

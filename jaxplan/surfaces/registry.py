@@ -13,7 +13,7 @@ The built-in generators are the analytic surfaces of
 from __future__ import annotations
 
 import inspect
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

@@ -24,7 +24,7 @@ The registry of surfaces by name and the sampling of triangle meshes are in
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -77,7 +77,8 @@ def point_count(density, area: float) -> int:
     n = int(round(n))
     if n < MIN_POINTS:
         raise JaxplanError(
-            f"density {density:g} points/mm² over {area:.6g} mm² gives only {n} points; at least {MIN_POINTS} are needed"
+            f"density {density:g} points/mm² over {area:.6g} mm² gives only {n} points; "
+            f"at least {MIN_POINTS} are needed"
         )
     return n
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 import functools
 import math
 import time
-from typing import Literal, Union
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
@@ -34,7 +34,7 @@ class Params(CaseParams):
     noise: float = Field(0.0, ge=0, description="Gaussian noise along the normals, mm")
     pattern: Literal["zigzag", "spiral", "knot"] = "zigzag"
     method: Literal["conformal", "geodesic", "projection"] = "conformal"
-    stp: Union[float, Literal["auto"]] = Field("auto", description="step, mm, or 'auto' (Eq. 5)")
+    stp: float | Literal["auto"] = Field("auto", description="step, mm, or 'auto' (Eq. 5)")
     stp_factor: float = Field(1.0, gt=0, description="the step is stp x stp_factor (sweeps around Eq. 5)")
     spacing: float = Field(1.5, gt=0, description="zigzag pass spacing, mm")
     length: float = Field(10.0, gt=0, description="zigzag pass length, mm")
@@ -285,7 +285,8 @@ def _corners(paper: Paper, rows):
     for r in rows:
         p, m = r["params"], r["metrics"]
         sp = "-" if m.get("pass_spacing_min") is None else f"{m['pass_spacing_min']:.2f}-{m['pass_spacing_max']:.2f}"
-        wc = "-" if m.get("worst_corner_deg") is None else f"{m['worst_corner_planar_deg']:.0f}° → {m['worst_corner_deg']:.1f}°"
+        wc = ("-" if m.get("worst_corner_deg") is None
+              else f"{m['worst_corner_planar_deg']:.0f}° → {m['worst_corner_deg']:.1f}°")
         tab.append([p["surface"], p["pattern"] + (f" ({p['turns']} turns)" if p["pattern"] == "spiral" else ""),
                     p["method"], sp, fmt(m.get("planar_pass_spacing"), ".2f"), wc,
                     fmt(m.get("max_corner_angle_dev_rad"), ".3f"), f"{m['J']:.2e}"])
@@ -310,8 +311,8 @@ def _corners(paper: Paper, rows):
         meths = sorted({r["params"]["method"] for r in rows})
         sp = [r for r in rows if r["params"]["pattern"] == "spiral"]
         for j, meth in enumerate(meths):
-            dev = [d for r in sp if r["params"]["method"] == meth for d in [r["metrics"].get("max_corner_angle_dev_rad")]
-                   if d is not None]
+            dev = [d for r in sp if r["params"]["method"] == meth
+                   for d in [r["metrics"].get("max_corner_angle_dev_rad")] if d is not None]
             ax.bar(j, np.degrees(max(dev)) if dev else 0, color=["tab:green", "tab:red", "tab:blue"][j % 3])
         ax.set_xticks(range(len(meths)), meths)
         ax.set_ylabel("spiral: worst corner deviation (°)")
@@ -343,7 +344,8 @@ def _patterns(paper: Paper, rows):
         out += ["| figure (conformal paths) | ours (max over cases) | paper |", "|---|---|---|",
                 f"| J_d | {mx('J_d', conf):.2e} | ~{fmt(paper.max_error, '.0e')} |",
                 f"| J_a | {mx('J_a', conf):.2e} | ~{fmt(paper.max_error, '.0e')} |",
-                f"| max angle deviation (rad) | {mx('max_angle_dev_rad', conf):.3f} | < {fmt(paper.max_angle_dev_rad)} |",
+                f"| max angle deviation (rad) | {mx('max_angle_dev_rad', conf):.3f} | "
+                f"< {fmt(paper.max_angle_dev_rad)} |",
                 f"| time per path (s) | {mx('time_s', conf):.3f} | < {fmt(paper.max_time_s)} |"]
         if proj:
             out += [f"| projected paths, for contrast: J_a / max angle dev | {mx('J_a', proj):.2e} / "

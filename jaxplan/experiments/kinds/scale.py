@@ -5,7 +5,8 @@ One case plans ``n_wounds`` wounds of the murine-back model (copies drawn with s
 batched ``plan_wounds`` call, ``workers > 1`` as that many Ray actors (a local Ray on this machine's
 cores unless one is running), each planning its share in one batched call and keeping its compiled
 kernels from round to round. The time is the wall time of a second, warm round (the first compiles
-the kernels in every process), without the coverage metrics: ``wounds_per_s = n_wounds / time``. The kind times Ray itself, so it always runs in the driver.
+the kernels in every process), without the coverage metrics: ``wounds_per_s = n_wounds / time``. The
+kind times Ray itself, so it always runs in the driver.
 """
 
 from __future__ import annotations
@@ -76,9 +77,9 @@ _RAY = {"started": False}
 
 
 def _ray():
-    import ray
-
     import warnings
+
+    import ray
 
     # Ray starts its processes with fork + exec (no shared state): JAX's warning about forking does not apply
     warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called")

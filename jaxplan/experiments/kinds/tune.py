@@ -92,7 +92,8 @@ def report(config, rows):
                     f"{m['above_sweep_best_pct']:+.2f}", str(m["evaluations"]), f"{m['time_s']:.1f}"])
     out = ["## The optimal stp by gradient, beside Eq. 5 and the paper's Table 1", "",
            "F(stp) = J(stp) + W L / stp minimised by Adam on log stp (`jaxplan.tune_stp`), against the best of a "
-           f"dense sweep of F in the same bounds (vmapped, 12 stp per call); W = {fmt(rows[0]['metrics']['weight'], 'g')} "
+           "dense sweep of F in the same bounds (vmapped, 12 stp per call); "
+           f"W = {fmt(rows[0]['metrics']['weight'], 'g')} "
            "(jaxplan.tune.DEFAULT_WEIGHT unless the config sets it). The issue's criterion: the tuned F within 1% "
            "of the sweep's best, in at most 30 evaluations.", "",
            md_table(["surface", "points/mm²", "solver", "tuned stp (mm)", "Eq. 5 stp (mm)", "sweep best stp (mm)",

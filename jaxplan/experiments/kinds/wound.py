@@ -1,7 +1,7 @@
 """Kind ``wound``: the zigzag fill generated directly on a wound (``jaxplan.plan_wounds``), mm, mm².
 
-One case plans every wound of one cloud (or only wound ``wound``): the built-in ``murine-back`` model (four labelled wounds),
-another built-in surface with a disc of radius ``disc_radius`` labelled as the wound, or a real scan
+One case plans every wound of one cloud (or only wound ``wound``): the built-in ``murine-back`` model (four
+labelled wounds), another built-in surface with a disc of radius ``disc_radius`` labelled as the wound, or a real scan
 (``scan``: a file, or a name in the wound data folder: ``$JAXPLAN_WOUND_DATA``, else
 ``../shared/data/wounds`` beside the checkout). Cases with the same fill parameters are planned in
 one batched call (all their wounds in one ``plan_wounds``). The row holds per-wound metrics and their
@@ -19,7 +19,7 @@ import functools
 import math
 import os
 from pathlib import Path
-from typing import Literal, Union
+from typing import Literal
 
 import numpy as np
 from pydantic import Field, field_validator
@@ -31,15 +31,16 @@ DISTRIBUTE = True
 
 
 def data_dir() -> Path:
-    """Where ``scan`` names are looked up."""
+    """Where ``scan`` names are looked up (and the tests and benchmarks find the real scans):
+    ``$JAXPLAN_WOUND_DATA``, else ``shared/data/wounds`` beside the checkout, in it, or beside a folder above it
+    (a git worktree's checkout), the first that exists."""
     env = os.environ.get("JAXPLAN_WOUND_DATA")
     if env:
         return Path(env)
     root = Path(__file__).resolve().parents[3]
-    for d in (root.parent / "shared" / "data" / "wounds", root / "shared" / "data" / "wounds",
-              Path("/work/shared/data/wounds")):
-        if d.is_dir():
-            return d
+    for d in (root.parent, root, *root.parents[1:]):
+        if (d / "shared" / "data" / "wounds").is_dir():
+            return d / "shared" / "data" / "wounds"
     return root.parent / "shared" / "data" / "wounds"
 
 
@@ -51,7 +52,7 @@ class Params(CaseParams):
     density: float | None = Field(None, gt=0, description="points per mm² of a built-in surface")
     noise: float = Field(0.0, ge=0, description="noise of a built-in surface, mm")
     wound: int | None = Field(None, ge=1, description="plan only the wound with this index (default: every wound)")
-    point_space: Union[float, Literal["auto"]] = Field("auto", description="step along the passes, mm")
+    point_space: float | Literal["auto"] = Field("auto", description="step along the passes, mm")
     line_space: float | None = Field(None, gt=0, description="spacing between passes, mm (default: width)")
     indentation: float | None = Field(None, ge=0, description="inward offset of the outline, mm (default width/2)")
     width: float = Field(0.5, gt=0, description="filament width, mm")
