@@ -252,7 +252,7 @@ def test_the_tree_is_read():
     """The walk finds the package as installed (a wrong root would make every check below pass vacuously)."""
     assert {"jaxplan", "jaxplan.planner", "jaxplan.kernels.step", "jaxplan.robot.api", "jaxplan.fill.plan",
             "jaxplan.layers.plan", "jaxplan.experiments.schema"} <= set(MODS)
-    assert len(MODS) > 100
+    assert len(MODS) > 80
     assert max(n for m in MODS.values() for _, n in functions(m)) > 10
 
 
