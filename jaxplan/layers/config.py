@@ -28,9 +28,12 @@ class LayersConfig(_Config):
     rim_width: float = _opt(4.0, "mm", "healthy skin this far around a wound is the rim the skin is fitted to",
                             cli=True)
     bead: str = _opt("levelled", "", "the ink's bead model the flow, touch-ups and predicted repair follow: "
-                     "levelled (settles level under the nozzle) or parabolic (cross-section h(1 - 4x²/W²) of the "
-                     "extruded area; passes 2W/3 apart, the flat-top step-over, unless --line-space is given)",
-                     cli=True, choices=("levelled", "parabolic"))
+                     "levelled (settles level under the nozzle), parabolic (cross-section h(1 - 4x²/W²) of the "
+                     "extruded area; passes 2W/3 apart, the flat-top step-over) or rigid (constant thickness over "
+                     "its footprint, the nozzle's disc reaching into a cell counting: passes half its footprint, "
+                     "(W + one raster cell) / 2, apart, two beads over every column); --line-space overrides the step-over. Parabolic and rigid beads "
+                     "are solved together (jaxplan/layers/solve.py)", cli=True,
+                     choices=("levelled", "parabolic", "rigid"))
     # ---- tuned constants
     wall_deg: float = _opt(85.0, "degrees", "a point whose fresh normal is farther than this from the skin's "
                            "normal (a steep wall, an undercut) is offset along the wound's principal (depth) "
@@ -48,6 +51,11 @@ class LayersConfig(_Config):
     touch_up_tol: float = _opt(0.5, "layer heights", "a spot of the wound the layers' beads leave more than this "
                                "below the rebuilt skin gets touch-up strokes (jaxplan/layers/touchup.py; murine "
                                "wound 1: a 1 mm slot on its wall 1.1 mm deep without them)")
+    edge_ring: float = _opt(0.5, "widths", "with a parabolic or rigid bead, the wound's outer ring this wide (the "
+                            "cells a bead's cross-section does not reach from the outermost pass) gets touch-ups from "
+                            "edge_tol below the skin (murine wound 3, parabolic: its outer 0.5 mm 70-95 % empty "
+                            "under the 0.5 h tolerance)")
+    edge_tol: float = _opt(0.05, "layer heights", "the outer ring's touch-up tolerance (see edge_ring)")
     touch_up_rounds: int = _opt(3, "rounds", "find-and-touch-up rounds (0: no touch-ups; each re-flows the path)")
     crease_tol: float = _opt(0.05, "layer heights", "a crease point (see crease_variation) standing more than this "
                              "above a neighbour within a sampling pitch is the foot of a wall and left out of the "
@@ -81,18 +89,29 @@ class LayersConfig(_Config):
             raise JaxplanError(f"--noise must be >= 0 mm, got {self.noise}")
         if self.materials is not None:
             parse_materials(self.materials)
-        if self.bead not in ("levelled", "parabolic"):
-            raise JaxplanError(f"--bead must be levelled or parabolic, got {self.bead!r} (rigid beads are a "
-                               "model of jaxplan simulate and the predicted repair's rigid_beads, not planned for)")
+        if self.bead not in ("levelled", "parabolic", "rigid"):
+            raise JaxplanError(f"--bead must be levelled, parabolic or rigid, got {self.bead!r}")
         return self
 
     @property
     def step_over(self) -> float | None:
         """The spacing between passes (mm): ``line_space``, else 2W/3 for parabolic beads (the flat-top
-        overlap), else None (the width)."""
+        overlap), half the footprint's width for rigid beads, (W + one deposition cell) / 2 (the bead model's
+        footprint, :meth:`~jaxplan.layers.deposit._Stack.footprint`, takes every cell the disc reaches into;
+        two boxes over every column follow a curved bed at half its width), else None (the width)."""
         if self.line_space is not None:
             return self.line_space
-        return 2.0 * float(self.width) / 3.0 if self.bead == "parabolic" else None
+        if self.bead == "parabolic":
+            return 2.0 * float(self.width) / 3.0
+        if self.bead == "rigid":
+            return 0.5 * (float(self.width) + float(self.cell or self.width / 8.0))
+        return None
+
+    def edge(self) -> tuple | None:
+        """``(ring mm, tolerance mm)`` of the outer ring's touch-ups for a parabolic or rigid bead, else None."""
+        if self.bead == "levelled":
+            return None
+        return float(self.edge_ring) * float(self.width), float(self.edge_tol) * float(self.layer_height)
 
 
 def parse_materials(spec: str | None) -> list[tuple[str, float]]:

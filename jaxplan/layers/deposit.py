@@ -234,12 +234,7 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
     if feet is None:
         feet = segment_footprints(grid, skin, width, tp)
-    cover = {}
-    for k in np.unique(tp.layer):
-        m = np.zeros(grid.bed.size, bool)
-        for i in np.flatnonzero((tp.layer == k) & printed):
-            m[feet[i]] = True
-        cover[int(k)] = m
+    cover = _layer_covers(tp, feet, grid.bed.size)
     t = np.zeros(n)
     sk = grid.skin.ravel()
     seg = np.r_[0.0, np.linalg.norm(np.diff(f, axis=0), axis=1)]
@@ -248,47 +243,60 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
     if before is not None and n:
         before[int(tp.layer[0])] = st.top.copy()
     for i in range(1, n):
-        if i == 1 or tp.layer[i] != tp.layer[i - 1]:
-            nxt = cover.get(int(tp.layer[i]) + 1)
+        k = int(tp.layer[i])
+        if i == 1 or k != tp.layer[i - 1]:
+            nxt = cover.get(k + 1)
             base = st.top.copy()  # the surface this layer is laid on
-            if before is not None and int(tp.layer[i]) not in before:
-                before[int(tp.layer[i])] = base.copy()
+            if before is not None and k not in before:
+                before[k] = base.copy()
         cells = feet[i]
         L = float(seg[i])
         if cells is None or len(cells) == 0 or L < 1e-9:  # nothing to lay (a repeated waypoint: no extrusion)
             continue
         target = sk[cells]
         if nxt is not None:  # columns under the next layer: up to h above the surface this layer is laid on
-            under = nxt[cells]
-            goal = (level[int(tp.layer[i])][cells] if level is not None and int(tp.layer[i]) in level
+            goal = (level[k][cells] if level is not None and k in level
                     else base[cells] + h / max(float(nrm[i, 2]), 0.1))
-            target = np.where(under, np.minimum(target, goal), target)
-        if model == "parabolic":  # the bead lies across the segment only (no caps): what it must fill is there
-            wts = st.profile(cells, f[i - 1], f[i], nrm[i], *_neighbours(f, printed, i, SWEPT))
-            strip = wts > 0
-            t[i] = min(st.need(cells[strip], target[strip]) / (width * L), max_bead * h)
-            core = wts > 0.8  # the bead's crest: at the target under its middle
-            if core.any():
-                # what a unit thickness raises each core cell by (W L w / (sum w x cell²): 1.5 w on a flat,
-                # straight stretch; more on a slope or a short strip) against the room left there
-                rise = width * L * wts[core] / (float(wts.sum()) * grid.cell ** 2)
-                room = np.clip(target[core] - st.top[cells[core]], 0.0, None) / rise
-                t[i] = min(t[i], float(np.median(room)))
-            old = st.top[cells] if last is not None else None
-            st.lay(cells, width * L * t[i], None, wts)
-            if last is not None:
-                last[cells[st.top[cells] > old + 1e-9]] = int(tp.layer[i])
-            continue
-        t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
+            target = np.where(nxt[cells], np.minimum(target, goal), target)
         old = st.top[cells] if last is not None else None
-        if model == "levelled":
-            st.lay(cells, width * L * t[i])
+        if model == "parabolic":  # the bead lies across the segment only: what it must fill is there
+            wts = st.profile(cells, f[i - 1], f[i], nrm[i], *_neighbours(f, printed, i, SWEPT))
+            t[i] = _parabolic_thickness(st, cells, target, wts, width * L, max_bead * h)
+            st.lay(cells, width * L * t[i], None, wts)
         else:
-            st.lay(cells, width * L * t[i], max(float(nrm[i, 2]), 0.1))
+            t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
+            st.lay(cells, width * L * t[i], None if model == "levelled" else max(float(nrm[i, 2]), 0.1))
         if last is not None:
-            last[cells[st.top[cells] > old + 1e-9]] = int(tp.layer[i])
+            last[cells[st.top[cells] > old + 1e-9]] = k
     if laid is not None:
         laid.append(Laid(st.top, before, last))
+    return t
+
+
+def _layer_covers(tp, feet: list, size: int) -> dict:
+    """``{layer k: bool per raster cell}``: the cells under layer k's printed segments' footprints."""
+    cover = {}
+    for k in np.unique(tp.layer):
+        m = np.zeros(size, bool)
+        for i in np.flatnonzero((tp.layer == k) & tp.printed):
+            m[feet[i]] = True
+        cover[int(k)] = m
+    return cover
+
+
+def _parabolic_thickness(st: "_Stack", cells, target, wts, area: float, t_max: float) -> float:
+    """A parabolic bead's thickness (mm) on the segment over ``cells`` with profile ``wts``
+    (:meth:`_Stack.profile`) and plan area ``area`` (W x length, mm²): the shortfall under ``target`` across
+    its strip (``wts > 0``), capped at ``t_max`` and so that its crest stays at the target under its middle
+    (``wts > 0.8``): the median of the room left there over what a unit thickness raises each cell by
+    (``area w / (sum w x cell²)``: 1.5 w on a flat, straight stretch; more on a slope or a short strip)."""
+    strip = wts > 0
+    t = min(st.need(cells[strip], target[strip]) / area, t_max)
+    core = wts > 0.8
+    if core.any():
+        rise = area * wts[core] / (float(wts.sum()) * st.g.cell ** 2)
+        room = np.clip(target[core] - st.top[cells[core]], 0.0, None) / rise
+        t = min(t, float(np.median(room)))
     return t
 
 

@@ -214,11 +214,7 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
     """
     if not isinstance(cloud, PointCloud):
         raise JaxplanError("plan_layers needs a PointCloud")
-    cfg = (config if config is not None else LayersConfig()).replace(**settings) if settings else (
-        config if config is not None else LayersConfig())
-    cfg.check()
-    if batch not in ("all", "wound", "layer"):
-        raise JaxplanError(f"batch must be 'all', 'wound' or 'layer', got {batch!r}")
+    cfg = _settings(config, settings, batch)
     bands = parse_materials(cfg.materials)
     fcfg = fill_config(cfg, fill)
     t0 = time.perf_counter()
@@ -226,111 +222,22 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
     ignored: list = []
     wounds = wounds_of(cloud, labels, cfg, ignored)
     t_skin = time.perf_counter() - t0
-    h = float(cfg.layer_height)
-    layer_sets = []
-    for w in wounds:
-        rim = cloud.points[w.skin.rim_index]
-        layer_sets.append(layer_clouds(cloud.points, w, cfg, support=rim, normals=cloud.normals[w.idx]))
+    layer_sets = [layer_clouds(cloud.points, w, cfg, support=cloud.points[w.skin.rim_index],
+                               normals=cloud.normals[w.idx]) for w in wounds]
     t_layers = time.perf_counter() - t0 - t_skin
-    jobs, shaded, surfaces = _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg)
+    jobs, shaded, _ = _fill_wounds(cloud, wounds, layer_sets, cfg, fcfg)
     t1 = time.perf_counter()
     plans = _plan_jobs(jobs, fcfg, batch, progress) if jobs else {}
     t_plan = time.perf_counter() - t1
+    t_shared = (t_skin + t_layers) / max(len(wounds), 1) + t_plan / max(len(wounds), 1)
     results = []
     for i, (w, lcs) in enumerate(zip(wounds, layer_sets)):
-        tw = time.perf_counter()
-        wl = WoundLayers(w, clouds=lcs)
-        base = dict(w.describe(), layer_height=h, width=float(cfg.width))
-        if not lcs:
-            wl.skipped = (f"nothing to fill: wound {w.index} is {w.depth_max_mm:.3g} mm deep, shallower than "
-                          f"half the layer height ({h / 2:g} mm)")
         per_layer = {}
         for j, (wi, k, _) in enumerate(jobs):
             if wi == i and j in plans:
                 per_layer.setdefault(k, []).append(plans[j])
-        layers = [per_layer[k] for k in sorted(per_layer)]
-        if lcs and not layers:
-            wl.skipped = f"wound {w.index}: no layer could be planned"
-        if wl.skipped:
-            wl.metrics = dict(base, n_layers=0, skipped=wl.skipped, layers=[])
-            results.append(wl)
-            continue
-        wl.plans = layers
-        by_layer = {lc.layer: lc for lc in lcs}
-        mats = []
-        rows = []
-        for n, parts in enumerate(layers, start=1):
-            lc = by_layer.get(sorted(per_layer)[n - 1])
-            bead_depth = float(np.median(lc.depth)) - h / 2 if lc is not None else 0.0
-            mat = material_of(bead_depth, bands) if bands else None
-            mats.append(mat if mat is not None else 0)
-            cov_area = sum(p.metrics.get("covered_area_mm2") or 0.0 for p in parts)
-            area = sum(p.metrics.get("area_mm2") or 0.0 for p in parts)
-            rows.append(dict(layer=n, n_parts=len(parts), n_waypoints=int(sum(len(p.points) for p in parts)),
-                             area_mm2=area, coverage=cov_area / area if area > 0 else None,
-                             gap_area_mm2=sum(p.metrics.get("gap_area_mm2") or 0.0 for p in parts),
-                             overfill_area_mm2=sum(p.metrics.get("overfill_area_mm2") or 0.0 for p in parts),
-                             indentation=parts[0].params.indentation, line_space=parts[0].params.line_space,
-                             surface_depth_mm=float(np.median(lc.depth)) if lc is not None else None,
-                             n_cloud_points=int(len(lc.points)) if lc is not None else None,
-                             n_principal_offset=int(lc.n_principal) if lc is not None else None,
-                             n_under_overhang=shaded.get((i, lc.layer), 0) if lc is not None else 0,
-                             material=bands[mat][0] if bands else None))
-        parts_arrays = [[(p.points, p.normals, p.pass_id, p.stroke) for p in parts] for parts in layers]
-        meta = dict(source=f"jaxplan fill, wound {w.index}", layer_height=h,
-                    materials=[b[0] for b in bands] if bands else None)
-        tp = join_layers(parts_arrays, materials=mats if bands else None, meta=meta)
-        # the fill's height map can dip a waypoint below the bed where a wall meets it (a crease, up to 0.12 mm
-        # on the cylindrical hole): such waypoints are lifted onto the bed
-        lift = _bed_below(cloud.points, w, tp.points)
-        if lift.any():
-            from ..toolpath import make_toolpath
-
-            tp = make_toolpath(tp.points + lift[:, None] * w.skin.n0, tp.normals, tp.pass_id, tp.stroke, tp.layer,
-                               meta=tp.meta, material=tp.material)
-        # every waypoint's bead thickness: h under the next layer's beads, else up to the rebuilt skin; the
-        # spots a layer's fill left out get touch-up strokes (touchup.py)
-        from .deposit import wound_grid
-        from .touchup import TOUCH_UP_PASS, touch_up
-
-        cell = cfg.cell or cfg.width / 8.0
-        grid = wound_grid(cloud.points, w, float(cfg.width), cell)
-        tp, bead, tu, feet = touch_up(tp, grid, w.skin, h, float(cfg.width), float(fcfg.line_space or cfg.width),
-                                      float(cfg.max_bead), tol=float(cfg.touch_up_tol) * h,
-                                      # an undercut wound (more than 1 % of its layers' points under an
-                                      # overhang) gets none: the raster's single-valued bed cannot tell the
-                                      # underside of its lip from the floor
-                                      rounds=0 if sum(v for (wi, _), v in shaded.items() if wi == i)
-                                      > 0.01 * sum(len(lc.points) for lc in lcs) else int(cfg.touch_up_rounds),
-                                      wall=_unreachable(cloud, w, grid, tp, float(cfg.width)), model=cfg.bead)
-        tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
-                      {**tp.meta, "bead_width": float(cfg.width)}, tp.material, bead)
-        for row in rows:
-            b = bead[(tp.layer == row["layer"]) & tp.printed]
-            row.update(bead_height_mm=dict(min=float(b.min()), median=float(np.median(b)), max=float(b.max()))
-                       if len(b) else None)
-            tu_sel = (tp.layer == row["layer"]) & (tp.pass_id == TOUCH_UP_PASS)
-            row.update(n_touch_ups=int(tu.strokes_by_layer.get(row["layer"], 0)),
-                       n_waypoints=row["n_waypoints"] + int(tu_sel.sum()))
-        dep = predict(cloud.points, w, tp, float(cfg.width), h, cell, grid=grid, feet=feet, model=cfg.bead)
-        above, below = _check_heights(cloud.points, w, tp, h)
-        t_w = time.perf_counter() - tw
-        m = dict(base, n_layers=len(layers), volume_mm3=w.volume_mm3,
-                 filled_fraction=dep.metrics["filled_fraction"],
-                 overfill_volume_mm3=dep.metrics["overfill_volume_mm3"],
-                 overfill_fraction=dep.metrics["overfill_fraction"],
-                 top_deviation_mm=dep.metrics["top_deviation_mm"],
-                 deposited_volume_mm3=dep.metrics["deposited_volume_mm3"],
-                 deposition=dict(dep.metrics), n_waypoints=len(tp), n_strokes=tp.n_strokes,
-                 max_above_skin_mm=above, max_below_bed_mm=below, touch_ups=tu.as_dict(),
-                 n_under_overhang=int(sum(v for (wi, _), v in shaded.items() if wi == i)),
-                 materials=[b[0] for b in bands] if bands else None,
-                 time_s=(t_skin + t_layers) / max(len(wounds), 1) + t_plan / max(len(wounds), 1) + t_w,
-                 layers=rows)
-        wl.toolpath = tp.with_meta(metrics=m)
-        wl.deposit = dep
-        wl.metrics = m
-        results.append(wl)
+        shade = {k: v for (wi, k), v in shaded.items() if wi == i}
+        results.append(_wound_layers(cloud, w, lcs, per_layer, shade, cfg, fcfg, bands, t_shared))
     skin = skin_cloud(cloud, wounds)
     timing = dict(skin_s=t_skin, layer_clouds_s=t_layers, plan_s=t_plan, batch=batch,
                   total_s=time.perf_counter() - t0)
@@ -338,6 +245,136 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
         raise JaxplanError("nothing to fill: " + "; ".join(r.skipped.removeprefix("nothing to fill: ")
                                                            for r in results))
     return LayersResult(results, skin, ignored, cfg, timing)
+
+
+def _settings(config: LayersConfig | None, settings: dict, batch: str) -> LayersConfig:
+    """The checked :class:`LayersConfig` (``config`` with ``settings`` changed); the ``batch`` mode checked."""
+    cfg = config if config is not None else LayersConfig()
+    cfg = (cfg.replace(**settings) if settings else cfg).check()
+    if batch not in ("all", "wound", "layer"):
+        raise JaxplanError(f"batch must be 'all', 'wound' or 'layer', got {batch!r}")
+    return cfg
+
+
+def _wound_layers(cloud, w: VolumeWound, lcs, per_layer: dict, shaded: dict, cfg: LayersConfig, fcfg, bands,
+                t_shared: float) -> WoundLayers:
+    """One wound's :class:`WoundLayers` from its layer clouds ``lcs`` and its planned parts ``per_layer``
+    (``{layer: [WoundPlan]}``): the layers joined, lifted onto the bed, flowed and touched up for the ink's bead
+    model, the repair predicted. ``shaded``: ``{layer: points left out under an overhang}``."""
+    tw = time.perf_counter()
+    h = float(cfg.layer_height)
+    wl = WoundLayers(w, clouds=lcs)
+    base = dict(w.describe(), layer_height=h, width=float(cfg.width))
+    if not lcs:
+        wl.skipped = (f"nothing to fill: wound {w.index} is {w.depth_max_mm:.3g} mm deep, shallower than "
+                      f"half the layer height ({h / 2:g} mm)")
+    layers = [per_layer[k] for k in sorted(per_layer)]
+    if lcs and not layers:
+        wl.skipped = f"wound {w.index}: no layer could be planned"
+    if wl.skipped:
+        wl.metrics = dict(base, n_layers=0, skipped=wl.skipped, layers=[])
+        return wl
+    wl.plans = layers
+    rows, mats = _layer_rows(lcs, per_layer, shaded, h, bands)
+    tp = _joined_path(cloud, w, layers, mats, h, bands)
+    tp, bead, tu, feet, grid, cell = _flowed(cloud, w, tp, lcs, shaded, cfg, fcfg)
+    tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
+                  {**tp.meta, "bead_width": float(cfg.width)}, tp.material, bead)
+    _bead_rows(rows, tp, bead, tu)
+    dep = predict(cloud.points, w, tp, float(cfg.width), h, cell, grid=grid, feet=feet, model=cfg.bead)
+    above, below = _check_heights(cloud.points, w, tp, h)
+    m = dict(base, n_layers=len(layers), volume_mm3=w.volume_mm3,
+             filled_fraction=dep.metrics["filled_fraction"],
+             overfill_volume_mm3=dep.metrics["overfill_volume_mm3"],
+             overfill_fraction=dep.metrics["overfill_fraction"],
+             top_deviation_mm=dep.metrics["top_deviation_mm"],
+             deposited_volume_mm3=dep.metrics["deposited_volume_mm3"],
+             deposition=dict(dep.metrics), n_waypoints=len(tp), n_strokes=tp.n_strokes,
+             max_above_skin_mm=above, max_below_bed_mm=below, touch_ups=tu.as_dict(),
+             n_under_overhang=int(sum(shaded.values())),
+             materials=[b[0] for b in bands] if bands else None,
+             time_s=t_shared + time.perf_counter() - tw, layers=rows)
+    wl.toolpath = tp.with_meta(metrics=m)
+    wl.deposit = dep
+    wl.metrics = m
+    return wl
+
+
+def _layer_rows(lcs, per_layer: dict, shaded: dict, h: float, bands) -> tuple[list, list]:
+    """Per planned layer its JSON row (``layer``, ``n_waypoints``, ``area_mm2``, ``coverage``, ...) and its
+    material (tool) index by the depth of its bead centre (0 without ``bands``)."""
+    by_layer = {lc.layer: lc for lc in lcs}
+    mats, rows = [], []
+    for n, k in enumerate(sorted(per_layer), start=1):
+        parts = per_layer[k]
+        lc = by_layer.get(k)
+        bead_depth = float(np.median(lc.depth)) - h / 2 if lc is not None else 0.0
+        mat = material_of(bead_depth, bands) if bands else None
+        mats.append(mat if mat is not None else 0)
+        cov_area = sum(p.metrics.get("covered_area_mm2") or 0.0 for p in parts)
+        area = sum(p.metrics.get("area_mm2") or 0.0 for p in parts)
+        rows.append(dict(layer=n, n_parts=len(parts), n_waypoints=int(sum(len(p.points) for p in parts)),
+                         area_mm2=area, coverage=cov_area / area if area > 0 else None,
+                         gap_area_mm2=sum(p.metrics.get("gap_area_mm2") or 0.0 for p in parts),
+                         overfill_area_mm2=sum(p.metrics.get("overfill_area_mm2") or 0.0 for p in parts),
+                         indentation=parts[0].params.indentation, line_space=parts[0].params.line_space,
+                         surface_depth_mm=float(np.median(lc.depth)) if lc is not None else None,
+                         n_cloud_points=int(len(lc.points)) if lc is not None else None,
+                         n_principal_offset=int(lc.n_principal) if lc is not None else None,
+                         n_under_overhang=shaded.get(lc.layer, 0) if lc is not None else 0,
+                         material=bands[mat][0] if bands else None))
+    return rows, mats
+
+
+def _joined_path(cloud, w: VolumeWound, layers: list, mats: list, h: float, bands):
+    """The layers' parts joined into one tool path (:func:`~.stack.join_layers`), its waypoints lifted onto the
+    bed where the fill's height map dipped them below (a crease where a wall meets it, up to 0.12 mm on the
+    cylindrical hole)."""
+    parts_arrays = [[(p.points, p.normals, p.pass_id, p.stroke) for p in parts] for parts in layers]
+    meta = dict(source=f"jaxplan fill, wound {w.index}", layer_height=h,
+                materials=[b[0] for b in bands] if bands else None)
+    tp = join_layers(parts_arrays, materials=mats if bands else None, meta=meta)
+    lift = _bed_below(cloud.points, w, tp.points)
+    if lift.any():
+        from ..toolpath import make_toolpath
+
+        tp = make_toolpath(tp.points + lift[:, None] * w.skin.n0, tp.normals, tp.pass_id, tp.stroke, tp.layer,
+                           meta=tp.meta, material=tp.material)
+    return tp
+
+
+def _flowed(cloud, w: VolumeWound, tp, lcs, shaded: dict, cfg: LayersConfig, fcfg):
+    """Every waypoint's bead thickness (``h`` under the next layer's beads, else up to the rebuilt skin) and the
+    touch-up strokes where the layers' fill left a spot out (touchup.py), on the wound's deposition raster:
+    ``(tool path, bead, TouchUps, footprints, raster, cell)``."""
+    from .deposit import wound_grid
+    from .touchup import touch_up
+
+    h = float(cfg.layer_height)
+    cell = cfg.cell or cfg.width / 8.0
+    grid = wound_grid(cloud.points, w, float(cfg.width), cell)
+    # an undercut wound (more than 1 % of its layers' points under an overhang) gets no touch-up: the raster's
+    # single-valued bed cannot tell the underside of its lip from the floor
+    undercut = sum(shaded.values()) > 0.01 * sum(len(lc.points) for lc in lcs)
+    tp, bead, tu, feet = touch_up(tp, grid, w.skin, h, float(cfg.width), float(fcfg.line_space or cfg.width),
+                                  float(cfg.max_bead), tol=float(cfg.touch_up_tol) * h,
+                                  rounds=0 if undercut else int(cfg.touch_up_rounds),
+                                  wall=_unreachable(cloud, w, grid, tp, float(cfg.width)), model=cfg.bead,
+                                  edge=cfg.edge())
+    return tp, bead, tu, feet, grid, cell
+
+
+def _bead_rows(rows: list, tp, bead, tu) -> None:
+    """Each layer's row gets its beads' thickness (min, median, max), its touch-up strokes and waypoints."""
+    from .touchup import TOUCH_UP_PASS
+
+    for row in rows:
+        b = bead[(tp.layer == row["layer"]) & tp.printed]
+        row.update(bead_height_mm=dict(min=float(b.min()), median=float(np.median(b)), max=float(b.max()))
+                   if len(b) else None)
+        tu_sel = (tp.layer == row["layer"]) & (tp.pass_id == TOUCH_UP_PASS)
+        row.update(n_touch_ups=int(tu.strokes_by_layer.get(row["layer"], 0)),
+                   n_waypoints=row["n_waypoints"] + int(tu_sel.sum()))
 
 
 def skin_cloud(cloud: PointCloud, wounds) -> PointCloud:

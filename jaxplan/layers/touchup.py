@@ -56,12 +56,18 @@ class TouchUps:
                     length_mm=self.length_mm)
 
 
-def _spots(grid, top: np.ndarray, tol: float, min_cells: int, wall=None):
+def _spots(grid, top: np.ndarray, tol: float, min_cells: int, wall=None, edge: tuple | None = None):
     """Connected groups (8-neighbours) of wound cells more than ``tol`` below the skin, wall cells
-    (``wall(flat cell indices) -> bool``) left out: flat cell indices."""
+    (``wall(flat cell indices) -> bool``) left out: flat cell indices. ``edge``: ``(ring, edge_tol)``: cells
+    within ``ring`` mm of the wound's edge count from ``edge_tol`` below the skin (the shallow outer ring a
+    bead with a real cross-section leaves, under the tolerance of the rest)."""
     from scipy import ndimage
 
-    low = grid.inside & (grid.skin - top.reshape(grid.bed.shape) > tol)
+    short = grid.skin - top.reshape(grid.bed.shape)
+    low = grid.inside & (short > tol)
+    if edge is not None:
+        ring = grid.inside & (ndimage.distance_transform_edt(grid.inside) * grid.cell <= edge[0])
+        low |= ring & (short > edge[1])
     if wall is not None and low.any():
         cand = np.flatnonzero(low.ravel())
         low.ravel()[cand[wall(cand)]] = False
@@ -213,30 +219,32 @@ def _insert_index(layers: np.ndarray, k: int, at_end: bool) -> int:
 
 def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead: float = 2.0,
              tol: float | None = None, rounds: int = 3, step: float = 0.25, min_cells: int = 1, wall=None,
-             level: dict | None = None, feet: list | None = None, model: str = "levelled"):
+             level: dict | None = None, feet: list | None = None, model: str = "levelled",
+             edge: tuple | None = None):
     """Add touch-up strokes to the joined multi-layer path ``tp`` (module doc) over the raster ``grid`` of the
     wound with rebuilt skin ``skin``. ``tol``: the depth below the skin (mm) a spot must exceed, default
     ``h / 2``; ``wall``: ``cells -> bool``, the cells where no touch-up is printed (:func:`wall_test`; the
     planner adds the cells under an overhang); ``level``: :func:`~jaxplan.layers.deposit.bead_heights`'s (a
     re-plan's targets); ``feet``: the footprints of ``tp``'s segments, when known; ``model``: the ink's bead
-    model (:func:`~jaxplan.layers.deposit.lay_path`). Returns ``(tool path, bead thickness per waypoint, TouchUps)``;
+    model (:func:`~jaxplan.layers.deposit.lay_path`); ``edge``: ``(ring mm, tol mm)``, the outer ring's own
+    tolerance (:func:`_spots`). Returns ``(tool path, bead thickness per waypoint, TouchUps)``;
     with nothing to touch up the
     path comes back unchanged, and the footprints of its segments (for :func:`~jaxplan.layers.deposit.predict`)."""
     from scipy.spatial import cKDTree
 
-    from .deposit import bead_heights, segment_footprints
+    from .deposit import segment_footprints
 
     tol = 0.5 * h if tol is None else float(tol)
     n_layers, first = int(tp.layer.max()), int(tp.layer.min())  # a re-plan's path starts at layer K + 1
     if feet is None:
         feet = segment_footprints(grid, skin, width, tp)
     record = []  # the flow lays the beads: its record is lay_path(..., record=True)'s
-    bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model, laid=record)
+    bead = _flow(tp, grid, skin, h, width, max_bead, feet, level, model, record)
     found, per_layer, length, final = [], {}, 0.0, None
     for _ in range(max(0, int(rounds))):
         laid = record.pop()
         top, before, last = laid.top, laid.before, laid.last
-        spots = _spots(grid, top, tol, min_cells, wall)
+        spots = _spots(grid, top, tol, min_cells, wall, edge)
         found.append(len(spots))
         if not spots:
             final = top
@@ -263,8 +271,26 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
         fresh = segment_footprints(grid, skin, width, tp, only=_new_segments(tp, origin))
         feet = [fresh[i] if fresh[i] is not None or o < 0 or i == 0 or origin[i - 1] != o - 1 else feet[o]
                 for i, o in enumerate(origin)]
-        bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model, laid=record)
+        bead = _flow(tp, grid, skin, h, width, max_bead, feet, level, model, record)
     return tp, bead, TouchUps(tuple(found), per_layer, length, final), feet
+
+
+#: solve a rigid or parabolic ink's beads together (jaxplan/layers/solve.py) after the sequential flow
+SOLVE = True
+
+
+def _flow(tp, grid, skin, h, width, max_bead, feet, level, model, record):
+    """The beads' thicknesses (:func:`~jaxplan.layers.deposit.bead_heights`; for a rigid or parabolic ink then
+    :func:`~jaxplan.layers.solve.solve_beads`), the replay of the beads laid appended to ``record``."""
+    from .deposit import bead_heights, lay_path
+    from .solve import solve_beads
+
+    bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model, laid=record)
+    if SOLVE and model in ("rigid", "parabolic"):
+        bead = solve_beads(tp, grid, skin, h, width, feet, model, bead, max_bead, level=level)
+        record[-1] = lay_path(grid, skin, tp, width, bead, levelled=False, feet=feet, record=True,
+                              parabolic=model == "parabolic")
+    return bead
 
 
 def _new_segments(tp, origin: np.ndarray) -> np.ndarray:
