@@ -447,6 +447,18 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     return WoundReplan(pw.index, tp.transformed(Tinv), meas, pred, final, m)
 
 
+_BLAS = []
+
+
+def _one_blas_thread():
+    """A context limiting BLAS to one thread (threadpoolctl; the library scan done once per process)."""
+    from threadpoolctl import ThreadpoolController
+
+    if not _BLAS:
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1, user_api="blas")
+
+
 def replan(scan: PointCloud, plan, after_layer: int, wound: int | None = None, preop=None) -> ReplanResult:
     """Re-plan the layers after ``after_layer`` from ``scan`` (module doc). ``plan``: a :class:`Plan`, or the
     folder ``jaxplan fill`` wrote (read with :func:`load_plan`; pass a :class:`Plan` to re-plan again fast).
@@ -470,13 +482,15 @@ def replan(scan: PointCloud, plan, after_layer: int, wound: int | None = None, p
         raise JaxplanError(f"--after-layer {after_layer} is outside the plan's layers: after layer 1 to "
                            f"{top - 1} a layer is left to re-plan (" + ", ".join(
                                f"wound {k}: {pw.n_layers}" for k, pw in sorted(sel.items())) + " layers)")
-    reg = register(scan, plan.cloud, plan.healthy, min_fitness=0.5, cache=plan.reg_cache)
-    S = scan.points @ reg.T[:3, :3].T + reg.T[:3, 3]  # the scan in the plan's frame
-    Tinv = np.linalg.inv(reg.T)  # plan -> scan
-    trans, ang = motion(Tinv)
-    registration = dict(matrix=Tinv.tolist(), rmse_mm=reg.rmse, fitness=reg.fitness, translation_mm=trans,
-                        rotation_deg=ang, stages=reg.stages)
-    wounds = [_replan_wound(plan, pw, S, K, Tinv) for _, pw in sorted(sel.items())]
+    # small arrays throughout: OpenBLAS's thread pool only contends (a loaded 2-core machine), one thread
+    with _one_blas_thread():
+        reg = register(scan, plan.cloud, plan.healthy, min_fitness=0.5, cache=plan.reg_cache)
+        S = scan.points @ reg.T[:3, :3].T + reg.T[:3, 3]  # the scan in the plan's frame
+        Tinv = np.linalg.inv(reg.T)  # plan -> scan
+        trans, ang = motion(Tinv)
+        registration = dict(matrix=Tinv.tolist(), rmse_mm=reg.rmse, fitness=reg.fitness, translation_mm=trans,
+                            rotation_deg=ang, stages=reg.stages)
+        wounds = [_replan_wound(plan, pw, S, K, Tinv) for _, pw in sorted(sel.items())]
     R, t = Tinv[:3, :3], Tinv[:3, 3]
     sk = plan.skin
     skin = PointCloud(sk.points @ R.T + t, normals=None if sk.normals is None else sk.normals @ R.T,
