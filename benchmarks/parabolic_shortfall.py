@@ -48,7 +48,8 @@ def main(argv=None) -> int:
             tol = float(cfg.touch_up_tol if a.tol is None else a.tol) * h
             tp, bead, tu, feet = touch_up(tp, g, pw.wound.skin, h, W, float(cfg.step_over or W), float(cfg.max_bead),
                                           tol=tol, rounds=int(cfg.touch_up_rounds),
-                                          wall=_unreachable(plan.cloud, pw.wound, g, tp, W), feet=feet, model=plan.bead)
+                                          wall=_unreachable(plan.cloud, pw.wound, g, tp, W), feet=feet, model=plan.bead,
+                                          edge=cfg.edge())
             top = lay_path(g, pw.wound.skin, tp, W, bead, levelled=plan.bead == "levelled", feet=feet,
                            parabolic=plan.bead == "parabolic").top
             print(f"wound {k}: re-flowed, {tu.n_strokes} touch-up strokes")

@@ -21,7 +21,9 @@ in print order (all layers, bottom up), so that every column ends on the skin: a
 next layer's beads gets the layer height ``h`` (layer k + 1 is layer k offset by ``h``), one with no
 bead above it (the layer's outline ring, the last layer) the remaining depth up to the rebuilt skin,
 and both less where the layer's own earlier beads already lie there (a zigzag's turn along the
-perimeter loop, a pass end over the loop).
+perimeter loop, a pass end over the loop). For a parabolic or rigid ink the touch-ups then solve every
+bead's thickness together (:mod:`jaxplan.layers.solve`): an overlapping neighbour laid later no longer
+makes a bead's column too high.
 """
 
 from __future__ import annotations

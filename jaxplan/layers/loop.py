@@ -21,7 +21,8 @@ passes: layer K+1's waypoints are set onto the measured surface (moved along the
 deviation under them), and every bead's thickness is flowed again on the measured surface
 (:func:`~jaxplan.layers.deposit.bead_heights` with the plan's predicted tops as targets: a column under
 layer j+1 is filled to the height the plan predicted after layer j, the last layer's up to the rebuilt
-skin, so a low region gets thicker beads, a high one thinner or none, up to ``max_bead`` h), and spots
+skin, so a low region gets thicker beads, a high one thinner or none, up to ``max_bead`` h; a parabolic or
+rigid plan's beads then solved together for its model, :mod:`jaxplan.layers.solve`), and spots
 still lower than the touch-up tolerance get touch-up strokes (:func:`~jaxplan.layers.touchup.touch_up`).
 The predicted final repair is given with and without the re-plan (the original layers and flows laid on
 the measured surface). Everything is returned, and written, in the new scan's frame.
