@@ -31,8 +31,8 @@ class LayersConfig(_Config):
                      "levelled (settles level under the nozzle), parabolic (cross-section h(1 - 4x²/W²) of the "
                      "extruded area; passes 2W/3 apart, the flat-top step-over) or rigid (constant thickness over "
                      "its footprint, the nozzle's disc reaching into a cell counting: passes half its footprint, "
-                     "(W + one raster cell) / 2, apart, two beads over every column); --line-space overrides the step-over. Parabolic and rigid beads "
-                     "are solved together (jaxplan/layers/solve.py)", cli=True,
+                     "(W + one raster cell) / 2, apart, two beads over every column); --line-space overrides the "
+                     "step-over. Parabolic and rigid beads are solved together (jaxplan/layers/solve.py)", cli=True,
                      choices=("levelled", "parabolic", "rigid"))
     # ---- tuned constants
     wall_deg: float = _opt(85.0, "degrees", "a point whose fresh normal is farther than this from the skin's "

@@ -432,7 +432,8 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     tp, bead, tu, feet = touch_up(tp, g2, pw.wound.skin, h, width, float(cfg.step_over or width),
                                float(cfg.max_bead), tol=float(cfg.touch_up_tol) * h, rounds=rounds,
                                wall=_unreachable(plan.cloud, pw.wound, g, tp, width), level=level,
-                               feet=rest_feet, model=plan.bead, edge=cfg.edge())  # moved along the normal: the same footprints
+                               # moved along the normal: the same footprints
+                               feet=rest_feet, model=plan.bead, edge=cfg.edge())
     tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
                   {**tp.meta, "source": f"jaxplan replan, wound {pw.index} after layer {K}", "bead_width": width,
                    "layer_height": h}, tp.material, bead)

@@ -22,7 +22,10 @@ short extra stroke: :func:`touch_up` replays the joined path with the bead model
   predicted repair describe the same material.
 
 The path is re-flowed and re-checked after every round (``rounds``): a touch-up changes the flow of
-the segments after it.
+the segments after it. For a parabolic or rigid ink every round's flow is then solved for that bead's
+cross-section (:mod:`jaxplan.layers.solve`), so the spots are where the model says the region stays low, and
+``edge`` gives the wound's outer ring (which a bead's cross-section does not reach from the outermost pass)
+its own, lower tolerance.
 """
 
 from __future__ import annotations
@@ -275,10 +278,6 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
     return tp, bead, TouchUps(tuple(found), per_layer, length, final), feet
 
 
-#: solve a rigid or parabolic ink's beads together (jaxplan/layers/solve.py) after the sequential flow
-SOLVE = True
-
-
 def _flow(tp, grid, skin, h, width, max_bead, feet, level, model, record):
     """The beads' thicknesses (:func:`~jaxplan.layers.deposit.bead_heights`; for a rigid or parabolic ink then
     :func:`~jaxplan.layers.solve.solve_beads`), the replay of the beads laid appended to ``record``."""
@@ -286,7 +285,7 @@ def _flow(tp, grid, skin, h, width, max_bead, feet, level, model, record):
     from .solve import solve_beads
 
     bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model, laid=record)
-    if SOLVE and model in ("rigid", "parabolic"):
+    if model in ("rigid", "parabolic"):
         bead = solve_beads(tp, grid, skin, h, width, feet, model, bead, max_bead, level=level)
         record[-1] = lay_path(grid, skin, tp, width, bead, levelled=False, feet=feet, record=True,
                               parabolic=model == "parabolic")
