@@ -21,7 +21,8 @@ passes: layer K+1's waypoints are set onto the measured surface (moved along the
 deviation under them), and every bead's thickness is flowed again on the measured surface
 (:func:`~jaxplan.layers.deposit.bead_heights` with the plan's predicted tops as targets: a column under
 layer j+1 is filled to the height the plan predicted after layer j, the last layer's up to the rebuilt
-skin, so a low region gets thicker beads, a high one thinner or none, up to ``max_bead`` h), and spots
+skin, so a low region gets thicker beads, a high one thinner or none, up to ``max_bead`` h; a parabolic or
+rigid plan's beads then solved together for its model, :mod:`jaxplan.layers.solve`), and spots
 still lower than the touch-up tolerance get touch-up strokes (:func:`~jaxplan.layers.touchup.touch_up`).
 The predicted final repair is given with and without the re-plan (the original layers and flows laid on
 the measured surface). Everything is returned, and written, in the new scan's frame.
@@ -431,7 +432,8 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     tp, bead, tu, feet = touch_up(tp, g2, pw.wound.skin, h, width, float(cfg.step_over or width),
                                float(cfg.max_bead), tol=float(cfg.touch_up_tol) * h, rounds=rounds,
                                wall=_unreachable(plan.cloud, pw.wound, g, tp, width), level=level,
-                               feet=rest_feet, model=plan.bead)  # moved along the normal: the same footprints
+                               # moved along the normal: the same footprints
+                               feet=rest_feet, model=plan.bead, edge=cfg.edge())
     tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
                   {**tp.meta, "source": f"jaxplan replan, wound {pw.index} after layer {K}", "bead_width": width,
                    "layer_height": h}, tp.material, bead)
@@ -445,6 +447,18 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
                                                as_planned=repair_figures(pw, open_loop)),
              time_s=time.perf_counter() - t0)
     return WoundReplan(pw.index, tp.transformed(Tinv), meas, pred, final, m)
+
+
+_BLAS = []
+
+
+def _one_blas_thread():
+    """A context limiting BLAS to one thread (threadpoolctl; the library scan done once per process)."""
+    from threadpoolctl import ThreadpoolController
+
+    if not _BLAS:
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1, user_api="blas")
 
 
 def replan(scan: PointCloud, plan, after_layer: int, wound: int | None = None, preop=None) -> ReplanResult:
@@ -470,13 +484,15 @@ def replan(scan: PointCloud, plan, after_layer: int, wound: int | None = None, p
         raise JaxplanError(f"--after-layer {after_layer} is outside the plan's layers: after layer 1 to "
                            f"{top - 1} a layer is left to re-plan (" + ", ".join(
                                f"wound {k}: {pw.n_layers}" for k, pw in sorted(sel.items())) + " layers)")
-    reg = register(scan, plan.cloud, plan.healthy, min_fitness=0.5, cache=plan.reg_cache)
-    S = scan.points @ reg.T[:3, :3].T + reg.T[:3, 3]  # the scan in the plan's frame
-    Tinv = np.linalg.inv(reg.T)  # plan -> scan
-    trans, ang = motion(Tinv)
-    registration = dict(matrix=Tinv.tolist(), rmse_mm=reg.rmse, fitness=reg.fitness, translation_mm=trans,
-                        rotation_deg=ang, stages=reg.stages)
-    wounds = [_replan_wound(plan, pw, S, K, Tinv) for _, pw in sorted(sel.items())]
+    # small arrays throughout: OpenBLAS's thread pool only contends (a loaded 2-core machine), one thread
+    with _one_blas_thread():
+        reg = register(scan, plan.cloud, plan.healthy, min_fitness=0.5, cache=plan.reg_cache)
+        S = scan.points @ reg.T[:3, :3].T + reg.T[:3, 3]  # the scan in the plan's frame
+        Tinv = np.linalg.inv(reg.T)  # plan -> scan
+        trans, ang = motion(Tinv)
+        registration = dict(matrix=Tinv.tolist(), rmse_mm=reg.rmse, fitness=reg.fitness, translation_mm=trans,
+                            rotation_deg=ang, stages=reg.stages)
+        wounds = [_replan_wound(plan, pw, S, K, Tinv) for _, pw in sorted(sel.items())]
     R, t = Tinv[:3, :3], Tinv[:3, 3]
     sk = plan.skin
     skin = PointCloud(sk.points @ R.T + t, normals=None if sk.normals is None else sk.normals @ R.T,
