@@ -86,12 +86,12 @@ def _flat_wound(half=6.0, depth=2.0, cell=0.05):
 def test_levelled_bead_conserves_its_volume_and_fills_to_the_skin():
     """One straight bead on a flat bed: the raised volume is W t L (the stadium footprint, levelled); the flow
     that fills a 0.3 mm deep cavity under the footprint gives t with W t L = the stadium's volume."""
-    from jaxplan.layers.deposit import _Stack, bead_heights
+    from jaxplan.layers.deposit import BeadStack, bead_heights
 
     grid, skin = _flat_wound(depth=0.3)
     W, L = 1.0, 4.0
     tp = make_toolpath([[-2, 0, -0.3], [2, 0, -0.3]], np.tile([0, 0, 1.0], (2, 1)), [0, 0], [0, 0], [1, 1])
-    st = _Stack(grid, skin, W)
+    st = BeadStack(grid, skin, W)
     cells = st.footprint(tp.points[0], tp.points[1], np.array([0, 0, 1.0]))
     area = len(cells) * grid.cell ** 2
     r = W / 2 + grid.cell / 2  # the nozzle's disc swept along (a cell it reaches into counts)
@@ -103,7 +103,7 @@ def test_levelled_bead_conserves_its_volume_and_fills_to_the_skin():
     assert rise.sum() * grid.cell ** 2 == pytest.approx(W * L * t[1], rel=1e-9)  # conserved
     assert np.allclose(st.top[cells], 0.0)  # levelled: the footprint filled to the skin
     # rigid beads: raised by t everywhere under the footprint, the same volume
-    st2 = _Stack(grid, skin, W)
+    st2 = BeadStack(grid, skin, W)
     st2.lay(cells, W * L * 0.5, nz=1.0)
     assert np.allclose(st2.top[cells] + 0.3, 0.5 * W * L / area)
 

@@ -23,8 +23,6 @@ MAX_FUNCTION_LINES = 80
 #: this list when those branches are merged. A listed function that is no longer too long fails the test, so the
 #: list can only shrink. Keys: "module:qualified name".
 LONG_FUNCTIONS_BEING_SPLIT = {
-    "jaxplan.layers.plan:plan_layers",  # issue 33
-    "jaxplan.layers.deposit:bead_heights",  # issue 33
     "jaxplan.robot.export:gcode_text",  # issue 34
     "jaxplan.robot.api:export_toolpath",  # issue 34
 }

@@ -98,7 +98,7 @@ class LayersConfig(_Config):
     def step_over(self) -> float | None:
         """The spacing between passes (mm): ``line_space``, else 2W/3 for parabolic beads (the flat-top
         overlap), half the footprint's width for rigid beads, (W + one deposition cell) / 2 (the bead model's
-        footprint, :meth:`~jaxplan.layers.deposit._Stack.footprint`, takes every cell the disc reaches into;
+        footprint, :meth:`~jaxplan.layers.deposit.BeadStack.footprint`, takes every cell the disc reaches into;
         two boxes over every column follow a curved bed at half its width), else None (the width)."""
         if self.line_space is not None:
             return self.line_space

@@ -75,11 +75,11 @@ def wound_grid(points: np.ndarray, wound, width: float, cell: float) -> Raster:
                   np.array([gu[0], gv[0]]) - cell / 2, float(cell))
 
 
-#: the parabolic bead swept along its stroke (each cell raised by its nearest segment; :meth:`_Stack.profile`)
+#: the parabolic bead swept along its stroke (each cell raised by its nearest segment; :meth:`BeadStack.profile`)
 SWEPT = True
 
 
-class _Stack:
+class BeadStack:
     """The bead model on a :class:`Raster`: the current top of every column, raised segment by segment."""
 
     def __init__(self, grid: Raster, skin, width: float):
@@ -183,9 +183,9 @@ def _seg_d2(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.einsum("ij,ij->i", r, r)
 
 
-def _neighbours(f: np.ndarray, printed: np.ndarray, i: int, swept: bool):
+def stroke_neighbours(f: np.ndarray, printed: np.ndarray, i: int, swept: bool):
     """The stroke's segments before and after the segment into waypoint ``i`` (frame points), for
-    :meth:`_Stack.profile`; ``(None, None)`` unless ``swept``."""
+    :meth:`BeadStack.profile`; ``(None, None)`` unless ``swept``."""
     if not swept:
         return None, None
     prev = (f[i - 2], f[i - 1]) if i >= 2 and printed[i - 1] else None
@@ -193,16 +193,17 @@ def _neighbours(f: np.ndarray, printed: np.ndarray, i: int, swept: bool):
     return prev, nxt
 
 
-def _frame(stack, tp):
+def bead_frame(stack, tp):
+    """The waypoints of ``tp`` in the skin frame of ``stack`` (mm) and their normals in it (unit)."""
     return stack.skin.to_frame(tp.points), tp.normals @ stack.R.T
 
 
 def segment_footprints(grid: Raster, skin, width: float, tp, only: np.ndarray | None = None) -> list:
     """Per waypoint of ``tp``: the raster cells (flat indices) under the printed segment into it
-    (:meth:`_Stack.footprint`, the segment's normal the mean of its ends'), ``None`` at a stroke's start
+    (:meth:`BeadStack.footprint`, the segment's normal the mean of its ends'), ``None`` at a stroke's start
     (and, with ``only``, at every waypoint not listed there)."""
-    st = _Stack(grid, skin, width)
-    f, nf = _frame(st, tp)
+    st = BeadStack(grid, skin, width)
+    f, nf = bead_frame(st, tp)
     printed = tp.printed
     nrm = np.r_[nf[:1], nf[1:] + nf[:-1]]
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
@@ -228,8 +229,8 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
     on a slope or where the stroke's neighbouring segments take part of its strip). ``laid``: a list to which the
     :class:`Laid` record of the beads just flowed is appended (the replay :func:`lay_path` with ``record`` gives
     of the path and these thicknesses: the flow lays the same beads in the same order)."""
-    st = _Stack(grid, skin, width)
-    f, nf = _frame(st, tp)
+    st = BeadStack(grid, skin, width)
+    f, nf = bead_frame(st, tp)
     n = len(tp)
     printed = tp.printed
     nrm = np.r_[nf[:1], nf[1:] + nf[:-1]]
@@ -262,7 +263,7 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
             target = np.where(nxt[cells], np.minimum(target, goal), target)
         old = st.top[cells] if last is not None else None
         if model == "parabolic":  # the bead lies across the segment only: what it must fill is there
-            wts = st.profile(cells, f[i - 1], f[i], nrm[i], *_neighbours(f, printed, i, SWEPT))
+            wts = st.profile(cells, f[i - 1], f[i], nrm[i], *stroke_neighbours(f, printed, i, SWEPT))
             t[i] = _parabolic_thickness(st, cells, target, wts, width * L, max_bead * h)
             st.lay(cells, width * L * t[i], None, wts)
         else:
@@ -286,9 +287,9 @@ def _layer_covers(tp, feet: list, size: int) -> dict:
     return cover
 
 
-def _parabolic_thickness(st: "_Stack", cells, target, wts, area: float, t_max: float) -> float:
+def _parabolic_thickness(st: BeadStack, cells, target, wts, area: float, t_max: float) -> float:
     """A parabolic bead's thickness (mm) on the segment over ``cells`` with profile ``wts``
-    (:meth:`_Stack.profile`) and plan area ``area`` (W x length, mm²): the shortfall under ``target`` across
+    (:meth:`BeadStack.profile`) and plan area ``area`` (W x length, mm²): the shortfall under ``target`` across
     its strip (``wts > 0``), capped at ``t_max`` and so that its crest stays at the target under its middle
     (``wts > 0.8``): the median of the room left there over what a unit thickness raises each cell by
     (``area w / (sum w x cell²)``: 1.5 w on a flat, straight stretch; more on a slope or a short strip)."""
@@ -368,17 +369,17 @@ class Laid:
 def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool = True,
              feet: list | None = None, record: bool = False, parabolic: bool = False,
              top: np.ndarray | None = None) -> Laid:
-    """Lay every printed segment of ``tp`` on ``g`` in print order, levelled or rigid beads (:meth:`_Stack.lay`)
+    """Lay every printed segment of ``tp`` on ``g`` in print order, levelled or rigid beads (:meth:`BeadStack.lay`)
     of width ``width`` and thickness ``bead`` per waypoint (mm; the segment into it), over the footprints
     ``feet`` (:func:`segment_footprints`; computed here when ``None``). ``record``: also the tops at each layer's
     start and the last layer that raised each cell (:class:`Laid`). ``parabolic``: each segment's material
     (``W x bead x length``) in a parabolic cross-section ``p (1 - 4 x² / W²)`` of the same area (``2 W p / 3``:
     its peak ``p`` is 1.5 times the bead thickness), conforming to what lies beneath. ``top``: the column tops
     to start from (flat; default the raster's bed)."""
-    st = _Stack(g, skin, width)
+    st = BeadStack(g, skin, width)
     if top is not None:
         st.top = np.asarray(top, float).copy()
-    f, nf = _frame(st, tp)
+    f, nf = bead_frame(st, tp)
     printed = tp.printed
     before, last = ({}, np.zeros(g.bed.size, int)) if record else (None, None)
     steps = range(len(tp)) if record else np.flatnonzero(printed)  # recording: every waypoint (the layer starts)
@@ -399,7 +400,7 @@ def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool
         cells = feet[i] if feet is not None else st.footprint(f[i - 1], f[i], nrm)
         old = st.top[cells].copy() if record else None
         st.lay(cells, float(vol[i]), None if levelled else max(float(nrm[2]), 0.1),
-               st.profile(cells, f[i - 1], f[i], nrm, *_neighbours(f, printed, i, SWEPT))
+               st.profile(cells, f[i - 1], f[i], nrm, *stroke_neighbours(f, printed, i, SWEPT))
                if parabolic and len(cells) else None)
         if record:
             last[cells[st.top[cells] > old + 1e-9]] = k

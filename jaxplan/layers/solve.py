@@ -1,7 +1,7 @@
 """Bead thicknesses solved for a bead model whose rise is linear in the thickness (mm, mm³).
 
 A rigid bead raises every column of its footprint by the same amount and a parabolic one by its profile
-(:meth:`~jaxplan.layers.deposit._Stack.lay`): either way a segment's rise over a raster cell is its thickness
+(:meth:`~jaxplan.layers.deposit.BeadStack.lay`): either way a segment's rise over a raster cell is its thickness
 times a fixed weight (``W L w_c / (sum_c w_c x cell²)``), so the repaired surface is the bed plus ``A t`` for one
 sparse matrix ``A`` (cells x waypoints, :func:`rise_matrix`). The sequential flow
 (:func:`~jaxplan.layers.deposit.bead_heights`) sets each bead from what lies beneath it when it is laid, and
@@ -43,10 +43,10 @@ def rise_matrix(tp, grid, skin, width: float, feet: list, model: str):
     (:func:`~jaxplan.layers.deposit.lay_path`)."""
     from scipy import sparse
 
-    from .deposit import SWEPT, _frame, _neighbours, _Stack
+    from .deposit import SWEPT, bead_frame, stroke_neighbours, BeadStack
 
-    st = _Stack(grid, skin, width)
-    f, nf = _frame(st, tp)
+    st = BeadStack(grid, skin, width)
+    f, nf = bead_frame(st, tp)
     printed = tp.printed
     nrm = np.r_[nf[:1], nf[1:] + nf[:-1]]
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
@@ -58,7 +58,7 @@ def rise_matrix(tp, grid, skin, width: float, feet: list, model: str):
         if cells is None or len(cells) == 0 or seg[i] < 1e-9:
             continue
         if model == "parabolic":
-            w = st.profile(cells, f[i - 1], f[i], nrm[i], *_neighbours(f, printed, i, SWEPT))
+            w = st.profile(cells, f[i - 1], f[i], nrm[i], *stroke_neighbours(f, printed, i, SWEPT))
         else:
             w = np.ones(len(cells))
         rows.append(cells), cols.append(np.full(len(cells), i)), vals.append(width * seg[i] * w / (w.sum() * a))
