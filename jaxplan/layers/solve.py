@@ -43,7 +43,7 @@ def rise_matrix(tp, grid, skin, width: float, feet: list, model: str):
     (:func:`~jaxplan.layers.deposit.lay_path`)."""
     from scipy import sparse
 
-    from .deposit import SWEPT, bead_frame, stroke_neighbours, BeadStack
+    from .deposit import SWEPT, BeadStack, bead_frame, stroke_neighbours
 
     st = BeadStack(grid, skin, width)
     f, nf = bead_frame(st, tp)
