@@ -275,3 +275,25 @@ def test_variant_keys_keep_their_order_in_every_process():
                            env={**__import__("os").environ, "PYTHONHASHSEED": str(seed)}).stdout.strip()
             for seed in (1, 2, 3, 4)}
     assert outs == {"surface pattern method"}, outs
+
+
+def test_scale_report_sentences_come_from_its_rows():
+    """The scale table's sentence on Ray against serial states the ratios of its own rows (issue 32: the committed
+    table once said 1.54x and 0.37x above a table showing 0.09x and 1.38x)."""
+    from types import SimpleNamespace
+
+    from jaxplan.experiments.kinds import scale
+
+    def row(workers, n, wps, backend=None):
+        m = {"wounds_per_s": wps, "time_s": n / wps, "cpus": 2}
+        if backend:
+            m["backend"] = backend
+        return {"params": {"workers": workers, "n_wounds": n}, "metrics": m}
+
+    config = SimpleNamespace(paper=SimpleNamespace(why=""))
+    md, _ = scale.report(config, [row(1, 4, 4.0), row(1, 12, 5.0), row(2, 4, 1.0, "actors"), row(2, 12, 7.5, "actors")])
+    sentence = next(line for line in md.splitlines() if line.startswith("In these rows"))
+    assert "0.25x at 4 wounds" in sentence and "1.50x at 12 wounds" in sentence and "2 actors" in sentence
+    assert "tasks" not in sentence
+    old, _ = scale.report(config, [row(1, 4, 4.0), row(2, 4, 2.0)])  # rows timed before the actors: no backend
+    assert "Ray, 2 tasks" in old and "0.50x at 4 wounds" in old and "before the workers became actors" in old

@@ -134,17 +134,34 @@ def _run(cases: list[Params]) -> list[dict]:
                     ray.kill(a)
         t = float(np.median(times))
         out.append({"time_s": t, "wounds_per_s": p.n_wounds / t, "tasks": 1 if p.workers == 1 else len(shares),
-                    "cpus": os.cpu_count()})
+                    "cpus": os.cpu_count(), "backend": "serial" if p.workers == 1 else "actors"})
     return out
 
 
+def _backend(p: dict, m: dict) -> str:
+    """How a row ran: "serial", or "Ray, N actors" / "Ray, N tasks" (rows before the actors carry no backend)."""
+    return "serial" if p["workers"] == 1 else f"Ray, {p['workers']} {m.get('backend', 'tasks')}"
+
+
+def _ratio_sentence(ratio_rows: list[list[str]], labels: dict) -> str:
+    """One sentence of what the ratio table says, made from its rows (wounds, workers, ratio)."""
+    parts = [f"{ratio} at {n} wounds" for n, _, ratio in ratio_rows]
+    kinds = sorted({labels[int(w)].removeprefix("Ray, ") for _, w, _ in ratio_rows})
+    text = (f"In these rows, Ray with {' and '.join(kinds)} planned {' and '.join(parts)} the wounds per second of "
+            "one serial batched call (above 1x: faster than serial).")
+    if any(k.endswith("tasks") for k in kinds):
+        text += (" These rows were timed with Ray tasks, before the workers became actors (the text below describes "
+                 "the actors): rerun the config to time them.")
+    return text
+
+
 def report(config, rows):
-    tab, series = [], {}
+    tab, series, labels = [], {}, {}
     for r in sorted(rows, key=lambda r: (r["params"]["workers"], r["params"]["n_wounds"])):
         p, m = r["params"], r["metrics"]
         series.setdefault(p["workers"], []).append((p["n_wounds"], m["wounds_per_s"]))
-        tab.append([str(p["n_wounds"]), "serial" if p["workers"] == 1 else f"Ray, {p['workers']} actors",
-                    f"{m['time_s']:.2f}", f"{m['wounds_per_s']:.2f}"])
+        labels[p["workers"]] = _backend(p, m)
+        tab.append([str(p["n_wounds"]), _backend(p, m), f"{m['time_s']:.2f}", f"{m['wounds_per_s']:.2f}"])
     base = dict(series.get(1, []))
     ratio_rows = []
     for w, pts in series.items():
@@ -158,7 +175,7 @@ def report(config, rows):
            "CPU cores.", "", md_table(["wounds", "back-end", "time (s)", "wounds/s"], tab)]
     if ratio_rows:
         out += ["Ray against serial (same number of wounds, same run):", "",
-                md_table(["wounds", "Ray actors", "speed-up"], ratio_rows)]
+                md_table(["wounds", "Ray workers", "speed-up"], ratio_rows), _ratio_sentence(ratio_rows, labels), ""]
     out += ["The paper reports no throughput figure (one wound at a time).", ""]
     if config.paper.why:
         out += [config.paper.why, ""]
@@ -167,7 +184,7 @@ def report(config, rows):
         ax = fig.add_subplot(1, 1, 1)
         for w, pts in sorted(series.items()):
             pts = sorted(pts)
-            ax.plot([a for a, _ in pts], [b for _, b in pts], "o-", label="serial" if w == 1 else f"Ray, {w} actors")
+            ax.plot([a for a, _ in pts], [b for _, b in pts], "o-", label=labels[w])
         ax.set_xscale("log", base=2)
         ax.set_xlabel("wounds planned together")
         ax.set_ylabel("wounds per second")
