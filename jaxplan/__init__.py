@@ -43,7 +43,7 @@ _LAZY = {
     "load_plan": ("jaxplan.layers.loop", "load_plan"),
     "simulate_print": ("jaxplan.layers.loop", "simulate"),
     "tune_stp": ("jaxplan.tune", "tune_stp"),  # the differentiable planner
-    "mapping_objective": ("jaxplan.diff", "mapping_objective"),  # the multi-layer fill of volumetric wounds
+    "mapping_objective": ("jaxplan.diff", "mapping_objective"),  # J of a mapping, differentiable (jaxplan.diff)
 }
 
 __all__ = sorted(_LAZY)

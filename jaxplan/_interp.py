@@ -1,14 +1,13 @@
 """Piecewise-linear interpolation of scattered 2-D data (scipy's Delaunay ``LinearNDInterpolator``), fast.
 
-Two things made the plain ``LinearNDInterpolator(points, values)(queries)`` call the slowest step of a
-wound's raster on the 2-core machine, neither of them the interpolation itself:
+Two things make the plain ``LinearNDInterpolator(points, values)(queries)`` call slow on a wound's
+raster, neither of them the interpolation itself (figures: BENCHMARKS.md, *Latest results*, issue 32):
 
 * qhull's simplex search scans every triangle for each query outside the convex hull (whose answer is
-  NaN anyway): 22-28 s for 21,000 raster cells outside a 12,000-point real-scan support. Only queries
-  inside the hull (or within a hair of it) are passed on here.
+  NaN anyway). Only queries inside the hull (or within a hair of it) are passed on here.
 * the barycentric transforms that the interpolator computes on first use (one tiny LAPACK solve per
-  triangle) ran under OpenBLAS's thread pool: 0.46-11 s for 24,000 triangles on a loaded machine, 0.026 s
-  on one thread. They run on one BLAS thread here (threadpoolctl).
+  triangle) run under OpenBLAS's thread pool, where each tiny solve waits for the pool. They run on one
+  BLAS thread here (threadpoolctl).
 
 The values are those of ``LinearNDInterpolator`` bit for bit (NaN outside the hull).
 """

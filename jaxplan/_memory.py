@@ -3,9 +3,8 @@
 numpy advises the kernel to back every array of 4 MiB or more with transparent huge pages
 (``madvise(MADV_HUGEPAGE)``). Where the kernel then compacts memory synchronously on the first touch
 of such a region (``/sys/kernel/mm/transparent_hugepage/defrag`` set to ``madvise`` or ``always``, the
-usual default, and the machine's memory fragmented), each fresh big array stalls: on the 2-core
-development VM, filling a new 5,000,000 x 3 float64 array took 1.24 s with the advice and 0.067 s
-without (``benchmarks/bench_prepare.py``: preparing a 5M-point scan 48 s -> 6.9 s). A cloud's
+usual default, and the machine's memory fragmented), each fresh big array stalls on its first touch
+(BENCHMARKS.md, issue 17, the idle re-measurement after ``speed3``; ``benchmarks/bench_prepare.py``). A cloud's
 preparation allocates a few such arrays per stage, so jaxplan turns the advice off when it first
 prepares a cloud, unless ``JAXPLAN_HUGEPAGES=1`` asks to keep numpy's default.
 """

@@ -2,15 +2,14 @@
 
 **One kernel per walk.** XLA:CPU runs a ``while_loop`` op by op on its thread pool: for a
 single pass of the walk (:func:`jaxplan.planner.walk_chunk` with ``batched=False``, about 180
-small kernels per step) handing each op to a pool thread cost more than the arithmetic
-(``perf`` of warm walks on the 2-core CPU: 30 % of the samples in the compiled kernels, 50 % in
-the thread pool's queues, the thunk executor and the kernel's futex wake-ups; BENCHMARKS.md,
+small kernels per step) handing each op to a pool thread costs more than the arithmetic
+(the thread pool's queues, the thunk executor and the kernel's futex wake-ups; BENCHMARKS.md,
 issue 17). XLA:CPU compiles a loop into one kernel, run on the calling thread, when it has
 no op it cannot inline (library calls, custom calls, YNNPACK fusions, scatters) and moves
 fewer bytes per call than ``xla_cpu_small_while_loop_byte_threshold`` (1 KiB by default in
 jaxlib 0.7-0.11): :data:`FLAGS` raises that threshold, and the walk's single pass is written
-without such ops (:func:`kernels.quadric.solve_spd`, :func:`kernels.walk.pack`), 2x faster per
-step. With the option in effect a batch of passes is walked as single passes on a thread per core
+without such ops (:func:`kernels.quadric.solve_spd`, :func:`kernels.walk.pack`), so it runs as
+one kernel. With the option in effect a batch of passes is walked as single passes on a thread per core
 (:func:`jaxplan.planner.passes_apart`); a batched (``vmap``) walk, what a GPU and a process without the
 option run, keeps the LAPACK solve (``inline`` off), so on a CPU it stays on the thread pool, where its
 rows run in parallel (``tests/test_planner.py::test_one_kernel_walk_is_the_op_by_op_walk``).

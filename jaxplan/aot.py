@@ -3,8 +3,8 @@
 JAX's persistent compilation cache (``$JAXPLAN_CACHE_DIR``, :func:`enable_compile_cache`)
 saves the XLA compile of a kernel, but every new process still *traces* and
 *lowers* the Python function before it can look the executable up: for the
-walk (:func:`jaxplan.planner.walk_chunk`) that is about 2 s of a 3-4 s
-``jaxplan map``. :func:`aot` wraps a jitted function so that the first call
+walk (:func:`jaxplan.planner.walk_chunk`) that is most of a warm ``jaxplan map``
+(BENCHMARKS.md, issue 17). :func:`aot` wraps a jitted function so that the first call
 with a given set of argument shapes exports it (``jax.export``: the traced,
 lowered StableHLO module) into ``$JAXPLAN_CACHE_DIR/export/``, and every later
 process deserializes that module instead of tracing again; its compile then

@@ -302,8 +302,8 @@ class LocalNeighbors:
 
     The same neighbours, in the same order, with the same squared distances, as :class:`NeighborIndex`
     over all ``points`` (3-D, or in xy with ``planar``, as an index of ``(x, y, 0)`` gives them), at a
-    fraction of the cost when the queries are few or clustered: building a KD-tree over a
-    5,000,000-point scan takes 1.5-2 s, while a path's few hundred projections or the density's
+    fraction of the cost when the queries are few or clustered: a KD-tree over a multi-million-point
+    scan costs seconds to build, while a path's few hundred projections or the density's
     4,000 samples only need the points near them.
 
     The points are sorted once by xy cell (``cell`` mm squares, about the radius of :data:`LOCAL_K`

@@ -66,34 +66,33 @@ class FillConfig(ConfigBase):
     connect_pitches: float = option(2.5, "sampling pitches", "default connectivity radius of a wound-only cloud")
     inside_tol: float = option(0.02, "filament widths", "tolerance of 'inside the indented outline'")
     auto_steps_per_line: float = option(1.6, "line spacings", "largest automatic point_space: longer chords over a "
-                                        "curved wound cut corners between passes (murine-back, 6 points/mm²: Eq. 5's "
-                                        "2.6 mm steps cover 89.6-91.8 %, 1.2 mm steps 95-96 %)")
+                                        "curved wound cut corners between passes")
     auto_min_steps: float = option(5.0 / 3.0, "kernel minimum steps", "smallest automatic point_space, in multiples "
                                    "of the kernel's smallest step (kernels.walk.min_step), where walks start to die")
     # ---- the distance field behind the passes
-    field_method: str = option("sweep", "", "distance field solver: 'sweep' (fast sweeping, all wounds in one call; "
-                               "5-8x faster than 'heat' and 0.0-0.2 % more coverage) or 'heat' (potpourri3d)",
+    field_method: str = option("sweep", "", "distance field solver: 'sweep' (fast sweeping on the height "
+                               "map, all wounds in one call) or 'heat' (potpourri3d's heat method)",
                                choices=("sweep", "heat"))
     field_smooth_cells: float = option(0.5, "raster cells of s/2", "Gaussian blur of the height map behind the field "
-                                       "(skin wound 1, 0.5 mm: 98.9 % coverage at 0.5, 98.5 % at 1, 96.8 % at 3.8)")
-    field_stride: int = option(1, "raster cells", "cells of s/2 per node of the field's raster (2: 99.05-99.51 % "
-                               "instead of 99.23-99.48 % coverage)")
-    field_round_cells: float = option(0.0, "raster cells", "Gaussian blur of the swept field itself (2 cells cost "
-                                      "0.4-0.7 % coverage on the murine model)")
-    field_nodes_per_call: int = option(1 << 18, "raster nodes", "nodes per call of the sweeping solver (calls that "
-                                       "stay in cache: 2.5 ms per wound at 2^18, 3.7 ms at 2^20)")
+                                       "(more blur: smoother level sets on a noisy scan, less of the wound followed)")
+    field_stride: int = option(1, "raster cells", "cells of s/2 per node of the field's raster (2: a coarser, "
+                               "cheaper field)")
+    field_round_cells: float = option(0.0, "raster cells", "Gaussian blur of the swept field itself (0: none; a blur "
+                                      "rounds the level sets' corners)")
+    field_nodes_per_call: int = option(1 << 18, "raster nodes", "nodes per call of the sweeping solver (a call's "
+                                       "rasters sized to stay in the CPU's cache)")
     field_pad: int = option(16, "raster nodes", "rasters are padded to multiples of this per side")
     # ---- the step kernel's batches
     step_chunk_rows: int = option(512, "rows", "rows of one step-kernel call (larger sets run as several calls)")
-    step_min_rows: int = option(64, "rows", "fewest rows a call is padded to (each extra shape costs ~0.75 s to "
+    step_min_rows: int = option(64, "rows", "fewest rows a call is padded to (each extra shape is one more "
                                 "compile in a fresh process; a long loop over single wounds may use 8)")
     # ---- seeds and passes
     pass_inset: float = option(0.125, "filament widths", "with a perimeter, passes stop this much deeper inside "
-                               "the indented outline (flat disc: 99.79 % at 0.125, 99.71 % at 0.25)")
+                               "the indented outline")
     max_turn_deg: float = option(75.0, "degrees", "largest angle between a pass step and the pass's start "
                                  "heading; a steeper step ends the walk of that pass half")
     level_corrections: int = option(0, "kernel calls", "extra calls per pass step that re-aim its turn at the "
-                                    "level set (1: the same coverage to 0.02 % at twice the kernel work)")
+                                    "level set (each one more kernel call per step)")
     densify: int = option(1, "points per chord", "waypoints inserted on the level set between walked waypoints")
     hairpin_deg: float = option(120.0, "degrees", "a pass waypoint where the pass turns back by more is dropped")
     # ---- strokes
@@ -132,7 +131,7 @@ class MapConfig(ConfigBase):
     max_slope: float | None = option(None, "degrees", "largest surface slope (normal against the cloud's up axis) "
                                      "a waypoint may have; needs --solver al", cli=True)
     precision: str = option("float32", "", "the walk's arithmetic: float32, or float64 (paths that do not depend on "
-                            "the batch, the device or XLA's fusion, to ~1e-13 mm; about 1.5x slower per step)",
+                            "the batch, the device or XLA's fusion, to ~1e-13 mm; slower per step)",
                             cli=True, choices=("float32", "float64"))
 
 

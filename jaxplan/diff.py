@@ -43,13 +43,11 @@ for ``method="geodesic"`` which points the tangent plane's cubic is fitted to,
 ROI points' fit weights are not held: they are continuous in the points' positions (they fall to
 zero at the ROI's edges and the ROI levels blend, :func:`kernels.walk.roi_levels`) and differentiated
 with them, so the gradient is that of J itself. J is continuous in ``stp`` except where a root
-branch switches or a walk parts, and a point entering or leaving an ROI no longer turns a step: on
-the origami, paths at stp and stp + 0.00025 mm differ by at most 2 degrees in any step (63 degrees
-before, BENCHMARKS.md, round 5). On a folded surface J is steep and bent at the scale of 0.01-0.1 %
-of stp where a step's ROI straddles a crease: at 0.6465 mm on the origami dJ/dstp is 0.0715, and
-central differences give 0.0365, 0.0473, 0.0653, 0.0726 at h = 1e-3, 5e-4, 2.5e-4, 1e-4 x Eq. 5's
-stp (tests/test_diff.py takes central differences in float64, the origami at h = 1e-5 x Eq. 5's stp,
-the smooth surfaces at 1e-4).
+branch switches or a walk parts, and a point entering or leaving an ROI does not turn a step
+(BENCHMARKS.md, issue 14, round 5). On a folded surface J is steep and bent at the scale of a small
+fraction of stp where a step's ROI straddles a crease, so central differences there agree with the
+derivative only at small h (tests/test_diff.py takes central differences in float64, the origami at
+h = 1e-5 x Eq. 5's stp, the smooth surfaces at 1e-4).
 
 Units: millimetres; turns and headings in radians.
 """

@@ -118,8 +118,8 @@ def passes_apart(b: int) -> bool:
     rather than as one batched (``vmap``) walk: on a CPU where jaxplan's XLA option is in effect
     (:mod:`jaxplan._xla`), where a single pass compiles into one kernel run on its calling thread. The
     batched walk runs its ~180 ops per step on XLA's thread pool, with every ROI fallback computed for
-    every row (a ``lax.cond`` under ``vmap``): the passes apart walked 1.9-3.0x faster on 2 cores (16 to 4,096
-    passes; BENCHMARKS.md, issue 17, ``speed6``), and each equals its walk alone bit for bit. On a GPU the batch stays one
+    every row (a ``lax.cond`` under ``vmap``): the passes apart are faster on a CPU (BENCHMARKS.md,
+    issue 17, ``speed6``), and each equals its walk alone bit for bit. On a GPU the batch stays one
     batched walk."""
     return b > 1 and _xla.in_effect() and jax.default_backend() == "cpu"
 
@@ -134,14 +134,14 @@ def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi
     """The first ``n`` steps of every pass (inputs ``(B, Lp, ...)``), one ``while_loop`` on the device.
 
     ``batched=False`` (what :func:`walk` uses for a single pass) runs it without ``vmap``, so that each
-    step's fallback ROI (a ``lax.cond``) is only computed where the paper's ROI lacks points: a single
-    path's step took 1.6x less time (BENCHMARKS.md, issue 17). XLA compiles the unbatched step with
+    step's fallback ROI (a ``lax.cond``) is only computed where the paper's ROI lacks points, which makes
+    a single path's step faster (BENCHMARKS.md, issue 17). XLA compiles the unbatched step with
     other float32 roundings (it contracts a product and a sum into one FMA wherever both land in one
     fused kernel, and which do depends on the batching), so a pass walked alone and the same pass in
     a batch agree to ~1e-5 mm, not bit for bit (``tests/test_planner.py::
     test_batch_matches_single_and_does_not_recompile``). With jaxplan's XLA option (:mod:`jaxplan._xla`)
-    the single pass's ``while_loop`` compiles into one kernel that runs on the calling thread, another 2x
-    per step, and a batch on the CPU is walked as its passes apart (:func:`passes_apart`); a batched walk's
+    the single pass's ``while_loop`` compiles into one kernel that runs on the calling thread (faster
+    again per step), and a batch on the CPU is walked as its passes apart (:func:`passes_apart`); a batched walk's
     loop stays on XLA's thread pool (``test_one_kernel_walk_is_the_op_by_op_walk``).
     ``inline`` (:func:`walk` sets it for a single pass where that option is in effect): the step's fits
     written for one kernel (:func:`kernels.quadric.fit`); without the option they would only cost compile
@@ -274,7 +274,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
         under ``jax.enable_x64`` for this call only). In float32, XLA's fusion decides where a product and
         a sum become one FMA, so one pass alone, the same pass in a batched walk and another device round
         apart by ~1e-5 mm (a batch walked as its passes apart, :func:`passes_apart`, is its passes alone bit
-        for bit); in float64 they agree to ~1e-13 mm. About 1.5x the float32 step time on this CPU
+        for bit); in float64 they agree to ~1e-13 mm, at a longer step time than float32's
         (BENCHMARKS.md, issue 17).
     """
     starts = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
@@ -426,7 +426,7 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
         the cloud's up axis); see :mod:`jaxplan.constraints`. Steps that cannot meet them end
         in a gap with cause ``"constraint"``.
       precision: the walk's arithmetic, ``"float32"`` or ``"float64"`` (:func:`walk`: float64 paths do not
-        depend on the batch, the fusion or the device, to ~1e-13 mm; about 1.5x slower per step).
+        depend on the batch, the fusion or the device, to ~1e-13 mm; slower per step).
     Returns:
       A :class:`Path`, or a list of them when ``uv`` is a list; the warnings of
       :func:`check_density` are in ``metrics["warnings"]``.

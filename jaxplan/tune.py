@@ -8,18 +8,16 @@ The minimisation has two phases within one budget of ``iterations`` evaluations 
 
 1. **bracket**: F at ``bracket`` log-spaced stp across the bounds, vmapped (:data:`VMAP_BATCH` per call; counted as
    ``bracket`` evaluations). J is smooth in stp on smooth surfaces but not on a folded one: on the
-   paper's origami the walk crosses creases, its path and J change by a factor of 2-3 within 0.1 %
-   of stp (measured: J 0.0092 at 0.594 mm, 0.0037 at 0.596 mm), so a gradient followed from one
-   start walks into whichever local piece it starts on (Adam from Eq. 5 ran to the lower bound,
-   F 0.0094 against a 40-value sweep's 0.0069). The bracket finds the basin;
+   paper's origami the walk crosses creases, and its path and J can change by a large factor within a
+   small fraction of stp (BENCHMARKS.md, issue 14), so a gradient followed from one start walks into
+   whichever local piece it starts on. The bracket finds the basin;
 2. **refinement**: an ``optax.adam`` optimizer on ``log stp`` (scale-free steps, positivity for
    free) from each of the bracket's :data:`BASINS` lowest local minima in turn (the remaining budget
    split between them), projected after every update onto the bracket cells either side of its
    start, its first step half a cell, decaying tenfold; each iteration is one value-and-derivative
    evaluation (forward mode: the walk once, its derivative in ``log stp`` carried along). Two basins,
-   because on a folded surface the bracket's lowest value need not sit in the lowest basin: on the
-   origami (default density) the bracket's best is the lower bound (F
-   0.01153 after refinement) while the basin near 1.35 mm holds the sweep's best (0.01132).
+   because on a folded surface the bracket's lowest value need not sit in the lowest basin (the
+   origami at its default density: BENCHMARKS.md, issue 14).
 
 The best point evaluated in either phase is returned. ``bracket=0`` is the plain Adam from Eq. 5's
 step over the whole bounds.
@@ -126,9 +124,8 @@ def _value_and_grad(surf, uv, log_s, weight, length, slots: int, method: str, so
 
     Forward mode (``jax.jvp``, one tangent: the parameter is the scalar ``log stp``): the walk is run once
     with its derivative carried along, where reverse mode (``jax.value_and_grad``) stored every step's
-    residuals and ran the walk's transpose after it. The same derivative to float32 rounding (relative
-    ~1e-5 on the paper's three surfaces), 4-6x less time per evaluation (0.18-0.26 s against 0.99-1.11 s
-    on this 2-core CPU; BENCHMARKS.md, issue 17, ``tune-fwd``).
+    residuals and ran the walk's transpose after it. The same derivative to float32 rounding, in less time
+    per evaluation (BENCHMARKS.md, issue 17, ``tune-fwd``).
     """
 
     def objective(x):

@@ -67,8 +67,8 @@ def gather_rows(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) 
       query: ``(3,)`` position, mm.
       cap: static number of points a cell contributes at most.
       by_count: static; find each slot's cell by counting the cells that end before it rather than by a binary
-        search (the same integers): 10 % less of a step's time in the single walk's one loop kernel
-        (``inline``, :func:`jaxplan.planner.walk_chunk`), but slower in a batched step on XLA's thread pool.
+        search (the same integers): faster in the single walk's one loop kernel (``inline``,
+        :func:`jaxplan.planner.walk_chunk`), but slower in a batched step on XLA's thread pool.
     Returns:
       ``(rows (K,) int, valid (K,) bool)`` with ``K = grid.slots.shape[0]`` (invalid rows are 0).
     """
@@ -107,7 +107,7 @@ def block_capacity(ijk, counts, cap: int, dims) -> int:
     The block sums are separable: three 1-D sums of three cells (along x, then y, then z), each over
     the cells the previous pass reached dilated by one (sorted keys, values looked up by binary
     search), so every centre within one cell of an occupied cell is summed with no dense grid and no
-    27-fold expansion (a surface's grid is mostly empty: a 5,000,000-point scan in 0.1-0.2 s).
+    27-fold expansion (a surface's grid is mostly empty, so its cost follows the occupied cells).
 
     Args:
       ijk: ``(M, 3)`` integer coordinates of the occupied cells.

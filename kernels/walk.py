@@ -206,8 +206,8 @@ def roi_levels(loc, dist, valid, unit):
     each taking the share ``s_k prod_{j<k} (1 - s_j)`` of the choice in the rule's order, with
     ``s_k`` ramping from 0 to 1 as the level's count goes from ``need - 1`` to ``need + 1`` (times
     the weight within :data:`REACH` +- 0.05 of its farthest point, capped at 1). A point entering or
-    leaving an ROI enters the fit with weight zero; before (hard masks), one point at the far edge
-    of a 12-point ROI across a crease of the origami turned a straight step by 36 degrees.
+    leaving an ROI enters the fit with weight zero, so no single point at an ROI's edge can turn a step
+    (with hard masks, one could: BENCHMARKS.md, issue 14, round 5).
     ``ok``: some level has a share. The weights reach ``TAPER / 2`` of a level's length beyond its
     far edge (2.5 steps at the largest level). The 27 cells gathered around the query reach at least
     one cell (:data:`CELL_PER_STEP` times the index's largest step) beyond it, 2.05 steps ahead at

@@ -13,9 +13,9 @@ methods (:meth:`Slot.uv`, :meth:`Slot.xy`, :meth:`Slot.place`, :meth:`Slot.heigh
 The step kernel (:func:`step_batch`) runs a set of rows as calls of at most
 :attr:`FillConfig.step_chunk_rows` rows, each padded to a power of two of at
 least :attr:`FillConfig.step_min_rows`, so a study compiles at most 4 shapes
-(64 ... 512 rows). The kernel has no fixed cost per call to amortize: 8 rows
-cost 0.6 ms, at the same 55-66 µs per row and core as 4,096 rows; calls of 512
-rows already spread over every core (``benchmarks/bench_step_rows.py``).
+(64 ... 512 rows). The kernel has no fixed cost per call to amortize: its
+time per row and core is the same for a few rows as for thousands, and calls of
+512 rows already spread over every core (``benchmarks/bench_step_rows.py``).
 Padding is thus the only overhead.
 """
 

@@ -7,11 +7,9 @@ parallel curves on the surface, equidistant and never crossing. It is solved
 on the wound's height map by fast sweeping (:mod:`jaxplan.kernels.eikonal`,
 all wounds in one call) or by the heat method (potpourri3d), per
 :attr:`FillConfig.field_method`. On the same height maps the swept field is
-5-8x faster (skin scan 49 vs 276 ms per wound, small wounds 2 vs 13 ms;
-``benchmarks/bench_field.py``) and differs by a median 2-12 µm (p95 14-104 µm,
-at most 0.33 mm behind a cliff of the arm scan, where the heat method rounds
-the distance's kink); its fill covers 0.0-0.2 % more of every coverage case
-(``experiments/wound_coverage.py``).
+faster and differs from the heat method's by micrometres, except behind a
+cliff, where the heat method rounds the distance's kink (``benchmarks/bench_field.py``;
+the figures: BENCHMARKS.md, *Latest results*, issue 32).
 """
 
 from __future__ import annotations

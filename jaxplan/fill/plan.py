@@ -247,7 +247,7 @@ def plan_wounds(
       perimeter: print a closed loop along the indented outline first (a separate
         stroke, ``pass = -1``) and stop the zigzag's passes ``pass_inset`` (1/8) filament deeper,
         so that their ends overlap it; without it the band between alternate pass
-        ends and the outline stays scalloped (a flat disc: 96.8 % coverage).
+        ends and the outline stays scalloped (less coverage along the edge).
       config: every other setting (:class:`FillConfig`); the arguments above, when
         given (not None), take precedence over its fields of the same name.
     Returns:

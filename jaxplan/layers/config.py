@@ -35,24 +35,21 @@ class LayersConfig(_Config):
     # ---- tuned constants
     wall_deg: float = _opt(85.0, "degrees", "a point whose fresh normal is farther than this from the skin's "
                            "normal (a steep wall, an undercut) is offset along the wound's principal (depth) "
-                           "direction instead of its normal (a hemispherical bowl at h = 1 mm keeps its cap areas "
-                           "within 3 %; a vertical cylinder wall stays where it is)")
+                           "direction instead of its normal (so a vertical cylinder wall stays where it is)")
     crease_variation: float = _opt(0.03, "", "a point whose neighbourhood's surface variation (smallest PCA "
                                    "eigenvalue over their sum: 0 on a smooth surface, 1/3 at most) exceeds this "
                                    "sits on a crease (a wall meeting the bed); its blended normal is not used, it "
                                    "is offset along the principal direction")
     min_bead: float = _opt(0.1, "layer heights", "the thinnest bead: layer 1 covers the bed where it lies deeper "
                            "than this below the skin (the last bead of every column follows the remaining depth, so "
-                           "the wall's shallow outer ring is filled too; murine wound 3: 1.5 % of its volume lies "
-                           "shallower than 0.1 mm)")
+                           "the wall's shallow outer ring is filled too)")
     max_bead: float = _opt(2.0, "layer heights", "the thickest bead a column's last layer may be stretched to")
     touch_up_tol: float = _opt(0.5, "layer heights", "a spot of the wound the layers' beads leave more than this "
-                               "below the rebuilt skin gets touch-up strokes (jaxplan/layers/touchup.py; murine "
-                               "wound 1: a 1 mm slot on its wall 1.1 mm deep without them)")
+                               "below the rebuilt skin gets touch-up strokes (jaxplan/layers/touchup.py)")
     touch_up_rounds: int = _opt(3, "rounds", "find-and-touch-up rounds (0: no touch-ups; each re-flows the path)")
     crease_tol: float = _opt(0.05, "layer heights", "a crease point (see crease_variation) standing more than this "
                              "above a neighbour within a sampling pitch is the foot of a wall and left out of the "
-                             "print surface (cylindrical hole: every waypoint within 0.05 h of its layer)")
+                             "print surface")
     normal_radius_pitches: float = _opt(3.0, "sampling pitches", "radius of the open3d KD-tree search behind "
                                         "each layer's fresh normals")
     rim_min_points: int = _opt(30, "points", "fewest rim points a skin rebuild accepts")
