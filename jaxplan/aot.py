@@ -52,7 +52,7 @@ def enable_compile_cache() -> None:
     Called by the ``jaxplan`` command and, for library use, when jaxplan's kernels are first defined (before
     anything of jaxplan's compiles: JAX reads the setting at a process's first compile). ``JAXPLAN_CACHE_DIR=off``
     turns it off; a cache folder the user gave JAX already (``jax_compilation_cache_dir``) is kept. Without it
-    every new process compiled each kernel shape again: 31 s of ``plan_layers`` on the murine back at load ~10.
+    every new process compiles each kernel shape again.
     """
     where = os.environ.get("JAXPLAN_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "jaxplan"))
     if where.lower() == "off":

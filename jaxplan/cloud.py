@@ -237,7 +237,7 @@ class NeighborIndex:
     of points; queries on all cores): the same neighbour sets, in the same order (by distance),
     as the open3d search it replaces, and the squared distances are computed from the
     coordinates (float64, summed as open3d does: bit-identical), so results do not depend on the tree.
-    A 5,000,000-point scan builds in about 4 s on two cores, against 15 s for open3d's.
+    It builds faster than open3d's KD-tree on a multi-million-point scan (BENCHMARKS.md, issue 17, ``speed2``).
     """
 
     def __init__(self, points: np.ndarray, leafsize: int = 16):
