@@ -128,6 +128,12 @@ def passes_apart(b: int) -> bool:
 PRECISIONS = ("float32", "float64")
 
 
+#: The walk's step, jitted only to trace it once per walk: ``inline`` puts its operations into the caller's trace as
+#: they are (no call in the compiled module), and ``eval_shape``'s trace of it (the loop's output shapes) is the one
+#: the loop's body then reuses, instead of tracing the step's Python a second time.
+_traced_step = jax.jit(step_kernel.walk_step, static_argnums=(1, 6, 7, 10), inline=True)
+
+
 @aot("walk_chunk", static_argnames=("cap", "method", "step_solver", "batched", "inline"))
 def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi_min, near, tangent_r,
                 constraints=None, *, cap, method="conformal", step_solver="exact", batched=True, inline=False):
@@ -150,10 +156,9 @@ def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi
 
     def one(st, t, s, rp, rn, rd, ro):
         inp = walk_kernel.StepInput(t, s, rp, rn, rd, ro)
-        step = lambda st, i: step_kernel.walk_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp),
-                                                   roi_min, near, method, step_solver, tangent_r,
-                                                   constraints, inline)
-        shapes = jax.eval_shape(step, st, 0)[1]
+        step = lambda st, i: _traced_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp), roi_min, near,
+                                          method, step_solver, tangent_r, constraints, inline)
+        shapes = jax.eval_shape(step, st, 0)[1]  # (traces the step: the loop's body below reuses that trace)
         outs = tuple(jnp.zeros(t.shape[:1] + o.shape, o.dtype) for o in shapes)
 
         def body(carry):
@@ -291,7 +296,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     length = steps.shape[1]
     chunk = _walk_steps(length)
     apart = passes_apart(b)
-    lp, bp = int(math.ceil(length / chunk)) * chunk, (b if apart else bucket(b, 1))
+    lp, bp = int(math.ceil(length / chunk)) * chunk, (b if apart else 1 << (b - 1).bit_length())
 
     real = np.float64 if precision == "float64" else np.float32
 

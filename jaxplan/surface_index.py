@@ -29,8 +29,10 @@ MAX_CAP = 96
 #: Per-cell counts that bound a grid's gather slots (:data:`SLOTS`) to 27 times the smallest of them holding its
 #: fullest cell (they were the walk's caps, one compiled shape each; the slots are kept as they were).
 CAPS = (16, 32, 64, 96)
-#: Packed slots per neighbourhood query (a cloud gets the smallest that holds its fullest 3x3x3 block).
-SLOTS = (32, 48, 64, 96, 128, 192, 256, 384, 512, 768, 1024, 1536, 2048, 27 * MAX_CAP)
+#: Packed slots per neighbourhood query (a cloud gets the smallest that holds its fullest 3x3x3 block), and the
+#: walk's packed ROI slots (:func:`jaxplan.planner.roi_slots`): powers of two, so that clouds whose density x stp²
+#: differ by up to 2x share one compiled walk (a slot that holds no point has weight 0).
+SLOTS = (32, 64, 128, 256, 512, 1024, 2048, 27 * MAX_CAP)
 
 
 def on_device(a, dtype) -> jax.Array:
@@ -50,6 +52,14 @@ def bucket(n: int, minimum: int = 16) -> int:
 
 #: The sizes a grid's point rows and cell rows are padded to (:func:`grid_rows`): powers of two from these.
 GRID_MIN_POINTS, GRID_MIN_CELLS = 4096, 1024
+
+
+def cell_rows(n_cells: int, point_rows: int) -> int:
+    """The padded row count of a grid's ``n_cells`` occupied cells: at least half its padded point rows
+    (:func:`grid_rows`), so that the cell rows follow from the point rows and a cloud's compiled walk does not
+    change with its step (the cell size); more (a power of two) only where the cells are so small that most hold
+    one point. The cells are only binary-searched: padding them changes no waypoint."""
+    return grid_rows(n_cells, max(GRID_MIN_CELLS, point_rows // 2))
 
 
 def grid_rows(n: int, minimum: int) -> int:
@@ -137,7 +147,7 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
         slots = next((k for k in SLOTS if k >= fullest), None) or bucket(fullest, SLOTS[-1])
     # pad to bucketed sizes so similar clouds share compiled code
     n_pad = grid_rows(n, GRID_MIN_POINTS) - n
-    m_pad = grid_rows(len(ukeys), GRID_MIN_CELLS) - len(ukeys)
+    m_pad = cell_rows(len(ukeys), n + n_pad) - len(ukeys)
     points = np.empty((n + n_pad, 3), dtype)
     rel = pts[perm]
     rel -= origin

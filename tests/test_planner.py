@@ -350,16 +350,18 @@ def test_grid_padding_and_the_one_cap_gather_the_same_points(monkeypatch):
     n, m = len(cloud.points), int(np.sum(np.asarray(index.grid.keys) < 2**31 - 1))
     rows, cells = index.grid.points.shape[0], index.grid.keys.shape[0]
     assert index.cap == si.MAX_CAP
-    for size, count, least in ((rows, n, si.GRID_MIN_POINTS), (cells, m, si.GRID_MIN_CELLS)):
+    for size, count, least in ((rows, n, si.GRID_MIN_POINTS), (cells, m, max(si.GRID_MIN_CELLS, rows // 2))):
         assert size >= count and size >= least and size % least == 0 and (size // least) & (size // least - 1) == 0
         assert size == least or size < 2 * count
+    assert cells == rows // 2  # (the cell rows follow from the point rows: another stp, the same shapes)
+    assert si.build_grid(cloud.points, index.origin, 2 * index.cell, seed=3)[0].keys.shape[0] == cells
     counts = np.asarray(index.grid.counts)
     old_cap = next(c for c in si.CAPS if c >= min(si.MAX_CAP, counts.max()))
     assert old_cap < si.MAX_CAP  # (the 20 points/mm² semi-ellipsoid at stp 0.5: the old cap was 16 or 32)
     rows_of = si.grid_rows
     monkeypatch.setattr(si, "grid_rows", lambda k, least: 4 * rows_of(k, least))
     wide, wide_cap, perm = si.build_grid(cloud.points, index.origin, index.cell, seed=3)
-    assert wide.points.shape[0] == 4 * rows and wide.keys.shape[0] == 4 * cells and wide_cap == si.MAX_CAP
+    assert wide.points.shape[0] == 4 * rows and wide.keys.shape[0] >= 4 * cells and wide_cap == si.MAX_CAP
     assert wide.slots.shape == index.grid.slots.shape
     q = np.asarray(index.grid.points)[np.random.default_rng(0).choice(n, 300, replace=False)]
     q = q + np.random.default_rng(1).normal(0, 0.3, q.shape).astype(np.float32)
