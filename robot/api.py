@@ -95,6 +95,9 @@ class Export:
         (:class:`~jaxplan.robot.travel.Travel`).
       clearance: the collision check (:func:`~jaxplan.robot.collision.export_clearance`) when there is an
         obstacle (a scan, or the beads of a path with a ``bead_height`` column), else None.
+      surface: the print surface under ``path`` (base frame, mm; ``path`` is the tip, ``standoff_mm`` off it).
+      feed_mm_s: ``(M,)`` the G-code's printing speed into each waypoint (mm/s,
+        :func:`~jaxplan.robot.timing.gcode_feeds`).
     """
 
     setup: Setup
@@ -107,6 +110,8 @@ class Export:
     timing: object = None
     travel: object = None
     clearance: dict | None = None
+    surface: ToolPath | None = None
+    feed_mm_s: np.ndarray | None = None
 
     @property
     def rotations(self) -> np.ndarray:
@@ -120,7 +125,8 @@ class Export:
         c = self.config
         return gcode_text(self.path, self.rotations, self.check.reachable, c.speed_mm_s, c.travel_speed,
                           c.filament_diameter_mm, c.flow, c.syringe_diameter_mm, c.travel_clearance_mm,
-                          header=header, reasons=self.check.reasons, purge_mm3=c.purge_mm3)
+                          header=header, reasons=self.check.reasons, purge_mm3=c.purge_mm3, feed_mm_s=self.feed_mm_s,
+                          deposit_lengths=None if self.surface is None else self.surface.segment_lengths())
 
     def write(self, poses_csv=None, poses_json=None, joints_csv=None, gcode=None, header=None) -> None:
         """Write the named files (atomically; see :mod:`jaxplan.robot.export`)."""
@@ -223,81 +229,156 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     ``allow_jumps``): :func:`refusal`. With both allowed the caller looks at ``check.reachable``,
     ``continuity.jumps`` and ``continuity.too_fast``.
 
+    The nozzle tip stands ``config.standoff_mm`` off the print surface along the normal
+    (:func:`~jaxplan.robot.collision.standoff_mm`: a multi-layer path's layer height by default, the tip at
+    the top of the bead it lays); ``Export.path`` is the tip's path, ``Export.surface`` the print surface.
+
     With ``cloud_points`` (the scan, ``(P, 3)`` mm in the path's coordinates) and ``clear_tilt``, the
     nozzle is first tilted inside the cone where the tool (``tool`` parts, default
     :data:`~jaxplan.robot.collision.DEFAULT_TOOL`) would come closer than ``clearance_margin_mm`` to
     the scan (:func:`~jaxplan.robot.collision.clearing_tilt`); ``meta["clear_tilt"]`` says how many
     waypoints were tilted and which stayed uncleared. Paths that clear keep their planned directions.
     A path with a ``bead_height`` column (``jaxplan fill``) deposits beads
-    (:class:`~jaxplan.robot.collision.Beads`): they are obstacles for the tilt and the check too, with or
-    without a scan.
+    (:class:`~jaxplan.robot.collision.Beads`, on the print surface): they are obstacles for the tilt and
+    the check too, with or without a scan.
 
     Then every travel move is sampled and IK-checked (:mod:`jaxplan.robot.travel`), and with an obstacle
     the tool and the arm's links are checked at every waypoint and travel sample
     (:func:`~jaxplan.robot.collision.export_clearance`: ``clearance``, ``meta["min_clearance_mm"]``); a
-    collision left after the tilt is refused unless ``allow_collisions``.
+    collision left after the tilt is refused unless ``allow_collisions``. The G-code's feed is lowered on a
+    stroke where the joints' limits need it (:func:`~jaxplan.robot.timing.gcode_feeds`, ``meta["gcode_feed"]``).
     """
     from .check import check_path
-    from .placement import place_path, placement_json
-    from .trajectory import continuity, resample_uniform, timestamps
+    from .collision import DEFAULT_TOOL
 
     s = setup(path, arm, tcp, placement, working_point_mm)
-    pb = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
-    import dataclasses
-    import time
-
-    from .collision import DEFAULT_TOOL, Beads, bead_width_mm, clearing_tilt, export_clearance
-    from .orientation import nozzle_directions, smoothed_normals
-    from .travel import travel_moves
-
-    D, tilt = None, None
     tool = tool or DEFAULT_TOOL
-    t_coll = 0.0
-    pn = pb if config.normal_smooth_mm <= 0 else dataclasses.replace(
-        pb, normals=smoothed_normals(pb, config.normal_smooth_mm, config.cone_deg))  # the cone's axis, as check_path
-    beads = Beads(pn, bead_width_mm(pn, config.filament_diameter_mm)) if pb.bead_height is not None else None
+    surf, pb, pn, beads, off = _placed(s, config, tool)
     M = s.placement.matrix
     cloud = None if cloud_points is None else np.asarray(cloud_points, np.float64) @ M[:3, :3].T + M[:3, 3]
-    if (cloud is not None or beads is not None) and clear_tilt:
-        t0 = time.perf_counter()
-        ct = clearing_tilt(cloud, pn, nozzle_directions(pn, config.cone_deg, config.smooth_mm), config.cone_deg,
-                           tool, clearance_margin_mm, beads=beads)
-        t_coll += time.perf_counter() - t0
-        tilt = ct.summary()
-        D = ct.directions if ct.tilted.any() else None
+    D, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, clearance_margin_mm, clear_tilt)
     chk = check_path(s.arm, s.tcp_mm, pb, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
                      jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
                      normal_smooth_mm=config.normal_smooth_mm, directions=D)
-    t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
-    cont = continuity(chk.q, t, pb.stroke, s.arm.velocity, config.jump_bound_deg)
-    from .timing import time_export
-
-    tm = time_export(s.arm, pb, chk.q, chk.reachable, config.speed_mm_s, t, config.joint_accel_rad_s2)
-    meta = {"speed_mm_s": config.speed_mm_s, "travel_speed_mm_s": config.travel_speed,
-            "spacing_mm": config.spacing_mm, "travel_clearance_mm": config.travel_clearance_mm,
-            "n_strokes": pb.n_strokes, "print_time_s": round(float(t[-1]), 4), "arm": s.arm.name,
-            "joint_names": s.arm.joint_names, "tcp_mm": s.tcp_mm.tolist(),
-            "placement": placement_json(s.placement)}
-    meta["timing"] = tm.summary()
+    t, cont, tm, feed = _timed(s.arm, pb, chk, config)
+    meta = _export_meta(s, config, pb, t, tm, feed, off)
     if tilt is not None:
         meta["clear_tilt"] = tilt
-    R = chk.ik.result.tcp[:, :3, :3]
-    t0 = time.perf_counter()
-    trav = travel_moves(s.arm, s.tcp_mm, chk.path, chk.q, R, chk.reachable, config.travel_clearance_mm,
-                        config.pos_tol_mm, deposit=None if beads is None else beads.G,
-                        own_mm=0.0 if beads is None else beads.own_mm)
+    trav, clear, t_travel, t_coll = _travel_and_clearance(s.arm, s.tcp_mm, chk, config, cloud, tool, beads)
     meta["travel"] = trav.summary(config.jump_bound_deg)
-    t_travel = time.perf_counter() - t0
-    clear = None
-    if cloud is not None or beads is not None:
-        t0 = time.perf_counter()
-        clear = export_clearance(s.arm, chk.path, chk.q, R, chk.reachable, cloud, tool, beads, trav)
-        t_coll += time.perf_counter() - t0
+    if clear is not None:
         meta["tool"] = [list(p) for p in tool]
         meta["min_clearance_mm"] = clear["min_clearance_mm"]
-    meta["check_time_s"] = {"collision": round(t_coll, 3), "travel_ik": round(t_travel, 3)}
-    ex = Export(s, chk.path, chk, t, cont, config, meta, tm, trav, clear)
+    meta["check_time_s"] = {"collision": round(t_tilt + t_coll, 3), "travel_ik": round(t_travel, 3)}
+    ex = Export(s, chk.path, chk, t, cont, config, meta, tm, trav, clear, surf, feed)
     why = refusal(ex, allow_unreachable, allow_jumps, allow_collisions=allow_collisions)
     if why:
         raise RefusedError(why)
     return ex
+
+
+def _placed(s: Setup, config: RobotConfig, tool):
+    """The path resampled and placed in the base frame: ``(surface, tip path, tip path with the cone's
+    normals, beads or None, stand-off (M,) mm)``. The beads lie on the print surface (oriented by the cone's
+    normals, as :func:`~jaxplan.robot.check.check_path` smooths them); the tip stands off it along the
+    surface normal (:func:`~jaxplan.robot.collision.tip_standoff`; a given ``config.standoff_mm`` as it is)."""
+    import dataclasses
+
+    from .collision import Beads, bead_width_mm, standoff_mm, tip_standoff
+    from .orientation import smoothed_normals
+    from .placement import place_path
+    from .trajectory import resample_uniform
+
+    def coned(p):
+        return p if config.normal_smooth_mm <= 0 else dataclasses.replace(
+            p, normals=smoothed_normals(p, config.normal_smooth_mm, config.cone_deg))
+
+    surf = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
+    beads = None
+    if surf.bead_height is not None:
+        beads = Beads(coned(surf), bead_width_mm(surf, config.filament_diameter_mm))
+    base = standoff_mm(surf, config.standoff_mm)
+    off = np.full(len(surf), base) if config.standoff_mm is not None else tip_standoff(
+        surf, surf.normals, beads, base, _needle_radius(tool))
+    pb = surf if not off.any() else dataclasses.replace(surf, points=surf.points + off[:, None] * surf.normals)
+    return surf, pb, coned(pb), beads, off
+
+
+def _needle_radius(tool) -> float:
+    """The radius (mm) the stand-off keeps clear under the tip: the tool's parts at the tip (its needle),
+    0.1 mm more."""
+    return max((max(ra, rb) for _, a, _, ra, rb in tool if a <= 0.0), default=0.0) + 0.1
+
+
+def _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt):
+    """The clearing tilt's nozzle directions (None: as planned), its summary (None: not run), seconds."""
+    import time
+
+    from .collision import clearing_tilt
+    from .orientation import nozzle_directions
+
+    if (cloud is None and beads is None) or not clear_tilt:
+        return None, None, 0.0
+    t0 = time.perf_counter()
+    ct = clearing_tilt(cloud, pn, nozzle_directions(pn, config.cone_deg, config.smooth_mm), config.cone_deg,
+                       tool, margin_mm, beads=beads)
+    return (ct.directions if ct.tilted.any() else None), ct.summary(), time.perf_counter() - t0
+
+
+def _timed(arm, pb, chk, config):
+    """Nominal time stamps, continuity, the time-optimal :class:`~jaxplan.robot.timing.Timing` and the
+    G-code's printing feed per waypoint (mm/s)."""
+    from .timing import gcode_feeds, time_export
+    from .trajectory import continuity, timestamps
+
+    t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
+    cont = continuity(chk.q, t, pb.stroke, arm.velocity, config.jump_bound_deg)
+    tm = time_export(arm, pb, chk.q, chk.reachable, config.speed_mm_s, t, config.joint_accel_rad_s2)
+    feed = gcode_feeds(tm, chk.q, chk.path, chk.reachable, np.asarray(arm.velocity, np.float64))
+    return t, cont, tm, feed
+
+
+def _export_meta(s: Setup, config, pb, t, tm, feed, standoff) -> dict:
+    """The export's settings and timing for ``report.json`` / ``poses.json``."""
+    from .placement import placement_json
+
+    meta = {"speed_mm_s": config.speed_mm_s, "travel_speed_mm_s": config.travel_speed,
+            "spacing_mm": config.spacing_mm, "travel_clearance_mm": config.travel_clearance_mm,
+            "standoff_mm": {"base": round(float(np.min(standoff, initial=0.0)), 4),
+                            "max": round(float(np.max(standoff, initial=0.0)), 4),
+                            "n_raised": int(np.sum(standoff > np.min(standoff, initial=0.0) + 1e-9))},
+            "n_strokes": pb.n_strokes, "print_time_s": round(float(t[-1]), 4),
+            "arm": s.arm.name, "joint_names": s.arm.joint_names, "tcp_mm": s.tcp_mm.tolist(),
+            "placement": placement_json(s.placement), "timing": tm.summary()}
+    pr = pb.printed
+    slow = pr & (feed < config.speed_mm_s)
+    strokes = sorted({int(v) for v in pb.stroke[slow]})
+    meta["gcode_feed"] = {
+        "requested_mm_s": config.speed_mm_s,
+        "min_mm_s": round(float(feed[pr].min()), 4) if pr.any() else config.speed_mm_s,
+        "n_slowed_segments": int(slow.sum()), "slowed_strokes": strokes[:50],
+        "printing_time_s": round(float(np.sum(pb.segment_lengths()[pr] / feed[pr])), 4),
+        "rule": "F is the requested speed, or on a stroke whose joints cannot keep it the stroke's feasible "
+                "constant speed (toppra's joint speed and acceleration bound and the chords' joint speeds, x0.98)"}
+    return meta
+
+
+def _travel_and_clearance(arm, tcp_mm, chk, config, cloud, tool, beads):
+    """The IK-checked travel moves and, with an obstacle, the clearance check; ``(travel, clearance or None,
+    travel IK s, collision check s)``."""
+    import time
+
+    from .collision import export_clearance
+    from .travel import travel_moves
+
+    R = chk.ik.result.tcp[:, :3, :3]
+    t0 = time.perf_counter()
+    trav = travel_moves(arm, tcp_mm, chk.path, chk.q, R, chk.reachable, config.travel_clearance_mm,
+                        config.pos_tol_mm, deposit=None if beads is None else beads.G,
+                        own_mm=0.0 if beads is None else beads.own_mm)
+    t_travel = time.perf_counter() - t0
+    if cloud is None and beads is None:
+        return trav, None, t_travel, 0.0
+    t0 = time.perf_counter()
+    clear = export_clearance(arm, chk.path, chk.q, R, chk.reachable, cloud, tool, beads, trav)
+    return trav, clear, t_travel, time.perf_counter() - t0

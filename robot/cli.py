@@ -105,6 +105,7 @@ def add_parser(subparsers) -> None:
     _opt(e, "--speed", "speed_mm_s")
     _opt(e, "--travel-speed", "travel_speed_mm_s")
     _opt(e, "--spacing", "spacing_mm")
+    _opt(e, "--standoff", "standoff_mm")
     _opt(e, "--corner-deg", "corner_deg")
     _opt(e, "--clearance", "travel_clearance_mm")
     _opt(e, "--filament-diameter", "filament_diameter_mm")
@@ -338,6 +339,8 @@ def cmd_export(args) -> int:
     _positive("--filament-diameter", cfg.filament_diameter_mm)
     _positive("--flow", cfg.flow)
     _positive("--joint-accel", cfg.joint_accel_rad_s2)
+    if cfg.standoff_mm is not None:
+        _positive("--standoff", cfg.standoff_mm, allow_zero=True)
     if cfg.syringe_diameter_mm is not None:
         _positive("--syringe-diameter", cfg.syringe_diameter_mm)
     outs = {"poses_csv": args.poses_csv, "poses_json": args.poses_json, "joints_csv": args.joints_csv,

@@ -120,17 +120,33 @@ BEAD_CAP_MM = 2.0
 _STROKE_GAP_MM = 1e4
 
 
+def bead_section(width_mm: float, height_mm: float, spacing_mm: float) -> np.ndarray:
+    """``(K, 2)`` points ``(lateral x, height y)`` (mm) on a bead's cross-section, the parabola ``y = 1.5 h
+    (1 - 4 x^2 / W^2)`` for ``|x| <= W/2`` (its area ``W h``), its ends on the surface (``y = 0``), spaced
+    at most ``spacing_mm`` along the arc (the sides are steep: ``|dy/dx| = 6 h / W`` at the edges)."""
+    W, h = float(width_mm), float(height_mm)
+    x = np.linspace(-W / 2, W / 2, 257)
+    y = 1.5 * h * (1.0 - 4.0 * x * x / (W * W))
+    arc = np.r_[0.0, np.cumsum(np.hypot(np.diff(x), np.diff(y)))]
+    a = np.linspace(0.0, arc[-1], int(np.ceil(arc[-1] / spacing_mm)) + 1)
+    xs = np.interp(a, arc, x)
+    return np.c_[xs, 1.5 * h * np.clip(1.0 - 4.0 * xs * xs / (W * W), 0.0, None)]
+
+
 class Beads:
     """The beads a multi-layer path deposits, as obstacles: points on their outer surface, mm, one frame
     with the path, in deposit order.
 
-    Each printed segment ``i - 1 -> i`` with ``bead_height[i] = b > 0`` lays a bead of width ``W`` and
-    thickness ``b`` on the surface under it (the waypoints lie on the print surface: layer k+1's points
-    are layer k's offset by h, so the tip rests on the beads below): the points of its top (``b`` along the
-    segment's normal, across ``W``) and its two sides, at most :data:`SPACING_MM` apart. Every point has
-    its *deposit coordinate* ``g`` (printed arc length up to it, a stroke change adding a large gap); a
-    pose at waypoint ``i`` (coordinate ``G_i``) sees the beads deposited before its own: ``g <= G_i -
-    own_mm``, ``own_mm = max(W, tip exclusion)`` (the bead it is laying now, which the needle stands in).
+    ``path`` is the *print surface* (layer k+1's points are layer k's offset by h; the nozzle tip rides
+    above it at the export's stand-off, :func:`standoff_mm`). Each printed segment ``i - 1 -> i`` with
+    ``bead_height[i] = b > 0`` lays a bead of width ``W`` and mean thickness ``b`` on the surface under it,
+    with the cross-section of the fill's deposition model (:mod:`jaxplan.layers.deposit`): the parabola
+    ``1.5 b (1 - 4 x^2 / W^2)`` over ``|x| <= W/2`` (area ``W b``: the material the G-code extrudes), its
+    points at most :data:`SPACING_MM` apart along the arc and along the segment (:func:`bead_section`).
+    Every point has its *deposit coordinate* ``g`` (printed arc length up to it, a stroke change adding a
+    large gap); a pose at waypoint ``i`` (coordinate ``G_i``) sees the beads deposited before its own: ``g
+    <= G_i - own_mm``, ``own_mm = max(W, tip exclusion)`` (the bead it is laying now, which the needle
+    stands in: the needle tip may touch only its own bead).
     Queries (:meth:`nearest`): KD-trees over the aligned dyadic blocks of the deposit order, so a prefix is
     a few trees."""
 
@@ -163,11 +179,7 @@ class Beads:
                 continue
             e /= np.linalg.norm(e)
             n = np.cross(t, e)
-            h = float(bead[i])
-            lat = np.linspace(-W / 2, W / 2, int(np.ceil(W / ds)) + 1)
-            hs = np.linspace(0.0, h, int(np.ceil(h / ds)) + 1)[1:-1]
-            cs = np.r_[np.c_[lat, np.full(len(lat), h)], np.c_[np.full(len(hs), -W / 2), hs],
-                       np.c_[np.full(len(hs), W / 2), hs]]  # (lateral, height) of the cross-section
+            cs = bead_section(W, float(bead[i]), ds)  # (lateral, height) of the cross-section
             u = np.arange(1, int(np.ceil(ln / ds)) + 1) / np.ceil(ln / ds)
             X = (a[None, None] + (u * ln)[:, None, None] * t + cs[None, :, 0, None] * e + cs[None, :, 1, None] * n)
             pts.append(X.reshape(-1, 3))
@@ -186,6 +198,31 @@ class Beads:
         if key not in self._trees:
             self._trees[key] = cKDTree(self.points[lo:hi])
         return self._trees[key]
+
+    def top_under(self, P: np.ndarray, N: np.ndarray, deposit_mm: np.ndarray, radius_mm: float,
+                  reach_mm: float = 6.0) -> np.ndarray:
+        """``(M,)`` the height (mm, along the unit normals ``N``) above the surface points ``P`` of the highest
+        bead point deposited before ``deposit_mm`` minus the own bead (:meth:`nearest`'s rule) within
+        ``radius_mm`` of the line ``P + t N`` (``0 < t <= reach_mm``): what already lies under a needle of that
+        radius standing on ``P``; ``-inf`` where nothing does."""
+        out = np.full(len(P), -np.inf)
+        if not len(self) or not len(P):
+            return out
+        tree = self._tree(0, len(self))
+        C = P + 0.5 * reach_mm * N
+        lists = tree.query_ball_point(C, math.hypot(radius_mm, 0.5 * reach_mm))
+        cnt = np.fromiter((len(v) for v in lists), np.int64, len(lists))
+        if not cnt.sum():
+            return out
+        row = np.repeat(np.arange(len(P)), cnt)
+        j = np.concatenate([np.asarray(v, np.int64) for v in lists if len(v)])
+        d = self.points[j] - P[row]
+        t = np.einsum("ij,ij->i", d, N[row])
+        lat2 = np.einsum("ij,ij->i", d, d) - t * t
+        ok = (lat2 <= radius_mm * radius_mm) & (t > 0) & (t <= reach_mm)
+        ok &= self.g[j] <= np.asarray(deposit_mm, np.float64)[row] - self.own_mm
+        np.maximum.at(out, row[ok], t[ok])
+        return out
 
     def nearest(self, Q: np.ndarray, deposit_mm: np.ndarray, tips=None, tip_exclude_mm: float = 0.0,
                 bound: float = np.inf) -> np.ndarray:
@@ -460,6 +497,38 @@ def bead_width_mm(path, filament_diameter_mm: float) -> float:
     diameter (as the G-code's extrusion)."""
     meta = path.meta or {}
     return float(meta.get("bead_width") or (meta.get("metrics") or {}).get("width") or filament_diameter_mm)
+
+
+def tip_standoff(surface, normals, beads: "Beads | None", base_mm: float, radius_mm: float) -> np.ndarray:
+    """``(M,)`` the nozzle tip's stand-off (mm along ``normals``) above each waypoint of the print ``surface``:
+    ``base_mm`` (:func:`standoff_mm`), or where an earlier bead already lies under the needle (radius
+    ``radius_mm``; a closed ring's end over its start, a pass laid over the ring) higher than that, the top of
+    the bead laid there on top of it (:meth:`Beads.top_under` plus the waypoint's own bead thickness): the
+    tip rides at the top of the bead it lays."""
+    s = np.full(len(surface), float(base_mm))
+    if beads is None or not len(beads):
+        return s
+    top = beads.top_under(surface.points, normals, beads.G, radius_mm)
+    b = np.asarray(surface.bead_height, np.float64)
+    own = np.where(surface.printed, b, np.r_[b[1:], 0.0])  # a stroke's first waypoint: the bead it starts
+    return np.maximum(s, np.where(np.isfinite(top), top + own, -np.inf))
+
+
+def standoff_mm(path, given_mm: float | None = None) -> float:
+    """The nozzle tip's stand-off above the print surface (mm, along the normal): ``given_mm`` when given;
+    else, for a multi-layer path (a ``bead_height`` column), the tip rides at the top of the bead it lays:
+    the path's layer height (its meta's or metrics' ``layer_height``, the JSON sidecar of ``jaxplan fill``),
+    else the median of its positive bead heights; 0 for a path without beads (the tip on the surface)."""
+    if given_mm is not None:
+        return float(given_mm)
+    if path.bead_height is None:
+        return 0.0
+    meta = path.meta or {}
+    h = meta.get("layer_height") or (meta.get("metrics") or {}).get("layer_height")
+    if h:
+        return float(h)
+    b = np.asarray(path.bead_height, np.float64)
+    return float(np.median(b[b > 0])) if (b > 0).any() else 0.0
 
 
 def export_clearance(arm, path, q, R, reachable, cloud_base=None, tool=DEFAULT_TOOL, beads: "Beads | None" = None,

@@ -35,6 +35,9 @@ class RobotConfig:
                                         "parametrisation's default; KUKA publishes none for the iiwa)")
     travel_speed_mm_s: float | None = _f(None, "speed of the travel moves between strokes, mm/s "
                                                "(default: the printing speed)")
+    standoff_mm: float | None = _f(None, "nozzle tip stand-off above the print surface along the normal, mm; "
+                                         "none: for a multi-layer path (a bead_height column) the tip rides at "
+                                         "the top of the bead it lays, the path's layer height, else 0")
     spacing_mm: float = _f(1.0, "uniform waypoint spacing along the strokes, mm")
     corner_deg: float = _f(30.0, "a waypoint where the path turns by more than this is kept by the "
                                  "resampling (corners are not cut), deg")

@@ -127,101 +127,153 @@ def extrusion_per_mm(filament_diameter_mm: float, flow: float, syringe_diameter_
 def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, filament_diameter_mm: float,
                flow: float, syringe_diameter_mm: float | None, clearance_mm: float = DEFAULT.travel_clearance_mm,
                header: list | None = None, reasons=None, purge_mm3: float = 2.0,
-               layer_lift_mm: float | None = None) -> str:
+               layer_lift_mm: float | None = None, feed_mm_s=None, deposit_lengths=None) -> str:
     """The G-code program (flavour and blocks in the module doc) as a string.
 
     Args:
-      path: the :class:`~jaxplan.toolpath.ToolPath` in the robot base frame (mm); its strokes decide
-        what is printed.
+      path: the :class:`~jaxplan.toolpath.ToolPath` of the nozzle tip in the robot base frame (mm); its
+        strokes decide what is printed.
       R: ``(M, 3, 3)`` TCP orientations the IK reached.  reachable: ``(M,)`` bool.
       clearance_mm: nozzle lift along the normal for a travel move.
       purge_mm3: bioink purged after a tool change (multi-material paths).
       layer_lift_mm: extra lift of a travel move between layers (default: the path's layer height from
         its meta, or 0).
+      feed_mm_s: ``(M,)`` the printing speed of the ``G1`` into each waypoint (mm/s; default
+        ``speed_mm_s`` everywhere): the export lowers it where the joints cannot keep up
+        (:func:`jaxplan.robot.timing.gcode_feeds`).
+      deposit_lengths: ``(M,)`` the length (mm) of the print-surface segment into each waypoint that the
+        extrusion is computed from (default: the tip path's own segments; the export passes the print
+        surface's when the tip stands off it).
     """
-    P, Nrm = path.points, path.normals
-    abc = matrix_to_zyx_deg(R)
-    e_per_mm = extrusion_per_mm(filament_diameter_mm, flow, syringe_diameter_mm)
-    bead = path.bead_height
-    meta = path.meta or {}
-    bead_w = meta.get("bead_width") or (meta.get("metrics") or {}).get("width") or filament_diameter_mm
-    e_per_mm3 = e_per_mm / (math.pi / 4 * filament_diameter_mm ** 2)  # E units per mm^3 of bead
-    f_print = f"F{_fmt(speed_mm_s * 60.0, 1)}"
-    f_travel = f"F{_fmt(travel_speed_mm_s * 60.0, 1)}"
-    out = ["; jaxplan robot export: 6-axis G-code (X Y Z mm, A B C deg = Rz(A) Ry(B) Rx(C), F mm/min, E relative)"]
-    out += [f"; {h}" for h in (header or [])]
-    e_unit = "mm plunger travel" if syringe_diameter_mm else "mm^3 of bioink"
-    if bead is not None:
-        out += [f"; E = {e_per_mm3:.6g} {e_unit} per mm^3 of bead: W x bead_height x segment length "
-                f"(W = {float(bead_w):g} mm, bead height per segment from the path, flow = {flow:g}"
-                + (f", syringe D = {syringe_diameter_mm:g} mm)" if syringe_diameter_mm else ")")]
-    else:
-        out += [f"; E = {e_per_mm:.6g} {e_unit} per mm of path (filament d = {filament_diameter_mm:g} mm, "
-                f"flow = {flow:g}" + (f", syringe D = {syringe_diameter_mm:g} mm)" if syringe_diameter_mm else ")")]
-    out += [f"; {path.n_strokes} stroke(s): G1 with E inside a stroke only; between strokes one '; travel' "
-            f"block (lift {clearance_mm:g} mm along the normal, G0 across, descend; no E)",
-            "G21 ; millimetres", "G90 ; absolute positions", "M83 ; relative extrusion"]
+    g = _Program(path, R, reachable, reasons, clearance_mm, purge_mm3, layer_lift_mm, feed_mm_s, deposit_lengths,
+                 speed_mm_s, travel_speed_mm_s, filament_diameter_mm, flow, syringe_diameter_mm)
+    g.header(header)
+    printed = path.printed
+    for i in range(len(path)):
+        if not reachable[i]:
+            g.skipped(i)
+        elif g.last is None:
+            g.approach(i)
+        elif printed[i] and g.last == i - 1:
+            g.segment(i)
+        else:
+            g.travel(i)
+    return g.finish()
 
-    def pose(i, lift=0.0):
-        x, y, z = P[i] + lift * Nrm[i]
-        a, b, c = abc[i]
+
+class _Program:
+    """The G-code of :func:`gcode_text`, block by block (the module doc's blocks)."""
+
+    def __init__(self, path, R, reachable, reasons, clearance_mm, purge_mm3, layer_lift_mm, feed_mm_s,
+                 deposit_lengths, speed_mm_s, travel_speed_mm_s, filament_diameter_mm, flow, syringe_diameter_mm):
+        self.path, self.P, self.N, self.abc = path, path.points, path.normals, matrix_to_zyx_deg(R)
+        self.reasons, self.clearance, self.purge_mm3 = reasons, clearance_mm, purge_mm3
+        self.e_per_mm = extrusion_per_mm(filament_diameter_mm, flow, syringe_diameter_mm)
+        self.d, self.flow, self.syringe = filament_diameter_mm, flow, syringe_diameter_mm
+        meta = path.meta or {}
+        self.bead_w = float(meta.get("bead_width") or (meta.get("metrics") or {}).get("width") or filament_diameter_mm)
+        self.e_per_mm3 = self.e_per_mm / (math.pi / 4 * filament_diameter_mm ** 2)  # E units per mm^3 of bead
+        if layer_lift_mm is None:
+            layer_lift_mm = meta.get("layer_height") or (meta.get("metrics") or {}).get("layer_height") or 0.0
+        self.layer_lift = float(layer_lift_mm)
+        self.speed = float(speed_mm_s)
+        self.feed = np.full(len(path), self.speed) if feed_mm_s is None else np.asarray(feed_mm_s, np.float64)
+        self.lengths = (path.segment_lengths() if deposit_lengths is None
+                        else np.asarray(deposit_lengths, np.float64))
+        self.f_print = f"F{_fmt(self.speed * 60.0, 1)}"
+        self.f_travel = f"F{_fmt(travel_speed_mm_s * 60.0, 1)}"
+        self.purge_e = purge_mm3 * self.e_per_mm3 / flow if flow > 0 else 0.0  # E units per mm^3 of bioink
+        self.out, self.total_e, self.last, self.n_travel = [], 0.0, None, 0
+
+    def pose(self, i, lift=0.0) -> str:
+        x, y, z = self.P[i] + lift * self.N[i]
+        a, b, c = self.abc[i]
         return f"X{_fmt(x)} Y{_fmt(y)} Z{_fmt(z)} A{_fmt(a)} B{_fmt(b)} C{_fmt(c)}"
 
-    if layer_lift_mm is None:
-        layer_lift_mm = meta.get("layer_height") or (meta.get("metrics") or {}).get("layer_height") or 0.0
-    layer_lift_mm = float(layer_lift_mm)
-    mat = path.material
-    purge_e = purge_mm3 * (e_per_mm / (flow * math.pi / 4 * filament_diameter_mm ** 2)) if flow > 0 else 0.0
-    total_e = 0.0
-    last = None  # the last waypoint the nozzle reached
-    n_travel = 0
-    printed = path.printed
-    for i in range(len(P)):
-        if not reachable[i]:
-            why = reasons[i] if reasons is not None else "unreachable"
-            out.append(f"; SKIPPED waypoint {i} (unreachable: {why}) {pose(i)}")
-            continue
-        new_stroke = not printed[i]
-        if new_stroke:
-            out.append(f"; stroke {int(path.stroke[i])} (layer {int(path.layer[i])}, pass {int(path.pass_id[i])})")
-        if last is None:
-            if mat is not None:
-                out.append(f"T{int(mat[i])} ; material {int(mat[i])}")
-            out += ["; approach", f"G0 {pose(i, clearance_mm)} {f_travel}", f"G0 {pose(i)} {f_travel}"]
-        elif printed[i] and last == i - 1:
-            if mat is not None and mat[i] != mat[last]:  # inside a stroke: off the stroke, change, back onto it
-                out += [f"; tool change inside stroke {int(path.stroke[i])} at waypoint {last}: material "
-                        f"{int(mat[last])} -> {int(mat[i])}", f"G0 {pose(last, clearance_mm)} {f_travel}",
-                        f"T{int(mat[i])}", f"G1 E{purge_e:.9g} {f_print} ; purge {purge_mm3:g} mm^3",
-                        f"G0 {pose(last)} {f_travel}"]
-                total_e += purge_e
-            e = float(np.linalg.norm(P[i] - P[i - 1])) * (e_per_mm if bead is None
-                                                          else e_per_mm3 * float(bead_w) * float(bead[i]))
-            total_e += e
-            out.append(f"G1 {pose(i)} {f_print} E{e:.9g}")
+    def header(self, header) -> None:
+        path, d, flow, syr = self.path, self.d, self.flow, self.syringe
+        e_unit = "mm plunger travel" if syr else "mm^3 of bioink"
+        self.e_unit = e_unit
+        out = ["; jaxplan robot export: 6-axis G-code (X Y Z mm, A B C deg = Rz(A) Ry(B) Rx(C), F mm/min, "
+               "E relative)"]
+        out += [f"; {h}" for h in (header or [])]
+        syr_txt = f", syringe D = {syr:g} mm)" if syr else ")"
+        if path.bead_height is not None:
+            out += [f"; E = {self.e_per_mm3:.6g} {e_unit} per mm^3 of bead: W x bead_height x segment length "
+                    f"(W = {self.bead_w:g} mm, bead height per segment from the path, flow = {flow:g}" + syr_txt]
         else:
-            lift = clearance_mm
-            if path.layer[i] != path.layer[last]:
-                lift = clearance_mm + layer_lift_mm  # clear of the layer just deposited
-            if path.stroke[i] != path.stroke[last]:
-                n_travel += 1
-                out.append(f"; travel {n_travel}: stroke {int(path.stroke[last])} -> {int(path.stroke[i])}"
-                           + (f" (layer {int(path.layer[last])} -> {int(path.layer[i])})"
-                              if path.layer[i] != path.layer[last] else ""))
-            else:
-                out.append(f"; resume after skipped waypoint(s) {last + 1}..{i - 1}")
-            out.append(f"G0 {pose(last, lift)} {f_travel}")
-            if mat is not None and mat[i] != mat[last]:
-                out += [f"; tool change: material {int(mat[last])} -> {int(mat[i])}", f"T{int(mat[i])}",
-                        f"G1 E{purge_e:.9g} {f_print} ; purge {purge_mm3:g} mm^3"]
-                total_e += purge_e
-            out += [f"G0 {pose(i, lift)} {f_travel}", f"G0 {pose(i)} {f_travel}"]
-        last = i
-    if last is not None:
-        out += ["; retract", f"G0 {pose(last, clearance_mm)} {f_travel}"]
-    out.append(f"; total E = {total_e:.4f} {e_unit}")
-    out.append("M2 ; end of program")
-    return "\n".join(out) + "\n"
+            out += [f"; E = {self.e_per_mm:.6g} {e_unit} per mm of path (filament d = {d:g} mm, "
+                    f"flow = {flow:g}" + syr_txt]
+        slow = self.feed[path.printed] < self.speed
+        if slow.any():
+            out += [f"; F lowered below {self.speed:g} mm/s on {int(slow.sum())} printed segment(s) (down to "
+                    f"{float(self.feed[path.printed].min()):.4g} mm/s) where the joints' speed and acceleration "
+                    "limits need it"]
+        out += [f"; {path.n_strokes} stroke(s): G1 with E inside a stroke only; between strokes one '; travel' "
+                f"block (lift {self.clearance:g} mm along the normal, G0 across, descend; no E)",
+                "G21 ; millimetres", "G90 ; absolute positions", "M83 ; relative extrusion"]
+        self.out += out
+
+    def skipped(self, i) -> None:
+        why = self.reasons[i] if self.reasons is not None else "unreachable"
+        self.out.append(f"; SKIPPED waypoint {i} (unreachable: {why}) {self.pose(i)}")
+
+    def _stroke_comment(self, i) -> None:
+        p = self.path
+        if not p.printed[i]:
+            self.out.append(f"; stroke {int(p.stroke[i])} (layer {int(p.layer[i])}, pass {int(p.pass_id[i])})")
+
+    def approach(self, i) -> None:
+        self._stroke_comment(i)
+        mat = self.path.material
+        if mat is not None:
+            self.out.append(f"T{int(mat[i])} ; material {int(mat[i])}")
+        self.out += ["; approach", f"G0 {self.pose(i, self.clearance)} {self.f_travel}",
+                     f"G0 {self.pose(i)} {self.f_travel}"]
+        self.last = i
+
+    def _purge(self) -> str:
+        self.total_e += self.purge_e
+        return f"G1 E{self.purge_e:.9g} {self.f_print} ; purge {self.purge_mm3:g} mm^3"
+
+    def segment(self, i) -> None:
+        """A printed segment into ``i`` (a tool change inside the stroke first where the material changes)."""
+        p, last, mat = self.path, self.last, self.path.material
+        if mat is not None and mat[i] != mat[last]:  # inside a stroke: off the stroke, change, back onto it
+            self.out += [f"; tool change inside stroke {int(p.stroke[i])} at waypoint {last}: material "
+                         f"{int(mat[last])} -> {int(mat[i])}", f"G0 {self.pose(last, self.clearance)} {self.f_travel}",
+                         f"T{int(mat[i])}", self._purge(), f"G0 {self.pose(last)} {self.f_travel}"]
+        L = float(self.lengths[i])
+        e = L * (self.e_per_mm if p.bead_height is None else self.e_per_mm3 * self.bead_w * float(p.bead_height[i]))
+        self.total_e += e
+        f = self.feed[i]
+        fs = self.f_print if f >= self.speed else f"F{_fmt(math.floor(f * 600.0) / 10.0, 1)}"
+        self.out.append(f"G1 {self.pose(i)} {fs} E{e:.9g}")
+        self.last = i
+
+    def travel(self, i) -> None:
+        """Off the stroke at the last waypoint reached, across, onto ``i`` (a travel move or a resume)."""
+        p, last, mat = self.path, self.last, self.path.material
+        self._stroke_comment(i)
+        lift = self.clearance + (self.layer_lift if p.layer[i] != p.layer[last] else 0.0)  # clear of the layer
+        if p.stroke[i] != p.stroke[last]:
+            self.n_travel += 1
+            self.out.append(f"; travel {self.n_travel}: stroke {int(p.stroke[last])} -> {int(p.stroke[i])}"
+                            + (f" (layer {int(p.layer[last])} -> {int(p.layer[i])})" if p.layer[i] != p.layer[last]
+                               else ""))
+        else:
+            self.out.append(f"; resume after skipped waypoint(s) {last + 1}..{i - 1}")
+        self.out.append(f"G0 {self.pose(last, lift)} {self.f_travel}")
+        if mat is not None and mat[i] != mat[last]:
+            self.out += [f"; tool change: material {int(mat[last])} -> {int(mat[i])}", f"T{int(mat[i])}", self._purge()]
+        self.out += [f"G0 {self.pose(i, lift)} {self.f_travel}", f"G0 {self.pose(i)} {self.f_travel}"]
+        self.last = i
+
+    def finish(self) -> str:
+        if self.last is not None:
+            self.out += ["; retract", f"G0 {self.pose(self.last, self.clearance)} {self.f_travel}"]
+        self.out += [f"; total E = {self.total_e:.4f} {self.e_unit}", "M2 ; end of program"]
+        return "\n".join(self.out) + "\n"
 
 
 def write_gcode(path, *args, **kwargs) -> None:

@@ -59,6 +59,8 @@ class Timing:
       limit_check_ratio: the largest joint speed or acceleration ratio to its limit found on the timed
         path (at the gridpoints' intervals' check points, :func:`_inside_ratio`): at most 1.
       profiles: per run ``(t0, gridpoints, path speed there, spline, dof)`` (:meth:`sample`).
+      run_feasible_mm_s: ``(M,)`` the feasible constant speed of the run each waypoint belongs to (``inf``
+        off the runs).
     """
 
     t: np.ndarray
@@ -74,6 +76,7 @@ class Timing:
     accel_source: str
     limit_check_ratio: float = 0.0
     profiles: tuple = ()
+    run_feasible_mm_s: np.ndarray | None = None
 
     def sample(self, dt: float) -> list:
         """The timed joint path of every run sampled every ``dt`` s: a list of ``(t (K,), q (K, dof))``
@@ -218,6 +221,7 @@ def time_optimal(q: np.ndarray, path, reachable: np.ndarray, speed_mm_s: float, 
     t = np.zeros(M)
     sp = np.zeros(M)
     vr, ar = np.zeros(M), np.zeros(M)
+    run_v = np.full(M, math.inf)
     best, why = math.inf, ""
     prev_end = None
     profiles = []
@@ -242,6 +246,7 @@ def time_optimal(q: np.ndarray, path, reachable: np.ndarray, speed_mm_s: float, 
         full = np.interp(np.arange(a, b + 1), idx, tr)
         t[a:b + 1] = t0 + full
         sp[idx] = sdr
+        run_v[a:b + 1] = vstar
         if vstar < best:
             best, why = vstar, (f"{names[j]} {kind} limit at waypoint #{idx[wp]}" if math.isfinite(vstar) else "")
         vr[idx], ar[idx] = vr_i, ar_i
@@ -251,7 +256,30 @@ def time_optimal(q: np.ndarray, path, reachable: np.ndarray, speed_mm_s: float, 
     return Timing(t=t, speed_mm_s=sp, print_time_s=float(t[-1]) if M else 0.0, requested_speed_mm_s=speed_mm_s,
                   feasible_speed_mm_s=best, binding=why, velocity_ratio=vr, accel_ratio=ar, too_fast=too,
                   accel_limits=alim, accel_source=accel_source, limit_check_ratio=worst_inside,
-                  profiles=tuple(profiles))
+                  profiles=tuple(profiles), run_feasible_mm_s=run_v)
+
+
+def gcode_feeds(timing: Timing, q: np.ndarray, path, reachable: np.ndarray, vlim: np.ndarray) -> np.ndarray:
+    """``(M,)`` the printing speed (mm/s) of the G-code's move into each waypoint: the requested speed, or,
+    on a run (a stroke, or its piece between skipped waypoints) where it is not feasible, the run's
+    feasible constant speed: :data:`SAFETY` times the lesser of toppra's (``timing.run_feasible_mm_s``:
+    joint speed and acceleration limits on the joints' spline) and the chords' (``v_j ds / |dq_j|`` over the
+    run's segments: the joint speeds the G-code's F implies between its waypoints). Constant along each run
+    (a change of F inside a stroke would ask for an acceleration the constant-speed bound does not cover)."""
+    M = len(q)
+    v0 = float(timing.requested_speed_mm_s)
+    feed = np.full(M, v0)
+    rv = timing.run_feasible_mm_s if timing.run_feasible_mm_s is not None else np.full(M, math.inf)
+    vl = np.where(np.isfinite(vlim), vlim, NO_LIMIT)
+    for a, b in runs(path.printed, np.asarray(reachable, bool)):
+        ds = np.linalg.norm(np.diff(path.points[a:b + 1], axis=0), axis=1)
+        dq = np.abs(np.diff(q[a:b + 1], axis=0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            chord = np.where(dq > 0, vl[None, :] * ds[:, None] / dq, math.inf)
+        v = min(float(rv[a]), float(chord.min(initial=math.inf)))
+        if v < v0:
+            feed[a + 1:b + 1] = SAFETY * v
+    return feed
 
 
 def _gap(q, i, j, reachable, t_nominal, vlim, alim) -> float:
