@@ -344,9 +344,7 @@ def _export_meta(s: Setup, config, pb, t, tm, feed, standoff) -> dict:
 
     meta = {"speed_mm_s": config.speed_mm_s, "travel_speed_mm_s": config.travel_speed,
             "spacing_mm": config.spacing_mm, "travel_clearance_mm": config.travel_clearance_mm,
-            "standoff_mm": {"base": round(float(np.min(standoff, initial=0.0)), 4),
-                            "max": round(float(np.max(standoff, initial=0.0)), 4),
-                            "n_raised": int(np.sum(standoff > np.min(standoff, initial=0.0) + 1e-9))},
+            "standoff_mm": _standoff_summary(standoff),
             "n_strokes": pb.n_strokes, "print_time_s": round(float(t[-1]), 4),
             "arm": s.arm.name, "joint_names": s.arm.joint_names, "tcp_mm": s.tcp_mm.tolist(),
             "placement": placement_json(s.placement), "timing": tm.summary()}
@@ -361,6 +359,14 @@ def _export_meta(s: Setup, config, pb, t, tm, feed, standoff) -> dict:
         "rule": "F is the requested speed, or on a stroke whose joints cannot keep it the stroke's feasible "
                 "constant speed (toppra's joint speed and acceleration bound and the chords' joint speeds, x0.98)"}
     return meta
+
+
+def _standoff_summary(standoff) -> dict:
+    """``{base, max, n_raised}``: the tip's stand-off off the print surface (mm) and how many waypoints ride
+    higher, over an earlier bead."""
+    base = float(np.min(standoff)) if len(standoff) else 0.0
+    return {"base": round(base, 4), "max": round(float(np.max(standoff, initial=base)), 4),
+            "n_raised": int(np.sum(standoff > base + 1e-9))}
 
 
 def _travel_and_clearance(arm, tcp_mm, chk, config, cloud, tool, beads):

@@ -159,3 +159,35 @@ def test_bead_queries_equal_brute_force():
     d = np.where(ok, np.linalg.norm(Bd.points[None] - Q[:, None], axis=2), np.inf).min(axis=1)
     assert len(Bd) > 64 * Bd.sub_block and np.isfinite(d).sum() > 200
     np.testing.assert_allclose(got, d, rtol=0, atol=1e-9)
+
+
+def test_the_tip_rides_at_the_top_of_its_bead_and_over_a_ring_closing_on_itself():
+    """A closed square ring (10 mm sides, waypoints 1 mm apart, one stroke, layer height 1 mm in its meta)
+    whose first segment lays a 2 mm bead and the rest 1 mm: the tip stands 1 mm (the layer height) off the print
+    surface along the normal, in the G-code too, and where the ring closes over its start it rides over the start
+    bead (parabolic, 1.5 x 2 mm high at its middle) plus its own: no collision, with or without the clearing
+    tilt. With the tip held at 1 mm there too (``standoff_mm=1``) and the nozzle upright (no clearing tilt) the
+    needle runs into the start bead: refused as a collision with the deposited beads."""
+    from jaxplan.robot import api
+    from jaxplan.robot.config import RobotConfig
+
+    sides = [_stroke(0, 0, 10, 0), _stroke(10, 0, 10, 10)[1:], _stroke(10, 10, 0, 10)[1:], _stroke(0, 10, 0, 0)[1:]]
+    P = np.vstack(sides)
+    n = len(P)
+    bead = np.r_[0.0, 2.0, np.full(n - 2, 1.0)]
+    ring = ToolPath(P, np.tile([0.0, 0.0, 1.0], (n, 1)), np.ones(n, int), np.zeros(n, int), np.zeros(n, int),
+                    {"bead_width": 1.0, "layer_height": 1.0}, None, bead)
+    ex = api.export_toolpath(ring, clear_tilt=False)
+    assert ex.clearance["collisions"] == [] and ex.clearance["min_clearance_mm"] > 0
+    up = ex.path.points - ex.surface.points
+    s = np.einsum("ij,ij->i", up, ex.surface.normals)
+    np.testing.assert_allclose(np.linalg.norm(up - s[:, None] * ex.surface.normals, axis=1), 0.0, atol=1e-9)
+    end = np.flatnonzero(np.linalg.norm(ex.surface.points - ex.surface.points[0], axis=1) < 1e-6)
+    assert list(end) == [0, len(ex.path) - 1]
+    np.testing.assert_allclose(s[:-1], 1.0, atol=1e-9)
+    assert 1.5 * 2.0 * 0.9 + 1.0 <= s[-1] <= 1.5 * 2.0 + 1.0 + 1e-9  # over the start bead's top, plus its own
+    assert ex.meta["standoff_mm"] == {"base": 1.0, "max": round(float(s[-1]), 4), "n_raised": 1}
+    z = [float(t[1:]) for ln in ex.gcode().splitlines() if ln.startswith("G1 X") for t in ln.split() if t[0] == "Z"]
+    np.testing.assert_allclose(z, ex.path.points[1:, 2], atol=1e-4)
+    with pytest.raises(api.RefusedError, match=r"the tool hits the deposited beads .*needle"):
+        api.export_toolpath(ring, RobotConfig(standoff_mm=1.0), clear_tilt=False)

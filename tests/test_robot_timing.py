@@ -184,3 +184,73 @@ def test_report_json_has_the_time_optimal_timing(tmp_path):
     assert tm["print_time_s"] >= rep["print_time_s"] and tm["requested_speed_mm_s"] == 4
     assert tm["feasible_speed_mm_s"] > 4 and "limit at waypoint" in tm["binding_limit"]
     assert tm["joint_accel_limits_deg_s2"] == [pytest.approx(math.degrees(2.0), abs=1e-3)] * 7
+
+
+def _gcode_moves(text):
+    """``(xyz (K, 3) mm, F mm/min (K,))`` of the G1 lines with a position, in order."""
+    P, F = [], []
+    for ln in text.splitlines():
+        if ln.startswith("G1 X"):
+            tok = {t[0]: float(t[1:]) for t in ln.split(";")[0].split()[1:]}
+            P.append([tok["X"], tok["Y"], tok["Z"]])
+            F.append(tok["F"])
+    return np.array(P), np.array(F)
+
+
+def test_gcode_feed_respects_the_joint_limits():
+    """A zigzag asked for at 5000 mm/s (far beyond the iiwa's joint speeds) and exported anyway: every G1's F
+    is below the requested speed, and the joint speeds the G-code implies (the IK's joint change over each
+    printed segment at its F) stay within the URDF limits; report meta says so. At 4 mm/s nothing is lowered."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_robot import cap_zigzag
+
+    from jaxplan.robot.api import export_toolpath
+    from jaxplan.robot.config import RobotConfig
+
+    path = cap_zigzag(half=4.0, line=4.0, step=2.0)
+    ex = export_toolpath(path, RobotConfig(speed_mm_s=5000.0), allow_jumps=True)
+    g = ex.gcode()
+    P, F = _gcode_moves(g)
+    pr = np.flatnonzero(ex.path.printed & ex.check.reachable)
+    assert len(F) == len(pr) and (F < 5000.0 * 60).all()
+    np.testing.assert_allclose(P, ex.path.points[pr], atol=1e-3)
+    q = ex.check.q
+    dt = np.linalg.norm(ex.path.points[pr] - ex.path.points[pr - 1], axis=1) / (F / 60.0)
+    vel = np.abs(q[pr] - q[pr - 1]) / dt[:, None]
+    assert (vel <= ARM.velocity[None, :] * (1 + 1e-3)).all(), (vel / ARM.velocity).max()
+    gf = ex.meta["gcode_feed"]
+    assert gf["n_slowed_segments"] == len(pr) and gf["min_mm_s"] == pytest.approx(F.min() / 60, rel=1e-3)
+    assert "F lowered below 5000 mm/s" in g
+    slow = export_toolpath(path, RobotConfig(speed_mm_s=4.0))
+    _, F4 = _gcode_moves(slow.gcode())
+    assert (F4 == 240.0).all() and slow.meta["gcode_feed"]["n_slowed_segments"] == 0
+
+
+def test_gcode_feed_lowered_where_the_acceleration_binds():
+    """The same zigzag at 10 mm/s, the joints' speeds within their limits but an acceleration limit of
+    0.002 rad/s^2 (toppra's feasible constant speed below 10 mm/s): not refused (the speeds keep their
+    limits), and the G-code prints every stroke at toppra's feasible speed of its run or below, never above."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_robot import cap_zigzag
+
+    from jaxplan.robot.api import export_toolpath
+    from jaxplan.robot.config import RobotConfig
+    from jaxplan.robot.timing import runs as timing_runs
+
+    path = cap_zigzag(half=4.0, line=4.0, step=2.0)
+    ex = export_toolpath(path, RobotConfig(speed_mm_s=10.0, joint_accel_rad_s2=0.002))
+    tm = ex.timing
+    assert tm.feasible_speed_mm_s < 10.0 and not len(ex.continuity.too_fast)
+    _, F = _gcode_moves(ex.gcode())
+    pr = np.flatnonzero(ex.path.printed & ex.check.reachable)
+    feed = F / 60.0
+    for a, b in timing_runs(ex.path.printed, ex.check.reachable):
+        k = (pr > a) & (pr <= b)
+        assert (feed[k] <= min(10.0, tm.run_feasible_mm_s[a]) + 1e-3).all()
+    assert feed.min() < 10.0 and ex.meta["gcode_feed"]["n_slowed_segments"] > 0
