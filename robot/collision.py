@@ -7,10 +7,12 @@ tissue), each ``(name, from_mm, to_mm, r_from_mm, r_to_mm)``: it spans ``from..t
 8 mm diameter), a 10 mL syringe barrel (16 mm diameter, 60 mm) and a holder (40 mm diameter up to the
 flange, 120 mm behind the tip). A tool file is JSON ``{"parts": [[name, from, to, r_from, r_to], ...]}``.
 
-Clearance of a part at a pose: the distance from points sampled on its axis (at most 1 mm apart, and
-a quarter of its smallest radius) to the nearest scan point, minus the part's radius there
-(``scipy.spatial.cKDTree``). Scan points within ``tip_exclude_mm`` of the needle tip are the bead's
-own surface and ignored. Negative clearance is a collision. Millimetres.
+Clearance of a part at a pose: the signed distance to the part's solid frustum (flat ends, the radial
+depth inside) of the obstacle points nearest to points sampled on its axis (at most 1 mm apart, and a
+quarter of its smallest radius; ``scipy.spatial.cKDTree``, 16 candidates per sample; a sphere of the
+part's radius at each sample would round the barrel's end 8 mm down over the hub). Scan points within
+``tip_exclude_mm`` of the needle tip are the bead's own surface and ignored. Negative clearance is a
+collision. Millimetres.
 
 :func:`clearing_tilt` tilts the planned nozzle directions inside the cone where they would collide
 (candidate tilts scored by these queries, chosen along each stroke by dynamic programming), before the IK.
@@ -84,11 +86,12 @@ class Clearance:
 
 
 def _nearest(tree, pts: np.ndarray, Q: np.ndarray, tips=None, tip_exclude_mm: float = 0.0, limit=None,
-             offset: int = 0, bound: float = np.inf, k0: int = 16) -> np.ndarray:
+             offset: int = 0, bound: float = np.inf, k0: int = 16, metric=None) -> np.ndarray:
     """Distance (mm) from each row of ``Q`` to the nearest point of ``tree`` (over ``pts``) that counts:
     not within ``tip_exclude_mm`` of that row's ``tips`` (when given) and, with ``limit``, of index
     ``offset + j < limit`` of that row; ``inf`` where none lies within ``bound``. More neighbours are asked
-    for where all of those returned are left out."""
+    for where all of those returned are left out. With ``metric(rows, X)`` (rows of ``Q``, their candidate
+    points ``X`` (R, k, 3)) the result is the least ``metric`` over the candidates instead of the distance."""
     best = np.full(len(Q), np.inf)
     if not len(Q) or not len(pts):
         return best
@@ -105,6 +108,8 @@ def _nearest(tree, pts: np.ndarray, Q: np.ndarray, tips=None, tip_exclude_mm: fl
             ok &= np.linalg.norm(pts[jj] - tips[todo][:, None, :], axis=2) >= tip_exclude_mm
         if limit is not None:
             ok &= (offset + jj) < limit[todo][:, None]
+        if metric is not None:
+            d = np.where(valid, metric(todo, pts[jj]), np.inf)
         best[todo] = np.where(ok, d, np.inf).min(axis=1)
         again = ~np.isfinite(best[todo]) & valid.all(axis=1) & (k_eff < len(pts))
         todo = todo[again]
@@ -225,13 +230,13 @@ class Beads:
         return out
 
     def nearest(self, Q: np.ndarray, deposit_mm: np.ndarray, tips=None, tip_exclude_mm: float = 0.0,
-                bound: float = np.inf) -> np.ndarray:
+                bound: float = np.inf, metric=None) -> np.ndarray:
         """Distance (mm) from each row of ``Q`` to the nearest bead deposited before ``deposit_mm`` minus
         the own bead (class doc), points within ``tip_exclude_mm`` of ``tips`` left out; ``inf`` beyond
         ``bound`` or when none. A row's deposited prefix ``[0, cut)`` of the deposit order is searched as
         its dyadic blocks (one KD-tree per aligned block of ``2^l`` points, ``l >= log2 sub_block``, built
         when first needed: at most ``log2(n / sub_block) + 1`` queries per row) and the last partial block
-        with the points from ``cut`` on left out."""
+        with the points from ``cut`` on left out. ``metric``: as :func:`_nearest`'s (rows of ``Q``)."""
         out = np.full(len(Q), np.inf)
         n = len(self)
         if not n or not len(Q):
@@ -253,21 +258,23 @@ class Beads:
         for rows, lo, hi, limited in jobs:
             tr = self._tree(lo, hi)
             d = _nearest(tr, self.points[lo:hi], Q[rows], None if tips is None else tips[rows], tip_exclude_mm,
-                         limit=cut[rows] if limited else None, offset=lo, bound=bound)
+                         limit=cut[rows] if limited else None, offset=lo, bound=bound,
+                         metric=None if metric is None else (lambda r, X, rows=rows: metric(rows[r], X)))
             out[rows] = np.minimum(out[rows], d)
         return out
 
 
-def _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, radius, group):
+def _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, radius, group, metric=None):
     """Nearest scan and bead distances of query points ``Q`` owned by poses ``owner`` (mm); the scan is
     looked for up to :data:`SCAN_CAP_MM`, the beads up to :data:`BEAD_CAP_MM` beyond the largest ``radius``
-    of each ``group`` (a part; ``inf`` beyond)."""
+    of each ``group`` (a part; ``inf`` beyond). ``metric(rows of Q, candidate points)``: what is measured
+    to the candidates instead of the distance (:func:`_frustum_metric`)."""
     ds = np.full(len(Q), np.inf)
     if tree is not None:  # bounded: a KD-tree over a surface answers far queries slowly, and far is clear
         for g in np.unique(group):
             rows = np.flatnonzero(group == g)
             ds[rows] = _nearest(tree, pts, Q[rows], None if tips is None else tips[owner[rows]], tip_exclude_mm,
-                                bound=float(radius[rows].max()) + SCAN_CAP_MM)
+                                bound=float(radius[rows].max()) + SCAN_CAP_MM, metric=_sub(metric, rows))
     db = np.full(len(Q), np.inf)
     if beads is None or not len(beads) or deposit_mm is None:
         return ds, db
@@ -280,8 +287,37 @@ def _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit
         rows = rows[near]
         if len(rows):
             db[rows] = beads.nearest(Q[rows], dep[rows], None if tips is None else tips[owner[rows]],
-                                     tip_exclude_mm, bound=bound)
+                                     tip_exclude_mm, bound=bound, metric=_sub(metric, rows))
     return ds, db
+
+
+def _sub(metric, rows):
+    """``metric`` on the rows ``rows`` of its query array (None stays None)."""
+    return None if metric is None else (lambda r, X: metric(rows[r], X))
+
+
+def _frustum_metric(tips, axes, a, b, ra, rb):
+    """The signed distance (mm) from candidate points to the solid cone frustum of each query row: the part
+    spanning ``a..b`` mm behind the tip ``tips`` along ``-axes`` with radius ``ra..rb`` (flat ends); negative
+    inside (the radial depth). As :func:`_nearest`'s ``metric``."""
+    slope = (rb - ra) / np.maximum(b - a, 1e-12)
+    cosa = 1.0 / np.sqrt(1.0 + slope * slope)
+
+    def metric(rows, X):
+        w = X - tips[rows][:, None, :]
+        ax = axes[rows][:, None, :]
+        t = np.einsum("rkj,rkj->rk", w, ax)
+        z = -t  # behind the tip
+        rho = np.linalg.norm(w - t[..., None] * ax, axis=2)
+        A, B, RA, RB = (v[rows][:, None] for v in (a, b, ra, rb))
+        r = RA + (RB - RA) * (np.clip(z, A, B) - A) / np.maximum(B - A, 1e-12)
+        side = (rho - r) * cosa[rows][:, None]
+        below, above = A - z, z - B
+        end = np.where(below > 0, below, above)
+        r_end = np.where(below > 0, RA, RB)
+        cap = np.where(rho <= r_end, end, np.hypot(end, rho - r_end))
+        return np.where((z >= A) & (z <= B), side, cap)
+    return metric
 
 
 def tool_clearance(cloud_points, tips: np.ndarray, axes: np.ndarray, tool=DEFAULT_TOOL,
@@ -303,8 +339,11 @@ def tool_clearance(cloud_points, tips: np.ndarray, axes: np.ndarray, tool=DEFAUL
     Q = S.reshape(-1, 3)
     owner = np.repeat(np.arange(len(tips)), len(z))
     rr = np.tile(r, len(tips))
-    ds, db = _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, rr, np.tile(k, len(tips)))
-    return _per_part(np.minimum(ds, db) - rr, db < ds, len(tips), len(z), k, tuple(t[0] for t in tool))
+    kk = np.tile(k, len(tips))
+    par = np.asarray([t[1:] for t in tool], np.float64)[kk]  # from, to, r_from, r_to per query row
+    metric = _frustum_metric(np.repeat(tips, len(z), axis=0), np.repeat(axes, len(z), axis=0), *par.T)
+    ds, db = _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, rr, kk, metric)
+    return _per_part(np.minimum(ds, db), db < ds, len(tips), len(z), k, tuple(t[0] for t in tool))
 
 
 def _per_part(c, bead_closer, M, S, k, names) -> Clearance:
