@@ -350,7 +350,12 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
        inside 0.98 of the cone ``cone_rad`` around the negative surface normal (``normals``, unit,
        pointing away from the tissue; default: the cone is taken around ``directions``).
     3. The sequence of least joint motion by dynamic programming, no jump above ``jump_bound_deg``
-       inside a ``stroke`` where avoidable (:func:`~jaxplan.robot.redundancy.viterbi`).
+       inside a ``stroke`` where avoidable (:func:`~jaxplan.robot.redundancy.viterbi`). Where it still
+       jumps (every family leaves its branch there: a wrist joint at its limit), the graph is sampled
+       denser: :data:`DENSIFY_SEEDS` more seed postures from random-restart IK at the waypoints on each
+       side of (up to :data:`DENSIFY_AT` of) the jumps and at their strokes' first, middle and last
+       waypoints become families of their own, and the search runs again (up to :data:`DENSIFY_ROUNDS`
+       rounds).
     4. Refinement: one batched DLS run pulled towards the chosen joints smoothed along each stroke;
        then a waypoint that still jumps more than ``jump_bound_deg`` from its predecessor in the same
        stroke (:func:`~jaxplan.robot.trajectory.joint_jumps`) or failed is solved again from its
@@ -370,17 +375,28 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
     if q_seed is None:
         q_seed = seeds[0]
     q_seed = np.asarray(q_seed, dtype=np.float64)
-    K = len(seeds)
-    # K families: the greedy path IK of every seed, batched (stroke ids apart, so no family joins another)
-    span = int(stroke.max() - stroke.min()) + 1 if N else 1
-    fam_stroke = np.concatenate([stroke - stroke.min() + k * (span + 1) for k in range(K)])
-    first = np.zeros(K * N, bool)
-    first[::N] = True
-    res, allow = _greedy(arm, tcp_mm, np.tile(T, (K, 1)), np.tile(D, (K, 1)), np.tile(cone_axis, (K, 1)),
-                         np.repeat(seeds, N, axis=0), fam_stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm)
-    if K > 1:  # the planning graph: least joint motion over the families' samples
-        ok = res.converged.reshape(K, N).T
-        pick = viterbi(res.q.reshape(K, N, -1).transpose(1, 0, 2), ok, stroke, bound)
+    Q, ok, res, allow = _families(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, max_iter,
+                                  pos_tol_mm)
+    if len(seeds) > 1:  # the planning graph: least joint motion over the families' samples
+        for _ in range(DENSIFY_ROUNDS + 1):
+            pick = viterbi(Q, ok, stroke, bound)
+            jump = joint_jumps(Q[np.arange(N), pick], stroke, jump_bound_deg)[1]
+            at = np.flatnonzero(jump)
+            if not len(at) or _ == DENSIFY_ROUNDS:
+                break
+            # denser sampling where the graph still jumps: seeds on both sides of each jump (Descartes samples
+            # every waypoint; here the families that start there)
+            at = at[np.linspace(0, len(at) - 1, min(len(at), DENSIFY_AT)).astype(int)]
+            new = np.concatenate([seed_set(arm, tcp_mm, T[j], D[j], DENSIFY_SEEDS, n_starts=n_starts, seed=seed)
+                                  for j in _densify_at(stroke, at)])
+            fresh = new[np.min(np.abs(new[:, None] - seeds[None]).max(axis=2), axis=1) > math.radians(5.0)]
+            if not len(fresh):
+                break
+            seeds = np.r_[seeds, fresh]
+            Q2, ok2, res2, allow2 = _families(arm, tcp_mm, T, D, cone_axis, fresh, stroke, relax, jump_bound_deg,
+                                                   max_iter, pos_tol_mm)
+            Q, ok = np.concatenate([Q, Q2], axis=1), np.concatenate([ok, ok2], axis=1)
+            res, allow = _concat(res, res2), np.r_[allow, allow2]
         sel = pick * N + np.arange(N)
         res = IKResult(q=res.q[sel], tcp=res.tcp[sel], position_error_mm=res.position_error_mm[sel],
                        axis_excess_deg=res.axis_excess_deg[sel], converged=res.converged[sel],
@@ -390,6 +406,42 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
                 pos_tol_mm, relax)
     Dsolve = np.where(allow[:, None] > 0, cone_axis, D)
     return PathIK(result=res, seed=q_seed, allow_rad=allow, directions=Dsolve)
+
+
+#: Rounds of denser graph sampling where the least-motion sequence still jumps inside a stroke, the jumps
+#: sampled per round (spread over them) and the seed postures taken on each side of each.
+DENSIFY_ROUNDS = 3
+DENSIFY_AT = 4
+DENSIFY_SEEDS = 3
+
+
+def _families(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, max_iter, pos_tol_mm):
+    """The greedy path IK of every seed, batched (stroke ids apart, so no family joins another):
+    ``(Q (N, K, dof), ok (N, K), IKResult over K * N rows (family-major), allow (K * N,))``."""
+    N, K = len(T), len(seeds)
+    span = int(stroke.max() - stroke.min()) + 1 if N else 1
+    fam_stroke = np.concatenate([stroke - stroke.min() + k * (span + 1) for k in range(K)])
+    first = np.zeros(K * N, bool)
+    first[::N] = True
+    res, allow = _greedy(arm, tcp_mm, np.tile(T, (K, 1)), np.tile(D, (K, 1)), np.tile(cone_axis, (K, 1)),
+                         np.repeat(seeds, N, axis=0), fam_stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm)
+    return res.q.reshape(K, N, -1).transpose(1, 0, 2), res.converged.reshape(K, N).T, res, allow
+
+
+def _densify_at(stroke: np.ndarray, at: np.ndarray) -> list:
+    """The waypoints the denser sampling seeds from for jumps at ``at``: each jump's, its predecessor's and
+    its stroke's first, middle and last waypoint (a posture that holds over the whole stroke)."""
+    out = []
+    for i in at:
+        w = np.flatnonzero(stroke == stroke[i])
+        out += [int(i) - 1, int(i), int(w[0]), int(w[len(w) // 2]), int(w[-1])]
+    return list(dict.fromkeys(out))
+
+
+def _concat(a: IKResult, b: IKResult) -> IKResult:
+    return IKResult(q=np.r_[a.q, b.q], tcp=np.r_[a.tcp, b.tcp], position_error_mm=np.r_[a.position_error_mm,
+                    b.position_error_mm], axis_excess_deg=np.r_[a.axis_excess_deg, b.axis_excess_deg],
+                    converged=np.r_[a.converged, b.converged], iterations=max(a.iterations, b.iterations))
 
 
 def _greedy(arm, tcp_mm, T, D, cone_axis, Q0, stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm):
