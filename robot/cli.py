@@ -206,7 +206,11 @@ def _setup(args):
     su = setup(path, arm, args.tcp, None if auto else args.placement, wp)
     args._cloud_points = _read_cloud(args.cloud)  # every input is read before any computation
     if auto:
+        import time
+
+        t0 = time.perf_counter()
         su = _auto_placement(cfg, su)
+        args._place_time_s = round(time.perf_counter() - t0, 3)
     return cfg, su
 
 
@@ -379,6 +383,8 @@ def cmd_export(args) -> int:
               "spacing_actual_mm": {"min": round(float(spacing.min()), 6) if len(spacing) else 0.0,
                                     "max": round(float(spacing.max()), 6) if len(spacing) else 0.0},
               "files": {k: v for k, v in outs.items() if v}}
+    if getattr(args, "_place_time_s", None) is not None:
+        report["place_time_s"] = args._place_time_s  # --placement auto
     with output_set(files) as tmp:
         def dest(key):
             return tmp[outs[key]] if outs[key] else None

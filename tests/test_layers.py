@@ -277,10 +277,10 @@ def test_murine_multilayer_csv_through_robot_check_and_export(murine_out, tmp_pa
     assert main(["robot", "check", str(csv), "--json", str(tmp_path / "check.json")]) in (0, 3)
     rep = json.loads((tmp_path / "check.json").read_text())
     assert rep["n_waypoints"] == len(tp)
-    # the G-code's structure is checked here; the needle's contacts with the beads of the pass beside are
-    # refused by the collision check since issue 34 (tests/test_robot_collision.py), allowed here like the jumps
+    # the G-code's structure is checked here; the needle clears the deposited beads (no collision override: the
+    # tip rides at the top of the bead it lays, tests/test_robot_collision.py)
     assert main(["robot", "export", str(csv), "--gcode", str(tmp_path / "p.gcode"), "--allow-unreachable",
-                 "--allow-jumps", "--allow-collisions", "--spacing", "1"]) == 0
+                 "--allow-jumps", "--spacing", "1"]) == 0
     g = (tmp_path / "p.gcode").read_text().splitlines()
     assert any("(layer 1 -> 2)" in ln for ln in g)
     n_mat = len(np.unique(tp.material))

@@ -325,11 +325,10 @@ def test_simulate_and_replan_commands(hand_plan, tmp_path, capsys):
     skin = load_cloud(tmp_path / "rp" / "skin.ply")
     assert np.allclose(skin.points, plan.skin.points @ M[:3, :3].T + M[:3, 3], atol=1e-5)
     assert (tmp_path / "rp" / "wound_1.png").stat().st_size > 10000
-    # the robot's export takes the re-planned CSV as it is: G-code per layer, E = W x bead_height x length
-    # (--allow-collisions: the collision check of issue 34 finds the needle 0.1 mm into the bead of the pass beside
-    # it on this small synthetic wound; what is checked here is the program's moves and material)
+    # the robot's export takes the re-planned CSV as it is: G-code per layer, E = W x bead_height x length; the
+    # needle clears the deposited beads (the tip at the top of the bead it lays: no collision override)
     assert main(["robot", "export", str(csv), "--gcode", str(tmp_path / "rest.gcode"), "--allow-unreachable",
-                 "--allow-jumps", "--allow-collisions", "--spacing", "1", "--out-dir", str(tmp_path / "robot")]) == 0
+                 "--allow-jumps", "--spacing", "1", "--out-dir", str(tmp_path / "robot")]) == 0
     g = (tmp_path / "rest.gcode").read_text()
     assert "layer 2" in g and "W x bead_height" in g
     # as it is: the program extrudes the CSV's bead volume (W x bead_height x length) and prints its strokes and
