@@ -238,6 +238,10 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     :data:`~jaxplan.robot.collision.DEFAULT_TOOL`) would come closer than ``clearance_margin_mm`` to
     the scan (:func:`~jaxplan.robot.collision.clearing_tilt`); ``meta["clear_tilt"]`` says how many
     waypoints were tilted and which stayed uncleared. Paths that clear keep their planned directions.
+    Where the joints jump inside a stroke, the segments there are halved (:func:`refine_segments`, up to
+    :data:`REFINE_ROUNDS` times, the round with the fewest jumps kept; ``meta["refined_segments"]``): a
+    fast but continuous motion (the wrist passing its singularity) then keeps the bound, a flip does not.
+
     A path with a ``bead_height`` column (``jaxplan fill``) deposits beads
     (:class:`~jaxplan.robot.collision.Beads`, on the print surface): they are obstacles for the tilt and
     the check too, with or without a scan.
@@ -248,20 +252,28 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     collision left after the tilt is refused unless ``allow_collisions``. The G-code's feed is lowered on a
     stroke where the joints' limits need it (:func:`~jaxplan.robot.timing.gcode_feeds`, ``meta["gcode_feed"]``).
     """
-    from .check import check_path
     from .collision import DEFAULT_TOOL
+    from .placement import place_path
+    from .trajectory import resample_uniform
 
     s = setup(path, arm, tcp, placement, working_point_mm)
     tool = tool or DEFAULT_TOOL
-    surf, pb, pn, beads, off = _placed(s, config, tool)
     M = s.placement.matrix
     cloud = None if cloud_points is None else np.asarray(cloud_points, np.float64) @ M[:3, :3].T + M[:3, 3]
-    D, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, clearance_margin_mm, clear_tilt)
-    chk = check_path(s.arm, s.tcp_mm, pb, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
-                     jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
-                     normal_smooth_mm=config.normal_smooth_mm, directions=D)
+    base = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
+    n0, best = len(base), None
+    for r in range(REFINE_ROUNDS + 1):  # a jump that is fast but continuous motion shrinks when sampled finer
+        solved = _solved(s, config, tool, base, cloud, clearance_margin_mm, clear_tilt)
+        n_jumps = int(solved[5].jumps.sum())
+        if best is None or n_jumps < best[0]:
+            best = (n_jumps, solved)
+        if not n_jumps or r == REFINE_ROUNDS:
+            break
+        base = refine_segments(base, np.flatnonzero(solved[5].jumps))
+    surf, pb, pn, beads, off, chk, D, tilt, t_tilt = best[1]
     t, cont, tm, feed = _timed(s.arm, pb, chk, config)
     meta = _export_meta(s, config, pb, t, tm, feed, off)
+    meta["refined_segments"] = len(surf) - n0
     if tilt is not None:
         meta["clear_tilt"] = tilt
     trav, clear, t_travel, t_coll = _travel_and_clearance(s.arm, s.tcp_mm, chk, config, cloud, tool, beads)
@@ -277,7 +289,47 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     return ex
 
 
-def _placed(s: Setup, config: RobotConfig, tool):
+#: Rounds of halving the segments where the joints jump (at most; the round with the fewest jumps is kept).
+REFINE_ROUNDS = 2
+
+
+def _solved(s, config, tool, base, cloud, margin_mm, clear_tilt):
+    """Stand-off, beads, clearing tilt and the path IK on the placed, resampled print surface ``base``:
+    ``(surface, tip path, tip path with the cone's normals, beads, stand-off, CheckResult, directions, tilt
+    summary, tilt s)``."""
+    from .check import check_path
+
+    surf, pb, pn, beads, off = _placed(s, config, tool, base)
+    D, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt)
+    chk = check_path(s.arm, s.tcp_mm, pb, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
+                     jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
+                     normal_smooth_mm=config.normal_smooth_mm, directions=D)
+    return surf, pb, pn, beads, off, chk, D, tilt, t_tilt
+
+
+def refine_segments(path: ToolPath, idx) -> ToolPath:
+    """``path`` with the segments into waypoints ``idx`` (printed ones) halved: a waypoint inserted at the
+    chord's middle (normal the normalised mean, the segment's layer, pass, stroke, material and bead height;
+    the extrusion of the two halves is the segment's). Millimetres."""
+    from jaxplan.toolpath import make_toolpath
+
+    idx = np.asarray([i for i in np.unique(idx) if 0 < i < len(path) and path.printed[i]], np.int64)
+    if not len(idx):
+        return path
+    src = np.sort(np.r_[np.arange(len(path)), idx - 0.5])  # the new rows, in order (x.5: a midpoint)
+    lo = np.floor(src).astype(np.int64)
+    mid = src != lo
+    hi = np.where(mid, lo + 1, lo)
+    P = 0.5 * (path.points[lo] + path.points[hi])
+    N = path.normals[lo] + path.normals[hi]
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    take = hi  # a midpoint belongs to the segment into hi
+    return make_toolpath(P, N, path.pass_id[take], path.stroke[take], path.layer[take], meta=path.meta,
+                         material=None if path.material is None else path.material[take],
+                         bead_height=None if path.bead_height is None else path.bead_height[take])
+
+
+def _placed(s: Setup, config: RobotConfig, tool, surf=None):
     """The path resampled and placed in the base frame: ``(surface, tip path, tip path with the cone's
     normals, beads or None, stand-off (M,) mm)``. The beads lie on the print surface (oriented by the cone's
     normals, as :func:`~jaxplan.robot.check.check_path` smooths them); the tip stands off it along the
@@ -293,7 +345,8 @@ def _placed(s: Setup, config: RobotConfig, tool):
         return p if config.normal_smooth_mm <= 0 else dataclasses.replace(
             p, normals=smoothed_normals(p, config.normal_smooth_mm, config.cone_deg))
 
-    surf = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
+    if surf is None:
+        surf = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
     beads = None
     if surf.bead_height is not None:
         beads = Beads(coned(surf), bead_width_mm(surf, config.filament_diameter_mm))
