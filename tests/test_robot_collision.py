@@ -191,3 +191,20 @@ def test_the_tip_rides_at_the_top_of_its_bead_and_over_a_ring_closing_on_itself(
     np.testing.assert_allclose(z, ex.path.points[1:, 2], atol=1e-4)
     with pytest.raises(api.RefusedError, match=r"the tool hits the deposited beads .*needle"):
         api.export_toolpath(ring, RobotConfig(standoff_mm=1.0), clear_tilt=False)
+
+
+def test_refine_segments_halves_where_asked_and_keeps_the_material():
+    """api.refine_segments (the export's finer sampling where the joints jump): a midpoint on the chord of each
+    named printed segment, its normal the mean, stroke/layer/bead height of the segment, the bead volume (what
+    the G-code extrudes) unchanged; a stroke's first waypoint (no segment into it) is not split."""
+    from jaxplan.robot.api import refine_segments
+
+    s1, s2 = _stroke(0, 0, 4, 0, n=5), _stroke(0, 2, 4, 2, n=5)
+    tp = _path([s1, s2], [1, 2], [0.5, 1.5])
+    r = refine_segments(tp, [2, 5, 7])  # 5: stroke 1's first waypoint
+    assert len(r) == len(tp) + 2
+    np.testing.assert_allclose(r.points[2], [1.5, 0, 0])
+    np.testing.assert_allclose(r.points[r.stroke == 1][1:4], [[1, 2, 0], [1.5, 2, 0], [2, 2, 0]])
+    assert r.bead_height[2] == 0.5 and r.layer[r.stroke == 1].tolist() == [2] * 6
+    assert r.bead_volume_mm3(1.0) == pytest.approx(tp.bead_volume_mm3(1.0), rel=1e-12)
+    assert r.n_strokes == tp.n_strokes and (r.printed == (np.diff(np.r_[-1, r.stroke]) == 0)).all()
