@@ -103,6 +103,7 @@ def add_parser(subparsers) -> None:
     _opt(e, "--speed", "speed_mm_s")
     _opt(e, "--travel-speed", "travel_speed_mm_s")
     _opt(e, "--spacing", "spacing_mm")
+    _opt(e, "--standoff", "standoff_mm")
     _opt(e, "--corner-deg", "corner_deg")
     _opt(e, "--clearance", "travel_clearance_mm")
     _opt(e, "--filament-diameter", "filament_diameter_mm")
@@ -203,7 +204,11 @@ def _setup(args):
     su = setup(path, arm, args.tcp, None if auto else args.placement, wp)
     args._cloud_points = _read_cloud(args.cloud)  # every input is read before any computation
     if auto:
+        import time
+
+        t0 = time.perf_counter()
         su = _auto_placement(cfg, su)
+        args._place_time_s = round(time.perf_counter() - t0, 3)
     return cfg, su
 
 
@@ -319,13 +324,8 @@ def cmd_check(args) -> int:
     return 0 if chk.all_reachable else 3
 
 
-def cmd_export(args) -> int:
-    from jaxplan._atomic import output_set, write_json
-
-    from .api import CLI_OVERRIDES, export_toolpath, refusal
-    from .figures import arm_figure
-
-    cfg = config_from_args(args)
+def _check_export_numbers(cfg) -> None:
+    """One clear error for a non-positive (or negative, where 0 is allowed) number of ``robot export``."""
     _positive("--speed", cfg.speed_mm_s)
     if cfg.travel_speed_mm_s is not None:
         _positive("--travel-speed", cfg.travel_speed_mm_s)
@@ -336,8 +336,19 @@ def cmd_export(args) -> int:
     _positive("--filament-diameter", cfg.filament_diameter_mm)
     _positive("--flow", cfg.flow)
     _positive("--joint-accel", cfg.joint_accel_rad_s2)
+    if cfg.standoff_mm is not None:
+        _positive("--standoff", cfg.standoff_mm, allow_zero=True)
     if cfg.syringe_diameter_mm is not None:
         _positive("--syringe-diameter", cfg.syringe_diameter_mm)
+
+
+def cmd_export(args) -> int:
+    from jaxplan._atomic import output_set, write_json
+
+    from .api import CLI_OVERRIDES, export_toolpath, refusal
+    from .figures import arm_figure
+
+    _check_export_numbers(config_from_args(args))
     outs = {"poses_csv": args.poses_csv, "poses_json": args.poses_json, "joints_csv": args.joints_csv,
             "gcode": args.gcode, "json": args.json, "figure": args.figure}
     if args.out_dir:
@@ -374,6 +385,8 @@ def cmd_export(args) -> int:
               "spacing_actual_mm": {"min": round(float(spacing.min()), 6) if len(spacing) else 0.0,
                                     "max": round(float(spacing.max()), 6) if len(spacing) else 0.0},
               "files": {k: v for k, v in outs.items() if v}}
+    if getattr(args, "_place_time_s", None) is not None:
+        report["place_time_s"] = args._place_time_s  # --placement auto
     with output_set(files) as tmp:
         def dest(key):
             return tmp[outs[key]] if outs[key] else None

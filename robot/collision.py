@@ -7,12 +7,14 @@ tissue), each ``(name, from_mm, to_mm, r_from_mm, r_to_mm)``: it spans ``from..t
 8 mm diameter), a 10 mL syringe barrel (16 mm diameter, 60 mm) and a holder (40 mm diameter up to the
 flange, 120 mm behind the tip). A tool file is JSON ``{"parts": [[name, from, to, r_from, r_to], ...]}``.
 
-Clearance of a part at a pose: the distance from points sampled on its axis (at most 1 mm apart, and
-a quarter of its smallest radius) to the nearest scan point, minus the part's radius there
-(``scipy.spatial.cKDTree``). Scan points within ``tip_exclude_mm`` of the needle tip are the bead's
-own surface and ignored. Negative clearance is a collision. Millimetres.
+Clearance of a part at a pose: the signed distance to the part's solid frustum (flat ends, the radial
+depth inside) of the obstacle points nearest to points sampled on its axis (at most 1 mm apart, and a
+quarter of its smallest radius; ``scipy.spatial.cKDTree``, 16 candidates per sample; a sphere of the
+part's radius at each sample would round the barrel's end 8 mm down over the hub). Scan points within
+``tip_exclude_mm`` of the needle tip are the bead's own surface and ignored. Negative clearance is a
+collision. Millimetres.
 
-:func:`clearing_tilt` tilts the planned nozzle directions inside the cone where they would collide
+:func:`jaxplan.robot.tilt.clearing_tilt` tilts the planned nozzle directions inside the cone where they would collide
 (candidate tilts scored by these queries, chosen along each stroke by dynamic programming), before the IK.
 """
 
@@ -84,11 +86,12 @@ class Clearance:
 
 
 def _nearest(tree, pts: np.ndarray, Q: np.ndarray, tips=None, tip_exclude_mm: float = 0.0, limit=None,
-             offset: int = 0, bound: float = np.inf, k0: int = 16) -> np.ndarray:
+             offset: int = 0, bound: float = np.inf, k0: int = 16, metric=None) -> np.ndarray:
     """Distance (mm) from each row of ``Q`` to the nearest point of ``tree`` (over ``pts``) that counts:
     not within ``tip_exclude_mm`` of that row's ``tips`` (when given) and, with ``limit``, of index
     ``offset + j < limit`` of that row; ``inf`` where none lies within ``bound``. More neighbours are asked
-    for where all of those returned are left out."""
+    for where all of those returned are left out. With ``metric(rows, X)`` (rows of ``Q``, their candidate
+    points ``X`` (R, k, 3)) the result is the least ``metric`` over the candidates instead of the distance."""
     best = np.full(len(Q), np.inf)
     if not len(Q) or not len(pts):
         return best
@@ -105,6 +108,8 @@ def _nearest(tree, pts: np.ndarray, Q: np.ndarray, tips=None, tip_exclude_mm: fl
             ok &= np.linalg.norm(pts[jj] - tips[todo][:, None, :], axis=2) >= tip_exclude_mm
         if limit is not None:
             ok &= (offset + jj) < limit[todo][:, None]
+        if metric is not None:
+            d = np.where(valid, metric(todo, pts[jj]), np.inf)
         best[todo] = np.where(ok, d, np.inf).min(axis=1)
         again = ~np.isfinite(best[todo]) & valid.all(axis=1) & (k_eff < len(pts))
         todo = todo[again]
@@ -120,17 +125,33 @@ BEAD_CAP_MM = 2.0
 _STROKE_GAP_MM = 1e4
 
 
+def bead_section(width_mm: float, height_mm: float, spacing_mm: float) -> np.ndarray:
+    """``(K, 2)`` points ``(lateral x, height y)`` (mm) on a bead's cross-section, the parabola ``y = 1.5 h
+    (1 - 4 x^2 / W^2)`` for ``|x| <= W/2`` (its area ``W h``), its ends on the surface (``y = 0``), spaced
+    at most ``spacing_mm`` along the arc (the sides are steep: ``|dy/dx| = 6 h / W`` at the edges)."""
+    W, h = float(width_mm), float(height_mm)
+    x = np.linspace(-W / 2, W / 2, 257)
+    y = 1.5 * h * (1.0 - 4.0 * x * x / (W * W))
+    arc = np.r_[0.0, np.cumsum(np.hypot(np.diff(x), np.diff(y)))]
+    a = np.linspace(0.0, arc[-1], int(np.ceil(arc[-1] / spacing_mm)) + 1)
+    xs = np.interp(a, arc, x)
+    return np.c_[xs, 1.5 * h * np.clip(1.0 - 4.0 * xs * xs / (W * W), 0.0, None)]
+
+
 class Beads:
     """The beads a multi-layer path deposits, as obstacles: points on their outer surface, mm, one frame
     with the path, in deposit order.
 
-    Each printed segment ``i - 1 -> i`` with ``bead_height[i] = b > 0`` lays a bead of width ``W`` and
-    thickness ``b`` on the surface under it (the waypoints lie on the print surface: layer k+1's points
-    are layer k's offset by h, so the tip rests on the beads below): the points of its top (``b`` along the
-    segment's normal, across ``W``) and its two sides, at most :data:`SPACING_MM` apart. Every point has
-    its *deposit coordinate* ``g`` (printed arc length up to it, a stroke change adding a large gap); a
-    pose at waypoint ``i`` (coordinate ``G_i``) sees the beads deposited before its own: ``g <= G_i -
-    own_mm``, ``own_mm = max(W, tip exclusion)`` (the bead it is laying now, which the needle stands in).
+    ``path`` is the *print surface* (layer k+1's points are layer k's offset by h; the nozzle tip rides
+    above it at the export's stand-off, :func:`standoff_mm`). Each printed segment ``i - 1 -> i`` with
+    ``bead_height[i] = b > 0`` lays a bead of width ``W`` and mean thickness ``b`` on the surface under it,
+    with the cross-section of the fill's deposition model (:mod:`jaxplan.layers.deposit`): the parabola
+    ``1.5 b (1 - 4 x^2 / W^2)`` over ``|x| <= W/2`` (area ``W b``: the material the G-code extrudes), its
+    points at most :data:`SPACING_MM` apart along the arc and along the segment (:func:`bead_section`).
+    Every point has its *deposit coordinate* ``g`` (printed arc length up to it, a stroke change adding a
+    large gap); a pose at waypoint ``i`` (coordinate ``G_i``) sees the beads deposited before its own: ``g
+    <= G_i - own_mm``, ``own_mm = max(W, tip exclusion)`` (the bead it is laying now, which the needle
+    stands in: the needle tip may touch only its own bead).
     Queries (:meth:`nearest`): KD-trees over the aligned dyadic blocks of the deposit order, so a prefix is
     a few trees."""
 
@@ -163,11 +184,7 @@ class Beads:
                 continue
             e /= np.linalg.norm(e)
             n = np.cross(t, e)
-            h = float(bead[i])
-            lat = np.linspace(-W / 2, W / 2, int(np.ceil(W / ds)) + 1)
-            hs = np.linspace(0.0, h, int(np.ceil(h / ds)) + 1)[1:-1]
-            cs = np.r_[np.c_[lat, np.full(len(lat), h)], np.c_[np.full(len(hs), -W / 2), hs],
-                       np.c_[np.full(len(hs), W / 2), hs]]  # (lateral, height) of the cross-section
+            cs = bead_section(W, float(bead[i]), ds)  # (lateral, height) of the cross-section
             u = np.arange(1, int(np.ceil(ln / ds)) + 1) / np.ceil(ln / ds)
             X = (a[None, None] + (u * ln)[:, None, None] * t + cs[None, :, 0, None] * e + cs[None, :, 1, None] * n)
             pts.append(X.reshape(-1, 3))
@@ -187,14 +204,39 @@ class Beads:
             self._trees[key] = cKDTree(self.points[lo:hi])
         return self._trees[key]
 
+    def top_under(self, P: np.ndarray, N: np.ndarray, deposit_mm: np.ndarray, radius_mm: float,
+                  reach_mm: float = 6.0) -> np.ndarray:
+        """``(M,)`` the height (mm, along the unit normals ``N``) above the surface points ``P`` of the highest
+        bead point deposited before ``deposit_mm`` minus the own bead (:meth:`nearest`'s rule) within
+        ``radius_mm`` of the line ``P + t N`` (``0 < t <= reach_mm``): what already lies under a needle of that
+        radius standing on ``P``; ``-inf`` where nothing does."""
+        out = np.full(len(P), -np.inf)
+        if not len(self) or not len(P):
+            return out
+        tree = self._tree(0, len(self))
+        C = P + 0.5 * reach_mm * N
+        lists = tree.query_ball_point(C, math.hypot(radius_mm, 0.5 * reach_mm))
+        cnt = np.fromiter((len(v) for v in lists), np.int64, len(lists))
+        if not cnt.sum():
+            return out
+        row = np.repeat(np.arange(len(P)), cnt)
+        j = np.concatenate([np.asarray(v, np.int64) for v in lists if len(v)])
+        d = self.points[j] - P[row]
+        t = np.einsum("ij,ij->i", d, N[row])
+        lat2 = np.einsum("ij,ij->i", d, d) - t * t
+        ok = (lat2 <= radius_mm * radius_mm) & (t > 0) & (t <= reach_mm)
+        ok &= self.g[j] <= np.asarray(deposit_mm, np.float64)[row] - self.own_mm
+        np.maximum.at(out, row[ok], t[ok])
+        return out
+
     def nearest(self, Q: np.ndarray, deposit_mm: np.ndarray, tips=None, tip_exclude_mm: float = 0.0,
-                bound: float = np.inf) -> np.ndarray:
+                bound: float = np.inf, metric=None) -> np.ndarray:
         """Distance (mm) from each row of ``Q`` to the nearest bead deposited before ``deposit_mm`` minus
         the own bead (class doc), points within ``tip_exclude_mm`` of ``tips`` left out; ``inf`` beyond
         ``bound`` or when none. A row's deposited prefix ``[0, cut)`` of the deposit order is searched as
         its dyadic blocks (one KD-tree per aligned block of ``2^l`` points, ``l >= log2 sub_block``, built
         when first needed: at most ``log2(n / sub_block) + 1`` queries per row) and the last partial block
-        with the points from ``cut`` on left out."""
+        with the points from ``cut`` on left out. ``metric``: as :func:`_nearest`'s (rows of ``Q``)."""
         out = np.full(len(Q), np.inf)
         n = len(self)
         if not n or not len(Q):
@@ -216,21 +258,23 @@ class Beads:
         for rows, lo, hi, limited in jobs:
             tr = self._tree(lo, hi)
             d = _nearest(tr, self.points[lo:hi], Q[rows], None if tips is None else tips[rows], tip_exclude_mm,
-                         limit=cut[rows] if limited else None, offset=lo, bound=bound)
+                         limit=cut[rows] if limited else None, offset=lo, bound=bound,
+                         metric=None if metric is None else (lambda r, X, rows=rows: metric(rows[r], X)))
             out[rows] = np.minimum(out[rows], d)
         return out
 
 
-def _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, radius, group):
+def _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, radius, group, metric=None):
     """Nearest scan and bead distances of query points ``Q`` owned by poses ``owner`` (mm); the scan is
     looked for up to :data:`SCAN_CAP_MM`, the beads up to :data:`BEAD_CAP_MM` beyond the largest ``radius``
-    of each ``group`` (a part; ``inf`` beyond)."""
+    of each ``group`` (a part; ``inf`` beyond). ``metric(rows of Q, candidate points)``: what is measured
+    to the candidates instead of the distance (:func:`_frustum_metric`)."""
     ds = np.full(len(Q), np.inf)
     if tree is not None:  # bounded: a KD-tree over a surface answers far queries slowly, and far is clear
         for g in np.unique(group):
             rows = np.flatnonzero(group == g)
             ds[rows] = _nearest(tree, pts, Q[rows], None if tips is None else tips[owner[rows]], tip_exclude_mm,
-                                bound=float(radius[rows].max()) + SCAN_CAP_MM)
+                                bound=float(radius[rows].max()) + SCAN_CAP_MM, metric=_sub(metric, rows))
     db = np.full(len(Q), np.inf)
     if beads is None or not len(beads) or deposit_mm is None:
         return ds, db
@@ -243,8 +287,37 @@ def _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit
         rows = rows[near]
         if len(rows):
             db[rows] = beads.nearest(Q[rows], dep[rows], None if tips is None else tips[owner[rows]],
-                                     tip_exclude_mm, bound=bound)
+                                     tip_exclude_mm, bound=bound, metric=_sub(metric, rows))
     return ds, db
+
+
+def _sub(metric, rows):
+    """``metric`` on the rows ``rows`` of its query array (None stays None)."""
+    return None if metric is None else (lambda r, X: metric(rows[r], X))
+
+
+def _frustum_metric(tips, axes, a, b, ra, rb):
+    """The signed distance (mm) from candidate points to the solid cone frustum of each query row: the part
+    spanning ``a..b`` mm behind the tip ``tips`` along ``-axes`` with radius ``ra..rb`` (flat ends); negative
+    inside (the radial depth). As :func:`_nearest`'s ``metric``."""
+    slope = (rb - ra) / np.maximum(b - a, 1e-12)
+    cosa = 1.0 / np.sqrt(1.0 + slope * slope)
+
+    def metric(rows, X):
+        w = X - tips[rows][:, None, :]
+        ax = axes[rows][:, None, :]
+        t = np.einsum("rkj,rkj->rk", w, ax)
+        z = -t  # behind the tip
+        rho = np.linalg.norm(w - t[..., None] * ax, axis=2)
+        A, B, RA, RB = (v[rows][:, None] for v in (a, b, ra, rb))
+        r = RA + (RB - RA) * (np.clip(z, A, B) - A) / np.maximum(B - A, 1e-12)
+        side = (rho - r) * cosa[rows][:, None]
+        below, above = A - z, z - B
+        end = np.where(below > 0, below, above)
+        r_end = np.where(below > 0, RA, RB)
+        cap = np.where(rho <= r_end, end, np.hypot(end, rho - r_end))
+        return np.where((z >= A) & (z <= B), side, cap)
+    return metric
 
 
 def tool_clearance(cloud_points, tips: np.ndarray, axes: np.ndarray, tool=DEFAULT_TOOL,
@@ -266,8 +339,11 @@ def tool_clearance(cloud_points, tips: np.ndarray, axes: np.ndarray, tool=DEFAUL
     Q = S.reshape(-1, 3)
     owner = np.repeat(np.arange(len(tips)), len(z))
     rr = np.tile(r, len(tips))
-    ds, db = _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, rr, np.tile(k, len(tips)))
-    return _per_part(np.minimum(ds, db) - rr, db < ds, len(tips), len(z), k, tuple(t[0] for t in tool))
+    kk = np.tile(k, len(tips))
+    par = np.asarray([t[1:] for t in tool], np.float64)[kk]  # from, to, r_from, r_to per query row
+    metric = _frustum_metric(np.repeat(tips, len(z), axis=0), np.repeat(axes, len(z), axis=0), *par.T)
+    ds, db = _obstacle_distance(tree, pts, Q, owner, tips, tip_exclude_mm, beads, deposit_mm, rr, kk, metric)
+    return _per_part(np.minimum(ds, db), db < ds, len(tips), len(z), k, tuple(t[0] for t in tool))
 
 
 def _per_part(c, bead_closer, M, S, k, names) -> Clearance:
@@ -321,145 +397,43 @@ def link_clearance(cloud_points, arm, q, tree=None, beads: Beads | None = None, 
     return Clearance(per[np.arange(M), part], part, per, names, cl.obstacle)
 
 
-# --------------------------------------------------------------------------- the clearing tilt
-
-#: Tilts the clearing search tries, as fractions of the usable cone (``keep * cone_deg``), and azimuths.
-TILT_FRACTIONS = (1.0 / 3.0, 2.0 / 3.0, 1.0)
-TILT_AZIMUTHS = 12
-#: Arc length (mm) each side of a colliding waypoint over which the tilt ramps in and out.
-RAMP_MM = 5.0
-#: Graph weights of the clearing tilt: turning the nozzle between consecutive waypoints costs
-#: ``TURN_COST * deg^2``; clearance above the margin earns 1 per mm up to ``CLEAR_CAP_MM``.
-TURN_COST = 0.05
-CLEAR_CAP_MM = 2.0
-_FAIL = 1e6
-
-
-@dataclass(frozen=True)
-class ClearTilt:
-    """The nozzle directions after the clearing tilt, per waypoint (N): ``directions`` (N, 3, unit, into
-    the tissue), ``needed`` (the planned direction came closer than the margin), ``tilted`` (the
-    direction was changed: the colliding waypoints and the ramps beside them), ``uncleared`` (still
-    closer than the margin at the chosen direction), ``clearance_mm`` there, ``tilt_deg`` (angle to the
-    planned direction) and ``margin_mm``."""
-
-    directions: np.ndarray
-    needed: np.ndarray
-    tilted: np.ndarray
-    uncleared: np.ndarray
-    clearance_mm: np.ndarray
-    tilt_deg: np.ndarray
-    margin_mm: float
-
-    def summary(self) -> dict:
-        fin = self.clearance_mm[np.isfinite(self.clearance_mm)]
-        return {"n_colliding_planned": int(self.needed.sum()), "n_tilted": int(self.tilted.sum()),
-                "n_uncleared": int(self.uncleared.sum()), "margin_mm": self.margin_mm,
-                "max_tilt_deg": round(float(self.tilt_deg.max(initial=0.0)), 3),
-                "min_clearance_mm": round(float(fin.min()), 3) if len(fin) else None}
-
-
-def _perp(n: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Unit vectors perpendicular to ``n`` (rows), along ``t`` where it is not parallel to ``n``."""
-    e = t - np.sum(t * n, axis=1, keepdims=True) * n
-    bad = np.linalg.norm(e, axis=1) < 1e-6
-    if bad.any():  # no tangent: the world axis least aligned with n
-        ax = np.eye(3)[np.argmin(np.abs(n[bad]), axis=1)]
-        e[bad] = ax - np.sum(ax * n[bad], axis=1, keepdims=True) * n[bad]
-    return e / np.linalg.norm(e, axis=1, keepdims=True)
-
-
-def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_deg: float, tool=DEFAULT_TOOL,
-                  margin_mm: float = 0.0, keep: float = 0.9, ramp_mm: float = RAMP_MM,
-                  tip_exclude_mm: float = TIP_EXCLUDE_MM, tree=None, beads: Beads | None = None) -> ClearTilt:
-    """Tilt the nozzle inside the cone where the tool would come closer than ``margin_mm`` to the scan.
-
-    ``path`` (mm, one frame with ``cloud_points``) carries the normals the cone is measured about;
-    ``directions`` are the planned nozzle directions (into the tissue). Where a planned direction
-    collides, the waypoints within ``ramp_mm`` of arc length of it (same stroke) form a window; at each
-    waypoint of a window the candidates are the planned direction, the normal and the directions
-    :data:`TILT_FRACTIONS` of ``keep * cone_deg`` away from the normal at :data:`TILT_AZIMUTHS`
-    azimuths (all inside the cone), their clearances one batch of KD-tree queries. Dynamic programming
-    over the window picks the sequence that clears every waypoint it can, with the most clearance (up to
-    :data:`CLEAR_CAP_MM` above the margin) and the least turning between waypoints, entering and leaving
-    the window at the planned directions, so the tilt ramps in and out and the joints do not jump.
-    Outside the windows the directions are unchanged. With ``beads`` (:class:`Beads` of ``path``) the beads
-    deposited before each waypoint are obstacles too. Deterministic. Millimetres, degrees.
-    """
-    from scipy.spatial import cKDTree
-
-    from .orientation import tangents
-
-    D = np.asarray(directions, np.float64)
-    len(D)
-    if tree is None and cloud_points is not None and len(cloud_points):
-        tree = cKDTree(cloud_points)
-    G = None if beads is None else beads.G
-    c0 = tool_clearance(cloud_points, path.points, D, tool, tip_exclude_mm, tree, beads, G).clearance_mm
-    need = c0 < margin_mm
-    out, clear = D.copy(), c0.copy()
-    if need.any():
-        lim = np.radians(max(cone_deg, 0.0)) * keep
-        for sl in path.stroke_slices():
-            idx = np.arange(sl.start, sl.stop)
-            if not need[idx].any():
-                continue
-            P = path.points[idx]
-            s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(P, axis=0), axis=1))]
-            sn = s[need[idx]]
-            near = np.abs(s[:, None] - sn[None, :]).min(axis=1) <= ramp_mm
-            edges = np.flatnonzero(np.diff(np.r_[0, near.astype(int), 0]))
-            tang = tangents(P)
-            for a, b in zip(edges[::2], edges[1::2]):
-                w = idx[a:b]
-                n = path.normals[w]
-                e1 = _perp(n, tang[a:b])
-                e2 = np.cross(n, e1)
-                cands = [D[w], -n]
-                for f in TILT_FRACTIONS:
-                    for phi in np.arange(TILT_AZIMUTHS) * (2 * np.pi / TILT_AZIMUTHS):
-                        ax = np.cos(f * lim) * n + np.sin(f * lim) * (np.cos(phi) * e1 + np.sin(phi) * e2)
-                        cands.append(-ax)
-                C = np.stack(cands, axis=1)  # (W, K, 3)
-                W, K = C.shape[:2]
-                cl = tool_clearance(cloud_points, np.repeat(path.points[w], K, axis=0), C.reshape(-1, 3), tool,
-                                    tip_exclude_mm, tree, beads, None if G is None else np.repeat(G[w], K)
-                                    ).clearance_mm.reshape(W, K)
-                ok = cl >= margin_mm
-                node = np.where(ok, -np.minimum(cl - margin_mm, CLEAR_CAP_MM),
-                                _FAIL + np.minimum(margin_mm - cl, 1e3))
-                cost = node[0].copy()
-                if a > 0:  # enter from the planned direction of the waypoint before
-                    cost += TURN_COST * _ang2(D[w[0] - 1][None], C[0])
-                back = np.zeros((W, K), dtype=np.int64)
-                for i in range(1, W):
-                    tot = cost[:, None] + TURN_COST * _ang2(C[i - 1][:, None, :], C[i][None, :, :])
-                    back[i] = np.argmin(tot, axis=0)
-                    cost = tot[back[i], np.arange(K)] + node[i]
-                if b < len(idx):  # leave into the planned direction of the waypoint after
-                    cost = cost + TURN_COST * _ang2(C[-1], D[w[-1] + 1][None])
-                k = np.zeros(W, dtype=np.int64)
-                k[-1] = int(np.argmin(cost))
-                for i in range(W - 1, 0, -1):
-                    k[i - 1] = back[i, k[i]]
-                out[w] = C[np.arange(W), k]
-                clear[w] = cl[np.arange(W), k]
-    tilt = np.degrees(np.arccos(np.clip(np.sum(out * D, axis=1), -1.0, 1.0)))
-    return ClearTilt(out, need, np.any(out != D, axis=1), clear < margin_mm, clear, tilt, float(margin_mm))
-
-
-def _ang2(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Squared angles (deg^2) between unit vectors (broadcast over leading axes)."""
-    return np.degrees(np.arccos(np.clip(np.sum(u * v, axis=-1), -1.0, 1.0))) ** 2
-
-
-# --------------------------------------------------------------------------- the export's check
-
 def bead_width_mm(path, filament_diameter_mm: float) -> float:
     """The path's bead width W (mm): its meta's ``bead_width`` or metrics' ``width``, else the filament's
     diameter (as the G-code's extrusion)."""
     meta = path.meta or {}
     return float(meta.get("bead_width") or (meta.get("metrics") or {}).get("width") or filament_diameter_mm)
+
+
+def tip_standoff(surface, normals, beads: Beads | None, base_mm: float, radius_mm: float) -> np.ndarray:
+    """``(M,)`` the nozzle tip's stand-off (mm along ``normals``) above each waypoint of the print ``surface``:
+    ``base_mm`` (:func:`standoff_mm`), or where an earlier bead already lies under the needle (radius
+    ``radius_mm``; a closed ring's end over its start, a pass laid over the ring) higher than that, the top of
+    the bead laid there on top of it (:meth:`Beads.top_under` plus the waypoint's own bead thickness): the
+    tip rides at the top of the bead it lays."""
+    s = np.full(len(surface), float(base_mm))
+    if beads is None or not len(beads):
+        return s
+    top = beads.top_under(surface.points, normals, beads.G, radius_mm)
+    b = np.asarray(surface.bead_height, np.float64)
+    own = np.where(surface.printed, b, np.r_[b[1:], 0.0])  # a stroke's first waypoint: the bead it starts
+    return np.maximum(s, np.where(np.isfinite(top), top + own, -np.inf))
+
+
+def standoff_mm(path, given_mm: float | None = None) -> float:
+    """The nozzle tip's stand-off above the print surface (mm, along the normal): ``given_mm`` when given;
+    else, for a multi-layer path (a ``bead_height`` column), the tip rides at the top of the bead it lays:
+    the path's layer height (its meta's or metrics' ``layer_height``, the JSON sidecar of ``jaxplan fill``),
+    else the median of its positive bead heights; 0 for a path without beads (the tip on the surface)."""
+    if given_mm is not None:
+        return float(given_mm)
+    if path.bead_height is None:
+        return 0.0
+    meta = path.meta or {}
+    h = meta.get("layer_height") or (meta.get("metrics") or {}).get("layer_height")
+    if h:
+        return float(h)
+    b = np.asarray(path.bead_height, np.float64)
+    return float(np.median(b[b > 0])) if (b > 0).any() else 0.0
 
 
 def export_clearance(arm, path, q, R, reachable, cloud_base=None, tool=DEFAULT_TOOL, beads: Beads | None = None,

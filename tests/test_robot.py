@@ -371,10 +371,11 @@ def test_tool_clearance_against_a_raised_rim():
 
 
 def test_clearing_tilt_unit():
-    """robot.collision.clearing_tilt on a rim beside a straight stroke (mm): every colliding waypoint is
+    """robot.tilt.clearing_tilt on a rim beside a straight stroke (mm): every colliding waypoint is
     tilted away from the rim, inside the cone, the result clears and is deterministic; a rim far away
     leaves the planned directions exactly as they were; a rim the cone cannot clear is reported uncleared."""
-    from jaxplan.robot.collision import clearing_tilt, tool_clearance
+    from jaxplan.robot.collision import tool_clearance
+    from jaxplan.robot.tilt import clearing_tilt
     from jaxplan.toolpath import ToolPath
 
     y = np.arange(-5, 5.01, 1.0)

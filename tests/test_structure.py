@@ -19,13 +19,10 @@ PACKAGES = {"jaxplan": "jaxplan", "kernels": "jaxplan.kernels", "robot": "jaxpla
 MAX_MODULE_LINES = 600
 MAX_FUNCTION_LINES = 80
 
-#: Functions over MAX_FUNCTION_LINES that other branches are splitting now (issues 33 and 34): the lead empties
-#: this list when those branches are merged. A listed function that is no longer too long fails the test, so the
-#: list can only shrink. Keys: "module:qualified name".
-LONG_FUNCTIONS_BEING_SPLIT = {
-    "jaxplan.robot.export:gcode_text",  # issue 34
-    "jaxplan.robot.api:export_toolpath",  # issue 34
-}
+#: Functions over MAX_FUNCTION_LINES allowed for now (none: the four that issues 33 and 34 were splitting are
+#: split). A listed function that is no longer too long fails the test, so the list can only shrink.
+#: Keys: "module:qualified name".
+LONG_FUNCTIONS_BEING_SPLIT: frozenset[str] = frozenset()
 
 
 @dataclass(frozen=True)
