@@ -3,15 +3,16 @@ patient motion, scan, re-plan, print the rest on the moved patient; the closed l
 original layers printed at the original coordinates on the moved patient), measured in the same run.
 
     .venv/bin/python benchmarks/bench_replan.py [--model murine|forearm] [--density 3] [--after-layer 2] [--clog=-38,8,2,0.3]
-                                                [--move 0.6,-0.8,0,0,0,2] [--noise 0.02] [--plan DIR] [--out FILE]
+                                                [--move 0.6,-0.8,0,0,0,2] [--noise 0.02] [--bead levelled|parabolic|rigid]
+                                                [--plan DIR] [--wound N] [--out FILE]
 
 ``--model``: the murine back (:func:`jaxplan.murine.murine_back`, clog default at wound 1's centre -38,8) or the
 curved forearm (:func:`jaxplan.murine.forearm`, clog default at its wound 1's centre -12,5; move default
 0.6,-0.8,0,2,0,0: 1 mm and a 2-degree roll about the arm's axis direction).
 
-Steps: ``jaxplan fill MODEL --no-figures`` as a whole process (timed; skipped with ``--plan``, a folder that
+Steps: ``jaxplan fill MODEL --no-figures --bead B`` as a whole process (timed; skipped with ``--plan``, a folder that
 command wrote before), :func:`jaxplan.load_plan`, :func:`jaxplan.simulate_print` of layers 1-K
-(levelled beads, the clog's flow over its disc, the rigid motion through the scan's centroid, scanner
+(in the ``--bead`` model, default levelled; the clog's flow over its disc, the rigid motion through the scan's centroid, scanner
 noise), :func:`jaxplan.replan` twice on the same plan object (cold, then warm; the warm one timed as a
 whole and per wound), then the re-planned layers mapped back by the *true* motion and laid on the true
 state (the patient lies where the simulation put it), against the original layers laid there the same
@@ -42,7 +43,10 @@ def main(argv=None) -> int:
     ap.add_argument("--move", default=None, help="TX,TY,TZ,RX,RY,RZ (default 1 mm and 2 degrees)")
     ap.add_argument("--noise", type=float, default=0.02)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--plan", default=None, help="an existing jaxplan fill output of the same model")
+    ap.add_argument("--bead", choices=("levelled", "parabolic", "rigid"), default="levelled",
+                    help="the ink's bead model: the fill plans for it, layers 1-K and the rest are printed in it")
+    ap.add_argument("--plan", default=None, help="an existing jaxplan fill output of the same model (and --bead)")
+    ap.add_argument("--wound", type=int, default=None, help="re-plan (and measure) only this wound")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     if a.clog is None:
@@ -60,7 +64,8 @@ def main(argv=None) -> int:
 
     name = "the murine back" if a.model == "murine" else "the forearm"
     lines = [f"# closed loop on {name} ({datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC)", machine(),
-             f"density {a.density:g} points/mm², noise 0.02 mm, h = W = 1 mm; layers 1-{a.after_layer} printed with "
+             f"density {a.density:g} points/mm², noise 0.02 mm, h = W = 1 mm, {a.bead} beads (planned for them, "
+             f"printed in them); layers 1-{a.after_layer} printed with "
              f"clog {a.clog} (X,Y,R,F), move {a.move} (mm, degrees), scanner noise {a.noise:g} mm, seed {a.seed}", ""]
     tmp = tempfile.mkdtemp(prefix="bench_replan.")
     t_fill = None
@@ -71,7 +76,7 @@ def main(argv=None) -> int:
         plan_dir = os.path.join(tmp, "plan")
         exe = os.path.join(os.path.dirname(sys.executable), "jaxplan")
         t0 = time.perf_counter()
-        subprocess.run([exe, "fill", scan, "--no-figures", "--out", plan_dir], check=True,
+        subprocess.run([exe, "fill", scan, "--no-figures", "--bead", a.bead, "--out", plan_dir], check=True,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         t_fill = time.perf_counter() - t0
     else:
@@ -79,12 +84,15 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     plan = jaxplan.load_plan(plan_dir)
     t_load = time.perf_counter() - t0
-    sim = jaxplan.simulate_print(plan, a.after_layer, clog=clog, move=move, noise=a.noise, seed=a.seed)
+    if plan.bead != a.bead:
+        ap.error(f"--plan {plan_dir} was planned for {plan.bead} beads, not --bead {a.bead}")
+    sim = jaxplan.simulate_print(plan, a.after_layer, bead=a.bead, clog=clog, move=move, noise=a.noise,
+                                 seed=a.seed)
     t0 = time.perf_counter()
-    jaxplan.replan(sim.scan, plan, a.after_layer)
+    jaxplan.replan(sim.scan, plan, a.after_layer, wound=a.wound)
     t_cold = time.perf_counter() - t0
     t0 = time.perf_counter()
-    rp = jaxplan.replan(sim.scan, plan, a.after_layer)
+    rp = jaxplan.replan(sim.scan, plan, a.after_layer, wound=a.wound)
     t_warm = time.perf_counter() - t0
     E = np.linalg.inv(rp.T) @ sim.T
     H = plan.cloud.points[plan.healthy]
@@ -102,9 +110,9 @@ def main(argv=None) -> int:
         if wr.toolpath is None:
             closed_all[k] = open_all[k] = sim.tops[k]
         else:
-            closed_all[k] = print_layers(plan, sim.tops, {k: wr.toolpath}, sim.T)[k]
+            closed_all[k] = print_layers(plan, sim.tops, {k: wr.toolpath}, sim.T, a.bead)[k]
             open_all[k] = print_layers(plan, sim.tops, {k: layers_upto(pw.toolpath, a.after_layer, after=True)},
-                                       sim.T)[k]
+                                       sim.T, a.bead)[k]
         c, o, p = (repair_figures(pw, closed_all[k]), repair_figures(pw, open_all[k]), repair_figures(pw, pw.final))
         d = wr.metrics["deposited"]
         left = wr.metrics["remaining_layers"]

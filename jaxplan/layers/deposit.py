@@ -77,6 +77,11 @@ def wound_grid(points: np.ndarray, wound, width: float, cell: float) -> Raster:
 
 #: the parabolic bead swept along its stroke (each cell raised by its nearest segment; :meth:`_Stack.profile`)
 SWEPT = True
+#: squared distances (mm²) within TIE of each other are a tie, given to the stroke's earlier segment: a cell
+#: centre equidistant from two segments (an axis-aligned stroke with waypoints on the raster's half-cells, as
+#: the touch-ups' are) otherwise goes to either, or to neither, with the last bit of its coordinates (a path
+#: moved into the scan's frame and back), and the bead's rise there changes by up to its peak
+TIE = 1e-9
 
 
 class _Stack:
@@ -110,17 +115,18 @@ class _Stack:
         ok = np.einsum("ij,ij->i", X - s[:, None] * T, X - s[:, None] * T) <= r * r
         return I.ravel()[ok] * g.bed.shape[1] + J.ravel()[ok]
 
-    def profile(self, cells, a, b, n, prev=None, nxt=None) -> np.ndarray:
+    def profile(self, cells, a, b, n, prev=None, nxt=None, swept: bool | None = None) -> np.ndarray:
         """Per cell of ``cells`` (a footprint of the segment ``a -> b``, frame, unit frame normal ``n``): the
         parabolic bead's relative height ``1 - 4 x² / W²`` at the cell's distance ``x`` from the segment on its
         tangent plane (0 beyond ``W/2``); a flat profile where every cell lies that far out.
 
         ``prev`` / ``nxt``: the stroke's segments before and after this one (``(start, end)`` frame points,
         ``None`` at a stroke's ends): the bead is swept along the stroke, so a cell belongs to the segment
-        nearest it in the frame (ties to the earlier one), and only that segment raises it: along a straight
+        nearest it in the frame (ties, within :data:`TIE`, to the earlier one), and only that segment raises it: along a straight
         stroke the segments tile the bead end to end, the inside of a turn is not laid twice, the outside
-        gets its wedge, and a stroke's ends their round caps. Without ``prev`` and ``nxt`` (the old model) a
-        segment lays across itself only (no caps)."""
+        gets its wedge, and a stroke's ends their round caps (a stroke of one segment: both). ``swept``: the
+        swept model (default: where ``prev`` or ``nxt`` is given); without it (the old model) a segment lays
+        across itself only (no caps)."""
         g = self.g
         nv = g.bed.shape[1]
         uv = g.lo + (np.c_[cells // nv, cells % nv] + 0.5) * g.cell
@@ -130,7 +136,7 @@ class _Stack:
         T = b - a
         LL = float(T @ T)
         s = X @ T / LL if LL > 1e-18 else np.zeros(len(X))
-        swept = prev is not None or nxt is not None
+        swept = (prev is not None or nxt is not None) if swept is None else bool(swept)
         sc = np.clip(s, 0.0, 1.0) if swept else s
         x2 = np.einsum("ij,ij->i", X - sc[:, None] * T, X - sc[:, None] * T)
         w = np.clip(1.0 - 4.0 * x2 / (self.W * self.W), 0.0, None)
@@ -140,9 +146,9 @@ class _Stack:
         else:
             mine = _seg_d2(uv, a[:2], b[:2])
             if prev is not None:
-                w[_seg_d2(uv, prev[0][:2], prev[1][:2]) <= mine] = 0.0
+                w[_seg_d2(uv, prev[0][:2], prev[1][:2]) <= mine + TIE] = 0.0
             if nxt is not None:
-                w[_seg_d2(uv, nxt[0][:2], nxt[1][:2]) < mine] = 0.0
+                w[_seg_d2(uv, nxt[0][:2], nxt[1][:2]) < mine - TIE] = 0.0
         return w if w.sum() > 0 else np.ones(len(cells))
 
     def need(self, cells, target) -> float:
@@ -193,6 +199,67 @@ def _neighbours(f: np.ndarray, printed: np.ndarray, i: int, swept: bool):
     return prev, nxt
 
 
+def profiles(grid: Raster, skin, width: float, tp, feet: list) -> list:
+    """Per waypoint of ``tp``: the parabolic bead's relative heights over the footprint ``feet[i]`` of the segment
+    into it (:meth:`_Stack.profile`, swept along the stroke as :data:`SWEPT` says), ``None`` where nothing is laid;
+    every segment at once (numpy over the concatenated footprints, the same arithmetic as :meth:`_Stack.profile`),
+    so that the flow, the solve and the replay share one computation."""
+    st = _Stack(grid, skin, width)
+    f, nf = _frame(st, tp)
+    printed = tp.printed
+    n = len(tp)
+    nrm = np.r_[nf[:1], nf[1:] + nf[:-1]]
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    out = [None] * n
+    idx = np.array([i for i in np.flatnonzero(printed) if feet[i] is not None and len(feet[i])], int)
+    if len(idx) == 0:
+        return out
+    lens = np.array([len(feet[i]) for i in idx])
+    cells = np.concatenate([feet[i] for i in idx])
+    sid = np.repeat(np.arange(len(idx)), lens)
+    i_of = idx[sid]
+    nv = grid.bed.shape[1]
+    uv = grid.lo + (np.c_[cells // nv, cells % nv] + 0.5) * grid.cell
+    a, b, nn = f[i_of - 1], f[i_of], nrm[i_of]
+    d = uv - a[:, :2]
+    nz = np.maximum(nn[:, 2], 0.1)
+    X = np.c_[d, -(nn[:, 0] * d[:, 0] + nn[:, 1] * d[:, 1]) / nz]
+    T = b - a
+    LL = np.einsum("ij,ij->i", T, T)
+    s = np.where(LL > 1e-18, np.einsum("ij,ij->i", X, T) / np.where(LL > 1e-18, LL, 1.0), 0.0)
+    has_prev = (idx >= 2) & printed[np.maximum(idx - 1, 0)]
+    has_next = (idx + 1 < n) & printed[np.minimum(idx + 1, n - 1)]
+    if not SWEPT:
+        has_prev[:] = has_next[:] = False
+    swept = np.full(len(sid), SWEPT)
+    sc = np.where(swept, np.clip(s, 0.0, 1.0), s)
+    r = X - sc[:, None] * T
+    w = np.clip(1.0 - 4.0 * np.einsum("ij,ij->i", r, r) / (st.W * st.W), 0.0, None)
+    w = np.where(swept | ((s >= 0.0) & (s < 1.0)), w, 0.0)
+    mine = _seg_d2_many(uv, a[:, :2], b[:, :2])
+    hp, hn = has_prev[sid], has_next[sid]
+    j = np.flatnonzero(hp)
+    w[j[_seg_d2_many(uv[j], f[i_of[j] - 2, :2], f[i_of[j] - 1, :2]) <= mine[j] + TIE]] = 0.0
+    j = np.flatnonzero(hn)
+    w[j[_seg_d2_many(uv[j], f[i_of[j], :2], f[i_of[j] + 1, :2]) < mine[j] - TIE]] = 0.0
+    ends = np.cumsum(lens)
+    for j in np.flatnonzero(np.add.reduceat(w, ends - lens) <= 0):  # no cell that close: a flat profile
+        w[ends[j] - lens[j]:ends[j]] = 1.0
+    for q, ws in zip(idx, np.split(w, ends[:-1])):
+        out[q] = ws
+    return out
+
+
+def _seg_d2_many(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Squared distance (mm²) of each 2-D point ``q[j]`` to its segment ``a[j] -> b[j]`` (:func:`_seg_d2`)."""
+    T = b - a
+    LL = np.einsum("ij,ij->i", T, T)
+    big = LL > 1e-18
+    s = np.where(big, np.clip(np.einsum("ij,ij->i", q - a, T) / np.where(big, LL, 1.0), 0.0, 1.0), 0.0)
+    r = q - a - s[:, None] * T
+    return np.einsum("ij,ij->i", r, r)
+
+
 def _frame(stack, tp):
     return stack.skin.to_frame(tp.points), tp.normals @ stack.R.T
 
@@ -212,7 +279,7 @@ def segment_footprints(grid: Raster, skin, width: float, tp, only: np.ndarray | 
 
 def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float = 2.0,
                  feet: list | None = None, level: dict | None = None, model: str = "levelled",
-                 laid: list | None = None) -> np.ndarray:
+                 laid: list | None = None, prof: list | None = None) -> np.ndarray:
     """Per waypoint of the joined path ``tp`` (layers in print order): the thickness (mm, along the normal) of
     the bead laid on the segment into it (0 at a stroke's first waypoint), by the module doc's flow.
 
@@ -227,7 +294,8 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
     under the target divided by the rise a unit thickness gives that cell (1.5 on a flat straight stretch, more
     on a slope or where the stroke's neighbouring segments take part of its strip). ``laid``: a list to which the
     :class:`Laid` record of the beads just flowed is appended (the replay :func:`lay_path` with ``record`` gives
-    of the path and these thicknesses: the flow lays the same beads in the same order)."""
+    of the path and these thicknesses: the flow lays the same beads in the same order). ``prof``: the parabolic
+    profiles of ``feet`` (:func:`profiles`), when known."""
     st = _Stack(grid, skin, width)
     f, nf = _frame(st, tp)
     n = len(tp)
@@ -262,7 +330,8 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
             target = np.where(nxt[cells], np.minimum(target, goal), target)
         old = st.top[cells] if last is not None else None
         if model == "parabolic":  # the bead lies across the segment only: what it must fill is there
-            wts = st.profile(cells, f[i - 1], f[i], nrm[i], *_neighbours(f, printed, i, SWEPT))
+            wts = (prof[i] if prof is not None
+                   else st.profile(cells, f[i - 1], f[i], nrm[i], *_neighbours(f, printed, i, SWEPT), swept=SWEPT))
             t[i] = _parabolic_thickness(st, cells, target, wts, width * L, max_bead * h)
             st.lay(cells, width * L * t[i], None, wts)
         else:
@@ -298,8 +367,15 @@ def _parabolic_thickness(st: "_Stack", cells, target, wts, area: float, t_max: f
     if core.any():
         rise = area * wts[core] / (float(wts.sum()) * st.g.cell ** 2)
         room = np.clip(target[core] - st.top[cells[core]], 0.0, None) / rise
-        t = min(t, float(np.median(room)))
+        t = min(t, _median(room))
     return t
+
+
+def _median(x: np.ndarray) -> float:
+    """``np.median`` of a 1-D array (the same value), without its overhead on the small arrays of the flow."""
+    v = np.sort(x)
+    m = len(v) // 2
+    return float(v[m]) if len(v) % 2 else float((v[m - 1] + v[m]) / 2)
 
 
 def _unit(v):
@@ -367,14 +443,15 @@ class Laid:
 
 def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool = True,
              feet: list | None = None, record: bool = False, parabolic: bool = False,
-             top: np.ndarray | None = None) -> Laid:
+             top: np.ndarray | None = None, prof: list | None = None) -> Laid:
     """Lay every printed segment of ``tp`` on ``g`` in print order, levelled or rigid beads (:meth:`_Stack.lay`)
     of width ``width`` and thickness ``bead`` per waypoint (mm; the segment into it), over the footprints
     ``feet`` (:func:`segment_footprints`; computed here when ``None``). ``record``: also the tops at each layer's
     start and the last layer that raised each cell (:class:`Laid`). ``parabolic``: each segment's material
     (``W x bead x length``) in a parabolic cross-section ``p (1 - 4 x² / W²)`` of the same area (``2 W p / 3``:
     its peak ``p`` is 1.5 times the bead thickness), conforming to what lies beneath. ``top``: the column tops
-    to start from (flat; default the raster's bed)."""
+    to start from (flat; default the raster's bed). ``prof``: the parabolic profiles of ``feet``
+    (:func:`profiles`), when known."""
     st = _Stack(g, skin, width)
     if top is not None:
         st.top = np.asarray(top, float).copy()
@@ -398,9 +475,11 @@ def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool
         nrm = mean_n[i]
         cells = feet[i] if feet is not None else st.footprint(f[i - 1], f[i], nrm)
         old = st.top[cells].copy() if record else None
-        st.lay(cells, float(vol[i]), None if levelled else max(float(nrm[2]), 0.1),
-               st.profile(cells, f[i - 1], f[i], nrm, *_neighbours(f, printed, i, SWEPT))
-               if parabolic and len(cells) else None)
+        wts = None
+        if parabolic and len(cells):
+            wts = (prof[i] if prof is not None and prof[i] is not None
+                   else st.profile(cells, f[i - 1], f[i], nrm, *_neighbours(f, printed, i, SWEPT), swept=SWEPT))
+        st.lay(cells, float(vol[i]), None if levelled else max(float(nrm[2]), 0.1), wts)
         if record:
             last[cells[st.top[cells] > old + 1e-9]] = k
     return Laid(st.top, before, last)

@@ -41,7 +41,7 @@ from ..cloud import PointCloud, surface_density
 from ..errors import JaxplanError
 from ..toolpath import ToolPath
 from .config import LayersConfig
-from .deposit import Raster, lay_path, segment_footprints, wound_grid
+from .deposit import Raster, lay_path, profiles, segment_footprints, wound_grid
 
 BEADS = ("levelled", "rigid", "parabolic")
 
@@ -399,6 +399,14 @@ def _reseat(tp: ToolPath, pw: PlanWound, delta: np.ndarray, layer: int) -> ToolP
     return ToolPath(P, tp.normals, tp.layer, tp.pass_id, tp.stroke, tp.meta, tp.material, tp.bead_height)
 
 
+def _refoot(tp: ToolPath, feet: list, pw: PlanWound, width: float, layer: int) -> list:
+    """``feet`` (the footprints of ``tp``'s segments before :func:`_reseat`) with those of layer ``layer``'s
+    segments computed again (:func:`~jaxplan.layers.deposit.segment_footprints`)."""
+    sel = np.flatnonzero(tp.layer == layer)
+    fresh = segment_footprints(pw.grid, pw.wound.skin, width, tp, only=sel)
+    return [fresh[i] if tp.layer[i] == layer else f for i, f in enumerate(feet)]
+
+
 def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.ndarray) -> WoundReplan:
     from .plan import _unreachable
     from .touchup import touch_up
@@ -432,14 +440,21 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     tp, bead, tu, feet = touch_up(tp, g2, pw.wound.skin, h, width, float(cfg.step_over or width),
                                float(cfg.max_bead), tol=float(cfg.touch_up_tol) * h, rounds=rounds,
                                wall=_unreachable(plan.cloud, pw.wound, g, tp, width), level=level,
-                               # moved along the normal: the same footprints
-                               feet=rest_feet, model=plan.bead, edge=cfg.edge())
+                               # layer K + 1's segments moved along the normal by the deviation under them: their
+                               # footprints and (parabolic) profiles follow the tilt that gives them
+                               feet=_refoot(tp, rest_feet, pw, width, K + 1), model=plan.bead, edge=cfg.edge())
     tp = ToolPath(tp.points, tp.normals, tp.layer, tp.pass_id, tp.stroke,
                   {**tp.meta, "source": f"jaxplan replan, wound {pw.index} after layer {K}", "bead_width": width,
                    "layer_height": h}, tp.material, bead)
     kw = dict(levelled=plan.bead == "levelled", parabolic=plan.bead == "parabolic")
-    final = tu.top if tu.top is not None else lay_path(g2, pw.wound.skin, tp, width, bead, feet=feet, **kw).top
-    open_loop = lay_path(g2, pw.wound.skin, rest, width, rest.bead_height, feet=rest_feet, **kw).top
+
+    def prof(path, fe):  # a parabolic bead's profiles, every segment at once
+        return profiles(g2, pw.wound.skin, width, path, fe) if plan.bead == "parabolic" else None
+
+    final = (tu.top if tu.top is not None
+             else lay_path(g2, pw.wound.skin, tp, width, bead, feet=feet, prof=prof(tp, feet), **kw).top)
+    open_loop = lay_path(g2, pw.wound.skin, rest, width, rest.bead_height, feet=rest_feet,
+                         prof=prof(rest, rest_feet), **kw).top
     m.update(remaining_layers=sorted(int(k) for k in np.unique(tp.layer)), n_waypoints=len(tp),
              n_strokes=tp.n_strokes, touch_ups=tu.as_dict(), deposited_volume_mm3=tp.bead_volume_mm3(width),
              planned_volume_mm3=rest.bead_volume_mm3(width),

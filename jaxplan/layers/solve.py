@@ -37,10 +37,11 @@ WALL = 50.0
 PULL = 0.05
 
 
-def rise_matrix(tp, grid, skin, width: float, feet: list, model: str):
+def rise_matrix(tp, grid, skin, width: float, feet: list, model: str, prof: list | None = None):
     """``A`` (scipy CSC, raster cells x waypoints): the rise (mm) a unit thickness of the bead on the segment into
     each waypoint gives each cell of its footprint, for ``model`` ``rigid`` or ``parabolic``
-    (:func:`~jaxplan.layers.deposit.lay_path`)."""
+    (:func:`~jaxplan.layers.deposit.lay_path`); ``prof``: the parabolic profiles of ``feet``
+    (:func:`~jaxplan.layers.deposit.profiles`), when known."""
     from scipy import sparse
 
     from .deposit import SWEPT, _frame, _neighbours, _Stack
@@ -57,8 +58,10 @@ def rise_matrix(tp, grid, skin, width: float, feet: list, model: str):
         cells = feet[i]
         if cells is None or len(cells) == 0 or seg[i] < 1e-9:
             continue
-        if model == "parabolic":
-            w = st.profile(cells, f[i - 1], f[i], nrm[i], *_neighbours(f, printed, i, SWEPT))
+        if model == "parabolic" and prof is not None:
+            w = prof[i]
+        elif model == "parabolic":
+            w = st.profile(cells, f[i - 1], f[i], nrm[i], *_neighbours(f, printed, i, SWEPT), swept=SWEPT)
         else:
             w = np.ones(len(cells))
         rows.append(cells), cols.append(np.full(len(cells), i)), vals.append(width * seg[i] * w / (w.sum() * a))
@@ -93,15 +96,15 @@ def _layer_goals(tp, grid, skin, feet: list, level: dict | None) -> dict:
 
 def solve_beads(tp, grid, skin, h: float, width: float, feet: list, model: str, t0: np.ndarray,
                 max_bead: float = 2.0, level: dict | None = None, start: np.ndarray | None = None,
-                max_iter: int = 400) -> np.ndarray:
+                max_iter: int = 400, prof: list | None = None) -> np.ndarray:
     """Per waypoint of ``tp`` the bead thickness (mm) for ``model`` (``rigid`` or ``parabolic``; module doc), from
     the sequential flow's ``t0``. ``start``: the column tops the path is laid on (flat; default the raster's bed);
-    ``level``: a re-plan's ``{layer k: tops after layer k}``; ``max_iter``: L-BFGS-B's iterations at most."""
+    ``level``: a re-plan's ``{layer k: tops after layer k}``; ``max_iter``: L-BFGS-B's iterations at most; ``prof``: the parabolic profiles of ``feet``, when known."""
     from scipy import sparse
     from scipy.optimize import minimize
     from threadpoolctl import threadpool_limits
 
-    A = rise_matrix(tp, grid, skin, width, feet, model)
+    A = rise_matrix(tp, grid, skin, width, feet, model, prof)
     var = np.flatnonzero(np.diff(A.indptr) > 0)
     t = np.asarray(t0, float).copy()
     if len(var) == 0:

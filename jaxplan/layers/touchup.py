@@ -281,14 +281,17 @@ def touch_up(tp, grid, skin, h: float, width: float, line_space: float, max_bead
 def _flow(tp, grid, skin, h, width, max_bead, feet, level, model, record):
     """The beads' thicknesses (:func:`~jaxplan.layers.deposit.bead_heights`; for a rigid or parabolic ink then
     :func:`~jaxplan.layers.solve.solve_beads`), the replay of the beads laid appended to ``record``."""
-    from .deposit import bead_heights, lay_path
+    from .deposit import bead_heights, lay_path, profiles
     from .solve import solve_beads
 
-    bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model, laid=record)
+    # a parabolic bead's profile over its footprint: computed once, for the flow, the solve and the replay
+    prof = profiles(grid, skin, width, tp, feet) if model == "parabolic" else None
+    bead = bead_heights(tp, grid, skin, h, width, max_bead, feet=feet, level=level, model=model, laid=record,
+                        prof=prof)
     if model in ("rigid", "parabolic"):
-        bead = solve_beads(tp, grid, skin, h, width, feet, model, bead, max_bead, level=level)
+        bead = solve_beads(tp, grid, skin, h, width, feet, model, bead, max_bead, level=level, prof=prof)
         record[-1] = lay_path(grid, skin, tp, width, bead, levelled=False, feet=feet, record=True,
-                              parabolic=model == "parabolic")
+                              parabolic=model == "parabolic", prof=prof)
     return bead
 
 
