@@ -262,6 +262,51 @@ def test_parabolic_bead_conserves_volume():
     assert mid[np.abs(g1) > 0.55].max() < 1e-9  # nothing beyond W/2 (and the half cell the footprint reaches)
 
 
+def test_parabolic_bead_holds_under_the_last_bit_of_its_coordinates():
+    """Touch-up strokes run on raster cell centres (axis-aligned, 0.25 mm waypoints) and may be one segment long:
+    a cell centre equidistant from two segments of a stroke goes to the earlier one, so the path moved by 1e-12
+    mm (as a re-plan's path is, into the scan's frame and back) lays the same beads (within 1e-9 mm; a flipped
+    tie changes a column by up to the crest 1.5 t); a one-segment stroke gets its round caps at both ends (the
+    bead reaches past them, symmetric about its middle), and :func:`profiles` (every segment at once) is the
+    per-segment profile."""
+    from jaxplan.layers.deposit import SWEPT, Raster, _frame, _neighbours, _Stack, lay_path, profiles, \
+        segment_footprints
+    from jaxplan.toolpath import make_toolpath
+
+    cell = 0.125
+    g = np.arange(-3, 9, cell) + cell / 2
+    z = np.zeros((len(g), len(g)))
+    grid = Raster(g, g, z, z + 5, np.ones_like(z, bool), np.array([g[0], g[0]]) - cell / 2, cell)
+    x = g[(g > 0) & (g < 5)][::2]  # cell centres every 0.25 mm
+    one = np.array([g[40], g[42]])  # a one-segment stroke, 0.25 mm long
+    P = np.r_[np.c_[x, np.full(len(x), g[30]), 0 * x], np.c_[np.full(len(x), g[60]), x, 0 * x],
+              np.c_[one, np.full(2, g[70]), np.zeros(2)]]
+    stroke = np.r_[np.zeros(len(x), int), np.ones(len(x), int), np.full(2, 2)]
+    N = np.tile([0, 0, 1.0], (len(P), 1))
+    tp = make_toolpath(P, N, stroke=stroke)
+    t = np.where(tp.printed, 0.4, 0.0)
+    rng = np.random.default_rng(0)
+    moved = make_toolpath(P + rng.uniform(-1e-12, 1e-12, P.shape), N, stroke=stroke)
+    a = lay_path(grid, Frame(), tp, 1.0, t, parabolic=True).top
+    b = lay_path(grid, Frame(), moved, 1.0, t, parabolic=True).top
+    assert np.abs(a - b).max() < 1e-9, np.abs(a - b).max()
+    feet = segment_footprints(grid, Frame(), 1.0, tp)
+    st = _Stack(grid, Frame(), 1.0)
+    f, _ = _frame(st, tp)
+    for i, w in enumerate(profiles(grid, Frame(), 1.0, tp, feet)):
+        if w is not None:
+            ref = st.profile(feet[i], f[i - 1], f[i], N[i], *_neighbours(f, tp.printed, i, SWEPT), swept=SWEPT)
+            assert np.allclose(w, ref, atol=1e-12)
+    # the one-segment stroke alone: caps at both ends, symmetric about its middle
+    lone = make_toolpath(P[-2:], N[-2:], stroke=np.zeros(2, int))
+    top = lay_path(grid, Frame(), lone, 1.0, np.r_[0.0, 0.4], parabolic=True).top.reshape(z.shape)
+    row = top[:, 70]
+    i0, i1 = 40, 42
+    assert row[i0 - 2] > 0.05 and row[i1 + 2] > 0.05, row[i0 - 3:i1 + 4]
+    assert np.allclose(row[i0 - 3:i1 + 4], row[i0 - 3:i1 + 4][::-1], atol=1e-12)
+    assert abs(top.sum() * cell**2 - 0.4 * 0.25) < 1e-9
+
+
 # ----------------------------------------------------------------------------- the commands
 @pytest.mark.parametrize("heading_deg, bound", [(30.0, 1.15), (90.0, 1.55)])
 def test_parabolic_bead_is_swept_round_a_turn(heading_deg, bound, monkeypatch):
