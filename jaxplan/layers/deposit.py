@@ -122,8 +122,8 @@ class _Stack:
 
         ``prev`` / ``nxt``: the stroke's segments before and after this one (``(start, end)`` frame points,
         ``None`` at a stroke's ends): the bead is swept along the stroke, so a cell belongs to the segment
-        nearest it in the frame (ties, within :data:`TIE`, to the earlier one), and only that segment raises it: along a straight
-        stroke the segments tile the bead end to end, the inside of a turn is not laid twice, the outside
+        nearest it in the frame (ties, within :data:`TIE`, to the earlier one), and only that segment raises
+        it: along a straight stroke the segments tile the bead end to end, the inside of a turn is not laid twice, the outside
         gets its wedge, and a stroke's ends their round caps (a stroke of one segment: both). ``swept``: the
         swept model (default: where ``prev`` or ``nxt`` is given); without it (the old model) a segment lays
         across itself only (no caps)."""

@@ -99,7 +99,8 @@ def solve_beads(tp, grid, skin, h: float, width: float, feet: list, model: str, 
                 max_iter: int = 400, prof: list | None = None) -> np.ndarray:
     """Per waypoint of ``tp`` the bead thickness (mm) for ``model`` (``rigid`` or ``parabolic``; module doc), from
     the sequential flow's ``t0``. ``start``: the column tops the path is laid on (flat; default the raster's bed);
-    ``level``: a re-plan's ``{layer k: tops after layer k}``; ``max_iter``: L-BFGS-B's iterations at most; ``prof``: the parabolic profiles of ``feet``, when known."""
+    ``level``: a re-plan's ``{layer k: tops after layer k}``; ``max_iter``: L-BFGS-B's iterations at most;
+    ``prof``: the parabolic profiles of ``feet``, when known."""
     from scipy import sparse
     from scipy.optimize import minimize
     from threadpoolctl import threadpool_limits
