@@ -51,7 +51,7 @@ def _run(cmd: list[str], env: dict) -> float:
 def _imports(jaxplan_bin: str, args: list[str], env: dict) -> dict[str, float]:
     """Cumulative import time (s) of the big libraries in one ``jaxplan`` process (``-X importtime``)."""
     python = str(Path(jaxplan_bin).with_name("python"))
-    code = "import sys; from jaxplan.cli import main; sys.exit(main(sys.argv[1:]))"
+    code = "import sys; from jaxplan.cli.main import main; sys.exit(main(sys.argv[1:]))"
     proc = subprocess.run([python, "-X", "importtime", "-c", code, *args], env=env, capture_output=True, text=True)
     top = {}
     for line in proc.stderr.splitlines():

@@ -20,7 +20,7 @@ import numpy as np
 
 import jaxplan.robot.api as api
 import jaxplan.robot.place as place_mod
-from jaxplan.cli import main
+from jaxplan.cli.main import main
 
 
 def run(csv, scan, out, extra):

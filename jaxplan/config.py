@@ -3,8 +3,8 @@
 Every tunable of the wound fill is a field of :class:`FillConfig` (and of the
 surface mapping, :class:`MapConfig`), with its unit, default and help text in
 the field's metadata. The command line is generated from these fields
-(:func:`add_config_args`, :func:`config_from_args`), so that a default cannot
-differ between the API, the CLI and the docs. Code that wants other settings
+(:func:`jaxplan.cli.args.add_config_args`, :func:`jaxplan.cli.args.config_from_args`), so that a default
+cannot differ between the API, the CLI and the docs. Code that wants other settings
 builds a config (``FillConfig(width=0.5)``, ``cfg.replace(step_min_rows=8)``)
 and passes it; nothing assigns module globals.
 """
@@ -22,7 +22,7 @@ def option(default, unit: str, help: str, cli: bool = False, choices=None, off: 
          file: str | None = None):
     """A config field: ``default``, its ``unit`` and ``help``; ``cli`` fields become command-line options
     (``off``: the help of ``--no-NAME`` for a flag that is on by default; ``file="input"``: the option names a
-    file that is read, :mod:`jaxplan.argfiles`)."""
+    file that is read, :mod:`jaxplan.cli.args`)."""
     return field(default=default, metadata=dict(unit=unit, help=help, cli=cli, choices=choices, off=off, file=file))
 
 
@@ -133,59 +133,3 @@ class MapConfig(ConfigBase):
     precision: str = option("float32", "", "the walk's arithmetic: float32, or float64 (paths that do not depend on "
                             "the batch, the device or XLA's fusion, to ~1e-13 mm; slower per step)",
                             cli=True, choices=("float32", "float64"))
-
-
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
-def _type_of(f):
-    """The argparse ``type`` of a config field (None: keep the string)."""
-    if isinstance(f.default, bool):
-        return None
-    if f.type in ("int", int):
-        return int
-    if f.type in ("float", float, "float | None", "float | str"):
-        return float if f.type != "float | str" else None
-    return None
-
-
-def add_config_args(parser, cls, only_cli: bool = True) -> None:
-    """Add an option for every (``cli``) field of the config class ``cls`` to an argparse parser.
-
-    A boolean field that defaults to True becomes ``--no-NAME``; the others
-    ``--NAME`` with the field's default, type and help (unit appended). Each option is declared to
-    :mod:`jaxplan.argfiles`: an input file when the field says ``file="input"``, else not a file.
-    """
-    from .argfiles import input_path, not_a_file
-
-    for f in fields(cls):
-        meta = f.metadata
-        if only_cli and not meta.get("cli"):
-            continue
-        if isinstance(f.default, bool):
-            if f.default:
-                parser.add_argument(_flag("no_" + f.name), dest=f.name, action="store_false",
-                                    help=meta.get("off") or f"not: {meta['help']}")
-            else:
-                parser.add_argument(_flag(f.name), dest=f.name, action="store_true", help=meta["help"])
-            continue
-        unit = f"{meta['unit']}; " if meta.get("unit") else ""
-        default = "" if f.default is None else f" ({unit}default {f.default})"
-        if f.default is None and unit:
-            default = f" ({meta['unit']})"
-        kw = dict(default=f.default, help=f"{meta['help']}{default}".replace("%", "%%"))
-        if meta.get("choices"):
-            kw["choices"] = meta["choices"]
-        t = _type_of(f)
-        if t is not None:
-            kw["type"] = t
-        action = parser.add_argument(_flag(f.name), dest=f.name, **kw)
-        (input_path if meta.get("file") == "input" else not_a_file)(action)
-
-
-def config_from_args(cls, args, base=None):
-    """The config ``cls`` (or ``base`` with changes) from the parsed options of :func:`add_config_args`."""
-    cfg = base if base is not None else cls()
-    changes = {f.name: getattr(args, f.name) for f in fields(cls) if hasattr(args, f.name)}
-    return cfg.replace(**changes)

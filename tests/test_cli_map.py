@@ -11,7 +11,7 @@ import pytest
 
 import jaxplan
 from jaxplan import surfaces
-from jaxplan.cli import main
+from jaxplan.cli.main import main
 
 
 @pytest.fixture(scope="module")

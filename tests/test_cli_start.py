@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan import aot, cli
+import jaxplan.cli.main as cli
+from jaxplan import aot
 
 HEAVY = ("jax", "open3d", "matplotlib", "scipy", "torch", "numpy")
 
@@ -22,7 +23,7 @@ def _modules_after(code: str) -> set[str]:
 
 def test_help_and_usage_errors_load_no_numerical_library():
     loaded = _modules_after(
-        "import contextlib, io, jaxplan.cli as c\n"
+        "import contextlib, io, jaxplan.cli.main as c\n"
         "for argv in (['--help'], ['no-such-command'], []):\n"
         "    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):\n"
         "        try: c.main(argv)\n"
@@ -52,7 +53,7 @@ def test_only_the_command_sets_xla_flags():
     lib = ("import os, jaxplan, jaxplan.planner\n"
            "from jaxplan import _xla\n"
            "print('LIB', repr(os.environ.get('XLA_FLAGS')), _xla.in_effect())\n")
-    cli = ("import os, sys, jaxplan.cli as c\n"
+    cli = ("import os, sys, jaxplan.cli.main as c\n"
            "sys.argv = ['jaxplan', '--help']\n"
            "try:\n    c.run()\nexcept SystemExit:\n    pass\n"
            "import jaxplan.planner\n"

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxplan.config import FillConfig, MapConfig, add_config_args, config_from_args
+from jaxplan.cli.args import add_config_args, config_from_args
+from jaxplan.config import FillConfig, MapConfig
 from jaxplan.errors import JaxplanError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +35,7 @@ def test_cli_defaults_are_the_config_defaults(cls):
 
 def test_the_wound_and_map_commands_take_their_options_from_the_configs():
     """``jaxplan wound`` / ``jaxplan map`` have one option per cli field, with its default in the help."""
-    from jaxplan.cli import build_parser
+    from jaxplan.cli.main import build_parser
 
     parser = build_parser()
     sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))

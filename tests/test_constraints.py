@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from jaxplan import constraints, patterns, planner, surfaces
-from jaxplan.cli import main
+from jaxplan.cli.main import main
 from jaxplan.errors import JaxplanError
 from jaxplan.kernels import al
 

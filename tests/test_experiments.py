@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from jaxplan import JaxplanError, experiments
-from jaxplan.cli import main
+from jaxplan.cli.main import main
 from jaxplan.experiments import runner
 from jaxplan.experiments.kinds import mapping
 

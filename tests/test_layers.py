@@ -179,7 +179,7 @@ def test_cylinder_hole_three_layers(cylinder_plan):
 # ----------------------------------------------------------------------------- murine back, end to end
 @pytest.fixture(scope="module")
 def murine_out(tmp_path_factory):
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
     from jaxplan.io import save_cloud
 
     d = tmp_path_factory.mktemp("fill")
@@ -262,7 +262,7 @@ def test_murine_predicted_repair_targets(murine_out):
 def test_murine_multilayer_csv_through_robot_check_and_export(murine_out, tmp_path):
     """jaxplan robot check|export take the multi-layer, multi-material CSV: every layer change is a travel move
     lifted clear of the layer, tool changes where the material changes, E = W x bead height x length."""
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
     from jaxplan.toolpath import make_toolpath, read_toolpath, write_toolpath
 
     full = read_toolpath(murine_out / "wound_4.csv")  # two layers, two materials
@@ -349,7 +349,7 @@ def test_shallow_wound_nothing_to_fill():
 
 
 def test_cli_bad_layer_height(tmp_path, capsys):
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
 
     assert main(["fill", "nope.ply", "--layer-height", "0", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -360,7 +360,7 @@ def test_cli_bad_layer_height(tmp_path, capsys):
 def test_real_scans_need_a_rim(real_scan_path, tmp_path, capsys):
     """The real scans are wound-only clouds (no skin around them): one error line that says a rim is needed
     (as the whole cloud, ``--labels all``) or that no wound with a rim was found (by depth); nothing written."""
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
 
     path = real_scan_path("arm-phantom-2-wounds.pcd")
     assert main(["fill", path, "--labels", "all", "--out", str(tmp_path / "o")]) == 2

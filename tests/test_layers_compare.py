@@ -21,7 +21,7 @@ from layers_shapes import rigid  # noqa: E402
 def test_registration_recovers_a_known_motion(tmp_path):
     """The reference moved by a known rigid motion plus 0.02 mm noise registers back within 0.05 mm and 0.05
     degrees, and the deviation left is the noise."""
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
     from jaxplan.io import save_cloud
 
     ref, _ = murine_back(density=2.0, noise=0.0, seed=3)
@@ -48,7 +48,7 @@ def test_registration_recovers_a_known_motion(tmp_path):
     assert (tmp_path / "o" / "compare.png").stat().st_size > 10000
     rows = (tmp_path / "o" / "deviations.csv").read_text().splitlines()
     assert rows[0] == "x,y,z,deviation" and len(rows) == len(P) + 1
-    from jaxplan.layers.cli import COMPARE_CONTENTS  # what jaxplan.argfiles protects: exactly the files written
+    from jaxplan.cli.compare import COMPARE_CONTENTS  # what jaxplan.argfiles protects: exactly the files written
 
     assert sorted(p.name for p in (tmp_path / "o").iterdir()) == sorted(COMPARE_CONTENTS)
 
@@ -87,7 +87,7 @@ def test_robot_export_multilayer_multimaterial_csv(tmp_path):
     """`jaxplan robot check|export` take a multi-layer, multi-material CSV: the layer change is a travel lifted
     by clearance + layer height (from the JSON sidecar), the material change a T1 with a purge."""
     pytest.importorskip("torch")
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
 
     R, rows = 70.0, []
     stroke = 0

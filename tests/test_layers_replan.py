@@ -60,7 +60,7 @@ def test_flat_ring_is_refused_not_slid(tmp_path, capsys):
     """A bowl in a flat plane against itself, registered on its healthy ring: point-to-plane cannot pin the
     in-plane motion; the registration says so in one line naming fitness and RMSE (the CLI exits 2), instead
     of sliding."""
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
     from jaxplan.io import save_cloud
     from jaxplan.layers.compare import compare
 
@@ -348,7 +348,7 @@ def test_simulate_and_replan_commands(hand_plan, tmp_path, capsys):
     """``jaxplan simulate`` then ``jaxplan replan``: the scan and its truth, the re-planned CSV in the scan's
     frame with the fill's columns and layers from K + 1 (read back by the fill's reader), the JSON's blocks,
     the figure and the moved skin."""
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
     from jaxplan.io import load_cloud
     from jaxplan.toolpath import COLUMNS, read_toolpath
 
@@ -400,7 +400,7 @@ def test_simulate_and_replan_commands(hand_plan, tmp_path, capsys):
 
 
 def _refused(capsys, argv, out):
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
 
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from jaxplan.cli import main
+from jaxplan.cli.main import main
 
 
 def write_path(p, rows, header="x,y,z,nx,ny,nz,pass"):
@@ -75,7 +75,7 @@ def test_export_formats(path_csv, tmp_path):
     e = [float(ln.split(" E")[1]) for ln in g1]
     np.testing.assert_allclose(e, 0.5 * math.pi / 4 * 0.41 ** 2, rtol=0.02)  # volume per 0.5 mm segment
     assert "F240" in g1[0]  # 4 mm/s = 240 mm/min
-    from jaxplan.robot.cli import OUT_DIR_FILES  # what jaxplan.argfiles protects: exactly the files written
+    from jaxplan.cli.robot import OUT_DIR_FILES  # what jaxplan.argfiles protects: exactly the files written
 
     assert sorted(p.name for p in d.iterdir()) == sorted(OUT_DIR_FILES.values())
 

@@ -171,7 +171,7 @@ def test_report_json_has_the_time_optimal_timing(tmp_path):
     """`robot export` writes the time-optimal print time, the feasible speed and the binding limit."""
     import json
 
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
     from jaxplan.toolpath import write_toolpath
 
     path, _ = cylinder_stroke(n=30, noise_deg=0.0)

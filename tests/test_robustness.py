@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 
 from jaxplan._atomic import check_destination, output_set, write_text
-from jaxplan.cli import main
+from jaxplan.cli.main import main
 from jaxplan.cloud import PointCloud
 from jaxplan.errors import JaxplanError
 from jaxplan.io import load_cloud, save_cloud
@@ -305,10 +305,10 @@ def sparse_run(tmp_path_factory):
 
 
 def test_wound_writes_only_the_files_its_out_folder_declares(sparse_run):
-    """jaxplan.argfiles refuses an input that ``wound --out`` would overwrite by these names: they must cover
+    """jaxplan.cli.args refuses an input that ``wound --out`` would overwrite by these names: they must cover
     every file the command writes."""
-    from jaxplan.argfiles import _matches
-    from jaxplan.wound_cli import OUT_CONTENTS
+    from jaxplan.cli.args import _matches
+    from jaxplan.cli.wound import OUT_CONTENTS
 
     d, _, _ = sparse_run
     names = sorted(p.name for p in (d / "out").iterdir())

@@ -1,7 +1,7 @@
 """Issue 31: the commands added since issue 12 keep the README's contract (lengths in mm).
 
 1. **Nothing overwritten**: no output onto an input, for every command, checked in one place
-   (:mod:`jaxplan.argfiles`): ``fill DIR/skin.ply --out DIR`` and ``compare`` over its input are refused,
+   (:mod:`jaxplan.cli.args`): ``fill DIR/skin.ply --out DIR`` and ``compare`` over its input are refused,
    and a walk over every subcommand of the parser finds every string argument declared and every
    declared (input, output) pair refused as a collision, so a new command is covered by declaring it;
 2. **Nothing hung**: ``experiment run --ray ADDRESS`` with nothing listening fails in seconds with one line
@@ -28,13 +28,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxplan.cli import build_parser, main
+from jaxplan.cli.main import build_parser, main
 from jaxplan.cloud import PointCloud
 from jaxplan.errors import JaxplanError
 from jaxplan.io import save_cloud
 
 try:
-    from jaxplan import argfiles
+    from jaxplan.cli import args as argfiles
 except ImportError:  # the code before issue 31: the walk below fails instead of being skipped
     argfiles = None
 
@@ -116,13 +116,13 @@ def _leaves():
 
 def test_every_string_argument_of_every_command_is_declared():
     """A new command (or option) that takes a string says whether it is an input, an output or no file."""
-    assert argfiles is not None, "jaxplan.argfiles is missing"
+    assert argfiles is not None, "jaxplan.cli.args is missing"
     parser, leaves = _leaves()
     words = {" ".join(w) for w, _ in leaves}
     assert {"map", "fill", "compare", "tune", "wound", "robot export", "experiment run"} <= words
     missing = [f"jaxplan {' '.join(w)} {argfiles.label(a)}" for w, p in leaves for a in p._actions
                if argfiles.needs_declaration(a) and argfiles.role_of(a) is None]
-    assert not missing, "declare these with jaxplan.argfiles (input_path/output_file/output_dir/not_a_file): " \
+    assert not missing, "declare these with jaxplan.cli.args (input_path/output_file/output_dir/not_a_file): " \
                         + ", ".join(missing)
 
 
@@ -191,7 +191,7 @@ def _materialise(pattern: str) -> str:
 @pytest.mark.parametrize("case", _pairs(), ids=lambda c: " ".join(str(x) for x in c))
 def test_every_command_refuses_an_output_onto_an_input_or_another_output(tmp_path, monkeypatch, capsys, case):
     """Generated from the parser: an input given as (or inside) an output, or two outputs on one file."""
-    assert argfiles is not None, "jaxplan.argfiles is missing"
+    assert argfiles is not None, "jaxplan.cli.args is missing"
     words, kind, first, second = case
     monkeypatch.chdir(tmp_path)
     parser, leaves = _leaves()
@@ -230,8 +230,8 @@ def test_every_command_refuses_an_output_onto_an_input_or_another_output(tmp_pat
 
 def test_folder_contents_declaration_matches_the_files_written(tmp_path):
     """The declared contents of ``robot export --out-dir`` follow the options that name their own files."""
-    assert argfiles is not None, "jaxplan.argfiles is missing"
-    from jaxplan.robot.cli import OUT_DIR_FILES
+    assert argfiles is not None, "jaxplan.cli.args is missing"
+    from jaxplan.cli.robot import OUT_DIR_FILES
 
     parser = build_parser()
     args = parser.parse_args(["robot", "export", "p.csv", "--out-dir", "d", "--gcode", "g.gcode"])
@@ -415,7 +415,7 @@ def test_keep_out_csv_errors_name_the_file_and_line(tmp_path, text, needle):
 
 
 def test_robot_cloud_csv_error_names_the_line(tmp_path):
-    from jaxplan.robot.cli import _read_cloud
+    from jaxplan.cli.robot import _read_cloud
 
     f = tmp_path / "c.csv"
     f.write_text("x,y,z\n1,2,3\n\n4,x,6\n")
@@ -441,7 +441,7 @@ def test_compare_with_a_tiny_cloud_names_that_file(tmp_path, capsys, n, which):
 def test_a_library_warning_during_a_command_is_one_prefixed_line(monkeypatch, capsys):
     import warnings
 
-    import jaxplan.surface_cli as surface_cli
+    import jaxplan.cli.surface as surface_cli
 
     def func(args):
         warnings.warn("something odd\n  about the surface", UserWarning)  # noqa: B028 (the warning as a user sees it)
@@ -450,7 +450,7 @@ def test_a_library_warning_during_a_command_is_one_prefixed_line(monkeypatch, ca
     monkeypatch.setattr(surface_cli, "func", func)
     assert main(["surface", "plane", "--out", "never-written.ply"]) == 0
     assert capsys.readouterr().err == "jaxplan: warning: something odd about the surface\n"
-    assert warnings.showwarning.__module__ != "jaxplan.cli"  # put back after the command
+    assert warnings.showwarning.__module__ != "jaxplan.cli.main"  # put back after the command
 
 
 def test_robot_export_joint_speed_warning_has_the_prefix(tmp_path, capsys):

@@ -283,7 +283,7 @@ def test_registry_and_make_surface():
 
 # ------------------------------------------------------------------ CLI
 def _parser():
-    from jaxplan import surface_cli
+    from jaxplan.cli import surface as surface_cli
 
     parser = argparse.ArgumentParser(prog="jaxplan")
     sub = parser.add_subparsers(dest="command")

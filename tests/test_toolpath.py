@@ -245,7 +245,7 @@ def test_export_api_takes_a_toolpath_without_a_file():
 def test_robot_cli_defaults_come_from_the_config():
     import dataclasses
 
-    from jaxplan.cli import build_parser
+    from jaxplan.cli.main import build_parser
     from jaxplan.robot.config import DEFAULT, RobotConfig
 
     parser = build_parser()

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxplan import diff, patterns, planner, surfaces, tune
-from jaxplan.cli import main
+from jaxplan.cli.main import main
 from jaxplan.errors import JaxplanError
 
 PATTERN = patterns.zigzag(1.5, 6.0, 6.0)

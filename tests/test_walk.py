@@ -185,7 +185,7 @@ def test_geodesic_is_differentiable_like_conformal(sphere20):
 
 
 def test_cli_geodesic_method_warning_and_gap_causes(tmp_path, capsys):
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
 
     cloud = tmp_path / "sphere.ply"
     jaxplan.save_cloud(cloud, surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=2))
@@ -202,7 +202,7 @@ def test_cli_geodesic_method_warning_and_gap_causes(tmp_path, capsys):
 
 def test_cli_reports_a_hole_in_the_json_and_the_summary(tmp_path, capsys, sphere20):
     """A real hole: the CLI's summary and the JSON name it (cause ``hole``), the path resumes after it."""
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
 
     pts = sphere20.points
     keep = np.hypot(pts[:, 0] - 0.5, pts[:, 1]) >= 2.0

@@ -204,7 +204,7 @@ def test_touching_wounds_split_and_holes(tmp_path):
 def test_cli_writes_outputs(tmp_path):
     import json
 
-    from jaxplan.cli import main
+    from jaxplan.cli.main import main
     from jaxplan.io import save_cloud
 
     path = tmp_path / "disc.ply"

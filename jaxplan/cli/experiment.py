@@ -4,21 +4,21 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..argfiles import input_path, not_a_file, output_dir
 from ..errors import JaxplanError
+from .args import input_path, not_a_file, output_dir
 
 #: Where ``list`` looks for configs and ``run`` writes by default (relative to the current folder).
 CONFIG_DIR = Path("experiments") / "configs"
 RESULTS_DIR = Path("experiments") / "results"
 #: What ``run --out DIR`` writes there (one folder per config: :func:`jaxplan.experiments.runner.run_config`,
-#: its rows, table and the kinds' figures), for :mod:`jaxplan.argfiles`.
+#: its rows, table and the kinds' figures), for the file checks of :mod:`jaxplan.cli.args`.
 OUT_CONTENTS = ("*/results.jsonl", "*/table.md", "*/*.png", "*/*.pdf", "*/*.svg")
 
 
 def cmd_list(args) -> int:
-    from .kinds import KINDS, get_kind
-    from .runner import ResultStore, latest
-    from .schema import load_config
+    from ..experiments.kinds import KINDS, get_kind
+    from ..experiments.runner import ResultStore, latest
+    from ..experiments.schema import load_config
 
     print("kinds:")
     for name in KINDS:
@@ -40,8 +40,8 @@ def cmd_list(args) -> int:
 
 def cmd_run(args) -> int:
     from .._atomic import check_destination
-    from .runner import RayBackend, run_config
-    from .schema import load_config
+    from ..experiments.runner import RayBackend, run_config
+    from ..experiments.schema import load_config
 
     if args.num_cpus is not None and args.num_cpus < 1:
         raise JaxplanError(f"--num-cpus must be a positive number of CPUs, got {args.num_cpus}")

@@ -3,7 +3,7 @@
 Each subcommand lives in the module that owns its work and registers itself
 through an ``add_parser(subparsers)`` function that sets ``func`` on its
 parser. ``func(args)`` returns the exit code. Every string argument is declared an input, an
-output or not a file (:mod:`jaxplan.argfiles`); :func:`main` refuses an output onto an input before
+output or not a file (:mod:`jaxplan.cli.args`); :func:`main` refuses an output onto an input before
 the command runs. Bad input raises
 :class:`jaxplan.errors.JaxplanError`, which becomes one line on stderr and
 exit code 2.
@@ -15,8 +15,8 @@ import argparse
 import importlib
 import sys
 
-from . import interrupts
-from .errors import JaxplanError
+from .. import interrupts
+from ..errors import JaxplanError
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -37,19 +37,19 @@ class ArgumentParser(argparse.ArgumentParser):
 #: being run is imported; the others appear in ``--help`` by this table alone, so that
 #: ``jaxplan --help`` loads no numerical library (tests/test_cli_start.py checks that the helps agree).
 COMMANDS = {
-    "map": ("jaxplan.commands", "map a planar pattern onto a point cloud (conformal or direct projection)"),
-    "demo": ("jaxplan.commands",
+    "map": ("jaxplan.cli.map", "map a planar pattern onto a point cloud (conformal or direct projection)"),
+    "demo": ("jaxplan.cli.map",
              "the main job: map the paper's patterns on the semi-ellipsoid and plan the murine-back wounds"),
-    "surface": ("jaxplan.surface_cli",
+    "surface": ("jaxplan.cli.surface",
                 "write a built-in substrate surface (semi-ellipsoid, cosine, origami, ...) as a point cloud"),
-    "wound": ("jaxplan.wound_cli", "zigzag fill paths generated directly on each wound of a cloud"),
-    "robot": ("jaxplan.robot.cli", "7-axis arm: reachability, nozzle angle, trajectories, export"),
-    "fill": ("jaxplan.layers.cli", "multi-layer fill of volumetric wounds up to the rebuilt skin"),
-    "compare": ("jaxplan.layers.cli", "judge a post-print scan against the rebuilt skin or the pre-op scan"),
-    "simulate": ("jaxplan.layers.cli", "simulate printing a fill plan's first layers and the scan taken then"),
-    "replan": ("jaxplan.layers.cli", "re-plan a fill's remaining layers from a scan taken after layer K"),
-    "tune": ("jaxplan.tune_cli", "tune the step size stp by gradient: minimise J(stp) + W * L / stp"),
-    "experiment": ("jaxplan.experiments.cli", "run TOML experiment configs (the paper's analyses), resumable"),
+    "wound": ("jaxplan.cli.wound", "zigzag fill paths generated directly on each wound of a cloud"),
+    "robot": ("jaxplan.cli.robot", "7-axis arm: reachability, nozzle angle, trajectories, export"),
+    "fill": ("jaxplan.cli.fill", "multi-layer fill of volumetric wounds up to the rebuilt skin"),
+    "compare": ("jaxplan.cli.compare", "judge a post-print scan against the rebuilt skin or the pre-op scan"),
+    "simulate": ("jaxplan.cli.replan", "simulate printing a fill plan's first layers and the scan taken then"),
+    "replan": ("jaxplan.cli.replan", "re-plan a fill's remaining layers from a scan taken after layer K"),
+    "tune": ("jaxplan.cli.tune", "tune the step size stp by gradient: minimise J(stp) + W * L / stp"),
+    "experiment": ("jaxplan.cli.experiment", "run TOML experiment configs (the paper's analyses), resumable"),
 }
 
 #: Modules that contribute subcommands, in the order ``--help`` lists them.
@@ -108,11 +108,11 @@ def main(argv: list[str] | None = None) -> int:
         argv = sys.argv[1:] if argv is None else list(argv)
         parser = build_parser(argv)
         args = parser.parse_args(argv)
-        from .argfiles import check_args
+        from .args import check_args
 
-        check_args(parser, args)  # no output onto an input or onto another output, for every command (argfiles)
+        check_args(parser, args)  # no output onto an input or onto another output, for every command (jaxplan.cli.args)
         with interrupts.deferred():  # a Ctrl-C while jaxlib was being loaded once ended the process by SIGSEGV
-            from .aot import enable_compile_cache
+            from ..aot import enable_compile_cache
 
             enable_compile_cache()  # after parsing: --help and usage errors never load JAX
         code = int(args.func(args) or 0)
@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
     """``warnings.showwarning`` while a command runs: one ``jaxplan: warning:`` line (no source line)."""
-    from .errors import warn
+    from ..errors import warn
 
     warn(message)
 
@@ -165,7 +165,7 @@ def run() -> None:
     """
     import os
 
-    from . import _xla
+    from .. import _xla
 
     _xla.configure()  # the walk's XLA:CPU option, before JAX starts: the command's process only (jaxplan/_xla.py)
     code = main()

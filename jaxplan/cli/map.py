@@ -2,116 +2,35 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 from pathlib import Path as FsPath
 
-import numpy as np
-
-from .argfiles import input_path, not_a_file, output_dir, output_file
-from .config import MapConfig, add_config_args
-from .errors import JaxplanError, warn
-
-PATTERNS = ("zigzag", "spiral", "knot")
-
-
-# ---------------------------------------------------------------------------- helpers
-def load_cloud_arg(spec: str, density: float | None = None, noise: float = 0.0, seed: int = 0):
-    """A cloud from a file path, or from a built-in surface name (``semi-ellipsoid``, ...)."""
-    from . import io, surfaces
-
-    if os.path.exists(spec):
-        return io.load_cloud(spec)
-    name = spec[len("builtin:"):] if spec.startswith("builtin:") else spec
-    if name in surfaces.SURFACES:
-        kw = {"noise": noise, "seed": seed}
-        if density is not None:
-            kw["density"] = density
-        return surfaces.make_surface(name, **kw)
-    if spec.startswith("builtin:") or os.sep not in spec and "." not in spec:
-        raise JaxplanError(f"unknown surface {name!r}; built-in surfaces: {', '.join(sorted(surfaces.SURFACES))}")
-    raise JaxplanError(f"cloud file not found: {spec}")
-
-
-def add_pattern_args(p: argparse.ArgumentParser) -> None:
-    g = p.add_argument_group("pattern options (mm, degrees)")
-    g.add_argument("--spacing", type=float, default=1.5, help="zigzag line spacing (default 1.5)")
-    g.add_argument("--length", type=float, default=11.0, help="zigzag pass length (default 11)")
-    g.add_argument("--width", type=float, default=11.0, help="zigzag extent across passes (default 11)")
-    g.add_argument("--angle", type=float, default=0.0, help="zigzag pass direction from +x (default 0)")
-    g.add_argument("--pitch", type=float, default=1.5, help="square spiral pitch (default 1.5)")
-    g.add_argument("--turns", type=int, default=3, help="square spiral turns (default 3)")
-    g.add_argument("--size", type=float, default=10.0, help="knot size (default 10)")
-    not_a_file(g.add_argument("--center", default="auto",
-                   help="X,Y where the pattern's bounding-box centre goes, or 'auto' for the cloud's xy centre "
-                        "(ignored for FILE.csv patterns, which are used as given)"))
-
-
-def build_pattern(args, cloud) -> np.ndarray:
-    from . import patterns
-
-    name = args.pattern
-    if name not in PATTERNS:
-        if not os.path.exists(name):
-            raise JaxplanError(f"pattern must be one of {', '.join(PATTERNS)} or an existing CSV file, got {name!r}")
-        return patterns.load_polyline_csv(name)
-    if args.center == "auto":
-        lo, hi = cloud.points[:, :2].min(axis=0), cloud.points[:, :2].max(axis=0)
-        center = tuple(0.5 * (lo + hi))
-    else:
-        try:
-            center = tuple(float(v) for v in args.center.split(","))
-            assert len(center) == 2
-        except (ValueError, AssertionError):
-            raise JaxplanError(f"--center must be X,Y or auto, got {args.center!r}") from None
-    if name == "zigzag":
-        return patterns.zigzag(args.spacing, args.length, args.width, args.angle, center=center)
-    if name == "spiral":
-        return patterns.square_spiral(args.pitch, args.turns, center=center)
-    return patterns.knot(args.size, center=center)
+from ..config import MapConfig
+from ..errors import warn
+from .args import (
+    add_config_args,
+    add_pattern_args,
+    build_pattern,
+    check_millimetres,
+    input_path,
+    load_cloud_arg,
+    output_dir,
+    output_file,
+)
 
 
 def _check_out(path: str, suffix: str, flag: str) -> FsPath:
-    from ._atomic import check_destination
+    from .._atomic import check_destination
 
     return check_destination(path, "file", (suffix,), flag)
 
 
-#: Below these sizes a cloud cannot be in millimetres (see :func:`check_millimetres`).
-MIN_EXTENT_MM = 1.0
-MIN_SPACING_MM = 5e-3
-
-
-def check_millimetres(points, what: str) -> None:
-    """Refuse a cloud or path whose size says it is not in millimetres (e.g. a scan saved in metres).
-
-    Implausible in mm: every side of the bounding box below :data:`MIN_EXTENT_MM`,
-    or (for clouds under 10 mm across, where it is cheap) a median
-    nearest-neighbour spacing below :data:`MIN_SPACING_MM`.
-    """
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or len(pts) < 2 or not np.all(np.isfinite(pts)):
-        return  # the loaders and planners say what is wrong with these
-    ext = np.ptp(pts, axis=0)
-    hint = "units are millimetres: is it in metres? (scale it by 1000)"
-    if float(ext.max()) < MIN_EXTENT_MM:
-        raise JaxplanError(f"{what} spans only {' x '.join(f'{e:.3g}' for e in ext)} mm; {hint}")
-    if len(pts) >= 3 and float(ext.max()) < 10.0:
-        from scipy.spatial import cKDTree
-
-        sub = pts[np.linspace(0, len(pts) - 1, min(len(pts), 2000)).astype(np.int64)]
-        d, _ = cKDTree(pts).query(sub, k=2)
-        spacing = float(np.median(d[:, 1]))
-        if 0 < spacing < MIN_SPACING_MM:
-            raise JaxplanError(f"{what} has points only {spacing:.3g} mm apart (median); {hint}")
-
-
 # -------------------------------------------------------------------------------- map
 def cmd_map(args) -> int:
-    from . import figures, planner
-    from ._atomic import check_distinct, output_set, write_json
-    from .toolpath import from_mapping, mapping_summary, write_toolpath
+    from .. import figures, planner
+    from .._atomic import check_distinct, output_set, write_json
+    from ..toolpath import from_mapping, mapping_summary, write_toolpath
 
     out = _check_out(args.out, ".ply" if args.out.lower().endswith(".ply") else ".csv", "--out")  # PLY or CSV
     metrics = _check_out(str(out.with_suffix(".json")), ".json", "--out (its metrics .json)")
@@ -122,7 +41,7 @@ def cmd_map(args) -> int:
                     "--keep-out": getattr(args, "keep_out", None)})
     limits = dict(keep_out_radius=getattr(args, "keep_out_radius", None), max_slope=getattr(args, "max_slope", None))
     if getattr(args, "keep_out", None) or limits["max_slope"] is not None or limits["keep_out_radius"] is not None:
-        from . import constraints
+        from .. import constraints
 
         keep = constraints.read_keep_out(args.keep_out) if getattr(args, "keep_out", None) else None
         constraints.check(keep, limits["keep_out_radius"], limits["max_slope"], args.solver, args.method)
@@ -163,9 +82,9 @@ def run_mapping_demo(out_dir: FsPath, density: float | None = None, log=print) -
     Writes ``mapping_<pattern>_<method>.csv/.json`` and ``mapping.png`` into
     ``out_dir``; returns one row of metrics per (pattern, method).
     """
-    from . import figures, patterns, planner, surfaces
-    from ._atomic import write_json
-    from .toolpath import from_mapping, mapping_summary, write_toolpath
+    from .. import figures, patterns, planner, surfaces
+    from .._atomic import write_json
+    from ..toolpath import from_mapping, mapping_summary, write_toolpath
 
     cloud = surfaces.semi_ellipsoid(**({} if density is None else {"density": density}))
     stp = planner.auto_stp(cloud.density())
@@ -216,7 +135,7 @@ def format_mapping_table(rows: list[dict]) -> str:
 
 
 def cmd_demo(args) -> int:
-    from ._atomic import check_destination, output_set
+    from .._atomic import check_destination, output_set
 
     out_dir = check_destination(args.out, "dir", flag="--out")
     t0 = time.perf_counter()
@@ -225,12 +144,12 @@ def cmd_demo(args) -> int:
         rows = run_mapping_demo(tmp.folder)
         print(format_mapping_table(rows))
         if not args.skip_wounds:
-            from .fill.output import demo_wounds
+            from ..fill.output import demo_wounds
 
             print("\njaxplan demo: direct zigzag fill of the murine-back wound model")
             print(demo_wounds(tmp / "wounds"))
         if not args.skip_wounds and not args.skip_layers:  # issue 13: all layers of the volumetric wounds
-            from .layers.output import demo_layers
+            from ..layers.output import demo_layers
 
             print("\njaxplan demo: multi-layer fill of the murine-back wounds up to the rebuilt skin")
             print(demo_layers(tmp / "layers"))

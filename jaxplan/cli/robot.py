@@ -15,12 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxplan.argfiles import input_path, not_a_file, output_dir, output_file
-from jaxplan.errors import JaxplanError, warn
-from jaxplan.toolpath import read_toolpath
-
-from .api import RefusedError as UnreachableError  # noqa: E402  (exit 3: refused)
-from .config import DEFAULT, RobotConfig, option_help
+from ..errors import JaxplanError, warn
+from ..robot.api import RefusedError as UnreachableError  # exit 3: refused
+from ..robot.config import DEFAULT, RobotConfig, option_help
+from ..toolpath import read_toolpath
+from .args import check_millimetres, input_path, not_a_file, output_dir, output_file
 
 
 def _opt(p: argparse.ArgumentParser, flag: str, name: str, **kw) -> None:
@@ -58,8 +57,8 @@ def _common(p: argparse.ArgumentParser) -> None:
     _opt(p, "--smooth-mm", "smooth_mm")
     _opt(p, "--normal-smooth-mm", "normal_smooth_mm")
     input_path(p.add_argument("--cloud", help="optional point cloud (PLY/PCD/XYZ, or CSV with x,y,z first) in "
-                              "path coordinates: the patient, checked against the tool and the arm's links at every waypoint and travel "
-                              "move (export), drawn under the arm in the figure"))
+                              "path coordinates: the patient, checked against the tool and the arm's links at every "
+                              "waypoint and travel move (export), drawn under the arm in the figure"))
     output_file(p.add_argument("--figure", help="write the arm figure (joint angles over time, arm in 3-D) to this "
                                "PNG/PDF/SVG"))
 
@@ -70,7 +69,7 @@ OUT_DIR_FILES = {"poses_csv": "poses.csv", "poses_json": "poses.json", "joints_c
 
 
 def _out_dir_contents(args) -> tuple:
-    """What ``export --out-dir`` writes into the folder (for :mod:`jaxplan.argfiles`)."""
+    """What ``export --out-dir`` writes into the folder (for the file checks of :mod:`jaxplan.cli.args`)."""
     return tuple(name for key, name in OUT_DIR_FILES.items() if not getattr(args, key, None))
 
 
@@ -154,7 +153,7 @@ def _check_outputs(args, outs: dict, out_dir=None) -> list:
 
     A missing folder of an output is created (when all outputs are complete), as before.
     """
-    from jaxplan._atomic import check_destination, check_distinct
+    from .._atomic import check_destination, check_distinct
 
     if out_dir is not None:
         check_destination(out_dir, "dir", flag="--out-dir")
@@ -171,8 +170,8 @@ def _check_outputs(args, outs: dict, out_dir=None) -> list:
 
 def _setup(args):
     """Validate the common options; returns ``(config, Setup)`` (arm, TCP, placement, path)."""
-    from .api import setup
-    from .arm import load_arm
+    from ..robot.api import setup
+    from ..robot.arm import load_arm
 
     cfg = config_from_args(args)
     _positive("--cone-deg", cfg.cone_deg, allow_zero=True)
@@ -190,9 +189,7 @@ def _setup(args):
             wp = []
         if len(wp) != 3 or not all(math.isfinite(v) for v in wp):
             raise JaxplanError(f"--working-point must be X,Y,Z in mm, got {args.working_point!r}")
-    from jaxplan.commands import check_millimetres
-
-    from .place import concat_paths
+    from ..robot.place import concat_paths
 
     paths = []
     for f in args.path:
@@ -215,8 +212,8 @@ def _setup(args):
 def _auto_placement(cfg, su):
     """``--placement auto``: :func:`~jaxplan.robot.place.place_paths` from the default placement; refused
     (exit 3) when it finds none, naming the constraint that binds."""
-    from .api import Setup
-    from .place import place_paths
+    from ..robot.api import Setup
+    from ..robot.place import place_paths
 
     res = place_paths(su.arm, su.tcp_mm, [su.path], su.placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
                       margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
@@ -238,7 +235,7 @@ def _read_cloud(spec):
     if not p.is_file():
         raise JaxplanError(f"cloud file {p} does not exist" if not p.exists() else f"--cloud {p} is not a file")
     if p.suffix.lower() == ".csv":
-        from jaxplan.errors import read_user_text
+        from ..errors import read_user_text
 
         rows = []
         lines = read_user_text(p, "cloud file", "is not a text CSV file").splitlines()
@@ -257,7 +254,7 @@ def _read_cloud(spec):
         if not rows:
             raise JaxplanError(f"cloud CSV {p} holds no points")
         return np.asarray(rows, np.float64)
-    from jaxplan.io import load_cloud
+    from ..io import load_cloud
 
     return load_cloud(p).points  # the strict readers: a truncated PLY/PCD is refused
 
@@ -288,7 +285,7 @@ def _print_summary(s: dict, placement, arm, out=None):
 
 
 def _placement_meta(placement):
-    from .placement import placement_json
+    from ..robot.placement import placement_json
 
     return placement_json(placement)
 
@@ -296,11 +293,10 @@ def _placement_meta(placement):
 # --------------------------------------------------------------------------- commands
 
 def cmd_check(args) -> int:
-    from jaxplan._atomic import output_set, write_json
-
-    from .check import check_path
-    from .figures import arm_figure
-    from .placement import place_path
+    from .._atomic import output_set, write_json
+    from ..robot.check import check_path
+    from ..robot.figures import arm_figure
+    from ..robot.placement import place_path
 
     if args.worst < 0:
         raise JaxplanError(f"--worst must be >= 0, got {args.worst}")
@@ -343,10 +339,9 @@ def _check_export_numbers(cfg) -> None:
 
 
 def cmd_export(args) -> int:
-    from jaxplan._atomic import output_set, write_json
-
-    from .api import CLI_OVERRIDES, export_toolpath, refusal
-    from .figures import arm_figure
+    from .._atomic import output_set, write_json
+    from ..robot.api import CLI_OVERRIDES, export_toolpath, refusal
+    from ..robot.figures import arm_figure
 
     _check_export_numbers(config_from_args(args))
     outs = {"poses_csv": args.poses_csv, "poses_json": args.poses_json, "joints_csv": args.joints_csv,
@@ -362,7 +357,7 @@ def cmd_export(args) -> int:
     files = _check_outputs(args, {flags[k]: v for k, v in outs.items()}, out_dir=args.out_dir)
     cfg, su = _setup(args)
     if args.tool:
-        from .collision import load_tool
+        from ..robot.collision import load_tool
 
         args._tool = load_tool(args.tool)
     ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement, allow_unreachable=True, allow_jumps=True,
@@ -415,11 +410,10 @@ def cmd_export(args) -> int:
 
 
 def cmd_place(args) -> int:
-    from jaxplan._atomic import output_set, write_json
-
-    from .figures import arm_figure
-    from .place import place_paths
-    from .placement import placement_json
+    from .._atomic import output_set, write_json
+    from ..robot.figures import arm_figure
+    from ..robot.place import place_paths
+    from ..robot.placement import placement_json
 
     cfg = config_from_args(args)
     if cfg.place_steps < 0:

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from .argfiles import not_a_file, output_file
+from .args import not_a_file, output_file
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Register ``jaxplan surface NAME --density D [--noise S] [--seed N] --out FILE``."""
-    from .surfaces import SURFACES
+    from ..surfaces import SURFACES
 
     parser = subparsers.add_parser(
         "surface",
@@ -33,9 +33,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def func(args) -> int:
     """Build the surface, save it atomically and print a one-line summary. Returns 0."""
-    from ._atomic import check_destination
-    from .io import SAVE_EXTENSIONS, save_cloud
-    from .surfaces import make_surface, surface_area
+    from .._atomic import check_destination
+    from ..io import SAVE_EXTENSIONS, save_cloud
+    from ..surfaces import make_surface, surface_area
 
     check_destination(args.out, "file", SAVE_EXTENSIONS, "--out", create_parents=True)
     kwargs = {"noise": args.noise, "seed": args.seed}

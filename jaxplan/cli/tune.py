@@ -5,14 +5,21 @@ from __future__ import annotations
 import os
 import time
 
-from .argfiles import input_path, output_file
-from .commands import add_pattern_args, build_pattern, check_millimetres, load_cloud_arg
-from .config import add_config_args, config_from_args
+from .args import (
+    add_config_args,
+    add_pattern_args,
+    build_pattern,
+    check_millimetres,
+    config_from_args,
+    input_path,
+    load_cloud_arg,
+    output_file,
+)
 
 
 def cmd_tune(args) -> int:
-    from . import tune
-    from ._atomic import check_destination, check_distinct, output_set, write_json
+    from .. import tune
+    from .._atomic import check_destination, check_distinct, output_set, write_json
 
     out = check_destination(args.out, "file", (".json",), "--out")
     plot = check_destination(args.plot, "file", (".png",), "--plot") if args.plot else None
@@ -41,7 +48,7 @@ def cmd_tune(args) -> int:
 
 
 def add_parser(sub) -> None:
-    from .tune import TuneConfig
+    from ..tune import TuneConfig
 
     p = sub.add_parser(
         "tune",

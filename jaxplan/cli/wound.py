@@ -17,11 +17,11 @@ import time
 
 import numpy as np
 
-from .argfiles import input_path, not_a_file, output_dir
-from .config import FillConfig, add_config_args, config_from_args
-from .errors import JaxplanError, warn
+from ..config import FillConfig
+from ..errors import JaxplanError, warn
+from .args import add_config_args, config_from_args, input_path, not_a_file, output_dir
 
-#: What ``--out DIR`` receives (:func:`jaxplan.fill.output.write_outputs`), for :mod:`jaxplan.argfiles`.
+#: What ``--out DIR`` receives (:func:`jaxplan.fill.output.write_outputs`), for the file checks of :mod:`jaxplan.cli.args`.
 OUT_CONTENTS = ("wound_*.csv", "wound_*.ply", "wound_*.json", "wound_*.png", "summary.json")
 
 
@@ -38,10 +38,10 @@ def _direction(text):
 
 
 def _run(args) -> int:
-    from . import fill as W
-    from ._atomic import check_destination, output_set
-    from .commands import check_millimetres
-    from .io import load_cloud
+    from .. import fill as W
+    from .._atomic import check_destination, output_set
+    from ..io import load_cloud
+    from .args import check_millimetres
 
     out = check_destination(args.out, "dir", flag="--out")
     direction = _direction(args.direction)

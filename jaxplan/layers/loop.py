@@ -118,7 +118,7 @@ def load_plan(plan_dir, preop=None) -> Plan:
     its ``summary.json``); one-line :class:`JaxplanError` when it is not such a folder."""
     from dataclasses import fields
 
-    from ..commands import check_millimetres
+    from ..cli.args import check_millimetres
     from ..io import load_cloud
     from ..toolpath import read_toolpath
     from .plan import wounds_of
