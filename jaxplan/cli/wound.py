@@ -1,14 +1,15 @@
-"""``jaxplan wound``: zigzag coverage paths for every wound of a cloud (lengths in mm).
+"""The one-layer fill: a conformal zigzag on the bed of every wound of a cloud (:mod:`jaxplan.fill`), lengths in mm.
 
-    jaxplan wound CLOUD [--labels SPEC] [--point-space S|auto] [--line-space L]
-                  [--indentation I] [--width W] [--direction X,Y,Z]
-                  [--compare-projection] [--no-figures] --out DIR
+    jaxplan fill CLOUD --layers 1 [--labels SPEC] [--point-space S|auto] [--line-space L]
+                 [--indentation I] [--width W] [--direction X,Y,Z]
+                 [--compare-projection] [--no-figures] --out DIR
+    jaxplan wound CLOUD ...          (the alias: the same options and outputs, the command's name before issue 32)
 
 writes, per wound k, ``DIR/wound_k.csv`` (the tool path, :mod:`jaxplan.toolpath`:
 x,y,z,nx,ny,nz,layer,pass,stroke in path order), ``DIR/wound_k.ply`` (the same
 path, edges along the printed segments), ``DIR/wound_k.json`` (area_mm2, coverage, gap_area_mm2,
 overfill_area_mm2, n_waypoints, n_passes, line_space, point_space, time_s,
-...), ``DIR/wound_k.png`` and ``DIR/summary.json``.
+...), ``DIR/wound_k.png`` and ``DIR/summary.json``. :func:`run_one_layer` is what both command lines run.
 """
 
 from __future__ import annotations
@@ -21,8 +22,14 @@ from ..config import FillConfig
 from ..errors import JaxplanError, warn
 from .args import add_config_args, config_from_args, input_path, not_a_file, output_dir
 
-#: What ``--out DIR`` receives (:func:`jaxplan.fill.output.write_outputs`), for the file checks of :mod:`jaxplan.cli.args`.
+#: What ``--out DIR`` receives (:func:`jaxplan.fill.output.write_outputs`), for the file checks of
+#: :mod:`jaxplan.cli.args`.
 OUT_CONTENTS = ("wound_*.csv", "wound_*.ply", "wound_*.json", "wound_*.png", "summary.json")
+#: The help line of the alias (``jaxplan --help`` lists it from :data:`jaxplan.cli.main.COMMANDS`).
+ALIAS_HELP = "alias of `fill --layers 1`: one zigzag fill layer generated directly on each wound of a cloud"
+#: The options of the one-layer fill besides the ``cli`` fields of :class:`~jaxplan.config.FillConfig`, with their
+#: defaults (``fill`` refuses them without ``--layers 1``).
+EXTRA_DEFAULTS = {"direction": None, "compare_projection": False}
 
 
 def _direction(text):
@@ -37,7 +44,35 @@ def _direction(text):
     return np.asarray(v)
 
 
-def _run(args) -> int:
+def add_one_layer_args(p, skip=(), note_given: bool = False) -> None:
+    """The one-layer fill's options: :class:`FillConfig`'s ``cli`` fields (less ``skip``, which the parser has
+    already), ``--direction`` and ``--compare-projection``."""
+    add_config_args(p, FillConfig, skip=skip, note_given=note_given)  # --width --line-space --point-space ...
+    not_a_file(p.add_argument("--direction", default=None,
+                              help="fixed pass direction X,Y,Z instead of the principal direction"))
+    p.add_argument("--compare-projection", action="store_true",
+                   help="also evaluate the naive projected bounding-box zigzag for each wound")
+
+
+def _compare_projection(W, plans, cfg) -> list[dict]:
+    """``--compare-projection``: the projected bounding-box zigzag of each wound beside its conformal fill."""
+    rows = []
+    for p in plans:
+        if p.skipped:
+            continue
+        b = W.plan_projection(p.wound, point_space=p.params.point_space, line_space=p.params.line_space,
+                              indentation=p.params.indentation, width=p.params.width, config=cfg)
+        p.metrics["projection"] = {k: b.metrics.get(k) for k in ("coverage", "gap_area_mm2", "overfill_area_mm2",
+                                                                  "n_waypoints", "pass_spacing")}
+        rows.append(dict(wound=p.wound.index, conformal=p.metrics["coverage"], projection=b.metrics["coverage"]))
+    return rows
+
+
+def run_one_layer(args, cloud_path: str) -> int:
+    """Plan and write the one-layer fill of every wound of the cloud file ``cloud_path``; the exit code.
+
+    ``args``: the parsed options of :func:`add_one_layer_args` plus ``labels``, ``no_figures`` and ``out``.
+    """
     from .. import fill as W
     from .._atomic import check_destination, output_set
     from ..io import load_cloud
@@ -47,23 +82,14 @@ def _run(args) -> int:
     direction = _direction(args.direction)
     cfg = config_from_args(FillConfig, args)  # every option checked before the cloud is read
     t0 = time.perf_counter()
-    cloud = load_cloud(args.cloud)
-    check_millimetres(cloud.points, f"cloud {args.cloud}")
+    cloud = load_cloud(cloud_path)
+    check_millimetres(cloud.points, f"cloud {cloud_path}")
     wounds, ignored = W.select_wounds(cloud, labels=args.labels, connect=cfg.connect, direction=direction,
                                       config=cfg)
     plans = W.plan_wounds(wounds, progress=None, config=cfg)
-    extra = dict(cloud=str(args.cloud), labels=args.labels, ignored_parts=ignored)
+    extra = dict(cloud=str(cloud_path), labels=args.labels, ignored_parts=ignored)
     if args.compare_projection:
-        rows = []
-        for p in plans:
-            if p.skipped:
-                continue
-            b = W.plan_projection(p.wound, point_space=p.params.point_space, line_space=p.params.line_space,
-                                  indentation=p.params.indentation, width=p.params.width, config=cfg)
-            p.metrics["projection"] = {k: b.metrics.get(k) for k in ("coverage", "gap_area_mm2", "overfill_area_mm2",
-                                                                      "n_waypoints", "pass_spacing")}
-            rows.append(dict(wound=p.wound.index, conformal=p.metrics["coverage"], projection=b.metrics["coverage"]))
-        extra["projection_comparison"] = rows
+        extra["projection_comparison"] = _compare_projection(W, plans, cfg)
     for p in plans:  # a sparse cloud forced a long automatic step and the zigzag fell apart: say so
         expected = 1 + bool(cfg.perimeter)
         if p.skipped or (p.metrics.get("n_strokes") or 0) <= expected:
@@ -79,13 +105,18 @@ def _run(args) -> int:
     return 0
 
 
+def cmd_wound(args) -> int:
+    """``jaxplan wound CLOUD ...``: :func:`run_one_layer`, as ``jaxplan fill CLOUD --layers 1 ...`` runs it."""
+    return run_one_layer(args, args.cloud)
+
+
 def add_parser(subparsers) -> None:
-    """Register the ``wound`` subcommand."""
+    """Register ``wound``, the alias of ``fill --layers 1`` (its options, defaults and outputs as before)."""
     p = subparsers.add_parser(
         "wound",
-        help="zigzag fill paths generated directly on each wound of a cloud",
-        description="Plan a conformal zigzag fill (paper Section 2.2.1) for every wound in CLOUD. "
-        "All lengths are millimetres.",
+        help=ALIAS_HELP,
+        description="Alias of `jaxplan fill CLOUD --layers 1`. Plan a conformal zigzag fill (paper Section 2.2.1) "
+        "for every wound in CLOUD. All lengths are millimetres.",
     )
     input_path(p.add_argument("cloud", help="point cloud: wound-only, labelled (a 'label' field), or a whole scan "
                               "with --labels"))
@@ -93,11 +124,7 @@ def add_parser(subparsers) -> None:
                               help="which points are wound: FIELD (per-point field > 0, default 'label' when "
                               "present), FIELD=1,3 (those values), 'red' (reddish points), 'color:R,G,B[:TOL]', "
                               "or 'all'"))
-    add_config_args(p, FillConfig)  # --width --line-space --point-space --indentation --no-perimeter --connect
-    not_a_file(p.add_argument("--direction", default=None,
-                              help="fixed pass direction X,Y,Z instead of the principal direction"))
-    p.add_argument("--compare-projection", action="store_true",
-                   help="also evaluate the naive projected bounding-box zigzag for each wound")
+    add_one_layer_args(p)
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     output_dir(p.add_argument("--out", required=True, help="output directory"), OUT_CONTENTS)
-    p.set_defaults(func=_run)
+    p.set_defaults(func=cmd_wound)
