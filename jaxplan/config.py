@@ -18,11 +18,12 @@ from dataclasses import dataclass, field, fields
 from .errors import JaxplanError
 
 
-def option(default, unit: str, help: str, cli: bool = False, choices=None, off: str | None = None,
+def option(default, unit: str, help: str, cli: bool | str = False, choices=None, off: str | None = None,
          file: str | None = None):
     """A config field: ``default``, its ``unit`` and ``help``; ``cli`` fields become command-line options
-    (``off``: the help of ``--no-NAME`` for a flag that is on by default; ``file="input"``: the option names a
-    file that is read, :mod:`jaxplan.cli.args`)."""
+    (``cli=True``: ``--NAME``; a string: that flag, e.g. ``"--speed"`` for ``speed_mm_s``; ``off``: the help of
+    ``--no-NAME`` for a flag that is on by default; ``file="input"``: the option names a file that is read,
+    :mod:`jaxplan.cli.args`)."""
     return field(default=default, metadata=dict(unit=unit, help=help, cli=cli, choices=choices, off=off, file=file))
 
 

@@ -1,61 +1,59 @@
-"""The robot's settings in one place: :class:`RobotConfig` (units in each field's name and help).
+"""The robot's settings in one place: :class:`RobotConfig` (each field with its unit, default and help).
 
 Every default the robot uses (IK checks, orientation smoothing, trajectory, G-code, placement
-optimiser) is a field here; ``jaxplan robot`` builds its options, defaults and help text from these
-fields (:func:`option_help`), and the library functions default to :data:`DEFAULT`. Nothing else in
-``robot/`` repeats the numbers.
+optimiser) is a field here, declared with :func:`jaxplan.config.option` like the planner's configs
+(:class:`~jaxplan.config.FillConfig`, :class:`~jaxplan.config.MapConfig`); ``jaxplan robot`` builds its
+options, defaults and help text from these fields (:func:`jaxplan.cli.args.add_config_args`; a field's ``cli``
+names its flag), and the library functions default to :data:`DEFAULT`. Nothing else in ``robot/`` repeats the
+numbers. The field names carry their units (``speed_mm_s``), as user code knows them.
 """
 
 from __future__ import annotations
 
-import dataclasses
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-
-def _f(default, help_text: str):
-    return field(default=default, metadata={"help": help_text})
+from jaxplan.config import ConfigBase, option
 
 
 @dataclass(frozen=True)
-class RobotConfig:
-    """Robot settings (mm, mm/s, degrees). Replace fields with :func:`dataclasses.replace`."""
+class RobotConfig(ConfigBase):
+    """Robot settings (mm, mm/s, degrees). ``replace(**changes)`` gives a copy with other settings."""
 
-    cone_deg: float = _f(10.0, "nozzle tolerance cone half-angle theta_t, degrees around the negative normal")
-    pos_tol_mm: float = _f(0.1, "TCP position tolerance, mm")
-    jump_bound_deg: float = _f(10.0, "largest joint change between consecutive waypoints of a stroke before "
-                                     "it counts as a configuration flip, deg")
-    normal_smooth_mm: float = _f(1.0, "the surface normal the cone is measured from: the path's normals "
-                                      "Gaussian-smoothed along each stroke over this length, mm (0: as in "
-                                      "the file; a scan's estimated normals turn tens of degrees between "
-                                      "waypoints 1 mm apart)")
-    smooth_mm: float = _f(3.0, "nozzle-orientation smoothing length along each stroke, mm")
-    speed_mm_s: float = _f(5.0, "TCP printing speed, mm/s")
-    joint_accel_rad_s2: float = _f(1.0, "joint acceleration limit of the time-optimal parametrisation where the URDF "
-                                        "gives none (<limit acceleration=...>), rad/s^2 (1: MoveIt's time "
-                                        "parametrisation's default; KUKA publishes none for the iiwa)")
-    travel_speed_mm_s: float | None = _f(None, "speed of the travel moves between strokes, mm/s "
-                                               "(default: the printing speed)")
-    standoff_mm: float | None = _f(None, "nozzle tip stand-off above the print surface along the normal, mm; "
-                                         "none: for a multi-layer path (a bead_height column) the tip rides at "
-                                         "the top of the bead it lays, the path's layer height, else 0")
-    spacing_mm: float = _f(1.0, "uniform waypoint spacing along the strokes, mm")
-    corner_deg: float = _f(30.0, "a waypoint where the path turns by more than this is kept by the "
-                                 "resampling (corners are not cut), deg")
-    travel_clearance_mm: float = _f(5.0, "nozzle lift along the surface normal for a travel move between "
-                                         "strokes, mm")
-    filament_diameter_mm: float = _f(0.41, "extruded filament diameter, mm (0.41: inner diameter of a 22G "
-                                           "Ruhr needle)")
-    flow: float = _f(1.0, "flow multiplier on the extrusion")
-    syringe_diameter_mm: float | None = _f(None, "syringe inner diameter, mm: E becomes plunger travel (mm) "
-                                                 "instead of volume (mm^3)")
-    purge_mm3: float = _f(2.0, "bioink purged after a tool change of a multi-material path (jaxplan fill "
-                               "--materials), mm^3")
-    margin_deg: float = _f(5.0, "joint-limit margin the placement optimiser aims for, deg; success needs "
-                                "half of it")
-    place_steps: int = _f(200, "Adam steps of the placement optimiser at most")
-
-    def replace(self, **changes) -> RobotConfig:
-        return dataclasses.replace(self, **changes)
+    cone_deg: float = option(10.0, "degrees", "nozzle tolerance cone half-angle theta_t around the negative normal",
+                             cli=True)
+    pos_tol_mm: float = option(0.1, "mm", "TCP position tolerance", cli="--tol-mm")
+    jump_bound_deg: float = option(10.0, "degrees", "largest joint change between consecutive waypoints of a stroke "
+                                   "before it counts as a configuration flip", cli="--jump-deg")
+    normal_smooth_mm: float = option(1.0, "mm", "the surface normal the cone is measured from: the path's normals "
+                                     "Gaussian-smoothed along each stroke over this length (0: as in the file; a "
+                                     "scan's estimated normals turn tens of degrees between waypoints 1 mm apart)",
+                                     cli=True)
+    smooth_mm: float = option(3.0, "mm", "nozzle-orientation smoothing length along each stroke", cli=True)
+    speed_mm_s: float = option(5.0, "mm/s", "TCP printing speed", cli="--speed")
+    joint_accel_rad_s2: float = option(1.0, "rad/s^2", "joint acceleration limit of the time-optimal "
+                                       "parametrisation where the URDF gives none (<limit acceleration=...>; 1: "
+                                       "MoveIt's time parametrisation's default; KUKA publishes none for the iiwa)",
+                                       cli="--joint-accel")
+    travel_speed_mm_s: float | None = option(None, "mm/s", "speed of the travel moves between strokes (default: the "
+                                             "printing speed)", cli="--travel-speed")
+    standoff_mm: float | None = option(None, "mm", "nozzle tip stand-off above the print surface along the normal; "
+                                       "none: for a multi-layer path (a bead_height column) the tip rides at the top "
+                                       "of the bead it lays, the path's layer height, else 0", cli="--standoff")
+    spacing_mm: float = option(1.0, "mm", "uniform waypoint spacing along the strokes", cli="--spacing")
+    corner_deg: float = option(30.0, "degrees", "a waypoint where the path turns by more than this is kept by the "
+                               "resampling (corners are not cut)", cli=True)
+    travel_clearance_mm: float = option(5.0, "mm", "nozzle lift along the surface normal for a travel move between "
+                                        "strokes", cli="--clearance")
+    filament_diameter_mm: float = option(0.41, "mm", "extruded filament diameter (0.41: inner diameter of a 22G "
+                                         "Ruhr needle)", cli="--filament-diameter")
+    flow: float = option(1.0, "", "flow multiplier on the extrusion", cli=True)
+    syringe_diameter_mm: float | None = option(None, "mm", "syringe inner diameter: E becomes plunger travel (mm) "
+                                               "instead of volume (mm^3)", cli="--syringe-diameter")
+    purge_mm3: float = option(2.0, "mm^3", "bioink purged after a tool change of a multi-material path (jaxplan "
+                              "fill --materials)", cli="--purge")
+    margin_deg: float = option(5.0, "degrees", "joint-limit margin the placement optimiser aims for; success needs "
+                               "half of it", cli=True)
+    place_steps: int = option(200, "steps", "Adam steps of the placement optimiser at most", cli="--steps")
 
     @property
     def travel_speed(self) -> float:
@@ -65,11 +63,3 @@ class RobotConfig:
 
 #: The defaults.
 DEFAULT = RobotConfig()
-
-
-def option_help(name: str, config: RobotConfig = DEFAULT) -> str:
-    """``"<help> (default <value>)"`` for field ``name``, as the CLI shows it."""
-    f = {f.name: f for f in dataclasses.fields(RobotConfig)}[name]
-    v = getattr(config, name)
-    shown = f"{v:g}" if isinstance(v, float) else ("none" if v is None else str(v))
-    return f"{f.metadata['help']} (default {shown})"

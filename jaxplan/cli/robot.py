@@ -8,7 +8,6 @@ it refuses), 2 (via :class:`JaxplanError`) for bad input.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 from pathlib import Path
@@ -17,22 +16,20 @@ import numpy as np
 
 from ..errors import JaxplanError, warn
 from ..robot.api import RefusedError as UnreachableError  # exit 3: refused
-from ..robot.config import DEFAULT, RobotConfig, option_help
+from ..robot.config import RobotConfig
 from ..toolpath import read_toolpath
-from .args import check_millimetres, input_path, not_a_file, output_dir, output_file
+from .args import add_config_args, check_millimetres, config_from_args, input_path, not_a_file, output_dir, output_file
+
+#: The :class:`RobotConfig` fields each subcommand takes as options (flags, defaults and help from the fields).
+COMMON_FIELDS = ("cone_deg", "pos_tol_mm", "jump_bound_deg", "smooth_mm", "normal_smooth_mm")
+EXPORT_FIELDS = ("speed_mm_s", "travel_speed_mm_s", "spacing_mm", "standoff_mm", "corner_deg", "travel_clearance_mm",
+                 "filament_diameter_mm", "flow", "syringe_diameter_mm", "purge_mm3", "joint_accel_rad_s2")
+PLACE_FIELDS = ("place_steps", "margin_deg")
 
 
-def _opt(p: argparse.ArgumentParser, flag: str, name: str, **kw) -> None:
-    """An option whose default and help come from :class:`RobotConfig` field ``name`` (dest ``name``)."""
-    f = {f.name: f for f in dataclasses.fields(RobotConfig)}[name]
-    kw.setdefault("type", int if f.type in ("int", int) else float)
-    p.add_argument(flag, dest=name, default=getattr(DEFAULT, name), help=option_help(name), **kw)
-
-
-def config_from_args(args) -> RobotConfig:
+def robot_config(args) -> RobotConfig:
     """The :class:`RobotConfig` of the parsed options (fields without an option keep their default)."""
-    names = {f.name for f in dataclasses.fields(RobotConfig)}
-    return RobotConfig(**{k: v for k, v in vars(args).items() if k in names})
+    return config_from_args(RobotConfig, args)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -51,11 +48,7 @@ def _common(p: argparse.ArgumentParser) -> None:
                               "normal up"))
     not_a_file(p.add_argument("--working-point", metavar="X,Y,Z", help="base-frame point (mm) the default placement "
                               "puts the path centroid at (default 600,0,200)"))
-    _opt(p, "--cone-deg", "cone_deg")
-    _opt(p, "--tol-mm", "pos_tol_mm")
-    _opt(p, "--jump-deg", "jump_bound_deg")
-    _opt(p, "--smooth-mm", "smooth_mm")
-    _opt(p, "--normal-smooth-mm", "normal_smooth_mm")
+    add_config_args(p, RobotConfig, names=COMMON_FIELDS)
     input_path(p.add_argument("--cloud", help="optional point cloud (PLY/PCD/XYZ, or CSV with x,y,z first) in "
                               "path coordinates: the patient, checked against the tool and the arm's links at every "
                               "waypoint and travel move (export), drawn under the arm in the figure"))
@@ -99,17 +92,7 @@ def add_parser(subparsers) -> None:
     output_file(e.add_argument("--joints-csv", help="joint trajectory CSV t,q1..q7,reachable (radians)"))
     output_file(e.add_argument("--gcode", help="6-axis G-code (G1 X Y Z A B C F E)"))
     output_file(e.add_argument("--json", help="export report JSON (check summary, print time, continuity)"))
-    _opt(e, "--speed", "speed_mm_s")
-    _opt(e, "--travel-speed", "travel_speed_mm_s")
-    _opt(e, "--spacing", "spacing_mm")
-    _opt(e, "--standoff", "standoff_mm")
-    _opt(e, "--corner-deg", "corner_deg")
-    _opt(e, "--clearance", "travel_clearance_mm")
-    _opt(e, "--filament-diameter", "filament_diameter_mm")
-    _opt(e, "--flow", "flow")
-    _opt(e, "--syringe-diameter", "syringe_diameter_mm")
-    _opt(e, "--purge", "purge_mm3")
-    _opt(e, "--joint-accel", "joint_accel_rad_s2")
+    add_config_args(e, RobotConfig, names=EXPORT_FIELDS)
     e.add_argument("--allow-unreachable", action="store_true",
                    help="export anyway: unreachable waypoints are marked (reachable=0) and skipped in the G-code")
     e.add_argument("--allow-jumps", action="store_true", help="export even if the joints jump (configuration flip)")
@@ -132,8 +115,7 @@ def add_parser(subparsers) -> None:
     output_file(pl.add_argument("--out", required=True, help="write the optimised placement here (JSON {\"matrix\": "
                                 "...}, mm)"))
     output_file(pl.add_argument("--json", help="write the final check report (plus optimiser history) here"))
-    _opt(pl, "--steps", "place_steps", type=int)
-    _opt(pl, "--margin-deg", "margin_deg")
+    add_config_args(pl, RobotConfig, names=PLACE_FIELDS)
     pl.set_defaults(func=cmd_place)
 
 
@@ -173,7 +155,7 @@ def _setup(args):
     from ..robot.api import setup
     from ..robot.arm import load_arm
 
-    cfg = config_from_args(args)
+    cfg = robot_config(args)
     _positive("--cone-deg", cfg.cone_deg, allow_zero=True)
     if cfg.cone_deg >= 90:
         raise JaxplanError(f"--cone-deg must be below 90 degrees, got {cfg.cone_deg}")
@@ -343,7 +325,7 @@ def cmd_export(args) -> int:
     from ..robot.api import CLI_OVERRIDES, export_toolpath, refusal
     from ..robot.figures import arm_figure
 
-    _check_export_numbers(config_from_args(args))
+    _check_export_numbers(robot_config(args))
     outs = {"poses_csv": args.poses_csv, "poses_json": args.poses_json, "joints_csv": args.joints_csv,
             "gcode": args.gcode, "json": args.json, "figure": args.figure}
     if args.out_dir:
@@ -415,7 +397,7 @@ def cmd_place(args) -> int:
     from ..robot.place import place_paths
     from ..robot.placement import placement_json
 
-    cfg = config_from_args(args)
+    cfg = robot_config(args)
     if cfg.place_steps < 0:
         raise JaxplanError(f"--steps must be >= 0, got {cfg.place_steps}")
     _positive("--margin-deg", cfg.margin_deg, allow_zero=True)

@@ -261,3 +261,60 @@ def load_config(path: str | os.PathLike) -> ExperimentConfig:
     except tomllib.TOMLDecodeError as exc:
         raise JaxplanError(f"{p}: not valid TOML: {exc}") from None
     return parse_config(raw, str(p))
+
+
+# ------------------------------------------------------------------------ the planner's settings in the kinds
+#: The parameters of a kind that are settings of a planner config: kind -> (the config, ``"module:Class"``, and the
+#: parameters that are its fields, by the same names). Their defaults are the config's (a kind's default of None:
+#: the kind passes nothing and the config's default holds), except those in :data:`DELIBERATE_DEFAULTS`;
+#: :func:`config_default_mismatches` lists any other that differs (tests/test_experiments.py). A kind's other
+#: parameters (the surface, the pattern's extent, the model's noise) are not planner settings.
+CONFIG_PARAMS: dict[str, tuple[str, tuple[str, ...]]] = {
+    "wound": ("jaxplan.config:FillConfig", ("point_space", "line_space", "indentation", "width", "perimeter")),
+    "scale": ("jaxplan.config:FillConfig", ("width",)),
+    "layers": ("jaxplan.layers.config:LayersConfig", ("layer_height", "width", "alternate")),
+    "mapping": ("jaxplan.config:MapConfig", ("method", "stp")),
+    "tune": ("jaxplan.tune:TuneConfig", ("weight", "solver", "iterations", "min_stp", "max_stp", "sweep")),
+}
+
+#: The one place where an experiment deliberately uses another default than its config: (kind, parameter) -> why.
+DELIBERATE_DEFAULTS: dict[tuple[str, str], str] = {
+    ("wound", "width"): "0.5 mm, the filament of the committed wound-coverage results (experiments/configs/"
+                        "wound-coverage.toml sets it too); FillConfig's 0.18 mm is the paper's dense-fill filament "
+                        "(Section 3.4), about 2.8x the passes per wound on the kind's model clouds",
+    ("scale", "width"): "0.5 mm, the wound kind's filament: the scaling runs time the same fills",
+    ("tune", "sweep"): "40: each case compares the tuned F with the best of a 40-point sweep (Table 1); TuneConfig "
+                       "sweeps nothing by default (a user's tune_stp call does not pay for the comparison)",
+}
+
+
+def _config_class(spec: str):
+    import importlib
+
+    module, _, name = spec.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def config_default_mismatches() -> list[str]:
+    """``"kind.param: default X, Class.param Y"`` for each parameter of :data:`CONFIG_PARAMS` whose default differs
+    from its config's without a reason in :data:`DELIBERATE_DEFAULTS` (and for a listed reason whose defaults
+    agree, or a parameter the config or the kind lacks); empty when the kinds and the configs agree."""
+    import dataclasses
+
+    from .kinds import get_kind
+
+    out = []
+    for kind, (spec, names) in CONFIG_PARAMS.items():
+        cls = _config_class(spec)
+        config_fields = {f.name: f for f in dataclasses.fields(cls)}
+        params = get_kind(kind).Params.model_fields
+        for name in names:
+            if name not in config_fields or name not in params:
+                out.append(f"{kind}.{name}: not a field of both {cls.__name__} and the kind")
+                continue
+            ours, theirs = params[name].default, config_fields[name].default
+            agree = ours is None or ours == theirs
+            if agree == ((kind, name) in DELIBERATE_DEFAULTS):
+                why = "listed as deliberate but agrees" if agree else "differs"
+                out.append(f"{kind}.{name}: default {ours!r}, {cls.__name__}.{name} {theirs!r} ({why})")
+    return out
