@@ -17,7 +17,7 @@ rows run in parallel (``tests/test_planner.py::test_one_kernel_walk_is_the_op_by
 The option is a backend option, read once per process when JAX starts its CPU backend. A library
 does not change its host's process: ``import jaxplan`` leaves ``XLA_FLAGS`` alone, and a program that
 imports jaxplan walks op by op unless it starts Python with :data:`FLAGS` in ``XLA_FLAGS`` itself (or
-calls :func:`configure` before its first JAX array). The command-line entry (:func:`jaxplan.cli.run`, the
+calls :func:`configure` before its first JAX array). The command-line entry (:func:`jaxplan.cli.main.run`, the
 ``jaxplan`` script and ``python -m jaxplan``) calls :func:`configure` first thing; the experiment workers it
 starts (Ray tasks) inherit ``XLA_FLAGS`` from it (:class:`jaxplan.experiments.runner.RayBackend`), and
 :func:`in_effect` tells them so. :func:`configure` appends :data:`FLAGS` to ``XLA_FLAGS`` unless

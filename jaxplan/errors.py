@@ -4,7 +4,7 @@ The command line turns a :class:`JaxplanError` into a single line on stderr,
 ``jaxplan: error: <message>``, and exit code 2. Library callers can catch it
 like any ``ValueError``. Every warning a command prints goes through :func:`warn`:
 one line ``jaxplan: warning: <message>`` on stderr (while a command runs,
-:func:`jaxplan.cli.main` sends Python's ``warnings`` of the libraries through it too).
+:func:`jaxplan.cli.main.main` sends Python's ``warnings`` of the libraries through it too).
 """
 
 

@@ -1,6 +1,6 @@
 """Ctrl-C for the ``jaxplan`` command: never swallowed, never half an output set.
 
-:func:`install` (called by :func:`jaxplan.cli.main`) replaces Python's SIGINT
+:func:`install` (called by :func:`jaxplan.cli.main.main`) replaces Python's SIGINT
 handler by one that records the interrupt and then raises
 ``KeyboardInterrupt`` as usual. Where a library swallows that exception (a
 ``__del__``, a callback from C: Python prints "Exception ignored ..." and goes

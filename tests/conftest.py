@@ -34,7 +34,7 @@ else:
 def pytest_configure(config):
     """The tests share compiled kernels through the persistent compile cache, as the ``jaxplan`` command does.
 
-    Without it only tests that go through ``jaxplan.cli.main`` turned the cache on (in their own process),
+    Without it only tests that go through ``jaxplan.cli.main.main`` turned the cache on (in their own process),
     and each pytest-xdist worker compiled every kernel shape it met itself: most of the suite's time in CI,
     where the cache (``$JAXPLAN_CACHE_DIR``, ``.ci/run``: ``.jax-cache`` in the checkout) starts empty.
     A cache hit returns the same executable, so no result depends on it.

@@ -45,7 +45,7 @@ def test_import_jaxplan_is_lazy_and_names_resolve():
 
 def test_only_the_command_sets_xla_flags():
     """``import jaxplan`` (and its planner) leaves the process's ``XLA_FLAGS`` alone (a library does not change its
-    host's process); the ``jaxplan`` command's entry, :func:`jaxplan.cli.run`, sets the walk's option
+    host's process); the ``jaxplan`` command's entry, :func:`jaxplan.cli.main.run`, sets the walk's option
     (jaxplan/_xla.py) before JAX starts, and says so (``in_effect``) to the planner."""
     import os
 

@@ -175,7 +175,7 @@ ONE_KERNEL_SCRIPT = r"""
 import json
 from jaxplan import _xla
 assert not _xla.in_effect()  # import jaxplan leaves the process's XLA flags alone
-_xla.configure()  # what jaxplan.cli.run does first
+_xla.configure()  # what jaxplan.cli.main.run does first
 import jaxplan
 from jaxplan import patterns, planner, surfaces
 calls = []

@@ -418,7 +418,8 @@ def test_an_interrupt_a_library_turned_into_its_own_error_exits_130(monkeypatch,
     """Ctrl-C while open3d's extension is first imported surfaces as "ImportError: initialization failed":
     still the one line "jaxplan: interrupted" and exit code 130, no traceback; without the interrupt the
     same error is not hidden."""
-    from jaxplan import aot, cli, interrupts
+    import jaxplan.cli.main as cli
+    from jaxplan import aot, interrupts
 
     def broken(interrupt):
         def f():
