@@ -14,7 +14,7 @@ Modules (torch / pytorch-kinematics are imported only inside them, never by
 * :mod:`.place` differentiable placement margin and its Adam optimiser
 * :mod:`.trajectory` uniform-speed resampling, timing, continuity
 * :mod:`.export` poses CSV/JSON, joints CSV, 6-axis G-code; :mod:`.figures`
-* :mod:`.cli` ``jaxplan robot check | export | place``
+* the command line ``jaxplan robot check | export | place``: :mod:`jaxplan.cli.robot`
 
 Units: millimetres and degrees at every public surface (radians where a
 name or docstring says so); metres only inside the kinematic chain.
