@@ -69,6 +69,7 @@ SLOW = {
                    "test_al_solves_the_geodesic_step_like_the_multisection",
                    "test_al_gradient_is_implicit_through_the_heading_with_a_keep_out"),
     "test_constraints.py": ("test_cli_keep_out_polyline_keeps_its_clearance",),
+    "test_cli_fill.py": ("test_fill_layers_1_writes_the_alias_s_paths",),
     "test_diff.py": ("test_equals_the_planner_where_stp_divides_every_leg",
                      "test_gradient_matches_central_differences", "test_gradient_in_the_pattern_offset",
                      "test_continuous_in_stp_where_the_planner_jumps", "test_gradient_in_the_cloud_points",
