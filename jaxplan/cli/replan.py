@@ -1,10 +1,6 @@
-"""``jaxplan fill`` (the multi-layer fill of volumetric wounds) and ``jaxplan compare`` (a post-print scan
-judged against a reference); lengths in mm.
+"""``jaxplan simulate`` (print a fill plan's first layers in a bead model, and the scan taken then) and
+``jaxplan replan`` (re-plan the remaining layers from that scan): the closed print loop, lengths in mm.
 
-    jaxplan fill SCAN [--labels SPEC] [--min-depth D] [--layer-height H] [--width W] [--line-space L]
-                 [--alternate/--no-alternate] [--materials NAME:DEPTH,...] [--noise S] [--rim-width R]
-                 [--no-figures] --out DIR
-    jaxplan compare AFTER REFERENCE [--healthy FIELD] [--no-figures] --out DIR
     jaxplan simulate PLAN_DIR --layers 1-K --out SCAN.ply [--bead levelled|rigid|parabolic] [--flow F]
                  [--clog X,Y,R,F] [--move TX,TY,TZ,RX,RY,RZ] [--noise S] [--density D] [--seed N] [--preop FILE]
     jaxplan replan SCAN PLAN_DIR --after-layer K --out DIR [--wound N] [--preop FILE] [--no-figures]
@@ -13,81 +9,13 @@ judged against a reference); lengths in mm.
 from __future__ import annotations
 
 import argparse
-import io
-import time
 
 import numpy as np
 
-from ..argfiles import input_path, not_a_file, output_dir, output_file
-from ..config import add_config_args, config_from_args
-from .config import LayersConfig
+from .args import input_path, output_dir, output_file
 
-#: What ``fill --out DIR`` and ``compare --out DIR`` write there (:func:`jaxplan.layers.output.write_outputs`,
-#: :func:`_run_compare`), for :mod:`jaxplan.argfiles`.
-FILL_CONTENTS = ("wound_*.csv", "wound_*.ply", "wound_*.json", "wound_*.png", "skin.ply", "summary.json")
-COMPARE_CONTENTS = ("deviations.csv", "compare.json", "compare.png")
+#: What ``replan --out DIR`` writes there (:func:`_run_replan`), for the file checks of :mod:`jaxplan.cli.args`.
 REPLAN_CONTENTS = ("wound_*.csv", "wound_*.json", "wound_*.png", "skin.ply")
-
-
-def _run_fill(args) -> int:
-    from .._atomic import check_destination, output_set
-    from ..commands import check_millimetres
-    from ..io import load_cloud
-    from .output import table, write_outputs
-    from .plan import plan_layers
-
-    out = check_destination(args.out, "dir", flag="--out")
-    cfg = config_from_args(LayersConfig, args).check()  # every option checked before the scan is read
-    t0 = time.perf_counter()
-    cloud = load_cloud(args.scan)
-    check_millimetres(cloud.points, f"scan {args.scan}")
-    result = plan_layers(cloud, labels=args.labels, config=cfg, progress=None)
-    with output_set(out) as tmp:
-        write_outputs(result, tmp.folder, figures=not args.no_figures,
-                      extra=dict(scan=str(args.scan), labels=args.labels))
-    print(table(result))
-    n = sum(1 for w in result.wounds if w.skipped is None)
-    print(f"wrote {n} multi-layer path(s) and skin.ply to {args.out} in {time.perf_counter() - t0:.1f} s")
-    return 0
-
-
-def _run_compare(args) -> int:
-    from .._atomic import check_destination, output_set, write_json, write_text
-    from ..commands import check_millimetres
-    from ..fill.result import finite
-    from ..io import load_cloud
-    from .compare import check_sizes, compare
-
-    out = check_destination(args.out, "dir", flag="--out")
-    after = load_cloud(args.after)
-    reference = load_cloud(args.reference)
-    check_sizes(after.n, reference.n, f"AFTER {args.after}", f"REFERENCE {args.reference}")
-    check_millimetres(after.points, f"scan {args.after}")
-    check_millimetres(reference.points, f"reference {args.reference}")
-    res = compare(after, reference, healthy_field=args.healthy)
-    buf = io.StringIO()
-    buf.write("x,y,z,deviation\n")
-    for p, d in zip(res["points"], res["deviation"]):
-        buf.write(f"{p[0]:.6f},{p[1]:.6f},{p[2]:.6f},{d:.6f}\n")
-    obj = dict(units="mm", after=str(args.after), reference=str(args.reference),
-               transform_after_to_reference=np.asarray(res["T"]).tolist(), registration=res["registration"],
-               deviation=res["stats"])
-    with output_set(out) as tmp:
-        write_text(tmp / "deviations.csv", buf.getvalue())
-        write_json(tmp / "compare.json", finite(obj))
-        if not args.no_figures:
-            from .figures import plot_compare
-
-            s = res["stats"]["all"]
-            plot_compare(res["points"], res["deviation"], tmp / "compare.png",
-                         f"deviation {s['mean_abs']:.2f} ± {s['std_abs']:.2f} mm (max {s['max_abs']:.2f})")
-    s = res["stats"]
-    for key, v in s.items():
-        print(f"{key:>10}: {v['mean_abs']:.3f} ± {v['std_abs']:.3f} mm (max {v['max_abs']:.3f}, n {v['n_points']})")
-    r = res["registration"]
-    print(f"registered: rotation {r['rotation_deg']:.3f} deg, translation {r['translation_mm']:.3f} mm, "
-          f"ICP rmse {r['rmse_mm']:.3f} mm; wrote {args.out}")
-    return 0
 
 
 def _numbers(n: int, what: str):
@@ -117,7 +45,7 @@ def _run_simulate(args) -> int:
     from .._atomic import check_destination, check_distinct, output_set, write_json
     from ..fill.result import finite
     from ..io import save_cloud
-    from .loop import load_plan, simulate
+    from ..layers.loop import load_plan, simulate
 
     out = check_destination(args.out, "file", suffixes=(".ply", ".pcd"), flag="--out")
     side = out.with_suffix(".json")
@@ -139,11 +67,11 @@ def _run_simulate(args) -> int:
 
 def _run_replan(args) -> int:
     from .._atomic import check_destination, output_set, write_json
-    from ..commands import check_millimetres
     from ..fill.result import finite
     from ..io import load_cloud, save_cloud
+    from ..layers.loop import load_plan, replan
     from ..toolpath import write_toolpath
-    from .loop import load_plan, replan
+    from .args import check_millimetres
 
     out = check_destination(args.out, "dir", flag="--out")
     scan = load_cloud(args.scan)
@@ -161,7 +89,7 @@ def _run_replan(args) -> int:
                 write_toolpath(tmp / f"wound_{k}.csv", wr.toolpath, json_sidecar=False)
                 m.update(csv=f"wound_{k}.csv", toolpath=wr.toolpath.header())
             if not args.no_figures:
-                from .figures import plot_replan
+                from ..layers.figures import plot_replan
 
                 plot_replan(plan.wounds[k], wr, tmp / f"wound_{k}.png")
                 m["figure"] = f"wound_{k}.png"
@@ -191,38 +119,9 @@ def _preop_option(p) -> None:
                               help="the pre-op scan the plan was made from (default the scan named in summary.json)"))
 
 
+
 def add_parser(subparsers) -> None:
-    """Register ``fill``, ``compare``, ``simulate`` and ``replan``."""
-    p = subparsers.add_parser(
-        "fill", help="multi-layer fill of volumetric wounds up to the rebuilt skin",
-        description="Rebuild the healthy skin over each wound of a whole SCAN (thin-plate RBF from the rim), "
-        "find the wounds (labels, colours, or their depth below the skin) and plan a conformal fill layer by "
-        "layer up to the skin (paper Section 2.2.2). All lengths are millimetres.")
-    input_path(p.add_argument("scan", help="a whole scan with healthy skin around the wounds"))
-    not_a_file(p.add_argument("--labels", default=None,
-                   help="which points are wound: FIELD, FIELD=1,3, 'red', 'color:R,G,B[:TOL]' (as jaxplan wound), "
-                   "or 'depth' (deeper than --min-depth below the rebuilt skin; the default for a scan without "
-                   "a 'label' field)"))
-    add_config_args(p, LayersConfig)
-    p.add_argument("--alternate", dest="alternate", action="store_true",
-                   help="rotate the raster direction by 90 degrees between layers (the default)")
-    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
-    output_dir(p.add_argument("--out", required=True, help="output directory"), FILL_CONTENTS)
-    p.set_defaults(func=_run_fill)
-
-    c = subparsers.add_parser(
-        "compare", help="judge a post-print scan against the rebuilt skin or the pre-op scan",
-        description="Register AFTER to REFERENCE with open3d point-to-plane ICP (coarse to fine) and write "
-        "per-point deviations (deviations.csv), a heatmap (compare.png) and statistics per wound "
-        "(compare.json). All lengths are millimetres.")
-    input_path(c.add_argument("after", help="the post-print scan"))
-    input_path(c.add_argument("reference", help="the reference: skin.ply of jaxplan fill, or the pre-op scan"))
-    not_a_file(c.add_argument("--healthy", default=None, metavar="FIELD",
-                              help="register on the reference's healthy skin only (its points with FIELD = 0)"))
-    c.add_argument("--no-figures", action="store_true", help="skip the PNG figure")
-    output_dir(c.add_argument("--out", required=True, help="output directory"), COMPARE_CONTENTS)
-    c.set_defaults(func=_run_compare)
-
+    """Register ``simulate`` and ``replan``."""
     s = subparsers.add_parser(
         "simulate", help="simulate printing a fill plan's first layers and the scan taken then",
         description="Print layers 1..K of the plan jaxplan fill wrote in PLAN_DIR in a bead model, with a flow "
@@ -256,7 +155,8 @@ def add_parser(subparsers) -> None:
         "pre-op scan on the healthy skin, measure the deposit against the plan's prediction after layer K and "
         "re-plan layers K+1.. on the measured surface up to the rebuilt skin; outputs in the scan's frame. All "
         "lengths are millimetres.")
-    input_path(r.add_argument("scan", help="the whole scan after layer K (healthy skin around the partly filled wounds)"))
+    input_path(r.add_argument("scan", help="the whole scan after layer K (healthy skin around the partly filled "
+                              "wounds)"))
     input_path(r.add_argument("plan_dir", help="the --out folder of jaxplan fill"))
     r.add_argument("--after-layer", type=int, required=True, metavar="K", help="the last layer printed")
     r.add_argument("--wound", type=int, default=None, metavar="N", help="re-plan only wound N")

@@ -8,32 +8,28 @@ it refuses), 2 (via :class:`JaxplanError`) for bad input.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import math
 import sys
 from pathlib import Path
 
 import numpy as np
 
-from jaxplan.argfiles import input_path, not_a_file, output_dir, output_file
-from jaxplan.errors import JaxplanError, warn
-from jaxplan.toolpath import read_toolpath
+from ..errors import JaxplanError, warn
+from ..robot.api import RefusedError as UnreachableError  # exit 3: refused
+from ..robot.config import RobotConfig
+from ..toolpath import read_toolpath
+from .args import add_config_args, check_millimetres, config_from_args, input_path, not_a_file, output_dir, output_file
 
-from .api import RefusedError as UnreachableError  # noqa: E402  (exit 3: refused)
-from .config import DEFAULT, RobotConfig, option_help
-
-
-def _opt(p: argparse.ArgumentParser, flag: str, name: str, **kw) -> None:
-    """An option whose default and help come from :class:`RobotConfig` field ``name`` (dest ``name``)."""
-    f = {f.name: f for f in dataclasses.fields(RobotConfig)}[name]
-    kw.setdefault("type", int if f.type in ("int", int) else float)
-    p.add_argument(flag, dest=name, default=getattr(DEFAULT, name), help=option_help(name), **kw)
+#: The :class:`RobotConfig` fields each subcommand takes as options (flags, defaults and help from the fields).
+COMMON_FIELDS = ("cone_deg", "pos_tol_mm", "jump_bound_deg", "smooth_mm", "normal_smooth_mm")
+EXPORT_FIELDS = ("speed_mm_s", "travel_speed_mm_s", "spacing_mm", "standoff_mm", "corner_deg", "travel_clearance_mm",
+                 "filament_diameter_mm", "flow", "syringe_diameter_mm", "purge_mm3", "joint_accel_rad_s2")
+PLACE_FIELDS = ("place_steps", "margin_deg")
 
 
-def config_from_args(args) -> RobotConfig:
+def robot_config(args) -> RobotConfig:
     """The :class:`RobotConfig` of the parsed options (fields without an option keep their default)."""
-    names = {f.name for f in dataclasses.fields(RobotConfig)}
-    return RobotConfig(**{k: v for k, v in vars(args).items() if k in names})
+    return config_from_args(RobotConfig, args)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -52,14 +48,10 @@ def _common(p: argparse.ArgumentParser) -> None:
                               "normal up"))
     not_a_file(p.add_argument("--working-point", metavar="X,Y,Z", help="base-frame point (mm) the default placement "
                               "puts the path centroid at (default 600,0,200)"))
-    _opt(p, "--cone-deg", "cone_deg")
-    _opt(p, "--tol-mm", "pos_tol_mm")
-    _opt(p, "--jump-deg", "jump_bound_deg")
-    _opt(p, "--smooth-mm", "smooth_mm")
-    _opt(p, "--normal-smooth-mm", "normal_smooth_mm")
+    add_config_args(p, RobotConfig, names=COMMON_FIELDS)
     input_path(p.add_argument("--cloud", help="optional point cloud (PLY/PCD/XYZ, or CSV with x,y,z first) in "
-                              "path coordinates: the patient, checked against the tool and the arm's links at every waypoint and travel "
-                              "move (export), drawn under the arm in the figure"))
+                              "path coordinates: the patient, checked against the tool and the arm's links at every "
+                              "waypoint and travel move (export), drawn under the arm in the figure"))
     output_file(p.add_argument("--figure", help="write the arm figure (joint angles over time, arm in 3-D) to this "
                                "PNG/PDF/SVG"))
 
@@ -70,7 +62,7 @@ OUT_DIR_FILES = {"poses_csv": "poses.csv", "poses_json": "poses.json", "joints_c
 
 
 def _out_dir_contents(args) -> tuple:
-    """What ``export --out-dir`` writes into the folder (for :mod:`jaxplan.argfiles`)."""
+    """What ``export --out-dir`` writes into the folder (for the file checks of :mod:`jaxplan.cli.args`)."""
     return tuple(name for key, name in OUT_DIR_FILES.items() if not getattr(args, key, None))
 
 
@@ -100,17 +92,7 @@ def add_parser(subparsers) -> None:
     output_file(e.add_argument("--joints-csv", help="joint trajectory CSV t,q1..q7,reachable (radians)"))
     output_file(e.add_argument("--gcode", help="6-axis G-code (G1 X Y Z A B C F E)"))
     output_file(e.add_argument("--json", help="export report JSON (check summary, print time, continuity)"))
-    _opt(e, "--speed", "speed_mm_s")
-    _opt(e, "--travel-speed", "travel_speed_mm_s")
-    _opt(e, "--spacing", "spacing_mm")
-    _opt(e, "--standoff", "standoff_mm")
-    _opt(e, "--corner-deg", "corner_deg")
-    _opt(e, "--clearance", "travel_clearance_mm")
-    _opt(e, "--filament-diameter", "filament_diameter_mm")
-    _opt(e, "--flow", "flow")
-    _opt(e, "--syringe-diameter", "syringe_diameter_mm")
-    _opt(e, "--purge", "purge_mm3")
-    _opt(e, "--joint-accel", "joint_accel_rad_s2")
+    add_config_args(e, RobotConfig, names=EXPORT_FIELDS)
     e.add_argument("--allow-unreachable", action="store_true",
                    help="export anyway: unreachable waypoints are marked (reachable=0) and skipped in the G-code")
     e.add_argument("--allow-jumps", action="store_true", help="export even if the joints jump (configuration flip)")
@@ -133,8 +115,7 @@ def add_parser(subparsers) -> None:
     output_file(pl.add_argument("--out", required=True, help="write the optimised placement here (JSON {\"matrix\": "
                                 "...}, mm)"))
     output_file(pl.add_argument("--json", help="write the final check report (plus optimiser history) here"))
-    _opt(pl, "--steps", "place_steps", type=int)
-    _opt(pl, "--margin-deg", "margin_deg")
+    add_config_args(pl, RobotConfig, names=PLACE_FIELDS)
     pl.set_defaults(func=cmd_place)
 
 
@@ -154,7 +135,7 @@ def _check_outputs(args, outs: dict, out_dir=None) -> list:
 
     A missing folder of an output is created (when all outputs are complete), as before.
     """
-    from jaxplan._atomic import check_destination, check_distinct
+    from .._atomic import check_destination, check_distinct
 
     if out_dir is not None:
         check_destination(out_dir, "dir", flag="--out-dir")
@@ -171,10 +152,10 @@ def _check_outputs(args, outs: dict, out_dir=None) -> list:
 
 def _setup(args):
     """Validate the common options; returns ``(config, Setup)`` (arm, TCP, placement, path)."""
-    from .api import setup
-    from .arm import load_arm
+    from ..robot.api import setup
+    from ..robot.arm import load_arm
 
-    cfg = config_from_args(args)
+    cfg = robot_config(args)
     _positive("--cone-deg", cfg.cone_deg, allow_zero=True)
     if cfg.cone_deg >= 90:
         raise JaxplanError(f"--cone-deg must be below 90 degrees, got {cfg.cone_deg}")
@@ -190,9 +171,7 @@ def _setup(args):
             wp = []
         if len(wp) != 3 or not all(math.isfinite(v) for v in wp):
             raise JaxplanError(f"--working-point must be X,Y,Z in mm, got {args.working_point!r}")
-    from jaxplan.commands import check_millimetres
-
-    from .place import concat_paths
+    from ..robot.place import concat_paths
 
     paths = []
     for f in args.path:
@@ -215,8 +194,8 @@ def _setup(args):
 def _auto_placement(cfg, su):
     """``--placement auto``: :func:`~jaxplan.robot.place.place_paths` from the default placement; refused
     (exit 3) when it finds none, naming the constraint that binds."""
-    from .api import Setup
-    from .place import place_paths
+    from ..robot.api import Setup
+    from ..robot.place import place_paths
 
     res = place_paths(su.arm, su.tcp_mm, [su.path], su.placement, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
                       margin_deg=cfg.margin_deg, steps=cfg.place_steps, smooth_mm=cfg.smooth_mm,
@@ -238,7 +217,7 @@ def _read_cloud(spec):
     if not p.is_file():
         raise JaxplanError(f"cloud file {p} does not exist" if not p.exists() else f"--cloud {p} is not a file")
     if p.suffix.lower() == ".csv":
-        from jaxplan.errors import read_user_text
+        from ..errors import read_user_text
 
         rows = []
         lines = read_user_text(p, "cloud file", "is not a text CSV file").splitlines()
@@ -257,7 +236,7 @@ def _read_cloud(spec):
         if not rows:
             raise JaxplanError(f"cloud CSV {p} holds no points")
         return np.asarray(rows, np.float64)
-    from jaxplan.io import load_cloud
+    from ..io import load_cloud
 
     return load_cloud(p).points  # the strict readers: a truncated PLY/PCD is refused
 
@@ -288,7 +267,7 @@ def _print_summary(s: dict, placement, arm, out=None):
 
 
 def _placement_meta(placement):
-    from .placement import placement_json
+    from ..robot.placement import placement_json
 
     return placement_json(placement)
 
@@ -296,11 +275,10 @@ def _placement_meta(placement):
 # --------------------------------------------------------------------------- commands
 
 def cmd_check(args) -> int:
-    from jaxplan._atomic import output_set, write_json
-
-    from .check import check_path
-    from .figures import arm_figure
-    from .placement import place_path
+    from .._atomic import output_set, write_json
+    from ..robot.check import check_path
+    from ..robot.figures import arm_figure
+    from ..robot.placement import place_path
 
     if args.worst < 0:
         raise JaxplanError(f"--worst must be >= 0, got {args.worst}")
@@ -343,12 +321,11 @@ def _check_export_numbers(cfg) -> None:
 
 
 def cmd_export(args) -> int:
-    from jaxplan._atomic import output_set, write_json
+    from .._atomic import output_set, write_json
+    from ..robot.api import CLI_OVERRIDES, export_toolpath, refusal
+    from ..robot.figures import arm_figure
 
-    from .api import CLI_OVERRIDES, export_toolpath, refusal
-    from .figures import arm_figure
-
-    _check_export_numbers(config_from_args(args))
+    _check_export_numbers(robot_config(args))
     outs = {"poses_csv": args.poses_csv, "poses_json": args.poses_json, "joints_csv": args.joints_csv,
             "gcode": args.gcode, "json": args.json, "figure": args.figure}
     if args.out_dir:
@@ -362,7 +339,7 @@ def cmd_export(args) -> int:
     files = _check_outputs(args, {flags[k]: v for k, v in outs.items()}, out_dir=args.out_dir)
     cfg, su = _setup(args)
     if args.tool:
-        from .collision import load_tool
+        from ..robot.collision import load_tool
 
         args._tool = load_tool(args.tool)
     ex = export_toolpath(su.path, cfg, su.arm, su.tcp_mm, su.placement, allow_unreachable=True, allow_jumps=True,
@@ -415,13 +392,12 @@ def cmd_export(args) -> int:
 
 
 def cmd_place(args) -> int:
-    from jaxplan._atomic import output_set, write_json
+    from .._atomic import output_set, write_json
+    from ..robot.figures import arm_figure
+    from ..robot.place import place_paths
+    from ..robot.placement import placement_json
 
-    from .figures import arm_figure
-    from .place import place_paths
-    from .placement import placement_json
-
-    cfg = config_from_args(args)
+    cfg = robot_config(args)
     if cfg.place_steps < 0:
         raise JaxplanError(f"--steps must be >= 0, got {cfg.place_steps}")
     _positive("--margin-deg", cfg.margin_deg, allow_zero=True)
