@@ -77,11 +77,14 @@ def wound_grid(points: np.ndarray, wound, width: float, cell: float) -> Raster:
 
 #: the parabolic bead swept along its stroke (each cell raised by its nearest segment; :meth:`BeadStack.profile`)
 SWEPT = True
-#: squared distances (mm²) within TIE of each other are a tie, given to the stroke's earlier segment: a cell
-#: centre equidistant from two segments (an axis-aligned stroke with waypoints on the raster's half-cells, as
-#: the touch-ups' are) otherwise goes to either, or to neither, with the last bit of its coordinates (a path
-#: moved into the scan's frame and back), and the bead's rise there changes by up to its peak
-TIE = 1e-9
+#: a cell near the boundary between two consecutive segments of a stroke is shared between them: within
+#: ``BLEND`` cells of the boundary (its distance from it the signed square root of the difference of its squared
+#: distances to the two, the distance along a straight stroke), each segment takes its share linearly (half on
+#: the boundary; the shares sum to one). A hard nearest-segment rule flips whole rows of cells from one segment
+#: to the other when the path moves by micrometres (a re-plan's path printed after a registration 4 µm off:
+#: touch-up strokes run on cell centres, their boundaries through rows of cells), and with the segments'
+#: thicknesses different the bead's rise there jumped by up to 1.3 mm; the share makes the rise continuous
+BLEND = 0.5
 
 
 class BeadStack:
@@ -122,8 +125,8 @@ class BeadStack:
 
         ``prev`` / ``nxt``: the stroke's segments before and after this one (``(start, end)`` frame points,
         ``None`` at a stroke's ends): the bead is swept along the stroke, so a cell belongs to the segment
-        nearest it in the frame (ties, within :data:`TIE`, to the earlier one), and only that segment raises
-        it: along a straight stroke the segments tile the bead end to end, the inside of a turn is not laid twice, the outside
+        nearest it in the frame (shared with the neighbour near the boundary between them, :data:`BLEND`), and only
+        that segment raises it: along a straight stroke the segments tile the bead end to end, the inside of a turn is not laid twice, the outside
         gets its wedge, and a stroke's ends their round caps (a stroke of one segment: both). ``swept``: the
         swept model (default: where ``prev`` or ``nxt`` is given); without it (the old model) a segment lays
         across itself only (no caps)."""
@@ -146,9 +149,9 @@ class BeadStack:
         else:
             mine = _seg_d2(uv, a[:2], b[:2])
             if prev is not None:
-                w[_seg_d2(uv, prev[0][:2], prev[1][:2]) <= mine + TIE] = 0.0
+                w *= _share(_seg_d2(uv, prev[0][:2], prev[1][:2]) - mine, g.cell)
             if nxt is not None:
-                w[_seg_d2(uv, nxt[0][:2], nxt[1][:2]) < mine - TIE] = 0.0
+                w *= _share(_seg_d2(uv, nxt[0][:2], nxt[1][:2]) - mine, g.cell)
         return w if w.sum() > 0 else np.ones(len(cells))
 
     def need(self, cells, target) -> float:
@@ -178,6 +181,14 @@ class BeadStack:
         j = int(np.searchsorted(need, volume, side="right"))  # the level lies above c[j-1]
         level = (volume / a + cum[j - 1]) / j
         self.top[cells] = np.maximum(self.top[cells], level)
+
+
+def _share(dd: np.ndarray, cell: float) -> np.ndarray:
+    """A segment's share (0..1) of the cells whose squared distance to the neighbouring segment exceeds theirs to
+    it by ``dd`` (mm²): 1/2 on the boundary, linear in the signed root of ``dd`` over ``BLEND`` cells either side
+    (:data:`BLEND`); the neighbour's share is one minus it."""
+    z = np.sign(dd) * np.sqrt(np.abs(dd))
+    return np.clip(0.5 + z / (2.0 * BLEND * cell), 0.0, 1.0)
 
 
 def _seg_d2(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -239,9 +250,9 @@ def profiles(grid: Raster, skin, width: float, tp, feet: list) -> list:
     mine = _seg_d2_many(uv, a[:, :2], b[:, :2])
     hp, hn = has_prev[sid], has_next[sid]
     j = np.flatnonzero(hp)
-    w[j[_seg_d2_many(uv[j], f[i_of[j] - 2, :2], f[i_of[j] - 1, :2]) <= mine[j] + TIE]] = 0.0
+    w[j] *= _share(_seg_d2_many(uv[j], f[i_of[j] - 2, :2], f[i_of[j] - 1, :2]) - mine[j], grid.cell)
     j = np.flatnonzero(hn)
-    w[j[_seg_d2_many(uv[j], f[i_of[j], :2], f[i_of[j] + 1, :2]) < mine[j] - TIE]] = 0.0
+    w[j] *= _share(_seg_d2_many(uv[j], f[i_of[j], :2], f[i_of[j] + 1, :2]) - mine[j], grid.cell)
     ends = np.cumsum(lens)
     for j in np.flatnonzero(np.add.reduceat(w, ends - lens) <= 0):  # no cell that close: a flat profile
         w[ends[j] - lens[j]:ends[j]] = 1.0

@@ -62,6 +62,7 @@ class PlanWound:
     after: int | None = None  # the layer a scan is measured after (set by replan)
     feet: list | None = None  # the footprints of the tool path's segments on the raster
     preop: tuple | None = None  # the pre-op surface over the raster's box: (interpolator, tree, heights)
+    rise: dict = field(default_factory=dict)  # {K: (rise matrix, thicknesses, segment midpoints) of layers <= K}
 
     def predicted_after(self, k: int) -> np.ndarray:
         """The plan's predicted column tops once layer ``k`` is printed (flat, mm along the skin normal)."""
@@ -297,13 +298,39 @@ def simulate(plan: Plan, layers: int, bead: str = "levelled", flow: float = 1.0,
 
 
 # ----------------------------------------------------------------------------- measure, re-plan
-def measured_tops(pw: PlanWound, points: np.ndarray, bed_points: np.ndarray) -> np.ndarray:
+def fitted_rise(pw: PlanWound, K: int, uv: np.ndarray, resid: np.ndarray, model: str, width: float,
+                t_max: float) -> np.ndarray:
+    """The change of the column tops (flat, mm) that the beads of layers 1..``K`` printed with the thicknesses
+    best fitting the scan give: the scan points at ``uv`` (skin frame) lie ``resid`` mm above the plan's predicted
+    top; the rise of a rigid or parabolic bead is linear in its thickness (:func:`~jaxplan.layers.solve.rise_matrix`
+    of the plan's footprints), so the thicknesses are fitted by least squares
+    (:func:`~jaxplan.layers.solve.fit_beads`) and the top they lay is the model's, bead edges and all."""
+    from .solve import bilinear_matrix, fit_beads, rise_matrix
+
+    if K not in pw.rise:
+        sel = np.flatnonzero(pw.toolpath.layer <= K)
+        tp = layers_upto(pw.toolpath, K)
+        feet = [pw.feet[i] for i in sel]
+        prof = profiles(pw.grid, pw.wound.skin, width, tp, feet) if model == "parabolic" else None
+        f = pw.wound.skin.to_frame(tp.points)[:, :2]
+        pw.rise[K] = (rise_matrix(tp, pw.grid, pw.wound.skin, width, feet, model, prof).tocsr(),
+                      np.asarray(tp.bead_height, float), np.r_[f[:1], 0.5 * (f[1:] + f[:-1])])
+    A, t, mid = pw.rise[K]
+    d = fit_beads(A, bilinear_matrix(pw.grid, uv), resid, t, t_max, mid)
+    return A @ d
+
+
+def measured_tops(pw: PlanWound, points: np.ndarray, bed_points: np.ndarray, model: str = "levelled",
+                  width: float = 1.0, t_max: float = 2.0) -> np.ndarray:
     """The measured surface over ``pw``'s raster (flat, mm along the skin normal) from the registered scan
     ``points`` (plan frame): each scan point's height minus the height the plan predicts a scanner sees there
     (the predicted top where beads lie, bilinear on the raster; elsewhere the pre-op surface ``bed_points``,
     linear in the skin frame), interpolated linearly over the raster (nearest outside the points' hull) and
     added to the prediction. Comparing like with like, a scan's sampling of walls and bead edges is no
-    deviation."""
+    deviation. A ``rigid`` or ``parabolic`` ``model`` (bead ``width``, thickness at most ``t_max``, mm) first fits
+    the printed beads' thicknesses to the scan (:func:`fitted_rise`) and takes the top they lay as the
+    prediction: between the scan's points (0.3-0.6 mm apart) the surface is the bead model's, not a linear
+    interpolation across a clogged region's sharp rim."""
     from scipy.spatial import cKDTree
 
     from .._interp import linear
@@ -339,6 +366,10 @@ def measured_tops(pw: PlanWound, points: np.ndarray, bed_points: np.ndarray) -> 
     out = ~np.isfinite(pre)  # outside the pre-op points' hull: the nearest one's height
     pre[out] = zb[tree.query(f[out, :2])[1]]
     laid = np.isfinite(top) & (top > bed + 1e-6) & (top > pre)
+    if model in ("rigid", "parabolic") and pw.after is not None and laid.any():
+        pred = pred + fitted_rise(pw, pw.after, f[laid, :2], f[laid, 2] - top[laid], model, width, t_max)
+        top = _interp_tops(pw, pred, f[:, :2])
+        laid = np.isfinite(top) & (top > bed + 1e-6) & (top > pre)
     expect = np.where(laid, top, pre)
     dev = f[:, 2] - expect
     ok = np.isfinite(dev)
@@ -416,7 +447,7 @@ def _replan_wound(plan: Plan, pw: PlanWound, S: np.ndarray, K: int, Tinv: np.nda
     h, width = float(cfg.layer_height), float(cfg.width)
     g = pw.grid
     pw.after = K
-    meas = measured_tops(pw, S, plan.cloud.points)
+    meas = measured_tops(pw, S, plan.cloud.points, plan.bead, width, float(cfg.max_bead) * h)
     pred = pw.predicted_after(K)
     inside = g.inside.ravel()
     dev = (meas - pred)[inside]

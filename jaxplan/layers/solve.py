@@ -149,3 +149,63 @@ def solve_beads(tp, grid, skin, h: float, width: float, feet: list, model: str, 
                        options=dict(maxiter=int(max_iter), ftol=1e-12, gtol=1e-9))
     t[var] = sol.x
     return t
+
+
+#: the fit of the printed beads to a scan (:func:`fit_beads`): the flow factor (printed / planned thickness) is
+#: taken as a field over the wound: it differs little between segments within ``FIT_RADIUS`` mm of each other
+#: (weight ``FIT_SMOOTH`` against the scan, per unit of the mean diagonal), a ridge ``FIT_RIDGE`` keeps it unique
+#: where no point sees a segment. A scan at 3 points/mm² sees about one point per segment of a layer and the layers
+#: beneath only through the top: the field is what makes the fit determined (tuned on the murine loop's clog:
+#: BENCHMARKS.md, issue 33, branch i33, item 2)
+FIT_RADIUS = 0.8
+FIT_SMOOTH = 0.1
+FIT_RIDGE = 1e-3
+
+
+def bilinear_matrix(grid, uv: np.ndarray):
+    """``B`` (scipy CSR, points x raster cells): the bilinear interpolation of the raster's column values (at the
+    cell centres ``gu``, ``gv``) at the frame points ``uv`` (mm), as ``RegularGridInterpolator``'s linear method;
+    a row of zeros outside the centres' box."""
+    from scipy import sparse
+
+    nu, nv = grid.bed.shape
+    fu = (uv[:, 0] - grid.gu[0]) / grid.cell
+    fv = (uv[:, 1] - grid.gv[0]) / grid.cell
+    ok = (fu >= 0) & (fu <= nu - 1) & (fv >= 0) & (fv <= nv - 1)
+    i = np.clip(np.floor(fu).astype(int), 0, nu - 2)
+    j = np.clip(np.floor(fv).astype(int), 0, nv - 2)
+    a, b = fu - i, fv - j
+    rows = np.repeat(np.flatnonzero(ok), 4)
+    o = ok
+    cols = np.c_[i[o] * nv + j[o], (i[o] + 1) * nv + j[o], i[o] * nv + j[o] + 1, (i[o] + 1) * nv + j[o] + 1].ravel()
+    vals = np.c_[(1 - a[o]) * (1 - b[o]), a[o] * (1 - b[o]), (1 - a[o]) * b[o], a[o] * b[o]].ravel()
+    return sparse.csr_matrix((vals, (rows, cols)), shape=(len(uv), grid.bed.size))
+
+
+def fit_beads(A, B, resid: np.ndarray, t: np.ndarray, t_max: float, mid: np.ndarray) -> np.ndarray:
+    """The change ``d`` (mm per waypoint) of the printed beads' thicknesses ``t`` that best explains a scan: the
+    scan points' heights above the planned top (``resid``, mm) against ``B A d`` (``A``: :func:`rise_matrix`,
+    ``B``: :func:`bilinear_matrix` of the points), ``d = t e`` with the flow factors' change ``e`` smooth over the
+    segments' midpoints ``mid`` (frame ``uv``, mm; :data:`FIT_RADIUS`, :data:`FIT_SMOOTH`, :data:`FIT_RIDGE`):
+    least squares, one sparse solve; ``t + d`` clipped to ``[0, t_max]``."""
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+    from scipy.spatial import cKDTree
+
+    d = np.zeros(len(t))
+    G = (B @ A @ sparse.diags(np.asarray(t, float))).tocsc()
+    var = np.flatnonzero(np.diff(A.tocsc().indptr) > 0)
+    if len(var) == 0 or len(resid) == 0:
+        return d
+    G = G[:, var]
+    pairs = cKDTree(mid[var]).query_pairs(FIT_RADIUS, output_type="ndarray")
+    m = len(pairs)
+    D = sparse.csr_matrix((np.r_[np.ones(m), -np.ones(m)], (np.r_[np.arange(m), np.arange(m)], pairs.T.ravel())),
+                          shape=(m, len(var)))
+    GTG, DTD = (G.T @ G).tocsc(), (D.T @ D).tocsc()
+    scale = max(float(GTG.diagonal().mean()), 1e-12)
+    N = GTG + FIT_SMOOTH * scale / max(float(DTD.diagonal().mean()), 1e-12) * DTD \
+        + sparse.diags(np.full(len(var), FIT_RIDGE * scale))
+    e = spsolve(N.tocsc(), G.T @ resid)
+    d[var] = np.clip(t[var] * (1.0 + e), 0.0, t_max) - t[var]
+    return d
