@@ -86,7 +86,7 @@ SLOW = {
                        "test_alternate_rotates_the_raster_between_layers", "test_same_plan_in_another_process",
                        "test_overhanging_wall", "test_wounds_found_by_depth",
                        "test_layer_height_deeper_than_the_wound"),
-    "test_layers_replan.py": ("test_closed_loop_on_the_forearm",),
+    "test_layers_replan.py": ("test_closed_loop_on_the_forearm", "test_parabolic_closed_loop_on_murine_wound_1"),
     "test_layers_models.py": ("test_murine_wound_meets_the_target_planned_for_its_bead_model",),
     "test_planner.py": ("test_sphere_passes_converge_like_geodesics",
                         "test_batch_matches_single_and_does_not_recompile",

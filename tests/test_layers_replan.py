@@ -530,3 +530,39 @@ def test_closed_loop_on_the_forearm():
     c, o = repair_figures(pw, closed), repair_figures(pw, opened)
     assert c["filled_fraction"] >= 0.97 and c["max"] <= 1.0, c
     assert o["filled_fraction"] < c["filled_fraction"] - 0.02 and o["max"] > c["max"] + 0.5, (o, c)
+
+
+#: a box (x0, x1, y0, y1, mm) around murine wound 1 (5 layers at h = 1 mm) with healthy skin all round it
+WOUND_1 = (-68.0, -8.0, -16.0, 32.0)
+
+
+def test_parabolic_closed_loop_on_murine_wound_1():
+    """The issue's loop for a parabolic ink on murine wound 1 (the hardest case: its clog's sharp rim under a
+    parabolic bead), planned by the fill for that bead: layers 1-2 printed with a clog (flow 0.3 over a 4 mm disc
+    at the wound's centre) on a patient then moved by 1 mm and 2 degrees, scanned with 0.02 mm noise at 3
+    points/mm², re-planned after layer 2 and the rest printed on the moved patient, all in parabolic beads. The
+    deposit measured (the printed beads' flows fitted to the scan) is within 0.5 mm of the true one in every cell
+    (a linear interpolation of the scan was 0.77 mm off at the clog's rim), and the final top against the rebuilt
+    skin is filled >= 97 % with max deviation <= 1 mm (before: 98.9 %, 1.19 mm), where the open loop is far worse."""
+    from jaxplan.layers.loop import layers_upto, plan_from_result, print_layers, repair_figures, replan, simulate
+    from jaxplan.layers.plan import plan_layers
+
+    cloud, _ = murine_back(density=3.0, noise=0.02)
+    P = cloud.points
+    x0, x1, y0, y1 = WOUND_1
+    m = (P[:, 0] > x0) & (P[:, 0] < x1) & (P[:, 1] > y0) & (P[:, 1] < y1)
+    crop = PointCloud(P[m], fields={"label": cloud.fields["label"][m]})
+    plan = plan_from_result(crop, plan_layers(crop, bead="parabolic", progress=False))
+    (pw,) = plan.wounds.values()
+    assert pw.index == 1 and pw.n_layers == 5
+    kw = dict(bead="parabolic", clog=(-38.0, 8.0, 2.0, 0.3), move=(0.6, -0.8, 0.0, 0.0, 0.0, 2.0), noise=0.02)
+    sim = simulate(plan, 2, seed=0, **kw)
+    res = replan(sim.scan, plan, 2)
+    (wr,) = res.wounds
+    inside = pw.grid.inside.ravel()
+    assert np.abs(wr.measured - sim.tops[1])[inside].max() < 0.5
+    closed = print_layers(plan, sim.tops, {1: wr.toolpath}, sim.T, "parabolic")[1]
+    opened = print_layers(plan, sim.tops, {1: layers_upto(pw.toolpath, 2, after=True)}, sim.T, "parabolic")[1]
+    c, o = repair_figures(pw, closed), repair_figures(pw, opened)
+    assert c["filled_fraction"] >= 0.97 and c["max"] <= 1.0, c
+    assert o["filled_fraction"] < c["filled_fraction"] - 0.03 and o["max"] > c["max"] + 1.0, (o, c)

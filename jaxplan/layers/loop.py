@@ -44,6 +44,11 @@ from .config import LayersConfig
 from .deposit import Raster, lay_path, profiles, segment_footprints, wound_grid
 
 BEADS = ("levelled", "rigid", "parabolic")
+#: the bead models whose printed flows :func:`measured_tops` fits to the scan (:func:`fitted_rise`). A rigid bead's
+#: rise is linear too, and the fit measures its deposit closer (murine wound 1's clog: 0.35 mm off the truth in the
+#: worst cell, against 0.61 mm), but its loop ended no better (max 1.18 against 1.14 mm: the rigid box's edge, not
+#: the measurement, limits it; BENCHMARKS.md, issue 33, branch i33, item 2)
+FITTED = ("parabolic",)
 
 
 @dataclass(eq=False)
@@ -327,7 +332,7 @@ def measured_tops(pw: PlanWound, points: np.ndarray, bed_points: np.ndarray, mod
     (the predicted top where beads lie, bilinear on the raster; elsewhere the pre-op surface ``bed_points``,
     linear in the skin frame), interpolated linearly over the raster (nearest outside the points' hull) and
     added to the prediction. Comparing like with like, a scan's sampling of walls and bead edges is no
-    deviation. A ``rigid`` or ``parabolic`` ``model`` (bead ``width``, thickness at most ``t_max``, mm) first fits
+    deviation. A ``model`` in :data:`FITTED` (bead ``width``, thickness at most ``t_max``, mm) first fits
     the printed beads' thicknesses to the scan (:func:`fitted_rise`) and takes the top they lay as the
     prediction: between the scan's points (0.3-0.6 mm apart) the surface is the bead model's, not a linear
     interpolation across a clogged region's sharp rim."""
@@ -366,7 +371,7 @@ def measured_tops(pw: PlanWound, points: np.ndarray, bed_points: np.ndarray, mod
     out = ~np.isfinite(pre)  # outside the pre-op points' hull: the nearest one's height
     pre[out] = zb[tree.query(f[out, :2])[1]]
     laid = np.isfinite(top) & (top > bed + 1e-6) & (top > pre)
-    if model in ("rigid", "parabolic") and pw.after is not None and laid.any():
+    if model in FITTED and pw.after is not None and laid.any():
         pred = pred + fitted_rise(pw, pw.after, f[laid, :2], f[laid, 2] - top[laid], model, width, t_max)
         top = _interp_tops(pw, pred, f[:, :2])
         laid = np.isfinite(top) & (top > bed + 1e-6) & (top > pre)
