@@ -286,7 +286,37 @@ def segment_footprints(grid: Raster, skin, width: float, tp, only: np.ndarray | 
     nrm = np.r_[nf[:1], nf[1:] + nf[:-1]]
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
     want = np.ones(len(tp), bool) if only is None else np.isin(np.arange(len(tp)), only)
-    return [st.footprint(f[i - 1], f[i], nrm[i]) if printed[i] and want[i] else None for i in range(len(tp))]
+    out = [None] * len(tp)
+    idx = np.flatnonzero(printed & want)
+    for i, cells in zip(idx, _footprints(st, f[idx - 1], f[idx], nrm[idx])):
+        out[i] = cells
+    return out
+
+
+def _footprints(st: BeadStack, a: np.ndarray, b: np.ndarray, n: np.ndarray) -> list:
+    """:meth:`BeadStack.footprint` of every segment ``a[j] -> b[j]`` (frame, unit frame normal ``n[j]``) at once:
+    the same candidate cells in the same order and the same test, numpy over all of them."""
+    g, W = st.g, st.W
+    shape = np.array(g.bed.shape)
+    r = W / 2 + g.cell / 2
+    lo = np.maximum(np.floor((np.minimum(a[:, :2], b[:, :2]) - r - g.lo) / g.cell).astype(int), 0)
+    hi = np.minimum(np.floor((np.maximum(a[:, :2], b[:, :2]) + r - g.lo) / g.cell).astype(int), shape - 1)
+    ni, nj = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
+    count = np.where((n[:, 2] >= 0.1) & (ni > 0) & (nj > 0), ni * nj, 0)
+    sid = np.repeat(np.arange(len(a)), count)
+    k = np.arange(len(sid)) - np.repeat(np.cumsum(count) - count, count)
+    I, J = lo[sid, 0] + k // nj[sid], lo[sid, 1] + k % nj[sid]
+    A, T, N = a[sid], (b - a)[sid], n[sid]
+    d0 = g.lo[0] + (I + 0.5) * g.cell - A[:, 0]
+    d1 = g.lo[1] + (J + 0.5) * g.cell - A[:, 1]
+    d2 = -(N[:, 0] * d0 + N[:, 1] * d1) / N[:, 2]
+    LL = T[:, 0] * T[:, 0] + T[:, 1] * T[:, 1] + T[:, 2] * T[:, 2]
+    big = LL > 1e-18
+    s = np.where(big, np.clip((d0 * T[:, 0] + d1 * T[:, 1] + d2 * T[:, 2]) / np.where(big, LL, 1.0), 0.0, 1.0), 0.0)
+    e0, e1, e2 = d0 - s * T[:, 0], d1 - s * T[:, 1], d2 - s * T[:, 2]
+    ok = e0 * e0 + e1 * e1 + e2 * e2 <= r * r
+    cells = (I * g.bed.shape[1] + J)[ok]
+    return np.split(cells, np.cumsum(np.bincount(sid[ok], minlength=len(a)))[:-1])
 
 
 def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float = 2.0,
