@@ -158,11 +158,12 @@ class BeadStack:
         """Volume (mm³) that fills the columns ``cells`` up to ``target`` (per cell)."""
         return float(np.maximum(target - self.top[cells], 0.0).sum()) * self.g.cell ** 2
 
-    def lay(self, cells, volume: float, nz: float | None = None, weights: np.ndarray | None = None) -> None:
+    def lay(self, cells, volume: float, nz: float | None = None, weights: np.ndarray | None = None,
+            current: np.ndarray | None = None) -> None:
         """Deposit ``volume`` mm³ over ``cells``: levelled (``nz`` None: the columns filled from the lowest up
         to one common height), rigid (raised by ``volume / area``: a bead of constant thickness conforming
         to what lies beneath) or, with ``weights``, raised in proportion to them (the parabolic bead:
-        :meth:`profile`)."""
+        :meth:`profile`). ``current``: the columns' tops now (``top[cells]``), when the caller has them."""
         if volume <= 0 or len(cells) == 0:
             return
         a = self.g.cell ** 2
@@ -173,14 +174,24 @@ class BeadStack:
         if nz is not None:
             self.top[cells] += volume / (len(cells) * a)
             return
-        c = np.sort(self.top[cells])
+        now = self.top[cells] if current is None else current
+        c = np.sort(now)
         # the level L with sum(max(L - c, 0)) * a = volume: between two sorted column heights
         cum = np.cumsum(c)
-        k = np.arange(1, len(c) + 1)
-        need = (k * c - cum) * a  # volume to raise the k lowest columns to the k-th height
+        need = (_counts(len(c)) * c - cum) * a  # volume to raise the k lowest columns to the k-th height
         j = int(np.searchsorted(need, volume, side="right"))  # the level lies above c[j-1]
         level = (volume / a + cum[j - 1]) / j
-        self.top[cells] = np.maximum(self.top[cells], level)
+        self.top[cells] = np.maximum(now, level)
+
+
+_COUNTS = [np.arange(1, 1025)]
+
+
+def _counts(n: int) -> np.ndarray:
+    """``np.arange(1, n + 1)`` (a view of one kept array, grown as needed)."""
+    if n > len(_COUNTS[0]):
+        _COUNTS[0] = np.arange(1, 2 * n + 1)
+    return _COUNTS[0][:n]
 
 
 def _share(dd: np.ndarray, cell: float) -> np.ndarray:
@@ -350,6 +361,7 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
     t = np.zeros(n)
     sk = grid.skin.ravel()
     seg = np.r_[0.0, np.linalg.norm(np.diff(f, axis=0), axis=1)]
+    a = grid.cell ** 2
     nxt, base = None, st.top.copy()
     before, last = ({}, np.zeros(grid.bed.size, int)) if laid is not None else (None, None)
     if before is not None and n:
@@ -370,15 +382,15 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
             goal = (level[k][cells] if level is not None and k in level
                     else base[cells] + h / max(float(nrm[i, 2]), 0.1))
             target = np.where(nxt[cells], np.minimum(target, goal), target)
-        old = st.top[cells] if last is not None else None
+        old = st.top[cells]
         if model == "parabolic":  # the bead lies across the segment only: what it must fill is there
             wts = (prof[i] if prof is not None
                    else st.profile(cells, f[i - 1], f[i], nrm[i], *stroke_neighbours(f, printed, i, SWEPT), swept=SWEPT))
             t[i] = _parabolic_thickness(st, cells, target, wts, width * L, max_bead * h)
             st.lay(cells, width * L * t[i], None, wts)
-        else:
-            t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
-            st.lay(cells, width * L * t[i], None if model == "levelled" else max(float(nrm[i, 2]), 0.1))
+        else:  # st.need and st.lay on the tops just read
+            t[i] = min(float(np.maximum(target - old, 0.0).sum()) * a / (width * L), max_bead * h)
+            st.lay(cells, width * L * t[i], None if model == "levelled" else max(float(nrm[i, 2]), 0.1), current=old)
         if last is not None:
             last[cells[st.top[cells] > old + 1e-9]] = k
     if laid is not None:
@@ -516,12 +528,12 @@ def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool
                 continue
         nrm = mean_n[i]
         cells = feet[i] if feet is not None else st.footprint(f[i - 1], f[i], nrm)
-        old = st.top[cells].copy() if record else None
+        old = st.top[cells] if record or levelled else None  # a copy (fancy indexing)
         wts = None
         if parabolic and len(cells):
             wts = (prof[i] if prof is not None and prof[i] is not None
                    else st.profile(cells, f[i - 1], f[i], nrm, *stroke_neighbours(f, printed, i, SWEPT), swept=SWEPT))
-        st.lay(cells, float(vol[i]), None if levelled else max(float(nrm[2]), 0.1), wts)
+        st.lay(cells, float(vol[i]), None if levelled else max(float(nrm[2]), 0.1), wts, current=old)
         if record:
             last[cells[st.top[cells] > old + 1e-9]] = k
     return Laid(st.top, before, last)
