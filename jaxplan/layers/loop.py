@@ -18,8 +18,8 @@ the wounds and their deposit left out), interpolates the measured top over each 
 the skin frame, as the bed is) and compares it with the plan's prediction after layer K (the deviation map,
 its mean and maximum, the volume missing and in excess; for a parabolic ink the printed beads' flows are first
 fitted to the scan, :func:`fitted_rise`, so that between the scan's points the surface is the bead model's).
-The remaining layers K+1.. keep their planned passes: layer K+1's waypoints are set onto the measured surface (moved along the skin normal by the
-deviation under them), and every bead's thickness is flowed again on the measured surface
+The remaining layers K+1.. keep their planned passes: layer K+1's waypoints are set onto the measured
+surface (moved along the skin normal by the deviation under them), and every bead's thickness is flowed again on the measured surface
 (:func:`~jaxplan.layers.deposit.bead_heights` with the plan's predicted tops as targets: a column under
 layer j+1 is filled to the height the plan predicted after layer j, the last layer's up to the rebuilt
 skin, so a low region gets thicker beads, a high one thinner or none, up to ``max_bead`` h; a parabolic or
