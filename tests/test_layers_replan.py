@@ -266,9 +266,9 @@ def test_parabolic_bead_holds_under_the_last_bit_of_its_coordinates():
     """Touch-up strokes run on raster cell centres (axis-aligned, 0.25 mm waypoints) and may be one segment long:
     a cell centre equidistant from two segments of a stroke is shared between them (``deposit.BLEND``: the rise is
     continuous), so the path moved by 1e-12 mm (as a re-plan's path is, into the scan's frame and back) lays the
-    same beads (within 1e-9 mm; a flipped tie changed a column by up to the crest 1.5 t); a one-segment stroke gets its round caps at both ends (the
-    bead reaches past them, symmetric about its middle), and :func:`profiles` (every segment at once) is the
-    per-segment profile."""
+    same beads (within 1e-9 mm; a flipped tie changed a column by up to the crest 1.5 t); a one-segment stroke
+    gets its round caps at both ends (the bead reaches past them, symmetric about its middle), and
+    :func:`profiles` (every segment at once) is the per-segment profile."""
     from jaxplan.layers.deposit import (
         SWEPT,
         BeadStack,
