@@ -351,8 +351,6 @@ def measured_tops(pw: PlanWound, points: np.ndarray, bed_points: np.ndarray, mod
     f = near(sk.to_frame(points))
     if len(f) < 10:
         raise JaxplanError(f"the scan does not cover wound {pw.index} (fewer than 10 points over it)")
-    from threadpoolctl import threadpool_limits
-
     if pw.preop is None:  # kept: a second re-plan of the same plan reuses the triangulation
         from scipy.interpolate import LinearNDInterpolator
         from scipy.spatial import ConvexHull
@@ -367,7 +365,7 @@ def measured_tops(pw: PlanWound, points: np.ndarray, bed_points: np.ndarray, mod
     # as jaxplan._interp.linear: only queries inside the hull reach qhull's search, on one BLAS thread
     pre = np.full(len(f), np.nan)
     ins = np.flatnonzero((f[:, :2] @ eq[:, :2].T + eq[:, 2]).max(axis=1) <= tol)
-    with threadpool_limits(limits=1, user_api="blas"):
+    with _one_blas_thread():  # the kept controller (a new one scans the loaded libraries again)
         pre[ins] = interp(f[ins, :2])
     out = ~np.isfinite(pre)  # outside the pre-op points' hull: the nearest one's height
     pre[out] = zb[tree.query(f[out, :2])[1]]
