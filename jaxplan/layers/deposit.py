@@ -77,11 +77,14 @@ def wound_grid(points: np.ndarray, wound, width: float, cell: float) -> Raster:
 
 #: the parabolic bead swept along its stroke (each cell raised by its nearest segment; :meth:`BeadStack.profile`)
 SWEPT = True
-#: squared distances (mm²) within TIE of each other are a tie, given to the stroke's earlier segment: a cell
-#: centre equidistant from two segments (an axis-aligned stroke with waypoints on the raster's half-cells, as
-#: the touch-ups' are) otherwise goes to either, or to neither, with the last bit of its coordinates (a path
-#: moved into the scan's frame and back), and the bead's rise there changes by up to its peak
-TIE = 1e-9
+#: a cell near the boundary between two consecutive segments of a stroke is shared between them: within
+#: ``BLEND`` cells of the boundary (its distance from it the signed square root of the difference of its squared
+#: distances to the two, the distance along a straight stroke), each segment takes its share linearly (half on
+#: the boundary; the shares sum to one). A hard nearest-segment rule flips whole rows of cells from one segment
+#: to the other when the path moves by micrometres (a re-plan's path printed after a registration 4 µm off:
+#: touch-up strokes run on cell centres, their boundaries through rows of cells), and with the segments'
+#: thicknesses different the bead's rise there jumped by up to 1.3 mm; the share makes the rise continuous
+BLEND = 0.5
 
 
 class BeadStack:
@@ -122,8 +125,8 @@ class BeadStack:
 
         ``prev`` / ``nxt``: the stroke's segments before and after this one (``(start, end)`` frame points,
         ``None`` at a stroke's ends): the bead is swept along the stroke, so a cell belongs to the segment
-        nearest it in the frame (ties, within :data:`TIE`, to the earlier one), and only that segment raises
-        it: along a straight stroke the segments tile the bead end to end, the inside of a turn is not laid twice, the outside
+        nearest it in the frame (shared with the neighbour near the boundary between them, :data:`BLEND`), and only
+        that segment raises it: along a straight stroke the segments tile the bead end to end, the inside of a turn is not laid twice, the outside
         gets its wedge, and a stroke's ends their round caps (a stroke of one segment: both). ``swept``: the
         swept model (default: where ``prev`` or ``nxt`` is given); without it (the old model) a segment lays
         across itself only (no caps)."""
@@ -146,20 +149,21 @@ class BeadStack:
         else:
             mine = _seg_d2(uv, a[:2], b[:2])
             if prev is not None:
-                w[_seg_d2(uv, prev[0][:2], prev[1][:2]) <= mine + TIE] = 0.0
+                w *= _share(_seg_d2(uv, prev[0][:2], prev[1][:2]) - mine, g.cell)
             if nxt is not None:
-                w[_seg_d2(uv, nxt[0][:2], nxt[1][:2]) < mine - TIE] = 0.0
+                w *= _share(_seg_d2(uv, nxt[0][:2], nxt[1][:2]) - mine, g.cell)
         return w if w.sum() > 0 else np.ones(len(cells))
 
     def need(self, cells, target) -> float:
         """Volume (mm³) that fills the columns ``cells`` up to ``target`` (per cell)."""
         return float(np.maximum(target - self.top[cells], 0.0).sum()) * self.g.cell ** 2
 
-    def lay(self, cells, volume: float, nz: float | None = None, weights: np.ndarray | None = None) -> None:
+    def lay(self, cells, volume: float, nz: float | None = None, weights: np.ndarray | None = None,
+            current: np.ndarray | None = None) -> None:
         """Deposit ``volume`` mm³ over ``cells``: levelled (``nz`` None: the columns filled from the lowest up
         to one common height), rigid (raised by ``volume / area``: a bead of constant thickness conforming
         to what lies beneath) or, with ``weights``, raised in proportion to them (the parabolic bead:
-        :meth:`profile`)."""
+        :meth:`profile`). ``current``: the columns' tops now (``top[cells]``), when the caller has them."""
         if volume <= 0 or len(cells) == 0:
             return
         a = self.g.cell ** 2
@@ -170,14 +174,32 @@ class BeadStack:
         if nz is not None:
             self.top[cells] += volume / (len(cells) * a)
             return
-        c = np.sort(self.top[cells])
+        now = self.top[cells] if current is None else current
+        c = np.sort(now)
         # the level L with sum(max(L - c, 0)) * a = volume: between two sorted column heights
         cum = np.cumsum(c)
-        k = np.arange(1, len(c) + 1)
-        need = (k * c - cum) * a  # volume to raise the k lowest columns to the k-th height
+        need = (_counts(len(c)) * c - cum) * a  # volume to raise the k lowest columns to the k-th height
         j = int(np.searchsorted(need, volume, side="right"))  # the level lies above c[j-1]
         level = (volume / a + cum[j - 1]) / j
-        self.top[cells] = np.maximum(self.top[cells], level)
+        self.top[cells] = np.maximum(now, level)
+
+
+_COUNTS = [np.arange(1, 1025)]
+
+
+def _counts(n: int) -> np.ndarray:
+    """``np.arange(1, n + 1)`` (a view of one kept array, grown as needed)."""
+    if n > len(_COUNTS[0]):
+        _COUNTS[0] = np.arange(1, 2 * n + 1)
+    return _COUNTS[0][:n]
+
+
+def _share(dd: np.ndarray, cell: float) -> np.ndarray:
+    """A segment's share (0..1) of the cells whose squared distance to the neighbouring segment exceeds theirs to
+    it by ``dd`` (mm²): 1/2 on the boundary, linear in the signed root of ``dd`` over ``BLEND`` cells either side
+    (:data:`BLEND`); the neighbour's share is one minus it."""
+    z = np.sign(dd) * np.sqrt(np.abs(dd))
+    return np.clip(0.5 + z / (2.0 * BLEND * cell), 0.0, 1.0)
 
 
 def _seg_d2(q: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -239,9 +261,9 @@ def profiles(grid: Raster, skin, width: float, tp, feet: list) -> list:
     mine = _seg_d2_many(uv, a[:, :2], b[:, :2])
     hp, hn = has_prev[sid], has_next[sid]
     j = np.flatnonzero(hp)
-    w[j[_seg_d2_many(uv[j], f[i_of[j] - 2, :2], f[i_of[j] - 1, :2]) <= mine[j] + TIE]] = 0.0
+    w[j] *= _share(_seg_d2_many(uv[j], f[i_of[j] - 2, :2], f[i_of[j] - 1, :2]) - mine[j], grid.cell)
     j = np.flatnonzero(hn)
-    w[j[_seg_d2_many(uv[j], f[i_of[j], :2], f[i_of[j] + 1, :2]) < mine[j] - TIE]] = 0.0
+    w[j] *= _share(_seg_d2_many(uv[j], f[i_of[j], :2], f[i_of[j] + 1, :2]) - mine[j], grid.cell)
     ends = np.cumsum(lens)
     for j in np.flatnonzero(np.add.reduceat(w, ends - lens) <= 0):  # no cell that close: a flat profile
         w[ends[j] - lens[j]:ends[j]] = 1.0
@@ -275,7 +297,37 @@ def segment_footprints(grid: Raster, skin, width: float, tp, only: np.ndarray | 
     nrm = np.r_[nf[:1], nf[1:] + nf[:-1]]
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
     want = np.ones(len(tp), bool) if only is None else np.isin(np.arange(len(tp)), only)
-    return [st.footprint(f[i - 1], f[i], nrm[i]) if printed[i] and want[i] else None for i in range(len(tp))]
+    out = [None] * len(tp)
+    idx = np.flatnonzero(printed & want)
+    for i, cells in zip(idx, _footprints(st, f[idx - 1], f[idx], nrm[idx])):
+        out[i] = cells
+    return out
+
+
+def _footprints(st: BeadStack, a: np.ndarray, b: np.ndarray, n: np.ndarray) -> list:
+    """:meth:`BeadStack.footprint` of every segment ``a[j] -> b[j]`` (frame, unit frame normal ``n[j]``) at once:
+    the same candidate cells in the same order and the same test, numpy over all of them."""
+    g, W = st.g, st.W
+    shape = np.array(g.bed.shape)
+    r = W / 2 + g.cell / 2
+    lo = np.maximum(np.floor((np.minimum(a[:, :2], b[:, :2]) - r - g.lo) / g.cell).astype(int), 0)
+    hi = np.minimum(np.floor((np.maximum(a[:, :2], b[:, :2]) + r - g.lo) / g.cell).astype(int), shape - 1)
+    ni, nj = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
+    count = np.where((n[:, 2] >= 0.1) & (ni > 0) & (nj > 0), ni * nj, 0)
+    sid = np.repeat(np.arange(len(a)), count)
+    k = np.arange(len(sid)) - np.repeat(np.cumsum(count) - count, count)
+    I, J = lo[sid, 0] + k // nj[sid], lo[sid, 1] + k % nj[sid]
+    A, T, N = a[sid], (b - a)[sid], n[sid]
+    d0 = g.lo[0] + (I + 0.5) * g.cell - A[:, 0]
+    d1 = g.lo[1] + (J + 0.5) * g.cell - A[:, 1]
+    d2 = -(N[:, 0] * d0 + N[:, 1] * d1) / N[:, 2]
+    LL = T[:, 0] * T[:, 0] + T[:, 1] * T[:, 1] + T[:, 2] * T[:, 2]
+    big = LL > 1e-18
+    s = np.where(big, np.clip((d0 * T[:, 0] + d1 * T[:, 1] + d2 * T[:, 2]) / np.where(big, LL, 1.0), 0.0, 1.0), 0.0)
+    e0, e1, e2 = d0 - s * T[:, 0], d1 - s * T[:, 1], d2 - s * T[:, 2]
+    ok = e0 * e0 + e1 * e1 + e2 * e2 <= r * r
+    cells = (I * g.bed.shape[1] + J)[ok]
+    return np.split(cells, np.cumsum(np.bincount(sid[ok], minlength=len(a)))[:-1])
 
 
 def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float = 2.0,
@@ -309,6 +361,7 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
     t = np.zeros(n)
     sk = grid.skin.ravel()
     seg = np.r_[0.0, np.linalg.norm(np.diff(f, axis=0), axis=1)]
+    a = grid.cell ** 2
     nxt, base = None, st.top.copy()
     before, last = ({}, np.zeros(grid.bed.size, int)) if laid is not None else (None, None)
     if before is not None and n:
@@ -329,15 +382,15 @@ def bead_heights(tp, grid: Raster, skin, h: float, width: float, max_bead: float
             goal = (level[k][cells] if level is not None and k in level
                     else base[cells] + h / max(float(nrm[i, 2]), 0.1))
             target = np.where(nxt[cells], np.minimum(target, goal), target)
-        old = st.top[cells] if last is not None else None
+        old = st.top[cells]
         if model == "parabolic":  # the bead lies across the segment only: what it must fill is there
             wts = (prof[i] if prof is not None
                    else st.profile(cells, f[i - 1], f[i], nrm[i], *stroke_neighbours(f, printed, i, SWEPT), swept=SWEPT))
             t[i] = _parabolic_thickness(st, cells, target, wts, width * L, max_bead * h)
             st.lay(cells, width * L * t[i], None, wts)
-        else:
-            t[i] = min(st.need(cells, target) / (width * L), max_bead * h)
-            st.lay(cells, width * L * t[i], None if model == "levelled" else max(float(nrm[i, 2]), 0.1))
+        else:  # st.need and st.lay on the tops just read
+            t[i] = min(float(np.maximum(target - old, 0.0).sum()) * a / (width * L), max_bead * h)
+            st.lay(cells, width * L * t[i], None if model == "levelled" else max(float(nrm[i, 2]), 0.1), current=old)
         if last is not None:
             last[cells[st.top[cells] > old + 1e-9]] = k
     if laid is not None:
@@ -475,12 +528,12 @@ def lay_path(g: Raster, skin, tp, width: float, bead: np.ndarray, levelled: bool
                 continue
         nrm = mean_n[i]
         cells = feet[i] if feet is not None else st.footprint(f[i - 1], f[i], nrm)
-        old = st.top[cells].copy() if record else None
+        old = st.top[cells] if record or levelled else None  # a copy (fancy indexing)
         wts = None
         if parabolic and len(cells):
             wts = (prof[i] if prof is not None and prof[i] is not None
                    else st.profile(cells, f[i - 1], f[i], nrm, *stroke_neighbours(f, printed, i, SWEPT), swept=SWEPT))
-        st.lay(cells, float(vol[i]), None if levelled else max(float(nrm[2]), 0.1), wts)
+        st.lay(cells, float(vol[i]), None if levelled else max(float(nrm[2]), 0.1), wts, current=old)
         if record:
             last[cells[st.top[cells] > old + 1e-9]] = k
     return Laid(st.top, before, last)
