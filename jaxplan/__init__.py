@@ -43,6 +43,10 @@ _LAZY = {
     "load_plan": ("jaxplan.layers.loop", "load_plan"),
     "simulate_print": ("jaxplan.layers.loop", "simulate"),
     "tune_stp": ("jaxplan.tune", "tune_stp"),  # the differentiable planner
+    "MapConfig": ("jaxplan.config", "MapConfig"),  # the settings of map_path, plan_wounds, plan_layers, tune_stp
+    "FillConfig": ("jaxplan.config", "FillConfig"),
+    "LayersConfig": ("jaxplan.layers.config", "LayersConfig"),
+    "TuneConfig": ("jaxplan.tune", "TuneConfig"),
     "mapping_objective": ("jaxplan.diff", "mapping_objective"),  # J of a mapping, differentiable (jaxplan.diff)
 }
 

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .config import MapConfig, check_setting
 from .errors import JaxplanError
 
 
@@ -114,14 +115,8 @@ def check(keep_out=None, radius=None, max_slope=None, solver: str = "exact",
             raise JaxplanError(f"keep-out radius must be a length in mm, got {radius!r}") from None
         if not (math.isfinite(radius) and radius > 0):
             raise JaxplanError(f"keep-out radius must be a finite positive length in mm, got {radius!r}")
-    if max_slope is not None:
-        try:
-            max_slope = float(max_slope)
-        except (TypeError, ValueError):
-            raise JaxplanError(f"max slope must be a number of degrees, got {max_slope!r}") from None
-        if not (0 < max_slope <= 90):
-            raise JaxplanError(f"max slope must be in (0, 90] degrees, got {max_slope!r}")
-    return PathConstraints(polys, float(radius) if polys else 0.0, max_slope)
+    check_setting(MapConfig, "max_slope", max_slope)  # the one check of the slope limit (MapConfig's field)
+    return PathConstraints(polys, float(radius) if polys else 0.0, None if max_slope is None else float(max_slope))
 
 
 def read_keep_out(path) -> list:

@@ -64,6 +64,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .cloud import PointCloud
+from .config import MapConfig, check_setting
 from .errors import JaxplanError
 from .kernels import neighbors
 from .kernels import objective as obj_kernel
@@ -388,6 +389,7 @@ def _constraints(surf: DiffSurface, solver: str, keepout, max_slope_deg, pattern
     if origin is None and keepout:  # (a surface passed into jit: its origin is traced)
         raise JaxplanError("keep-out regions need a concrete surface (its origin places them): pass the cloud "
                            "or the prepared surface as a constant, not as an argument of a jitted function")
+    check_setting(MapConfig, "max_slope", max_slope_deg)
     constraints = al.make_constraints(keepout, max_slope_deg, origin, surf.up if up is None else up)
     if pattern is not None:
         al.check_pattern_clear(constraints, pattern, surf.origin)

@@ -34,6 +34,7 @@ import numpy as np
 from . import _xla
 from . import patterns
 from .cloud import PointCloud
+from .config import MapConfig, resolve
 from .aot import aot
 from .errors import JaxplanError
 from .mapped import Path, distances, finish, with_metrics  # noqa: F401  (Path re-exported)
@@ -402,15 +403,18 @@ def check_density(cloud_or_index, stp: float) -> list[str]:
     return []
 
 
-def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "split", index=None,
-             adaptive: bool = True, solver: str = "exact", keep_out=None, keep_out_radius=None, max_slope=None,
-             precision: str = "float32"):
+def map_path(cloud, uv, config: MapConfig | None = None, *, index=None, **overrides):
     """Map planar polyline(s) onto the surface of ``cloud``.
 
     Args:
-      cloud: a :class:`PointCloud` (mm).
+      cloud: a :class:`PointCloud` (mm), or its :class:`SurfaceIndex`.
       uv: ``(N, 2)`` planar polyline in the cloud's xy plane (mm), or a list of
         them to plan together (one batched walk).
+      config: the settings (:class:`jaxplan.config.MapConfig`, default its defaults); ``overrides`` (any of its
+        fields by name, e.g. ``stp=0.5, method="geodesic"``) replace its fields (``config.replace``).
+      index: an optional prebuilt :class:`SurfaceIndex` of ``cloud``.
+
+    The settings (:class:`MapConfig`'s fields):
       stp: step length in mm, or ``"auto"`` (Eq. 5: ``density * stp * stp / 2 = 20``).
         The polyline is resampled at ``stp`` keeping its corners.
       method: ``"conformal"`` (the paper's optimization-based mapping, Eq. 4: the
@@ -420,14 +424,13 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
       on_gap: ``"split"`` (default) resumes after a gap in the cloud at the
         vertical projection of the next planar waypoint over it, as a new
         segment; ``"stop"`` ends the path where it first leaves the cloud.
-      index: an optional prebuilt :class:`SurfaceIndex` of ``cloud``.
       adaptive: let the walk fall back to a longer ROI where the paper's holds too few
         points (see :func:`check_density`); False reproduces the paper's ROI only.
       solver: the step solver, ``"exact"`` (the multisection) or ``"al"`` (the augmented
         Lagrangian of ``kernels/al.py``; conformal or geodesic).
       keep_out, keep_out_radius, max_slope: constraints of the ``"al"`` solver (an error with
-        the others): keep-out points ``(M, 3)`` or a list of polylines ``(M, 3)`` (mm), the
-        clearance every waypoint keeps from them (mm), the largest surface slope (degrees from
+        the others): keep-out points ``(M, 3)``, a list of polylines ``(M, 3)`` (mm) or the path of their CSV,
+        the clearance every waypoint keeps from them (mm), the largest surface slope (degrees from
         the cloud's up axis); see :mod:`jaxplan.constraints`. Steps that cannot meet them end
         in a gap with cause ``"constraint"``.
       precision: the walk's arithmetic, ``"float32"`` or ``"float64"`` (:func:`walk`: float64 paths do not
@@ -437,12 +440,7 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
       :func:`check_density` are in ``metrics["warnings"]``.
     """
     t0 = time.perf_counter()
-    if method not in METHODS:
-        raise JaxplanError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    if on_gap not in ("split", "stop"):
-        raise JaxplanError(f"on_gap must be 'split' or 'stop', got {on_gap!r}")
-    if precision not in PRECISIONS:
-        raise JaxplanError(f"precision must be one of {', '.join(PRECISIONS)}, got {precision!r}")
+    cfg = resolve(MapConfig, config, overrides)
     if isinstance(cloud, SurfaceIndex):
         index, cloud = cloud, cloud.cloud
     if not isinstance(cloud, PointCloud):
@@ -453,20 +451,23 @@ def map_path(cloud, uv, stp="auto", method: str = "conformal", on_gap: str = "sp
         raise JaxplanError("no polylines given")
     from . import constraints as _constraints
 
-    limits = _constraints.check(keep_out, keep_out_radius, max_slope, solver, method)
-    stp = resolve_stp(cloud, stp)
-    warnings = check_density(cloud, stp) if method != "projection" else []
-    roi_min = roi_length(SurfaceQuery.of(cloud).density) if adaptive else 0.0
+    keep_out = cfg.keep_out
+    if isinstance(keep_out, (str, os.PathLike)):
+        keep_out = _constraints.read_keep_out(keep_out)
+    limits = _constraints.check(keep_out, cfg.keep_out_radius, cfg.max_slope, cfg.solver, cfg.method)
+    stp = resolve_stp(cloud, cfg.stp)
+    warnings = check_density(cloud, stp) if cfg.method != "projection" else []
+    roi_min = roi_length(SurfaceQuery.of(cloud).density) if cfg.adaptive else 0.0
     index = as_index(index if index is not None else cloud, stp, roi_min)
     resampled = [patterns.resample(p, stp) for p in polylines]
 
     projections, excluded = _projections(index, cloud, resampled, limits, batch)
-    if method == "projection":
+    if cfg.method == "projection":
         paths = _map_projected(cloud, resampled, projections, stp)
     else:
         kernel = None if limits is None else limits.kernel(index.origin, SurfaceQuery.of(cloud).up)
-        paths = _map_conformal(index, cloud, resampled, projections, on_gap, stp, method, adaptive, solver, kernel,
-                               precision)
+        paths = _map_conformal(index, cloud, resampled, projections, cfg.on_gap, stp, cfg.method, cfg.adaptive,
+                               cfg.solver, kernel, cfg.precision)
     for p, ex in zip(paths, excluded):
         _constraints.label_gaps(p, ex)
     elapsed = time.perf_counter() - t0

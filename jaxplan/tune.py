@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import diff
-from .config import ConfigBase, option
+from .config import ConfigBase, option, resolve
 from .errors import JaxplanError
 from .planner import SurfaceQuery, auto_stp
 
@@ -50,18 +50,26 @@ DEFAULT_WEIGHT = 5e-5
 class TuneConfig(ConfigBase):
     """Settings of ``jaxplan tune`` / :func:`tune_stp` (lengths in mm)."""
 
-    weight: float = option(DEFAULT_WEIGHT, "", "price W of one step in units of J: F = J + W * L / stp", cli=True)
+    weight: float = option(DEFAULT_WEIGHT, "", "price W of one step in units of J: F = J + W * L / stp", cli=True, gt=0)
     solver: str = option("exact", "", "step solver: exact (multisection) or al (augmented Lagrangian)", cli=True,
                          choices=diff.SOLVERS)
     method: str = option("conformal", "", "walking method", cli=True, choices=diff.METHODS)
-    min_stp: float | None = option(None, "mm", "lower bound of stp (default half Eq. 5's)", cli=True)
-    max_stp: float | None = option(None, "mm", "upper bound of stp (default twice Eq. 5's)", cli=True)
-    iterations: int = option(30, "", "evaluations of F at most, the bracket's included", cli=True)
+    min_stp: float | None = option(None, "mm", "lower bound of stp (default half Eq. 5's)", cli=True, gt=0)
+    max_stp: float | None = option(None, "mm", "upper bound of stp (default twice Eq. 5's)", cli=True, gt=0)
+    iterations: int = option(30, "", "evaluations of F at most, the bracket's included", cli=True, ge=1, le=10_000)
     bracket: int = option(12, "", "log-spaced stp evaluated first in one vmapped call (counted as evaluations); "
-                          "0: Adam from Eq. 5's stp only", cli=True)
+                          "0: Adam from Eq. 5's stp only", cli=True, ge=0)
     learning_rate: float = option(0.2, "", "Adam's first step on log stp without a bracket (decays tenfold over "
-                                  "the run; with one: half a bracket cell)", cli=True)
-    sweep: int = option(0, "", "also evaluate F at N log-spaced stp in the bounds (one vmapped sweep)", cli=True)
+                                  "the run; with one: half a bracket cell)", cli=True, gt=0)
+    sweep: int = option(0, "", "also evaluate F at N log-spaced stp in the bounds (one vmapped sweep)", cli=True,
+                        ge=0, le=10_000)
+
+    def check_together(self) -> None:
+        if not (self.bracket == 0 or 3 <= self.bracket < self.iterations):
+            raise JaxplanError(f"bracket (--bracket) must be 0 or an integer in 3..iterations-1 "
+                               f"({self.iterations - 1}), got {self.bracket!r}")
+        if self.min_stp is not None and self.max_stp is not None and self.min_stp >= self.max_stp:
+            raise JaxplanError(f"min_stp {self.min_stp:g} mm must be below max_stp {self.max_stp:g} mm")
 
 
 @dataclass(frozen=True)
@@ -93,23 +101,11 @@ class TuneResult:
 
 
 def _check(cloud, pattern, cfg: TuneConfig):
-    if not (isinstance(cfg.weight, (int, float)) and math.isfinite(cfg.weight) and cfg.weight > 0):
-        raise JaxplanError(f"weight must be a finite positive number, got {cfg.weight!r}")
-    if not (isinstance(cfg.iterations, int) and 1 <= cfg.iterations <= 10_000):
-        raise JaxplanError(f"iterations must be an integer in 1..10000, got {cfg.iterations!r}")
-    if not (isinstance(cfg.bracket, int) and (cfg.bracket == 0 or 3 <= cfg.bracket < cfg.iterations)):
-        raise JaxplanError(f"bracket must be 0 or an integer in 3..iterations-1 ({cfg.iterations - 1}), "
-                           f"got {cfg.bracket!r}")
-    if not (isinstance(cfg.sweep, int) and 0 <= cfg.sweep <= 10_000):
-        raise JaxplanError(f"sweep must be an integer in 0..10000, got {cfg.sweep!r}")
-    if not (math.isfinite(cfg.learning_rate) and cfg.learning_rate > 0):
-        raise JaxplanError(f"learning_rate must be positive, got {cfg.learning_rate!r}")
+    """The bounds ``(lo, hi)`` of stp (mm), Eq. 5's stp and the pattern's length, checked against the cloud and
+    the pattern (the settings check themselves: :class:`TuneConfig`)."""
     eq5 = auto_stp(SurfaceQuery.of(cloud).density)
     lo = 0.5 * eq5 if cfg.min_stp is None else cfg.min_stp
     hi = 2.0 * eq5 if cfg.max_stp is None else cfg.max_stp
-    for name, v in (("min_stp", lo), ("max_stp", hi)):
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise JaxplanError(f"{name} must be a finite positive length in mm, got {v!r}")
     if lo >= hi:
         raise JaxplanError(f"min_stp {lo:g} mm must be below max_stp {hi:g} mm")
     length = diff.planar_length(pattern)
@@ -170,14 +166,14 @@ def _values(surf, uv, stps, slots: int, method: str, solver: str):
     return np.concatenate(js)[:n], np.concatenate(failed)[:n]
 
 
-def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max_steps: int | None = None,
-             **changes) -> TuneResult:
+def tune_stp(cloud, pattern, config: TuneConfig | None = None, *, surface=None, max_steps: int | None = None,
+             **overrides) -> TuneResult:
     """The ``stp`` (mm) minimising ``F = J + W L / stp`` on ``cloud`` for ``pattern`` (see the module doc).
 
     Args:
       cloud: a :class:`jaxplan.PointCloud`.
       pattern: ``(N, 2)`` planar polyline of corners, mm.
-      config: a :class:`TuneConfig` (``changes`` override its fields).
+      config: a :class:`TuneConfig`; ``overrides`` (its fields by name) replace its fields (``config.replace``).
       surface: optionally ``cloud`` already prepared (:func:`jaxplan.diff.prepare` for steps up to the
         upper bound; surfaces of equal shapes share compiled code, :func:`jaxplan.diff.same_shapes`).
       max_steps: step slots of the walk (default: enough for the lower bound).
@@ -185,7 +181,7 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, surface=None, max
       :class:`TuneResult`. Raises :class:`JaxplanError` for a non-positive weight or bound, a
       pattern shorter than one step, or a walk that leaves the cloud.
     """
-    cfg = (config or TuneConfig()).replace(**changes) if changes or config is None else config
+    cfg = resolve(TuneConfig, config, overrides)
     pattern = diff.check_pattern(pattern)
     lo, hi, eq5, length = _check(cloud, pattern, cfg)
     if cfg.solver != "exact":

@@ -89,7 +89,7 @@ def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0), u
       keepout: ``None``, or a list of ``(points, r)``: ``points`` an ``(M, 3)`` array of mm on (or
         near) the surface, a single point (M = 1) or a polyline whose segments are kept out exactly
         (the distance to a segment, not to points along it), ``r`` the clearance in mm (> 0).
-      max_slope_deg: largest surface slope (degrees between the surface normal and ``up``) a
+      max_slope_deg: largest surface slope (degrees between the surface normal and ``up``, in (0, 90]) a
         waypoint may have.
       origin: the grid origin the kernel's points are relative to (mm; read only with keep-outs, so it may be
         None, or traced, without them); up: the nozzle axis (may be traced).
@@ -122,14 +122,8 @@ def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0), u
     b = np.concatenate([b, np.zeros((pad, 3))])
     rad = np.concatenate([rad, np.zeros(pad)])
     cs = -2.0
-    if max_slope_deg is not None:
-        try:
-            m = float(max_slope_deg)
-        except (TypeError, ValueError):
-            raise JaxplanError(f"max slope must be a number of degrees, got {max_slope_deg!r}") from None
-        if not (0 < m <= 90):
-            raise JaxplanError(f"max slope must be in (0, 90] degrees, got {max_slope_deg!r}")
-        cs = math.cos(math.radians(m))
+    if max_slope_deg is not None:  # checked by the caller (jaxplan.config.check_setting, MapConfig.max_slope)
+        cs = math.cos(math.radians(float(max_slope_deg)))
     xp, dtype = (jnp, jnp.float32) if isinstance(up, jax.core.Tracer) else (np, np.float64)
     u = xp.asarray(up, dtype)
     u = u / xp.linalg.norm(u)

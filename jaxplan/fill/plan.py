@@ -32,7 +32,7 @@ import numpy as np
 
 from .. import planner
 from ..cloud import PointCloud
-from ..config import FillConfig
+from ..config import FillConfig, resolve
 from ..errors import JaxplanError
 from . import passes, seeds, strokes
 from .batch import merged_index, prepare
@@ -196,12 +196,12 @@ def run_batch(slots, progress=None) -> tuple[dict, dict, dict]:
     return paths, skipped, timing
 
 
-def _params_of(wounds, kwargs, cfg, strict):
+def _params_of(wounds, cfg, strict):
     """Stage 2 for every wound: ``(params or None, reason or None)`` lists."""
     params, reasons = [], []
     for w in wounds:
         try:
-            params.append(resolve_params(w, config=cfg, **kwargs))
+            params.append(resolve_params(w, config=cfg))
             reasons.append(None)
         except JaxplanError as exc:
             if strict or len(wounds) == 1:
@@ -216,18 +216,8 @@ def _skipped_plan(w, params, reason) -> WoundPlan:
                      np.zeros(0, bool), finite(dict(w.describe(), skipped=reason)), skipped=reason)
 
 
-def plan_wounds(
-    wounds: list[Wound],
-    point_space=None,
-    line_space=None,
-    indentation=None,
-    width=None,
-    strict: bool = False,
-    metrics: bool = True,
-    progress: bool | None = None,
-    perimeter: bool | None = None,
-    config: FillConfig | None = None,
-) -> list[WoundPlan]:
+def plan_wounds(wounds: list[Wound], config: FillConfig | None = None, *, strict: bool = False, metrics: bool = True,
+                progress: bool | None = None, **overrides) -> list[WoundPlan]:
     """Plan the zigzag fill of many wounds in one batched call (mm).
 
     All passes of all wounds run through one padded, vmapped walk of the
@@ -237,19 +227,13 @@ def plan_wounds(
 
     Args:
       wounds: from :func:`select_wounds` (any mix of clouds).
-      point_space: step along the passes (mm) or ``"auto"`` (Eq. 5).
-      line_space: spacing between passes (mm, default the width).
-      indentation: inward offset of the outline (mm, default width / 2).
-      width: filament width (mm, default 0.18).
+      config: the settings (:class:`FillConfig`, default its defaults); ``overrides`` (its fields by name:
+        ``width``, ``point_space`` (mm or ``"auto"``, Eq. 5), ``line_space``, ``indentation``, ``perimeter`` (a
+        closed loop along the indented outline first, a separate stroke ``pass = -1``), ...) replace its fields
+        (``config.replace``; an unknown name raises :class:`JaxplanError`).
       strict: raise for any wound that cannot be planned (else it is skipped).
       metrics: compute coverage metrics (the slow part for fine filaments).
       progress: show a tqdm bar (None: only when it takes more than a second).
-      perimeter: print a closed loop along the indented outline first (a separate
-        stroke, ``pass = -1``) and stop the zigzag's passes ``pass_inset`` (1/8) filament deeper,
-        so that their ends overlap it; without it the band between alternate pass
-        ends and the outline stays scalloped (less coverage along the edge).
-      config: every other setting (:class:`FillConfig`); the arguments above, when
-        given (not None), take precedence over its fields of the same name.
     Returns:
       One :class:`WoundPlan` per wound. ``metrics`` has at least ``area_mm2``,
       ``coverage`` (S_e/S_d), ``gap_area_mm2``, ``overfill_area_mm2``,
@@ -259,10 +243,8 @@ def plan_wounds(
     if not wounds:
         raise JaxplanError("no wounds to plan")
     t0 = time.perf_counter()
-    cfg = config if config is not None else FillConfig()
-    kwargs = dict(point_space=point_space, line_space=line_space, indentation=indentation, width=width,
-                  perimeter=perimeter)
-    params, reasons = _params_of(wounds, kwargs, cfg, strict)
+    cfg = resolve(FillConfig, config, overrides)
+    params, reasons = _params_of(wounds, cfg, strict)
     ok = [i for i, r in enumerate(reasons) if r is None]
     paths, timing = {}, {}
     if ok:
@@ -308,17 +290,17 @@ def _progress_factory(progress, n, desc="planning wounds"):
     return bar
 
 
-def plan_wound(cloud: PointCloud, labels: str | None = None, direction=None, connect: float | None = None,
-               min_points: int | None = None, config: FillConfig | None = None, **options) -> list[WoundPlan]:
+def plan_wound(cloud: PointCloud, config: FillConfig | None = None, *, labels: str | None = None, direction=None,
+               strict: bool = False, metrics: bool = True, progress: bool | None = None,
+               **overrides) -> list[WoundPlan]:
     """Select the wounds of ``cloud`` and plan a zigzag fill for each (mm).
 
-    See :func:`select_wounds` for ``labels``, ``connect``, ``min_points`` and
-    ``direction`` (a fixed principal direction, 3-vector); ``options``
-    (``point_space``, ``line_space``, ``indentation``, ``width``, ``strict``,
-    ``metrics``, ``progress``, ``perimeter``) go to :func:`plan_wounds`.
+    See :func:`select_wounds` for ``labels`` and ``direction`` (a fixed principal direction, 3-vector);
+    ``config`` and ``overrides`` (any :class:`FillConfig` field by name: ``width``, ``point_space``,
+    ``connect``, ``min_points``, ...), ``strict``, ``metrics`` and ``progress`` as :func:`plan_wounds`.
     Returns one :class:`WoundPlan` per wound.
     """
-    cfg = config if config is not None else FillConfig()
-    wounds, _ = select_wounds(cloud, labels=labels, connect=connect if connect is not None else cfg.connect,
-                              min_points=min_points, direction=direction, config=cfg)
-    return plan_wounds(wounds, config=cfg, **options)
+    cfg = resolve(FillConfig, config, overrides)
+    wounds, _ = select_wounds(cloud, labels=labels, connect=cfg.connect, min_points=cfg.min_points,
+                              direction=direction, config=cfg)
+    return plan_wounds(wounds, cfg, strict=strict, metrics=metrics, progress=progress)

@@ -9,7 +9,7 @@ import numpy as np
 from scipy import ndimage
 
 from .. import planner
-from ..config import FillConfig
+from ..config import FillConfig, resolve
 from ..errors import JaxplanError
 from . import geom
 from .batch import merged_index, prepare
@@ -19,15 +19,8 @@ from .select import Wound
 from .strokes import link, max_link
 
 
-def plan_projection(
-    wound: Wound,
-    point_space=None,
-    line_space=None,
-    indentation=None,
-    width=None,
-    metrics: bool = True,
-    config: FillConfig | None = None,
-) -> WoundPlan:
+def plan_projection(wound: Wound, config: FillConfig | None = None, *, metrics: bool = True,
+                    **overrides) -> WoundPlan:
     """The naive baseline: a planar zigzag over the wound's bounding box, projected.
 
     The zigzag is designed in the wound's tangent plane (``e1``, ``e2``, the
@@ -37,10 +30,11 @@ def plan_projection(
     end to end, then every waypoint is dropped along ``n0`` onto the surface
     with :func:`jaxplan.planner.project_vertical`. The lines are joined by
     the fill's own linking rule (:func:`jaxplan.fill.strokes.link`), with
-    straight connectors.
+    straight connectors. ``config`` and ``overrides`` (its fields by name: ``point_space``, ``line_space``,
+    ``indentation``, ``width``, ...) as :func:`jaxplan.fill.plan.plan_wounds`.
     """
     t0 = time.perf_counter()
-    p = resolve_params(wound, point_space, line_space, indentation, width, config=config)
+    p = resolve_params(wound, config=resolve(FillConfig, config, overrides))
     reg = wound.region
     [job] = prepare([wound], [p])
     index = merged_index([job], p.point_space)

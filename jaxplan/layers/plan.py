@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..cloud import PointCloud
-from ..config import FillConfig
+from ..config import FillConfig, resolve
 from ..errors import JaxplanError
 from ..toolpath import ToolPath
 from .config import LayersConfig, material_of, parse_materials
@@ -190,9 +190,9 @@ def _check_heights(points, w: VolumeWound, tp, h):
     return above, float(_bed_below(points, w, tp.points).max())
 
 
-def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConfig | None = None,
+def plan_layers(cloud: PointCloud, config: LayersConfig | None = None, *, labels: str | None = None,
                 fill: FillConfig | None = None, progress: bool | None = None, batch: str = "all",
-                **settings) -> LayersResult:
+                **overrides) -> LayersResult:
     """Plan the multi-layer fill of every wound of a whole scan ``cloud`` (mm), up to the rebuilt skin.
 
     Args:
@@ -200,7 +200,8 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
       labels: which points are wound, as ``jaxplan wound --labels`` (default the ``label`` field when the
         cloud has one); ``None`` on a cloud without labels, or ``"depth"``: found by depth below the rebuilt
         skin (``min_depth``).
-      config: :class:`LayersConfig`; ``settings`` (``layer_height=..., width=...``) change its fields.
+      config: :class:`LayersConfig` (default its defaults); ``overrides`` (its fields by name, ``layer_height=...,
+        width=...``) replace its fields (``config.replace``).
       fill: the single-layer fill's other settings (:class:`FillConfig`; width and line space come from
         ``config``).
       batch: ``"all"`` plans every layer of every wound in one batched call; ``"wound"`` one call per
@@ -213,7 +214,9 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
     """
     if not isinstance(cloud, PointCloud):
         raise JaxplanError("plan_layers needs a PointCloud")
-    cfg = _settings(config, settings, batch)
+    cfg = resolve(LayersConfig, config, overrides)
+    if batch not in ("all", "wound", "layer"):
+        raise JaxplanError(f"batch must be 'all', 'wound' or 'layer', got {batch!r}")
     bands = parse_materials(cfg.materials)
     fcfg = fill_config(cfg, fill)
     t0 = time.perf_counter()
@@ -244,15 +247,6 @@ def plan_layers(cloud: PointCloud, labels: str | None = None, config: LayersConf
         raise JaxplanError("nothing to fill: " + "; ".join(r.skipped.removeprefix("nothing to fill: ")
                                                            for r in results))
     return LayersResult(results, skin, ignored, cfg, timing)
-
-
-def _settings(config: LayersConfig | None, settings: dict, batch: str) -> LayersConfig:
-    """The checked :class:`LayersConfig` (``config`` with ``settings`` changed); the ``batch`` mode checked."""
-    cfg = config if config is not None else LayersConfig()
-    cfg = (cfg.replace(**settings) if settings else cfg).check()
-    if batch not in ("all", "wound", "layer"):
-        raise JaxplanError(f"batch must be 'all', 'wound' or 'layer', got {batch!r}")
-    return cfg
 
 
 def _wound_layers(cloud, w: VolumeWound, lcs, per_layer: dict, shaded: dict, cfg: LayersConfig, fcfg, bands,

@@ -1,0 +1,85 @@
+"""The planning entry points' one shape: ``f(data, config=None, **overrides)``, configs that check themselves when
+built, frozen results, and a PointCloud that stays frozen (no cache written into it)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import jaxplan
+from jaxplan import patterns, surfaces
+from jaxplan.config import FillConfig, MapConfig, resolve
+from jaxplan.errors import JaxplanError
+from jaxplan.layers.config import LayersConfig
+from jaxplan.tune import TuneConfig
+
+
+@pytest.fixture(scope="module")
+def cap():
+    return surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=40.0, seed=2)
+
+
+@pytest.mark.parametrize("cls, name, value, allowed", [
+    (FillConfig, "width", -0.5, "positive"),
+    (FillConfig, "field_method", "magic", "sweep, heat"),
+    (FillConfig, "step_min_rows", 0, ">= 1"),
+    (FillConfig, "point_space", "soon", "'auto'"),
+    (MapConfig, "stp", 0.0, "positive"),
+    (MapConfig, "max_slope", 120.0, "(0, 90]"),
+    (MapConfig, "precision", "float16", "float32, float64"),
+    (LayersConfig, "layer_height", float("nan"), "positive"),
+    (LayersConfig, "touch_up_rounds", 1.5, "integer"),
+    (TuneConfig, "iterations", 0, "[1, 10000]"),
+])
+def test_a_bad_value_raises_at_construction_naming_the_field(cls, name, value, allowed):
+    with pytest.raises(JaxplanError) as err:
+        cls(**{name: value})
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(name) and repr(value) in msg and allowed in msg, msg
+    with pytest.raises(JaxplanError, match=name):  # replace builds a new config: checked too
+        cls().replace(**{name: value})
+
+
+def test_good_values_and_words_are_accepted():
+    assert FillConfig(point_space="auto").point_space == "auto"
+    assert FillConfig(point_space="1.2", line_space=None).point_space == "1.2"  # the CLI's string, as before
+    assert MapConfig(max_slope=90.0, keep_out_radius=None).max_slope == 90.0
+    with pytest.raises(JaxplanError, match="bracket"):
+        TuneConfig(bracket=30)  # with 30 iterations: the bracket must leave evaluations to Adam
+
+
+def test_resolve_one_rule():
+    base = FillConfig(width=0.5)
+    assert resolve(FillConfig, base, dict(point_space=1.0)) == base.replace(point_space=1.0)
+    assert resolve(FillConfig, None, {}) == FillConfig()
+    with pytest.raises(JaxplanError, match="no setting widht"):
+        resolve(FillConfig, base, dict(widht=0.4))
+    with pytest.raises(JaxplanError, match="must be a FillConfig"):
+        resolve(FillConfig, MapConfig(), {})
+
+
+def test_map_path_config_equals_keywords_to_the_bit(cap):
+    uv = patterns.zigzag(2.0, 8.0, 8.0)
+    by_config = jaxplan.map_path(cap, uv, MapConfig(stp=0.5))
+    by_keyword = jaxplan.map_path(cap, uv, stp=0.5)
+    assert len(by_config.points) > 20
+    assert np.array_equal(by_config.points, by_keyword.points) and np.array_equal(by_config.normals,
+                                                                                    by_keyword.normals)
+    geo = jaxplan.map_path(cap, uv, MapConfig(stp=0.5, method="conformal"), method="geodesic")  # override wins
+    assert geo.method == "geodesic"
+    with pytest.raises(JaxplanError, match="no setting"):
+        jaxplan.map_path(cap, uv, stpp=0.5)
+
+
+def test_plan_layers_and_tune_refuse_unknown_settings(cap):
+    with pytest.raises(JaxplanError, match="no setting layer_hieght"):
+        jaxplan.plan_layers(cap, layer_hieght=1.0)
+    with pytest.raises(JaxplanError, match="no setting wieght"):
+        jaxplan.tune_stp(cap, patterns.zigzag(2.0, 8.0, 8.0), wieght=1e-4)
+
+
+def test_configs_are_frozen():
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        MapConfig().stp = 1.0  # type: ignore[misc]
