@@ -76,8 +76,7 @@ def sub_path(path, last_src):
     p = planner.Path(points=path.points[keep], normals=path.normals[keep], segment=path.segment[keep],
                      source=path.source[keep], planar=path.planar, steps=path.steps, turns=path.turns,
                      method=path.method, stp=path.stp)
-    p.metrics = metrics.path_metrics(p, None)
-    return p
+    return p.with_metrics(**metrics.path_metrics(p, None))
 
 
 KEYS = ["J_d", "J_a", "J", "max_angle_dev_rad", "max_corner_angle_dev_rad", "min_corner_angle_deg",

@@ -355,5 +355,5 @@ def as_path(ref: dict, cloud=None) -> planner.Path:
         source=ref["source"], planar=ref["planar"], steps=ref["planar_steps"], turns=ref["planar_turns"],
         method="conformal-reference", stp=ref["stp"],
     )
-    path.metrics = metrics.path_metrics(path, planner.distance_to_surface(path.points, cloud) if cloud is not None else None)
-    return path
+    return path.with_metrics(**metrics.path_metrics(path, planner.distance_to_surface(path.points, cloud)
+                                                     if cloud is not None else None))

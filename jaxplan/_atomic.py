@@ -31,7 +31,7 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
 
 from . import interrupts
@@ -83,8 +83,15 @@ def write_text(path: str | os.PathLike, text: str) -> None:
 
 
 def write_json(path: str | os.PathLike, obj) -> None:
-    """Write ``obj`` as indented JSON atomically (NaN/inf are refused)."""
-    write_text(path, json.dumps(obj, indent=2, allow_nan=False) + "\n")
+    """Write ``obj`` as indented JSON atomically (NaN/inf are refused; a mapping that is no dict, such as a
+    result's metrics, :class:`jaxplan.results.Metrics`, is written as its dict)."""
+    write_text(path, json.dumps(obj, indent=2, allow_nan=False, default=_as_json) + "\n")
+
+
+def _as_json(obj):
+    if isinstance(obj, Mapping):
+        return dict(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
 
 
 def write_with(path: str | os.PathLike, writer: Callable[[Path], object]) -> None:

@@ -138,7 +138,7 @@ def cmd_map(args) -> int:
     path = planner.map_path(cloud, uv, stp=stp, method=args.method, on_gap=args.on_gap,
                             solver=getattr(args, "solver", "exact"), precision=getattr(args, "precision", "float32"),
                             **limits)
-    path.metrics["time_s"] = time.perf_counter() - t0
+    path = path.with_metrics(time_s=time.perf_counter() - t0)
     summary = mapping_summary(path)
     with output_set([out, metrics, plot]) as tmp:
         write_toolpath(tmp[out], from_mapping(path), json_sidecar=False)
@@ -181,7 +181,7 @@ def run_mapping_demo(out_dir: FsPath, density: float | None = None, log=print) -
         for method in ("conformal", "projection"):
             t0 = time.perf_counter()
             path = planner.map_path(index, uv, stp=stp, method=method)
-            path.metrics["time_s"] = time.perf_counter() - t0
+            path = path.with_metrics(time_s=time.perf_counter() - t0)
             base = out_dir / f"mapping_{name}_{method}"
             write_toolpath(base.with_suffix(".csv"), from_mapping(path), json_sidecar=False)
             write_json(base.with_suffix(".json"), mapping_summary(path))

@@ -19,6 +19,7 @@ polyline (a drain, a suture) and a lone row is a point. A header line is allowed
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -63,14 +64,14 @@ class PathConstraints:
         return ok
 
 
-def label_gaps(path, excluded) -> None:
-    """Give the cause ``"constraint"`` to the gaps of ``path`` whose unmapped planar waypoints include
-    one over the cloud that the constraints exclude (``excluded``, ``(P,)`` bool over ``path.planar``),
-    where the walk's own cause was the geometric ``"hole"`` or ``"edge"``."""
+def label_gaps(path, excluded):
+    """``path`` (a frozen :class:`jaxplan.mapped.Path`) with the cause ``"constraint"`` given to its gaps whose
+    unmapped planar waypoints include one over the cloud that the constraints exclude (``excluded``, ``(P,)`` bool
+    over ``path.planar``), where the walk's own cause was the geometric ``"hole"`` or ``"edge"``."""
     excluded = np.asarray(excluded, bool)
-    for g in path.gaps:
-        if g["cause"] in ("hole", "edge") and excluded[g["planar_from"]:g["planar_to"] + 1].any():
-            g["cause"] = "constraint"
+    gaps = tuple(dict(g, cause="constraint") if g["cause"] in ("hole", "edge")
+                 and excluded[g["planar_from"]:g["planar_to"] + 1].any() else g for g in path.gaps)
+    return dataclasses.replace(path, gaps=gaps)
 
 
 def check(keep_out=None, radius=None, max_slope=None, solver: str = "exact",

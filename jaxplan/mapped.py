@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import metrics as _metrics
 from .kernels import walk as walk_kernel
+from .results import PathMetrics
 from .surface_index import HIT_BLOCK, distance_to_surface
+from .toolpath import ToolPath, from_mapping
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Path:
     """A mapped path: waypoints on the surface with normals and metrics.
 
@@ -27,8 +30,8 @@ class Path:
       turns: ``(P,)`` signed planar turn at each planar waypoint (rad).
       method: ``"conformal"``, ``"geodesic"`` or ``"projection"``.
       stp: the step the planar path was discretized at (mm).
-      metrics: see :func:`jaxplan.metrics.path_metrics`.
-      gaps: one dict per place where the walk left the cloud: the run of planar
+      metrics: :class:`jaxplan.results.PathMetrics` (see :func:`jaxplan.metrics.path_metrics`).
+      gaps: a tuple of one dict per place where the walk left the cloud: the run of planar
         waypoints that did not map (``planar_from`` .. ``planar_to``; empty where the
         walk resumed at once), ``resumed_at`` (planar index, or None), the last mapped point and the
         ``cause``: ``"edge"`` (the run leaves the convex hull of the cloud's xy
@@ -46,12 +49,21 @@ class Path:
     turns: np.ndarray
     method: str
     stp: float
-    metrics: dict = field(default_factory=dict)
-    gaps: list = field(default_factory=list)
+    metrics: PathMetrics = field(default_factory=PathMetrics)
+    gaps: tuple = ()
 
     @property
     def n_segments(self) -> int:
         return int(len(np.unique(self.segment))) if len(self.segment) else 0
+
+    @property
+    def toolpath(self) -> ToolPath:
+        """This path as a :class:`jaxplan.toolpath.ToolPath` (:func:`jaxplan.toolpath.from_mapping`)."""
+        return from_mapping(self)
+
+    def with_metrics(self, **changes) -> Path:
+        """A copy whose metrics have ``changes`` (:meth:`jaxplan.results.Metrics.replace`)."""
+        return dataclasses.replace(self, metrics=self.metrics.replace(**changes))
 
 
 def distances(cloud, point_sets: list) -> list:
@@ -114,13 +126,12 @@ def finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause) 
                      "planar_uv": planar[i].tolist(), "resumed_at": int(j) if j < len(planar) else None,
                      "cause": gap_cause(cloud, run, last, int(cause[i]), 2.0 * stp)})
     path = Path(points=pts, normals=nrm, segment=np.asarray(seg, np.int64), source=np.asarray(src, np.int64),
-                planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=gaps)
+                planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=tuple(gaps))
     return path
 
 
 def with_metrics(paths: list, dists: list) -> list:
     """``paths`` (from :func:`finish`) with their metrics, ``dists`` their points' distances to the surface
     (:func:`distances`); all paths' pass spacings in one array program (:func:`jaxplan.metrics.paths_metrics`)."""
-    for p, m in zip(paths, _metrics.paths_metrics(paths, dists)):
-        p.metrics = m
-    return paths
+    found = _metrics.paths_metrics(paths, dists)
+    return [dataclasses.replace(p, metrics=PathMetrics.of(m)) for p, m in zip(paths, found)]

@@ -468,13 +468,11 @@ def map_path(cloud, uv, config: MapConfig | None = None, *, index=None, **overri
         kernel = None if limits is None else limits.kernel(index.origin, SurfaceQuery.of(cloud).up)
         paths = _map_conformal(index, cloud, resampled, projections, cfg.on_gap, stp, cfg.method, cfg.adaptive,
                                cfg.solver, kernel, cfg.precision)
-    for p, ex in zip(paths, excluded):
-        _constraints.label_gaps(p, ex)
+    if excluded:
+        paths = [_constraints.label_gaps(p, ex) for p, ex in zip(paths, excluded)]
     elapsed = time.perf_counter() - t0
-    for p in paths:
-        p.metrics["time_s"] = elapsed / len(paths)
-        if warnings:
-            p.metrics["warnings"] = list(warnings)
+    more = dict(warnings=list(warnings)) if warnings else {}
+    paths = [p.with_metrics(time_s=elapsed / len(paths), **more) for p in paths]
     return paths if batch else paths[0]
 
 

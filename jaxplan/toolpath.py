@@ -47,6 +47,7 @@ from __future__ import annotations
 import io
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 
@@ -210,7 +211,7 @@ def from_mapping(path, source: str = "jaxplan map") -> ToolPath:
     seg = np.asarray(path.segment)
     return make_toolpath(path.points, path.normals, seg, seg, None,
                          {"source": source, "method": getattr(path, "method", None),
-                          "metrics": dict(getattr(path, "metrics", {}) or {})})
+                          "metrics": dict(path.metrics)})
 
 
 def from_wound_plan(plan, source: str = "jaxplan wound") -> ToolPath:
@@ -218,7 +219,7 @@ def from_wound_plan(plan, source: str = "jaxplan wound") -> ToolPath:
     if getattr(plan, "skipped", None) is not None:
         raise JaxplanError(f"wound {plan.wound.index} has no path ({plan.skipped})")
     return make_toolpath(plan.points, plan.normals, plan.pass_id, plan.stroke, None,
-                         {"source": f"{source}, wound {plan.wound.index}", "metrics": dict(plan.metrics or {})})
+                         {"source": f"{source}, wound {plan.wound.index}", "metrics": dict(plan.metrics)})
 
 
 def mapping_summary(path) -> dict:
@@ -231,22 +232,23 @@ def mapping_summary(path) -> dict:
 
 
 def as_toolpath(obj) -> ToolPath:
-    """A :class:`ToolPath` from a ToolPath, a file name, a mapped ``planner.Path`` or a ``WoundPlan``."""
+    """A :class:`ToolPath` from a ToolPath, a file name, or a planner's result (its ``toolpath``: a mapped
+    ``Path``, a ``WoundPlan``, a multi-layer ``WoundLayers``)."""
     if isinstance(obj, ToolPath):
         return obj
     if isinstance(obj, (str, FsPath)):
         return read_toolpath(obj)
-    if hasattr(obj, "stroke") and hasattr(obj, "pass_id") and hasattr(obj, "wound"):
-        return from_wound_plan(obj)
-    if hasattr(obj, "segment") and hasattr(obj, "normals"):
-        return from_mapping(obj)
-    raise JaxplanError(f"cannot make a tool path from a {type(obj).__name__}")
+    tp = getattr(obj, "toolpath", None)
+    if isinstance(tp, ToolPath):
+        return tp
+    raise JaxplanError(f"cannot make a tool path from a {type(obj).__name__}"
+                       + (" (it has no path)" if hasattr(type(obj), "toolpath") or hasattr(obj, "toolpath") else ""))
 
 
 # ---------------------------------------------------------------------------- writing
 def clean_json(obj):
     """JSON-ready copy: numpy scalars/arrays to Python, non-finite numbers to ``None``."""
-    if isinstance(obj, dict):
+    if isinstance(obj, Mapping):  # a dict, or a result's metrics (jaxplan.results.Metrics)
         return {str(k): clean_json(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [clean_json(v) for v in obj]

@@ -55,23 +55,23 @@ def _run(args) -> int:
     extra = dict(cloud=str(args.cloud), labels=args.labels, ignored_parts=ignored)
     if args.compare_projection:
         rows = []
-        for p in plans:
+        for i, p in enumerate(plans):
             if p.skipped:
                 continue
             b = W.plan_projection(p.wound, point_space=p.params.point_space, line_space=p.params.line_space,
                                   indentation=p.params.indentation, width=p.params.width, config=cfg)
-            p.metrics["projection"] = {k: b.metrics.get(k) for k in ("coverage", "gap_area_mm2", "overfill_area_mm2",
-                                                                      "n_waypoints", "pass_spacing")}
+            plans[i] = p = p.with_metrics(projection={k: b.metrics.get(k) for k in (
+                "coverage", "gap_area_mm2", "overfill_area_mm2", "n_waypoints", "pass_spacing")})
             rows.append(dict(wound=p.wound.index, conformal=p.metrics["coverage"], projection=b.metrics["coverage"]))
         extra["projection_comparison"] = rows
-    for p in plans:  # a sparse cloud forced a long automatic step and the zigzag fell apart: say so
+    for i, p in enumerate(plans):  # a sparse cloud forced a long automatic step and the zigzag fell apart: say so
         expected = 1 + bool(cfg.perimeter)
         if p.skipped or (p.metrics.get("n_strokes") or 0) <= expected:
             continue
         for warning in getattr(p.params, "warnings", None) or ():
             warning += f" (this fill has {p.metrics['n_strokes']} strokes, {expected} expected)"
             warn(f"wound {p.wound.index}: {warning}")
-            p.metrics.setdefault("warnings", []).append(warning)
+            plans[i] = p = p.with_metrics(warnings=[*(p.metrics.get("warnings") or []), warning])
     with output_set(out) as tmp:
         W.write_outputs(plans, tmp.folder, figures=not args.no_figures, extra=extra)
     print(W.table(plans))

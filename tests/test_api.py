@@ -83,3 +83,30 @@ def test_plan_layers_and_tune_refuse_unknown_settings(cap):
 def test_configs_are_frozen():
     with pytest.raises(dataclasses.FrozenInstanceError):
         MapConfig().stp = 1.0  # type: ignore[misc]
+
+
+def test_results_are_frozen_with_typed_metrics(cap):
+    from jaxplan.results import PathMetrics, WoundMetrics
+
+    path = jaxplan.map_path(cap, patterns.zigzag(2.0, 8.0, 8.0), stp=0.7)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        path.points = path.points[:2]  # type: ignore[misc]
+    with pytest.raises(TypeError):
+        path.metrics["J"] = 0.0  # type: ignore[index]
+    assert isinstance(path.metrics, PathMetrics) and path.metrics["J"] == path.metrics.J
+    assert path.metrics.J == pytest.approx(path.metrics.J_d + path.metrics.J_a, abs=1e-15)
+    assert "corner_angle_dev_rad" in path.metrics or path.metrics.n_corners == 0
+    later = path.with_metrics(time_s=12.5)
+    assert later.metrics.time_s == 12.5 and path.metrics.time_s != 12.5  # a copy; the original unchanged
+    assert np.array_equal(path.toolpath.points, path.points)
+    with pytest.raises(JaxplanError, match="no metric coverag"):
+        WoundMetrics.of(coverag=0.9)
+    g = np.arange(-8.0, 8.0, 0.25) + 0.125
+    xy = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    disc = jaxplan.PointCloud(np.c_[xy, np.zeros(len(xy))], fields={"label": (np.hypot(*xy.T) < 5.0).astype(int)})
+    [plan] = jaxplan.plan_wound(disc, width=0.5, point_space=1.0, progress=False)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        plan.metrics = WoundMetrics()  # type: ignore[misc]
+    assert isinstance(plan.metrics, WoundMetrics) and 0.9 < plan.metrics.coverage <= 1.0
+    assert dict(plan.metrics)["n_waypoints"] == len(plan.points) == len(plan.toolpath)
+    assert plan.with_metrics(warnings=["w"]).metrics["warnings"] == ["w"] and "warnings" not in plan.metrics

@@ -34,6 +34,7 @@ from .. import planner
 from ..cloud import PointCloud
 from ..config import FillConfig, resolve
 from ..errors import JaxplanError
+from ..results import WoundMetrics
 from . import passes, seeds, strokes
 from .batch import merged_index, prepare
 from .field import Fields
@@ -213,7 +214,7 @@ def _params_of(wounds, cfg, strict):
 
 def _skipped_plan(w, params, reason) -> WoundPlan:
     return WoundPlan(w, params, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, int), np.zeros(0, int),
-                     np.zeros(0, bool), finite(dict(w.describe(), skipped=reason)), skipped=reason)
+                     np.zeros(0, bool), WoundMetrics.of(finite(dict(w.describe(), skipped=reason))), skipped=reason)
 
 
 def plan_wounds(wounds: list[Wound], config: FillConfig | None = None, *, strict: bool = False, metrics: bool = True,
@@ -266,14 +267,12 @@ def plan_wounds(wounds: list[Wound], config: FillConfig | None = None, *, strict
             plans.append(_skipped_plan(w, params[i], reasons[i]))
             continue
         r = paths[i]
-        plans.append(WoundPlan(w, params[i], r.points, r.normals, r.pass_, r.stroke, r.connector, {}))
+        plans.append(WoundPlan(w, params[i], r.points, r.normals, r.pass_, r.stroke, r.connector))
     planned = [k for k, plan in enumerate(plans) if not plan.skipped]
     spacing = dict(zip(planned, spacings_for([plans[k] for k in planned])))  # all wounds' spacings at once
     bar = _progress_factory(progress, len(planned), desc="coverage") if metrics else None
     for k in (bar(planned) if bar else planned):
-        plan = plans[k]
-        plan.metrics = metrics_for(plan, elapsed / n_ok, cover=metrics, spacing=spacing[k])
-        plan.metrics["timing"] = finite(timing)
+        plans[k] = metrics_for(plans[k], elapsed / n_ok, cover=metrics, spacing=spacing[k], timing=finite(timing))
     if all(p.skipped for p in plans):
         raise JaxplanError("no wound could be planned: " + "; ".join(p.skipped for p in plans))
     return plans

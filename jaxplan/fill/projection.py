@@ -88,7 +88,5 @@ def plan_projection(wound: Wound, config: FillConfig | None = None, *, metrics: 
     P = np.concatenate(P)
     pts = job.to_world(P)
     nw = job.n_to_world(np.concatenate(N))
-    plan = WoundPlan(wound, p, pts, nw, np.concatenate(PASS), np.concatenate(STROKE), np.concatenate(CON), {})
-    plan.metrics = metrics_for(plan, time.perf_counter() - t0, cover=metrics)
-    plan.metrics["method"] = "projection"
-    return plan
+    plan = WoundPlan(wound, p, pts, nw, np.concatenate(PASS), np.concatenate(STROKE), np.concatenate(CON))
+    return metrics_for(plan, time.perf_counter() - t0, cover=metrics, method="projection")

@@ -2,24 +2,27 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .. import coverage as _cov
 from ..metrics import pass_spacings
+from ..results import WoundMetrics
+from ..toolpath import ToolPath, from_wound_plan
 from .params import ZigzagParams
 from .select import Wound
 
 
-@dataclass(eq=False)
+@dataclass(frozen=True, eq=False)
 class WoundPlan:
-    """The fill path of one wound and its metrics (mm).
+    """The fill path of one wound and its metrics (mm), frozen.
 
     ``points (M, 3)``, ``normals (M, 3)`` (unit, away from the tissue), ``pass_id``
     and ``stroke`` ``(M,)`` in path order; ``connector (M,)`` marks the turns
-    between passes. ``metrics`` holds the JSON fields (see :func:`plan_wounds`).
+    between passes. ``metrics``: :class:`jaxplan.results.WoundMetrics` (see :func:`plan_wounds`).
     ``skipped`` is the reason when the wound could not be planned (no path).
     """
 
@@ -30,11 +33,21 @@ class WoundPlan:
     pass_id: np.ndarray
     stroke: np.ndarray
     connector: np.ndarray
-    metrics: dict
+    metrics: WoundMetrics = field(default_factory=WoundMetrics)
     skipped: str | None = None
     #: the coverage simulation's raster (``grid_u``, ``grid_v``, ``grid_inside``, ``grid_covered``,
     #: ``grid_factor``, ``cell``; see :func:`jaxplan.coverage.coverage`), when metrics were computed
     coverage_map: dict | None = None
+
+    @property
+    def toolpath(self) -> ToolPath:
+        """This wound's path as a :class:`jaxplan.toolpath.ToolPath` (:func:`jaxplan.toolpath.from_wound_plan`;
+        a skipped wound raises :class:`JaxplanError`)."""
+        return from_wound_plan(self)
+
+    def with_metrics(self, **changes) -> WoundPlan:
+        """A copy whose metrics have ``changes`` (:meth:`jaxplan.results.Metrics.replace`)."""
+        return dataclasses.replace(self, metrics=self.metrics.replace(**changes))
 
     def passes(self) -> list[np.ndarray]:
         """The pass polylines (connectors excluded), in order across the wound."""
@@ -71,17 +84,19 @@ def spacings_for(plans: list) -> list:
     return pass_spacings([plan.pass_pieces() for plan in plans], ends=False)
 
 
-def metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True, spacing: dict | None = None) -> dict:
-    """The JSON metrics of ``plan`` (see :func:`jaxplan.fill.plan.plan_wounds`); ``elapsed`` is its time (s);
-    ``spacing``: its :func:`spacings_for` if computed already."""
+def metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True, spacing: dict | None = None,
+                **more) -> WoundPlan:
+    """``plan`` with its metrics (see :func:`jaxplan.fill.plan.plan_wounds`; ``more`` added) and, with ``cover``,
+    its coverage map; ``elapsed`` is its time (s); ``spacing``: its :func:`spacings_for` if computed already."""
     w, p = plan.wound, plan.params
-    reg = w.region
+    assert p is not None  # a planned wound has its parameters
     d = w.describe()
-    sdf = reg.sdf_at(plan.points)
-    cov = _cov.coverage(reg, plan.strokes(), p.width, normals=plan.stroke_normals(), grid=True) if cover else {}
+    sdf = w.region.sdf_at(plan.points)
+    cov = _cov.coverage(w.region, plan.strokes(), p.width, normals=plan.stroke_normals(), grid=True) if cover else {}
+    coverage_map = None
     if cov:
-        plan.coverage_map = {k: cov.pop(k) for k in [k for k in cov if k.startswith("grid_")]}
-        plan.coverage_map["cell"] = cov["coverage_cell_mm"]
+        coverage_map = {k: cov.pop(k) for k in [k for k in cov if k.startswith("grid_")]}
+        coverage_map["cell"] = cov["coverage_cell_mm"]
     pieces = plan.pass_pieces()
     # between adjacent passes, piece by piece (the jump between the pieces of a cut pass is no spacing)
     spacing = dict(spacing if spacing is not None else spacings_for([plan])[0])
@@ -103,8 +118,9 @@ def metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True, spacing: di
         pass_spacing=spacing,
         min_indent_margin_mm=float(np.min(sdf) - p.indentation) if len(sdf) else None,
         time_s=float(elapsed),
+        **more,
     )
-    return finite(d)
+    return dataclasses.replace(plan, metrics=WoundMetrics.of(finite(d)), coverage_map=coverage_map)
 
 
 def finite(obj):

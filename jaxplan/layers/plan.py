@@ -12,6 +12,7 @@ import numpy as np
 from ..cloud import PointCloud
 from ..config import FillConfig, resolve
 from ..errors import JaxplanError
+from ..results import LayersMetrics
 from ..toolpath import ToolPath
 from .config import LayersConfig, material_of, parse_materials
 from .deposit import Deposit, predict
@@ -19,24 +20,25 @@ from .depth import VolumeWound, find_wounds, labelled_wounds
 from .stack import join_layers, layer_clouds, raster_direction
 
 
-@dataclass(eq=False)
+@dataclass(frozen=True, eq=False)
 class WoundLayers:
-    """One wound's multi-layer fill (mm): its :class:`VolumeWound`, layer surfaces, per-layer fill plans
-    (``plans[k]``: the parts of layer k+1), the joined ``toolpath``, the predicted ``deposit`` and the JSON
-    ``metrics``; ``skipped`` says why a wound has no path."""
+    """One wound's multi-layer fill (mm), frozen: its :class:`VolumeWound`, layer surfaces, per-layer fill plans
+    (``plans[k]``: the parts of layer k+1), the joined ``toolpath``, the predicted ``deposit`` and the
+    ``metrics`` (:class:`jaxplan.results.LayersMetrics`); ``skipped`` says why a wound has no path."""
 
     wound: VolumeWound
     clouds: list = field(default_factory=list)
     plans: list = field(default_factory=list)
-    toolpath: object = None
+    toolpath: ToolPath | None = None
     deposit: Deposit | None = None
-    metrics: dict = field(default_factory=dict)
+    metrics: LayersMetrics = field(default_factory=LayersMetrics)
     skipped: str | None = None
 
 
-@dataclass(eq=False)
+@dataclass(frozen=True, eq=False)
 class LayersResult:
-    """Every wound of :func:`plan_layers`, the rebuilt ``skin`` cloud, the ignored parts and the settings."""
+    """Every wound of :func:`plan_layers`, the rebuilt ``skin`` cloud, the ignored parts and the settings
+    (frozen)."""
 
     wounds: list
     skin: PointCloud
@@ -256,18 +258,17 @@ def _wound_layers(cloud, w: VolumeWound, lcs, per_layer: dict, shaded: dict, cfg
     model, the repair predicted. ``shaded``: ``{layer: points left out under an overhang}``."""
     tw = time.perf_counter()
     h = float(cfg.layer_height)
-    wl = WoundLayers(w, clouds=lcs)
     base = dict(w.describe(), layer_height=h, width=float(cfg.width))
+    skipped = None
     if not lcs:
-        wl.skipped = (f"nothing to fill: wound {w.index} is {w.depth_max_mm:.3g} mm deep, shallower than "
-                      f"half the layer height ({h / 2:g} mm)")
+        skipped = (f"nothing to fill: wound {w.index} is {w.depth_max_mm:.3g} mm deep, shallower than "
+                   f"half the layer height ({h / 2:g} mm)")
     layers = [per_layer[k] for k in sorted(per_layer)]
     if lcs and not layers:
-        wl.skipped = f"wound {w.index}: no layer could be planned"
-    if wl.skipped:
-        wl.metrics = dict(base, n_layers=0, skipped=wl.skipped, layers=[])
-        return wl
-    wl.plans = layers
+        skipped = f"wound {w.index}: no layer could be planned"
+    if skipped:
+        return WoundLayers(w, clouds=lcs, metrics=LayersMetrics.of(base, n_layers=0, skipped=skipped, layers=[]),
+                           skipped=skipped)
     rows, mats = _layer_rows(lcs, per_layer, shaded, h, bands)
     tp = _joined_path(cloud, w, layers, mats, h, bands)
     tp, bead, tu, feet, grid, cell = _flowed(cloud, w, tp, lcs, shaded, cfg, fcfg)
@@ -287,10 +288,8 @@ def _wound_layers(cloud, w: VolumeWound, lcs, per_layer: dict, shaded: dict, cfg
              n_under_overhang=int(sum(shaded.values())),
              materials=[b[0] for b in bands] if bands else None,
              time_s=t_shared + time.perf_counter() - tw, layers=rows)
-    wl.toolpath = tp.with_meta(metrics=m)
-    wl.deposit = dep
-    wl.metrics = m
-    return wl
+    return WoundLayers(w, clouds=lcs, plans=layers, toolpath=tp.with_meta(metrics=m), deposit=dep,
+                       metrics=LayersMetrics.of(m))
 
 
 def _layer_rows(lcs, per_layer: dict, shaded: dict, h: float, bands) -> tuple[list, list]:
