@@ -11,16 +11,35 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ._memory import no_hugepage_advice
 from .errors import JaxplanError
 
+if TYPE_CHECKING:
+    from .surface_index import SurfaceQuery
+
 no_hugepage_advice()  # big arrays are allocated from here on: see jaxplan._memory
 
 #: Fewest distinct points a cloud may have: a quadric has six coefficients.
 MIN_POINTS = 6
+
+
+class PreparedCloud:
+    """What is derived from one frozen :class:`PointCloud` and kept for later calls, in one explicit record (the
+    cloud's ``prepared``; the cloud's own fields are never written after construction): its
+    :class:`~jaxplan.surface_index.SurfaceQuery`, centroid (mm), surface indexes by cell size
+    (:func:`~jaxplan.surface_index.as_index`), the convex hull of its xy footprint
+    (:func:`jaxplan.mapped.gap_cause`) and its differentiable surfaces (:func:`jaxplan.diff.prepare`)."""
+
+    def __init__(self) -> None:
+        self.query: SurfaceQuery | None = None
+        self.origin: np.ndarray | None = None
+        self.indexes: dict = {}
+        self.footprint_hull: np.ndarray | None = None
+        self.diff_surfaces: dict = {}
 
 
 @dataclass(frozen=True, eq=False)
@@ -46,6 +65,10 @@ class PointCloud:
     fields: dict = field(default_factory=dict)
     up: tuple = (0.0, 0.0, 1.0)
     n_duplicates: int = 0
+    #: the extent of the points per axis (mm; set on construction)
+    extent: np.ndarray = field(init=False, repr=False, compare=False)
+    #: what later calls derive from this cloud and keep (:class:`PreparedCloud`; made empty on construction)
+    prepared: PreparedCloud = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
         pts = np.asarray(self.points, dtype=np.float64)
@@ -85,7 +108,8 @@ class PointCloud:
                 f"point cloud has only {len(pts)} {what}; at least {MIN_POINTS} are needed for a quadric fit"
             )
         extent = np.array([np.ptp(pts[:, i]) for i in range(3)])  # per column: 3x faster than axis=0, same values
-        object.__setattr__(self, "_extent", extent)  # mm per axis (resolve_stp reads it)
+        object.__setattr__(self, "extent", extent)
+        object.__setattr__(self, "prepared", PreparedCloud())
         if np.sort(extent)[-2] <= 1e-9 * max(1.0, float(extent.max())):
             raise JaxplanError("point cloud is degenerate: all points lie on a line")
         up = np.asarray(self.up, dtype=np.float64)

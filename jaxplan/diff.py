@@ -180,7 +180,7 @@ def prepare(cloud, max_stp: float, adaptive: bool = True) -> DiffSurface:
         raise JaxplanError(f"max_stp must be a finite positive length in mm, got {max_stp!r}")
     dtype = _float()
     key = (max_stp, bool(adaptive), str(dtype))
-    cache = cloud.__dict__.setdefault("_diff_surfaces", {})
+    cache = cloud.prepared.diff_surfaces
     if key in cache:
         return cache[key]
     q = SurfaceQuery.of(cloud)

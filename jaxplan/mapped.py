@@ -76,14 +76,14 @@ def distances(cloud, point_sets: list) -> list:
 
 
 def _footprint_hull(cloud):
-    """Half-planes ``(E, 3)`` of the convex hull of the cloud's xy footprint (cached on the cloud)."""
-    eq = cloud.__dict__.get("_footprint_hull")
-    if eq is None:
+    """Half-planes ``(E, 3)`` of the convex hull of the cloud's xy footprint (kept in its
+    ``prepared`` record, :class:`jaxplan.cloud.PreparedCloud`)."""
+    prep = cloud.prepared
+    if prep.footprint_hull is None:
         from scipy.spatial import ConvexHull
 
-        eq = ConvexHull(cloud.points[:, :2]).equations
-        object.__setattr__(cloud, "_footprint_hull", eq)
-    return eq
+        prep.footprint_hull = ConvexHull(cloud.points[:, :2]).equations
+    return prep.footprint_hull
 
 
 def gap_cause(cloud, planar_run: np.ndarray, last, step_cause: int, margin: float) -> str:

@@ -358,8 +358,7 @@ def resolve_stp(cloud: PointCloud, stp) -> float:
         raise JaxplanError(f"stp must be a number of mm or 'auto', got {stp!r}") from None
     if not math.isfinite(stp) or stp <= 0:
         raise JaxplanError(f"stp must be a finite positive length in mm, got {stp!r}")
-    ext = cloud.__dict__.get("_extent")
-    extent = float((np.ptp(cloud.points, axis=0) if ext is None else ext).max())
+    extent = float(cloud.extent.max())
     if stp > 0.5 * extent:
         raise JaxplanError(f"stp {stp:g} mm is absurd for a cloud {extent:.3g} mm across")
     return stp

@@ -251,11 +251,10 @@ class SurfaceQuery:
         cloud = cloud_or_index.cloud if isinstance(cloud_or_index, SurfaceIndex) else cloud_or_index
         if not isinstance(cloud, PointCloud):
             raise JaxplanError("expected a PointCloud or SurfaceIndex")
-        q = cloud.__dict__.get("_surface_query")
-        if q is None:
-            q = cls(cloud)
-            object.__setattr__(cloud, "_surface_query", q)
-        return q
+        prep = cloud.prepared
+        if prep.query is None:
+            prep.query = cls(cloud)
+        return prep.query
 
     def index(self, planar: bool = False) -> NeighborIndex:
         """The cloud's full neighbour index in 3-D, or in xy only (``planar``), built on first use.
@@ -272,11 +271,10 @@ class SurfaceQuery:
 
 def _origin_of(cloud: PointCloud) -> np.ndarray:
     """The cloud's centroid (float64, mm), computed once per cloud."""
-    origin = cloud.__dict__.get("_origin")
-    if origin is None:
-        origin = cloud.points.mean(axis=0)
-        object.__setattr__(cloud, "_origin", origin)
-    return origin
+    prep = cloud.prepared
+    if prep.origin is None:
+        prep.origin = cloud.points.mean(axis=0)
+    return prep.origin
 
 
 def _up_of(cloud: PointCloud) -> np.ndarray:
@@ -335,10 +333,7 @@ def as_index(cloud_or_index, stp: float, roi_min: float = 0.0) -> SurfaceIndex:
         return SurfaceIndex.build(cloud_or_index, stp, roi_min=roi_min)
     stp = float(stp)
     cell = max(walk_kernel.CELL_PER_STEP * stp, float(roi_min)) if stp > 0 and math.isfinite(stp) else None
-    cache = cloud_or_index.__dict__.get("_surface_indexes")
-    if cache is None:
-        cache = {}
-        object.__setattr__(cloud_or_index, "_surface_indexes", cache)
+    cache = cloud_or_index.prepared.indexes
     if cell is not None and cell in cache:
         index = cache.pop(cell)
         cache[cell] = index

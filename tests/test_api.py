@@ -110,3 +110,28 @@ def test_results_are_frozen_with_typed_metrics(cap):
     assert isinstance(plan.metrics, WoundMetrics) and 0.9 < plan.metrics.coverage <= 1.0
     assert dict(plan.metrics)["n_waypoints"] == len(plan.points) == len(plan.toolpath)
     assert plan.with_metrics(warnings=["w"]).metrics["warnings"] == ["w"] and "warnings" not in plan.metrics
+
+
+def test_the_cloud_stays_frozen_after_a_map_and_a_diff():
+    """What a map and ``jaxplan.diff`` derive from a cloud (its query, centroid, indexes, footprint hull, diff
+    surfaces) lives in its declared ``prepared`` record: after them the cloud's attributes are its fields and
+    nothing else, and a second map reuses the record (the same index object)."""
+    from jaxplan import diff
+    from jaxplan.cloud import PointCloud
+    from jaxplan.surface_index import as_index
+
+    cloud = surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=3)
+    names = {f.name for f in dataclasses.fields(PointCloud)}
+    prep = cloud.prepared
+    uv = np.array([[-3.0, 0.0], [3.0, 0.0], [3.0, 14.0]])  # leaves the cap: a gap, so the footprint hull is built
+    path = jaxplan.map_path(cloud, uv, stp=0.7)
+    diff.prepare(cloud, 1.0)
+    assert set(vars(cloud)) == names, sorted(set(vars(cloud)) - names)
+    assert cloud.prepared is prep  # filled, not replaced
+    assert path.gaps and prep.footprint_hull is not None and prep.query is not None and prep.diff_surfaces
+    assert prep.origin is not None and np.allclose(prep.origin, cloud.points.mean(axis=0))
+    assert as_index(cloud, 0.7) is as_index(cloud, 0.7) and len(prep.indexes) >= 1
+    other = surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=3)
+    assert other.prepared is not prep and other.prepared.query is None  # per cloud object
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cloud.points = cloud.points[:10]  # type: ignore[misc]
