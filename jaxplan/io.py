@@ -28,6 +28,7 @@ import math
 import os
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -139,7 +140,7 @@ def _load_ply(p: Path, mesh_density: float, up) -> PointCloud:
         key = next((q.name for q in faces.properties if q.name in ("vertex_indices", "vertex_index")), None)
         if key is None:
             raise JaxplanError(f"{p.name}: PLY faces have no vertex_indices property")
-        tris = []
+        tris: list[tuple] = []
         for f in faces.data[key]:
             f = np.asarray(f, dtype=np.int64)
             tris.extend((f[0], f[i], f[i + 1]) for i in range(1, len(f) - 1))  # fan triangulation
@@ -187,7 +188,7 @@ def _load_tensor(p: Path, up) -> PointCloud:
         _check_pcd(p)
     try:
         with _quiet_open3d():
-            tpc = o3d.t.io.read_point_cloud(str(p))
+            tpc = o3d.t.io.read_point_cloud(_o3d_path(p))
     except RuntimeError as exc:
         raise JaxplanError(f"open3d cannot read {p.name}: {str(exc).splitlines()[0]}") from None
     keys = list(tpc.point)
@@ -215,7 +216,7 @@ def _load_legacy(p: Path, up) -> PointCloud:
     fmt = p.suffix.lower()[1:]
     try:
         with _quiet_open3d():
-            pcd = o3d.io.read_point_cloud(str(p), format=fmt)
+            pcd = o3d.io.read_point_cloud(_o3d_path(p), format=fmt)
     except RuntimeError as exc:
         raise JaxplanError(f"open3d cannot read {p.name}: {str(exc).splitlines()[0]}") from None
     if len(pcd.points) == 0:
@@ -315,7 +316,7 @@ def _load_mesh(p: Path, density: float, up) -> PointCloud:
 
     try:
         with _quiet_open3d():
-            mesh = o3d.io.read_triangle_mesh(str(p))
+            mesh = o3d.io.read_triangle_mesh(_o3d_path(p))
     except RuntimeError as exc:
         raise JaxplanError(f"open3d cannot read {p.name}: {str(exc).splitlines()[0]}") from None
     v = np.asarray(mesh.vertices, dtype=np.float64)
@@ -359,20 +360,31 @@ def _ply_dtype(arr: np.ndarray) -> np.ndarray:
     return arr.astype(np.float64)
 
 
-def _tensor_cloud(cloud: PointCloud, ply: bool):
-    import open3d as o3d
+def _o3d_path(p) -> Any:
+    """``p`` as open3d's readers and writers take it at run time (a str; its type stubs ask for a PathLike)."""
+    return str(p)
+
+
+def _tensor(a: np.ndarray) -> Any:
+    """An open3d tensor of the array ``a`` (its dtype and the CPU device: the defaults its stubs leave out)."""
     import open3d.core as o3c
 
+    return o3c.Tensor(a)  # type: ignore[call-overload]
+
+
+def _tensor_cloud(cloud: PointCloud, ply: bool):
+    import open3d as o3d
+
     tpc = o3d.t.geometry.PointCloud()
-    tpc.point.positions = o3c.Tensor(np.ascontiguousarray(cloud.points, dtype=np.float64))
+    tpc.point.positions = _tensor(np.ascontiguousarray(cloud.points, dtype=np.float64))
     if cloud.normals is not None:
-        tpc.point.normals = o3c.Tensor(np.ascontiguousarray(cloud.normals, dtype=np.float64))
+        tpc.point.normals = _tensor(np.ascontiguousarray(cloud.normals, dtype=np.float64))
     if cloud.colors is not None:
         rgb = np.round(np.clip(cloud.colors, 0.0, 1.0) * 255.0).astype(np.uint8)
-        tpc.point.colors = o3c.Tensor(np.ascontiguousarray(rgb))
+        tpc.point.colors = _tensor(np.ascontiguousarray(rgb))
     for name, arr in _field_columns(cloud).items():
         arr = _ply_dtype(arr) if ply else arr
-        tpc.point[name] = o3c.Tensor(np.ascontiguousarray(arr.reshape(-1, 1)))
+        tpc.point[name] = _tensor(np.ascontiguousarray(arr.reshape(-1, 1)))
     return tpc
 
 
@@ -405,7 +417,7 @@ def save_cloud(path, cloud: PointCloud) -> None:
         tpc = _tensor_cloud(cloud, ply=ext == ".ply")
         with atomic_path(p) as tmp:
             with _quiet_open3d():
-                ok = o3d.t.io.write_point_cloud(str(tmp), tpc, write_ascii=False)
+                ok = o3d.t.io.write_point_cloud(_o3d_path(tmp), tpc, write_ascii=False)
             if not ok:
                 raise JaxplanError(f"open3d failed to write {p}")
         return
@@ -414,10 +426,10 @@ def save_cloud(path, cloud: PointCloud) -> None:
             raise JaxplanError(f"cannot save {p.name}: .xyzn needs normals and the cloud has none")
         pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud.points))
         if ext == ".xyzn":
-            pcd.normals = o3d.utility.Vector3dVector(cloud.normals)
+            pcd.normals = o3d.utility.Vector3dVector(np.asarray(cloud.normals))
         with atomic_path(p) as tmp:
             with _quiet_open3d():
-                ok = o3d.io.write_point_cloud(str(tmp), pcd, format=ext[1:])
+                ok = o3d.io.write_point_cloud(_o3d_path(tmp), pcd, format=ext[1:])
             if not ok:
                 raise JaxplanError(f"open3d failed to write {p}")
         return
