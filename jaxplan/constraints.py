@@ -69,7 +69,7 @@ def label_gaps(path, excluded):
     unmapped planar waypoints include one over the cloud that the constraints exclude (``excluded``, ``(P,)`` bool
     over ``path.planar``), where the walk's own cause was the geometric ``"hole"`` or ``"edge"``."""
     excluded = np.asarray(excluded, bool)
-    gaps = tuple(dict(g, cause="constraint") if g["cause"] in ("hole", "edge")
+    gaps = list(dict(g, cause="constraint") if g["cause"] in ("hole", "edge")
                  and excluded[g["planar_from"]:g["planar_to"] + 1].any() else g for g in path.gaps)
     return dataclasses.replace(path, gaps=gaps)
 

@@ -31,7 +31,7 @@ class Path:
       method: ``"conformal"``, ``"geodesic"`` or ``"projection"``.
       stp: the step the planar path was discretized at (mm).
       metrics: :class:`jaxplan.results.PathMetrics` (see :func:`jaxplan.metrics.path_metrics`).
-      gaps: a tuple of one dict per place where the walk left the cloud: the run of planar
+      gaps: a list of one dict per place where the walk left the cloud: the run of planar
         waypoints that did not map (``planar_from`` .. ``planar_to``; empty where the
         walk resumed at once), ``resumed_at`` (planar index, or None), the last mapped point and the
         ``cause``: ``"edge"`` (the run leaves the convex hull of the cloud's xy
@@ -50,7 +50,7 @@ class Path:
     method: str
     stp: float
     metrics: PathMetrics = field(default_factory=PathMetrics)
-    gaps: tuple = ()
+    gaps: list = field(default_factory=list)
 
     @property
     def n_segments(self) -> int:
@@ -126,7 +126,7 @@ def finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause) 
                      "planar_uv": planar[i].tolist(), "resumed_at": int(j) if j < len(planar) else None,
                      "cause": gap_cause(cloud, run, last, int(cause[i]), 2.0 * stp)})
     path = Path(points=pts, normals=nrm, segment=np.asarray(seg, np.int64), source=np.asarray(src, np.int64),
-                planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=tuple(gaps))
+                planar=planar, steps=steps, turns=turns, method=method, stp=float(stp), gaps=gaps)
     return path
 
 
