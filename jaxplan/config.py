@@ -53,11 +53,18 @@ def _allowed(f) -> str:
 def check_setting(cls, name: str, value) -> None:
     """Raise :class:`JaxplanError` when ``value`` is not allowed for the field ``name`` of the config class
     ``cls`` (its metadata, :func:`option`): one line naming the field, the value and what is allowed."""
-    f = next(f for f in fields(cls) if f.name == name)
-    meta = f.metadata
+    _check_field(next(f for f in fields(cls) if f.name == name), value)
+
+
+def _check_field(f, value) -> None:
+    meta, name = f.metadata, f.name
     if value is None and f.default is None:
         return
     label = f"{name} (--{name.replace('_', '-')})" if meta.get("cli") else name
+    if isinstance(f.default, bool):
+        if not isinstance(value, bool):
+            raise JaxplanError(f"{label} must be True or False, got {value!r}")
+        return
     if meta.get("choices"):
         if value not in meta["choices"]:
             raise JaxplanError(f"{label} must be one of {', '.join(meta['choices'])}, got {value!r}")
@@ -91,7 +98,7 @@ class ConfigBase:
         """Raise :class:`JaxplanError` for a setting outside its allowed values (each field's metadata,
         :func:`check_setting`, then the class's :meth:`check_together`); returns self."""
         for f in fields(self):  # type: ignore[arg-type]  # every subclass is a dataclass
-            check_setting(type(self), f.name, getattr(self, f.name))
+            _check_field(f, getattr(self, f.name))
         self.check_together()
         return self
 

@@ -26,6 +26,7 @@ def cap():
     (FillConfig, "field_method", "magic", "sweep, heat"),
     (FillConfig, "step_min_rows", 0, ">= 1"),
     (FillConfig, "point_space", "soon", "'auto'"),
+    (FillConfig, "perimeter", None, "True or False"),
     (MapConfig, "stp", 0.0, "positive"),
     (MapConfig, "max_slope", 120.0, "(0, 90]"),
     (MapConfig, "precision", "float16", "float32, float64"),
