@@ -19,11 +19,13 @@ polyline (a drain, a suture) and a lone row is a point. A header line is allowed
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from .config import MapConfig, check_setting
 from .errors import JaxplanError
 
 
@@ -62,14 +64,14 @@ class PathConstraints:
         return ok
 
 
-def label_gaps(path, excluded) -> None:
-    """Give the cause ``"constraint"`` to the gaps of ``path`` whose unmapped planar waypoints include
-    one over the cloud that the constraints exclude (``excluded``, ``(P,)`` bool over ``path.planar``),
-    where the walk's own cause was the geometric ``"hole"`` or ``"edge"``."""
+def label_gaps(path, excluded):
+    """``path`` (a frozen :class:`jaxplan.mapped.Path`) with the cause ``"constraint"`` given to its gaps whose
+    unmapped planar waypoints include one over the cloud that the constraints exclude (``excluded``, ``(P,)`` bool
+    over ``path.planar``), where the walk's own cause was the geometric ``"hole"`` or ``"edge"``."""
     excluded = np.asarray(excluded, bool)
-    for g in path.gaps:
-        if g["cause"] in ("hole", "edge") and excluded[g["planar_from"]:g["planar_to"] + 1].any():
-            g["cause"] = "constraint"
+    gaps = list(dict(g, cause="constraint") if g["cause"] in ("hole", "edge")
+                 and excluded[g["planar_from"]:g["planar_to"] + 1].any() else g for g in path.gaps)
+    return dataclasses.replace(path, gaps=gaps)
 
 
 def check(keep_out=None, radius=None, max_slope=None, solver: str = "exact",
@@ -114,14 +116,8 @@ def check(keep_out=None, radius=None, max_slope=None, solver: str = "exact",
             raise JaxplanError(f"keep-out radius must be a length in mm, got {radius!r}") from None
         if not (math.isfinite(radius) and radius > 0):
             raise JaxplanError(f"keep-out radius must be a finite positive length in mm, got {radius!r}")
-    if max_slope is not None:
-        try:
-            max_slope = float(max_slope)
-        except (TypeError, ValueError):
-            raise JaxplanError(f"max slope must be a number of degrees, got {max_slope!r}") from None
-        if not (0 < max_slope <= 90):
-            raise JaxplanError(f"max slope must be in (0, 90] degrees, got {max_slope!r}")
-    return PathConstraints(polys, float(radius) if polys else 0.0, max_slope)
+    check_setting(MapConfig, "max_slope", max_slope)  # the one check of the slope limit (MapConfig's field)
+    return PathConstraints(polys, float(radius) if polys else 0.0, None if max_slope is None else float(max_slope))
 
 
 def read_keep_out(path) -> list:

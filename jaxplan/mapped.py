@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import metrics as _metrics
 from .kernels import walk as walk_kernel
+from .results import PathMetrics
 from .surface_index import HIT_BLOCK, distance_to_surface
+from .toolpath import ToolPath, from_mapping
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Path:
     """A mapped path: waypoints on the surface with normals and metrics.
 
@@ -27,8 +30,8 @@ class Path:
       turns: ``(P,)`` signed planar turn at each planar waypoint (rad).
       method: ``"conformal"``, ``"geodesic"`` or ``"projection"``.
       stp: the step the planar path was discretized at (mm).
-      metrics: see :func:`jaxplan.metrics.path_metrics`.
-      gaps: one dict per place where the walk left the cloud: the run of planar
+      metrics: :class:`jaxplan.results.PathMetrics` (see :func:`jaxplan.metrics.path_metrics`).
+      gaps: a list of one dict per place where the walk left the cloud: the run of planar
         waypoints that did not map (``planar_from`` .. ``planar_to``; empty where the
         walk resumed at once), ``resumed_at`` (planar index, or None), the last mapped point and the
         ``cause``: ``"edge"`` (the run leaves the convex hull of the cloud's xy
@@ -46,12 +49,21 @@ class Path:
     turns: np.ndarray
     method: str
     stp: float
-    metrics: dict = field(default_factory=dict)
+    metrics: PathMetrics = field(default_factory=PathMetrics)
     gaps: list = field(default_factory=list)
 
     @property
     def n_segments(self) -> int:
         return int(len(np.unique(self.segment))) if len(self.segment) else 0
+
+    @property
+    def toolpath(self) -> ToolPath:
+        """This path as a :class:`jaxplan.toolpath.ToolPath` (:func:`jaxplan.toolpath.from_mapping`)."""
+        return from_mapping(self)
+
+    def with_metrics(self, **changes) -> Path:
+        """A copy whose metrics have ``changes`` (:meth:`jaxplan.results.Metrics.replace`)."""
+        return dataclasses.replace(self, metrics=self.metrics.replace(**changes))
 
 
 def distances(cloud, point_sets: list) -> list:
@@ -64,14 +76,14 @@ def distances(cloud, point_sets: list) -> list:
 
 
 def _footprint_hull(cloud):
-    """Half-planes ``(E, 3)`` of the convex hull of the cloud's xy footprint (cached on the cloud)."""
-    eq = cloud.__dict__.get("_footprint_hull")
-    if eq is None:
+    """Half-planes ``(E, 3)`` of the convex hull of the cloud's xy footprint (kept in its
+    ``prepared`` record, :class:`jaxplan.cloud.PreparedCloud`)."""
+    prep = cloud.prepared
+    if prep.footprint_hull is None:
         from scipy.spatial import ConvexHull
 
-        eq = ConvexHull(cloud.points[:, :2]).equations
-        object.__setattr__(cloud, "_footprint_hull", eq)
-    return eq
+        prep.footprint_hull = ConvexHull(cloud.points[:, :2]).equations
+    return prep.footprint_hull
 
 
 def gap_cause(cloud, planar_run: np.ndarray, last, step_cause: int, margin: float) -> str:
@@ -121,6 +133,5 @@ def finish(cloud, planar, steps, turns, pts, nrm, seg, src, method, stp, cause) 
 def with_metrics(paths: list, dists: list) -> list:
     """``paths`` (from :func:`finish`) with their metrics, ``dists`` their points' distances to the surface
     (:func:`distances`); all paths' pass spacings in one array program (:func:`jaxplan.metrics.paths_metrics`)."""
-    for p, m in zip(paths, _metrics.paths_metrics(paths, dists)):
-        p.metrics = m
-    return paths
+    found = _metrics.paths_metrics(paths, dists)
+    return [dataclasses.replace(p, metrics=PathMetrics.of(m)) for p, m in zip(paths, found)]
