@@ -3,10 +3,12 @@
 ``JAXPLAN_COMPILE_LOG=DIR pytest ...`` turns it on (tests/conftest.py): each process (the pytest process or
 xdist worker, and every ``jaxplan`` subprocess a test starts: they inherit ``PYTHONPATH`` with
 ``tests/compile_log_site``, whose ``sitecustomize`` installs the same listener) writes ``DIR/<who>-<pid>.json``
-at its end: per test (``nodeid``) its wall seconds, the number of backend compiles and persistent-cache hits, the
-seconds of tracing (``jaxpr_trace``), lowering (``jaxpr_to_mlir_module``) and ``backend_compile``, and one row per
-compile (the jitted function's name, the ``aot`` kernel's name when it is one, the jaxplan/kernels/tests frame
-that asked for it, a hash of its argument shapes). ``python tests/compile_log.py DIR`` prints the tables.
+at its end, and every :data:`CHECKPOINT_S` seconds between tests (so a run stopped by Ctrl-C, whose xdist workers
+never reach their end, still leaves a record): per test (``nodeid``) its wall seconds, the number of backend
+compiles and persistent-cache hits, the seconds of tracing (``jaxpr_trace``), lowering (``jaxpr_to_mlir_module``)
+and ``backend_compile``, and one row per compile (the jitted function's name, the ``aot`` kernel's name when it is
+one, the jaxplan/kernels/tests frame that asked for it, a hash of its argument shapes). ``python
+tests/compile_log.py DIR`` prints the tables.
 A record only: nothing here changes what a test runs.
 """
 
@@ -119,12 +121,20 @@ def start_test(nodeid: str, phase: str) -> None:
     os.environ[TEST_ENV] = nodeid
 
 
+#: Seconds between the records written while the tests run (a process stopped by Ctrl-C or killed with its
+#: pytest-xdist controller never reaches ``atexit``: the record it leaves is at most this old).
+CHECKPOINT_S = 30.0
+_last_write = [time.perf_counter()]
+
+
 def end_test() -> None:
     if _state["start"] is not None and _state["test"] is not None:
         with _lock:
             _test_record(_state["test"])["wall_s"] += time.perf_counter() - _state["start"]
     _state["test"], _state["phase"], _state["start"] = None, "", None
     os.environ.pop(TEST_ENV, None)
+    if time.perf_counter() - _last_write[0] >= CHECKPOINT_S:
+        write()
 
 
 def write() -> None:
@@ -137,6 +147,7 @@ def write() -> None:
     out = Path(where)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{who}-{os.getpid()}.json"
+    _last_write[0] = time.perf_counter()
     with _lock:
         data = {"who": who, "pid": os.getpid(), "argv": sys.argv[:4], "tests": _tests, "rows": _rows}
         tmp = path.with_suffix(".tmp")
