@@ -116,7 +116,7 @@ class DiffSurface:
     @property
     def max_step(self) -> float:
         """Largest step (mm) the surface supports (host side)."""
-        return float(np.asarray(self.params[0]))
+        return float(np.asarray(self.params)[0])
 
     def with_points(self, points) -> DiffSurface:
         """The same surface with the cloud's points replaced by ``points`` (``(N, 3)`` mm, the cloud's
@@ -302,7 +302,7 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
     return dict(J=j, J_d=jd, J_a=ja, points=jnp.concatenate([(start + o)[None], pts]),
                 valid=jnp.concatenate([jnp.ones((1,), bool), valid]), weights=w, n_steps=total,
                 n_failed=jnp.sum(failed > 0), cause=failed, start_gap=gap0, planar_length=jnp.sum(stp * w),
-                lost_length=stp * lost, choices=dict(choice._asdict(), n=n_legs))
+                lost_length=stp * lost, choices=dict(choice._asdict(), n=n_legs, use=jnp.asarray(True)))
 
 
 @partial(jax.jit, static_argnames=("slots", "method", "step_solver"))

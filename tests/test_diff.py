@@ -211,6 +211,23 @@ def test_a_parted_walk_counts_the_steps_it_did_not_make():
     assert float(j_off) > 100 * float(j_on)
 
 
+@pytest.mark.parametrize("wide", [False, True])
+def test_no_choices_has_the_structure_of_held_choices_under_jit(wide):
+    """A jitted caller that takes ``frozen`` compiles once for ``no_choices`` and for an earlier call's
+    ``choices`` (the same pytree structure, shapes and dtypes: ``choices`` carries ``use``), in float32 and
+    float64; and a prepared surface closed over by ``jit`` (a constant, not an argument) traces. Traced only
+    (``jax.eval_shape``): nothing is compiled."""
+    cloud = surfaces.semi_ellipsoid(density=5.0)
+    uv = patterns.zigzag(1.5, 3.0, 3.0)
+    with jax.enable_x64(wide):
+        surf = diff.prepare(cloud, 1.0)
+        held = jax.eval_shape(lambda: diff.mapping_objective(surf, uv, 1.0, max_steps=32, aux=True)[1]["choices"])
+        none = diff.no_choices(surf, uv, 32)
+    assert jax.tree_util.tree_structure(held) == jax.tree_util.tree_structure(none)
+    for k in none:
+        assert (held[k].shape, held[k].dtype) == (none[k].shape, none[k].dtype), k
+
+
 @pytest.fixture(scope="module")
 def golden_cloud():
     """The cloud of the golden record's mapping cases (tests/golden/record.py: the demo's semi-ellipsoid)."""
