@@ -108,12 +108,13 @@ def install() -> None:
     global _installed
     if _installed or not os.environ.get(ENV):
         return
+    _installed = True  # before importing jax: in an xdist worker that import runs compile_log_site's hook,
+    # which calls install() again (both listeners registered: every event booked twice, before this line)
     from jax import monitoring
 
     monitoring.register_event_listener(_on_event)
     monitoring.register_event_duration_secs_listener(_on_duration)
     atexit.register(write)
-    _installed = True
 
 
 def start_test(nodeid: str, phase: str) -> None:
