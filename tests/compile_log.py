@@ -57,7 +57,7 @@ def _where():
             avals = f.f_locals["global_in_avals"]
             key = hashlib.sha1(str([str(a) for a in avals]).encode()).hexdigest()[:10]
             shapes = " ".join(a.str_short() if hasattr(a, "str_short") else str(a) for a in avals)[:400]
-        if fname.startswith(_ROOT) and "compile_log" not in fname:
+        if fname.startswith(_ROOT) and "compile_log" not in fname and "site-packages" not in fname:
             if fname.endswith("jaxplan/aot.py"):
                 if aot is None and isinstance(f.f_locals.get("self"), object) and hasattr(f.f_locals.get("self"),
                                                                                          "static_argnames"):
