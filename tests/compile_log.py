@@ -3,10 +3,12 @@
 ``JAXPLAN_COMPILE_LOG=DIR pytest ...`` turns it on (tests/conftest.py): each process (the pytest process or
 xdist worker, and every ``jaxplan`` subprocess a test starts: they inherit ``PYTHONPATH`` with
 ``tests/compile_log_site``, whose ``sitecustomize`` installs the same listener) writes ``DIR/<who>-<pid>.json``
-at its end: per test (``nodeid``) its wall seconds, the number of backend compiles and persistent-cache hits, the
-seconds of tracing (``jaxpr_trace``), lowering (``jaxpr_to_mlir_module``) and ``backend_compile``, and one row per
-compile (the jitted function's name, the ``aot`` kernel's name when it is one, the jaxplan/kernels/tests frame
-that asked for it, a hash of its argument shapes). ``python tests/compile_log.py DIR`` prints the tables.
+at its end, and every :data:`CHECKPOINT_S` seconds between tests (so a run stopped by Ctrl-C, whose xdist workers
+never reach their end, still leaves a record): per test (``nodeid``) its wall seconds, the number of backend
+compiles and persistent-cache hits, the seconds of tracing (``jaxpr_trace``), lowering (``jaxpr_to_mlir_module``)
+and ``backend_compile``, and one row per compile (the jitted function's name, the ``aot`` kernel's name when it is
+one, the jaxplan/kernels/tests frame that asked for it, a hash of its argument shapes). ``python
+tests/compile_log.py DIR`` prints the tables.
 A record only: nothing here changes what a test runs.
 """
 
@@ -55,7 +57,7 @@ def _where():
             avals = f.f_locals["global_in_avals"]
             key = hashlib.sha1(str([str(a) for a in avals]).encode()).hexdigest()[:10]
             shapes = " ".join(a.str_short() if hasattr(a, "str_short") else str(a) for a in avals)[:400]
-        if fname.startswith(_ROOT) and "compile_log" not in fname:
+        if fname.startswith(_ROOT) and "compile_log" not in fname and "site-packages" not in fname:
             if fname.endswith("jaxplan/aot.py"):
                 if aot is None and isinstance(f.f_locals.get("self"), object) and hasattr(f.f_locals.get("self"),
                                                                                          "static_argnames"):
@@ -106,17 +108,24 @@ def install() -> None:
     global _installed
     if _installed or not os.environ.get(ENV):
         return
+    _installed = True  # before importing jax: in an xdist worker that import runs compile_log_site's hook,
+    # which calls install() again (both listeners registered: every event booked twice, before this line)
     from jax import monitoring
 
     monitoring.register_event_listener(_on_event)
     monitoring.register_event_duration_secs_listener(_on_duration)
     atexit.register(write)
-    _installed = True
 
 
 def start_test(nodeid: str, phase: str) -> None:
     _state["test"], _state["phase"], _state["start"] = nodeid, phase, time.perf_counter()
     os.environ[TEST_ENV] = nodeid
+
+
+#: Seconds between the records written while the tests run (a process stopped by Ctrl-C or killed with its
+#: pytest-xdist controller never reaches ``atexit``: the record it leaves is at most this old).
+CHECKPOINT_S = 30.0
+_last_write = [time.perf_counter()]
 
 
 def end_test() -> None:
@@ -125,6 +134,8 @@ def end_test() -> None:
             _test_record(_state["test"])["wall_s"] += time.perf_counter() - _state["start"]
     _state["test"], _state["phase"], _state["start"] = None, "", None
     os.environ.pop(TEST_ENV, None)
+    if time.perf_counter() - _last_write[0] >= CHECKPOINT_S:
+        write()
 
 
 def write() -> None:
@@ -137,6 +148,7 @@ def write() -> None:
     out = Path(where)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"{who}-{os.getpid()}.json"
+    _last_write[0] = time.perf_counter()
     with _lock:
         data = {"who": who, "pid": os.getpid(), "argv": sys.argv[:4], "tests": _tests, "rows": _rows}
         tmp = path.with_suffix(".tmp")
