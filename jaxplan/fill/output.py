@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from ..results import metrics_json
+from ..toolpath import clean_json
 from .plan import plan_wound
 from .result import WoundPlan
-from .result import finite as _finite
 
 
 def write_outputs(plans: list[WoundPlan], out_dir, figures: bool = True, extra: dict | None = None) -> dict:
@@ -31,7 +32,7 @@ def write_outputs(plans: list[WoundPlan], out_dir, figures: bool = True, extra: 
 
                 plot_wound(plan, out / f"wound_{k}.png")
                 m["figure"] = f"wound_{k}.png"
-        write_json(out / f"wound_{k}.json", _finite(m))
+        write_json(out / f"wound_{k}.json", metrics_json(m))
         rows.append({key: m.get(key) for key in ("wound", "label", "area_mm2", "coverage", "gap_area_mm2",
                                                  "overfill_area_mm2", "n_waypoints", "n_passes", "n_strokes",
                                                  "time_s", "skipped", "csv", "figure")})
@@ -41,7 +42,7 @@ def write_outputs(plans: list[WoundPlan], out_dir, figures: bool = True, extra: 
         summary["parameters"] = plans[0].params.as_dict()
     if extra:
         summary.update(extra)
-    write_json(out / "summary.json", _finite(summary))
+    write_json(out / "summary.json", clean_json(summary))
     return summary
 
 

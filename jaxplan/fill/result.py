@@ -124,7 +124,8 @@ def metrics_for(plan: WoundPlan, elapsed: float, cover: bool = True, spacing: di
 
 
 def finite(obj):
-    """``obj`` with numpy scalars made Python numbers and non-finite floats None (for JSON)."""
+    """``obj`` with numpy scalars made Python numbers and non-finite floats None: the metric values kept in a
+    result (the JSON files are written through :func:`jaxplan.results.metrics_json`)."""
     if isinstance(obj, dict):
         return {k: finite(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

@@ -7,7 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from .._atomic import write_json
-from ..fill.result import finite
+from ..results import metrics_json
+from ..toolpath import clean_json
 
 
 def write_outputs(result, out_dir, figures: bool = True, extra: dict | None = None) -> dict:
@@ -30,13 +31,13 @@ def write_outputs(result, out_dir, figures: bool = True, extra: dict | None = No
 
                 plot_layers(wl, out / f"wound_{k}.png", float(cfg.width), float(cfg.layer_height))
                 m["figure"] = f"wound_{k}.png"
-        write_json(out / f"wound_{k}.json", finite(m))
+        write_json(out / f"wound_{k}.json", metrics_json(m))
     save_cloud(out / "skin.ply", result.skin)
     summary = result.summary()
     summary["skin"] = "skin.ply"
     if extra:
         summary.update(extra)
-    write_json(out / "summary.json", finite(summary))
+    write_json(out / "summary.json", clean_json(summary))
     return summary
 
 
