@@ -176,16 +176,7 @@ def refusal(ex: Export, allow_unreachable: bool = False, allow_jumps: bool = Fal
                 f"inside strokes: a configuration flip); nothing written; use {overrides['jumps']} to "
                 "export anyway")
     if len(cont.too_fast) and not allow_jumps:
-        i = int(cont.too_fast[np.argmax(cont.velocity_ratio[cont.too_fast])])
-        feasible = cfg.speed_mm_s / float(cont.velocity_ratio[ex.path.printed].max(initial=1.0))
-        tm = ex.timing
-        both = ("" if tm is None or not np.isfinite(tm.feasible_speed_mm_s) else
-                f"; their speed and acceleration limits at {tm.feasible_speed_mm_s:.3g} mm/s or less "
-                f"(binding: {tm.binding}; time-optimal, toppra)")
-        return (f"{len(cont.too_fast)} move(s) need a joint faster than its speed limit (up to "
-                f"{cont.velocity_ratio[i]:.2f}x at waypoint #{i}); nothing written; the joints keep their "
-                f"limits at a printing speed of {feasible:.3g} mm/s or less (and a slower travel speed where "
-                f"a travel move is too fast){both}; use {overrides['jumps']} to export anyway")
+        return _too_fast(ex, overrides)
     tr = ex.travel
     if tr is not None and len(tr.moves):
         bad_m = [m for m in tr.moves if not m["reached"]]
@@ -289,6 +280,31 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     return ex
 
 
+def _too_fast(ex: Export, overrides: dict) -> str:
+    """The refusal of a written program whose joints exceed a speed limit at its own feeds (the G-code's
+    printing feed per stroke, the travel speed): which moves, and the speed at which they keep it."""
+    cont, cfg, pr = ex.continuity, ex.config, ex.path.printed
+    i = int(cont.too_fast[np.argmax(cont.velocity_ratio[cont.too_fast])])
+    r_print = float(cont.velocity_ratio[pr].max(initial=0.0))
+    r_travel = float(cont.velocity_ratio[~pr][1:].max(initial=0.0))  # waypoint 0 has no move into it
+    feed = ex.feed_mm_s if ex.feed_mm_s is not None else np.full(len(ex.path), cfg.speed_mm_s)
+    fix = []
+    if r_print > 1.0:
+        fix.append(f"a printing speed of {float(np.min(feed[pr] / cont.velocity_ratio[pr].clip(1e-300))):.3g} mm/s "
+                   "or less")
+    if r_travel > 1.0:
+        fix.append(f"a travel speed of {cfg.travel_speed / r_travel:.3g} mm/s or less")
+    tm = ex.timing
+    both = ("" if tm is None or not np.isfinite(tm.feasible_speed_mm_s) else
+            f"; toppra's feasible constant printing speed (speed and acceleration limits) "
+            f"{tm.feasible_speed_mm_s:.3g} mm/s (binding: {tm.binding})")
+    where = "printing" if pr[i] else "travel"
+    return (f"{len(cont.too_fast)} move(s) of the program as written (each stroke at its G-code feed) need a joint "
+            f"faster than its speed limit (up to {cont.velocity_ratio[i]:.2f}x at waypoint #{i}, a {where} move); "
+            f"nothing written; the joints keep their limits at {' and '.join(fix)}{both}; use {overrides['jumps']} "
+            "to export anyway")
+
+
 #: Rounds of halving the segments where the joints jump (at most; the round with the fewest jumps is kept).
 REFINE_ROUNDS = 2
 
@@ -379,15 +395,24 @@ def _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt):
 
 
 def _timed(arm, pb, chk, config):
-    """Nominal time stamps, continuity, the time-optimal :class:`~jaxplan.robot.timing.Timing` and the
-    G-code's printing feed per waypoint (mm/s)."""
+    """The written program's time stamps, its continuity, the time-optimal
+    :class:`~jaxplan.robot.timing.Timing` and the G-code's printing feed per waypoint (mm/s).
+
+    The feed is the requested speed, lowered on a stroke whose joints cannot keep it
+    (:func:`~jaxplan.robot.timing.gcode_feeds`; ``config.lower_feed`` False: never lowered); the time
+    stamps and the joint speeds of the continuity check are those of the program at that feed (the G-code
+    as written), so a stroke printed slower is judged at its own speed."""
     from .timing import gcode_feeds, time_export
     from .trajectory import continuity, timestamps
 
-    t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
+    t_nom = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
+    tm = time_export(arm, pb, chk.q, chk.reachable, config.speed_mm_s, t_nom, config.joint_accel_rad_s2)
+    if config.lower_feed:
+        feed = gcode_feeds(tm, chk.q, chk.path, chk.reachable, np.asarray(arm.velocity, np.float64))
+    else:
+        feed = np.full(len(pb), float(config.speed_mm_s))
+    t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm, feed_mm_s=feed)
     cont = continuity(chk.q, t, pb.stroke, arm.velocity, config.jump_bound_deg)
-    tm = time_export(arm, pb, chk.q, chk.reachable, config.speed_mm_s, t, config.joint_accel_rad_s2)
-    feed = gcode_feeds(tm, chk.q, chk.path, chk.reachable, np.asarray(arm.velocity, np.float64))
     return t, cont, tm, feed
 
 

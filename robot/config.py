@@ -33,6 +33,9 @@ class RobotConfig:
     joint_accel_rad_s2: float = _f(1.0, "joint acceleration limit of the time-optimal parametrisation where the URDF "
                                         "gives none (<limit acceleration=...>), rad/s^2 (1: MoveIt's time "
                                         "parametrisation's default; KUKA publishes none for the iiwa)")
+    lower_feed: bool = _f(True, "lower the G-code's feed on a stroke whose joints cannot keep the printing speed "
+                                "(to the stroke's feasible constant speed, reported); False: every stroke at "
+                                "the printing speed, refused where a joint would exceed its limit")
     travel_speed_mm_s: float | None = _f(None, "speed of the travel moves between strokes, mm/s "
                                                "(default: the printing speed)")
     standoff_mm: float | None = _f(None, "nozzle tip stand-off above the print surface along the normal, mm; "

@@ -237,7 +237,7 @@ def test_export_api_refuses_what_the_command_refuses():
         export_toolpath(path, tight)
     ex = export_toolpath(path, tight, allow_jumps=True)
     assert ex.continuity.steps_deg.max() > 0.01
-    fast = RobotConfig(speed_mm_s=5000.0)
+    fast = RobotConfig(speed_mm_s=5000.0, lower_feed=False)  # asked for one fixed printing speed
     with pytest.raises(RefusedError, match="faster than its speed limit") as e:
         export_toolpath(path, fast)
     ex = export_toolpath(path, fast, allow_jumps=True)

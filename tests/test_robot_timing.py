@@ -229,6 +229,45 @@ def test_gcode_feed_respects_the_joint_limits():
     assert (F4 == 240.0).all() and slow.meta["gcode_feed"]["n_slowed_segments"] == 0
 
 
+def test_refusal_judges_the_program_as_written():
+    """The speed check judges the G-code that is written: a zigzag asked for at 5000 mm/s (far beyond the
+    iiwa's joint speeds) with a 5 mm/s travel exports with no override flag, because its feed is lowered on
+    every stroke; the joint speeds the G-code implies (each printed segment at its own F, each travel move at
+    the travel speed) are within the URDF limits and the report states the lowered feed and the feasible
+    speed. Asked for a fixed speed (``lower_feed=False``) it is refused naming the printing speed that would
+    do; with a 5000 mm/s travel it is refused naming the travel speed (travel is never lowered)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_robot import cap_zigzag
+
+    from jaxplan.robot.api import RefusedError, export_toolpath
+    from jaxplan.robot.config import RobotConfig
+    from jaxplan.robot.trajectory import travel_lengths
+
+    path = cap_zigzag(half=4.0, line=4.0, step=2.0)
+    cfg = RobotConfig(speed_mm_s=5000.0, travel_speed_mm_s=5.0)
+    ex = export_toolpath(path, cfg)  # the old check refused this (5000 mm/s held everywhere)
+    P, F = _gcode_moves(ex.gcode())
+    pr = ex.path.printed & ex.check.reachable
+    assert len(F) == pr.sum() and (F < 5000.0 * 60).all()
+    L = travel_lengths(ex.path, cfg.travel_clearance_mm)
+    v = np.full(len(L), cfg.travel_speed)
+    v[np.flatnonzero(pr)] = F / 60.0  # the written program: each move at its own feed
+    dq = np.abs(np.diff(ex.check.q, axis=0))
+    vel = dq / (L[1:] / v[1:])[:, None]
+    assert (vel <= ARM.velocity[None, :] * (1 + 1e-3)).all(), (vel / ARM.velocity).max()
+    assert ex.continuity.velocity_ratio.max() <= 1.0 and not len(ex.continuity.too_fast)
+    assert ex.meta["gcode_feed"]["min_mm_s"] < 5000.0 and ex.meta["timing"]["feasible_speed_mm_s"] < 5000.0
+    with pytest.raises(RefusedError, match="printing speed of") as e:
+        export_toolpath(path, cfg.replace(lower_feed=False))
+    assert "a travel speed of" not in str(e.value)
+    with pytest.raises(RefusedError, match="travel speed of") as e:
+        export_toolpath(path, cfg.replace(travel_speed_mm_s=5000.0))
+    assert "a printing speed of" not in str(e.value)
+
+
 def test_gcode_feed_lowered_where_the_acceleration_binds():
     """The same zigzag at 10 mm/s, the joints' speeds within their limits but an acceleration limit of
     0.002 rad/s^2 (toppra's feasible constant speed below 10 mm/s): not refused (the speeds keep their
