@@ -352,7 +352,7 @@ def _placed(s: Setup, config: RobotConfig, tool, surf=None):
     surface normal (:func:`~jaxplan.robot.collision.tip_standoff`; a given ``config.standoff_mm`` as it is)."""
     import dataclasses
 
-    from .collision import Beads, bead_width_mm, standoff_mm, tip_standoff
+    from .collision import Beads, bead_model, bead_width_mm, standoff_mm, tip_standoff
     from .orientation import smoothed_normals
     from .placement import place_path
     from .trajectory import resample_uniform
@@ -365,7 +365,7 @@ def _placed(s: Setup, config: RobotConfig, tool, surf=None):
         surf = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
     beads = None
     if surf.bead_height is not None:
-        beads = Beads(coned(surf), bead_width_mm(surf, config.filament_diameter_mm))
+        beads = Beads(coned(surf), bead_width_mm(surf, config.filament_diameter_mm), model=bead_model(surf))
     base = standoff_mm(surf, config.standoff_mm)
     off = np.full(len(surf), base) if config.standoff_mm is not None else tip_standoff(
         surf, surf.normals, beads, base, _needle_radius(tool))

@@ -125,16 +125,42 @@ BEAD_CAP_MM = 2.0
 _STROKE_GAP_MM = 1e4
 
 
-def bead_section(width_mm: float, height_mm: float, spacing_mm: float) -> np.ndarray:
-    """``(K, 2)`` points ``(lateral x, height y)`` (mm) on a bead's cross-section, the parabola ``y = 1.5 h
-    (1 - 4 x^2 / W^2)`` for ``|x| <= W/2`` (its area ``W h``), its ends on the surface (``y = 0``), spaced
-    at most ``spacing_mm`` along the arc (the sides are steep: ``|dy/dx| = 6 h / W`` at the edges)."""
+#: The bead models of ``jaxplan fill`` (``--bead``, :mod:`jaxplan.layers.config`): its default first.
+BEAD_MODELS = ("levelled", "parabolic", "rigid")
+
+
+def bead_model(path) -> str:
+    """The bead model the path was planned for: its sidecar JSON's ``deposition.bead_model`` (``jaxplan fill``
+    writes the ink's model there; also read at the meta's top level or under ``metrics``), else the fill's
+    default, ``levelled``."""
+    meta = path.meta or {}
+    for m in (meta, meta.get("metrics") or {}):
+        v = (m.get("deposition") or {}).get("bead_model") if isinstance(m.get("deposition"), dict) else None
+        v = v or m.get("bead_model")
+        if v in BEAD_MODELS:
+            return str(v)
+    return BEAD_MODELS[0]
+
+
+def bead_section(width_mm: float, height_mm: float, spacing_mm: float, model: str = "parabolic") -> np.ndarray:
+    """``(K, 2)`` points ``(lateral x, height y)`` (mm) on a bead's cross-section (its area ``W h``), at most
+    ``spacing_mm`` apart along its outline, its ends on the surface (``y = 0``).
+
+    ``parabolic``: the parabola ``y = 1.5 h (1 - 4 x^2 / W^2)`` for ``|x| <= W/2`` (the sides are steep:
+    ``|dy/dx| = 6 h / W`` at the edges); ``levelled`` (settled level under the nozzle) and ``rigid`` (constant
+    thickness): the rectangle ``|x| <= W/2``, ``0 <= y <= h``, its top and its two sides."""
     W, h = float(width_mm), float(height_mm)
-    x = np.linspace(-W / 2, W / 2, 257)
-    y = 1.5 * h * (1.0 - 4.0 * x * x / (W * W))
+    if model != "parabolic":
+        x = np.array([-W / 2, -W / 2, W / 2, W / 2])
+        y = np.array([0.0, h, h, 0.0])
+    else:
+        x = np.linspace(-W / 2, W / 2, 257)
+        y = 1.5 * h * (1.0 - 4.0 * x * x / (W * W))
     arc = np.r_[0.0, np.cumsum(np.hypot(np.diff(x), np.diff(y)))]
     a = np.linspace(0.0, arc[-1], int(np.ceil(arc[-1] / spacing_mm)) + 1)
     xs = np.interp(a, arc, x)
+    if model != "parabolic":
+        return np.c_[xs, np.interp(a, arc, y)]
     return np.c_[xs, 1.5 * h * np.clip(1.0 - 4.0 * xs * xs / (W * W), 0.0, None)]
 
 
@@ -145,9 +171,11 @@ class Beads:
     ``path`` is the *print surface* (layer k+1's points are layer k's offset by h; the nozzle tip rides
     above it at the export's stand-off, :func:`standoff_mm`). Each printed segment ``i - 1 -> i`` with
     ``bead_height[i] = b > 0`` lays a bead of width ``W`` and mean thickness ``b`` on the surface under it,
-    with the cross-section of the fill's deposition model (:mod:`jaxplan.layers.deposit`): the parabola
-    ``1.5 b (1 - 4 x^2 / W^2)`` over ``|x| <= W/2`` (area ``W b``: the material the G-code extrudes), its
-    points at most :data:`SPACING_MM` apart along the arc and along the segment (:func:`bead_section`).
+    with the cross-section of the bead model the path was planned for (``model``, :func:`bead_model`; the
+    fill's deposition models, :mod:`jaxplan.layers.deposit`): the parabola ``1.5 b (1 - 4 x^2 / W^2)`` over
+    ``|x| <= W/2`` (``parabolic``), or the rectangle ``W x b`` (``levelled``, ``rigid``); area ``W b``, the
+    material the G-code extrudes; its points at most :data:`SPACING_MM` apart along the outline and along
+    the segment (:func:`bead_section`).
     Every point has its *deposit coordinate* ``g`` (printed arc length up to it, a stroke change adding a
     large gap); a pose at waypoint ``i`` (coordinate ``G_i``) sees the beads deposited before its own: ``g
     <= G_i - own_mm``, ``own_mm = max(W, tip exclusion)`` (the bead it is laying now, which the needle
@@ -158,13 +186,15 @@ class Beads:
     SPACING_MM = 0.25
     SUB_BLOCK = 256
 
-    def __init__(self, path, width_mm: float, tip_exclude_mm: float = TIP_EXCLUDE_MM, sub_block: int = SUB_BLOCK):
+    def __init__(self, path, width_mm: float, tip_exclude_mm: float = TIP_EXCLUDE_MM, sub_block: int = SUB_BLOCK,
+                 model: str = "parabolic"):
         P, N = path.points, path.normals
         bead = np.zeros(len(P)) if path.bead_height is None else np.asarray(path.bead_height, np.float64)
         L = path.segment_lengths()
         printed = path.printed
         G = np.cumsum(np.where(printed, L, np.where(np.arange(len(P)) > 0, _STROKE_GAP_MM, 0.0)))
         self.width_mm = float(width_mm)
+        self.model = str(model)
         self.sub_block = int(sub_block)  # the smallest block of the KD-tree decomposition, points
         self.own_mm = max(float(width_mm), float(tip_exclude_mm))
         self.G = G
@@ -184,7 +214,7 @@ class Beads:
                 continue
             e /= np.linalg.norm(e)
             n = np.cross(t, e)
-            cs = bead_section(W, float(bead[i]), ds)  # (lateral, height) of the cross-section
+            cs = bead_section(W, float(bead[i]), ds, self.model)  # (lateral, height) of the cross-section
             u = np.arange(1, int(np.ceil(ln / ds)) + 1) / np.ceil(ln / ds)
             X = (a[None, None] + (u * ln)[:, None, None] * t + cs[None, :, 0, None] * e + cs[None, :, 1, None] * n)
             pts.append(X.reshape(-1, 3))
@@ -509,5 +539,6 @@ def export_clearance(arm, path, q, R, reachable, cloud_base=None, tool=DEFAULT_T
             "obstacles": {"scan_points": 0 if cloud is None else int(len(cloud)),
                           "bead_points": 0 if beads is None else int(len(beads)),
                           "bead_width_mm": None if beads is None else beads.width_mm,
+                          "bead_model": None if beads is None else beads.model,
                           "own_bead_mm": None if beads is None else beads.own_mm},
             "n_checked_poses": int(len(idx) + (0 if travel is None else len(travel.points)))}

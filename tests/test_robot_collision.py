@@ -166,8 +166,8 @@ def test_the_tip_rides_at_the_top_of_its_bead_and_over_a_ring_closing_on_itself(
     """A closed square ring (10 mm sides, waypoints 1 mm apart, one stroke, layer height 1 mm in its meta)
     whose first segment lays a 2 mm bead and the rest 1 mm: the tip stands 1 mm (the layer height) off the print
     surface along the normal, in the G-code too, and where the ring closes over its start it rides over the start
-    bead (parabolic, 1.5 x 2 mm high at its middle) plus its own: no collision, with or without the clearing
-    tilt. With the tip held at 1 mm there too (``standoff_mm=1``) and the nozzle upright (no clearing tilt) the
+    bead (a plan for parabolic beads, its sidecar's ``deposition.bead_model``: 1.5 x 2 mm high at its middle)
+    plus its own: no collision, with or without the clearing tilt. With the tip held at 1 mm there too (``standoff_mm=1``) and the nozzle upright (no clearing tilt) the
     needle runs into the start bead: refused as a collision with the deposited beads."""
     from jaxplan.robot import api
     from jaxplan.robot.config import RobotConfig
@@ -177,7 +177,7 @@ def test_the_tip_rides_at_the_top_of_its_bead_and_over_a_ring_closing_on_itself(
     n = len(P)
     bead = np.r_[0.0, 2.0, np.full(n - 2, 1.0)]
     ring = ToolPath(P, np.tile([0.0, 0.0, 1.0], (n, 1)), np.ones(n, int), np.zeros(n, int), np.zeros(n, int),
-                    {"bead_width": 1.0, "layer_height": 1.0}, None, bead)
+                    {"bead_width": 1.0, "layer_height": 1.0, "deposition": {"bead_model": "parabolic"}}, None, bead)
     ex = api.export_toolpath(ring, clear_tilt=False)
     assert ex.clearance["collisions"] == [] and ex.clearance["min_clearance_mm"] > 0
     up = ex.path.points - ex.surface.points
@@ -192,6 +192,36 @@ def test_the_tip_rides_at_the_top_of_its_bead_and_over_a_ring_closing_on_itself(
     np.testing.assert_allclose(z, ex.path.points[1:, 2], atol=1e-4)
     with pytest.raises(api.RefusedError, match=r"the tool hits the deposited beads .*needle"):
         api.export_toolpath(ring, RobotConfig(standoff_mm=1.0), clear_tilt=False)
+
+
+def test_the_stand_off_follows_the_plans_bead_model():
+    """The ring of the test above planned for levelled beads (``jaxplan fill``'s default; the sidecar's
+    ``deposition.bead_model``, or none given): the start bead is the rectangle 1 mm x 2 mm (its area the
+    parabola's), so where the ring closes the tip rides 2 mm (its top) + 1 mm (its own bead) off the surface, not
+    over a 3 mm parabola's crest; every other waypoint at the layer height; no collision. The bead model the
+    check used is in the report."""
+    from jaxplan.robot import api
+    from jaxplan.robot.collision import Beads, bead_section
+
+    sides = [_stroke(0, 0, 10, 0), _stroke(10, 0, 10, 10)[1:], _stroke(10, 10, 0, 10)[1:], _stroke(0, 10, 0, 0)[1:]]
+    P = np.vstack(sides)
+    n = len(P)
+    bead = np.r_[0.0, 2.0, np.full(n - 2, 1.0)]
+    for meta in ({"bead_width": 1.0, "layer_height": 1.0, "deposition": {"bead_model": "levelled"}},
+                 {"metrics": {"width": 1.0, "layer_height": 1.0}}):
+        ring = ToolPath(P, np.tile([0.0, 0.0, 1.0], (n, 1)), np.ones(n, int), np.zeros(n, int), np.zeros(n, int),
+                        meta, None, bead)
+        ex = api.export_toolpath(ring, clear_tilt=False)
+        assert ex.clearance["collisions"] == [] and ex.clearance["obstacles"]["bead_model"] == "levelled"
+        s = np.einsum("ij,ij->i", ex.path.points - ex.surface.points, ex.surface.normals)
+        np.testing.assert_allclose(s[:-1], 1.0, atol=1e-9)
+        assert abs(s[-1] - 3.0) < 0.05  # over the levelled 2 mm start bead (within a 0.25 mm point spacing's sag)
+    sec = bead_section(1.0, 2.0, 0.25, "levelled")
+    assert sec[:, 1].max() == pytest.approx(2.0) and abs(sec[:, 0]).max() == pytest.approx(0.5)
+    par = bead_section(1.0, 2.0, 0.25, "parabolic")
+    assert 2.85 <= par[:, 1].max() <= 3.0  # the crest 1.5 h, sampled along the arc
+    b = Beads(ring, 1.0, model="levelled")  # the ring lies in z = 0, normals +z
+    assert b.points[:, 2].max() == pytest.approx(2.0, abs=1e-9)
 
 
 def test_refine_segments_halves_where_asked_and_keeps_the_material():
