@@ -356,10 +356,10 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
        side of (up to :data:`DENSIFY_AT` of) the jumps and at their strokes' first, middle and last
        waypoints become families of their own, and the search runs again (up to :data:`DENSIFY_ROUNDS`
        rounds).
-    4. Refinement: one batched DLS run pulled towards the chosen joints smoothed along each stroke;
-       then a waypoint that still jumps more than ``jump_bound_deg`` from its predecessor in the same
-       stroke (:func:`~jaxplan.robot.trajectory.joint_jumps`) or failed is solved again from its
-       predecessor's solution (up to 10 sweeps, each batched).
+    4. Repair: a waypoint of the chosen sequence that still jumps more than ``jump_bound_deg`` from its
+       predecessor in the same stroke (:func:`~jaxplan.robot.trajectory.joint_jumps`) or failed is solved
+       again from its predecessor's solution (up to 10 sweeps, each batched); the chosen joints are not
+       smoothed.
     """
     from .redundancy import seed_set, viterbi
 

@@ -16,10 +16,14 @@ elbow flip), and the joints jump. Here, as in ROS-Industrial's Descartes planner
    stroke change (a travel move) any reconfiguration is allowed at a tenth of the cost. An unreachable
    sample costs :data:`FAIL_COST`. Dynamic programming (Viterbi) gives the sequence of least total joint
    motion; each stroke is a segment of it.
-3. **Refinement.** The chosen joints, smoothed along each stroke, become the null-space reference of one
-   more batched DLS run warm-started from them (accepted where it stays reachable and smooth), then the
-   warm-start repair of :func:`jaxplan.robot.ik.solve_path` (a waypoint still jumping is solved again
-   from its predecessor).
+3. **Denser sampling** where the chosen sequence still jumps inside a stroke (every family leaves its
+   branch there): more seed postures at the waypoints on each side of the jumps and at their strokes'
+   first, middle and last waypoints become families of their own, and the search runs again
+   (:func:`jaxplan.robot.ik.solve_path`, ``DENSIFY_ROUNDS``).
+4. **Repair.** A waypoint of the chosen sequence that still jumps from its predecessor in the same stroke,
+   or failed, is solved again warm-started from its predecessor's solution, the nozzle free inside the
+   cone (the warm-start repair of :func:`jaxplan.robot.ik.solve_path`). No smoothing of the chosen joints
+   follows: the joints are the samples (and repairs) the search chose.
 
 Lengths in mm at the interface, radians inside. Deterministic.
 """
