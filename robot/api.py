@@ -229,9 +229,11 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     :data:`~jaxplan.robot.collision.DEFAULT_TOOL`) would come closer than ``clearance_margin_mm`` to
     the scan (:func:`~jaxplan.robot.tilt.clearing_tilt`); ``meta["clear_tilt"]`` says how many
     waypoints were tilted and which stayed uncleared. Paths that clear keep their planned directions.
-    Where the joints jump inside a stroke, the segments there are halved (:func:`refine_segments`, up to
-    :data:`REFINE_ROUNDS` times, the round with the fewest jumps kept; ``meta["refined_segments"]``): a
-    fast but continuous motion (the wrist passing its singularity) then keeps the bound, a flip does not.
+    Where the joints jump inside a stroke, the segments there and :data:`REFINE_SPAN` on each side are halved
+    (:func:`refine_segments`, up to :data:`REFINE_ROUNDS` times, the round with the fewest jumps kept;
+    ``meta["refined_segments"]``) and the refined path solved from the earlier solution, along the nozzle
+    axes it reached (:func:`_continued`): a fast but continuous motion (the wrist passing near its
+    singularity) then keeps the bound, a flip does not.
 
     A path with a ``bead_height`` column (``jaxplan fill``) deposits beads
     (:class:`~jaxplan.robot.collision.Beads`, on the print surface): they are obstacles for the tilt and
@@ -252,15 +254,17 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     M = s.placement.matrix
     cloud = None if cloud_points is None else np.asarray(cloud_points, np.float64) @ M[:3, :3].T + M[:3, 3]
     base = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
-    n0, best = len(base), None
+    n0, best, warm = len(base), None, None
     for r in range(REFINE_ROUNDS + 1):  # a jump that is fast but continuous motion shrinks when sampled finer
-        solved = _solved(s, config, tool, base, cloud, clearance_margin_mm, clear_tilt)
+        solved = _solved(s, config, tool, base, cloud, clearance_margin_mm, clear_tilt, warm)
         n_jumps = int(solved[5].jumps.sum())
         if best is None or n_jumps < best[0]:
             best = (n_jumps, solved)
         if not n_jumps or r == REFINE_ROUNDS:
             break
-        base = refine_segments(base, np.flatnonzero(solved[5].jumps))
+        lo, hi = _refined_rows(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
+        base = refine_segments(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
+        warm = _continued(solved[5], lo, hi)
     surf, pb, pn, beads, off, chk, D, tilt, t_tilt = best[1]
     t, cont, tm, feed = _timed(s.arm, pb, chk, config)
     meta = _export_meta(s, config, pb, t, tm, feed, off)
@@ -306,21 +310,57 @@ def _too_fast(ex: Export, overrides: dict) -> str:
 
 
 #: Rounds of halving the segments where the joints jump (at most; the round with the fewest jumps is kept).
-REFINE_ROUNDS = 2
+REFINE_ROUNDS = 4
+#: Segments on each side of a jump halved with it (a fast motion, the wrist passing near its singularity,
+#: spans several waypoints).
+REFINE_SPAN = 2
 
 
-def _solved(s, config, tool, base, cloud, margin_mm, clear_tilt):
+def _around(idx, stroke) -> np.ndarray:
+    """The waypoints ``idx`` and up to :data:`REFINE_SPAN` on each side of each, in the same stroke."""
+    out = [j for i in idx for j in range(i - REFINE_SPAN, i + REFINE_SPAN + 1)
+           if 0 < j < len(stroke) and stroke[j] == stroke[i]]
+    return np.unique(np.asarray(out, np.int64))
+
+
+def _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm=None):
     """Stand-off, beads, clearing tilt and the path IK on the placed, resampled print surface ``base``:
     ``(surface, tip path, tip path with the cone's normals, beads, stand-off, CheckResult, directions, tilt
-    summary, tilt s)``."""
+    summary, tilt s)``. ``warm``: ``(q (M, dof) rad, nozzle axes (M, 3))`` of an earlier solution continued
+    onto ``base`` (:func:`_continued`): solved from those joints along those axes, no new planning graph and
+    no new tilt (the earlier directions carry it)."""
     from .check import check_path
 
     surf, pb, pn, beads, off = _placed(s, config, tool, base)
-    D, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt)
+    if warm is None:
+        D, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt)
+    else:
+        D, tilt, t_tilt = warm[1], None, 0.0
     chk = check_path(s.arm, s.tcp_mm, pb, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
                      jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
-                     normal_smooth_mm=config.normal_smooth_mm, directions=D)
+                     normal_smooth_mm=config.normal_smooth_mm, directions=D,
+                     q_init=None if warm is None else warm[0])
     return surf, pb, pn, beads, off, chk, D, tilt, t_tilt
+
+
+def _continued(chk, lo, hi):
+    """An earlier solution ``chk`` carried onto the path refined with rows ``(lo, hi)`` (:func:`_refined_rows`):
+    the joints (rad) and the nozzle axes the IK reached, a new midpoint the mean of its two ends' (axes
+    normalised). Solving from them keeps the earlier branch: near the wrist's singularity a small change of
+    the nozzle axis moves the wrist joints far, so the axes are the ones already reached, not re-planned."""
+    q = chk.ik.result.q
+    Z = chk.ik.result.tcp[:, :3, 2]
+    D = Z[lo] + Z[hi]
+    return 0.5 * (q[lo] + q[hi]), D / np.linalg.norm(D, axis=1, keepdims=True)
+
+
+def _refined_rows(path: ToolPath, idx):
+    """``(lo, hi)``: each row of ``path`` refined at ``idx`` (:func:`refine_segments`) is the middle of old rows
+    ``lo`` and ``hi`` (equal for a kept waypoint)."""
+    idx = np.asarray([i for i in np.unique(idx) if 0 < i < len(path) and path.printed[i]], np.int64)
+    src = np.sort(np.r_[np.arange(len(path)), idx - 0.5])  # the new rows, in order (x.5: a midpoint)
+    lo = np.floor(src).astype(np.int64)
+    return lo, np.where(src != lo, lo + 1, lo)
 
 
 def refine_segments(path: ToolPath, idx) -> ToolPath:
@@ -329,13 +369,9 @@ def refine_segments(path: ToolPath, idx) -> ToolPath:
     the extrusion of the two halves is the segment's). Millimetres."""
     from jaxplan.toolpath import make_toolpath
 
-    idx = np.asarray([i for i in np.unique(idx) if 0 < i < len(path) and path.printed[i]], np.int64)
-    if not len(idx):
+    lo, hi = _refined_rows(path, idx)
+    if len(lo) == len(path):
         return path
-    src = np.sort(np.r_[np.arange(len(path)), idx - 0.5])  # the new rows, in order (x.5: a midpoint)
-    lo = np.floor(src).astype(np.int64)
-    mid = src != lo
-    hi = np.where(mid, lo + 1, lo)
     P = 0.5 * (path.points[lo] + path.points[hi])
     N = path.normals[lo] + path.normals[hi]
     N /= np.linalg.norm(N, axis=1, keepdims=True)

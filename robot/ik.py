@@ -339,7 +339,8 @@ class PathIK:
 def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed=None,
                jump_bound_deg: float = DEFAULT.jump_bound_deg, stroke=None, max_iter: int = 100,
                pos_tol_mm: float = 0.05,
-               n_starts: int = 48, seed: int = 0, normals=None, samples: int = 6) -> PathIK:
+               n_starts: int = 48, seed: int = 0, normals=None, samples: int = 6, local: bool = True,
+               q_init=None) -> PathIK:
     """Solve every waypoint of a path, the redundancy resolved over the whole path
     (:mod:`jaxplan.robot.redundancy`).
 
@@ -360,6 +361,15 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
        predecessor in the same stroke (:func:`~jaxplan.robot.trajectory.joint_jumps`) or failed is solved
        again from its predecessor's solution (up to 10 sweeps, each batched); the chosen joints are not
        smoothed.
+    With ``q_init`` (``(N, dof)`` rad: a solution of this path before some of its segments were halved, the
+    new waypoints' joints interpolated) steps 1-3 are skipped: every waypoint is solved from its ``q_init``
+    (the null space pulled towards it), then repaired (step 4): the branch of the earlier solution is kept,
+    so a fast but continuous motion shrinks with the spacing, while a flip stays a jump.
+
+    5. A stroke that still jumps (with ``local`` and more than one stroke) is solved again alone, its seed
+       postures from its own middle waypoint (:func:`_restroke`: the path-wide seeds sit at the path's
+       centroid, far from a stroke at its edge); that solution replaces the stroke's where it jumps less
+       and reaches at least as many waypoints.
     """
     from .redundancy import seed_set, viterbi
 
@@ -370,6 +380,12 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
     cone_axis = D.copy() if normals is None else -np.asarray(normals, dtype=np.float64)
     relax = 0.98 * cone_rad
     bound = math.radians(jump_bound_deg)
+    if q_init is not None:
+        Q0 = np.asarray(q_init, dtype=np.float64)
+        first = np.r_[True, np.diff(stroke) != 0]
+        res, allow = _greedy(arm, tcp_mm, T, D, cone_axis, Q0, stroke, first, relax, jump_bound_deg, max_iter,
+                             pos_tol_mm)
+        return PathIK(result=res, seed=Q0[0], allow_rad=allow, directions=np.where(allow[:, None] > 0, cone_axis, D))
     c = np.argmin(np.linalg.norm(T - T.mean(0), axis=1))
     seeds = seed_set(arm, tcp_mm, T[c], D[c], max(1, samples), n_starts=n_starts, seed=seed, extra=q_seed)
     if q_seed is None:
@@ -404,8 +420,29 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
         allow = allow[sel]
         _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, np.zeros(N, bool), jump_bound_deg, max_iter,
                 pos_tol_mm, relax)
+    if local and len(seeds) > 1 and len(np.unique(stroke)) > 1:
+        _restroke(arm, tcp_mm, res, allow, T, D, None if normals is None else np.asarray(normals, np.float64),
+                  stroke, cone_rad, jump_bound_deg, max_iter, pos_tol_mm, n_starts, seed, samples)
     Dsolve = np.where(allow[:, None] > 0, cone_axis, D)
     return PathIK(result=res, seed=q_seed, allow_rad=allow, directions=Dsolve)
+
+
+def _restroke(arm, tcp_mm, res, allow, T, D, normals, stroke, cone_rad, jump_bound_deg, max_iter, pos_tol_mm,
+              n_starts, seed, samples) -> None:
+    """Every stroke of ``res`` that still jumps solved again alone (:func:`solve_path` on its waypoints, seeds at
+    its own middle), taken in place where it has fewer jumps and no more unreached waypoints."""
+    jump = joint_jumps(res.q, stroke, jump_bound_deg)[1]
+    for s_id in np.unique(stroke[jump]):
+        w = np.flatnonzero(stroke == s_id)
+        sub = solve_path(arm, tcp_mm, T[w], D[w], cone_rad, jump_bound_deg=jump_bound_deg, stroke=stroke[w],
+                         max_iter=max_iter, pos_tol_mm=pos_tol_mm, n_starts=n_starts, seed=seed,
+                         normals=None if normals is None else normals[w], samples=samples, local=False)
+        r = sub.result
+        n_new = int(joint_jumps(r.q, stroke[w], jump_bound_deg)[1].sum())
+        if n_new < int(jump[w].sum()) and r.converged.sum() >= res.converged[w].sum():
+            res.q[w], res.tcp[w], res.converged[w] = r.q, r.tcp, r.converged
+            res.position_error_mm[w], res.axis_excess_deg[w] = r.position_error_mm, r.axis_excess_deg
+            allow[w] = sub.allow_rad
 
 
 #: Rounds of denser graph sampling where the least-motion sequence still jumps inside a stroke, the jumps

@@ -12,7 +12,9 @@ elbow flip), and the joints jump. Here, as in ROS-Industrial's Descartes planner
    tracks the planned direction, or is free inside the cone where that fails).
 2. **Graph search.** Nodes are the reachable samples; an edge joins a sample of waypoint ``i - 1`` to one
    of waypoint ``i`` with cost ``|dq|^2`` (rad^2). Inside a stroke an edge whose largest joint change
-   exceeds the jump bound costs :data:`JUMP_COST` (allowed only where nothing else exists); across a
+   exceeds the jump bound costs :data:`JUMP_COST` times that change over the bound more (allowed only
+   where nothing else exists, and then the smallest jump: a fast but continuous motion, which a finer
+   sampling resolves, wins over a flip of the configuration); across a
    stroke change (a travel move) any reconfiguration is allowed at a tenth of the cost. An unreachable
    sample costs :data:`FAIL_COST`. Dynamic programming (Viterbi) gives the sequence of least total joint
    motion; each stroke is a segment of it.
@@ -37,7 +39,8 @@ import numpy as np
 from .arm import Arm
 from .ik import solve_ik
 
-#: Cost of an edge that jumps above the bound inside a stroke (rad^2 units of the graph).
+#: Cost of an edge that jumps above the bound inside a stroke, per bound of its largest joint change (rad^2
+#: units of the graph).
 JUMP_COST = 1e3
 #: Cost of an unreachable sample.
 FAIL_COST = 1e6
@@ -98,7 +101,7 @@ def viterbi(Q: np.ndarray, ok: np.ndarray, stroke: np.ndarray, bound_rad: float)
         sq = np.einsum("abj,abj->ab", d, d)
         if stroke[i] == stroke[i - 1]:
             step = np.abs(d).max(axis=2)
-            edge = sq + np.where(step > bound_rad, JUMP_COST, 0.0)
+            edge = sq + np.where(step > bound_rad, JUMP_COST * step / bound_rad, 0.0)
         else:
             edge = TRAVEL_WEIGHT * sq
         tot = cost[:, None] + edge

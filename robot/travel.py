@@ -9,7 +9,9 @@ between layers, the layer height. The program's ``; approach`` (from above the f
 :data:`STEP_MM` apart and :data:`STEP_DEG` of turning, and every sample solved for the full 6-D TCP
 pose the G-code gives (position and orientation, damped least squares on the arm's Jacobian), warm
 started from the sample before: forwards from ``e``'s joints over the lift and across, backwards from
-``s``'s joints over the descent, meeting at the pose above ``s``. A sample is *reached* when the TCP is
+``s``'s joints over the descent, meeting at the pose above ``s``; where that chain does not reach every
+lifted sample, the move is solved the other way round (the lift forwards, the descent and the move across
+backwards from ``s``'s joints, meeting above ``e``: the same poses, another joint path). A sample is *reached* when the TCP is
 within ``pos_tol_mm`` and :data:`ROT_TOL_DEG` of it inside the joint limits; a *jump* is a joint step
 above ``jump_bound_deg`` between neighbouring samples (or from the waypoint); ``reconfigure_deg`` is
 the largest joint difference of the two chains where they meet (the arm changes posture there, lifted:
@@ -132,6 +134,44 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40):
     return outq, outp, outr
 
 
+def _reached(cp, cr, pos_tol_mm) -> np.ndarray:
+    return (cp <= pos_tol_mm) & (cr <= ROT_TOL_DEG)
+
+
+def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm) -> None:
+    """A travel move whose lifted samples the forward chain (lift and across, from the stroke's end) does not
+    reach is solved the other way round: the lift alone forwards, the descent and the move across backwards
+    from the next stroke's start, meeting above the stroke's end (the same TCP poses, another joint path);
+    taken in place (``chains``, ``q0``, ``info`` and the solutions) where it reaches every sample."""
+    bad = {}
+    for c, (m, part, _g) in enumerate(info):
+        if m in alt and not _reached(cp[c], cr[c], pos_tol_mm).all():
+            bad.setdefault(m, []).append(c)
+    if not bad:
+        return
+    new, starts, where = [], [], []
+    for m, cs in bad.items():
+        prev, i, up, across, down = alt[m]
+        back_P = np.r_[down[0], across[0][:-1][::-1], up[0][-1:]]
+        back_R = np.r_[down[1], across[1][:-1][::-1], up[1][-1:]]
+        new += [up, (back_P, back_R)]
+        starts += [q[prev], q[i]]
+        where.append((m, prev, len(up[0]), len(back_P)))
+    aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new)
+    fwd = {m: c for c, (m, part, _g) in enumerate(info) if m in bad and part == "fwd"}
+    bwd = {m: c for c, (m, part, _g) in enumerate(info) if m in bad and part == "bwd"}
+    for k, (m, prev, n_up, n_back) in enumerate(where):
+        a, b = 2 * k, 2 * k + 1
+        if not (_reached(ap[a], ar[a], pos_tol_mm).all() and _reached(ap[b], ar[b], pos_tol_mm).all()):
+            continue
+        cf, cb = fwd[m], bwd[m]
+        chains[cf], chains[cb] = new[a], new[b]
+        info[cf] = (m, "fwd", np.full(n_up, G[prev]))
+        info[cb] = (m, "bwd", np.full(n_back, G[prev] + own_mm))
+        cq[cf], cp[cf], cr[cf] = aq[a], ap[a], ar[a]
+        cq[cb], cp[cb], cr[cb] = aq[b], ap[b], ar[b]
+
+
 def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.ndarray, clearance_mm: float,
                  pos_tol_mm: float, layer_lift_mm: float | None = None, deposit=None, own_mm: float = 0.0) -> Travel:
     """Sample and solve every travel move of ``path`` (base frame, the export's resampled path) between
@@ -145,6 +185,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
     ok = np.flatnonzero(reachable)
     chains, q0, info = [], [], []  # info: (move index, kind, part: "fwd"/"bwd", deposit)
     moves = []
+    alt = {}  # travel move -> (from, to, up, across, down): the samples, for the other way round
     if len(ok):
         first, last = int(ok[0]), int(ok[-1])
         Ps, Rs = _line(P[first], P[first] + clearance_mm * N[first], R[first], R[first], False)
@@ -165,6 +206,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
                 q0.append(q[prev])
                 info.append((m, "fwd", np.r_[np.full(len(up[0]), G[prev]), np.full(len(across[0]), G[prev] + own_mm)]))
                 chains.append(down), q0.append(q[i]), info.append((m, "bwd", G[prev] + own_mm))
+                alt[m] = (prev, i, up, across, down)
             prev = i
         Ps, Rs = _line(P[last], P[last] + clearance_mm * N[last], R[last], R[last], False)
         moves.append({"kind": "retract", "from": last, "to": None})
@@ -174,12 +216,13 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
         return Travel(z, np.zeros((0, 3, 3)), np.zeros((0, arm.n_dof)), np.zeros(0, bool), np.zeros(0, int), [],
                       np.zeros(0), np.zeros(0))
     cq, cp, cr = _solve_chains(arm, tcp_mm, np.stack(q0), chains)
+    _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm)
     pts, rots, qs, reached, mv, steps, dep = [], [], [], [], [], [], []
     ends = {}
     for c, ((Pc, Rc), (m, _part, g)) in enumerate(zip(chains, info)):
         qq = np.r_[q0[c][None], cq[c]]
         st = np.degrees(np.abs(np.diff(qq, axis=0)).max(axis=1))
-        r_ok = (cp[c] <= pos_tol_mm) & (cr[c] <= ROT_TOL_DEG)
+        r_ok = _reached(cp[c], cr[c], pos_tol_mm)
         pts.append(Pc), rots.append(Rc), qs.append(cq[c]), reached.append(r_ok), steps.append(st)
         mv.append(np.full(len(Pc), m))
         dep.append(np.broadcast_to(np.asarray(g, np.float64), (len(Pc),)))
