@@ -293,3 +293,30 @@ def test_gcode_feed_lowered_where_the_acceleration_binds():
         k = (pr > a) & (pr <= b)
         assert (feed[k] <= min(10.0, tm.run_feasible_mm_s[a]) + 1e-3).all()
     assert feed.min() < 10.0 and ex.meta["gcode_feed"]["n_slowed_segments"] > 0
+
+
+def test_a_fast_continuous_motion_is_refined_until_it_keeps_the_bound():
+    """A jump bound of a fifth of the zigzag's largest joint step at 1 mm: every printed step "jumps", but the
+    motion is continuous, so halving the segments (the refined path solved as a continuation of the earlier
+    solution) shrinks the steps with the spacing: after three halvings (an eighth of the spacing) no step inside
+    a stroke exceeds the bound, the waypoints of the 1 mm path are all still there and every waypoint is
+    reached (two rounds, a quarter of the spacing, would leave steps above it)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_robot import cap_zigzag
+
+    from jaxplan.robot.api import export_toolpath
+    from jaxplan.robot.config import RobotConfig
+
+    path = cap_zigzag(half=4.0, line=4.0, step=2.0)
+    ex = export_toolpath(path, RobotConfig(), allow_jumps=True)
+    base = ex.continuity.steps_deg[ex.path.printed].max()
+    bound = 0.2 * base
+    fine = export_toolpath(path, RobotConfig(jump_bound_deg=bound), allow_jumps=True)
+    assert fine.meta["refined_segments"] >= 4 * len(ex.path) and fine.check.all_reachable
+    assert not len(fine.continuity.jumps)
+    assert fine.continuity.steps_deg[fine.path.printed].max() <= bound
+    d = np.linalg.norm(fine.path.points[:, None] - ex.path.points[None], axis=2)
+    assert d.min(axis=0).max() < 1e-9  # every waypoint of the 1 mm path is a waypoint of the refined one
