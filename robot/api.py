@@ -258,8 +258,9 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     for r in range(REFINE_ROUNDS + 1):  # a jump that is fast but continuous motion shrinks when sampled finer
         solved = _solved(s, config, tool, base, cloud, clearance_margin_mm, clear_tilt, warm)
         n_jumps = int(solved[5].jumps.sum())
-        if best is None or n_jumps < best[0]:
-            best = (n_jumps, solved)
+        key = (int((~solved[5].reachable).sum()), n_jumps)  # fewest unreachable waypoints, then fewest jumps
+        if best is None or key < best[0]:
+            best = (key, solved)
         if not n_jumps or r == REFINE_ROUNDS:
             break
         lo, hi = _refined_rows(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
@@ -326,32 +327,43 @@ def _around(idx, stroke) -> np.ndarray:
 def _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm=None):
     """Stand-off, beads, clearing tilt and the path IK on the placed, resampled print surface ``base``:
     ``(surface, tip path, tip path with the cone's normals, beads, stand-off, CheckResult, directions, tilt
-    summary, tilt s)``. ``warm``: ``(q (M, dof) rad, nozzle axes (M, 3))`` of an earlier solution continued
-    onto ``base`` (:func:`_continued`): solved from those joints along those axes, no new planning graph and
-    no new tilt (the earlier directions carry it)."""
+    summary, tilt s)``. ``warm``: ``(q (M, dof) rad, nozzle axes (M, 3), cone axes (M, 3))`` of an earlier
+    solution continued onto ``base`` (:func:`_continued`): solved from those joints along those nozzle axes,
+    the cones around the earlier (smoothed) normals, no new planning graph and no new tilt (the earlier
+    directions carry it)."""
+    import dataclasses
+
     from .check import check_path
 
     surf, pb, pn, beads, off = _placed(s, config, tool, base)
+    smooth, cone_path = config.normal_smooth_mm, pb
     if warm is None:
         D, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt)
-    else:
+    else:  # the cones as they were (a new smoothing of the refined path would move them by degrees)
         D, tilt, t_tilt = warm[1], None, 0.0
-    chk = check_path(s.arm, s.tcp_mm, pb, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
+        smooth, cone_path = 0.0, dataclasses.replace(pb, normals=warm[2])
+    chk = check_path(s.arm, s.tcp_mm, cone_path, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
                      jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
-                     normal_smooth_mm=config.normal_smooth_mm, directions=D,
-                     q_init=None if warm is None else warm[0])
+                     normal_smooth_mm=smooth, directions=D, q_init=None if warm is None else warm[0])
+    if warm is not None:  # the report as the first round's: the angle to the file's normals, its smoothing
+        from .orientation import angle_deg
+
+        chk = dataclasses.replace(chk, raw_nozzle_angle_deg=angle_deg(chk.ik.result.tcp[:, :3, 2], -pb.normals),
+                                  settings=warm[3])
     return surf, pb, pn, beads, off, chk, D, tilt, t_tilt
 
 
 def _continued(chk, lo, hi):
     """An earlier solution ``chk`` carried onto the path refined with rows ``(lo, hi)`` (:func:`_refined_rows`):
-    the joints (rad) and the nozzle axes the IK reached, a new midpoint the mean of its two ends' (axes
-    normalised). Solving from them keeps the earlier branch: near the wrist's singularity a small change of
+    the joints (rad), the nozzle axes the IK reached and the cones' axes (the smoothed normals), a new midpoint
+    the mean of its two ends' (axes normalised). Solving from them keeps the earlier branch: near the wrist's singularity a small change of
     the nozzle axis moves the wrist joints far, so the axes are the ones already reached, not re-planned."""
     q = chk.ik.result.q
     Z = chk.ik.result.tcp[:, :3, 2]
     D = Z[lo] + Z[hi]
-    return 0.5 * (q[lo] + q[hi]), D / np.linalg.norm(D, axis=1, keepdims=True)
+    C = chk.path.normals[lo] + chk.path.normals[hi]
+    return (0.5 * (q[lo] + q[hi]), D / np.linalg.norm(D, axis=1, keepdims=True),
+            C / np.linalg.norm(C, axis=1, keepdims=True), chk.settings)
 
 
 def _refined_rows(path: ToolPath, idx):
