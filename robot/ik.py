@@ -371,7 +371,7 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
        centroid, far from a stroke at its edge); that solution replaces the stroke's where it jumps less
        and reaches at least as many waypoints.
     """
-    from .redundancy import seed_set, viterbi
+    from .redundancy import seed_set
 
     T = np.asarray(targets_mm, dtype=np.float64)
     D = np.asarray(directions, dtype=np.float64)
@@ -379,7 +379,6 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
     stroke = np.zeros(N, dtype=int) if stroke is None else np.asarray(stroke)
     cone_axis = D.copy() if normals is None else -np.asarray(normals, dtype=np.float64)
     relax = 0.98 * cone_rad
-    bound = math.radians(jump_bound_deg)
     if q_init is not None:
         Q0 = np.asarray(q_init, dtype=np.float64)
         first = np.r_[True, np.diff(stroke) != 0]
@@ -394,32 +393,8 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
     Q, ok, res, allow = _families(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, max_iter,
                                   pos_tol_mm)
     if len(seeds) > 1:  # the planning graph: least joint motion over the families' samples
-        for _ in range(DENSIFY_ROUNDS + 1):
-            pick = viterbi(Q, ok, stroke, bound)
-            jump = joint_jumps(Q[np.arange(N), pick], stroke, jump_bound_deg)[1]
-            at = np.flatnonzero(jump)
-            if not len(at) or _ == DENSIFY_ROUNDS:
-                break
-            # denser sampling where the graph still jumps: seeds on both sides of each jump (Descartes samples
-            # every waypoint; here the families that start there)
-            at = at[np.linspace(0, len(at) - 1, min(len(at), DENSIFY_AT)).astype(int)]
-            new = np.concatenate([seed_set(arm, tcp_mm, T[j], D[j], DENSIFY_SEEDS, n_starts=n_starts, seed=seed)
-                                  for j in _densify_at(stroke, at)])
-            fresh = new[np.min(np.abs(new[:, None] - seeds[None]).max(axis=2), axis=1) > math.radians(5.0)]
-            if not len(fresh):
-                break
-            seeds = np.r_[seeds, fresh]
-            Q2, ok2, res2, allow2 = _families(arm, tcp_mm, T, D, cone_axis, fresh, stroke, relax, jump_bound_deg,
-                                                   max_iter, pos_tol_mm)
-            Q, ok = np.concatenate([Q, Q2], axis=1), np.concatenate([ok, ok2], axis=1)
-            res, allow = _concat(res, res2), np.r_[allow, allow2]
-        sel = pick * N + np.arange(N)
-        res = IKResult(q=res.q[sel], tcp=res.tcp[sel], position_error_mm=res.position_error_mm[sel],
-                       axis_excess_deg=res.axis_excess_deg[sel], converged=res.converged[sel],
-                       iterations=res.iterations)
-        allow = allow[sel]
-        _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, np.zeros(N, bool), jump_bound_deg, max_iter,
-                pos_tol_mm, relax)
+        res, allow = _graph(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, max_iter, pos_tol_mm,
+                            n_starts, seed, Q, ok, res, allow)
     if local and len(seeds) > 1 and len(np.unique(stroke)) > 1:
         _restroke(arm, tcp_mm, res, allow, T, D, None if normals is None else np.asarray(normals, np.float64),
                   stroke, cone_rad, jump_bound_deg, max_iter, pos_tol_mm, n_starts, seed, samples)
@@ -443,6 +418,44 @@ def _restroke(arm, tcp_mm, res, allow, T, D, normals, stroke, cone_rad, jump_bou
             res.q[w], res.tcp[w], res.converged[w] = r.q, r.tcp, r.converged
             res.position_error_mm[w], res.axis_excess_deg[w] = r.position_error_mm, r.axis_excess_deg
             allow[w] = sub.allow_rad
+
+
+def _graph(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, max_iter, pos_tol_mm, n_starts, seed,
+           Q, ok, res, allow):
+    """Steps 3-4 of :func:`solve_path` on the families' samples ``Q``, ``ok`` (``res``, ``allow`` over them,
+    family-major): the least-motion sequence, the denser sampling where it jumps, the repair; ``(IKResult,
+    allow)`` per waypoint."""
+    from .redundancy import seed_set, viterbi
+
+    N = len(T)
+    bound = math.radians(jump_bound_deg)
+    for _ in range(DENSIFY_ROUNDS + 1):
+        pick = viterbi(Q, ok, stroke, bound)
+        jump = joint_jumps(Q[np.arange(N), pick], stroke, jump_bound_deg)[1]
+        at = np.flatnonzero(jump)
+        if not len(at) or _ == DENSIFY_ROUNDS:
+            break
+        # denser sampling where the graph still jumps: seeds on both sides of each jump (Descartes samples
+        # every waypoint; here the families that start there)
+        at = at[np.linspace(0, len(at) - 1, min(len(at), DENSIFY_AT)).astype(int)]
+        new = np.concatenate([seed_set(arm, tcp_mm, T[j], D[j], DENSIFY_SEEDS, n_starts=n_starts, seed=seed)
+                              for j in _densify_at(stroke, at)])
+        fresh = new[np.min(np.abs(new[:, None] - seeds[None]).max(axis=2), axis=1) > math.radians(5.0)]
+        if not len(fresh):
+            break
+        seeds = np.r_[seeds, fresh]
+        Q2, ok2, res2, allow2 = _families(arm, tcp_mm, T, D, cone_axis, fresh, stroke, relax, jump_bound_deg,
+                                               max_iter, pos_tol_mm)
+        Q, ok = np.concatenate([Q, Q2], axis=1), np.concatenate([ok, ok2], axis=1)
+        res, allow = _concat(res, res2), np.r_[allow, allow2]
+    sel = pick * N + np.arange(N)
+    res = IKResult(q=res.q[sel], tcp=res.tcp[sel], position_error_mm=res.position_error_mm[sel],
+                   axis_excess_deg=res.axis_excess_deg[sel], converged=res.converged[sel],
+                   iterations=res.iterations)
+    allow = allow[sel]
+    _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, np.zeros(N, bool), jump_bound_deg, max_iter,
+            pos_tol_mm, relax)
+    return res, allow
 
 
 #: Rounds of denser graph sampling where the least-motion sequence still jumps inside a stroke, the jumps
