@@ -126,7 +126,8 @@ class Export:
         return gcode_text(self.path, self.rotations, self.check.reachable, c.speed_mm_s, c.travel_speed,
                           c.filament_diameter_mm, c.flow, c.syringe_diameter_mm, c.travel_clearance_mm,
                           header=header, reasons=self.check.reasons, purge_mm3=c.purge_mm3, feed_mm_s=self.feed_mm_s,
-                          deposit_lengths=None if self.surface is None else self.surface.segment_lengths())
+                          deposit_lengths=None if self.surface is None else self.surface.segment_lengths(),
+                          travel_lift_mm=None if self.travel is None else self.travel.lifts())
 
     def write(self, poses_csv=None, poses_json=None, joints_csv=None, gcode=None, header=None) -> None:
         """Write the named files (atomically; see :mod:`jaxplan.robot.export`)."""

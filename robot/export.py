@@ -127,7 +127,8 @@ def extrusion_per_mm(filament_diameter_mm: float, flow: float, syringe_diameter_
 def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, filament_diameter_mm: float,
                flow: float, syringe_diameter_mm: float | None, clearance_mm: float = DEFAULT.travel_clearance_mm,
                header: list | None = None, reasons=None, purge_mm3: float = 2.0,
-               layer_lift_mm: float | None = None, feed_mm_s=None, deposit_lengths=None) -> str:
+               layer_lift_mm: float | None = None, feed_mm_s=None, deposit_lengths=None,
+               travel_lift_mm: dict | None = None) -> str:
     """The G-code program (flavour and blocks in the module doc) as a string.
 
     Args:
@@ -144,9 +145,12 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
       deposit_lengths: ``(M,)`` the length (mm) of the print-surface segment into each waypoint that the
         extrusion is computed from (default: the tip path's own segments; the export passes the print
         surface's when the tip stands off it).
+      travel_lift_mm: ``{i: lift}``, mm: the lift of the travel move onto waypoint ``i`` where it is not the
+        default (:mod:`jaxplan.robot.travel` lifts a move the arm cannot reach at it otherwise).
     """
     g = _Program(path, R, reachable, reasons, clearance_mm, purge_mm3, layer_lift_mm, feed_mm_s, deposit_lengths,
                  speed_mm_s, travel_speed_mm_s, filament_diameter_mm, flow, syringe_diameter_mm)
+    g.lifts = dict(travel_lift_mm or {})
     g.header(header)
     printed = path.printed
     for i in range(len(path)):
@@ -176,6 +180,7 @@ class _Program:
         if layer_lift_mm is None:
             layer_lift_mm = meta.get("layer_height") or (meta.get("metrics") or {}).get("layer_height") or 0.0
         self.layer_lift = float(layer_lift_mm)
+        self.lifts: dict = {}  # travel moves lifted otherwise than the default: {waypoint: lift mm}
         self.speed = float(speed_mm_s)
         self.feed = np.full(len(path), self.speed) if feed_mm_s is None else np.asarray(feed_mm_s, np.float64)
         self.lengths = (path.segment_lengths() if deposit_lengths is None
@@ -255,7 +260,7 @@ class _Program:
         """Off the stroke at the last waypoint reached, across, onto ``i`` (a travel move or a resume)."""
         p, last, mat = self.path, self.last, self.path.material
         self._stroke_comment(i)
-        lift = self.clearance + (self.layer_lift if p.layer[i] != p.layer[last] else 0.0)  # clear of the layer
+        lift = self.lifts.get(int(i), self.clearance + (self.layer_lift if p.layer[i] != p.layer[last] else 0.0))
         if p.stroke[i] != p.stroke[last]:
             self.n_travel += 1
             self.out.append(f"; travel {self.n_travel}: stroke {int(p.stroke[last])} -> {int(p.stroke[i])}"

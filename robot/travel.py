@@ -56,6 +56,11 @@ class Travel:
     step_deg: np.ndarray
     deposit_mm: np.ndarray
 
+    def lifts(self) -> dict:
+        """``{i: lift mm}``: the travel moves onto waypoint ``i`` lifted otherwise than the default (solved at
+        another lift, :func:`_other_way_round`), for the G-code's travel block."""
+        return {int(m["to"]): float(m["lift_mm"]) for m in self.moves if m.get("lift_changed")}
+
     def summary(self, jump_bound_deg: float) -> dict:
         bad = [m for m in self.moves if not m["reached"]]
         jumps = [m for m in self.moves if m["max_step_deg"] > jump_bound_deg]
@@ -138,38 +143,59 @@ def _reached(cp, cr, pos_tol_mm) -> np.ndarray:
     return (cp <= pos_tol_mm) & (cr <= ROT_TOL_DEG)
 
 
-def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm) -> None:
+def _move_samples(P, N, R, prev, i, lift):
+    """``(up, across, down)``: the samples (:func:`_line`) of the travel move from waypoint ``prev`` to ``i``
+    lifted ``lift`` mm along their normals (module doc)."""
+    L1, L2 = P[prev] + lift * N[prev], P[i] + lift * N[i]
+    return (_line(P[prev], L1, R[prev], R[prev], False), _line(L1, L2, R[prev], R[i], False),
+            _line(P[i], L2, R[i], R[i], False))
+
+
+#: The lifts (times the move's own) a travel move the arm does not reach is tried at again, in order.
+OTHER_LIFTS = (1.0, 0.5, 0.25, 1.5, 2.0)
+
+
+def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves) -> None:
     """A travel move whose lifted samples the forward chain (lift and across, from the stroke's end) does not
-    reach is solved the other way round: the lift alone forwards, the descent and the move across backwards
-    from the next stroke's start, meeting above the stroke's end (the same TCP poses, another joint path);
-    taken in place (``chains``, ``q0``, ``info`` and the solutions) where it reaches every sample."""
-    bad = {}
-    for c, (m, part, _g) in enumerate(info):
-        if m in alt and not _reached(cp[c], cr[c], pos_tol_mm).all():
-            bad.setdefault(m, []).append(c)
-    if not bad:
-        return
-    new, starts, where = [], [], []
-    for m, cs in bad.items():
-        prev, i, up, across, down = alt[m]
-        back_P = np.r_[down[0], across[0][:-1][::-1], up[0][-1:]]
-        back_R = np.r_[down[1], across[1][:-1][::-1], up[1][-1:]]
-        new += [up, (back_P, back_R)]
-        starts += [q[prev], q[i]]
-        where.append((m, prev, len(up[0]), len(back_P)))
-    aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new)
+    reach is solved the other way round (the lift alone forwards, the descent and the move across backwards
+    from the next stroke's start, meeting above the stroke's end: the same TCP poses, another joint path), then
+    both ways at the other lifts of :data:`OTHER_LIFTS` (the G-code lifts it as ``moves[m]["lift_mm"]`` says);
+    the first that reaches every sample is taken in place (``chains``, ``info`` and the solutions)."""
+    bad = {m for c, (m, _part, _g) in enumerate(info) if m in alt and not _reached(cp[c], cr[c], pos_tol_mm).all()}
     fwd = {m: c for c, (m, part, _g) in enumerate(info) if m in bad and part == "fwd"}
     bwd = {m: c for c, (m, part, _g) in enumerate(info) if m in bad and part == "bwd"}
-    for k, (m, prev, n_up, n_back) in enumerate(where):
-        a, b = 2 * k, 2 * k + 1
-        if not (_reached(ap[a], ar[a], pos_tol_mm).all() and _reached(ap[b], ar[b], pos_tol_mm).all()):
-            continue
-        cf, cb = fwd[m], bwd[m]
-        chains[cf], chains[cb] = new[a], new[b]
-        info[cf] = (m, "fwd", np.full(n_up, G[prev]))
-        info[cb] = (m, "bwd", np.full(n_back, G[prev] + own_mm))
-        cq[cf], cp[cf], cr[cf] = aq[a], ap[a], ar[a]
-        cq[cb], cp[cb], cr[cb] = aq[b], ap[b], ar[b]
+    for f in OTHER_LIFTS:
+        for back in ((True,) if f == 1.0 else (False, True)):  # forwards at the move's own lift: done already
+            if not bad:
+                return
+            new, starts, where = [], [], []
+            for m in sorted(bad):
+                prev, i, lift, P, N, R = alt[m]
+                up, across, down = _move_samples(P, N, R, prev, i, f * lift)
+                if back:
+                    new += [up, (np.r_[down[0], across[0][:-1][::-1], up[0][-1:]],
+                                 np.r_[down[1], across[1][:-1][::-1], up[1][-1:]])]
+                else:
+                    new += [(np.r_[up[0], across[0]], np.r_[up[1], across[1]]), down]
+                starts += [q[prev], q[i]]
+                where.append((m, prev, len(new[-2][0]), len(new[-1][0]), back, f * lift))
+            aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new)
+            for k, (m, prev, n_a, n_b, bk, lift) in enumerate(where):
+                a, b = 2 * k, 2 * k + 1
+                if not (_reached(ap[a], ar[a], pos_tol_mm).all() and _reached(ap[b], ar[b], pos_tol_mm).all()):
+                    continue
+                cf, cb = fwd[m], bwd[m]
+                chains[cf], chains[cb] = new[a], new[b]
+                n_up = n_a if bk else len(_move_samples(*alt[m][3:], prev, alt[m][1], lift)[0][0])
+                g_f = np.r_[np.full(n_up, G[prev]), np.full(n_a - n_up, G[prev] + own_mm)]
+                info[cf] = (m, "fwd", g_f)
+                info[cb] = (m, "bwd", np.full(n_b, G[prev] + own_mm))
+                cq[cf], cp[cf], cr[cf] = aq[a], ap[a], ar[a]
+                cq[cb], cp[cb], cr[cb] = aq[b], ap[b], ar[b]
+                moves[m]["lift_changed"] = bool(f != 1.0)
+                moves[m]["lift_mm"] = lift
+                moves[m]["solved"] = "other way round" if bk else "forward"
+                bad.discard(m)
 
 
 def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.ndarray, clearance_mm: float,
@@ -185,7 +211,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
     ok = np.flatnonzero(reachable)
     chains, q0, info = [], [], []  # info: (move index, kind, part: "fwd"/"bwd", deposit)
     moves = []
-    alt = {}  # travel move -> (from, to, up, across, down): the samples, for the other way round
+    alt = {}  # travel move -> (from, to, lift, P, N, R): to sample it again (the other way round, other lifts)
     if len(ok):
         first, last = int(ok[0]), int(ok[-1])
         Ps, Rs = _line(P[first], P[first] + clearance_mm * N[first], R[first], R[first], False)
@@ -196,17 +222,14 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
             i = int(i)
             if i != prev + 1 or not path.printed[i]:
                 lift = clearance_mm + (float(layer_lift_mm) if path.layer[i] != path.layer[prev] else 0.0)
-                L1, L2 = P[prev] + lift * N[prev], P[i] + lift * N[i]
-                up = _line(P[prev], L1, R[prev], R[prev], False)
-                across = _line(L1, L2, R[prev], R[i], False)
-                down = _line(P[i], L2, R[i], R[i], False)
+                up, across, down = _move_samples(P, N, R, prev, i, lift)
                 m = len(moves)
-                moves.append({"kind": "travel", "from": prev, "to": i})
+                moves.append({"kind": "travel", "from": prev, "to": i, "lift_mm": lift})
                 chains.append((np.r_[up[0], across[0]], np.r_[up[1], across[1]]))
                 q0.append(q[prev])
                 info.append((m, "fwd", np.r_[np.full(len(up[0]), G[prev]), np.full(len(across[0]), G[prev] + own_mm)]))
                 chains.append(down), q0.append(q[i]), info.append((m, "bwd", G[prev] + own_mm))
-                alt[m] = (prev, i, up, across, down)
+                alt[m] = (prev, i, lift, P, N, R)
             prev = i
         Ps, Rs = _line(P[last], P[last] + clearance_mm * N[last], R[last], R[last], False)
         moves.append({"kind": "retract", "from": last, "to": None})
@@ -216,7 +239,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
         return Travel(z, np.zeros((0, 3, 3)), np.zeros((0, arm.n_dof)), np.zeros(0, bool), np.zeros(0, int), [],
                       np.zeros(0), np.zeros(0))
     cq, cp, cr = _solve_chains(arm, tcp_mm, np.stack(q0), chains)
-    _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm)
+    _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves)
     pts, rots, qs, reached, mv, steps, dep = [], [], [], [], [], [], []
     ends = {}
     for c, ((Pc, Rc), (m, _part, g)) in enumerate(zip(chains, info)):

@@ -135,6 +135,50 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
     assert {c["link"] for c in cols} <= {"needle", "hub"}
 
 
+def test_a_travel_move_out_of_reach_at_its_lift_is_lifted_less():
+    """Two strokes at the edge of the iiwa's reach (the wrist 819.68 mm from the shoulder, the elbow almost
+    straight, the nozzle down): lifted 5 mm (the travel clearance) the wrist would be beyond reach, so the travel
+    move is solved again at a lower lift (:data:`~jaxplan.robot.travel.OTHER_LIFTS`): every sample of it is
+    reached (the TCP within 0.1 mm and 0.05 deg), its lift is recorded, and the G-code's travel block lifts by
+    exactly that; a move that the arm reaches at its lift keeps it (and the G-code is the default one)."""
+    import math
+
+    from jaxplan.robot import travel as TR
+    from jaxplan.robot.arm import load_arm
+    from jaxplan.robot.export import gcode_text
+    from jaxplan.robot.ik import solve_path
+    from jaxplan.robot.tcp import default_tcp
+
+    ARM, TCP = load_arm(), default_tcp()
+
+    def run(x):
+        y = np.array([-2.0, -1.5, -1.0, 1.0, 1.5, 2.0])
+        P = np.c_[np.full(6, x), y, np.full(6, 134.0)]
+        N = np.tile([0, 0, 1.0], (6, 1))
+        st = np.r_[0, 0, 0, 1, 1, 1]
+        tp = ToolPath(P, N, np.zeros(6, int), st, st)
+        pik = solve_path(ARM, TCP, P, -N, math.radians(10), stroke=st, normals=N)
+        assert pik.result.converged.all()
+        R = pik.result.tcp[:, :3, :3]
+        return tp, R, TR.travel_moves(ARM, TCP, tp, pik.result.q, R, pik.result.converged, 5.0, 0.1)
+
+    def travel_z(g):
+        block = g.split("; travel 1")[1].split("G1")[0]
+        return [float(t[1:]) for ln in block.splitlines() if ln.startswith("G0") for t in ln.split() if t[0] == "Z"]
+
+    tp, R, tr = run(819.68)
+    m = [m for m in tr.moves if m["kind"] == "travel"][0]
+    assert m["reached"] and m["lift_mm"] < 5.0 and m["lift_changed"]
+    assert tr.reached[tr.move == tr.moves.index(m)].all()
+    z = travel_z(gcode_text(tp, R, np.ones(6, bool), 5.0, 5.0, 0.41, 1.0, None, 5.0, travel_lift_mm=tr.lifts()))
+    np.testing.assert_allclose(z[:2], 134.0 + m["lift_mm"], atol=1e-3)  # lifted, across; then down onto the stroke
+    tp, R, tr = run(819.55)
+    m = [m for m in tr.moves if m["kind"] == "travel"][0]
+    assert m["reached"] and m["lift_mm"] == 5.0 and not tr.lifts()
+    np.testing.assert_allclose(travel_z(gcode_text(tp, R, np.ones(6, bool), 5.0, 5.0, 0.41, 1.0, None, 5.0))[:2],
+                               139.0, atol=1e-3)
+
+
 def test_bead_queries_equal_brute_force():
     """Beads.nearest (the dyadic blocks of the deposited prefix, the partial block filtered) equals the brute-force
     nearest bead deposited before each query's own bead, tip exclusion included, on a 4-layer zigzag."""
@@ -167,8 +211,9 @@ def test_the_tip_rides_at_the_top_of_its_bead_and_over_a_ring_closing_on_itself(
     whose first segment lays a 2 mm bead and the rest 1 mm: the tip stands 1 mm (the layer height) off the print
     surface along the normal, in the G-code too, and where the ring closes over its start it rides over the start
     bead (a plan for parabolic beads, its sidecar's ``deposition.bead_model``: 1.5 x 2 mm high at its middle)
-    plus its own: no collision, with or without the clearing tilt. With the tip held at 1 mm there too (``standoff_mm=1``) and the nozzle upright (no clearing tilt) the
-    needle runs into the start bead: refused as a collision with the deposited beads."""
+    plus its own: no collision, with or without the clearing tilt. With the tip held at 1 mm there too
+    (``standoff_mm=1``) and the nozzle upright (no clearing tilt) the needle runs into the start bead: refused
+    as a collision with the deposited beads."""
     from jaxplan.robot import api
     from jaxplan.robot.config import RobotConfig
 
