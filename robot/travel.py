@@ -11,7 +11,9 @@ pose the G-code gives (position and orientation, damped least squares on the arm
 started from the sample before: forwards from ``e``'s joints over the lift and across, backwards from
 ``s``'s joints over the descent, meeting at the pose above ``s``; where that chain does not reach every
 lifted sample, the move is solved the other way round (the lift forwards, the descent and the move across
-backwards from ``s``'s joints, meeting above ``e``: the same poses, another joint path). A sample is *reached* when the TCP is
+backwards from ``s``'s joints, meeting above ``e``: the same poses, another joint path), then both ways at
+the other lifts of :data:`OTHER_LIFTS` (the move's ``lift_mm``; the G-code lifts it so, :meth:`Travel.lifts`).
+A sample is *reached* when the TCP is
 within ``pos_tol_mm`` and :data:`ROT_TOL_DEG` of it inside the joint limits; a *jump* is a joint step
 above ``jump_bound_deg`` between neighbouring samples (or from the waypoint); ``reconfigure_deg`` is
 the largest joint difference of the two chains where they meet (the arm changes posture there, lifted:
