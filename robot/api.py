@@ -280,6 +280,7 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
         meta["min_clearance_mm"] = clear["min_clearance_mm"]
     meta["check_time_s"] = {"collision": round(t_tilt + t_coll, 3), "travel_ik": round(t_travel, 3)}
     ex = Export(s, chk.path, chk, t, cont, config, meta, tm, trav, clear, surf, feed)
+    _check_finite(ex)
     why = refusal(ex, allow_unreachable, allow_jumps, allow_collisions=allow_collisions)
     if why:
         raise RefusedError(why)
@@ -309,6 +310,17 @@ def _too_fast(ex: Export, overrides: dict) -> str:
             f"faster than its speed limit (up to {cont.velocity_ratio[i]:.2f}x at waypoint #{i}, a {where} move); "
             f"nothing written; the joints keep their limits at {' and '.join(fix)}{both}; use {overrides['jumps']} "
             "to export anyway")
+
+
+def _check_finite(ex: Export) -> None:
+    """No NaN or infinity reaches an output: the time stamps, the feeds, the joints, the poses and the
+    time-optimal times are finite (else a one-line :class:`~jaxplan.errors.JaxplanError`, nothing written)."""
+    arrays = {"time stamps": ex.t, "G-code feed": ex.feed_mm_s, "joint angles": ex.check.q,
+              "waypoints": ex.path.points, "TCP orientations": ex.rotations,
+              "time-optimal times": None if ex.timing is None else ex.timing.t}
+    for name, a in arrays.items():
+        if a is not None and not np.all(np.isfinite(a)):
+            raise JaxplanError(f"the export's {name} are not all finite (a numerical failure); nothing written")
 
 
 #: Rounds of halving the segments where the joints jump (at most; the round with the fewest jumps is kept).
