@@ -153,8 +153,9 @@ def _move_samples(P, N, R, prev, i, lift):
             _line(P[i], L2, R[i], R[i], False))
 
 
-#: The lifts (times the move's own) a travel move the arm does not reach is tried at again, in order.
-OTHER_LIFTS = (1.0, 0.5, 0.25, 1.5, 2.0)
+#: The lifts (times the move's own) a travel move the arm does not reach is tried at again, in order: higher
+#: first (farther from the patient and the beads), then lower (a move at the edge of the reach).
+OTHER_LIFTS = (1.0, 1.5, 2.0, 0.5, 0.25)
 
 
 def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves) -> None:
