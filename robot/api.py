@@ -510,20 +510,39 @@ def _standoff_summary(standoff) -> dict:
 
 def _travel_and_clearance(arm, tcp_mm, chk, config, cloud, tool, beads):
     """The IK-checked travel moves and, with an obstacle, the clearance check; ``(travel, clearance or None,
-    travel IK s, collision check s)``."""
+    travel IK s, collision check s)``. A travel move whose lifted samples hit the scan or the beads is lifted
+    higher (2, then 3 times its lift) and checked again; kept where it collides less."""
     import time
 
     from .collision import export_clearance
     from .travel import travel_moves
 
     R = chk.ik.result.tcp[:, :3, :3]
+
+    def solve(lifts):
+        return travel_moves(arm, tcp_mm, chk.path, chk.q, R, chk.reachable, config.travel_clearance_mm,
+                            config.pos_tol_mm, deposit=None if beads is None else beads.G,
+                            own_mm=0.0 if beads is None else beads.own_mm, lift_mm=lifts)
+
     t0 = time.perf_counter()
-    trav = travel_moves(arm, tcp_mm, chk.path, chk.q, R, chk.reachable, config.travel_clearance_mm,
-                        config.pos_tol_mm, deposit=None if beads is None else beads.G,
-                        own_mm=0.0 if beads is None else beads.own_mm)
+    trav = solve(None)
     t_travel = time.perf_counter() - t0
     if cloud is None and beads is None:
         return trav, None, t_travel, 0.0
     t0 = time.perf_counter()
     clear = export_clearance(arm, chk.path, chk.q, R, chk.reachable, cloud, tool, beads, trav)
+    lifts: dict = {}
+    for factor in (2.0, 3.0):
+        hit = {int(c["move"].split()[-1]) for c in clear["collisions"] if c["lifted"] and c["move"].startswith("travel")}
+        if not hit:
+            break
+        base = {int(trav.moves[m]["to"]): float(trav.moves[m]["lift_mm"]) for m in hit}
+        lifts = {**lifts, **{i: factor * v / (factor - 1.0 if i in lifts else 1.0) for i, v in base.items()}}
+        t1 = time.perf_counter()
+        trav2 = solve(lifts)
+        t_travel += time.perf_counter() - t1
+        clear2 = export_clearance(arm, chk.path, chk.q, R, chk.reachable, cloud, tool, beads, trav2)
+        if len(clear2["collisions"]) > len(clear["collisions"]):
+            break
+        trav, clear = trav2, clear2
     return trav, clear, t_travel, time.perf_counter() - t0

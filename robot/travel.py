@@ -195,17 +195,20 @@ def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_
                 info[cb] = (m, "bwd", np.full(n_b, G[prev] + own_mm))
                 cq[cf], cp[cf], cr[cf] = aq[a], ap[a], ar[a]
                 cq[cb], cp[cb], cr[cb] = aq[b], ap[b], ar[b]
-                moves[m]["lift_changed"] = bool(f != 1.0)
+                moves[m]["lift_changed"] = bool(f != 1.0 or moves[m]["lift_changed"])
                 moves[m]["lift_mm"] = lift
                 moves[m]["solved"] = "other way round" if bk else "forward"
                 bad.discard(m)
 
 
 def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.ndarray, clearance_mm: float,
-                 pos_tol_mm: float, layer_lift_mm: float | None = None, deposit=None, own_mm: float = 0.0) -> Travel:
+                 pos_tol_mm: float, layer_lift_mm: float | None = None, deposit=None, own_mm: float = 0.0,
+                 lift_mm: dict | None = None) -> Travel:
     """Sample and solve every travel move of ``path`` (base frame, the export's resampled path) between
     reachable waypoints, and the approach and retract (module doc). ``q``, ``R``: the waypoints' joints and
-    TCP orientations; ``deposit``: the waypoints' deposit coordinates (mm) or None."""
+    TCP orientations; ``deposit``: the waypoints' deposit coordinates (mm) or None; ``lift_mm``: ``{i: lift}``,
+    the lift (mm) of the travel move onto waypoint ``i`` where it is not the default (a move lifted higher to
+    clear the patient, :func:`jaxplan.robot.api.export_toolpath`)."""
     P, N = path.points, path.normals
     meta = path.meta or {}
     if layer_lift_mm is None:
@@ -225,9 +228,11 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
             i = int(i)
             if i != prev + 1 or not path.printed[i]:
                 lift = clearance_mm + (float(layer_lift_mm) if path.layer[i] != path.layer[prev] else 0.0)
+                lift = float((lift_mm or {}).get(i, lift))
                 up, across, down = _move_samples(P, N, R, prev, i, lift)
                 m = len(moves)
-                moves.append({"kind": "travel", "from": prev, "to": i, "lift_mm": lift})
+                moves.append({"kind": "travel", "from": prev, "to": i, "lift_mm": lift,
+                              "lift_changed": i in (lift_mm or {})})
                 chains.append((np.r_[up[0], across[0]], np.r_[up[1], across[1]]))
                 q0.append(q[prev])
                 info.append((m, "fwd", np.r_[np.full(len(up[0]), G[prev]), np.full(len(across[0]), G[prev] + own_mm)]))
