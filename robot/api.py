@@ -126,7 +126,8 @@ class Export:
         return gcode_text(self.path, self.rotations, self.check.reachable, c.speed_mm_s, c.travel_speed,
                           c.filament_diameter_mm, c.flow, c.syringe_diameter_mm, c.travel_clearance_mm,
                           header=header, reasons=self.check.reasons, purge_mm3=c.purge_mm3, feed_mm_s=self.feed_mm_s,
-                          deposit_lengths=None if self.surface is None else self.surface.segment_lengths())
+                          deposit_lengths=None if self.surface is None else self.surface.segment_lengths(),
+                          travel_lift_mm=None if self.travel is None else self.travel.lifts())
 
     def write(self, poses_csv=None, poses_json=None, joints_csv=None, gcode=None, header=None) -> None:
         """Write the named files (atomically; see :mod:`jaxplan.robot.export`)."""
@@ -176,16 +177,7 @@ def refusal(ex: Export, allow_unreachable: bool = False, allow_jumps: bool = Fal
                 f"inside strokes: a configuration flip); nothing written; use {overrides['jumps']} to "
                 "export anyway")
     if len(cont.too_fast) and not allow_jumps:
-        i = int(cont.too_fast[np.argmax(cont.velocity_ratio[cont.too_fast])])
-        feasible = cfg.speed_mm_s / float(cont.velocity_ratio[ex.path.printed].max(initial=1.0))
-        tm = ex.timing
-        both = ("" if tm is None or not np.isfinite(tm.feasible_speed_mm_s) else
-                f"; their speed and acceleration limits at {tm.feasible_speed_mm_s:.3g} mm/s or less "
-                f"(binding: {tm.binding}; time-optimal, toppra)")
-        return (f"{len(cont.too_fast)} move(s) need a joint faster than its speed limit (up to "
-                f"{cont.velocity_ratio[i]:.2f}x at waypoint #{i}); nothing written; the joints keep their "
-                f"limits at a printing speed of {feasible:.3g} mm/s or less (and a slower travel speed where "
-                f"a travel move is too fast){both}; use {overrides['jumps']} to export anyway")
+        return _too_fast(ex, overrides)
     tr = ex.travel
     if tr is not None and len(tr.moves):
         bad_m = [m for m in tr.moves if not m["reached"]]
@@ -238,9 +230,11 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     :data:`~jaxplan.robot.collision.DEFAULT_TOOL`) would come closer than ``clearance_margin_mm`` to
     the scan (:func:`~jaxplan.robot.tilt.clearing_tilt`); ``meta["clear_tilt"]`` says how many
     waypoints were tilted and which stayed uncleared. Paths that clear keep their planned directions.
-    Where the joints jump inside a stroke, the segments there are halved (:func:`refine_segments`, up to
-    :data:`REFINE_ROUNDS` times, the round with the fewest jumps kept; ``meta["refined_segments"]``): a
-    fast but continuous motion (the wrist passing its singularity) then keeps the bound, a flip does not.
+    Where the joints jump inside a stroke, the segments there and :data:`REFINE_SPAN` on each side are halved
+    (:func:`refine_segments`, up to :data:`REFINE_ROUNDS` times, the round with the fewest jumps kept;
+    ``meta["refined_segments"]``) and the refined path solved from the earlier solution, along the nozzle
+    axes it reached (:func:`_continued`): a fast but continuous motion (the wrist passing near its
+    singularity) then keeps the bound, a flip does not.
 
     A path with a ``bead_height`` column (``jaxplan fill``) deposits beads
     (:class:`~jaxplan.robot.collision.Beads`, on the print surface): they are obstacles for the tilt and
@@ -261,15 +255,18 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     M = s.placement.matrix
     cloud = None if cloud_points is None else np.asarray(cloud_points, np.float64) @ M[:3, :3].T + M[:3, 3]
     base = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
-    n0, best = len(base), None
+    n0, best, warm = len(base), None, None
     for r in range(REFINE_ROUNDS + 1):  # a jump that is fast but continuous motion shrinks when sampled finer
-        solved = _solved(s, config, tool, base, cloud, clearance_margin_mm, clear_tilt)
+        solved = _solved(s, config, tool, base, cloud, clearance_margin_mm, clear_tilt, warm)
         n_jumps = int(solved[5].jumps.sum())
-        if best is None or n_jumps < best[0]:
-            best = (n_jumps, solved)
+        key = (int((~solved[5].reachable).sum()), n_jumps)  # fewest unreachable waypoints, then fewest jumps
+        if best is None or key < best[0]:
+            best = (key, solved)
         if not n_jumps or r == REFINE_ROUNDS:
             break
-        base = refine_segments(base, np.flatnonzero(solved[5].jumps))
+        lo, hi = _refined_rows(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
+        base = refine_segments(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
+        warm = _continued(solved[5], lo, hi)
     surf, pb, pn, beads, off, chk, D, tilt, t_tilt = best[1]
     t, cont, tm, feed = _timed(s.arm, pb, chk, config)
     meta = _export_meta(s, config, pb, t, tm, feed, off)
@@ -283,28 +280,112 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
         meta["min_clearance_mm"] = clear["min_clearance_mm"]
     meta["check_time_s"] = {"collision": round(t_tilt + t_coll, 3), "travel_ik": round(t_travel, 3)}
     ex = Export(s, chk.path, chk, t, cont, config, meta, tm, trav, clear, surf, feed)
+    _check_finite(ex)
     why = refusal(ex, allow_unreachable, allow_jumps, allow_collisions=allow_collisions)
     if why:
         raise RefusedError(why)
     return ex
 
 
+def _too_fast(ex: Export, overrides: dict) -> str:
+    """The refusal of a written program whose joints exceed a speed limit at its own feeds (the G-code's
+    printing feed per stroke, the travel speed): which moves, and the speed at which they keep it."""
+    cont, cfg, pr = ex.continuity, ex.config, ex.path.printed
+    i = int(cont.too_fast[np.argmax(cont.velocity_ratio[cont.too_fast])])
+    r_print = float(cont.velocity_ratio[pr].max(initial=0.0))
+    r_travel = float(cont.velocity_ratio[~pr][1:].max(initial=0.0))  # waypoint 0 has no move into it
+    feed = ex.feed_mm_s if ex.feed_mm_s is not None else np.full(len(ex.path), cfg.speed_mm_s)
+    fix = []
+    if r_print > 1.0:
+        fix.append(f"a printing speed of {float(np.min(feed[pr] / cont.velocity_ratio[pr].clip(1e-300))):.3g} mm/s "
+                   "or less")
+    if r_travel > 1.0:
+        fix.append(f"a travel speed of {cfg.travel_speed / r_travel:.3g} mm/s or less")
+    tm = ex.timing
+    both = ("" if tm is None or not np.isfinite(tm.feasible_speed_mm_s) else
+            f"; toppra's feasible constant printing speed (speed and acceleration limits) "
+            f"{tm.feasible_speed_mm_s:.3g} mm/s (binding: {tm.binding})")
+    where = "printing" if pr[i] else "travel"
+    return (f"{len(cont.too_fast)} move(s) of the program as written (each stroke at its G-code feed) need a joint "
+            f"faster than its speed limit (up to {cont.velocity_ratio[i]:.2f}x at waypoint #{i}, a {where} move); "
+            f"nothing written; the joints keep their limits at {' and '.join(fix)}{both}; use {overrides['jumps']} "
+            "to export anyway")
+
+
+def _check_finite(ex: Export) -> None:
+    """No NaN or infinity reaches an output: the time stamps, the feeds, the joints, the poses and the
+    time-optimal times are finite (else a one-line :class:`~jaxplan.errors.JaxplanError`, nothing written)."""
+    arrays = {"time stamps": ex.t, "G-code feed": ex.feed_mm_s, "joint angles": ex.check.q,
+              "waypoints": ex.path.points, "TCP orientations": ex.rotations,
+              "time-optimal times": None if ex.timing is None else ex.timing.t}
+    for name, a in arrays.items():
+        if a is not None and not np.all(np.isfinite(a)):
+            raise JaxplanError(f"the export's {name} are not all finite (a numerical failure); nothing written")
+
+
 #: Rounds of halving the segments where the joints jump (at most; the round with the fewest jumps is kept).
-REFINE_ROUNDS = 2
+REFINE_ROUNDS = 4
+#: Segments on each side of a jump halved with it (a fast motion, the wrist passing near its singularity,
+#: spans several waypoints).
+REFINE_SPAN = 2
 
 
-def _solved(s, config, tool, base, cloud, margin_mm, clear_tilt):
+def _around(idx, stroke) -> np.ndarray:
+    """The waypoints ``idx`` and up to :data:`REFINE_SPAN` on each side of each, in the same stroke."""
+    out = [j for i in idx for j in range(i - REFINE_SPAN, i + REFINE_SPAN + 1)
+           if 0 < j < len(stroke) and stroke[j] == stroke[i]]
+    return np.unique(np.asarray(out, np.int64))
+
+
+def _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm=None):
     """Stand-off, beads, clearing tilt and the path IK on the placed, resampled print surface ``base``:
     ``(surface, tip path, tip path with the cone's normals, beads, stand-off, CheckResult, directions, tilt
-    summary, tilt s)``."""
+    summary, tilt s)``. ``warm``: ``(q (M, dof) rad, nozzle axes (M, 3), cone axes (M, 3))`` of an earlier
+    solution continued onto ``base`` (:func:`_continued`): solved from those joints along those nozzle axes,
+    the cones around the earlier (smoothed) normals, no new planning graph and no new tilt (the earlier
+    directions carry it)."""
+    import dataclasses
+
     from .check import check_path
 
     surf, pb, pn, beads, off = _placed(s, config, tool, base)
-    D, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt)
-    chk = check_path(s.arm, s.tcp_mm, pb, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
+    smooth, cone_path = config.normal_smooth_mm, pb
+    if warm is None:
+        D, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt)
+    else:  # the cones as they were (a new smoothing of the refined path would move them by degrees)
+        D, tilt, t_tilt = warm[1], None, 0.0
+        smooth, cone_path = 0.0, dataclasses.replace(pb, normals=warm[2])
+    chk = check_path(s.arm, s.tcp_mm, cone_path, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
                      jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
-                     normal_smooth_mm=config.normal_smooth_mm, directions=D)
+                     normal_smooth_mm=smooth, directions=D, q_init=None if warm is None else warm[0])
+    if warm is not None:  # the report as the first round's: the angle to the file's normals, its smoothing
+        from .orientation import angle_deg
+
+        chk = dataclasses.replace(chk, raw_nozzle_angle_deg=angle_deg(chk.ik.result.tcp[:, :3, 2], -pb.normals),
+                                  settings=warm[3])
     return surf, pb, pn, beads, off, chk, D, tilt, t_tilt
+
+
+def _continued(chk, lo, hi):
+    """An earlier solution ``chk`` carried onto the path refined with rows ``(lo, hi)`` (:func:`_refined_rows`):
+    the joints (rad), the nozzle axes the IK reached and the cones' axes (the smoothed normals), a new midpoint
+    the mean of its two ends' (axes normalised). Solving from them keeps the earlier branch: near the wrist's singularity a small change of
+    the nozzle axis moves the wrist joints far, so the axes are the ones already reached, not re-planned."""
+    q = chk.ik.result.q
+    Z = chk.ik.result.tcp[:, :3, 2]
+    D = Z[lo] + Z[hi]
+    C = chk.path.normals[lo] + chk.path.normals[hi]
+    return (0.5 * (q[lo] + q[hi]), D / np.linalg.norm(D, axis=1, keepdims=True),
+            C / np.linalg.norm(C, axis=1, keepdims=True), chk.settings)
+
+
+def _refined_rows(path: ToolPath, idx):
+    """``(lo, hi)``: each row of ``path`` refined at ``idx`` (:func:`refine_segments`) is the middle of old rows
+    ``lo`` and ``hi`` (equal for a kept waypoint)."""
+    idx = np.asarray([i for i in np.unique(idx) if 0 < i < len(path) and path.printed[i]], np.int64)
+    src = np.sort(np.r_[np.arange(len(path)), idx - 0.5])  # the new rows, in order (x.5: a midpoint)
+    lo = np.floor(src).astype(np.int64)
+    return lo, np.where(src != lo, lo + 1, lo)
 
 
 def refine_segments(path: ToolPath, idx) -> ToolPath:
@@ -313,13 +394,9 @@ def refine_segments(path: ToolPath, idx) -> ToolPath:
     the extrusion of the two halves is the segment's). Millimetres."""
     from jaxplan.toolpath import make_toolpath
 
-    idx = np.asarray([i for i in np.unique(idx) if 0 < i < len(path) and path.printed[i]], np.int64)
-    if not len(idx):
+    lo, hi = _refined_rows(path, idx)
+    if len(lo) == len(path):
         return path
-    src = np.sort(np.r_[np.arange(len(path)), idx - 0.5])  # the new rows, in order (x.5: a midpoint)
-    lo = np.floor(src).astype(np.int64)
-    mid = src != lo
-    hi = np.where(mid, lo + 1, lo)
     P = 0.5 * (path.points[lo] + path.points[hi])
     N = path.normals[lo] + path.normals[hi]
     N /= np.linalg.norm(N, axis=1, keepdims=True)
@@ -336,7 +413,7 @@ def _placed(s: Setup, config: RobotConfig, tool, surf=None):
     surface normal (:func:`~jaxplan.robot.collision.tip_standoff`; a given ``config.standoff_mm`` as it is)."""
     import dataclasses
 
-    from .collision import Beads, bead_width_mm, standoff_mm, tip_standoff
+    from .collision import Beads, bead_model, bead_width_mm, standoff_mm, tip_standoff
     from .orientation import smoothed_normals
     from .placement import place_path
     from .trajectory import resample_uniform
@@ -349,7 +426,7 @@ def _placed(s: Setup, config: RobotConfig, tool, surf=None):
         surf = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
     beads = None
     if surf.bead_height is not None:
-        beads = Beads(coned(surf), bead_width_mm(surf, config.filament_diameter_mm))
+        beads = Beads(coned(surf), bead_width_mm(surf, config.filament_diameter_mm), model=bead_model(surf))
     base = standoff_mm(surf, config.standoff_mm)
     off = np.full(len(surf), base) if config.standoff_mm is not None else tip_standoff(
         surf, surf.normals, beads, base, _needle_radius(tool))
@@ -379,15 +456,24 @@ def _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt):
 
 
 def _timed(arm, pb, chk, config):
-    """Nominal time stamps, continuity, the time-optimal :class:`~jaxplan.robot.timing.Timing` and the
-    G-code's printing feed per waypoint (mm/s)."""
+    """The written program's time stamps, its continuity, the time-optimal
+    :class:`~jaxplan.robot.timing.Timing` and the G-code's printing feed per waypoint (mm/s).
+
+    The feed is the requested speed, lowered on a stroke whose joints cannot keep it
+    (:func:`~jaxplan.robot.timing.gcode_feeds`; ``config.lower_feed`` False: never lowered); the time
+    stamps and the joint speeds of the continuity check are those of the program at that feed (the G-code
+    as written), so a stroke printed slower is judged at its own speed."""
     from .timing import gcode_feeds, time_export
     from .trajectory import continuity, timestamps
 
-    t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
+    t_nom = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
+    tm = time_export(arm, pb, chk.q, chk.reachable, config.speed_mm_s, t_nom, config.joint_accel_rad_s2)
+    if config.lower_feed:
+        feed = gcode_feeds(tm, chk.q, chk.path, chk.reachable, np.asarray(arm.velocity, np.float64))
+    else:
+        feed = np.full(len(pb), float(config.speed_mm_s))
+    t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm, feed_mm_s=feed)
     cont = continuity(chk.q, t, pb.stroke, arm.velocity, config.jump_bound_deg)
-    tm = time_export(arm, pb, chk.q, chk.reachable, config.speed_mm_s, t, config.joint_accel_rad_s2)
-    feed = gcode_feeds(tm, chk.q, chk.path, chk.reachable, np.asarray(arm.velocity, np.float64))
     return t, cont, tm, feed
 
 
@@ -424,20 +510,39 @@ def _standoff_summary(standoff) -> dict:
 
 def _travel_and_clearance(arm, tcp_mm, chk, config, cloud, tool, beads):
     """The IK-checked travel moves and, with an obstacle, the clearance check; ``(travel, clearance or None,
-    travel IK s, collision check s)``."""
+    travel IK s, collision check s)``. A travel move whose lifted samples hit the scan or the beads is lifted
+    higher (2, then 3 times its lift) and checked again; kept where it collides less."""
     import time
 
     from .collision import export_clearance
     from .travel import travel_moves
 
     R = chk.ik.result.tcp[:, :3, :3]
+
+    def solve(lifts):
+        return travel_moves(arm, tcp_mm, chk.path, chk.q, R, chk.reachable, config.travel_clearance_mm,
+                            config.pos_tol_mm, deposit=None if beads is None else beads.G,
+                            own_mm=0.0 if beads is None else beads.own_mm, lift_mm=lifts)
+
     t0 = time.perf_counter()
-    trav = travel_moves(arm, tcp_mm, chk.path, chk.q, R, chk.reachable, config.travel_clearance_mm,
-                        config.pos_tol_mm, deposit=None if beads is None else beads.G,
-                        own_mm=0.0 if beads is None else beads.own_mm)
+    trav = solve(None)
     t_travel = time.perf_counter() - t0
     if cloud is None and beads is None:
         return trav, None, t_travel, 0.0
     t0 = time.perf_counter()
     clear = export_clearance(arm, chk.path, chk.q, R, chk.reachable, cloud, tool, beads, trav)
+    lifts: dict = {}
+    for factor in (2.0, 3.0):
+        hit = {int(c["move"].split()[-1]) for c in clear["collisions"] if c["lifted"] and c["move"].startswith("travel")}
+        if not hit:
+            break
+        base = {int(trav.moves[m]["to"]): float(trav.moves[m]["lift_mm"]) for m in hit}
+        lifts = {**lifts, **{i: factor * v / (factor - 1.0 if i in lifts else 1.0) for i, v in base.items()}}
+        t1 = time.perf_counter()
+        trav2 = solve(lifts)
+        t_travel += time.perf_counter() - t1
+        clear2 = export_clearance(arm, chk.path, chk.q, R, chk.reachable, cloud, tool, beads, trav2)
+        if len(clear2["collisions"]) > len(clear["collisions"]):
+            break
+        trav, clear = trav2, clear2
     return trav, clear, t_travel, time.perf_counter() - t0

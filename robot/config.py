@@ -34,6 +34,9 @@ class RobotConfig(ConfigBase):
                                        "parametrisation where the URDF gives none (<limit acceleration=...>; 1: "
                                        "MoveIt's time parametrisation's default; KUKA publishes none for the iiwa)",
                                        cli="--joint-accel")
+    lower_feed: bool = option(True, "", "lower the G-code's feed on a stroke whose joints cannot keep the printing "
+                              "speed (to the stroke's feasible constant speed, reported); False: every stroke at the "
+                              "printing speed, refused where a joint would exceed its limit")
     travel_speed_mm_s: float | None = option(None, "mm/s", "speed of the travel moves between strokes (default: the "
                                              "printing speed)", cli="--travel-speed")
     standoff_mm: float | None = option(None, "mm", "nozzle tip stand-off above the print surface along the normal; "

@@ -9,7 +9,11 @@ between layers, the layer height. The program's ``; approach`` (from above the f
 :data:`STEP_MM` apart and :data:`STEP_DEG` of turning, and every sample solved for the full 6-D TCP
 pose the G-code gives (position and orientation, damped least squares on the arm's Jacobian), warm
 started from the sample before: forwards from ``e``'s joints over the lift and across, backwards from
-``s``'s joints over the descent, meeting at the pose above ``s``. A sample is *reached* when the TCP is
+``s``'s joints over the descent, meeting at the pose above ``s``; where that chain does not reach every
+lifted sample, the move is solved the other way round (the lift forwards, the descent and the move across
+backwards from ``s``'s joints, meeting above ``e``: the same poses, another joint path), then both ways at
+the other lifts of :data:`OTHER_LIFTS` (the move's ``lift_mm``; the G-code lifts it so, :meth:`Travel.lifts`).
+A sample is *reached* when the TCP is
 within ``pos_tol_mm`` and :data:`ROT_TOL_DEG` of it inside the joint limits; a *jump* is a joint step
 above ``jump_bound_deg`` between neighbouring samples (or from the waypoint); ``reconfigure_deg`` is
 the largest joint difference of the two chains where they meet (the arm changes posture there, lifted:
@@ -53,6 +57,11 @@ class Travel:
     moves: list
     step_deg: np.ndarray
     deposit_mm: np.ndarray
+
+    def lifts(self) -> dict:
+        """``{i: lift mm}``: the travel moves onto waypoint ``i`` lifted otherwise than the default (solved at
+        another lift, :func:`_other_way_round`), for the G-code's travel block."""
+        return {int(m["to"]): float(m["lift_mm"]) for m in self.moves if m.get("lift_changed")}
 
     def summary(self, jump_bound_deg: float) -> dict:
         bad = [m for m in self.moves if not m["reached"]]
@@ -132,11 +141,74 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40):
     return outq, outp, outr
 
 
+def _reached(cp, cr, pos_tol_mm) -> np.ndarray:
+    return (cp <= pos_tol_mm) & (cr <= ROT_TOL_DEG)
+
+
+def _move_samples(P, N, R, prev, i, lift):
+    """``(up, across, down)``: the samples (:func:`_line`) of the travel move from waypoint ``prev`` to ``i``
+    lifted ``lift`` mm along their normals (module doc)."""
+    L1, L2 = P[prev] + lift * N[prev], P[i] + lift * N[i]
+    return (_line(P[prev], L1, R[prev], R[prev], False), _line(L1, L2, R[prev], R[i], False),
+            _line(P[i], L2, R[i], R[i], False))
+
+
+#: The lifts (times the move's own) a travel move the arm does not reach is tried at again, in order: higher
+#: first (farther from the patient and the beads), then lower (a move at the edge of the reach).
+OTHER_LIFTS = (1.0, 1.5, 2.0, 0.5, 0.25)
+
+
+def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves) -> None:
+    """A travel move whose lifted samples the forward chain (lift and across, from the stroke's end) does not
+    reach is solved the other way round (the lift alone forwards, the descent and the move across backwards
+    from the next stroke's start, meeting above the stroke's end: the same TCP poses, another joint path), then
+    both ways at the other lifts of :data:`OTHER_LIFTS` (the G-code lifts it as ``moves[m]["lift_mm"]`` says);
+    the first that reaches every sample is taken in place (``chains``, ``info`` and the solutions)."""
+    bad = {m for c, (m, _part, _g) in enumerate(info) if m in alt and not _reached(cp[c], cr[c], pos_tol_mm).all()}
+    fwd = {m: c for c, (m, part, _g) in enumerate(info) if m in bad and part == "fwd"}
+    bwd = {m: c for c, (m, part, _g) in enumerate(info) if m in bad and part == "bwd"}
+    for f in OTHER_LIFTS:
+        for back in ((True,) if f == 1.0 else (False, True)):  # forwards at the move's own lift: done already
+            if not bad:
+                return
+            new, starts, where = [], [], []
+            for m in sorted(bad):
+                prev, i, lift, P, N, R = alt[m]
+                up, across, down = _move_samples(P, N, R, prev, i, f * lift)
+                if back:
+                    new += [up, (np.r_[down[0], across[0][:-1][::-1], up[0][-1:]],
+                                 np.r_[down[1], across[1][:-1][::-1], up[1][-1:]])]
+                else:
+                    new += [(np.r_[up[0], across[0]], np.r_[up[1], across[1]]), down]
+                starts += [q[prev], q[i]]
+                where.append((m, prev, len(new[-2][0]), len(new[-1][0]), back, f * lift))
+            aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new)
+            for k, (m, prev, n_a, n_b, bk, lift) in enumerate(where):
+                a, b = 2 * k, 2 * k + 1
+                if not (_reached(ap[a], ar[a], pos_tol_mm).all() and _reached(ap[b], ar[b], pos_tol_mm).all()):
+                    continue
+                cf, cb = fwd[m], bwd[m]
+                chains[cf], chains[cb] = new[a], new[b]
+                n_up = n_a if bk else len(_move_samples(*alt[m][3:], prev, alt[m][1], lift)[0][0])
+                g_f = np.r_[np.full(n_up, G[prev]), np.full(n_a - n_up, G[prev] + own_mm)]
+                info[cf] = (m, "fwd", g_f)
+                info[cb] = (m, "bwd", np.full(n_b, G[prev] + own_mm))
+                cq[cf], cp[cf], cr[cf] = aq[a], ap[a], ar[a]
+                cq[cb], cp[cb], cr[cb] = aq[b], ap[b], ar[b]
+                moves[m]["lift_changed"] = bool(f != 1.0 or moves[m]["lift_changed"])
+                moves[m]["lift_mm"] = lift
+                moves[m]["solved"] = "other way round" if bk else "forward"
+                bad.discard(m)
+
+
 def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.ndarray, clearance_mm: float,
-                 pos_tol_mm: float, layer_lift_mm: float | None = None, deposit=None, own_mm: float = 0.0) -> Travel:
+                 pos_tol_mm: float, layer_lift_mm: float | None = None, deposit=None, own_mm: float = 0.0,
+                 lift_mm: dict | None = None) -> Travel:
     """Sample and solve every travel move of ``path`` (base frame, the export's resampled path) between
     reachable waypoints, and the approach and retract (module doc). ``q``, ``R``: the waypoints' joints and
-    TCP orientations; ``deposit``: the waypoints' deposit coordinates (mm) or None."""
+    TCP orientations; ``deposit``: the waypoints' deposit coordinates (mm) or None; ``lift_mm``: ``{i: lift}``,
+    the lift (mm) of the travel move onto waypoint ``i`` where it is not the default (a move lifted higher to
+    clear the patient, :func:`jaxplan.robot.api.export_toolpath`)."""
     P, N = path.points, path.normals
     meta = path.meta or {}
     if layer_lift_mm is None:
@@ -145,6 +217,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
     ok = np.flatnonzero(reachable)
     chains, q0, info = [], [], []  # info: (move index, kind, part: "fwd"/"bwd", deposit)
     moves = []
+    alt = {}  # travel move -> (from, to, lift, P, N, R): to sample it again (the other way round, other lifts)
     if len(ok):
         first, last = int(ok[0]), int(ok[-1])
         Ps, Rs = _line(P[first], P[first] + clearance_mm * N[first], R[first], R[first], False)
@@ -155,16 +228,16 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
             i = int(i)
             if i != prev + 1 or not path.printed[i]:
                 lift = clearance_mm + (float(layer_lift_mm) if path.layer[i] != path.layer[prev] else 0.0)
-                L1, L2 = P[prev] + lift * N[prev], P[i] + lift * N[i]
-                up = _line(P[prev], L1, R[prev], R[prev], False)
-                across = _line(L1, L2, R[prev], R[i], False)
-                down = _line(P[i], L2, R[i], R[i], False)
+                lift = float((lift_mm or {}).get(i, lift))
+                up, across, down = _move_samples(P, N, R, prev, i, lift)
                 m = len(moves)
-                moves.append({"kind": "travel", "from": prev, "to": i})
+                moves.append({"kind": "travel", "from": prev, "to": i, "lift_mm": lift,
+                              "lift_changed": i in (lift_mm or {})})
                 chains.append((np.r_[up[0], across[0]], np.r_[up[1], across[1]]))
                 q0.append(q[prev])
                 info.append((m, "fwd", np.r_[np.full(len(up[0]), G[prev]), np.full(len(across[0]), G[prev] + own_mm)]))
                 chains.append(down), q0.append(q[i]), info.append((m, "bwd", G[prev] + own_mm))
+                alt[m] = (prev, i, lift, P, N, R)
             prev = i
         Ps, Rs = _line(P[last], P[last] + clearance_mm * N[last], R[last], R[last], False)
         moves.append({"kind": "retract", "from": last, "to": None})
@@ -174,12 +247,13 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
         return Travel(z, np.zeros((0, 3, 3)), np.zeros((0, arm.n_dof)), np.zeros(0, bool), np.zeros(0, int), [],
                       np.zeros(0), np.zeros(0))
     cq, cp, cr = _solve_chains(arm, tcp_mm, np.stack(q0), chains)
+    _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves)
     pts, rots, qs, reached, mv, steps, dep = [], [], [], [], [], [], []
     ends = {}
     for c, ((Pc, Rc), (m, _part, g)) in enumerate(zip(chains, info)):
         qq = np.r_[q0[c][None], cq[c]]
         st = np.degrees(np.abs(np.diff(qq, axis=0)).max(axis=1))
-        r_ok = (cp[c] <= pos_tol_mm) & (cr[c] <= ROT_TOL_DEG)
+        r_ok = _reached(cp[c], cr[c], pos_tol_mm)
         pts.append(Pc), rots.append(Rc), qs.append(cq[c]), reached.append(r_ok), steps.append(st)
         mv.append(np.full(len(Pc), m))
         dep.append(np.broadcast_to(np.asarray(g, np.float64), (len(Pc),)))

@@ -114,8 +114,9 @@ def test_second_layer_over_the_first_and_a_planted_bead():
 
 
 def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
-    """Two strokes 20 mm apart and a post 8 mm high between them: the waypoints clear it, the travel move
-    (lifted 5 mm, straight across) runs into it: reported as a lifted pose of that move, and refused."""
+    """Two strokes 20 mm apart and a post 20 mm high between them: the waypoints clear it, the travel move
+    (lifted 5 mm, straight across; tried again at 10 and 15 mm) runs into it: reported as a lifted pose of that
+    move, and refused. A post 8 mm high is cleared by the move lifted 10 mm (the G-code lifts it so)."""
     from jaxplan.robot import api
 
     s1, s2 = _stroke(-10, -5, -10, 5), _stroke(10, 5, 10, -5)
@@ -124,7 +125,7 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
     g = np.arange(-20, 20.1, 0.5)
     X, Y = np.meshgrid(g, g)
     floor = np.c_[X.ravel(), Y.ravel(), np.zeros(X.size)]
-    zz = np.arange(0.25, 8.01, 0.25)
+    zz = np.arange(0.25, 20.01, 0.25)
     post = np.c_[np.zeros(len(zz) * 21), np.repeat(np.linspace(-5, 5, 21), len(zz)), np.tile(zz, 21)]
     assert api.export_toolpath(path, cloud_points=floor).clearance["collisions"] == []
     with pytest.raises(api.RefusedError, match=r"travel 1 from waypoint #10"):
@@ -133,6 +134,56 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
     cols = ex.clearance["collisions"]
     assert cols and all(c["lifted"] and c["move"] == "travel 1" and c["clearance_mm"] < 0 for c in cols)
     assert {c["link"] for c in cols} <= {"needle", "hub"}
+    low = np.r_[floor, post[post[:, 2] <= 8.0]]
+    ex = api.export_toolpath(path, cloud_points=low)
+    m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
+    assert ex.clearance["collisions"] == [] and m["lift_mm"] == pytest.approx(10.0) and m["reached"]
+    z = [float(t[1:]) for ln in ex.gcode().split("; travel 1")[1].splitlines()[1:3] for t in ln.split() if t[0] == "Z"]
+    np.testing.assert_allclose(z, ex.path.points[10, 2] + 10.0, atol=1e-3)
+
+
+def test_a_travel_move_out_of_reach_at_its_lift_is_lifted_less():
+    """Two strokes at the edge of the iiwa's reach (the wrist 819.68 mm from the shoulder, the elbow almost
+    straight, the nozzle down): lifted 5 mm (the travel clearance) the wrist would be beyond reach, so the travel
+    move is solved again at a lower lift (:data:`~jaxplan.robot.travel.OTHER_LIFTS`): every sample of it is
+    reached (the TCP within 0.1 mm and 0.05 deg), its lift is recorded, and the G-code's travel block lifts by
+    exactly that; a move that the arm reaches at its lift keeps it (and the G-code is the default one)."""
+    import math
+
+    from jaxplan.robot import travel as TR
+    from jaxplan.robot.arm import load_arm
+    from jaxplan.robot.export import gcode_text
+    from jaxplan.robot.ik import solve_path
+    from jaxplan.robot.tcp import default_tcp
+
+    ARM, TCP = load_arm(), default_tcp()
+
+    def run(x):
+        y = np.array([-2.0, -1.5, -1.0, 1.0, 1.5, 2.0])
+        P = np.c_[np.full(6, x), y, np.full(6, 134.0)]
+        N = np.tile([0, 0, 1.0], (6, 1))
+        st = np.r_[0, 0, 0, 1, 1, 1]
+        tp = ToolPath(P, N, np.zeros(6, int), st, st)
+        pik = solve_path(ARM, TCP, P, -N, math.radians(10), stroke=st, normals=N)
+        assert pik.result.converged.all()
+        R = pik.result.tcp[:, :3, :3]
+        return tp, R, TR.travel_moves(ARM, TCP, tp, pik.result.q, R, pik.result.converged, 5.0, 0.1)
+
+    def travel_z(g):
+        block = g.split("; travel 1")[1].split("G1")[0]
+        return [float(t[1:]) for ln in block.splitlines() if ln.startswith("G0") for t in ln.split() if t[0] == "Z"]
+
+    tp, R, tr = run(819.68)
+    m = [m for m in tr.moves if m["kind"] == "travel"][0]
+    assert m["reached"] and m["lift_mm"] < 5.0 and m["lift_changed"]
+    assert tr.reached[tr.move == tr.moves.index(m)].all()
+    z = travel_z(gcode_text(tp, R, np.ones(6, bool), 5.0, 5.0, 0.41, 1.0, None, 5.0, travel_lift_mm=tr.lifts()))
+    np.testing.assert_allclose(z[:2], 134.0 + m["lift_mm"], atol=1e-3)  # lifted, across; then down onto the stroke
+    tp, R, tr = run(819.55)
+    m = [m for m in tr.moves if m["kind"] == "travel"][0]
+    assert m["reached"] and m["lift_mm"] == 5.0 and not tr.lifts()
+    np.testing.assert_allclose(travel_z(gcode_text(tp, R, np.ones(6, bool), 5.0, 5.0, 0.41, 1.0, None, 5.0))[:2],
+                               139.0, atol=1e-3)
 
 
 def test_bead_queries_equal_brute_force():
@@ -166,9 +217,10 @@ def test_the_tip_rides_at_the_top_of_its_bead_and_over_a_ring_closing_on_itself(
     """A closed square ring (10 mm sides, waypoints 1 mm apart, one stroke, layer height 1 mm in its meta)
     whose first segment lays a 2 mm bead and the rest 1 mm: the tip stands 1 mm (the layer height) off the print
     surface along the normal, in the G-code too, and where the ring closes over its start it rides over the start
-    bead (parabolic, 1.5 x 2 mm high at its middle) plus its own: no collision, with or without the clearing
-    tilt. With the tip held at 1 mm there too (``standoff_mm=1``) and the nozzle upright (no clearing tilt) the
-    needle runs into the start bead: refused as a collision with the deposited beads."""
+    bead (a plan for parabolic beads, its sidecar's ``deposition.bead_model``: 1.5 x 2 mm high at its middle)
+    plus its own: no collision, with or without the clearing tilt. With the tip held at 1 mm there too
+    (``standoff_mm=1``) and the nozzle upright (no clearing tilt) the needle runs into the start bead: refused
+    as a collision with the deposited beads."""
     from jaxplan.robot import api
     from jaxplan.robot.config import RobotConfig
 
@@ -177,7 +229,7 @@ def test_the_tip_rides_at_the_top_of_its_bead_and_over_a_ring_closing_on_itself(
     n = len(P)
     bead = np.r_[0.0, 2.0, np.full(n - 2, 1.0)]
     ring = ToolPath(P, np.tile([0.0, 0.0, 1.0], (n, 1)), np.ones(n, int), np.zeros(n, int), np.zeros(n, int),
-                    {"bead_width": 1.0, "layer_height": 1.0}, None, bead)
+                    {"bead_width": 1.0, "layer_height": 1.0, "deposition": {"bead_model": "parabolic"}}, None, bead)
     ex = api.export_toolpath(ring, clear_tilt=False)
     assert ex.clearance["collisions"] == [] and ex.clearance["min_clearance_mm"] > 0
     up = ex.path.points - ex.surface.points
@@ -192,6 +244,36 @@ def test_the_tip_rides_at_the_top_of_its_bead_and_over_a_ring_closing_on_itself(
     np.testing.assert_allclose(z, ex.path.points[1:, 2], atol=1e-4)
     with pytest.raises(api.RefusedError, match=r"the tool hits the deposited beads .*needle"):
         api.export_toolpath(ring, RobotConfig(standoff_mm=1.0), clear_tilt=False)
+
+
+def test_the_stand_off_follows_the_plans_bead_model():
+    """The ring of the test above planned for levelled beads (``jaxplan fill``'s default; the sidecar's
+    ``deposition.bead_model``, or none given): the start bead is the rectangle 1 mm x 2 mm (its area the
+    parabola's), so where the ring closes the tip rides 2 mm (its top) + 1 mm (its own bead) off the surface, not
+    over a 3 mm parabola's crest; every other waypoint at the layer height; no collision. The bead model the
+    check used is in the report."""
+    from jaxplan.robot import api
+    from jaxplan.robot.collision import Beads, bead_section
+
+    sides = [_stroke(0, 0, 10, 0), _stroke(10, 0, 10, 10)[1:], _stroke(10, 10, 0, 10)[1:], _stroke(0, 10, 0, 0)[1:]]
+    P = np.vstack(sides)
+    n = len(P)
+    bead = np.r_[0.0, 2.0, np.full(n - 2, 1.0)]
+    for meta in ({"bead_width": 1.0, "layer_height": 1.0, "deposition": {"bead_model": "levelled"}},
+                 {"metrics": {"width": 1.0, "layer_height": 1.0}}):
+        ring = ToolPath(P, np.tile([0.0, 0.0, 1.0], (n, 1)), np.ones(n, int), np.zeros(n, int), np.zeros(n, int),
+                        meta, None, bead)
+        ex = api.export_toolpath(ring, clear_tilt=False)
+        assert ex.clearance["collisions"] == [] and ex.clearance["obstacles"]["bead_model"] == "levelled"
+        s = np.einsum("ij,ij->i", ex.path.points - ex.surface.points, ex.surface.normals)
+        np.testing.assert_allclose(s[:-1], 1.0, atol=1e-9)
+        assert abs(s[-1] - 3.0) < 0.05  # over the levelled 2 mm start bead (within a 0.25 mm point spacing's sag)
+    sec = bead_section(1.0, 2.0, 0.25, "levelled")
+    assert sec[:, 1].max() == pytest.approx(2.0) and abs(sec[:, 0]).max() == pytest.approx(0.5)
+    par = bead_section(1.0, 2.0, 0.25, "parabolic")
+    assert 2.85 <= par[:, 1].max() <= 3.0  # the crest 1.5 h, sampled along the arc
+    b = Beads(ring, 1.0, model="levelled")  # the ring lies in z = 0, normals +z
+    assert b.points[:, 2].max() == pytest.approx(2.0, abs=1e-9)
 
 
 def test_refine_segments_halves_where_asked_and_keeps_the_material():
