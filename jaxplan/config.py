@@ -134,7 +134,7 @@ class FillConfig(ConfigBase):
     """Every setting of the wound fill (:func:`jaxplan.fill.plan.plan_wounds`), with its unit and default.
 
     The first group is what a user chooses (command-line options of
-    ``jaxplan wound``); the rest are the tuned constants of the stages, each
+    ``jaxplan fill --layers 1``, alias ``jaxplan wound``); the rest are the tuned constants of the stages, each
     with the measurement that chose it.
     """
 

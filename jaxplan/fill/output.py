@@ -66,7 +66,7 @@ def demo_wounds(out_dir, density: float = 6.0, width: float = 0.5, seed: int = 0
     """Plan every wound of the murine-back model, write the outputs under ``out_dir``, return a table.
 
     The demo uses a 0.5 mm filament (line_space 0.5 mm) so that it runs in a
-    few seconds; the outputs are those of ``jaxplan wound`` (CSV, JSON and a
+    few seconds; the outputs are those of ``jaxplan fill --layers 1`` (CSV, JSON and a
     figure per wound, summary.json).
     """
     from ..murine import murine_back
