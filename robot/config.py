@@ -36,7 +36,9 @@ class RobotConfig(ConfigBase):
                                        cli="--joint-accel")
     lower_feed: bool = option(True, "", "lower the G-code's feed on a stroke whose joints cannot keep the printing "
                               "speed (to the stroke's feasible constant speed, reported); False: every stroke at the "
-                              "printing speed, refused where a joint would exceed its limit")
+                              "printing speed, refused where a joint would exceed its limit", cli="--fixed-feed",
+                              off="print every stroke at the printing speed (--speed), refused where a joint would "
+                              "exceed its speed limit, instead of lowering the feed of that stroke")
     travel_speed_mm_s: float | None = option(None, "mm/s", "speed of the travel moves between strokes (default: the "
                                              "printing speed)", cli="--travel-speed")
     standoff_mm: float | None = option(None, "mm", "nozzle tip stand-off above the print surface along the normal; "

@@ -22,6 +22,7 @@ ROBOT_FLAGS = {
     "--clearance": "travel_clearance_mm", "--filament-diameter": "filament_diameter_mm", "--flow": "flow",
     "--syringe-diameter": "syringe_diameter_mm", "--purge": "purge_mm3", "--joint-accel": "joint_accel_rad_s2",
     "--steps": "place_steps", "--margin-deg": "margin_deg",
+    "--fixed-feed": "lower_feed",  # new in issue 34 (stop 38): one fixed printing speed, no lowered feed
 }
 
 
@@ -42,6 +43,12 @@ def test_robot_options_come_from_robot_config_fields():
             assert f.metadata.get("cli"), (name, a.dest)  # declared with option(..., cli=...)
             assert a.option_strings == [flag_of(f)], (name, a.dest)
             assert a.default == f.default == getattr(DEFAULT, f.name), (name, a.dest)
+            if isinstance(f.default, bool):  # a flag: the shared builder's help of the flag that turns it off/on
+                assert a.help == (f.metadata.get("off") or f"not: {f.metadata['help']}" if f.default
+                                  else f.metadata["help"]), (name, a.dest)
+                assert a.default == f.default and a.const is (not f.default), (name, a.dest)  # the flag flips it
+                seen[a.option_strings[0]] = a.dest
+                continue
             assert a.help == option_help(f), (name, a.dest)  # the shared builder's help: help, unit, default
             if f.metadata["unit"]:
                 assert f"({f.metadata['unit']}" in a.help
