@@ -54,7 +54,6 @@ def _run_compare(args) -> int:
     return 0
 
 
-
 def add_parser(subparsers) -> None:
     """Register ``compare``."""
     c = subparsers.add_parser(

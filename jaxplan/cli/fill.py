@@ -100,7 +100,6 @@ def _run_layers(args) -> int:
     return 0
 
 
-
 def add_parser(subparsers) -> None:
     """Register ``fill``."""
     p = subparsers.add_parser(

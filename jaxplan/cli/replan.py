@@ -119,7 +119,6 @@ def _preop_option(p) -> None:
                               help="the pre-op scan the plan was made from (default the scan named in summary.json)"))
 
 
-
 def add_parser(subparsers) -> None:
     """Register ``simulate`` and ``replan``."""
     s = subparsers.add_parser(
