@@ -462,8 +462,10 @@ def test_robot_export_joint_speed_warning_has_the_prefix(tmp_path, capsys):
         rows.append(f"{x + 30:g},-40,{z - R + 12:g},{x / R:g},0,{z / R:g},0")
     f.write_text("x,y,z,nx,ny,nz,pass\n" + "\n".join(rows) + "\n")
     # a move faster than a joint's limit is refused (issue 34); exported anyway with --allow-jumps, it is warned of
+    # (--fixed-feed: every stroke at the requested speed; by default the G-code's feed is lowered to what the joints
+    # keep, and nothing is too fast)
     assert main(["robot", "export", str(f), "--gcode", str(tmp_path / "p.gcode"), "--speed", "2000",
-                 "--allow-jumps"]) == 0
+                 "--fixed-feed", "--allow-jumps"]) == 0
     err = [ln for ln in capsys.readouterr().err.splitlines() if "faster than its limit" in ln]
     assert len(err) == 1 and err[0].startswith("jaxplan: warning: ")
 
