@@ -233,8 +233,8 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     Where the joints jump inside a stroke, the segments there and :data:`REFINE_SPAN` on each side are halved
     (:func:`refine_segments`, up to :data:`REFINE_ROUNDS` times, the round with the fewest jumps kept;
     ``meta["refined_segments"]``) and the refined path solved from the earlier solution, along the nozzle
-    axes it reached (:func:`_continued`): a fast but continuous motion (the wrist passing near its
-    singularity) then keeps the bound, a flip does not.
+    axes it reached (:func:`_continued`; the strokes that kept the bound keep their joints, not solved again):
+    a fast but continuous motion (the wrist passing near its singularity) then keeps the bound, a flip does not.
 
     A path with a ``bead_height`` column (``jaxplan fill``) deposits beads
     (:class:`~jaxplan.robot.collision.Beads`, on the print surface): they are obstacles for the tilt and
@@ -265,8 +265,9 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
         if not n_jumps or r == REFINE_ROUNDS:
             break
         lo, hi = _refined_rows(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
+        jumped = np.unique(base.stroke[solved[5].jumps])
         base = refine_segments(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
-        warm = _continued(solved[5], lo, hi)
+        warm = _continued(solved[5], lo, hi, ~np.isin(base.stroke, jumped))
     surf, pb, pn, beads, off, chk, D, tilt, t_tilt = best[1]
     t, cont, tm, feed = _timed(s.arm, pb, chk, config)
     meta = _export_meta(s, config, pb, t, tm, feed, off)
@@ -357,7 +358,8 @@ def _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm=None):
         smooth, cone_path = 0.0, dataclasses.replace(pb, normals=warm[2])
     chk = check_path(s.arm, s.tcp_mm, cone_path, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
                      jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
-                     normal_smooth_mm=smooth, directions=D, q_init=None if warm is None else warm[0])
+                     normal_smooth_mm=smooth, directions=D, q_init=None if warm is None else warm[0],
+                     q_fixed=None if warm is None else warm[4])
     if warm is not None:  # the report as the first round's: the angle to the file's normals, its smoothing
         from .orientation import angle_deg
 
@@ -366,17 +368,19 @@ def _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm=None):
     return surf, pb, pn, beads, off, chk, D, tilt, t_tilt
 
 
-def _continued(chk, lo, hi):
+def _continued(chk, lo, hi, fixed):
     """An earlier solution ``chk`` carried onto the path refined with rows ``(lo, hi)`` (:func:`_refined_rows`):
     the joints (rad), the nozzle axes the IK reached and the cones' axes (the smoothed normals), a new midpoint
     the mean of its two ends' (axes normalised). Solving from them keeps the earlier branch: near the wrist's singularity a small change of
-    the nozzle axis moves the wrist joints far, so the axes are the ones already reached, not re-planned."""
+    the nozzle axis moves the wrist joints far, so the axes are the ones already reached, not re-planned.
+    ``fixed`` (``(M,)`` bool): the rows of the strokes that kept the bound, kept as they are (not solved
+    again: the IK's null-space term would move them and could make such a stroke jump)."""
     q = chk.ik.result.q
     Z = chk.ik.result.tcp[:, :3, 2]
     D = Z[lo] + Z[hi]
     C = chk.path.normals[lo] + chk.path.normals[hi]
     return (0.5 * (q[lo] + q[hi]), D / np.linalg.norm(D, axis=1, keepdims=True),
-            C / np.linalg.norm(C, axis=1, keepdims=True), chk.settings)
+            C / np.linalg.norm(C, axis=1, keepdims=True), chk.settings, np.asarray(fixed, bool))
 
 
 def _refined_rows(path: ToolPath, idx):

@@ -167,7 +167,7 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
                pos_tol_mm: float = DEFAULT.pos_tol_mm, jump_bound_deg: float = DEFAULT.jump_bound_deg,
                smooth_mm: float = DEFAULT.smooth_mm, q_seed=None, max_iter: int = 100,
                directions=None, normal_smooth_mm: float = DEFAULT.normal_smooth_mm,
-               samples: int = 6, q_init=None) -> CheckResult:
+               samples: int = 6, q_init=None, q_fixed=None) -> CheckResult:
     """Plan nozzle directions, solve the IK for every waypoint, and judge each one.
 
     Args:
@@ -189,6 +189,7 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
         1: one seed, for reachability alone).
       q_init: ``(N, dof)`` rad, every waypoint solved from these joints instead (:func:`solve_path`'s
         ``q_init``: an earlier solution continued onto a refined path).
+      q_fixed: ``(N,)`` bool, with ``q_init``: the strokes kept at ``q_init`` (not solved again).
     """
     raw_normals = path.normals
     scales = [0.0]
@@ -200,7 +201,7 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
     ik_tol = min(0.05, pos_tol_mm / 2)
     pik = solve_path(arm, tcp_mm, path.points, D, cone, q_seed=q_seed, jump_bound_deg=jump_bound_deg,
                      stroke=path.stroke, max_iter=max_iter, pos_tol_mm=ik_tol, normals=path.normals,
-                     samples=samples, q_init=q_init)
+                     samples=samples, q_init=q_init, q_fixed=q_fixed)
     res = pik.result
     z = res.tcp[:, :3, 2]
     nozzle = angle_deg(z, -path.normals)

@@ -340,7 +340,7 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
                jump_bound_deg: float = DEFAULT.jump_bound_deg, stroke=None, max_iter: int = 100,
                pos_tol_mm: float = 0.05,
                n_starts: int = 48, seed: int = 0, normals=None, samples: int = 6, local: bool = True,
-               q_init=None) -> PathIK:
+               q_init=None, q_fixed=None) -> PathIK:
     """Solve every waypoint of a path, the redundancy resolved over the whole path
     (:mod:`jaxplan.robot.redundancy`).
 
@@ -364,7 +364,10 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
     With ``q_init`` (``(N, dof)`` rad: a solution of this path before some of its segments were halved, the
     new waypoints' joints interpolated) steps 1-3 are skipped: every waypoint is solved from its ``q_init``
     (the null space pulled towards it), then repaired (step 4): the branch of the earlier solution is kept,
-    so a fast but continuous motion shrinks with the spacing, while a flip stays a jump.
+    so a fast but continuous motion shrinks with the spacing, while a flip stays a jump. ``q_fixed``
+    (``(N,)`` bool, whole strokes, with ``q_init``): rows kept at their ``q_init`` (evaluated, not solved
+    again: the DLS's null-space and limit terms would move them, and a stroke that kept the bound could
+    jump); only the other strokes are solved and repaired (:func:`_continue`).
 
     5. A stroke that still jumps (with ``local`` and more than one stroke) is solved again alone, its seed
        postures from its own middle waypoint (:func:`_restroke`: the path-wide seeds sit at the path's
@@ -381,9 +384,8 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
     relax = 0.98 * cone_rad
     if q_init is not None:
         Q0 = np.asarray(q_init, dtype=np.float64)
-        first = np.r_[True, np.diff(stroke) != 0]
-        res, allow = _greedy(arm, tcp_mm, T, D, cone_axis, Q0, stroke, first, relax, jump_bound_deg, max_iter,
-                             pos_tol_mm)
+        res, allow = _continue(arm, tcp_mm, T, D, cone_axis, Q0, stroke, q_fixed, relax, jump_bound_deg, max_iter,
+                               pos_tol_mm)
         return PathIK(result=res, seed=Q0[0], allow_rad=allow, directions=np.where(allow[:, None] > 0, cone_axis, D))
     c = np.argmin(np.linalg.norm(T - T.mean(0), axis=1))
     seeds = seed_set(arm, tcp_mm, T[c], D[c], max(1, samples), n_starts=n_starts, seed=seed, extra=q_seed)
@@ -492,6 +494,28 @@ def _concat(a: IKResult, b: IKResult) -> IKResult:
     return IKResult(q=np.r_[a.q, b.q], tcp=np.r_[a.tcp, b.tcp], position_error_mm=np.r_[a.position_error_mm,
                     b.position_error_mm], axis_excess_deg=np.r_[a.axis_excess_deg, b.axis_excess_deg],
                     converged=np.r_[a.converged, b.converged], iterations=max(a.iterations, b.iterations))
+
+
+def _continue(arm, tcp_mm, T, D, cone_axis, Q0, stroke, fixed, relax, jump_bound_deg, max_iter, pos_tol_mm):
+    """:func:`_greedy` on the rows not ``fixed`` (whole strokes); the ``fixed`` rows kept at ``Q0`` (their pose
+    and errors evaluated by one IK iteration's first, unmoved iterate). ``(IKResult, allow)``."""
+    fixed = np.zeros(len(T), bool) if fixed is None else np.asarray(fixed, bool)
+    free = np.flatnonzero(~fixed)
+    keep = np.flatnonzero(fixed)
+    if not len(keep):
+        first = np.r_[True, np.diff(stroke) != 0]
+        return _greedy(arm, tcp_mm, T, D, cone_axis, Q0, stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm)
+    res = _solve_chunked(arm, tcp_mm, T, D, Q0, Q0, 0.0, 1, pos_tol_mm)  # max_iter 1: the best iterate is Q0
+    allow = np.zeros(len(T))
+    if len(free):
+        s = stroke[free]
+        first = np.r_[True, (np.diff(s) != 0) | (np.diff(free) != 1)]
+        sub, a = _greedy(arm, tcp_mm, T[free], D[free], cone_axis[free], Q0[free], s, first, relax, jump_bound_deg,
+                         max_iter, pos_tol_mm)
+        res.q[free], res.tcp[free], res.converged[free] = sub.q, sub.tcp, sub.converged
+        res.position_error_mm[free], res.axis_excess_deg[free] = sub.position_error_mm, sub.axis_excess_deg
+        allow[free] = a
+    return res, allow
 
 
 def _greedy(arm, tcp_mm, T, D, cone_axis, Q0, stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm):

@@ -320,3 +320,38 @@ def test_a_fast_continuous_motion_is_refined_until_it_keeps_the_bound():
     assert fine.continuity.steps_deg[fine.path.printed].max() <= bound
     d = np.linalg.norm(fine.path.points[:, None] - ex.path.points[None], axis=2)
     assert d.min(axis=0).max() < 1e-9  # every waypoint of the 1 mm path is a waypoint of the refined one
+
+
+def test_a_continuation_keeps_the_strokes_that_kept_the_bound():
+    """A continuation round (``_continued``, ``check_path(q_init=, q_fixed=)``) solves again only the strokes
+    not fixed: every joint of a fixed stroke is the earlier solution's, to the bit, with the same TCP pose
+    (re-solving such a stroke let the IK's null-space term move its joints into new jumps: arm phantom
+    wound 2, stroke 8); the free stroke is solved again and reached, from the earlier joints."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_robot import cap_zigzag
+
+    from jaxplan.robot.api import _continued, export_toolpath
+    from jaxplan.robot.check import check_path
+    from jaxplan.robot.config import RobotConfig
+
+    path = cap_zigzag(half=4.0, line=4.0, step=1.0)
+    ex = export_toolpath(path, RobotConfig(), allow_jumps=True)
+    chk, st = ex.check, ex.path.stroke
+    assert len(np.unique(st)) == 3
+    rows = np.arange(len(st))
+    fixed = st != st[0]  # the first stroke free, the other two kept
+    warm = _continued(chk, rows, rows, fixed)
+    cfg = ex.config
+    cont = check_path(ex.setup.arm, ex.setup.tcp_mm, chk.path, cone_deg=cfg.cone_deg, pos_tol_mm=cfg.pos_tol_mm,
+                      jump_bound_deg=cfg.jump_bound_deg, smooth_mm=cfg.smooth_mm, normal_smooth_mm=0.0,
+                      directions=warm[1], q_init=warm[0], q_fixed=warm[4])
+    q0, q1 = chk.ik.result.q, cont.ik.result.q
+    np.testing.assert_array_equal(q1[fixed], q0[fixed])
+    np.testing.assert_allclose(cont.ik.result.tcp[fixed], chk.ik.result.tcp[fixed], atol=1e-9)
+    assert cont.reachable.all() and cont.ik.result.converged.all()
+    free = ~fixed
+    assert np.abs(q1[free] - q0[free]).max() > 0.0  # solved again (the DLS moves a solved row a little)
+    assert np.degrees(np.abs(q1[free] - q0[free]).max()) < cfg.jump_bound_deg  # on the earlier branch
