@@ -86,7 +86,7 @@ def _run_layers(args) -> int:
     from .args import check_millimetres
 
     out = check_destination(args.out, "dir", flag="--out")
-    cfg = config_from_args(LayersConfig, args).check()  # every option checked before the scan is read
+    cfg = config_from_args(LayersConfig, args)  # every option checked (when built) before the scan is read
     t0 = time.perf_counter()
     cloud = load_cloud(args.scan)
     check_millimetres(cloud.points, f"scan {args.scan}")

@@ -144,7 +144,7 @@ def load_plan(plan_dir, preop=None) -> Plan:
     settings = summary["settings"]
     if not isinstance(settings, dict) or set(settings) - names:
         raise JaxplanError(f"{what}: summary.json's settings are not jaxplan fill's")
-    cfg = LayersConfig(**settings).check()
+    cfg = LayersConfig(**settings)  # checked when built
     scan = Path(preop) if preop is not None else Path(str(summary["scan"]))
     if preop is None and not scan.is_file() and not scan.is_absolute():
         # a relative path is the one fill was given in its working folder: try beside and above the plan too
