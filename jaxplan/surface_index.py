@@ -50,8 +50,11 @@ def bucket(n: int, minimum: int = 16) -> int:
     return size
 
 
-#: The sizes a grid's point rows and cell rows are padded to (:func:`grid_rows`): powers of two from these.
-GRID_MIN_POINTS, GRID_MIN_CELLS = 4096, 1024
+#: The sizes a grid's point rows and cell rows are padded to (:func:`grid_rows`): powers of two from these. The
+#: floor of the point rows is high (16,384: the built-in surfaces at their 20 points/mm²), so that every cloud of up
+#: to 16,384 points (with its 8,192 cell rows, :func:`cell_rows`) is one class: padding only lengthens what the walk
+#: gathers from and binary-searches, so a small cloud walks the same waypoints (was 4,096: three classes below it).
+GRID_MIN_POINTS, GRID_MIN_CELLS = 16384, 1024
 
 
 def cell_rows(n_cells: int, point_rows: int) -> int:

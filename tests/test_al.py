@@ -6,12 +6,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxplan import diff, patterns, planner, surfaces, tune
+from jaxplan import diff, patterns, planner, tune
 from jaxplan.errors import JaxplanError
 from jaxplan.kernels import al
 from jaxplan.kernels import objective as obj
 from jaxplan.kernels import step as kstep
 from jaxplan.kernels import walk as wk
+
+import clouds as canon  # the canonical clouds the tests share (tests/clouds.py)
 
 STP = 0.75
 PATTERN = patterns.zigzag(1.5, 6.0, 6.0)  # 0.75 divides every leg: full steps only
@@ -19,8 +21,10 @@ PATTERN = patterns.zigzag(1.5, 6.0, 6.0)  # 0.75 divides every leg: full steps o
 
 @pytest.fixture(scope="module")
 def walk():
-    cloud = surfaces.semi_ellipsoid()
-    j, d = diff.mapping_objective(cloud, PATTERN, STP, aux=True)
+    cloud = canon.semi_ellipsoid()
+    # on the surface of tests/test_diff.py's continuity tests (steps up to 1.6 mm, 64 step slots): their compiled
+    # walk, not one of its own (the same points gathered: a wider cell holds the ROI's box at any stp up to 1.6)
+    j, d = diff.mapping_objective(cloud, PATTERN, STP, max_stp=1.6, aux=True)
     return cloud, diff.prepare(cloud, STP), d
 
 
@@ -83,7 +87,7 @@ def test_keep_out_disc_on_the_semi_ellipsoid(walk, al_walk):
 
 
 def test_keep_out_that_blocks_the_pattern_is_one_clear_error():
-    cloud = surfaces.semi_ellipsoid(density=5.0)
+    cloud = canon.semi_ellipsoid(5.0)
     with pytest.raises(JaxplanError, match="cover the whole pattern"):
         diff.mapping_objective(cloud, PATTERN, 1.0, solver="al", keepout=[((0.0, 0.0, 9.0), 20.0)])
     with pytest.raises(JaxplanError, match="clearance"):
@@ -104,7 +108,7 @@ def test_al_solves_the_geodesic_step_like_the_multisection():
     """``solver="al"`` with ``method="geodesic"``: the AL's objective is the tangent-plane angle's
     deviation from the geodesic target; on the semi-ellipsoid zigzag its path is the multisection's
     (same waypoints within 1e-4 mm, float32), and ``jaxplan.diff`` takes it too."""
-    cloud = surfaces.semi_ellipsoid()
+    cloud = canon.semi_ellipsoid()
     exact = planner.map_path(cloud, PATTERN, stp=STP, method="geodesic")
     by_al = planner.map_path(cloud, PATTERN, stp=STP, method="geodesic", solver="al")
     assert exact.points.shape == by_al.points.shape and not by_al.gaps

@@ -15,10 +15,12 @@ from jaxplan.errors import JaxplanError
 from jaxplan.layers.config import LayersConfig
 from jaxplan.tune import TuneConfig
 
+import clouds as canon  # the canonical clouds the tests share (tests/clouds.py)
+
 
 @pytest.fixture(scope="module")
 def cap():
-    return surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=40.0, seed=2)
+    return canon.sphere40()
 
 
 @pytest.mark.parametrize("cls, name, value, allowed", [

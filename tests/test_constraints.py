@@ -5,10 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from jaxplan import constraints, patterns, planner, surfaces
+from jaxplan import constraints, patterns, planner
 from jaxplan.cli.main import main
 from jaxplan.errors import JaxplanError
 from jaxplan.kernels import al
+
+import clouds as canon  # the canonical clouds the tests share (tests/clouds.py)
 
 STP = 0.75
 PATTERN = patterns.zigzag(1.5, 6.0, 6.0)  # centred on the semi-ellipsoid's top, passes at y = -3 .. 3
@@ -16,7 +18,7 @@ PATTERN = patterns.zigzag(1.5, 6.0, 6.0)  # centred on the semi-ellipsoid's top,
 
 @pytest.fixture(scope="module")
 def cloud():
-    return surfaces.semi_ellipsoid()
+    return canon.semi_ellipsoid()
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +87,7 @@ def test_slope_limit_every_accepted_step_respects_it_and_the_rest_are_gaps(cloud
     (dict(keep_out=[[0.0, 0.0, 9.0]], keep_out_radius=40.0, solver="al"), "exclude every waypoint"),
 ])
 def test_bad_constraints_are_one_clear_error(kw, match):
-    cloud = surfaces.semi_ellipsoid(density=5.0)
+    cloud = canon.semi_ellipsoid(5.0)
     with pytest.raises(JaxplanError, match=match):
         planner.map_path(cloud, PATTERN, stp=1.5, **kw)
 

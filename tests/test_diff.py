@@ -8,14 +8,16 @@ import numpy as np
 import pytest
 
 import jaxplan
-from jaxplan import diff, patterns, planner, surfaces
+from jaxplan import diff, patterns, planner
 from jaxplan.errors import JaxplanError
+
+import clouds as canon  # the canonical clouds the tests share (tests/clouds.py)
 
 PATTERN = patterns.zigzag(1.5, 6.0, 6.0)  # legs of 6 and 1.5 mm
 CASES = {  # the paper's three surfaces; on the origami the raster sits beside the apex
-    "semi-ellipsoid": (surfaces.semi_ellipsoid, PATTERN),
-    "cosine": (surfaces.cosine_surface, PATTERN),
-    "origami": (surfaces.origami, patterns.zigzag(1.5, 6.0, 6.0, center=(6.0, 6.0))),
+    "semi-ellipsoid": (canon.semi_ellipsoid, PATTERN),
+    "cosine": (canon.cosine, PATTERN),
+    "origami": (canon.origami, patterns.zigzag(1.5, 6.0, 6.0, center=(6.0, 6.0))),
 }
 #: stp values as multiples of Eq. 5's, none at a whole number of steps per leg (J has kinks there)
 FACTORS = (0.62, 0.8, 0.93, 1.17, 1.37)
@@ -122,7 +124,7 @@ def test_gradient_in_the_pattern_offset(setup, setup64):
 
 
 def test_continuous_in_stp_where_the_planner_jumps():
-    cloud = surfaces.semi_ellipsoid()
+    cloud = canon.semi_ellipsoid()
     f = lambda s: float(diff.mapping_objective(cloud, PATTERN, s, max_stp=1.6, min_stp=0.9))
     below, above = f(1.0 - 1e-4), f(1.0 + 1e-4)  # 6 mm legs: 7 steps (the last tiny) vs 6
     assert abs(below - above) < 2e-6
@@ -147,7 +149,7 @@ def test_gradient_in_the_cloud_points(setup):
 
 
 def test_vmap_over_stp():
-    cloud = surfaces.semi_ellipsoid()
+    cloud = canon.semi_ellipsoid()
     # min_stp as in test_continuous_in_stp_where_the_planner_jumps: the single call's walk is compiled once
     f = jax.vmap(lambda s: diff.mapping_objective(cloud, PATTERN, s, max_stp=1.6, min_stp=0.9))
     js = np.asarray(f(jnp.array([1.1, 1.3])))
@@ -165,7 +167,7 @@ def test_vmap_over_stp():
     (dict(stp=1.0, pattern=np.full((3, 2), np.nan)), "NaN"),
 ])
 def test_bad_input_is_one_clear_error(kwargs, match):
-    cloud = surfaces.semi_ellipsoid(density=5.0)
+    cloud = canon.semi_ellipsoid(5.0)
     pattern = kwargs.pop("pattern", patterns.zigzag(1.5, 3.0, 3.0))
     with pytest.raises(JaxplanError, match=match):
         diff.mapping_objective(cloud, pattern, **kwargs)
@@ -177,7 +179,7 @@ def test_geodesic_equals_the_planner_and_its_gradient_matches_central_difference
     and J where stp divides every leg (within float32 rounding; the ROI quadric's plane, used
     before, was 1.1e-4 mm and 1.2e-7 in J off), and dJ/dstp through the cubic's fit (forward mode)
     matches central differences of the same function with its point selection held."""
-    cloud = surfaces.semi_ellipsoid()
+    cloud = canon.semi_ellipsoid()
     surf, slots = diff.prepare(cloud, 0.9), diff.slots_for(PATTERN, 0.7)
     f = lambda s, held=None: diff.mapping_objective(surf, PATTERN, s, method="geodesic", max_steps=slots,
                                                     frozen=held, aux=True)  # one compiled walk for all calls
@@ -198,7 +200,7 @@ def test_a_parted_walk_counts_the_steps_it_did_not_make():
     """A line that runs off the semi-ellipsoid (radius 11 mm along x): the walk fails near the edge,
     and J counts every step it did not make at the worst per-step values, so the parted walk is
     far worse than the part it mapped (the dropped steps used to leave the means, J no worse)."""
-    surf = diff.prepare(surfaces.semi_ellipsoid(), 1.0)
+    surf = diff.prepare(canon.semi_ellipsoid(), 1.0)
     f = lambda uv: diff.mapping_objective(surf, np.array(uv), 1.0, max_steps=32, aux=True)  # one compile
     j_off, d_off = f([[4.0, 0.5], [20.0, 0.5]])  # 16 mm, the last 4 of them off the cloud
     j_on, d_on = f([[4.0, 0.5], [9.0, 0.5]])
@@ -217,7 +219,7 @@ def test_no_choices_has_the_structure_of_held_choices_under_jit(wide):
     ``choices`` (the same pytree structure, shapes and dtypes: ``choices`` carries ``use``), in float32 and
     float64; and a prepared surface closed over by ``jit`` (a constant, not an argument) traces. Traced only
     (``jax.eval_shape``): nothing is compiled."""
-    cloud = surfaces.semi_ellipsoid(density=5.0)
+    cloud = canon.semi_ellipsoid(5.0)
     uv = patterns.zigzag(1.5, 3.0, 3.0)
     with jax.enable_x64(wide):
         surf = diff.prepare(cloud, 1.0)
@@ -231,7 +233,7 @@ def test_no_choices_has_the_structure_of_held_choices_under_jit(wide):
 @pytest.fixture(scope="module")
 def golden_cloud():
     """The cloud of the golden record's mapping cases (tests/golden/record.py: the demo's semi-ellipsoid)."""
-    return surfaces.semi_ellipsoid()
+    return canon.semi_ellipsoid()
 
 
 @pytest.mark.parametrize("method", ["conformal", "geodesic"])

@@ -2,15 +2,17 @@
 
 import numpy as np
 
-from jaxplan import patterns, planner, surfaces
+from jaxplan import patterns, planner
 from jaxplan.kernels import objective
+
+import clouds as canon  # the canonical clouds the tests share (tests/clouds.py)
 
 
 def test_path_objective_equals_the_metrics_J_on_a_mapped_zigzag():
     """On a zigzag mapped onto the semi-ellipsoid, J_d and J_a of ``kernels.objective.path_objective``
     (per segment, weighted by its steps and angles) equal the ``J_d``/``J_a`` that ``map_path`` reports,
     and a step objective is zero exactly at the target chord on a straight run."""
-    cloud = surfaces.semi_ellipsoid(density=20.0)
+    cloud = canon.semi_ellipsoid()
     path = planner.map_path(cloud, patterns.zigzag(1.5, 8.0, 6.0), stp=0.6)
     sums, counts = np.zeros(2), np.zeros(2)
     for k in np.unique(path.segment):

@@ -8,6 +8,8 @@ import pytest
 import jaxplan
 from jaxplan import JaxplanError, patterns, planner, surfaces
 
+import clouds as canon  # the canonical clouds the tests share (tests/clouds.py)
+
 
 def _kabsch_rms(a: np.ndarray, b: np.ndarray) -> float:
     """RMS distance after the best rigid motion taking ``a`` onto ``b``."""
@@ -26,7 +28,7 @@ def tilted_plane():
 
 @pytest.fixture(scope="module")
 def sphere():
-    return surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=40.0, seed=2)
+    return canon.sphere40()
 
 
 @pytest.mark.parametrize("pattern", ["knot", "zigzag", "spiral"])
@@ -315,7 +317,7 @@ def test_surface_queries_in_fixed_blocks_do_not_depend_on_the_other_queries(sphe
 def test_surface_index_is_the_shuffled_cloud_sorted_by_cell():
     """The hash holds every point once, shuffled by the seed's permutation and then stably sorted by
     cell key (a cell over its cap is a random subsample), cells with their first point and count."""
-    cloud = surfaces.semi_ellipsoid(seed=0)
+    cloud = canon.semi_ellipsoid()
     index = planner.SurfaceIndex.build(cloud, 0.5, seed=3)
     rel = cloud.points - cloud.points.mean(axis=0)
     rel = rel[np.random.default_rng(3).permutation(len(rel))]
@@ -345,7 +347,7 @@ def test_grid_padding_and_the_one_cap_gather_the_same_points(monkeypatch):
     from jaxplan import surface_index as si
     from jaxplan.kernels import neighbors
 
-    cloud = surfaces.semi_ellipsoid(seed=0)
+    cloud = canon.semi_ellipsoid()
     index = planner.SurfaceIndex.build(cloud, 0.5, seed=3)
     n, m = len(cloud.points), int(np.sum(np.asarray(index.grid.keys) < 2**31 - 1))
     rows, cells = index.grid.points.shape[0], index.grid.keys.shape[0]
@@ -396,7 +398,7 @@ def test_local_neighbours_are_the_full_index_neighbours(planar):
     beyond its rim (a second round) and far outside its footprint (the full index)."""
     from jaxplan.cloud import LocalNeighbors, NeighborIndex
 
-    cloud = surfaces.semi_ellipsoid(seed=0)  # steep rim: 3-D neighbours reach over several xy cells
+    cloud = canon.semi_ellipsoid()  # steep rim: 3-D neighbours reach over several xy cells
     pts = cloud.points
     rng = np.random.default_rng(5)
     q = np.r_[pts[rng.choice(len(pts), 150, replace=False)], pts[:20] + rng.normal(0, 1.5, (20, 3)),

@@ -6,15 +6,17 @@ import math
 import numpy as np
 import pytest
 
-from jaxplan import diff, patterns, planner, surfaces, tune
+from jaxplan import diff, patterns, planner, tune
 from jaxplan.cli.main import main
 from jaxplan.errors import JaxplanError
 
+import clouds as canon  # the canonical clouds the tests share (tests/clouds.py)
+
 PATTERN = patterns.zigzag(1.5, 6.0, 6.0)
 CASES = {
-    "semi-ellipsoid": (surfaces.semi_ellipsoid, PATTERN),
-    "cosine": (surfaces.cosine_surface, PATTERN),
-    "origami": (surfaces.origami, patterns.zigzag(1.5, 6.0, 6.0, center=(6.0, 6.0))),
+    "semi-ellipsoid": (canon.semi_ellipsoid, PATTERN),
+    "cosine": (canon.cosine, PATTERN),
+    "origami": (canon.origami, patterns.zigzag(1.5, 6.0, 6.0, center=(6.0, 6.0))),
 }
 
 
@@ -76,7 +78,7 @@ def test_default_weight_puts_the_optimum_near_eq5_on_the_semi_ellipsoid(prepared
     (dict(bracket=2), "bracket"),
 ])
 def test_bad_settings_are_one_clear_error(changes, match):
-    cloud = surfaces.semi_ellipsoid(density=5.0)
+    cloud = canon.semi_ellipsoid(5.0)
     with pytest.raises(JaxplanError, match=match):
         tune.tune_stp(cloud, patterns.zigzag(1.5, 6.0, 6.0), **changes)
 

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 
 import jaxplan
-from jaxplan import JaxplanError, patterns, planner, surfaces
+from jaxplan import JaxplanError, patterns, planner
 
+import clouds as canon  # the canonical clouds the tests share (tests/clouds.py)
 from geodesic_reference import cosine_graph, ellipsoid_graph, geodesic_polygon
 
 PATTERNS = {"zigzag": lambda: patterns.zigzag(1.5, 11.0, 11.0), "spiral": lambda: patterns.square_spiral(1.5, 3)}
@@ -19,7 +20,7 @@ PATTERNS = {"zigzag": lambda: patterns.zigzag(1.5, 11.0, 11.0), "spiral": lambda
 @pytest.fixture(scope="module")
 def sphere20():
     """A 10 mm sphere cap at 20 points/mm², the density of the built-in surfaces."""
-    return surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=2)
+    return canon.sphere20()
 
 
 def _chord_and_corner_errors(path):
@@ -93,8 +94,8 @@ def test_check_density_states_what_the_walk_needs(sphere20):
 # ------------------------------------------------------------------------- geodesic
 @pytest.fixture(scope="module")
 def analytic80():
-    return {"cosine": (surfaces.cosine_surface(density=80.0, seed=0), cosine_graph()),
-            "ellipsoid": (surfaces.semi_ellipsoid(density=80.0, seed=0), ellipsoid_graph())}
+    return {"cosine": (canon.analytic80("cosine"), cosine_graph()),
+            "ellipsoid": (canon.analytic80("ellipsoid"), ellipsoid_graph())}
 
 
 def _deviation(path, graph):
@@ -188,7 +189,7 @@ def test_cli_geodesic_method_warning_and_gap_causes(tmp_path, capsys):
     from jaxplan.cli.main import main
 
     cloud = tmp_path / "sphere.ply"
-    jaxplan.save_cloud(cloud, surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=2))
+    jaxplan.save_cloud(cloud, canon.sphere20())
     out = tmp_path / "g.csv"
     assert main(["map", str(cloud), "--pattern", "zigzag", "--spacing", "1.5", "--length", "30", "--width", "4",
                  "--stp", "0.3", "--method", "geodesic", "--out", str(out)]) == 0

@@ -1,0 +1,51 @@
+"""Issue 30 (branch i30t): the grid's point-row floor (``surface_index.GRID_MIN_POINTS``) at 4,096 (before) and
+16,384 (after) on four clouds below 16,384 points: the same waypoints, normals and J bit for bit (a single pass and
+a batch of two), and the warm ``map_path`` time of each, interleaved in one process (median of 5).
+
+    JAXPLAN_CACHE_DIR=$(mktemp -d) .venv/bin/python benchmarks/check_grid_floor.py
+"""
+import time, sys
+import numpy as np
+import jaxplan
+from jaxplan import surfaces, patterns, planner
+from jaxplan import surface_index as si
+
+def clouds():
+    s20 = surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=2)
+    hole = np.linalg.norm(s20.points[:, :2] - np.array([1.0, 0.5]), axis=1) < 1.2
+    return {
+        "semi-ellipsoid d5 (3137)": (surfaces.semi_ellipsoid(density=5.0), patterns.zigzag(1.5, 6.0, 6.0), 1.0),
+        "sphere60 cap d20 (6283)": (surfaces.sphere_cap(radius=10.0, max_polar_deg=60.0, density=20.0, seed=1),
+                                    patterns.zigzag(1.5, 8.0, 8.0), 0.5),
+        "plane d20 (8000)": (surfaces.plane(size=20.0, tilt_deg=25.0, density=20.0), patterns.zigzag(1.5, 10.0, 10.0), 0.5),
+        "sphere20 less a hole": (jaxplan.PointCloud(s20.points[~hole], normals=s20.normals[~hole]),
+                                 patterns.zigzag(1.0, 8.0, 8.0), 0.3),
+    }
+
+res = {}
+for floor in (4096, 16384):
+    si.GRID_MIN_POINTS = floor
+    for name, (cloud, uv, stp) in clouds().items():
+        p = jaxplan.map_path(cloud, uv, stp=stp)
+        g = planner.as_index(cloud, stp).grid
+        b = jaxplan.map_path(cloud, [uv, uv + np.array([0.3, 0.2])], stp=stp)
+        res[(floor, name)] = ((p, b), g.points.shape[0], g.keys.shape[0], cloud, uv, stp)
+        print(floor, name, "rows", g.points.shape[0], "cells", g.keys.shape[0], "waypoints", len(p.points), "gaps", len(p.gaps), flush=True)
+ok = True
+for name in clouds():
+    (a, ab), (b, bb) = res[(4096, name)][0], res[(16384, name)][0]
+    same = all(np.array_equal(x.points, y.points) and np.array_equal(x.normals, y.normals) and x.metrics["J"] == y.metrics["J"]
+               for x, y in [(a, b)] + list(zip(ab, bb)))
+    ok &= same
+    print(f"{name}: bit for bit {same} (max |d| {np.abs(a.points - b.points).max() if a.points.shape == b.points.shape else 'shape'})")
+# warm time side by side, interleaved
+for name in clouds():
+    t = {4096: [], 16384: []}
+    for rep in range(5):
+        for floor in (4096, 16384):
+            _, _, _, cloud, uv, stp = res[(floor, name)]
+            si.GRID_MIN_POINTS = floor
+            t0 = time.perf_counter(); jaxplan.map_path(cloud, uv, stp=stp); t[floor].append(time.perf_counter() - t0)
+    m4, m16 = np.median(t[4096]), np.median(t[16384])
+    print(f"{name}: warm map_path median {m4*1e3:.1f} ms (4096) vs {m16*1e3:.1f} ms (16384), ratio {m16/m4:.3f}")
+print("ALL BIT FOR BIT" if ok else "DIFFERENT")

@@ -1,0 +1,62 @@
+"""The canonical clouds the tests share (docs/development.md, *Tests*): each built once per test process.
+
+A test that walks one of these asks for the compiled walk of its shape class (``surface_index.grid_rows``: the
+point rows, the cell rows, the slots set by density x stp², docs/method.md *Compiled shapes*), so tests that take
+the same cloud at the same ``stp`` share one compile; and the cloud's host-side preparation (its surface indexes,
+``diff`` surfaces and neighbour index, kept on the :class:`jaxplan.PointCloud`) is done once for all of them.
+Each function returns the same object on every call: a test must not change it (build a new cloud from its
+points instead, as the holed clouds of tests/test_walk.py do).
+
+The clouds, each with the point rows of its compiled walks:
+
+- :func:`semi_ellipsoid`: the demo's and the golden record's semi-ellipsoid (20 points/mm², 12,550 points, 16,384
+  rows); ``density=5.0`` the sparse one of the bad-input tests (3,137 points, also 16,384 rows);
+- :func:`sphere20` / :func:`sphere40`: the 10 mm sphere cap to 70° at 20 and 40 points/mm² (8,268 and 16,537
+  points: 16,384 and 32,768 rows);
+- :func:`cosine` and :func:`origami`: the paper's other two surfaces at their built-in densities (16,384 and
+  65,536 rows);
+- :func:`analytic80`: the cosine surface and the semi-ellipsoid at 80 points/mm² (the geodesic references).
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+from jaxplan import surfaces
+
+
+@cache
+def semi_ellipsoid(density: float = 20.0):
+    """``surfaces.semi_ellipsoid(density=density)`` (seed 0)."""
+    return surfaces.semi_ellipsoid(density=density)
+
+
+@cache
+def sphere20():
+    """A 10 mm sphere cap to 70° at 20 points/mm², the density of the built-in surfaces (seed 2)."""
+    return surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=2)
+
+
+@cache
+def sphere40():
+    """The cap of :func:`sphere20` at 40 points/mm² (seed 2)."""
+    return surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=40.0, seed=2)
+
+
+@cache
+def cosine():
+    """``surfaces.cosine_surface()`` (100 points/mm², seed 0)."""
+    return surfaces.cosine_surface()
+
+
+@cache
+def origami():
+    """``surfaces.origami()`` (60 points/mm², seed 0)."""
+    return surfaces.origami()
+
+
+@cache
+def analytic80(name: str):
+    """The cosine surface (``"cosine"``) or the semi-ellipsoid (``"ellipsoid"``) at 80 points/mm² (seed 0)."""
+    make = {"cosine": surfaces.cosine_surface, "ellipsoid": surfaces.semi_ellipsoid}[name]
+    return make(density=80.0, seed=0)
