@@ -4,11 +4,14 @@ a batch of two), and the warm ``map_path`` time of each, interleaved in one proc
 
     JAXPLAN_CACHE_DIR=$(mktemp -d) .venv/bin/python benchmarks/check_grid_floor.py
 """
-import time, sys
+import time
+
 import numpy as np
+
 import jaxplan
-from jaxplan import surfaces, patterns, planner
+from jaxplan import patterns, planner, surfaces
 from jaxplan import surface_index as si
+
 
 def clouds():
     s20 = surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=2)
@@ -41,7 +44,7 @@ for name in clouds():
 # warm time side by side, interleaved
 for name in clouds():
     t = {4096: [], 16384: []}
-    for rep in range(5):
+    for _rep in range(5):
         for floor in (4096, 16384):
             _, _, _, cloud, uv, stp = res[(floor, name)]
             si.GRID_MIN_POINTS = floor
