@@ -3,14 +3,33 @@
 a batch of two), and the warm ``map_path`` time of each, interleaved in one process (median of 5).
 
     JAXPLAN_CACHE_DIR=$(mktemp -d) .venv/bin/python benchmarks/check_grid_floor.py
+    JAXPLAN_CACHE_DIR=$(mktemp -d) .venv/bin/python benchmarks/check_grid_floor.py fill   # tests/test_layers.py's
+        # cylinder hole (10,277 points; its fill walks a cut-out of under 4,096), three layers: the tool path bit for bit
 """
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 import jaxplan
 from jaxplan import patterns, planner, surfaces
 from jaxplan import surface_index as si
+
+if sys.argv[1:] == ["fill"]:
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from layers_shapes import cylinder_hole
+
+    out = {}
+    for floor in (4096, 16384):
+        si.GRID_MIN_POINTS = floor
+        plan = jaxplan.plan_layers(cylinder_hole(radius=6.0, depth=3.0), layer_height=1.0, width=1.0, progress=False)
+        out[floor] = plan.wounds[0].toolpath
+        print(floor, "waypoints", len(out[floor].points), flush=True)
+    a, b = out[4096], out[16384]
+    same = a.points.shape == b.points.shape and np.array_equal(a.points, b.points)
+    print("cylinder hole, three layers:", "ALL BIT FOR BIT" if same else "DIFFERENT")
+    sys.exit(0)
 
 
 def clouds():
