@@ -9,6 +9,7 @@ a batch of two), and the warm ``map_path`` time of each, interleaved in one proc
 import sys
 import time
 from pathlib import Path
+from unittest import mock
 
 import numpy as np
 
@@ -22,14 +23,20 @@ if sys.argv[1:] == ["fill"]:
 
     out = {}
     for floor in (4096, 16384):
-        si.GRID_MIN_POINTS = floor
-        plan = jaxplan.plan_layers(cylinder_hole(radius=6.0, depth=3.0), layer_height=1.0, width=1.0, progress=False)
+        with mock.patch.object(si, "GRID_MIN_POINTS", floor):
+            plan = jaxplan.plan_layers(cylinder_hole(radius=6.0, depth=3.0), layer_height=1.0, width=1.0,
+                                       progress=False)
         out[floor] = plan.wounds[0].toolpath
         print(floor, "waypoints", len(out[floor].points), flush=True)
     a, b = out[4096], out[16384]
     same = a.points.shape == b.points.shape and np.array_equal(a.points, b.points)
     print("cylinder hole, three layers:", "ALL BIT FOR BIT" if same else "DIFFERENT")
     sys.exit(0)
+
+
+def floor_of(rows):
+    """The point-row floor set to ``rows`` for the ``with`` block (a scoped patch: restored after it)."""
+    return mock.patch.object(si, "GRID_MIN_POINTS", rows)
 
 
 def clouds():
@@ -46,11 +53,11 @@ def clouds():
 
 res = {}
 for floor in (4096, 16384):
-    si.GRID_MIN_POINTS = floor
     for name, (cloud, uv, stp) in clouds().items():
-        p = jaxplan.map_path(cloud, uv, stp=stp)
-        g = planner.as_index(cloud, stp).grid
-        b = jaxplan.map_path(cloud, [uv, uv + np.array([0.3, 0.2])], stp=stp)
+        with floor_of(floor):  # the index is built (and kept on the cloud) at this floor
+            p = jaxplan.map_path(cloud, uv, stp=stp)
+            g = planner.as_index(cloud, stp).grid
+            b = jaxplan.map_path(cloud, [uv, uv + np.array([0.3, 0.2])], stp=stp)
         res[(floor, name)] = ((p, b), g.points.shape[0], g.keys.shape[0], cloud, uv, stp)
         print(floor, name, "rows", g.points.shape[0], "cells", g.keys.shape[0], "waypoints", len(p.points), "gaps", len(p.gaps), flush=True)
 ok = True
@@ -66,8 +73,9 @@ for name in clouds():
     for _rep in range(5):
         for floor in (4096, 16384):
             _, _, _, cloud, uv, stp = res[(floor, name)]
-            si.GRID_MIN_POINTS = floor
-            t0 = time.perf_counter(); jaxplan.map_path(cloud, uv, stp=stp); t[floor].append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            jaxplan.map_path(cloud, uv, stp=stp)  # the cloud's kept index of this floor
+            t[floor].append(time.perf_counter() - t0)
     m4, m16 = np.median(t[4096]), np.median(t[16384])
     print(f"{name}: warm map_path median {m4*1e3:.1f} ms (4096) vs {m16*1e3:.1f} ms (16384), ratio {m16/m4:.3f}")
 print("ALL BIT FOR BIT" if ok else "DIFFERENT")
