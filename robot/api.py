@@ -98,6 +98,8 @@ class Export:
       surface: the print surface under ``path`` (base frame, mm; ``path`` is the tip, ``standoff_mm`` off it).
       feed_mm_s: ``(M,)`` the G-code's printing speed into each waypoint (mm/s,
         :func:`~jaxplan.robot.timing.gcode_feeds`).
+      travel_feed_mm_s: ``(M,)`` the speed (mm/s) of the travel block into each stroke start
+        (:func:`~jaxplan.robot.timing.travel_feeds`: the travel speed, lowered where the joints need longer).
     """
 
     setup: Setup
@@ -112,6 +114,7 @@ class Export:
     clearance: dict | None = None
     surface: ToolPath | None = None
     feed_mm_s: np.ndarray | None = None
+    travel_feed_mm_s: np.ndarray | None = None
 
     @property
     def rotations(self) -> np.ndarray:
@@ -127,7 +130,8 @@ class Export:
                           c.filament_diameter_mm, c.flow, c.syringe_diameter_mm, c.travel_clearance_mm,
                           header=header, reasons=self.check.reasons, purge_mm3=c.purge_mm3, feed_mm_s=self.feed_mm_s,
                           deposit_lengths=None if self.surface is None else self.surface.segment_lengths(),
-                          travel_lift_mm=None if self.travel is None else self.travel.lifts())
+                          travel_lift_mm=None if self.travel is None else self.travel.lifts(),
+                          travel_feed_mm_s=self.travel_feed_mm_s)
 
     def write(self, poses_csv=None, poses_json=None, joints_csv=None, gcode=None, header=None) -> None:
         """Write the named files (atomically; see :mod:`jaxplan.robot.export`)."""
@@ -269,18 +273,18 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
         base = refine_segments(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
         warm = _continued(solved[5], lo, hi, ~np.isin(base.stroke, jumped))
     surf, pb, pn, beads, off, chk, D, tilt, t_tilt = best[1]
-    t, cont, tm, feed = _timed(s.arm, pb, chk, config)
-    meta = _export_meta(s, config, pb, t, tm, feed, off)
+    trav, clear, t_travel, t_coll = _travel_and_clearance(s.arm, s.tcp_mm, chk, config, cloud, tool, beads)
+    t, cont, tm, feed, tfeed = _timed(s.arm, pb, chk, config, trav)
+    meta = _export_meta(s, config, pb, t, tm, feed, off, tfeed)
     meta["refined_segments"] = len(surf) - n0
     if tilt is not None:
         meta["clear_tilt"] = tilt
-    trav, clear, t_travel, t_coll = _travel_and_clearance(s.arm, s.tcp_mm, chk, config, cloud, tool, beads)
     meta["travel"] = trav.summary(config.jump_bound_deg)
     if clear is not None:
         meta["tool"] = [list(p) for p in tool]
         meta["min_clearance_mm"] = clear["min_clearance_mm"]
     meta["check_time_s"] = {"collision": round(t_tilt + t_coll, 3), "travel_ik": round(t_travel, 3)}
-    ex = Export(s, chk.path, chk, t, cont, config, meta, tm, trav, clear, surf, feed)
+    ex = Export(s, chk.path, chk, t, cont, config, meta, tm, trav, clear, surf, feed, tfeed)
     _check_finite(ex)
     why = refusal(ex, allow_unreachable, allow_jumps, allow_collisions=allow_collisions)
     if why:
@@ -316,7 +320,8 @@ def _too_fast(ex: Export, overrides: dict) -> str:
 def _check_finite(ex: Export) -> None:
     """No NaN or infinity reaches an output: the time stamps, the feeds, the joints, the poses and the
     time-optimal times are finite (else a one-line :class:`~jaxplan.errors.JaxplanError`, nothing written)."""
-    arrays = {"time stamps": ex.t, "G-code feed": ex.feed_mm_s, "joint angles": ex.check.q,
+    arrays = {"time stamps": ex.t, "G-code feed": ex.feed_mm_s, "travel feed": ex.travel_feed_mm_s,
+              "joint angles": ex.check.q,
               "waypoints": ex.path.points, "TCP orientations": ex.rotations,
               "time-optimal times": None if ex.timing is None else ex.timing.t}
     for name, a in arrays.items():
@@ -459,16 +464,17 @@ def _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt):
     return (ct.directions if ct.tilted.any() else None), ct.summary(), time.perf_counter() - t0
 
 
-def _timed(arm, pb, chk, config):
+def _timed(arm, pb, chk, config, travel=None):
     """The written program's time stamps, its continuity, the time-optimal
-    :class:`~jaxplan.robot.timing.Timing` and the G-code's printing feed per waypoint (mm/s).
+    :class:`~jaxplan.robot.timing.Timing`, the G-code's printing feed per waypoint (mm/s) and its travel
+    feed into each stroke start (mm/s; :func:`~jaxplan.robot.timing.travel_feeds`, along ``travel``'s samples)
 
     The feed is the requested speed, lowered on a stroke whose joints cannot keep it
     (:func:`~jaxplan.robot.timing.gcode_feeds`; ``config.lower_feed`` False: never lowered); the time
     stamps and the joint speeds of the continuity check are those of the program at that feed (the G-code
     as written), so a stroke printed slower is judged at its own speed."""
-    from .timing import gcode_feeds, time_export
-    from .trajectory import continuity, timestamps
+    from .timing import accel_limits, gcode_feeds, time_export, travel_feeds
+    from .trajectory import continuity, timestamps, travel_lengths
 
     t_nom = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
     tm = time_export(arm, pb, chk.q, chk.reachable, config.speed_mm_s, t_nom, config.joint_accel_rad_s2)
@@ -476,12 +482,20 @@ def _timed(arm, pb, chk, config):
         feed = gcode_feeds(tm, chk.q, chk.path, chk.reachable, np.asarray(arm.velocity, np.float64))
     else:
         feed = np.full(len(pb), float(config.speed_mm_s))
-    t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm, feed_mm_s=feed)
+    vlim = np.asarray(arm.velocity, np.float64)
+    if config.lower_feed:
+        tfeed = travel_feeds(pb, chk.q, chk.reachable, config.travel_speed,
+                             travel_lengths(pb, config.travel_clearance_mm), vlim,
+                             accel_limits(arm, config.joint_accel_rad_s2)[0], travel)
+    else:
+        tfeed = np.full(len(pb), float(config.travel_speed))
+    t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm, feed_mm_s=feed,
+                   travel_feed_mm_s=tfeed)
     cont = continuity(chk.q, t, pb.stroke, arm.velocity, config.jump_bound_deg)
-    return t, cont, tm, feed
+    return t, cont, tm, feed, tfeed
 
 
-def _export_meta(s: Setup, config, pb, t, tm, feed, standoff) -> dict:
+def _export_meta(s: Setup, config, pb, t, tm, feed, standoff, tfeed=None) -> dict:
     """The export's settings and timing for ``report.json`` / ``poses.json``."""
     from .placement import placement_json
 
@@ -501,6 +515,17 @@ def _export_meta(s: Setup, config, pb, t, tm, feed, standoff) -> dict:
         "printing_time_s": round(float(np.sum(pb.segment_lengths()[pr] / feed[pr])), 4),
         "rule": "F is the requested speed, or on a stroke whose joints cannot keep it the stroke's feasible "
                 "constant speed (toppra's joint speed and acceleration bound and the chords' joint speeds, x0.98)"}
+    if tfeed is not None:
+        starts = np.flatnonzero(~pr)[1:] if len(pr) else np.zeros(0, int)
+        low = [int(i) for i in starts if tfeed[i] < config.travel_speed]
+        meta["travel_feed"] = {
+            "requested_mm_s": config.travel_speed,
+            "min_mm_s": round(float(tfeed[starts].min()), 4) if len(starts) else config.travel_speed,
+            "n_slowed_moves": len(low),
+            "slowed": [{"to": i, "stroke": int(pb.stroke[i]), "feed_mm_s": round(float(tfeed[i]), 4)} for i in low][:50],
+            "rule": "F is the travel speed, or on a travel move whose joints need longer 0.98 x the speed at which "
+                    "the block takes the rest-to-rest joint move's time (and the posture change where its chains "
+                    "meet), and at which every joint keeps its limit between the move's IK-checked samples"}
     return meta
 
 

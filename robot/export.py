@@ -26,7 +26,9 @@ comment ``; stroke S (layer L, pass P)``. A **travel move** is one block that
 starts with a comment line ``; travel k: stroke A -> B`` followed by exactly
 three ``G0`` lines: lift ``clearance`` mm along the normal above the last
 waypoint of stroke A (its orientation), across to ``clearance`` above the first
-waypoint of B (B's orientation), descend onto it. A path of S strokes, all
+waypoint of B (B's orientation), descend onto it, all three at the travel speed's
+``F`` or, where the joints need longer for that move, at its own lower ``F``
+(:func:`jaxplan.robot.timing.travel_feeds`). A path of S strokes, all
 reachable, has exactly S - 1 travel blocks. The program opens with
 ``; approach`` (G0 above the first waypoint, G0 onto it) and closes with
 ``; retract`` (G0 lift). With ``--allow-unreachable`` a skipped waypoint inside
@@ -128,7 +130,7 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
                flow: float, syringe_diameter_mm: float | None, clearance_mm: float = DEFAULT.travel_clearance_mm,
                header: list | None = None, reasons=None, purge_mm3: float = 2.0,
                layer_lift_mm: float | None = None, feed_mm_s=None, deposit_lengths=None,
-               travel_lift_mm: dict | None = None) -> str:
+               travel_lift_mm: dict | None = None, travel_feed_mm_s=None) -> str:
     """The G-code program (flavour and blocks in the module doc) as a string.
 
     Args:
@@ -147,10 +149,14 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
         surface's when the tip stands off it).
       travel_lift_mm: ``{i: lift}``, mm: the lift of the travel move onto waypoint ``i`` where it is not the
         default (:mod:`jaxplan.robot.travel` lifts a move the arm cannot reach at it otherwise).
+      travel_feed_mm_s: ``(M,)`` the feed (mm/s) of the travel block into each stroke start (default
+        ``travel_speed_mm_s``): the export lowers it where the joints need longer
+        (:func:`jaxplan.robot.timing.travel_feeds`).
     """
     g = _Program(path, R, reachable, reasons, clearance_mm, purge_mm3, layer_lift_mm, feed_mm_s, deposit_lengths,
                  speed_mm_s, travel_speed_mm_s, filament_diameter_mm, flow, syringe_diameter_mm)
     g.lifts = dict(travel_lift_mm or {})
+    g.travel_feed = None if travel_feed_mm_s is None else np.asarray(travel_feed_mm_s, np.float64)
     g.header(header)
     printed = path.printed
     for i in range(len(path)):
@@ -189,6 +195,8 @@ class _Program:
         self.f_travel = f"F{_fmt(travel_speed_mm_s * 60.0, 1)}"
         self.purge_e = purge_mm3 * self.e_per_mm3 / flow if flow > 0 else 0.0  # E units per mm^3 of bioink
         self.out, self.total_e, self.last, self.n_travel = [], 0.0, None, 0
+        self.travel_speed = float(travel_speed_mm_s)
+        self.travel_feed = None  # (M,) the travel block's feed into each stroke start where it is lowered
 
     def pose(self, i, lift=0.0) -> str:
         x, y, z = self.P[i] + lift * self.N[i]
@@ -268,10 +276,13 @@ class _Program:
                                else ""))
         else:
             self.out.append(f"; resume after skipped waypoint(s) {last + 1}..{i - 1}")
-        self.out.append(f"G0 {self.pose(last, lift)} {self.f_travel}")
+        ft = self.f_travel
+        if self.travel_feed is not None and self.travel_feed[i] < self.travel_speed:
+            ft = f"F{_fmt(math.floor(self.travel_feed[i] * 600.0) / 10.0, 1)}"  # lowered: the joints need it
+        self.out.append(f"G0 {self.pose(last, lift)} {ft}")
         if mat is not None and mat[i] != mat[last]:
             self.out += [f"; tool change: material {int(mat[last])} -> {int(mat[i])}", f"T{int(mat[i])}", self._purge()]
-        self.out += [f"G0 {self.pose(i, lift)} {self.f_travel}", f"G0 {self.pose(i)} {self.f_travel}"]
+        self.out += [f"G0 {self.pose(i, lift)} {ft}", f"G0 {self.pose(i)} {ft}"]
         self.last = i
 
     def finish(self) -> str:

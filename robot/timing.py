@@ -282,6 +282,37 @@ def gcode_feeds(timing: Timing, q: np.ndarray, path, reachable: np.ndarray, vlim
     return feed
 
 
+def travel_feeds(path, q: np.ndarray, reachable: np.ndarray, travel_speed_mm_s: float, lengths_mm: np.ndarray,
+                 vlim: np.ndarray, alim: np.ndarray, travel=None) -> np.ndarray:
+    """``(M,)`` the feed (mm/s) of the G-code's travel block (its three ``G0``) into each stroke start: the
+    travel speed, or, where the joints cannot keep it, :data:`SAFETY` times the least of (a) the speed at which
+    the block's length ``lengths_mm[i]`` (:func:`jaxplan.robot.trajectory.travel_lengths`) takes the
+    rest-to-rest joint move's time :func:`ptp_time` from the last waypoint reached to ``i`` (so the time stamps
+    of ``poses.csv``/``joints.csv`` and the speed check's joint speeds keep the limits), and of the
+    posture change where its two chains meet, and (b) with ``travel`` (:class:`~jaxplan.robot.travel.Travel`)
+    the move's chord speed along its IK-checked samples (``v_j ds / |dq_j|`` between samples:
+    ``moves[m]["chord_mm_s"]``). The travel speed elsewhere (printed waypoints: no travel block)."""
+    M = len(q)
+    v0 = float(travel_speed_mm_s)
+    feed = np.full(M, v0)
+    vl = np.where(np.isfinite(vlim), vlim, NO_LIMIT)
+    al = np.where(np.isfinite(alim), alim, NO_LIMIT)
+    by_to = {int(m["to"]): m for m in (travel.moves if travel is not None else []) if m["kind"] == "travel"}
+    ok = np.asarray(reachable, bool)
+    last = None
+    for i in range(M):
+        if not ok[i]:
+            continue
+        if last is not None and not path.printed[i]:  # a stroke start: the travel block into it
+            mo = by_to.get(i, {})
+            t_need = max(ptp_time(q[i] - q[last], vl, al), ptp_time(np.asarray(mo.get("meet_dq", 0.0)), vl, al))
+            v = min(float(lengths_mm[i]) / t_need if t_need > 0 else math.inf, float(mo.get("chord_mm_s", math.inf)))
+            if v < v0:
+                feed[i] = SAFETY * v
+        last = i
+    return feed
+
+
 def _gap(q, i, j, reachable, t_nominal, vlim, alim) -> float:
     """Time from waypoint ``i`` (end of a run) to ``j`` (start of the next): the nominal time, at
     least the rest-to-rest joint move's (both reachable)."""

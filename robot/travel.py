@@ -141,6 +141,25 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40):
     return outq, outp, outr
 
 
+def _chain_start(P, move, part) -> np.ndarray:
+    """The waypoint (mm) a chain starts at: the move's ``from`` forwards, its ``to`` backwards."""
+    i = move["to"] if part == "bwd" else move["from"]
+    if i is None:
+        i = move["from"] if part == "bwd" else move["to"]
+    return P[int(i)]
+
+
+def _chord_speed(Pc, qq, vlim) -> float:
+    """The largest constant TCP speed (mm/s) along the samples ``Pc`` (mm, the chain's start first) with joints
+    ``qq`` (rad) at which every joint keeps its speed limit ``vlim`` between samples: ``min v_j ds / |dq_j|``
+    (``inf`` when no joint moves)."""
+    ds = np.linalg.norm(np.diff(Pc, axis=0), axis=1)
+    dq = np.abs(np.diff(qq, axis=0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v = np.where(dq > 0, vlim[None, :] * ds[:, None] / dq, math.inf)
+    return float(v.min(initial=math.inf))
+
+
 def _reached(cp, cr, pos_tol_mm) -> np.ndarray:
     return (cp <= pos_tol_mm) & (cr <= ROT_TOL_DEG)
 
@@ -250,6 +269,8 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
     _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves)
     pts, rots, qs, reached, mv, steps, dep = [], [], [], [], [], [], []
     ends = {}
+    vlim = np.where(np.isfinite(arm.velocity), np.asarray(arm.velocity, np.float64), 1e9)
+    P0 = [_chain_start(P, moves[m], part) for (m, part, _g) in info]
     for c, ((Pc, Rc), (m, _part, g)) in enumerate(zip(chains, info)):
         qq = np.r_[q0[c][None], cq[c]]
         st = np.degrees(np.abs(np.diff(qq, axis=0)).max(axis=1))
@@ -261,9 +282,11 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
         mo["n_samples"] = mo.get("n_samples", 0) + len(Pc)
         mo["reached"] = bool(mo.get("reached", True) and r_ok.all())
         mo["max_step_deg"] = round(max(mo.get("max_step_deg", 0.0), float(st.max(initial=0.0))), 3)
+        mo["chord_mm_s"] = min(mo.get("chord_mm_s", math.inf), _chord_speed(np.r_[P0[c][None], Pc], qq, vlim))
         ends.setdefault(m, []).append(cq[c][-1] if len(cq[c]) else q0[c])
     for m, mo in enumerate(moves):
         e = ends.get(m, [])
         mo["reconfigure_deg"] = round(float(np.degrees(np.abs(e[0] - e[1]).max())), 3) if len(e) == 2 else 0.0
+        mo["meet_dq"] = (e[0] - e[1]) if len(e) == 2 else np.zeros(arm.n_dof)
     return Travel(np.concatenate(pts), np.concatenate(rots), np.concatenate(qs), np.concatenate(reached),
                   np.concatenate(mv), moves, np.concatenate(steps), np.concatenate(dep))

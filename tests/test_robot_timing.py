@@ -235,7 +235,8 @@ def test_refusal_judges_the_program_as_written():
     every stroke; the joint speeds the G-code implies (each printed segment at its own F, each travel move at
     the travel speed) are within the URDF limits and the report states the lowered feed and the feasible
     speed. Asked for a fixed speed (``lower_feed=False``) it is refused naming the printing speed that would
-    do; with a 5000 mm/s travel it is refused naming the travel speed (travel is never lowered)."""
+    do; with a fixed 5000 mm/s travel it is refused naming the travel speed (with ``lower_feed`` the travel
+    block's feed is lowered too: :func:`test_a_travel_move_too_fast_for_the_joints_gets_its_own_feed`)."""
     import sys
     from pathlib import Path
 
@@ -264,8 +265,60 @@ def test_refusal_judges_the_program_as_written():
         export_toolpath(path, cfg.replace(lower_feed=False))
     assert "a travel speed of" not in str(e.value)
     with pytest.raises(RefusedError, match="travel speed of") as e:
-        export_toolpath(path, cfg.replace(travel_speed_mm_s=5000.0))
+        export_toolpath(path, RobotConfig(speed_mm_s=5.0, travel_speed_mm_s=5000.0, lower_feed=False))
     assert "a printing speed of" not in str(e.value)
+
+
+def _travel_blocks(text):
+    """Per ``; travel`` block of a G-code: its three ``G0`` lines' ``(xyz (3, 3) mm, F mm/min (3,))``."""
+    out, lines = [], text.splitlines()
+    for k, ln in enumerate(lines):
+        if ln.startswith("; travel "):
+            g0 = [t for t in lines[k + 1:k + 8] if t.startswith("G0 ")][:3]
+            tok = [{t[0]: float(t[1:]) for t in g.split(";")[0].split()[1:]} for g in g0]
+            out.append((np.array([[t["X"], t["Y"], t["Z"]] for t in tok]), np.array([t["F"] for t in tok])))
+    return out
+
+
+def test_a_travel_move_too_fast_for_the_joints_gets_its_own_feed():
+    """The zigzag printed at 5 mm/s with a travel speed of 5000 mm/s (the joints cannot turn between the
+    strokes in the milliseconds that gives): exported with no override flag, every travel block's three G0 at
+    one lowered F, and at that F the block (its lift, across and descent as written) takes at least the
+    rest-to-rest joint move's time (``ptp_time``, the URDF's speed limits, the acceleration limit used);
+    ``poses.csv``'s time stamps are the written ones, the speed check passes at them, and ``report.json``'s
+    ``travel_feed`` says which moves were slowed. The stop-38 code refused this (a travel at the travel speed)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_robot import cap_zigzag
+
+    from jaxplan.robot.api import export_toolpath
+    from jaxplan.robot.config import RobotConfig
+    from jaxplan.robot.timing import accel_limits
+
+    path = cap_zigzag(half=4.0, line=4.0, step=2.0)
+    cfg = RobotConfig(speed_mm_s=5.0, travel_speed_mm_s=5000.0)
+    ex = export_toolpath(path, cfg)
+    blocks = _travel_blocks(ex.gcode())
+    starts = np.flatnonzero(~ex.path.printed)[1:]
+    assert len(blocks) == len(starts) == ex.path.n_strokes - 1 >= 2
+    alim = accel_limits(ARM, cfg.joint_accel_rad_s2)[0]
+    q, P = ex.check.q, ex.path.points
+    for (X, F), i in zip(blocks, starts):
+        assert (F == F[0]).all() and F[0] < 5000.0 * 60
+        L = np.linalg.norm(np.diff(np.r_[P[i - 1][None], X], axis=0), axis=1).sum()  # the block as written
+        assert np.allclose(X[-1], P[i], atol=1e-3)
+        assert L / (F[0] / 60.0) >= ptp_time(q[i] - q[i - 1], ARM.velocity, alim) * (1 - 1e-3)
+        assert ex.t[i] - ex.t[i - 1] == pytest.approx(L / (F[0] / 60.0), rel=2e-3)
+    assert ex.continuity.velocity_ratio.max() <= 1.0 and not len(ex.continuity.too_fast)
+    tf = ex.meta["travel_feed"]
+    assert tf["n_slowed_moves"] == len(starts) and tf["min_mm_s"] == pytest.approx(
+        min(F[0] for _, F in blocks) / 60.0, rel=2e-3)
+    assert (ex.path.printed[[s["to"] for s in tf["slowed"]]] == False).all()  # noqa: E712
+    slow = export_toolpath(path, RobotConfig(speed_mm_s=5.0, travel_speed_mm_s=5.0))  # fast enough: unchanged
+    assert all((F == 300.0).all() for _, F in _travel_blocks(slow.gcode()))
+    assert slow.meta["travel_feed"]["n_slowed_moves"] == 0
 
 
 def test_gcode_feed_lowered_where_the_acceleration_binds():
