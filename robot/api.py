@@ -131,7 +131,8 @@ class Export:
                           header=header, reasons=self.check.reasons, purge_mm3=c.purge_mm3, feed_mm_s=self.feed_mm_s,
                           deposit_lengths=None if self.surface is None else self.surface.segment_lengths(),
                           travel_lift_mm=None if self.travel is None else self.travel.lifts(),
-                          travel_feed_mm_s=self.travel_feed_mm_s)
+                          travel_feed_mm_s=self.travel_feed_mm_s,
+                          travel_blocks=None if self.travel is None else self.travel.blocks)
 
     def write(self, poses_csv=None, poses_json=None, joints_csv=None, gcode=None, header=None) -> None:
         """Write the named files (atomically; see :mod:`jaxplan.robot.export`)."""
@@ -483,14 +484,16 @@ def _timed(arm, pb, chk, config, travel=None):
     else:
         feed = np.full(len(pb), float(config.speed_mm_s))
     vlim = np.asarray(arm.velocity, np.float64)
+    lengths = travel_lengths(pb, config.travel_clearance_mm)
+    for i, L in ({} if travel is None else travel.block_lengths(pb)).items():
+        lengths[i] = L  # the travel block as written (its lift, a posture change's poses)
     if config.lower_feed:
-        tfeed = travel_feeds(pb, chk.q, chk.reachable, config.travel_speed,
-                             travel_lengths(pb, config.travel_clearance_mm), vlim,
+        tfeed = travel_feeds(pb, chk.q, chk.reachable, config.travel_speed, lengths, vlim,
                              accel_limits(arm, config.joint_accel_rad_s2)[0], travel)
     else:
         tfeed = np.full(len(pb), float(config.travel_speed))
     t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm, feed_mm_s=feed,
-                   travel_feed_mm_s=tfeed)
+                   travel_feed_mm_s=tfeed, travel_mm=lengths)
     cont = continuity(chk.q, t, pb.stroke, arm.velocity, config.jump_bound_deg)
     return t, cont, tm, feed, tfeed
 
@@ -524,8 +527,9 @@ def _export_meta(s: Setup, config, pb, t, tm, feed, standoff, tfeed=None) -> dic
             "n_slowed_moves": len(low),
             "slowed": [{"to": i, "stroke": int(pb.stroke[i]), "feed_mm_s": round(float(tfeed[i]), 4)} for i in low][:50],
             "rule": "F is the travel speed, or on a travel move whose joints need longer 0.98 x the speed at which "
-                    "the block takes the rest-to-rest joint move's time (and the posture change where its chains "
-                    "meet), and at which every joint keeps its limit between the move's IK-checked samples"}
+                    "the block as written takes the longest of the rest-to-rest joint move's time, the posture "
+                    "change's where its chains meet, and its joints' time at their speed limits along its "
+                    "IK-checked samples"}
     return meta
 
 
@@ -551,7 +555,8 @@ def _travel_and_clearance(arm, tcp_mm, chk, config, cloud, tool, beads):
     def solve(lifts):
         return travel_moves(arm, tcp_mm, chk.path, chk.q, R, chk.reachable, config.travel_clearance_mm,
                             config.pos_tol_mm, deposit=None if beads is None else beads.G,
-                            own_mm=0.0 if beads is None else beads.own_mm, lift_mm=lifts)
+                            own_mm=0.0 if beads is None else beads.own_mm, lift_mm=lifts,
+                            posture_change_deg=config.jump_bound_deg)
 
     t0 = time.perf_counter()
     trav = solve(None)

@@ -130,7 +130,7 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
                flow: float, syringe_diameter_mm: float | None, clearance_mm: float = DEFAULT.travel_clearance_mm,
                header: list | None = None, reasons=None, purge_mm3: float = 2.0,
                layer_lift_mm: float | None = None, feed_mm_s=None, deposit_lengths=None,
-               travel_lift_mm: dict | None = None, travel_feed_mm_s=None) -> str:
+               travel_lift_mm: dict | None = None, travel_feed_mm_s=None, travel_blocks: dict | None = None) -> str:
     """The G-code program (flavour and blocks in the module doc) as a string.
 
     Args:
@@ -149,6 +149,9 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
         surface's when the tip stands off it).
       travel_lift_mm: ``{i: lift}``, mm: the lift of the travel move onto waypoint ``i`` where it is not the
         default (:mod:`jaxplan.robot.travel` lifts a move the arm cannot reach at it otherwise).
+      travel_blocks: ``{i: (positions (n, 3) mm, orientations (n, 3, 3))}``: the ``G0`` poses of the travel
+        block onto waypoint ``i`` where given (:attr:`jaxplan.robot.travel.Travel.blocks`: with a lifted posture
+        change, its joint-space move's poses between the lift and the descent); else lift, across, descend.
       travel_feed_mm_s: ``(M,)`` the feed (mm/s) of the travel block into each stroke start (default
         ``travel_speed_mm_s``): the export lowers it where the joints need longer
         (:func:`jaxplan.robot.timing.travel_feeds`).
@@ -157,6 +160,7 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
                  speed_mm_s, travel_speed_mm_s, filament_diameter_mm, flow, syringe_diameter_mm)
     g.lifts = dict(travel_lift_mm or {})
     g.travel_feed = None if travel_feed_mm_s is None else np.asarray(travel_feed_mm_s, np.float64)
+    g.blocks = dict(travel_blocks or {})
     g.header(header)
     printed = path.printed
     for i in range(len(path)):
@@ -197,6 +201,7 @@ class _Program:
         self.out, self.total_e, self.last, self.n_travel = [], 0.0, None, 0
         self.travel_speed = float(travel_speed_mm_s)
         self.travel_feed = None  # (M,) the travel block's feed into each stroke start where it is lowered
+        self.blocks: dict = {}  # {waypoint: (positions, orientations)} of a travel block's G0 poses
 
     def pose(self, i, lift=0.0) -> str:
         x, y, z = self.P[i] + lift * self.N[i]
@@ -279,10 +284,18 @@ class _Program:
         ft = self.f_travel
         if self.travel_feed is not None and self.travel_feed[i] < self.travel_speed:
             ft = f"F{_fmt(math.floor(self.travel_feed[i] * 600.0) / 10.0, 1)}"  # lowered: the joints need it
-        self.out.append(f"G0 {self.pose(last, lift)} {ft}")
+        blk = self.blocks.get(int(i))
+        if blk is not None and len(blk[0]) > 3:  # a lifted posture change: its joint-space move's poses
+            abc = matrix_to_zyx_deg(blk[1])
+            g0 = [f"G0 X{_fmt(x)} Y{_fmt(y)} Z{_fmt(z)} A{_fmt(a)} B{_fmt(b)} C{_fmt(c)} {ft}"
+                  for (x, y, z), (a, b, c) in zip(blk[0], abc)]
+            g0.insert(1, f"; posture change (a joint-space move, lifted): {len(g0) - 3} G0 pose(s) along it")
+        else:
+            g0 = [f"G0 {self.pose(last, lift)} {ft}", f"G0 {self.pose(i, lift)} {ft}", f"G0 {self.pose(i)} {ft}"]
+        self.out.append(g0[0])
         if mat is not None and mat[i] != mat[last]:
             self.out += [f"; tool change: material {int(mat[last])} -> {int(mat[i])}", f"T{int(mat[i])}", self._purge()]
-        self.out += [f"G0 {self.pose(i, lift)} {ft}", f"G0 {self.pose(i)} {ft}"]
+        self.out += g0[1:]
         self.last = i
 
     def finish(self) -> str:

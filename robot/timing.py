@@ -290,8 +290,9 @@ def travel_feeds(path, q: np.ndarray, reachable: np.ndarray, travel_speed_mm_s: 
     rest-to-rest joint move's time :func:`ptp_time` from the last waypoint reached to ``i`` (so the time stamps
     of ``poses.csv``/``joints.csv`` and the speed check's joint speeds keep the limits), and of the
     posture change where its two chains meet, and (b) with ``travel`` (:class:`~jaxplan.robot.travel.Travel`)
-    the move's chord speed along its IK-checked samples (``v_j ds / |dq_j|`` between samples:
-    ``moves[m]["chord_mm_s"]``). The travel speed elsewhere (printed waypoints: no travel block)."""
+    the time its joints take at their speed limits along its IK-checked samples and its posture change
+    (``moves[m]["joint_time_s"]``: the slowest joint's time over each step, summed). The travel speed
+    elsewhere (printed waypoints: no travel block)."""
     M = len(q)
     v0 = float(travel_speed_mm_s)
     feed = np.full(M, v0)
@@ -305,8 +306,9 @@ def travel_feeds(path, q: np.ndarray, reachable: np.ndarray, travel_speed_mm_s: 
             continue
         if last is not None and not path.printed[i]:  # a stroke start: the travel block into it
             mo = by_to.get(i, {})
-            t_need = max(ptp_time(q[i] - q[last], vl, al), ptp_time(np.asarray(mo.get("meet_dq", 0.0)), vl, al))
-            v = min(float(lengths_mm[i]) / t_need if t_need > 0 else math.inf, float(mo.get("chord_mm_s", math.inf)))
+            t_need = max(ptp_time(q[i] - q[last], vl, al), ptp_time(np.asarray(mo.get("meet_dq", 0.0)), vl, al),
+                         float(mo.get("joint_time_s", 0.0)))
+            v = float(lengths_mm[i]) / t_need if t_need > 0 else math.inf
             if v < v0:
                 feed[i] = SAFETY * v
         last = i

@@ -201,19 +201,20 @@ def travel_lengths(path: ToolPath, clearance_mm: float) -> np.ndarray:
 
 def timestamps(path: ToolPath, speed_mm_s: float, travel_speed_mm_s: float | None = None,
                clearance_mm: float = DEFAULT.travel_clearance_mm, feed_mm_s=None,
-               travel_feed_mm_s=None) -> np.ndarray:
+               travel_feed_mm_s=None, travel_mm=None) -> np.ndarray:
     """Time (s) of every waypoint: ``speed_mm_s`` along the strokes, ``travel_speed_mm_s`` (default: the
     same) along the travel moves between strokes (:func:`travel_lengths`). ``feed_mm_s`` (``(M,)``, mm/s):
     the printing speed of the segment into each waypoint where it differs from ``speed_mm_s`` (the
     G-code's per-stroke feed, :func:`jaxplan.robot.timing.gcode_feeds`): the time stamps of the program
     as written. ``travel_feed_mm_s`` (``(M,)``, mm/s): the travel speed of the move into each stroke start where
-    it differs from ``travel_speed_mm_s`` (:func:`jaxplan.robot.timing.travel_feeds`)."""
+    it differs from ``travel_speed_mm_s`` (:func:`jaxplan.robot.timing.travel_feeds`); ``travel_mm`` (``(M,)``,
+    mm): the lengths into the waypoints as written (default :func:`travel_lengths`)."""
     if not (speed_mm_s > 0 and math.isfinite(speed_mm_s)):
         raise JaxplanError(f"speed must be a positive number of mm/s, got {speed_mm_s}")
     travel = speed_mm_s if travel_speed_mm_s is None else travel_speed_mm_s
     if not (travel > 0 and math.isfinite(travel)):
         raise JaxplanError(f"travel speed must be a positive number of mm/s, got {travel}")
-    d = travel_lengths(path, clearance_mm)
+    d = travel_lengths(path, clearance_mm) if travel_mm is None else np.asarray(travel_mm, np.float64)
     v = np.full(len(d), float(speed_mm_s)) if feed_mm_s is None else np.asarray(feed_mm_s, np.float64)
     if not (np.all(v[path.printed] > 0) and np.all(np.isfinite(v[path.printed]))):
         raise JaxplanError("the printing feed must be a positive number of mm/s on every printed segment")

@@ -47,6 +47,9 @@ class Travel:
       step_deg: ``(K,)`` joint step (deg) into each sample from its predecessor on its chain.
       deposit_mm: ``(K,)`` the deposit coordinate of each sample (:class:`~jaxplan.robot.collision.Beads`):
         what is printed before it.
+      blocks: ``{i: (positions (n, 3) mm, orientations (n, 3, 3))}``: the poses of the ``G0`` lines of the
+        G-code's travel block onto waypoint ``i`` (the lift, across, descent, and where the arm changes
+        posture lifted, the poses of that joint-space move, :func:`_posture_change`).
     """
 
     points: np.ndarray
@@ -57,11 +60,23 @@ class Travel:
     moves: list
     step_deg: np.ndarray
     deposit_mm: np.ndarray
+    blocks: dict | None = None
 
     def lifts(self) -> dict:
         """``{i: lift mm}``: the travel moves onto waypoint ``i`` lifted otherwise than the default (solved at
         another lift, :func:`_other_way_round`), for the G-code's travel block."""
         return {int(m["to"]): float(m["lift_mm"]) for m in self.moves if m.get("lift_changed")}
+
+    def block_lengths(self, path) -> dict:
+        """``{i: mm}``: the length of the travel block onto waypoint ``i`` as written (from the last waypoint
+        reached through its ``G0`` poses)."""
+        out = {}
+        for m in self.moves:
+            b = (self.blocks or {}).get(m["to"]) if m["kind"] == "travel" else None
+            if b is not None:
+                X = np.r_[path.points[int(m["from"])][None], b[0]]
+                out[int(m["to"])] = float(np.linalg.norm(np.diff(X, axis=0), axis=1).sum())
+        return out
 
     def summary(self, jump_bound_deg: float) -> dict:
         bad = [m for m in self.moves if not m["reached"]]
@@ -70,6 +85,8 @@ class Travel:
                 "n_jumps": len(jumps),
                 "max_step_deg": round(float(self.step_deg.max(initial=0.0)), 3),
                 "max_reconfigure_deg": round(max((m["reconfigure_deg"] for m in self.moves), default=0.0), 3),
+                "n_posture_changes": sum(m.get("posture_change_samples", 0) > 0 for m in self.moves),
+                "n_met_inside": sum(m.get("solved") == "meeting inside the move across" for m in self.moves),
                 "unreached": bad[:10], "jumps": jumps[:10]}
 
 
@@ -84,11 +101,22 @@ def _angle_deg(R0, R1) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
-def _line(p0, p1, R0, R1, include_start: bool):
-    """Samples from ``p0, R0`` to ``p1, R1`` (the end included), at most STEP_MM / STEP_DEG apart."""
-    n = max(1, int(math.ceil(max(np.linalg.norm(p1 - p0) / STEP_MM, _angle_deg(R0, R1) / STEP_DEG))))
+def _line(p0, p1, R0, R1, include_start: bool, long_way: bool = False):
+    """Samples from ``p0, R0`` to ``p1, R1`` (the end included), at most STEP_MM / STEP_DEG apart; the
+    orientation turns the short way (slerp), or with ``long_way`` about the same axis the other way round
+    (``360 - angle`` degrees)."""
+    ang = _angle_deg(R0, R1)
+    turn = 360.0 - ang if long_way and ang > 1e-9 else ang
+    n = max(1, int(math.ceil(max(np.linalg.norm(p1 - p0) / STEP_MM, turn / STEP_DEG))))
     u = np.linspace(0.0, 1.0, n + 1)
-    R = _slerp(R0, R1, n + 1) if _angle_deg(R0, R1) > 1e-9 else np.repeat(R0[None], n + 1, axis=0)
+    if long_way and ang > 1e-9:
+        from scipy.spatial.transform import Rotation
+
+        rv = Rotation.from_matrix(R0.T @ R1).as_rotvec()
+        rv *= (math.radians(ang) - 2.0 * math.pi) / math.radians(ang)
+        R = np.stack([R0 @ Rotation.from_rotvec(x * rv).as_matrix() for x in u])
+    else:
+        R = _slerp(R0, R1, n + 1) if ang > 1e-9 else np.repeat(R0[None], n + 1, axis=0)
     P = p0[None] + u[:, None] * (p1 - p0)[None]
     k = 0 if include_start else 1
     return P[k:], R[k:]
@@ -141,34 +169,112 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40):
     return outq, outp, outr
 
 
-def _chain_start(P, move, part) -> np.ndarray:
-    """The waypoint (mm) a chain starts at: the move's ``from`` forwards, its ``to`` backwards."""
-    i = move["to"] if part == "bwd" else move["from"]
-    if i is None:
-        i = move["from"] if part == "bwd" else move["to"]
-    return P[int(i)]
+def _joint_time(qq, vlim) -> float:
+    """The least time (s) the joints ``qq`` (rad, a chain's samples in order, its start first) take along the
+    chain at their speed limits ``vlim``: the slowest joint's time over each step, summed."""
+    return float((np.abs(np.diff(qq, axis=0)) / vlim[None, :]).max(axis=1, initial=0.0).sum())
 
 
-def _chord_speed(Pc, qq, vlim) -> float:
-    """The largest constant TCP speed (mm/s) along the samples ``Pc`` (mm, the chain's start first) with joints
-    ``qq`` (rad) at which every joint keeps its speed limit ``vlim`` between samples: ``min v_j ds / |dq_j|``
-    (``inf`` when no joint moves)."""
-    ds = np.linalg.norm(np.diff(Pc, axis=0), axis=1)
-    dq = np.abs(np.diff(qq, axis=0))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v = np.where(dq > 0, vlim[None, :] * ds[:, None] / dq, math.inf)
-    return float(v.min(initial=math.inf))
+#: Joint motion (deg, the largest joint) between the G-code's ``G0`` poses of a posture change.
+G0_STEP_DEG = 5.0
+#: Samples (each at most STEP_DEG of turning) between the G-code's ``G0`` poses of a move across that meets
+#: inside (:func:`_meet_inside`): a move across turning the long way round is written in pieces that each turn
+#: less than 180 degrees, so that every ``G0`` turns the way the joints do.
+TURN_G0_SAMPLES = 45
+
+
+def _every(n: int) -> np.ndarray:
+    """Indices of every :data:`TURN_G0_SAMPLES`-th of ``n`` samples and the last."""
+    return np.unique(np.r_[np.arange(TURN_G0_SAMPLES - 1, n, TURN_G0_SAMPLES), n - 1]) if n else np.zeros(0, int)
+
+
+def _posture_change(arm, tcp_mm, qa, qb, above_deg: float = 10.0):
+    """The lifted posture change where a travel move's two chains meet (joints ``qa`` -> ``qb``, rad, unequal
+    by more than :data:`STEP_DEG`): a joint-space move, linear in the joints (inside the limits, as both ends
+    are), sampled every :data:`STEP_DEG` of its largest joint; ``(q (n, dof), TCP positions (n, 3) mm,
+    orientations (n, 3, 3), joint step into each (n,) deg)`` of the samples between the ends (the end
+    ``qb`` is the other chain's last sample), or None when the postures differ by ``above_deg`` or less (one
+    step, as between neighbouring samples)."""
+    import torch
+
+    from .arm import DTYPE
+    from .ik import tcp_pose_and_jacobian
+
+    d = float(np.degrees(np.abs(qb - qa).max()))
+    n = int(math.ceil(d / STEP_DEG))
+    if n <= 1 or d <= above_deg:
+        return None
+    u = np.arange(1, n)[:, None] / n
+    Q = qa[None] + u * (qb - qa)[None]
+    tcp = torch.as_tensor(np.asarray(tcp_mm, np.float64), dtype=DTYPE).clone()
+    tcp[:3, 3] /= 1000.0
+    T, _ = tcp_pose_and_jacobian(arm, tcp, torch.as_tensor(Q, dtype=DTYPE), need_jacobian=False)
+    T = T.numpy()
+    return Q, T[:, :3, 3] * 1000.0, T[:, :3, :3], np.full(len(Q), d / n)
+
+
+def _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves) -> dict:
+    """A travel move that neither way round reaches at any lift (:func:`_other_way_round`): every sample of
+    it (lift, across, descent) solved forwards from the stroke's end and backwards from the next stroke's
+    start, and the two chains meet at the neighbouring samples of the move across (or its ends above the two
+    waypoints) where the forward chain has reached every sample before and the backward chain every one
+    after, at the pair where their postures differ least; the posture change there is a lifted joint-space
+    move (:func:`_posture_change`). Tried at the lifts of :data:`OTHER_LIFTS` in order, at each the move
+    across turning the short way, then the long way round (a wrist joint that cannot turn past its limit turns
+    the other way); taken in place. Returns ``{move: (across poses before the meeting (n, 3), (n, 3, 3), those
+    after it)}`` for the G-code's travel block."""
+    bad = sorted({m for c, (m, _p, _g) in enumerate(info) if m in alt and not _reached(cp[c], cr[c], pos_tol_mm).all()})
+    inside: dict = {}
+    for f, long_way in [(f, w) for f in OTHER_LIFTS for w in (False, True)]:
+        if not bad:
+            break
+        new, starts, where = [], [], []
+        for m in bad:
+            prev, i, lift, P, N, R = alt[m]
+            up, across, down = _move_samples(P, N, R, prev, i, f * lift, long_way)
+            X = np.r_[up[0], across[0], down[0][::-1][1:]]
+            RX = np.r_[up[1], across[1], down[1][::-1][1:]]
+            new += [(X, RX), (X[::-1], RX[::-1])]
+            starts += [q[prev], q[i]]
+            where.append((m, prev, len(up[0]), len(across[0]), f * lift))
+        aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new)
+        for k, (m, prev, n_up, n_ac, lift) in enumerate(where):
+            X, RX = new[2 * k]
+            n = len(X)
+            rf = _reached(ap[2 * k], ar[2 * k], pos_tol_mm)
+            rb = _reached(ap[2 * k + 1], ar[2 * k + 1], pos_tol_mm)[::-1]
+            a = int(np.argmin(rf)) if not rf.all() else n  # leading samples the forward chain reaches
+            b = int(np.argmin(rb[::-1])) if not rb.all() else n  # trailing samples the backward chain reaches
+            qb = aq[2 * k + 1][::-1]
+            ks = [j for j in range(max(n_up - 1, n - b - 1), min(a - 1, n_up + n_ac - 2) + 1)]
+            if not ks:
+                continue
+            j = min(ks, key=lambda j: float(np.abs(aq[2 * k][j] - qb[j + 1]).max()))
+            cf, cb = [c for c, inf in enumerate(info) if inf[0] == m]
+            chains[cf], chains[cb] = (X[:j + 1], RX[:j + 1]), (X[j + 1:][::-1], RX[j + 1:][::-1])
+            info[cf] = (m, "fwd", np.r_[np.full(n_up, G[prev]), np.full(j + 1 - n_up, G[prev] + own_mm)])
+            info[cb] = (m, "bwd", np.full(n - j - 1, G[prev] + own_mm))
+            cq[cf], cp[cf], cr[cf] = aq[2 * k][:j + 1], ap[2 * k][:j + 1], ar[2 * k][:j + 1]
+            cq[cb], cp[cb], cr[cb] = aq[2 * k + 1][:n - j - 1], ap[2 * k + 1][:n - j - 1], ar[2 * k + 1][:n - j - 1]
+            moves[m]["lift_changed"] = bool(f != 1.0 or moves[m]["lift_changed"])
+            moves[m]["lift_mm"] = lift
+            moves[m]["solved"] = "meeting inside the move across"
+            moves[m]["meet_sample"] = int(j - n_up + 1)
+            moves[m]["across_turn"] = "the long way round" if long_way else "the short way"
+            inside[m] = (X[n_up:j + 1], RX[n_up:j + 1], X[j + 1:n_up + n_ac], RX[j + 1:n_up + n_ac])
+            bad.remove(m)
+    return inside
 
 
 def _reached(cp, cr, pos_tol_mm) -> np.ndarray:
     return (cp <= pos_tol_mm) & (cr <= ROT_TOL_DEG)
 
 
-def _move_samples(P, N, R, prev, i, lift):
+def _move_samples(P, N, R, prev, i, lift, long_way: bool = False):
     """``(up, across, down)``: the samples (:func:`_line`) of the travel move from waypoint ``prev`` to ``i``
-    lifted ``lift`` mm along their normals (module doc)."""
+    lifted ``lift`` mm along their normals (module doc; ``long_way``: the move across turns the other way)."""
     L1, L2 = P[prev] + lift * N[prev], P[i] + lift * N[i]
-    return (_line(P[prev], L1, R[prev], R[prev], False), _line(L1, L2, R[prev], R[i], False),
+    return (_line(P[prev], L1, R[prev], R[prev], False), _line(L1, L2, R[prev], R[i], False, long_way),
             _line(P[i], L2, R[i], R[i], False))
 
 
@@ -222,12 +328,14 @@ def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_
 
 def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.ndarray, clearance_mm: float,
                  pos_tol_mm: float, layer_lift_mm: float | None = None, deposit=None, own_mm: float = 0.0,
-                 lift_mm: dict | None = None) -> Travel:
+                 lift_mm: dict | None = None, posture_change_deg: float = 10.0) -> Travel:
     """Sample and solve every travel move of ``path`` (base frame, the export's resampled path) between
     reachable waypoints, and the approach and retract (module doc). ``q``, ``R``: the waypoints' joints and
     TCP orientations; ``deposit``: the waypoints' deposit coordinates (mm) or None; ``lift_mm``: ``{i: lift}``,
     the lift (mm) of the travel move onto waypoint ``i`` where it is not the default (a move lifted higher to
-    clear the patient, :func:`jaxplan.robot.api.export_toolpath`)."""
+    clear the patient, :func:`jaxplan.robot.api.export_toolpath`); ``posture_change_deg``: where the two chains
+    of a move meet with a joint difference above it (the jump bound), the arm's posture change there is a
+    joint-space move, sampled, checked and written (:func:`_posture_change`); below it, one step as any."""
     P, N = path.points, path.normals
     meta = path.meta or {}
     if layer_lift_mm is None:
@@ -267,10 +375,10 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
                       np.zeros(0), np.zeros(0))
     cq, cp, cr = _solve_chains(arm, tcp_mm, np.stack(q0), chains)
     _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves)
+    inside = _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves)
     pts, rots, qs, reached, mv, steps, dep = [], [], [], [], [], [], []
     ends = {}
     vlim = np.where(np.isfinite(arm.velocity), np.asarray(arm.velocity, np.float64), 1e9)
-    P0 = [_chain_start(P, moves[m], part) for (m, part, _g) in info]
     for c, ((Pc, Rc), (m, _part, g)) in enumerate(zip(chains, info)):
         qq = np.r_[q0[c][None], cq[c]]
         st = np.degrees(np.abs(np.diff(qq, axis=0)).max(axis=1))
@@ -282,11 +390,48 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
         mo["n_samples"] = mo.get("n_samples", 0) + len(Pc)
         mo["reached"] = bool(mo.get("reached", True) and r_ok.all())
         mo["max_step_deg"] = round(max(mo.get("max_step_deg", 0.0), float(st.max(initial=0.0))), 3)
-        mo["chord_mm_s"] = min(mo.get("chord_mm_s", math.inf), _chord_speed(np.r_[P0[c][None], Pc], qq, vlim))
+        mo["joint_time_s"] = round(mo.get("joint_time_s", 0.0) + _joint_time(qq, vlim), 6)
         ends.setdefault(m, []).append(cq[c][-1] if len(cq[c]) else q0[c])
     for m, mo in enumerate(moves):
         e = ends.get(m, [])
         mo["reconfigure_deg"] = round(float(np.degrees(np.abs(e[0] - e[1]).max())), 3) if len(e) == 2 else 0.0
-        mo["meet_dq"] = (e[0] - e[1]) if len(e) == 2 else np.zeros(arm.n_dof)
+        mo["meet_dq"] = [float(v) for v in ((e[0] - e[1]) if len(e) == 2 else np.zeros(arm.n_dof))]
+    blocks = {}
+    for m, mo in enumerate(moves):
+        if mo["kind"] != "travel":
+            continue
+        cf, cb = [c for c, inf in enumerate(info) if inf[0] == m]
+        a_end = (chains[cf][0][-1], chains[cf][1][-1], cq[cf][-1]) if len(chains[cf][0]) else (P[mo["from"]], R[mo["from"]], q0[cf])
+        b_end = (chains[cb][0][-1], chains[cb][1][-1], cq[cb][-1]) if len(chains[cb][0]) else (P[mo["to"]], R[mo["to"]], q0[cb])
+        lift = float(mo["lift_mm"])
+        L1, L2 = P[mo["from"]] + lift * N[mo["from"]], P[mo["to"]] + lift * N[mo["to"]]
+        Xs, Rs = [L1], [R[mo["from"]]]
+        seq = inside.get(m)
+        if seq is not None:  # the across poses up to the meeting, every TURN_G0_DEG of turning and its last
+            Xs += list(seq[0][_every(len(seq[0]))])
+            Rs += list(seq[1][_every(len(seq[0]))])
+        elif np.linalg.norm(a_end[0] - L1) > 1e-6:
+            Xs.append(a_end[0]), Rs.append(a_end[1])
+        pc = _posture_change(arm, tcp_mm, a_end[2], b_end[2], posture_change_deg)
+        if pc is not None:
+            Qc, Pc_, Rc_, steps_c = pc
+            pts.append(Pc_), rots.append(Rc_), qs.append(Qc), reached.append(np.ones(len(Qc), bool))
+            steps.append(steps_c), mv.append(np.full(len(Qc), m))
+            dep.append(np.full(len(Qc), G[mo["from"]] + own_mm))
+            mo["n_samples"] += len(Qc)
+            mo["posture_change_samples"] = len(Qc)
+            mo["max_step_deg"] = round(max(mo["max_step_deg"], float(steps_c.max(initial=0.0))), 3)
+            mo["joint_time_s"] += _joint_time(np.r_[a_end[2][None], Qc, b_end[2][None]], vlim)
+            every = max(1, int(round(G0_STEP_DEG / STEP_DEG)))
+            Xs += list(Pc_[every - 1::every])
+            Rs += list(Rc_[every - 1::every])
+            Xs.append(b_end[0]), Rs.append(b_end[1])
+        if seq is not None:
+            Xs += list(seq[2][_every(len(seq[2]))])
+            Rs += list(seq[3][_every(len(seq[2]))])
+        if np.linalg.norm(Xs[-1] - L2) > 1e-6:
+            Xs.append(L2), Rs.append(R[mo["to"]])
+        Xs.append(P[mo["to"]]), Rs.append(R[mo["to"]])
+        blocks[int(mo["to"])] = (np.array(Xs), np.array(Rs))
     return Travel(np.concatenate(pts), np.concatenate(rots), np.concatenate(qs), np.concatenate(reached),
-                  np.concatenate(mv), moves, np.concatenate(steps), np.concatenate(dep))
+                  np.concatenate(mv), moves, np.concatenate(steps), np.concatenate(dep), blocks)

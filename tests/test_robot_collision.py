@@ -291,3 +291,72 @@ def test_refine_segments_halves_where_asked_and_keeps_the_material():
     assert r.bead_height[2] == 0.5 and r.layer[r.stroke == 1].tolist() == [2] * 6
     assert r.bead_volume_mm3(1.0) == pytest.approx(tp.bead_volume_mm3(1.0), rel=1e-12)
     assert r.n_strokes == tp.n_strokes and (r.printed == (np.diff(np.r_[-1, r.stroke]) == 0)).all()
+
+
+def test_a_posture_change_between_strokes_is_a_checked_timed_joint_space_move():
+    """Two strokes whose joints are solved in postures far apart (the second stroke's waypoints solved again,
+    for the same 6-D TCP poses, from the first stroke's posture with the elbow swung 100 deg about the
+    shoulder-wrist line: the iiwa's self-motion): the travel move between them meets with a posture change
+    above the jump bound, which is a lifted joint-space move (linear in the joints, every sample within
+    1 deg of the next, its TCP poses the forward kinematics of those joints, collision-checked as travel
+    samples); the G-code's travel block writes its poses (more than the 3 default G0), the block's time at its
+    feed is at least the joints' time along it at their speed limits, and a move with no posture change keeps
+    the default 3 G0. The stop-38 code wrote only lift, across and descend here (the posture change untimed,
+    unwritten, unchecked)."""
+    import math
+
+    import torch
+
+    from jaxplan.robot import travel as TR
+    from jaxplan.robot.arm import DTYPE, load_arm
+    from jaxplan.robot.export import gcode_text
+    from jaxplan.robot.ik import solve_path, tcp_pose_and_jacobian
+    from jaxplan.robot.tcp import default_tcp
+    from jaxplan.robot.timing import accel_limits, travel_feeds
+    from jaxplan.robot.trajectory import travel_lengths
+
+    ARM, TCP = load_arm(), default_tcp()
+    P = np.c_[np.r_[np.arange(5.0), np.arange(5.0)], np.r_[np.zeros(5), np.full(5, 20.0)], np.zeros(10)]
+    P += [600.0, 0.0, 300.0]
+    N = np.tile([0, 0, 1.0], (10, 1))
+    st = np.r_[np.zeros(5, int), np.ones(5, int)]
+    tp = ToolPath(P, N, np.zeros(10, int), st, st)
+    pik = solve_path(ARM, TCP, P, -N, math.radians(10), stroke=st, normals=N)
+    assert pik.result.converged.all()
+    q, T = pik.result.q.copy(), pik.result.tcp
+    R = T[:, :3, :3]
+    # stroke 1 again, the same TCP poses, from a swung elbow: joints 1, 3, 5 turned (a self-motion seed)
+    seed = q[4] + np.radians([40.0, 0, -60.0, 0, 40.0, 0, 0])
+    seed = np.clip(seed, ARM.lower, ARM.upper)
+    cq, cp, cr = TR._solve_chains(ARM, TCP, seed[None], [(P[5:], R[5:])], iters=200)
+    assert (cp[0] < 0.05).all() and (cr[0] < 0.05).all()
+    q[5:] = cq[0]
+    assert np.degrees(np.abs(q[5] - q[4]).max()) > 30.0
+    tr = TR.travel_moves(ARM, TCP, tp, q, R, np.ones(10, bool), 5.0, 0.1, posture_change_deg=10.0)
+    m = [m for m in tr.moves if m["kind"] == "travel"][0]
+    k = np.flatnonzero(tr.move == tr.moves.index(m))
+    assert m["reached"] and m["reconfigure_deg"] > 10.0 and m.get("posture_change_samples", 0) > 10
+    pc = k[-m["posture_change_samples"]:]  # the posture change's samples, appended last
+    assert tr.reached[pc].all() and tr.step_deg[pc].max() <= TR.STEP_DEG + 1e-9
+    d = np.diff(tr.q[pc], axis=0)  # linear in the joints: equal steps
+    np.testing.assert_allclose(d, np.repeat(d[:1], len(d), axis=0), atol=1e-9)
+    tcp = torch.as_tensor(TCP, dtype=DTYPE).clone()
+    tcp[:3, 3] /= 1000.0
+    Tf = tcp_pose_and_jacobian(ARM, tcp, torch.as_tensor(tr.q[pc], dtype=DTYPE), need_jacobian=False)[0].numpy()
+    np.testing.assert_allclose(tr.points[pc], Tf[:, :3, 3] * 1000.0, atol=1e-6)  # checked where the arm goes
+    assert tr.summary(10.0)["n_posture_changes"] == 1
+    blk = tr.blocks[5]
+    assert len(blk[0]) > 3
+    g = gcode_text(tp, R, np.ones(10, bool), 5.0, 5.0, 0.41, 1.0, None, 5.0, travel_blocks=tr.blocks)
+    block = g.split("; travel 1")[1].split("G1")[0]
+    g0 = [ln for ln in block.splitlines() if ln.startswith("G0")]
+    assert len(g0) == len(blk[0]) and "; posture change" in block
+    xyz = np.array([[float(t[1:]) for t in ln.split()[1:4]] for ln in g0])
+    np.testing.assert_allclose(xyz, blk[0], atol=1e-3)
+    L = travel_lengths(tp, 5.0)
+    L[5] = tr.block_lengths(tp)[5]
+    tf = travel_feeds(tp, q, np.ones(10, bool), 1000.0, L, ARM.velocity, accel_limits(ARM, 1.0)[0], tr)
+    assert tf[5] < 1000.0 and L[5] / tf[5] >= m["joint_time_s"]
+    q2 = pik.result.q  # the planner's own postures: no posture change, the default block
+    tr2 = TR.travel_moves(ARM, TCP, tp, q2, R, np.ones(10, bool), 5.0, 0.1, posture_change_deg=10.0)
+    assert len(tr2.blocks[5][0]) == 3 and tr2.summary(10.0)["n_posture_changes"] == 0
