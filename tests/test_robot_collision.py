@@ -360,3 +360,33 @@ def test_a_posture_change_between_strokes_is_a_checked_timed_joint_space_move():
     q2 = pik.result.q  # the planner's own postures: no posture change, the default block
     tr2 = TR.travel_moves(ARM, TCP, tp, q2, R, np.ones(10, bool), 5.0, 0.1, posture_change_deg=10.0)
     assert len(tr2.blocks[5][0]) == 3 and tr2.summary(10.0)["n_posture_changes"] == 0
+
+
+def test_the_move_across_the_long_way_round_turns_the_other_way_about_the_same_axis():
+    """``travel._line(..., long_way=True)`` (the move across that a meeting inside a travel move tries when the
+    short turn drives a wrist joint past its limit): from R0 to R1, 150 deg apart about an axis, it turns
+    210 deg about that axis the other way, in steps of at most 1 deg (and 1 mm), ending exactly at R1; the
+    short way turns 150 deg. The positions are the same straight line both ways."""
+    import math
+
+    from scipy.spatial.transform import Rotation
+
+    from jaxplan.robot import travel as TR
+
+    ax = np.array([0.3, -0.5, 0.81])
+    ax /= np.linalg.norm(ax)
+    R0 = Rotation.from_euler("xyz", [10, 20, 30], degrees=True).as_matrix()
+    R1 = R0 @ Rotation.from_rotvec(math.radians(150.0) * ax).as_matrix()
+    p0, p1 = np.zeros(3), np.array([30.0, 0.0, 0.0])
+    for long_way, total in ((False, 150.0), (True, 210.0)):
+        P, R = TR._line(p0, p1, R0, R1, False, long_way)
+        steps = [TR._angle_deg(a, b) for a, b in zip(np.r_[R0[None], R[:-1]], R)]
+        assert max(steps) <= TR.STEP_DEG + 1e-9 and sum(steps) == pytest.approx(total, abs=1e-6)
+        np.testing.assert_allclose(R[-1], R1, atol=1e-9)
+        np.testing.assert_allclose(P[-1], p1, atol=1e-12)
+        rel = Rotation.from_matrix(np.einsum("ji,njk->nik", R0, R)).as_rotvec()
+        turn = rel @ ax  # about the same axis, signed: + the short way, - the long way
+        if long_way:  # the first third turns the other way (past it the rotation vector wraps round)
+            assert turn[: len(turn) // 3].max() < 0
+        else:
+            assert turn.min() > 0
