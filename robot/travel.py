@@ -326,6 +326,53 @@ def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_
                 bad.discard(m)
 
 
+def _blocks(arm, tcp_mm, moves, chains, info, cq, q0, PNR, G, own_mm, vlim, inside, posture_change_deg, out) -> dict:
+    """The G-code's travel block of every travel move (:attr:`Travel.blocks`): lift, the across poses of a
+    meeting inside (:func:`_meet_inside`), the posture change's poses (:func:`_posture_change`, its samples
+    appended to the sample lists ``out`` = ``(points, rotations, q, reached, move, step, deposit)``), above the
+    next waypoint, onto it."""
+    P, N, R = PNR
+    pts, rots, qs, reached, mv, steps, dep = out
+    blocks = {}
+    for m, mo in enumerate(moves):
+        if mo["kind"] != "travel":
+            continue
+        cf, cb = [c for c, inf in enumerate(info) if inf[0] == m]
+        a_end = (chains[cf][0][-1], chains[cf][1][-1], cq[cf][-1]) if len(chains[cf][0]) else (P[mo["from"]], R[mo["from"]], q0[cf])
+        b_end = (chains[cb][0][-1], chains[cb][1][-1], cq[cb][-1]) if len(chains[cb][0]) else (P[mo["to"]], R[mo["to"]], q0[cb])
+        lift = float(mo["lift_mm"])
+        L1, L2 = P[mo["from"]] + lift * N[mo["from"]], P[mo["to"]] + lift * N[mo["to"]]
+        Xs, Rs = [L1], [R[mo["from"]]]
+        seq = inside.get(m)
+        if seq is not None:  # the across poses up to the meeting, every TURN_G0_SAMPLES samples and its last
+            Xs += list(seq[0][_every(len(seq[0]))])
+            Rs += list(seq[1][_every(len(seq[0]))])
+        elif np.linalg.norm(a_end[0] - L1) > 1e-6:
+            Xs.append(a_end[0]), Rs.append(a_end[1])
+        pc = _posture_change(arm, tcp_mm, a_end[2], b_end[2], posture_change_deg)
+        if pc is not None:
+            Qc, Pc_, Rc_, steps_c = pc
+            pts.append(Pc_), rots.append(Rc_), qs.append(Qc), reached.append(np.ones(len(Qc), bool))
+            steps.append(steps_c), mv.append(np.full(len(Qc), m))
+            dep.append(np.full(len(Qc), G[mo["from"]] + own_mm))
+            mo["n_samples"] += len(Qc)
+            mo["posture_change_samples"] = len(Qc)
+            mo["max_step_deg"] = round(max(mo["max_step_deg"], float(steps_c.max(initial=0.0))), 3)
+            mo["joint_time_s"] += _joint_time(np.r_[a_end[2][None], Qc, b_end[2][None]], vlim)
+            every = max(1, int(round(G0_STEP_DEG / STEP_DEG)))
+            Xs += list(Pc_[every - 1::every])
+            Rs += list(Rc_[every - 1::every])
+            Xs.append(b_end[0]), Rs.append(b_end[1])
+        if seq is not None:
+            Xs += list(seq[2][_every(len(seq[2]))])
+            Rs += list(seq[3][_every(len(seq[2]))])
+        if np.linalg.norm(Xs[-1] - L2) > 1e-6:
+            Xs.append(L2), Rs.append(R[mo["to"]])
+        Xs.append(P[mo["to"]]), Rs.append(R[mo["to"]])
+        blocks[int(mo["to"])] = (np.array(Xs), np.array(Rs))
+    return blocks
+
+
 def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.ndarray, clearance_mm: float,
                  pos_tol_mm: float, layer_lift_mm: float | None = None, deposit=None, own_mm: float = 0.0,
                  lift_mm: dict | None = None, posture_change_deg: float = 10.0) -> Travel:
@@ -396,42 +443,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
         e = ends.get(m, [])
         mo["reconfigure_deg"] = round(float(np.degrees(np.abs(e[0] - e[1]).max())), 3) if len(e) == 2 else 0.0
         mo["meet_dq"] = [float(v) for v in ((e[0] - e[1]) if len(e) == 2 else np.zeros(arm.n_dof))]
-    blocks = {}
-    for m, mo in enumerate(moves):
-        if mo["kind"] != "travel":
-            continue
-        cf, cb = [c for c, inf in enumerate(info) if inf[0] == m]
-        a_end = (chains[cf][0][-1], chains[cf][1][-1], cq[cf][-1]) if len(chains[cf][0]) else (P[mo["from"]], R[mo["from"]], q0[cf])
-        b_end = (chains[cb][0][-1], chains[cb][1][-1], cq[cb][-1]) if len(chains[cb][0]) else (P[mo["to"]], R[mo["to"]], q0[cb])
-        lift = float(mo["lift_mm"])
-        L1, L2 = P[mo["from"]] + lift * N[mo["from"]], P[mo["to"]] + lift * N[mo["to"]]
-        Xs, Rs = [L1], [R[mo["from"]]]
-        seq = inside.get(m)
-        if seq is not None:  # the across poses up to the meeting, every TURN_G0_DEG of turning and its last
-            Xs += list(seq[0][_every(len(seq[0]))])
-            Rs += list(seq[1][_every(len(seq[0]))])
-        elif np.linalg.norm(a_end[0] - L1) > 1e-6:
-            Xs.append(a_end[0]), Rs.append(a_end[1])
-        pc = _posture_change(arm, tcp_mm, a_end[2], b_end[2], posture_change_deg)
-        if pc is not None:
-            Qc, Pc_, Rc_, steps_c = pc
-            pts.append(Pc_), rots.append(Rc_), qs.append(Qc), reached.append(np.ones(len(Qc), bool))
-            steps.append(steps_c), mv.append(np.full(len(Qc), m))
-            dep.append(np.full(len(Qc), G[mo["from"]] + own_mm))
-            mo["n_samples"] += len(Qc)
-            mo["posture_change_samples"] = len(Qc)
-            mo["max_step_deg"] = round(max(mo["max_step_deg"], float(steps_c.max(initial=0.0))), 3)
-            mo["joint_time_s"] += _joint_time(np.r_[a_end[2][None], Qc, b_end[2][None]], vlim)
-            every = max(1, int(round(G0_STEP_DEG / STEP_DEG)))
-            Xs += list(Pc_[every - 1::every])
-            Rs += list(Rc_[every - 1::every])
-            Xs.append(b_end[0]), Rs.append(b_end[1])
-        if seq is not None:
-            Xs += list(seq[2][_every(len(seq[2]))])
-            Rs += list(seq[3][_every(len(seq[2]))])
-        if np.linalg.norm(Xs[-1] - L2) > 1e-6:
-            Xs.append(L2), Rs.append(R[mo["to"]])
-        Xs.append(P[mo["to"]]), Rs.append(R[mo["to"]])
-        blocks[int(mo["to"])] = (np.array(Xs), np.array(Rs))
+    blocks = _blocks(arm, tcp_mm, moves, chains, info, cq, q0, (P, N, R), G, own_mm, vlim, inside, posture_change_deg,
+                     (pts, rots, qs, reached, mv, steps, dep))
     return Travel(np.concatenate(pts), np.concatenate(rots), np.concatenate(qs), np.concatenate(reached),
                   np.concatenate(mv), moves, np.concatenate(steps), np.concatenate(dep), blocks)
