@@ -133,7 +133,7 @@ def _cap_and_slots(ijk_cells, counts, dims, capped: bool) -> tuple[int, int]:
 
 
 def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, capped: bool = True,
-               dtype=np.float32):
+               dtype=np.float32, layout: bool = True):
     """The spatial hash (:class:`kernels.neighbors.Grid`) of the points ``pts`` (``(N, 3)`` mm) relative to
     ``origin``, in cells of ``cell`` mm: the one grid builder of the planner (:meth:`SurfaceIndex.build`) and
     the differentiable planner (:func:`jaxplan.diff.prepare`), with one padding policy (points and cells
@@ -142,6 +142,9 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     The points are shuffled (deterministically, ``seed``) before sorting by cell, so that where ``capped``
     a cell holding more than its cap (:data:`MAX_CAP`) is subsampled at random; ``capped=False``: every point of
     every cell is gathered (cap :data:`NO_CAP`). ``dtype``: the points' and the grid's float type on the device.
+    ``layout``: the gather laid out once per cloud (:func:`kernels.neighbors.block_layout`: a query's ``K`` rows
+    are one row of the grid's ``block_rows``, padded to the :func:`grid_rows` ladder from
+    :data:`GRID_MIN_CELLS`); ``False``: each query searches its 27 cells (the same rows).
 
     Returns:
       ``(grid, cap, rows)``: ``rows[i]`` is the row of ``pts`` at grid row ``i`` (``(N,)``; the padding rows
@@ -169,6 +172,8 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     points[:n] = rel  # the shuffled, sorted points relative to the origin, as ``dtype``
     points[n:] = 1e9
     del rel
+    layout = neighbors.block_layout(ukeys, starts, counts, dims, cap, slots,
+                                    grid_rows(len(ukeys), GRID_MIN_CELLS)) if layout else None
     keys = np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]).astype(np.int32)
     starts = np.concatenate([starts, np.zeros(m_pad, np.int64)]).astype(np.int32)
     counts = np.concatenate([counts, np.zeros(m_pad, np.int64)]).astype(np.int32)
@@ -183,6 +188,8 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
         cell=on_device(cell, dtype),
         dims=on_device(dims, np.int32),
         slots=on_device(np.arange(slots), np.int32),
+        **({} if layout is None else dict(zip(("block_rows", "block_counts"),
+                                               (on_device(a, np.int32) for a in layout)))),
     )
     return grid, cap, perm
 

@@ -42,6 +42,11 @@ class Grid(NamedTuple):
       roi_slots: ``None`` or ``(M,)`` int32 ``0 .. M-1`` with ``M < K``: its *shape* is the static number of
         candidates the walk's ROI keeps of a query's ``K`` (those in the box around its largest level,
         :func:`kernels.step.roi_fit`); ``None``: all ``K``.
+      block_rows: ``None`` or ``(B, K)`` int32, ``B`` at least the occupied cells: the gather laid out once per
+        cloud (:func:`block_layout`): row ``b`` is what :func:`gather_rows` returns for a query in the occupied
+        cell ``keys[b]`` (the same rows in the same slots; any rows past ``block_counts[b]``: they are masked);
+        ``None``: every query searches its 27 cells.
+      block_counts: ``(B,)`` int32 the points of each laid-out block (at most ``cap`` per cell).
     """
 
     points: jax.Array
@@ -53,6 +58,8 @@ class Grid(NamedTuple):
     dims: jax.Array
     slots: jax.Array
     roi_slots: jax.Array | None = None
+    block_rows: jax.Array | None = None
+    block_counts: jax.Array | None = None
 
 
 def gather_rows(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tuple[jax.Array, jax.Array]:
@@ -73,6 +80,13 @@ def gather_rows(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) 
       ``(rows (K,) int, valid (K,) bool)`` with ``K = grid.slots.shape[0]`` (invalid rows are 0).
     """
     base = jnp.floor((query - grid.lo) / grid.cell).astype(jnp.int32)
+    if grid.block_rows is not None:  # static: the gather laid out per occupied cell (block_layout)
+        return _laid_out_rows(grid, base, cap, by_count)
+    return _searched_rows(grid, base, cap, by_count)
+
+
+def _searched_rows(grid: Grid, base, cap: int, by_count: bool):
+    """:func:`gather_rows` of a query in cell ``base``: its 27 cells searched, each slot's cell found."""
     cells = base[None, :] + _OFFSETS  # (27, 3)
     inside = jnp.all((cells >= 0) & (cells < grid.dims[None, :]), axis=1)
     key = cells[:, 0] + grid.dims[0] * (cells[:, 1] + grid.dims[1] * cells[:, 2])
@@ -90,6 +104,27 @@ def gather_rows(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) 
     return jnp.where(valid, start[c] + slot - (end[c] - count[c]), 0), valid
 
 
+def _laid_out_rows(grid: Grid, base, cap: int, by_count: bool):
+    """:func:`gather_rows` of a query in cell ``base`` from the grid's laid-out blocks where that cell is occupied
+    (one binary search of it, one row of ``K`` rows: the same integers as the 27 cells' search), else (a query
+    in an empty cell next to the surface, rare) the search (a ``lax.cond``)."""
+    key = base[0] + grid.dims[0] * (base[1] + grid.dims[1] * base[2])
+    inside = jnp.all((base >= 0) & (base < grid.dims))
+    pos = jnp.clip(jnp.searchsorted(grid.keys, key, method="scan_unrolled"), 0, grid.keys.shape[0] - 1)
+    b = jnp.minimum(pos, grid.block_rows.shape[0] - 1)
+    slot = grid.slots
+    k = slot.shape[0]
+
+    def laid(_):
+        rows = grid.block_rows[b]
+        rows = rows[:k] if rows.shape[0] >= k else jnp.concatenate([rows, jnp.zeros(k - rows.shape[0], rows.dtype)])
+        valid = slot < grid.block_counts[b]
+        return jnp.where(valid, rows, 0), valid
+
+    return jax.lax.cond(inside & (grid.keys[pos] == key) & (pos < grid.block_rows.shape[0]), laid,
+                        lambda _: _searched_rows(grid, base, cap, by_count), None)
+
+
 def gather(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tuple[jax.Array, jax.Array]:
     """Points of the 27 cells around ``query``, packed (:func:`gather_rows`'s rows of ``grid.points``;
     ``by_count``: see there).
@@ -99,6 +134,58 @@ def gather(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tu
     """
     idx, valid = gather_rows(grid, query, cap, by_count)
     return grid.points[idx], valid
+
+
+#: Centres of :func:`block_layout` laid out per numpy pass (bounds its temporaries to ~``LAYOUT_CHUNK * K`` entries).
+LAYOUT_CHUNK = 8192
+
+
+def block_layout(keys, starts, counts, dims, cap: int, slots: int, rows: int | None = None):
+    """The gather laid out once per cloud (host-side, numpy): for every occupied cell, the rows
+    :func:`gather_rows` returns for a query in it, in the same slots (cell by cell in ``_OFFSETS`` order, at
+    most ``cap`` per cell, the first ``slots``; the slots past a block's points hold any rows).
+
+    Args:
+      keys, starts, counts: the occupied cells (sorted keys, ``i + dims[0] (j + dims[1] k)``), their first row
+        and point count (no padding).
+      dims: ``(3,)`` grid size in cells; cap: per-cell limit; slots: ``K``; rows: the padded row count ``B``
+        (default the cell count).
+    Returns:
+      ``(block_rows (B, slots), block_counts (B,))`` int32 (:attr:`Grid.block_rows`).
+    """
+    keys = np.asarray(keys, np.int64)
+    dims = np.asarray(dims, np.int64)
+    counts = np.asarray(counts, np.int64)
+    starts = np.asarray(starts, np.int64)
+    off = np.asarray(_OFFSETS, np.int64)
+    nd = len(keys)
+    b = max(nd, rows or 0)
+    ijk = np.stack([keys % dims[0], (keys // dims[0]) % dims[1], keys // (dims[0] * dims[1])], axis=1)
+    out = np.empty((b, slots), np.int32)
+    out[nd:] = 0
+    total = np.zeros(b, np.int64)
+    for a in range(0, nd, LAYOUT_CHUNK):
+        nb = ijk[a:a + LAYOUT_CHUNK, None, :] + off[None]  # (c, 27, 3)
+        inside = np.all((nb >= 0) & (nb < dims), axis=2)
+        nk = nb[..., 0] + dims[0] * (nb[..., 1] + dims[1] * nb[..., 2])
+        pos = np.minimum(np.searchsorted(keys, nk), nd - 1)
+        cnt = np.where(inside & (keys[pos] == nk), np.minimum(counts[pos], cap), 0)
+        end = np.cumsum(cnt, axis=1)
+        total[a:a + len(nb)] = end[:, -1]
+        # each cell's row of ``slots``: its block's runs of rows (cut at ``slots``), then a run of padding; the
+        # chunk's rows as one piecewise arange: ones, each run's first value as a jump, one cumulative sum
+        run = np.minimum(end, slots) - np.minimum(end - cnt, slots)
+        length = np.concatenate([run, slots - np.minimum(end[:, -1:], slots)], axis=1).ravel()
+        value = np.concatenate([starts[pos], np.zeros((len(nb), 1), np.int64)], axis=1).ravel()
+        keep = length > 0
+        length, value = length[keep], value[keep]
+        first = np.cumsum(length) - length
+        flat = out[a:a + len(nb)].reshape(-1)  # (a view)
+        flat[:] = 1
+        flat[first[0]] = value[0]
+        flat[first[1:]] = value[1:] - (value[:-1] + length[:-1] - 1)
+        np.cumsum(flat, out=flat)
+    return out, total.astype(np.int32)
 
 
 def block_capacity(ijk, counts, cap: int, dims) -> int:
