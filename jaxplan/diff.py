@@ -141,7 +141,8 @@ class DiffSurface:
             keys=jnp.concatenate([g.keys, jnp.full((pm,), 2**31 - 1, g.keys.dtype)]),
             starts=jnp.concatenate([g.starts, jnp.zeros((pm,), g.starts.dtype)]),
             counts=jnp.concatenate([g.counts, jnp.zeros((pm,), g.counts.dtype)]),
-            slots=jnp.arange(n_slots, dtype=g.slots.dtype))
+            slots=jnp.arange(n_slots, dtype=g.slots.dtype),
+            block_rows=None, block_counts=None)  # (each query searches its 27 cells: the same rows, shared shapes)
         return dataclasses.replace(self, grid=grid, order=jnp.concatenate([self.order, -jnp.ones(pn, jnp.int32)]))
 
 

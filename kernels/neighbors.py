@@ -45,7 +45,8 @@ class Grid(NamedTuple):
       block_rows: ``None`` or ``(B, K)`` int32, ``B`` at least the occupied cells: the gather laid out once per
         cloud (:func:`block_layout`): row ``b`` is what :func:`gather_rows` returns for a query in the occupied
         cell ``keys[b]`` (the same rows in the same slots; any rows past ``block_counts[b]``: they are masked);
-        ``None``: every query searches its 27 cells.
+        ``None``: every query searches its 27 cells. The rows hold the per-cell cap the grid was built with: a
+        gather of such a grid must pass that ``cap``.
       block_counts: ``(B,)`` int32 the points of each laid-out block (at most ``cap`` per cell).
     """
 

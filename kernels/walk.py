@@ -154,14 +154,34 @@ def box_area(length: float) -> float:
     return (x_hi - x_lo) * 2.0 * y_half
 
 
+#: Rows per block of :func:`lower_bound`'s first, counting stage.
+SEARCH_BLOCK = 32
+
+
+def lower_bound(count, s):
+    """``min(searchsorted(count, s, side="left"), K - 1)`` for a non-decreasing int ``count (K,)`` and queries
+    ``s``, the same integers in half the dependent gathers of a binary search: each query's block of
+    :data:`SEARCH_BLOCK` rows counted among the blocks' last values (all compared at once), then a binary
+    search of the 32 rows of that block (5 gathers, not ``log2 K``)."""
+    k = count.shape[0]
+    nb = -(-k // SEARCH_BLOCK)
+    last = count[jnp.minimum(jnp.arange(1, nb + 1) * SEARCH_BLOCK - 1, k - 1)]
+    b = jnp.sum(last[None, :] < s[:, None], axis=1).astype(jnp.int32)
+    pos = b * SEARCH_BLOCK
+    t = SEARCH_BLOCK // 2
+    while t >= 1:  # (invariant: every row before pos holds less than s)
+        pos = jnp.where(count[jnp.minimum(pos + t - 1, k - 1)] < s, pos + t, pos)
+        t //= 2
+    return jnp.where(b >= nb, k - 1, jnp.minimum(pos, k - 1))
+
+
 def pack_index(keep, size: int):
     """``(row (size,), valid (size,), overflow ())``: slot ``j`` takes the first row of ``keep`` whose running
-    count of kept rows reaches ``j + 1`` (a binary search of the cumulative sum: no scatter, which XLA:CPU
+    count of kept rows reaches ``j + 1`` (:func:`lower_bound` of the cumulative sum: no scatter, which XLA:CPU
     would not compile into the walk's one loop kernel); rows past ``size`` are dropped."""
     count = jnp.cumsum(keep.astype(jnp.int32))
     slot = jnp.arange(1, size + 1, dtype=jnp.int32)
-    row = jnp.minimum(jnp.searchsorted(count, slot, side="left", method="scan_unrolled"), keep.shape[0] - 1)
-    return row, slot <= count[-1], count[-1] > size
+    return lower_bound(count, slot), slot <= count[-1], count[-1] > size
 
 
 def pack(loc, keep, size: int):

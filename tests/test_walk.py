@@ -237,6 +237,50 @@ def test_pack_keeps_the_kept_rows_in_order_and_flags_overflow():
     np.testing.assert_array_equal(np.asarray(out), loc[keep][: n - 5])
 
 
+def test_lower_bound_is_numpys_searchsorted():
+    """The packing's two-stage search (:func:`kernels.walk.lower_bound`) gives numpy's left ``searchsorted``
+    (clipped to the last row) on running counts of any length, block-aligned or not, empty, full or sparse."""
+    import jax.numpy as jnp
+
+    from jaxplan.kernels import walk as walk_kernel
+
+    rng = np.random.default_rng(5)
+    for k in (1, 5, 31, 32, 33, 100, 1000, 1024, 2592):
+        for p in (0.0, 0.1, 0.5, 1.0):
+            count = np.cumsum(rng.uniform(size=k) < p).astype(np.int32)
+            s = np.arange(k + 40, dtype=np.int32)
+            want = np.minimum(np.searchsorted(count, s, side="left"), k - 1)
+            np.testing.assert_array_equal(np.asarray(walk_kernel.lower_bound(jnp.asarray(count), jnp.asarray(s))), want)
+
+
+def test_laid_out_gather_is_the_searched_gather():
+    """The gather laid out once per cloud (``Grid.block_rows``, :func:`kernels.neighbors.block_layout`) returns
+    the 27-cell search's rows and slots, for queries near the surface (occupied cells), in the empty cells
+    around it (the search's fallback) and far away (none), capped (a dense cloud whose cells exceed the cap)
+    and uncapped."""
+    import jax
+
+    from jaxplan import surface_index as si
+    from jaxplan.kernels import neighbors
+
+    cloud = surfaces.semi_ellipsoid(density=200.0)
+    rng = np.random.default_rng(2)
+    for cell, capped in ((0.65, True), (0.4, False), (3.0, True)):
+        grid, cap, _ = si.build_grid(cloud.points, cloud.points.mean(axis=0), cell, capped=capped)
+        assert grid.block_rows is not None and grid.block_rows.shape[1] == grid.slots.shape[0]
+        n = len(cloud.points)
+        near = np.asarray(grid.points)[rng.choice(n, 2000, replace=False)]
+        q = np.concatenate([near + rng.normal(0.0, cell, near.shape), rng.uniform(-9, 9, (500, 3))]).astype(np.float32)
+        f = jax.jit(jax.vmap(neighbors.gather_rows, in_axes=(None, 0, None)), static_argnums=2)
+        laid = [np.asarray(a) for a in f(grid, q, cap)]
+        searched = [np.asarray(a) for a in f(grid._replace(block_rows=None, block_counts=None), q, cap)]
+        np.testing.assert_array_equal(laid[1], searched[1])
+        np.testing.assert_array_equal(laid[0], searched[0])
+        assert 0 < laid[1].any(axis=1).sum() < len(q)
+        if cell == 3.0:
+            assert np.asarray(grid.counts).max() > cap  # (subsampled cells: the cap holds in the layout too)
+
+
 @pytest.mark.parametrize("unit", [1.0, 1.7])
 def test_roi_box_holds_every_point_with_a_fit_weight(unit):
     """A candidate outside :func:`kernels.walk.roi_box` has weight 0 at every ROI level (so packing only the
