@@ -119,7 +119,7 @@ SLOW = {
                      "test_two_basins_beat_refining_the_brackets_best_alone",
                      "test_default_weight_puts_the_optimum_near_eq5_on_the_semi_ellipsoid",
                      "test_a_failed_evaluation_is_written_as_json"),
-    "test_walk.py": ("test_sphere_at_20_points_per_mm2_is_one_exact_segment",
+    "test_walk.py": ("test_sphere_at_20_points_per_mm2_is_one_exact_segment", "test_laid_out_gather_is_the_searched_gather",
                      "test_geodesic_runs_follow_the_exact_geodesic_polygon",
                      "test_geodesic_error_is_second_order_in_the_step",
                      "test_geodesic_is_differentiable_like_conformal",

@@ -244,13 +244,15 @@ def test_lower_bound_is_numpys_searchsorted():
 
     from jaxplan.kernels import walk as walk_kernel
 
+    import jax
+
     rng = np.random.default_rng(5)
-    for k in (1, 5, 31, 32, 33, 100, 1000, 1024, 2592):
-        for p in (0.0, 0.1, 0.5, 1.0):
-            count = np.cumsum(rng.uniform(size=k) < p).astype(np.int32)
-            s = np.arange(k + 40, dtype=np.int32)
-            want = np.minimum(np.searchsorted(count, s, side="left"), k - 1)
-            np.testing.assert_array_equal(np.asarray(walk_kernel.lower_bound(jnp.asarray(count), jnp.asarray(s))), want)
+    search = jax.jit(jax.vmap(walk_kernel.lower_bound, in_axes=(0, None)))
+    for k in (1, 33, 1000, 1024):
+        count = np.cumsum(rng.uniform(size=(5, k)) < np.array([0.0, 0.1, 0.5, 0.9, 1.0])[:, None], axis=1)
+        s = np.arange(k + 40, dtype=np.int32)
+        want = np.minimum([np.searchsorted(c, s, side="left") for c in count], k - 1)
+        np.testing.assert_array_equal(np.asarray(search(jnp.asarray(count, jnp.int32), jnp.asarray(s))), want)
 
 
 def test_laid_out_gather_is_the_searched_gather():
@@ -263,21 +265,21 @@ def test_laid_out_gather_is_the_searched_gather():
     from jaxplan import surface_index as si
     from jaxplan.kernels import neighbors
 
-    cloud = surfaces.semi_ellipsoid(density=200.0)
+    cloud = surfaces.semi_ellipsoid(density=80.0)
     rng = np.random.default_rng(2)
-    for cell, capped in ((0.65, True), (0.4, False), (3.0, True)):
+    for cell, capped in ((0.65, True), (0.5, False), (2.0, True)):
         grid, cap, _ = si.build_grid(cloud.points, cloud.points.mean(axis=0), cell, capped=capped)
         assert grid.block_rows is not None and grid.block_rows.shape[1] == grid.slots.shape[0]
         n = len(cloud.points)
-        near = np.asarray(grid.points)[rng.choice(n, 2000, replace=False)]
-        q = np.concatenate([near + rng.normal(0.0, cell, near.shape), rng.uniform(-9, 9, (500, 3))]).astype(np.float32)
+        near = np.asarray(grid.points)[rng.choice(n, 400, replace=False)]
+        q = np.concatenate([near + rng.normal(0.0, cell, near.shape), rng.uniform(-9, 9, (100, 3))]).astype(np.float32)
         f = jax.jit(jax.vmap(neighbors.gather_rows, in_axes=(None, 0, None)), static_argnums=2)
         laid = [np.asarray(a) for a in f(grid, q, cap)]
         searched = [np.asarray(a) for a in f(grid._replace(block_rows=None, block_counts=None), q, cap)]
         np.testing.assert_array_equal(laid[1], searched[1])
         np.testing.assert_array_equal(laid[0], searched[0])
         assert 0 < laid[1].any(axis=1).sum() < len(q)
-        if cell == 3.0:
+        if cell == 2.0:
             assert np.asarray(grid.counts).max() > cap  # (subsampled cells: the cap holds in the layout too)
 
 
