@@ -240,11 +240,10 @@ def test_pack_keeps_the_kept_rows_in_order_and_flags_overflow():
 def test_lower_bound_is_numpys_searchsorted():
     """The packing's two-stage search (:func:`kernels.walk.lower_bound`) gives numpy's left ``searchsorted``
     (clipped to the last row) on running counts of any length, block-aligned or not, empty, full or sparse."""
+    import jax
     import jax.numpy as jnp
 
     from jaxplan.kernels import walk as walk_kernel
-
-    import jax
 
     rng = np.random.default_rng(5)
     search = jax.jit(jax.vmap(walk_kernel.lower_bound, in_axes=(0, None)))
