@@ -38,6 +38,7 @@ from .config import MapConfig, resolve
 from .aot import aot
 from .errors import JaxplanError
 from .mapped import Path, distances, finish, with_metrics  # noqa: F401  (Path re-exported)
+from .kernels import neighbors
 from .kernels import step as step_kernel
 from .kernels import walk as walk_kernel
 from .surface_index import (  # noqa: F401  (the index and the surface queries, re-exported)
@@ -150,10 +151,15 @@ def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi
     the single pass's ``while_loop`` compiles into one kernel that runs on the calling thread (faster
     again per step), and a batch on the CPU is walked as its passes apart (:func:`passes_apart`); a batched walk's
     loop stays on XLA's thread pool (``test_one_kernel_walk_is_the_op_by_op_walk``).
+    A batched walk searches each query's 27 cells (:func:`kernels.neighbors.searched`); a single pass takes the
+    grid's laid-out gather where it has one (the same rows).
     ``inline`` (:func:`walk` sets it for a single pass where that option is in effect): the step's fits
     written for one kernel (:func:`kernels.quadric.fit`); without the option they would only cost compile
     time, so the op-by-op walk keeps the LAPACK solve.
     """
+
+    if batched:  # (the laid-out gather's lax.cond would run both branches for every row)
+        grid = neighbors.searched(grid)
 
     def one(st, t, s, rp, rn, rd, ro):
         inp = walk_kernel.StepInput(t, s, rp, rn, rd, ro)

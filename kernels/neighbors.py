@@ -126,6 +126,12 @@ def _laid_out_rows(grid: Grid, base, cap: int, by_count: bool):
                         lambda _: _searched_rows(grid, base, cap, by_count), None)
 
 
+def searched(grid: Grid) -> Grid:
+    """``grid`` without its laid-out gather (:attr:`Grid.block_rows`): every query searches its 27 cells, the same
+    rows. For a batched (``vmap``) step, where the laid-out gather's ``lax.cond`` would run both of its branches."""
+    return grid._replace(block_rows=None, block_counts=None)
+
+
 def gather(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tuple[jax.Array, jax.Array]:
     """Points of the 27 cells around ``query``, packed (:func:`gather_rows`'s rows of ``grid.points``;
     ``by_count``: see there).

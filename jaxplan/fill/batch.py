@@ -29,6 +29,7 @@ import numpy as np
 from .. import planner
 from ..cloud import PointCloud
 from ..config import FillConfig
+from ..kernels import neighbors
 from ..kernels import step as step_kernel
 from ..kernels import walk as walk_kernel
 from .params import ZigzagParams
@@ -173,7 +174,8 @@ def row_bucket(b: int, config: FillConfig | None = None) -> int:
 
 
 def _one_step(grid, cap, roi_min, p, d, n, q, h, t, s):
-    return step_kernel.step(grid, cap, p, d, n, q, h, t, s, 1.0, roi_min)[:3]
+    # (vmapped: the 27 cells searched, kernels.neighbors.searched)
+    return step_kernel.step(neighbors.searched(grid), cap, p, d, n, q, h, t, s, 1.0, roi_min)[:3]
 
 
 def step_batch(index, P, D, N, prev, has_prev, turn, stp, config: FillConfig | None = None):
