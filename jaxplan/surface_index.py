@@ -65,6 +65,23 @@ def cell_rows(n_cells: int, point_rows: int) -> int:
     return grid_rows(n_cells, max(GRID_MIN_CELLS, point_rows // 2))
 
 
+#: The most entries (rows x slots) of a laid-out gather padded to the grid's cell rows (:func:`layout_rows`).
+LAYOUT_CELL_ROWS_MAX = 2**25
+
+
+def layout_rows(n_cells: int, cell_rows_: int, slots: int) -> int:
+    """The padded row count ``B`` of the laid-out gather (:attr:`kernels.neighbors.Grid.block_rows`) of a grid of
+    ``n_cells`` occupied cells, ``cell_rows_`` padded cell rows and ``slots`` gathered slots: the cell rows where
+    that layout holds at most :data:`LAYOUT_CELL_ROWS_MAX` entries (so ``B`` follows from the point rows and
+    the slots, as the cell rows do, and the compiled walk does not change with the step), else the power of two
+    from :data:`GRID_MIN_CELLS` that holds the occupied cells (a big scan: ``B`` then follows its occupied cells).
+    Padding rows are never read (a query reads the row of its own occupied cell), so ``B`` moves no waypoint.
+    """
+    if cell_rows_ * slots <= LAYOUT_CELL_ROWS_MAX:
+        return cell_rows_
+    return grid_rows(n_cells, GRID_MIN_CELLS)
+
+
 def grid_rows(n: int, minimum: int) -> int:
     """The padded row count of a grid's ``n`` points or cells: the power of two ``minimum * 2**k`` that holds
     them. A grid's row counts set only the size of what the walk gathers from (its points, and the cells it
@@ -176,7 +193,7 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     points[n:] = 1e9
     del rel
     layout = neighbors.block_layout(ukeys, starts, counts, dims, cap, slots,
-                                    grid_rows(len(ukeys), GRID_MIN_CELLS)) if layout else None
+                                    layout_rows(len(ukeys), len(ukeys) + m_pad, slots)) if layout else None
     keys = np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]).astype(np.int32)
     starts = np.concatenate([starts, np.zeros(m_pad, np.int64)]).astype(np.int32)
     counts = np.concatenate([counts, np.zeros(m_pad, np.int64)]).astype(np.int32)

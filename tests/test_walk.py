@@ -265,7 +265,7 @@ def test_laid_out_gather_is_the_searched_gather():
     from jaxplan import surface_index as si
     from jaxplan.kernels import neighbors
 
-    cloud = surfaces.semi_ellipsoid(density=80.0)
+    cloud = canon.semi_ellipsoid(density=80.0)
     rng = np.random.default_rng(2)
     for cell, capped in ((0.65, True), (0.5, False), (2.0, True)):
         grid, cap, _ = si.build_grid(cloud.points, cloud.points.mean(axis=0), cell, capped=capped)
