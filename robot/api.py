@@ -356,16 +356,16 @@ def _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm=None):
     from .check import check_path
 
     surf, pb, pn, beads, off = _placed(s, config, tool, base)
-    smooth, cone_path = config.normal_smooth_mm, pb
+    smooth, cone_path, axes = config.normal_smooth_mm, pb, None
     if warm is None:
-        D, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt)
+        D, axes, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt)
     else:  # the cones as they were (a new smoothing of the refined path would move them by degrees)
         D, tilt, t_tilt = warm[1], None, 0.0
         smooth, cone_path = 0.0, dataclasses.replace(pb, normals=warm[2])
     chk = check_path(s.arm, s.tcp_mm, cone_path, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
                      jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
                      normal_smooth_mm=smooth, directions=D, q_init=None if warm is None else warm[0],
-                     q_fixed=None if warm is None else warm[4])
+                     q_fixed=None if warm is None else warm[4], cone_axes=axes)
     if warm is not None:  # the report as the first round's: the angle to the file's normals, its smoothing
         from .orientation import angle_deg
 
@@ -451,18 +451,21 @@ def _needle_radius(tool) -> float:
 
 
 def _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt):
-    """The clearing tilt's nozzle directions (None: as planned), its summary (None: not run), seconds."""
+    """The clearing tilt's nozzle directions (None: as planned), the cones' axes (None: the smoothed normals;
+    else moved where the tilt went beyond the cone, ``config.clear_cone_deg``), its summary (None: not run),
+    seconds."""
     import time
 
     from .orientation import nozzle_directions
     from .tilt import clearing_tilt
 
     if (cloud is None and beads is None) or not clear_tilt:
-        return None, None, 0.0
+        return None, None, None, 0.0
     t0 = time.perf_counter()
     ct = clearing_tilt(cloud, pn, nozzle_directions(pn, config.cone_deg, config.smooth_mm), config.cone_deg,
-                       tool, margin_mm, beads=beads)
-    return (ct.directions if ct.tilted.any() else None), ct.summary(), time.perf_counter() - t0
+                       tool, margin_mm, beads=beads, wide_deg=config.clear_cone_deg)
+    return ((ct.directions if ct.tilted.any() else None), (ct.axes if ct.beyond.any() else None), ct.summary(),
+            time.perf_counter() - t0)
 
 
 def _timed(arm, pb, chk, config, travel=None):

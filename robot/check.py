@@ -167,7 +167,7 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
                pos_tol_mm: float = DEFAULT.pos_tol_mm, jump_bound_deg: float = DEFAULT.jump_bound_deg,
                smooth_mm: float = DEFAULT.smooth_mm, q_seed=None, max_iter: int = 100,
                directions=None, normal_smooth_mm: float = DEFAULT.normal_smooth_mm,
-               samples: int = 6, q_init=None, q_fixed=None) -> CheckResult:
+               samples: int = 6, q_init=None, q_fixed=None, cone_axes=None) -> CheckResult:
     """Plan nozzle directions, solve the IK for every waypoint, and judge each one.
 
     Args:
@@ -190,12 +190,16 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
       q_init: ``(N, dof)`` rad, every waypoint solved from these joints instead (:func:`solve_path`'s
         ``q_init``: an earlier solution continued onto a refined path).
       q_fixed: ``(N,)`` bool, with ``q_init``: the strokes kept at ``q_init`` (not solved again).
+      cone_axes: ``(N, 3)`` unit, the cones' axes instead of the smoothed normals (the clearing tilt's
+        :attr:`~jaxplan.robot.tilt.ClearTilt.axes`, moved where it tilted beyond the cone).
     """
     raw_normals = path.normals
     scales = [0.0]
     if normal_smooth_mm > 0:
         scales = []
         path = dataclasses.replace(path, normals=smoothed_normals(path, normal_smooth_mm, cone_deg, scales=scales))
+    if cone_axes is not None:
+        path = dataclasses.replace(path, normals=np.asarray(cone_axes, np.float64))
     D = nozzle_directions(path, cone_deg, smooth_mm) if directions is None else directions
     cone = math.radians(cone_deg)
     ik_tol = min(0.05, pos_tol_mm / 2)
