@@ -106,6 +106,7 @@ SLOW = {
                              "test_a_continuation_keeps_the_strokes_that_kept_the_bound",
                              "test_a_travel_move_too_fast_for_the_joints_gets_its_own_feed"),
     "test_robot_collision.py": ("test_a_tall_obstacle_beside_the_forearm_names_the_link",
+                                "test_a_wall_the_cone_cannot_clear_is_cleared_beyond_it_and_exported",
                                 "test_second_layer_over_the_first_and_a_planted_bead",
                                 "test_a_post_between_two_strokes_is_hit_by_the_travel_move",
                                 "test_the_tip_rides_at_the_top_of_its_bead_and_over_a_ring_closing_on_itself",

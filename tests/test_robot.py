@@ -404,3 +404,53 @@ def test_clearing_tilt_unit():
     assert not far.tilted.any() and np.array_equal(far.directions, D)
     near = clearing_tilt(scan(3.0), path, D, 10.0)
     assert near.uncleared.all() and (near.clearance_mm < 0).all()
+
+
+def _wall_stroke(wall_x):
+    """A straight stroke (y = -5..5 mm, 1 mm apart, normals +z) on a floor z = 0 with a wall x = ``wall_x``
+    (40 mm high) beside it: points 0.5 mm apart (mm)."""
+    from jaxplan.toolpath import ToolPath
+
+    y = np.arange(-5, 5.01, 1.0)
+    n = len(y)
+    path = ToolPath(np.c_[np.zeros(n), y, np.zeros(n)], np.tile([0.0, 0, 1], (n, 1)), np.zeros(n, int),
+                    np.zeros(n, int), np.zeros(n, int))
+    g = np.arange(-15, 15 + 1e-9, 0.5)
+    X, Y = np.meshgrid(g, g)
+    Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
+    cloud = np.r_[np.c_[X.ravel(), Y.ravel(), 0 * X.ravel()], np.c_[np.full(Yw.size, wall_x), Yw.ravel(), Zw.ravel()]]
+    return path, cloud
+
+
+def test_clearing_tilt_beyond_the_cone_where_the_cone_cannot_clear():
+    """A wall 3 mm beside the stroke, which no direction inside the 10 deg cone clears (the unit test above):
+    with ``wide_deg`` the tilt goes beyond the cone, only as far as it must, away from the wall; every waypoint
+    clears (the clearance recomputed from scratch), the cone's axis turns with the nozzle so the nozzle stays
+    the usable cone (9 deg) inside it; a wall the cone clears (6 mm) is cleared inside it as before, axes as
+    the normals (mm, deg)."""
+    from jaxplan.robot.collision import tool_clearance
+    from jaxplan.robot.tilt import clearing_tilt
+
+    path, cloud = _wall_stroke(3.0)
+    D = np.tile([0.0, 0, -1], (len(path), 1))
+    inside = clearing_tilt(cloud, path, D, 10.0)
+    assert inside.uncleared.all() and not inside.beyond.any()
+    ct = clearing_tilt(cloud, path, D, 10.0, wide_deg=40.0)
+    assert not ct.uncleared.any() and ct.beyond.all()
+    again = tool_clearance(cloud, path.points, ct.directions).clearance_mm
+    assert (again > 0).all() and np.allclose(again, ct.clearance_mm)
+    ang = np.degrees(np.arccos(np.clip(-ct.directions[:, 2], -1, 1)))
+    assert (ang > 10.0).all() and (ang <= 40.0 + 1e-9).all()
+    assert (ct.directions[:, 0] > 0).all()  # the tool leans away from the wall at +x
+    to_axis = np.degrees(np.arccos(np.clip(np.sum(-ct.directions * ct.axes, axis=1), -1, 1)))
+    np.testing.assert_allclose(to_axis, 9.0, atol=1e-6)
+    # the least tilt beyond the usable cone that clears: one step (2.5 deg) less does not, at any azimuth
+    for i in range(len(path)):
+        t = np.radians(ang[i] - 2.5)
+        phi = np.radians(np.arange(0, 360, 5.0))
+        C = -np.c_[np.sin(t) * np.cos(phi), np.sin(t) * np.sin(phi), np.full(len(phi), np.cos(t))]
+        assert (tool_clearance(cloud, np.repeat(path.points[i:i + 1], len(C), 0), C).clearance_mm < 0).all()
+    path6, cloud6 = _wall_stroke(6.0)
+    ct6 = clearing_tilt(cloud6, path6, D, 10.0, wide_deg=40.0)
+    assert not ct6.uncleared.any() and not ct6.beyond.any() and np.array_equal(ct6.axes, path6.normals)
+    assert np.array_equal(ct6.directions, clearing_tilt(cloud6, path6, D, 10.0).directions)

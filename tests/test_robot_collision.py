@@ -390,3 +390,38 @@ def test_the_move_across_the_long_way_round_turns_the_other_way_about_the_same_a
             assert turn[: len(turn) // 3].max() < 0
         else:
             assert turn.min() > 0
+
+
+def test_a_wall_the_cone_cannot_clear_is_cleared_beyond_it_and_exported():
+    """A straight stroke on a floor with a wall 3 mm beside it (40 mm high): inside the 10 deg cone every
+    direction brings the tool into the wall, so with the tilt kept inside the cone (``clear_cone_deg`` 0)
+    the export is refused as a collision with the scan; by default the clearing tilt goes beyond the cone
+    (at most ``clear_cone_deg``, the cone's axis turning with the nozzle): every waypoint reachable, no joint
+    jump, no collision, positive minimum clearance, the reached nozzle leaning away from the wall beyond
+    10 deg from the floor's normal and inside the cone about its moved axis (mm, deg)."""
+    from jaxplan.robot import api
+    from jaxplan.robot.config import RobotConfig
+
+    y = np.arange(-5, 5.01, 1.0)
+    n = len(y)
+    path = ToolPath(np.c_[np.zeros(n), y, np.zeros(n)], np.tile([0.0, 0, 1], (n, 1)), np.zeros(n, int),
+                    np.zeros(n, int), np.zeros(n, int))
+    g = np.arange(-15, 15 + 1e-9, 0.5)
+    X, Y = np.meshgrid(g, g)
+    Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
+    cloud = np.r_[np.c_[X.ravel(), Y.ravel(), 0 * X.ravel()], np.c_[np.full(Yw.size, 3.0), Yw.ravel(), Zw.ravel()]]
+    with pytest.raises(api.RefusedError, match=r"the tool hits the scan"):
+        api.export_toolpath(path, RobotConfig(clear_cone_deg=0.0), cloud_points=cloud)
+    ex = api.export_toolpath(path, cloud_points=cloud)
+    assert ex.check.reachable.all() and not ex.continuity.jumps.any()
+    assert ex.clearance["collisions"] == [] and ex.clearance["min_clearance_mm"] > 0
+    ct = ex.meta["clear_tilt"]
+    assert ct["n_uncleared"] == 0 and ct["n_beyond_cone"] > 0 and 10.0 < ct["max_tilt_deg"] <= 40.0
+    z = ex.check.ik.result.tcp[:, :3, 2]  # the nozzle (into the tissue), in the base frame
+    floor = ex.surface.normals
+    beyond = np.degrees(np.arccos(np.clip(np.sum(-z * floor, axis=1), -1, 1)))
+    assert beyond.max() > 10.0 and beyond.max() <= 40.0 + 1.0
+    inside = np.degrees(np.arccos(np.clip(np.sum(-z * ex.check.path.normals, axis=1), -1, 1)))
+    assert (inside <= 10.0 + 1e-6).all()
+    wall = ex.setup.placement.matrix[:3, :3] @ np.array([1.0, 0.0, 0.0])  # towards the wall, base frame
+    assert (z[np.asarray(ct["beyond_cone"])] @ wall > 0).all()  # the nozzle's tip side leans to it: the tool away
