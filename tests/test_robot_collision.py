@@ -394,9 +394,9 @@ def test_the_move_across_the_long_way_round_turns_the_other_way_about_the_same_a
 
 def test_a_wall_the_cone_cannot_clear_is_cleared_beyond_it_and_exported():
     """A straight stroke on a floor with a wall 3 mm beside it (40 mm high): inside the 10 deg cone every
-    direction brings the tool into the wall, so with the tilt kept inside the cone (``clear_cone_deg`` 0)
-    the export is refused as a collision with the scan; by default the clearing tilt goes beyond the cone
-    (at most ``clear_cone_deg``, the cone's axis turning with the nozzle): every waypoint reachable, no joint
+    direction brings the tool into the wall, so with the tilt kept inside the cone (``clear_cone_deg`` 0, the
+    default) the export is refused as a collision with the scan; with ``clear_cone_deg`` 40 the clearing tilt
+    goes beyond the cone (the cone's axis turning with the nozzle): every waypoint reachable, no joint
     jump, no collision, positive minimum clearance, the reached nozzle leaning away from the wall beyond
     10 deg from the floor's normal and inside the cone about its moved axis (mm, deg)."""
     from jaxplan.robot import api
@@ -411,8 +411,8 @@ def test_a_wall_the_cone_cannot_clear_is_cleared_beyond_it_and_exported():
     Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
     cloud = np.r_[np.c_[X.ravel(), Y.ravel(), 0 * X.ravel()], np.c_[np.full(Yw.size, 3.0), Yw.ravel(), Zw.ravel()]]
     with pytest.raises(api.RefusedError, match=r"the tool hits the scan"):
-        api.export_toolpath(path, RobotConfig(clear_cone_deg=0.0), cloud_points=cloud)
-    ex = api.export_toolpath(path, cloud_points=cloud)
+        api.export_toolpath(path, cloud_points=cloud)
+    ex = api.export_toolpath(path, RobotConfig(clear_cone_deg=40.0), cloud_points=cloud)
     assert ex.check.reachable.all() and not ex.continuity.jumps.any()
     assert ex.clearance["collisions"] == [] and ex.clearance["min_clearance_mm"] > 0
     ct = ex.meta["clear_tilt"]
