@@ -60,3 +60,22 @@ def analytic80(name: str):
     """The cosine surface (``"cosine"``) or the semi-ellipsoid (``"ellipsoid"``) at 80 points/mm² (seed 0)."""
     make = {"cosine": surfaces.cosine_surface, "ellipsoid": surfaces.semi_ellipsoid}[name]
     return make(density=80.0, seed=0)
+
+
+def wall_stroke(wall_x: float):
+    """A straight stroke (y = -5..5 mm, 1 mm apart, normals +z) on a floor z = 0 with a wall x = ``wall_x``
+    (40 mm high) beside it, points 0.5 mm apart: ``(ToolPath, (N, 3) scan points)`` (mm; the robot's collision
+    tests; a new object on each call)."""
+    import numpy as np
+
+    from jaxplan.toolpath import ToolPath
+
+    y = np.arange(-5, 5.01, 1.0)
+    n = len(y)
+    path = ToolPath(np.c_[np.zeros(n), y, np.zeros(n)], np.tile([0.0, 0, 1], (n, 1)), np.zeros(n, int),
+                    np.zeros(n, int), np.zeros(n, int))
+    g = np.arange(-15, 15 + 1e-9, 0.5)
+    X, Y = np.meshgrid(g, g)
+    Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
+    cloud = np.r_[np.c_[X.ravel(), Y.ravel(), 0 * X.ravel()], np.c_[np.full(Yw.size, wall_x), Yw.ravel(), Zw.ravel()]]
+    return path, cloud

@@ -23,6 +23,8 @@ from jaxplan.robot.tcp import default_tcp, load_tcp
 from jaxplan.robot.trajectory import continuity, resample_uniform, timestamps
 from jaxplan.toolpath import make_toolpath as make_path
 
+import clouds as canon  # the canonical clouds and scenes the tests share (tests/clouds.py)
+
 ARM = load_arm()
 TCP = default_tcp()
 
@@ -406,22 +408,6 @@ def test_clearing_tilt_unit():
     assert near.uncleared.all() and (near.clearance_mm < 0).all()
 
 
-def _wall_stroke(wall_x):
-    """A straight stroke (y = -5..5 mm, 1 mm apart, normals +z) on a floor z = 0 with a wall x = ``wall_x``
-    (40 mm high) beside it: points 0.5 mm apart (mm)."""
-    from jaxplan.toolpath import ToolPath
-
-    y = np.arange(-5, 5.01, 1.0)
-    n = len(y)
-    path = ToolPath(np.c_[np.zeros(n), y, np.zeros(n)], np.tile([0.0, 0, 1], (n, 1)), np.zeros(n, int),
-                    np.zeros(n, int), np.zeros(n, int))
-    g = np.arange(-15, 15 + 1e-9, 0.5)
-    X, Y = np.meshgrid(g, g)
-    Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
-    cloud = np.r_[np.c_[X.ravel(), Y.ravel(), 0 * X.ravel()], np.c_[np.full(Yw.size, wall_x), Yw.ravel(), Zw.ravel()]]
-    return path, cloud
-
-
 def test_clearing_tilt_beyond_the_cone_where_the_cone_cannot_clear():
     """A wall 3 mm beside the stroke, which no direction inside the 10 deg cone clears (the unit test above):
     with ``wide_deg`` the tilt goes beyond the cone, only as far as it must, away from the wall; every waypoint
@@ -431,7 +417,7 @@ def test_clearing_tilt_beyond_the_cone_where_the_cone_cannot_clear():
     from jaxplan.robot.collision import tool_clearance
     from jaxplan.robot.tilt import clearing_tilt
 
-    path, cloud = _wall_stroke(3.0)
+    path, cloud = canon.wall_stroke(3.0)
     D = np.tile([0.0, 0, -1], (len(path), 1))
     inside = clearing_tilt(cloud, path, D, 10.0)
     assert inside.uncleared.all() and not inside.beyond.any()
@@ -450,7 +436,7 @@ def test_clearing_tilt_beyond_the_cone_where_the_cone_cannot_clear():
         phi = np.radians(np.arange(0, 360, 5.0))
         C = -np.c_[np.sin(t) * np.cos(phi), np.sin(t) * np.sin(phi), np.full(len(phi), np.cos(t))]
         assert (tool_clearance(cloud, np.repeat(path.points[i:i + 1], len(C), 0), C).clearance_mm < 0).all()
-    path6, cloud6 = _wall_stroke(6.0)
+    path6, cloud6 = canon.wall_stroke(6.0)
     ct6 = clearing_tilt(cloud6, path6, D, 10.0, wide_deg=40.0)
     assert not ct6.uncleared.any() and not ct6.beyond.any() and np.array_equal(ct6.axes, path6.normals)
     assert np.array_equal(ct6.directions, clearing_tilt(cloud6, path6, D, 10.0).directions)

@@ -8,6 +8,8 @@ pytest.importorskip("torch")
 
 from jaxplan.toolpath import ToolPath  # noqa: E402
 
+import clouds as canon  # noqa: E402  (tests/clouds.py: the wall scene)
+
 
 def _stroke(x0, y0, x1, y1, z=0.0, n=11):
     t = np.linspace(0, 1, n)
@@ -402,14 +404,7 @@ def test_a_wall_the_cone_cannot_clear_is_cleared_beyond_it_and_exported():
     from jaxplan.robot import api
     from jaxplan.robot.config import RobotConfig
 
-    y = np.arange(-5, 5.01, 1.0)
-    n = len(y)
-    path = ToolPath(np.c_[np.zeros(n), y, np.zeros(n)], np.tile([0.0, 0, 1], (n, 1)), np.zeros(n, int),
-                    np.zeros(n, int), np.zeros(n, int))
-    g = np.arange(-15, 15 + 1e-9, 0.5)
-    X, Y = np.meshgrid(g, g)
-    Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
-    cloud = np.r_[np.c_[X.ravel(), Y.ravel(), 0 * X.ravel()], np.c_[np.full(Yw.size, 3.0), Yw.ravel(), Zw.ravel()]]
+    path, cloud = canon.wall_stroke(3.0)
     with pytest.raises(api.RefusedError, match=r"the tool hits the scan"):
         api.export_toolpath(path, cloud_points=cloud)
     ex = api.export_toolpath(path, RobotConfig(clear_cone_deg=40.0), cloud_points=cloud)
