@@ -100,6 +100,8 @@ class Export:
         :func:`~jaxplan.robot.timing.gcode_feeds`).
       travel_feed_mm_s: ``(M,)`` the speed (mm/s) of the travel block into each stroke start
         (:func:`~jaxplan.robot.timing.travel_feeds`: the travel speed, lowered where the joints need longer).
+      posture_feeds: ``{i: (feeds per G0 line mm/s, length mm, time s)}`` of the travel blocks with a lifted
+        posture change (:func:`~jaxplan.robot.timing.posture_feeds`: timed at the joints' limits).
     """
 
     setup: Setup
@@ -115,6 +117,7 @@ class Export:
     surface: ToolPath | None = None
     feed_mm_s: np.ndarray | None = None
     travel_feed_mm_s: np.ndarray | None = None
+    posture_feeds: dict | None = None
 
     @property
     def rotations(self) -> np.ndarray:
@@ -132,7 +135,9 @@ class Export:
                           deposit_lengths=None if self.surface is None else self.surface.segment_lengths(),
                           travel_lift_mm=None if self.travel is None else self.travel.lifts(),
                           travel_feed_mm_s=self.travel_feed_mm_s,
-                          travel_blocks=None if self.travel is None else self.travel.blocks)
+                          travel_blocks=None if self.travel is None else self.travel.blocks,
+                          travel_line_feeds=None if self.posture_feeds is None
+                          else {i: v[0] for i, v in self.posture_feeds.items()})
 
     def write(self, poses_csv=None, poses_json=None, joints_csv=None, gcode=None, header=None) -> None:
         """Write the named files (atomically; see :mod:`jaxplan.robot.export`)."""
@@ -248,11 +253,12 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     Then every travel move is sampled and IK-checked (:mod:`jaxplan.robot.travel`), and with an obstacle
     the tool and the arm's links are checked at every waypoint and travel sample
     (:func:`~jaxplan.robot.collision.export_clearance`: ``clearance``, ``meta["min_clearance_mm"]``); a
-    collision left after the tilt is refused unless ``allow_collisions``. The G-code's feed is lowered on a
-    stroke where the joints' limits need it (:func:`~jaxplan.robot.timing.gcode_feeds`, ``meta["gcode_feed"]``).
+    collision left after the tilt is refused unless ``allow_collisions``. The program's feeds and times:
+    :func:`~jaxplan.robot.timing.program_timing` (``meta["gcode_feed"]``, ``meta["posture_change_feed"]``).
     """
     from .collision import DEFAULT_TOOL
     from .placement import place_path
+    from .timing import posture_summary, program_timing
     from .trajectory import resample_uniform
 
     s = setup(path, arm, tcp, placement, working_point_mm)
@@ -275,8 +281,8 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
         warm = _continued(solved[5], lo, hi, ~np.isin(base.stroke, jumped))
     surf, pb, pn, beads, off, chk, D, tilt, t_tilt = best[1]
     trav, clear, t_travel, t_coll = _travel_and_clearance(s.arm, s.tcp_mm, chk, config, cloud, tool, beads)
-    t, cont, tm, feed, tfeed = _timed(s.arm, pb, chk, config, trav)
-    meta = _export_meta(s, config, pb, t, tm, feed, off, tfeed)
+    t, cont, tm, feed, tfeed, pfeed = program_timing(s.arm, pb, chk, config, trav)
+    meta = {**_export_meta(s, config, pb, t, tm, feed, off, tfeed), "posture_change_feed": posture_summary(pfeed, config)}
     meta["refined_segments"] = len(surf) - n0
     if tilt is not None:
         meta["clear_tilt"] = tilt
@@ -285,7 +291,7 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
         meta["tool"] = [list(p) for p in tool]
         meta["min_clearance_mm"] = clear["min_clearance_mm"]
     meta["check_time_s"] = {"collision": round(t_tilt + t_coll, 3), "travel_ik": round(t_travel, 3)}
-    ex = Export(s, chk.path, chk, t, cont, config, meta, tm, trav, clear, surf, feed, tfeed)
+    ex = Export(s, chk.path, chk, t, cont, config, meta, tm, trav, clear, surf, feed, tfeed, pfeed)
     _check_finite(ex)
     why = refusal(ex, allow_unreachable, allow_jumps, allow_collisions=allow_collisions)
     if why:
@@ -468,39 +474,6 @@ def _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt):
             time.perf_counter() - t0)
 
 
-def _timed(arm, pb, chk, config, travel=None):
-    """The written program's time stamps, its continuity, the time-optimal
-    :class:`~jaxplan.robot.timing.Timing`, the G-code's printing feed per waypoint (mm/s) and its travel
-    feed into each stroke start (mm/s; :func:`~jaxplan.robot.timing.travel_feeds`, along ``travel``'s samples)
-
-    The feed is the requested speed, lowered on a stroke whose joints cannot keep it
-    (:func:`~jaxplan.robot.timing.gcode_feeds`; ``config.lower_feed`` False: never lowered); the time
-    stamps and the joint speeds of the continuity check are those of the program at that feed (the G-code
-    as written), so a stroke printed slower is judged at its own speed."""
-    from .timing import accel_limits, gcode_feeds, time_export, travel_feeds
-    from .trajectory import continuity, timestamps, travel_lengths
-
-    t_nom = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
-    tm = time_export(arm, pb, chk.q, chk.reachable, config.speed_mm_s, t_nom, config.joint_accel_rad_s2)
-    if config.lower_feed:
-        feed = gcode_feeds(tm, chk.q, chk.path, chk.reachable, np.asarray(arm.velocity, np.float64))
-    else:
-        feed = np.full(len(pb), float(config.speed_mm_s))
-    vlim = np.asarray(arm.velocity, np.float64)
-    lengths = travel_lengths(pb, config.travel_clearance_mm)
-    for i, L in ({} if travel is None else travel.block_lengths(pb)).items():
-        lengths[i] = L  # the travel block as written (its lift, a posture change's poses)
-    if config.lower_feed:
-        tfeed = travel_feeds(pb, chk.q, chk.reachable, config.travel_speed, lengths, vlim,
-                             accel_limits(arm, config.joint_accel_rad_s2)[0], travel)
-    else:
-        tfeed = np.full(len(pb), float(config.travel_speed))
-    t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm, feed_mm_s=feed,
-                   travel_feed_mm_s=tfeed, travel_mm=lengths)
-    cont = continuity(chk.q, t, pb.stroke, arm.velocity, config.jump_bound_deg)
-    return t, cont, tm, feed, tfeed
-
-
 def _export_meta(s: Setup, config, pb, t, tm, feed, standoff, tfeed=None) -> dict:
     """The export's settings and timing for ``report.json`` / ``poses.json``."""
     from .placement import placement_json
@@ -519,8 +492,14 @@ def _export_meta(s: Setup, config, pb, t, tm, feed, standoff, tfeed=None) -> dic
         "min_mm_s": round(float(feed[pr].min()), 4) if pr.any() else config.speed_mm_s,
         "n_slowed_segments": int(slow.sum()), "slowed_strokes": strokes[:50],
         "printing_time_s": round(float(np.sum(pb.segment_lengths()[pr] / feed[pr])), 4),
-        "rule": "F is the requested speed, or on a stroke whose joints cannot keep it the stroke's feasible "
-                "constant speed (toppra's joint speed and acceleration bound and the chords' joint speeds, x0.98)"}
+        "n_feed_changes": int(np.sum(pr[1:] & pr[:-1] & (np.diff(feed) != 0))),
+        "rule": ("F is the requested speed, or on a stroke whose joints cannot keep it the stroke's feasible "
+                 "constant speed (toppra's joint speed and acceleration bound and the chords' joint speeds, x0.98)"
+                 if config.one_feed_per_stroke else
+                 "F is the requested speed, lowered over the pieces of a stroke whose joints cannot keep it, each "
+                 "piece at one constant feed: the least feasible constant speed of its segments (toppra's joint "
+                 "speed and acceleration bound and the chords' joint speeds, x0.98), the piece reaching 2 segments "
+                 "beyond them; E per mm unchanged")}
     if tfeed is not None:
         starts = np.flatnonzero(~pr)[1:] if len(pr) else np.zeros(0, int)
         low = [int(i) for i in starts if tfeed[i] < config.travel_speed]
@@ -532,7 +511,8 @@ def _export_meta(s: Setup, config, pb, t, tm, feed, standoff, tfeed=None) -> dic
             "rule": "F is the travel speed, or on a travel move whose joints need longer 0.98 x the speed at which "
                     "the block as written takes the longest of the rest-to-rest joint move's time, the posture "
                     "change's where its chains meet, and its joints' time at their speed limits along its "
-                    "IK-checked samples"}
+                    "IK-checked samples; a lifted posture change's G0 lines at their own feeds "
+                    "(posture_change_feed)"}
     return meta
 
 

@@ -45,6 +45,15 @@ class RobotConfig(ConfigBase):
                               "exceed its speed limit, instead of lowering the feed of that stroke")
     travel_speed_mm_s: float | None = option(None, "mm/s", "speed of the travel moves between strokes (default: the "
                                              "printing speed)", cli="--travel-speed")
+    posture_speed_mm_s: float = option(100.0, "mm/s", "TCP speed cap of a lifted posture change between strokes (a "
+                                       "joint-space move away from the patient, its G0 feeds set by the joints' speed "
+                                       "and acceleration limits, the TCP never faster than this; 100: well under the "
+                                       "250 mm/s reduced speed of ISO 10218-1 for a person inside the cell)",
+                                       cli="--posture-speed", gt=0)
+    one_feed_per_stroke: bool = option(False, "", "where the joints cannot keep the printing speed, print the whole "
+                                       "stroke at the feed of its slowest part (a pneumatic extruder's bead follows the "
+                                       "speed); default: the feed lowered only over the pieces of the stroke that need "
+                                       "it (E per mm kept)", cli="--one-feed-per-stroke")
     standoff_mm: float | None = option(None, "mm", "nozzle tip stand-off above the print surface along the normal; "
                                        "none: for a multi-layer path (a bead_height column) the tip rides at the top "
                                        "of the bead it lays, the path's layer height, else 0", cli="--standoff")

@@ -12,7 +12,8 @@ G-code flavour (``G1 X Y Z A B C F E``, as used by robotic bioprinters):
 * ``X Y Z``: TCP position, base frame, mm (absolute, ``G90``);
 * ``A B C``: TCP orientation as KUKA-style Euler angles in degrees,
   ``R = Rz(A) Ry(B) Rx(C)`` (A about z, B about the new y, C about the newest x);
-* ``F``: feed rate, mm/min (the printing speed for ``G1``; the travel speed for ``G0``);
+* ``F``: feed rate, mm/min (the printing speed for ``G1``, lowered over the pieces of a stroke where the joints
+  need it, :func:`jaxplan.robot.timing.gcode_feeds`; the travel speed for ``G0``);
 * ``E``: extrusion for that segment, relative (``M83``): the filament volume
   ``flow * pi/4 * d^2 * segment_length`` in mm^3, or, when a syringe inner
   diameter ``D`` is given, the plunger travel ``volume / (pi/4 * D^2)`` in mm.
@@ -28,7 +29,9 @@ three ``G0`` lines: lift ``clearance`` mm along the normal above the last
 waypoint of stroke A (its orientation), across to ``clearance`` above the first
 waypoint of B (B's orientation), descend onto it, all three at the travel speed's
 ``F`` or, where the joints need longer for that move, at its own lower ``F``
-(:func:`jaxplan.robot.timing.travel_feeds`). A path of S strokes, all
+(:func:`jaxplan.robot.timing.travel_feeds`); a block with a lifted posture change (``; posture change``,
+its joint-space move's ``G0`` poses between the lift and the descent) writes those poses at their own ``F``,
+set by the joints' speed and acceleration limits (:func:`jaxplan.robot.timing.posture_feeds`). A path of S strokes, all
 reachable, has exactly S - 1 travel blocks. The program opens with
 ``; approach`` (G0 above the first waypoint, G0 onto it) and closes with
 ``; retract`` (G0 lift). With ``--allow-unreachable`` a skipped waypoint inside
@@ -130,7 +133,8 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
                flow: float, syringe_diameter_mm: float | None, clearance_mm: float = DEFAULT.travel_clearance_mm,
                header: list | None = None, reasons=None, purge_mm3: float = 2.0,
                layer_lift_mm: float | None = None, feed_mm_s=None, deposit_lengths=None,
-               travel_lift_mm: dict | None = None, travel_feed_mm_s=None, travel_blocks: dict | None = None) -> str:
+               travel_lift_mm: dict | None = None, travel_feed_mm_s=None, travel_blocks: dict | None = None,
+               travel_line_feeds: dict | None = None) -> str:
     """The G-code program (flavour and blocks in the module doc) as a string.
 
     Args:
@@ -155,12 +159,16 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
       travel_feed_mm_s: ``(M,)`` the feed (mm/s) of the travel block into each stroke start (default
         ``travel_speed_mm_s``): the export lowers it where the joints need longer
         (:func:`jaxplan.robot.timing.travel_feeds`).
+      travel_line_feeds: ``{i: (n,) mm/s}``: per ``G0`` line of the travel block onto waypoint ``i`` (its
+        ``travel_blocks`` poses) its own feed where finite (a lifted posture change's lines,
+        :func:`jaxplan.robot.timing.posture_feeds`), else the block's travel feed.
     """
     g = _Program(path, R, reachable, reasons, clearance_mm, purge_mm3, layer_lift_mm, feed_mm_s, deposit_lengths,
                  speed_mm_s, travel_speed_mm_s, filament_diameter_mm, flow, syringe_diameter_mm)
     g.lifts = dict(travel_lift_mm or {})
     g.travel_feed = None if travel_feed_mm_s is None else np.asarray(travel_feed_mm_s, np.float64)
     g.blocks = dict(travel_blocks or {})
+    g.line_feeds = dict(travel_line_feeds or {})
     g.header(header)
     printed = path.printed
     for i in range(len(path)):
@@ -202,6 +210,7 @@ class _Program:
         self.travel_speed = float(travel_speed_mm_s)
         self.travel_feed = None  # (M,) the travel block's feed into each stroke start where it is lowered
         self.blocks: dict = {}  # {waypoint: (positions, orientations)} of a travel block's G0 poses
+        self.line_feeds: dict = {}  # {waypoint: (n,) mm/s} a travel block's G0 lines' own feeds (nan: the block's)
 
     def pose(self, i, lift=0.0) -> str:
         x, y, z = self.P[i] + lift * self.N[i]
@@ -226,7 +235,7 @@ class _Program:
         if slow.any():
             out += [f"; F lowered below {self.speed:g} mm/s on {int(slow.sum())} printed segment(s) (down to "
                     f"{float(self.feed[path.printed].min()):.4g} mm/s) where the joints' speed and acceleration "
-                    "limits need it"]
+                    "limits need it (E per mm of path unchanged)"]
         out += [f"; {path.n_strokes} stroke(s): G1 with E inside a stroke only; between strokes one '; travel' "
                 f"block (lift {self.clearance:g} mm along the normal, G0 across, descend; no E)",
                 "G21 ; millimetres", "G90 ; absolute positions", "M83 ; relative extrusion"]
@@ -287,8 +296,10 @@ class _Program:
         blk = self.blocks.get(int(i))
         if blk is not None and len(blk[0]) > 3:  # a lifted posture change: its joint-space move's poses
             abc = matrix_to_zyx_deg(blk[1])
-            g0 = [f"G0 X{_fmt(x)} Y{_fmt(y)} Z{_fmt(z)} A{_fmt(a)} B{_fmt(b)} C{_fmt(c)} {ft}"
-                  for (x, y, z), (a, b, c) in zip(blk[0], abc)]
+            lf = self.line_feeds.get(int(i), np.full(len(blk[0]), np.nan))
+            fs = [ft if not np.isfinite(v) else f"F{_fmt(round(v * 60.0, 1), 1)}" for v in lf]
+            g0 = [f"G0 X{_fmt(x)} Y{_fmt(y)} Z{_fmt(z)} A{_fmt(a)} B{_fmt(b)} C{_fmt(c)} {f}"
+                  for (x, y, z), (a, b, c), f in zip(blk[0], abc, fs)]
             g0.insert(1, f"; posture change (a joint-space move, lifted): {len(g0) - 3} G0 pose(s) along it")
         else:
             g0 = [f"G0 {self.pose(last, lift)} {ft}", f"G0 {self.pose(i, lift)} {ft}", f"G0 {self.pose(i)} {ft}"]

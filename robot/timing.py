@@ -20,6 +20,10 @@ joint path the IK solved is timed by TOPP-RA (Pham & Pham 2018, the ``toppra`` p
   length at the travel speed) and the rest-to-rest joint move's time at the joint limits (trapezoidal
   speed profile of the joint that needs longest, the others synchronised).
 
+The G-code's feeds (:func:`gcode_feeds`): the requested printing speed, lowered over the pieces of a stroke whose
+joints cannot keep it (each piece one constant feed); a lifted posture change between strokes
+(:func:`posture_feeds`): each of its ``G0`` lines at the time the joint-space move takes at the joints' limits.
+
 ``feasible_speed_mm_s`` is the largest *constant* printing speed at which every joint keeps both its
 limits along every run (``v <= v_j / |q_j'(s)|`` and ``v <= sqrt(a_j / |q_j''(s)|)`` at every gridpoint);
 ``binding`` names the joint, the limit and the waypoint that set it. Where the requested speed exceeds
@@ -61,6 +65,8 @@ class Timing:
       profiles: per run ``(t0, gridpoints, path speed there, spline, dof)`` (:meth:`sample`).
       run_feasible_mm_s: ``(M,)`` the feasible constant speed of the run each waypoint belongs to (``inf``
         off the runs).
+      segment_feasible_mm_s: ``(M,)`` the feasible constant speed on the segment into each waypoint (the
+        bound at its ends and middle; ``inf`` off the runs): :func:`gcode_feeds`' pieces.
     """
 
     t: np.ndarray
@@ -77,6 +83,7 @@ class Timing:
     limit_check_ratio: float = 0.0
     profiles: tuple = ()
     run_feasible_mm_s: np.ndarray | None = None
+    segment_feasible_mm_s: np.ndarray | None = None
 
     def sample(self, dt: float) -> list:
         """The timed joint path of every run sampled every ``dt`` s: a list of ``(t (K,), q (K, dof))``
@@ -181,8 +188,10 @@ def _run_profile(s, Q, vlim, alim, speed):
     # a waypoint's ratios at the constant requested speed: at it and at the middle of the segment into it
     at0 = np.searchsorted(grid0, s)
     before = np.r_[at0[0], at0[1:] - 1]
+    vmin = vs.min(axis=1)  # the constant-speed bound at each gridpoint; a segment's: at its ends and middle
+    seg_v = np.minimum(np.minimum(vmin[at0[:-1]], vmin[at0[1:]]), vmin[np.minimum(at0[:-1] + 1, len(vmin) - 1)])
     return (tg[at], sd[at], vstar, (j, kind, wp), np.maximum(rv[at0], rv[before]), np.maximum(ra[at0], ra[before]),
-            (grid, sd, path), float(inside.max(initial=0.0)))
+            (grid, sd, path), float(inside.max(initial=0.0)), seg_v)
 
 
 #: Rounds of gridpoint refinement (each splits the intervals where a limit breaks between gridpoints).
@@ -222,6 +231,7 @@ def time_optimal(q: np.ndarray, path, reachable: np.ndarray, speed_mm_s: float, 
     sp = np.zeros(M)
     vr, ar = np.zeros(M), np.zeros(M)
     run_v = np.full(M, math.inf)
+    seg_feas = np.full(M, math.inf)
     best, why = math.inf, ""
     prev_end = None
     profiles = []
@@ -240,7 +250,11 @@ def time_optimal(q: np.ndarray, path, reachable: np.ndarray, speed_mm_s: float, 
             t[a:b + 1] = t0
             prev_end = b
             continue
-        tr, sdr, vstar, (j, kind, wp), vr_i, ar_i, prof, ins = _run_profile(s, q[idx], vlim, alim, speed_mm_s)
+        tr, sdr, vstar, (j, kind, wp), vr_i, ar_i, prof, ins, seg_v = _run_profile(s, q[idx], vlim, alim, speed_mm_s)
+        seg_feas[idx[1:]] = seg_v
+        for k in range(b, a, -1):  # a repeated waypoint: its (empty) segment takes the next one's bound
+            if not math.isfinite(seg_feas[k]) and k < b:
+                seg_feas[k] = seg_feas[k + 1]
         profiles.append((t0, *prof, dof))
         worst_inside = max(worst_inside, ins)
         full = np.interp(np.arange(a, b + 1), idx, tr)
@@ -256,34 +270,68 @@ def time_optimal(q: np.ndarray, path, reachable: np.ndarray, speed_mm_s: float, 
     return Timing(t=t, speed_mm_s=sp, print_time_s=float(t[-1]) if M else 0.0, requested_speed_mm_s=speed_mm_s,
                   feasible_speed_mm_s=best, binding=why, velocity_ratio=vr, accel_ratio=ar, too_fast=too,
                   accel_limits=alim, accel_source=accel_source, limit_check_ratio=worst_inside,
-                  profiles=tuple(profiles), run_feasible_mm_s=run_v)
+                  profiles=tuple(profiles), run_feasible_mm_s=run_v, segment_feasible_mm_s=seg_feas)
 
 
-def gcode_feeds(timing: Timing, q: np.ndarray, path, reachable: np.ndarray, vlim: np.ndarray) -> np.ndarray:
-    """``(M,)`` the printing speed (mm/s) of the G-code's move into each waypoint: the requested speed, or,
-    on a run (a stroke, or its piece between skipped waypoints) where it is not feasible, the run's
-    feasible constant speed: :data:`SAFETY` times the lesser of toppra's (``timing.run_feasible_mm_s``:
-    joint speed and acceleration limits on the joints' spline) and the chords' (``v_j ds / |dq_j|`` over the
-    run's segments: the joint speeds the G-code's F implies between its waypoints). Constant along each run
-    (a change of F inside a stroke would ask for an acceleration the constant-speed bound does not cover)."""
+#: Segments on each side by which a stroke's slower piece reaches beyond the segments that need it
+#: (:func:`gcode_feeds`): the feed changes a waypoint or two before the joints need it lower.
+FEED_MARGIN_SEGMENTS = 2
+#: The ratio between the feed levels of a stroke's pieces (:func:`gcode_feeds`): a piece's feed is the requested
+#: speed, or its slowest segment's feasible speed, which is at most this far under the next level down.
+FEED_LEVEL_RATIO = 2.0
+
+
+def gcode_feeds(timing: Timing, q: np.ndarray, path, reachable: np.ndarray, vlim: np.ndarray,
+                one_per_stroke: bool = False) -> np.ndarray:
+    """``(M,)`` the printing speed (mm/s) of the G-code's move into each waypoint: the requested speed where the
+    joints keep it, never above. Each segment's feasible constant speed is :data:`SAFETY` times the lesser of
+    toppra's constant-speed bound at its ends and middle (``timing.segment_feasible_mm_s``: joint speed and
+    acceleration limits on the joints' spline) and its chord's (``v_j ds / |dq_j|``: the joint speeds the
+    G-code's F implies between its waypoints). On a run (a stroke, or its piece between skipped waypoints) where
+    a segment cannot take the requested speed, the run is cut into pieces of one constant feed each: every
+    segment's bound taken as the least within :data:`FEED_MARGIN_SEGMENTS` of it (the slower piece starts and
+    ends that far beyond where it is needed), its level the requested speed divided by the least power of
+    :data:`FEED_LEVEL_RATIO` at or under that bound, a piece a maximal stretch of one level, at the least bound
+    inside it; so the feed changes only where the joints' bound does, by at least that ratio. The E per mm
+    (:mod:`jaxplan.robot.export`) is the segment's whatever its feed. ``one_per_stroke``: the whole run at its
+    slowest segment's feed (a pneumatic extruder, whose bead follows the speed: one speed per stroke)."""
     M = len(q)
     v0 = float(timing.requested_speed_mm_s)
     feed = np.full(M, v0)
     rv = timing.run_feasible_mm_s if timing.run_feasible_mm_s is not None else np.full(M, math.inf)
+    sv = timing.segment_feasible_mm_s if timing.segment_feasible_mm_s is not None else rv
     vl = np.where(np.isfinite(vlim), vlim, NO_LIMIT)
     for a, b in runs(path.printed, np.asarray(reachable, bool)):
         ds = np.linalg.norm(np.diff(path.points[a:b + 1], axis=0), axis=1)
         dq = np.abs(np.diff(q[a:b + 1], axis=0))
         with np.errstate(divide="ignore", invalid="ignore"):
-            chord = np.where(dq > 0, vl[None, :] * ds[:, None] / dq, math.inf)
-        v = min(float(rv[a]), float(chord.min(initial=math.inf)))
-        if v < v0:
-            feed[a + 1:b + 1] = SAFETY * v
+            chord = np.where(dq > 0, vl[None, :] * ds[:, None] / dq, math.inf).min(axis=1)
+        w = np.minimum(np.minimum(chord, sv[a + 1:b + 1]), float(rv[a]) if one_per_stroke else math.inf)
+        if not (w < v0).any():
+            continue
+        if one_per_stroke:
+            feed[a + 1:b + 1] = SAFETY * float(w.min())
+            continue
+        feed[a + 1:b + 1] = _pieces(np.minimum(SAFETY * w, v0), v0)
     return feed
 
 
+def _pieces(c: np.ndarray, v0: float) -> np.ndarray:
+    """The piecewise-constant feeds of one run from its segments' bounds ``c`` (at most ``v0``) (:func:`gcode_feeds`)."""
+    m = FEED_MARGIN_SEGMENTS
+    pad = np.r_[np.full(m, np.inf), c, np.full(m, np.inf)]
+    e = np.min(np.stack([pad[k:k + len(c)] for k in range(2 * m + 1)]), axis=0)  # the least within m segments
+    with np.errstate(divide="ignore"):
+        level = np.where(e >= v0, 0, np.ceil(np.log(v0 / e) / math.log(FEED_LEVEL_RATIO) - 1e-12))
+    out = np.empty(len(c))
+    cut = np.flatnonzero(np.diff(level) != 0) + 1
+    for lo, hi in zip(np.r_[0, cut], np.r_[cut, len(c)]):
+        out[lo:hi] = v0 if level[lo] == 0 else float(e[lo:hi].min())
+    return out
+
+
 def travel_feeds(path, q: np.ndarray, reachable: np.ndarray, travel_speed_mm_s: float, lengths_mm: np.ndarray,
-                 vlim: np.ndarray, alim: np.ndarray, travel=None) -> np.ndarray:
+                 vlim: np.ndarray, alim: np.ndarray, travel=None, posture: dict | None = None) -> np.ndarray:
     """``(M,)`` the feed (mm/s) of the G-code's travel block (its three ``G0``) into each stroke start: the
     travel speed, or, where the joints cannot keep it, :data:`SAFETY` times the least of (a) the speed at which
     the block's length ``lengths_mm[i]`` (:func:`jaxplan.robot.trajectory.travel_lengths`) takes the
@@ -291,7 +339,9 @@ def travel_feeds(path, q: np.ndarray, reachable: np.ndarray, travel_speed_mm_s: 
     of ``poses.csv``/``joints.csv`` and the speed check's joint speeds keep the limits), and of the
     posture change where its two chains meet, and (b) with ``travel`` (:class:`~jaxplan.robot.travel.Travel`)
     the time its joints take at their speed limits along its IK-checked samples and its posture change
-    (``moves[m]["joint_time_s"]``: the slowest joint's time over each step, summed). The travel speed
+    (``moves[m]["joint_time_s"]``: the slowest joint's time over each step, summed). With ``posture``
+    (:func:`posture_feeds`), a block's posture change runs at its own feeds: the travel feed is that of the
+    rest of the block (its length and the time it needs, less the posture change's). The travel speed
     elsewhere (printed waypoints: no travel block)."""
     M = len(q)
     v0 = float(travel_speed_mm_s)
@@ -306,13 +356,70 @@ def travel_feeds(path, q: np.ndarray, reachable: np.ndarray, travel_speed_mm_s: 
             continue
         if last is not None and not path.printed[i]:  # a stroke start: the travel block into it
             mo = by_to.get(i, {})
-            t_need = max(ptp_time(q[i] - q[last], vl, al), ptp_time(np.asarray(mo.get("meet_dq", 0.0)), vl, al),
-                         float(mo.get("joint_time_s", 0.0)))
-            v = float(lengths_mm[i]) / t_need if t_need > 0 else math.inf
+            pc = (posture or {}).get(i)
+            if pc is None:
+                t_need = max(ptp_time(q[i] - q[last], vl, al), ptp_time(np.asarray(mo.get("meet_dq", 0.0)), vl, al),
+                             float(mo.get("joint_time_s", 0.0)))
+                length = float(lengths_mm[i])
+            else:  # the rest of the block: its own samples' time; the whole block at least the rest-to-rest move's
+                t_need = max(ptp_time(q[i] - q[last], vl, al) - pc[2],
+                             float(mo.get("joint_time_s", 0.0)) - float(mo.get("posture_joint_time_s", 0.0)))
+                length = float(lengths_mm[i]) - pc[1]
+            v = length / t_need if t_need > 0 else math.inf
             if v < v0:
                 feed[i] = SAFETY * v
         last = i
     return feed
+
+
+def linear_move_times(dq: np.ndarray, u: np.ndarray, vlim: np.ndarray, alim: np.ndarray) -> np.ndarray:
+    """``(len(u),)`` the times (s) at which the time-optimal rest-to-rest joint move ``q(σ) = q0 + σ dq`` (rad,
+    linear in the joints, every joint at most ``vlim`` rad/s and ``alim`` rad/s^2) passes the fractions ``u`` of
+    it: ``dσ/dt <= min_j vlim_j / |dq_j|`` and ``|d²σ/dt²| <= min_j alim_j / |dq_j|``, a trapezoidal (or triangular)
+    profile of ``σ``, its end time :func:`ptp_time`'s where one joint sets both bounds."""
+    d = np.abs(np.asarray(dq, np.float64))
+    u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
+    if not (d > 0).any():
+        return np.zeros(len(u))
+    with np.errstate(divide="ignore"):
+        sv = float(np.min(np.where(d > 0, vlim / d, np.inf)))
+        sa = float(np.min(np.where(d > 0, alim / d, np.inf)))
+    s1 = min(0.5, sv * sv / (2.0 * sa))  # the fraction where the top speed is reached (half way: triangular)
+    v1 = math.sqrt(2.0 * sa * s1)
+    t1 = v1 / sa
+    T = 2.0 * t1 + (1.0 - 2.0 * s1) / v1
+    w = np.minimum(u, 1.0 - u)
+    tw = np.where(w <= s1, np.sqrt(2.0 * w / sa), t1 + (w - s1) / v1)
+    return np.where(u <= 0.5, tw, T - tw)
+
+
+def posture_feeds(travel, path, vlim: np.ndarray, alim: np.ndarray, cap_mm_s: float) -> dict:
+    """The ``G0`` feeds of the lifted posture changes (:func:`jaxplan.robot.travel._posture_change`): ``{i:
+    (feeds (n,) mm/s, length mm, time s)}`` per travel block onto waypoint ``i`` that holds one, ``feeds`` per
+    ``G0`` line of the block (``nan``: the block's travel feed; the posture change's lines: their own), its
+    posture change's TCP length and its time at those feeds. Each ``G0`` line of the posture change takes the time
+    the joint-space move's time-optimal profile at the joints' speed and acceleration limits (:func:`linear_move_times`,
+    at :data:`SAFETY` of them) takes between its poses, its TCP speed at most ``cap_mm_s``; the feeds are
+    floored to the 0.1 mm/min the G-code writes, and the time is the one they give."""
+    out: dict = {}
+    if travel is None or not travel.blocks:
+        return out
+    vl = np.where(np.isfinite(vlim), vlim, NO_LIMIT) * SAFETY
+    al = np.where(np.isfinite(alim), alim, NO_LIMIT) * SAFETY
+    for m in travel.moves:
+        if m["kind"] != "travel" or "posture_lines" not in m or int(m["to"]) not in travel.blocks:
+            continue
+        i = int(m["to"])
+        X = np.r_[path.points[int(m["from"])][None], travel.blocks[i][0]]
+        L = np.linalg.norm(np.diff(X, axis=0), axis=1)  # the length of the G0 line into each pose
+        k0, k1 = m["posture_lines"]
+        tu = linear_move_times(np.asarray(m["posture_dq"]), np.r_[0.0, m["posture_u"]], vl, al)
+        f = np.full(len(L), np.nan)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            v = np.minimum(np.where(np.diff(tu) > 0, L[k0:k1] / np.diff(tu), cap_mm_s), cap_mm_s)
+        f[k0:k1] = np.maximum(np.floor(v * 600.0) / 600.0, 0.1 / 60.0)  # as written: 0.1 mm/min
+        out[i] = (f, float(L[k0:k1].sum()), float(np.sum(L[k0:k1] / f[k0:k1])))
+    return out
 
 
 def _gap(q, i, j, reachable, t_nominal, vlim, alim) -> float:
@@ -354,3 +461,55 @@ def time_export(arm, path, q, reachable, speed_mm_s: float, t_nominal, default_a
     alim, src = accel_limits(arm, default_accel_rad_s2)
     return time_optimal(q, path, np.asarray(reachable, bool), speed_mm_s, np.asarray(arm.velocity, np.float64), alim,
                         np.asarray(t_nominal, np.float64), arm.joint_names, src)
+
+
+def program_timing(arm, pb, chk, config, travel=None):
+    """The written program's time stamps, its continuity, the time-optimal
+    :class:`Timing`, the G-code's printing feed per waypoint (mm/s), its travel
+    feed into each stroke start (mm/s; :func:`travel_feeds`, along ``travel``'s samples)
+    and the feeds of the lifted posture changes (:func:`posture_feeds`: each ``G0``
+    of one at the time its joint-space move takes at the joints' limits, the TCP at most at
+    ``config.posture_speed_mm_s``): ``(t, continuity, timing, feed, travel feed, posture feeds)``.
+
+    The feed is the requested speed, lowered where a stroke's joints cannot keep it
+    (:func:`gcode_feeds`; ``config.lower_feed`` False: never lowered); the time
+    stamps and the joint speeds of the continuity check are those of the program at these feeds (the G-code
+    as written), so a stroke printed slower is judged at its own speed."""
+    from .trajectory import continuity, timestamps, travel_lengths
+
+    t_nom = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm)
+    tm = time_export(arm, pb, chk.q, chk.reachable, config.speed_mm_s, t_nom, config.joint_accel_rad_s2)
+    if config.lower_feed:
+        feed = gcode_feeds(tm, chk.q, chk.path, chk.reachable, np.asarray(arm.velocity, np.float64),
+                           config.one_feed_per_stroke)
+    else:
+        feed = np.full(len(pb), float(config.speed_mm_s))
+    vlim = np.asarray(arm.velocity, np.float64)
+    alim = accel_limits(arm, config.joint_accel_rad_s2)[0]
+    lengths = travel_lengths(pb, config.travel_clearance_mm)
+    for i, L in ({} if travel is None else travel.block_lengths(pb)).items():
+        lengths[i] = L  # the travel block as written (its lift, a posture change's poses)
+    pfeed = posture_feeds(travel, pb, vlim, alim, config.posture_speed_mm_s)
+    if config.lower_feed:
+        tfeed = travel_feeds(pb, chk.q, chk.reachable, config.travel_speed, lengths, vlim, alim, travel, pfeed)
+    else:
+        tfeed = np.full(len(pb), float(config.travel_speed))
+    ttime = np.full(len(pb), np.nan)
+    for i, (_f, L_pc, T_pc) in pfeed.items():  # the block: its posture change at its own feeds, the rest at tfeed
+        ttime[i] = (lengths[i] - L_pc) / tfeed[i] + T_pc
+    t = timestamps(pb, config.speed_mm_s, config.travel_speed, config.travel_clearance_mm, feed_mm_s=feed,
+                   travel_feed_mm_s=tfeed, travel_mm=lengths, travel_time_s=ttime)
+    cont = continuity(chk.q, t, pb.stroke, arm.velocity, config.jump_bound_deg)
+    return t, cont, tm, feed, tfeed, pfeed
+
+
+def posture_summary(pfeed: dict, config) -> dict:
+    """``report.json``'s ``posture_change_feed``: the lifted posture changes' G0 feeds and times."""
+    f = [float(np.nanmin(v[0])) for v in pfeed.values()] + [float(np.nanmax(v[0])) for v in pfeed.values()]
+    return {"cap_mm_s": config.posture_speed_mm_s, "n_moves": len(pfeed),
+            "length_mm": round(sum(v[1] for v in pfeed.values()), 3),
+            "time_s": round(sum(v[2] for v in pfeed.values()), 4),
+            "min_mm_s": round(min(f), 4) if f else None, "max_mm_s": round(max(f), 4) if f else None,
+            "rule": "each G0 of a lifted posture change (a joint-space move) takes the time of the move's time-optimal "
+                    "profile at 0.98 of the joints' speed and acceleration limits between its poses, the TCP at most "
+                    "at cap_mm_s (--posture-speed)"}

@@ -201,14 +201,16 @@ def travel_lengths(path: ToolPath, clearance_mm: float) -> np.ndarray:
 
 def timestamps(path: ToolPath, speed_mm_s: float, travel_speed_mm_s: float | None = None,
                clearance_mm: float = DEFAULT.travel_clearance_mm, feed_mm_s=None,
-               travel_feed_mm_s=None, travel_mm=None) -> np.ndarray:
+               travel_feed_mm_s=None, travel_mm=None, travel_time_s=None) -> np.ndarray:
     """Time (s) of every waypoint: ``speed_mm_s`` along the strokes, ``travel_speed_mm_s`` (default: the
     same) along the travel moves between strokes (:func:`travel_lengths`). ``feed_mm_s`` (``(M,)``, mm/s):
     the printing speed of the segment into each waypoint where it differs from ``speed_mm_s`` (the
     G-code's per-stroke feed, :func:`jaxplan.robot.timing.gcode_feeds`): the time stamps of the program
     as written. ``travel_feed_mm_s`` (``(M,)``, mm/s): the travel speed of the move into each stroke start where
     it differs from ``travel_speed_mm_s`` (:func:`jaxplan.robot.timing.travel_feeds`); ``travel_mm`` (``(M,)``,
-    mm): the lengths into the waypoints as written (default :func:`travel_lengths`)."""
+    mm): the lengths into the waypoints as written (default :func:`travel_lengths`); ``travel_time_s`` (``(M,)``,
+    s, ``nan`` where not given): the time of the travel block into a stroke start where it is not its length at
+    its feed (a block with a lifted posture change at its own feeds, :func:`jaxplan.robot.timing.posture_feeds`)."""
     if not (speed_mm_s > 0 and math.isfinite(speed_mm_s)):
         raise JaxplanError(f"speed must be a positive number of mm/s, got {speed_mm_s}")
     travel = speed_mm_s if travel_speed_mm_s is None else travel_speed_mm_s
@@ -222,6 +224,9 @@ def timestamps(path: ToolPath, speed_mm_s: float, travel_speed_mm_s: float | Non
     if not (np.all(vt[~path.printed] > 0) and np.all(np.isfinite(vt[~path.printed]))):
         raise JaxplanError("the travel feed must be a positive number of mm/s on every travel move")
     dt = np.where(path.printed, d / np.where(path.printed, v, 1.0), d / np.where(path.printed, 1.0, vt))
+    if travel_time_s is not None:
+        given = ~path.printed & np.isfinite(np.asarray(travel_time_s, np.float64))
+        dt = np.where(given, np.asarray(travel_time_s, np.float64), dt)
     return np.cumsum(dt)
 
 

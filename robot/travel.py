@@ -358,11 +358,19 @@ def _blocks(arm, tcp_mm, moves, chains, info, cq, q0, PNR, G, own_mm, vlim, insi
             mo["n_samples"] += len(Qc)
             mo["posture_change_samples"] = len(Qc)
             mo["max_step_deg"] = round(max(mo["max_step_deg"], float(steps_c.max(initial=0.0))), 3)
-            mo["joint_time_s"] += _joint_time(np.r_[a_end[2][None], Qc, b_end[2][None]], vlim)
+            t_pc = _joint_time(np.r_[a_end[2][None], Qc, b_end[2][None]], vlim)
+            mo["joint_time_s"] += t_pc
+            mo["posture_joint_time_s"] = round(t_pc, 6)
             every = max(1, int(round(G0_STEP_DEG / STEP_DEG)))
+            k0 = len(Xs)  # the G0 lines into the posture change's poses and onto the other chain's end
             Xs += list(Pc_[every - 1::every])
             Rs += list(Rc_[every - 1::every])
             Xs.append(b_end[0]), Rs.append(b_end[1])
+            n_pc = len(Qc) + 1  # the joint-space move's steps
+            mo["posture_lines"] = [k0, len(Xs)]
+            mo["posture_u"] = [float(u) for u in np.r_[np.arange(every, n_pc, every)[:len(Pc_[every - 1::every])], n_pc]
+                               / n_pc]
+            mo["posture_dq"] = [float(v) for v in b_end[2] - a_end[2]]
         if seq is not None:
             Xs += list(seq[2][_every(len(seq[2]))])
             Rs += list(seq[3][_every(len(seq[2]))])

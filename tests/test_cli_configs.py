@@ -24,6 +24,8 @@ ROBOT_FLAGS = {
     "--steps": "place_steps", "--margin-deg": "margin_deg",
     "--fixed-feed": "lower_feed",  # new in issue 34 (stop 38): one fixed printing speed, no lowered feed
     "--clear-cone-deg": "clear_cone_deg",  # new in issue 34 (stop 39): the tilt beyond the cone, off by default
+    "--one-feed-per-stroke": "one_feed_per_stroke",  # new in issue 34 (stop 40): the pre-stop-40 feed rule
+    "--posture-speed": "posture_speed_mm_s",  # new in issue 34 (stop 40): the posture change's TCP speed cap
 }
 
 

@@ -336,7 +336,7 @@ def test_gcode_feed_lowered_where_the_acceleration_binds():
     from jaxplan.robot.timing import runs as timing_runs
 
     path = cap_zigzag(half=4.0, line=4.0, step=2.0)
-    ex = export_toolpath(path, RobotConfig(speed_mm_s=10.0, joint_accel_rad_s2=0.002))
+    ex = export_toolpath(path, RobotConfig(speed_mm_s=10.0, joint_accel_rad_s2=0.002, one_feed_per_stroke=True))
     tm = ex.timing
     assert tm.feasible_speed_mm_s < 10.0 and not len(ex.continuity.too_fast)
     _, F = _gcode_moves(ex.gcode())
@@ -346,6 +346,12 @@ def test_gcode_feed_lowered_where_the_acceleration_binds():
         k = (pr > a) & (pr <= b)
         assert (feed[k] <= min(10.0, tm.run_feasible_mm_s[a]) + 1e-3).all()
     assert feed.min() < 10.0 and ex.meta["gcode_feed"]["n_slowed_segments"] > 0
+    # the default (stop 40): the feed lowered over the pieces that need it, each segment at or under its own bound
+    ex2 = export_toolpath(path, RobotConfig(speed_mm_s=10.0, joint_accel_rad_s2=0.002))
+    _, F2 = _gcode_moves(ex2.gcode())
+    seg = ex2.timing.segment_feasible_mm_s[np.flatnonzero(ex2.path.printed & ex2.check.reachable)]
+    assert (F2 / 60.0 <= np.minimum(10.0, seg) + 1e-3).all() and not len(ex2.continuity.too_fast)
+    assert ex2.meta["print_time_s"] <= ex.meta["print_time_s"] + 1e-6
 
 
 def test_a_fast_continuous_motion_is_refined_until_it_keeps_the_bound():

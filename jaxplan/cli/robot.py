@@ -24,7 +24,7 @@ from .args import add_config_args, check_millimetres, config_from_args, input_pa
 COMMON_FIELDS = ("cone_deg", "pos_tol_mm", "jump_bound_deg", "smooth_mm", "normal_smooth_mm")
 EXPORT_FIELDS = ("clear_cone_deg", "speed_mm_s", "travel_speed_mm_s", "spacing_mm", "standoff_mm", "corner_deg",
                  "travel_clearance_mm", "filament_diameter_mm", "flow", "syringe_diameter_mm", "purge_mm3",
-                 "joint_accel_rad_s2", "lower_feed")
+                 "joint_accel_rad_s2", "lower_feed", "one_feed_per_stroke", "posture_speed_mm_s")
 PLACE_FIELDS = ("place_steps", "margin_deg")
 
 
