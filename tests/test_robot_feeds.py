@@ -98,8 +98,6 @@ def test_a_posture_change_is_timed_by_the_joints_limits_not_the_travel_speed():
     F is written to; the block's time stamp difference is that time plus the rest of the block at the travel
     feed, and the speed check holds at it. The stop-39 code wrote them at the 5 mm/s travel speed (their length
     / 5 mm/s: several times longer)."""
-    import torch  # noqa: F401
-
     from jaxplan.robot import travel as TR
     from jaxplan.robot.export import gcode_text
     from jaxplan.robot.ik import solve_path
