@@ -129,20 +129,30 @@ class DiffSurface:
         new = jnp.where((self.order >= 0)[:, None], rel[safe], jnp.asarray(1e9, points.dtype))
         return dataclasses.replace(self, grid=self.grid._replace(points=new.astype(self.grid.points.dtype)))
 
-    def padded(self, n_points: int, n_cells: int, n_slots: int) -> DiffSurface:
+    def padded(self, n_points: int, n_cells: int, n_slots: int, n_blocks: int | None = None) -> DiffSurface:
         """The same surface with its arrays padded to these sizes (same results; lets several clouds
-        share one compiled walk)."""
+        share one compiled walk): its laid-out gather to ``n_blocks`` rows where it has one for the dilation of
+        its occupied cells (``Grid.block_keys``), else (or ``n_blocks`` ``None``) none (each query searches its 27
+        cells: the same rows)."""
         g = self.grid
         pn, pm = n_points - g.points.shape[0], n_cells - g.keys.shape[0]
         if pn < 0 or pm < 0 or n_slots < g.slots.shape[0]:
             raise JaxplanError("padded sizes must not be smaller than the surface's")
+        table = dict(block_rows=None, block_counts=None, block_keys=None)
+        if n_blocks is not None and g.block_keys is not None:
+            pb = n_blocks - g.block_keys.shape[0]
+            if pb < 0:
+                raise JaxplanError("padded sizes must not be smaller than the surface's")
+            cols = max(0, n_slots - g.block_rows.shape[1])
+            table = dict(block_rows=jnp.pad(g.block_rows, ((0, pb), (0, cols))),
+                         block_counts=jnp.pad(g.block_counts, (0, pb)),
+                         block_keys=jnp.concatenate([g.block_keys, jnp.full((pb,), 2**31 - 1, g.block_keys.dtype)]))
         grid = g._replace(
             points=jnp.concatenate([g.points, jnp.full((pn, 3), 1e9, g.points.dtype)]),
             keys=jnp.concatenate([g.keys, jnp.full((pm,), 2**31 - 1, g.keys.dtype)]),
             starts=jnp.concatenate([g.starts, jnp.zeros((pm,), g.starts.dtype)]),
             counts=jnp.concatenate([g.counts, jnp.zeros((pm,), g.counts.dtype)]),
-            slots=jnp.arange(n_slots, dtype=g.slots.dtype),
-            block_rows=None, block_counts=None)  # (each query searches its 27 cells: the same rows, shared shapes)
+            slots=jnp.arange(n_slots, dtype=g.slots.dtype), **table)
         return dataclasses.replace(self, grid=grid, order=jnp.concatenate([self.order, -jnp.ones(pn, jnp.int32)]))
 
 
@@ -153,7 +163,9 @@ def same_shapes(surfaces: list) -> list:
     n = max(s.grid.points.shape[0] for s in surfaces)
     m = max(s.grid.keys.shape[0] for s in surfaces)
     k = max(s.grid.slots.shape[0] for s in surfaces)
-    return [s.padded(n, m, k) for s in surfaces]
+    laid = all(s.grid.block_keys is not None for s in surfaces)
+    b = max(s.grid.block_keys.shape[0] for s in surfaces) if laid else None
+    return [s.padded(n, m, k, b) for s in surfaces]
 
 
 def _float():

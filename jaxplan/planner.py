@@ -151,15 +151,16 @@ def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi
     the single pass's ``while_loop`` compiles into one kernel that runs on the calling thread (faster
     again per step), and a batch on the CPU is walked as its passes apart (:func:`passes_apart`); a batched walk's
     loop stays on XLA's thread pool (``test_one_kernel_walk_is_the_op_by_op_walk``).
-    A batched walk searches each query's 27 cells (:func:`kernels.neighbors.searched`); a single pass takes the
-    grid's laid-out gather where it has one (the same rows).
+    A batched walk reads the grid's laid-out gather where it needs no ``lax.cond`` (rows for the dilation of the
+    occupied cells, :func:`kernels.neighbors.batchable`), else searches each query's 27 cells; a single pass takes
+    the grid's laid-out gather where it has one (the same rows).
     ``inline`` (:func:`walk` sets it for a single pass where that option is in effect): the step's fits
     written for one kernel (:func:`kernels.quadric.fit`); without the option they would only cost compile
     time, so the op-by-op walk keeps the LAPACK solve.
     """
 
-    if batched:  # (the laid-out gather's lax.cond would run both branches for every row)
-        grid = neighbors.searched(grid)
+    if batched:  # (the occupied cells' laid-out gather's lax.cond would run both branches for every row)
+        grid = neighbors.batchable(grid)
 
     def one(st, t, s, rp, rn, rd, ro):
         inp = walk_kernel.StepInput(t, s, rp, rn, rd, ro)

@@ -67,19 +67,26 @@ def cell_rows(n_cells: int, point_rows: int) -> int:
 
 #: The most entries (rows x slots) of a laid-out gather padded to the grid's cell rows (:func:`layout_rows`).
 LAYOUT_CELL_ROWS_MAX = 2**25
+#: The most entries (rows x slots, padded) of a gather laid out for the dilation of the occupied cells
+#: (:attr:`kernels.neighbors.Grid.block_keys`, no ``lax.cond``: batched walks read it too); a grid whose dilation
+#: needs more (a big scan: its memory) lays out its occupied cells only (single walks read it, a query in an empty
+#: cell searching; batched walks search). The switch is :func:`build_grid`'s.
+LAYOUT_DILATED_MAX = 2**27
 
 
-def layout_rows(n_cells: int, cell_rows_: int, slots: int) -> int:
-    """The padded row count ``B`` of the laid-out gather (:attr:`kernels.neighbors.Grid.block_rows`) of a grid of
-    ``n_cells`` occupied cells, ``cell_rows_`` padded cell rows and ``slots`` gathered slots: the cell rows where
-    that layout holds at most :data:`LAYOUT_CELL_ROWS_MAX` entries (so ``B`` follows from the point rows and
-    the slots, as the cell rows do, and the compiled walk does not change with the step), else the power of two
-    from :data:`GRID_MIN_CELLS` that holds the occupied cells (a big scan: ``B`` then follows its occupied cells).
-    Padding rows are never read (a query reads the row of its own occupied cell), so ``B`` moves no waypoint.
+def layout_rows(n_rows: int, cell_rows_: int, slots: int) -> int:
+    """The padded row count ``B`` of the laid-out gather (:attr:`kernels.neighbors.Grid.block_rows`) of ``n_rows``
+    laid-out cells (the occupied cells, or their dilation) of a grid of ``cell_rows_`` padded cell rows and
+    ``slots`` gathered slots: where a layout of the cell rows holds at most :data:`LAYOUT_CELL_ROWS_MAX` entries,
+    the power of two from the cell rows that holds them (the cell rows themselves for the occupied cells, and for
+    a dilation but where most cells hold a few points: so ``B`` follows from the point rows and the slots, as the
+    cell rows do, and the compiled walk does not change with the step), else the power of two from
+    :data:`GRID_MIN_CELLS` that holds them (a big scan: ``B`` then follows its cells).
+    Padding rows are never read (a query reads the row of its own cell), so ``B`` moves no waypoint.
     """
     if cell_rows_ * slots <= LAYOUT_CELL_ROWS_MAX:
-        return cell_rows_
-    return grid_rows(n_cells, GRID_MIN_CELLS)
+        return grid_rows(n_rows, cell_rows_)
+    return grid_rows(n_rows, GRID_MIN_CELLS)
 
 
 def grid_rows(n: int, minimum: int) -> int:
@@ -152,6 +159,22 @@ def _cap_and_slots(ijk_cells, counts, dims, capped: bool) -> tuple[int, int]:
     return cap, slots
 
 
+def _layout(ukeys, starts, counts, dims, cap: int, slots: int, cell_rows_: int):
+    """``(block_rows, block_counts, block_keys)`` of :func:`build_grid`'s laid-out gather: rows for the 3x3x3
+    dilation of the occupied cells ``ukeys`` (sorted padded keys, int32 max padding) where they fit
+    :data:`LAYOUT_DILATED_MAX` (and the padded grid's keys fit int32), else rows of the occupied cells
+    (``block_keys`` ``None``)."""
+    if float(np.prod(np.asarray(dims, np.float64) + 2)) < 2**31 - 1:
+        centres = neighbors.dilation(ukeys, dims)
+        b = layout_rows(len(centres), cell_rows_, slots)
+        if b * slots <= LAYOUT_DILATED_MAX:
+            rows, total = neighbors.block_layout(ukeys, starts, counts, dims, cap, slots, b, centres)
+            pk = neighbors.padded_keys(centres, dims)
+            return rows, total, np.concatenate([pk, np.full(b - len(pk), 2**31 - 1)])
+    return (*neighbors.block_layout(ukeys, starts, counts, dims, cap, slots,
+                                    layout_rows(len(ukeys), cell_rows_, slots)), None)
+
+
 def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, capped: bool = True,
                dtype=np.float32, layout: bool = True):
     """The spatial hash (:class:`kernels.neighbors.Grid`) of the points ``pts`` (``(N, 3)`` mm) relative to
@@ -163,8 +186,10 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     a cell holding more than its cap (:data:`MAX_CAP`) is subsampled at random; ``capped=False``: every point of
     every cell is gathered (cap :data:`NO_CAP`). ``dtype``: the points' and the grid's float type on the device.
     ``layout``: the gather laid out once per cloud (:func:`kernels.neighbors.block_layout`: a query's ``K`` rows
-    are one row of the grid's ``block_rows``, padded to the :func:`grid_rows` ladder from
-    :data:`GRID_MIN_CELLS`); ``False``: each query searches its 27 cells (the same rows).
+    are one row of the grid's ``block_rows``, padded by :func:`layout_rows`), for every cell of the occupied
+    cells' 3x3x3 dilation (``block_keys``: no query searches) or, where that would exceed
+    :data:`LAYOUT_DILATED_MAX` entries, for the occupied cells only (:func:`_layout`); ``False``: each query
+    searches its 27 cells (the same rows).
 
     Returns:
       ``(grid, cap, rows)``: ``rows[i]`` is the row of ``pts`` at grid row ``i`` (``(N,)``; the padding rows
@@ -192,8 +217,7 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
     points[:n] = rel  # the shuffled, sorted points relative to the origin, as ``dtype``
     points[n:] = 1e9
     del rel
-    layout = neighbors.block_layout(ukeys, starts, counts, dims, cap, slots,
-                                    layout_rows(len(ukeys), len(ukeys) + m_pad, slots)) if layout else None
+    layout = _layout(ukeys, starts, counts, dims, cap, slots, len(ukeys) + m_pad) if layout else None
     keys = np.concatenate([ukeys, np.full(m_pad, 2**31 - 1)]).astype(np.int32)
     starts = np.concatenate([starts, np.zeros(m_pad, np.int64)]).astype(np.int32)
     counts = np.concatenate([counts, np.zeros(m_pad, np.int64)]).astype(np.int32)
@@ -208,8 +232,8 @@ def build_grid(pts: np.ndarray, origin: np.ndarray, cell: float, seed: int = 0, 
         cell=on_device(cell, dtype),
         dims=on_device(dims, np.int32),
         slots=on_device(np.arange(slots), np.int32),
-        **({} if layout is None else dict(zip(("block_rows", "block_counts"),
-                                               (on_device(a, np.int32) for a in layout)))),
+        **({} if layout is None else dict(zip(("block_rows", "block_counts", "block_keys"),
+                                               (None if a is None else on_device(a, np.int32) for a in layout)))),
     )
     return grid, cap, perm
 

@@ -48,6 +48,12 @@ class Grid(NamedTuple):
         ``None``: every query searches its 27 cells. The rows hold the per-cell cap the grid was built with: a
         gather of such a grid must pass that ``cap``.
       block_counts: ``(B,)`` int32 the points of each laid-out block (at most ``cap`` per cell).
+      block_keys: ``None`` or ``(B,)`` int32: the laid-out gather has a row for every cell of the 3x3x3 dilation
+        of the occupied cells (:func:`dilation`), row ``b`` that of the cell whose padded key (:func:`padded_keys`)
+        is ``block_keys[b]`` (sorted; padding keys int32 max): a query in any other cell has no occupied cell
+        among its 27, so no row is found and no slot is valid, the search's answer; a query needs no search
+        and no ``lax.cond``, so a batched (``vmap``) step reads it too. ``None``: rows of the occupied cells
+        ``keys[b]`` only, a query in an empty cell searching its 27 cells (a ``lax.cond``).
     """
 
     points: jax.Array
@@ -61,6 +67,7 @@ class Grid(NamedTuple):
     roi_slots: jax.Array | None = None
     block_rows: jax.Array | None = None
     block_counts: jax.Array | None = None
+    block_keys: jax.Array | None = None
 
 
 def gather_rows(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tuple[jax.Array, jax.Array]:
@@ -81,6 +88,8 @@ def gather_rows(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) 
       ``(rows (K,) int, valid (K,) bool)`` with ``K = grid.slots.shape[0]`` (invalid rows are 0).
     """
     base = jnp.floor((query - grid.lo) / grid.cell).astype(jnp.int32)
+    if grid.block_keys is not None:  # static: the gather laid out for the dilation of the occupied cells
+        return _dilated_rows(grid, base)
     if grid.block_rows is not None:  # static: the gather laid out per occupied cell (block_layout)
         return _laid_out_rows(grid, base, cap, by_count)
     return _searched_rows(grid, base, cap, by_count)
@@ -105,6 +114,29 @@ def _searched_rows(grid: Grid, base, cap: int, by_count: bool):
     return jnp.where(valid, start[c] + slot - (end[c] - count[c]), 0), valid
 
 
+def _block_row(grid: Grid, b, found):
+    """Row ``b`` of the laid-out gather as ``(rows (K,), valid (K,))`` (no slot valid where not ``found``)."""
+    slot = grid.slots
+    k = slot.shape[0]
+    rows = grid.block_rows[b]
+    rows = rows[:k] if rows.shape[0] >= k else jnp.concatenate([rows, jnp.zeros(k - rows.shape[0], rows.dtype)])
+    valid = found & (slot < grid.block_counts[b])
+    return jnp.where(valid, rows, 0), valid
+
+
+def _dilated_rows(grid: Grid, base):
+    """:func:`gather_rows` of a query in cell ``base`` from the laid-out rows of the occupied cells' dilation
+    (``Grid.block_keys``): one binary search of its padded key, one row; no row found: no slot valid (the same
+    integers as the 27 cells' search)."""
+    p = base + 1  # padded coordinates: the dilation reaches one cell outside the grid
+    pdims = grid.dims + 2
+    key = p[0] + pdims[0] * (p[1] + pdims[1] * p[2])
+    inside = jnp.all((p >= 0) & (p < pdims))
+    nb = grid.block_keys.shape[0]
+    pos = jnp.clip(jnp.searchsorted(grid.block_keys, key, method="scan_unrolled"), 0, nb - 1)
+    return _block_row(grid, pos, inside & (grid.block_keys[pos] == key))
+
+
 def _laid_out_rows(grid: Grid, base, cap: int, by_count: bool):
     """:func:`gather_rows` of a query in cell ``base`` from the grid's laid-out blocks where that cell is occupied
     (one binary search of it, one row of ``K`` rows: the same integers as the 27 cells' search), else (a query
@@ -113,23 +145,21 @@ def _laid_out_rows(grid: Grid, base, cap: int, by_count: bool):
     inside = jnp.all((base >= 0) & (base < grid.dims))
     pos = jnp.clip(jnp.searchsorted(grid.keys, key, method="scan_unrolled"), 0, grid.keys.shape[0] - 1)
     b = jnp.minimum(pos, grid.block_rows.shape[0] - 1)
-    slot = grid.slots
-    k = slot.shape[0]
-
-    def laid(_):
-        rows = grid.block_rows[b]
-        rows = rows[:k] if rows.shape[0] >= k else jnp.concatenate([rows, jnp.zeros(k - rows.shape[0], rows.dtype)])
-        valid = slot < grid.block_counts[b]
-        return jnp.where(valid, rows, 0), valid
-
-    return jax.lax.cond(inside & (grid.keys[pos] == key) & (pos < grid.block_rows.shape[0]), laid,
-                        lambda _: _searched_rows(grid, base, cap, by_count), None)
+    return jax.lax.cond(inside & (grid.keys[pos] == key) & (pos < grid.block_rows.shape[0]),
+                        lambda _: _block_row(grid, b, True), lambda _: _searched_rows(grid, base, cap, by_count), None)
 
 
 def searched(grid: Grid) -> Grid:
     """``grid`` without its laid-out gather (:attr:`Grid.block_rows`): every query searches its 27 cells, the same
-    rows. For a batched (``vmap``) step, where the laid-out gather's ``lax.cond`` would run both of its branches."""
-    return grid._replace(block_rows=None, block_counts=None)
+    rows."""
+    return grid._replace(block_rows=None, block_counts=None, block_keys=None)
+
+
+def batchable(grid: Grid) -> Grid:
+    """``grid`` for a batched (``vmap``) step: as it is where its laid-out gather needs no ``lax.cond`` (rows of
+    the occupied cells' dilation, :attr:`Grid.block_keys`) or it has none, else searched (:func:`searched`: under
+    ``vmap`` the ``cond`` of the occupied cells' layout would run both of its branches). The same rows."""
+    return grid if grid.block_keys is not None or grid.block_rows is None else searched(grid)
 
 
 def gather(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tuple[jax.Array, jax.Array]:
@@ -147,16 +177,41 @@ def gather(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tu
 LAYOUT_CHUNK = 8192
 
 
-def block_layout(keys, starts, counts, dims, cap: int, slots: int, rows: int | None = None):
-    """The gather laid out once per cloud (host-side, numpy): for every occupied cell, the rows
-    :func:`gather_rows` returns for a query in it, in the same slots (cell by cell in ``_OFFSETS`` order, at
-    most ``cap`` per cell, the first ``slots``; the slots past a block's points hold any rows).
+def padded_keys(ijk, dims) -> np.ndarray:
+    """Keys of cells ``ijk`` (``(M, 3)``, each coordinate from -1 to ``dims``) in the grid padded by one cell on
+    every side: ``(i + 1) + (dims[0] + 2) ((j + 1) + (dims[1] + 2) (k + 1))`` (int64; the keys of
+    :attr:`Grid.block_keys`)."""
+    p = np.asarray(ijk, np.int64) + 1
+    pd = np.asarray(dims, np.int64) + 2
+    return p[:, 0] + pd[0] * (p[:, 1] + pd[1] * p[:, 2])
+
+
+def dilation(keys, dims) -> np.ndarray:
+    """The cells of the 3x3x3 dilation of the occupied cells ``keys`` (``i + dims[0] (j + dims[1] k)``): every
+    cell that has an occupied cell among its 27, as ``(M', 3)`` int64 coordinates (from -1 to ``dims``) sorted
+    by their :func:`padded_keys` (host-side, numpy: three 1-D dilations, along x, y, z, of sorted padded keys)."""
+    keys = np.asarray(keys, np.int64)
+    dims = np.asarray(dims, np.int64)
+    pd = dims + 2
+    ijk = np.stack([keys % dims[0], (keys // dims[0]) % dims[1], keys // (dims[0] * dims[1])], axis=1)
+    pk = padded_keys(ijk, dims)
+    for stride in (1, int(pd[0]), int(pd[0] * pd[1])):  # (a padded cell's neighbours never wrap around a row)
+        pk = np.unique(np.concatenate([pk - stride, pk, pk + stride]))
+    return np.stack([pk % pd[0], (pk // pd[0]) % pd[1], pk // (pd[0] * pd[1])], axis=1) - 1
+
+
+def block_layout(keys, starts, counts, dims, cap: int, slots: int, rows: int | None = None, centres=None):
+    """The gather laid out once per cloud (host-side, numpy): for every occupied cell (or every cell of
+    ``centres``), the rows :func:`gather_rows` returns for a query in it, in the same slots (cell by cell in
+    ``_OFFSETS`` order, at most ``cap`` per cell, the first ``slots``; the slots past a block's points hold any
+    rows).
 
     Args:
       keys, starts, counts: the occupied cells (sorted keys, ``i + dims[0] (j + dims[1] k)``), their first row
         and point count (no padding).
       dims: ``(3,)`` grid size in cells; cap: per-cell limit; slots: ``K``; rows: the padded row count ``B``
-        (default the cell count).
+        (default the cell count); centres: ``None`` (the occupied cells) or ``(M', 3)`` coordinates of the
+        cells to lay out (:func:`dilation`).
     Returns:
       ``(block_rows (B, slots), block_counts (B,))`` int32 (:attr:`Grid.block_rows`).
     """
@@ -165,9 +220,12 @@ def block_layout(keys, starts, counts, dims, cap: int, slots: int, rows: int | N
     counts = np.asarray(counts, np.int64)
     starts = np.asarray(starts, np.int64)
     off = np.asarray(_OFFSETS, np.int64)
-    nd = len(keys)
+    if centres is None:
+        ijk = np.stack([keys % dims[0], (keys // dims[0]) % dims[1], keys // (dims[0] * dims[1])], axis=1)
+    else:
+        ijk = np.asarray(centres, np.int64).reshape(-1, 3)
+    nd = len(ijk)
     b = max(nd, rows or 0)
-    ijk = np.stack([keys % dims[0], (keys // dims[0]) % dims[1], keys // (dims[0] * dims[1])], axis=1)
     out = np.empty((b, slots), np.int32)
     out[nd:] = 0
     total = np.zeros(b, np.int64)
@@ -175,7 +233,7 @@ def block_layout(keys, starts, counts, dims, cap: int, slots: int, rows: int | N
         nb = ijk[a:a + LAYOUT_CHUNK, None, :] + off[None]  # (c, 27, 3)
         inside = np.all((nb >= 0) & (nb < dims), axis=2)
         nk = nb[..., 0] + dims[0] * (nb[..., 1] + dims[1] * nb[..., 2])
-        pos = np.minimum(np.searchsorted(keys, nk), nd - 1)
+        pos = np.minimum(np.searchsorted(keys, nk), len(keys) - 1)
         cnt = np.where(inside & (keys[pos] == nk), np.minimum(counts[pos], cap), 0)
         end = np.cumsum(cnt, axis=1)
         total[a:a + len(nb)] = end[:, -1]
