@@ -275,12 +275,55 @@ def test_laid_out_gather_is_the_searched_gather():
         q = np.concatenate([near + rng.normal(0.0, cell, near.shape), rng.uniform(-9, 9, (100, 3))]).astype(np.float32)
         f = jax.jit(jax.vmap(neighbors.gather_rows, in_axes=(None, 0, None)), static_argnums=2)
         laid = [np.asarray(a) for a in f(grid, q, cap)]
-        searched = [np.asarray(a) for a in f(grid._replace(block_rows=None, block_counts=None), q, cap)]
+        searched = [np.asarray(a) for a in f(neighbors.searched(grid), q, cap)]
         np.testing.assert_array_equal(laid[1], searched[1])
         np.testing.assert_array_equal(laid[0], searched[0])
         assert 0 < laid[1].any(axis=1).sum() < len(q)
         if cell == 2.0:
             assert np.asarray(grid.counts).max() > cap  # (subsampled cells: the cap holds in the layout too)
+
+
+@pytest.mark.parametrize("dilated", [True, False])
+def test_dilated_layout_gives_the_searched_rows_in_empty_cells(monkeypatch, dilated):
+    """The gather laid out for the 3x3x3 dilation of the occupied cells (``Grid.block_keys``) returns the 27-cell
+    search's rows and slots for queries in empty cells beside the surface (some rows), in the cells just outside
+    the grid (its padded keys; a key of the unpadded grid there would alias another cell) and far from it (no
+    row), with no ``lax.cond`` in the batched gather; above ``LAYOUT_DILATED_MAX`` the grid lays out its occupied
+    cells only (the same rows, a ``cond``) and a batched step searches (``neighbors.batchable``)."""
+    import jax
+
+    from jaxplan import surface_index as si
+    from jaxplan.kernels import neighbors
+
+    if not dilated:
+        monkeypatch.setattr(si, "LAYOUT_DILATED_MAX", 0)
+    cloud = canon.semi_ellipsoid()
+    cell = 1.3
+    grid, cap, _ = si.build_grid(cloud.points, cloud.points.mean(axis=0), cell)
+    assert (grid.block_keys is not None) == dilated and grid.block_rows is not None
+    dims, lo = np.asarray(grid.dims), np.asarray(grid.lo)
+    keys = np.asarray(grid.keys)
+    occ = keys[keys < 2**31 - 1]
+    ijk = np.stack([occ % dims[0], (occ // dims[0]) % dims[1], occ // (dims[0] * dims[1])], axis=1)
+    dil = neighbors.dilation(occ, dims)
+    assert len(dil) > 2 * len(occ)  # (a surface: its dilation is a few times its cells)
+    empty = dil[~np.isin(neighbors.padded_keys(dil, dims), neighbors.padded_keys(ijk, dims))]
+    outside = empty[np.any((empty < 0) | (empty >= dims), axis=1)]
+    assert len(outside) > 0
+    rng = np.random.default_rng(4)
+    far = rng.uniform(lo - 5 * cell, lo + (dims + 5) * cell, (300, 3))
+    q = np.concatenate([(c + rng.uniform(0.05, 0.95, c.shape)) * cell + lo for c in (empty, outside, ijk)] + [far])
+    f = jax.jit(jax.vmap(neighbors.gather_rows, in_axes=(None, 0, None)), static_argnums=2)
+    laid = [np.asarray(a) for a in f(neighbors.batchable(grid), q.astype(np.float32), cap)]
+    want = [np.asarray(a) for a in f(neighbors.searched(grid), q.astype(np.float32), cap)]
+    np.testing.assert_array_equal(laid[1], want[1])
+    np.testing.assert_array_equal(laid[0], want[0])
+    assert laid[1][:len(empty)].any(axis=1).all()  # (every empty dilation cell has an occupied neighbour)
+    assert laid[1][len(empty):len(empty) + len(outside)].any(axis=1).all()
+    assert not laid[1][-300:][~np.all((far >= lo - cell) & (far < lo + (dims + 1) * cell), axis=1)].any()
+    single = str(jax.make_jaxpr(neighbors.gather_rows, static_argnums=2)(grid, q[0].astype(np.float32), cap))
+    assert ("cond[" in single) != dilated  # (the occupied cells' layout falls back to the search by a cond)
+    assert (neighbors.batchable(grid).block_rows is not None) == dilated
 
 
 @pytest.mark.parametrize("unit", [1.0, 1.7])
