@@ -196,7 +196,9 @@ def dilation(keys, dims) -> np.ndarray:
     ijk = np.stack([keys % dims[0], (keys // dims[0]) % dims[1], keys // (dims[0] * dims[1])], axis=1)
     pk = padded_keys(ijk, dims)
     for stride in (1, int(pd[0]), int(pd[0] * pd[1])):  # (a padded cell's neighbours never wrap around a row)
-        pk = np.unique(np.concatenate([pk - stride, pk, pk + stride]))
+        pk = np.concatenate([pk - stride, pk, pk + stride])
+        pk.sort()  # (sorted and deduplicated: np.unique's hash table is ~10x slower here)
+        pk = pk[np.r_[True, pk[1:] != pk[:-1]]]
     return np.stack([pk % pd[0], (pk // pd[0]) % pd[1], pk // (pd[0] * pd[1])], axis=1) - 1
 
 
