@@ -138,7 +138,7 @@ class DiffSurface:
         pn, pm = n_points - g.points.shape[0], n_cells - g.keys.shape[0]
         if pn < 0 or pm < 0 or n_slots < g.slots.shape[0]:
             raise JaxplanError("padded sizes must not be smaller than the surface's")
-        table = dict(block_rows=None, block_counts=None, block_keys=None)
+        table: dict[str, jax.Array | None] = dict(block_rows=None, block_counts=None, block_keys=None)
         if n_blocks is not None and g.block_keys is not None:
             pb = n_blocks - g.block_keys.shape[0]
             if pb < 0:
