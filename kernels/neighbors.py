@@ -197,7 +197,7 @@ def dilation(keys, dims) -> np.ndarray:
     pk = padded_keys(ijk, dims)
     for stride in (1, int(pd[0]), int(pd[0] * pd[1])):  # (a padded cell's neighbours never wrap around a row)
         pk = np.concatenate([pk - stride, pk, pk + stride])
-        pk.sort()  # (sorted and deduplicated: np.unique's hash table is ~10x slower here)
+        pk.sort()  # (sorted and deduplicated by a mask: faster than np.unique, which hashes)
         pk = pk[np.r_[True, pk[1:] != pk[:-1]]]
     return np.stack([pk % pd[0], (pk // pd[0]) % pd[1], pk // (pd[0] * pd[1])], axis=1) - 1
 
