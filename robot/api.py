@@ -358,14 +358,14 @@ def _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm=None):
     surf, pb, pn, beads, off = _placed(s, config, tool, base)
     smooth, cone_path, axes = config.normal_smooth_mm, pb, None
     if warm is None:
-        D, axes, tilt, t_tilt = _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt)
+        D, axes, tilt, t_tilt, held = _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt)
     else:  # the cones as they were (a new smoothing of the refined path would move them by degrees)
-        D, tilt, t_tilt = warm[1], None, 0.0
+        D, tilt, t_tilt, held = warm[1], None, 0.0, warm[5]
         smooth, cone_path = 0.0, dataclasses.replace(pb, normals=warm[2])
     chk = check_path(s.arm, s.tcp_mm, cone_path, cone_deg=config.cone_deg, pos_tol_mm=config.pos_tol_mm,
                      jump_bound_deg=config.jump_bound_deg, smooth_mm=config.smooth_mm,
                      normal_smooth_mm=smooth, directions=D, q_init=None if warm is None else warm[0],
-                     q_fixed=None if warm is None else warm[4], cone_axes=axes)
+                     q_fixed=None if warm is None else warm[4], cone_axes=axes, held=held)
     if warm is not None:  # the report as the first round's: the angle to the file's normals, its smoothing
         from .orientation import angle_deg
 
@@ -380,13 +380,15 @@ def _continued(chk, lo, hi, fixed):
     the mean of its two ends' (axes normalised). Solving from them keeps the earlier branch: near the wrist's singularity a small change of
     the nozzle axis moves the wrist joints far, so the axes are the ones already reached, not re-planned.
     ``fixed`` (``(M,)`` bool): the rows of the strokes that kept the bound, kept as they are (not solved
-    again: the IK's null-space term would move them and could make such a stroke jump)."""
+    again: the IK's null-space term would move them and could make such a stroke jump). The waypoints whose
+    direction the IK held (the clearing tilt's) are held on the refined path too, a new midpoint where either end was."""
     q = chk.ik.result.q
     Z = chk.ik.result.tcp[:, :3, 2]
     D = Z[lo] + Z[hi]
     C = chk.path.normals[lo] + chk.path.normals[hi]
     return (0.5 * (q[lo] + q[hi]), D / np.linalg.norm(D, axis=1, keepdims=True),
-            C / np.linalg.norm(C, axis=1, keepdims=True), chk.settings, np.asarray(fixed, bool))
+            C / np.linalg.norm(C, axis=1, keepdims=True), chk.settings, np.asarray(fixed, bool),
+            None if chk.ik.held is None else chk.ik.held[lo] | chk.ik.held[hi])
 
 
 def _refined_rows(path: ToolPath, idx):
@@ -453,19 +455,19 @@ def _needle_radius(tool) -> float:
 def _clearing_directions(cloud, pn, beads, config, tool, margin_mm, clear_tilt):
     """The clearing tilt's nozzle directions (None: as planned), the cones' axes (None: the smoothed normals;
     else moved where the tilt went beyond the cone, ``config.clear_cone_deg``), its summary (None: not run),
-    seconds."""
+    seconds, the tilted waypoints (None: none; the IK holds their directions)."""
     import time
 
     from .orientation import nozzle_directions
     from .tilt import clearing_tilt
 
     if (cloud is None and beads is None) or not clear_tilt:
-        return None, None, None, 0.0
+        return None, None, None, 0.0, None
     t0 = time.perf_counter()
     ct = clearing_tilt(cloud, pn, nozzle_directions(pn, config.cone_deg, config.smooth_mm), config.cone_deg,
                        tool, margin_mm, beads=beads, wide_deg=config.clear_cone_deg)
     return ((ct.directions if ct.tilted.any() else None), (ct.axes if ct.beyond.any() else None), ct.summary(),
-            time.perf_counter() - t0)
+            time.perf_counter() - t0, (ct.tilted if ct.tilted.any() else None))
 
 
 def _timed(arm, pb, chk, config, travel=None):

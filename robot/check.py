@@ -36,9 +36,10 @@ from jaxplan.toolpath import ToolPath
 
 from .arm import Arm
 from .config import DEFAULT
-from .ik import PathIK, joint_margin, one_thread, solve_ik, solve_path, tcp_pose_and_jacobian
+from .ik import PathIK, joint_margin, solve_ik, solve_path, tcp_pose_and_jacobian
 from .ik import as_tensor as _t
 from .orientation import angle_deg, nozzle_directions, smoothed_normals, tangents
+from .threads import one_thread
 from .trajectory import joint_jumps
 
 #: A joint this close to a limit (degrees) counts as "at the limit".
@@ -167,7 +168,7 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
                pos_tol_mm: float = DEFAULT.pos_tol_mm, jump_bound_deg: float = DEFAULT.jump_bound_deg,
                smooth_mm: float = DEFAULT.smooth_mm, q_seed=None, max_iter: int = 100,
                directions=None, normal_smooth_mm: float = DEFAULT.normal_smooth_mm,
-               samples: int = 6, q_init=None, q_fixed=None, cone_axes=None) -> CheckResult:
+               samples: int = 6, q_init=None, q_fixed=None, cone_axes=None, held=None) -> CheckResult:
     """Plan nozzle directions, solve the IK for every waypoint, and judge each one.
 
     Args:
@@ -192,6 +193,8 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
       q_fixed: ``(N,)`` bool, with ``q_init``: the strokes kept at ``q_init`` (not solved again).
       cone_axes: ``(N, 3)`` unit, the cones' axes instead of the smoothed normals (the clearing tilt's
         :attr:`~jaxplan.robot.tilt.ClearTilt.axes`, moved where it tilted beyond the cone).
+      held: ``(N,)`` bool, the waypoints whose ``directions`` the IK holds (:func:`solve_path`'s ``held``: the
+        clearing tilt's, whose clearance a nozzle anywhere in the cone would lose).
     """
     raw_normals = path.normals
     scales = [0.0]
@@ -205,7 +208,7 @@ def check_path(arm: Arm, tcp_mm: np.ndarray, path: ToolPath, cone_deg: float = D
     ik_tol = min(0.05, pos_tol_mm / 2)
     pik = solve_path(arm, tcp_mm, path.points, D, cone, q_seed=q_seed, jump_bound_deg=jump_bound_deg,
                      stroke=path.stroke, max_iter=max_iter, pos_tol_mm=ik_tol, normals=path.normals,
-                     samples=samples, q_init=q_init, q_fixed=q_fixed)
+                     samples=samples, q_init=q_init, q_fixed=q_fixed, held=held)
     res = pik.result
     z = res.tcp[:, :3, 2]
     nozzle = angle_deg(z, -path.normals)

@@ -21,10 +21,10 @@ class RobotConfig(ConfigBase):
 
     cone_deg: float = option(10.0, "degrees", "nozzle tolerance cone half-angle theta_t around the negative normal",
                              cli=True)
-    clear_cone_deg: float = option(0.0, "degrees", "where no nozzle direction inside the cone clears the scan, the "
-                                   "clearing tilt may turn the nozzle up to this far from the cone's axis, the cone's "
-                                   "axis moving with it (reported in report.json's clear_tilt; the default, or at most "
-                                   "--cone-deg: never beyond the cone)", cli=True)
+    clear_cone_deg: float = option(40.0, "degrees", "where no nozzle direction inside the cone clears the scan, "
+                                   "the clearing tilt may turn the nozzle up to this far from the path's normal, the "
+                                   "cone's axis moving with it (reported in report.json's clear_tilt: n_beyond_cone); "
+                                   "0, or at most --cone-deg: never beyond the cone", cli=True)
     pos_tol_mm: float = option(0.1, "mm", "TCP position tolerance", cli="--tol-mm")
     jump_bound_deg: float = option(10.0, "degrees", "largest joint change between consecutive waypoints of a stroke "
                                    "before it counts as a configuration flip", cli="--jump-deg")

@@ -62,33 +62,6 @@ class IKResult:
     iterations: int
 
 
-class one_thread:
-    """Context manager (and decorator) running torch on one intra-op thread, restoring the count after.
-
-    The robot's tensors are small (a few hundred to a few thousand 3x3 and 5x7 products): torch's
-    thread pool costs more than it gains, and on a loaded machine far more (the TCP pose and Jacobian
-    of 240 postures, :mod:`jaxplan.robot.kin`: hundreds of times slower on two busy threads than on
-    one). The results are the same."""
-
-    def __enter__(self):
-        self._n = torch.get_num_threads()
-        torch.set_num_threads(1)
-        return self
-
-    def __exit__(self, *exc):
-        torch.set_num_threads(self._n)
-        return False
-
-    def __call__(self, fn):
-        import functools
-
-        @functools.wraps(fn)
-        def wrapped(*a, **k):
-            with one_thread():
-                return fn(*a, **k)
-        return wrapped
-
-
 def as_tensor(x) -> torch.Tensor:
     """``x`` as a torch tensor of the arm's dtype (float64)."""
     return torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=DTYPE)
@@ -334,13 +307,19 @@ class PathIK:
     seed: np.ndarray
     allow_rad: np.ndarray
     directions: np.ndarray = None  # cone axis each waypoint was solved about
+    held: np.ndarray = None  # (N,) bool: the waypoints whose planned direction was held (``solve_path``'s ``held``)
+
+
+#: Half-angle (rad) a held waypoint's nozzle may leave its planned direction when the exact direction fails
+#: (:func:`solve_path`'s ``held``: the clearing tilt's directions, whose clearance the whole cone would lose).
+HOLD_RAD = math.radians(1.0)
 
 
 def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed=None,
                jump_bound_deg: float = DEFAULT.jump_bound_deg, stroke=None, max_iter: int = 100,
                pos_tol_mm: float = 0.05,
                n_starts: int = 48, seed: int = 0, normals=None, samples: int = 6, local: bool = True,
-               q_init=None, q_fixed=None) -> PathIK:
+               q_init=None, q_fixed=None, held=None) -> PathIK:
     """Solve every waypoint of a path, the redundancy resolved over the whole path
     (:mod:`jaxplan.robot.redundancy`).
 
@@ -357,6 +336,8 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
        side of (up to :data:`DENSIFY_AT` of) the jumps and at their strokes' first, middle and last
        waypoints become families of their own, and the search runs again (up to :data:`DENSIFY_ROUNDS`
        rounds).
+       ``held`` (``(N,)`` bool: the clearing tilt's waypoints) holds the planned direction: there a failed
+       sample is solved again inside :data:`HOLD_RAD` of it, and only if that fails too inside the cone.
     4. Repair: a waypoint of the chosen sequence that still jumps more than ``jump_bound_deg`` from its
        predecessor in the same stroke (:func:`~jaxplan.robot.trajectory.joint_jumps`) or failed is solved
        again from its predecessor's solution (up to 10 sweeps, each batched); the chosen joints are not
@@ -382,30 +363,39 @@ def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed
     stroke = np.zeros(N, dtype=int) if stroke is None else np.asarray(stroke)
     cone_axis = D.copy() if normals is None else -np.asarray(normals, dtype=np.float64)
     relax = 0.98 * cone_rad
+    held = np.zeros(N, bool) if held is None else np.asarray(held, bool)
     if q_init is not None:
         Q0 = np.asarray(q_init, dtype=np.float64)
         res, allow = _continue(arm, tcp_mm, T, D, cone_axis, Q0, stroke, q_fixed, relax, jump_bound_deg, max_iter,
-                               pos_tol_mm)
-        return PathIK(result=res, seed=Q0[0], allow_rad=allow, directions=np.where(allow[:, None] > 0, cone_axis, D))
+                               pos_tol_mm, held)
+        return PathIK(result=res, seed=Q0[0], allow_rad=allow, directions=_solved_about(allow, held, cone_axis, D),
+                      held=held)
     c = np.argmin(np.linalg.norm(T - T.mean(0), axis=1))
     seeds = seed_set(arm, tcp_mm, T[c], D[c], max(1, samples), n_starts=n_starts, seed=seed, extra=q_seed)
     if q_seed is None:
         q_seed = seeds[0]
     q_seed = np.asarray(q_seed, dtype=np.float64)
     Q, ok, res, allow = _families(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, max_iter,
-                                  pos_tol_mm)
+                                  pos_tol_mm, held)
     if len(seeds) > 1:  # the planning graph: least joint motion over the families' samples
         res, allow = _graph(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, max_iter, pos_tol_mm,
-                            n_starts, seed, Q, ok, res, allow)
+                            n_starts, seed, Q, ok, res, allow, held)
     if local and len(seeds) > 1 and len(np.unique(stroke)) > 1:
         _restroke(arm, tcp_mm, res, allow, T, D, None if normals is None else np.asarray(normals, np.float64),
-                  stroke, cone_rad, jump_bound_deg, max_iter, pos_tol_mm, n_starts, seed, samples)
-    Dsolve = np.where(allow[:, None] > 0, cone_axis, D)
-    return PathIK(result=res, seed=q_seed, allow_rad=allow, directions=Dsolve)
+                  stroke, cone_rad, jump_bound_deg, max_iter, pos_tol_mm, n_starts, seed, samples, held)
+    return PathIK(result=res, seed=q_seed, allow_rad=allow, directions=_solved_about(allow, held, cone_axis, D),
+                  held=held)
+
+
+def _solved_about(allow, held, cone_axis, D):
+    """The axis of the cone each waypoint was solved in: its planned direction where it tracked it (``allow``
+    0) or was held (inside :data:`HOLD_RAD`), else the cone's axis."""
+    about = (allow > 0) & ~(held & (allow <= HOLD_RAD + 1e-12))
+    return np.where(about[:, None], cone_axis, D)
 
 
 def _restroke(arm, tcp_mm, res, allow, T, D, normals, stroke, cone_rad, jump_bound_deg, max_iter, pos_tol_mm,
-              n_starts, seed, samples) -> None:
+              n_starts, seed, samples, held) -> None:
     """Every stroke of ``res`` that still jumps solved again alone (:func:`solve_path` on its waypoints, seeds at
     its own middle), taken in place where it has fewer jumps and no more unreached waypoints."""
     jump = joint_jumps(res.q, stroke, jump_bound_deg)[1]
@@ -413,7 +403,8 @@ def _restroke(arm, tcp_mm, res, allow, T, D, normals, stroke, cone_rad, jump_bou
         w = np.flatnonzero(stroke == s_id)
         sub = solve_path(arm, tcp_mm, T[w], D[w], cone_rad, jump_bound_deg=jump_bound_deg, stroke=stroke[w],
                          max_iter=max_iter, pos_tol_mm=pos_tol_mm, n_starts=n_starts, seed=seed,
-                         normals=None if normals is None else normals[w], samples=samples, local=False)
+                         normals=None if normals is None else normals[w], samples=samples, local=False,
+                         held=held[w])
         r = sub.result
         n_new = int(joint_jumps(r.q, stroke[w], jump_bound_deg)[1].sum())
         if n_new < int(jump[w].sum()) and r.converged.sum() >= res.converged[w].sum():
@@ -423,7 +414,7 @@ def _restroke(arm, tcp_mm, res, allow, T, D, normals, stroke, cone_rad, jump_bou
 
 
 def _graph(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, max_iter, pos_tol_mm, n_starts, seed,
-           Q, ok, res, allow):
+           Q, ok, res, allow, held):
     """Steps 3-4 of :func:`solve_path` on the families' samples ``Q``, ``ok`` (``res``, ``allow`` over them,
     family-major): the least-motion sequence, the denser sampling where it jumps, the repair; ``(IKResult,
     allow)`` per waypoint."""
@@ -447,7 +438,7 @@ def _graph(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, m
             break
         seeds = np.r_[seeds, fresh]
         Q2, ok2, res2, allow2 = _families(arm, tcp_mm, T, D, cone_axis, fresh, stroke, relax, jump_bound_deg,
-                                               max_iter, pos_tol_mm)
+                                          max_iter, pos_tol_mm, held)
         Q, ok = np.concatenate([Q, Q2], axis=1), np.concatenate([ok, ok2], axis=1)
         res, allow = _concat(res, res2), np.r_[allow, allow2]
     sel = pick * N + np.arange(N)
@@ -456,7 +447,7 @@ def _graph(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, m
                    iterations=res.iterations)
     allow = allow[sel]
     _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, np.zeros(N, bool), jump_bound_deg, max_iter,
-            pos_tol_mm, relax)
+            pos_tol_mm, relax, held)
     return res, allow
 
 
@@ -467,7 +458,7 @@ DENSIFY_AT = 4
 DENSIFY_SEEDS = 3
 
 
-def _families(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, max_iter, pos_tol_mm):
+def _families(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg, max_iter, pos_tol_mm, held):
     """The greedy path IK of every seed, batched (stroke ids apart, so no family joins another):
     ``(Q (N, K, dof), ok (N, K), IKResult over K * N rows (family-major), allow (K * N,))``."""
     N, K = len(T), len(seeds)
@@ -476,7 +467,8 @@ def _families(arm, tcp_mm, T, D, cone_axis, seeds, stroke, relax, jump_bound_deg
     first = np.zeros(K * N, bool)
     first[::N] = True
     res, allow = _greedy(arm, tcp_mm, np.tile(T, (K, 1)), np.tile(D, (K, 1)), np.tile(cone_axis, (K, 1)),
-                         np.repeat(seeds, N, axis=0), fam_stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm)
+                         np.repeat(seeds, N, axis=0), fam_stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm,
+                         np.tile(held, K))
     return res.q.reshape(K, N, -1).transpose(1, 0, 2), res.converged.reshape(K, N).T, res, allow
 
 
@@ -496,7 +488,7 @@ def _concat(a: IKResult, b: IKResult) -> IKResult:
                     converged=np.r_[a.converged, b.converged], iterations=max(a.iterations, b.iterations))
 
 
-def _continue(arm, tcp_mm, T, D, cone_axis, Q0, stroke, fixed, relax, jump_bound_deg, max_iter, pos_tol_mm):
+def _continue(arm, tcp_mm, T, D, cone_axis, Q0, stroke, fixed, relax, jump_bound_deg, max_iter, pos_tol_mm, held):
     """:func:`_greedy` on the rows not ``fixed`` (whole strokes); the ``fixed`` rows kept at ``Q0`` (their pose
     and errors evaluated by one IK iteration's first, unmoved iterate). ``(IKResult, allow)``."""
     fixed = np.zeros(len(T), bool) if fixed is None else np.asarray(fixed, bool)
@@ -504,42 +496,51 @@ def _continue(arm, tcp_mm, T, D, cone_axis, Q0, stroke, fixed, relax, jump_bound
     keep = np.flatnonzero(fixed)
     if not len(keep):
         first = np.r_[True, np.diff(stroke) != 0]
-        return _greedy(arm, tcp_mm, T, D, cone_axis, Q0, stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm)
+        return _greedy(arm, tcp_mm, T, D, cone_axis, Q0, stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm,
+                       held)
     res = _solve_chunked(arm, tcp_mm, T, D, Q0, Q0, 0.0, 1, pos_tol_mm)  # max_iter 1: the best iterate is Q0
     allow = np.zeros(len(T))
     if len(free):
         s = stroke[free]
         first = np.r_[True, (np.diff(s) != 0) | (np.diff(free) != 1)]
         sub, a = _greedy(arm, tcp_mm, T[free], D[free], cone_axis[free], Q0[free], s, first, relax, jump_bound_deg,
-                         max_iter, pos_tol_mm)
+                         max_iter, pos_tol_mm, held[free])
         res.q[free], res.tcp[free], res.converged[free] = sub.q, sub.tcp, sub.converged
         res.position_error_mm[free], res.axis_excess_deg[free] = sub.position_error_mm, sub.axis_excess_deg
         allow[free] = a
     return res, allow
 
 
-def _greedy(arm, tcp_mm, T, D, cone_axis, Q0, stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm):
+def _greedy(arm, tcp_mm, T, D, cone_axis, Q0, stroke, first, relax, jump_bound_deg, max_iter, pos_tol_mm, held):
     """Every row solved from its seed ``Q0`` (null space pulled towards it), failures again with the axis
-    free in the cone, then :func:`_repair`; ``(IKResult, allow)``. ``first``: rows that start a family
-    (never warm-started from the row before)."""
+    free in the cone (``held`` rows first inside :data:`HOLD_RAD` of their direction), then :func:`_repair`;
+    ``(IKResult, allow)``. ``first``: rows that start a family (never warm-started from the row before)."""
     res = _solve_chunked(arm, tcp_mm, T, D, Q0, Q0, 0.0, max_iter, pos_tol_mm)
     allow = np.zeros(len(T))
+    fail = np.flatnonzero(~res.converged & held)
+    if len(fail) and relax > 0:  # held: near the planned direction first
+        h = min(HOLD_RAD, relax)
+        new = _solve_chunked(arm, tcp_mm, T[fail], D[fail], res.q[fail], Q0[fail], h, max_iter, pos_tol_mm)
+        _take(res, allow, fail, new, _improves(res, fail, new), h)
     fail = np.flatnonzero(~res.converged)
     if len(fail) and relax > 0:
         new = _solve_chunked(arm, tcp_mm, T[fail], cone_axis[fail], res.q[fail], Q0[fail], relax, max_iter,
                              pos_tol_mm)
         _take(res, allow, fail, new, _improves(res, fail, new), relax)
-    _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, first, jump_bound_deg, max_iter, pos_tol_mm, relax)
+    _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, first, jump_bound_deg, max_iter, pos_tol_mm, relax,
+            held)
     return res, allow
 
 
 def _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, first, jump_bound_deg, max_iter, pos_tol_mm,
-            relax=0.0):
+            relax=0.0, held=None):
     """Warm start along the path (in place): a row whose joints jump more than ``jump_bound_deg`` from its
     predecessor in the same ``stroke``, or failed, is solved again from its predecessor's solution (up to
     10 sweeps, each batched); a jumping row with its nozzle free inside ``relax`` rad of the cone axis
-    (the tilt inside the cone that keeps the joints nearest the predecessor's)."""
+    (the tilt inside the cone that keeps the joints nearest the predecessor's); a ``held`` row inside
+    :data:`HOLD_RAD` of its planned direction instead."""
     bound = math.radians(jump_bound_deg)
+    held = np.zeros(len(T), bool) if held is None else held
     for _ in range(10):
         jump = joint_jumps(res.q, stroke, jump_bound_deg)[1]
         prev_ok = np.r_[False, res.converged[:-1]] & ~first
@@ -550,7 +551,9 @@ def _repair(arm, tcp_mm, res, allow, T, D, cone_axis, stroke, first, jump_bound_
         a0 = np.maximum(allow[redo - 1], allow[redo])
         if relax > 0:  # a jump: the nozzle free inside the cone, the joints pulled to the predecessor's
             a0 = np.where(jump[redo], relax, a0)
-        dirs = np.where(a0[:, None] > 0, cone_axis[redo], D[redo])
+        hr = held[redo]
+        a0 = np.where(hr & (a0 > 0), np.minimum(a0, HOLD_RAD), a0)
+        dirs = np.where((a0[:, None] > 0) & ~hr[:, None], cone_axis[redo], D[redo])
         new = _solve_chunked(arm, tcp_mm, T[redo], dirs, q0, q0, a0, max_iter, pos_tol_mm)
         smooth = np.abs(new.q - q0).max(axis=1) <= bound
         ok = (new.converged & smooth & (jump[redo] | ~res.converged[redo])) | (~jump[redo] & _improves(res, redo, new))

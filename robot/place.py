@@ -42,10 +42,11 @@ from jaxplan.toolpath import ToolPath
 from .arm import DTYPE, Arm
 from .check import CheckResult, check_path
 from .config import DEFAULT
-from .ik import ROT_SCALE_M, axis_error, one_thread, solve_ik, solve_path, tcp_pose_and_jacobian
+from .ik import ROT_SCALE_M, axis_error, solve_ik, solve_path, tcp_pose_and_jacobian
 from .ik import as_tensor as _t
 from .orientation import nozzle_directions
 from .placement import BASE_BOTTOM_MM, BASE_RADIUS_MM, BASE_TOP_MM, Placement
+from .threads import one_thread
 
 #: Adam parameter scaling: one unit of the translation / rotation parameters.
 T_UNIT_MM = 10.0
