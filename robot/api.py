@@ -263,6 +263,8 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     n0, best, warm = len(base), None, None
     for r in range(REFINE_ROUNDS + 1):  # a jump that is fast but continuous motion shrinks when sampled finer
         solved = _solved(s, config, tool, base, cloud, clearance_margin_mm, clear_tilt, warm)
+        if r == 0:  # a refined round carries the first round's tilt (its directions), not its summary
+            tilt0 = solved[7]
         n_jumps = int(solved[5].jumps.sum())
         key = (int((~solved[5].reachable).sum()), n_jumps)  # fewest unreachable waypoints, then fewest jumps
         if best is None or key < best[0]:
@@ -273,7 +275,8 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
         jumped = np.unique(base.stroke[solved[5].jumps])
         base = refine_segments(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
         warm = _continued(solved[5], lo, hi, ~np.isin(base.stroke, jumped))
-    surf, pb, pn, beads, off, chk, D, tilt, t_tilt = best[1]
+    surf, pb, pn, beads, off, chk, D, _, t_tilt = best[1]
+    tilt = tilt0
     trav, clear, t_travel, t_coll = _travel_and_clearance(s.arm, s.tcp_mm, chk, config, cloud, tool, beads)
     t, cont, tm, feed, tfeed = _timed(s.arm, pb, chk, config, trav)
     meta = _export_meta(s, config, pb, t, tm, feed, off, tfeed)

@@ -26,7 +26,7 @@ TURN_COST = 0.05
 CLEAR_CAP_MM = 2.0
 #: The clearance (mm) above the margin the tilt aims for: the IK reaches a nozzle axis a little off the
 #: chosen direction (inside its cone), which may bring a barely clearing tool under the margin. A candidate
-#: that keeps the margin but not this slack costs ``_SOFT`` (a chosen one that does not triggers the search
+#: that keeps the margin but not this slack costs ``_SOFT`` (a chosen one under the margin triggers the search
 #: beyond the cone).
 SLACK_MM = 0.1
 _SOFT = 1e3
@@ -102,9 +102,8 @@ def _best_sequence(node, C, D, w, a, b, m):
 
 def _window(query, D, w, a, b, m, n, e1, e2, lim, wide, margin_mm):
     """The clearing tilt of one window: ``(directions, cone axes, clearance, beyond)`` per waypoint of ``w``.
-    Inside the usable cone ``lim`` (rad) first; where that leaves a waypoint under the margin plus
-    :data:`SLACK_MM` and ``wide > lim``,
-    again with the tilts beyond it up to ``wide`` (the cone's axis then turned by the excess towards the
+    Inside the usable cone ``lim`` (rad) first; where that leaves a waypoint under the margin (a collision) and
+    ``wide > lim``, again with the tilts beyond it up to ``wide`` (the cone's axis then turned by the excess towards the
     direction, so the nozzle stays ``lim`` inside its cone), each degree beyond costing :data:`BEYOND_COST`."""
     C = np.concatenate([D[w][:, None], -n[:, None]] + [-_ring(n, e1, e2, f * lim) for f in TILT_FRACTIONS], axis=1)
     A = np.repeat(n[:, None], C.shape[1], axis=1)
@@ -116,7 +115,7 @@ def _window(query, D, w, a, b, m, n, e1, e2, lim, wide, margin_mm):
                         np.where(cl >= margin_mm, _SOFT, _FAIL) + np.minimum(aim - cl, 1e3))
         k = _best_sequence(node + BEYOND_COST * np.degrees(over)[None], C, D, w, a, b, m)
         got = cl[np.arange(len(w)), k]
-        if rnd or (got >= aim).all() or wide <= lim:
+        if rnd or (got >= margin_mm).all() or wide <= lim:
             break
         step = np.radians(WIDE_STEP_DEG)
         tilts = lim + step * np.arange(1, int(np.ceil((wide - lim) / step - 1e-9)) + 1)
