@@ -440,3 +440,39 @@ def test_clearing_tilt_beyond_the_cone_where_the_cone_cannot_clear():
     ct6 = clearing_tilt(cloud6, path6, D, 10.0, wide_deg=40.0)
     assert not ct6.uncleared.any() and not ct6.beyond.any() and np.array_equal(ct6.axes, path6.normals)
     assert np.array_equal(ct6.directions, clearing_tilt(cloud6, path6, D, 10.0).directions)
+
+
+def test_the_ik_holds_the_clearing_tilt_where_the_exact_direction_fails_first():
+    """The wall 3 mm beside the stroke, placed in the base frame: the clearing tilt turns the nozzle beyond the
+    cone, clear of the wall. The IK started far from the solution (every joint 0.6 rad off) with 4 iterations
+    a pass does not reach the tilted direction exactly, so it solves again with the axis relaxed. Unheld (the
+    cone's whole 9.8 deg around its axis) the reached nozzle stops inside the cone several degrees off the tilt
+    and the tool comes into the wall; ``held`` (the tilted waypoints) keeps the reached nozzle within
+    :data:`~jaxplan.robot.ik.HOLD_RAD` of the tilt and the tool clear of the wall at every waypoint, all
+    converged (mm, deg)."""
+    from jaxplan.robot import api
+    from jaxplan.robot.collision import tool_clearance
+    from jaxplan.robot.ik import HOLD_RAD, solve_path
+    from jaxplan.robot.placement import place_path
+    from jaxplan.robot.tilt import clearing_tilt
+
+    path, cloud = canon.wall_stroke(3.0)
+    s = api.setup(path)
+    M = s.placement.matrix
+    pb, cl = place_path(path, s.placement), cloud @ M[:3, :3].T + M[:3, 3]
+    ct = clearing_tilt(cl, pb, -pb.normals, 10.0, wide_deg=40.0)
+    assert ct.tilted.all() and ct.beyond.all() and not ct.uncleared.any()
+    kw = dict(normals=ct.axes, stroke=pb.stroke)
+    exact = solve_path(s.arm, s.tcp_mm, pb.points, ct.directions, np.radians(10.0), **kw)
+    assert exact.result.converged.all()
+    for held in (None, ct.tilted):
+        r = solve_path(s.arm, s.tcp_mm, pb.points, ct.directions, np.radians(10.0), q_init=exact.result.q + 0.6,
+                       max_iter=4, held=held, **kw).result
+        z = r.tcp[:, :3, 2]
+        off = np.degrees(np.arccos(np.clip(np.sum(z * ct.directions, axis=1), -1, 1)))
+        c = tool_clearance(cl, pb.points, z).clearance_mm
+        assert r.converged.all()
+        if held is None:  # the old behaviour: the whole cone, the tool in the wall
+            assert off.max() > 3.0 and (c < 0).any()
+        else:
+            assert off.max() <= np.degrees(HOLD_RAD) + 0.05 and (c > 0).all()

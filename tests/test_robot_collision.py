@@ -396,8 +396,9 @@ def test_the_move_across_the_long_way_round_turns_the_other_way_about_the_same_a
 
 def test_a_wall_the_cone_cannot_clear_is_cleared_beyond_it_and_exported():
     """A straight stroke on a floor with a wall 3 mm beside it (40 mm high): inside the 10 deg cone every
-    direction brings the tool into the wall, so with the tilt kept inside the cone (``clear_cone_deg`` 0, the
-    default) the export is refused as a collision with the scan; with ``clear_cone_deg`` 40 the clearing tilt
+    direction brings the tool into the wall, so with the tilt kept inside the cone (``clear_cone_deg`` 0) the
+    export is refused as a collision with the scan; at the default (``clear_cone_deg`` 40: a nozzle leaning
+    beyond the cone, reported, rather than a needle in the tissue) the clearing tilt
     goes beyond the cone (the cone's axis turning with the nozzle): every waypoint reachable, no joint
     jump, no collision, positive minimum clearance, the reached nozzle leaning away from the wall beyond
     10 deg from the floor's normal and inside the cone about its moved axis (mm, deg)."""
@@ -406,8 +407,9 @@ def test_a_wall_the_cone_cannot_clear_is_cleared_beyond_it_and_exported():
 
     path, cloud = canon.wall_stroke(3.0)
     with pytest.raises(api.RefusedError, match=r"the tool hits the scan"):
-        api.export_toolpath(path, cloud_points=cloud)
-    ex = api.export_toolpath(path, RobotConfig(clear_cone_deg=40.0), cloud_points=cloud)
+        api.export_toolpath(path, RobotConfig(clear_cone_deg=0.0), cloud_points=cloud)
+    assert RobotConfig().clear_cone_deg == 40.0
+    ex = api.export_toolpath(path, cloud_points=cloud)
     assert ex.check.reachable.all() and not ex.continuity.jumps.any()
     assert ex.clearance["collisions"] == [] and ex.clearance["min_clearance_mm"] > 0
     ct = ex.meta["clear_tilt"]
