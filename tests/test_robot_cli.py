@@ -178,8 +178,9 @@ def test_place_names_the_binding_constraint(tmp_path, capsys):
 @pytest.mark.parametrize("wall_x,rc", [(3.0, 3), (12.0, 0)])
 def test_export_checks_the_tool_against_the_scan(tmp_path, capsys, wall_x, rc):
     """A raised rim 3 mm beside a straight stroke hits the syringe barrel (radius 8 mm) even with the nozzle
-    tilted to the edge of the 10 deg cone: refused, the link named; 12 mm away it clears and report.json
-    gives the closest approach and no collision."""
+    tilted to the edge of the 10 deg cone (``--clear-cone-deg 0``: the tilt kept inside it; at the default the
+    tilt beyond the cone clears it, test_robot_collision.py): refused, the link named; 12 mm away it clears and
+    report.json gives the closest approach and no collision."""
     g = np.arange(-15, 15 + 1e-9, 0.5)
     X, Y = np.meshgrid(g, g)
     Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
@@ -188,7 +189,7 @@ def test_export_checks_the_tool_against_the_scan(tmp_path, capsys, wall_x, rc):
     np.savetxt(c, cloud, delimiter=",", header="x,y,z", comments="")
     p = write_path(tmp_path / "p.csv", [[0, y, 0, 0, 0, 1, 0] for y in np.arange(-5, 5.01, 1.0)])
     d = tmp_path / "out"
-    assert main(["robot", "export", str(p), "--cloud", str(c), "--out-dir", str(d)]) == rc
+    assert main(["robot", "export", str(p), "--cloud", str(c), "--clear-cone-deg", "0", "--out-dir", str(d)]) == rc
     if rc:
         err = capsys.readouterr().err
         assert "the tool hits the scan" in err and "barrel" in err and not d.exists()
