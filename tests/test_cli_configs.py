@@ -23,7 +23,7 @@ ROBOT_FLAGS = {
     "--syringe-diameter": "syringe_diameter_mm", "--purge": "purge_mm3", "--joint-accel": "joint_accel_rad_s2",
     "--steps": "place_steps", "--margin-deg": "margin_deg",
     "--fixed-feed": "lower_feed",  # new in issue 34 (stop 38): one fixed printing speed, no lowered feed
-    "--clear-cone-deg": "clear_cone_deg",  # new in issue 34 (stop 39): the tilt beyond the cone (on by default since stop 40)
+    "--clear-cone-deg": "clear_cone_deg",  # issue 34 (stop 39): the tilt beyond the cone (on by default: stop 40)
 }
 
 

@@ -75,10 +75,12 @@ def test_second_layer_over_the_first_and_a_planted_bead():
     """Layer 2 crosses over layer 1's bead: the tip may touch it, the needle beyond its tip and the barrel
     clear it (the closest obstacle at the crossing is the bead, within the tip exclusion's reach), no
     collision, every travel move reached without a jump. A tall bead planted in layer 1 3 mm beside layer
-    2's stroke is in the barrel's way: refused as a collision with the deposited beads; the same bead printed
-    after layer 2 is not there yet when layer 2 passes: no collision at layer 2."""
+    2's stroke is in the barrel's way: with the tilt kept inside the cone (``clear_cone_deg`` 0; at the default
+    the tilt beyond the cone clears the waypoints there) refused as a collision with the deposited beads; the
+    same bead printed after layer 2 is not there yet when layer 2 passes: no collision at layer 2."""
     from jaxplan.robot import api
     from jaxplan.robot.collision import TIP_EXCLUDE_MM
+    from jaxplan.robot.config import RobotConfig
 
     l1 = _stroke(0, -5, 0, 5, 0.0)
     l2 = _stroke(-5, 0, 5, 0, 1.0)  # on top of layer 1's bead (h = 1 mm)
@@ -101,9 +103,10 @@ def test_second_layer_over_the_first_and_a_planted_bead():
     assert tr["n_moves"] == 3 and tr["n_unreached"] == 0 and tr["n_jumps"] == 0  # approach, 1 travel, retract
     # a bead wall 40 mm high, 3 mm beside layer 2's stroke, printed in layer 1
     wall = _stroke(-5, 3, 5, 3, 0.0)
+    inside = RobotConfig(clear_cone_deg=0.0)
     with pytest.raises(api.RefusedError, match=r"hits the deposited beads .*(barrel|hub)"):
-        api.export_toolpath(_path([l1, wall, l2], [1, 1, 2], [1.0, 40.0, 1.0]))
-    ex2 = api.export_toolpath(_path([l1, wall, l2], [1, 1, 2], [1.0, 40.0, 1.0]), allow_collisions=True)
+        api.export_toolpath(_path([l1, wall, l2], [1, 1, 2], [1.0, 40.0, 1.0]), inside)
+    ex2 = api.export_toolpath(_path([l1, wall, l2], [1, 1, 2], [1.0, 40.0, 1.0]), inside, allow_collisions=True)
     cols = [c for c in ex2.clearance["collisions"] if not c["lifted"]]
     assert cols and all(c["obstacle"] == "bead" and c["clearance_mm"] < 0 for c in cols)
     on2 = [c for c in cols if ex2.path.layer[c["index"]] == 2]
@@ -111,7 +114,7 @@ def test_second_layer_over_the_first_and_a_planted_bead():
     assert all(ex2.path.stroke[c["index"]] == 1 for c in cols if c not in on2)  # else only the tall bead's own
     # stroke, over its earlier part (beyond its own bead)
     # the same wall printed after layer 2: not deposited when layer 2 passes
-    ex3 = api.export_toolpath(_path([l1, l2, wall], [1, 2, 3], [1.0, 1.0, 40.0]), allow_collisions=True)
+    ex3 = api.export_toolpath(_path([l1, l2, wall], [1, 2, 3], [1.0, 1.0, 40.0]), inside, allow_collisions=True)
     assert not [c for c in ex3.clearance["collisions"] if not c["lifted"] and ex3.path.layer[c["index"]] == 2]
 
 
