@@ -266,23 +266,9 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     M = s.placement.matrix
     cloud = None if cloud_points is None else np.asarray(cloud_points, np.float64) @ M[:3, :3].T + M[:3, 3]
     base = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
-    n0, best, warm = len(base), None, None
-    for r in range(REFINE_ROUNDS + 1):  # a jump that is fast but continuous motion shrinks when sampled finer
-        solved = _solved(s, config, tool, base, cloud, clearance_margin_mm, clear_tilt, warm)
-        if r == 0:  # a refined round carries the first round's tilt (its directions), not its summary
-            tilt0 = solved[7]
-        n_jumps = int(solved[5].jumps.sum())
-        key = (int((~solved[5].reachable).sum()), n_jumps)  # fewest unreachable waypoints, then fewest jumps
-        if best is None or key < best[0]:
-            best = (key, solved)
-        if not n_jumps or r == REFINE_ROUNDS:
-            break
-        lo, hi = _refined_rows(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
-        jumped = np.unique(base.stroke[solved[5].jumps])
-        base = refine_segments(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
-        warm = _continued(solved[5], lo, hi, ~np.isin(base.stroke, jumped))
-    surf, pb, pn, beads, off, chk, D, _, t_tilt = best[1]
-    tilt = tilt0
+    n0 = len(base)
+    (surf, pb, pn, beads, off, chk, D, _, t_tilt), tilt = _refined(s, config, tool, base, cloud, clearance_margin_mm,
+                                                                 clear_tilt)
     trav, clear, t_travel, t_coll = _travel_and_clearance(s.arm, s.tcp_mm, chk, config, cloud, tool, beads)
     t, cont, tm, feed, tfeed, pfeed = program_timing(s.arm, pb, chk, config, trav)
     meta = {**_export_meta(s, config, pb, t, tm, feed, off, tfeed), "posture_change_feed": posture_summary(pfeed, config)}
@@ -300,6 +286,29 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     if why:
         raise RefusedError(why)
     return ex
+
+
+def _refined(s, config, tool, base, cloud, margin_mm, clear_tilt):
+    """:func:`export_toolpath`'s rounds: ``base`` solved (:func:`_solved`), then, while the joints jump inside a
+    stroke, the segments there halved and solved again from the earlier solution (up to :data:`REFINE_ROUNDS`);
+    ``(the round with the fewest unreachable waypoints, then jumps, the first round's clear_tilt summary)``: a
+    refined round carries the first round's tilt (its directions), not its summary."""
+    best, warm, tilt0 = None, None, None
+    for r in range(REFINE_ROUNDS + 1):  # a jump that is fast but continuous motion shrinks when sampled finer
+        solved = _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm)
+        if r == 0:
+            tilt0 = solved[7]
+        n_jumps = int(solved[5].jumps.sum())
+        key = (int((~solved[5].reachable).sum()), n_jumps)  # fewest unreachable waypoints, then fewest jumps
+        if best is None or key < best[0]:
+            best = (key, solved)
+        if not n_jumps or r == REFINE_ROUNDS:
+            break
+        lo, hi = _refined_rows(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
+        jumped = np.unique(base.stroke[solved[5].jumps])
+        base = refine_segments(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
+        warm = _continued(solved[5], lo, hi, ~np.isin(base.stroke, jumped))
+    return best[1], tilt0
 
 
 def _too_fast(ex: Export, overrides: dict) -> str:
