@@ -79,3 +79,18 @@ def wall_stroke(wall_x: float):
     Yw, Zw = np.meshgrid(g, np.arange(0.5, 40 + 1e-9, 0.5))
     cloud = np.r_[np.c_[X.ravel(), Y.ravel(), 0 * X.ravel()], np.c_[np.full(Yw.size, wall_x), Yw.ravel(), Zw.ravel()]]
     return path, cloud
+
+
+def two_strokes():
+    """Two parallel 5-waypoint strokes (x = 0..4 mm, 1 mm apart, at y = 0 and y = 20 mm), in the robot base frame
+    at (600, 0, 300) mm, normals +z: ``(points (10, 3), normals (10, 3), stroke (10,), ToolPath)`` (the robot's
+    travel and posture-change tests; a new object on each call)."""
+    import numpy as np
+
+    from jaxplan.toolpath import ToolPath
+
+    P = np.c_[np.r_[np.arange(5.0), np.arange(5.0)], np.r_[np.zeros(5), np.full(5, 20.0)], np.zeros(10)]
+    P += [600.0, 0.0, 300.0]
+    N = np.tile([0, 0, 1.0], (10, 1))
+    st = np.r_[np.zeros(5, int), np.ones(5, int)]
+    return P, N, st, ToolPath(P, N, np.zeros(10, int), st, st)

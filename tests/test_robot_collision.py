@@ -321,11 +321,7 @@ def test_a_posture_change_between_strokes_is_a_checked_timed_joint_space_move():
     from jaxplan.robot.trajectory import travel_lengths
 
     ARM, TCP = load_arm(), default_tcp()
-    P = np.c_[np.r_[np.arange(5.0), np.arange(5.0)], np.r_[np.zeros(5), np.full(5, 20.0)], np.zeros(10)]
-    P += [600.0, 0.0, 300.0]
-    N = np.tile([0, 0, 1.0], (10, 1))
-    st = np.r_[np.zeros(5, int), np.ones(5, int)]
-    tp = ToolPath(P, N, np.zeros(10, int), st, st)
+    P, N, st, tp = canon.two_strokes()
     pik = solve_path(ARM, TCP, P, -N, math.radians(10), stroke=st, normals=N)
     assert pik.result.converged.all()
     q, T = pik.result.q.copy(), pik.result.tcp

@@ -10,6 +10,8 @@ from jaxplan.robot.arm import load_arm
 from jaxplan.robot.timing import SAFETY, Timing, gcode_feeds, linear_move_times, ptp_time
 from jaxplan.toolpath import ToolPath
 
+import clouds as canon  # tests/clouds.py: the two-stroke scene
+
 ARM = load_arm()
 
 
@@ -106,11 +108,7 @@ def test_a_posture_change_is_timed_by_the_joints_limits_not_the_travel_speed():
     from jaxplan.robot.trajectory import continuity, timestamps, travel_lengths
 
     TCP = default_tcp()
-    P = np.c_[np.r_[np.arange(5.0), np.arange(5.0)], np.r_[np.zeros(5), np.full(5, 20.0)], np.zeros(10)]
-    P += [600.0, 0.0, 300.0]
-    N = np.tile([0, 0, 1.0], (10, 1))
-    st = np.r_[np.zeros(5, int), np.ones(5, int)]
-    tp = ToolPath(P, N, np.zeros(10, int), st, st)
+    P, N, st, tp = canon.two_strokes()
     pik = solve_path(ARM, TCP, P, -N, math.radians(10), stroke=st, normals=N)
     q, R = pik.result.q.copy(), pik.result.tcp[:, :3, :3]
     seed = np.clip(q[4] + np.radians([40.0, 0, -60.0, 0, 40.0, 0, 0]), ARM.lower, ARM.upper)
