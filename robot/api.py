@@ -258,19 +258,25 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     """
     from .collision import DEFAULT_TOOL
     from .placement import place_path
+    from .stages import Laps, stage_times
     from .timing import posture_summary, program_timing
     from .trajectory import resample_uniform
 
+    lap = Laps()
     s = setup(path, arm, tcp, placement, working_point_mm)
     tool = tool or DEFAULT_TOOL
     M = s.placement.matrix
     cloud = None if cloud_points is None else np.asarray(cloud_points, np.float64) @ M[:3, :3].T + M[:3, 3]
     base = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
     n0 = len(base)
-    (surf, pb, pn, beads, off, chk, D, _, t_tilt), tilt = _refined(s, config, tool, base, cloud, clearance_margin_mm,
-                                                                 clear_tilt)
+    t_resample = lap()
+    (surf, pb, pn, beads, off, chk, D, _, t_tilt), tilt, t_rounds = _refined(s, config, tool, base, cloud,
+                                                                           clearance_margin_mm, clear_tilt)
+    lap()
     trav, clear, t_travel, t_coll = _travel_and_clearance(s.arm, s.tcp_mm, chk, config, cloud, tool, beads)
+    lap()
     t, cont, tm, feed, tfeed, pfeed = program_timing(s.arm, pb, chk, config, trav)
+    t_timing = lap()
     meta = {**_export_meta(s, config, pb, t, tm, feed, off, tfeed), "posture_change_feed": posture_summary(pfeed, config)}
     meta["refined_segments"] = len(surf) - n0
     if tilt is not None:
@@ -279,7 +285,7 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     if clear is not None:
         meta["tool"] = [list(p) for p in tool]
         meta["min_clearance_mm"] = clear["min_clearance_mm"]
-    meta["check_time_s"] = {"collision": round(t_tilt + t_coll, 3), "travel_ik": round(t_travel, 3)}
+    meta["check_time_s"] = stage_times(t_resample, t_tilt, t_rounds, t_travel, t_coll, t_timing, lap.total())
     ex = Export(s, chk.path, chk, t, cont, config, meta, tm, trav, clear, surf, feed, tfeed, pfeed)
     _check_finite(ex)
     why = refusal(ex, allow_unreachable, allow_jumps, allow_collisions=allow_collisions)
@@ -291,11 +297,15 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
 def _refined(s, config, tool, base, cloud, margin_mm, clear_tilt):
     """:func:`export_toolpath`'s rounds: ``base`` solved (:func:`_solved`), then, while the joints jump inside a
     stroke, the segments there halved and solved again from the earlier solution (up to :data:`REFINE_ROUNDS`);
-    ``(the round with the fewest unreachable waypoints, then jumps, the first round's clear_tilt summary)``: a
-    refined round carries the first round's tilt (its directions), not its summary."""
-    best, warm, tilt0 = None, None, None
+    ``(the round with the fewest unreachable waypoints, then jumps, the first round's clear_tilt summary, the
+    seconds of each round)``: a refined round carries the first round's tilt (its directions), not its summary."""
+    import time
+
+    best, warm, tilt0, secs = None, None, None, []
     for r in range(REFINE_ROUNDS + 1):  # a jump that is fast but continuous motion shrinks when sampled finer
+        t0 = time.perf_counter()
         solved = _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm)
+        secs.append(time.perf_counter() - t0)
         if r == 0:
             tilt0 = solved[7]
         n_jumps = int(solved[5].jumps.sum())
@@ -308,7 +318,7 @@ def _refined(s, config, tool, base, cloud, margin_mm, clear_tilt):
         jumped = np.unique(base.stroke[solved[5].jumps])
         base = refine_segments(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
         warm = _continued(solved[5], lo, hi, ~np.isin(base.stroke, jumped))
-    return best[1], tilt0
+    return best[1], tilt0, secs
 
 
 def _too_fast(ex: Export, overrides: dict) -> str:

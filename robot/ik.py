@@ -34,6 +34,7 @@ import torch
 
 from .arm import DTYPE, Arm
 from .config import DEFAULT
+from .kin import spd_solve
 from .trajectory import joint_jumps
 
 #: Length that converts a nozzle-axis error (rad) into the position scale (m) of the task.
@@ -239,19 +240,19 @@ class _Best:
 
 def _dls_step(q, Jt, e, qr, lo, hi, zone: float, damping: float, lm: float, null_gain: float,
               limit_gain: float, max_step: float) -> torch.Tensor:
-    """One damped-least-squares step with the null-space posture pull and joint-limit repulsion, at
-    most ``max_step`` rad per joint, clamped to ``[lo, hi]``."""
-    B, n = q.shape
+    """One damped-least-squares step with the null-space posture pull and joint-limit repulsion, at most
+    ``max_step`` rad per joint, clamped to ``[lo, hi]``: ``dq = J^+ e + (I - J^+ J) g`` (``J^+ = J^T A^-1``,
+    ``A = J J^T + lambda^2 I``) as ``g + J^T A^-1 (e - J g)``, ``A`` solved by :func:`~jaxplan.robot.kin.spd_solve`."""
     lam2 = damping ** 2 + lm * (e * e).sum(1)
-    A = Jt @ Jt.transpose(1, 2) + lam2.view(B, 1, 1) * torch.eye(5, dtype=DTYPE)
-    Jpinv = Jt.transpose(1, 2) @ torch.linalg.inv(A)  # (B, n, 5)
-    dq = (Jpinv @ e.unsqueeze(-1)).squeeze(-1)
     # null space: posture pull + joint-limit repulsion
     g = -null_gain * (q - qr)
     m_lo, m_hi = q - lo, hi - q
     g = g + limit_gain * (torch.clamp(zone - m_lo, min=0) - torch.clamp(zone - m_hi, min=0)) / zone
-    Nproj = torch.eye(n, dtype=DTYPE) - Jpinv @ Jt
-    dq = dq + (Nproj @ g.unsqueeze(-1)).squeeze(-1)
+    J = Jt.permute(1, 2, 0).contiguous()  # (5, n, B)
+    G = g.T.contiguous()  # (n, B)
+    rhs = e.T - (J * G).sum(1)  # e - J g, (5, B)
+    y = spd_solve(J, lam2, rhs)  # A^-1 (e - J g)
+    dq = (G + (J * y[:, None]).sum(0)).T
     scale = torch.clamp(dq.abs().amax(dim=1, keepdim=True) / max_step, min=1.0)
     q = q + dq / scale
     return torch.minimum(torch.maximum(q, lo), hi)

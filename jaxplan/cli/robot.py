@@ -322,6 +322,8 @@ def _check_export_numbers(cfg) -> None:
 
 
 def cmd_export(args) -> int:
+    import time
+
     from .._atomic import output_set, write_json
     from ..robot.api import CLI_OVERRIDES, export_toolpath, refusal
     from ..robot.figures import arm_figure
@@ -365,16 +367,19 @@ def cmd_export(args) -> int:
               "files": {k: v for k, v in outs.items() if v}}
     if getattr(args, "_place_time_s", None) is not None:
         report["place_time_s"] = args._place_time_s  # --placement auto
+        report["check_time_s"] = {"place": args._place_time_s, **report["check_time_s"]}
+    t_write = time.perf_counter()
     with output_set(files) as tmp:
         def dest(key):
             return tmp[outs[key]] if outs[key] else None
 
         ex.write(dest("poses_csv"), dest("poses_json"), dest("joints_csv"), dest("gcode"), header=hdr)
-        if outs["json"]:
-            write_json(dest("json"), report)
         if outs["figure"]:
             arm_figure(dest("figure"), arm, chk.q, t, pb.points, chk.reachable, cloud_points=_cloud(args, placement),
                        title=f"{arm.name}: {len(pb)} waypoints at {cfg.speed_mm_s:g} mm/s, {t[-1]:.1f} s")
+        if outs["json"]:  # the last: its check_time_s holds the writing of the others
+            report["check_time_s"]["write"] = round(time.perf_counter() - t_write, 3)
+            write_json(dest("json"), report)
     _print_summary(s, placement, arm)
     print(f"print time {t[-1]:.1f} s at {cfg.speed_mm_s:g} mm/s ({len(pb)} waypoints in {pb.n_strokes} stroke(s), "
           f"spacing {cfg.spacing_mm:g} mm); max joint speed {100 * cont.velocity_ratio.max():.0f} % of its limit")
