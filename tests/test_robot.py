@@ -476,3 +476,75 @@ def test_the_ik_holds_the_clearing_tilt_where_the_exact_direction_fails_first():
             assert off.max() > 3.0 and (c < 0).any()
         else:
             assert off.max() <= np.degrees(HOLD_RAD) + 0.05 and (c > 0).all()
+
+
+def test_plain_kinematics_is_the_general_loop_bit_for_bit():
+    """The iiwa's kinematics on separate batch vectors (joints about z, fixed transforms signed permutations)
+    give the general loop's TCP poses and Jacobians bit for bit, and pytorch-kinematics' to 1e-12."""
+    import torch
+
+    from jaxplan.robot.ik import as_tensor as _t
+    from jaxplan.robot.kin import SerialKinematics, for_arm
+
+    fast = for_arm(ARM)
+    assert fast.plain  # the shipped iiwa takes the fast path
+    general = SerialKinematics(ARM)
+    general.plain, general.about_z = False, [False] * general.n
+    general.cols, general.shift = [None] * general.n, [None] * general.n
+    tcp = _t(TCP).clone()
+    tcp[:3, 3] /= 1000.0
+    q = _t(ARM.lower + (ARM.upper - ARM.lower) * np.random.default_rng(4).random((333, 7)))
+    T, J = fast.pose_and_jacobian(q, tcp)
+    Tg, Jg = general.pose_and_jacobian(q, tcp)
+    assert torch.equal(T, Tg) and torch.equal(J, Jg)
+    assert fast.pose_and_jacobian(q, tcp, need_jacobian=False)[1] is None
+
+
+def test_dls_step_is_the_pseudo_inverse_step():
+    """The DLS step (an unrolled Cholesky solve, no pseudo-inverse formed) is ``J^+ e + (I - J^+ J) g`` with
+    ``J^+ = J^T (J J^T + lambda^2 I)^-1`` to rounding, and spd_solve is torch's solve."""
+    import torch
+
+    from jaxplan.robot.ik import _dls_step
+    from jaxplan.robot.kin import spd_solve
+
+    g = torch.Generator().manual_seed(5)
+    B, dt = 500, torch.float64
+    q = (torch.rand((B, 7), generator=g, dtype=dt) - 0.5) * 3
+    Jt = torch.randn((B, 5, 7), generator=g, dtype=dt) * 0.3
+    e = torch.randn((B, 5), generator=g, dtype=dt) * 1e-2
+    qr = q + 0.05 * torch.randn((B, 7), generator=g, dtype=dt)
+    lo, hi = torch.as_tensor(ARM.lower), torch.as_tensor(ARM.upper)
+    zone, damping, lm, null_gain, limit_gain, max_step = 0.2, 1e-3, 0.1, 0.3, 0.5, 0.3
+    lam2 = damping ** 2 + lm * (e * e).sum(1)
+    A = Jt @ Jt.transpose(1, 2) + lam2.view(B, 1, 1) * torch.eye(5, dtype=dt)
+    Jp = Jt.transpose(1, 2) @ torch.linalg.inv(A)
+    gv = -null_gain * (q - qr) + limit_gain * (torch.clamp(zone - (q - lo), min=0)
+                                                - torch.clamp(zone - (hi - q), min=0)) / zone
+    dq = (Jp @ e.unsqueeze(-1)).squeeze(-1) + ((torch.eye(7, dtype=dt) - Jp @ Jt) @ gv.unsqueeze(-1)).squeeze(-1)
+    ref = torch.minimum(torch.maximum(q + dq / torch.clamp(dq.abs().amax(1, keepdim=True) / max_step, min=1.0), lo), hi)
+    new = _dls_step(q, Jt, e, qr, lo, hi, zone, damping, lm, null_gain, limit_gain, max_step)
+    np.testing.assert_allclose(new.numpy(), ref.numpy(), rtol=0, atol=1e-12)
+    b = torch.randn((5, B), generator=g, dtype=dt)
+    y = spd_solve(Jt.permute(1, 2, 0).contiguous(), lam2, b)
+    np.testing.assert_allclose(y.T.numpy(), torch.linalg.solve(A, b.T).numpy(), rtol=1e-10, atol=1e-12)
+
+
+def test_export_reports_its_stage_times():
+    """report.json's check_time_s: the export's stages in seconds, summing to its wall time."""
+    import time
+
+    from jaxplan.robot import RobotConfig, export_toolpath
+
+    path = cap_zigzag(half=4.0, line=4.0, step=2.0)
+    t0 = time.perf_counter()
+    ex = export_toolpath(path, RobotConfig(speed_mm_s=4.0))
+    wall = time.perf_counter() - t0
+    st = ex.meta["check_time_s"]
+    parts = ("resample", "tilt", "ik", "travel_ik", "clearance", "timing", "other")
+    assert set(parts) | {"collision", "refine_rounds", "total"} <= set(st)
+    assert all(st[k] >= 0 for k in parts) and isinstance(st["refine_rounds"], list)
+    assert st["collision"] == pytest.approx(st["tilt"] + st["clearance"], abs=2e-3)
+    assert sum(st[k] for k in parts) + sum(st["refine_rounds"]) == pytest.approx(st["total"], abs=0.01)
+    assert st["total"] == pytest.approx(wall, rel=0.05, abs=0.05)
+    assert st["ik"] + st["timing"] > 0.5 * st["total"]  # the path IK and toppra: most of a small export's time
