@@ -270,8 +270,8 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     base = place_path(resample_uniform(s.path, config.spacing_mm, config.corner_deg), s.placement)
     n0 = len(base)
     t_resample = lap()
-    (surf, pb, pn, beads, off, chk, D, _, t_tilt), tilt, t_rounds = _refined(s, config, tool, base, cloud,
-                                                                           clearance_margin_mm, clear_tilt)
+    (surf, pb, pn, beads, off, chk, D, _, _), tilt, t_rounds, t_tilt = _refined(s, config, tool, base, cloud,
+                                                                              clearance_margin_mm, clear_tilt)
     lap()
     trav, clear, t_travel, t_coll = _travel_and_clearance(s.arm, s.tcp_mm, chk, config, cloud, tool, beads)
     lap()
@@ -298,16 +298,17 @@ def _refined(s, config, tool, base, cloud, margin_mm, clear_tilt):
     """:func:`export_toolpath`'s rounds: ``base`` solved (:func:`_solved`), then, while the joints jump inside a
     stroke, the segments there halved and solved again from the earlier solution (up to :data:`REFINE_ROUNDS`);
     ``(the round with the fewest unreachable waypoints, then jumps, the first round's clear_tilt summary, the
-    seconds of each round)``: a refined round carries the first round's tilt (its directions), not its summary."""
+    seconds of each round, the first round's tilt seconds)``: a refined round carries the first round's tilt (its
+    directions), not its summary."""
     import time
 
-    best, warm, tilt0, secs = None, None, None, []
+    best, warm, tilt0, secs, t_tilt0 = None, None, None, [], 0.0
     for r in range(REFINE_ROUNDS + 1):  # a jump that is fast but continuous motion shrinks when sampled finer
         t0 = time.perf_counter()
         solved = _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm)
         secs.append(time.perf_counter() - t0)
         if r == 0:
-            tilt0 = solved[7]
+            tilt0, t_tilt0 = solved[7], solved[8]
         n_jumps = int(solved[5].jumps.sum())
         key = (int((~solved[5].reachable).sum()), n_jumps)  # fewest unreachable waypoints, then fewest jumps
         if best is None or key < best[0]:
@@ -318,7 +319,7 @@ def _refined(s, config, tool, base, cloud, margin_mm, clear_tilt):
         jumped = np.unique(base.stroke[solved[5].jumps])
         base = refine_segments(base, _around(np.flatnonzero(solved[5].jumps), base.stroke))
         warm = _continued(solved[5], lo, hi, ~np.isin(base.stroke, jumped))
-    return best[1], tilt0, secs
+    return best[1], tilt0, secs, t_tilt0
 
 
 def _too_fast(ex: Export, overrides: dict) -> str:
