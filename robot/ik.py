@@ -34,7 +34,7 @@ import torch
 
 from .arm import DTYPE, Arm
 from .config import DEFAULT
-from .kin import spd_solve
+from .dls import dls_direction
 from .trajectory import joint_jumps
 
 #: Length that converts a nozzle-axis error (rad) into the position scale (m) of the task.
@@ -240,19 +240,14 @@ class _Best:
 
 def _dls_step(q, Jt, e, qr, lo, hi, zone: float, damping: float, lm: float, null_gain: float,
               limit_gain: float, max_step: float) -> torch.Tensor:
-    """One damped-least-squares step with the null-space posture pull and joint-limit repulsion, at most
-    ``max_step`` rad per joint, clamped to ``[lo, hi]``: ``dq = J^+ e + (I - J^+ J) g`` (``J^+ = J^T A^-1``,
-    ``A = J J^T + lambda^2 I``) as ``g + J^T A^-1 (e - J g)``, ``A`` solved by :func:`~jaxplan.robot.kin.spd_solve`."""
+    """One damped-least-squares step (:func:`~jaxplan.robot.dls.dls_direction`) with the null-space posture pull
+    and joint-limit repulsion, at most ``max_step`` rad per joint, clamped to ``[lo, hi]``."""
     lam2 = damping ** 2 + lm * (e * e).sum(1)
     # null space: posture pull + joint-limit repulsion
     g = -null_gain * (q - qr)
     m_lo, m_hi = q - lo, hi - q
     g = g + limit_gain * (torch.clamp(zone - m_lo, min=0) - torch.clamp(zone - m_hi, min=0)) / zone
-    J = Jt.permute(1, 2, 0).contiguous()  # (5, n, B)
-    G = g.T.contiguous()  # (n, B)
-    rhs = e.T - (J * G).sum(1)  # e - J g, (5, B)
-    y = spd_solve(J, lam2, rhs)  # A^-1 (e - J g)
-    dq = (G + (J * y[:, None]).sum(0)).T
+    dq = dls_direction(Jt, e, g, lam2)
     scale = torch.clamp(dq.abs().amax(dim=1, keepdim=True) / max_step, min=1.0)
     q = q + dq / scale
     return torch.minimum(torch.maximum(q, lo), hi)

@@ -16,6 +16,9 @@ import torch
 from .arm import DTYPE, Arm
 
 _CACHE: dict = {}
+#: Batches from this size on take :meth:`SerialKinematics._plain` (the same results; smaller ones are faster
+#: with the fewer, larger operations of the general loop).
+PLAIN_MIN_BATCH = 1024
 
 
 class SerialKinematics:
@@ -52,7 +55,7 @@ class SerialKinematics:
         TCP geometric Jacobian ``(B, 6, n)`` (rows v then w, base frame)."""
         B = q.shape[0]
         s, c = torch.sin(q), 1.0 - torch.cos(q)
-        if self.plain:
+        if self.plain and B >= PLAIN_MIN_BATCH:
             return self._plain(s, c, tcp, need_jacobian)
         R = torch.eye(3, dtype=DTYPE).expand(B, 3, 3)
         p = torch.zeros(B, 3, dtype=DTYPE)
@@ -180,31 +183,3 @@ def for_arm(arm: Arm):
         kin = SerialKinematics(arm)
     _CACHE[key] = (arm.chain, kin)
     return kin
-
-
-def spd_solve(J: torch.Tensor, lam2: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``(J J^T + lam2 I)^-1 b`` per batch column: ``J`` (m, n, B), ``lam2`` (B,), ``b`` (m, B); the Cholesky
-    factor ``L`` row by row, then the two triangular solves (``lam2 > 0``: the matrix is positive definite)."""
-    m = J.shape[0]
-    L = [[None] * m for _ in range(m)]
-    for i in range(m):
-        for j in range(i + 1):
-            a = (J[i] * J[j]).sum(0)
-            if i == j:
-                a = a + lam2
-            for k in range(j):
-                a = a - L[i][k] * L[j][k]
-            L[i][j] = torch.sqrt(a) if i == j else a / L[j][j]
-    z = [None] * m
-    for i in range(m):
-        a = b[i]
-        for k in range(i):
-            a = a - L[i][k] * z[k]
-        z[i] = a / L[i][i]
-    y = [None] * m
-    for i in reversed(range(m)):
-        a = z[i]
-        for k in range(i + 1, m):
-            a = a - L[k][i] * y[k]
-        y[i] = a / L[i][i]
-    return torch.stack(y)

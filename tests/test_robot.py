@@ -484,16 +484,16 @@ def test_plain_kinematics_is_the_general_loop_bit_for_bit():
     import torch
 
     from jaxplan.robot.ik import as_tensor as _t
-    from jaxplan.robot.kin import SerialKinematics, for_arm
+    from jaxplan.robot.kin import PLAIN_MIN_BATCH, SerialKinematics, for_arm
 
     fast = for_arm(ARM)
-    assert fast.plain  # the shipped iiwa takes the fast path
+    assert fast.plain  # the shipped iiwa takes the fast path (from PLAIN_MIN_BATCH targets on)
     general = SerialKinematics(ARM)
     general.plain, general.about_z = False, [False] * general.n
     general.cols, general.shift = [None] * general.n, [None] * general.n
     tcp = _t(TCP).clone()
     tcp[:3, 3] /= 1000.0
-    q = _t(ARM.lower + (ARM.upper - ARM.lower) * np.random.default_rng(4).random((333, 7)))
+    q = _t(ARM.lower + (ARM.upper - ARM.lower) * np.random.default_rng(4).random((PLAIN_MIN_BATCH + 3, 7)))
     T, J = fast.pose_and_jacobian(q, tcp)
     Tg, Jg = general.pose_and_jacobian(q, tcp)
     assert torch.equal(T, Tg) and torch.equal(J, Jg)
@@ -505,11 +505,11 @@ def test_dls_step_is_the_pseudo_inverse_step():
     ``J^+ = J^T (J J^T + lambda^2 I)^-1`` to rounding, and spd_solve is torch's solve."""
     import torch
 
+    from jaxplan.robot.dls import SOLVE_MIN_BATCH, spd_solve
     from jaxplan.robot.ik import _dls_step
-    from jaxplan.robot.kin import spd_solve
 
     g = torch.Generator().manual_seed(5)
-    B, dt = 500, torch.float64
+    B, dt = SOLVE_MIN_BATCH + 11, torch.float64
     q = (torch.rand((B, 7), generator=g, dtype=dt) - 0.5) * 3
     Jt = torch.randn((B, 5, 7), generator=g, dtype=dt) * 0.3
     e = torch.randn((B, 5), generator=g, dtype=dt) * 1e-2
@@ -525,6 +525,8 @@ def test_dls_step_is_the_pseudo_inverse_step():
     ref = torch.minimum(torch.maximum(q + dq / torch.clamp(dq.abs().amax(1, keepdim=True) / max_step, min=1.0), lo), hi)
     new = _dls_step(q, Jt, e, qr, lo, hi, zone, damping, lm, null_gain, limit_gain, max_step)
     np.testing.assert_allclose(new.numpy(), ref.numpy(), rtol=0, atol=1e-12)
+    small = _dls_step(q[:9], Jt[:9], e[:9], qr[:9], lo, hi, zone, damping, lm, null_gain, limit_gain, max_step)
+    assert torch.equal(small, ref[:9])  # a small batch: the formula as it reads, bit for bit
     b = torch.randn((5, B), generator=g, dtype=dt)
     y = spd_solve(Jt.permute(1, 2, 0).contiguous(), lam2, b)
     np.testing.assert_allclose(y.T.numpy(), torch.linalg.solve(A, b.T).numpy(), rtol=1e-10, atol=1e-12)
