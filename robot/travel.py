@@ -12,7 +12,10 @@ started from the sample before: forwards from ``e``'s joints over the lift and a
 ``s``'s joints over the descent, meeting at the pose above ``s``; where that chain does not reach every
 lifted sample, the move is solved the other way round (the lift forwards, the descent and the move across
 backwards from ``s``'s joints, meeting above ``e``: the same poses, another joint path), then both ways at
-the other lifts of :data:`OTHER_LIFTS` (the move's ``lift_mm``; the G-code lifts it so, :meth:`Travel.lifts`).
+the other lifts of :data:`OTHER_LIFTS` (the move's ``lift_mm``; the G-code lifts it so, :meth:`Travel.lifts`),
+then meeting inside the move across (:func:`_meet_inside`); a move none of these reaches is tried all those ways
+again with the arm's self-motion pushing its joints off their limits (:data:`LIMIT_GAIN`: a stroke that ends with a
+joint at its limit, where the plain chain stops; the move's ``off_limits``).
 A sample is *reached* when the TCP is
 within ``pos_tol_mm`` and :data:`ROT_TOL_DEG` of it inside the joint limits; a *jump* is a joint step
 above ``jump_bound_deg`` between neighbouring samples (or from the waypoint); ``reconfigure_deg`` is
@@ -87,6 +90,7 @@ class Travel:
                 "max_reconfigure_deg": round(max((m["reconfigure_deg"] for m in self.moves), default=0.0), 3),
                 "n_posture_changes": sum(m.get("posture_change_samples", 0) > 0 for m in self.moves),
                 "n_met_inside": sum(m.get("solved") == "meeting inside the move across" for m in self.moves),
+                "n_off_limits": sum(bool(m.get("off_limits")) for m in self.moves),
                 "unreached": bad[:10], "jumps": jumps[:10]}
 
 
@@ -122,9 +126,12 @@ def _line(p0, p1, R0, R1, include_start: bool, long_way: bool = False):
     return P[k:], R[k:]
 
 
-def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40):
+def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, limit_gain: float = 0.0):
     """Warm-started 6-D DLS along each chain: ``q0`` (B, dof) and per chain a list of (P (n, 3) mm,
-    R (n, 3, 3)); returns per chain ``q`` (n, dof), position error (mm) and rotation error (deg)."""
+    R (n, 3, 3)); returns per chain ``q`` (n, dof), position error (mm) and rotation error (deg). With
+    ``limit_gain`` the redundant arm's self-motion (the task's null space) pushes the joints away from their
+    limits where they come within :data:`LIMIT_ZONE_DEG` of one (a joint pinned at its limit stops the
+    clamped step short of the pose)."""
     import torch
 
     from .arm import DTYPE
@@ -156,6 +163,8 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40):
             lam2 = 1e-8 + 0.1 * (e * e).sum(1)
             A = Js @ Js.transpose(1, 2) + lam2.view(-1, 1, 1) * torch.eye(6, dtype=DTYPE)
             dq = (Js.transpose(1, 2) @ torch.linalg.solve(A, e.unsqueeze(-1))).squeeze(-1)
+            if limit_gain:
+                dq = dq + _away_from_limits(q, Js, A, lo, hi, limit_gain)
             scale = torch.clamp(dq.abs().amax(dim=1, keepdim=True) / 0.2, min=1.0)
             q = torch.minimum(torch.maximum(q + dq / scale, lo), hi)
         T, _ = tcp_pose_and_jacobian(arm, tcp, q, need_jacobian=False)
@@ -167,6 +176,28 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40):
             if j < len(t[0]):
                 outq[b][j], outp[b][j], outr[b][j] = qn[b], pe[b], re[b]
     return outq, outp, outr
+
+
+#: Null-space gain (rad per iteration at the limit) of the tries of a travel move left unreached by the plain
+#: chains (:func:`_solve_chains`'s ``limit_gain``).
+LIMIT_GAIN = 0.02
+#: Distance from a joint limit (deg) inside which :func:`_solve_chains`'s ``limit_gain`` pushes the joint back.
+LIMIT_ZONE_DEG = 10.0
+
+
+def _away_from_limits(q, Js, A, lo, hi, gain: float):
+    """The null-space step (rad) of :func:`_solve_chains` away from the joint limits: each joint within
+    :data:`LIMIT_ZONE_DEG` of a limit pushed back in proportion to how far inside the zone it is, projected onto
+    the task's null space (the TCP pose kept to first order)."""
+    import torch
+
+    from .arm import DTYPE
+
+    zone = math.radians(LIMIT_ZONE_DEG)
+    g = gain * (torch.clamp(zone - (q - lo), min=0) - torch.clamp(zone - (hi - q), min=0)) / zone
+    Jpinv = Js.transpose(1, 2) @ torch.linalg.inv(A)
+    Nproj = torch.eye(q.shape[1], dtype=DTYPE) - Jpinv @ Js
+    return (Nproj @ g.unsqueeze(-1)).squeeze(-1)
 
 
 def _joint_time(qq, vlim) -> float:
@@ -213,7 +244,8 @@ def _posture_change(arm, tcp_mm, qa, qb, above_deg: float = 10.0):
     return Q, T[:, :3, 3] * 1000.0, T[:, :3, :3], np.full(len(Q), d / n)
 
 
-def _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves) -> dict:
+def _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves,
+                 limit_gain: float = 0.0) -> dict:
     """A travel move that neither way round reaches at any lift (:func:`_other_way_round`): every sample of
     it (lift, across, descent) solved forwards from the stroke's end and backwards from the next stroke's
     start, and the two chains meet at the neighbouring samples of the move across (or its ends above the two
@@ -221,8 +253,8 @@ def _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, o
     after, at the pair where their postures differ least; the posture change there is a lifted joint-space
     move (:func:`_posture_change`). Tried at the lifts of :data:`OTHER_LIFTS` in order, at each the move
     across turning the short way, then the long way round (a wrist joint that cannot turn past its limit turns
-    the other way); taken in place. Returns ``{move: (across poses before the meeting (n, 3), (n, 3, 3), those
-    after it)}`` for the G-code's travel block."""
+    the other way); taken in place (``limit_gain``: :func:`_solve_chains`'s). Returns ``{move: (across poses
+    before the meeting (n, 3), (n, 3, 3), those after it)}`` for the G-code's travel block."""
     bad = sorted({m for c, (m, _p, _g) in enumerate(info) if m in alt and not _reached(cp[c], cr[c], pos_tol_mm).all()})
     inside: dict = {}
     for f, long_way in [(f, w) for f in OTHER_LIFTS for w in (False, True)]:
@@ -237,7 +269,7 @@ def _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, o
             new += [(X, RX), (X[::-1], RX[::-1])]
             starts += [q[prev], q[i]]
             where.append((m, prev, len(up[0]), len(across[0]), f * lift))
-        aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new)
+        aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new, limit_gain=limit_gain)
         for k, (m, prev, n_up, n_ac, lift) in enumerate(where):
             X, RX = new[2 * k]
             n = len(X)
@@ -259,6 +291,7 @@ def _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, o
             moves[m]["lift_changed"] = bool(f != 1.0 or moves[m]["lift_changed"])
             moves[m]["lift_mm"] = lift
             moves[m]["solved"] = "meeting inside the move across"
+            moves[m]["off_limits"] = bool(limit_gain)
             moves[m]["meet_sample"] = int(j - n_up + 1)
             moves[m]["across_turn"] = "the long way round" if long_way else "the short way"
             inside[m] = (X[n_up:j + 1], RX[n_up:j + 1], X[j + 1:n_up + n_ac], RX[j + 1:n_up + n_ac])
@@ -283,17 +316,19 @@ def _move_samples(P, N, R, prev, i, lift, long_way: bool = False):
 OTHER_LIFTS = (1.0, 1.5, 2.0, 0.5, 0.25)
 
 
-def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves) -> None:
+def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves,
+                     limit_gain: float = 0.0) -> None:
     """A travel move whose lifted samples the forward chain (lift and across, from the stroke's end) does not
     reach is solved the other way round (the lift alone forwards, the descent and the move across backwards
     from the next stroke's start, meeting above the stroke's end: the same TCP poses, another joint path), then
     both ways at the other lifts of :data:`OTHER_LIFTS` (the G-code lifts it as ``moves[m]["lift_mm"]`` says);
-    the first that reaches every sample is taken in place (``chains``, ``info`` and the solutions)."""
+    the first that reaches every sample is taken in place (``chains``, ``info`` and the solutions). With
+    ``limit_gain`` (:func:`_solve_chains`'s) the forward chain at the move's own lift is tried too."""
     bad = {m for c, (m, _part, _g) in enumerate(info) if m in alt and not _reached(cp[c], cr[c], pos_tol_mm).all()}
     fwd = {m: c for c, (m, part, _g) in enumerate(info) if m in bad and part == "fwd"}
     bwd = {m: c for c, (m, part, _g) in enumerate(info) if m in bad and part == "bwd"}
     for f in OTHER_LIFTS:
-        for back in ((True,) if f == 1.0 else (False, True)):  # forwards at the move's own lift: done already
+        for back in ((True,) if f == 1.0 and not limit_gain else (False, True)):  # the first solve: forwards
             if not bad:
                 return
             new, starts, where = [], [], []
@@ -307,7 +342,7 @@ def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_
                     new += [(np.r_[up[0], across[0]], np.r_[up[1], across[1]]), down]
                 starts += [q[prev], q[i]]
                 where.append((m, prev, len(new[-2][0]), len(new[-1][0]), back, f * lift))
-            aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new)
+            aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new, limit_gain=limit_gain)
             for k, (m, prev, n_a, n_b, bk, lift) in enumerate(where):
                 a, b = 2 * k, 2 * k + 1
                 if not (_reached(ap[a], ar[a], pos_tol_mm).all() and _reached(ap[b], ar[b], pos_tol_mm).all()):
@@ -323,6 +358,7 @@ def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_
                 moves[m]["lift_changed"] = bool(f != 1.0 or moves[m]["lift_changed"])
                 moves[m]["lift_mm"] = lift
                 moves[m]["solved"] = "other way round" if bk else "forward"
+                moves[m]["off_limits"] = bool(limit_gain)
                 bad.discard(m)
 
 
@@ -431,6 +467,9 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
     cq, cp, cr = _solve_chains(arm, tcp_mm, np.stack(q0), chains)
     _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves)
     inside = _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves)
+    # a move still unreached (a joint pinned at its limit stops the chain): the same tries, the joints pushed off
+    _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves, LIMIT_GAIN)
+    inside.update(_meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves, LIMIT_GAIN))
     pts, rots, qs, reached, mv, steps, dep = [], [], [], [], [], [], []
     ends = {}
     vlim = np.where(np.isfinite(arm.velocity), np.asarray(arm.velocity, np.float64), 1e9)

@@ -421,3 +421,62 @@ def test_a_wall_the_cone_cannot_clear_is_cleared_beyond_it_and_exported():
     assert (inside <= 10.0 + 1e-6).all()
     wall = ex.setup.placement.matrix[:3, :3] @ np.array([1.0, 0.0, 0.0])  # towards the wall, base frame
     assert (z[np.asarray(ct["beyond_cone"])] @ wall > 0).all()  # the nozzle's tip side leans to it: the tool away
+
+
+def test_a_travel_move_off_a_joint_at_its_limit_is_reached_by_the_arms_self_motion():
+    """Arm wound 1's travel move 590 -> 591 at the defaults (its joints to 0.1 deg, its normals to 0.001): the
+    stroke ends with joint 6 0.3 deg and joint 1 1.6 deg from their limits, and the next stroke starts 1.7 mm away
+    with the nozzle turned 158 deg. Lifted along the normal, the chain that pins joint 6 at its limit stops 2 samples
+    up, at every lift, either way round and meeting inside; the redundant arm's self-motion moves joint 6 off its
+    limit and the whole move is reached: every sample's joints inside the limits and their TCP on the sample's pose,
+    no joint step above the jump bound, the lifted samples clear of a scan under both strokes, and the G-code's
+    travel block written through them."""
+    import torch
+
+    from jaxplan.robot import travel as TR
+    from jaxplan.robot.arm import DTYPE, load_arm
+    from jaxplan.robot.collision import DEFAULT_TOOL, export_clearance
+    from jaxplan.robot.export import gcode_text
+    from jaxplan.robot.ik import tcp_pose_and_jacobian
+    from jaxplan.robot.tcp import default_tcp
+
+    ARM, TCP = load_arm(), default_tcp()
+    Q = np.radians([[-168.2, -116.4, 80.2, -30.6, 66.5, 119.3, 72.7],
+                    [-168.4, -116.5, 79.9, -30.1, 66.7, 119.7, 72.7],
+                    [-165.7, -109.4, -28.7, 96.0, 31.9, 110.0, 131.9],
+                    [-165.8, -109.4, -28.7, 96.0, 31.9, 110.0, 131.9]])
+    N = np.array([[0.86, 0.286, 0.421], [0.845, 0.333, 0.419], [-0.973, 0.126, -0.193], [-0.976, 0.117, -0.186]])
+    N /= np.linalg.norm(N, axis=1, keepdims=True)
+    tcp = torch.as_tensor(TCP, dtype=DTYPE).clone()
+    tcp[:3, 3] /= 1000.0
+
+    def fk(q):
+        T = tcp_pose_and_jacobian(ARM, tcp, torch.as_tensor(q, dtype=DTYPE), need_jacobian=False)[0].numpy()
+        return T[:, :3, 3] * 1000.0, T[:, :3, :3]
+
+    P, R = fk(Q)
+    st = np.r_[0, 0, 1, 1]
+    tp = ToolPath(P, N, np.zeros(4, int), st, st)
+    tr = TR.travel_moves(ARM, TCP, tp, Q, R, np.ones(4, bool), 5.0, 0.1, posture_change_deg=10.0)
+    m = [m for m in tr.moves if m["kind"] == "travel"][0]
+    k = tr.move == tr.moves.index(m)
+    assert m["reached"] and tr.reached[k].all() and m["lift_mm"] >= 5.0
+    assert (tr.q[k] >= ARM.lower - 1e-12).all() and (tr.q[k] <= ARM.upper + 1e-12).all()
+    Pk, Rk = fk(tr.q[k])
+    assert np.linalg.norm(Pk - tr.points[k], axis=1).max() < 0.1
+    cos = (np.einsum("kij,kij->k", Rk, tr.rotations[k]) - 1.0) / 2.0
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.1
+    assert tr.step_deg[k].max() <= 10.0 and m["max_step_deg"] <= 10.0
+    rng = np.random.default_rng(0)  # a scan 1 mm under each stroke: a disc of 3 mm radius in its tangent plane
+    scan = []
+    for p, n in zip(P, N):
+        u = np.cross(n, [0.0, 0.0, 1.0])
+        u /= np.linalg.norm(u)
+        r, a = 3.0 * np.sqrt(rng.random(200)), 2 * np.pi * rng.random(200)
+        scan.append(p - n + np.outer(r * np.cos(a), u) + np.outer(r * np.sin(a), np.cross(n, u)))
+    cl = export_clearance(ARM, tp, Q, R, np.ones(4, bool), np.vstack(scan), DEFAULT_TOOL, None, tr)
+    assert not [c for c in cl["collisions"] if c["lifted"]]
+    g = gcode_text(tp, R, np.ones(4, bool), 5.0, 5.0, 0.41, 1.0, None, 5.0, travel_lift_mm=tr.lifts(),
+                   travel_blocks=tr.blocks)
+    g0 = [ln for ln in g.split("; travel 1")[1].split("G1")[0].splitlines() if ln.startswith("G0")]
+    assert len(g0) == len(tr.blocks[2][0]) >= 3
