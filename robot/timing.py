@@ -157,7 +157,7 @@ def _run_profile(s, Q, vlim, alim, speed):
     grid0 = grid = np.unique(np.r_[s, 0.5 * (s[1:] + s[:-1])])
     d1 = path(grid, 1)[:, :dof]
     d2 = path(grid, 2)[:, :dof]
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):  # a joint still to a subnormal derivative: no bound (inf)
         vstar_v = np.where(np.abs(d1) > 0, vlim / np.abs(d1), np.inf)
         vstar_a = np.where(np.abs(d2) > 0, np.sqrt(alim / np.abs(d2)), np.inf)
     vs = np.minimum(vstar_v, vstar_a)
@@ -321,7 +321,7 @@ def _pieces(c: np.ndarray, v0: float) -> np.ndarray:
     m = FEED_MARGIN_SEGMENTS
     pad = np.r_[np.full(m, np.inf), c, np.full(m, np.inf)]
     e = np.min(np.stack([pad[k:k + len(c)] for k in range(2 * m + 1)]), axis=0)  # the least within m segments
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):
         level = np.where(e >= v0, 0, np.ceil(np.log(v0 / e) / math.log(FEED_LEVEL_RATIO) - 1e-12))
     out = np.empty(len(c))
     cut = np.flatnonzero(np.diff(level) != 0) + 1
@@ -381,7 +381,7 @@ def linear_move_times(dq: np.ndarray, u: np.ndarray, vlim: np.ndarray, alim: np.
     u = np.clip(np.asarray(u, np.float64), 0.0, 1.0)
     if not (d > 0).any():
         return np.zeros(len(u))
-    with np.errstate(divide="ignore"):
+    with np.errstate(divide="ignore", over="ignore"):  # as in _run_profile: a subnormal move bounds nothing
         sv = float(np.min(np.where(d > 0, vlim / d, np.inf)))
         sa = float(np.min(np.where(d > 0, alim / d, np.inf)))
     s1 = min(0.5, sv * sv / (2.0 * sa))  # the fraction where the top speed is reached (half way: triangular)

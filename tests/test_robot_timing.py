@@ -156,6 +156,28 @@ def test_time_optimal_keeps_every_joint_limit(speed):
         assert len(tv.too_fast) == 0
 
 
+def test_a_joint_still_to_a_subnormal_derivative_bounds_nothing_and_warns_nothing():
+    """A joint that stays at 0 rad up to subnormal wiggles (1e-310 rad, as a spline through a still joint gives
+    on a real scan) bounds nothing: the profile is the still joint's (that joint set to exactly 0), and no
+    "overflow encountered in divide" RuntimeWarning reaches the user (it did on arm wound 1 at the defaults)."""
+    import warnings
+
+    from jaxplan.robot import RobotConfig, export_toolpath
+
+    path, _ = cylinder_stroke(n=40, noise_deg=0.0)
+    ex = export_toolpath(path, RobotConfig(speed_mm_s=4.0, joint_accel_rad_s2=0.5))
+    still = np.array(ex.check.q, np.float64)
+    still[:, 6] = 0.0
+    wiggle = still.copy()
+    wiggle[:, 6] = 1e-310 * (-1.0) ** np.arange(len(wiggle))
+    args = (ex.path, ex.check.reachable, 4.0, ARM.velocity, np.full(7, 0.5), timestamps(ex.path, 4.0), ARM.joint_names)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tw = time_optimal(wiggle, *args)
+    ts = time_optimal(still, *args)
+    assert np.isfinite(tw.print_time_s) and tw.print_time_s == pytest.approx(ts.print_time_s, rel=1e-9)
+
+
 def test_ptp_time_and_runs():
     """The rest-to-rest joint move: triangular below the top speed, trapezoidal above (exact formulas);
     runs split at travel moves and unreachable waypoints."""
