@@ -47,27 +47,22 @@ NEWTON = 6
 MAX_HEADING = 1.25
 
 
-def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON, tiny=1e-6,
-                 unroll: bool = False) -> jax.Array:
+def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON, tiny=1e-6) -> jax.Array:
     """The in-plane radius ``r`` of the point of patch ``q`` at heading ``phi`` and chord ``c`` from
     the origin: ``r^2 + f(r cos phi, r sin phi)^2 = c^2`` by ``iterations`` Newton steps from
-    ``r = c``, each clipped to ``[0.05 c, c]``, with the derivative's magnitude held at least ``tiny``.
-    Shared by :func:`point_at` (``c = 1``), :func:`kernels.al.solve` and :mod:`kernels.step` (their clamps
-    passed in). The steps are a loop (``lax.fori_loop``): one Newton body in the program wherever a radius is
-    taken (every candidate evaluation of the multisection), where unrolled steps were compiled once per step
-    and per evaluation; ``unroll`` (static) writes them out (the AL's: its waypoints move by more than a
-    rounding where the fusion around its radius changes; BENCHMARKS.md, issue 30, branch i30c)."""
+    ``r = c`` (unrolled: they fuse into one loop on CPU), each clipped to ``[0.05 c, c]``, with
+    the derivative's magnitude held at least ``tiny``. Shared by :func:`point_at` (``c = 1``),
+    :func:`kernels.al.solve` and :mod:`jaxplan.diff` (their clamps passed in)."""
     cs, sn = jnp.cos(phi), jnp.sin(phi)
-
-    def newton(_, r):
+    r = c * jnp.ones_like(phi)
+    for _ in range(iterations):
         x, y = r * cs, r * sn
         h = qd.height(q, x, y)
         fx, fy = qd.gradient(q, x, y)
         g = r * r + h * h - c * c
         dg = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
-        return jnp.clip(r - g / jnp.where(jnp.abs(dg) > tiny, dg, tiny), 0.05 * c, c)
-
-    return jax.lax.fori_loop(0, iterations, newton, c * jnp.ones_like(phi), unroll=unroll)
+        r = jnp.clip(r - g / jnp.where(jnp.abs(dg) > tiny, dg, tiny), 0.05 * c, c)
+    return r
 
 
 def point_at(q: qd.Quadric, phi: jax.Array) -> jax.Array:
@@ -147,10 +142,8 @@ def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
 
     zero = jnp.zeros_like(lo)
     carry = (lo, hi, zero, zero)
-    if rounds == 1:
-        carry, _ = one_round(carry, True)
-    else:  # a loop: one round's K evaluations of ``fn`` in the program, whatever the rounds
-        carry = jax.lax.fori_loop(0, rounds, lambda r, c: one_round(c, r == 0)[0], carry)
+    for r in range(rounds):  # unrolled (static, one or two rounds): no loop on the device
+        carry, _ = one_round(carry, r == 0)
     lo, hi, flo, fhi = carry
     denom = fhi - flo
     safe = jnp.abs(denom) > 0
