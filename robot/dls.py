@@ -31,6 +31,12 @@ def dls_direction(Jt: torch.Tensor, e: torch.Tensor, g: torch.Tensor, lam2: torc
     return (G + (J * y[:, None]).sum(0)).T
 
 
+def limit_push(q: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, zone: float, gain: float) -> torch.Tensor:
+    """``(B, n)`` the joint-limit repulsion of a null-space term: each joint of ``q`` within ``zone`` (rad) of its
+    limit ``lo`` / ``hi`` pushed back in proportion to how far inside the zone it is, ``gain`` rad at the limit."""
+    return gain * (torch.clamp(zone - (q - lo), min=0) - torch.clamp(zone - (hi - q), min=0)) / zone
+
+
 def spd_solve(J: torch.Tensor, lam2: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """``(J J^T + lam2 I)^-1 b`` per batch column: ``J`` (m, n, B), ``lam2`` (B,), ``b`` (m, B); the Cholesky
     factor ``L`` row by row, then the two triangular solves (``lam2 > 0``: the matrix is positive definite)."""

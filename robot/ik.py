@@ -34,7 +34,7 @@ import torch
 
 from .arm import DTYPE, Arm
 from .config import DEFAULT
-from .dls import dls_direction
+from .dls import dls_direction, limit_push
 from .trajectory import joint_jumps
 
 #: Length that converts a nozzle-axis error (rad) into the position scale (m) of the task.
@@ -244,9 +244,7 @@ def _dls_step(q, Jt, e, qr, lo, hi, zone: float, damping: float, lm: float, null
     and joint-limit repulsion, at most ``max_step`` rad per joint, clamped to ``[lo, hi]``."""
     lam2 = damping ** 2 + lm * (e * e).sum(1)
     # null space: posture pull + joint-limit repulsion
-    g = -null_gain * (q - qr)
-    m_lo, m_hi = q - lo, hi - q
-    g = g + limit_gain * (torch.clamp(zone - m_lo, min=0) - torch.clamp(zone - m_hi, min=0)) / zone
+    g = -null_gain * (q - qr) + limit_push(q, lo, hi, zone, limit_gain)
     dq = dls_direction(Jt, e, g, lam2)
     scale = torch.clamp(dq.abs().amax(dim=1, keepdim=True) / max_step, min=1.0)
     q = q + dq / scale

@@ -135,9 +135,9 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, l
     import torch
 
     from .arm import DTYPE
+    from .dls import dls_direction, limit_push
     from .ik import ROT_SCALE_M, tcp_pose_and_jacobian
 
-    len(targets)
     n_max = max((len(t[0]) for t in targets), default=0)
     tcp = torch.as_tensor(np.asarray(tcp_mm, np.float64), dtype=DTYPE).clone()
     tcp[:3, 3] /= 1000.0
@@ -161,10 +161,11 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, l
                 break
             Js = torch.cat([J[:, :3], ROT_SCALE_M * J[:, 3:]], dim=1)
             lam2 = 1e-8 + 0.1 * (e * e).sum(1)
-            A = Js @ Js.transpose(1, 2) + lam2.view(-1, 1, 1) * torch.eye(6, dtype=DTYPE)
-            dq = (Js.transpose(1, 2) @ torch.linalg.solve(A, e.unsqueeze(-1))).squeeze(-1)
-            if limit_gain:
-                dq = dq + _away_from_limits(q, Js, A, lo, hi, limit_gain)
+            if limit_gain:  # the self-motion off the limits: the DLS step with a null-space term
+                dq = dls_direction(Js, e, limit_push(q, lo, hi, math.radians(LIMIT_ZONE_DEG), limit_gain), lam2)
+            else:
+                A = Js @ Js.transpose(1, 2) + lam2.view(-1, 1, 1) * torch.eye(6, dtype=DTYPE)
+                dq = (Js.transpose(1, 2) @ torch.linalg.solve(A, e.unsqueeze(-1))).squeeze(-1)
             scale = torch.clamp(dq.abs().amax(dim=1, keepdim=True) / 0.2, min=1.0)
             q = torch.minimum(torch.maximum(q + dq / scale, lo), hi)
         T, _ = tcp_pose_and_jacobian(arm, tcp, q, need_jacobian=False)
@@ -183,21 +184,6 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, l
 LIMIT_GAIN = 0.02
 #: Distance from a joint limit (deg) inside which :func:`_solve_chains`'s ``limit_gain`` pushes the joint back.
 LIMIT_ZONE_DEG = 10.0
-
-
-def _away_from_limits(q, Js, A, lo, hi, gain: float):
-    """The null-space step (rad) of :func:`_solve_chains` away from the joint limits: each joint within
-    :data:`LIMIT_ZONE_DEG` of a limit pushed back in proportion to how far inside the zone it is, projected onto
-    the task's null space (the TCP pose kept to first order)."""
-    import torch
-
-    from .arm import DTYPE
-
-    zone = math.radians(LIMIT_ZONE_DEG)
-    g = gain * (torch.clamp(zone - (q - lo), min=0) - torch.clamp(zone - (hi - q), min=0)) / zone
-    Jpinv = Js.transpose(1, 2) @ torch.linalg.inv(A)
-    Nproj = torch.eye(q.shape[1], dtype=DTYPE) - Jpinv @ Js
-    return (Nproj @ g.unsqueeze(-1)).squeeze(-1)
 
 
 def _joint_time(qq, vlim) -> float:
