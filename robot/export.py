@@ -25,7 +25,7 @@ waypoint of the same stroke as its predecessor, :attr:`ToolPath.printed`) is
 one ``G1 ... E`` line, E for that segment's length. Every stroke starts with a
 comment ``; stroke S (layer L, pass P)``. A **travel move** is one block that
 starts with a comment line ``; travel k: stroke A -> B`` followed by exactly
-three ``G0`` lines: lift ``clearance`` mm along the normal above the last
+three ``G0`` lines: lift ``clearance`` mm back along the nozzle axis above the last
 waypoint of stroke A (its orientation), across to ``clearance`` above the first
 waypoint of B (B's orientation), descend onto it, all three at the travel speed's
 ``F`` or, where the joints need longer for that move, at its own lower ``F``
@@ -67,6 +67,7 @@ from jaxplan._atomic import write_json, write_text
 
 from .config import DEFAULT
 from .frames import matrix_to_quaternion, matrix_to_zyx_deg
+from .travel import lift_axes
 
 
 def _fmt(v, nd=4) -> str:
@@ -141,7 +142,7 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
       path: the :class:`~jaxplan.toolpath.ToolPath` of the nozzle tip in the robot base frame (mm); its
         strokes decide what is printed.
       R: ``(M, 3, 3)`` TCP orientations the IK reached.  reachable: ``(M,)`` bool.
-      clearance_mm: nozzle lift along the normal for a travel move.
+      clearance_mm: nozzle lift back along its axis for a travel move.
       purge_mm3: bioink purged after a tool change (multi-material paths).
       layer_lift_mm: extra lift of a travel move between layers (default: the path's layer height from
         its meta, or 0).
@@ -188,7 +189,8 @@ class _Program:
 
     def __init__(self, path, R, reachable, reasons, clearance_mm, purge_mm3, layer_lift_mm, feed_mm_s,
                  deposit_lengths, speed_mm_s, travel_speed_mm_s, filament_diameter_mm, flow, syringe_diameter_mm):
-        self.path, self.P, self.N, self.abc = path, path.points, path.normals, matrix_to_zyx_deg(R)
+        self.path, self.P, self.abc = path, path.points, matrix_to_zyx_deg(R)
+        self.N = lift_axes(R)  # the lift directions, as the travel check's
         self.reasons, self.clearance, self.purge_mm3 = reasons, clearance_mm, purge_mm3
         self.e_per_mm = extrusion_per_mm(filament_diameter_mm, flow, syringe_diameter_mm)
         self.d, self.flow, self.syringe = filament_diameter_mm, flow, syringe_diameter_mm
@@ -237,7 +239,7 @@ class _Program:
                     f"{float(self.feed[path.printed].min()):.4g} mm/s) where the joints' speed and acceleration "
                     "limits need it (E per mm of path unchanged)"]
         out += [f"; {path.n_strokes} stroke(s): G1 with E inside a stroke only; between strokes one '; travel' "
-                f"block (lift {self.clearance:g} mm along the normal, G0 across, descend; no E)",
+                f"block (lift {self.clearance:g} mm back along the nozzle axis, G0 across, descend; no E)",
                 "G21 ; millimetres", "G90 ; absolute positions", "M83 ; relative extrusion"]
         self.out += out
 

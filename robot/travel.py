@@ -1,9 +1,10 @@
 """The moves between strokes, as the G-code runs them, IK-checked: lift, across, descend (mm, degrees).
 
 A travel move from the last waypoint ``e`` of a stroke to the first ``s`` of the next (the G-code's
-``; travel`` block, :mod:`jaxplan.robot.export`) lifts ``lift`` mm along ``e``'s normal keeping ``e``'s
-orientation, goes straight across to ``lift`` above ``s`` (the orientation turning from ``e``'s to
-``s``'s, slerp) and descends onto ``s`` with ``s``'s orientation; ``lift`` is the travel clearance plus,
+``; travel`` block, :mod:`jaxplan.robot.export`) lifts ``lift`` mm back along ``e``'s nozzle axis keeping ``e``'s
+orientation (:func:`lift_axes`: where the nozzle is tilted off the normal, a lift along the normal would move
+the needle sideways into what the tilt cleared), goes straight across to ``lift`` above ``s`` (the orientation turning from ``e``'s to
+``s``'s, slerp) and descends onto ``s`` along its nozzle axis with ``s``'s orientation; ``lift`` is the travel clearance plus,
 between layers, the layer height. The program's ``; approach`` (from above the first waypoint) and
 ``; retract`` (lift off the last) are checked the same way. Each move is sampled at most
 :data:`STEP_MM` apart and :data:`STEP_DEG` of turning, and every sample solved for the full 6-D TCP
@@ -92,6 +93,15 @@ class Travel:
                 "n_met_inside": sum(m.get("solved") == "meeting inside the move across" for m in self.moves),
                 "n_off_limits": sum(bool(m.get("off_limits")) for m in self.moves),
                 "unreached": bad[:10], "jumps": jumps[:10]}
+
+
+def lift_axes(R) -> np.ndarray:
+    """``(N, 3)`` unit: the direction each waypoint's nozzle lifts off along, back along its own axis (``-R[:, :, 2]``,
+    the TCP z pointing into the tissue). Retracting along its own axis the tool stays inside the volume its pose
+    on the waypoint fills (each part behind the needle is wider than it), so a lift clears what the waypoint
+    clears."""
+    U = -np.asarray(R, np.float64)[:, :, 2]
+    return U / np.linalg.norm(U, axis=1, keepdims=True)
 
 
 def _slerp(R0, R1, n):
@@ -291,7 +301,7 @@ def _reached(cp, cr, pos_tol_mm) -> np.ndarray:
 
 def _move_samples(P, N, R, prev, i, lift, long_way: bool = False):
     """``(up, across, down)``: the samples (:func:`_line`) of the travel move from waypoint ``prev`` to ``i``
-    lifted ``lift`` mm along their normals (module doc; ``long_way``: the move across turns the other way)."""
+    lifted ``lift`` mm along ``N`` (their :func:`lift_axes`; module doc; ``long_way``: the move across turns the other way)."""
     L1, L2 = P[prev] + lift * N[prev], P[i] + lift * N[i]
     return (_line(P[prev], L1, R[prev], R[prev], False), _line(L1, L2, R[prev], R[i], False, long_way),
             _line(P[i], L2, R[i], R[i], False))
@@ -413,7 +423,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
     clear the patient, :func:`jaxplan.robot.api.export_toolpath`); ``posture_change_deg``: where the two chains
     of a move meet with a joint difference above it (the jump bound), the arm's posture change there is a
     joint-space move, sampled, checked and written (:func:`_posture_change`); below it, one step as any."""
-    P, N = path.points, path.normals
+    P, N = path.points, lift_axes(R)  # the lift directions: back along each nozzle's axis
     meta = path.meta or {}
     if layer_lift_mm is None:
         layer_lift_mm = meta.get("layer_height") or (meta.get("metrics") or {}).get("layer_height") or 0.0

@@ -469,3 +469,49 @@ def test_a_travel_move_off_a_joint_at_its_limit_is_reached_by_the_arms_self_moti
                    travel_blocks=tr.blocks)
     g0 = [ln for ln in g.split("; travel 1")[1].split("G1")[0].splitlines() if ln.startswith("G0")]
     assert len(g0) == len(tr.blocks[2][0]) >= 3
+
+
+def test_a_tilted_nozzle_lifts_back_along_its_own_axis():
+    """Two strokes (normals +z) printed with the nozzle tilted 9 deg off the normal (as the clearing tilt leaves
+    it beside an overhang) and a column of scan points 3-10 mm above the first stroke's last waypoint, on its
+    normal: the waypoint's tool clears the column (its axis 3 sin 9 deg = 0.47 mm from it, more higher up), but a
+    lift along the normal would slide the tilted needle through it (issue 34: arm wound 1's travel 40-43). The
+    travel move lifts back along the nozzle's axis: every lift sample on that axis, the G-code's lifted G0 on it,
+    and no lifted collision with the column."""
+    import math
+
+    from jaxplan.robot import travel as TR
+    from jaxplan.robot.arm import load_arm
+    from jaxplan.robot.collision import export_clearance
+    from jaxplan.robot.export import gcode_text
+    from jaxplan.robot.ik import solve_path
+    from jaxplan.robot.tcp import default_tcp
+
+    ARM, TCP = load_arm(), default_tcp()
+    y = np.array([-4.0, -3.0, -2.0, 2.0, 3.0, 4.0])
+    P = np.c_[np.full(6, 600.0), y, np.full(6, 134.0)]
+    N = np.tile([0, 0, 1.0], (6, 1))
+    a = math.radians(9.0)
+    D = np.tile([math.sin(a), 0.0, -math.cos(a)], (6, 1))  # into the tissue, 9 deg off -N
+    st = np.r_[0, 0, 0, 1, 1, 1]
+    tp = ToolPath(P, N, np.zeros(6, int), st, st)
+    pik = solve_path(ARM, TCP, P, D, math.radians(10), stroke=st, normals=N)
+    assert pik.result.converged.all()
+    R = pik.result.tcp[:, :3, :3]
+    ax = R[:, :, 2]
+    assert np.degrees(np.arccos(np.clip(-ax @ N[0], -1, 1))).min() > 8.5  # tilted as planned
+    column = P[2] + np.linspace(3.0, 10.0, 71)[:, None] * N[2]
+    tr = TR.travel_moves(ARM, TCP, tp, pik.result.q, R, pik.result.converged, 5.0, 0.1)
+    m = [m for m in tr.moves if m["kind"] == "travel"][0]
+    assert m["reached"] and m["lift_mm"] == 5.0
+    cl = export_clearance(ARM, tp, pik.result.q, R, pik.result.converged, column, travel=tr)
+    assert cl["clearance"]["tool_mm"] > 0 and cl["collisions"] == []  # the waypoints clear it, and so the lift
+    k = np.flatnonzero(tr.move == tr.moves.index(m))
+    up = k[:5]  # the lift samples (1 mm apart) come first, from waypoint 2
+    w = tr.points[up] - P[2]
+    np.testing.assert_allclose(np.linalg.norm(np.cross(w, ax[2]), axis=1), 0.0, atol=1e-9)  # on the axis
+    np.testing.assert_allclose(-w @ ax[2], np.arange(1.0, 6.0), atol=1e-9)
+    g = gcode_text(tp, R, np.ones(6, bool), 5.0, 5.0, 0.41, 1.0, None, 5.0)
+    lifted = g.split("; travel 1")[1].splitlines()[1]
+    xyz = [float(t[1:]) for t in lifted.split()[1:4]]
+    np.testing.assert_allclose(xyz, P[2] - 5.0 * ax[2], atol=1e-3)
