@@ -190,7 +190,9 @@ def _segment_beads(old: np.ndarray, bead: np.ndarray, new: np.ndarray, continues
 def travel_lengths(path: ToolPath, clearance_mm: float) -> np.ndarray:
     """``(M,)`` length (mm) the TCP moves into each waypoint: the segment where printed; at a stroke
     start after the first, the travel move (lift ``clearance_mm`` along the normal, straight across
-    at that height, descend: the G-code's ``; travel`` block); 0 at waypoint 0."""
+    at that height, descend: the G-code's ``; travel`` block with the nozzle along the normal; the export
+    takes the block as written, lifted along the nozzle's axis, :meth:`~jaxplan.robot.travel.Travel.block_lengths`);
+    0 at waypoint 0."""
     L = path.segment_lengths()
     for i in path.stroke_starts[1:]:
         a = path.points[i - 1] + clearance_mm * path.normals[i - 1]
