@@ -296,7 +296,15 @@ def test_murine_gcode_tool_changes(murine_out):
     from jaxplan.toolpath import read_toolpath
 
     tp = read_toolpath(murine_out / "wound_1.csv")
-    R = np.tile(np.eye(3), (len(tp), 1, 1))
+    # a nozzle 8 deg off each normal (the TCP z into the tissue): its axis is not the normal, so a lift along
+    # the normal would land 6 mm x sin 8 deg = 0.84 mm from the lift along the axis
+    n = tp.normals / np.linalg.norm(tp.normals, axis=1, keepdims=True)
+    e = np.cross(n, [0.0, 1.0, 0.0])
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    z = -(np.cos(np.radians(8.0)) * n + np.sin(np.radians(8.0)) * e)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    R = np.stack([x, np.cross(z, x), z], axis=2)  # columns: the TCP's x, y, z in the base frame
     g = gcode_text(tp, R, np.ones(len(tp), bool), 5.0, 10.0, 0.41, 1.0, None, clearance_mm=5.0, purge_mm3=3.0)
     lines = g.splitlines()
     tools = [ln for ln in lines if ln.startswith("T")]
@@ -309,11 +317,12 @@ def test_murine_gcode_tool_changes(murine_out):
     total = float(lines[-2].split("=")[1].split()[0])
     w = json.loads((murine_out / "wound_1.json").read_text())["width"]
     assert total == pytest.approx(tp.bead_volume_mm3(w) + 3.0 * changes, rel=1e-4)
-    # a layer change's lift: clearance + layer height (from the JSON sidecar) along the normal
+    # a layer change's lift: clearance + layer height (from the JSON sidecar) back along the nozzle's axis
     i = int(np.flatnonzero(np.diff(tp.layer) != 0)[0])
     k = next(j for j, ln in enumerate(lines) if "(layer 1 -> 2)" in ln)
-    z = float(lines[k + 1].split(" Z")[1].split()[0])
-    assert abs(z - (tp.points[i, 2] + 6.0 * tp.normals[i, 2])) < 1e-3
+    xyz = np.array([float(lines[k + 1].split(f" {c}")[1].split()[0]) for c in "XYZ"])
+    assert np.linalg.norm(xyz - (tp.points[i] - 6.0 * R[i, :, 2])) < 1e-3
+    assert np.linalg.norm(xyz - (tp.points[i] + 6.0 * n[i])) > 0.5  # not along the normal
 
 
 # ----------------------------------------------------------------------------- bad input
