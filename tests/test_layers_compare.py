@@ -112,7 +112,7 @@ def test_robot_export_multilayer_multimaterial_csv(tmp_path):
     assert sum("; purge 1.5 mm^3" in ln for ln in lines) == 1
     k = next(i for i, ln in enumerate(lines) if ln.startswith("; travel") and "(layer 1 -> 2)" in ln)
     assert lines[k + 1].startswith("G0") and lines[k + 2].startswith("; tool change")
-    # lifted 5 + 1 mm: the lifted G0 is 6 mm above the last layer-1 pose along its normal (base frame z up)
+    # lifted 5 + 1 mm: the lifted G0 is 6 mm back along the last layer-1 pose's nozzle axis (base frame z up)
     zs = [float(ln.split(" Z")[1].split()[0]) for ln in lines[k - 3:k] if ln.startswith("G1")]
     z_lift = float(lines[k + 1].split(" Z")[1].split()[0])
     assert z_lift - zs[-1] > 5.5

@@ -134,10 +134,14 @@ def _frames(directions):
     return np.array(R)
 
 
-def assert_gcode_follows_strokes(text, tp, filament_d, flow, clearance):
+def assert_gcode_follows_strokes(text, tp, filament_d, flow, clearance, R):
     """Every segment of a stroke is one G1 with E = pi/4 d^2 x length x flow (1e-6 relative);
-    exactly strokes - 1 travel blocks of three G0 (lift, across, descend); no E outside strokes."""
+    exactly strokes - 1 travel blocks of three G0 (lift, across, descend); no E outside strokes; a travel
+    block lifted ``clearance`` back along each waypoint's nozzle axis (``-R[:, :, 2]``, the TCP's z into the
+    tissue)."""
     moves, travel = _gcode_moves(text)
+    U = -np.asarray(R)[:, :, 2]
+    U = U / np.linalg.norm(U, axis=1, keepdims=True)
     assert travel == tp.n_strokes - 1
     g1 = [m for m in moves if m[0] == "G1"]
     assert len(g1) == int(tp.printed.sum())
@@ -157,8 +161,8 @@ def assert_gcode_follows_strokes(text, tp, filament_d, flow, clearance):
             kinds = [m[0] for m in moves[k:k + n]]
             assert kinds == ["G0"] * n
             if i > 0:
-                np.testing.assert_allclose(moves[k][1], tp.points[i - 1] + clearance * tp.normals[i - 1], atol=1e-4)
-                np.testing.assert_allclose(moves[k + 1][1], tp.points[i] + clearance * tp.normals[i], atol=1e-4)
+                np.testing.assert_allclose(moves[k][1], tp.points[i - 1] + clearance * U[i - 1], atol=1e-4)
+                np.testing.assert_allclose(moves[k + 1][1], tp.points[i] + clearance * U[i], atol=1e-4)
             np.testing.assert_allclose(moves[k + n - 1][1], tp.points[i], atol=1e-4)
             k += n
     assert [m[0] for m in moves[k:]] == ["G0"]  # the retract
@@ -170,7 +174,7 @@ def test_gcode_on_a_small_path_strokes_not_passes():
     tp = two_strokes()
     R = _frames(-tp.normals)
     text = gcode_text(tp, R, np.ones(len(tp), bool), 5.0, 20.0, 0.41, 1.2, None, clearance_mm=3.0)
-    assert_gcode_follows_strokes(text, tp, 0.41, 1.2, 3.0)
+    assert_gcode_follows_strokes(text, tp, 0.41, 1.2, 3.0, R)
     assert "F300" in text and "F1200" in text  # 5 mm/s printing, 20 mm/s travel
 
 
@@ -200,7 +204,7 @@ def test_real_scan_wound_to_gcode(real_scan_path):
     R = _frames(nozzle_directions(rs, DEFAULT.cone_deg))
     text = gcode_text(rs, R, np.ones(len(rs), bool), DEFAULT.speed_mm_s, DEFAULT.travel_speed,
                       DEFAULT.filament_diameter_mm, 1.3, None, clearance_mm=DEFAULT.travel_clearance_mm)
-    assert_gcode_follows_strokes(text, rs, DEFAULT.filament_diameter_mm, 1.3, DEFAULT.travel_clearance_mm)
+    assert_gcode_follows_strokes(text, rs, DEFAULT.filament_diameter_mm, 1.3, DEFAULT.travel_clearance_mm, R)
     # the old defect: extruding across the 4-5 mm jumps between strokes; none now
     moves, _ = _gcode_moves(text)
     prev = None
@@ -229,16 +233,19 @@ def test_export_api_takes_a_toolpath_without_a_file():
     ex = export_toolpath(tp, cfg)
     assert ex.check.all_reachable and len(ex.continuity.jumps) == 0
     assert ex.path.n_strokes == 2
-    assert_gcode_follows_strokes(ex.gcode(), ex.path, cfg.filament_diameter_mm, 0.9, 4.0)
+    assert_gcode_follows_strokes(ex.gcode(), ex.path, cfg.filament_diameter_mm, 0.9, 4.0, ex.rotations)
+    # the nozzle reached inside its cone, not on the normal: a lift along the normal would land elsewhere
+    axis = -ex.rotations[:, :, 2]
+    assert np.degrees(np.arccos(np.clip(np.sum(axis * ex.path.normals, axis=1), -1, 1))).max() > 1.0
     # the corner between pass 0 and the turn is kept by the resampling
     for corner in tp.points[[6, 7]]:
         assert np.min(np.linalg.norm(ex.path.transformed(np.linalg.inv(ex.setup.placement.matrix)).points
                                      - corner, axis=1)) < 1e-6
-    # print time: strokes at the speed, the travel (lift, across, descend) at the travel speed
+    # print time: strokes at the speed, the travel (lift back along the nozzle's axis, across, descend) at the
+    # travel speed
     d = ex.path.segment_lengths()
     i = ex.path.stroke_starts[1]
-    across = np.linalg.norm((ex.path.points[i] + 4 * ex.path.normals[i])
-                            - (ex.path.points[i - 1] + 4 * ex.path.normals[i - 1]))
+    across = np.linalg.norm((ex.path.points[i] + 4 * axis[i]) - (ex.path.points[i - 1] + 4 * axis[i - 1]))
     assert ex.t[-1] == pytest.approx(d[ex.path.printed].sum() / cfg.speed_mm_s + (8 + across) / cfg.travel_speed)
 
 
