@@ -132,7 +132,7 @@ def _window(query, D, w, a, b, m, n, e1, e2, lim, wide, margin_mm):
 def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_deg: float, tool=DEFAULT_TOOL,
                   margin_mm: float = 0.0, keep: float = 0.9, ramp_mm: float = RAMP_MM,
                   tip_exclude_mm: float = TIP_EXCLUDE_MM, tree=None, beads: Beads | None = None,
-                  wide_deg: float = 0.0) -> ClearTilt:
+                  wide_deg: float = 0.0, rows=None) -> ClearTilt:
     """Tilt the nozzle inside the cone where the tool would come closer than ``margin_mm`` to the scan.
 
     ``path`` (mm, one frame with ``cloud_points``) carries the normals the cone is measured about;
@@ -153,6 +153,10 @@ def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_d
     graph takes them only where nothing inside clears (each degree beyond costs :data:`BEYOND_COST`), and
     there the cone's axis (``axes``, ``beyond``) turns by the excess so the nozzle is ``keep * cone_deg``
     inside its cone. Deterministic. Millimetres, degrees.
+
+    ``rows`` (``(N,)`` bool, default all): the waypoints whose planned direction is checked; the others count as
+    clear (their ``clearance_mm`` infinite) and are tilted only as a ramp beside a colliding one (a refined round
+    of the export re-tilts only the strokes it solves again: :mod:`jaxplan.robot.rounds`).
     """
     from scipy.spatial import cKDTree
 
@@ -162,7 +166,14 @@ def clearing_tilt(cloud_points: np.ndarray, path, directions: np.ndarray, cone_d
     if tree is None and cloud_points is not None and len(cloud_points):
         tree = cKDTree(cloud_points)
     G = None if beads is None else beads.G
-    c0 = tool_clearance(cloud_points, path.points, D, tool, tip_exclude_mm, tree, beads, G).clearance_mm
+    if rows is None:
+        c0 = tool_clearance(cloud_points, path.points, D, tool, tip_exclude_mm, tree, beads, G).clearance_mm
+    else:
+        r = np.flatnonzero(np.asarray(rows, bool))
+        c0 = np.full(len(D), np.inf)
+        if len(r):
+            c0[r] = tool_clearance(cloud_points, path.points[r], D[r], tool, tip_exclude_mm, tree, beads,
+                                   None if G is None else G[r]).clearance_mm
     need = c0 < margin_mm
     out, clear, axes = D.copy(), c0.copy(), np.array(path.normals, np.float64)
     beyond = np.zeros(len(D), bool)

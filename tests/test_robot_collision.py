@@ -282,10 +282,10 @@ def test_the_stand_off_follows_the_plans_bead_model():
 
 
 def test_refine_segments_halves_where_asked_and_keeps_the_material():
-    """api.refine_segments (the export's finer sampling where the joints jump): a midpoint on the chord of each
+    """rounds.refine_segments (the export's finer sampling where the joints jump): a midpoint on the chord of each
     named printed segment, its normal the mean, stroke/layer/bead height of the segment, the bead volume (what
     the G-code extrudes) unchanged; a stroke's first waypoint (no segment into it) is not split."""
-    from jaxplan.robot.api import refine_segments
+    from jaxplan.robot.rounds import refine_segments
 
     s1, s2 = _stroke(0, 0, 4, 0, n=5), _stroke(0, 2, 4, 2, n=5)
     tp = _path([s1, s2], [1, 2], [0.5, 1.5])
@@ -515,3 +515,59 @@ def test_a_tilted_nozzle_lifts_back_along_its_own_axis():
     lifted = g.split("; travel 1")[1].splitlines()[1]
     xyz = [float(t[1:]) for t in lifted.split()[1:4]]
     np.testing.assert_allclose(xyz, P[2] - 5.0 * ax[2], atol=1e-3)
+
+
+def test_a_refined_round_re_tilts_a_carried_direction_that_collides():
+    """A straight stroke (1 mm waypoints, normals +z) and a thin post of scan points 3-10 mm above the surface,
+    0.2 mm beside the middle of one segment: the upright needle (0.36 mm) clears it at both ends of the segment
+    (0.54 mm from its axis), so the first round needs no tilt. Refined there (a midpoint inserted, as where the
+    joints jump), the carried direction at the midpoint (the mean of its ends' reached axes) runs the needle into
+    the post (issue 34: arm wound 1's 3589/3590, the first round's 6 deg carried where 9 deg clears). The refined
+    round re-tilts it: every waypoint reached, no jump, the reached tool clear of the scan at every waypoint,
+    ``n_retilted`` in its summary; without the re-tilt (``clear_tilt`` off: the carried directions as they are)
+    the midpoint collides. A path whose carried directions clear is solved as without the re-tilt, to the bit."""
+    from jaxplan.robot import api, rounds
+    from jaxplan.robot.collision import DEFAULT_TOOL, tool_clearance
+    from jaxplan.robot.config import RobotConfig
+    from jaxplan.robot.placement import place_path
+    from jaxplan.robot.trajectory import resample_uniform
+
+    cfg = RobotConfig()
+    P = _stroke(-5.0, 0.0, 5.0, 0.0)
+    z0 = np.zeros(len(P), int)
+    s = api.setup(ToolPath(P, np.tile([0.0, 0.0, 1.0], (len(P), 1)), z0, z0, z0))
+    base = place_path(resample_uniform(s.path, cfg.spacing_mm, cfg.corner_deg), s.placement)
+    g = np.arange(-8.0, 8.01, 0.5)
+    floor = np.c_[np.repeat(g, len(g)), np.tile(g, len(g)), np.zeros(len(g) ** 2)]
+    post = np.c_[np.full(36, 0.5), np.full(36, 0.2), np.linspace(3.0, 10.0, 36)]
+    M = s.placement.matrix
+
+    def solve(cloud, warm=None, clear_tilt=True, path=base):
+        return rounds._solved(s, cfg, DEFAULT_TOOL, path, cloud @ M[:3, :3].T + M[:3, 3], 0.0, clear_tilt, warm)
+
+    def clearance(out, cloud):  # the reached tool's clearance at each waypoint (mm)
+        chk = out[5]
+        return tool_clearance(cloud @ M[:3, :3].T + M[:3, 3], chk.path.points, chk.ik.result.tcp[:, :3, 2],
+                              DEFAULT_TOOL).clearance_mm
+
+    cloud = np.r_[floor, post]
+    first = solve(cloud)
+    assert first[5].reachable.all() and first[7]["n_colliding_planned"] == 0 and first[6] is None
+    assert clearance(first, cloud).min() > 0.1
+    assert len(base) == len(P)
+    k = int(np.flatnonzero(np.isclose(P[:, 0], 1.0))[0])  # the segment into x = 1 mm is halved at the post
+    lo, hi = rounds._refined_rows(base, [k])
+    fine = rounds.refine_segments(base, [k])
+    assert len(fine) == len(base) + 1
+    warm = rounds._continued(first[5], lo, hi, np.zeros(len(fine), bool))
+    carried = solve(cloud, warm, clear_tilt=False, path=fine)  # the refined round without the re-tilt
+    assert clearance(carried, cloud)[k] < -0.1  # the midpoint (row k of the refined path) collides
+    out = solve(cloud, warm, path=fine)
+    assert out[5].reachable.all() and not out[5].jumps.any()
+    c = clearance(out, cloud)
+    assert c.min() > 0.0, c
+    assert out[7]["n_colliding_carried"] >= 1 and out[7]["n_retilted"] >= 1 and out[7]["n_uncleared"] == 0
+    # no post: the carried directions clear, and the round is the round without the re-tilt
+    same, plain = solve(floor, warm, path=fine), solve(floor, warm, clear_tilt=False, path=fine)
+    assert same[7]["n_retilted"] == 0 and same[6] is warm[1]
+    np.testing.assert_array_equal(same[5].ik.result.q, plain[5].ik.result.q)

@@ -414,9 +414,10 @@ def test_a_continuation_keeps_the_strokes_that_kept_the_bound():
     sys.path.insert(0, str(Path(__file__).parent))
     from test_robot import cap_zigzag
 
-    from jaxplan.robot.api import _continued, export_toolpath
+    from jaxplan.robot.api import export_toolpath
     from jaxplan.robot.check import check_path
     from jaxplan.robot.config import RobotConfig
+    from jaxplan.robot.rounds import _continued
 
     path = cap_zigzag(half=4.0, line=4.0, step=1.0)
     ex = export_toolpath(path, RobotConfig(), allow_jumps=True)
