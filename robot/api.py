@@ -246,8 +246,9 @@ def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, pla
     round with the fewest jumps kept; ``meta["refined_segments"]``) and the refined path solved from the earlier
     solution, along the nozzle axes it reached (the strokes that kept the bound keep their joints, not solved
     again): a fast but continuous motion (the wrist passing near its singularity) then keeps the bound, a flip
-    does not. Where a carried axis collides on the refined path, that round re-tilts it
-    (:mod:`jaxplan.robot.rounds`; ``meta["clear_tilt"]["n_retilted"]``).
+    does not. Where a carried axis collides on the refined path, that round re-tilts it, and where the IK did
+    not hold a tilted waypoint's direction and the reached tool collides, its stroke is solved again re-tilted
+    (:mod:`jaxplan.robot.rounds`; ``meta["clear_tilt"]["retilt"]``, ``["n_retilted"]``).
 
     A path with a ``bead_height`` column (``jaxplan fill``) deposits beads
     (:class:`~jaxplan.robot.collision.Beads`, on the print surface): they are obstacles for the tilt and

@@ -7,7 +7,13 @@ Carried onto new waypoints (a midpoint, a new stand-off) such a direction can co
 cleared: each refined round checks the carried directions' tool clearance (the scan, the beads) on the strokes
 it solves again and, where one collides, runs the clearing tilt there from the carried directions
 (:func:`~jaxplan.robot.tilt.clearing_tilt`, its ``rows``), holding what it tilts in the IK as the first round does.
-Where every carried direction clears, the round is as before. Millimetres, degrees.
+Where every carried direction clears, the round is as before.
+
+The IK holds a tilted waypoint's direction, or, where that fails, falls back inside the whole cone, where the
+tilt's clearance no longer holds. After each round the waypoints so left (the reached axis more than
+:data:`~jaxplan.robot.ik.HOLD_RAD` off the tilt's direction) are checked; where the reached tool collides, their
+strokes are solved again from the round's joints along its reached axes, re-tilted there
+(:func:`_unheld_cleared`). Millimetres, degrees.
 """
 
 from __future__ import annotations
@@ -30,7 +36,8 @@ def refined_rounds(s, config, tool, base, cloud, margin_mm, clear_tilt):
     joints jump inside a stroke, the segments there halved and solved again from the earlier solution (up to
     :data:`REFINE_ROUNDS`); ``(the round with the fewest unreachable waypoints, then jumps, the clear_tilt
     summary, the seconds of each round, the first round's tilt seconds)``. The summary is the first round's, with
-    ``retilt`` (each refined round's re-tilt of its carried directions: :func:`_retilted`) and ``n_retilted``
+    ``retilt`` (each refined round's re-tilt of its carried directions, :func:`_retilted`, and each round's
+    re-solve of the waypoints the IK did not hold, ``"unheld": true``, :func:`_unheld_cleared`) and ``n_retilted``
     (the waypoints re-tilted by the rounds up to the one kept, summed; 0 where the first is kept)."""
     import time
 
@@ -38,11 +45,14 @@ def refined_rounds(s, config, tool, base, cloud, margin_mm, clear_tilt):
     for r in range(REFINE_ROUNDS + 1):  # a jump that is fast but continuous motion shrinks when sampled finer
         t0 = time.perf_counter()
         solved = _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm)
-        secs.append(time.perf_counter() - t0)
         if r == 0:
             tilt0, t_tilt0 = solved[7], solved[8]
         elif solved[7] is not None:
             retilt.append({"round": r, **solved[7]})
+        solved, unheld = _unheld_cleared(s, config, tool, base, cloud, margin_mm, clear_tilt, solved)
+        if unheld is not None:
+            retilt.append({"round": r, "unheld": True, **unheld})
+        secs.append(time.perf_counter() - t0)
         n_jumps = int(solved[5].jumps.sum())
         key = (int((~solved[5].reachable).sum()), n_jumps)  # fewest unreachable waypoints, then fewest jumps
         if best is None or key < best[0]:
@@ -120,6 +130,41 @@ def _retilted(cloud, cone_path, beads, config, tool, margin_mm, clear_tilt, warm
         return D, None, summary, time.perf_counter() - t0, held
     held = ct.tilted if held is None else held | ct.tilted
     return (ct.directions, ct.axes if ct.beyond.any() else None, summary, time.perf_counter() - t0, held)
+
+
+def _unheld_cleared(s, config, tool, base, cloud, margin_mm, clear_tilt, solved):
+    """A round's solution where the IK did not hold a tilted waypoint's direction (its reached nozzle axis more
+    than :data:`~jaxplan.robot.ik.HOLD_RAD` off it: the IK fell back to the whole cone) and the reached tool
+    collides there: those waypoints' strokes solved again from the round's own joints along its reached axes,
+    re-tilted where they collide (:func:`_continued` with no new rows, :func:`_solved`), the other strokes kept.
+    ``(solution, its re-tilt summary)``; the round as it is and None where no such waypoint collides, or where
+    solving again reaches fewer waypoints or jumps more."""
+    from .collision import tool_clearance
+    from .ik import HOLD_RAD
+
+    chk, D = solved[5], solved[6]
+    held = chk.ik.held
+    if D is None or held is None or not held.any() or not clear_tilt:
+        return solved, None
+    Z = chk.ik.result.tcp[:, :3, 2]
+    off = held & (np.sum(Z * D, axis=1) < np.cos(HOLD_RAD) - 1e-9)
+    rows = np.flatnonzero(off)
+    if not len(rows):
+        return solved, None
+    beads = solved[3]
+    cl = tool_clearance(cloud, chk.path.points[rows], Z[rows], tool, beads=beads,
+                        deposit_mm=None if beads is None else beads.G[rows]).clearance_mm
+    bad = rows[cl < margin_mm]
+    if not len(bad):
+        return solved, None
+    all_rows = np.arange(len(base))
+    warm = _continued(chk, all_rows, all_rows, ~np.isin(base.stroke, np.unique(base.stroke[bad])))
+    again = _solved(s, config, tool, base, cloud, margin_mm, clear_tilt, warm)
+    c2 = again[5]
+    if (int((~c2.reachable).sum()), int(c2.jumps.sum())) > (int((~chk.reachable).sum()), int(chk.jumps.sum())):
+        return solved, None
+    return (*again[:6], D if again[6] is None else again[6], solved[7], solved[8]), {
+        **(again[7] or {}), "n_unheld_colliding": int(len(bad))}
 
 
 def _continued(chk, lo, hi, fixed):
