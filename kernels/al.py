@@ -298,6 +298,6 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
 
 
 def _on_chord(q, phi, c):
-    r = solver.chord_radius(q, phi, c, 8, 1e-6)
+    r = solver.chord_radius(q, phi, c, 8, 1e-6, unroll=True)
     x, y = r * jnp.cos(phi), r * jnp.sin(phi)
     return jnp.stack([x, y, qd.height(q, x, y)])

@@ -47,22 +47,24 @@ NEWTON = 6
 MAX_HEADING = 1.25
 
 
-def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON, tiny=1e-6) -> jax.Array:
+def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON, tiny=1e-6,
+                 unroll: bool = False) -> jax.Array:
     """The in-plane radius ``r`` of the point of patch ``q`` at heading ``phi`` and chord ``c`` from
     the origin: ``r^2 + f(r cos phi, r sin phi)^2 = c^2`` by ``iterations`` Newton steps from
     ``r = c`` (unrolled: they fuse into one loop on CPU), each clipped to ``[0.05 c, c]``, with
     the derivative's magnitude held at least ``tiny``. Shared by :func:`point_at` (``c = 1``),
     :func:`kernels.al.solve` and :mod:`jaxplan.diff` (their clamps passed in)."""
     cs, sn = jnp.cos(phi), jnp.sin(phi)
-    r = c * jnp.ones_like(phi)
-    for _ in range(iterations):
+
+    def newton(_, r):
         x, y = r * cs, r * sn
         h = qd.height(q, x, y)
         fx, fy = qd.gradient(q, x, y)
         g = r * r + h * h - c * c
         dg = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
-        r = jnp.clip(r - g / jnp.where(jnp.abs(dg) > tiny, dg, tiny), 0.05 * c, c)
-    return r
+        return jnp.clip(r - g / jnp.where(jnp.abs(dg) > tiny, dg, tiny), 0.05 * c, c)
+
+    return jax.lax.fori_loop(0, iterations, newton, c * jnp.ones_like(phi), unroll=unroll)
 
 
 def point_at(q: qd.Quadric, phi: jax.Array) -> jax.Array:

@@ -76,15 +76,16 @@ def _radius_residual(r, coef, mu, sd, phi, c):
     return r * r + h * h - c * c
 
 
-_radius = implicit_root(_radius_residual, lambda coef, mu, sd, phi, c: solver.chord_radius(
-    qd.Quadric(coef, mu, sd), phi, c, solver.NEWTON + 2, 1e-6 * c))
+_RADIUS = {unroll: implicit_root(_radius_residual, lambda coef, mu, sd, phi, c, unroll=unroll: solver.chord_radius(
+    qd.Quadric(coef, mu, sd), phi, c, solver.NEWTON + 2, 1e-6 * c, unroll)) for unroll in (False, True)}
 
 
-def point_at(q: qd.Quadric, phi, c=1.0):
+def point_at(q: qd.Quadric, phi, c=1.0, unroll: bool = False):
     """The point of patch ``q`` at heading ``phi`` and chord ``c`` from the origin (step units),
-    differentiable in ``q``, ``phi`` and ``c`` (the radius by the implicit function theorem)."""
+    differentiable in ``q``, ``phi`` and ``c`` (the radius by the implicit function theorem). ``unroll``
+    (static): the radius's Newton steps unrolled (:func:`kernels.solver.chord_radius`)."""
     c = jnp.asarray(c, q.coef.dtype)
-    r = _radius(q.coef, q.mu, q.sd, phi, c)
+    r = _RADIUS[unroll](q.coef, q.mu, q.sd, phi, c)
     x, y = r * jnp.cos(phi), r * jnp.sin(phi)
     return jnp.stack([x, y, qd.height(q, x, y)])
 
@@ -232,7 +233,7 @@ def heading(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal
     else:
         (phi, straight), feasible = _conformal_heading(q.coef, q.mu, q.sd, prev, turn, c, hp,
                                                        jnp.asarray(force, dt)), True
-    return phi, point_at(q, phi, c), straight, feasible
+    return phi, point_at(q, phi, c, step_solver == "al"), straight, feasible
 
 
 # --------------------------------------------------------------------------------- the ROI
