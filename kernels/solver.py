@@ -144,8 +144,10 @@ def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
 
     zero = jnp.zeros_like(lo)
     carry = (lo, hi, zero, zero)
-    for r in range(rounds):  # unrolled (static, one or two rounds): no loop on the device
-        carry, _ = one_round(carry, r == 0)
+    if rounds == 1:
+        carry, _ = one_round(carry, True)
+    else:  # a loop: one round's K evaluations of ``fn`` in the program, whatever the rounds
+        carry = jax.lax.fori_loop(0, rounds, lambda r, c: one_round(c, r == 0)[0], carry)
     lo, hi, flo, fhi = carry
     denom = fhi - flo
     safe = jnp.abs(denom) > 0
