@@ -236,10 +236,11 @@ def roi_levels(loc, dist, valid, unit):
     near = jnp.where(valid, _ramp((dist - REACH) * 10.0 + 0.5), 0.0)
     weight = jnp.zeros(loc.shape[0], loc.dtype)
     rest = jnp.ones((), loc.dtype)
+    levels = [level_weights(loc, valid, g * unit, BAND * unit) for g in GROWTH]  # (each traced once: both rules)
+    counts = [(jnp.sum(w), jnp.minimum(jnp.sum(w * near), 1.0)) for w in levels]
     for need in (PREFER_ROI, MIN_ROI):
-        for g in GROWTH:
-            w = level_weights(loc, valid, g * unit, BAND * unit)
-            share = _ramp(0.5 * (jnp.sum(w) - need + 1.0)) * jnp.minimum(jnp.sum(w * near), 1.0)
+        for w, (count, reach) in zip(levels, counts):
+            share = _ramp(0.5 * (count - need + 1.0)) * reach
             weight = weight + rest * share * w
             rest = rest * (1.0 - share)
     ok = rest < 1.0
