@@ -364,3 +364,24 @@ def test_cholesky_solve_matches_lapack():
         x = np.asarray(quadric.solve_spd(jnp.asarray(m, jnp.float32), jnp.asarray(b, jnp.float32)))
         ref = np.linalg.solve(m, b)
         assert np.abs(x - ref).max() <= 1e-3 * np.abs(ref).max()
+
+
+@pytest.mark.parametrize("method,most", [("conformal", 3500), ("geodesic", 2000)])
+def test_heading_solve_holds_each_loop_body_once(method, most):
+    """The heading's loops (the chord radius's Newton steps, the multisection's rounds) are loops in the program,
+    not unrolled copies: XLA compiles every copy of a candidate evaluation again, in every walk, diff and fill
+    program (BENCHMARKS.md, issue 30, branch i30c). Unrolled, the conformal heading lowered to 7,584 StableHLO
+    operations and the geodesic one to 4,517."""
+    import re
+
+    import jax
+    import jax.numpy as jnp
+
+    from jaxplan.kernels import quadric, step
+
+    q = quadric.Quadric(jnp.array([0.1, 0.05, 0.0, 0.0, 0.0, 0.0], jnp.float32), jnp.zeros(2, jnp.float32),
+                        jnp.ones(2, jnp.float32))
+    f = jax.jit(lambda q, p, t: step.heading(q, p, t, 1.0, 1.0, method, "exact")[1])
+    text = f.lower(q, jnp.array([-1.0, 0.0, 0.0], jnp.float32), jnp.float32(0.3)).as_text()
+    assert "stablehlo.while" in text
+    assert len(re.findall(r"= stablehlo\.", text)) <= most
