@@ -51,9 +51,12 @@ def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON,
                  unroll: bool = False) -> jax.Array:
     """The in-plane radius ``r`` of the point of patch ``q`` at heading ``phi`` and chord ``c`` from
     the origin: ``r^2 + f(r cos phi, r sin phi)^2 = c^2`` by ``iterations`` Newton steps from
-    ``r = c`` (unrolled: they fuse into one loop on CPU), each clipped to ``[0.05 c, c]``, with
-    the derivative's magnitude held at least ``tiny``. Shared by :func:`point_at` (``c = 1``),
-    :func:`kernels.al.solve` and :mod:`jaxplan.diff` (their clamps passed in)."""
+    ``r = c``, each clipped to ``[0.05 c, c]``, with the derivative's magnitude held at least ``tiny``.
+    Shared by :func:`point_at` (``c = 1``), :func:`kernels.al.solve` and :mod:`kernels.step` (their clamps
+    passed in). The steps are a loop (``lax.fori_loop``): one Newton body in the program wherever a radius is
+    taken (every candidate evaluation of the multisection), where unrolled steps were compiled once per step
+    and per evaluation; ``unroll`` (static) writes them out (the AL's: its waypoints move by more than a
+    rounding where the fusion around its radius changes; BENCHMARKS.md, issue 30, branch i30c)."""
     cs, sn = jnp.cos(phi), jnp.sin(phi)
 
     def newton(_, r):
