@@ -370,7 +370,7 @@ def test_cholesky_solve_matches_lapack():
 def test_heading_solve_holds_each_loop_body_once(method, most):
     """The heading's loops (the chord radius's Newton steps, the multisection's rounds) are loops in the program,
     not unrolled copies: XLA compiles every copy of a candidate evaluation again, in every walk, diff and fill
-    program; unrolled, each heading lowered to about three times the bound (BENCHMARKS.md, issue 30, branch
+    program; unrolled, each heading lowered to more than twice the bound (BENCHMARKS.md, issue 30, branch
     i30c)."""
     import re
 
