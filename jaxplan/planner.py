@@ -133,7 +133,7 @@ PRECISIONS = ("float32", "float64")
 #: The walk's step, jitted only to trace it once per walk: ``inline`` puts its operations into the caller's trace as
 #: they are (no call in the compiled module), and ``eval_shape``'s trace of it (the loop's output shapes) is the one
 #: the loop's body then reuses, instead of tracing the step's Python a second time.
-_traced_step = jax.jit(step_kernel.walk_step, static_argnums=(1, 6, 7, 10), inline=True)
+_traced_step = jax.jit(step_kernel.walk_step, static_argnums=(1, 6, 7, 10, 11), inline=True)
 
 
 @aot("walk_chunk", static_argnames=("cap", "method", "step_solver", "batched", "inline"))
@@ -150,7 +150,8 @@ def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi
     test_batch_matches_single_and_does_not_recompile``). With jaxplan's XLA option (:mod:`jaxplan._xla`)
     the single pass's ``while_loop`` compiles into one kernel that runs on the calling thread (faster
     again per step), and a batch on the CPU is walked as its passes apart (:func:`passes_apart`); a batched walk's
-    loop stays on XLA's thread pool (``test_one_kernel_walk_is_the_op_by_op_walk``).
+    loop stays on XLA's thread pool (``test_one_kernel_walk_is_the_op_by_op_walk``): its step's heading loops are
+    written out (:func:`kernels.step.heading`'s ``unroll``), where the single walk's are loops.
     A batched walk reads the grid's laid-out gather where it needs no ``lax.cond`` (rows for the dilation of the
     occupied cells, :func:`kernels.neighbors.batchable`), else searches each query's 27 cells; a single pass takes
     the grid's laid-out gather where it has one (the same rows).
@@ -165,7 +166,7 @@ def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi
     def one(st, t, s, rp, rn, rd, ro):
         inp = walk_kernel.StepInput(t, s, rp, rn, rd, ro)
         step = lambda st, i: _traced_step(grid, cap, st, jax.tree_util.tree_map(lambda a: a[i], inp), roi_min, near,
-                                          method, step_solver, tangent_r, constraints, inline)
+                                          method, step_solver, tangent_r, constraints, inline, batched)
         shapes = jax.eval_shape(step, st, 0)[1]  # (traces the step: the loop's body below reuses that trace)
         outs = tuple(jnp.zeros(t.shape[:1] + o.shape, o.dtype) for o in shapes)
 

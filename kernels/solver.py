@@ -70,36 +70,36 @@ def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON,
     return jax.lax.fori_loop(0, iterations, newton, c * jnp.ones_like(phi), unroll=unroll)
 
 
-def point_at(q: qd.Quadric, phi: jax.Array) -> jax.Array:
+def point_at(q: qd.Quadric, phi: jax.Array, unroll: bool = False) -> jax.Array:
     """The point on patch ``q`` at heading ``phi`` and chord length 1 from the origin.
 
     Solves ``r^2 + f(r cos phi, r sin phi)^2 = 1`` for the in-plane radius ``r``
-    by Newton's method from ``r = 1`` (:func:`chord_radius`).
+    by Newton's method from ``r = 1`` (:func:`chord_radius`; ``unroll`` static, as there).
 
     Returns:
       ``(3,)`` local coordinates ``(r cos phi, r sin phi, f)``.
     """
-    r = chord_radius(q, phi)
+    r = chord_radius(q, phi, unroll=unroll)
     x, y = r * jnp.cos(phi), r * jnp.sin(phi)
     return jnp.stack([x, y, qd.height(q, x, y)])
 
 
-def cos_at(q: qd.Quadric, previous: jax.Array, phi: jax.Array) -> jax.Array:
+def cos_at(q: qd.Quadric, previous: jax.Array, phi: jax.Array, unroll: bool = False) -> jax.Array:
     """Cosine of the angle at the origin between ``previous`` and the candidate at ``phi``."""
-    return cos_and_slope(q, previous, phi)[0]
+    return cos_and_slope(q, previous, phi, unroll=unroll)[0]
 
 
 def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array, x=None,
-                  tiny=1e-6) -> tuple[jax.Array, jax.Array]:
+                  tiny=1e-6, unroll: bool = False) -> tuple[jax.Array, jax.Array]:
     """The cosine of :func:`cos_at` and its derivative with respect to ``phi``.
 
     The derivative is exact for the converged chord radius ``r(phi)``
     (implicit function theorem on ``r^2 + f^2 = c^2``), so it needs no
     differentiation through the Newton iterations. ``x``: the candidate point at ``phi``
     (default :func:`point_at`'s, chord 1; :mod:`jaxplan.diff` passes its own at chord ``c``);
-    ``tiny``: the least magnitude of ``dg/dr`` in the radius's derivative.
+    ``tiny``: the least magnitude of ``dg/dr`` in the radius's derivative; ``unroll``: :func:`chord_radius`'s.
     """
-    x = point_at(q, phi) if x is None else x
+    x = point_at(q, phi, unroll) if x is None else x
     c, s = jnp.cos(phi), jnp.sin(phi)
     r = jnp.sqrt(x[0] ** 2 + x[1] ** 2)
     fx, fy = qd.gradient(q, x[0], x[1])
@@ -118,12 +118,14 @@ def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array, x=None,
     return cosv, slope
 
 
-def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
+def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS, unroll: bool = False):
     """Bracket a sign change of ``fn`` on ``[lo, hi]`` down to float precision.
 
     In the first round the sign change nearest ``prefer`` is kept; if there is
     none the grid point of smallest ``|fn|`` is returned. The final bracket is
-    closed by linear interpolation.
+    closed by linear interpolation. The rounds are a loop (``lax.fori_loop``: one round's ``K``
+    evaluations of ``fn`` in the program); ``unroll`` (static) writes them out, for a batched (``vmap``)
+    program (:func:`jaxplan.planner.walk_chunk`: a loop there would leave XLA's thread pool).
     """
     t = jnp.linspace(0.0, 1.0, k)
 
@@ -147,8 +149,9 @@ def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
 
     zero = jnp.zeros_like(lo)
     carry = (lo, hi, zero, zero)
-    if rounds == 1:
-        carry, _ = one_round(carry, True)
+    if rounds == 1 or unroll:
+        for r in range(rounds):
+            carry, _ = one_round(carry, r == 0)
     else:  # a loop: one round's K evaluations of ``fn`` in the program, whatever the rounds
         carry = jax.lax.fori_loop(0, rounds, lambda r, c: one_round(c, r == 0)[0], carry)
     lo, hi, flo, fhi = carry
@@ -158,29 +161,29 @@ def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
     return lo + jnp.clip(w, 0.0, 1.0) * (hi - lo)
 
 
-def straightest_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array) -> jax.Array:
+def straightest_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, unroll: bool = False) -> jax.Array:
     """Heading of smallest cosine (the straightest continuation), near ``-turn``.
 
     ``-turn`` is where the incoming direction points in the ROI frame, which is
-    rotated by the planar turn.
+    rotated by the planar turn. ``unroll``: :func:`multisect`'s.
     """
-    fc = lambda p: cos_at(q, previous, p)
-    dfc = lambda p: cos_and_slope(q, previous, p)[1]
+    fc = lambda p: cos_at(q, previous, p, unroll)
+    dfc = lambda p: cos_and_slope(q, previous, p, unroll=unroll)[1]
     # coarse argmin of the cosine itself, then the root of its derivative around it
     span = 1.0  # wide enough for fold crossings (a 0.6 rad window clipped the minimizer on origami)
     xs = -turn + span * jnp.linspace(-1.0, 1.0, SEEDS)
     i = jnp.argmin(jax.vmap(fc)(xs))
     lo = xs[jnp.maximum(i - 1, 0)]
     hi = xs[jnp.minimum(i + 1, SEEDS - 1)]
-    return multisect(dfc, lo, hi, xs[i], rounds=ROUNDS - 1)
+    return multisect(dfc, lo, hi, xs[i], rounds=ROUNDS - 1, unroll=unroll)
 
 
-def corner_bracket(q: qd.Quadric, previous: jax.Array, turn: jax.Array):
+def corner_bracket(q: qd.Quadric, previous: jax.Array, turn: jax.Array, unroll: bool = False):
     """``(phi_s, c_min, lo, hi)``: the straightest heading (:func:`straightest_heading`), its cosine, and the
     bracket ``[lo, hi]`` of :func:`solve_heading`'s corner root on the side of the signed planar ``turn``
-    (within :data:`MAX_HEADING` of the ROI direction)."""
-    phi_s = straightest_heading(q, previous, turn)
-    c_min = cos_at(q, previous, phi_s)
+    (within :data:`MAX_HEADING` of the ROI direction). ``unroll``: :func:`multisect`'s."""
+    phi_s = straightest_heading(q, previous, turn, unroll)
+    c_min = cos_at(q, previous, phi_s, unroll)
     left = turn >= 0
     lo = jnp.where(left, jnp.maximum(phi_s, -MAX_HEADING), jnp.maximum(phi_s - jnp.pi + 1e-3, -MAX_HEADING))
     hi = jnp.where(left, jnp.minimum(phi_s + jnp.pi - 1e-3, MAX_HEADING), jnp.minimum(phi_s, MAX_HEADING))
@@ -230,7 +233,7 @@ def geodesic_frame(slope, previous: jax.Array, turn: jax.Array, has_previous):
 
 
 def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previous: jax.Array,
-                     slope=None) -> jax.Array:
+                     slope=None, unroll: bool = False) -> jax.Array:
     """Heading (radians, in the ROI frame) of the geodesic step at chord 1.
 
     The turn is measured in the tangent plane of the patch at the waypoint (the origin):
@@ -246,13 +249,13 @@ def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_pr
 
     ``slope``: optional ``(df/dx, df/dy)`` at the origin that defines the tangent plane
     (the walk passes a cubic fit's, :func:`kernels.quadric.cubic_slope_at_origin`); default
-    the patch's own gradient there.
+    the patch's own gradient there. ``unroll``: :func:`multisect`'s.
     """
     slope = qd.gradient(q, jnp.zeros_like(turn), jnp.zeros_like(turn)) if slope is None else slope
     t1, t2, target = geodesic_frame(slope, previous, turn, has_previous)
 
     def g(p):
-        x = point_at(q, p)
+        x = point_at(q, p, unroll)
         return wrap_angle(jnp.arctan2(dot3(x, t2), dot3(x, t1)) - target)
 
-    return multisect(g, target - 0.5, target + 0.5, target)
+    return multisect(g, target - 0.5, target + 0.5, target, unroll=unroll)

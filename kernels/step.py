@@ -27,6 +27,7 @@ Units: millimetres relative to the grid origin; the ROI's frame in step units; t
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -95,15 +96,15 @@ def _scaled(q: qd.Quadric, c) -> qd.Quadric:
     return qd.Quadric(q.coef / c, q.mu / c, q.sd / c)
 
 
-def _cos_slope(phi, coef, mu, sd, prev, c):
+def _cos_slope(phi, coef, mu, sd, prev, c, unroll: bool = False):
     """The cosine at the origin between ``prev`` and the point at heading ``phi`` (chord ``c``), and its
     derivative in ``phi`` (:func:`kernels.solver.cos_and_slope` on the differentiable point)."""
     q = qd.Quadric(coef, mu, sd)
-    return solver.cos_and_slope(q, prev, phi, point_at(q, phi, c), tiny=1e-9)
+    return solver.cos_and_slope(q, prev, phi, point_at(q, phi, c, unroll), tiny=1e-9)
 
 
-def _conformal_residual(phi, straight, coef, mu, sd, prev, turn, c, hp):
-    cosv, slope = _cos_slope(phi, coef, mu, sd, prev, c)
+def _conformal_residual(phi, straight, coef, mu, sd, prev, turn, c, hp, unroll: bool = False):
+    cosv, slope = _cos_slope(phi, coef, mu, sd, prev, c, unroll)
     corner = cosv + jnp.cos(turn)  # cos - cos_target, cos_target = -cos(turn)
     return jnp.where(straight > 0, slope, corner) * hp + (1.0 - hp) * phi
 
@@ -115,38 +116,40 @@ def _polish(res, phi):
     return phi
 
 
-def _conformal_solve(coef, mu, sd, prev, turn, c, hp, force):
+def _conformal_solve(coef, mu, sd, prev, turn, c, hp, force, unroll: bool = False):
     """The exact multisection of :func:`kernels.solver.solve_heading` at chord ``c`` (on the patch
     scaled by ``1/c``), with which root it took (``force`` >= 0: that one), polished by Newton's method."""
     q = _scaled(qd.Quadric(coef, mu, sd), c)
     p = prev / c
     cos_target = -jnp.cos(turn)
-    phi_s, c_min, lo, hi = solver.corner_bracket(q, p, turn)
-    phi_root = solver.multisect(lambda a: solver.cos_at(q, p, a) - cos_target, lo, hi, jnp.zeros_like(turn))
+    phi_s, c_min, lo, hi = solver.corner_bracket(q, p, turn, unroll)
+    phi_root = solver.multisect(lambda a: solver.cos_at(q, p, a, unroll) - cos_target, lo, hi, jnp.zeros_like(turn),
+                                unroll=unroll)
     straight = jnp.where(force >= 0, force, (cos_target <= c_min).astype(phi_s.dtype))
     phi = jnp.where(straight > 0, phi_s, phi_root)
-    phi = _polish(lambda a: _conformal_residual(a, straight, coef, mu, sd, prev, turn, c, 1.0), phi)
+    phi = _polish(lambda a: _conformal_residual(a, straight, coef, mu, sd, prev, turn, c, 1.0, unroll), phi)
     return jnp.where(hp > 0, phi, 0.0), straight
 
 
-_conformal_heading = implicit_root(
-    lambda phi, straight, coef, mu, sd, prev, turn, c, hp, force: _conformal_residual(
-        phi, straight, coef, mu, sd, prev, turn, c, hp), _conformal_solve, n_out=2)
-
-
-def _geodesic_residual(phi, coef, mu, sd, slope, prev, turn, c, hp):
+def _geodesic_residual(phi, coef, mu, sd, slope, prev, turn, c, hp, unroll: bool = False):
     t1, t2, target = solver.geodesic_frame(slope, prev, turn, hp)
-    x = point_at(qd.Quadric(coef, mu, sd), phi, c)
+    x = point_at(qd.Quadric(coef, mu, sd), phi, c, unroll)
     return solver.wrap_angle(jnp.arctan2(jnp.sum(x * t2), jnp.sum(x * t1)) - target)
 
 
-def _geodesic_solve(coef, mu, sd, slope, prev, turn, c, hp):
+def _geodesic_solve(coef, mu, sd, slope, prev, turn, c, hp, unroll: bool = False):
     q = _scaled(qd.Quadric(coef, mu, sd), c)  # the slope at the origin is the same in step units of c
-    phi = solver.geodesic_heading(q, prev / c, turn, hp > 0, (slope[0], slope[1]))
-    return _polish(lambda a: _geodesic_residual(a, coef, mu, sd, slope, prev, turn, c, hp), phi)
+    phi = solver.geodesic_heading(q, prev / c, turn, hp > 0, (slope[0], slope[1]), unroll)
+    return _polish(lambda a: _geodesic_residual(a, coef, mu, sd, slope, prev, turn, c, hp, unroll), phi)
 
 
-_geodesic_heading = implicit_root(_geodesic_residual, _geodesic_solve)
+#: The exact headings, by ``unroll`` (static: the loops of :mod:`kernels.solver` written out, :func:`heading`).
+_CONFORMAL = {u: implicit_root(lambda phi, straight, coef, mu, sd, prev, turn, c, hp, force, u=u: _conformal_residual(
+    phi, straight, coef, mu, sd, prev, turn, c, hp, u), functools.partial(_conformal_solve, unroll=u), n_out=2)
+    for u in (False, True)}
+_GEODESIC = {u: implicit_root(functools.partial(_geodesic_residual, unroll=u), functools.partial(_geodesic_solve,
+                                                                                                  unroll=u))
+             for u in (False, True)}
 
 
 def _al_residual(phi, active, coef, mu, sd, slope, prev, turn, c, hp, cons, method: str):
@@ -200,7 +203,7 @@ def al_heading(q: qd.Quadric, prev, turn, c, hp, method: str, cons, slope=None):
 
 
 def heading(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", step_solver: str = "exact",
-            constraints=None, slope=None, force=-1.0):
+            constraints=None, slope=None, force=-1.0, unroll: bool = False):
     """Heading and point (step units, local frame) of one step at chord ``c``, differentiable.
 
     Args:
@@ -215,6 +218,9 @@ def heading(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal
         (:func:`tangent_slope`; default the patch's own gradient there).
       force: the exact conformal solver only: 1.0 takes the straightest heading, 0.0 the corner root,
         -1.0 (default) whichever Eq. (4) asks for (a held choice).
+      unroll: static; the exact solver's loops (the chord radius's Newton steps, the multisection's rounds) written
+        out rather than ``lax.fori_loop`` s: for a batched (``vmap``) program, where XLA:CPU would run such a loop
+        as a small call off its thread pool (with jaxplan's XLA option, :mod:`jaxplan._xla`).
     Returns:
       ``(phi, x (3,), straight, feasible)``; ``straight``: 1.0 where the heading is the straightest one.
     """
@@ -228,12 +234,12 @@ def heading(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal
         phi, feasible = al_heading(q, prev, turn, c, hp, method, constraints, slope)
         straight = zero
     elif method == "geodesic":
-        phi, straight, feasible = _geodesic_heading(q.coef, q.mu, q.sd, jnp.asarray(slope, dt), prev, turn, c,
+        phi, straight, feasible = _GEODESIC[unroll](q.coef, q.mu, q.sd, jnp.asarray(slope, dt), prev, turn, c,
                                                     hp), zero, True
     else:
-        (phi, straight), feasible = _conformal_heading(q.coef, q.mu, q.sd, prev, turn, c, hp,
+        (phi, straight), feasible = _CONFORMAL[unroll](q.coef, q.mu, q.sd, prev, turn, c, hp,
                                                        jnp.asarray(force, dt)), True
-    return phi, point_at(q, phi, c, step_solver == "al"), straight, feasible
+    return phi, point_at(q, phi, c, unroll or step_solver == "al"), straight, feasible
 
 
 # --------------------------------------------------------------------------------- the ROI
@@ -380,7 +386,7 @@ def tangent_slope(roi: Roi, grid: neighbors.Grid, point, stp, quad, tangent_r=0.
 # -------------------------------------------------------------------------------- the step
 def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp, chord=1.0,
          roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact", tangent_r=0.0,
-         constraints=None, held=None, inline: bool = False):
+         constraints=None, held=None, inline: bool = False, unroll: bool = False):
     """One step (see the module doc) from ``point`` (mm, grid frame), ``previous`` the point one ``stp`` back.
 
     Args:
@@ -393,6 +399,7 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
       constraints: with ``"al"``, ``None`` or a :class:`kernels.al.Constraints` (keep-out, slope).
       held: ``None`` or ``(use, Choices)``: an earlier step's choices, used where ``use``.
       inline: static; the fits written for one loop kernel (:func:`kernels.quadric.fit`).
+      unroll: static; the heading's loops written out (:func:`heading`; a batched step).
     Returns:
       ``(next_point (3,), next_normal (3,), ok (), roi_count (), cause (), overflow (), Choices)``; ``cause`` is
       :data:`kernels.walk.OK` or why the step failed; ``overflow``: the ROI had more candidates than
@@ -412,7 +419,7 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
         cons = al.to_local_constraints(constraints, point, roi.rot, stp)
     force = -1.0 if held is None else jnp.where(held[0], held[1].straight, -1.0)
     _, x, straight, feasible = heading(quad, prev_loc, turn, chord, has_previous, method, step_solver, cons, slope,
-                                       force)
+                                       force, unroll)
     n_loc = qd.normal(quad, x[0], x[1])
     finite = jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(n_loc))
     near_ok = wk.near_cloud(roi.cloud_local, roi.cloud_valid, x, near, stp)
@@ -427,7 +434,7 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
 
 def walk_step(grid: neighbors.Grid, cap: int, s: wk.State, inp: wk.StepInput, roi_min=0.0, near=0.0,
               method: str = "conformal", step_solver: str = "exact", tangent_r=0.0, constraints=None,
-              inline: bool = False):
+              inline: bool = False, unroll: bool = False):
     """One step of a walk (the body of :func:`jaxplan.planner.walk_chunk`'s loop): ``(new_state, (point, normal,
     valid, segment, roi_count, cause, overflow))``; a step with ``inp.stp == 0`` is padding (the state is kept).
 
@@ -439,7 +446,7 @@ def walk_step(grid: neighbors.Grid, cap: int, s: wk.State, inp: wk.StepInput, ro
     stp = jnp.where(active, inp.stp, 1.0)
     x, nx, ok, count, cause, over, _ = step(grid, cap, s.point, s.direction, s.normal, s.previous, s.has_previous,
                                             inp.turn, stp, 1.0, roi_min, near, method, step_solver, tangent_r,
-                                            constraints, None, inline)
+                                            constraints, None, inline, unroll)
     advance = s.alive & ok & active
     restart = (~advance) & active & inp.restart_ok
     pick = lambda a, r, b: jnp.where(advance, a, jnp.where(restart, r, b))

@@ -175,7 +175,7 @@ def row_bucket(b: int, config: FillConfig | None = None) -> int:
 
 def _one_step(grid, cap, roi_min, p, d, n, q, h, t, s):
     # (vmapped: the laid-out gather where it needs no lax.cond, else the 27 cells searched: neighbors.batchable)
-    return step_kernel.step(neighbors.batchable(grid), cap, p, d, n, q, h, t, s, 1.0, roi_min)[:3]
+    return step_kernel.step(neighbors.batchable(grid), cap, p, d, n, q, h, t, s, 1.0, roi_min, unroll=True)[:3]
 
 
 def step_batch(index, P, D, N, prev, has_prev, turn, stp, config: FillConfig | None = None):
