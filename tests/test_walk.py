@@ -385,3 +385,23 @@ def test_heading_solve_holds_each_loop_body_once(method, most):
     text = f.lower(q, jnp.array([-1.0, 0.0, 0.0], jnp.float32), jnp.float32(0.3)).as_text()
     assert "stablehlo.while" in text
     assert len(re.findall(r"= stablehlo\.", text)) <= most
+
+
+@pytest.mark.parametrize("method", ["conformal", "geodesic"])
+def test_batched_heading_writes_its_loops_out(method):
+    """``unroll=True`` (a batched step: walk_chunk's batched walk, the fill's rows) writes the heading's loops out:
+    under jaxplan's XLA option XLA:CPU would compile a loop there into a small call off its thread pool
+    (tests/test_planner.py::test_one_kernel_walk_is_the_op_by_op_walk); the heading is the rolled one's to float
+    rounding."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxplan.kernels import quadric, step
+
+    q = quadric.Quadric(jnp.array([0.1, 0.05, 0.0, 0.0, 0.0, 0.0], jnp.float32), jnp.zeros(2, jnp.float32),
+                        jnp.ones(2, jnp.float32))
+    args = (q, jnp.array([-1.0, 0.0, 0.0], jnp.float32), jnp.float32(0.3))
+    f = {u: jax.jit(lambda q, p, t, u=u: step.heading(q, p, t, 1.0, 1.0, method, "exact", unroll=u)[1])
+         for u in (False, True)}
+    assert "stablehlo.while" not in f[True].lower(*args).as_text()
+    np.testing.assert_allclose(f[True](*args), f[False](*args), atol=1e-6)
