@@ -67,7 +67,12 @@ def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON,
         dg = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
         return jnp.clip(r - g / jnp.where(jnp.abs(dg) > tiny, dg, tiny), 0.05 * c, c)
 
-    return jax.lax.fori_loop(0, iterations, newton, c * jnp.ones_like(phi), unroll=unroll)
+    r = c * jnp.ones_like(phi)
+    if unroll:  # (a Python loop: the program of the steps written out, as XLA has always compiled it)
+        for i in range(iterations):
+            r = newton(i, r)
+        return r
+    return jax.lax.fori_loop(0, iterations, newton, r)
 
 
 def point_at(q: qd.Quadric, phi: jax.Array, unroll: bool = False) -> jax.Array:
