@@ -55,8 +55,9 @@ def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON,
     Shared by :func:`point_at` (``c = 1``), :func:`kernels.al.solve` and :mod:`kernels.step` (their clamps
     passed in). The steps are a loop (``lax.fori_loop``): one Newton body in the program wherever a radius is
     taken (every candidate evaluation of the multisection), where unrolled steps were compiled once per step
-    and per evaluation; ``unroll`` (static) writes them out (the AL's: its waypoints move by more than a
-    rounding where the fusion around its radius changes; BENCHMARKS.md, issue 30, branch i30c)."""
+    and per evaluation; ``unroll`` (static) writes them out, as a Python loop: the AL's (its waypoints move by more
+    than a rounding where the fusion around its radius changes; BENCHMARKS.md, issue 30, branch i30c) and a batched
+    (``vmap``) step's (:func:`multisect`; the batched walk's program is then the one it always was, bit for bit)."""
     cs, sn = jnp.cos(phi), jnp.sin(phi)
 
     def newton(_, r):
