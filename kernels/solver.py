@@ -47,54 +47,65 @@ NEWTON = 6
 MAX_HEADING = 1.25
 
 
-def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON, tiny=1e-6) -> jax.Array:
+def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON, tiny=1e-6,
+                 unroll: bool = False) -> jax.Array:
     """The in-plane radius ``r`` of the point of patch ``q`` at heading ``phi`` and chord ``c`` from
     the origin: ``r^2 + f(r cos phi, r sin phi)^2 = c^2`` by ``iterations`` Newton steps from
-    ``r = c`` (unrolled: they fuse into one loop on CPU), each clipped to ``[0.05 c, c]``, with
-    the derivative's magnitude held at least ``tiny``. Shared by :func:`point_at` (``c = 1``),
-    :func:`kernels.al.solve` and :mod:`jaxplan.diff` (their clamps passed in)."""
+    ``r = c``, each clipped to ``[0.05 c, c]``, with the derivative's magnitude held at least ``tiny``.
+    Shared by :func:`point_at` (``c = 1``), :func:`kernels.al.solve` and :mod:`kernels.step` (their clamps
+    passed in). The steps are a loop (``lax.fori_loop``): one Newton body in the program wherever a radius is
+    taken (every candidate evaluation of the multisection), where unrolled steps were compiled once per step
+    and per evaluation; ``unroll`` (static) writes them out, as a Python loop: the AL's (its waypoints move by more
+    than a rounding where the fusion around its radius changes; BENCHMARKS.md, issue 30, branch i30c) and a batched
+    (``vmap``) step's (:func:`multisect`; the batched walk's program is then the one it always was, bit for bit)."""
     cs, sn = jnp.cos(phi), jnp.sin(phi)
-    r = c * jnp.ones_like(phi)
-    for _ in range(iterations):
+
+    def newton(_, r):
         x, y = r * cs, r * sn
         h = qd.height(q, x, y)
         fx, fy = qd.gradient(q, x, y)
         g = r * r + h * h - c * c
         dg = 2.0 * r + 2.0 * h * (fx * cs + fy * sn)
-        r = jnp.clip(r - g / jnp.where(jnp.abs(dg) > tiny, dg, tiny), 0.05 * c, c)
-    return r
+        return jnp.clip(r - g / jnp.where(jnp.abs(dg) > tiny, dg, tiny), 0.05 * c, c)
+
+    r = c * jnp.ones_like(phi)
+    if unroll:  # (a Python loop: the program of the steps written out, as XLA has always compiled it)
+        for i in range(iterations):
+            r = newton(i, r)
+        return r
+    return jax.lax.fori_loop(0, iterations, newton, r)
 
 
-def point_at(q: qd.Quadric, phi: jax.Array) -> jax.Array:
+def point_at(q: qd.Quadric, phi: jax.Array, unroll: bool = False) -> jax.Array:
     """The point on patch ``q`` at heading ``phi`` and chord length 1 from the origin.
 
     Solves ``r^2 + f(r cos phi, r sin phi)^2 = 1`` for the in-plane radius ``r``
-    by Newton's method from ``r = 1`` (:func:`chord_radius`).
+    by Newton's method from ``r = 1`` (:func:`chord_radius`; ``unroll`` static, as there).
 
     Returns:
       ``(3,)`` local coordinates ``(r cos phi, r sin phi, f)``.
     """
-    r = chord_radius(q, phi)
+    r = chord_radius(q, phi, unroll=unroll)
     x, y = r * jnp.cos(phi), r * jnp.sin(phi)
     return jnp.stack([x, y, qd.height(q, x, y)])
 
 
-def cos_at(q: qd.Quadric, previous: jax.Array, phi: jax.Array) -> jax.Array:
+def cos_at(q: qd.Quadric, previous: jax.Array, phi: jax.Array, unroll: bool = False) -> jax.Array:
     """Cosine of the angle at the origin between ``previous`` and the candidate at ``phi``."""
-    return cos_and_slope(q, previous, phi)[0]
+    return cos_and_slope(q, previous, phi, unroll=unroll)[0]
 
 
 def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array, x=None,
-                  tiny=1e-6) -> tuple[jax.Array, jax.Array]:
+                  tiny=1e-6, unroll: bool = False) -> tuple[jax.Array, jax.Array]:
     """The cosine of :func:`cos_at` and its derivative with respect to ``phi``.
 
     The derivative is exact for the converged chord radius ``r(phi)``
     (implicit function theorem on ``r^2 + f^2 = c^2``), so it needs no
     differentiation through the Newton iterations. ``x``: the candidate point at ``phi``
     (default :func:`point_at`'s, chord 1; :mod:`jaxplan.diff` passes its own at chord ``c``);
-    ``tiny``: the least magnitude of ``dg/dr`` in the radius's derivative.
+    ``tiny``: the least magnitude of ``dg/dr`` in the radius's derivative; ``unroll``: :func:`chord_radius`'s.
     """
-    x = point_at(q, phi) if x is None else x
+    x = point_at(q, phi, unroll) if x is None else x
     c, s = jnp.cos(phi), jnp.sin(phi)
     r = jnp.sqrt(x[0] ** 2 + x[1] ** 2)
     fx, fy = qd.gradient(q, x[0], x[1])
@@ -113,12 +124,14 @@ def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array, x=None,
     return cosv, slope
 
 
-def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
+def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS, unroll: bool = False):
     """Bracket a sign change of ``fn`` on ``[lo, hi]`` down to float precision.
 
     In the first round the sign change nearest ``prefer`` is kept; if there is
     none the grid point of smallest ``|fn|`` is returned. The final bracket is
-    closed by linear interpolation.
+    closed by linear interpolation. The rounds are a loop (``lax.fori_loop``: one round's ``K``
+    evaluations of ``fn`` in the program); ``unroll`` (static) writes them out, for a batched (``vmap``)
+    program (:func:`jaxplan.planner.walk_chunk`: a loop there would leave XLA's thread pool).
     """
     t = jnp.linspace(0.0, 1.0, k)
 
@@ -142,8 +155,11 @@ def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
 
     zero = jnp.zeros_like(lo)
     carry = (lo, hi, zero, zero)
-    for r in range(rounds):  # unrolled (static, one or two rounds): no loop on the device
-        carry, _ = one_round(carry, r == 0)
+    if rounds == 1 or unroll:
+        for r in range(rounds):
+            carry, _ = one_round(carry, r == 0)
+    else:  # a loop: one round's K evaluations of ``fn`` in the program, whatever the rounds
+        carry = jax.lax.fori_loop(0, rounds, lambda r, c: one_round(c, r == 0)[0], carry)
     lo, hi, flo, fhi = carry
     denom = fhi - flo
     safe = jnp.abs(denom) > 0
@@ -151,29 +167,29 @@ def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS):
     return lo + jnp.clip(w, 0.0, 1.0) * (hi - lo)
 
 
-def straightest_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array) -> jax.Array:
+def straightest_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, unroll: bool = False) -> jax.Array:
     """Heading of smallest cosine (the straightest continuation), near ``-turn``.
 
     ``-turn`` is where the incoming direction points in the ROI frame, which is
-    rotated by the planar turn.
+    rotated by the planar turn. ``unroll``: :func:`multisect`'s.
     """
-    fc = lambda p: cos_at(q, previous, p)
-    dfc = lambda p: cos_and_slope(q, previous, p)[1]
+    fc = lambda p: cos_at(q, previous, p, unroll)
+    dfc = lambda p: cos_and_slope(q, previous, p, unroll=unroll)[1]
     # coarse argmin of the cosine itself, then the root of its derivative around it
     span = 1.0  # wide enough for fold crossings (a 0.6 rad window clipped the minimizer on origami)
     xs = -turn + span * jnp.linspace(-1.0, 1.0, SEEDS)
     i = jnp.argmin(jax.vmap(fc)(xs))
     lo = xs[jnp.maximum(i - 1, 0)]
     hi = xs[jnp.minimum(i + 1, SEEDS - 1)]
-    return multisect(dfc, lo, hi, xs[i], rounds=ROUNDS - 1)
+    return multisect(dfc, lo, hi, xs[i], rounds=ROUNDS - 1, unroll=unroll)
 
 
-def corner_bracket(q: qd.Quadric, previous: jax.Array, turn: jax.Array):
+def corner_bracket(q: qd.Quadric, previous: jax.Array, turn: jax.Array, unroll: bool = False):
     """``(phi_s, c_min, lo, hi)``: the straightest heading (:func:`straightest_heading`), its cosine, and the
     bracket ``[lo, hi]`` of :func:`solve_heading`'s corner root on the side of the signed planar ``turn``
-    (within :data:`MAX_HEADING` of the ROI direction)."""
-    phi_s = straightest_heading(q, previous, turn)
-    c_min = cos_at(q, previous, phi_s)
+    (within :data:`MAX_HEADING` of the ROI direction). ``unroll``: :func:`multisect`'s."""
+    phi_s = straightest_heading(q, previous, turn, unroll)
+    c_min = cos_at(q, previous, phi_s, unroll)
     left = turn >= 0
     lo = jnp.where(left, jnp.maximum(phi_s, -MAX_HEADING), jnp.maximum(phi_s - jnp.pi + 1e-3, -MAX_HEADING))
     hi = jnp.where(left, jnp.minimum(phi_s + jnp.pi - 1e-3, MAX_HEADING), jnp.minimum(phi_s, MAX_HEADING))
@@ -223,7 +239,7 @@ def geodesic_frame(slope, previous: jax.Array, turn: jax.Array, has_previous):
 
 
 def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previous: jax.Array,
-                     slope=None) -> jax.Array:
+                     slope=None, unroll: bool = False) -> jax.Array:
     """Heading (radians, in the ROI frame) of the geodesic step at chord 1.
 
     The turn is measured in the tangent plane of the patch at the waypoint (the origin):
@@ -239,13 +255,13 @@ def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_pr
 
     ``slope``: optional ``(df/dx, df/dy)`` at the origin that defines the tangent plane
     (the walk passes a cubic fit's, :func:`kernels.quadric.cubic_slope_at_origin`); default
-    the patch's own gradient there.
+    the patch's own gradient there. ``unroll``: :func:`multisect`'s.
     """
     slope = qd.gradient(q, jnp.zeros_like(turn), jnp.zeros_like(turn)) if slope is None else slope
     t1, t2, target = geodesic_frame(slope, previous, turn, has_previous)
 
     def g(p):
-        x = point_at(q, p)
+        x = point_at(q, p, unroll)
         return wrap_angle(jnp.arctan2(dot3(x, t2), dot3(x, t1)) - target)
 
-    return multisect(g, target - 0.5, target + 0.5, target)
+    return multisect(g, target - 0.5, target + 0.5, target, unroll=unroll)
