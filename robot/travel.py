@@ -16,7 +16,8 @@ backwards from ``s``'s joints, meeting above ``e``: the same poses, another join
 the other lifts of :data:`OTHER_LIFTS` (the move's ``lift_mm``; the G-code lifts it so, :meth:`Travel.lifts`),
 then meeting inside the move across (:func:`_meet_inside`); a move none of these reaches is tried all those ways
 again with the arm's self-motion pushing its joints off their limits (:data:`LIMIT_GAIN`: a stroke that ends with a
-joint at its limit, where the plain chain stops; the move's ``off_limits``).
+joint at its limit, where the plain chain stops; the move's ``off_limits``); a move that starts or ends with a
+joint within :data:`LIMIT_ZONE_DEG` of its limit is tried with the self-motion first, then plainly.
 A sample is *reached* when the TCP is
 within ``pos_tol_mm`` and :data:`ROT_TOL_DEG` of it inside the joint limits; a *jump* is a joint step
 above ``jump_bound_deg`` between neighbouring samples (or from the waypoint); ``reconfigure_deg`` is
@@ -196,6 +197,12 @@ LIMIT_GAIN = 0.02
 LIMIT_ZONE_DEG = 10.0
 
 
+def _near_limit(arm, q) -> bool:
+    """Whether a joint of ``q`` (rad) is within :data:`LIMIT_ZONE_DEG` of its limit."""
+    zone = math.radians(LIMIT_ZONE_DEG)
+    return bool(((np.asarray(q) - arm.lower < zone) | (arm.upper - np.asarray(q) < zone)).any())
+
+
 def _joint_time(qq, vlim) -> float:
     """The least time (s) the joints ``qq`` (rad, a chain's samples in order, its start first) take along the
     chain at their speed limits ``vlim``: the slowest joint's time over each step, summed."""
@@ -358,6 +365,23 @@ def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_
                 bad.discard(m)
 
 
+def _retried(arm, tcp_mm, q, alt, chains, q0, info, sol, pos_tol_mm, G, own_mm, moves) -> dict:
+    """The moves of ``alt`` the first solve left unreached, tried again in place (``sol``: its ``(cq, cp, cr)``):
+    the other way round and at the other lifts (:func:`_other_way_round`), then meeting inside
+    (:func:`_meet_inside`), plainly, then the same with the joints pushed off their limits (:data:`LIMIT_GAIN`: a
+    joint pinned at its limit stops the chain); a move off or onto a joint within :data:`LIMIT_ZONE_DEG` of its
+    limit the other way round (the self-motion first). Returns :func:`_meet_inside`'s ``{move: ...}``."""
+    cq, cp, cr = sol
+    inside: dict = {}
+    zone = {m: v for m, v in alt.items() if _near_limit(arm, q[v[0]]) or _near_limit(arm, q[v[1]])}
+    for part, gains in (({m: v for m, v in alt.items() if m not in zone}, (0.0, LIMIT_GAIN)), (zone, (LIMIT_GAIN, 0.0))):
+        for gain in gains if part else ():
+            _other_way_round(arm, tcp_mm, q, part, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves, gain)
+            inside.update(_meet_inside(arm, tcp_mm, q, part, chains, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves,
+                                       gain))
+    return inside
+
+
 def _blocks(arm, tcp_mm, moves, chains, info, cq, q0, PNR, G, own_mm, vlim, inside, posture_change_deg, out) -> dict:
     """The G-code's travel block of every travel move (:attr:`Travel.blocks`): lift, the across poses of a
     meeting inside (:func:`_meet_inside`), the posture change's poses (:func:`_posture_change`, its samples
@@ -461,11 +485,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
         return Travel(z, np.zeros((0, 3, 3)), np.zeros((0, arm.n_dof)), np.zeros(0, bool), np.zeros(0, int), [],
                       np.zeros(0), np.zeros(0))
     cq, cp, cr = _solve_chains(arm, tcp_mm, np.stack(q0), chains)
-    _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves)
-    inside = _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves)
-    # a move still unreached (a joint pinned at its limit stops the chain): the same tries, the joints pushed off
-    _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves, LIMIT_GAIN)
-    inside.update(_meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves, LIMIT_GAIN))
+    inside = _retried(arm, tcp_mm, q, alt, chains, q0, info, (cq, cp, cr), pos_tol_mm, G, own_mm, moves)
     pts, rots, qs, reached, mv, steps, dep = [], [], [], [], [], [], []
     ends = {}
     vlim = np.where(np.isfinite(arm.velocity), np.asarray(arm.velocity, np.float64), 1e9)
