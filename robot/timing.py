@@ -393,14 +393,27 @@ def linear_move_times(dq: np.ndarray, u: np.ndarray, vlim: np.ndarray, alim: np.
     return np.where(u <= 0.5, tw, T - tw)
 
 
+def _posture_times(m: dict, vlim: np.ndarray, alim: np.ndarray) -> np.ndarray:
+    """The times (s, from its start) at which a travel move ``m``'s posture change passes its ``G0`` poses (its
+    start first): one joint-space move (``posture_dq``, ``posture_u``), or joint moves one after another
+    (``posture_pieces``, :mod:`jaxplan.robot.posture`), each rest-to-rest (:func:`linear_move_times`)."""
+    out, t0 = [np.zeros(1)], 0.0
+    for pc in m.get("posture_pieces") or [{"dq": m["posture_dq"], "u": m["posture_u"]}]:
+        tu = linear_move_times(np.asarray(pc["dq"]), np.r_[0.0, pc["u"]], vlim, alim)
+        out.append(t0 + tu[1:])
+        t0 += float(tu[-1])
+    return np.concatenate(out)
+
+
 def posture_feeds(travel, path, vlim: np.ndarray, alim: np.ndarray, cap_mm_s: float) -> dict:
     """The ``G0`` feeds of the lifted posture changes (:func:`jaxplan.robot.travel._posture_change`): ``{i:
     (feeds (n,) mm/s, length mm, time s)}`` per travel block onto waypoint ``i`` that holds one, ``feeds`` per
     ``G0`` line of the block (``nan``: the block's travel feed; the posture change's lines: their own), its
     posture change's TCP length and its time at those feeds. Each ``G0`` line of the posture change takes the time
     the joint-space move's time-optimal profile at the joints' speed and acceleration limits (:func:`linear_move_times`,
-    at :data:`SAFETY` of them) takes between its poses, its TCP speed at most ``cap_mm_s``; the feeds are
-    floored to the 0.1 mm/min the G-code writes, and the time is the one they give."""
+    at :data:`SAFETY` of them; joint moves one after another each rest-to-rest, :func:`_posture_times`) takes
+    between its poses, its TCP speed at most ``cap_mm_s``; the feeds are floored to the 0.1 mm/min the G-code
+    writes, and the time is the one they give."""
     out: dict = {}
     if travel is None or not travel.blocks:
         return out
@@ -413,7 +426,7 @@ def posture_feeds(travel, path, vlim: np.ndarray, alim: np.ndarray, cap_mm_s: fl
         X = np.r_[path.points[int(m["from"])][None], travel.blocks[i][0]]
         L = np.linalg.norm(np.diff(X, axis=0), axis=1)  # the length of the G0 line into each pose
         k0, k1 = m["posture_lines"]
-        tu = linear_move_times(np.asarray(m["posture_dq"]), np.r_[0.0, m["posture_u"]], vl, al)
+        tu = _posture_times(m, vl, al)
         f = np.full(len(L), np.nan)
         with np.errstate(divide="ignore", invalid="ignore"):
             v = np.minimum(np.where(np.diff(tu) > 0, L[k0:k1] / np.diff(tu), cap_mm_s), cap_mm_s)

@@ -203,7 +203,7 @@ def _near_limit(arm, q) -> bool:
     return bool(((np.asarray(q) - arm.lower < zone) | (arm.upper - np.asarray(q) < zone)).any())
 
 
-def _joint_time(qq, vlim) -> float:
+def joint_time(qq, vlim) -> float:
     """The least time (s) the joints ``qq`` (rad, a chain's samples in order, its start first) take along the
     chain at their speed limits ``vlim``: the slowest joint's time over each step, summed."""
     return float((np.abs(np.diff(qq, axis=0)) / vlim[None, :]).max(axis=1, initial=0.0).sum())
@@ -414,7 +414,7 @@ def _blocks(arm, tcp_mm, moves, chains, info, cq, q0, PNR, G, own_mm, vlim, insi
             mo["n_samples"] += len(Qc)
             mo["posture_change_samples"] = len(Qc)
             mo["max_step_deg"] = round(max(mo["max_step_deg"], float(steps_c.max(initial=0.0))), 3)
-            t_pc = _joint_time(np.r_[a_end[2][None], Qc, b_end[2][None]], vlim)
+            t_pc = joint_time(np.r_[a_end[2][None], Qc, b_end[2][None]], vlim)
             mo["joint_time_s"] += t_pc
             mo["posture_joint_time_s"] = round(t_pc, 6)
             every = max(1, int(round(G0_STEP_DEG / STEP_DEG)))
@@ -427,6 +427,7 @@ def _blocks(arm, tcp_mm, moves, chains, info, cq, q0, PNR, G, own_mm, vlim, insi
             mo["posture_u"] = [float(u) for u in np.r_[np.arange(every, n_pc, every)[:len(Pc_[every - 1::every])], n_pc]
                                / n_pc]
             mo["posture_dq"] = [float(v) for v in b_end[2] - a_end[2]]
+            mo["posture_q"] = [[float(v) for v in a_end[2]], [float(v) for v in b_end[2]]]  # its two ends, rad
         if seq is not None:
             Xs += list(seq[2][_every(len(seq[2]))])
             Rs += list(seq[3][_every(len(seq[2]))])
@@ -500,7 +501,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
         mo["n_samples"] = mo.get("n_samples", 0) + len(Pc)
         mo["reached"] = bool(mo.get("reached", True) and r_ok.all())
         mo["max_step_deg"] = round(max(mo.get("max_step_deg", 0.0), float(st.max(initial=0.0))), 3)
-        mo["joint_time_s"] = round(mo.get("joint_time_s", 0.0) + _joint_time(qq, vlim), 6)
+        mo["joint_time_s"] = round(mo.get("joint_time_s", 0.0) + joint_time(qq, vlim), 6)
         ends.setdefault(m, []).append(cq[c][-1] if len(cq[c]) else q0[c])
     for m, mo in enumerate(moves):
         e = ends.get(m, [])

@@ -515,3 +515,92 @@ def test_a_tilted_nozzle_lifts_back_along_its_own_axis():
     lifted = g.split("; travel 1")[1].splitlines()[1]
     xyz = [float(t[1:]) for t in lifted.split()[1:4]]
     np.testing.assert_allclose(xyz, P[2] - 5.0 * ax[2], atol=1e-3)
+
+
+def test_a_posture_change_that_swings_a_link_through_the_scan_is_done_joint_by_joint():
+    """The two strokes of the posture-change test, the second solved from the first's wrist flipped (joints 5 and 7
+    turned 180 deg, joint 6 negated: the same TCP pose), so that the travel move's chains meet with joints 5, 6, 7
+    (1-based) about 180 deg apart (issue 34: arm wound 1's travel 14), and one scan point that a link passes
+    through half way through the linear posture change, clear of the waypoints, the lift, across and descent,
+    and of the change done joint by joint (5, then 6 and 7: 7 alone turns the tool about its own axis, a G0 line of
+    no length). The linear change hits it at every lift the export tries; the export's travel stage does the change
+    joint by joint instead: no collision, every sample's joints inside the limits, joint 5 moving alone, then 6 and
+    7, its TCP the forward kinematics of its joints; the G-code block writes each piece's end pose, and its G0 feeds
+    give each piece at least its rest-to-rest time."""
+    import math
+    from types import SimpleNamespace
+
+    import torch
+
+    from jaxplan.robot import api
+    from jaxplan.robot import posture as PO
+    from jaxplan.robot import travel as TR
+    from jaxplan.robot.arm import DTYPE, load_arm
+    from jaxplan.robot.collision import DEFAULT_TOOL, export_clearance
+    from jaxplan.robot.config import RobotConfig
+    from jaxplan.robot.ik import solve_path, tcp_pose_and_jacobian
+    from jaxplan.robot.links import capsules_at, link_capsules
+    from jaxplan.robot.tcp import default_tcp
+    from jaxplan.robot.timing import SAFETY, accel_limits, posture_feeds, ptp_time
+
+    ARM, TCP = load_arm(), default_tcp()
+    P, N, st, tp = canon.two_strokes()
+    pik = solve_path(ARM, TCP, P, -N, math.radians(10), stroke=st, normals=N)
+    q, T = pik.result.q.copy(), pik.result.tcp
+    R = T[:, :3, :3]
+    seed = q[4] * np.r_[1, 1, 1, 1, 1, -1, 1] - np.pi * np.sign(q[4]) * np.r_[0, 0, 0, 0, 1, 0, 1]  # the wrist flipped
+    q[5:] = TR._solve_chains(ARM, TCP, seed[None], [(P[5:], R[5:])], iters=200)[0][0]
+    ok = np.ones(10, bool)
+    tr = TR.travel_moves(ARM, TCP, tp, q, R, ok, 5.0, 0.1, posture_change_deg=10.0)
+    m = tr.moves[1]
+    qa, qb = (np.asarray(v) for v in m["posture_q"])
+    assert [j for j in range(7) if math.degrees(abs(qb[j] - qa[j])) > PO.SEQUENTIAL_MIN_DEG] == [4, 5, 6]
+    rows = np.flatnonzero(tr.move == 1)
+    lin = tr.q[rows[-m["posture_change_samples"]:]]
+    caps = link_capsules(ARM)
+
+    def gap(X, Q):  # (n,) the least clearance (mm) of the links at joints Q from each point X
+        a, b = capsules_at(ARM, Q, caps)
+        ab = b - a
+        w = X[:, None, None, :] - a[None]
+        t = np.clip((w * ab[None]).sum(-1) / np.maximum((ab * ab).sum(-1), 1e-12)[None], 0, 1)
+        return (np.linalg.norm(w - t[..., None] * ab[None], axis=-1) - caps.radius).reshape(len(X), -1).min(axis=1)
+
+    a, b = capsules_at(ARM, lin[len(lin) // 3: 2 * len(lin) // 3: 3], caps)  # the middle third of the change
+    A = a[:, :, None, :] + np.linspace(0, 1, 5)[None, None, :, None] * (b - a)[:, :, None, :]
+    ax = (b - a) / np.maximum(np.linalg.norm(b - a, axis=-1, keepdims=True), 1e-9)
+    e1 = np.cross(ax, [0, 0, 1.0])
+    e1 /= np.maximum(np.linalg.norm(e1, axis=-1, keepdims=True), 1e-9)
+    e2 = np.cross(ax, e1)
+    X = np.concatenate([(A + (f * caps.radius[None, :, None] * (math.cos(t) * e1 + math.sin(t) * e2))[:, :, None])
+                        .reshape(-1, 3) for t in np.linspace(0, 2 * math.pi, 12, endpoint=False) for f in (0.6, 0.9)])
+    seq = PO.sampled(ARM, TCP, PO.pieces(qa, qb, (4, 5, 6)), TR.STEP_DEG, 5)[0]
+    score = np.minimum(gap(X, seq), gap(X, np.r_[q, tr.q[rows[:-len(lin)]]]))
+    score[gap(X, lin) > -10.0] = -np.inf  # points the linear change passes 10 mm deep
+    scan = X[int(np.argmax(score))][None]
+    assert score.max() > 5.0
+    assert export_clearance(ARM, tp, q, R, ok, scan, travel=tr)["collisions"]  # the linear change collides
+    chk = SimpleNamespace(path=tp, q=q, reachable=ok, ik=SimpleNamespace(result=SimpleNamespace(tcp=T)))
+    cfg = RobotConfig(travel_clearance_mm=5.0, pos_tol_mm=0.1, jump_bound_deg=10.0)
+    trav, clear, _t, _c = api._travel_and_clearance(ARM, TCP, chk, cfg, scan, DEFAULT_TOOL, None)
+    assert clear["collisions"] == [] and clear["min_clearance_mm"] > 0
+    m = trav.moves[1]
+    assert m["reached"] and m["posture_joints"] == [[5], [6, 7]] and trav.summary(10.0)["n_unreached"] == 0
+    Q = trav.q[np.flatnonzero(trav.move == 1)[-m["posture_change_samples"]:]]
+    assert (Q >= ARM.lower - 1e-12).all() and (Q <= ARM.upper + 1e-12).all()
+    moved = np.abs(np.diff(np.r_[qa[None], Q, qb[None]], axis=0)) > 1e-6
+    assert {tuple(np.flatnonzero(r) + 1) for r in moved} == {(5,), (6, 7)}  # 7 alone: a turn the G-code cannot time
+    tcp = torch.as_tensor(TCP, dtype=DTYPE).clone()
+    tcp[:3, 3] /= 1000.0
+
+    def fk(Q):
+        return tcp_pose_and_jacobian(ARM, tcp, torch.as_tensor(Q, dtype=DTYPE), need_jacobian=False)[0].numpy()
+
+    np.testing.assert_allclose(trav.points[np.flatnonzero(trav.move == 1)[-len(Q):]], fk(Q)[:, :3, 3] * 1000.0,
+                               atol=1e-6)
+    pcs = PO.merged(ARM, TCP, PO.pieces(qa, qb, (4, 5, 6)))
+    ends = fk(np.stack([e for _s, e in pcs]))[:, :3, 3] * 1000.0
+    assert all(np.linalg.norm(trav.blocks[5][0] - e, axis=1).min() < 1e-6 for e in ends)  # each piece's end a G0
+    alim = accel_limits(ARM, cfg.joint_accel_rad_s2)[0]
+    need = sum(ptp_time(e - s, SAFETY * np.asarray(ARM.velocity), SAFETY * alim) for s, e in pcs)
+    assert posture_feeds(trav, tp, ARM.velocity, alim, 1e9)[5][2] >= need - 1e-6
