@@ -553,10 +553,10 @@ def _travel_and_clearance(arm, tcp_mm, chk, config, cloud, tool, beads):
     """The IK-checked travel moves and, with an obstacle, the clearance check; ``(travel, clearance or None,
     travel IK s, collision check s)``. A travel move whose lifted samples hit the scan or the beads is lifted
     higher (2, then 3 times its lift) and checked again; kept where it collides less (each posture change that
-    collides tried joint by joint, :func:`jaxplan.robot.posture.cleared`)."""
+    collides tried joint by joint, :func:`jaxplan.robot.posture.clearance_check`)."""
     import time
 
-    from .posture import cleared
+    from .posture import clearance_check
     from .travel import travel_moves
 
     R = chk.ik.result.tcp[:, :3, :3]
@@ -573,7 +573,8 @@ def _travel_and_clearance(arm, tcp_mm, chk, config, cloud, tool, beads):
     if cloud is None and beads is None:
         return trav, None, t_travel, 0.0
     t0 = time.perf_counter()
-    trav, clear = cleared(arm, tcp_mm, chk.path, chk.q, R, chk.reachable, cloud, tool, beads, trav)
+    check = clearance_check(arm, tcp_mm, chk.path, chk.q, R, chk.reachable, cloud, tool, beads)
+    trav, clear = check(trav)
     lifts: dict = {}
     for factor in (2.0, 3.0):
         hit = {int(c["move"].split()[-1]) for c in clear["collisions"] if c["lifted"] and c["move"].startswith("travel")}
@@ -584,7 +585,7 @@ def _travel_and_clearance(arm, tcp_mm, chk, config, cloud, tool, beads):
         t1 = time.perf_counter()
         trav2 = solve(lifts)
         t_travel += time.perf_counter() - t1
-        trav2, clear2 = cleared(arm, tcp_mm, chk.path, chk.q, R, chk.reachable, cloud, tool, beads, trav2)
+        trav2, clear2 = check(trav2)
         if len(clear2["collisions"]) > len(clear["collisions"]):
             break
         trav, clear = trav2, clear2

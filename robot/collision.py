@@ -466,24 +466,34 @@ def standoff_mm(path, given_mm: float | None = None) -> float:
     return float(np.median(b[b > 0])) if (b > 0).any() else 0.0
 
 
-def export_clearance(arm, path, q, R, reachable, cloud_base=None, tool=DEFAULT_TOOL, beads: Beads | None = None,
-                     travel=None, tip_exclude_mm: float = TIP_EXCLUDE_MM) -> dict:
-    """Clearance of the tool and the arm's links at every reachable waypoint of ``path`` (base frame, the
-    export's; joints ``q``, TCP orientations ``R``) and at every sample of the travel moves (``travel``:
-    :class:`~jaxplan.robot.travel.Travel`), from the scan ``cloud_base`` (base frame, mm; None: none) and the
-    deposited ``beads``. Returns ``{min_clearance_mm, closest, collisions, clearance: {tool_mm, links_mm,
-    travel_mm}, links, n_checked_poses}``; ``collisions`` lists per colliding waypoint its closest part or link
-    (``lifted``: false) and per travel move and part the worst sample (``lifted``: true, ``move``)."""
+def waypoint_clearance(arm, path, q, R, reachable, cloud_base=None, tool=DEFAULT_TOOL, beads: Beads | None = None,
+                       tip_exclude_mm: float = TIP_EXCLUDE_MM) -> tuple:
+    """:func:`export_clearance`'s part at the waypoints, to check several travels of one path against:
+    ``(cloud, its k-d tree or None, the reachable waypoints, tool clearance, link clearance)``."""
     from scipy.spatial import cKDTree
-
-    from .links import link_capsules
 
     cloud = None if cloud_base is None else np.asarray(cloud_base, np.float64)
     tree = cKDTree(cloud) if cloud is not None and len(cloud) else None
     idx = np.flatnonzero(reachable)
     G = None if beads is None else beads.G[idx]
     tc = tool_clearance(cloud, path.points[idx], R[idx, :, 2], tool, tip_exclude_mm, tree, beads, G)
-    lc = link_clearance(cloud, arm, q[idx], tree, beads, G)
+    return cloud, tree, idx, tc, link_clearance(cloud, arm, q[idx], tree, beads, G)
+
+
+def export_clearance(arm, path, q, R, reachable, cloud_base=None, tool=DEFAULT_TOOL, beads: Beads | None = None,
+                     travel=None, tip_exclude_mm: float = TIP_EXCLUDE_MM, waypoints: tuple | None = None) -> dict:
+    """Clearance of the tool and the arm's links at every reachable waypoint of ``path`` (base frame, the
+    export's; joints ``q``, TCP orientations ``R``) and at every sample of the travel moves (``travel``:
+    :class:`~jaxplan.robot.travel.Travel`), from the scan ``cloud_base`` (base frame, mm; None: none) and the
+    deposited ``beads``. Returns ``{min_clearance_mm, closest, collisions, clearance: {tool_mm, links_mm,
+    travel_mm}, links, n_checked_poses}``; ``collisions`` lists per colliding waypoint its closest part or link
+    (``lifted``: false) and per travel move and part the worst sample (``lifted``: true, ``move``). ``waypoints``:
+    :func:`waypoint_clearance` of the same path, obstacles and tool, computed once (else here)."""
+    from .links import link_capsules
+
+    if waypoints is None:
+        waypoints = waypoint_clearance(arm, path, q, R, reachable, cloud_base, tool, beads, tip_exclude_mm)
+    cloud, tree, idx, tc, lc = waypoints
     out_cols = []
     best = np.minimum(tc.clearance_mm, lc.clearance_mm)
     for i_loc in np.flatnonzero(best < 0):  # the worst of tool and links per colliding waypoint

@@ -195,13 +195,20 @@ def sequential_posture_changes(arm, tcp_mm, trav, clear: dict, cloud, tool, bead
     return replace(trav, moves=moves, blocks=blocks, **arrays), changed
 
 
-def cleared(arm, tcp_mm, path, q, R, reachable, cloud, tool, beads, trav):
-    """``(travel, clearance)``: :func:`~jaxplan.robot.collision.export_clearance` of ``trav`` and, where a lifted
-    posture change collides, of the travel with it done joint by joint (:func:`sequential_posture_changes`)."""
-    from .collision import export_clearance
+def clearance_check(arm, tcp_mm, path, q, R, reachable, cloud, tool, beads):
+    """A function ``travel -> (travel, clearance)``: :func:`~jaxplan.robot.collision.export_clearance` of the travel
+    and, where a lifted posture change collides, of the travel with it done joint by joint
+    (:func:`sequential_posture_changes`); the waypoints' part (:func:`~jaxplan.robot.collision.waypoint_clearance`)
+    computed once, for every travel checked."""
+    from .collision import export_clearance, waypoint_clearance
 
-    clear = export_clearance(arm, path, q, R, reachable, cloud, tool, beads, trav)
-    trav2, changed = sequential_posture_changes(arm, tcp_mm, trav, clear, cloud, tool, beads)
-    if not changed:
-        return trav, clear
-    return trav2, export_clearance(arm, path, q, R, reachable, cloud, tool, beads, trav2)
+    wp = waypoint_clearance(arm, path, q, R, reachable, cloud, tool, beads)
+
+    def check(trav):
+        clear = export_clearance(arm, path, q, R, reachable, cloud, tool, beads, trav, waypoints=wp)
+        trav2, changed = sequential_posture_changes(arm, tcp_mm, trav, clear, cloud, tool, beads)
+        if not changed:
+            return trav, clear
+        return trav2, export_clearance(arm, path, q, R, reachable, cloud, tool, beads, trav2, waypoints=wp)
+
+    return check
