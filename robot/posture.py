@@ -1,6 +1,6 @@
 """A lifted posture change that hits the scan or the beads, done as joint moves one after another (degrees, mm).
 
-Where a travel move's two chains meet with postures far apart (:func:`jaxplan.robot.travel._posture_change`), the
+Where a travel move's two chains meet with postures far apart (:func:`jaxplan.robot.travel.posture_change`), the
 arm changes posture lifted by a move linear in the joints. A wrist flip (three joints each turning about 180
 degrees) done so can swing a link through the scan at any lift. :func:`sequential_posture_changes` takes the
 travel moves whose linear posture change collides (:func:`~jaxplan.robot.collision.tool_clearance`,

@@ -406,7 +406,7 @@ def _posture_times(m: dict, vlim: np.ndarray, alim: np.ndarray) -> np.ndarray:
 
 
 def posture_feeds(travel, path, vlim: np.ndarray, alim: np.ndarray, cap_mm_s: float) -> dict:
-    """The ``G0`` feeds of the lifted posture changes (:func:`jaxplan.robot.travel._posture_change`): ``{i:
+    """The ``G0`` feeds of the lifted posture changes (:func:`jaxplan.robot.travel.posture_change`): ``{i:
     (feeds (n,) mm/s, length mm, time s)}`` per travel block onto waypoint ``i`` that holds one, ``feeds`` per
     ``G0`` line of the block (``nan``: the block's travel feed; the posture change's lines: their own), its
     posture change's TCP length and its time at those feeds. Each ``G0`` line of the posture change takes the time

@@ -54,7 +54,7 @@ class Travel:
         what is printed before it.
       blocks: ``{i: (positions (n, 3) mm, orientations (n, 3, 3))}``: the poses of the ``G0`` lines of the
         G-code's travel block onto waypoint ``i`` (the lift, across, descent, and where the arm changes
-        posture lifted, the poses of that joint-space move, :func:`_posture_change`).
+        posture lifted, the poses of that joint-space move, :func:`posture_change`).
     """
 
     points: np.ndarray
@@ -71,6 +71,11 @@ class Travel:
         """``{i: lift mm}``: the travel moves onto waypoint ``i`` lifted otherwise than the default (solved at
         another lift, :func:`_other_way_round`), for the G-code's travel block."""
         return {int(m["to"]): float(m["lift_mm"]) for m in self.moves if m.get("lift_changed")}
+
+    def vias(self) -> dict:
+        """``{i: mm}``: the travel moves onto waypoint ``i`` routed through a via pose that high
+        (:mod:`jaxplan.robot.via`), for the G-code's travel block."""
+        return {int(m["to"]): float(m["via_mm"]) for m in self.moves if m.get("via_mm") is not None}
 
     def block_lengths(self, path) -> dict:
         """``{i: mm}``: the length of the travel block onto waypoint ``i`` as written (from the last waypoint
@@ -93,6 +98,7 @@ class Travel:
                 "n_posture_changes": sum(m.get("posture_change_samples", 0) > 0 for m in self.moves),
                 "n_met_inside": sum(m.get("solved") == "meeting inside the move across" for m in self.moves),
                 "n_off_limits": sum(bool(m.get("off_limits")) for m in self.moves),
+                "n_via": sum(m.get("via_mm") is not None for m in self.moves),
                 "unreached": bad[:10], "jumps": jumps[:10]}
 
 
@@ -116,7 +122,7 @@ def _angle_deg(R0, R1) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, c))))
 
 
-def _line(p0, p1, R0, R1, include_start: bool, long_way: bool = False):
+def line_samples(p0, p1, R0, R1, include_start: bool, long_way: bool = False):
     """Samples from ``p0, R0`` to ``p1, R1`` (the end included), at most STEP_MM / STEP_DEG apart; the
     orientation turns the short way (slerp), or with ``long_way`` about the same axis the other way round
     (``360 - angle`` degrees)."""
@@ -137,7 +143,7 @@ def _line(p0, p1, R0, R1, include_start: bool, long_way: bool = False):
     return P[k:], R[k:]
 
 
-def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, limit_gain: float = 0.0):
+def solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, limit_gain: float = 0.0):
     """Warm-started 6-D DLS along each chain: ``q0`` (B, dof) and per chain a list of (P (n, 3) mm,
     R (n, 3, 3)); returns per chain ``q`` (n, dof), position error (mm) and rotation error (deg). With
     ``limit_gain`` the redundant arm's self-motion (the task's null space) pushes the joints away from their
@@ -191,9 +197,9 @@ def _solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, l
 
 
 #: Null-space gain (rad per iteration at the limit) of the tries of a travel move left unreached by the plain
-#: chains (:func:`_solve_chains`'s ``limit_gain``).
+#: chains (:func:`solve_chains`'s ``limit_gain``).
 LIMIT_GAIN = 0.02
-#: Distance from a joint limit (deg) inside which :func:`_solve_chains`'s ``limit_gain`` pushes the joint back.
+#: Distance from a joint limit (deg) inside which :func:`solve_chains`'s ``limit_gain`` pushes the joint back.
 LIMIT_ZONE_DEG = 10.0
 
 
@@ -222,7 +228,7 @@ def _every(n: int) -> np.ndarray:
     return np.unique(np.r_[np.arange(TURN_G0_SAMPLES - 1, n, TURN_G0_SAMPLES), n - 1]) if n else np.zeros(0, int)
 
 
-def _posture_change(arm, tcp_mm, qa, qb, above_deg: float = 10.0):
+def posture_change(arm, tcp_mm, qa, qb, above_deg: float = 10.0):
     """The lifted posture change where a travel move's two chains meet (joints ``qa`` -> ``qb``, rad, unequal
     by more than :data:`STEP_DEG`): a joint-space move, linear in the joints (inside the limits, as both ends
     are), sampled every :data:`STEP_DEG` of its largest joint; ``(q (n, dof), TCP positions (n, 3) mm,
@@ -254,9 +260,9 @@ def _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, o
     start, and the two chains meet at the neighbouring samples of the move across (or its ends above the two
     waypoints) where the forward chain has reached every sample before and the backward chain every one
     after, at the pair where their postures differ least; the posture change there is a lifted joint-space
-    move (:func:`_posture_change`). Tried at the lifts of :data:`OTHER_LIFTS` in order, at each the move
+    move (:func:`posture_change`). Tried at the lifts of :data:`OTHER_LIFTS` in order, at each the move
     across turning the short way, then the long way round (a wrist joint that cannot turn past its limit turns
-    the other way); taken in place (``limit_gain``: :func:`_solve_chains`'s). Returns ``{move: (across poses
+    the other way); taken in place (``limit_gain``: :func:`solve_chains`'s). Returns ``{move: (across poses
     before the meeting (n, 3), (n, 3, 3), those after it)}`` for the G-code's travel block."""
     bad = sorted({m for c, (m, _p, _g) in enumerate(info) if m in alt and not _reached(cp[c], cr[c], pos_tol_mm).all()})
     inside: dict = {}
@@ -272,7 +278,7 @@ def _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, o
             new += [(X, RX), (X[::-1], RX[::-1])]
             starts += [q[prev], q[i]]
             where.append((m, prev, len(up[0]), len(across[0]), f * lift))
-        aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new, limit_gain=limit_gain)
+        aq, ap, ar = solve_chains(arm, tcp_mm, np.stack(starts), new, limit_gain=limit_gain)
         for k, (m, prev, n_up, n_ac, lift) in enumerate(where):
             X, RX = new[2 * k]
             n = len(X)
@@ -307,11 +313,11 @@ def _reached(cp, cr, pos_tol_mm) -> np.ndarray:
 
 
 def _move_samples(P, N, R, prev, i, lift, long_way: bool = False):
-    """``(up, across, down)``: the samples (:func:`_line`) of the travel move from waypoint ``prev`` to ``i``
+    """``(up, across, down)``: the samples (:func:`line_samples`) of the travel move from waypoint ``prev`` to ``i``
     lifted ``lift`` mm along ``N`` (their :func:`lift_axes`; module doc; ``long_way``: the move across turns the other way)."""
     L1, L2 = P[prev] + lift * N[prev], P[i] + lift * N[i]
-    return (_line(P[prev], L1, R[prev], R[prev], False), _line(L1, L2, R[prev], R[i], False, long_way),
-            _line(P[i], L2, R[i], R[i], False))
+    return (line_samples(P[prev], L1, R[prev], R[prev], False), line_samples(L1, L2, R[prev], R[i], False, long_way),
+            line_samples(P[i], L2, R[i], R[i], False))
 
 
 #: The lifts (times the move's own) a travel move the arm does not reach is tried at again, in order: higher
@@ -326,7 +332,7 @@ def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_
     from the next stroke's start, meeting above the stroke's end: the same TCP poses, another joint path), then
     both ways at the other lifts of :data:`OTHER_LIFTS` (the G-code lifts it as ``moves[m]["lift_mm"]`` says);
     the first that reaches every sample is taken in place (``chains``, ``info`` and the solutions). With
-    ``limit_gain`` (:func:`_solve_chains`'s) the forward chain at the move's own lift is tried too."""
+    ``limit_gain`` (:func:`solve_chains`'s) the forward chain at the move's own lift is tried too."""
     bad = {m for c, (m, _part, _g) in enumerate(info) if m in alt and not _reached(cp[c], cr[c], pos_tol_mm).all()}
     fwd = {m: c for c, (m, part, _g) in enumerate(info) if m in bad and part == "fwd"}
     bwd = {m: c for c, (m, part, _g) in enumerate(info) if m in bad and part == "bwd"}
@@ -345,7 +351,7 @@ def _other_way_round(arm, tcp_mm, q, alt, chains, q0, info, cq, cp, cr, pos_tol_
                     new += [(np.r_[up[0], across[0]], np.r_[up[1], across[1]]), down]
                 starts += [q[prev], q[i]]
                 where.append((m, prev, len(new[-2][0]), len(new[-1][0]), back, f * lift))
-            aq, ap, ar = _solve_chains(arm, tcp_mm, np.stack(starts), new, limit_gain=limit_gain)
+            aq, ap, ar = solve_chains(arm, tcp_mm, np.stack(starts), new, limit_gain=limit_gain)
             for k, (m, prev, n_a, n_b, bk, lift) in enumerate(where):
                 a, b = 2 * k, 2 * k + 1
                 if not (_reached(ap[a], ar[a], pos_tol_mm).all() and _reached(ap[b], ar[b], pos_tol_mm).all()):
@@ -382,9 +388,35 @@ def _retried(arm, tcp_mm, q, alt, chains, q0, info, sol, pos_tol_mm, G, own_mm, 
     return inside
 
 
+def posture_record(mo: dict, qa, b_end, pc, vlim, Xs: list, Rs: list) -> None:
+    """Record on the travel move ``mo`` the lifted posture change ``pc`` (:func:`posture_change`'s, from joints
+    ``qa`` to ``b_end = (position, orientation, joints)``, the other chain's end): its samples' count, joint step and
+    time, and its ``G0`` poses appended to the block's ``Xs``, ``Rs`` (every :data:`G0_STEP_DEG` and onto ``b_end``)
+    with ``posture_lines``, ``posture_u``, ``posture_dq``, ``posture_q`` for the timing
+    (:func:`jaxplan.robot.timing.posture_feeds`)."""
+    Qc, Pc_, Rc_, steps_c = pc
+    mo["n_samples"] += len(Qc)
+    mo["posture_change_samples"] = len(Qc)
+    mo["max_step_deg"] = round(max(mo["max_step_deg"], float(steps_c.max(initial=0.0))), 3)
+    t_pc = joint_time(np.r_[qa[None], Qc, b_end[2][None]], vlim)
+    mo["joint_time_s"] += t_pc
+    mo["posture_joint_time_s"] = round(t_pc, 6)
+    every = max(1, int(round(G0_STEP_DEG / STEP_DEG)))
+    k0 = len(Xs)  # the G0 lines into the posture change's poses and onto the other chain's end
+    Xs += list(Pc_[every - 1::every])
+    Rs += list(Rc_[every - 1::every])
+    Xs.append(b_end[0]), Rs.append(b_end[1])
+    n_pc = len(Qc) + 1  # the joint-space move's steps
+    mo["posture_lines"] = [k0, len(Xs)]
+    mo["posture_u"] = [float(u) for u in np.r_[np.arange(every, n_pc, every)[:len(Pc_[every - 1::every])], n_pc]
+                       / n_pc]
+    mo["posture_dq"] = [float(v) for v in b_end[2] - qa]
+    mo["posture_q"] = [[float(v) for v in qa], [float(v) for v in b_end[2]]]  # its two ends, rad
+
+
 def _blocks(arm, tcp_mm, moves, chains, info, cq, q0, PNR, G, own_mm, vlim, inside, posture_change_deg, out) -> dict:
     """The G-code's travel block of every travel move (:attr:`Travel.blocks`): lift, the across poses of a
-    meeting inside (:func:`_meet_inside`), the posture change's poses (:func:`_posture_change`, its samples
+    meeting inside (:func:`_meet_inside`), the posture change's poses (:func:`posture_change`, its samples
     appended to the sample lists ``out`` = ``(points, rotations, q, reached, move, step, deposit)``), above the
     next waypoint, onto it."""
     P, N, R = PNR
@@ -405,29 +437,13 @@ def _blocks(arm, tcp_mm, moves, chains, info, cq, q0, PNR, G, own_mm, vlim, insi
             Rs += list(seq[1][_every(len(seq[0]))])
         elif np.linalg.norm(a_end[0] - L1) > 1e-6:
             Xs.append(a_end[0]), Rs.append(a_end[1])
-        pc = _posture_change(arm, tcp_mm, a_end[2], b_end[2], posture_change_deg)
+        pc = posture_change(arm, tcp_mm, a_end[2], b_end[2], posture_change_deg)
         if pc is not None:
             Qc, Pc_, Rc_, steps_c = pc
             pts.append(Pc_), rots.append(Rc_), qs.append(Qc), reached.append(np.ones(len(Qc), bool))
             steps.append(steps_c), mv.append(np.full(len(Qc), m))
             dep.append(np.full(len(Qc), G[mo["from"]] + own_mm))
-            mo["n_samples"] += len(Qc)
-            mo["posture_change_samples"] = len(Qc)
-            mo["max_step_deg"] = round(max(mo["max_step_deg"], float(steps_c.max(initial=0.0))), 3)
-            t_pc = joint_time(np.r_[a_end[2][None], Qc, b_end[2][None]], vlim)
-            mo["joint_time_s"] += t_pc
-            mo["posture_joint_time_s"] = round(t_pc, 6)
-            every = max(1, int(round(G0_STEP_DEG / STEP_DEG)))
-            k0 = len(Xs)  # the G0 lines into the posture change's poses and onto the other chain's end
-            Xs += list(Pc_[every - 1::every])
-            Rs += list(Rc_[every - 1::every])
-            Xs.append(b_end[0]), Rs.append(b_end[1])
-            n_pc = len(Qc) + 1  # the joint-space move's steps
-            mo["posture_lines"] = [k0, len(Xs)]
-            mo["posture_u"] = [float(u) for u in np.r_[np.arange(every, n_pc, every)[:len(Pc_[every - 1::every])], n_pc]
-                               / n_pc]
-            mo["posture_dq"] = [float(v) for v in b_end[2] - a_end[2]]
-            mo["posture_q"] = [[float(v) for v in a_end[2]], [float(v) for v in b_end[2]]]  # its two ends, rad
+            posture_record(mo, a_end[2], b_end, pc, vlim, Xs, Rs)
         if seq is not None:
             Xs += list(seq[2][_every(len(seq[2]))])
             Rs += list(seq[3][_every(len(seq[2]))])
@@ -447,7 +463,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
     the lift (mm) of the travel move onto waypoint ``i`` where it is not the default (a move lifted higher to
     clear the patient, :func:`jaxplan.robot.api.export_toolpath`); ``posture_change_deg``: where the two chains
     of a move meet with a joint difference above it (the jump bound), the arm's posture change there is a
-    joint-space move, sampled, checked and written (:func:`_posture_change`); below it, one step as any."""
+    joint-space move, sampled, checked and written (:func:`posture_change`); below it, one step as any."""
     P, N = path.points, lift_axes(R)  # the lift directions: back along each nozzle's axis
     meta = path.meta or {}
     if layer_lift_mm is None:
@@ -459,7 +475,7 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
     alt = {}  # travel move -> (from, to, lift, P, N, R): to sample it again (the other way round, other lifts)
     if len(ok):
         first, last = int(ok[0]), int(ok[-1])
-        Ps, Rs = _line(P[first], P[first] + clearance_mm * N[first], R[first], R[first], False)
+        Ps, Rs = line_samples(P[first], P[first] + clearance_mm * N[first], R[first], R[first], False)
         moves.append({"kind": "approach", "from": None, "to": first})
         chains.append((Ps, Rs)), q0.append(q[first]), info.append((0, "bwd", G[first] - own_mm - 1.0))
         prev = first
@@ -478,14 +494,14 @@ def travel_moves(arm, tcp_mm, path, q: np.ndarray, R: np.ndarray, reachable: np.
                 chains.append(down), q0.append(q[i]), info.append((m, "bwd", G[prev] + own_mm))
                 alt[m] = (prev, i, lift, P, N, R)
             prev = i
-        Ps, Rs = _line(P[last], P[last] + clearance_mm * N[last], R[last], R[last], False)
+        Ps, Rs = line_samples(P[last], P[last] + clearance_mm * N[last], R[last], R[last], False)
         moves.append({"kind": "retract", "from": last, "to": None})
         chains.append((Ps, Rs)), q0.append(q[last]), info.append((len(moves) - 1, "fwd", G[last]))
     if not chains:
         z = np.zeros((0, 3))
         return Travel(z, np.zeros((0, 3, 3)), np.zeros((0, arm.n_dof)), np.zeros(0, bool), np.zeros(0, int), [],
                       np.zeros(0), np.zeros(0))
-    cq, cp, cr = _solve_chains(arm, tcp_mm, np.stack(q0), chains)
+    cq, cp, cr = solve_chains(arm, tcp_mm, np.stack(q0), chains)
     inside = _retried(arm, tcp_mm, q, alt, chains, q0, info, (cq, cp, cr), pos_tol_mm, G, own_mm, moves)
     pts, rots, qs, reached, mv, steps, dep = [], [], [], [], [], [], []
     ends = {}

@@ -112,7 +112,7 @@ def test_a_posture_change_is_timed_by_the_joints_limits_not_the_travel_speed():
     pik = solve_path(ARM, TCP, P, -N, math.radians(10), stroke=st, normals=N)
     q, R = pik.result.q.copy(), pik.result.tcp[:, :3, :3]
     seed = np.clip(q[4] + np.radians([40.0, 0, -60.0, 0, 40.0, 0, 0]), ARM.lower, ARM.upper)
-    cq, cp, cr = TR._solve_chains(ARM, TCP, seed[None], [(P[5:], R[5:])], iters=200)
+    cq, cp, cr = TR.solve_chains(ARM, TCP, seed[None], [(P[5:], R[5:])], iters=200)
     assert (cp[0] < 0.05).all() and (cr[0] < 0.05).all()
     q[5:] = cq[0]
     ok = np.ones(10, bool)
