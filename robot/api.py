@@ -137,7 +137,8 @@ class Export:
                           travel_feed_mm_s=self.travel_feed_mm_s,
                           travel_blocks=None if self.travel is None else self.travel.blocks,
                           travel_line_feeds=None if self.posture_feeds is None
-                          else {i: v[0] for i, v in self.posture_feeds.items()})
+                          else {i: v[0] for i, v in self.posture_feeds.items()},
+                          travel_via_mm=None if self.travel is None else self.travel.vias())
 
     def write(self, poses_csv=None, poses_json=None, joints_csv=None, gcode=None, header=None) -> None:
         """Write the named files (atomically; see :mod:`jaxplan.robot.export`)."""
@@ -390,11 +391,13 @@ def _travel_and_clearance(arm, tcp_mm, chk, config, cloud, tool, beads):
     """The IK-checked travel moves and, with an obstacle, the clearance check; ``(travel, clearance or None,
     travel IK s, collision check s)``. A travel move whose lifted samples hit the scan or the beads is lifted
     higher (2, then 3 times its lift) and checked again; kept where it collides less (each posture change that
-    collides tried joint by joint, :func:`jaxplan.robot.posture.clearance_check`)."""
+    collides tried joint by joint, :func:`jaxplan.robot.posture.clearance_check`); a move that collides at every lift
+    tried is routed through a via pose above it (:func:`jaxplan.robot.via.via_travel`)."""
     import time
 
     from .posture import clearance_check
     from .travel import travel_moves
+    from .via import via_travel
 
     R = chk.ik.result.tcp[:, :3, :3]
 
@@ -426,4 +429,10 @@ def _travel_and_clearance(arm, tcp_mm, chk, config, cloud, tool, beads):
         if len(clear2["collisions"]) > len(clear["collisions"]):
             break
         trav, clear = trav2, clear2
+    trav2, routed = via_travel(arm, tcp_mm, chk.path, chk.q, R, trav, clear, cloud, tool, beads, config.pos_tol_mm,
+                               config.jump_bound_deg)
+    if routed:  # a move still hit at every lift: through a via pose above it (its posture change checked again)
+        trav2, clear2 = check(trav2)
+        if len(clear2["collisions"]) < len(clear["collisions"]):
+            trav, clear = trav2, clear2
     return trav, clear, t_travel, time.perf_counter() - t0

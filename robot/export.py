@@ -135,7 +135,7 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
                header: list | None = None, reasons=None, purge_mm3: float = 2.0,
                layer_lift_mm: float | None = None, feed_mm_s=None, deposit_lengths=None,
                travel_lift_mm: dict | None = None, travel_feed_mm_s=None, travel_blocks: dict | None = None,
-               travel_line_feeds: dict | None = None) -> str:
+               travel_line_feeds: dict | None = None, travel_via_mm: dict | None = None) -> str:
     """The G-code program (flavour and blocks in the module doc) as a string.
 
     Args:
@@ -163,6 +163,8 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
       travel_line_feeds: ``{i: (n,) mm/s}``: per ``G0`` line of the travel block onto waypoint ``i`` (its
         ``travel_blocks`` poses) its own feed where finite (a lifted posture change's lines,
         :func:`jaxplan.robot.timing.posture_feeds`), else the block's travel feed.
+      travel_via_mm: ``{i: mm}``: the travel moves onto waypoint ``i`` routed through a via pose that high
+        (:mod:`jaxplan.robot.via`; their ``travel_blocks`` poses: lift, via, above ``i``, onto it).
     """
     g = _Program(path, R, reachable, reasons, clearance_mm, purge_mm3, layer_lift_mm, feed_mm_s, deposit_lengths,
                  speed_mm_s, travel_speed_mm_s, filament_diameter_mm, flow, syringe_diameter_mm)
@@ -170,6 +172,7 @@ def gcode_text(path, R, reachable, speed_mm_s: float, travel_speed_mm_s: float, 
     g.travel_feed = None if travel_feed_mm_s is None else np.asarray(travel_feed_mm_s, np.float64)
     g.blocks = dict(travel_blocks or {})
     g.line_feeds = dict(travel_line_feeds or {})
+    g.via = dict(travel_via_mm or {})
     g.header(header)
     printed = path.printed
     for i in range(len(path)):
@@ -213,6 +216,7 @@ class _Program:
         self.travel_feed = None  # (M,) the travel block's feed into each stroke start where it is lowered
         self.blocks: dict = {}  # {waypoint: (positions, orientations)} of a travel block's G0 poses
         self.line_feeds: dict = {}  # {waypoint: (n,) mm/s} a travel block's G0 lines' own feeds (nan: the block's)
+        self.via: dict = {}  # {waypoint: mm} the travel moves routed through a via pose that high
 
     def pose(self, i, lift=0.0) -> str:
         x, y, z = self.P[i] + lift * self.N[i]
@@ -302,7 +306,10 @@ class _Program:
             fs = [ft if not np.isfinite(v) else f"F{_fmt(round(v * 60.0, 1), 1)}" for v in lf]
             g0 = [f"G0 X{_fmt(x)} Y{_fmt(y)} Z{_fmt(z)} A{_fmt(a)} B{_fmt(b)} C{_fmt(c)} {f}"
                   for (x, y, z), (a, b, c), f in zip(blk[0], abc, fs)]
-            g0.insert(1, f"; posture change (a joint-space move, lifted): {len(g0) - 3} G0 pose(s) along it")
+            h = self.via.get(int(i))
+            g0.insert(1, f"; posture change (a joint-space move, lifted): {len(g0) - 3} G0 pose(s) along it" if h is None
+                      else f"; via pose {_fmt(h)} mm above the two waypoints, over what the move across would hit"
+                      + (f"; a lifted posture change of {len(g0) - 4} G0 pose(s)" if len(g0) > 4 else ""))
         else:
             g0 = [f"G0 {self.pose(last, lift)} {ft}", f"G0 {self.pose(i, lift)} {ft}", f"G0 {self.pose(i)} {ft}"]
         self.out.append(g0[0])
