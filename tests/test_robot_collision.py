@@ -329,7 +329,7 @@ def test_a_posture_change_between_strokes_is_a_checked_timed_joint_space_move():
     # stroke 1 again, the same TCP poses, from a swung elbow: joints 1, 3, 5 turned (a self-motion seed)
     seed = q[4] + np.radians([40.0, 0, -60.0, 0, 40.0, 0, 0])
     seed = np.clip(seed, ARM.lower, ARM.upper)
-    cq, cp, cr = TR._solve_chains(ARM, TCP, seed[None], [(P[5:], R[5:])], iters=200)
+    cq, cp, cr = TR.solve_chains(ARM, TCP, seed[None], [(P[5:], R[5:])], iters=200)
     assert (cp[0] < 0.05).all() and (cr[0] < 0.05).all()
     q[5:] = cq[0]
     assert np.degrees(np.abs(q[5] - q[4]).max()) > 30.0
@@ -364,7 +364,7 @@ def test_a_posture_change_between_strokes_is_a_checked_timed_joint_space_move():
 
 
 def test_the_move_across_the_long_way_round_turns_the_other_way_about_the_same_axis():
-    """``travel._line(..., long_way=True)`` (the move across that a meeting inside a travel move tries when the
+    """``travel.line_samples(..., long_way=True)`` (the move across that a meeting inside a travel move tries when the
     short turn drives a wrist joint past its limit): from R0 to R1, 150 deg apart about an axis, it turns
     210 deg about that axis the other way, in steps of at most 1 deg (and 1 mm), ending exactly at R1; the
     short way turns 150 deg. The positions are the same straight line both ways."""
@@ -380,7 +380,7 @@ def test_the_move_across_the_long_way_round_turns_the_other_way_about_the_same_a
     R1 = R0 @ Rotation.from_rotvec(math.radians(150.0) * ax).as_matrix()
     p0, p1 = np.zeros(3), np.array([30.0, 0.0, 0.0])
     for long_way, total in ((False, 150.0), (True, 210.0)):
-        P, R = TR._line(p0, p1, R0, R1, False, long_way)
+        P, R = TR.line_samples(p0, p1, R0, R1, False, long_way)
         steps = [TR._angle_deg(a, b) for a, b in zip(np.r_[R0[None], R[:-1]], R)]
         assert max(steps) <= TR.STEP_DEG + 1e-9 and sum(steps) == pytest.approx(total, abs=1e-6)
         np.testing.assert_allclose(R[-1], R1, atol=1e-9)
@@ -549,7 +549,7 @@ def test_a_posture_change_that_swings_a_link_through_the_scan_is_done_joint_by_j
     q, T = pik.result.q.copy(), pik.result.tcp
     R = T[:, :3, :3]
     seed = q[4] * np.r_[1, 1, 1, 1, 1, -1, 1] - np.pi * np.sign(q[4]) * np.r_[0, 0, 0, 0, 1, 0, 1]  # the wrist flipped
-    q[5:] = TR._solve_chains(ARM, TCP, seed[None], [(P[5:], R[5:])], iters=200)[0][0]
+    q[5:] = TR.solve_chains(ARM, TCP, seed[None], [(P[5:], R[5:])], iters=200)[0][0]
     ok = np.ones(10, bool)
     tr = TR.travel_moves(ARM, TCP, tp, q, R, ok, 5.0, 0.1, posture_change_deg=10.0)
     m = tr.moves[1]
@@ -604,3 +604,74 @@ def test_a_posture_change_that_swings_a_link_through_the_scan_is_done_joint_by_j
     alim = accel_limits(ARM, cfg.joint_accel_rad_s2)[0]
     need = sum(ptp_time(e - s, SAFETY * np.asarray(ARM.velocity), SAFETY * alim) for s, e in pcs)
     assert posture_feeds(trav, tp, ARM.velocity, alim, 1e9)[5][2] >= need - 1e-6
+
+
+def _fold_scene(theta_deg=50.0, fin_mm=14.0):
+    """Two 3-waypoint strokes 6 mm apart on the two slopes of a tent (base frame, about 600 mm in front of the
+    arm), each slope's normal ``theta_deg`` off vertical and facing away from the other, and a thin fin on the
+    crest up to ``fin_mm``: a fold whose two walls face apart. ``(tp, P, N, stroke, cloud)``."""
+    import math
+
+    t = math.radians(theta_deg)
+    y = np.array([-4.0, -3.0, -2.0, 2.0, 3.0, 4.0])
+    x = np.r_[np.full(3, -3.0), np.full(3, 3.0)]
+    P = np.c_[600.0 + x, y, np.full(6, 134.0)]
+    N = np.c_[np.sign(x) * math.sin(t), np.zeros(6), np.full(6, math.cos(t))]
+    st = np.r_[0, 0, 0, 1, 1, 1]
+    gx, gy = np.meshgrid(np.arange(-8.0, 8.01, 0.25), np.arange(-8.0, 8.01, 0.25))
+    tent = np.c_[600.0 + gx.ravel(), gy.ravel(), 134.0 + (3.0 - np.abs(gx.ravel())) * math.tan(t)]
+    fz, fy = np.meshgrid(np.arange(3.0 * math.tan(t), fin_mm + 1e-9, 0.25), np.arange(-8.0, 8.01, 0.25))
+    fin = np.c_[np.full(fz.size, 600.0), fy.ravel(), 134.0 + fz.ravel()]
+    return ToolPath(P, N, np.zeros(6, int), st, st), P, N, st, np.r_[tent, fin]
+
+
+def test_a_travel_move_over_a_fold_whose_walls_face_apart_goes_through_a_via_pose():
+    """Two strokes on the two walls of a fold that face apart (lift axes 100 deg apart) and a fin on its crest: the
+    straight move across between the lifted poses cuts the fin at 5, 10 and 15 mm of lift (the export's lifts);
+    routed through a via pose above the fold (:mod:`jaxplan.robot.via`) every sample is reached and clears, the
+    route's samples pass through the via pose, and the G-code's travel block writes its poses (lift, via, above the
+    next waypoint, onto it) as checked, and a move that clears keeps its straight route."""
+    import math
+
+    from jaxplan.robot import travel as TR
+    from jaxplan.robot.arm import load_arm
+    from jaxplan.robot.collision import DEFAULT_TOOL, export_clearance
+    from jaxplan.robot.export import gcode_text
+    from jaxplan.robot.ik import solve_path
+    from jaxplan.robot.tcp import default_tcp
+    from jaxplan.robot.via import via_pose, via_travel
+
+    ARM, TCP = load_arm(), default_tcp()
+    tp, P, N, st, cloud = _fold_scene()
+    pik = solve_path(ARM, TCP, P, -N, math.radians(10), stroke=st, normals=N)
+    assert pik.result.converged.all()
+    q, R, ok = pik.result.q, pik.result.tcp[:, :3, :3], pik.result.converged
+    U = TR.lift_axes(R)
+    assert math.degrees(math.acos(U[2] @ U[3])) > 80.0  # the walls face apart
+    for lift in (5.0, 10.0, 15.0):  # the straight move across hits the fin at every lift the export tries
+        tr = TR.travel_moves(ARM, TCP, tp, q, R, ok, 5.0, 0.1, lift_mm={3: lift})
+        cl = export_clearance(ARM, tp, q, R, ok, cloud, travel=tr)
+        assert tr.moves[1]["reached"] and [c["move"] for c in cl["collisions"]] == ["travel 1"], lift
+    tr2, done = via_travel(ARM, TCP, tp, q, R, tr, cl, cloud, DEFAULT_TOOL, None, 0.1, 10.0)
+    m = tr2.moves[1]
+    assert done == [1] and m["via_mm"] in (20.0, 40.0, 60.0) and m["reached"] and m["max_step_deg"] <= 10.0
+    assert tr2.reached[tr2.move == 1].all() and tr2.summary(10.0)["n_via"] == 1
+    cl2 = export_clearance(ARM, tp, q, R, ok, cloud, travel=tr2)
+    assert cl2["collisions"] == [] and cl2["clearance"]["travel_mm"] > 0
+    V, _ = via_pose(P, U, R, 2, 3, m["via_mm"])
+    k = tr2.move == 1
+    assert np.linalg.norm(tr2.points[k] - V, axis=1).min() < 1e-9  # the via pose is a checked sample
+    X, RX = tr2.blocks[3]
+    np.testing.assert_allclose(X[[0, 1, -2, -1]], [P[2] + 15.0 * U[2], V, P[3] + 15.0 * U[3], P[3]], atol=1e-9)
+    for x in X:  # every G0 pose of the block is one of the samples checked
+        assert np.linalg.norm(tr2.points[k] - x, axis=1).min() < 1e-6 or np.allclose(x, P[3])
+    g = gcode_text(tp, R, ok, 5.0, 5.0, 0.41, 1.0, None, 5.0, travel_blocks=tr2.blocks, travel_via_mm=tr2.vias())
+    blk = g.split("; travel 1")[1].split("\nG1")[0].splitlines()
+    assert any(ln.startswith("; via pose") for ln in blk)
+    xyz = np.array([[float(t[1:]) for t in ln.split()[1:4]] for ln in blk if ln.startswith("G0")])
+    np.testing.assert_allclose(xyz, X, atol=1e-3)
+    low = cloud[cloud[:, 2] < 134.0 + 3.0]  # the tent without the fin: the straight move clears, nothing routed
+    tr0 = TR.travel_moves(ARM, TCP, tp, q, R, ok, 5.0, 0.1)
+    cl0 = export_clearance(ARM, tp, q, R, ok, low, travel=tr0)
+    assert cl0["collisions"] == []
+    assert via_travel(ARM, TCP, tp, q, R, tr0, cl0, low, DEFAULT_TOOL, None, 0.1, 10.0) == (tr0, [])
