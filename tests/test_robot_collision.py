@@ -674,4 +674,5 @@ def test_a_travel_move_over_a_fold_whose_walls_face_apart_goes_through_a_via_pos
     tr0 = TR.travel_moves(ARM, TCP, tp, q, R, ok, 5.0, 0.1)
     cl0 = export_clearance(ARM, tp, q, R, ok, low, travel=tr0)
     assert cl0["collisions"] == []
-    assert via_travel(ARM, TCP, tp, q, R, tr0, cl0, low, DEFAULT_TOOL, None, 0.1, 10.0) == (tr0, [])
+    tr1, done0 = via_travel(ARM, TCP, tp, q, R, tr0, cl0, low, DEFAULT_TOOL, None, 0.1, 10.0)
+    assert done0 == [] and tr1 is tr0
