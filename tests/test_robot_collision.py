@@ -627,7 +627,7 @@ def _fold_scene(theta_deg=50.0, fin_mm=14.0):
 
 def test_a_travel_move_over_a_fold_whose_walls_face_apart_goes_through_a_via_pose():
     """Two strokes on the two walls of a fold that face apart (lift axes 100 deg apart) and a fin on its crest: the
-    straight move across between the lifted poses cuts the fin at 5, 10 and 15 mm of lift (the export's lifts);
+    straight move across between the lifted poses cuts the fin at every lift the export asks (5, 10, 15 mm);
     routed through a via pose above the fold (:mod:`jaxplan.robot.via`) every sample is reached and clears, the
     route's samples pass through the via pose, and the G-code's travel block writes its poses (lift, via, above the
     next waypoint, onto it) as checked, and a move that clears keeps its straight route."""
@@ -662,7 +662,8 @@ def test_a_travel_move_over_a_fold_whose_walls_face_apart_goes_through_a_via_pos
     k = tr2.move == 1
     assert np.linalg.norm(tr2.points[k] - V, axis=1).min() < 1e-9  # the via pose is a checked sample
     X, RX = tr2.blocks[3]
-    np.testing.assert_allclose(X[[0, 1, -2, -1]], [P[2] + 15.0 * U[2], V, P[3] + 15.0 * U[3], P[3]], atol=1e-9)
+    h = m["lift_mm"]  # the lift the arm reaches the move at (the export asked 15 mm)
+    np.testing.assert_allclose(X[[0, 1, -2, -1]], [P[2] + h * U[2], V, P[3] + h * U[3], P[3]], atol=1e-9)
     for x in X:  # every G0 pose of the block is one of the samples checked
         assert np.linalg.norm(tr2.points[k] - x, axis=1).min() < 1e-6 or np.allclose(x, P[3])
     g = gcode_text(tp, R, ok, 5.0, 5.0, 0.41, 1.0, None, 5.0, travel_blocks=tr2.blocks, travel_via_mm=tr2.vias())
