@@ -11,7 +11,9 @@ every sample is IK-checked as the travel moves' are (:func:`~jaxplan.robot.trave
 the stroke's end, backwards from the next stroke's start, the two chains meeting above the next waypoint, at the
 via pose or above the stroke's end; plainly, then with the self-motion off the joint limits), and the first
 whose samples are all reached, with no joint jump, and clear the scan and the beads (the tool and the links,
-with a lifted posture change where the chains meet with postures apart) is taken: its samples replace the
+with a lifted posture change where the chains meet with postures apart; where no height's posture change clears,
+the lowest whose route does, its posture change then tried joint by joint, :mod:`jaxplan.robot.posture`) is
+taken: its samples replace the
 move's, its ``G0`` poses (lift, via, above the next waypoint, onto it) the travel block, and the move records
 ``via_mm``. A move no height clears keeps its straight move across (and its collision is reported).
 """
@@ -141,8 +143,8 @@ def via_travel(arm, tcp_mm, path, q, R, trav, clear: dict, cloud, tool, beads, p
                heights=VIA_HEIGHTS_MM):
     """``(travel, moves routed)``: ``trav`` (:class:`~jaxplan.robot.travel.Travel`) with every travel move that
     ``clear`` (:func:`~jaxplan.robot.collision.export_clearance`'s) finds colliding on its lifted samples routed
-    through the lowest via pose of ``heights`` that is reached and clears (module doc); ``trav`` itself where none
-    is. ``q``, ``R``: the waypoints' joints and TCP orientations."""
+    through the lowest via pose of ``heights`` that is reached and clears (module doc; its posture change too, else
+    the lowest whose route clears); ``trav`` itself where none is. ``q``, ``R``: the waypoints' joints and TCP orientations."""
     from scipy.spatial import cKDTree
 
     from .travel import lift_axes
@@ -162,23 +164,28 @@ def via_travel(arm, tcp_mm, path, q, R, trav, clear: dict, cloud, tool, beads, p
     arrays = {f: getattr(trav, f) for f in fields}
     moves, blocks, done = [dict(m) for m in trav.moves], dict(trav.blocks or {}), []
     for m in ms:
+        found, fallback = None, None
         for h in heights:
-            found = None
             for cand in cands.get((m, h), []):
                 parts, block, rec = _route(arm, tcp_mm, q, P, R, G, own_mm, moves[m], m, cand, jump_deg, vlim)
-                if _clears(arm, cloud, tree, tool, beads, parts) >= 0:
-                    found = parts, block, rec
+                if _clears(arm, cloud, tree, tool, beads, parts[:2]) < 0:
+                    continue
+                if len(parts) == 2 or _clears(arm, cloud, tree, tool, beads, parts[2:]) >= 0:
+                    found = parts, block, {**rec, "via_mm": float(h)}
                     break
-            if found is None:
-                continue
-            parts, block, rec = found
-            keep = arrays["move"] != m
-            arrays = {f: np.concatenate([arrays[f][keep]] + [p[j].astype(arrays[f].dtype) for p in parts])
-                      for j, f in enumerate(fields)}
-            moves[m] = {**rec, "via_mm": float(h)}
-            blocks[int(rec["to"])] = block
-            done.append(m)
-            break
+                fallback = fallback or (parts, block, {**rec, "via_mm": float(h)})
+            if found is not None:
+                break
+        found = found or fallback  # the route clears, its posture change left to be done joint by joint
+        if found is None:
+            continue
+        parts, block, rec = found
+        keep = arrays["move"] != m
+        arrays = {f: np.concatenate([arrays[f][keep]] + [p[j].astype(arrays[f].dtype) for p in parts])
+                  for j, f in enumerate(fields)}
+        moves[m] = rec
+        blocks[int(rec["to"])] = block
+        done.append(m)
     if not done:
         return trav, []
     return replace(trav, moves=moves, blocks=blocks, **arrays), done
