@@ -671,9 +671,5 @@ def test_a_travel_move_over_a_fold_whose_walls_face_apart_goes_through_a_via_pos
     assert any(ln.startswith("; via pose") for ln in blk)
     xyz = np.array([[float(t[1:]) for t in ln.split()[1:4]] for ln in blk if ln.startswith("G0")])
     np.testing.assert_allclose(xyz, X, atol=1e-3)
-    low = cloud[cloud[:, 2] < 134.0 + 3.0]  # the tent without the fin: the straight move clears, nothing routed
-    tr0 = TR.travel_moves(ARM, TCP, tp, q, R, ok, 5.0, 0.1)
-    cl0 = export_clearance(ARM, tp, q, R, ok, low, travel=tr0)
-    assert cl0["collisions"] == []
-    tr1, done0 = via_travel(ARM, TCP, tp, q, R, tr0, cl0, low, DEFAULT_TOOL, None, 0.1, 10.0)
-    assert done0 == [] and tr1 is tr0
+    tr3, done3 = via_travel(ARM, TCP, tp, q, R, tr2, cl2, cloud, DEFAULT_TOOL, None, 0.1, 10.0)
+    assert done3 == [] and tr3 is tr2  # a move that clears is left as it is
