@@ -119,9 +119,11 @@ def test_second_layer_over_the_first_and_a_planted_bead():
 
 
 def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
-    """Two strokes 20 mm apart and a post 20 mm high between them: the waypoints clear it, the travel move
-    (lifted 5 mm, straight across; tried again at 10 and 15 mm) runs into it: reported as a lifted pose of that
-    move, and refused. A post 8 mm high is cleared by the move lifted 10 mm (the G-code lifts it so)."""
+    """Two strokes 20 mm apart and a post between them: the waypoints clear it. A post 20 mm high: the travel move
+    (lifted 5 mm, straight across; tried again at 10 and 15 mm) runs into it, so it is routed over the post through
+    a via pose (:mod:`jaxplan.robot.via`), which clears it (the G-code's block says so). A post 100 mm high, above
+    every via height: reported as a lifted pose of that move, and refused. A post 8 mm high is cleared by the move
+    lifted 10 mm (the G-code lifts it so)."""
     from jaxplan.robot import api
 
     s1, s2 = _stroke(-10, -5, -10, 5), _stroke(10, 5, 10, -5)
@@ -130,19 +132,26 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
     g = np.arange(-20, 20.1, 0.5)
     X, Y = np.meshgrid(g, g)
     floor = np.c_[X.ravel(), Y.ravel(), np.zeros(X.size)]
-    zz = np.arange(0.25, 20.01, 0.25)
-    post = np.c_[np.zeros(len(zz) * 21), np.repeat(np.linspace(-5, 5, 21), len(zz)), np.tile(zz, 21)]
+
+    def post(h):
+        zz = np.arange(0.25, h + 0.01, 0.25)
+        return np.c_[np.zeros(len(zz) * 21), np.repeat(np.linspace(-5, 5, 21), len(zz)), np.tile(zz, 21)]
+
     assert api.export_toolpath(path, cloud_points=floor).clearance["collisions"] == []
+    ex = api.export_toolpath(path, cloud_points=np.r_[floor, post(20.0)])
+    m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
+    assert ex.clearance["collisions"] == [] and m.get("via_mm") is not None and m["via_mm"] > 20.0 - 5.0
+    assert ex.clearance["min_clearance_mm"] > 0 and "; via pose" in ex.gcode().split("; travel 1")[1]
     with pytest.raises(api.RefusedError, match=r"travel 1 from waypoint #10"):
-        api.export_toolpath(path, cloud_points=np.r_[floor, post])
-    ex = api.export_toolpath(path, cloud_points=np.r_[floor, post], allow_collisions=True)
+        api.export_toolpath(path, cloud_points=np.r_[floor, post(100.0)])
+    ex = api.export_toolpath(path, cloud_points=np.r_[floor, post(100.0)], allow_collisions=True)
     cols = ex.clearance["collisions"]
     assert cols and all(c["lifted"] and c["move"] == "travel 1" and c["clearance_mm"] < 0 for c in cols)
-    assert {c["link"] for c in cols} <= {"needle", "hub"}
-    low = np.r_[floor, post[post[:, 2] <= 8.0]]
+    low = np.r_[floor, post(8.0)]
     ex = api.export_toolpath(path, cloud_points=low)
     m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
     assert ex.clearance["collisions"] == [] and m["lift_mm"] == pytest.approx(10.0) and m["reached"]
+    assert m.get("via_mm") is None
     z = [float(t[1:]) for ln in ex.gcode().split("; travel 1")[1].splitlines()[1:3] for t in ln.split() if t[0] == "Z"]
     np.testing.assert_allclose(z, ex.path.points[10, 2] + 10.0, atol=1e-3)
 
