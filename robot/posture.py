@@ -56,28 +56,16 @@ def pieces(qa: np.ndarray, qb: np.ndarray, order) -> list:
     return out
 
 
-def _fk(arm, tcp_mm, Q):
-    """TCP poses ``(n, 4, 4)`` (mm) at joints ``Q`` (n, dof) rad."""
-    import torch
-
-    from .arm import DTYPE
-    from .ik import tcp_pose_and_jacobian
-
-    tcp = torch.as_tensor(np.asarray(tcp_mm, np.float64), dtype=DTYPE).clone()
-    tcp[:3, 3] /= 1000.0
-    T = tcp_pose_and_jacobian(arm, tcp, torch.as_tensor(np.asarray(Q), dtype=DTYPE), need_jacobian=False)[0].numpy()
-    T[:, :3, 3] *= 1000.0
-    return T
-
-
 def merged(arm, tcp_mm, parts) -> list:
     """``parts`` (:func:`pieces`) with each piece whose TCP stays within :data:`MIN_TCP_MM` of its start (a turn
     about the tool's own axis: the G-code times a ``G0`` line by its TCP length) moved together with the piece
     before it (the first: after it)."""
+    from .travel import tcp_poses
+
     out = list(parts)
     while len(out) > 1:
         u = np.linspace(0.0, 1.0, 9)
-        X = [_fk(arm, tcp_mm, a[None] + u[:, None] * (b - a)[None])[:, :3, 3] for a, b in out]
+        X = [tcp_poses(arm, tcp_mm, a[None] + u[:, None] * (b - a)[None])[:, :3, 3] for a, b in out]
         still = [k for k, x in enumerate(X) if np.linalg.norm(x - x[0], axis=1).max() < MIN_TCP_MM]
         if not still:
             break
@@ -106,18 +94,11 @@ def sampled(arm, tcp_mm, parts, step_deg: float, g0_every: int):
         rows += [k + j - 1 for j in at if j < n or not last]
         info.append({"dq": [float(v) for v in b - a], "u": [float(v) for v in at / n]})
         k += len(Q)
+    from .travel import tcp_poses
+
     Q = np.concatenate(Qs)
-    T = _fk(arm, tcp_mm, Q)
+    T = tcp_poses(arm, tcp_mm, Q)
     return Q, T[:, :3, 3], T[:, :3, :3], np.concatenate(steps), np.asarray(rows, int), info
-
-
-def _clearance(arm, tree, cloud, tool, beads, Q, P, R, g) -> float:
-    from .collision import TIP_EXCLUDE_MM, link_clearance, tool_clearance
-
-    G = None if beads is None else np.full(len(Q), g)
-    tc = tool_clearance(cloud, P, R[:, :, 2], tool, TIP_EXCLUDE_MM, tree, beads, G)
-    lc = link_clearance(cloud, arm, Q, tree, beads, G)
-    return float(np.minimum(tc.clearance_mm, lc.clearance_mm).min(initial=np.inf))
 
 
 def _first_clear(arm, tcp_mm, qa, qb, check):
@@ -149,6 +130,7 @@ def sequential_posture_changes(arm, tcp_mm, trav, clear: dict, cloud, tool, bead
     changes."""
     from scipy.spatial import cKDTree
 
+    from .collision import samples_clearance
     from .travel import joint_time
 
     hit = {int(c["move"].split()[-1]) for c in clear["collisions"] if c["lifted"] and c["move"].startswith("travel")}
@@ -169,7 +151,8 @@ def sequential_posture_changes(arm, tcp_mm, trav, clear: dict, cloud, tool, bead
         sl = slice(s0, s0 + n_old)
 
         def check(Q, P, R):
-            return _clearance(arm, tree, cloud, tool, beads, Q, P, R, g)  # noqa: B023  (called in this iteration)
+            G = None if beads is None else np.full(len(Q), g)  # noqa: B023  (called in this iteration)
+            return samples_clearance(arm, cloud, tree, tool, beads, Q, P, R, G)
 
         if check(arrays["q"][sl], arrays["points"][sl], arrays["rotations"][sl]) >= 0:
             continue

@@ -235,22 +235,28 @@ def posture_change(arm, tcp_mm, qa, qb, above_deg: float = 10.0):
     orientations (n, 3, 3), joint step into each (n,) deg)`` of the samples between the ends (the end
     ``qb`` is the other chain's last sample), or None when the postures differ by ``above_deg`` or less (one
     step, as between neighbouring samples)."""
-    import torch
-
-    from .arm import DTYPE
-    from .ik import tcp_pose_and_jacobian
-
     d = float(np.degrees(np.abs(qb - qa).max()))
     n = int(math.ceil(d / STEP_DEG))
     if n <= 1 or d <= above_deg:
         return None
     u = np.arange(1, n)[:, None] / n
     Q = qa[None] + u * (qb - qa)[None]
+    T = tcp_poses(arm, tcp_mm, Q)
+    return Q, T[:, :3, 3], T[:, :3, :3], np.full(len(Q), d / n)
+
+
+def tcp_poses(arm, tcp_mm, Q) -> np.ndarray:
+    """TCP poses ``(n, 4, 4)`` (positions in mm) at joints ``Q`` ``(n, dof)`` rad."""
+    import torch
+
+    from .arm import DTYPE
+    from .ik import tcp_pose_and_jacobian
+
     tcp = torch.as_tensor(np.asarray(tcp_mm, np.float64), dtype=DTYPE).clone()
     tcp[:3, 3] /= 1000.0
-    T, _ = tcp_pose_and_jacobian(arm, tcp, torch.as_tensor(Q, dtype=DTYPE), need_jacobian=False)
-    T = T.numpy()
-    return Q, T[:, :3, 3] * 1000.0, T[:, :3, :3], np.full(len(Q), d / n)
+    T = tcp_pose_and_jacobian(arm, tcp, torch.as_tensor(np.asarray(Q), dtype=DTYPE), need_jacobian=False)[0].numpy()
+    T[:, :3, 3] *= 1000.0
+    return T
 
 
 def _meet_inside(arm, tcp_mm, q, alt, chains, info, cq, cp, cr, pos_tol_mm, G, own_mm, moves,

@@ -130,13 +130,11 @@ def _route(arm, tcp_mm, q, P, R, G, own_mm, mo, m, cand, jump_deg, vlim):
 
 def _clears(arm, cloud, tree, tool, beads, parts) -> float:
     """The least clearance (mm) of the tool and the links over the samples ``parts`` (:func:`_route`'s)."""
-    from .collision import TIP_EXCLUDE_MM, link_clearance, tool_clearance
+    from .collision import samples_clearance
 
     X, RX, Q = (np.concatenate([p[f] for p in parts]) for f in (0, 1, 2))
     G = None if beads is None else np.concatenate([p[6] for p in parts])
-    tc = tool_clearance(cloud, X, RX[:, :, 2], tool, TIP_EXCLUDE_MM, tree, beads, G)
-    lc = link_clearance(cloud, arm, Q, tree, beads, G)
-    return float(np.minimum(tc.clearance_mm, lc.clearance_mm).min(initial=np.inf))
+    return samples_clearance(arm, cloud, tree, tool, beads, Q, X, RX, G)
 
 
 def via_travel(arm, tcp_mm, path, q, R, trav, clear: dict, cloud, tool, beads, pos_tol_mm: float, jump_deg: float,
