@@ -404,9 +404,21 @@ _line_hits = AotFunction("line_hits", jax.vmap(surface.line_hit, in_axes=(0, 0, 
 #: Queries of one :func:`_line_hits` call where a caller asks for fixed blocks (``block``; :func:`jaxplan.planner.map_path`
 #: does): every call then has this shape (the last block padded), so that a query's hit is the same float32
 #: numbers whatever else is asked with it (one path alone or in a batch of paths). Without ``block`` the queries
-#: go in one call padded to a bucket of sizes (:func:`bucket`), whose kernel XLA rounds differently for each
-#: size (by ~1e-9 mm; the wound fill, whose seeds and strokes amplify that, keeps it).
+#: go in one call padded to a size of :func:`hit_rows`, whose kernel XLA rounds differently for some sizes (by up
+#: to ~1e-5 mm; the wound fill, whose seeds and strokes amplify that, keeps it).
 HIT_BLOCK = 256
+
+#: The sizes a call of :func:`_line_hits` without ``block`` is padded to (:func:`hit_rows`): these, then powers of
+#: two (the padding repeats a real query and is dropped). XLA rounds the kernel alike over ranges of sizes, not at
+#: every size; the ladder keeps each size of the former one (sqrt 2 steps from 64) in its range on this project's
+#: CPU, so the fill's hits are the same with a third of the shapes (BENCHMARKS.md, issue 30, branch i30f).
+HIT_ROWS = (64, 256, 1184, 2048)
+
+
+def hit_rows(m: int) -> int:
+    """The queries a call of ``m`` queries is padded to (:data:`HIT_ROWS`, then powers of two)."""
+    size = next((k for k in HIT_ROWS if k >= m), None)
+    return size if size is not None else 1 << (max(int(m), 1) - 1).bit_length()
 
 
 def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, planar: bool, block: int | None = None):
@@ -414,7 +426,7 @@ def _hits(cloud_or_index, queries: np.ndarray, direction: np.ndarray | None, pla
     queries = np.asarray(queries, dtype=np.float64)
     idx, d2 = index.knn(queries, K_SURFACE, planar=planar)
     m = len(queries)
-    mp = bucket(m, 64) if block is None else max(1, -(-m // block)) * block
+    mp = hit_rows(m) if block is None else max(1, -(-m // block)) * block
     size = mp if block is None else block
     idx = np.concatenate([idx, np.repeat(idx[:1], mp - m, axis=0)])
     nb = np.asarray(index.cloud.points[idx] - index.origin, np.float32)  # (Mp, K, 3)
