@@ -172,7 +172,7 @@ class FillConfig(ConfigBase):
                                       "rounds the level sets' corners)", ge=0)
     field_nodes_per_call: int = option(1 << 18, "raster nodes", "nodes per call of the sweeping solver (a call's "
                                        "rasters sized to stay in the CPU's cache)", ge=1)
-    field_pad: int = option(16, "raster nodes", "rasters are padded to multiples of this per side", ge=1)
+    field_pad: int = option(16, "raster nodes", "a raster's sides are padded to this times a power of two", ge=1)
     # ---- the step kernel's batches
     step_chunk_rows: int = option(512, "rows", "rows of one step-kernel call (larger sets run as several calls)", ge=1)
     step_min_rows: int = option(64, "rows", "fewest rows a call is padded to (each extra shape is one more "

@@ -13,10 +13,25 @@ def _raster(nu, nv, pitch, height):
     return np.stack([uu, vv, height(uu, vv)], -1).astype(np.float32), uu, vv
 
 
+#: The raster every test solves on (a test's raster in its corner, the rest inactive): one compiled shape for the
+#: file, the fill's for a small wound (jaxplan.fill.field.raster_side).
+SIDE = 64
+
+
+def _padded(points, sources, active, batch=1):
+    X = np.zeros((batch, SIDE, SIDE, 3), np.float32)
+    S = np.zeros((batch, SIDE, SIDE), bool)
+    A = np.zeros((batch, SIDE, SIDE), bool)
+    nu, nv = sources.shape
+    X[0, :nu, :nv], S[0, :nu, :nv], A[0, :nu, :nv] = points, sources, active
+    return X, S, A
+
+
 def _solve(points, sources, active=None):
     active = np.ones(sources.shape, bool) if active is None else active
-    t, rounds = surface_distance(points[None], sources[None], active[None])
-    return np.asarray(t)[0].astype(np.float64), int(rounds)
+    t, rounds = surface_distance(*_padded(points, sources, active))
+    nu, nv = sources.shape
+    return np.asarray(t)[0, :nu, :nv].astype(np.float64), int(rounds)
 
 
 def test_segment_update_is_the_shortest_way_through_the_segment():
@@ -96,11 +111,8 @@ def test_a_raster_s_distances_do_not_depend_on_its_batch():
     s_big = np.zeros((32, 32), bool)
     s_big[5, 5] = True
     alone, _ = _solve(small, s_small)
-    X = np.zeros((2, 32, 32, 3), np.float32)
-    S = np.zeros((2, 32, 32), bool)
-    A = np.zeros((2, 32, 32), bool)
-    X[0, :20, :18], S[0, :20, :18], A[0, :20, :18] = small, s_small, True
-    X[1], S[1], A[1] = big, s_big, True
+    X, S, A = _padded(small, s_small, np.ones((20, 18), bool), batch=2)
+    X[1, :32, :32], S[1, :32, :32], A[1, :32, :32] = big, s_big, True
     both, rounds = surface_distance(X, S, A)
     assert int(rounds) > 2
     assert np.abs(np.asarray(both)[0, :20, :18] - alone).max() < 1e-6

@@ -35,12 +35,17 @@ def _heat_distance(height: np.ndarray, pitch: float, row: int) -> np.ndarray:
     return pp3d.MeshHeatMethodDistanceSolver(verts, faces).compute_distance_multisource(idx[:, row].tolist()).reshape(nu, nv)
 
 
+def raster_side(n: int, config: FillConfig | None = None) -> int:
+    """The nodes a side of ``n`` nodes is padded to in a call of the sweeping solver: ``config.field_pad`` times a
+    power of two (the padding is inactive, so no distance changes; few sides, few compiled shapes)."""
+    pad = (config if config is not None else FillConfig()).field_pad
+    return pad << max(0, -(-int(n) // pad) - 1).bit_length()
+
+
 def _swept_distances(heights, pitches, rows, cfg: FillConfig) -> list[np.ndarray]:
     """Sweeping-solver distances from raster column ``rows[k]`` on each height map, batched."""
     out = []
-    pad = cfg.field_pad
-    NU = pad * -(-max(h.shape[0] for h in heights) // pad)
-    NV = pad * -(-max(h.shape[1] for h in heights) // pad)
+    NU, NV = (raster_side(max(h.shape[i] for h in heights), cfg) for i in (0, 1))
     # rasters per call: a power of two (so that every full call has the same compiled shape)
     per = 1 << max(0, (cfg.field_nodes_per_call // (NU * NV)).bit_length() - 1)
     for c0 in range(0, len(heights), per):
