@@ -16,7 +16,7 @@ rows, padded to ``fill.batch.row_bucket(rows)``. This script
 
 3. times, side by side in one process (each after a warm-up), the batch of
    ``--wounds`` bowls and the loop over the first ``--loop`` of them with
-   ``FillConfig.step_min_rows`` at its default (64) and at 8.
+   ``FillConfig.step_min_rows`` at its default (128) and at 8.
 
 What it shows: the time per row at 8 rows is the time per row at 4,096 on one
 core (the kernel has no fixed cost to amortize), and a large call is faster
@@ -110,7 +110,7 @@ def _run_child(n, cpu=None):
 
 
 def _throughput(n, n_loop):
-    """Waypoints/s of the batch and of the loop at STEP_MIN_ROWS 64 (default) and 8, side by side."""
+    """Waypoints/s of the batch and of the loop at step_min_rows 128 (default) and 8, side by side."""
     import bench_wounds
 
     from jaxplan import fill as W

@@ -174,9 +174,11 @@ class FillConfig(ConfigBase):
                                        "rasters sized to stay in the CPU's cache)", ge=1)
     field_pad: int = option(16, "raster nodes", "a raster's sides are padded to this times a power of two", ge=1)
     # ---- the step kernel's batches
-    step_chunk_rows: int = option(512, "rows", "rows of one step-kernel call (larger sets run as several calls)", ge=1)
-    step_min_rows: int = option(64, "rows", "fewest rows a call is padded to (each extra shape is one more "
-                                "compile in a fresh process; a long loop over single wounds may use 8)", ge=1)
+    step_chunk_rows: int = option(128, "rows", "rows of one step-kernel call for a set of more than step_min_rows "
+                                  "rows (it runs as several such calls, the last padded)", ge=1)
+    step_min_rows: int = option(128, "rows", "a set of at most this many rows runs as one call of this many (each "
+                                "row class is one more compile in a fresh process; a long loop over single wounds "
+                                "may use 8)", ge=1)
     # ---- seeds and passes
     pass_inset: float = option(0.125, "filament widths", "with a perimeter, passes stop this much deeper inside "
                                "the indented outline", ge=0)

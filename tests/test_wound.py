@@ -270,19 +270,25 @@ def test_hairpins_are_dropped_and_smooth_passes_kept():
 
 
 def test_step_rows_run_in_chunks_each_row_its_own_step():
-    """Rows beyond one kernel call (FillConfig.step_chunk_rows) run as several padded calls; every row still
-    gets its own step: on the tilted plane z = 0.2 x, a straight step of stp from (x0, y0) along +x
-    lands at chord stp along the plane, x0 + stp / sqrt(1.04), whatever the chunk it ran in."""
+    """A set of at most FillConfig.step_min_rows rows runs as one call of that many rows, a larger one as calls of
+    FillConfig.step_chunk_rows rows (the last padded): at most two row classes whatever the row count. Every row
+    still gets its own step: on the tilted plane z = 0.2 x, a straight step of stp from (x0, y0) along +x lands
+    at chord stp along the plane, x0 + stp / sqrt(1.04), whatever the call it ran in. (The plane's 10,000 points
+    at stp 0.8 are the grid class of the flat disc's fill: no compile of its own.)"""
     from jaxplan import planner
 
-    g = np.arange(-10.0, 10.0, 0.1)
+    g = np.arange(-10.0, 10.0, 0.2)
     X, Y = np.meshgrid(g, g)
     cloud = PointCloud(np.c_[X.ravel(), Y.ravel(), 0.2 * X.ravel()])
     index = planner.SurfaceIndex.build(cloud, 0.8)
+    for cfg in (CFG, CFG.replace(step_min_rows=8, step_chunk_rows=64)):
+        small, big = cfg.step_min_rows, cfg.step_chunk_rows
+        for b in (1, small, small + 1, big + 1, 3 * big + 7):
+            chunks = row_chunks(b, cfg)
+            assert chunks[0][0] == 0 and chunks[-1][1] == b and all(c[1] == d[0] for c, d in zip(chunks, chunks[1:]))
+            assert all(p >= e - s > 0 for s, e, p in chunks)
+            assert [p for _, _, p in chunks] == ([small] if b <= small else [big] * -(-b // big))
     b = CFG.step_chunk_rows + 150
-    chunks = row_chunks(b, CFG)
-    assert [c[:2] for c in chunks] == [(0, CFG.step_chunk_rows), (CFG.step_chunk_rows, b)]
-    assert all(p >= e - s and p >= CFG.step_min_rows and p & (p - 1) == 0 for s, e, p in chunks)
     rng = np.random.default_rng(3)
     xy = rng.uniform(-7.0, 7.0, (b, 2))
     P = np.c_[xy, 0.2 * xy[:, 0]]

@@ -10,13 +10,13 @@ canonical frame and its slot; the stages work in slot coordinates through its
 methods (:meth:`Slot.uv`, :meth:`Slot.xy`, :meth:`Slot.place`, :meth:`Slot.height`,
 :meth:`Slot.sdf`, ...) and never see the offset.
 
-The step kernel (:func:`step_batch`) runs a set of rows as calls of at most
-:attr:`FillConfig.step_chunk_rows` rows, each padded to a power of two of at
-least :attr:`FillConfig.step_min_rows`, so a study compiles at most 4 shapes
-(64 ... 512 rows). The kernel has no fixed cost per call to amortize: its
-time per row and core is the same for a few rows as for thousands, and calls of
-512 rows already spread over every core (``benchmarks/bench_step_rows.py``).
-Padding is thus the only overhead.
+The step kernel (:func:`step_batch`) runs a set of rows as one call of
+:attr:`FillConfig.step_min_rows` rows where they fit, else as calls of
+:attr:`FillConfig.step_chunk_rows` rows (:func:`row_chunks`; both 128 by default:
+one row class, so a grid compiles the kernel once). The kernel has no fixed cost
+per call to amortize: its time per row and core is the same for a few rows as
+for thousands (``benchmarks/bench_step_rows.py``), so padding is the only
+overhead, and calls of one small class pad less than one large class.
 """
 
 from __future__ import annotations
@@ -157,15 +157,15 @@ def merged_index(slots, stp_max: float):
 def row_chunks(b: int, config: FillConfig | None = None) -> list[tuple[int, int, int]]:
     """``(start, stop, padded rows)`` of the step-kernel calls that run ``b`` rows.
 
-    Calls of at most ``config.step_chunk_rows`` rows, each padded to a power of two of at least
-    ``config.step_min_rows``.
+    At most ``config.step_min_rows`` rows run as one call of that many rows; more run as calls of
+    ``config.step_chunk_rows`` rows, the last one padded. So a grid compiles at most two row classes (one where
+    both are equal), and a set of rows pads fewer than ``step_chunk_rows`` rows.
     """
     cfg = config if config is not None else FillConfig()
-    out = []
-    for s in range(0, max(b, 1), cfg.step_chunk_rows):
-        m = min(b, s + cfg.step_chunk_rows) - s
-        out.append((s, s + m, max(cfg.step_min_rows, 1 << int(math.ceil(math.log2(max(m, 1)))))))
-    return out
+    if b <= cfg.step_min_rows:
+        return [(0, b, cfg.step_min_rows)]
+    big = cfg.step_chunk_rows
+    return [(s, min(b, s + big), big) for s in range(0, b, big)]
 
 
 def row_bucket(b: int, config: FillConfig | None = None) -> int:
