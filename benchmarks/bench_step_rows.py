@@ -147,7 +147,7 @@ def run(n, n_loop):
     t_one = _run_child(n, cores[0]) if len(cores) > 1 else t_all
     lines = [
         f"{_report.machine()}; {n} benchmark bowls (width 0.5 mm), rows padded by `fill.batch.row_bucket` "
-        f"(calls of at most {cfg.step_chunk_rows} rows, each a power of two of at least {cfg.step_min_rows})",
+        f"(up to {cfg.step_min_rows} rows one call of {cfg.step_min_rows}, more in calls of {cfg.step_chunk_rows})",
         "",
         *_report.table(["planning", "calls per wound", "step rows per wound", "padded rows per wound"], "lrrr",
                        [[f"batch of {n}", f"{len(batch) / n:.2f}", f"{sum(batch) / n:.1f}", f"{pad(batch) / n:.1f}"],
