@@ -71,7 +71,7 @@ from .kernels import objective as obj_kernel
 from .kernels import step as step_kernel
 from .kernels import surface as surface_kernel
 from .kernels import walk as walk_kernel
-from .surface_index import K_SURFACE, NO_CAP, SurfaceIndex, SurfaceQuery, build_grid, roi_length, walk_params
+from .surface_index import K_SURFACE, NO_CAP, SurfaceIndex, SurfaceQuery, build_grid, grid_rows, roi_length, walk_params
 
 #: Walking methods of :func:`mapping_objective`.
 METHODS = ("conformal", "geodesic")
@@ -79,8 +79,11 @@ METHODS = ("conformal", "geodesic")
 SOLVERS = ("exact", "al")
 #: Waypoints of the walked polyline kept to find the point one stp back.
 HISTORY = 4
-#: Step slots are padded to a multiple of this (fewer compiled shapes).
+#: Step slots are padded to a power of two of at least this (fewer compiled shapes).
 SLOT_BUCKET = 32
+#: A pattern's corners are padded to a power of two of at least this (repeats of its last corner, legs of no
+#: step): patterns of up to this many corners share one compiled walk.
+CORNER_ROWS = 16
 #: The discrete choices of each step held by ``frozen`` (see :func:`mapping_objective`;
 #: :class:`kernels.step.Choices`).
 CHOICES = step_kernel.Choices._fields
@@ -228,19 +231,23 @@ def _project_start(grid, xy, up, dtype):
 
 
 # ------------------------------------------------------------------------------------ the walk
-def _legs(pattern, stp, slots: int, held_n=None, use=False):
+def _legs(pattern, stp, slots: int, n_legs, held_n=None, use=False):
     """Per-slot ``(turn, fraction, active)`` of the walk, the step count, the planar start direction
-    and the steps per leg (``held_n``: an earlier call's, held fixed)."""
+    and the steps per leg (``held_n``: an earlier call's, held fixed). ``pattern``'s legs after its first
+    ``n_legs`` (its padding, :data:`CORNER_ROWS`) have no step."""
     d = pattern[1:] - pattern[:-1]
-    length = jnp.sqrt(jnp.sum(d * d, axis=1))
+    real = jnp.arange(d.shape[0]) < n_legs
+    length = jnp.sqrt(jnp.where(real, jnp.sum(d * d, axis=1), 1.0))  # (no NaN derivative at a padding leg)
     u = d / length[:, None]
     cross = u[:-1, 0] * u[1:, 1] - u[:-1, 1] * u[1:, 0]
     dot = jnp.sum(u[:-1] * u[1:], axis=1)
     turns = jnp.concatenate([jnp.zeros((1,), pattern.dtype), jnp.arctan2(cross, dot)])  # at each leg's start
+    turns = jnp.where(real, turns, 0.0)
     x = length / stp
     n = jnp.maximum(jnp.ceil(jax.lax.stop_gradient(x) - 1e-9), 1.0)  # steps per leg (held fixed)
     if held_n is not None:
         n = jnp.where(use, held_n.astype(n.dtype), n)
+    n = jnp.where(real, n, 0.0)
     last = x - (n - 1.0)  # fraction of the final step, (0, 1]
     ends = jnp.cumsum(n)
     j = jnp.arange(slots, dtype=pattern.dtype)
@@ -261,7 +268,7 @@ def _back_point(hist, s_hist, s):
     return hist[seg] + t * (hist[seg + 1] - hist[seg])
 
 
-def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver: str, constraints, held):
+def _walk(surf: DiffSurface, pattern, n_legs, stp, slots: int, method: str, step_solver: str, constraints, held):
     """The fractional-step walk: a ``scan`` of :func:`kernels.step.step` at chord ``c`` (the slot's fraction)
     from the point one whole ``stp`` back along the walked polyline, and its J (see the module doc)."""
     dtype = surf.grid.points.dtype
@@ -271,7 +278,7 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
     pattern = jnp.asarray(pattern, dtype)
     stp = jnp.asarray(stp, dtype)
     use = held["use"]
-    turn, frac, active, total, u0, n_legs = _legs(pattern, stp, slots, held["n"], use)
+    turn, frac, active, total, u0, n_legs = _legs(pattern, stp, slots, n_legs, held["n"], use)
     start, n0, gap0 = _project_start(surf.grid, pattern[0] - o[:2], surf.up.astype(dtype), dtype)
     d0 = jnp.concatenate([u0, jnp.zeros((1,), dtype)])
     hist = start[None, :] + (jnp.arange(HISTORY, dtype=dtype) - (HISTORY - 1))[:, None] * stp * d0
@@ -320,8 +327,8 @@ def _walk(surf: DiffSurface, pattern, stp, slots: int, method: str, step_solver:
 
 
 @partial(jax.jit, static_argnames=("slots", "method", "step_solver"))
-def _walk_jit(surf, pattern, stp, constraints, held, slots, method, step_solver):
-    return _walk(surf, pattern, stp, slots, method, step_solver, constraints, held)
+def _walk_jit(surf, pattern, n_legs, stp, constraints, held, slots, method, step_solver):
+    return _walk(surf, pattern, n_legs, stp, slots, method, step_solver, constraints, held)
 
 
 # ----------------------------------------------------------------------------- the objective
@@ -356,12 +363,31 @@ def planar_length(pattern) -> float:
     return float(np.sum(np.linalg.norm(np.diff(p, axis=0), axis=1)))
 
 
-def slots_for(pattern, min_stp: float) -> int:
-    """Step slots :func:`mapping_objective` needs for steps down to ``min_stp`` mm (bucketed)."""
+def steps_for(pattern, min_stp: float) -> int:
+    """Steps (and the start) a walk of ``pattern`` takes at steps down to ``min_stp`` mm."""
     p = check_pattern(pattern)
     legs = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    n = int(np.sum(np.maximum(np.ceil(legs / float(min_stp) - 1e-9), 1))) + 1
-    return int(math.ceil(n / SLOT_BUCKET) * SLOT_BUCKET)
+    return int(np.sum(np.maximum(np.ceil(legs / float(min_stp) - 1e-9), 1))) + 1
+
+
+def slots_for(pattern, min_stp: float) -> int:
+    """Step slots :func:`mapping_objective` needs for steps down to ``min_stp`` mm (bucketed: a power of two of
+    at least :data:`SLOT_BUCKET`)."""
+    return grid_rows(steps_for(pattern, min_stp), SLOT_BUCKET)
+
+
+def corner_rows(n: int) -> int:
+    """The corners a pattern of ``n`` corners is padded to: a power of two of at least :data:`CORNER_ROWS`."""
+    return grid_rows(n, CORNER_ROWS)
+
+
+def _pad_corners(pattern):
+    """``pattern`` (``(N, 2)``, may be traced) with its last corner repeated up to :func:`corner_rows` corners,
+    and its leg count ``N - 1`` (an array: patterns of every size up to the padding share one compiled walk)."""
+    n = jnp.shape(pattern)[0]
+    xp = np if _concrete(pattern) is not None else jnp  # (numpy: no eager op, no small compile per shape)
+    pattern = xp.asarray(pattern)
+    return xp.concatenate([pattern, xp.repeat(pattern[-1:], corner_rows(n) - n, axis=0)]), np.int32(n - 1)
 
 
 def no_choices(surface: DiffSurface, pattern, max_steps: int) -> dict:
@@ -378,12 +404,15 @@ def _held(surf, pattern, slots: int, frozen):
         return dict(frozen) if "use" in frozen else dict(frozen, use=jnp.asarray(True))
     k = surf.grid.slots.shape[0]
     dtype = surf.grid.points.dtype
-    legs = jnp.shape(pattern)[0] - 1
-    return dict(use=jnp.asarray(False), idx=jnp.zeros((slots, k), jnp.int32), valid=jnp.zeros((slots, k), bool),
-                mask=jnp.zeros((slots, k), dtype), wide=jnp.zeros(slots, bool), roi_ok=jnp.zeros(slots, bool),
-                straight=-jnp.ones(slots),
-                ok=jnp.zeros(slots, bool), tan_idx=jnp.zeros((slots, k), jnp.int32),
-                tan_mask=jnp.zeros((slots, k), bool), tan_cubic=jnp.zeros(slots, bool), n=jnp.ones(legs))
+    legs = corner_rows(jnp.shape(pattern)[0]) - 1
+    # outside a trace numpy zeros, put on the device as they are (an eager jnp.zeros compiles a small program per
+    # shape); under one the traced zeros (no array constants in the caller's program)
+    xp = np if _concrete(pattern) is not None and _concrete(surf.params) is not None else jnp
+    held = dict(use=xp.asarray(False), idx=xp.zeros((slots, k), np.int32), valid=xp.zeros((slots, k), bool),
+                mask=xp.zeros((slots, k), dtype), wide=xp.zeros(slots, bool), roi_ok=xp.zeros(slots, bool),
+                straight=-xp.ones(slots, _float()), ok=xp.zeros(slots, bool), tan_idx=xp.zeros((slots, k), np.int32),
+                tan_mask=xp.zeros((slots, k), bool), tan_cubic=xp.zeros(slots, bool), n=xp.ones(legs, _float()))
+    return held if xp is jnp else {key: jax.device_put(v) for key, v in held.items()}
 
 
 def _constraints(surf: DiffSurface, solver: str, keepout, max_slope_deg, pattern):
@@ -478,9 +507,12 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
         max_steps = slots_for(pattern, lo)
     constraints = _constraints(surf, solver, keepout, max_slope_deg, pattern if pat_c is not None else None)
     held = _held(surf, pattern, int(max_steps), frozen)
-    out = _walk_jit(surf, pattern, stp, constraints, held, slots=int(max_steps), method=method, step_solver=solver)
+    padded, n_legs = _pad_corners(pattern)
+    out = _walk_jit(surf, padded, n_legs, stp, constraints, held, slots=int(max_steps), method=method,
+                    step_solver=solver)
     return (out["J"], out) if aux else out["J"]
 
 
-__all__ = ["DiffSurface", "mapping_objective", "prepare", "no_choices", "slots_for", "planar_length",
+__all__ = ["DiffSurface", "mapping_objective", "prepare", "no_choices", "slots_for", "steps_for", "corner_rows",
+           "planar_length",
            "check_pattern"]

@@ -190,7 +190,7 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, *, surface=None, 
     if surf.max_step < hi * (1 - 1e-6):
         raise JaxplanError(f"the prepared surface supports steps up to {surf.max_step:.4g} mm, below max_stp {hi:.4g}")
     slots = int(max_steps) if max_steps else diff.slots_for(pattern, lo)
-    if slots < diff.slots_for(pattern, lo) - diff.SLOT_BUCKET:
+    if slots < diff.steps_for(pattern, lo):
         raise JaxplanError(f"max_steps {slots} is too few for min_stp {lo:.4g} mm")
     w = float(cfg.weight)
     uv = jnp.asarray(pattern, surf.grid.points.dtype)
