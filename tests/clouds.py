@@ -15,7 +15,10 @@ The clouds, each with the point rows of its compiled walks:
   points: 16,384 and 32,768 rows);
 - :func:`cosine` and :func:`origami`: the paper's other two surfaces at their built-in densities (16,384 and
   65,536 rows);
-- :func:`analytic80`: the cosine surface and the semi-ellipsoid at 80 points/mm² (the geodesic references).
+- :func:`analytic80`: the cosine surface and the semi-ellipsoid at 80 points/mm² (the geodesic references);
+- :func:`diff_surface`: the semi-ellipsoid prepared for ``jaxplan.diff`` at steps up to :data:`DIFF_MAX_STP`, walked
+  in :data:`DIFF_SLOTS` step slots: the diff's tests that need no other surface take it (tests/test_diff.py,
+  tests/test_al.py), so a method, solver and precision is one compiled walk for all of them.
 """
 
 from __future__ import annotations
@@ -29,6 +32,20 @@ from jaxplan import surfaces
 def semi_ellipsoid(density: float = 20.0):
     """``surfaces.semi_ellipsoid(density=density)`` (seed 0)."""
     return surfaces.semi_ellipsoid(density=density)
+
+
+#: Largest stp (mm) of :func:`diff_surface`: its cells hold the ROI's box at every stp of the diff's tests on it.
+DIFF_MAX_STP = 1.6
+#: Step slots of the walks on :func:`diff_surface` (``diff.slots_for`` of the golden zigzag at 0.5 mm: 256).
+DIFF_SLOTS = 256
+
+
+def diff_surface():
+    """:func:`semi_ellipsoid` prepared for ``jaxplan.diff`` at steps up to :data:`DIFF_MAX_STP` (the same object
+    on every call: ``diff.prepare`` keeps it on the cloud)."""
+    from jaxplan import diff
+
+    return diff.prepare(semi_ellipsoid(), DIFF_MAX_STP)
 
 
 @cache

@@ -22,9 +22,11 @@ PATTERN = patterns.zigzag(1.5, 6.0, 6.0)  # 0.75 divides every leg: full steps o
 @pytest.fixture(scope="module")
 def walk():
     cloud = canon.semi_ellipsoid()
-    # on the surface of tests/test_diff.py's continuity tests (steps up to 1.6 mm, 64 step slots): their compiled
-    # walk, not one of its own (the same points gathered: a wider cell holds the ROI's box at any stp up to 1.6)
-    j, d = diff.mapping_objective(cloud, PATTERN, STP, max_stp=1.6, aux=True)
+    # on the shared diff surface (tests/clouds.py: steps up to 1.6 mm, 256 step slots): the compiled walk of
+    # tests/test_diff.py, not one of its own (the same points gathered: a wider cell holds the ROI's box at any stp
+    # up to 1.6)
+    j, d = diff.mapping_objective(cloud, PATTERN, STP, max_stp=canon.DIFF_MAX_STP, max_steps=canon.DIFF_SLOTS,
+                                  aux=True)
     return cloud, diff.prepare(cloud, STP), d
 
 
@@ -58,10 +60,11 @@ def test_same_step_objective_as_the_exact_solver(walk):
 
 @pytest.fixture(scope="module")
 def al_walk(walk):
-    """The AL walk with a keep-out disc (r 0.8 mm) on the middle pass, on a surface prepared for steps
-    up to 1.2 mm: one compiled walk for every call (``no_choices`` has the structure of held choices)."""
+    """The AL walk with a keep-out disc (r 0.8 mm) on the middle pass, on the shared diff surface (tests/clouds.py,
+    steps up to 1.6 mm): one compiled walk for every call (``no_choices`` has the structure of held choices), the
+    AL's walk of tests/test_diff.py's golden case."""
     cloud = walk[0]
-    surf, slots = diff.prepare(cloud, 1.2), diff.slots_for(PATTERN, 0.6)
+    surf, slots = canon.diff_surface(), canon.DIFF_SLOTS
     top = planner.project_vertical(cloud, np.array([[0.2, 0.0]]))[0][0]
     none = diff.no_choices(surf, PATTERN, slots)
     f = lambda s, fr=none: diff.mapping_objective(surf, PATTERN, s, max_steps=slots, solver="al", frozen=fr,
@@ -117,11 +120,14 @@ def test_al_solves_the_geodesic_step_like_the_multisection():
     assert np.abs(conformal.points - by_al.points).max() > 1e-2  # a different method, not the conformal path
     # J through jaxplan.tune's route (the prepared surface an argument of the jitted, vmapped walk: traced), which
     # ``jaxplan tune --solver al`` took and which failed on the traced origin; the same J as the exact solver's
-    (j_exact,), (j_al,) = (tune.sweep_objective(cloud, PATTERN, [STP], 1e-3, method="geodesic", solver=s)
-                           for s in ("exact", "al"))
+    # (on the shared diff surface, tests/clouds.py)
+    surf, slots = canon.diff_surface(), canon.DIFF_SLOTS
+    (j_exact,), (j_al,) = (tune.sweep_objective(surf, PATTERN, [STP], 1e-3, method="geodesic", solver=s,
+                                                max_steps=slots) for s in ("exact", "al"))
     assert j_exact["n_failed"] == j_al["n_failed"] == 0
     assert abs(j_exact["J"] - j_al["J"]) < 1e-5
-    assert abs(j_al["J"] - float(diff.mapping_objective(cloud, PATTERN, STP, method="geodesic"))) < 1e-5
+    j_diff = diff.mapping_objective(surf, PATTERN, STP, method="geodesic", max_steps=slots)
+    assert abs(j_al["J"] - float(j_diff)) < 1e-5
 
 
 def test_al_gradient_is_implicit_through_the_heading_with_a_keep_out(al_walk):

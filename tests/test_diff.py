@@ -124,8 +124,9 @@ def test_gradient_in_the_pattern_offset(setup, setup64):
 
 
 def test_continuous_in_stp_where_the_planner_jumps():
-    cloud = canon.semi_ellipsoid()
-    f = lambda s: float(diff.mapping_objective(cloud, PATTERN, s, max_stp=1.6, min_stp=0.9))
+    cloud = canon.semi_ellipsoid()  # the walk of the shared diff surface (tests/clouds.py)
+    f = lambda s: float(diff.mapping_objective(cloud, PATTERN, s, max_stp=canon.DIFF_MAX_STP,
+                                               max_steps=canon.DIFF_SLOTS))
     below, above = f(1.0 - 1e-4), f(1.0 + 1e-4)  # 6 mm legs: 7 steps (the last tiny) vs 6
     assert abs(below - above) < 2e-6
     p1 = jaxplan.map_path(cloud, PATTERN, stp=1.0 - 1e-4).metrics["J"]
@@ -150,11 +151,11 @@ def test_gradient_in_the_cloud_points(setup):
 
 def test_vmap_over_stp():
     cloud = canon.semi_ellipsoid()
-    # min_stp as in test_continuous_in_stp_where_the_planner_jumps: the single call's walk is compiled once
-    f = jax.vmap(lambda s: diff.mapping_objective(cloud, PATTERN, s, max_stp=1.6, min_stp=0.9))
+    # the shared diff surface's walk (tests/clouds.py): the single call's walk is compiled once
+    kw = dict(max_stp=canon.DIFF_MAX_STP, max_steps=canon.DIFF_SLOTS)
+    f = jax.vmap(lambda s: diff.mapping_objective(cloud, PATTERN, s, **kw))
     js = np.asarray(f(jnp.array([1.1, 1.3])))
-    assert js[0] == pytest.approx(float(diff.mapping_objective(cloud, PATTERN, 1.1, max_stp=1.6, min_stp=0.9)),
-                                  rel=1e-4)
+    assert js[0] == pytest.approx(float(diff.mapping_objective(cloud, PATTERN, 1.1, **kw)), rel=1e-4)
     assert js[1] > js[0] > 0
 
 
@@ -180,7 +181,7 @@ def test_geodesic_equals_the_planner_and_its_gradient_matches_central_difference
     before, was 1.1e-4 mm and 1.2e-7 in J off), and dJ/dstp through the cubic's fit (forward mode)
     matches central differences of the same function with its point selection held."""
     cloud = canon.semi_ellipsoid()
-    surf, slots = diff.prepare(cloud, 0.9), diff.slots_for(PATTERN, 0.7)
+    surf, slots = canon.diff_surface(), canon.DIFF_SLOTS  # the shared diff surface (tests/clouds.py)
     f = lambda s, held=None: diff.mapping_objective(surf, PATTERN, s, method="geodesic", max_steps=slots,
                                                     frozen=held, aux=True)  # one compiled walk for all calls
     j, d = f(0.75)  # 6 / 0.75 = 8, 1.5 / 0.75 = 2
@@ -200,8 +201,8 @@ def test_a_parted_walk_counts_the_steps_it_did_not_make():
     """A line that runs off the semi-ellipsoid (radius 11 mm along x): the walk fails near the edge,
     and J counts every step it did not make at the worst per-step values, so the parted walk is
     far worse than the part it mapped (the dropped steps used to leave the means, J no worse)."""
-    surf = diff.prepare(canon.semi_ellipsoid(), 1.0)
-    f = lambda uv: diff.mapping_objective(surf, np.array(uv), 1.0, max_steps=32, aux=True)  # one compile
+    surf = canon.diff_surface()  # the shared diff surface (tests/clouds.py): one compile, shared
+    f = lambda uv: diff.mapping_objective(surf, np.array(uv), 1.0, max_steps=canon.DIFF_SLOTS, aux=True)
     j_off, d_off = f([[4.0, 0.5], [20.0, 0.5]])  # 16 mm, the last 4 of them off the cloud
     j_on, d_on = f([[4.0, 0.5], [9.0, 0.5]])
     assert int(d_on["n_failed"]) == 0 and float(d_on["lost_length"]) == 0.0
@@ -243,15 +244,18 @@ def test_same_j_as_map_path_on_the_golden_cloud(golden_cloud, method, solver):
     semi-ellipsoid) at an stp that divides every leg (0.5 mm: 22 and 3 steps), where ``diff``'s walk is the
     planner's: for both methods and both step solvers the same waypoints and the same J as ``map_path``, because
     both drive the same step (``kernels.step.step``: frame, ROI, fit, tangent plane, heading, status) on the same
-    grid. In float64 (``map_path(precision="float64")``, ``diff`` under ``jax.enable_x64``) they part only by the
-    rounding of the planner's start, projected in float32: every waypoint within 1e-6 mm, J within 1e-6 of
-    itself. In float32 (as used) the walks' own roundings differ (their kernels are fused differently; the
-    planner packs the ROI's candidates): the exact solver to 1e-4 mm and 1e-5 in J, the AL, whose Adam
-    iterations stop short of float precision, to 1e-2 mm and 1e-3."""
+    points (``diff`` on the shared diff surface of tests/clouds.py, prepared for steps up to 1.6 mm: its wider
+    cells gather the same ROI points, and its walks are the other diff tests' compiled walks). In float64
+    (``map_path(precision="float64")``, ``diff`` under ``jax.enable_x64``) they part only by the rounding of the
+    planner's start, projected in float32: every waypoint within 1e-6 mm, J within 1e-6 of itself. In float32
+    (as used) the walks' own roundings differ (their kernels are fused differently; the planner packs the ROI's
+    candidates): the exact solver to 1e-4 mm and 1e-5 in J, the AL, whose Adam iterations stop short of float
+    precision, to 1e-2 mm and 1e-3."""
     uv = patterns.zigzag(1.5, 11.0, 11.0)
     for wide in (False, True):
         with jax.enable_x64(wide):
-            j, d = diff.mapping_objective(golden_cloud, uv, 0.5, method=method, solver=solver, aux=True)
+            j, d = diff.mapping_objective(golden_cloud, uv, 0.5, method=method, solver=solver, aux=True,
+                                          max_stp=canon.DIFF_MAX_STP, max_steps=canon.DIFF_SLOTS)
             j, d = float(j), jax.tree_util.tree_map(np.asarray, d)
         path = jaxplan.map_path(golden_cloud, uv, stp=0.5, method=method, solver=solver,
                                 precision="float64" if wide else "float32")
