@@ -238,7 +238,7 @@ def _legs(pattern, stp, slots: int, n_legs, held_n=None, use=False):
     d = pattern[1:] - pattern[:-1]
     real = jnp.arange(d.shape[0]) < n_legs
     length = jnp.sqrt(jnp.where(real, jnp.sum(d * d, axis=1), 1.0))  # (no NaN derivative at a padding leg)
-    u = d / length[:, None]
+    u = jnp.where(real[:, None], d / length[:, None], jnp.asarray([1.0, 0.0], d.dtype))  # (nor at its turn)
     cross = u[:-1, 0] * u[1:, 1] - u[:-1, 1] * u[1:, 0]
     dot = jnp.sum(u[:-1] * u[1:], axis=1)
     turns = jnp.concatenate([jnp.zeros((1,), pattern.dtype), jnp.arctan2(cross, dot)])  # at each leg's start
