@@ -268,3 +268,32 @@ def test_same_j_as_map_path_on_the_golden_cloud(golden_cloud, method, solver):
         assert j == pytest.approx(path.metrics["J"], rel=rel, abs=1e-7 if not wide else 1e-12)
         assert float(d["J_a"]) == pytest.approx(path.metrics["J_a"], rel=rel, abs=1e-7 if not wide else 1e-12)
         assert float(d["J_d"]) == pytest.approx(path.metrics["J_d"], rel=1e-4, abs=1e-7 if not wide else 1e-12)
+
+
+def test_patterns_of_up_to_16_corners_share_one_compiled_walk():
+    """A pattern's corners are padded (repeats of its last corner, legs of no step: ``diff.corner_rows``), so a
+    line (2 corners), the zigzag of these tests (10) and the golden zigzag (16) on one surface and in the same
+    step slots are one compiled walk: after the first, no call compiles (nor loads a compiled program), and each
+    is the walk of its own corners (the line's steps, the zigzag's waypoints where stp divides every leg)."""
+    from jax import monitoring
+
+    compiles = []
+    recording = [False]
+
+    def listen(event, duration, **kwargs):
+        if recording[0] and event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(kwargs.get("fun_name"))
+
+    monitoring.register_event_duration_secs_listener(listen)
+    surf, slots = canon.diff_surface(), canon.DIFF_SLOTS
+    f = lambda uv, s: diff.mapping_objective(surf, uv, s, max_steps=slots, aux=True)
+    f(PATTERN, 0.75)  # compiled here, or by the tests above
+    recording[0] = True
+    try:
+        _, line = f(np.array([[0.0, 0.5], [6.0, 0.5]]), 0.75)
+        _, golden = f(patterns.zigzag(1.5, 11.0, 11.0), 0.5)
+    finally:
+        recording[0] = False
+    assert compiles == []
+    assert float(line["n_steps"]) == 8 and int(line["n_failed"]) == 0
+    assert int(np.asarray(golden["valid"]).sum()) == 22 * 8 + 3 * 7 + 1 and int(golden["n_failed"]) == 0
