@@ -61,8 +61,7 @@ def test_same_step_objective_as_the_exact_solver(walk):
 @pytest.fixture(scope="module")
 def al_walk(walk):
     """The AL walk with a keep-out disc (r 0.8 mm) on the middle pass, on the shared diff surface (tests/clouds.py,
-    steps up to 1.6 mm): one compiled walk for every call (``no_choices`` has the structure of held choices), the
-    AL's walk of tests/test_diff.py's golden case."""
+    steps up to 1.6 mm): one compiled walk for every call (``no_choices`` has the structure of held choices)."""
     cloud = walk[0]
     surf, slots = canon.diff_surface(), canon.DIFF_SLOTS
     top = planner.project_vertical(cloud, np.array([[0.2, 0.0]]))[0][0]

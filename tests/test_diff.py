@@ -244,8 +244,8 @@ def test_same_j_as_map_path_on_the_golden_cloud(golden_cloud, method, solver):
     semi-ellipsoid) at an stp that divides every leg (0.5 mm: 22 and 3 steps), where ``diff``'s walk is the
     planner's: for both methods and both step solvers the same waypoints and the same J as ``map_path``, because
     both drive the same step (``kernels.step.step``: frame, ROI, fit, tangent plane, heading, status) on the same
-    points (``diff`` on the shared diff surface of tests/clouds.py, prepared for steps up to 1.6 mm: its wider
-    cells gather the same ROI points, and its walks are the other diff tests' compiled walks). In float64
+    grid (``diff`` prepared as a user's call prepares it, for this stp; not the shared diff surface of
+    tests/clouds.py). In float64
     (``map_path(precision="float64")``, ``diff`` under ``jax.enable_x64``) they part only by the rounding of the
     planner's start, projected in float32: every waypoint within 1e-6 mm, J within 1e-6 of itself. In float32
     (as used) the walks' own roundings differ (their kernels are fused differently; the planner packs the ROI's
@@ -254,8 +254,7 @@ def test_same_j_as_map_path_on_the_golden_cloud(golden_cloud, method, solver):
     uv = patterns.zigzag(1.5, 11.0, 11.0)
     for wide in (False, True):
         with jax.enable_x64(wide):
-            j, d = diff.mapping_objective(golden_cloud, uv, 0.5, method=method, solver=solver, aux=True,
-                                          max_stp=canon.DIFF_MAX_STP, max_steps=canon.DIFF_SLOTS)
+            j, d = diff.mapping_objective(golden_cloud, uv, 0.5, method=method, solver=solver, aux=True)
             j, d = float(j), jax.tree_util.tree_map(np.asarray, d)
         path = jaxplan.map_path(golden_cloud, uv, stp=0.5, method=method, solver=solver,
                                 precision="float64" if wide else "float32")
