@@ -124,8 +124,9 @@ def test_gradient_in_the_pattern_offset(setup, setup64):
 
 
 def test_continuous_in_stp_where_the_planner_jumps():
-    cloud = canon.semi_ellipsoid()
-    f = lambda s: float(diff.mapping_objective(cloud, PATTERN, s, max_stp=1.6, min_stp=0.9))
+    cloud = canon.semi_ellipsoid()  # the walk of the shared diff surface (tests/clouds.py)
+    f = lambda s: float(diff.mapping_objective(cloud, PATTERN, s, max_stp=canon.DIFF_MAX_STP,
+                                               max_steps=canon.DIFF_SLOTS))
     below, above = f(1.0 - 1e-4), f(1.0 + 1e-4)  # 6 mm legs: 7 steps (the last tiny) vs 6
     assert abs(below - above) < 2e-6
     p1 = jaxplan.map_path(cloud, PATTERN, stp=1.0 - 1e-4).metrics["J"]
@@ -150,11 +151,11 @@ def test_gradient_in_the_cloud_points(setup):
 
 def test_vmap_over_stp():
     cloud = canon.semi_ellipsoid()
-    # min_stp as in test_continuous_in_stp_where_the_planner_jumps: the single call's walk is compiled once
-    f = jax.vmap(lambda s: diff.mapping_objective(cloud, PATTERN, s, max_stp=1.6, min_stp=0.9))
+    # the shared diff surface's walk (tests/clouds.py): the single call's walk is compiled once
+    kw = dict(max_stp=canon.DIFF_MAX_STP, max_steps=canon.DIFF_SLOTS)
+    f = jax.vmap(lambda s: diff.mapping_objective(cloud, PATTERN, s, **kw))
     js = np.asarray(f(jnp.array([1.1, 1.3])))
-    assert js[0] == pytest.approx(float(diff.mapping_objective(cloud, PATTERN, 1.1, max_stp=1.6, min_stp=0.9)),
-                                  rel=1e-4)
+    assert js[0] == pytest.approx(float(diff.mapping_objective(cloud, PATTERN, 1.1, **kw)), rel=1e-4)
     assert js[1] > js[0] > 0
 
 
@@ -180,7 +181,7 @@ def test_geodesic_equals_the_planner_and_its_gradient_matches_central_difference
     before, was 1.1e-4 mm and 1.2e-7 in J off), and dJ/dstp through the cubic's fit (forward mode)
     matches central differences of the same function with its point selection held."""
     cloud = canon.semi_ellipsoid()
-    surf, slots = diff.prepare(cloud, 0.9), diff.slots_for(PATTERN, 0.7)
+    surf, slots = canon.diff_surface(), canon.DIFF_SLOTS  # the shared diff surface (tests/clouds.py)
     f = lambda s, held=None: diff.mapping_objective(surf, PATTERN, s, method="geodesic", max_steps=slots,
                                                     frozen=held, aux=True)  # one compiled walk for all calls
     j, d = f(0.75)  # 6 / 0.75 = 8, 1.5 / 0.75 = 2
@@ -200,8 +201,8 @@ def test_a_parted_walk_counts_the_steps_it_did_not_make():
     """A line that runs off the semi-ellipsoid (radius 11 mm along x): the walk fails near the edge,
     and J counts every step it did not make at the worst per-step values, so the parted walk is
     far worse than the part it mapped (the dropped steps used to leave the means, J no worse)."""
-    surf = diff.prepare(canon.semi_ellipsoid(), 1.0)
-    f = lambda uv: diff.mapping_objective(surf, np.array(uv), 1.0, max_steps=32, aux=True)  # one compile
+    surf = canon.diff_surface()  # the shared diff surface (tests/clouds.py): one compile, shared
+    f = lambda uv: diff.mapping_objective(surf, np.array(uv), 1.0, max_steps=canon.DIFF_SLOTS, aux=True)
     j_off, d_off = f([[4.0, 0.5], [20.0, 0.5]])  # 16 mm, the last 4 of them off the cloud
     j_on, d_on = f([[4.0, 0.5], [9.0, 0.5]])
     assert int(d_on["n_failed"]) == 0 and float(d_on["lost_length"]) == 0.0
@@ -243,11 +244,13 @@ def test_same_j_as_map_path_on_the_golden_cloud(golden_cloud, method, solver):
     semi-ellipsoid) at an stp that divides every leg (0.5 mm: 22 and 3 steps), where ``diff``'s walk is the
     planner's: for both methods and both step solvers the same waypoints and the same J as ``map_path``, because
     both drive the same step (``kernels.step.step``: frame, ROI, fit, tangent plane, heading, status) on the same
-    grid. In float64 (``map_path(precision="float64")``, ``diff`` under ``jax.enable_x64``) they part only by the
-    rounding of the planner's start, projected in float32: every waypoint within 1e-6 mm, J within 1e-6 of
-    itself. In float32 (as used) the walks' own roundings differ (their kernels are fused differently; the
-    planner packs the ROI's candidates): the exact solver to 1e-4 mm and 1e-5 in J, the AL, whose Adam
-    iterations stop short of float precision, to 1e-2 mm and 1e-3."""
+    grid (``diff`` prepared as a user's call prepares it, for this stp; not the shared diff surface of
+    tests/clouds.py). In float64
+    (``map_path(precision="float64")``, ``diff`` under ``jax.enable_x64``) they part only by the rounding of the
+    planner's start, projected in float32: every waypoint within 1e-6 mm, J within 1e-6 of itself. In float32
+    (as used) the walks' own roundings differ (their kernels are fused differently; the planner packs the ROI's
+    candidates): the exact solver to 1e-4 mm and 1e-5 in J, the AL, whose Adam iterations stop short of float
+    precision, to 1e-2 mm and 1e-3."""
     uv = patterns.zigzag(1.5, 11.0, 11.0)
     for wide in (False, True):
         with jax.enable_x64(wide):
@@ -264,3 +267,32 @@ def test_same_j_as_map_path_on_the_golden_cloud(golden_cloud, method, solver):
         assert j == pytest.approx(path.metrics["J"], rel=rel, abs=1e-7 if not wide else 1e-12)
         assert float(d["J_a"]) == pytest.approx(path.metrics["J_a"], rel=rel, abs=1e-7 if not wide else 1e-12)
         assert float(d["J_d"]) == pytest.approx(path.metrics["J_d"], rel=1e-4, abs=1e-7 if not wide else 1e-12)
+
+
+def test_patterns_of_up_to_16_corners_share_one_compiled_walk():
+    """A pattern's corners are padded (repeats of its last corner, legs of no step: ``diff.corner_rows``), so a
+    line (2 corners), the zigzag of these tests (10) and the golden zigzag (16) on one surface and in the same
+    step slots are one compiled walk: after the first, no call compiles (nor loads a compiled program), and each
+    is the walk of its own corners (the line's steps, the zigzag's waypoints where stp divides every leg)."""
+    from jax import monitoring
+
+    compiles = []
+    recording = [False]
+
+    def listen(event, duration, **kwargs):
+        if recording[0] and event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(kwargs.get("fun_name"))
+
+    monitoring.register_event_duration_secs_listener(listen)
+    surf, slots = canon.diff_surface(), canon.DIFF_SLOTS
+    f = lambda uv, s: diff.mapping_objective(surf, uv, s, max_steps=slots, aux=True)
+    f(PATTERN, 0.75)  # compiled here, or by the tests above
+    recording[0] = True
+    try:
+        _, line = f(np.array([[0.0, 0.5], [6.0, 0.5]]), 0.75)
+        _, golden = f(patterns.zigzag(1.5, 11.0, 11.0), 0.5)
+    finally:
+        recording[0] = False
+    assert compiles == []
+    assert float(line["n_steps"]) == 8 and int(line["n_failed"]) == 0
+    assert int(np.asarray(golden["valid"]).sum()) == 22 * 8 + 3 * 7 + 1 and int(golden["n_failed"]) == 0
