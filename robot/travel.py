@@ -99,6 +99,7 @@ class Travel:
                 "n_met_inside": sum(m.get("solved") == "meeting inside the move across" for m in self.moves),
                 "n_off_limits": sum(bool(m.get("off_limits")) for m in self.moves),
                 "n_via": sum(m.get("via_mm") is not None for m in self.moves),
+                "n_joint_route": sum(m.get("solved") == "joint route" for m in self.moves),
                 "unreached": bad[:10], "jumps": jumps[:10]}
 
 

@@ -137,6 +137,72 @@ def _clears(arm, cloud, tree, tool, beads, parts) -> float:
     return samples_clearance(arm, cloud, tree, tool, beads, Q, X, RX, G)
 
 
+def _joint_route(arm, tcp_mm, q, P, U, R, G, own_mm, mo, m, scene, pos_tol_mm, vlim):
+    """The route of move ``m`` (``mo``) lifted as it is, across in the joints (:func:`~jaxplan.robot.jointroute.joint_path`
+    between the joints at the two lifted poses), descended: ``(samples, travel block, record)`` as :func:`_route`'s, or
+    None where a lift is not reached or clear or no joint path is found."""
+    from .jointroute import joint_path
+    from .posture import SAME_DEG, merged, sampled
+    from .travel import G0_STEP_DEG, LIMIT_GAIN, ROT_TOL_DEG, STEP_DEG, joint_time, line_samples, solve_chains
+
+    a, b, lift = int(mo["from"]), int(mo["to"]), float(mo["lift_mm"])
+    L1, L2 = P[a] + lift * U[a], P[b] + lift * U[b]
+    chains = [line_samples(P[a], L1, R[a], R[a], False), line_samples(P[b], L2, R[b], R[b], False)]
+    g = G[a] + own_mm
+    for gain in (0.0, LIMIT_GAIN):
+        cq, cp, cr = solve_chains(arm, tcp_mm, np.stack([q[a], q[b]]), chains, limit_gain=gain)
+        if all(((cp[c] <= pos_tol_mm) & (cr[c] <= ROT_TOL_DEG)).all() for c in (0, 1)):
+            break
+    else:
+        return None
+    parts = []
+    for (X, RX), Q, q0, dep in ((chains[0], cq[0], q[a], G[a]), (chains[1], cq[1], q[b], g)):
+        st = np.degrees(np.abs(np.diff(np.r_[q0[None], Q], axis=0)).max(axis=1))
+        parts.append((X, RX, Q, np.ones(len(Q), bool), np.full(len(Q), m), st, np.full(len(Q), dep)))
+    if _clears(arm, *scene, parts) < 0:
+        return None
+    check = _joint_check(arm, tcp_mm, scene, g)
+    nodes = joint_path(arm.lower, arm.upper, cq[0][-1], cq[1][-1], check, STEP_DEG)
+    if nodes is None:
+        return None
+    pieces = merged(arm, tcp_mm, list(zip(nodes[:-1], nodes[1:])))
+    Qc, Pc, Rc, stc, rows, info = sampled(arm, tcp_mm, pieces, STEP_DEG, max(1, int(round(G0_STEP_DEG / STEP_DEG))))
+    if len(Qc) and float(check(Qc).min()) < 0:
+        return None
+    parts.append((Pc, Rc, Qc, np.ones(len(Qc), bool), np.full(len(Qc), m), stc, np.full(len(Qc), g)))
+    qa, qb = cq[0][-1], cq[1][-1]
+    t_pc = joint_time(np.r_[qa[None], Qc, qb[None]], vlim)
+    rec = {f: v for f, v in mo.items() if f not in _OLD_FIELDS}
+    rec.update(n_samples=sum(len(p[2]) for p in parts), reached=True, solved="joint route",
+               max_step_deg=round(max(float(p[5].max(initial=0.0)) for p in parts), 3),
+               joint_time_s=round(joint_time(np.r_[q[a][None], cq[0]], vlim) + joint_time(np.r_[q[b][None], cq[1]], vlim)
+                                  + t_pc, 6),
+               reconfigure_deg=round(float(np.degrees(np.abs(qa - qb).max())), 3), meet_dq=[float(v) for v in qa - qb],
+               posture_change_samples=len(Qc), posture_joint_time_s=round(t_pc, 6),
+               posture_lines=[1, 2 + len(rows)], posture_pieces=info, posture_q=[list(map(float, qa)), list(map(float, qb))],
+               posture_dq=[float(v) for v in qb - qa], route_nodes=len(nodes),
+               posture_joints=[[int(j) + 1 for j in np.flatnonzero(np.degrees(np.abs(e - s)) >= SAME_DEG)] for s, e in pieces])
+    block = (np.r_[L1[None], Pc[rows], L2[None], P[b][None]], np.r_[R[a][None], Rc[rows], R[b][None], R[b][None]])
+    return parts, block, rec
+
+
+def _joint_check(arm, tcp_mm, scene, g):
+    """``joints (n, dof) -> clearance (n,) mm``: the least of the tool's and the links' over the scan and the beads
+    (deposit height ``g``) at each sample."""
+    from .collision import TIP_EXCLUDE_MM, link_clearance, tool_clearance
+    from .travel import tcp_poses
+
+    cloud, tree, tool, beads = scene
+
+    def check(Q):
+        T = tcp_poses(arm, tcp_mm, Q)
+        dep = None if beads is None else np.full(len(Q), g)
+        tc = tool_clearance(cloud, T[:, :3, 3], T[:, :3, 2], tool, TIP_EXCLUDE_MM, tree, beads, dep)
+        return np.minimum(tc.clearance_mm, link_clearance(cloud, arm, Q, tree, beads, dep).clearance_mm)
+
+    return check
+
+
 def via_travel(arm, tcp_mm, path, q, R, trav, clear: dict, cloud, tool, beads, pos_tol_mm: float, jump_deg: float,
                heights=VIA_HEIGHTS_MM):
     """``(travel, moves routed)``: ``trav`` (:class:`~jaxplan.robot.travel.Travel`) with every travel move that
@@ -175,6 +241,9 @@ def via_travel(arm, tcp_mm, path, q, R, trav, clear: dict, cloud, tool, beads, p
             if found is not None:
                 break
         found = found or fallback  # the route clears, its posture change left to be done joint by joint
+        if found is None:  # no Cartesian route clears: the lifted move planned in the joints
+            found = _joint_route(arm, tcp_mm, q, P, U, R, G, own_mm, moves[m], m, (cloud, tree, tool, beads), pos_tol_mm,
+                                 vlim)
         if found is None:
             continue
         parts, block, rec = found

@@ -682,3 +682,30 @@ def test_a_travel_move_over_a_fold_whose_walls_face_apart_goes_through_a_via_pos
     np.testing.assert_allclose(xyz, X, atol=1e-3)
     tr3, done3 = via_travel(ARM, TCP, tp, q, R, tr2, cl2, cloud, DEFAULT_TOOL, None, 0.1, 10.0)
     assert done3 == [] and tr3 is tr2  # a move that clears is left as it is
+
+
+def test_the_joint_route_goes_round_a_wall_in_the_joints_that_the_straight_edge_crosses():
+    """RRT-Connect in the joints (:func:`jaxplan.robot.jointroute.joint_path`) on two joints with a wall between the
+    ends (clearance < 0 where joint 1 is within 10 deg of 0 and joint 2 below 40 deg): the straight edge crosses it,
+    the path found goes round (over 40 deg in joint 2), every edge sampled as the posture pieces are clears, the
+    path starts and ends at the two ends, and the same seed gives the same path."""
+    import math
+
+    from jaxplan.robot.jointroute import edge_samples, joint_path
+
+    def check(Q):
+        return np.where((np.abs(np.degrees(Q[:, 0])) < 10.0) & (np.degrees(Q[:, 1]) < 40.0), -1.0, 1.0)
+
+    lo, hi = np.radians([-90.0, -90.0]), np.radians([90.0, 90.0])
+    qa, qb = np.radians([-30.0, 0.0]), np.radians([30.0, 0.0])
+    assert (check(edge_samples(qa, qb, 1.0)) < 0).any()  # the straight edge crosses the wall
+    path = joint_path(lo, hi, qa, qb, check, 1.0)
+    assert path is not None and len(path) >= 3
+    np.testing.assert_array_equal(path[0], qa)
+    np.testing.assert_allclose(path[-1], qb, atol=1e-12)
+    for a, b in zip(path[:-1], path[1:]):
+        assert (check(edge_samples(a, b, 1.0)) >= 0).all()
+    assert max(math.degrees(p[1]) for p in path) >= 40.0  # round the wall's end
+    assert all((p >= lo).all() and (p <= hi).all() for p in path)
+    again = joint_path(lo, hi, qa, qb, check, 1.0)
+    assert len(again) == len(path) and all(np.array_equal(u, v) for u, v in zip(again, path))
