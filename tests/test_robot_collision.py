@@ -709,3 +709,56 @@ def test_the_joint_route_goes_round_a_wall_in_the_joints_that_the_straight_edge_
     assert all((p >= lo).all() and (p <= hi).all() for p in path)
     again = joint_path(lo, hi, qa, qb, check, 1.0)
     assert len(again) == len(path) and all(np.array_equal(u, v) for u, v in zip(again, path))
+
+
+def test_a_travel_move_no_via_pose_clears_is_planned_in_the_joints():
+    """The fold of the via test with a roof of scan points 19 mm above it (x, y within 8 mm of the crest): the
+    straight move across hits the fin and no via pose (20, 40, 60 mm, above the roof) is reached through the roof,
+    so :func:`jaxplan.robot.via.via_travel` plans the lifted move in the joints (:mod:`jaxplan.robot.jointroute`):
+    the straight joint edge hits too, RRT-Connect goes round; every sample is reached and clears, the block's
+    ``G0`` poses are the lift, the joint route's poses at its samples' joints, the lift above the next waypoint and
+    onto it, timed piece by piece, and the G-code writes them. On the code before it the move stays hit."""
+    import math
+
+    from jaxplan.robot import travel as TR
+    from jaxplan.robot.arm import load_arm
+    from jaxplan.robot.collision import DEFAULT_TOOL, export_clearance
+    from jaxplan.robot.export import gcode_text
+    from jaxplan.robot.ik import solve_path
+    from jaxplan.robot.tcp import default_tcp
+    from jaxplan.robot.timing import posture_feeds
+    from jaxplan.robot.via import via_travel
+
+    ARM, TCP = load_arm(), default_tcp()
+    tp, P, N, st, cloud = _fold_scene()
+    gx, gy = np.meshgrid(np.arange(-8.0, 8.01, 0.5), np.arange(-8.0, 8.01, 0.5))
+    cloud = np.r_[cloud, np.c_[600.0 + gx.ravel(), gy.ravel(), np.full(gx.size, 153.0)]]
+    pik = solve_path(ARM, TCP, P, -N, math.radians(10), stroke=st, normals=N)
+    q, R, ok = pik.result.q, pik.result.tcp[:, :3, :3], pik.result.converged
+    tr = TR.travel_moves(ARM, TCP, tp, q, R, ok, 5.0, 0.1, lift_mm={3: 3.75})
+    cl = export_clearance(ARM, tp, q, R, ok, cloud, travel=tr)
+    assert tr.moves[1]["reached"] and [c.get("move") for c in cl["collisions"]] == ["travel 1"]
+    tr2, done = via_travel(ARM, TCP, tp, q, R, tr, cl, cloud, DEFAULT_TOOL, None, 0.1, 10.0)
+    assert done == [1]
+    m = tr2.moves[1]
+    assert m["solved"] == "joint route" and m.get("via_mm") is None and m["route_nodes"] >= 3  # round, not straight
+    assert m["reached"] and tr2.reached[tr2.move == 1].all() and m["max_step_deg"] <= 10.0
+    assert tr2.summary(10.0)["n_joint_route"] == 1 and tr2.summary(10.0)["n_via"] == 0
+    cl2 = export_clearance(ARM, tp, q, R, ok, cloud, travel=tr2)
+    assert cl2["collisions"] == [] and cl2["clearance"]["travel_mm"] > 0
+    X, RX = tr2.blocks[3]
+    U, h = TR.lift_axes(R), m["lift_mm"]
+    np.testing.assert_allclose(X[[0, -2, -1]], [P[2] + h * U[2], P[3] + h * U[3], P[3]], atol=1e-9)
+    k = np.flatnonzero(tr2.move == 1)[-m["posture_change_samples"]:]  # the joint route's samples
+    T = TR.tcp_poses(ARM, TCP, tr2.q[k])
+    for x, r in zip(X[1:-2], RX[1:-2]):  # each of its G0 poses is the TCP at one of its samples' joints
+        j = int(np.argmin(np.linalg.norm(T[:, :3, 3] - x, axis=1)))
+        assert np.linalg.norm(T[j, :3, 3] - x) < 1e-9 and np.allclose(T[j, :3, :3], r, atol=1e-9)
+    assert np.degrees(np.abs(np.diff(tr2.q[k], axis=0))).max() <= 1.0 + 1e-9  # sampled every 1 deg, as checked
+    f, length, t = posture_feeds(tr2, tp, np.asarray(ARM.velocity), np.full(ARM.n_dof, 10.0), 50.0)[3]
+    assert t > 0 and np.isfinite(f[1:-1]).all() and len(m["posture_pieces"]) == m["route_nodes"] - 1
+    g = gcode_text(tp, R, ok, 5.0, 5.0, 0.41, 1.0, None, 5.0, travel_blocks=tr2.blocks)
+    blk = g.split("; travel 1")[1].split("\nG1")[0].splitlines()
+    assert any(ln.startswith("; posture change") for ln in blk)
+    xyz = np.array([[float(t[1:]) for t in ln.split()[1:4]] for ln in blk if ln.startswith("G0")])
+    np.testing.assert_allclose(xyz, X, atol=1e-3)
