@@ -122,8 +122,8 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
     """Two strokes 20 mm apart and a post between them: the waypoints clear it. A post 20 mm high: the travel move
     (lifted 5 mm, straight across; tried again at 10 and 15 mm) runs into it, so it is routed over the post through
     a via pose (:mod:`jaxplan.robot.via`), which clears it (the G-code's block says so). A post 100 mm high, above
-    every via height: reported as a lifted pose of that move, and refused. A post 8 mm high is cleared by the move
-    lifted 10 mm (the G-code lifts it so)."""
+    every via height: the move is planned in the joints round it (:mod:`jaxplan.robot.jointroute`), which clears
+    it. A post 8 mm high is cleared by the move lifted 10 mm (the G-code lifts it so)."""
     from jaxplan.robot import api
 
     s1, s2 = _stroke(-10, -5, -10, 5), _stroke(10, 5, 10, -5)
@@ -142,11 +142,10 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
     m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
     assert ex.clearance["collisions"] == [] and m.get("via_mm") is not None and m["via_mm"] > 20.0 - 5.0
     assert ex.clearance["min_clearance_mm"] > 0 and "; via pose" in ex.gcode().split("; travel 1")[1]
-    with pytest.raises(api.RefusedError, match=r"travel 1 from waypoint #10"):
-        api.export_toolpath(path, cloud_points=np.r_[floor, post(100.0)])
-    ex = api.export_toolpath(path, cloud_points=np.r_[floor, post(100.0)], allow_collisions=True)
-    cols = ex.clearance["collisions"]
-    assert cols and all(c["lifted"] and c["move"] == "travel 1" and c["clearance_mm"] < 0 for c in cols)
+    ex = api.export_toolpath(path, cloud_points=np.r_[floor, post(100.0)])  # no via height clears: round it
+    m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
+    assert ex.clearance["collisions"] == [] and m["solved"] == "joint route" and m.get("via_mm") is None
+    assert ex.clearance["min_clearance_mm"] > 0 and "; posture change" in ex.gcode().split("; travel 1")[1]
     low = np.r_[floor, post(8.0)]
     ex = api.export_toolpath(path, cloud_points=low)
     m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
