@@ -122,8 +122,8 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
     """Two strokes 20 mm apart and a post between them: the waypoints clear it. A post 20 mm high: the travel move
     (lifted 5 mm, straight across; tried again at 10 and 15 mm) runs into it, so it is routed over the post through
     a via pose (:mod:`jaxplan.robot.via`), which clears it (the G-code's block says so). A post 100 mm high, above
-    every via height: reported as a lifted pose of that move, and refused. A post 8 mm high is cleared by the move
-    lifted 10 mm (the G-code lifts it so)."""
+    every via height: the move is planned in the joints round it (:mod:`jaxplan.robot.jointroute`), which clears
+    it. A post 8 mm high is cleared by the move lifted 10 mm (the G-code lifts it so)."""
     from jaxplan.robot import api
 
     s1, s2 = _stroke(-10, -5, -10, 5), _stroke(10, 5, 10, -5)
@@ -142,11 +142,10 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
     m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
     assert ex.clearance["collisions"] == [] and m.get("via_mm") is not None and m["via_mm"] > 20.0 - 5.0
     assert ex.clearance["min_clearance_mm"] > 0 and "; via pose" in ex.gcode().split("; travel 1")[1]
-    with pytest.raises(api.RefusedError, match=r"travel 1 from waypoint #10"):
-        api.export_toolpath(path, cloud_points=np.r_[floor, post(100.0)])
-    ex = api.export_toolpath(path, cloud_points=np.r_[floor, post(100.0)], allow_collisions=True)
-    cols = ex.clearance["collisions"]
-    assert cols and all(c["lifted"] and c["move"] == "travel 1" and c["clearance_mm"] < 0 for c in cols)
+    ex = api.export_toolpath(path, cloud_points=np.r_[floor, post(100.0)])  # no via height clears: round it
+    m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
+    assert ex.clearance["collisions"] == [] and m["solved"] == "joint route" and m.get("via_mm") is None
+    assert ex.clearance["min_clearance_mm"] > 0 and "; posture change" in ex.gcode().split("; travel 1")[1]
     low = np.r_[floor, post(8.0)]
     ex = api.export_toolpath(path, cloud_points=low)
     m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
@@ -682,3 +681,83 @@ def test_a_travel_move_over_a_fold_whose_walls_face_apart_goes_through_a_via_pos
     np.testing.assert_allclose(xyz, X, atol=1e-3)
     tr3, done3 = via_travel(ARM, TCP, tp, q, R, tr2, cl2, cloud, DEFAULT_TOOL, None, 0.1, 10.0)
     assert done3 == [] and tr3 is tr2  # a move that clears is left as it is
+
+
+def test_the_joint_route_goes_round_a_wall_in_the_joints_that_the_straight_edge_crosses():
+    """RRT-Connect in the joints (:func:`jaxplan.robot.jointroute.joint_path`) on two joints with a wall between the
+    ends (clearance < 0 where joint 1 is within 10 deg of 0 and joint 2 below 40 deg): the straight edge crosses it,
+    the path found goes round (over 40 deg in joint 2), every edge sampled as the posture pieces are clears, the
+    path starts and ends at the two ends, and the same seed gives the same path."""
+    import math
+
+    from jaxplan.robot.jointroute import edge_samples, joint_path
+
+    def check(Q):
+        return np.where((np.abs(np.degrees(Q[:, 0])) < 10.0) & (np.degrees(Q[:, 1]) < 40.0), -1.0, 1.0)
+
+    lo, hi = np.radians([-90.0, -90.0]), np.radians([90.0, 90.0])
+    qa, qb = np.radians([-30.0, 0.0]), np.radians([30.0, 0.0])
+    assert (check(edge_samples(qa, qb, 1.0)) < 0).any()  # the straight edge crosses the wall
+    path = joint_path(lo, hi, qa, qb, check, 1.0)
+    assert path is not None and len(path) >= 3
+    np.testing.assert_array_equal(path[0], qa)
+    np.testing.assert_allclose(path[-1], qb, atol=1e-12)
+    for a, b in zip(path[:-1], path[1:]):
+        assert (check(edge_samples(a, b, 1.0)) >= 0).all()
+    assert max(math.degrees(p[1]) for p in path) >= 40.0  # round the wall's end
+    assert all((p >= lo).all() and (p <= hi).all() for p in path)
+    again = joint_path(lo, hi, qa, qb, check, 1.0)
+    assert len(again) == len(path) and all(np.array_equal(u, v) for u, v in zip(again, path))
+
+
+def test_a_travel_move_no_via_pose_clears_is_planned_in_the_joints():
+    """The fold of the via test with a roof of scan points 19 mm above it (x, y within 8 mm of the crest): the
+    straight move across hits the fin and no via pose (20, 40, 60 mm, above the roof) is reached through the roof,
+    so :func:`jaxplan.robot.via.via_travel` plans the lifted move in the joints (:mod:`jaxplan.robot.jointroute`):
+    the straight joint edge hits too, RRT-Connect goes round; every sample is reached and clears, the block's
+    ``G0`` poses are the lift, the joint route's poses at its samples' joints, the lift above the next waypoint and
+    onto it, timed piece by piece, and the G-code writes them. On the code before it the move stays hit."""
+    import math
+
+    from jaxplan.robot import travel as TR
+    from jaxplan.robot.arm import load_arm
+    from jaxplan.robot.collision import DEFAULT_TOOL, export_clearance
+    from jaxplan.robot.export import gcode_text
+    from jaxplan.robot.ik import solve_path
+    from jaxplan.robot.tcp import default_tcp
+    from jaxplan.robot.timing import posture_feeds
+    from jaxplan.robot.via import via_travel
+
+    ARM, TCP = load_arm(), default_tcp()
+    tp, P, N, st, cloud = _fold_scene()
+    gx, gy = np.meshgrid(np.arange(-8.0, 8.01, 0.5), np.arange(-8.0, 8.01, 0.5))
+    cloud = np.r_[cloud, np.c_[600.0 + gx.ravel(), gy.ravel(), np.full(gx.size, 153.0)]]
+    pik = solve_path(ARM, TCP, P, -N, math.radians(10), stroke=st, normals=N)
+    q, R, ok = pik.result.q, pik.result.tcp[:, :3, :3], pik.result.converged
+    tr = TR.travel_moves(ARM, TCP, tp, q, R, ok, 5.0, 0.1, lift_mm={3: 3.75})
+    cl = export_clearance(ARM, tp, q, R, ok, cloud, travel=tr)
+    assert tr.moves[1]["reached"] and [c.get("move") for c in cl["collisions"]] == ["travel 1"]
+    tr2, done = via_travel(ARM, TCP, tp, q, R, tr, cl, cloud, DEFAULT_TOOL, None, 0.1, 10.0)
+    assert done == [1]
+    m = tr2.moves[1]
+    assert m["solved"] == "joint route" and m.get("via_mm") is None and m["route_nodes"] >= 3  # round, not straight
+    assert m["reached"] and tr2.reached[tr2.move == 1].all() and m["max_step_deg"] <= 10.0
+    assert tr2.summary(10.0)["n_joint_route"] == 1 and tr2.summary(10.0)["n_via"] == 0
+    cl2 = export_clearance(ARM, tp, q, R, ok, cloud, travel=tr2)
+    assert cl2["collisions"] == [] and cl2["clearance"]["travel_mm"] > 0
+    X, RX = tr2.blocks[3]
+    U, h = TR.lift_axes(R), m["lift_mm"]
+    np.testing.assert_allclose(X[[0, -2, -1]], [P[2] + h * U[2], P[3] + h * U[3], P[3]], atol=1e-9)
+    k = np.flatnonzero(tr2.move == 1)[-m["posture_change_samples"]:]  # the joint route's samples
+    T = TR.tcp_poses(ARM, TCP, tr2.q[k])
+    for x, r in zip(X[1:-2], RX[1:-2]):  # each of its G0 poses is the TCP at one of its samples' joints
+        j = int(np.argmin(np.linalg.norm(T[:, :3, 3] - x, axis=1)))
+        assert np.linalg.norm(T[j, :3, 3] - x) < 1e-9 and np.allclose(T[j, :3, :3], r, atol=1e-9)
+    assert np.degrees(np.abs(np.diff(tr2.q[k], axis=0))).max() <= 1.0 + 1e-9  # sampled every 1 deg, as checked
+    f, length, t = posture_feeds(tr2, tp, np.asarray(ARM.velocity), np.full(ARM.n_dof, 10.0), 50.0)[3]
+    assert t > 0 and np.isfinite(f[1:-1]).all() and len(m["posture_pieces"]) == m["route_nodes"] - 1
+    g = gcode_text(tp, R, ok, 5.0, 5.0, 0.41, 1.0, None, 5.0, travel_blocks=tr2.blocks)
+    blk = g.split("; travel 1")[1].split("\nG1")[0].splitlines()
+    assert any(ln.startswith("; posture change") for ln in blk)
+    xyz = np.array([[float(t[1:]) for t in ln.split()[1:4]] for ln in blk if ln.startswith("G0")])
+    np.testing.assert_allclose(xyz, X, atol=1e-3)
