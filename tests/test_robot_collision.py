@@ -118,12 +118,12 @@ def test_second_layer_over_the_first_and_a_planted_bead():
     assert not [c for c in ex3.clearance["collisions"] if not c["lifted"] and ex3.path.layer[c["index"]] == 2]
 
 
-def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
+def test_a_post_between_two_strokes_is_hit_by_the_travel_move(monkeypatch):
     """Two strokes 20 mm apart and a post between them: the waypoints clear it. A post 20 mm high: the travel move
     (lifted 5 mm, straight across; tried again at 10 and 15 mm) runs into it, so it is routed over the post through
     a via pose (:mod:`jaxplan.robot.via`), which clears it (the G-code's block says so). A post 100 mm high, above
     every via height: the move is planned in the joints round it (:mod:`jaxplan.robot.jointroute`), which clears
-    it. A post 8 mm high is cleared by the move lifted 10 mm (the G-code lifts it so)."""
+    it; where no joint route is found either, the move is reported as hit and the export refused. A post 8 mm high is cleared by the move lifted 10 mm (the G-code lifts it so)."""
     from jaxplan.robot import api
 
     s1, s2 = _stroke(-10, -5, -10, 5), _stroke(10, 5, 10, -5)
@@ -146,6 +146,12 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move():
     m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
     assert ex.clearance["collisions"] == [] and m["solved"] == "joint route" and m.get("via_mm") is None
     assert ex.clearance["min_clearance_mm"] > 0 and "; posture change" in ex.gcode().split("; travel 1")[1]
+    from jaxplan.robot import jointroute
+
+    with monkeypatch.context() as mp:  # no route in the joints either: the move stays hit, the export refused
+        mp.setattr(jointroute, "joint_path", lambda *a, **k: None)
+        with pytest.raises(api.RefusedError, match=r"travel 1 from waypoint #10"):
+            api.export_toolpath(path, cloud_points=np.r_[floor, post(100.0)])
     low = np.r_[floor, post(8.0)]
     ex = api.export_toolpath(path, cloud_points=low)
     m = [m for m in ex.travel.moves if m["kind"] == "travel"][0]
