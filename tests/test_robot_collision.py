@@ -123,7 +123,8 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move(monkeypatch):
     (lifted 5 mm, straight across; tried again at 10 and 15 mm) runs into it, so it is routed over the post through
     a via pose (:mod:`jaxplan.robot.via`), which clears it (the G-code's block says so). A post 100 mm high, above
     every via height: the move is planned in the joints round it (:mod:`jaxplan.robot.jointroute`), which clears
-    it; where no joint route is found either, the move is reported as hit and the export refused. A post 8 mm high is cleared by the move lifted 10 mm (the G-code lifts it so)."""
+    it; where no joint route is found either, the move is reported as hit and the export refused. A post 8 mm high
+    is cleared by the move lifted 10 mm (the G-code lifts it so)."""
     from jaxplan.robot import api
 
     s1, s2 = _stroke(-10, -5, -10, 5), _stroke(10, 5, 10, -5)
