@@ -16,6 +16,8 @@ The clouds, each with the point rows of its compiled walks:
 - :func:`cosine` and :func:`origami`: the paper's other two surfaces at their built-in densities (16,384 and
   65,536 rows);
 - :func:`analytic80`: the cosine surface and the semi-ellipsoid at 80 points/mm² (the geodesic references);
+- :func:`tilted_plane`: a 24 mm plane tilted 30° at 40 points/mm² (23,040 points: 32,768 rows, the walk class of
+  :func:`sphere40` at the same ``stp``);
 - :func:`diff_surface`: the semi-ellipsoid prepared for ``jaxplan.diff`` at steps up to :data:`DIFF_MAX_STP`, walked
   in :data:`DIFF_SLOTS` step slots: the diff's tests that need no other surface take it (tests/test_diff.py,
   tests/test_al.py), so a method, solver and precision is one compiled walk for all of them.
@@ -77,6 +79,12 @@ def analytic80(name: str):
     """The cosine surface (``"cosine"``) or the semi-ellipsoid (``"ellipsoid"``) at 80 points/mm² (seed 0)."""
     make = {"cosine": surfaces.cosine_surface, "ellipsoid": surfaces.semi_ellipsoid}[name]
     return make(density=80.0, seed=0)
+
+
+@cache
+def tilted_plane():
+    """``surfaces.plane(size=24.0, tilt_deg=30.0, density=40.0, seed=1)``: normal (0, -sin 30°, cos 30°)."""
+    return surfaces.plane(size=24.0, tilt_deg=30.0, density=40.0, seed=1)
 
 
 def wall_stroke(wall_x: float):

@@ -23,7 +23,9 @@ def _kabsch_rms(a: np.ndarray, b: np.ndarray) -> float:
 
 @pytest.fixture(scope="module")
 def tilted_plane():
-    return surfaces.plane(size=24.0, tilt_deg=30.0, density=60.0, seed=1)
+    """At 40 points/mm² and stp 0.6-0.7 mm its walks are the compiled walk of the sphere cap's tests (32,768 point
+    rows, 512 slots: tests/clouds.py), where 60 points/mm² compiled two of their own (65,536 rows)."""
+    return canon.tilted_plane()
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +51,8 @@ def test_tilted_plane_reproduces_planar_path_up_to_rigid_motion(tilted_plane, pa
 def test_closed_knot_closes_on_plane(tilted_plane):
     uv = patterns.knot(10.0)
     assert np.allclose(uv[0], uv[-1])
-    path = jaxplan.map_path(tilted_plane, uv, stp="auto")
+    path = jaxplan.map_path(tilted_plane, uv, stp=0.7)  # (not the knot of the rigid-motion test: its stp is 0.6)
+    assert len(path.points) == len(path.planar) and not path.gaps
     assert np.linalg.norm(path.points[-1] - path.points[0]) < 0.05
 
 
