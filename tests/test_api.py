@@ -65,15 +65,17 @@ def test_resolve_one_rule():
 
 def test_map_path_config_equals_keywords_to_the_bit(cap):
     uv = patterns.zigzag(2.0, 8.0, 8.0)
-    by_config = jaxplan.map_path(cap, uv, MapConfig(stp=0.5))
-    by_keyword = jaxplan.map_path(cap, uv, stp=0.5)
+    # stp 0.7 mm: the compiled walk of the other tests on this cap (test_results_are_frozen_with_typed_metrics,
+    # tests/test_planner.py's), where 0.5 mm compiled one of its own
+    by_config = jaxplan.map_path(cap, uv, MapConfig(stp=0.7))
+    by_keyword = jaxplan.map_path(cap, uv, stp=0.7)
     assert len(by_config.points) > 20
     assert np.array_equal(by_config.points, by_keyword.points) and np.array_equal(by_config.normals,
                                                                                     by_keyword.normals)
-    geo = jaxplan.map_path(cap, uv, MapConfig(stp=0.5, method="conformal"), method="geodesic")  # override wins
+    geo = jaxplan.map_path(cap, uv, MapConfig(stp=0.7, method="conformal"), method="geodesic")  # override wins
     assert geo.method == "geodesic"
     with pytest.raises(JaxplanError, match="no setting"):
-        jaxplan.map_path(cap, uv, stpp=0.5)
+        jaxplan.map_path(cap, uv, stpp=0.7)
 
 
 def test_plan_layers_and_tune_refuse_unknown_settings(cap):
