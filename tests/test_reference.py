@@ -14,6 +14,11 @@ from jaxplan.kernels import quadric as qd  # noqa: E402
 
 import reference  # noqa: E402
 
+#: The pattern both tests map at Eq. (5)'s step (1.41 mm at 20 points/mm²): its 5 mm passes take steps of 1.25 mm,
+#: so the walk packs its ROI into the slots of tests/test_walk.py's walk at that step (its compiled walk; the
+#: 4.5 mm passes' 1.125 mm steps packed fewer and compiled one for these two tests alone).
+PATTERN = (1.5, 5.0, 5.0)
+
 
 def _pair(cloud, uv):
     ref = reference.reference_map(cloud, uv, "auto")
@@ -23,7 +28,7 @@ def _pair(cloud, uv):
 
 def test_plane_waypoints_agree():
     cloud = surfaces.plane(size=20.0, tilt_deg=25.0, density=20.0)
-    uv = patterns.zigzag(1.5, 4.5, 4.5)
+    uv = patterns.zigzag(*PATTERN)
     ref, path = _pair(cloud, uv)
     assert ref["stopped"] is None
     assert len(ref["points"]) == len(path.points) == len(ref["planar"])
@@ -38,7 +43,7 @@ def test_plane_waypoints_agree():
 
 def test_sphere_objective_agrees():
     cloud = surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0)
-    uv = patterns.zigzag(1.5, 4.5, 4.5)
+    uv = patterns.zigzag(*PATTERN)
     ref, path = _pair(cloud, uv)
     assert ref["stopped"] is None and len(ref["points"]) == len(path.points)
     j_ref = reference.as_path(ref, cloud).metrics["J"]
