@@ -93,9 +93,13 @@ def test_check_density_states_what_the_walk_needs(sphere20):
 
 # ------------------------------------------------------------------------- geodesic
 @pytest.fixture(scope="module")
-def analytic80():
-    return {"cosine": (canon.analytic80("cosine"), cosine_graph()),
-            "ellipsoid": (canon.analytic80("ellipsoid"), ellipsoid_graph())}
+def analytic():
+    """The analytic surfaces with their graphs, and the stp (mm) their geodesic runs take: the cosine surface at 80
+    points/mm², the semi-ellipsoid at 40 points/mm² at stp 0.7 mm (the same points per ROI as 80 points/mm² at
+    0.5 mm): the compiled geodesic walk of tests/test_api.py's cap (32,768 point rows, 512 slots), where 80
+    points/mm² compiled one of its own (65,536 rows)."""
+    return {"cosine": (canon.analytic80("cosine"), cosine_graph(), 0.5),
+            "ellipsoid": (canon.semi_ellipsoid(density=40.0), ellipsoid_graph(), 0.7)}
 
 
 def _deviation(path, graph):
@@ -120,26 +124,26 @@ def test_reference_is_a_geodesic_polygon_on_the_sphere():
 
 
 @pytest.mark.parametrize("surface", ["cosine", "ellipsoid"])
-def test_geodesic_runs_follow_the_exact_geodesic_polygon(analytic80, surface):
-    cloud, graph = analytic80[surface]
+def test_geodesic_runs_follow_the_exact_geodesic_polygon(analytic, surface):
+    cloud, graph, stp = analytic[surface]
     uv = PATTERNS["spiral"]()
-    geo = jaxplan.map_path(cloud, uv, stp=0.5, method="geodesic")
+    geo = jaxplan.map_path(cloud, uv, stp=stp, method="geodesic")
     assert geo.method == "geodesic" and geo.n_segments == 1 and not geo.gaps
     assert _chord_and_corner_errors(geo)[0] <= 1e-4  # the same exact chords
     dev = _deviation(geo, graph)
     assert dev < 0.1
     if surface == "cosine":  # Eq. (4)'s straightest chord is not a geodesic on an unevenly curved surface
-        conf = jaxplan.map_path(cloud, uv, stp=0.5)
+        conf = jaxplan.map_path(cloud, uv, stp=stp)
         assert _deviation(conf, graph) > 10 * dev
 
 
-def test_geodesic_error_is_second_order_in_the_step(analytic80):
+def test_geodesic_error_is_second_order_in_the_step(analytic):
     """The deviation from the exact polygon falls about 4x when stp halves, at 80 points/mm² (cosine
     surface): at stp 0.25 the ROI is held at its density minimum, and its quadric's tangent plane
     alone (a tilt of third derivatives x ROI size², not shrinking with stp) fell only 2.3x; the
     cubic tangent plane of ``kernels.step.tangent_slope`` restores the second order (4.0x here,
     3.6-5.1x over seeds 1-3)."""
-    cloud, graph = analytic80["cosine"]
+    cloud, graph, _ = analytic["cosine"]
     uv = PATTERNS["spiral"]()
     d = [_deviation(jaxplan.map_path(cloud, uv, stp=s, method="geodesic"), graph) for s in (0.5, 0.25)]
     assert d[0] < 0.1 and d[0] / d[1] >= 3.3
