@@ -3,14 +3,15 @@
 Where the nozzle lifts off a waypoint almost along the scan's surface (its axis grazing the skin, the lifted tool
 still beside it) every Cartesian move across the fold that :mod:`jaxplan.robot.via` tries (straight, or through a
 via pose above the waypoints' midpoint) sweeps the tool into the surface, and the arm may reach no higher lift.
-:func:`joint_path` plans the lifted move as MoveIt does with OMPL's RRT-Connect: two trees of joint states grown
-from the joints at the two lifted poses towards random states (a fixed seed: the same path every run) inside the
-joint limits (:data:`LIMIT_MARGIN_DEG` inside them) and a box :data:`BOX_DEG` around the two ends, each edge a
-move linear in the joints sampled every :data:`~jaxplan.robot.travel.STEP_DEG` of its largest joint and valid where
-every sample's tool and links clear the scan and the beads (``check``); where the trees connect, the path is
-shortened (each node joined to the farthest later one its straight edge to which is valid) and returned as its
-nodes, the pieces of a joint-space move written and timed as the joint-by-joint posture changes are
-(:mod:`jaxplan.robot.posture`, :func:`jaxplan.robot.timing.posture_feeds`).
+:func:`joint_path` plans the lifted move as MoveIt does, with OMPL's RRT-Connect (``ompl``, the Open Motion Planning
+Library): two trees of joint states grown from the joints at the two lifted poses towards random states (a fixed
+seed, one thread: the same path every run) inside the joint limits (:data:`LIMIT_MARGIN_DEG` inside them) and a box
+:data:`BOX_DEG` around the two ends, by edges of at most :data:`EDGE_DEG`; each edge (OMPL's motion validator is
+ours) a move linear in the joints sampled every :data:`~jaxplan.robot.travel.STEP_DEG` of its largest joint and
+valid where every sample's tool and links clear the scan and the beads (``check``). Where the trees connect, OMPL's
+path simplifier shortcuts the path (vertex reduction and partial shortcuts, no B-spline smoothing), every edge is
+checked again, and the path is returned as its nodes, the pieces of a joint-space move written and timed as the
+joint-by-joint posture changes are (:mod:`jaxplan.robot.posture`, :func:`jaxplan.robot.timing.posture_feeds`).
 """
 
 from __future__ import annotations
@@ -19,16 +20,20 @@ import math
 
 import numpy as np
 
-#: The seed of the random states (the route is the same on every run).
-SEED = 0
-#: The most any joint turns (deg) on one edge a tree grows by.
+#: The seed of OMPL's random numbers, set before each plan (OMPL takes seeds > 0).
+SEED = 1
+#: The most any joint turns (deg) on one edge a tree grows by (RRT-Connect's range, on the Euclidean joint distance).
 EDGE_DEG = 15.0
 #: The random states stay this far (deg) inside the joint limits.
 LIMIT_MARGIN_DEG = 2.0
 #: The random states lie within this (deg) of the two ends' range in every joint.
 BOX_DEG = 90.0
-#: The most random states drawn before the planner gives up.
+#: The most random states RRT-Connect draws (its iterations) before it gives up.
 MAX_STATES = 300
+#: The most seconds RRT-Connect plans before it gives up (a guard; the state budget ends a plan first).
+MAX_TIME_S = 60.0
+#: The rounds of vertex reduction and of partial shortcuts the path simplifier runs (as OMPL's ``simplify`` does).
+SIMPLIFY_ROUNDS = 5
 
 
 def edge_samples(qa: np.ndarray, qb: np.ndarray, step_deg: float) -> np.ndarray:
@@ -39,77 +44,112 @@ def edge_samples(qa: np.ndarray, qb: np.ndarray, step_deg: float) -> np.ndarray:
     return qa[None] + (np.arange(1, n + 1) / n)[:, None] * (qb - qa)[None]
 
 
-def _valid_prefix(check, qa, qb, step_deg) -> np.ndarray:
-    """The samples of the edge ``qa -> qb`` up to (not including) its first one ``check`` finds colliding."""
-    Q = edge_samples(qa, qb, step_deg)
-    bad = np.flatnonzero(check(Q) < 0)
-    return Q if not len(bad) else Q[:bad[0]]
+def edge_clear(check, qa: np.ndarray, qb: np.ndarray, step_deg: float) -> bool:
+    """Whether ``check`` finds every sample of the edge ``qa -> qb`` (:func:`edge_samples`) clear (``>= 0``)."""
+    return bool((np.asarray(check(edge_samples(qa, qb, step_deg))) >= 0).all())
 
 
-def _grow(nodes: list, parent: list, target, check, step_deg, edge_deg, connect: bool):
-    """Grow the tree (``nodes``, ``parent``) from its node nearest ``target`` towards it: by one edge of at most
-    ``edge_deg`` (``connect`` False), or (True) as far as the straight way is valid, in edges of ``edge_deg``.
-    Returns the index of the last node added (None: none) and whether it is ``target``."""
-    X = np.asarray(nodes)
-    k = int(np.argmin(np.linalg.norm(X - target[None], axis=1)))
-    d = target - X[k]
-    far = float(np.degrees(np.abs(d).max()))
-    end = target if connect or far <= edge_deg else X[k] + d * (edge_deg / far)
-    Q = _valid_prefix(check, X[k], end, step_deg)
-    if not len(Q):
-        return None, False
-    per = max(1, int(round(edge_deg / step_deg)))
-    idx = sorted(set(range(per - 1, len(Q), per)) | {len(Q) - 1})
-    last = None
-    for i in idx:
-        nodes.append(Q[i])
-        parent.append(k if last is None else last)
-        last = len(nodes) - 1
-    return last, len(Q) == len(edge_samples(X[k], end, step_deg)) and end is target
+def _space(lo: np.ndarray, hi: np.ndarray, step_deg: float):
+    """OMPL's joint space bounded by ``lo``, ``hi`` (rad), its own motion resolution no coarser than ``step_deg``."""
+    from ompl import base as ob
+
+    space = ob.RealVectorStateSpace(len(lo))
+    bounds = ob.RealVectorBounds(len(lo))
+    for i, (a, b) in enumerate(zip(lo, hi)):
+        bounds.setLow(i, float(a))
+        bounds.setHigh(i, float(b))
+    space.setBounds(bounds)
+    space.setLongestValidSegmentFraction(min(1.0, math.radians(step_deg) / space.getMaximumExtent()))
+    return space
 
 
-def _branch(nodes, parent, i) -> list:
-    out = []
-    while i >= 0:
-        out.append(nodes[i])
-        i = parent[i]
-    return out[::-1]
+def _setup(space, check, qa, qb, step_deg):
+    """OMPL's space information, its state validity checker and motion validator ``check`` on the states and on
+    the edges' samples (:func:`edge_samples`), and the problem ``qa -> qb``, RRT-Connect its planner."""
+    from ompl import base as ob
+    from ompl import geometric as og
+
+    n = len(qa)
+
+    def arr(s) -> np.ndarray:
+        return np.array([s[i] for i in range(n)], np.float64)
+
+    class EdgeValidator(ob.MotionValidator):
+        def checkMotion(self, s1, s2):
+            return edge_clear(check, arr(s1), arr(s2), step_deg)
+
+    si = ob.SpaceInformation(space)
+    si.setStateValidityChecker(lambda s: bool(np.asarray(check(arr(s)[None]))[0] >= 0))
+    si.setMotionValidator(EdgeValidator(si))
+    si.setup()
+    ss = og.SimpleSetup(si)
+    ends = []
+    for q in (qa, qb):
+        s = space.allocState()
+        for i in range(n):
+            s[i] = float(q[i])
+        ends.append(s)
+    ss.setStartAndGoalStates(ends[0], ends[1])
+    planner = og.RRTConnect(si)
+    planner.setRange(math.radians(EDGE_DEG))
+    ss.setPlanner(planner)
+    return si, ss, arr
 
 
-def shortened(path: list, check, step_deg: float) -> list:
-    """``path`` (joint nodes) with each node joined to the farthest later node whose straight edge is valid."""
-    out, i = [path[0]], 0
-    while i < len(path) - 1:
-        j = next(j for j in range(len(path) - 1, i, -1)
-                 if j == i + 1 or len(_valid_prefix(check, path[i], path[j], step_deg)) == len(
-                     edge_samples(path[i], path[j], step_deg)))
-        out.append(path[j])
-        i = j
-    return out
+def _simplified(si, path) -> None:
+    """``path`` (OMPL's) shortcut in place as OMPL's ``PathSimplifier.simplify`` does, less its B-spline smoothing
+    and its clock (a fixed number of rounds: the same result every run)."""
+    from ompl import geometric as og
+
+    ps = og.PathSimplifier(si)
+    more = ps.reduceVertices(path, 0, 0, 0.33)
+    ps.collapseCloseVertices(path)
+    for _ in range(SIMPLIFY_ROUNDS):
+        if not more:
+            break
+        more = ps.reduceVertices(path, 0, 0, 0.1)
+    for _ in range(SIMPLIFY_ROUNDS):
+        if not ps.partialShortcutPath(path, 0, 0, 0.33, 0.005):
+            break
+    ps.reduceVertices(path, 0, 0, 0.1)
 
 
 def joint_path(lower, upper, qa: np.ndarray, qb: np.ndarray, check, step_deg: float, seed: int = SEED,
                max_states: int = MAX_STATES):
     """The nodes ``[qa, ..., qb]`` (rad) of a path in the joints whose every edge, sampled every ``step_deg`` of its
     largest joint (:func:`edge_samples`), ``check`` (joints ``(n, dof)`` -> clearance ``(n,)`` mm) finds clear:
-    the straight edge where it is, else RRT-Connect (module doc), shortened; None where the trees do not connect
-    within ``max_states`` random states."""
+    the straight edge where it is, else OMPL's RRT-Connect (module doc), simplified and checked again; None where
+    the trees do not connect within ``max_states`` random states (or :data:`MAX_TIME_S`)."""
     qa, qb = np.asarray(qa, np.float64), np.asarray(qb, np.float64)
-    if len(_valid_prefix(check, qa, qb, step_deg)) == len(edge_samples(qa, qb, step_deg)):
+    if edge_clear(check, qa, qb, step_deg):
         return [qa, qb]
+    from ompl import base as ob
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
     m, box = math.radians(LIMIT_MARGIN_DEG), math.radians(BOX_DEG)
     lo = np.maximum(np.asarray(lower, np.float64) + m, np.minimum(qa, qb) - box)
     hi = np.minimum(np.asarray(upper, np.float64) - m, np.maximum(qa, qb) + box)
-    rng = np.random.default_rng(seed)
-    trees = [([qa], [-1]), ([qb], [-1])]
-    for it in range(max_states):
-        A, B = trees[it % 2], trees[1 - it % 2]
-        k, _ = _grow(A[0], A[1], lo + rng.random(len(qa)) * (hi - lo), check, step_deg, EDGE_DEG, False)
-        if k is None:
-            continue
-        j, done = _grow(B[0], B[1], A[0][k], check, step_deg, EDGE_DEG, True)
-        if done:
-            pa, pb = _branch(A[0], A[1], k), _branch(B[0], B[1], j)
-            path = pa + pb[::-1][1:] if it % 2 == 0 else pb + pa[::-1][1:]
-            return shortened(path, check, step_deg)
-    return None
+    lo, hi = np.minimum(lo, np.minimum(qa, qb)), np.maximum(hi, np.maximum(qa, qb))  # the ends inside the bounds
+    ou.RNG.setSeed(int(seed))  # before the planner's, the sampler's and the simplifier's generators are made
+    si, ss, arr = _setup(_space(lo, hi, step_deg), check, qa, qb, step_deg)
+    drawn = [0]
+
+    def spent() -> bool:
+        drawn[0] += 1
+        return drawn[0] > max_states
+
+    ptc = ob.plannerOrTerminationCondition(ob.timedPlannerTerminationCondition(MAX_TIME_S),
+                                           ob.PlannerTerminationCondition(spent))
+    ss.solve(ptc)
+    if not ss.haveExactSolutionPath():
+        return None
+    path = ss.getSolutionPath()
+    _simplified(si, path)
+    nodes = [arr(s) for s in path.getStates()]
+    if not (np.allclose(nodes[0], qa, atol=1e-12) and np.allclose(nodes[-1], qb, atol=1e-12)):
+        return None
+    nodes[0], nodes[-1] = qa, qb
+    if not all(edge_clear(check, a, b, step_deg) for a, b in zip(nodes[:-1], nodes[1:])):
+        return None
+    return nodes

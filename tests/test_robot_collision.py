@@ -123,7 +123,8 @@ def test_a_post_between_two_strokes_is_hit_by_the_travel_move(monkeypatch):
     (lifted 5 mm, straight across; tried again at 10 and 15 mm) runs into it, so it is routed over the post through
     a via pose (:mod:`jaxplan.robot.via`), which clears it (the G-code's block says so). A post 100 mm high, above
     every via height: the move is planned in the joints round it (:mod:`jaxplan.robot.jointroute`), which clears
-    it; where no joint route is found either, the move is reported as hit and the export refused. A post 8 mm high is cleared by the move lifted 10 mm (the G-code lifts it so)."""
+    it; where no joint route is found either, the move is reported as hit and the export refused. A post 8 mm high
+    is cleared by the move lifted 10 mm (the G-code lifts it so)."""
     from jaxplan.robot import api
 
     s1, s2 = _stroke(-10, -5, -10, 5), _stroke(10, 5, 10, -5)
@@ -690,10 +691,10 @@ def test_a_travel_move_over_a_fold_whose_walls_face_apart_goes_through_a_via_pos
 
 
 def test_the_joint_route_goes_round_a_wall_in_the_joints_that_the_straight_edge_crosses():
-    """RRT-Connect in the joints (:func:`jaxplan.robot.jointroute.joint_path`) on two joints with a wall between the
-    ends (clearance < 0 where joint 1 is within 10 deg of 0 and joint 2 below 40 deg): the straight edge crosses it,
-    the path found goes round (over 40 deg in joint 2), every edge sampled as the posture pieces are clears, the
-    path starts and ends at the two ends, and the same seed gives the same path."""
+    """OMPL's RRT-Connect in the joints (:func:`jaxplan.robot.jointroute.joint_path`) on two joints with a wall
+    between the ends (clearance < 0 where joint 1 is within 10 deg of 0 and joint 2 below 40 deg): the straight
+    edge crosses it, the path found goes round (over 40 deg in joint 2), every edge sampled as the posture pieces
+    are clears, the path starts and ends at the two ends, and the same seed gives the same path."""
     import math
 
     from jaxplan.robot.jointroute import edge_samples, joint_path
@@ -714,6 +715,42 @@ def test_the_joint_route_goes_round_a_wall_in_the_joints_that_the_straight_edge_
     assert all((p >= lo).all() and (p <= hi).all() for p in path)
     again = joint_path(lo, hi, qa, qb, check, 1.0)
     assert len(again) == len(path) and all(np.array_equal(u, v) for u, v in zip(again, path))
+
+
+def test_the_joint_route_is_the_same_on_every_run_and_none_where_no_route_is():
+    """OMPL's RRT-Connect seeded before each plan: the wall scene of the test above planned with the seed, then with
+    another seed (a different path), then with the seed again, and in a fresh process, gives the same nodes, bit for
+    bit; a wall across the whole box between the two ends (no route) gives None, within the state budget."""
+    import subprocess
+    import sys
+
+    from jaxplan.robot.jointroute import joint_path
+
+    code = (
+        "import numpy as np\n"
+        "from jaxplan.robot.jointroute import joint_path\n"
+        "def check(Q):\n"
+        "    return np.where((np.abs(np.degrees(Q[:, 0])) < 10.0) & (np.degrees(Q[:, 1]) < 40.0), -1.0, 1.0)\n"
+        "p = joint_path(np.radians([-90.0, -90.0]), np.radians([90.0, 90.0]), np.radians([-30.0, 0.0]),\n"
+        "               np.radians([30.0, 0.0]), check, 1.0, **KW)\n"
+        "print(repr([[float(v).hex() for v in q] for q in p]))\n")
+    ns: dict = {"KW": {}}
+    exec(code.replace("print(", "OUT = ("), ns)
+    first = ns["OUT"]
+    ns2: dict = {"KW": {"seed": 7}}
+    exec(code.replace("print(", "OUT = ("), ns2)
+    assert ns2["OUT"] != first  # the seed matters
+    exec(code.replace("print(", "OUT = ("), ns)
+    assert ns["OUT"] == first  # the same nodes after another seed's plan in the same process
+    out = subprocess.run([sys.executable, "-c", code.replace("**KW", "")], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == first  # and in a fresh process
+    assert "RRTConnect" not in out.stdout + out.stderr  # OMPL's console output silenced
+
+    def across(Q):
+        return np.where(np.abs(np.degrees(Q[:, 0])) < 10.0, -1.0, 1.0)
+
+    lo, hi = np.radians([-90.0, -90.0]), np.radians([90.0, 90.0])
+    assert joint_path(lo, hi, np.radians([-30.0, 0.0]), np.radians([30.0, 0.0]), across, 1.0) is None
 
 
 def test_a_travel_move_no_via_pose_clears_is_planned_in_the_joints():
