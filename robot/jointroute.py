@@ -32,6 +32,9 @@ BOX_DEG = 90.0
 MAX_STATES = 300
 #: The most seconds RRT-Connect plans before it gives up (a guard; the state budget ends a plan first).
 MAX_TIME_S = 60.0
+#: The samples of an edge checked in one call of ``check`` (an edge stops being checked at its first chunk that
+#: does not clear).
+CHUNK = 32
 #: The rounds of vertex reduction and of partial shortcuts the path simplifier runs (as OMPL's ``simplify`` does).
 SIMPLIFY_ROUNDS = 5
 
@@ -45,8 +48,10 @@ def edge_samples(qa: np.ndarray, qb: np.ndarray, step_deg: float) -> np.ndarray:
 
 
 def edge_clear(check, qa: np.ndarray, qb: np.ndarray, step_deg: float) -> bool:
-    """Whether ``check`` finds every sample of the edge ``qa -> qb`` (:func:`edge_samples`) clear (``>= 0``)."""
-    return bool((np.asarray(check(edge_samples(qa, qb, step_deg))) >= 0).all())
+    """Whether ``check`` finds every sample of the edge ``qa -> qb`` (:func:`edge_samples`) clear (``>= 0``),
+    checked :data:`CHUNK` samples at a time from ``qa`` on, up to the first chunk with one that is not."""
+    Q = edge_samples(qa, qb, step_deg)
+    return all(bool((np.asarray(check(Q[i:i + CHUNK])) >= 0).all()) for i in range(0, len(Q), CHUNK))
 
 
 def _space(lo: np.ndarray, hi: np.ndarray, step_deg: float):
