@@ -10,7 +10,7 @@ seed, one thread: the same path every run) inside the joint limits (:data:`LIMIT
 ours) a move linear in the joints sampled every :data:`~jaxplan.robot.travel.STEP_DEG` of its largest joint and
 valid where every sample's tool and links clear the scan and the beads (``check``). Where the trees connect, OMPL's
 path simplifier shortcuts the path (vertex reduction and partial shortcuts, no B-spline smoothing), every edge is
-checked again, and the path is returned as its nodes, the pieces of a joint-space move written and timed as the
+checked again (uncached), and the path is returned as its nodes, the pieces of a joint-space move written and timed as the
 joint-by-joint posture changes are (:mod:`jaxplan.robot.posture`, :func:`jaxplan.robot.timing.posture_feeds`).
 """
 
@@ -70,7 +70,8 @@ def _space(lo: np.ndarray, hi: np.ndarray, step_deg: float):
 
 def _setup(space, check, qa, qb, step_deg):
     """OMPL's space information, its state validity checker and motion validator ``check`` on the states and on
-    the edges' samples (:func:`edge_samples`), and the problem ``qa -> qb``, RRT-Connect its planner."""
+    the edges' samples (:func:`edge_samples`; each edge checked once), and the problem ``qa -> qb``, RRT-Connect
+    its planner."""
     from ompl import base as ob
     from ompl import geometric as og
 
@@ -79,9 +80,15 @@ def _setup(space, check, qa, qb, step_deg):
     def arr(s) -> np.ndarray:
         return np.array([s[i] for i in range(n)], np.float64)
 
+    seen: dict = {}  # edge (its two states' bytes) -> clear: the simplifier tries some edges more than once
+
     class EdgeValidator(ob.MotionValidator):
         def checkMotion(self, s1, s2):
-            return edge_clear(check, arr(s1), arr(s2), step_deg)
+            a, b = arr(s1), arr(s2)
+            key = a.tobytes() + b.tobytes()
+            if key not in seen:
+                seen[key] = edge_clear(check, a, b, step_deg)
+            return seen[key]
 
     si = ob.SpaceInformation(space)
     si.setStateValidityChecker(lambda s: bool(np.asarray(check(arr(s)[None]))[0] >= 0))
