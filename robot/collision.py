@@ -427,14 +427,19 @@ def link_clearance(cloud_points, arm, q, tree=None, beads: Beads | None = None, 
     return Clearance(per[np.arange(M), part], part, per, names, cl.obstacle)
 
 
-def samples_clearance(arm, cloud_points, tree, tool, beads: Beads | None, q, tips, R, deposit_mm=None) -> float:
-    """The least clearance (mm) of the tool (:func:`tool_clearance`, the tip's own :data:`TIP_EXCLUDE_MM` left
-    out) and the arm's links (:func:`link_clearance`) over the samples ``q`` (n, dof) rad with TCP positions
-    ``tips`` (n, 3) mm and orientations ``R`` (n, 3, 3); ``deposit_mm`` (n,) the beads' deposit height (None:
-    no beads)."""
+def samples_clearances(arm, cloud_points, tree, tool, beads: Beads | None, q, tips, R, deposit_mm=None) -> np.ndarray:
+    """The clearance (n,) mm of each sample: the least of the tool's (:func:`tool_clearance`, the tip's own
+    :data:`TIP_EXCLUDE_MM` left out) and the arm's links' (:func:`link_clearance`), at joints ``q`` (n, dof) rad
+    with TCP positions ``tips`` (n, 3) mm and orientations ``R`` (n, 3, 3); ``deposit_mm`` (n,) the beads'
+    deposit height (None: no beads)."""
     tc = tool_clearance(cloud_points, tips, R[:, :, 2], tool, TIP_EXCLUDE_MM, tree, beads, deposit_mm)
     lc = link_clearance(cloud_points, arm, q, tree, beads, deposit_mm)
-    return float(np.minimum(tc.clearance_mm, lc.clearance_mm).min(initial=np.inf))
+    return np.minimum(tc.clearance_mm, lc.clearance_mm)
+
+
+def samples_clearance(arm, cloud_points, tree, tool, beads: Beads | None, q, tips, R, deposit_mm=None) -> float:
+    """The least clearance (mm) over the samples (:func:`samples_clearances`)."""
+    return float(samples_clearances(arm, cloud_points, tree, tool, beads, q, tips, R, deposit_mm).min(initial=np.inf))
 
 
 def bead_width_mm(path, filament_diameter_mm: float) -> float:

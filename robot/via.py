@@ -189,7 +189,7 @@ def _joint_route(arm, tcp_mm, q, P, U, R, G, own_mm, mo, m, scene, pos_tol_mm, v
 def _joint_check(arm, tcp_mm, scene, g):
     """``joints (n, dof) -> clearance (n,) mm``: the least of the tool's and the links' over the scan and the beads
     (deposit height ``g``) at each sample."""
-    from .collision import TIP_EXCLUDE_MM, link_clearance, tool_clearance
+    from .collision import samples_clearances
     from .travel import tcp_poses
 
     cloud, tree, tool, beads = scene
@@ -197,8 +197,7 @@ def _joint_check(arm, tcp_mm, scene, g):
     def check(Q):
         T = tcp_poses(arm, tcp_mm, Q)
         dep = None if beads is None else np.full(len(Q), g)
-        tc = tool_clearance(cloud, T[:, :3, 3], T[:, :3, 2], tool, TIP_EXCLUDE_MM, tree, beads, dep)
-        return np.minimum(tc.clearance_mm, link_clearance(cloud, arm, Q, tree, beads, dep).clearance_mm)
+        return samples_clearances(arm, cloud, tree, tool, beads, Q, T[:, :3, 3], T[:, :3, :3], dep)
 
     return check
 
