@@ -52,7 +52,9 @@ def enable_compile_cache() -> None:
     Called by the ``jaxplan`` command and, for library use, when jaxplan's kernels are first defined (before
     anything of jaxplan's compiles: JAX reads the setting at a process's first compile). ``JAXPLAN_CACHE_DIR=off``
     turns it off; a cache folder the user gave JAX already (``jax_compilation_cache_dir``) is kept. Without it
-    every new process compiles each kernel shape again.
+    every new process compiles each kernel shape again. The entries' keys do not depend on the folder's path
+    (XLA's own caches in it are off unless ``JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES`` is set), so a cache copied
+    or moved to another folder is hit as it was.
     """
     where = os.environ.get("JAXPLAN_CACHE_DIR", os.path.join(os.path.expanduser("~"), ".cache", "jaxplan"))
     if where.lower() == "off":
@@ -65,6 +67,10 @@ def enable_compile_cache() -> None:
         jax.config.update("jax_compilation_cache_dir", where)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
         jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+        if "JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES" not in os.environ:
+            # JAX's default points XLA's GPU autotune cache into the cache folder, and that path is part of every
+            # entry's key: a cache copied or moved elsewhere (a CI cache, an image, a benchmark's copy) hit nothing
+            jax.config.update("jax_persistent_cache_enable_xla_caches", "none")
     except Exception:  # a cache is an optimisation only
         pass
 

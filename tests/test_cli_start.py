@@ -143,3 +143,32 @@ def test_aot_first_call_from_many_threads_prepares_once(tmp_path, monkeypatch):
         np.testing.assert_array_equal(np.asarray(twice), 2.0 * x)
     again = fn(jnp.asarray(xs[3]), jnp.float32(1.0), power=2)
     np.testing.assert_array_equal(np.asarray(again[1]), np.asarray(out[3][1]))
+
+
+def test_a_compile_cache_copied_to_another_folder_is_hit(tmp_path):
+    """Each process compiles one kernel with the cache in folder A, then with a copy of A in folder B: the copy
+    is hit (no new entry in B, a cache hit), as a CI cache or an image's copied cache must be (JAX's default put
+    the folder's path into every entry's key through XLA's GPU autotune cache)."""
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    code = ("import jax, jax.numpy as jnp; from jaxplan.aot import enable_compile_cache; enable_compile_cache();"
+            "from jax._src import monitoring as m; hits = [];"
+            "m.register_event_listener(lambda e, **k: hits.append(e) if e.endswith('cache_hits') else None);"
+            "print(float(jax.jit(lambda x: jnp.sin(x) * 3.0 + x ** 2)(jnp.arange(4.0)).sum()), len(hits))")
+    env = {k: v for k, v in os.environ.items() if k != "JAX_PERSISTENT_CACHE_ENABLE_XLA_CACHES"}
+
+    def run(folder):
+        out = subprocess.run([sys.executable, "-c", code], env=dict(env, JAXPLAN_CACHE_DIR=str(folder)),
+                             capture_output=True, text=True, check=True).stdout.split()
+        return float(out[0]), int(out[1])
+
+    value, hits = run(tmp_path / "a")
+    entries = sorted(p.name for p in (tmp_path / "a").iterdir())
+    assert hits == 0 and entries
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    again, hits = run(tmp_path / "b")
+    assert again == value and hits == len(entries)  # every program the first process compiled, from the copy
+    assert sorted(p.name for p in (tmp_path / "b").iterdir()) == entries
