@@ -1,20 +1,10 @@
-"""Conformal mapping of planar paths onto point clouds (the paper's Section 2.1).
+"""Conformal mapping of planar paths onto point clouds (the paper's Section 2.1): the host-side front of
+:mod:`jaxplan.kernels` (docs/method.md, *How the planner works*).
 
-This is the host-side front of the jit-compiled kernels in
-:mod:`jaxplan.kernels`: it validates inputs, builds the spatial hash of a
-cloud, discretizes planar polylines, pads batches to fixed shapes (so a
-second call with same-shaped inputs reuses the compiled walk), runs the walk
-and turns device arrays back into :class:`Path` objects with metrics.
-
-Conventions:
-
-* the planar path lives in the cloud's xy plane; ``SP_0`` is the surface point
-  vertically above/below ``P_0`` and the start direction is the planar start
-  direction projected onto the tangent plane;
-* all lengths are millimetres; turns are radians, positive to the left
-  (counter-clockwise seen from the normal's side);
-* normals point away from the tissue (the side the cloud's normals face, or
-  the cloud's ``up``).
+It checks inputs, discretizes planar polylines, pads batches to fixed shapes (a second call with same-shaped
+inputs reuses the compiled walk), runs the walk and turns its arrays into :class:`Path` objects with metrics.
+The planar path lives in the cloud's xy plane; lengths in mm, turns in radians (positive to the left seen from
+the normal's side); normals point away from the tissue.
 """
 
 from __future__ import annotations
@@ -69,16 +59,9 @@ def auto_stp(density: float) -> float:
 
 
 # --------------------------------------------------------------------------- walking
-#: Steps one compiled walk call holds, whatever the path's length: a shorter path is padded to it and only
-#: its real steps run (a ``while_loop`` up to the longest pass), a longer one runs as several calls (the walk's
-#: state carried from one to the next). One compiled shape per index and batch: a padding per length (powers
-#: of two from 64 to 4096) compiled the walk again for every path length bucket, several seconds each.
+#: Steps one compiled walk call holds, whatever the path's length: only a shorter path's real steps run (a
+#: ``while_loop``), a longer one runs as several calls (the state carried over); one compiled shape.
 CHUNK = 512
-
-
-def _walk_steps(length: int) -> int:
-    """The padded step count of one compiled walk call (:data:`CHUNK`, for any ``length``)."""
-    return CHUNK
 
 
 #: How many times the points a cloud's mean density puts in the ROI's box (:func:`kernels.walk.roi_box`)
@@ -87,12 +70,10 @@ ROI_SLACK = 2.0
 
 
 def roi_slots(grid, density: float, length: float):
-    """``grid`` with the walk's ROI candidates packed into ``M`` slots (``Grid.roi_slots``): the smallest
-    of ``SLOTS`` holding :data:`ROI_SLACK` times the points the box of an ROI of unit length ``length`` mm
-    (the step, or the fallback ROI's length if longer) holds at ``density`` points/mm², plus 16; the grid
-    as it is where that is more than two thirds of its ``K`` gathered slots. The ROI's levels and its fit
-    then see ``M`` slots instead of ``K`` (the same points: a point outside the box has weight 0); a step
-    whose box holds more than ``M`` points is flagged, and :func:`walk` walks again without packing."""
+    """``grid`` with the walk's ROI candidates packed into ``M`` slots (``Grid.roi_slots``): the smallest of
+    ``SLOTS`` holding :data:`ROI_SLACK` times the points the box of an ROI of unit length ``length`` mm holds at
+    ``density`` points/mm², plus 16 (unpacked where that is over two thirds of its ``K`` slots). The same points
+    (outside the box a point weighs 0); where a box holds more, :func:`walk` walks again unpacked."""
     k = grid.slots.shape[0]
     need = ROI_SLACK * density * walk_kernel.box_area(length) + 16
     m = next((s for s in SLOTS if s >= need), None)
@@ -116,13 +97,9 @@ def _cores() -> int:
 
 
 def passes_apart(b: int) -> bool:
-    """Whether :func:`walk` walks a batch of ``b`` passes as ``b`` single passes on :func:`_cores` threads
-    rather than as one batched (``vmap``) walk: on a CPU where jaxplan's XLA option is in effect
-    (:mod:`jaxplan._xla`), where a single pass compiles into one kernel run on its calling thread. The
-    batched walk runs its ~180 ops per step on XLA's thread pool, with every ROI fallback computed for
-    every row (a ``lax.cond`` under ``vmap``): the passes apart are faster on a CPU (BENCHMARKS.md,
-    issue 17, ``speed6``), and each equals its walk alone bit for bit. On a GPU the batch stays one
-    batched walk."""
+    """Whether :func:`walk` walks a batch of ``b`` passes as single passes on :func:`_cores` threads rather than
+    one batched (``vmap``) walk: on a CPU with jaxplan's XLA option (:mod:`jaxplan._xla`), where a single pass is
+    one kernel on its calling thread (faster there, BENCHMARKS.md issue 17; each its walk alone bit for bit)."""
     return b > 1 and _xla.in_effect() and jax.default_backend() == "cpu"
 
 
@@ -130,9 +107,8 @@ def passes_apart(b: int) -> bool:
 PRECISIONS = ("float32", "float64")
 
 
-#: The walk's step, jitted only to trace it once per walk: ``inline`` puts its operations into the caller's trace as
-#: they are (no call in the compiled module), and ``eval_shape``'s trace of it (the loop's output shapes) is the one
-#: the loop's body then reuses, instead of tracing the step's Python a second time.
+#: The walk's step, jitted (``inline``: no call in the compiled module) only so that the loop's body reuses the
+#: trace ``eval_shape`` made of it.
 _traced_step = jax.jit(step_kernel.walk_step, static_argnums=(1, 6, 7, 10, 11), inline=True)
 
 
@@ -141,23 +117,11 @@ def walk_chunk(grid, state, turns, steps, r_pts, r_normals, r_dirs, r_ok, n, roi
                 constraints=None, *, cap, method="conformal", step_solver="exact", batched=True, inline=False):
     """The first ``n`` steps of every pass (inputs ``(B, Lp, ...)``), one ``while_loop`` on the device.
 
-    ``batched=False`` (what :func:`walk` uses for a single pass) runs it without ``vmap``, so that each
-    step's fallback ROI (a ``lax.cond``) is only computed where the paper's ROI lacks points, which makes
-    a single path's step faster (BENCHMARKS.md, issue 17). XLA compiles the unbatched step with
-    other float32 roundings (it contracts a product and a sum into one FMA wherever both land in one
-    fused kernel, and which do depends on the batching), so a pass walked alone and the same pass in
-    a batch agree to ~1e-5 mm, not bit for bit (``tests/test_planner.py::
-    test_batch_matches_single_and_does_not_recompile``). With jaxplan's XLA option (:mod:`jaxplan._xla`)
-    the single pass's ``while_loop`` compiles into one kernel that runs on the calling thread (faster
-    again per step), and a batch on the CPU is walked as its passes apart (:func:`passes_apart`); a batched walk's
-    loop stays on XLA's thread pool (``test_one_kernel_walk_is_the_op_by_op_walk``): its step's heading loops are
-    written out (:func:`kernels.step.heading`'s ``unroll``), where the single walk's are loops.
-    A batched walk reads the grid's laid-out gather where it needs no ``lax.cond`` (rows for the dilation of the
-    occupied cells, :func:`kernels.neighbors.batchable`), else searches each query's 27 cells; a single pass takes
-    the grid's laid-out gather where it has one (the same rows).
-    ``inline`` (:func:`walk` sets it for a single pass where that option is in effect): the step's fits
-    written for one kernel (:func:`kernels.quadric.fit`); without the option they would only cost compile
-    time, so the op-by-op walk keeps the LAPACK solve.
+    ``batched=False`` (a single pass) runs it without ``vmap``: each fallback ROI (a ``lax.cond``) computed only
+    where needed, other float32 roundings than the batch's (~1e-5 mm apart: XLA's FMA contraction follows the
+    fusion). A batched walk writes its heading loops out (:func:`kernels.step.heading`'s ``unroll``) and reads
+    :func:`kernels.neighbors.batchable`'s grid. ``inline`` (a single pass under :mod:`jaxplan._xla`): the fits
+    written for one loop kernel (:func:`kernels.quadric.fit`).
     """
 
     if batched:  # (the occupied cells' laid-out gather's lax.cond would run both branches for every row)
@@ -203,25 +167,15 @@ def _check_walk(index, turns, steps, method, solver, precision) -> None:
 
 @dataclass
 class Walk:
-    """Result of :func:`walk`: waypoints per pass, start included (index 0).
+    """Result of :func:`walk`: waypoints per pass ``(B, L + 1, ...)``, the start at index 0."""
 
-    ``points (B, L + 1, 3)`` and ``normals`` in mm / unit vectors, ``valid (B, L + 1)``,
-    ``segment (B, L + 1)`` (increments where a walk restarted after a gap) and
-    ``roi_count (B, L + 1)`` (ROI points used for each step's quadric; 0 at the start) and
-    ``cause (B, L + 1)`` (why the step to each waypoint failed: ``kernels.walk.OK`` (0),
-    ``NO_ROI``, ``FIT_FAILED`` or ``OFF_CLOUD``; 0 where it did not or the walk was already stopped).
-    ``repacked``: some step's ROI box held more points than the packed candidate slots
-    (:func:`roi_slots`), so the walk was done again with all gathered slots (the same result as a
-    walk that never packs; only slower).
-    """
-
-    points: np.ndarray
-    normals: np.ndarray
-    valid: np.ndarray
-    segment: np.ndarray
-    roi_count: np.ndarray
-    cause: np.ndarray
-    repacked: bool = False
+    points: np.ndarray  # (B, L + 1, 3) mm
+    normals: np.ndarray  # (B, L + 1, 3) unit
+    valid: np.ndarray  # (B, L + 1)
+    segment: np.ndarray  # (B, L + 1) increments where a walk restarted after a gap
+    roi_count: np.ndarray  # (B, L + 1) ROI points of each step's quadric (0 at the start)
+    cause: np.ndarray  # (B, L + 1) why the step to each waypoint failed (kernels.walk.OK, 0, where it did not)
+    repacked: bool = False  # walked again unpacked (:func:`roi_slots`; the same result)
 
 
 def _as_walk(out, starts, start_normals, o, length: int, repacked: bool) -> Walk:
@@ -283,13 +237,9 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
       adaptive: the fallback ROI, the off-cloud tolerance and the tangent plane's radius of
         :func:`walk_params`; False: the paper's ROI only.
       constraints: with ``solver="al"``, a :class:`kernels.al.Constraints` (relative to ``index.origin``).
-      precision: ``"float32"`` (default) or ``"float64"``: the walk's arithmetic (the cloud's points stay
-        float32 on the device; its state, the ROI's local coordinates, the fit and the solve are float64,
-        under ``jax.enable_x64`` for this call only). In float32, XLA's fusion decides where a product and
-        a sum become one FMA, so one pass alone, the same pass in a batched walk and another device round
-        apart by ~1e-5 mm (a batch walked as its passes apart, :func:`passes_apart`, is its passes alone bit
-        for bit); in float64 they agree to ~1e-13 mm, at a longer step time than float32's
-        (BENCHMARKS.md, issue 17).
+      precision: ``"float32"`` or ``"float64"`` (the walk's arithmetic under ``jax.enable_x64`` for this call;
+        the cloud's points stay float32): float32 rounds with XLA's fusion (a pass alone, in a batch, on another
+        device: ~1e-5 mm apart), float64 agrees to ~1e-13 mm.
     """
     starts = np.asarray(starts, dtype=np.float64).reshape(-1, 3)
     b = len(starts)
@@ -302,8 +252,7 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
     if start_normals is None:
         _, start_normals, _ = snap(index, starts)
     start_normals = np.broadcast_to(np.asarray(start_normals, dtype=np.float64), (b, 3))
-    length = steps.shape[1]
-    chunk = _walk_steps(length)
+    length, chunk = steps.shape[1], CHUNK
     apart = passes_apart(b)
     lp, bp = int(math.ceil(length / chunk)) * chunk, (b if apart else 1 << (b - 1).bit_length())
 
@@ -347,19 +296,10 @@ def walk(index: SurfaceIndex, starts, start_dirs, turns, steps, start_normals=No
 
 # ------------------------------------------------------------------------- map_path
 def resolve_stp(cloud: PointCloud, stp) -> float:
-    """``stp`` as a float in mm: a positive number, or ``"auto"`` for Eq. (5).
-
-    Rejects non-positive, non-finite and absurd values (larger than half the
-    cloud's extent, or below a tenth of its point spacing).
-    """
-    if isinstance(stp, str):
-        if stp.strip().lower() != "auto":
-            try:
-                stp = float(stp)
-            except ValueError:
-                raise JaxplanError(f"stp must be a number of mm or 'auto', got {stp!r}") from None
-        else:
-            return auto_stp(SurfaceQuery.of(cloud).density)
+    """``stp`` as a float in mm: a positive number, or ``"auto"`` for Eq. (5); non-positive, non-finite and
+    absurd values (over half the cloud's extent) are refused."""
+    if isinstance(stp, str) and stp.strip().lower() == "auto":
+        return auto_stp(SurfaceQuery.of(cloud).density)
     try:
         stp = float(stp)
     except (TypeError, ValueError):
@@ -377,20 +317,9 @@ MIN_STEP_SPACINGS = 0.25
 
 
 def check_density(cloud_or_index, stp: float) -> list[str]:
-    """What the walk needs at ``stp`` (mm) on this cloud: refuse what it cannot do, warn where it adapts.
-
-    The walk fits each step's quadric to the paper's ``stp x stp/2`` ROI (grown up to
-    ``max(GROWTH)``) where a level holds ``MIN_ROI`` points, and otherwise to the same levels
-    at the fallback length :func:`roi_length` (``density * L * L / 2 = ROI_FALLBACK_POINTS``).
-    Any step works on a continuous cloud, but waypoints closer than a quarter of the mean
-    point spacing are refused (the quadric would be sampled far below the cloud's
-    resolution: "too sparse"). Where the paper's largest ROI expects fewer than ``MIN_ROI``
-    points, the fits run on the fallback ROI and holes narrower than about ``L`` are bridged:
-    the returned warning says so.
-
-    Returns:
-      Warnings (one line each; empty where the paper's ROI suffices).
-    """
+    """The warnings (one line each) of a walk at ``stp`` (mm) on this cloud: where the paper's largest ROI
+    expects fewer than ``MIN_ROI`` points the fits run on the fallback ROI (:func:`roi_length`) and holes
+    narrower than about it are bridged. A step under :data:`MIN_STEP_SPACINGS` mean spacings is refused."""
     q = SurfaceQuery.of(cloud_or_index)
     if stp < MIN_STEP_SPACINGS * q.mean_spacing:
         raise JaxplanError(
@@ -417,31 +346,11 @@ def map_path(cloud, uv, config: MapConfig | None = None, *, index=None, **overri
       cloud: a :class:`PointCloud` (mm), or its :class:`SurfaceIndex`.
       uv: ``(N, 2)`` planar polyline in the cloud's xy plane (mm), or a list of
         them to plan together (one batched walk).
-      config: the settings (:class:`jaxplan.config.MapConfig`, default its defaults); ``overrides`` (any of its
-        fields by name, e.g. ``stp=0.5, method="geodesic"``) replace its fields (``config.replace``).
+      config: the settings (:class:`jaxplan.config.MapConfig`, which documents them; default its defaults);
+        ``overrides`` (its fields by name, e.g. ``stp=0.5, method="geodesic"``) replace its fields. The polyline
+        is resampled at ``stp`` keeping its corners; ``keep_out`` may also be ``(M, 3)`` points or a list of
+        polylines (mm); steps that cannot meet the constraints end in a gap with cause ``"constraint"``.
       index: an optional prebuilt :class:`SurfaceIndex` of ``cloud``.
-
-    The settings (:class:`MapConfig`'s fields):
-      stp: step length in mm, or ``"auto"`` (Eq. 5: ``density * stp * stp / 2 = 20``).
-        The polyline is resampled at ``stp`` keeping its corners.
-      method: ``"conformal"`` (the paper's optimization-based mapping, Eq. 4: the
-        3-D angle at each waypoint driven to the planar one), ``"geodesic"`` (the
-        planar turn taken in the tangent plane: straight runs are discrete geodesics)
-        or ``"projection"`` (the baseline: vertical drop of every planar waypoint).
-      on_gap: ``"split"`` (default) resumes after a gap in the cloud at the
-        vertical projection of the next planar waypoint over it, as a new
-        segment; ``"stop"`` ends the path where it first leaves the cloud.
-      adaptive: let the walk fall back to a longer ROI where the paper's holds too few
-        points (see :func:`check_density`); False reproduces the paper's ROI only.
-      solver: the step solver, ``"exact"`` (the multisection) or ``"al"`` (the augmented
-        Lagrangian of ``kernels/al.py``; conformal or geodesic).
-      keep_out, keep_out_radius, max_slope: constraints of the ``"al"`` solver (an error with
-        the others): keep-out points ``(M, 3)``, a list of polylines ``(M, 3)`` (mm) or the path of their CSV,
-        the clearance every waypoint keeps from them (mm), the largest surface slope (degrees from
-        the cloud's up axis); see :mod:`jaxplan.constraints`. Steps that cannot meet them end
-        in a gap with cause ``"constraint"``.
-      precision: the walk's arithmetic, ``"float32"`` or ``"float64"`` (:func:`walk`: float64 paths do not
-        depend on the batch, the fusion or the device, to ~1e-13 mm; slower per step).
     Returns:
       A :class:`Path`, or a list of them when ``uv`` is a list; the warnings of
       :func:`check_density` are in ``metrics["warnings"]``.
@@ -550,12 +459,7 @@ def _map_conformal(index, cloud, resampled, projections, on_gap, stp, method="co
             out[i, : len(a)] = a
         return out
 
-    r = (
-        stack([x[0] for x in rlist], 0.0, (3,)),
-        stack([x[1] for x in rlist], 0.0, (3,)),
-        stack([x[2] for x in rlist], 0.0, (3,)),
-        stack([x[3] for x in rlist], 0.0).astype(bool),
-    )
+    r = tuple(stack([x[k] for x in rlist], 0.0, (3,)) for k in range(3)) + (stack([x[3] for x in rlist], 0.0) > 0,)
     res = walk(index, np.array(starts), np.array(sdirs), stack(tlist, 0.0), stack(slist, 0.0), np.array(snorms), r,
                method=method, adaptive=adaptive, solver=solver, constraints=constraints, precision=precision)
     valids = [res.valid[i, :len(pts2) - first] for i, ((pts2, _, _), first) in enumerate(zip(resampled, firsts))]

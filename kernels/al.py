@@ -1,34 +1,14 @@
 """The augmented-Lagrangian step solver: Eq. (4)'s step problem with general constraints, pure JAX.
 
-One step, in the ROI's local frame and step units (the quadric ``z = f(x, y)``, the current
-waypoint at the origin), over the in-plane unknowns ``u = (x, y)`` of the candidate
-``X(u) = (x, y, f(x, y))``:
-
-    minimise    (cos(angle at the origin between prev and X) - cos_target)^2   (conformal)
-       or       2 (1 - cos(a(X) - a_target))                                  (geodesic)
-    subject to  (|X|^2 - c^2) / c^2 = 0                                       (chord, equality)
-                g_i(X) <= 0                                                    (inequalities)
-
-(geodesic: ``a(X)`` is the angle of ``X`` projected onto the patch's tangent plane at the origin
-and ``a_target`` the incoming direction's there turned by the planar turn, the root that
-:func:`kernels.solver.geodesic_heading` finds by multisection). The inequalities the 1-D reduction of :mod:`kernels.solver` cannot express:
-
-* **keep-out**: ``r_k - dist(X, S_k) <= 0`` for keep-out points or polyline segments ``S_k`` (a drain,
-  a suture, a sensor) with clearances ``r_k`` (the exact distance to each segment);
-* **maximum slope**: ``cos(max_slope) - n(X) . up <= 0``: the quadric's normal at ``X`` within
-  ``max_slope`` of the nozzle axis ``up``.
-
-Augmented Lagrangian (Powell-Hestenes-Rockafellar): ``L = f + lam e + mu/2 e^2 + 1/(2 mu) sum(
-max(0, nu_i + mu g_i)^2 - nu_i^2)``; each outer round minimises ``L`` by a projected-gradient loop
-driven by an ``optax`` optimizer (Adam; after every update the candidate is projected onto the
-chord, keeping its heading, so the equality holds throughout and ``e`` stays ~0), then updates
-``lam += mu e``, ``nu = max(0, nu + mu g)`` and grows ``mu``. Everything is shape-static,
-``jit``-compiled and ``vmap``-ped over :data:`SEEDS` initial headings; the seed that ends feasible
-with the smallest objective (ties: nearest the planar heading 0) wins, and its heading is finally
-projected onto the chord exactly (Newton on the radius, as :func:`kernels.solver.point_at`).
-
-Units: step units in the solve; constraints are given in mm and converted by
-:func:`to_local_constraints`.
+In the ROI's local frame and step units, over the in-plane ``u = (x, y)`` of ``X(u) = (x, y, f(x, y))``: minimise
+``(cos(angle at the origin between prev and X) - cos_target)^2`` (conformal) or ``2 (1 - cos(a(X) - a_target))``
+(geodesic, the angle in the tangent plane, :func:`kernels.solver.geodesic_frame`) subject to the chord
+``(|X|^2 - c^2) / c^2 = 0`` and ``g_i(X) <= 0``: keep-outs ``r_k - dist(X, S_k)`` (points or polyline segments)
+and the slope limit ``cos(max_slope) - n(X) . up``. Powell-Hestenes-Rockafellar rounds, each minimising
+``L = f + lam e + mu/2 e^2 + 1/(2 mu) sum(max(0, nu_i + mu g_i)^2 - nu_i^2)`` by Adam (``optax``) with the
+candidate projected onto the chord after every update, over :data:`SEEDS` vmapped initial headings; the seed
+that ends feasible with the least objective wins (ties: nearest heading 0). Units: step units in the solve;
+constraints in mm (:func:`to_local_constraints`).
 """
 
 from __future__ import annotations
@@ -61,19 +41,14 @@ MU0, MU_GROWTH = 10.0, 4.0
 FEASIBLE = 1e-3
 #: Keep-out points at most (padded).
 MAX_KEEPOUT = 256
-#: Keep-out segments are padded to the first of these that holds them (every AL iteration measures
-#: the distance to each padded slot too: a few keep-outs padded to 256 cost 30x more than needed;
-#: a handful of sizes keeps the compiled shapes few).
+#: Keep-out segments are padded to the first of these that holds them (few compiled shapes, little padding).
 KEEPOUT_BUCKETS = (8, 32, MAX_KEEPOUT)
 
 
 class Constraints(NamedTuple):
-    """Inequality constraints of the AL step (a pytree; mm, world frame relative to the grid origin).
-
-    ``start (P, 3)``, ``end (P, 3)``: keep-out segments (a point has ``start == end``), ``radius (P,)``
-    their clearances (0 = padding: no constraint); ``cos_slope``: the cosine of the largest allowed
-    angle between the surface normal and the nozzle axis ``up (3,)`` (-2 = no slope limit).
-    """
+    """Inequality constraints of the AL step (a pytree; mm relative to the grid origin): keep-out segments
+    ``start``, ``end (P, 3)`` (a point: ``start == end``) with clearances ``radius (P,)`` (0: padding), and
+    ``cos_slope``, the cosine of the largest angle between the surface normal and ``up (3,)`` (-2: none)."""
 
     start: jax.Array
     end: jax.Array
@@ -83,20 +58,11 @@ class Constraints(NamedTuple):
 
 
 def make_constraints(keepout=None, max_slope_deg=None, origin=(0.0, 0.0, 0.0), up=(0.0, 0.0, 1.0)) -> Constraints:
-    """Constraints from user input (host side, checked).
-
-    Args:
-      keepout: ``None``, or a list of ``(points, r)``: ``points`` an ``(M, 3)`` array of mm on (or
-        near) the surface, a single point (M = 1) or a polyline whose segments are kept out exactly
-        (the distance to a segment, not to points along it), ``r`` the clearance in mm (> 0).
-      max_slope_deg: largest surface slope (degrees between the surface normal and ``up``, in (0, 90]) a
-        waypoint may have.
-      origin: the grid origin the kernel's points are relative to (mm; read only with keep-outs, so it may be
-        None, or traced, without them); up: the nozzle axis (may be traced).
-    """
+    """Constraints from user input (host side, checked): ``keepout``, ``None`` or a list of ``(points (M, 3) mm,
+    clearance mm)`` (one point, or a polyline whose segments are kept out); ``max_slope_deg`` in (0, 90];
+    ``origin`` the grid origin (mm; read only with keep-outs); ``up`` the nozzle axis (may be traced)."""
     from jaxplan.errors import JaxplanError
 
-    # (the grid origin and ``up`` may be traced, a surface passed into ``jit``: the origin is read only for keep-outs)
     o = np.asarray(origin, np.float64) if keepout else None
     a, b, rad = [], [], []
     for item in keepout or []:
@@ -222,18 +188,9 @@ def constraint_values(q, u, c, cons):
 
 
 def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", constraints=None, slope=None):
-    """The AL solution of one step (see the module doc).
-
-    Args:
-      q: the ROI's quadric (local frame, step units); prev: ``(3,)`` the point one step back;
-      turn: planar turn (rad); c: chord (step units); has_previous: 1.0 or 0.0 (first step);
-      method: ``"conformal"`` (Eq. 4) or ``"geodesic"`` (static);
-      constraints: ``None`` or :func:`to_local_constraints`'s tuple;
-      slope: the geodesic method's tangent plane ``(df/dx, df/dy)`` at the origin (as
-        :func:`kernels.solver.geodesic_heading`; default the patch's own).
-    Returns:
-      ``(x (3,), info)``: the point (step units) and ``{"feasible", "objective", "violation"}``.
-    """
+    """``(x (3,), {"feasible", "objective", "violation"})``: the AL solution of one step (the module doc) on
+    patch ``q`` (step units), ``prev (3,)`` one step back, chord ``c``; ``method`` static; ``constraints``:
+    :func:`to_local_constraints`'s tuple; ``slope``: the geodesic tangent plane (default the patch's)."""
     hp = jnp.asarray(has_previous, q.coef.dtype)
     cos_t = -jnp.cos(turn)
     opt = optax.adam(1.0)  # unit step, scaled per round below (the schedule restarts each round)
@@ -263,7 +220,7 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
             u, state, lr = carry
             upd, state = opt.update(grad(u, lam, nu, mu), state, u)
             u = optax.apply_updates(u, jax.tree_util.tree_map(lambda v: lr * v, upd))
-            u = _on_chord(q, jnp.arctan2(u[1], u[0]), c)[:2]  # the projection onto the chord
+            u = solver.point_at(q, jnp.arctan2(u[1], u[0]), True, c, 8)[:2]  # the projection onto the chord
             return (u, state, lr * decay), None
 
         (u, _, _), _ = jax.lax.scan(it, (u, state, lr0), None, length=INNER)
@@ -283,7 +240,7 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
         (u, _, _, _, _), _ = jax.lax.scan(outer, init, None, length=OUTER)
         # the projection onto the chord: the heading kept, the radius exact
         phi = jnp.arctan2(u[1], u[0])
-        x = _on_chord(q, phi, c)
+        x = solver.point_at(q, phi, True, c, 8)
         ux = x[:2]
         eq, g = constraint_values(q, ux, c, constraints)
         return x, objective(ux), jnp.max(g), phi
@@ -295,9 +252,3 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
     rank = jnp.where(jnp.any(feasible), rank, gs)  # none feasible: the least violating
     i = jnp.argmin(rank)
     return xs[i], {"feasible": feasible[i], "objective": fs[i], "violation": gs[i]}
-
-
-def _on_chord(q, phi, c):
-    r = solver.chord_radius(q, phi, c, 8, 1e-6, unroll=True)
-    x, y = r * jnp.cos(phi), r * jnp.sin(phi)
-    return jnp.stack([x, y, qd.height(q, x, y)])

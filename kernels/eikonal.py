@@ -1,29 +1,15 @@
 """Geodesic distance on height-map surfaces by fast sweeping (batched, pure JAX).
 
-A surface ``z = h(u, v)`` sampled on a regular raster is the grid of 3-D nodes
-``X[i, j] = (u_i, v_j, h[i, j])``. The distance ``T`` from a set of source nodes
-along the surface solves the eikonal equation ``|grad_S T| = 1``; on the grid it
-is the fixed point of the Hopf-Lax update
+A surface ``z = h(u, v)`` sampled on a raster is the grid of nodes ``X[i, j] = (u_i, v_j, h[i, j])``; the distance
+``T`` from source nodes along it is the fixed point of the Hopf-Lax update (Tsitsiklis; without the
+acute-triangle condition, which an iterative solver does not need)
 
     T(x) = min over the 8 triangles (x, a, b) of the node's ring of
-           min_{l in [0, 1]}  l T(a) + (1 - l) T(b) + |x - (l a + (1 - l) b)|,
+           min_{l in [0, 1]}  l T(a) + (1 - l) T(b) + |x - (l a + (1 - l) b)|
 
-the shortest way to ``x`` through the segment ``[a, b]`` between two adjacent
-ring neighbours, with ``T`` interpolated linearly along it (Tsitsiklis; the
-update of fast marching on triangulated surfaces, written without its
-acute-triangle condition, which an iterative solver does not need). The inner
-minimum has a closed form (the function of ``l`` is convex).
-
-The fixed point is found by Gauss-Seidel sweeps: raster lines are updated one
-after the other along ``+v``, ``-v``, ``+u`` and ``-u`` (each line as a whole,
-from the line before it, already updated), and rounds of the four sweeps repeat
-until no node moves by more than ``tol``. A front that crosses the raster in a
-straight line converges in one round; fronts that bend around a steep wall need
-a few.
-
-Every function is pure and works on a batch of equally shaped rasters (pad
-smaller ones and mark the padding inactive), so many wounds' fields are solved
-in one call. Units: millimetres.
+(the inner minimum in closed form), found by Gauss-Seidel sweeps: raster lines updated one after the other along
+``+v``, ``-v``, ``+u`` and ``-u``, rounds of the four repeated until no node moves by more than ``tol``. Every
+function works on a batch of equally shaped rasters (padding inactive). Units: millimetres.
 """
 
 from __future__ import annotations
@@ -39,34 +25,16 @@ _RING = ((1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1))
 
 
 def segment_update(x, a, b, ta, tb):
-    """Shortest arrival at ``x`` through the segment ``[a, b]`` (Hopf-Lax, closed form).
-
-    Args:
-      x, a, b: ``(..., 3)`` points (mm).
-      ta, tb: ``(...)`` arrival times (distances, mm) at ``a`` and ``b``.
-    Returns:
-      ``(...)`` ``min_l l ta + (1 - l) tb + |x - (l a + (1 - l) b)|`` over
-      ``l in [0, 1]``, the endpoints included (the update the solver applies,
-      from the triangle's side lengths: :func:`_update`).
-    """
+    """``min_l l ta + (1 - l) tb + |x - (l a + (1 - l) b)|`` over ``l in [0, 1]``: the shortest arrival at
+    ``x`` through the segment ``[a, b]`` (points ``(..., 3)`` mm; arrival times ``ta``, ``tb`` ``(...)`` mm)."""
     norm = lambda d: jnp.linalg.norm(d, axis=-1)  # noqa: E731
     return _update(norm(a - b), norm(x - a), norm(x - b), ta, tb)
 
 
 def ring_lengths(points):
-    """Edge lengths of every node's 8 ring triangles (all the update needs besides ``T``).
-
-    A triangle is flat, so its three side lengths fix where the node's foot on
-    the opposite side lies and how far the node is from it.
-
-    Args:
-      points: ``(B, nu, nv, 3)`` raster nodes (mm).
-    Returns:
-      ``(16, B, nu, nv)`` lengths (mm): ``[k]`` from the node to ring neighbour
-      ``k`` (the spokes), ``[8 + k]`` from neighbour ``k`` to neighbour ``k + 1``
-      (the rims). Outside the raster the points are extended linearly, so every
-      edge has a length.
-    """
+    """``(16, B, nu, nv)`` edge lengths (mm) of every node's 8 ring triangles (all the update needs besides ``T``)
+    of raster nodes ``points (B, nu, nv, 3)``: ``[k]`` node to ring neighbour ``k``, ``[8 + k]`` neighbour ``k``
+    to ``k + 1`` (the raster extended linearly past its edges)."""
     x = jnp.pad(points, ((0, 0), (1, 1), (1, 1), (0, 0)), mode="reflect", reflect_type="odd")
     nu, nv = points.shape[1:3]
     centre = x[:, 1:nu + 1, 1:nv + 1]
@@ -91,16 +59,9 @@ def _update(le, da, db, ta, tb):
 
 
 def _sweep(t, gt, active, axis, reverse):
-    """One Gauss-Seidel sweep of padded ``(B, nu + 2, nv + 2)`` distances along ``axis`` (1 or 2).
-
-    ``gt`` is the :func:`ring_lengths` with ``axis`` moved to the front
-    (``(n, 16, B, m)``, one slab per line).
-    Lines across ``axis`` are updated in turn (in increasing index, or
-    decreasing with ``reverse``), each from the line before it (already new),
-    itself (old values: within a line the update is Jacobi) and the line after
-    it (old). Only the triangles with a vertex on the line before are used: the
-    others are the upwind triangles of the opposite sweep.
-    """
+    """One Gauss-Seidel sweep of padded ``(B, nu + 2, nv + 2)`` distances along ``axis`` (1 or 2; ``gt``:
+    :func:`ring_lengths` with ``axis`` first): each line from the one before it (new), itself and the one after
+    (old), through the triangles with a vertex on the line before."""
     up = 1 if reverse else -1  # offset (across the lines) of the line updated before this one
     tris = [k for k in range(len(_RING)) if up in (_RING[k][axis - 1], _RING[(k + 1) % len(_RING)][axis - 1])]
     tt = jnp.moveaxis(t, axis, 0)  # (n + 2, B, m + 2)
@@ -139,20 +100,9 @@ def _round(t, gu, gv, active):
 
 @jax.jit
 def surface_distance(points, sources, active, tol=1e-5, max_rounds=24):
-    """Distance along height-map surfaces from source nodes, for a batch of rasters.
-
-    Args:
-      points: ``(B, nu, nv, 3)`` the raster nodes lifted to 3-D (mm).
-      sources: ``(B, nu, nv)`` bool, the nodes at distance 0.
-      active: ``(B, nu, nv)`` bool, the nodes that belong to the surface
-        (padding is inactive: it is never updated and never passed through).
-    Returns:
-      ``(T, rounds)``: ``(B, nu, nv)`` distances (mm; ``FAR`` where no source
-      is reachable, and at inactive nodes) and the number of sweep rounds run.
-      A raster has converged when a round moves none of its nodes by more than
-      ``tol`` mm; it is then left alone (so a raster's result does not depend
-      on the others in the batch). At most ``max_rounds`` rounds.
-    """
+    """``(T (B, nu, nv), rounds)``: the distance (mm; ``FAR`` unreached and inactive) along each raster of nodes
+    ``points (B, nu, nv, 3)`` from its ``sources`` over its ``active`` nodes (bool ``(B, nu, nv)``), and the
+    sweep rounds run (at most ``max_rounds``; a raster whose round moved no node by ``tol`` mm is left alone)."""
     padw = ((0, 0), (1, 1), (1, 1))
     act = jnp.pad(active & ~sources, padw)
     t0 = jnp.pad(jnp.where(sources & active, 0.0, FAR).astype(points.dtype), padw, constant_values=FAR)

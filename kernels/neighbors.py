@@ -1,14 +1,9 @@
 """Fixed-size neighbourhood gathers from a sorted spatial hash (jit-able).
 
-The host builds a :class:`Grid` once per cloud (see ``jaxplan.planner``): the
-points sorted by the linear index of their cubic cell, and for every occupied
-cell its key, first position and count. A query then touches only the 3x3x3
-block of cells around it, so the cost per query is independent of the cloud
-size (a 5-million-point scan costs one ``searchsorted`` of ~23 probes per cell
-more than a small one). Each cell contributes at most ``cap`` points; the host
-shuffles points before sorting, so a truncated cell is a random subsample.
-
-Units: millimetres, relative to the grid's origin (the cloud centroid).
+The host builds a :class:`Grid` once per cloud (``jaxplan.surface_index``): the points sorted by the key of their
+cubic cell, and each occupied cell's key, first row and count; a query touches only the 3x3x3 block of cells
+around it (at most ``cap`` points a cell, shuffled: a truncated cell is a random subsample), or reads that block's
+rows laid out once per cloud (:func:`block_layout`). Units: millimetres relative to the grid's origin.
 """
 
 from __future__ import annotations
@@ -25,68 +20,32 @@ _OFFSETS = jax.device_put(np.array([(i, j, k) for k in (-1, 0, 1) for j in (-1, 
 
 
 class Grid(NamedTuple):
-    """Device arrays of the spatial hash.
+    """Device arrays of the spatial hash (int32 but ``points``, ``lo``, ``cell``: float32, mm). The *shapes* of
+    ``slots`` and ``roi_slots`` are static sizes: the points a query returns (``K``, at least any block's) and the
+    ROI candidates the walk keeps of them (``R < K``; ``None``: all ``K``)."""
 
-    Attributes:
-      points: ``(N, 3)`` float32 points sorted by cell key (padding rows are far away).
-      keys: ``(M,)`` int32 sorted keys of occupied cells (padding keys are int32 max).
-      starts: ``(M,)`` int32 index of each cell's first point in ``points``.
-      counts: ``(M,)`` int32 number of points in each cell.
-      lo: ``(3,)`` float32 lower corner of the grid.
-      cell: ``()`` float32 cell edge length, mm.
-      dims: ``(3,)`` int32 number of cells along x, y, z.
-      slots: ``(K,)`` int32 ``0 .. K-1``; its *shape* is the static number of
-        points a query returns (at least the most any 3x3x3 block holds, with
-        at most ``cap`` per cell), so that a query's points are packed
-        into ``K`` slots instead of ``27 * cap`` mostly empty ones.
-      roi_slots: ``None`` or ``(M,)`` int32 ``0 .. M-1`` with ``M < K``: its *shape* is the static number of
-        candidates the walk's ROI keeps of a query's ``K`` (those in the box around its largest level,
-        :func:`kernels.step.roi_fit`); ``None``: all ``K``.
-      block_rows: ``None`` or ``(B, K)`` int32, ``B`` at least the occupied cells: the gather laid out once per
-        cloud (:func:`block_layout`): row ``b`` is what :func:`gather_rows` returns for a query in the occupied
-        cell ``keys[b]`` (the same rows in the same slots; any rows past ``block_counts[b]``: they are masked);
-        ``None``: every query searches its 27 cells. The rows hold the per-cell cap the grid was built with: a
-        gather of such a grid must pass that ``cap``.
-      block_counts: ``(B,)`` int32 the points of each laid-out block (at most ``cap`` per cell).
-      block_keys: ``None`` or ``(B,)`` int32: the laid-out gather has a row for every cell of the 3x3x3 dilation
-        of the occupied cells (:func:`dilation`), row ``b`` that of the cell whose padded key (:func:`padded_keys`)
-        is ``block_keys[b]`` (sorted; padding keys int32 max): a query in any other cell has no occupied cell
-        among its 27, so no row is found and no slot is valid, the search's answer; a query needs no search
-        and no ``lax.cond``, so a batched (``vmap``) step reads it too. ``None``: rows of the occupied cells
-        ``keys[b]`` only, a query in an empty cell searching its 27 cells (a ``lax.cond``).
-    """
-
-    points: jax.Array
-    keys: jax.Array
-    starts: jax.Array
-    counts: jax.Array
-    lo: jax.Array
-    cell: jax.Array
-    dims: jax.Array
-    slots: jax.Array
-    roi_slots: jax.Array | None = None
+    points: jax.Array  # (N, 3) sorted by cell key (padding rows far away)
+    keys: jax.Array  # (M,) sorted keys of the occupied cells (padding: int32 max)
+    starts: jax.Array  # (M,) each cell's first row in ``points``
+    counts: jax.Array  # (M,) each cell's points
+    lo: jax.Array  # (3,) the grid's lower corner
+    cell: jax.Array  # () cell edge
+    dims: jax.Array  # (3,) cells along x, y, z
+    slots: jax.Array  # (K,) 0 .. K - 1
+    roi_slots: jax.Array | None = None  # (R,) 0 .. R - 1
+    #: ``(B, K)`` the gather laid out (:func:`block_layout`, built with the grid's ``cap``): row ``b`` is
+    #: :func:`gather_rows`' answer in cell ``keys[b]``, or, with ``block_keys``, in the cell of padded key
+    #: ``block_keys[b]`` (:func:`padded_keys`; every cell of the occupied cells' :func:`dilation`: no
+    #: ``lax.cond``); ``None``: every query searches its 27 cells.
     block_rows: jax.Array | None = None
-    block_counts: jax.Array | None = None
-    block_keys: jax.Array | None = None
+    block_counts: jax.Array | None = None  # (B,) the points of each laid-out row
+    block_keys: jax.Array | None = None  # (B,) sorted (padding: int32 max)
 
 
 def gather_rows(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tuple[jax.Array, jax.Array]:
-    """Rows of ``grid.points`` in the 27 cells around ``query``, packed.
-
-    Every point within one cell edge of ``query`` is returned (up to ``cap``
-    per cell), cell by cell in a fixed order, in the first slots; the rest
-    are padding.
-
-    Args:
-      grid: the spatial hash.
-      query: ``(3,)`` position, mm.
-      cap: static number of points a cell contributes at most.
-      by_count: static; find each slot's cell by counting the cells that end before it rather than by a binary
-        search (the same integers): faster in the single walk's one loop kernel (``inline``,
-        :func:`jaxplan.planner.walk_chunk`), but slower in a batched step on XLA's thread pool.
-    Returns:
-      ``(rows (K,) int, valid (K,) bool)`` with ``K = grid.slots.shape[0]`` (invalid rows are 0).
-    """
+    """``(rows (K,), valid (K,))``: the rows of ``grid.points`` in the 27 cells around ``query (3,)`` (mm), at most
+    ``cap`` (static) per cell, cell by cell in the first slots (invalid rows 0). ``by_count`` (static): each
+    slot's cell found by counting, not a binary search (the same integers; faster in one loop kernel)."""
     base = jnp.floor((query - grid.lo) / grid.cell).astype(jnp.int32)
     if grid.block_keys is not None:  # static: the gather laid out for the dilation of the occupied cells
         return _dilated_rows(grid, base)
@@ -163,12 +122,7 @@ def batchable(grid: Grid) -> Grid:
 
 
 def gather(grid: Grid, query: jax.Array, cap: int, by_count: bool = False) -> tuple[jax.Array, jax.Array]:
-    """Points of the 27 cells around ``query``, packed (:func:`gather_rows`'s rows of ``grid.points``;
-    ``by_count``: see there).
-
-    Returns:
-      ``(points (K, 3), valid (K,) bool)`` with ``K = grid.slots.shape[0]``.
-    """
+    """``(points (K, 3), valid (K,))``: the points of :func:`gather_rows`' rows."""
     idx, valid = gather_rows(grid, query, cap, by_count)
     return grid.points[idx], valid
 
@@ -203,20 +157,9 @@ def dilation(keys, dims) -> np.ndarray:
 
 
 def block_layout(keys, starts, counts, dims, cap: int, slots: int, rows: int | None = None, centres=None):
-    """The gather laid out once per cloud (host-side, numpy): for every occupied cell (or every cell of
-    ``centres``), the rows :func:`gather_rows` returns for a query in it, in the same slots (cell by cell in
-    ``_OFFSETS`` order, at most ``cap`` per cell, the first ``slots``; the slots past a block's points hold any
-    rows).
-
-    Args:
-      keys, starts, counts: the occupied cells (sorted keys, ``i + dims[0] (j + dims[1] k)``), their first row
-        and point count (no padding).
-      dims: ``(3,)`` grid size in cells; cap: per-cell limit; slots: ``K``; rows: the padded row count ``B``
-        (default the cell count); centres: ``None`` (the occupied cells) or ``(M', 3)`` coordinates of the
-        cells to lay out (:func:`dilation`).
-    Returns:
-      ``(block_rows (B, slots), block_counts (B,))`` int32 (:attr:`Grid.block_rows`).
-    """
+    """``(block_rows (B, slots), block_counts (B,))`` int32 (host side, numpy): for every occupied cell (sorted
+    ``keys``, their ``starts`` and ``counts``), or every cell of ``centres (M', 3)``, the rows :func:`gather_rows`
+    returns for a query in it, in the same slots (past a block's points: any rows); ``rows``: ``B`` at least."""
     keys = np.asarray(keys, np.int64)
     dims = np.asarray(dims, np.int64)
     counts = np.asarray(counts, np.int64)
@@ -256,21 +199,8 @@ def block_layout(keys, starts, counts, dims, cap: int, slots: int, rows: int | N
 
 
 def block_capacity(ijk, counts, cap: int, dims) -> int:
-    """Most points (at most ``cap`` per cell) any 3x3x3 block of cells holds (host-side, numpy).
-
-    The block sums are separable: three 1-D sums of three cells (along x, then y, then z), each over
-    the cells the previous pass reached dilated by one (sorted keys, values looked up by binary
-    search), so every centre within one cell of an occupied cell is summed with no dense grid and no
-    27-fold expansion (a surface's grid is mostly empty, so its cost follows the occupied cells).
-
-    Args:
-      ijk: ``(M, 3)`` integer coordinates of the occupied cells.
-      counts: ``(M,)`` their point counts.
-      cap: per-cell limit.
-      dims: ``(3,)`` grid size in cells.
-    """
-    import numpy as np
-
+    """Most points (at most ``cap`` per cell) any 3x3x3 block holds, of the occupied cells ``ijk (M, 3)`` with
+    ``counts (M,)`` in a grid of ``dims`` (host side, numpy): three separable 1-D sums over sorted keys."""
     ijk = np.asarray(ijk, dtype=np.int64).reshape(-1, 3)
     if len(ijk) == 0:
         return 0

@@ -1,16 +1,8 @@
-"""Least-squares quadric patches in a local frame (the paper's Eq. 1).
+"""Least-squares quadric patches in a local frame (the paper's Eq. 1), pure JAX (``jit``/``vmap``/``grad``).
 
-A patch is the height function ``h = f(x, y)`` of a region of interest seen in
-a local orthonormal frame ``(e1, e2, e3)``, with ``e3`` along the surface
-normal. Before the fit the in-plane coordinates are centred and scaled
-(``u = (x - mu_x) / sd_x``, ``v = (y - mu_y) / sd_y``) so that the 6x6 normal
-equations stay well conditioned in float32; callers additionally express
-coordinates in units of the step length, so scanner coordinates of ~400 mm
-never enter the fit.
-
-All functions are pure, shape-static and safe under ``jit``/``vmap``/``grad``.
-Units: whatever the caller uses for the local coordinates (the planner passes
-millimetres divided by the step length).
+A patch is the height ``h = f(x, y)`` of a region seen in a local orthonormal frame (``e3`` along the normal),
+fitted on centred and scaled in-plane coordinates (``u = (x - mu_x) / sd_x``, likewise ``v``) so that the
+normal equations stay well conditioned in float32. Units: the caller's (the planner: mm / stp).
 """
 
 from __future__ import annotations
@@ -35,14 +27,8 @@ class Quadric(NamedTuple):
 
 
 def frame(normal: jax.Array, direction: jax.Array) -> jax.Array:
-    """Rows ``(e1, e2, e3)`` of a right-handed frame: ``e3 = normal``, ``e1`` = ``direction`` made tangent.
-
-    Args:
-      normal: ``(3,)`` unit normal.
-      direction: ``(3,)`` travel direction, need not be tangent or unit.
-    Returns:
-      ``(3, 3)`` matrix whose rows are ``e1, e2 = e3 x e1, e3``.
-    """
+    """``(3, 3)`` rows ``(e1, e2 = e3 x e1, e3)`` of a right-handed frame: ``e3 = normal (3,)``, ``e1`` the
+    ``direction (3,)`` made tangent and unit."""
     n = normal * (1.0 / norm3(normal))
     d = direction - dot3(direction, n) * n
     e1 = d * (1.0 / jnp.maximum(norm3(d), 1e-20))
@@ -55,20 +41,10 @@ def _design(u: jax.Array, v: jax.Array) -> jax.Array:
 
 
 def fit(local: jax.Array, weight: jax.Array, inline: bool = False) -> Quadric:
-    """Weighted least-squares quadric ``z = f(x, y)`` through local points.
-
-    Args:
-      local: ``(K, 3)`` points in the local frame (x, y in-plane, z height).
-      weight: ``(K,)`` non-negative weights; 0 excludes a point (padding).
-      inline: static; the normal equations summed entry by entry and solved by :func:`solve_spd`
-        instead of one broadcast-and-sum and ``jnp.linalg.solve`` (the same least squares, other
-        roundings): no op that keeps XLA:CPU from compiling an enclosing ``while_loop`` into one
-        kernel (the single walk, :func:`jaxplan.planner.walk_chunk`). Elsewhere (batches, the
-        fill, the loops of the fill's rows) the default keeps the loop on XLA's thread pool.
-    Returns:
-      The fitted :class:`Quadric`. With fewer than six effective points the
-      ridge keeps the system solvable (curvature terms shrink towards zero).
-    """
+    """The weighted least-squares (ridge :data:`RIDGE`) :class:`Quadric` ``z = f(x, y)`` of ``local (K, 3)`` with
+    weights ``weight (K,)`` (0: padding). ``inline`` (static): the normal equations summed entry by entry and
+    solved by :func:`solve_spd` (other roundings; no op that keeps XLA:CPU from compiling an enclosing
+    ``while_loop`` into one kernel) instead of a broadcast-and-sum and ``jnp.linalg.solve``."""
     coef, mu, sd = _weighted_fit(local, weight, _design, 6, inline)
     return Quadric(coef, mu, sd)
 
@@ -100,14 +76,8 @@ def _weighted_fit(local: jax.Array, weight: jax.Array, design, n: int, inline: b
 
 
 def solve_spd(a: jax.Array, b: jax.Array) -> jax.Array:
-    """``a^-1 b`` for a small symmetric positive definite ``(n, n)`` matrix: Cholesky, unrolled.
-
-    Written out entry by entry (``n`` is static and at most 10 here) rather than
-    ``jnp.linalg.solve``, whose LAPACK custom calls keep XLA:CPU from compiling the walk's
-    ``while_loop`` into one kernel (:func:`jaxplan.planner.walk_chunk`); the normal equations
-    carry a ridge, so the pivots stay positive (a non-positive one gives NaN, which the walk
-    reports as a failed fit).
-    """
+    """``a^-1 b`` for a small symmetric positive definite ``(n, n)`` ``a``: Cholesky written out entry by entry (no
+    LAPACK custom call); a non-positive pivot gives NaN (a failed fit)."""
     n = a.shape[-1]
     low = [[None] * n for _ in range(n)]
     inv = [None] * n
@@ -162,33 +132,14 @@ def normal(q: Quadric, x: jax.Array, y: jax.Array) -> jax.Array:
     return n * (1.0 / norm3(n))[..., None]
 
 
-def residual_rms(q: Quadric, local: jax.Array, weight: jax.Array) -> jax.Array:
-    """Weighted RMS of ``z - f(x, y)`` over the fitted points (fit quality)."""
-    r = local[:, 2] - height(q, local[:, 0], local[:, 1])
-    w = weight.astype(local.dtype)
-    return jnp.sqrt(jnp.sum(w * r * r) / jnp.maximum(jnp.sum(w), 1e-12))
-
-
 def _cubic_design(u: jax.Array, v: jax.Array) -> jax.Array:
     return jnp.stack([u * u, v * v, u * v, u, v, jnp.ones_like(u), u ** 3, u * u * v, u * v * v, v ** 3], axis=-1)
 
 
 def cubic_slope_at_origin(local: jax.Array, weight: jax.Array, inline: bool = False) -> tuple[jax.Array, jax.Array]:
-    """``(df/dx, df/dy)`` at the local origin of a weighted least-squares *cubic* ``z = f(x, y)``.
-
-    A quadric fitted over a region of size ``L`` tilts its gradient by about ``D3 L^2``
-    (``D3``: the surface's third derivatives, which leak into the quadric's linear terms);
-    a cubic's tilt is of order ``D4 L^3``. The geodesic walk measures its turns in the
-    tangent plane at the waypoint, so this tilt, not the quadric's height error, sets its
-    accuracy where the fit region cannot shrink with the step (a sparse cloud). Centred
-    and scaled like :func:`fit`.
-
-    Args:
-      local: ``(K, 3)`` points in the local frame (x, y in-plane, z height).
-      weight: ``(K,)`` non-negative weights; 0 excludes a point. Ten coefficients: give it a
-        dozen well-spread points or more.
-      inline: static, as in :func:`fit`.
-    """
+    """``(df/dx, df/dy)`` at the local origin of the weighted least-squares *cubic* ``z = f(x, y)`` of ``local
+    (K, 3)`` (as :func:`fit`; ten coefficients): its tilt is of order ``D4 L^3`` where a quadric's is ``D3 L^2``
+    (docs/method.md, *How the planner works*)."""
     c, mu, sd = _weighted_fit(local, weight, _cubic_design, 10, inline)
     u, v = -mu[0] / sd[0], -mu[1] / sd[1]  # the origin, standardized
     fu = 2 * c[0] * u + c[2] * v + c[3] + 3 * c[6] * u * u + 2 * c[7] * u * v + c[8] * v * v

@@ -1,31 +1,10 @@
-"""The per-step constrained solve on a quadric patch, exact in chord length.
+"""The per-step solve on a quadric patch, exact in chord length (docs/method.md, *Solve*).
 
-The walk needs, at every waypoint ``SP`` (the local origin), the point ``X`` on
-the fitted quadric that minimizes Eq. (4)'s step objective: relative chord
-error to ``stp`` plus the cosine error of the angle at ``SP`` against the
-planar angle. We parameterize candidates by their heading ``phi`` in the
-tangent plane and place each one on the quadric *at chord length exactly
-stp* (a few Newton steps on the radius), so the shape term is zero by
-construction and the solve reduces to one dimension:
-
-* where the planar angle is attainable (every corner), the cosine term has a
-  simple root; it is bracketed on the side of the signed planar turn (the
-  cosine alone cannot tell a left turn from a right turn) and found to float
-  precision by multisection;
-* where it is not attainable (straight runs on curved surfaces: the straightest
-  continuation still bends), the minimizer is the heading of smallest cosine,
-  found as the root of ``d cos / d phi`` (exact, by the implicit function
-  theorem on the chord constraint), which is first
-  order, so the heading does not drift although the objective is second order
-  there (``|cos + 1| ~ delta^2 / 2``).
-
-Either way the returned point minimizes the same objective as a general
-constrained solver, which on these problems reaches the chord constraint
-with zero shape error too. Each multisection round evaluates ``K`` candidate
-headings at once with ``jax.vmap``.
-
-Units: everything is in *step units* (local coordinates divided by stp), so
-the target chord is 1.
+Candidates are parameterized by their heading ``phi`` and placed on the quadric at chord exactly 1
+(:func:`chord_radius`), so Eq. (4)'s shape term is zero and the solve is one-dimensional: at a corner the
+cosine's root on the side of the signed turn (:func:`multisect`), where the planar angle is not attainable the
+straightest heading (the root of ``d cos / d phi``, :func:`straightest_heading`); the geodesic method's heading
+in the tangent plane (:func:`geodesic_heading`). Units: step units (local coordinates / stp).
 """
 
 from __future__ import annotations
@@ -38,8 +17,7 @@ from .vec3 import cross3, dot3, norm3
 
 #: Candidate headings evaluated together in one multisection round.
 SEEDS = 48
-#: Multisection rounds; the bracket shrinks by (SEEDS - 1) per round and the
-#: last bracket is closed by linear interpolation (error ~ bracket^2).
+#: Multisection rounds (the bracket shrinks by SEEDS - 1 per round).
 ROUNDS = 2
 #: Newton iterations for the chord radius.
 NEWTON = 6
@@ -49,15 +27,10 @@ MAX_HEADING = 1.25
 
 def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON, tiny=1e-6,
                  unroll: bool = False) -> jax.Array:
-    """The in-plane radius ``r`` of the point of patch ``q`` at heading ``phi`` and chord ``c`` from
-    the origin: ``r^2 + f(r cos phi, r sin phi)^2 = c^2`` by ``iterations`` Newton steps from
-    ``r = c``, each clipped to ``[0.05 c, c]``, with the derivative's magnitude held at least ``tiny``.
-    Shared by :func:`point_at` (``c = 1``), :func:`kernels.al.solve` and :mod:`kernels.step` (their clamps
-    passed in). The steps are a loop (``lax.fori_loop``): one Newton body in the program wherever a radius is
-    taken (every candidate evaluation of the multisection), where unrolled steps were compiled once per step
-    and per evaluation; ``unroll`` (static) writes them out, as a Python loop: the AL's (its waypoints move by more
-    than a rounding where the fusion around its radius changes; BENCHMARKS.md, issue 30, branch i30c) and a batched
-    (``vmap``) step's (:func:`multisect`; the batched walk's program is then the one it always was, bit for bit)."""
+    """The in-plane radius ``r`` of the point of patch ``q`` at heading ``phi`` and chord ``c``:
+    ``r^2 + f(r cos phi, r sin phi)^2 = c^2`` by ``iterations`` Newton steps from ``r = c``, each clipped to
+    ``[0.05 c, c]``, ``|dg/dr|`` held at least ``tiny``. A ``lax.fori_loop``; ``unroll`` (static) writes the
+    steps out (the AL's, and a batched step's: their programs as they always were, bit for bit)."""
     cs, sn = jnp.cos(phi), jnp.sin(phi)
 
     def newton(_, r):
@@ -76,16 +49,10 @@ def chord_radius(q: qd.Quadric, phi: jax.Array, c=1.0, iterations: int = NEWTON,
     return jax.lax.fori_loop(0, iterations, newton, r)
 
 
-def point_at(q: qd.Quadric, phi: jax.Array, unroll: bool = False) -> jax.Array:
-    """The point on patch ``q`` at heading ``phi`` and chord length 1 from the origin.
-
-    Solves ``r^2 + f(r cos phi, r sin phi)^2 = 1`` for the in-plane radius ``r``
-    by Newton's method from ``r = 1`` (:func:`chord_radius`; ``unroll`` static, as there).
-
-    Returns:
-      ``(3,)`` local coordinates ``(r cos phi, r sin phi, f)``.
-    """
-    r = chord_radius(q, phi, unroll=unroll)
+def point_at(q: qd.Quadric, phi: jax.Array, unroll: bool = False, c=1.0, iterations: int = NEWTON) -> jax.Array:
+    """``(3,)`` the point ``(r cos phi, r sin phi, f)`` of patch ``q`` at heading ``phi`` and chord ``c``
+    (:func:`chord_radius`'s ``r``)."""
+    r = chord_radius(q, phi, c, iterations, unroll=unroll)
     x, y = r * jnp.cos(phi), r * jnp.sin(phi)
     return jnp.stack([x, y, qd.height(q, x, y)])
 
@@ -97,14 +64,9 @@ def cos_at(q: qd.Quadric, previous: jax.Array, phi: jax.Array, unroll: bool = Fa
 
 def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array, x=None,
                   tiny=1e-6, unroll: bool = False) -> tuple[jax.Array, jax.Array]:
-    """The cosine of :func:`cos_at` and its derivative with respect to ``phi``.
-
-    The derivative is exact for the converged chord radius ``r(phi)``
-    (implicit function theorem on ``r^2 + f^2 = c^2``), so it needs no
-    differentiation through the Newton iterations. ``x``: the candidate point at ``phi``
-    (default :func:`point_at`'s, chord 1; :mod:`jaxplan.diff` passes its own at chord ``c``);
-    ``tiny``: the least magnitude of ``dg/dr`` in the radius's derivative; ``unroll``: :func:`chord_radius`'s.
-    """
+    """The cosine of :func:`cos_at` and its derivative in ``phi``, exact for the converged radius (implicit
+    function theorem on ``r^2 + f^2 = c^2``). ``x``: the point at ``phi`` (default :func:`point_at`'s);
+    ``tiny``: the least ``|dg/dr|``."""
     x = point_at(q, phi, unroll) if x is None else x
     c, s = jnp.cos(phi), jnp.sin(phi)
     r = jnp.sqrt(x[0] ** 2 + x[1] ** 2)
@@ -125,14 +87,9 @@ def cos_and_slope(q: qd.Quadric, previous: jax.Array, phi: jax.Array, x=None,
 
 
 def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS, unroll: bool = False):
-    """Bracket a sign change of ``fn`` on ``[lo, hi]`` down to float precision.
-
-    In the first round the sign change nearest ``prefer`` is kept; if there is
-    none the grid point of smallest ``|fn|`` is returned. The final bracket is
-    closed by linear interpolation. The rounds are a loop (``lax.fori_loop``: one round's ``K``
-    evaluations of ``fn`` in the program); ``unroll`` (static) writes them out, for a batched (``vmap``)
-    program (:func:`jaxplan.planner.walk_chunk`: a loop there would leave XLA's thread pool).
-    """
+    """A sign change of ``fn`` on ``[lo, hi]`` by ``rounds`` of ``k`` evaluations, the last bracket closed by
+    linear interpolation; the first round keeps the change nearest ``prefer`` (none: the point of least
+    ``|fn|``). ``unroll`` (static): the rounds written out, not a ``lax.fori_loop`` (a batched program)."""
     t = jnp.linspace(0.0, 1.0, k)
 
     def one_round(carry, first):
@@ -168,11 +125,8 @@ def multisect(fn, lo, hi, prefer, rounds=ROUNDS, k=SEEDS, unroll: bool = False):
 
 
 def straightest_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, unroll: bool = False) -> jax.Array:
-    """Heading of smallest cosine (the straightest continuation), near ``-turn``.
-
-    ``-turn`` is where the incoming direction points in the ROI frame, which is
-    rotated by the planar turn. ``unroll``: :func:`multisect`'s.
-    """
+    """Heading of smallest cosine (the straightest continuation) near ``-turn``, where the incoming direction
+    points in the turned ROI frame."""
     fc = lambda p: cos_at(q, previous, p, unroll)
     dfc = lambda p: cos_and_slope(q, previous, p, unroll=unroll)[1]
     # coarse argmin of the cosine itself, then the root of its derivative around it
@@ -197,16 +151,8 @@ def corner_bracket(q: qd.Quadric, previous: jax.Array, turn: jax.Array, unroll: 
 
 
 def solve_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previous: jax.Array) -> jax.Array:
-    """Heading (radians, in the ROI frame) of the Eq. (4) minimizer at chord 1.
-
-    Args:
-      q: quadric patch of the ROI, local frame with ``e1`` along the planar-turned
-        travel direction.
-      previous: ``(3,)`` local coordinates of the previous waypoint.
-      turn: signed planar turn (radians, + = left) at the current waypoint.
-      has_previous: False at a path's first step, where only the chord counts
-        and the heading is the start direction (0).
-    """
+    """Heading (rad, ROI frame) of the Eq. (4) minimizer at chord 1 on patch ``q``, ``previous (3,)`` one step
+    back, after the signed planar ``turn`` (+ left); 0 where not ``has_previous``."""
     cos_target = -jnp.cos(turn)
     phi_s, c_min, lo, hi = corner_bracket(q, previous, turn)
     g = lambda p: cos_at(q, previous, p) - cos_target
@@ -221,10 +167,9 @@ def wrap_angle(a: jax.Array) -> jax.Array:
 
 
 def geodesic_frame(slope, previous: jax.Array, turn: jax.Array, has_previous):
-    """``(t1, t2, target)``: the tangent frame at the origin of the plane of ``slope`` (``(df/dx, df/dy)``)
-    and the geodesic step's target angle in it: the incoming direction (the backward chord to ``previous``
-    reversed; at a path's first step, ``has_previous`` false or 0, the start direction at ``-turn``) turned by
-    ``turn`` (see :func:`geodesic_heading`)."""
+    """``(t1, t2, target)``: the tangent frame at the origin of the plane of ``slope`` (``(df/dx, df/dy)``) and the
+    target angle in it: the incoming direction (``-previous``; at a first step the start direction) turned by
+    ``turn``."""
     fx0, fy0 = slope[0], slope[1]
     nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
     nq = nq * (1.0 / norm3(nq))
@@ -240,23 +185,9 @@ def geodesic_frame(slope, previous: jax.Array, turn: jax.Array, has_previous):
 
 def geodesic_heading(q: qd.Quadric, previous: jax.Array, turn: jax.Array, has_previous: jax.Array,
                      slope=None, unroll: bool = False) -> jax.Array:
-    """Heading (radians, in the ROI frame) of the geodesic step at chord 1.
-
-    The turn is measured in the tangent plane of the patch at the waypoint (the origin):
-    the outgoing chord, projected onto that plane, points along the incoming direction
-    turned by the signed planar ``turn`` about the patch normal. The incoming direction
-    is the backward chord (towards ``previous``) projected onto the same plane, reversed;
-    at a path's first step it is the start direction (at ``-turn`` in the ROI frame).
-
-    With ``turn = 0`` the two projected chords are antiparallel: the discrete geodesic
-    whose error against the exact geodesic is second order in the step (the third-order
-    terms of the forward and backward chords cancel). Found by multisection of the
-    wrapped angle difference, which is monotone in ``phi`` near the solution.
-
-    ``slope``: optional ``(df/dx, df/dy)`` at the origin that defines the tangent plane
-    (the walk passes a cubic fit's, :func:`kernels.quadric.cubic_slope_at_origin`); default
-    the patch's own gradient there. ``unroll``: :func:`multisect`'s.
-    """
+    """Heading (rad, ROI frame) of the geodesic step at chord 1: the outgoing chord, projected onto the tangent
+    plane of ``slope`` (default the patch's own), along the incoming direction turned by ``turn``
+    (:func:`geodesic_frame`; docs/method.md, *Conformal or geodesic*), by multisection of the wrapped angle."""
     slope = qd.gradient(q, jnp.zeros_like(turn), jnp.zeros_like(turn)) if slope is None else slope
     t1, t2, target = geodesic_frame(slope, previous, turn, has_previous)
 

@@ -1,28 +1,13 @@
 """The one step of every walk (:func:`step`), pure JAX, and its loop body :func:`walk_step`.
 
-Its callers are thin drivers: :func:`jaxplan.planner.walk` (chunks of a ``while_loop``, gaps, restarts),
-:func:`jaxplan.fill.batch.walk_straight` (the fill's rows, vmapped) and :func:`jaxplan.diff.mapping_objective`
-(fractional steps under ``scan``, the discrete choices optionally held). One step from waypoint ``point``
-(the geometry of :mod:`kernels.walk`):
-
-1. the ROI (:func:`roi_fit`): the first gather, ``QUERY_AHEAD stp`` ahead along the turned travel
-   direction, its candidates (packed where the grid carries ``roi_slots``) and ROI levels; where none
-   qualifies, the fallback ROI's own gather (a ``lax.cond``); its quadric (:func:`fit_safe`);
-2. the geodesic method's tangent plane (:func:`tangent_slope`, a cubic fitted to the first gather);
-3. the heading (:func:`heading`): the exact multisection of :mod:`kernels.solver` or the AL of
-   :mod:`kernels.al`, conformal or geodesic, at chord ``chord`` step lengths (1 in the planner), then
-   one Newton polish of the root;
-4. the status: the next point and normal, ``ok`` and why it failed (:func:`kernels.walk.fail_cause`).
-
-Derivatives: the step's root solves (the chord radius, the heading of either solver) are
-``jax.custom_jvp`` functions (:func:`implicit_root`): their values are the solvers' own, their
-derivatives come from the implicit function theorem at the root, never through the iterations, and
-cost nothing where no derivative is taken. ``held`` (``(use, Choices)``): where ``use``, an earlier
-step's discrete choices (the ROI's candidate rows and scale, whether it qualified, the root branch, the
-tangent plane's points, whether the step succeeded) replace this step's; the fit weights are always
-recomputed where the points now lie (they are continuous, :func:`kernels.walk.roi_levels`).
-
-Units: millimetres relative to the grid origin; the ROI's frame in step units; turns in radians.
+Its callers: :func:`jaxplan.planner.walk` (chunks of a ``while_loop``), :func:`jaxplan.fill.batch.walk_straight`
+(vmapped rows) and :func:`jaxplan.diff.mapping_objective` (fractional steps under ``scan``, choices optionally
+held). A step: the ROI and its quadric (:func:`roi_fit`), the geodesic tangent plane (:func:`tangent_slope`), the
+heading (:func:`heading`, exact or AL, at chord ``chord`` step lengths) and the status (docs/method.md, *Step*).
+The root solves are ``jax.custom_jvp`` functions (:func:`implicit_root`): derivatives by the implicit function
+theorem at the root. ``held`` (``(use, Choices)``): where ``use``, an earlier step's discrete choices replace this
+step's (the fit weights are always recomputed). Units: mm relative to the grid origin; the ROI's frame in step
+units; turns in radians.
 """
 
 from __future__ import annotations
@@ -43,13 +28,9 @@ POLISH = 1
 
 # ----------------------------------------------------------------- implicit differentiation
 def implicit_root(residual, solve, n_out: int = 1):
-    """``z(theta)`` with ``residual(z, *theta) = 0``: computed by ``solve(*theta)``, differentiated by
-    the implicit function theorem (``jax.custom_jvp``), never through ``solve``'s iterations.
-
-    ``solve`` returns ``z`` (``n_out == 1``) or a tuple whose first entry is ``z`` and whose others
-    are discrete by-products (flags, held fixed; they are passed to ``residual`` after ``z``).
-    ``residual`` must be a scalar function, differentiable in ``z`` and ``theta``.
-    """
+    """``z(theta)`` with ``residual(z, *theta) = 0``: computed by ``solve(*theta)``, differentiated by the implicit
+    function theorem (``jax.custom_jvp``). ``n_out > 1``: ``solve`` also returns discrete by-products (held fixed,
+    passed to the scalar ``residual`` after ``z``)."""
 
     @jax.custom_jvp
     def f(*theta):
@@ -82,9 +63,8 @@ _RADIUS = {unroll: implicit_root(_radius_residual, lambda coef, mu, sd, phi, c, 
 
 
 def point_at(q: qd.Quadric, phi, c=1.0, unroll: bool = False):
-    """The point of patch ``q`` at heading ``phi`` and chord ``c`` from the origin (step units),
-    differentiable in ``q``, ``phi`` and ``c`` (the radius by the implicit function theorem). ``unroll``
-    (static): the radius's Newton steps unrolled (:func:`kernels.solver.chord_radius`)."""
+    """The point of patch ``q`` at heading ``phi`` and chord ``c`` (step units), differentiable (the radius by
+    the implicit function theorem); ``unroll``: :func:`kernels.solver.chord_radius`'s."""
     c = jnp.asarray(c, q.coef.dtype)
     r = _RADIUS[unroll](q.coef, q.mu, q.sd, phi, c)
     x, y = r * jnp.cos(phi), r * jnp.sin(phi)
@@ -97,8 +77,7 @@ def _scaled(q: qd.Quadric, c) -> qd.Quadric:
 
 
 def _cos_slope(phi, coef, mu, sd, prev, c, unroll: bool = False):
-    """The cosine at the origin between ``prev`` and the point at heading ``phi`` (chord ``c``), and its
-    derivative in ``phi`` (:func:`kernels.solver.cos_and_slope` on the differentiable point)."""
+    """:func:`kernels.solver.cos_and_slope` at the differentiable point at heading ``phi``, chord ``c``."""
     q = qd.Quadric(coef, mu, sd)
     return solver.cos_and_slope(q, prev, phi, point_at(q, phi, c, unroll), tiny=1e-9)
 
@@ -117,8 +96,8 @@ def _polish(res, phi):
 
 
 def _conformal_solve(coef, mu, sd, prev, turn, c, hp, force, unroll: bool = False):
-    """The exact multisection of :func:`kernels.solver.solve_heading` at chord ``c`` (on the patch
-    scaled by ``1/c``), with which root it took (``force`` >= 0: that one), polished by Newton's method."""
+    """The exact multisection at chord ``c`` (the patch scaled by ``1/c``), polished by Newton's method, and
+    which root it took (``force >= 0``: that one)."""
     q = _scaled(qd.Quadric(coef, mu, sd), c)
     p = prev / c
     cos_target = -jnp.cos(turn)
@@ -153,10 +132,9 @@ _GEODESIC = {u: implicit_root(functools.partial(_geodesic_residual, unroll=u), f
 
 
 def _al_residual(phi, active, coef, mu, sd, slope, prev, turn, c, hp, cons, method: str):
-    """The condition that pins the AL's heading (a 1-D problem: the chord holds exactly): the active
-    inequality ``g_k(X(phi)) = 0`` where one is active (``active = k``), else the stationarity of the
-    unconstrained objective, ``(cos - cos_target) * dcos/dphi = 0`` (conformal) or the geodesic angle
-    residual; ``phi = 0`` at a path's first step (conformal)."""
+    """The condition that pins the AL's heading: the active inequality ``g_k(X(phi)) = 0`` (``active = k >= 0``),
+    else the stationarity of the unconstrained objective (conformal; ``phi = 0`` at a first step) or the
+    geodesic angle residual."""
     from . import al
 
     if method == "geodesic":
@@ -173,10 +151,8 @@ def _al_residual(phi, active, coef, mu, sd, slope, prev, turn, c, hp, cons, meth
 
 
 def al_heading(q: qd.Quadric, prev, turn, c, hp, method: str, cons, slope=None):
-    """The heading of the AL step (:func:`kernels.al.solve`) and whether it met its constraints,
-    differentiated by the implicit function theorem on :func:`_al_residual` (the active set held
-    fixed), not through the AL's iterations. ``slope``: the geodesic method's tangent plane
-    (default the patch's own at the origin)."""
+    """The AL step's heading (:func:`kernels.al.solve`) and whether it met its constraints, differentiated on
+    :func:`_al_residual` (the active set held). ``slope``: the geodesic tangent plane (default the patch's)."""
     from . import al
 
     if slope is None:
@@ -204,25 +180,14 @@ def al_heading(q: qd.Quadric, prev, turn, c, hp, method: str, cons, slope=None):
 
 def heading(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal", step_solver: str = "exact",
             constraints=None, slope=None, force=-1.0, unroll: bool = False):
-    """Heading and point (step units, local frame) of one step at chord ``c``, differentiable.
+    """``(phi, x (3,), straight, feasible)``: heading and point (local frame, step units) of one step at chord
+    ``c`` (step units, ``(0, 1]``) on patch ``q`` from the origin, ``prev (3,)`` one step back; differentiable.
 
-    Args:
-      q: the ROI's quadric patch (local frame, step units).
-      prev: ``(3,)`` the point one step back (local frame, step units).
-      turn: signed planar turn (rad) at the origin.
-      c: chord of the step in step units (``(0, 1]``; 1 in the planner).
-      has_previous: 1.0, or 0.0 at a path's first step (heading 0).
-      method: ``"conformal"`` (Eq. 4) or ``"geodesic"``; static. step_solver: ``"exact"`` or ``"al"``; static.
-      constraints: with ``"al"``, :func:`kernels.al.to_local_constraints`'s tuple or ``None``.
-      slope: geodesic only: ``(2,)`` the tangent plane's ``(df/dx, df/dy)`` at the origin
-        (:func:`tangent_slope`; default the patch's own gradient there).
-      force: the exact conformal solver only: 1.0 takes the straightest heading, 0.0 the corner root,
-        -1.0 (default) whichever Eq. (4) asks for (a held choice).
-      unroll: static; the exact solver's loops (the chord radius's Newton steps, the multisection's rounds) written
-        out rather than ``lax.fori_loop`` s: for a batched (``vmap``) program, where XLA:CPU would run such a loop
-        as a small call off its thread pool (with jaxplan's XLA option, :mod:`jaxplan._xla`).
-    Returns:
-      ``(phi, x (3,), straight, feasible)``; ``straight``: 1.0 where the heading is the straightest one.
+    ``has_previous``: 0.0 at a path's first step (heading 0); ``method``, ``step_solver``: static; ``constraints``:
+    :func:`kernels.al.to_local_constraints`'s tuple (AL only); ``slope``: the geodesic tangent plane's
+    ``(df/dx, df/dy)`` (default the patch's); ``force``: exact conformal only, 1.0 the straightest heading, 0.0
+    the corner root, -1.0 Eq. (4)'s choice; ``unroll`` (static): the exact solver's loops written out (a batched
+    program, :mod:`jaxplan._xla`). ``straight``: 1.0 where the heading is the straightest one.
     """
     dt = q.coef.dtype
     hp = jnp.asarray(has_previous, dt)
@@ -244,13 +209,8 @@ def heading(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal
 
 # --------------------------------------------------------------------------------- the ROI
 class Roi(NamedTuple):
-    """The region of interest of one step (step units, local frame).
-
-    ``rows``, ``local``, ``valid`` and ``weight`` are the ROI's candidates: the gathered points inside the
-    box of its largest level (:func:`kernels.walk.roi_box`), packed into ``M`` slots (``grid.roi_slots``; all
-    ``K`` gathered slots without it); ``cloud_local`` and ``cloud_valid`` are all ``K`` points of the gather
-    the ROI was taken from, ``near_*`` those of the first gather (``QUERY_AHEAD stp`` ahead).
-    """
+    """The region of interest of one step (step units, local frame): its ``M`` candidates (packed,
+    :func:`kernels.walk.roi_box`; ``M = K`` unpacked) and the ``K`` points of its gathers."""
 
     rot: jax.Array  # (3, 3) rows e1 (travel direction), e2, e3 (normal)
     quad: qd.Quadric  # the ROI's quadric patch (:func:`fit_safe`)
@@ -290,8 +250,7 @@ class Choices(NamedTuple):
 
 
 def _level(grid: neighbors.Grid, rows, loc, valid, unit):
-    """The candidates of one gather (packed where the grid carries ``roi_slots``) and their ROI levels:
-    ``(rows, local, valid, weight, ok, overflow)``."""
+    """``(rows, local, valid, weight, ok, overflow)``: one gather's candidates (packed by ``roi_slots``), levels."""
     if grid.roi_slots is None or grid.roi_slots.shape[0] >= loc.shape[0]:  # static: no packing
         over = jnp.zeros((), bool)
     else:
@@ -303,14 +262,9 @@ def _level(grid: neighbors.Grid, rows, loc, valid, unit):
 
 def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp, roi_min=0.0, inline: bool = False,
             held=None) -> Roi:
-    """The travel frame, the ROI of a step and its quadric (:func:`fit_safe`; see the module doc).
-
-    The paper's ``stp x stp/2`` ROI (grown by ``GROWTH``) is used wherever one of its levels
-    qualifies; where none does, the same levels at the length ``roi_min`` (mm, at most one grid cell),
-    on their own gather; ``roi_min = 0`` (static) keeps the paper's ROI only.
-    ``inline``: static, the gathers' cells counted (:func:`kernels.neighbors.gather_rows`).
-    ``held``: ``None`` or ``(use, Choices)`` (see the module doc).
-    """
+    """The travel frame, the ROI of a step and its quadric (:func:`fit_safe`): the paper's levels where one
+    qualifies, else the same levels at length ``roi_min`` mm on their own gather (``roi_min = 0``, static: the
+    paper's only). ``inline``: static (:func:`kernels.neighbors.gather_rows`'s ``by_count``)."""
     rot = wk.travel_frame(direction, normal, turn)
     local = lambda rows: wk.to_local(grid.points[rows], point, rot, stp)
     rows0, valid0 = neighbors.gather_rows(grid, point + wk.QUERY_AHEAD * stp * rot[0], cap, inline)
@@ -341,9 +295,8 @@ def roi_fit(grid: neighbors.Grid, cap: int, point, direction, normal, turn, stp,
 
 
 def fit_safe(local, weight, ok, inline: bool = False):
-    """The ROI's quadric and whether it is usable: refitted on a flat stand-in where the ROI is not (no
-    level qualified, fewer than ``MIN_ROI`` points), so that a failed step stays finite (a NaN there
-    would poison a gradient through ``where``)."""
+    """The ROI's quadric and whether it is usable (else fitted to a flat stand-in: a failed step stays finite, no
+    NaN reaches a gradient through ``where``)."""
     k = local.shape[0]
     g, h = jnp.arange(k) % 4, (jnp.arange(k) // 4) % 4
     flat = jnp.stack([0.2 + 0.25 * g, 0.25 * h - 0.4, jnp.zeros(k)], axis=1).astype(local.dtype)
@@ -352,16 +305,9 @@ def fit_safe(local, weight, ok, inline: bool = False):
 
 
 def tangent_slope(roi: Roi, grid: neighbors.Grid, point, stp, quad, tangent_r=0.0, inline: bool = False, held=None):
-    """Slope ``(df/dx, df/dy)`` at the waypoint (the local origin) for the geodesic method's tangent plane.
-
-    A cubic (:func:`kernels.quadric.cubic_slope_at_origin`) fitted to the first gather's points within
-    ``max(TANGENT_RADIUS stp, tangent_r)`` mm of the step's midpoint (:func:`kernels.walk.tangent_points`):
-    the ROI quadric tilts its tangent plane by the surface's third derivatives times the ROI size squared,
-    which does not shrink with the step where the ROI is held at a minimum size by the cloud's density.
-    Where fewer than ``TANGENT_MIN`` points qualify (a cloud's edge), the quadric ``quad``'s own slope (the
-    cubic is then fitted to a flat stand-in, so that the unused branch stays finite).
-    Returns ``(slope (2,), rows, mask, cubic)``: the choices (``held``: see the module doc).
-    """
+    """``(slope (2,), rows, mask, cubic)``: the geodesic tangent plane's ``(df/dx, df/dy)`` at the waypoint, of a
+    cubic (:func:`kernels.quadric.cubic_slope_at_origin`) fitted to :func:`kernels.walk.tangent_points`, or,
+    with fewer than ``TANGENT_MIN`` of them, ``quad``'s own (the cubic then fitted to a finite flat stand-in)."""
     rows, loc = roi.near_rows, roi.near_local
     mask = wk.tangent_points(loc, roi.near_valid, stp, tangent_r, grid.cell)
     enough = jnp.sum(mask) >= wk.TANGENT_MIN
@@ -387,23 +333,13 @@ def tangent_slope(roi: Roi, grid: neighbors.Grid, point, stp, quad, tangent_r=0.
 def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has_previous, turn, stp, chord=1.0,
          roi_min=0.0, near=0.0, method: str = "conformal", step_solver: str = "exact", tangent_r=0.0,
          constraints=None, held=None, inline: bool = False, unroll: bool = False):
-    """One step (see the module doc) from ``point`` (mm, grid frame), ``previous`` the point one ``stp`` back.
+    """One step from ``point`` (mm, grid frame), ``previous`` the point one ``stp`` back: ``(next_point (3,),
+    next_normal (3,), ok, roi_count, cause, overflow, Choices)`` (``cause``: :func:`kernels.walk.fail_cause`).
 
-    Args:
-      chord: the step's chord in step lengths (``(0, 1]``; the planner's steps are whole, 1).
-      roi_min: fallback ROI length, mm (:func:`roi_fit`).
-      near: the solution must lie within ``max(0.5 stp, near)`` mm of a cloud point.
-      method: ``"conformal"`` (Eq. 4) or ``"geodesic"`` (the planar turn in the tangent plane of
-        :func:`tangent_slope`); step_solver: ``"exact"`` or ``"al"``; both static.
-      tangent_r: the geodesic method's least radius (mm) of its tangent-plane fit.
-      constraints: with ``"al"``, ``None`` or a :class:`kernels.al.Constraints` (keep-out, slope).
-      held: ``None`` or ``(use, Choices)``: an earlier step's choices, used where ``use``.
-      inline: static; the fits written for one loop kernel (:func:`kernels.quadric.fit`).
-      unroll: static; the heading's loops written out (:func:`heading`; a batched step).
-    Returns:
-      ``(next_point (3,), next_normal (3,), ok (), roi_count (), cause (), overflow (), Choices)``; ``cause`` is
-      :data:`kernels.walk.OK` or why the step failed; ``overflow``: the ROI had more candidates than
-      ``grid.roi_slots`` holds.
+    ``chord``: in step lengths (``(0, 1]``); ``roi_min``: fallback ROI length, mm; ``near``: the solution lies
+    within ``max(0.5 stp, near)`` mm of a cloud point; ``tangent_r``: the geodesic fit's least radius, mm;
+    ``constraints``: a :class:`kernels.al.Constraints` (AL only); ``inline``, ``unroll``: static
+    (:func:`kernels.quadric.fit`, :func:`heading`).
     """
     roi = roi_fit(grid, cap, point, direction, normal, turn, stp, roi_min, inline, held)
     quad, usable = roi.quad, roi.usable
@@ -435,13 +371,9 @@ def step(grid: neighbors.Grid, cap: int, point, direction, normal, previous, has
 def walk_step(grid: neighbors.Grid, cap: int, s: wk.State, inp: wk.StepInput, roi_min=0.0, near=0.0,
               method: str = "conformal", step_solver: str = "exact", tangent_r=0.0, constraints=None,
               inline: bool = False, unroll: bool = False):
-    """One step of a walk (the body of :func:`jaxplan.planner.walk_chunk`'s loop): ``(new_state, (point, normal,
-    valid, segment, roi_count, cause, overflow))``; a step with ``inp.stp == 0`` is padding (the state is kept).
-
-    A failed step marks its waypoint invalid and kills the walk; a dead walk restarts at the next step whose
-    ``restart_ok`` is set (a new segment). ``cause``: why the step failed (``OK`` where it did not or the
-    walk was already dead); ``overflow``: a live step's ROI had more candidates than ``grid.roi_slots``.
-    The other arguments are those of :func:`step`."""
+    """One step of a walk (:func:`jaxplan.planner.walk_chunk`'s loop body, arguments as :func:`step`):
+    ``(new_state, (point, normal, valid, segment, roi_count, cause, overflow))``. ``inp.stp == 0``: padding; a
+    failed step kills the walk, which restarts (a new segment) at the next step with ``restart_ok``."""
     active = inp.stp > 0
     stp = jnp.where(active, inp.stp, 1.0)
     x, nx, ok, count, cause, over, _ = step(grid, cap, s.point, s.direction, s.normal, s.previous, s.has_previous,

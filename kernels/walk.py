@@ -1,32 +1,9 @@
-"""The geometry of one conformal step, pure JAX (the step itself: :func:`kernels.step.step`).
+"""The geometry of one step, pure JAX (the step itself: :func:`kernels.step.step`; docs/method.md, *Step*).
 
-A step (the paper's Section 2.1) from the current waypoint ``o`` with unit
-normal ``n`` and incoming tangent direction ``e_in``:
-
-1. the travel direction ``d`` is ``e_in`` turned by the signed planar turn about ``n``
-   (:func:`travel_frame`);
-2. the region of interest is the ``l x w = stp x stp/2`` rectangle ahead of
-   ``o`` along ``d`` in the tangent plane (within ``BAND * stp`` of it along the
-   normal), grown by up to ``max(GROWTH)`` when it holds fewer than six points or
-   none near its far end;
-3. a quadric is fitted to it in the local frame ``(d, n x d, n)``, in step units, each point
-   weighted by how deep inside the ROI it lies (:func:`roi_levels`: the weights fall to zero at the
-   ROI's edges and the levels blend, so the fit and the step are continuous in the waypoint);
-4. the next waypoint is the Eq. (4) minimizer on that quadric
-   (:func:`kernels.solver.solve_heading`), and its normal the quadric's.
-
-The ``K`` points gathered around the query (:func:`kernels.neighbors.gather_rows`, the 27 grid cells)
-are mostly outside the ROI: where the grid carries ``roi_slots`` (``M < K``), the ones inside the
-box of the largest ROI level (:func:`roi_box`; a point outside it weighs 0 at every level) are
-packed into ``M`` slots (:func:`pack_index`) before the levels and the fit are computed on them, the
-same points in the same order (a step whose box holds more than ``M`` is flagged, and
-:func:`jaxplan.planner.walk` walks again unpacked).
-
-A step *fails* (the walk has left the cloud) when no ROI level qualifies or the
-solution is farther than ``0.5 stp`` from every cloud point (:func:`near_cloud`,
-:func:`fail_cause`): the walk never invents waypoints in empty space.
-
-Units: millimetres relative to the grid origin; turns in radians.
+The travel frame (:func:`travel_frame`), the ROI's levels and their continuous fit weights (:func:`roi_levels`),
+the packing of the gathered candidates inside the largest level's box into ``grid.roi_slots`` (:func:`roi_box`,
+:func:`pack_index`), the geodesic tangent plane's points (:func:`tangent_points`) and why a step fails
+(:func:`near_cloud`, :func:`fail_cause`). Units: millimetres relative to the grid origin; turns in radians.
 """
 
 from __future__ import annotations
@@ -66,15 +43,12 @@ TANGENT_POINTS = 24
 TANGENT_MIN = 12
 
 
-
 def min_step(density: float) -> float:
-    """The smallest step (mm) whose fully grown ROI (``max(GROWTH)``) expects :data:`MIN_ROI` points.
-
-    The ROI is ``g stp`` long and ``g stp / 2`` wide, so it holds ``density g² stp² / 2`` points
-    (``density`` in points/mm²).
-    """
+    """The smallest step (mm) whose fully grown ROI (``g stp x g stp / 2``, ``g = max(GROWTH)``) expects
+    :data:`MIN_ROI` points at ``density`` points/mm²."""
     g = max(GROWTH)
     return math.sqrt(MIN_ROI / (0.5 * g * g * density))
+
 
 class State(NamedTuple):
     """Carry of the walk (all per pass)."""
@@ -100,9 +74,8 @@ class StepInput(NamedTuple):
 
 
 def to_local(points, origin, rot, scale):
-    """``((points - origin) @ rot.T) / scale`` written elementwise (XLA CPU runs tiny matmuls slowly), scaled
-    by the reciprocal: XLA rewrites a division by a broadcast scalar into that product in some fusions and
-    not in others (a batched walk rounded differently from a single one)."""
+    """``((points - origin) @ rot.T) / scale``, elementwise and times the reciprocal (no division by a broadcast
+    scalar, which XLA rewrites in some fusions only: a batched walk would round otherwise than a single one)."""
     d = (points - origin) * (1.0 / scale)
     return d[..., 0:1] * rot[:, 0] + d[..., 1:2] * rot[:, 1] + d[..., 2:3] * rot[:, 2]
 
@@ -122,34 +95,29 @@ def travel_frame(direction, normal, turn):
 
 
 def fallback_query(stp, roi_min, cell):
-    """``(unit, ahead)`` of the fallback ROI (:func:`roi_fit`): its length in step units (at least 1: the
-    paper's) and how far ahead (mm) its gather is centred, only as far as its largest level needs (the 27
-    cells reach at least one ``cell`` either side of the query)."""
+    """``(unit, ahead)`` of the fallback ROI: its length in step units (at least 1) and how far ahead (mm) its
+    gather is centred (as far as its largest level needs: the 27 cells reach one ``cell`` past the query)."""
     unit = jnp.maximum(1.0, roi_min / stp)
     return unit, jnp.maximum(QUERY_AHEAD * stp, max(GROWTH) * unit * stp - cell)
 
 
 def _box(length):
-    """``(x_lo, x_hi, y_half, z_half)`` of the box where the weights of a level of ``length`` (step units or mm)
-    and band ``BAND length / max(GROWTH)`` are not 0 (:func:`level_weights`: each ramp reaches
-    ``TAPER / 2`` of its extent beyond the edge)."""
+    """``(x_lo, x_hi, y_half, z_half)`` of the box where a level of ``length`` (band ``BAND length / max(GROWTH)``)
+    weighs more than 0 (:func:`level_weights`)."""
     band = BAND * length / max(GROWTH)
     return -0.5 * TAPER * length, (1.0 + 0.5 * TAPER) * length, (0.25 + 0.25 * TAPER) * length, (1.0 + TAPER) * band
 
 
 def roi_box(loc, valid, unit):
-    """``(K,)`` the candidates ``loc`` (step units) that may get a positive fit weight at some ROI level
-    scaled by ``unit`` (:func:`roi_levels`): those inside the box where the largest level's weights
-    (:func:`level_weights`, length ``max(GROWTH) unit``) are not 0, grown by 0.1 % (the smaller levels'
-    boxes lie inside it, and all share its band), so that a point outside it has weight 0 at every level."""
+    """``(K,)`` the candidates ``loc`` (step units) inside the largest level's box (:func:`_box`, grown by 0.1 %):
+    a point outside it weighs 0 at every ROI level scaled by ``unit``."""
     x_lo, x_hi, y_half, z_half = (1.001 * e for e in _box(max(GROWTH) * unit))
     x, y, z = loc[:, 0], loc[:, 1], loc[:, 2]
     return valid & (x > x_lo) & (x < x_hi) & (jnp.abs(y) < y_half) & (jnp.abs(z) < z_half)
 
 
 def box_area(length: float) -> float:
-    """Tangent-plane area (mm²) of :func:`roi_box` for ROI levels of unit length ``length`` mm (host side:
-    how many slots ``grid.roi_slots`` needs at a cloud's density)."""
+    """Tangent-plane area (mm²) of :func:`roi_box` for levels of unit length ``length`` mm (host side)."""
     x_lo, x_hi, y_half, _ = _box(max(GROWTH) * length)
     return (x_hi - x_lo) * 2.0 * y_half
 
@@ -159,10 +127,8 @@ SEARCH_BLOCK = 32
 
 
 def lower_bound(count, s):
-    """``min(searchsorted(count, s, side="left"), K - 1)`` for a non-decreasing int ``count (K,)`` and queries
-    ``s``, the same integers in half the dependent gathers of a binary search: each query's block of
-    :data:`SEARCH_BLOCK` rows counted among the blocks' last values (all compared at once), then a binary
-    search of the 32 rows of that block (5 gathers, not ``log2 K``)."""
+    """``min(searchsorted(count, s, side="left"), K - 1)`` for a non-decreasing int ``count (K,)``: each query's
+    block of :data:`SEARCH_BLOCK` rows counted, then a binary search within it (fewer dependent gathers)."""
     k = count.shape[0]
     nb = -(-k // SEARCH_BLOCK)
     last = count[jnp.minimum(jnp.arange(1, nb + 1) * SEARCH_BLOCK - 1, k - 1)]
@@ -176,9 +142,8 @@ def lower_bound(count, s):
 
 
 def pack_index(keep, size: int):
-    """``(row (size,), valid (size,), overflow ())``: slot ``j`` takes the first row of ``keep`` whose running
-    count of kept rows reaches ``j + 1`` (:func:`lower_bound` of the cumulative sum: no scatter, which XLA:CPU
-    would not compile into the walk's one loop kernel); rows past ``size`` are dropped."""
+    """``(row (size,), valid (size,), overflow ())``: slot ``j`` the first row of ``keep`` whose running count
+    reaches ``j + 1`` (:func:`lower_bound`: no scatter, which XLA:CPU keeps out of one loop kernel)."""
     count = jnp.cumsum(keep.astype(jnp.int32))
     slot = jnp.arange(1, size + 1, dtype=jnp.int32)
     return lower_bound(count, slot), slot <= count[-1], count[-1] > size
@@ -191,10 +156,8 @@ def pack(loc, keep, size: int):
     return jnp.where(valid[:, None], loc[row], 0.0), valid, over
 
 
-#: Why a step failed (``cause`` of :func:`step_status`): 0 = it did not.
-OK, NO_ROI, FIT_FAILED, OFF_CLOUD = 0, 1, 2, 3
-#: A step of the AL solver (``step_solver="al"``) that found no heading meeting its constraints.
-CONSTRAINT = 4
+#: Why a step failed (:func:`fail_cause`): 0 = it did not; ``CONSTRAINT``: an AL step met no constraint.
+OK, NO_ROI, FIT_FAILED, OFF_CLOUD, CONSTRAINT = 0, 1, 2, 3, 4
 
 
 def _ramp(a):
@@ -204,10 +167,8 @@ def _ramp(a):
 
 
 def level_weights(loc, valid, length, band):
-    """Fit weights in ``[0, 1]`` of the candidates ``loc`` (step units) for one ROI level of length
-    ``length`` (width ``length / 2``) and half-thickness ``band``: a smoothstep across each edge of
-    the box, over :data:`TAPER` of its extent centred on the edge (1/2 on the edge, 1 inside,
-    0 outside), so a point's weight is continuous in its position; 0 in padding."""
+    """Fit weights in ``[0, 1]`` of ``loc`` (step units) for one ROI level of ``length`` (width ``length / 2``)
+    and half-thickness ``band``: a smoothstep across each edge over :data:`TAPER` of its extent; 0 in padding."""
     x, y, z = loc[:, 0], loc[:, 1], loc[:, 2]
     # reciprocals of the ramps' widths, multiplied in (no division by a broadcast scalar: :func:`to_local`)
     ix, iy, iz = 1.0 / (TAPER * length), 1.0 / (TAPER * 0.5 * length), 1.0 / (TAPER * 2.0 * band)
@@ -216,22 +177,12 @@ def level_weights(loc, valid, length, band):
 
 
 def roi_levels(loc, dist, valid, unit):
-    """The ROI's fit weights and its ``ok`` for the paper's levels scaled by ``unit`` (step units, >= 1).
+    """The ROI's fit weights and ``ok`` (some level has a share) for the levels scaled by ``unit`` (>= 1).
 
-    The rule: the smallest level holding :data:`PREFER_ROI` points, else the smallest holding
-    :data:`MIN_ROI`, with a point at least :data:`REACH` from the waypoint. Every part of it is made
-    continuous in the points' positions (so the fitted quadric, hence the step, is a continuous
-    function of the waypoint and of ``stp``): a point's weight tapers to 0 at each level's edges
-    (:func:`level_weights`), a level's count is the sum of its weights, and the levels are blended,
-    each taking the share ``s_k prod_{j<k} (1 - s_j)`` of the choice in the rule's order, with
-    ``s_k`` ramping from 0 to 1 as the level's count goes from ``need - 1`` to ``need + 1`` (times
-    the weight within :data:`REACH` +- 0.05 of its farthest point, capped at 1). A point entering or
-    leaving an ROI enters the fit with weight zero, so no single point at an ROI's edge can turn a step
-    (with hard masks, one could: BENCHMARKS.md, issue 14, round 5).
-    ``ok``: some level has a share. The weights reach ``TAPER / 2`` of a level's length beyond its
-    far edge (2.5 steps at the largest level). The 27 cells gathered around the query reach at least
-    one cell (:data:`CELL_PER_STEP` times the index's largest step) beyond it, 2.05 steps ahead at
-    that largest step, so there the outer part of the largest level's far ramp may go ungathered.
+    The rule, the smallest level holding :data:`PREFER_ROI` points, else :data:`MIN_ROI`, with a point at least
+    :data:`REACH` out, made continuous: a level's count is the sum of its weights (:func:`level_weights`) and
+    level ``k`` takes the share ``s_k prod_{j<k} (1 - s_j)``, ``s_k`` ramping from 0 to 1 as its count goes
+    from ``need - 1`` to ``need + 1`` (times its reach weight), so no point at an ROI's edge turns a step.
     """
     near = jnp.where(valid, _ramp((dist - REACH) * 10.0 + 0.5), 0.0)
     weight = jnp.zeros(loc.shape[0], loc.dtype)
@@ -248,10 +199,8 @@ def roi_levels(loc, dist, valid, unit):
 
 
 def tangent_points(loc, valid, stp, tangent_r, cell):
-    """``(K,)`` the points of the first gather (``loc``: local frame, step units) that :func:`tangent_slope`'s
-    cubic is fitted to: within ``max(TANGENT_RADIUS stp, tangent_r)`` mm of the step's midpoint (capped where
-    the gather, 27 cells of ``cell`` mm around ``QUERY_AHEAD stp`` ahead, no longer holds the disc) and within
-    the ROI's band along the normal."""
+    """``(K,)`` the points of the first gather (``loc``, step units) within ``max(TANGENT_RADIUS stp, tangent_r)``
+    mm of the step's midpoint (capped where the gather no longer holds the disc) and the ROI's band."""
     r_mm = jnp.minimum(jnp.maximum(TANGENT_RADIUS * stp, tangent_r), cell - abs(QUERY_AHEAD - 0.5) * stp)
     r = r_mm / stp
     dist = jnp.sqrt((loc[:, 0] - 0.5) ** 2 + loc[:, 1] ** 2)
@@ -259,8 +208,7 @@ def tangent_points(loc, valid, stp, tangent_r, cell):
 
 
 def near_cloud(loc, valid, x, near, stp):
-    """Whether the step's solution ``x`` (local frame, step units) lies within ``max(0.5 stp, near)`` mm of
-    one of the gathered points ``loc`` (``valid``): else the step has left the cloud (:data:`OFF_CLOUD`)."""
+    """Whether ``x`` (local frame, step units) lies within ``max(0.5 stp, near)`` mm of a valid point of ``loc``."""
     nearest = jnp.min(jnp.where(valid, dot3(loc - x, loc - x), jnp.inf))
     return nearest <= jnp.maximum(0.25, (near / stp) ** 2)
 

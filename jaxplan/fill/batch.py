@@ -1,22 +1,11 @@
 """The batch: every wound of a call in one merged surface, and the batched step kernel (mm).
 
-This module is the only one that knows how the wounds are packed together.
-Each wound is put in its *canonical frame* (``u`` along its principal
-direction ``e1``, ``v`` along ``e2``, ``h`` along its mean normal ``n0``) and
-shifted to a slot of a square-ish grid (8 steps + 10 mm apart), so that one
-surface index (:class:`jaxplan.planner.SurfaceIndex`) and one vmapped kernel
-call serve all of them. A :class:`Slot` converts between the world, a wound's
-canonical frame and its slot; the stages work in slot coordinates through its
-methods (:meth:`Slot.uv`, :meth:`Slot.xy`, :meth:`Slot.place`, :meth:`Slot.height`,
-:meth:`Slot.sdf`, ...) and never see the offset.
-
-The step kernel (:func:`step_batch`) runs a set of rows as one call of
-:attr:`FillConfig.step_min_rows` rows where they fit, else as calls of
-:attr:`FillConfig.step_chunk_rows` rows (:func:`row_chunks`; both 128 by default:
-one row class, so a grid compiles the kernel once). The kernel has no fixed cost
-per call to amortize: its time per row and core is the same for a few rows as
-for thousands (``benchmarks/bench_step_rows.py``), so padding is the only
-overhead, and calls of one small class pad less than one large class.
+The only module that knows how the wounds are packed: each wound in its *canonical frame* (``u`` along its
+principal direction ``e1``, ``v`` along ``e2``, ``h`` along its mean normal ``n0``), shifted to a slot of a
+square-ish grid (8 steps + 10 mm apart), so that one :class:`jaxplan.planner.SurfaceIndex` and one vmapped kernel
+call serve all of them; the stages work in slot coordinates through a :class:`Slot`'s methods. The step kernel
+runs a set of rows as the calls of :func:`row_chunks` (one or two row classes: its time per row does not depend
+on the rows of a call, ``benchmarks/bench_step_rows.py``, so padding is the only overhead).
 """
 
 from __future__ import annotations
@@ -65,9 +54,6 @@ class Slot:
 
     def n_to_world(self, n):
         return np.asarray(n) @ self.rot
-
-    def n_to_canon(self, n):
-        return np.asarray(n) @ self.rot.T
 
     def uv(self, p):
         """The wound-frame ``(u, v)`` of slot points ``(..., >=2)``."""
@@ -155,12 +141,8 @@ def merged_index(slots, stp_max: float):
 
 
 def row_chunks(b: int, config: FillConfig | None = None) -> list[tuple[int, int, int]]:
-    """``(start, stop, padded rows)`` of the step-kernel calls that run ``b`` rows.
-
-    At most ``config.step_min_rows`` rows run as one call of that many rows; more run as calls of
-    ``config.step_chunk_rows`` rows, the last one padded. So a grid compiles at most two row classes (one where
-    both are equal), and a set of rows pads fewer than ``step_chunk_rows`` rows.
-    """
+    """``(start, stop, padded rows)`` of the step-kernel calls that run ``b`` rows: one call of
+    ``config.step_min_rows`` rows where they fit, else calls of ``config.step_chunk_rows`` (the last padded)."""
     cfg = config if config is not None else FillConfig()
     if b <= cfg.step_min_rows:
         return [(0, b, cfg.step_min_rows)]
@@ -213,9 +195,7 @@ _step_rows = None
 
 
 def _roi_min(index) -> float:
-    """The fill's fallback ROI (mm): where the paper's stp x stp/2 ROI holds too few points for a step (a short
-    step on a noisy or sparse cloud), the step fits its quadric over :func:`jaxplan.planner.roi_length` instead
-    (at most one index cell), as the mapping walk does; where the paper's ROI fits, nothing changes."""
+    """The fill's fallback ROI length (mm), the mapping walk's (:func:`jaxplan.planner.walk_params`)."""
     return planner.walk_params(planner.SurfaceQuery.of(index), index.cell)[0]
 
 
