@@ -144,21 +144,6 @@ def _point(q, u):
     return jnp.stack([u[0], u[1], qd.height(q, u[0], u[1])])
 
 
-def _geodesic_target(q, prev, turn, hp, slope=None):
-    """The tangent frame ``(t1, t2)`` at the origin and the target angle of the geodesic step (as
-    :func:`kernels.solver.geodesic_heading`, whose ``slope`` defines the tangent plane)."""
-    z = jnp.zeros_like(turn)
-    fx0, fy0 = qd.gradient(q, z, z) if slope is None else slope
-    nq = jnp.stack([-fx0, -fy0, jnp.ones_like(fx0)])
-    nq = nq / jnp.linalg.norm(nq)
-    t1 = jnp.array([1.0, 0.0, 0.0], dtype=nq.dtype) - nq[0] * nq
-    t1 = t1 / jnp.linalg.norm(t1)
-    t2 = jnp.cross(nq, t1)
-    start = jnp.stack([jnp.cos(turn), -jnp.sin(turn), z])
-    incoming = jnp.where(hp > 0, -prev, start)
-    return t1, t2, jnp.arctan2(jnp.sum(incoming * t2), jnp.sum(incoming * t1)) + turn
-
-
 def _geodesic_objective(q, u, frame):
     t1, t2, target = frame
     x = _point(q, u)
@@ -197,7 +182,8 @@ def solve(q: qd.Quadric, prev, turn, c, has_previous, method: str = "conformal",
     n_g = 1 if constraints is None else constraints[0].shape[0] + 1
 
     if method == "geodesic":
-        frame = _geodesic_target(q, prev, turn, hp, slope)
+        z = jnp.zeros_like(turn)
+        frame = solver.geodesic_frame(qd.gradient(q, z, z) if slope is None else slope, prev, turn, hp)
         objective = lambda u: _geodesic_objective(q, u, frame)
     elif method == "conformal":
         objective = lambda u: _objective(q, u, prev, cos_t, hp)
