@@ -119,14 +119,14 @@ def test_al_solves_the_geodesic_step_like_the_multisection():
     assert np.abs(conformal.points - by_al.points).max() > 1e-2  # a different method, not the conformal path
     # J through jaxplan.tune's route (the prepared surface an argument of the jitted, vmapped walk: traced), which
     # ``jaxplan tune --solver al`` took and which failed on the traced origin; the same J as the exact solver's
-    # (on the shared diff surface, tests/clouds.py)
+    # (on the shared diff surface, tests/clouds.py). The exact solver's J is the diff walk's (the compiled walk of
+    # tests/test_diff.py's geodesic test; tune's vmapped route of the exact solver is the same walk, and was a
+    # compile of its own here)
     surf, slots = canon.diff_surface(), canon.DIFF_SLOTS
-    (j_exact,), (j_al,) = (tune.sweep_objective(surf, PATTERN, [STP], 1e-3, method="geodesic", solver=s,
-                                                max_steps=slots) for s in ("exact", "al"))
-    assert j_exact["n_failed"] == j_al["n_failed"] == 0
-    assert abs(j_exact["J"] - j_al["J"]) < 1e-5
-    j_diff = diff.mapping_objective(surf, PATTERN, STP, method="geodesic", max_steps=slots)
-    assert abs(j_al["J"] - float(j_diff)) < 1e-5
+    (j_al,) = tune.sweep_objective(surf, PATTERN, [STP], 1e-3, method="geodesic", solver="al", max_steps=slots)
+    j_exact, d_exact = diff.mapping_objective(surf, PATTERN, STP, method="geodesic", max_steps=slots, aux=True)
+    assert int(d_exact["n_failed"]) == j_al["n_failed"] == 0
+    assert abs(float(j_exact) - j_al["J"]) < 1e-5
 
 
 def test_al_gradient_is_implicit_through_the_heading_with_a_keep_out(al_walk):
