@@ -1,6 +1,7 @@
 """jaxplan.diff.mapping_objective: the planner's J where they agree, continuity in stp, and the
 gradient (implicit differentiation) against central finite differences on the paper's surfaces."""
 
+import dataclasses
 
 import jax
 import jax.numpy as jnp
@@ -32,10 +33,22 @@ def setup():
         surfs.append(diff.prepare(clouds[name], 2.0 * autos[name]))
     surfs = dict(zip(CASES, diff.same_shapes(surfs)))  # one compiled walk for all three
     slots = max(diff.slots_for(CASES[n][1], 0.5 * autos[n]) for n in CASES)
-    f = lambda surf, uv, s, held: diff.mapping_objective(surf, uv, s, max_steps=slots, frozen=held, aux=True)
-    jitted = jax.jit(jax.value_and_grad(f, argnums=(1, 2), has_aux=True))
-    # nothing held is passed as diff.no_choices (the structure of held choices): one compile for both
-    vg = lambda surf, uv, s, held: jitted(surf, uv, s, diff.no_choices(surf, uv, slots) if held is None else held)
+
+    def f(surf, moved, uv, s, held):  # the surface's points moved by ``moved`` (zeros: the same points, exactly)
+        surf = dataclasses.replace(surf, grid=surf.grid._replace(points=surf.grid.points + moved))
+        return diff.mapping_objective(surf, uv, s, max_steps=slots, frozen=held, aux=True)
+
+    # J's gradient in the pattern, stp and the surface's points in one compiled walk (test_gradient_in_the_cloud_
+    # points takes the last; a compile of its own before)
+    jitted = jax.jit(jax.value_and_grad(f, argnums=(1, 2, 3), has_aux=True))
+
+    def vg(surf, uv, s, held, points=False):
+        """``(J, details), (dJ/duv, dJ/dstp)``, with ``points`` also dJ/d(the grid's points) last."""
+        # nothing held is passed as diff.no_choices (the structure of held choices): one compile for both
+        held = diff.no_choices(surf, uv, slots) if held is None else held
+        (j, d), (g_pts, g_uv, g_s) = jitted(surf, np.zeros(surf.grid.points.shape, surf.grid.points.dtype), uv, s, held)
+        return ((j, d), (g_uv, g_s, g_pts)) if points else ((j, d), (g_uv, g_s))
+
     return clouds, surfs, autos, vg
 
 
@@ -135,13 +148,18 @@ def test_continuous_in_stp_where_the_planner_jumps():
 
 
 def test_gradient_in_the_cloud_points(setup):
+    """dJ/d(every cloud point) through ``DiffSurface.with_points``: the gradient in the (padded) surface's grid
+    points, from the compiled walk of the gradient tests, taken back to the cloud's rows by ``with_points``'
+    own derivative (the chain rule of ``jax.grad`` of J(with_points(P)), without a compiled walk of its own)."""
     clouds, surfs, autos, vg = setup
     name = "semi-ellipsoid"
-    surf = diff.prepare(clouds[name], 2.0 * autos[name])
+    surf = surfs[name]
     pts = jnp.asarray(clouds[name].points, jnp.float32)
     s = autos[name]
-    g = jax.grad(lambda p: diff.mapping_objective(surf.with_points(p), PATTERN, s))(pts)
-    g = np.asarray(g)
+    (_, d), (_, _, g_grid) = vg(surf, jnp.asarray(PATTERN, jnp.float32), s, None, points=True)
+    assert int(d["n_failed"]) == 0
+    _, back = jax.vjp(lambda p: surf.with_points(p).grid.points, pts)
+    g = np.asarray(back(g_grid)[0])
     assert np.all(np.isfinite(g))
     moved = np.linalg.norm(g, axis=1) > 0
     assert 10 < moved.sum() < len(pts) // 2  # only points of the ROIs along the path matter
