@@ -415,6 +415,21 @@ def _held(surf, pattern, slots: int, frozen):
     return held if xp is jnp else {key: jax.device_put(v) for key, v in held.items()}
 
 
+def check_solver(solver: str):
+    """Check that step solver ``solver`` is one of :data:`SOLVERS` and available in this build (one clear
+    :class:`JaxplanError` if not), without a walk; returns :mod:`kernels.al` for ``"al"``, else ``None``."""
+    if solver not in SOLVERS:
+        raise JaxplanError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    if solver != "al":
+        return None
+    try:
+        from .kernels import al
+    except ImportError:
+        raise JaxplanError("solver 'al' (the augmented-Lagrangian step solver, kernels/al.py) is not "
+                           "available in this build; use solver='exact'") from None
+    return al
+
+
 def _constraints(surf: DiffSurface, solver: str, keepout, max_slope_deg, pattern):
     """The AL solver's :class:`kernels.al.Constraints` (``None`` with the exact one), the concrete ``pattern``
     (or ``None``) checked clear of the keep-outs."""
@@ -422,11 +437,7 @@ def _constraints(surf: DiffSurface, solver: str, keepout, max_slope_deg, pattern
         if keepout is not None or max_slope_deg is not None:
             raise JaxplanError("keepout and max_slope_deg need solver='al'")
         return None
-    try:
-        from .kernels import al
-    except ImportError:
-        raise JaxplanError("solver 'al' (the augmented-Lagrangian step solver, kernels/al.py) is not "
-                           "available in this build; use solver='exact'") from None
+    al = check_solver(solver)
     origin, up = _concrete(surf.origin), _concrete(surf.up)
     if origin is None and keepout:  # (a surface passed into jit: its origin is traced)
         raise JaxplanError("keep-out regions need a concrete surface (its origin places them): pass the cloud "
@@ -476,8 +487,7 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
     """
     if method not in METHODS:
         raise JaxplanError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    if solver not in SOLVERS:
-        raise JaxplanError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    check_solver(solver)
     stp_c = _concrete(stp)
     if stp_c is not None:
         if stp_c.ndim != 0 or not (math.isfinite(float(stp_c)) and float(stp_c) > 0):
@@ -514,5 +524,4 @@ def mapping_objective(cloud, pattern, stp, *, method: str = "conformal", solver:
 
 
 __all__ = ["DiffSurface", "mapping_objective", "prepare", "no_choices", "slots_for", "steps_for", "corner_rows",
-           "planar_length",
-           "check_pattern"]
+           "planar_length", "check_pattern", "check_solver"]

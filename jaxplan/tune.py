@@ -184,8 +184,7 @@ def tune_stp(cloud, pattern, config: TuneConfig | None = None, *, surface=None, 
     cfg = resolve(TuneConfig, config, overrides)
     pattern = diff.check_pattern(pattern)
     lo, hi, eq5, length = _check(cloud, pattern, cfg)
-    if cfg.solver != "exact":
-        diff.mapping_objective(cloud, pattern, hi, solver=cfg.solver)  # says what is missing
+    diff.check_solver(cfg.solver)  # says what is missing (without a walk: one compile fewer)
     surf = surface if surface is not None else diff.prepare(cloud, hi)
     if surf.max_step < hi * (1 - 1e-6):
         raise JaxplanError(f"the prepared surface supports steps up to {surf.max_step:.4g} mm, below max_stp {hi:.4g}")

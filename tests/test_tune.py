@@ -117,3 +117,19 @@ def test_cli_pattern_shorter_than_one_step_is_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert rc != 0 and len(err) == 1 and err[0].startswith("jaxplan: error:") and "shorter" in err[0]
     assert not out.exists()
+
+
+def test_a_missing_al_solver_is_one_clear_error(monkeypatch):
+    """``solver="al"`` in a build without kernels/al.py: tune_stp says so (``diff.check_solver``, no walk run
+    for it) before it prepares or walks anything."""
+    import sys
+
+    from jaxplan import kernels
+
+    monkeypatch.delattr(kernels, "al", raising=False)
+    for name in {f"{kernels.__name__}.al", "jaxplan.kernels.al"}:
+        monkeypatch.setitem(sys.modules, name, None)  # the import of kernels.al fails
+    with pytest.raises(JaxplanError, match="solver 'al' .* is not available in this build"):
+        tune.tune_stp(canon.semi_ellipsoid(5.0), patterns.zigzag(1.5, 6.0, 6.0), solver="al")
+    with pytest.raises(JaxplanError, match="is not available in this build"):
+        diff.mapping_objective(canon.semi_ellipsoid(5.0), PATTERN, 1.0, solver="al")
