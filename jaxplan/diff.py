@@ -71,7 +71,17 @@ from .kernels import objective as obj_kernel
 from .kernels import step as step_kernel
 from .kernels import surface as surface_kernel
 from .kernels import walk as walk_kernel
-from .surface_index import K_SURFACE, NO_CAP, SurfaceIndex, SurfaceQuery, build_grid, grid_rows, roi_length, walk_params
+from .surface_index import (
+    K_SURFACE,
+    NO_CAP,
+    SurfaceIndex,
+    SurfaceQuery,
+    build_grid,
+    grid_rows,
+    on_device,
+    roi_length,
+    walk_params,
+)
 
 #: Walking methods of :func:`mapping_objective`.
 METHODS = ("conformal", "geodesic")
@@ -141,22 +151,30 @@ class DiffSurface:
         pn, pm = n_points - g.points.shape[0], n_cells - g.keys.shape[0]
         if pn < 0 or pm < 0 or n_slots < g.slots.shape[0]:
             raise JaxplanError("padded sizes must not be smaller than the surface's")
-        table: dict[str, jax.Array | None] = dict(block_rows=None, block_counts=None, block_keys=None)
+        # a concrete surface is padded by numpy and put on the device as it is (an eager JAX op compiles a small
+        # program per shape); a traced one by JAX
+        xp = np if all(_concrete(a) is not None for a in (g.points, self.order)) else jnp
+        table: dict = dict(block_rows=None, block_counts=None, block_keys=None)
         if n_blocks is not None and g.block_keys is not None:
             pb = n_blocks - g.block_keys.shape[0]
             if pb < 0:
                 raise JaxplanError("padded sizes must not be smaller than the surface's")
             cols = max(0, n_slots - g.block_rows.shape[1])
-            table = dict(block_rows=jnp.pad(g.block_rows, ((0, pb), (0, cols))),
-                         block_counts=jnp.pad(g.block_counts, (0, pb)),
-                         block_keys=jnp.concatenate([g.block_keys, jnp.full((pb,), 2**31 - 1, g.block_keys.dtype)]))
-        grid = g._replace(
-            points=jnp.concatenate([g.points, jnp.full((pn, 3), 1e9, g.points.dtype)]),
-            keys=jnp.concatenate([g.keys, jnp.full((pm,), 2**31 - 1, g.keys.dtype)]),
-            starts=jnp.concatenate([g.starts, jnp.zeros((pm,), g.starts.dtype)]),
-            counts=jnp.concatenate([g.counts, jnp.zeros((pm,), g.counts.dtype)]),
-            slots=jnp.arange(n_slots, dtype=g.slots.dtype), **table)
-        return dataclasses.replace(self, grid=grid, order=jnp.concatenate([self.order, -jnp.ones(pn, jnp.int32)]))
+            table = dict(block_rows=xp.pad(xp.asarray(g.block_rows), ((0, pb), (0, cols))),
+                         block_counts=xp.pad(xp.asarray(g.block_counts), (0, pb)),
+                         block_keys=xp.concatenate([xp.asarray(g.block_keys),
+                                                    xp.full((pb,), 2**31 - 1, g.block_keys.dtype)]))
+        grid = dict(table,
+                    points=xp.concatenate([xp.asarray(g.points), xp.full((pn, 3), 1e9, g.points.dtype)]),
+                    keys=xp.concatenate([xp.asarray(g.keys), xp.full((pm,), 2**31 - 1, g.keys.dtype)]),
+                    starts=xp.concatenate([xp.asarray(g.starts), xp.zeros((pm,), g.starts.dtype)]),
+                    counts=xp.concatenate([xp.asarray(g.counts), xp.zeros((pm,), g.counts.dtype)]),
+                    slots=xp.arange(n_slots, dtype=g.slots.dtype))
+        order = xp.concatenate([xp.asarray(self.order), -xp.ones(pn, np.int32)])
+        if xp is np:
+            grid = {k: None if v is None else jax.device_put(v) for k, v in grid.items()}
+            order = jax.device_put(order)
+        return dataclasses.replace(self, grid=g._replace(**grid), order=order)
 
 
 def same_shapes(surfaces: list) -> list:
@@ -207,11 +225,12 @@ def prepare(cloud, max_stp: float, adaptive: bool = True) -> DiffSurface:
     # planner's index subsamples cells of more than MAX_CAP points, which at long steps thins the ROIs); its
     # float32 coordinates, as the planner's grid holds them (its float64 walk reads them so too)
     grid, _, rows = build_grid(cloud.points, origin, cell, capped=False)
-    grid = grid._replace(points=grid.points.astype(dtype), lo=grid.lo.astype(dtype), cell=grid.cell.astype(dtype))
+    # cast by numpy and put on the device as they are (an eager JAX conversion compiles a small program per shape)
+    grid = grid._replace(**{k: on_device(getattr(grid, k), dtype) for k in ("points", "lo", "cell")})
     order = np.concatenate([rows, -np.ones(grid.points.shape[0] - len(rows), np.int64)])
-    surf = DiffSurface(grid, jnp.asarray(order, jnp.int32),
-                       jnp.asarray([cell / walk_kernel.CELL_PER_STEP, roi_min, near, tangent_r], dtype),
-                       jnp.asarray(origin, dtype), jnp.asarray(q.up, dtype), NO_CAP, bool(adaptive))
+    surf = DiffSurface(grid, on_device(order, np.int32),
+                       on_device([cell / walk_kernel.CELL_PER_STEP, roi_min, near, tangent_r], dtype),
+                       on_device(origin, dtype), on_device(q.up, dtype), NO_CAP, bool(adaptive))
     cache[key] = surf
     return surf
 
