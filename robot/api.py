@@ -19,6 +19,7 @@ from jaxplan.errors import JaxplanError
 from jaxplan.toolpath import ToolPath, as_toolpath
 
 from .config import DEFAULT, RobotConfig
+from .threads import one_thread
 
 
 class RefusedError(JaxplanError):
@@ -220,6 +221,7 @@ def refusal(ex: Export, allow_unreachable: bool = False, allow_jumps: bool = Fal
     return None
 
 
+@one_thread()
 def export_toolpath(path, config: RobotConfig = DEFAULT, arm=None, tcp=None, placement=None,
                     working_point_mm=None, allow_unreachable: bool = False,
                     allow_jumps: bool = False, cloud_points=None, tool=None, clear_tilt: bool = True,

@@ -35,6 +35,7 @@ import torch
 from .arm import DTYPE, Arm
 from .config import DEFAULT
 from .dls import dls_direction, limit_push
+from .threads import one_thread
 from .trajectory import joint_jumps
 
 #: Length that converts a nozzle-axis error (rad) into the position scale (m) of the task.
@@ -68,6 +69,7 @@ def as_tensor(x) -> torch.Tensor:
     return torch.as_tensor(np.asarray(x, dtype=np.float64), dtype=DTYPE)
 
 
+@one_thread()
 def tcp_pose_and_jacobian(arm: Arm, tcp_m: torch.Tensor, q: torch.Tensor, need_jacobian: bool = True):
     """TCP poses ``(B, 4, 4)`` (metres) and the TCP geometric Jacobian ``(B, 6, dof)``.
 
@@ -309,6 +311,7 @@ class PathIK:
 HOLD_RAD = math.radians(1.0)
 
 
+@one_thread()
 def solve_path(arm: Arm, tcp_mm, targets_mm, directions, cone_rad: float, q_seed=None,
                jump_bound_deg: float = DEFAULT.jump_bound_deg, stroke=None, max_iter: int = 100,
                pos_tol_mm: float = 0.05,

@@ -30,6 +30,8 @@ import numpy as np
 
 from jaxplan.errors import JaxplanError
 
+from .threads import one_thread
+
 
 @dataclass(frozen=True)
 class LinkCapsules:
@@ -133,6 +135,7 @@ def link_capsules(arm) -> LinkCapsules:
     return out
 
 
+@one_thread()
 def capsules_at(arm, q, caps: LinkCapsules | None = None):
     """Segment ends ``(M, C, 3)`` twice (a, b) in the base frame, mm, for joint angles ``q`` (M, dof) rad."""
     import torch

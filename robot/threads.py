@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import torch
-
 
 class one_thread:
     """Context manager (and decorator) running torch on one intra-op thread, restoring the count after.
@@ -14,11 +12,15 @@ class one_thread:
     one). The results are the same."""
 
     def __enter__(self):
+        import torch  # here: the modules that use the decorator import torch only when they run
+
         self._n = torch.get_num_threads()
         torch.set_num_threads(1)
         return self
 
     def __exit__(self, *exc):
+        import torch
+
         torch.set_num_threads(self._n)
         return False
 

@@ -32,6 +32,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .threads import one_thread
+
 #: Largest distance (mm) and orientation change (deg) between the samples of a travel move.
 STEP_MM = 1.0
 STEP_DEG = 1.0
@@ -144,6 +146,7 @@ def line_samples(p0, p1, R0, R1, include_start: bool, long_way: bool = False):
     return P[k:], R[k:]
 
 
+@one_thread()
 def solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, limit_gain: float = 0.0):
     """Warm-started 6-D DLS along each chain: ``q0`` (B, dof) and per chain a list of (P (n, 3) mm,
     R (n, 3, 3)); returns per chain ``q`` (n, dof), position error (mm) and rotation error (deg). With
@@ -246,6 +249,7 @@ def posture_change(arm, tcp_mm, qa, qb, above_deg: float = 10.0):
     return Q, T[:, :3, 3], T[:, :3, :3], np.full(len(Q), d / n)
 
 
+@one_thread()
 def tcp_poses(arm, tcp_mm, Q) -> np.ndarray:
     """TCP poses ``(n, 4, 4)`` (positions in mm) at joints ``Q`` ``(n, dof)`` rad."""
     import torch

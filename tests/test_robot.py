@@ -550,3 +550,31 @@ def test_export_reports_its_stage_times():
     assert sum(st[k] for k in parts) + sum(st["refine_rounds"]) == pytest.approx(st["total"], abs=0.01)
     assert st["total"] == pytest.approx(wall, rel=0.05, abs=0.05)
     assert st["ik"] + st["timing"] > 0.5 * st["total"]  # the path IK and toppra: most of a small export's time
+
+
+def test_the_kinematics_run_on_one_torch_thread_and_restore_the_count(monkeypatch):
+    """The robot's torch work (TCP poses and Jacobians, the travel chains' DLS, the link capsules' placement) runs
+    on one intra-op thread whatever the caller's count (two busy threads make its small products many times slower
+    on a loaded machine), and the caller's count is restored after."""
+    import torch
+
+    from jaxplan.robot import links, travel
+    from jaxplan.robot.kin import SerialKinematics
+
+    seen = []
+    pose = SerialKinematics.pose_and_jacobian
+    fk_all = type(ARM).fk_all
+    monkeypatch.setattr(SerialKinematics, "pose_and_jacobian",
+                        lambda self, *a, **k: seen.append(torch.get_num_threads()) or pose(self, *a, **k))
+    monkeypatch.setattr(type(ARM), "fk_all", lambda self, q: seen.append(torch.get_num_threads()) or fk_all(self, q))
+    n = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        q = ARM.mid()[None]
+        T = travel.tcp_poses(ARM, TCP, q)
+        travel.solve_chains(ARM, TCP, q, [(T[:, :3, 3] + [1.0, 0.0, 0.0], T[:, :3, :3])], iters=2)
+        links.capsules_at(ARM, q)
+        after = torch.get_num_threads()
+    finally:
+        torch.set_num_threads(n)
+    assert seen and set(seen) == {1} and after == 2
