@@ -41,7 +41,7 @@ SIMPLIFY_ROUNDS = 5
 
 def edge_samples(qa: np.ndarray, qb: np.ndarray, step_deg: float) -> np.ndarray:
     """The samples ``(n, dof)`` of the move linear in the joints from ``qa`` to ``qb`` (rad), every ``step_deg`` of
-    its largest joint, the end included and the start not (as :func:`jaxplan.robot.posture.sampled` samples it)."""
+    its largest joint, the end included and the start not (:func:`jaxplan.robot.posture.sampled`'s pieces too)."""
     d = float(np.degrees(np.abs(qb - qa).max()))
     n = max(1, int(math.ceil(d / step_deg)))
     return qa[None] + (np.arange(1, n + 1) / n)[:, None] * (qb - qa)[None]

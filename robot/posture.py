@@ -83,13 +83,13 @@ def sampled(arm, tcp_mm, parts, step_deg: float, g0_every: int):
     ``g0_every``-th of its samples and its end (``u``: their fractions of the piece)."""
     Qs, steps, rows, info = [], [], [], []
     k = 0
+    from .jointroute import edge_samples
+
     for p, (a, b) in enumerate(parts):
-        d = float(np.degrees(np.abs(b - a).max()))
-        n = max(1, int(math.ceil(d / step_deg)))
-        u = np.arange(1, n + 1) / n
-        last = p == len(parts) - 1
-        Q = a[None] + u[:-1 if last else None, None] * (b - a)[None]
-        Qs.append(Q), steps.append(np.full(len(Q), d / n))
+        E = edge_samples(a, b, step_deg)  # every step_deg of the largest joint, the end included
+        n, last = len(E), p == len(parts) - 1
+        Q = E[:-1] if last else E
+        Qs.append(Q), steps.append(np.full(len(Q), float(np.degrees(np.abs(b - a).max())) / n))
         at = np.r_[np.arange(g0_every, n, g0_every), n]  # the G0 poses: sample numbers (1-based) in the piece
         rows += [k + j - 1 for j in at if j < n or not last]
         info.append({"dq": [float(v) for v in b - a], "u": [float(v) for v in at / n]})

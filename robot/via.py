@@ -97,6 +97,16 @@ def _candidates(arm, tcp_mm, q, P, U, R, moves, ms, heights, pos_tol_mm, jump_de
     return out
 
 
+def _part(X, RX, Q, m: int, dep, q0=None, steps=None):
+    """One piece of a route's samples: ``(points, rotations, q, reached, move, step_deg, deposit_mm)`` of the
+    samples ``X``, ``RX``, ``Q`` of move ``m``, all reached, at deposit height ``dep`` (mm: one, or one per sample);
+    each sample's joint step (deg) from the one before it (``q0`` before the first), or ``steps`` as given."""
+    if steps is None:
+        steps = np.degrees(np.abs(np.diff(np.r_[q0[None], Q], axis=0)).max(axis=1))
+    dep = np.full(len(Q), dep) if np.ndim(dep) == 0 else dep
+    return (X, RX, Q, np.ones(len(Q), bool), np.full(len(Q), m), steps, dep)
+
+
 def _route(arm, tcp_mm, q, P, R, G, own_mm, mo, m, cand, jump_deg, vlim):
     """The samples (``points, rotations, q, reached, move, step_deg, deposit_mm``), the travel block and the move's
     record of the route ``cand`` (:func:`_candidates`'), with its lifted posture change where its chains meet with
@@ -106,11 +116,8 @@ def _route(arm, tcp_mm, q, P, R, G, own_mm, mo, m, cand, jump_deg, vlim):
     fwd, n_up, bwd, poses, k, qf, qb = cand
     a, b = int(mo["from"]), int(mo["to"])
     g = G[a] + own_mm
-    parts = []
-    for (X, RX), Q, q0, dep in ((fwd, qf, q[a], np.r_[np.full(n_up, G[a]), np.full(len(qf) - n_up, g)]),
-                                (bwd, qb, q[b], np.full(len(qb), g))):
-        st = np.degrees(np.abs(np.diff(np.r_[q0[None], Q], axis=0)).max(axis=1))
-        parts.append((X, RX, Q, np.ones(len(Q), bool), np.full(len(Q), m), st, dep))
+    parts = [_part(*fwd, qf, m, np.r_[np.full(n_up, G[a]), np.full(len(qf) - n_up, g)], q[a]),
+             _part(*bwd, qb, m, g, q[b])]
     rec = {f: v for f, v in mo.items() if f not in _OLD_FIELDS}
     rec.update(n_samples=len(qf) + len(qb), reached=True,
                max_step_deg=round(max(float(p[5].max(initial=0.0)) for p in parts), 3),
@@ -120,8 +127,7 @@ def _route(arm, tcp_mm, q, P, R, G, own_mm, mo, m, cand, jump_deg, vlim):
     Xs, Rs = list(poses[0][:k + 1]), list(poses[1][:k + 1])
     pc = posture_change(arm, tcp_mm, qf[-1], qb[-1], jump_deg)
     if pc is not None:
-        parts.append((pc[1], pc[2], pc[0], np.ones(len(pc[0]), bool), np.full(len(pc[0]), m), pc[3],
-                      np.full(len(pc[0]), g)))
+        parts.append(_part(pc[1], pc[2], pc[0], m, g, steps=pc[3]))
         posture_record(rec, qf[-1], (bwd[0][-1], bwd[1][-1], qb[-1]), pc, vlim, Xs, Rs)
     Xs += list(poses[0][k + 1:]) + [P[b]]
     Rs += list(poses[1][k + 1:]) + [R[b]]
@@ -155,10 +161,7 @@ def _joint_route(arm, tcp_mm, q, P, U, R, G, own_mm, mo, m, scene, pos_tol_mm, v
             break
     else:
         return None
-    parts = []
-    for (X, RX), Q, q0, dep in ((chains[0], cq[0], q[a], G[a]), (chains[1], cq[1], q[b], g)):
-        st = np.degrees(np.abs(np.diff(np.r_[q0[None], Q], axis=0)).max(axis=1))
-        parts.append((X, RX, Q, np.ones(len(Q), bool), np.full(len(Q), m), st, np.full(len(Q), dep)))
+    parts = [_part(*chains[0], cq[0], m, G[a], q[a]), _part(*chains[1], cq[1], m, g, q[b])]
     if _clears(arm, *scene, parts) < 0:
         return None
     check = _joint_check(arm, tcp_mm, scene, g)
@@ -169,7 +172,7 @@ def _joint_route(arm, tcp_mm, q, P, U, R, G, own_mm, mo, m, scene, pos_tol_mm, v
     Qc, Pc, Rc, stc, rows, info = sampled(arm, tcp_mm, pieces, STEP_DEG, max(1, int(round(G0_STEP_DEG / STEP_DEG))))
     if len(Qc) and float(check(Qc).min()) < 0:
         return None
-    parts.append((Pc, Rc, Qc, np.ones(len(Qc), bool), np.full(len(Qc), m), stc, np.full(len(Qc), g)))
+    parts.append(_part(Pc, Rc, Qc, m, g, steps=stc))
     qa, qb = cq[0][-1], cq[1][-1]
     t_pc = joint_time(np.r_[qa[None], Qc, qb[None]], vlim)
     rec = {f: v for f, v in mo.items() if f not in _OLD_FIELDS}
