@@ -49,19 +49,23 @@ def pytest_configure(config):
         config.option.loadscopereorder = False
 
 
-#: The slowest test files, slowest first (seconds of a cold ``make test`` with --durations, summed per file:
-#: BENCHMARKS.md "Test suite time"); the others follow in pytest's order. Starting the long files first lets the
-#: two xdist workers end together. test_wound.py runs before test_golden.py: the golden murine plan then finds its
-#: kernels compiled (the same model, tests/golden/record.py MURINE).
-SLOWEST_FIRST = ("test_walk.py", "test_diff.py", "test_al.py", "test_layers.py", "test_planner.py", "test_wound.py",
-                 "test_wound_scans.py", "test_tune.py", "test_reference.py", "test_experiments.py", "test_golden.py",
-                 "test_toolpath.py", "test_robustness.py")
+#: The slowest test files, slowest first (worker seconds per file in stop 44's cold record of `make test`,
+#: `JAXPLAN_COMPILE_LOG`, BENCHMARKS.md "The merged tree of stop 45"); the others follow in pytest's order. xdist's
+#: loadfile hands each worker its next file when the one it runs is nearly done, so starting the long files first
+#: lets the two workers end together. test_diff.py runs before test_al.py (the AL tests reuse its compiled walks
+#: through the compile cache), test_wound.py before test_golden.py (the golden murine plan then finds its kernels
+#: compiled: the same model, tests/golden/record.py MURINE).
+SLOWEST_FIRST = ("test_diff.py", "test_walk.py", "test_planner.py", "test_robot_collision.py", "test_diff_golden.py",
+                 "test_al.py", "test_wound.py", "test_layers.py", "test_wound_scans.py", "test_robot.py",
+                 "test_tune.py", "test_experiments.py", "test_layers_replan.py", "test_robustness.py",
+                 "test_robot_timing.py", "test_robot_cli.py", "test_reference.py", "test_cli_map.py",
+                 "test_constraints.py", "test_layers_models.py", "test_golden.py", "test_toolpath.py")
 
 
 #: The slow tier: tests marked ``slow`` (pyproject.toml's marker), left out by ``pytest -m "not slow"``
 #: (``make test-fast``, the fast tier, meant to run in under 3 minutes on the 2-core CPU with a warm compile cache;
-#: every test file but test_wound_scans.py keeps tests there, so each module is still exercised). ``file: tests``
-#: (every parametrization of each). Slow: a test (with its module fixture) that took more than ~5 s in a
+#: every test file but test_wound_scans.py and test_diff_golden.py keeps tests there, so each module is still
+#: exercised). ``file: tests`` (every parametrization of each). Slow: a test (with its module fixture) that took more than ~5 s in a
 #: ``--durations=0`` run of the fast tier or of its file (2026-12-20, the 2-core AMD VM), mostly compiling a walk
 #: or planning a whole wound. Marked here rather than in the files: one table, measured in one run.
 SLOW = {
@@ -74,8 +78,8 @@ SLOW = {
                      "test_gradient_matches_central_differences", "test_gradient_in_the_pattern_offset",
                      "test_continuous_in_stp_where_the_planner_jumps", "test_gradient_in_the_cloud_points",
                      "test_vmap_over_stp",
-                     "test_geodesic_equals_the_planner_and_its_gradient_matches_central_differences",
-                     "test_same_j_as_map_path_on_the_golden_cloud"),
+                     "test_geodesic_equals_the_planner_and_its_gradient_matches_central_differences"),
+    "test_diff_golden.py": ("test_same_j_as_map_path_on_the_golden_cloud",),
     "test_experiments.py": ("test_rows_resume_and_the_table", "test_a_failing_case_is_recorded_and_the_run_goes_on",
                             "test_ctrl_c_leaves_only_complete_rows_and_the_run_resumes",
                             "test_ray_rows_equal_the_serial_rows",
