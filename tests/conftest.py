@@ -65,9 +65,9 @@ SLOWEST_FIRST = ("test_diff.py", "test_walk.py", "test_planner.py", "test_robot_
 #: The slow tier: tests marked ``slow`` (pyproject.toml's marker), left out by ``pytest -m "not slow"``
 #: (``make test-fast``, the fast tier, meant to run in under 3 minutes on the 2-core CPU with a warm compile cache;
 #: every test file but test_wound_scans.py and test_diff_golden.py keeps tests there, so each module is still
-#: exercised). ``file: tests`` (every parametrization of each). Slow: a test (with its module fixture) that took more than ~5 s in a
-#: ``--durations=0`` run of the fast tier or of its file (2026-12-20, the 2-core AMD VM), mostly compiling a walk
-#: or planning a whole wound. Marked here rather than in the files: one table, measured in one run.
+#: exercised). ``file: tests`` (every parametrization of each). Slow: a test (with its module fixture) that took
+#: more than ~5 s in a ``--durations=0`` run of the fast tier or of its file (2026-12-20, the 2-core AMD VM), mostly
+#: compiling a walk or planning a whole wound. Marked here rather than in the files: one table, measured in one run.
 SLOW = {
     "test_al.py": ("test_same_step_objective_as_the_exact_solver", "test_keep_out_disc_on_the_semi_ellipsoid",
                    "test_al_solves_the_geodesic_step_like_the_multisection",
