@@ -119,3 +119,11 @@ def two_strokes():
     N = np.tile([0, 0, 1.0], (10, 1))
     st = np.r_[np.zeros(5, int), np.ones(5, int)]
     return P, N, st, ToolPath(P, N, np.zeros(10, int), st, st)
+
+
+@cache
+def tilted_plane20():
+    """The plane of :func:`tilted_plane` at 20 points/mm² (11,520 points: 16,384 rows, the walk class of
+    :func:`sphere20` and :func:`semi_ellipsoid`; at stp 0.85-1.0 mm the slots of the 0.6-0.7 mm walks at 40
+    points/mm², the same points per ROI)."""
+    return surfaces.plane(size=24.0, tilt_deg=30.0, density=20.0, seed=1)

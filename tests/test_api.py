@@ -20,7 +20,9 @@ import clouds as canon  # the canonical clouds the tests share (tests/clouds.py)
 
 @pytest.fixture(scope="module")
 def cap():
-    return canon.sphere40()
+    """The sphere cap at 20 points/mm²: at stp 1.0 mm the compiled walks of tests/test_planner.py's and
+    tests/test_walk.py's (16,384 point rows, 512 slots)."""
+    return canon.sphere20()
 
 
 @pytest.mark.parametrize("cls, name, value, allowed", [
@@ -65,17 +67,17 @@ def test_resolve_one_rule():
 
 def test_map_path_config_equals_keywords_to_the_bit(cap):
     uv = patterns.zigzag(2.0, 8.0, 8.0)
-    # stp 0.7 mm: the compiled walk of the other tests on this cap (test_results_are_frozen_with_typed_metrics,
-    # tests/test_planner.py's), where 0.5 mm compiled one of its own
-    by_config = jaxplan.map_path(cap, uv, MapConfig(stp=0.7))
-    by_keyword = jaxplan.map_path(cap, uv, stp=0.7)
+    # stp 1.0 mm: the compiled walk of the other tests on this cap (test_results_are_frozen_with_typed_metrics,
+    # tests/test_planner.py's)
+    by_config = jaxplan.map_path(cap, uv, MapConfig(stp=1.0))
+    by_keyword = jaxplan.map_path(cap, uv, stp=1.0)
     assert len(by_config.points) > 20
     assert np.array_equal(by_config.points, by_keyword.points) and np.array_equal(by_config.normals,
                                                                                     by_keyword.normals)
-    geo = jaxplan.map_path(cap, uv, MapConfig(stp=0.7, method="conformal"), method="geodesic")  # override wins
+    geo = jaxplan.map_path(cap, uv, MapConfig(stp=1.0, method="conformal"), method="geodesic")  # override wins
     assert geo.method == "geodesic"
     with pytest.raises(JaxplanError, match="no setting"):
-        jaxplan.map_path(cap, uv, stpp=0.7)
+        jaxplan.map_path(cap, uv, stpp=1.0)
 
 
 def test_plan_layers_and_tune_refuse_unknown_settings(cap):
@@ -93,7 +95,7 @@ def test_configs_are_frozen():
 def test_results_are_frozen_with_typed_metrics(cap):
     from jaxplan.results import PathMetrics, WoundMetrics
 
-    path = jaxplan.map_path(cap, patterns.zigzag(2.0, 8.0, 8.0), stp=0.7)
+    path = jaxplan.map_path(cap, patterns.zigzag(2.0, 8.0, 8.0), stp=1.0)
     with pytest.raises(dataclasses.FrozenInstanceError):
         path.points = path.points[:2]  # type: ignore[misc]
     with pytest.raises(TypeError):

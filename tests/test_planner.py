@@ -21,23 +21,29 @@ def _kabsch_rms(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum(((a - ca) @ r.T - (b - cb)) ** 2, axis=1))))
 
 
+#: The walks of this file are the compiled walks of tests/test_walk.py's (16,384 point rows, tests/clouds.py): the
+#: clouds at 20 points/mm² and the steps the √2 times those of 40 points/mm² (1.0 mm for 0.7, 0.28 for 0.2, 0.85
+#: for 0.6), the same points per ROI, so the same slots (512 at STP, 256 at the short step).
+STP = 1.0
+
+
 @pytest.fixture(scope="module")
 def tilted_plane():
-    """At 40 points/mm² and stp 0.6-0.7 mm its walks are the compiled walk of the sphere cap's tests (32,768 point
-    rows, 512 slots: tests/clouds.py), where 60 points/mm² compiled two of their own (65,536 rows)."""
-    return canon.tilted_plane()
+    """At 20 points/mm² and stp 0.85-1.0 mm its walks are the compiled walk of the sphere cap's tests (16,384 point
+    rows, 512 slots: tests/clouds.py), where 40 points/mm² at 0.6-0.7 mm compiled its own (32,768 rows)."""
+    return canon.tilted_plane20()
 
 
 @pytest.fixture(scope="module")
 def sphere():
-    return canon.sphere40()
+    return canon.sphere20()
 
 
 @pytest.mark.parametrize("pattern", ["knot", "zigzag", "spiral"])
 def test_tilted_plane_reproduces_planar_path_up_to_rigid_motion(tilted_plane, pattern):
     uv = {"knot": patterns.knot(10.0), "zigzag": patterns.zigzag(1.5, 11.0, 11.0),
           "spiral": patterns.square_spiral(1.5, 3)}[pattern]
-    path = jaxplan.map_path(tilted_plane, uv, stp=0.6)
+    path = jaxplan.map_path(tilted_plane, uv, stp=0.85)
     assert path.n_segments == 1 and not path.gaps
     assert path.metrics["J"] < 1e-4
     planar = np.c_[path.planar[path.source], np.zeros(len(path.source))]
@@ -51,15 +57,15 @@ def test_tilted_plane_reproduces_planar_path_up_to_rigid_motion(tilted_plane, pa
 def test_closed_knot_closes_on_plane(tilted_plane):
     uv = patterns.knot(10.0)
     assert np.allclose(uv[0], uv[-1])
-    path = jaxplan.map_path(tilted_plane, uv, stp=0.7)  # (not the knot of the rigid-motion test: its stp is 0.6)
+    path = jaxplan.map_path(tilted_plane, uv, stp=STP)  # (not the knot of the rigid-motion test: its stp is 0.85)
     assert len(path.points) == len(path.planar) and not path.gaps
     assert np.linalg.norm(path.points[-1] - path.points[0]) < 0.05
 
 
 def test_sphere_keeps_chords_and_right_angles_projection_bends_them(sphere):
     uv = patterns.zigzag(2.0, 14.0, 14.0)
-    conf = jaxplan.map_path(sphere, uv, stp=0.7)
-    proj = jaxplan.map_path(sphere, uv, stp=0.7, method="projection")
+    conf = jaxplan.map_path(sphere, uv, stp=STP)
+    proj = jaxplan.map_path(sphere, uv, stp=STP, method="projection")
     chords = np.linalg.norm(np.diff(conf.points, axis=0), axis=1)
     assert np.allclose(chords, conf.steps[conf.source[:-1]], rtol=1e-5)
     assert conf.metrics["n_corners"] == 14  # 8 passes, 7 connectors
@@ -76,17 +82,17 @@ def test_sphere_keeps_chords_and_right_angles_projection_bends_them(sphere):
 def test_sphere_passes_converge_like_geodesics(sphere):
     """Documented behaviour: preserving steps and angles on a doubly curved surface
     makes parallel planar passes converge (a conformal map is not an equidistant fill)."""
-    path = jaxplan.map_path(sphere, patterns.zigzag(2.0, 10.0, 10.0), stp=0.7)
+    path = jaxplan.map_path(sphere, patterns.zigzag(2.0, 10.0, 10.0), stp=STP)
     m = path.metrics
     assert m["pass_spacing_max"] == pytest.approx(2.0, rel=0.01)
     assert m["pass_spacing_min"] < 0.8 * 2.0
 
 
 def test_cylinder_conformal_spacing_is_line_spacing_projection_widens():
-    cyl = surfaces.cylinder(radius=10.0, length=24.0, max_angle_deg=60.0, density=40.0, seed=3)
+    cyl = surfaces.cylinder(radius=10.0, length=24.0, max_angle_deg=60.0, density=20.0, seed=3)
     uv = patterns.zigzag(1.5, 16.0, 12.0, angle_deg=90.0)  # passes along the axis, stacked round the cylinder
-    conf = jaxplan.map_path(cyl, uv, stp=0.6)
-    proj = jaxplan.map_path(cyl, uv, stp=0.6, method="projection")
+    conf = jaxplan.map_path(cyl, uv, stp=0.85)
+    proj = jaxplan.map_path(cyl, uv, stp=0.85, method="projection")
     assert conf.metrics["pass_spacing_min"] == pytest.approx(1.5, rel=0.01)
     assert conf.metrics["pass_spacing_max"] == pytest.approx(1.5, rel=0.01)
     assert proj.metrics["pass_spacing_max"] > 1.1 * 1.5
@@ -97,10 +103,10 @@ def test_auto_stp_follows_eq5(sphere):
     assert sphere.density() * stp * stp / 2 == pytest.approx(20.0, rel=1e-9)
 
 
-@pytest.mark.parametrize("stp", [0.7, 0.2])
+@pytest.mark.parametrize("stp", [STP, 0.28])
 def test_batch_matches_single_and_does_not_recompile(sphere, stp):
     """A single pass is walked without ``vmap`` (its fallback ROI under ``lax.cond``, taken at every step
-    at stp 0.2 mm, where the paper's largest ROI level holds ~3 points of this 40 points/mm² cloud), a
+    at stp 0.28 mm, where the paper's largest ROI level holds ~3 points of this 20 points/mm² cloud), a
     batch with ``vmap``: the same waypoints to float32 roundings."""
     uv1 = patterns.zigzag(2.0, 8.0, 8.0)
     uv2 = patterns.square_spiral(1.5, 2)
@@ -123,17 +129,17 @@ def test_float64_walk_is_the_same_alone_and_in_a_batch(sphere):
     import jax
 
     uv1, uv2 = patterns.zigzag(2.0, 8.0, 8.0), patterns.square_spiral(1.5, 2)
-    single = jaxplan.map_path(sphere, uv2, stp=0.7, precision="float64")
-    both = jaxplan.map_path(sphere, [uv1, uv2], stp=0.7, precision="float64")
+    single = jaxplan.map_path(sphere, uv2, stp=STP, precision="float64")
+    both = jaxplan.map_path(sphere, [uv1, uv2], stp=STP, precision="float64")
     assert len(both[1].points) == len(single.points) and not single.gaps
     assert np.abs(both[1].points - single.points).max() < 1e-9
     assert np.abs(both[1].normals - single.normals).max() < 1e-9
-    f32 = jaxplan.map_path(sphere, uv2, stp=0.7)
+    f32 = jaxplan.map_path(sphere, uv2, stp=STP)
     assert len(f32.points) == len(single.points)
     assert 0 < np.abs(f32.points - single.points).max() < 1e-3
     assert not jax.config.jax_enable_x64
     with pytest.raises(JaxplanError, match="precision"):
-        jaxplan.map_path(sphere, uv2, stp=0.7, precision="float16")
+        jaxplan.map_path(sphere, uv2, stp=STP, precision="float16")
 
 
 def _walk_args(index, uv, stp):
@@ -152,7 +158,7 @@ def test_packed_roi_candidates_give_the_walk_of_all_gathered_slots(sphere, monke
     to 32) is flagged and the walk redone with all K slots: the same path as never packing."""
     import jax
 
-    stp = 0.7
+    stp = STP
     q = planner.SurfaceQuery.of(sphere)
     index = planner.SurfaceIndex.build(sphere, stp, roi_min=planner.roi_length(q.density))
     packed = planner.roi_slots(index.grid, q.density, stp)
@@ -189,21 +195,21 @@ def spy(*a, **k):
     calls.append((a, k))
     return real(*a, **k)
 planner.walk_chunk = spy
-cloud = surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=40.0, seed=2)
+cloud = surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=20.0, seed=2)
 uv = patterns.square_spiral(1.5, 2)
-paths = {"f64": jaxplan.map_path(cloud, uv, stp=0.7, precision="float64").points.tolist(),
-         "f32": jaxplan.map_path(cloud, uv, stp=0.7).points.tolist(),
-         "geodesic": jaxplan.map_path(cloud, uv, stp=0.7, method="geodesic", precision="float64").points.tolist()}
+paths = {"f64": jaxplan.map_path(cloud, uv, stp=1.0, precision="float64").points.tolist(),
+         "f32": jaxplan.map_path(cloud, uv, stp=1.0).points.tolist(),
+         "geodesic": jaxplan.map_path(cloud, uv, stp=1.0, method="geodesic", precision="float64").points.tolist()}
 two = [uv, patterns.zigzag(2.0, 8.0, 8.0)]
 apart = planner.passes_apart(2)
-batch = jaxplan.map_path(cloud, two, stp=0.7)  # two single one-kernel walks, on threads
-alone = [jaxplan.map_path(cloud, p, stp=0.7) for p in two]
+batch = jaxplan.map_path(cloud, two, stp=1.0)  # two single one-kernel walks, on threads
+alone = [jaxplan.map_path(cloud, p, stp=1.0) for p in two]
 same = [bool((a.points == b.points).all() and (a.normals == b.normals).all()) for a, b in zip(batch, alone)]
-wide = jaxplan.map_path(cloud, two, stp=0.7, precision="float64")  # each thread walks under its own x64 context
-same += [bool((a.points == b.points).all()) for a, b in zip(wide, [jaxplan.map_path(cloud, p, stp=0.7,
+wide = jaxplan.map_path(cloud, two, stp=1.0, precision="float64")  # each thread walks under its own x64 context
+same += [bool((a.points == b.points).all()) for a, b in zip(wide, [jaxplan.map_path(cloud, p, stp=1.0,
                                                                                     precision="float64") for p in two])]
 planner.passes_apart = lambda b: False
-jaxplan.map_path(cloud, two, stp=0.7)  # one batched (vmap) walk
+jaxplan.map_path(cloud, two, stp=1.0)  # one batched (vmap) walk
 planner.walk_chunk = real
 kernel = lambda a, k: "xla_cpu_small_call" in real.jitted.lower(*a, **k).compile().as_text()
 print(json.dumps({"applied": _xla.applied and _xla.in_effect(), "inline": [k.get("inline") for _, k in calls],
@@ -239,13 +245,13 @@ def test_one_kernel_walk_is_the_op_by_op_walk(sphere):
     uv = patterns.square_spiral(1.5, 2)
     for key, kw, tol in (("f64", {"precision": "float64"}, 1e-9), ("f32", {}, 1e-4),
                          ("geodesic", {"precision": "float64", "method": "geodesic"}, 1e-9)):
-        ref = jaxplan.map_path(sphere, uv, stp=0.7, **kw).points
+        ref = jaxplan.map_path(sphere, uv, stp=STP, **kw).points
         assert np.shape(res[key]) == ref.shape and np.abs(np.array(res[key]) - ref).max() < tol, key
 
 
 def test_walk_splits_at_a_hole_and_never_maps_into_it():
     rng = np.random.default_rng(4)
-    pts = np.c_[rng.uniform(-10, 10, (24000, 2)), np.zeros(24000)]
+    pts = np.c_[rng.uniform(-10, 10, (12000, 2)), np.zeros(12000)]  # 30 points/mm²: 16,384 rows, 256 slots
     hole = np.abs(pts[:, 0]) < 1.5
     cloud = jaxplan.PointCloud(pts[~hole])
     uv = np.array([[-8.0, 0.0], [8.0, 0.0]])
@@ -258,9 +264,14 @@ def test_walk_splits_at_a_hole_and_never_maps_into_it():
 
 
 def test_real_scan_maps_in_scanner_coordinates(real_scan_path):
-    cloud = jaxplan.load_cloud(real_scan_path("skin-phantom-6-wounds.pcd"))
-    centre = cloud.points[:, :2].mean(0)
-    uv = patterns.zigzag(1.0, 4.0, 3.0, center=tuple(centre))
+    """The scan's middle 24 mm square (9,362 of its 34,043 points, with their normals): at Eq. (5)'s step (1.33 mm)
+    the compiled walk of tests/test_walk.py's Eq. (5) walk (16,384 rows, 1,024 slots, 512 packed: its 5 mm passes
+    take steps of 1.25 mm), where the whole scan compiled one of its own (65,536 rows)."""
+    scan = jaxplan.load_cloud(real_scan_path("skin-phantom-6-wounds.pcd"))
+    centre = scan.points[:, :2].mean(0)
+    keep = np.all(np.abs(scan.points[:, :2] - centre) < 12.0, axis=1)
+    cloud = jaxplan.PointCloud(scan.points[keep], normals=scan.normals[keep])
+    uv = patterns.zigzag(1.25, 5.0, 3.75, center=tuple(centre))
     path = jaxplan.map_path(cloud, uv, stp="auto", on_gap="split")
     assert len(path.points) > 3
     # normals face the scanner (-z) as the scan's own normals do
@@ -293,7 +304,7 @@ def test_bad_stp(sphere, stp, message):
 
 def test_pattern_outside_cloud(sphere):
     with pytest.raises(JaxplanError, match="outside the cloud"):
-        jaxplan.map_path(sphere, patterns.zigzag(1.0, 4.0, 4.0, center=(100.0, 100.0)), stp=0.7)
+        jaxplan.map_path(sphere, patterns.zigzag(1.0, 4.0, 4.0, center=(100.0, 100.0)), stp=STP)
 
 
 def test_bad_method(sphere):

@@ -95,11 +95,11 @@ def test_check_density_states_what_the_walk_needs(sphere20):
 @pytest.fixture(scope="module")
 def analytic():
     """The analytic surfaces with their graphs, and the stp (mm) their geodesic runs take: the cosine surface at 80
-    points/mm², the semi-ellipsoid at 40 points/mm² at stp 0.7 mm (the same points per ROI as 80 points/mm² at
-    0.5 mm): the compiled geodesic walk of tests/test_api.py's cap (32,768 point rows, 512 slots), where 80
-    points/mm² compiled one of its own (65,536 rows)."""
+    points/mm² at stp 0.5 mm, the semi-ellipsoid at 20 points/mm² at stp 1.0 mm (the same points per ROI as 80
+    points/mm² at 0.5 mm): the compiled geodesic walk of the cosine surface's run (16,384 point rows, 512 slots),
+    where 40 points/mm² at 0.7 mm compiled one of its own (32,768 rows)."""
     return {"cosine": (canon.analytic80("cosine"), cosine_graph(), 0.5),
-            "ellipsoid": (canon.semi_ellipsoid(density=40.0), ellipsoid_graph(), 0.7)}
+            "ellipsoid": (canon.semi_ellipsoid(), ellipsoid_graph(), 1.0)}
 
 
 def _deviation(path, graph):
