@@ -22,7 +22,7 @@ def _kabsch_rms(a: np.ndarray, b: np.ndarray) -> float:
 
 
 #: The walks of this file are the compiled walks of tests/test_walk.py's (16,384 point rows, tests/clouds.py): the
-#: clouds at 20 points/mm² and the steps the √2 times those of 40 points/mm² (1.0 mm for 0.7, 0.28 for 0.2, 0.85
+#: clouds at 20 points/mm² and the steps √2 times those of 40 points/mm² (1.0 mm for 0.7, 0.28 for 0.2, 0.85
 #: for 0.6), the same points per ROI, so the same slots (512 at STP, 256 at the short step).
 STP = 1.0
 
