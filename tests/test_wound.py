@@ -243,11 +243,13 @@ def test_signed_geodesic_field_on_a_cylinder_is_the_arc_distance(method):
 
 def test_curved_wound_coverage_meets_the_target():
     """A disc-shaped wound on the paper's semi-ellipsoid (11:10:9 mm): the fill covers >= 99 %
-    with gaps under 1 % (measured 99.25 %; 98.5 % with the walked waypoints as they came out of
-    the walk, 98.7 % with the heat-method field's source-line offset left in)."""
+    with gaps under 1 % (at 25 points/mm²: measured 99.25 %; 98.5 % with the walked waypoints as they came out of
+    the walk, 98.7 % with the heat-method field's source-line offset left in). At 16 points/mm², the flat disc's
+    density, the merged surface is the grid class of the flat disc's fill (16,384 rows, 256 slots at its stp of
+    0.8 mm): no walk or step program of its own (25 points/mm² was a class of 512 slots)."""
     from jaxplan import surfaces
 
-    cloud = surfaces.make_surface("semi-ellipsoid", density=25.0)
+    cloud = surfaces.make_surface("semi-ellipsoid", density=16.0)
     lab = (np.hypot(cloud.points[:, 0], cloud.points[:, 1]) < 8.0).astype(int)
     [p] = W.plan_wound(PointCloud(cloud.points, normals=cloud.normals, fields={"label": lab}), width=WIDTH)
     m = p.metrics
@@ -306,7 +308,8 @@ def test_short_point_space_on_a_noisy_cloud_uses_the_adaptive_roi():
     """A step short for the cloud (the paper's stp x stp/2 ROI holds ~2 points) on a noisy wavy bowl: the fill's
     steps fit their quadrics over the fallback ROI, as the mapping walk does (issue 15), instead of failing
     ("the initial dot array could not be walked" before); every waypoint lies on the surface and the passes
-    stay line_space apart."""
+    stay line_space apart. (Its 128 gathered slots, density x stp², are its own walk class: the sparse ROI this
+    test needs is what sets them; at 80 points/mm² the grown paper ROI suffices and no step falls back.)"""
     rng = np.random.default_rng(3)
     half, density, noise = 4.5, 40.0, 0.02
     n = int(density * (2 * half) ** 2)
