@@ -309,7 +309,8 @@ def test_short_point_space_on_a_noisy_cloud_uses_the_adaptive_roi():
     steps fit their quadrics over the fallback ROI, as the mapping walk does (issue 15), instead of failing
     ("the initial dot array could not be walked" before); every waypoint lies on the surface and the passes
     stay line_space apart. (Its 128 gathered slots, density x stp², are its own walk class: the sparse ROI this
-    test needs is what sets them; at 80 points/mm² the grown paper ROI suffices and no step falls back.)"""
+    test needs is what sets them; at 80 points/mm², the 256 slots of the other fills, it passes with the fallback
+    ROI turned off, so it would no longer test it.)"""
     rng = np.random.default_rng(3)
     half, density, noise = 4.5, 40.0, 0.02
     n = int(density * (2 * half) ** 2)
