@@ -395,10 +395,11 @@ def test_rim_too_small_or_too_noisy():
 
 def test_layer_height_deeper_than_the_wound():
     """Documented: h deeper than the wound (but the wound deeper than h/2) plans one layer whose beads follow the
-    remaining depth up to the skin; never a waypoint above the skin by more than h/2 or below the bed."""
+    remaining depth up to the skin; never a waypoint above the skin by more than h/2 or below the bed. (A hole of
+    radius 5 mm: the field raster of the flat disc's fill in tests/test_wound.py, no compile of its own.)"""
     from jaxplan import plan_layers
 
-    cl = cylinder_hole(radius=3.5, depth=1.5, half=9.0)
+    cl = cylinder_hole(radius=5.0, depth=1.5, half=9.0)
     res = plan_layers(cl, layer_height=2.5, width=1.0, progress=False)
     wl = res.wounds[0]
     m = wl.metrics

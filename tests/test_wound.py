@@ -414,10 +414,10 @@ def test_fill_stages_for_all_wounds_are_each_wounds_alone():
     rng = np.random.default_rng(4)
     wounds = []
     for k in range(3):
-        g = np.arange(-3.4, 3.4, 0.29)
+        g = np.arange(-4.2, 4.2, 0.29)
         X, Y = np.meshgrid(g, g)
         xy = np.c_[X.ravel(), Y.ravel()] + rng.uniform(-0.14, 0.14, (X.size, 2))
-        a, b = 3.0 * rng.uniform(0.9, 1.1), 2.2 * rng.uniform(0.9, 1.1)
+        a, b = 3.8 * rng.uniform(0.95, 1.05), 3.3 * rng.uniform(0.95, 1.05)
         r = np.hypot(xy[:, 0] / a, xy[:, 1] / b)
         m = r < 1
         cloud = PointCloud(np.c_[xy[m], -0.6 * (1 - r[m] ** 2) + 0.05 * xy[m, 0]] + [20.0 * k, 0, 0])
