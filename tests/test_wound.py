@@ -406,7 +406,8 @@ def test_stacked_lookup_is_map_coordinates():
 def test_fill_stages_for_all_wounds_are_each_wounds_alone():
     """The host stages that work on all wounds (or all of a wound's connectors) at once give each wound
     (each connector) what it gets alone, bit for bit: the pass extension, the connectors, the perimeters
-    and the strokes (clipping and connectors of all wounds together)."""
+    and the strokes (clipping and connectors of all wounds together). (Wounds of 7.6 x 6.6 mm: the batch's field
+    raster is the layered cylinder's of tests/test_layers.py, 4 x 128 x 128, no compile of its own.)"""
     from jaxplan.fill import passes, seeds, strokes
     from jaxplan.fill.batch import merged_index, prepare
     from jaxplan.fill.field import Fields
