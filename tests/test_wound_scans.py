@@ -62,11 +62,14 @@ def test_one_path_per_wound(name, n_wounds, real_scan_path):
 def test_level_pieces_no_pass_reached_get_passes(real_scan_path):
     """With a sharper field (a quarter-cell blur) a cliff on the arm scan bends two levels back: their passes
     end there, and beyond it a 24 mm x 1 mm band went unfilled (coverage 94.4 %). The unreached pieces of
-    those levels now get passes of their own (99.1 %)."""
+    those levels now get passes of their own (99.1 %). Both wounds are planned, as in test_one_path_per_wound:
+    the merged surface is that test's grid class (32,768 rows, 512 slots), not one of its own (wound 1 alone:
+    16,384 rows)."""
     from jaxplan.io import load_cloud
 
     cloud = load_cloud(real_scan_path("arm-phantom-2-wounds.pcd"))
     wounds, _ = W.select_wounds(cloud)
-    [plan] = W.plan_wounds(wounds[:1], width=WIDTH, progress=False, config=FillConfig(field_smooth_cells=0.25))
+    plan = W.plan_wounds(wounds, width=WIDTH, progress=False, config=FillConfig(field_smooth_cells=0.25))[0]
+    assert plan.wound is wounds[0]
     assert plan.metrics["coverage"] >= 0.99
     assert plan.metrics["min_indent_margin_mm"] >= -FillConfig.inside_tol * WIDTH
