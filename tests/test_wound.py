@@ -243,11 +243,13 @@ def test_signed_geodesic_field_on_a_cylinder_is_the_arc_distance(method):
 
 def test_curved_wound_coverage_meets_the_target():
     """A disc-shaped wound on the paper's semi-ellipsoid (11:10:9 mm): the fill covers >= 99 %
-    with gaps under 1 % (measured 99.25 %; 98.5 % with the walked waypoints as they came out of
-    the walk, 98.7 % with the heat-method field's source-line offset left in)."""
+    with gaps under 1 % (at 25 points/mm²: measured 99.25 %; 98.5 % with the walked waypoints as they came out of
+    the walk, 98.7 % with the heat-method field's source-line offset left in). At 16 points/mm², the flat disc's
+    density, the merged surface is the grid class of the flat disc's fill (16,384 rows, 256 slots at its stp of
+    0.8 mm): no walk or step program of its own (25 points/mm² was a class of 512 slots)."""
     from jaxplan import surfaces
 
-    cloud = surfaces.make_surface("semi-ellipsoid", density=25.0)
+    cloud = surfaces.make_surface("semi-ellipsoid", density=16.0)
     lab = (np.hypot(cloud.points[:, 0], cloud.points[:, 1]) < 8.0).astype(int)
     [p] = W.plan_wound(PointCloud(cloud.points, normals=cloud.normals, fields={"label": lab}), width=WIDTH)
     m = p.metrics
@@ -306,7 +308,9 @@ def test_short_point_space_on_a_noisy_cloud_uses_the_adaptive_roi():
     """A step short for the cloud (the paper's stp x stp/2 ROI holds ~2 points) on a noisy wavy bowl: the fill's
     steps fit their quadrics over the fallback ROI, as the mapping walk does (issue 15), instead of failing
     ("the initial dot array could not be walked" before); every waypoint lies on the surface and the passes
-    stay line_space apart."""
+    stay line_space apart. (Its 128 gathered slots, density x stp², are its own walk class: the sparse ROI this
+    test needs is what sets them; at 80 points/mm², the 256 slots of the other fills, it passes with the fallback
+    ROI turned off, so it would no longer test it.)"""
     rng = np.random.default_rng(3)
     half, density, noise = 4.5, 40.0, 0.02
     n = int(density * (2 * half) ** 2)
@@ -402,7 +406,8 @@ def test_stacked_lookup_is_map_coordinates():
 def test_fill_stages_for_all_wounds_are_each_wounds_alone():
     """The host stages that work on all wounds (or all of a wound's connectors) at once give each wound
     (each connector) what it gets alone, bit for bit: the pass extension, the connectors, the perimeters
-    and the strokes (clipping and connectors of all wounds together)."""
+    and the strokes (clipping and connectors of all wounds together). (Wounds of 7.6 x 6.6 mm: the batch's field
+    raster is the layered cylinder's of tests/test_layers.py, 4 x 128 x 128, no compile of its own.)"""
     from jaxplan.fill import passes, seeds, strokes
     from jaxplan.fill.batch import merged_index, prepare
     from jaxplan.fill.field import Fields
@@ -410,10 +415,10 @@ def test_fill_stages_for_all_wounds_are_each_wounds_alone():
     rng = np.random.default_rng(4)
     wounds = []
     for k in range(3):
-        g = np.arange(-3.4, 3.4, 0.29)
+        g = np.arange(-4.2, 4.2, 0.29)
         X, Y = np.meshgrid(g, g)
         xy = np.c_[X.ravel(), Y.ravel()] + rng.uniform(-0.14, 0.14, (X.size, 2))
-        a, b = 3.0 * rng.uniform(0.9, 1.1), 2.2 * rng.uniform(0.9, 1.1)
+        a, b = 3.8 * rng.uniform(0.95, 1.05), 3.3 * rng.uniform(0.95, 1.05)
         r = np.hypot(xy[:, 0] / a, xy[:, 1] / b)
         m = r < 1
         cloud = PointCloud(np.c_[xy[m], -0.6 * (1 - r[m] ** 2) + 0.05 * xy[m, 0]] + [20.0 * k, 0, 0])
