@@ -52,9 +52,9 @@ def pytest_configure(config):
 #: The slowest test files, slowest first (worker seconds per file in stop 44's cold record of `make test`,
 #: `JAXPLAN_COMPILE_LOG`, less what stop 45's helpers measured they saved: BENCHMARKS.md); the others follow in
 #: pytest's order. xdist's loadfile hands each worker its next file when the one it runs is nearly done, so starting
-#: the long files first lets the two workers end together. test_diff.py runs before test_al.py (the AL tests reuse its compiled walks
-#: through the compile cache), test_wound.py before test_golden.py (the golden murine plan then finds its kernels
-#: compiled: the same model, tests/golden/record.py MURINE).
+#: the long files first lets the two workers end together. test_diff.py runs before test_al.py (the AL tests reuse
+#: its compiled walks through the compile cache), test_wound.py before test_golden.py (the golden murine plan then
+#: finds its kernels compiled: the same model, tests/golden/record.py MURINE).
 SLOWEST_FIRST = ("test_diff.py", "test_walk.py", "test_robot_collision.py", "test_diff_golden.py", "test_al.py",
                  "test_layers.py", "test_planner.py", "test_wound.py", "test_wound_scans.py", "test_robot.py",
                  "test_tune.py", "test_layers_replan.py", "test_experiments.py", "test_robustness.py",
