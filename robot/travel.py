@@ -155,9 +155,11 @@ def solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, li
     clamped step short of the pose)."""
     import torch
 
+    from . import smallkin
     from .arm import DTYPE
     from .dls import dls_direction, limit_push
     from .ik import ROT_SCALE_M, tcp_pose_and_jacobian
+    from .kin import for_arm
 
     n_max = max((len(t[0]) for t in targets), default=0)
     tcp = torch.as_tensor(np.asarray(tcp_mm, np.float64), dtype=DTYPE).clone()
@@ -168,6 +170,11 @@ def solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, li
     outq = [np.zeros((len(t[0]), arm.n_dof)) for t in targets]
     outp = [np.zeros(len(t[0])) for t in targets]
     outr = [np.zeros(len(t[0])) for t in targets]
+    kin = for_arm(arm)
+    if kin is not None and kin.plain and len(targets) <= smallkin.SMALL_MAX_BATCH:  # the same bits, fewer dispatches
+        smallkin.solve_chains_small(smallkin.SmallKinematics(kin, tcp), arm.lower, arm.upper, q0, targets, iters,
+                                    limit_gain, LIMIT_ZONE_DEG, ROT_SCALE_M, (outq, outp, outr))
+        return outq, outp, outr
     for j in range(n_max):
         P = np.stack([t[0][min(j, len(t[0]) - 1)] if len(t[0]) else np.zeros(3) for t in targets]) / 1000.0
         R = np.stack([t[1][min(j, len(t[1]) - 1)] if len(t[1]) else np.eye(3) for t in targets])

@@ -578,3 +578,26 @@ def test_the_kinematics_run_on_one_torch_thread_and_restore_the_count(monkeypatc
     finally:
         torch.set_num_threads(n)
     assert seen and set(seen) == {1} and after == 2
+
+
+@pytest.mark.parametrize("limit_gain", [0.0, 0.02])
+def test_the_small_batch_travel_chains_are_the_torch_paths_bits(monkeypatch, limit_gain):
+    """The travel chains of a few moves (:mod:`jaxplan.robot.smallkin`: floats and numpy in torch's order of
+    operations) give the joints and errors of the torch path bit for bit, with and without the self-motion off the
+    limits: chains that converge, one that cannot (out of reach), one starting near a joint limit."""
+    from jaxplan.robot import smallkin, travel
+
+    rng = np.random.default_rng(5)
+    q0 = np.stack([ARM.mid(), ARM.mid() + 0.3, np.minimum(ARM.mid() + 1.0, ARM.upper - 0.05)])
+    T = travel.tcp_poses(ARM, TCP, q0)
+    targets = []
+    for b, n in enumerate((6, 4, 5)):
+        P = T[b, :3, 3] + np.cumsum(rng.normal(0.0, 0.8, (n, 3)), axis=0)
+        if b == 1:
+            P[-1] += 5000.0  # out of reach: all 40 iterations, unconverged
+        targets.append((P, np.repeat(T[b, None, :3, :3], n, axis=0)))
+    small = travel.solve_chains(ARM, TCP, q0, targets, limit_gain=limit_gain)
+    monkeypatch.setattr(smallkin, "SMALL_MAX_BATCH", 0)
+    big = travel.solve_chains(ARM, TCP, q0, targets, limit_gain=limit_gain)
+    assert [np.array_equal(a, b) for x, y in zip(small, big) for a, b in zip(x, y)] == [True] * 9
+    assert small[1][1][-1] > 1000.0 and small[1][0][0] < 1e-3  # the far target unreached, the first reached
