@@ -71,22 +71,22 @@ def _t(x):
 
 
 def matmul_seq(A: np.ndarray, B: np.ndarray) -> np.ndarray:
-    """``A @ B`` (batched, broadcasting) summed as torch's small products are: from zero, in the inner index's
-    order, each product rounded (no fused multiply-add)."""
-    out = 0.0 + A[..., :, 0, None] * B[..., None, 0, :]
-    for k in range(1, A.shape[-1]):
-        out = out + A[..., :, k, None] * B[..., None, k, :]
-    return out
+    """``A @ B`` (batched, broadcasting; inner size under 8) summed as torch's small products are: in the inner
+    index's order, each product rounded (no fused multiply-add). numpy sums a reduced axis of fewer than 8 in order
+    (its pairwise summation starts at 8)."""
+    assert A.shape[-1] < 8
+    return (A[..., :, None, :] * np.swapaxes(B, -1, -2)[..., None, :, :]).sum(-1)
 
 
 def poses(sk: SmallKinematics, q: np.ndarray):
-    """``(R (B, 3, 3), p (B, 3), each posture's (axes, origins))`` at joints ``q`` (B, n): :meth:`SmallKinematics.pose`
-    of each posture (``sin`` and ``cos`` by torch)."""
+    """``(R (B, 3, 3), p (B, 3), frames (B, 2 n, 3))`` at joints ``q`` (B, n): :meth:`SmallKinematics.pose` of each
+    posture (``sin`` and ``cos`` by torch); ``frames``: the joints' axes, then their origins."""
     import torch
 
     tq = _t(q)
     out = [sk.pose(s, c) for s, c in zip(torch.sin(tq).tolist(), (1.0 - torch.cos(tq)).tolist())]
-    return np.array([o[0] for o in out]), np.array([o[1] for o in out]), [o[2:] for o in out]
+    Rp = np.array([R + [p] for R, p, _a, _o in out])  # (B, 4, 3): the rows of R, then p
+    return Rp[:, :3], Rp[:, 3], [a + o for _R, _p, a, o in out]
 
 
 def jacobian(p: np.ndarray, frames) -> np.ndarray:
@@ -94,8 +94,10 @@ def jacobian(p: np.ndarray, frames) -> np.ndarray:
     torch's cross product (a fused multiply-add), then the axes ``a_j``."""
     import torch
 
-    A = np.array([f[0] for f in frames]).transpose(0, 2, 1)
-    D = p[:, :, None] - np.array([f[1] for f in frames]).transpose(0, 2, 1)
+    F = np.array(frames).transpose(0, 2, 1)  # (B, 3, 2 n)
+    n = F.shape[2] // 2
+    A = np.ascontiguousarray(F[:, :, :n])
+    D = p[:, :, None] - F[:, :, n:]
     return np.concatenate([torch.cross(_t(A), _t(D), dim=1).numpy(), A], axis=1)
 
 
@@ -106,6 +108,17 @@ def rotation_error(Rt: np.ndarray, R: np.ndarray):
     return E, w
 
 
+_EYES: dict = {}
+
+
+def _eye(n: int) -> np.ndarray:
+    """The ``n x n`` identity (cached: read only)."""
+    if n not in _EYES:
+        _EYES[n] = np.eye(n)
+        _EYES[n].flags.writeable = False
+    return _EYES[n]
+
+
 def dls_step(Js: np.ndarray, e: np.ndarray, lam2: np.ndarray, g: np.ndarray | None) -> np.ndarray:
     """The DLS step of :func:`jaxplan.robot.travel.solve_chains` (``g`` None: ``J^T (J J^T + lam2 I)^-1 e``) or
     of :func:`jaxplan.robot.dls.dls_direction` (its small-batch formula, the null-space term ``g``), numpy but for the
@@ -114,13 +127,13 @@ def dls_step(Js: np.ndarray, e: np.ndarray, lam2: np.ndarray, g: np.ndarray | No
 
     B, m, n = Js.shape
     JsT = Js.transpose(0, 2, 1)
-    A = matmul_seq(Js, JsT) + lam2[:, None, None] * np.eye(m)
+    A = matmul_seq(Js, JsT) + lam2[:, None, None] * _eye(m)
     if g is None:
         x = torch.linalg.solve(_t(A), _t(e[:, :, None])).numpy()
         return matmul_seq(JsT, x)[:, :, 0]
     Jpinv = matmul_seq(JsT, torch.linalg.inv(_t(A)).numpy())
     dq = matmul_seq(Jpinv, e[:, :, None])[:, :, 0]
-    Nproj = np.eye(n) - matmul_seq(Jpinv, Js)
+    Nproj = _eye(n) - matmul_seq(Jpinv, Js)
     return dq + matmul_seq(Nproj, g[:, :, None])[:, :, 0]
 
 
