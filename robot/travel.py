@@ -152,7 +152,8 @@ def solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, li
     R (n, 3, 3)); returns per chain ``q`` (n, dof), position error (mm) and rotation error (deg). With
     ``limit_gain`` the redundant arm's self-motion (the task's null space) pushes the joints away from their
     limits where they come within :data:`LIMIT_ZONE_DEG` of one (a joint pinned at its limit stops the
-    clamped step short of the pose)."""
+    clamped step short of the pose). Up to :data:`jaxplan.robot.smallkin.SMALL_MAX_BATCH` chains of a plain serial
+    arm take :func:`jaxplan.robot.smallkin.solve_chains_small` (the same bits, fewer torch dispatches)."""
     import torch
 
     from . import smallkin
