@@ -11,13 +11,12 @@ The clouds, each with the point rows of its compiled walks:
 
 - :func:`semi_ellipsoid`: the demo's and the golden record's semi-ellipsoid (20 points/mm², 12,550 points, 16,384
   rows); ``density=5.0`` the sparse one of the bad-input tests (3,137 points, also 16,384 rows);
-- :func:`sphere20` / :func:`sphere40`: the 10 mm sphere cap to 70° at 20 and 40 points/mm² (8,268 and 16,537
-  points: 16,384 and 32,768 rows);
+- :func:`sphere20`: the 10 mm sphere cap to 70° at 20 points/mm² (8,268 points: 16,384 rows);
 - :func:`cosine` and :func:`origami`: the paper's other two surfaces at their built-in densities (16,384 and
   65,536 rows);
 - :func:`analytic80`: the cosine surface and the semi-ellipsoid at 80 points/mm² (the geodesic references);
-- :func:`tilted_plane`: a 24 mm plane tilted 30° at 40 points/mm² (23,040 points: 32,768 rows, the walk class of
-  :func:`sphere40` at the same ``stp``);
+- :func:`tilted_plane20`: a 24 mm plane tilted 30° at 20 points/mm² (11,520 points: 16,384 rows, the walk class of
+  :func:`sphere20` and :func:`semi_ellipsoid` at the same ``stp``);
 - :func:`diff_surface`: the semi-ellipsoid prepared for ``jaxplan.diff`` at steps up to :data:`DIFF_MAX_STP`, walked
   in :data:`DIFF_SLOTS` step slots: the diff's tests that need no other surface take it (tests/test_diff.py,
   tests/test_al.py), so a method, solver and precision is one compiled walk for all of them.
@@ -57,12 +56,6 @@ def sphere20():
 
 
 @cache
-def sphere40():
-    """The cap of :func:`sphere20` at 40 points/mm² (seed 2)."""
-    return surfaces.sphere_cap(radius=10.0, max_polar_deg=70.0, density=40.0, seed=2)
-
-
-@cache
 def cosine():
     """``surfaces.cosine_surface()`` (100 points/mm², seed 0)."""
     return surfaces.cosine_surface()
@@ -79,12 +72,6 @@ def analytic80(name: str):
     """The cosine surface (``"cosine"``) or the semi-ellipsoid (``"ellipsoid"``) at 80 points/mm² (seed 0)."""
     make = {"cosine": surfaces.cosine_surface, "ellipsoid": surfaces.semi_ellipsoid}[name]
     return make(density=80.0, seed=0)
-
-
-@cache
-def tilted_plane():
-    """``surfaces.plane(size=24.0, tilt_deg=30.0, density=40.0, seed=1)``: normal (0, -sin 30°, cos 30°)."""
-    return surfaces.plane(size=24.0, tilt_deg=30.0, density=40.0, seed=1)
 
 
 def wall_stroke(wall_x: float):
@@ -123,7 +110,7 @@ def two_strokes():
 
 @cache
 def tilted_plane20():
-    """The plane of :func:`tilted_plane` at 20 points/mm² (11,520 points: 16,384 rows, the walk class of
-    :func:`sphere20` and :func:`semi_ellipsoid`; at stp 0.85-1.0 mm the slots of the 0.6-0.7 mm walks at 40
-    points/mm², the same points per ROI)."""
+    """``surfaces.plane(size=24.0, tilt_deg=30.0, density=20.0, seed=1)``: normal (0, -sin 30°, cos 30°); 11,520
+    points: 16,384 rows, the walk class of :func:`sphere20` and :func:`semi_ellipsoid` (at stp 0.85-1.0 mm the slots
+    of 0.6-0.7 mm walks at 40 points/mm², the same points per ROI)."""
     return surfaces.plane(size=24.0, tilt_deg=30.0, density=20.0, seed=1)
