@@ -147,13 +147,12 @@ def solve_chains_small(sk: SmallKinematics, lo, hi, q, targets, iters, limit_gai
     ``(q, position error, rotation error)`` lists, filled in place)."""
     import torch
 
-    outq, outp, outr = out
+    from .travel import chain_targets, keep_sample
+
     zone = math.radians(zone_deg)
     lo, hi, q = np.asarray(lo, np.float64), np.asarray(hi, np.float64), np.array(q, np.float64)
-    n_max = max((len(t[0]) for t in targets), default=0)
-    for j in range(n_max):
-        Pt = np.stack([t[0][min(j, len(t[0]) - 1)] if len(t[0]) else np.zeros(3) for t in targets]) / 1000.0
-        Rt = np.stack([t[1][min(j, len(t[1]) - 1)] if len(t[1]) else np.eye(3) for t in targets])
+    for j in range(max((len(t[0]) for t in targets), default=0)):
+        Pt, Rt = chain_targets(targets, j)
         for _ in range(iters):
             R, p, frames = poses(sk, q)
             dp = Pt - p
@@ -170,8 +169,4 @@ def solve_chains_small(sk: SmallKinematics, lo, hi, q, targets, iters, limit_gai
             q = np.minimum(np.maximum(q + dq / scale, lo), hi)
         R, p, _ = poses(sk, q)
         pe = _t(p - Pt).norm(dim=1).numpy() * 1000.0
-        E, _w = rotation_error(Rt, R)
-        re = np.degrees(np.arccos(np.clip((np.trace(E, axis1=1, axis2=2) - 1) / 2, -1, 1)))
-        for b, t in enumerate(targets):
-            if j < len(t[0]):
-                outq[b][j], outp[b][j], outr[b][j] = q[b], pe[b], re[b]
+        keep_sample(out, targets, j, q, pe, rotation_error(Rt, R)[0])

@@ -146,6 +146,23 @@ def line_samples(p0, p1, R0, R1, include_start: bool, long_way: bool = False):
     return P[k:], R[k:]
 
 
+def chain_targets(targets: list, j: int) -> tuple[np.ndarray, np.ndarray]:
+    """The chains' ``j``-th targets of :func:`solve_chains`: ``P`` (B, 3) in metres and ``R`` (B, 3, 3); a chain
+    shorter than ``j + 1`` repeats its last (an empty one the origin, unrotated)."""
+    P = np.stack([t[0][min(j, len(t[0]) - 1)] if len(t[0]) else np.zeros(3) for t in targets]) / 1000.0
+    R = np.stack([t[1][min(j, len(t[1]) - 1)] if len(t[1]) else np.eye(3) for t in targets])
+    return P, R
+
+
+def keep_sample(out, targets: list, j: int, q: np.ndarray, pe: np.ndarray, E: np.ndarray) -> None:
+    """Write sample ``j``'s joints ``q``, position errors ``pe`` (mm) and rotation errors (deg, from ``E = Rt R^T``)
+    into :func:`solve_chains`' per-chain ``out`` lists ``(q, position error, rotation error)``."""
+    re = np.degrees(np.arccos(np.clip((np.trace(E, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    for b, t in enumerate(targets):
+        if j < len(t[0]):
+            out[0][b][j], out[1][b][j], out[2][b][j] = q[b], pe[b], re[b]
+
+
 @one_thread()
 def solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, limit_gain: float = 0.0):
     """Warm-started 6-D DLS along each chain: ``q0`` (B, dof) and per chain a list of (P (n, 3) mm,
@@ -162,23 +179,20 @@ def solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, li
     from .ik import ROT_SCALE_M, tcp_pose_and_jacobian
     from .kin import for_arm
 
-    n_max = max((len(t[0]) for t in targets), default=0)
     tcp = torch.as_tensor(np.asarray(tcp_mm, np.float64), dtype=DTYPE).clone()
     tcp[:3, 3] /= 1000.0
-    lo = torch.as_tensor(arm.lower, dtype=DTYPE)
-    hi = torch.as_tensor(arm.upper, dtype=DTYPE)
-    q = torch.as_tensor(np.asarray(q0, np.float64), dtype=DTYPE).clone()
-    outq = [np.zeros((len(t[0]), arm.n_dof)) for t in targets]
-    outp = [np.zeros(len(t[0])) for t in targets]
-    outr = [np.zeros(len(t[0])) for t in targets]
+    out = ([np.zeros((len(t[0]), arm.n_dof)) for t in targets], [np.zeros(len(t[0])) for t in targets],
+           [np.zeros(len(t[0])) for t in targets])
     kin = for_arm(arm)
     if kin is not None and kin.plain and len(targets) <= smallkin.SMALL_MAX_BATCH:  # the same bits, fewer dispatches
         smallkin.solve_chains_small(smallkin.SmallKinematics(kin, tcp), arm.lower, arm.upper, q0, targets, iters,
-                                    limit_gain, LIMIT_ZONE_DEG, ROT_SCALE_M, (outq, outp, outr))
-        return outq, outp, outr
-    for j in range(n_max):
-        P = np.stack([t[0][min(j, len(t[0]) - 1)] if len(t[0]) else np.zeros(3) for t in targets]) / 1000.0
-        R = np.stack([t[1][min(j, len(t[1]) - 1)] if len(t[1]) else np.eye(3) for t in targets])
+                                    limit_gain, LIMIT_ZONE_DEG, ROT_SCALE_M, out)
+        return out
+    lo = torch.as_tensor(arm.lower, dtype=DTYPE)
+    hi = torch.as_tensor(arm.upper, dtype=DTYPE)
+    q = torch.as_tensor(np.asarray(q0, np.float64), dtype=DTYPE).clone()
+    for j in range(max((len(t[0]) for t in targets), default=0)):
+        P, R = chain_targets(targets, j)
         Pt, Rt = torch.as_tensor(P, dtype=DTYPE), torch.as_tensor(R, dtype=DTYPE)
         for _ in range(iters):
             T, J = tcp_pose_and_jacobian(arm, tcp, q)
@@ -199,13 +213,8 @@ def solve_chains(arm, tcp_mm, q0: np.ndarray, targets: list, iters: int = 40, li
             q = torch.minimum(torch.maximum(q + dq / scale, lo), hi)
         T, _ = tcp_pose_and_jacobian(arm, tcp, q, need_jacobian=False)
         pe = (T[:, :3, 3] - Pt).norm(dim=1).numpy() * 1000.0
-        E = (Rt @ T[:, :3, :3].transpose(1, 2)).numpy()
-        re = np.degrees(np.arccos(np.clip((np.trace(E, axis1=1, axis2=2) - 1) / 2, -1, 1)))
-        qn = q.numpy()
-        for b, t in enumerate(targets):
-            if j < len(t[0]):
-                outq[b][j], outp[b][j], outr[b][j] = qn[b], pe[b], re[b]
-    return outq, outp, outr
+        keep_sample(out, targets, j, q.numpy(), pe, (Rt @ T[:, :3, :3].transpose(1, 2)).numpy())
+    return out
 
 
 #: Null-space gain (rad per iteration at the limit) of the tries of a travel move left unreached by the plain
